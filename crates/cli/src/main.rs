@@ -1,0 +1,34 @@
+//! The `nimbus` command line: one binary over the core crates (only this crate depends on clap).
+
+mod plugins;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "nimbus", version, about = "Simulate, light and render dynamic clouds (Fan et al. 2014)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List every registered plug-in with its parameters.
+    Plugins(plugins::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Some(Command::Plugins(a)) => plugins::run(a),
+        None => Err(nimbus_core::Error::new("no command given").with_help("run `nimbus --help`")),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{e}");
+            ExitCode::FAILURE
+        }
+    }
+}

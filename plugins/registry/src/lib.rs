@@ -1,0 +1,27 @@
+//! The plug-in registry: an explicit list per kind (the way ripgrep lists its searchers), which
+//! `nimbus plugins` prints and tests iterate. Script plug-ins are added at run time by the
+//! script crate through [`Registry::rules`] etc.
+
+use nimbus_core::{Catalog, PluginInfo, PluginKind};
+use nimbus_illumination::PhaseFunction;
+use std::sync::Arc;
+
+/// Every plug-in kind's catalog.
+#[derive(Clone)]
+pub struct Registry {
+    pub phases: Catalog<Arc<dyn PhaseFunction>>,
+}
+
+impl Registry {
+    /// The native plug-ins.
+    pub fn builtin() -> Registry {
+        Registry { phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()) }
+    }
+
+    /// Every registered plug-in, grouped by kind in a fixed order.
+    pub fn all(&self) -> Vec<&PluginInfo> {
+        let mut v: Vec<&PluginInfo> = Vec::new();
+        v.extend(self.phases.infos());
+        v
+    }
+}

@@ -1,0 +1,1 @@
+//! Transition-rule plug-ins (paper eqs. 4–6).

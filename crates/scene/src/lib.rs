@@ -1,0 +1,1 @@
+//! Scene specs (plain data built by scripts or code) and the pipeline that runs them.

@@ -42,7 +42,8 @@ impl Camera {
         if !(self.fov > 0.0 && self.fov < 180.0) {
             return Err(Error::new(format!("camera fov {} is outside (0, 180) degrees", self.fov)));
         }
-        if self.width == 0 || self.height == 0 || self.width > MAX_IMAGE_SIDE || self.height > MAX_IMAGE_SIDE {
+        if self.width == 0 || self.height == 0 || self.width > MAX_IMAGE_SIDE || self.height > MAX_IMAGE_SIDE
+        {
             return Err(Error::new(format!(
                 "image size {}x{} is outside 1..={MAX_IMAGE_SIDE} per side",
                 self.width, self.height
@@ -50,7 +51,8 @@ impl Camera {
         }
         let f = self.target - self.origin;
         if f.length_squared() < 1e-20 {
-            return Err(Error::new("camera target equals its origin").with_help("move the target away from the origin"));
+            return Err(Error::new("camera target equals its origin")
+                .with_help("move the target away from the origin"));
         }
         let f = f.normalize();
         let r = f.cross(self.up);

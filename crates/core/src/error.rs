@@ -43,11 +43,8 @@ impl Error {
     /// Attach a file (keeps an existing, more precise location).
     pub fn in_file(mut self, path: impl AsRef<Path>) -> Self {
         if self.location.is_none() {
-            self.location = Some(Location {
-                file: path.as_ref().display().to_string(),
-                line: None,
-                column: None,
-            });
+            self.location =
+                Some(Location { file: path.as_ref().display().to_string(), line: None, column: None });
         }
         self
     }
@@ -76,9 +73,7 @@ impl Error {
             std::io::ErrorKind::PermissionDenied => "check the permissions of the file or folder",
             _ => "check the path, free disk space and permissions",
         };
-        Error::new(format!("cannot {op} '{}': {err}", p.display()))
-            .in_file(p)
-            .with_help(help)
+        Error::new(format!("cannot {op} '{}': {err}", p.display())).in_file(p).with_help(help)
     }
 }
 

@@ -52,8 +52,7 @@ pub fn read(path: &Path) -> Result<Vec<u8>> {
 pub fn check_writable_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io("create output folder", dir, e))?;
     let probe = dir.join(format!(".nimbus-write-probe.{}", std::process::id()));
-    std::fs::write(&probe, b"")
-        .map_err(|e| Error::io("write into output folder", dir, e))?;
+    std::fs::write(&probe, b"").map_err(|e| Error::io("write into output folder", dir, e))?;
     let _ = std::fs::remove_file(&probe);
     Ok(())
 }

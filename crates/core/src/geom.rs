@@ -8,10 +8,7 @@ use std::fmt;
 /// Memory any single plan may claim, in bytes. `NIMBUS_MEMORY_LIMIT` (bytes, or with a
 /// `K`/`M`/`G` suffix) overrides the default of 16 GiB on this 24 GiB machine class.
 pub fn memory_limit() -> u64 {
-    std::env::var("NIMBUS_MEMORY_LIMIT")
-        .ok()
-        .and_then(|s| parse_bytes(&s))
-        .unwrap_or(16 << 30)
+    std::env::var("NIMBUS_MEMORY_LIMIT").ok().and_then(|s| parse_bytes(&s)).unwrap_or(16 << 30)
 }
 
 fn parse_bytes(s: &str) -> Option<u64> {
@@ -50,7 +47,9 @@ pub fn check_memory(bytes: u64, what: &str) -> Result<()> {
             fmt_bytes(bytes),
             fmt_bytes(limit)
         ))
-        .with_help("use a smaller grid or image, or raise NIMBUS_MEMORY_LIMIT if the machine has the memory"));
+        .with_help(
+            "use a smaller grid or image, or raise NIMBUS_MEMORY_LIMIT if the machine has the memory",
+        ));
     }
     Ok(())
 }
@@ -90,10 +89,8 @@ impl Dims {
                 .with_help("write it as NXxNYxNZ, e.g. 128x128x64, or a single number for a cube")
         };
         let parts: Vec<&str> = s.trim().split(['x', 'X', '×']).collect();
-        let nums: Vec<usize> = parts
-            .iter()
-            .map(|p| p.trim().parse::<usize>().map_err(|_| bad()))
-            .collect::<Result<_>>()?;
+        let nums: Vec<usize> =
+            parts.iter().map(|p| p.trim().parse::<usize>().map_err(|_| bad())).collect::<Result<_>>()?;
         match nums.as_slice() {
             [n] => Dims::new(*n, *n, *n, bytes_per_cell),
             [x, y, z] => Dims::new(*x, *y, *z, bytes_per_cell),
@@ -146,14 +143,13 @@ impl Bbox {
 
     /// Parse `xmin,ymin,zmin,xmax,ymax,zmax`.
     pub fn parse(s: &str) -> Result<Bbox> {
-        let v: Vec<f32> = s
-            .split(',')
-            .map(|p| p.trim().parse::<f32>())
-            .collect::<std::result::Result<_, _>>()
-            .map_err(|_| {
-                Error::new(format!("'{s}' is not a bounding box"))
-                    .with_help("write it as xmin,ymin,zmin,xmax,ymax,zmax")
-            })?;
+        let v: Vec<f32> =
+            s.split(',').map(|p| p.trim().parse::<f32>()).collect::<std::result::Result<_, _>>().map_err(
+                |_| {
+                    Error::new(format!("'{s}' is not a bounding box"))
+                        .with_help("write it as xmin,ymin,zmin,xmax,ymax,zmax")
+                },
+            )?;
         if v.len() != 6 {
             return Err(Error::new(format!("'{s}' has {} numbers, a bounding box needs 6", v.len()))
                 .with_help("write it as xmin,ymin,zmin,xmax,ymax,zmax"));

@@ -26,8 +26,6 @@ impl Image {
 
     /// True when every channel of every pixel is finite and alpha lies in [0, 1].
     pub fn is_valid(&self) -> bool {
-        self.data
-            .iter()
-            .all(|p| p.iter().all(|c| c.is_finite()) && (0.0..=1.0).contains(&p[3]))
+        self.data.iter().all(|p| p.iter().all(|c| c.is_finite()) && (0.0..=1.0).contains(&p[3]))
     }
 }

@@ -57,10 +57,7 @@ pub fn encode(shape: &[usize], dtype: Dtype, data: &[u8]) -> Vec<u8> {
         [n] => format!("({n},)"),
         _ => format!("({})", shape.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", ")),
     };
-    let dict = format!(
-        "{{'descr': '{}', 'fortran_order': False, 'shape': {shape_s}, }}",
-        dtype.descr()
-    );
+    let dict = format!("{{'descr': '{}', 'fortran_order': False, 'shape': {shape_s}, }}", dtype.descr());
     // Total header (magic + version + len + dict + padding + '\n') is a multiple of 64.
     let (version, len_bytes) = if dict.len() + 11 < 65535 { (1u8, 2) } else { (2u8, 4) };
     let pre = MAGIC.len() + 2 + len_bytes;
@@ -118,7 +115,8 @@ pub fn decode(bytes: &[u8]) -> Result<NpyArray> {
         bad(format!("element type '{descr}' is not supported (uint8, bool, float32 or float64)"))
     })?;
     if field("fortran_order")?.starts_with("True") {
-        return Err(bad("the array is in Fortran order").with_help("save a C-order array: numpy.save(f, numpy.ascontiguousarray(a))"));
+        return Err(bad("the array is in Fortran order")
+            .with_help("save a C-order array: numpy.save(f, numpy.ascontiguousarray(a))"));
     }
     let shape_s = field("shape")?;
     let close = shape_s.find(')').ok_or_else(|| bad("malformed 'shape'"))?;
@@ -150,7 +148,11 @@ pub fn read(path: &Path) -> Result<NpyArray> {
 
 fn check_shape(a: &NpyArray, expect: Option<&[usize]>, path: &Path) -> Result<()> {
     if a.shape.len() != 3 {
-        return Err(Error::new(format!("array has shape {:?}; nimbus needs a 3-D (nz, ny, nx) array", a.shape)).in_file(path));
+        return Err(Error::new(format!(
+            "array has shape {:?}; nimbus needs a 3-D (nz, ny, nx) array",
+            a.shape
+        ))
+        .in_file(path));
     }
     if let Some(e) = expect {
         if a.shape != e {
@@ -186,7 +188,11 @@ pub fn read_f32_3d(path: &Path, expect: Option<&[usize]>) -> Result<(Vec<usize>,
             .chunks_exact(8)
             .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")) as f32)
             .collect(),
-        d => return Err(Error::new(format!("element type {} where float32 was expected", d.descr())).in_file(path)),
+        d => {
+            return Err(
+                Error::new(format!("element type {} where float32 was expected", d.descr())).in_file(path)
+            )
+        }
     };
     Ok((a.shape, v))
 }

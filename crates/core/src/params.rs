@@ -69,13 +69,24 @@ impl fmt::Display for Value {
 #[derive(Debug, Clone, PartialEq)]
 pub enum ParamKind {
     /// A real in the interval from `min` to `max`; `open` ends exclude the bound.
-    Float { min: f64, max: f64, min_open: bool, max_open: bool },
-    Int { min: i64, max: i64 },
+    Float {
+        min: f64,
+        max: f64,
+        min_open: bool,
+        max_open: bool,
+    },
+    Int {
+        min: i64,
+        max: i64,
+    },
     Bool,
     /// One of a fixed set of words.
     Choice(Vec<String>),
     /// A list of numbers with a length range.
-    List { min_len: usize, max_len: usize },
+    List {
+        min_len: usize,
+        max_len: usize,
+    },
 }
 
 impl ParamKind {
@@ -230,10 +241,11 @@ impl PluginInfo {
                         format!("its parameters are: {}", known.join(", "))
                     }));
             };
-            let v = spec.kind.check(v).map_err(|m| {
-                Error::new(format!("{} '{}', parameter '{k}': {m}", self.kind, self.name))
-                    .with_help(format!("'{k}' takes a {}: {}", spec.kind.describe(), spec.doc))
-            })?;
+            let v =
+                spec.kind.check(v).map_err(|m| {
+                    Error::new(format!("{} '{}', parameter '{k}': {m}", self.kind, self.name))
+                        .with_help(format!("'{k}' takes a {}: {}", spec.kind.describe(), spec.doc))
+                })?;
             values.insert(k.clone(), v);
         }
         for p in &self.params {
@@ -261,7 +273,8 @@ impl Params {
     /// Parse `KEY=VALUE` (value kept as text, typed when checked against a spec).
     pub fn parse_kv(&mut self, kv: &str) -> Result<()> {
         let (k, v) = kv.split_once('=').ok_or_else(|| {
-            Error::new(format!("'{kv}' is not KEY=VALUE")).with_help("write parameters as name=value, e.g. t_ext=3")
+            Error::new(format!("'{kv}' is not KEY=VALUE"))
+                .with_help("write parameters as name=value, e.g. t_ext=3")
         })?;
         let k = k.trim();
         if k.is_empty() {
@@ -323,40 +336,15 @@ impl Resolved {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn info() -> PluginInfo {
-        PluginInfo {
-            kind: PluginKind::Phase,
-            name: "henyey-greenstein".into(),
-            doc: "HG".into(),
-            params: vec![ParamSpec::float("g", 0.0, ParamKind::float_open(-1.0, 1.0), "asymmetry")],
-        }
-    }
-
-    #[test]
-    fn resolve_checks_names_types_ranges() {
-        let i = info();
-        assert_eq!(i.resolve(&Params::new()).unwrap().f64("g"), 0.0);
-        let r = i.resolve(&Params::new().with("g", Value::Text("0.5".into()))).unwrap();
-        assert_eq!(r.f64("g"), 0.5);
-        let e = i.resolve(&Params::new().with("g", Value::Float(1.0))).unwrap_err();
-        assert!(e.message.contains("henyey-greenstein") && e.message.contains("'g'"), "{e}");
-        let e = i.resolve(&Params::new().with("h", Value::Float(0.0))).unwrap_err();
-        assert!(e.message.contains("no parameter 'h'"), "{e}");
-        assert!(i.resolve(&Params::new().with("g", Value::Float(f64::NAN))).is_err());
-        assert!(i.resolve(&Params::new().with("g", Value::Bool(true))).is_err());
-    }
-}
-
 /// A constructor registered under a name: the plug-in's declared parameters and a function
 /// from checked parameters to the plug-in value.
 pub struct Entry<T> {
     pub info: PluginInfo,
-    pub create: std::sync::Arc<dyn Fn(&Resolved) -> Result<T> + Send + Sync>,
+    pub create: Constructor<T>,
 }
+
+/// Builds a plug-in value from checked parameters.
+pub type Constructor<T> = std::sync::Arc<dyn Fn(&Resolved) -> Result<T> + Send + Sync>;
 
 impl<T> Clone for Entry<T> {
     fn clone(&self) -> Self {
@@ -365,7 +353,10 @@ impl<T> Clone for Entry<T> {
 }
 
 impl<T> Entry<T> {
-    pub fn new(info: PluginInfo, create: impl Fn(&Resolved) -> Result<T> + Send + Sync + 'static) -> Entry<T> {
+    pub fn new(
+        info: PluginInfo,
+        create: impl Fn(&Resolved) -> Result<T> + Send + Sync + 'static,
+    ) -> Entry<T> {
         Entry { info, create: std::sync::Arc::new(create) }
     }
 }
@@ -412,10 +403,41 @@ impl<T> Catalog<T> {
     /// Create a plug-in by name from unchecked parameters.
     pub fn create(&self, name: &str, params: &Params) -> Result<T> {
         let e = self.find(name).ok_or_else(|| {
-            Error::new(format!("unknown {} '{name}'", self.kind))
-                .with_help(format!("known {}s: {} (see `nimbus plugins`)", self.kind, self.names().join(", ")))
+            Error::new(format!("unknown {} '{name}'", self.kind)).with_help(format!(
+                "known {}s: {} (see `nimbus plugins`)",
+                self.kind,
+                self.names().join(", ")
+            ))
         })?;
         let r = e.info.resolve(params)?;
         (e.create)(&r)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info() -> PluginInfo {
+        PluginInfo {
+            kind: PluginKind::Phase,
+            name: "henyey-greenstein".into(),
+            doc: "HG".into(),
+            params: vec![ParamSpec::float("g", 0.0, ParamKind::float_open(-1.0, 1.0), "asymmetry")],
+        }
+    }
+
+    #[test]
+    fn resolve_checks_names_types_ranges() {
+        let i = info();
+        assert_eq!(i.resolve(&Params::new()).unwrap().f64("g"), 0.0);
+        let r = i.resolve(&Params::new().with("g", Value::Text("0.5".into()))).unwrap();
+        assert_eq!(r.f64("g"), 0.5);
+        let e = i.resolve(&Params::new().with("g", Value::Float(1.0))).unwrap_err();
+        assert!(e.message.contains("henyey-greenstein") && e.message.contains("'g'"), "{e}");
+        let e = i.resolve(&Params::new().with("h", Value::Float(0.0))).unwrap_err();
+        assert!(e.message.contains("no parameter 'h'"), "{e}");
+        assert!(i.resolve(&Params::new().with("g", Value::Float(f64::NAN))).is_err());
+        assert!(i.resolve(&Params::new().with("g", Value::Bool(true))).is_err());
     }
 }

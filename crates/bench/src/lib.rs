@@ -1,0 +1,1 @@
+//! `nimbus bench`: run time against error, the paper's tables, machine facts.

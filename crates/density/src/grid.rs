@@ -31,8 +31,12 @@ impl DensityGrid {
             let i = n % dims.nx;
             let j = (n / dims.nx) % dims.ny;
             let k = n / (dims.nx * dims.ny);
-            return Err(Error::new(format!("density at cell ({i}, {j}, {k}) is {v}; densities must be finite and >= 0"))
-                .with_help("clean the volume (e.g. numpy.nan_to_num and numpy.clip(a, 0, None)) before importing"));
+            return Err(Error::new(format!(
+                "density at cell ({i}, {j}, {k}) is {v}; densities must be finite and >= 0"
+            ))
+            .with_help(
+                "clean the volume (e.g. numpy.nan_to_num and numpy.clip(a, 0, None)) before importing",
+            ));
         }
         Ok(DensityGrid { dims, bbox, data })
     }

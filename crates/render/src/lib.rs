@@ -1,1 +1,155 @@
-//! placeholder
+//! The eye pass (paper §3–4): renderers that turn a lit density into a linear HDR image.
+//!
+//! Every renderer composites the same recurrence E_k = S_k + T_k·E_{k−1} (front to back here:
+//! L += T·S_k, T *= T_k), integrating each segment exactly for piecewise-constant σ_t:
+//! S_k = (1 − e^{−σ_t Δ})·a·L_s, T_k = e^{−σ_t Δ}. Renderers are plug-ins by name:
+//! - `raster` (default): view-aligned slices binned into screen tiles ([`raster`]);
+//! - `march`: a ray marcher with brick DDA skipping ([`march`]);
+//! - `path`: the reference path tracer of the illumination crate ([`path`]).
+
+pub mod background;
+pub mod bench;
+pub mod camera_path;
+pub mod lit;
+pub mod march;
+
+pub mod raster;
+
+pub use background::{Background, Ground, Sky};
+pub use camera_path::{CameraKey, CameraPath, CameraPose};
+pub use lit::LitVolume;
+
+use glam::{Vec3, Vec4};
+use nimbus_core::camera::CameraBasis;
+use nimbus_core::{Camera, Entry, Error, Image, Params, Result, Value};
+use nimbus_illumination::{LightVolume, VolumeScene};
+use std::borrow::Cow;
+use std::sync::Arc;
+
+/// Everything one frame needs.
+#[derive(Debug, Clone, Copy)]
+pub struct RenderInput<'a> {
+    pub scene: &'a VolumeScene,
+    /// Precomputed light (required by `raster` and `march`; `path` computes its own).
+    pub light: Option<&'a LightVolume>,
+    /// The packed lit volume of (scene, light), when the caller keeps one across frames
+    /// (it only changes with the density, medium or light); built per frame otherwise.
+    pub lit: Option<&'a LitVolume>,
+    pub camera: &'a Camera,
+    pub background: Background,
+    /// Keys the deterministic jitter (and the path tracer's samples).
+    pub seed: u64,
+    pub frame: u64,
+}
+
+impl<'a> RenderInput<'a> {
+    pub fn new(scene: &'a VolumeScene, light: Option<&'a LightVolume>, camera: &'a Camera) -> Self {
+        RenderInput { scene, light, lit: None, camera, background: Background::ambient(), seed: 0, frame: 0 }
+    }
+}
+
+/// A renderer plug-in.
+pub trait Renderer: Send + Sync + std::fmt::Debug {
+    fn name(&self) -> &str;
+    fn render(&self, input: &RenderInput) -> Result<Image>;
+}
+
+/// The registry entries of every renderer, the default (`raster`) first.
+pub fn renderer_entries() -> Vec<Entry<Arc<dyn Renderer>>> {
+    vec![raster::entry(), march::entry()]
+}
+
+/// Quality preset names, fastest first.
+pub const PRESETS: [&str; 3] = ["preview", "default", "final"];
+
+/// The parameters of quality preset `name` for `renderer`.
+pub fn preset(renderer: &str, name: &str) -> Result<Params> {
+    let q = PRESETS.iter().position(|p| *p == name).ok_or_else(|| {
+        Error::new(format!("unknown quality preset '{name}'"))
+            .with_help(format!("presets: {}", PRESETS.join(", ")))
+    })?;
+    let f = |k: &str, v: [f64; 3]| (k.to_string(), Value::Float(v[q]));
+    let i = |k: &str, v: [i64; 3]| (k.to_string(), Value::Int(v[q]));
+    let kv = match renderer {
+        "raster" => vec![f("step", [2.0, 1.0, 0.25]), f("exit", [0.01, 0.002, 1e-4])],
+        "march" => vec![f("step", [2.0, 1.0, 0.25]), f("exit", [0.01, 0.002, 1e-4])],
+        "path" => vec![i("spp", [16, 64, 1024])],
+        _ => {
+            return Err(Error::new(format!("no quality presets for renderer '{renderer}'"))
+                .with_help("renderers with presets: raster, march, path"))
+        }
+    };
+    Ok(Params(kv.into_iter().collect()))
+}
+
+/// Deterministic per-pixel jitter in [0, 1): interleaved gradient noise (Jimenez 2014, a cheap
+/// blue-noise-like pattern) rotated per frame by the golden ratio and per seed by a hash.
+#[inline]
+pub fn jitter(seed: u64, frame: u64, x: u32, y: u32) -> f32 {
+    let ign = (52.982_918 * (0.067_110_56 * x as f32 + 0.005_837_15 * y as f32).fract()).fract();
+    let s = (nimbus_core::rng::hash4(seed, 0x6a17, 0, 0) >> 40) as f32 / (1u64 << 24) as f32;
+    let v = ign + s + (frame % 1_000_003) as f32 * 0.618_034;
+    v - v.floor()
+}
+
+/// Per-frame state shared by the light-volume renderers: the lit volume, camera basis, and the
+/// final shading of each pixel's accumulated (a·sun, a·ms, a·sky, T).
+pub(crate) struct EyePass<'a> {
+    pub input: &'a RenderInput<'a>,
+    pub lit: Cow<'a, LitVolume>,
+    pub basis: CameraBasis,
+    pub bg: background::BackgroundEval<'a>,
+    sun_rgb: Vec3,
+    sky_rgb: Vec3,
+}
+
+impl<'a> EyePass<'a> {
+    pub fn new(input: &'a RenderInput<'a>, renderer: &str) -> Result<EyePass<'a>> {
+        let basis = input.camera.basis()?;
+        let light = input.light.ok_or_else(|| {
+            Error::new(format!("renderer '{renderer}' needs a light volume"))
+                .with_help("compute one with a light model first, or use the `path` renderer")
+        })?;
+        let lit = match input.lit {
+            Some(l) if l.dims == input.scene.density.dims && l.bbox == input.scene.density.bbox => {
+                Cow::Borrowed(l)
+            }
+            Some(_) => {
+                return Err(Error::new("the prepared lit volume does not match the scene's density grid")
+                    .with_help("rebuild it with LitVolume::build after changing the grid"))
+            }
+            None => Cow::Owned(LitVolume::build(input.scene, light)?),
+        };
+        let s = input.scene;
+        Ok(EyePass {
+            input,
+            lit,
+            basis,
+            bg: background::BackgroundEval::new(input.background, s, Some(light))?,
+            sun_rgb: s.sun.irradiance * s.sun.color,
+            sky_rgb: s.sky.radiance * s.sky.color,
+        })
+    }
+
+    /// Final pixel from accumulated (a·sun, a·ms, a·sky) integrals and transmittance `acc.w`
+    /// along unit direction `dir`: E_sun·c_sun·(p·A + B) + L_sky·c_sky·C + T·background.
+    #[inline]
+    pub fn shade(&self, acc: Vec4, dir: Vec3) -> [f32; 4] {
+        let t = acc.w;
+        let mut rgb = t * self.bg.radiance(self.basis.origin, dir);
+        if t < 1.0 {
+            // cos θ between the light's propagation (−sun_dir) and the scattered direction (−dir).
+            let p = self.input.scene.phase.eval(self.input.scene.sun.dir.dot(dir));
+            rgb += self.sun_rgb * (p * acc.x + acc.y) + self.sky_rgb * acc.z;
+        }
+        [rgb.x, rgb.y, rgb.z, (1.0 - t).clamp(0.0, 1.0)]
+    }
+
+    /// Depth (along the camera forward axis) at which the ground stops the ray of unnormalised
+    /// direction `d` (forward component 1).
+    #[inline]
+    pub fn ground_depth(&self, d: Vec3) -> f32 {
+        let len = d.length();
+        self.bg.ground_t(self.basis.origin, d / len).map_or(f32::INFINITY, |t| t / len)
+    }
+}

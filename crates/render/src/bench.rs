@@ -1,0 +1,315 @@
+//! `nimbus bench render`: per-frame render time at 512×512 for the paper's three scene kinds
+//! (Table 2: single cloud, common scene, many clouds) at 64³, 128³ and 256³, per renderer and
+//! preset, with each one's error against a converged reference beside it.
+//!
+//! Scenes are procedural (ellipsoid metaball clusters with Wyvill's field function, as Dobashi
+//! splats them) so the benchmark depends on no other stage; the light is a plain sun sweep.
+
+use crate::{preset, renderer_entries, LitVolume, RenderInput, Renderer};
+use glam::Vec3;
+use nimbus_core::rng::SplitMix64;
+use nimbus_core::{Bbox, Camera, Catalog, Dims, Image, PluginKind, Result};
+use nimbus_density::{DensityGrid, Occupancy};
+use nimbus_illumination::{LightVolume, Medium, PhaseFunction, Sky, Sun, VolumeScene};
+use rayon::prelude::*;
+use std::fmt::Write;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The three scene kinds of the paper's Table 2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SceneKind {
+    Single,
+    Common,
+    Many,
+}
+
+impl SceneKind {
+    pub const ALL: [SceneKind; 3] = [SceneKind::Single, SceneKind::Common, SceneKind::Many];
+    pub fn name(self) -> &'static str {
+        match self {
+            SceneKind::Single => "single cloud",
+            SceneKind::Common => "common scene",
+            SceneKind::Many => "many clouds",
+        }
+    }
+}
+
+/// Henyey-Greenstein, local to the benchmark so it needs no phase plug-in crate.
+#[derive(Debug)]
+pub struct BenchHg(pub f32);
+
+impl PhaseFunction for BenchHg {
+    fn name(&self) -> &str {
+        "bench-hg"
+    }
+    fn eval(&self, c: f32) -> f32 {
+        let g = self.0;
+        let d = 1.0 + g * g - 2.0 * g * c;
+        (1.0 - g * g) / (4.0 * std::f32::consts::PI * d * d.sqrt())
+    }
+    fn sample_cos(&self, u: f32) -> (f32, f32) {
+        let g = self.0;
+        let c = if g.abs() < 1e-3 {
+            1.0 - 2.0 * u
+        } else {
+            let s = (1.0 - g * g) / (1.0 - g + 2.0 * g * u);
+            (1.0 + g * g - s * s) / (2.0 * g)
+        };
+        let c = c.clamp(-1.0, 1.0);
+        (c, self.eval(c))
+    }
+    fn mean_cosine(&self) -> f32 {
+        self.0
+    }
+}
+
+/// Wyvill's field function f(a) = −4/9 a⁶ + 17/9 a⁴ − 22/9 a² + 1 for a ≤ 1, taking a².
+fn wyvill(a2: f32) -> f32 {
+    if a2 >= 1.0 {
+        return 0.0;
+    }
+    let a4 = a2 * a2;
+    -4.0 / 9.0 * a4 * a2 + 17.0 / 9.0 * a4 - 22.0 / 9.0 * a2 + 1.0
+}
+
+/// Ellipsoid blobs (centre, radii) of `kind` in the unit box, deterministic in `seed`.
+pub fn blobs(kind: SceneKind, seed: u64) -> Vec<(Vec3, Vec3)> {
+    let mut r = SplitMix64::stream(seed, 0xb10b, 0, 0);
+    let (clouds, size) = match kind {
+        SceneKind::Single => (1, 0.28),
+        SceneKind::Common => (5, 0.16),
+        SceneKind::Many => (24, 0.085),
+    };
+    let mut out = Vec::new();
+    for c in 0..clouds {
+        let centre = if clouds == 1 {
+            Vec3::new(0.5, 0.5, 0.4)
+        } else {
+            Vec3::new(0.12 + 0.76 * r.next_f32(), 0.12 + 0.76 * r.next_f32(), 0.25 + 0.3 * r.next_f32())
+        };
+        let s = size * (0.8 + 0.4 * r.next_f32()) * if c == 0 { 1.0 } else { 0.9 };
+        for _ in 0..10 {
+            let off = Vec3::new(r.next_f32() - 0.5, r.next_f32() - 0.5, 0.6 * r.next_f32() - 0.1) * s * 1.2;
+            let rad = Vec3::new(1.0, 1.0, 0.75) * s * (0.45 + 0.4 * r.next_f32());
+            out.push((centre + off, rad));
+        }
+    }
+    out
+}
+
+/// Density grid of `n³` cells over the unit box from [`blobs`].
+pub fn blob_density(kind: SceneKind, n: usize, seed: u64) -> Result<DensityGrid> {
+    let dims = Dims::new(n, n, n, 4.0)?;
+    let bbox = Bbox::new(Vec3::ZERO, Vec3::ONE)?;
+    let mut g = DensityGrid::zeros(dims, bbox)?;
+    let bl = blobs(kind, seed);
+    let h = 1.0 / n as f32;
+    g.data.par_chunks_mut(n * n).enumerate().for_each(|(k, plane)| {
+        let z = (k as f32 + 0.5) * h;
+        for (c, r) in &bl {
+            let dzn = (z - c.z) / r.z;
+            if dzn.abs() >= 1.0 {
+                continue;
+            }
+            let lo = |v: f32, rr: f32| (((v - rr) / h - 0.5).floor().max(0.0) as usize).min(n - 1);
+            let hi = |v: f32, rr: f32| (((v + rr) / h - 0.5).ceil().max(0.0) as usize).min(n - 1);
+            for j in lo(c.y, r.y)..=hi(c.y, r.y) {
+                let dy = ((j as f32 + 0.5) * h - c.y) / r.y;
+                for i in lo(c.x, r.x)..=hi(c.x, r.x) {
+                    let dx = ((i as f32 + 0.5) * h - c.x) / r.x;
+                    plane[j * n + i] += wyvill(dx * dx + dy * dy + dzn * dzn);
+                }
+            }
+        }
+        for v in plane.iter_mut() {
+            *v = v.min(1.0);
+        }
+    });
+    Ok(g)
+}
+
+/// Sun transmittance by a plane sweep from the top layer down (sun above the horizon, `dir.z` >
+/// 0.2): τ at a cell is τ bilinearly interpolated in the layer above where the sun ray crosses
+/// it, plus the trapezoid of σ_t over the step. `sky` gets e^{−τ/2} as a crude sky-visibility.
+pub fn sweep_light(g: &DensityGrid, medium: Medium, sun_dir: Vec3) -> LightVolume {
+    let d = g.dims;
+    let s = sun_dir.normalize();
+    let hs = g.bbox.cell_size(d);
+    let sz = s.z.max(0.2);
+    // Path length of the unit sun direction between two layers.
+    let len = hs.z / sz;
+    let (ox, oy) = (s.x / sz * hs.z / hs.x, s.y / sz * hs.z / hs.y);
+    let mut tau = vec![0.0f32; d.cells()];
+    let plane = d.nx * d.ny;
+    for k in (0..d.nz).rev() {
+        let (done, rest) = tau.split_at_mut((k + 1) * plane);
+        let cur = &mut done[k * plane..];
+        for j in 0..d.ny {
+            for i in 0..d.nx {
+                let sig = medium.sigma_t * g.at(i, j, k);
+                cur[j * d.nx + i] = if k + 1 == d.nz {
+                    0.5 * sig * len
+                } else {
+                    let (x, y) = (i as f32 + ox, j as f32 + oy);
+                    let up = if x < 0.0 || y < 0.0 || x > (d.nx - 1) as f32 || y > (d.ny - 1) as f32 {
+                        (0.0, 0.0)
+                    } else {
+                        let (i0, j0) = (
+                            (x as usize).min(d.nx.saturating_sub(2)),
+                            (y as usize).min(d.ny.saturating_sub(2)),
+                        );
+                        let (i1, j1) = ((i0 + 1).min(d.nx - 1), (j0 + 1).min(d.ny - 1));
+                        let (fx, fy) = (x - i0 as f32, y - j0 as f32);
+                        let above = &rest[..plane];
+                        let t = |i: usize, j: usize| above[j * d.nx + i];
+                        let sg = |i: usize, j: usize| g.at(i, j, k + 1);
+                        let bl = |f: &dyn Fn(usize, usize) -> f32| {
+                            let a = f(i0, j0) + fx * (f(i1, j0) - f(i0, j0));
+                            let b = f(i0, j1) + fx * (f(i1, j1) - f(i0, j1));
+                            a + fy * (b - a)
+                        };
+                        (bl(&t), medium.sigma_t * bl(&sg))
+                    };
+                    up.0 + 0.5 * (sig + up.1) * len
+                };
+            }
+        }
+    }
+    LightVolume {
+        dims: d,
+        bbox: g.bbox,
+        sun: tau.iter().map(|t| (-t).exp()).collect(),
+        ms: Vec::new(),
+        sky: tau.iter().map(|t| (-0.5 * t).exp()).collect(),
+    }
+}
+
+/// A benchmark scene and its light.
+pub fn bench_scene(kind: SceneKind, n: usize) -> Result<(VolumeScene, LightVolume)> {
+    let g = blob_density(kind, n, 7)?;
+    let medium = Medium::new(25.0, 0.95)?;
+    let sun = Sun::new(Vec3::new(-0.4, 0.3, 1.0), 1.0)?;
+    let light = sweep_light(&g, medium, sun.dir);
+    let occupancy = Arc::new(Occupancy::build(&g, 4));
+    let scene = VolumeScene {
+        density: Arc::new(g),
+        occupancy,
+        medium,
+        phase: Arc::new(BenchHg(0.5)),
+        sun,
+        sky: Sky::new(0.3)?,
+    };
+    Ok((scene, light))
+}
+
+/// The benchmark camera: outside the unit box, looking at its middle.
+pub fn bench_camera(size: u32) -> Camera {
+    Camera {
+        origin: Vec3::new(0.5, -1.1, 0.55),
+        target: Vec3::new(0.5, 0.5, 0.4),
+        up: Vec3::Z,
+        fov: 45.0,
+        width: size,
+        height: size,
+    }
+}
+
+/// Relative RMS error of RGB, over pixels where the reference has alpha > 0.01.
+pub fn rel_rmse(img: &Image, reference: &Image) -> f64 {
+    let (mut e, mut r) = (0.0f64, 0.0f64);
+    for (a, b) in img.data.iter().zip(&reference.data) {
+        if b[3] > 0.01 {
+            for c in 0..3 {
+                e += ((a[c] - b[c]) as f64).powi(2);
+                r += (b[c] as f64).powi(2);
+            }
+        }
+    }
+    if r == 0.0 {
+        0.0
+    } else {
+        (e / r).sqrt()
+    }
+}
+
+fn median_ms(mut f: impl FnMut() -> Result<()>, frames: usize) -> Result<f64> {
+    f()?; // warm-up
+    let mut t = Vec::with_capacity(frames);
+    for _ in 0..frames {
+        let s = Instant::now();
+        f()?;
+        t.push(s.elapsed().as_secs_f64() * 1e3);
+    }
+    t.sort_by(|a, b| a.total_cmp(b));
+    Ok(t[t.len() / 2])
+}
+
+/// Run the benchmark over `sizes` (grid edge), `frames` timed frames each; returns the table.
+pub fn bench_table(sizes: &[usize], frames: usize) -> Result<String> {
+    let cat = Catalog::new(PluginKind::Renderer, renderer_entries());
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "render bench: 512x512, median of {frames} frames after warm-up, {} threads; error = relative RMS \
+         vs march step 0.1 at 128x128",
+        rayon::current_num_threads()
+    );
+    let _ = writeln!(
+        out,
+        "| scene | grid | occupied bricks | lit build ms | renderer | preset | ms/frame | target | rel. error |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|");
+    for &n in sizes {
+        for kind in SceneKind::ALL {
+            let (scene, light) = bench_scene(kind, n)?;
+            let mut lit = None;
+            let build = median_ms(
+                || {
+                    lit = Some(LitVolume::build(&scene, &light)?);
+                    Ok(())
+                },
+                frames.min(3),
+            )?;
+            let lit = lit.expect("built above");
+            let small = bench_camera(128);
+            let cam = bench_camera(512);
+            let reference = crate::march::March { step: 0.1, exit: 0.0, jitter: false }
+                .render(&RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &small) })?;
+            for r in ["raster", "march"] {
+                for q in crate::PRESETS {
+                    let rend: Arc<dyn Renderer> = cat.create(r, &preset(r, q)?)?;
+                    let input =
+                        RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
+                    let ms = median_ms(|| rend.render(&input).map(|_| ()), frames)?;
+                    let err = rel_rmse(
+                        &rend.render(&RenderInput {
+                            lit: Some(&lit),
+                            ..RenderInput::new(&scene, Some(&light), &small)
+                        })?,
+                        &reference,
+                    );
+                    let target = match (r, q, n) {
+                        ("raster", "default", 128) => "≤ 5",
+                        ("raster", "default", 256) => "≤ 10",
+                        _ => "",
+                    };
+                    let _ = writeln!(
+                        out,
+                        "| {} | {n}³ | {} | {build:.1} | {r} | {q} | {ms:.2} | {target} | {:.2} % |",
+                        kind.name(),
+                        lit.occupied_bricks(),
+                        err * 100.0
+                    );
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// `nimbus bench render`: the full table (64³, 128³, 256³; 5 frames each), printed.
+pub fn run_bench() -> Result<()> {
+    print!("{}", bench_table(&[64, 128, 256], 5)?);
+    Ok(())
+}

@@ -1,0 +1,261 @@
+//! The lit volume every eye pass reads: per voxel (σ_t, a·sun, a·ms, a·sky) packed as one `Vec4`,
+//! stored only for occupied 4³ bricks with a one-voxel apron (5³ samples per brick), so a
+//! trilinear sample is eight aligned loads from one compact block with no bounds or clamp logic.
+//!
+//! In-scattered radiance toward the eye per unit σ_t is then
+//!   a·L_s = E_sun·c_sun·(p(cos θ)·(a·sun) + a·ms) + L_sky·c_sky·(a·sky),
+//! and with piecewise-constant σ_t over a segment of length Δ the exact segment integral is
+//!   (1 − e^{−σ_t Δ})·a·L_s,   T_seg = e^{−σ_t Δ}.
+
+use glam::{Vec3, Vec4};
+use nimbus_core::{geom::check_memory, Bbox, Dims, Error, Result};
+use nimbus_illumination::{LightVolume, VolumeScene};
+use rayon::prelude::*;
+
+/// Brick edge in voxels of the compact pool.
+pub const BRICK: usize = 4;
+/// Samples per brick axis (brick plus the apron voxel on its + side).
+const APRON: usize = BRICK + 1;
+const BRICK_SAMPLES: usize = APRON * APRON * APRON;
+const EMPTY: u32 = u32::MAX;
+/// Offsets of the eight trilinear corners inside a brick block.
+const DX: usize = 1;
+const DY: usize = APRON;
+const DZ: usize = APRON * APRON;
+
+/// The packed, brick-compacted lit volume (see the module docs).
+#[derive(Debug, Clone)]
+pub struct LitVolume {
+    pub dims: Dims,
+    pub bbox: Bbox,
+    /// Cell size per axis and its reciprocal.
+    pub cell: Vec3,
+    pub inv_cell: Vec3,
+    /// Bricks per axis.
+    pub nb: [usize; 3],
+    /// Per brick: index of its block in `pool`, or `EMPTY`.
+    table: Vec<u32>,
+    pool: Vec<Vec4>,
+    /// Highest cell coordinate before clamping (n − 1) and the box edge in cell coordinates (n − 0.5).
+    cmax: Vec3,
+    edge: Vec3,
+    /// World boxes of occupied 8³ bins (2×2×2 bricks): the raster's primitives for binning.
+    pub bins: Vec<Bbox>,
+    /// World box of everything occupied, `None` when the volume is empty.
+    pub occupied: Option<Bbox>,
+}
+
+impl LitVolume {
+    /// Pack the scene's extinction and the light volume. The light volume must sit on the density
+    /// grid (same dims and box); empty `ms`/`sky` mean zero.
+    pub fn build(scene: &VolumeScene, light: &LightVolume) -> Result<LitVolume> {
+        let g = &scene.density;
+        let d = g.dims;
+        let fix =
+            "compute the light volume from the same scene (a light model writes it on the density grid)";
+        if light.dims != d {
+            return Err(Error::new(format!("light volume is {} but the density grid is {d}", light.dims))
+                .with_help(fix));
+        }
+        if (light.bbox.min - g.bbox.min).abs().max_element() > 1e-4 * g.bbox.size().max_element()
+            || (light.bbox.max - g.bbox.max).abs().max_element() > 1e-4 * g.bbox.size().max_element()
+        {
+            return Err(Error::new("light volume and density grid span different boxes").with_help(fix));
+        }
+        let n = d.cells();
+        for (name, v, optional) in
+            [("sun", &light.sun, false), ("ms", &light.ms, true), ("sky", &light.sky, true)]
+        {
+            if !(v.len() == n || (optional && v.is_empty())) {
+                return Err(Error::new(format!(
+                    "light volume channel '{name}' holds {} values, the grid has {n} cells",
+                    v.len()
+                ))
+                .with_help(fix));
+            }
+        }
+        let nb = [d.nx.div_ceil(BRICK), d.ny.div_ceil(BRICK), d.nz.div_ceil(BRICK)];
+        let nbricks = nb[0] * nb[1] * nb[2];
+        // A brick is needed when any voxel its samples touch (cells bB..=bB+B, clamped) is non-zero.
+        let occ: Vec<bool> = (0..nbricks)
+            .into_par_iter()
+            .map(|b| {
+                let (bi, bj, bk) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+                let r = |bb: usize, m: usize| (bb * BRICK)..(bb * BRICK + APRON).min(m);
+                r(bk, d.nz).any(|k| r(bj, d.ny).any(|j| r(bi, d.nx).any(|i| g.data[d.index(i, j, k)] > 0.0)))
+            })
+            .collect();
+        let mut table = vec![EMPTY; nbricks];
+        let mut list = Vec::new();
+        for (b, &o) in occ.iter().enumerate() {
+            if o {
+                table[b] = list.len() as u32;
+                list.push(b);
+            }
+        }
+        check_memory((list.len() * BRICK_SAMPLES * 16) as u64, "the lit volume's brick pool")?;
+        let mut pool = vec![Vec4::ZERO; list.len() * BRICK_SAMPLES];
+        let (st, a) = (scene.medium.sigma_t, scene.medium.albedo);
+        let chan = |v: &Vec<f32>, idx: usize| if v.is_empty() { 0.0 } else { v[idx] };
+        pool.par_chunks_mut(BRICK_SAMPLES).zip(list.par_iter()).for_each(|(block, &b)| {
+            let (bi, bj, bk) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+            let mut s = 0;
+            for lk in 0..APRON {
+                let k = (bk * BRICK + lk).min(d.nz - 1);
+                for lj in 0..APRON {
+                    let j = (bj * BRICK + lj).min(d.ny - 1);
+                    for li in 0..APRON {
+                        let i = (bi * BRICK + li).min(d.nx - 1);
+                        let idx = d.index(i, j, k);
+                        block[s] = Vec4::new(
+                            st * g.data[idx],
+                            a * light.sun[idx],
+                            a * chan(&light.ms, idx),
+                            a * chan(&light.sky, idx),
+                        );
+                        s += 1;
+                    }
+                }
+            }
+        });
+        let cell = g.bbox.cell_size(d);
+        let nf = Vec3::new(d.nx as f32, d.ny as f32, d.nz as f32);
+        let mut lit = LitVolume {
+            dims: d,
+            bbox: g.bbox,
+            cell,
+            inv_cell: cell.recip(),
+            nb,
+            table,
+            pool,
+            cmax: nf - Vec3::ONE,
+            edge: nf - Vec3::splat(0.5),
+            bins: Vec::new(),
+            occupied: None,
+        };
+        lit.bins = lit.make_bins();
+        lit.occupied =
+            lit.bins.iter().copied().reduce(|u, b| Bbox { min: u.min.min(b.min), max: u.max.max(b.max) });
+        Ok(lit)
+    }
+
+    /// Cell-coordinate interval `[lo, hi)` whose samples read brick (or bin) `b` of `size` voxels on an
+    /// axis of `n` voxels; the outer half cells clamp into the first and last brick.
+    fn cell_range(b: usize, size: usize, n: usize) -> (f32, f32) {
+        let lo = if b == 0 { -0.5 } else { (b * size) as f32 };
+        let hi = if (b + 1) * size >= n { n as f32 - 0.5 } else { ((b + 1) * size) as f32 };
+        (lo, hi)
+    }
+
+    fn make_bins(&self) -> Vec<Bbox> {
+        let nb = self.nb;
+        let bins = [nb[0].div_ceil(2), nb[1].div_ceil(2), nb[2].div_ceil(2)];
+        let n = [self.dims.nx, self.dims.ny, self.dims.nz];
+        let mut out = Vec::new();
+        for ck in 0..bins[2] {
+            for cj in 0..bins[1] {
+                for ci in 0..bins[0] {
+                    let any = (0..8).any(|q| {
+                        let (i, j, k) = (2 * ci + (q & 1), 2 * cj + ((q >> 1) & 1), 2 * ck + (q >> 2));
+                        i < nb[0]
+                            && j < nb[1]
+                            && k < nb[2]
+                            && self.table[(k * nb[1] + j) * nb[0] + i] != EMPTY
+                    });
+                    if any {
+                        let mut lo = Vec3::ZERO;
+                        let mut hi = Vec3::ZERO;
+                        for (ax, c) in [ci, cj, ck].into_iter().enumerate() {
+                            let (a, b) = Self::cell_range(c, 2 * BRICK, n[ax]);
+                            lo[ax] = a;
+                            hi[ax] = b;
+                        }
+                        out.push(Bbox { min: self.to_world(lo), max: self.to_world(hi) });
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Number of occupied bricks.
+    pub fn occupied_bricks(&self) -> usize {
+        self.pool.len() / BRICK_SAMPLES
+    }
+
+    /// World point → cell coordinates (cell centres at integers).
+    #[inline]
+    pub fn to_cell(&self, p: Vec3) -> Vec3 {
+        (p - self.bbox.min) * self.inv_cell - Vec3::splat(0.5)
+    }
+
+    #[inline]
+    pub fn to_world(&self, c: Vec3) -> Vec3 {
+        self.bbox.min + (c + Vec3::splat(0.5)) * self.cell
+    }
+
+    /// Trilinear (σ_t, a·sun, a·ms, a·sky) at cell coordinates `c`, zero outside the box, clamped
+    /// to the edge voxels in the outer half cell (the conventions).
+    #[inline(always)]
+    pub fn sample(&self, c: Vec3) -> Vec4 {
+        if !(c.cmpge(Vec3::splat(-0.5)).all() && c.cmple(self.edge).all()) {
+            return Vec4::ZERO;
+        }
+        let c = c.max(Vec3::ZERO).min(self.cmax);
+        // c >= 0, so truncation is floor.
+        let (i, j, k) = (c.x as usize, c.y as usize, c.z as usize);
+        let b = self.table[((k / BRICK) * self.nb[1] + j / BRICK) * self.nb[0] + i / BRICK];
+        if b == EMPTY {
+            return Vec4::ZERO;
+        }
+        let base = b as usize * BRICK_SAMPLES + (k % BRICK) * DZ + (j % BRICK) * DY + (i % BRICK);
+        let p = &self.pool[base..base + DZ + DY + DX + 1];
+        let f = c - Vec3::new(i as f32, j as f32, k as f32);
+        let x00 = p[0].lerp(p[DX], f.x);
+        let x10 = p[DY].lerp(p[DY + DX], f.x);
+        let x01 = p[DZ].lerp(p[DZ + DX], f.x);
+        let x11 = p[DZ + DY].lerp(p[DZ + DY + DX], f.x);
+        let y0 = x00.lerp(x10, f.y);
+        let y1 = x01.lerp(x11, f.y);
+        y0.lerp(y1, f.z)
+    }
+}
+
+/// e^{−x} for x ≥ 0 (relative error below 1e-6 + 1e-7·x, from rounding x·log2 e), flushed to zero beyond x = 80 so thick cloud
+/// never produces denormals. Branch-light and libm-free for the hot compositing loops.
+#[inline(always)]
+pub fn exp_neg(x: f32) -> f32 {
+    if x >= 80.0 {
+        return 0.0;
+    }
+    let t = x.max(0.0) * std::f32::consts::LOG2_E;
+    // Round to nearest: r in [−0.5, 0.5].
+    let n = (t + 0.5) as i32;
+    let u = (t - n as f32) * std::f32::consts::LN_2;
+    // e^{−u} by Taylor to degree 6 on |u| ≤ 0.347.
+    let p = 1.0
+        - u * (1.0 - u * (0.5 - u * (1.0 / 6.0 - u * (1.0 / 24.0 - u * (1.0 / 120.0 - u * (1.0 / 720.0))))));
+    p * f32::from_bits(((127 - n) as u32) << 23)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_neg_matches_libm() {
+        let mut x = 0.0f32;
+        while x < 90.0 {
+            let e = (-x).exp();
+            let a = exp_neg(x);
+            if x < 80.0 {
+                assert!((a - e).abs() <= (1e-6 + 1e-7 * x) * e + 1e-37, "x={x}: {a} vs {e}");
+            } else {
+                assert_eq!(a, 0.0);
+            }
+            x += 0.0137;
+        }
+        assert_eq!(exp_neg(0.0), 1.0);
+        assert!(exp_neg(-1.0) == 1.0);
+    }
+}

@@ -1,5 +1,6 @@
 //! The `nimbus` command line: one binary over the core crates (only this crate depends on clap).
 
+mod bench;
 mod plugins;
 
 use clap::{Parser, Subcommand};
@@ -16,12 +17,15 @@ struct Cli {
 enum Command {
     /// List every registered plug-in with its parameters.
     Plugins(plugins::Args),
+    /// Benchmarks: the paper's tables, time against error (`nimbus bench list`).
+    Bench(bench::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Plugins(a)) => plugins::run(a),
+        Some(Command::Bench(a)) => bench::run(a),
         None => Err(nimbus_core::Error::new("no command given").with_help("run `nimbus --help`")),
     };
     match result {

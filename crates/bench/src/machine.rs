@@ -1,0 +1,125 @@
+//! The machine a benchmark ran on: every table starts with these facts, because figures from a
+//! noisy 2-core box only mean something beside the cores, the CPU, the build and the threads.
+
+use nimbus_core::{Error, Result};
+
+/// Facts about the machine and the build, printed above every benchmark table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Machine {
+    /// Logical cores the OS offers this process.
+    pub cores: usize,
+    /// `model name` from /proc/cpuinfo, or "unknown".
+    pub cpu_model: String,
+    /// "release" or "debug" (from `cfg!(debug_assertions)` of this crate's build).
+    pub profile: &'static str,
+    /// Threads in the rayon pool the benchmark runs in.
+    pub threads: usize,
+    /// SIMD level the code was compiled for (the default x86-64 target is SSE2 only).
+    pub simd: &'static str,
+}
+
+impl Machine {
+    /// Detect the facts of the current process (call inside the thread pool that will run).
+    pub fn detect() -> Machine {
+        let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        let cpu_model = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|s| cpu_model_from(&s))
+            .unwrap_or_else(|| "unknown".to_string());
+        Machine {
+            cores,
+            cpu_model,
+            profile: build_profile(),
+            threads: rayon::current_num_threads(),
+            simd: simd_level(),
+        }
+    }
+
+    /// One line for the top of a table.
+    pub fn summary(&self) -> String {
+        format!(
+            "machine: {} cores, {} | build: {} ({}) | threads: {}",
+            self.cores, self.cpu_model, self.profile, self.simd, self.threads
+        )
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "cores": self.cores,
+            "cpu_model": self.cpu_model,
+            "profile": self.profile,
+            "simd": self.simd,
+            "threads": self.threads,
+        })
+    }
+}
+
+/// The first `model name` line of a /proc/cpuinfo text.
+pub fn cpu_model_from(cpuinfo: &str) -> Option<String> {
+    cpuinfo
+        .lines()
+        .find(|l| l.starts_with("model name"))
+        .and_then(|l| l.split_once(':'))
+        .map(|(_, v)| v.trim().to_string())
+        .filter(|v| !v.is_empty())
+}
+
+pub fn build_profile() -> &'static str {
+    if cfg!(debug_assertions) {
+        "debug"
+    } else {
+        "release"
+    }
+}
+
+fn simd_level() -> &'static str {
+    if cfg!(target_feature = "avx512f") {
+        "avx512"
+    } else if cfg!(target_feature = "avx2") {
+        "avx2"
+    } else if cfg!(target_feature = "sse4.1") {
+        "sse4.1"
+    } else if cfg!(target_arch = "x86_64") {
+        "sse2"
+    } else {
+        std::env::consts::ARCH
+    }
+}
+
+/// Refuse to benchmark a debug build (its figures are 10–100× off) unless asked to.
+pub fn require_release(allow_debug: bool) -> Result<()> {
+    check_profile(build_profile(), allow_debug)
+}
+
+fn check_profile(profile: &str, allow_debug: bool) -> Result<()> {
+    if profile == "debug" && !allow_debug {
+        return Err(Error::new("refusing to benchmark a debug build: its timings are meaningless")
+            .with_help(
+                "build with `cargo build --release` and run target/release/nimbus, or pass --allow-debug",
+            ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cpu_model_is_read_from_cpuinfo() {
+        let text = "processor\t: 0\nvendor_id\t: GenuineIntel\nmodel name\t: Intel(R) Xeon(R) Processor\n";
+        assert_eq!(cpu_model_from(text).as_deref(), Some("Intel(R) Xeon(R) Processor"));
+        assert_eq!(cpu_model_from("processor : 0\n"), None);
+        assert_eq!(cpu_model_from("model name :   \n"), None);
+    }
+
+    #[test]
+    fn debug_builds_are_refused_unless_allowed() {
+        assert!(check_profile("debug", false).unwrap_err().help.unwrap().contains("--allow-debug"));
+        assert!(check_profile("debug", true).is_ok());
+        assert!(check_profile("release", false).is_ok());
+        let m = Machine::detect();
+        assert!(m.cores >= 1 && m.threads >= 1);
+        assert!(m.summary().contains("threads"));
+    }
+}

@@ -1,0 +1,52 @@
+//! `nimbus bench AREA`: the benchmarks of nimbus-bench, with the options every one shares.
+
+use nimbus_bench::{Area, BenchOptions};
+use nimbus_core::Result;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// What to benchmark: automaton, density, phase, light, render, path, scenes (Table 2),
+    /// pareto (time against error), or `list`.
+    area: String,
+    /// Short run: fewer configurations and repetitions.
+    #[arg(long)]
+    quick: bool,
+    /// Long run: every configuration and knob, more repetitions.
+    #[arg(long)]
+    full: bool,
+    /// Threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Folder for the CSV, JSON and PNG results.
+    #[arg(long, default_value = "bench-out")]
+    out: PathBuf,
+    /// Seed of the benchmark scenes.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Benchmark a debug build anyway (its figures are meaningless).
+    #[arg(long)]
+    allow_debug: bool,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    if args.area == "list" {
+        for a in Area::ALL {
+            println!("  {:<10} {}", a.name(), a.doc());
+        }
+        return Ok(());
+    }
+    let area = Area::parse(&args.area)?;
+    let command =
+        std::iter::once("nimbus".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
+    let opts = BenchOptions {
+        quick: args.quick,
+        full: args.full,
+        threads: args.threads,
+        out: args.out,
+        allow_debug: args.allow_debug,
+        seed: args.seed,
+        command,
+    };
+    nimbus_bench::run(area, &opts)
+}

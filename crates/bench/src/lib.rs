@@ -7,7 +7,9 @@
 pub mod front;
 pub mod machine;
 pub mod procedural;
+pub mod refcache;
 pub mod report;
+pub mod scenes;
 pub mod table;
 pub mod timing;
 

@@ -11,6 +11,7 @@ pub mod refcache;
 pub mod report;
 pub mod scenes;
 pub mod table;
+pub mod table2;
 pub mod timing;
 
 pub use machine::Machine;

@@ -50,13 +50,27 @@ impl Report {
         })
     }
 
-    /// Write `<dir>/<bench>.json` and `<dir>/<bench>_<table>.csv`; returns the paths written.
+    /// The report as Markdown: machine, command, then every table.
+    pub fn to_markdown(&self) -> String {
+        let mut out = format!("`{}`\n\n{}\n\n", self.command, self.machine.summary());
+        for t in &self.tables {
+            out.push_str(&t.to_markdown());
+            out.push('\n');
+        }
+        out
+    }
+
+    /// Write `<dir>/<bench>.json`, `<dir>/<bench>.md` and `<dir>/<bench>_<table>.csv`; returns
+    /// the paths written.
     pub fn write(&self, dir: &Path) -> Result<Vec<PathBuf>> {
         let mut written = Vec::new();
         let path = dir.join(format!("{}.json", self.bench));
         let text = serde_json::to_string_pretty(&self.to_json()).expect("report JSON serialises");
         fsio::write_atomic(&path, text.as_bytes())?;
         written.push(path);
+        let md = dir.join(format!("{}.md", self.bench));
+        fsio::write_atomic(&md, self.to_markdown().as_bytes())?;
+        written.push(md);
         for t in &self.tables {
             let p = dir.join(format!("{}_{}.csv", self.bench, t.name));
             fsio::write_atomic(&p, t.to_csv().as_bytes())?;
@@ -79,11 +93,12 @@ mod tests {
         t.push(vec![Cell::text("64"), Cell::num(100.0)]);
         r.add(t);
         let files = r.write(&dir).unwrap();
-        assert_eq!(files.len(), 2);
+        assert_eq!(files.len(), 3);
+        assert!(std::fs::read_to_string(&files[1]).unwrap().contains("| 64 | 100 |"));
         let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&files[0]).unwrap()).unwrap();
         assert_eq!(j["tables"][0]["rows"][0]["fps"], 100.0);
         assert_eq!(j["machine"]["profile"], crate::machine::build_profile());
-        assert_eq!(std::fs::read_to_string(&files[1]).unwrap(), "grid,fps\n64,100\n");
+        assert_eq!(std::fs::read_to_string(&files[2]).unwrap(), "grid,fps\n64,100\n");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

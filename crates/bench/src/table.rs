@@ -194,6 +194,34 @@ impl Table {
         out
     }
 
+    /// A Markdown table (as printed, rounded), with the title as a bold line and notes below,
+    /// so BENCHMARKS.md is assembled from measured output rather than retyped.
+    pub fn to_markdown(&self) -> String {
+        let esc = |s: &str| s.replace('|', "\\|");
+        let mut out = format!(
+            "**{}**\n\n| {} |\n|",
+            esc(&self.title),
+            self.columns.iter().map(|c| esc(c)).collect::<Vec<_>>().join(" | ")
+        );
+        for _ in &self.columns {
+            out.push_str(" --- |");
+        }
+        out.push('\n');
+        for r in &self.rows {
+            out.push_str(&format!(
+                "| {} |\n",
+                r.iter().map(|c| esc(&c.display())).collect::<Vec<_>>().join(" | ")
+            ));
+        }
+        if !self.notes.is_empty() {
+            out.push('\n');
+            for n in &self.notes {
+                out.push_str(&format!("- {}\n", esc(n)));
+            }
+        }
+        out
+    }
+
     /// CSV with a header row; numbers unrounded.
     pub fn to_csv(&self) -> String {
         let mut out = self.columns.iter().map(|c| csv_escape(c)).collect::<Vec<_>>().join(",");
@@ -263,6 +291,10 @@ mod tests {
         assert_eq!(csv.lines().next().unwrap(), "grid,fps,target,paper,ok?");
         assert_eq!(csv.lines().nth(1).unwrap(), "64x64x64,412.25,>= 350,211,ok");
         assert_eq!(csv.lines().nth(2).unwrap(), "\"a,\"\"b\"\"\",12.5,>= 100,,MISS");
+        let md = t.to_markdown();
+        assert!(md.starts_with("**Frames**\n\n| grid | fps | target | paper | ok? |\n| --- |"), "{md}");
+        assert!(md.contains("| 64x64x64 | 412 | >= 350 | 211 | ok |"), "{md}");
+        assert!(md.ends_with("- median of 7\n"));
         let j = t.to_json();
         assert_eq!(j["rows"][0]["fps"], 412.25);
         assert_eq!(j["rows"][1]["paper"], Json::Null);

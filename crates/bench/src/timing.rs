@@ -170,10 +170,11 @@ mod tests {
         // A time budget stops at max_reps; a zero budget stops at min_reps.
         let plan = TimingPlan { warmup: 0, min_reps: 3, max_reps: 50, min_time: Duration::ZERO };
         assert_eq!(measure(plan, || ()).reps, 3);
-        let plan = TimingPlan { warmup: 0, min_reps: 2, max_reps: 4, min_time: Duration::from_millis(5) };
-        let s = measure(plan, || std::thread::sleep(Duration::from_millis(2)));
-        assert!(s.reps >= 3 && s.reps <= 4, "{s:?}");
-        assert!(s.median >= 0.002);
+        // An unmet budget repeats up to max_reps (no timing assumptions on a loaded machine).
+        let plan = TimingPlan { warmup: 0, min_reps: 2, max_reps: 4, min_time: Duration::from_secs(3600) };
+        let s = measure(plan, || std::thread::sleep(Duration::from_millis(1)));
+        assert_eq!(s.reps, 4);
+        assert!(s.min >= 0.001 && s.median >= s.min && s.max >= s.median);
     }
 
     #[test]

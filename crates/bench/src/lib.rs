@@ -4,6 +4,7 @@
 //! the engines' own benchmarks are dispatched by [`run`], and the cross-engine ones (the paper's
 //! Table 2, the Pareto study) live here.
 
+pub mod engines;
 pub mod front;
 pub mod machine;
 pub mod procedural;
@@ -145,9 +146,14 @@ pub fn run(area: Area, opts: &BenchOptions) -> Result<()> {
     pool.install(|| dispatch(area, opts))
 }
 
-fn dispatch(area: Area, _opts: &BenchOptions) -> Result<()> {
-    Err(Error::new(format!("the {} benchmark is not in this build yet", area.name()))
-        .with_help("its engine has not been merged into this branch; run `git merge main` and rebuild"))
+fn dispatch(area: Area, opts: &BenchOptions) -> Result<()> {
+    match area {
+        Area::Automaton => engines::automaton(opts),
+        Area::Density => engines::density(opts),
+        Area::Phase => engines::phase(opts),
+        Area::Render => engines::render(opts),
+        other => engines::missing(other.name()),
+    }
 }
 
 #[cfg(test)]

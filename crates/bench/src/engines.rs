@@ -1,0 +1,83 @@
+//! The engines' own benchmarks, run under the shared harness: each engine prints its table (with
+//! its targets) below the machine header; `--quick` and `--full` pick the sizes.
+
+use crate::{BenchOptions, Report};
+use nimbus_core::{Error, Result};
+
+fn threads(opts: &BenchOptions) -> Vec<usize> {
+    match opts.threads {
+        Some(n) => vec![n],
+        None => {
+            let n = rayon::current_num_threads();
+            if n > 1 {
+                vec![1, n]
+            } else {
+                vec![1]
+            }
+        }
+    }
+}
+
+/// `nimbus bench automaton`: cells/s and ms per step, packed vs the byte-per-cell reference.
+pub fn automaton(opts: &BenchOptions) -> Result<()> {
+    let _ = Report::start("automaton", &opts.command);
+    let sizes = if opts.full {
+        vec![64, 128, 256, 512]
+    } else if opts.quick {
+        vec![64, 128, 256]
+    } else {
+        vec![64, 128, 256, 512]
+    };
+    let o = nimbus_automaton::bench::BenchOptions {
+        sizes,
+        threads: threads(opts),
+        batch_seconds: if opts.quick { 0.05 } else { 0.1 },
+        ..Default::default()
+    };
+    nimbus_automaton::bench::run_bench(&o, &mut std::io::stdout())
+}
+
+/// `nimbus bench density`: full and incremental rebuilds at 128³ and 256³.
+pub fn density(opts: &BenchOptions) -> Result<()> {
+    let _ = Report::start("density", &opts.command);
+    let kernel = nimbus_density::KernelSpec::boxed(1, nimbus_density::Boundary::Zero)?;
+    let reps = if opts.quick {
+        5
+    } else if opts.full {
+        31
+    } else {
+        11
+    };
+    nimbus_density::bench::run_bench(&[128, 256], &threads(opts), &kernel, 8, reps)
+}
+
+/// `nimbus bench phase`: the paper's Table 1.
+pub fn phase(opts: &BenchOptions) -> Result<()> {
+    let _ = Report::start("phase", &opts.command);
+    let reps = if opts.quick { 5 } else { 9 };
+    // The paper's g = 0.3 and a cloud-like g = 0.8 (eq. 12 then runs at its largest valid g).
+    // A failing table is reported and the others still run.
+    let mut first_err = None;
+    for g in [0.3, 0.8] {
+        match nimbus_phase::bench::phase_bench_table(g, 1 << 16, reps) {
+            Ok(t) => println!("{t}"),
+            Err(e) => {
+                println!("phase table at g = {g} failed: {e}\n");
+                first_err.get_or_insert(e);
+            }
+        }
+    }
+    first_err.map_or(Ok(()), Err)
+}
+
+/// `nimbus bench render`: per-frame render time of every renderer and preset at 512×512.
+pub fn render(opts: &BenchOptions) -> Result<()> {
+    let _ = Report::start("render", &opts.command);
+    nimbus_render::bench::run_bench()
+}
+
+/// A benchmark whose engine is not merged into this build.
+pub fn missing(what: &str) -> Result<()> {
+    Err(Error::new(format!("the {what} benchmark is not in this build yet"))
+        .with_help("its engine has not been merged; run `git merge main` in the bench worktree and rebuild"))
+}

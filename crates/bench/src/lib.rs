@@ -7,10 +7,12 @@
 pub mod engines;
 pub mod front;
 pub mod machine;
+pub mod plugins;
 pub mod procedural;
 pub mod refcache;
 pub mod report;
 pub mod scenes;
+pub mod sim;
 pub mod table;
 pub mod table2;
 pub mod timing;
@@ -152,6 +154,7 @@ fn dispatch(area: Area, opts: &BenchOptions) -> Result<()> {
         Area::Density => engines::density(opts),
         Area::Phase => engines::phase(opts),
         Area::Render => engines::render(opts),
+        Area::Scenes => table2::run(opts),
         other => engines::missing(other.name()),
     }
 }

@@ -5,7 +5,7 @@
 use crate::procedural::{procedural_density, SceneKind};
 use glam::Vec3;
 use nimbus_core::rng::mix64;
-use nimbus_core::{Camera, Dims, Error, Params, Result};
+use nimbus_core::{Bbox, Camera, Dims, Error, Params, Result};
 use nimbus_density::{DensityGrid, Occupancy};
 use nimbus_illumination::{Medium, Sky, Sun, VolumeScene};
 use nimbus_registry::Registry;
@@ -53,9 +53,9 @@ pub fn sun_dir(lighting: Lighting, view: Vec3) -> Vec3 {
 }
 
 /// A camera framing the whole box from `view` (direction from the box centre), fov 40°.
-pub fn framing_camera(grid: &DensityGrid, view: Vec3, width: u32, height: u32) -> Camera {
-    let c = 0.5 * (grid.bbox.min + grid.bbox.max);
-    let radius = 0.5 * grid.bbox.size().length();
+pub fn framing_camera(bbox: &Bbox, view: Vec3, width: u32, height: u32) -> Camera {
+    let c = 0.5 * (bbox.min + bbox.max);
+    let radius = 0.5 * bbox.size().length();
     let fov = 40.0f32;
     let dist = radius / (0.5 * fov.to_radians()).sin();
     Camera { origin: c + dist * view.normalize(), target: c, up: Vec3::Z, fov, width, height }
@@ -87,7 +87,7 @@ impl BenchScene {
         width: u32,
     ) -> Result<BenchScene> {
         let density = Arc::new(procedural_density(dims, kind, seed)?);
-        let camera = framing_camera(&density, VIEW_DIR, width, width);
+        let camera = framing_camera(&density.bbox, VIEW_DIR, width, width);
         // σ_t per unit density so that a cloud core is a few tens of optical depths across at any
         // grid size (the box is 2 world units deep along y).
         Ok(BenchScene {
@@ -113,7 +113,7 @@ impl BenchScene {
         width: u32,
     ) -> BenchScene {
         let density = Arc::new(density);
-        let camera = framing_camera(&density, VIEW_DIR, width, width);
+        let camera = framing_camera(&density.bbox, VIEW_DIR, width, width);
         BenchScene {
             name: format!("{name}-{}", lighting.name()),
             density,

@@ -10,7 +10,7 @@
 use crate::procedural::SceneKind;
 use crate::table::{check_cells, check_columns, Cell, Goal, Table};
 use crate::timing::fps;
-use nimbus_core::Dims;
+use nimbus_core::{Dims, Result};
 
 /// The paper's Table 2 (fps on an i5-2380P, 2 cores), rows in [`crate::scenes::TABLE2_GRIDS`]
 /// order, columns single / common / large.
@@ -147,4 +147,150 @@ mod tests {
         let s = t.render();
         assert!(s.contains("100") && s.contains(">= 350") && s.contains("211") && s.contains("MISS"), "{s}");
     }
+}
+
+/// What `bench scenes` measures.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenesPlan {
+    pub grids: Vec<Dims>,
+    pub kinds: Vec<SceneKind>,
+    /// Automaton steps before timing starts (clouds form).
+    pub warmup_steps: u64,
+    /// Timed automaton steps (each followed by a timed density update).
+    pub steps: usize,
+    /// Timed frames (blend + light + render each).
+    pub frames: usize,
+    pub width: u32,
+}
+
+impl ScenesPlan {
+    pub fn for_options(opts: &crate::BenchOptions) -> ScenesPlan {
+        let all: Vec<Dims> =
+            crate::scenes::TABLE2_GRIDS.iter().map(|&(x, y, z)| Dims { nx: x, ny: y, nz: z }).collect();
+        let (steps, frames) = if opts.quick {
+            (4, 5)
+        } else if opts.full {
+            (15, 21)
+        } else {
+            (7, 9)
+        };
+        ScenesPlan { grids: all, kinds: SceneKind::ALL.to_vec(), warmup_steps: 60, steps, frames, width: 512 }
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    crate::Stats::from_seconds({
+        v.retain(|x| x.is_finite());
+        &v
+    })
+    .median
+}
+
+/// Time one (grid, kind): automaton steps with density updates, then frames blending between
+/// the last two steps, relit and rendered.
+pub fn measure_scene(
+    plugins: &crate::plugins::Plugins,
+    plan: &ScenesPlan,
+    dims: Dims,
+    kind: SceneKind,
+    seed: u64,
+) -> Result<(FrameCost, f64)> {
+    use crate::timing::time_once;
+    use nimbus_core::{Params, Value};
+    use std::sync::Arc;
+    let kernel = plugins.kernels.create(crate::sim::KERNEL, &Params::new())?;
+    let mut sim = crate::sim::SimScene::new(kind, dims, seed, &kernel, plan.warmup_steps)?;
+    let (mut step_t, mut dens_t) = (Vec::new(), Vec::new());
+    for _ in 0..plan.steps {
+        step_t.push(time_once(|| sim.step()).1);
+        dens_t.push(time_once(|| sim.update_density()).1);
+    }
+    let coverage = sim.coverage();
+    let phase = plugins.phases.create("fan2014", &Params::new().with("g", Value::Float(0.3)))?;
+    let light = plugins.light("mfs", &Params::new())?;
+    let renderer = plugins.renderers.create("raster", &nimbus_render::preset("raster", "default")?)?;
+    let bbox = crate::procedural::bench_bbox(dims);
+    let camera = crate::scenes::framing_camera(&bbox, crate::scenes::VIEW_DIR, plan.width, plan.width);
+    let sun = nimbus_illumination::Sun::new(
+        crate::scenes::sun_dir(crate::scenes::Lighting::TopLeft, crate::scenes::VIEW_DIR),
+        2.5,
+    )?;
+    let (mut blend_t, mut light_t, mut render_t) = (Vec::new(), Vec::new(), Vec::new());
+    // One warm-up frame, then the timed ones at fractions spread over the step interval.
+    for f in 0..=plan.frames {
+        let alpha = ((f as f32 + 0.5) / (plan.frames + 1) as f32).clamp(0.0, 1.0);
+        let (parts, tb) = time_once(|| sim.blended(alpha));
+        let (density, occupancy) = parts?;
+        let scene = nimbus_illumination::VolumeScene {
+            density: Arc::new(density),
+            occupancy: Arc::new(occupancy),
+            medium: nimbus_illumination::Medium::new(16.0, 0.98)?,
+            phase: phase.clone(),
+            sun,
+            sky: nimbus_illumination::Sky::new(0.08)?,
+        };
+        let (lv, tl) = time_once(|| light.compute(&scene));
+        let lv = lv?;
+        let input = nimbus_render::RenderInput::new(&scene, Some(&lv), &camera);
+        let (img, tr) = time_once(|| renderer.render(&input));
+        let img = img?;
+        if !img.is_valid() {
+            return Err(nimbus_core::Error::new(format!(
+                "{kind:?} at {dims}: the frame has non-finite pixels"
+            )));
+        }
+        if f > 0 {
+            blend_t.push(tb);
+            light_t.push(tl);
+            render_t.push(tr);
+        }
+    }
+    let spf = crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE;
+    let cost = FrameCost {
+        steps_per_frame: spf,
+        step: median(step_t),
+        density: median(dens_t),
+        blend: median(blend_t),
+        light: median(light_t),
+        lights_per_frame: 1.0,
+        render: median(render_t),
+    };
+    Ok((cost, coverage))
+}
+
+/// `nimbus bench scenes`: the paper's Table 2.
+pub fn run(opts: &crate::BenchOptions) -> Result<()> {
+    let plan = ScenesPlan::for_options(opts);
+    let plugins = crate::plugins::Plugins::builtin();
+    let mut report = crate::Report::start("scenes", &opts.command);
+    let mut table = new_table("");
+    for &dims in &plan.grids {
+        for &kind in &plan.kinds {
+            let (cost, coverage) = measure_scene(&plugins, &plan, dims, kind, opts.seed)?;
+            let cells = row_cells(dims, kind, coverage, &cost);
+            println!("  measured {dims} {}: {:.2} ms/frame", kind.name(), cost.frame_seconds() * 1e3);
+            table.push(cells);
+        }
+    }
+    table.note(format!(
+        "frame = {:.2} x (automaton step + incremental density update) + blend + mfs light pass + raster render",
+        crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE
+    ));
+    table.note(format!(
+        "automaton rate {} steps/s at {} fps (the scene defaults); medians of {} steps and {} frames after {} warm-up steps",
+        crate::sim::AUTOMATON_RATE,
+        crate::sim::FRAME_RATE,
+        plan.steps,
+        plan.frames,
+        plan.warmup_steps
+    ));
+    table.note("scenes: eq. 6 + extinction (T_ext = 2), LuckyCloud sources per cloud; gaussian kernel; fan2014 phase g = 0.3; raster default preset, 512x512");
+    table.note(
+        "paper: i5-2380P 2 cores, image size not stated; targets: this project's (64^3, 128^3, 256^3 only)",
+    );
+    report.add(table);
+    for p in report.write(&opts.out)? {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
 }

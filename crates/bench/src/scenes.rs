@@ -186,6 +186,16 @@ impl BenchScene {
     }
 }
 
+/// The imported benchmark volume: the Mitsuba check's `cloud.vol` (48×48×40 cells over
+/// x, y ∈ [−1, 1], z ∈ [0, 1.4]). `NIMBUS_BENCH_VOLUME` points elsewhere.
+pub fn load_reference_volume() -> Result<DensityGrid> {
+    let path = std::env::var("NIMBUS_BENCH_VOLUME")
+        .unwrap_or_else(|_| "/work/shared/reference/mitsuba-check/cloud.vol".to_string());
+    nimbus_density::volume::read_volume(std::path::Path::new(&path), None).map_err(|e| {
+        e.with_help("set NIMBUS_BENCH_VOLUME to a .vol or .npy density volume to benchmark imported clouds")
+    })
+}
+
 /// Parse a grid list like `64,128x128x64` (`all` for Table 2's five sizes).
 pub fn parse_grids(s: &str) -> Result<Vec<Dims>> {
     if s == "all" {

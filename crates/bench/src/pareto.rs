@@ -16,7 +16,7 @@ use crate::timing::{measure, TimingPlan};
 use crate::{BenchOptions, Report};
 use nimbus_core::{Camera, Dims, Error, Image, Params, Result, Value};
 use nimbus_illumination::{LightModel, LightVolume, VolumeScene};
-use nimbus_registry::Registry;
+use crate::plugins::Plugins as Registry;
 use nimbus_render::{RenderInput, Renderer};
 use std::path::Path;
 use std::sync::Arc;
@@ -331,7 +331,7 @@ fn evaluate(
     let renderer: Arc<dyn Renderer> = reg.renderers.create(&cfg.renderer, &cfg.render_params)?;
     let (light, light_ms): (Option<LightVolume>, f64) = match &cfg.light {
         Some(name) => {
-            let model: Arc<dyn LightModel> = reg.lights.create(name, &cfg.light_params)?;
+            let model: Arc<dyn LightModel> = reg.light(name, &cfg.light_params)?;
             let mut err = None;
             let st = measure(plan, || match model.compute(&vs) {
                 Ok(l) => Some(l),
@@ -363,4 +363,156 @@ fn evaluate(
         bias: m.bias,
         ssim: m.ssim,
     })
+}
+
+/// Knobs of a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParetoPlan {
+    /// Width (= height) the configurations are timed at.
+    pub width: u32,
+    pub reference: RefSettings,
+    pub timing: TimingPlan,
+}
+
+impl ParetoPlan {
+    pub fn for_options(opts: &BenchOptions) -> ParetoPlan {
+        if opts.full {
+            ParetoPlan {
+                width: 512,
+                reference: RefSettings { width: 128, spp_per_pass: 256, passes: 8 },
+                timing: TimingPlan::standard(),
+            }
+        } else {
+            ParetoPlan {
+                width: 512,
+                reference: RefSettings { width: 64, spp_per_pass: 128, passes: 6 },
+                timing: TimingPlan { warmup: 1, min_reps: 3, max_reps: 9, min_time: std::time::Duration::from_millis(60) },
+            }
+        }
+    }
+}
+
+/// The verdict on the paper's method for one scene: each paper configuration and the
+/// configurations that beat it in both time and error.
+pub fn paper_verdict(outcomes: &[Outcome]) -> Vec<(usize, Vec<usize>)> {
+    let pts: Vec<(f64, f64)> = outcomes.iter().map(|o| (o.frame_ms(), o.rel_rmse)).collect();
+    outcomes
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.config.is_paper_method())
+        .map(|(i, _)| (i, crate::front::dominators(&pts, i)))
+        .collect()
+}
+
+fn columns() -> Vec<String> {
+    ["config", "light ms", "render ms", "frame ms", "rel RMSE %", "bias %", "SSIM", "front", "paper dominated by"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+}
+
+/// `nimbus bench pareto`.
+pub fn run(opts: &BenchOptions) -> Result<()> {
+    let reg = Registry::builtin();
+    let plan = ParetoPlan::for_options(opts);
+    let mut report = Report::start("pareto", &opts.command);
+    let cfgs = configs(&reg, opts.full)?;
+    let scenes = scenes(opts, plan.width)?;
+    let cache = opts.out.join("ref-cache");
+    let tm = nimbus_output::ToneMap::default();
+    let mut verdicts = Vec::new();
+    for scene in &scenes {
+        let vs = scene.volume_scene(&reg.phases)?;
+        let (reference, t) = crate::timing::time_once(|| reference(&reg, scene, &vs, plan.reference, &cache));
+        let reference = reference?;
+        let mask = nimbus_output::Mask::from_alpha(&reference.image, 0.02);
+        let noise = reference.rel_noise(&mask.on);
+        println!(
+            "{}: reference {}x{} at {} spp ({}; relative noise {:.2} %)",
+            scene.name,
+            reference.image.width,
+            reference.image.height,
+            reference.spp,
+            if reference.cached { "cached".to_string() } else { format!("{t:.1} s") },
+            noise * 100.0
+        );
+        let mut outcomes = Vec::new();
+        for cfg in &cfgs {
+            match evaluate(&reg, cfg, scene, &vs, &reference, plan.timing, &tm) {
+                Ok(o) => outcomes.push(o),
+                Err(e) => println!("  {}: skipped: {}", cfg.label(), e.message),
+            }
+        }
+        let pts: Vec<(f64, f64)> = outcomes.iter().map(|o| (o.frame_ms(), o.rel_rmse)).collect();
+        let front = nimbus_output::pareto_front(&pts);
+        let verdict = paper_verdict(&outcomes);
+        let mut table = Table::new(
+            &scene.name.replace(['/', ' '], "_"),
+            &format!("Pareto: {} ({}x{}, reference noise {:.2} %)", scene.name, plan.width, plan.width, noise * 100.0),
+            columns(),
+        );
+        let mut order: Vec<usize> = (0..outcomes.len()).collect();
+        order.sort_by(|&a, &b| pts[a].0.total_cmp(&pts[b].0));
+        for i in order {
+            let o = &outcomes[i];
+            let dominated_by = verdict.iter().find(|(p, _)| *p == i).map(|(_, d)| {
+                if d.is_empty() {
+                    "none".to_string()
+                } else {
+                    let mut best: Vec<&usize> = d.iter().collect();
+                    best.sort_by(|&&a, &&b| pts[a].1.total_cmp(&pts[b].1));
+                    format!("{} (+{} more)", outcomes[*best[0]].config.label(), d.len() - 1)
+                }
+            });
+            table.push(vec![
+                Cell::text(o.config.label()),
+                Cell::Num(o.light_ms, 3),
+                Cell::Num(o.render_ms, 3),
+                Cell::Num(o.frame_ms(), 3),
+                Cell::Num(o.rel_rmse * 100.0, 2),
+                Cell::Num(o.bias * 100.0, 2),
+                Cell::Num(o.ssim, 4),
+                Cell::text(if front.contains(&i) { "*" } else { "" }),
+                dominated_by.map_or(Cell::Empty, Cell::text),
+            ]);
+        }
+        table.note(format!(
+            "reference: path tracer, full multiple scattering, {} spp at {}x{}; configurations timed at {}x{} and box-filtered down",
+            reference.spp, reference.image.width, reference.image.height, plan.width, plan.width
+        ));
+        table.note("frame ms = light pass + eye pass (a dynamic scene relights every frame); * = on the Pareto front of (frame ms, rel RMSE)");
+        // The plot: one series per renderer/light family.
+        let mut series: Vec<nimbus_output::Series> = Vec::new();
+        for o in &outcomes {
+            let fam = o.config.family();
+            let pt = (o.frame_ms(), o.rel_rmse * 100.0, o.config.label());
+            match series.iter_mut().find(|s| s.name == fam) {
+                Some(s) => s.points.push(pt),
+                None => series.push(nimbus_output::Series { name: fam, points: vec![pt] }),
+            }
+        }
+        let png = opts.out.join(format!("pareto_{}.png", table.name));
+        let popts = nimbus_output::PlotOptions {
+            title: format!("{}: ms per frame against error", scene.name),
+            y_label: "relative RMSE % vs path tracer".into(),
+            ..Default::default()
+        };
+        nimbus_output::plot_pareto_with(&png, &popts, &series, true)?;
+        println!("wrote {}", png.display());
+        for (p, d) in &verdict {
+            verdicts.push(serde_json::json!({
+                "scene": scene.name,
+                "paper_config": outcomes[*p].config.label(),
+                "rel_rmse": outcomes[*p].rel_rmse,
+                "frame_ms": outcomes[*p].frame_ms(),
+                "dominated_by": d.iter().map(|&j| outcomes[j].config.label()).collect::<Vec<_>>(),
+            }));
+        }
+        report.add(table);
+    }
+    report.extra.insert("paper_method_verdicts".into(), serde_json::Value::Array(verdicts));
+    for p in report.write(&opts.out)? {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
 }

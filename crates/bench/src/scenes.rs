@@ -5,10 +5,9 @@
 use crate::procedural::{procedural_density, SceneKind};
 use glam::Vec3;
 use nimbus_core::rng::mix64;
-use nimbus_core::{Bbox, Camera, Dims, Error, Params, Result};
+use nimbus_core::{Bbox, Camera, Catalog, Dims, Error, Params, Result};
 use nimbus_density::{DensityGrid, Occupancy};
-use nimbus_illumination::{Medium, Sky, Sun, VolumeScene};
-use nimbus_registry::Registry;
+use nimbus_illumination::{Medium, PhaseFunction, Sky, Sun, VolumeScene};
 use std::sync::Arc;
 
 /// The grid sizes of the paper's Table 2, smallest first.
@@ -134,9 +133,8 @@ impl BenchScene {
     }
 
     /// The illumination crate's scene (phase created through the registry, occupancy built).
-    pub fn volume_scene(&self, registry: &Registry) -> Result<VolumeScene> {
-        let phase =
-            registry.phases.create(&self.phase, &self.phase_params).map_err(|e| e.context(&self.name))?;
+    pub fn volume_scene(&self, phases: &Catalog<Arc<dyn PhaseFunction>>) -> Result<VolumeScene> {
+        let phase = phases.create(&self.phase, &self.phase_params).map_err(|e| e.context(&self.name))?;
         Ok(VolumeScene {
             occupancy: Arc::new(Occupancy::build(&self.density, 4)),
             density: self.density.clone(),
@@ -261,6 +259,18 @@ mod tests {
         let mut d = (*a.density).clone();
         d.data[5] += 0.25;
         assert_ne!(h, BenchScene { density: Arc::new(d), ..a.clone() }.content_hash());
+    }
+
+    #[test]
+    fn volume_scene_creates_the_phase_and_bounds_density() {
+        let dims = Dims::new(16, 16, 8, 4.0).unwrap();
+        let s = BenchScene::procedural(SceneKind::Common, dims, Lighting::Back, 2, 32).unwrap();
+        let vs = s.volume_scene(&nimbus_registry::Registry::builtin().phases).unwrap();
+        assert_eq!(vs.phase.name(), "henyey-greenstein");
+        assert!((vs.phase.mean_cosine() - 0.5).abs() < 1e-3);
+        assert!(vs.occupancy.global_max() >= vs.density.max_value());
+        let bad = BenchScene { phase: "nope".into(), ..s };
+        assert!(bad.volume_scene(&nimbus_registry::Registry::builtin().phases).is_err());
     }
 
     #[test]

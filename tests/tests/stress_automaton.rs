@@ -2,7 +2,7 @@
 //! 1000 steps stays in a band after burn-in, the step counter counts every step, and runs are
 //! identical on 1 and 2 threads.
 //!
-//! CI runs 2·10⁴ steps; `NIMBUS_STRESS_LONG=1` runs the 10⁶ (about a minute).
+//! CI runs 2·10⁴ steps; `NIMBUS_STRESS_LONG=1` runs the 10⁶ (about two minutes).
 //!
 //! The band: eq. 6 + extinction (T_ext = 2) on 32×32×16 cells forced by the benchmark's
 //! "common scene" sources (one LuckyCloud ellipsoid per blob, background p_ext 0.002). Measured

@@ -16,8 +16,8 @@ pub struct SimOptions {
     pub seed: Option<u64>,
     /// Rule (default: the loaded state's, else `fan2014`).
     pub rule: Option<RuleSpec>,
-    /// Forcing for every step; `None` is `--no-forcing` (deterministic rules alone).
-    pub forcing: Option<StepForcing>,
+    /// Forcing applied at every step.
+    pub forcing: Forcing,
     pub load_state: Option<PathBuf>,
     pub steps: u64,
     pub save_state: Option<PathBuf>,
@@ -25,6 +25,16 @@ pub struct SimOptions {
     pub coverage_csv: Option<PathBuf>,
     /// Show a progress line on stderr for long runs.
     pub progress: bool,
+}
+
+/// Which forcing a run uses.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Forcing {
+    /// `--no-forcing`: the deterministic rules alone.
+    Off,
+    /// [`StepForcing::default_for`] the grid.
+    Default,
+    Custom(StepForcing),
 }
 
 /// Default grid of a seeded run.
@@ -85,10 +95,14 @@ pub fn simulate(opts: &SimOptions, out: &mut dyn Write) -> Result<SimReport> {
             Automaton::new(&rule, d, opts.seed.unwrap_or(1))?
         }
     };
-    if let Some(f) = &opts.forcing {
-        f.validate(auto.state.dims)?;
-        auto.forcing = f.clone();
-    }
+    auto.forcing = match &opts.forcing {
+        Forcing::Off => StepForcing::none(),
+        Forcing::Default => StepForcing::default_for(auto.state.dims),
+        Forcing::Custom(f) => {
+            f.validate(auto.state.dims)?;
+            f.clone()
+        }
+    };
     let io_err = |e: std::io::Error| Error::new(format!("cannot write the coverage output: {e}"));
     let print = opts.coverage_csv.is_none();
     let mut cov = vec![auto.state.coverage()];

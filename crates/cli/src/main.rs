@@ -1,6 +1,7 @@
 //! The `nimbus` command line: one binary over the core crates (only this crate depends on clap).
 
 mod plugins;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -16,12 +17,15 @@ struct Cli {
 enum Command {
     /// List every registered plug-in with its parameters.
     Plugins(plugins::Args),
+    /// Run the cellular automaton alone and report cloud coverage per step.
+    Simulate(simulate::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Plugins(a)) => plugins::run(a),
+        Some(Command::Simulate(a)) => simulate::run(a),
         None => Err(nimbus_core::Error::new("no command given").with_help("run `nimbus --help`")),
     };
     match result {

@@ -2,6 +2,7 @@
 //! `nimbus plugins` prints and tests iterate. Script plug-ins are added at run time by the
 //! script crate through [`Registry::rules`] etc.
 
+use nimbus_automaton::RuleSpec;
 use nimbus_core::{Catalog, PluginInfo, PluginKind};
 use nimbus_illumination::PhaseFunction;
 use std::sync::Arc;
@@ -9,18 +10,23 @@ use std::sync::Arc;
 /// Every plug-in kind's catalog.
 #[derive(Clone)]
 pub struct Registry {
+    pub rules: Catalog<RuleSpec>,
     pub phases: Catalog<Arc<dyn PhaseFunction>>,
 }
 
 impl Registry {
     /// The native plug-ins.
     pub fn builtin() -> Registry {
-        Registry { phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()) }
+        Registry {
+            rules: Catalog::new(PluginKind::Rule, nimbus_rules::entries()),
+            phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
+        }
     }
 
     /// Every registered plug-in, grouped by kind in a fixed order.
     pub fn all(&self) -> Vec<&PluginInfo> {
         let mut v: Vec<&PluginInfo> = Vec::new();
+        v.extend(self.rules.infos());
         v.extend(self.phases.infos());
         v
     }

@@ -112,6 +112,8 @@ pub struct BenchOptions {
     pub reference_max: usize,
     /// Seconds per timed batch (5 batches per row).
     pub batch_seconds: f64,
+    /// Steps run before timing.
+    pub warmup_steps: u32,
 }
 
 impl Default for BenchOptions {
@@ -121,6 +123,7 @@ impl Default for BenchOptions {
             threads: vec![1, 2],
             reference_max: 128,
             batch_seconds: 0.1,
+            warmup_steps: 60,
         }
     }
 }
@@ -134,8 +137,8 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
     w(
         out,
         format!(
-            "{:>5} {:>10} {:>3} {:>10} {:>12} {:>10} {:>12} {:>8}  target",
-            "grid", "mode", "thr", "ms/step", "cells/s", "steps/s", "ref ms/step", "speedup"
+            "{:>5} {:>10} {:>3} {:>10} {:>12} {:>10} {:>12} {:>8} {:>8}  target",
+            "grid", "mode", "thr", "ms/step", "cells/s", "steps/s", "ref ms/step", "speedup", "coverage"
         ),
     )?;
     let mut ref_cell: [Option<f64>; 3] = [None; 3];
@@ -150,11 +153,11 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
                     .num_threads(t)
                     .build()
                     .map_err(|e| Error::new(format!("cannot start {t} threads: {e}")))?;
-                let (sec, rsec) = pool.install(|| -> Result<(f64, Option<f64>)> {
+                let (sec, rsec, cov) = pool.install(|| -> Result<(f64, Option<f64>, f64)> {
                     let mut a = Automaton::new(&rule, d, 7)?;
                     a.forcing = forcing.clone();
-                    // Let the state develop before timing.
-                    for _ in 0..10 {
+                    // Let the state develop past the §2.3 start (half the cells humid) before timing.
+                    for _ in 0..o.warmup_steps {
                         a.step()?;
                     }
                     let sec = time_packed(&mut a, o.batch_seconds, 5)?;
@@ -163,7 +166,7 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
                     } else {
                         None
                     };
-                    Ok((sec, rsec))
+                    Ok((sec, rsec, a.state.coverage()))
                 })?;
                 if let Some(r) = rsec {
                     ref_cell[mi] = Some(r / d.cells() as f64);
@@ -179,7 +182,7 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
                 w(
                     out,
                     format!(
-                        "{:>5} {:>10} {:>3} {:>10.4} {:>12.3e} {:>10.0} {:>12} {:>8}  {}",
+                        "{:>5} {:>10} {:>3} {:>10.4} {:>12.3e} {:>10.0} {:>12} {:>8} {:>8.4}  {}",
                         format!("{n}^3"),
                         mode.name(),
                         t,
@@ -188,6 +191,7 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
                         1.0 / sec,
                         rs,
                         sp,
+                        cov,
                         target(n, mode)
                     ),
                 )?;

@@ -70,11 +70,12 @@ impl Falloff {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ExtMode {
-    /// Dobashi 2000: `cld &= ¬IS(rnd < p_ext)`.
+    /// Dobashi 2000 (default): `cld &= ¬IS(rnd < p_ext)`, cell by cell.
+    #[default]
     Remove,
     /// Dobashi 1998 / Fan 2014: `ext |= IS(rnd < p_ext)` on healthy cloud, so the cloud fades by
-    /// the ext wave and the T_ext countdown.
-    #[default]
+    /// the ext wave and the T_ext countdown. One seed can end a whole connected cloud, so useful
+    /// p_ext are far smaller than in `Remove` mode (≈ 1e−5 to 1e−3).
     Seed,
 }
 
@@ -108,9 +109,18 @@ fn check_prob(what: &str, p: f64) -> Result<()> {
 }
 
 impl Ellipsoid {
-    /// LuckyCloud's strengths (p_hum 0.05, p_act 0.001) with p_ext 0.1 and the exp falloff.
+    /// LuckyCloud's supply (p_hum 0.05, p_act 0.001, exp falloff) with p_ext 0.02 (LuckyCloud's
+    /// 0.2 with its height factor removed made clouds too small on grids of 64–256 cells).
     pub fn lucky(center: [f64; 3], radii: [f64; 3]) -> Ellipsoid {
-        Ellipsoid { center, radii, falloff: Falloff::Exp, p_hum: 0.05, p_act: 0.001, p_ext: 0.1, reach: 1.25 }
+        Ellipsoid {
+            center,
+            radii,
+            falloff: Falloff::Exp,
+            p_hum: 0.05,
+            p_act: 0.001,
+            p_ext: 0.02,
+            reach: 1.25,
+        }
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -225,14 +235,15 @@ impl StepForcing {
         StepForcing {
             sources: Vec::new(),
             background_ext: 0.0,
-            ext_mode: ExtMode::Seed,
+            ext_mode: ExtMode::Remove,
             supply_interval: 1,
             wind: None,
         }
     }
 
-    /// The default scene of `nimbus simulate`: two overlapping LuckyCloud sources low in the
-    /// grid, a weak background extinction, ext seeding, supply every step, no wind.
+    /// The default scene of `nimbus simulate`: two overlapping [`Ellipsoid::lucky`] sources low
+    /// in the grid, a weak background extinction (0.005) that erodes the §2.3 random start,
+    /// Dobashi 2000 removal, supply every 5 steps (as LuckyCloud), no wind.
     pub fn default_for(dims: Dims) -> StepForcing {
         let [nx, ny, nz] = dims.as_array().map(|n| n as f64);
         let src = |cx: f64, cy: f64, cz: f64, r: f64| {
@@ -241,8 +252,8 @@ impl StepForcing {
         StepForcing {
             sources: vec![src(0.4, 0.45, 0.35, 0.22), src(0.62, 0.55, 0.4, 0.16)],
             background_ext: 0.005,
-            ext_mode: ExtMode::Seed,
-            supply_interval: 1,
+            ext_mode: ExtMode::Remove,
+            supply_interval: 5,
             wind: None,
         }
     }
@@ -270,7 +281,7 @@ impl StepForcing {
 /// The 64 quantised probabilities of one word: lane c has `p = q_c · 2^−(8+e)` with the 8-bit
 /// `q_c` bit-sliced in `planes` (`planes[b]` = bit b), or exactly 1 where `one` is set.
 /// `e` is chosen per word so the largest q is ≥ 128: 8 significant bits, relative error ≤ 2^−8.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub struct FieldWord {
     pub e: u8,
     pub one: u64,
@@ -288,18 +299,19 @@ impl FieldWord {
         let mut w = FieldWord::default();
         let pmax = p.iter().copied().filter(|&x| x < 1.0).fold(0.0f64, f64::max);
         let mut e = 0i32;
-        while e < MAX_E && pmax * 2f64.powi(9 + e) < 255.5 {
+        let mut scale = 256.0;
+        while e < MAX_E && pmax * scale * 2.0 < 255.5 {
             e += 1;
+            scale *= 2.0;
         }
         w.e = e as u8;
-        let scale = 2f64.powi(8 + e);
         for (c, &x) in p.iter().enumerate() {
             if x >= 1.0 {
                 w.one |= 1 << c;
                 w.nonzero |= 1 << c;
                 continue;
             }
-            let q = (x * scale).round().min(255.0) as u64;
+            let q = ((x * scale + 0.5) as u64).min(255);
             if q > 0 {
                 w.nonzero |= 1 << c;
                 for b in 0..8 {
@@ -357,7 +369,15 @@ pub fn bernoulli(fw: &FieldWord, eligible: u64, key: u64, n: u64) -> u64 {
     let e = fw.e as u32;
     let mut i = 0u32;
     // Leading zero bits of p: a lane with u-bit 1 is decided (u > p); 0 keeps it open.
-    while i < e {
+    // Two independent draws per test of `und` keep the multipliers busy.
+    while i + 1 < e {
+        und &= !(draw(base, i) | draw(base, i + 1));
+        i += 2;
+        if und == 0 {
+            return res;
+        }
+    }
+    if i < e {
         und &= !draw(base, i);
         i += 1;
         if und == 0 {
@@ -377,42 +397,58 @@ pub fn bernoulli(fw: &FieldWord, eligible: u64, key: u64, n: u64) -> u64 {
     res
 }
 
-/// A sparse quantised probability field: only words with a non-zero lane are stored.
+/// A sparse quantised probability field: only words with a non-zero lane are listed, in word
+/// order, each pointing into a table of distinct [`FieldWord`]s (a uniform background or a
+/// constant source is one table entry however large).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ProbField {
-    slot: Vec<u32>,
-    words: Vec<FieldWord>,
+    /// (word index, table id), sorted by word index.
+    entries: Vec<(u32, u32)>,
+    /// `entries` of layer k are `layer[k]..layer[k + 1]`.
+    layer: Vec<u32>,
+    table: Vec<FieldWord>,
+    lookup: std::collections::HashMap<FieldWord, u32>,
 }
 
-const NONE: u32 = u32::MAX;
-
 impl ProbField {
-    fn empty(nwords: usize) -> ProbField {
-        ProbField { slot: vec![NONE; nwords], words: Vec::new() }
+    fn empty() -> ProbField {
+        ProbField { entries: Vec::new(), layer: vec![0], table: Vec::new(), lookup: Default::default() }
     }
 
-    #[inline]
+    /// The field word of word `n` (binary search; the kernel walks [`ProbField::layer`]).
     pub fn word(&self, n: usize) -> Option<&FieldWord> {
-        match self.slot[n] {
-            NONE => None,
-            s => Some(&self.words[s as usize]),
-        }
+        let i = self.entries.binary_search_by_key(&(n as u32), |e| e.0).ok()?;
+        Some(&self.table[self.entries[i].1 as usize])
+    }
+
+    /// The non-zero words of layer k: (word index, field word).
+    #[inline]
+    pub fn layer(&self, k: usize) -> impl Iterator<Item = (usize, &FieldWord)> {
+        let r = self.layer[k] as usize..self.layer[k + 1] as usize;
+        self.entries[r].iter().map(|&(n, id)| (n as usize, &self.table[id as usize]))
     }
 
     pub fn is_empty(&self) -> bool {
-        self.words.is_empty()
+        self.entries.is_empty()
     }
 
-    /// Stored (non-zero) words.
+    /// Listed (non-zero) words.
     pub fn stored_words(&self) -> usize {
-        self.words.len()
+        self.entries.len()
     }
 
     fn push(&mut self, n: usize, w: FieldWord) {
         if w.nonzero != 0 {
-            self.slot[n] = self.words.len() as u32;
-            self.words.push(w);
+            let id = *self.lookup.entry(w).or_insert_with(|| {
+                self.table.push(w);
+                (self.table.len() - 1) as u32
+            });
+            self.entries.push((n as u32, id));
         }
+    }
+
+    fn end_layer(&mut self) {
+        self.layer.push(self.entries.len() as u32);
     }
 }
 
@@ -435,14 +471,20 @@ impl Fields {
         }
         let wpr = dims.nx.div_ceil(64);
         let nwords = wpr * dims.ny * dims.nz;
-        nimbus_core::geom::check_memory(nwords as u64 * 12, "the forcing fields")?;
-        let mut f = Fields {
-            dims,
-            hum: ProbField::empty(nwords),
-            act: ProbField::empty(nwords),
-            ext: ProbField::empty(nwords),
-        };
+        if nwords >= u32::MAX as usize {
+            return Err(Error::new(format!("a {dims} grid is too large for forcing fields (2^32 words)")));
+        }
+        nimbus_core::geom::check_memory(nwords as u64 * 24, "the forcing fields")?;
+        let mut f =
+            Fields { dims, hum: ProbField::empty(), act: ProbField::empty(), ext: ProbField::empty() };
         let ranges: Vec<_> = sources.iter().map(|s| s.cell_range(dims)).collect();
+        // Words no source reaches hold the background alone: one quantised word per lane count.
+        let bg_word = |lanes: usize| {
+            let p: Vec<f64> = (0..64).map(|c| if c < lanes { background_ext } else { 0.0 }).collect();
+            FieldWord::quantise(&p)
+        };
+        let bg_full = bg_word(64);
+        let bg_last = bg_word(dims.nx - (wpr - 1) * 64);
         let mut p = vec![[0.0f64; 3]; 64];
         for k in 0..dims.nz {
             for j in 0..dims.ny {
@@ -462,7 +504,11 @@ impl Fields {
                         .copied()
                         .filter(|&s| ranges[s].is_some_and(|r| r[0].0 < i1 && r[0].1 > i0))
                         .collect();
-                    if overl.is_empty() && background_ext == 0.0 {
+                    if overl.is_empty() {
+                        if background_ext > 0.0 {
+                            let n = (k * dims.ny + j) * wpr + w;
+                            f.ext.push(n, if w + 1 == wpr { bg_last } else { bg_full });
+                        }
                         continue;
                     }
                     for (c, pc) in p.iter_mut().enumerate() {
@@ -488,6 +534,9 @@ impl Fields {
                     f.ext.push(n, FieldWord::quantise(&col(2)));
                 }
             }
+            f.hum.end_layer();
+            f.act.end_layer();
+            f.ext.end_layer();
         }
         Ok(f)
     }

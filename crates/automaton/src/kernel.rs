@@ -67,13 +67,25 @@ pub struct Active<'a> {
     pub keys: [u64; 3],
 }
 
+/// [`crate::Automaton`] steps grids with fewer words than this on the calling thread: a
+/// fork-join (≈ 13 µs) would cost more than the step.
+pub const SEQUENTIAL_WORDS: usize = 16 * 1024;
+
 /// One step `src → dst` (same dims and timer bits). `shift[k]` is layer k's wind displacement
-/// this step (cells, x and y), all zero for no wind.
-pub fn step(c: &Compiled, src: &State, dst: &mut State, forcing: Option<&Active>, shift: &[(i64, i64)]) {
+/// this step (cells, x and y), all zero for no wind. With `parallel`, z slabs run on the current
+/// rayon pool; the result is the same bit for bit either way.
+pub fn step(
+    c: &Compiled,
+    src: &State,
+    dst: &mut State,
+    forcing: Option<&Active>,
+    shift: &[(i64, i64)],
+    parallel: bool,
+) {
     let d = src.dims;
     let wpr = d.nx.div_ceil(64);
     let plane = wpr * d.ny;
-    let threads = rayon::current_num_threads();
+    let threads = if parallel { rayon::current_num_threads() } else { 1 };
     // Several slabs per thread so uneven forcing balances; each slab is at least one layer.
     let per = if threads <= 1 { d.nz } else { d.nz.div_ceil(threads * 4).max(1) };
     let mut outs: Vec<std::slice::ChunksMut<'_, u64>> = Vec::new();
@@ -92,7 +104,7 @@ pub fn step(c: &Compiled, src: &State, dst: &mut State, forcing: Option<&Active>
         slabs.push((s * per, planes));
     }
     let job = |(k0, mut planes): (usize, Vec<&mut [u64]>)| {
-        let mut sc = Scratch::new(plane, 4 + c.tb, shift.iter().any(|s| *s != (0, 0)));
+        let mut sc = Scratch::new(wpr, plane, 4 + c.tb, shift.iter().any(|s| *s != (0, 0)));
         let k1 = (k0 + per).min(d.nz);
         for k in k0..k1 {
             let off = (k - k0) * plane;
@@ -107,6 +119,7 @@ pub fn step(c: &Compiled, src: &State, dst: &mut State, forcing: Option<&Active>
 }
 
 struct Scratch {
+    edges: (Vec<u64>, Vec<u64>),
     fa: Vec<u64>,
     fe: Vec<u64>,
     /// Unshifted results of one layer, variable-major, when wind moves it.
@@ -114,8 +127,9 @@ struct Scratch {
 }
 
 impl Scratch {
-    fn new(plane: usize, nvar: usize, wind: bool) -> Scratch {
+    fn new(wpr: usize, plane: usize, nvar: usize, wind: bool) -> Scratch {
         Scratch {
+            edges: row_edges(wpr, plane),
             fa: vec![0; plane],
             fe: vec![0; plane],
             out: if wind { vec![0; plane * nvar] } else { Vec::new() },
@@ -133,7 +147,16 @@ fn resolve(x: i64, n: usize, b: Boundary) -> Option<usize> {
 }
 
 /// `f |= OR over groups of the plane words of `grid` at the group's offsets`, for layer k.
-fn stencil(d: Dims, wpr: usize, b: Boundary, words: &[u64], groups: &[Group], k: usize, f: &mut [u64]) {
+fn stencil(
+    d: Dims,
+    wpr: usize,
+    b: Boundary,
+    words: &[u64],
+    groups: &[Group],
+    k: usize,
+    f: &mut [u64],
+    edges: &(Vec<u64>, Vec<u64>),
+) {
     let plane = wpr * d.ny;
     f.fill(0);
     for g in groups {
@@ -169,11 +192,56 @@ fn stencil(d: Dims, wpr: usize, b: Boundary, words: &[u64], groups: &[Group], k:
                 }
                 continue;
             }
-            for (drow, srow) in dst.chunks_exact_mut(wpr).zip(srcs.chunks_exact(wpr)) {
-                for &dx in &g.dxs {
-                    or_shift_row(drow, srow, dx as i64, d.nx, b);
+            for &dx in &g.dxs {
+                if b == Boundary::Removed && dx.abs() < 64 {
+                    or_shift_flat(dst, srcs, dx, wpr, edges);
+                } else {
+                    for (drow, srow) in dst.chunks_exact_mut(wpr).zip(srcs.chunks_exact(wpr)) {
+                        or_shift_row(drow, srow, dx as i64, d.nx, b);
+                    }
                 }
             }
+        }
+    }
+}
+
+/// Per word of a plane: !0 unless it is the last (`.0`) / first (`.1`) word of its row.
+pub(crate) fn row_edges(wpr: usize, plane: usize) -> (Vec<u64>, Vec<u64>) {
+    let not_last = (0..plane).map(|i| if i % wpr == wpr - 1 { 0 } else { !0 }).collect();
+    let not_first = (0..plane).map(|i| if i % wpr == 0 { 0 } else { !0 }).collect();
+    (not_last, not_first)
+}
+
+/// [`or_shift_row`] for |dx| < 64 with zero padding over whole rows at once: one flat loop,
+/// carries between words masked at row ends.
+fn or_shift_flat(dst: &mut [u64], src: &[u64], dx: i32, wpr: usize, edges: &(Vec<u64>, Vec<u64>)) {
+    let n = dst.len();
+    if dx == 0 {
+        for (o, s) in dst.iter_mut().zip(src) {
+            *o |= *s;
+        }
+        return;
+    }
+    let s = dx.unsigned_abs();
+    if wpr == 1 {
+        if dx > 0 {
+            dst.iter_mut().zip(src).for_each(|(o, v)| *o |= v >> s);
+        } else {
+            dst.iter_mut().zip(src).for_each(|(o, v)| *o |= v << s);
+        }
+        return;
+    }
+    if dx > 0 {
+        let m = &edges.0[..n - 1];
+        for (((o, v), nx), m) in dst[..n - 1].iter_mut().zip(&src[..n - 1]).zip(&src[1..n]).zip(m) {
+            *o |= (v >> s) | ((nx << (64 - s)) & m);
+        }
+        dst[n - 1] |= src[n - 1] >> s;
+    } else {
+        let m = &edges.1[1..n];
+        dst[0] |= src[0] << s;
+        for (((o, v), pv), m) in dst[1..].iter_mut().zip(&src[1..n]).zip(&src[..n - 1]).zip(m) {
+            *o |= (v << s) | ((pv >> (64 - s)) & m);
         }
     }
 }
@@ -246,7 +314,6 @@ fn window_wrap(src: &[u64], nx: usize, start: i64) -> u64 {
 }
 
 /// Compute layer k into `planes` (slab-local offset `off`).
-#[allow(clippy::needless_range_loop)]
 fn layer(
     c: &Compiled,
     src: &State,
@@ -261,119 +328,145 @@ fn layer(
     let wpr = d.nx.div_ceil(64);
     let plane = wpr * d.ny;
     let b = c.spec.boundary;
-    stencil(d, wpr, b, src.act.words(), &c.act, k, &mut sc.fa);
-    let has_ext = !c.ext.is_empty();
-    if has_ext {
-        stencil(d, wpr, b, src.ext.words(), &c.ext, k, &mut sc.fe);
+    stencil(d, wpr, b, src.act.words(), &c.act, k, &mut sc.fa, &sc.edges);
+    if !c.ext.is_empty() {
+        stencil(d, wpr, b, src.ext.words(), &c.ext, k, &mut sc.fe, &sc.edges);
     }
     let base = k * plane;
-    let r = base..base + plane;
-    let h = &src.hum.words()[r.clone()];
-    let a = &src.act.words()[r.clone()];
-    let cl = &src.cld.words()[r.clone()];
-    let e = &src.ext.words()[r.clone()];
-    let tb = c.tb;
-    let tconst = c.spec.t_ext.saturating_sub(1);
     let moved = shift != (0, 0);
-    let nvar = 4 + tb;
-    let fav = &sc.fa;
-    let fev = &sc.fe;
     // Results go straight to the slab, or to scratch when the wind moves this layer.
     let mut outv: Vec<&mut [u64]> = if moved {
         sc.out.chunks_mut(plane).collect()
     } else {
         planes.iter_mut().map(|p| &mut p[off..off + plane]).collect()
     };
-    for n in 0..plane {
-        let (hw, aw, cw, ew) = (h[n], a[n], cl[n], e[n]);
-        let fa = fav[n];
-        let fe = if has_ext { fev[n] } else { 0 };
-        let mut a1 = !aw & hw & fa;
-        let mut h1 = hw & !aw;
-        let mut t1 = [0u64; 32];
-        let (kill, dying) = if tb == 0 {
-            (ew, 0)
-        } else {
-            let mut nz = 0;
-            for t in 0..tb {
-                nz |= src.timer[t].words()[base + n];
-            }
-            let mut high = 0;
-            for t in 1..tb {
-                high |= src.timer[t].words()[base + n];
-            }
-            let t0 = src.timer[0].words()[base + n];
-            // Bit-sliced decrement where the count is non-zero, or the fresh countdown where ext.
-            let mut borrow = nz;
-            for t in 0..tb {
-                let tw = src.timer[t].words()[base + n];
-                let dec = tw ^ borrow;
-                borrow &= !tw;
-                let set = if (tconst >> t) & 1 == 1 { ew } else { 0 };
-                t1[t] = (ew & set) | (!ew & dec);
-            }
-            (t0 & !high, nz)
-        };
-        let mut c1 = (cw | aw) & !kill;
-        let mut e1 = !ew & cw & fe & !dying;
-        if let Some(fc) = forcing {
-            let gn = (base + n) as u64;
-            if fc.supply {
-                if let Some(fw) = fc.fields.hum.word(base + n) {
-                    h1 |= bernoulli(fw, !h1, fc.keys[0], gn);
-                }
-                if let Some(fw) = fc.fields.act.word(base + n) {
-                    a1 |= bernoulli(fw, !a1, fc.keys[1], gn);
-                }
-            }
-            if let Some(fw) = fc.fields.ext.word(base + n) {
-                match fc.ext_mode {
-                    ExtMode::Remove => c1 &= !bernoulli(fw, c1, fc.keys[2], gn),
-                    ExtMode::Seed => {
-                        let mut healthy = c1 & !e1;
-                        for t in 0..tb {
-                            healthy &= !t1[t];
-                        }
-                        e1 |= bernoulli(fw, healthy, fc.keys[2], gn);
-                    }
-                }
-            }
-        }
-        for t in 0..tb {
-            t1[t] &= c1;
-        }
-        outv[0][n] = h1;
-        outv[1][n] = a1;
-        outv[2][n] = c1;
-        outv[3][n] = e1;
-        for t in 0..tb {
-            outv[4 + t][n] = t1[t];
-        }
+    let srcs: Vec<&[u64]> = [&src.hum, &src.act, &src.cld, &src.ext]
+        .into_iter()
+        .chain(src.timer.iter())
+        .map(|g| &g.words()[base..base + plane])
+        .collect();
+    if c.tb == 0 {
+        rules_plain(&srcs, &sc.fa, &sc.fe, &mut outv);
+    } else {
+        rules_countdown(&srcs, &sc.fa, &sc.fe, &mut outv, c.spec.t_ext - 1);
+    }
+    if let Some(fc) = forcing {
+        apply_forcing(fc, k, base, c.tb, &mut outv);
     }
     drop(outv);
     if moved {
-        let (sx, sy) = shift;
-        let mask = match d.nx % 64 {
-            0 => !0u64,
-            r => (1u64 << r) - 1,
-        };
-        for v in 0..nvar {
-            let so = &sc.out[v * plane..(v + 1) * plane];
-            let dst = &mut planes[v][off..off + plane];
-            dst.fill(0);
-            for j in 0..d.ny {
-                let sj = j as i64 - sy;
-                if sj < 0 || sj >= d.ny as i64 {
-                    continue;
-                }
-                let sj = sj as usize;
-                let drow = &mut dst[j * wpr..(j + 1) * wpr];
-                if sx.unsigned_abs() as usize >= d.nx {
-                    continue;
-                }
-                or_shift_row(drow, &so[sj * wpr..(sj + 1) * wpr], -sx, d.nx, Boundary::Removed);
-                drow[wpr - 1] &= mask;
+        advect(d, shift, &sc.out, planes, off, 4 + c.tb);
+    }
+}
+
+/// Eqs. 1–3, 7, 8 with T_ext = 1 (no countdown): the hot loop.
+fn rules_plain(s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]]) {
+    let n = fa.len();
+    let (h, a, cl, e) = (&s[0][..n], &s[1][..n], &s[2][..n], &s[3][..n]);
+    let (fa, fe) = (&fa[..n], &fe[..n]);
+    let [oh, oa, oc, oe] = o else { unreachable!("four planes without a countdown") };
+    let (oh, oa, oc, oe) = (&mut oh[..n], &mut oa[..n], &mut oc[..n], &mut oe[..n]);
+    for i in 0..n {
+        let (hw, aw, cw, ew) = (h[i], a[i], cl[i], e[i]);
+        oh[i] = hw & !aw;
+        oa[i] = !aw & hw & fa[i];
+        oc[i] = (cw | aw) & !ew;
+        oe[i] = !ew & cw & fe[i];
+    }
+}
+
+/// The same with the bit-sliced T_ext countdown (see [`crate::rule`]).
+fn rules_countdown(s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]], tconst: u32) {
+    let n = fa.len();
+    let tb = s.len() - 4;
+    for i in 0..n {
+        let (hw, aw, cw, ew) = (s[0][i], s[1][i], s[2][i], s[3][i]);
+        let mut nz = 0;
+        let mut high = 0;
+        for t in 0..tb {
+            nz |= s[4 + t][i];
+            if t > 0 {
+                high |= s[4 + t][i];
             }
+        }
+        let kill = s[4][i] & !high;
+        let c1 = (cw | aw) & !kill;
+        // Decrement where the count is non-zero; load T_ext − 1 where ext fires the countdown.
+        let mut borrow = nz;
+        for t in 0..tb {
+            let tw = s[4 + t][i];
+            let dec = tw ^ borrow;
+            borrow &= !tw;
+            let set = if (tconst >> t) & 1 == 1 { ew } else { 0 };
+            o[4 + t][i] = (set | (!ew & dec)) & c1;
+        }
+        o[0][i] = hw & !aw;
+        o[1][i] = !aw & hw & fa[i];
+        o[2][i] = c1;
+        o[3][i] = !ew & cw & fe[i] & !nz;
+    }
+}
+
+/// Dobashi 2000's stochastic terms on the non-zero words of layer k, after the rules.
+fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u64]]) {
+    if fc.supply {
+        for (n, fw) in fc.fields.hum.layer(k) {
+            let l = n - base;
+            o[0][l] |= bernoulli(fw, !o[0][l], fc.keys[0], n as u64);
+        }
+        for (n, fw) in fc.fields.act.layer(k) {
+            let l = n - base;
+            o[1][l] |= bernoulli(fw, !o[1][l], fc.keys[1], n as u64);
+        }
+    }
+    for (n, fw) in fc.fields.ext.layer(k) {
+        let l = n - base;
+        match fc.ext_mode {
+            ExtMode::Remove => {
+                let m = bernoulli(fw, o[2][l], fc.keys[2], n as u64);
+                o[2][l] &= !m;
+                for t in 0..tb {
+                    o[4 + t][l] &= !m;
+                }
+            }
+            ExtMode::Seed => {
+                let mut healthy = o[2][l] & !o[3][l];
+                for t in 0..tb {
+                    healthy &= !o[4 + t][l];
+                }
+                if healthy != 0 {
+                    o[3][l] |= bernoulli(fw, healthy, fc.keys[2], n as u64);
+                }
+            }
+        }
+    }
+}
+
+/// Write layer results `so` (variable-major) into the slab shifted by the wind (sx, sy);
+/// cells moved past the grid vanish, cells entering are empty.
+fn advect(d: Dims, (sx, sy): (i64, i64), so: &[u64], planes: &mut [&mut [u64]], off: usize, nvar: usize) {
+    let wpr = d.nx.div_ceil(64);
+    let plane = wpr * d.ny;
+    let mask = match d.nx % 64 {
+        0 => !0u64,
+        r => (1u64 << r) - 1,
+    };
+    for v in 0..nvar {
+        let so = &so[v * plane..(v + 1) * plane];
+        let dst = &mut planes[v][off..off + plane];
+        dst.fill(0);
+        if sx.unsigned_abs() as usize >= d.nx {
+            continue;
+        }
+        for j in 0..d.ny {
+            let sj = j as i64 - sy;
+            if sj < 0 || sj >= d.ny as i64 {
+                continue;
+            }
+            let sj = sj as usize;
+            let drow = &mut dst[j * wpr..(j + 1) * wpr];
+            or_shift_row(drow, &so[sj * wpr..(sj + 1) * wpr], -sx, d.nx, Boundary::Removed);
+            drow[wpr - 1] &= mask;
         }
     }
 }

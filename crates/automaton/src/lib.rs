@@ -195,7 +195,15 @@ impl Automaton {
             _ => None,
         };
         debug_assert!(self.state.same_shape(&self.back));
-        kernel::step(&self.rule, &self.state, &mut self.back, active.as_ref(), &shift);
+        let words = d.nx.div_ceil(64) * d.ny * d.nz;
+        kernel::step(
+            &self.rule,
+            &self.state,
+            &mut self.back,
+            active.as_ref(),
+            &shift,
+            words >= kernel::SEQUENTIAL_WORDS,
+        );
         self.back.step = t + 1;
         std::mem::swap(&mut self.state, &mut self.back);
         Ok(())

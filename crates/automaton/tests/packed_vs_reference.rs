@@ -84,7 +84,7 @@ fn packed_step(
     threads: usize,
 ) -> State {
     let mut out = State::zeros(s.dims, s.t_ext).unwrap();
-    pool(threads).install(|| kernel::step(c, s, &mut out, active, shift));
+    pool(threads).install(|| kernel::step(c, s, &mut out, active, shift, true));
     out.step = s.step + 1;
     out
 }

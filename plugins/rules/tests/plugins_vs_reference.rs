@@ -36,7 +36,7 @@ fn every_plugin_matches_reference() {
                 let c = Compiled::new(&rule).unwrap();
                 for _ in 0..6 {
                     let mut out = State::zeros(d, t_ext).unwrap();
-                    kernel::step(&c, &st, &mut out, None, &[]);
+                    kernel::step(&c, &st, &mut out, None, &[], true);
                     out.step = st.step + 1;
                     rs = reference::step(&rule, &rs, None, &[]);
                     assert_eq!(out, rs.to_state(), "{name} t_ext {t_ext} {boundary} at {d}");

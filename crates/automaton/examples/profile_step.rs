@@ -1,0 +1,26 @@
+//! Run N steps of the default forcing at a cube size (for profilers): `profile_step [n] [steps]`.
+//! BG overrides the background extinction.
+fn main() -> nimbus_core::Result<()> {
+    let a: Vec<usize> = std::env::args().skip(1).filter_map(|s| s.parse().ok()).collect();
+    let n = a.first().copied().unwrap_or(256);
+    let steps = a.get(1).copied().unwrap_or(100);
+    let d = nimbus_core::Dims::new(n, n, n, 1.0)?;
+    let mut au = nimbus_automaton::Automaton::new(&nimbus_automaton::RuleSpec::fan2014(), d, 7)?;
+    au.forcing = nimbus_automaton::StepForcing::default_for(d);
+    if let Ok(bg) = std::env::var("BG") {
+        au.forcing.background_ext = bg.parse().unwrap_or(0.0);
+    }
+    let t = std::time::Instant::now();
+    au.step()?;
+    println!("first step (builds the fields) {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
+    let t = std::time::Instant::now();
+    for _ in 0..steps {
+        au.step()?;
+    }
+    println!(
+        "{:.3} ms/step, coverage {:.4}",
+        t.elapsed().as_secs_f64() * 1e3 / steps as f64,
+        au.state.coverage()
+    );
+    Ok(())
+}

@@ -2,6 +2,7 @@
 
 mod bench;
 mod plugins;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -19,6 +20,8 @@ enum Command {
     Plugins(plugins::Args),
     /// Benchmarks: the paper's tables, time against error (`nimbus bench list`).
     Bench(bench::Args),
+    /// Run the cellular automaton alone and report cloud coverage per step.
+    Simulate(simulate::Args),
 }
 
 fn main() -> ExitCode {
@@ -26,6 +29,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Some(Command::Plugins(a)) => plugins::run(a),
         Some(Command::Bench(a)) => bench::run(a),
+        Some(Command::Simulate(a)) => simulate::run(a),
         None => Err(nimbus_core::Error::new("no command given").with_help("run `nimbus --help`")),
     };
     match result {

@@ -4,11 +4,11 @@
 //! It keeps a copy of the planes it last built from, so an update diffs the new planes against
 //! exactly what the grid reflects (no way to pass a mismatched "old" state). A changed cell
 //! changes density within the kernel radius r and majorants one more cell out, so the dirty
-//! 8³ tiles are the changed cells dilated by r, and the bricks to re-bound are those of the
-//! dirty tiles dilated by one brick.
+//! 8³ tiles are the changed cells dilated by r + 1; a tile recomputes its density and the
+//! majorants of its bricks together (see `smooth`).
 
 use crate::kernel::KernelSpec;
-use crate::occupancy::{brick_dims, check_brick, majorant, BrickStats};
+use crate::occupancy::{brick_dims, check_brick, dilated, inflate};
 use crate::smooth::{Compiled, Source, TILE};
 use crate::{DensityGrid, Occupancy};
 use nimbus_core::{Bbox, BitGrid, Dims, Error, Result};
@@ -25,10 +25,8 @@ struct Planes {
 /// What an update recomputed.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct UpdateStats {
-    /// 8³ tiles whose density was recomputed.
+    /// 8³ tiles whose density and brick majorants were recomputed.
     pub tiles: usize,
-    /// Occupancy bricks whose majorant was recomputed.
-    pub bricks: usize,
     /// Whether the update fell back to a full rebuild.
     pub full: bool,
 }
@@ -39,7 +37,6 @@ pub struct DensityBuilder {
     compiled: Compiled,
     grid: DensityGrid,
     occ: Occupancy,
-    stats: Vec<BrickStats>,
     /// Tiles (x fastest) that may hold non-zero density in `grid`.
     tile_nz: Vec<bool>,
     tdims: Dims,
@@ -59,7 +56,6 @@ impl DensityBuilder {
             kernel,
             grid,
             occ: Occupancy { brick, bdims, max: vec![0.0; bdims.cells()] },
-            stats: vec![BrickStats::default(); bdims.cells()],
             tile_nz: vec![false; tdims.cells()],
             tdims,
             prev: None,
@@ -94,14 +90,32 @@ impl DensityBuilder {
     pub fn rebuild(&mut self, src: &Source) -> Result<UpdateStats> {
         self.check(src)?;
         let dirty = vec![true; self.tdims.cells()];
-        let tiles = self.compute_tiles(src, &dirty);
-        self.occ = Occupancy::from_stats(&self.stats, self.occ.bdims, self.occ.brick);
-        self.prev = Some(Planes {
-            cld: src.cld.clone(),
-            timer: src.fade.map(|f| f.timer.to_vec()).unwrap_or_default(),
-            t_ext: src.fade.map(|f| f.t_ext),
-        });
-        Ok(UpdateStats { tiles, bricks: self.occ.max.len(), full: true })
+        // Tiles whose window holds cloud: tiles holding cloud, dilated by the kernel reach.
+        // Wrapping past a partial last tile can reach one tile further.
+        let (r, periodic) = (self.compiled.r, self.compiled.periodic);
+        let d = self.grid.dims;
+        let reach = [d.nx, d.ny, d.nz].map(|n| (r + 1).div_ceil(TILE) + (periodic && n % TILE != 0) as usize);
+        let window = dilate(&source_tiles(src.cld, self.tdims), self.tdims, reach, periodic);
+        let tiles = self.compute_tiles(src, &dirty, Some(&window));
+        let timer: &[BitGrid] = src.fade.map_or(&[], |f| f.timer);
+        match &mut self.prev {
+            // Same shapes: copy the words into the buffers already held.
+            Some(p) if p.timer.len() == timer.len() => {
+                p.cld.words_mut().copy_from_slice(src.cld.words());
+                for (a, b) in p.timer.iter_mut().zip(timer) {
+                    a.words_mut().copy_from_slice(b.words());
+                }
+                p.t_ext = src.fade.map(|f| f.t_ext);
+            }
+            _ => {
+                self.prev = Some(Planes {
+                    cld: src.cld.clone(),
+                    timer: timer.to_vec(),
+                    t_ext: src.fade.map(|f| f.t_ext),
+                })
+            }
+        }
+        Ok(UpdateStats { tiles, full: true })
     }
 
     /// Bring density and occupancy up to `src`, recomputing only what changed since the planes
@@ -120,15 +134,14 @@ impl DensityBuilder {
             return Ok(UpdateStats::default());
         }
         let dirty = self.dirty_tiles(&changes);
-        let tiles = self.compute_tiles(src, &dirty);
-        let bricks = self.update_majorants(&dirty);
-        Ok(UpdateStats { tiles, bricks, full: false })
+        let tiles = self.compute_tiles(src, &dirty, None);
+        Ok(UpdateStats { tiles, full: false })
     }
 
-    /// Tiles within the kernel radius of a changed cell.
+    /// Tiles within the kernel radius + 1 of a changed cell.
     fn dirty_tiles(&self, changes: &[Change]) -> Vec<bool> {
         let (d, td) = (self.grid.dims, self.tdims);
-        let r = self.compiled.r as isize;
+        let r = self.compiled.r as isize + 1;
         let periodic = self.compiled.periodic;
         let mut dirty = vec![false; td.cells()];
         for c in changes {
@@ -152,8 +165,9 @@ impl DensityBuilder {
         dirty
     }
 
-    /// Recompute the density and brick stats of the dirty tiles; returns how many were dirty.
-    fn compute_tiles(&mut self, src: &Source, dirty: &[bool]) -> usize {
+    /// Recompute the density and brick majorants of the dirty tiles; returns how many were
+    /// dirty. `window`, if given, says which tiles' source windows may hold cloud.
+    fn compute_tiles(&mut self, src: &Source, dirty: &[bool], window: Option<&[bool]>) -> usize {
         let d = self.grid.dims;
         let td = self.tdims;
         let brick = self.occ.brick;
@@ -163,15 +177,15 @@ impl DensityBuilder {
         self.grid
             .data
             .par_chunks_mut(TILE * d.nx * d.ny)
-            .zip(self.stats.par_chunks_mut(per_tile * bd.nx * bd.ny))
+            .zip(self.occ.max.par_chunks_mut(per_tile * bd.nx * bd.ny))
             .zip(self.tile_nz.par_chunks_mut(td.nx * td.ny))
             .enumerate()
-            .map(|(tz, ((data, stats), nz))| {
+            .map(|(tz, ((data, maj), nz))| {
                 let mut scratch = None;
                 let mut count = 0;
                 for ty in 0..td.ny {
                     for tx in 0..td.nx {
-                        let t = (ty * td.nx) + tx;
+                        let t = ty * td.nx + tx;
                         if !dirty[td.index(tx, ty, tz)] {
                             continue;
                         }
@@ -180,7 +194,9 @@ impl DensityBuilder {
                         let (xn, yn, zn) =
                             ((d.nx - x0).min(TILE), (d.ny - y0).min(TILE), (d.nz - z0).min(TILE));
                         let s = scratch.get_or_insert_with(|| compiled.scratch());
-                        let any = compiled.tile(src, x0, y0, z0, s);
+                        let any = window.is_none_or(|w| w[td.index(tx, ty, tz)])
+                            && compiled.tile(src, x0, y0, z0, s);
+                        let bricks = (xn.div_ceil(brick), yn.div_ceil(brick), zn.div_ceil(brick));
                         if !any {
                             if nz[t] {
                                 for z in 0..zn {
@@ -189,91 +205,46 @@ impl DensityBuilder {
                                         data[at..at + xn].fill(0.0);
                                     }
                                 }
+                                for bz in 0..bricks.2 {
+                                    for by in 0..bricks.1 {
+                                        let at = (bz * bd.ny + ty * per_tile + by) * bd.nx + tx * per_tile;
+                                        maj[at..at + bricks.0].fill(0.0);
+                                    }
+                                }
                                 nz[t] = false;
                             }
-                        } else {
-                            for z in 0..zn {
-                                for y in 0..yn {
-                                    let at = (z * d.ny + y0 + y) * d.nx + x0;
-                                    data[at..at + xn].copy_from_slice(&s.out[(z * TILE + y) * TILE..][..xn]);
-                                }
-                            }
-                            nz[t] = true;
+                            continue;
                         }
-                        // Stats of the bricks inside this tile (local brick z within the chunk).
-                        for bz in 0..zn.div_ceil(brick) {
-                            for by in 0..yn.div_ceil(brick) {
-                                for bx in 0..xn.div_ceil(brick) {
-                                    let (gbx, gby) = (tx * per_tile + bx, ty * per_tile + by);
-                                    let idx = (bz * bd.ny + gby) * bd.nx + gbx;
-                                    let st = if any {
-                                        let xs = bx * brick..((bx + 1) * brick).min(xn);
-                                        let out = &s.out;
-                                        let row = |y: usize, z: usize| {
-                                            &out[(z * TILE + y) * TILE + xs.start
-                                                ..(z * TILE + y) * TILE + xs.end]
-                                        };
-                                        BrickStats::of(
-                                            row,
-                                            by * brick..((by + 1) * brick).min(yn),
-                                            bz * brick..((bz + 1) * brick).min(zn),
-                                        )
-                                    } else {
-                                        BrickStats::default()
-                                    };
-                                    stats[idx] = st;
+                        // Interior cells are extended-tile entries 1..=8 per axis.
+                        for z in 0..zn {
+                            for y in 0..yn {
+                                let at = (z * d.ny + y0 + y) * d.nx + x0;
+                                compiled.row_into(s, z + 1, y + 1, 1, &mut data[at..at + xn]);
+                            }
+                        }
+                        // Majorant of each brick: its cells dilated by one, clipped to the grid,
+                        // in extended coordinates (cell c ↔ entry c − c0 + 1).
+                        let ext = |r: std::ops::Range<usize>, c0: usize| r.start + 1 - c0..r.end + 1 - c0;
+                        for bz in 0..bricks.2 {
+                            for by in 0..bricks.1 {
+                                let (gy, gz) = (ty * per_tile + by, tz * per_tile + bz);
+                                let col = compiled.column_max(
+                                    s,
+                                    ext(dilated(gz, brick, d.nz), z0),
+                                    ext(dilated(gy, brick, d.ny), y0),
+                                );
+                                for bx in 0..bricks.0 {
+                                    let gx = tx * per_tile + bx;
+                                    let m =
+                                        crate::occupancy::slice_max(&col[ext(dilated(gx, brick, d.nx), x0)]);
+                                    maj[(bz * bd.ny + gy) * bd.nx + gx] = inflate(m);
                                 }
                             }
                         }
+                        nz[t] = true;
                     }
                 }
                 count
-            })
-            .sum()
-    }
-
-    /// Recompute majorants of the bricks of dirty tiles and their neighbours.
-    fn update_majorants(&mut self, dirty: &[bool]) -> usize {
-        let td = self.tdims;
-        let bd = self.occ.bdims;
-        let per_tile = TILE / self.occ.brick;
-        let mut mark = vec![false; bd.cells()];
-        for tz in 0..td.nz {
-            for ty in 0..td.ny {
-                for tx in 0..td.nx {
-                    if !dirty[td.index(tx, ty, tz)] {
-                        continue;
-                    }
-                    let span = |t: usize, n: usize| {
-                        (t * per_tile).saturating_sub(1)..((t + 1) * per_tile + 1).min(n)
-                    };
-                    for bk in span(tz, bd.nz) {
-                        for bj in span(ty, bd.ny) {
-                            for bi in span(tx, bd.nx) {
-                                mark[bd.index(bi, bj, bk)] = true;
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        let stats = &self.stats;
-        let mark = &mark;
-        self.occ
-            .max
-            .par_chunks_mut(bd.nx * bd.ny)
-            .enumerate()
-            .map(|(bk, layer)| {
-                let mut n = 0;
-                for bj in 0..bd.ny {
-                    for bi in 0..bd.nx {
-                        if mark[bd.index(bi, bj, bk)] {
-                            layer[bj * bd.nx + bi] = majorant(stats, bd, bi, bj, bk);
-                            n += 1;
-                        }
-                    }
-                }
-                n
             })
             .sum()
     }
@@ -337,6 +308,50 @@ fn diff_and_copy(prev: &mut Planes, src: &Source) -> Vec<Change> {
         }
     }
     changes
+}
+
+/// Per tile: does it hold any cloud cell? (A pass over the words; most are zero.)
+fn source_tiles(cld: &BitGrid, td: Dims) -> Vec<bool> {
+    let d = cld.dims();
+    let wpr = cld.words_per_row();
+    let mut out = vec![false; td.cells()];
+    out.par_chunks_mut(td.nx * td.ny).enumerate().for_each(|(tz, layer)| {
+        for k in tz * TILE..((tz + 1) * TILE).min(d.nz) {
+            for j in 0..d.ny {
+                let row = cld.row(j, k);
+                for (w, &word) in row.iter().enumerate().take(wpr) {
+                    if word == 0 {
+                        continue;
+                    }
+                    for b in 0..64 / TILE {
+                        if (word >> (b * TILE)) & 0xff != 0 {
+                            layer[(j / TILE) * td.nx + w * (64 / TILE) + b] = true;
+                        }
+                    }
+                }
+            }
+        }
+    });
+    out
+}
+
+/// OR of `flags` over a box of ±`reach` cells per axis (wrapping if `periodic`), axis by axis.
+fn dilate(flags: &[bool], d: Dims, reach: [usize; 3], periodic: bool) -> Vec<bool> {
+    let mut cur = flags.to_vec();
+    for ((n, stride), reach) in [(d.nx, 1), (d.ny, d.nx), (d.nz, d.nx * d.ny)].into_iter().zip(reach) {
+        let src = cur.clone();
+        for (i, c) in cur.iter_mut().enumerate() {
+            let p = (i / stride) % n;
+            let base = i - p * stride;
+            let r = reach as isize;
+            *c = (-r..=r).any(|o| {
+                let q = p as isize + o;
+                let q = if periodic { q.rem_euclid(n as isize) } else { q };
+                q >= 0 && (q as usize) < n && src[base + q as usize * stride]
+            });
+        }
+    }
+    cur
 }
 
 /// Tile ranges (inclusive) covering cells `lo..=hi` on an axis of `n` cells.

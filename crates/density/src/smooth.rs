@@ -1,9 +1,11 @@
 //! Smoothing straight from the bit planes, one 8³ tile at a time.
 //!
-//! A tile reads its source window (the tile plus the kernel radius on every side) row by row
-//! from the packed `cld` words. For separable kernels of radius ≤ 3 the x pass is a table
-//! lookup: the 4 + 2r window bits of four neighbouring outputs index a table of their four
-//! x-filtered sums, so a row of 8 outputs costs two lookups; the y and z passes then run over
+//! A tile computes its 8³ cells and the one-cell shell around them (10³), so the majorants of
+//! its occupancy bricks, which must cover one cell beyond each brick, come out of the same
+//! computation, exactly. It reads its source window (that plus the kernel radius on every
+//! side) row by row from the packed `cld` words. For separable kernels of radius ≤ 3 the x pass
+//! is a table lookup: the 4 + 2r window bits of four neighbouring outputs index a table of
+//! their four x-filtered sums, so a row costs three lookups; the y and z passes then run over
 //! small cache-resident buffers. Fading cells, wide kernels and the non-separable metaball
 //! unpack the window to floats first. Nothing is ever expanded to a whole-grid byte array.
 //!
@@ -113,32 +115,50 @@ fn wrap(c: isize, n: usize, periodic: bool) -> Option<usize> {
     }
 }
 
+/// `len` (≤ 64) bits of a row starting at x = `s`, all inside the row.
+#[inline(always)]
+fn extract(row: &[u64], s: usize, len: usize) -> u64 {
+    let (w, sh) = (s / 64, s % 64);
+    let mut v = row[w] >> sh;
+    if sh + len > 64 {
+        v |= row[w + 1] << (64 - sh);
+    }
+    if len >= 64 {
+        v
+    } else {
+        v & ((1u64 << len) - 1)
+    }
+}
+
 /// `len` (≤ 64) bits of row (j, k) starting at x = `x0`; cells outside read as the boundary says.
-#[inline]
 pub(crate) fn row_bits(g: &BitGrid, j: isize, k: isize, x0: isize, len: usize, periodic: bool) -> u64 {
     let d = g.dims();
     let (Some(j), Some(k)) = (wrap(j, d.ny, periodic), wrap(k, d.nz, periodic)) else {
         return 0;
     };
     let row = g.row(j, k);
-    let mask = if len >= 64 { !0 } else { (1u64 << len) - 1 };
-    if x0 >= 0 && x0 as usize + len <= d.nx {
-        let s = x0 as usize;
-        let (w, sh) = (s / 64, s % 64);
-        let mut v = row[w] >> sh;
-        if sh + len > 64 {
-            v |= row[w + 1] << (64 - sh);
-        }
-        return v & mask;
+    let n = d.nx as isize;
+    if !periodic {
+        let (a, b) = (x0.max(0), (x0 + len as isize).min(n));
+        return if a < b { extract(row, a as usize, (b - a) as usize) << (a - x0) } else { 0 };
     }
-    let mut v = 0u64;
-    for t in 0..len {
-        if let Some(x) = wrap(x0 + t as isize, d.nx, periodic) {
-            v |= ((row[x / 64] >> (x % 64)) & 1) << t;
-        }
+    // Periodic: contiguous segments of the wrapped range.
+    let (mut v, mut filled, mut pos) = (0u64, 0usize, x0);
+    while filled < len {
+        let x = pos.rem_euclid(n) as usize;
+        let seg = (len - filled).min(d.nx - x);
+        v |= extract(row, x, seg) << filled;
+        filled += seg;
+        pos += seg as isize;
     }
     v
 }
+
+/// Outputs per axis of an extended tile: the tile and one cell around it, so that the
+/// majorants of its bricks (which see one cell further) come from the same computation.
+pub(crate) const E: usize = T + 2;
+/// Outputs computed per x row: three table lookups of four.
+pub(crate) const X: usize = 12;
 
 /// A kernel prepared for tiles: normalising total, x-pass table, non-zero rows.
 #[derive(Debug, Clone)]
@@ -153,6 +173,9 @@ pub(crate) struct Compiled {
     table: Option<Vec<[f32; 4]>>,
     /// Sum of all weights, computed in the order the tiles sum.
     total: f32,
+    /// Box kernels: x-pass table of 4 counts in 16-bit lanes, and count → density.
+    box_table: Option<Vec<u64>>,
+    lut: Vec<f32>,
 }
 
 impl Compiled {
@@ -176,7 +199,18 @@ impl Compiled {
                         })
                         .collect()
                 });
-                Compiled { r, periodic, sep: Some(w.clone()), rows: Vec::new(), table, total }
+                // Box kernels sum counts exactly in integers (16-bit lanes of a u64, counts ≤
+                // 7³): the same values the float passes would give, count / n³, for less work.
+                let is_box = w.iter().all(|&v| v == 1.0) && r <= TABLE_MAX_RADIUS;
+                let box_table = is_box.then(|| {
+                    let m = (1usize << (2 * r + 1)) - 1;
+                    (0..1usize << (4 + 2 * r))
+                        .map(|idx| (0..4).map(|o| (((idx >> o) & m).count_ones() as u64) << (16 * o)).sum())
+                        .collect()
+                });
+                let lut =
+                    if is_box { (0..=n * n * n).map(|c| c as f32 / total).collect() } else { Vec::new() };
+                Compiled { r, periodic, sep: Some(w.clone()), rows: Vec::new(), table, total, box_table, lut }
             }
             Shape::Full(w) => {
                 let mut rows = Vec::new();
@@ -189,45 +223,99 @@ impl Compiled {
                     }
                 }
                 let total = rows.iter().fold(0.0f32, |a, (_, _, p)| a + xsum(p, |_| 1.0));
-                Compiled { r, periodic, sep: None, rows, table: None, total }
+                Compiled {
+                    r,
+                    periodic,
+                    sep: None,
+                    rows,
+                    table: None,
+                    total,
+                    box_table: None,
+                    lut: Vec::new(),
+                }
             }
         }
     }
 
-    /// Window edge: the tile plus the radius on both sides.
+    /// Source rows per y/z axis: the extended tile plus the radius on both sides.
     fn win(&self) -> usize {
-        T + 2 * self.r
+        E + 2 * self.r
+    }
+    /// Source bits per x row.
+    fn win_x(&self) -> usize {
+        X + 2 * self.r
     }
 
     pub fn scratch(&self) -> Scratch {
-        let w = self.win();
+        let (w, wx) = (self.win(), self.win_x());
         Scratch {
             bits: vec![0; w * w],
-            vals: vec![0.0; w * w * w],
-            xs: vec![0.0; w * w * T],
-            ys: vec![0.0; w * T * T],
-            out: vec![0.0; T * T * T],
+            vals: vec![0.0; w * w * wx],
+            xs: vec![[0.0; X]; w * w],
+            ys: vec![[0.0; X]; w * E],
+            out: vec![[0.0; X]; E * E],
             layer: vec![false; w],
+            ci: vec![[0; 3]; w * w + w * E + E * E],
+            counts: vec![[0; X]; E * E],
+            is_count: false,
         }
     }
 
-    /// Density of the tile whose first cell is (x0, y0, z0) into `s.out` (x fastest, 8³; cells
-    /// past the grid edge are computed but meaningless). Returns false, leaving `out` stale,
-    /// when the source window holds no cloud at all (the tile is all zero).
-    pub fn tile(&self, src: &Source, x0: usize, y0: usize, z0: usize, s: &mut Scratch) -> bool {
-        let w = self.win();
-        let r = self.r as isize;
-        let (bx, by, bz) = (x0 as isize - r, y0 as isize - r, z0 as isize - r);
-        let mut any = false;
-        for zz in 0..w {
-            for yy in 0..w {
-                let b = row_bits(src.cld, by + yy as isize, bz + zz as isize, bx, w, self.periodic);
-                s.bits[zz * w + yy] = b;
-                any |= b != 0;
+    /// Window bits of every (y, z) row of the window starting at (bx, by, bz); false if none set.
+    fn gather(&self, g: &BitGrid, bx: isize, by: isize, bz: isize, bits: &mut [u64]) -> bool {
+        let (w, wx) = (self.win(), self.win_x());
+        let d = g.dims();
+        let interior = bx >= 0
+            && by >= 0
+            && bz >= 0
+            && bx as usize + wx <= d.nx
+            && by as usize + w <= d.ny
+            && bz as usize + w <= d.nz;
+        let mut any = 0u64;
+        if interior {
+            // One word offset and shift for every row: a funnel shift per row.
+            let (wpr, words) = (g.words_per_row(), g.words());
+            let (wi, sh) = (bx as usize / 64, bx as usize % 64);
+            let mask = (1u64 << wx) - 1;
+            let two = sh + wx > 64;
+            for zz in 0..w {
+                for yy in 0..w {
+                    let at = ((bz as usize + zz) * d.ny + by as usize + yy) * wpr + wi;
+                    let mut v = words[at] >> sh;
+                    if two {
+                        v |= words[at + 1] << (64 - sh);
+                    }
+                    let v = v & mask;
+                    bits[zz * w + yy] = v;
+                    any |= v;
+                }
+            }
+        } else {
+            for zz in 0..w {
+                for yy in 0..w {
+                    let v = row_bits(g, by + yy as isize, bz + zz as isize, bx, wx, self.periodic);
+                    bits[zz * w + yy] = v;
+                    any |= v;
+                }
             }
         }
-        if !any {
+        any != 0
+    }
+
+    /// Density of the extended tile around the tile whose first cell is (x0, y0, z0): cells
+    /// x0 − 1 + e for e in 0..10 per axis, into `s.out[ez·10 + ey][ex]` (entries for cells
+    /// past the grid are meaningless). Returns false, leaving `out` stale, when the source
+    /// window holds no cloud at all (everything is zero).
+    pub fn tile(&self, src: &Source, x0: usize, y0: usize, z0: usize, s: &mut Scratch) -> bool {
+        let o = self.r as isize + 1;
+        let (bx, by, bz) = (x0 as isize - o, y0 as isize - o, z0 as isize - o);
+        if !self.gather(src.cld, bx, by, bz, &mut s.bits) {
             return false;
+        }
+        s.is_count = false;
+        if let (Some(tab), None) = (&self.box_table, &src.fade) {
+            self.box_counts(tab, s);
+            return true;
         }
         let direct = src.fade.is_some() || self.table.is_none() || self.sep.is_none();
         if direct {
@@ -242,11 +330,11 @@ impl Compiled {
 
     /// Source values of the window as floats (cloud bits times their fade factor).
     fn unpack(&self, src: &Source, bx: isize, by: isize, bz: isize, s: &mut Scratch) {
-        let w = self.win();
+        let (w, wx) = (self.win(), self.win_x());
         for zz in 0..w {
             for yy in 0..w {
                 let b = s.bits[zz * w + yy];
-                let v = &mut s.vals[(zz * w + yy) * w..(zz * w + yy + 1) * w];
+                let v = &mut s.vals[(zz * w + yy) * wx..(zz * w + yy + 1) * wx];
                 match (&src.fade, b) {
                     (_, 0) => v.fill(0.0),
                     (None, _) => {
@@ -258,8 +346,9 @@ impl Compiled {
                         let mut c = [0u32; 64];
                         for (p, plane) in f.timer.iter().enumerate() {
                             let tb =
-                                row_bits(plane, by + yy as isize, bz + zz as isize, bx, w, self.periodic) & b;
-                            for (t, ct) in c.iter_mut().take(w).enumerate() {
+                                row_bits(plane, by + yy as isize, bz + zz as isize, bx, wx, self.periodic)
+                                    & b;
+                            for (t, ct) in c.iter_mut().take(wx).enumerate() {
                                 *ct |= (((tb >> t) & 1) as u32) << p;
                             }
                         }
@@ -273,91 +362,179 @@ impl Compiled {
     }
 
     fn separable(&self, wt: &[f32], direct: bool, s: &mut Scratch) {
-        let w = self.win();
+        let (w, wx) = (self.win(), self.win_x());
         let n = wt.len();
-        // x pass: (w·w) rows of 8 outputs.
+        // x pass: (w·w) rows of 12 outputs.
         for zz in 0..w {
             let mut layer_any = false;
             for yy in 0..w {
                 let row = zz * w + yy;
                 let b = s.bits[row];
-                let xs = &mut s.xs[row * T..(row + 1) * T];
+                let xs = &mut s.xs[row];
                 if b == 0 {
-                    xs.fill(0.0);
+                    *xs = [0.0; X];
                     continue;
                 }
                 layer_any = true;
                 if direct {
-                    let v = &s.vals[row * w..(row + 1) * w];
+                    let v = &s.vals[row * wx..(row + 1) * wx];
                     for (o, x) in xs.iter_mut().enumerate() {
                         *x = xsum(wt, |d| v[o + d]);
                     }
                 } else if let Some(tab) = &self.table {
                     let m = (1usize << (4 + 2 * self.r)) - 1;
-                    xs[..4].copy_from_slice(&tab[b as usize & m]);
-                    xs[4..].copy_from_slice(&tab[(b >> 4) as usize & m]);
+                    let (a, b2, c) =
+                        (&tab[b as usize & m], &tab[(b >> 4) as usize & m], &tab[(b >> 8) as usize & m]);
+                    *xs = [a[0], a[1], a[2], a[3], b2[0], b2[1], b2[2], b2[3], c[0], c[1], c[2], c[3]];
                 }
             }
             s.layer[zz] = layer_any;
         }
-        // y pass: w layers of 8×8.
+        // y pass: w layers of 10 rows.
         for zz in 0..w {
-            let ys = &mut s.ys[zz * T * T..(zz + 1) * T * T];
+            let ys = &mut s.ys[zz * E..(zz + 1) * E];
             if !s.layer[zz] {
-                ys.fill(0.0);
+                ys.fill([0.0; X]);
                 continue;
             }
-            for y in 0..T {
-                let mut acc = [0.0f32; T];
+            let xs = &s.xs[zz * w..(zz + 1) * w];
+            for (y, out) in ys.iter_mut().enumerate() {
+                let mut acc = [0.0f32; X];
                 for (dy, &wy) in wt.iter().enumerate() {
-                    let xs = &s.xs[(zz * w + y + dy) * T..(zz * w + y + dy + 1) * T];
-                    for o in 0..T {
-                        acc[o] += wy * xs[o];
+                    let x = &xs[y + dy];
+                    for o in 0..X {
+                        acc[o] += wy * x[o];
                     }
                 }
-                ys[y * T..(y + 1) * T].copy_from_slice(&acc);
+                *out = acc;
             }
         }
         // z pass and normalisation.
-        for z in 0..T {
-            for y in 0..T {
-                let mut acc = [0.0f32; T];
+        for z in 0..E {
+            for y in 0..E {
+                let mut acc = [0.0f32; X];
                 for dz in 0..n {
                     if !s.layer[z + dz] {
                         continue;
                     }
-                    let ys = &s.ys[((z + dz) * T + y) * T..((z + dz) * T + y + 1) * T];
-                    for o in 0..T {
-                        acc[o] += wt[dz] * ys[o];
+                    let (wz, ys) = (wt[dz], &s.ys[(z + dz) * E + y]);
+                    for o in 0..X {
+                        acc[o] += wz * ys[o];
                     }
                 }
-                let out = &mut s.out[(z * T + y) * T..(z * T + y + 1) * T];
-                for o in 0..T {
-                    out[o] = acc[o] / self.total;
-                }
+                s.out[z * E + y] = self.normalise(acc);
             }
         }
     }
 
-    fn full(&self, s: &mut Scratch) {
+    /// Box kernels: x, y and z passes as sums of 16-bit lane counts, 4 lanes per u64.
+    fn box_counts(&self, tab: &[u64], s: &mut Scratch) {
         let w = self.win();
-        for z in 0..T {
-            for y in 0..T {
-                let mut acc = [0.0f32; T];
+        let n = 2 * self.r + 1;
+        let m = (1usize << (4 + 2 * self.r)) - 1;
+        let (xs, rest) = s.ci.split_at_mut(w * w);
+        let (ys, zs) = rest.split_at_mut(w * E);
+        for (x, &b) in xs.iter_mut().zip(&s.bits) {
+            let b = b as usize;
+            *x = if b == 0 { [0; 3] } else { [tab[b & m], tab[(b >> 4) & m], tab[(b >> 8) & m]] };
+        }
+        for zz in 0..w {
+            for y in 0..E {
+                let mut a = [0u64; 3];
+                for dy in 0..n {
+                    let x = &xs[zz * w + y + dy];
+                    a = [a[0] + x[0], a[1] + x[1], a[2] + x[2]];
+                }
+                ys[zz * E + y] = a;
+            }
+        }
+        for z in 0..E {
+            for y in 0..E {
+                let mut a = [0u64; 3];
+                for dz in 0..n {
+                    let x = &ys[(z + dz) * E + y];
+                    a = [a[0] + x[0], a[1] + x[1], a[2] + x[2]];
+                }
+                zs[z * E + y] = a;
+                let c = &mut s.counts[z * E + y];
+                for (e, v) in c.iter_mut().enumerate() {
+                    *v = (a[e / 4] >> (16 * (e % 4))) as u16 as i16;
+                }
+            }
+        }
+        s.is_count = true;
+    }
+
+    /// Extended-tile row (ez, ey), entries `e0..e0 + out.len()`, as densities.
+    #[inline]
+    pub fn row_into(&self, s: &Scratch, ez: usize, ey: usize, e0: usize, out: &mut [f32]) {
+        if s.is_count {
+            let c = &s.counts[ez * E + ey][e0..e0 + out.len()];
+            for (o, &v) in out.iter_mut().zip(c) {
+                *o = self.lut[v as usize];
+            }
+        } else {
+            out.copy_from_slice(&s.out[ez * E + ey][e0..e0 + out.len()]);
+        }
+    }
+
+    /// Per x entry, the largest density over extended-tile rows zs × ys.
+    pub fn column_max(
+        &self,
+        s: &Scratch,
+        zs: std::ops::Range<usize>,
+        ys: std::ops::Range<usize>,
+    ) -> [f32; X] {
+        if s.is_count {
+            let mut col = [0i16; X];
+            for z in zs {
+                for r in &s.counts[z * E + ys.start..z * E + ys.end] {
+                    for e in 0..X {
+                        col[e] = col[e].max(r[e]);
+                    }
+                }
+            }
+            col.map(|c| self.lut[c.max(0) as usize])
+        } else {
+            let mut col = [0.0f32; X];
+            for z in zs {
+                for r in &s.out[z * E + ys.start..z * E + ys.end] {
+                    for e in 0..X {
+                        col[e] = if r[e] > col[e] { r[e] } else { col[e] };
+                    }
+                }
+            }
+            col
+        }
+    }
+
+    /// Divide by the kernel total (a correctly rounded division, so box kernels give exact
+    /// count / n³ and a full window exactly 1).
+    #[inline(always)]
+    fn normalise(&self, acc: [f32; X]) -> [f32; X] {
+        let mut o = [0.0f32; X];
+        for i in 0..X {
+            o[i] = acc[i] / self.total;
+        }
+        o
+    }
+
+    fn full(&self, s: &mut Scratch) {
+        let (w, wx) = (self.win(), self.win_x());
+        for z in 0..E {
+            for y in 0..E {
+                let mut acc = [0.0f32; X];
                 for (dy, dz, p) in &self.rows {
                     let row = (z + dz) * w + y + dy;
                     if s.bits[row] == 0 {
                         continue;
                     }
-                    let v = &s.vals[row * w..(row + 1) * w];
-                    for o in 0..T {
+                    let v = &s.vals[row * wx..(row + 1) * wx];
+                    for o in 0..X {
                         acc[o] += xsum(p, |d| v[o + d]);
                     }
                 }
-                let out = &mut s.out[(z * T + y) * T..(z * T + y + 1) * T];
-                for o in 0..T {
-                    out[o] = acc[o] / self.total;
-                }
+                s.out[z * E + y] = self.normalise(acc);
             }
         }
     }
@@ -377,8 +554,13 @@ fn xsum(w: &[f32], v: impl Fn(usize) -> f32) -> f32 {
 pub(crate) struct Scratch {
     bits: Vec<u64>,
     vals: Vec<f32>,
-    xs: Vec<f32>,
-    ys: Vec<f32>,
-    pub out: Vec<f32>,
+    xs: Vec<[f32; X]>,
+    ys: Vec<[f32; X]>,
+    /// The extended tile's densities, one row of 12 (10 used) per (y, z), x fastest.
+    pub out: Vec<[f32; X]>,
     layer: Vec<bool>,
+    /// Box kernels: lane counts of the x, y and z passes, and the final counts unpacked.
+    ci: Vec<[u64; 3]>,
+    counts: Vec<[i16; X]>,
+    is_count: bool,
 }

@@ -53,26 +53,27 @@ fn reference(k: &KernelSpec, src: &Source) -> (Vec<f64>, Vec<u32>) {
         .flat_map(|z| (-r..=r).flat_map(move |y| (-r..=r).map(move |x| (x, y, z))))
         .map(|(x, y, z)| k.weight(x, y, z) as f64)
         .sum();
+    let taps: Vec<(i64, i64, i64, f64)> = (-r..=r)
+        .flat_map(|z| (-r..=r).flat_map(move |y| (-r..=r).map(move |x| (x, y, z))))
+        .map(|(x, y, z)| (x, y, z, k.weight(x, y, z) as f64))
+        .collect();
     let mut out = vec![0.0; d.cells()];
     let mut counts = vec![0u32; d.cells()];
     for kk in 0..d.nz {
         for j in 0..d.ny {
             for i in 0..d.nx {
                 let (mut s, mut c) = (0.0f64, 0u32);
-                for dz in -r..=r {
-                    for dy in -r..=r {
-                        for dx in -r..=r {
-                            let (Some(x), Some(y), Some(z)) = (
-                                wrap(i as i64 + dx, d.nx, periodic),
-                                wrap(j as i64 + dy, d.ny, periodic),
-                                wrap(kk as i64 + dz, d.nz, periodic),
-                            ) else {
-                                continue;
-                            };
-                            let v = src.value(x, y, z);
-                            s += k.weight(dx, dy, dz) as f64 * v as f64;
-                            c += src.cld.get(x, y, z) as u32;
-                        }
+                for &(dx, dy, dz, w) in &taps {
+                    let (Some(x), Some(y), Some(z)) = (
+                        wrap(i as i64 + dx, d.nx, periodic),
+                        wrap(j as i64 + dy, d.ny, periodic),
+                        wrap(kk as i64 + dz, d.nz, periodic),
+                    ) else {
+                        continue;
+                    };
+                    if src.cld.get(x, y, z) {
+                        s += w * src.value(x, y, z) as f64;
+                        c += 1;
                     }
                 }
                 out[d.index(i, j, kk)] = s / total;
@@ -125,6 +126,34 @@ fn kernels_match_direct_convolution() {
                     let n3 = (2 * k.radius + 1).pow(3) as f32;
                     assert_eq!(g, counts[c] as f32 / n3, "{} must be exact", k.name);
                 }
+            }
+        }
+    }
+}
+
+#[test]
+fn sparse_fields_wrap_across_partial_tiles() {
+    // 33 cells: the last tile holds one cell, so a wrap of 2 cells reaches two tiles back.
+    for (n, k) in kernels().into_iter().enumerate() {
+        for c in [0, 32] {
+            let axis = (n + c) % 3;
+            let mut size = [12; 3];
+            size[axis] = 33;
+            let d = Dims::new(size[0], size[1], size[2], 4.0).unwrap();
+            let mut at = [5; 3];
+            at[axis] = c;
+            let mut cld = BitGrid::zeros(d);
+            cld.set(at[0], at[1], at[2], true);
+            let src = Source::new(&cld);
+            let got = smooth(&k, &src, bbox(d)).unwrap();
+            let (want, _) = reference(&k, &src);
+            for n in 0..d.cells() {
+                assert!(
+                    (got.data[n] as f64 - want[n]).abs() <= bound(&k),
+                    "{} {:?} cloud at {c}, cell {n}",
+                    k.name,
+                    k.boundary
+                );
             }
         }
     }
@@ -331,8 +360,8 @@ fn one_changed_cell_recomputes_one_tile() {
     let v = cld.get(20, 20, 20);
     cld.set(20, 20, 20, !v);
     let st = b.update(&Source::new(&cld)).unwrap();
-    // Cells 19..=21 lie in tile 2 on every axis; its 2³ bricks of 4 dilated by one brick: 4³.
-    assert_eq!((st.tiles, st.bricks, st.full), (1, 64, false));
+    // Density changes in cells 19..=21, majorants one cell further: all in tile 2 on every axis.
+    assert_eq!((st.tiles, st.full), (1, false));
     // At a tile corner the change reaches 8 tiles.
     let v = cld.get(16, 16, 16);
     cld.set(16, 16, 16, !v);

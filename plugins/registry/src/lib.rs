@@ -3,24 +3,30 @@
 //! script crate through [`Registry::rules`] etc.
 
 use nimbus_core::{Catalog, PluginInfo, PluginKind};
+use nimbus_density::KernelSpec;
 use nimbus_illumination::PhaseFunction;
 use std::sync::Arc;
 
 /// Every plug-in kind's catalog.
 #[derive(Clone)]
 pub struct Registry {
+    pub kernels: Catalog<KernelSpec>,
     pub phases: Catalog<Arc<dyn PhaseFunction>>,
 }
 
 impl Registry {
     /// The native plug-ins.
     pub fn builtin() -> Registry {
-        Registry { phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()) }
+        Registry {
+            kernels: Catalog::new(PluginKind::Kernel, nimbus_density::kernel_entries()),
+            phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
+        }
     }
 
     /// Every registered plug-in, grouped by kind in a fixed order.
     pub fn all(&self) -> Vec<&PluginInfo> {
         let mut v: Vec<&PluginInfo> = Vec::new();
+        v.extend(self.kernels.infos());
         v.extend(self.phases.infos());
         v
     }

@@ -4,6 +4,7 @@
 
 use nimbus_automaton::RuleSpec;
 use nimbus_core::{Catalog, PluginInfo, PluginKind};
+use nimbus_density::KernelSpec;
 use nimbus_illumination::PhaseFunction;
 use std::sync::Arc;
 
@@ -11,6 +12,7 @@ use std::sync::Arc;
 #[derive(Clone)]
 pub struct Registry {
     pub rules: Catalog<RuleSpec>,
+    pub kernels: Catalog<KernelSpec>,
     pub phases: Catalog<Arc<dyn PhaseFunction>>,
 }
 
@@ -19,6 +21,7 @@ impl Registry {
     pub fn builtin() -> Registry {
         Registry {
             rules: Catalog::new(PluginKind::Rule, nimbus_rules::entries()),
+            kernels: Catalog::new(PluginKind::Kernel, nimbus_density::kernel_entries()),
             phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
         }
     }
@@ -27,6 +30,7 @@ impl Registry {
     pub fn all(&self) -> Vec<&PluginInfo> {
         let mut v: Vec<&PluginInfo> = Vec::new();
         v.extend(self.rules.infos());
+        v.extend(self.kernels.infos());
         v.extend(self.phases.infos());
         v
     }

@@ -3,8 +3,10 @@
 
 pub mod light;
 pub mod medium;
+pub mod path;
 pub mod phase;
 
 pub use light::{LightModel, LightVolume};
 pub use medium::{Medium, Sky, Sun, VolumeScene};
+pub use path::{PathImage, PathMode, PathStats, PathTracer};
 pub use phase::PhaseFunction;

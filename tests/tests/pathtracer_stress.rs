@@ -122,16 +122,14 @@ fn stress_cases_stay_finite_and_bounded() {
     let mut case = 0;
     for tau_cell in [1e-6f32, 1e-2, 1.0, 1e2, 1e6] {
         for albedo in [0.0f32, 1.0] {
-            for (lumpy, grid) in [(false, &uniform), (true, &cloud(8))] {
+            for grid in [&uniform, &cloud(8)] {
                 let sigma_t = tau_cell / h;
                 let ph = phases[case % phases.len()].clone();
                 let sun = suns[case % suns.len()];
                 case += 1;
                 let s = scene(grid.clone(), sigma_t, albedo, ph.clone(), sun);
                 // Camera outside, and inside the medium; a zenith view needs another up vector.
-                // Tracking cost grows with majorant × length through the thin parts of a brick:
-                // a lumpy medium of 1e6 per cell gets a 2×2 image (about 0.2 s a path).
-                let w = if lumpy && tau_cell > 1e4 { 2 } else { 4 };
+                let w = 4;
                 for cam in [
                     camera(w),
                     Camera {
@@ -168,4 +166,12 @@ fn stress_cases_stay_finite_and_bounded() {
             }
         }
     }
+}
+
+/// `cargo test --release -p nimbus-tests --test pathtracer_stress -- --ignored --nocapture`
+#[test]
+#[ignore = "benchmark: prints tables"]
+fn print_benchmarks() {
+    nimbus_phase::run_phase_bench().unwrap();
+    nimbus_illumination::path::run_path_bench(phase("henyey-greenstein", Some(0.5))).unwrap();
 }

@@ -80,17 +80,19 @@ pub fn phase_bench_table(g: f32, n: usize, reps: usize) -> Result<String> {
     let mu: Vec<f32> = (0..n).map(|i| -1.0 + 2.0 * ((i * 7919) % n) as f32 / n as f32).collect();
     let cs = CornetteShanks::new(g);
     let hgf = HenyeyGreenstein { g };
-    let fan_g = g.clamp(-crate::fan2014::NEGATIVE_ABOVE, crate::fan2014::NEGATIVE_ABOVE);
-    let fan_n = Fan2014::new(fan_g, true, false)?;
-    let fan_r = Fan2014::new(fan_g, false, false)?;
+    // Beyond |g| = 0.477 eq. 12 goes negative: bench its clamped form there.
+    let clamp = g.abs() > crate::fan2014::NEGATIVE_ABOVE;
+    let fan_n = Fan2014::new(g, true, clamp)?;
+    let fan_r = Fan2014::new(g, false, clamp)?;
+    let fan_label = if clamp { " clamped" } else { "" };
     let lut = Tabulated::new((0..256).map(|i| cs.eval(-1.0 + 2.0 * i as f32 / 255.0)).collect())?;
     let mut rows: Vec<(String, (f64, f64), &dyn PhaseFunction)> = Vec::new();
     rows.push((format!("henyey-greenstein g={g}"), time(&hgf, &mu, reps), &hgf));
     let powf = HgPowf { g };
     rows.push((format!("HG (powf 1.5) g={g}"), time(&powf, &mu, reps), &powf));
     rows.push((format!("cornette-shanks g={g}"), time(&cs, &mu, reps), &cs));
-    rows.push((format!("fan2014 normalised g={fan_g}"), time(&fan_n, &mu, reps), &fan_n));
-    rows.push((format!("fan2014 raw g={fan_g}"), time(&fan_r, &mu, reps), &fan_r));
+    rows.push((format!("fan2014 normalised{fan_label} g={g}"), time(&fan_n, &mu, reps), &fan_n));
+    rows.push((format!("fan2014 raw{fan_label} g={g}"), time(&fan_r, &mu, reps), &fan_r));
     rows.push(("rayleigh".into(), time(&Rayleigh, &mu, reps), &Rayleigh));
     rows.push(("tabulated 256 (CS)".into(), time(&lut, &mu, reps), &lut));
     let mut s = String::new();
@@ -100,13 +102,13 @@ pub fn phase_bench_table(g: f32, n: usize, reps: usize) -> Result<String> {
     );
     let _ = writeln!(
         s,
-        "{:<30} {:>9} {:>9} {:>12} {:>8} {:>12} {:>8}",
+        "{:<34} {:>9} {:>9} {:>12} {:>8} {:>12} {:>8}",
         "function", "scalar", "vector", "rms vs CS", "% CS", "rms vs HG", "% HG"
     );
     for (name, (ts, tv), p) in &rows {
         let (ec, pc) = rms_vs(*p, &cs);
         let (eh, ph) = rms_vs(*p, &hgf);
-        let _ = writeln!(s, "{name:<30} {ts:>9.2} {tv:>9.3} {ec:>12.5} {pc:>7.1}% {eh:>12.5} {ph:>7.1}%");
+        let _ = writeln!(s, "{name:<34} {ts:>9.2} {tv:>9.3} {ec:>12.5} {pc:>7.1}% {eh:>12.5} {ph:>7.1}%");
     }
     let _ = writeln!(
         s,

@@ -4,7 +4,7 @@
 //!
 //! It is Cornette-Shanks with the exponent 3/2 dropped and a g·μ term added. Facts (checked by
 //! the tests): at g = 0 it is Rayleigh; ∫ P dΩ = 4π only at g = 0 (0.92·4π at g = 0.3, 0.78·4π
-//! at 0.5, 0.50·4π at 0.76); and P(−1) < 0 for |g| > 0.477 (P(μ; −g) = P(−μ; g)).
+//! at 0.5, 0.50·4π at 0.76); and P(−1) < 0 for |g| > 0.476955 (P(μ; −g) = P(−μ; g)).
 //!
 //! Two choices, both parameters:
 //! - `form`: `normalised` (default) divides by the integral so ∫ p dΩ = 1, like every other
@@ -18,8 +18,9 @@ use nimbus_core::{Error, Result};
 use nimbus_illumination::PhaseFunction;
 use std::f32::consts::PI;
 
-/// |g| beyond which eq. 12 is negative backward (root of 3(1 − g) = g(2 + g²)(1 + g)).
-pub const NEGATIVE_ABOVE: f32 = 0.4770;
+/// |g| beyond which eq. 12 is negative backward: the root of 3(1 − g) = g(2 + g²)(1 + g), where
+/// P(−1) = 0 (the minimum over the sphere is at μ = −1), 0.476955…; rounded down.
+pub const NEGATIVE_ABOVE: f32 = 0.47695;
 
 /// Eq. 12 exactly as printed (can be negative).
 #[inline(always)]
@@ -59,7 +60,7 @@ impl Fan2014 {
                 "fan2014: with g = {g} eq. 12 is negative (down to {min:.3}) in part of the sphere"
             ))
             .with_help(format!(
-                "use |g| <= {NEGATIVE_ABOVE}, or negative=clamp to use max(P, 0) in place of the negative part"
+                "use |g| <= {NEGATIVE_ABOVE} (the paper's g ≈ 0.3 is fine), or negative=clamp to use max(P, 0) in place of the negative part"
             )));
         }
         // Warp near the peak of 1/(1 + g² − 2gμ): HG with the same forward/backward ratio,

@@ -51,7 +51,7 @@ fn cases() -> Vec<(String, Arc<dyn PhaseFunction>)> {
                     ("negative", Value::Text("clamp".into())),
                 ]),
             );
-            if g.abs() <= 0.477 {
+            if g.abs() <= crate::fan2014::NEGATIVE_ABOVE as f64 {
                 add("fan2014", p(&[("g", Value::Float(g)), ("form", Value::Text(form.into()))]));
             }
         }
@@ -308,8 +308,10 @@ fn fan2014_facts_from_the_sources() {
         assert!((got - want).abs() < 0.006, "∫ eq.12 dΩ / 4π at g = {g}: {got}, sources say {want}");
     }
     assert!((fan2014_raw(0.9, -1.0) + 0.84).abs() < 0.01);
-    assert!(fan2014_raw(0.476, -1.0) > 0.0 && fan2014_raw(0.478, -1.0) < 0.0);
-    assert!(Fan2014::new(0.47, true, false).is_ok());
+    assert!(fan2014_raw(0.4769, -1.0) > 0.0 && fan2014_raw(0.4770, -1.0) < 0.0);
+    assert!(Fan2014::new(crate::fan2014::NEGATIVE_ABOVE, true, false).is_ok());
+    assert!(Fan2014::new(-crate::fan2014::NEGATIVE_ABOVE, false, false).is_ok());
+    assert!(Fan2014::new(0.4770, true, false).is_err());
     let e = Fan2014::new(0.6, true, false).unwrap_err();
     assert!(e.help.unwrap().contains("clamp"));
     assert!(Fan2014::new(-0.6, false, false).is_err());

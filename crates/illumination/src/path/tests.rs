@@ -59,6 +59,25 @@ fn majorants_bound_every_sample() {
 }
 
 #[test]
+fn dual_majorants_bound_every_sample() {
+    for seed in 0..4 {
+        let g = if seed % 2 == 0 { random_grid(seed, [7, 5, 6], true) } else { spiky_grid(seed) };
+        let dual = super::tracking::dual_majorants(&g).unwrap();
+        let (nx, ny, nz) = (g.dims.nx, g.dims.ny, g.dims.nz);
+        let mut r = SplitMix64::stream(seed, 4, 0, 0);
+        let h = g.bbox.cell_size(g.dims);
+        for _ in 0..20000 {
+            let p = g.bbox.min + Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * g.bbox.size();
+            // Dual cell m spans cell coordinates [m − 0.5, m + 0.5).
+            let m = ((p - g.bbox.min) / h + 0.5).floor();
+            let (i, j, k) = ((m.x as usize).min(nx), (m.y as usize).min(ny), (m.z as usize).min(nz));
+            let bound = dual[(k * (ny + 1) + j) * (nx + 1) + i];
+            assert!(g.sample(p) <= bound * (1.0 + 1e-6), "{} > {bound}", g.sample(p));
+        }
+    }
+}
+
+#[test]
 fn ratio_tracking_matches_quadrature_transmittance() {
     let mut r = SplitMix64::stream(5, 0, 0, 0);
     for case in 0..12u64 {
@@ -89,6 +108,62 @@ fn ratio_tracking_matches_quadrature_transmittance() {
         let se_p = (exact * (1.0 - exact) / n as f64).sqrt() + 1e-3;
         assert!((p - exact).abs() < 4.0 * se_p, "case {case}: delta escape {p}, exact {exact}");
     }
+}
+
+/// Sparse, high-contrast grid: mostly empty with isolated dense cells.
+fn spiky_grid(seed: u64) -> DensityGrid {
+    let dims = Dims::new(12, 10, 8, 4.0).unwrap();
+    let bbox = Bbox::new(Vec3::new(-1.0, -0.5, 0.0), Vec3::new(1.0, 1.5, 1.2)).unwrap();
+    let mut r = SplitMix64::stream(seed, 1, 0, 0);
+    let data =
+        (0..dims.cells()).map(|_| if r.next_f32() < 0.04 { 1.0 + r.next_f32() } else { 0.0 }).collect();
+    DensityGrid::from_data(dims, bbox, data).unwrap()
+}
+
+#[test]
+fn refined_tracking_matches_quadrature_and_bricks() {
+    let mut r = SplitMix64::stream(8, 0, 0, 0);
+    let mut tested = 0;
+    for case in 0..40u64 {
+        let g = spiky_grid(case);
+        let occ = Occupancy::build(&g, 4);
+        let sigma_t = 20.0; // τ up to 5 per cell: refined
+        let tr = Tracker::new(&g, &occ, sigma_t).unwrap();
+        assert!(tr.refined());
+        let coarse = tr.clone().bricks_only();
+        let (o, d) = random_ray(&mut r);
+        let exact = (-optical_depth(&g, sigma_t, o, d)).exp();
+        if !(0.02..0.98).contains(&exact) {
+            continue;
+        }
+        tested += 1;
+        let n = 4000;
+        let mut rng = SplitMix64::stream(78, case, 0, 0);
+        for t in [&tr, &coarse] {
+            let (mut s, mut s2, mut esc) = (0.0f64, 0.0f64, 0);
+            for _ in 0..n {
+                let x = t.transmittance(o, d, &mut rng) as f64;
+                s += x;
+                s2 += x * x;
+                esc += t.walk(o, d, false, true, &mut rng).collision.is_none() as usize;
+            }
+            let mean = s / n as f64;
+            let se = ((s2 / n as f64 - mean * mean).max(0.0) / n as f64).sqrt() + 1e-4;
+            assert!((mean - exact).abs() < 4.0 * se, "case {case}: ratio {mean} ± {se}, exact {exact}");
+            let p = esc as f64 / n as f64;
+            assert!(
+                (p - exact).abs() < 4.0 * (exact * (1.0 - exact) / n as f64).sqrt() + 1e-3,
+                "case {case}: escape {p} vs {exact}"
+            );
+        }
+        // Tighter majorants mean fewer null collisions.
+        let mut rng = SplitMix64::stream(79, case, 0, 0);
+        let steps = |t: &Tracker, rng: &mut SplitMix64| {
+            (0..200).map(|_| t.walk(o, d, true, false, rng).steps as u64).sum::<u64>()
+        };
+        assert!(steps(&tr, &mut rng) <= steps(&coarse, &mut rng));
+    }
+    assert!(tested >= 8, "only {tested} rays had a testable transmittance");
 }
 
 #[test]

@@ -1,0 +1,1 @@
+//! Monte Carlo reference for what a light volume approximates (placeholder until written).

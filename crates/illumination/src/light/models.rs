@@ -1,0 +1,393 @@
+//! The light-model plug-ins: `single`, `mfs`, `octaves`.
+
+use super::sweep::{self, transmittance, SweepSpec};
+use super::{march, sky, LightModel, LightVolume};
+use crate::VolumeScene;
+use nimbus_core::{
+    geom::check_memory, Entry, Error, ParamKind, ParamSpec, PluginInfo, PluginKind, Resolved, Result,
+};
+use rayon::prelude::*;
+use std::f32::consts::PI;
+use std::sync::Arc;
+
+/// How the optical depth toward the sun is integrated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Integrator {
+    /// Per-voxel ray, exact integral of the trilinear field (Simpson per interpolation cell),
+    /// skipping empty bricks. Error: rounding only. Cost: O(cells · path length).
+    Exact,
+    /// Plane sweep with bilinear resampling of τ (see [`super::sweep`]). Cost: O(cells); the
+    /// resampling blurs τ sideways (by ≈ √(m·f(1−f)) cells after m planes of cloud, f the
+    /// fractional offset), exact when the sun lies along a grid axis.
+    Sweep,
+}
+
+/// The ambient sky term.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SkyTerm {
+    /// No sky light in the volume (`sky` channel empty).
+    None,
+    /// Every point sees the whole sky: sky(x) = 1.
+    Unoccluded,
+    /// Average of e^(−κ·τ(x, ω')) over a Lebedev quadrature of `dirs` directions.
+    Occluded { dirs: usize, kappa: f32 },
+}
+
+impl SkyTerm {
+    fn fill(&self, scene: &VolumeScene, n: usize) -> Result<Vec<f32>> {
+        match *self {
+            SkyTerm::None => Ok(Vec::new()),
+            SkyTerm::Unoccluded => {
+                let mut v = vec![0.0; n];
+                sky::unoccluded(scene, &mut v);
+                Ok(v)
+            }
+            SkyTerm::Occluded { dirs, kappa } => {
+                let mut v = vec![0.0; n];
+                sky::occluded(scene, dirs, kappa, &mut v)?;
+                Ok(v)
+            }
+        }
+    }
+}
+
+fn alloc(scene: &VolumeScene, channels: usize) -> Result<usize> {
+    let n = scene.density.dims.cells();
+    check_memory((n * 4 * channels) as u64, &format!("a {} light volume", scene.density.dims))?;
+    Ok(n)
+}
+
+/// Optical depth toward the sun, exact, on occupied cells (0 elsewhere), parallel over z slices.
+pub fn exact_tau(scene: &VolumeScene) -> Vec<f32> {
+    let d = scene.density.dims;
+    let occ = &scene.occupancy;
+    let b = occ.brick;
+    let dir = scene.sun.dir;
+    let sigma = scene.medium.sigma_t as f64;
+    let mut tau = vec![0.0f32; d.cells()];
+    tau.par_chunks_mut(d.nx * d.ny).enumerate().for_each(|(k, slice)| {
+        for j in 0..d.ny {
+            for bi in 0..occ.bdims.nx {
+                if occ.max[occ.bdims.index(bi, j / b, k / b)] == 0.0 {
+                    continue;
+                }
+                for i in bi * b..((bi + 1) * b).min(d.nx) {
+                    let c = glam::Vec3::new(i as f32, j as f32, k as f32);
+                    let t = sigma * march::density_integral(&scene.density, occ, c, dir);
+                    slice[j * d.nx + i] = t.min(1e30) as f32;
+                }
+            }
+        }
+    });
+    tau
+}
+
+/// Sun channels computed from the optical depth τ toward the sun by `emit`.
+fn sun_channels<const N: usize>(
+    scene: &VolumeScene,
+    integrator: Integrator,
+    emit: impl Fn(f32) -> [f32; N] + Sync,
+    mut outs: [&mut Vec<f32>; N],
+) {
+    match integrator {
+        Integrator::Exact => {
+            let tau = exact_tau(scene);
+            super::for_each_occupied(scene, |i| {
+                let v = emit(tau[i]);
+                for (o, x) in outs.iter_mut().zip(v) {
+                    o[i] = x;
+                }
+            });
+        }
+        Integrator::Sweep => sweep::sweep(
+            scene,
+            SweepSpec {
+                dir: scene.sun.dir,
+                default: 0.0,
+                step: |prev, tau| (prev + tau).min(1e30),
+                emit,
+                outs: outs.map(|o| o.as_mut_slice()),
+                accumulate: false,
+            },
+        ),
+    }
+}
+
+/// Single scattering (Blinn 1982, Dobashi 2000): sun(x) = e^(−∫σ_t ds toward the sun).
+#[derive(Debug, Clone)]
+pub struct Single {
+    pub integrator: Integrator,
+    pub sky: SkyTerm,
+}
+
+impl LightModel for Single {
+    fn name(&self) -> &str {
+        "single"
+    }
+    fn compute(&self, scene: &VolumeScene) -> Result<LightVolume> {
+        let n = alloc(scene, 2)?;
+        let mut sun = vec![0.0; n];
+        sun_channels(scene, self.integrator, |tau| [transmittance(tau)], [&mut sun]);
+        let sky = self.sky.fill(scene, n)?;
+        Ok(LightVolume { dims: scene.density.dims, bbox: scene.density.bbox, sun, ms: Vec::new(), sky })
+    }
+}
+
+/// The discrete form of Harris's light pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MfsForm {
+    /// Harris's recurrence per plane step as printed: I_k = (T_k + g_k/I_k)·I_{k−1}, with
+    /// g_k = a·τ_k·p(l,−l)·γ·I_k (p in 1/sr), the factor capped at 1 so no energy is created.
+    Harris,
+    /// The same model integrated exactly over each step, I_k = I_{k−1}·e^(−(1−c)·τ_k),
+    /// c = a·p(l,−l)·γ ≤ a: the limit of Harris's recurrence for thin steps, so the result
+    /// does not depend on the grid resolution.
+    Exact,
+}
+
+/// Harris's multiple forward scattering light pass (paper §3, Harris 2001–2003).
+#[derive(Debug, Clone)]
+pub struct Mfs {
+    /// Solid angle γ of the forward cone, in sr.
+    pub gamma: f32,
+    /// Albedo, or None for the medium's.
+    pub albedo: Option<f32>,
+    /// p(l, −l) in 1/sr, or None for the phase function's forward value.
+    pub forward: Option<f32>,
+    pub form: MfsForm,
+    pub sky: SkyTerm,
+}
+
+impl Mfs {
+    /// The forward gain per unit optical depth, c = a·p(l,−l)·γ, capped at the albedo (the
+    /// cone cannot hold more light than is scattered).
+    pub fn gain(&self, scene: &VolumeScene) -> f32 {
+        let a = self.albedo.unwrap_or(scene.medium.albedo);
+        let p = self.forward.unwrap_or_else(|| scene.phase.forward());
+        let c = a * p.max(0.0) * self.gamma;
+        if c.is_finite() {
+            c.min(a)
+        } else {
+            a
+        }
+    }
+}
+
+impl LightModel for Mfs {
+    fn name(&self) -> &str {
+        "mfs"
+    }
+    fn compute(&self, scene: &VolumeScene) -> Result<LightVolume> {
+        let n = alloc(scene, 2)?;
+        let c = self.gain(scene);
+        let mut sun = vec![0.0; n];
+        let flush = sweep::flush;
+        let outs = [sun.as_mut_slice()];
+        match self.form {
+            MfsForm::Exact => {
+                let k = 1.0 - c;
+                sweep::sweep(
+                    scene,
+                    SweepSpec {
+                        dir: scene.sun.dir,
+                        default: 1.0,
+                        step: |prev, tau| flush(prev * transmittance(k * tau)),
+                        emit: |i| [i],
+                        outs,
+                        accumulate: false,
+                    },
+                )
+            }
+            MfsForm::Harris => sweep::sweep(
+                scene,
+                SweepSpec {
+                    dir: scene.sun.dir,
+                    default: 1.0,
+                    step: |prev, tau| flush(prev * (transmittance(tau) + c * tau).min(1.0)),
+                    emit: |i| [i],
+                    outs,
+                    accumulate: false,
+                },
+            ),
+        }
+        let sky = self.sky.fill(scene, n)?;
+        Ok(LightVolume { dims: scene.density.dims, bbox: scene.density.bbox, sun, ms: Vec::new(), sky })
+    }
+}
+
+/// Multiple-scattering octaves (after Wrenninge et al. 2013), beyond the paper:
+/// sun(x) = T, ms(x) = (1/4π)·Σ_{i=1}^{n−1} (a_s·c)^i · T^(b^i), T = e^(−τ_sun), with a_s the
+/// albedo. Octave i stands for light scattered about i more times: weaker (c^i, one albedo per
+/// event) but reaching deeper (extinction scaled by b^i). Higher octaves are stored
+/// isotropic (Wrenninge's lobe contraction g·b^i makes them nearly so). The sky term fades with
+/// the diffusive rate κ = √(3(1−a)(1−a·g)) so the white furnace holds.
+#[derive(Debug, Clone)]
+pub struct Octaves {
+    pub octaves: usize,
+    /// Extinction scale per octave (Wrenninge's a).
+    pub b: f32,
+    /// Contribution per octave before albedo (Wrenninge's c).
+    pub c: f32,
+    pub integrator: Integrator,
+    pub sky: SkyTerm,
+    /// `sky` with κ from diffusion when true (else κ = 1, single-scattered sky).
+    pub sky_diffusive: bool,
+}
+
+impl LightModel for Octaves {
+    fn name(&self) -> &str {
+        "octaves"
+    }
+    fn compute(&self, scene: &VolumeScene) -> Result<LightVolume> {
+        let n = alloc(scene, 3)?;
+        let a = scene.medium.albedo;
+        let mut weights = Vec::new();
+        let mut rates = Vec::new();
+        for i in 1..self.octaves {
+            weights.push((a * self.c).powi(i as i32) / (4.0 * PI));
+            rates.push(self.b.powi(i as i32));
+        }
+        let mut sun = vec![0.0; n];
+        let mut ms = vec![0.0; n];
+        sun_channels(
+            scene,
+            self.integrator,
+            |tau| {
+                let mut m = 0.0;
+                for (w, r) in weights.iter().zip(&rates) {
+                    m += w * transmittance(r * tau);
+                }
+                [transmittance(tau), sweep::flush(m)]
+            },
+            [&mut sun, &mut ms],
+        );
+        let sky = match self.sky {
+            SkyTerm::Occluded { dirs, .. } if self.sky_diffusive => {
+                let kappa = sky::diffusion_kappa(a, scene.phase.mean_cosine());
+                SkyTerm::Occluded { dirs, kappa }
+            }
+            s => s,
+        }
+        .fill(scene, n)?;
+        Ok(LightVolume { dims: scene.density.dims, bbox: scene.density.bbox, sun, ms, sky })
+    }
+}
+
+fn integrator_spec(default: &str) -> ParamSpec {
+    ParamSpec::choice(
+        "integrator",
+        default,
+        &["exact", "sweep"],
+        "optical depth toward the sun: exact per-voxel integral, or the faster plane sweep",
+    )
+}
+
+fn sky_specs(default: &str) -> [ParamSpec; 2] {
+    [
+        ParamSpec::choice(
+            "sky",
+            default,
+            &["occluded", "unoccluded", "none"],
+            "ambient sky term: averaged transmittance over directions, 1 everywhere, or none",
+        ),
+        ParamSpec::choice(
+            "sky_dirs",
+            "6",
+            &["6", "14", "26"],
+            "directions of the sky quadrature (one sweep each)",
+        ),
+    ]
+}
+
+fn integrator_of(r: &Resolved) -> Integrator {
+    if r.text("integrator") == "exact" {
+        Integrator::Exact
+    } else {
+        Integrator::Sweep
+    }
+}
+
+fn sky_of(r: &Resolved) -> Result<SkyTerm> {
+    Ok(match r.text("sky") {
+        "none" => SkyTerm::None,
+        "unoccluded" => SkyTerm::Unoccluded,
+        _ => {
+            let dirs: usize =
+                r.text("sky_dirs").parse().map_err(|_| Error::new("sky_dirs is not a number"))?;
+            sky::lebedev(dirs)?;
+            SkyTerm::Occluded { dirs, kappa: 1.0 }
+        }
+    })
+}
+
+fn info(name: &str, doc: &str, params: Vec<ParamSpec>) -> PluginInfo {
+    PluginInfo { kind: PluginKind::LightModel, name: name.into(), doc: doc.into(), params }
+}
+
+/// The registry entries of every light model, in listing order.
+pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
+    let [sky, sky_dirs] = sky_specs("occluded");
+    let single = Entry::new(
+        info(
+            "single",
+            "single scattering: sun transmittance e^(-tau) toward the sun, plus the occluded sky",
+            vec![integrator_spec("exact"), sky.clone(), sky_dirs.clone()],
+        ),
+        |r: &Resolved| -> Result<Arc<dyn LightModel>> {
+            Ok(Arc::new(Single { integrator: integrator_of(r), sky: sky_of(r)? }))
+        },
+    );
+    let mfs = Entry::new(
+        info(
+            "mfs",
+            "Harris's multiple forward scattering: sunlight gains a*p(l,-l)*gamma per unit optical depth",
+            vec![
+                ParamSpec::float("gamma", 0.09, ParamKind::float(0.0, 4.0 * std::f64::consts::PI), "forward cone solid angle in sr (Harris: 0.09)"),
+                ParamSpec::float("albedo", -1.0, ParamKind::float(-1.0, 1.0), "albedo of the forward gain; negative: the medium's"),
+                ParamSpec::float("forward", -1.0, ParamKind::float(-1.0, 1e6), "p(l,-l) in 1/sr; negative: the phase function's forward value"),
+                ParamSpec::choice("form", "exact", &["exact", "harris"], "exact: each step integrated exactly (resolution-independent); harris: the printed recurrence"),
+                sky.clone(),
+                sky_dirs.clone(),
+            ],
+        ),
+        |r: &Resolved| -> Result<Arc<dyn LightModel>> {
+            let opt = |k: &str| {
+                let v = r.f64(k) as f32;
+                (v >= 0.0).then_some(v)
+            };
+            Ok(Arc::new(Mfs {
+                gamma: r.f64("gamma") as f32,
+                albedo: opt("albedo"),
+                forward: opt("forward"),
+                form: if r.text("form") == "harris" { MfsForm::Harris } else { MfsForm::Exact },
+                sky: sky_of(r)?,
+            }))
+        },
+    );
+    let octaves = Entry::new(
+        info(
+            "octaves",
+            "multiple-scattering octaves (Wrenninge): sun T plus isotropic sum (albedo*c)^i T^(b^i), diffusive sky",
+            vec![
+                ParamSpec::int("octaves", 4, 1, 16, "number of octaves (1 = single scattering)"),
+                ParamSpec::float("b", 0.5, ParamKind::float_open(0.0, 1.0), "extinction scale per octave"),
+                ParamSpec::float("c", 0.5, ParamKind::float(0.0, 0.8), "contribution per octave, times the albedo (<= 0.8 keeps ms below a white diffuser's 1/pi)"),
+                integrator_spec("sweep"),
+                sky,
+                sky_dirs,
+                ParamSpec::bool("sky_diffusive", true, "sky fades with the diffusive rate sqrt(3(1-a)(1-a g)) instead of e^(-tau)"),
+            ],
+        ),
+        |r: &Resolved| -> Result<Arc<dyn LightModel>> {
+            Ok(Arc::new(Octaves {
+                octaves: r.i64("octaves") as usize,
+                b: r.f64("b") as f32,
+                c: r.f64("c") as f32,
+                integrator: integrator_of(r),
+                sky: sky_of(r)?,
+                sky_diffusive: r.bool("sky_diffusive"),
+            }))
+        },
+    );
+    vec![single, mfs, octaves]
+}

@@ -1,0 +1,81 @@
+//! The ambient sky term with self-occlusion.
+//!
+//! Sky light in-scattered at x per unit sky radiance and unit σ_s is ∫ p(ω'·ω) T(x, ω') dω'.
+//! Stored isotropically, it is approximated by the solid-angle average of the transmittance,
+//! sky(x) ≈ (1/4π) ∫ T(x, ω') dω' — exact for an isotropic phase function or uniform
+//! occlusion; with a lobed phase it ignores the correlation between the lobe and the
+//! occlusion. The integral is a Lebedev quadrature (6, 14 or 26 directions, exact for spherical
+//! harmonics up to degree 3, 5, 7), each direction one plane sweep; the axis directions need no
+//! resampling, so they are exact.
+//!
+//! For multiple scattering (`kappa` < 1) the transmittance is taken with a reduced extinction
+//! κ·σ_t (see [`diffusion_kappa`]): at albedo 1 nothing is lost, κ = 0 and sky(x) = 1 — the
+//! white furnace holds exactly.
+
+use super::sweep::{self, SweepSpec};
+use crate::VolumeScene;
+use glam::Vec3;
+use nimbus_core::{Error, Result};
+
+/// A quadrature of the sphere: unit directions and weights summing to 1.
+pub fn lebedev(n: usize) -> Result<Vec<(Vec3, f32)>> {
+    let axes = [Vec3::X, -Vec3::X, Vec3::Y, -Vec3::Y, Vec3::Z, -Vec3::Z];
+    let mut diag = Vec::new();
+    for sx in [-1.0, 1.0] {
+        for sy in [-1.0, 1.0] {
+            for sz in [-1.0, 1.0] {
+                diag.push(Vec3::new(sx, sy, sz).normalize());
+            }
+        }
+    }
+    let mut edge = Vec::new();
+    for s1 in [-1.0f32, 1.0] {
+        for s2 in [-1.0f32, 1.0] {
+            edge.push(Vec3::new(s1, s2, 0.0).normalize());
+            edge.push(Vec3::new(s1, 0.0, s2).normalize());
+            edge.push(Vec3::new(0.0, s1, s2).normalize());
+        }
+    }
+    let with = |v: &[Vec3], w: f32| v.iter().map(move |d| (*d, w)).collect::<Vec<_>>();
+    Ok(match n {
+        6 => with(&axes, 1.0 / 6.0),
+        14 => [with(&axes, 1.0 / 15.0), with(&diag, 3.0 / 40.0)].concat(),
+        26 => [with(&axes, 1.0 / 21.0), with(&edge, 4.0 / 105.0), with(&diag, 9.0 / 280.0)].concat(),
+        _ => {
+            return Err(Error::new(format!("sky_dirs = {n} is not a quadrature nimbus has"))
+                .with_help("use 6, 14 or 26 directions"))
+        }
+    })
+}
+
+/// Diffusion theory's effective attenuation relative to extinction,
+/// σ_tr/σ_t = √(3(1 − a)(1 − a·g)), capped at 1: the rate at which light that keeps scattering
+/// fades with depth. 0 at albedo 1 (nothing absorbed).
+pub fn diffusion_kappa(albedo: f32, g: f32) -> f32 {
+    (3.0 * (1.0 - albedo) * (1.0 - albedo * g)).max(0.0).sqrt().min(1.0)
+}
+
+/// Fill `sky` (zeroed, `dims.cells()` long) with the average of e^(−κ τ(x, ω')) over the
+/// quadrature, on the cells of occupied bricks.
+pub fn occluded(scene: &VolumeScene, dirs: usize, kappa: f32, sky: &mut [f32]) -> Result<()> {
+    for (d, w) in lebedev(dirs)? {
+        sweep::sweep(
+            scene,
+            SweepSpec {
+                dir: d,
+                default: 0.0,
+                step: |prev, tau| (prev + tau).min(1e30),
+                emit: move |tau| [sweep::flush(w * sweep::transmittance(kappa * tau))],
+                outs: [&mut *sky],
+                accumulate: true,
+            },
+        );
+    }
+    Ok(())
+}
+
+/// Fill `sky` with 1 on the cells of occupied bricks (no self-occlusion: every point sees the
+/// whole sky).
+pub fn unoccluded(scene: &VolumeScene, sky: &mut [f32]) {
+    super::for_each_occupied(scene, |i| sky[i] = 1.0);
+}

@@ -1,0 +1,615 @@
+//! Plane sweeps along a light direction's dominant axis (Harris's light pass, on the grid).
+//!
+//! Planes of cell centres are visited in order of distance from the light. A cell's ray toward
+//! the light crosses the previous plane at a fixed transverse offset δ (the same for every cell,
+//! since the direction and the cell size are uniform), so resampling the previous plane is a
+//! 2×2 stencil with constant weights — a vectorisable loop. The optical depth of the segment
+//! between the planes is Simpson's rule on the trilinear density (end points and midpoint).
+//!
+//! Cost is kept to where it matters: only the transverse rectangle where the state differs
+//! from its default (lit, τ = 0) or the density is non-zero is computed, planes before the
+//! first and after the last occupied brick layer are skipped, and outputs are written only
+//! for cells of occupied bricks. Workers (one per rayon thread) each own a band of rows and
+//! meet at a spin barrier once per plane (≈0.3 µs, against ≈13 µs for a fork-join), so the
+//! sweep costs one thread spawn, not one join per plane. Every cell is computed by the same
+//! arithmetic whatever the thread count: results do not depend on it.
+
+use crate::VolumeScene;
+use glam::Vec3;
+use nimbus_core::Dims;
+use nimbus_density::{DensityGrid, Occupancy};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// Values this small are flushed to zero so thick cloud never produces denormals.
+pub const FLUSH: f32 = 1e-30;
+
+/// Flush values below [`FLUSH`] to zero.
+#[inline(always)]
+pub fn flush(x: f32) -> f32 {
+    if x < FLUSH {
+        0.0
+    } else {
+        x
+    }
+}
+
+/// e^(−τ), flushed to zero below [`FLUSH`] (e^(−69) ≈ 1e−30) so no denormal ever appears.
+#[inline(always)]
+pub fn transmittance(tau: f32) -> f32 {
+    if tau < 69.0 {
+        (-tau).exp()
+    } else {
+        0.0
+    }
+}
+
+/// Geometry of one sweep: axes, plane offsets and the segment length.
+#[derive(Debug, Clone, Copy)]
+pub struct SweepGeom {
+    /// Sweep axis and the two transverse axes (0 = x, 1 = y, 2 = z); `u` is the faster in memory.
+    pub a: usize,
+    pub u: usize,
+    pub v: usize,
+    pub na: usize,
+    pub nu: usize,
+    pub nv: usize,
+    /// +1 when the light lies toward high indices along `a`.
+    pub toward: isize,
+    /// Transverse offset, in cells, from a cell centre to its light ray's crossing of the
+    /// light-ward neighbour plane.
+    pub du: f32,
+    pub dv: f32,
+    /// World length of the ray between two neighbour planes.
+    pub ds: f32,
+}
+
+impl SweepGeom {
+    /// `dir` points toward the light. The sweep axis is the one the ray crosses most cells of,
+    /// so |δ| ≤ 1 on both transverse axes.
+    pub fn new(dims: Dims, h: Vec3, dir: Vec3) -> SweepGeom {
+        let n = dims.as_array();
+        let rate = [dir.x.abs() / h.x, dir.y.abs() / h.y, dir.z.abs() / h.z];
+        let mut a = 2;
+        for ax in [1, 0] {
+            if rate[ax] > rate[a] {
+                a = ax;
+            }
+        }
+        let (u, v) = match a {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
+        };
+        let d = dir.to_array();
+        let hh = h.to_array();
+        let da = d[a].abs().max(1e-30);
+        SweepGeom {
+            a,
+            u,
+            v,
+            na: n[a],
+            nu: n[u],
+            nv: n[v],
+            toward: if d[a] >= 0.0 { 1 } else { -1 },
+            du: (d[u] / da) * (hh[a] / hh[u]),
+            dv: (d[v] / da) * (hh[a] / hh[v]),
+            ds: hh[a] / da,
+        }
+    }
+
+    /// Plane index along `a` of the `p`-th plane visited.
+    #[inline]
+    pub fn plane(&self, p: usize) -> usize {
+        if self.toward > 0 {
+            self.na - 1 - p
+        } else {
+            p
+        }
+    }
+
+    /// Grid cell (x, y, z) of plane coordinates (q, u, v).
+    #[inline]
+    pub fn cell(&self, q: usize, u: usize, v: usize) -> [usize; 3] {
+        let mut c = [0; 3];
+        c[self.a] = q;
+        c[self.u] = u;
+        c[self.v] = v;
+        c
+    }
+}
+
+/// Half-open rectangle of plane cells.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Rect {
+    u0: isize,
+    u1: isize,
+    v0: isize,
+    v1: isize,
+}
+
+impl Rect {
+    const EMPTY: Rect = Rect { u0: 0, u1: 0, v0: 0, v1: 0 };
+    fn is_empty(&self) -> bool {
+        self.u0 >= self.u1 || self.v0 >= self.v1
+    }
+    fn union(self, o: Rect) -> Rect {
+        if self.is_empty() {
+            return o;
+        }
+        if o.is_empty() {
+            return self;
+        }
+        Rect { u0: self.u0.min(o.u0), u1: self.u1.max(o.u1), v0: self.v0.min(o.v0), v1: self.v1.max(o.v1) }
+    }
+    fn grow(self, gu: isize, gv: isize) -> Rect {
+        if self.is_empty() {
+            return self;
+        }
+        Rect { u0: self.u0 - gu, u1: self.u1 + gu, v0: self.v0 - gv, v1: self.v1 + gv }
+    }
+    fn clamp(self, nu: usize, nv: usize) -> Rect {
+        let r = Rect {
+            u0: self.u0.max(0),
+            u1: self.u1.min(nu as isize),
+            v0: self.v0.max(0),
+            v1: self.v1.min(nv as isize),
+        };
+        if r.is_empty() {
+            Rect::EMPTY
+        } else {
+            r
+        }
+    }
+}
+
+/// A 2×2 bilinear stencil at a constant offset: integer part and weights.
+#[derive(Debug, Clone, Copy)]
+struct Stencil {
+    /// Offsets into a padded plane (row-major, width `w`) of the four taps.
+    off: [isize; 4],
+    wt: [f32; 4],
+}
+
+impl Stencil {
+    fn new(du: f32, dv: f32, w: usize) -> Stencil {
+        let ou = du.floor();
+        let ov = dv.floor();
+        let fu = du - ou;
+        let fv = dv - ov;
+        let (ou, ov, w) = (ou as isize, ov as isize, w as isize);
+        Stencil {
+            off: [ov * w + ou, ov * w + ou + 1, (ov + 1) * w + ou, (ov + 1) * w + ou + 1],
+            wt: [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv],
+        }
+    }
+    /// Integer part along u and v (for rectangle reach).
+    fn int_part(du: f32, dv: f32) -> (isize, isize) {
+        (du.floor() as isize, dv.floor() as isize)
+    }
+}
+
+/// What a sweep propagates and what it writes.
+pub struct SweepSpec<'a, F, E, const N: usize>
+where
+    F: Fn(f32, f32) -> f32 + Sync,
+    E: Fn(f32) -> [f32; N] + Sync,
+{
+    /// Direction toward the light (need not be normalised).
+    pub dir: Vec3,
+    /// State outside the cloud (0 for optical depth, 1 for intensity).
+    pub default: f32,
+    /// New state from the light-ward state and the segment's optical depth.
+    pub step: F,
+    /// Output values of a cell from its state.
+    pub emit: E,
+    /// Output volumes (each `dims.cells()` long); only cells of occupied bricks are written.
+    pub outs: [&'a mut [f32]; N],
+    /// Add to the outputs instead of overwriting them.
+    pub accumulate: bool,
+}
+
+/// Run a sweep over a scene's density (σ_t = medium.sigma_t · density).
+pub fn sweep<F, E, const N: usize>(scene: &VolumeScene, spec: SweepSpec<'_, F, E, N>)
+where
+    F: Fn(f32, f32) -> f32 + Sync,
+    E: Fn(f32) -> [f32; N] + Sync,
+{
+    sweep_grid(&scene.density, &scene.occupancy, scene.medium.sigma_t, spec)
+}
+
+/// [`sweep`] on a bare grid and occupancy.
+pub fn sweep_grid<F, E, const N: usize>(
+    grid: &DensityGrid,
+    occ: &Occupancy,
+    sigma_t: f32,
+    spec: SweepSpec<'_, F, E, N>,
+) where
+    F: Fn(f32, f32) -> f32 + Sync,
+    E: Fn(f32) -> [f32; N] + Sync,
+{
+    let dims = grid.dims;
+    for o in spec.outs.iter() {
+        assert_eq!(o.len(), dims.cells(), "sweep output of the wrong size");
+    }
+    let h = grid.bbox.cell_size(dims);
+    let g = SweepGeom::new(dims, h, spec.dir);
+    let plan = Plan::new(&g, occ, dims);
+    let Some(last) = plan.last else { return };
+
+    let (pu, pv) = (plan.pad_u, plan.pad_v);
+    let w = g.nu + 2 * pu;
+    let plane_len = w * (g.nv + 2 * pv);
+    let mut state = [vec![spec.default; plane_len], vec![spec.default; plane_len]];
+    let mut rho = [vec![0.0f32; plane_len], vec![0.0f32; plane_len], vec![0.0f32; plane_len]];
+
+    let st_prev = Stencil::new(g.du, g.dv, w);
+    let st_half = Stencil::new(0.5 * g.du, 0.5 * g.dv, w);
+    let tau_scale = g.ds * sigma_t;
+
+    let strides = [1usize, dims.nx, dims.nx * dims.ny];
+    let ctx = Ctx {
+        g,
+        plan: &plan,
+        grid,
+        occ,
+        w,
+        pu,
+        pv,
+        st_prev,
+        st_half,
+        tau_scale,
+        default: spec.default,
+        strides,
+        accumulate: spec.accumulate,
+        last,
+    };
+    let state_p = [Shared::new(&mut state[0]), Shared::new(&mut state[1])];
+    let rho_p = [Shared::new(&mut rho[0]), Shared::new(&mut rho[1]), Shared::new(&mut rho[2])];
+    let outs_p: [Shared; N] = spec.outs.map(|o| Shared::new(o));
+
+    let area = (g.nu * g.nv) as f64;
+    let threads =
+        if area * (last + 1) as f64 >= 65536.0 { rayon::current_num_threads().clamp(1, 16) } else { 1 };
+    let barrier = SpinBarrier::new(threads);
+    let run =
+        |wk: usize| ctx.worker(wk, threads, &barrier, &state_p, &rho_p, &outs_p, &spec.step, &spec.emit);
+    if threads == 1 {
+        run(0);
+    } else {
+        std::thread::scope(|s| {
+            for wk in 1..threads {
+                let run = &run;
+                s.spawn(move || run(wk));
+            }
+            run(0);
+        });
+    }
+}
+
+/// Per-plane rectangles, fixed before the sweep starts.
+struct Plan {
+    pad_u: usize,
+    pad_v: usize,
+    /// Rectangle of cells whose state is computed, per visited plane.
+    state: Vec<Rect>,
+    /// Rectangle of density gathered, per visited plane.
+    gather: Vec<Rect>,
+    /// Last visited plane that holds occupied bricks (None: nothing to light).
+    last: Option<usize>,
+}
+
+impl Plan {
+    fn new(g: &SweepGeom, occ: &Occupancy, dims: Dims) -> Plan {
+        let pad_u = g.du.abs().ceil() as usize + 1;
+        let pad_v = g.dv.abs().ceil() as usize + 1;
+        let b = occ.brick;
+        let bd = occ.bdims.as_array();
+        let n = dims.as_array();
+        // Occupied rectangle of every brick layer along the sweep axis.
+        let layers: Vec<Rect> = (0..bd[g.a])
+            .map(|l| {
+                let mut r = Rect::EMPTY;
+                for bv in 0..bd[g.v] {
+                    for bu in 0..bd[g.u] {
+                        let mut c = [0; 3];
+                        c[g.a] = l;
+                        c[g.u] = bu;
+                        c[g.v] = bv;
+                        if occ.max[occ.bdims.index(c[0], c[1], c[2])] > 0.0 {
+                            let (u0, v0) = ((bu * b) as isize, (bv * b) as isize);
+                            r = r.union(Rect {
+                                u0,
+                                u1: ((bu + 1) * b).min(n[g.u]) as isize,
+                                v0,
+                                v1: ((bv + 1) * b).min(n[g.v]) as isize,
+                            });
+                        }
+                    }
+                }
+                r
+            })
+            .collect();
+        let occ_of = |p: usize| layers[g.plane(p) / b];
+        let (iu, iv) = Stencil::int_part(g.du, g.dv);
+        let (gu, gv) = (pad_u as isize, pad_v as isize);
+        let mut state = Vec::with_capacity(g.na);
+        let mut last = None;
+        let mut prev = Rect::EMPTY;
+        for p in 0..g.na {
+            let occ_p = occ_of(p);
+            if !occ_p.is_empty() {
+                last = Some(p);
+            }
+            let dens = if p > 0 { occ_p.union(occ_of(p - 1)) } else { occ_p }.grow(gu, gv);
+            // Cells whose stencil reads the previous plane's non-default rectangle.
+            let reach = if prev.is_empty() {
+                prev
+            } else {
+                Rect { u0: prev.u0 - iu - 1, u1: prev.u1 - iu, v0: prev.v0 - iv - 1, v1: prev.v1 - iv }
+            };
+            let r = dens.union(reach).clamp(g.nu, g.nv);
+            state.push(r);
+            prev = r;
+        }
+        let gather = (0..g.na)
+            .map(|p| {
+                let next = if p + 1 < g.na { state[p + 1] } else { Rect::EMPTY };
+                state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
+            })
+            .collect();
+        Plan { pad_u, pad_v, state, gather, last }
+    }
+}
+
+struct Ctx<'a> {
+    g: SweepGeom,
+    plan: &'a Plan,
+    grid: &'a DensityGrid,
+    occ: &'a Occupancy,
+    w: usize,
+    pu: usize,
+    pv: usize,
+    st_prev: Stencil,
+    st_half: Stencil,
+    tau_scale: f32,
+    default: f32,
+    strides: [usize; 3],
+    accumulate: bool,
+    last: usize,
+}
+
+/// Rows `[v0, v1)` of a band of work split over `n` workers.
+fn band(v0: isize, v1: isize, wk: usize, n: usize) -> (isize, isize) {
+    let len = (v1 - v0).max(0) as usize;
+    (v0 + (len * wk / n) as isize, v0 + (len * (wk + 1) / n) as isize)
+}
+
+impl Ctx<'_> {
+    #[inline]
+    fn pidx(&self, u: isize, v: isize) -> usize {
+        (u + self.pu as isize) as usize + (v + self.pv as isize) as usize * self.w
+    }
+
+    /// Copy the density of visited plane `p` over its gather rectangle (rows of this worker).
+    fn gather(&self, p: usize, buf: &Shared, wk: usize, n: usize) {
+        let r = self.plan.gather[p];
+        if r.is_empty() {
+            return;
+        }
+        let q = self.g.plane(p);
+        let (v0, v1) = band(r.v0, r.v1, wk, n);
+        let sa = self.strides[self.g.a];
+        let su = self.strides[self.g.u];
+        let sv = self.strides[self.g.v];
+        let data = &self.grid.data;
+        for v in v0..v1 {
+            let start = self.pidx(r.u0, v);
+            // SAFETY: rows [v0, v1) of this buffer are written by this worker only in this phase.
+            let dst = unsafe { buf.slice(start, (r.u1 - r.u0) as usize) };
+            let base = q * sa + v as usize * sv + r.u0 as usize * su;
+            if su == 1 {
+                dst.copy_from_slice(&data[base..base + dst.len()]);
+            } else {
+                for (t, d) in dst.iter_mut().enumerate() {
+                    *d = data[base + t * su];
+                }
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn worker<F, E, const N: usize>(
+        &self,
+        wk: usize,
+        n: usize,
+        barrier: &SpinBarrier,
+        state: &[Shared; 2],
+        rho: &[Shared; 3],
+        outs: &[Shared; N],
+        step: &F,
+        emit: &E,
+    ) where
+        F: Fn(f32, f32) -> f32 + Sync,
+        E: Fn(f32) -> [f32; N] + Sync,
+    {
+        self.gather(0, &rho[0], wk, n);
+        barrier.wait();
+        for p in 0..=self.last {
+            let cur = &state[p % 2];
+            let prev = &state[(p + 1) % 2];
+            let r_cur = &rho[p % 3];
+            let r_prev = &rho[(p + 2) % 3];
+            let r = self.plan.state[p];
+            let old = if p >= 2 { self.plan.state[p - 2] } else { Rect::EMPTY };
+            let (v0, v1) = band(r.v0.min(old.v0), r.v1.max(old.v1), wk, n);
+            for v in v0..v1 {
+                // Restore the default where plane p−2 left values (this buffer held it).
+                if !old.is_empty() && v >= old.v0 && v < old.v1 {
+                    // SAFETY: row v of `cur` belongs to this worker in this phase.
+                    let row = unsafe { cur.slice(self.pidx(old.u0, v), (old.u1 - old.u0) as usize) };
+                    row.fill(self.default);
+                }
+                if !r.is_empty() && v >= r.v0 && v < r.v1 {
+                    self.row(p, v, r, cur, prev, r_cur, r_prev, outs, step, emit);
+                }
+            }
+            if p < self.last {
+                self.gather(p + 1, &rho[(p + 1) % 3], wk, n);
+            }
+            barrier.wait();
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn row<F, E, const N: usize>(
+        &self,
+        p: usize,
+        v: isize,
+        r: Rect,
+        cur: &Shared,
+        prev: &Shared,
+        r_cur: &Shared,
+        r_prev: &Shared,
+        outs: &[Shared; N],
+        step: &F,
+        emit: &E,
+    ) where
+        F: Fn(f32, f32) -> f32 + Sync,
+        E: Fn(f32) -> [f32; N] + Sync,
+    {
+        let len = (r.u1 - r.u0) as usize;
+        let c0 = self.pidx(r.u0, v);
+        // SAFETY: `cur` row v is this worker's; the other planes are read-only in this phase.
+        let out = unsafe { cur.slice(c0, len) };
+        let (sp, hp) = (self.st_prev, self.st_half);
+        let rc = unsafe { r_cur.all() };
+        if p == 0 {
+            // First plane: the half segment from the centre to the box face, in the clamped
+            // outer half cell (density constant along the axis): trapezoid in the plane.
+            let half = 0.5 * self.tau_scale;
+            for t in 0..len {
+                let c = c0 + t;
+                let rh = tap(rc, c, &hp);
+                let tau = half * 0.5 * (rc[c] + rh);
+                out[t] = step(self.default, tau);
+            }
+        } else {
+            let s_prev = unsafe { prev.all() };
+            let rp = unsafe { r_prev.all() };
+            let k = self.tau_scale * (1.0 / 6.0);
+            for t in 0..len {
+                let c = c0 + t;
+                let s_in = tap(s_prev, c, &sp);
+                let rho_in = tap(rp, c, &sp);
+                let rho_mid = 0.5 * (tap(rp, c, &hp) + tap(rc, c, &hp));
+                let tau = k * (rho_in + 4.0 * rho_mid + rc[c]);
+                out[t] = step(s_in, tau);
+            }
+        }
+        // Emit the cells of occupied bricks.
+        let q = self.g.plane(p);
+        let b = self.occ.brick;
+        let (u0, u1) = (r.u0 as usize, r.u1 as usize);
+        let sa = self.strides[self.g.a];
+        let su = self.strides[self.g.u];
+        let sv = self.strides[self.g.v];
+        let mut bu = u0 / b;
+        while bu * b < u1 {
+            let c = self.g.cell(q, bu * b, v as usize);
+            let lo = (bu * b).max(u0);
+            let hi = ((bu + 1) * b).min(u1);
+            if self.occ.cell_majorant(c[0], c[1], c[2]) > 0.0 {
+                for u in lo..hi {
+                    let vals = emit(out[u - u0]);
+                    let idx = q * sa + u * su + v as usize * sv;
+                    for (o, val) in outs.iter().zip(vals) {
+                        // SAFETY: each cell of the volume is emitted by exactly one worker once.
+                        unsafe { o.write(idx, val, self.accumulate) };
+                    }
+                }
+            }
+            bu += 1;
+        }
+    }
+}
+
+#[inline(always)]
+fn tap(s: &[f32], c: usize, st: &Stencil) -> f32 {
+    let at = |k: usize| s[(c as isize + st.off[k]) as usize];
+    st.wt[0] * at(0) + st.wt[1] * at(1) + st.wt[2] * at(2) + st.wt[3] * at(3)
+}
+
+/// A buffer shared by the sweep's workers, each writing only its own rows (or cells) per phase,
+/// with a barrier between phases.
+struct Shared {
+    ptr: *mut f32,
+    len: usize,
+}
+
+// SAFETY: access is partitioned between workers and phases are separated by the barrier.
+unsafe impl Send for Shared {}
+unsafe impl Sync for Shared {}
+
+impl Shared {
+    fn new(s: &mut [f32]) -> Shared {
+        Shared { ptr: s.as_mut_ptr(), len: s.len() }
+    }
+    /// # Safety
+    /// No other worker accesses `[start, start+len)` during the current phase.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn slice(&self, start: usize, len: usize) -> &mut [f32] {
+        assert!(start + len <= self.len);
+        // SAFETY: in bounds (checked); exclusivity is the caller's promise.
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), len) }
+    }
+    /// # Safety
+    /// No worker writes this buffer during the current phase.
+    unsafe fn all(&self) -> &[f32] {
+        // SAFETY: the caller promises the buffer is read-only in this phase.
+        unsafe { std::slice::from_raw_parts(self.ptr, self.len) }
+    }
+    /// # Safety
+    /// No other worker accesses cell `i` during the current phase.
+    unsafe fn write(&self, i: usize, v: f32, add: bool) {
+        assert!(i < self.len);
+        // SAFETY: in bounds (checked); exclusivity is the caller's promise.
+        unsafe {
+            let p = self.ptr.add(i);
+            *p = if add { *p + v } else { v };
+        }
+    }
+}
+
+/// A sense-reversing spin barrier that yields after a short spin (2 cores shared by many jobs).
+struct SpinBarrier {
+    n: usize,
+    count: AtomicUsize,
+    generation: AtomicUsize,
+}
+
+impl SpinBarrier {
+    fn new(n: usize) -> SpinBarrier {
+        SpinBarrier { n, count: AtomicUsize::new(0), generation: AtomicUsize::new(0) }
+    }
+    fn wait(&self) {
+        if self.n == 1 {
+            return;
+        }
+        let gen = self.generation.load(Ordering::Acquire);
+        if self.count.fetch_add(1, Ordering::AcqRel) + 1 == self.n {
+            self.count.store(0, Ordering::Relaxed);
+            self.generation.fetch_add(1, Ordering::Release);
+        } else {
+            let mut spins = 0u32;
+            while self.generation.load(Ordering::Acquire) == gen {
+                spins += 1;
+                if spins < 2000 {
+                    std::hint::spin_loop();
+                } else {
+                    std::thread::yield_now();
+                }
+            }
+        }
+    }
+}

@@ -181,6 +181,7 @@ fn uniform_slab_transmittance_is_analytic() {
         let scene = scene_from(grid.clone(), 2.5, 0.9, sun, 0.5);
         let exact = model("single", &[("sky", "none")]).compute(&scene).unwrap();
         let sweep = model("single", &[("integrator", "sweep"), ("sky", "none")]).compute(&scene).unwrap();
+        let lattice = model("single", &[("integrator", "lattice"), ("sky", "none")]).compute(&scene).unwrap();
         let mfs = model("mfs", &[("sky", "none"), ("gamma", "0")]).compute(&scene).unwrap();
         let h = bbox.cell_size(dims);
         let mut checked = [0; 2];
@@ -200,6 +201,21 @@ fn uniform_slab_transmittance_is_analytic() {
                             exact.sun[c]
                         );
                         checked[0] += 1;
+                    }
+                    // Lattice: rays outside the box see no density, so the four rays around the
+                    // cell's own ray must stay inside: a margin of 1.5 cells along its path.
+                    let away = |q: Vec3| {
+                        q.x >= 1.5 * h.x
+                            && q.x <= 2.0 - 1.5 * h.x
+                            && q.y >= 1.5 * h.y
+                            && q.y <= 2.0 - 1.5 * h.y
+                    };
+                    if away(p) && away(exit) {
+                        assert!(
+                            (lattice.sun[c] - want).abs() < 2e-5,
+                            "lattice sun {sun} ({i},{j},{k}): {} vs {want}",
+                            lattice.sun[c]
+                        );
                     }
                     // Sweeps: wherever the resampling cone (one cell sideways per plane toward
                     // the sun) stays inside the box, since the sides are zero-padded.
@@ -237,23 +253,35 @@ fn uniform_slab_transmittance_is_analytic() {
 }
 
 #[test]
-fn sweep_is_exact_along_axes_and_close_otherwise() {
+fn sweep_and_lattice_against_exact() {
     let dims = Dims::new(20, 18, 22, 4.0).unwrap();
-    for (sun, bound) in [(Vec3::Z, 1e-5), (-Vec3::X, 1e-5), (Vec3::new(-0.4, 0.5, 0.77), 0.06)] {
+    // (sun, mean bound sweep, mean bound lattice, worst bound lattice). This density is white
+    // noise per cell, the worst case for interpolating τ between rays.
+    for (sun, b_sweep, b_lat, w_lat) in [
+        (Vec3::Z, 1e-5, 1e-5, 1e-5),
+        (-Vec3::X, 1e-5, 1e-5, 1e-5),
+        (Vec3::new(-0.4, 0.5, 0.77), 0.03, 0.008, 0.1),
+        (Vec3::new(0.9, 0.2, -0.3), 0.03, 0.008, 0.1),
+    ] {
         let scene = random_scene(5, dims, 4.0, sun);
         let exact = model("single", &[("sky", "none")]).compute(&scene).unwrap();
-        let sweep = model("single", &[("sky", "none"), ("integrator", "sweep")]).compute(&scene).unwrap();
         let cells = occupied(&scene);
-        let mut sum = 0.0f64;
-        let mut worst = 0.0f32;
-        for &c in &cells {
-            let e = (exact.sun[c] - sweep.sun[c]).abs();
-            sum += e as f64;
-            worst = worst.max(e);
+        for (integrator, bound, worst_bound) in [("sweep", b_sweep, 1.0), ("lattice", b_lat, w_lat)] {
+            let v = model("single", &[("sky", "none"), ("integrator", integrator)]).compute(&scene).unwrap();
+            let mut sum = 0.0f64;
+            let mut worst = 0.0f32;
+            for &c in &cells {
+                let e = (exact.sun[c] - v.sun[c]).abs();
+                sum += e as f64;
+                worst = worst.max(e);
+            }
+            let mean = sum / cells.len() as f64;
+            println!("sun {sun}: {integrator} vs exact mean |ΔT| {mean:.2e}, worst {worst:.2e}");
+            assert!(
+                mean <= bound && worst <= worst_bound,
+                "{integrator} sun {sun}: mean |ΔT| {mean}, worst {worst}"
+            );
         }
-        let mean = sum / cells.len() as f64;
-        println!("sun {sun}: sweep vs exact mean |ΔT| {mean:.2e}, worst {worst:.2e}");
-        assert!(mean <= bound, "sun {sun}: mean |ΔT| {mean}");
     }
 }
 
@@ -304,15 +332,19 @@ fn naive_mfs(scene: &VolumeScene, c: f64, harris: bool) -> Vec<f64> {
             + (1.0 - fx) * fy * f(x0, y0 + 1)
             + fx * fy * f(x0 + 1, y0 + 1)
     };
+    // Harris: the light I is resampled and multiplied per step; exact: the effective optical
+    // depth (1−c)τ is resampled and summed, I = e^(−τ_eff).
     let step = |prev: f64, tau: f64| {
         if harris {
             prev * ((-tau).exp() + c * tau).min(1.0)
         } else {
-            prev * (-(1.0 - c) * tau).exp()
+            prev + (1.0 - c) * tau
         }
     };
+    let default = if harris { 1.0 } else { 0.0 };
+    let to_light = |s: f64| if harris { s } else { (-s).exp() };
     let mut out = vec![0.0f64; d.cells()];
-    let mut prev: Vec<f64> = vec![1.0; n[u] * n[v]];
+    let mut prev: Vec<f64> = vec![default; n[u] * n[v]];
     for p in 0..n[a] {
         let q = if dd[a] >= 0.0 { n[a] - 1 - p } else { p };
         let qp = if dd[a] >= 0.0 { q + 1 } else { q.wrapping_sub(1) };
@@ -324,12 +356,12 @@ fn naive_mfs(scene: &VolumeScene, c: f64, harris: bool) -> Vec<f64> {
                 let rcur = |a2: i64, b2: i64| rho(q, a2, b2);
                 let val = if p == 0 {
                     let rh = bil(&rcur, x + 0.5 * du, y + 0.5 * dv);
-                    step(1.0, sig * 0.5 * ds * 0.5 * (rc + rh))
+                    step(default, sig * 0.5 * ds * 0.5 * (rc + rh))
                 } else {
                     let rprev = |a2: i64, b2: i64| rho(qp, a2, b2);
                     let lprev = |a2: i64, b2: i64| {
                         if a2 < 0 || b2 < 0 || a2 >= n[u] as i64 || b2 >= n[v] as i64 {
-                            1.0
+                            default
                         } else {
                             prev[b2 as usize * n[u] + a2 as usize]
                         }
@@ -345,7 +377,7 @@ fn naive_mfs(scene: &VolumeScene, c: f64, harris: bool) -> Vec<f64> {
                 cc[a] = q;
                 cc[u] = iu;
                 cc[v] = iv;
-                out[d.index(cc[0], cc[1], cc[2])] = val;
+                out[d.index(cc[0], cc[1], cc[2])] = to_light(val);
             }
         }
         prev = cur;
@@ -402,6 +434,7 @@ fn stress_extremes_stay_finite_and_bounded() {
     let configs: Vec<(&str, Vec<(&str, &str)>)> = vec![
         ("single", vec![]),
         ("single", vec![("integrator", "sweep"), ("sky_dirs", "26")]),
+        ("single", vec![("integrator", "lattice"), ("sky", "unoccluded")]),
         ("mfs", vec![]),
         ("mfs", vec![("form", "harris")]),
         ("mfs", vec![("form", "harris"), ("gamma", "12.5")]),
@@ -512,4 +545,19 @@ fn parameters_are_checked() {
     assert!(bad("single", "sky_dirs", "7").message.contains("sky_dirs"));
     assert!(bad("octaves", "b", "1").message.contains("'b'"));
     assert!(bad("single", "gamma", "0.1").message.contains("no parameter"));
+}
+
+#[test]
+fn fast_transmittance_matches_exp() {
+    let mut worst = 0.0f64;
+    for i in 0..200_000 {
+        let tau = i as f32 * 69.0 / 200_000.0;
+        let want = (-(tau as f64)).exp();
+        let got = light::sweep::transmittance(tau) as f64;
+        worst = worst.max((got - want).abs() / want);
+    }
+    assert!(worst < 5e-7, "relative error {worst}");
+    assert_eq!(light::sweep::transmittance(0.0), 1.0);
+    assert_eq!(light::sweep::transmittance(69.5), 0.0);
+    assert_eq!(light::sweep::transmittance(f32::INFINITY), 0.0);
 }

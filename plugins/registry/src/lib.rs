@@ -3,25 +3,30 @@
 //! script crate through [`Registry::rules`] etc.
 
 use nimbus_core::{Catalog, PluginInfo, PluginKind};
-use nimbus_illumination::PhaseFunction;
+use nimbus_illumination::{LightModel, PhaseFunction};
 use std::sync::Arc;
 
 /// Every plug-in kind's catalog.
 #[derive(Clone)]
 pub struct Registry {
     pub phases: Catalog<Arc<dyn PhaseFunction>>,
+    pub lights: Catalog<Arc<dyn LightModel>>,
 }
 
 impl Registry {
     /// The native plug-ins.
     pub fn builtin() -> Registry {
-        Registry { phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()) }
+        Registry {
+            phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
+            lights: Catalog::new(PluginKind::LightModel, nimbus_illumination::light::light_entries()),
+        }
     }
 
     /// Every registered plug-in, grouped by kind in a fixed order.
     pub fn all(&self) -> Vec<&PluginInfo> {
         let mut v: Vec<&PluginInfo> = Vec::new();
         v.extend(self.phases.infos());
+        v.extend(self.lights.infos());
         v
     }
 }

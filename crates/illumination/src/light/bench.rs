@@ -96,6 +96,9 @@ fn time_ms(mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     let t = Instant::now();
     f()?;
     let first = t.elapsed().as_secs_f64() * 1e3;
+    if first > 1000.0 {
+        return Ok(first);
+    }
     let reps = if first > 300.0 {
         1
     } else if first > 30.0 {
@@ -113,10 +116,14 @@ fn time_ms(mut f: impl FnMut() -> Result<()>) -> Result<f64> {
 }
 
 /// The models and configurations benchmarked: (label, plug-in, parameters).
-fn configs() -> Vec<(&'static str, &'static str, Vec<(&'static str, &'static str)>)> {
+type Config = (&'static str, &'static str, Vec<(&'static str, &'static str)>);
+
+fn configs() -> Vec<Config> {
     vec![
         ("single exact, no sky", "single", vec![("sky", "none")]),
+        ("single lattice, no sky", "single", vec![("integrator", "lattice"), ("sky", "none")]),
         ("single sweep, no sky", "single", vec![("integrator", "sweep"), ("sky", "none")]),
+        ("mfs harris, no sky", "mfs", vec![("form", "harris"), ("sky", "none")]),
         ("single exact + sky(6)", "single", vec![]),
         ("mfs, no sky", "mfs", vec![("sky", "none")]),
         ("mfs + sky(6)", "mfs", vec![]),
@@ -155,8 +162,8 @@ pub fn run_bench_sizes(sizes: &[usize], threads: &[usize]) -> Result<()> {
                 p.insert(k, Value::Text(v.into()));
             }
             let model: Arc<dyn LightModel> = cat.create(name, &p)?;
-            if n >= 256 && label.starts_with("single exact") && label.contains("sky") {
-                continue; // the same exact pass as above plus the sky sweeps; keeps the run short
+            if n >= 256 && label.starts_with("single exact") {
+                continue; // O(cells · path): seconds at 256³; keeps the run short
             }
             for &t in threads {
                 let pool = rayon::ThreadPoolBuilder::new()

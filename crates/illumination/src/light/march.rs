@@ -35,7 +35,7 @@ pub fn density_integral(grid: &DensityGrid, occ: &Occupancy, start: Vec3, dir: V
             t_exit = t_exit.min((-0.5 - c0[a]) / vel[a]);
         }
     }
-    if !(t_exit > 0.0) {
+    if t_exit.is_nan() || t_exit <= 0.0 {
         return 0.0;
     }
 

@@ -7,6 +7,7 @@
 //! only when what the light depends on changes.
 
 mod cache;
+pub mod lattice;
 pub mod march;
 pub mod mc;
 mod models;

@@ -16,6 +16,9 @@ pub enum Integrator {
     /// Per-voxel ray, exact integral of the trilinear field (Simpson per interpolation cell),
     /// skipping empty bricks. Error: rounding only. Cost: O(cells · path length).
     Exact,
+    /// Parallel rays from the light (see [`super::lattice`]): exact along each ray, one
+    /// bilinear interpolation between rays per cell. Cost: O(cells).
+    Lattice,
     /// Plane sweep with bilinear resampling of τ (see [`super::sweep`]). Cost: O(cells); the
     /// resampling blurs τ sideways (by ≈ √(m·f(1−f)) cells after m planes of cloud, f the
     /// fractional offset), exact when the sun lies along a grid axis.
@@ -99,6 +102,17 @@ fn sun_channels<const N: usize>(
                 }
             });
         }
+        Integrator::Lattice => {
+            let g = &scene.density;
+            super::lattice::lattice(
+                g,
+                &scene.occupancy,
+                scene.medium.sigma_t,
+                scene.sun.dir,
+                emit,
+                outs.map(|o| o.as_mut_slice()),
+            )
+        }
         Integrator::Sweep => sweep::sweep(
             scene,
             SweepSpec {
@@ -141,7 +155,8 @@ pub enum MfsForm {
     Harris,
     /// The same model integrated exactly over each step, I_k = I_{k−1}·e^(−(1−c)·τ_k),
     /// c = a·p(l,−l)·γ ≤ a: the limit of Harris's recurrence for thin steps, so the result
-    /// does not depend on the grid resolution.
+    /// does not depend on the grid resolution. Swept as the effective optical depth
+    /// (1−c)·τ, resampled bilinearly, and exponentiated per occupied cell.
     Exact,
 }
 
@@ -185,14 +200,17 @@ impl LightModel for Mfs {
         let outs = [sun.as_mut_slice()];
         match self.form {
             MfsForm::Exact => {
+                // I = e^(−(1−c)·τ): sweep the effective optical depth (bilinear resampling of
+                // τ_eff, additive, no exponential per step) and exponentiate once per
+                // occupied cell.
                 let k = 1.0 - c;
                 sweep::sweep(
                     scene,
                     SweepSpec {
                         dir: scene.sun.dir,
-                        default: 1.0,
-                        step: |prev, tau| flush(prev * transmittance(k * tau)),
-                        emit: |i| [i],
+                        default: 0.0,
+                        step: |prev, tau| (prev + k * tau).min(1e30),
+                        emit: |t| [transmittance(t)],
                         outs,
                         accumulate: false,
                     },
@@ -277,8 +295,8 @@ fn integrator_spec(default: &str) -> ParamSpec {
     ParamSpec::choice(
         "integrator",
         default,
-        &["exact", "sweep"],
-        "optical depth toward the sun: exact per-voxel integral, or the faster plane sweep",
+        &["exact", "lattice", "sweep"],
+        "optical depth toward the sun: exact per-voxel rays, a lattice of exact parallel rays (one interpolation), or the plane sweep (blurs)",
     )
 }
 
@@ -300,10 +318,10 @@ fn sky_specs(default: &str) -> [ParamSpec; 2] {
 }
 
 fn integrator_of(r: &Resolved) -> Integrator {
-    if r.text("integrator") == "exact" {
-        Integrator::Exact
-    } else {
-        Integrator::Sweep
+    match r.text("integrator") {
+        "exact" => Integrator::Exact,
+        "lattice" => Integrator::Lattice,
+        _ => Integrator::Sweep,
     }
 }
 

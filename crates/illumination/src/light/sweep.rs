@@ -33,11 +33,27 @@ pub fn flush(x: f32) -> f32 {
     }
 }
 
-/// e^(−τ), flushed to zero below [`FLUSH`] (e^(−69) ≈ 1e−30) so no denormal ever appears.
+/// e^(−τ) for τ ≥ 0, flushed to zero below [`FLUSH`] (τ > 69) so no denormal ever appears.
+///
+/// Branch-free (Cody-Waite reduction, degree-6 polynomial, exponent by bit assembly) so the
+/// sweeps' loops vectorise; relative error ≈ 2e−7, the same for every caller and thread.
 #[inline(always)]
 pub fn transmittance(tau: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    const MAGIC: f32 = 12_582_912.0; // 1.5·2²³: adding it rounds to an integer in the low bits
+    let x = tau.clamp(-80.0, 69.0);
+    let t = -x * LOG2E;
+    let nm = t + MAGIC;
+    let n = nm - MAGIC;
+    let r = (-x - n * LN2_HI) - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let ni = nm.to_bits().wrapping_sub(MAGIC.to_bits()) as i32;
+    let scale = f32::from_bits((ni.wrapping_add(127) as u32) << 23);
     if tau < 69.0 {
-        (-tau).exp()
+        p * scale
     } else {
         0.0
     }
@@ -120,19 +136,19 @@ impl SweepGeom {
 
 /// Half-open rectangle of plane cells.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Rect {
-    u0: isize,
-    u1: isize,
-    v0: isize,
-    v1: isize,
+pub(crate) struct Rect {
+    pub u0: isize,
+    pub u1: isize,
+    pub v0: isize,
+    pub v1: isize,
 }
 
 impl Rect {
-    const EMPTY: Rect = Rect { u0: 0, u1: 0, v0: 0, v1: 0 };
-    fn is_empty(&self) -> bool {
+    pub const EMPTY: Rect = Rect { u0: 0, u1: 0, v0: 0, v1: 0 };
+    pub fn is_empty(&self) -> bool {
         self.u0 >= self.u1 || self.v0 >= self.v1
     }
-    fn union(self, o: Rect) -> Rect {
+    pub fn union(self, o: Rect) -> Rect {
         if self.is_empty() {
             return o;
         }
@@ -141,13 +157,13 @@ impl Rect {
         }
         Rect { u0: self.u0.min(o.u0), u1: self.u1.max(o.u1), v0: self.v0.min(o.v0), v1: self.v1.max(o.v1) }
     }
-    fn grow(self, gu: isize, gv: isize) -> Rect {
+    pub fn grow(self, gu: isize, gv: isize) -> Rect {
         if self.is_empty() {
             return self;
         }
         Rect { u0: self.u0 - gu, u1: self.u1 + gu, v0: self.v0 - gv, v1: self.v1 + gv }
     }
-    fn clamp(self, nu: usize, nv: usize) -> Rect {
+    pub fn clamp(self, nu: usize, nv: usize) -> Rect {
         let r = Rect {
             u0: self.u0.max(0),
             u1: self.u1.min(nu as isize),
@@ -167,7 +183,9 @@ impl Rect {
 struct Stencil {
     /// Offsets into a padded plane (row-major, width `w`) of the four taps.
     off: [isize; 4],
-    wt: [f32; 4],
+    w: usize,
+    fu: f32,
+    fv: f32,
 }
 
 impl Stencil {
@@ -179,7 +197,24 @@ impl Stencil {
         let (ou, ov, w) = (ou as isize, ov as isize, w as isize);
         Stencil {
             off: [ov * w + ou, ov * w + ou + 1, (ov + 1) * w + ou, (ov + 1) * w + ou + 1],
-            wt: [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv],
+            w: w as usize,
+            fu,
+            fv,
+        }
+    }
+
+    /// Bilinear samples of `dst.len()` consecutive cells starting at padded index `c0`.
+    #[inline(always)]
+    fn row(&self, s: &[f32], c0: usize, dst: &mut [f32]) {
+        let len = dst.len();
+        let i = (c0 as isize + self.off[0]) as usize;
+        let r0 = &s[i..i + len + 1];
+        let r1 = &s[i + self.w..i + self.w + len + 1];
+        let (fu, fv) = (self.fu, self.fv);
+        for t in 0..len {
+            let a = r0[t] + fu * (r0[t + 1] - r0[t]);
+            let b = r1[t] + fu * (r1[t + 1] - r1[t]);
+            dst[t] = a + fv * (b - a);
         }
     }
     /// Integer part along u and v (for rectangle reach).
@@ -265,7 +300,7 @@ pub fn sweep_grid<F, E, const N: usize>(
     };
     let state_p = [Shared::new(&mut state[0]), Shared::new(&mut state[1])];
     let rho_p = [Shared::new(&mut rho[0]), Shared::new(&mut rho[1]), Shared::new(&mut rho[2])];
-    let outs_p: [Shared; N] = spec.outs.map(|o| Shared::new(o));
+    let outs_p: [Shared; N] = spec.outs.map(Shared::new);
 
     let area = (g.nu * g.nv) as f64;
     let threads =
@@ -303,32 +338,7 @@ impl Plan {
         let pad_u = g.du.abs().ceil() as usize + 1;
         let pad_v = g.dv.abs().ceil() as usize + 1;
         let b = occ.brick;
-        let bd = occ.bdims.as_array();
-        let n = dims.as_array();
-        // Occupied rectangle of every brick layer along the sweep axis.
-        let layers: Vec<Rect> = (0..bd[g.a])
-            .map(|l| {
-                let mut r = Rect::EMPTY;
-                for bv in 0..bd[g.v] {
-                    for bu in 0..bd[g.u] {
-                        let mut c = [0; 3];
-                        c[g.a] = l;
-                        c[g.u] = bu;
-                        c[g.v] = bv;
-                        if occ.max[occ.bdims.index(c[0], c[1], c[2])] > 0.0 {
-                            let (u0, v0) = ((bu * b) as isize, (bv * b) as isize);
-                            r = r.union(Rect {
-                                u0,
-                                u1: ((bu + 1) * b).min(n[g.u]) as isize,
-                                v0,
-                                v1: ((bv + 1) * b).min(n[g.v]) as isize,
-                            });
-                        }
-                    }
-                }
-                r
-            })
-            .collect();
+        let layers = layer_rects(g, occ, dims);
         let occ_of = |p: usize| layers[g.plane(p) / b];
         let (iu, iv) = Stencil::int_part(g.du, g.dv);
         let (gu, gv) = (pad_u as isize, pad_v as isize);
@@ -361,6 +371,36 @@ impl Plan {
     }
 }
 
+/// Occupied rectangle (plane cells) of every brick layer along the sweep axis.
+pub(crate) fn layer_rects(g: &SweepGeom, occ: &Occupancy, dims: Dims) -> Vec<Rect> {
+    let b = occ.brick;
+    let bd = occ.bdims.as_array();
+    let n = dims.as_array();
+    (0..bd[g.a])
+        .map(|l| {
+            let mut r = Rect::EMPTY;
+            for bv in 0..bd[g.v] {
+                for bu in 0..bd[g.u] {
+                    let mut c = [0; 3];
+                    c[g.a] = l;
+                    c[g.u] = bu;
+                    c[g.v] = bv;
+                    if occ.max[occ.bdims.index(c[0], c[1], c[2])] > 0.0 {
+                        let (u0, v0) = ((bu * b) as isize, (bv * b) as isize);
+                        r = r.union(Rect {
+                            u0,
+                            u1: ((bu + 1) * b).min(n[g.u]) as isize,
+                            v0,
+                            v1: ((bv + 1) * b).min(n[g.v]) as isize,
+                        });
+                    }
+                }
+            }
+            r
+        })
+        .collect()
+}
+
 struct Ctx<'a> {
     g: SweepGeom,
     plan: &'a Plan,
@@ -379,7 +419,7 @@ struct Ctx<'a> {
 }
 
 /// Rows `[v0, v1)` of a band of work split over `n` workers.
-fn band(v0: isize, v1: isize, wk: usize, n: usize) -> (isize, isize) {
+pub(crate) fn band(v0: isize, v1: isize, wk: usize, n: usize) -> (isize, isize) {
     let len = (v1 - v0).max(0) as usize;
     (v0 + (len * wk / n) as isize, v0 + (len * (wk + 1) / n) as isize)
 }
@@ -432,6 +472,8 @@ impl Ctx<'_> {
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
+        let mut scratch =
+            [vec![0.0; self.g.nu], vec![0.0; self.g.nu], vec![0.0; self.g.nu], vec![0.0; self.g.nu]];
         self.gather(0, &rho[0], wk, n);
         barrier.wait();
         for p in 0..=self.last {
@@ -450,7 +492,7 @@ impl Ctx<'_> {
                     row.fill(self.default);
                 }
                 if !r.is_empty() && v >= r.v0 && v < r.v1 {
-                    self.row(p, v, r, cur, prev, r_cur, r_prev, outs, step, emit);
+                    self.row(p, v, r, cur, prev, r_cur, r_prev, outs, step, emit, &mut scratch);
                 }
             }
             if p < self.last {
@@ -474,6 +516,7 @@ impl Ctx<'_> {
         outs: &[Shared; N],
         step: &F,
         emit: &E,
+        scratch: &mut [Vec<f32>; 4],
     ) where
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
@@ -484,27 +527,29 @@ impl Ctx<'_> {
         let out = unsafe { cur.slice(c0, len) };
         let (sp, hp) = (self.st_prev, self.st_half);
         let rc = unsafe { r_cur.all() };
+        let rc_row = &rc[c0..c0 + len];
+        let [a, b, c, d] = scratch;
+        let (a, b, c, d) = (&mut a[..len], &mut b[..len], &mut c[..len], &mut d[..len]);
         if p == 0 {
             // First plane: the half segment from the centre to the box face, in the clamped
             // outer half cell (density constant along the axis): trapezoid in the plane.
-            let half = 0.5 * self.tau_scale;
+            let half = 0.25 * self.tau_scale;
+            hp.row(rc, c0, a);
             for t in 0..len {
-                let c = c0 + t;
-                let rh = tap(rc, c, &hp);
-                let tau = half * 0.5 * (rc[c] + rh);
-                out[t] = step(self.default, tau);
+                out[t] = step(self.default, half * (rc_row[t] + a[t]));
             }
         } else {
             let s_prev = unsafe { prev.all() };
             let rp = unsafe { r_prev.all() };
+            sp.row(s_prev, c0, a);
+            sp.row(rp, c0, b);
+            hp.row(rp, c0, c);
+            hp.row(rc, c0, d);
             let k = self.tau_scale * (1.0 / 6.0);
             for t in 0..len {
-                let c = c0 + t;
-                let s_in = tap(s_prev, c, &sp);
-                let rho_in = tap(rp, c, &sp);
-                let rho_mid = 0.5 * (tap(rp, c, &hp) + tap(rc, c, &hp));
-                let tau = k * (rho_in + 4.0 * rho_mid + rc[c]);
-                out[t] = step(s_in, tau);
+                // Simpson: ends and midpoint (the midpoint blends the two planes equally).
+                let tau = k * (b[t] + 2.0 * (c[t] + d[t]) + rc_row[t]);
+                out[t] = step(a[t], tau);
             }
         }
         // Emit the cells of occupied bricks.
@@ -534,15 +579,9 @@ impl Ctx<'_> {
     }
 }
 
-#[inline(always)]
-fn tap(s: &[f32], c: usize, st: &Stencil) -> f32 {
-    let at = |k: usize| s[(c as isize + st.off[k]) as usize];
-    st.wt[0] * at(0) + st.wt[1] * at(1) + st.wt[2] * at(2) + st.wt[3] * at(3)
-}
-
 /// A buffer shared by the sweep's workers, each writing only its own rows (or cells) per phase,
 /// with a barrier between phases.
-struct Shared {
+pub(crate) struct Shared {
     ptr: *mut f32,
     len: usize,
 }
@@ -552,26 +591,26 @@ unsafe impl Send for Shared {}
 unsafe impl Sync for Shared {}
 
 impl Shared {
-    fn new(s: &mut [f32]) -> Shared {
+    pub(crate) fn new(s: &mut [f32]) -> Shared {
         Shared { ptr: s.as_mut_ptr(), len: s.len() }
     }
     /// # Safety
     /// No other worker accesses `[start, start+len)` during the current phase.
     #[allow(clippy::mut_from_ref)]
-    unsafe fn slice(&self, start: usize, len: usize) -> &mut [f32] {
+    pub(crate) unsafe fn slice(&self, start: usize, len: usize) -> &mut [f32] {
         assert!(start + len <= self.len);
         // SAFETY: in bounds (checked); exclusivity is the caller's promise.
         unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), len) }
     }
     /// # Safety
     /// No worker writes this buffer during the current phase.
-    unsafe fn all(&self) -> &[f32] {
+    pub(crate) unsafe fn all(&self) -> &[f32] {
         // SAFETY: the caller promises the buffer is read-only in this phase.
         unsafe { std::slice::from_raw_parts(self.ptr, self.len) }
     }
     /// # Safety
     /// No other worker accesses cell `i` during the current phase.
-    unsafe fn write(&self, i: usize, v: f32, add: bool) {
+    pub(crate) unsafe fn write(&self, i: usize, v: f32, add: bool) {
         assert!(i < self.len);
         // SAFETY: in bounds (checked); exclusivity is the caller's promise.
         unsafe {
@@ -582,17 +621,17 @@ impl Shared {
 }
 
 /// A sense-reversing spin barrier that yields after a short spin (2 cores shared by many jobs).
-struct SpinBarrier {
+pub(crate) struct SpinBarrier {
     n: usize,
     count: AtomicUsize,
     generation: AtomicUsize,
 }
 
 impl SpinBarrier {
-    fn new(n: usize) -> SpinBarrier {
+    pub(crate) fn new(n: usize) -> SpinBarrier {
         SpinBarrier { n, count: AtomicUsize::new(0), generation: AtomicUsize::new(0) }
     }
-    fn wait(&self) {
+    pub(crate) fn wait(&self) {
         if self.n == 1 {
             return;
         }

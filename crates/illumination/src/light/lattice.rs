@@ -1,0 +1,330 @@
+//! Optical depth toward the light on a lattice of parallel rays (long characteristics).
+//!
+//! The plane sweep resamples τ from plane to plane, and the repeated bilinear interpolation
+//! blurs it sideways by ≈ √m cells after m planes. Here a lattice of rays parallel to the light
+//! direction, one per cell of the sun-ward plane (extended so every cell is surrounded), carries
+//! its own τ without any resampling: at plane m ray l sits at l + m·δ, where the density is a
+//! bilinear stencil with constant weights per plane (every ray has the same fractional
+//! position), so the step is still a vectorisable loop. The segment between two planes is
+//! integrated by Simpson's rule per piece between the interpolation knots (the kinks of the
+//! trilinear field, at the same parameters for every ray of a plane), which is exact. A cell
+//! takes τ by one bilinear interpolation between the four rays around it (again constant
+//! weights per plane): the only approximation, made once instead of once per plane.
+//!
+//! As in [`super::sweep`], planes before the first and after the last occupied brick layer are
+//! skipped, the lattice covers only the occupied region's shadow-casting footprint, outputs go
+//! to cells of occupied bricks, and workers meet at a spin barrier once per plane.
+
+use super::sweep::{band, layer_rects, Rect, Shared, SpinBarrier, SweepGeom};
+use glam::Vec3;
+use nimbus_density::{DensityGrid, Occupancy};
+
+/// Floor and fraction of a shift, in f64 so m·δ stays exact enough over many planes.
+#[inline]
+fn split(x: f64) -> (isize, f32) {
+    let f = x.floor();
+    (f as isize, (x - f) as f32)
+}
+
+/// Bilinear taps at a constant integer offset and fractions.
+#[derive(Clone, Copy)]
+struct Taps {
+    off: isize,
+    w: isize,
+    fu: f32,
+    fv: f32,
+}
+
+impl Taps {
+    fn new(su: f64, sv: f64, w: usize) -> Taps {
+        let (ou, fu) = split(su);
+        let (ov, fv) = split(sv);
+        Taps { off: ou + ov * w as isize, w: w as isize, fu, fv }
+    }
+    /// Interpolate `dst.len()` consecutive rays starting at density index `base`.
+    #[inline(always)]
+    fn row(&self, s: &[f32], base: usize, dst: &mut [f32]) {
+        let len = dst.len();
+        let i = (base as isize + self.off) as usize;
+        let w = self.w as usize;
+        let r0 = &s[i..i + len + 1];
+        let r1 = &s[i + w..i + w + len + 1];
+        let (fu, fv) = (self.fu, self.fv);
+        for t in 0..len {
+            let a = r0[t] + fu * (r0[t + 1] - r0[t]);
+            let b = r1[t] + fu * (r1[t + 1] - r1[t]);
+            dst[t] = a + fv * (b - a);
+        }
+    }
+    #[inline(always)]
+    fn at(&self, s: &[f32], base: usize) -> f32 {
+        let i = (base as isize + self.off) as usize;
+        let w = self.w as usize;
+        let a = s[i] + self.fu * (s[i + 1] - s[i]);
+        let b = s[i + w] + self.fu * (s[i + w + 1] - s[i + w]);
+        a + self.fv * (b - a)
+    }
+}
+
+/// Write `emit(τ)` for every cell of an occupied brick, τ the optical depth toward `dir`.
+pub fn lattice<E, const N: usize>(
+    grid: &DensityGrid,
+    occ: &Occupancy,
+    sigma_t: f32,
+    dir: Vec3,
+    emit: E,
+    outs: [&mut [f32]; N],
+) where
+    E: Fn(f32) -> [f32; N] + Sync,
+{
+    let dims = grid.dims;
+    for o in outs.iter() {
+        assert_eq!(o.len(), dims.cells(), "lattice output of the wrong size");
+    }
+    let g = SweepGeom::new(dims, grid.bbox.cell_size(dims), dir);
+    let b = occ.brick;
+    let layers = layer_rects(&g, occ, dims);
+    let occ_of = |m: usize| layers[g.plane(m) / b];
+    let Some(m0) = (0..g.na).find(|&m| !occ_of(m).is_empty()) else { return };
+    let m1 = (0..g.na).rev().find(|&m| !occ_of(m).is_empty()).unwrap_or(m0);
+    let mut ro = Rect::EMPTY;
+    for m in m0..=m1 {
+        ro = ro.union(occ_of(m));
+    }
+    let ro = ro.grow(1, 1).clamp(g.nu, g.nv);
+    // Moving one plane away from the light shifts a ray by −δ.
+    let (du, dv) = (-g.du as f64, -g.dv as f64);
+
+    // Lattice range: every occupied cell of every plane has its four rays.
+    let lo_hi = |r0: isize, r1: isize, d: f64| {
+        let (mut lo, mut hi) = (isize::MAX, isize::MIN);
+        for m in [m0, m1] {
+            let o = split(-(m as f64) * d).0;
+            lo = lo.min(r0 + o);
+            hi = hi.max(r1 + o + 2);
+        }
+        (lo, hi)
+    };
+    let (lu0, lu1) = lo_hi(ro.u0, ro.u1, du);
+    let (lv0, lv1) = lo_hi(ro.v0, ro.v1, dv);
+    let lw = (lu1 - lu0) as usize;
+    let lh = (lv1 - lv0) as usize;
+    // Density buffer range: every tap of every ray (positions l + s·δ, s ∈ [m0 − 1, m1]).
+    let span = |l0: isize, l1: isize, d: f64| {
+        let (mut lo, mut hi) = (0isize, 0isize);
+        for s in [m0 as f64 - 1.0, m1 as f64] {
+            lo = lo.min(l0 + split(s * d).0);
+            hi = hi.max(l1 + split(s * d).0 + 2);
+        }
+        (lo - 1, hi + 1)
+    };
+    let (du0, du1) = span(lu0, lu1, du);
+    let (dv0, dv1) = span(lv0, lv1, dv);
+    let (du0, du1) = (du0.min(0), du1.max(g.nu as isize));
+    let (dv0, dv1) = (dv0.min(0), dv1.max(g.nv as isize));
+    let dw = (du1 - du0) as usize;
+    let dlen = dw * (dv1 - dv0) as usize;
+
+    let mut rho = [vec![0.0f32; dlen], vec![0.0f32; dlen], vec![0.0f32; dlen]];
+    let mut tau = [vec![0.0f32; lw * lh], vec![0.0f32; lw * lh]];
+    let mut rho_end = vec![0.0f32; lw * lh];
+    let rho_p = [Shared::new(&mut rho[0]), Shared::new(&mut rho[1]), Shared::new(&mut rho[2])];
+    let tau_p = [Shared::new(&mut tau[0]), Shared::new(&mut tau[1])];
+    let end_p = Shared::new(&mut rho_end);
+    let outs_p: [Shared; N] = outs.map(Shared::new);
+
+    let strides = [1usize, dims.nx, dims.nx * dims.ny];
+    let (sa, su, sv) = (strides[g.a], strides[g.u], strides[g.v]);
+    let k = g.ds * sigma_t;
+    // Density buffer index of lattice ray (lu, lv) at its unshifted position.
+    let dbase = |lu: isize, lv: isize| ((lu - du0) + (lv - dv0) * dw as isize) as usize;
+
+    let gather = |m: usize, buf: &Shared, wk: usize, n: usize| {
+        let q = g.plane(m);
+        // All non-zero density lies in `ro`; outside it the buffers stay zero.
+        let r = ro;
+        let (v0, v1) = band(r.v0, r.v1, wk, n);
+        for v in v0..v1 {
+            let start = dbase(r.u0, v);
+            // SAFETY: rows [v0, v1) of this buffer belong to this worker in this phase.
+            let dst = unsafe { buf.slice(start, (r.u1 - r.u0) as usize) };
+            let base = q * sa + v as usize * sv + r.u0 as usize * su;
+            if su == 1 {
+                dst.copy_from_slice(&grid.data[base..base + dst.len()]);
+            } else {
+                for (t, d) in dst.iter_mut().enumerate() {
+                    *d = grid.data[base + t * su];
+                }
+            }
+        }
+    };
+
+    // Rays of lattice rows [v0, v1) to plane m.
+    let advance = |m: usize, wk: usize, n: usize| {
+        let (v0, v1) = band(lv0, lv1, wk, n);
+        let w = dw;
+        let mf = m as f64;
+        // SAFETY: phase-exclusive access as documented on each buffer.
+        let (tau_cur, tau_prev) = (&tau_p[m % 2], &tau_p[(m + 1) % 2]);
+        if m == m0 {
+            let rc = unsafe { rho_p[m % 3].all() };
+            let t_end = Taps::new(mf * du, mf * dv, w);
+            let t_half = Taps::new(mf * du - 0.5 * du, mf * dv - 0.5 * dv, w);
+            for lv in v0..v1 {
+                let row = (lv - lv0) as usize * lw;
+                let out = unsafe { tau_cur.slice(row, lw) };
+                let end = unsafe { end_p.slice(row, lw) };
+                for t in 0..lw {
+                    let base = dbase(lu0 + t as isize, lv);
+                    let e = t_end.at(rc, base);
+                    end[t] = e;
+                    // A face plane: the clamped outer half cell toward the light (trapezoid).
+                    out[t] = if m == 0 { 0.25 * k * (e + t_half.at(rc, base)) } else { 0.0 };
+                }
+            }
+            return;
+        }
+        let (rp, rc) = unsafe { (rho_p[(m + 2) % 3].all(), rho_p[m % 3].all()) };
+        let tp = unsafe { tau_prev.all() };
+        // Knots: where the segment (parameter s ∈ [0, 1] from plane m−1) crosses integer
+        // transverse coordinates; the same for every ray.
+        let mut knots = vec![0.0f64, 1.0];
+        for (d, x0) in [(du, (mf - 1.0) * du), (dv, (mf - 1.0) * dv)] {
+            if d != 0.0 {
+                let (lo, hi) = if d > 0.0 { (x0, x0 + d) } else { (x0 + d, x0) };
+                let mut c = lo.floor() + 1.0;
+                while c < hi {
+                    let s = (c - x0) / d;
+                    if s > 1e-9 && s < 1.0 - 1e-9 {
+                        knots.push(s);
+                    }
+                    c += 1.0;
+                }
+            }
+        }
+        knots.sort_by(|a, b| a.total_cmp(b));
+        // Simpson per piece: samples at the piece midpoints and inner knots, each blending
+        // planes m−1 and m linearly along the axis. Weights per sample (×ds·σ_t).
+        struct Sample {
+            prev: Taps,
+            s: f32,
+            w: f32,
+        }
+        let mut samples = Vec::new();
+        let at = |s: f64| ((mf - 1.0 + s) * du, (mf - 1.0 + s) * dv);
+        let mut w_start = 0.0f32;
+        let mut w_end = 0.0f32;
+        for p in knots.windows(2) {
+            let (s0, s1) = (p[0], p[1]);
+            let len = (s1 - s0) as f32;
+            let sm = 0.5 * (s0 + s1);
+            for (s, wt) in [(sm, 4.0 * len / 6.0), (s1, len / 6.0)] {
+                if s == 1.0 {
+                    w_end += wt;
+                    continue;
+                }
+                let (xu, xv) = at(s);
+                samples.push(Sample { prev: Taps::new(xu, xv, w), s: s as f32, w: wt });
+            }
+            if s0 == 0.0 {
+                w_start += len / 6.0;
+            } else {
+                // The piece's start knot is the previous piece's end, already pushed: add weight.
+                let sk = s0 as f32;
+                if let Some(sm) = samples.iter_mut().find(|x| x.s == sk) {
+                    sm.w += len / 6.0;
+                }
+            }
+        }
+        let t_end = Taps::new(mf * du, mf * dv, w);
+        let mut acc = vec![0.0f32; lw];
+        let mut ta = vec![0.0f32; lw];
+        let mut tc = vec![0.0f32; lw];
+        for lv in v0..v1 {
+            let row = (lv - lv0) as usize * lw;
+            let out = unsafe { tau_cur.slice(row, lw) };
+            let end = unsafe { end_p.slice(row, lw) };
+            let prev = &tp[row..row + lw];
+            let base = dbase(lu0, lv);
+            t_end.row(rc, base, &mut tc);
+            for t in 0..lw {
+                acc[t] = w_start * end[t] + w_end * tc[t];
+            }
+            end.copy_from_slice(&tc);
+            for smp in &samples {
+                smp.prev.row(rp, base, &mut ta);
+                smp.prev.row(rc, base, &mut tc);
+                let (sw, ss) = (smp.w, smp.s);
+                for t in 0..lw {
+                    acc[t] += sw * (ta[t] + ss * (tc[t] - ta[t]));
+                }
+            }
+            for t in 0..lw {
+                out[t] = (prev[t] + k * acc[t]).min(1e30);
+            }
+        }
+    };
+
+    // Cells of occupied bricks in plane m from the rays around them.
+    let output = |m: usize, wk: usize, n: usize| {
+        let q = g.plane(m);
+        let mf = m as f64;
+        let (ou, fu) = split(-mf * du);
+        let (ov, fv) = split(-mf * dv);
+        let tv = unsafe { tau_p[m % 2].all() };
+        let (v0, v1) = band(ro.v0, ro.v1, wk, n);
+        for v in v0..v1 {
+            let mut bu = ro.u0 as usize / b;
+            while bu * b < ro.u1 as usize {
+                let c = g.cell(q, bu * b, v as usize);
+                let lo = (bu * b).max(ro.u0 as usize);
+                let hi = ((bu + 1) * b).min(ro.u1 as usize);
+                if occ.cell_majorant(c[0], c[1], c[2]) > 0.0 {
+                    for u in lo..hi {
+                        let l = ((u as isize + ou - lu0) + (v + ov - lv0) * lw as isize) as usize;
+                        let a = tv[l] + fu * (tv[l + 1] - tv[l]);
+                        let bb = tv[l + lw] + fu * (tv[l + lw + 1] - tv[l + lw]);
+                        let vals = emit(a + fv * (bb - a));
+                        let idx = q * sa + u * su + v as usize * sv;
+                        for (o, val) in outs_p.iter().zip(vals) {
+                            // SAFETY: each cell is emitted once, by the worker owning its row.
+                            unsafe { o.write(idx, val, false) };
+                        }
+                    }
+                }
+                bu += 1;
+            }
+        }
+    };
+
+    let work = ((m1 - m0 + 1) * lw * lh) as f64;
+    let threads = if work >= 65536.0 { rayon::current_num_threads().clamp(1, 16) } else { 1 };
+    let barrier = SpinBarrier::new(threads);
+    let run = |wk: usize| {
+        gather(m0, &rho_p[m0 % 3], wk, threads);
+        barrier.wait();
+        for m in m0..=m1 + 1 {
+            if m <= m1 {
+                advance(m, wk, threads);
+                if m < m1 {
+                    gather(m + 1, &rho_p[(m + 1) % 3], wk, threads);
+                }
+            }
+            if m > m0 {
+                output(m - 1, wk, threads);
+            }
+            barrier.wait();
+        }
+    };
+    if threads == 1 {
+        run(0);
+    } else {
+        std::thread::scope(|s| {
+            for wk in 1..threads {
+                let run = &run;
+                s.spawn(move || run(wk));
+            }
+            run(0);
+        });
+    }
+}

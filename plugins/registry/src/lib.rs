@@ -6,6 +6,7 @@ use nimbus_automaton::RuleSpec;
 use nimbus_core::{Catalog, PluginInfo, PluginKind};
 use nimbus_density::KernelSpec;
 use nimbus_illumination::PhaseFunction;
+use nimbus_illumination::{LightModel, PhaseFunction};
 use std::sync::Arc;
 
 /// Every plug-in kind's catalog.
@@ -14,6 +15,7 @@ pub struct Registry {
     pub rules: Catalog<RuleSpec>,
     pub kernels: Catalog<KernelSpec>,
     pub phases: Catalog<Arc<dyn PhaseFunction>>,
+    pub lights: Catalog<Arc<dyn LightModel>>,
 }
 
 impl Registry {
@@ -23,6 +25,8 @@ impl Registry {
             rules: Catalog::new(PluginKind::Rule, nimbus_rules::entries()),
             kernels: Catalog::new(PluginKind::Kernel, nimbus_density::kernel_entries()),
             phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
+            phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
+            lights: Catalog::new(PluginKind::LightModel, nimbus_illumination::light::light_entries()),
         }
     }
 
@@ -32,6 +36,7 @@ impl Registry {
         v.extend(self.rules.infos());
         v.extend(self.kernels.infos());
         v.extend(self.phases.infos());
+        v.extend(self.lights.infos());
         v
     }
 }

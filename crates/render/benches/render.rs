@@ -5,7 +5,10 @@ fn main() {
         .ok()
         .map(|s| s.split(',').filter_map(|t| t.trim().parse().ok()).collect())
         .unwrap_or_else(|| vec![64, 128, 256]);
-    match nimbus_render::bench::bench_table(&sizes, 5) {
+    let kind = nimbus_render::bench::SceneKind::Single;
+    match nimbus_render::bench::bench_table(&sizes, 5)
+        .and_then(|t| Ok(t + &nimbus_render::bench::primitive_table(kind, 128, 5)?))
+    {
         Ok(t) => print!("{t}"),
         Err(e) => {
             eprintln!("{e}");

@@ -252,14 +252,15 @@ pub fn bench_table(sizes: &[usize], frames: usize) -> Result<String> {
     let _ = writeln!(
         out,
         "render bench: 512x512, median of {frames} frames after warm-up, {} threads; error = relative RMS \
-         vs march step 0.1 at 128x128",
+         of RGB over cloud pixels vs march step 0.1 (no jitter, no early exit)",
         rayon::current_num_threads()
     );
     let _ = writeln!(
         out,
-        "| scene | grid | occupied bricks | lit build ms | renderer | preset | ms/frame | target | rel. error |"
+        "| scene | grid | bricks | lit build ms | renderer | preset | ms/frame | target | rel. error |"
     );
     let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|");
+    let cam = bench_camera(512);
     for &n in sizes {
         for kind in SceneKind::ALL {
             let (scene, light) = bench_scene(kind, n)?;
@@ -272,23 +273,20 @@ pub fn bench_table(sizes: &[usize], frames: usize) -> Result<String> {
                 frames.min(3),
             )?;
             let lit = lit.expect("built above");
-            let small = bench_camera(128);
-            let cam = bench_camera(512);
-            let reference = crate::march::March { step: 0.1, exit: 0.0, jitter: false }
-                .render(&RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &small) })?;
+            let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
+            let reference = crate::march::March { step: 0.1, exit: 0.0, jitter: false }.render(&input)?;
             for r in ["raster", "march"] {
                 for q in crate::PRESETS {
                     let rend: Arc<dyn Renderer> = cat.create(r, &preset(r, q)?)?;
-                    let input =
-                        RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
-                    let ms = median_ms(|| rend.render(&input).map(|_| ()), frames)?;
-                    let err = rel_rmse(
-                        &rend.render(&RenderInput {
-                            lit: Some(&lit),
-                            ..RenderInput::new(&scene, Some(&light), &small)
-                        })?,
-                        &reference,
-                    );
+                    let mut img = None;
+                    let ms = median_ms(
+                        || {
+                            img = Some(rend.render(&input)?);
+                            Ok(())
+                        },
+                        frames,
+                    )?;
+                    let err = rel_rmse(img.as_ref().expect("rendered above"), &reference);
                     let target = match (r, q, n) {
                         ("raster", "default", 128) => "≤ 5",
                         ("raster", "default", 256) => "≤ 10",
@@ -308,8 +306,52 @@ pub fn bench_table(sizes: &[usize], frames: usize) -> Result<String> {
     Ok(out)
 }
 
+/// The primitive study: raster slice spacing, volume scale and tile size against the per-pixel
+/// ray marcher, on one scene.
+pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<String> {
+    use crate::march::March;
+    use crate::raster::Raster;
+    let (scene, light) = bench_scene(kind, n)?;
+    let lit = LitVolume::build(&scene, &light)?;
+    let cam = bench_camera(512);
+    let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
+    let reference = March { step: 0.1, exit: 0.0, jitter: false }.render(&input)?;
+    let mut out = String::new();
+    let _ = writeln!(out, "primitive study: {} at {n}³, 512x512, median of {frames} frames", kind.name());
+    let _ = writeln!(out, "| variant | ms/frame | rel. error |");
+    let _ = writeln!(out, "|---|---|---|");
+    let r = Raster::default();
+    let variants: Vec<(String, Box<dyn Renderer>)> = vec![
+        ("raster slices step 0.5".into(), Box::new(Raster { step: 0.5, ..r })),
+        ("raster slices step 1".into(), Box::new(Raster { step: 1.0, ..r })),
+        ("raster slices step 2".into(), Box::new(Raster { step: 2.0, ..r })),
+        ("raster slices step 3".into(), Box::new(Raster { step: 3.0, ..r })),
+        ("raster step 2, tile 8".into(), Box::new(Raster { step: 2.0, tile: 8, ..r })),
+        ("raster step 2, tile 32".into(), Box::new(Raster { step: 2.0, tile: 32, ..r })),
+        ("raster step 2, scale 2".into(), Box::new(Raster { step: 2.0, scale: 2, ..r })),
+        ("raster step 2, scale auto".into(), Box::new(Raster { step: 2.0, scale: 0, ..r })),
+        ("raster step 2, no jitter".into(), Box::new(Raster { step: 2.0, jitter: false, ..r })),
+        ("march rays step 1".into(), Box::new(March { step: 1.0, ..March::default() })),
+        ("march rays step 2".into(), Box::new(March { step: 2.0, ..March::default() })),
+    ];
+    for (name, rend) in variants {
+        let mut img = None;
+        let ms = median_ms(
+            || {
+                img = Some(rend.render(&input)?);
+                Ok(())
+            },
+            frames,
+        )?;
+        let err = rel_rmse(img.as_ref().expect("rendered above"), &reference);
+        let _ = writeln!(out, "| {name} | {ms:.2} | {:.2} % |", err * 100.0);
+    }
+    Ok(out)
+}
+
 /// `nimbus bench render`: the full table (64³, 128³, 256³; 5 frames each), printed.
 pub fn run_bench() -> Result<()> {
     print!("{}", bench_table(&[64, 128, 256], 5)?);
+    print!("{}", primitive_table(SceneKind::Single, 128, 5)?);
     Ok(())
 }

@@ -71,7 +71,7 @@ pub fn preset(renderer: &str, name: &str) -> Result<Params> {
     let f = |k: &str, v: [f64; 3]| (k.to_string(), Value::Float(v[q]));
     let i = |k: &str, v: [i64; 3]| (k.to_string(), Value::Int(v[q]));
     let kv = match renderer {
-        "raster" => vec![f("step", [2.0, 1.0, 0.25]), f("exit", [0.01, 0.002, 1e-4])],
+        "raster" => vec![f("step", [3.0, 2.0, 0.5]), f("exit", [0.01, 0.002, 1e-4]), i("scale", [0, 0, 1])],
         "march" => vec![f("step", [2.0, 1.0, 0.25]), f("exit", [0.01, 0.002, 1e-4])],
         "path" => vec![i("spp", [16, 64, 1024])],
         _ => {
@@ -84,12 +84,22 @@ pub fn preset(renderer: &str, name: &str) -> Result<Params> {
 
 /// Deterministic per-pixel jitter in [0, 1): interleaved gradient noise (Jimenez 2014, a cheap
 /// blue-noise-like pattern) rotated per frame by the golden ratio and per seed by a hash.
-#[inline]
 pub fn jitter(seed: u64, frame: u64, x: u32, y: u32) -> f32 {
-    let ign = (52.982_918 * (0.067_110_56 * x as f32 + 0.005_837_15 * y as f32).fract()).fract();
-    let s = (nimbus_core::rng::hash4(seed, 0x6a17, 0, 0) >> 40) as f32 / (1u64 << 24) as f32;
-    let v = ign + s + (frame % 1_000_003) as f32 * 0.618_034;
-    v - v.floor()
+    jitter_with(jitter_offset(seed), frame, x, y)
+}
+
+/// The per-seed rotation of [`jitter`], computed once per frame.
+pub fn jitter_offset(seed: u64) -> f32 {
+    (nimbus_core::rng::hash4(seed, 0x6a17, 0, 0) >> 40) as f32 / (1u64 << 24) as f32
+}
+
+/// [`jitter`] with its seed offset precomputed.
+#[inline]
+pub fn jitter_with(seed_offset: f32, frame: u64, x: u32, y: u32) -> f32 {
+    // Fractional parts of non-negative values by truncating casts (floor is a libm call on SSE2).
+    let fr = |v: f32| v - (v as u32) as f32;
+    let ign = fr(52.982_918 * fr(0.067_110_56 * x as f32 + 0.005_837_15 * y as f32));
+    fr(ign + seed_offset + (frame % 1_000_003) as f32 * 0.618_034)
 }
 
 /// Per-frame state shared by the light-volume renderers: the lit volume, camera basis, and the
@@ -101,6 +111,8 @@ pub(crate) struct EyePass<'a> {
     pub bg: background::BackgroundEval<'a>,
     sun_rgb: Vec3,
     sky_rgb: Vec3,
+    /// The background is the constant ambient sky (no per-pixel direction needed).
+    constant_bg: bool,
 }
 
 impl<'a> EyePass<'a> {
@@ -128,14 +140,19 @@ impl<'a> EyePass<'a> {
             bg: background::BackgroundEval::new(input.background, s, Some(light))?,
             sun_rgb: s.sun.irradiance * s.sun.color,
             sky_rgb: s.sky.radiance * s.sky.color,
+            constant_bg: input.background.is_ambient(),
         })
     }
 
     /// Final pixel from accumulated (a·sun, a·ms, a·sky) integrals and transmittance `acc.w`
-    /// along unit direction `dir`: E_sun·c_sun·(p·A + B) + L_sky·c_sky·C + T·background.
+    /// along unit direction `dir()` (evaluated only when needed): E_sun·c_sun·(p·A + B) + L_sky·c_sky·C + T·background.
     #[inline]
-    pub fn shade(&self, acc: Vec4, dir: Vec3) -> [f32; 4] {
+    pub fn shade(&self, acc: Vec4, dir: impl Fn() -> Vec3) -> [f32; 4] {
         let t = acc.w;
+        if t >= 1.0 && self.constant_bg {
+            return [self.sky_rgb.x, self.sky_rgb.y, self.sky_rgb.z, 0.0];
+        }
+        let dir = dir();
         let mut rgb = t * self.bg.radiance(self.basis.origin, dir);
         if t < 1.0 {
             // cos θ between the light's propagation (−sun_dir) and the scattered direction (−dir).

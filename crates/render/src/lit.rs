@@ -1,4 +1,4 @@
-//! The lit volume every eye pass reads: per voxel (σ_t, a·sun, a·ms, a·sky) packed as one `Vec4`,
+//! The lit volume every eye pass reads: per voxel (a·sun, a·ms, a·sky, σ_t) packed as one `Vec4`,
 //! stored only for occupied 4³ bricks with a one-voxel apron (5³ samples per brick), so a
 //! trilinear sample is eight aligned loads from one compact block with no bounds or clamp logic.
 //!
@@ -7,7 +7,7 @@
 //! and with piecewise-constant σ_t over a segment of length Δ the exact segment integral is
 //!   (1 − e^{−σ_t Δ})·a·L_s,   T_seg = e^{−σ_t Δ}.
 
-use glam::{Vec3, Vec4};
+use glam::{Vec3, Vec3A, Vec4};
 use nimbus_core::{geom::check_memory, Bbox, Dims, Error, Result};
 use nimbus_illumination::{LightVolume, VolumeScene};
 use rayon::prelude::*;
@@ -37,8 +37,8 @@ pub struct LitVolume {
     table: Vec<u32>,
     pool: Vec<Vec4>,
     /// Highest cell coordinate before clamping (n − 1) and the box edge in cell coordinates (n − 0.5).
-    cmax: Vec3,
-    edge: Vec3,
+    cmax: Vec3A,
+    edge: Vec3A,
     /// World boxes of occupied 8³ bins (2×2×2 bricks): the raster's primitives for binning.
     pub bins: Vec<Bbox>,
     /// World box of everything occupied, `None` when the volume is empty.
@@ -108,10 +108,10 @@ impl LitVolume {
                         let i = (bi * BRICK + li).min(d.nx - 1);
                         let idx = d.index(i, j, k);
                         block[s] = Vec4::new(
-                            st * g.data[idx],
                             a * light.sun[idx],
                             a * chan(&light.ms, idx),
                             a * chan(&light.sky, idx),
+                            st * g.data[idx],
                         );
                         s += 1;
                     }
@@ -128,8 +128,8 @@ impl LitVolume {
             nb,
             table,
             pool,
-            cmax: nf - Vec3::ONE,
-            edge: nf - Vec3::splat(0.5),
+            cmax: Vec3A::from(nf - Vec3::ONE),
+            edge: Vec3A::from(nf - Vec3::splat(0.5)),
             bins: Vec::new(),
             occupied: None,
         };
@@ -194,48 +194,83 @@ impl LitVolume {
         self.bbox.min + (c + Vec3::splat(0.5)) * self.cell
     }
 
-    /// Trilinear (σ_t, a·sun, a·ms, a·sky) at cell coordinates `c`, zero outside the box, clamped
+    /// Trilinear (a·sun, a·ms, a·sky, σ_t) at cell coordinates `c`, zero outside the box, clamped
     /// to the edge voxels in the outer half cell (the conventions).
     #[inline(always)]
     pub fn sample(&self, c: Vec3) -> Vec4 {
-        if !(c.cmpge(Vec3::splat(-0.5)).all() && c.cmple(self.edge).all()) {
-            return Vec4::ZERO;
+        self.sample_or_skip(Vec3A::from(c), Vec3A::ZERO).unwrap_or(Vec4::ZERO)
+    }
+
+    /// [`LitVolume::sample`] for a point stepping by `1 / inv_step` per sample: `Err(m)` when the
+    /// point is in an empty brick (or outside the box), where `m` is how many further steps stay
+    /// inside that empty brick (0 outside the box), so callers can skip them.
+    #[inline(always)]
+    pub fn sample_or_skip(&self, c: Vec3A, inv_step: Vec3A) -> Result<Vec4, f32> {
+        if !(c.cmpge(Vec3A::splat(-0.5)).all() && c.cmple(self.edge).all()) {
+            return Err(0.0);
         }
-        let c = c.max(Vec3::ZERO).min(self.cmax);
-        // c >= 0, so truncation is floor.
-        let (i, j, k) = (c.x as usize, c.y as usize, c.z as usize);
+        let cc = c.max(Vec3A::ZERO).min(self.cmax);
+        // cc >= 0 and below 2^16, so truncation is floor.
+        // SAFETY: the range test above rejects NaN and anything outside [−0.5, n − 0.5], so after
+        // the clamp every component is finite, in [0, n − 1] and n ≤ 65536: exact as u32.
+        let (i, j, k) = unsafe {
+            (
+                cc.x.to_int_unchecked::<u32>() as usize,
+                cc.y.to_int_unchecked::<u32>() as usize,
+                cc.z.to_int_unchecked::<u32>() as usize,
+            )
+        };
         let b = self.table[((k / BRICK) * self.nb[1] + j / BRICK) * self.nb[0] + i / BRICK];
         if b == EMPTY {
-            return Vec4::ZERO;
+            let lo = Vec3A::new(
+                (i / BRICK * BRICK) as f32,
+                (j / BRICK * BRICK) as f32,
+                (k / BRICK * BRICK) as f32,
+            );
+            let bound = Vec3A::select(inv_step.cmpgt(Vec3A::ZERO), lo + Vec3A::splat(BRICK as f32), lo);
+            let m = ((bound - c) * inv_step).min_element();
+            return Err(if m > 0.0 { m } else { 0.0 });
         }
         let base = b as usize * BRICK_SAMPLES + (k % BRICK) * DZ + (j % BRICK) * DY + (i % BRICK);
         let p = &self.pool[base..base + DZ + DY + DX + 1];
-        let f = c - Vec3::new(i as f32, j as f32, k as f32);
+        let f = cc - Vec3A::new(i as f32, j as f32, k as f32);
         let x00 = p[0].lerp(p[DX], f.x);
         let x10 = p[DY].lerp(p[DY + DX], f.x);
         let x01 = p[DZ].lerp(p[DZ + DX], f.x);
         let x11 = p[DZ + DY].lerp(p[DZ + DY + DX], f.x);
         let y0 = x00.lerp(x10, f.y);
         let y1 = x01.lerp(x11, f.y);
-        y0.lerp(y1, f.z)
+        Ok(y0.lerp(y1, f.z))
     }
 }
 
-/// e^{−x} for x ≥ 0 (relative error below 1e-6 + 1e-7·x, from rounding x·log2 e), flushed to zero beyond x = 80 so thick cloud
-/// never produces denormals. Branch-light and libm-free for the hot compositing loops.
+/// e^{−x} for x ≥ 0, flushed to zero beyond x = 80 so thick cloud never produces denormals;
+/// branch-light and libm-free for the hot compositing loops. Range reduction to
+/// e^{−x} = 2^{−n}·e^{−u}, |u| ≤ ln2/2, then a degree-4 Taylor polynomial in Estrin form (short
+/// dependency chain): relative error below 6e-5 at |u| = 0.35 and O(x⁵) for small x, so the
+/// segment opacity 1 − e^{−x} of thin media stays accurate.
 #[inline(always)]
 pub fn exp_neg(x: f32) -> f32 {
     if x >= 80.0 {
         return 0.0;
     }
     let t = x.max(0.0) * std::f32::consts::LOG2_E;
-    // Round to nearest: r in [−0.5, 0.5].
+    // Round to nearest: t − n in [−0.5, 0.5]; t in [0, 116], so the cast is exact.
     let n = (t + 0.5) as i32;
     let u = (t - n as f32) * std::f32::consts::LN_2;
-    // e^{−u} by Taylor to degree 6 on |u| ≤ 0.347.
-    let p = 1.0
-        - u * (1.0 - u * (0.5 - u * (1.0 / 6.0 - u * (1.0 / 24.0 - u * (1.0 / 120.0 - u * (1.0 / 720.0))))));
+    let u2 = u * u;
+    let p = (1.0 - u) + u2 * ((0.5 - u * (1.0 / 6.0)) + u2 * (1.0 / 24.0));
     p * f32::from_bits(((127 - n) as u32) << 23)
+}
+
+/// One eye-pass segment, front to back: `acc.xyz` += T·(1 − e^{−σ_t Δs})·(a·sun, a·ms, a·sky),
+/// T = `acc.w` *= e^{−σ_t Δs}, for a lit sample `v` = (a·sun, a·ms, a·sky, σ_t) over length `ds`.
+#[inline(always)]
+pub fn composite(acc: &mut Vec4, v: Vec4, ds: f32) {
+    let t = acc.w;
+    let tr = exp_neg(v.w * ds);
+    *acc += (t * (1.0 - tr)) * v;
+    acc.w = t * tr;
 }
 
 #[cfg(test)]
@@ -249,13 +284,18 @@ mod tests {
             let e = (-x).exp();
             let a = exp_neg(x);
             if x < 80.0 {
-                assert!((a - e).abs() <= (1e-6 + 1e-7 * x) * e + 1e-37, "x={x}: {a} vs {e}");
+                assert!((a - e).abs() <= (6e-5 + 1e-7 * x) * e + 1e-37, "x={x}: {a} vs {e}");
             } else {
                 assert_eq!(a, 0.0);
             }
             x += 0.0137;
         }
         assert_eq!(exp_neg(0.0), 1.0);
+        // Thin media: the segment opacity keeps its relative accuracy.
+        for x in [1e-6f32, 1e-4, 1e-2] {
+            let o = 1.0 - exp_neg(x);
+            assert!((o as f64 - (-(x as f64)).exp_m1().abs()).abs() < 1e-3 * x as f64 + 1e-7, "{x}");
+        }
         assert!(exp_neg(-1.0) == 1.0);
     }
 }

@@ -6,7 +6,7 @@
 //! skipping never shifts samples), compositing each segment exactly for constant σ_t and stopping
 //! once transmittance drops below `exit`. Rows are scheduled in small dynamic tiles of 4 rows.
 
-use crate::{jitter, EyePass, RenderInput, Renderer};
+use crate::{jitter_offset, jitter_with, EyePass, RenderInput, Renderer};
 use glam::{Vec3, Vec4};
 use nimbus_core::geom::check_memory;
 use nimbus_core::{Entry, Error, Image, ParamKind, ParamSpec, PluginInfo, PluginKind, Result};
@@ -106,6 +106,7 @@ impl Renderer for March {
         let e_eye = (b.origin - lit.bbox.min) * lit.inv_cell; // cell-edge coordinates
         let bd = [occ.bdims.nx as i64, occ.bdims.ny as i64, occ.bdims.nz as i64];
         let obf = ob as f32;
+        let seed_j = jitter_offset(input.seed);
         let mut img = Image::new(b.width, b.height);
         img.data.par_chunks_mut(ROWS * w).with_max_len(1).enumerate().for_each(|(band, out)| {
             for (n, px) in out.iter_mut().enumerate() {
@@ -117,12 +118,12 @@ impl Renderer for March {
                 if let (true, Some(bx)) = (inside, bounds) {
                     if let Some((ta, tb)) = bx.intersect(b.origin, dir) {
                         let tb = tb.min(ep.bg.ground_t(b.origin, dir).unwrap_or(f32::INFINITY));
-                        let j = if self.jitter { jitter(input.seed, input.frame, x, y) } else { 0.5 };
+                        let j = if self.jitter { jitter_with(seed_j, input.frame, x, y) } else { 0.5 };
                         let e_dir = dir * lit.inv_cell;
                         march_ray(lit, occ, bd, obf, e_eye, e_dir, ta, tb, dt, j, self.exit, &mut acc);
                     }
                 }
-                *px = ep.shade(acc, dir);
+                *px = ep.shade(acc, || dir);
             }
         });
         Ok(img)
@@ -185,11 +186,8 @@ fn march_ray(
                     break;
                 }
                 let v = lit.sample(c_eye + ts * e_dir);
-                if v.x > 0.0 {
-                    let tr = crate::lit::exp_neg(v.x * seg);
-                    let wgt = acc.w * (1.0 - tr);
-                    *acc += Vec4::new(wgt * v.y, wgt * v.z, wgt * v.w, 0.0);
-                    acc.w *= tr;
+                if v.w > 0.0 {
+                    crate::lit::composite(acc, v, seg);
                     if acc.w < exit {
                         return;
                     }

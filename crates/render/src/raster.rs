@@ -17,8 +17,8 @@
 //! j is a per-pixel blue-noise-like jitter in [0, 1) (see [`crate::jitter`]), so slices do not
 //! band.
 
-use crate::{jitter, EyePass, RenderInput, Renderer};
-use glam::{Vec3, Vec4};
+use crate::{EyePass, RenderInput, Renderer};
+use glam::{Vec3, Vec3A, Vec4};
 use nimbus_core::geom::check_memory;
 use nimbus_core::{Entry, Image, ParamKind, ParamSpec, PluginInfo, PluginKind, Result};
 use rayon::prelude::*;
@@ -34,11 +34,15 @@ pub struct Raster {
     /// Screen tile edge in pixels.
     pub tile: usize,
     pub jitter: bool,
+    /// Volume sampling scale: 1 samples every pixel, s > 1 one ray per s×s block with bilinear
+    /// upsampling of the accumulated light and transmittance (background and phase stay per
+    /// pixel); 0 chooses from the projected cell size ([`Raster::volume_scale`]).
+    pub scale: usize,
 }
 
 impl Default for Raster {
     fn default() -> Self {
-        Raster { step: 1.0, exit: 0.002, tile: 16, jitter: true }
+        Raster { step: 1.0, exit: 0.002, tile: 16, jitter: true, scale: 1 }
     }
 }
 
@@ -64,6 +68,13 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
                 ),
                 ParamSpec::int("tile", d.tile as i64, 4, 128, "screen tile edge in pixels"),
                 ParamSpec::bool("jitter", d.jitter, "jitter slices per pixel against banding"),
+                ParamSpec::int(
+                    "scale",
+                    d.scale as i64,
+                    0,
+                    4,
+                    "one volume ray per scale×scale pixels, upsampled (0: from the projected cell size)",
+                ),
             ],
         },
         |r| {
@@ -72,6 +83,7 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
                 exit: r.f32("exit"),
                 tile: r.i64("tile") as usize,
                 jitter: r.bool("jitter"),
+                scale: r.i64("scale") as usize,
             }) as Arc<dyn Renderer>)
         },
     )
@@ -169,6 +181,141 @@ fn slice_ranges(z: &mut [(f32, f32)], dz: f32, out: &mut Vec<(i64, i64)>) {
     }
 }
 
+/// Per-tile pixel state, reused across the tiles of a band.
+struct TileState {
+    step: Vec<Vec3A>,
+    inv_step: Vec<Vec3A>,
+    seg: Vec<f32>,
+    jit: Vec<f32>,
+    /// Lattice positions beyond the ground, and before which the pixel sits in an empty brick.
+    kmax: Vec<f32>,
+    kskip: Vec<f32>,
+    acc: Vec<Vec4>,
+    live: Vec<u16>,
+    zr: Vec<(f32, f32)>,
+    kr: Vec<(i64, i64)>,
+}
+
+impl TileState {
+    fn new(n: usize) -> TileState {
+        TileState {
+            step: vec![Vec3A::ZERO; n],
+            inv_step: vec![Vec3A::ZERO; n],
+            seg: vec![0.0; n],
+            jit: vec![0.0; n],
+            kmax: vec![0.0; n],
+            kskip: vec![0.0; n],
+            acc: vec![Vec4::W; n],
+            live: Vec::with_capacity(n),
+            zr: Vec::new(),
+            kr: Vec::new(),
+        }
+    }
+}
+
+/// The sample grid: `nx × ny` rays through points (X + 0.5)·scale, (Y + 0.5)·scale of the image.
+struct Grid {
+    nx: usize,
+    ny: usize,
+    scale: f32,
+}
+
+impl Raster {
+    /// Volume-sampling scale: `scale` when set, else the largest s ≤ 4 that still puts at least
+    /// 1.8 volume rays across one cell edge at the depth of the nearest part of the occupied
+    /// region's bounding sphere (so a 128³ grid filling a 512² view gets s = 2, a 256³ one s = 1).
+    pub(crate) fn volume_scale(&self, ep: &EyePass) -> usize {
+        if self.scale > 0 {
+            return self.scale;
+        }
+        let Some(bx) = ep.lit.occupied else { return 1 };
+        let b = &ep.basis;
+        let c = 0.5 * (bx.min + bx.max);
+        let depth = (c - b.origin).dot(b.forward) - 0.5 * (bx.max - bx.min).length();
+        let cell = ep.lit.cell.min_element();
+        if depth <= cell {
+            return 4;
+        }
+        let px_per_cell = cell / depth * b.height as f32 / (2.0 * b.tan_half);
+        ((px_per_cell / 1.8) as usize).clamp(1, 4)
+    }
+
+    /// Integrate one tile of the sample grid into `st.acc` (row-major, `tw` wide, `th` rows).
+    #[allow(clippy::too_many_arguments)]
+    fn tile(
+        &self,
+        ep: &EyePass,
+        bins: &Bins,
+        g: &Grid,
+        t: usize,
+        gx0: usize,
+        gy0: usize,
+        tw: usize,
+        th: usize,
+        st: &mut TileState,
+    ) {
+        let b = &ep.basis;
+        let lit = &*ep.lit;
+        let dz = self.step * lit.cell.min_element();
+        let c_eye = Vec3A::from(lit.to_cell(b.origin));
+        let input = ep.input;
+        st.zr.clear();
+        st.zr.extend_from_slice(&bins.ranges[bins.start[t] as usize..bins.start[t + 1] as usize]);
+        slice_ranges(&mut st.zr, dz, &mut st.kr);
+        st.live.clear();
+        let seed_j = crate::jitter_offset(input.seed);
+        for ly in 0..th {
+            for lx in 0..tw {
+                let p = ly * tw + lx;
+                st.acc[p] = Vec4::W;
+                if st.kr.is_empty() {
+                    continue;
+                }
+                let (x, y) = ((gx0 + lx) as u32, (gy0 + ly) as u32);
+                let d = b.dir_unnormalized((x as f32 + 0.5) * g.scale, (y as f32 + 0.5) * g.scale);
+                let s = Vec3A::from(dz * d * lit.inv_cell);
+                st.step[p] = s;
+                st.inv_step[p] = s.recip();
+                st.seg[p] = dz * d.length();
+                st.jit[p] = if self.jitter { crate::jitter_with(seed_j, input.frame, x, y) } else { 0.5 };
+                st.kmax[p] = ep.ground_depth(d) / dz;
+                st.kskip[p] = f32::NEG_INFINITY;
+                st.live.push(p as u16);
+            }
+        }
+        let exit = self.exit;
+        let TileState { step, inv_step, seg, jit, kmax, kskip, acc, live, kr, .. } = st;
+        'slabs: for &(k0, k1) in kr.iter() {
+            for k in k0..=k1 {
+                let kf = k as f32;
+                let mut ended = false;
+                for &p in live.iter() {
+                    let p = p as usize;
+                    let kk = kf + jit[p];
+                    if kk > kmax[p] || kk < kskip[p] {
+                        continue;
+                    }
+                    match lit.sample_or_skip(c_eye + kk * step[p], inv_step[p]) {
+                        Ok(v) => {
+                            if v.w > 0.0 {
+                                crate::lit::composite(&mut acc[p], v, seg[p]);
+                                ended |= acc[p].w < exit;
+                            }
+                        }
+                        Err(m) => kskip[p] = kk + m,
+                    }
+                }
+                if ended {
+                    live.retain(|&p| acc[p as usize].w >= exit);
+                    if live.is_empty() {
+                        break 'slabs;
+                    }
+                }
+            }
+        }
+    }
+}
+
 impl Renderer for Raster {
     fn name(&self) -> &str {
         "raster"
@@ -178,84 +325,61 @@ impl Renderer for Raster {
         let ep = EyePass::new(input, "raster")?;
         let b = ep.basis;
         let (w, h) = (b.width as usize, b.height as usize);
-        check_memory((w * h * 16) as u64, "the framebuffer")?;
-        let lit = &*ep.lit;
-        let dz = self.step * lit.cell.min_element();
+        check_memory((w * h * 32) as u64, "the framebuffer")?;
+        let s = self.volume_scale(&ep);
+        let g = Grid { nx: w.div_ceil(s), ny: h.div_ceil(s), scale: s as f32 };
         let ts = self.tile.clamp(1, 1024);
-        let (ntx, nty) = (w.div_ceil(ts), h.div_ceil(ts));
-        let bins = bin(&ep, ts, ntx, nty);
-        let c_eye = lit.to_cell(b.origin);
-        let exit = self.exit;
+        let (ntx, nty) = (g.nx.div_ceil(ts), g.ny.div_ceil(ts));
+        let bins = bin(&ep, ts * s, ntx, nty);
         let mut img = Image::new(b.width, b.height);
-        img.data.par_chunks_mut(ts * w).with_max_len(1).enumerate().for_each(|(ty, band)| {
-            let n = ts * ts;
-            let mut step = vec![Vec3::ZERO; n];
-            let mut seg = vec![0.0f32; n];
-            let mut jit = vec![0.0f32; n];
-            let mut kmax = vec![0.0f32; n];
-            let mut acc = vec![Vec4::W; n];
-            let mut live: Vec<u16> = Vec::with_capacity(n);
-            let mut zr: Vec<(f32, f32)> = Vec::new();
-            let mut kr: Vec<(i64, i64)> = Vec::new();
-            let rows = band.len() / w;
+        if s == 1 {
+            // Shade straight from the tile accumulators.
+            img.data.par_chunks_mut(ts * w).with_max_len(1).enumerate().for_each(|(ty, band)| {
+                let mut st = TileState::new(ts * ts);
+                let th = band.len() / w;
+                for tx in 0..ntx {
+                    let x0 = tx * ts;
+                    let tw = ts.min(w - x0);
+                    self.tile(&ep, &bins, &g, ty * ntx + tx, x0, ty * ts, tw, th, &mut st);
+                    for ly in 0..th {
+                        for lx in 0..tw {
+                            let dir = || b.dir((x0 + lx) as f32 + 0.5, (ty * ts + ly) as f32 + 0.5);
+                            band[ly * w + x0 + lx] = ep.shade(st.acc[ly * tw + lx], dir);
+                        }
+                    }
+                }
+            });
+            return Ok(img);
+        }
+        // Coarse accumulators, then bilinear upsampling and per-pixel shading.
+        let mut coarse = vec![Vec4::W; g.nx * g.ny];
+        coarse.par_chunks_mut(ts * g.nx).with_max_len(1).enumerate().for_each(|(ty, band)| {
+            let mut st = TileState::new(ts * ts);
+            let th = band.len() / g.nx;
             for tx in 0..ntx {
-                let t = ty * ntx + tx;
-                let (x0, x1) = (tx * ts, ((tx + 1) * ts).min(w));
-                let tw = x1 - x0;
-                zr.clear();
-                zr.extend_from_slice(&bins.ranges[bins.start[t] as usize..bins.start[t + 1] as usize]);
-                slice_ranges(&mut zr, dz, &mut kr);
-                live.clear();
-                for ly in 0..rows {
-                    for lx in 0..tw {
-                        let p = ly * tw + lx;
-                        acc[p] = Vec4::W;
-                        if kr.is_empty() {
-                            continue;
-                        }
-                        let (x, y) = ((x0 + lx) as u32, (ty * ts + ly) as u32);
-                        let d = b.dir_unnormalized(x as f32 + 0.5, y as f32 + 0.5);
-                        step[p] = dz * d * lit.inv_cell;
-                        seg[p] = dz * d.length();
-                        jit[p] = if self.jitter { jitter(input.seed, input.frame, x, y) } else { 0.5 };
-                        kmax[p] = ep.ground_depth(d) / dz;
-                        live.push(p as u16);
-                    }
+                let x0 = tx * ts;
+                let tw = ts.min(g.nx - x0);
+                self.tile(&ep, &bins, &g, ty * ntx + tx, x0, ty * ts, tw, th, &mut st);
+                for ly in 0..th {
+                    band[ly * g.nx + x0..ly * g.nx + x0 + tw]
+                        .copy_from_slice(&st.acc[ly * tw..(ly + 1) * tw]);
                 }
-                'slabs: for &(k0, k1) in &kr {
-                    for k in k0..=k1 {
-                        let kf = k as f32;
-                        let mut ended = false;
-                        for &p in &live {
-                            let p = p as usize;
-                            let kk = kf + jit[p];
-                            if kk > kmax[p] {
-                                continue;
-                            }
-                            let v = lit.sample(c_eye + kk * step[p]);
-                            if v.x > 0.0 {
-                                let tr = crate::lit::exp_neg(v.x * seg[p]);
-                                let a = &mut acc[p];
-                                let wgt = a.w * (1.0 - tr);
-                                *a += Vec4::new(wgt * v.y, wgt * v.z, wgt * v.w, 0.0);
-                                a.w *= tr;
-                                ended |= a.w < exit;
-                            }
-                        }
-                        if ended {
-                            live.retain(|&p| acc[p as usize].w >= exit);
-                            if live.is_empty() {
-                                break 'slabs;
-                            }
-                        }
-                    }
-                }
-                for ly in 0..rows {
-                    for lx in 0..tw {
-                        let (x, y) = ((x0 + lx) as f32 + 0.5, (ty * ts + ly) as f32 + 0.5);
-                        band[ly * w + x0 + lx] = ep.shade(acc[ly * tw + lx], b.dir(x, y));
-                    }
-                }
+            }
+        });
+        let sf = s as f32;
+        img.data.par_chunks_mut(w).with_max_len(8).enumerate().for_each(|(y, row)| {
+            let v = ((y as f32 + 0.5) / sf - 0.5).clamp(0.0, (g.ny - 1) as f32);
+            let y0 = (v as usize).min(g.ny.saturating_sub(2));
+            let y1 = (y0 + 1).min(g.ny - 1);
+            let fy = v - y0 as f32;
+            for (x, px) in row.iter_mut().enumerate() {
+                let u = ((x as f32 + 0.5) / sf - 0.5).clamp(0.0, (g.nx - 1) as f32);
+                let x0 = (u as usize).min(g.nx.saturating_sub(2));
+                let x1 = (x0 + 1).min(g.nx - 1);
+                let fx = u - x0 as f32;
+                let a = coarse[y0 * g.nx + x0].lerp(coarse[y0 * g.nx + x1], fx);
+                let c = coarse[y1 * g.nx + x0].lerp(coarse[y1 * g.nx + x1], fx);
+                *px = ep.shade(a.lerp(c, fy), || b.dir(x as f32 + 0.5, y as f32 + 0.5));
             }
         });
         Ok(img)

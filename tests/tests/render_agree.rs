@@ -1,0 +1,195 @@
+//! The renderers against a naive integrator, an analytic slab, each other, and themselves
+//! (determinism across thread counts).
+
+#[path = "render_util.rs"]
+mod util;
+
+use glam::Vec3;
+use nimbus_core::rng::SplitMix64;
+use nimbus_core::{Bbox, Catalog, Params, PluginKind, Value};
+use nimbus_density::DensityGrid;
+use nimbus_render::march::March;
+use nimbus_render::raster::Raster;
+use nimbus_render::{preset, renderer_entries, LitVolume, RenderInput, Renderer};
+use util::*;
+
+#[test]
+fn lit_volume_samples_match_naive_trilinear() {
+    let s = small_scene(13); // not a multiple of the brick size
+    let l = naive_light(&s);
+    let lit = LitVolume::build(&s, &l).unwrap();
+    let wrap = |v: &Vec<f32>| DensityGrid::from_data(l.dims, l.bbox, v.clone()).unwrap();
+    let (sun, ms, sky) = (wrap(&l.sun), wrap(&l.ms), wrap(&l.sky));
+    let a = s.medium.albedo;
+    let mut r = SplitMix64::stream(5, 0, 0, 0);
+    for n in 0..20_000 {
+        // Points inside, in the outer half cells and outside the box.
+        let p = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 1.2 - Vec3::splat(0.1);
+        let v = lit.sample(lit.to_cell(p));
+        let want =
+            [a * sun.sample(p), a * ms.sample(p), a * sky.sample(p), s.medium.sigma_t * s.density.sample(p)];
+        if s.density.sample(p) == 0.0 && v.w == 0.0 {
+            continue; // empty bricks are skipped: light there is never used
+        }
+        for c in 0..4 {
+            assert!(
+                (v[c] - want[c]).abs() <= 2e-5 * want[c].abs().max(1.0),
+                "sample {n} at {p}: channel {c} {v} vs {want:?}"
+            );
+        }
+    }
+}
+
+fn input<'a>(
+    s: &'a nimbus_illumination::VolumeScene,
+    l: &'a nimbus_illumination::LightVolume,
+    c: &'a nimbus_core::Camera,
+) -> RenderInput<'a> {
+    RenderInput::new(s, Some(l), c)
+}
+
+#[test]
+fn raster_and_march_converge_to_the_naive_integral() {
+    let s = small_scene(20);
+    let l = naive_light(&s);
+    let cam = front_camera(40, 32);
+    let reference = naive_render(&s, &l, &cam, 1.0 / 20.0 / 8.0);
+    let inp = input(&s, &l, &cam);
+    let fine_r = Raster { step: 0.2, exit: 0.0, jitter: false, ..Raster::default() }.render(&inp).unwrap();
+    let fine_m = March { step: 0.2, exit: 0.0, jitter: false }.render(&inp).unwrap();
+    let (er, em) = (rel_rmse(&fine_r, &reference), rel_rmse(&fine_m, &reference));
+    assert!(er < 0.002 && em < 0.002, "fine raster {er}, fine march {em}");
+    assert!(max_abs_alpha(&fine_r, &reference) < 0.01 && max_abs_alpha(&fine_m, &reference) < 0.01);
+    assert!(rel_rmse(&fine_r, &fine_m) < 0.002);
+    // The shipped presets stay within a few per cent of the converged image.
+    let cat = Catalog::new(PluginKind::Renderer, renderer_entries());
+    for r in ["raster", "march"] {
+        for (q, tol) in [("preview", 0.01), ("default", 0.006), ("final", 0.002)] {
+            let img = cat.create(r, &preset(r, q).unwrap()).unwrap().render(&inp).unwrap();
+            let e = rel_rmse(&img, &reference);
+            assert!(e < tol, "{r}/{q}: relative RMS error {e} above {tol}");
+            assert!(img.is_valid());
+        }
+    }
+}
+
+#[test]
+fn homogeneous_box_matches_the_analytic_slab() {
+    // Constant density and light: L = a·L_sky·sky·(1 − T) + T·L_sky with T = e^{−σ_t D}.
+    let bbox = Bbox::new(Vec3::ZERO, Vec3::new(1.0, 2.0, 1.0)).unwrap();
+    let dims = nimbus_core::Dims::new(8, 16, 8, 4.0).unwrap();
+    let g = DensityGrid::from_data(dims, bbox, vec![1.0; dims.cells()]).unwrap();
+    let s = scene_from(g, 0.8, Vec3::Z);
+    let n = dims.cells();
+    let l = nimbus_illumination::LightVolume { dims, bbox, sun: vec![0.0; n], ms: vec![], sky: vec![0.7; n] };
+    let cam = nimbus_core::Camera {
+        origin: Vec3::new(0.5, -1.0, 0.5),
+        target: Vec3::new(0.5, 1.0, 0.5),
+        up: Vec3::Z,
+        fov: 10.0,
+        width: 9,
+        height: 9,
+    };
+    let inp = input(&s, &l, &cam);
+    let b = cam.basis().unwrap();
+    for r in [
+        Box::new(Raster { step: 0.1, exit: 0.0, ..Raster::default() }) as Box<dyn Renderer>,
+        Box::new(March { step: 0.1, exit: 0.0, jitter: true }),
+    ] {
+        let img = r.render(&inp).unwrap();
+        for (x, y) in [(4, 4), (1, 2), (7, 6)] {
+            let dir = b.dir(x as f32 + 0.5, y as f32 + 0.5);
+            let (t0, t1) = bbox.intersect(b.origin, dir).unwrap();
+            let t = (-0.8 * (t1 - t0)).exp();
+            let want = 0.9 * 0.4 * 0.7 * (1.0 - t) + t * 0.4;
+            let got = img.get(x, y);
+            assert!(
+                (got[0] - want).abs() < 0.005 * want,
+                "{}: pixel ({x},{y}) {} vs {want}",
+                r.name(),
+                got[0]
+            );
+            assert!((got[3] - (1.0 - t)).abs() < 0.005, "{}: alpha {} vs {}", r.name(), got[3], 1.0 - t);
+        }
+    }
+}
+
+#[test]
+fn camera_inside_the_cloud_works() {
+    let s = small_scene(16);
+    let l = naive_light(&s);
+    let cam = nimbus_core::Camera {
+        origin: Vec3::new(0.45, 0.45, 0.45),
+        target: Vec3::new(0.9, 0.6, 0.5),
+        up: Vec3::Z,
+        fov: 70.0,
+        width: 24,
+        height: 20,
+    };
+    let reference = naive_render(&s, &l, &cam, 1.0 / 16.0 / 8.0);
+    let inp = input(&s, &l, &cam);
+    // Upsampling (scale 0 picks 4 here, the cells being huge on screen) costs a few per cent.
+    for (r, tol) in [
+        (
+            Box::new(Raster { step: 0.2, exit: 0.0, jitter: false, ..Raster::default() })
+                as Box<dyn Renderer>,
+            0.002,
+        ),
+        (Box::new(March { step: 0.2, exit: 0.0, jitter: false }), 0.002),
+        (Box::new(Raster { scale: 0, ..Raster::default() }), 0.04),
+    ] {
+        let img = r.render(&inp).unwrap();
+        assert!(img.is_valid());
+        assert!(img.data.iter().all(|p| p[3] > 0.05), "{}: every ray starts inside the cloud", r.name());
+        let e = rel_rmse(&img, &reference);
+        assert!(e < tol, "{}: {e}", r.name());
+    }
+}
+
+#[test]
+fn images_do_not_depend_on_thread_count() {
+    let s = small_scene(20);
+    let l = naive_light(&s);
+    let cam = front_camera(37, 29);
+    let inp = RenderInput { seed: 9, frame: 3, ..input(&s, &l, &cam) };
+    for r in [
+        Box::new(Raster::default()) as Box<dyn Renderer>,
+        Box::new(Raster { scale: 2, tile: 8, ..Raster::default() }),
+        Box::new(March::default()),
+    ] {
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| r.render(&inp).unwrap());
+        let two = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap()
+            .install(|| r.render(&inp).unwrap());
+        assert_eq!(one, two, "{}", r.name());
+    }
+}
+
+#[test]
+fn renderers_are_plugins_with_checked_parameters() {
+    let cat = Catalog::new(PluginKind::Renderer, renderer_entries());
+    assert_eq!(cat.names()[0], "raster");
+    let r = cat.create("march", &Params::new().with("step", Value::Text("0.5".into()))).unwrap();
+    assert_eq!(r.name(), "march");
+    let e = cat.create("raster", &Params::new().with("step", Value::Float(0.0))).unwrap_err();
+    assert!(e.message.contains("step"), "{e}");
+    assert!(cat.create("raster", &Params::new().with("steps", Value::Float(1.0))).is_err());
+    assert!(cat.create("nope", &Params::new()).is_err());
+    for name in cat.names() {
+        for q in nimbus_render::PRESETS {
+            cat.create(name, &preset(name, q).unwrap()).unwrap();
+        }
+    }
+    assert!(preset("raster", "ultra").is_err());
+    // Without a light volume the light-volume renderers explain what to do.
+    let s = small_scene(8);
+    let cam = front_camera(8, 8);
+    let e = Raster::default().render(&RenderInput::new(&s, None, &cam)).unwrap_err();
+    assert!(e.help.is_some() && e.message.contains("light volume"), "{e}");
+}

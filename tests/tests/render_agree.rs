@@ -55,7 +55,8 @@ fn raster_and_march_converge_to_the_naive_integral() {
     let cam = front_camera(40, 32);
     let reference = naive_render(&s, &l, &cam, 1.0 / 20.0 / 8.0);
     let inp = input(&s, &l, &cam);
-    let fine_r = Raster { step: 0.2, exit: 0.0, jitter: false, ..Raster::default() }.render(&inp).unwrap();
+    let fine_r =
+        Raster { step: 0.2, exit: 0.0, jitter: false, scale: 1, ..Raster::default() }.render(&inp).unwrap();
     let fine_m = March { step: 0.2, exit: 0.0, jitter: false }.render(&inp).unwrap();
     let (er, em) = (rel_rmse(&fine_r, &reference), rel_rmse(&fine_m, &reference));
     assert!(er < 0.002 && em < 0.002, "fine raster {er}, fine march {em}");
@@ -93,7 +94,7 @@ fn homogeneous_box_matches_the_analytic_slab() {
     let inp = input(&s, &l, &cam);
     let b = cam.basis().unwrap();
     for r in [
-        Box::new(Raster { step: 0.1, exit: 0.0, ..Raster::default() }) as Box<dyn Renderer>,
+        Box::new(Raster { step: 0.1, exit: 0.0, scale: 1, ..Raster::default() }) as Box<dyn Renderer>,
         Box::new(March { step: 0.1, exit: 0.0, jitter: true }),
     ] {
         let img = r.render(&inp).unwrap();
@@ -131,12 +132,15 @@ fn camera_inside_the_cloud_works() {
     // Upsampling (scale 0 picks 4 here, the cells being huge on screen) costs a few per cent.
     for (r, tol) in [
         (
-            Box::new(Raster { step: 0.2, exit: 0.0, jitter: false, ..Raster::default() })
+            Box::new(Raster { step: 0.2, exit: 0.0, jitter: false, scale: 1, ..Raster::default() })
                 as Box<dyn Renderer>,
             0.002,
         ),
         (Box::new(March { step: 0.2, exit: 0.0, jitter: false }), 0.002),
-        (Box::new(Raster { scale: 0, ..Raster::default() }), 0.04),
+        (Box::new(Raster { scale: 0, step: 1.0, ..Raster::default() }), 0.04),
+        (Box::new(March::default()), 0.04),
+        // The default preset's 2-cell slices show as jitter grain when cells are this large.
+        (Box::new(Raster::default()), 0.1),
     ] {
         let img = r.render(&inp).unwrap();
         assert!(img.is_valid());
@@ -181,10 +185,18 @@ fn renderers_are_plugins_with_checked_parameters() {
     assert!(e.message.contains("step"), "{e}");
     assert!(cat.create("raster", &Params::new().with("steps", Value::Float(1.0))).is_err());
     assert!(cat.create("nope", &Params::new()).is_err());
+    let s = small_scene(12);
+    let l = naive_light(&s);
+    let cam = front_camera(12, 10);
     for name in cat.names() {
         for q in nimbus_render::PRESETS {
             cat.create(name, &preset(name, q).unwrap()).unwrap();
         }
+        // Plug-in defaults are the `default` preset.
+        let inp = input(&s, &l, &cam);
+        let a = cat.create(name, &Params::new()).unwrap().render(&inp).unwrap();
+        let b = cat.create(name, &preset(name, "default").unwrap()).unwrap().render(&inp).unwrap();
+        assert_eq!(a, b, "{name}");
     }
     assert!(preset("raster", "ultra").is_err());
     // Without a light volume the light-volume renderers explain what to do.

@@ -22,6 +22,7 @@ pub struct March {
     pub jitter: bool,
 }
 
+/// The defaults are the `default` quality preset.
 impl Default for March {
     fn default() -> Self {
         March { step: 1.0, exit: 0.002, jitter: true }

@@ -40,9 +40,10 @@ pub struct Raster {
     pub scale: usize,
 }
 
+/// The defaults are the `default` quality preset.
 impl Default for Raster {
     fn default() -> Self {
-        Raster { step: 1.0, exit: 0.002, tile: 16, jitter: true, scale: 1 }
+        Raster { step: 2.0, exit: 0.002, tile: 16, jitter: true, scale: 0 }
     }
 }
 

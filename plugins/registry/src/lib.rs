@@ -4,24 +4,30 @@
 
 use nimbus_core::{Catalog, PluginInfo, PluginKind};
 use nimbus_illumination::PhaseFunction;
+use nimbus_render::Renderer;
 use std::sync::Arc;
 
 /// Every plug-in kind's catalog.
 #[derive(Clone)]
 pub struct Registry {
     pub phases: Catalog<Arc<dyn PhaseFunction>>,
+    pub renderers: Catalog<Arc<dyn Renderer>>,
 }
 
 impl Registry {
     /// The native plug-ins.
     pub fn builtin() -> Registry {
-        Registry { phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()) }
+        Registry {
+            phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
+            renderers: Catalog::new(PluginKind::Renderer, nimbus_render::renderer_entries()),
+        }
     }
 
     /// Every registered plug-in, grouped by kind in a fixed order.
     pub fn all(&self) -> Vec<&PluginInfo> {
         let mut v: Vec<&PluginInfo> = Vec::new();
         v.extend(self.phases.infos());
+        v.extend(self.renderers.infos());
         v
     }
 }

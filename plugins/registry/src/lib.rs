@@ -7,6 +7,7 @@ use nimbus_core::{Catalog, PluginInfo, PluginKind};
 use nimbus_density::KernelSpec;
 use nimbus_illumination::PhaseFunction;
 use nimbus_illumination::{LightModel, PhaseFunction};
+use nimbus_render::Renderer;
 use std::sync::Arc;
 
 /// Every plug-in kind's catalog.
@@ -16,6 +17,7 @@ pub struct Registry {
     pub kernels: Catalog<KernelSpec>,
     pub phases: Catalog<Arc<dyn PhaseFunction>>,
     pub lights: Catalog<Arc<dyn LightModel>>,
+    pub renderers: Catalog<Arc<dyn Renderer>>,
 }
 
 impl Registry {
@@ -27,6 +29,8 @@ impl Registry {
             phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
             phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
             lights: Catalog::new(PluginKind::LightModel, nimbus_illumination::light::light_entries()),
+            phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
+            renderers: Catalog::new(PluginKind::Renderer, nimbus_render::renderer_entries()),
         }
     }
 
@@ -37,6 +41,7 @@ impl Registry {
         v.extend(self.kernels.infos());
         v.extend(self.phases.infos());
         v.extend(self.lights.infos());
+        v.extend(self.renderers.infos());
         v
     }
 }

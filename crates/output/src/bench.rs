@@ -2,7 +2,8 @@
 //! encode (float32 and half), overlay drawing — as medians over repeated runs after warm-up.
 
 use crate::{
-    draw_overlays, encode_exr, encode_rgba8_png, tonemap, ExrOptions, OverlayInfo, OverlaySpec, ToneMap,
+    draw_overlays, encode_exr, encode_rgba8_png, tonemap, ExrCompression, ExrOptions, OverlayInfo,
+    OverlaySpec, ToneMap,
 };
 use nimbus_core::{rng::hash4, Bbox, Camera, Image, Result, Vec3};
 use std::time::Instant;
@@ -23,7 +24,8 @@ pub fn bench_frame(w: u32, h: u32) -> Image {
     img
 }
 
-fn median_ms(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+/// (median, min) in ms; the minimum is the steadier figure on a shared, loaded machine.
+fn median_ms(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<(f64, f64)> {
     f()?; // warm-up
     let mut t = Vec::with_capacity(reps);
     for _ in 0..reps {
@@ -32,14 +34,14 @@ fn median_ms(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
         t.push(s.elapsed().as_secs_f64() * 1e3);
     }
     t.sort_by(f64::total_cmp);
-    Ok(t[reps / 2])
+    Ok((t[reps / 2], t[0]))
 }
 
 /// Run the output benchmark and print a table (medians in ms).
 pub fn run_bench() -> Result<()> {
     let (w, h) = (512, 512);
     let img = bench_frame(w, h);
-    let reps = 15;
+    let reps = 21;
     let tm = ToneMap::default();
     let auto = ToneMap { exposure: crate::Exposure::auto(), ..tm };
     let display = tonemap(&img, &tm)?;
@@ -68,7 +70,7 @@ pub fn run_bench() -> Result<()> {
             .map(|i| Vec3::new((i as f32 * 0.05).cos() * 3.1, (i as f32 * 0.05).sin() * 3.1, 1.2))
             .collect(),
     };
-    let rows: Vec<(&str, f64)> = vec![
+    let rows: Vec<(&str, (f64, f64))> = vec![
         ("tonemap (EV 0, ACES, sRGB)", median_ms(reps, || tonemap(&img, &tm).map(drop))?),
         ("tonemap (auto exposure)", median_ms(reps, || tonemap(&img, &auto).map(drop))?),
         ("PNG encode RGB (fast zlib)", median_ms(reps, || encode_rgba8_png(&display, false).map(drop))?),
@@ -78,7 +80,24 @@ pub fn run_bench() -> Result<()> {
             median_ms(reps, || encode_rgba8_png(&tonemap(&img, &tm)?, false).map(drop))?,
         ),
         ("EXR encode float32 (ZIP)", median_ms(5, || encode_exr(&img, ExrOptions::default()).map(drop))?),
-        ("EXR encode half (ZIP)", median_ms(5, || encode_exr(&img, ExrOptions { half: true }).map(drop))?),
+        (
+            "EXR encode float32 (RLE)",
+            median_ms(5, || {
+                encode_exr(&img, ExrOptions { compression: ExrCompression::Rle, ..Default::default() })
+                    .map(drop)
+            })?,
+        ),
+        (
+            "EXR encode float32 (none)",
+            median_ms(5, || {
+                encode_exr(&img, ExrOptions { compression: ExrCompression::None, ..Default::default() })
+                    .map(drop)
+            })?,
+        ),
+        (
+            "EXR encode half (ZIP)",
+            median_ms(5, || encode_exr(&img, ExrOptions { half: true, ..Default::default() }).map(drop))?,
+        ),
         (
             "overlays: all",
             median_ms(reps, || {
@@ -102,9 +121,9 @@ pub fn run_bench() -> Result<()> {
         ),
     ];
     println!("nimbus bench output: {w}x{h}, median of {reps} runs (EXR: 5) after warm-up, 1 thread");
-    println!("{:<32} {:>10}", "stage", "ms");
-    for (name, ms) in rows {
-        println!("{name:<32} {ms:>10.3}");
+    println!("{:<32} {:>10} {:>10}", "stage", "median ms", "min ms");
+    for (name, (med, min)) in rows {
+        println!("{name:<32} {med:>10.3} {min:>10.3}");
     }
     Ok(())
 }

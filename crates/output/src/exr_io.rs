@@ -10,7 +10,8 @@ use crate::check_image;
 #[allow(unused_imports)]
 use exr::prelude::traits::*;
 use exr::prelude::{
-    f16, Encoding, Image as ExrImage, Layer, LayerAttributes, RgbaChannels, SpecificChannels, Vec2,
+    f16, Blocks, Compression, Encoding, Image as ExrImage, Layer, LayerAttributes, LineOrder, RgbaChannels,
+    SpecificChannels, Vec2,
 };
 use nimbus_core::{fsio, geom::check_memory, Error, Image, Result};
 use std::io::Cursor;
@@ -21,7 +22,49 @@ pub struct ExrOptions {
     /// Store half floats (16 bit) instead of float32: half the size, ~3 significant digits,
     /// values above 65504 become infinite.
     pub half: bool,
+    pub compression: ExrCompression,
 }
+
+/// Lossless EXR compression. Measured at 512×512 float32 on this machine (see
+/// bench-notes/output.md): ZIP ≈ 25 ms (2 threads) for ~35 % of the raw size, RLE ≈ 7 ms for
+/// ~90 %, none ≈ 3 ms.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ExrCompression {
+    /// ZIP over blocks of 16 scanlines: small files, the usual choice.
+    #[default]
+    Zip,
+    /// Run-length: fast, compresses only flat regions (the sky).
+    Rle,
+    /// Uncompressed: fastest to write, 16 bytes per pixel.
+    None,
+}
+
+impl ExrCompression {
+    pub fn parse(s: &str) -> Result<ExrCompression> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "zip" => Ok(ExrCompression::Zip),
+            "rle" => Ok(ExrCompression::Rle),
+            "none" | "uncompressed" => Ok(ExrCompression::None),
+            _ => {
+                Err(Error::new(format!("'{s}' is not an EXR compression"))
+                    .with_help("choose zip, rle or none"))
+            }
+        }
+    }
+
+    fn encoding(self) -> Encoding {
+        let compression = match self {
+            ExrCompression::Zip => Compression::ZIP16,
+            ExrCompression::Rle => Compression::RLE,
+            ExrCompression::None => Compression::Uncompressed,
+        };
+        Encoding { compression, blocks: Blocks::ScanLines, line_order: LineOrder::Increasing }
+    }
+}
+
+/// Images with more pixels than this are compressed on the exr crate's thread pool (blocks are
+/// written in increasing order either way, so the bytes are the same).
+const PARALLEL_PIXELS: usize = 1 << 16;
 
 /// What [`read_exr_info`] learnt about the file besides its pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -32,6 +75,10 @@ pub struct ExrInfo {
 
 /// Encode the image as EXR bytes.
 pub fn encode_exr(img: &Image, opts: ExrOptions) -> Result<Vec<u8>> {
+    encode_exr_with(img, opts, img.data.len() > PARALLEL_PIXELS)
+}
+
+fn encode_exr_with(img: &Image, opts: ExrOptions, parallel: bool) -> Result<Vec<u8>> {
     check_image(img, "write an EXR of")?;
     let (w, h) = (img.width as usize, img.height as usize);
     let px = |p: Vec2<usize>| img.data[p.y() * w + p.x()];
@@ -41,24 +88,34 @@ pub fn encode_exr(img: &Image, opts: ExrOptions) -> Result<Vec<u8>> {
         let layer = Layer::new(
             (w, h),
             attrs,
-            Encoding::SMALL_LOSSLESS,
+            opts.compression.encoding(),
             SpecificChannels::rgba(|p: Vec2<usize>| {
                 let [r, g, b, a] = px(p);
                 (f16::from_f32(r), f16::from_f32(g), f16::from_f32(b), f16::from_f32(a))
             }),
         );
-        ExrImage::from_layer(layer).write().non_parallel().to_buffered(&mut out)
+        let w = ExrImage::from_layer(layer);
+        if parallel {
+            w.write().to_buffered(&mut out)
+        } else {
+            w.write().non_parallel().to_buffered(&mut out)
+        }
     } else {
         let layer = Layer::new(
             (w, h),
             attrs,
-            Encoding::SMALL_LOSSLESS,
+            opts.compression.encoding(),
             SpecificChannels::rgba(|p: Vec2<usize>| {
                 let [r, g, b, a] = px(p);
                 (r, g, b, a)
             }),
         );
-        ExrImage::from_layer(layer).write().non_parallel().to_buffered(&mut out)
+        let w = ExrImage::from_layer(layer);
+        if parallel {
+            w.write().to_buffered(&mut out)
+        } else {
+            w.write().non_parallel().to_buffered(&mut out)
+        }
     };
     result.map_err(|e| Error::new(format!("cannot encode the EXR image: {e}")))?;
     Ok(out.into_inner())
@@ -170,11 +227,29 @@ mod tests {
     }
 
     #[test]
+    fn every_compression_round_trips_and_parallel_bytes_equal_serial() {
+        let img = random_image(300, 230, 9);
+        for compression in [ExrCompression::Zip, ExrCompression::Rle, ExrCompression::None] {
+            for half in [false, true] {
+                let o = ExrOptions { half, compression };
+                let serial = encode_exr_with(&img, o, false).unwrap();
+                assert_eq!(serial, encode_exr_with(&img, o, true).unwrap(), "{o:?}");
+                let (back, _) = decode_exr(&serial).unwrap();
+                if !half {
+                    assert_eq!(back, img);
+                }
+            }
+        }
+        assert_eq!(ExrCompression::parse("RLE").unwrap(), ExrCompression::Rle);
+        assert!(ExrCompression::parse("jpeg").is_err());
+    }
+
+    #[test]
     fn half_round_trip_within_half_precision() {
         let d = tmpdir("half");
         let img = random_image(16, 9, 2);
         let p = d.join("h.exr");
-        write_exr(&p, &img, ExrOptions { half: true }).unwrap();
+        write_exr(&p, &img, ExrOptions { half: true, ..Default::default() }).unwrap();
         let back = read_exr(&p).unwrap();
         for (a, b) in img.data.iter().zip(&back.data) {
             for c in 0..4 {

@@ -13,6 +13,7 @@
 pub mod bench;
 pub mod exr_io;
 pub mod font;
+pub mod frame_io;
 pub mod frames;
 pub mod metrics;
 pub mod overlay;
@@ -22,7 +23,8 @@ pub mod rgba8;
 pub mod tonemap;
 
 pub use bench::run_bench;
-pub use exr_io::{encode_exr, read_exr, read_exr_info, write_exr, ExrInfo, ExrOptions};
+pub use exr_io::{encode_exr, read_exr, read_exr_info, write_exr, ExrCompression, ExrInfo, ExrOptions};
+pub use frame_io::{write_frame, Format, FrameOptions};
 pub use frames::FramePattern;
 pub use metrics::{
     bias, block_means, block_rel_error, compare, diff_image, rel_rmse, ssim, BlockMeans, Mask, Metrics,

@@ -252,7 +252,7 @@ struct SrgbTables {
     lut: Vec<u8>,
 }
 
-const LUT_N: usize = 4096;
+const LUT_N: usize = 16384;
 
 fn tables() -> &'static SrgbTables {
     static T: OnceLock<SrgbTables> = OnceLock::new();
@@ -286,13 +286,17 @@ fn tables() -> &'static SrgbTables {
 /// in double precision) for every f32, via a bucket table and the exact code boundaries.
 #[inline]
 pub fn srgb_encode(x: f32) -> u8 {
+    encode_with(tables(), x)
+}
+
+#[inline(always)]
+fn encode_with(t: &SrgbTables, x: f32) -> u8 {
     if !(x > 0.0) {
         return 0;
     }
     if x >= 1.0 {
         return 255;
     }
-    let t = tables();
     let mut c = t.lut[(x * LUT_N as f32) as usize] as usize;
     while c < 255 && x >= t.thr[c] {
         c += 1;
@@ -316,14 +320,26 @@ fn alpha8(a: f32) -> u8 {
 pub fn tonemap(img: &Image, tm: &ToneMap) -> Result<RgbaImage8> {
     check_image(img, "tone-map")?;
     let m = tm.resolve(img)?;
-    let mut data = Vec::with_capacity(img.data.len() * 4);
-    for p in &img.data {
-        data.push(srgb_encode(tm.display(m, p[0])));
-        data.push(srgb_encode(tm.display(m, p[1])));
-        data.push(srgb_encode(tm.display(m, p[2])));
-        data.push(alpha8(p[3]));
+    let mut data = vec![0u8; img.data.len() * 4];
+    // One monomorphised loop per curve, so the curve's arithmetic is inlined.
+    let c = tm.curve;
+    match c {
+        Curve::Linear => encode_all(&img.data, &mut data, |x| Curve::Linear.apply(m * x)),
+        Curve::Reinhard => encode_all(&img.data, &mut data, |x| Curve::Reinhard.apply(m * x)),
+        Curve::AcesFitted => encode_all(&img.data, &mut data, |x| Curve::AcesFitted.apply(m * x)),
+        Curve::Filmic => encode_all(&img.data, &mut data, |x| Curve::Filmic.apply(m * x)),
     }
     RgbaImage8::from_raw(img.width, img.height, data)
+}
+
+fn encode_all(src: &[[f32; 4]], out: &mut [u8], f: impl Fn(f32) -> f32) {
+    let t = tables();
+    for (p, o) in src.iter().zip(out.chunks_exact_mut(4)) {
+        o[0] = encode_with(t, f(p[0]));
+        o[1] = encode_with(t, f(p[1]));
+        o[2] = encode_with(t, f(p[2]));
+        o[3] = alpha8(p[3]);
+    }
 }
 
 #[cfg(test)]

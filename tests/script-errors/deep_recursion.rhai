@@ -1,0 +1,3 @@
+// expect: line 3: functions nest deeper than
+fn down(n) { down(n + 1) }
+down(0);

@@ -1,0 +1,2 @@
+// expect: line 2: does not exist
+load_volume("no_such_cloud.vol");

@@ -1,0 +1,2 @@
+// expect: line 2: unknown kernel 'blurry'
+kernel("blurry");

@@ -1,0 +1,2 @@
+// expect: line 2: unknown overlay 'fps'
+overlays(["frame", "fps"]);

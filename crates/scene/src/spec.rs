@@ -135,44 +135,27 @@ impl Default for InitSpec {
     }
 }
 
-/// What an ellipsoid source feeds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum SourceKind {
-    /// Vapour supply p_hum.
-    Humidity,
-    /// Activation p_act.
-    Activation,
-    /// Extinction p_ext.
-    Extinction,
-}
-
-impl SourceKind {
-    pub fn name(self) -> &'static str {
-        match self {
-            SourceKind::Humidity => "humidity",
-            SourceKind::Activation => "activation",
-            SourceKind::Extinction => "extinction",
-        }
-    }
-}
-
-/// An ellipsoid source at one automaton step, in world units.
+/// An ellipsoid source at one automaton step, in world units (Dobashi 2000): inside it supply is
+/// `p_hum·s`, `p_act·s`, and extinction `p_ext·(1 − s)` out to `reach` × the radii, with s the
+/// falloff of the normalised distance d = Σ(x−c)²/r².
 #[derive(Debug, Clone, PartialEq)]
 pub struct SourceSample {
-    pub kind: SourceKind,
     pub center: [f64; 3],
     pub radii: [f64; 3],
-    /// Peak probability per step, in [0, 1].
-    pub strength: f64,
-    /// Shape over the normalised distance d = Σ(x−c)²/r²: `gaussian` e^(−d), `rim` 1 − e^(−d),
-    /// `uniform` (1 inside), `smooth` (1 − d)² inside.
+    pub p_hum: f64,
+    pub p_act: f64,
+    pub p_ext: f64,
+    /// `exp` e^(−d), `constant`, `smooth` (1 − d)², or `wyvill` (the automaton's falloffs).
     pub falloff: String,
+    pub reach: f64,
 }
 
 /// The forcing at one automaton step.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct StepForcing {
     pub sources: Vec<SourceSample>,
+    /// Uniform p_ext everywhere (erodes stray cloud; dissipates a scene when raised).
+    pub background_ext: f64,
     /// Wind: horizontal unit direction and speed in world units per second of scene time.
     pub wind_dir: [f64; 2],
     pub wind_speed: f64,
@@ -185,19 +168,31 @@ pub struct ForcingSchedule {
     pub steps: Vec<StepForcing>,
     /// Wind speed multiplier per grid layer k (`nz` values; empty = 1 everywhere).
     pub wind_profile: Vec<f64>,
-    /// Whether p_ext removes cloud directly (Dobashi 2000) or seeds the ext wave.
+    /// `seed`: p_ext seeds the ext wave (Dobashi 1998 / Fan 2014); `remove`: it removes cloud
+    /// directly (Dobashi 2000).
     pub ext_mode: String,
+    /// Supply hum/act every this many steps (extinction acts every step).
+    pub supply_interval: u32,
 }
 
 impl ForcingSchedule {
     pub fn is_empty(&self) -> bool {
-        self.steps.iter().all(|s| s.sources.is_empty() && s.wind_speed == 0.0)
+        self.steps.iter().all(|s| !s.is_stochastic() && s.wind_speed == 0.0)
     }
     pub fn has_extinction(&self) -> bool {
-        self.steps.iter().any(|s| s.sources.iter().any(|x| x.kind == SourceKind::Extinction && x.strength > 0.0))
+        self.steps.iter().any(|s| s.background_ext > 0.0 || s.sources.iter().any(|x| x.p_ext > 0.0))
     }
     pub fn has_wind(&self) -> bool {
         self.steps.iter().any(|s| s.wind_speed != 0.0)
+    }
+    pub fn is_stochastic(&self) -> bool {
+        self.steps.iter().any(|s| s.is_stochastic())
+    }
+}
+
+impl StepForcing {
+    pub fn is_stochastic(&self) -> bool {
+        self.background_ext > 0.0 || self.sources.iter().any(|s| s.p_hum > 0.0 || s.p_act > 0.0 || s.p_ext > 0.0)
     }
 }
 
@@ -321,6 +316,8 @@ pub struct SceneSpec {
     pub kernel: PluginRef,
     /// Temporal blending between automaton steps (ρ = (1−α)·q_n + α·q_{n+1}).
     pub blend: bool,
+    /// Cells in their extinction countdown fade linearly instead of vanishing at once.
+    pub fade: bool,
     pub phase: PhaseSpec,
     pub light: PluginRef,
     pub sigma_t: f64,

@@ -4,7 +4,7 @@
 use crate::errors::{call_site, raise, RhaiResult};
 use crate::values::{self, Keyframes, TimeVal};
 use nimbus_core::{Bbox, Error, Location, Params, PluginInfo, PluginKind, Result, Value};
-use nimbus_scene::spec::{NeighbourCount, Offset, PhaseSpec, PluginRef, RuleSpec, SourceKind, TableRule, Var};
+use nimbus_scene::spec::{NeighbourCount, Offset, PhaseSpec, PluginRef, RuleSpec, TableRule, Var};
 use rhai::{Array, Dynamic, Engine, FnPtr, Map, NativeCallContext};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -41,11 +41,14 @@ pub const USAGE: &[(&str, &str)] = &[
     ("rule_fn", "rule_fn(|hum, act, cld, ext, n| #{...}) or rule_fn(#{act: offsets, ext: offsets}, |hum, act, cld, ext, n| #{...})"),
     ("keys", "keys([[time, value], [time, value], ...])"),
     ("humidity_source", "humidity_source(#{center: [x, y, z], radii: [rx, ry, rz], strength: p})"),
+    ("background_extinction", "background_extinction(p) (a probability per step, may vary over time)"),
+    ("supply_interval", "supply_interval(steps)"),
+    ("fade", "fade(true) or fade(false)"),
     ("activation_source", "activation_source(#{center: [x, y, z], radii: [rx, ry, rz], strength: p})"),
     ("extinction_source", "extinction_source(#{center: [x, y, z], radii: [rx, ry, rz], strength: p})"),
-    ("cloud_source", "cloud_source(#{center, radii, humidity, activation, extinction})"),
+    ("cloud_source", "cloud_source(#{center, radii, humidity, activation, extinction, falloff, reach})"),
     ("wind", "wind(#{direction: [dx, dy], speed: v, profile: |z| ...})"),
-    ("extinction_mode", "extinction_mode(\"remove\") or extinction_mode(\"wave\")"),
+    ("extinction_mode", "extinction_mode(\"seed\") or extinction_mode(\"remove\")"),
     ("kernel", "kernel(name) or kernel(name, #{param: value})"),
     ("blend", "blend(true) or blend(false)"),
     ("load_volume", "load_volume(\"cloud.vol\")"),
@@ -84,11 +87,14 @@ pub struct At<T> {
 /// A declared ellipsoid source with possibly time-varying fields.
 #[derive(Debug, Clone)]
 pub struct SourceDecl {
-    pub kind: SourceKind,
+    pub what: &'static str,
     pub center: TimeVal,
     pub radii: TimeVal,
-    pub strength: TimeVal,
+    pub p_hum: TimeVal,
+    pub p_act: TimeVal,
+    pub p_ext: TimeVal,
     pub falloff: String,
+    pub reach: f64,
     pub loc: Location,
 }
 
@@ -157,8 +163,11 @@ pub struct Builder {
     pub sources: Vec<SourceDecl>,
     pub wind: Option<WindDecl>,
     pub ext_mode: Option<String>,
+    pub background_ext: Option<At<TimeVal>>,
+    pub supply_interval: Option<u32>,
     pub kernel: Option<PluginRef>,
     pub blend: Option<bool>,
+    pub fade: Option<bool>,
     pub volume: Option<At<PathBuf>>,
     pub state: Option<At<PathBuf>>,
     pub phase: Option<PhaseSpec>,
@@ -371,25 +380,16 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
     });
 
     // --- forcing -------------------------------------------------------------------------------
-    api!("humidity_source", |b, loc, m| source(b, SourceKind::Humidity, &m, loc));
-    api!("activation_source", |b, loc, m| source(b, SourceKind::Activation, &m, loc));
-    api!("extinction_source", |b, loc, m| source(b, SourceKind::Extinction, &m, loc));
-    api!("cloud_source", |b, loc, m| {
-        let m = values::map(&m, "cloud_source")?;
-        values::only_keys(&m, "cloud_source", &["center", "radii", "humidity", "activation", "extinction"])?;
-        let center = TimeVal::from_dynamic(req(&m, "center", "cloud_source")?, "cloud_source center", 3)?;
-        let radii = TimeVal::from_dynamic(req(&m, "radii", "cloud_source")?, "cloud_source radii", 3)?;
-        for (k, kind, d, falloff) in [
-            ("humidity", SourceKind::Humidity, 0.05, "gaussian"),
-            ("activation", SourceKind::Activation, 0.001, "gaussian"),
-            ("extinction", SourceKind::Extinction, 0.1, "rim"),
-        ] {
-            let strength = match m.get(k) {
-                Some(v) => prob_tv(v, &format!("cloud_source {k}"))?,
-                None => TimeVal::Const(vec![d]),
-            };
-            b.sources.push(SourceDecl { kind, center: center.clone(), radii: radii.clone(), strength, falloff: falloff.into(), loc: loc.clone() });
-        }
+    api!("humidity_source", |b, loc, m| source(b, "humidity_source", &m, loc));
+    api!("activation_source", |b, loc, m| source(b, "activation_source", &m, loc));
+    api!("extinction_source", |b, loc, m| source(b, "extinction_source", &m, loc));
+    api!("cloud_source", |b, loc, m| source(b, "cloud_source", &m, loc));
+    api!("background_extinction", |b, loc, p| {
+        b.background_ext = Some(At { value: prob_tv(&p, "background_extinction")?, loc });
+        Ok(())
+    });
+    api!("supply_interval", |b, _loc, n| {
+        b.supply_interval = Some(values::int_in(&n, "supply_interval", 1, 1_000_000)? as u32);
         Ok(())
     });
     api!("wind", |b, loc, m| {
@@ -417,9 +417,9 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
     });
     api!("extinction_mode", |b, _loc, m| {
         let m = values::text(&m, "extinction_mode")?;
-        if !["remove", "wave"].contains(&m.as_str()) {
+        if !["remove", "seed"].contains(&m.as_str()) {
             return Err(Error::new(format!("unknown extinction_mode '{m}'"))
-                .with_help("\"remove\": p_ext removes cloud directly (Dobashi 2000); \"wave\": it seeds the ext wave (Dobashi 1998)"));
+                .with_help("\"seed\": p_ext seeds the ext wave (Dobashi 1998, the default); \"remove\": it removes cloud directly (Dobashi 2000)"));
         }
         b.ext_mode = Some(m);
         Ok(())
@@ -429,6 +429,10 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
     plugin_api!("kernel", PluginKind::Kernel, kernel);
     api!("blend", |b, _loc, v| {
         b.blend = Some(values::boolean(&v, "blend")?);
+        Ok(())
+    });
+    api!("fade", |b, _loc, v| {
+        b.fade = Some(values::boolean(&v, "fade")?);
         Ok(())
     });
     {
@@ -744,24 +748,34 @@ fn nonneg_tv(d: &Dynamic, what: &str) -> Result<TimeVal> {
     Ok(tv)
 }
 
-fn source(b: &mut Builder, kind: SourceKind, m: &Dynamic, loc: Location) -> Result<()> {
-    let what = format!("{}_source", kind.name());
-    let m = values::map(m, &what)?;
-    values::only_keys(&m, &what, &["center", "radii", "strength", "falloff"])?;
-    let center = TimeVal::from_dynamic(req(&m, "center", &what)?, &format!("{what} center"), 3)?;
-    let radii = TimeVal::from_dynamic(req(&m, "radii", &what)?, &format!("{what} radii"), 3)?;
+fn source(b: &mut Builder, what: &'static str, m: &Dynamic, loc: Location) -> Result<()> {
+    let m = values::map(m, what)?;
+    let strengths: &[&str] = match what {
+        "cloud_source" => &["humidity", "activation", "extinction"],
+        _ => &["strength"],
+    };
+    let mut keys = vec!["center", "radii", "falloff", "reach"];
+    keys.extend_from_slice(strengths);
+    values::only_keys(&m, what, &keys)?;
+    let center = TimeVal::from_dynamic(req(&m, "center", what)?, &format!("{what} center"), 3)?;
+    let radii = TimeVal::from_dynamic(req(&m, "radii", what)?, &format!("{what} radii"), 3)?;
     if let TimeVal::Const(r) = &radii {
         if r.iter().any(|x| *x <= 0.0) {
             return Err(Error::new(format!("{what} radii {r:?} must all be above 0")));
         }
     }
-    let strength = match m.get("strength") {
-        Some(v) => prob_tv(v, &format!("{what} strength"))?,
-        None => TimeVal::Const(vec![match kind {
-            SourceKind::Humidity => 0.05,
-            SourceKind::Activation => 0.001,
-            SourceKind::Extinction => 0.1,
-        }]),
+    let strength = |k: &str, d: f64| -> Result<TimeVal> {
+        match m.get(k) {
+            Some(v) => prob_tv(v, &format!("{what} {k}")),
+            None => Ok(TimeVal::Const(vec![d])),
+        }
+    };
+    let zero = || TimeVal::Const(vec![0.0]);
+    let (p_hum, p_act, p_ext) = match what {
+        "humidity_source" => (strength("strength", 0.05)?, zero(), zero()),
+        "activation_source" => (zero(), strength("strength", 0.001)?, zero()),
+        "extinction_source" => (zero(), zero(), strength("strength", 0.1)?),
+        _ => (strength("humidity", 0.05)?, strength("activation", 0.001)?, strength("extinction", 0.1)?),
     };
     let falloff = match m.get("falloff") {
         Some(v) => {
@@ -771,16 +785,17 @@ fn source(b: &mut Builder, kind: SourceKind, m: &Dynamic, loc: Location) -> Resu
             }
             f
         }
-        None => if kind == SourceKind::Extinction { "rim" } else { "gaussian" }.into(),
+        None => "exp".into(),
     };
-    b.sources.push(SourceDecl { kind, center, radii, strength, falloff, loc });
+    let reach = m.get("reach").map(|v| values::num_in(v, &format!("{what} reach"), 1.0, 100.0)).transpose()?.unwrap_or(1.25);
+    b.sources.push(SourceDecl { what, center, radii, p_hum, p_act, p_ext, falloff, reach, loc });
     Ok(())
 }
 
-/// Source falloffs over the normalised ellipsoid distance d = Σ(x−c)²/r²: `gaussian` e^(−d),
-/// `rim` 1 − e^(−d) (extinction grows toward and beyond the rim), `uniform` 1 inside, 0 outside,
-/// `smooth` (1 − d)² inside.
-pub const FALLOFFS: &[&str] = &["gaussian", "rim", "uniform", "smooth"];
+/// Source falloffs over the normalised ellipsoid distance d = Σ(x−c)²/r² (the automaton's):
+/// `exp` e^(−d) (LuckyCloud), `constant` 1, `smooth` (1 − d)², `wyvill` (Dobashi's metaballs);
+/// all 0 outside.
+pub const FALLOFFS: &[&str] = &["exp", "constant", "smooth", "wyvill"];
 
 fn check_offset_rule_params(p: &Params) -> Result<()> {
     for (k, v) in &p.0 {

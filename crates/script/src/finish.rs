@@ -112,6 +112,7 @@ pub fn finish(b: Builder, engine: &Engine, ast: &AST, c: &Ctx) -> Result<SceneSp
         frame_count,
         kernel: b.kernel.clone().unwrap_or_else(|| PluginRef::new(nimbus_scene::DEFAULT_KERNEL)),
         blend: b.blend.unwrap_or(true),
+        fade: b.fade.unwrap_or(true),
         phase: b.phase.clone().unwrap_or_else(|| PhaseSpec::Named(PluginRef::new(nimbus_scene::DEFAULT_PHASE))),
         light: b.light.clone().unwrap_or_else(|| PluginRef::new(nimbus_scene::DEFAULT_LIGHT)),
         sigma_t,
@@ -147,13 +148,16 @@ pub fn finish(b: Builder, engine: &Engine, ast: &AST, c: &Ctx) -> Result<SceneSp
         let mut sched = ForcingSchedule {
             steps: Vec::with_capacity(steps as usize),
             wind_profile: Vec::new(),
-            ext_mode: b.ext_mode.clone().unwrap_or_else(|| "remove".into()),
+            ext_mode: b.ext_mode.clone().unwrap_or_else(|| "seed".into()),
+            supply_interval: b.supply_interval.unwrap_or(1),
         };
         if b.sources.len() * steps as usize > 50_000_000 {
             return Err(Error::new(format!("{} sources over {steps} steps is too much forcing to sample", b.sources.len())).at(here.clone()));
         }
-        let time_varying = b.sources.iter().any(|s| !(s.center.is_const() && s.radii.is_const() && s.strength.is_const()))
-            || b.wind.as_ref().is_some_and(|w| !(w.direction.is_const() && w.speed.is_const()));
+        let tv_const = |t: &TimeVal| t.is_const();
+        let time_varying = b.sources.iter().any(|s| !(tv_const(&s.center) && tv_const(&s.radii) && tv_const(&s.p_hum) && tv_const(&s.p_act) && tv_const(&s.p_ext)))
+            || b.wind.as_ref().is_some_and(|w| !(w.direction.is_const() && w.speed.is_const()))
+            || b.background_ext.as_ref().is_some_and(|x| !x.value.is_const());
         let mut last: Option<StepForcing> = None;
         for s in 0..steps {
             if !time_varying {
@@ -165,23 +169,36 @@ pub fn finish(b: Builder, engine: &Engine, ast: &AST, c: &Ctx) -> Result<SceneSp
             let t = (s as f64 - warmup as f64).max(0.0) / rate;
             let mut f = StepForcing::default();
             for d in &b.sources {
-                let what = format!("{}_source", d.kind.name());
+                let what = d.what;
                 let center = sample(&d.center, engine, ast, file, t, 3, &format!("{what} center"), &d.loc)?;
                 let radii = sample(&d.radii, engine, ast, file, t, 3, &format!("{what} radii"), &d.loc)?;
-                let strength = sample(&d.strength, engine, ast, file, t, 1, &format!("{what} strength"), &d.loc)?[0];
                 if radii.iter().any(|r| *r <= 0.0) {
                     return Err(Error::new(format!("{what} radii {radii:?} at t = {t} must all be above 0")).at(d.loc.clone()));
                 }
-                if !(0.0..=1.0).contains(&strength) {
-                    return Err(Error::new(format!("{what} strength = {strength} at t = {t} is out of range; allowed: 0 to 1")).at(d.loc.clone()));
+                let mut p = [0.0; 3];
+                for (slot, (tv, name)) in p.iter_mut().zip([(&d.p_hum, "humidity"), (&d.p_act, "activation"), (&d.p_ext, "extinction")]) {
+                    let v = sample(tv, engine, ast, file, t, 1, &format!("{what} {name}"), &d.loc)?[0];
+                    if !(0.0..=1.0).contains(&v) {
+                        return Err(Error::new(format!("{what} {name} = {v} at t = {t} is out of range; allowed: 0 to 1")).at(d.loc.clone()));
+                    }
+                    *slot = v;
                 }
                 f.sources.push(SourceSample {
-                    kind: d.kind,
                     center: [center[0], center[1], center[2]],
                     radii: [radii[0], radii[1], radii[2]],
-                    strength,
+                    p_hum: p[0],
+                    p_act: p[1],
+                    p_ext: p[2],
                     falloff: d.falloff.clone(),
+                    reach: d.reach,
                 });
+            }
+            if let Some(x) = &b.background_ext {
+                let v = sample(&x.value, engine, ast, file, t, 1, "background_extinction", &x.loc)?[0];
+                if !(0.0..=1.0).contains(&v) {
+                    return Err(Error::new(format!("background_extinction = {v} at t = {t} is out of range; allowed: 0 to 1")).at(x.loc.clone()));
+                }
+                f.background_ext = v;
             }
             if let Some(w) = &b.wind {
                 let dir = sample(&w.direction, engine, ast, file, t, 2, "wind direction", &w.loc)?;

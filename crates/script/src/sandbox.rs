@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 /// Operations one script run (or one call of a script function of time) may take.
-pub const MAX_OPERATIONS: u64 = 20_000_000;
+pub const MAX_OPERATIONS: u64 = 5_000_000;
 pub const MAX_CALL_LEVELS: usize = 48;
 pub const MAX_ARRAY: usize = 1 << 17;
 pub const MAX_MAP: usize = 4096;

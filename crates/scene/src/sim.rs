@@ -1,0 +1,300 @@
+//! Running the automaton of a scene: the spec's rule and sampled forcing turned into the
+//! automaton's native types, and checkpoints so a late frame range starts cheaply and gives
+//! byte-identical states to a full run.
+
+use crate::spec::{RuleSpec as SceneRule, SimSpec, StepForcing as SceneForcing, TableRule, Var};
+use nimbus_automaton::{io, Automaton, Boundary, Ellipsoid, ExtMode, Falloff, RuleSpec, State, StepForcing, Wind};
+use nimbus_core::{Bbox, Error, Result};
+use nimbus_registry::Registry;
+use std::path::{Path, PathBuf};
+
+/// Steps between automaton checkpoints.
+pub const CHECKPOINT_EVERY: u64 = 50;
+
+/// The automaton rule of a scene.
+pub fn compile_rule(rule: &SceneRule, periodic: bool, reg: &Registry) -> Result<RuleSpec> {
+    let boundary = if periodic { Boundary::Periodic } else { Boundary::Removed };
+    match rule {
+        SceneRule::Named(p) => {
+            let mut params = p.params.clone();
+            if periodic && !params.0.contains_key("boundary") {
+                params.insert("boundary", nimbus_core::Value::Text("periodic".into()));
+            }
+            crate::native::create_rule(reg, &p.name, &params).map_err(|e| p.locate(e))
+        }
+        SceneRule::Offsets { act, ext, params, origin } => {
+            let t_ext = match params.0.get("t_ext") {
+                Some(nimbus_core::Value::Int(t)) => *t as u32,
+                Some(nimbus_core::Value::Float(t)) => *t as u32,
+                _ => 1,
+            };
+            let periodic = matches!(params.0.get("periodic"), Some(nimbus_core::Value::Bool(true))) || periodic;
+            let r = RuleSpec {
+                name: "offsets".into(),
+                act_offsets: act.clone(),
+                ext_offsets: ext.clone(),
+                t_ext,
+                boundary: if periodic { Boundary::Periodic } else { boundary },
+            };
+            r.validate().map_err(|e| match origin {
+                Some(l) => e.at(l.clone()),
+                None => e,
+            })?;
+            Ok(r)
+        }
+        SceneRule::Table { rule, origin } => table_to_offsets(rule, boundary).ok_or_else(|| {
+            let e = Error::new("this rule_fn is not a rule of the paper's form (eqs. 1–3, 7–8 with any neighbour offsets)")
+                .with_help(
+                    "the packed kernel runs scripted rules whose table equals act' = ¬act∧hum∧(n.act>0), \
+                     hum' = hum∧¬act, cld' = ¬ext∧(cld∨act), ext' = ¬ext∧cld∧(n.ext>0) over the offsets you count; \
+                     other truth tables are not supported yet",
+                );
+            match origin {
+                Some(l) => e.at(l.clone()),
+                None => e,
+            }
+        }),
+    }
+}
+
+/// The next state of the paper's rules (T_ext = 1) for one cell, as a [`TableRule`] entry.
+pub fn paper_rule_entry(vars: u8, f_act: bool, f_ext: bool) -> u8 {
+    let b = |v: Var| vars & v.bit() != 0;
+    let (h, a, c, e) = (b(Var::Hum), b(Var::Act), b(Var::Cld), b(Var::Ext));
+    let h1 = h && !a;
+    let a1 = !a && h && f_act;
+    let c1 = (c || a) && !e;
+    let e1 = !e && c && f_ext;
+    (h1 as u8) * Var::Hum.bit() | (a1 as u8) * Var::Act.bit() | (c1 as u8) * Var::Cld.bit() | (e1 as u8) * Var::Ext.bit()
+}
+
+/// A tabulated rule that is exactly the paper's rules over its counted offsets (any count > 0
+/// fires), as the automaton's packed offset rule; `None` if it is any other function.
+pub fn table_to_offsets(t: &TableRule, boundary: Boundary) -> Option<RuleSpec> {
+    let mut act = None;
+    let mut ext = None;
+    for c in &t.counts {
+        match c.var {
+            Var::Act if act.is_none() => act = Some(c.offsets.clone()),
+            Var::Ext if ext.is_none() => ext = Some(c.offsets.clone()),
+            _ => return None,
+        }
+    }
+    let act_i = t.counts.iter().position(|c| c.var == Var::Act)?;
+    let ext_i = t.counts.iter().position(|c| c.var == Var::Ext);
+    let radix: Vec<usize> = t.counts.iter().map(|c| c.offsets.len() + 1).collect();
+    for (idx, &next) in t.table.iter().enumerate() {
+        let vars = (idx % 16) as u8;
+        let mut rest = idx / 16;
+        let mut counts = vec![0usize; radix.len()];
+        for (c, r) in counts.iter_mut().zip(&radix) {
+            *c = rest % r;
+            rest /= r;
+        }
+        let fa = counts[act_i] > 0;
+        let fe = ext_i.is_some_and(|i| counts[i] > 0);
+        if paper_rule_entry(vars, fa, fe) != next {
+            return None;
+        }
+    }
+    let r = RuleSpec {
+        name: "rule_fn".into(),
+        act_offsets: act?,
+        ext_offsets: ext.unwrap_or_default(),
+        t_ext: 1,
+        boundary,
+    };
+    r.validate().ok()?;
+    Some(r)
+}
+
+fn falloff(name: &str) -> Result<Falloff> {
+    Falloff::parse(name)
+}
+
+/// The automaton's forcing for one step of a scene, converting world units to cells (cell
+/// (i, j, k) has its centre at (i, j, k) in the automaton's ellipsoid coordinates).
+pub fn step_forcing(f: &SceneForcing, sim: &SimSpec, bbox: Bbox) -> Result<StepForcing> {
+    let d = sim.dims;
+    let h = bbox.cell_size(d);
+    let h = [h.x as f64, h.y as f64, h.z as f64];
+    let lo = [bbox.min.x as f64, bbox.min.y as f64, bbox.min.z as f64];
+    let mut sources = Vec::with_capacity(f.sources.len());
+    for s in &f.sources {
+        sources.push(Ellipsoid {
+            center: [0, 1, 2].map(|a| (s.center[a] - lo[a]) / h[a] - 0.5),
+            radii: [0, 1, 2].map(|a| s.radii[a] / h[a]),
+            falloff: falloff(&s.falloff)?,
+            p_hum: s.p_hum,
+            p_act: s.p_act,
+            p_ext: s.p_ext,
+            reach: s.reach,
+        });
+    }
+    let wind = if f.wind_speed != 0.0 {
+        // Direction and speed in cell units: (dx/hx, dy/hy) per world unit travelled.
+        let dc = [f.wind_dir[0] / h[0], f.wind_dir[1] / h[1]];
+        let scale = (dc[0] * dc[0] + dc[1] * dc[1]).sqrt();
+        let per_step = f.wind_speed / sim.rate * scale;
+        let speed = if sim.forcing.wind_profile.is_empty() {
+            vec![per_step]
+        } else {
+            sim.forcing.wind_profile.iter().map(|p| per_step * p).collect()
+        };
+        Some(Wind { direction: dc, speed })
+    } else {
+        None
+    };
+    Ok(StepForcing {
+        sources,
+        background_ext: f.background_ext,
+        ext_mode: if sim.forcing.ext_mode == "remove" { ExtMode::Remove } else { ExtMode::Seed },
+        supply_interval: sim.forcing.supply_interval.max(1),
+        wind,
+    })
+}
+
+/// A scene's automaton advanced step by step with the sampled forcing, checkpointing every
+/// [`CHECKPOINT_EVERY`] steps into `checkpoints` (when given).
+pub struct Sim {
+    pub auto: Automaton,
+    spec: SimSpec,
+    bbox: Bbox,
+    rule: RuleSpec,
+    checkpoints: Option<PathBuf>,
+    /// Cached native forcing and the scene forcing it was built from.
+    cached: Option<(SceneForcing, StepForcing)>,
+    /// Step the run started from (0, or a checkpoint's).
+    pub resumed_from: u64,
+}
+
+impl Sim {
+    /// Start at step 0, or from the latest checkpoint at or before `target`.
+    pub fn new(spec: &SimSpec, bbox: Bbox, seed: u64, reg: &Registry, checkpoints: Option<PathBuf>, target: u64) -> Result<Sim> {
+        let rule = compile_rule(&spec.rule, spec.periodic, reg)?;
+        let mut auto = Automaton::from_state(&rule, initial_state(spec, &rule, seed)?, seed)?;
+        let mut resumed_from = 0;
+        if let Some(dir) = &checkpoints {
+            if let Some((step, path)) = latest_checkpoint(dir, target) {
+                let loaded = io::load(&path)?;
+                let carry = read_carry(&path)?;
+                auto = Automaton::from_state(&rule, loaded.state, seed)?;
+                auto.set_wind_carry(carry);
+                resumed_from = step;
+            }
+        }
+        Ok(Sim { auto, spec: spec.clone(), bbox, rule, checkpoints, cached: None, resumed_from })
+    }
+
+    pub fn step(&self) -> u64 {
+        self.auto.state.step
+    }
+
+    pub fn rule(&self) -> &RuleSpec {
+        &self.rule
+    }
+
+    /// Advance to `step` (never backwards), calling `tick` after every step.
+    pub fn advance_to(&mut self, step: u64, mut tick: impl FnMut(u64)) -> Result<()> {
+        while self.auto.state.step < step {
+            let s = self.auto.state.step as usize;
+            let sf = &self.spec.forcing.steps;
+            let f = sf.get(s).or(sf.last());
+            match f {
+                Some(f) => {
+                    let fresh = !matches!(&self.cached, Some((c, _)) if c == f);
+                    if fresh {
+                        self.cached = Some((f.clone(), step_forcing(f, &self.spec, self.bbox)?));
+                    }
+                    let native = &self.cached.as_ref().expect("set above").1;
+                    self.auto.step_with(native)?;
+                }
+                None => self.auto.step_with(&StepForcing::none())?,
+            }
+            let now = self.auto.state.step;
+            if now % CHECKPOINT_EVERY == 0 {
+                if let Some(dir) = &self.checkpoints {
+                    save_checkpoint(dir, &self.auto, &self.rule)?;
+                }
+            }
+            tick(now);
+        }
+        Ok(())
+    }
+
+    pub fn state(&self) -> &State {
+        &self.auto.state
+    }
+}
+
+fn initial_state(spec: &SimSpec, rule: &RuleSpec, seed: u64) -> Result<State> {
+    let mut s = State::zeros(spec.dims, rule.t_ext)?;
+    let (ph, pa) = (spec.init.p_hum, spec.init.p_act);
+    if ph > 0.0 {
+        // §2.3: random hum, act only where hum; cld = 0. Counter-based per cell, so the state is
+        // a pure function of the seed.
+        let d = spec.dims;
+        let unit = |x: u64| (x >> 11) as f64 / (1u64 << 53) as f64;
+        for k in 0..d.nz {
+            for j in 0..d.ny {
+                for i in 0..d.nx {
+                    let n = d.index(i, j, k) as u64;
+                    let h = unit(nimbus_core::rng::hash4(seed, 0x5ce1, n, 0)) < ph;
+                    let a = h && unit(nimbus_core::rng::hash4(seed, 0x5ce1, n, 1)) < pa;
+                    if h {
+                        s.hum.set(i, j, k, true);
+                    }
+                    if a {
+                        s.act.set(i, j, k, true);
+                    }
+                }
+            }
+        }
+    }
+    Ok(s)
+}
+
+fn step_dir(dir: &Path, step: u64) -> PathBuf {
+    dir.join(format!("step_{step:09}"))
+}
+
+/// The latest complete checkpoint at or before `target`.
+fn latest_checkpoint(dir: &Path, target: u64) -> Option<(u64, PathBuf)> {
+    let rd = std::fs::read_dir(dir).ok()?;
+    let mut best: Option<(u64, PathBuf)> = None;
+    for e in rd.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(n) = name.strip_prefix("step_").and_then(|n| n.parse::<u64>().ok()) else { continue };
+        if n <= target && e.path().join("complete").is_file() && best.as_ref().is_none_or(|b| n > b.0) {
+            best = Some((n, e.path()));
+        }
+    }
+    best
+}
+
+fn save_checkpoint(dir: &Path, a: &Automaton, rule: &RuleSpec) -> Result<()> {
+    let d = step_dir(dir, a.state.step);
+    if d.join("complete").is_file() {
+        return Ok(());
+    }
+    io::save(&d, &a.state, a.seed, rule)?;
+    let carry: Vec<String> = a.wind_carry().iter().map(|c| format!("{:016x} {:016x}", c[0].to_bits(), c[1].to_bits())).collect();
+    nimbus_core::fsio::write_atomic(&d.join("wind_carry.txt"), carry.join("\n").as_bytes())?;
+    // Written last: a checkpoint without it (an interrupted save) is ignored.
+    nimbus_core::fsio::write_atomic(&d.join("complete"), b"")
+}
+
+fn read_carry(d: &Path) -> Result<Vec<[f64; 2]>> {
+    let p = d.join("wind_carry.txt");
+    let text = String::from_utf8_lossy(&nimbus_core::fsio::read(&p)?).into_owned();
+    let bad = || Error::new("corrupt wind carry in checkpoint").in_file(&p).with_help("delete the checkpoint folder; it is rebuilt");
+    text.lines()
+        .filter(|l| !l.is_empty())
+        .map(|l| {
+            let (a, b) = l.split_once(' ').ok_or_else(bad)?;
+            let a = u64::from_str_radix(a, 16).map_err(|_| bad())?;
+            let b = u64::from_str_radix(b, 16).map_err(|_| bad())?;
+            Ok([f64::from_bits(a), f64::from_bits(b)])
+        })
+        .collect()
+}

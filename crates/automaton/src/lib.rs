@@ -222,3 +222,16 @@ impl Automaton {
             .collect()
     }
 }
+
+impl Automaton {
+    /// Fractional wind displacement carried per layer, for checkpoints: a run restarted from a
+    /// saved state continues bit-identically only if it carries the same fractions.
+    pub fn wind_carry(&self) -> Vec<[f64; 2]> {
+        self.wind.acc.clone()
+    }
+
+    /// Restore the carried fractions of [`Automaton::wind_carry`].
+    pub fn set_wind_carry(&mut self, carry: Vec<[f64; 2]>) {
+        self.wind.acc = carry;
+    }
+}

@@ -2,7 +2,11 @@
 //! plan the passes, advance the automaton with checkpoints, build density, relight when needed,
 //! render and write frames atomically. No script engine here (invariant 1).
 
+pub mod engines;
 pub mod native;
+pub mod pipeline;
+pub mod plan;
+pub mod sim;
 pub mod spec;
 
 pub use spec::SceneSpec;
@@ -10,7 +14,7 @@ pub use spec::SceneSpec;
 /// Memory per grid cell a simulated scene needs, for refusing absurd grids before allocating:
 /// two automaton states (4 planes + countdown bits), two density steps and the blend, the light
 /// volume's three channels and the occupancy (bytes).
-pub const BYTES_PER_CELL: f64 = 2.0 * 1.5 + 3.0 * 4.0 + 3.0 * 4.0 + 1.0;
+pub const BYTES_PER_CELL: f64 = 42.0;
 
 pub const DEFAULT_RULE: &str = "fan2014";
 pub const DEFAULT_KERNEL: &str = "gaussian";

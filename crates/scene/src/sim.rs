@@ -5,14 +5,14 @@
 use crate::spec::{RuleSpec as SceneRule, SimSpec, StepForcing as SceneForcing, TableRule, Var};
 use nimbus_automaton::{io, Automaton, Boundary, Ellipsoid, ExtMode, Falloff, RuleSpec, State, StepForcing, Wind};
 use nimbus_core::{Bbox, Error, Result};
-use nimbus_registry::Registry;
+use crate::native::Plugins;
 use std::path::{Path, PathBuf};
 
 /// Steps between automaton checkpoints.
 pub const CHECKPOINT_EVERY: u64 = 50;
 
 /// The automaton rule of a scene.
-pub fn compile_rule(rule: &SceneRule, periodic: bool, reg: &Registry) -> Result<RuleSpec> {
+pub fn compile_rule(rule: &SceneRule, periodic: bool, reg: &Plugins) -> Result<RuleSpec> {
     let boundary = if periodic { Boundary::Periodic } else { Boundary::Removed };
     match rule {
         SceneRule::Named(p) => {
@@ -20,7 +20,7 @@ pub fn compile_rule(rule: &SceneRule, periodic: bool, reg: &Registry) -> Result<
             if periodic && !params.0.contains_key("boundary") {
                 params.insert("boundary", nimbus_core::Value::Text("periodic".into()));
             }
-            crate::native::create_rule(reg, &p.name, &params).map_err(|e| p.locate(e))
+            reg.create_rule(&p.name, &params, boundary).map_err(|e| p.locate(e))
         }
         SceneRule::Offsets { act, ext, params, origin } => {
             let t_ext = match params.0.get("t_ext") {
@@ -170,7 +170,7 @@ pub struct Sim {
 
 impl Sim {
     /// Start at step 0, or from the latest checkpoint at or before `target`.
-    pub fn new(spec: &SimSpec, bbox: Bbox, seed: u64, reg: &Registry, checkpoints: Option<PathBuf>, target: u64) -> Result<Sim> {
+    pub fn new(spec: &SimSpec, bbox: Bbox, seed: u64, reg: &Plugins, checkpoints: Option<PathBuf>, target: u64) -> Result<Sim> {
         let rule = compile_rule(&spec.rule, spec.periodic, reg)?;
         let mut auto = Automaton::from_state(&rule, initial_state(spec, &rule, seed)?, seed)?;
         let mut resumed_from = 0;

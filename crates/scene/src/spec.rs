@@ -215,8 +215,9 @@ pub struct SimSpec {
 #[derive(Debug, Clone, PartialEq)]
 pub enum DensitySource {
     Simulate(SimSpec),
-    /// An imported `.vol` / `.npy` volume (its own box for `.vol`; the scene box for `.npy`).
-    Volume { path: PathBuf },
+    /// An imported `.vol` / `.npy` volume; `bbox` replaces the `.vol` header's box (the scene's
+    /// box, or `[0, n]` per axis, for `.npy`).
+    Volume { path: PathBuf, bbox: Option<Bbox> },
     /// A saved automaton state folder (`nimbus simulate --save-state`), held static.
     State { dir: PathBuf },
 }

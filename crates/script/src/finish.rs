@@ -64,7 +64,7 @@ pub fn finish(b: Builder, engine: &Engine, ast: &AST, c: &Ctx) -> Result<SceneSp
     let mut inputs = Vec::new();
     let (source, dims) = if let Some(v) = &b.volume {
         inputs.push(v.value.clone());
-        (DensitySource::Volume { path: v.value.clone() }, None)
+        (DensitySource::Volume { path: v.value.clone(), bbox: b.bbox.as_ref().map(|x| x.value) }, None)
     } else if let Some(s) = &b.state {
         inputs.push(s.value.clone());
         (DensitySource::State { dir: s.value.clone() }, None)

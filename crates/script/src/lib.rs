@@ -13,7 +13,7 @@ pub mod sandbox;
 pub mod values;
 
 use nimbus_core::{Error, PluginInfo, Result};
-use nimbus_registry::Registry;
+use nimbus_scene::native::Plugins;
 use nimbus_scene::SceneSpec;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -58,19 +58,19 @@ pub struct ParamInfo {
     pub value: String,
 }
 
-/// A compiled scene: the spec, the registry it was checked against (native plus script
-/// plug-ins) and its parameters.
+/// A compiled scene: the spec, the plug-ins it was checked against (native plus script) and its
+/// parameters.
 pub struct Compiled {
     pub spec: SceneSpec,
-    pub registry: Registry,
+    pub plugins: Plugins,
     pub params: Vec<ParamInfo>,
 }
 
-/// The native registry extended with every script plug-in found in the plug-in folders.
-pub fn registry(plugin_paths: &[PathBuf]) -> Result<(Registry, Vec<ScriptPlugin>)> {
+/// The native plug-ins extended with every script plug-in found in the plug-in folders.
+pub fn registry(plugin_paths: &[PathBuf]) -> Result<(Plugins, Vec<ScriptPlugin>)> {
     let dirs = plugins::plugin_dirs(plugin_paths);
     let found = plugins::load_dirs(&dirs, plugin_paths)?;
-    let mut reg = Registry::builtin();
+    let mut reg = Plugins::new(nimbus_registry::Registry::builtin());
     for p in &found {
         add_script_plugin(&mut reg, p)?;
     }
@@ -79,12 +79,12 @@ pub fn registry(plugin_paths: &[PathBuf]) -> Result<(Registry, Vec<ScriptPlugin>
 
 /// Register a script plug-in in the catalog of its kind; creating it tabulates the script
 /// function into a native table.
-pub fn add_script_plugin(reg: &mut Registry, p: &ScriptPlugin) -> Result<()> {
+pub fn add_script_plugin(reg: &mut Plugins, p: &ScriptPlugin) -> Result<()> {
     use nimbus_core::{Entry, PluginKind};
     let located = |e: Error| e.in_file(&p.file);
     match p.info.kind {
         PluginKind::Phase => {
-            let tab = reg.phases.find("tabulated").cloned();
+            let tab = reg.registry.phases.find("tabulated").cloned();
             let sp = p.clone();
             let entry = Entry::new(p.info.clone(), move |r| {
                 let values = sp.tabulate_phase(r)?;
@@ -95,13 +95,12 @@ pub fn add_script_plugin(reg: &mut Registry, p: &ScriptPlugin) -> Result<()> {
                 let resolved = tab.info.resolve(&params)?;
                 (tab.create)(&resolved)
             });
-            reg.phases.add(entry).map_err(located)
+            reg.registry.phases.add(entry).map_err(located)
         }
-        _ => nimbus_scene::native::add_script_rule(reg, p.info.clone(), {
+        _ => {
             let sp = p.clone();
-            Arc::new(move |r: &nimbus_core::Resolved| sp.tabulate_rule(r))
-        })
-        .map_err(located),
+            reg.add_script_rule(p.info.clone(), Arc::new(move |r: &nimbus_core::Resolved| sp.tabulate_rule(r))).map_err(located)
+        }
     }
 }
 
@@ -122,13 +121,8 @@ pub fn compile_default(opts: &Options) -> Result<Compiled> {
 
 /// Compile script text; `name` is shown in messages, `dir` anchors relative paths and imports.
 pub fn compile_source(name: &str, src: &str, dir: &Path, opts: &Options) -> Result<Compiled> {
-    let (registry, found) = registry(&opts.plugin_paths)?;
-    let mut infos: Vec<PluginInfo> = registry.all().into_iter().cloned().collect();
-    for p in &found {
-        if !infos.iter().any(|i| i.kind == p.info.kind && i.name == p.info.name) {
-            infos.push(p.info.clone());
-        }
-    }
+    let (plugins, _) = registry(&opts.plugin_paths)?;
+    let infos: Vec<PluginInfo> = plugins.infos();
     let project_scripts = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts");
     let mut roots = vec![dir.to_path_buf()];
     if project_scripts.is_dir() {
@@ -157,5 +151,5 @@ pub fn compile_source(name: &str, src: &str, dir: &Path, opts: &Options) -> Resu
         })
         .collect();
     let spec = finish::finish(builder, &engine, &ast, &ctx)?;
-    Ok(Compiled { spec, registry, params })
+    Ok(Compiled { spec, plugins, params })
 }

@@ -1,0 +1,63 @@
+//! The calls into the light and output engines, and reading volume headers, kept in one place.
+
+use crate::native::Plugins;
+use crate::spec::{Format, SceneSpec};
+use nimbus_core::{Dims, Error, Image, Result};
+use nimbus_illumination::{LightModel, LightVolume, VolumeScene};
+use std::path::Path;
+use std::sync::Arc;
+
+/// Check the scene's light model can be created (the path renderer needs none).
+pub fn check_light(plugins: &Plugins, spec: &SceneSpec) -> Result<()> {
+    if spec.renderer.name == "path" {
+        return Ok(());
+    }
+    light_model(plugins, spec).map(|_| ())
+}
+
+/// The scene's light model.
+pub fn light_model(_plugins: &Plugins, spec: &SceneSpec) -> Result<Arc<dyn LightModel>> {
+    Err(spec.light.locate(Error::new(format!("light model '{}' is not available in this build", spec.light.name))))
+}
+
+/// Light a scene.
+pub fn compute_light(model: &dyn LightModel, scene: &VolumeScene) -> Result<LightVolume> {
+    model.compute(scene)
+}
+
+/// Write one frame image to `path` in `format` (one of png, exr).
+pub fn write_image(_path: &Path, _img: &Image, _spec: &SceneSpec, _format: Format) -> Result<()> {
+    Err(Error::new("image output is not available in this build"))
+}
+
+/// Grid size of a `.vol` (from its header) or `.npy` volume.
+pub fn volume_dims(path: &Path) -> Result<Dims> {
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    if ext == "vol" {
+        use std::io::Read;
+        let mut h = [0u8; 24];
+        std::fs::File::open(path)
+            .and_then(|mut f| f.read_exact(&mut h))
+            .map_err(|e| Error::io("read volume header", path, e))?;
+        if &h[0..3] != b"VOL" {
+            return Err(Error::new("not a Mitsuba .vol file (no VOL magic)").in_file(path));
+        }
+        let i = |o: usize| i32::from_le_bytes([h[o], h[o + 1], h[o + 2], h[o + 3]]);
+        let (x, y, z) = (i(8), i(12), i(16));
+        if x <= 0 || y <= 0 || z <= 0 {
+            return Err(Error::new(format!("volume header has size {x}x{y}x{z}")).in_file(path));
+        }
+        Dims::new(x as usize, y as usize, z as usize, crate::BYTES_PER_CELL).map_err(|e| e.in_file(path))
+    } else {
+        let a = nimbus_core::npy::read(path)?;
+        if a.shape.len() != 3 {
+            return Err(Error::new(format!("a density .npy must be 3-D (nz, ny, nx), this one has shape {:?}", a.shape)).in_file(path));
+        }
+        Dims::new(a.shape[2], a.shape[1], a.shape[0], crate::BYTES_PER_CELL).map_err(|e| e.in_file(path))
+    }
+}
+
+/// Grid size of a saved automaton state.
+pub fn state_dims(dir: &Path) -> Result<Dims> {
+    Ok(nimbus_automaton::io::load(dir)?.state.dims)
+}

@@ -1,0 +1,317 @@
+//! Running a scene: per frame, advance the automaton to the frame's step (from a checkpoint when
+//! a late range starts), build density incrementally and blend between steps, relight only when
+//! the density or sun changed, render, and write the frame atomically. Output depends only on
+//! the spec and seed: every frame of a range is byte-identical to the same frame of a full run.
+
+use crate::engines;
+use crate::native::Plugins;
+use crate::plan::{renderer_params, Plan};
+use crate::sim::Sim;
+use crate::spec::{CameraSpec, DensitySource, Format, PhaseSpec, SceneSpec};
+use nimbus_core::{Camera, Error, Result, Vec3};
+use nimbus_density::{DensityBuilder, DensityGrid, KernelSpec, Occupancy, Source};
+use nimbus_illumination::{LightVolume, Medium, PhaseFunction, Sky, Sun, VolumeScene};
+use nimbus_render::{CameraKey, CameraPath, LitVolume, RenderInput};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Occupancy brick edge (4³ measured faster than 8³ for marching; performance.md).
+pub const BRICK: usize = 4;
+
+/// Progress of a running render.
+#[derive(Debug, Clone)]
+pub struct Progress {
+    /// Frames finished so far, and in all.
+    pub frames_done: usize,
+    pub frames_total: usize,
+    /// Automaton step reached, and the last one needed.
+    pub step: u64,
+    pub steps_total: u64,
+    pub elapsed: Duration,
+    /// The frame just finished (None while simulating).
+    pub frame: Option<u32>,
+}
+
+impl Progress {
+    /// Estimated time left, from the frames done so far.
+    pub fn eta(&self) -> Option<Duration> {
+        if self.frames_done == 0 {
+            return None;
+        }
+        let per = self.elapsed.as_secs_f64() / self.frames_done as f64;
+        Some(Duration::from_secs_f64(per * (self.frames_total - self.frames_done) as f64))
+    }
+}
+
+/// Wall time per pipeline stage.
+#[derive(Debug, Clone, Default)]
+pub struct Timings {
+    pub stages: Vec<(&'static str, Duration)>,
+}
+
+impl Timings {
+    fn add(&mut self, stage: &'static str, d: Duration) {
+        match self.stages.iter_mut().find(|(s, _)| *s == stage) {
+            Some((_, t)) => *t += d,
+            None => self.stages.push((stage, d)),
+        }
+    }
+    fn time<T>(&mut self, stage: &'static str, f: impl FnOnce() -> T) -> T {
+        let t = Instant::now();
+        let r = f();
+        self.add(stage, t.elapsed());
+        r
+    }
+}
+
+/// What a render did.
+#[derive(Debug, Clone)]
+pub struct Report {
+    pub written: Vec<PathBuf>,
+    pub frames: Vec<u32>,
+    pub steps: u64,
+    /// Step the automaton started from (a checkpoint's, or 0).
+    pub resumed_from: u64,
+    pub relights: u64,
+    pub timings: Timings,
+    pub elapsed: Duration,
+}
+
+/// Options of a run.
+pub struct RunOptions<'a> {
+    /// Keep automaton checkpoints in `<out>/.checkpoints/<scene hash>/`.
+    pub checkpoints: bool,
+    pub progress: Option<&'a mut dyn FnMut(&Progress)>,
+}
+
+impl Default for RunOptions<'_> {
+    fn default() -> Self {
+        RunOptions { checkpoints: true, progress: None }
+    }
+}
+
+/// A fingerprint of everything the automaton's states depend on, naming its checkpoint folder.
+pub fn sim_fingerprint(spec: &SceneSpec) -> u64 {
+    let text = format!("{:?}|{}|{:?}", spec.sim(), spec.seed, spec.bbox);
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in text.bytes() {
+        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+/// The camera of frame `f`.
+pub fn camera_at(spec: &SceneSpec, f: u32) -> Result<Camera> {
+    let cam = match &spec.camera {
+        CameraSpec::Fixed(c) => *c,
+        CameraSpec::PerFrame(v) => v[(f as usize).min(v.len() - 1)],
+        CameraSpec::Keys(keys) => {
+            let path = CameraPath::keys(
+                keys.iter()
+                    .map(|(t, c)| CameraKey { time: *t as f32, position: c.origin, target: c.target, fov: c.fov })
+                    .collect(),
+            )?;
+            let mut c = path.camera(spec.frame_time(f) as f32, spec.width, spec.height);
+            c.up = keys[0].1.up;
+            c
+        }
+    };
+    Ok(Camera { width: spec.width, height: spec.height, ..cam })
+}
+
+fn v3(a: [f64; 3]) -> Vec3 {
+    Vec3::new(a[0] as f32, a[1] as f32, a[2] as f32)
+}
+
+/// Keeps the density of one automaton step in sync with the automaton, incrementally.
+struct StepDensity {
+    builder: DensityBuilder,
+    step: Option<u64>,
+}
+
+/// Render the plan's frames.
+pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -> Result<Report> {
+    let start = Instant::now();
+    let mut opts = opts;
+    let mut t = Timings::default();
+    let mut report = Report {
+        written: Vec::new(),
+        frames: Vec::new(),
+        steps: 0,
+        resumed_from: 0,
+        relights: 0,
+        timings: Timings::default(),
+        elapsed: Duration::ZERO,
+    };
+    if plan.frames.is_empty() {
+        report.elapsed = start.elapsed();
+        return Ok(report);
+    }
+
+    // Plug-ins, created once.
+    let kernel: KernelSpec = plugins.kernels.create(&spec.kernel.name, &spec.kernel.params).map_err(|e| spec.kernel.locate(e))?;
+    let renderer = plugins.renderers.create(&spec.renderer.name, &renderer_params(spec)?).map_err(|e| spec.renderer.locate(e))?;
+    let phase: Arc<dyn PhaseFunction> = match &spec.phase {
+        PhaseSpec::Named(p) => plugins.registry.phases.create(&p.name, &p.params).map_err(|e| p.locate(e))?,
+        PhaseSpec::Table { values, origin } => {
+            let params = nimbus_core::Params::new().with("values", nimbus_core::Value::List(values.clone()));
+            plugins.registry.phases.create("tabulated", &params).map_err(|e| match origin {
+                Some(l) => e.at(l.clone()),
+                None => e,
+            })?
+        }
+    };
+    let light_model = if spec.renderer.name == "path" { None } else { Some(engines::light_model(plugins, spec)?) };
+    let medium = Medium::new(spec.sigma_t as f32, spec.albedo as f32)?;
+    let mut sky = Sky::new(spec.ambient as f32)?;
+    sky.color = v3(spec.ambient_color);
+
+    // Density source.
+    let last_step = plan.steps;
+    let mut sim = None;
+    let mut dens: Vec<StepDensity> = Vec::new();
+    let mut static_density: Option<(Arc<DensityGrid>, Arc<Occupancy>)> = None;
+    match &spec.source {
+        DensitySource::Simulate(s) => {
+            let first = spec.frame_step(plan.frames[0]).0;
+            let ck = opts.checkpoints.then(|| spec.output.dir.join(".checkpoints").join(format!("{:016x}", sim_fingerprint(spec))));
+            let sm = t.time("automaton", || Sim::new(s, spec.bbox, spec.seed, plugins, ck, first))?;
+            report.resumed_from = sm.resumed_from;
+            for _ in 0..2 {
+                dens.push(StepDensity { builder: DensityBuilder::new(kernel.clone(), s.dims, spec.bbox, BRICK)?, step: None });
+            }
+            sim = Some(sm);
+        }
+        DensitySource::Volume { path, bbox } => {
+            let g = t.time("density", || nimbus_density::volume::read_volume(path, *bbox))?;
+            let occ = Occupancy::build(&g, BRICK);
+            static_density = Some((Arc::new(g), Arc::new(occ)));
+        }
+        DensitySource::State { dir } => {
+            let loaded = nimbus_automaton::io::load(dir)?;
+            let st = loaded.state;
+            let src = if spec.fade && !st.timer.is_empty() { Source::with_fade(&st.cld, &st.timer, st.t_ext) } else { Source::new(&st.cld) };
+            let mut b = DensityBuilder::new(kernel.clone(), st.dims, spec.bbox, BRICK)?;
+            t.time("density", || b.rebuild(&src))?;
+            let (g, o) = b.into_parts();
+            static_density = Some((Arc::new(g), Arc::new(o)));
+        }
+    }
+
+    let mut light_cache: Option<(LightKey, Arc<LightVolume>, Arc<LitVolume>)> = None;
+    let mut density_cache: Option<((u64, u64), Arc<DensityGrid>, Arc<Occupancy>)> = None;
+    let total = plan.frames.len();
+    for (done, &f) in plan.frames.iter().enumerate() {
+        let (step, alpha) = spec.frame_step(f);
+        // Density of this frame.
+        let (density, occupancy) = match (&mut sim, &static_density) {
+            (Some(sm), _) => {
+                let key = (step, alpha.to_bits());
+                match &density_cache {
+                    Some((k, g, o)) if *k == key => (g.clone(), o.clone()),
+                    _ => {
+                        let wanted: Vec<u64> = if alpha > 0.0 { vec![step, step + 1] } else { vec![step] };
+                        for (slot, &s) in wanted.iter().enumerate() {
+                            if dens[slot].step == Some(s) {
+                                continue;
+                            }
+                            // Reuse the other slot's build if it already holds this step.
+                            if slot == 0 && dens[1].step == Some(s) {
+                                dens.swap(0, 1);
+                                continue;
+                            }
+                            {
+                                let progress = &mut opts.progress;
+                                let el = start.elapsed();
+                                t.time("automaton", || {
+                                    sm.advance_to(s, |now| {
+                                        if let Some(p) = progress.as_mut() {
+                                            if now % 16 == 0 {
+                                                p(&Progress { frames_done: done, frames_total: total, step: now, steps_total: last_step, elapsed: el, frame: None });
+                                            }
+                                        }
+                                    })
+                                })?;
+                            }
+                            let st = sm.state();
+                            let src = if spec.fade && !st.timer.is_empty() {
+                                Source::with_fade(&st.cld, &st.timer, st.t_ext)
+                            } else {
+                                Source::new(&st.cld)
+                            };
+                            t.time("density", || dens[slot].builder.update(&src))?;
+                            dens[slot].step = Some(s);
+                        }
+                        let (g, o) = t.time("density", || -> Result<(DensityGrid, Occupancy)> {
+                            if alpha > 0.0 {
+                                let a = dens[0].builder.grid();
+                                let b = dens[1].builder.grid();
+                                let g = nimbus_density::blend(a, b, alpha as f32)?;
+                                let o = Occupancy::blend(dens[0].builder.occupancy(), dens[1].builder.occupancy(), alpha as f32)?;
+                                Ok((g, o))
+                            } else {
+                                Ok((dens[0].builder.grid().clone(), dens[0].builder.occupancy().clone()))
+                            }
+                        })?;
+                        let (g, o) = (Arc::new(g), Arc::new(o));
+                        density_cache = Some((key, g.clone(), o.clone()));
+                        (g, o)
+                    }
+                }
+            }
+            (None, Some((g, o))) => (g.clone(), o.clone()),
+            (None, None) => return Err(Error::new("internal: no density source")),
+        };
+
+        let s = spec.sun_at(f);
+        let mut sun = Sun::new(v3(s.dir), s.irradiance as f32)?;
+        sun.color = v3(s.color);
+        let scene = VolumeScene { density: density.clone(), occupancy: occupancy.clone(), medium, phase: phase.clone(), sun, sky };
+        let camera = camera_at(spec, f)?;
+
+        // Light, recomputed only when density, sun or medium changed.
+        let dkey = if sim.is_some() { (step, alpha.to_bits()) } else { (u64::MAX, 0) };
+        let lkey = LightKey { density: dkey, sun: [s.dir.map(f64::to_bits), [s.irradiance.to_bits(); 3]] };
+        let light = match &light_model {
+            None => None,
+            Some(m) => {
+                let fresh = !matches!(&light_cache, Some((k, ..)) if *k == lkey);
+                if fresh {
+                    let lv = t.time("light", || engines::compute_light(m.as_ref(), &scene))?;
+                    let lit = t.time("light", || LitVolume::build(&scene, &lv))?;
+                    light_cache = Some((lkey, Arc::new(lv), Arc::new(lit)));
+                    report.relights += 1;
+                }
+                light_cache.as_ref().map(|(_, l, lit)| (l.clone(), lit.clone()))
+            }
+        };
+        let mut input = RenderInput::new(&scene, light.as_ref().map(|l| l.0.as_ref()), &camera);
+        input.lit = light.as_ref().map(|l| l.1.as_ref());
+        input.seed = spec.seed;
+        input.frame = f as u64;
+        let img = t.time("render", || renderer.render(&input))?;
+        let files = spec.output.frame_files(f);
+        for (p, ext) in files.iter().zip(spec.output.format.extensions()) {
+            let fmt = if *ext == "png" { Format::Png } else { Format::Exr };
+            t.time("output", || engines::write_image(p, &img, spec, fmt))?;
+            report.written.push(p.clone());
+        }
+        report.frames.push(f);
+        if let Some(p) = opts.progress.as_mut() {
+            let step_now = sim.as_ref().map_or(0, |s| s.step());
+            p(&Progress { frames_done: done + 1, frames_total: total, step: step_now, steps_total: last_step, elapsed: start.elapsed(), frame: Some(f) });
+        }
+    }
+    report.steps = sim.as_ref().map_or(0, |s| s.step());
+    report.timings = t;
+    report.elapsed = start.elapsed();
+    Ok(report)
+}
+
+#[derive(Debug, Clone, PartialEq)]
+struct LightKey {
+    /// (step, α bits) of the density the light was computed for.
+    density: (u64, u64),
+    sun: [[u64; 3]; 2],
+}

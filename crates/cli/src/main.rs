@@ -1,7 +1,9 @@
 //! The `nimbus` command line: one binary over the core crates (only this crate depends on clap).
 
 mod bench;
+mod check;
 mod plugins;
+mod render;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -19,6 +21,10 @@ enum Command {
     Plugins(plugins::Args),
     /// Benchmarks: the paper's tables, time against error (`nimbus bench list`).
     Bench(bench::Args),
+    /// Render a scene script (or the embedded default scene) to image files.
+    Render(render::Args),
+    /// Compile and validate a scene script and print its plan, without rendering.
+    Check(check::Args),
 }
 
 fn main() -> ExitCode {
@@ -26,7 +32,10 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Some(Command::Plugins(a)) => plugins::run(a),
         Some(Command::Bench(a)) => bench::run(a),
-        None => Err(nimbus_core::Error::new("no command given").with_help("run `nimbus --help`")),
+        Some(Command::Render(a)) => render::run(a),
+        Some(Command::Check(a)) => check::run(a),
+        // `nimbus` alone renders the embedded default scene.
+        None => render::run(render::Args::default()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -8,13 +8,20 @@ use crate::values::TimeVal;
 use nimbus_core::{Bbox, Camera, Dims, Error, Location, Result, Vec3};
 use nimbus_scene::spec::*;
 use rhai::{Dynamic, Engine, AST};
+use std::sync::Arc;
 
 /// Sample a time value at `t`: `n` finite numbers.
-fn sample(tv: &TimeVal, engine: &Engine, ast: &AST, file: &str, t: f64, n: usize, what: &str, loc: &Location) -> Result<Vec<f64>> {
+fn sample(tv: &TimeVal, engine: &Engine, asts: &[Arc<AST>], file: &str, t: f64, n: usize, what: &str, loc: &Location) -> Result<Vec<f64>> {
     match tv {
         TimeVal::Const(v) => Ok(v.clone()),
         TimeVal::Keys(k) => Ok(k.at(t)),
         TimeVal::Func(f) => {
+            // The AST (script or imported module) that defines the function.
+            let arity = f.curry().len() + 1;
+            let ast = asts
+                .iter()
+                .find(|a| a.iter_functions().any(|d| d.name == f.fn_name() && d.params.len() == arity))
+                .unwrap_or(&asts[0]);
             let r: Dynamic = f.call(engine, ast, (t,)).map_err(|e| {
                 let e = errors::from_eval(file, &e);
                 e.context(format!("{what} at t = {t}"))
@@ -29,7 +36,8 @@ fn v3(a: &[f64]) -> Vec3 {
 }
 
 /// Build the spec. `name` is the script's display name.
-pub fn finish(b: Builder, engine: &Engine, ast: &AST, c: &Ctx) -> Result<SceneSpec> {
+pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result<SceneSpec> {
+    let ast = asts;
     let file = &*c.file;
     let here = Location { file: file.to_string(), line: None, column: None };
     let at = |e: Error, loc: &Location| if e.location.is_none() { e.at(loc.clone()) } else { e };

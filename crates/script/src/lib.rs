@@ -128,7 +128,8 @@ pub fn compile_source(name: &str, src: &str, dir: &Path, opts: &Options) -> Resu
     if project_scripts.is_dir() {
         roots.push(project_scripts);
     }
-    let mut engine = sandbox::engine(roots);
+    let module_asts = sandbox::ModuleAsts::default();
+    let mut engine = sandbox::engine_with_modules(roots, module_asts.clone());
     let ctx = api::Ctx {
         file: Arc::from(name),
         dir: dir.to_path_buf(),
@@ -150,6 +151,8 @@ pub fn compile_source(name: &str, src: &str, dir: &Path, opts: &Options) -> Resu
             value: opts.sets.get(k).cloned().unwrap_or_else(|| d.to_string()),
         })
         .collect();
-    let spec = finish::finish(builder, &engine, &ast, &ctx)?;
+    let mut asts = vec![Arc::new(ast)];
+    asts.extend(module_asts.lock().map(|a| a.clone()).unwrap_or_default());
+    let spec = finish::finish(builder, &engine, &asts, &ctx)?;
     Ok(Compiled { spec, plugins, params })
 }

@@ -3,10 +3,10 @@
 //! also embedded in the binary). Scripts have no other file access: inputs and outputs are
 //! declared through the scene API and opened by the native pipeline.
 
-use rhai::{Engine, EvalAltResult, Module, Position, Scope, Shared};
+use rhai::{Engine, EvalAltResult, Module, Position, Scope, Shared, AST};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 /// Operations one script run (or one call of a script function of time) may take.
 pub const MAX_OPERATIONS: u64 = 5_000_000;
@@ -23,8 +23,17 @@ pub const EMBEDDED_LIB: &[(&str, &str)] = &[
     ("lib/looks", include_str!("../../../scripts/lib/looks.rhai")),
 ];
 
+/// Every module AST loaded by an engine's resolver: closures made inside a module live in its
+/// AST, so sampling them later needs it.
+pub type ModuleAsts = Arc<Mutex<Vec<Arc<AST>>>>;
+
 /// An engine with every limit set and the module resolver rooted at `roots`.
 pub fn engine(roots: Vec<PathBuf>) -> Engine {
+    engine_with_modules(roots, ModuleAsts::default())
+}
+
+/// [`engine`], recording loaded module ASTs in `asts`.
+pub fn engine_with_modules(roots: Vec<PathBuf>, asts: ModuleAsts) -> Engine {
     let mut e = Engine::new();
     e.set_max_operations(MAX_OPERATIONS)
         .set_max_call_levels(MAX_CALL_LEVELS)
@@ -38,7 +47,7 @@ pub fn engine(roots: Vec<PathBuf>) -> Engine {
     e.disable_symbol("eval");
     e.on_print(|s| eprintln!("[script] {s}"));
     e.on_debug(|s, src, pos| eprintln!("[script {}:{}] {s}", src.unwrap_or(""), pos.line().unwrap_or(0)));
-    e.set_module_resolver(Resolver { roots, cache: Mutex::new(HashMap::new()) });
+    e.set_module_resolver(Resolver { roots, cache: Mutex::new(HashMap::new()), asts });
     e
 }
 
@@ -47,6 +56,7 @@ pub fn engine(roots: Vec<PathBuf>) -> Engine {
 struct Resolver {
     roots: Vec<PathBuf>,
     cache: Mutex<HashMap<String, Shared<Module>>>,
+    asts: ModuleAsts,
 }
 
 impl Resolver {
@@ -104,6 +114,9 @@ impl rhai::ModuleResolver for Resolver {
         ast.set_source(file.as_str());
         let m = Module::eval_ast_as_new(Scope::new(), &ast, engine)
             .map_err(|e| Box::new(EvalAltResult::ErrorInModule(file.clone(), e, pos)))?;
+        if let Ok(mut a) = self.asts.lock() {
+            a.push(Arc::new(ast));
+        }
         let m: Shared<Module> = m.into();
         if let Ok(mut c) = self.cache.lock() {
             c.insert(path.to_string(), m.clone());

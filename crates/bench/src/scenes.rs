@@ -5,10 +5,9 @@
 use crate::procedural::{procedural_density, SceneKind};
 use glam::Vec3;
 use nimbus_core::rng::mix64;
-use nimbus_core::{Camera, Dims, Error, Params, Result};
+use nimbus_core::{Bbox, Camera, Catalog, Dims, Error, Params, Result};
 use nimbus_density::{DensityGrid, Occupancy};
-use nimbus_illumination::{Medium, Sky, Sun, VolumeScene};
-use nimbus_registry::Registry;
+use nimbus_illumination::{Medium, PhaseFunction, Sky, Sun, VolumeScene};
 use std::sync::Arc;
 
 /// The grid sizes of the paper's Table 2, smallest first.
@@ -53,9 +52,9 @@ pub fn sun_dir(lighting: Lighting, view: Vec3) -> Vec3 {
 }
 
 /// A camera framing the whole box from `view` (direction from the box centre), fov 40°.
-pub fn framing_camera(grid: &DensityGrid, view: Vec3, width: u32, height: u32) -> Camera {
-    let c = 0.5 * (grid.bbox.min + grid.bbox.max);
-    let radius = 0.5 * grid.bbox.size().length();
+pub fn framing_camera(bbox: &Bbox, view: Vec3, width: u32, height: u32) -> Camera {
+    let c = 0.5 * (bbox.min + bbox.max);
+    let radius = 0.5 * bbox.size().length();
     let fov = 40.0f32;
     let dist = radius / (0.5 * fov.to_radians()).sin();
     Camera { origin: c + dist * view.normalize(), target: c, up: Vec3::Z, fov, width, height }
@@ -87,7 +86,7 @@ impl BenchScene {
         width: u32,
     ) -> Result<BenchScene> {
         let density = Arc::new(procedural_density(dims, kind, seed)?);
-        let camera = framing_camera(&density, VIEW_DIR, width, width);
+        let camera = framing_camera(&density.bbox, VIEW_DIR, width, width);
         // σ_t per unit density so that a cloud core is a few tens of optical depths across at any
         // grid size (the box is 2 world units deep along y).
         Ok(BenchScene {
@@ -113,7 +112,7 @@ impl BenchScene {
         width: u32,
     ) -> BenchScene {
         let density = Arc::new(density);
-        let camera = framing_camera(&density, VIEW_DIR, width, width);
+        let camera = framing_camera(&density.bbox, VIEW_DIR, width, width);
         BenchScene {
             name: format!("{name}-{}", lighting.name()),
             density,
@@ -134,9 +133,8 @@ impl BenchScene {
     }
 
     /// The illumination crate's scene (phase created through the registry, occupancy built).
-    pub fn volume_scene(&self, registry: &Registry) -> Result<VolumeScene> {
-        let phase =
-            registry.phases.create(&self.phase, &self.phase_params).map_err(|e| e.context(&self.name))?;
+    pub fn volume_scene(&self, phases: &Catalog<Arc<dyn PhaseFunction>>) -> Result<VolumeScene> {
+        let phase = phases.create(&self.phase, &self.phase_params).map_err(|e| e.context(&self.name))?;
         Ok(VolumeScene {
             occupancy: Arc::new(Occupancy::build(&self.density, 4)),
             density: self.density.clone(),
@@ -184,6 +182,16 @@ impl BenchScene {
         }
         h
     }
+}
+
+/// The imported benchmark volume: the Mitsuba check's `cloud.vol` (48×48×40 cells over
+/// x, y ∈ [−1, 1], z ∈ [0, 1.4]). `NIMBUS_BENCH_VOLUME` points elsewhere.
+pub fn load_reference_volume() -> Result<DensityGrid> {
+    let path = std::env::var("NIMBUS_BENCH_VOLUME")
+        .unwrap_or_else(|_| "/work/shared/reference/mitsuba-check/cloud.vol".to_string());
+    nimbus_density::volume::read_volume(std::path::Path::new(&path), None).map_err(|e| {
+        e.with_help("set NIMBUS_BENCH_VOLUME to a .vol or .npy density volume to benchmark imported clouds")
+    })
 }
 
 /// Parse a grid list like `64,128x128x64` (`all` for Table 2's five sizes).
@@ -251,6 +259,18 @@ mod tests {
         let mut d = (*a.density).clone();
         d.data[5] += 0.25;
         assert_ne!(h, BenchScene { density: Arc::new(d), ..a.clone() }.content_hash());
+    }
+
+    #[test]
+    fn volume_scene_creates_the_phase_and_bounds_density() {
+        let dims = Dims::new(16, 16, 8, 4.0).unwrap();
+        let s = BenchScene::procedural(SceneKind::Common, dims, Lighting::Back, 2, 32).unwrap();
+        let vs = s.volume_scene(&nimbus_registry::Registry::builtin().phases).unwrap();
+        assert_eq!(vs.phase.name(), "henyey-greenstein");
+        assert!((vs.phase.mean_cosine() - 0.5).abs() < 1e-3);
+        assert!(vs.occupancy.global_max() >= vs.density.max_value());
+        let bad = BenchScene { phase: "nope".into(), ..s };
+        assert!(bad.volume_scene(&nimbus_registry::Registry::builtin().phases).is_err());
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! its targets) below the machine header; `--quick` and `--full` pick the sizes.
 
 use crate::{BenchOptions, Report};
-use nimbus_core::{Error, Result};
+use nimbus_core::{Params, Result, Value};
 
 fn threads(opts: &BenchOptions) -> Vec<usize> {
     match opts.threads {
@@ -76,8 +76,18 @@ pub fn render(opts: &BenchOptions) -> Result<()> {
     nimbus_render::bench::run_bench()
 }
 
-/// A benchmark whose engine is not merged into this build.
-pub fn missing(what: &str) -> Result<()> {
-    Err(Error::new(format!("the {what} benchmark is not in this build yet"))
-        .with_help("its engine has not been merged; run `git merge main` in the bench worktree and rebuild"))
+/// `nimbus bench light`: the light pass per update of every light model at 128³ and 256³.
+pub fn light(opts: &BenchOptions) -> Result<()> {
+    let _ = Report::start("light", &opts.command);
+    let sizes: &[usize] = if opts.quick { &[128] } else { &[128, 256] };
+    nimbus_illumination::light::bench::run_bench_sizes(sizes, &threads(opts))
+}
+
+/// `nimbus bench path`: path-tracer throughput (single-scattering and full modes), with the
+/// Mitsuba check's phase function (HG, g = 0.5).
+pub fn path(opts: &BenchOptions) -> Result<()> {
+    let _ = Report::start("path", &opts.command);
+    let reg = nimbus_registry::Registry::builtin();
+    let phase = reg.phases.create("henyey-greenstein", &Params::new().with("g", Value::Float(0.5)))?;
+    nimbus_illumination::path::bench::run_path_bench(phase)
 }

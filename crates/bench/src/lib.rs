@@ -7,7 +7,7 @@
 pub mod engines;
 pub mod front;
 pub mod machine;
-pub mod plugins;
+pub mod pareto;
 pub mod procedural;
 pub mod refcache;
 pub mod report;
@@ -154,8 +154,10 @@ fn dispatch(area: Area, opts: &BenchOptions) -> Result<()> {
         Area::Density => engines::density(opts),
         Area::Phase => engines::phase(opts),
         Area::Render => engines::render(opts),
+        Area::Light => engines::light(opts),
+        Area::Path => engines::path(opts),
         Area::Scenes => table2::run(opts),
-        other => engines::missing(other.name()),
+        Area::Pareto => pareto::run(opts),
     }
 }
 

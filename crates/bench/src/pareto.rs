@@ -15,9 +15,11 @@ use crate::table::{Cell, Table};
 use crate::timing::{measure, TimingPlan};
 use crate::{BenchOptions, Report};
 use nimbus_core::{Camera, Dims, Error, Image, Params, Result, Value};
+use nimbus_illumination::path::{PathMode, PathTracer};
 use nimbus_illumination::{LightModel, LightVolume, VolumeScene};
-use crate::plugins::Plugins as Registry;
+use nimbus_registry::Registry;
 use nimbus_render::{RenderInput, Renderer};
+use std::collections::HashMap;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -76,7 +78,11 @@ fn float(v: f64) -> Value {
 pub fn configs(reg: &Registry, full: bool) -> Result<Vec<Config>> {
     let mut out = Vec::new();
     let lights: Vec<String> = reg.lights.names().iter().map(|s| s.to_string()).collect();
-    for renderer in reg.renderers.names() {
+    let mut renderers: Vec<&str> = reg.renderers.names();
+    if !renderers.contains(&"path") {
+        renderers.push("path");
+    }
+    for renderer in renderers {
         for preset in nimbus_render::PRESETS {
             let render_params = nimbus_render::preset(renderer, preset)?;
             if renderer == "path" {
@@ -105,12 +111,12 @@ pub fn configs(reg: &Registry, full: bool) -> Result<Vec<Config>> {
                     knob: String::new(),
                 };
                 if light == "mfs" {
-                    // The paper's method: eq. 12 at the paper's g = 0.3, and at the scene's g.
-                    for g in [0.3, 0.5] {
-                        out.push(Config {
-                            phase: Some(("fan2014".into(), Params::new().with("g", float(g)))),
-                            ..base.clone()
-                        });
+                    // The paper's method: eq. 12 at the paper's g = 0.3, and at the scene's g = 0.5
+                    // (where eq. 12 goes negative backward, so clamped to 0 there).
+                    for (g, negative) in [(0.3, "refuse"), (0.5, "clamp")] {
+                        let p =
+                            Params::new().with("g", float(g)).with("negative", Value::Text(negative.into()));
+                        out.push(Config { phase: Some(("fan2014".into(), p)), ..base.clone() });
                     }
                 }
                 out.push(base);
@@ -179,17 +185,17 @@ pub fn configs(reg: &Registry, full: bool) -> Result<Vec<Config>> {
     Ok(out)
 }
 
-/// The scenes of a run: quick — a simulated common scene front-lit and the imported volume
-/// (dense) back-lit; full — single/common/large front- and back-lit, and the imported volume
-/// thin and dense, both sides.
+/// The scenes of a run: quick — a simulated common scene (64×64×32) front-lit and the imported
+/// volume (dense) back-lit; full — simulated single/common/large (128×128×64) front- and
+/// back-lit, and the imported volume thin and dense, both sides.
 pub fn scenes(opts: &BenchOptions, width: u32) -> Result<Vec<BenchScene>> {
-    let dims = Dims::new(128, 128, 64, 8.0)?;
     let vol = crate::scenes::load_reference_volume()?;
     let mut out = Vec::new();
     if opts.full {
+        let dims = Dims::new(128, 128, 64, 8.0)?;
         for kind in SceneKind::ALL {
             for l in [Lighting::Front, Lighting::Back] {
-                out.push(BenchScene::procedural(kind, dims, l, opts.seed, width)?);
+                out.push(BenchScene::simulated(kind, dims, l, opts.seed, width, 80)?);
             }
         }
         for (name, sigma_t) in [("cloudvol-thin", 4.0), ("cloudvol-dense", 18.0)] {
@@ -198,7 +204,8 @@ pub fn scenes(opts: &BenchOptions, width: u32) -> Result<Vec<BenchScene>> {
             }
         }
     } else {
-        out.push(BenchScene::procedural(SceneKind::Common, dims, Lighting::Front, opts.seed, width)?);
+        let dims = Dims::new(64, 64, 32, 8.0)?;
+        out.push(BenchScene::simulated(SceneKind::Common, dims, Lighting::Front, opts.seed, width, 60)?);
         out.push(BenchScene::imported("cloudvol-dense", vol, 18.0, Lighting::Back, width));
     }
     Ok(out)
@@ -230,62 +237,21 @@ pub fn downsample(img: &Image, factor: u32) -> Result<Image> {
     Ok(out)
 }
 
-/// Mean and per-pixel standard error (of the luminance) of independent passes.
-pub fn combine_passes(passes: &[Image]) -> Result<(Image, Vec<f32>)> {
-    let first = passes.first().ok_or_else(|| Error::new("no reference passes"))?;
-    let n = passes.len() as f64;
-    let mut mean = Image::new(first.width, first.height);
-    let mut stderr = vec![0.0f32; mean.data.len()];
-    for i in 0..mean.data.len() {
-        let mut s = [0.0f64; 4];
-        let (mut l1, mut l2) = (0.0f64, 0.0f64);
-        for p in passes {
-            let v = p.data[i];
-            for c in 0..4 {
-                s[c] += v[c] as f64;
-            }
-            let l = (v[0] + v[1] + v[2]) as f64 / 3.0;
-            l1 += l;
-            l2 += l * l;
-        }
-        mean.data[i] = s.map(|v| (v / n) as f32);
-        if passes.len() > 1 {
-            let var = ((l2 - l1 * l1 / n) / (n - 1.0)).max(0.0);
-            stderr[i] = (var / n).sqrt() as f32;
-        }
-    }
-    Ok((mean, stderr))
-}
-
 /// Settings of the reference renders.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RefSettings {
     pub width: u32,
-    pub spp_per_pass: u32,
-    pub passes: u32,
+    pub spp: u32,
 }
 
-fn reference(
-    reg: &Registry,
-    scene: &BenchScene,
-    vs: &VolumeScene,
-    s: RefSettings,
-    cache: &Path,
-) -> Result<Reference> {
-    let cam = scene.at_resolution(s.width, s.width).camera;
-    let settings = format!("path full {}x{} spp={}x{}", s.width, s.width, s.spp_per_pass, s.passes);
-    let key = refcache::key(scene.at_resolution(s.width, s.width).content_hash(), &settings);
+fn reference(scene: &BenchScene, vs: &VolumeScene, s: RefSettings, cache: &Path) -> Result<Reference> {
+    let small = scene.at_resolution(s.width, s.width);
+    let settings = format!("path full {}x{} spp={} seed=7ef0", s.width, s.width, s.spp);
+    let key = refcache::key(small.content_hash(), &settings);
     refcache::load_or_compute(cache, &key, &scene.name, || {
-        let path = reg.renderers.create("path", &Params::new().with("spp", Value::Int(s.spp_per_pass as i64)))?;
-        let passes: Vec<Image> = (0..s.passes as u64)
-            .map(|seed| {
-                let mut input = RenderInput::new(vs, None, &cam);
-                input.seed = 0x7ef0 + seed;
-                path.render(&input)
-            })
-            .collect::<Result<_>>()?;
-        let (img, se) = combine_passes(&passes)?;
-        Ok((img, se, s.spp_per_pass * s.passes))
+        let pt = PathTracer { spp: s.spp, seed: 0x7ef0, mode: PathMode::Full, max_depth: None };
+        let r = pt.render(vs, &small.camera)?;
+        Ok((r.image, r.stderr, s.spp))
     })
 }
 
@@ -310,12 +276,40 @@ impl Outcome {
     }
 }
 
-fn scene_with_phase(reg: &Registry, vs: &VolumeScene, phase: &Option<(String, Params)>) -> Result<VolumeScene> {
+fn scene_with_phase(
+    reg: &Registry,
+    vs: &VolumeScene,
+    phase: &Option<(String, Params)>,
+) -> Result<VolumeScene> {
     let mut v = vs.clone();
     if let Some((name, params)) = phase {
         v.phase = reg.phases.create(name, params)?;
     }
     Ok(v)
+}
+
+/// Light volumes already computed for a scene, keyed by model, parameters and phase: the light
+/// pass does not depend on the renderer, so each is computed (and timed) once.
+type LightCache = HashMap<String, (Arc<LightVolume>, f64)>;
+
+/// Median milliseconds of `f`, or the single run's time when one run already takes over half a
+/// second (slow exact light passes, the path tracer), returning the last result.
+fn timed<T>(plan: TimingPlan, mut f: impl FnMut() -> Result<T>) -> Result<(T, f64)> {
+    let (first, t) = crate::timing::time_once(&mut f);
+    let first = first?;
+    if t > 0.5 {
+        return Ok((first, t * 1e3));
+    }
+    let mut err = None;
+    let st = measure(plan, || {
+        if let Err(e) = f() {
+            err.get_or_insert(e);
+        }
+    });
+    match err {
+        Some(e) => Err(e),
+        None => Ok((first, st.median_ms())),
+    }
 }
 
 fn evaluate(
@@ -326,39 +320,66 @@ fn evaluate(
     reference: &Reference,
     plan: TimingPlan,
     tm: &nimbus_output::ToneMap,
+    lights: &mut LightCache,
 ) -> Result<Outcome> {
     let vs = scene_with_phase(reg, vs, &cfg.phase)?;
+    let cam: Camera = scene.camera;
+    if cfg.renderer == "path" && reg.renderers.find("path").is_none() {
+        // The path tracer as a configuration (not registered as a renderer in this build):
+        // one timed render at the benchmark resolution.
+        let spp = match cfg.render_params.0.get("spp") {
+            Some(Value::Int(n)) => (*n).clamp(1, 1 << 20) as u32,
+            _ => 16,
+        };
+        let pt = PathTracer { spp, seed: 0x51, mode: PathMode::Full, max_depth: None };
+        let (img, t) = crate::timing::time_once(|| pt.render(&vs, &cam));
+        return finish(cfg, scene, reference, tm, 0.0, t * 1e3, &img?.image);
+    }
     let renderer: Arc<dyn Renderer> = reg.renderers.create(&cfg.renderer, &cfg.render_params)?;
-    let (light, light_ms): (Option<LightVolume>, f64) = match &cfg.light {
+    let (light, light_ms) = match &cfg.light {
         Some(name) => {
-            let model: Arc<dyn LightModel> = reg.light(name, &cfg.light_params)?;
-            let mut err = None;
-            let st = measure(plan, || match model.compute(&vs) {
-                Ok(l) => Some(l),
-                Err(e) => {
-                    err = Some(e);
-                    None
+            let key = format!("{name} {:?} {:?}", cfg.light_params, cfg.phase);
+            match lights.get(&key) {
+                Some((l, ms)) => (Some(l.clone()), *ms),
+                None => {
+                    let model: Arc<dyn LightModel> = reg.lights.create(name, &cfg.light_params)?;
+                    let (l, ms) = timed(plan, || model.compute(&vs))?;
+                    let l = Arc::new(l);
+                    lights.insert(key, (l.clone(), ms));
+                    (Some(l), ms)
                 }
-            });
-            if let Some(e) = err {
-                return Err(e);
             }
-            (Some(model.compute(&vs)?), st.median_ms())
         }
         None => (None, 0.0),
     };
-    let cam: Camera = scene.camera;
-    let input = RenderInput::new(&vs, light.as_ref(), &cam);
-    let img = renderer.render(&input)?;
-    let st = measure(plan, || renderer.render(&input));
-    let factor = cam.width / reference.image.width;
-    let small = downsample(&img, factor)?;
+    let input = RenderInput::new(&vs, light.as_deref(), &cam);
+    let (img, render_ms) = timed(plan, || renderer.render(&input))?;
+    finish(cfg, scene, reference, tm, light_ms, render_ms, &img)
+}
+
+fn finish(
+    cfg: &Config,
+    scene: &BenchScene,
+    reference: &Reference,
+    tm: &nimbus_output::ToneMap,
+    light_ms: f64,
+    render_ms: f64,
+    img: &Image,
+) -> Result<Outcome> {
+    if !img.is_valid() {
+        return Err(Error::new(format!(
+            "{} rendered non-finite pixels or alpha outside [0, 1]",
+            cfg.label()
+        )));
+    }
+    let factor = img.width / reference.image.width;
+    let small = downsample(img, factor)?;
     let m = nimbus_output::compare(&small, &reference.image, 0.02, 8, tm)?;
     Ok(Outcome {
         scene: scene.name.clone(),
         config: cfg.clone(),
         light_ms,
-        render_ms: st.median_ms(),
+        render_ms,
         rel_rmse: m.rel_rmse,
         bias: m.bias,
         ssim: m.ssim,
@@ -379,14 +400,19 @@ impl ParetoPlan {
         if opts.full {
             ParetoPlan {
                 width: 512,
-                reference: RefSettings { width: 128, spp_per_pass: 256, passes: 8 },
+                reference: RefSettings { width: 128, spp: 2048 },
                 timing: TimingPlan::standard(),
             }
         } else {
             ParetoPlan {
                 width: 512,
-                reference: RefSettings { width: 64, spp_per_pass: 128, passes: 6 },
-                timing: TimingPlan { warmup: 1, min_reps: 3, max_reps: 9, min_time: std::time::Duration::from_millis(60) },
+                reference: RefSettings { width: 64, spp: 1024 },
+                timing: TimingPlan {
+                    warmup: 1,
+                    min_reps: 3,
+                    max_reps: 9,
+                    min_time: std::time::Duration::from_millis(60),
+                },
             }
         }
     }
@@ -405,10 +431,20 @@ pub fn paper_verdict(outcomes: &[Outcome]) -> Vec<(usize, Vec<usize>)> {
 }
 
 fn columns() -> Vec<String> {
-    ["config", "light ms", "render ms", "frame ms", "rel RMSE %", "bias %", "SSIM", "front", "paper dominated by"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
+    [
+        "config",
+        "light ms",
+        "render ms",
+        "frame ms",
+        "rel RMSE %",
+        "bias %",
+        "SSIM",
+        "front",
+        "paper dominated by",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
 }
 
 /// `nimbus bench pareto`.
@@ -423,7 +459,7 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
     let mut verdicts = Vec::new();
     for scene in &scenes {
         let vs = scene.volume_scene(&reg.phases)?;
-        let (reference, t) = crate::timing::time_once(|| reference(&reg, scene, &vs, plan.reference, &cache));
+        let (reference, t) = crate::timing::time_once(|| reference(scene, &vs, plan.reference, &cache));
         let reference = reference?;
         let mask = nimbus_output::Mask::from_alpha(&reference.image, 0.02);
         let noise = reference.rel_noise(&mask.on);
@@ -437,8 +473,9 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
             noise * 100.0
         );
         let mut outcomes = Vec::new();
+        let mut lights = LightCache::new();
         for cfg in &cfgs {
-            match evaluate(&reg, cfg, scene, &vs, &reference, plan.timing, &tm) {
+            match evaluate(&reg, cfg, scene, &vs, &reference, plan.timing, &tm, &mut lights) {
                 Ok(o) => outcomes.push(o),
                 Err(e) => println!("  {}: skipped: {}", cfg.label(), e.message),
             }
@@ -448,7 +485,13 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
         let verdict = paper_verdict(&outcomes);
         let mut table = Table::new(
             &scene.name.replace(['/', ' '], "_"),
-            &format!("Pareto: {} ({}x{}, reference noise {:.2} %)", scene.name, plan.width, plan.width, noise * 100.0),
+            &format!(
+                "Pareto: {} ({}x{}, reference noise {:.2} %)",
+                scene.name,
+                plan.width,
+                plan.width,
+                noise * 100.0
+            ),
             columns(),
         );
         let mut order: Vec<usize> = (0..outcomes.len()).collect();
@@ -482,10 +525,16 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
         ));
         table.note("frame ms = light pass + eye pass (a dynamic scene relights every frame); * = on the Pareto front of (frame ms, rel RMSE)");
         // The plot: one series per renderer/light family.
+        // Only front points and the paper's configurations are labelled, so labels stay legible.
         let mut series: Vec<nimbus_output::Series> = Vec::new();
-        for o in &outcomes {
+        for (i, o) in outcomes.iter().enumerate() {
             let fam = o.config.family();
-            let pt = (o.frame_ms(), o.rel_rmse * 100.0, o.config.label());
+            let label = if front.contains(&i) || o.config.is_paper_method() && o.config.preset == "default" {
+                o.config.label()
+            } else {
+                String::new()
+            };
+            let pt = (o.frame_ms(), o.rel_rmse * 100.0, label);
             match series.iter_mut().find(|s| s.name == fam) {
                 Some(s) => s.points.push(pt),
                 None => series.push(nimbus_output::Series { name: fam, points: vec![pt] }),

@@ -77,45 +77,19 @@ pub struct BenchScene {
 }
 
 impl BenchScene {
-    /// A procedural scene of the paper's kind at `dims`, sun side `lighting`, at `width`².
-    pub fn procedural(
-        kind: SceneKind,
-        dims: Dims,
-        lighting: Lighting,
-        seed: u64,
-        width: u32,
-    ) -> Result<BenchScene> {
-        let density = Arc::new(procedural_density(dims, kind, seed)?);
-        let camera = framing_camera(&density.bbox, VIEW_DIR, width, width);
-        // σ_t per unit density so that a cloud core is a few tens of optical depths across at any
-        // grid size (the box is 2 world units deep along y).
-        Ok(BenchScene {
-            name: format!("{}-{dims}-{}", kind.name(), lighting.name()),
-            density,
-            sigma_t: 16.0,
-            albedo: 0.98,
-            phase: "henyey-greenstein".into(),
-            phase_params: Params::new().with("g", nimbus_core::Value::Float(0.5)),
-            sun_dir: sun_dir(lighting, VIEW_DIR),
-            sun_irradiance: 2.5,
-            ambient: 0.08,
-            camera,
-        })
-    }
-
-    /// An imported volume with the given σ_t (thin or dense variant), framed from the standard view.
-    pub fn imported(
-        name: &str,
+    /// A scene around `density` with the benchmark medium (albedo 0.98, HG g = 0.5, as the
+    /// Mitsuba check), sun 2.5, sky 0.08, framed from [`VIEW_DIR`] at `width`².
+    pub fn with_density(
+        name: String,
         density: DensityGrid,
         sigma_t: f32,
         lighting: Lighting,
         width: u32,
     ) -> BenchScene {
-        let density = Arc::new(density);
         let camera = framing_camera(&density.bbox, VIEW_DIR, width, width);
         BenchScene {
-            name: format!("{name}-{}", lighting.name()),
-            density,
+            name,
+            density: Arc::new(density),
             sigma_t,
             albedo: 0.98,
             phase: "henyey-greenstein".into(),
@@ -125,6 +99,55 @@ impl BenchScene {
             ambient: 0.08,
             camera,
         }
+    }
+
+    /// A procedural scene of the paper's kind at `dims`. σ_t = 16 per unit density: a cloud core
+    /// is a few tens of optical depths across at any grid size (the box is 2 world units deep).
+    pub fn procedural(
+        kind: SceneKind,
+        dims: Dims,
+        lighting: Lighting,
+        seed: u64,
+        width: u32,
+    ) -> Result<BenchScene> {
+        let density = procedural_density(dims, kind, seed)?;
+        Ok(BenchScene::with_density(
+            format!("{}-{dims}-{}", kind.name(), lighting.name()),
+            density,
+            16.0,
+            lighting,
+            width,
+        ))
+    }
+
+    /// A simulated scene: the automaton forced at the kind's cloud positions for `warmup` steps,
+    /// smoothed with the scene crate's default kernel (see [`crate::sim`]); σ_t = 16.
+    pub fn simulated(
+        kind: SceneKind,
+        dims: Dims,
+        lighting: Lighting,
+        seed: u64,
+        width: u32,
+        warmup: u64,
+    ) -> Result<BenchScene> {
+        let kernel = nimbus_registry::Registry::builtin()
+            .kernels
+            .create(nimbus_scene::DEFAULT_KERNEL, &Params::new())?;
+        let sim = crate::sim::SimScene::new(kind, dims, seed, &kernel, warmup)?;
+        let (density, _) = sim.blended(1.0)?;
+        let name = format!("sim-{}-{dims}-{}", kind.name(), lighting.name());
+        Ok(BenchScene::with_density(name, density, 16.0, lighting, width))
+    }
+
+    /// An imported volume with the given σ_t (thin or dense variant).
+    pub fn imported(
+        name: &str,
+        density: DensityGrid,
+        sigma_t: f32,
+        lighting: Lighting,
+        width: u32,
+    ) -> BenchScene {
+        BenchScene::with_density(format!("{name}-{}", lighting.name()), density, sigma_t, lighting, width)
     }
 
     /// The same scene seen through a camera of another size (same view).
@@ -271,6 +294,15 @@ mod tests {
         assert!(vs.occupancy.global_max() >= vs.density.max_value());
         let bad = BenchScene { phase: "nope".into(), ..s };
         assert!(bad.volume_scene(&nimbus_registry::Registry::builtin().phases).is_err());
+    }
+
+    #[test]
+    fn simulated_scenes_hold_cloud() {
+        let dims = Dims::new(32, 32, 16, 8.0).unwrap();
+        let s = BenchScene::simulated(SceneKind::Single, dims, Lighting::Front, 3, 32, 40).unwrap();
+        assert_eq!(s.density.dims, dims);
+        assert!(s.density.max_value() > 0.5, "a cloud formed");
+        assert!(s.name.starts_with("sim-single-32x32x16"));
     }
 
     #[test]

@@ -189,7 +189,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Time one (grid, kind): automaton steps with density updates, then frames blending between
 /// the last two steps, relit and rendered.
 pub fn measure_scene(
-    plugins: &crate::plugins::Plugins,
+    plugins: &nimbus_registry::Registry,
     plan: &ScenesPlan,
     dims: Dims,
     kind: SceneKind,
@@ -207,7 +207,7 @@ pub fn measure_scene(
     }
     let coverage = sim.coverage();
     let phase = plugins.phases.create("fan2014", &Params::new().with("g", Value::Float(0.3)))?;
-    let light = plugins.light("mfs", &Params::new())?;
+    let light = plugins.lights.create(nimbus_scene::DEFAULT_LIGHT, &Params::new())?;
     let renderer = plugins.renderers.create("raster", &nimbus_render::preset("raster", "default")?)?;
     let bbox = crate::procedural::bench_bbox(dims);
     let camera = crate::scenes::framing_camera(&bbox, crate::scenes::VIEW_DIR, plan.width, plan.width);
@@ -261,7 +261,7 @@ pub fn measure_scene(
 /// `nimbus bench scenes`: the paper's Table 2.
 pub fn run(opts: &crate::BenchOptions) -> Result<()> {
     let plan = ScenesPlan::for_options(opts);
-    let plugins = crate::plugins::Plugins::builtin();
+    let plugins = nimbus_registry::Registry::builtin();
     let mut report = crate::Report::start("scenes", &opts.command);
     let mut table = new_table("");
     for &dims in &plan.grids {

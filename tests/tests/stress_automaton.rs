@@ -5,9 +5,10 @@
 //! CI runs 2·10⁴ steps; `NIMBUS_STRESS_LONG=1` runs the 10⁶ (about two minutes).
 //!
 //! The band: eq. 6 + extinction (T_ext = 2) on 32×32×16 cells forced by the benchmark's
-//! "common scene" sources (one LuckyCloud ellipsoid per blob, background p_ext 0.002). Measured
-//! over 2·10⁵ steps (seed 11), 1000-step means stayed within 0.95 %–1.00 % cloud cover; the test
-//! allows 0.6 %–1.4 % so only a real drift (growth without bound, or burning out) fails it.
+//! "common scene" sources (one LuckyCloud ellipsoid per blob, background p_ext 0.002), from the
+//! paper's random initial state. Measured over 2·10⁵ steps (seed 11, `survey_coverage_band`),
+//! 1000-step means stayed within 2.95 %–3.31 % cloud cover; the test allows 2.0 %–4.5 % so only
+//! a real drift (growth without bound, or burning out) fails it.
 
 use nimbus_automaton::{Automaton, RuleSpec};
 use nimbus_bench::procedural::SceneKind;
@@ -17,7 +18,7 @@ fn long() -> bool {
     std::env::var("NIMBUS_STRESS_LONG").is_ok_and(|v| v == "1")
 }
 
-const BAND: (f64, f64) = (0.006, 0.014);
+const BAND: (f64, f64) = (0.020, 0.045);
 const WINDOW: u64 = 1000;
 const BURN_IN: u64 = 2000;
 
@@ -75,4 +76,24 @@ fn forced_run_is_identical_on_one_and_two_threads() {
         })
     };
     assert_eq!(run(1), run(2));
+}
+
+/// Re-measures the band (run with `--ignored --nocapture` after changing the forcing).
+#[test]
+#[ignore]
+fn survey_coverage_band() {
+    let mut a = forced(11);
+    let (mut lo, mut hi, mut sum) = (1.0f64, 0.0f64, 0.0);
+    for s in 1..=200_000u64 {
+        a.step().unwrap();
+        sum += a.state.coverage();
+        if s % WINDOW == 0 {
+            if s > BURN_IN {
+                lo = lo.min(sum / WINDOW as f64);
+                hi = hi.max(sum / WINDOW as f64);
+            }
+            sum = 0.0;
+        }
+    }
+    println!("1000-step mean coverage over 2e5 steps: {:.3} % .. {:.3} %", lo * 100.0, hi * 100.0);
 }

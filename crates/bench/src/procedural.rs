@@ -54,9 +54,9 @@ pub fn scene_blobs(kind: SceneKind, seed: u64) -> Vec<Blob> {
     let n = kind.clouds();
     // Cloud footprint radius (normalised) shrinks as the count grows so the scene stays in the box.
     let size = match kind {
-        SceneKind::Single => 0.30,
-        SceneKind::Common => 0.17,
-        SceneKind::Large => 0.085,
+        SceneKind::Single => 0.22,
+        SceneKind::Common => 0.15,
+        SceneKind::Large => 0.10,
     };
     let mut blobs = Vec::new();
     for c in 0..n {

@@ -3,7 +3,7 @@
 //! by two incremental builders that hold the last two steps, so frames blend between them.
 
 use crate::procedural::{bench_bbox, scene_blobs, SceneKind};
-use nimbus_automaton::{Automaton, Ellipsoid, RuleSpec, StepForcing};
+use nimbus_automaton::{Automaton, Ellipsoid, RuleSpec, State, StepForcing};
 use nimbus_core::{Dims, Result};
 use nimbus_density::{blend, DensityBuilder, DensityGrid, KernelSpec, Occupancy, Source};
 
@@ -37,12 +37,14 @@ pub fn forcing(kind: SceneKind, dims: Dims, seed: u64) -> StepForcing {
 }
 
 impl SimScene {
-    /// Seeded automaton with the kind's forcing, run `warmup` steps, densities of the last two
-    /// steps built with `kernel`.
+    /// An empty automaton grown by the kind's forcing for `warmup` steps (clouds form only at
+    /// the sources; the paper's random initial state would fill the grid for the first hundreds
+    /// of steps), densities of the last two steps built with `kernel`. Coverage settles after
+    /// about 80 steps.
     pub fn new(kind: SceneKind, dims: Dims, seed: u64, kernel: &KernelSpec, warmup: u64) -> Result<SimScene> {
         let mut rule = RuleSpec::fan2014();
         rule.t_ext = 2;
-        let mut automaton = Automaton::new(&rule, dims, seed)?;
+        let mut automaton = Automaton::from_state(&rule, State::zeros(dims, rule.t_ext)?, seed)?;
         automaton.forcing = forcing(kind, dims, seed);
         let bbox = bench_bbox(dims);
         let mut builders = [

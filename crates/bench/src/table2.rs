@@ -174,7 +174,14 @@ impl ScenesPlan {
         } else {
             (7, 9)
         };
-        ScenesPlan { grids: all, kinds: SceneKind::ALL.to_vec(), warmup_steps: 60, steps, frames, width: 512 }
+        ScenesPlan {
+            grids: all,
+            kinds: SceneKind::ALL.to_vec(),
+            warmup_steps: 100,
+            steps,
+            frames,
+            width: 512,
+        }
     }
 }
 
@@ -268,7 +275,13 @@ pub fn run(opts: &crate::BenchOptions) -> Result<()> {
         for &kind in &plan.kinds {
             let (cost, coverage) = measure_scene(&plugins, &plan, dims, kind, opts.seed)?;
             let cells = row_cells(dims, kind, coverage, &cost);
-            println!("  measured {dims} {}: {:.2} ms/frame", kind.name(), cost.frame_seconds() * 1e3);
+            let [a, d, l, r] = cost.per_frame().map(|s| s * 1e3);
+            println!(
+                "  {dims} {:<6}: {:.2} ms/frame (automaton {a:.3}, density {d:.3}, light {l:.3}, render {r:.3}; cover {:.1} %)",
+                kind.name(),
+                cost.frame_seconds() * 1e3,
+                coverage * 100.0
+            );
             table.push(cells);
         }
     }

@@ -100,6 +100,8 @@ pub struct BenchOptions {
     pub allow_debug: bool,
     /// Seed of the benchmark scenes.
     pub seed: u64,
+    /// Grid sizes for `scenes` (None: Table 2's five).
+    pub grids: Option<Vec<nimbus_core::Dims>>,
     /// The command line, recorded in the report.
     pub command: String,
 }
@@ -113,6 +115,7 @@ impl Default for BenchOptions {
             out: PathBuf::from("bench-out"),
             allow_debug: false,
             seed: 1,
+            grids: None,
             command: "nimbus bench".into(),
         }
     }

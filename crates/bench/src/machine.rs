@@ -16,6 +16,9 @@ pub struct Machine {
     pub threads: usize,
     /// SIMD level the code was compiled for (the default x86-64 target is SSE2 only).
     pub simd: &'static str,
+    /// 1-minute load average when the run started (from /proc/loadavg): on a shared machine a
+    /// load above the core count inflates every wall-clock figure.
+    pub load: Option<f64>,
 }
 
 impl Machine {
@@ -26,19 +29,22 @@ impl Machine {
             .ok()
             .and_then(|s| cpu_model_from(&s))
             .unwrap_or_else(|| "unknown".to_string());
+        let load = std::fs::read_to_string("/proc/loadavg").ok().and_then(|s| load_from(&s));
         Machine {
             cores,
             cpu_model,
             profile: build_profile(),
             threads: rayon::current_num_threads(),
             simd: simd_level(),
+            load,
         }
     }
 
     /// One line for the top of a table.
     pub fn summary(&self) -> String {
+        let load = self.load.map_or(String::new(), |l| format!(" | load average: {l:.2}"));
         format!(
-            "machine: {} cores, {} | build: {} ({}) | threads: {}",
+            "machine: {} cores, {} | build: {} ({}) | threads: {}{load}",
             self.cores, self.cpu_model, self.profile, self.simd, self.threads
         )
     }
@@ -50,6 +56,7 @@ impl Machine {
             "profile": self.profile,
             "simd": self.simd,
             "threads": self.threads,
+            "load_average_1min": self.load,
         })
     }
 }
@@ -62,6 +69,11 @@ pub fn cpu_model_from(cpuinfo: &str) -> Option<String> {
         .and_then(|l| l.split_once(':'))
         .map(|(_, v)| v.trim().to_string())
         .filter(|v| !v.is_empty())
+}
+
+/// The 1-minute load average, the first field of /proc/loadavg.
+pub fn load_from(loadavg: &str) -> Option<f64> {
+    loadavg.split_whitespace().next()?.parse::<f64>().ok().filter(|l| l.is_finite() && *l >= 0.0)
 }
 
 pub fn build_profile() -> &'static str {
@@ -111,6 +123,8 @@ mod tests {
         assert_eq!(cpu_model_from(text).as_deref(), Some("Intel(R) Xeon(R) Processor"));
         assert_eq!(cpu_model_from("processor : 0\n"), None);
         assert_eq!(cpu_model_from("model name :   \n"), None);
+        assert_eq!(load_from("12.43 13.22 13.21 13/235 18545\n"), Some(12.43));
+        assert_eq!(load_from(""), None);
     }
 
     #[test]

@@ -430,6 +430,68 @@ pub fn paper_verdict(outcomes: &[Outcome]) -> Vec<(usize, Vec<usize>)> {
         .collect()
 }
 
+fn summary_columns() -> Vec<String> {
+    let mut c: Vec<String> =
+        ["scene", "ref noise %", "default frame ms"].iter().map(|s| s.to_string()).collect();
+    c.extend(crate::table::check_columns("default RMSE %"));
+    c.extend(
+        ["most accurate real-time", "its RMSE %", "its frame ms", "paper dominated?"]
+            .iter()
+            .map(|s| s.to_string()),
+    );
+    c
+}
+
+/// One scene's line: the default configuration against the 10 % accuracy target, the most
+/// accurate configuration that is not the path tracer, and whether every paper configuration is
+/// dominated.
+fn summary_row(
+    scene: &BenchScene,
+    noise: f64,
+    outcomes: &[Outcome],
+    verdict: &[(usize, Vec<usize>)],
+) -> Vec<Cell> {
+    let is_default = |o: &Outcome| {
+        o.config.renderer == nimbus_scene::DEFAULT_RENDERER
+            && o.config.preset == "default"
+            && o.config.light.as_deref() == Some(nimbus_scene::DEFAULT_LIGHT)
+            && o.config.knob.is_empty()
+            && o.config.light_params.0.is_empty()
+            && o.config.phase.as_ref().is_some_and(|(n, p)| {
+                n == nimbus_scene::DEFAULT_PHASE && p.0.get("g") == Some(&Value::Float(0.3))
+            })
+    };
+    let mut r = vec![Cell::text(&scene.name), Cell::Num(noise * 100.0, 2)];
+    match outcomes.iter().find(|o| is_default(o)) {
+        Some(d) => {
+            r.push(Cell::Num(d.frame_ms(), 2));
+            r.extend(crate::table::check_cells(d.rel_rmse * 100.0, Some(crate::Goal::AtMost(10.0)), None));
+        }
+        None => r.extend([Cell::Empty, Cell::Empty, Cell::Empty, Cell::Empty, Cell::Empty]),
+    }
+    let best = outcomes
+        .iter()
+        .filter(|o| o.config.renderer != "path")
+        .min_by(|a, b| a.rel_rmse.total_cmp(&b.rel_rmse));
+    match best {
+        Some(b) => r.extend([
+            Cell::text(b.config.label()),
+            Cell::Num(b.rel_rmse * 100.0, 2),
+            Cell::Num(b.frame_ms(), 2),
+        ]),
+        None => r.extend([Cell::Empty, Cell::Empty, Cell::Empty]),
+    }
+    let all_dominated = !verdict.is_empty() && verdict.iter().all(|(_, d)| !d.is_empty());
+    r.push(Cell::text(if verdict.is_empty() {
+        "-"
+    } else if all_dominated {
+        "yes"
+    } else {
+        "no"
+    }));
+    r
+}
+
 fn columns() -> Vec<String> {
     [
         "config",
@@ -457,6 +519,11 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
     let cache = opts.out.join("ref-cache");
     let tm = nimbus_output::ToneMap::default();
     let mut verdicts = Vec::new();
+    let mut summary = Table::new(
+        "summary",
+        "Pareto summary: accuracy of the default and the paper's method",
+        summary_columns(),
+    );
     for scene in &scenes {
         let vs = scene.volume_scene(&reg.phases)?;
         let (reference, t) = crate::timing::time_once(|| reference(scene, &vs, plan.reference, &cache));
@@ -558,10 +625,109 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
             }));
         }
         report.add(table);
+        summary.push(summary_row(scene, noise, &outcomes, &verdict));
     }
+    summary.note("default = the scene defaults: raster renderer, default preset, mfs light, fan2014 phase g = 0.3 (the paper's method)");
+    summary.note(
+        "noise = the reference's own relative standard error over the cloud: RMSE below it is not resolved",
+    );
+    summary.note("paper dominated = some configuration is at least as fast and as accurate as every paper configuration (mfs + eq. 12), and better in one");
+    report.add(summary);
     report.extra.insert("paper_method_verdicts".into(), serde_json::Value::Array(verdicts));
     for p in report.write(&opts.out)? {
         println!("wrote {}", p.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn downsample_is_the_box_mean() {
+        let mut img = Image::new(4, 2);
+        for (n, p) in img.data.iter_mut().enumerate() {
+            *p = [n as f32, 2.0 * n as f32, 1.0, if n % 2 == 0 { 0.0 } else { 1.0 }];
+        }
+        let s = downsample(&img, 2).unwrap();
+        assert_eq!((s.width, s.height), (2, 1));
+        // Pixels 0, 1, 4, 5 and 2, 3, 6, 7.
+        assert_eq!(s.get(0, 0), [2.5, 5.0, 1.0, 0.5]);
+        assert_eq!(s.get(1, 0), [4.5, 9.0, 1.0, 0.5]);
+        assert!(downsample(&img, 3).is_err() && downsample(&img, 0).is_err());
+        assert_eq!(downsample(&img, 1).unwrap(), img);
+    }
+
+    #[test]
+    fn configurations_cover_every_renderer_light_and_preset() {
+        let reg = Registry::builtin();
+        let quick = configs(&reg, false).unwrap();
+        let full = configs(&reg, true).unwrap();
+        assert!(full.len() > quick.len());
+        for r in reg.renderers.names() {
+            for l in reg.lights.names() {
+                for p in nimbus_render::PRESETS {
+                    assert!(
+                        quick
+                            .iter()
+                            .any(|c| c.renderer == r && c.light.as_deref() == Some(l) && c.preset == p),
+                        "{r}/{l}/{p} missing"
+                    );
+                }
+            }
+        }
+        let paper: Vec<&Config> = quick.iter().filter(|c| c.is_paper_method()).collect();
+        assert!(paper.len() >= 3 && paper.iter().all(|c| c.family().starts_with("paper")));
+        assert!(quick.iter().any(|c| c.renderer == "path"));
+        // Labels are unique, so tables and plots can name every point.
+        let mut labels: Vec<String> = full.iter().map(Config::label).collect();
+        labels.sort();
+        let n = labels.len();
+        labels.dedup();
+        assert_eq!(labels.len(), n);
+        // Every knob names a parameter its plug-in has, so creation cannot fail on a typo.
+        for c in &full {
+            if let Some(l) = &c.light {
+                reg.lights.create(l, &c.light_params).unwrap_or_else(|e| panic!("{}: {e}", c.label()));
+            }
+            if let Some((n, p)) = &c.phase {
+                reg.phases.create(n, p).unwrap_or_else(|e| panic!("{}: {e}", c.label()));
+            }
+            if c.renderer != "path" {
+                reg.renderers
+                    .create(&c.renderer, &c.render_params)
+                    .unwrap_or_else(|e| panic!("{}: {e}", c.label()));
+            }
+        }
+    }
+
+    fn outcome(cfg: Config, ms: f64, err: f64) -> Outcome {
+        Outcome {
+            scene: "s".into(),
+            config: cfg,
+            light_ms: 0.0,
+            render_ms: ms,
+            rel_rmse: err,
+            bias: 0.0,
+            ssim: 1.0,
+        }
+    }
+
+    #[test]
+    fn paper_verdict_names_the_dominating_configurations() {
+        let reg = Registry::builtin();
+        let cfgs = configs(&reg, false).unwrap();
+        let paper = cfgs.iter().find(|c| c.is_paper_method()).unwrap().clone();
+        let other = cfgs.iter().find(|c| !c.is_paper_method() && c.renderer != "path").unwrap().clone();
+        let outs = vec![
+            outcome(paper.clone(), 10.0, 0.5),
+            outcome(other.clone(), 8.0, 0.3),
+            outcome(other, 12.0, 0.1),
+        ];
+        assert_eq!(paper_verdict(&outs), vec![(0, vec![1])]);
+        let outs = vec![outcome(paper, 10.0, 0.5), outcome(cfgs[0].clone(), 11.0, 0.3)];
+        let v = paper_verdict(&outs);
+        assert!(v.iter().all(|(_, d)| d.is_empty()));
+    }
 }

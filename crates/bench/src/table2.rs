@@ -70,11 +70,13 @@ pub struct FrameCost {
 }
 
 impl FrameCost {
-    /// Amortised seconds per frame of each stage: (automaton, density, light, render).
-    pub fn per_frame(&self) -> [f64; 4] {
+    /// Amortised seconds per frame of each stage: (automaton, density update, blend, light,
+    /// render).
+    pub fn per_frame(&self) -> [f64; 5] {
         [
             self.steps_per_frame * self.step,
-            self.steps_per_frame * self.density + self.blend,
+            self.steps_per_frame * self.density,
+            self.blend,
             self.lights_per_frame * self.light,
             self.render,
         ]
@@ -87,11 +89,20 @@ impl FrameCost {
 
 /// Column names of the Table 2 report.
 pub fn columns() -> Vec<String> {
-    let mut c: Vec<String> =
-        ["grid", "scene", "cover %", "step ms", "density ms", "light ms", "render ms", "frame ms"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+    let mut c: Vec<String> = [
+        "grid",
+        "scene",
+        "cover %",
+        "step ms",
+        "density ms",
+        "blend ms",
+        "light ms",
+        "render ms",
+        "frame ms",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     c.extend(check_columns("fps"));
     c
 }
@@ -140,7 +151,7 @@ mod tests {
             render: 0.005,
         };
         let p = c.per_frame();
-        assert!((p[0] - 0.001).abs() < 1e-12 && (p[1] - 0.001).abs() < 1e-12);
+        assert!((p[0] - 0.001).abs() < 1e-12 && (p[1] - 0.0005).abs() < 1e-12 && p[2] == 0.0005);
         assert!((c.frame_seconds() - 0.010).abs() < 1e-12);
         let mut t = new_table("");
         t.push(row_cells(Dims { nx: 64, ny: 64, nz: 64 }, SceneKind::Single, 0.1, &c));
@@ -165,8 +176,9 @@ pub struct ScenesPlan {
 
 impl ScenesPlan {
     pub fn for_options(opts: &crate::BenchOptions) -> ScenesPlan {
-        let all: Vec<Dims> =
-            crate::scenes::TABLE2_GRIDS.iter().map(|&(x, y, z)| Dims { nx: x, ny: y, nz: z }).collect();
+        let all: Vec<Dims> = opts.grids.clone().unwrap_or_else(|| {
+            crate::scenes::TABLE2_GRIDS.iter().map(|&(x, y, z)| Dims { nx: x, ny: y, nz: z }).collect()
+        });
         let (steps, frames) = if opts.quick {
             (4, 5)
         } else if opts.full {
@@ -275,9 +287,9 @@ pub fn run(opts: &crate::BenchOptions) -> Result<()> {
         for &kind in &plan.kinds {
             let (cost, coverage) = measure_scene(&plugins, &plan, dims, kind, opts.seed)?;
             let cells = row_cells(dims, kind, coverage, &cost);
-            let [a, d, l, r] = cost.per_frame().map(|s| s * 1e3);
+            let [a, d, b, l, r] = cost.per_frame().map(|s| s * 1e3);
             println!(
-                "  {dims} {:<6}: {:.2} ms/frame (automaton {a:.3}, density {d:.3}, light {l:.3}, render {r:.3}; cover {:.1} %)",
+                "  {dims} {:<6}: {:.2} ms/frame (automaton {a:.3}, density {d:.3}, blend {b:.3}, light {l:.3}, render {r:.3}; cover {:.1} %)",
                 kind.name(),
                 cost.frame_seconds() * 1e3,
                 coverage * 100.0
@@ -286,7 +298,7 @@ pub fn run(opts: &crate::BenchOptions) -> Result<()> {
         }
     }
     table.note(format!(
-        "frame = {:.2} x (automaton step + incremental density update) + blend + mfs light pass + raster render",
+        "frame = {:.2} x (automaton step + incremental density update) + blend of the two last steps + mfs light pass + raster render; stage columns are per frame (amortised)",
         crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE
     ));
     table.note(format!(

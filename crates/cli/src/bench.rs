@@ -24,6 +24,9 @@ pub struct Args {
     /// Seed of the benchmark scenes.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Grid sizes for `scenes`, e.g. `64,128x128x64` (default: Table 2's five).
+    #[arg(long)]
+    grids: Option<String>,
     /// Benchmark a debug build anyway (its figures are meaningless).
     #[arg(long)]
     allow_debug: bool,
@@ -46,6 +49,7 @@ pub fn run(args: Args) -> Result<()> {
         out: args.out,
         allow_debug: args.allow_debug,
         seed: args.seed,
+        grids: args.grids.as_deref().map(nimbus_bench::scenes::parse_grids).transpose()?,
         command,
     };
     nimbus_bench::run(area, &opts)

@@ -109,10 +109,10 @@ fn bad_state_files_are_errors() {
     std::fs::write(dir.join("hum.npy"), b"not numpy at all").unwrap();
     check("garbage", "hum.npy");
     reset();
-    npy::write_u8(&dir.join("act.npy"), &[3, 4, 6], &vec![0; 72]).unwrap();
+    npy::write_u8(&dir.join("act.npy"), &[3, 4, 6], &[0; 72]).unwrap();
     check("mismatched shape", "shape");
     reset();
-    npy::write_u8(&dir.join("cld.npy"), &[3, 4, 5], &vec![2; 60]).unwrap();
+    npy::write_u8(&dir.join("cld.npy"), &[3, 4, 5], &[2; 60]).unwrap();
     check("value 2", "0 or 1");
     reset();
     npy::write_f32(&dir.join("hum.npy"), &[3, 4, 5], &vec![0.0; 60]).unwrap();
@@ -125,7 +125,7 @@ fn bad_state_files_are_errors() {
     std::fs::remove_file(dir.join("cld.npy")).unwrap();
     check("missing", "cld.npy");
     reset();
-    npy::write_u8(&dir.join("timer.npy"), &[3, 4, 5], &vec![3; 60]).unwrap();
+    npy::write_u8(&dir.join("timer.npy"), &[3, 4, 5], &[3; 60]).unwrap();
     check("countdown beyond t_ext", "countdown");
     reset();
     std::fs::write(dir.join("state.json"), b"{\"step\": 1}").unwrap();

@@ -1,5 +1,5 @@
 //! Run N steps of the default forcing at a cube size (for profilers): `profile_step [n] [steps]`.
-//! BG overrides the background extinction.
+//! BG overrides the background extinction; NOFORCE runs the rules alone.
 fn main() -> nimbus_core::Result<()> {
     let a: Vec<usize> = std::env::args().skip(1).filter_map(|s| s.parse().ok()).collect();
     let n = a.first().copied().unwrap_or(256);
@@ -7,6 +7,9 @@ fn main() -> nimbus_core::Result<()> {
     let d = nimbus_core::Dims::new(n, n, n, 1.0)?;
     let mut au = nimbus_automaton::Automaton::new(&nimbus_automaton::RuleSpec::fan2014(), d, 7)?;
     au.forcing = nimbus_automaton::StepForcing::default_for(d);
+    if std::env::var("NOFORCE").is_ok() {
+        au.forcing = nimbus_automaton::StepForcing::none();
+    }
     if let Ok(bg) = std::env::var("BG") {
         au.forcing.background_ext = bg.parse().unwrap_or(0.0);
     }

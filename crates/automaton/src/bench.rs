@@ -57,8 +57,20 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Median seconds per packed step over `batches` batches of about `batch_s` seconds each.
-fn time_packed(a: &mut Automaton, batch_s: f64, batches: usize) -> Result<f64> {
+/// CPU time of this process so far (all threads), from /proc (Linux); None elsewhere.
+/// On a shared machine wall time includes time the scheduler gave to others; CPU time does not.
+pub fn cpu_seconds() -> Option<f64> {
+    let mut ns = 0u64;
+    for t in std::fs::read_dir("/proc/self/task").ok()? {
+        let p = t.ok()?.path().join("schedstat");
+        let s = std::fs::read_to_string(p).ok()?;
+        ns += s.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(ns as f64 * 1e-9)
+}
+
+/// Median (wall, CPU) seconds per packed step over `batches` batches of about `batch_s` s each.
+fn time_packed(a: &mut Automaton, batch_s: f64, batches: usize) -> Result<(f64, Option<f64>)> {
     // Warm-up, and steps per batch.
     let t = Instant::now();
     let mut n = 0u64;
@@ -69,14 +81,19 @@ fn time_packed(a: &mut Automaton, batch_s: f64, batches: usize) -> Result<f64> {
     let per = t.elapsed().as_secs_f64() / n as f64;
     let m = ((batch_s / per) as u64).max(1);
     let mut v = Vec::new();
+    let mut c = Vec::new();
     for _ in 0..batches {
+        let c0 = cpu_seconds();
         let t = Instant::now();
         for _ in 0..m {
             a.step()?;
         }
         v.push(t.elapsed().as_secs_f64() / m as f64);
+        if let (Some(c0), Some(c1)) = (c0, cpu_seconds()) {
+            c.push((c1 - c0) / m as f64);
+        }
     }
-    Ok(median(v))
+    Ok((median(v), (c.len() == batches).then(|| median(c))))
 }
 
 /// Median seconds per reference step (a few steps only: it is slow).
@@ -102,6 +119,13 @@ fn time_reference(rule: &RuleSpec, a: &Automaton, f: &StepForcing, steps: usize)
     Ok(median(v))
 }
 
+fn pool(t: usize) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(t)
+        .build()
+        .map_err(|e| Error::new(format!("cannot start {t} threads: {e}")))
+}
+
 /// Options of [`run_bench`].
 #[derive(Debug, Clone)]
 pub struct BenchOptions {
@@ -112,8 +136,11 @@ pub struct BenchOptions {
     pub reference_max: usize,
     /// Seconds per timed batch (5 batches per row).
     pub batch_seconds: f64,
-    /// Steps run before timing.
+    /// Steps run before timing rules-only rows (the §2.3 start burns out within a few dozen).
     pub warmup_steps: u32,
+    /// Steps run before timing `full` rows, so the random start has eroded and the cloud is the
+    /// sources' (a fifth of this above 256³).
+    pub full_warmup_steps: u32,
 }
 
 impl Default for BenchOptions {
@@ -124,6 +151,7 @@ impl Default for BenchOptions {
             reference_max: 128,
             batch_seconds: 0.1,
             warmup_steps: 60,
+            full_warmup_steps: 1500,
         }
     }
 }
@@ -137,8 +165,17 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
     w(
         out,
         format!(
-            "{:>5} {:>10} {:>3} {:>10} {:>12} {:>10} {:>12} {:>8} {:>8}  target",
-            "grid", "mode", "thr", "ms/step", "cells/s", "steps/s", "ref ms/step", "speedup", "coverage"
+            "{:>5} {:>10} {:>3} {:>10} {:>9} {:>12} {:>10} {:>12} {:>8} {:>8}  target",
+            "grid",
+            "mode",
+            "thr",
+            "ms/step",
+            "cpu ms",
+            "cells/s",
+            "steps/s",
+            "ref ms/step",
+            "speedup",
+            "coverage"
         ),
     )?;
     let mut ref_cell: [Option<f64>; 3] = [None; 3];
@@ -147,27 +184,35 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
         for (mi, mode) in [Mode::Rules, Mode::RulesExt, Mode::Full].into_iter().enumerate() {
             let rule = mode.rule();
             let forcing = mode.forcing(d);
+            // Develop the state once (on the most threads), then time every thread count from it.
+            let maxt = o.threads.iter().copied().max().unwrap_or(1);
+            let warm = match mode {
+                Mode::Full if n > 256 => o.full_warmup_steps / 5,
+                Mode::Full => o.full_warmup_steps,
+                _ => o.warmup_steps,
+            };
+            let start = pool(maxt)?.install(|| -> Result<crate::State> {
+                let mut a = Automaton::new(&rule, d, 7)?;
+                a.forcing = forcing.clone();
+                for _ in 0..warm {
+                    a.step()?;
+                }
+                Ok(a.state)
+            })?;
             // Reference: 1 thread, at sizes up to reference_max; its cost per cell is used above it.
             for &t in &o.threads {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(t)
-                    .build()
-                    .map_err(|e| Error::new(format!("cannot start {t} threads: {e}")))?;
-                let (sec, rsec, cov) = pool.install(|| -> Result<(f64, Option<f64>, f64)> {
-                    let mut a = Automaton::new(&rule, d, 7)?;
-                    a.forcing = forcing.clone();
-                    // Let the state develop past the §2.3 start (half the cells humid) before timing.
-                    for _ in 0..o.warmup_steps {
-                        a.step()?;
-                    }
-                    let sec = time_packed(&mut a, o.batch_seconds, 5)?;
-                    let rsec = if t == 1 && n <= o.reference_max {
-                        Some(time_reference(&rule, &a, &forcing, if n <= 64 { 5 } else { 3 })?)
-                    } else {
-                        None
-                    };
-                    Ok((sec, rsec, a.state.coverage()))
-                })?;
+                let ((sec, cpu), rsec, cov) =
+                    pool(t)?.install(|| -> Result<((f64, Option<f64>), Option<f64>, f64)> {
+                        let mut a = Automaton::from_state(&rule, start.clone(), 7)?;
+                        a.forcing = forcing.clone();
+                        let sec = time_packed(&mut a, o.batch_seconds, 5)?;
+                        let rsec = if t == 1 && n <= o.reference_max {
+                            Some(time_reference(&rule, &a, &forcing, if n <= 64 { 5 } else { 3 })?)
+                        } else {
+                            None
+                        };
+                        Ok((sec, rsec, a.state.coverage()))
+                    })?;
                 if let Some(r) = rsec {
                     ref_cell[mi] = Some(r / d.cells() as f64);
                 }
@@ -182,11 +227,12 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
                 w(
                     out,
                     format!(
-                        "{:>5} {:>10} {:>3} {:>10.4} {:>12.3e} {:>10.0} {:>12} {:>8} {:>8.4}  {}",
+                        "{:>5} {:>10} {:>3} {:>10.4} {:>9} {:>12.3e} {:>10.0} {:>12} {:>8} {:>8.4}  {}",
                         format!("{n}^3"),
                         mode.name(),
                         t,
                         sec * 1e3,
+                        cpu.map_or("-".into(), |c| format!("{:.4}", c * 1e3)),
                         cells / sec,
                         1.0 / sec,
                         rs,
@@ -200,7 +246,9 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
     }
     w(
         out,
-        "speedup target: >= 200x the reference; '~' = reference per-cell cost measured at a smaller grid"
+        "ms/step is wall time (all figures use it); cpu ms = CPU time of all threads per step, which excludes \
+         time the scheduler gave other processes. speedup target: >= 200x the reference; '~' = reference \
+         per-cell cost measured at a smaller grid"
             .into(),
     )?;
     Ok(())

@@ -423,6 +423,9 @@ fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u
         let l = n - base;
         match fc.ext_mode {
             ExtMode::Remove => {
+                if o[2][l] == 0 {
+                    continue;
+                }
                 let m = bernoulli(fw, o[2][l], fc.keys[2], n as u64);
                 o[2][l] &= !m;
                 for t in 0..tb {

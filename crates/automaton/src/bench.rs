@@ -119,6 +119,9 @@ fn time_reference(rule: &RuleSpec, a: &Automaton, f: &StepForcing, steps: usize)
     Ok(median(v))
 }
 
+/// (wall, CPU) seconds per packed step, reference seconds per step, coverage.
+type Timed = ((f64, Option<f64>), Option<f64>, f64);
+
 fn pool(t: usize) -> Result<rayon::ThreadPool> {
     rayon::ThreadPoolBuilder::new()
         .num_threads(t)
@@ -201,18 +204,17 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
             })?;
             // Reference: 1 thread, at sizes up to reference_max; its cost per cell is used above it.
             for &t in &o.threads {
-                let ((sec, cpu), rsec, cov) =
-                    pool(t)?.install(|| -> Result<((f64, Option<f64>), Option<f64>, f64)> {
-                        let mut a = Automaton::from_state(&rule, start.clone(), 7)?;
-                        a.forcing = forcing.clone();
-                        let sec = time_packed(&mut a, o.batch_seconds, 5)?;
-                        let rsec = if t == 1 && n <= o.reference_max {
-                            Some(time_reference(&rule, &a, &forcing, if n <= 64 { 5 } else { 3 })?)
-                        } else {
-                            None
-                        };
-                        Ok((sec, rsec, a.state.coverage()))
-                    })?;
+                let ((sec, cpu), rsec, cov) = pool(t)?.install(|| -> Result<Timed> {
+                    let mut a = Automaton::from_state(&rule, start.clone(), 7)?;
+                    a.forcing = forcing.clone();
+                    let sec = time_packed(&mut a, o.batch_seconds, 5)?;
+                    let rsec = if t == 1 && n <= o.reference_max {
+                        Some(time_reference(&rule, &a, &forcing, if n <= 64 { 5 } else { 3 })?)
+                    } else {
+                        None
+                    };
+                    Ok((sec, rsec, a.state.coverage()))
+                })?;
                 if let Some(r) = rsec {
                     ref_cell[mi] = Some(r / d.cells() as f64);
                 }

@@ -57,16 +57,16 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// CPU time of this process so far (all threads), from /proc (Linux); None elsewhere.
-/// On a shared machine wall time includes time the scheduler gave to others; CPU time does not.
+/// CPU time of this process so far (user + system, all threads) from /proc/self/stat, in
+/// seconds with the kernel's 10 ms tick resolution; None off Linux. On a shared machine wall time
+/// includes time the scheduler gave to other processes; CPU time does not.
 pub fn cpu_seconds() -> Option<f64> {
-    let mut ns = 0u64;
-    for t in std::fs::read_dir("/proc/self/task").ok()? {
-        let p = t.ok()?.path().join("schedstat");
-        let s = std::fs::read_to_string(p).ok()?;
-        ns += s.split_whitespace().next()?.parse::<u64>().ok()?;
-    }
-    Some(ns as f64 * 1e-9)
+    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the ")" closing the command name: state is field 3, utime 14, stime 15.
+    let rest = &s[s.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+    Some(ticks as f64 / 100.0)
 }
 
 /// Median (wall, CPU) seconds per packed step over `batches` batches of about `batch_s` s each.
@@ -152,7 +152,7 @@ impl Default for BenchOptions {
             sizes: vec![64, 128, 256, 512],
             threads: vec![1, 2],
             reference_max: 128,
-            batch_seconds: 0.1,
+            batch_seconds: 0.25,
             warmup_steps: 60,
             full_warmup_steps: 1500,
         }

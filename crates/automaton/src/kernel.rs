@@ -473,3 +473,18 @@ fn advect(d: Dims, (sx, sy): (i64, i64), so: &[u64], planes: &mut [&mut [u64]], 
         }
     }
 }
+
+/// `f` = the plane words of `words` at one offset (dx, dy, dz) around layer k (table rules).
+pub(crate) fn stencil_one(
+    d: Dims,
+    wpr: usize,
+    b: Boundary,
+    words: &[u64],
+    o: [i32; 3],
+    k: usize,
+    f: &mut [u64],
+    edges: &(Vec<u64>, Vec<u64>),
+) {
+    let g = [Group { dy: o[1], dz: o[2], dxs: vec![o[0]] }];
+    stencil(d, wpr, b, words, &g, k, f, edges);
+}

@@ -14,9 +14,11 @@ pub mod kernel;
 pub mod reference;
 pub mod rule;
 pub mod sim;
+pub mod table;
 
 pub use forcing::{Ellipsoid, ExtMode, Falloff, Fields, StepForcing, Wind};
 pub use rule::{Boundary, RuleSpec};
+pub use table::{TableRule, Var};
 
 use nimbus_core::rng::hash4;
 use nimbus_core::{BitGrid, Dims, Error, Result};

@@ -195,3 +195,37 @@ pub fn step(rule: &RuleSpec, s: &RefState, forcing: Option<&RefForcing>, shift: 
     }
     o
 }
+
+/// One step of a table rule, cell by cell: count each offset set, look the entry up.
+pub fn step_table(rule: &crate::table::TableRule, s: &RefState) -> RefState {
+    let d = s.dims;
+    let mut o = s.clone();
+    o.step = s.step + 1;
+    o.timer.iter_mut().for_each(|t| *t = 0);
+    let vars = [&s.hum, &s.act, &s.cld, &s.ext];
+    for k in 0..d.nz {
+        for j in 0..d.ny {
+            for i in 0..d.nx {
+                let n = d.index(i, j, k);
+                let own = s.hum[n] | s.act[n] << 1 | s.cld[n] << 2 | s.ext[n] << 3;
+                let mut idx = own as usize;
+                let mut mul = 16;
+                for (set, var) in rule.offset_sets.iter().zip(&rule.count_vars) {
+                    let v = vars[*var as usize];
+                    let count = set
+                        .iter()
+                        .filter(|off| f_or(d, v, std::slice::from_ref(off), rule.boundary, i, j, k))
+                        .count();
+                    idx += count * mul;
+                    mul *= set.len() + 1;
+                }
+                let e = rule.table[idx];
+                o.hum[n] = e & 1;
+                o.act[n] = (e >> 1) & 1;
+                o.cld[n] = (e >> 2) & 1;
+                o.ext[n] = (e >> 3) & 1;
+            }
+        }
+    }
+    o
+}

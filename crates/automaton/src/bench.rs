@@ -129,6 +129,41 @@ fn pool(t: usize) -> Result<rayon::ThreadPool> {
         .map_err(|e| Error::new(format!("cannot start {t} threads: {e}")))
 }
 
+/// The fan2014 rules with extinction as a [`crate::TableRule`]: median seconds per step on
+/// one thread, and the size of its BDD.
+pub fn fan2014_table() -> Result<crate::TableRule> {
+    use crate::rule::FAN2014;
+    crate::TableRule::from_fn(
+        "fan2014-table",
+        vec![FAN2014.to_vec(), FAN2014.to_vec()],
+        vec![crate::Var::Act, crate::Var::Ext],
+        crate::Boundary::Removed,
+        |own, c| {
+            let (h, a, cl, e) = (own & 1, (own >> 1) & 1, (own >> 2) & 1, (own >> 3) & 1);
+            let (fa, fe) = ((c[0] > 0) as u8, (c[1] > 0) as u8);
+            (h & !a & 1) | ((!a & h & fa & 1) << 1) | (((cl | a) & !e & 1) << 2) | ((!e & cl & fe & 1) << 3)
+        },
+    )
+}
+
+fn time_table(d: Dims, batch_s: f64) -> Result<(f64, usize)> {
+    let c = crate::table::CompiledTable::new(&fan2014_table()?)?;
+    let mut s = crate::State::seeded(d, 1, 3)?;
+    let mut t = crate::State::zeros(d, 1)?;
+    let mut v = Vec::new();
+    for _ in 0..5 {
+        let t0 = Instant::now();
+        let mut m = 0;
+        while t0.elapsed().as_secs_f64() < batch_s || m < 2 {
+            crate::table::step(&c, &s, &mut t, false);
+            std::mem::swap(&mut s, &mut t);
+            m += 1;
+        }
+        v.push(t0.elapsed().as_secs_f64() / m as f64);
+    }
+    Ok((median(v), c.node_count()))
+}
+
 /// Options of [`run_bench`].
 #[derive(Debug, Clone)]
 pub struct BenchOptions {
@@ -245,6 +280,21 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
                 )?;
             }
         }
+    }
+    // Table rules: eq. 6 + extinction written as a truth table, vs the native kernel.
+    for &n in o.sizes.iter().filter(|&&n| n <= 256) {
+        let d = Dims::new(n, n, n, crate::bytes_per_cell(1))?;
+        let (tab, nodes) = time_table(d, o.batch_seconds)?;
+        w(
+            out,
+            format!(
+                "{:>5} {:>10} {:>3} {:>10.4}   (fan2014 as a 2-set truth table, {nodes} BDD nodes)",
+                format!("{n}^3"),
+                "table",
+                1,
+                tab * 1e3
+            ),
+        )?;
     }
     w(
         out,

@@ -528,7 +528,7 @@ impl Fields {
                         *pc = none.map(|x| 1.0 - x);
                     }
                     let n = (k * dims.ny + j) * wpr + w;
-                    let col = |v: usize| -> Vec<f64> { p.iter().map(|x| x[v]).collect() };
+                    let col = |v: usize| -> [f64; 64] { std::array::from_fn(|c| p[c][v]) };
                     f.hum.push(n, FieldWord::quantise(&col(0)));
                     f.act.push(n, FieldWord::quantise(&col(1)));
                     f.ext.push(n, FieldWord::quantise(&col(2)));

@@ -196,6 +196,9 @@ impl CompiledTable {
     }
 }
 
+/// Words per block of node evaluation.
+const BLOCK: usize = 32;
+
 /// One table step `src → dst` (same dims); timer planes of `dst` are cleared.
 pub fn step(c: &CompiledTable, src: &State, dst: &mut State, parallel: bool) {
     let d = src.dims;
@@ -224,8 +227,9 @@ pub fn step(c: &CompiledTable, src: &State, dst: &mut State, parallel: bool) {
         let mut tmp = vec![0u64; plane];
         // Count bits, set-major: counts[(s_base + b) * plane + n].
         let mut counts = vec![0u64; nbits * plane];
-        let mut vals = vec![0u64; c.nodes.len() + 2];
-        let mut x = vec![0u64; 4 + nbits];
+        // Node values for a block of words, node-major, so each node is one vectorisable loop.
+        let mut vals = vec![[0u64; BLOCK]; c.nodes.len() + 2];
+        vals[1] = [!0; BLOCK];
         let vars = [&src.hum, &src.act, &src.cld, &src.ext];
         for k in k0..(k0 + per).min(d.nz) {
             counts.fill(0);
@@ -235,14 +239,13 @@ pub fn step(c: &CompiledTable, src: &State, dst: &mut State, parallel: bool) {
                 let nb = c.bits[s];
                 for o in set {
                     stencil_one(d, wpr, c.rule.boundary, words, *o, k, &mut tmp, &edges);
-                    // Ripple-carry add of a 1-bit plane into the set's counter.
-                    for n in 0..plane {
-                        let mut carry = tmp[n];
-                        for b in 0..nb {
-                            let cw = &mut counts[(base_bit + b) * plane + n];
-                            let t = *cw & carry;
-                            *cw ^= carry;
-                            carry = t;
+                    // Ripple-carry add of a 1-bit plane into the set's counter (tmp = carry).
+                    for b in 0..nb {
+                        let cb = &mut counts[(base_bit + b) * plane..(base_bit + b + 1) * plane];
+                        for (cw, t) in cb.iter_mut().zip(tmp.iter_mut()) {
+                            let carry = *cw & *t;
+                            *cw ^= *t;
+                            *t = carry;
                         }
                     }
                 }
@@ -250,23 +253,29 @@ pub fn step(c: &CompiledTable, src: &State, dst: &mut State, parallel: bool) {
             }
             let base = k * plane;
             let off = (k - k0) * plane;
-            vals[0] = 0;
-            vals[1] = !0;
-            for n in 0..plane {
-                for (v, g) in vars.iter().enumerate() {
-                    x[v] = g.words()[base + n];
-                }
-                for b in 0..nbits {
-                    x[4 + b] = counts[b * plane + n];
-                }
+            let own: Vec<&[u64]> = vars.iter().map(|g| &g.words()[base..base + plane]).collect();
+            for n0 in (0..plane).step_by(BLOCK) {
+                let len = BLOCK.min(plane - n0);
                 for (i, nd) in c.nodes.iter().enumerate() {
-                    let xv = x[nd.var as usize];
-                    vals[i + 2] = (xv & vals[nd.hi as usize]) | (!xv & vals[nd.lo as usize]);
+                    let v = nd.var as usize;
+                    let xs =
+                        if v < 4 { &own[v][n0..n0 + len] } else { &counts[(v - 4) * plane + n0..][..len] };
+                    let (done, cur) = vals.split_at_mut(i + 2);
+                    let (hi, lo) = (&done[nd.hi as usize], &done[nd.lo as usize]);
+                    for (q, x) in xs.iter().enumerate() {
+                        cur[0][q] = (x & hi[q]) | (!x & lo[q]);
+                    }
                 }
-                let last = n % wpr == wpr - 1;
                 for (v, o) in out.iter_mut().enumerate() {
-                    let w = vals[c.roots[v] as usize];
-                    o[off + n] = if last { w & mask } else { w };
+                    o[off + n0..off + n0 + len].copy_from_slice(&vals[c.roots[v] as usize][..len]);
+                }
+            }
+            // Constant-1 outputs and negations reach the padding bits: clear them.
+            if mask != !0 {
+                for o in out.iter_mut() {
+                    for row in o[off..off + plane].chunks_exact_mut(wpr) {
+                        row[wpr - 1] &= mask;
+                    }
                 }
             }
         }

@@ -43,11 +43,15 @@ pub const DEFAULT_GRID: (usize, usize, usize) = (128, 128, 64);
 /// What a run did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimReport {
-    /// Coverage at the start and after every step.
+    /// Coverage at the start and after every step (kept only when writing a CSV or for runs of
+    /// at most [`KEEP_STEPS`] steps; otherwise just the first and last).
     pub coverage: Vec<f64>,
     pub final_step: u64,
     pub seconds: f64,
 }
+
+/// Longest run whose coverage series is kept in memory without a CSV.
+pub const KEEP_STEPS: u64 = 1 << 20;
 
 /// Run a simulation; per-step coverage lines go to `out` unless `coverage_csv` is set.
 pub fn simulate(opts: &SimOptions, out: &mut dyn Write) -> Result<SimReport> {
@@ -105,6 +109,11 @@ pub fn simulate(opts: &SimOptions, out: &mut dyn Write) -> Result<SimReport> {
     };
     let io_err = |e: std::io::Error| Error::new(format!("cannot write the coverage output: {e}"));
     let print = opts.coverage_csv.is_none();
+    let keep = opts.coverage_csv.is_some() || opts.steps <= KEEP_STEPS;
+    if opts.coverage_csv.is_some() {
+        // The series is written at the end (atomically): about 24 bytes per step.
+        nimbus_core::geom::check_memory(opts.steps.saturating_mul(24), "the coverage series")?;
+    }
     let mut cov = vec![auto.state.coverage()];
     if print {
         writeln!(out, "step {:>8}  coverage {:.6}", auto.state.step, cov[0]).map_err(io_err)?;
@@ -115,7 +124,9 @@ pub fn simulate(opts: &SimOptions, out: &mut dyn Write) -> Result<SimReport> {
     for n in 0..opts.steps {
         auto.step()?;
         let c = auto.state.coverage();
-        cov.push(c);
+        if keep || n + 1 == opts.steps {
+            cov.push(c);
+        }
         if print {
             writeln!(out, "step {:>8}  coverage {c:.6}", auto.state.step).map_err(io_err)?;
         }

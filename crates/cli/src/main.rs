@@ -3,8 +3,8 @@
 mod bench;
 mod check;
 mod plugins;
-mod simulate;
 mod render;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -36,7 +36,6 @@ fn main() -> ExitCode {
         Some(Command::Plugins(a)) => plugins::run(a),
         Some(Command::Bench(a)) => bench::run(a),
         Some(Command::Simulate(a)) => simulate::run(a),
-        None => Err(nimbus_core::Error::new("no command given").with_help("run `nimbus --help`")),
         Some(Command::Render(a)) => render::run(a),
         Some(Command::Check(a)) => check::run(a),
         // `nimbus` alone renders the embedded default scene.

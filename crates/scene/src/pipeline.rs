@@ -109,7 +109,12 @@ pub fn camera_at(spec: &SceneSpec, f: u32) -> Result<Camera> {
         CameraSpec::Keys(keys) => {
             let path = CameraPath::keys(
                 keys.iter()
-                    .map(|(t, c)| CameraKey { time: *t as f32, position: c.origin, target: c.target, fov: c.fov })
+                    .map(|(t, c)| CameraKey {
+                        time: *t as f32,
+                        position: c.origin,
+                        target: c.target,
+                        fov: c.fov,
+                    })
                     .collect(),
             )?;
             let mut c = path.camera(spec.frame_time(f) as f32, spec.width, spec.height);
@@ -150,8 +155,12 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
     }
 
     // Plug-ins, created once.
-    let kernel: KernelSpec = plugins.kernels.create(&spec.kernel.name, &spec.kernel.params).map_err(|e| spec.kernel.locate(e))?;
-    let renderer = plugins.renderers.create(&spec.renderer.name, &renderer_params(spec)?).map_err(|e| spec.renderer.locate(e))?;
+    let kernel: KernelSpec =
+        plugins.kernels.create(&spec.kernel.name, &spec.kernel.params).map_err(|e| spec.kernel.locate(e))?;
+    let renderer = plugins
+        .renderers
+        .create(&spec.renderer.name, &renderer_params(spec)?)
+        .map_err(|e| spec.renderer.locate(e))?;
     let phase: Arc<dyn PhaseFunction> = match &spec.phase {
         PhaseSpec::Named(p) => plugins.registry.phases.create(&p.name, &p.params).map_err(|e| p.locate(e))?,
         PhaseSpec::Table { values, origin } => {
@@ -162,7 +171,8 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
             })?
         }
     };
-    let light_model = if spec.renderer.name == "path" { None } else { Some(engines::light_model(plugins, spec)?) };
+    let light_model =
+        if spec.renderer.name == "path" { None } else { Some(engines::light_model(plugins, spec)?) };
     let medium = Medium::new(spec.sigma_t as f32, spec.albedo as f32)?;
     let mut sky = Sky::new(spec.ambient as f32)?;
     sky.color = v3(spec.ambient_color);
@@ -175,11 +185,16 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
     match &spec.source {
         DensitySource::Simulate(s) => {
             let first = spec.frame_step(plan.frames[0]).0;
-            let ck = opts.checkpoints.then(|| spec.output.dir.join(".checkpoints").join(format!("{:016x}", sim_fingerprint(spec))));
+            let ck = opts.checkpoints.then(|| {
+                spec.output.dir.join(".checkpoints").join(format!("{:016x}", sim_fingerprint(spec)))
+            });
             let sm = t.time("automaton", || Sim::new(s, spec.bbox, spec.seed, plugins, ck, first))?;
             report.resumed_from = sm.resumed_from;
             for _ in 0..2 {
-                dens.push(StepDensity { builder: DensityBuilder::new(kernel.clone(), s.dims, spec.bbox, BRICK)?, step: None });
+                dens.push(StepDensity {
+                    builder: DensityBuilder::new(kernel.clone(), s.dims, spec.bbox, BRICK)?,
+                    step: None,
+                });
             }
             sim = Some(sm);
         }
@@ -191,7 +206,11 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
         DensitySource::State { dir } => {
             let loaded = nimbus_automaton::io::load(dir)?;
             let st = loaded.state;
-            let src = if spec.fade && !st.timer.is_empty() { Source::with_fade(&st.cld, &st.timer, st.t_ext) } else { Source::new(&st.cld) };
+            let src = if spec.fade && !st.timer.is_empty() {
+                Source::with_fade(&st.cld, &st.timer, st.t_ext)
+            } else {
+                Source::new(&st.cld)
+            };
             let mut b = DensityBuilder::new(kernel.clone(), st.dims, spec.bbox, BRICK)?;
             t.time("density", || b.rebuild(&src))?;
             let (g, o) = b.into_parts();
@@ -228,7 +247,14 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
                                     sm.advance_to(s, |now| {
                                         if let Some(p) = progress.as_mut() {
                                             if now % 16 == 0 {
-                                                p(&Progress { frames_done: done, frames_total: total, step: now, steps_total: last_step, elapsed: el, frame: None });
+                                                p(&Progress {
+                                                    frames_done: done,
+                                                    frames_total: total,
+                                                    step: now,
+                                                    steps_total: last_step,
+                                                    elapsed: el,
+                                                    frame: None,
+                                                });
                                             }
                                         }
                                     })
@@ -248,7 +274,11 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
                                 let a = dens[0].builder.grid();
                                 let b = dens[1].builder.grid();
                                 let g = nimbus_density::blend(a, b, alpha as f32)?;
-                                let o = Occupancy::blend(dens[0].builder.occupancy(), dens[1].builder.occupancy(), alpha as f32)?;
+                                let o = Occupancy::blend(
+                                    dens[0].builder.occupancy(),
+                                    dens[1].builder.occupancy(),
+                                    alpha as f32,
+                                )?;
                                 Ok((g, o))
                             } else {
                                 Ok((dens[0].builder.grid().clone(), dens[0].builder.occupancy().clone()))
@@ -267,7 +297,14 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
         let s = spec.sun_at(f);
         let mut sun = Sun::new(v3(s.dir), s.irradiance as f32)?;
         sun.color = v3(s.color);
-        let scene = VolumeScene { density: density.clone(), occupancy: occupancy.clone(), medium, phase: phase.clone(), sun, sky };
+        let scene = VolumeScene {
+            density: density.clone(),
+            occupancy: occupancy.clone(),
+            medium,
+            phase: phase.clone(),
+            sun,
+            sky,
+        };
         let camera = camera_at(spec, f)?;
 
         // Light, recomputed only when density, sun or medium changed.
@@ -300,7 +337,14 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
         report.frames.push(f);
         if let Some(p) = opts.progress.as_mut() {
             let step_now = sim.as_ref().map_or(0, |s| s.step());
-            p(&Progress { frames_done: done + 1, frames_total: total, step: step_now, steps_total: last_step, elapsed: start.elapsed(), frame: Some(f) });
+            p(&Progress {
+                frames_done: done + 1,
+                frames_total: total,
+                step: step_now,
+                steps_total: last_step,
+                elapsed: start.elapsed(),
+                frame: Some(f),
+            });
         }
     }
     report.steps = sim.as_ref().map_or(0, |s| s.step());

@@ -1,0 +1,388 @@
+//! `raster`: a tile-binned software rasteriser of view-aligned slices.
+//!
+//! Primitives are the slices z = (k + j)·Δz perpendicular to the camera's forward axis (the GPU
+//! texture-slicing scheme of Kniss/Ikits, the CPU analogue of Harris's billboards), clipped to the
+//! occupied parts of the volume:
+//! 1. every occupied 8³ bin of the lit volume is projected; its screen rectangle and depth range
+//!    are binned into square screen tiles (counting sort, CSR);
+//! 2. per tile the bins' depth ranges are sorted and merged into disjoint slab intervals, so only
+//!    slices that can meet cloud are visited, and tiles no bin touches show only the background;
+//! 3. per tile, slice by slice front to back, every live pixel samples the lit volume where the
+//!    slice crosses its ray (cell coordinates c = c_eye + (k + j)·Δz·D_pixel, one multiply-add),
+//!    composites L += T·(1 − e^{−σ_t Δs})·a·L_s, T *= e^{−σ_t Δs} with Δs = Δz·|d|, and drops out
+//!    of the tile's live list once T falls below `exit`;
+//! 4. rows of tiles are scheduled dynamically across threads (rayon). Every pixel's result depends
+//!    only on its own samples, so images do not depend on thread count.
+//!
+//! j is a per-pixel blue-noise-like jitter in [0, 1) (see [`crate::jitter`]), so slices do not
+//! band.
+
+use crate::{EyePass, RenderInput, Renderer};
+use glam::{Vec3, Vec3A, Vec4};
+use nimbus_core::geom::check_memory;
+use nimbus_core::{Entry, Image, ParamKind, ParamSpec, PluginInfo, PluginKind, Result};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// The slice rasteriser; see the module docs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Raster {
+    /// Slice spacing Δz in units of the smallest cell edge.
+    pub step: f32,
+    /// Transmittance below which a pixel stops compositing.
+    pub exit: f32,
+    /// Screen tile edge in pixels.
+    pub tile: usize,
+    pub jitter: bool,
+    /// Volume sampling scale: 1 samples every pixel, s > 1 one ray per s×s block with bilinear
+    /// upsampling of the accumulated light and transmittance (background and phase stay per
+    /// pixel); 0 chooses from the projected cell size ([`Raster::volume_scale`]).
+    pub scale: usize,
+}
+
+/// The defaults are the `default` quality preset.
+impl Default for Raster {
+    fn default() -> Self {
+        Raster { step: 2.0, exit: 0.002, tile: 16, jitter: true, scale: 0 }
+    }
+}
+
+pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
+    let d = Raster::default();
+    Entry::new(
+        PluginInfo {
+            kind: PluginKind::Renderer,
+            name: "raster".into(),
+            doc: "software rasteriser of view-aligned slices binned into screen tiles (default, fast)".into(),
+            params: vec![
+                ParamSpec::float(
+                    "step",
+                    d.step as f64,
+                    ParamKind::Float { min: 0.02, max: 16.0, min_open: false, max_open: false },
+                    "slice spacing in cell edges (smaller: slower, more exact)",
+                ),
+                ParamSpec::float(
+                    "exit",
+                    d.exit as f64,
+                    ParamKind::float(0.0, 0.5),
+                    "early-exit transmittance",
+                ),
+                ParamSpec::int("tile", d.tile as i64, 4, 128, "screen tile edge in pixels"),
+                ParamSpec::bool("jitter", d.jitter, "jitter slices per pixel against banding"),
+                ParamSpec::int(
+                    "scale",
+                    d.scale as i64,
+                    0,
+                    4,
+                    "one volume ray per scale×scale pixels, upsampled (0: from the projected cell size)",
+                ),
+            ],
+        },
+        |r| {
+            Ok(Arc::new(Raster {
+                step: r.f32("step"),
+                exit: r.f32("exit"),
+                tile: r.i64("tile") as usize,
+                jitter: r.bool("jitter"),
+                scale: r.i64("scale") as usize,
+            }) as Arc<dyn Renderer>)
+        },
+    )
+}
+
+/// Tile bins: for each tile, the depth ranges of the primitives overlapping it (CSR layout).
+struct Bins {
+    start: Vec<u32>,
+    ranges: Vec<(f32, f32)>,
+}
+
+fn bin(ep: &EyePass, ts: usize, ntx: usize, nty: usize) -> Bins {
+    let b = &ep.basis;
+    let (w, h) = (b.width as f32, b.height as f32);
+    // Projected screen rectangle (in tiles) and depth range per occupied bin.
+    let prims: Vec<([usize; 4], (f32, f32))> = ep
+        .lit
+        .bins
+        .iter()
+        .filter_map(|bx| {
+            let (mut x0, mut y0, mut x1, mut y1) =
+                (f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY);
+            let (mut z0, mut z1) = (f32::INFINITY, 0.0f32);
+            let mut behind = false;
+            for q in 0..8 {
+                let p = Vec3::new(
+                    if q & 1 == 0 { bx.min.x } else { bx.max.x },
+                    if q & 2 == 0 { bx.min.y } else { bx.max.y },
+                    if q & 4 == 0 { bx.min.z } else { bx.max.z },
+                );
+                z1 = z1.max((p - b.origin).dot(b.forward));
+                match b.project(p) {
+                    Some((x, y, z)) => {
+                        x0 = x0.min(x);
+                        x1 = x1.max(x);
+                        y0 = y0.min(y);
+                        y1 = y1.max(y);
+                        z0 = z0.min(z);
+                    }
+                    None => behind = true,
+                }
+            }
+            if z1 <= 0.0 {
+                return None; // wholly behind the camera
+            }
+            if behind {
+                // The box straddles the eye plane: its projection is unbounded.
+                return Some(([0, 0, ntx - 1, nty - 1], (0.0, z1)));
+            }
+            if x1 < 0.0 || y1 < 0.0 || x0 > w || y0 > h {
+                return None;
+            }
+            let t = |v: f32, n: usize| ((v.max(0.0) as usize) / ts).min(n - 1);
+            Some(([t(x0, ntx), t(y0, nty), t(x1, ntx), t(y1, nty)], (z0, z1)))
+        })
+        .collect();
+    let ntiles = ntx * nty;
+    let mut count = vec![0u32; ntiles + 1];
+    for (r, _) in &prims {
+        for ty in r[1]..=r[3] {
+            for tx in r[0]..=r[2] {
+                count[ty * ntx + tx + 1] += 1;
+            }
+        }
+    }
+    for i in 0..ntiles {
+        count[i + 1] += count[i];
+    }
+    let mut fill = count.clone();
+    let mut ranges = vec![(0.0, 0.0); count[ntiles] as usize];
+    for (r, z) in &prims {
+        for ty in r[1]..=r[3] {
+            for tx in r[0]..=r[2] {
+                let t = ty * ntx + tx;
+                ranges[fill[t] as usize] = *z;
+                fill[t] += 1;
+            }
+        }
+    }
+    Bins { start: count, ranges }
+}
+
+/// Depth ranges → disjoint inclusive slice-index ranges [k0, k1] covering every lattice slice
+/// (k + j)·Δz, j in [0, 1), that lies inside one of them.
+fn slice_ranges(z: &mut [(f32, f32)], dz: f32, out: &mut Vec<(i64, i64)>) {
+    out.clear();
+    z.sort_by(|a, b| a.0.total_cmp(&b.0));
+    for &(a, b) in z.iter() {
+        let k0 = (a / dz).floor().max(0.0) as i64;
+        let k1 = (b / dz).ceil().max(0.0) as i64;
+        match out.last_mut() {
+            Some(last) if k0 <= last.1 + 1 => last.1 = last.1.max(k1),
+            _ => out.push((k0, k1)),
+        }
+    }
+}
+
+/// Per-tile pixel state, reused across the tiles of a band.
+struct TileState {
+    step: Vec<Vec3A>,
+    inv_step: Vec<Vec3A>,
+    seg: Vec<f32>,
+    jit: Vec<f32>,
+    /// Lattice positions beyond the ground, and before which the pixel sits in an empty brick.
+    kmax: Vec<f32>,
+    kskip: Vec<f32>,
+    acc: Vec<Vec4>,
+    live: Vec<u16>,
+    zr: Vec<(f32, f32)>,
+    kr: Vec<(i64, i64)>,
+}
+
+impl TileState {
+    fn new(n: usize) -> TileState {
+        TileState {
+            step: vec![Vec3A::ZERO; n],
+            inv_step: vec![Vec3A::ZERO; n],
+            seg: vec![0.0; n],
+            jit: vec![0.0; n],
+            kmax: vec![0.0; n],
+            kskip: vec![0.0; n],
+            acc: vec![Vec4::W; n],
+            live: Vec::with_capacity(n),
+            zr: Vec::new(),
+            kr: Vec::new(),
+        }
+    }
+}
+
+/// The sample grid: `nx × ny` rays through points (X + 0.5)·scale, (Y + 0.5)·scale of the image.
+struct Grid {
+    nx: usize,
+    ny: usize,
+    scale: f32,
+}
+
+impl Raster {
+    /// Volume-sampling scale: `scale` when set, else the largest s ≤ 4 that still puts at least
+    /// 1.8 volume rays across one cell edge at the depth of the nearest part of the occupied
+    /// region's bounding sphere (so a 128³ grid filling a 512² view gets s = 2, a 256³ one s = 1).
+    pub(crate) fn volume_scale(&self, ep: &EyePass) -> usize {
+        if self.scale > 0 {
+            return self.scale;
+        }
+        let Some(bx) = ep.lit.occupied else { return 1 };
+        let b = &ep.basis;
+        let c = 0.5 * (bx.min + bx.max);
+        let depth = (c - b.origin).dot(b.forward) - 0.5 * (bx.max - bx.min).length();
+        let cell = ep.lit.cell.min_element();
+        if depth <= cell {
+            return 4;
+        }
+        let px_per_cell = cell / depth * b.height as f32 / (2.0 * b.tan_half);
+        ((px_per_cell / 1.8) as usize).clamp(1, 4)
+    }
+
+    /// Integrate one tile of the sample grid into `st.acc` (row-major, `tw` wide, `th` rows).
+    #[allow(clippy::too_many_arguments)]
+    fn tile(
+        &self,
+        ep: &EyePass,
+        bins: &Bins,
+        g: &Grid,
+        t: usize,
+        gx0: usize,
+        gy0: usize,
+        tw: usize,
+        th: usize,
+        st: &mut TileState,
+    ) {
+        let b = &ep.basis;
+        let lit = &*ep.lit;
+        let dz = self.step * lit.cell.min_element();
+        let c_eye = Vec3A::from(lit.to_cell(b.origin));
+        let input = ep.input;
+        st.zr.clear();
+        st.zr.extend_from_slice(&bins.ranges[bins.start[t] as usize..bins.start[t + 1] as usize]);
+        slice_ranges(&mut st.zr, dz, &mut st.kr);
+        st.live.clear();
+        let seed_j = crate::jitter_offset(input.seed);
+        for ly in 0..th {
+            for lx in 0..tw {
+                let p = ly * tw + lx;
+                st.acc[p] = Vec4::W;
+                if st.kr.is_empty() {
+                    continue;
+                }
+                let (x, y) = ((gx0 + lx) as u32, (gy0 + ly) as u32);
+                let d = b.dir_unnormalized((x as f32 + 0.5) * g.scale, (y as f32 + 0.5) * g.scale);
+                let s = Vec3A::from(dz * d * lit.inv_cell);
+                st.step[p] = s;
+                st.inv_step[p] = s.recip();
+                st.seg[p] = dz * d.length();
+                st.jit[p] = if self.jitter { crate::jitter_with(seed_j, input.frame, x, y) } else { 0.5 };
+                st.kmax[p] = ep.ground_depth(d) / dz;
+                st.kskip[p] = f32::NEG_INFINITY;
+                st.live.push(p as u16);
+            }
+        }
+        let exit = self.exit;
+        let TileState { step, inv_step, seg, jit, kmax, kskip, acc, live, kr, .. } = st;
+        'slabs: for &(k0, k1) in kr.iter() {
+            for k in k0..=k1 {
+                let kf = k as f32;
+                let mut ended = false;
+                for &p in live.iter() {
+                    let p = p as usize;
+                    let kk = kf + jit[p];
+                    if kk > kmax[p] || kk < kskip[p] {
+                        continue;
+                    }
+                    match lit.sample_or_skip(c_eye + kk * step[p], inv_step[p]) {
+                        Ok(v) => {
+                            if v.w > 0.0 {
+                                crate::lit::composite(&mut acc[p], v, seg[p]);
+                                ended |= acc[p].w < exit;
+                            }
+                        }
+                        Err(m) => kskip[p] = kk + m,
+                    }
+                }
+                if ended {
+                    live.retain(|&p| acc[p as usize].w >= exit);
+                    if live.is_empty() {
+                        break 'slabs;
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Renderer for Raster {
+    fn name(&self) -> &str {
+        "raster"
+    }
+
+    fn render(&self, input: &RenderInput) -> Result<Image> {
+        let ep = EyePass::new(input, "raster")?;
+        let b = ep.basis;
+        let (w, h) = (b.width as usize, b.height as usize);
+        check_memory((w * h * 32) as u64, "the framebuffer")?;
+        let s = self.volume_scale(&ep);
+        let g = Grid { nx: w.div_ceil(s), ny: h.div_ceil(s), scale: s as f32 };
+        let ts = self.tile.clamp(1, 1024);
+        let (ntx, nty) = (g.nx.div_ceil(ts), g.ny.div_ceil(ts));
+        let bins = bin(&ep, ts * s, ntx, nty);
+        let mut img = Image::new(b.width, b.height);
+        if s == 1 {
+            // Shade straight from the tile accumulators.
+            img.data.par_chunks_mut(ts * w).with_max_len(1).enumerate().for_each(|(ty, band)| {
+                let mut st = TileState::new(ts * ts);
+                let th = band.len() / w;
+                for tx in 0..ntx {
+                    let x0 = tx * ts;
+                    let tw = ts.min(w - x0);
+                    self.tile(&ep, &bins, &g, ty * ntx + tx, x0, ty * ts, tw, th, &mut st);
+                    for ly in 0..th {
+                        for lx in 0..tw {
+                            let dir = || b.dir((x0 + lx) as f32 + 0.5, (ty * ts + ly) as f32 + 0.5);
+                            band[ly * w + x0 + lx] = ep.shade(st.acc[ly * tw + lx], dir);
+                        }
+                    }
+                }
+            });
+            return Ok(img);
+        }
+        // Coarse accumulators, then bilinear upsampling and per-pixel shading.
+        let mut coarse = vec![Vec4::W; g.nx * g.ny];
+        coarse.par_chunks_mut(ts * g.nx).with_max_len(1).enumerate().for_each(|(ty, band)| {
+            let mut st = TileState::new(ts * ts);
+            let th = band.len() / g.nx;
+            for tx in 0..ntx {
+                let x0 = tx * ts;
+                let tw = ts.min(g.nx - x0);
+                self.tile(&ep, &bins, &g, ty * ntx + tx, x0, ty * ts, tw, th, &mut st);
+                for ly in 0..th {
+                    band[ly * g.nx + x0..ly * g.nx + x0 + tw]
+                        .copy_from_slice(&st.acc[ly * tw..(ly + 1) * tw]);
+                }
+            }
+        });
+        let sf = s as f32;
+        img.data.par_chunks_mut(w).with_max_len(8).enumerate().for_each(|(y, row)| {
+            let v = ((y as f32 + 0.5) / sf - 0.5).clamp(0.0, (g.ny - 1) as f32);
+            let y0 = (v as usize).min(g.ny.saturating_sub(2));
+            let y1 = (y0 + 1).min(g.ny - 1);
+            let fy = v - y0 as f32;
+            for (x, px) in row.iter_mut().enumerate() {
+                let u = ((x as f32 + 0.5) / sf - 0.5).clamp(0.0, (g.nx - 1) as f32);
+                let x0 = (u as usize).min(g.nx.saturating_sub(2));
+                let x1 = (x0 + 1).min(g.nx - 1);
+                let fx = u - x0 as f32;
+                let a = coarse[y0 * g.nx + x0].lerp(coarse[y0 * g.nx + x1], fx);
+                let c = coarse[y1 * g.nx + x0].lerp(coarse[y1 * g.nx + x1], fx);
+                *px = ep.shade(a.lerp(c, fy), || b.dir(x as f32 + 0.5, y as f32 + 0.5));
+            }
+        });
+        Ok(img)
+    }
+}

@@ -1,5 +1,6 @@
 //! The `nimbus` command line: one binary over the core crates (only this crate depends on clap).
 
+mod export;
 mod plugins;
 
 use clap::{Parser, Subcommand};
@@ -16,12 +17,15 @@ struct Cli {
 enum Command {
     /// List every registered plug-in with its parameters.
     Plugins(plugins::Args),
+    /// Write the density of chosen automaton steps as .vol / .npy volumes.
+    Export(Box<export::Args>),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Plugins(a)) => plugins::run(a),
+        Some(Command::Export(a)) => export::run(*a),
         None => Err(nimbus_core::Error::new("no command given").with_help("run `nimbus --help`")),
     };
     match result {

@@ -13,7 +13,13 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let reg = Registry::builtin();
-    let kinds = [PluginKind::Rule, PluginKind::Kernel, PluginKind::Phase, PluginKind::LightModel, PluginKind::Renderer];
+    let kinds = [
+        PluginKind::Rule,
+        PluginKind::Kernel,
+        PluginKind::Phase,
+        PluginKind::LightModel,
+        PluginKind::Renderer,
+    ];
     if let Some(k) = &args.kind {
         if !kinds.iter().any(|x| x.name() == k) {
             return Err(nimbus_core::Error::new(format!("unknown plug-in kind '{k}'"))
@@ -32,7 +38,13 @@ pub fn run(args: Args) -> Result<()> {
         for info in infos {
             println!("  {:<20} {}", info.name, info.doc);
             for p in &info.params {
-                println!("      {:<16} = {:<10} {}; {}", p.name, p.default.to_string(), p.kind.describe(), p.doc);
+                println!(
+                    "      {:<16} = {:<10} {}; {}",
+                    p.name,
+                    p.default.to_string(),
+                    p.kind.describe(),
+                    p.doc
+                );
             }
         }
         println!();

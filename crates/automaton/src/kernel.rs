@@ -1,0 +1,472 @@
+//! The word-parallel step: 64 cells per word along x, one z layer at a time.
+//!
+//! Per layer, f_act and f_ext are ORed into two scratch planes term group by term group (a group
+//! is one source row offset (dy, dz) with its x shifts): a group with only dx = 0 is one flat,
+//! vectorisable OR over the layer's contiguous rows; x shifts take the carry bits of the adjacent
+//! word. Out-of-grid terms are skipped once per layer/row (paper §2.3) or wrapped (periodic).
+//! Then one pass per word combines eqs. 1–3, 7, 8 with the T_ext countdown, applies the
+//! stochastic masks where a field is non-zero and writes the result, shifted by the layer's wind
+//! if it moves this step. Threads take whole z slabs.
+
+use crate::forcing::{bernoulli, ExtMode, Fields};
+use crate::rule::{Boundary, RuleSpec};
+use crate::State;
+use nimbus_core::Dims;
+use rayon::prelude::*;
+
+/// One source-row offset of a stencil with its x offsets.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Group {
+    dy: i32,
+    dz: i32,
+    dxs: Vec<i32>,
+}
+
+fn groups(offsets: &[[i32; 3]]) -> Vec<Group> {
+    let mut g: Vec<Group> = Vec::new();
+    for &[dx, dy, dz] in offsets {
+        match g.iter_mut().find(|g| g.dy == dy && g.dz == dz) {
+            Some(g) => {
+                if !g.dxs.contains(&dx) {
+                    g.dxs.push(dx)
+                }
+            }
+            None => g.push(Group { dy, dz, dxs: vec![dx] }),
+        }
+    }
+    g
+}
+
+/// A rule compiled for the kernel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Compiled {
+    pub spec: RuleSpec,
+    act: Vec<Group>,
+    ext: Vec<Group>,
+    tb: usize,
+}
+
+impl Compiled {
+    pub fn new(spec: &RuleSpec) -> nimbus_core::Result<Compiled> {
+        spec.validate()?;
+        Ok(Compiled {
+            spec: spec.clone(),
+            act: groups(&spec.act_offsets),
+            ext: groups(&spec.ext_offsets),
+            tb: spec.timer_bits(),
+        })
+    }
+}
+
+/// The forcing active in one step.
+pub struct Active<'a> {
+    pub fields: &'a Fields,
+    pub ext_mode: ExtMode,
+    pub supply: bool,
+    /// Keys of hum, act, ext for this step.
+    pub keys: [u64; 3],
+}
+
+/// [`crate::Automaton`] steps grids with fewer words than this on the calling thread: a
+/// fork-join (≈ 13 µs) would cost more than the step.
+pub const SEQUENTIAL_WORDS: usize = 16 * 1024;
+
+/// One step `src → dst` (same dims and timer bits). `shift[k]` is layer k's wind displacement
+/// this step (cells, x and y), all zero for no wind. With `parallel`, z slabs run on the current
+/// rayon pool; the result is the same bit for bit either way.
+pub fn step(
+    c: &Compiled,
+    src: &State,
+    dst: &mut State,
+    forcing: Option<&Active>,
+    shift: &[(i64, i64)],
+    parallel: bool,
+) {
+    let d = src.dims;
+    let wpr = d.nx.div_ceil(64);
+    let plane = wpr * d.ny;
+    let threads = if parallel { rayon::current_num_threads() } else { 1 };
+    // Several slabs per thread so uneven forcing balances; each slab is at least one layer.
+    let per = if threads <= 1 { d.nz } else { d.nz.div_ceil(threads * 4).max(1) };
+    let mut outs: Vec<std::slice::ChunksMut<'_, u64>> = Vec::new();
+    let chunk = per * plane;
+    let State { hum, act, cld, ext, timer, .. } = dst;
+    outs.push(hum.words_mut().chunks_mut(chunk));
+    outs.push(act.words_mut().chunks_mut(chunk));
+    outs.push(cld.words_mut().chunks_mut(chunk));
+    outs.push(ext.words_mut().chunks_mut(chunk));
+    for t in timer.iter_mut() {
+        outs.push(t.words_mut().chunks_mut(chunk));
+    }
+    let mut slabs: Vec<(usize, Vec<&mut [u64]>)> = Vec::new();
+    for s in 0..d.nz.div_ceil(per) {
+        let planes: Vec<&mut [u64]> = outs.iter_mut().map(|it| it.next().expect("slab count")).collect();
+        slabs.push((s * per, planes));
+    }
+    let job = |(k0, mut planes): (usize, Vec<&mut [u64]>)| {
+        let mut sc = Scratch::new(wpr, plane, 4 + c.tb, shift.iter().any(|s| *s != (0, 0)));
+        let k1 = (k0 + per).min(d.nz);
+        for k in k0..k1 {
+            let off = (k - k0) * plane;
+            layer(c, src, k, forcing, shift.get(k).copied().unwrap_or((0, 0)), &mut sc, &mut planes, off);
+        }
+    };
+    if threads <= 1 || slabs.len() == 1 {
+        slabs.into_iter().for_each(job);
+    } else {
+        slabs.into_par_iter().for_each(job);
+    }
+}
+
+struct Scratch {
+    edges: (Vec<u64>, Vec<u64>),
+    fa: Vec<u64>,
+    fe: Vec<u64>,
+    /// Unshifted results of one layer, variable-major, when wind moves it.
+    out: Vec<u64>,
+}
+
+impl Scratch {
+    fn new(wpr: usize, plane: usize, nvar: usize, wind: bool) -> Scratch {
+        Scratch {
+            edges: row_edges(wpr, plane),
+            fa: vec![0; plane],
+            fe: vec![0; plane],
+            out: if wind { vec![0; plane * nvar] } else { Vec::new() },
+        }
+    }
+}
+
+/// Index of a neighbour coordinate, or None if it is removed.
+#[inline]
+fn resolve(x: i64, n: usize, b: Boundary) -> Option<usize> {
+    match b {
+        Boundary::Removed => (x >= 0 && (x as usize) < n).then_some(x as usize),
+        Boundary::Periodic => Some(x.rem_euclid(n as i64) as usize),
+    }
+}
+
+/// `f |= OR over groups of the plane words of `grid` at the group's offsets`, for layer k.
+fn stencil(
+    d: Dims,
+    wpr: usize,
+    b: Boundary,
+    words: &[u64],
+    groups: &[Group],
+    k: usize,
+    f: &mut [u64],
+    edges: &(Vec<u64>, Vec<u64>),
+) {
+    let plane = wpr * d.ny;
+    f.fill(0);
+    for g in groups {
+        let Some(sk) = resolve(k as i64 + g.dz as i64, d.nz, b) else { continue };
+        let sp = &words[sk * plane..(sk + 1) * plane];
+        // Row segments (destination row, source row, count).
+        let mut segs = [(0usize, 0usize, 0usize); 2];
+        let dy = g.dy as i64;
+        let ny = d.ny as i64;
+        match b {
+            Boundary::Removed => {
+                let j0 = (-dy).clamp(0, ny);
+                let j1 = (ny - dy).clamp(0, ny);
+                if j1 > j0 {
+                    segs[0] = (j0 as usize, (j0 + dy) as usize, (j1 - j0) as usize);
+                }
+            }
+            Boundary::Periodic => {
+                let s0 = dy.rem_euclid(ny) as usize;
+                segs[0] = (0, s0, d.ny - s0);
+                segs[1] = (d.ny - s0, 0, s0);
+            }
+        }
+        for (dj, sj, cnt) in segs {
+            if cnt == 0 {
+                continue;
+            }
+            let dst = &mut f[dj * wpr..(dj + cnt) * wpr];
+            let srcs = &sp[sj * wpr..(sj + cnt) * wpr];
+            if g.dxs == [0] {
+                for (o, s) in dst.iter_mut().zip(srcs) {
+                    *o |= *s;
+                }
+                continue;
+            }
+            for &dx in &g.dxs {
+                if b == Boundary::Removed && dx.abs() < 64 {
+                    or_shift_flat(dst, srcs, dx, wpr, edges);
+                } else {
+                    for (drow, srow) in dst.chunks_exact_mut(wpr).zip(srcs.chunks_exact(wpr)) {
+                        or_shift_row(drow, srow, dx as i64, d.nx, b);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Per word of a plane: !0 unless it is the last (`.0`) / first (`.1`) word of its row.
+pub(crate) fn row_edges(wpr: usize, plane: usize) -> (Vec<u64>, Vec<u64>) {
+    let not_last = (0..plane).map(|i| if i % wpr == wpr - 1 { 0 } else { !0 }).collect();
+    let not_first = (0..plane).map(|i| if i % wpr == 0 { 0 } else { !0 }).collect();
+    (not_last, not_first)
+}
+
+/// [`or_shift_row`] for |dx| < 64 with zero padding over whole rows at once: one flat loop,
+/// carries between words masked at row ends.
+fn or_shift_flat(dst: &mut [u64], src: &[u64], dx: i32, wpr: usize, edges: &(Vec<u64>, Vec<u64>)) {
+    let n = dst.len();
+    if dx == 0 {
+        for (o, s) in dst.iter_mut().zip(src) {
+            *o |= *s;
+        }
+        return;
+    }
+    let s = dx.unsigned_abs();
+    if wpr == 1 {
+        if dx > 0 {
+            dst.iter_mut().zip(src).for_each(|(o, v)| *o |= v >> s);
+        } else {
+            dst.iter_mut().zip(src).for_each(|(o, v)| *o |= v << s);
+        }
+        return;
+    }
+    if dx > 0 {
+        let m = &edges.0[..n - 1];
+        for (((o, v), nx), m) in dst[..n - 1].iter_mut().zip(&src[..n - 1]).zip(&src[1..n]).zip(m) {
+            *o |= (v >> s) | ((nx << (64 - s)) & m);
+        }
+        dst[n - 1] |= src[n - 1] >> s;
+    } else {
+        let m = &edges.1[1..n];
+        dst[0] |= src[0] << s;
+        for (((o, v), pv), m) in dst[1..].iter_mut().zip(&src[1..n]).zip(&src[..n - 1]).zip(m) {
+            *o |= (v << s) | ((pv >> (64 - s)) & m);
+        }
+    }
+}
+
+/// `dst |= row shifted so that bit i holds source cell i + dx` (cells outside: 0 for Removed,
+/// wrapped for Periodic). Bits past nx in `dst` may receive garbage; callers mask them.
+#[inline]
+pub(crate) fn or_shift_row(dst: &mut [u64], src: &[u64], dx: i64, nx: usize, b: Boundary) {
+    let n = src.len();
+    if dx == 0 {
+        for (o, s) in dst.iter_mut().zip(src) {
+            *o |= *s;
+        }
+        return;
+    }
+    if b == Boundary::Removed && dx.abs() < 64 {
+        if dx > 0 {
+            let s = dx as u32;
+            for w in 0..n {
+                let hi = if w + 1 < n { src[w + 1] << (64 - s) } else { 0 };
+                dst[w] |= (src[w] >> s) | hi;
+            }
+        } else {
+            let s = (-dx) as u32;
+            for w in 0..n {
+                let lo = if w > 0 { src[w - 1] >> (64 - s) } else { 0 };
+                dst[w] |= (src[w] << s) | lo;
+            }
+        }
+        return;
+    }
+    for w in 0..n {
+        let start = 64 * w as i64 + dx;
+        dst[w] |= match b {
+            Boundary::Removed => window_zero(src, start),
+            Boundary::Periodic => window_wrap(src, nx, start),
+        };
+    }
+}
+
+/// Bits [start, start + 64) of a row, zero outside its words (padding bits are zero).
+#[inline]
+fn window_zero(src: &[u64], start: i64) -> u64 {
+    let q = start.div_euclid(64);
+    let r = start.rem_euclid(64) as u32;
+    let get = |i: i64| if i >= 0 && (i as usize) < src.len() { src[i as usize] } else { 0 };
+    if r == 0 {
+        get(q)
+    } else {
+        (get(q) >> r) | (get(q + 1) << (64 - r))
+    }
+}
+
+/// Bits (start + b) mod nx, b = 0..64, of a row.
+fn window_wrap(src: &[u64], nx: usize, start: i64) -> u64 {
+    let s = start.rem_euclid(nx as i64) as usize;
+    if s + 64 <= nx {
+        return window_zero(src, s as i64);
+    }
+    let mut v = 0u64;
+    let mut i = s;
+    for b in 0..64 {
+        v |= ((src[i / 64] >> (i % 64)) & 1) << b;
+        i += 1;
+        if i == nx {
+            i = 0;
+        }
+    }
+    v
+}
+
+/// Compute layer k into `planes` (slab-local offset `off`).
+fn layer(
+    c: &Compiled,
+    src: &State,
+    k: usize,
+    forcing: Option<&Active>,
+    shift: (i64, i64),
+    sc: &mut Scratch,
+    planes: &mut [&mut [u64]],
+    off: usize,
+) {
+    let d = src.dims;
+    let wpr = d.nx.div_ceil(64);
+    let plane = wpr * d.ny;
+    let b = c.spec.boundary;
+    stencil(d, wpr, b, src.act.words(), &c.act, k, &mut sc.fa, &sc.edges);
+    if !c.ext.is_empty() {
+        stencil(d, wpr, b, src.ext.words(), &c.ext, k, &mut sc.fe, &sc.edges);
+    }
+    let base = k * plane;
+    let moved = shift != (0, 0);
+    // Results go straight to the slab, or to scratch when the wind moves this layer.
+    let mut outv: Vec<&mut [u64]> = if moved {
+        sc.out.chunks_mut(plane).collect()
+    } else {
+        planes.iter_mut().map(|p| &mut p[off..off + plane]).collect()
+    };
+    let srcs: Vec<&[u64]> = [&src.hum, &src.act, &src.cld, &src.ext]
+        .into_iter()
+        .chain(src.timer.iter())
+        .map(|g| &g.words()[base..base + plane])
+        .collect();
+    if c.tb == 0 {
+        rules_plain(&srcs, &sc.fa, &sc.fe, &mut outv);
+    } else {
+        rules_countdown(&srcs, &sc.fa, &sc.fe, &mut outv, c.spec.t_ext - 1);
+    }
+    if let Some(fc) = forcing {
+        apply_forcing(fc, k, base, c.tb, &mut outv);
+    }
+    drop(outv);
+    if moved {
+        advect(d, shift, &sc.out, planes, off, 4 + c.tb);
+    }
+}
+
+/// Eqs. 1–3, 7, 8 with T_ext = 1 (no countdown): the hot loop.
+fn rules_plain(s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]]) {
+    let n = fa.len();
+    let (h, a, cl, e) = (&s[0][..n], &s[1][..n], &s[2][..n], &s[3][..n]);
+    let (fa, fe) = (&fa[..n], &fe[..n]);
+    let [oh, oa, oc, oe] = o else { unreachable!("four planes without a countdown") };
+    let (oh, oa, oc, oe) = (&mut oh[..n], &mut oa[..n], &mut oc[..n], &mut oe[..n]);
+    for i in 0..n {
+        let (hw, aw, cw, ew) = (h[i], a[i], cl[i], e[i]);
+        oh[i] = hw & !aw;
+        oa[i] = !aw & hw & fa[i];
+        oc[i] = (cw | aw) & !ew;
+        oe[i] = !ew & cw & fe[i];
+    }
+}
+
+/// The same with the bit-sliced T_ext countdown (see [`crate::rule`]).
+fn rules_countdown(s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]], tconst: u32) {
+    let n = fa.len();
+    let tb = s.len() - 4;
+    for i in 0..n {
+        let (hw, aw, cw, ew) = (s[0][i], s[1][i], s[2][i], s[3][i]);
+        let mut nz = 0;
+        let mut high = 0;
+        for t in 0..tb {
+            nz |= s[4 + t][i];
+            if t > 0 {
+                high |= s[4 + t][i];
+            }
+        }
+        let kill = s[4][i] & !high;
+        let c1 = (cw | aw) & !kill;
+        // Decrement where the count is non-zero; load T_ext − 1 where ext fires the countdown.
+        let mut borrow = nz;
+        for t in 0..tb {
+            let tw = s[4 + t][i];
+            let dec = tw ^ borrow;
+            borrow &= !tw;
+            let set = if (tconst >> t) & 1 == 1 { ew } else { 0 };
+            o[4 + t][i] = (set | (!ew & dec)) & c1;
+        }
+        o[0][i] = hw & !aw;
+        o[1][i] = !aw & hw & fa[i];
+        o[2][i] = c1;
+        o[3][i] = !ew & cw & fe[i] & !nz;
+    }
+}
+
+/// Dobashi 2000's stochastic terms on the non-zero words of layer k, after the rules.
+fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u64]]) {
+    if fc.supply {
+        for (n, fw) in fc.fields.hum.layer(k) {
+            let l = n - base;
+            o[0][l] |= bernoulli(fw, !o[0][l], fc.keys[0], n as u64);
+        }
+        for (n, fw) in fc.fields.act.layer(k) {
+            let l = n - base;
+            o[1][l] |= bernoulli(fw, !o[1][l], fc.keys[1], n as u64);
+        }
+    }
+    for (n, fw) in fc.fields.ext.layer(k) {
+        let l = n - base;
+        match fc.ext_mode {
+            ExtMode::Remove => {
+                let m = bernoulli(fw, o[2][l], fc.keys[2], n as u64);
+                o[2][l] &= !m;
+                for t in 0..tb {
+                    o[4 + t][l] &= !m;
+                }
+            }
+            ExtMode::Seed => {
+                let mut healthy = o[2][l] & !o[3][l];
+                for t in 0..tb {
+                    healthy &= !o[4 + t][l];
+                }
+                if healthy != 0 {
+                    o[3][l] |= bernoulli(fw, healthy, fc.keys[2], n as u64);
+                }
+            }
+        }
+    }
+}
+
+/// Write layer results `so` (variable-major) into the slab shifted by the wind (sx, sy);
+/// cells moved past the grid vanish, cells entering are empty.
+fn advect(d: Dims, (sx, sy): (i64, i64), so: &[u64], planes: &mut [&mut [u64]], off: usize, nvar: usize) {
+    let wpr = d.nx.div_ceil(64);
+    let plane = wpr * d.ny;
+    let mask = match d.nx % 64 {
+        0 => !0u64,
+        r => (1u64 << r) - 1,
+    };
+    for v in 0..nvar {
+        let so = &so[v * plane..(v + 1) * plane];
+        let dst = &mut planes[v][off..off + plane];
+        dst.fill(0);
+        if sx.unsigned_abs() as usize >= d.nx {
+            continue;
+        }
+        for j in 0..d.ny {
+            let sj = j as i64 - sy;
+            if sj < 0 || sj >= d.ny as i64 {
+                continue;
+            }
+            let sj = sj as usize;
+            let drow = &mut dst[j * wpr..(j + 1) * wpr];
+            or_shift_row(drow, &so[sj * wpr..(sj + 1) * wpr], -sx, d.nx, Boundary::Removed);
+            drow[wpr - 1] &= mask;
+        }
+    }
+}

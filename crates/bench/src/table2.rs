@@ -1,0 +1,296 @@
+//! The paper's Table 2: frames per second of the whole frame for single / common / large-scale
+//! scenes at five grid sizes, beside the paper's figures and the project's targets.
+//!
+//! A frame costs, with `s` automaton steps per frame (the scene's automaton rate divided by its
+//! frame rate):
+//!   s·(step + density rebuild) + blend + u·light + render
+//! where `u` is the number of light updates per frame (1 when the density is blended every
+//! frame, `s` when it only changes on automaton steps).
+
+use crate::procedural::SceneKind;
+use crate::table::{check_cells, check_columns, Cell, Goal, Table};
+use crate::timing::fps;
+use nimbus_core::{Dims, Result};
+
+/// The paper's Table 2 (fps on an i5-2380P, 2 cores), rows in [`crate::scenes::TABLE2_GRIDS`]
+/// order, columns single / common / large.
+pub const PAPER_FPS: [[f64; 3]; 5] = [
+    [211.0, 197.0, 182.0],
+    [117.0, 109.0, 102.0],
+    [98.0, 83.0, 53.0],
+    [74.0, 50.0, 29.0],
+    [38.0, 29.0, 15.0],
+];
+
+fn col(kind: SceneKind) -> usize {
+    match kind {
+        SceneKind::Single => 0,
+        SceneKind::Common => 1,
+        SceneKind::Large => 2,
+    }
+}
+
+fn row(dims: Dims) -> Option<usize> {
+    crate::scenes::TABLE2_GRIDS.iter().position(|&(x, y, z)| dims == Dims { nx: x, ny: y, nz: z })
+}
+
+/// The paper's fps for a grid and scene type (None for grids the paper did not list).
+pub fn paper_fps(dims: Dims, kind: SceneKind) -> Option<f64> {
+    row(dims).map(|r| PAPER_FPS[r][col(kind)])
+}
+
+/// The whole-frame targets (2 cores, 512×512): 64³, 128³ and 256³ only.
+pub fn target_fps(dims: Dims, kind: SceneKind) -> Option<f64> {
+    let t = match (dims.nx, dims.ny, dims.nz) {
+        (64, 64, 64) => [350.0, 320.0, 280.0],
+        (128, 128, 128) => [200.0, 170.0, 140.0],
+        (256, 256, 256) => [100.0, 85.0, 60.0],
+        _ => return None,
+    };
+    Some(t[col(kind)])
+}
+
+/// Median seconds of each stage of one frame, and how often each runs per frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameCost {
+    /// Automaton steps per frame.
+    pub steps_per_frame: f64,
+    /// One automaton step.
+    pub step: f64,
+    /// Density update after one step.
+    pub density: f64,
+    /// Temporal blend per frame (0 when not blending).
+    pub blend: f64,
+    /// One light pass.
+    pub light: f64,
+    /// Light passes per frame.
+    pub lights_per_frame: f64,
+    /// Eye pass at the frame's resolution.
+    pub render: f64,
+}
+
+impl FrameCost {
+    /// Amortised seconds per frame of each stage: (automaton, density, light, render).
+    pub fn per_frame(&self) -> [f64; 4] {
+        [
+            self.steps_per_frame * self.step,
+            self.steps_per_frame * self.density + self.blend,
+            self.lights_per_frame * self.light,
+            self.render,
+        ]
+    }
+
+    pub fn frame_seconds(&self) -> f64 {
+        self.per_frame().iter().sum()
+    }
+}
+
+/// Column names of the Table 2 report.
+pub fn columns() -> Vec<String> {
+    let mut c: Vec<String> =
+        ["grid", "scene", "cover %", "step ms", "density ms", "light ms", "render ms", "frame ms"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+    c.extend(check_columns("fps"));
+    c
+}
+
+/// One row: stage times amortised per frame (ms), the frame time and fps against target/paper.
+pub fn row_cells(dims: Dims, kind: SceneKind, coverage: f64, cost: &FrameCost) -> Vec<Cell> {
+    let ms = cost.per_frame().map(|s| s * 1e3);
+    let frame = cost.frame_seconds();
+    let mut r = vec![Cell::text(dims.to_string()), Cell::text(kind.name()), Cell::Num(100.0 * coverage, 1)];
+    r.extend(ms.iter().map(|&m| Cell::Num(m, 3)));
+    r.push(Cell::Num(frame * 1e3, 3));
+    r.extend(check_cells(fps(frame), target_fps(dims, kind).map(Goal::AtLeast), paper_fps(dims, kind)));
+    r
+}
+
+/// An empty Table 2 with its title.
+pub fn new_table(title_suffix: &str) -> Table {
+    Table::new("table2", &format!("Table 2: whole-frame fps, 512x512{title_suffix}"), columns())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_and_targets_by_grid() {
+        let d = |x, y, z| Dims { nx: x, ny: y, nz: z };
+        assert_eq!(paper_fps(d(64, 64, 64), SceneKind::Single), Some(211.0));
+        assert_eq!(paper_fps(d(256, 128, 128), SceneKind::Common), Some(50.0));
+        assert_eq!(paper_fps(d(256, 256, 256), SceneKind::Large), Some(15.0));
+        assert_eq!(paper_fps(d(32, 32, 32), SceneKind::Large), None);
+        assert_eq!(target_fps(d(128, 128, 128), SceneKind::Common), Some(170.0));
+        assert_eq!(target_fps(d(128, 128, 64), SceneKind::Common), None);
+        assert_eq!(target_fps(d(256, 256, 256), SceneKind::Large), Some(60.0));
+    }
+
+    #[test]
+    fn frame_cost_amortises_steps() {
+        let c = FrameCost {
+            steps_per_frame: 0.25,
+            step: 0.004,
+            density: 0.002,
+            blend: 0.0005,
+            light: 0.003,
+            lights_per_frame: 1.0,
+            render: 0.005,
+        };
+        let p = c.per_frame();
+        assert!((p[0] - 0.001).abs() < 1e-12 && (p[1] - 0.001).abs() < 1e-12);
+        assert!((c.frame_seconds() - 0.010).abs() < 1e-12);
+        let mut t = new_table("");
+        t.push(row_cells(Dims { nx: 64, ny: 64, nz: 64 }, SceneKind::Single, 0.1, &c));
+        let s = t.render();
+        assert!(s.contains("100") && s.contains(">= 350") && s.contains("211") && s.contains("MISS"), "{s}");
+    }
+}
+
+/// What `bench scenes` measures.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenesPlan {
+    pub grids: Vec<Dims>,
+    pub kinds: Vec<SceneKind>,
+    /// Automaton steps before timing starts (clouds form).
+    pub warmup_steps: u64,
+    /// Timed automaton steps (each followed by a timed density update).
+    pub steps: usize,
+    /// Timed frames (blend + light + render each).
+    pub frames: usize,
+    pub width: u32,
+}
+
+impl ScenesPlan {
+    pub fn for_options(opts: &crate::BenchOptions) -> ScenesPlan {
+        let all: Vec<Dims> =
+            crate::scenes::TABLE2_GRIDS.iter().map(|&(x, y, z)| Dims { nx: x, ny: y, nz: z }).collect();
+        let (steps, frames) = if opts.quick {
+            (4, 5)
+        } else if opts.full {
+            (15, 21)
+        } else {
+            (7, 9)
+        };
+        ScenesPlan { grids: all, kinds: SceneKind::ALL.to_vec(), warmup_steps: 60, steps, frames, width: 512 }
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    crate::Stats::from_seconds({
+        v.retain(|x| x.is_finite());
+        &v
+    })
+    .median
+}
+
+/// Time one (grid, kind): automaton steps with density updates, then frames blending between
+/// the last two steps, relit and rendered.
+pub fn measure_scene(
+    plugins: &crate::plugins::Plugins,
+    plan: &ScenesPlan,
+    dims: Dims,
+    kind: SceneKind,
+    seed: u64,
+) -> Result<(FrameCost, f64)> {
+    use crate::timing::time_once;
+    use nimbus_core::{Params, Value};
+    use std::sync::Arc;
+    let kernel = plugins.kernels.create(crate::sim::KERNEL, &Params::new())?;
+    let mut sim = crate::sim::SimScene::new(kind, dims, seed, &kernel, plan.warmup_steps)?;
+    let (mut step_t, mut dens_t) = (Vec::new(), Vec::new());
+    for _ in 0..plan.steps {
+        step_t.push(time_once(|| sim.step()).1);
+        dens_t.push(time_once(|| sim.update_density()).1);
+    }
+    let coverage = sim.coverage();
+    let phase = plugins.phases.create("fan2014", &Params::new().with("g", Value::Float(0.3)))?;
+    let light = plugins.light("mfs", &Params::new())?;
+    let renderer = plugins.renderers.create("raster", &nimbus_render::preset("raster", "default")?)?;
+    let bbox = crate::procedural::bench_bbox(dims);
+    let camera = crate::scenes::framing_camera(&bbox, crate::scenes::VIEW_DIR, plan.width, plan.width);
+    let sun = nimbus_illumination::Sun::new(
+        crate::scenes::sun_dir(crate::scenes::Lighting::TopLeft, crate::scenes::VIEW_DIR),
+        2.5,
+    )?;
+    let (mut blend_t, mut light_t, mut render_t) = (Vec::new(), Vec::new(), Vec::new());
+    // One warm-up frame, then the timed ones at fractions spread over the step interval.
+    for f in 0..=plan.frames {
+        let alpha = ((f as f32 + 0.5) / (plan.frames + 1) as f32).clamp(0.0, 1.0);
+        let (parts, tb) = time_once(|| sim.blended(alpha));
+        let (density, occupancy) = parts?;
+        let scene = nimbus_illumination::VolumeScene {
+            density: Arc::new(density),
+            occupancy: Arc::new(occupancy),
+            medium: nimbus_illumination::Medium::new(16.0, 0.98)?,
+            phase: phase.clone(),
+            sun,
+            sky: nimbus_illumination::Sky::new(0.08)?,
+        };
+        let (lv, tl) = time_once(|| light.compute(&scene));
+        let lv = lv?;
+        let input = nimbus_render::RenderInput::new(&scene, Some(&lv), &camera);
+        let (img, tr) = time_once(|| renderer.render(&input));
+        let img = img?;
+        if !img.is_valid() {
+            return Err(nimbus_core::Error::new(format!(
+                "{kind:?} at {dims}: the frame has non-finite pixels"
+            )));
+        }
+        if f > 0 {
+            blend_t.push(tb);
+            light_t.push(tl);
+            render_t.push(tr);
+        }
+    }
+    let spf = crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE;
+    let cost = FrameCost {
+        steps_per_frame: spf,
+        step: median(step_t),
+        density: median(dens_t),
+        blend: median(blend_t),
+        light: median(light_t),
+        lights_per_frame: 1.0,
+        render: median(render_t),
+    };
+    Ok((cost, coverage))
+}
+
+/// `nimbus bench scenes`: the paper's Table 2.
+pub fn run(opts: &crate::BenchOptions) -> Result<()> {
+    let plan = ScenesPlan::for_options(opts);
+    let plugins = crate::plugins::Plugins::builtin();
+    let mut report = crate::Report::start("scenes", &opts.command);
+    let mut table = new_table("");
+    for &dims in &plan.grids {
+        for &kind in &plan.kinds {
+            let (cost, coverage) = measure_scene(&plugins, &plan, dims, kind, opts.seed)?;
+            let cells = row_cells(dims, kind, coverage, &cost);
+            println!("  measured {dims} {}: {:.2} ms/frame", kind.name(), cost.frame_seconds() * 1e3);
+            table.push(cells);
+        }
+    }
+    table.note(format!(
+        "frame = {:.2} x (automaton step + incremental density update) + blend + mfs light pass + raster render",
+        crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE
+    ));
+    table.note(format!(
+        "automaton rate {} steps/s at {} fps (the scene defaults); medians of {} steps and {} frames after {} warm-up steps",
+        crate::sim::AUTOMATON_RATE,
+        crate::sim::FRAME_RATE,
+        plan.steps,
+        plan.frames,
+        plan.warmup_steps
+    ));
+    table.note("scenes: eq. 6 + extinction (T_ext = 2), LuckyCloud sources per cloud; gaussian kernel; fan2014 phase g = 0.3; raster default preset, 512x512");
+    table.note(
+        "paper: i5-2380P 2 cores, image size not stated; targets: this project's (64^3, 128^3, 256^3 only)",
+    );
+    report.add(table);
+    for p in report.write(&opts.out)? {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}

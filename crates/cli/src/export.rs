@@ -4,7 +4,9 @@
 //! It takes `nimbus simulate`'s options for the simulation part, then smooths each selected
 //! step with a kernel plug-in (updating the density incrementally between steps) and writes it.
 
-use nimbus_core::{npy, Bbox, BitGrid, Dims, Error, Params, Result};
+use nimbus_automaton::sim::DEFAULT_GRID;
+use nimbus_automaton::{bytes_per_cell, Automaton, RuleSpec, StepForcing};
+use nimbus_core::{Bbox, Dims, Error, Params, Result};
 use nimbus_density::volume::{write_volume, Format};
 use nimbus_density::{DensityBuilder, Source};
 use nimbus_registry::Registry;
@@ -12,32 +14,38 @@ use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Grid size of a new simulation, NXxNYxNZ (or N for a cube).
-    #[arg(long, default_value = "128x128x64")]
-    grid: String,
-    /// Seed of the simulation's randomness.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Automaton rule plug-in.
-    #[arg(long)]
+    /// Grid size NXxNYxNZ for a seeded start (default 128x128x64).
+    #[arg(long, value_name = "NXxNYxNZ")]
+    grid: Option<String>,
+    /// Seed of the initial state and of the stochastic terms (default 1, or the loaded state's).
+    #[arg(long, value_name = "S")]
+    seed: Option<u64>,
+    /// Transition rule plug-in (see `nimbus plugins --kind rule`; default fan2014).
+    #[arg(long, value_name = "NAME")]
     rule: Option<String>,
-    /// Rule parameter KEY=VALUE (repeatable).
+    /// A rule parameter, e.g. t_ext=3 (repeatable).
     #[arg(long = "rule-param", value_name = "KEY=VALUE")]
     rule_param: Vec<String>,
-    /// Turn off the stochastic vapour supply and extinction.
-    #[arg(long)]
+    /// A rule as JSON (as `nimbus simulate --rule-file`).
+    #[arg(long = "rule-file", value_name = "FILE.json", conflicts_with_all = ["rule", "rule_param"])]
+    rule_file: Option<PathBuf>,
+    /// Turn the stochastic supply/extinction (and wind) off: the deterministic rules alone.
+    #[arg(long = "no-forcing")]
     no_forcing: bool,
-    /// Start from a saved state folder (cld.npy, optional timer.npy) instead of a new grid.
-    #[arg(long, value_name = "DIR")]
+    /// Forcing as JSON (as `nimbus simulate --forcing-file`).
+    #[arg(long = "forcing-file", value_name = "FILE.json", conflicts_with = "no_forcing")]
+    forcing_file: Option<PathBuf>,
+    /// Start from a saved state folder (hum.npy, act.npy, cld.npy, optional ext/timer/state.json).
+    #[arg(long = "load-state", value_name = "DIR")]
     load_state: Option<PathBuf>,
-    /// Automaton steps to run.
-    #[arg(long, default_value_t = 0)]
+    /// Automaton steps to run (0 exports the initial or loaded state).
+    #[arg(long, value_name = "N", default_value_t = 100)]
     steps: u64,
-    /// Save the final automaton state to this folder.
-    #[arg(long, value_name = "DIR")]
+    /// Save the final automaton state into this folder.
+    #[arg(long = "save-state", value_name = "DIR")]
     save_state: Option<PathBuf>,
     /// Smoothing kernel plug-in (see `nimbus plugins --kind kernel`).
-    #[arg(long, default_value = "box3")]
+    #[arg(long, default_value = "box3", value_name = "NAME")]
     kernel: String,
     /// Kernel parameter KEY=VALUE (repeatable), e.g. radius=3.
     #[arg(long = "kernel-param", value_name = "KEY=VALUE")]
@@ -51,71 +59,85 @@ pub struct Args {
     /// Export every Nth step (0, N, 2N, … up to --steps).
     #[arg(long, value_name = "N")]
     every: Option<u64>,
-    /// Steps to export, e.g. 0,10,20-25 (ranges inclusive).
+    /// Steps to export, e.g. 0,10,20-25 (ranges inclusive; default: the last step).
     #[arg(long, value_name = "LIST")]
     frames: Option<String>,
-    /// Fade cells in their extinction countdown linearly by remaining/T_ext (give T_ext).
-    #[arg(long, value_name = "T_EXT")]
-    fade: Option<u32>,
+    /// Fade cells in their extinction countdown linearly by remaining/T_ext instead of keeping
+    /// them at full density until they vanish.
+    #[arg(long)]
+    fade: bool,
 }
 
-/// The planes export needs from one automaton step.
-struct Planes {
-    cld: BitGrid,
-    timer: Vec<BitGrid>,
+fn rule(a: &Args) -> Result<Option<RuleSpec>> {
+    if let Some(f) = &a.rule_file {
+        let text = nimbus_core::fsio::read(f)?;
+        let text =
+            String::from_utf8(text).map_err(|_| Error::new("the rule file is not UTF-8 text").in_file(f))?;
+        return RuleSpec::from_json(&text).map(Some).map_err(|e| e.in_file(f));
+    }
+    if a.rule.is_none() && a.rule_param.is_empty() {
+        return Ok(None);
+    }
+    let mut p = Params::new();
+    for kv in &a.rule_param {
+        p.parse_kv(kv).map_err(|e| e.context("--rule-param"))?;
+    }
+    Registry::builtin().rules.create(a.rule.as_deref().unwrap_or(nimbus_rules::DEFAULT), &p).map(Some)
 }
 
-/// The simulation part: where the steps come from. This is the one place to re-point at the
-/// automaton engine (`nimbus simulate`'s semantics); until it lands, a saved state is loaded and
-/// `--steps 0` exports it.
-struct Simulation {
-    planes: Planes,
-}
-
-impl Simulation {
-    fn start(a: &Args) -> Result<Simulation> {
-        let Some(dir) = &a.load_state else {
-            return Err(Error::new("this build of nimbus export cannot run a new simulation yet")
-                .with_help("export a saved state with --load-state DIR --steps 0"));
-        };
-        if a.rule.is_some() || !a.rule_param.is_empty() || a.no_forcing {
-            return Err(Error::new(
-                "--rule, --rule-param and --no-forcing need the automaton engine, not in this build",
-            )
-            .with_help("export a saved state with --load-state DIR --steps 0"));
+/// The simulation part, with `nimbus simulate`'s semantics (nimbus_automaton::sim): a seeded
+/// or loaded state, the rule (given, else the state's, else fan2014), the forcing.
+fn start(a: &Args) -> Result<Automaton> {
+    let rule = rule(a)?;
+    let t_ext = rule.as_ref().map_or(1, |r| r.t_ext);
+    let grid = a
+        .grid
+        .as_deref()
+        .map(|g| Dims::parse(g, bytes_per_cell(t_ext)))
+        .transpose()
+        .map_err(|e| e.context("--grid"))?;
+    let mut auto = match &a.load_state {
+        Some(dir) => {
+            let loaded = nimbus_automaton::io::load(dir)?;
+            if grid.is_some_and(|g| g != loaded.state.dims) {
+                return Err(Error::new(format!(
+                    "--grid does not match the loaded state's {}",
+                    loaded.state.dims
+                ))
+                .in_file(dir)
+                .with_help("leave out --grid when loading a state"));
+            }
+            let rule = rule
+                .or_else(|| loaded.meta.as_ref().map(|m| m.rule.clone()))
+                .unwrap_or_else(RuleSpec::fan2014);
+            let seed = a.seed.or(loaded.meta.as_ref().map(|m| m.seed)).unwrap_or(1);
+            Automaton::from_state(&rule, loaded.state, seed).map_err(|e| e.in_file(dir))?
         }
-        Ok(Simulation { planes: load_state(dir)? })
-    }
-
-    fn advance(&mut self) -> Result<()> {
-        Err(Error::new("this build of nimbus export cannot step the automaton yet")
-            .with_help("use --steps 0 to export the loaded state"))
-    }
-
-    fn save(&self, _dir: &Path) -> Result<()> {
-        Err(Error::new("--save-state needs the automaton engine, not in this build"))
-    }
-}
-
-/// A saved state: `cld.npy` (uint8 0/1, shape (nz, ny, nx)) and, if present, `timer.npy`
-/// (uint8 countdown per cell), bit-sliced into planes.
-fn load_state(dir: &Path) -> Result<Planes> {
-    let cld_path = dir.join("cld.npy");
-    let (shape, bytes) = npy::read_u8_3d(&cld_path, None)?;
-    let dims = Dims::new(shape[2], shape[1], shape[0], 1.0).map_err(|e| e.in_file(&cld_path))?;
-    let cld = BitGrid::from_bytes(dims, &bytes).map_err(|e| e.in_file(&cld_path))?;
-    let timer_path = dir.join("timer.npy");
-    let mut timer = Vec::new();
-    if timer_path.exists() {
-        let (_, counts) = npy::read_u8_3d(&timer_path, Some(&shape))?;
-        let top = counts.iter().copied().max().unwrap_or(0);
-        let bits = 8 - top.leading_zeros() as usize;
-        for b in 0..bits {
-            let plane: Vec<u8> = counts.iter().map(|c| (c >> b) & 1).collect();
-            timer.push(BitGrid::from_bytes(dims, &plane)?);
+        None => {
+            let rule = rule.unwrap_or_else(RuleSpec::fan2014);
+            let (x, y, z) = DEFAULT_GRID;
+            let d = match grid {
+                Some(d) => d,
+                None => Dims::new(x, y, z, bytes_per_cell(rule.t_ext))?,
+            };
+            Automaton::new(&rule, d, a.seed.unwrap_or(1))?
         }
-    }
-    Ok(Planes { cld, timer })
+    };
+    auto.forcing = if a.no_forcing {
+        StepForcing::none()
+    } else if let Some(f) = &a.forcing_file {
+        let text = nimbus_core::fsio::read(f)?;
+        let sf: StepForcing = serde_json::from_slice(&text).map_err(|e| {
+            Error::new(format!("not a forcing: {e}"))
+                .in_file(f)
+                .with_help("write it as for `nimbus simulate --forcing-file`")
+        })?;
+        sf.validate(auto.state.dims).map_err(|e| e.in_file(f))?;
+        sf
+    } else {
+        StepForcing::default_for(auto.state.dims)
+    };
+    Ok(auto)
 }
 
 /// The steps to export, ascending, all within 0..=steps.
@@ -183,51 +205,52 @@ fn frame_path(pattern: &Path, step: u64, several: bool) -> Result<PathBuf> {
 pub fn run(a: Args) -> Result<()> {
     Format::from_path(&a.out)?;
     let steps = selected_steps(&a)?;
-    let reg = Registry::builtin();
+    let several = steps.len() > 1;
+    // Check every choice and output before any work starts.
+    for &s in &steps {
+        frame_path(&a.out, s, several)?;
+    }
     let mut params = Params::new();
     for kv in &a.kernel_param {
         params.parse_kv(kv).map_err(|e| e.context("--kernel-param"))?;
     }
-    let kernel = reg.kernels.create(&a.kernel, &params)?;
+    let kernel = Registry::builtin().kernels.create(&a.kernel, &params)?;
     let bbox_arg = a.bbox.as_deref().map(Bbox::parse).transpose().map_err(|e| e.context("--bbox"))?;
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         nimbus_core::fsio::check_writable_dir(dir)?;
     }
-    // A new simulation's grid size is checked even though this build only loads states.
-    if a.load_state.is_none() {
-        Dims::parse(&a.grid, 1.0).map_err(|e| e.context("--grid"))?;
+    if let Some(d) = &a.save_state {
+        nimbus_core::fsio::check_writable_dir(d)?;
     }
-    let mut sim = Simulation::start(&a)?;
-    let dims = sim.planes.cld.dims();
+    let mut auto = start(&a)?;
+    let dims = auto.state.dims;
     let bbox = bbox_arg.unwrap_or_else(|| Bbox::unit_cells(dims));
     let mut builder = DensityBuilder::new(kernel, dims, bbox, 8)?;
-    let several = steps.len() > 1;
+    let first = auto.state.step;
     let mut next = steps.iter().copied().peekable();
-    for step in 0..=a.steps {
-        if step > 0 {
-            sim.advance()?;
+    for n in 0..=a.steps {
+        if n > 0 {
+            auto.step()?;
         }
-        if next.peek() != Some(&step) {
+        if next.peek() != Some(&n) {
             continue;
         }
         next.next();
-        let p = &sim.planes;
-        let src = match a.fade {
-            Some(t_ext) => Source::with_fade(&p.cld, &p.timer, t_ext),
-            None => Source::new(&p.cld),
-        };
+        let st = &auto.state;
+        let src = if a.fade { Source::with_fade(&st.cld, &st.timer, st.t_ext) } else { Source::new(&st.cld) };
         builder.update(&src)?;
-        let path = frame_path(&a.out, step, several)?;
+        // Frames are numbered by the automaton's own step count (a loaded state continues it).
+        let path = frame_path(&a.out, first + n, several)?;
         write_volume(&path, builder.grid())?;
         eprintln!(
-            "step {step}: wrote {} ({}, max density {:.3})",
+            "step {}: wrote {} ({dims}, max density {:.3})",
+            first + n,
             path.display(),
-            dims,
             builder.grid().max_value()
         );
     }
     if let Some(dir) = &a.save_state {
-        sim.save(dir)?;
+        nimbus_automaton::io::save(dir, &auto.state, auto.seed, auto.rule())?;
     }
     Ok(())
 }
@@ -236,6 +259,7 @@ pub fn run(a: Args) -> Result<()> {
 mod tests {
     use super::*;
     use clap::Parser;
+    use nimbus_core::npy;
 
     #[derive(Parser)]
     struct T {
@@ -284,35 +308,89 @@ mod tests {
                 }
             }
         }
-        npy::write_u8(&state.join("cld.npy"), &[nz, ny, nx], &cld).unwrap();
+        let shape = [nz, ny, nx];
+        npy::write_u8(&state.join("cld.npy"), &shape, &cld).unwrap();
+        npy::write_u8(&state.join("hum.npy"), &shape, &vec![0; cld.len()]).unwrap();
+        npy::write_u8(&state.join("act.npy"), &shape, &vec![0; cld.len()]).unwrap();
         let out = dir.join("d.vol");
-        let a = args(&[
+        let st = state.to_str().unwrap();
+        run(args(&[
             "--load-state",
-            state.to_str().unwrap(),
+            st,
+            "--steps",
+            "0",
             "--out",
             out.to_str().unwrap(),
             "--bbox",
             "-1,-1,0,1,1,0.8",
-        ]);
-        run(a).unwrap();
+        ]))
+        .unwrap();
         let g = nimbus_density::volume::read_vol(&out).unwrap();
         assert_eq!(g.dims, Dims { nx, ny, nz });
         assert_eq!(g.bbox, Bbox::parse("-1,-1,0,1,1,0.8").unwrap());
         assert_eq!(g.at(0, 0, 0), 0.0);
         assert!(g.at(4, 2, 1) > 0.5);
-        // Same density as smoothing the planes directly.
+        // Same density as smoothing the loaded cloud plane directly.
         let k = nimbus_density::KernelSpec::boxed(1, nimbus_density::Boundary::Zero).unwrap();
-        let planes = load_state(&state).unwrap();
-        let want = nimbus_density::smooth(&k, &Source::new(&planes.cld), g.bbox).unwrap();
-        assert_eq!(g, want);
-        // Several frames without a pattern, a bad kernel, or a new simulation are errors.
-        let st = state.to_str().unwrap();
-        assert!(run(args(&["--load-state", st, "--out", "x.vol", "--kernel", "nope"])).is_err());
-        assert!(run(args(&["--load-state", st, "--out", "x.txt"])).is_err());
-        assert!(run(args(&["--out", out.to_str().unwrap(), "--steps", "3"])).is_err());
+        let loaded = nimbus_automaton::io::load(&state).unwrap().state;
+        assert_eq!(g, nimbus_density::smooth(&k, &Source::new(&loaded.cld), g.bbox).unwrap());
+        // Bad kernel, extension, missing state, several frames without a pattern: errors.
         assert!(
-            run(args(&["--load-state", dir.join("missing").to_str().unwrap(), "--out", "x.vol"])).is_err()
+            run(args(&["--load-state", st, "--steps", "0", "--out", "x.vol", "--kernel", "nope"])).is_err()
         );
+        assert!(run(args(&["--load-state", st, "--steps", "0", "--out", "x.txt"])).is_err());
+        assert!(run(args(&["--load-state", "/nonexistent/state", "--steps", "0", "--out", "x.vol"])).is_err());
+        assert!(run(args(&["--load-state", st, "--steps", "2", "--every", "1", "--out", "x.vol"])).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn exports_simulated_steps_like_simulate() {
+        let dir = std::env::temp_dir().join(format!("nimbus-export-sim-{}", std::process::id()));
+        let pat = dir.join("d_##.npy");
+        let a = args(&[
+            "--grid",
+            "24x20x12",
+            "--seed",
+            "5",
+            "--steps",
+            "4",
+            "--every",
+            "2",
+            "--fade",
+            "--rule-param",
+            "t_ext=3",
+            "--out",
+            pat.to_str().unwrap(),
+            "--save-state",
+            dir.join("st").to_str().unwrap(),
+        ]);
+        run(a).unwrap();
+        // The same run by hand.
+        let d = Dims::new(24, 20, 12, 1.0).unwrap();
+        let rule = Registry::builtin()
+            .rules
+            .create("fan2014", &Params::new().with("t_ext", nimbus_core::Value::Int(3)))
+            .unwrap();
+        let mut auto = Automaton::new(&rule, d, 5).unwrap();
+        auto.forcing = StepForcing::default_for(d);
+        let k = nimbus_density::KernelSpec::boxed(1, nimbus_density::Boundary::Zero).unwrap();
+        for n in 0..=4u64 {
+            if n > 0 {
+                auto.step().unwrap();
+            }
+            let p = dir.join(format!("d_{n:02}.npy"));
+            if n % 2 == 1 {
+                assert!(!p.exists());
+                continue;
+            }
+            let got = nimbus_density::volume::read_npy(&p, None).unwrap();
+            let st = &auto.state;
+            let want = nimbus_density::smooth(&k, &Source::with_fade(&st.cld, &st.timer, st.t_ext), got.bbox)
+                .unwrap();
+            assert_eq!(got, want, "step {n}");
+        }
+        assert_eq!(nimbus_automaton::io::load(&dir.join("st")).unwrap().state, auto.state);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -1,12 +1,13 @@
 //! `nimbus bench density`: full and incremental density rebuilds at 128³ and 256³ on 1 and 2
 //! threads, printed beside the targets of issue 3. Medians over a few repetitions.
 //!
-//! The field is cloud-like rather than random: a handful of ellipsoids filling about a sixth of
-//! the grid, each cell inside cloudy with probability 0.7 (the automaton's clouds are ragged
-//! blobs, not solid). "Few bricks" flips 16 cells; "step" flips 0.1 % of the cloud cells near
-//! cloud surfaces, about what one automaton step of growth and extinction changes.
+//! Two fields. "blobs": a handful of ellipsoids filling about a tenth of the grid, each cell
+//! inside cloudy with probability 0.7; "few" flips 16 cells, "step" flips 0.1 % of the cloud
+//! cells near cloud surfaces. "automaton": the real automaton (fan2014, default forcing) after
+//! 30 steps from its seeded start; "step" is its next step.
 
 use crate::{DensityBuilder, KernelSpec, Source};
+use nimbus_automaton::{Automaton, RuleSpec, StepForcing};
 use nimbus_core::rng::{hash4, SplitMix64};
 use nimbus_core::{Bbox, BitGrid, Dims, Error, Result};
 use std::time::Instant;
@@ -65,9 +66,10 @@ pub fn perturb(g: &mut BitGrid, count: usize, seed: u64) {
     }
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// (median, minimum) of timings; the minimum shows the cost without preemption on a busy machine.
+fn median(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
+    (v[v.len() / 2], v[0])
 }
 
 /// Time full and incremental rebuilds; prints a table of medians (ms) against the targets.
@@ -83,71 +85,104 @@ pub fn run_bench(
         "density bench: kernel {} (r = {}), {}³ bricks, median of {reps}",
         kernel.name, kernel.radius, brick
     );
+    println!("(ms, median / min; target beside)");
     println!(
-        "{:>6} {:>3} {:>10} {:>8} {:>10} {:>8} {:>10} {:>8} {:>9}",
-        "grid", "thr", "full ms", "target", "few ms", "target", "step ms", "target", "occupied"
+        "{:>6} {:>9} {:>3} {:>16} {:>6} {:>16} {:>16} {:>6} {:>9} {:>9}",
+        "grid", "field", "thr", "full", "target", "few bricks", "step", "target", "occupied", "coverage"
     );
     for &n in sizes {
         let d = Dims::new(n, n, n, 4.0)?;
-        let base = cloud_field(d, 7);
-        let cells = base.count_ones();
-        let step_flips = ((cells as f64) * 0.001) as usize;
-        for &t in threads {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .map_err(|e| Error::new(format!("cannot start {t} threads: {e}")))?;
-            let (full, few, step, occ) = pool.install(|| -> Result<(f64, f64, f64, usize)> {
-                let mut b = DensityBuilder::new(kernel.clone(), d, Bbox::unit_cells(d), brick)?;
-                b.rebuild(&Source::new(&base))?;
-                let mut full = Vec::new();
-                for _ in 0..reps {
-                    let t0 = Instant::now();
-                    b.rebuild(&Source::new(&base))?;
-                    full.push(t0.elapsed().as_secs_f64() * 1e3);
-                }
-                let occ = b.occupancy().occupied();
-                let mut time_updates = |flips: usize, salt: u64| -> Result<f64> {
-                    let mut v = Vec::new();
-                    let mut g = base.clone();
-                    for r in 0..reps {
-                        perturb(&mut g, flips, salt * 1000 + r as u64);
-                        let t0 = Instant::now();
-                        b.update(&Source::new(&g))?;
-                        v.push(t0.elapsed().as_secs_f64() * 1e3);
-                    }
-                    Ok(median(v))
+        let blobs = cloud_field(d, 7);
+        let mut auto = Automaton::new(&RuleSpec::fan2014(), d, 7)?;
+        auto.forcing = StepForcing::default_for(d);
+        for _ in 0..30 {
+            auto.step()?;
+        }
+        let before = auto.state.cld.clone();
+        auto.step()?;
+        let after = auto.state.cld.clone();
+        for (field, base, next) in [("blobs", &blobs, None), ("automaton", &before, Some(&after))] {
+            for &t in threads {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(t)
+                    .build()
+                    .map_err(|e| Error::new(format!("cannot start {t} threads: {e}")))?;
+                let r = pool.install(|| time_field(d, kernel, brick, reps, base, next))?;
+                let target_full = if n >= 256 {
+                    "3"
+                } else if n >= 128 {
+                    "0.5"
+                } else {
+                    "-"
                 };
-                let few = time_updates(16, 1)?;
-                let step = time_updates(step_flips, 2)?;
-                Ok((median(full), few, step, occ))
-            })?;
-            let target_full = if n >= 256 {
-                "3"
-            } else if n >= 128 {
-                "0.5"
-            } else {
-                "-"
-            };
-            let target_inc = if n >= 256 { "1" } else { "-" };
-            let nb = b_count(d, brick);
-            println!(
-                "{:>5}³ {:>3} {:>10.3} {:>8} {:>10.3} {:>8} {:>10.3} {:>8} {:>8.1}%",
-                n,
-                t,
-                full,
-                target_full,
-                few,
-                target_inc,
-                step,
-                target_inc,
-                100.0 * occ as f64 / nb as f64
-            );
+                let target_inc = if n >= 256 { "1" } else { "-" };
+                let mm = |(a, b): (f64, f64)| format!("{a:.3} / {b:.3}");
+                println!(
+                    "{:>5}³ {:>9} {:>3} {:>16} {:>6} {:>16} {:>16} {:>6} {:>8.1}% {:>8.1}%",
+                    n,
+                    field,
+                    t,
+                    mm(r.full),
+                    target_full,
+                    r.few.map_or("-".to_string(), mm),
+                    mm(r.step),
+                    target_inc,
+                    100.0 * r.occupied,
+                    100.0 * base.count_ones() as f64 / d.cells() as f64
+                );
+            }
         }
     }
     Ok(())
 }
 
-fn b_count(d: Dims, brick: usize) -> usize {
-    d.nx.div_ceil(brick) * d.ny.div_ceil(brick) * d.nz.div_ceil(brick)
+struct Timing {
+    full: (f64, f64),
+    few: Option<(f64, f64)>,
+    step: (f64, f64),
+    occupied: f64,
+}
+
+fn time_field(
+    d: Dims,
+    kernel: &KernelSpec,
+    brick: usize,
+    reps: usize,
+    base: &BitGrid,
+    next: Option<&BitGrid>,
+) -> Result<Timing> {
+    let mut b = DensityBuilder::new(kernel.clone(), d, Bbox::unit_cells(d), brick)?;
+    b.rebuild(&Source::new(base))?;
+    let mut full = Vec::new();
+    for _ in 0..reps {
+        let t0 = Instant::now();
+        b.rebuild(&Source::new(base))?;
+        full.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let occupied = b.occupancy().occupied() as f64 / b.occupancy().max.len() as f64;
+    let time_update = |b: &mut DensityBuilder, g: &BitGrid| -> Result<f64> {
+        b.rebuild(&Source::new(base))?;
+        let t0 = Instant::now();
+        b.update(&Source::new(g))?;
+        Ok(t0.elapsed().as_secs_f64() * 1e3)
+    };
+    let (few, step) = match next {
+        // A real automaton step.
+        Some(g) => (None, median((0..reps).map(|_| time_update(&mut b, g)).collect::<Result<_>>()?)),
+        None => {
+            let flips = ((base.count_ones() as f64) * 0.001) as usize;
+            let mut few = Vec::new();
+            let mut step = Vec::new();
+            for r in 0..reps as u64 {
+                let mut g = base.clone();
+                perturb(&mut g, 16, 1000 + r);
+                few.push(time_update(&mut b, &g)?);
+                let mut g = base.clone();
+                perturb(&mut g, flips, 2000 + r);
+                step.push(time_update(&mut b, &g)?);
+            }
+            (Some(median(few)), median(step))
+        }
+    };
+    Ok(Timing { full: median(full), few, step, occupied })
 }

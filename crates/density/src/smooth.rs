@@ -255,7 +255,7 @@ impl Compiled {
             ys: vec![[0.0; X]; w * E],
             out: vec![[0.0; X]; E * E],
             layer: vec![false; w],
-            ci: vec![[0; 3]; w * w + w * E + E * E],
+            ci: vec![[0; 3]; w * w + w * E],
             counts: vec![[0; X]; E * E],
             is_count: false,
         }
@@ -429,34 +429,39 @@ impl Compiled {
 
     /// Box kernels: x, y and z passes as sums of 16-bit lane counts, 4 lanes per u64.
     fn box_counts(&self, tab: &[u64], s: &mut Scratch) {
-        let w = self.win();
-        let n = 2 * self.r + 1;
-        let m = (1usize << (4 + 2 * self.r)) - 1;
-        let (xs, rest) = s.ci.split_at_mut(w * w);
-        let (ys, zs) = rest.split_at_mut(w * E);
+        match self.r {
+            1 => self.box_counts_n::<3>(tab, s),
+            2 => self.box_counts_n::<5>(tab, s),
+            _ => self.box_counts_n::<7>(tab, s),
+        }
+    }
+
+    fn box_counts_n<const N: usize>(&self, tab: &[u64], s: &mut Scratch) {
+        let w = E + N - 1;
+        let m = (1usize << (N + 3)) - 1;
+        let (xs, ys) = s.ci.split_at_mut(w * w);
         for (x, &b) in xs.iter_mut().zip(&s.bits) {
             let b = b as usize;
             *x = if b == 0 { [0; 3] } else { [tab[b & m], tab[(b >> 4) & m], tab[(b >> 8) & m]] };
         }
+        let add = |a: [u64; 3], x: &[u64; 3]| [a[0] + x[0], a[1] + x[1], a[2] + x[2]];
         for zz in 0..w {
+            let layer = &xs[zz * w..(zz + 1) * w];
             for y in 0..E {
-                let mut a = [0u64; 3];
-                for dy in 0..n {
-                    let x = &xs[zz * w + y + dy];
-                    a = [a[0] + x[0], a[1] + x[1], a[2] + x[2]];
-                }
-                ys[zz * E + y] = a;
+                ys[zz * E + y] = layer[y..y + N].iter().fold([0; 3], add);
             }
         }
         for z in 0..E {
             for y in 0..E {
                 let mut a = [0u64; 3];
-                for dz in 0..n {
-                    let x = &ys[(z + dz) * E + y];
-                    a = [a[0] + x[0], a[1] + x[1], a[2] + x[2]];
+                for dz in 0..N {
+                    a = add(a, &ys[(z + dz) * E + y]);
                 }
-                zs[z * E + y] = a;
                 let c = &mut s.counts[z * E + y];
+                if a == [0; 3] {
+                    *c = [0; X];
+                    continue;
+                }
                 for (e, v) in c.iter_mut().enumerate() {
                     *v = (a[e / 4] >> (16 * (e % 4))) as u16 as i16;
                 }

@@ -59,7 +59,10 @@ fn vec3(v: &serde_json::Value) -> Vec3 {
 fn scene(size: u32) -> (VolumeScene, Camera) {
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir().join("scene.json")).unwrap()).unwrap();
-    let grid = read_vol(&dir().join(j["volume"].as_str().unwrap()));
+    let path = dir().join(j["volume"].as_str().unwrap());
+    let grid = nimbus_density::volume::read_vol(&path).unwrap();
+    // The official reader agrees with the minimal one written from conventions.md.
+    assert_eq!(grid, read_vol(&path));
     let occ = Occupancy::build(&grid, 4);
     let phase = Registry::builtin()
         .phases

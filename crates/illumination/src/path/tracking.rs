@@ -10,6 +10,7 @@
 use glam::Vec3;
 use nimbus_core::rng::SplitMix64;
 use nimbus_core::{Bbox, Error, Result};
+use nimbus_density::occupancy::inflate;
 use nimbus_density::{DensityGrid, Occupancy};
 
 /// Below this ratio-tracking transmittance, Russian roulette: survive with probability T/T_RR
@@ -296,7 +297,9 @@ pub(crate) fn dual_majorants(grid: &DensityGrid) -> Result<Vec<f32>> {
         let (k0, k1) = pair(m, d.nz);
         for j in 0..my {
             for i in 0..mx {
-                out[(m * my + j) * mx + i] = ay[(k0 * my + j) * mx + i].max(ay[(k1 * my + j) * mx + i]);
+                // Raised past the few ulps a float trilinear sample can overshoot its corners.
+                out[(m * my + j) * mx + i] =
+                    inflate(ay[(k0 * my + j) * mx + i].max(ay[(k1 * my + j) * mx + i]));
             }
         }
     }

@@ -33,7 +33,6 @@ pub struct Walk {
 pub struct Tracker<'a> {
     grid: &'a DensityGrid,
     occ: &'a Occupancy,
-    bbox: Bbox,
     sigma_t: f32,
     min: Vec3,
     inv_h: Vec3,
@@ -44,6 +43,8 @@ pub struct Tracker<'a> {
     /// bricks whose majorant optical depth is large; empty when not needed.
     dual: Vec<f32>,
     ddims: [i32; 3],
+    /// World box of the occupied bricks (walks are clipped to it); `None` when all are empty.
+    occupied: Option<Bbox>,
 }
 
 /// Brick majorant optical depth across one cell above which the dual-cell majorants are used
@@ -185,7 +186,6 @@ impl<'a> Tracker<'a> {
         let mut tr = Tracker {
             grid,
             occ,
-            bbox: grid.bbox,
             sigma_t,
             min: grid.bbox.min,
             inv_h: h.recip(),
@@ -193,6 +193,7 @@ impl<'a> Tracker<'a> {
             bdims: [want[0] as i32, want[1] as i32, want[2] as i32],
             dual: Vec::new(),
             ddims: [d.nx as i32 + 1, d.ny as i32 + 1, d.nz as i32 + 1],
+            occupied: occupied_box(grid, occ),
         };
         let hmax = h.max_element();
         if sigma_t * occ.global_max() * hmax > REFINE_TAU {
@@ -226,7 +227,7 @@ impl<'a> Tracker<'a> {
     /// `want_collision` (stops at the collision unless `want_t`).
     pub fn walk(&self, o: Vec3, d: Vec3, want_t: bool, want_collision: bool, rng: &mut SplitMix64) -> Walk {
         let out = Walk { transmittance: 1.0, collision: None, steps: 0 };
-        let Some((t0, t1)) = self.bbox.intersect(o, d) else {
+        let Some((t0, t1)) = self.occupied.and_then(|b| b.intersect(o, d)) else {
             return out;
         };
         if t1 <= t0 || self.sigma_t == 0.0 || !(want_t || want_collision) {
@@ -265,6 +266,35 @@ impl<'a> Tracker<'a> {
             }
         }
     }
+}
+
+/// World box of the bricks with a non-zero majorant (clipped to the grid's box).
+fn occupied_box(grid: &DensityGrid, occ: &Occupancy) -> Option<Bbox> {
+    let bd = occ.bdims;
+    let (mut lo, mut hi) = ([usize::MAX; 3], [0usize; 3]);
+    for k in 0..bd.nz {
+        for j in 0..bd.ny {
+            for i in 0..bd.nx {
+                if occ.max[bd.index(i, j, k)] > 0.0 {
+                    for (a, v) in [i, j, k].into_iter().enumerate() {
+                        lo[a] = lo[a].min(v);
+                        hi[a] = hi[a].max(v + 1);
+                    }
+                }
+            }
+        }
+    }
+    if lo[0] == usize::MAX {
+        return None;
+    }
+    let n = grid.dims.as_array();
+    let h = grid.bbox.cell_size(grid.dims);
+    let b = occ.brick;
+    let cell = |a: usize, v: usize| grid.bbox.min[a] + (v * b).min(n[a]) as f32 * h[a];
+    let min = Vec3::new(cell(0, lo[0]), cell(1, lo[1]), cell(2, lo[2])).max(grid.bbox.min);
+    let max = Vec3::new(cell(0, hi[0]), cell(1, hi[1]), cell(2, hi[2])).min(grid.bbox.max);
+    // The full box when rounding would make the clipped one empty.
+    Some(Bbox::new(min, max).unwrap_or(grid.bbox))
 }
 
 /// Dual-cell majorants of a grid (see [`Tracker`]), refusing absurd sizes before allocating.

@@ -168,6 +168,20 @@ fn stress_cases_stay_finite_and_bounded() {
     }
 }
 
+#[test]
+fn bench_rows_are_measured() {
+    let rows =
+        nimbus_illumination::path::path_bench_rows(phase("henyey-greenstein", Some(0.5)), 8, 1, 1).unwrap();
+    assert_eq!(rows.len(), 2);
+    for r in &rows {
+        assert!(r.seconds > 0.0 && r.paths_per_s > 0.0 && r.bounces.is_finite(), "{r:?}");
+    }
+    // Full multiple scattering bounces more than single scattering.
+    assert!(rows[1].bounces > rows[0].bounces);
+    let t = nimbus_phase::phase_bench_rows(0.8, 64, 1).unwrap();
+    assert!(t.iter().any(|r| r.name.contains("clamped")) && t.iter().all(|r| r.rms_vs_cs.is_finite()));
+}
+
 /// `cargo test --release -p nimbus-tests --test pathtracer_stress -- --ignored --nocapture`
 #[test]
 #[ignore = "benchmark: prints tables"]

@@ -75,8 +75,26 @@ fn rms_vs(p: &dyn PhaseFunction, r: &dyn PhaseFunction) -> (f64, f64) {
     ((e2 / n as f64).sqrt(), (e2 / r2).sqrt() * 100.0)
 }
 
-/// The table for asymmetry `g` over `n` cosines, `reps` repetitions (median reported).
-pub fn phase_bench_table(g: f32, n: usize, reps: usize) -> Result<String> {
+/// One row of Table 1.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PhaseBenchRow {
+    pub name: String,
+    /// Median ns per evaluation, one opaque call at a time.
+    pub scalar_ns: f64,
+    /// Median ns per evaluation in a vectorisable loop over an array.
+    pub vector_ns: f64,
+    /// RMS difference from Cornette-Shanks at the same g (1/sr), and relative to CS's own RMS (%).
+    pub rms_vs_cs: f64,
+    pub pct_vs_cs: f64,
+    /// The same against Henyey-Greenstein.
+    pub rms_vs_hg: f64,
+    pub pct_vs_hg: f64,
+}
+
+/// Table 1 rows for asymmetry `g` over `n` cosines, `reps` repetitions (median reported).
+pub fn phase_bench_rows(g: f32, n: usize, reps: usize) -> Result<Vec<PhaseBenchRow>> {
+    let n = n.max(1);
+    let reps = reps.max(1);
     let mu: Vec<f32> = (0..n).map(|i| -1.0 + 2.0 * ((i * 7919) % n) as f32 / n as f32).collect();
     let cs = CornetteShanks::new(g);
     let hgf = HenyeyGreenstein { g };
@@ -86,15 +104,29 @@ pub fn phase_bench_table(g: f32, n: usize, reps: usize) -> Result<String> {
     let fan_r = Fan2014::new(g, false, clamp)?;
     let fan_label = if clamp { " clamped" } else { "" };
     let lut = Tabulated::new((0..256).map(|i| cs.eval(-1.0 + 2.0 * i as f32 / 255.0)).collect())?;
-    let mut rows: Vec<(String, (f64, f64), &dyn PhaseFunction)> = Vec::new();
-    rows.push((format!("henyey-greenstein g={g}"), time(&hgf, &mu, reps), &hgf));
     let powf = HgPowf { g };
-    rows.push((format!("HG (powf 1.5) g={g}"), time(&powf, &mu, reps), &powf));
-    rows.push((format!("cornette-shanks g={g}"), time(&cs, &mu, reps), &cs));
-    rows.push((format!("fan2014 normalised{fan_label} g={g}"), time(&fan_n, &mu, reps), &fan_n));
-    rows.push((format!("fan2014 raw{fan_label} g={g}"), time(&fan_r, &mu, reps), &fan_r));
-    rows.push(("rayleigh".into(), time(&Rayleigh, &mu, reps), &Rayleigh));
-    rows.push(("tabulated 256 (CS)".into(), time(&lut, &mu, reps), &lut));
+    let timed: Vec<(String, (f64, f64), &dyn PhaseFunction)> = vec![
+        (format!("henyey-greenstein g={g}"), time(&hgf, &mu, reps), &hgf),
+        (format!("HG (powf 1.5) g={g}"), time(&powf, &mu, reps), &powf),
+        (format!("cornette-shanks g={g}"), time(&cs, &mu, reps), &cs),
+        (format!("fan2014 normalised{fan_label} g={g}"), time(&fan_n, &mu, reps), &fan_n),
+        (format!("fan2014 raw{fan_label} g={g}"), time(&fan_r, &mu, reps), &fan_r),
+        ("rayleigh".into(), time(&Rayleigh, &mu, reps), &Rayleigh),
+        ("tabulated 256 (CS)".into(), time(&lut, &mu, reps), &lut),
+    ];
+    Ok(timed
+        .into_iter()
+        .map(|(name, (scalar_ns, vector_ns), p)| {
+            let (rms_vs_cs, pct_vs_cs) = rms_vs(p, &cs);
+            let (rms_vs_hg, pct_vs_hg) = rms_vs(p, &hgf);
+            PhaseBenchRow { name, scalar_ns, vector_ns, rms_vs_cs, pct_vs_cs, rms_vs_hg, pct_vs_hg }
+        })
+        .collect())
+}
+
+/// The table for asymmetry `g` as text.
+pub fn phase_bench_table(g: f32, n: usize, reps: usize) -> Result<String> {
+    let rows = phase_bench_rows(g, n, reps)?;
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -105,15 +137,18 @@ pub fn phase_bench_table(g: f32, n: usize, reps: usize) -> Result<String> {
         "{:<34} {:>9} {:>9} {:>12} {:>8} {:>12} {:>8}",
         "function", "scalar", "vector", "rms vs CS", "% CS", "rms vs HG", "% HG"
     );
-    for (name, (ts, tv), p) in &rows {
-        let (ec, pc) = rms_vs(*p, &cs);
-        let (eh, ph) = rms_vs(*p, &hgf);
-        let _ = writeln!(s, "{name:<34} {ts:>9.2} {tv:>9.3} {ec:>12.5} {pc:>7.1}% {eh:>12.5} {ph:>7.1}%");
+    for r in &rows {
+        let _ = writeln!(
+            s,
+            "{:<34} {:>9.2} {:>9.3} {:>12.5} {:>7.1}% {:>12.5} {:>7.1}%",
+            r.name, r.scalar_ns, r.vector_ns, r.rms_vs_cs, r.pct_vs_cs, r.rms_vs_hg, r.pct_vs_hg
+        );
     }
+    let raw = Fan2014::new(g, false, g.abs() > crate::fan2014::NEGATIVE_ABOVE)?;
     let _ = writeln!(
         s,
         "(rms in 1/sr over cos θ uniform in [-1, 1]; % relative to the reference's own rms; fan2014 raw integrates to {:.3})",
-        fan_r.integral()
+        raw.integral()
     );
     Ok(s)
 }

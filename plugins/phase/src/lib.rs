@@ -17,7 +17,7 @@ pub mod warp;
 mod tests;
 
 pub use analytic::{CornetteShanks, DoubleHg, HenyeyGreenstein, Isotropic, Rayleigh};
-pub use bench::run_phase_bench;
+pub use bench::{phase_bench_rows, phase_bench_table, run_phase_bench, PhaseBenchRow};
 pub use fan2014::Fan2014;
 pub use tabulated::Tabulated;
 

@@ -58,9 +58,57 @@ pub fn bench_scene(phase: Arc<dyn PhaseFunction>, size: u32) -> Result<(VolumeSc
     Ok((scene, cam))
 }
 
-/// `nimbus bench path`: throughput of both modes (median of 3 renders each).
+/// One measured configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PathBenchRow {
+    pub mode: PathMode,
+    pub spp: u32,
+    /// Median seconds per render.
+    pub seconds: f64,
+    pub paths_per_s: f64,
+    pub scatter_events_per_s: f64,
+    pub tracking_steps_per_s: f64,
+    /// Scattering events per camera path.
+    pub bounces: f64,
+}
+
+/// Throughput of both modes on [`bench_scene`] at `size`² pixels, median of `reps` renders.
+pub fn path_bench_rows(
+    phase: Arc<dyn PhaseFunction>,
+    size: u32,
+    spp: u32,
+    reps: usize,
+) -> Result<Vec<PathBenchRow>> {
+    let (scene, cam) = bench_scene(phase, size)?;
+    let mut rows = Vec::new();
+    for mode in [PathMode::SingleScatter, PathMode::Full] {
+        let pt = PathTracer { spp, seed: 1, mode, max_depth: None };
+        let mut times = Vec::new();
+        let mut stats = Default::default();
+        for _ in 0..reps.max(1) {
+            let t = Instant::now();
+            stats = pt.render(&scene, &cam)?.stats;
+            times.push(t.elapsed().as_secs_f64());
+        }
+        times.sort_by(f64::total_cmp);
+        let sec = times[times.len() / 2];
+        let s: super::PathStats = stats;
+        rows.push(PathBenchRow {
+            mode,
+            spp,
+            seconds: sec,
+            paths_per_s: s.paths as f64 / sec,
+            scatter_events_per_s: s.scatter_events as f64 / sec,
+            tracking_steps_per_s: s.tracking_steps as f64 / sec,
+            bounces: s.scatter_events as f64 / s.paths as f64,
+        });
+    }
+    Ok(rows)
+}
+
+/// `nimbus bench path`: throughput of both modes (median of 3 renders each), printed.
 pub fn run_path_bench(phase: Arc<dyn PhaseFunction>) -> Result<()> {
-    let (scene, cam) = bench_scene(phase, 64)?;
+    let rows = path_bench_rows(phase, 64, 16, 3)?;
     println!(
         "path tracer on a 48x48x40 cloud, sigma_t 18, albedo 0.98, 64x64 pixels, {} threads",
         rayon::current_num_threads()
@@ -69,28 +117,16 @@ pub fn run_path_bench(phase: Arc<dyn PhaseFunction>) -> Result<()> {
         "{:<8} {:>5} {:>10} {:>12} {:>14} {:>14} {:>9}",
         "mode", "spp", "ms", "paths/s", "scatters/s", "steps/s", "bounces"
     );
-    for (mode, spp) in [(PathMode::SingleScatter, 16), (PathMode::Full, 16)] {
-        let pt = PathTracer { spp, seed: 1, mode, max_depth: None };
-        let mut times = Vec::new();
-        let mut stats = None;
-        for _ in 0..3 {
-            let t = Instant::now();
-            let img = pt.render(&scene, &cam)?;
-            times.push(t.elapsed().as_secs_f64());
-            stats = Some(img.stats);
-        }
-        times.sort_by(f64::total_cmp);
-        let s = stats.expect("three renders");
-        let sec = times[1];
+    for r in rows {
         println!(
             "{:<8} {:>5} {:>10.1} {:>12.0} {:>14.0} {:>14.0} {:>9.2}",
-            if mode == PathMode::Full { "full" } else { "single" },
-            spp,
-            sec * 1e3,
-            s.paths as f64 / sec,
-            s.scatter_events as f64 / sec,
-            s.tracking_steps as f64 / sec,
-            s.scatter_events as f64 / s.paths as f64
+            if r.mode == PathMode::Full { "full" } else { "single" },
+            r.spp,
+            r.seconds * 1e3,
+            r.paths_per_s,
+            r.scatter_events_per_s,
+            r.tracking_steps_per_s,
+            r.bounces
         );
     }
     Ok(())

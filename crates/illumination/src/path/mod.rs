@@ -30,7 +30,7 @@ pub mod tracking;
 #[cfg(test)]
 mod tests;
 
-pub use bench::run_path_bench;
+pub use bench::{path_bench_rows, run_path_bench, PathBenchRow};
 pub use tracking::{Tracker, Walk};
 
 use crate::VolumeScene;

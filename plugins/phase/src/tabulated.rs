@@ -10,6 +10,9 @@ use std::f64::consts::PI;
 pub struct Tabulated {
     /// Normalised values at the n nodes.
     values: Vec<f32>,
+    /// Per segment (value at its start, slope per unit of the node coordinate), n − 1 of them:
+    /// one bounds check per evaluation.
+    segs: Vec<[f32; 2]>,
     /// CDF at the nodes (n values, cdf[0] = 0, cdf[n − 1] = 1).
     cdf: Vec<f64>,
     /// ∫ p dΩ of the stored (f32-rounded) values, 1 up to rounding; scales the CDF back.
@@ -52,7 +55,8 @@ impl Tabulated {
         for c in &mut cdf {
             *c /= norm;
         }
-        Ok(Tabulated { values, cdf, norm, mean_cosine: (first / norm) as f32 })
+        let segs = values.windows(2).map(|w| [w[0], w[1] - w[0]]).collect();
+        Ok(Tabulated { values, segs, cdf, norm, mean_cosine: (first / norm) as f32 })
     }
 
     pub fn values(&self) -> &[f32] {
@@ -66,12 +70,13 @@ impl PhaseFunction for Tabulated {
     }
     #[inline]
     fn eval(&self, mu: f32) -> f32 {
-        let n = self.values.len();
-        let mu = if mu.is_nan() { 1.0 } else { mu.clamp(-1.0, 1.0) };
-        let x = (mu + 1.0) * 0.5 * (n - 1) as f32;
-        let i = (x as usize).min(n - 2);
-        let f = x - i as f32;
-        self.values[i] + f * (self.values[i + 1] - self.values[i])
+        let m = self.segs.len();
+        // max/min rather than clamp: a NaN becomes −1 instead of propagating.
+        let mu = mu.max(-1.0).min(1.0);
+        let x = (mu + 1.0) * (0.5 * m as f32);
+        let i = (x as usize).min(m - 1);
+        let [v, slope] = self.segs[i];
+        v + (x - i as f32) * slope
     }
     fn sample_cos(&self, u: f32) -> (f32, f32) {
         let n = self.values.len();

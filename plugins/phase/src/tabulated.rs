@@ -72,6 +72,7 @@ impl PhaseFunction for Tabulated {
     fn eval(&self, mu: f32) -> f32 {
         let m = self.segs.len();
         // max/min rather than clamp: a NaN becomes −1 instead of propagating.
+        #[allow(clippy::manual_clamp)]
         let mu = mu.max(-1.0).min(1.0);
         let x = (mu + 1.0) * (0.5 * m as f32);
         let i = (x as usize).min(m - 1);

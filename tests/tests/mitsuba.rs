@@ -186,7 +186,9 @@ fn compare(name: &str, img: &PathImage, b: usize, tol: f64) -> Report {
 fn assert_agrees(r: &Report, tol: f64) {
     assert!(r.blocks >= 40, "the cloud should cover many blocks, got {}", r.blocks);
     assert!(r.worst_beyond_noise < tol, "{r:?}: a block differs beyond noise by more than {tol}");
-    assert!(r.bias.abs() < tol / 2.0 + 3.0 * r.bias_se, "{r:?}: overall bias beyond {tol}/2 + 3σ");
+    // The overall bias is held tighter than the per-block target: a 3 % error in the sun's
+    // irradiance (1.7–1.8 % overall) fails it.
+    assert!(r.bias.abs() < tol / 4.0 + 3.0 * r.bias_se, "{r:?}: overall bias beyond {tol}/4 + 3σ");
     let n = r.blocks as f64;
     assert!(
         r.excess_chi2 < 1.0 + 4.0 * (2.0 / n).sqrt(),

@@ -103,6 +103,19 @@ fn bad_input_is_refused() {
     bad.occupancy = Arc::new(Occupancy::build(&cloud(9), 4));
     let e = pt.render(&bad, &camera(4)).unwrap_err();
     assert!(e.message.contains("occupancy"), "{e}");
+    // Fields set directly, around the checked constructors.
+    let mut bad = s.clone();
+    bad.medium.albedo = 1.5;
+    assert!(pt.render(&bad, &camera(4)).is_err());
+    let mut bad = s.clone();
+    bad.sun.dir = Vec3::new(0.0, 0.0, 2.0);
+    assert!(pt.render(&bad, &camera(4)).is_err());
+    let mut bad = s.clone();
+    bad.sky.radiance = f32::NAN;
+    assert!(pt.render(&bad, &camera(4)).is_err());
+    let mut bad = s.clone();
+    bad.medium.sigma_t = f32::INFINITY;
+    assert!(pt.render(&bad, &camera(4)).is_err());
 }
 
 #[test]

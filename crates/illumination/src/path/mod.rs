@@ -204,6 +204,27 @@ impl Ctx<'_> {
     }
 }
 
+/// The scene's public fields can be set directly; refuse values the tracer cannot make sense of.
+fn check_scene(scene: &VolumeScene) -> Result<()> {
+    let m = scene.medium;
+    if !(0.0..=1.0).contains(&m.albedo) {
+        return Err(Error::new(format!("path tracer: albedo {} is outside [0, 1]", m.albedo)));
+    }
+    let s = scene.sun;
+    if !s.dir.is_finite() || (s.dir.length() - 1.0).abs() > 1e-3 {
+        return Err(Error::new(format!("path tracer: sun direction {} is not a unit vector", s.dir))
+            .with_help("build the sun with Sun::new, which normalises the direction"));
+    }
+    let ok = |v: f32| v.is_finite() && v >= 0.0;
+    let ok3 = |c: Vec3| ok(c.x) && ok(c.y) && ok(c.z);
+    if !(ok(s.irradiance) && ok3(s.color) && ok(scene.sky.radiance) && ok3(scene.sky.color)) {
+        return Err(Error::new(
+            "path tracer: sun irradiance, sky radiance and their colours must be finite and >= 0",
+        ));
+    }
+    Ok(())
+}
+
 impl PathTracer {
     /// Render `scene` through `cam`.
     pub fn render(&self, scene: &VolumeScene, cam: &Camera) -> Result<PathImage> {
@@ -214,6 +235,7 @@ impl PathTracer {
             ))
             .with_help("choose spp between 1 and a few thousand"));
         }
+        check_scene(scene)?;
         let basis = cam.basis()?;
         let (w, h) = (basis.width, basis.height);
         check_memory(w as u64 * h as u64 * 20, &format!("a {w}x{h} path-traced image"))?;

@@ -91,6 +91,23 @@ fn single_scatter_mode_is_full_with_one_bounce() {
 }
 
 #[test]
+fn sun_and_sky_colours_stay_separate() {
+    let mut s = scene(cloud(12), 10.0, 0.9, phase("henyey-greenstein", Some(0.4)), Vec3::new(0.3, 0.2, 0.9));
+    s.sun.color = Vec3::new(1.0, 0.5, 0.0);
+    s.sky.color = Vec3::new(0.0, 0.0, 1.0);
+    let img =
+        PathTracer { spp: 8, seed: 4, mode: PathMode::Full, max_depth: None }.render(&s, &camera(8)).unwrap();
+    let mut lit = 0;
+    for p in &img.image.data {
+        // Sunlight only in R and G (2 : 1), sky light only in B.
+        assert!((p[0] - 2.0 * p[1]).abs() <= 1e-5 * p[0].max(1e-3), "{p:?}");
+        assert!(p[2] > 0.0);
+        lit += (p[0] > 0.0) as usize;
+    }
+    assert!(lit > 10);
+}
+
+#[test]
 fn bad_input_is_refused() {
     let s = scene(cloud(8), 10.0, 0.9, phase("isotropic", None), Vec3::Z);
     let pt = PathTracer { spp: 0, seed: 1, mode: PathMode::Full, max_depth: None };

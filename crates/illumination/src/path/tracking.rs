@@ -127,8 +127,11 @@ impl Track {
         b: Vec3,
         rng: &mut SplitMix64,
     ) -> bool {
+        if t_end <= self.t {
+            return false;
+        }
         if maj <= 0.0 {
-            self.t = self.t.max(t_end);
+            self.t = t_end;
             return false;
         }
         let inv_maj = 1.0 / maj;

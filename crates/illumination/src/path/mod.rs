@@ -13,8 +13,9 @@
 //!   collision along ω' is the next vertex. Phase sampling is the ideal importance sampling of a
 //!   constant sky, so no MIS is needed, and an escaping path never adds the sky a second time;
 //! - the path continues with throughput β·a·w and Russian roulette of survival min(1, β·a·w),
-//!   after which β is at most max(1, w): weights stay bounded (variance-bounded roulette; for
-//!   exact samplers it is exactly analog absorption, β ≡ 1). No other termination — bounces are
+//!   surviving paths continuing with β = 1 (variance-bounded roulette: β never exceeds 1 except
+//!   through sampler weights w > 1, which stay within a few percent of 1 for the tabulated
+//!   samplers; for exact samplers it is exactly analog absorption, β ≡ 1). No other termination — bounces are
 //!   unlimited — except an optional `max_depth` and a safety cap of [`DEPTH_CAP`] scattering
 //!   events (counted in [`PathStats::truncated`]; reached only in thick albedo-1 media).
 //!

@@ -91,6 +91,23 @@ fn single_scatter_mode_is_full_with_one_bounce() {
 }
 
 #[test]
+fn sun_and_sky_colours_stay_separate() {
+    let mut s = scene(cloud(12), 10.0, 0.9, phase("henyey-greenstein", Some(0.4)), Vec3::new(0.3, 0.2, 0.9));
+    s.sun.color = Vec3::new(1.0, 0.5, 0.0);
+    s.sky.color = Vec3::new(0.0, 0.0, 1.0);
+    let img =
+        PathTracer { spp: 8, seed: 4, mode: PathMode::Full, max_depth: None }.render(&s, &camera(8)).unwrap();
+    let mut lit = 0;
+    for p in &img.image.data {
+        // Sunlight only in R and G (2 : 1), sky light only in B.
+        assert!((p[0] - 2.0 * p[1]).abs() <= 1e-5 * p[0].max(1e-3), "{p:?}");
+        assert!(p[2] > 0.0);
+        lit += (p[0] > 0.0) as usize;
+    }
+    assert!(lit > 10);
+}
+
+#[test]
 fn bad_input_is_refused() {
     let s = scene(cloud(8), 10.0, 0.9, phase("isotropic", None), Vec3::Z);
     let pt = PathTracer { spp: 0, seed: 1, mode: PathMode::Full, max_depth: None };
@@ -103,6 +120,19 @@ fn bad_input_is_refused() {
     bad.occupancy = Arc::new(Occupancy::build(&cloud(9), 4));
     let e = pt.render(&bad, &camera(4)).unwrap_err();
     assert!(e.message.contains("occupancy"), "{e}");
+    // Fields set directly, around the checked constructors.
+    let mut bad = s.clone();
+    bad.medium.albedo = 1.5;
+    assert!(pt.render(&bad, &camera(4)).is_err());
+    let mut bad = s.clone();
+    bad.sun.dir = Vec3::new(0.0, 0.0, 2.0);
+    assert!(pt.render(&bad, &camera(4)).is_err());
+    let mut bad = s.clone();
+    bad.sky.radiance = f32::NAN;
+    assert!(pt.render(&bad, &camera(4)).is_err());
+    let mut bad = s.clone();
+    bad.medium.sigma_t = f32::INFINITY;
+    assert!(pt.render(&bad, &camera(4)).is_err());
 }
 
 #[test]
@@ -166,6 +196,20 @@ fn stress_cases_stay_finite_and_bounded() {
             }
         }
     }
+}
+
+#[test]
+fn bench_rows_are_measured() {
+    let rows =
+        nimbus_illumination::path::path_bench_rows(phase("henyey-greenstein", Some(0.5)), 8, 1, 1).unwrap();
+    assert_eq!(rows.len(), 2);
+    for r in &rows {
+        assert!(r.seconds > 0.0 && r.paths_per_s > 0.0 && r.bounces.is_finite(), "{r:?}");
+    }
+    // Full multiple scattering bounces more than single scattering.
+    assert!(rows[1].bounces > rows[0].bounces);
+    let t = nimbus_phase::phase_bench_rows(0.8, 64, 1).unwrap();
+    assert!(t.iter().any(|r| r.name.contains("clamped")) && t.iter().all(|r| r.rms_vs_cs.is_finite()));
 }
 
 /// `cargo test --release -p nimbus-tests --test pathtracer_stress -- --ignored --nocapture`

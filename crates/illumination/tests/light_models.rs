@@ -535,6 +535,32 @@ fn cache_recomputes_only_on_relevant_changes() {
 }
 
 #[test]
+fn reused_buffers_give_fresh_results() {
+    // Recomputing into an earlier volume (other density, other occupied bricks) must equal a
+    // fresh computation exactly, for every model.
+    let dims = Dims::new(24, 20, 22, 4.0).unwrap();
+    let a = random_scene(61, dims, 8.0, Vec3::new(-0.4, 0.5, 0.77));
+    let b = random_scene(62, dims, 8.0, Vec3::new(0.3, 0.1, 0.8));
+    for (name, kv) in [
+        ("single", vec![]),
+        ("single", vec![("integrator", "lattice"), ("sky", "unoccluded")]),
+        ("mfs", vec![]),
+        ("mfs", vec![("sky", "none")]),
+        ("octaves", vec![]),
+        ("octaves", vec![("octaves", "1"), ("sky", "none")]),
+    ] {
+        let m = model(name, &kv);
+        let mut cache = LightCache::new(m.clone());
+        drop(cache.update(&a, 1).unwrap());
+        let got = cache.update(&b, 2).unwrap();
+        assert_eq!(*got, m.compute(&b).unwrap(), "{name} {kv:?}");
+        drop(got);
+        let got = cache.update(&a, 3).unwrap();
+        assert_eq!(*got, m.compute(&a).unwrap(), "{name} {kv:?}");
+    }
+}
+
+#[test]
 fn parameters_are_checked() {
     let cat = catalog();
     assert_eq!(cat.names(), vec!["single", "mfs", "octaves"]);

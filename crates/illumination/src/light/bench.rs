@@ -170,7 +170,16 @@ pub fn run_bench_sizes(sizes: &[usize], threads: &[usize]) -> Result<()> {
                     .num_threads(t)
                     .build()
                     .map_err(|e| Error::new(format!("cannot start {t} threads: {e}")))?;
-                let ms = pool.install(|| time_ms(|| model.compute(&scene).map(|_| ())))?;
+                // Per update: a new density version each time, the cache recomputing into the
+                // previous buffers (as a frame loop would).
+                let mut cache = LightCache::new(model.clone());
+                let mut version = 0;
+                let ms = pool.install(|| {
+                    time_ms(|| {
+                        version += 1;
+                        cache.update(&scene, version).map(|_| ())
+                    })
+                })?;
                 println!("{label:<24} {n:>5} {t:>8} {ms:>10.3} {:>10}", target(label, n));
             }
         }

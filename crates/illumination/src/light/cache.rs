@@ -73,12 +73,14 @@ pub struct LightCache {
     model: Arc<dyn LightModel>,
     key: Option<Key>,
     volume: Option<Arc<LightVolume>>,
+    /// Occupancy of the scene `volume` was computed for.
+    occupancy: Option<Arc<nimbus_density::Occupancy>>,
     computes: u64,
 }
 
 impl LightCache {
     pub fn new(model: Arc<dyn LightModel>) -> LightCache {
-        LightCache { model, key: None, volume: None, computes: 0 }
+        LightCache { model, key: None, volume: None, occupancy: None, computes: 0 }
     }
 
     pub fn model(&self) -> &Arc<dyn LightModel> {
@@ -86,7 +88,8 @@ impl LightCache {
     }
 
     /// The light volume for `scene`, whose density is identified by `density_version` (bump it
-    /// whenever the density changes). Recomputes only if something the light depends on changed.
+    /// whenever the density changes). Recomputes only if something the light depends on changed,
+    /// into the previous volume's buffers if the caller has dropped its handle to it.
     pub fn update(&mut self, scene: &VolumeScene, density_version: u64) -> Result<Arc<LightVolume>> {
         let b = scene.density.bbox;
         let key = Key {
@@ -105,11 +108,22 @@ impl LightCache {
                 return Ok(v.clone());
             }
         }
-        let v = Arc::new(self.model.compute(scene)?);
+        // Reuse the previous buffers when nobody else holds them.
+        self.key = None;
+        let reused = match (self.volume.as_mut().and_then(Arc::get_mut), &self.occupancy) {
+            (Some(vol), Some(occ)) => {
+                self.model.compute_into(scene, vol, Some(occ))?;
+                true
+            }
+            _ => false,
+        };
+        if !reused {
+            self.volume = Some(Arc::new(self.model.compute(scene)?));
+        }
         self.key = Some(key);
-        self.volume = Some(v.clone());
+        self.occupancy = Some(scene.occupancy.clone());
         self.computes += 1;
-        Ok(v)
+        Ok(self.volume.clone().expect("just computed"))
     }
 
     /// [`Self::update`] identifying the density by a hash of its values and its occupancy.
@@ -122,6 +136,7 @@ impl LightCache {
     pub fn invalidate(&mut self) {
         self.key = None;
         self.volume = None;
+        self.occupancy = None;
     }
 
     /// How many times the model has been run.

@@ -22,6 +22,7 @@ pub use models::{light_entries, Integrator, Mfs, MfsForm, Octaves, Single, SkyTe
 
 use crate::VolumeScene;
 use nimbus_core::{Bbox, Dims, Result};
+use nimbus_density::Occupancy;
 
 /// Per-voxel light on the density grid's cell centres, normalised to unit sun irradiance and
 /// unit sky radiance so colour and intensity changes need no relighting.
@@ -50,6 +51,21 @@ pub trait LightModel: Send + Sync + std::fmt::Debug {
     fn name(&self) -> &str;
     /// Compute the light volume for a scene.
     fn compute(&self, scene: &VolumeScene) -> Result<LightVolume>;
+
+    /// Recompute into `out`, reusing its buffers (no allocation, no page faults). `out` holds
+    /// an earlier result of this model, or anything if `stale` is None; `stale` is the
+    /// occupancy of that earlier scene (cells of bricks it marks empty are known to be zero).
+    /// The result equals [`Self::compute`]'s exactly.
+    fn compute_into(
+        &self,
+        scene: &VolumeScene,
+        out: &mut LightVolume,
+        stale: Option<&Occupancy>,
+    ) -> Result<()> {
+        let _ = stale;
+        *out = self.compute(scene)?;
+        Ok(())
+    }
 }
 
 /// Visit the flat index of every cell of an occupied brick, in memory order.

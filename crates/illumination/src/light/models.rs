@@ -6,6 +6,7 @@ use crate::VolumeScene;
 use nimbus_core::{
     geom::check_memory, Entry, Error, ParamKind, ParamSpec, PluginInfo, PluginKind, Resolved, Result,
 };
+use nimbus_density::Occupancy;
 use rayon::prelude::*;
 use std::f32::consts::PI;
 use std::sync::Arc;
@@ -37,27 +38,78 @@ pub enum SkyTerm {
 }
 
 impl SkyTerm {
-    fn fill(&self, scene: &VolumeScene, n: usize) -> Result<Vec<f32>> {
+    fn channel(&self) -> bool {
+        !matches!(self, SkyTerm::None)
+    }
+    fn fill(&self, scene: &VolumeScene, sky_out: &mut [f32]) -> Result<()> {
         match *self {
-            SkyTerm::None => Ok(Vec::new()),
+            SkyTerm::None => Ok(()),
             SkyTerm::Unoccluded => {
-                let mut v = vec![0.0; n];
-                sky::unoccluded(scene, &mut v);
-                Ok(v)
+                sky::unoccluded(scene, sky_out);
+                Ok(())
             }
-            SkyTerm::Occluded { dirs, kappa } => {
-                let mut v = vec![0.0; n];
-                sky::occluded(scene, dirs, kappa, &mut v)?;
-                Ok(v)
-            }
+            SkyTerm::Occluded { dirs, kappa } => sky::occluded(scene, dirs, kappa, sky_out),
         }
     }
 }
 
-fn alloc(scene: &VolumeScene, channels: usize) -> Result<usize> {
+/// Make `out` ready for a computation on `scene`: the used channels sized and zero outside the
+/// occupied bricks (only the bricks `stale` marked occupied can hold old values), the unused
+/// channels empty.
+fn prepare(
+    scene: &VolumeScene,
+    out: &mut LightVolume,
+    used: [bool; 3],
+    stale: Option<&Occupancy>,
+) -> Result<()> {
     let n = scene.density.dims.cells();
-    check_memory((n * 4 * channels) as u64, &format!("a {} light volume", scene.density.dims))?;
-    Ok(n)
+    let count = used.iter().filter(|u| **u).count();
+    check_memory((n * 4 * count) as u64, &format!("a {} light volume", scene.density.dims))?;
+    let occ = &scene.occupancy;
+    let same =
+        stale.is_some_and(|s| s.brick == occ.brick && s.bdims == occ.bdims) && out.dims == scene.density.dims;
+    let d = scene.density.dims;
+    let b = occ.brick;
+    for (ch, u) in [&mut out.sun, &mut out.ms, &mut out.sky].into_iter().zip(used) {
+        if !u {
+            *ch = Vec::new();
+        } else if ch.len() != n {
+            *ch = vec![0.0; n];
+        } else if same {
+            let stale = stale.expect("checked above");
+            for bk in 0..occ.bdims.nz {
+                for bj in 0..occ.bdims.ny {
+                    for bi in 0..occ.bdims.nx {
+                        let bx = occ.bdims.index(bi, bj, bk);
+                        if stale.max[bx] > 0.0 && occ.max[bx] == 0.0 {
+                            for k in bk * b..((bk + 1) * b).min(d.nz) {
+                                for j in bj * b..((bj + 1) * b).min(d.ny) {
+                                    let row = d.index(0, j, k);
+                                    ch[row + bi * b..row + ((bi + 1) * b).min(d.nx)].fill(0.0);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        } else {
+            ch.fill(0.0);
+        }
+    }
+    out.dims = d;
+    out.bbox = scene.density.bbox;
+    Ok(())
+}
+
+/// An empty volume for [`prepare`] to size.
+fn empty(scene: &VolumeScene) -> LightVolume {
+    LightVolume {
+        dims: scene.density.dims,
+        bbox: scene.density.bbox,
+        sun: Vec::new(),
+        ms: Vec::new(),
+        sky: Vec::new(),
+    }
 }
 
 /// Optical depth toward the sun, exact, on occupied cells (0 elsewhere), parallel over z slices.
@@ -139,11 +191,19 @@ impl LightModel for Single {
         "single"
     }
     fn compute(&self, scene: &VolumeScene) -> Result<LightVolume> {
-        let n = alloc(scene, 2)?;
-        let mut sun = vec![0.0; n];
-        sun_channels(scene, self.integrator, |tau| [transmittance(tau)], [&mut sun]);
-        let sky = self.sky.fill(scene, n)?;
-        Ok(LightVolume { dims: scene.density.dims, bbox: scene.density.bbox, sun, ms: Vec::new(), sky })
+        let mut v = empty(scene);
+        self.compute_into(scene, &mut v, None)?;
+        Ok(v)
+    }
+    fn compute_into(
+        &self,
+        scene: &VolumeScene,
+        out: &mut LightVolume,
+        stale: Option<&Occupancy>,
+    ) -> Result<()> {
+        prepare(scene, out, [true, false, self.sky.channel()], stale)?;
+        sun_channels(scene, self.integrator, |tau| [transmittance(tau)], [&mut out.sun]);
+        self.sky.fill(scene, &mut out.sky)
     }
 }
 
@@ -193,11 +253,20 @@ impl LightModel for Mfs {
         "mfs"
     }
     fn compute(&self, scene: &VolumeScene) -> Result<LightVolume> {
-        let n = alloc(scene, 2)?;
+        let mut v = empty(scene);
+        self.compute_into(scene, &mut v, None)?;
+        Ok(v)
+    }
+    fn compute_into(
+        &self,
+        scene: &VolumeScene,
+        out: &mut LightVolume,
+        stale: Option<&Occupancy>,
+    ) -> Result<()> {
+        prepare(scene, out, [true, false, self.sky.channel()], stale)?;
         let c = self.gain(scene);
-        let mut sun = vec![0.0; n];
         let flush = sweep::flush;
-        let outs = [sun.as_mut_slice()];
+        let outs = [out.sun.as_mut_slice()];
         match self.form {
             MfsForm::Exact => {
                 // I = e^(−(1−c)·τ): sweep the effective optical depth (bilinear resampling of
@@ -228,8 +297,7 @@ impl LightModel for Mfs {
                 },
             ),
         }
-        let sky = self.sky.fill(scene, n)?;
-        Ok(LightVolume { dims: scene.density.dims, bbox: scene.density.bbox, sun, ms: Vec::new(), sky })
+        self.sky.fill(scene, &mut out.sky)
     }
 }
 
@@ -257,7 +325,17 @@ impl LightModel for Octaves {
         "octaves"
     }
     fn compute(&self, scene: &VolumeScene) -> Result<LightVolume> {
-        let n = alloc(scene, 3)?;
+        let mut v = empty(scene);
+        self.compute_into(scene, &mut v, None)?;
+        Ok(v)
+    }
+    fn compute_into(
+        &self,
+        scene: &VolumeScene,
+        out: &mut LightVolume,
+        stale: Option<&Occupancy>,
+    ) -> Result<()> {
+        prepare(scene, out, [true, true, self.sky.channel()], stale)?;
         let a = scene.medium.albedo;
         let mut weights = Vec::new();
         let mut rates = Vec::new();
@@ -265,8 +343,7 @@ impl LightModel for Octaves {
             weights.push((a * self.c).powi(i as i32) / (4.0 * PI));
             rates.push(self.b.powi(i as i32));
         }
-        let mut sun = vec![0.0; n];
-        let mut ms = vec![0.0; n];
+        let LightVolume { sun, ms, .. } = out;
         sun_channels(
             scene,
             self.integrator,
@@ -277,17 +354,16 @@ impl LightModel for Octaves {
                 }
                 [transmittance(tau), sweep::flush(m)]
             },
-            [&mut sun, &mut ms],
+            [sun, ms],
         );
-        let sky = match self.sky {
+        match self.sky {
             SkyTerm::Occluded { dirs, .. } if self.sky_diffusive => {
                 let kappa = sky::diffusion_kappa(a, scene.phase.mean_cosine());
                 SkyTerm::Occluded { dirs, kappa }
             }
             s => s,
         }
-        .fill(scene, n)?;
-        Ok(LightVolume { dims: scene.density.dims, bbox: scene.density.bbox, sun, ms, sky })
+        .fill(scene, &mut out.sky)
     }
 }
 

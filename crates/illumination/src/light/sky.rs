@@ -55,10 +55,10 @@ pub fn diffusion_kappa(albedo: f32, g: f32) -> f32 {
     (3.0 * (1.0 - albedo) * (1.0 - albedo * g)).max(0.0).sqrt().min(1.0)
 }
 
-/// Fill `sky` (zeroed, `dims.cells()` long) with the average of e^(−κ τ(x, ω')) over the
+/// Fill `sky` (`dims.cells()` long, zero outside occupied bricks) with the average of e^(−κ τ(x, ω')) over the
 /// quadrature, on the cells of occupied bricks.
 pub fn occluded(scene: &VolumeScene, dirs: usize, kappa: f32, sky: &mut [f32]) -> Result<()> {
-    for (d, w) in lebedev(dirs)? {
+    for (n, (d, w)) in lebedev(dirs)?.into_iter().enumerate() {
         sweep::sweep(
             scene,
             SweepSpec {
@@ -67,7 +67,7 @@ pub fn occluded(scene: &VolumeScene, dirs: usize, kappa: f32, sky: &mut [f32]) -
                 step: |prev, tau| (prev + tau).min(1e30),
                 emit: move |tau| [sweep::flush(w * sweep::transmittance(kappa * tau))],
                 outs: [&mut *sky],
-                accumulate: true,
+                accumulate: n > 0,
             },
         );
     }

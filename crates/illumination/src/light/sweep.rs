@@ -203,7 +203,15 @@ impl Stencil {
         }
     }
 
+    /// The two rows (len + 1 values each) the taps of `len` cells from padded index `c0` read.
+    #[inline(always)]
+    fn rows<'s>(&self, s: &'s [f32], c0: usize, len: usize) -> (&'s [f32], &'s [f32]) {
+        let i = (c0 as isize + self.off[0]) as usize;
+        (&s[i..i + len + 1], &s[i + self.w..i + self.w + len + 1])
+    }
+
     /// Bilinear samples of `dst.len()` consecutive cells starting at padded index `c0`.
+    #[allow(dead_code)]
     #[inline(always)]
     fn row(&self, s: &[f32], c0: usize, dst: &mut [f32]) {
         let len = dst.len();
@@ -319,6 +327,16 @@ pub fn sweep_grid<F, E, const N: usize>(
             run(0);
         });
     }
+}
+
+/// Cells a sweep toward `dir` computes (its per-plane rectangles), against the grid's cells:
+/// the effect of empty-space skipping.
+pub fn sweep_work(grid: &DensityGrid, occ: &Occupancy, dir: Vec3) -> (usize, usize) {
+    let g = SweepGeom::new(grid.dims, grid.bbox.cell_size(grid.dims), dir);
+    let plan = Plan::new(&g, occ, grid.dims);
+    let Some(last) = plan.last else { return (0, grid.dims.cells()) };
+    let cells = plan.state[..=last].iter().map(|r| ((r.u1 - r.u0) * (r.v1 - r.v0)).max(0) as usize).sum();
+    (cells, grid.dims.cells())
 }
 
 /// Per-plane rectangles, fixed before the sweep starts.
@@ -472,6 +490,52 @@ impl Ctx<'_> {
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2. No FMA is enabled, so results are bit-identical to
+            // the portable path (Rust never contracts a·b + c on its own).
+            return unsafe { self.worker_avx2(wk, n, barrier, state, rho, outs, step, emit) };
+        }
+        self.worker_body(wk, n, barrier, state, rho, outs, step, emit)
+    }
+
+    /// [`Self::worker_body`] compiled for AVX2 (8 lanes instead of SSE2's 4).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn worker_avx2<F, E, const N: usize>(
+        &self,
+        wk: usize,
+        n: usize,
+        barrier: &SpinBarrier,
+        state: &[Shared; 2],
+        rho: &[Shared; 3],
+        outs: &[Shared; N],
+        step: &F,
+        emit: &E,
+    ) where
+        F: Fn(f32, f32) -> f32 + Sync,
+        E: Fn(f32) -> [f32; N] + Sync,
+    {
+        self.worker_body(wk, n, barrier, state, rho, outs, step, emit)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn worker_body<F, E, const N: usize>(
+        &self,
+        wk: usize,
+        n: usize,
+        barrier: &SpinBarrier,
+        state: &[Shared; 2],
+        rho: &[Shared; 3],
+        outs: &[Shared; N],
+        step: &F,
+        emit: &E,
+    ) where
+        F: Fn(f32, f32) -> f32 + Sync,
+        E: Fn(f32) -> [f32; N] + Sync,
+    {
         let mut scratch =
             [vec![0.0; self.g.nu], vec![0.0; self.g.nu], vec![0.0; self.g.nu], vec![0.0; self.g.nu]];
         self.gather(0, &rho[0], wk, n);
@@ -486,10 +550,21 @@ impl Ctx<'_> {
             let (v0, v1) = band(r.v0.min(old.v0), r.v1.max(old.v1), wk, n);
             for v in v0..v1 {
                 // Restore the default where plane p−2 left values (this buffer held it).
+                // Only where the new rectangle will not overwrite it anyway.
                 if !old.is_empty() && v >= old.v0 && v < old.v1 {
-                    // SAFETY: row v of `cur` belongs to this worker in this phase.
-                    let row = unsafe { cur.slice(self.pidx(old.u0, v), (old.u1 - old.u0) as usize) };
-                    row.fill(self.default);
+                    let in_new = !r.is_empty() && v >= r.v0 && v < r.v1;
+                    let spans = if in_new {
+                        [(old.u0, old.u1.min(r.u0)), (old.u0.max(r.u1), old.u1)]
+                    } else {
+                        [(old.u0, old.u1), (0, 0)]
+                    };
+                    for (a, b) in spans {
+                        if a < b {
+                            // SAFETY: row v of `cur` belongs to this worker in this phase.
+                            let row = unsafe { cur.slice(self.pidx(a, v), (b - a) as usize) };
+                            row.fill(self.default);
+                        }
+                    }
                 }
                 if !r.is_empty() && v >= r.v0 && v < r.v1 {
                     self.row(p, v, r, cur, prev, r_cur, r_prev, outs, step, emit, &mut scratch);
@@ -528,28 +603,34 @@ impl Ctx<'_> {
         let (sp, hp) = (self.st_prev, self.st_half);
         let rc = unsafe { r_cur.all() };
         let rc_row = &rc[c0..c0 + len];
-        let [a, b, c, d] = scratch;
-        let (a, b, c, d) = (&mut a[..len], &mut b[..len], &mut c[..len], &mut d[..len]);
+        let _ = scratch;
         if p == 0 {
             // First plane: the half segment from the centre to the box face, in the clamped
             // outer half cell (density constant along the axis): trapezoid in the plane.
             let half = 0.25 * self.tau_scale;
-            hp.row(rc, c0, a);
+            let (h0, h1) = hp.rows(rc, c0, len);
+            let (fu, fv) = (hp.fu, hp.fv);
             for t in 0..len {
-                out[t] = step(self.default, half * (rc_row[t] + a[t]));
+                let rh = bil(h0, h1, t, fu, fv);
+                out[t] = step(self.default, half * (rc_row[t] + rh));
             }
         } else {
             let s_prev = unsafe { prev.all() };
             let rp = unsafe { r_prev.all() };
-            sp.row(s_prev, c0, a);
-            sp.row(rp, c0, b);
-            hp.row(rp, c0, c);
-            hp.row(rc, c0, d);
+            // One fused loop over eight shifted rows (bounds checks hoisted by the slicing).
+            let (s0, s1) = sp.rows(s_prev, c0, len);
+            let (p0, p1) = sp.rows(rp, c0, len);
+            let (q0, q1) = hp.rows(rp, c0, len);
+            let (c0r, c1r) = hp.rows(rc, c0, len);
+            let (fu, fv, hu, hv) = (sp.fu, sp.fv, hp.fu, hp.fv);
             let k = self.tau_scale * (1.0 / 6.0);
             for t in 0..len {
+                let s_in = bil(s0, s1, t, fu, fv);
+                let rho_in = bil(p0, p1, t, fu, fv);
+                let mid = bil(q0, q1, t, hu, hv) + bil(c0r, c1r, t, hu, hv);
                 // Simpson: ends and midpoint (the midpoint blends the two planes equally).
-                let tau = k * (b[t] + 2.0 * (c[t] + d[t]) + rc_row[t]);
-                out[t] = step(a[t], tau);
+                let tau = k * (rho_in + 2.0 * mid + rc_row[t]);
+                out[t] = step(s_in, tau);
             }
         }
         // Emit the cells of occupied bricks.
@@ -565,18 +646,44 @@ impl Ctx<'_> {
             let lo = (bu * b).max(u0);
             let hi = ((bu + 1) * b).min(u1);
             if self.occ.cell_majorant(c[0], c[1], c[2]) > 0.0 {
-                for u in lo..hi {
-                    let vals = emit(out[u - u0]);
-                    let idx = q * sa + u * su + v as usize * sv;
-                    for (o, val) in outs.iter().zip(vals) {
+                let first = q * sa + lo * su + v as usize * sv;
+                let src = &out[lo - u0..hi - u0];
+                if su == 1 {
+                    // Contiguous span: a loop per output the compiler vectorises.
+                    for (k, o) in outs.iter().enumerate() {
                         // SAFETY: each cell of the volume is emitted by exactly one worker once.
-                        unsafe { o.write(idx, val, self.accumulate) };
+                        let dst = unsafe { o.slice(first, src.len()) };
+                        if self.accumulate {
+                            for (d, &x) in dst.iter_mut().zip(src) {
+                                *d += emit(x)[k];
+                            }
+                        } else {
+                            for (d, &x) in dst.iter_mut().zip(src) {
+                                *d = emit(x)[k];
+                            }
+                        }
+                    }
+                } else {
+                    for (t, &x) in src.iter().enumerate() {
+                        let vals = emit(x);
+                        for (o, val) in outs.iter().zip(vals) {
+                            // SAFETY: as above.
+                            unsafe { o.write(first + t * su, val, self.accumulate) };
+                        }
                     }
                 }
             }
             bu += 1;
         }
     }
+}
+
+/// Bilinear tap t of two rows.
+#[inline(always)]
+fn bil(r0: &[f32], r1: &[f32], t: usize, fu: f32, fv: f32) -> f32 {
+    let a = r0[t] + fu * (r0[t + 1] - r0[t]);
+    let b = r1[t] + fu * (r1[t + 1] - r1[t]);
+    a + fv * (b - a)
 }
 
 /// A buffer shared by the sweep's workers, each writing only its own rows (or cells) per phase,

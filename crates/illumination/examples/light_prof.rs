@@ -1,0 +1,24 @@
+//! Profile one light model: `light_prof MODEL N REPS [k=v...]`.
+use nimbus_core::{Catalog, Params, PluginKind, Value};
+fn main() {
+    let a: Vec<String> = std::env::args().collect();
+    let n: usize = a[2].parse().unwrap();
+    let reps: usize = a[3].parse().unwrap();
+    let mut p = Params::new();
+    for kv in &a[4..] {
+        let (k, v) = kv.split_once('=').unwrap();
+        p.insert(k, Value::Text(v.into()));
+    }
+    let m = Catalog::new(PluginKind::LightModel, nimbus_illumination::light::light_entries())
+        .create(&a[1], &p)
+        .unwrap();
+    let s = nimbus_illumination::light::bench::blob_scene(n, 6, 0.15, 7, glam::Vec3::new(-0.4, 0.5, 0.77))
+        .unwrap();
+    let (w, all) = nimbus_illumination::light::sweep::sweep_work(&s.density, &s.occupancy, s.sun.dir);
+    eprintln!("sweep computes {w} of {all} cells");
+    let t = std::time::Instant::now();
+    for _ in 0..reps {
+        std::hint::black_box(m.compute(&s).unwrap());
+    }
+    println!("{:.3} ms", t.elapsed().as_secs_f64() * 1e3 / reps as f64);
+}

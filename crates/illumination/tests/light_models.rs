@@ -587,3 +587,20 @@ fn fast_transmittance_matches_exp() {
     assert_eq!(light::sweep::transmittance(69.5), 0.0);
     assert_eq!(light::sweep::transmittance(f32::INFINITY), 0.0);
 }
+
+#[test]
+fn monte_carlo_reference_white_furnace_and_black_medium() {
+    let dims = Dims::new(12, 12, 12, 4.0).unwrap();
+    let mut scene = random_scene(71, dims, 30.0, Vec3::new(0.2, 0.3, 0.9));
+    let x = Vec3::new(0.1, 0.15, 0.75);
+    // Albedo 1: every path escapes with weight 1, so the sky term is exactly 1.
+    scene.medium = Medium::new(30.0, 1.0).unwrap();
+    let r = light::mc::inscatter(&scene, x, Vec3::X, 200, 1);
+    assert!((r.sky - 1.0).abs() < 1e-9 && r.sky_se < 1e-9, "{r:?}");
+    assert!(r.ms > 0.0);
+    // Albedo 0: nothing scatters twice; the sky term is the phase-weighted transmittance.
+    scene.medium = Medium::new(30.0, 0.0).unwrap();
+    let r = light::mc::inscatter(&scene, x, Vec3::X, 200, 1);
+    assert_eq!(r.ms, 0.0);
+    assert!(r.sky > 0.0 && r.sky < 1.0, "{r:?}");
+}

@@ -46,6 +46,31 @@ pub struct LightVolume {
     pub sky: Vec<f32>,
 }
 
+impl LightVolume {
+    /// Trilinear sample of one of this volume's channels at a world point, by the density
+    /// conventions: cell-centred, clamped in the outer half cell, zero outside the box (and
+    /// zero for an empty channel).
+    pub fn sample(&self, channel: &[f32], p: glam::Vec3) -> f32 {
+        let d = self.dims;
+        if channel.len() != d.cells() || !self.bbox.contains(p) {
+            return 0.0;
+        }
+        let c = (p - self.bbox.min) / self.bbox.cell_size(d) - glam::Vec3::splat(0.5);
+        let max = glam::Vec3::new((d.nx - 1) as f32, (d.ny - 1) as f32, (d.nz - 1) as f32);
+        let c = c.clamp(glam::Vec3::ZERO, max);
+        let i0 = (c.x as usize).min(d.nx.saturating_sub(2));
+        let j0 = (c.y as usize).min(d.ny.saturating_sub(2));
+        let k0 = (c.z as usize).min(d.nz.saturating_sub(2));
+        let (fx, fy, fz) = (c.x - i0 as f32, c.y - j0 as f32, c.z - k0 as f32);
+        let (i1, j1, k1) = ((i0 + 1).min(d.nx - 1), (j0 + 1).min(d.ny - 1), (k0 + 1).min(d.nz - 1));
+        let v = |i, j, k| channel[d.index(i, j, k)];
+        let lerp = |a: f32, b: f32, t: f32| a + t * (b - a);
+        let y0 = lerp(lerp(v(i0, j0, k0), v(i1, j0, k0), fx), lerp(v(i0, j1, k0), v(i1, j1, k0), fx), fy);
+        let y1 = lerp(lerp(v(i0, j0, k1), v(i1, j0, k1), fx), lerp(v(i0, j1, k1), v(i1, j1, k1), fx), fy);
+        lerp(y0, y1, fz)
+    }
+}
+
 /// A light-model plug-in.
 pub trait LightModel: Send + Sync + std::fmt::Debug {
     fn name(&self) -> &str;

@@ -318,6 +318,9 @@ pub struct Octaves {
     pub sky: SkyTerm,
     /// `sky` with κ from diffusion when true (else κ = 1, single-scattered sky).
     pub sky_diffusive: bool,
+    /// Weight of the diffuse term: sunlight that entered anywhere on the cloud and diffused to
+    /// x, ms += diffuse·a/(4π)·V(x), V the diffusive visibility (the sky quadrature with κ).
+    pub diffuse: f32,
 }
 
 impl LightModel for Octaves {
@@ -356,14 +359,32 @@ impl LightModel for Octaves {
             },
             [sun, ms],
         );
+        let kappa = sky::diffusion_kappa(a, scene.phase.mean_cosine());
+        let dirs = match self.sky {
+            SkyTerm::Occluded { dirs, .. } => dirs,
+            _ => 6,
+        };
         match self.sky {
-            SkyTerm::Occluded { dirs, .. } if self.sky_diffusive => {
-                let kappa = sky::diffusion_kappa(a, scene.phase.mean_cosine());
-                SkyTerm::Occluded { dirs, kappa }
-            }
+            SkyTerm::Occluded { dirs, .. } if self.sky_diffusive => SkyTerm::Occluded { dirs, kappa },
             s => s,
         }
-        .fill(scene, &mut out.sky)
+        .fill(scene, &mut out.sky)?;
+        if self.diffuse > 0.0 {
+            // The diffusive visibility: the sky channel when it is that, else computed apart.
+            let own;
+            let vis: &[f32] = if matches!(self.sky, SkyTerm::Occluded { .. }) && self.sky_diffusive {
+                &out.sky
+            } else {
+                let mut v = vec![0.0; out.sun.len()];
+                sky::occluded(scene, dirs, kappa, &mut v)?;
+                own = v;
+                &own
+            };
+            let k = self.diffuse * a / (4.0 * PI);
+            let ms = &mut out.ms;
+            super::for_each_occupied(scene, |i| ms[i] += k * vis[i]);
+        }
+        Ok(())
     }
 }
 
@@ -464,12 +485,13 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
             "multiple-scattering octaves (Wrenninge): sun T plus isotropic sum (albedo*c)^i T^(b^i), diffusive sky",
             vec![
                 ParamSpec::int("octaves", 4, 1, 16, "number of octaves (1 = single scattering)"),
-                ParamSpec::float("b", 0.5, ParamKind::float_open(0.0, 1.0), "extinction scale per octave"),
-                ParamSpec::float("c", 0.5, ParamKind::float(0.0, 0.8), "contribution per octave, times the albedo (<= 0.8 keeps ms below a white diffuser's 1/pi)"),
+                ParamSpec::float("b", 0.3, ParamKind::float_open(0.0, 1.0), "extinction scale per octave (calibrated: 0.3)"),
+                ParamSpec::float("c", 0.8, ParamKind::float(0.0, 0.8), "contribution per octave, times the albedo (calibrated: 0.8; <= 0.8 keeps ms below a white diffuser's 1/pi)"),
                 integrator_spec("sweep"),
                 sky,
                 sky_dirs,
                 ParamSpec::bool("sky_diffusive", true, "sky fades with the diffusive rate sqrt(3(1-a)(1-a g)) instead of e^(-tau)"),
+                ParamSpec::float("diffuse", 0.0, ParamKind::float(0.0, 4.0), "weight of diffused sunlight, ms += diffuse*a/(4 pi)*diffusive visibility"),
             ],
         ),
         |r: &Resolved| -> Result<Arc<dyn LightModel>> {
@@ -480,6 +502,7 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
                 integrator: integrator_of(r),
                 sky: sky_of(r)?,
                 sky_diffusive: r.bool("sky_diffusive"),
+                diffuse: r.f64("diffuse") as f32,
             }))
         },
     );

@@ -1,6 +1,10 @@
 //! The `nimbus` command line: one binary over the core crates (only this crate depends on clap).
 
+mod bench;
+mod check;
 mod plugins;
+mod render;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -16,13 +20,26 @@ struct Cli {
 enum Command {
     /// List every registered plug-in with its parameters.
     Plugins(plugins::Args),
+    /// Benchmarks: the paper's tables, time against error (`nimbus bench list`).
+    Bench(bench::Args),
+    /// Run the cellular automaton alone and report cloud coverage per step.
+    Simulate(simulate::Args),
+    /// Render a scene script (or the embedded default scene) to image files.
+    Render(render::Args),
+    /// Compile and validate a scene script and print its plan, without rendering.
+    Check(check::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Plugins(a)) => plugins::run(a),
-        None => Err(nimbus_core::Error::new("no command given").with_help("run `nimbus --help`")),
+        Some(Command::Bench(a)) => bench::run(a),
+        Some(Command::Simulate(a)) => simulate::run(a),
+        Some(Command::Render(a)) => render::run(a),
+        Some(Command::Check(a)) => check::run(a),
+        // `nimbus` alone renders the embedded default scene.
+        None => render::run(render::Args::default()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

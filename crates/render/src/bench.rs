@@ -233,16 +233,46 @@ pub fn rel_rmse(img: &Image, reference: &Image) -> f64 {
     }
 }
 
-fn median_ms(mut f: impl FnMut() -> Result<()>, frames: usize) -> Result<f64> {
+/// CPU time of the whole process in ns (sum over its threads, Linux `schedstat`), or `None`.
+fn cpu_ns() -> Option<u64> {
+    let mut sum = 0;
+    for e in std::fs::read_dir("/proc/self/task").ok()? {
+        let text = std::fs::read_to_string(e.ok()?.path().join("schedstat")).ok()?;
+        sum += text.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(sum)
+}
+
+/// Wall-clock median (ms) of `frames` runs after one warm-up, and the mean CPU ms per run summed
+/// over threads (robust on a shared machine: idle 2-core wall time ≈ CPU / 2).
+fn timed(mut f: impl FnMut() -> Result<()>, frames: usize) -> Result<(f64, Option<f64>)> {
     f()?; // warm-up
     let mut t = Vec::with_capacity(frames);
+    let c0 = cpu_ns();
     for _ in 0..frames {
         let s = Instant::now();
         f()?;
         t.push(s.elapsed().as_secs_f64() * 1e3);
     }
+    let cpu = c0.and_then(|c0| cpu_ns().map(|c1| (c1.saturating_sub(c0)) as f64 / 1e6 / frames as f64));
     t.sort_by(|a, b| a.total_cmp(b));
-    Ok(t[t.len() / 2])
+    Ok((t[t.len() / 2], cpu))
+}
+
+fn median_ms(f: impl FnMut() -> Result<()>, frames: usize) -> Result<f64> {
+    Ok(timed(f, frames)?.0)
+}
+
+fn fmt_cpu(c: Option<f64>) -> String {
+    c.map_or("-".into(), |c| format!("{c:.2}"))
+}
+
+/// The 1-minute load average (other processes on the machine), if known.
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().map(String::from))
+        .unwrap_or("?".into())
 }
 
 /// Run the benchmark over `sizes` (grid edge), `frames` timed frames each; returns the table.
@@ -279,7 +309,7 @@ pub fn bench_table(sizes: &[usize], frames: usize) -> Result<String> {
                 for q in crate::PRESETS {
                     let rend: Arc<dyn Renderer> = cat.create(r, &preset(r, q)?)?;
                     let mut img = None;
-                    let ms = median_ms(
+                    let (ms, cpu) = timed(
                         || {
                             img = Some(rend.render(&input)?);
                             Ok(())
@@ -294,9 +324,10 @@ pub fn bench_table(sizes: &[usize], frames: usize) -> Result<String> {
                     };
                     let _ = writeln!(
                         out,
-                        "| {} | {n}³ | {} | {build:.1} | {r} | {q} | {ms:.2} | {target} | {:.2} % |",
+                        "| {} | {n}³ | {} | {build:.1} | {r} | {q} | {ms:.2} | {} | {target} | {:.2} % |",
                         kind.name(),
                         lit.occupied_bricks(),
+                        fmt_cpu(cpu),
                         err * 100.0
                     );
                 }
@@ -317,9 +348,14 @@ pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<Strin
     let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
     let reference = March { step: 0.1, exit: 0.0, jitter: false }.render(&input)?;
     let mut out = String::new();
-    let _ = writeln!(out, "primitive study: {} at {n}³, 512x512, median of {frames} frames", kind.name());
-    let _ = writeln!(out, "| variant | ms/frame | rel. error |");
-    let _ = writeln!(out, "|---|---|---|");
+    let _ = writeln!(
+        out,
+        "primitive study: {} at {n}³, 512x512, median of {frames} frames, load average {}",
+        kind.name(),
+        load_average()
+    );
+    let _ = writeln!(out, "| variant | ms/frame | cpu ms | rel. error |");
+    let _ = writeln!(out, "|---|---|---|---|");
     let r = Raster::default();
     let variants: Vec<(String, Box<dyn Renderer>)> = vec![
         ("raster slices step 0.5".into(), Box::new(Raster { step: 0.5, ..r })),
@@ -336,7 +372,7 @@ pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<Strin
     ];
     for (name, rend) in variants {
         let mut img = None;
-        let ms = median_ms(
+        let (ms, cpu) = timed(
             || {
                 img = Some(rend.render(&input)?);
                 Ok(())
@@ -344,7 +380,7 @@ pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<Strin
             frames,
         )?;
         let err = rel_rmse(img.as_ref().expect("rendered above"), &reference);
-        let _ = writeln!(out, "| {name} | {ms:.2} | {:.2} % |", err * 100.0);
+        let _ = writeln!(out, "| {name} | {ms:.2} | {} | {:.2} % |", fmt_cpu(cpu), err * 100.0);
     }
     Ok(out)
 }

@@ -298,10 +298,9 @@ impl Raster {
                     }
                     match lit.sample_or_skip(c_eye + kk * step[p], inv_step[p]) {
                         Ok(v) => {
-                            if v.w > 0.0 {
-                                crate::lit::composite(&mut acc[p], v, seg[p]);
-                                ended |= acc[p].w < exit;
-                            }
+                            // Branch-free: σ_t = 0 composites as T·0 and T·1.
+                            crate::lit::composite(&mut acc[p], v, seg[p]);
+                            ended |= acc[p].w < exit;
                         }
                         Err(m) => kskip[p] = kk + m,
                     }

@@ -195,7 +195,15 @@ impl Automaton {
             _ => None,
         };
         debug_assert!(self.state.same_shape(&self.back));
-        kernel::step(&self.rule, &self.state, &mut self.back, active.as_ref(), &shift);
+        let words = d.nx.div_ceil(64) * d.ny * d.nz;
+        kernel::step(
+            &self.rule,
+            &self.state,
+            &mut self.back,
+            active.as_ref(),
+            &shift,
+            words >= kernel::SEQUENTIAL_WORDS,
+        );
         self.back.step = t + 1;
         std::mem::swap(&mut self.state, &mut self.back);
         Ok(())
@@ -220,5 +228,18 @@ impl Automaton {
                 (s[0] as i64, s[1] as i64)
             })
             .collect()
+    }
+}
+
+impl Automaton {
+    /// Fractional wind displacement carried per layer, for checkpoints: a run restarted from a
+    /// saved state continues bit-identically only if it carries the same fractions.
+    pub fn wind_carry(&self) -> Vec<[f64; 2]> {
+        self.wind.acc.clone()
+    }
+
+    /// Restore the carried fractions of [`Automaton::wind_carry`].
+    pub fn set_wind_carry(&mut self, carry: Vec<[f64; 2]>) {
+        self.wind.acc = carry;
     }
 }

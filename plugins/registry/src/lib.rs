@@ -5,7 +5,6 @@
 use nimbus_automaton::RuleSpec;
 use nimbus_core::{Catalog, PluginInfo, PluginKind};
 use nimbus_density::KernelSpec;
-use nimbus_illumination::PhaseFunction;
 use nimbus_illumination::{LightModel, PhaseFunction};
 use nimbus_render::Renderer;
 use std::sync::Arc;
@@ -27,9 +26,7 @@ impl Registry {
             rules: Catalog::new(PluginKind::Rule, nimbus_rules::entries()),
             kernels: Catalog::new(PluginKind::Kernel, nimbus_density::kernel_entries()),
             phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
-            phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
             lights: Catalog::new(PluginKind::LightModel, nimbus_illumination::light::light_entries()),
-            phases: Catalog::new(PluginKind::Phase, nimbus_phase::entries()),
             renderers: Catalog::new(PluginKind::Renderer, nimbus_render::renderer_entries()),
         }
     }

@@ -21,6 +21,29 @@ fn pattern_help() -> &'static str {
     "put one frame-number placeholder in the name: a run of # (e.g. frame_####.png) or %04d / %d"
 }
 
+/// Whether `s` holds a `%d` / `%0Nd` placeholder (not `%%d`).
+fn has_printf(s: &str) -> bool {
+    let b = s.as_bytes();
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == b'%' {
+            if b.get(i + 1) == Some(&b'%') {
+                i += 2;
+                continue;
+            }
+            let mut j = i + 1;
+            while j < b.len() && b[j].is_ascii_digit() {
+                j += 1;
+            }
+            if b.get(j) == Some(&b'd') {
+                return true;
+            }
+        }
+        i += 1;
+    }
+    false
+}
+
 impl FramePattern {
     /// Parse a pattern with exactly one placeholder.
     pub fn parse(pattern: &str) -> Result<FramePattern> {
@@ -32,10 +55,12 @@ impl FramePattern {
         }
         let mut found: Option<(usize, usize, usize)> = None; // (start, end, width)
         let b = pattern.as_bytes();
+        // With a printf placeholder, `#` is an ordinary character (e.g. in a folder name).
+        let printf = has_printf(pattern);
         let mut i = 0;
         while i < b.len() {
             let start = i;
-            let placeholder = if b[i] == b'#' {
+            let placeholder = if b[i] == b'#' && !printf {
                 while i < b.len() && b[i] == b'#' {
                     i += 1;
                 }
@@ -155,12 +180,13 @@ impl FramePattern {
 }
 
 impl std::fmt::Display for FramePattern {
+    /// Printf style, which re-parses to the same pattern even when the name holds `#`.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let hashes = "#".repeat(self.width.max(1));
+        let (p, s) = (self.prefix.replace('%', "%%"), self.suffix.replace('%', "%%"));
         if self.width == 0 {
-            write!(f, "{}%d{}", self.prefix.replace('%', "%%"), self.suffix.replace('%', "%%"))
+            write!(f, "{p}%d{s}")
         } else {
-            write!(f, "{}{hashes}{}", self.prefix.replace('%', "%%"), self.suffix.replace('%', "%%"))
+            write!(f, "{p}%0{}d{s}", self.width)
         }
     }
 }
@@ -185,8 +211,10 @@ mod tests {
         assert_eq!(FramePattern::parse("#.png").unwrap().path(5), PathBuf::from("5.png"));
         assert_eq!(FramePattern::parse("100%%_##.png").unwrap().path(5), PathBuf::from("100%_05.png"));
         assert_eq!(FramePattern::parse("ü_##.png").unwrap().path(5), PathBuf::from("ü_05.png"));
+        // With printf style, # is literal.
+        assert_eq!(FramePattern::parse("run#1/f_%02d.png").unwrap().path(5), PathBuf::from("run#1/f_05.png"));
         // Display re-parses to the same pattern.
-        for s in ["out/frame_####.png", "a%d.png", "100%%_##.png"] {
+        for s in ["out/frame_####.png", "a%d.png", "100%%_##.png", "run#1/f_%02d.png"] {
             let p = FramePattern::parse(s).unwrap();
             assert_eq!(FramePattern::parse(&p.to_string()).unwrap(), p);
         }
@@ -198,7 +226,7 @@ mod tests {
             "",
             "frame.png",
             "a##_##.png",
-            "a%d_#.png",
+            "a%d_%02d.png",
             "%s.png",
             "%4d.png",
             "%04x.png",

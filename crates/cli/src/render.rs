@@ -69,10 +69,6 @@ pub fn compile(a: &SceneArgs) -> Result<Compiled> {
         Some(p) => nimbus_script::compile_file(p, &opts)?,
         None => nimbus_script::compile_default(&opts)?,
     };
-    let s = &mut c.spec;
-    if let Some(o) = &a.out {
-        s.output.dir = o.clone();
-    }
     let max = nimbus_core::camera::MAX_IMAGE_SIDE;
     for (v, what) in [(a.width, "--width"), (a.height, "--height")] {
         if let Some(v) = v {
@@ -81,24 +77,32 @@ pub fn compile(a: &SceneArgs) -> Result<Compiled> {
             }
         }
     }
-    if let Some(w) = a.width {
-        s.width = w;
-    }
-    if let Some(h) = a.height {
-        s.height = h;
-    }
     if let Some(p) = &a.preset {
         if !nimbus_scene::spec::PRESETS.contains(&p.as_str()) {
             return Err(Error::new(format!("unknown preset '{p}'")).with_help(format!("presets: {}", nimbus_scene::spec::PRESETS.join(", "))));
         }
-        s.preset = p.clone();
     }
-    if let Some(seed) = a.seed {
-        s.seed = seed;
-    }
-    if let Some(f) = &a.format {
-        s.output.format = Format::parse(f)?;
-    }
+    let format = a.format.as_deref().map(Format::parse).transpose()?;
+    c.spec.each_panel_mut(&mut |s| {
+        if let Some(o) = &a.out {
+            s.output.dir = o.clone();
+        }
+        if let Some(w) = a.width {
+            s.width = w;
+        }
+        if let Some(h) = a.height {
+            s.height = h;
+        }
+        if let Some(p) = &a.preset {
+            s.preset = p.clone();
+        }
+        if let Some(seed) = a.seed {
+            s.seed = seed;
+        }
+        if let Some(f) = format {
+            s.output.format = f;
+        }
+    });
     Ok(c)
 }
 

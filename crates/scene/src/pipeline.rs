@@ -130,7 +130,7 @@ struct StepDensity {
     step: Option<u64>,
 }
 
-/// Render the plan's frames.
+/// Render the plan's frames and write them (side-by-side panels composed left to right).
 pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -> Result<Report> {
     let start = Instant::now();
     let mut opts = opts;
@@ -148,6 +148,74 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
         report.elapsed = start.elapsed();
         return Ok(report);
     }
+    let panels = 1 + spec.panels.len();
+    let total = plan.frames.len() * panels;
+    let write = |f: u32, img: &nimbus_core::Image, t: &mut Timings, report: &mut Report| -> Result<()> {
+        for (p, ext) in spec.output.frame_files(f).iter().zip(spec.output.format.extensions()) {
+            let fmt = if *ext == "png" { Format::Png } else { Format::Exr };
+            t.time("output", || engines::write_image(p, img, spec, fmt))?;
+            report.written.push(p.clone());
+        }
+        report.frames.push(f);
+        Ok(())
+    };
+    if panels == 1 {
+        let mut sink = |f: u32, img: nimbus_core::Image, t: &mut Timings, report: &mut Report| write(f, &img, t, report);
+        render_frames(spec, plugins, plan, &mut opts, &mut t, &mut report, start, (0, total), &mut sink)?;
+    } else {
+        let mut images: Vec<Vec<nimbus_core::Image>> = vec![Vec::new(); plan.frames.len()];
+        let specs: Vec<&SceneSpec> = std::iter::once(spec).chain(spec.panels.iter().map(|(_, p)| p)).collect();
+        for (n, p) in specs.iter().enumerate() {
+            let mut k = 0usize;
+            let mut sink = |_f: u32, img: nimbus_core::Image, _t: &mut Timings, _r: &mut Report| {
+                images[k].push(img);
+                k += 1;
+                Ok(())
+            };
+            let done0 = n * plan.frames.len();
+            render_frames(p, plugins, plan, &mut opts, &mut t, &mut report, start, (done0, total), &mut sink)?;
+        }
+        for (imgs, &f) in images.iter().zip(&plan.frames) {
+            let img = side_by_side(imgs);
+            write(f, &img, &mut t, &mut report)?;
+        }
+    }
+    report.timings = t;
+    report.elapsed = start.elapsed();
+    Ok(report)
+}
+
+/// Images placed left to right (all the same height).
+pub fn side_by_side(imgs: &[nimbus_core::Image]) -> nimbus_core::Image {
+    let h = imgs.iter().map(|i| i.height).max().unwrap_or(0);
+    let w: u32 = imgs.iter().map(|i| i.width).sum();
+    let mut out = nimbus_core::Image::new(w, h);
+    let mut x0 = 0;
+    for i in imgs {
+        for y in 0..i.height {
+            for x in 0..i.width {
+                out.set(x0 + x, y, i.get(x, y));
+            }
+        }
+        x0 += i.width;
+    }
+    out
+}
+
+type Sink<'s> = dyn FnMut(u32, nimbus_core::Image, &mut Timings, &mut Report) -> Result<()> + 's;
+
+/// Render the frames of one scene (one panel), handing each image to `sink`.
+fn render_frames(
+    spec: &SceneSpec,
+    plugins: &Plugins,
+    plan: &Plan,
+    opts: &mut RunOptions,
+    t: &mut Timings,
+    report: &mut Report,
+    start: Instant,
+    (done0, total): (usize, usize),
+    sink: &mut Sink,
+) -> Result<()> {
 
     // Plug-ins, created once.
     let kernel: KernelSpec = plugins.kernels.create(&spec.kernel.name, &spec.kernel.params).map_err(|e| spec.kernel.locate(e))?;
@@ -201,8 +269,8 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
 
     let mut light_cache: Option<(LightKey, Arc<LightVolume>, Arc<LitVolume>)> = None;
     let mut density_cache: Option<((u64, u64), Arc<DensityGrid>, Arc<Occupancy>)> = None;
-    let total = plan.frames.len();
-    for (done, &f) in plan.frames.iter().enumerate() {
+    for (n, &f) in plan.frames.iter().enumerate() {
+        let done = done0 + n;
         let (step, alpha) = spec.frame_step(f);
         // Density of this frame.
         let (density, occupancy) = match (&mut sim, &static_density) {
@@ -291,22 +359,14 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
         input.seed = spec.seed;
         input.frame = f as u64;
         let img = t.time("render", || renderer.render(&input))?;
-        let files = spec.output.frame_files(f);
-        for (p, ext) in files.iter().zip(spec.output.format.extensions()) {
-            let fmt = if *ext == "png" { Format::Png } else { Format::Exr };
-            t.time("output", || engines::write_image(p, &img, spec, fmt))?;
-            report.written.push(p.clone());
-        }
-        report.frames.push(f);
+        sink(f, img, t, report)?;
         if let Some(p) = opts.progress.as_mut() {
             let step_now = sim.as_ref().map_or(0, |s| s.step());
             p(&Progress { frames_done: done + 1, frames_total: total, step: step_now, steps_total: last_step, elapsed: start.elapsed(), frame: Some(f) });
         }
     }
-    report.steps = sim.as_ref().map_or(0, |s| s.step());
-    report.timings = t;
-    report.elapsed = start.elapsed();
-    Ok(report)
+    report.steps = report.steps.max(sim.as_ref().map_or(0, |s| s.step()));
+    Ok(())
 }
 
 #[derive(Debug, Clone, PartialEq)]

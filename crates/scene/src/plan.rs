@@ -96,8 +96,13 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
         DensitySource::State { dir } => crate::engines::state_dims(dir)?,
     };
     let cells = dims.cells() as u64;
+    let panels = 1 + spec.panels.len() as u64;
     let image = spec.width as u64 * spec.height as u64 * 16 * 3;
-    let memory = (cells as f64 * crate::BYTES_PER_CELL) as u64 + image;
+    let held = if panels > 1 { spec.width as u64 * spec.height as u64 * 16 * panels * (range.end - range.start) as u64 } else { 0 };
+    let memory = (cells as f64 * crate::BYTES_PER_CELL) as u64 + image + held;
+    for (label, p) in &spec.panels {
+        plan(p, plugins, Some(range.clone()), false).map_err(|e| e.context(format!("panel {label}")))?;
+    }
     check_memory(memory, &format!("rendering a {dims} grid at {}x{}", spec.width, spec.height))?;
 
     // The output folder must be writable.
@@ -247,6 +252,18 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
             if skipped > 0 { format!(" ({skipped} complete frame(s) skipped)") } else { String::new() }
         ),
     );
+    if !spec.panels.is_empty() {
+        passes.push(Pass {
+            name: "panels",
+            runs: true,
+            why: format!(
+                "{} panels side by side: {}{}",
+                panels,
+                spec.label,
+                spec.panels.iter().map(|(l, _)| format!(", {l}")).collect::<String>()
+            ),
+        });
+    }
     if range.start > 0 || range.end < n {
         passes.push(Pass {
             name: "range",

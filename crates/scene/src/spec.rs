@@ -336,6 +336,10 @@ pub struct SceneSpec {
     pub output: OutputSpec,
     /// Files the scene reads (the sandbox allows these and only these).
     pub inputs: Vec<PathBuf>,
+    /// Side-by-side comparison: `(label, scene)` of every panel after this one (which is the first,
+    /// labelled `label`); frames are the panels' images placed left to right.
+    pub label: String,
+    pub panels: Vec<(String, SceneSpec)>,
 }
 
 /// Overlays the output stage can draw.
@@ -345,6 +349,14 @@ pub const OVERLAYS: &[&str] = &["frame", "time", "step", "timings", "sun", "wind
 pub const PRESETS: &[&str] = &["preview", "default", "final"];
 
 impl SceneSpec {
+    /// Apply `f` to this scene and every comparison panel.
+    pub fn each_panel_mut(&mut self, f: &mut dyn FnMut(&mut SceneSpec)) {
+        f(self);
+        for (_, p) in &mut self.panels {
+            f(p);
+        }
+    }
+
     /// Scene time of frame `f`, in seconds.
     pub fn frame_time(&self, f: u32) -> f64 {
         f as f64 / self.fps

@@ -68,6 +68,7 @@ pub const USAGE: &[(&str, &str)] = &[
     ("overlays", "overlays([\"frame\", \"sun\", ...])"),
     ("output", "output(\"out/frame_####.png\") or output(#{dir, pattern, format, exposure})"),
     ("param", "param(\"name\", default)"),
+    ("compare", "compare(\"param_name\", [value, value, ...])"),
     ("lerp", "lerp(a, b, t) for numbers or arrays"),
     ("smoothstep", "smoothstep(edge0, edge1, x)"),
     ("normalize", "normalize([x, y, z])"),
@@ -183,6 +184,8 @@ pub struct Builder {
     pub output: Option<At<OutputDecl>>,
     /// `param` declarations: name → (default, where).
     pub params: BTreeMap<String, (Dynamic, Location)>,
+    /// `compare(param, values)`: render one panel per value side by side.
+    pub compare: Option<At<(String, Vec<String>)>>,
 }
 
 /// Shared state of one compilation.
@@ -665,6 +668,20 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
             wrap(&ctx, &c1, r)
         });
     }
+
+    api!("compare", |b, loc, name, vals| {
+        let name = values::text(&name, "compare parameter name")?;
+        let a = vals.clone().try_cast::<Array>().ok_or_else(|| Error::new(format!("compare takes an array of values, got {}", values::show(&vals))))?;
+        if a.len() < 2 || a.len() > 8 {
+            return Err(Error::new(format!("compare needs 2 to 8 values, got {}", a.len())));
+        }
+        let texts: Vec<String> = a
+            .iter()
+            .map(|v| if let Some(arr) = v.clone().try_cast::<Array>() { arr.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",") } else { v.to_string() })
+            .collect();
+        b.compare = Some(At { value: (name, texts), loc });
+        Ok(())
+    });
 
     // --- small maths helpers ------------------------------------------------------------------------
     engine.register_fn("lerp", |a: f64, b: f64, t: f64| a + (b - a) * t);

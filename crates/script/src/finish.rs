@@ -136,6 +136,8 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         overlays: b.overlays.clone().unwrap_or_default(),
         output,
         inputs,
+        label: String::new(),
+        panels: Vec::new(),
     };
 
     // The automaton and its forcing, sampled per step.

@@ -142,6 +142,7 @@ pub fn compile_source(name: &str, src: &str, dir: &Path, opts: &Options) -> Resu
     ast.set_source(name);
     engine.run_ast(&ast).map_err(|e| errors::from_eval(name, &e))?;
     let builder = std::mem::take(&mut *ctx.state.lock().unwrap_or_else(|p| p.into_inner()));
+    let compare = builder.compare.clone();
     let params = builder
         .params
         .iter()
@@ -153,6 +154,30 @@ pub fn compile_source(name: &str, src: &str, dir: &Path, opts: &Options) -> Resu
         .collect();
     let mut asts = vec![Arc::new(ast)];
     asts.extend(module_asts.lock().map(|a| a.clone()).unwrap_or_default());
-    let spec = finish::finish(builder, &engine, &asts, &ctx)?;
+    let mut spec = finish::finish(builder, &engine, &asts, &ctx)?;
+    // compare(param, values): one panel per value, unless the user fixed the parameter.
+    if let Some(cmp) = compare {
+        let (pname, vals) = &cmp.value;
+        if !opts.sets.contains_key(pname) {
+            let mut panels = Vec::new();
+            for v in vals {
+                let mut o = opts.clone();
+                o.sets.insert(pname.clone(), v.clone());
+                let mut c = compile_source(name, src, dir, &o).map_err(|e| e.context(format!("compare {pname}={v}")))?;
+                if c.spec.frame_count != spec.frame_count {
+                    return Err(Error::new(format!("compare {pname}={v} gives {} frames, the first panel {}", c.spec.frame_count, spec.frame_count))
+                        .at(cmp.loc.clone()));
+                }
+                c.spec.label = format!("{pname}={v}");
+                panels.push((c.spec.label.clone(), c.spec));
+            }
+            let (label, first) = panels.remove(0);
+            let out = spec.output.clone();
+            spec = first;
+            spec.label = label;
+            spec.panels = panels;
+            spec.each_panel_mut(&mut |p| p.output = out.clone());
+        }
+    }
     Ok(Compiled { spec, plugins, params })
 }

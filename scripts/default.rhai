@@ -1,23 +1,25 @@
-// The default scene: one cumulus growing over a few seconds, seen from the side.
+// The default scene (`nimbus` with no arguments, or `nimbus render` without a script): a
+// cumulus with a turret, grown by the paper's automaton and lit by multiple forward scattering.
 import "lib/weather" as weather;
 import "lib/looks" as looks;
 
 grid(128, 128, 64);
 bbox(-1.0, -1.0, 0.0, 1.0, 1.0, 1.0);
 seed(7);
-rule("fan2014");
-initial(#{ hum: 0.0, act: 0.0 });
+rule("fan2014", #{ extinction: false });
+extinction_mode("remove");
 automaton_rate(12.0);
 warmup(60);
 
-weather::grow_then_fade([0.0, 0.0, 0.35], [0.55, 0.45, 0.25], 100.0, 200.0);
+weather::cumulus([0.0, 0.0, 0.32], [0.5, 0.42, 0.2]);
+weather::cumulus([0.12, 0.05, 0.5], [0.28, 0.25, 0.18], 0.8);
 
 kernel("gaussian", #{ radius: 2, sigma: 1.2 });
-phase("henyey-greenstein", #{ g: 0.5 });
+phase("fan2014", #{ g: 0.3 });
+light("mfs");
 medium(#{ sigma_t: 40.0, albedo: 0.98 });
 looks::daylight();
 
-camera(#{ origin: [0.0, -3.2, 0.9], target: [0.0, 0.0, 0.35], fov: 36.0 });
+camera(#{ origin: [0.0, -3.2, 0.9], target: [0.0, 0.0, 0.4], fov: 36.0 });
 resolution(640, 360);
-frames(1);
 output("out/nimbus.png");

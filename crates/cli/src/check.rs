@@ -18,7 +18,8 @@ pub fn run(a: Args) -> Result<()> {
     let c = compile(&a.scene)?;
     let plan = plan_for(&c, &a.scene, a.resume)?;
     let s = &c.spec;
-    let name = a.scene.script.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "default scene".into());
+    let name =
+        a.scene.script.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "default scene".into());
     println!("{name}: ok");
     let source = match &s.source {
         DensitySource::Simulate(sim) => format!("simulated {} grid, seed {}", sim.dims, s.seed),
@@ -35,7 +36,10 @@ pub fn run(a: Args) -> Result<()> {
         plan.frames.len()
     );
     if !c.params.is_empty() {
-        println!("  parameters  {}", c.params.iter().map(|p| format!("{}={}", p.name, p.value)).collect::<Vec<_>>().join(", "));
+        println!(
+            "  parameters  {}",
+            c.params.iter().map(|p| format!("{}={}", p.name, p.value)).collect::<Vec<_>>().join(", ")
+        );
     }
     println!("passes:");
     print!("{}", plan.describe());

@@ -2,17 +2,20 @@
 //! and one line of doc.
 
 use nimbus_core::{PluginKind, Result};
-use nimbus_registry::Registry;
 
 #[derive(clap::Args)]
 pub struct Args {
     /// Only plug-ins of this kind (rule, kernel, phase, light, renderer).
     #[arg(long)]
     kind: Option<String>,
+    /// Extra folder of script plug-ins (also NIMBUS_PLUGIN_PATH; plugins/scripts is always read).
+    #[arg(long = "plugin-path", value_name = "DIR")]
+    plugin_path: Vec<std::path::PathBuf>,
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let reg = Registry::builtin();
+    // Native plug-ins plus the script plug-ins of the plug-in folders.
+    let infos = nimbus_script::registry(&args.plugin_path)?.0.infos();
     let kinds = [
         PluginKind::Rule,
         PluginKind::Kernel,
@@ -30,7 +33,7 @@ pub fn run(args: Args) -> Result<()> {
         if args.kind.as_deref().is_some_and(|k| k != kind.name()) {
             continue;
         }
-        let infos: Vec<_> = reg.all().into_iter().filter(|i| i.kind == kind).collect();
+        let infos: Vec<_> = infos.iter().filter(|i| i.kind == kind).collect();
         if infos.is_empty() {
             continue;
         }

@@ -79,7 +79,8 @@ pub fn compile(a: &SceneArgs) -> Result<Compiled> {
     }
     if let Some(p) = &a.preset {
         if !nimbus_scene::spec::PRESETS.contains(&p.as_str()) {
-            return Err(Error::new(format!("unknown preset '{p}'")).with_help(format!("presets: {}", nimbus_scene::spec::PRESETS.join(", "))));
+            return Err(Error::new(format!("unknown preset '{p}'"))
+                .with_help(format!("presets: {}", nimbus_scene::spec::PRESETS.join(", "))));
         }
     }
     let format = a.format.as_deref().map(Format::parse).transpose()?;
@@ -135,7 +136,12 @@ pub fn run(a: Args) -> Result<()> {
     }
     let c = compile(&a.scene)?;
     let plan = plan_for(&c, &a.scene, a.resume)?;
-    let name = a.scene.script.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "the default scene".into());
+    let name = a
+        .scene
+        .script
+        .as_ref()
+        .map(|p| p.display().to_string())
+        .unwrap_or_else(|| "the default scene".into());
     let skipped = (plan.range.end - plan.range.start) as usize - plan.frames.len();
     eprintln!(
         "nimbus: rendering {} frame(s) of {name} to {}{}",
@@ -147,7 +153,7 @@ pub fn run(a: Args) -> Result<()> {
     let mut last_len = 0usize;
     let mut bar = |p: &Progress| {
         let width = 24;
-        let filled = if p.frames_total == 0 { width } else { width * p.frames_done / p.frames_total };
+        let filled = (width * p.frames_done).checked_div(p.frames_total).unwrap_or(width).min(width);
         let eta = p.eta().map(|e| format!("ETA {}", fmt_dur(e))).unwrap_or_else(|| "ETA …".into());
         let line = format!(
             "[{}{}] frame {}/{}  step {}/{}  {}  {eta}",
@@ -167,7 +173,12 @@ pub fn run(a: Args) -> Result<()> {
             eprintln!("{line}");
         }
     };
-    let report = pipeline::run(&c.spec, &c.plugins, &plan, RunOptions { checkpoints: !a.no_checkpoints, progress: Some(&mut bar) })?;
+    let report = pipeline::run(
+        &c.spec,
+        &c.plugins,
+        &plan,
+        RunOptions { checkpoints: !a.no_checkpoints, progress: Some(&mut bar) },
+    )?;
     if tty {
         eprintln!();
     }
@@ -182,8 +193,13 @@ pub fn run(a: Args) -> Result<()> {
         report.relights
     );
     for (stage, d) in &report.timings.stages {
-        let per = if report.frames.is_empty() { 0.0 } else { d.as_secs_f64() * 1e3 / report.frames.len() as f64 };
-        eprintln!("  {stage:<10} {:>9}  {:>5.1} %  {per:>8.1} ms/frame", fmt_dur(*d), 100.0 * d.as_secs_f64() / total);
+        let per =
+            if report.frames.is_empty() { 0.0 } else { d.as_secs_f64() * 1e3 / report.frames.len() as f64 };
+        eprintln!(
+            "  {stage:<10} {:>9}  {:>5.1} %  {per:>8.1} ms/frame",
+            fmt_dur(*d),
+            100.0 * d.as_secs_f64() / total
+        );
     }
     if let Some(p) = report.written.first() {
         eprintln!("first file: {}", p.display());

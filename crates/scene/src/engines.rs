@@ -17,7 +17,9 @@ pub fn check_light(plugins: &Plugins, spec: &SceneSpec) -> Result<()> {
 
 /// The scene's light model.
 pub fn light_model(_plugins: &Plugins, spec: &SceneSpec) -> Result<Arc<dyn LightModel>> {
-    Err(spec.light.locate(Error::new(format!("light model '{}' is not available in this build", spec.light.name))))
+    Err(spec
+        .light
+        .locate(Error::new(format!("light model '{}' is not available in this build", spec.light.name))))
 }
 
 /// Light a scene.
@@ -51,7 +53,11 @@ pub fn volume_dims(path: &Path) -> Result<Dims> {
     } else {
         let a = nimbus_core::npy::read(path)?;
         if a.shape.len() != 3 {
-            return Err(Error::new(format!("a density .npy must be 3-D (nz, ny, nx), this one has shape {:?}", a.shape)).in_file(path));
+            return Err(Error::new(format!(
+                "a density .npy must be 3-D (nz, ny, nx), this one has shape {:?}",
+                a.shape
+            ))
+            .in_file(path));
         }
         Dims::new(a.shape[2], a.shape[1], a.shape[0], crate::BYTES_PER_CELL).map_err(|e| e.in_file(path))
     }

@@ -63,7 +63,12 @@ impl Plugins {
     }
 
     /// A rule by name: native rules directly, script rules through their table.
-    pub fn create_rule(&self, name: &str, params: &Params, boundary: nimbus_automaton::Boundary) -> Result<RuleSpec> {
+    pub fn create_rule(
+        &self,
+        name: &str,
+        params: &Params,
+        boundary: nimbus_automaton::Boundary,
+    ) -> Result<RuleSpec> {
         if let Some((info, tab)) = self.script_rules.iter().find(|(i, _)| i.name == name) {
             let table = tab(&info.resolve(params)?)?;
             return crate::sim::table_to_offsets(&table, boundary).ok_or_else(|| {
@@ -88,7 +93,8 @@ fn paper_rules() -> Vec<Entry<RuleSpec>> {
         ]
     };
     let paper = |name: &'static str, doc: &str, offs: &'static [[i32; 3]], ext: bool| {
-        let info = PluginInfo { kind: PluginKind::Rule, name: name.into(), doc: doc.into(), params: common(ext) };
+        let info =
+            PluginInfo { kind: PluginKind::Rule, name: name.into(), doc: doc.into(), params: common(ext) };
         Entry::new(info, move |r: &Resolved| {
             let b = Boundary::parse(r.text("boundary"))?;
             let s = RuleSpec::from_offsets(name, offs, r.bool("extinction"), r.i64("t_ext") as u32, b);
@@ -99,6 +105,11 @@ fn paper_rules() -> Vec<Entry<RuleSpec>> {
     vec![
         paper("nagel1992", "eq. 4: 11 neighbours; no extinction by default", &NAGEL1992, false),
         paper("dobashi1998", "eq. 5: ±x, ±z and the upwind cell (y−1): parallel wind", &DOBASHI1998, true),
-        paper("fan2014", "eq. 6 (default): ±x, below (z−1) and upwind (y−1): convection + wind", &FAN2014, true),
+        paper(
+            "fan2014",
+            "eq. 6 (default): ±x, below (z−1) and upwind (y−1): convection + wind",
+            &FAN2014,
+            true,
+        ),
     ]
 }

@@ -109,7 +109,12 @@ pub fn camera_at(spec: &SceneSpec, f: u32) -> Result<Camera> {
         CameraSpec::Keys(keys) => {
             let path = CameraPath::keys(
                 keys.iter()
-                    .map(|(t, c)| CameraKey { time: *t as f32, position: c.origin, target: c.target, fov: c.fov })
+                    .map(|(t, c)| CameraKey {
+                        time: *t as f32,
+                        position: c.origin,
+                        target: c.target,
+                        fov: c.fov,
+                    })
                     .collect(),
             )?;
             let mut c = path.camera(spec.frame_time(f) as f32, spec.width, spec.height);
@@ -160,11 +165,13 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
         Ok(())
     };
     if panels == 1 {
-        let mut sink = |f: u32, img: nimbus_core::Image, t: &mut Timings, report: &mut Report| write(f, &img, t, report);
+        let mut sink =
+            |f: u32, img: nimbus_core::Image, t: &mut Timings, report: &mut Report| write(f, &img, t, report);
         render_frames(spec, plugins, plan, &mut opts, &mut t, &mut report, start, (0, total), &mut sink)?;
     } else {
         let mut images: Vec<Vec<nimbus_core::Image>> = vec![Vec::new(); plan.frames.len()];
-        let specs: Vec<&SceneSpec> = std::iter::once(spec).chain(spec.panels.iter().map(|(_, p)| p)).collect();
+        let specs: Vec<&SceneSpec> =
+            std::iter::once(spec).chain(spec.panels.iter().map(|(_, p)| p)).collect();
         for (n, p) in specs.iter().enumerate() {
             let mut k = 0usize;
             let mut sink = |_f: u32, img: nimbus_core::Image, _t: &mut Timings, _r: &mut Report| {
@@ -173,7 +180,17 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
                 Ok(())
             };
             let done0 = n * plan.frames.len();
-            render_frames(p, plugins, plan, &mut opts, &mut t, &mut report, start, (done0, total), &mut sink)?;
+            render_frames(
+                p,
+                plugins,
+                plan,
+                &mut opts,
+                &mut t,
+                &mut report,
+                start,
+                (done0, total),
+                &mut sink,
+            )?;
         }
         for (imgs, &f) in images.iter().zip(&plan.frames) {
             let img = side_by_side(imgs);
@@ -216,10 +233,13 @@ fn render_frames(
     (done0, total): (usize, usize),
     sink: &mut Sink,
 ) -> Result<()> {
-
     // Plug-ins, created once.
-    let kernel: KernelSpec = plugins.kernels.create(&spec.kernel.name, &spec.kernel.params).map_err(|e| spec.kernel.locate(e))?;
-    let renderer = plugins.renderers.create(&spec.renderer.name, &renderer_params(spec)?).map_err(|e| spec.renderer.locate(e))?;
+    let kernel: KernelSpec =
+        plugins.kernels.create(&spec.kernel.name, &spec.kernel.params).map_err(|e| spec.kernel.locate(e))?;
+    let renderer = plugins
+        .renderers
+        .create(&spec.renderer.name, &renderer_params(spec)?)
+        .map_err(|e| spec.renderer.locate(e))?;
     let phase: Arc<dyn PhaseFunction> = match &spec.phase {
         PhaseSpec::Named(p) => plugins.registry.phases.create(&p.name, &p.params).map_err(|e| p.locate(e))?,
         PhaseSpec::Table { values, origin } => {
@@ -230,7 +250,8 @@ fn render_frames(
             })?
         }
     };
-    let light_model = if spec.renderer.name == "path" { None } else { Some(engines::light_model(plugins, spec)?) };
+    let light_model =
+        if spec.renderer.name == "path" { None } else { Some(engines::light_model(plugins, spec)?) };
     let medium = Medium::new(spec.sigma_t as f32, spec.albedo as f32)?;
     let mut sky = Sky::new(spec.ambient as f32)?;
     sky.color = v3(spec.ambient_color);
@@ -243,11 +264,16 @@ fn render_frames(
     match &spec.source {
         DensitySource::Simulate(s) => {
             let first = spec.frame_step(plan.frames[0]).0;
-            let ck = opts.checkpoints.then(|| spec.output.dir.join(".checkpoints").join(format!("{:016x}", sim_fingerprint(spec))));
+            let ck = opts.checkpoints.then(|| {
+                spec.output.dir.join(".checkpoints").join(format!("{:016x}", sim_fingerprint(spec)))
+            });
             let sm = t.time("automaton", || Sim::new(s, spec.bbox, spec.seed, plugins, ck, first))?;
             report.resumed_from = sm.resumed_from;
             for _ in 0..2 {
-                dens.push(StepDensity { builder: DensityBuilder::new(kernel.clone(), s.dims, spec.bbox, BRICK)?, step: None });
+                dens.push(StepDensity {
+                    builder: DensityBuilder::new(kernel.clone(), s.dims, spec.bbox, BRICK)?,
+                    step: None,
+                });
             }
             sim = Some(sm);
         }
@@ -259,7 +285,11 @@ fn render_frames(
         DensitySource::State { dir } => {
             let loaded = nimbus_automaton::io::load(dir)?;
             let st = loaded.state;
-            let src = if spec.fade && !st.timer.is_empty() { Source::with_fade(&st.cld, &st.timer, st.t_ext) } else { Source::new(&st.cld) };
+            let src = if spec.fade && !st.timer.is_empty() {
+                Source::with_fade(&st.cld, &st.timer, st.t_ext)
+            } else {
+                Source::new(&st.cld)
+            };
             let mut b = DensityBuilder::new(kernel.clone(), st.dims, spec.bbox, BRICK)?;
             t.time("density", || b.rebuild(&src))?;
             let (g, o) = b.into_parts();
@@ -268,7 +298,7 @@ fn render_frames(
     }
 
     let mut light_cache: Option<(LightKey, Arc<LightVolume>, Arc<LitVolume>)> = None;
-    let mut density_cache: Option<((u64, u64), Arc<DensityGrid>, Arc<Occupancy>)> = None;
+    let mut density_cache: Option<DensityCache> = None;
     for (n, &f) in plan.frames.iter().enumerate() {
         let done = done0 + n;
         let (step, alpha) = spec.frame_step(f);
@@ -296,7 +326,14 @@ fn render_frames(
                                     sm.advance_to(s, |now| {
                                         if let Some(p) = progress.as_mut() {
                                             if now % 16 == 0 {
-                                                p(&Progress { frames_done: done, frames_total: total, step: now, steps_total: last_step, elapsed: el, frame: None });
+                                                p(&Progress {
+                                                    frames_done: done,
+                                                    frames_total: total,
+                                                    step: now,
+                                                    steps_total: last_step,
+                                                    elapsed: el,
+                                                    frame: None,
+                                                });
                                             }
                                         }
                                     })
@@ -316,7 +353,11 @@ fn render_frames(
                                 let a = dens[0].builder.grid();
                                 let b = dens[1].builder.grid();
                                 let g = nimbus_density::blend(a, b, alpha as f32)?;
-                                let o = Occupancy::blend(dens[0].builder.occupancy(), dens[1].builder.occupancy(), alpha as f32)?;
+                                let o = Occupancy::blend(
+                                    dens[0].builder.occupancy(),
+                                    dens[1].builder.occupancy(),
+                                    alpha as f32,
+                                )?;
                                 Ok((g, o))
                             } else {
                                 Ok((dens[0].builder.grid().clone(), dens[0].builder.occupancy().clone()))
@@ -335,7 +376,14 @@ fn render_frames(
         let s = spec.sun_at(f);
         let mut sun = Sun::new(v3(s.dir), s.irradiance as f32)?;
         sun.color = v3(s.color);
-        let scene = VolumeScene { density: density.clone(), occupancy: occupancy.clone(), medium, phase: phase.clone(), sun, sky };
+        let scene = VolumeScene {
+            density: density.clone(),
+            occupancy: occupancy.clone(),
+            medium,
+            phase: phase.clone(),
+            sun,
+            sky,
+        };
         let camera = camera_at(spec, f)?;
 
         // Light, recomputed only when density, sun or medium changed.
@@ -362,12 +410,22 @@ fn render_frames(
         sink(f, img, t, report)?;
         if let Some(p) = opts.progress.as_mut() {
             let step_now = sim.as_ref().map_or(0, |s| s.step());
-            p(&Progress { frames_done: done + 1, frames_total: total, step: step_now, steps_total: last_step, elapsed: start.elapsed(), frame: Some(f) });
+            p(&Progress {
+                frames_done: done + 1,
+                frames_total: total,
+                step: step_now,
+                steps_total: last_step,
+                elapsed: start.elapsed(),
+                frame: Some(f),
+            });
         }
     }
     report.steps = report.steps.max(sim.as_ref().map_or(0, |s| s.step()));
     Ok(())
 }
+
+/// The density of the last frame, keyed by (step, α bits).
+type DensityCache = ((u64, u64), Arc<DensityGrid>, Arc<Occupancy>);
 
 #[derive(Debug, Clone, PartialEq)]
 struct LightKey {

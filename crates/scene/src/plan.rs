@@ -80,7 +80,10 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
 
     // Plug-ins must be creatable with their parameters (errors point at the script line).
     plugins.kernels.create(&spec.kernel.name, &spec.kernel.params).map_err(|e| spec.kernel.locate(e))?;
-    plugins.renderers.create(&spec.renderer.name, &renderer_params(spec)?).map_err(|e| spec.renderer.locate(e))?;
+    plugins
+        .renderers
+        .create(&spec.renderer.name, &renderer_params(spec)?)
+        .map_err(|e| spec.renderer.locate(e))?;
     crate::engines::check_light(plugins, spec)?;
     if let PhaseSpec::Named(p) = &spec.phase {
         plugins.registry.phases.create(&p.name, &p.params).map_err(|e| p.locate(e))?;
@@ -98,7 +101,11 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
     let cells = dims.cells() as u64;
     let panels = 1 + spec.panels.len() as u64;
     let image = spec.width as u64 * spec.height as u64 * 16 * 3;
-    let held = if panels > 1 { spec.width as u64 * spec.height as u64 * 16 * panels * (range.end - range.start) as u64 } else { 0 };
+    let held = if panels > 1 {
+        spec.width as u64 * spec.height as u64 * 16 * panels * (range.end - range.start) as u64
+    } else {
+        0
+    };
     let memory = (cells as f64 * crate::BYTES_PER_CELL) as u64 + image + held;
     for (label, p) in &spec.panels {
         plan(p, plugins, Some(range.clone()), false).map_err(|e| e.context(format!("panel {label}")))?;
@@ -148,7 +155,10 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
                 "forcing",
                 st,
                 if st {
-                    format!("{} ellipsoid source(s), sampled per step", sim.forcing.steps.first().map_or(0, |s| s.sources.len()))
+                    format!(
+                        "{} ellipsoid source(s), sampled per step",
+                        sim.forcing.steps.first().map_or(0, |s| s.sources.len())
+                    )
                 } else {
                     "skipped: no sources and no background extinction".into()
                 },
@@ -156,8 +166,12 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
             let w = sim.forcing.has_wind();
             pass("wind", w, if w { "advection every step".into() } else { "skipped: no wind".into() });
         }
-        DensitySource::Volume { path, .. } => pass("automaton", false, format!("skipped: the density is loaded from {}", path.display())),
-        DensitySource::State { dir } => pass("automaton", false, format!("skipped: a saved state is loaded from {}", dir.display())),
+        DensitySource::Volume { path, .. } => {
+            pass("automaton", false, format!("skipped: the density is loaded from {}", path.display()))
+        }
+        DensitySource::State { dir } => {
+            pass("automaton", false, format!("skipped: a saved state is loaded from {}", dir.display()))
+        }
     }
     let sim_density = spec.sim().is_some();
     pass(
@@ -268,7 +282,10 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
         passes.push(Pass {
             name: "range",
             runs: true,
-            why: format!("frames {}..{} of 0..{n}; frames outside the range are not rendered", range.start, range.end),
+            why: format!(
+                "frames {}..{} of 0..{n}; frames outside the range are not rendered",
+                range.start, range.end
+            ),
         });
     }
     Ok(Plan { range, frames, steps, dims, passes, memory, relights })

@@ -2,10 +2,12 @@
 //! automaton's native types, and checkpoints so a late frame range starts cheaply and gives
 //! byte-identical states to a full run.
 
-use crate::spec::{RuleSpec as SceneRule, SimSpec, StepForcing as SceneForcing, TableRule, Var};
-use nimbus_automaton::{io, Automaton, Boundary, Ellipsoid, ExtMode, Falloff, RuleSpec, State, StepForcing, Wind};
-use nimbus_core::{Bbox, Error, Result};
 use crate::native::Plugins;
+use crate::spec::{RuleSpec as SceneRule, SimSpec, StepForcing as SceneForcing, TableRule, Var};
+use nimbus_automaton::{
+    io, Automaton, Boundary, Ellipsoid, ExtMode, Falloff, RuleSpec, State, StepForcing, Wind,
+};
+use nimbus_core::{Bbox, Error, Result};
 use std::path::{Path, PathBuf};
 
 /// Steps between automaton checkpoints.
@@ -65,7 +67,8 @@ pub fn paper_rule_entry(vars: u8, f_act: bool, f_ext: bool) -> u8 {
     let a1 = !a && h && f_act;
     let c1 = (c || a) && !e;
     let e1 = !e && c && f_ext;
-    (h1 as u8) * Var::Hum.bit() | (a1 as u8) * Var::Act.bit() | (c1 as u8) * Var::Cld.bit() | (e1 as u8) * Var::Ext.bit()
+    let bit = |on: bool, v: Var| if on { v.bit() } else { 0 };
+    bit(h1, Var::Hum) | bit(a1, Var::Act) | bit(c1, Var::Cld) | bit(e1, Var::Ext)
 }
 
 /// A tabulated rule that is exactly the paper's rules over its counted offsets (any count > 0
@@ -170,7 +173,14 @@ pub struct Sim {
 
 impl Sim {
     /// Start at step 0, or from the latest checkpoint at or before `target`.
-    pub fn new(spec: &SimSpec, bbox: Bbox, seed: u64, reg: &Plugins, checkpoints: Option<PathBuf>, target: u64) -> Result<Sim> {
+    pub fn new(
+        spec: &SimSpec,
+        bbox: Bbox,
+        seed: u64,
+        reg: &Plugins,
+        checkpoints: Option<PathBuf>,
+        target: u64,
+    ) -> Result<Sim> {
         let rule = compile_rule(&spec.rule, spec.periodic, reg)?;
         let mut auto = Automaton::from_state(&rule, initial_state(spec, &rule, seed)?, seed)?;
         let mut resumed_from = 0;
@@ -278,7 +288,8 @@ fn save_checkpoint(dir: &Path, a: &Automaton, rule: &RuleSpec) -> Result<()> {
         return Ok(());
     }
     io::save(&d, &a.state, a.seed, rule)?;
-    let carry: Vec<String> = a.wind_carry().iter().map(|c| format!("{:016x} {:016x}", c[0].to_bits(), c[1].to_bits())).collect();
+    let carry: Vec<String> =
+        a.wind_carry().iter().map(|c| format!("{:016x} {:016x}", c[0].to_bits(), c[1].to_bits())).collect();
     nimbus_core::fsio::write_atomic(&d.join("wind_carry.txt"), carry.join("\n").as_bytes())?;
     // Written last: a checkpoint without it (an interrupted save) is ignored.
     nimbus_core::fsio::write_atomic(&d.join("complete"), b"")
@@ -287,7 +298,11 @@ fn save_checkpoint(dir: &Path, a: &Automaton, rule: &RuleSpec) -> Result<()> {
 fn read_carry(d: &Path) -> Result<Vec<[f64; 2]>> {
     let p = d.join("wind_carry.txt");
     let text = String::from_utf8_lossy(&nimbus_core::fsio::read(&p)?).into_owned();
-    let bad = || Error::new("corrupt wind carry in checkpoint").in_file(&p).with_help("delete the checkpoint folder; it is rebuilt");
+    let bad = || {
+        Error::new("corrupt wind carry in checkpoint")
+            .in_file(&p)
+            .with_help("delete the checkpoint folder; it is rebuilt")
+    };
     text.lines()
         .filter(|l| !l.is_empty())
         .map(|l| {

@@ -192,7 +192,8 @@ impl ForcingSchedule {
 
 impl StepForcing {
     pub fn is_stochastic(&self) -> bool {
-        self.background_ext > 0.0 || self.sources.iter().any(|s| s.p_hum > 0.0 || s.p_act > 0.0 || s.p_ext > 0.0)
+        self.background_ext > 0.0
+            || self.sources.iter().any(|s| s.p_hum > 0.0 || s.p_act > 0.0 || s.p_ext > 0.0)
     }
 }
 
@@ -214,12 +215,17 @@ pub struct SimSpec {
 /// Where the density comes from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum DensitySource {
-    Simulate(SimSpec),
+    Simulate(Box<SimSpec>),
     /// An imported `.vol` / `.npy` volume; `bbox` replaces the `.vol` header's box (the scene's
     /// box, or `[0, n]` per axis, for `.npy`).
-    Volume { path: PathBuf, bbox: Option<Bbox> },
+    Volume {
+        path: PathBuf,
+        bbox: Option<Bbox>,
+    },
     /// A saved automaton state folder (`nimbus simulate --save-state`), held static.
-    State { dir: PathBuf },
+    State {
+        dir: PathBuf,
+    },
 }
 
 /// The phase function.
@@ -227,7 +233,10 @@ pub enum DensitySource {
 pub enum PhaseSpec {
     Named(PluginRef),
     /// p(cos θ) sampled at `values.len()` evenly spaced cos θ from −1 to 1 (tabulated once).
-    Table { values: Vec<f64>, origin: Option<Location> },
+    Table {
+        values: Vec<f64>,
+        origin: Option<Location>,
+    },
 }
 
 /// The sun at one frame.

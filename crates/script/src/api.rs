@@ -14,8 +14,17 @@ use std::sync::{Arc, Mutex, MutexGuard};
 pub fn paper_offsets(name: &str) -> Option<Vec<Offset>> {
     Some(match name {
         "nagel1992" => vec![
-            [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1],
-            [2, 0, 0], [-2, 0, 0], [0, 2, 0], [0, -2, 0], [0, 0, -2],
+            [1, 0, 0],
+            [-1, 0, 0],
+            [0, 1, 0],
+            [0, -1, 0],
+            [0, 0, 1],
+            [0, 0, -1],
+            [2, 0, 0],
+            [-2, 0, 0],
+            [0, 2, 0],
+            [0, -2, 0],
+            [0, 0, -2],
         ],
         "dobashi1998" => vec![[1, 0, 0], [-1, 0, 0], [0, 0, 1], [0, 0, -1], [0, -1, 0]],
         "fan2014" => vec![[1, 0, 0], [-1, 0, 0], [0, 0, -1], [0, -1, 0]],
@@ -132,10 +141,13 @@ pub struct CamFields {
     pub fov: TimeVal,
 }
 
+/// A camera keyframe: (time, origin, target, up, fov).
+pub type PathKey = (f64, [f64; 3], [f64; 3], [f64; 3], f64);
+
 #[derive(Debug, Clone)]
 pub enum CameraDecl {
     Fields(CamFields),
-    Path(Vec<(f64, [f64; 3], [f64; 3], [f64; 3], f64)>),
+    Path(Vec<PathKey>),
     Orbit { center: [f64; 3], radius: f64, height: f64, period: f64, start: f64, fov: f64, up: [f64; 3] },
 }
 
@@ -207,14 +219,21 @@ impl Ctx {
 
     /// Check a plug-in choice against the registry: unknown names and bad parameters are errors
     /// naming what is allowed.
-    pub fn plugin(&self, kind: PluginKind, name: &Dynamic, params: Option<&Dynamic>, loc: &Location) -> Result<PluginRef> {
+    pub fn plugin(
+        &self,
+        kind: PluginKind,
+        name: &Dynamic,
+        params: Option<&Dynamic>,
+        loc: &Location,
+    ) -> Result<PluginRef> {
         let name = values::text(name, &format!("the {kind} name"))?;
         let params = match params {
             Some(p) => values::params(p, &format!("{kind} '{name}' parameters"))?,
             None => Params::new(),
         };
         let Some(info) = self.plugins.iter().find(|i| i.kind == kind && i.name == name) else {
-            let known: Vec<&str> = self.plugins.iter().filter(|i| i.kind == kind).map(|i| i.name.as_str()).collect();
+            let known: Vec<&str> =
+                self.plugins.iter().filter(|i| i.kind == kind).map(|i| i.name.as_str()).collect();
             return Err(Error::new(format!("unknown {kind} '{name}'")).with_help(if known.is_empty() {
                 format!("no {kind} plug-ins are registered")
             } else {
@@ -231,6 +250,8 @@ fn wrap<T>(ctx: &NativeCallContext, c: &Ctx, r: Result<T>) -> RhaiResult<T> {
 }
 
 /// Register every scene-API function on `engine`.
+// Each API body runs in a closure so `?` and `return` leave the body, not the Rhai callback.
+#[allow(clippy::redundant_closure_call)]
 pub fn register(engine: &mut Engine, c: &Ctx) {
     engine.register_type_with_name::<Keyframes>("Keyframes");
 
@@ -257,11 +278,14 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
                 wrap(&ctx, &c1, r)
             });
             let c2 = c.clone();
-            engine.register_fn($name, move |ctx: NativeCallContext, n: Dynamic, p: Dynamic| -> RhaiResult<()> {
-                let loc = call_site(&ctx, &c2.file);
-                let r = c2.plugin($kind, &n, Some(&p), &loc).map(|p| c2.lock().$field = Some(p.into()));
-                wrap(&ctx, &c2, r)
-            });
+            engine.register_fn(
+                $name,
+                move |ctx: NativeCallContext, n: Dynamic, p: Dynamic| -> RhaiResult<()> {
+                    let loc = call_site(&ctx, &c2.file);
+                    let r = c2.plugin($kind, &n, Some(&p), &loc).map(|p| c2.lock().$field = Some(p.into()));
+                    wrap(&ctx, &c2, r)
+                },
+            );
         }};
     }
 
@@ -294,7 +318,9 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
     api!("automaton_rate", |b, _loc, r| {
         let r = values::num(&r, "automaton_rate")?;
         if !(r > 0.0 && r <= 10_000.0) {
-            return Err(Error::new(format!("automaton_rate = {r} steps per second is out of range; allowed: above 0 up to 10000")));
+            return Err(Error::new(format!(
+                "automaton_rate = {r} steps per second is out of range; allowed: above 0 up to 10000"
+            )));
         }
         b.rate = Some(r);
         Ok(())
@@ -302,7 +328,9 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
     api!("frame_rate", |b, _loc, r| {
         let r = values::num(&r, "frame_rate")?;
         if !(r > 0.0 && r <= 1000.0) {
-            return Err(Error::new(format!("frame_rate = {r} frames per second is out of range; allowed: above 0 up to 1000")));
+            return Err(Error::new(format!(
+                "frame_rate = {r} frames per second is out of range; allowed: above 0 up to 1000"
+            )));
         }
         b.fps = Some(r);
         Ok(())
@@ -314,7 +342,9 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
     api!("duration", |b, loc, s| {
         let s = values::num(&s, "duration")?;
         if !(s > 0.0 && s <= 1e6) {
-            return Err(Error::new(format!("duration = {s} seconds is out of range; allowed: above 0 up to 1000000")));
+            return Err(Error::new(format!(
+                "duration = {s} seconds is out of range; allowed: above 0 up to 1000000"
+            )));
         }
         b.duration = Some(At { value: s, loc });
         Ok(())
@@ -327,7 +357,10 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
         b.periodic = match values::text(&m, "boundary")?.as_str() {
             "removed" => false,
             "periodic" => true,
-            o => return Err(Error::new(format!("unknown boundary '{o}'")).with_help("use \"removed\" (the paper's) or \"periodic\"")),
+            o => {
+                return Err(Error::new(format!("unknown boundary '{o}'"))
+                    .with_help("use \"removed\" (the paper's) or \"periodic\""))
+            }
         };
         Ok(())
     });
@@ -342,23 +375,37 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
     // --- rules -------------------------------------------------------------------------------
     plugin_api!("rule", PluginKind::Rule, rule);
     api!("rule_offsets", |b, loc, act, ext| {
-        b.rule = Some(RuleSpec::Offsets { act: offsets(&act, "act offsets")?, ext: offsets(&ext, "ext offsets")?, params: Params::new(), origin: Some(loc) });
+        b.rule = Some(RuleSpec::Offsets {
+            act: offsets(&act, "act offsets")?,
+            ext: offsets(&ext, "ext offsets")?,
+            params: Params::new(),
+            origin: Some(loc),
+        });
         Ok(())
     });
     api!("rule_offsets", |b, loc, act, ext, p| {
         let params = values::params(&p, "rule_offsets parameters")?;
         check_offset_rule_params(&params)?;
-        b.rule = Some(RuleSpec::Offsets { act: offsets(&act, "act offsets")?, ext: offsets(&ext, "ext offsets")?, params, origin: Some(loc) });
+        b.rule = Some(RuleSpec::Offsets {
+            act: offsets(&act, "act offsets")?,
+            ext: offsets(&ext, "ext offsets")?,
+            params,
+            origin: Some(loc),
+        });
         Ok(())
     });
     engine.register_fn("offsets", |ctx: NativeCallContext, n: Dynamic| -> RhaiResult<Array> {
         let r = values::text(&n, "offsets name").and_then(|n| {
             paper_offsets(&n).ok_or_else(|| {
-                Error::new(format!("no neighbourhood named '{n}'")).with_help("known: nagel1992 (eq. 4), dobashi1998 (eq. 5), fan2014 (eq. 6)")
+                Error::new(format!("no neighbourhood named '{n}'"))
+                    .with_help("known: nagel1992 (eq. 4), dobashi1998 (eq. 5), fan2014 (eq. 6)")
             })
         });
         match r {
-            Ok(v) => Ok(v.into_iter().map(|o| Dynamic::from(o.iter().map(|&x| Dynamic::from(x as i64)).collect::<Array>())).collect()),
+            Ok(v) => Ok(v
+                .into_iter()
+                .map(|o| Dynamic::from(o.iter().map(|&x| Dynamic::from(x as i64)).collect::<Array>()))
+                .collect()),
             Err(e) => Err(raise(&ctx, "", e)),
         }
     });
@@ -373,10 +420,13 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
             rule_fn(&ctx, &c1, counts, &f)
         });
         let c2 = c.clone();
-        engine.register_fn("rule_fn", move |ctx: NativeCallContext, sets: Dynamic, f: FnPtr| -> RhaiResult<()> {
-            let counts = wrap(&ctx, &c2, neighbour_counts(&sets))?;
-            rule_fn(&ctx, &c2, counts, &f)
-        });
+        engine.register_fn(
+            "rule_fn",
+            move |ctx: NativeCallContext, sets: Dynamic, f: FnPtr| -> RhaiResult<()> {
+                let counts = wrap(&ctx, &c2, neighbour_counts(&sets))?;
+                rule_fn(&ctx, &c2, counts, &f)
+            },
+        );
     }
     engine.register_fn("keys", |ctx: NativeCallContext, a: Array| -> RhaiResult<Keyframes> {
         Keyframes::from_array(&a).map_err(|e| raise(&ctx, "", e))
@@ -404,7 +454,8 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
         };
         if let TimeVal::Const(v) = &direction {
             if v[0] == 0.0 && v[1] == 0.0 {
-                return Err(Error::new("wind direction [0, 0] has no direction").with_help("give a horizontal vector, e.g. [0, 1] for +y"));
+                return Err(Error::new("wind direction [0, 0] has no direction")
+                    .with_help("give a horizontal vector, e.g. [0, 1] for +y"));
             }
         }
         let speed = match m.get("speed") {
@@ -446,7 +497,9 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
                 let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
                 if ext != "vol" && ext != "npy" {
                     return Err(Error::new(format!("'{}' is not a .vol or .npy volume", path.display()))
-                        .with_help("load_volume reads Mitsuba .vol or NumPy .npy float32 (nz, ny, nx) files"));
+                        .with_help(
+                            "load_volume reads Mitsuba .vol or NumPy .npy float32 (nz, ny, nx) files",
+                        ));
                 }
                 c1.lock().volume = Some(At { value: path, loc });
                 Ok(())
@@ -456,7 +509,8 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
         let c2 = c.clone();
         engine.register_fn("load_state", move |ctx: NativeCallContext, p: Dynamic| -> RhaiResult<()> {
             let loc = call_site(&ctx, &c2.file);
-            let r = input_path(&c2, &p, "load_state", true).map(|path| c2.lock().state = Some(At { value: path, loc }));
+            let r = input_path(&c2, &p, "load_state", true)
+                .map(|path| c2.lock().state = Some(At { value: path, loc }));
             wrap(&ctx, &c2, r)
         });
     }
@@ -465,20 +519,30 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
     plugin_api!("phase", PluginKind::Phase, phase);
     {
         let c1 = c.clone();
-        engine.register_fn("phase_fn", move |ctx: NativeCallContext, f: FnPtr| -> RhaiResult<()> { phase_fn(&ctx, &c1, &f, 1024) });
-        let c2 = c.clone();
-        engine.register_fn("phase_fn", move |ctx: NativeCallContext, f: FnPtr, n: Dynamic| -> RhaiResult<()> {
-            let n = wrap(&ctx, &c2, values::int_in(&n, "phase_fn samples", 16, 65536))?;
-            phase_fn(&ctx, &c2, &f, n as usize)
+        engine.register_fn("phase_fn", move |ctx: NativeCallContext, f: FnPtr| -> RhaiResult<()> {
+            phase_fn(&ctx, &c1, &f, 1024)
         });
+        let c2 = c.clone();
+        engine.register_fn(
+            "phase_fn",
+            move |ctx: NativeCallContext, f: FnPtr, n: Dynamic| -> RhaiResult<()> {
+                let n = wrap(&ctx, &c2, values::int_in(&n, "phase_fn samples", 16, 65536))?;
+                phase_fn(&ctx, &c2, &f, n as usize)
+            },
+        );
     }
     plugin_api!("light", PluginKind::LightModel, light);
     api!("medium", |b, _loc, m| {
         let m = values::map(&m, "medium")?;
         values::only_keys(&m, "medium", &["sigma_t", "albedo"])?;
         let (s0, a0) = b.medium.unwrap_or((DEFAULT_SIGMA_T, DEFAULT_ALBEDO));
-        let s = m.get("sigma_t").map(|v| values::num_in(v, "medium sigma_t", 0.0, 1e9)).transpose()?.unwrap_or(s0);
-        let a = m.get("albedo").map(|v| values::num_in(v, "medium albedo", 0.0, 1.0)).transpose()?.unwrap_or(a0);
+        let s = m
+            .get("sigma_t")
+            .map(|v| values::num_in(v, "medium sigma_t", 0.0, 1e9))
+            .transpose()?
+            .unwrap_or(s0);
+        let a =
+            m.get("albedo").map(|v| values::num_in(v, "medium albedo", 0.0, 1.0)).transpose()?.unwrap_or(a0);
         b.medium = Some((s, a));
         Ok(())
     });
@@ -490,13 +554,20 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
                 let tv = TimeVal::from_dynamic(d, "sun dir", 3)?;
                 if let TimeVal::Const(v) = &tv {
                     if v.iter().all(|x| *x == 0.0) {
-                        return Err(Error::new("sun dir [0, 0, 0] has no direction").with_help("give the vector from the scene toward the sun, e.g. [-0.4, 0.5, 0.77]"));
+                        return Err(Error::new("sun dir [0, 0, 0] has no direction").with_help(
+                            "give the vector from the scene toward the sun, e.g. [-0.4, 0.5, 0.77]",
+                        ));
                     }
                 }
                 SunDir::Dir(tv)
             }
-            (None, Some(e), Some(a)) => SunDir::ElevAz(TimeVal::from_dynamic(e, "sun elevation", 1)?, TimeVal::from_dynamic(a, "sun azimuth", 1)?),
-            (None, Some(e), None) => SunDir::ElevAz(TimeVal::from_dynamic(e, "sun elevation", 1)?, TimeVal::Const(vec![0.0])),
+            (None, Some(e), Some(a)) => SunDir::ElevAz(
+                TimeVal::from_dynamic(e, "sun elevation", 1)?,
+                TimeVal::from_dynamic(a, "sun azimuth", 1)?,
+            ),
+            (None, Some(e), None) => {
+                SunDir::ElevAz(TimeVal::from_dynamic(e, "sun elevation", 1)?, TimeVal::Const(vec![0.0]))
+            }
             (None, None, None) => SunDir::Dir(TimeVal::Const(DEFAULT_SUN_DIR.to_vec())),
             _ => return Err(Error::new("sun takes either dir or elevation (+ azimuth), not both")),
         };
@@ -515,7 +586,11 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
         if v.is_map() {
             let m = values::map(&v, "ambient")?;
             values::only_keys(&m, "ambient", &["radiance", "color"])?;
-            let r = m.get("radiance").map(|x| values::num_in(x, "ambient radiance", 0.0, 1e9)).transpose()?.unwrap_or(DEFAULT_AMBIENT);
+            let r = m
+                .get("radiance")
+                .map(|x| values::num_in(x, "ambient radiance", 0.0, 1e9))
+                .transpose()?
+                .unwrap_or(DEFAULT_AMBIENT);
             let c = m.get("color").map(|x| color(x, "ambient color")).transpose()?.unwrap_or([1.0; 3]);
             b.ambient = Some((r, c));
         } else {
@@ -547,11 +622,13 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
         Ok(())
     });
     api!("camera_path", |b, loc, keys| {
-        let a = keys.clone().try_cast::<Array>().ok_or_else(|| Error::new(format!("camera_path takes an array of keyframe maps, got {}", values::show(&keys))))?;
+        let a = keys.clone().try_cast::<Array>().ok_or_else(|| {
+            Error::new(format!("camera_path takes an array of keyframe maps, got {}", values::show(&keys)))
+        })?;
         if a.is_empty() {
             return Err(Error::new("camera_path needs at least one keyframe"));
         }
-        let mut out: Vec<(f64, [f64; 3], [f64; 3], [f64; 3], f64)> = Vec::new();
+        let mut out: Vec<PathKey> = Vec::new();
         for (i, k) in a.iter().enumerate() {
             let w = format!("camera_path key {i}");
             let m = values::map(k, &w)?;
@@ -559,13 +636,19 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
             let t = values::num(req(&m, "t", &w)?, &format!("{w} t"))?;
             if let Some(&(pt, ..)) = out.last() {
                 if t <= pt {
-                    return Err(Error::new(format!("{w} time {t} is not after the previous key ({pt})")).with_help("list camera keys in increasing time"));
+                    return Err(Error::new(format!("{w} time {t} is not after the previous key ({pt})"))
+                        .with_help("list camera keys in increasing time"));
                 }
             }
             let origin = values::vec3(req(&m, "origin", &w)?, &format!("{w} origin"))?;
             let target = values::vec3(req(&m, "target", &w)?, &format!("{w} target"))?;
-            let up = m.get("up").map(|v| values::vec3(v, &format!("{w} up"))).transpose()?.unwrap_or([0.0, 0.0, 1.0]);
-            let fov = m.get("fov").map(|v| values::num(v, &format!("{w} fov"))).transpose()?.unwrap_or(DEFAULT_FOV);
+            let up = m
+                .get("up")
+                .map(|v| values::vec3(v, &format!("{w} up")))
+                .transpose()?
+                .unwrap_or([0.0, 0.0, 1.0]);
+            let fov =
+                m.get("fov").map(|v| values::num(v, &format!("{w} fov"))).transpose()?.unwrap_or(DEFAULT_FOV);
             check_fov(fov)?;
             out.push((t, origin, target, up, fov));
         }
@@ -583,13 +666,16 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
         let height = m.get("height").map(|v| values::num(v, "orbit height")).transpose()?.unwrap_or(0.0);
         let period = m.get("period").map(|v| values::num(v, "orbit period")).transpose()?.unwrap_or(10.0);
         if period == 0.0 {
-            return Err(Error::new("orbit period = 0 seconds; use a non-zero period (negative turns clockwise)"));
+            return Err(Error::new(
+                "orbit period = 0 seconds; use a non-zero period (negative turns clockwise)",
+            ));
         }
         let start = m.get("start").map(|v| values::num(v, "orbit start")).transpose()?.unwrap_or(-90.0);
         let fov = m.get("fov").map(|v| values::num(v, "orbit fov")).transpose()?.unwrap_or(DEFAULT_FOV);
         check_fov(fov)?;
         let up = m.get("up").map(|v| values::vec3(v, "orbit up")).transpose()?.unwrap_or([0.0, 0.0, 1.0]);
-        b.camera = Some(At { value: CameraDecl::Orbit { center, radius, height, period, start, fov, up }, loc });
+        b.camera =
+            Some(At { value: CameraDecl::Orbit { center, radius, height, period, start, fov, up }, loc });
         Ok(())
     });
 
@@ -598,7 +684,8 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
     api!("preset", |b, loc, p| {
         let p = values::text(&p, "preset")?;
         if !nimbus_scene::spec::PRESETS.contains(&p.as_str()) {
-            return Err(Error::new(format!("unknown preset '{p}'")).with_help(format!("presets: {}", nimbus_scene::spec::PRESETS.join(", "))));
+            return Err(Error::new(format!("unknown preset '{p}'"))
+                .with_help(format!("presets: {}", nimbus_scene::spec::PRESETS.join(", "))));
         }
         b.preset = Some(At { value: p, loc });
         Ok(())
@@ -611,12 +698,15 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
         Ok(())
     });
     api!("overlays", |b, _loc, list| {
-        let a = list.clone().try_cast::<Array>().ok_or_else(|| Error::new(format!("overlays takes an array of names, got {}", values::show(&list))))?;
+        let a = list.clone().try_cast::<Array>().ok_or_else(|| {
+            Error::new(format!("overlays takes an array of names, got {}", values::show(&list)))
+        })?;
         let mut out = Vec::new();
         for v in &a {
             let n = values::text(v, "overlay name")?;
             if !nimbus_scene::spec::OVERLAYS.contains(&n.as_str()) {
-                return Err(Error::new(format!("unknown overlay '{n}'")).with_help(format!("overlays: {}", nimbus_scene::spec::OVERLAYS.join(", "))));
+                return Err(Error::new(format!("unknown overlay '{n}'"))
+                    .with_help(format!("overlays: {}", nimbus_scene::spec::OVERLAYS.join(", "))));
             }
             out.push(n);
         }
@@ -630,7 +720,10 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
             let format = match ext.as_deref() {
                 Some("png") => "png",
                 Some("exr") => "exr",
-                _ => return Err(Error::new(format!("output '{}' must end in .png or .exr", p.display())).with_help("the extension picks the format, e.g. output(\"out/frame_####.png\")")),
+                _ => {
+                    return Err(Error::new(format!("output '{}' must end in .png or .exr", p.display()))
+                        .with_help("the extension picks the format, e.g. output(\"out/frame_####.png\")"))
+                }
             };
             let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
             if stem.is_empty() {
@@ -649,10 +742,13 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
             let pattern = s("pattern")?;
             if let Some(p) = &pattern {
                 if p.is_empty() || p.contains('/') || p.contains('\\') {
-                    return Err(Error::new(format!("output pattern '{p}' must be a plain file name like frame_####")));
+                    return Err(Error::new(format!(
+                        "output pattern '{p}' must be a plain file name like frame_####"
+                    )));
                 }
             }
-            let exposure = m.get("exposure").map(|x| values::num_in(x, "output exposure", 1e-6, 1e6)).transpose()?;
+            let exposure =
+                m.get("exposure").map(|x| values::num_in(x, "output exposure", 1e-6, 1e6)).transpose()?;
             OutputDecl { dir: s("dir")?.map(PathBuf::from), pattern, format, exposure }
         };
         b.output = Some(At { value: decl, loc });
@@ -662,22 +758,33 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
     // --- parameters -------------------------------------------------------------------------------
     {
         let c1 = c.clone();
-        engine.register_fn("param", move |ctx: NativeCallContext, name: Dynamic, default: Dynamic| -> RhaiResult<Dynamic> {
-            let loc = call_site(&ctx, &c1.file);
-            let r = crate::params::declare(&c1, &name, &default, loc);
-            wrap(&ctx, &c1, r)
-        });
+        engine.register_fn(
+            "param",
+            move |ctx: NativeCallContext, name: Dynamic, default: Dynamic| -> RhaiResult<Dynamic> {
+                let loc = call_site(&ctx, &c1.file);
+                let r = crate::params::declare(&c1, &name, &default, loc);
+                wrap(&ctx, &c1, r)
+            },
+        );
     }
 
     api!("compare", |b, loc, name, vals| {
         let name = values::text(&name, "compare parameter name")?;
-        let a = vals.clone().try_cast::<Array>().ok_or_else(|| Error::new(format!("compare takes an array of values, got {}", values::show(&vals))))?;
+        let a = vals.clone().try_cast::<Array>().ok_or_else(|| {
+            Error::new(format!("compare takes an array of values, got {}", values::show(&vals)))
+        })?;
         if a.len() < 2 || a.len() > 8 {
             return Err(Error::new(format!("compare needs 2 to 8 values, got {}", a.len())));
         }
         let texts: Vec<String> = a
             .iter()
-            .map(|v| if let Some(arr) = v.clone().try_cast::<Array>() { arr.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",") } else { v.to_string() })
+            .map(|v| {
+                if let Some(arr) = v.clone().try_cast::<Array>() {
+                    arr.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",")
+                } else {
+                    v.to_string()
+                }
+            })
             .collect();
         b.compare = Some(At { value: (name, texts), loc });
         Ok(())
@@ -688,20 +795,36 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
     engine.register_fn("lerp", |a: Dynamic, b: Dynamic, t: Dynamic| -> RhaiResult<Dynamic> {
         let t = values::num(&t, "lerp t").map_err(|e| e.message)?;
         if a.is_array() {
-            let (x, y) = (values::vecn(&a, "lerp a", 0).map_err(|e| e.message)?, values::vecn(&b, "lerp b", 0).map_err(|e| e.message)?);
+            let (x, y) = (
+                values::vecn(&a, "lerp a", 0).map_err(|e| e.message)?,
+                values::vecn(&b, "lerp b", 0).map_err(|e| e.message)?,
+            );
             if x.len() != y.len() {
                 return Err("lerp of arrays of different lengths".into());
             }
-            Ok(Dynamic::from(x.iter().zip(&y).map(|(p, q)| Dynamic::from(p + (q - p) * t)).collect::<Array>()))
+            Ok(Dynamic::from(
+                x.iter().zip(&y).map(|(p, q)| Dynamic::from(p + (q - p) * t)).collect::<Array>(),
+            ))
         } else {
-            let (x, y) = (values::num(&a, "lerp a").map_err(|e| e.message)?, values::num(&b, "lerp b").map_err(|e| e.message)?);
+            let (x, y) = (
+                values::num(&a, "lerp a").map_err(|e| e.message)?,
+                values::num(&b, "lerp b").map_err(|e| e.message)?,
+            );
             Ok(Dynamic::from(x + (y - x) * t))
         }
     });
     engine.register_fn("smoothstep", |e0: Dynamic, e1: Dynamic, x: Dynamic| -> RhaiResult<f64> {
         let f = |d: &Dynamic| values::num(d, "smoothstep argument").map_err(|e| e.message);
         let (e0, e1, x) = (f(&e0)?, f(&e1)?, f(&x)?);
-        let t = if e1 == e0 { if x < e0 { 0.0 } else { 1.0 } } else { ((x - e0) / (e1 - e0)).clamp(0.0, 1.0) };
+        let t = if e1 == e0 {
+            if x < e0 {
+                0.0
+            } else {
+                1.0
+            }
+        } else {
+            ((x - e0) / (e1 - e0)).clamp(0.0, 1.0)
+        };
         Ok(t * t * (3.0 - 2.0 * t))
     });
     engine.register_fn("normalize", |v: Dynamic| -> RhaiResult<Array> {
@@ -723,7 +846,9 @@ pub const DEFAULT_FOV: f64 = 40.0;
 
 fn check_fov(f: f64) -> Result<()> {
     if !(f > 0.0 && f < 180.0) {
-        return Err(Error::new(format!("camera fov = {f} degrees is out of range; allowed: above 0, below 180 (vertical full angle)")));
+        return Err(Error::new(format!(
+            "camera fov = {f} degrees is out of range; allowed: above 0, below 180 (vertical full angle)"
+        )));
     }
     Ok(())
 }
@@ -740,7 +865,9 @@ fn req<'a>(m: &'a Map, k: &str, what: &str) -> Result<&'a Dynamic> {
 fn color(d: &Dynamic, what: &str) -> Result<[f64; 3]> {
     let c = values::vec3(d, what)?;
     if c.iter().any(|x| *x < 0.0) {
-        return Err(Error::new(format!("{what} {c:?} has a negative component; colours are linear RGB >= 0")));
+        return Err(Error::new(format!(
+            "{what} {c:?} has a negative component; colours are linear RGB >= 0"
+        )));
     }
     Ok(c)
 }
@@ -749,7 +876,10 @@ fn prob_tv(d: &Dynamic, what: &str) -> Result<TimeVal> {
     let tv = TimeVal::from_dynamic(d, what, 1)?;
     if let TimeVal::Const(v) = &tv {
         if !(0.0..=1.0).contains(&v[0]) {
-            return Err(Error::new(format!("{what} = {} is out of range; allowed: 0 to 1 (a probability per step)", v[0])));
+            return Err(Error::new(format!(
+                "{what} = {} is out of range; allowed: 0 to 1 (a probability per step)",
+                v[0]
+            )));
         }
     }
     Ok(tv)
@@ -798,13 +928,18 @@ fn source(b: &mut Builder, what: &'static str, m: &Dynamic, loc: Location) -> Re
         Some(v) => {
             let f = values::text(v, &format!("{what} falloff"))?;
             if !FALLOFFS.contains(&f.as_str()) {
-                return Err(Error::new(format!("unknown falloff '{f}'")).with_help(format!("falloffs: {}", FALLOFFS.join(", "))));
+                return Err(Error::new(format!("unknown falloff '{f}'"))
+                    .with_help(format!("falloffs: {}", FALLOFFS.join(", "))));
             }
             f
         }
         None => "exp".into(),
     };
-    let reach = m.get("reach").map(|v| values::num_in(v, &format!("{what} reach"), 1.0, 100.0)).transpose()?.unwrap_or(1.25);
+    let reach = m
+        .get("reach")
+        .map(|v| values::num_in(v, &format!("{what} reach"), 1.0, 100.0))
+        .transpose()?
+        .unwrap_or(1.25);
     b.sources.push(SourceDecl { what, center, radii, p_hum, p_act, p_ext, falloff, reach, loc });
     Ok(())
 }
@@ -823,23 +958,34 @@ fn check_offset_rule_params(p: &Params) -> Result<()> {
                     .map_err(|m| Error::new(format!("rule_offsets parameter 't_ext': {m}")))?;
             }
             "periodic" => {
-                nimbus_core::ParamKind::Bool.check(v).map_err(|m| Error::new(format!("rule_offsets parameter 'periodic': {m}")))?;
+                nimbus_core::ParamKind::Bool
+                    .check(v)
+                    .map_err(|m| Error::new(format!("rule_offsets parameter 'periodic': {m}")))?;
             }
-            _ => return Err(Error::new(format!("rule_offsets has no parameter '{k}'")).with_help("its parameters are: t_ext, periodic")),
+            _ => {
+                return Err(Error::new(format!("rule_offsets has no parameter '{k}'"))
+                    .with_help("its parameters are: t_ext, periodic"))
+            }
         }
     }
     Ok(())
 }
 
 fn offsets(d: &Dynamic, what: &str) -> Result<Vec<Offset>> {
-    let a = d.clone().try_cast::<Array>().ok_or_else(|| Error::new(format!("{what} must be an array of [di, dj, dk] offsets, got {}", values::show(d))))?;
+    let a = d.clone().try_cast::<Array>().ok_or_else(|| {
+        Error::new(format!("{what} must be an array of [di, dj, dk] offsets, got {}", values::show(d)))
+    })?;
     if a.len() > 125 {
         return Err(Error::new(format!("{what} has {} offsets; at most 125 are allowed", a.len())));
     }
     let mut out: Vec<Offset> = Vec::with_capacity(a.len());
     for (i, o) in a.iter().enumerate() {
         let w = format!("{what}[{i}]");
-        let v = o.clone().try_cast::<Array>().filter(|v| v.len() == 3).ok_or_else(|| Error::new(format!("{w} must be [di, dj, dk], got {}", values::show(o))))?;
+        let v = o
+            .clone()
+            .try_cast::<Array>()
+            .filter(|v| v.len() == 3)
+            .ok_or_else(|| Error::new(format!("{w} must be [di, dj, dk], got {}", values::show(o))))?;
         let mut off = [0i32; 3];
         for (j, x) in v.iter().enumerate() {
             off[j] = values::int_in(x, &w, -8, 8)? as i32;
@@ -849,7 +995,8 @@ fn offsets(d: &Dynamic, what: &str) -> Result<Vec<Offset>> {
                 .with_help("offsets are [di, dj, dk] to a neighbour, each in -8..=8 and not all zero"));
         }
         if out.contains(&off) {
-            return Err(Error::new(format!("{w} {off:?} is listed twice")).with_help("list each neighbour offset once"));
+            return Err(Error::new(format!("{w} {off:?} is listed twice"))
+                .with_help("list each neighbour offset once"));
         }
         out.push(off);
     }
@@ -861,16 +1008,29 @@ fn neighbour_counts(d: &Dynamic) -> Result<Vec<NeighbourCount>> {
     let mut out = Vec::new();
     for var in Var::ALL {
         if let Some(v) = m.get(var.name()) {
-            out.push(NeighbourCount { var, offsets: offsets(v, &format!("rule_fn {} offsets", var.name()))? });
+            out.push(NeighbourCount {
+                var,
+                offsets: offsets(v, &format!("rule_fn {} offsets", var.name()))?,
+            });
         }
     }
     if out.len() != m.len() {
-        let bad: Vec<String> = m.keys().filter(|k| !Var::ALL.iter().any(|v| v.name() == k.as_str())).map(|k| k.to_string()).collect();
-        return Err(Error::new(format!("rule_fn counts neighbours of unknown variable(s) {}", bad.join(", "))).with_help("count neighbours of hum, act, cld or ext"));
+        let bad: Vec<String> = m
+            .keys()
+            .filter(|k| !Var::ALL.iter().any(|v| v.name() == k.as_str()))
+            .map(|k| k.to_string())
+            .collect();
+        return Err(Error::new(format!(
+            "rule_fn counts neighbours of unknown variable(s) {}",
+            bad.join(", ")
+        ))
+        .with_help("count neighbours of hum, act, cld or ext"));
     }
     if TableRule::entries_for(&out).is_none() {
-        return Err(Error::new("rule_fn neighbourhoods are too large to tabulate")
-            .with_help(format!("16 × Π(|offsets| + 1) must be at most {}", nimbus_scene::spec::MAX_TABLE_RULE_ENTRIES)));
+        return Err(Error::new("rule_fn neighbourhoods are too large to tabulate").with_help(format!(
+            "16 × Π(|offsets| + 1) must be at most {}",
+            nimbus_scene::spec::MAX_TABLE_RULE_ENTRIES
+        )));
     }
     Ok(out)
 }
@@ -892,23 +1052,51 @@ fn rule_fn(ctx: &NativeCallContext, c: &Ctx, counts: Vec<NeighbourCount>, f: &Fn
             rest /= r;
         }
         let bit = |v: Var| vars & v.bit() != 0;
-        let out: Dynamic = f.call_within_context(ctx, (bit(Var::Hum), bit(Var::Act), bit(Var::Cld), bit(Var::Ext), nmap.clone()))?;
+        let out: Dynamic = f.call_within_context(
+            ctx,
+            (bit(Var::Hum), bit(Var::Act), bit(Var::Cld), bit(Var::Ext), nmap.clone()),
+        )?;
         let inputs = || {
             format!(
                 "hum={}, act={}, cld={}, ext={}, n={}",
-                bit(Var::Hum), bit(Var::Act), bit(Var::Cld), bit(Var::Ext), Dynamic::from(nmap.clone())
+                bit(Var::Hum),
+                bit(Var::Act),
+                bit(Var::Cld),
+                bit(Var::Ext),
+                Dynamic::from(nmap.clone())
             )
         };
         let m = out.clone().try_cast::<Map>().ok_or_else(|| {
-            raise(ctx, &c.file, Error::new(format!("rule_fn must return a map like #{{act: true, cld: false}}; for {} it returned {}", inputs(), values::show(&out))))
+            raise(
+                ctx,
+                &c.file,
+                Error::new(format!(
+                    "rule_fn must return a map like #{{act: true, cld: false}}; for {} it returned {}",
+                    inputs(),
+                    values::show(&out)
+                )),
+            )
         })?;
         let mut next = vars;
         for (k, v) in &m {
             let Some(var) = Var::ALL.iter().find(|x| x.name() == k.as_str()) else {
-                return Err(raise(ctx, &c.file, Error::new(format!("rule_fn returned unknown variable '{k}'")).with_help("return hum, act, cld and/or ext")));
+                return Err(raise(
+                    ctx,
+                    &c.file,
+                    Error::new(format!("rule_fn returned unknown variable '{k}'"))
+                        .with_help("return hum, act, cld and/or ext"),
+                ));
             };
             let b = v.clone().try_cast::<bool>().ok_or_else(|| {
-                raise(ctx, &c.file, Error::new(format!("rule_fn returned {k} = {} for {}; it must be true or false", values::show(v), inputs())))
+                raise(
+                    ctx,
+                    &c.file,
+                    Error::new(format!(
+                        "rule_fn returned {k} = {} for {}; it must be true or false",
+                        values::show(v),
+                        inputs()
+                    )),
+                )
             })?;
             next = if b { next | var.bit() } else { next & !var.bit() };
         }
@@ -932,13 +1120,18 @@ fn phase_fn(ctx: &NativeCallContext, c: &Ctx, f: &FnPtr, n: usize) -> RhaiResult
 
 /// Sample p at n evenly spaced cos θ from −1 to 1, checking every value is finite and >= 0 and
 /// the function is not zero everywhere.
-pub fn tabulate_phase<E>(n: usize, mut p: impl FnMut(f64) -> std::result::Result<f64, E>) -> std::result::Result<Result<Vec<f64>>, E> {
+pub fn tabulate_phase<E>(
+    n: usize,
+    mut p: impl FnMut(f64) -> std::result::Result<f64, E>,
+) -> std::result::Result<Result<Vec<f64>>, E> {
     let mut out = Vec::with_capacity(n);
     for i in 0..n {
         let mu = -1.0 + 2.0 * i as f64 / (n - 1) as f64;
         let v = p(mu)?;
         if !(v.is_finite() && v >= 0.0) {
-            return Ok(Err(Error::new(format!("the phase function is {v} at cos θ = {mu:.4}; it must be finite and >= 0 everywhere"))));
+            return Ok(Err(Error::new(format!(
+                "the phase function is {v} at cos θ = {mu:.4}; it must be finite and >= 0 everywhere"
+            ))));
         }
         out.push(v);
     }
@@ -955,8 +1148,12 @@ fn input_path(c: &Ctx, p: &Dynamic, what: &str, dir: bool) -> Result<PathBuf> {
     let path = if path.is_absolute() { path } else { c.dir.join(path) };
     let ok = if dir { path.is_dir() } else { path.is_file() };
     if !ok {
-        return Err(Error::new(format!("{what}: {} '{}' does not exist", if dir { "folder" } else { "file" }, path.display()))
-            .with_help("paths are relative to the script's folder; check the name"));
+        return Err(Error::new(format!(
+            "{what}: {} '{}' does not exist",
+            if dir { "folder" } else { "file" },
+            path.display()
+        ))
+        .with_help("paths are relative to the script's folder; check the name"));
     }
     Ok(path)
 }

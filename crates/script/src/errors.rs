@@ -92,7 +92,9 @@ pub fn from_eval(file: &str, e: &EvalAltResult) -> Error {
             format!("{what} grew beyond what the sandbox allows"),
             format!(
                 "scripts may hold arrays of at most {} elements, maps of {} and strings of {} characters",
-                sandbox::MAX_ARRAY, sandbox::MAX_MAP, sandbox::MAX_STRING
+                sandbox::MAX_ARRAY,
+                sandbox::MAX_MAP,
+                sandbox::MAX_STRING
             ),
         ),
         EvalAltResult::ErrorTooManyModules(_) => (
@@ -110,14 +112,12 @@ pub fn from_eval(file: &str, e: &EvalAltResult) -> Error {
             format!("module '{m}' not found"),
             "modules are looked up beside the script and in scripts/lib/ (name them without .rhai)".into(),
         ),
-        EvalAltResult::ErrorVariableNotFound(v, _) => (
-            format!("unknown variable '{v}'"),
-            "declare it with `let` first, or check the spelling".into(),
-        ),
-        EvalAltResult::ErrorRuntime(v, _) => (
-            format!("script stopped: {v}"),
-            "the script threw this error itself".into(),
-        ),
+        EvalAltResult::ErrorVariableNotFound(v, _) => {
+            (format!("unknown variable '{v}'"), "declare it with `let` first, or check the spelling".into())
+        }
+        EvalAltResult::ErrorRuntime(v, _) => {
+            (format!("script stopped: {v}"), "the script threw this error itself".into())
+        }
         other => {
             let mut m = other.to_string();
             if let Some(i) = m.rfind(" (line ") {

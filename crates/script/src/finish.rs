@@ -11,7 +11,16 @@ use rhai::{Dynamic, Engine, AST};
 use std::sync::Arc;
 
 /// Sample a time value at `t`: `n` finite numbers.
-fn sample(tv: &TimeVal, engine: &Engine, asts: &[Arc<AST>], file: &str, t: f64, n: usize, what: &str, loc: &Location) -> Result<Vec<f64>> {
+fn sample(
+    tv: &TimeVal,
+    engine: &Engine,
+    asts: &[Arc<AST>],
+    file: &str,
+    t: f64,
+    n: usize,
+    what: &str,
+    loc: &Location,
+) -> Result<Vec<f64>> {
     match tv {
         TimeVal::Const(v) => Ok(v.clone()),
         TimeVal::Keys(k) => Ok(k.at(t)),
@@ -45,13 +54,13 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
     for k in c.sets.keys() {
         if !b.params.contains_key(k) {
             let known: Vec<&str> = b.params.keys().map(|s| s.as_str()).collect();
-            return Err(Error::new(format!("--set {k}: the script declares no parameter '{k}'")).at(here.clone()).with_help(
-                if known.is_empty() {
+            return Err(Error::new(format!("--set {k}: the script declares no parameter '{k}'"))
+                .at(here.clone())
+                .with_help(if known.is_empty() {
                     "this script declares no parameters".to_string()
                 } else {
                     format!("its parameters are: {}", known.join(", "))
-                },
-            ));
+                }));
         }
     }
 
@@ -64,7 +73,9 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
 
     // Density source.
     if let (Some(v), Some(_)) = (&b.volume, &b.state) {
-        return Err(Error::new("the scene loads both a volume and an automaton state").at(v.loc.clone()).with_help("use load_volume or load_state, not both"));
+        return Err(Error::new("the scene loads both a volume and an automaton state")
+            .at(v.loc.clone())
+            .with_help("use load_volume or load_state, not both"));
     }
     let grid = b.grid.clone();
     let [nx, ny, nz] = grid.as_ref().map(|g| g.value).unwrap_or([64, 64, 32]);
@@ -78,7 +89,7 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         (DensitySource::State { dir: s.value.clone() }, None)
     } else {
         let dims = Dims::new(nx, ny, nz, nimbus_scene::BYTES_PER_CELL).map_err(|e| at(e, &grid_loc))?;
-        (DensitySource::Simulate(placeholder_sim(dims)), Some(dims))
+        (DensitySource::Simulate(Box::new(placeholder_sim(dims))), Some(dims))
     };
     let bbox = match (&b.bbox, dims) {
         (Some(bb), _) => bb.value,
@@ -91,13 +102,19 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
     let (width, height) = b.resolution.as_ref().map(|r| r.value).unwrap_or((480, 270));
 
     let out = b.output.as_ref().map(|o| o.value.clone());
-    let stem = std::path::Path::new(file).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "frame".into());
+    let stem = std::path::Path::new(file)
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "frame".into());
     let output = OutputSpec {
         dir: out.as_ref().and_then(|o| o.dir.clone()).unwrap_or_else(|| "out".into()),
-        pattern: out
-            .as_ref()
-            .and_then(|o| o.pattern.clone())
-            .unwrap_or_else(|| if frame_count > 1 { format!("{stem}_####") } else { stem.clone() }),
+        pattern: out.as_ref().and_then(|o| o.pattern.clone()).unwrap_or_else(|| {
+            if frame_count > 1 {
+                format!("{stem}_####")
+            } else {
+                stem.clone()
+            }
+        }),
         format: match out.as_ref().and_then(|o| o.format.clone()) {
             Some(f) => Format::parse(&f)?,
             None => Format::Png,
@@ -106,9 +123,12 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
     };
     if frame_count > 1 && !output.pattern.contains('#') {
         let loc = b.output.as_ref().map(|o| o.loc.clone()).unwrap_or(here.clone());
-        return Err(Error::new(format!("output '{}' names one file but the scene has {frame_count} frames", output.pattern))
-            .at(loc)
-            .with_help("put a run of # in the name for the frame number, e.g. frame_####.png"));
+        return Err(Error::new(format!(
+            "output '{}' names one file but the scene has {frame_count} frames",
+            output.pattern
+        ))
+        .at(loc)
+        .with_help("put a run of # in the name for the frame number, e.g. frame_####.png"));
     }
 
     let mut spec = SceneSpec {
@@ -121,7 +141,10 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         kernel: b.kernel.clone().unwrap_or_else(|| PluginRef::new(nimbus_scene::DEFAULT_KERNEL)),
         blend: b.blend.unwrap_or(true),
         fade: b.fade.unwrap_or(true),
-        phase: b.phase.clone().unwrap_or_else(|| PhaseSpec::Named(PluginRef::new(nimbus_scene::DEFAULT_PHASE))),
+        phase: b
+            .phase
+            .clone()
+            .unwrap_or_else(|| PhaseSpec::Named(PluginRef::new(nimbus_scene::DEFAULT_PHASE))),
         light: b.light.clone().unwrap_or_else(|| PluginRef::new(nimbus_scene::DEFAULT_LIGHT)),
         sigma_t,
         albedo,
@@ -144,15 +167,18 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
     if let Some(dims) = dims {
         let rate = b.rate.unwrap_or(12.0);
         let warmup = b.warmup.unwrap_or(0);
-        spec.source = DensitySource::Simulate(SimSpec {
+        spec.source = DensitySource::Simulate(Box::new(SimSpec {
             dims,
-            rule: b.rule.clone().unwrap_or_else(|| RuleSpec::Named(PluginRef::new(nimbus_scene::DEFAULT_RULE))),
+            rule: b
+                .rule
+                .clone()
+                .unwrap_or_else(|| RuleSpec::Named(PluginRef::new(nimbus_scene::DEFAULT_RULE))),
             init: b.init.map(|(p_hum, p_act)| InitSpec { p_hum, p_act }).unwrap_or_default(),
             rate,
             warmup,
             forcing: ForcingSchedule::default(),
             periodic: b.periodic,
-        });
+        }));
         // At least one step, so every function of time is sampled (and checked) once.
         let steps = spec.steps_needed(frame_count - 1).max(1);
         let mut sched = ForcingSchedule {
@@ -162,12 +188,22 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
             supply_interval: b.supply_interval.unwrap_or(1),
         };
         if b.sources.len() * steps as usize > 50_000_000 {
-            return Err(Error::new(format!("{} sources over {steps} steps is too much forcing to sample", b.sources.len())).at(here.clone()));
+            return Err(Error::new(format!(
+                "{} sources over {steps} steps is too much forcing to sample",
+                b.sources.len()
+            ))
+            .at(here.clone()));
         }
         let tv_const = |t: &TimeVal| t.is_const();
-        let time_varying = b.sources.iter().any(|s| !(tv_const(&s.center) && tv_const(&s.radii) && tv_const(&s.p_hum) && tv_const(&s.p_act) && tv_const(&s.p_ext)))
-            || b.wind.as_ref().is_some_and(|w| !(w.direction.is_const() && w.speed.is_const()))
-            || b.background_ext.as_ref().is_some_and(|x| !x.value.is_const());
+        let time_varying =
+            b.sources.iter().any(|s| {
+                !(tv_const(&s.center)
+                    && tv_const(&s.radii)
+                    && tv_const(&s.p_hum)
+                    && tv_const(&s.p_act)
+                    && tv_const(&s.p_ext))
+            }) || b.wind.as_ref().is_some_and(|w| !(w.direction.is_const() && w.speed.is_const()))
+                || b.background_ext.as_ref().is_some_and(|x| !x.value.is_const());
         let mut last: Option<StepForcing> = None;
         for s in 0..steps {
             if !time_varying {
@@ -183,13 +219,21 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
                 let center = sample(&d.center, engine, ast, file, t, 3, &format!("{what} center"), &d.loc)?;
                 let radii = sample(&d.radii, engine, ast, file, t, 3, &format!("{what} radii"), &d.loc)?;
                 if radii.iter().any(|r| *r <= 0.0) {
-                    return Err(Error::new(format!("{what} radii {radii:?} at t = {t} must all be above 0")).at(d.loc.clone()));
+                    return Err(Error::new(format!("{what} radii {radii:?} at t = {t} must all be above 0"))
+                        .at(d.loc.clone()));
                 }
                 let mut p = [0.0; 3];
-                for (slot, (tv, name)) in p.iter_mut().zip([(&d.p_hum, "humidity"), (&d.p_act, "activation"), (&d.p_ext, "extinction")]) {
+                for (slot, (tv, name)) in p.iter_mut().zip([
+                    (&d.p_hum, "humidity"),
+                    (&d.p_act, "activation"),
+                    (&d.p_ext, "extinction"),
+                ]) {
                     let v = sample(tv, engine, ast, file, t, 1, &format!("{what} {name}"), &d.loc)?[0];
                     if !(0.0..=1.0).contains(&v) {
-                        return Err(Error::new(format!("{what} {name} = {v} at t = {t} is out of range; allowed: 0 to 1")).at(d.loc.clone()));
+                        return Err(Error::new(format!(
+                            "{what} {name} = {v} at t = {t} is out of range; allowed: 0 to 1"
+                        ))
+                        .at(d.loc.clone()));
                     }
                     *slot = v;
                 }
@@ -206,7 +250,10 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
             if let Some(x) = &b.background_ext {
                 let v = sample(&x.value, engine, ast, file, t, 1, "background_extinction", &x.loc)?[0];
                 if !(0.0..=1.0).contains(&v) {
-                    return Err(Error::new(format!("background_extinction = {v} at t = {t} is out of range; allowed: 0 to 1")).at(x.loc.clone()));
+                    return Err(Error::new(format!(
+                        "background_extinction = {v} at t = {t} is out of range; allowed: 0 to 1"
+                    ))
+                    .at(x.loc.clone()));
                 }
                 f.background_ext = v;
             }
@@ -248,14 +295,20 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
     for f in 0..sun_frames {
         let t = spec.frame_time(f);
         let s = match &sun_decl {
-            None => SunSample { dir: normalize3(api::DEFAULT_SUN_DIR), irradiance: api::DEFAULT_SUN_IRRADIANCE, color: [1.0; 3] },
+            None => SunSample {
+                dir: normalize3(api::DEFAULT_SUN_DIR),
+                irradiance: api::DEFAULT_SUN_IRRADIANCE,
+                color: [1.0; 3],
+            },
             Some(d) => {
                 let dir = match &d.dir {
                     SunDir::Dir(v) => {
                         let v = sample(v, engine, ast, file, t, 3, "sun dir", &d.loc)?;
                         let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
                         if l == 0.0 {
-                            return Err(Error::new(format!("sun dir at t = {t} is [0, 0, 0]")).at(d.loc.clone()));
+                            return Err(
+                                Error::new(format!("sun dir at t = {t} is [0, 0, 0]")).at(d.loc.clone())
+                            );
                         }
                         [v[0] / l, v[1] / l, v[2] / l]
                     }
@@ -267,11 +320,17 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
                 };
                 let irradiance = sample(&d.irradiance, engine, ast, file, t, 1, "sun irradiance", &d.loc)?[0];
                 if irradiance < 0.0 {
-                    return Err(Error::new(format!("sun irradiance = {irradiance} at t = {t} must be 0 or more")).at(d.loc.clone()));
+                    return Err(Error::new(format!(
+                        "sun irradiance = {irradiance} at t = {t} must be 0 or more"
+                    ))
+                    .at(d.loc.clone()));
                 }
                 let color = sample(&d.color, engine, ast, file, t, 3, "sun color", &d.loc)?;
                 if color.iter().any(|x| *x < 0.0) {
-                    return Err(Error::new(format!("sun color {color:?} at t = {t} has a negative component")).at(d.loc.clone()));
+                    return Err(Error::new(format!(
+                        "sun color {color:?} at t = {t} has a negative component"
+                    ))
+                    .at(d.loc.clone()));
                 }
                 SunSample { dir, irradiance, color: [color[0], color[1], color[2]] }
             }
@@ -285,11 +344,19 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         cam.basis().map_err(|e| e.context(format!("camera at t = {t}")).at(cam_loc.clone()))?;
         Ok(cam)
     };
-    let mk = |o: &[f64], t: &[f64], u: &[f64], fov: f64| Camera { origin: v3(o), target: v3(t), up: v3(u), fov: fov as f32, width, height };
+    let mk = |o: &[f64], t: &[f64], u: &[f64], fov: f64| Camera {
+        origin: v3(o),
+        target: v3(t),
+        up: v3(u),
+        fov: fov as f32,
+        width,
+        height,
+    };
     spec.camera = match b.camera.as_ref().map(|c| &c.value) {
         None => CameraSpec::Fixed(check(default_camera(&spec, width, height), 0.0)?),
         Some(CameraDecl::Fields(fl)) => {
-            let all_const = fl.origin.is_const() && fl.target.is_const() && fl.up.is_const() && fl.fov.is_const();
+            let all_const =
+                fl.origin.is_const() && fl.target.is_const() && fl.up.is_const() && fl.fov.is_const();
             let n = if all_const { 1 } else { frame_count };
             let mut cams = Vec::with_capacity(n as usize);
             for f in 0..n {

@@ -39,7 +39,8 @@ impl Options {
     /// Add `KEY=VALUE`.
     pub fn set(&mut self, kv: &str) -> Result<()> {
         let (k, v) = kv.split_once('=').ok_or_else(|| {
-            Error::new(format!("--set '{kv}' is not KEY=VALUE")).with_help("write --set name=value, e.g. --set sigma_t=20")
+            Error::new(format!("--set '{kv}' is not KEY=VALUE"))
+                .with_help("write --set name=value, e.g. --set sigma_t=20")
         })?;
         let k = k.trim();
         if k.is_empty() {
@@ -99,7 +100,11 @@ pub fn add_script_plugin(reg: &mut Plugins, p: &ScriptPlugin) -> Result<()> {
         }
         _ => {
             let sp = p.clone();
-            reg.add_script_rule(p.info.clone(), Arc::new(move |r: &nimbus_core::Resolved| sp.tabulate_rule(r))).map_err(located)
+            reg.add_script_rule(
+                p.info.clone(),
+                Arc::new(move |r: &nimbus_core::Resolved| sp.tabulate_rule(r)),
+            )
+            .map_err(located)
         }
     }
 }
@@ -107,7 +112,8 @@ pub fn add_script_plugin(reg: &mut Plugins, p: &ScriptPlugin) -> Result<()> {
 /// Compile a scene script file.
 pub fn compile_file(path: &Path, opts: &Options) -> Result<Compiled> {
     let src = std::fs::read_to_string(path).map_err(|e| {
-        Error::io("read script", path, e).with_help("give the path of a .rhai scene script, e.g. scripts/single_cloud.rhai")
+        Error::io("read script", path, e)
+            .with_help("give the path of a .rhai scene script, e.g. scripts/single_cloud.rhai")
     })?;
     let dir = path.parent().map(|d| d.to_path_buf()).unwrap_or_default();
     compile_source(&path.display().to_string(), &src, &dir, opts)
@@ -163,10 +169,14 @@ pub fn compile_source(name: &str, src: &str, dir: &Path, opts: &Options) -> Resu
             for v in vals {
                 let mut o = opts.clone();
                 o.sets.insert(pname.clone(), v.clone());
-                let mut c = compile_source(name, src, dir, &o).map_err(|e| e.context(format!("compare {pname}={v}")))?;
+                let mut c = compile_source(name, src, dir, &o)
+                    .map_err(|e| e.context(format!("compare {pname}={v}")))?;
                 if c.spec.frame_count != spec.frame_count {
-                    return Err(Error::new(format!("compare {pname}={v} gives {} frames, the first panel {}", c.spec.frame_count, spec.frame_count))
-                        .at(cmp.loc.clone()));
+                    return Err(Error::new(format!(
+                        "compare {pname}={v} gives {} frames, the first panel {}",
+                        c.spec.frame_count, spec.frame_count
+                    ))
+                    .at(cmp.loc.clone()));
                 }
                 c.spec.label = format!("{pname}={v}");
                 panels.push((c.spec.label.clone(), c.spec));

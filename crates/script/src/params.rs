@@ -14,7 +14,10 @@ pub fn declare(c: &Ctx, name: &Dynamic, default: &Dynamic, loc: Location) -> Res
         return Err(Error::new(format!("param name '{name}' must be letters, digits and _")));
     }
     let kind = type_word(default).ok_or_else(|| {
-        Error::new(format!("param '{name}' default {} is not a number, bool, string or array of numbers", values::show(default)))
+        Error::new(format!(
+            "param '{name}' default {} is not a number, bool, string or array of numbers",
+            values::show(default)
+        ))
     })?;
     if let Some(a) = default.clone().try_cast::<Array>() {
         for (i, x) in a.iter().enumerate() {
@@ -91,7 +94,11 @@ fn parse_as(text: &str, default: &Dynamic) -> std::result::Result<Dynamic, Strin
             .split(',')
             .map(|p| p.trim().parse::<f64>().map_err(|_| ()))
             .collect();
-        let expect = if want > 0 { format!("{want} numbers written x,y,z") } else { "numbers written a,b,c".to_string() };
+        let expect = if want > 0 {
+            format!("{want} numbers written x,y,z")
+        } else {
+            "numbers written a,b,c".to_string()
+        };
         let nums = nums.map_err(|_| expect.clone())?;
         if (want > 0 && nums.len() != want) || nums.iter().any(|v| !v.is_finite()) {
             return Err(expect);

@@ -49,14 +49,18 @@ impl ScriptPlugin {
     }
 
     fn err(&self, e: &rhai::EvalAltResult) -> Error {
-        errors::from_eval(&self.file.display().to_string(), e).context(format!("{} plug-in '{}'", self.info.kind, self.info.name))
+        errors::from_eval(&self.file.display().to_string(), e)
+            .context(format!("{} plug-in '{}'", self.info.kind, self.info.name))
     }
 
     /// p(cos θ) at `PHASE_SAMPLES` evenly spaced cos θ in [−1, 1].
     pub fn tabulate_phase(&self, r: &Resolved) -> Result<Vec<f64>> {
         let p = self.params_map(r);
         let out = crate::api::tabulate_phase(PHASE_SAMPLES, |mu| {
-            let v: Dynamic = self.engine.call_fn(&mut Scope::new(), &self.ast, "phase", (mu, p.clone())).map_err(|e| self.err(&e))?;
+            let v: Dynamic = self
+                .engine
+                .call_fn(&mut Scope::new(), &self.ast, "phase", (mu, p.clone()))
+                .map_err(|e| self.err(&e))?;
             values::num(&v, &format!("phase({mu:.4})"))
         })?;
         out.map_err(|e| e.context(format!("phase plug-in '{}'", self.info.name)).in_file(&self.file))
@@ -65,7 +69,8 @@ impl ScriptPlugin {
     /// The rule's truth table over the declared neighbourhoods.
     pub fn tabulate_rule(&self, r: &Resolved) -> Result<TableRule> {
         let p = self.params_map(r);
-        let n = TableRule::entries_for(&self.counts).ok_or_else(|| Error::new("rule neighbourhoods too large"))?;
+        let n = TableRule::entries_for(&self.counts)
+            .ok_or_else(|| Error::new("rule neighbourhoods too large"))?;
         let radix: Vec<usize> = self.counts.iter().map(|c| c.offsets.len() + 1).collect();
         let mut table = vec![0u8; n];
         for (idx, slot) in table.iter_mut().enumerate() {
@@ -78,16 +83,24 @@ impl ScriptPlugin {
             }
             let bit = |v: Var| vars & v.bit() != 0;
             let args = (bit(Var::Hum), bit(Var::Act), bit(Var::Cld), bit(Var::Ext), nmap, p.clone());
-            let out: Dynamic = self.engine.call_fn(&mut Scope::new(), &self.ast, "rule", args).map_err(|e| self.err(&e))?;
+            let out: Dynamic =
+                self.engine.call_fn(&mut Scope::new(), &self.ast, "rule", args).map_err(|e| self.err(&e))?;
             let m = out.clone().try_cast::<Map>().ok_or_else(|| {
-                Error::new(format!("rule plug-in '{}' must return a map like #{{act: true}}, got {}", self.info.name, values::show(&out))).in_file(&self.file)
+                Error::new(format!(
+                    "rule plug-in '{}' must return a map like #{{act: true}}, got {}",
+                    self.info.name,
+                    values::show(&out)
+                ))
+                .in_file(&self.file)
             })?;
             let mut next = vars;
             for (k, v) in &m {
                 let var = Var::ALL.iter().find(|x| x.name() == k.as_str()).ok_or_else(|| {
-                    Error::new(format!("rule plug-in '{}' returned unknown variable '{k}'", self.info.name)).in_file(&self.file)
+                    Error::new(format!("rule plug-in '{}' returned unknown variable '{k}'", self.info.name))
+                        .in_file(&self.file)
                 })?;
-                let b = values::boolean(v, &format!("rule plug-in '{}' result {k}", self.info.name)).map_err(|e| e.in_file(&self.file))?;
+                let b = values::boolean(v, &format!("rule plug-in '{}' result {k}", self.info.name))
+                    .map_err(|e| e.in_file(&self.file))?;
                 next = if b { next | var.bit() } else { next & !var.bit() };
             }
             *slot = next;
@@ -120,7 +133,8 @@ pub fn load_dirs(dirs: &[PathBuf], required: &[PathBuf]) -> Result<Vec<ScriptPlu
     for d in dirs {
         if !d.is_dir() {
             if required.contains(d) {
-                return Err(Error::new(format!("plug-in folder '{}' does not exist", d.display())).with_help("check --plugin-path"));
+                return Err(Error::new(format!("plug-in folder '{}' does not exist", d.display()))
+                    .with_help("check --plugin-path"));
             }
             continue;
         }
@@ -132,9 +146,16 @@ pub fn load_dirs(dirs: &[PathBuf], required: &[PathBuf]) -> Result<Vec<ScriptPlu
         files.sort();
         for f in files {
             let p = load_file(&f)?;
-            if let Some(prev) = out.iter().find(|q| q.info.kind == p.info.kind && q.info.name == p.info.name) {
-                return Err(Error::new(format!("{} '{}' is defined twice: in {} and {}", p.info.kind, p.info.name, prev.file.display(), f.display()))
-                    .with_help("rename one of the plug-ins"));
+            if let Some(prev) = out.iter().find(|q| q.info.kind == p.info.kind && q.info.name == p.info.name)
+            {
+                return Err(Error::new(format!(
+                    "{} '{}' is defined twice: in {} and {}",
+                    p.info.kind,
+                    p.info.name,
+                    prev.file.display(),
+                    f.display()
+                ))
+                .with_help("rename one of the plug-ins"));
             }
             out.push(p);
         }
@@ -169,10 +190,16 @@ pub fn load_file(path: &Path) -> Result<ScriptPlugin> {
         });
         engine.register_fn("offsets", |ctx: NativeCallContext, n: Dynamic| -> errors::RhaiResult<Array> {
             let r = values::text(&n, "offsets name").and_then(|n| {
-                crate::api::paper_offsets(&n).ok_or_else(|| Error::new(format!("no neighbourhood named '{n}'")).with_help("known: nagel1992, dobashi1998, fan2014"))
+                crate::api::paper_offsets(&n).ok_or_else(|| {
+                    Error::new(format!("no neighbourhood named '{n}'"))
+                        .with_help("known: nagel1992, dobashi1998, fan2014")
+                })
             });
             match r {
-                Ok(v) => Ok(v.into_iter().map(|o| Dynamic::from(o.iter().map(|&x| Dynamic::from(x as i64)).collect::<Array>())).collect()),
+                Ok(v) => Ok(v
+                    .into_iter()
+                    .map(|o| Dynamic::from(o.iter().map(|&x| Dynamic::from(x as i64)).collect::<Array>()))
+                    .collect()),
                 Err(e) => Err(errors::raise(&ctx, "", e)),
             }
         });
@@ -191,7 +218,11 @@ pub fn load_file(path: &Path) -> Result<ScriptPlugin> {
         _ => ("rule", 6),
     };
     if !ast.iter_functions().any(|f| f.name == fname && f.params.len() == arity) {
-        return Err(Error::new(format!("{} plug-in '{}' defines no fn {fname} with {arity} parameters", info.kind, info.name)).at(here));
+        return Err(Error::new(format!(
+            "{} plug-in '{}' defines no fn {fname} with {arity} parameters",
+            info.kind, info.name
+        ))
+        .at(here));
     }
     Ok(ScriptPlugin { info, file: path.to_path_buf(), counts, engine: Arc::new(engine), ast: Arc::new(ast) })
 }
@@ -199,11 +230,17 @@ pub fn load_file(path: &Path) -> Result<ScriptPlugin> {
 fn declaration(m: &Dynamic) -> Result<(PluginInfo, Vec<NeighbourCount>)> {
     let m = values::map(m, "plugin")?;
     values::only_keys(&m, "plugin", &["kind", "name", "doc", "params", "counts"])?;
-    let kind = match values::text(m.get("kind").ok_or_else(|| Error::new("plugin needs 'kind'"))?, "plugin kind")?.as_str() {
-        "phase" => PluginKind::Phase,
-        "rule" => PluginKind::Rule,
-        k => return Err(Error::new(format!("script plug-ins cannot be of kind '{k}'")).with_help("script plug-ins are \"rule\" or \"phase\"")),
-    };
+    let kind =
+        match values::text(m.get("kind").ok_or_else(|| Error::new("plugin needs 'kind'"))?, "plugin kind")?
+            .as_str()
+        {
+            "phase" => PluginKind::Phase,
+            "rule" => PluginKind::Rule,
+            k => {
+                return Err(Error::new(format!("script plug-ins cannot be of kind '{k}'"))
+                    .with_help("script plug-ins are \"rule\" or \"phase\""))
+            }
+        };
     let name = values::text(m.get("name").ok_or_else(|| Error::new("plugin needs 'name'"))?, "plugin name")?;
     if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
         return Err(Error::new(format!("plug-in name '{name}' must be letters, digits, - and _")));
@@ -223,7 +260,10 @@ fn declaration(m: &Dynamic) -> Result<(PluginInfo, Vec<NeighbourCount>)> {
                 let mut out = Vec::new();
                 for var in Var::ALL {
                     if let Some(v) = cm.get(var.name()) {
-                        let a = v.clone().try_cast::<Array>().ok_or_else(|| Error::new("plugin counts are arrays of offsets"))?;
+                        let a = v
+                            .clone()
+                            .try_cast::<Array>()
+                            .ok_or_else(|| Error::new("plugin counts are arrays of offsets"))?;
                         let mut offs = Vec::new();
                         for o in a {
                             let v = values::vecn(&o, "offset", 3)?;
@@ -237,7 +277,10 @@ fn declaration(m: &Dynamic) -> Result<(PluginInfo, Vec<NeighbourCount>)> {
                 }
                 out
             }
-            None => vec![NeighbourCount { var: Var::Act, offsets: fan.clone() }, NeighbourCount { var: Var::Ext, offsets: fan }],
+            None => vec![
+                NeighbourCount { var: Var::Act, offsets: fan.clone() },
+                NeighbourCount { var: Var::Ext, offsets: fan },
+            ],
         }
     } else {
         Vec::new()
@@ -252,13 +295,26 @@ fn param_spec(name: &str, d: &Dynamic) -> Result<ParamSpec> {
     values::only_keys(&m, &what, &["default", "min", "max", "doc", "choices"])?;
     let def = m.get("default").ok_or_else(|| Error::new(format!("{what} needs a default")))?;
     let doc = m.get("doc").map(|x| values::text(x, &format!("{what} doc"))).transpose()?.unwrap_or_default();
-    let spec = if def.is::<f64>() || (def.is::<i64>() && (m.get("min").is_some_and(|x| x.is::<f64>()) || m.get("max").is_some_and(|x| x.is::<f64>()))) {
-        let min = m.get("min").map(|x| values::num(x, &format!("{what} min"))).transpose()?.unwrap_or(f64::NEG_INFINITY);
-        let max = m.get("max").map(|x| values::num(x, &format!("{what} max"))).transpose()?.unwrap_or(f64::INFINITY);
+    let spec = if def.is::<f64>()
+        || (def.is::<i64>()
+            && (m.get("min").is_some_and(|x| x.is::<f64>()) || m.get("max").is_some_and(|x| x.is::<f64>())))
+    {
+        let min = m
+            .get("min")
+            .map(|x| values::num(x, &format!("{what} min")))
+            .transpose()?
+            .unwrap_or(f64::NEG_INFINITY);
+        let max = m
+            .get("max")
+            .map(|x| values::num(x, &format!("{what} max")))
+            .transpose()?
+            .unwrap_or(f64::INFINITY);
         ParamSpec::float(name, values::num(def, &what)?, ParamKind::float(min, max), &doc)
     } else if def.is::<i64>() {
-        let min = m.get("min").map(|x| values::int(x, &format!("{what} min"))).transpose()?.unwrap_or(i64::MIN);
-        let max = m.get("max").map(|x| values::int(x, &format!("{what} max"))).transpose()?.unwrap_or(i64::MAX);
+        let min =
+            m.get("min").map(|x| values::int(x, &format!("{what} min"))).transpose()?.unwrap_or(i64::MIN);
+        let max =
+            m.get("max").map(|x| values::int(x, &format!("{what} max"))).transpose()?.unwrap_or(i64::MAX);
         ParamSpec::int(name, values::int(def, &what)?, min, max, &doc)
     } else if def.is::<bool>() {
         ParamSpec::bool(name, values::boolean(def, &what)?, &doc)
@@ -271,12 +327,17 @@ fn param_spec(name: &str, d: &Dynamic) -> Result<ParamSpec> {
                 .iter()
                 .map(|x| values::text(x, &format!("{what} choice")))
                 .collect::<Result<_>>()?,
-            None => return Err(Error::new(format!("{what} is a string; list its allowed values in 'choices'"))),
+            None => {
+                return Err(Error::new(format!("{what} is a string; list its allowed values in 'choices'")))
+            }
         };
         let words: Vec<&str> = choices.iter().map(|s| s.as_str()).collect();
         ParamSpec::choice(name, &values::text(def, &what)?, &words, &doc)
     } else {
-        return Err(Error::new(format!("{what} default {} must be a number, bool or string", values::show(def))));
+        return Err(Error::new(format!(
+            "{what} default {} must be a number, bool or string",
+            values::show(def)
+        )));
     };
     spec.kind.check(&spec.default).map_err(|e| Error::new(format!("{what}: default {e}")))?;
     Ok(spec)

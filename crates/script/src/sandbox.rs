@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 /// Operations one script run (or one call of a script function of time) may take.
 pub const MAX_OPERATIONS: u64 = 5_000_000;
 pub const MAX_CALL_LEVELS: usize = 48;
-pub const MAX_ARRAY: usize = 1 << 17;
+pub const MAX_ARRAY: usize = 1 << 14;
 pub const MAX_MAP: usize = 4096;
 pub const MAX_STRING: usize = 1 << 16;
 pub const MAX_MODULES: usize = 32;

@@ -72,7 +72,9 @@ pub fn int_in(d: &Dynamic, what: &str, lo: i64, hi: i64) -> Result<i64> {
 }
 
 pub fn boolean(d: &Dynamic, what: &str) -> Result<bool> {
-    d.clone().try_cast::<bool>().ok_or_else(|| Error::new(format!("{what} must be true or false, got {}", show(d))))
+    d.clone()
+        .try_cast::<bool>()
+        .ok_or_else(|| Error::new(format!("{what} must be true or false, got {}", show(d))))
 }
 
 pub fn text(d: &Dynamic, what: &str) -> Result<String> {
@@ -85,7 +87,10 @@ pub fn text(d: &Dynamic, what: &str) -> Result<String> {
 /// A list of `n` numbers (`n == 0`: any length).
 pub fn vecn(d: &Dynamic, what: &str, n: usize) -> Result<Vec<f64>> {
     let Some(a) = d.clone().try_cast::<Array>() else {
-        return Err(Error::new(format!("{what} must be an array of {n} numbers like [1.0, 2.0, 3.0], got {}", show(d))));
+        return Err(Error::new(format!(
+            "{what} must be an array of {n} numbers like [1.0, 2.0, 3.0], got {}",
+            show(d)
+        )));
     };
     if n > 0 && a.len() != n {
         return Err(Error::new(format!("{what} must have {n} numbers, got {} ({})", a.len(), show(d))));
@@ -99,7 +104,9 @@ pub fn vec3(d: &Dynamic, what: &str) -> Result<[f64; 3]> {
 }
 
 pub fn map(d: &Dynamic, what: &str) -> Result<Map> {
-    d.clone().try_cast::<Map>().ok_or_else(|| Error::new(format!("{what} must be a map like #{{key: value}}, got {}", show(d))))
+    d.clone()
+        .try_cast::<Map>()
+        .ok_or_else(|| Error::new(format!("{what} must be a map like #{{key: value}}, got {}", show(d))))
 }
 
 /// Refuse keys of `m` that are not in `known`.
@@ -140,7 +147,10 @@ pub fn value(d: &Dynamic, what: &str) -> Result<Value> {
     if d.is_array() {
         return Ok(Value::List(vecn(d, what, 0)?));
     }
-    Err(Error::new(format!("{what} is {}; parameters are numbers, bools, strings or arrays of numbers", show(d))))
+    Err(Error::new(format!(
+        "{what} is {}; parameters are numbers, bools, strings or arrays of numbers",
+        show(d)
+    )))
 }
 
 /// Keyframes `(time, value)`, sorted by time, interpolated linearly and held outside.
@@ -155,9 +165,10 @@ impl Keyframes {
         }
         let mut out: Vec<(f64, Vec<f64>)> = Vec::with_capacity(a.len());
         for (i, k) in a.iter().enumerate() {
-            let pair = k.clone().try_cast::<Array>().filter(|p| p.len() == 2).ok_or_else(|| {
-                Error::new(format!("keyframe {i} must be [time, value], got {}", show(k)))
-            })?;
+            let pair =
+                k.clone().try_cast::<Array>().filter(|p| p.len() == 2).ok_or_else(|| {
+                    Error::new(format!("keyframe {i} must be [time, value], got {}", show(k)))
+                })?;
             let t = num(&pair[0], &format!("keyframe {i} time"))?;
             let v = if pair[1].is_array() {
                 vecn(&pair[1], &format!("keyframe {i} value"), 0)?
@@ -166,11 +177,17 @@ impl Keyframes {
             };
             if let Some((pt, pv)) = out.last() {
                 if t <= *pt {
-                    return Err(Error::new(format!("keyframe {i} time {t} is not after the previous one ({pt})"))
-                        .with_help("list keyframes in increasing time"));
+                    return Err(Error::new(format!(
+                        "keyframe {i} time {t} is not after the previous one ({pt})"
+                    ))
+                    .with_help("list keyframes in increasing time"));
                 }
                 if pv.len() != v.len() {
-                    return Err(Error::new(format!("keyframe {i} has {} numbers, the previous one {}", v.len(), pv.len())));
+                    return Err(Error::new(format!(
+                        "keyframe {i} has {} numbers, the previous one {}",
+                        v.len(),
+                        pv.len()
+                    )));
                 }
             }
             out.push((t, v));

@@ -4,6 +4,7 @@ mod bench;
 mod check;
 mod plugins;
 mod render;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -21,6 +22,8 @@ enum Command {
     Plugins(plugins::Args),
     /// Benchmarks: the paper's tables, time against error (`nimbus bench list`).
     Bench(bench::Args),
+    /// Run the cellular automaton alone and report cloud coverage per step.
+    Simulate(simulate::Args),
     /// Render a scene script (or the embedded default scene) to image files.
     Render(render::Args),
     /// Compile and validate a scene script and print its plan, without rendering.
@@ -32,6 +35,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Some(Command::Plugins(a)) => plugins::run(a),
         Some(Command::Bench(a)) => bench::run(a),
+        Some(Command::Simulate(a)) => simulate::run(a),
         Some(Command::Render(a)) => render::run(a),
         Some(Command::Check(a)) => check::run(a),
         // `nimbus` alone renders the embedded default scene.

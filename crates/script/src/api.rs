@@ -77,6 +77,7 @@ pub const USAGE: &[(&str, &str)] = &[
     ("overlays", "overlays([\"frame\", \"sun\", ...])"),
     ("output", "output(\"out/frame_####.png\") or output(#{dir, pattern, format, exposure})"),
     ("param", "param(\"name\", default)"),
+    ("compare", "compare(\"param_name\", [value, value, ...])"),
     ("lerp", "lerp(a, b, t) for numbers or arrays"),
     ("smoothstep", "smoothstep(edge0, edge1, x)"),
     ("normalize", "normalize([x, y, z])"),
@@ -140,10 +141,13 @@ pub struct CamFields {
     pub fov: TimeVal,
 }
 
+/// A camera keyframe: (time, origin, target, up, fov).
+pub type PathKey = (f64, [f64; 3], [f64; 3], [f64; 3], f64);
+
 #[derive(Debug, Clone)]
 pub enum CameraDecl {
     Fields(CamFields),
-    Path(Vec<(f64, [f64; 3], [f64; 3], [f64; 3], f64)>),
+    Path(Vec<PathKey>),
     Orbit { center: [f64; 3], radius: f64, height: f64, period: f64, start: f64, fov: f64, up: [f64; 3] },
 }
 
@@ -192,6 +196,8 @@ pub struct Builder {
     pub output: Option<At<OutputDecl>>,
     /// `param` declarations: name → (default, where).
     pub params: BTreeMap<String, (Dynamic, Location)>,
+    /// `compare(param, values)`: render one panel per value side by side.
+    pub compare: Option<At<(String, Vec<String>)>>,
 }
 
 /// Shared state of one compilation.
@@ -244,6 +250,8 @@ fn wrap<T>(ctx: &NativeCallContext, c: &Ctx, r: Result<T>) -> RhaiResult<T> {
 }
 
 /// Register every scene-API function on `engine`.
+// Each API body runs in a closure so `?` and `return` leave the body, not the Rhai callback.
+#[allow(clippy::redundant_closure_call)]
 pub fn register(engine: &mut Engine, c: &Ctx) {
     engine.register_type_with_name::<Keyframes>("Keyframes");
 
@@ -620,7 +628,7 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
         if a.is_empty() {
             return Err(Error::new("camera_path needs at least one keyframe"));
         }
-        let mut out: Vec<(f64, [f64; 3], [f64; 3], [f64; 3], f64)> = Vec::new();
+        let mut out: Vec<PathKey> = Vec::new();
         for (i, k) in a.iter().enumerate() {
             let w = format!("camera_path key {i}");
             let m = values::map(k, &w)?;
@@ -759,6 +767,28 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
             },
         );
     }
+
+    api!("compare", |b, loc, name, vals| {
+        let name = values::text(&name, "compare parameter name")?;
+        let a = vals.clone().try_cast::<Array>().ok_or_else(|| {
+            Error::new(format!("compare takes an array of values, got {}", values::show(&vals)))
+        })?;
+        if a.len() < 2 || a.len() > 8 {
+            return Err(Error::new(format!("compare needs 2 to 8 values, got {}", a.len())));
+        }
+        let texts: Vec<String> = a
+            .iter()
+            .map(|v| {
+                if let Some(arr) = v.clone().try_cast::<Array>() {
+                    arr.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",")
+                } else {
+                    v.to_string()
+                }
+            })
+            .collect();
+        b.compare = Some(At { value: (name, texts), loc });
+        Ok(())
+    });
 
     // --- small maths helpers ------------------------------------------------------------------------
     engine.register_fn("lerp", |a: f64, b: f64, t: f64| a + (b - a) * t);

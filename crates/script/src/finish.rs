@@ -89,7 +89,7 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         (DensitySource::State { dir: s.value.clone() }, None)
     } else {
         let dims = Dims::new(nx, ny, nz, nimbus_scene::BYTES_PER_CELL).map_err(|e| at(e, &grid_loc))?;
-        (DensitySource::Simulate(placeholder_sim(dims)), Some(dims))
+        (DensitySource::Simulate(Box::new(placeholder_sim(dims))), Some(dims))
     };
     let bbox = match (&b.bbox, dims) {
         (Some(bb), _) => bb.value,
@@ -159,13 +159,15 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         overlays: b.overlays.clone().unwrap_or_default(),
         output,
         inputs,
+        label: String::new(),
+        panels: Vec::new(),
     };
 
     // The automaton and its forcing, sampled per step.
     if let Some(dims) = dims {
         let rate = b.rate.unwrap_or(12.0);
         let warmup = b.warmup.unwrap_or(0);
-        spec.source = DensitySource::Simulate(SimSpec {
+        spec.source = DensitySource::Simulate(Box::new(SimSpec {
             dims,
             rule: b
                 .rule
@@ -176,7 +178,7 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
             warmup,
             forcing: ForcingSchedule::default(),
             periodic: b.periodic,
-        });
+        }));
         // At least one step, so every function of time is sampled (and checked) once.
         let steps = spec.steps_needed(frame_count - 1).max(1);
         let mut sched = ForcingSchedule {

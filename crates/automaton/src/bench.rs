@@ -81,19 +81,20 @@ fn time_packed(a: &mut Automaton, batch_s: f64, batches: usize) -> Result<(f64, 
     let per = t.elapsed().as_secs_f64() / n as f64;
     let m = ((batch_s / per) as u64).max(1);
     let mut v = Vec::new();
-    let mut c = Vec::new();
+    let c0 = cpu_seconds();
     for _ in 0..batches {
-        let c0 = cpu_seconds();
         let t = Instant::now();
         for _ in 0..m {
             a.step()?;
         }
         v.push(t.elapsed().as_secs_f64() / m as f64);
-        if let (Some(c0), Some(c1)) = (c0, cpu_seconds()) {
-            c.push((c1 - c0) / m as f64);
-        }
     }
-    Ok((median(v), (c.len() == batches).then(|| median(c))))
+    // CPU time over all batches (the tick counter is too coarse for one batch).
+    let cpu = match (c0, cpu_seconds()) {
+        (Some(c0), Some(c1)) => Some((c1 - c0) / (batches as u64 * m) as f64),
+        _ => None,
+    };
+    Ok((median(v), cpu))
 }
 
 /// Median seconds per reference step (a few steps only: it is slow).
@@ -298,8 +299,8 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
     }
     w(
         out,
-        "ms/step is wall time (all figures use it); cpu ms = CPU time of all threads per step, which excludes \
-         time the scheduler gave other processes. speedup target: >= 200x the reference; '~' = reference \
+        "ms/step is the median wall time; cpu ms = mean CPU time of all threads per step (10 ms ticks over \
+         all batches), which excludes time the scheduler gave other processes. speedup target: >= 200x the reference; '~' = reference \
          per-cell cost measured at a smaller grid"
             .into(),
     )?;

@@ -66,6 +66,17 @@ pub fn perturb(g: &mut BitGrid, count: usize, seed: u64) {
     }
 }
 
+/// CPU time of all threads of this process so far, in ms (Linux `/proc/self/task/*/schedstat`),
+/// so figures on a shared, busy machine can be told apart from waiting for a core.
+pub fn cpu_ms() -> Option<f64> {
+    let mut ns = 0u64;
+    for t in std::fs::read_dir("/proc/self/task").ok()? {
+        let text = std::fs::read_to_string(t.ok()?.path().join("schedstat")).ok()?;
+        ns += text.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(ns as f64 * 1e-6)
+}
+
 /// (median, minimum) of timings; the minimum shows the cost without preemption on a busy machine.
 fn median(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(|a, b| a.total_cmp(b));
@@ -85,10 +96,20 @@ pub fn run_bench(
         "density bench: kernel {} (r = {}), {}³ bricks, median of {reps}",
         kernel.name, kernel.radius, brick
     );
-    println!("(ms, median / min; target beside)");
+    println!("(wall ms, median / min; target beside; cpu = CPU ms of a full rebuild, all threads)");
     println!(
-        "{:>6} {:>9} {:>3} {:>16} {:>6} {:>16} {:>16} {:>6} {:>9} {:>9}",
-        "grid", "field", "thr", "full", "target", "few bricks", "step", "target", "occupied", "coverage"
+        "{:>6} {:>9} {:>3} {:>18} {:>8} {:>6} {:>16} {:>18} {:>6} {:>9} {:>9}",
+        "grid",
+        "field",
+        "thr",
+        "full",
+        "cpu",
+        "target",
+        "few bricks",
+        "step",
+        "target",
+        "occupied",
+        "coverage"
     );
     for &n in sizes {
         let d = Dims::new(n, n, n, 4.0)?;
@@ -118,11 +139,17 @@ pub fn run_bench(
                 let target_inc = if n >= 256 { "1" } else { "-" };
                 let mm = |(a, b): (f64, f64)| format!("{a:.3} / {b:.3}");
                 println!(
-                    "{:>5}³ {:>9} {:>3} {:>16} {:>6} {:>16} {:>16} {:>6} {:>8.1}% {:>8.1}%",
+                    "{:>5}³ {:>9} {:>3} {:>18} {:>8} {:>6} {:>16} {:>18} {:>6} {:>8.1}% {:>8.1}%",
                     n,
                     field,
                     t,
                     mm(r.full),
+                    // schedstat is updated at scheduler ticks: below ~1 ms it says little.
+                    r.full_cpu.map_or("-".to_string(), |c| if c < 1.0 {
+                        "<1".to_string()
+                    } else {
+                        format!("{c:.1}")
+                    }),
                     target_full,
                     r.few.map_or("-".to_string(), mm),
                     mm(r.step),
@@ -138,6 +165,8 @@ pub fn run_bench(
 
 struct Timing {
     full: (f64, f64),
+    /// Median CPU time of a full rebuild, all threads together.
+    full_cpu: Option<f64>,
     few: Option<(f64, f64)>,
     step: (f64, f64),
     occupied: f64,
@@ -154,11 +183,17 @@ fn time_field(
     let mut b = DensityBuilder::new(kernel.clone(), d, Bbox::unit_cells(d), brick)?;
     b.rebuild(&Source::new(base))?;
     let mut full = Vec::new();
+    let mut cpu = Vec::new();
     for _ in 0..reps {
+        let c0 = cpu_ms();
         let t0 = Instant::now();
         b.rebuild(&Source::new(base))?;
         full.push(t0.elapsed().as_secs_f64() * 1e3);
+        if let (Some(a), Some(z)) = (c0, cpu_ms()) {
+            cpu.push(z - a);
+        }
     }
+    let full_cpu = (!cpu.is_empty()).then(|| median(cpu).0);
     let occupied = b.occupancy().occupied() as f64 / b.occupancy().max.len() as f64;
     let time_update = |b: &mut DensityBuilder, g: &BitGrid| -> Result<f64> {
         b.rebuild(&Source::new(base))?;
@@ -184,5 +219,5 @@ fn time_field(
             (Some(median(few)), median(step))
         }
     };
-    Ok(Timing { full: median(full), few, step, occupied })
+    Ok(Timing { full: median(full), full_cpu, few, step, occupied })
 }

@@ -281,6 +281,11 @@ fn diff_and_copy(prev: &mut Planes, src: &Source) -> Vec<Change> {
         .into_par_iter()
         .map(|k| {
             let mut out = Vec::new();
+            // Whole planes compare as memory first: most are unchanged.
+            let range = k * plane..(k + 1) * plane;
+            if planes.iter().all(|(old, new)| old.words()[range.clone()] == new.words()[range.clone()]) {
+                return out;
+            }
             for j in 0..d.ny {
                 for w in 0..wpr {
                     let at = k * plane + j * wpr + w;

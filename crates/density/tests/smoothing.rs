@@ -389,3 +389,60 @@ fn kernels_from_the_catalog_smooth() {
     assert!(wrong.is_err());
     assert!(DensityBuilder::new(KernelSpec::boxed(1, Boundary::Zero).unwrap(), d, bbox(d), 5).is_err());
 }
+
+#[test]
+fn blended_occupancy_bounds_blended_samples() {
+    let mut r = SplitMix64::new(8);
+    let d = Dims::new(26, 18, 13, 4.0).unwrap();
+    let bb = Bbox::new(Vec3::new(0.0, -1.0, 0.0), Vec3::new(2.6, 0.8, 1.3)).unwrap();
+    let k = KernelSpec::gaussian(2, 1.3, Boundary::Zero).unwrap();
+    for _ in 0..4 {
+        let (a, b) = (random_bits(d, 0.05, &mut r), random_bits(d, 0.05, &mut r));
+        let mut ba = DensityBuilder::new(k.clone(), d, bb, 4).unwrap();
+        let mut bbld = DensityBuilder::new(k.clone(), d, bb, 4).unwrap();
+        ba.rebuild(&Source::new(&a)).unwrap();
+        bbld.rebuild(&Source::new(&b)).unwrap();
+        for alpha in [0.0, 1.0, r.next_f32()] {
+            let g = nimbus_density::blend(ba.grid(), bbld.grid(), alpha).unwrap();
+            let o = Occupancy::blend(ba.occupancy(), bbld.occupancy(), alpha).unwrap();
+            check_conservative(&g, &o, &mut r, 3000);
+            if alpha == 0.0 {
+                assert_eq!(&o, ba.occupancy());
+            }
+        }
+    }
+}
+
+#[test]
+fn fading_follows_the_automaton_countdown() {
+    use nimbus_automaton::{Automaton, ExtMode, RuleSpec, StepForcing};
+    let d = Dims::new(40, 30, 16, 4.0).unwrap();
+    let mut rule = RuleSpec::fan2014();
+    rule.t_ext = 4;
+    let mut auto = Automaton::new(&rule, d, 3).unwrap();
+    // Extinction seeded into ext (Fan 2014), so cells run their countdown.
+    auto.forcing = StepForcing::default_for(d);
+    auto.forcing.ext_mode = ExtMode::Seed;
+    let mut dying = 0;
+    for _ in 0..12 {
+        auto.step().unwrap();
+        let st = &auto.state;
+        let src = Source::with_fade(&st.cld, &st.timer, st.t_ext);
+        for kk in 0..d.nz {
+            for j in 0..d.ny {
+                for i in 0..d.nx {
+                    // The automaton's own account: remaining / T_ext for dying cells, else 1.
+                    let rem = st.remaining(i, j, kk);
+                    let want = match (st.cld.get(i, j, kk), rem) {
+                        (false, _) => 0.0,
+                        (true, 0) => 1.0,
+                        (true, c) => c as f32 / st.t_ext as f32,
+                    };
+                    assert_eq!(src.value(i, j, kk), want, "cell ({i},{j},{kk})");
+                    dying += (want > 0.0 && want < 1.0) as usize;
+                }
+            }
+        }
+    }
+    assert!(dying > 0, "the run must have dying cells to test fading");
+}

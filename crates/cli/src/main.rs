@@ -4,8 +4,8 @@ mod bench;
 mod export;
 mod check;
 mod plugins;
-mod simulate;
 mod render;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

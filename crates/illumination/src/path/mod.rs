@@ -13,8 +13,9 @@
 //!   collision along ω' is the next vertex. Phase sampling is the ideal importance sampling of a
 //!   constant sky, so no MIS is needed, and an escaping path never adds the sky a second time;
 //! - the path continues with throughput β·a·w and Russian roulette of survival min(1, β·a·w),
-//!   after which β is at most max(1, w): weights stay bounded (variance-bounded roulette; for
-//!   exact samplers it is exactly analog absorption, β ≡ 1). No other termination — bounces are
+//!   surviving paths continuing with β = 1 (variance-bounded roulette: β never exceeds 1 except
+//!   through sampler weights w > 1, which stay within a few percent of 1 for the tabulated
+//!   samplers; for exact samplers it is exactly analog absorption, β ≡ 1). No other termination — bounces are
 //!   unlimited — except an optional `max_depth` and a safety cap of [`DEPTH_CAP`] scattering
 //!   events (counted in [`PathStats::truncated`]; reached only in thick albedo-1 media).
 //!
@@ -30,7 +31,7 @@ pub mod tracking;
 #[cfg(test)]
 mod tests;
 
-pub use bench::run_path_bench;
+pub use bench::{path_bench_rows, run_path_bench, PathBenchRow};
 pub use tracking::{Tracker, Walk};
 
 use crate::VolumeScene;
@@ -204,6 +205,27 @@ impl Ctx<'_> {
     }
 }
 
+/// The scene's public fields can be set directly; refuse values the tracer cannot make sense of.
+fn check_scene(scene: &VolumeScene) -> Result<()> {
+    let m = scene.medium;
+    if !(0.0..=1.0).contains(&m.albedo) {
+        return Err(Error::new(format!("path tracer: albedo {} is outside [0, 1]", m.albedo)));
+    }
+    let s = scene.sun;
+    if !s.dir.is_finite() || (s.dir.length() - 1.0).abs() > 1e-3 {
+        return Err(Error::new(format!("path tracer: sun direction {} is not a unit vector", s.dir))
+            .with_help("build the sun with Sun::new, which normalises the direction"));
+    }
+    let ok = |v: f32| v.is_finite() && v >= 0.0;
+    let ok3 = |c: Vec3| ok(c.x) && ok(c.y) && ok(c.z);
+    if !(ok(s.irradiance) && ok3(s.color) && ok(scene.sky.radiance) && ok3(scene.sky.color)) {
+        return Err(Error::new(
+            "path tracer: sun irradiance, sky radiance and their colours must be finite and >= 0",
+        ));
+    }
+    Ok(())
+}
+
 impl PathTracer {
     /// Render `scene` through `cam`.
     pub fn render(&self, scene: &VolumeScene, cam: &Camera) -> Result<PathImage> {
@@ -214,6 +236,7 @@ impl PathTracer {
             ))
             .with_help("choose spp between 1 and a few thousand"));
         }
+        check_scene(scene)?;
         let basis = cam.basis()?;
         let (w, h) = (basis.width, basis.height);
         check_memory(w as u64 * h as u64 * 20, &format!("a {w}x{h} path-traced image"))?;

@@ -251,3 +251,51 @@ fn full_resolution_mitsuba_comparison() {
         }
     }
 }
+
+/// Not a check of the path tracer but of the real-time models, against the same reference: the
+/// block errors of each light model under the `march` renderer, printed.
+/// `cargo test --release -p nimbus-tests --test mitsuba models_vs_mitsuba -- --ignored --nocapture`
+#[test]
+#[ignore = "report: real-time light models against Mitsuba"]
+fn models_vs_mitsuba() {
+    let reg = Registry::builtin();
+    let (s, cam) = scene(96);
+    for (light, params) in
+        [("single", vec![]), ("single", vec![("sky", "none")]), ("mfs", vec![]), ("octaves", vec![])]
+    {
+        let mut p = Params::new();
+        for (k, v) in &params {
+            p.insert(k, Value::Text(v.to_string()));
+        }
+        let Ok(model) = reg.lights.create(light, &p) else {
+            println!("{light} {params:?}: not available");
+            continue;
+        };
+        let lv = model.compute(&s).unwrap();
+        let r = reg.renderers.create("march", &Params::new()).unwrap();
+        let img = r.render(&nimbus_render::RenderInput::new(&s, Some(&lv), &cam)).unwrap();
+        let mut data = vec![[0.0f32; 4]; 144];
+        for y in 0..96 {
+            for x in 0..96 {
+                let p = img.get(x, y);
+                for c in 0..4 {
+                    data[(y as usize / 8) * 12 + x as usize / 8][c] += p[c] / 64.0;
+                }
+            }
+        }
+        let blocks = PathImage {
+            image: nimbus_core::Image { width: 12, height: 12, data },
+            stderr: vec![0.0; 144],
+            stats: Default::default(),
+        };
+        for reference in ["single", "full"] {
+            let r = compare(reference, &blocks, 8, 0.0);
+            println!(
+                "march + {light} {params:?} vs Mitsuba {reference}: bias {:+.1} %, rms {:.1} % over {} blocks",
+                r.bias * 100.0,
+                r.rms_rel * 100.0,
+                r.blocks
+            );
+        }
+    }
+}

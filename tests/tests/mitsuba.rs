@@ -15,8 +15,17 @@ use nimbus_registry::Registry;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+/// The reference folder (`NIMBUS_MITSUBA_CHECK` overrides the shared location).
 fn dir() -> PathBuf {
-    PathBuf::from("/work/shared/reference/mitsuba-check")
+    let d = std::env::var("NIMBUS_MITSUBA_CHECK")
+        .unwrap_or_else(|_| "/work/shared/reference/mitsuba-check".into());
+    let d = PathBuf::from(d);
+    assert!(
+        d.join("scene.json").is_file(),
+        "the Mitsuba check needs {} (set NIMBUS_MITSUBA_CHECK)",
+        d.display()
+    );
+    d
 }
 
 /// Minimal Mitsuba `.vol` reader (conventions.md): "VOL", 3, int32 encoding 1, xres, yres, zres,

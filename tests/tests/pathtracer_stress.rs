@@ -96,14 +96,15 @@ fn degenerate_grids_render() {
     for (n, brick) in [([1, 1, 1], 1), ([1, 5, 1], 4), ([3, 1, 2], 8)] {
         let dims = Dims::new(n[0], n[1], n[2], 4.0).unwrap();
         let g = DensityGrid::from_data(dims, bbox, vec![2.0; dims.cells()]).unwrap();
-        for sigma_t in [1.0f32, 1e4] {
+        for sigma_t in [1.0f32, 1e4, 1e37] {
             let mut s = scene(g.clone(), sigma_t, 0.9, phase("rayleigh", None), Vec3::new(0.1, 0.3, 0.9));
             s.occupancy = Arc::new(Occupancy::build(&g, brick));
             let img = PathTracer { spp: 4, seed: 1, mode: PathMode::Full, max_depth: None }
                 .render(&s, &camera(6))
                 .unwrap();
             assert!(img.image.is_valid(), "{n:?} sigma_t {sigma_t}");
-            // A uniform box is opaque enough at 1e4 to block the background everywhere it covers.
+            // Even a box this dense (σ_t up to 1e37, majorants overflowing to ∞) renders finite; it
+            // blocks the background where it covers the image.
             assert!(img.image.data.iter().any(|p| p[3] > 0.5));
         }
     }

@@ -82,7 +82,14 @@ fn homogeneous_box_matches_the_analytic_slab() {
     let g = DensityGrid::from_data(dims, bbox, vec![1.0; dims.cells()]).unwrap();
     let s = scene_from(g, 0.8, Vec3::Z);
     let n = dims.cells();
-    let l = nimbus_illumination::LightVolume { dims, bbox, sun: vec![0.0; n], ms: vec![], sky: vec![0.7; n] };
+    let l = nimbus_illumination::LightVolume {
+        dims,
+        bbox,
+        sun: vec![0.0; n],
+        ms: vec![],
+        sky: vec![0.7; n],
+        sky_dir: Default::default(),
+    };
     let cam = nimbus_core::Camera {
         origin: Vec3::new(0.5, -1.0, 0.5),
         target: Vec3::new(0.5, 1.0, 0.5),

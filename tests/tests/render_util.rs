@@ -94,7 +94,7 @@ pub fn naive_light(s: &VolumeScene) -> LightVolume {
     }
     let ms = sun.iter().map(|v| 0.1 * v).collect();
     let sky = sun.iter().map(|v: &f32| v.powf(1.0 / 3.0)).collect();
-    LightVolume { dims: d, bbox: g.bbox, sun, ms, sky }
+    LightVolume { dims: d, bbox: g.bbox, sun, ms, sky, sky_dir: Default::default() }
 }
 
 /// Naive eye pass: per pixel centre, midpoint rule with step `dt` (world units), σ_t and light

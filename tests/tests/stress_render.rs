@@ -92,6 +92,7 @@ fn random_case(rng: &mut SplitMix64, n: usize) -> Case {
         sun: rand_vec(rng, 1.0),
         ms: if n % 2 == 0 { Vec::new() } else { rand_vec(rng, 0.1) },
         sky: rand_vec(rng, 1.0),
+        sky_dir: Default::default(),
     };
     let dir =
         Vec3::new(rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5).normalize_or(Vec3::X);

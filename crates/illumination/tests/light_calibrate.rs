@@ -196,3 +196,205 @@ fn calibrate_against_monte_carlo() {
     let s = bench::blob_scene(64, 6, 0.15, 7, Vec3::new(-0.4, 0.5, 0.77)).unwrap();
     calibrate("blob scene 64³ (σ_t·h 0.94, albedo 0.95)", &s, Vec3::new(2.0, -1.5, 0.8), 96, 1000);
 }
+
+/// Grey radiance (mean of R, G, B) of an EXR, row-major, with its width.
+fn read_exr(path: &str) -> (usize, Vec<f32>) {
+    let img = exr::prelude::read_first_rgba_layer_from_file(
+        path,
+        |res, _| (res.width(), vec![0.0f32; res.width() * res.height()]),
+        |(w, px): &mut (usize, Vec<f32>), pos, (r, g, b, _a): (f32, f32, f32, f32)| {
+            px[pos.y() * *w + pos.x()] = (r + g + b) / 3.0;
+        },
+    )
+    .unwrap();
+    img.layer_data.channel_data.pixels
+}
+
+/// A plain eye pass over a light volume (fine midpoint steps, exact per step for constant σ),
+/// so the image error is the light model's, not a renderer's: per pixel (radiance, 1 − T).
+/// First-order sky visibility per cell, V(ω_s) ≈ a0 + a1·ω_s, from a Lebedev quadrature.
+fn sky_l1(scene: &VolumeScene, dirs: usize) -> [Vec<f32>; 4] {
+    let n = scene.density.dims.cells();
+    let mut a = [vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]];
+    for (k, (d, w)) in light::sky::lebedev(dirs).unwrap().into_iter().enumerate() {
+        let [a0, ax, ay, az] = &mut a;
+        light::sweep::sweep(
+            scene,
+            light::sweep::SweepSpec {
+                dir: d,
+                default: 0.0,
+                step: |p, t| p + t,
+                emit: |tau| {
+                    let t = w * light::sweep::transmittance(tau);
+                    [t, 3.0 * t * d.x, 3.0 * t * d.y, 3.0 * t * d.z]
+                },
+                outs: [a0, ax, ay, az],
+                accumulate: k > 0,
+            },
+        );
+    }
+    a
+}
+
+fn eye_pass(
+    scene: &VolumeScene,
+    v: &light::LightVolume,
+    size: usize,
+    sub: usize,
+    log_sun: bool,
+) -> Vec<(f64, f64)> {
+    eye_pass_sky(scene, v, size, sub, log_sun, None)
+}
+
+fn eye_pass_sky(
+    scene: &VolumeScene,
+    v: &light::LightVolume,
+    size: usize,
+    sub: usize,
+    log_sun: bool,
+    l1: Option<&[Vec<f32>; 4]>,
+) -> Vec<(f64, f64)> {
+    use rayon::prelude::*;
+    let cam = nimbus_core::Camera {
+        origin: Vec3::new(2.3, -2.1, 1.2),
+        target: Vec3::new(0.0, 0.0, 0.5),
+        up: Vec3::Z,
+        fov: 32.0,
+        width: size as u32,
+        height: size as u32,
+    }
+    .basis()
+    .unwrap();
+    let g = &scene.density;
+    let ds = g.bbox.cell_size(g.dims).min_element() / 4.0;
+    let (e, l) = (scene.sun.irradiance, scene.sky.radiance);
+    let g_mean = scene.phase.mean_cosine();
+    (0..size * size)
+        .into_par_iter()
+        .map(|px| {
+            let (x, y) = (px % size, px / size);
+            let (mut acc, mut alpha) = (0.0f64, 0.0f64);
+            for s in 0..sub * sub {
+                let fx = x as f32 + ((s % sub) as f32 + 0.5) / sub as f32;
+                let fy = y as f32 + ((s / sub) as f32 + 0.5) / sub as f32;
+                let d = cam.dir(fx, fy);
+                let ph = scene.phase.eval(scene.sun.dir.dot(d));
+                let (mut rad, mut t) = (0.0f32, 1.0f32);
+                if let Some((t0, t1)) = g.bbox.intersect(cam.origin, d) {
+                    let steps = ((t1 - t0) / ds).ceil() as usize;
+                    let dt = (t1 - t0) / steps.max(1) as f32;
+                    for k in 0..steps {
+                        let p = cam.origin + d * (t0 + (k as f32 + 0.5) * dt);
+                        let sigma = scene.medium.sigma_t * g.sample(p);
+                        if sigma > 0.0 {
+                            let sun = if log_sun { v.sample_sun(p) } else { v.sample(&v.sun, p) };
+                            let sky = match l1 {
+                                // ∫ p(−ω_s·ω) (a0 + a1·ω_s) dω_s = a0 − g·a1·ω, ω = −d.
+                                Some(a) => {
+                                    v.sample(&a[0], p)
+                                        + g_mean
+                                            * (v.sample(&a[1], p) * d.x
+                                                + v.sample(&a[2], p) * d.y
+                                                + v.sample(&a[3], p) * d.z)
+                                }
+                                None => v.sample_sky(p, d, g_mean),
+                            };
+                            let ls = e * (ph * sun + v.sample(&v.ms, p)) + l * sky;
+                            let tr = (-sigma * dt).exp();
+                            rad += t * (1.0 - tr) * scene.medium.albedo * ls;
+                            t *= tr;
+                        }
+                    }
+                }
+                acc += (rad + t * l) as f64;
+                alpha += (1.0 - t) as f64;
+            }
+            let n = (sub * sub) as f64;
+            (acc / n, alpha / n)
+        })
+        .collect()
+}
+
+/// Block error against a Mitsuba image: (mean |rel diff|, bias, blocks), over 8×8 blocks where
+/// at least 20 % of the light is blocked.
+fn image_error(img: &[(f64, f64)], reference: &str) -> (f64, f64, usize) {
+    let (w, r) = read_exr(reference);
+    let b = w / 12;
+    let (mut abs, mut bias, mut sum, mut n) = (0.0, 0.0, 0.0, 0);
+    for by in 0..12 {
+        for bx in 0..12 {
+            let (rad, alpha) = img[by * 12 + bx];
+            if alpha < 0.2 {
+                continue;
+            }
+            let mut m = 0.0f64;
+            for y in by * b..(by + 1) * b {
+                for x in bx * b..(bx + 1) * b {
+                    m += r[y * w + x] as f64;
+                }
+            }
+            m /= (b * b) as f64;
+            abs += (rad - m).abs();
+            bias += rad - m;
+            sum += m;
+            n += 1;
+        }
+    }
+    (abs / sum, bias / sum, n)
+}
+
+#[test]
+#[ignore]
+fn images_against_mitsuba() {
+    let Some(scene) = mitsuba_scene() else { return };
+    let dir = "/work/shared/reference/mitsuba-check";
+    let mut rows = Vec::new();
+    let mut run = |name: &str, kv: &[(&str, &str)], reference: &str| {
+        let v = model(name, kv).compute(&scene).unwrap();
+        for log_sun in [false, true] {
+            let img = eye_pass(&scene, &v, 12, 8, log_sun);
+            let (e, b, n) = image_error(&img, &format!("{dir}/{reference}.exr"));
+            let how = if log_sun { "exp(-lerp tau)" } else { "lerp T" };
+            rows.push((format!("{name} {kv:?} vs {reference}, {how}"), e, b, n));
+        }
+    };
+    run("single", &[], "single");
+    run("single", &[("integrator", "lattice")], "single");
+    run("single", &[("integrator", "sweep")], "single");
+    run("single", &[("sky_dirs", "26")], "single");
+    run("single", &[("sky_dirs", "6")], "single");
+    run("single", &[("sky_directional", "false")], "single");
+    run("single", &[("sky", "unoccluded")], "single");
+    run("single", &[], "full");
+    run("mfs", &[], "full");
+    run("mfs", &[("form", "harris")], "full");
+    run("octaves", &[("c", "0.5"), ("b", "0.5"), ("octaves", "3"), ("sky_diffusive", "false")], "full");
+    run("octaves", &[("integrator", "exact")], "full");
+    if std::env::var("NIMBUS_GRID").is_ok() {
+        for c in ["0.6", "0.7", "0.8"] {
+            for b in ["0.2", "0.3", "0.4", "0.5"] {
+                for n in ["4", "8"] {
+                    run("octaves", &[("c", c), ("b", b), ("octaves", n)], "full");
+                }
+            }
+        }
+    }
+    for dirs in [6, 14, 26] {
+        let v = model("single", &[]).compute(&scene).unwrap();
+        let a = sky_l1(&scene, dirs);
+        for log_sun in [false, true] {
+            let img = eye_pass_sky(&scene, &v, 12, 8, log_sun, Some(&a));
+            let (e, b, n) = image_error(&img, &format!("{dir}/single.exr"));
+            rows.push((
+                format!("single, directional sky L1 ({dirs} dirs), log {log_sun} vs single"),
+                e,
+                b,
+                n,
+            ));
+        }
+    }
+    println!("{:<78} {:>8} {:>8} {:>7}", "model vs Mitsuba", "|err| %", "bias %", "blocks");
+    for (name, e, b, n) in &rows {
+        println!("{name:<78} {:>8.1} {:>8.1} {n:>7}", 100.0 * e, 100.0 * b);
+    }
+}

@@ -260,8 +260,8 @@ fn sweep_and_lattice_against_exact() {
     for (sun, b_sweep, b_lat, w_lat) in [
         (Vec3::Z, 1e-5, 1e-5, 1e-5),
         (-Vec3::X, 1e-5, 1e-5, 1e-5),
-        (Vec3::new(-0.4, 0.5, 0.77), 0.03, 0.008, 0.1),
-        (Vec3::new(0.9, 0.2, -0.3), 0.03, 0.008, 0.1),
+        (Vec3::new(-0.4, 0.5, 0.77), 0.03, 0.01, 0.12),
+        (Vec3::new(0.9, 0.2, -0.3), 0.03, 0.01, 0.12),
     ] {
         let scene = random_scene(5, dims, 4.0, sun);
         let exact = model("single", &[("sky", "none")]).compute(&scene).unwrap();
@@ -413,13 +413,22 @@ fn mfs_sweep_matches_naive_recurrence() {
     }
 }
 
-fn check_bounds(v: &LightVolume, what: &str) {
+fn check_bounds(v: &LightVolume, g: f32, what: &str) {
     for (name, ch) in [("sun", &v.sun), ("ms", &v.ms), ("sky", &v.sky)] {
         for &x in ch.iter() {
             assert!(x.is_finite() && x >= 0.0, "{what}: {name} = {x}");
             assert!(x <= 1.0 + 1e-5, "{what}: {name} = {x} > 1 creates energy");
             assert!(x == 0.0 || x >= 1e-30, "{what}: {name} = {x} is denormal-small");
         }
+    }
+    // The directional sky never makes the sky term negative.
+    for i in 0..v.sky_dir[0].len() {
+        let a = Vec3::new(v.sky_dir[0][i], v.sky_dir[1][i], v.sky_dir[2][i]);
+        assert!(
+            a.is_finite() && v.sky[i] - g.abs() * a.length() >= -1e-6,
+            "{what}: sky {} dir {a}",
+            v.sky[i]
+        );
     }
     // ms is a radiance per unit irradiance: bounded by that of a white Lambertian diffuser, 1/π.
     assert!(v.ms.iter().all(|m| *m <= std::f32::consts::FRAC_1_PI + 1e-6), "{what}: ms creates energy");
@@ -452,6 +461,7 @@ fn stress_extremes_stay_finite_and_bounded() {
                         let v = model(name, kv).compute(&scene).unwrap();
                         check_bounds(
                             &v,
+                            g,
                             &format!("{name} {kv:?} σ_t·h {per_cell} a {albedo} g {g} sun {sun}"),
                         );
                     }

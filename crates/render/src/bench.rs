@@ -182,6 +182,7 @@ pub fn sweep_light(g: &DensityGrid, medium: Medium, sun_dir: Vec3) -> LightVolum
         sun: tau.iter().map(|t| (-t).exp()).collect(),
         ms: Vec::new(),
         sky: tau.iter().map(|t| (-0.5 * t).exp()).collect(),
+        sky_dir: Default::default(),
     }
 }
 

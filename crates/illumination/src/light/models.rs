@@ -33,22 +33,30 @@ pub enum SkyTerm {
     None,
     /// Every point sees the whole sky: sky(x) = 1.
     Unoccluded,
-    /// Average of e^(−κ·τ(x, ω')) over a Lebedev quadrature of `dirs` directions.
-    Occluded { dirs: usize, kappa: f32 },
+    /// Average of e^(−κ·τ(x, ω')) over a Lebedev quadrature of `dirs` directions, and with
+    /// `directional` its first moment (the `sky_dir` channels).
+    Occluded { dirs: usize, kappa: f32, directional: bool },
 }
 
 impl SkyTerm {
     fn channel(&self) -> bool {
         !matches!(self, SkyTerm::None)
     }
-    fn fill(&self, scene: &VolumeScene, sky_out: &mut [f32]) -> Result<()> {
+    fn directional(&self) -> bool {
+        matches!(self, SkyTerm::Occluded { directional: true, .. })
+    }
+    fn fill(&self, scene: &VolumeScene, out: &mut LightVolume) -> Result<()> {
         match *self {
             SkyTerm::None => Ok(()),
             SkyTerm::Unoccluded => {
-                sky::unoccluded(scene, sky_out);
+                sky::unoccluded(scene, &mut out.sky);
                 Ok(())
             }
-            SkyTerm::Occluded { dirs, kappa } => sky::occluded(scene, dirs, kappa, sky_out),
+            SkyTerm::Occluded { dirs, kappa, directional } => {
+                let [x, y, z] = &mut out.sky_dir;
+                let dir = directional.then_some([x.as_mut_slice(), y.as_mut_slice(), z.as_mut_slice()]);
+                sky::occluded(scene, dirs, kappa, &mut out.sky, dir)
+            }
         }
     }
 }
@@ -59,18 +67,20 @@ impl SkyTerm {
 fn prepare(
     scene: &VolumeScene,
     out: &mut LightVolume,
-    used: [bool; 3],
+    used: [bool; 4],
     stale: Option<&Occupancy>,
 ) -> Result<()> {
     let n = scene.density.dims.cells();
-    let count = used.iter().filter(|u| **u).count();
+    let count = used.iter().take(3).filter(|u| **u).count() + if used[3] { 3 } else { 0 };
     check_memory((n * 4 * count) as u64, &format!("a {} light volume", scene.density.dims))?;
     let occ = &scene.occupancy;
     let same =
         stale.is_some_and(|s| s.brick == occ.brick && s.bdims == occ.bdims) && out.dims == scene.density.dims;
     let d = scene.density.dims;
     let b = occ.brick;
-    for (ch, u) in [&mut out.sun, &mut out.ms, &mut out.sky].into_iter().zip(used) {
+    let [dx, dy, dz] = &mut out.sky_dir;
+    let used = [used[0], used[1], used[2], used[3], used[3], used[3]];
+    for (ch, u) in [&mut out.sun, &mut out.ms, &mut out.sky, dx, dy, dz].into_iter().zip(used) {
         if !u {
             *ch = Vec::new();
         } else if ch.len() != n {
@@ -103,13 +113,7 @@ fn prepare(
 
 /// An empty volume for [`prepare`] to size.
 fn empty(scene: &VolumeScene) -> LightVolume {
-    LightVolume {
-        dims: scene.density.dims,
-        bbox: scene.density.bbox,
-        sun: Vec::new(),
-        ms: Vec::new(),
-        sky: Vec::new(),
-    }
+    LightVolume::new(scene.density.dims, scene.density.bbox, Vec::new(), Vec::new(), Vec::new())
 }
 
 /// Optical depth toward the sun, exact, on occupied cells (0 elsewhere), parallel over z slices.
@@ -201,9 +205,9 @@ impl LightModel for Single {
         out: &mut LightVolume,
         stale: Option<&Occupancy>,
     ) -> Result<()> {
-        prepare(scene, out, [true, false, self.sky.channel()], stale)?;
+        prepare(scene, out, [true, false, self.sky.channel(), self.sky.directional()], stale)?;
         sun_channels(scene, self.integrator, |tau| [transmittance(tau)], [&mut out.sun]);
-        self.sky.fill(scene, &mut out.sky)
+        self.sky.fill(scene, out)
     }
 }
 
@@ -263,7 +267,7 @@ impl LightModel for Mfs {
         out: &mut LightVolume,
         stale: Option<&Occupancy>,
     ) -> Result<()> {
-        prepare(scene, out, [true, false, self.sky.channel()], stale)?;
+        prepare(scene, out, [true, false, self.sky.channel(), self.sky.directional()], stale)?;
         let c = self.gain(scene);
         let flush = sweep::flush;
         let outs = [out.sun.as_mut_slice()];
@@ -297,7 +301,7 @@ impl LightModel for Mfs {
                 },
             ),
         }
-        self.sky.fill(scene, &mut out.sky)
+        self.sky.fill(scene, out)
     }
 }
 
@@ -338,7 +342,7 @@ impl LightModel for Octaves {
         out: &mut LightVolume,
         stale: Option<&Occupancy>,
     ) -> Result<()> {
-        prepare(scene, out, [true, true, self.sky.channel()], stale)?;
+        prepare(scene, out, [true, true, self.sky.channel(), self.sky.directional()], stale)?;
         let a = scene.medium.albedo;
         let mut weights = Vec::new();
         let mut rates = Vec::new();
@@ -365,10 +369,12 @@ impl LightModel for Octaves {
             _ => 6,
         };
         match self.sky {
-            SkyTerm::Occluded { dirs, .. } if self.sky_diffusive => SkyTerm::Occluded { dirs, kappa },
+            SkyTerm::Occluded { dirs, directional, .. } if self.sky_diffusive => {
+                SkyTerm::Occluded { dirs, kappa, directional }
+            }
             s => s,
         }
-        .fill(scene, &mut out.sky)?;
+        .fill(scene, out)?;
         if self.diffuse > 0.0 {
             // The diffusive visibility: the sky channel when it is that, else computed apart.
             let own;
@@ -376,7 +382,7 @@ impl LightModel for Octaves {
                 &out.sky
             } else {
                 let mut v = vec![0.0; out.sun.len()];
-                sky::occluded(scene, dirs, kappa, &mut v)?;
+                sky::occluded(scene, dirs, kappa, &mut v, None)?;
                 own = v;
                 &own
             };
@@ -397,7 +403,7 @@ fn integrator_spec(default: &str) -> ParamSpec {
     )
 }
 
-fn sky_specs(default: &str) -> [ParamSpec; 2] {
+fn sky_specs(default: &str) -> [ParamSpec; 3] {
     [
         ParamSpec::choice(
             "sky",
@@ -407,9 +413,14 @@ fn sky_specs(default: &str) -> [ParamSpec; 2] {
         ),
         ParamSpec::choice(
             "sky_dirs",
-            "6",
+            "14",
             &["6", "14", "26"],
             "directions of the sky quadrature (one sweep each)",
+        ),
+        ParamSpec::bool(
+            "sky_directional",
+            true,
+            "also store the sky's first moment (sky_dir) so renderers weight the sky by the phase function",
         ),
     ]
 }
@@ -430,7 +441,7 @@ fn sky_of(r: &Resolved) -> Result<SkyTerm> {
             let dirs: usize =
                 r.text("sky_dirs").parse().map_err(|_| Error::new("sky_dirs is not a number"))?;
             sky::lebedev(dirs)?;
-            SkyTerm::Occluded { dirs, kappa: 1.0 }
+            SkyTerm::Occluded { dirs, kappa: 1.0, directional: r.bool("sky_directional") }
         }
     })
 }
@@ -441,12 +452,12 @@ fn info(name: &str, doc: &str, params: Vec<ParamSpec>) -> PluginInfo {
 
 /// The registry entries of every light model, in listing order.
 pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
-    let [sky, sky_dirs] = sky_specs("occluded");
+    let [sky, sky_dirs, sky_directional] = sky_specs("occluded");
     let single = Entry::new(
         info(
             "single",
             "single scattering: sun transmittance e^(-tau) toward the sun, plus the occluded sky",
-            vec![integrator_spec("exact"), sky.clone(), sky_dirs.clone()],
+            vec![integrator_spec("exact"), sky.clone(), sky_dirs.clone(), sky_directional.clone()],
         ),
         |r: &Resolved| -> Result<Arc<dyn LightModel>> {
             Ok(Arc::new(Single { integrator: integrator_of(r), sky: sky_of(r)? }))
@@ -463,6 +474,7 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
                 ParamSpec::choice("form", "exact", &["exact", "harris"], "exact: each step integrated exactly (resolution-independent); harris: the printed recurrence"),
                 sky.clone(),
                 sky_dirs.clone(),
+                sky_directional.clone(),
             ],
         ),
         |r: &Resolved| -> Result<Arc<dyn LightModel>> {
@@ -485,11 +497,12 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
             "multiple-scattering octaves (Wrenninge): sun T plus isotropic sum (albedo*c)^i T^(b^i), diffusive sky",
             vec![
                 ParamSpec::int("octaves", 4, 1, 16, "number of octaves (1 = single scattering)"),
-                ParamSpec::float("b", 0.3, ParamKind::float_open(0.0, 1.0), "extinction scale per octave (calibrated: 0.3)"),
-                ParamSpec::float("c", 0.8, ParamKind::float(0.0, 0.8), "contribution per octave, times the albedo (calibrated: 0.8; <= 0.8 keeps ms below a white diffuser's 1/pi)"),
+                ParamSpec::float("b", 0.3, ParamKind::float_open(0.0, 1.0), "extinction scale per octave (calibrated on the Mitsuba check: 0.3)"),
+                ParamSpec::float("c", 0.7, ParamKind::float(0.0, 0.8), "contribution per octave, times the albedo (calibrated: 0.7; <= 0.8 keeps ms below a white diffuser 1/pi)"),
                 integrator_spec("sweep"),
                 sky,
                 sky_dirs,
+                sky_directional,
                 ParamSpec::bool("sky_diffusive", true, "sky fades with the diffusive rate sqrt(3(1-a)(1-a g)) instead of e^(-tau)"),
                 ParamSpec::float("diffuse", 0.0, ParamKind::float(0.0, 4.0), "weight of diffused sunlight, ms += diffuse*a/(4 pi)*diffusive visibility"),
             ],

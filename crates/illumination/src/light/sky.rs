@@ -55,21 +55,62 @@ pub fn diffusion_kappa(albedo: f32, g: f32) -> f32 {
     (3.0 * (1.0 - albedo) * (1.0 - albedo * g)).max(0.0).sqrt().min(1.0)
 }
 
-/// Fill `sky` (`dims.cells()` long, zero outside occupied bricks) with the average of e^(−κ τ(x, ω')) over the
-/// quadrature, on the cells of occupied bricks.
-pub fn occluded(scene: &VolumeScene, dirs: usize, kappa: f32, sky: &mut [f32]) -> Result<()> {
-    for (n, (d, w)) in lebedev(dirs)?.into_iter().enumerate() {
-        sweep::sweep(
-            scene,
-            SweepSpec {
-                dir: d,
-                default: 0.0,
-                step: |prev, tau| (prev + tau).min(1e30),
-                emit: move |tau| [sweep::flush(w * sweep::transmittance(kappa * tau))],
-                outs: [&mut *sky],
-                accumulate: n > 0,
-            },
-        );
+/// Fill `sky` (`dims.cells()` long, zero outside occupied bricks) with the average of
+/// e^(−κ τ(x, ω')) over the quadrature, on the cells of occupied bricks; with `dir`, also the
+/// first moment 3·Σ w·T·ω' (the directional part, V(ω') ≈ sky + dir·ω'), scaled down where
+/// needed so that sky − |ḡ|·|dir| ≥ 0 for the scene's mean cosine ḡ.
+pub fn occluded(
+    scene: &VolumeScene,
+    dirs: usize,
+    kappa: f32,
+    sky: &mut [f32],
+    dir: Option<[&mut [f32]; 3]>,
+) -> Result<()> {
+    let quad = lebedev(dirs)?;
+    match dir {
+        None => {
+            for (n, (d, w)) in quad.into_iter().enumerate() {
+                sweep::sweep(
+                    scene,
+                    SweepSpec {
+                        dir: d,
+                        default: 0.0,
+                        step: |prev, tau| (prev + tau).min(1e30),
+                        emit: move |tau| [sweep::flush(w * sweep::transmittance(kappa * tau))],
+                        outs: [&mut *sky],
+                        accumulate: n > 0,
+                    },
+                );
+            }
+        }
+        Some([dx, dy, dz]) => {
+            for (n, (d, w)) in quad.into_iter().enumerate() {
+                sweep::sweep(
+                    scene,
+                    SweepSpec {
+                        dir: d,
+                        default: 0.0,
+                        step: |prev, tau| (prev + tau).min(1e30),
+                        emit: move |tau| {
+                            let t = sweep::flush(w * sweep::transmittance(kappa * tau));
+                            [t, 3.0 * t * d.x, 3.0 * t * d.y, 3.0 * t * d.z]
+                        },
+                        outs: [&mut *sky, &mut *dx, &mut *dy, &mut *dz],
+                        accumulate: n > 0,
+                    },
+                );
+            }
+            let g = scene.phase.mean_cosine().abs();
+            super::for_each_occupied(scene, |i| {
+                let a = Vec3::new(dx[i], dy[i], dz[i]);
+                let m = g * a.length();
+                let scale = if m > sky[i] { sky[i] / m } else { 1.0 };
+                let tiny = |x: f32| sweep::flush(x.abs()).copysign(x) * scale;
+                dx[i] = tiny(a.x);
+                dy[i] = tiny(a.y);
+                dz[i] = tiny(a.z);
+            });
+        }
     }
     Ok(())
 }

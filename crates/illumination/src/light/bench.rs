@@ -124,10 +124,11 @@ fn configs() -> Vec<Config> {
         ("single lattice, no sky", "single", vec![("integrator", "lattice"), ("sky", "none")]),
         ("single sweep, no sky", "single", vec![("integrator", "sweep"), ("sky", "none")]),
         ("mfs harris, no sky", "mfs", vec![("form", "harris"), ("sky", "none")]),
-        ("single exact + sky(6)", "single", vec![]),
+        ("single exact + sky(14)", "single", vec![]),
         ("mfs, no sky", "mfs", vec![("sky", "none")]),
-        ("mfs + sky(6)", "mfs", vec![]),
-        ("octaves(4) + sky(6)", "octaves", vec![]),
+        ("mfs + sky(6)", "mfs", vec![("sky_dirs", "6")]),
+        ("mfs + sky(14)", "mfs", vec![]),
+        ("octaves(4) + sky(14)", "octaves", vec![]),
     ]
 }
 
@@ -143,7 +144,9 @@ fn target(label: &str, n: usize) -> &'static str {
 pub fn run_bench_sizes(sizes: &[usize], threads: &[usize]) -> Result<()> {
     let entries = light_entries();
     let cat = nimbus_core::Catalog::new(nimbus_core::PluginKind::LightModel, entries);
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!("light pass per update, blob scene (~15 % cloud), sun (-0.4, 0.5, 0.77), median ms");
+    println!("(machine load average at start: {})", load.split_whitespace().next().unwrap_or("?"));
     println!("{:<24} {:>5} {:>8} {:>10} {:>10}", "model", "grid", "threads", "ms", "target");
     for &n in sizes {
         let scene = blob_scene(n, 6, 0.15, 7, Vec3::new(-0.4, 0.5, 0.77))?;

@@ -499,7 +499,7 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
                 ParamSpec::int("octaves", 4, 1, 16, "number of octaves (1 = single scattering)"),
                 ParamSpec::float("b", 0.3, ParamKind::float_open(0.0, 1.0), "extinction scale per octave (calibrated on the Mitsuba check: 0.3)"),
                 ParamSpec::float("c", 0.7, ParamKind::float(0.0, 0.8), "contribution per octave, times the albedo (calibrated: 0.7; <= 0.8 keeps ms below a white diffuser 1/pi)"),
-                integrator_spec("sweep"),
+                integrator_spec("lattice"),
                 sky,
                 sky_dirs,
                 sky_directional,

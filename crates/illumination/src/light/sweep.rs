@@ -282,8 +282,8 @@ pub fn sweep_grid<F, E, const N: usize>(
     let (pu, pv) = (plan.pad_u, plan.pad_v);
     let w = g.nu + 2 * pu;
     let plane_len = w * (g.nv + 2 * pv);
-    let mut state = [vec![spec.default; plane_len], vec![spec.default; plane_len]];
-    let mut rho = [vec![0.0f32; plane_len], vec![0.0f32; plane_len], vec![0.0f32; plane_len]];
+    let mut state = [pooled(plane_len, spec.default), pooled(plane_len, spec.default)];
+    let mut rho = [pooled(plane_len, 0.0), pooled(plane_len, 0.0), pooled(plane_len, 0.0)];
 
     let st_prev = Stencil::new(g.du, g.dv, w);
     let st_half = Stencil::new(0.5 * g.du, 0.5 * g.dv, w);
@@ -327,6 +327,33 @@ pub fn sweep_grid<F, E, const N: usize>(
             run(0);
         });
     }
+    for b in state.into_iter().chain(rho) {
+        recycle(b);
+    }
+}
+
+thread_local! {
+    /// Plane buffers of earlier sweeps on this thread: a light update runs several sweeps, and
+    /// fresh megabyte buffers each time cost page faults and zeroing.
+    static POOL: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// A buffer of `len` values all `v`, reusing a pooled allocation.
+pub(crate) fn pooled(len: usize, v: f32) -> Vec<f32> {
+    let mut b = POOL.with(|p| p.borrow_mut().pop()).unwrap_or_default();
+    b.clear();
+    b.resize(len, v);
+    b
+}
+
+/// Return a buffer to this thread's pool (at most eight are kept).
+pub(crate) fn recycle(b: Vec<f32>) {
+    POOL.with(|p| {
+        let mut p = p.borrow_mut();
+        if p.len() < 8 {
+            p.push(b);
+        }
+    });
 }
 
 /// Cells a sweep toward `dir` computes (its per-plane rectangles), against the grid's cells:

@@ -57,7 +57,7 @@ fn raster_and_march_converge_to_the_naive_integral() {
     let inp = input(&s, &l, &cam);
     let fine_r =
         Raster { step: 0.2, exit: 0.0, jitter: false, scale: 1, ..Raster::default() }.render(&inp).unwrap();
-    let fine_m = March { step: 0.2, exit: 0.0, jitter: false }.render(&inp).unwrap();
+    let fine_m = March { step: 0.2, exit: 0.0, jitter: false, samples: 1 }.render(&inp).unwrap();
     let (er, em) = (rel_rmse(&fine_r, &reference), rel_rmse(&fine_m, &reference));
     assert!(er < 0.002 && em < 0.002, "fine raster {er}, fine march {em}");
     assert!(max_abs_alpha(&fine_r, &reference) < 0.01 && max_abs_alpha(&fine_m, &reference) < 0.01);
@@ -95,7 +95,7 @@ fn homogeneous_box_matches_the_analytic_slab() {
     let b = cam.basis().unwrap();
     for r in [
         Box::new(Raster { step: 0.1, exit: 0.0, scale: 1, ..Raster::default() }) as Box<dyn Renderer>,
-        Box::new(March { step: 0.1, exit: 0.0, jitter: true }),
+        Box::new(March { step: 0.1, exit: 0.0, jitter: true, samples: 1 }),
     ] {
         let img = r.render(&inp).unwrap();
         for (x, y) in [(4, 4), (1, 2), (7, 6)] {
@@ -136,7 +136,7 @@ fn camera_inside_the_cloud_works() {
                 as Box<dyn Renderer>,
             0.002,
         ),
-        (Box::new(March { step: 0.2, exit: 0.0, jitter: false }), 0.002),
+        (Box::new(March { step: 0.2, exit: 0.0, jitter: false, samples: 1 }), 0.002),
         (Box::new(Raster { scale: 0, step: 1.0, ..Raster::default() }), 0.04),
         (Box::new(March::default()), 0.04),
         // The default preset's 2-cell slices show as jitter grain when cells are this large.

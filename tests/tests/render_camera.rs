@@ -43,7 +43,7 @@ fn argmax_alpha(img: &Image) -> (u32, u32) {
 fn renderers() -> Vec<Box<dyn Renderer>> {
     vec![
         Box::new(Raster { step: 0.1, jitter: false, scale: 1, ..Raster::default() }),
-        Box::new(March { step: 0.1, exit: 0.002, jitter: false }),
+        Box::new(March { step: 0.1, exit: 0.002, jitter: false, samples: 1 }),
     ]
 }
 

@@ -81,6 +81,10 @@ fn golden_images_per_renderer() {
         let img = r.render(&RenderInput { seed: 1, ..RenderInput::new(&s, Some(&l), &cam) }).unwrap();
         check_golden(&format!("render_{name}_default"), &img);
     }
+    let path =
+        cat.create("path", &nimbus_core::Params::new().with("spp", nimbus_core::Value::Int(16))).unwrap();
+    let img = path.render(&RenderInput { seed: 1, ..RenderInput::new(&s, None, &cam) }).unwrap();
+    check_golden("render_path_16spp", &img);
     // The display background: sky gradient with sun disc and a ground plane with the cloud's shadow.
     let bg = Background {
         sky: Sky::Gradient {

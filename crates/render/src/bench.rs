@@ -304,7 +304,8 @@ pub fn bench_table(sizes: &[usize], frames: usize) -> Result<String> {
             )?;
             let lit = lit.expect("built above");
             let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
-            let reference = crate::march::March { step: 0.1, exit: 0.0, jitter: false }.render(&input)?;
+            let reference =
+                crate::march::March { step: 0.1, exit: 0.0, jitter: false, samples: 1 }.render(&input)?;
             for r in ["raster", "march"] {
                 for q in crate::PRESETS {
                     let rend: Arc<dyn Renderer> = cat.create(r, &preset(r, q)?)?;
@@ -346,7 +347,7 @@ pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<Strin
     let lit = LitVolume::build(&scene, &light)?;
     let cam = bench_camera(512);
     let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
-    let reference = March { step: 0.1, exit: 0.0, jitter: false }.render(&input)?;
+    let reference = March { step: 0.1, exit: 0.0, jitter: false, samples: 1 }.render(&input)?;
     let mut out = String::new();
     let _ = writeln!(
         out,

@@ -12,7 +12,7 @@ pub mod bench;
 pub mod camera_path;
 pub mod lit;
 pub mod march;
-
+pub mod path;
 pub mod raster;
 
 pub use background::{Background, Ground, Sky};
@@ -56,7 +56,7 @@ pub trait Renderer: Send + Sync + std::fmt::Debug {
 
 /// The registry entries of every renderer, the default (`raster`) first.
 pub fn renderer_entries() -> Vec<Entry<Arc<dyn Renderer>>> {
-    vec![raster::entry(), march::entry()]
+    vec![raster::entry(), march::entry(), path::entry()]
 }
 
 /// Quality preset names, fastest first.
@@ -71,8 +71,13 @@ pub fn preset(renderer: &str, name: &str) -> Result<Params> {
     let f = |k: &str, v: [f64; 3]| (k.to_string(), Value::Float(v[q]));
     let i = |k: &str, v: [i64; 3]| (k.to_string(), Value::Int(v[q]));
     let kv = match renderer {
-        "raster" => vec![f("step", [3.0, 2.0, 0.5]), f("exit", [0.01, 0.002, 1e-4]), i("scale", [0, 0, 1])],
-        "march" => vec![f("step", [2.0, 1.0, 0.25]), f("exit", [0.01, 0.002, 1e-4])],
+        "raster" => vec![
+            f("step", [3.0, 2.0, 0.5]),
+            f("exit", [0.01, 0.002, 1e-4]),
+            i("scale", [0, 0, 1]),
+            i("samples", [1, 1, 2]),
+        ],
+        "march" => vec![f("step", [2.0, 1.0, 0.25]), f("exit", [0.01, 0.002, 1e-4]), i("samples", [1, 1, 2])],
         "path" => vec![i("spp", [16, 64, 1024])],
         _ => {
             return Err(Error::new(format!("no quality presets for renderer '{renderer}'"))
@@ -100,6 +105,36 @@ pub fn jitter_with(seed_offset: f32, frame: u64, x: u32, y: u32) -> f32 {
     let fr = |v: f32| v - (v as u32) as f32;
     let ign = fr(52.982_918 * fr(0.067_110_56 * x as f32 + 0.005_837_15 * y as f32));
     fr(ign + seed_offset + (frame % 1_000_003) as f32 * 0.618_034)
+}
+
+/// Box-filter each pixel with n×n stratified sub-pixel passes (`n` = 1: one pass at pixel
+/// centres). `pass(offset, frame)` renders with rays at sub-pixel `offset`; each pass gets its own
+/// jitter frame so the passes do not repeat one pattern.
+pub(crate) fn supersample(
+    n: usize,
+    w: usize,
+    h: usize,
+    frame: u64,
+    pass: impl Fn((f32, f32), u64) -> Image,
+) -> Result<Image> {
+    let n = n.max(1);
+    if n == 1 {
+        return Ok(pass((0.5, 0.5), frame));
+    }
+    let mut sum = vec![[0.0f32; 4]; w * h];
+    for sy in 0..n {
+        for sx in 0..n {
+            let off = ((sx as f32 + 0.5) / n as f32, (sy as f32 + 0.5) / n as f32);
+            let img = pass(off, frame.wrapping_mul((n * n) as u64).wrapping_add((sy * n + sx) as u64));
+            for (a, b) in sum.iter_mut().zip(&img.data) {
+                for c in 0..4 {
+                    a[c] += b[c];
+                }
+            }
+        }
+    }
+    let k = 1.0 / (n * n) as f32;
+    Ok(Image { width: w as u32, height: h as u32, data: sum.into_iter().map(|p| p.map(|v| v * k)).collect() })
 }
 
 /// Per-frame state shared by the light-volume renderers: the lit volume, camera basis, and the

@@ -20,12 +20,14 @@ pub struct March {
     pub step: f32,
     pub exit: f32,
     pub jitter: bool,
+    /// Rays per pixel edge: n > 1 box-filters each pixel with n×n stratified sub-pixel rays.
+    pub samples: usize,
 }
 
 /// The defaults are the `default` quality preset.
 impl Default for March {
     fn default() -> Self {
-        March { step: 1.0, exit: 0.002, jitter: true }
+        March { step: 1.0, exit: 0.002, jitter: true, samples: 1 }
     }
 }
 
@@ -50,11 +52,16 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
                     "early-exit transmittance",
                 ),
                 ParamSpec::bool("jitter", d.jitter, "jitter the start of each ray against banding"),
+                ParamSpec::int("samples", 1, 1, 8, "rays per pixel edge (n×n per pixel, box filter)"),
             ],
         },
         |r| {
-            Ok(Arc::new(March { step: r.f32("step"), exit: r.f32("exit"), jitter: r.bool("jitter") })
-                as Arc<dyn Renderer>)
+            Ok(Arc::new(March {
+                step: r.f32("step"),
+                exit: r.f32("exit"),
+                jitter: r.bool("jitter"),
+                samples: r.i64("samples") as usize,
+            }) as Arc<dyn Renderer>)
         },
     )
 }
@@ -108,26 +115,28 @@ impl Renderer for March {
         let bd = [occ.bdims.nx as i64, occ.bdims.ny as i64, occ.bdims.nz as i64];
         let obf = ob as f32;
         let seed_j = jitter_offset(input.seed);
-        let mut img = Image::new(b.width, b.height);
-        img.data.par_chunks_mut(ROWS * w).with_max_len(1).enumerate().for_each(|(band, out)| {
-            for (n, px) in out.iter_mut().enumerate() {
-                let (x, y) = ((n % w) as u32, (band * ROWS + n / w) as u32);
-                let (fx, fy) = (x as f32 + 0.5, y as f32 + 0.5);
-                let dir = b.dir(fx, fy);
-                let mut acc = Vec4::W;
-                let inside = rect.is_some_and(|r| fx >= r[0] && fx <= r[2] && fy >= r[1] && fy <= r[3]);
-                if let (true, Some(bx)) = (inside, bounds) {
-                    if let Some((ta, tb)) = bx.intersect(b.origin, dir) {
-                        let tb = tb.min(ep.bg.ground_t(b.origin, dir).unwrap_or(f32::INFINITY));
-                        let j = if self.jitter { jitter_with(seed_j, input.frame, x, y) } else { 0.5 };
-                        let e_dir = dir * lit.inv_cell;
-                        march_ray(lit, occ, bd, obf, e_eye, e_dir, ta, tb, dt, j, self.exit, &mut acc);
+        crate::supersample(self.samples, w, h, input.frame, |(ox, oy), frame| {
+            let mut img = Image::new(b.width, b.height);
+            img.data.par_chunks_mut(ROWS * w).with_max_len(1).enumerate().for_each(|(band, out)| {
+                for (n, px) in out.iter_mut().enumerate() {
+                    let (x, y) = ((n % w) as u32, (band * ROWS + n / w) as u32);
+                    let (fx, fy) = (x as f32 + ox, y as f32 + oy);
+                    let dir = b.dir(fx, fy);
+                    let mut acc = Vec4::W;
+                    let inside = rect.is_some_and(|r| fx >= r[0] && fx <= r[2] && fy >= r[1] && fy <= r[3]);
+                    if let (true, Some(bx)) = (inside, bounds) {
+                        if let Some((ta, tb)) = bx.intersect(b.origin, dir) {
+                            let tb = tb.min(ep.bg.ground_t(b.origin, dir).unwrap_or(f32::INFINITY));
+                            let j = if self.jitter { jitter_with(seed_j, frame, x, y) } else { 0.5 };
+                            let e_dir = dir * lit.inv_cell;
+                            march_ray(lit, occ, bd, obf, e_eye, e_dir, ta, tb, dt, j, self.exit, &mut acc);
+                        }
                     }
+                    *px = ep.shade(acc, || dir);
                 }
-                *px = ep.shade(acc, || dir);
-            }
-        });
-        Ok(img)
+            });
+            img
+        })
     }
 }
 

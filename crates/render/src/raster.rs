@@ -38,12 +38,14 @@ pub struct Raster {
     /// upsampling of the accumulated light and transmittance (background and phase stay per
     /// pixel); 0 chooses from the projected cell size ([`Raster::volume_scale`]).
     pub scale: usize,
+    /// Rays per pixel edge: n > 1 box-filters each pixel with n×n stratified sub-pixel rays.
+    pub samples: usize,
 }
 
 /// The defaults are the `default` quality preset.
 impl Default for Raster {
     fn default() -> Self {
-        Raster { step: 2.0, exit: 0.002, tile: 16, jitter: true, scale: 0 }
+        Raster { step: 2.0, exit: 0.002, tile: 16, jitter: true, scale: 0, samples: 1 }
     }
 }
 
@@ -76,6 +78,7 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
                     4,
                     "one volume ray per scale×scale pixels, upsampled (0: from the projected cell size)",
                 ),
+                ParamSpec::int("samples", 1, 1, 8, "rays per pixel edge (n×n per pixel, box filter)"),
             ],
         },
         |r| {
@@ -85,6 +88,7 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
                 tile: r.i64("tile") as usize,
                 jitter: r.bool("jitter"),
                 scale: r.i64("scale") as usize,
+                samples: r.i64("samples") as usize,
             }) as Arc<dyn Renderer>)
         },
     )
@@ -214,11 +218,15 @@ impl TileState {
     }
 }
 
-/// The sample grid: `nx × ny` rays through points (X + 0.5)·scale, (Y + 0.5)·scale of the image.
+/// The sample grid: `nx × ny` rays through image points (X + off.0)·scale, (Y + off.1)·scale.
 struct Grid {
     nx: usize,
     ny: usize,
     scale: f32,
+    /// Sub-pixel position of the rays in [0, 1)² (0.5, 0.5: pixel centres).
+    off: (f32, f32),
+    /// Jitter frame index (distinct per supersampling pass).
+    frame: u64,
 }
 
 impl Raster {
@@ -273,12 +281,12 @@ impl Raster {
                     continue;
                 }
                 let (x, y) = ((gx0 + lx) as u32, (gy0 + ly) as u32);
-                let d = b.dir_unnormalized((x as f32 + 0.5) * g.scale, (y as f32 + 0.5) * g.scale);
+                let d = b.dir_unnormalized((x as f32 + g.off.0) * g.scale, (y as f32 + g.off.1) * g.scale);
                 let s = Vec3A::from(dz * d * lit.inv_cell);
                 st.step[p] = s;
                 st.inv_step[p] = s.recip();
                 st.seg[p] = dz * d.length();
-                st.jit[p] = if self.jitter { crate::jitter_with(seed_j, input.frame, x, y) } else { 0.5 };
+                st.jit[p] = if self.jitter { crate::jitter_with(seed_j, g.frame, x, y) } else { 0.5 };
                 st.kmax[p] = ep.ground_depth(d) / dz;
                 st.kskip[p] = f32::NEG_INFINITY;
                 st.live.push(p as u16);
@@ -325,12 +333,24 @@ impl Renderer for Raster {
         let ep = EyePass::new(input, "raster")?;
         let b = ep.basis;
         let (w, h) = (b.width as usize, b.height as usize);
-        check_memory((w * h * 32) as u64, "the framebuffer")?;
+        check_memory((w * h * 48) as u64, "the framebuffer")?;
         let s = self.volume_scale(&ep);
-        let g = Grid { nx: w.div_ceil(s), ny: h.div_ceil(s), scale: s as f32 };
         let ts = self.tile.clamp(1, 1024);
-        let (ntx, nty) = (g.nx.div_ceil(ts), g.ny.div_ceil(ts));
+        let (ntx, nty) = (w.div_ceil(s).div_ceil(ts), h.div_ceil(s).div_ceil(ts));
         let bins = bin(&ep, ts * s, ntx, nty);
+        crate::supersample(self.samples, w, h, input.frame, |off, frame| {
+            let g = Grid { nx: w.div_ceil(s), ny: h.div_ceil(s), scale: s as f32, off, frame };
+            self.pass(&ep, &bins, &g, ts, ntx)
+        })
+    }
+}
+
+impl Raster {
+    /// One image with rays at sub-pixel position `g.off`.
+    fn pass(&self, ep: &EyePass, bins: &Bins, g: &Grid, ts: usize, ntx: usize) -> Image {
+        let b = ep.basis;
+        let (w, s) = (b.width as usize, g.scale as usize);
+        let (ox, oy) = g.off;
         let mut img = Image::new(b.width, b.height);
         if s == 1 {
             // Shade straight from the tile accumulators.
@@ -340,16 +360,16 @@ impl Renderer for Raster {
                 for tx in 0..ntx {
                     let x0 = tx * ts;
                     let tw = ts.min(w - x0);
-                    self.tile(&ep, &bins, &g, ty * ntx + tx, x0, ty * ts, tw, th, &mut st);
+                    self.tile(ep, bins, g, ty * ntx + tx, x0, ty * ts, tw, th, &mut st);
                     for ly in 0..th {
                         for lx in 0..tw {
-                            let dir = || b.dir((x0 + lx) as f32 + 0.5, (ty * ts + ly) as f32 + 0.5);
+                            let dir = || b.dir((x0 + lx) as f32 + ox, (ty * ts + ly) as f32 + oy);
                             band[ly * w + x0 + lx] = ep.shade(st.acc[ly * tw + lx], dir);
                         }
                     }
                 }
             });
-            return Ok(img);
+            return img;
         }
         // Coarse accumulators, then bilinear upsampling and per-pixel shading.
         let mut coarse = vec![Vec4::W; g.nx * g.ny];
@@ -359,7 +379,7 @@ impl Renderer for Raster {
             for tx in 0..ntx {
                 let x0 = tx * ts;
                 let tw = ts.min(g.nx - x0);
-                self.tile(&ep, &bins, &g, ty * ntx + tx, x0, ty * ts, tw, th, &mut st);
+                self.tile(ep, bins, g, ty * ntx + tx, x0, ty * ts, tw, th, &mut st);
                 for ly in 0..th {
                     band[ly * g.nx + x0..ly * g.nx + x0 + tw]
                         .copy_from_slice(&st.acc[ly * tw..(ly + 1) * tw]);
@@ -368,20 +388,20 @@ impl Renderer for Raster {
         });
         let sf = s as f32;
         img.data.par_chunks_mut(w).with_max_len(8).enumerate().for_each(|(y, row)| {
-            let v = ((y as f32 + 0.5) / sf - 0.5).clamp(0.0, (g.ny - 1) as f32);
+            let v = ((y as f32 + oy) / sf - oy).clamp(0.0, (g.ny - 1) as f32);
             let y0 = (v as usize).min(g.ny.saturating_sub(2));
             let y1 = (y0 + 1).min(g.ny - 1);
             let fy = v - y0 as f32;
             for (x, px) in row.iter_mut().enumerate() {
-                let u = ((x as f32 + 0.5) / sf - 0.5).clamp(0.0, (g.nx - 1) as f32);
+                let u = ((x as f32 + ox) / sf - ox).clamp(0.0, (g.nx - 1) as f32);
                 let x0 = (u as usize).min(g.nx.saturating_sub(2));
                 let x1 = (x0 + 1).min(g.nx - 1);
                 let fx = u - x0 as f32;
                 let a = coarse[y0 * g.nx + x0].lerp(coarse[y0 * g.nx + x1], fx);
                 let c = coarse[y1 * g.nx + x0].lerp(coarse[y1 * g.nx + x1], fx);
-                *px = ep.shade(a.lerp(c, fy), || b.dir(x as f32 + 0.5, y as f32 + 0.5));
+                *px = ep.shade(a.lerp(c, fy), || b.dir(x as f32 + ox, y as f32 + oy));
             }
         });
-        Ok(img)
+        img
     }
 }

@@ -24,24 +24,36 @@ pub fn bench_frame(w: u32, h: u32) -> Image {
     img
 }
 
-/// (median, min) in ms; the minimum is the steadier figure on a shared, loaded machine.
-fn median_ms(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<(f64, f64)> {
+/// CPU time this thread has run, in ns (Linux; tick-granular, so only used over many calls).
+fn thread_cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
+
+/// (median wall, min wall, mean CPU time) per call in ms. On a shared, loaded machine the
+/// minimum and the CPU time are the steadier figures: a long call is more often preempted.
+fn median_ms(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<(f64, f64, Option<f64>)> {
     f()?; // warm-up
     let mut t = Vec::with_capacity(reps);
+    let cpu0 = thread_cpu_ns();
     for _ in 0..reps {
         let s = Instant::now();
         f()?;
         t.push(s.elapsed().as_secs_f64() * 1e3);
     }
+    let cpu = match (cpu0, thread_cpu_ns()) {
+        (Some(a), Some(b)) => Some((b - a) as f64 / 1e6 / reps as f64),
+        _ => None,
+    };
     t.sort_by(f64::total_cmp);
-    Ok((t[reps / 2], t[0]))
+    Ok((t[reps / 2], t[0], cpu))
 }
 
 /// Run the output benchmark and print a table (medians in ms).
 pub fn run_bench() -> Result<()> {
     let (w, h) = (512, 512);
     let img = bench_frame(w, h);
-    let reps = 21;
+    let reps = 41;
     let tm = ToneMap::default();
     let auto = ToneMap { exposure: crate::Exposure::auto(), ..tm };
     let display = tonemap(&img, &tm)?;
@@ -70,7 +82,8 @@ pub fn run_bench() -> Result<()> {
             .map(|i| Vec3::new((i as f32 * 0.05).cos() * 3.1, (i as f32 * 0.05).sin() * 3.1, 1.2))
             .collect(),
     };
-    let rows: Vec<(&str, (f64, f64))> = vec![
+    type Row<'a> = (&'a str, (f64, f64, Option<f64>));
+    let rows: Vec<Row> = vec![
         ("tonemap (EV 0, ACES, sRGB)", median_ms(reps, || tonemap(&img, &tm).map(drop))?),
         ("tonemap (auto exposure)", median_ms(reps, || tonemap(&img, &auto).map(drop))?),
         ("PNG encode RGB (fast zlib)", median_ms(reps, || encode_rgba8_png(&display, false).map(drop))?),
@@ -79,24 +92,24 @@ pub fn run_bench() -> Result<()> {
             "tonemap + PNG encode",
             median_ms(reps, || encode_rgba8_png(&tonemap(&img, &tm)?, false).map(drop))?,
         ),
-        ("EXR encode float32 (ZIP)", median_ms(5, || encode_exr(&img, ExrOptions::default()).map(drop))?),
+        ("EXR encode float32 (ZIP)", median_ms(9, || encode_exr(&img, ExrOptions::default()).map(drop))?),
         (
             "EXR encode float32 (RLE)",
-            median_ms(5, || {
+            median_ms(9, || {
                 encode_exr(&img, ExrOptions { compression: ExrCompression::Rle, ..Default::default() })
                     .map(drop)
             })?,
         ),
         (
             "EXR encode float32 (none)",
-            median_ms(5, || {
+            median_ms(9, || {
                 encode_exr(&img, ExrOptions { compression: ExrCompression::None, ..Default::default() })
                     .map(drop)
             })?,
         ),
         (
             "EXR encode half (ZIP)",
-            median_ms(5, || encode_exr(&img, ExrOptions { half: true, ..Default::default() }).map(drop))?,
+            median_ms(9, || encode_exr(&img, ExrOptions { half: true, ..Default::default() }).map(drop))?,
         ),
         (
             "overlays: all",
@@ -120,10 +133,11 @@ pub fn run_bench() -> Result<()> {
             })?,
         ),
     ];
-    println!("nimbus bench output: {w}x{h}, median of {reps} runs (EXR: 5) after warm-up, 1 thread");
-    println!("{:<32} {:>10} {:>10}", "stage", "median ms", "min ms");
-    for (name, (med, min)) in rows {
-        println!("{name:<32} {med:>10.3} {min:>10.3}");
+    println!("nimbus bench output: {w}x{h}, {reps} runs (EXR: 9) after warm-up, 1 thread");
+    println!("{:<32} {:>10} {:>10} {:>10}", "stage", "median ms", "min ms", "cpu ms");
+    for (name, (med, min, cpu)) in rows {
+        let cpu = cpu.map_or("-".to_string(), |c| format!("{c:.3}"));
+        println!("{name:<32} {med:>10.3} {min:>10.3} {cpu:>10}");
     }
     Ok(())
 }

@@ -26,8 +26,8 @@ pub struct ExrOptions {
 }
 
 /// Lossless EXR compression. Measured at 512×512 float32 on this machine (see
-/// bench-notes/output.md): ZIP ≈ 25 ms (2 threads) for ~35 % of the raw size, RLE ≈ 7 ms for
-/// ~90 %, none ≈ 3 ms.
+/// bench-notes/output.md): ZIP ≈ 45 ms for ~35 % of the raw size, RLE ≈ 7–10 ms for ~90 %,
+/// none ≈ 3 ms.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ExrCompression {
     /// ZIP over blocks of 16 scanlines: small files, the usual choice.
@@ -62,10 +62,6 @@ impl ExrCompression {
     }
 }
 
-/// Images with more pixels than this are compressed on the exr crate's thread pool (blocks are
-/// written in increasing order either way, so the bytes are the same).
-const PARALLEL_PIXELS: usize = 1 << 16;
-
 /// What [`read_exr_info`] learnt about the file besides its pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ExrInfo {
@@ -74,11 +70,11 @@ pub struct ExrInfo {
 }
 
 /// Encode the image as EXR bytes.
+///
+/// Compression runs on the calling thread: the exr crate's parallel mode builds a new thread pool
+/// per image, which measured 4–7× slower than serial on this loaded 2-core machine
+/// (bench-notes/output.md) and would compete with the renderer's pool.
 pub fn encode_exr(img: &Image, opts: ExrOptions) -> Result<Vec<u8>> {
-    encode_exr_with(img, opts, img.data.len() > PARALLEL_PIXELS)
-}
-
-fn encode_exr_with(img: &Image, opts: ExrOptions, parallel: bool) -> Result<Vec<u8>> {
     check_image(img, "write an EXR of")?;
     let (w, h) = (img.width as usize, img.height as usize);
     let px = |p: Vec2<usize>| img.data[p.y() * w + p.x()];
@@ -94,12 +90,7 @@ fn encode_exr_with(img: &Image, opts: ExrOptions, parallel: bool) -> Result<Vec<
                 (f16::from_f32(r), f16::from_f32(g), f16::from_f32(b), f16::from_f32(a))
             }),
         );
-        let w = ExrImage::from_layer(layer);
-        if parallel {
-            w.write().to_buffered(&mut out)
-        } else {
-            w.write().non_parallel().to_buffered(&mut out)
-        }
+        ExrImage::from_layer(layer).write().non_parallel().to_buffered(&mut out)
     } else {
         let layer = Layer::new(
             (w, h),
@@ -110,12 +101,7 @@ fn encode_exr_with(img: &Image, opts: ExrOptions, parallel: bool) -> Result<Vec<
                 (r, g, b, a)
             }),
         );
-        let w = ExrImage::from_layer(layer);
-        if parallel {
-            w.write().to_buffered(&mut out)
-        } else {
-            w.write().non_parallel().to_buffered(&mut out)
-        }
+        ExrImage::from_layer(layer).write().non_parallel().to_buffered(&mut out)
     };
     result.map_err(|e| Error::new(format!("cannot encode the EXR image: {e}")))?;
     Ok(out.into_inner())
@@ -227,13 +213,13 @@ mod tests {
     }
 
     #[test]
-    fn every_compression_round_trips_and_parallel_bytes_equal_serial() {
+    fn every_compression_round_trips_deterministically() {
         let img = random_image(300, 230, 9);
         for compression in [ExrCompression::Zip, ExrCompression::Rle, ExrCompression::None] {
             for half in [false, true] {
                 let o = ExrOptions { half, compression };
-                let serial = encode_exr_with(&img, o, false).unwrap();
-                assert_eq!(serial, encode_exr_with(&img, o, true).unwrap(), "{o:?}");
+                let serial = encode_exr(&img, o).unwrap();
+                assert_eq!(serial, encode_exr(&img, o).unwrap(), "{o:?}");
                 let (back, _) = decode_exr(&serial).unwrap();
                 if !half {
                     assert_eq!(back, img);

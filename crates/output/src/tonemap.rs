@@ -114,23 +114,22 @@ impl Curve {
     /// Apply the curve to an exposed linear value; NaN and negatives map to 0, +∞ to 1.
     #[inline]
     pub fn apply(&self, x: f32) -> f32 {
-        // `!(x > 0)` also catches NaN.
-        if !(x > 0.0) {
-            return 0.0;
-        }
-        // Past 1e18 the rational curves would overflow x²; every curve is within 1e-18 of 1.
-        if x > 1e18 {
-            return 1.0;
-        }
-        match self {
+        // Branch-free so whole rows vectorise: `max` maps NaN to 0, and past 1e18 (where the
+        // rational curves would overflow x²) every curve is within 1e-18 of 1.
+        let positive = x > 0.0;
+        #[allow(clippy::manual_clamp)] // clamp would keep NaN; max maps it to 0
+        let x = x.max(0.0).min(1e18);
+        let y = match self {
             Curve::Linear => x.min(1.0),
             // 1 − 1/(1 + x) rather than x/(1 + x): monotone under f32 rounding.
             Curve::Reinhard => 1.0 - 1.0 / (1.0 + x),
-            Curve::AcesFitted => {
-                let y = x * (2.51 * x + 0.03) / (x * (2.43 * x + 0.59) + 0.14);
-                y.clamp(0.0, 1.0)
-            }
+            Curve::AcesFitted => (x * (2.51 * x + 0.03) / (x * (2.43 * x + 0.59) + 0.14)).clamp(0.0, 1.0),
             Curve::Filmic => (hable(2.0 * x) / hable(HABLE_WHITE)).clamp(0.0, 1.0),
+        };
+        if positive {
+            y
+        } else {
+            0.0
         }
     }
 }
@@ -246,19 +245,25 @@ fn srgb_code_reference(x: f32) -> u8 {
 }
 
 struct SrgbTables {
-    /// `thr[c]` is the smallest f32 whose reference code exceeds `c`.
-    thr: [f32; 255],
-    /// Code of the start of each of `LUT_N` equal buckets of [0, 1).
+    /// `thr[c]` is the smallest f32 whose reference code exceeds `c` (`thr[255]` = ∞).
+    thr: [f32; 256],
+    /// Code at the start of each bucket of x in [2^-24, 1); a bucket is one value of the top
+    /// bits `bits(x) >> LUT_SHIFT` (128 buckets per octave), so no float-to-int conversion is
+    /// needed and each bucket spans at most one code boundary.
     lut: Vec<u8>,
 }
 
-const LUT_N: usize = 16384;
+const LUT_SHIFT: u32 = 16;
+/// `bits(2^-24) >> LUT_SHIFT`: below 2^-24 every code is 0.
+const LUT_BASE: u32 = (103 << 23) >> LUT_SHIFT;
+/// `bits(1.0) >> LUT_SHIFT`.
+const LUT_END: u32 = (127 << 23) >> LUT_SHIFT;
 
 fn tables() -> &'static SrgbTables {
     static T: OnceLock<SrgbTables> = OnceLock::new();
     T.get_or_init(|| {
-        let mut thr = [0f32; 255];
-        for (c, t) in thr.iter_mut().enumerate() {
+        let mut thr = [f32::INFINITY; 256];
+        for (c, t) in thr.iter_mut().enumerate().take(255) {
             // Invert the OETF at the rounding boundary (c + 0.5)/255, then settle on the exact
             // f32 boundary of the reference function.
             let v = (c as f64 + 0.5) / 255.0;
@@ -272,9 +277,9 @@ fn tables() -> &'static SrgbTables {
             }
             *t = x;
         }
-        let lut = (0..LUT_N)
+        let lut = (LUT_BASE..=LUT_END)
             .map(|b| {
-                let x = b as f32 / LUT_N as f32;
+                let x = f32::from_bits(b << LUT_SHIFT);
                 thr.iter().filter(|&&t| x >= t).count() as u8
             })
             .collect();
@@ -297,11 +302,11 @@ fn encode_with(t: &SrgbTables, x: f32) -> u8 {
     if x >= 1.0 {
         return 255;
     }
-    let mut c = t.lut[(x * LUT_N as f32) as usize] as usize;
-    while c < 255 && x >= t.thr[c] {
-        c += 1;
-    }
-    c as u8
+    let b = (x.to_bits() >> LUT_SHIFT).max(LUT_BASE) - LUT_BASE;
+    // A bucket holds at most one code boundary (at most 0.44 codes per bucket; checked by a
+    // test), so one comparison finishes the job, without a branch.
+    let c = t.lut[b as usize] as usize;
+    (c + (x >= t.thr[c]) as usize) as u8
 }
 
 #[inline]
@@ -334,11 +339,22 @@ pub fn tonemap(img: &Image, tm: &ToneMap) -> Result<RgbaImage8> {
 
 fn encode_all(src: &[[f32; 4]], out: &mut [u8], f: impl Fn(f32) -> f32) {
     let t = tables();
-    for (p, o) in src.iter().zip(out.chunks_exact_mut(4)) {
-        o[0] = encode_with(t, f(p[0]));
-        o[1] = encode_with(t, f(p[1]));
-        o[2] = encode_with(t, f(p[2]));
-        o[3] = alpha8(p[3]);
+    // Two passes per block of pixels: the curve over the flat floats (vectorises), then the
+    // table-driven sRGB encoding.
+    const BLOCK: usize = 256;
+    let mut display = [0f32; 4 * BLOCK];
+    for (sp, op) in src.chunks(BLOCK).zip(out.chunks_mut(4 * BLOCK)) {
+        let flat = sp.as_flattened();
+        let d = &mut display[..flat.len()];
+        for (o, &x) in d.iter_mut().zip(flat) {
+            *o = f(x);
+        }
+        for ((o, dv), p) in op.chunks_exact_mut(4).zip(d.chunks_exact(4)).zip(sp) {
+            o[0] = encode_with(t, dv[0]);
+            o[1] = encode_with(t, dv[1]);
+            o[2] = encode_with(t, dv[2]);
+            o[3] = alpha8(p[3]);
+        }
     }
 }
 
@@ -369,10 +385,23 @@ mod tests {
     }
 
     #[test]
+    fn each_table_bucket_spans_at_most_one_code_boundary() {
+        let t = tables();
+        for b in LUT_BASE..LUT_END {
+            let lo = f32::from_bits(b << LUT_SHIFT);
+            let hi = f32::from_bits(((b + 1) << LUT_SHIFT) - 1);
+            let (cl, ch) = (srgb_code_reference(lo), srgb_code_reference(hi));
+            assert!(ch - cl <= 1, "bucket {b}: codes {cl}..{ch}");
+            assert_eq!(t.lut[(b - LUT_BASE) as usize], cl);
+        }
+        assert_eq!(srgb_code_reference(f32::from_bits(LUT_BASE << LUT_SHIFT)), 0);
+    }
+
+    #[test]
     fn fast_srgb_encode_equals_reference_everywhere() {
         // Exact at every code boundary (and one ulp either side) and at random points.
         let t = tables();
-        for &x in t.thr.iter() {
+        for &x in t.thr[..255].iter() {
             for y in [f32::from_bits(x.to_bits() - 1), x, f32::from_bits(x.to_bits() + 1)] {
                 assert_eq!(srgb_encode(y), srgb_code_reference(y), "x = {y:e}");
             }
@@ -440,6 +469,33 @@ mod tests {
         // No cloud: every pixel; black image: multiplier 1.
         let black = Image::new(4, 4);
         assert_eq!(auto.resolve(&black).unwrap(), 1.0);
+    }
+
+    #[test]
+    fn tonemap_equals_naive_per_pixel_formula() {
+        let mut rng = SplitMix64::new(11);
+        let mut img = Image::new(300, 7); // several blocks, a partial last one
+        for p in img.data.iter_mut() {
+            let mag = 10f32.powf(rng.next_f32() * 8.0 - 5.0);
+            *p = [mag * rng.next_f32(), rng.next_f32(), mag, rng.next_f32() * 1.2 - 0.1];
+        }
+        img.data[3] = [f32::NAN, -1.0, f32::INFINITY, f32::NAN];
+        for curve in [Curve::Linear, Curve::Reinhard, Curve::AcesFitted, Curve::Filmic] {
+            for exposure in [Exposure::Ev(1.5), Exposure::auto()] {
+                let tm = ToneMap { exposure, curve };
+                let m = tm.resolve(&img).unwrap();
+                let d = tonemap(&img, &tm).unwrap();
+                for (i, p) in img.data.iter().enumerate() {
+                    let naive = |x: f32| srgb_code_reference(curve.apply(m * x));
+                    let a = if p[3].is_nan() { 0 } else { (p[3].clamp(0.0, 1.0) * 255.0).round() as u8 };
+                    assert_eq!(
+                        &d.data[4 * i..4 * i + 4],
+                        &[naive(p[0]), naive(p[1]), naive(p[2]), a],
+                        "{curve:?} pixel {i}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -15,6 +15,7 @@ pub mod exr_io;
 pub mod font;
 pub mod frame_io;
 pub mod frames;
+pub mod golden;
 pub mod metrics;
 pub mod overlay;
 pub mod plot;
@@ -26,6 +27,7 @@ pub use bench::run_bench;
 pub use exr_io::{encode_exr, read_exr, read_exr_info, write_exr, ExrCompression, ExrInfo, ExrOptions};
 pub use frame_io::{write_frame, Format, FrameOptions};
 pub use frames::FramePattern;
+pub use golden::{check_golden, check_golden_with, GoldenReport, GoldenTolerance};
 pub use metrics::{
     bias, block_means, block_rel_error, compare, diff_image, rel_rmse, ssim, BlockMeans, Mask, Metrics,
     SsimWindow,

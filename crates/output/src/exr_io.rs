@@ -137,11 +137,13 @@ pub fn decode_exr(bytes: &[u8]) -> Result<(Image, ExrInfo)> {
             "the EXR image",
         )?;
     }
-    let has_alpha = meta
-        .headers
-        .first()
-        .map(|h| h.channels.list.iter().any(|c| c.name.eq_case_insensitive("A")))
-        .unwrap_or(false);
+    let has = |name: &str| {
+        meta.headers.first().is_some_and(|h| h.channels.list.iter().any(|c| c.name.eq_case_insensitive(name)))
+    };
+    let has_alpha = has("A");
+    if !has("R") && has("Y") {
+        return decode_grey(bytes).map(|img| (img, ExrInfo { has_alpha }));
+    }
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
@@ -164,9 +166,36 @@ pub fn decode_exr(bytes: &[u8]) -> Result<(Image, ExrInfo)> {
     Ok((img, ExrInfo { has_alpha }))
 }
 
+/// A luminance-only (Y, optional A) EXR as grey RGB.
+fn decode_grey(bytes: &[u8]) -> Result<Image> {
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .specific_channels()
+        .required("Y")
+        .optional("A", 1.0f32)
+        .collect_pixels(
+            |size: Vec2<usize>, _| Image::new(size.width() as u32, size.height() as u32),
+            |img: &mut Image, p: Vec2<usize>, (y, a): (f32, f32)| {
+                let w = img.width as usize;
+                img.data[p.y() * w + p.x()] = [y, y, y, a];
+            },
+        )
+        .first_valid_layer()
+        .all_attributes()
+        .non_parallel()
+        .from_buffered(Cursor::new(bytes))
+        .map_err(|e| bad_exr(format!("{e}")))?;
+    let img = image.layer_data.channel_data.pixels;
+    if img.width == 0 || img.height == 0 {
+        return Err(bad_exr("the image is empty".into()));
+    }
+    Ok(img)
+}
+
 fn bad_exr(why: String) -> Error {
     Error::new(format!("not a readable RGB EXR image: {why}"))
-        .with_help("give a single-part OpenEXR file with R, G and B channels (A optional)")
+        .with_help("give an OpenEXR file with R, G and B channels, or a grey Y channel (A optional)")
 }
 
 #[cfg(test)]
@@ -279,6 +308,22 @@ mod tests {
         let c = img.get(0, 0);
         assert!(c[0] == c[1] && c[1] == c[2]);
         assert!((c[0] - 0.08).abs() < 0.02, "{c:?}");
+    }
+
+    #[test]
+    fn reads_grey_y_channel_as_rgb() {
+        use exr::prelude::{Image as ExrImage, WritableImage};
+        let d = tmpdir("grey");
+        let p = d.join("y.exr");
+        let pixels = SpecificChannels::build()
+            .with_channel("Y")
+            .with_pixel_fn(|q: Vec2<usize>| (q.x() as f32 * 0.5 + q.y() as f32,));
+        ExrImage::from_channels((5, 3), pixels).write().to_file(&p).unwrap();
+        let (img, info) = read_exr_info(&p).unwrap();
+        assert!(!info.has_alpha);
+        assert_eq!((img.width, img.height), (5, 3));
+        assert_eq!(img.get(4, 2), [4.0, 4.0, 4.0, 1.0]);
+        std::fs::remove_dir_all(&d).unwrap();
     }
 
     #[test]

@@ -81,6 +81,24 @@ pub struct OverlayInfo {
     pub camera_path: Vec<Vec3>,
 }
 
+impl OverlayInfo {
+    /// Info for one frame with no timings, no wind, the sun at the zenith and no camera path;
+    /// set the remaining fields as known.
+    pub fn new(camera: Camera, bbox: Bbox) -> OverlayInfo {
+        OverlayInfo {
+            frame: 0,
+            time: 0.0,
+            step: 0,
+            timings: Vec::new(),
+            sun_dir: Vec3::Z,
+            wind: None,
+            bbox,
+            camera,
+            camera_path: Vec::new(),
+        }
+    }
+}
+
 const SUN_RGB: [u8; 3] = [255, 200, 40];
 const WIND_RGB: [u8; 3] = [80, 220, 255];
 const BBOX_RGB: [u8; 3] = [255, 255, 255];

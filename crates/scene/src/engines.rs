@@ -1,9 +1,10 @@
 //! The calls into the light and output engines, and reading volume headers, kept in one place.
 
 use crate::native::Plugins;
-use crate::spec::{Format, SceneSpec};
+use crate::spec::SceneSpec;
 use nimbus_core::{Dims, Error, Image, Result};
 use nimbus_illumination::{LightModel, LightVolume, VolumeScene};
+use nimbus_output::{Curve, Exposure, FrameOptions, OverlayInfo, OverlaySpec, ToneMap};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -16,10 +17,8 @@ pub fn check_light(plugins: &Plugins, spec: &SceneSpec) -> Result<()> {
 }
 
 /// The scene's light model.
-pub fn light_model(_plugins: &Plugins, spec: &SceneSpec) -> Result<Arc<dyn LightModel>> {
-    Err(spec
-        .light
-        .locate(Error::new(format!("light model '{}' is not available in this build", spec.light.name))))
+pub fn light_model(plugins: &Plugins, spec: &SceneSpec) -> Result<Arc<dyn LightModel>> {
+    plugins.registry.lights.create(&spec.light.name, &spec.light.params).map_err(|e| spec.light.locate(e))
 }
 
 /// Light a scene.
@@ -27,9 +26,34 @@ pub fn compute_light(model: &dyn LightModel, scene: &VolumeScene) -> Result<Ligh
     model.compute(scene)
 }
 
-/// Write one frame image to `path` in `format` (one of png, exr).
-pub fn write_image(_path: &Path, _img: &Image, _spec: &SceneSpec, _format: Format) -> Result<()> {
-    Err(Error::new("image output is not available in this build"))
+/// The overlays a scene asks for, in the output crate's terms.
+pub fn overlay_spec(spec: &SceneSpec) -> OverlaySpec {
+    let has = |n: &str| spec.overlays.iter().any(|o| o == n);
+    OverlaySpec {
+        text: ["frame", "time", "step", "timings"].iter().any(|n| has(n)),
+        sun: has("sun"),
+        wind: has("wind"),
+        bbox: has("bbox"),
+        top_view: has("path"),
+        text_scale: 0,
+    }
+}
+
+/// How frames are written: exposure, then the ACES fit and sRGB for PNG; EXR linear float32.
+pub fn frame_options(spec: &SceneSpec) -> FrameOptions {
+    FrameOptions {
+        tonemap: ToneMap {
+            exposure: Exposure::Multiplier(spec.output.exposure as f32),
+            curve: Curve::AcesFitted,
+        },
+        overlays: overlay_spec(spec),
+        ..FrameOptions::default()
+    }
+}
+
+/// Write one frame image to `path` (format from its extension), atomically.
+pub fn write_image(path: &Path, img: &Image, spec: &SceneSpec, info: Option<&OverlayInfo>) -> Result<()> {
+    nimbus_output::write_frame(path, img, &frame_options(spec), info)
 }
 
 /// Grid size of a `.vol` (from its header) or `.npy` volume.

@@ -1,13 +1,10 @@
-//! The plug-ins a scene is built from: the native registry plus script rule plug-ins, and the
-//! catalogs of engines the registry does not list yet (kernels, renderers, rules), so every
+//! The plug-ins a scene is built from: the native registry plus script rule plug-ins, so every
 //! plug-in is created by name through one place.
 
 use crate::spec::TableRule;
 use nimbus_automaton::RuleSpec;
-use nimbus_core::{Catalog, Entry, Error, Params, PluginInfo, PluginKind, Resolved, Result};
-use nimbus_density::KernelSpec;
+use nimbus_core::{Error, Params, PluginInfo, PluginKind, Resolved, Result};
 use nimbus_registry::Registry;
-use nimbus_render::Renderer;
 use std::sync::Arc;
 
 /// Tabulates a script rule plug-in from its checked parameters.
@@ -17,37 +14,20 @@ pub type TableFn = Arc<dyn Fn(&Resolved) -> Result<TableRule> + Send + Sync>;
 #[derive(Clone)]
 pub struct Plugins {
     pub registry: Registry,
-    pub kernels: Catalog<KernelSpec>,
-    pub renderers: Catalog<Arc<dyn Renderer>>,
-    pub rules: Catalog<RuleSpec>,
-    /// Script rule plug-ins: tabulated, then compiled like `rule_fn`.
+    /// Script rule plug-ins: tabulated, then compiled like `rule_fn` (the registry's rule catalog
+    /// holds the automaton's offset rules).
     pub script_rules: Vec<(PluginInfo, TableFn)>,
 }
 
 impl Plugins {
     pub fn new(registry: Registry) -> Plugins {
-        Plugins {
-            registry,
-            kernels: Catalog::new(PluginKind::Kernel, nimbus_density::kernel_entries()),
-            renderers: Catalog::new(PluginKind::Renderer, nimbus_render::renderer_entries()),
-            rules: Catalog::new(PluginKind::Rule, paper_rules()),
-            script_rules: Vec::new(),
-        }
+        Plugins { registry, script_rules: Vec::new() }
     }
 
-    /// Every plug-in's description, grouped by kind, without duplicates.
+    /// Every plug-in's description, grouped by kind.
     pub fn infos(&self) -> Vec<PluginInfo> {
-        let mut v: Vec<PluginInfo> = Vec::new();
-        let mut push = |i: &PluginInfo| {
-            if !v.iter().any(|x| x.kind == i.kind && x.name == i.name) {
-                v.push(i.clone());
-            }
-        };
-        self.registry.all().into_iter().for_each(&mut push);
-        self.rules.infos().for_each(&mut push);
-        self.script_rules.iter().for_each(|(i, _)| push(i));
-        self.kernels.infos().for_each(&mut push);
-        self.renderers.infos().for_each(&mut push);
+        let mut v: Vec<PluginInfo> = self.registry.all().into_iter().cloned().collect();
+        v.extend(self.script_rules.iter().map(|(i, _)| i.clone()));
         v.sort_by_key(|i| i.kind);
         v
     }
@@ -76,40 +56,6 @@ impl Plugins {
                     .with_help("the packed kernel runs tables of eqs. 1–3, 7–8 over any counted offsets")
             });
         }
-        self.rules.create(name, params)
+        self.registry.rules.create(name, params)
     }
-}
-
-/// The paper's rules by name (eqs. 4–6), with `t_ext`, `boundary` and `extinction`.
-fn paper_rules() -> Vec<Entry<RuleSpec>> {
-    use nimbus_automaton::rule::{DOBASHI1998, FAN2014, MAX_T_EXT, NAGEL1992};
-    use nimbus_automaton::Boundary;
-    use nimbus_core::ParamSpec;
-    let common = |ext: bool| {
-        vec![
-            ParamSpec::int("t_ext", 1, 1, MAX_T_EXT as i64, "disappearing time in steps (1 = eq. 8)"),
-            ParamSpec::choice("boundary", "removed", &["removed", "periodic"], "out-of-grid neighbour terms"),
-            ParamSpec::bool("extinction", ext, "run the ext wave (eq. 7) over the f_act offsets"),
-        ]
-    };
-    let paper = |name: &'static str, doc: &str, offs: &'static [[i32; 3]], ext: bool| {
-        let info =
-            PluginInfo { kind: PluginKind::Rule, name: name.into(), doc: doc.into(), params: common(ext) };
-        Entry::new(info, move |r: &Resolved| {
-            let b = Boundary::parse(r.text("boundary"))?;
-            let s = RuleSpec::from_offsets(name, offs, r.bool("extinction"), r.i64("t_ext") as u32, b);
-            s.validate()?;
-            Ok(s)
-        })
-    };
-    vec![
-        paper("nagel1992", "eq. 4: 11 neighbours; no extinction by default", &NAGEL1992, false),
-        paper("dobashi1998", "eq. 5: ±x, ±z and the upwind cell (y−1): parallel wind", &DOBASHI1998, true),
-        paper(
-            "fan2014",
-            "eq. 6 (default): ±x, below (z−1) and upwind (y−1): convection + wind",
-            &FAN2014,
-            true,
-        ),
-    ]
 }

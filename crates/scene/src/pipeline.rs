@@ -7,7 +7,7 @@ use crate::engines;
 use crate::native::Plugins;
 use crate::plan::{renderer_params, Plan};
 use crate::sim::Sim;
-use crate::spec::{CameraSpec, DensitySource, Format, PhaseSpec, SceneSpec};
+use crate::spec::{CameraSpec, DensitySource, PhaseSpec, SceneSpec};
 use nimbus_core::{Camera, Error, Result, Vec3};
 use nimbus_density::{DensityBuilder, DensityGrid, KernelSpec, Occupancy, Source};
 use nimbus_illumination::{LightVolume, Medium, PhaseFunction, Sky, Sun, VolumeScene};
@@ -155,11 +155,19 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
     }
     let panels = 1 + spec.panels.len();
     let total = plan.frames.len() * panels;
+    let overlays = engines::overlay_spec(spec).any();
+    let path_positions: Vec<Vec3> = match overlays {
+        true => (0..spec.frame_count).filter_map(|f| camera_at(spec, f).ok()).map(|c| c.origin).collect(),
+        false => Vec::new(),
+    };
     let write = |f: u32, img: &nimbus_core::Image, t: &mut Timings, report: &mut Report| -> Result<()> {
-        for (p, ext) in spec.output.frame_files(f).iter().zip(spec.output.format.extensions()) {
-            let fmt = if *ext == "png" { Format::Png } else { Format::Exr };
-            t.time("output", || engines::write_image(p, img, spec, fmt))?;
-            report.written.push(p.clone());
+        let info = match overlays {
+            true => Some(overlay_info(spec, f, t, &path_positions)?),
+            false => None,
+        };
+        for p in spec.output.frame_files(f) {
+            t.time("output", || engines::write_image(&p, img, spec, info.as_ref()))?;
+            report.written.push(p);
         }
         report.frames.push(f);
         Ok(())
@@ -202,6 +210,29 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
     Ok(report)
 }
 
+/// What the overlays of frame `f` show.
+fn overlay_info(spec: &SceneSpec, f: u32, t: &Timings, path: &[Vec3]) -> Result<nimbus_output::OverlayInfo> {
+    let sun = spec.sun_at(f);
+    let wind = spec.sim().and_then(|s| {
+        let st = spec.frame_step(f).0 as usize;
+        let w = s.forcing.steps.get(st).or(s.forcing.steps.last())?;
+        (w.wind_speed != 0.0).then(|| {
+            Vec3::new((w.wind_dir[0] * w.wind_speed) as f32, (w.wind_dir[1] * w.wind_speed) as f32, 0.0)
+        })
+    });
+    Ok(nimbus_output::OverlayInfo {
+        frame: f as u64,
+        time: spec.frame_time(f),
+        step: spec.frame_step(f).0,
+        timings: t.stages.iter().map(|(s, d)| (s.to_string(), d.as_secs_f64() * 1e3)).collect(),
+        sun_dir: v3(sun.dir),
+        wind,
+        bbox: spec.bbox,
+        camera: camera_at(spec, f)?,
+        camera_path: path.to_vec(),
+    })
+}
+
 /// Images placed left to right (all the same height).
 pub fn side_by_side(imgs: &[nimbus_core::Image]) -> nimbus_core::Image {
     let h = imgs.iter().map(|i| i.height).max().unwrap_or(0);
@@ -234,9 +265,13 @@ fn render_frames(
     sink: &mut Sink,
 ) -> Result<()> {
     // Plug-ins, created once.
-    let kernel: KernelSpec =
-        plugins.kernels.create(&spec.kernel.name, &spec.kernel.params).map_err(|e| spec.kernel.locate(e))?;
+    let kernel: KernelSpec = plugins
+        .registry
+        .kernels
+        .create(&spec.kernel.name, &spec.kernel.params)
+        .map_err(|e| spec.kernel.locate(e))?;
     let renderer = plugins
+        .registry
         .renderers
         .create(&spec.renderer.name, &renderer_params(spec)?)
         .map_err(|e| spec.renderer.locate(e))?;

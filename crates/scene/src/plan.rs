@@ -79,8 +79,13 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
     }
 
     // Plug-ins must be creatable with their parameters (errors point at the script line).
-    plugins.kernels.create(&spec.kernel.name, &spec.kernel.params).map_err(|e| spec.kernel.locate(e))?;
     plugins
+        .registry
+        .kernels
+        .create(&spec.kernel.name, &spec.kernel.params)
+        .map_err(|e| spec.kernel.locate(e))?;
+    plugins
+        .registry
         .renderers
         .create(&spec.renderer.name, &renderer_params(spec)?)
         .map_err(|e| spec.renderer.locate(e))?;

@@ -351,7 +351,8 @@ pub struct SceneSpec {
     pub panels: Vec<(String, SceneSpec)>,
 }
 
-/// Overlays the output stage can draw.
+/// Overlays the output stage can draw: `frame`, `time`, `step`, `timings` (text lines), `sun` and
+/// `wind` gizmos, the grid's `bbox`, and a top view of the camera `path`.
 pub const OVERLAYS: &[&str] = &["frame", "time", "step", "timings", "sun", "wind", "bbox", "path"];
 
 /// Presets every renderer maps to its knobs.

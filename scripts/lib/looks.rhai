@@ -2,7 +2,7 @@
 
 /// Midday: a high sun from the left of a camera looking along +y, a blue-ish sky.
 fn daylight() {
-    sun(#{ elevation: 55.0, azimuth: 150.0, irradiance: 3.0, color: [1.0, 0.97, 0.92] });
+    sun(#{ elevation: 40.0, azimuth: 235.0, irradiance: 4.0, color: [1.0, 0.97, 0.92] });
     ambient(#{ radiance: 0.25, color: [0.55, 0.7, 1.0] });
 }
 

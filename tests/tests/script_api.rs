@@ -181,3 +181,15 @@ fn inputs_are_declared_and_resolved_beside_the_script() {
     assert!(path.is_file());
     assert_eq!(c.spec.inputs, vec![path.clone()]);
 }
+
+#[test]
+fn the_default_scene_compiles_and_plans() {
+    let c = nimbus_script::compile_default(&Options::default()).unwrap();
+    assert!(c.spec.sim().is_some());
+    let mut s = c.spec.clone();
+    s.output.dir = std::env::temp_dir().join(format!("nimbus-default-plan-{}", std::process::id()));
+    let p = nimbus_scene::plan::plan(&s, &c.plugins, None, false).unwrap();
+    let names: Vec<(&str, bool)> = p.passes.iter().map(|x| (x.name, x.runs)).collect();
+    assert!(names.contains(&("light", true)) && names.contains(&("overlays", false)) && names.contains(&("wind", false)));
+    let _ = std::fs::remove_dir_all(&s.output.dir);
+}

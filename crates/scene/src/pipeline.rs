@@ -153,6 +153,13 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
         report.elapsed = start.elapsed();
         return Ok(report);
     }
+    // Temporary files of writes an earlier, interrupted run left behind.
+    for ext in spec.output.format.extensions() {
+        let pattern = spec.output.dir.join(format!("{}.{ext}", spec.output.pattern));
+        if let Ok(fp) = nimbus_output::FramePattern::parse(&pattern.to_string_lossy()) {
+            fp.remove_stale_temps()?;
+        }
+    }
     let panels = 1 + spec.panels.len();
     let total = plan.frames.len() * panels;
     let overlays = engines::overlay_spec(spec).any();

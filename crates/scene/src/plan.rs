@@ -137,10 +137,10 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
                 "automaton",
                 steps > 0 || !frames.is_empty(),
                 format!(
-                    "{} grid, {steps} steps at {} steps/s (+{} warm-up), checkpoints every {} steps",
+                    "{} grid, steps 0..{steps} ({} of warm-up, then {} steps/s), checkpoints every {} steps",
                     sim.dims,
-                    sim.rate,
                     sim.warmup,
+                    sim.rate,
                     crate::sim::CHECKPOINT_EVERY
                 ),
             );
@@ -149,8 +149,10 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
             pass(
                 "extinction",
                 ext,
-                if ext {
+                if rule.has_ext() {
                     format!("ext wave over {} offsets, T_ext = {}", rule.ext_offsets.len(), rule.t_ext)
+                } else if ext {
+                    format!("forcing extinction ({}) only; the rule has no ext wave", sim.forcing.ext_mode)
                 } else {
                     "skipped: neither the rule nor the forcing has extinction, so no ext work".into()
                 },

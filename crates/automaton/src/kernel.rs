@@ -423,6 +423,9 @@ fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u
         let l = n - base;
         match fc.ext_mode {
             ExtMode::Remove => {
+                if o[2][l] == 0 {
+                    continue;
+                }
                 let m = bernoulli(fw, o[2][l], fc.keys[2], n as u64);
                 o[2][l] &= !m;
                 for t in 0..tb {
@@ -469,4 +472,19 @@ fn advect(d: Dims, (sx, sy): (i64, i64), so: &[u64], planes: &mut [&mut [u64]], 
             drow[wpr - 1] &= mask;
         }
     }
+}
+
+/// `f` = the plane words of `words` at one offset (dx, dy, dz) around layer k (table rules).
+pub(crate) fn stencil_one(
+    d: Dims,
+    wpr: usize,
+    b: Boundary,
+    words: &[u64],
+    o: [i32; 3],
+    k: usize,
+    f: &mut [u64],
+    edges: &(Vec<u64>, Vec<u64>),
+) {
+    let g = [Group { dy: o[1], dz: o[2], dxs: vec![o[0]] }];
+    stencil(d, wpr, b, words, &g, k, f, edges);
 }

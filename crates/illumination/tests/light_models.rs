@@ -535,6 +535,32 @@ fn cache_recomputes_only_on_relevant_changes() {
 }
 
 #[test]
+fn reused_buffers_give_fresh_results() {
+    // Recomputing into an earlier volume (other density, other occupied bricks) must equal a
+    // fresh computation exactly, for every model.
+    let dims = Dims::new(24, 20, 22, 4.0).unwrap();
+    let a = random_scene(61, dims, 8.0, Vec3::new(-0.4, 0.5, 0.77));
+    let b = random_scene(62, dims, 8.0, Vec3::new(0.3, 0.1, 0.8));
+    for (name, kv) in [
+        ("single", vec![]),
+        ("single", vec![("integrator", "lattice"), ("sky", "unoccluded")]),
+        ("mfs", vec![]),
+        ("mfs", vec![("sky", "none")]),
+        ("octaves", vec![]),
+        ("octaves", vec![("octaves", "1"), ("sky", "none")]),
+    ] {
+        let m = model(name, &kv);
+        let mut cache = LightCache::new(m.clone());
+        drop(cache.update(&a, 1).unwrap());
+        let got = cache.update(&b, 2).unwrap();
+        assert_eq!(*got, m.compute(&b).unwrap(), "{name} {kv:?}");
+        drop(got);
+        let got = cache.update(&a, 3).unwrap();
+        assert_eq!(*got, m.compute(&a).unwrap(), "{name} {kv:?}");
+    }
+}
+
+#[test]
 fn parameters_are_checked() {
     let cat = catalog();
     assert_eq!(cat.names(), vec!["single", "mfs", "octaves"]);
@@ -560,4 +586,21 @@ fn fast_transmittance_matches_exp() {
     assert_eq!(light::sweep::transmittance(0.0), 1.0);
     assert_eq!(light::sweep::transmittance(69.5), 0.0);
     assert_eq!(light::sweep::transmittance(f32::INFINITY), 0.0);
+}
+
+#[test]
+fn monte_carlo_reference_white_furnace_and_black_medium() {
+    let dims = Dims::new(12, 12, 12, 4.0).unwrap();
+    let mut scene = random_scene(71, dims, 30.0, Vec3::new(0.2, 0.3, 0.9));
+    let x = Vec3::new(0.1, 0.15, 0.75);
+    // Albedo 1: every path escapes with weight 1, so the sky term is exactly 1.
+    scene.medium = Medium::new(30.0, 1.0).unwrap();
+    let r = light::mc::inscatter(&scene, x, Vec3::X, 200, 1);
+    assert!((r.sky - 1.0).abs() < 1e-9 && r.sky_se < 1e-9, "{r:?}");
+    assert!(r.ms > 0.0);
+    // Albedo 0: nothing scatters twice; the sky term is the phase-weighted transmittance.
+    scene.medium = Medium::new(30.0, 0.0).unwrap();
+    let r = light::mc::inscatter(&scene, x, Vec3::X, 200, 1);
+    assert_eq!(r.ms, 0.0);
+    assert!(r.sky > 0.0 && r.sky < 1.0, "{r:?}");
 }

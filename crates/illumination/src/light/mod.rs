@@ -22,6 +22,7 @@ pub use models::{light_entries, Integrator, Mfs, MfsForm, Octaves, Single, SkyTe
 
 use crate::VolumeScene;
 use nimbus_core::{Bbox, Dims, Result};
+use nimbus_density::Occupancy;
 
 /// Per-voxel light on the density grid's cell centres, normalised to unit sun irradiance and
 /// unit sky radiance so colour and intensity changes need no relighting.
@@ -45,11 +46,51 @@ pub struct LightVolume {
     pub sky: Vec<f32>,
 }
 
+impl LightVolume {
+    /// Trilinear sample of one of this volume's channels at a world point, by the density
+    /// conventions: cell-centred, clamped in the outer half cell, zero outside the box (and
+    /// zero for an empty channel).
+    pub fn sample(&self, channel: &[f32], p: glam::Vec3) -> f32 {
+        let d = self.dims;
+        if channel.len() != d.cells() || !self.bbox.contains(p) {
+            return 0.0;
+        }
+        let c = (p - self.bbox.min) / self.bbox.cell_size(d) - glam::Vec3::splat(0.5);
+        let max = glam::Vec3::new((d.nx - 1) as f32, (d.ny - 1) as f32, (d.nz - 1) as f32);
+        let c = c.clamp(glam::Vec3::ZERO, max);
+        let i0 = (c.x as usize).min(d.nx.saturating_sub(2));
+        let j0 = (c.y as usize).min(d.ny.saturating_sub(2));
+        let k0 = (c.z as usize).min(d.nz.saturating_sub(2));
+        let (fx, fy, fz) = (c.x - i0 as f32, c.y - j0 as f32, c.z - k0 as f32);
+        let (i1, j1, k1) = ((i0 + 1).min(d.nx - 1), (j0 + 1).min(d.ny - 1), (k0 + 1).min(d.nz - 1));
+        let v = |i, j, k| channel[d.index(i, j, k)];
+        let lerp = |a: f32, b: f32, t: f32| a + t * (b - a);
+        let y0 = lerp(lerp(v(i0, j0, k0), v(i1, j0, k0), fx), lerp(v(i0, j1, k0), v(i1, j1, k0), fx), fy);
+        let y1 = lerp(lerp(v(i0, j0, k1), v(i1, j0, k1), fx), lerp(v(i0, j1, k1), v(i1, j1, k1), fx), fy);
+        lerp(y0, y1, fz)
+    }
+}
+
 /// A light-model plug-in.
 pub trait LightModel: Send + Sync + std::fmt::Debug {
     fn name(&self) -> &str;
     /// Compute the light volume for a scene.
     fn compute(&self, scene: &VolumeScene) -> Result<LightVolume>;
+
+    /// Recompute into `out`, reusing its buffers (no allocation, no page faults). `out` holds
+    /// an earlier result of this model, or anything if `stale` is None; `stale` is the
+    /// occupancy of that earlier scene (cells of bricks it marks empty are known to be zero).
+    /// The result equals [`Self::compute`]'s exactly.
+    fn compute_into(
+        &self,
+        scene: &VolumeScene,
+        out: &mut LightVolume,
+        stale: Option<&Occupancy>,
+    ) -> Result<()> {
+        let _ = stale;
+        *out = self.compute(scene)?;
+        Ok(())
+    }
 }
 
 /// Visit the flat index of every cell of an occupied brick, in memory order.

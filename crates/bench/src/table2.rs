@@ -174,7 +174,14 @@ impl ScenesPlan {
         } else {
             (7, 9)
         };
-        ScenesPlan { grids: all, kinds: SceneKind::ALL.to_vec(), warmup_steps: 60, steps, frames, width: 512 }
+        ScenesPlan {
+            grids: all,
+            kinds: SceneKind::ALL.to_vec(),
+            warmup_steps: 100,
+            steps,
+            frames,
+            width: 512,
+        }
     }
 }
 
@@ -189,7 +196,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Time one (grid, kind): automaton steps with density updates, then frames blending between
 /// the last two steps, relit and rendered.
 pub fn measure_scene(
-    plugins: &crate::plugins::Plugins,
+    plugins: &nimbus_registry::Registry,
     plan: &ScenesPlan,
     dims: Dims,
     kind: SceneKind,
@@ -207,7 +214,7 @@ pub fn measure_scene(
     }
     let coverage = sim.coverage();
     let phase = plugins.phases.create("fan2014", &Params::new().with("g", Value::Float(0.3)))?;
-    let light = plugins.light("mfs", &Params::new())?;
+    let light = plugins.lights.create(nimbus_scene::DEFAULT_LIGHT, &Params::new())?;
     let renderer = plugins.renderers.create("raster", &nimbus_render::preset("raster", "default")?)?;
     let bbox = crate::procedural::bench_bbox(dims);
     let camera = crate::scenes::framing_camera(&bbox, crate::scenes::VIEW_DIR, plan.width, plan.width);
@@ -261,14 +268,20 @@ pub fn measure_scene(
 /// `nimbus bench scenes`: the paper's Table 2.
 pub fn run(opts: &crate::BenchOptions) -> Result<()> {
     let plan = ScenesPlan::for_options(opts);
-    let plugins = crate::plugins::Plugins::builtin();
+    let plugins = nimbus_registry::Registry::builtin();
     let mut report = crate::Report::start("scenes", &opts.command);
     let mut table = new_table("");
     for &dims in &plan.grids {
         for &kind in &plan.kinds {
             let (cost, coverage) = measure_scene(&plugins, &plan, dims, kind, opts.seed)?;
             let cells = row_cells(dims, kind, coverage, &cost);
-            println!("  measured {dims} {}: {:.2} ms/frame", kind.name(), cost.frame_seconds() * 1e3);
+            let [a, d, l, r] = cost.per_frame().map(|s| s * 1e3);
+            println!(
+                "  {dims} {:<6}: {:.2} ms/frame (automaton {a:.3}, density {d:.3}, light {l:.3}, render {r:.3}; cover {:.1} %)",
+                kind.name(),
+                cost.frame_seconds() * 1e3,
+                coverage * 100.0
+            );
             table.push(cells);
         }
     }

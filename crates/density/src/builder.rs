@@ -343,17 +343,23 @@ fn source_tiles(cld: &BitGrid, td: Dims) -> Vec<bool> {
 /// OR of `flags` over a box of ±`reach` cells per axis (wrapping if `periodic`), axis by axis.
 fn dilate(flags: &[bool], d: Dims, reach: [usize; 3], periodic: bool) -> Vec<bool> {
     let mut cur = flags.to_vec();
-    for ((n, stride), reach) in [(d.nx, 1), (d.ny, d.nx), (d.nz, d.nx * d.ny)].into_iter().zip(reach) {
+    for (axis, r) in reach.into_iter().enumerate() {
+        let (n, stride) = [(d.nx, 1), (d.ny, d.nx), (d.nz, d.nx * d.ny)][axis];
+        if r == 0 {
+            continue;
+        }
         let src = cur.clone();
-        for (i, c) in cur.iter_mut().enumerate() {
-            let p = (i / stride) % n;
-            let base = i - p * stride;
-            let r = reach as isize;
-            *c = (-r..=r).any(|o| {
-                let q = p as isize + o;
-                let q = if periodic { q.rem_euclid(n as isize) } else { q };
-                q >= 0 && (q as usize) < n && src[base + q as usize * stride]
-            });
+        let r = r as isize;
+        for line in 0..d.cells() / n {
+            // First element of this line along the axis.
+            let base = (line / stride) * stride * n + line % stride;
+            for p in 0..n {
+                cur[base + p * stride] = (-r..=r).any(|o| {
+                    let q = p as isize + o;
+                    let q = if periodic { q.rem_euclid(n as isize) } else { q };
+                    q >= 0 && (q as usize) < n && src[base + q as usize * stride]
+                });
+            }
         }
     }
     cur

@@ -440,12 +440,20 @@ impl Compiled {
         let w = E + N - 1;
         let m = (1usize << (N + 3)) - 1;
         let (xs, ys) = s.ci.split_at_mut(w * w);
-        for (x, &b) in xs.iter_mut().zip(&s.bits) {
-            let b = b as usize;
-            *x = if b == 0 { [0; 3] } else { [tab[b & m], tab[(b >> 4) & m], tab[(b >> 8) & m]] };
+        for zz in 0..w {
+            let mut any = 0;
+            for (x, &b) in xs[zz * w..(zz + 1) * w].iter_mut().zip(&s.bits[zz * w..(zz + 1) * w]) {
+                let b = b as usize;
+                any |= b;
+                *x = if b == 0 { [0; 3] } else { [tab[b & m], tab[(b >> 4) & m], tab[(b >> 8) & m]] };
+            }
+            s.layer[zz] = any != 0;
         }
         let add = |a: [u64; 3], x: &[u64; 3]| [a[0] + x[0], a[1] + x[1], a[2] + x[2]];
         for zz in 0..w {
+            if !s.layer[zz] {
+                continue; // its y sums are never read
+            }
             let layer = &xs[zz * w..(zz + 1) * w];
             for y in 0..E {
                 ys[zz * E + y] = layer[y..y + N].iter().fold([0; 3], add);
@@ -455,7 +463,9 @@ impl Compiled {
             for y in 0..E {
                 let mut a = [0u64; 3];
                 for dz in 0..N {
-                    a = add(a, &ys[(z + dz) * E + y]);
+                    if s.layer[z + dz] {
+                        a = add(a, &ys[(z + dz) * E + y]);
+                    }
                 }
                 let c = &mut s.counts[z * E + y];
                 if a == [0; 3] {
@@ -474,9 +484,10 @@ impl Compiled {
     #[inline]
     pub fn row_into(&self, s: &Scratch, ez: usize, ey: usize, e0: usize, out: &mut [f32]) {
         if s.is_count {
+            // count / total, correctly rounded: the same value as the float passes (vectorises).
             let c = &s.counts[ez * E + ey][e0..e0 + out.len()];
             for (o, &v) in out.iter_mut().zip(c) {
-                *o = self.lut[v as usize];
+                *o = f32::from(v) / self.total;
             }
         } else {
             out.copy_from_slice(&s.out[ez * E + ey][e0..e0 + out.len()]);

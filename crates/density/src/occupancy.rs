@@ -99,7 +99,9 @@ impl Occupancy {
         if a.brick != b.brick || a.bdims != b.bdims {
             return Err(Error::new("cannot blend occupancies of different brick grids"));
         }
-        let alpha = alpha.clamp(0.0, 1.0);
+        if !(0.0..=1.0).contains(&alpha) {
+            return Err(Error::new(format!("blend factor {alpha} is not in [0, 1]")));
+        }
         let max = a
             .max
             .iter()

@@ -409,6 +409,7 @@ fn blended_occupancy_bounds_blended_samples() {
             if alpha == 0.0 {
                 assert_eq!(&o, ba.occupancy());
             }
+            assert!(Occupancy::blend(ba.occupancy(), bbld.occupancy(), f32::NAN).is_err());
         }
     }
 }

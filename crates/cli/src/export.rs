@@ -140,9 +140,20 @@ fn start(a: &Args) -> Result<Automaton> {
     Ok(auto)
 }
 
+/// Most frames one export may write (each is a whole volume file).
+const MAX_FRAMES: u64 = 100_000;
+
+fn too_many(n: u64) -> Error {
+    Error::new(format!("this selects {n} frames, more than {MAX_FRAMES} volume files"))
+        .with_help("export fewer steps: a larger --every or a shorter --frames list")
+}
+
 /// The steps to export, ascending, all within 0..=steps.
 fn selected_steps(a: &Args) -> Result<Vec<u64>> {
     let s = a.steps;
+    if let Some(n) = a.every.filter(|&n| n > 0 && s / n >= MAX_FRAMES) {
+        return Err(too_many(s / n + 1));
+    }
     match (&a.frames, a.every) {
         (Some(_), Some(_)) => Err(Error::new("give --frames or --every, not both")),
         (None, None) => Ok(vec![s]),
@@ -173,6 +184,9 @@ fn selected_steps(a: &Args) -> Result<Vec<u64>> {
                 if hi > s {
                     return Err(Error::new(format!("step {hi} is past the last step {s}"))
                         .with_help("raise --steps or choose earlier frames"));
+                }
+                if (v.len() as u64).saturating_add(hi - lo + 1) > MAX_FRAMES {
+                    return Err(too_many((v.len() as u64).saturating_add(hi - lo + 1)));
                 }
                 v.extend(lo..=hi);
             }
@@ -287,6 +301,9 @@ mod tests {
         assert!(selected_steps(&args(&["--out", "a.vol", "--steps", "3", "--frames", "5"])).is_err());
         assert!(selected_steps(&args(&["--out", "a.vol", "--frames", "x"])).is_err());
         assert!(selected_steps(&args(&["--out", "a.vol", "--every", "0"])).is_err());
+        let huge = ["--out", "a_#.vol", "--steps", "1000000000000"];
+        assert!(selected_steps(&args(&[&huge[..], &["--every", "1"]].concat())).is_err());
+        assert!(selected_steps(&args(&[&huge[..], &["--frames", "0-999999999999"]].concat())).is_err());
         assert_eq!(
             frame_path(Path::new("d/density_####.vol"), 42, true).unwrap(),
             PathBuf::from("d/density_0042.vol")

@@ -159,6 +159,8 @@ pub(crate) fn row_bits(g: &BitGrid, j: isize, k: isize, x0: isize, len: usize, p
 pub(crate) const E: usize = T + 2;
 /// Outputs computed per x row: three table lookups of four.
 pub(crate) const X: usize = 12;
+/// Lanes of a box-count row: the 12 outputs padded to two 8-lane SSE registers.
+const XB: usize = 16;
 
 /// A kernel prepared for tiles: normalising total, x-pass table, non-zero rows.
 #[derive(Debug, Clone)]
@@ -173,8 +175,8 @@ pub(crate) struct Compiled {
     table: Option<Vec<[f32; 4]>>,
     /// Sum of all weights, computed in the order the tiles sum.
     total: f32,
-    /// Box kernels: x-pass table of 4 counts in 16-bit lanes, and count → density.
-    box_table: Option<Vec<u64>>,
+    /// Box kernels: x-pass table of 4 counts, and count → density.
+    box_table: Option<Vec<[i16; 4]>>,
     lut: Vec<f32>,
 }
 
@@ -199,16 +201,16 @@ impl Compiled {
                         })
                         .collect()
                 });
-                // Box kernels sum counts exactly in integers (16-bit lanes of a u64, counts ≤
+                // Box kernels sum counts exactly in integers (16-bit lanes, counts ≤
                 // 7³): the same values the float passes would give, count / n³, for less work.
                 let is_box = w.iter().all(|&v| v == 1.0) && r <= TABLE_MAX_RADIUS;
                 let box_table = is_box.then(|| {
                     let m = (1usize << (2 * r + 1)) - 1;
                     (0..1usize << (4 + 2 * r))
-                        .map(|idx| (0..4).map(|o| (((idx >> o) & m).count_ones() as u64) << (16 * o)).sum())
+                        .map(|idx| [0, 1, 2, 3].map(|o| ((idx >> o) & m).count_ones() as i16))
                         .collect()
                 });
-                let lut =
+                let lut = // count → density
                     if is_box { (0..=n * n * n).map(|c| c as f32 / total).collect() } else { Vec::new() };
                 Compiled { r, periodic, sep: Some(w.clone()), rows: Vec::new(), table, total, box_table, lut }
             }
@@ -255,8 +257,8 @@ impl Compiled {
             ys: vec![[0.0; X]; w * E],
             out: vec![[0.0; X]; E * E],
             layer: vec![false; w],
-            ci: vec![[0; 3]; w * w + w * E],
-            counts: vec![[0; X]; E * E],
+            ci: vec![[0; XB]; w * w + w * E],
+            counts: vec![[0; XB]; E * E],
             is_count: false,
         }
     }
@@ -427,8 +429,9 @@ impl Compiled {
         }
     }
 
-    /// Box kernels: x, y and z passes as sums of 16-bit lane counts, 4 lanes per u64.
-    fn box_counts(&self, tab: &[u64], s: &mut Scratch) {
+    /// Box kernels: x, y and z passes as sums of 16-bit counts, 16 lanes per row (two SSE
+    /// registers; 12 used).
+    fn box_counts(&self, tab: &[[i16; 4]], s: &mut Scratch) {
         match self.r {
             1 => self.box_counts_n::<3>(tab, s),
             2 => self.box_counts_n::<5>(tab, s),
@@ -436,7 +439,7 @@ impl Compiled {
         }
     }
 
-    fn box_counts_n<const N: usize>(&self, tab: &[u64], s: &mut Scratch) {
+    fn box_counts_n<const N: usize>(&self, tab: &[[i16; 4]], s: &mut Scratch) {
         let w = E + N - 1;
         let m = (1usize << (N + 3)) - 1;
         let (xs, ys) = s.ci.split_at_mut(w * w);
@@ -445,36 +448,43 @@ impl Compiled {
             for (x, &b) in xs[zz * w..(zz + 1) * w].iter_mut().zip(&s.bits[zz * w..(zz + 1) * w]) {
                 let b = b as usize;
                 any |= b;
-                *x = if b == 0 { [0; 3] } else { [tab[b & m], tab[(b >> 4) & m], tab[(b >> 8) & m]] };
+                *x = [0; XB];
+                if b != 0 {
+                    x[0..4].copy_from_slice(&tab[b & m]);
+                    x[4..8].copy_from_slice(&tab[(b >> 4) & m]);
+                    x[8..12].copy_from_slice(&tab[(b >> 8) & m]);
+                }
             }
             s.layer[zz] = any != 0;
         }
-        let add = |a: [u64; 3], x: &[u64; 3]| [a[0] + x[0], a[1] + x[1], a[2] + x[2]];
+        #[inline(always)]
+        fn add(a: &mut [i16; XB], x: &[i16; XB]) {
+            for e in 0..XB {
+                a[e] += x[e];
+            }
+        }
         for zz in 0..w {
             if !s.layer[zz] {
                 continue; // its y sums are never read
             }
             let layer = &xs[zz * w..(zz + 1) * w];
             for y in 0..E {
-                ys[zz * E + y] = layer[y..y + N].iter().fold([0; 3], add);
+                let mut a = [0i16; XB];
+                for x in &layer[y..y + N] {
+                    add(&mut a, x);
+                }
+                ys[zz * E + y] = a;
             }
         }
         for z in 0..E {
             for y in 0..E {
-                let mut a = [0u64; 3];
+                let mut a = [0i16; XB];
                 for dz in 0..N {
                     if s.layer[z + dz] {
-                        a = add(a, &ys[(z + dz) * E + y]);
+                        add(&mut a, &ys[(z + dz) * E + y]);
                     }
                 }
-                let c = &mut s.counts[z * E + y];
-                if a == [0; 3] {
-                    *c = [0; X];
-                    continue;
-                }
-                for (e, v) in c.iter_mut().enumerate() {
-                    *v = (a[e / 4] >> (16 * (e % 4))) as u16 as i16;
-                }
+                s.counts[z * E + y] = a;
             }
         }
         s.is_count = true;
@@ -502,15 +512,15 @@ impl Compiled {
         ys: std::ops::Range<usize>,
     ) -> [f32; X] {
         if s.is_count {
-            let mut col = [0i16; X];
+            let mut col = [0i16; XB];
             for z in zs {
                 for r in &s.counts[z * E + ys.start..z * E + ys.end] {
-                    for e in 0..X {
+                    for e in 0..XB {
                         col[e] = col[e].max(r[e]);
                     }
                 }
             }
-            col.map(|c| self.lut[c.max(0) as usize])
+            std::array::from_fn(|e| self.lut[col[e].max(0) as usize])
         } else {
             let mut col = [0.0f32; X];
             for z in zs {
@@ -576,7 +586,7 @@ pub(crate) struct Scratch {
     pub out: Vec<[f32; X]>,
     layer: Vec<bool>,
     /// Box kernels: lane counts of the x, y and z passes, and the final counts unpacked.
-    ci: Vec<[u64; 3]>,
-    counts: Vec<[i16; X]>,
+    ci: Vec<[i16; XB]>,
+    counts: Vec<[i16; XB]>,
     is_count: bool,
 }

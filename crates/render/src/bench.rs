@@ -281,15 +281,17 @@ pub fn bench_table(sizes: &[usize], frames: usize) -> Result<String> {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "render bench: 512x512, median of {frames} frames after warm-up, {} threads; error = relative RMS \
-         of RGB over cloud pixels vs march step 0.1 (no jitter, no early exit)",
-        rayon::current_num_threads()
+        "render bench: 512x512, median of {frames} frames after warm-up, {} threads, load average {}; \
+         cpu = CPU ms per frame summed over threads (idle 2-core wall ≈ cpu / 1.9); error = relative \
+         RMS of RGB over cloud pixels vs march step 0.1 (no jitter, no early exit)",
+        rayon::current_num_threads(),
+        load_average()
     );
     let _ = writeln!(
         out,
-        "| scene | grid | bricks | lit build ms | renderer | preset | ms/frame | target | rel. error |"
+        "| scene | grid | bricks | lit build ms | renderer | preset | ms/frame | cpu ms | target | rel. error |"
     );
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|");
     let cam = bench_camera(512);
     for &n in sizes {
         for kind in SceneKind::ALL {

@@ -287,19 +287,11 @@ mod tests {
 
     #[test]
     fn reads_mitsuba_rgb_without_alpha() {
-        let p = Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../../shared/reference/mitsuba-check/full.exr"
-        ));
-        let p = if p.exists() {
-            p.to_path_buf()
-        } else {
-            Path::new("/work/shared/reference/mitsuba-check/full.exr").to_path_buf()
-        };
-        if !p.exists() {
-            eprintln!("skipping: {} not present", p.display());
+        let Some(dir) = crate::mitsuba_dir() else {
+            eprintln!("skipping: Mitsuba reference images not present");
             return;
-        }
+        };
+        let p = dir.join("full.exr");
         let (img, info) = read_exr_info(&p).unwrap();
         assert!(!info.has_alpha);
         assert_eq!((img.width, img.height), (96, 96));

@@ -58,3 +58,13 @@ pub(crate) fn check_image(img: &Image, what: &str) -> Result<()> {
     }
     Ok(())
 }
+
+/// The Mitsuba reference folder of `shared/` (beside the repository, or at /work/shared), if any.
+#[cfg(test)]
+pub(crate) fn mitsuba_dir() -> Option<std::path::PathBuf> {
+    let beside =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/reference/mitsuba-check");
+    [beside, std::path::PathBuf::from("/work/shared/reference/mitsuba-check")]
+        .into_iter()
+        .find(|p| p.join("full.exr").exists())
+}

@@ -550,6 +550,36 @@ mod tests {
     }
 
     #[test]
+    fn mitsuba_full_is_brighter_than_single_scattering() {
+        let Some(dir) = crate::mitsuba_dir() else {
+            eprintln!("skipping: Mitsuba reference images not present");
+            return;
+        };
+        let (Ok(full), Ok(single)) =
+            (crate::read_exr(&dir.join("full.exr")), crate::read_exr(&dir.join("single.exr")))
+        else {
+            eprintln!("skipping: Mitsuba reference images not present");
+            return;
+        };
+        let all = Mask::all(full.width, full.height);
+        // Multiple scattering only adds light: positive bias of full against single, a clear
+        // error, and SSIM below 1 but far from 0 (same cloud, same background).
+        let b = bias(&full, &single, &all).unwrap();
+        let e = block_rel_error(&full, &single, 8, &all).unwrap();
+        let s = ssim(
+            &full,
+            &single,
+            &ToneMap { exposure: Exposure::auto(), curve: Curve::AcesFitted },
+            SsimWindow::Gaussian11,
+            None,
+        )
+        .unwrap();
+        assert!(b > 0.05 && e > 0.05, "bias {b}, block error {e}");
+        assert!(s > 0.3 && s < 0.999, "ssim {s}");
+        eprintln!("Mitsuba full vs single: bias {b:.3}, block error {e:.3}, SSIM {s:.3}");
+    }
+
+    #[test]
     fn bad_inputs_are_errors_and_nan_propagates() {
         let a = random_image(16, 16, 3);
         let b = random_image(16, 8, 4);

@@ -190,6 +190,10 @@ fn the_default_scene_compiles_and_plans() {
     s.output.dir = std::env::temp_dir().join(format!("nimbus-default-plan-{}", std::process::id()));
     let p = nimbus_scene::plan::plan(&s, &c.plugins, None, false).unwrap();
     let names: Vec<(&str, bool)> = p.passes.iter().map(|x| (x.name, x.runs)).collect();
-    assert!(names.contains(&("light", true)) && names.contains(&("overlays", false)) && names.contains(&("wind", false)));
+    assert!(
+        names.contains(&("light", true))
+            && names.contains(&("overlays", false))
+            && names.contains(&("wind", false))
+    );
     let _ = std::fs::remove_dir_all(&s.output.dir);
 }

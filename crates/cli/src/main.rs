@@ -1,8 +1,8 @@
 //! The `nimbus` command line: one binary over the core crates (only this crate depends on clap).
 
 mod bench;
-mod export;
 mod check;
+mod export;
 mod plugins;
 mod render;
 mod simulate;

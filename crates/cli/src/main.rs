@@ -2,9 +2,10 @@
 
 mod bench;
 mod check;
+mod export;
 mod plugins;
-mod simulate;
 mod render;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -20,6 +21,8 @@ struct Cli {
 enum Command {
     /// List every registered plug-in with its parameters.
     Plugins(plugins::Args),
+    /// Write the density of chosen automaton steps as .vol / .npy volumes.
+    Export(Box<export::Args>),
     /// Benchmarks: the paper's tables, time against error (`nimbus bench list`).
     Bench(bench::Args),
     /// Run the cellular automaton alone and report cloud coverage per step.
@@ -34,6 +37,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Plugins(a)) => plugins::run(a),
+        Some(Command::Export(a)) => export::run(*a),
         Some(Command::Bench(a)) => bench::run(a),
         Some(Command::Simulate(a)) => simulate::run(a),
         Some(Command::Render(a)) => render::run(a),

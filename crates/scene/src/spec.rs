@@ -192,7 +192,8 @@ impl ForcingSchedule {
 
 impl StepForcing {
     pub fn is_stochastic(&self) -> bool {
-        self.background_ext > 0.0 || self.sources.iter().any(|s| s.p_hum > 0.0 || s.p_act > 0.0 || s.p_ext > 0.0)
+        self.background_ext > 0.0
+            || self.sources.iter().any(|s| s.p_hum > 0.0 || s.p_act > 0.0 || s.p_ext > 0.0)
     }
 }
 
@@ -214,12 +215,17 @@ pub struct SimSpec {
 /// Where the density comes from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum DensitySource {
-    Simulate(SimSpec),
+    Simulate(Box<SimSpec>),
     /// An imported `.vol` / `.npy` volume; `bbox` replaces the `.vol` header's box (the scene's
     /// box, or `[0, n]` per axis, for `.npy`).
-    Volume { path: PathBuf, bbox: Option<Bbox> },
+    Volume {
+        path: PathBuf,
+        bbox: Option<Bbox>,
+    },
     /// A saved automaton state folder (`nimbus simulate --save-state`), held static.
-    State { dir: PathBuf },
+    State {
+        dir: PathBuf,
+    },
 }
 
 /// The phase function.
@@ -227,7 +233,10 @@ pub enum DensitySource {
 pub enum PhaseSpec {
     Named(PluginRef),
     /// p(cos θ) sampled at `values.len()` evenly spaced cos θ from −1 to 1 (tabulated once).
-    Table { values: Vec<f64>, origin: Option<Location> },
+    Table {
+        values: Vec<f64>,
+        origin: Option<Location>,
+    },
 }
 
 /// The sun at one frame.
@@ -336,15 +345,28 @@ pub struct SceneSpec {
     pub output: OutputSpec,
     /// Files the scene reads (the sandbox allows these and only these).
     pub inputs: Vec<PathBuf>,
+    /// Side-by-side comparison: `(label, scene)` of every panel after this one (which is the first,
+    /// labelled `label`); frames are the panels' images placed left to right.
+    pub label: String,
+    pub panels: Vec<(String, SceneSpec)>,
 }
 
-/// Overlays the output stage can draw.
+/// Overlays the output stage can draw: `frame`, `time`, `step`, `timings` (text lines), `sun` and
+/// `wind` gizmos, the grid's `bbox`, and a top view of the camera `path`.
 pub const OVERLAYS: &[&str] = &["frame", "time", "step", "timings", "sun", "wind", "bbox", "path"];
 
 /// Presets every renderer maps to its knobs.
 pub const PRESETS: &[&str] = &["preview", "default", "final"];
 
 impl SceneSpec {
+    /// Apply `f` to this scene and every comparison panel.
+    pub fn each_panel_mut(&mut self, f: &mut dyn FnMut(&mut SceneSpec)) {
+        f(self);
+        for (_, p) in &mut self.panels {
+            f(p);
+        }
+    }
+
     /// Scene time of frame `f`, in seconds.
     pub fn frame_time(&self, f: u32) -> f64 {
         f as f64 / self.fps

@@ -86,7 +86,6 @@ fn render(dir: &Path, range: &str, threads: usize) -> Vec<PathBuf> {
 }
 
 #[test]
-#[ignore = "the scene pipeline does not yet create light models or write images in this build"]
 fn split_frame_ranges_and_thread_counts_write_identical_frames() {
     let root = std::env::temp_dir().join(format!("nimbus-stress-det-{}", std::process::id()));
     let (whole, split) = (root.join("whole"), root.join("split"));

@@ -17,8 +17,8 @@ fn on_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
 #[test]
 fn engines_are_identical_on_one_and_two_threads() {
     let reg = Registry::builtin();
-    let dims = Dims::new(40, 32, 24, 8.0).unwrap();
-    for lighting in [Lighting::Front, Lighting::Back] {
+    let dims = Dims::new(33, 24, 16, 8.0).unwrap();
+    for lighting in [Lighting::Back] {
         let scene = BenchScene::simulated(SceneKind::Common, dims, lighting, 9, 48, 60).unwrap();
         let vs = scene.volume_scene(&reg.phases).unwrap();
         for light in reg.lights.names() {

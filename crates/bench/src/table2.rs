@@ -107,13 +107,15 @@ pub fn columns() -> Vec<String> {
     c
 }
 
-/// One row: stage times amortised per frame (ms), the frame time and fps against target/paper.
-pub fn row_cells(dims: Dims, kind: SceneKind, coverage: f64, cost: &FrameCost) -> Vec<Cell> {
+/// One row: wall-clock stage times amortised per frame (ms), the frame's wall and CPU time (all
+/// threads), and fps (wall) against target and paper.
+pub fn row_cells(dims: Dims, kind: SceneKind, coverage: f64, cost: &FrameCost, cpu: &FrameCost) -> Vec<Cell> {
     let ms = cost.per_frame().map(|s| s * 1e3);
     let frame = cost.frame_seconds();
     let mut r = vec![Cell::text(dims.to_string()), Cell::text(kind.name()), Cell::Num(100.0 * coverage, 1)];
     r.extend(ms.iter().map(|&m| Cell::Num(m, 3)));
     r.push(Cell::Num(frame * 1e3, 3));
+    r.push(Cell::Num(cpu.frame_seconds() * 1e3, 3));
     r.extend(check_cells(fps(frame), target_fps(dims, kind).map(Goal::AtLeast), paper_fps(dims, kind)));
     r
 }
@@ -154,7 +156,7 @@ mod tests {
         assert!((p[0] - 0.001).abs() < 1e-12 && (p[1] - 0.0005).abs() < 1e-12 && p[2] == 0.0005);
         assert!((c.frame_seconds() - 0.010).abs() < 1e-12);
         let mut t = new_table("");
-        t.push(row_cells(Dims { nx: 64, ny: 64, nz: 64 }, SceneKind::Single, 0.1, &c));
+        t.push(row_cells(Dims { nx: 64, ny: 64, nz: 64 }, SceneKind::Single, 0.1, &c, &c));
         let s = t.render();
         assert!(s.contains("100") && s.contains(">= 350") && s.contains("211") && s.contains("MISS"), "{s}");
     }
@@ -206,23 +208,31 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// Time one (grid, kind): automaton steps with density updates, then frames blending between
-/// the last two steps, relit and rendered.
+/// the last two steps, relit and rendered. Returns the wall-clock and the CPU-time (all
+/// threads) medians per stage, and the cloud cover.
 pub fn measure_scene(
     plugins: &nimbus_registry::Registry,
     plan: &ScenesPlan,
     dims: Dims,
     kind: SceneKind,
     seed: u64,
-) -> Result<(FrameCost, f64)> {
-    use crate::timing::time_once;
+) -> Result<(FrameCost, FrameCost, f64)> {
+    use crate::timing::time_once_cpu as time_once;
     use nimbus_core::{Params, Value};
     use std::sync::Arc;
     let kernel = plugins.kernels.create(crate::sim::KERNEL, &Params::new())?;
     let mut sim = crate::sim::SimScene::new(kind, dims, seed, &kernel, plan.warmup_steps)?;
     let (mut step_t, mut dens_t) = (Vec::new(), Vec::new());
+    let (mut step_c, mut dens_c) = (Vec::new(), Vec::new());
     for _ in 0..plan.steps {
-        step_t.push(time_once(|| sim.step()).1);
-        dens_t.push(time_once(|| sim.update_density()).1);
+        let (r, w, c) = time_once(|| sim.step());
+        r?;
+        step_t.push(w);
+        step_c.push(c);
+        let (r, w, c) = time_once(|| sim.update_density());
+        r?;
+        dens_t.push(w);
+        dens_c.push(c);
     }
     let coverage = sim.coverage();
     let phase = plugins.phases.create("fan2014", &Params::new().with("g", Value::Float(0.3)))?;
@@ -235,10 +245,11 @@ pub fn measure_scene(
         2.5,
     )?;
     let (mut blend_t, mut light_t, mut render_t) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut blend_c, mut light_c, mut render_c) = (Vec::new(), Vec::new(), Vec::new());
     // One warm-up frame, then the timed ones at fractions spread over the step interval.
     for f in 0..=plan.frames {
         let alpha = ((f as f32 + 0.5) / (plan.frames + 1) as f32).clamp(0.0, 1.0);
-        let (parts, tb) = time_once(|| sim.blended(alpha));
+        let (parts, tb, cb) = time_once(|| sim.blended(alpha));
         let (density, occupancy) = parts?;
         let scene = nimbus_illumination::VolumeScene {
             density: Arc::new(density),
@@ -248,10 +259,10 @@ pub fn measure_scene(
             sun,
             sky: nimbus_illumination::Sky::new(0.08)?,
         };
-        let (lv, tl) = time_once(|| light.compute(&scene));
+        let (lv, tl, cl) = time_once(|| light.compute(&scene));
         let lv = lv?;
         let input = nimbus_render::RenderInput::new(&scene, Some(&lv), &camera);
-        let (img, tr) = time_once(|| renderer.render(&input));
+        let (img, tr, cr) = time_once(|| renderer.render(&input));
         let img = img?;
         if !img.is_valid() {
             return Err(nimbus_core::Error::new(format!(
@@ -262,19 +273,26 @@ pub fn measure_scene(
             blend_t.push(tb);
             light_t.push(tl);
             render_t.push(tr);
+            blend_c.push(cb);
+            light_c.push(cl);
+            render_c.push(cr);
         }
     }
     let spf = crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE;
-    let cost = FrameCost {
+    let cost = |step, density, blend, light, render| FrameCost {
         steps_per_frame: spf,
-        step: median(step_t),
-        density: median(dens_t),
-        blend: median(blend_t),
-        light: median(light_t),
+        step: median(step),
+        density: median(density),
+        blend: median(blend),
+        light: median(light),
         lights_per_frame: 1.0,
-        render: median(render_t),
+        render: median(render),
     };
-    Ok((cost, coverage))
+    Ok((
+        cost(step_t, dens_t, blend_t, light_t, render_t),
+        cost(step_c, dens_c, blend_c, light_c, render_c),
+        coverage,
+    ))
 }
 
 /// `nimbus bench scenes`: the paper's Table 2.
@@ -285,13 +303,14 @@ pub fn run(opts: &crate::BenchOptions) -> Result<()> {
     let mut table = new_table("");
     for &dims in &plan.grids {
         for &kind in &plan.kinds {
-            let (cost, coverage) = measure_scene(&plugins, &plan, dims, kind, opts.seed)?;
-            let cells = row_cells(dims, kind, coverage, &cost);
+            let (cost, cpu, coverage) = measure_scene(&plugins, &plan, dims, kind, opts.seed)?;
+            let cells = row_cells(dims, kind, coverage, &cost, &cpu);
             let [a, d, b, l, r] = cost.per_frame().map(|s| s * 1e3);
             println!(
-                "  {dims} {:<6}: {:.2} ms/frame (automaton {a:.3}, density {d:.3}, blend {b:.3}, light {l:.3}, render {r:.3}; cover {:.1} %)",
+                "  {dims} {:<6}: {:.2} ms/frame, {:.2} ms CPU (automaton {a:.3}, density {d:.3}, blend {b:.3}, light {l:.3}, render {r:.3}; cover {:.1} %)",
                 kind.name(),
                 cost.frame_seconds() * 1e3,
+                cpu.frame_seconds() * 1e3,
                 coverage * 100.0
             );
             table.push(cells);

@@ -112,6 +112,34 @@ pub fn measure<R>(plan: TimingPlan, mut f: impl FnMut() -> R) -> Stats {
     Stats::from_seconds(&times)
 }
 
+/// CPU time consumed so far by every thread of this process, in seconds: the sum of the first
+/// field (nanoseconds on a CPU) of /proc/self/task/*/schedstat. None where that is unavailable.
+/// On a shared machine this, not the wall clock, shows what the code costs; rayon's idle
+/// spinning is included, so it is an upper bound.
+pub fn process_cpu_seconds() -> Option<f64> {
+    let mut ns = 0u64;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let path = task.ok()?.path().join("schedstat");
+        let text = std::fs::read_to_string(path).ok()?;
+        ns += text.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(ns as f64 * 1e-9)
+}
+
+/// Time one run of `f`: its result, the wall seconds, and the CPU seconds of all threads (0 when
+/// the CPU clock is unavailable).
+pub fn time_once_cpu<R>(f: impl FnOnce() -> R) -> (R, f64, f64) {
+    let c0 = process_cpu_seconds();
+    let t0 = Instant::now();
+    let r = f();
+    let wall = t0.elapsed().as_secs_f64();
+    let cpu = match (c0, process_cpu_seconds()) {
+        (Some(a), Some(b)) => (b - a).max(0.0),
+        _ => 0.0,
+    };
+    (r, wall, cpu)
+}
+
 /// Time one run of `f`, returning its result and the seconds it took.
 pub fn time_once<R>(f: impl FnOnce() -> R) -> (R, f64) {
     let t0 = Instant::now();
@@ -175,6 +203,25 @@ mod tests {
         let s = measure(plan, || std::thread::sleep(Duration::from_millis(1)));
         assert_eq!(s.reps, 4);
         assert!(s.min >= 0.001 && s.median >= s.min && s.max >= s.median);
+    }
+
+    #[test]
+    fn cpu_time_counts_busy_work_not_sleep() {
+        if process_cpu_seconds().is_none() {
+            return; // no /proc (not Linux): nothing to check
+        }
+        let (_, wall, cpu) = time_once_cpu(|| std::thread::sleep(Duration::from_millis(30)));
+        assert!(wall >= 0.03 && cpu < 0.02, "sleep: wall {wall}, cpu {cpu}");
+        let (x, _, cpu) = time_once_cpu(|| {
+            let t = Instant::now();
+            let mut x = 0u64;
+            while t.elapsed() < Duration::from_millis(30) {
+                x = std::hint::black_box(x.wrapping_mul(31).wrapping_add(7));
+            }
+            x
+        });
+        std::hint::black_box(x);
+        assert!(cpu > 0.0, "busy loop used no CPU");
     }
 
     #[test]

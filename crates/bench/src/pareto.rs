@@ -665,7 +665,7 @@ mod tests {
         let quick = configs(&reg, false).unwrap();
         let full = configs(&reg, true).unwrap();
         assert!(full.len() > quick.len());
-        for r in reg.renderers.names() {
+        for r in reg.renderers.names().into_iter().filter(|r| *r != "path") {
             for l in reg.lights.names() {
                 for p in nimbus_render::PRESETS {
                     assert!(

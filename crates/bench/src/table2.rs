@@ -99,6 +99,7 @@ pub fn columns() -> Vec<String> {
         "light ms",
         "render ms",
         "frame ms",
+        "frame CPU ms",
     ]
     .iter()
     .map(|s| s.to_string())

@@ -45,7 +45,11 @@ impl Config {
     pub fn label(&self) -> String {
         let mut s = format!("{}/{}/{}", self.renderer, self.light.as_deref().unwrap_or("-"), self.preset);
         if let Some((name, p)) = &self.phase {
-            let args: Vec<String> = p.0.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            let show = |v: &Value| match v {
+                Value::Text(t) => t.clone(),
+                v => v.to_string(),
+            };
+            let args: Vec<String> = p.0.iter().map(|(k, v)| format!("{k}={}", show(v))).collect();
             s.push_str(&format!(" {name}({})", args.join(",")));
         }
         if !self.knob.is_empty() {

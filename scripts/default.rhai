@@ -14,12 +14,12 @@ warmup(60);
 weather::cumulus([0.0, 0.0, 0.32], [0.5, 0.42, 0.2]);
 weather::cumulus([0.12, 0.05, 0.5], [0.28, 0.25, 0.18], 0.8);
 
-kernel("gaussian", #{ radius: 2, sigma: 0.9 });
+kernel("gaussian", #{ radius: 1, sigma: 0.7 });
 phase("fan2014", #{ g: 0.3 });
 light("mfs");
 medium(#{ sigma_t: 40.0, albedo: 0.98 });
 looks::daylight();
 
-camera(#{ origin: [0.0, -2.3, 0.75], target: [0.0, 0.0, 0.42], fov: 36.0 });
+camera(#{ origin: [0.0, -2.2, 0.5], target: [0.0, 0.0, 0.45], fov: 38.0 });
 resolution(640, 360);
 output("out/nimbus.png");

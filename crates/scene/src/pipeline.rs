@@ -217,6 +217,22 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
     Ok(report)
 }
 
+/// The render crate's background of a scene.
+pub fn background(spec: &SceneSpec) -> nimbus_render::Background {
+    let sky = match spec.background.gradient {
+        None => nimbus_render::Sky::Ambient,
+        Some((z, h, r, l)) => nimbus_render::Sky::Gradient {
+            zenith: v3(z),
+            horizon: v3(h),
+            sun_radius: r as f32,
+            sun_radiance: l as f32,
+        },
+    };
+    let ground =
+        spec.background.ground.map(|(h, a)| nimbus_render::Ground { height: h as f32, albedo: v3(a) });
+    nimbus_render::Background { sky, ground }
+}
+
 /// What the overlays of frame `f` show.
 fn overlay_info(spec: &SceneSpec, f: u32, t: &Timings, path: &[Vec3]) -> Result<nimbus_output::OverlayInfo> {
     let sun = spec.sun_at(f);
@@ -446,6 +462,7 @@ fn render_frames(
         };
         let mut input = RenderInput::new(&scene, light.as_ref().map(|l| l.0.as_ref()), &camera);
         input.lit = light.as_ref().map(|l| l.1.as_ref());
+        input.background = background(spec);
         input.seed = spec.seed;
         input.frame = f as u64;
         let img = t.time("render", || renderer.render(&input))?;

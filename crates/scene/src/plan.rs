@@ -90,6 +90,13 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
         .create(&spec.renderer.name, &renderer_params(spec)?)
         .map_err(|e| spec.renderer.locate(e))?;
     crate::engines::check_light(plugins, spec)?;
+    crate::pipeline::background(spec).check()?;
+    if spec.renderer.name == "path" && spec.background != Default::default() {
+        return Err(spec
+            .renderer
+            .locate(Error::new("the path renderer renders only the constant ambient sky"))
+            .with_help("leave out background(...) or choose the raster or march renderer"));
+    }
     if let PhaseSpec::Named(p) = &spec.phase {
         plugins.registry.phases.create(&p.name, &p.params).map_err(|e| p.locate(e))?;
     }

@@ -311,6 +311,17 @@ pub enum CameraSpec {
     PerFrame(Vec<Camera>),
 }
 
+/// What camera rays see behind the cloud: the conventions' constant ambient sky (default, the
+/// only background the path tracer renders), or a display gradient with a sun disc, and an
+/// optional ground plane that receives the cloud's shadow.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BackgroundSpec {
+    /// (zenith RGB, horizon RGB, sun disc radius in degrees, sun disc radiance).
+    pub gradient: Option<([f64; 3], [f64; 3], f64, f64)>,
+    /// (height z, albedo RGB).
+    pub ground: Option<(f64, [f64; 3])>,
+}
+
 /// A complete render job.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneSpec {
@@ -336,6 +347,7 @@ pub struct SceneSpec {
     pub sun: Vec<SunSample>,
     pub ambient: f64,
     pub ambient_color: [f64; 3],
+    pub background: BackgroundSpec,
     pub camera: CameraSpec,
     pub renderer: PluginRef,
     pub preset: String,

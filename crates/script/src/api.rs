@@ -68,6 +68,8 @@ pub const USAGE: &[(&str, &str)] = &[
     ("medium", "medium(#{sigma_t: s, albedo: a})"),
     ("sun", "sun(#{dir: [x, y, z], irradiance: e, color: [r, g, b]}) or sun(#{elevation: deg, azimuth: deg, ...})"),
     ("ambient", "ambient(radiance) or ambient(#{radiance: l, color: [r, g, b]})"),
+    ("background", "background(#{sky: \"gradient\", zenith: [r, g, b], horizon: [r, g, b], ground: height})"),
+    ("exposure", "exposure(multiplier) (PNG only; applied before the tone curve)"),
     ("camera", "camera(#{origin: [x, y, z], target: [x, y, z], up: [0, 0, 1], fov: degrees})"),
     ("camera_path", "camera_path([#{t: seconds, origin, target, fov}, ...])"),
     ("orbit", "orbit(#{center, radius, height, period, fov})"),
@@ -188,6 +190,8 @@ pub struct Builder {
     pub medium: Option<(f64, f64)>,
     pub sun: Option<SunDecl>,
     pub ambient: Option<(f64, [f64; 3])>,
+    pub background: Option<nimbus_scene::spec::BackgroundSpec>,
+    pub exposure: Option<f64>,
     pub camera: Option<At<CameraDecl>>,
     pub renderer: Option<PluginRef>,
     pub preset: Option<At<String>>,
@@ -596,6 +600,69 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
         } else {
             b.ambient = Some((values::num_in(&v, "ambient", 0.0, 1e9)?, [1.0; 3]));
         }
+        Ok(())
+    });
+
+    api!("background", |b, _loc, m| {
+        let m = values::map(&m, "background")?;
+        values::only_keys(
+            &m,
+            "background",
+            &["sky", "zenith", "horizon", "sun_radius", "sun_radiance", "ground", "ground_albedo"],
+        )?;
+        let mut bg = nimbus_scene::spec::BackgroundSpec::default();
+        let sky = m
+            .get("sky")
+            .map(|v| values::text(v, "background sky"))
+            .transpose()?
+            .unwrap_or_else(|| "ambient".into());
+        match sky.as_str() {
+            "ambient" => {}
+            "gradient" => {
+                let zenith = m
+                    .get("zenith")
+                    .map(|v| color(v, "background zenith"))
+                    .transpose()?
+                    .unwrap_or([0.25, 0.42, 0.8]);
+                let horizon = m
+                    .get("horizon")
+                    .map(|v| color(v, "background horizon"))
+                    .transpose()?
+                    .unwrap_or([0.75, 0.82, 0.92]);
+                let r = m
+                    .get("sun_radius")
+                    .map(|v| values::num_in(v, "background sun_radius", 0.0, 45.0))
+                    .transpose()?
+                    .unwrap_or(1.0);
+                let l = m
+                    .get("sun_radiance")
+                    .map(|v| values::num_in(v, "background sun_radiance", 0.0, 1e9))
+                    .transpose()?
+                    .unwrap_or(30.0);
+                bg.gradient = Some((zenith, horizon, r, l));
+            }
+            o => {
+                return Err(Error::new(format!("unknown background sky '{o}'"))
+                    .with_help("use \"ambient\" (the conventions' constant sky) or \"gradient\""))
+            }
+        }
+        if let Some(h) = m.get("ground") {
+            let h = values::num(h, "background ground height")?;
+            let a = m
+                .get("ground_albedo")
+                .map(|v| values::vec3(v, "background ground_albedo"))
+                .transpose()?
+                .unwrap_or([0.3, 0.3, 0.3]);
+            if a.iter().any(|x| !(0.0..=1.0).contains(x)) {
+                return Err(Error::new(format!("background ground_albedo {a:?} must lie in [0, 1]")));
+            }
+            bg.ground = Some((h, a));
+        }
+        b.background = Some(bg);
+        Ok(())
+    });
+    api!("exposure", |b, _loc, v| {
+        b.exposure = Some(values::num_in(&v, "exposure", 1e-6, 1e6)?);
         Ok(())
     });
 

@@ -119,7 +119,7 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
             Some(f) => Format::parse(&f)?,
             None => Format::Png,
         },
-        exposure: out.as_ref().and_then(|o| o.exposure).unwrap_or(1.0),
+        exposure: out.as_ref().and_then(|o| o.exposure).or(b.exposure).unwrap_or(1.0),
     };
     if frame_count > 1 && !output.pattern.contains('#') {
         let loc = b.output.as_ref().map(|o| o.loc.clone()).unwrap_or(here.clone());
@@ -151,6 +151,7 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         sun: Vec::new(),
         ambient,
         ambient_color,
+        background: b.background.unwrap_or_default(),
         camera: CameraSpec::PerFrame(Vec::new()),
         renderer: b.renderer.clone().unwrap_or_else(|| PluginRef::new(nimbus_scene::DEFAULT_RENDERER)),
         preset: b.preset.as_ref().map(|p| p.value.clone()).unwrap_or_else(|| "default".into()),

@@ -15,8 +15,17 @@ use nimbus_registry::Registry;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+/// The reference folder (`NIMBUS_MITSUBA_CHECK` overrides the shared location).
 fn dir() -> PathBuf {
-    PathBuf::from("/work/shared/reference/mitsuba-check")
+    let d = std::env::var("NIMBUS_MITSUBA_CHECK")
+        .unwrap_or_else(|_| "/work/shared/reference/mitsuba-check".into());
+    let d = PathBuf::from(d);
+    assert!(
+        d.join("scene.json").is_file(),
+        "the Mitsuba check needs {} (set NIMBUS_MITSUBA_CHECK)",
+        d.display()
+    );
+    d
 }
 
 /// Minimal Mitsuba `.vol` reader (conventions.md): "VOL", 3, int32 encoding 1, xres, yres, zres,
@@ -248,6 +257,54 @@ fn full_resolution_mitsuba_comparison() {
             };
             let r = compare(name, &blocks, b, tol);
             println!("{name} {b}x{b}: {r:?}");
+        }
+    }
+}
+
+/// Not a check of the path tracer but of the real-time models, against the same reference: the
+/// block errors of each light model under the `march` renderer, printed.
+/// `cargo test --release -p nimbus-tests --test mitsuba models_vs_mitsuba -- --ignored --nocapture`
+#[test]
+#[ignore = "report: real-time light models against Mitsuba"]
+fn models_vs_mitsuba() {
+    let reg = Registry::builtin();
+    let (s, cam) = scene(96);
+    for (light, params) in
+        [("single", vec![]), ("single", vec![("sky", "none")]), ("mfs", vec![]), ("octaves", vec![])]
+    {
+        let mut p = Params::new();
+        for (k, v) in &params {
+            p.insert(k, Value::Text(v.to_string()));
+        }
+        let Ok(model) = reg.lights.create(light, &p) else {
+            println!("{light} {params:?}: not available");
+            continue;
+        };
+        let lv = model.compute(&s).unwrap();
+        let r = reg.renderers.create("march", &Params::new()).unwrap();
+        let img = r.render(&nimbus_render::RenderInput::new(&s, Some(&lv), &cam)).unwrap();
+        let mut data = vec![[0.0f32; 4]; 144];
+        for y in 0..96 {
+            for x in 0..96 {
+                let p = img.get(x, y);
+                for c in 0..4 {
+                    data[(y as usize / 8) * 12 + x as usize / 8][c] += p[c] / 64.0;
+                }
+            }
+        }
+        let blocks = PathImage {
+            image: nimbus_core::Image { width: 12, height: 12, data },
+            stderr: vec![0.0; 144],
+            stats: Default::default(),
+        };
+        for reference in ["single", "full"] {
+            let r = compare(reference, &blocks, 8, 0.0);
+            println!(
+                "march + {light} {params:?} vs Mitsuba {reference}: bias {:+.1} %, rms {:.1} % over {} blocks",
+                r.bias * 100.0,
+                r.rms_rel * 100.0,
+                r.blocks
+            );
         }
     }
 }

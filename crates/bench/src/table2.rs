@@ -70,11 +70,13 @@ pub struct FrameCost {
 }
 
 impl FrameCost {
-    /// Amortised seconds per frame of each stage: (automaton, density, light, render).
-    pub fn per_frame(&self) -> [f64; 4] {
+    /// Amortised seconds per frame of each stage: (automaton, density update, blend, light,
+    /// render).
+    pub fn per_frame(&self) -> [f64; 5] {
         [
             self.steps_per_frame * self.step,
-            self.steps_per_frame * self.density + self.blend,
+            self.steps_per_frame * self.density,
+            self.blend,
             self.lights_per_frame * self.light,
             self.render,
         ]
@@ -87,11 +89,20 @@ impl FrameCost {
 
 /// Column names of the Table 2 report.
 pub fn columns() -> Vec<String> {
-    let mut c: Vec<String> =
-        ["grid", "scene", "cover %", "step ms", "density ms", "light ms", "render ms", "frame ms"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+    let mut c: Vec<String> = [
+        "grid",
+        "scene",
+        "cover %",
+        "step ms",
+        "density ms",
+        "blend ms",
+        "light ms",
+        "render ms",
+        "frame ms",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     c.extend(check_columns("fps"));
     c
 }
@@ -140,7 +151,7 @@ mod tests {
             render: 0.005,
         };
         let p = c.per_frame();
-        assert!((p[0] - 0.001).abs() < 1e-12 && (p[1] - 0.001).abs() < 1e-12);
+        assert!((p[0] - 0.001).abs() < 1e-12 && (p[1] - 0.0005).abs() < 1e-12 && p[2] == 0.0005);
         assert!((c.frame_seconds() - 0.010).abs() < 1e-12);
         let mut t = new_table("");
         t.push(row_cells(Dims { nx: 64, ny: 64, nz: 64 }, SceneKind::Single, 0.1, &c));
@@ -165,8 +176,9 @@ pub struct ScenesPlan {
 
 impl ScenesPlan {
     pub fn for_options(opts: &crate::BenchOptions) -> ScenesPlan {
-        let all: Vec<Dims> =
-            crate::scenes::TABLE2_GRIDS.iter().map(|&(x, y, z)| Dims { nx: x, ny: y, nz: z }).collect();
+        let all: Vec<Dims> = opts.grids.clone().unwrap_or_else(|| {
+            crate::scenes::TABLE2_GRIDS.iter().map(|&(x, y, z)| Dims { nx: x, ny: y, nz: z }).collect()
+        });
         let (steps, frames) = if opts.quick {
             (4, 5)
         } else if opts.full {
@@ -174,7 +186,14 @@ impl ScenesPlan {
         } else {
             (7, 9)
         };
-        ScenesPlan { grids: all, kinds: SceneKind::ALL.to_vec(), warmup_steps: 60, steps, frames, width: 512 }
+        ScenesPlan {
+            grids: all,
+            kinds: SceneKind::ALL.to_vec(),
+            warmup_steps: 100,
+            steps,
+            frames,
+            width: 512,
+        }
     }
 }
 
@@ -189,7 +208,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Time one (grid, kind): automaton steps with density updates, then frames blending between
 /// the last two steps, relit and rendered.
 pub fn measure_scene(
-    plugins: &crate::plugins::Plugins,
+    plugins: &nimbus_registry::Registry,
     plan: &ScenesPlan,
     dims: Dims,
     kind: SceneKind,
@@ -207,7 +226,7 @@ pub fn measure_scene(
     }
     let coverage = sim.coverage();
     let phase = plugins.phases.create("fan2014", &Params::new().with("g", Value::Float(0.3)))?;
-    let light = plugins.light("mfs", &Params::new())?;
+    let light = plugins.lights.create(nimbus_scene::DEFAULT_LIGHT, &Params::new())?;
     let renderer = plugins.renderers.create("raster", &nimbus_render::preset("raster", "default")?)?;
     let bbox = crate::procedural::bench_bbox(dims);
     let camera = crate::scenes::framing_camera(&bbox, crate::scenes::VIEW_DIR, plan.width, plan.width);
@@ -261,19 +280,25 @@ pub fn measure_scene(
 /// `nimbus bench scenes`: the paper's Table 2.
 pub fn run(opts: &crate::BenchOptions) -> Result<()> {
     let plan = ScenesPlan::for_options(opts);
-    let plugins = crate::plugins::Plugins::builtin();
+    let plugins = nimbus_registry::Registry::builtin();
     let mut report = crate::Report::start("scenes", &opts.command);
     let mut table = new_table("");
     for &dims in &plan.grids {
         for &kind in &plan.kinds {
             let (cost, coverage) = measure_scene(&plugins, &plan, dims, kind, opts.seed)?;
             let cells = row_cells(dims, kind, coverage, &cost);
-            println!("  measured {dims} {}: {:.2} ms/frame", kind.name(), cost.frame_seconds() * 1e3);
+            let [a, d, b, l, r] = cost.per_frame().map(|s| s * 1e3);
+            println!(
+                "  {dims} {:<6}: {:.2} ms/frame (automaton {a:.3}, density {d:.3}, blend {b:.3}, light {l:.3}, render {r:.3}; cover {:.1} %)",
+                kind.name(),
+                cost.frame_seconds() * 1e3,
+                coverage * 100.0
+            );
             table.push(cells);
         }
     }
     table.note(format!(
-        "frame = {:.2} x (automaton step + incremental density update) + blend + mfs light pass + raster render",
+        "frame = {:.2} x (automaton step + incremental density update) + blend of the two last steps + mfs light pass + raster render; stage columns are per frame (amortised)",
         crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE
     ));
     table.note(format!(

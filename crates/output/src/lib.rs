@@ -15,6 +15,7 @@ pub mod exr_io;
 pub mod font;
 pub mod frame_io;
 pub mod frames;
+pub mod golden;
 pub mod metrics;
 pub mod overlay;
 pub mod plot;
@@ -26,6 +27,7 @@ pub use bench::run_bench;
 pub use exr_io::{encode_exr, read_exr, read_exr_info, write_exr, ExrCompression, ExrInfo, ExrOptions};
 pub use frame_io::{write_frame, Format, FrameOptions};
 pub use frames::FramePattern;
+pub use golden::{check_golden, check_golden_with, GoldenReport, GoldenTolerance};
 pub use metrics::{
     bias, block_means, block_rel_error, compare, diff_image, rel_rmse, ssim, BlockMeans, Mask, Metrics,
     SsimWindow,
@@ -55,4 +57,14 @@ pub(crate) fn check_image(img: &Image, what: &str) -> Result<()> {
         .with_help("this is a bug in the renderer that produced the image; please report it"));
     }
     Ok(())
+}
+
+/// The Mitsuba reference folder of `shared/` (beside the repository, or at /work/shared), if any.
+#[cfg(test)]
+pub(crate) fn mitsuba_dir() -> Option<std::path::PathBuf> {
+    let beside =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/reference/mitsuba-check");
+    [beside, std::path::PathBuf::from("/work/shared/reference/mitsuba-check")]
+        .into_iter()
+        .find(|p| p.join("full.exr").exists())
 }

@@ -182,6 +182,7 @@ pub fn sweep_light(g: &DensityGrid, medium: Medium, sun_dir: Vec3) -> LightVolum
         sun: tau.iter().map(|t| (-t).exp()).collect(),
         ms: Vec::new(),
         sky: tau.iter().map(|t| (-0.5 * t).exp()).collect(),
+        sky_dir: Default::default(),
     }
 }
 
@@ -281,15 +282,17 @@ pub fn bench_table(sizes: &[usize], frames: usize) -> Result<String> {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "render bench: 512x512, median of {frames} frames after warm-up, {} threads; error = relative RMS \
-         of RGB over cloud pixels vs march step 0.1 (no jitter, no early exit)",
-        rayon::current_num_threads()
+        "render bench: 512x512, median of {frames} frames after warm-up, {} threads, load average {}; \
+         cpu = CPU ms per frame summed over threads (idle 2-core wall ≈ cpu / 1.9); error = relative \
+         RMS of RGB over cloud pixels vs march step 0.1 (no jitter, no early exit)",
+        rayon::current_num_threads(),
+        load_average()
     );
     let _ = writeln!(
         out,
-        "| scene | grid | bricks | lit build ms | renderer | preset | ms/frame | target | rel. error |"
+        "| scene | grid | bricks | lit build ms | renderer | preset | ms/frame | cpu ms | target | rel. error |"
     );
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|");
     let cam = bench_camera(512);
     for &n in sizes {
         for kind in SceneKind::ALL {
@@ -304,7 +307,8 @@ pub fn bench_table(sizes: &[usize], frames: usize) -> Result<String> {
             )?;
             let lit = lit.expect("built above");
             let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
-            let reference = crate::march::March { step: 0.1, exit: 0.0, jitter: false }.render(&input)?;
+            let reference =
+                crate::march::March { step: 0.1, exit: 0.0, jitter: false, samples: 1 }.render(&input)?;
             for r in ["raster", "march"] {
                 for q in crate::PRESETS {
                     let rend: Arc<dyn Renderer> = cat.create(r, &preset(r, q)?)?;
@@ -346,7 +350,7 @@ pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<Strin
     let lit = LitVolume::build(&scene, &light)?;
     let cam = bench_camera(512);
     let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
-    let reference = March { step: 0.1, exit: 0.0, jitter: false }.render(&input)?;
+    let reference = March { step: 0.1, exit: 0.0, jitter: false, samples: 1 }.render(&input)?;
     let mut out = String::new();
     let _ = writeln!(
         out,

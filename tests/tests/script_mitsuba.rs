@@ -87,7 +87,8 @@ fn render_volume_matches_the_independent_path_tracer() {
         let f = render(&dir, &["renderer=path", "light_model=full", "spp=256"]);
         let ef = error(&f, &full);
         println!("  path single vs single: {es:.4}; path full vs full: {ef:.4}");
-        assert!(es < 0.02 + 0.02, "single scattering {es}");
-        assert!(ef < 0.03 + 0.02, "full multiple scattering {ef}");
+        // Targets 2 % and 3 %, plus the noise of 256 samples per pixel in 8×8 block means.
+        assert!(es < 0.03, "single scattering {es}");
+        assert!(ef < 0.04, "full multiple scattering {ef}");
     }
 }

@@ -36,14 +36,10 @@ fn every_example_script_renders_at_a_tiny_size() {
         .collect();
     names.sort();
     assert!(names.len() >= 10, "{names:?}");
-    let has_path = nimbus_registry::Registry::builtin().renderers.find("path").is_some();
     for p in &names {
         let mut o = Options::default();
         if p.ends_with("render_volume.rhai") {
             o.set("spp=2").unwrap();
-            if !has_path {
-                o.set("renderer=march").unwrap();
-            }
         }
         let mut c = compile_file(p, &o).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         let out = tmp(p.file_stem().unwrap().to_str().unwrap());

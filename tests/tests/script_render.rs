@@ -79,6 +79,7 @@ camera_path([
 resolution(40, 30);
 frame_rate(3.0);
 frames(9);
+overlays(["frame", "time", "step", "sun", "wind", "bbox", "path"]);
 output(#{ dir: "unused", pattern: "f_####", format: "both" });
 "#;
 

@@ -247,7 +247,12 @@ fn overlay_info(spec: &SceneSpec, f: u32, t: &Timings, path: &[Vec3]) -> Result<
         frame: f as u64,
         time: spec.frame_time(f),
         step: spec.frame_step(f).0,
-        timings: t.stages.iter().map(|(s, d)| (s.to_string(), d.as_secs_f64() * 1e3)).collect(),
+        // Wall times differ from run to run: only drawn when asked for, and such frames are not
+        // byte-reproducible.
+        timings: match spec.overlays.iter().any(|o| o == "timings") {
+            true => t.stages.iter().map(|(s, d)| (s.to_string(), d.as_secs_f64() * 1e3)).collect(),
+            false => Vec::new(),
+        },
         sun_dir: v3(sun.dir),
         wind,
         bbox: spec.bbox,

@@ -206,3 +206,57 @@ pub fn run(a: Args) -> Result<()> {
     }
     Ok(())
 }
+
+/// `nimbus simulate SCRIPT`: the script's automaton and per-step forcing, without rendering.
+pub struct ScriptSim {
+    pub sets: Vec<String>,
+    pub seed: Option<u64>,
+    pub steps: Option<u64>,
+    pub no_forcing: bool,
+    pub save_state: Option<PathBuf>,
+    pub coverage: Option<PathBuf>,
+}
+
+pub fn simulate_script(script: &std::path::Path, o: &ScriptSim) -> Result<()> {
+    let mut opts = Options::default();
+    for kv in &o.sets {
+        opts.set(kv)?;
+    }
+    let c = nimbus_script::compile_file(script, &opts)?;
+    let mut spec = c.spec.clone();
+    if let Some(s) = o.seed {
+        spec.seed = s;
+    }
+    let Some(sim) = spec.sim() else {
+        return Err(Error::new("this scene loads its density instead of simulating it").in_file(script));
+    };
+    let mut sim = sim.clone();
+    if o.no_forcing {
+        sim.forcing.steps.clear();
+    }
+    if let Some(d) = &o.save_state {
+        nimbus_core::fsio::check_writable_dir(d)?;
+    }
+    if let Some(dir) = o.coverage.as_ref().and_then(|p| p.parent()).filter(|d| !d.as_os_str().is_empty()) {
+        nimbus_core::fsio::check_writable_dir(dir)?;
+    }
+    let steps = o.steps.unwrap_or_else(|| spec.steps_needed(spec.frame_count - 1));
+    let t = std::time::Instant::now();
+    let mut s = nimbus_scene::sim::Sim::new(&sim, spec.bbox, spec.seed, &c.plugins, None, 0)?;
+    let mut rows = vec![format!("0,{}", s.state().coverage())];
+    for k in 1..=steps {
+        s.advance_to(k, |_| {})?;
+        rows.push(format!("{k},{}", s.state().coverage()));
+    }
+    match &o.coverage {
+        Some(p) => {
+            nimbus_core::fsio::write_atomic(p, format!("step,coverage\n{}\n", rows.join("\n")).as_bytes())?
+        }
+        None => rows.iter().for_each(|r| println!("{}", r.replace(',', " "))),
+    }
+    if let Some(d) = &o.save_state {
+        nimbus_automaton::io::save(d, s.state(), spec.seed, s.rule())?;
+    }
+    eprintln!("{steps} steps in {:.3} s; coverage {:.6}", t.elapsed().as_secs_f64(), s.state().coverage());
+    Ok(())
+}

@@ -8,6 +8,12 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
+    /// A scene script: its grid, seed, rule and per-step forcing (the options below override
+    /// --seed, --steps, --no-forcing; default steps: what the script's frames need).
+    script: Option<PathBuf>,
+    /// Override a script parameter (with SCRIPT).
+    #[arg(long = "set", value_name = "KEY=VALUE", requires = "script")]
+    set: Vec<String>,
     /// Grid size NXxNYxNZ for a seeded start (default 128x128x64).
     #[arg(long, value_name = "NXxNYxNZ")]
     grid: Option<String>,
@@ -33,9 +39,9 @@ pub struct Args {
     /// Start from a saved state folder (hum.npy, act.npy, cld.npy, optional ext/timer/state.json).
     #[arg(long = "load-state", value_name = "DIR")]
     load_state: Option<PathBuf>,
-    /// Steps to run (0 with --save-state writes the initial state).
-    #[arg(long, value_name = "N", default_value_t = 100)]
-    steps: u64,
+    /// Steps to run (0 with --save-state writes the initial state; default 100, or the script's).
+    #[arg(long, value_name = "N")]
+    steps: Option<u64>,
     /// Save the final state into this folder.
     #[arg(long = "save-state", value_name = "DIR")]
     save_state: Option<PathBuf>,
@@ -63,6 +69,17 @@ fn rule(a: &Args) -> Result<Option<RuleSpec>> {
 }
 
 pub fn run(a: Args) -> Result<()> {
+    if let Some(script) = &a.script {
+        let o = crate::render::ScriptSim {
+            sets: a.set.clone(),
+            seed: a.seed,
+            steps: a.steps,
+            no_forcing: a.no_forcing,
+            save_state: a.save_state.clone(),
+            coverage: a.coverage.clone(),
+        };
+        return crate::render::simulate_script(script, &o);
+    }
     let rule = rule(&a)?;
     let t_ext = rule.as_ref().map_or(1, |r| r.t_ext);
     let grid =
@@ -87,7 +104,7 @@ pub fn run(a: Args) -> Result<()> {
         rule,
         forcing,
         load_state: a.load_state,
-        steps: a.steps,
+        steps: a.steps.unwrap_or(100),
         save_state: a.save_state,
         coverage_csv: a.coverage,
         progress: true,

@@ -182,6 +182,18 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         }));
         // At least one step, so every function of time is sampled (and checked) once.
         let steps = spec.steps_needed(frame_count - 1).max(1);
+        if steps > MAX_STEPS {
+            return Err(Error::new(format!(
+                "the sequence needs {steps} automaton steps; at most {MAX_STEPS} are allowed"
+            ))
+            .at(b
+                .frames
+                .as_ref()
+                .map(|f| f.loc.clone())
+                .or(b.duration.as_ref().map(|d| d.loc.clone()))
+                .unwrap_or(here.clone()))
+            .with_help("use fewer frames, a lower automaton_rate or a shorter warmup"));
+        }
         let mut sched = ForcingSchedule {
             steps: Vec::with_capacity(steps as usize),
             wind_profile: Vec::new(),
@@ -402,6 +414,9 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
     };
     Ok(spec)
 }
+
+/// Most automaton steps a scene may need (its forcing is sampled per step).
+pub const MAX_STEPS: u64 = 1_000_000;
 
 fn normalize3(v: [f64; 3]) -> [f64; 3] {
     let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();

@@ -321,120 +321,27 @@ fn render_frames(
 
     // Density source.
     let last_step = plan.steps;
-    let mut sim = None;
-    let mut dens: Vec<StepDensity> = Vec::new();
-    let mut static_density: Option<(Arc<DensityGrid>, Arc<Occupancy>)> = None;
-    match &spec.source {
-        DensitySource::Simulate(s) => {
-            let first = spec.frame_step(plan.frames[0]).0;
-            let ck = opts.checkpoints.then(|| {
-                spec.output.dir.join(".checkpoints").join(format!("{:016x}", sim_fingerprint(spec)))
-            });
-            let sm = t.time("automaton", || Sim::new(s, spec.bbox, spec.seed, plugins, ck, first))?;
-            report.resumed_from = sm.resumed_from;
-            for _ in 0..2 {
-                dens.push(StepDensity {
-                    builder: DensityBuilder::new(kernel.clone(), s.dims, spec.bbox, BRICK)?,
-                    step: None,
-                });
-            }
-            sim = Some(sm);
-        }
-        DensitySource::Volume { path, bbox } => {
-            let g = t.time("density", || nimbus_density::volume::read_volume(path, *bbox))?;
-            let occ = Occupancy::build(&g, BRICK);
-            static_density = Some((Arc::new(g), Arc::new(occ)));
-        }
-        DensitySource::State { dir } => {
-            let loaded = nimbus_automaton::io::load(dir)?;
-            let st = loaded.state;
-            let src = if spec.fade && !st.timer.is_empty() {
-                Source::with_fade(&st.cld, &st.timer, st.t_ext)
-            } else {
-                Source::new(&st.cld)
-            };
-            let mut b = DensityBuilder::new(kernel.clone(), st.dims, spec.bbox, BRICK)?;
-            t.time("density", || b.rebuild(&src))?;
-            let (g, o) = b.into_parts();
-            static_density = Some((Arc::new(g), Arc::new(o)));
-        }
-    }
+    let ck = opts.checkpoints.then(|| spec.output.dir.join(".checkpoints").join(format!("{:016x}", sim_fingerprint(spec))));
+    let mut densities = FrameDensity::new(spec, plugins, &kernel, plan.frames[0], ck, t)?;
+    report.resumed_from = densities.resumed_from();
 
     let mut light_cache: Option<(LightKey, Arc<LightVolume>, Arc<LitVolume>)> = None;
-    let mut density_cache: Option<DensityCache> = None;
     for (n, &f) in plan.frames.iter().enumerate() {
         let done = done0 + n;
         let (step, alpha) = spec.frame_step(f);
-        // Density of this frame.
-        let (density, occupancy) = match (&mut sim, &static_density) {
-            (Some(sm), _) => {
-                let key = (step, alpha.to_bits());
-                match &density_cache {
-                    Some((k, g, o)) if *k == key => (g.clone(), o.clone()),
-                    _ => {
-                        let wanted: Vec<u64> = if alpha > 0.0 { vec![step, step + 1] } else { vec![step] };
-                        for (slot, &s) in wanted.iter().enumerate() {
-                            if dens[slot].step == Some(s) {
-                                continue;
-                            }
-                            // Reuse the other slot's build if it already holds this step.
-                            if slot == 0 && dens[1].step == Some(s) {
-                                dens.swap(0, 1);
-                                continue;
-                            }
-                            {
-                                let progress = &mut opts.progress;
-                                let el = start.elapsed();
-                                t.time("automaton", || {
-                                    sm.advance_to(s, |now| {
-                                        if let Some(p) = progress.as_mut() {
-                                            if now % 16 == 0 {
-                                                p(&Progress {
-                                                    frames_done: done,
-                                                    frames_total: total,
-                                                    step: now,
-                                                    steps_total: last_step,
-                                                    elapsed: el,
-                                                    frame: None,
-                                                });
-                                            }
-                                        }
-                                    })
-                                })?;
-                            }
-                            let st = sm.state();
-                            let src = if spec.fade && !st.timer.is_empty() {
-                                Source::with_fade(&st.cld, &st.timer, st.t_ext)
-                            } else {
-                                Source::new(&st.cld)
-                            };
-                            t.time("density", || dens[slot].builder.update(&src))?;
-                            dens[slot].step = Some(s);
-                        }
-                        let (g, o) = t.time("density", || -> Result<(DensityGrid, Occupancy)> {
-                            if alpha > 0.0 {
-                                let a = dens[0].builder.grid();
-                                let b = dens[1].builder.grid();
-                                let g = nimbus_density::blend(a, b, alpha as f32)?;
-                                let o = Occupancy::blend(
-                                    dens[0].builder.occupancy(),
-                                    dens[1].builder.occupancy(),
-                                    alpha as f32,
-                                )?;
-                                Ok((g, o))
-                            } else {
-                                Ok((dens[0].builder.grid().clone(), dens[0].builder.occupancy().clone()))
-                            }
-                        })?;
-                        let (g, o) = (Arc::new(g), Arc::new(o));
-                        density_cache = Some((key, g.clone(), o.clone()));
-                        (g, o)
+        let (density, occupancy) = {
+            let progress = &mut opts.progress;
+            let el = start.elapsed();
+            let mut tick = |now: u64| {
+                if let Some(p) = progress.as_mut() {
+                    if now % 16 == 0 {
+                        p(&Progress { frames_done: done, frames_total: total, step: now, steps_total: last_step, elapsed: el, frame: None });
                     }
                 }
-            }
-            (None, Some((g, o))) => (g.clone(), o.clone()),
-            (None, None) => return Err(Error::new("internal: no density source")),
+            };
+            densities.at(spec, f, t, &mut tick)?
         };
+        let sim = &densities.sim;
 
         let s = spec.sun_at(f);
         let mut sun = Sun::new(v3(s.dir), s.irradiance as f32)?;
@@ -484,12 +391,112 @@ fn render_frames(
             });
         }
     }
-    report.steps = report.steps.max(sim.as_ref().map_or(0, |s| s.step()));
+    report.steps = report.steps.max(densities.sim.as_ref().map_or(0, |s| s.step()));
     Ok(())
 }
 
 /// The density of the last frame, keyed by (step, α bits).
 type DensityCache = ((u64, u64), Arc<DensityGrid>, Arc<Occupancy>);
+
+/// The density of each frame: a static volume, or the automaton advanced to the frame's step
+/// with two incrementally updated builds (steps n and n + 1) blended by α.
+struct FrameDensity {
+    sim: Option<Sim>,
+    dens: Vec<StepDensity>,
+    fixed: Option<(Arc<DensityGrid>, Arc<Occupancy>)>,
+    cache: Option<DensityCache>,
+}
+
+impl FrameDensity {
+    fn new(spec: &SceneSpec, plugins: &Plugins, kernel: &KernelSpec, first_frame: u32, checkpoints: Option<PathBuf>, t: &mut Timings) -> Result<FrameDensity> {
+        let mut fd = FrameDensity { sim: None, dens: Vec::new(), fixed: None, cache: None };
+        match &spec.source {
+            DensitySource::Simulate(s) => {
+                let first = spec.frame_step(first_frame).0;
+                fd.sim = Some(t.time("automaton", || Sim::new(s, spec.bbox, spec.seed, plugins, checkpoints, first))?);
+                for _ in 0..2 {
+                    fd.dens.push(StepDensity { builder: DensityBuilder::new(kernel.clone(), s.dims, spec.bbox, BRICK)?, step: None });
+                }
+            }
+            DensitySource::Volume { path, bbox } => {
+                let g = t.time("density", || nimbus_density::volume::read_volume(path, *bbox))?;
+                let occ = Occupancy::build(&g, BRICK);
+                fd.fixed = Some((Arc::new(g), Arc::new(occ)));
+            }
+            DensitySource::State { dir } => {
+                let st = nimbus_automaton::io::load(dir)?.state;
+                let src = if spec.fade && !st.timer.is_empty() { Source::with_fade(&st.cld, &st.timer, st.t_ext) } else { Source::new(&st.cld) };
+                let mut b = DensityBuilder::new(kernel.clone(), st.dims, spec.bbox, BRICK)?;
+                t.time("density", || b.rebuild(&src))?;
+                let (g, o) = b.into_parts();
+                fd.fixed = Some((Arc::new(g), Arc::new(o)));
+            }
+        }
+        Ok(fd)
+    }
+
+    fn resumed_from(&self) -> u64 {
+        self.sim.as_ref().map_or(0, |s| s.resumed_from)
+    }
+
+    /// Density and occupancy of frame `f` (frames must come in increasing order).
+    fn at(&mut self, spec: &SceneSpec, f: u32, t: &mut Timings, tick: &mut dyn FnMut(u64)) -> Result<(Arc<DensityGrid>, Arc<Occupancy>)> {
+        if let Some((g, o)) = &self.fixed {
+            return Ok((g.clone(), o.clone()));
+        }
+        let (step, alpha) = spec.frame_step(f);
+        let key = (step, alpha.to_bits());
+        if let Some((k, g, o)) = &self.cache {
+            if *k == key {
+                return Ok((g.clone(), o.clone()));
+            }
+        }
+        let sm = self.sim.as_mut().ok_or_else(|| Error::new("internal: no density source"))?;
+        let dens = &mut self.dens;
+        let wanted: Vec<u64> = if alpha > 0.0 { vec![step, step + 1] } else { vec![step] };
+        for (slot, &s) in wanted.iter().enumerate() {
+            if dens[slot].step == Some(s) {
+                continue;
+            }
+            // Reuse the other slot's build if it already holds this step.
+            if slot == 0 && dens[1].step == Some(s) {
+                dens.swap(0, 1);
+                continue;
+            }
+            t.time("automaton", || sm.advance_to(s, &mut *tick))?;
+            let st = sm.state();
+            let src = if spec.fade && !st.timer.is_empty() { Source::with_fade(&st.cld, &st.timer, st.t_ext) } else { Source::new(&st.cld) };
+            t.time("density", || dens[slot].builder.update(&src))?;
+            dens[slot].step = Some(s);
+        }
+        let (g, o) = t.time("density", || -> Result<(DensityGrid, Occupancy)> {
+            if alpha > 0.0 {
+                let g = nimbus_density::blend(dens[0].builder.grid(), dens[1].builder.grid(), alpha as f32)?;
+                let o = Occupancy::blend(dens[0].builder.occupancy(), dens[1].builder.occupancy(), alpha as f32)?;
+                Ok((g, o))
+            } else {
+                Ok((dens[0].builder.grid().clone(), dens[0].builder.occupancy().clone()))
+            }
+        })?;
+        let (g, o) = (Arc::new(g), Arc::new(o));
+        self.cache = Some((key, g.clone(), o.clone()));
+        Ok((g, o))
+    }
+}
+
+/// The density of `frames` (increasing) exactly as a render sees it — simulated, smoothed and
+/// blended — handed to `sink` (for `nimbus export SCRIPT`).
+pub fn frame_densities(spec: &SceneSpec, plugins: &Plugins, frames: &[u32], mut sink: impl FnMut(u32, &DensityGrid) -> Result<()>) -> Result<()> {
+    let Some(&first) = frames.first() else { return Ok(()) };
+    let kernel: KernelSpec = plugins.registry.kernels.create(&spec.kernel.name, &spec.kernel.params).map_err(|e| spec.kernel.locate(e))?;
+    let mut t = Timings::default();
+    let mut fd = FrameDensity::new(spec, plugins, &kernel, first, None, &mut t)?;
+    for &f in frames {
+        let (g, _) = fd.at(spec, f, &mut t, &mut |_| {})?;
+        sink(f, &g)?;
+    }
+    Ok(())
+}
 
 #[derive(Debug, Clone, PartialEq)]
 struct LightKey {

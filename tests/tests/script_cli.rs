@@ -130,3 +130,28 @@ fn bad_input_is_refused_before_work_starts() {
     assert!(!ok && err.contains("does not exist") && err.contains("missing.rhai:1:"), "{err}");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn simulate_and_export_accept_scripts() {
+    let d = tmp("simexp");
+    let s = scene(&d);
+    let s = s.to_str().unwrap();
+    let csv = d.join("cov.csv");
+    let (ok, err) = run(&["simulate", s, "--steps", "12", "--coverage", csv.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(text.lines().count(), 14, "{text}");
+    assert!(text.lines().last().unwrap().split(',').nth(1).unwrap().parse::<f64>().unwrap() > 0.0);
+    let pat = d.join("v_####.vol");
+    let (ok, err) = run(&["export", s, "--frames", "2..4", "--out", pat.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    for f in [2, 3] {
+        let g = nimbus_density::volume::read_vol(&d.join(format!("v_{f:04}.vol"))).unwrap();
+        assert_eq!(g.dims.as_array(), [32, 32, 16]);
+        assert_eq!(g.bbox.min.to_array(), [-1.0, -1.0, 0.0]);
+        assert!(g.max_value() > 0.0);
+    }
+    let (ok, err) = run(&["export", s, "--frames", "20..30", "--out", pat.to_str().unwrap()]);
+    assert!(!ok && err.contains("outside the sequence"), "{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -14,6 +14,13 @@ use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
+    /// A scene script: export the density of its frames exactly as rendered (simulated,
+    /// smoothed with the script's kernel, blended between steps); --frames then takes a frame
+    /// range A..B.
+    script: Option<PathBuf>,
+    /// Override a script parameter (with SCRIPT).
+    #[arg(long = "set", value_name = "KEY=VALUE", requires = "script")]
+    set: Vec<String>,
     /// Grid size NXxNYxNZ for a seeded start (default 128x128x64).
     #[arg(long, value_name = "NXxNYxNZ")]
     grid: Option<String>,
@@ -218,6 +225,11 @@ fn frame_path(pattern: &Path, step: u64, several: bool) -> Result<PathBuf> {
 
 pub fn run(a: Args) -> Result<()> {
     Format::from_path(&a.out)?;
+    if let Some(script) = &a.script {
+        return crate::render::export_script(script, &a.set, a.frames.as_deref(), &|f, several| {
+            frame_path(&a.out, f as u64, several)
+        });
+    }
     let steps = selected_steps(&a)?;
     let several = steps.len() > 1;
     // Check every choice and output before any work starts.

@@ -260,3 +260,53 @@ pub fn simulate_script(script: &std::path::Path, o: &ScriptSim) -> Result<()> {
     eprintln!("{steps} steps in {:.3} s; coverage {:.6}", t.elapsed().as_secs_f64(), s.state().coverage());
     Ok(())
 }
+
+/// `nimbus export SCRIPT`: the density of the script's frames (or `frames`, a range A..B) as
+/// volumes; `path(frame, several)` names each file.
+pub fn export_script(
+    script: &std::path::Path,
+    sets: &[String],
+    frames: Option<&str>,
+    path: &dyn Fn(u32, bool) -> Result<PathBuf>,
+) -> Result<()> {
+    let mut opts = Options::default();
+    for kv in sets {
+        opts.set(kv)?;
+    }
+    let c = nimbus_script::compile_file(script, &opts)?;
+    let n = c.spec.frame_count;
+    let mut range = frames.map(plan::parse_frames).transpose()?.unwrap_or(0..n);
+    if range.end == u32::MAX {
+        range.end = n;
+    }
+    if range.start >= range.end || range.end > n {
+        return Err(Error::new(format!(
+            "frames {}..{} are outside the sequence, which has frames 0..{n}",
+            range.start, range.end
+        )));
+    }
+    let list: Vec<u32> = range.collect();
+    let several = list.len() > 1;
+    let mut paths = Vec::new();
+    for &f in &list {
+        let p = path(f, several)?;
+        if let Some(d) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+            nimbus_core::fsio::check_writable_dir(d)?;
+        }
+        paths.push(p);
+    }
+    let t = std::time::Instant::now();
+    let mut k = 0;
+    nimbus_scene::pipeline::frame_densities(&c.spec, &c.plugins, &list, |_, g| {
+        nimbus_density::volume::write_volume(&paths[k], g)?;
+        k += 1;
+        Ok(())
+    })?;
+    eprintln!(
+        "{} volume(s) in {:.2} s, first {}",
+        paths.len(),
+        t.elapsed().as_secs_f64(),
+        paths[0].display()
+    );
+    Ok(())
+}

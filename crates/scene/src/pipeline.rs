@@ -321,7 +321,9 @@ fn render_frames(
 
     // Density source.
     let last_step = plan.steps;
-    let ck = opts.checkpoints.then(|| spec.output.dir.join(".checkpoints").join(format!("{:016x}", sim_fingerprint(spec))));
+    let ck = opts
+        .checkpoints
+        .then(|| spec.output.dir.join(".checkpoints").join(format!("{:016x}", sim_fingerprint(spec))));
     let mut densities = FrameDensity::new(spec, plugins, &kernel, plan.frames[0], ck, t)?;
     report.resumed_from = densities.resumed_from();
 
@@ -335,7 +337,14 @@ fn render_frames(
             let mut tick = |now: u64| {
                 if let Some(p) = progress.as_mut() {
                     if now % 16 == 0 {
-                        p(&Progress { frames_done: done, frames_total: total, step: now, steps_total: last_step, elapsed: el, frame: None });
+                        p(&Progress {
+                            frames_done: done,
+                            frames_total: total,
+                            step: now,
+                            steps_total: last_step,
+                            elapsed: el,
+                            frame: None,
+                        });
                     }
                 }
             };
@@ -408,14 +417,27 @@ struct FrameDensity {
 }
 
 impl FrameDensity {
-    fn new(spec: &SceneSpec, plugins: &Plugins, kernel: &KernelSpec, first_frame: u32, checkpoints: Option<PathBuf>, t: &mut Timings) -> Result<FrameDensity> {
+    fn new(
+        spec: &SceneSpec,
+        plugins: &Plugins,
+        kernel: &KernelSpec,
+        first_frame: u32,
+        checkpoints: Option<PathBuf>,
+        t: &mut Timings,
+    ) -> Result<FrameDensity> {
         let mut fd = FrameDensity { sim: None, dens: Vec::new(), fixed: None, cache: None };
         match &spec.source {
             DensitySource::Simulate(s) => {
                 let first = spec.frame_step(first_frame).0;
-                fd.sim = Some(t.time("automaton", || Sim::new(s, spec.bbox, spec.seed, plugins, checkpoints, first))?);
+                fd.sim =
+                    Some(t.time("automaton", || {
+                        Sim::new(s, spec.bbox, spec.seed, plugins, checkpoints, first)
+                    })?);
                 for _ in 0..2 {
-                    fd.dens.push(StepDensity { builder: DensityBuilder::new(kernel.clone(), s.dims, spec.bbox, BRICK)?, step: None });
+                    fd.dens.push(StepDensity {
+                        builder: DensityBuilder::new(kernel.clone(), s.dims, spec.bbox, BRICK)?,
+                        step: None,
+                    });
                 }
             }
             DensitySource::Volume { path, bbox } => {
@@ -425,7 +447,11 @@ impl FrameDensity {
             }
             DensitySource::State { dir } => {
                 let st = nimbus_automaton::io::load(dir)?.state;
-                let src = if spec.fade && !st.timer.is_empty() { Source::with_fade(&st.cld, &st.timer, st.t_ext) } else { Source::new(&st.cld) };
+                let src = if spec.fade && !st.timer.is_empty() {
+                    Source::with_fade(&st.cld, &st.timer, st.t_ext)
+                } else {
+                    Source::new(&st.cld)
+                };
                 let mut b = DensityBuilder::new(kernel.clone(), st.dims, spec.bbox, BRICK)?;
                 t.time("density", || b.rebuild(&src))?;
                 let (g, o) = b.into_parts();
@@ -440,7 +466,13 @@ impl FrameDensity {
     }
 
     /// Density and occupancy of frame `f` (frames must come in increasing order).
-    fn at(&mut self, spec: &SceneSpec, f: u32, t: &mut Timings, tick: &mut dyn FnMut(u64)) -> Result<(Arc<DensityGrid>, Arc<Occupancy>)> {
+    fn at(
+        &mut self,
+        spec: &SceneSpec,
+        f: u32,
+        t: &mut Timings,
+        tick: &mut dyn FnMut(u64),
+    ) -> Result<(Arc<DensityGrid>, Arc<Occupancy>)> {
         if let Some((g, o)) = &self.fixed {
             return Ok((g.clone(), o.clone()));
         }
@@ -465,14 +497,19 @@ impl FrameDensity {
             }
             t.time("automaton", || sm.advance_to(s, &mut *tick))?;
             let st = sm.state();
-            let src = if spec.fade && !st.timer.is_empty() { Source::with_fade(&st.cld, &st.timer, st.t_ext) } else { Source::new(&st.cld) };
+            let src = if spec.fade && !st.timer.is_empty() {
+                Source::with_fade(&st.cld, &st.timer, st.t_ext)
+            } else {
+                Source::new(&st.cld)
+            };
             t.time("density", || dens[slot].builder.update(&src))?;
             dens[slot].step = Some(s);
         }
         let (g, o) = t.time("density", || -> Result<(DensityGrid, Occupancy)> {
             if alpha > 0.0 {
                 let g = nimbus_density::blend(dens[0].builder.grid(), dens[1].builder.grid(), alpha as f32)?;
-                let o = Occupancy::blend(dens[0].builder.occupancy(), dens[1].builder.occupancy(), alpha as f32)?;
+                let o =
+                    Occupancy::blend(dens[0].builder.occupancy(), dens[1].builder.occupancy(), alpha as f32)?;
                 Ok((g, o))
             } else {
                 Ok((dens[0].builder.grid().clone(), dens[0].builder.occupancy().clone()))
@@ -486,9 +523,18 @@ impl FrameDensity {
 
 /// The density of `frames` (increasing) exactly as a render sees it — simulated, smoothed and
 /// blended — handed to `sink` (for `nimbus export SCRIPT`).
-pub fn frame_densities(spec: &SceneSpec, plugins: &Plugins, frames: &[u32], mut sink: impl FnMut(u32, &DensityGrid) -> Result<()>) -> Result<()> {
+pub fn frame_densities(
+    spec: &SceneSpec,
+    plugins: &Plugins,
+    frames: &[u32],
+    mut sink: impl FnMut(u32, &DensityGrid) -> Result<()>,
+) -> Result<()> {
     let Some(&first) = frames.first() else { return Ok(()) };
-    let kernel: KernelSpec = plugins.registry.kernels.create(&spec.kernel.name, &spec.kernel.params).map_err(|e| spec.kernel.locate(e))?;
+    let kernel: KernelSpec = plugins
+        .registry
+        .kernels
+        .create(&spec.kernel.name, &spec.kernel.params)
+        .map_err(|e| spec.kernel.locate(e))?;
     let mut t = Timings::default();
     let mut fd = FrameDensity::new(spec, plugins, &kernel, first, None, &mut t)?;
     for &f in frames {

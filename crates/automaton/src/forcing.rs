@@ -230,24 +230,27 @@ fn one() -> u32 {
 }
 
 impl StepForcing {
-    /// No forcing at all: the deterministic rules alone.
+    /// No forcing at all: the deterministic rules alone. (Its `ext_mode` is `Seed`, the mode
+    /// callers get when they add sources to it with `..StepForcing::none()`.)
     pub fn none() -> StepForcing {
         StepForcing {
             sources: Vec::new(),
             background_ext: 0.0,
-            ext_mode: ExtMode::Remove,
+            ext_mode: ExtMode::Seed,
             supply_interval: 1,
             wind: None,
         }
     }
 
-    /// The default scene of `nimbus simulate`: two overlapping [`Ellipsoid::lucky`] sources low
-    /// in the grid, a weak background extinction (0.005) that erodes the §2.3 random start,
+    /// The default scene of `nimbus simulate`: two overlapping [`Ellipsoid::lucky`] sources (with
+    /// p_ext 0.02) low in the grid, a weak background extinction (0.005) that erodes the §2.3 random start,
     /// Dobashi 2000 removal, supply every 5 steps (as LuckyCloud), no wind.
     pub fn default_for(dims: Dims) -> StepForcing {
         let [nx, ny, nz] = dims.as_array().map(|n| n as f64);
-        let src = |cx: f64, cy: f64, cz: f64, r: f64| {
-            Ellipsoid::lucky([cx * nx, cy * ny, cz * nz], [r * nx, r * ny, 0.6 * r * nz])
+        // Removal cell by cell wants a weaker p_ext than LuckyCloud's on grids of 64–256 cells.
+        let src = |cx: f64, cy: f64, cz: f64, r: f64| Ellipsoid {
+            p_ext: 0.02,
+            ..Ellipsoid::lucky([cx * nx, cy * ny, cz * nz], [r * nx, r * ny, 0.6 * r * nz])
         };
         StepForcing {
             sources: vec![src(0.4, 0.45, 0.35, 0.22), src(0.62, 0.55, 0.4, 0.16)],

@@ -488,3 +488,52 @@ pub(crate) fn stencil_one(
     let g = [Group { dy: o[1], dz: o[2], dxs: vec![o[0]] }];
     stencil(d, wpr, b, words, &g, k, f, edges);
 }
+
+/// The forcing and wind of a step applied to an already computed next state `dst` (for rules
+/// that compute the next state elsewhere, e.g. truth tables): exactly what [`step`] does after
+/// the rules, layer by layer.
+pub fn post(dst: &mut State, forcing: Option<&Active>, shift: &[(i64, i64)], parallel: bool) {
+    let moved_any = shift.iter().any(|s| *s != (0, 0));
+    if forcing.is_none() && !moved_any {
+        return;
+    }
+    let d = dst.dims;
+    let wpr = d.nx.div_ceil(64);
+    let plane = wpr * d.ny;
+    let tb = dst.timer.len();
+    let threads = if parallel { rayon::current_num_threads() } else { 1 };
+    let per = if threads <= 1 { d.nz } else { d.nz.div_ceil(threads * 4).max(1) };
+    let chunk = per * plane;
+    let State { hum, act, cld, ext, timer, .. } = dst;
+    let mut outs: Vec<std::slice::ChunksMut<'_, u64>> = [hum, act, cld, ext]
+        .into_iter()
+        .chain(timer.iter_mut())
+        .map(|g| g.words_mut().chunks_mut(chunk))
+        .collect();
+    let mut slabs: Vec<(usize, Vec<&mut [u64]>)> = Vec::new();
+    for s in 0..d.nz.div_ceil(per) {
+        slabs.push((s * per, outs.iter_mut().map(|it| it.next().expect("slab count")).collect()));
+    }
+    let job = |(k0, mut planes): (usize, Vec<&mut [u64]>)| {
+        let mut scratch = if moved_any { vec![0u64; plane * (4 + tb)] } else { Vec::new() };
+        for k in k0..(k0 + per).min(d.nz) {
+            let off = (k - k0) * plane;
+            if let Some(fc) = forcing {
+                let mut outv: Vec<&mut [u64]> = planes.iter_mut().map(|p| &mut p[off..off + plane]).collect();
+                apply_forcing(fc, k, k * plane, tb, &mut outv);
+            }
+            let sh = shift.get(k).copied().unwrap_or((0, 0));
+            if sh != (0, 0) {
+                for (v, p) in planes.iter().enumerate() {
+                    scratch[v * plane..(v + 1) * plane].copy_from_slice(&p[off..off + plane]);
+                }
+                advect(d, sh, &scratch, &mut planes, off, 4 + tb);
+            }
+        }
+    };
+    if threads <= 1 || slabs.len() == 1 {
+        slabs.into_iter().for_each(job);
+    } else {
+        slabs.into_par_iter().for_each(job);
+    }
+}

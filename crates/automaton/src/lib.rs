@@ -132,6 +132,8 @@ pub struct Automaton {
     pub forcing: StepForcing,
     cache: Option<(Vec<Ellipsoid>, f64, Fields)>,
     wind: WindAcc,
+    /// A truth-table rule replacing the offset rule's eqs. 1–8 (forcing and wind still apply).
+    table: Option<table::CompiledTable>,
 }
 
 impl Automaton {
@@ -155,11 +157,24 @@ impl Automaton {
             forcing: StepForcing::none(),
             cache: None,
             wind: WindAcc::default(),
+            table: None,
         })
     }
 
     pub fn rule(&self) -> &RuleSpec {
         &self.rule.spec
+    }
+
+    /// Step with a truth-table rule instead of the offset rule (None: back to the offset rule).
+    /// The forcing and wind of each step still apply after the table. Saved states record the
+    /// offset rule; pass the table again when continuing.
+    pub fn set_table(&mut self, t: Option<&TableRule>) -> Result<()> {
+        self.table = t.map(table::CompiledTable::new).transpose()?;
+        Ok(())
+    }
+
+    pub fn table(&self) -> Option<&TableRule> {
+        self.table.as_ref().map(|t| &t.rule)
     }
 
     /// One step with [`Automaton::forcing`].

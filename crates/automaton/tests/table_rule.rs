@@ -120,3 +120,26 @@ fn bad_tables_are_errors() {
     let huge = vec![vec![[1, 0, 0]; 4000]; 3];
     assert!(TableRule::from_fn("h", huge, vec![Var::Act; 3], Boundary::Removed, |_, _| 0).is_err());
 }
+
+#[test]
+fn automaton_with_a_table_applies_forcing_and_wind_like_the_native_rule() {
+    use nimbus_automaton::{Automaton, StepForcing, Wind};
+    let d = dims(130, 64, 90);
+    let mut f = StepForcing::default_for(d);
+    f.supply_interval = 1;
+    f.background_ext = 0.05;
+    f.wind = Some(Wind { direction: [1.0, -0.5], speed: (0..d.nz).map(|k| 0.1 * k as f64).collect() });
+    let table = nimbus_automaton::bench::fan2014_table().unwrap();
+    let mut native = Automaton::new(&RuleSpec::fan2014(), d, 9).unwrap();
+    let mut tabled = Automaton::new(&RuleSpec::fan2014(), d, 9).unwrap();
+    tabled.set_table(Some(&table)).unwrap();
+    assert!(tabled.table().is_some());
+    for mode in [nimbus_automaton::ExtMode::Remove, nimbus_automaton::ExtMode::Seed] {
+        f.ext_mode = mode;
+        for _ in 0..6 {
+            pool(2).install(|| native.step_with(&f)).unwrap();
+            pool(3).install(|| tabled.step_with(&f)).unwrap();
+            assert_eq!(native.state, tabled.state, "{mode:?} step {}", native.state.step);
+        }
+    }
+}

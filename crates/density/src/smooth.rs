@@ -293,9 +293,15 @@ impl Compiled {
                 }
             }
         } else {
+            let x_inside = bx >= 0 && bx as usize + wx <= d.nx;
             for zz in 0..w {
                 for yy in 0..w {
-                    let v = row_bits(g, by + yy as isize, bz + zz as isize, bx, wx, self.periodic);
+                    let (j, k) = (by + yy as isize, bz + zz as isize);
+                    let v = match (x_inside, wrap(j, d.ny, self.periodic), wrap(k, d.nz, self.periodic)) {
+                        (_, None, _) | (_, _, None) => 0,
+                        (true, Some(j), Some(k)) => extract(g.row(j, k), bx as usize, wx),
+                        _ => row_bits(g, j, k, bx, wx, self.periodic),
+                    };
                     bits[zz * w + yy] = v;
                     any |= v;
                 }

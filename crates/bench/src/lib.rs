@@ -7,7 +7,7 @@
 pub mod engines;
 pub mod front;
 pub mod machine;
-pub mod plugins;
+pub mod pareto;
 pub mod procedural;
 pub mod refcache;
 pub mod report;
@@ -100,6 +100,8 @@ pub struct BenchOptions {
     pub allow_debug: bool,
     /// Seed of the benchmark scenes.
     pub seed: u64,
+    /// Grid sizes for `scenes` (None: Table 2's five).
+    pub grids: Option<Vec<nimbus_core::Dims>>,
     /// The command line, recorded in the report.
     pub command: String,
 }
@@ -113,6 +115,7 @@ impl Default for BenchOptions {
             out: PathBuf::from("bench-out"),
             allow_debug: false,
             seed: 1,
+            grids: None,
             command: "nimbus bench".into(),
         }
     }
@@ -154,8 +157,10 @@ fn dispatch(area: Area, opts: &BenchOptions) -> Result<()> {
         Area::Density => engines::density(opts),
         Area::Phase => engines::phase(opts),
         Area::Render => engines::render(opts),
+        Area::Light => engines::light(opts),
+        Area::Path => engines::path(opts),
         Area::Scenes => table2::run(opts),
-        other => engines::missing(other.name()),
+        Area::Pareto => pareto::run(opts),
     }
 }
 

@@ -26,8 +26,8 @@ pub struct ExrOptions {
 }
 
 /// Lossless EXR compression. Measured at 512×512 float32 on this machine (see
-/// bench-notes/output.md): ZIP ≈ 25 ms (2 threads) for ~35 % of the raw size, RLE ≈ 7 ms for
-/// ~90 %, none ≈ 3 ms.
+/// bench-notes/output.md): ZIP ≈ 45 ms for ~35 % of the raw size, RLE ≈ 7–10 ms for ~90 %,
+/// none ≈ 3 ms.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ExrCompression {
     /// ZIP over blocks of 16 scanlines: small files, the usual choice.
@@ -62,10 +62,6 @@ impl ExrCompression {
     }
 }
 
-/// Images with more pixels than this are compressed on the exr crate's thread pool (blocks are
-/// written in increasing order either way, so the bytes are the same).
-const PARALLEL_PIXELS: usize = 1 << 16;
-
 /// What [`read_exr_info`] learnt about the file besides its pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ExrInfo {
@@ -74,11 +70,11 @@ pub struct ExrInfo {
 }
 
 /// Encode the image as EXR bytes.
+///
+/// Compression runs on the calling thread: the exr crate's parallel mode builds a new thread pool
+/// per image, which measured 4–7× slower than serial on this loaded 2-core machine
+/// (bench-notes/output.md) and would compete with the renderer's pool.
 pub fn encode_exr(img: &Image, opts: ExrOptions) -> Result<Vec<u8>> {
-    encode_exr_with(img, opts, img.data.len() > PARALLEL_PIXELS)
-}
-
-fn encode_exr_with(img: &Image, opts: ExrOptions, parallel: bool) -> Result<Vec<u8>> {
     check_image(img, "write an EXR of")?;
     let (w, h) = (img.width as usize, img.height as usize);
     let px = |p: Vec2<usize>| img.data[p.y() * w + p.x()];
@@ -94,12 +90,7 @@ fn encode_exr_with(img: &Image, opts: ExrOptions, parallel: bool) -> Result<Vec<
                 (f16::from_f32(r), f16::from_f32(g), f16::from_f32(b), f16::from_f32(a))
             }),
         );
-        let w = ExrImage::from_layer(layer);
-        if parallel {
-            w.write().to_buffered(&mut out)
-        } else {
-            w.write().non_parallel().to_buffered(&mut out)
-        }
+        ExrImage::from_layer(layer).write().non_parallel().to_buffered(&mut out)
     } else {
         let layer = Layer::new(
             (w, h),
@@ -110,12 +101,7 @@ fn encode_exr_with(img: &Image, opts: ExrOptions, parallel: bool) -> Result<Vec<
                 (r, g, b, a)
             }),
         );
-        let w = ExrImage::from_layer(layer);
-        if parallel {
-            w.write().to_buffered(&mut out)
-        } else {
-            w.write().non_parallel().to_buffered(&mut out)
-        }
+        ExrImage::from_layer(layer).write().non_parallel().to_buffered(&mut out)
     };
     result.map_err(|e| Error::new(format!("cannot encode the EXR image: {e}")))?;
     Ok(out.into_inner())
@@ -151,11 +137,13 @@ pub fn decode_exr(bytes: &[u8]) -> Result<(Image, ExrInfo)> {
             "the EXR image",
         )?;
     }
-    let has_alpha = meta
-        .headers
-        .first()
-        .map(|h| h.channels.list.iter().any(|c| c.name.eq_case_insensitive("A")))
-        .unwrap_or(false);
+    let has = |name: &str| {
+        meta.headers.first().is_some_and(|h| h.channels.list.iter().any(|c| c.name.eq_case_insensitive(name)))
+    };
+    let has_alpha = has("A");
+    if !has("R") && has("Y") {
+        return decode_grey(bytes).map(|img| (img, ExrInfo { has_alpha }));
+    }
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
@@ -178,9 +166,36 @@ pub fn decode_exr(bytes: &[u8]) -> Result<(Image, ExrInfo)> {
     Ok((img, ExrInfo { has_alpha }))
 }
 
+/// A luminance-only (Y, optional A) EXR as grey RGB.
+fn decode_grey(bytes: &[u8]) -> Result<Image> {
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .specific_channels()
+        .required("Y")
+        .optional("A", 1.0f32)
+        .collect_pixels(
+            |size: Vec2<usize>, _| Image::new(size.width() as u32, size.height() as u32),
+            |img: &mut Image, p: Vec2<usize>, (y, a): (f32, f32)| {
+                let w = img.width as usize;
+                img.data[p.y() * w + p.x()] = [y, y, y, a];
+            },
+        )
+        .first_valid_layer()
+        .all_attributes()
+        .non_parallel()
+        .from_buffered(Cursor::new(bytes))
+        .map_err(|e| bad_exr(format!("{e}")))?;
+    let img = image.layer_data.channel_data.pixels;
+    if img.width == 0 || img.height == 0 {
+        return Err(bad_exr("the image is empty".into()));
+    }
+    Ok(img)
+}
+
 fn bad_exr(why: String) -> Error {
     Error::new(format!("not a readable RGB EXR image: {why}"))
-        .with_help("give a single-part OpenEXR file with R, G and B channels (A optional)")
+        .with_help("give an OpenEXR file with R, G and B channels, or a grey Y channel (A optional)")
 }
 
 #[cfg(test)]
@@ -227,13 +242,13 @@ mod tests {
     }
 
     #[test]
-    fn every_compression_round_trips_and_parallel_bytes_equal_serial() {
+    fn every_compression_round_trips_deterministically() {
         let img = random_image(300, 230, 9);
         for compression in [ExrCompression::Zip, ExrCompression::Rle, ExrCompression::None] {
             for half in [false, true] {
                 let o = ExrOptions { half, compression };
-                let serial = encode_exr_with(&img, o, false).unwrap();
-                assert_eq!(serial, encode_exr_with(&img, o, true).unwrap(), "{o:?}");
+                let serial = encode_exr(&img, o).unwrap();
+                assert_eq!(serial, encode_exr(&img, o).unwrap(), "{o:?}");
                 let (back, _) = decode_exr(&serial).unwrap();
                 if !half {
                     assert_eq!(back, img);
@@ -272,19 +287,11 @@ mod tests {
 
     #[test]
     fn reads_mitsuba_rgb_without_alpha() {
-        let p = Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../../shared/reference/mitsuba-check/full.exr"
-        ));
-        let p = if p.exists() {
-            p.to_path_buf()
-        } else {
-            Path::new("/work/shared/reference/mitsuba-check/full.exr").to_path_buf()
-        };
-        if !p.exists() {
-            eprintln!("skipping: {} not present", p.display());
+        let Some(dir) = crate::mitsuba_dir() else {
+            eprintln!("skipping: Mitsuba reference images not present");
             return;
-        }
+        };
+        let p = dir.join("full.exr");
         let (img, info) = read_exr_info(&p).unwrap();
         assert!(!info.has_alpha);
         assert_eq!((img.width, img.height), (96, 96));
@@ -293,6 +300,22 @@ mod tests {
         let c = img.get(0, 0);
         assert!(c[0] == c[1] && c[1] == c[2]);
         assert!((c[0] - 0.08).abs() < 0.02, "{c:?}");
+    }
+
+    #[test]
+    fn reads_grey_y_channel_as_rgb() {
+        use exr::prelude::{Image as ExrImage, WritableImage};
+        let d = tmpdir("grey");
+        let p = d.join("y.exr");
+        let pixels = SpecificChannels::build()
+            .with_channel("Y")
+            .with_pixel_fn(|q: Vec2<usize>| (q.x() as f32 * 0.5 + q.y() as f32,));
+        ExrImage::from_channels((5, 3), pixels).write().to_file(&p).unwrap();
+        let (img, info) = read_exr_info(&p).unwrap();
+        assert!(!info.has_alpha);
+        assert_eq!((img.width, img.height), (5, 3));
+        assert_eq!(img.get(4, 2), [4.0, 4.0, 4.0, 1.0]);
+        std::fs::remove_dir_all(&d).unwrap();
     }
 
     #[test]

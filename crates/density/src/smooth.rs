@@ -469,27 +469,39 @@ impl Compiled {
                 a[e] += x[e];
             }
         }
-        for zz in 0..w {
-            if !s.layer[zz] {
-                continue; // its y sums are never read
-            }
-            let layer = &xs[zz * w..(zz + 1) * w];
-            for y in 0..E {
-                let mut a = [0i16; XB];
-                for x in &layer[y..y + N] {
-                    add(&mut a, x);
-                }
-                ys[zz * E + y] = a;
+        #[inline(always)]
+        fn slide(a: &mut [i16; XB], enter: &[i16; XB], leave: &[i16; XB]) {
+            for e in 0..XB {
+                a[e] += enter[e] - leave[e];
             }
         }
-        for z in 0..E {
-            for y in 0..E {
-                let mut a = [0i16; XB];
-                for dz in 0..N {
-                    if s.layer[z + dz] {
-                        add(&mut a, &ys[(z + dz) * E + y]);
-                    }
-                }
+        // y pass: a window sum sliding along y (exact in integers).
+        for zz in 0..w {
+            let out = &mut ys[zz * E..(zz + 1) * E];
+            if !s.layer[zz] {
+                out.fill([0; XB]);
+                continue;
+            }
+            let layer = &xs[zz * w..(zz + 1) * w];
+            let mut a = [0i16; XB];
+            for x in &layer[..N] {
+                add(&mut a, x);
+            }
+            out[0] = a;
+            for y in 1..E {
+                slide(&mut a, &layer[y + N - 1], &layer[y - 1]);
+                out[y] = a;
+            }
+        }
+        // z pass, sliding along z.
+        for y in 0..E {
+            let mut a = [0i16; XB];
+            for dz in 0..N {
+                add(&mut a, &ys[dz * E + y]);
+            }
+            s.counts[y] = a;
+            for z in 1..E {
+                slide(&mut a, &ys[(z + N - 1) * E + y], &ys[(z - 1) * E + y]);
                 s.counts[z * E + y] = a;
             }
         }

@@ -676,17 +676,22 @@ impl Ctx<'_> {
                 let first = q * sa + lo * su + v as usize * sv;
                 let src = &out[lo - u0..hi - u0];
                 if su == 1 {
-                    // Contiguous span: a loop per output the compiler vectorises.
-                    for (k, o) in outs.iter().enumerate() {
-                        // SAFETY: each cell of the volume is emitted by exactly one worker once.
-                        let dst = unsafe { o.slice(first, src.len()) };
-                        if self.accumulate {
-                            for (d, &x) in dst.iter_mut().zip(src) {
-                                *d += emit(x)[k];
+                    // Contiguous spans, one per output, written in one loop (emit once per cell).
+                    // SAFETY: each cell of the volume is emitted by exactly one worker once.
+                    let mut dst: [&mut [f32]; N] =
+                        outs.each_ref().map(|o| unsafe { o.slice(first, src.len()) });
+                    if self.accumulate {
+                        for (t, &x) in src.iter().enumerate() {
+                            let v = emit(x);
+                            for k in 0..N {
+                                dst[k][t] += v[k];
                             }
-                        } else {
-                            for (d, &x) in dst.iter_mut().zip(src) {
-                                *d = emit(x)[k];
+                        }
+                    } else {
+                        for (t, &x) in src.iter().enumerate() {
+                            let v = emit(x);
+                            for k in 0..N {
+                                dst[k][t] = v[k];
                             }
                         }
                     }

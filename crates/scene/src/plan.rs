@@ -79,8 +79,13 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
     }
 
     // Plug-ins must be creatable with their parameters (errors point at the script line).
-    plugins.kernels.create(&spec.kernel.name, &spec.kernel.params).map_err(|e| spec.kernel.locate(e))?;
     plugins
+        .registry
+        .kernels
+        .create(&spec.kernel.name, &spec.kernel.params)
+        .map_err(|e| spec.kernel.locate(e))?;
+    plugins
+        .registry
         .renderers
         .create(&spec.renderer.name, &renderer_params(spec)?)
         .map_err(|e| spec.renderer.locate(e))?;
@@ -99,8 +104,17 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
         DensitySource::State { dir } => crate::engines::state_dims(dir)?,
     };
     let cells = dims.cells() as u64;
+    let panels = 1 + spec.panels.len() as u64;
     let image = spec.width as u64 * spec.height as u64 * 16 * 3;
-    let memory = (cells as f64 * crate::BYTES_PER_CELL) as u64 + image;
+    let held = if panels > 1 {
+        spec.width as u64 * spec.height as u64 * 16 * panels * (range.end - range.start) as u64
+    } else {
+        0
+    };
+    let memory = (cells as f64 * crate::BYTES_PER_CELL) as u64 + image + held;
+    for (label, p) in &spec.panels {
+        plan(p, plugins, Some(range.clone()), false).map_err(|e| e.context(format!("panel {label}")))?;
+    }
     check_memory(memory, &format!("rendering a {dims} grid at {}x{}", spec.width, spec.height))?;
 
     // The output folder must be writable.
@@ -123,10 +137,10 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
                 "automaton",
                 steps > 0 || !frames.is_empty(),
                 format!(
-                    "{} grid, {steps} steps at {} steps/s (+{} warm-up), checkpoints every {} steps",
+                    "{} grid, steps 0..{steps} ({} of warm-up, then {} steps/s), checkpoints every {} steps",
                     sim.dims,
-                    sim.rate,
                     sim.warmup,
+                    sim.rate,
                     crate::sim::CHECKPOINT_EVERY
                 ),
             );
@@ -135,8 +149,10 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
             pass(
                 "extinction",
                 ext,
-                if ext {
+                if rule.has_ext() {
                     format!("ext wave over {} offsets, T_ext = {}", rule.ext_offsets.len(), rule.t_ext)
+                } else if ext {
+                    format!("forcing extinction ({}) only; the rule has no ext wave", sim.forcing.ext_mode)
                 } else {
                     "skipped: neither the rule nor the forcing has extinction, so no ext work".into()
                 },
@@ -257,6 +273,18 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
             if skipped > 0 { format!(" ({skipped} complete frame(s) skipped)") } else { String::new() }
         ),
     );
+    if !spec.panels.is_empty() {
+        passes.push(Pass {
+            name: "panels",
+            runs: true,
+            why: format!(
+                "{} panels side by side: {}{}",
+                panels,
+                spec.label,
+                spec.panels.iter().map(|(l, _)| format!(", {l}")).collect::<String>()
+            ),
+        });
+    }
     if range.start > 0 || range.end < n {
         passes.push(Pass {
             name: "range",

@@ -72,7 +72,14 @@ fn single_scatter_light(s: &VolumeScene, with_sky: bool) -> LightVolume {
             }
         }
     }
-    LightVolume { dims: d, bbox: g.bbox, sun, ms: vec![], sky: if with_sky { sky } else { vec![] } }
+    LightVolume {
+        dims: d,
+        bbox: g.bbox,
+        sun,
+        ms: vec![],
+        sky: if with_sky { sky } else { vec![] },
+        sky_dir: Default::default(),
+    }
 }
 
 /// Compare fine raster and march images with a single-scattering path-traced one.

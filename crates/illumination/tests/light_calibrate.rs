@@ -398,3 +398,102 @@ fn images_against_mitsuba() {
         println!("{name:<78} {:>8.1} {:>8.1} {n:>7}", 100.0 * e, 100.0 * b);
     }
 }
+
+/// `single` through the reference eye pass against the path tracer's single-scattering mode,
+/// pixel by pixel (12×12 pixels = 8×8 blocks of the Mitsuba view), within noise.
+#[test]
+fn single_matches_path_tracer_single_mode() {
+    let Some(scene) = mitsuba_scene() else { return };
+    let cam = nimbus_core::Camera {
+        origin: Vec3::new(2.3, -2.1, 1.2),
+        target: Vec3::new(0.0, 0.0, 0.5),
+        up: Vec3::Z,
+        fov: 32.0,
+        width: 12,
+        height: 12,
+    };
+    let pt = nimbus_illumination::PathTracer {
+        spp: 1024,
+        seed: 5,
+        mode: nimbus_illumination::PathMode::SingleScatter,
+        max_depth: None,
+    };
+    let reference = pt.render(&scene, &cam).unwrap();
+    let v = model("single", &[]).compute(&scene).unwrap();
+    let mine = eye_pass(&scene, &v, 12, 8, true);
+    let (mut sum_d, mut sum_r, mut var, mut worst) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for (k, &(rad, alpha)) in mine.iter().enumerate() {
+        let px = reference.image.data[k];
+        let r = ((px[0] + px[1] + px[2]) / 3.0) as f64;
+        let se = reference.stderr[k] as f64;
+        if alpha < 0.2 {
+            continue;
+        }
+        let excess = ((rad - r).abs() - 3.0 * se).max(0.0) / r;
+        worst = worst.max(excess);
+        sum_d += rad - r;
+        sum_r += r;
+        var += se * se;
+    }
+    let bias = sum_d / sum_r;
+    let bias_se = var.sqrt() / sum_r;
+    println!(
+        "single vs path tracer single mode: bias {:.2} % ± {:.2} %, worst pixel beyond 3σ {:.1} %",
+        100.0 * bias,
+        100.0 * bias_se,
+        100.0 * worst
+    );
+    assert!(bias.abs() <= 0.02 + 3.0 * bias_se, "bias {bias}");
+    assert!(worst <= 0.08, "a pixel is {worst} beyond noise");
+}
+
+/// Every model against the path tracer's full mode on the Mitsuba view (printed; the numbers
+/// behind docs/light.md's choice of `octaves`).
+#[test]
+#[ignore]
+fn models_against_path_tracer_full_mode() {
+    let Some(scene) = mitsuba_scene() else { return };
+    let cam = nimbus_core::Camera {
+        origin: Vec3::new(2.3, -2.1, 1.2),
+        target: Vec3::new(0.0, 0.0, 0.5),
+        up: Vec3::Z,
+        fov: 32.0,
+        width: 12,
+        height: 12,
+    };
+    let pt = nimbus_illumination::PathTracer {
+        spp: 512,
+        seed: 9,
+        mode: nimbus_illumination::PathMode::Full,
+        max_depth: None,
+    };
+    let t = std::time::Instant::now();
+    let reference = pt.render(&scene, &cam).unwrap();
+    println!("path tracer full, 12x12 at 512 spp: {:.1} s", t.elapsed().as_secs_f64());
+    for (name, kv) in [
+        ("single", vec![]),
+        ("mfs", vec![]),
+        ("octaves", vec![]),
+        ("octaves", vec![("c", "0.8"), ("b", "0.5")]),
+        ("octaves", vec![("c", "0.7"), ("b", "0.4")]),
+    ] {
+        let v = model(name, &kv).compute(&scene).unwrap();
+        let mine = eye_pass(&scene, &v, 12, 8, true);
+        let (mut abs, mut d, mut r_sum) = (0.0f64, 0.0f64, 0.0f64);
+        for (k, &(rad, alpha)) in mine.iter().enumerate() {
+            if alpha < 0.2 {
+                continue;
+            }
+            let px = reference.image.data[k];
+            let r = ((px[0] + px[1] + px[2]) / 3.0) as f64;
+            abs += (rad - r).abs();
+            d += rad - r;
+            r_sum += r;
+        }
+        println!(
+            "{name} {kv:?} vs path tracer full: |err| {:.1} %, bias {:.1} %",
+            100.0 * abs / r_sum,
+            100.0 * d / r_sum
+        );
+    }
+}

@@ -678,8 +678,7 @@ impl Ctx<'_> {
                 if su == 1 {
                     // Contiguous spans, one per output, written in one loop (emit once per cell).
                     // SAFETY: each cell of the volume is emitted by exactly one worker once.
-                    let dst: [&mut [f32]; N] =
-                        outs.each_ref().map(|o| unsafe { o.slice(first, src.len()) });
+                    let dst: [&mut [f32]; N] = outs.each_ref().map(|o| unsafe { o.slice(first, src.len()) });
                     if self.accumulate {
                         for (t, &x) in src.iter().enumerate() {
                             let v = emit(x);

@@ -614,3 +614,52 @@ fn monte_carlo_reference_white_furnace_and_black_medium() {
     assert_eq!(r.ms, 0.0);
     assert!(r.sky > 0.0 && r.sky < 1.0, "{r:?}");
 }
+
+#[test]
+fn degenerate_grids_bricks_and_empty_scenes() {
+    let configs: Vec<(&str, Vec<(&str, &str)>)> = vec![
+        ("single", vec![]),
+        ("single", vec![("integrator", "lattice")]),
+        ("single", vec![("integrator", "sweep"), ("sky", "unoccluded")]),
+        ("mfs", vec![("form", "harris")]),
+        ("mfs", vec![]),
+        ("octaves", vec![("diffuse", "1"), ("sky", "none")]),
+    ];
+    let suns = [Vec3::Z, -Vec3::X, Vec3::new(0.3, -0.8, 0.2), Vec3::new(1.0, 1.0, 1.0)];
+    let mut rng = SplitMix64::stream(81, 0, 0, 0);
+    for (nx, ny, nz) in [(1, 1, 1), (1, 5, 1), (2, 1, 3), (7, 3, 1), (9, 9, 9)] {
+        for brick in [1, 2, 8] {
+            let dims = Dims::new(nx, ny, nz, 4.0).unwrap();
+            let bbox = Bbox::new(Vec3::ZERO, Vec3::new(nx as f32, ny as f32 * 0.5, nz as f32 * 2.0)).unwrap();
+            for empty in [false, true] {
+                let data =
+                    (0..dims.cells()).map(|_| if empty { 0.0 } else { rng.next_f32() * 3.0 }).collect();
+                let grid = DensityGrid::from_data(dims, bbox, data).unwrap();
+                for sun in suns {
+                    let mut scene = scene_from(grid.clone(), 2.0, 0.9, sun, 0.5);
+                    scene.occupancy = Arc::new(Occupancy::build(&scene.density, brick));
+                    for (name, kv) in &configs {
+                        let v = model(name, kv).compute(&scene).unwrap();
+                        let what = format!("{name} {kv:?} {dims} brick {brick} empty {empty} sun {sun}");
+                        check_bounds(&v, 0.5, &what);
+                        assert_eq!(v.sun.len(), dims.cells(), "{what}");
+                        if empty {
+                            assert!(v.sun.iter().all(|x| *x == 0.0), "{what}: empty bricks hold 0");
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn mismatched_occupancy_is_an_error_not_a_panic() {
+    let a = random_scene(91, Dims::new(16, 16, 16, 4.0).unwrap(), 4.0, Vec3::Z);
+    let mut b = random_scene(92, Dims::new(24, 16, 16, 4.0).unwrap(), 4.0, Vec3::Z);
+    b.occupancy = a.occupancy.clone();
+    for name in ["single", "mfs", "octaves"] {
+        let e = model(name, &[]).compute(&b).unwrap_err();
+        assert!(e.message.contains("occupancy") && e.help.is_some(), "{e}");
+    }
+}

@@ -4,7 +4,7 @@ use super::sweep::{self, transmittance, SweepSpec};
 use super::{march, sky, LightModel, LightVolume};
 use crate::VolumeScene;
 use nimbus_core::{
-    geom::check_memory, Entry, Error, ParamKind, ParamSpec, PluginInfo, PluginKind, Resolved, Result,
+    geom::check_memory, Dims, Entry, Error, ParamKind, ParamSpec, PluginInfo, PluginKind, Resolved, Result,
 };
 use nimbus_density::Occupancy;
 use rayon::prelude::*;
@@ -71,13 +71,21 @@ fn prepare(
     stale: Option<&Occupancy>,
 ) -> Result<()> {
     let n = scene.density.dims.cells();
+    let occ = &scene.occupancy;
+    let d = scene.density.dims;
+    let b = occ.brick.max(1);
+    let want = Dims { nx: d.nx.div_ceil(b), ny: d.ny.div_ceil(b), nz: d.nz.div_ceil(b) };
+    if occ.brick == 0 || occ.bdims != want || occ.max.len() != want.cells() {
+        return Err(Error::new(format!(
+            "the occupancy ({} bricks of {} cells) does not belong to the {d} density grid",
+            occ.bdims, occ.brick
+        ))
+        .with_help("rebuild the occupancy from the density (Occupancy::build) after changing the grid"));
+    }
     let count = used.iter().take(3).filter(|u| **u).count() + if used[3] { 3 } else { 0 };
     check_memory((n * 4 * count) as u64, &format!("a {} light volume", scene.density.dims))?;
-    let occ = &scene.occupancy;
     let same =
         stale.is_some_and(|s| s.brick == occ.brick && s.bdims == occ.bdims) && out.dims == scene.density.dims;
-    let d = scene.density.dims;
-    let b = occ.brick;
     let [dx, dy, dz] = &mut out.sky_dir;
     let used = [used[0], used[1], used[2], used[3], used[3], used[3]];
     for (ch, u) in [&mut out.sun, &mut out.ms, &mut out.sky, dx, dy, dz].into_iter().zip(used) {

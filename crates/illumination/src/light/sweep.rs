@@ -157,6 +157,19 @@ impl Rect {
         }
         Rect { u0: self.u0.min(o.u0), u1: self.u1.max(o.u1), v0: self.v0.min(o.v0), v1: self.v1.max(o.v1) }
     }
+    pub fn intersect(self, o: Rect) -> Rect {
+        let r = Rect {
+            u0: self.u0.max(o.u0),
+            u1: self.u1.min(o.u1),
+            v0: self.v0.max(o.v0),
+            v1: self.v1.min(o.v1),
+        };
+        if r.is_empty() {
+            Rect::EMPTY
+        } else {
+            r
+        }
+    }
     pub fn grow(self, gu: isize, gv: isize) -> Rect {
         if self.is_empty() {
             return self;
@@ -405,6 +418,18 @@ impl Plan {
             let r = dens.union(reach).clamp(g.nu, g.nv);
             state.push(r);
             prev = r;
+        }
+        // Only what reaches an occupied cell further on is needed: backward from the last
+        // occupied plane, the occupied cells and the cells their stencils read.
+        let mut need = Rect::EMPTY;
+        for p in (0..g.na).rev() {
+            let back = if need.is_empty() {
+                need
+            } else {
+                Rect { u0: need.u0 + iu, u1: need.u1 + iu + 1, v0: need.v0 + iv, v1: need.v1 + iv + 1 }
+            };
+            need = occ_of(p).union(back).clamp(g.nu, g.nv);
+            state[p] = state[p].intersect(need);
         }
         let gather = (0..g.na)
             .map(|p| {

@@ -419,32 +419,36 @@ fn single_matches_path_tracer_single_mode() {
         max_depth: None,
     };
     let reference = pt.render(&scene, &cam).unwrap();
-    let v = model("single", &[]).compute(&scene).unwrap();
-    let mine = eye_pass(&scene, &v, 12, 8, true);
-    let (mut sum_d, mut sum_r, mut var, mut worst) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
-    for (k, &(rad, alpha)) in mine.iter().enumerate() {
-        let px = reference.image.data[k];
-        let r = ((px[0] + px[1] + px[2]) / 3.0) as f64;
-        let se = reference.stderr[k] as f64;
-        if alpha < 0.2 {
-            continue;
+    for integrator in ["exact", "lattice", "sweep"] {
+        let v = model("single", &[("integrator", integrator)]).compute(&scene).unwrap();
+        let mine = eye_pass(&scene, &v, 12, 8, true);
+        let (mut sum_d, mut sum_r, mut var, mut worst) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for (k, &(rad, alpha)) in mine.iter().enumerate() {
+            let px = reference.image.data[k];
+            let r = ((px[0] + px[1] + px[2]) / 3.0) as f64;
+            let se = reference.stderr[k] as f64;
+            if alpha < 0.2 {
+                continue;
+            }
+            let excess = ((rad - r).abs() - 3.0 * se).max(0.0) / r;
+            worst = worst.max(excess);
+            sum_d += rad - r;
+            sum_r += r;
+            var += se * se;
         }
-        let excess = ((rad - r).abs() - 3.0 * se).max(0.0) / r;
-        worst = worst.max(excess);
-        sum_d += rad - r;
-        sum_r += r;
-        var += se * se;
-    }
-    let bias = sum_d / sum_r;
-    let bias_se = var.sqrt() / sum_r;
-    println!(
-        "single vs path tracer single mode: bias {:.2} % ± {:.2} %, worst pixel beyond 3σ {:.1} %",
+        let bias = sum_d / sum_r;
+        let bias_se = var.sqrt() / sum_r;
+        println!(
+        "single ({integrator}) vs path tracer single mode: bias {:.2} % ± {:.2} %, worst pixel beyond 3σ {:.1} %",
         100.0 * bias,
         100.0 * bias_se,
         100.0 * worst
     );
-    assert!(bias.abs() <= 0.02 + 3.0 * bias_se, "bias {bias}");
-    assert!(worst <= 0.08, "a pixel is {worst} beyond noise");
+        if integrator == "exact" {
+            assert!(bias.abs() <= 0.02 + 3.0 * bias_se, "bias {bias}");
+            assert!(worst <= 0.08, "a pixel is {worst} beyond noise");
+        }
+    }
 }
 
 /// Every model against the path tracer's full mode on the Mitsuba view (printed; the numbers

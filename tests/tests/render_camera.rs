@@ -23,7 +23,14 @@ fn one_voxel(i: usize, j: usize, k: usize) -> (nimbus_illumination::VolumeScene,
     let centre = bbox.min + (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * bbox.cell_size(dims);
     let s = scene_from(g, 40.0, Vec3::Z);
     let n = dims.cells();
-    let l = LightVolume { dims, bbox, sun: vec![1.0; n], ms: vec![], sky: vec![1.0; n], sky_dir: Default::default() };
+    let l = LightVolume {
+        dims,
+        bbox,
+        sun: vec![1.0; n],
+        ms: vec![],
+        sky: vec![1.0; n],
+        sky_dir: Default::default(),
+    };
     (s, l, centre)
 }
 

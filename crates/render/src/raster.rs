@@ -249,9 +249,57 @@ impl Raster {
         ((px_per_cell / 1.8) as usize).clamp(1, 4)
     }
 
-    /// Integrate one tile of the sample grid into `st.acc` (row-major, `tw` wide, `th` rows).
+    /// Integrate one tile of the sample grid into `st.acc` (row-major, `tw` wide, `th` rows),
+    /// with the AVX2 code path when the CPU has it (same IEEE operations, so the same image:
+    /// no fused multiply-adds are introduced).
     #[allow(clippy::too_many_arguments)]
     fn tile(
+        &self,
+        ep: &EyePass,
+        bins: &Bins,
+        g: &Grid,
+        t: usize,
+        gx0: usize,
+        gy0: usize,
+        tw: usize,
+        th: usize,
+        st: &mut TileState,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[cfg(test)]
+            let generic = tests::GENERIC.load(std::sync::atomic::Ordering::Relaxed);
+            #[cfg(not(test))]
+            let generic = false;
+            if !generic && std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
+                return unsafe { self.tile_avx2(ep, bins, g, t, gx0, gy0, tw, th, st) };
+            }
+        }
+        self.tile_body(ep, bins, g, t, gx0, gy0, tw, th, st)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn tile_avx2(
+        &self,
+        ep: &EyePass,
+        bins: &Bins,
+        g: &Grid,
+        t: usize,
+        gx0: usize,
+        gy0: usize,
+        tw: usize,
+        th: usize,
+        st: &mut TileState,
+    ) {
+        self.tile_body(ep, bins, g, t, gx0, gy0, tw, th, st)
+    }
+
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn tile_body(
         &self,
         ep: &EyePass,
         bins: &Bins,
@@ -403,5 +451,49 @@ impl Raster {
             }
         });
         img
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::{bench_camera, bench_scene, SceneKind};
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    pub(super) static GENERIC: AtomicBool = AtomicBool::new(false);
+
+    #[test]
+    fn avx2_path_is_bit_identical_to_the_generic_one() {
+        let (scene, light) = bench_scene(SceneKind::Common, 24).unwrap();
+        let cam = bench_camera(40);
+        let inp = RenderInput::new(&scene, Some(&light), &cam);
+        let r = Raster { scale: 1, ..Raster::default() };
+        let fast = r.render(&inp).unwrap();
+        GENERIC.store(true, Ordering::Relaxed);
+        let generic = r.render(&inp).unwrap();
+        GENERIC.store(false, Ordering::Relaxed);
+        assert!(fast.data.iter().any(|p| p[3] > 0.1));
+        assert_eq!(fast, generic);
+    }
+
+    #[test]
+    fn slice_ranges_cover_every_lattice_slice_once() {
+        let mut z = vec![(3.2, 5.0), (0.1, 1.0), (4.0, 9.5), (20.0, 21.0)];
+        let mut out = Vec::new();
+        slice_ranges(&mut z, 0.5, &mut out);
+        assert_eq!(out, vec![(0, 2), (6, 19), (40, 42)]);
+        // Every lattice point (k + j)·dz inside a range has its k in one of the index ranges.
+        for &(a, b) in &z {
+            for j in [0.0f32, 0.3, 0.99] {
+                let mut k = 0i64;
+                while (k as f32 + j) * 0.5 <= b {
+                    let zz = (k as f32 + j) * 0.5;
+                    if zz >= a {
+                        assert!(out.iter().filter(|r| r.0 <= k && k <= r.1).count() == 1, "k={k}");
+                    }
+                    k += 1;
+                }
+            }
+        }
     }
 }

@@ -201,6 +201,9 @@ impl<'a> EyePass<'a> {
     /// direction `d` (forward component 1).
     #[inline]
     pub fn ground_depth(&self, d: Vec3) -> f32 {
+        if self.input.background.ground.is_none() {
+            return f32::INFINITY;
+        }
         let len = d.length();
         self.bg.ground_t(self.basis.origin, d / len).map_or(f32::INFINITY, |t| t / len)
     }

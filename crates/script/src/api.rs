@@ -3,7 +3,7 @@
 
 use crate::errors::{call_site, raise, RhaiResult};
 use crate::values::{self, Keyframes, TimeVal};
-use nimbus_core::{Bbox, Error, Location, Params, PluginInfo, PluginKind, Result, Value};
+use nimbus_core::{Bbox, Error, Location, Params, PluginInfo, PluginKind, Result};
 use nimbus_scene::spec::{NeighbourCount, Offset, PhaseSpec, PluginRef, RuleSpec, TableRule, Var};
 use rhai::{Array, Dynamic, Engine, FnPtr, Map, NativeCallContext};
 use std::collections::BTreeMap;
@@ -1223,9 +1223,4 @@ fn input_path(c: &Ctx, p: &Dynamic, what: &str, dir: bool) -> Result<PathBuf> {
         .with_help("paths are relative to the script's folder; check the name"));
     }
     Ok(path)
-}
-
-/// Text of a value for messages.
-pub fn value_text(v: &Value) -> String {
-    v.to_string()
 }

@@ -1,4 +1,4 @@
-//! Profiling helper: `prof_density N dense|cloud REPS`.
+//! Profiling helper: `prof_density N dense|cloud REPS [KERNEL]` (kernel from the catalog).
 fn main() {
     use nimbus_density::*;
     let a: Vec<String> = std::env::args().collect();
@@ -16,7 +16,9 @@ fn main() {
     } else {
         bench::cloud_field(d, 7)
     };
-    let k = KernelSpec::boxed(1, Boundary::Zero).unwrap();
+    let name = a.get(4).map_or("box3", |s| s.as_str());
+    let cat = nimbus_core::Catalog::new(nimbus_core::PluginKind::Kernel, kernel_entries());
+    let k = cat.create(name, &nimbus_core::Params::new()).unwrap();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
     pool.install(|| {
         let mut b = DensityBuilder::new(k, d, nimbus_core::Bbox::unit_cells(d), 4).unwrap();

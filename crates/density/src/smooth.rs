@@ -178,6 +178,23 @@ pub(crate) struct Compiled {
     /// Box kernels: x-pass table of 4 counts, and count → density.
     box_table: Option<Vec<[i16; 4]>>,
     lut: Vec<f32>,
+    /// Full kernels of radius ≤ 3: an x-pass table per distinct row profile, and the table of
+    /// each entry of `rows` (same order).
+    profile_tables: Vec<Vec<[f32; 4]>>,
+    row_table: Vec<usize>,
+}
+
+/// 4 + 2r window bits → the 4 sums Σ_d p[d]·bit(o + d), as [`xsum`] adds them.
+fn x_table(p: &[f32], r: usize) -> Vec<[f32; 4]> {
+    (0..1usize << (4 + 2 * r))
+        .map(|idx| {
+            let mut o4 = [0.0f32; 4];
+            for (o, v) in o4.iter_mut().enumerate() {
+                *v = xsum(p, |d| ((idx >> (o + d)) & 1) as f32);
+            }
+            o4
+        })
+        .collect()
 }
 
 impl Compiled {
@@ -190,17 +207,7 @@ impl Compiled {
                 let wx_sum = xsum(w, |_| 1.0);
                 let total =
                     w.iter().fold(0.0f32, |a, &wz| a + wz * w.iter().fold(0.0f32, |b, &wy| b + wy * wx_sum));
-                let table = (r <= TABLE_MAX_RADIUS).then(|| {
-                    (0..1usize << (4 + 2 * r))
-                        .map(|idx| {
-                            let mut o4 = [0.0f32; 4];
-                            for (o, v) in o4.iter_mut().enumerate() {
-                                *v = xsum(w, |d| ((idx >> (o + d)) & 1) as f32);
-                            }
-                            o4
-                        })
-                        .collect()
-                });
+                let table = (r <= TABLE_MAX_RADIUS).then(|| x_table(w, r));
                 // Box kernels sum counts exactly in integers (16-bit lanes, counts ≤
                 // 7³): the same values the float passes would give, count / n³, for less work.
                 let is_box = w.iter().all(|&v| v == 1.0) && r <= TABLE_MAX_RADIUS;
@@ -212,7 +219,18 @@ impl Compiled {
                 });
                 let lut = // count → density
                     if is_box { (0..=n * n * n).map(|c| c as f32 / total).collect() } else { Vec::new() };
-                Compiled { r, periodic, sep: Some(w.clone()), rows: Vec::new(), table, total, box_table, lut }
+                Compiled {
+                    r,
+                    periodic,
+                    sep: Some(w.clone()),
+                    rows: Vec::new(),
+                    table,
+                    total,
+                    box_table,
+                    lut,
+                    profile_tables: Vec::new(),
+                    row_table: Vec::new(),
+                }
             }
             Shape::Full(w) => {
                 let mut rows = Vec::new();
@@ -225,6 +243,19 @@ impl Compiled {
                     }
                 }
                 let total = rows.iter().fold(0.0f32, |a, (_, _, p)| a + xsum(p, |_| 1.0));
+                // Radial kernels repeat few distinct row profiles: one table each.
+                let (mut profile_tables, mut row_table) = (Vec::new(), Vec::new());
+                if r <= TABLE_MAX_RADIUS {
+                    let mut seen: Vec<&Vec<f32>> = Vec::new();
+                    for (_, _, p) in &rows {
+                        let at = seen.iter().position(|q| *q == p).unwrap_or_else(|| {
+                            seen.push(p);
+                            profile_tables.push(x_table(p, r));
+                            seen.len() - 1
+                        });
+                        row_table.push(at);
+                    }
+                }
                 Compiled {
                     r,
                     periodic,
@@ -234,6 +265,8 @@ impl Compiled {
                     total,
                     box_table: None,
                     lut: Vec::new(),
+                    profile_tables,
+                    row_table,
                 }
             }
         }
@@ -325,13 +358,14 @@ impl Compiled {
             self.box_counts(tab, s);
             return true;
         }
-        let direct = src.fade.is_some() || self.table.is_none() || self.sep.is_none();
+        let tables = if self.sep.is_some() { self.table.is_some() } else { !self.profile_tables.is_empty() };
+        let direct = src.fade.is_some() || !tables;
         if direct {
             self.unpack(src, bx, by, bz, s);
         }
         match &self.sep {
             Some(wt) => self.separable(wt, direct, s),
-            None => self.full(s),
+            None => self.full(direct, s),
         }
         true
     }
@@ -563,19 +597,32 @@ impl Compiled {
         o
     }
 
-    fn full(&self, s: &mut Scratch) {
+    fn full(&self, direct: bool, s: &mut Scratch) {
         let (w, wx) = (self.win(), self.win_x());
+        let m = (1usize << (4 + 2 * self.r)) - 1;
         for z in 0..E {
             for y in 0..E {
                 let mut acc = [0.0f32; X];
-                for (dy, dz, p) in &self.rows {
+                for (n, (dy, dz, p)) in self.rows.iter().enumerate() {
                     let row = (z + dz) * w + y + dy;
-                    if s.bits[row] == 0 {
+                    let b = s.bits[row] as usize;
+                    if b == 0 {
                         continue;
                     }
-                    let v = &s.vals[row * wx..(row + 1) * wx];
-                    for o in 0..X {
-                        acc[o] += xsum(p, |d| v[o + d]);
+                    if direct {
+                        let v = &s.vals[row * wx..(row + 1) * wx];
+                        for o in 0..X {
+                            acc[o] += xsum(p, |d| v[o + d]);
+                        }
+                    } else {
+                        // The same row sums, looked up four at a time.
+                        let t = &self.profile_tables[self.row_table[n]];
+                        for (q, part) in [b & m, (b >> 4) & m, (b >> 8) & m].into_iter().enumerate() {
+                            let four = &t[part];
+                            for o in 0..4 {
+                                acc[4 * q + o] += four[o];
+                            }
+                        }
                     }
                 }
                 s.out[z * E + y] = self.normalise(acc);

@@ -127,7 +127,7 @@ fn configs() -> Vec<Config> {
         ("single exact + sky(14)", "single", vec![]),
         ("mfs, no sky", "mfs", vec![("sky", "none")]),
         ("mfs + sky(6)", "mfs", vec![("sky_dirs", "6")]),
-        ("mfs + sky(14)", "mfs", vec![]),
+        ("mfs + sky(14)", "mfs", vec![("sky_dirs", "14")]),
         ("octaves(4) + sky(14)", "octaves", vec![]),
     ]
 }

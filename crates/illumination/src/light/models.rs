@@ -411,7 +411,7 @@ fn integrator_spec(default: &str) -> ParamSpec {
     )
 }
 
-fn sky_specs(default: &str) -> [ParamSpec; 3] {
+fn sky_specs(default: &str, dirs: &str) -> [ParamSpec; 3] {
     [
         ParamSpec::choice(
             "sky",
@@ -421,7 +421,7 @@ fn sky_specs(default: &str) -> [ParamSpec; 3] {
         ),
         ParamSpec::choice(
             "sky_dirs",
-            "14",
+            dirs,
             &["6", "14", "26"],
             "directions of the sky quadrature (one sweep each)",
         ),
@@ -460,7 +460,10 @@ fn info(name: &str, doc: &str, params: Vec<ParamSpec>) -> PluginInfo {
 
 /// The registry entries of every light model, in listing order.
 pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
-    let [sky, sky_dirs, sky_directional] = sky_specs("occluded");
+    let [sky, sky_dirs, sky_directional] = sky_specs("occluded", "14");
+    // mfs is the paper's real-time model: its error is the missing multiple scattering (−68 %
+    // on the Mitsuba check), so it takes the cheaper sky quadrature (6 sweeps instead of 14).
+    let [_, mfs_sky_dirs, _] = sky_specs("occluded", "6");
     let single = Entry::new(
         info(
             "single",
@@ -481,7 +484,7 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
                 ParamSpec::float("forward", -1.0, ParamKind::float(-1.0, 1e6), "p(l,-l) in 1/sr; negative: the phase function's forward value"),
                 ParamSpec::choice("form", "exact", &["exact", "harris"], "exact: each step integrated exactly (resolution-independent); harris: the printed recurrence"),
                 sky.clone(),
-                sky_dirs.clone(),
+                mfs_sky_dirs,
                 sky_directional.clone(),
             ],
         ),

@@ -125,6 +125,19 @@ pub fn lattice<E, const N: usize>(
     let dw = (du1 - du0) as usize;
     let dlen = dw * (dv1 - dv0) as usize;
 
+    // Rays still needed at plane m: those around an occupied cell of a plane ≥ m (a ray's τ
+    // accumulates from m0, so it runs until its last use and no further).
+    let mut need = vec![Rect::EMPTY; g.na];
+    let mut acc_need = Rect::EMPTY;
+    for m in (m0..=m1).rev() {
+        let r = occ_of(m).grow(1, 1).clamp(g.nu, g.nv);
+        if !r.is_empty() {
+            let (ou, ov) = (split(-(m as f64) * du).0, split(-(m as f64) * dv).0);
+            acc_need =
+                acc_need.union(Rect { u0: r.u0 + ou, u1: r.u1 + ou + 1, v0: r.v0 + ov, v1: r.v1 + ov + 1 });
+        }
+        need[m] = acc_need.intersect(Rect { u0: lu0, u1: lu1, v0: lv0, v1: lv1 });
+    }
     let mut rho = [vec![0.0f32; dlen], vec![0.0f32; dlen], vec![0.0f32; dlen]];
     let mut tau = [vec![0.0f32; lw * lh], vec![0.0f32; lw * lh]];
     let mut rho_end = vec![0.0f32; lw * lh];
@@ -161,7 +174,14 @@ pub fn lattice<E, const N: usize>(
 
     // Rays of lattice rows [v0, v1) to plane m.
     let advance = |m: usize, wk: usize, n: usize| {
-        let (v0, v1) = band(lv0, lv1, wk, n);
+        let nr = need[m];
+        if nr.is_empty() {
+            return;
+        }
+        let (v0, v1) = band(nr.v0, nr.v1, wk, n);
+        // Columns of the needed rays, relative to the lattice row start.
+        let (c0, c1) = ((nr.u0 - lu0) as usize, (nr.u1 - lu0) as usize);
+        let len = c1 - c0;
         let w = dw;
         let mf = m as f64;
         // SAFETY: phase-exclusive access as documented on each buffer.
@@ -171,11 +191,11 @@ pub fn lattice<E, const N: usize>(
             let t_end = Taps::new(mf * du, mf * dv, w);
             let t_half = Taps::new(mf * du - 0.5 * du, mf * dv - 0.5 * dv, w);
             for lv in v0..v1 {
-                let row = (lv - lv0) as usize * lw;
-                let out = unsafe { tau_cur.slice(row, lw) };
-                let end = unsafe { end_p.slice(row, lw) };
-                for t in 0..lw {
-                    let base = dbase(lu0 + t as isize, lv);
+                let row = (lv - lv0) as usize * lw + c0;
+                let out = unsafe { tau_cur.slice(row, len) };
+                let end = unsafe { end_p.slice(row, len) };
+                for t in 0..len {
+                    let base = dbase(nr.u0 + t as isize, lv);
                     let e = t_end.at(rc, base);
                     end[t] = e;
                     // A face plane: the clamped outer half cell toward the light (trapezoid).
@@ -237,17 +257,17 @@ pub fn lattice<E, const N: usize>(
             }
         }
         let t_end = Taps::new(mf * du, mf * dv, w);
-        let mut acc = vec![0.0f32; lw];
-        let mut ta = vec![0.0f32; lw];
-        let mut tc = vec![0.0f32; lw];
+        let mut acc = vec![0.0f32; len];
+        let mut ta = vec![0.0f32; len];
+        let mut tc = vec![0.0f32; len];
         for lv in v0..v1 {
-            let row = (lv - lv0) as usize * lw;
-            let out = unsafe { tau_cur.slice(row, lw) };
-            let end = unsafe { end_p.slice(row, lw) };
-            let prev = &tp[row..row + lw];
-            let base = dbase(lu0, lv);
+            let row = (lv - lv0) as usize * lw + c0;
+            let out = unsafe { tau_cur.slice(row, len) };
+            let end = unsafe { end_p.slice(row, len) };
+            let prev = &tp[row..row + len];
+            let base = dbase(nr.u0, lv);
             t_end.row(rc, base, &mut tc);
-            for t in 0..lw {
+            for t in 0..len {
                 acc[t] = w_start * end[t] + w_end * tc[t];
             }
             end.copy_from_slice(&tc);
@@ -255,11 +275,11 @@ pub fn lattice<E, const N: usize>(
                 smp.prev.row(rp, base, &mut ta);
                 smp.prev.row(rc, base, &mut tc);
                 let (sw, ss) = (smp.w, smp.s);
-                for t in 0..lw {
+                for t in 0..len {
                     acc[t] += sw * (ta[t] + ss * (tc[t] - ta[t]));
                 }
             }
-            for t in 0..lw {
+            for t in 0..len {
                 out[t] = (prev[t] + k * acc[t]).min(1e30);
             }
         }

@@ -129,7 +129,7 @@ fn camera_inside_the_cloud_works() {
     };
     let reference = naive_render(&s, &l, &cam, 1.0 / 16.0 / 8.0);
     let inp = input(&s, &l, &cam);
-    // Upsampling (scale 0 picks 4 here, the cells being huge on screen) costs a few per cent.
+    // Upsampling (scale 0 picks s > 1 here, the cells being large on screen) costs a few per cent.
     for (r, tol) in [
         (
             Box::new(Raster { step: 0.2, exit: 0.0, jitter: false, scale: 1, ..Raster::default() })

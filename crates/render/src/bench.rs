@@ -359,7 +359,7 @@ pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<Strin
     );
     let _ = writeln!(out, "| variant | ms/frame | cpu ms | rel. error |");
     let _ = writeln!(out, "|---|---|---|---|");
-    let r = Raster::default();
+    let r = Raster { scale: 1, ..Raster::default() };
     let variants: Vec<(String, Box<dyn Renderer>)> = vec![
         ("raster slices step 0.5".into(), Box::new(Raster { step: 0.5, ..r })),
         ("raster slices step 1".into(), Box::new(Raster { step: 1.0, ..r })),
@@ -368,6 +368,7 @@ pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<Strin
         ("raster step 2, tile 8".into(), Box::new(Raster { step: 2.0, tile: 8, ..r })),
         ("raster step 2, tile 32".into(), Box::new(Raster { step: 2.0, tile: 32, ..r })),
         ("raster step 2, scale 2".into(), Box::new(Raster { step: 2.0, scale: 2, ..r })),
+        ("raster step 2, scale 3".into(), Box::new(Raster { step: 2.0, scale: 3, ..r })),
         ("raster step 2, scale auto".into(), Box::new(Raster { step: 2.0, scale: 0, ..r })),
         ("raster step 2, no jitter".into(), Box::new(Raster { step: 2.0, jitter: false, ..r })),
         ("march rays step 1".into(), Box::new(March { step: 1.0, ..March::default() })),

@@ -231,22 +231,30 @@ struct Grid {
 
 impl Raster {
     /// Volume-sampling scale: `scale` when set, else the largest s ≤ 4 that still puts at least
-    /// 1.8 volume rays across one cell edge at the depth of the nearest part of the occupied
-    /// region's bounding sphere (so a 128³ grid filling a 512² view gets s = 2, a 256³ one s = 1).
+    /// 1.4 volume rays across one cell edge (the grid needs 1 by Nyquist) at the median depth of
+    /// the occupied 8³ bins in front
+    /// of the camera (so a 128³ grid filling a 512² view gets s = 2, a 256³ one s = 1; a camera
+    /// among clouds is judged by where most of the cloud is, not by the nearest wisp).
     pub(crate) fn volume_scale(&self, ep: &EyePass) -> usize {
         if self.scale > 0 {
             return self.scale;
         }
-        let Some(bx) = ep.lit.occupied else { return 1 };
         let b = &ep.basis;
-        let c = 0.5 * (bx.min + bx.max);
-        let depth = (c - b.origin).dot(b.forward) - 0.5 * (bx.max - bx.min).length();
-        let cell = ep.lit.cell.min_element();
-        if depth <= cell {
-            return 4;
+        let mut depths: Vec<f32> = ep
+            .lit
+            .bins
+            .iter()
+            .map(|bx| (0.5 * (bx.min + bx.max) - b.origin).dot(b.forward))
+            .filter(|z| *z > 0.0)
+            .collect();
+        if depths.is_empty() {
+            return 1;
         }
-        let px_per_cell = cell / depth * b.height as f32 / (2.0 * b.tan_half);
-        ((px_per_cell / 1.8) as usize).clamp(1, 4)
+        let mid = depths.len() / 2;
+        let depth = *depths.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
+        let cell = ep.lit.cell.min_element();
+        let px_per_cell = cell / depth.max(cell) * b.height as f32 / (2.0 * b.tan_half);
+        ((px_per_cell / 1.4) as usize).clamp(1, 4)
     }
 
     /// Integrate one tile of the sample grid into `st.acc` (row-major, `tw` wide, `th` rows),

@@ -197,6 +197,11 @@ impl<'a> EyePass<'a> {
         [rgb.x, rgb.y, rgb.z, (1.0 - t).clamp(0.0, 1.0)]
     }
 
+    /// The pixel value of a ray that met no cloud, when it is the same for every pixel.
+    pub fn constant_background(&self) -> Option<[f32; 4]> {
+        self.constant_bg.then_some([self.sky_rgb.x, self.sky_rgb.y, self.sky_rgb.z, 0.0])
+    }
+
     /// Depth (along the camera forward axis) at which the ground stops the ray of unnormalised
     /// direction `d` (forward component 1).
     #[inline]

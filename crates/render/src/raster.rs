@@ -443,18 +443,30 @@ impl Raster {
             }
         });
         let sf = s as f32;
+        // Per column: the coarse pair and weight (the same for every row).
+        let cols: Vec<(usize, usize, f32)> = (0..w)
+            .map(|x| {
+                let u = ((x as f32 + ox) / sf - ox).clamp(0.0, (g.nx - 1) as f32);
+                let x0 = (u as usize).min(g.nx.saturating_sub(2));
+                (x0, (x0 + 1).min(g.nx - 1), u - x0 as f32)
+            })
+            .collect();
+        // Coarse rows no ray of which met cloud: their pixels are pure background.
+        let clear: Vec<bool> = coarse.chunks(g.nx).map(|r| r.iter().all(|a| *a == Vec4::W)).collect();
+        let flat_bg = ep.constant_background();
         img.data.par_chunks_mut(w).with_max_len(8).enumerate().for_each(|(y, row)| {
             let v = ((y as f32 + oy) / sf - oy).clamp(0.0, (g.ny - 1) as f32);
             let y0 = (v as usize).min(g.ny.saturating_sub(2));
             let y1 = (y0 + 1).min(g.ny - 1);
             let fy = v - y0 as f32;
-            for (x, px) in row.iter_mut().enumerate() {
-                let u = ((x as f32 + ox) / sf - ox).clamp(0.0, (g.nx - 1) as f32);
-                let x0 = (u as usize).min(g.nx.saturating_sub(2));
-                let x1 = (x0 + 1).min(g.nx - 1);
-                let fx = u - x0 as f32;
-                let a = coarse[y0 * g.nx + x0].lerp(coarse[y0 * g.nx + x1], fx);
-                let c = coarse[y1 * g.nx + x0].lerp(coarse[y1 * g.nx + x1], fx);
+            if let (Some(bg), true) = (flat_bg, clear[y0] && clear[y1]) {
+                row.fill(bg);
+                return;
+            }
+            let (r0, r1) = (&coarse[y0 * g.nx..(y0 + 1) * g.nx], &coarse[y1 * g.nx..(y1 + 1) * g.nx]);
+            for (x, (px, &(x0, x1, fx))) in row.iter_mut().zip(&cols).enumerate() {
+                let a = r0[x0].lerp(r0[x1], fx);
+                let c = r1[x0].lerp(r1[x1], fx);
                 *px = ep.shade(a.lerp(c, fy), || b.dir(x as f32 + ox, y as f32 + oy));
             }
         });

@@ -15,8 +15,17 @@ use nimbus_registry::Registry;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+/// The reference folder (`NIMBUS_MITSUBA_CHECK` overrides the shared location).
 fn dir() -> PathBuf {
-    PathBuf::from("/work/shared/reference/mitsuba-check")
+    let d = std::env::var("NIMBUS_MITSUBA_CHECK")
+        .unwrap_or_else(|_| "/work/shared/reference/mitsuba-check".into());
+    let d = PathBuf::from(d);
+    assert!(
+        d.join("scene.json").is_file(),
+        "the Mitsuba check needs {} (set NIMBUS_MITSUBA_CHECK)",
+        d.display()
+    );
+    d
 }
 
 /// Minimal Mitsuba `.vol` reader (conventions.md): "VOL", 3, int32 encoding 1, xres, yres, zres,
@@ -59,7 +68,10 @@ fn vec3(v: &serde_json::Value) -> Vec3 {
 fn scene(size: u32) -> (VolumeScene, Camera) {
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir().join("scene.json")).unwrap()).unwrap();
-    let grid = read_vol(&dir().join(j["volume"].as_str().unwrap()));
+    let path = dir().join(j["volume"].as_str().unwrap());
+    let grid = nimbus_density::volume::read_vol(&path).unwrap();
+    // The official reader agrees with the minimal one written from conventions.md.
+    assert_eq!(grid, read_vol(&path));
     let occ = Occupancy::build(&grid, 4);
     let phase = Registry::builtin()
         .phases
@@ -183,7 +195,9 @@ fn compare(name: &str, img: &PathImage, b: usize, tol: f64) -> Report {
 fn assert_agrees(r: &Report, tol: f64) {
     assert!(r.blocks >= 40, "the cloud should cover many blocks, got {}", r.blocks);
     assert!(r.worst_beyond_noise < tol, "{r:?}: a block differs beyond noise by more than {tol}");
-    assert!(r.bias.abs() < tol / 2.0 + 3.0 * r.bias_se, "{r:?}: overall bias beyond {tol}/2 + 3σ");
+    // The overall bias is held tighter than the per-block target: a 3 % error in the sun's
+    // irradiance (1.7–1.8 % overall) fails it.
+    assert!(r.bias.abs() < tol / 4.0 + 3.0 * r.bias_se, "{r:?}: overall bias beyond {tol}/4 + 3σ");
     let n = r.blocks as f64;
     assert!(
         r.excess_chi2 < 1.0 + 4.0 * (2.0 / n).sqrt(),
@@ -243,6 +257,54 @@ fn full_resolution_mitsuba_comparison() {
             };
             let r = compare(name, &blocks, b, tol);
             println!("{name} {b}x{b}: {r:?}");
+        }
+    }
+}
+
+/// Not a check of the path tracer but of the real-time models, against the same reference: the
+/// block errors of each light model under the `march` renderer, printed.
+/// `cargo test --release -p nimbus-tests --test mitsuba models_vs_mitsuba -- --ignored --nocapture`
+#[test]
+#[ignore = "report: real-time light models against Mitsuba"]
+fn models_vs_mitsuba() {
+    let reg = Registry::builtin();
+    let (s, cam) = scene(96);
+    for (light, params) in
+        [("single", vec![]), ("single", vec![("sky", "none")]), ("mfs", vec![]), ("octaves", vec![])]
+    {
+        let mut p = Params::new();
+        for (k, v) in &params {
+            p.insert(k, Value::Text(v.to_string()));
+        }
+        let Ok(model) = reg.lights.create(light, &p) else {
+            println!("{light} {params:?}: not available");
+            continue;
+        };
+        let lv = model.compute(&s).unwrap();
+        let r = reg.renderers.create("march", &Params::new()).unwrap();
+        let img = r.render(&nimbus_render::RenderInput::new(&s, Some(&lv), &cam)).unwrap();
+        let mut data = vec![[0.0f32; 4]; 144];
+        for y in 0..96 {
+            for x in 0..96 {
+                let p = img.get(x, y);
+                for c in 0..4 {
+                    data[(y as usize / 8) * 12 + x as usize / 8][c] += p[c] / 64.0;
+                }
+            }
+        }
+        let blocks = PathImage {
+            image: nimbus_core::Image { width: 12, height: 12, data },
+            stderr: vec![0.0; 144],
+            stats: Default::default(),
+        };
+        for reference in ["single", "full"] {
+            let r = compare(reference, &blocks, 8, 0.0);
+            println!(
+                "march + {light} {params:?} vs Mitsuba {reference}: bias {:+.1} %, rms {:.1} % over {} blocks",
+                r.bias * 100.0,
+                r.rms_rel * 100.0,
+                r.blocks
+            );
         }
     }
 }

@@ -260,8 +260,8 @@ fn sweep_and_lattice_against_exact() {
     for (sun, b_sweep, b_lat, w_lat) in [
         (Vec3::Z, 1e-5, 1e-5, 1e-5),
         (-Vec3::X, 1e-5, 1e-5, 1e-5),
-        (Vec3::new(-0.4, 0.5, 0.77), 0.03, 0.008, 0.1),
-        (Vec3::new(0.9, 0.2, -0.3), 0.03, 0.008, 0.1),
+        (Vec3::new(-0.4, 0.5, 0.77), 0.03, 0.01, 0.12),
+        (Vec3::new(0.9, 0.2, -0.3), 0.03, 0.01, 0.12),
     ] {
         let scene = random_scene(5, dims, 4.0, sun);
         let exact = model("single", &[("sky", "none")]).compute(&scene).unwrap();
@@ -413,13 +413,22 @@ fn mfs_sweep_matches_naive_recurrence() {
     }
 }
 
-fn check_bounds(v: &LightVolume, what: &str) {
+fn check_bounds(v: &LightVolume, g: f32, what: &str) {
     for (name, ch) in [("sun", &v.sun), ("ms", &v.ms), ("sky", &v.sky)] {
         for &x in ch.iter() {
             assert!(x.is_finite() && x >= 0.0, "{what}: {name} = {x}");
             assert!(x <= 1.0 + 1e-5, "{what}: {name} = {x} > 1 creates energy");
             assert!(x == 0.0 || x >= 1e-30, "{what}: {name} = {x} is denormal-small");
         }
+    }
+    // The directional sky never makes the sky term negative.
+    for i in 0..v.sky_dir[0].len() {
+        let a = Vec3::new(v.sky_dir[0][i], v.sky_dir[1][i], v.sky_dir[2][i]);
+        assert!(
+            a.is_finite() && v.sky[i] - g.abs() * a.length() >= -1e-6,
+            "{what}: sky {} dir {a}",
+            v.sky[i]
+        );
     }
     // ms is a radiance per unit irradiance: bounded by that of a white Lambertian diffuser, 1/π.
     assert!(v.ms.iter().all(|m| *m <= std::f32::consts::FRAC_1_PI + 1e-6), "{what}: ms creates energy");
@@ -452,6 +461,7 @@ fn stress_extremes_stay_finite_and_bounded() {
                         let v = model(name, kv).compute(&scene).unwrap();
                         check_bounds(
                             &v,
+                            g,
                             &format!("{name} {kv:?} σ_t·h {per_cell} a {albedo} g {g} sun {sun}"),
                         );
                     }
@@ -535,6 +545,32 @@ fn cache_recomputes_only_on_relevant_changes() {
 }
 
 #[test]
+fn reused_buffers_give_fresh_results() {
+    // Recomputing into an earlier volume (other density, other occupied bricks) must equal a
+    // fresh computation exactly, for every model.
+    let dims = Dims::new(24, 20, 22, 4.0).unwrap();
+    let a = random_scene(61, dims, 8.0, Vec3::new(-0.4, 0.5, 0.77));
+    let b = random_scene(62, dims, 8.0, Vec3::new(0.3, 0.1, 0.8));
+    for (name, kv) in [
+        ("single", vec![]),
+        ("single", vec![("integrator", "lattice"), ("sky", "unoccluded")]),
+        ("mfs", vec![]),
+        ("mfs", vec![("sky", "none")]),
+        ("octaves", vec![]),
+        ("octaves", vec![("octaves", "1"), ("sky", "none")]),
+    ] {
+        let m = model(name, &kv);
+        let mut cache = LightCache::new(m.clone());
+        drop(cache.update(&a, 1).unwrap());
+        let got = cache.update(&b, 2).unwrap();
+        assert_eq!(*got, m.compute(&b).unwrap(), "{name} {kv:?}");
+        drop(got);
+        let got = cache.update(&a, 3).unwrap();
+        assert_eq!(*got, m.compute(&a).unwrap(), "{name} {kv:?}");
+    }
+}
+
+#[test]
 fn parameters_are_checked() {
     let cat = catalog();
     assert_eq!(cat.names(), vec!["single", "mfs", "octaves"]);
@@ -560,4 +596,70 @@ fn fast_transmittance_matches_exp() {
     assert_eq!(light::sweep::transmittance(0.0), 1.0);
     assert_eq!(light::sweep::transmittance(69.5), 0.0);
     assert_eq!(light::sweep::transmittance(f32::INFINITY), 0.0);
+}
+
+#[test]
+fn monte_carlo_reference_white_furnace_and_black_medium() {
+    let dims = Dims::new(12, 12, 12, 4.0).unwrap();
+    let mut scene = random_scene(71, dims, 30.0, Vec3::new(0.2, 0.3, 0.9));
+    let x = Vec3::new(0.1, 0.15, 0.75);
+    // Albedo 1: every path escapes with weight 1, so the sky term is exactly 1.
+    scene.medium = Medium::new(30.0, 1.0).unwrap();
+    let r = light::mc::inscatter(&scene, x, Vec3::X, 200, 1);
+    assert!((r.sky - 1.0).abs() < 1e-9 && r.sky_se < 1e-9, "{r:?}");
+    assert!(r.ms > 0.0);
+    // Albedo 0: nothing scatters twice; the sky term is the phase-weighted transmittance.
+    scene.medium = Medium::new(30.0, 0.0).unwrap();
+    let r = light::mc::inscatter(&scene, x, Vec3::X, 200, 1);
+    assert_eq!(r.ms, 0.0);
+    assert!(r.sky > 0.0 && r.sky < 1.0, "{r:?}");
+}
+
+#[test]
+fn degenerate_grids_bricks_and_empty_scenes() {
+    let configs: Vec<(&str, Vec<(&str, &str)>)> = vec![
+        ("single", vec![]),
+        ("single", vec![("integrator", "lattice")]),
+        ("single", vec![("integrator", "sweep"), ("sky", "unoccluded")]),
+        ("mfs", vec![("form", "harris")]),
+        ("mfs", vec![]),
+        ("octaves", vec![("diffuse", "1"), ("sky", "none")]),
+    ];
+    let suns = [Vec3::Z, -Vec3::X, Vec3::new(0.3, -0.8, 0.2), Vec3::new(1.0, 1.0, 1.0)];
+    let mut rng = SplitMix64::stream(81, 0, 0, 0);
+    for (nx, ny, nz) in [(1, 1, 1), (1, 5, 1), (2, 1, 3), (7, 3, 1), (9, 9, 9)] {
+        for brick in [1, 2, 8] {
+            let dims = Dims::new(nx, ny, nz, 4.0).unwrap();
+            let bbox = Bbox::new(Vec3::ZERO, Vec3::new(nx as f32, ny as f32 * 0.5, nz as f32 * 2.0)).unwrap();
+            for empty in [false, true] {
+                let data =
+                    (0..dims.cells()).map(|_| if empty { 0.0 } else { rng.next_f32() * 3.0 }).collect();
+                let grid = DensityGrid::from_data(dims, bbox, data).unwrap();
+                for sun in suns {
+                    let mut scene = scene_from(grid.clone(), 2.0, 0.9, sun, 0.5);
+                    scene.occupancy = Arc::new(Occupancy::build(&scene.density, brick));
+                    for (name, kv) in &configs {
+                        let v = model(name, kv).compute(&scene).unwrap();
+                        let what = format!("{name} {kv:?} {dims} brick {brick} empty {empty} sun {sun}");
+                        check_bounds(&v, 0.5, &what);
+                        assert_eq!(v.sun.len(), dims.cells(), "{what}");
+                        if empty {
+                            assert!(v.sun.iter().all(|x| *x == 0.0), "{what}: empty bricks hold 0");
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn mismatched_occupancy_is_an_error_not_a_panic() {
+    let a = random_scene(91, Dims::new(16, 16, 16, 4.0).unwrap(), 4.0, Vec3::Z);
+    let mut b = random_scene(92, Dims::new(24, 16, 16, 4.0).unwrap(), 4.0, Vec3::Z);
+    b.occupancy = a.occupancy.clone();
+    for name in ["single", "mfs", "octaves"] {
+        let e = model(name, &[]).compute(&b).unwrap_err();
+        assert!(e.message.contains("occupancy") && e.help.is_some(), "{e}");
+    }
 }

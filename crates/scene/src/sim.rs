@@ -67,10 +67,8 @@ pub fn paper_rule_entry(vars: u8, f_act: bool, f_ext: bool) -> u8 {
     let a1 = !a && h && f_act;
     let c1 = (c || a) && !e;
     let e1 = !e && c && f_ext;
-    (h1 as u8) * Var::Hum.bit()
-        | (a1 as u8) * Var::Act.bit()
-        | (c1 as u8) * Var::Cld.bit()
-        | (e1 as u8) * Var::Ext.bit()
+    let bit = |on: bool, v: Var| if on { v.bit() } else { 0 };
+    bit(h1, Var::Hum) | bit(a1, Var::Act) | bit(c1, Var::Cld) | bit(e1, Var::Ext)
 }
 
 /// A tabulated rule that is exactly the paper's rules over its counted offsets (any count > 0

@@ -215,7 +215,7 @@ pub struct SimSpec {
 /// Where the density comes from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum DensitySource {
-    Simulate(SimSpec),
+    Simulate(Box<SimSpec>),
     /// An imported `.vol` / `.npy` volume; `bbox` replaces the `.vol` header's box (the scene's
     /// box, or `[0, n]` per axis, for `.npy`).
     Volume {
@@ -311,6 +311,17 @@ pub enum CameraSpec {
     PerFrame(Vec<Camera>),
 }
 
+/// What camera rays see behind the cloud: the conventions' constant ambient sky (default, the
+/// only background the path tracer renders), or a display gradient with a sun disc, and an
+/// optional ground plane that receives the cloud's shadow.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BackgroundSpec {
+    /// (zenith RGB, horizon RGB, sun disc radius in degrees, sun disc radiance).
+    pub gradient: Option<([f64; 3], [f64; 3], f64, f64)>,
+    /// (height z, albedo RGB).
+    pub ground: Option<(f64, [f64; 3])>,
+}
+
 /// A complete render job.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneSpec {
@@ -336,6 +347,7 @@ pub struct SceneSpec {
     pub sun: Vec<SunSample>,
     pub ambient: f64,
     pub ambient_color: [f64; 3],
+    pub background: BackgroundSpec,
     pub camera: CameraSpec,
     pub renderer: PluginRef,
     pub preset: String,
@@ -345,15 +357,28 @@ pub struct SceneSpec {
     pub output: OutputSpec,
     /// Files the scene reads (the sandbox allows these and only these).
     pub inputs: Vec<PathBuf>,
+    /// Side-by-side comparison: `(label, scene)` of every panel after this one (which is the first,
+    /// labelled `label`); frames are the panels' images placed left to right.
+    pub label: String,
+    pub panels: Vec<(String, SceneSpec)>,
 }
 
-/// Overlays the output stage can draw.
+/// Overlays the output stage can draw: `frame`, `time`, `step`, `timings` (text lines), `sun` and
+/// `wind` gizmos, the grid's `bbox`, and a top view of the camera `path`.
 pub const OVERLAYS: &[&str] = &["frame", "time", "step", "timings", "sun", "wind", "bbox", "path"];
 
 /// Presets every renderer maps to its knobs.
 pub const PRESETS: &[&str] = &["preview", "default", "final"];
 
 impl SceneSpec {
+    /// Apply `f` to this scene and every comparison panel.
+    pub fn each_panel_mut(&mut self, f: &mut dyn FnMut(&mut SceneSpec)) {
+        f(self);
+        for (_, p) in &mut self.panels {
+            f(p);
+        }
+    }
+
     /// Scene time of frame `f`, in seconds.
     pub fn frame_time(&self, f: u32) -> f64 {
         f as f64 / self.fps

@@ -68,6 +68,8 @@ pub const USAGE: &[(&str, &str)] = &[
     ("medium", "medium(#{sigma_t: s, albedo: a})"),
     ("sun", "sun(#{dir: [x, y, z], irradiance: e, color: [r, g, b]}) or sun(#{elevation: deg, azimuth: deg, ...})"),
     ("ambient", "ambient(radiance) or ambient(#{radiance: l, color: [r, g, b]})"),
+    ("background", "background(#{sky: \"gradient\", zenith: [r, g, b], horizon: [r, g, b], ground: height})"),
+    ("exposure", "exposure(multiplier) (PNG only; applied before the tone curve)"),
     ("camera", "camera(#{origin: [x, y, z], target: [x, y, z], up: [0, 0, 1], fov: degrees})"),
     ("camera_path", "camera_path([#{t: seconds, origin, target, fov}, ...])"),
     ("orbit", "orbit(#{center, radius, height, period, fov})"),
@@ -77,6 +79,7 @@ pub const USAGE: &[(&str, &str)] = &[
     ("overlays", "overlays([\"frame\", \"sun\", ...])"),
     ("output", "output(\"out/frame_####.png\") or output(#{dir, pattern, format, exposure})"),
     ("param", "param(\"name\", default)"),
+    ("compare", "compare(\"param_name\", [value, value, ...])"),
     ("lerp", "lerp(a, b, t) for numbers or arrays"),
     ("smoothstep", "smoothstep(edge0, edge1, x)"),
     ("normalize", "normalize([x, y, z])"),
@@ -140,10 +143,13 @@ pub struct CamFields {
     pub fov: TimeVal,
 }
 
+/// A camera keyframe: (time, origin, target, up, fov).
+pub type PathKey = (f64, [f64; 3], [f64; 3], [f64; 3], f64);
+
 #[derive(Debug, Clone)]
 pub enum CameraDecl {
     Fields(CamFields),
-    Path(Vec<(f64, [f64; 3], [f64; 3], [f64; 3], f64)>),
+    Path(Vec<PathKey>),
     Orbit { center: [f64; 3], radius: f64, height: f64, period: f64, start: f64, fov: f64, up: [f64; 3] },
 }
 
@@ -184,6 +190,8 @@ pub struct Builder {
     pub medium: Option<(f64, f64)>,
     pub sun: Option<SunDecl>,
     pub ambient: Option<(f64, [f64; 3])>,
+    pub background: Option<nimbus_scene::spec::BackgroundSpec>,
+    pub exposure: Option<f64>,
     pub camera: Option<At<CameraDecl>>,
     pub renderer: Option<PluginRef>,
     pub preset: Option<At<String>>,
@@ -192,6 +200,8 @@ pub struct Builder {
     pub output: Option<At<OutputDecl>>,
     /// `param` declarations: name → (default, where).
     pub params: BTreeMap<String, (Dynamic, Location)>,
+    /// `compare(param, values)`: render one panel per value side by side.
+    pub compare: Option<At<(String, Vec<String>)>>,
 }
 
 /// Shared state of one compilation.
@@ -244,6 +254,8 @@ fn wrap<T>(ctx: &NativeCallContext, c: &Ctx, r: Result<T>) -> RhaiResult<T> {
 }
 
 /// Register every scene-API function on `engine`.
+// Each API body runs in a closure so `?` and `return` leave the body, not the Rhai callback.
+#[allow(clippy::redundant_closure_call)]
 pub fn register(engine: &mut Engine, c: &Ctx) {
     engine.register_type_with_name::<Keyframes>("Keyframes");
 
@@ -591,6 +603,69 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
         Ok(())
     });
 
+    api!("background", |b, _loc, m| {
+        let m = values::map(&m, "background")?;
+        values::only_keys(
+            &m,
+            "background",
+            &["sky", "zenith", "horizon", "sun_radius", "sun_radiance", "ground", "ground_albedo"],
+        )?;
+        let mut bg = nimbus_scene::spec::BackgroundSpec::default();
+        let sky = m
+            .get("sky")
+            .map(|v| values::text(v, "background sky"))
+            .transpose()?
+            .unwrap_or_else(|| "ambient".into());
+        match sky.as_str() {
+            "ambient" => {}
+            "gradient" => {
+                let zenith = m
+                    .get("zenith")
+                    .map(|v| color(v, "background zenith"))
+                    .transpose()?
+                    .unwrap_or([0.25, 0.42, 0.8]);
+                let horizon = m
+                    .get("horizon")
+                    .map(|v| color(v, "background horizon"))
+                    .transpose()?
+                    .unwrap_or([0.75, 0.82, 0.92]);
+                let r = m
+                    .get("sun_radius")
+                    .map(|v| values::num_in(v, "background sun_radius", 0.0, 45.0))
+                    .transpose()?
+                    .unwrap_or(1.0);
+                let l = m
+                    .get("sun_radiance")
+                    .map(|v| values::num_in(v, "background sun_radiance", 0.0, 1e9))
+                    .transpose()?
+                    .unwrap_or(30.0);
+                bg.gradient = Some((zenith, horizon, r, l));
+            }
+            o => {
+                return Err(Error::new(format!("unknown background sky '{o}'"))
+                    .with_help("use \"ambient\" (the conventions' constant sky) or \"gradient\""))
+            }
+        }
+        if let Some(h) = m.get("ground") {
+            let h = values::num(h, "background ground height")?;
+            let a = m
+                .get("ground_albedo")
+                .map(|v| values::vec3(v, "background ground_albedo"))
+                .transpose()?
+                .unwrap_or([0.3, 0.3, 0.3]);
+            if a.iter().any(|x| !(0.0..=1.0).contains(x)) {
+                return Err(Error::new(format!("background ground_albedo {a:?} must lie in [0, 1]")));
+            }
+            bg.ground = Some((h, a));
+        }
+        b.background = Some(bg);
+        Ok(())
+    });
+    api!("exposure", |b, _loc, v| {
+        b.exposure = Some(values::num_in(&v, "exposure", 1e-6, 1e6)?);
+        Ok(())
+    });
+
     // --- camera ----------------------------------------------------------------------------------
     api!("camera", |b, loc, m| {
         let m = values::map(&m, "camera")?;
@@ -620,7 +695,7 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
         if a.is_empty() {
             return Err(Error::new("camera_path needs at least one keyframe"));
         }
-        let mut out: Vec<(f64, [f64; 3], [f64; 3], [f64; 3], f64)> = Vec::new();
+        let mut out: Vec<PathKey> = Vec::new();
         for (i, k) in a.iter().enumerate() {
             let w = format!("camera_path key {i}");
             let m = values::map(k, &w)?;
@@ -759,6 +834,28 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
             },
         );
     }
+
+    api!("compare", |b, loc, name, vals| {
+        let name = values::text(&name, "compare parameter name")?;
+        let a = vals.clone().try_cast::<Array>().ok_or_else(|| {
+            Error::new(format!("compare takes an array of values, got {}", values::show(&vals)))
+        })?;
+        if a.len() < 2 || a.len() > 8 {
+            return Err(Error::new(format!("compare needs 2 to 8 values, got {}", a.len())));
+        }
+        let texts: Vec<String> = a
+            .iter()
+            .map(|v| {
+                if let Some(arr) = v.clone().try_cast::<Array>() {
+                    arr.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",")
+                } else {
+                    v.to_string()
+                }
+            })
+            .collect();
+        b.compare = Some(At { value: (name, texts), loc });
+        Ok(())
+    });
 
     // --- small maths helpers ------------------------------------------------------------------------
     engine.register_fn("lerp", |a: f64, b: f64, t: f64| a + (b - a) * t);

@@ -89,7 +89,7 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         (DensitySource::State { dir: s.value.clone() }, None)
     } else {
         let dims = Dims::new(nx, ny, nz, nimbus_scene::BYTES_PER_CELL).map_err(|e| at(e, &grid_loc))?;
-        (DensitySource::Simulate(placeholder_sim(dims)), Some(dims))
+        (DensitySource::Simulate(Box::new(placeholder_sim(dims))), Some(dims))
     };
     let bbox = match (&b.bbox, dims) {
         (Some(bb), _) => bb.value,
@@ -119,7 +119,7 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
             Some(f) => Format::parse(&f)?,
             None => Format::Png,
         },
-        exposure: out.as_ref().and_then(|o| o.exposure).unwrap_or(1.0),
+        exposure: out.as_ref().and_then(|o| o.exposure).or(b.exposure).unwrap_or(1.0),
     };
     if frame_count > 1 && !output.pattern.contains('#') {
         let loc = b.output.as_ref().map(|o| o.loc.clone()).unwrap_or(here.clone());
@@ -151,6 +151,7 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         sun: Vec::new(),
         ambient,
         ambient_color,
+        background: b.background.unwrap_or_default(),
         camera: CameraSpec::PerFrame(Vec::new()),
         renderer: b.renderer.clone().unwrap_or_else(|| PluginRef::new(nimbus_scene::DEFAULT_RENDERER)),
         preset: b.preset.as_ref().map(|p| p.value.clone()).unwrap_or_else(|| "default".into()),
@@ -159,13 +160,15 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         overlays: b.overlays.clone().unwrap_or_default(),
         output,
         inputs,
+        label: String::new(),
+        panels: Vec::new(),
     };
 
     // The automaton and its forcing, sampled per step.
     if let Some(dims) = dims {
         let rate = b.rate.unwrap_or(12.0);
         let warmup = b.warmup.unwrap_or(0);
-        spec.source = DensitySource::Simulate(SimSpec {
+        spec.source = DensitySource::Simulate(Box::new(SimSpec {
             dims,
             rule: b
                 .rule
@@ -176,7 +179,7 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
             warmup,
             forcing: ForcingSchedule::default(),
             periodic: b.periodic,
-        });
+        }));
         // At least one step, so every function of time is sampled (and checked) once.
         let steps = spec.steps_needed(frame_count - 1).max(1);
         let mut sched = ForcingSchedule {

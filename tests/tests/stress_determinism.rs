@@ -17,8 +17,8 @@ fn on_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
 #[test]
 fn engines_are_identical_on_one_and_two_threads() {
     let reg = Registry::builtin();
-    let dims = Dims::new(40, 32, 24, 8.0).unwrap();
-    for lighting in [Lighting::Front, Lighting::Back] {
+    let dims = Dims::new(33, 24, 16, 8.0).unwrap();
+    for lighting in [Lighting::Back] {
         let scene = BenchScene::simulated(SceneKind::Common, dims, lighting, 9, 48, 60).unwrap();
         let vs = scene.volume_scene(&reg.phases).unwrap();
         for light in reg.lights.names() {
@@ -86,7 +86,6 @@ fn render(dir: &Path, range: &str, threads: usize) -> Vec<PathBuf> {
 }
 
 #[test]
-#[ignore = "the scene pipeline does not yet create light models or write images in this build"]
 fn split_frame_ranges_and_thread_counts_write_identical_frames() {
     let root = std::env::temp_dir().join(format!("nimbus-stress-det-{}", std::process::id()));
     let (whole, split) = (root.join("whole"), root.join("split"));

@@ -197,10 +197,18 @@ impl<'a> EyePass<'a> {
         [rgb.x, rgb.y, rgb.z, (1.0 - t).clamp(0.0, 1.0)]
     }
 
+    /// The pixel value of a ray that met no cloud, when it is the same for every pixel.
+    pub fn constant_background(&self) -> Option<[f32; 4]> {
+        self.constant_bg.then_some([self.sky_rgb.x, self.sky_rgb.y, self.sky_rgb.z, 0.0])
+    }
+
     /// Depth (along the camera forward axis) at which the ground stops the ray of unnormalised
     /// direction `d` (forward component 1).
     #[inline]
     pub fn ground_depth(&self, d: Vec3) -> f32 {
+        if self.input.background.ground.is_none() {
+            return f32::INFINITY;
+        }
         let len = d.length();
         self.bg.ground_t(self.basis.origin, d / len).map_or(f32::INFINITY, |t| t / len)
     }

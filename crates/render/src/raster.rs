@@ -231,27 +231,83 @@ struct Grid {
 
 impl Raster {
     /// Volume-sampling scale: `scale` when set, else the largest s ≤ 4 that still puts at least
-    /// 1.8 volume rays across one cell edge at the depth of the nearest part of the occupied
-    /// region's bounding sphere (so a 128³ grid filling a 512² view gets s = 2, a 256³ one s = 1).
+    /// 1.4 volume rays across one cell edge (the grid needs 1 by Nyquist) at the median depth of
+    /// the occupied 8³ bins in front
+    /// of the camera (so a 128³ grid filling a 512² view gets s = 2, a 256³ one s = 1; a camera
+    /// among clouds is judged by where most of the cloud is, not by the nearest wisp).
     pub(crate) fn volume_scale(&self, ep: &EyePass) -> usize {
         if self.scale > 0 {
             return self.scale;
         }
-        let Some(bx) = ep.lit.occupied else { return 1 };
         let b = &ep.basis;
-        let c = 0.5 * (bx.min + bx.max);
-        let depth = (c - b.origin).dot(b.forward) - 0.5 * (bx.max - bx.min).length();
-        let cell = ep.lit.cell.min_element();
-        if depth <= cell {
-            return 4;
+        let mut depths: Vec<f32> = ep
+            .lit
+            .bins
+            .iter()
+            .map(|bx| (0.5 * (bx.min + bx.max) - b.origin).dot(b.forward))
+            .filter(|z| *z > 0.0)
+            .collect();
+        if depths.is_empty() {
+            return 1;
         }
-        let px_per_cell = cell / depth * b.height as f32 / (2.0 * b.tan_half);
-        ((px_per_cell / 1.8) as usize).clamp(1, 4)
+        let mid = depths.len() / 2;
+        let depth = *depths.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
+        let cell = ep.lit.cell.min_element();
+        let px_per_cell = cell / depth.max(cell) * b.height as f32 / (2.0 * b.tan_half);
+        ((px_per_cell / 1.4) as usize).clamp(1, 4)
     }
 
-    /// Integrate one tile of the sample grid into `st.acc` (row-major, `tw` wide, `th` rows).
+    /// Integrate one tile of the sample grid into `st.acc` (row-major, `tw` wide, `th` rows),
+    /// with the AVX2 code path when the CPU has it (same IEEE operations, so the same image:
+    /// no fused multiply-adds are introduced).
     #[allow(clippy::too_many_arguments)]
     fn tile(
+        &self,
+        ep: &EyePass,
+        bins: &Bins,
+        g: &Grid,
+        t: usize,
+        gx0: usize,
+        gy0: usize,
+        tw: usize,
+        th: usize,
+        st: &mut TileState,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[cfg(test)]
+            let generic = tests::GENERIC.load(std::sync::atomic::Ordering::Relaxed);
+            #[cfg(not(test))]
+            let generic = false;
+            if !generic && std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
+                return unsafe { self.tile_avx2(ep, bins, g, t, gx0, gy0, tw, th, st) };
+            }
+        }
+        self.tile_body(ep, bins, g, t, gx0, gy0, tw, th, st)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn tile_avx2(
+        &self,
+        ep: &EyePass,
+        bins: &Bins,
+        g: &Grid,
+        t: usize,
+        gx0: usize,
+        gy0: usize,
+        tw: usize,
+        th: usize,
+        st: &mut TileState,
+    ) {
+        self.tile_body(ep, bins, g, t, gx0, gy0, tw, th, st)
+    }
+
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn tile_body(
         &self,
         ep: &EyePass,
         bins: &Bins,
@@ -387,21 +443,77 @@ impl Raster {
             }
         });
         let sf = s as f32;
+        // Per column: the coarse pair and weight (the same for every row).
+        let cols: Vec<(usize, usize, f32)> = (0..w)
+            .map(|x| {
+                let u = ((x as f32 + ox) / sf - ox).clamp(0.0, (g.nx - 1) as f32);
+                let x0 = (u as usize).min(g.nx.saturating_sub(2));
+                (x0, (x0 + 1).min(g.nx - 1), u - x0 as f32)
+            })
+            .collect();
+        // Coarse rows no ray of which met cloud: their pixels are pure background.
+        let clear: Vec<bool> = coarse.chunks(g.nx).map(|r| r.iter().all(|a| *a == Vec4::W)).collect();
+        let flat_bg = ep.constant_background();
         img.data.par_chunks_mut(w).with_max_len(8).enumerate().for_each(|(y, row)| {
             let v = ((y as f32 + oy) / sf - oy).clamp(0.0, (g.ny - 1) as f32);
             let y0 = (v as usize).min(g.ny.saturating_sub(2));
             let y1 = (y0 + 1).min(g.ny - 1);
             let fy = v - y0 as f32;
-            for (x, px) in row.iter_mut().enumerate() {
-                let u = ((x as f32 + ox) / sf - ox).clamp(0.0, (g.nx - 1) as f32);
-                let x0 = (u as usize).min(g.nx.saturating_sub(2));
-                let x1 = (x0 + 1).min(g.nx - 1);
-                let fx = u - x0 as f32;
-                let a = coarse[y0 * g.nx + x0].lerp(coarse[y0 * g.nx + x1], fx);
-                let c = coarse[y1 * g.nx + x0].lerp(coarse[y1 * g.nx + x1], fx);
+            if let (Some(bg), true) = (flat_bg, clear[y0] && clear[y1]) {
+                row.fill(bg);
+                return;
+            }
+            let (r0, r1) = (&coarse[y0 * g.nx..(y0 + 1) * g.nx], &coarse[y1 * g.nx..(y1 + 1) * g.nx]);
+            for (x, (px, &(x0, x1, fx))) in row.iter_mut().zip(&cols).enumerate() {
+                let a = r0[x0].lerp(r0[x1], fx);
+                let c = r1[x0].lerp(r1[x1], fx);
                 *px = ep.shade(a.lerp(c, fy), || b.dir(x as f32 + ox, y as f32 + oy));
             }
         });
         img
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::{bench_camera, bench_scene, SceneKind};
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    pub(super) static GENERIC: AtomicBool = AtomicBool::new(false);
+
+    #[test]
+    fn avx2_path_is_bit_identical_to_the_generic_one() {
+        let (scene, light) = bench_scene(SceneKind::Common, 24).unwrap();
+        let cam = bench_camera(40);
+        let inp = RenderInput::new(&scene, Some(&light), &cam);
+        let r = Raster { scale: 1, ..Raster::default() };
+        let fast = r.render(&inp).unwrap();
+        GENERIC.store(true, Ordering::Relaxed);
+        let generic = r.render(&inp).unwrap();
+        GENERIC.store(false, Ordering::Relaxed);
+        assert!(fast.data.iter().any(|p| p[3] > 0.1));
+        assert_eq!(fast, generic);
+    }
+
+    #[test]
+    fn slice_ranges_cover_every_lattice_slice_once() {
+        let mut z = vec![(3.2, 5.0), (0.1, 1.0), (4.0, 9.5), (20.0, 21.0)];
+        let mut out = Vec::new();
+        slice_ranges(&mut z, 0.5, &mut out);
+        assert_eq!(out, vec![(0, 2), (6, 19), (40, 42)]);
+        // Every lattice point (k + j)·dz inside a range has its k in one of the index ranges.
+        for &(a, b) in &z {
+            for j in [0.0f32, 0.3, 0.99] {
+                let mut k = 0i64;
+                while (k as f32 + j) * 0.5 <= b {
+                    let zz = (k as f32 + j) * 0.5;
+                    if zz >= a {
+                        assert!(out.iter().filter(|r| r.0 <= k && k <= r.1).count() == 1, "k={k}");
+                    }
+                    k += 1;
+                }
+            }
+        }
     }
 }

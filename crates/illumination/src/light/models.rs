@@ -4,7 +4,7 @@ use super::sweep::{self, transmittance, SweepSpec};
 use super::{march, sky, LightModel, LightVolume};
 use crate::VolumeScene;
 use nimbus_core::{
-    geom::check_memory, Entry, Error, ParamKind, ParamSpec, PluginInfo, PluginKind, Resolved, Result,
+    geom::check_memory, Dims, Entry, Error, ParamKind, ParamSpec, PluginInfo, PluginKind, Resolved, Result,
 };
 use nimbus_density::Occupancy;
 use rayon::prelude::*;
@@ -71,13 +71,21 @@ fn prepare(
     stale: Option<&Occupancy>,
 ) -> Result<()> {
     let n = scene.density.dims.cells();
+    let occ = &scene.occupancy;
+    let d = scene.density.dims;
+    let b = occ.brick.max(1);
+    let want = Dims { nx: d.nx.div_ceil(b), ny: d.ny.div_ceil(b), nz: d.nz.div_ceil(b) };
+    if occ.brick == 0 || occ.bdims != want || occ.max.len() != want.cells() {
+        return Err(Error::new(format!(
+            "the occupancy ({} bricks of {} cells) does not belong to the {d} density grid",
+            occ.bdims, occ.brick
+        ))
+        .with_help("rebuild the occupancy from the density (Occupancy::build) after changing the grid"));
+    }
     let count = used.iter().take(3).filter(|u| **u).count() + if used[3] { 3 } else { 0 };
     check_memory((n * 4 * count) as u64, &format!("a {} light volume", scene.density.dims))?;
-    let occ = &scene.occupancy;
     let same =
         stale.is_some_and(|s| s.brick == occ.brick && s.bdims == occ.bdims) && out.dims == scene.density.dims;
-    let d = scene.density.dims;
-    let b = occ.brick;
     let [dx, dy, dz] = &mut out.sky_dir;
     let used = [used[0], used[1], used[2], used[3], used[3], used[3]];
     for (ch, u) in [&mut out.sun, &mut out.ms, &mut out.sky, dx, dy, dz].into_iter().zip(used) {
@@ -403,7 +411,7 @@ fn integrator_spec(default: &str) -> ParamSpec {
     )
 }
 
-fn sky_specs(default: &str) -> [ParamSpec; 3] {
+fn sky_specs(default: &str, dirs: &str) -> [ParamSpec; 3] {
     [
         ParamSpec::choice(
             "sky",
@@ -413,7 +421,7 @@ fn sky_specs(default: &str) -> [ParamSpec; 3] {
         ),
         ParamSpec::choice(
             "sky_dirs",
-            "14",
+            dirs,
             &["6", "14", "26"],
             "directions of the sky quadrature (one sweep each)",
         ),
@@ -452,7 +460,10 @@ fn info(name: &str, doc: &str, params: Vec<ParamSpec>) -> PluginInfo {
 
 /// The registry entries of every light model, in listing order.
 pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
-    let [sky, sky_dirs, sky_directional] = sky_specs("occluded");
+    let [sky, sky_dirs, sky_directional] = sky_specs("occluded", "14");
+    // mfs is the paper's real-time model: its error is the missing multiple scattering (−68 %
+    // on the Mitsuba check), so it takes the cheaper sky quadrature (6 sweeps instead of 14).
+    let [_, mfs_sky_dirs, _] = sky_specs("occluded", "6");
     let single = Entry::new(
         info(
             "single",
@@ -473,7 +484,7 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
                 ParamSpec::float("forward", -1.0, ParamKind::float(-1.0, 1e6), "p(l,-l) in 1/sr; negative: the phase function's forward value"),
                 ParamSpec::choice("form", "exact", &["exact", "harris"], "exact: each step integrated exactly (resolution-independent); harris: the printed recurrence"),
                 sky.clone(),
-                sky_dirs.clone(),
+                mfs_sky_dirs,
                 sky_directional.clone(),
             ],
         ),

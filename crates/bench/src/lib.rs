@@ -102,6 +102,9 @@ pub struct BenchOptions {
     pub seed: u64,
     /// Grid sizes for `scenes` (None: Table 2's five).
     pub grids: Option<Vec<nimbus_core::Dims>>,
+    /// Light model for `scenes` (None: the scene default) and its parameters.
+    pub light: Option<String>,
+    pub light_params: nimbus_core::Params,
     /// The command line, recorded in the report.
     pub command: String,
 }
@@ -116,6 +119,8 @@ impl Default for BenchOptions {
             allow_debug: false,
             seed: 1,
             grids: None,
+            light: None,
+            light_params: nimbus_core::Params::new(),
             command: "nimbus bench".into(),
         }
     }

@@ -175,6 +175,9 @@ pub struct ScenesPlan {
     /// Timed frames (blend + light + render each).
     pub frames: usize,
     pub width: u32,
+    /// Light model and parameters of every frame.
+    pub light: String,
+    pub light_params: nimbus_core::Params,
 }
 
 impl ScenesPlan {
@@ -196,6 +199,8 @@ impl ScenesPlan {
             steps,
             frames,
             width: 512,
+            light: opts.light.clone().unwrap_or_else(|| nimbus_scene::DEFAULT_LIGHT.to_string()),
+            light_params: opts.light_params.clone(),
         }
     }
 }
@@ -221,6 +226,7 @@ pub fn measure_scene(
     use crate::timing::time_once_cpu as time_once;
     use nimbus_core::{Params, Value};
     use std::sync::Arc;
+    let light = plugins.lights.create(&plan.light, &plan.light_params)?;
     let kernel = plugins.kernels.create(crate::sim::KERNEL, &Params::new())?;
     let mut sim = crate::sim::SimScene::new(kind, dims, seed, &kernel, plan.warmup_steps)?;
     let (mut step_t, mut dens_t) = (Vec::new(), Vec::new());
@@ -237,7 +243,6 @@ pub fn measure_scene(
     }
     let coverage = sim.coverage();
     let phase = plugins.phases.create("fan2014", &Params::new().with("g", Value::Float(0.3)))?;
-    let light = plugins.lights.create(nimbus_scene::DEFAULT_LIGHT, &Params::new())?;
     let renderer = plugins.renderers.create("raster", &nimbus_render::preset("raster", "default")?)?;
     let bbox = crate::procedural::bench_bbox(dims);
     let camera = crate::scenes::framing_camera(&bbox, crate::scenes::VIEW_DIR, plan.width, plan.width);
@@ -318,8 +323,14 @@ pub fn run(opts: &crate::BenchOptions) -> Result<()> {
         }
     }
     table.note(format!(
-        "frame = {:.2} x (automaton step + incremental density update) + blend of the two last steps + mfs light pass + raster render; stage columns are per frame (amortised)",
+        "frame = {:.2} x (automaton step + incremental density update) + blend of the two last steps + light pass + raster render; stage columns are per frame (amortised)",
         crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE
+    ));
+    let lp: Vec<String> = plan.light_params.0.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    table.note(format!(
+        "light model: {} {}",
+        plan.light,
+        if lp.is_empty() { "(defaults)".to_string() } else { lp.join(" ") }
     ));
     table.note(format!(
         "automaton rate {} steps/s at {} fps (the scene defaults); medians of {} steps and {} frames after {} warm-up steps",

@@ -27,6 +27,12 @@ pub struct Args {
     /// Grid sizes for `scenes`, e.g. `64,128x128x64` (default: Table 2's five).
     #[arg(long)]
     grids: Option<String>,
+    /// Light model for `scenes` (default: the scene default, mfs).
+    #[arg(long)]
+    light: Option<String>,
+    /// A parameter of that light model, KEY=VALUE (repeatable), e.g. sky=none.
+    #[arg(long = "light-param")]
+    light_param: Vec<String>,
     /// Benchmark a debug build anyway (its figures are meaningless).
     #[arg(long)]
     allow_debug: bool,
@@ -42,6 +48,10 @@ pub fn run(args: Args) -> Result<()> {
     let area = Area::parse(&args.area)?;
     let command =
         std::iter::once("nimbus".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
+    let mut light_params = nimbus_core::Params::new();
+    for kv in &args.light_param {
+        light_params.parse_kv(kv)?;
+    }
     let opts = BenchOptions {
         quick: args.quick,
         full: args.full,
@@ -50,6 +60,8 @@ pub fn run(args: Args) -> Result<()> {
         allow_debug: args.allow_debug,
         seed: args.seed,
         grids: args.grids.as_deref().map(nimbus_bench::scenes::parse_grids).transpose()?,
+        light: args.light,
+        light_params,
         command,
     };
     nimbus_bench::run(area, &opts)

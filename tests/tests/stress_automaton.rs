@@ -7,8 +7,9 @@
 //! The band: eq. 6 + extinction (T_ext = 2) on 32×32×16 cells forced by the benchmark's
 //! "common scene" sources (one LuckyCloud ellipsoid per blob, background p_ext 0.002), from the
 //! paper's random initial state. Measured over 2·10⁵ steps (seed 11, `survey_coverage_band`),
-//! 1000-step means stayed within 2.95 %–3.31 % cloud cover; the test allows 2.0 %–4.5 % so only
-//! a real drift (growth without bound, or burning out) fails it.
+//! 1000-step means stayed within 0.82 %–0.91 % cloud cover (the automaton as merged at 22:40
+//! UTC; its forcing semantics changed then and moved the band from ≈ 3 %); the test allows 0.5 %–1.4 % so only a real drift
+//! (growth without bound, or burning out) fails it. Re-survey when the forcing semantics change.
 
 use nimbus_automaton::{Automaton, RuleSpec};
 use nimbus_bench::procedural::SceneKind;
@@ -18,7 +19,7 @@ fn long() -> bool {
     std::env::var("NIMBUS_STRESS_LONG").is_ok_and(|v| v == "1")
 }
 
-const BAND: (f64, f64) = (0.020, 0.045);
+const BAND: (f64, f64) = (0.005, 0.014);
 const WINDOW: u64 = 1000;
 const BURN_IN: u64 = 2000;
 

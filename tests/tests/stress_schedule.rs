@@ -47,7 +47,6 @@ fn blend_positions_keep_precision_up_to_1e5_seconds() {
 /// reproduced bit for bit). Fails today: `SceneSpec::frame_step` computes ⌊(f / fps)·rate⌋, which
 /// rounds e.g. frame 817786 at 60 steps/s and 24 fps to the step before with α = 0.99999….
 #[test]
-#[ignore = "known rounding in SceneSpec::frame_step, reported; the blend position is still exact to 1e-6"]
 fn frames_on_a_step_get_that_step_exactly() {
     for (rate, fps) in PAIRS {
         let spec = scene(rate as f64, fps as f64);

@@ -388,7 +388,9 @@ impl SceneSpec {
     pub fn frame_step(&self, f: u32) -> (u64, f64) {
         match &self.source {
             DensitySource::Simulate(s) => {
-                let x = self.frame_time(f) * s.rate;
+                // f·rate first, then one division: a frame that falls on a step gets exactly that
+                // step (frame_time(f)·rate rounds twice and can land just below it).
+                let x = f as f64 * s.rate / self.fps;
                 let n = x.floor();
                 (s.warmup + n as u64, if self.blend { x - n } else { 0.0 })
             }

@@ -109,11 +109,83 @@ fn rule_fn_of_the_paper_form_runs_as_the_packed_offset_rule() {
     }
 }
 
+/// act' = ¬act∧hum∧(≥ 2 active neighbours), hum' = hum∧¬act, cld' = cld∨act: not the paper's form.
+const THRESHOLD_RULE: &str = r#"rule_fn(#{act: [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1]]},
+    |hum, act, cld, ext, n| #{ act: !act && hum && n.act >= 2, hum: hum && !act, cld: cld || act });"#;
+
+/// The same rule as the Rhai function above, cell by cell over byte grids (removed boundary).
+fn threshold_step(d: nimbus_core::Dims, s: &nimbus_automaton::reference::RefState) -> Vec<[u8; 4]> {
+    let offs = [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1]];
+    let mut out = Vec::new();
+    for k in 0..d.nz {
+        for j in 0..d.ny {
+            for i in 0..d.nx {
+                let n = d.index(i, j, k);
+                let (h, a, c, e) = (s.hum[n] == 1, s.act[n] == 1, s.cld[n] == 1, s.ext[n]);
+                let count = offs
+                    .iter()
+                    .filter(|o| {
+                        let (x, y, z) = (i as i32 + o[0], j as i32 + o[1], k as i32 + o[2]);
+                        let inside = (0..d.nx as i32).contains(&x)
+                            && (0..d.ny as i32).contains(&y)
+                            && (0..d.nz as i32).contains(&z);
+                        inside && s.act[d.index(x as usize, y as usize, z as usize)] == 1
+                    })
+                    .count();
+                out.push([(h && !a) as u8, (!a && h && count >= 2) as u8, (c || a) as u8, e]);
+            }
+        }
+    }
+    out
+}
+
 #[test]
-fn other_rule_fns_are_refused_with_their_location() {
-    let c = compile("grid(8, 8, 8);\nrule_fn(|hum, act, cld, ext, n| #{ cld: n.act >= 2 });");
-    let e = nimbus_scene::sim::compile_rule(&c.spec.sim().unwrap().rule, false, &c.plugins).unwrap_err();
-    assert_eq!(e.location.as_ref().and_then(|l| l.line), Some(2), "{e}");
+fn other_rule_fns_run_on_the_packed_table_kernel_like_the_script_says() {
+    let c = compile(&format!("grid(13, 9, 7); initial(#{{hum: 0.6, act: 0.15}});\n{THRESHOLD_RULE}"));
+    let sim = c.spec.sim().unwrap();
+    let r = nimbus_scene::sim::compile_sim_rule(&sim.rule, false, &c.plugins).unwrap();
+    assert!(r.table.is_some(), "a non-paper table runs on the table kernel");
+    let mut s = nimbus_scene::sim::Sim::new(sim, c.spec.bbox, 3, &c.plugins, None, 0).unwrap();
+    assert!(s.table().is_some());
+    let d = sim.dims;
+    let mut changed = 0;
+    for step in 1..=5 {
+        let before = nimbus_automaton::reference::RefState::from_state(s.state());
+        let want = threshold_step(d, &before);
+        s.advance_to(step, |_| {}).unwrap();
+        let got = nimbus_automaton::reference::RefState::from_state(s.state());
+        for (n, w) in want.iter().enumerate() {
+            assert_eq!([got.hum[n], got.act[n], got.cld[n], got.ext[n]], *w, "step {step} cell {n}");
+        }
+        changed += (before.act != got.act) as usize;
+    }
+    assert!(changed > 0, "the rule should do something on this state");
+}
+
+#[test]
+fn table_rule_runs_restarted_from_a_checkpoint_equal_a_full_run() {
+    let src = format!(
+        r#"grid(16, 12, 8); initial(#{{hum: 0.5, act: 0.05}});
+           cloud_source(#{{ center: [0.0, 0.0, 0.4], radii: [0.5, 0.5, 0.3], humidity: 0.2, activation: 0.02, extinction: 0.02 }});
+           wind(#{{ direction: [1.0, 0.3], speed: 0.15 }});
+           {THRESHOLD_RULE}"#
+    );
+    let c = compile(&src);
+    let sim = c.spec.sim().unwrap();
+    let dir = std::env::temp_dir().join(format!("nimbus-table-ckpt-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let target = nimbus_scene::sim::CHECKPOINT_EVERY * 2 + 7;
+    let mut full =
+        nimbus_scene::sim::Sim::new(sim, c.spec.bbox, 5, &c.plugins, Some(dir.clone()), 0).unwrap();
+    full.advance_to(target, |_| {}).unwrap();
+    let mut resumed =
+        nimbus_scene::sim::Sim::new(sim, c.spec.bbox, 5, &c.plugins, Some(dir.clone()), target).unwrap();
+    assert_eq!(resumed.resumed_from, nimbus_scene::sim::CHECKPOINT_EVERY * 2);
+    assert!(resumed.table().is_some(), "the table is set again after loading a checkpoint");
+    resumed.advance_to(target, |_| {}).unwrap();
+    assert_eq!(resumed.state(), full.state());
+    assert!(full.state().cld.count_ones() > 0);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -213,14 +213,14 @@ impl Automaton {
         };
         debug_assert!(self.state.same_shape(&self.back));
         let words = d.nx.div_ceil(64) * d.ny * d.nz;
-        kernel::step(
-            &self.rule,
-            &self.state,
-            &mut self.back,
-            active.as_ref(),
-            &shift,
-            words >= kernel::SEQUENTIAL_WORDS,
-        );
+        let parallel = words >= kernel::SEQUENTIAL_WORDS;
+        match &self.table {
+            Some(t) => {
+                table::step(t, &self.state, &mut self.back, parallel);
+                kernel::post(&mut self.back, active.as_ref(), &shift, parallel);
+            }
+            None => kernel::step(&self.rule, &self.state, &mut self.back, active.as_ref(), &shift, parallel),
+        }
         self.back.step = t + 1;
         std::mem::swap(&mut self.state, &mut self.back);
         Ok(())

@@ -4,6 +4,7 @@
 
 use crate::native::Plugins;
 use crate::spec::{RuleSpec as SceneRule, SimSpec, StepForcing as SceneForcing, TableRule, Var};
+use nimbus_automaton::table::{TableRule as AutoTable, Var as AutoVar};
 use nimbus_automaton::{
     io, Automaton, Boundary, Ellipsoid, ExtMode, Falloff, RuleSpec, State, StepForcing, Wind,
 };
@@ -13,8 +14,25 @@ use std::path::{Path, PathBuf};
 /// Steps between automaton checkpoints.
 pub const CHECKPOINT_EVERY: u64 = 50;
 
-/// The automaton rule of a scene.
+/// A scene's rule compiled for the automaton: the offset rule, and for a scripted table that is
+/// not of the paper's form the automaton's truth table, which then replaces the offset rule's
+/// eqs. 1–8 (the offset rule only sizes the state and is recorded in saved states).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimRule {
+    pub spec: RuleSpec,
+    pub table: Option<AutoTable>,
+}
+
+/// The automaton rule of a scene (for a general table, the offset rule that carries it; see
+/// [`compile_sim_rule`]).
 pub fn compile_rule(rule: &SceneRule, periodic: bool, reg: &Plugins) -> Result<RuleSpec> {
+    compile_sim_rule(rule, periodic, reg).map(|r| r.spec)
+}
+
+/// The automaton rule of a scene: named plug-ins and offset rules natively, scripted tables as the
+/// native offset kernel when they equal the paper's rules (6–8× faster) and as the automaton's
+/// word-parallel table kernel otherwise.
+pub fn compile_sim_rule(rule: &SceneRule, periodic: bool, reg: &Plugins) -> Result<SimRule> {
     let boundary = if periodic { Boundary::Periodic } else { Boundary::Removed };
     match rule {
         SceneRule::Named(p) => {
@@ -22,15 +40,20 @@ pub fn compile_rule(rule: &SceneRule, periodic: bool, reg: &Plugins) -> Result<R
             if periodic && !params.0.contains_key("boundary") {
                 params.insert("boundary", nimbus_core::Value::Text("periodic".into()));
             }
-            reg.create_rule(&p.name, &params, boundary).map_err(|e| p.locate(e))
+            if let Some((info, tab)) = reg.script_rules.iter().find(|(i, _)| i.name == p.name) {
+                let resolved = info.resolve(&params).map_err(|e| p.locate(e))?;
+                let table = tab(&resolved).map_err(|e| p.locate(e))?;
+                let t_ext = t_ext_param(&params);
+                return compile_table(&table, boundary, t_ext)
+                    .map_err(|e| p.locate(e.context(format!("script rule '{}'", p.name))));
+            }
+            let spec = reg.create_rule(&p.name, &params, boundary).map_err(|e| p.locate(e))?;
+            Ok(SimRule { spec, table: None })
         }
         SceneRule::Offsets { act, ext, params, origin } => {
-            let t_ext = match params.0.get("t_ext") {
-                Some(nimbus_core::Value::Int(t)) => *t as u32,
-                Some(nimbus_core::Value::Float(t)) => *t as u32,
-                _ => 1,
-            };
-            let periodic = matches!(params.0.get("periodic"), Some(nimbus_core::Value::Bool(true))) || periodic;
+            let t_ext = t_ext_param(params);
+            let periodic =
+                matches!(params.0.get("periodic"), Some(nimbus_core::Value::Bool(true))) || periodic;
             let r = RuleSpec {
                 name: "offsets".into(),
                 act_offsets: act.clone(),
@@ -42,21 +65,84 @@ pub fn compile_rule(rule: &SceneRule, periodic: bool, reg: &Plugins) -> Result<R
                 Some(l) => e.at(l.clone()),
                 None => e,
             })?;
-            Ok(r)
+            Ok(SimRule { spec: r, table: None })
         }
-        SceneRule::Table { rule, origin } => table_to_offsets(rule, boundary).ok_or_else(|| {
-            let e = Error::new("this rule_fn is not a rule of the paper's form (eqs. 1–3, 7–8 with any neighbour offsets)")
-                .with_help(
-                    "the packed kernel runs scripted rules whose table equals act' = ¬act∧hum∧(n.act>0), \
-                     hum' = hum∧¬act, cld' = ¬ext∧(cld∨act), ext' = ¬ext∧cld∧(n.ext>0) over the offsets you count; \
-                     other truth tables are not supported yet",
-                );
-            match origin {
-                Some(l) => e.at(l.clone()),
-                None => e,
-            }
+        SceneRule::Table { rule, origin } => compile_table(rule, boundary, 1).map_err(|e| match origin {
+            Some(l) => e.at(l.clone()),
+            None => e,
         }),
     }
+}
+
+fn t_ext_param(params: &nimbus_core::Params) -> u32 {
+    match params.0.get("t_ext") {
+        Some(nimbus_core::Value::Int(t)) => (*t).clamp(0, u32::MAX as i64) as u32,
+        Some(nimbus_core::Value::Float(t)) => *t as u32,
+        _ => 1,
+    }
+}
+
+/// A scripted table: the paper's form → the native offset kernel (with `t_ext`); any other table
+/// → the automaton's table kernel, which has no countdown, so `t_ext > 1` is refused.
+pub fn compile_table(t: &TableRule, boundary: Boundary, t_ext: u32) -> Result<SimRule> {
+    if let Some(mut spec) = table_to_offsets(t, boundary) {
+        spec.t_ext = t_ext;
+        spec.validate()?;
+        return Ok(SimRule { spec, table: None });
+    }
+    if t_ext > 1 {
+        return Err(Error::new(format!(
+            "t_ext = {t_ext} asks for the extinction countdown, but this rule's table is not the paper's form"
+        ))
+        .with_help(
+            "general truth-table rules step cld and ext exactly as the table says (no T_ext countdown): \
+             use t_ext = 1, or write the paper's rules (act' = !act && hum && n.act > 0, ...) to get the countdown",
+        ));
+    }
+    let table = to_automaton_table(t, boundary)?;
+    Ok(SimRule { spec: carrier_rule(t, boundary), table: Some(table) })
+}
+
+/// The scene's table as the automaton's: the same entry layout (own bits hum | act<<1 | cld<<2 |
+/// ext<<3, counts in order with radix |set|+1, outputs in the same bits), one offset set and
+/// counted variable per neighbourhood.
+pub fn to_automaton_table(t: &TableRule, boundary: Boundary) -> Result<AutoTable> {
+    let var = |v: Var| match v {
+        Var::Hum => AutoVar::Hum,
+        Var::Act => AutoVar::Act,
+        Var::Cld => AutoVar::Cld,
+        Var::Ext => AutoVar::Ext,
+    };
+    let r = AutoTable {
+        name: "rule_fn".into(),
+        offset_sets: t.counts.iter().map(|c| c.offsets.clone()).collect(),
+        count_vars: t.counts.iter().map(|c| var(c.var)).collect(),
+        table: t.table.clone(),
+        boundary,
+    };
+    r.validate()?;
+    Ok(r)
+}
+
+/// The offset rule stored with a general table (it sizes the state and names what the table
+/// reads in saved states and plans): every counted offset as f_act, the ext-counted ones as f_ext.
+fn carrier_rule(t: &TableRule, boundary: Boundary) -> RuleSpec {
+    let mut act: Vec<[i32; 3]> = Vec::new();
+    let mut ext: Vec<[i32; 3]> = Vec::new();
+    for c in &t.counts {
+        for o in &c.offsets {
+            if !act.contains(o) {
+                act.push(*o);
+            }
+            if c.var == Var::Ext && !ext.contains(o) {
+                ext.push(*o);
+            }
+        }
+    }
+    if act.is_empty() {
+        act.push([1, 0, 0]);
+    }
+    RuleSpec { name: "rule_fn table".into(), act_offsets: act, ext_offsets: ext, t_ext: 1, boundary }
 }
 
 /// The next state of the paper's rules (T_ext = 1) for one cell, as a [`TableRule`] entry.
@@ -164,6 +250,7 @@ pub struct Sim {
     spec: SimSpec,
     bbox: Bbox,
     rule: RuleSpec,
+    table: Option<AutoTable>,
     checkpoints: Option<PathBuf>,
     /// Cached native forcing and the scene forcing it was built from.
     cached: Option<(SceneForcing, StepForcing)>,
@@ -181,7 +268,7 @@ impl Sim {
         checkpoints: Option<PathBuf>,
         target: u64,
     ) -> Result<Sim> {
-        let rule = compile_rule(&spec.rule, spec.periodic, reg)?;
+        let SimRule { spec: rule, table } = compile_sim_rule(&spec.rule, spec.periodic, reg)?;
         let mut auto = Automaton::from_state(&rule, initial_state(spec, &rule, seed)?, seed)?;
         let mut resumed_from = 0;
         if let Some(dir) = &checkpoints {
@@ -193,7 +280,9 @@ impl Sim {
                 resumed_from = step;
             }
         }
-        Ok(Sim { auto, spec: spec.clone(), bbox, rule, checkpoints, cached: None, resumed_from })
+        // Saved states record only the offset rule: the table is set again on every start.
+        auto.set_table(table.as_ref())?;
+        Ok(Sim { auto, spec: spec.clone(), bbox, rule, table, checkpoints, cached: None, resumed_from })
     }
 
     pub fn step(&self) -> u64 {
@@ -202,6 +291,11 @@ impl Sim {
 
     pub fn rule(&self) -> &RuleSpec {
         &self.rule
+    }
+
+    /// The truth table stepping the automaton instead of [`Sim::rule`]'s eqs. 1–8, if any.
+    pub fn table(&self) -> Option<&AutoTable> {
+        self.table.as_ref()
     }
 
     /// Advance to `step` (never backwards), calling `tick` after every step.
@@ -312,4 +406,131 @@ fn read_carry(d: &Path) -> Result<Vec<[f64; 2]>> {
             Ok([f64::from_bits(a), f64::from_bits(b)])
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spec::NeighbourCount;
+    use nimbus_automaton::reference::{step_table, RefState};
+    use nimbus_core::rng::SplitMix64;
+    use nimbus_core::Dims;
+
+    /// A random scene table over random counted variables and offset sets.
+    fn random_table(rng: &mut SplitMix64) -> TableRule {
+        let sets = 1 + (rng.next_u64() % 3) as usize;
+        let counts: Vec<NeighbourCount> = (0..sets)
+            .map(|_| {
+                let var = Var::ALL[(rng.next_u64() % 4) as usize];
+                let len = 1 + (rng.next_u64() % 4) as usize;
+                let mut offsets: Vec<[i32; 3]> = Vec::new();
+                while offsets.len() < len {
+                    let o = [0, 1, 2].map(|_| (rng.next_u64() % 5) as i32 - 2);
+                    if o != [0, 0, 0] && !offsets.contains(&o) {
+                        offsets.push(o);
+                    }
+                }
+                NeighbourCount { var, offsets }
+            })
+            .collect();
+        let n = TableRule::entries_for(&counts).unwrap();
+        let table = (0..n).map(|_| (rng.next_u64() % 16) as u8).collect();
+        TableRule { counts, table }
+    }
+
+    /// The scene's semantics cell by cell: counts in scene order, then `TableRule::next`.
+    fn scene_step(t: &TableRule, s: &RefState, periodic: bool) -> Vec<u8> {
+        let d = s.dims;
+        let vars = [&s.hum, &s.act, &s.cld, &s.ext];
+        let mut out = Vec::new();
+        for k in 0..d.nz {
+            for j in 0..d.ny {
+                for i in 0..d.nx {
+                    let n = d.index(i, j, k);
+                    let own = s.hum[n] | s.act[n] << 1 | s.cld[n] << 2 | s.ext[n] << 3;
+                    let counts: Vec<usize> = t
+                        .counts
+                        .iter()
+                        .map(|c| {
+                            c.offsets
+                                .iter()
+                                .filter(|o| {
+                                    let dim = [d.nx, d.ny, d.nz].map(|x| x as i64);
+                                    let mut p = [
+                                        i as i64 + o[0] as i64,
+                                        j as i64 + o[1] as i64,
+                                        k as i64 + o[2] as i64,
+                                    ];
+                                    for a in 0..3 {
+                                        if periodic {
+                                            p[a] = p[a].rem_euclid(dim[a]);
+                                        } else if !(0..dim[a]).contains(&p[a]) {
+                                            return false;
+                                        }
+                                    }
+                                    vars[c.var as usize][d.index(p[0] as usize, p[1] as usize, p[2] as usize)]
+                                        == 1
+                                })
+                                .count()
+                        })
+                        .collect();
+                    out.push(t.next(own, &counts));
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn converted_tables_agree_with_the_scene_semantics_cell_by_cell() {
+        let mut rng = SplitMix64::new(41);
+        for case in 0..12 {
+            let t = random_table(&mut rng);
+            let periodic = case % 2 == 1;
+            let boundary = if periodic { Boundary::Periodic } else { Boundary::Removed };
+            let d = Dims::new(7 + (rng.next_u64() % 70) as usize, 5, 4, 1.0).unwrap();
+            let mut s = State::zeros(d, 1).unwrap();
+            for g in [&mut s.hum, &mut s.act, &mut s.cld, &mut s.ext] {
+                for w in g.words_mut() {
+                    *w = rng.next_u64();
+                }
+                g.clear_padding();
+            }
+            let r = RefState::from_state(&s);
+            let want = scene_step(&t, &r, periodic);
+            let at = to_automaton_table(&t, boundary).unwrap();
+            let reference = step_table(&at, &r);
+            let compiled = nimbus_automaton::table::CompiledTable::new(&at).unwrap();
+            let mut packed = State::zeros(d, 1).unwrap();
+            nimbus_automaton::table::step(&compiled, &s, &mut packed, false);
+            let packed = RefState::from_state(&packed);
+            for (n, &w) in want.iter().enumerate() {
+                let of = |x: &RefState| x.hum[n] | x.act[n] << 1 | x.cld[n] << 2 | x.ext[n] << 3;
+                assert_eq!(of(&reference), w, "case {case}: reference, cell {n}");
+                assert_eq!(of(&packed), w, "case {case}: packed, cell {n}");
+            }
+        }
+    }
+
+    #[test]
+    fn paper_tables_keep_the_offset_kernel_and_others_refuse_a_countdown() {
+        let fan = nimbus_automaton::RuleSpec::fan2014();
+        let counts = vec![
+            NeighbourCount { var: Var::Act, offsets: fan.act_offsets.clone() },
+            NeighbourCount { var: Var::Ext, offsets: fan.ext_offsets.clone() },
+        ];
+        let n = TableRule::entries_for(&counts).unwrap();
+        let paper: Vec<u8> =
+            (0..n).map(|i| paper_rule_entry((i % 16) as u8, (i / 16) % 5 > 0, i / 16 / 5 > 0)).collect();
+        let t = TableRule { counts: counts.clone(), table: paper };
+        let r = compile_table(&t, Boundary::Removed, 3).unwrap();
+        assert!(r.table.is_none());
+        assert_eq!((r.spec.act_offsets, r.spec.t_ext), (fan.act_offsets, 3));
+        let mut other = t.clone();
+        other.table[17] ^= 2;
+        let r = compile_table(&other, Boundary::Removed, 1).unwrap();
+        assert!(r.table.is_some());
+        let e = compile_table(&other, Boundary::Removed, 2).unwrap_err();
+        assert!(e.message.contains("t_ext = 2") && e.help.is_some(), "{e}");
+    }
 }

@@ -210,8 +210,10 @@ mod tests {
         if process_cpu_seconds().is_none() {
             return; // no /proc (not Linux): nothing to check
         }
-        let (_, wall, cpu) = time_once_cpu(|| std::thread::sleep(Duration::from_millis(30)));
-        assert!(wall >= 0.03 && cpu < 0.02, "sleep: wall {wall}, cpu {cpu}");
+        // Process CPU time includes the other tests running in this process, so a sleep's CPU
+        // can only be bounded loosely; busy work must count at least its own time.
+        let (_, wall, _) = time_once_cpu(|| std::thread::sleep(Duration::from_millis(30)));
+        assert!(wall >= 0.03, "sleep: wall {wall}");
         let (x, _, cpu) = time_once_cpu(|| {
             let t = Instant::now();
             let mut x = 0u64;
@@ -221,7 +223,9 @@ mod tests {
             x
         });
         std::hint::black_box(x);
-        assert!(cpu > 0.0, "busy loop used no CPU");
+        // 30 ms of busy wall time is at least 10 ms of CPU (clock ticks are 10 ms) unless the
+        // machine starved this thread for most of it.
+        assert!(cpu >= 0.01, "busy loop counted {cpu} s of CPU");
     }
 
     #[test]

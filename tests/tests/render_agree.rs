@@ -18,25 +18,77 @@ fn lit_volume_samples_match_naive_trilinear() {
     let s = small_scene(13); // not a multiple of the brick size
     let l = naive_light(&s);
     let lit = LitVolume::build(&s, &l).unwrap();
-    let wrap = |v: &Vec<f32>| DensityGrid::from_data(l.dims, l.bbox, v.clone()).unwrap();
-    let (sun, ms, sky) = (wrap(&l.sun), wrap(&l.ms), wrap(&l.sky));
+    assert!(lit.has_sky_dir());
     let a = s.medium.albedo;
     let mut r = SplitMix64::stream(5, 0, 0, 0);
     for n in 0..20_000 {
         // Points inside, in the outer half cells and outside the box.
         let p = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 1.2 - Vec3::splat(0.1);
-        let v = lit.sample(lit.to_cell(p));
-        let want =
-            [a * sun.sample(p), a * ms.sample(p), a * sky.sample(p), s.medium.sigma_t * s.density.sample(p)];
-        if s.density.sample(p) == 0.0 && v.w == 0.0 {
+        let ls = lit.sample(lit.to_cell(p));
+        if s.density.sample(p) == 0.0 && ls.v.w == 0.0 {
             continue; // empty bricks are skipped: light there is never used
         }
+        // The sun as the renderers read it: a·sun_max·e^{−τ}, against the reference sampler.
+        let v = [lit.sun_scale * nimbus_render::lit::exp_neg(ls.v.x), ls.v.y, ls.v.z, ls.v.w];
+        let want = [
+            a * l.sample_sun(p),
+            a * l.sample(&l.ms, p),
+            a * l.sample(&l.sky, p),
+            s.medium.sigma_t * s.density.sample(p),
+        ];
+        // exp_neg's relative error is 6e-5.
+        let tol = [1e-4, 2e-5, 2e-5, 2e-5];
         for c in 0..4 {
             assert!(
-                (v[c] - want[c]).abs() <= 2e-5 * want[c].abs().max(1.0),
-                "sample {n} at {p}: channel {c} {v} vs {want:?}"
+                (v[c] - want[c]).abs() <= tol[c] * want[c].abs().max(1.0),
+                "sample {n} at {p}: channel {c} {v:?} vs {want:?}"
             );
         }
+        for c in 0..3 {
+            let want = a * l.sample(&l.sky_dir[c], p);
+            assert!(
+                (ls.dir[c] - want).abs() <= 2e-5,
+                "sample {n} at {p}: sky_dir {c} {} vs {want}",
+                ls.dir[c]
+            );
+        }
+        assert_eq!(ls.dir.w, 0.0);
+    }
+    // Without sky_dir there are no directional channels; a partial sky_dir is refused.
+    let mut l2 = l.clone();
+    l2.sky_dir = Default::default();
+    assert!(!LitVolume::build(&s, &l2).unwrap().has_sky_dir());
+    l2.sky_dir[1] = l.sky_dir[1].clone();
+    let e = LitVolume::build(&s, &l2).unwrap_err();
+    assert!(e.message.contains("sky_dir") && e.help.is_some(), "{e}");
+}
+
+#[test]
+fn sun_above_one_and_zero_sun_are_handled() {
+    // Harris's forward gain can push sun above 1 and fully shadowed cells hold 0: the stored
+    // optical depth is offset by ln sun_max and capped, and a·sun_max·e^{−τ} gives sun back.
+    let s = small_scene(9);
+    let mut l = naive_light(&s);
+    for (i, v) in l.sun.iter_mut().enumerate() {
+        *v = match i % 3 {
+            0 => 0.0,
+            1 => 3.5 * *v,
+            _ => *v,
+        };
+    }
+    let lit = LitVolume::build(&s, &l).unwrap();
+    let sun_max = l.sun.iter().fold(0.0f32, |a, b| a.max(*b));
+    assert!(sun_max > 1.0 && (lit.sun_scale - s.medium.albedo * sun_max).abs() < 1e-5);
+    let mut r = SplitMix64::stream(6, 0, 0, 0);
+    for _ in 0..2000 {
+        let p = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32());
+        let ls = lit.sample(lit.to_cell(p));
+        if ls.v.w == 0.0 {
+            continue;
+        }
+        let got = lit.sun_scale * nimbus_render::lit::exp_neg(ls.v.x);
+        let want = s.medium.albedo * l.sample_sun(p);
+        assert!(got.is_finite() && (got - want).abs() <= 2e-4 * want.max(1.0), "{p}: {got} vs {want}");
     }
 }
 

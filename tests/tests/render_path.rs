@@ -58,6 +58,11 @@ fn single_scatter_light(s: &VolumeScene, with_sky: bool) -> LightVolume {
         })
         .collect();
     let (mut sun, mut sky) = (vec![0.0; d.cells()], vec![0.0; d.cells()]);
+    let mut sky_dir: [Vec<f32>; 3] = Default::default();
+    if with_sky {
+        sky_dir = std::array::from_fn(|_| vec![0.0; d.cells()]);
+    }
+    let gm = s.phase.mean_cosine().abs();
     for k in 0..d.nz {
         for j in 0..d.ny {
             for i in 0..d.nx {
@@ -68,22 +73,38 @@ fn single_scatter_light(s: &VolumeScene, with_sky: bool) -> LightVolume {
                 if !with_sky {
                     continue;
                 }
-                sky[n] = dirs.iter().map(|&w| (-tau(s, p, w)).exp()).sum::<f32>() / n_dir as f32;
+                // Visibility V(ω) ≈ sky + sky_dir·ω toward the sky: sky_dir = 3·mean(T·ω), scaled
+                // down where needed so sky − |ḡ|·|sky_dir| ≥ 0 (as the light models do).
+                let t: Vec<f32> = dirs.iter().map(|&w| (-tau(s, p, w)).exp()).collect();
+                sky[n] = t.iter().sum::<f32>() / n_dir as f32;
+                let m1 = dirs.iter().zip(&t).map(|(w, t)| *w * *t).sum::<Vec3>() * (3.0 / n_dir as f32);
+                let m = gm * m1.length();
+                let m1 = if m > sky[n] { m1 * (sky[n] / m) } else { m1 };
+                for c in 0..3 {
+                    sky_dir[c][n] = m1[c];
+                }
             }
         }
     }
-    LightVolume {
-        dims: d,
-        bbox: g.bbox,
-        sun,
-        ms: vec![],
-        sky: if with_sky { sky } else { vec![] },
-        sky_dir: Default::default(),
-    }
+    LightVolume { dims: d, bbox: g.bbox, sun, ms: vec![], sky: if with_sky { sky } else { vec![] }, sky_dir }
 }
 
 /// Compare fine raster and march images with a single-scattering path-traced one.
 fn check_against_path(s: &VolumeScene, l: &LightVolume, spp: u32, tol_total: f64, tol_rms: f64) {
+    let cam = front_camera(20, 16);
+    let max_bad = (cam.width * cam.height / 50) as usize;
+    check_against_path_with(s, l, spp, tol_total, tol_rms, max_bad)
+}
+
+/// [`check_against_path`] allowing `max_bad` pixels beyond the per-pixel bound.
+fn check_against_path_with(
+    s: &VolumeScene,
+    l: &LightVolume,
+    spp: u32,
+    tol_total: f64,
+    tol_rms: f64,
+    max_bad: usize,
+) {
     let cam = front_camera(20, 16);
     let path =
         PathTracer { spp, seed: 3, mode: PathMode::SingleScatter, max_depth: None }.render(s, &cam).unwrap();
@@ -109,27 +130,15 @@ fn check_against_path(s: &VolumeScene, l: &LightVolume, spp: u32, tol_total: f64
             let noise = 4.0 * (b[3] * (1.0 - b[3]) / spp as f32).sqrt();
             assert!((a[3] - b[3]).abs() < 0.02 + noise, "{}: alpha {} vs path {}", r.name(), a[3], b[3]);
         }
-        {
-            let (ta, tb) = (total(&img), total(&path.image));
-            eprintln!(
-                "DBG {} bad {bad} tot {ta} {tb} se {se_total} rel {}",
-                r.name(),
-                rel_rmse(&img, &path.image)
-            );
-            for (n, (a, b)) in img.data.iter().zip(&path.image.data).enumerate() {
-                if n % 21 == 0 {
-                    eprintln!("DBG px {n} {} {} ± {} a {} {}", a[0], b[0], path.stderr[n], a[3], b[3]);
-                }
-            }
-        }
-        assert!(bad <= img.data.len() / 50, "{}: {bad} pixels outside the path tracer's error", r.name());
         let (ta, tb) = (total(&img), total(&path.image));
+        let e = rel_rmse(&img, &path.image);
+        eprintln!("{}: total {ta} vs path {tb} ± {se_total}, relative RMS {e}, {bad} bad", r.name());
+        assert!(bad <= max_bad, "{}: {bad} pixels outside the path tracer's error", r.name());
         assert!(
             (ta - tb).abs() < 4.0 * se_total + tol_total * tb,
             "{}: total {ta} vs path {tb} ± {se_total}",
             r.name()
         );
-        let e = rel_rmse(&img, &path.image);
         assert!(e < tol_rms, "{}: relative RMS {e} against the path tracer", r.name());
     }
 }
@@ -142,6 +151,16 @@ fn light_volume_renderers_agree_with_single_scattering_path_tracing() {
     // Measured: image sums within 0.2 %, relative RMS 1.2 % (mostly the tracer's noise).
     let l = single_scatter_light(&s, true);
     check_against_path(&s, &l, 2048, 0.005, 0.02);
+    // Sky only, forward HG: the directional sky term ḡ·sky_dir·d carries the anisotropy.
+    let mut s = small_scene(12);
+    s.phase = Arc::new(Hg(0.5));
+    s.sun = nimbus_illumination::Sun::new(Vec3::new(0.0, 1.0, 0.4), 0.0).unwrap();
+    // Measured at 12³: sums within 0.4 %, relative RMS 2.4 %, 11 of 320 pixels beyond 4σ + 2 %
+    // (isotropic sky alone: 0.2 %, 1.0 %, 0; the sign flipped: 0.7 %, 3.8 %, 21). The renderers
+    // follow `LightVolume::sample_sky` exactly (render_agree); what remains is the model's
+    // first-order truncation of V(ω), poor for 12³ blobs whose visibility is a sharp step.
+    let l = single_scatter_light(&s, true);
+    check_against_path_with(&s, &l, 2048, 0.006, 0.03, 16);
     // Sun only, behind the cloud, strongly forward HG: checks the phase angle convention.
     let mut s = small_scene(24);
     s.phase = Arc::new(Hg(0.6));

@@ -72,7 +72,8 @@ pub fn small_scene(n: usize) -> VolumeScene {
 }
 
 /// Naive light volume: sun = e^{−τ} with τ marched from each cell centre toward the sun through
-/// `DensityGrid::sample`; ms = 0.1·sun and sky = e^{−τ/3} so every channel is exercised.
+/// `DensityGrid::sample`; ms = 0.1·sun, sky = e^{−τ/3} and a directional sky of magnitude
+/// 0.5·sky (so sky − |ḡ|·|sky_dir| ≥ 0) turning with position, so every channel is exercised.
 pub fn naive_light(s: &VolumeScene) -> LightVolume {
     let g = &s.density;
     let d = g.dims;
@@ -93,18 +94,26 @@ pub fn naive_light(s: &VolumeScene) -> LightVolume {
         }
     }
     let ms = sun.iter().map(|v| 0.1 * v).collect();
-    let sky = sun.iter().map(|v: &f32| v.powf(1.0 / 3.0)).collect();
-    LightVolume { dims: d, bbox: g.bbox, sun, ms, sky, sky_dir: Default::default() }
+    let sky: Vec<f32> = sun.iter().map(|v: &f32| v.powf(1.0 / 3.0)).collect();
+    let mut sky_dir: [Vec<f32>; 3] = Default::default();
+    for (n, &v) in sky.iter().enumerate() {
+        let a = 0.37 * n as f32;
+        let u = Vec3::new(a.cos(), a.sin(), 0.6).normalize() * 0.5 * v;
+        for c in 0..3 {
+            sky_dir[c].push(u[c]);
+        }
+    }
+    LightVolume { dims: d, bbox: g.bbox, sun, ms, sky, sky_dir }
 }
 
-/// Naive eye pass: per pixel centre, midpoint rule with step `dt` (world units), σ_t and light
-/// from `DensityGrid::sample` (light channels wrapped as grids), exact segment integrals, constant
-/// ambient background.
+/// Naive eye pass: per pixel centre, midpoint rule with step `dt` (world units), σ_t from
+/// `DensityGrid::sample`, light from the light volume's reference samplers (`sample_sun`
+/// interpolating optical depth, `sample_sky` with the directional term, `sample` for ms), exact
+/// segment integrals, constant ambient background.
 pub fn naive_render(s: &VolumeScene, l: &LightVolume, cam: &Camera, dt: f32) -> Image {
     let b = cam.basis().unwrap();
-    let wrap = |v: &Vec<f32>| DensityGrid::from_data(l.dims, l.bbox, v.clone()).unwrap();
-    let (sun, ms, sky) = (wrap(&l.sun), wrap(&l.ms), wrap(&l.sky));
     let g = &s.density;
+    let gm = s.phase.mean_cosine();
     let mut img = Image::new(cam.width, cam.height);
     for y in 0..cam.height {
         for x in 0..cam.width {
@@ -120,8 +129,9 @@ pub fn naive_render(s: &VolumeScene, l: &LightVolume, cam: &Camera, dt: f32) -> 
                     if sig <= 0.0 {
                         continue;
                     }
-                    let ls = s.sun.irradiance * s.sun.color * (p_phase * sun.sample(p) + ms.sample(p))
-                        + s.sky.radiance * s.sky.color * sky.sample(p);
+                    let ls =
+                        s.sun.irradiance * s.sun.color * (p_phase * l.sample_sun(p) + l.sample(&l.ms, p))
+                            + s.sky.radiance * s.sky.color * l.sample_sky(p, dir, gm);
                     let tr = (-sig * ds).exp();
                     lr += t * (1.0 - tr) * s.medium.albedo * ls;
                     t *= tr;

@@ -146,6 +146,8 @@ pub(crate) struct EyePass<'a> {
     pub bg: background::BackgroundEval<'a>,
     sun_rgb: Vec3,
     sky_rgb: Vec3,
+    /// ḡ of the scene's phase function (weights the directional sky).
+    mean_cos: f32,
     /// The background is the constant ambient sky (no per-pixel direction needed).
     constant_bg: bool,
 }
@@ -175,14 +177,18 @@ impl<'a> EyePass<'a> {
             bg: background::BackgroundEval::new(input.background, s, Some(light))?,
             sun_rgb: s.sun.irradiance * s.sun.color,
             sky_rgb: s.sky.radiance * s.sky.color,
+            mean_cos: s.phase.mean_cosine(),
             constant_bg: input.background.is_ambient(),
         })
     }
 
-    /// Final pixel from accumulated (a·sun, a·ms, a·sky) integrals and transmittance `acc.w`
-    /// along unit direction `dir()` (evaluated only when needed): E_sun·c_sun·(p·A + B) + L_sky·c_sky·C + T·background.
+    /// Final pixel from accumulated (e^{−τ_sun}, a·ms, a·sky) integrals and transmittance `acc.w`,
+    /// and the a·sky_dir integrals `acc_dir`, along unit direction `dir()` (evaluated only when
+    /// needed): E_sun·c_sun·(p·s·A + B) + L_sky·c_sky·(C + ḡ·D·dir) + T·background, s = a·sun_max.
+    /// The sky term needs no clamp: every voxel has sky ≥ |ḡ|·|sky_dir|, so every trilinear
+    /// sample and every integral of them does too (as [`LightVolume::sample_sky`] clamps).
     #[inline]
-    pub fn shade(&self, acc: Vec4, dir: impl Fn() -> Vec3) -> [f32; 4] {
+    pub fn shade(&self, acc: Vec4, acc_dir: Vec4, dir: impl Fn() -> Vec3) -> [f32; 4] {
         let t = acc.w;
         if t >= 1.0 && self.constant_bg {
             return [self.sky_rgb.x, self.sky_rgb.y, self.sky_rgb.z, 0.0];
@@ -192,7 +198,8 @@ impl<'a> EyePass<'a> {
         if t < 1.0 {
             // cos θ between the light's propagation (−sun_dir) and the scattered direction (−dir).
             let p = self.input.scene.phase.eval(self.input.scene.sun.dir.dot(dir));
-            rgb += self.sun_rgb * (p * acc.x + acc.y) + self.sky_rgb * acc.z;
+            let sky = acc.z + self.mean_cos * acc_dir.truncate().dot(dir);
+            rgb += self.sun_rgb * (p * self.lit.sun_scale * acc.x + acc.y) + self.sky_rgb * sky;
         }
         [rgb.x, rgb.y, rgb.z, (1.0 - t).clamp(0.0, 1.0)]
     }

@@ -1,9 +1,13 @@
-//! The lit volume every eye pass reads: per voxel (a·sun, a·ms, a·sky, σ_t) packed as one `Vec4`,
-//! stored only for occupied 4³ bricks with a one-voxel apron (5³ samples per brick), so a
-//! trilinear sample is eight aligned loads from one compact block with no bounds or clamp logic.
+//! The lit volume every eye pass reads: per voxel (τ_sun, a·ms, a·sky, σ_t) packed as one `Vec4`
+//! (plus (a·sky_dir, 0) as a second `Vec4` only when the light has a directional sky), stored
+//! only for occupied 4³ bricks with a one-voxel apron (5³ samples per brick), so a trilinear
+//! sample is eight aligned loads from one compact block with no bounds or clamp logic.
 //!
-//! In-scattered radiance toward the eye per unit σ_t is then
-//!   a·L_s = E_sun·c_sun·(p(cos θ)·(a·sun) + a·ms) + L_sky·c_sky·(a·sky),
+//! τ_sun = −ln(sun / sun_max) is the sun's optical depth (offset so it is ≥ 0 even with Harris's
+//! forward gain), interpolated and then exponentiated as [`LightVolume::sample_sun`] does; the
+//! constant a·sun_max ([`LitVolume::sun_scale`]) multiplies once per pixel. In-scattered
+//! radiance toward the eye along view direction d per unit σ_t is then
+//!   a·L_s = E_sun·c_sun·(p(cos θ)·a·sun + a·ms) + L_sky·c_sky·(a·sky + ḡ·a·sky_dir·d),
 //! and with piecewise-constant σ_t over a segment of length Δ the exact segment integral is
 //!   (1 − e^{−σ_t Δ})·a·L_s,   T_seg = e^{−σ_t Δ}.
 
@@ -36,6 +40,10 @@ pub struct LitVolume {
     /// Per brick: index of its block in `pool`, or `EMPTY`.
     table: Vec<u32>,
     pool: Vec<Vec4>,
+    /// (a·sky_dir.xyz, 0) in the same layout as `pool`; empty when the light has no directional sky.
+    pool_dir: Vec<Vec4>,
+    /// a·sun_max: the factor of e^{−τ_sun} (see the module docs).
+    pub sun_scale: f32,
     /// Highest cell coordinate before clamping (n − 1) and the box edge in cell coordinates (n − 0.5).
     cmax: Vec3A,
     edge: Vec3A,
@@ -63,9 +71,16 @@ impl LitVolume {
             return Err(Error::new("light volume and density grid span different boxes").with_help(fix));
         }
         let n = d.cells();
-        for (name, v, optional) in
-            [("sun", &light.sun, false), ("ms", &light.ms, true), ("sky", &light.sky, true)]
-        {
+        let sd = &light.sky_dir;
+        let has_dir = !sd[0].is_empty() || !sd[1].is_empty() || !sd[2].is_empty();
+        for (name, v, optional) in [
+            ("sun", &light.sun, false),
+            ("ms", &light.ms, true),
+            ("sky", &light.sky, true),
+            ("sky_dir x", &sd[0], !has_dir),
+            ("sky_dir y", &sd[1], !has_dir),
+            ("sky_dir z", &sd[2], !has_dir),
+        ] {
             if !(v.len() == n || (optional && v.is_empty())) {
                 return Err(Error::new(format!(
                     "light volume channel '{name}' holds {} values, the grid has {n} cells",
@@ -93,31 +108,49 @@ impl LitVolume {
                 list.push(b);
             }
         }
-        check_memory((list.len() * BRICK_SAMPLES * 16) as u64, "the lit volume's brick pool")?;
+        let per = if has_dir { 32 } else { 16 };
+        check_memory((list.len() * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
         let mut pool = vec![Vec4::ZERO; list.len() * BRICK_SAMPLES];
+        let mut pool_dir = vec![Vec4::ZERO; if has_dir { list.len() * BRICK_SAMPLES } else { 0 }];
         let (st, a) = (scene.medium.sigma_t, scene.medium.albedo);
         let chan = |v: &Vec<f32>, idx: usize| if v.is_empty() { 0.0 } else { v[idx] };
-        pool.par_chunks_mut(BRICK_SAMPLES).zip(list.par_iter()).for_each(|(block, &b)| {
-            let (bi, bj, bk) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
-            let mut s = 0;
-            for lk in 0..APRON {
-                let k = (bk * BRICK + lk).min(d.nz - 1);
-                for lj in 0..APRON {
-                    let j = (bj * BRICK + lj).min(d.ny - 1);
-                    for li in 0..APRON {
-                        let i = (bi * BRICK + li).min(d.nx - 1);
-                        let idx = d.index(i, j, k);
-                        block[s] = Vec4::new(
-                            a * light.sun[idx],
-                            a * chan(&light.ms, idx),
-                            a * chan(&light.sky, idx),
-                            st * g.data[idx],
-                        );
-                        s += 1;
+        // Finite sun values only (a NaN would poison every pixel through the interpolation).
+        let sun_max = light.sun.iter().copied().filter(|s| s.is_finite()).fold(1.0f32, f32::max);
+        // τ = −ln max(sun, 1e-30) as the reference (finite: at most 69 + ln sun_max), offset by
+        // ln sun_max so it is ≥ 0 for exp_neg.
+        let ln_max = sun_max.ln();
+        let tau = |s: f32| {
+            let s = if s.is_finite() { s } else { 0.0 };
+            (ln_max - s.max(1e-30).ln()).max(0.0)
+        };
+        let mut dir_blocks: Vec<&mut [Vec4]> = pool_dir.chunks_mut(BRICK_SAMPLES).collect();
+        dir_blocks.resize_with(list.len(), || &mut []);
+        pool.par_chunks_mut(BRICK_SAMPLES).zip(dir_blocks.into_par_iter()).zip(list.par_iter()).for_each(
+            |((block, dblock), &b)| {
+                let (bi, bj, bk) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+                let mut s = 0;
+                for lk in 0..APRON {
+                    let k = (bk * BRICK + lk).min(d.nz - 1);
+                    for lj in 0..APRON {
+                        let j = (bj * BRICK + lj).min(d.ny - 1);
+                        for li in 0..APRON {
+                            let i = (bi * BRICK + li).min(d.nx - 1);
+                            let idx = d.index(i, j, k);
+                            block[s] = Vec4::new(
+                                tau(light.sun[idx]),
+                                a * chan(&light.ms, idx),
+                                a * chan(&light.sky, idx),
+                                st * g.data[idx],
+                            );
+                            if has_dir {
+                                dblock[s] = Vec4::new(a * sd[0][idx], a * sd[1][idx], a * sd[2][idx], 0.0);
+                            }
+                            s += 1;
+                        }
                     }
                 }
-            }
-        });
+            },
+        );
         let cell = g.bbox.cell_size(d);
         let nf = Vec3::new(d.nx as f32, d.ny as f32, d.nz as f32);
         let mut lit = LitVolume {
@@ -128,6 +161,8 @@ impl LitVolume {
             nb,
             table,
             pool,
+            pool_dir,
+            sun_scale: a * sun_max,
             cmax: Vec3A::from(nf - Vec3::ONE),
             edge: Vec3A::from(nf - Vec3::splat(0.5)),
             bins: Vec::new(),
@@ -194,18 +229,24 @@ impl LitVolume {
         self.bbox.min + (c + Vec3::splat(0.5)) * self.cell
     }
 
-    /// Trilinear (a·sun, a·ms, a·sky, σ_t) at cell coordinates `c`, zero outside the box, clamped
-    /// to the edge voxels in the outer half cell (the conventions).
+    /// Whether the volume carries the directional sky channels.
     #[inline(always)]
-    pub fn sample(&self, c: Vec3) -> Vec4 {
-        self.sample_or_skip(Vec3A::from(c), Vec3A::ZERO).unwrap_or(Vec4::ZERO)
+    pub fn has_sky_dir(&self) -> bool {
+        !self.pool_dir.is_empty()
+    }
+
+    /// Trilinear [`LitSample`] at cell coordinates `c`, zero outside the box, clamped to the edge
+    /// voxels in the outer half cell (the conventions).
+    #[inline(always)]
+    pub fn sample(&self, c: Vec3) -> LitSample {
+        self.sample_or_skip(Vec3A::from(c), Vec3A::ZERO).unwrap_or(LitSample::ZERO)
     }
 
     /// [`LitVolume::sample`] for a point stepping by `1 / inv_step` per sample: `Err(m)` when the
     /// point is in an empty brick (or outside the box), where `m` is how many further steps stay
     /// inside that empty brick (0 outside the box), so callers can skip them.
     #[inline(always)]
-    pub fn sample_or_skip(&self, c: Vec3A, inv_step: Vec3A) -> Result<Vec4, f32> {
+    pub fn sample_or_skip(&self, c: Vec3A, inv_step: Vec3A) -> Result<LitSample, f32> {
         if !(c.cmpge(Vec3A::splat(-0.5)).all() && c.cmple(self.edge).all()) {
             return Err(0.0);
         }
@@ -232,16 +273,40 @@ impl LitVolume {
             return Err(if m > 0.0 { m } else { 0.0 });
         }
         let base = b as usize * BRICK_SAMPLES + (k % BRICK) * DZ + (j % BRICK) * DY + (i % BRICK);
-        let p = &self.pool[base..base + DZ + DY + DX + 1];
         let f = cc - Vec3A::new(i as f32, j as f32, k as f32);
-        let x00 = p[0].lerp(p[DX], f.x);
-        let x10 = p[DY].lerp(p[DY + DX], f.x);
-        let x01 = p[DZ].lerp(p[DZ + DX], f.x);
-        let x11 = p[DZ + DY].lerp(p[DZ + DY + DX], f.x);
-        let y0 = x00.lerp(x10, f.y);
-        let y1 = x01.lerp(x11, f.y);
-        Ok(y0.lerp(y1, f.z))
+        let v = trilinear(&self.pool[base..base + DZ + DY + DX + 1], f);
+        let dir = if self.pool_dir.is_empty() {
+            Vec4::ZERO
+        } else {
+            trilinear(&self.pool_dir[base..base + DZ + DY + DX + 1], f)
+        };
+        Ok(LitSample { v, dir })
     }
+}
+
+/// Trilinear interpolation inside a brick block from corner `p[0]` with fractions `f`.
+#[inline(always)]
+fn trilinear(p: &[Vec4], f: Vec3A) -> Vec4 {
+    let x00 = p[0].lerp(p[DX], f.x);
+    let x10 = p[DY].lerp(p[DY + DX], f.x);
+    let x01 = p[DZ].lerp(p[DZ + DX], f.x);
+    let x11 = p[DZ + DY].lerp(p[DZ + DY + DX], f.x);
+    let y0 = x00.lerp(x10, f.y);
+    let y1 = x01.lerp(x11, f.y);
+    y0.lerp(y1, f.z)
+}
+
+/// One trilinear sample of the lit volume.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LitSample {
+    /// (τ_sun, a·ms, a·sky, σ_t).
+    pub v: Vec4,
+    /// (a·sky_dir.xyz, 0); zero when the volume has no directional sky.
+    pub dir: Vec4,
+}
+
+impl LitSample {
+    pub const ZERO: LitSample = LitSample { v: Vec4::ZERO, dir: Vec4::ZERO };
 }
 
 /// e^{−x} for x ≥ 0, flushed to zero beyond x = 80 so thick cloud never produces denormals;
@@ -263,14 +328,17 @@ pub fn exp_neg(x: f32) -> f32 {
     p * f32::from_bits(((127 - n) as u32) << 23)
 }
 
-/// One eye-pass segment, front to back: `acc.xyz` += T·(1 − e^{−σ_t Δs})·(a·sun, a·ms, a·sky),
-/// T = `acc.w` *= e^{−σ_t Δs}, for a lit sample `v` = (a·sun, a·ms, a·sky, σ_t) over length `ds`.
+/// One eye-pass segment, front to back, for lit sample `s` over length `ds`: with
+/// w = T·(1 − e^{−σ_t Δs}), `acc.xyz` += w·(e^{−τ_sun}, a·ms, a·sky), T = `acc.w` *= e^{−σ_t Δs},
+/// and `acc_dir` += w·(a·sky_dir, 0). The sun's a·sun_max factor is applied per pixel.
 #[inline(always)]
-pub fn composite(acc: &mut Vec4, v: Vec4, ds: f32) {
+pub fn composite(acc: &mut Vec4, acc_dir: &mut Vec4, s: &LitSample, ds: f32) {
     let t = acc.w;
-    let tr = exp_neg(v.w * ds);
-    *acc += (t * (1.0 - tr)) * v;
+    let tr = exp_neg(s.v.w * ds);
+    let w = t * (1.0 - tr);
+    *acc += w * Vec4::new(exp_neg(s.v.x), s.v.y, s.v.z, 0.0);
     acc.w = t * tr;
+    *acc_dir += w * s.dir;
 }
 
 #[cfg(test)]

@@ -123,16 +123,18 @@ impl Renderer for March {
                     let (fx, fy) = (x as f32 + ox, y as f32 + oy);
                     let dir = b.dir(fx, fy);
                     let mut acc = Vec4::W;
+                    let mut acc_dir = Vec4::ZERO;
                     let inside = rect.is_some_and(|r| fx >= r[0] && fx <= r[2] && fy >= r[1] && fy <= r[3]);
                     if let (true, Some(bx)) = (inside, bounds) {
                         if let Some((ta, tb)) = bx.intersect(b.origin, dir) {
                             let tb = tb.min(ep.bg.ground_t(b.origin, dir).unwrap_or(f32::INFINITY));
                             let j = if self.jitter { jitter_with(seed_j, frame, x, y) } else { 0.5 };
                             let e_dir = dir * lit.inv_cell;
-                            march_ray(lit, occ, bd, obf, e_eye, e_dir, ta, tb, dt, j, self.exit, &mut acc);
+                            let acc = (&mut acc, &mut acc_dir);
+                            march_ray(lit, occ, bd, obf, e_eye, e_dir, ta, tb, dt, j, self.exit, acc);
                         }
                     }
-                    *px = ep.shade(acc, || dir);
+                    *px = ep.shade(acc, acc_dir, || dir);
                 }
             });
             img
@@ -155,7 +157,7 @@ fn march_ray(
     dt: f32,
     j: f32,
     exit: f32,
-    acc: &mut Vec4,
+    (acc, acc_dir): (&mut Vec4, &mut Vec4),
 ) {
     let e0 = e_eye + ta * e_dir;
     let mut cell = [0i64; 3];
@@ -196,8 +198,8 @@ fn march_ray(
                     break;
                 }
                 let v = lit.sample(c_eye + ts * e_dir);
-                if v.w > 0.0 {
-                    crate::lit::composite(acc, v, seg);
+                if v.v.w > 0.0 {
+                    crate::lit::composite(acc, acc_dir, &v, seg);
                     if acc.w < exit {
                         return;
                     }

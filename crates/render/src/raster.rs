@@ -196,6 +196,7 @@ struct TileState {
     kmax: Vec<f32>,
     kskip: Vec<f32>,
     acc: Vec<Vec4>,
+    acc_dir: Vec<Vec4>,
     live: Vec<u16>,
     zr: Vec<(f32, f32)>,
     kr: Vec<(i64, i64)>,
@@ -211,6 +212,7 @@ impl TileState {
             kmax: vec![0.0; n],
             kskip: vec![0.0; n],
             acc: vec![Vec4::W; n],
+            acc_dir: vec![Vec4::ZERO; n],
             live: Vec::with_capacity(n),
             zr: Vec::new(),
             kr: Vec::new(),
@@ -333,6 +335,7 @@ impl Raster {
             for lx in 0..tw {
                 let p = ly * tw + lx;
                 st.acc[p] = Vec4::W;
+                st.acc_dir[p] = Vec4::ZERO;
                 if st.kr.is_empty() {
                     continue;
                 }
@@ -349,7 +352,7 @@ impl Raster {
             }
         }
         let exit = self.exit;
-        let TileState { step, inv_step, seg, jit, kmax, kskip, acc, live, kr, .. } = st;
+        let TileState { step, inv_step, seg, jit, kmax, kskip, acc, acc_dir, live, kr, .. } = st;
         'slabs: for &(k0, k1) in kr.iter() {
             for k in k0..=k1 {
                 let kf = k as f32;
@@ -363,7 +366,7 @@ impl Raster {
                     match lit.sample_or_skip(c_eye + kk * step[p], inv_step[p]) {
                         Ok(v) => {
                             // Branch-free: σ_t = 0 composites as T·0 and T·1.
-                            crate::lit::composite(&mut acc[p], v, seg[p]);
+                            crate::lit::composite(&mut acc[p], &mut acc_dir[p], &v, seg[p]);
                             ended |= acc[p].w < exit;
                         }
                         Err(m) => kskip[p] = kk + m,
@@ -420,7 +423,8 @@ impl Raster {
                     for ly in 0..th {
                         for lx in 0..tw {
                             let dir = || b.dir((x0 + lx) as f32 + ox, (ty * ts + ly) as f32 + oy);
-                            band[ly * w + x0 + lx] = ep.shade(st.acc[ly * tw + lx], dir);
+                            let q = ly * tw + lx;
+                            band[ly * w + x0 + lx] = ep.shade(st.acc[q], st.acc_dir[q], dir);
                         }
                     }
                 }
@@ -428,7 +432,8 @@ impl Raster {
             return img;
         }
         // Coarse accumulators, then bilinear upsampling and per-pixel shading.
-        let mut coarse = vec![Vec4::W; g.nx * g.ny];
+        // (Both accumulators per ray: the directional sky's is zero without sky_dir.)
+        let mut coarse = vec![[Vec4::W, Vec4::ZERO]; g.nx * g.ny];
         coarse.par_chunks_mut(ts * g.nx).with_max_len(1).enumerate().for_each(|(ty, band)| {
             let mut st = TileState::new(ts * ts);
             let th = band.len() / g.nx;
@@ -437,8 +442,10 @@ impl Raster {
                 let tw = ts.min(g.nx - x0);
                 self.tile(ep, bins, g, ty * ntx + tx, x0, ty * ts, tw, th, &mut st);
                 for ly in 0..th {
-                    band[ly * g.nx + x0..ly * g.nx + x0 + tw]
-                        .copy_from_slice(&st.acc[ly * tw..(ly + 1) * tw]);
+                    for lx in 0..tw {
+                        let q = ly * tw + lx;
+                        band[ly * g.nx + x0 + lx] = [st.acc[q], st.acc_dir[q]];
+                    }
                 }
             }
         });
@@ -452,7 +459,7 @@ impl Raster {
             })
             .collect();
         // Coarse rows no ray of which met cloud: their pixels are pure background.
-        let clear: Vec<bool> = coarse.chunks(g.nx).map(|r| r.iter().all(|a| *a == Vec4::W)).collect();
+        let clear: Vec<bool> = coarse.chunks(g.nx).map(|r| r.iter().all(|a| a[0] == Vec4::W)).collect();
         let flat_bg = ep.constant_background();
         img.data.par_chunks_mut(w).with_max_len(8).enumerate().for_each(|(y, row)| {
             let v = ((y as f32 + oy) / sf - oy).clamp(0.0, (g.ny - 1) as f32);
@@ -465,9 +472,12 @@ impl Raster {
             }
             let (r0, r1) = (&coarse[y0 * g.nx..(y0 + 1) * g.nx], &coarse[y1 * g.nx..(y1 + 1) * g.nx]);
             for (x, (px, &(x0, x1, fx))) in row.iter_mut().zip(&cols).enumerate() {
-                let a = r0[x0].lerp(r0[x1], fx);
-                let c = r1[x0].lerp(r1[x1], fx);
-                *px = ep.shade(a.lerp(c, fy), || b.dir(x as f32 + ox, y as f32 + oy));
+                let up = |i: usize| {
+                    let a = r0[x0][i].lerp(r0[x1][i], fx);
+                    let c = r1[x0][i].lerp(r1[x1][i], fx);
+                    a.lerp(c, fy)
+                };
+                *px = ep.shade(up(0), up(1), || b.dir(x as f32 + ox, y as f32 + oy));
             }
         });
         img
@@ -484,16 +494,24 @@ mod tests {
 
     #[test]
     fn avx2_path_is_bit_identical_to_the_generic_one() {
-        let (scene, light) = bench_scene(SceneKind::Common, 24).unwrap();
+        let (scene, mut light) = bench_scene(SceneKind::Common, 24).unwrap();
         let cam = bench_camera(40);
-        let inp = RenderInput::new(&scene, Some(&light), &cam);
-        let r = Raster { scale: 1, ..Raster::default() };
-        let fast = r.render(&inp).unwrap();
-        GENERIC.store(true, Ordering::Relaxed);
-        let generic = r.render(&inp).unwrap();
-        GENERIC.store(false, Ordering::Relaxed);
-        assert!(fast.data.iter().any(|p| p[3] > 0.1));
-        assert_eq!(fast, generic);
+        for with_dir in [false, true] {
+            if with_dir {
+                // A directional sky too (|sky_dir| = 0.3·sky), so its channels are compared.
+                light.sky_dir = [0.3, -0.2, 0.1].map(|c| light.sky.iter().map(|s| c * s).collect());
+            }
+            let inp = RenderInput::new(&scene, Some(&light), &cam);
+            for scale in [1, 2] {
+                let r = Raster { scale, ..Raster::default() };
+                let fast = r.render(&inp).unwrap();
+                GENERIC.store(true, Ordering::Relaxed);
+                let generic = r.render(&inp).unwrap();
+                GENERIC.store(false, Ordering::Relaxed);
+                assert!(fast.data.iter().any(|p| p[3] > 0.1));
+                assert_eq!(fast, generic, "sky_dir {with_dir}, scale {scale}");
+            }
+        }
     }
 
     #[test]

@@ -247,6 +247,17 @@ impl LitVolume {
     /// inside that empty brick (0 outside the box), so callers can skip them.
     #[inline(always)]
     pub fn sample_or_skip(&self, c: Vec3A, inv_step: Vec3A) -> Result<LitSample, f32> {
+        if self.has_sky_dir() {
+            self.sample_or_skip_with::<true>(c, inv_step)
+        } else {
+            self.sample_or_skip_with::<false>(c, inv_step)
+        }
+    }
+
+    /// [`LitVolume::sample_or_skip`] for kernels specialised on [`LitVolume::has_sky_dir`]
+    /// (`DIR` must equal it; with `DIR = false` the directional channels are not read).
+    #[inline(always)]
+    pub fn sample_or_skip_with<const DIR: bool>(&self, c: Vec3A, inv_step: Vec3A) -> Result<LitSample, f32> {
         if !(c.cmpge(Vec3A::splat(-0.5)).all() && c.cmple(self.edge).all()) {
             return Err(0.0);
         }
@@ -275,11 +286,7 @@ impl LitVolume {
         let base = b as usize * BRICK_SAMPLES + (k % BRICK) * DZ + (j % BRICK) * DY + (i % BRICK);
         let f = cc - Vec3A::new(i as f32, j as f32, k as f32);
         let v = trilinear(&self.pool[base..base + DZ + DY + DX + 1], f);
-        let dir = if self.pool_dir.is_empty() {
-            Vec4::ZERO
-        } else {
-            trilinear(&self.pool_dir[base..base + DZ + DY + DX + 1], f)
-        };
+        let dir = if !DIR { Vec4::ZERO } else { trilinear(&self.pool_dir[base..base + DZ + DY + DX + 1], f) };
         Ok(LitSample { v, dir })
     }
 }
@@ -333,12 +340,20 @@ pub fn exp_neg(x: f32) -> f32 {
 /// and `acc_dir` += w·(a·sky_dir, 0). The sun's a·sun_max factor is applied per pixel.
 #[inline(always)]
 pub fn composite(acc: &mut Vec4, acc_dir: &mut Vec4, s: &LitSample, ds: f32) {
+    composite_with::<true>(acc, acc_dir, s, ds)
+}
+
+/// [`composite`], skipping `acc_dir` when `DIR` is false (the sample then has no sky_dir).
+#[inline(always)]
+pub fn composite_with<const DIR: bool>(acc: &mut Vec4, acc_dir: &mut Vec4, s: &LitSample, ds: f32) {
     let t = acc.w;
     let tr = exp_neg(s.v.w * ds);
     let w = t * (1.0 - tr);
     *acc += w * Vec4::new(exp_neg(s.v.x), s.v.y, s.v.z, 0.0);
     acc.w = t * tr;
-    *acc_dir += w * s.dir;
+    if DIR {
+        *acc_dir += w * s.dir;
+    }
 }
 
 #[cfg(test)]

@@ -307,9 +307,31 @@ impl Raster {
         self.tile_body(ep, bins, g, t, gx0, gy0, tw, th, st)
     }
 
+    /// The tile kernel, specialised on whether the lit volume has the directional sky channels.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn tile_body(
+        &self,
+        ep: &EyePass,
+        bins: &Bins,
+        g: &Grid,
+        t: usize,
+        gx0: usize,
+        gy0: usize,
+        tw: usize,
+        th: usize,
+        st: &mut TileState,
+    ) {
+        if ep.lit.has_sky_dir() {
+            self.tile_kernel::<true>(ep, bins, g, t, gx0, gy0, tw, th, st)
+        } else {
+            self.tile_kernel::<false>(ep, bins, g, t, gx0, gy0, tw, th, st)
+        }
+    }
+
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn tile_kernel<const DIR: bool>(
         &self,
         ep: &EyePass,
         bins: &Bins,
@@ -363,10 +385,10 @@ impl Raster {
                     if kk > kmax[p] || kk < kskip[p] {
                         continue;
                     }
-                    match lit.sample_or_skip(c_eye + kk * step[p], inv_step[p]) {
+                    match lit.sample_or_skip_with::<DIR>(c_eye + kk * step[p], inv_step[p]) {
                         Ok(v) => {
                             // Branch-free: σ_t = 0 composites as T·0 and T·1.
-                            crate::lit::composite(&mut acc[p], &mut acc_dir[p], &v, seg[p]);
+                            crate::lit::composite_with::<DIR>(&mut acc[p], &mut acc_dir[p], &v, seg[p]);
                             ended |= acc[p].w < exit;
                         }
                         Err(m) => kskip[p] = kk + m,

@@ -57,7 +57,7 @@ fn scene(reg: &Registry) -> (VolumeScene, Camera) {
 }
 
 #[test]
-fn march_single_agrees_with_mitsuba_single_scattering() {
+fn march_and_raster_single_agree_with_mitsuba_single_scattering() {
     if !dir().join("scene.json").is_file() {
         panic!("the Mitsuba check needs {} (set NIMBUS_MITSUBA_CHECK)", dir().display());
     }
@@ -69,12 +69,19 @@ fn march_single_agrees_with_mitsuba_single_scattering() {
     assert_eq!((reference.width, reference.height), (cam.width, cam.height));
     // Fine steps and 2×2 rays per pixel (Mitsuba's pixels are box averages).
     let p = Params::new().with("step", Value::Float(0.5)).with("samples", Value::Int(2));
-    let img =
-        reg.renderers.create("march", &p).unwrap().render(&RenderInput::new(&s, Some(&light), &cam)).unwrap();
+    let inp = RenderInput::new(&s, Some(&light), &cam);
+    let img = reg.renderers.create("march", &p).unwrap().render(&inp).unwrap();
     let mask = Mask::from_alpha(&img, 0.05);
     assert!(mask.count() > 500, "the cloud covers {} pixels", mask.count());
     let e = block_rel_error(&img, &reference, 8, &mask).unwrap();
     eprintln!("march + single vs Mitsuba single scattering: 8×8 block relative RMS {e:.4}");
+    // Measured: raster/default (2-cell slices, auto volume scale) 2.73 %, raster/final 2.08 %.
+    for (q, tol) in [("default", 0.03), ("final", TOL)] {
+        let r = reg.renderers.create("raster", &nimbus_render::preset("raster", q).unwrap()).unwrap();
+        let er = block_rel_error(&r.render(&inp).unwrap(), &reference, 8, &mask).unwrap();
+        eprintln!("raster/{q} + single: 8×8 block relative RMS {er:.4}");
+        assert!(er < tol, "raster/{q}: block relative error {er} above {tol}");
+    }
     assert!(e < TOL, "block relative error {e} above {TOL}");
 }
 

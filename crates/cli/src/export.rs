@@ -4,6 +4,7 @@
 //! It takes `nimbus simulate`'s options for the simulation part, then smooths each selected
 //! step with a kernel plug-in (updating the density incrementally between steps) and writes it.
 
+use crate::sim_args::SimArgs;
 use nimbus_automaton::sim::DEFAULT_GRID;
 use nimbus_automaton::{bytes_per_cell, Automaton, RuleSpec, StepForcing};
 use nimbus_core::{Bbox, Dims, Error, Params, Result};
@@ -14,43 +15,11 @@ use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// A scene script: export the density of its frames exactly as rendered (simulated,
-    /// smoothed with the script's kernel, blended between steps); --frames then takes a frame
-    /// range A..B.
-    script: Option<PathBuf>,
-    /// Override a script parameter (with SCRIPT).
-    #[arg(long = "set", value_name = "KEY=VALUE", requires = "script")]
-    set: Vec<String>,
-    /// Grid size NXxNYxNZ for a seeded start (default 128x128x64).
-    #[arg(long, value_name = "NXxNYxNZ")]
-    grid: Option<String>,
-    /// Seed of the initial state and of the stochastic terms (default 1, or the loaded state's).
-    #[arg(long, value_name = "S")]
-    seed: Option<u64>,
-    /// Transition rule plug-in (see `nimbus plugins --kind rule`; default fan2014).
-    #[arg(long, value_name = "NAME")]
-    rule: Option<String>,
-    /// A rule parameter, e.g. t_ext=3 (repeatable).
-    #[arg(long = "rule-param", value_name = "KEY=VALUE")]
-    rule_param: Vec<String>,
-    /// A rule as JSON (as `nimbus simulate --rule-file`).
-    #[arg(long = "rule-file", value_name = "FILE.json", conflicts_with_all = ["rule", "rule_param"])]
-    rule_file: Option<PathBuf>,
-    /// Turn the stochastic supply/extinction (and wind) off: the deterministic rules alone.
-    #[arg(long = "no-forcing")]
-    no_forcing: bool,
-    /// Forcing as JSON (as `nimbus simulate --forcing-file`).
-    #[arg(long = "forcing-file", value_name = "FILE.json", conflicts_with = "no_forcing")]
-    forcing_file: Option<PathBuf>,
-    /// Start from a saved state folder (hum.npy, act.npy, cld.npy, optional ext/timer/state.json).
-    #[arg(long = "load-state", value_name = "DIR")]
-    load_state: Option<PathBuf>,
+    #[command(flatten)]
+    sim: SimArgs,
     /// Automaton steps to run (0 exports the initial or loaded state).
     #[arg(long, value_name = "N", default_value_t = 100)]
     steps: u64,
-    /// Save the final automaton state into this folder.
-    #[arg(long = "save-state", value_name = "DIR")]
-    save_state: Option<PathBuf>,
     /// Smoothing kernel plug-in (see `nimbus plugins --kind kernel`).
     #[arg(long, default_value = "box3", value_name = "NAME")]
     kernel: String,
@@ -75,35 +44,12 @@ pub struct Args {
     fade: bool,
 }
 
-fn rule(a: &Args) -> Result<Option<RuleSpec>> {
-    if let Some(f) = &a.rule_file {
-        let text = nimbus_core::fsio::read(f)?;
-        let text =
-            String::from_utf8(text).map_err(|_| Error::new("the rule file is not UTF-8 text").in_file(f))?;
-        return RuleSpec::from_json(&text).map(Some).map_err(|e| e.in_file(f));
-    }
-    if a.rule.is_none() && a.rule_param.is_empty() {
-        return Ok(None);
-    }
-    let mut p = Params::new();
-    for kv in &a.rule_param {
-        p.parse_kv(kv).map_err(|e| e.context("--rule-param"))?;
-    }
-    Registry::builtin().rules.create(a.rule.as_deref().unwrap_or(nimbus_rules::DEFAULT), &p).map(Some)
-}
-
 /// The simulation part, with `nimbus simulate`'s semantics (nimbus_automaton::sim): a seeded
 /// or loaded state, the rule (given, else the state's, else fan2014), the forcing.
 fn start(a: &Args) -> Result<Automaton> {
-    let rule = rule(a)?;
-    let t_ext = rule.as_ref().map_or(1, |r| r.t_ext);
-    let grid = a
-        .grid
-        .as_deref()
-        .map(|g| Dims::parse(g, bytes_per_cell(t_ext)))
-        .transpose()
-        .map_err(|e| e.context("--grid"))?;
-    let mut auto = match &a.load_state {
+    let rule = a.sim.rule()?;
+    let grid = a.sim.grid(rule.as_ref().map_or(1, |r| r.t_ext))?;
+    let mut auto = match &a.sim.load_state {
         Some(dir) => {
             let loaded = nimbus_automaton::io::load(dir)?;
             if grid.is_some_and(|g| g != loaded.state.dims) {
@@ -117,7 +63,7 @@ fn start(a: &Args) -> Result<Automaton> {
             let rule = rule
                 .or_else(|| loaded.meta.as_ref().map(|m| m.rule.clone()))
                 .unwrap_or_else(RuleSpec::fan2014);
-            let seed = a.seed.or(loaded.meta.as_ref().map(|m| m.seed)).unwrap_or(1);
+            let seed = a.sim.seed.or(loaded.meta.as_ref().map(|m| m.seed)).unwrap_or(1);
             Automaton::from_state(&rule, loaded.state, seed).map_err(|e| e.in_file(dir))?
         }
         None => {
@@ -127,18 +73,13 @@ fn start(a: &Args) -> Result<Automaton> {
                 Some(d) => d,
                 None => Dims::new(x, y, z, bytes_per_cell(rule.t_ext))?,
             };
-            Automaton::new(&rule, d, a.seed.unwrap_or(1))?
+            Automaton::new(&rule, d, a.sim.seed.unwrap_or(1))?
         }
     };
-    auto.forcing = if a.no_forcing {
+    auto.forcing = if a.sim.no_forcing {
         StepForcing::none()
-    } else if let Some(f) = &a.forcing_file {
-        let text = nimbus_core::fsio::read(f)?;
-        let sf: StepForcing = serde_json::from_slice(&text).map_err(|e| {
-            Error::new(format!("not a forcing: {e}"))
-                .in_file(f)
-                .with_help("write it as for `nimbus simulate --forcing-file`")
-        })?;
+    } else if let Some(sf) = a.sim.forcing_file()? {
+        let f = a.sim.forcing_file.as_deref().unwrap_or(std::path::Path::new(""));
         sf.validate(auto.state.dims).map_err(|e| e.in_file(f))?;
         sf
     } else {
@@ -225,8 +166,8 @@ fn frame_path(pattern: &Path, step: u64, several: bool) -> Result<PathBuf> {
 
 pub fn run(a: Args) -> Result<()> {
     Format::from_path(&a.out)?;
-    if let Some(script) = &a.script {
-        return crate::render::export_script(script, &a.set, a.frames.as_deref(), &|f, several| {
+    if let Some(script) = &a.sim.script {
+        return crate::render::export_script(script, &a.sim.set, a.frames.as_deref(), &|f, several| {
             frame_path(&a.out, f as u64, several)
         });
     }
@@ -245,7 +186,7 @@ pub fn run(a: Args) -> Result<()> {
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         nimbus_core::fsio::check_writable_dir(dir)?;
     }
-    if let Some(d) = &a.save_state {
+    if let Some(d) = &a.sim.save_state {
         nimbus_core::fsio::check_writable_dir(d)?;
     }
     let mut auto = start(&a)?;
@@ -275,7 +216,7 @@ pub fn run(a: Args) -> Result<()> {
             builder.grid().max_value()
         );
     }
-    if let Some(dir) = &a.save_state {
+    if let Some(dir) = &a.sim.save_state {
         nimbus_automaton::io::save(dir, &auto.state, auto.seed, auto.rule())?;
     }
     Ok(())

@@ -5,6 +5,7 @@ mod check;
 mod export;
 mod plugins;
 mod render;
+mod sim_args;
 mod simulate;
 
 use clap::{Parser, Subcommand};

@@ -8,33 +8,7 @@ use nimbus_illumination::light::{self, march, LightCache, LightModel, LightVolum
 use nimbus_illumination::{Medium, PhaseFunction, Sky, Sun, VolumeScene};
 use std::sync::Arc;
 
-/// Local Henyey-Greenstein (the phase plug-ins live in plugins/phase).
-#[derive(Debug)]
-struct Hg(f32);
-
-impl PhaseFunction for Hg {
-    fn name(&self) -> &str {
-        "hg-test"
-    }
-    fn eval(&self, c: f32) -> f32 {
-        let g = self.0;
-        let d = 1.0 + g * g - 2.0 * g * c;
-        (1.0 - g * g) / (4.0 * std::f32::consts::PI * d * d.sqrt())
-    }
-    fn sample_cos(&self, u: f32) -> (f32, f32) {
-        let g = self.0;
-        let c = if g.abs() < 1e-3 {
-            1.0 - 2.0 * u
-        } else {
-            let s = (1.0 - g * g) / (1.0 + g - 2.0 * g * u);
-            ((1.0 + g * g - s * s) / (2.0 * g)).clamp(-1.0, 1.0)
-        };
-        (c, self.eval(c))
-    }
-    fn mean_cosine(&self) -> f32 {
-        self.0
-    }
-}
+use nimbus_illumination::light::bench::BenchHg as Hg;
 
 fn catalog() -> Catalog<Arc<dyn LightModel>> {
     Catalog::new(PluginKind::LightModel, light::light_entries())

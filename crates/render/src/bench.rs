@@ -10,7 +10,8 @@ use glam::Vec3;
 use nimbus_core::rng::SplitMix64;
 use nimbus_core::{Bbox, Camera, Catalog, Dims, Image, PluginKind, Result};
 use nimbus_density::{DensityGrid, Occupancy};
-use nimbus_illumination::{LightVolume, Medium, PhaseFunction, Sky, Sun, VolumeScene};
+use nimbus_illumination::light::bench::BenchHg;
+use nimbus_illumination::{LightVolume, Medium, Sky, Sun, VolumeScene};
 use rayon::prelude::*;
 use std::fmt::Write;
 use std::sync::Arc;
@@ -32,35 +33,6 @@ impl SceneKind {
             SceneKind::Common => "common scene",
             SceneKind::Many => "many clouds",
         }
-    }
-}
-
-/// Henyey-Greenstein, local to the benchmark so it needs no phase plug-in crate.
-#[derive(Debug)]
-pub struct BenchHg(pub f32);
-
-impl PhaseFunction for BenchHg {
-    fn name(&self) -> &str {
-        "bench-hg"
-    }
-    fn eval(&self, c: f32) -> f32 {
-        let g = self.0;
-        let d = 1.0 + g * g - 2.0 * g * c;
-        (1.0 - g * g) / (4.0 * std::f32::consts::PI * d * d.sqrt())
-    }
-    fn sample_cos(&self, u: f32) -> (f32, f32) {
-        let g = self.0;
-        let c = if g.abs() < 1e-3 {
-            1.0 - 2.0 * u
-        } else {
-            let s = (1.0 - g * g) / (1.0 - g + 2.0 * g * u);
-            (1.0 + g * g - s * s) / (2.0 * g)
-        };
-        let c = c.clamp(-1.0, 1.0);
-        (c, self.eval(c))
-    }
-    fn mean_cosine(&self) -> f32 {
-        self.0
     }
 }
 

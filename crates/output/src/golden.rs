@@ -1,5 +1,5 @@
 //! Golden-image checks for renderer tests: compare a rendered image with a stored float32 EXR
-//! reference within a tolerance; set `NIMBUS_UPDATE_GOLDEN=1` to (re)write the references
+//! reference within a tolerance; set `NIMBUS_BLESS=1` to (re)write the references
 //! instead; on failure the actual image and a false-colour diff are written to
 //! `$NIMBUS_GOLDEN_OUT` (default: `<temp dir>/nimbus-golden-failures/`) and named in the error.
 
@@ -32,7 +32,7 @@ pub struct GoldenReport {
 }
 
 fn update_requested() -> bool {
-    std::env::var("NIMBUS_UPDATE_GOLDEN").is_ok_and(|v| !v.is_empty() && v != "0")
+    std::env::var("NIMBUS_BLESS").is_ok_and(|v| !v.is_empty() && v != "0")
 }
 
 fn failure_dir() -> PathBuf {
@@ -41,7 +41,7 @@ fn failure_dir() -> PathBuf {
         .unwrap_or_else(|| std::env::temp_dir().join("nimbus-golden-failures"))
 }
 
-/// Compare `img` with the reference EXR at `reference` (or write it when `NIMBUS_UPDATE_GOLDEN`
+/// Compare `img` with the reference EXR at `reference` (or write it when `NIMBUS_BLESS`
 /// is set).
 pub fn check_golden(reference: &Path, img: &Image, tol: &GoldenTolerance) -> Result<GoldenReport> {
     check_golden_with(reference, img, tol, update_requested(), &failure_dir())
@@ -62,7 +62,7 @@ pub fn check_golden_with(
     if !reference.exists() {
         return Err(Error::new(format!("golden reference '{}' does not exist", reference.display()))
             .in_file(reference)
-            .with_help("run the test with NIMBUS_UPDATE_GOLDEN=1 to create it, then review and commit it"));
+            .with_help("run the test with NIMBUS_BLESS=1 to create it, then review and commit it"));
     }
     let r = read_exr(reference)?;
     if (r.width, r.height) != (img.width, img.height) {
@@ -71,7 +71,7 @@ pub fn check_golden_with(
             img.width, img.height, r.width, r.height
         ))
         .in_file(reference)
-        .with_help("render at the reference's size, or regenerate it with NIMBUS_UPDATE_GOLDEN=1"));
+        .with_help("render at the reference's size, or regenerate it with NIMBUS_BLESS=1"));
     }
     let e = rel_rmse(img, &r, &Mask::all(r.width, r.height))?;
     let a = img.data.iter().zip(&r.data).map(|(p, q)| (p[3] - q[3]).abs()).fold(0f32, |m, d| {
@@ -98,7 +98,7 @@ pub fn check_golden_with(
         diff.display()
     ))
     .in_file(reference)
-    .with_help("look at the diff image; if the change is intended, rerun with NIMBUS_UPDATE_GOLDEN=1 and commit the new reference"))
+    .with_help("look at the diff image; if the change is intended, rerun with NIMBUS_BLESS=1 and commit the new reference"))
 }
 
 #[cfg(test)]
@@ -116,7 +116,7 @@ mod tests {
         let tol = GoldenTolerance::default();
         // Missing reference: a clean error telling how to create it.
         let e = check_golden_with(&reference, &img, &tol, false, &fails).unwrap_err();
-        assert!(e.help.as_deref().unwrap().contains("NIMBUS_UPDATE_GOLDEN"), "{e}");
+        assert!(e.help.as_deref().unwrap().contains("NIMBUS_BLESS"), "{e}");
         assert!(check_golden_with(&reference, &img, &tol, true, &fails).unwrap().updated);
         let ok = check_golden_with(&reference, &img, &tol, false, &fails).unwrap();
         assert_eq!((ok.rel_rmse, ok.alpha_abs, ok.updated), (0.0, 0.0, false));

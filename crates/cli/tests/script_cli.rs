@@ -6,11 +6,8 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn nimbus() -> PathBuf {
-    // target/<profile>/deps/<this test> → target/<profile>/nimbus
-    let exe = std::env::current_exe().unwrap();
-    let p = exe.parent().and_then(|d| d.parent()).unwrap().join("nimbus");
-    assert!(p.is_file(), "build the binary first (cargo build --release -p nimbus-cli): {}", p.display());
-    p
+    // Cargo builds the binary for this package's integration tests and names it here.
+    PathBuf::from(env!("CARGO_BIN_EXE_nimbus"))
 }
 
 fn tmp(name: &str) -> PathBuf {

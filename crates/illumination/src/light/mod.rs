@@ -121,22 +121,22 @@ impl LightVolume {
 /// A light-model plug-in.
 pub trait LightModel: Send + Sync + std::fmt::Debug {
     fn name(&self) -> &str;
-    /// Compute the light volume for a scene.
-    fn compute(&self, scene: &VolumeScene) -> Result<LightVolume>;
-
-    /// Recompute into `out`, reusing its buffers (no allocation, no page faults). `out` holds
+    /// Compute into `out`, reusing its buffers (no allocation, no page faults). `out` holds
     /// an earlier result of this model, or anything if `stale` is None; `stale` is the
     /// occupancy of that earlier scene (cells of bricks it marks empty are known to be zero).
-    /// The result equals [`Self::compute`]'s exactly.
     fn compute_into(
         &self,
         scene: &VolumeScene,
         out: &mut LightVolume,
         stale: Option<&Occupancy>,
-    ) -> Result<()> {
-        let _ = stale;
-        *out = self.compute(scene)?;
-        Ok(())
+    ) -> Result<()>;
+
+    /// Compute the light volume for a scene into fresh buffers (equals [`Self::compute_into`]).
+    fn compute(&self, scene: &VolumeScene) -> Result<LightVolume> {
+        let d = &scene.density;
+        let mut v = LightVolume::new(d.dims, d.bbox, Vec::new(), Vec::new(), Vec::new());
+        self.compute_into(scene, &mut v, None)?;
+        Ok(v)
     }
 }
 

@@ -119,11 +119,6 @@ fn prepare(
     Ok(())
 }
 
-/// An empty volume for [`prepare`] to size.
-fn empty(scene: &VolumeScene) -> LightVolume {
-    LightVolume::new(scene.density.dims, scene.density.bbox, Vec::new(), Vec::new(), Vec::new())
-}
-
 /// Optical depth toward the sun, exact, on occupied cells (0 elsewhere), parallel over z slices.
 pub fn exact_tau(scene: &VolumeScene) -> Vec<f32> {
     let d = scene.density.dims;
@@ -202,11 +197,6 @@ impl LightModel for Single {
     fn name(&self) -> &str {
         "single"
     }
-    fn compute(&self, scene: &VolumeScene) -> Result<LightVolume> {
-        let mut v = empty(scene);
-        self.compute_into(scene, &mut v, None)?;
-        Ok(v)
-    }
     fn compute_into(
         &self,
         scene: &VolumeScene,
@@ -263,11 +253,6 @@ impl Mfs {
 impl LightModel for Mfs {
     fn name(&self) -> &str {
         "mfs"
-    }
-    fn compute(&self, scene: &VolumeScene) -> Result<LightVolume> {
-        let mut v = empty(scene);
-        self.compute_into(scene, &mut v, None)?;
-        Ok(v)
     }
     fn compute_into(
         &self,
@@ -338,11 +323,6 @@ pub struct Octaves {
 impl LightModel for Octaves {
     fn name(&self) -> &str {
         "octaves"
-    }
-    fn compute(&self, scene: &VolumeScene) -> Result<LightVolume> {
-        let mut v = empty(scene);
-        self.compute_into(scene, &mut v, None)?;
-        Ok(v)
     }
     fn compute_into(
         &self,

@@ -9,23 +9,14 @@
 use glam::Vec3;
 use nimbus_core::{Bbox, Camera, Dims};
 use nimbus_core::{Params, Value};
-use nimbus_density::{DensityGrid, Occupancy};
-use nimbus_illumination::{Medium, PathImage, PathMode, PathTracer, Sky, Sun, VolumeScene};
+use nimbus_density::DensityGrid;
+use nimbus_illumination::{PathImage, PathMode, PathTracer, VolumeScene};
 use nimbus_registry::Registry;
+use nimbus_tests::mitsuba;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
-/// The reference folder (`NIMBUS_MITSUBA_CHECK` overrides the shared location).
 fn dir() -> PathBuf {
-    let d = std::env::var("NIMBUS_MITSUBA_CHECK")
-        .unwrap_or_else(|_| "/work/shared/reference/mitsuba-check".into());
-    let d = PathBuf::from(d);
-    assert!(
-        d.join("scene.json").is_file(),
-        "the Mitsuba check needs {} (set NIMBUS_MITSUBA_CHECK)",
-        d.display()
-    );
-    d
+    mitsuba::dir()
 }
 
 /// Minimal Mitsuba `.vol` reader (conventions.md): "VOL", 3, int32 encoding 1, xres, yres, zres,
@@ -59,45 +50,12 @@ fn read_exr(path: &Path) -> (usize, usize, Vec<f32>) {
     img.layer_data.channel_data.pixels
 }
 
-fn vec3(v: &serde_json::Value) -> Vec3 {
-    let a: Vec<f32> = v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
-    Vec3::new(a[0], a[1], a[2])
-}
-
 /// The scene of `scene.json` at image size `size`.
 fn scene(size: u32) -> (VolumeScene, Camera) {
-    let j: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir().join("scene.json")).unwrap()).unwrap();
-    let path = dir().join(j["volume"].as_str().unwrap());
-    let grid = nimbus_density::volume::read_vol(&path).unwrap();
+    let (scene, cam) = mitsuba::scene(&Registry::builtin(), size);
     // The official reader agrees with the minimal one written from conventions.md.
-    assert_eq!(grid, read_vol(&path));
-    let occ = Occupancy::build(&grid, 4);
-    let phase = Registry::builtin()
-        .phases
-        .create(
-            j["phase"].as_str().unwrap(),
-            &Params::new().with("g", Value::Float(j["g"].as_f64().unwrap())),
-        )
-        .unwrap();
-    let f = |k: &str| j[k].as_f64().unwrap() as f32;
-    let scene = VolumeScene {
-        density: Arc::new(grid),
-        occupancy: Arc::new(occ),
-        medium: Medium::new(f("sigma_t"), f("albedo")).unwrap(),
-        phase,
-        sun: Sun::new(vec3(&j["sun_dir"]), f("sun_irradiance")).unwrap(),
-        sky: Sky::new(f("ambient")).unwrap(),
-    };
-    assert_eq!(j["width"].as_u64(), Some(96));
-    let cam = Camera {
-        origin: vec3(&j["camera_origin"]),
-        target: vec3(&j["camera_target"]),
-        up: vec3(&j["camera_up"]),
-        fov: f("fov"),
-        width: size,
-        height: size,
-    };
+    let path = dir().join(mitsuba::settings()["volume"].as_str().unwrap());
+    assert_eq!(*scene.density, read_vol(&path));
     (scene, cam)
 }
 

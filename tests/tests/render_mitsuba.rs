@@ -2,58 +2,17 @@
 //! Mitsuba 3's single-scattering render of `/work/shared/reference/mitsuba-check/` (see its
 //! README): relative RMS of 8×8 block means over the cloud.
 
-use glam::Vec3;
 use nimbus_core::{Camera, Params, Value};
-use nimbus_density::Occupancy;
-use nimbus_illumination::{Medium, Sky, Sun, VolumeScene};
+use nimbus_illumination::VolumeScene;
 use nimbus_output::metrics::{block_rel_error, Mask};
 use nimbus_registry::Registry;
 use nimbus_render::RenderInput;
-use std::path::PathBuf;
-use std::sync::Arc;
 
-fn dir() -> PathBuf {
-    let d = std::env::var("NIMBUS_MITSUBA_CHECK")
-        .unwrap_or_else(|_| "/work/shared/reference/mitsuba-check".into());
-    PathBuf::from(d)
-}
+use nimbus_tests::mitsuba::{dir, scene as mitsuba_scene};
 
-fn vec3(v: &serde_json::Value) -> Vec3 {
-    let a: Vec<f32> = v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
-    Vec3::new(a[0], a[1], a[2])
-}
-
-/// The scene and camera of `scene.json`.
+/// The scene and camera of `scene.json` at the references' 96×96.
 fn scene(reg: &Registry) -> (VolumeScene, Camera) {
-    let j: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir().join("scene.json")).unwrap()).unwrap();
-    let grid = nimbus_density::volume::read_vol(&dir().join(j["volume"].as_str().unwrap())).unwrap();
-    let occ = Occupancy::build(&grid, 4);
-    let phase = reg
-        .phases
-        .create(
-            j["phase"].as_str().unwrap(),
-            &Params::new().with("g", Value::Float(j["g"].as_f64().unwrap())),
-        )
-        .unwrap();
-    let f = |k: &str| j[k].as_f64().unwrap() as f32;
-    let scene = VolumeScene {
-        density: Arc::new(grid),
-        occupancy: Arc::new(occ),
-        medium: Medium::new(f("sigma_t"), f("albedo")).unwrap(),
-        phase,
-        sun: Sun::new(vec3(&j["sun_dir"]), f("sun_irradiance")).unwrap(),
-        sky: Sky::new(f("ambient")).unwrap(),
-    };
-    let cam = Camera {
-        origin: vec3(&j["camera_origin"]),
-        target: vec3(&j["camera_target"]),
-        up: vec3(&j["camera_up"]),
-        fov: f("fov"),
-        width: j["width"].as_u64().unwrap() as u32,
-        height: j["height"].as_u64().unwrap() as u32,
-    };
-    (scene, cam)
+    mitsuba_scene(reg, 96)
 }
 
 #[test]

@@ -10,24 +10,13 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard};
 
-/// The paper's neighbourhoods (algorithms.md §1): eq. 4, 5 and 6.
+/// The paper's neighbourhoods (algorithms.md §1): eq. 4, 5 and 6, as the automaton defines them.
 pub fn paper_offsets(name: &str) -> Option<Vec<Offset>> {
+    use nimbus_automaton::rule::{DOBASHI1998, FAN2014, NAGEL1992};
     Some(match name {
-        "nagel1992" => vec![
-            [1, 0, 0],
-            [-1, 0, 0],
-            [0, 1, 0],
-            [0, -1, 0],
-            [0, 0, 1],
-            [0, 0, -1],
-            [2, 0, 0],
-            [-2, 0, 0],
-            [0, 2, 0],
-            [0, -2, 0],
-            [0, 0, -2],
-        ],
-        "dobashi1998" => vec![[1, 0, 0], [-1, 0, 0], [0, 0, 1], [0, 0, -1], [0, -1, 0]],
-        "fan2014" => vec![[1, 0, 0], [-1, 0, 0], [0, 0, -1], [0, -1, 0]],
+        "nagel1992" => NAGEL1992.to_vec(),
+        "dobashi1998" => DOBASHI1998.to_vec(),
+        "fan2014" => FAN2014.to_vec(),
         _ => return None,
     })
 }

@@ -73,6 +73,9 @@ pub fn phase(opts: &BenchOptions) -> Result<()> {
 /// `nimbus bench render`: per-frame render time of every renderer and preset at 512×512.
 pub fn render(opts: &BenchOptions) -> Result<()> {
     let _ = Report::start("render", &opts.command);
+    if opts.quick {
+        return nimbus_render::bench::run_bench_quick();
+    }
     nimbus_render::bench::run_bench()
 }
 

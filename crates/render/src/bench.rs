@@ -160,7 +160,12 @@ pub fn sweep_light(g: &DensityGrid, medium: Medium, sun_dir: Vec3) -> LightVolum
 
 /// A benchmark scene and its light.
 pub fn bench_scene(kind: SceneKind, n: usize) -> Result<(VolumeScene, LightVolume)> {
-    let g = blob_density(kind, n, 7)?;
+    bench_scene_seeded(kind, n, 7)
+}
+
+/// [`bench_scene`] with the blobs of `seed`.
+pub fn bench_scene_seeded(kind: SceneKind, n: usize, seed: u64) -> Result<(VolumeScene, LightVolume)> {
+    let g = blob_density(kind, n, seed)?;
     let medium = Medium::new(25.0, 0.95)?;
     let sun = Sun::new(Vec3::new(-0.4, 0.3, 1.0), 1.0)?;
     let light = sweep_light(&g, medium, sun.dir);
@@ -362,8 +367,92 @@ pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<Strin
     Ok(out)
 }
 
+/// The quick table of the targets: per scene kind at each size, the lit-volume build, the
+/// blend of two lit volumes (the whole-frame pipeline's per-frame light cost) and the default
+/// raster frame, with its error against the converged `march` reference.
+pub fn quick_table(sizes: &[usize], frames: usize) -> Result<String> {
+    use crate::raster::Raster;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "render quick bench: 512x512, median of {frames} frames after warm-up, {} threads, load average {}; \
+         cpu = CPU ms per call summed over threads",
+        rayon::current_num_threads(),
+        load_average()
+    );
+    let _ = writeln!(
+        out,
+        "| scene | grid | bricks | lit build ms (cpu) | blend ms (cpu) | raster default ms/frame | cpu ms | target | rel. error |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|");
+    let cam = bench_camera(512);
+    for &n in sizes {
+        for kind in SceneKind::ALL {
+            let (scene, light) = bench_scene(kind, n)?;
+            let mut lit = None;
+            let (build, build_cpu) = timed(
+                || {
+                    lit = Some(LitVolume::build(&scene, &light)?);
+                    Ok(())
+                },
+                frames,
+            )?;
+            let lit = lit.expect("built above");
+            // The other endpoint of a blend: the next automaton step's cloud, here the same
+            // kind with other blobs (differing occupancy).
+            let (scene_b, light_b) = bench_scene_seeded(kind, n, 8)?;
+            let lit_b = LitVolume::build(&scene_b, &light_b)?;
+            let mut blended = lit.clone();
+            let mut alpha = 0.0f32;
+            let (blend, blend_cpu) = timed(
+                || {
+                    alpha = (alpha + 0.37) % 1.0;
+                    LitVolume::blend_into(&lit, &lit_b, alpha, &mut blended)
+                },
+                frames,
+            )?;
+            let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
+            let reference =
+                crate::march::March { step: 0.1, exit: 0.0, jitter: false, samples: 1 }.render(&input)?;
+            let rend = Raster::default();
+            let mut img = None;
+            let (ms, cpu) = timed(
+                || {
+                    img = Some(rend.render(&input)?);
+                    Ok(())
+                },
+                frames,
+            )?;
+            let err = rel_rmse(img.as_ref().expect("rendered above"), &reference);
+            let target = match n {
+                128 => "≤ 5",
+                256 => "≤ 10",
+                _ => "",
+            };
+            let _ = writeln!(
+                out,
+                "| {} | {n}³ | {} | {build:.2} ({}) | {blend:.2} ({}) | {ms:.2} | {} | {target} | {:.2} % |",
+                kind.name(),
+                lit.occupied_bricks(),
+                fmt_cpu(build_cpu),
+                fmt_cpu(blend_cpu),
+                fmt_cpu(cpu),
+                err * 100.0
+            );
+        }
+    }
+    Ok(out)
+}
+
+/// `nimbus bench render --quick`: [`quick_table`] at 128³ and 256³, 7 frames each.
+pub fn run_bench_quick() -> Result<()> {
+    print!("{}", quick_table(&[128, 256], 7)?);
+    Ok(())
+}
+
 /// `nimbus bench render`: the full table (64³, 128³, 256³; 5 frames each), printed.
 pub fn run_bench() -> Result<()> {
+    print!("{}", quick_table(&[128, 256], 7)?);
     print!("{}", bench_table(&[64, 128, 256], 5)?);
     print!("{}", primitive_table(SceneKind::Single, 128, 5)?);
     Ok(())

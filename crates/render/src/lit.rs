@@ -51,6 +51,12 @@ pub struct LitVolume {
     pub bins: Vec<Bbox>,
     /// World box of everything occupied, `None` when the volume is empty.
     pub occupied: Option<Bbox>,
+    /// Brick index (x fastest) of every pool block, ascending.
+    bricks: Vec<u32>,
+    /// Scratch of [`LitVolume::blend_into`]: per output block, its source blocks in a and b.
+    src: Vec<[u32; 2]>,
+    /// Scratch of the bin pass: one bit per 8³ bin.
+    bin_mask: Vec<u64>,
 }
 
 impl LitVolume {
@@ -108,6 +114,7 @@ impl LitVolume {
                 list.push(b);
             }
         }
+        let bricks: Vec<u32> = list.iter().map(|&b| b as u32).collect();
         let per = if has_dir { 32 } else { 16 };
         check_memory((list.len() * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
         let mut pool = vec![Vec4::ZERO; list.len() * BRICK_SAMPLES];
@@ -167,11 +174,135 @@ impl LitVolume {
             edge: Vec3A::from(nf - Vec3::splat(0.5)),
             bins: Vec::new(),
             occupied: None,
+            bricks,
+            src: Vec::new(),
+            bin_mask: Vec::new(),
         };
-        lit.bins = lit.make_bins();
-        lit.occupied =
-            lit.bins.iter().copied().reduce(|u, b| Bbox { min: u.min.min(b.min), max: u.max.max(b.max) });
+        lit.update_bins();
         Ok(lit)
+    }
+
+    /// Blend two lit volumes of one grid, `(1 − alpha)·a + alpha·b`, into `out` (whose previous
+    /// contents are replaced; once its buffers are large enough nothing is allocated):
+    /// - bricks occupied in both: every channel lerped, the sun's optical depths first shifted to
+    ///   the common scale `out.sun_scale = max(a.sun_scale, b.sun_scale)` (τ + ln(out/side), so
+    ///   e^{−τ}·sun_scale is kept);
+    /// - bricks occupied in one only: σ_t scaled by that side's weight, light copied from it (the
+    ///   other side has no density there, so its light only matters at trilinear edges).
+    ///
+    /// The frames between two automaton steps read light computed once per step this way; the
+    /// cost is proportional to the occupied bricks, in parallel over them.
+    pub fn blend_into(a: &LitVolume, b: &LitVolume, alpha: f32, out: &mut LitVolume) -> Result<()> {
+        if a.dims != b.dims || a.bbox != b.bbox {
+            return Err(Error::new(format!(
+                "cannot blend lit volumes of different grids ({} over {:?}..{:?} and {} over {:?}..{:?})",
+                a.dims, a.bbox.min, a.bbox.max, b.dims, b.bbox.min, b.bbox.max
+            ))
+            .with_help("blend the light of two steps of one simulation (same grid dims and box)"));
+        }
+        if !(0.0..=1.0).contains(&alpha) {
+            return Err(Error::new(format!("blend factor {alpha} is not in [0, 1]"))
+                .with_help("alpha is the position between the two steps: 0 gives a, 1 gives b"));
+        }
+        let nbricks = a.table.len();
+        out.dims = a.dims;
+        out.bbox = a.bbox;
+        out.cell = a.cell;
+        out.inv_cell = a.inv_cell;
+        out.nb = a.nb;
+        out.cmax = a.cmax;
+        out.edge = a.edge;
+        // The union of the two ascending brick lists, with each output block's sources.
+        out.bricks.clear();
+        out.src.clear();
+        let (mut i, mut j) = (0, 0);
+        while i < a.bricks.len() || j < b.bricks.len() {
+            let (x, y) =
+                (a.bricks.get(i).copied().unwrap_or(u32::MAX), b.bricks.get(j).copied().unwrap_or(u32::MAX));
+            let id = x.min(y);
+            let sa = if x == id {
+                i += 1;
+                (i - 1) as u32
+            } else {
+                EMPTY
+            };
+            let sb = if y == id {
+                j += 1;
+                (j - 1) as u32
+            } else {
+                EMPTY
+            };
+            out.bricks.push(id);
+            out.src.push([sa, sb]);
+        }
+        let n = out.bricks.len();
+        out.table.clear();
+        out.table.resize(nbricks, EMPTY);
+        for (q, &id) in out.bricks.iter().enumerate() {
+            out.table[id as usize] = q as u32;
+        }
+        let has_dir = a.has_sky_dir() || b.has_sky_dir();
+        out.pool.resize(n * BRICK_SAMPLES, Vec4::ZERO);
+        out.pool_dir.resize(if has_dir { n * BRICK_SAMPLES } else { 0 }, Vec4::ZERO);
+        out.sun_scale = a.sun_scale.max(b.sun_scale);
+        // τ shift of each side onto out.sun_scale (a side with no sun at all contributes none).
+        let shift = |side: f32| {
+            if side > 0.0 {
+                (out.sun_scale / side).ln().max(0.0)
+            } else if out.sun_scale > 0.0 {
+                88.0
+            } else {
+                0.0
+            }
+        };
+        let (wa, wb) = (1.0 - alpha, alpha);
+        let (da, db) =
+            (Vec4::new(shift(a.sun_scale), 0.0, 0.0, 0.0), Vec4::new(shift(b.sun_scale), 0.0, 0.0, 0.0));
+        let src = &out.src;
+        out.pool.par_chunks_mut(BRICK_SAMPLES).zip(src.par_iter()).for_each(|(o, &[sa, sb])| {
+            match (sa != EMPTY, sb != EMPTY) {
+                (true, true) => {
+                    for ((o, &x), &y) in o.iter_mut().zip(block(&a.pool, sa)).zip(block(&b.pool, sb)) {
+                        *o = (x + da) * wa + (y + db) * wb;
+                    }
+                }
+                (true, false) => one_side(o, block(&a.pool, sa), da, wa),
+                _ => one_side(o, block(&b.pool, sb), db, wb),
+            }
+        });
+        if has_dir {
+            // A side without the directional sky has none: zero there.
+            let zero = [Vec4::ZERO; BRICK_SAMPLES];
+            let (zero, a_dir, b_dir) = (&zero[..], &a.pool_dir[..], &b.pool_dir[..]);
+            fn dir<'v>(v: &'v [Vec4], q: u32, zero: &'v [Vec4]) -> &'v [Vec4] {
+                if v.is_empty() {
+                    zero
+                } else {
+                    block(v, q)
+                }
+            }
+            out.pool_dir.par_chunks_mut(BRICK_SAMPLES).zip(src.par_iter()).for_each(|(o, &[sa, sb])| match (
+                sa != EMPTY,
+                sb != EMPTY,
+            ) {
+                (true, true) => {
+                    for ((o, &x), &y) in o.iter_mut().zip(dir(a_dir, sa, zero)).zip(dir(b_dir, sb, zero)) {
+                        *o = x * wa + y * wb;
+                    }
+                }
+                (true, false) => o.copy_from_slice(dir(a_dir, sa, zero)),
+                _ => o.copy_from_slice(dir(b_dir, sb, zero)),
+            });
+        }
+        out.update_bins();
+        Ok(())
+    }
+
+    /// [`LitVolume::blend_into`] into a new volume.
+    pub fn blend(a: &LitVolume, b: &LitVolume, alpha: f32) -> Result<LitVolume> {
+        let mut out = a.clone();
+        LitVolume::blend_into(a, b, alpha, &mut out)?;
+        Ok(out)
     }
 
     /// Cell-coordinate interval `[lo, hi)` whose samples read brick (or bin) `b` of `size` voxels on an
@@ -182,35 +313,43 @@ impl LitVolume {
         (lo, hi)
     }
 
-    fn make_bins(&self) -> Vec<Bbox> {
+    /// Recompute `bins` (ascending bin index) and `occupied` from the brick list: one bit per bin
+    /// set from the occupied bricks, then the set bits in order, so the cost follows the occupied
+    /// bricks (plus one word per 64 bins).
+    fn update_bins(&mut self) {
         let nb = self.nb;
-        let bins = [nb[0].div_ceil(2), nb[1].div_ceil(2), nb[2].div_ceil(2)];
+        let nbin = [nb[0].div_ceil(2), nb[1].div_ceil(2), nb[2].div_ceil(2)];
         let n = [self.dims.nx, self.dims.ny, self.dims.nz];
-        let mut out = Vec::new();
-        for ck in 0..bins[2] {
-            for cj in 0..bins[1] {
-                for ci in 0..bins[0] {
-                    let any = (0..8).any(|q| {
-                        let (i, j, k) = (2 * ci + (q & 1), 2 * cj + ((q >> 1) & 1), 2 * ck + (q >> 2));
-                        i < nb[0]
-                            && j < nb[1]
-                            && k < nb[2]
-                            && self.table[(k * nb[1] + j) * nb[0] + i] != EMPTY
-                    });
-                    if any {
-                        let mut lo = Vec3::ZERO;
-                        let mut hi = Vec3::ZERO;
-                        for (ax, c) in [ci, cj, ck].into_iter().enumerate() {
-                            let (a, b) = Self::cell_range(c, 2 * BRICK, n[ax]);
-                            lo[ax] = a;
-                            hi[ax] = b;
-                        }
-                        out.push(Bbox { min: self.to_world(lo), max: self.to_world(hi) });
-                    }
+        let mut mask = std::mem::take(&mut self.bin_mask);
+        mask.clear();
+        mask.resize((nbin[0] * nbin[1] * nbin[2]).div_ceil(64), 0);
+        for &id in &self.bricks {
+            let id = id as usize;
+            let (i, j, k) = (id % nb[0], (id / nb[0]) % nb[1], id / (nb[0] * nb[1]));
+            let c = ((k / 2) * nbin[1] + j / 2) * nbin[0] + i / 2;
+            mask[c / 64] |= 1 << (c % 64);
+        }
+        self.bins.clear();
+        for (w, &word) in mask.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let c = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let (ci, cj, ck) = (c % nbin[0], (c / nbin[0]) % nbin[1], c / (nbin[0] * nbin[1]));
+                let mut lo = Vec3::ZERO;
+                let mut hi = Vec3::ZERO;
+                for (ax, cc) in [ci, cj, ck].into_iter().enumerate() {
+                    let (a, b) = Self::cell_range(cc, 2 * BRICK, n[ax]);
+                    lo[ax] = a;
+                    hi[ax] = b;
                 }
+                let bx = Bbox { min: self.to_world(lo), max: self.to_world(hi) };
+                self.bins.push(bx);
             }
         }
-        out
+        self.bin_mask = mask;
+        self.occupied =
+            self.bins.iter().copied().reduce(|u, b| Bbox { min: u.min.min(b.min), max: u.max.max(b.max) });
     }
 
     /// Number of occupied bricks.
@@ -291,6 +430,21 @@ impl LitVolume {
     }
 }
 
+/// Block `q` of a brick pool.
+#[inline]
+fn block(pool: &[Vec4], q: u32) -> &[Vec4] {
+    &pool[q as usize * BRICK_SAMPLES..(q as usize + 1) * BRICK_SAMPLES]
+}
+
+/// One side of a blend where the other has no brick: σ_t weighted, light copied, τ shifted.
+#[inline]
+fn one_side(out: &mut [Vec4], src: &[Vec4], shift: Vec4, w: f32) {
+    let wv = Vec4::new(1.0, 1.0, 1.0, w);
+    for (o, &x) in out.iter_mut().zip(src) {
+        *o = (x + shift) * wv;
+    }
+}
+
 /// Trilinear interpolation inside a brick block from corner `p[0]` with fractions `f`.
 #[inline(always)]
 fn trilinear(p: &[Vec4], f: Vec3A) -> Vec4 {
@@ -359,6 +513,264 @@ pub fn composite_with<const DIR: bool>(acc: &mut Vec4, acc_dir: &mut Vec4, s: &L
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nimbus_core::rng::SplitMix64;
+    use nimbus_density::{DensityGrid, Occupancy};
+    use nimbus_illumination::light::bench::BenchHg;
+    use nimbus_illumination::{Medium, Sky, Sun};
+    use std::sync::Arc;
+
+    /// A random sparse volume on `dims`: a few boxes of random density (so occupancy differs by
+    /// seed) and random light in every voxel, sun up to `sun_gain`, optionally a directional sky.
+    fn random_volume(seed: u64, dims: [usize; 3], sun_gain: f32, dir: bool) -> (VolumeScene, LightVolume) {
+        let d = Dims::new(dims[0], dims[1], dims[2], 4.0).unwrap();
+        let bbox = Bbox::new(Vec3::new(-1.0, 0.0, 0.5), Vec3::new(2.0, 1.5, 2.0)).unwrap();
+        let mut g = DensityGrid::zeros(d, bbox).unwrap();
+        let mut r = SplitMix64::stream(seed, 0x11, 0, 0);
+        let mut below = |n: usize| (r.next_u64() % n as u64) as usize;
+        let nboxes = 1 + below(4);
+        for _ in 0..nboxes {
+            let lo = [below(d.nx), below(d.ny), below(d.nz)];
+            let ext = [1 + below(6), 1 + below(6), 1 + below(6)];
+            for k in lo[2]..(lo[2] + ext[2]).min(d.nz) {
+                for j in lo[1]..(lo[1] + ext[1]).min(d.ny) {
+                    for i in lo[0]..(lo[0] + ext[0]).min(d.nx) {
+                        g.data[d.index(i, j, k)] = 0.05 + below(1000) as f32 / 1000.0;
+                    }
+                }
+            }
+        }
+        let mut r = SplitMix64::stream(seed, 0x12, 0, 0);
+        let mut ch = |scale: f32| (0..d.cells()).map(|_| scale * r.next_f32()).collect::<Vec<f32>>();
+        let sun = ch(sun_gain);
+        let (ms, sky) = (ch(0.3), ch(1.0));
+        let mut light = LightVolume::new(d, bbox, sun, ms, sky);
+        if dir {
+            light.sky_dir = [ch(0.2), ch(0.2), ch(0.2)];
+        }
+        let occupancy = Arc::new(Occupancy::build(&g, 4));
+        let scene = VolumeScene {
+            density: Arc::new(g),
+            occupancy,
+            medium: Medium::new(20.0, 0.9).unwrap(),
+            phase: Arc::new(BenchHg(0.5)),
+            sun: Sun::new(Vec3::new(0.2, 0.1, 1.0), 1.0).unwrap(),
+            sky: Sky::new(0.3).unwrap(),
+        };
+        (scene, light)
+    }
+
+    fn lit(seed: u64, dims: [usize; 3], sun_gain: f32, dir: bool) -> LitVolume {
+        let (s, l) = random_volume(seed, dims, sun_gain, dir);
+        LitVolume::build(&s, &l).unwrap()
+    }
+
+    /// Random cell-coordinate points covering the box, its outer half cells and a margin.
+    fn points(v: &LitVolume, seed: u64, n: usize) -> Vec<Vec3> {
+        let mut r = SplitMix64::stream(seed, 0x13, 0, 0);
+        let e = Vec3::from(v.edge) + Vec3::splat(0.5);
+        (0..n)
+            .map(|_| Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * (e + 2.0) - Vec3::splat(1.5))
+            .collect()
+    }
+
+    /// The original bin pass: every bin, testing its 8 bricks in the table.
+    fn bins_by_table(v: &LitVolume) -> Vec<Bbox> {
+        let nb = v.nb;
+        let bins = [nb[0].div_ceil(2), nb[1].div_ceil(2), nb[2].div_ceil(2)];
+        let n = [v.dims.nx, v.dims.ny, v.dims.nz];
+        let mut out = Vec::new();
+        for ck in 0..bins[2] {
+            for cj in 0..bins[1] {
+                for ci in 0..bins[0] {
+                    let any = (0..8).any(|q| {
+                        let (i, j, k) = (2 * ci + (q & 1), 2 * cj + ((q >> 1) & 1), 2 * ck + (q >> 2));
+                        i < nb[0] && j < nb[1] && k < nb[2] && v.table[(k * nb[1] + j) * nb[0] + i] != EMPTY
+                    });
+                    if any {
+                        let (mut lo, mut hi) = (Vec3::ZERO, Vec3::ZERO);
+                        for (ax, c) in [ci, cj, ck].into_iter().enumerate() {
+                            (lo[ax], hi[ax]) = LitVolume::cell_range(c, 2 * BRICK, n[ax]);
+                        }
+                        out.push(Bbox { min: v.to_world(lo), max: v.to_world(hi) });
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn check_structure(v: &LitVolume) {
+        assert_eq!(v.bins, bins_by_table(v));
+        let occ = v.bins.iter().copied().reduce(|u, b| Bbox { min: u.min.min(b.min), max: u.max.max(b.max) });
+        assert_eq!(v.occupied, occ);
+        assert!(v.bricks.windows(2).all(|w| w[0] < w[1]));
+        for (q, &id) in v.bricks.iter().enumerate() {
+            assert_eq!(v.table[id as usize], q as u32);
+        }
+        assert_eq!(v.table.iter().filter(|&&t| t != EMPTY).count(), v.bricks.len());
+        assert_eq!(v.pool.len(), v.bricks.len() * BRICK_SAMPLES);
+    }
+
+    /// Sampling the blend is the lerp of the samples of a and b: σ_t and the light channels
+    /// directly, τ_sun after the shift onto the common sun scale. A side whose brick is empty
+    /// has σ_t = 0 there and the light of the other side. Tolerance: a few ulps of the inputs'
+    /// magnitudes (trilinear weights and the lerp commute exactly in real arithmetic).
+    /// Returns how many points fell in bricks of both sides, of a only and of b only.
+    fn check_blend(a: &LitVolume, b: &LitVolume, alpha: f32, out: &LitVolume, pts: &[Vec3]) -> [usize; 3] {
+        let mut seen = [0; 3];
+        let (wa, wb) = (1.0 - alpha, alpha);
+        assert_eq!(out.sun_scale, a.sun_scale.max(b.sun_scale));
+        let (sa, sb) = ((out.sun_scale / a.sun_scale).ln(), (out.sun_scale / b.sun_scale).ln());
+        let get = |v: &LitVolume, c: Vec3| v.sample_or_skip(Vec3A::from(c), Vec3A::ZERO).ok();
+        for &c in pts {
+            let (x, y, o) = (get(a, c), get(b, c), get(out, c));
+            let want = match (x, y) {
+                (None, None) => {
+                    assert!(o.is_none(), "{c}: neither side occupied, blend is");
+                    continue;
+                }
+                (Some(x), Some(y)) => (
+                    seen[0] += 1,
+                    (x.v + Vec4::X * sa) * wa + (y.v + Vec4::X * sb) * wb,
+                    x.dir * wa + y.dir * wb,
+                    (x.v.abs() + Vec4::X * sa) * wa + (y.v.abs() + Vec4::X * sb) * wb,
+                ),
+                (Some(x), None) => {
+                    let v = (x.v + Vec4::X * sa) * Vec4::new(1.0, 1.0, 1.0, wa);
+                    ((seen[1] += 1), v, x.dir, v.abs() + Vec4::X * sa)
+                }
+                (None, Some(y)) => {
+                    let v = (y.v + Vec4::X * sb) * Vec4::new(1.0, 1.0, 1.0, wb);
+                    ((seen[2] += 1), v, y.dir, v.abs() + Vec4::X * sb)
+                }
+            };
+            let o = o.unwrap_or_else(|| panic!("{c}: a side is occupied, the blend is not"));
+            let ((), v, dir, mag) = want;
+            let tol = mag * 4e-6 + Vec4::splat(1e-30);
+            assert!(((o.v - v).abs().cmple(tol)).all(), "{c} alpha {alpha}: {:?} vs {v:?}", o.v);
+            assert!(((o.dir - dir).abs().cmple(Vec4::splat(4e-6))).all(), "{c}: {:?} vs {dir:?}", o.dir);
+        }
+        seen
+    }
+
+    #[test]
+    fn bins_from_the_brick_list_match_the_table_scan() {
+        for seed in 0..20 {
+            let dims = [5 + seed as usize % 7 * 3, 9 + seed as usize % 5, 4 + seed as usize % 13];
+            check_structure(&lit(seed, dims, 1.0, seed % 2 == 0));
+        }
+    }
+
+    #[test]
+    fn blend_endpoints_reproduce_each_side() {
+        let dims = [21, 14, 17];
+        let mut r = SplitMix64::stream(3, 0, 0, 0);
+        let mut total = [0; 3];
+        for seed in 0..12 {
+            // Sun gains above 1 on one side only: that side's scale becomes the common one.
+            let (ga, gb) = if seed % 2 == 0 { (2.5, 1.0) } else { (1.0, 1.0) };
+            let (a, b) = (lit(seed, dims, ga, seed % 3 != 0), lit(seed + 100, dims, gb, seed % 3 == 1));
+            assert!(a.sun_scale >= b.sun_scale);
+            let pts = points(&a, seed, 4000);
+            let mut out = LitVolume::blend(&a, &b, 0.0).unwrap();
+            check_structure(&out);
+            // α = 0 with a's sun scale the common one: a's samples bit for bit wherever a has
+            // a brick, σ_t = 0 (b's light) where only b has one.
+            for &c in &pts {
+                let c = Vec3A::from(c);
+                match (a.sample_or_skip(c, Vec3A::ZERO), out.sample_or_skip(c, Vec3A::ZERO)) {
+                    (Ok(x), Ok(o)) if a.has_sky_dir() || !out.has_sky_dir() => assert_eq!(x, o, "{c}"),
+                    (Ok(x), Ok(o)) => assert_eq!((x.v, Vec4::ZERO), (o.v, o.dir), "{c}"),
+                    (Err(_), Ok(o)) => assert_eq!(o.v.w, 0.0, "{c}"),
+                    (Ok(_), Err(_)) => panic!("{c}: a is occupied, the blend is not"),
+                    (Err(_), Err(_)) => {}
+                }
+            }
+            check_blend(&a, &b, 0.0, &out, &pts);
+            // α = 1 reproduces b: exactly in σ_t and the light, τ_sun shifted by ln(a/b) so that
+            // sun_scale·e^{−τ} agrees to rounding.
+            LitVolume::blend_into(&a, &b, 1.0, &mut out).unwrap();
+            check_blend(&a, &b, 1.0, &out, &pts);
+            let shift = (a.sun_scale / b.sun_scale).ln();
+            for &c in &pts {
+                let c = Vec3A::from(c);
+                if let (Ok(y), Ok(o)) = (b.sample_or_skip(c, Vec3A::ZERO), out.sample_or_skip(c, Vec3A::ZERO))
+                {
+                    assert_eq!((y.v.y, y.v.z, y.v.w), (o.v.y, o.v.z, o.v.w), "{c}");
+                    if b.has_sky_dir() {
+                        assert_eq!(y.dir, o.dir, "{c}");
+                    }
+                    let (sy, so) = (b.sun_scale * exp_neg(y.v.x), out.sun_scale * exp_neg(o.v.x));
+                    assert!((sy - so).abs() <= 2e-4 * sy.max(1e-6), "{c}: {sy} vs {so}");
+                    if shift == 0.0 {
+                        assert_eq!(y.v.x, o.v.x);
+                    }
+                }
+            }
+            let alpha = r.next_f32();
+            LitVolume::blend_into(&a, &b, alpha, &mut out).unwrap();
+            let seen = check_blend(&a, &b, alpha, &out, &pts);
+            for c in 0..3 {
+                total[c] += seen[c];
+            }
+            check_structure(&out);
+        }
+        // Every case met: bricks in both, in a only, in b only.
+        assert!(total.iter().all(|&n| n > 100), "{total:?}");
+    }
+
+    #[test]
+    fn blend_into_reuses_its_buffers_across_changing_occupancy() {
+        let dims = [30, 26, 19];
+        let vols: Vec<LitVolume> =
+            (0..6).map(|s| lit(200 + s, dims, 1.0 + (s % 3) as f32, s % 2 == 0)).collect();
+        let mut out = LitVolume::blend(&vols[0], &vols[1], 0.5).unwrap();
+        // Room for any union of two of them.
+        let most = vols.iter().map(|v| v.pool.len()).sum::<usize>();
+        out.pool.reserve(most);
+        out.pool_dir.reserve(most);
+        out.bricks.reserve(most);
+        out.src.reserve(most);
+        out.bins.reserve(most);
+        let ptrs =
+            |o: &LitVolume| (o.pool.as_ptr(), o.pool_dir.as_ptr(), o.bricks.as_ptr(), o.table.as_ptr());
+        let before = ptrs(&out);
+        let mut r = SplitMix64::stream(9, 0, 0, 0);
+        for step in 0..12 {
+            let (i, j) = (step % 6, (step * 5 + 1) % 6);
+            let alpha = r.next_f32();
+            LitVolume::blend_into(&vols[i], &vols[j], alpha, &mut out).unwrap();
+            // The same as blending into a fresh volume, bit for bit.
+            let fresh = LitVolume::blend(&vols[i], &vols[j], alpha).unwrap();
+            assert_eq!(out.pool, fresh.pool);
+            assert_eq!(out.pool_dir, fresh.pool_dir);
+            assert_eq!(
+                (&out.table, &out.bricks, &out.bins, out.occupied),
+                (&fresh.table, &fresh.bricks, &fresh.bins, fresh.occupied)
+            );
+            assert_eq!(out.sun_scale, fresh.sun_scale);
+            check_structure(&out);
+            check_blend(&vols[i], &vols[j], alpha, &out, &points(&out, step as u64, 1500));
+            assert_eq!(ptrs(&out), before, "step {step}: blend_into reallocated");
+        }
+    }
+
+    #[test]
+    fn blending_different_grids_or_a_bad_alpha_is_an_error() {
+        let a = lit(1, [12, 12, 12], 1.0, false);
+        let b = lit(2, [12, 12, 13], 1.0, false);
+        let mut out = a.clone();
+        let e = LitVolume::blend_into(&a, &b, 0.5, &mut out).unwrap_err();
+        assert!(e.message.contains("different grids") && e.help.is_some(), "{e}");
+        let mut c = lit(3, [12, 12, 12], 1.0, false);
+        c.bbox.max.x += 0.5;
+        assert!(LitVolume::blend_into(&a, &c, 0.5, &mut out).is_err());
+        for alpha in [-0.1, 1.5, f32::NAN] {
+            let e = LitVolume::blend_into(&a, &a, alpha, &mut out).unwrap_err();
+            assert!(e.message.contains("blend factor") && e.help.is_some(), "{e}");
+        }
+        assert!(LitVolume::blend_into(&a, &lit(4, [12, 12, 12], 1.0, true), 0.25, &mut out).is_ok());
+    }
 
     #[test]
     fn exp_neg_matches_libm() {

@@ -137,6 +137,86 @@ fn frame_ranges_and_thread_counts_give_identical_bytes() {
     }
 }
 
+/// A fixed sun: `relight("auto")` lights once per automaton step and blends the lit volumes.
+fn steady(relight: &str) -> Compiled {
+    let src = format!(
+        r#"
+grid(32, 24, 16);
+bbox(-1, -0.75, 0, 1, 0.75, 1);
+seed(9);
+automaton_rate(6.0);
+frame_rate(12.0);
+warmup(12);
+cloud_source(#{{ center: [0.0, 0.0, 0.4], radii: [0.6, 0.5, 0.3], humidity: 0.25, activation: 0.02, extinction: 0.01 }});
+kernel("box3");
+light("mfs");
+medium(#{{ sigma_t: 20.0, albedo: 0.95 }});
+sun(#{{ elevation: 35.0, azimuth: 200.0 }});
+camera(#{{ origin: [0.4, -2.6, 0.9], target: [0.0, 0.0, 0.4] }});
+resolution(40, 30);
+frames(6);
+relight("{relight}");
+output(#{{ dir: "unused", pattern: "f_####", format: "exr" }});
+"#
+    );
+    compile_source("steady.rhai", &src, &scripts(), &Options::default()).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn exr(dir: &Path, f: u32) -> nimbus_core::Image {
+    nimbus_output::read_exr(&dir.join(format!("f_{f:04}.exr"))).unwrap()
+}
+
+/// Per-step lighting: one light pass per automaton step (not per frame), frames on a step equal
+/// the per-frame lighting bit for bit, frames between steps are close to it, and ranges and
+/// thread counts give identical bytes as for every scene.
+#[test]
+fn lighting_per_step_blends_lit_volumes_between_steps() {
+    let (step, frame) = (steady("auto"), steady("frame"));
+    assert!(step.spec.lights_per_step() && !frame.spec.lights_per_step());
+    let (ds, df) = (tmp("per-step"), tmp("per-frame"));
+    let rs = render(&step, &ds, None, false);
+    let rf = render(&frame, &df, None, false);
+    // 6 frames at 12 fps, 6 steps/s: steps 12, 12.5, 13, ..., 14.5 → steps 12..=15 lit once each.
+    assert_eq!(rs.relights, 4, "per step");
+    assert_eq!(rf.relights, 6, "per frame");
+    let pl = plan::plan(&step.spec, &step.plugins, None, false).unwrap();
+    assert_eq!(pl.relights, rs.relights, "the plan predicts the light passes");
+    let mut worst = 0.0f64;
+    for f in 0..6 {
+        let (a, b) = (exr(&ds, f), exr(&df, f));
+        if f % 2 == 0 {
+            assert_eq!(a.data, b.data, "frame {f} falls on a step: identical");
+        } else {
+            let (pa, pb) = (a.data.as_flattened(), b.data.as_flattened());
+            let n = pa.len() as f64;
+            let diff: f64 = pa.iter().zip(pb).map(|(x, y)| (x - y).abs() as f64).sum::<f64>() / n;
+            let mean: f64 = pb.iter().map(|x| x.abs() as f64).sum::<f64>() / n;
+            let cloud = b.data.iter().filter(|p| p[3] > 0.05).count();
+            assert!(cloud * 10 > b.data.len(), "frame {f}: the cloud covers {cloud} pixels only");
+            assert!(diff > 0.0, "frame {f}: blending light is not relighting the blend");
+            worst = worst.max(diff / mean);
+        }
+    }
+    eprintln!("per-step vs per-frame light between steps: {:.3} % mean abs", 100.0 * worst);
+    assert!(worst < 0.01, "between steps, blended light is within 1 % (mean abs) of relighting: {worst}");
+    // A late range and other thread counts give the same bytes.
+    let late = tmp("per-step-late");
+    render(&step, &late, Some(3..6), false);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+    let three = tmp("per-step-3");
+    pool.install(|| render(&step, &three, None, false));
+    let file = |d: &Path, f: u32| std::fs::read(d.join(format!("f_{f:04}.exr"))).unwrap();
+    for f in 0..6 {
+        assert_eq!(file(&three, f), file(&ds, f), "frame {f} with 3 threads");
+        if f >= 3 {
+            assert_eq!(file(&late, f), file(&ds, f), "frame {f} of a late range");
+        }
+    }
+    for d in [ds, df, late, three] {
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}
+
 #[test]
 fn resume_skips_complete_frames_and_clears_interrupted_writes() {
     let c = sequence();

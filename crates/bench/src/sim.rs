@@ -83,6 +83,13 @@ impl SimScene {
         ))
     }
 
+    /// Density and occupancy of the previous (`current = false`) or the current step.
+    pub fn step_density(&self, current: bool) -> (&DensityGrid, &Occupancy) {
+        let st = self.automaton.state.step as usize;
+        let b = &self.builders[if current { st % 2 } else { (st + 1) % 2 }];
+        (b.grid(), b.occupancy())
+    }
+
     /// Cloud cells over all cells.
     pub fn coverage(&self) -> f64 {
         self.automaton.state.coverage()

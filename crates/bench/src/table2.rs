@@ -2,10 +2,9 @@
 //! scenes at five grid sizes, beside the paper's figures and the project's targets.
 //!
 //! A frame costs, with `s` automaton steps per frame (the scene's automaton rate divided by its
-//! frame rate):
-//!   s·(step + density rebuild) + blend + u·light + render
-//! where `u` is the number of light updates per frame (1 when the density is blended every
-//! frame, `s` when it only changes on automaton steps).
+//! frame rate), lit per step as the scene pipeline does by default (`relight("auto")`):
+//!   s·(step + density update + light pass + lit-volume build) + b·blend + render
+//! where `b` is the fraction of frames that fall between two steps and blend their lit volumes.
 
 use crate::procedural::SceneKind;
 use crate::table::{check_cells, check_columns, Cell, Goal, Table};
@@ -59,9 +58,11 @@ pub struct FrameCost {
     pub step: f64,
     /// Density update after one step.
     pub density: f64,
-    /// Temporal blend per frame (0 when not blending).
+    /// One temporal blend of two steps' lit volumes.
     pub blend: f64,
-    /// One light pass.
+    /// Blends per frame (frames between two steps).
+    pub blends_per_frame: f64,
+    /// One light pass with its lit-volume build.
     pub light: f64,
     /// Light passes per frame.
     pub lights_per_frame: f64,
@@ -76,7 +77,7 @@ impl FrameCost {
         [
             self.steps_per_frame * self.step,
             self.steps_per_frame * self.density,
-            self.blend,
+            self.blends_per_frame * self.blend,
             self.lights_per_frame * self.light,
             self.render,
         ]
@@ -148,7 +149,8 @@ mod tests {
             steps_per_frame: 0.25,
             step: 0.004,
             density: 0.002,
-            blend: 0.0005,
+            blend: 0.001,
+            blends_per_frame: 0.5,
             light: 0.003,
             lights_per_frame: 1.0,
             render: 0.005,
@@ -172,8 +174,10 @@ pub struct ScenesPlan {
     pub warmup_steps: u64,
     /// Timed automaton steps (each followed by a timed density update).
     pub steps: usize,
-    /// Timed frames (blend + light + render each).
+    /// Timed frames (render each, and a blend of the two steps' lit volumes every other one).
     pub frames: usize,
+    /// Light passes timed per step (each of the last two steps is lit this many times).
+    pub light_reps: usize,
     pub width: u32,
     /// Light model and parameters of every frame.
     pub light: String,
@@ -198,6 +202,7 @@ impl ScenesPlan {
             warmup_steps: 100,
             steps,
             frames,
+            light_reps: if opts.quick { 2 } else { 4 },
             width: 512,
             light: opts.light.clone().unwrap_or_else(|| nimbus_scene::DEFAULT_LIGHT.to_string()),
             light_params: opts.light_params.clone(),
@@ -250,24 +255,60 @@ pub fn measure_scene(
         crate::scenes::sun_dir(crate::scenes::Lighting::TopLeft, crate::scenes::VIEW_DIR),
         2.5,
     )?;
-    let (mut blend_t, mut light_t, mut render_t) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut blend_c, mut light_c, mut render_c) = (Vec::new(), Vec::new(), Vec::new());
-    // One warm-up frame, then the timed ones at fractions spread over the step interval.
-    for f in 0..=plan.frames {
-        let alpha = ((f as f32 + 0.5) / (plan.frames + 1) as f32).clamp(0.0, 1.0);
-        let (parts, tb, cb) = time_once(|| sim.blended(alpha));
-        let (density, occupancy) = parts?;
-        let scene = nimbus_illumination::VolumeScene {
-            density: Arc::new(density),
-            occupancy: Arc::new(occupancy),
+    let scene_of = |density: Arc<nimbus_density::DensityGrid>,
+                    occupancy: Arc<nimbus_density::Occupancy>|
+     -> Result<nimbus_illumination::VolumeScene> {
+        Ok(nimbus_illumination::VolumeScene {
+            density,
+            occupancy,
             medium: nimbus_illumination::Medium::new(16.0, 0.98)?,
             phase: phase.clone(),
             sun,
             sky: nimbus_illumination::Sky::new(0.08)?,
+        })
+    };
+    // Per step, as the pipeline: the step's density handed to the light model, its light pass
+    // and the packed lit volume (timed together), for the previous and the current step.
+    let (mut light_t, mut light_c) = (Vec::new(), Vec::new());
+    let mut lit = Vec::new();
+    for _ in 0..plan.light_reps.max(1) {
+        lit.clear();
+        for current in [false, true] {
+            let (step_lit, tl, cl) = time_once(|| -> Result<_> {
+                let (g, o) = sim.step_density(current);
+                let scene = scene_of(Arc::new(g.clone()), Arc::new(o.clone()))?;
+                let lv = light.compute(&scene)?;
+                let lit = nimbus_render::LitVolume::build(&scene, &lv)?;
+                Ok((scene, lv, lit))
+            });
+            lit.push(step_lit?);
+            light_t.push(tl);
+            light_c.push(cl);
+        }
+    }
+    let (mut blend_t, mut render_t) = (Vec::new(), Vec::new());
+    let (mut blend_c, mut render_c) = (Vec::new(), Vec::new());
+    let mut blended = lit[0].2.clone();
+    // One warm-up frame, then frames alternating on a step (α = 0) and halfway (α = ½).
+    for f in 0..=plan.frames {
+        let alpha = if f % 2 == 0 { 0.5 } else { 0.0 };
+        let (scene, lv, step_lit) = &lit[0];
+        let frame_lit = if alpha > 0.0 {
+            let (r, tb, cb) = time_once(|| {
+                nimbus_render::LitVolume::blend_into(step_lit, &lit[1].2, alpha, &mut blended)?;
+                nimbus_density::Occupancy::blend(&scene.occupancy, &lit[1].0.occupancy, alpha)
+            });
+            r?;
+            if f > 0 {
+                blend_t.push(tb);
+                blend_c.push(cb);
+            }
+            &blended
+        } else {
+            step_lit
         };
-        let (lv, tl, cl) = time_once(|| light.compute(&scene));
-        let lv = lv?;
-        let input = nimbus_render::RenderInput::new(&scene, Some(&lv), &camera);
+        let mut input = nimbus_render::RenderInput::new(scene, Some(lv), &camera);
+        input.lit = Some(frame_lit);
         let (img, tr, cr) = time_once(|| renderer.render(&input));
         let img = img?;
         if !img.is_valid() {
@@ -276,11 +317,7 @@ pub fn measure_scene(
             )));
         }
         if f > 0 {
-            blend_t.push(tb);
-            light_t.push(tl);
             render_t.push(tr);
-            blend_c.push(cb);
-            light_c.push(cl);
             render_c.push(cr);
         }
     }
@@ -290,8 +327,10 @@ pub fn measure_scene(
         step: median(step),
         density: median(density),
         blend: median(blend),
+        // With k = 1/s frames per step, k − 1 of every k frames fall between two steps.
+        blends_per_frame: (1.0 - spf).max(0.0),
         light: median(light),
-        lights_per_frame: 1.0,
+        lights_per_frame: spf,
         render: median(render),
     };
     Ok((
@@ -323,9 +362,11 @@ pub fn run(opts: &crate::BenchOptions) -> Result<()> {
         }
     }
     table.note(format!(
-        "frame = {:.2} x (automaton step + incremental density update) + blend of the two last steps + light pass + raster render; stage columns are per frame (amortised)",
-        crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE
+        "frame = {s:.2} x (automaton step + incremental density update + light pass with lit-volume build) + {b:.2} x blend of two steps' lit volumes + raster render; stage columns are per frame (amortised)",
+        s = crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE,
+        b = (1.0 - crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE).max(0.0),
     ));
+    table.note("light once per automaton step, frames blend the two steps' lit volumes: the scene pipeline's default (relight(\"auto\") with a fixed sun); relight(\"frame\") lights every frame's blended density instead");
     let lp: Vec<String> = plan.light_params.0.iter().map(|(k, v)| format!("{k}={v}")).collect();
     table.note(format!(
         "light model: {} {}",

@@ -133,6 +133,30 @@ fn v3(a: [f64; 3]) -> Vec3 {
 struct StepDensity {
     builder: DensityBuilder,
     step: Option<u64>,
+    /// The light of this step's density when scenes are lit per step (dropped when it changes).
+    light: Option<StepLight>,
+}
+
+/// `src` copied into `dst`'s allocation when there is one.
+fn copy_grid(dst: Option<DensityGrid>, src: &DensityGrid) -> DensityGrid {
+    match dst {
+        Some(mut g) => {
+            g.dims = src.dims;
+            g.bbox = src.bbox;
+            g.data.clone_from(&src.data);
+            g
+        }
+        None => src.clone(),
+    }
+}
+
+/// One step's density as the light saw it, its light volume and its packed lit volume.
+struct StepLight {
+    key: LightKey,
+    density: Arc<DensityGrid>,
+    occupancy: Arc<Occupancy>,
+    light: Arc<LightVolume>,
+    lit: Arc<LitVolume>,
 }
 
 /// Render the plan's frames and write them (side-by-side panels composed left to right).
@@ -327,62 +351,128 @@ fn render_frames(
     let mut densities = FrameDensity::new(spec, plugins, &kernel, plan.frames[0], ck, t)?;
     report.resumed_from = densities.resumed_from();
 
+    // Per-step lighting (lit volumes of steps n and n + 1 blended per frame) or per frame.
+    let per_step = light_model.is_some() && spec.lights_per_step();
     let mut light_cache: Option<(LightKey, Arc<LightVolume>, Arc<LitVolume>)> = None;
+    let mut blended_lit: Option<LitVolume> = None;
     for (n, &f) in plan.frames.iter().enumerate() {
         let done = done0 + n;
         let (step, alpha) = spec.frame_step(f);
-        let (density, occupancy) = {
-            let progress = &mut opts.progress;
-            let el = start.elapsed();
-            let mut tick = |now: u64| {
-                if let Some(p) = progress.as_mut() {
-                    if now % 16 == 0 {
-                        p(&Progress {
-                            frames_done: done,
-                            frames_total: total,
-                            step: now,
-                            steps_total: last_step,
-                            elapsed: el,
-                            frame: None,
-                        });
-                    }
+        let progress = &mut opts.progress;
+        let el = start.elapsed();
+        let mut tick = |now: u64| {
+            if let Some(p) = progress.as_mut() {
+                if now % 16 == 0 {
+                    p(&Progress {
+                        frames_done: done,
+                        frames_total: total,
+                        step: now,
+                        steps_total: last_step,
+                        elapsed: el,
+                        frame: None,
+                    });
                 }
-            };
-            densities.at(spec, f, t, &mut tick)?
+            }
         };
-        let sim = &densities.sim;
-
         let s = spec.sun_at(f);
         let mut sun = Sun::new(v3(s.dir), s.irradiance as f32)?;
         sun.color = v3(s.color);
-        let scene = VolumeScene {
-            density: density.clone(),
-            occupancy: occupancy.clone(),
+        let sun_key = [s.dir.map(f64::to_bits), [s.irradiance.to_bits(); 3]];
+        let camera = camera_at(spec, f)?;
+        let scene_of = |density: Arc<DensityGrid>, occupancy: Arc<Occupancy>| VolumeScene {
+            density,
+            occupancy,
             medium,
             phase: phase.clone(),
             sun,
             sky,
         };
-        let camera = camera_at(spec, f)?;
 
-        // Light, recomputed only when density, sun or medium changed.
-        let dkey = if sim.is_some() { (step, alpha.to_bits()) } else { (u64::MAX, 0) };
-        let lkey = LightKey { density: dkey, sun: [s.dir.map(f64::to_bits), [s.irradiance.to_bits(); 3]] };
-        let light = match &light_model {
-            None => None,
-            Some(m) => {
-                let fresh = !matches!(&light_cache, Some((k, ..)) if *k == lkey);
-                if fresh {
-                    let lv = t.time("light", || engines::compute_light(m.as_ref(), &scene))?;
-                    let lit = t.time("light", || LitVolume::build(&scene, &lv))?;
-                    light_cache = Some((lkey, Arc::new(lv), Arc::new(lit)));
-                    report.relights += 1;
+        let (scene, light): (VolumeScene, Option<(Arc<LightVolume>, Option<Arc<LitVolume>>)>) = if per_step {
+            // Light each needed step once (kept with its density), then blend the lit volumes.
+            densities.ensure_steps(spec, f, t, &mut tick)?;
+            let slots = if alpha > 0.0 { 2 } else { 1 };
+            for (slot, sd) in densities.dens.iter_mut().take(slots).enumerate() {
+                let key = LightKey { density: (step + slot as u64, 0), sun: sun_key };
+                if sd.light.as_ref().is_some_and(|l| l.key == key) {
+                    continue;
                 }
-                light_cache.as_ref().map(|(_, l, lit)| (l.clone(), lit.clone()))
+                let m = light_model.as_ref().ok_or_else(|| Error::new("internal: no light model"))?;
+                // The previous light of this slot lends its buffers (no page faults per step).
+                let (old_grid, lv, stale) = match sd.light.take() {
+                    Some(o) => {
+                        (Arc::try_unwrap(o.density).ok(), Arc::try_unwrap(o.light).ok(), Some(o.occupancy))
+                    }
+                    None => (None, None, None),
+                };
+                let g = Arc::new(t.time("light", || copy_grid(old_grid, sd.builder.grid())));
+                let o = Arc::new(sd.builder.occupancy().clone());
+                let sc = scene_of(g.clone(), o.clone());
+                let lv = t.time("light", || -> Result<LightVolume> {
+                    match lv {
+                        Some(mut v) => {
+                            m.compute_into(&sc, &mut v, stale.as_deref())?;
+                            Ok(v)
+                        }
+                        None => engines::compute_light(m.as_ref(), &sc),
+                    }
+                })?;
+                let lit = t.time("light", || LitVolume::build(&sc, &lv))?;
+                sd.light = Some(StepLight {
+                    key,
+                    density: g,
+                    occupancy: o,
+                    light: Arc::new(lv),
+                    lit: Arc::new(lit),
+                });
+                report.relights += 1;
             }
+            let l0 = densities.dens[0].light.as_ref().ok_or_else(|| Error::new("internal: step unlit"))?;
+            if alpha > 0.0 {
+                let l1 =
+                    densities.dens[1].light.as_ref().ok_or_else(|| Error::new("internal: step unlit"))?;
+                let out = blended_lit.get_or_insert_with(|| (*l0.lit).clone());
+                t.time("blend", || LitVolume::blend_into(&l0.lit, &l1.lit, alpha as f32, out))?;
+                let occ = t.time("blend", || Occupancy::blend(&l0.occupancy, &l1.occupancy, alpha as f32))?;
+                // The renderers read the medium from the blended lit volume; the density grid
+                // and light volume of the nearer step give the grid and the ground's shadow.
+                let near = if alpha < 0.5 { l0 } else { l1 };
+                (scene_of(near.density.clone(), Arc::new(occ)), Some((near.light.clone(), None)))
+            } else {
+                (
+                    scene_of(l0.density.clone(), l0.occupancy.clone()),
+                    Some((l0.light.clone(), Some(l0.lit.clone()))),
+                )
+            }
+        } else {
+            let (density, occupancy) = densities.at(spec, f, t, &mut tick)?;
+            let scene = scene_of(density, occupancy);
+            // Light, recomputed only when density, sun or medium changed.
+            let dkey = if densities.sim.is_some() { (step, alpha.to_bits()) } else { (u64::MAX, 0) };
+            let lkey = LightKey { density: dkey, sun: sun_key };
+            let light = match &light_model {
+                None => None,
+                Some(m) => {
+                    let fresh = !matches!(&light_cache, Some((k, ..)) if *k == lkey);
+                    if fresh {
+                        let lv = t.time("light", || engines::compute_light(m.as_ref(), &scene))?;
+                        let lit = t.time("light", || LitVolume::build(&scene, &lv))?;
+                        light_cache = Some((lkey, Arc::new(lv), Arc::new(lit)));
+                        report.relights += 1;
+                    }
+                    light_cache.as_ref().map(|(_, l, lit)| (l.clone(), Some(lit.clone())))
+                }
+            };
+            (scene, light)
+        };
+        let sim = &densities.sim;
+        let lit_ref: Option<&LitVolume> = match &light {
+            Some((_, Some(lit))) => Some(lit.as_ref()),
+            Some((_, None)) => blended_lit.as_ref(),
+            None => None,
         };
         let mut input = RenderInput::new(&scene, light.as_ref().map(|l| l.0.as_ref()), &camera);
-        input.lit = light.as_ref().map(|l| l.1.as_ref());
+        input.lit = lit_ref;
         input.background = background(spec);
         input.seed = spec.seed;
         input.frame = f as u64;
@@ -437,6 +527,7 @@ impl FrameDensity {
                     fd.dens.push(StepDensity {
                         builder: DensityBuilder::new(kernel.clone(), s.dims, spec.bbox, BRICK)?,
                         step: None,
+                        light: None,
                     });
                 }
             }
@@ -465,24 +556,16 @@ impl FrameDensity {
         self.sim.as_ref().map_or(0, |s| s.resumed_from)
     }
 
-    /// Density and occupancy of frame `f` (frames must come in increasing order).
-    fn at(
+    /// Bring slot 0 to frame `f`'s step and, when the frame blends, slot 1 to the next one
+    /// (frames must come in increasing order).
+    fn ensure_steps(
         &mut self,
         spec: &SceneSpec,
         f: u32,
         t: &mut Timings,
         tick: &mut dyn FnMut(u64),
-    ) -> Result<(Arc<DensityGrid>, Arc<Occupancy>)> {
-        if let Some((g, o)) = &self.fixed {
-            return Ok((g.clone(), o.clone()));
-        }
+    ) -> Result<()> {
         let (step, alpha) = spec.frame_step(f);
-        let key = (step, alpha.to_bits());
-        if let Some((k, g, o)) = &self.cache {
-            if *k == key {
-                return Ok((g.clone(), o.clone()));
-            }
-        }
         let sm = self.sim.as_mut().ok_or_else(|| Error::new("internal: no density source"))?;
         let dens = &mut self.dens;
         let wanted: Vec<u64> = if alpha > 0.0 { vec![step, step + 1] } else { vec![step] };
@@ -505,6 +588,29 @@ impl FrameDensity {
             t.time("density", || dens[slot].builder.update(&src))?;
             dens[slot].step = Some(s);
         }
+        Ok(())
+    }
+
+    /// Density and occupancy of frame `f` (frames must come in increasing order).
+    fn at(
+        &mut self,
+        spec: &SceneSpec,
+        f: u32,
+        t: &mut Timings,
+        tick: &mut dyn FnMut(u64),
+    ) -> Result<(Arc<DensityGrid>, Arc<Occupancy>)> {
+        if let Some((g, o)) = &self.fixed {
+            return Ok((g.clone(), o.clone()));
+        }
+        let (step, alpha) = spec.frame_step(f);
+        let key = (step, alpha.to_bits());
+        if let Some((k, g, o)) = &self.cache {
+            if *k == key {
+                return Ok((g.clone(), o.clone()));
+            }
+        }
+        self.ensure_steps(spec, f, t, tick)?;
+        let dens = &self.dens;
         let (g, o) = t.time("density", || -> Result<(DensityGrid, Occupancy)> {
             if alpha > 0.0 {
                 let g = nimbus_density::blend(dens[0].builder.grid(), dens[1].builder.grid(), alpha as f32)?;

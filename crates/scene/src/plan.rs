@@ -210,18 +210,30 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
             "skipped: every frame falls on an automaton step (or blending is off)".into()
         },
     );
-    // Relighting happens when the density or the sun changes between consecutive frames.
+    // Relighting happens when the lit density or the sun changes between consecutive frames;
+    // lit per step, the densities are the automaton steps the frames blend between.
+    let per_step = spec.lights_per_step();
     let mut relights = 0u64;
-    let mut prev: Option<((u64, u64), [u64; 3], u64)> = None;
+    let mut seen: Vec<((u64, u64), [u64; 3], u64)> = Vec::new();
     for &f in &frames {
         let (s, a) = spec.frame_step(f);
-        let dkey = if sim_density { (s, a.to_bits()) } else { (0, 0) };
         let sun = spec.sun_at(f);
-        let key = (dkey, sun.dir.map(|x| x.to_bits()), sun.irradiance.to_bits());
-        if prev.as_ref() != Some(&key) {
-            relights += 1;
+        let sk = (sun.dir.map(|x| x.to_bits()), sun.irradiance.to_bits());
+        let dkeys: Vec<(u64, u64)> = match (sim_density, per_step) {
+            (false, _) => vec![(0, 0)],
+            (true, true) if a > 0.0 => vec![(s, 0), (s + 1, 0)],
+            (true, true) => vec![(s, 0)],
+            (true, false) => vec![(s, a.to_bits())],
+        };
+        for d in dkeys {
+            let key = (d, sk.0, sk.1);
+            // Per frame only the last light is kept; per step the last two steps' lights.
+            let keep = if per_step { 2 } else { 1 };
+            if !seen.iter().rev().take(keep).any(|k| *k == key) {
+                relights += 1;
+                seen.push(key);
+            }
         }
-        prev = Some(key);
     }
     let path_renderer = spec.renderer.name == "path";
     pass(
@@ -231,6 +243,11 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
             "skipped: the path tracer computes its own light".into()
         } else if relights <= 1 {
             format!("light model {} computed once: static sun and density", spec.light.name)
+        } else if per_step {
+            format!(
+                "light model {} computed once per automaton step ({relights} times), frames blend the lit volumes",
+                spec.light.name
+            )
         } else {
             format!("light model {} recomputed {relights} times (density or sun change)", spec.light.name)
         },

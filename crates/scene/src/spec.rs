@@ -322,6 +322,41 @@ pub struct BackgroundSpec {
     pub ground: Option<(f64, [f64; 3])>,
 }
 
+/// When a simulated scene whose frames blend between automaton steps is relit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Relight {
+    /// `step` when the sun is the same in every frame of the run, `frame` otherwise.
+    #[default]
+    Auto,
+    /// Light each automaton step's density once and let frames blend the two lit volumes with α,
+    /// as Harris (2001) amortises lighting: one light pass per step instead of one per frame.
+    /// Light is not linear in density, so between steps this approximates `frame` (equal on steps).
+    Step,
+    /// Light the blended density of every frame: exact per frame, one light pass per frame.
+    Frame,
+}
+
+impl Relight {
+    pub const NAMES: [&'static str; 3] = ["auto", "step", "frame"];
+
+    pub fn parse(s: &str) -> Option<Relight> {
+        match s {
+            "auto" => Some(Relight::Auto),
+            "step" => Some(Relight::Step),
+            "frame" => Some(Relight::Frame),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Relight::Auto => "auto",
+            Relight::Step => "step",
+            Relight::Frame => "frame",
+        }
+    }
+}
+
 /// A complete render job.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneSpec {
@@ -339,6 +374,8 @@ pub struct SceneSpec {
     pub blend: bool,
     /// Cells in their extinction countdown fade linearly instead of vanishing at once.
     pub fade: bool,
+    /// When the light is recomputed while frames blend between automaton steps.
+    pub relight: Relight,
     pub phase: PhaseSpec,
     pub light: PluginRef,
     pub sigma_t: f64,
@@ -395,6 +432,21 @@ impl SceneSpec {
                 (s.warmup + n as u64, if self.blend { x - n } else { 0.0 })
             }
             _ => (0, 0.0),
+        }
+    }
+
+    /// Whether frames are lit per automaton step (lit volumes blended per frame) rather than per
+    /// frame: a simulated, blending scene rendered from a light volume, with `relight` `step`, or
+    /// `auto` and the same sun in every frame of the scene (a moving sun would relight both steps
+    /// per frame). Decided over the whole scene, so a frame range renders as in a full run.
+    pub fn lights_per_step(&self) -> bool {
+        if self.sim().is_none() || !self.blend || self.renderer.name == "path" {
+            return false;
+        }
+        match self.relight {
+            Relight::Frame => false,
+            Relight::Step => true,
+            Relight::Auto => self.sun.windows(2).all(|w| w[0] == w[1]),
         }
     }
 

@@ -49,6 +49,7 @@ pub const USAGE: &[(&str, &str)] = &[
     ("extinction_mode", "extinction_mode(\"seed\") or extinction_mode(\"remove\")"),
     ("kernel", "kernel(name) or kernel(name, #{param: value})"),
     ("blend", "blend(true) or blend(false)"),
+    ("relight", "relight(\"auto\"), relight(\"step\") or relight(\"frame\")"),
     ("load_volume", "load_volume(\"cloud.vol\")"),
     ("load_state", "load_state(\"state_dir\")"),
     ("phase", "phase(name) or phase(name, #{g: 0.5})"),
@@ -172,6 +173,7 @@ pub struct Builder {
     pub kernel: Option<PluginRef>,
     pub blend: Option<bool>,
     pub fade: Option<bool>,
+    pub relight: Option<nimbus_scene::spec::Relight>,
     pub volume: Option<At<PathBuf>>,
     pub state: Option<At<PathBuf>>,
     pub phase: Option<PhaseSpec>,
@@ -476,6 +478,15 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
     plugin_api!("kernel", PluginKind::Kernel, kernel);
     api!("blend", |b, _loc, v| {
         b.blend = Some(values::boolean(&v, "blend")?);
+        Ok(())
+    });
+    api!("relight", |b, _loc, v| {
+        let m = values::text(&v, "relight")?;
+        b.relight = Some(nimbus_scene::spec::Relight::parse(&m).ok_or_else(|| {
+            Error::new(format!("unknown relight mode '{m}'")).with_help(
+                "\"step\": light each automaton step once and blend the lit volumes per frame (fast); \"frame\": light every frame's blended density (exact); \"auto\" (default): step unless the sun moves",
+            )
+        })?);
         Ok(())
     });
     api!("fade", |b, _loc, v| {

@@ -141,6 +141,7 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         kernel: b.kernel.clone().unwrap_or_else(|| PluginRef::new(nimbus_scene::DEFAULT_KERNEL)),
         blend: b.blend.unwrap_or(true),
         fade: b.fade.unwrap_or(true),
+        relight: b.relight.unwrap_or_default(),
         phase: b
             .phase
             .clone()

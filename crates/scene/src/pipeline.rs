@@ -150,6 +150,9 @@ fn copy_grid(dst: Option<DensityGrid>, src: &DensityGrid) -> DensityGrid {
     }
 }
 
+/// A frame's light volume and, unless it is the blended one, its lit volume.
+type FrameLight = (Arc<LightVolume>, Option<Arc<LitVolume>>);
+
 /// One step's density as the light saw it, its light volume and its packed lit volume.
 struct StepLight {
     key: LightKey,
@@ -388,7 +391,7 @@ fn render_frames(
             sky,
         };
 
-        let (scene, light): (VolumeScene, Option<(Arc<LightVolume>, Option<Arc<LitVolume>>)>) = if per_step {
+        let (scene, light): (VolumeScene, Option<FrameLight>) = if per_step {
             // Light each needed step once (kept with its density), then blend the lit volumes.
             densities.ensure_steps(spec, f, t, &mut tick)?;
             let slots = if alpha > 0.0 { 2 } else { 1 };

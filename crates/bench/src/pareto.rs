@@ -274,9 +274,10 @@ pub struct Outcome {
 }
 
 impl Outcome {
-    /// A frame of a dynamic scene pays the light pass and the eye pass.
+    /// A frame of a dynamic scene pays the eye pass and its share of the light pass, which the
+    /// pipeline runs once per automaton step (12 steps/s at 24 fps: half a pass per frame).
     pub fn frame_ms(&self) -> f64 {
-        self.light_ms + self.render_ms
+        crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE * self.light_ms + self.render_ms
     }
 }
 
@@ -594,7 +595,12 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
             "reference: path tracer, full multiple scattering, {} spp at {}x{}; configurations timed at {}x{} and box-filtered down",
             reference.spp, reference.image.width, reference.image.height, plan.width, plan.width
         ));
-        table.note("frame ms = light pass + eye pass (a dynamic scene relights every frame); * = on the Pareto front of (frame ms, rel RMSE)");
+        table.note(format!(
+            "frame ms = {:.2} x light pass (lit once per automaton step, {} steps/s at {} fps) + eye pass; * = on the Pareto front of (frame ms, rel RMSE)",
+            crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE,
+            crate::sim::AUTOMATON_RATE,
+            crate::sim::FRAME_RATE
+        ));
         // The plot: one series per renderer/light family.
         // Only front points and the paper's configurations are labelled, so labels stay legible.
         let mut series: Vec<nimbus_output::Series> = Vec::new();

@@ -1,5 +1,6 @@
 //! Run N steps of the default forcing at a cube size (for profilers): `profile_step [n] [steps]`.
-//! BG overrides the background extinction; NOFORCE runs the rules alone.
+//! BG overrides the background extinction; NOFORCE runs the rules alone; WARM=m runs m untimed
+//! steps first (the bench develops `full` states for 1500 steps).
 fn main() -> nimbus_core::Result<()> {
     let a: Vec<usize> = std::env::args().skip(1).filter_map(|s| s.parse().ok()).collect();
     let n = a.first().copied().unwrap_or(256);
@@ -16,12 +17,21 @@ fn main() -> nimbus_core::Result<()> {
     let t = std::time::Instant::now();
     au.step()?;
     println!("first step (builds the fields) {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
+    let warm: usize = std::env::var("WARM").ok().and_then(|s| s.parse().ok()).unwrap_or(0);
+    for _ in 0..warm {
+        au.step()?;
+    }
+    let c0 = nimbus_automaton::bench::cpu_seconds();
     let t = std::time::Instant::now();
     for _ in 0..steps {
         au.step()?;
     }
+    let cpu = match (c0, nimbus_automaton::bench::cpu_seconds()) {
+        (Some(a), Some(b)) => (b - a) * 1e3 / steps as f64,
+        _ => f64::NAN,
+    };
     println!(
-        "{:.3} ms/step, coverage {:.4}",
+        "{:.3} ms/step wall, {cpu:.3} ms/step cpu, coverage {:.4}",
         t.elapsed().as_secs_f64() * 1e3 / steps as f64,
         au.state.coverage()
     );

@@ -44,6 +44,7 @@ pub struct Compiled {
     act: Vec<Group>,
     ext: Vec<Group>,
     tb: usize,
+    simd: Simd,
 }
 
 impl Compiled {
@@ -54,7 +55,19 @@ impl Compiled {
             act: groups(&spec.act_offsets),
             ext: groups(&spec.ext_offsets),
             tb: spec.timer_bits(),
+            simd: Simd::detect(),
         })
+    }
+
+    /// The same rule on a chosen instruction set (tests compare both; [`Simd::Avx2`] is only
+    /// kept if the CPU has AVX2).
+    pub fn with_simd(mut self, simd: Simd) -> Compiled {
+        self.simd = if simd == Simd::Avx2 { Simd::detect() } else { Simd::Baseline };
+        self
+    }
+
+    pub fn simd(&self) -> Simd {
+        self.simd
     }
 }
 
@@ -65,6 +78,26 @@ pub struct Active<'a> {
     pub supply: bool,
     /// Keys of hum, act, ext for this step.
     pub keys: [u64; 3],
+}
+
+/// Which instruction set the word loops use. Both give the same bits; tests run both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Simd {
+    /// The default x86-64 build (SSE2).
+    Baseline,
+    /// AVX2 kernels, chosen at run time when the CPU has AVX2.
+    Avx2,
+}
+
+impl Simd {
+    /// AVX2 when this CPU has it, else the baseline.
+    pub fn detect() -> Simd {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Simd::Avx2;
+        }
+        Simd::Baseline
+    }
 }
 
 /// [`crate::Automaton`] steps grids with fewer words than this on the calling thread: a
@@ -147,7 +180,9 @@ fn resolve(x: i64, n: usize, b: Boundary) -> Option<usize> {
 }
 
 /// `f |= OR over groups of the plane words of `grid` at the group's offsets`, for layer k.
+#[allow(clippy::too_many_arguments)]
 fn stencil(
+    simd: Simd,
     d: Dims,
     wpr: usize,
     b: Boundary,
@@ -158,6 +193,10 @@ fn stencil(
     edges: &(Vec<u64>, Vec<u64>),
 ) {
     let plane = wpr * d.ny;
+    if b == Boundary::Removed && groups.iter().all(|g| g.dxs.iter().all(|dx| dx.abs() < 64)) {
+        stencil_fused(simd, d, wpr, &|sk| &words[sk * plane..(sk + 1) * plane], groups, k, f, edges);
+        return;
+    }
     f.fill(0);
     for g in groups {
         let Some(sk) = resolve(k as i64 + g.dz as i64, d.nz, b) else { continue };
@@ -203,6 +242,164 @@ fn stencil(
             }
         }
     }
+}
+
+/// One term of a fused stencil: a source layer, the flat word offset of its row (dy · wpr) and
+/// its x shift (|dx| < 64).
+#[derive(Clone, Copy)]
+struct Term<'a> {
+    src: &'a [u64],
+    off: isize,
+    dx: i32,
+}
+
+/// Words per block of the fused stencil: the accumulator stays in registers.
+const BLOCK: usize = 8;
+
+/// One term's word for output word `w` (Removed boundary): 0 where the source row is outside
+/// the grid; x carries masked at row ends. The checked path for edge words.
+#[inline]
+fn term_word(t: &Term, w: usize, edges: &(Vec<u64>, Vec<u64>)) -> u64 {
+    let idx = w as isize + t.off;
+    if idx < 0 || idx as usize >= t.src.len() {
+        return 0;
+    }
+    let i = idx as usize;
+    let v = t.src[i];
+    match t.dx {
+        0 => v,
+        dx if dx > 0 => {
+            let s = dx as u32;
+            // Not the last word of its row, so i + 1 is in the same source row.
+            let hi = if edges.0[w] != 0 { t.src[i + 1] << (64 - s) } else { 0 };
+            (v >> s) | hi
+        }
+        dx => {
+            let s = (-dx) as u32;
+            let lo = if edges.1[w] != 0 { t.src[i - 1] >> (64 - s) } else { 0 };
+            (v << s) | lo
+        }
+    }
+}
+
+/// [`stencil`] for the removed boundary with |dx| < 64: every term ORed into a register
+/// accumulator of [`BLOCK`] words, one store per word, instead of one pass over the layer per
+/// term. Words whose terms may fall outside the layer (the first and last rows) take the
+/// checked [`term_word`]; the result is the same bit for bit.
+fn stencil_fused<'a>(
+    simd: Simd,
+    d: Dims,
+    wpr: usize,
+    layer_of: &dyn Fn(usize) -> &'a [u64],
+    groups: &[Group],
+    k: usize,
+    f: &mut [u64],
+    edges: &(Vec<u64>, Vec<u64>),
+) {
+    let plane = wpr * d.ny;
+    let mut terms: Vec<Term> = Vec::new();
+    for g in groups {
+        let sk = k as i64 + g.dz as i64;
+        if sk < 0 || sk >= d.nz as i64 || g.dy.unsigned_abs() as usize >= d.ny {
+            continue;
+        }
+        let src = layer_of(sk as usize);
+        for &dx in &g.dxs {
+            terms.push(Term { src, off: g.dy as isize * wpr as isize, dx });
+        }
+    }
+    // Output words [lo, hi) have every term's words (with the ±1 carry neighbour) in the layer.
+    let lo = terms.iter().map(|t| 1 - t.off).max().unwrap_or(0).max(0) as usize;
+    let hi = terms.iter().map(|t| plane as isize - 1 - t.off).min().unwrap_or(plane as isize).max(0) as usize;
+    let hi = hi.min(plane);
+    let mut w = 0;
+    if lo < hi {
+        while w < lo {
+            f[w] = terms.iter().fold(0, |a, t| a | term_word(t, w, edges));
+            w += 1;
+        }
+        w = stencil_blocks(simd, &terms, edges, f, w, hi);
+    }
+    while w < plane {
+        f[w] = terms.iter().fold(0, |a, t| a | term_word(t, w, edges));
+        w += 1;
+    }
+}
+
+/// The interior blocks of [`stencil_fused`] from word `w` while a whole block fits below `hi`;
+/// returns the first word not done. AVX2 where `simd` says so (same result).
+fn stencil_blocks(
+    simd: Simd,
+    terms: &[Term],
+    edges: &(Vec<u64>, Vec<u64>),
+    f: &mut [u64],
+    w: usize,
+    hi: usize,
+) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if simd == Simd::Avx2 {
+        // SAFETY: Simd::Avx2 is only chosen when the CPU reports AVX2 (Simd::detect).
+        return unsafe { stencil_blocks_avx2(terms, edges, f, w, hi) };
+    }
+    stencil_blocks_body::<BLOCK>(terms, edges, f, w, hi)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn stencil_blocks_avx2(
+    terms: &[Term],
+    edges: &(Vec<u64>, Vec<u64>),
+    f: &mut [u64],
+    w: usize,
+    hi: usize,
+) -> usize {
+    // 16 words = 4 ymm accumulators (LLVM keeps larger blocks on the stack).
+    let w = stencil_blocks_body::<16>(terms, edges, f, w, hi);
+    stencil_blocks_body::<BLOCK>(terms, edges, f, w, hi)
+}
+
+/// Blocks of `B` words: per term a few bounds checks, then `B` words ORed into registers.
+#[inline(always)]
+fn stencil_blocks_body<const B: usize>(
+    terms: &[Term],
+    edges: &(Vec<u64>, Vec<u64>),
+    f: &mut [u64],
+    mut w: usize,
+    hi: usize,
+) -> usize {
+    {
+        while w + B <= hi {
+            let mut acc = [0u64; B];
+            for t in terms {
+                let i0 = (w as isize + t.off) as usize;
+                let s = &t.src[i0 - 1..i0 + B + 1];
+                match t.dx {
+                    0 => {
+                        for b in 0..B {
+                            acc[b] |= s[b + 1];
+                        }
+                    }
+                    dx if dx > 0 => {
+                        let sh = dx as u32;
+                        let m: &[u64; B] = edges.0[w..w + B].try_into().expect("block");
+                        for b in 0..B {
+                            acc[b] |= (s[b + 1] >> sh) | ((s[b + 2] << (64 - sh)) & m[b]);
+                        }
+                    }
+                    dx => {
+                        let sh = (-dx) as u32;
+                        let m: &[u64; B] = edges.1[w..w + B].try_into().expect("block");
+                        for b in 0..B {
+                            acc[b] |= (s[b + 1] << sh) | ((s[b] >> (64 - sh)) & m[b]);
+                        }
+                    }
+                }
+            }
+            f[w..w + B].copy_from_slice(&acc);
+            w += B;
+        }
+    }
+    w
 }
 
 /// Per word of a plane: !0 unless it is the last (`.0`) / first (`.1`) word of its row.
@@ -328,9 +525,9 @@ fn layer(
     let wpr = d.nx.div_ceil(64);
     let plane = wpr * d.ny;
     let b = c.spec.boundary;
-    stencil(d, wpr, b, src.act.words(), &c.act, k, &mut sc.fa, &sc.edges);
+    stencil(c.simd, d, wpr, b, src.act.words(), &c.act, k, &mut sc.fa, &sc.edges);
     if !c.ext.is_empty() {
-        stencil(d, wpr, b, src.ext.words(), &c.ext, k, &mut sc.fe, &sc.edges);
+        stencil(c.simd, d, wpr, b, src.ext.words(), &c.ext, k, &mut sc.fe, &sc.edges);
     }
     let base = k * plane;
     let moved = shift != (0, 0);
@@ -345,21 +542,184 @@ fn layer(
         .chain(src.timer.iter())
         .map(|g| &g.words()[base..base + plane])
         .collect();
-    if c.tb == 0 {
-        rules_plain(&srcs, &sc.fa, &sc.fe, &mut outv);
-    } else {
-        rules_countdown(&srcs, &sc.fa, &sc.fe, &mut outv, c.spec.t_ext - 1);
-    }
-    if let Some(fc) = forcing {
-        apply_forcing(fc, k, base, c.tb, &mut outv);
-    }
+    combine(c, &srcs, (&sc.fa, &sc.fe), forcing, k, base, &mut outv);
     drop(outv);
     if moved {
         advect(d, shift, &sc.out, planes, off, 4 + c.tb);
     }
 }
 
+/// Layer k's next state from its own words `srcs` and the stencils f_act, f_ext: the rules,
+/// then the forcing (`base` = the layer's first word index in the grid).
+fn combine(
+    c: &Compiled,
+    srcs: &[&[u64]],
+    (fa, fe): (&[u64], &[u64]),
+    forcing: Option<&Active>,
+    k: usize,
+    base: usize,
+    outv: &mut [&mut [u64]],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if c.simd == Simd::Avx2 {
+        // SAFETY: Simd::Avx2 is only chosen when the CPU reports AVX2 (Simd::detect).
+        unsafe { rules_avx2(c.tb, c.spec.t_ext, srcs, fa, fe, outv) };
+        return forcing_after(c, forcing, k, base, outv);
+    }
+    rules(c.tb, c.spec.t_ext, srcs, fa, fe, outv);
+    forcing_after(c, forcing, k, base, outv);
+}
+
+fn forcing_after(c: &Compiled, forcing: Option<&Active>, k: usize, base: usize, outv: &mut [&mut [u64]]) {
+    if let Some(fc) = forcing {
+        apply_forcing(fc, k, base, c.tb, outv);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn rules_avx2(tb: usize, t_ext: u32, s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]]) {
+    rules(tb, t_ext, s, fa, fe, o)
+}
+
+#[inline(always)]
+fn rules(tb: usize, t_ext: u32, s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]]) {
+    if tb == 0 {
+        rules_plain(s, fa, fe, o);
+    } else {
+        rules_countdown(s, fa, fe, o, t_ext - 1);
+    }
+}
+
+/// An old layer a slab reads from a neighbouring slab: (layer, act words, ext words).
+type Halo = (usize, Vec<u64>, Vec<u64>);
+
+/// Most layers a rule may reach along z (dz_max − dz_min) for [`step_in_place`].
+const MAX_DZ_SPAN: i32 = 8;
+
+/// Range of dz over both stencils, with 0 included.
+fn dz_range(c: &Compiled) -> (i32, i32) {
+    c.act.iter().chain(&c.ext).fold((0, 0), |(lo, hi), g| (lo.min(g.dz), hi.max(g.dz)))
+}
+
+/// Whether [`step_in_place`] runs this rule in place (removed boundary, |dx| < 64, a z reach
+/// of at most [`MAX_DZ_SPAN`] layers); other rules take the double-buffered [`step`].
+pub fn can_step_in_place(c: &Compiled) -> bool {
+    let (lo, hi) = dz_range(c);
+    c.spec.boundary == Boundary::Removed
+        && hi - lo <= MAX_DZ_SPAN
+        && c.act.iter().chain(&c.ext).all(|g| g.dxs.iter().all(|dx| dx.abs() < 64))
+}
+
+/// One step of `st` in place, equal bit for bit to [`step`] from a copy of `st`. Reading and
+/// writing the same planes saves the write-allocate reads of a second buffer (at 256³ the
+/// step streams from L3/DRAM). Each thread walks its z slab upwards; a layer's result waits in
+/// a ring of `−dz_min + 1` layers until no later layer of the slab reads its old values, and the
+/// old act/ext layers a slab reads from its neighbours are copied before any thread starts.
+/// Rules [`can_step_in_place`] refuses run [`step`] from a copy.
+pub fn step_in_place(
+    c: &Compiled,
+    st: &mut State,
+    forcing: Option<&Active>,
+    shift: &[(i64, i64)],
+    parallel: bool,
+) {
+    if !can_step_in_place(c) {
+        let src = st.clone();
+        step(c, &src, st, forcing, shift, parallel);
+        return;
+    }
+    let d = st.dims;
+    let wpr = d.nx.div_ceil(64);
+    let plane = wpr * d.ny;
+    let nvar = 4 + c.tb;
+    let (dzmin, dzmax) = dz_range(c);
+    let lag = (-dzmin) as usize;
+    let threads = if parallel { rayon::current_num_threads() } else { 1 };
+    let per = if threads <= 1 { d.nz } else { d.nz.div_ceil(threads * 4).max(1) };
+    let nslab = d.nz.div_ceil(per);
+    // Old act/ext layers each slab reads outside itself, copied before anything changes.
+    let halo = |k0: usize, k1: usize| -> Vec<Halo> {
+        let below = (k0 as i64 + dzmin as i64).max(0) as usize..k0;
+        let above = k1..(k1 + dzmax as usize).min(d.nz);
+        below
+            .chain(above)
+            .map(|kk| {
+                let r = kk * plane..(kk + 1) * plane;
+                (kk, st.act.words()[r.clone()].to_vec(), st.ext.words()[r].to_vec())
+            })
+            .collect()
+    };
+    let halos: Vec<_> = (0..nslab).map(|s| halo(s * per, ((s + 1) * per).min(d.nz))).collect();
+    let chunk = per * plane;
+    let State { hum, act, cld, ext, timer, .. } = st;
+    let mut outs: Vec<std::slice::ChunksMut<'_, u64>> = [hum, act, cld, ext]
+        .into_iter()
+        .chain(timer.iter_mut())
+        .map(|g| g.words_mut().chunks_mut(chunk))
+        .collect();
+    let mut slabs: Vec<(usize, Vec<&mut [u64]>, &Vec<Halo>)> = Vec::new();
+    for (s, h) in halos.iter().enumerate() {
+        slabs.push((s * per, outs.iter_mut().map(|it| it.next().expect("slab count")).collect(), h));
+    }
+    let job = |(k0, mut planes, halo): (usize, Vec<&mut [u64]>, &Vec<Halo>)| {
+        let k1 = (k0 + per).min(d.nz);
+        let mut sc = Scratch::new(wpr, plane, nvar, false);
+        let slots = lag + 1;
+        let mut ring = vec![0u64; slots * nvar * plane];
+        // Write layer kk's result (ring slot kk % slots) over its old values, moved by the wind.
+        let write_back = |kk: usize, planes: &mut [&mut [u64]], ring: &[u64]| {
+            let slot = &ring[(kk % slots) * nvar * plane..][..nvar * plane];
+            let off = (kk - k0) * plane;
+            let sh = shift.get(kk).copied().unwrap_or((0, 0));
+            if sh == (0, 0) {
+                for (v, p) in planes.iter_mut().enumerate() {
+                    p[off..off + plane].copy_from_slice(&slot[v * plane..(v + 1) * plane]);
+                }
+            } else {
+                advect(d, sh, slot, planes, off, nvar);
+            }
+        };
+        for k in k0..k1 {
+            {
+                let own = |v: usize, kk: usize| -> &[u64] {
+                    if (k0..k1).contains(&kk) {
+                        &planes[v][(kk - k0) * plane..(kk - k0 + 1) * plane]
+                    } else {
+                        let h = halo.iter().find(|h| h.0 == kk).expect("halo layer");
+                        if v == 1 {
+                            &h.1
+                        } else {
+                            &h.2
+                        }
+                    }
+                };
+                stencil_fused(c.simd, d, wpr, &|kk| own(1, kk), &c.act, k, &mut sc.fa, &sc.edges);
+                if !c.ext.is_empty() {
+                    stencil_fused(c.simd, d, wpr, &|kk| own(3, kk), &c.ext, k, &mut sc.fe, &sc.edges);
+                }
+                let srcs: Vec<&[u64]> = (0..nvar).map(|v| own(v, k)).collect();
+                let slot = (k % slots) * nvar * plane;
+                let mut outv: Vec<&mut [u64]> = ring[slot..slot + nvar * plane].chunks_mut(plane).collect();
+                combine(c, &srcs, (&sc.fa, &sc.fe), forcing, k, k * plane, &mut outv);
+            }
+            if k >= k0 + lag {
+                write_back(k - lag, &mut planes, &ring);
+            }
+        }
+        for kk in k1.saturating_sub(lag).max(k0)..k1 {
+            write_back(kk, &mut planes, &ring);
+        }
+    };
+    if threads <= 1 || slabs.len() == 1 {
+        slabs.into_iter().for_each(job);
+    } else {
+        slabs.into_par_iter().for_each(job);
+    }
+}
+
 /// Eqs. 1–3, 7, 8 with T_ext = 1 (no countdown): the hot loop.
+#[inline(always)]
 fn rules_plain(s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]]) {
     let n = fa.len();
     let (h, a, cl, e) = (&s[0][..n], &s[1][..n], &s[2][..n], &s[3][..n]);
@@ -376,6 +736,7 @@ fn rules_plain(s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]]) {
 }
 
 /// The same with the bit-sliced T_ext countdown (see [`crate::rule`]).
+#[inline(always)]
 fn rules_countdown(s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]], tconst: u32) {
     let n = fa.len();
     let tb = s.len() - 4;
@@ -486,7 +847,7 @@ pub(crate) fn stencil_one(
     edges: &(Vec<u64>, Vec<u64>),
 ) {
     let g = [Group { dy: o[1], dz: o[2], dxs: vec![o[0]] }];
-    stencil(d, wpr, b, words, &g, k, f, edges);
+    stencil(Simd::detect(), d, wpr, b, words, &g, k, f, edges);
 }
 
 /// The forcing and wind of a step applied to an already computed next state `dst` (for rules

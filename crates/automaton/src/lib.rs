@@ -215,14 +215,22 @@ impl Automaton {
         let words = d.nx.div_ceil(64) * d.ny * d.nz;
         let parallel = words >= kernel::SEQUENTIAL_WORDS;
         match &self.table {
-            Some(t) => {
-                table::step(t, &self.state, &mut self.back, parallel);
+            Some(tb) => {
+                table::step(tb, &self.state, &mut self.back, parallel);
                 kernel::post(&mut self.back, active.as_ref(), &shift, parallel);
+                self.back.step = t + 1;
+                std::mem::swap(&mut self.state, &mut self.back);
             }
-            None => kernel::step(&self.rule, &self.state, &mut self.back, active.as_ref(), &shift, parallel),
+            None if kernel::can_step_in_place(&self.rule) => {
+                kernel::step_in_place(&self.rule, &mut self.state, active.as_ref(), &shift, parallel);
+                self.state.step = t + 1;
+            }
+            None => {
+                kernel::step(&self.rule, &self.state, &mut self.back, active.as_ref(), &shift, parallel);
+                self.back.step = t + 1;
+                std::mem::swap(&mut self.state, &mut self.back);
+            }
         }
-        self.back.step = t + 1;
-        std::mem::swap(&mut self.state, &mut self.back);
         Ok(())
     }
 

@@ -1,12 +1,13 @@
 //! The packed kernel equals the byte-per-cell reference bit for bit: every paper rule and random
 //! data rules, random states, sizes 1–130 per axis, both boundaries, ext on/off,
-//! T_ext ∈ {1, 2, 5}, with and without forcing and wind, on 1 and 3 threads.
+//! T_ext ∈ {1, 2, 5}, with and without forcing and wind, on 1 and 3 threads, double-buffered and
+//! in place, AVX2 (where the CPU has it) and the baseline instruction set.
 
 mod common;
 
 use common::{pool, random_state, sample_sizes};
 use nimbus_automaton::forcing::{field_key, Fields};
-use nimbus_automaton::kernel::{self, Active, Compiled};
+use nimbus_automaton::kernel::{self, Active, Compiled, Simd};
 use nimbus_automaton::reference::{self, RefForcing, RefState};
 use nimbus_automaton::rule::{DOBASHI1998, FAN2014, NAGEL1992};
 use nimbus_automaton::{Boundary, Ellipsoid, ExtMode, Falloff, RuleSpec, State};
@@ -89,6 +90,19 @@ fn packed_step(
     out
 }
 
+fn in_place_step(
+    c: &Compiled,
+    s: &State,
+    active: Option<&Active>,
+    shift: &[(i64, i64)],
+    threads: usize,
+) -> State {
+    let mut out = s.clone();
+    pool(threads).install(|| kernel::step_in_place(c, &mut out, active, shift, true));
+    out.step = s.step + 1;
+    out
+}
+
 #[test]
 fn packed_equals_reference() {
     let mut rng = SplitMix64::new(0x5eed);
@@ -110,6 +124,7 @@ fn packed_equals_reference() {
                             r.ext_offsets.clear();
                         }
                         let compiled = Compiled::new(&r).unwrap();
+                        let baseline = compiled.clone().with_simd(Simd::Baseline);
                         let mut st = random_state(d, t_ext, &mut rng);
                         let forced = rng.next_u64() % 3 != 0;
                         let fields = forced.then(|| random_fields(d, &mut rng));
@@ -142,6 +157,18 @@ fn packed_equals_reference() {
                             rs = reference::step(&r, &rs, rf.as_ref(), &shift);
                             let want = rs.to_state();
                             assert_eq!(one, many, "1 vs 3 threads differ: {d} {r:?}");
+                            let a = active.as_ref();
+                            let base = packed_step(&baseline, &st, a, &shift, 1);
+                            assert_eq!(one, base, "AVX2 vs baseline differ: {d} {r:?}");
+                            for (c, t) in [(&compiled, 1), (&baseline, 3), (&compiled, 3)] {
+                                let inp = in_place_step(c, &st, a, &shift, t);
+                                assert_eq!(
+                                    one,
+                                    inp,
+                                    "in place ({t} threads, {:?}) differs: {d} {r:?}",
+                                    c.simd()
+                                );
+                            }
                             if one != want {
                                 panic!(
                                     "packed != reference at {d}, rule {r:?}, forced {forced} {mode:?}, shift {shift:?}\n\

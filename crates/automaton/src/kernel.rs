@@ -594,6 +594,9 @@ fn rules(tb: usize, t_ext: u32, s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&
 /// An old layer a slab reads from a neighbouring slab: (layer, act words, ext words).
 type Halo = (usize, Vec<u64>, Vec<u64>);
 
+/// One thread's work in place: first layer, its planes (every variable), its halo layers.
+type Slab<'a, 'b> = (usize, Vec<&'a mut [u64]>, &'b Vec<Halo>);
+
 /// Most layers a rule may reach along z (dz_max − dz_min) for [`step_in_place`].
 const MAX_DZ_SPAN: i32 = 8;
 
@@ -658,11 +661,11 @@ pub fn step_in_place(
         .chain(timer.iter_mut())
         .map(|g| g.words_mut().chunks_mut(chunk))
         .collect();
-    let mut slabs: Vec<(usize, Vec<&mut [u64]>, &Vec<Halo>)> = Vec::new();
+    let mut slabs: Vec<Slab> = Vec::new();
     for (s, h) in halos.iter().enumerate() {
         slabs.push((s * per, outs.iter_mut().map(|it| it.next().expect("slab count")).collect(), h));
     }
-    let job = |(k0, mut planes, halo): (usize, Vec<&mut [u64]>, &Vec<Halo>)| {
+    let job = |(k0, mut planes, halo): Slab| {
         let k1 = (k0 + per).min(d.nz);
         let mut sc = Scratch::new(wpr, plane, nvar, false);
         let slots = lag + 1;

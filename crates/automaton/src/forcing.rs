@@ -411,11 +411,60 @@ pub struct ProbField {
     layer: Vec<u32>,
     table: Vec<FieldWord>,
     lookup: std::collections::HashMap<FieldWord, u32>,
+    /// A uniform background: every word holds `.0` (`.1` as the last word of a row) unless
+    /// listed in `sparse`, so the kernel can walk the words it touches instead of every entry.
+    background: Option<(FieldWord, FieldWord)>,
+    /// The entries that differ from the background, with per-layer bounds as `layer`.
+    sparse: Vec<(u32, u32)>,
+    sparse_layer: Vec<u32>,
 }
 
 impl ProbField {
     fn empty() -> ProbField {
-        ProbField { entries: Vec::new(), layer: vec![0], table: Vec::new(), lookup: Default::default() }
+        ProbField {
+            entries: Vec::new(),
+            layer: vec![0],
+            table: Vec::new(),
+            lookup: Default::default(),
+            background: None,
+            sparse: Vec::new(),
+            sparse_layer: vec![0],
+        }
+    }
+
+    /// The uniform background (full word, last word of a row), if the field has one.
+    pub fn background(&self) -> Option<&(FieldWord, FieldWord)> {
+        self.background.as_ref()
+    }
+
+    /// With a background: the words of layer k that differ from it, (word index, field word).
+    #[inline]
+    pub fn sparse_layer(&self, k: usize) -> &[(u32, u32)] {
+        &self.sparse[self.sparse_layer[k] as usize..self.sparse_layer[k + 1] as usize]
+    }
+
+    /// A table entry by id (ids of [`ProbField::sparse_layer`]).
+    #[inline]
+    pub fn entry(&self, id: u32) -> &FieldWord {
+        &self.table[id as usize]
+    }
+
+    /// Declare that words not listed differently hold `full` (`last` at a row's end, `wpr`
+    /// words per row) and list the exceptions.
+    fn set_background(&mut self, full: FieldWord, last: FieldWord, wpr: usize) {
+        let (fid, lid) = (self.lookup.get(&full).copied(), self.lookup.get(&last).copied());
+        self.sparse.clear();
+        self.sparse_layer = vec![0];
+        for k in 0..self.layer.len() - 1 {
+            for &(n, id) in &self.entries[self.layer[k] as usize..self.layer[k + 1] as usize] {
+                let implicit = if n as usize % wpr == wpr - 1 { lid } else { fid };
+                if implicit != Some(id) {
+                    self.sparse.push((n, id));
+                }
+            }
+            self.sparse_layer.push(self.sparse.len() as u32);
+        }
+        self.background = Some((full, last));
     }
 
     /// The field word of word `n` (binary search; the kernel walks [`ProbField::layer`]).
@@ -540,6 +589,9 @@ impl Fields {
             f.hum.end_layer();
             f.act.end_layer();
             f.ext.end_layer();
+        }
+        if background_ext > 0.0 {
+            f.ext.set_background(bg_full, bg_last, wpr);
         }
         Ok(f)
     }

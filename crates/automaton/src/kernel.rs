@@ -341,7 +341,8 @@ fn stencil_blocks(
         // SAFETY: Simd::Avx2 is only chosen when the CPU reports AVX2 (Simd::detect).
         return unsafe { stencil_blocks_avx2(terms, edges, f, w, hi) };
     }
-    stencil_blocks_body::<BLOCK>(terms, edges, f, w, hi)
+    let w = stencil_blocks_body::<BLOCK>(terms, edges, f, w, hi);
+    stencil_tail(terms, edges, f, w, hi)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -355,7 +356,16 @@ unsafe fn stencil_blocks_avx2(
 ) -> usize {
     // 16 words = 4 ymm accumulators (LLVM keeps larger blocks on the stack).
     let w = stencil_blocks_body::<16>(terms, edges, f, w, hi);
-    stencil_blocks_body::<BLOCK>(terms, edges, f, w, hi)
+    stencil_tail(terms, edges, f, w, hi)
+}
+
+/// The last interior words in blocks of 8, 4, 2 and 1 (still unchecked: all inside the layer).
+#[inline(always)]
+fn stencil_tail(terms: &[Term], edges: &(Vec<u64>, Vec<u64>), f: &mut [u64], w: usize, hi: usize) -> usize {
+    let w = stencil_blocks_body::<8>(terms, edges, f, w, hi);
+    let w = stencil_blocks_body::<4>(terms, edges, f, w, hi);
+    let w = stencil_blocks_body::<2>(terms, edges, f, w, hi);
+    stencil_blocks_body::<1>(terms, edges, f, w, hi)
 }
 
 /// Blocks of `B` words: per term a few bounds checks, then `B` words ORed into registers.
@@ -783,13 +793,65 @@ fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u
             o[1][l] |= bernoulli(fw, !o[1][l], fc.keys[1], n as u64);
         }
     }
-    for (n, fw) in fc.fields.ext.layer(k) {
-        let l = n - base;
-        match fc.ext_mode {
-            ExtMode::Remove => {
+    let ext = &fc.fields.ext;
+    if let Some((full, last)) = ext.background() {
+        // Every word has a p_ext: visit the words with cloud (the eligible ones), taking the
+        // listed exceptions in order and the background elsewhere.
+        let wpr = fc.fields.dims.nx.div_ceil(64);
+        let sparse = ext.sparse_layer(k);
+        let mut next = 0;
+        let n_words = o[2].len();
+        let mut c0 = 0;
+        while c0 < n_words {
+            let c1 = (c0 + 8).min(n_words);
+            if o[2][c0..c1].iter().fold(0, |a, w| a | w) == 0 {
+                c0 = c1;
+                continue;
+            }
+            // Column of word l in its row, kept without a division per word.
+            let mut col = c0 % wpr;
+            for l in c0..c1 {
+                let at_end = col == wpr - 1;
+                col = if at_end { 0 } else { col + 1 };
                 if o[2][l] == 0 {
                     continue;
                 }
+                let n = base + l;
+                while next < sparse.len() && (sparse[next].0 as usize) < n {
+                    next += 1;
+                }
+                let fw = match sparse.get(next) {
+                    Some(&(m, id)) if m as usize == n => ext.entry(id),
+                    _ if at_end => last,
+                    _ => full,
+                };
+                extinction(fc, fw, n, l, tb, o);
+            }
+            c0 = c1;
+        }
+        return;
+    }
+    for (n, fw) in ext.layer(k) {
+        let l = n - base;
+        if o[2][l] != 0 {
+            extinction(fc, fw, n, l, tb, o);
+        }
+    }
+}
+
+/// p_ext on word l (grid word n) of a layer with cloud: remove it or seed ext (see [`ExtMode`]).
+#[inline(always)]
+fn extinction(
+    fc: &Active,
+    fw: &crate::forcing::FieldWord,
+    n: usize,
+    l: usize,
+    tb: usize,
+    o: &mut [&mut [u64]],
+) {
+    {
+        match fc.ext_mode {
+            ExtMode::Remove => {
                 let m = bernoulli(fw, o[2][l], fc.keys[2], n as u64);
                 o[2][l] &= !m;
                 for t in 0..tb {

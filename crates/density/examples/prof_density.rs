@@ -1,4 +1,4 @@
-//! Profiling helper: `prof_density N dense|cloud REPS [KERNEL]` (kernel from the catalog).
+//! Profiling helper: `prof_density N dense|cloud REPS [KERNEL [THREADS [BRICK]]]` (kernel from the catalog).
 fn main() {
     use nimbus_density::*;
     let a: Vec<String> = std::env::args().collect();
@@ -19,9 +19,11 @@ fn main() {
     let name = a.get(4).map_or("box3", |s| s.as_str());
     let cat = nimbus_core::Catalog::new(nimbus_core::PluginKind::Kernel, kernel_entries());
     let k = cat.create(name, &nimbus_core::Params::new()).unwrap();
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let threads: usize = a.get(5).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let brick: usize = a.get(6).and_then(|s| s.parse().ok()).unwrap_or(4);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     pool.install(|| {
-        let mut b = DensityBuilder::new(k, d, nimbus_core::Bbox::unit_cells(d), 4).unwrap();
+        let mut b = DensityBuilder::new(k, d, nimbus_core::Bbox::unit_cells(d), brick).unwrap();
         let mut t = Vec::new();
         for _ in 0..reps {
             let t0 = std::time::Instant::now();

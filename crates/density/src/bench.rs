@@ -5,8 +5,11 @@
 //! inside cloudy with probability 0.7; "few" flips 16 cells, "step" flips 0.1 % of the cloud
 //! cells near cloud surfaces. "automaton": the real automaton (fan2014, default forcing) after
 //! 30 steps from its seeded start; "step" is its next step.
+//!
+//! Then the per-frame temporal blend of two blob steps (the second with 1 % of its cloud cells
+//! flipped): the allocating `blend` + `Occupancy::blend` beside `blend_into` reusing its output.
 
-use crate::{DensityBuilder, KernelSpec, Source};
+use crate::{blend, blend_into, DensityBuilder, DensityGrid, KernelSpec, Occupancy, Source};
 use nimbus_automaton::{Automaton, RuleSpec, StepForcing};
 use nimbus_core::rng::{hash4, SplitMix64};
 use nimbus_core::{Bbox, BitGrid, Dims, Error, Result};
@@ -160,7 +163,75 @@ pub fn run_bench(
             }
         }
     }
+    println!();
+    println!(
+        "per-frame blend of two blob steps, 4³ bricks, alpha 0.37 (wall ms, median / min; cpu = CPU ms)"
+    );
+    println!(
+        "{:>6} {:>3} {:>26} {:>8} {:>18} {:>8} {:>9}",
+        "grid", "thr", "blend + Occupancy::blend", "cpu", "blend_into", "cpu", "occupied"
+    );
+    for &n in sizes {
+        let d = Dims::new(n, n, n, 4.0)?;
+        let a = cloud_field(d, 7);
+        let mut b = a.clone();
+        perturb(&mut b, (a.count_ones() / 100) as usize, 11);
+        let build = |g: &BitGrid| -> Result<DensityBuilder> {
+            let mut bld = DensityBuilder::new(kernel.clone(), d, Bbox::unit_cells(d), 4)?;
+            bld.rebuild(&Source::new(g))?;
+            Ok(bld)
+        };
+        let (ba, bb) = (build(&a)?, build(&b)?);
+        let (ga, gb, oa, ob) = (ba.grid(), bb.grid(), ba.occupancy(), bb.occupancy());
+        for &t in threads {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .map_err(|e| Error::new(format!("cannot start {t} threads: {e}")))?;
+            let (fresh, into) = pool.install(|| -> Result<_> {
+                let fresh = time_reps(reps, || {
+                    let g = blend(ga, gb, 0.37)?;
+                    let o = Occupancy::blend(oa, ob, 0.37)?;
+                    std::hint::black_box((g, o));
+                    Ok(())
+                })?;
+                let mut out = DensityGrid::zeros(d, ga.bbox)?;
+                let mut out_occ = Occupancy::build(&out, 4);
+                // Alternate alphas so every call writes (the first call's setup is not timed).
+                blend_into(ga, gb, oa, ob, 0.5, &mut out, &mut out_occ)?;
+                let into = time_reps(reps, || blend_into(ga, gb, oa, ob, 0.37, &mut out, &mut out_occ))?;
+                Ok((fresh, into))
+            })?;
+            let mm = |(a, b): (f64, f64)| format!("{a:.3} / {b:.3}");
+            let cpu = |c: Option<f64>| c.map_or("-".to_string(), |c| format!("{c:.3}"));
+            println!(
+                "{:>5}³ {:>3} {:>26} {:>8} {:>18} {:>8} {:>8.1}%",
+                n,
+                t,
+                mm(fresh.0),
+                cpu(fresh.1),
+                mm(into.0),
+                cpu(into.1),
+                100.0 * oa.occupied().max(ob.occupied()) as f64 / oa.max.len() as f64
+            );
+        }
+    }
     Ok(())
+}
+
+/// (median, min) wall ms and median CPU ms of `reps` calls of `f`.
+fn time_reps(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<((f64, f64), Option<f64>)> {
+    let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+    for _ in 0..reps {
+        let c0 = cpu_ms();
+        let t0 = Instant::now();
+        f()?;
+        wall.push(t0.elapsed().as_secs_f64() * 1e3);
+        if let (Some(a), Some(z)) = (c0, cpu_ms()) {
+            cpu.push(z - a);
+        }
+    }
+    Ok((median(wall), (!cpu.is_empty()).then(|| median(cpu).0)))
 }
 
 struct Timing {

@@ -9,7 +9,7 @@ use crate::DensityGrid;
 use nimbus_core::{Error, Result};
 use rayon::prelude::*;
 
-fn same_grid(a: &DensityGrid, b: &DensityGrid) -> Result<()> {
+pub(crate) fn same_grid(a: &DensityGrid, b: &DensityGrid) -> Result<()> {
     if a.dims != b.dims || a.bbox != b.bbox {
         return Err(Error::new(format!(
             "cannot blend a {} grid over {:?}..{:?} with a {} grid over {:?}..{:?}",

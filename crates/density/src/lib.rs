@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod blend;
+pub mod blend_into;
 pub mod builder;
 pub mod grid;
 pub mod kernel;
@@ -11,6 +12,7 @@ pub mod smooth;
 pub mod volume;
 
 pub use blend::{blend, blend_steps, tent_weights};
+pub use blend_into::{blend_into, Blender};
 pub use builder::{smooth, DensityBuilder, UpdateStats};
 pub use grid::DensityGrid;
 pub use kernel::{kernel_entries, Boundary, KernelSpec};

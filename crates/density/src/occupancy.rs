@@ -27,6 +27,19 @@ pub fn inflate(m: f32) -> f32 {
     m * (1.0 + 1.0 / 1_048_576.0)
 }
 
+/// Majorant of a brick blended at `alpha` from majorants `x` and `y`. A blended value lies
+/// between its two inputs, so below the weighted majorants (inflated past rounding) and never
+/// above the larger one; it is clamped to at least the smaller input, which the weighted sum can
+/// round below when the values are subnormal, hence the floor at the smaller majorant.
+#[inline]
+pub(crate) fn blend_majorant(x: f32, y: f32, alpha: f32) -> f32 {
+    match alpha {
+        0.0 => x,
+        1.0 => y,
+        _ => inflate((1.0 - alpha) * x + alpha * y).max(x.min(y)).min(x.max(y)),
+    }
+}
+
 /// Cell range of brick `b` dilated by one cell, clipped to `n` cells.
 #[inline]
 pub(crate) fn dilated(b: usize, brick: usize, n: usize) -> std::ops::Range<usize> {
@@ -102,16 +115,7 @@ impl Occupancy {
         if !(0.0..=1.0).contains(&alpha) {
             return Err(Error::new(format!("blend factor {alpha} is not in [0, 1]")));
         }
-        let max = a
-            .max
-            .iter()
-            .zip(&b.max)
-            .map(|(&x, &y)| match alpha {
-                0.0 => x,
-                1.0 => y,
-                _ => inflate((1.0 - alpha) * x + alpha * y).min(x.max(y)),
-            })
-            .collect();
+        let max = a.max.iter().zip(&b.max).map(|(&x, &y)| blend_majorant(x, y, alpha)).collect();
         Ok(Occupancy { brick: a.brick, bdims: a.bdims, max })
     }
 }

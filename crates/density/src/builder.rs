@@ -41,6 +41,9 @@ pub struct DensityBuilder {
     tile_nz: Vec<bool>,
     tdims: Dims,
     prev: Option<Planes>,
+    /// Reused buffers of a rebuild: one bit per tile whose window may hold cloud, and scratch.
+    window: Vec<u64>,
+    dilate_tmp: Vec<u64>,
 }
 
 impl DensityBuilder {
@@ -59,6 +62,8 @@ impl DensityBuilder {
             tile_nz: vec![false; tdims.cells()],
             tdims,
             prev: None,
+            window: Vec::new(),
+            dilate_tmp: Vec::new(),
         })
     }
 
@@ -90,31 +95,34 @@ impl DensityBuilder {
     pub fn rebuild(&mut self, src: &Source) -> Result<UpdateStats> {
         self.check(src)?;
         let dirty = vec![true; self.tdims.cells()];
+        let timer: &[BitGrid] = src.fade.map_or(&[], |f| f.timer);
+        let t_ext = src.fade.map(|f| f.t_ext);
+        let td = self.tdims;
+        let mut bits = std::mem::take(&mut self.window);
+        bits.resize(td.nx.div_ceil(64) * td.ny * td.nz, 0);
+        match &mut self.prev {
+            // Same shapes: copy the words into the buffers already held, the cloud plane in
+            // the same pass that finds the tiles holding cloud.
+            Some(p) if p.timer.len() == timer.len() => {
+                source_tiles(src.cld, td, &mut bits, Some(p.cld.words_mut()));
+                for (a, b) in p.timer.iter_mut().zip(timer) {
+                    a.words_mut().copy_from_slice(b.words());
+                }
+                p.t_ext = t_ext;
+            }
+            _ => {
+                source_tiles(src.cld, td, &mut bits, None);
+                self.prev = Some(Planes { cld: src.cld.clone(), timer: timer.to_vec(), t_ext });
+            }
+        }
         // Tiles whose window holds cloud: tiles holding cloud, dilated by the kernel reach.
         // Wrapping past a partial last tile can reach one tile further.
         let (r, periodic) = (self.compiled.r, self.compiled.periodic);
         let d = self.grid.dims;
         let reach = [d.nx, d.ny, d.nz].map(|n| (r + 1).div_ceil(TILE) + (periodic && n % TILE != 0) as usize);
-        let window = dilate(&source_tiles(src.cld, self.tdims), self.tdims, reach, periodic);
-        let tiles = self.compute_tiles(src, &dirty, Some(&window));
-        let timer: &[BitGrid] = src.fade.map_or(&[], |f| f.timer);
-        match &mut self.prev {
-            // Same shapes: copy the words into the buffers already held.
-            Some(p) if p.timer.len() == timer.len() => {
-                p.cld.words_mut().copy_from_slice(src.cld.words());
-                for (a, b) in p.timer.iter_mut().zip(timer) {
-                    a.words_mut().copy_from_slice(b.words());
-                }
-                p.t_ext = src.fade.map(|f| f.t_ext);
-            }
-            _ => {
-                self.prev = Some(Planes {
-                    cld: src.cld.clone(),
-                    timer: timer.to_vec(),
-                    t_ext: src.fade.map(|f| f.t_ext),
-                })
-            }
-        }
+        dilate(&mut bits, &mut self.dilate_tmp, td, reach, periodic);
+        let tiles = self.compute_tiles(src, &dirty, Some(&bits));
+        self.window = bits;
         Ok(UpdateStats { tiles, full: true })
     }
 
@@ -167,7 +175,7 @@ impl DensityBuilder {
 
     /// Recompute the density and brick majorants of the dirty tiles; returns how many were
     /// dirty. `window`, if given, says which tiles' source windows may hold cloud.
-    fn compute_tiles(&mut self, src: &Source, dirty: &[bool], window: Option<&[bool]>) -> usize {
+    fn compute_tiles(&mut self, src: &Source, dirty: &[bool], window: Option<&[u64]>) -> usize {
         let d = self.grid.dims;
         let td = self.tdims;
         let brick = self.occ.brick;
@@ -194,7 +202,7 @@ impl DensityBuilder {
                         let (xn, yn, zn) =
                             ((d.nx - x0).min(TILE), (d.ny - y0).min(TILE), (d.nz - z0).min(TILE));
                         let s = scratch.get_or_insert_with(|| compiled.scratch());
-                        let any = window.is_none_or(|w| w[td.index(tx, ty, tz)])
+                        let any = window.is_none_or(|w| tile_bit(w, td, tx, ty, tz))
                             && compiled.tile(src, x0, y0, z0, s);
                         let bricks = (xn.div_ceil(brick), yn.div_ceil(brick), zn.div_ceil(brick));
                         if !any {
@@ -315,54 +323,99 @@ fn diff_and_copy(prev: &mut Planes, src: &Source) -> Vec<Change> {
     changes
 }
 
-/// Per tile: does it hold any cloud cell? (A pass over the words; most are zero.)
-fn source_tiles(cld: &BitGrid, td: Dims) -> Vec<bool> {
-    let d = cld.dims();
-    let wpr = cld.words_per_row();
-    let mut out = vec![false; td.cells()];
-    out.par_chunks_mut(td.nx * td.ny).enumerate().for_each(|(tz, layer)| {
-        for k in tz * TILE..((tz + 1) * TILE).min(d.nz) {
-            for j in 0..d.ny {
-                let row = cld.row(j, k);
-                for (w, &word) in row.iter().enumerate().take(wpr) {
-                    if word == 0 {
-                        continue;
-                    }
-                    for b in 0..64 / TILE {
-                        if (word >> (b * TILE)) & 0xff != 0 {
-                            layer[(j / TILE) * td.nx + w * (64 / TILE) + b] = true;
-                        }
-                    }
-                }
-            }
-        }
-    });
-    out
+/// Bit of tile (tx, ty, tz) in a per-tile bit set of `td.nx.div_ceil(64)` words per tile row.
+#[inline]
+fn tile_bit(bits: &[u64], td: Dims, tx: usize, ty: usize, tz: usize) -> bool {
+    let tw = td.nx.div_ceil(64);
+    (bits[(tz * td.ny + ty) * tw + tx / 64] >> (tx % 64)) & 1 == 1
 }
 
-/// OR of `flags` over a box of ±`reach` cells per axis (wrapping if `periodic`), axis by axis.
-fn dilate(flags: &[bool], d: Dims, reach: [usize; 3], periodic: bool) -> Vec<bool> {
-    let mut cur = flags.to_vec();
-    for (axis, r) in reach.into_iter().enumerate() {
-        let (n, stride) = [(d.nx, 1), (d.ny, d.nx), (d.nz, d.nx * d.ny)][axis];
-        if r == 0 {
-            continue;
+/// Per tile, one bit: does it hold any cloud cell? A parallel pass over the words (most are
+/// zero) that also copies them into `copy` if given (the planes a rebuild keeps).
+fn source_tiles(cld: &BitGrid, td: Dims, bits: &mut [u64], copy: Option<&mut [u64]>) {
+    let d = cld.dims();
+    let wpr = cld.words_per_row();
+    let tw = td.nx.div_ceil(64);
+    let slab = TILE * wpr * d.ny;
+    let words = cld.words();
+    let scan = |tz: usize, layer: &mut [u64], copy: Option<&mut [u64]>| {
+        layer.fill(0);
+        let w0 = tz * slab;
+        let src = &words[w0..(w0 + slab).min(words.len())];
+        if let Some(c) = copy {
+            c.copy_from_slice(src);
         }
-        let src = cur.clone();
-        let r = r as isize;
-        for line in 0..d.cells() / n {
-            // First element of this line along the axis.
-            let base = (line / stride) * stride * n + line % stride;
-            for p in 0..n {
-                cur[base + p * stride] = (-r..=r).any(|o| {
-                    let q = p as isize + o;
-                    let q = if periodic { q.rem_euclid(n as isize) } else { q };
-                    q >= 0 && (q as usize) < n && src[base + q as usize * stride]
-                });
+        for (n, &word) in src.iter().enumerate() {
+            if word == 0 {
+                continue;
+            }
+            let (w, j) = (n % wpr, (n / wpr) % d.ny);
+            // Tiles w·8 .. w·8 + 8 of this row, one per byte of the word.
+            let mut m = 0u64;
+            for b in 0..64 / TILE {
+                m |= (((word >> (b * TILE)) & 0xff != 0) as u64) << b;
+            }
+            let t = w * (64 / TILE);
+            layer[(j / TILE) * tw + t / 64] |= m << (t % 64);
+        }
+    };
+    let layers = bits.par_chunks_mut(tw * td.ny).enumerate();
+    match copy {
+        Some(c) => layers.zip(c.par_chunks_mut(slab)).for_each(|((tz, l), c)| scan(tz, l, Some(c))),
+        None => layers.for_each(|(tz, l)| scan(tz, l, None)),
+    }
+}
+
+/// OR of a per-tile bit set over a box of ±`reach` tiles per axis (wrapping if `periodic`),
+/// axis by axis, in place (`tmp` is scratch).
+fn dilate(bits: &mut [u64], tmp: &mut Vec<u64>, td: Dims, reach: [usize; 3], periodic: bool) {
+    let tw = td.nx.div_ceil(64);
+    let n = td.nx;
+    // x: one tile per round, shifting across words; bits past the last tile stay clear.
+    for row in bits.chunks_mut(tw) {
+        for _ in 0..reach[0] {
+            let first = row[0] & 1;
+            let last = (row[(n - 1) / 64] >> ((n - 1) % 64)) & 1;
+            let mut below = 0u64;
+            for w in 0..tw {
+                let cur = row[w];
+                let above = if w + 1 < tw { row[w + 1] } else { 0 };
+                row[w] = cur | (cur << 1) | (below >> 63) | (cur >> 1) | (above << 63);
+                below = cur;
+            }
+            if n % 64 != 0 {
+                row[tw - 1] &= (1u64 << (n % 64)) - 1;
+            }
+            if periodic {
+                row[0] |= last;
+                row[(n - 1) / 64] |= first << ((n - 1) % 64);
             }
         }
     }
-    cur
+    // y and z: OR of whole rows of tiles.
+    tmp.resize(bits.len(), 0);
+    for (axis, r) in [(1, reach[1]), (2, reach[2])] {
+        if r == 0 {
+            continue;
+        }
+        tmp.copy_from_slice(bits);
+        let (len, stride) = if axis == 1 { (td.ny, tw) } else { (td.nz, tw * td.ny) };
+        let r = r as isize;
+        for (at, out) in bits.chunks_mut(tw).enumerate() {
+            let (p, base) = ((at * tw / stride) % len, at * tw - ((at * tw / stride) % len) * stride);
+            for o in -r..=r {
+                let q = p as isize + o;
+                let q = if periodic { q.rem_euclid(len as isize) } else { q };
+                if q == p as isize || q < 0 || q >= len as isize {
+                    continue;
+                }
+                let src = &tmp[base + q as usize * stride..][..tw];
+                for (a, b) in out.iter_mut().zip(src) {
+                    *a |= b;
+                }
+            }
+        }
+    }
 }
 
 /// Tile ranges (inclusive) covering cells `lo..=hi` on an axis of `n` cells.
@@ -382,5 +435,66 @@ fn tile_spans(lo: isize, hi: isize, n: usize, periodic: bool) -> Vec<(usize, usi
     } else {
         let (a, b) = (lo.max(0), hi.min(n - 1));
         vec![(a as usize / TILE, b as usize / TILE)]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nimbus_core::rng::SplitMix64;
+
+    /// The tile bit sets against a direct count: tile t is set iff a cloud cell lies in a tile
+    /// within ±reach of t (wrapping if periodic).
+    #[test]
+    fn window_tiles_match_direct_dilation() {
+        let mut r = SplitMix64::new(17);
+        for case in 0..40 {
+            let n =
+                [1 + r.next_u64() % 700, 1 + r.next_u64() % 40, 1 + r.next_u64() % 30].map(|v| v as usize);
+            let d = Dims::new(n[0], n[1], n[2], 4.0).unwrap();
+            let td = brick_dims(d, TILE);
+            let mut g = BitGrid::zeros(d);
+            for _ in 0..1 + r.next_u64() % 6 {
+                let c = [d.nx, d.ny, d.nz].map(|m| (r.next_u64() % m as u64) as usize);
+                g.set(c[0], c[1], c[2], true);
+            }
+            let reach = [0, 1, 2, 3].map(|_| (r.next_u64() % 3) as usize);
+            let reach = [reach[0], reach[1], reach[2]];
+            let periodic = case % 2 == 1;
+            let mut bits = vec![0; td.nx.div_ceil(64) * td.ny * td.nz];
+            let mut copy = vec![0; g.words().len()];
+            source_tiles(&g, td, &mut bits, Some(&mut copy));
+            assert_eq!(copy, g.words());
+            dilate(&mut bits, &mut Vec::new(), td, reach, periodic);
+            let holds = |t: [usize; 3]| {
+                (t[2] * TILE..((t[2] + 1) * TILE).min(d.nz)).any(|k| {
+                    (t[1] * TILE..((t[1] + 1) * TILE).min(d.ny))
+                        .any(|j| (t[0] * TILE..((t[0] + 1) * TILE).min(d.nx)).any(|i| g.get(i, j, k)))
+                })
+            };
+            let near = |p: usize, q: usize, m: usize, reach: usize| {
+                let dist = p.abs_diff(q);
+                dist <= reach || (periodic && m - dist <= reach)
+            };
+            for tz in 0..td.nz {
+                for ty in 0..td.ny {
+                    for tx in 0..td.nx {
+                        let want = (0..td.nz).any(|qz| {
+                            near(tz, qz, td.nz, reach[2])
+                                && (0..td.ny).any(|qy| {
+                                    near(ty, qy, td.ny, reach[1])
+                                        && (0..td.nx)
+                                            .any(|qx| near(tx, qx, td.nx, reach[0]) && holds([qx, qy, qz]))
+                                })
+                        });
+                        assert_eq!(
+                            tile_bit(&bits, td, tx, ty, tz),
+                            want,
+                            "case {case} tile ({tx},{ty},{tz})"
+                        );
+                    }
+                }
+            }
+        }
     }
 }

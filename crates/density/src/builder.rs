@@ -177,84 +177,99 @@ impl DensityBuilder {
     /// dirty. `window`, if given, says which tiles' source windows may hold cloud.
     fn compute_tiles(&mut self, src: &Source, dirty: &[bool], window: Option<&[u64]>) -> usize {
         let d = self.grid.dims;
-        let td = self.tdims;
-        let brick = self.occ.brick;
-        let bd = self.occ.bdims;
+        let (td, bd, brick) = (self.tdims, self.occ.bdims, self.occ.brick);
         let per_tile = TILE / brick;
-        let compiled = &self.compiled;
+        let job = Tiles { d, td, bd, brick, compiled: &self.compiled, src, dirty, window };
         self.grid
             .data
             .par_chunks_mut(TILE * d.nx * d.ny)
             .zip(self.occ.max.par_chunks_mut(per_tile * bd.nx * bd.ny))
             .zip(self.tile_nz.par_chunks_mut(td.nx * td.ny))
             .enumerate()
-            .map(|(tz, ((data, maj), nz))| {
-                let mut scratch = None;
-                let mut count = 0;
-                for ty in 0..td.ny {
-                    for tx in 0..td.nx {
-                        let t = ty * td.nx + tx;
-                        if !dirty[td.index(tx, ty, tz)] {
-                            continue;
-                        }
-                        count += 1;
-                        let (x0, y0, z0) = (tx * TILE, ty * TILE, tz * TILE);
-                        let (xn, yn, zn) =
-                            ((d.nx - x0).min(TILE), (d.ny - y0).min(TILE), (d.nz - z0).min(TILE));
-                        let s = scratch.get_or_insert_with(|| compiled.scratch());
-                        let any = window.is_none_or(|w| tile_bit(w, td, tx, ty, tz))
-                            && compiled.tile(src, x0, y0, z0, s);
-                        let bricks = (xn.div_ceil(brick), yn.div_ceil(brick), zn.div_ceil(brick));
-                        if !any {
-                            if nz[t] {
-                                for z in 0..zn {
-                                    for y in 0..yn {
-                                        let at = (z * d.ny + y0 + y) * d.nx + x0;
-                                        data[at..at + xn].fill(0.0);
-                                    }
-                                }
-                                for bz in 0..bricks.2 {
-                                    for by in 0..bricks.1 {
-                                        let at = (bz * bd.ny + ty * per_tile + by) * bd.nx + tx * per_tile;
-                                        maj[at..at + bricks.0].fill(0.0);
-                                    }
-                                }
-                                nz[t] = false;
-                            }
-                            continue;
-                        }
-                        // Interior cells are extended-tile entries 1..=8 per axis.
+            .map(|(tz, ((data, maj), nz))| job.slab(tz, data, maj, nz))
+            .sum()
+    }
+}
+
+/// The tiles of one rebuild or update: what every slab task reads.
+struct Tiles<'a> {
+    d: Dims,
+    td: Dims,
+    bd: Dims,
+    brick: usize,
+    compiled: &'a Compiled,
+    src: &'a Source<'a>,
+    dirty: &'a [bool],
+    window: Option<&'a [u64]>,
+}
+
+impl Tiles<'_> {
+    /// Recompute the dirty tiles of slab `tz` (its density rows, brick majorants and tile flags).
+    fn slab(&self, tz: usize, data: &mut [f32], maj: &mut [f32], nz: &mut [bool]) -> usize {
+        let Tiles { d, td, bd, brick, compiled, src, dirty, window } = *self;
+        let per_tile = TILE / brick;
+        let mut scratch = None;
+        let mut count = 0;
+        for ty in 0..td.ny {
+            for tx in 0..td.nx {
+                let t = ty * td.nx + tx;
+                if !dirty[td.index(tx, ty, tz)] {
+                    continue;
+                }
+                count += 1;
+                let (x0, y0, z0) = (tx * TILE, ty * TILE, tz * TILE);
+                let (xn, yn, zn) = ((d.nx - x0).min(TILE), (d.ny - y0).min(TILE), (d.nz - z0).min(TILE));
+                let s = scratch.get_or_insert_with(|| compiled.scratch());
+                let any =
+                    window.is_none_or(|w| tile_bit(w, td, tx, ty, tz)) && compiled.tile(src, x0, y0, z0, s);
+                let bricks = (xn.div_ceil(brick), yn.div_ceil(brick), zn.div_ceil(brick));
+                if !any {
+                    if nz[t] {
                         for z in 0..zn {
                             for y in 0..yn {
                                 let at = (z * d.ny + y0 + y) * d.nx + x0;
-                                compiled.row_into(s, z + 1, y + 1, 1, &mut data[at..at + xn]);
+                                data[at..at + xn].fill(0.0);
                             }
                         }
-                        // Majorant of each brick: its cells dilated by one, clipped to the grid,
-                        // in extended coordinates (cell c ↔ entry c − c0 + 1).
-                        let ext = |r: std::ops::Range<usize>, c0: usize| r.start + 1 - c0..r.end + 1 - c0;
                         for bz in 0..bricks.2 {
                             for by in 0..bricks.1 {
-                                let (gy, gz) = (ty * per_tile + by, tz * per_tile + bz);
-                                let col = compiled.column_max(
-                                    s,
-                                    ext(dilated(gz, brick, d.nz), z0),
-                                    ext(dilated(gy, brick, d.ny), y0),
-                                );
-                                for bx in 0..bricks.0 {
-                                    let gx = tx * per_tile + bx;
-                                    let m =
-                                        crate::occupancy::slice_max(&col[ext(dilated(gx, brick, d.nx), x0)]);
-                                    maj[(bz * bd.ny + gy) * bd.nx + gx] = inflate(m);
-                                }
+                                let at = (bz * bd.ny + ty * per_tile + by) * bd.nx + tx * per_tile;
+                                maj[at..at + bricks.0].fill(0.0);
                             }
                         }
-                        nz[t] = true;
+                        nz[t] = false;
+                    }
+                    continue;
+                }
+                // Interior cells are extended-tile entries 1..=8 per axis.
+                for z in 0..zn {
+                    for y in 0..yn {
+                        let at = (z * d.ny + y0 + y) * d.nx + x0;
+                        compiled.row_into(s, z + 1, y + 1, 1, &mut data[at..at + xn]);
                     }
                 }
-                count
-            })
-            .sum()
+                // Majorant of each brick: its cells dilated by one, clipped to the grid,
+                // in extended coordinates (cell c ↔ entry c − c0 + 1).
+                let ext = |r: std::ops::Range<usize>, c0: usize| r.start + 1 - c0..r.end + 1 - c0;
+                for bz in 0..bricks.2 {
+                    for by in 0..bricks.1 {
+                        let (gy, gz) = (ty * per_tile + by, tz * per_tile + bz);
+                        let col = compiled.column_max(
+                            s,
+                            ext(dilated(gz, brick, d.nz), z0),
+                            ext(dilated(gy, brick, d.ny), y0),
+                        );
+                        for bx in 0..bricks.0 {
+                            let gx = tx * per_tile + bx;
+                            let m = col.max(ext(dilated(gx, brick, d.nx), x0));
+                            maj[(bz * bd.ny + gy) * bd.nx + gx] = inflate(m);
+                        }
+                    }
+                }
+                nz[t] = true;
+            }
+        }
+        count
     }
 }
 

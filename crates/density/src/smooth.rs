@@ -556,13 +556,14 @@ impl Compiled {
         }
     }
 
-    /// Per x entry, the largest density over extended-tile rows zs × ys.
+    /// Per x entry, the largest value over extended-tile rows zs × ys (counts for box kernels,
+    /// densities otherwise); [`Column::max`] turns a range of it into a density.
     pub fn column_max(
         &self,
         s: &Scratch,
         zs: std::ops::Range<usize>,
         ys: std::ops::Range<usize>,
-    ) -> [f32; X] {
+    ) -> Column<'_> {
         if s.is_count {
             let mut col = [0i16; XB];
             for z in zs {
@@ -572,7 +573,7 @@ impl Compiled {
                     }
                 }
             }
-            std::array::from_fn(|e| self.lut[col[e].max(0) as usize])
+            Column::Counts(col, &self.lut)
         } else {
             let mut col = [0.0f32; X];
             for z in zs {
@@ -582,7 +583,7 @@ impl Compiled {
                     }
                 }
             }
-            col
+            Column::Densities(col)
         }
     }
 
@@ -639,6 +640,25 @@ fn xsum(w: &[f32], v: impl Fn(usize) -> f32) -> f32 {
         a += wd * v(d);
     }
     a
+}
+
+/// Column maxima of an extended tile (see [`Compiled::column_max`]).
+pub(crate) enum Column<'a> {
+    /// Box kernels: counts, and count → density (increasing, so the largest count gives the
+    /// largest density).
+    Counts([i16; XB], &'a [f32]),
+    Densities([f32; X]),
+}
+
+impl Column<'_> {
+    /// The largest density over entries `xs`.
+    #[inline]
+    pub fn max(&self, xs: std::ops::Range<usize>) -> f32 {
+        match self {
+            Column::Counts(c, lut) => lut[c[xs].iter().copied().max().unwrap_or(0).max(0) as usize],
+            Column::Densities(v) => crate::occupancy::slice_max(&v[xs]),
+        }
+    }
 }
 
 /// Per-task buffers of a tile computation (a few KiB, cache-resident).

@@ -142,6 +142,11 @@ fn target(label: &str, n: usize) -> &'static str {
 
 /// Print the light benchmark table. `sizes` are grid edges (e.g. 128, 256).
 pub fn run_bench_sizes(sizes: &[usize], threads: &[usize]) -> Result<()> {
+    run_bench_filtered(sizes, threads, None)
+}
+
+/// [`run_bench_sizes`] for only the configurations whose label contains `filter`.
+pub fn run_bench_filtered(sizes: &[usize], threads: &[usize], filter: Option<&str>) -> Result<()> {
     let entries = light_entries();
     let cat = nimbus_core::Catalog::new(nimbus_core::PluginKind::LightModel, entries);
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
@@ -160,6 +165,9 @@ pub fn run_bench_sizes(sizes: &[usize], threads: &[usize]) -> Result<()> {
             100.0 * occ
         );
         for (label, name, kv) in configs() {
+            if filter.is_some_and(|f| !label.contains(f)) {
+                continue;
+            }
             let mut p = Params::new();
             for (k, v) in kv {
                 p.insert(k, Value::Text(v.into()));

@@ -12,6 +12,7 @@ pub mod march;
 pub mod mc;
 mod models;
 pub mod sky;
+pub mod skyaxis;
 pub mod sweep;
 
 pub mod bench;

@@ -66,6 +66,24 @@ pub fn occluded(
     sky: &mut [f32],
     dir: Option<[&mut [f32]; 3]>,
 ) -> Result<()> {
+    if dirs == 6 {
+        let g = scene.phase.mean_cosine().abs();
+        let m = scene.medium.sigma_t;
+        super::skyaxis::axis_sky(&scene.density, &scene.occupancy, m, kappa, g, sky, dir);
+        return Ok(());
+    }
+    occluded_sweep(scene, dirs, kappa, sky, dir)
+}
+
+/// [`occluded`] by one plane sweep per direction of the quadrature (any quadrature; the
+/// reference for the six-direction brick kernel).
+pub fn occluded_sweep(
+    scene: &VolumeScene,
+    dirs: usize,
+    kappa: f32,
+    sky: &mut [f32],
+    dir: Option<[&mut [f32]; 3]>,
+) -> Result<()> {
     let quad = lebedev(dirs)?;
     match dir {
         None => {

@@ -1,0 +1,365 @@
+//! The six-direction (axis) sky quadrature, computed brick by brick.
+//!
+//! Along a grid axis a cell's ray toward the sky runs through cell centres, so its optical
+//! depth needs no resampling: τ(k) = σ_t·h·(ρ_k/2 + Σ_{m>k} ρ_m) — the trapezoid between
+//! centres plus the clamped (constant) outer half cell, which is what the plane sweep computes
+//! for an axis direction, up to rounding. Empty bricks hold no density (the occupancy is a
+//! dilated majorant), so the sum entering a brick through each of its six faces is the sum of
+//! the column sums of the occupied bricks in its line. Each occupied brick is then finished in
+//! cache: six τ fields by local running sums, six exponentials, and the sky with its first
+//! moment written once. Cost O(occupied cells) — no work at all in empty space — and every
+//! brick is independent, so the result does not depend on the thread count.
+
+use super::sweep::{flush, transmittance};
+use nimbus_density::{DensityGrid, Occupancy};
+use rayon::prelude::*;
+
+const NONE: u32 = u32::MAX;
+
+/// A brick edge: a compile-time constant for the common sizes (fixed-length, fully vectorised
+/// loops), or a run-time value for any other.
+trait Edge: Copy + Send + Sync {
+    fn get(self) -> usize;
+}
+
+#[derive(Clone, Copy)]
+struct Fixed<const B: usize>;
+
+impl<const B: usize> Edge for Fixed<B> {
+    #[inline(always)]
+    fn get(self) -> usize {
+        B
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Any(usize);
+
+impl Edge for Any {
+    #[inline(always)]
+    fn get(self) -> usize {
+        self.0
+    }
+}
+
+/// Fill `sky` with the average of e^(−κτ) over the six axis directions (weights 1/6) on the cells
+/// of occupied bricks, and with `dir` the first moment 3·Σ w·T·ω' scaled so sky − ḡ·|dir| ≥ 0
+/// (`g_abs` = |ḡ|). Cells of empty bricks are not written.
+pub fn axis_sky(
+    grid: &DensityGrid,
+    occ: &Occupancy,
+    sigma_t: f32,
+    kappa: f32,
+    g_abs: f32,
+    sky: &mut [f32],
+    dir: Option<[&mut [f32]; 3]>,
+) {
+    let d = grid.dims;
+    assert_eq!(sky.len(), d.cells(), "sky output of the wrong size");
+    let h = grid.bbox.cell_size(d).to_array();
+    let b = occ.brick.max(1);
+    let mut k = Kernel {
+        grid,
+        occ,
+        slots: Vec::new(),
+        list: Vec::new(),
+        faces: Vec::new(),
+        scale: std::array::from_fn(|a| sigma_t * kappa * h[a]),
+        g_abs,
+    };
+    match b {
+        4 => k.run(Fixed::<4>, sky, dir),
+        8 => k.run(Fixed::<8>, sky, dir),
+        16 => k.run(Fixed::<16>, sky, dir),
+        _ => k.run(Any(b), sky, dir),
+    }
+}
+
+struct Kernel<'a> {
+    grid: &'a DensityGrid,
+    occ: &'a Occupancy,
+    /// Slot of every brick in `list` (NONE: empty).
+    slots: Vec<u32>,
+    /// Occupied bricks (flat brick index).
+    list: Vec<usize>,
+    /// Per slot, 9 faces of b² values: column sums along x, y, z (transverse index (k, j),
+    /// (k, i), (j, i)), then the sums entering from the low and high side of x, y, z.
+    faces: Vec<f32>,
+    /// σ_t·κ·h per axis.
+    scale: [f32; 3],
+    g_abs: f32,
+}
+
+type Outs<'s> = [Option<&'s mut [f32]>; 3];
+
+impl Kernel<'_> {
+    fn run<E: Edge>(&mut self, e: E, sky: &mut [f32], dir: Option<[&mut [f32]; 3]>) {
+        let bd = self.occ.bdims;
+        self.slots = vec![NONE; bd.cells()];
+        for (i, m) in self.occ.max.iter().enumerate() {
+            if *m > 0.0 {
+                self.slots[i] = self.list.len() as u32;
+                self.list.push(i);
+            }
+        }
+        if self.list.is_empty() {
+            return;
+        }
+        let b = e.get();
+        let bb = b * b;
+        // Column sums of every occupied brick.
+        let mut faces = vec![0.0; self.list.len() * 9 * bb];
+        faces.par_chunks_mut(9 * bb).zip(&self.list).for_each(|(f, &i)| {
+            let mut rho = vec![0.0; bb * b];
+            self.load(e, i, &mut rho);
+            column_sums(e, &rho, f);
+        });
+        self.entries(bb, &mut faces);
+        self.faces = faces;
+
+        // Each layer of bricks along z is one task: disjoint output slabs.
+        let d = self.grid.dims;
+        let layer = b * d.nx * d.ny;
+        let directional = dir.is_some();
+        let [dx, dy, dz] = match dir {
+            Some(o) => o.map(Some),
+            None => [None, None, None],
+        };
+        fn split(o: Option<&mut [f32]>, layer: usize, layers: usize) -> Vec<Option<&mut [f32]>> {
+            match o {
+                Some(s) => s.chunks_mut(layer).map(Some).collect(),
+                None => (0..layers).map(|_| None).collect(),
+            }
+        }
+        let (lx, ly, lz) = (split(dx, layer, bd.nz), split(dy, layer, bd.nz), split(dz, layer, bd.nz));
+        let tasks: Vec<(usize, &mut [f32], Outs)> = sky
+            .chunks_mut(layer)
+            .zip(lx.into_iter().zip(ly).zip(lz))
+            .enumerate()
+            .map(|(bk, (s, ((x, y), z)))| (bk, s, [x, y, z]))
+            .collect();
+        let this = &*self;
+        tasks.into_par_iter().for_each(|(bk, s_out, mut d_out)| {
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2. No FMA is enabled, so results are bit-identical to
+                // the portable path.
+                return unsafe { this.layer_avx2(e, bk, s_out, &mut d_out, directional) };
+            }
+            this.layer(e, bk, s_out, &mut d_out, directional)
+        });
+    }
+
+    /// Density of brick `i` into a full b³ cube (x fastest), zero beyond the grid.
+    #[inline(always)]
+    fn load<E: Edge>(&self, e: E, i: usize, rho: &mut [f32]) {
+        let (b, bd, d) = (e.get(), self.occ.bdims, self.grid.dims);
+        let c = [i % bd.nx, (i / bd.nx) % bd.ny, i / (bd.nx * bd.ny)];
+        let n = d.as_array();
+        let ext: [usize; 3] = std::array::from_fn(|a| b.min(n[a] - c[a] * b));
+        if ext != [b, b, b] {
+            rho.fill(0.0);
+        }
+        for kk in 0..ext[2] {
+            for jj in 0..ext[1] {
+                let row = d.index(c[0] * b, c[1] * b + jj, c[2] * b + kk);
+                let x = (kk * b + jj) * b;
+                copy_row(e, &mut rho[x..], &self.grid.data[row..], ext[0]);
+            }
+        }
+    }
+
+    /// Sums entering each occupied brick from either side of each axis: running sums of the
+    /// column sums along every line of bricks.
+    fn entries(&self, bb: usize, faces: &mut [f32]) {
+        let bd = self.occ.bdims;
+        let bn = bd.as_array();
+        let mut run = vec![0.0f32; bb];
+        for a in 0..3 {
+            let (u, v) = match a {
+                0 => (1, 2),
+                1 => (0, 2),
+                _ => (0, 1),
+            };
+            for lv in 0..bn[v] {
+                for lu in 0..bn[u] {
+                    let at = |l: usize| {
+                        let mut c = [0; 3];
+                        c[a] = l;
+                        c[u] = lu;
+                        c[v] = lv;
+                        self.slots[bd.index(c[0], c[1], c[2])]
+                    };
+                    for side in 0..2 {
+                        run.fill(0.0);
+                        for step in 0..bn[a] {
+                            let l = if side == 1 { bn[a] - 1 - step } else { step };
+                            let s = at(l);
+                            if s == NONE {
+                                continue;
+                            }
+                            let base = s as usize * 9 * bb;
+                            let (cols, entries) = faces[base..base + 9 * bb].split_at_mut(3 * bb);
+                            entries[(2 * a + side) * bb..(2 * a + side + 1) * bb].copy_from_slice(&run);
+                            for (r, c) in run.iter_mut().zip(&cols[a * bb..(a + 1) * bb]) {
+                                *r += c;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn layer_avx2<E: Edge>(&self, e: E, bk: usize, s_out: &mut [f32], d_out: &mut Outs, dir: bool) {
+        self.layer(e, bk, s_out, d_out, dir)
+    }
+
+    /// Every occupied brick of brick layer `bk`: six τ fields, their exponentials, the sky and
+    /// its moment, written into this layer's output slabs.
+    #[inline(always)]
+    fn layer<E: Edge>(&self, e: E, bk: usize, s_out: &mut [f32], d_out: &mut Outs, directional: bool) {
+        let (b, bd, d) = (e.get(), self.occ.bdims, self.grid.dims);
+        let (bb, cube) = (b * b, b * b * b);
+        let mut rho = vec![0.0f32; cube];
+        let mut t = vec![0.0f32; 6 * cube];
+        let mut acc = vec![0.0f32; bb];
+        let n = d.as_array();
+        for bj in 0..bd.ny {
+            for bi in 0..bd.nx {
+                let brick = bd.index(bi, bj, bk);
+                let slot = self.slots[brick];
+                if slot == NONE {
+                    continue;
+                }
+                let f0 = slot as usize * 9 * bb;
+                let face = |f: usize| &self.faces[f0 + f * bb..f0 + (f + 1) * bb];
+                self.load(e, brick, &mut rho);
+                // τ toward the low (side 0) and high (side 1) end of each axis. Zero padding
+                // beyond the grid adds nothing to the running sums.
+                for side in 0..2 {
+                    let order = |step: usize| if side == 1 { b - 1 - step } else { step };
+                    let out = &mut t[side * cube..(side + 1) * cube];
+                    let fx = face(3 + side);
+                    for r in 0..bb {
+                        let mut ac = fx[r];
+                        let row = &rho[r * b..(r + 1) * b];
+                        let o = &mut out[r * b..(r + 1) * b];
+                        for step in 0..b {
+                            let ii = order(step);
+                            o[ii] = self.scale[0] * (0.5 * row[ii] + ac).min(1e30);
+                            ac += row[ii];
+                        }
+                    }
+                    acc.copy_from_slice(face(5 + side));
+                    let out = &mut t[(2 + side) * cube..(3 + side) * cube];
+                    for kk in 0..b {
+                        let ac = &mut acc[kk * b..(kk + 1) * b];
+                        for step in 0..b {
+                            let x = (kk * b + order(step)) * b;
+                            axis_row(self.scale[1], &rho[x..x + b], ac, &mut out[x..x + b]);
+                        }
+                    }
+                    acc.copy_from_slice(face(7 + side));
+                    let out = &mut t[(4 + side) * cube..(5 + side) * cube];
+                    for step in 0..b {
+                        let kk = order(step);
+                        for jj in 0..b {
+                            let x = (kk * b + jj) * b;
+                            let ac = &mut acc[jj * b..(jj + 1) * b];
+                            axis_row(self.scale[2], &rho[x..x + b], ac, &mut out[x..x + b]);
+                        }
+                    }
+                }
+                for v in t.iter_mut() {
+                    *v = transmittance(*v);
+                }
+                combine(&mut t, cube, self.g_abs, directional);
+                // Rows out; indices inside this layer's slab (which starts at z = bk·b).
+                let ext: [usize; 3] = std::array::from_fn(|a| b.min(n[a] - [bi, bj, bk][a] * b));
+                for kk in 0..ext[2] {
+                    for jj in 0..ext[1] {
+                        let row = d.index(bi * b, bj * b + jj, kk);
+                        let x = (kk * b + jj) * b;
+                        copy_row(e, &mut s_out[row..], &t[x..], ext[0]);
+                        for (q, o) in d_out.iter_mut().enumerate() {
+                            if let Some(o) = o {
+                                copy_row(e, &mut o[row..], &t[x + (q + 1) * cube..], ext[0]);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Copy `len` ≤ b values; a fixed-length copy (inlined, no library call) for a whole row.
+#[inline(always)]
+fn copy_row<E: Edge>(e: E, dst: &mut [f32], src: &[f32], len: usize) {
+    let b = e.get();
+    if len == b {
+        dst[..b].copy_from_slice(&src[..b]);
+    } else {
+        dst[..len].copy_from_slice(&src[..len]);
+    }
+}
+
+/// Column sums of a b³ cube along x, y and z into the first three faces of `f`.
+#[inline(always)]
+fn column_sums<E: Edge>(e: E, rho: &[f32], f: &mut [f32]) {
+    let b = e.get();
+    let bb = b * b;
+    let (cx, rest) = f.split_at_mut(bb);
+    let (cy, rest) = rest.split_at_mut(bb);
+    let cz = &mut rest[..bb];
+    for kk in 0..b {
+        for jj in 0..b {
+            let row = &rho[(kk * b + jj) * b..(kk * b + jj + 1) * b];
+            cx[kk * b + jj] = row.iter().sum();
+            for (c, r) in cy[kk * b..(kk + 1) * b].iter_mut().zip(row) {
+                *c += r;
+            }
+            for (c, r) in cz[jj * b..(jj + 1) * b].iter_mut().zip(row) {
+                *c += r;
+            }
+        }
+    }
+}
+
+/// One row of a running sum across rows: τ = s·(ρ/2 + acc), then acc += ρ.
+#[inline(always)]
+fn axis_row(s: f32, rho: &[f32], acc: &mut [f32], out: &mut [f32]) {
+    for ((o, a), &r) in out.iter_mut().zip(acc.iter_mut()).zip(rho) {
+        *o = s * (0.5 * r + *a).min(1e30);
+        *a += r;
+    }
+}
+
+/// Six transmittances per cell (x low, x high, y low, …, in six blocks of `cube`) to, in the
+/// first four blocks: sky = (1/6)·Σ T, and the moment 3·(1/6)·Σ T·ω' (ω' = ±axis, the
+/// direction the sky is seen in), scaled so sky − |ḡ|·|moment| ≥ 0. A flat loop (vectorised).
+#[inline(always)]
+fn combine(t: &mut [f32], cube: usize, g_abs: f32, directional: bool) {
+    let (s_x, rest) = t.split_at_mut(2 * cube);
+    let (s_y, s_z) = rest.split_at_mut(2 * cube);
+    let (x0, x1) = s_x.split_at_mut(cube);
+    let (y0, y1) = s_y.split_at_mut(cube);
+    let (z0, z1) = s_z[..2 * cube].split_at_mut(cube);
+    for i in 0..cube {
+        let (a0, a1, b0, b1, c0, c1) = (x0[i], x1[i], y0[i], y1[i], z0[i], z1[i]);
+        let sk = flush(((a0 + a1) + (b0 + b1) + (c0 + c1)) * (1.0 / 6.0));
+        x0[i] = sk;
+        if directional {
+            let m = [0.5 * (a1 - a0), 0.5 * (b1 - b0), 0.5 * (c1 - c0)];
+            let len = g_abs * (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
+            let sc = if len > sk { sk / len } else { 1.0 };
+            let tiny = |v: f32| flush(v.abs()).copysign(v) * sc;
+            x1[i] = tiny(m[0]);
+            y0[i] = tiny(m[1]);
+            y1[i] = tiny(m[2]);
+        }
+    }
+}

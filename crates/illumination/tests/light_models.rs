@@ -464,9 +464,15 @@ fn white_furnace_sky_is_one() {
 fn results_do_not_depend_on_thread_count() {
     let dims = Dims::new(48, 40, 44, 4.0).unwrap();
     let scene = random_scene(41, dims, 8.0, Vec3::new(-0.4, 0.5, 0.77));
-    for (name, kv) in
-        [("single", vec![]), ("single", vec![("integrator", "sweep")]), ("mfs", vec![]), ("octaves", vec![])]
-    {
+    // Split every sweep over the threads (by default only planes of 512² cells are).
+    light::sweep::set_min_split_area(0);
+    for (name, kv) in [
+        ("single", vec![]),
+        ("single", vec![("integrator", "sweep")]),
+        ("mfs", vec![]),
+        ("mfs", vec![("sky", "none")]),
+        ("octaves", vec![]),
+    ] {
         let m = model(name, &kv);
         let run = |t: usize| {
             rayon::ThreadPoolBuilder::new()
@@ -478,6 +484,7 @@ fn results_do_not_depend_on_thread_count() {
         let (a, b, c) = (run(1), run(2), run(3));
         assert!(a == b && b == c, "{name} {kv:?} differs across thread counts");
     }
+    light::sweep::set_min_split_area(light::sweep::MIN_SPLIT_AREA);
 }
 
 #[test]

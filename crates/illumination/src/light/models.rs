@@ -46,18 +46,39 @@ impl SkyTerm {
         matches!(self, SkyTerm::Occluded { directional: true, .. })
     }
     fn fill(&self, scene: &VolumeScene, out: &mut LightVolume) -> Result<()> {
+        self.fill_channels(scene, &mut out.sky, &mut out.sky_dir)
+    }
+    fn fill_channels(&self, scene: &VolumeScene, sky: &mut [f32], sky_dir: &mut [Vec<f32>; 3]) -> Result<()> {
         match *self {
             SkyTerm::None => Ok(()),
             SkyTerm::Unoccluded => {
-                sky::unoccluded(scene, &mut out.sky);
+                sky::unoccluded(scene, sky);
                 Ok(())
             }
             SkyTerm::Occluded { dirs, kappa, directional } => {
-                let [x, y, z] = &mut out.sky_dir;
+                let [x, y, z] = sky_dir;
                 let dir = directional.then_some([x.as_mut_slice(), y.as_mut_slice(), z.as_mut_slice()]);
-                sky::occluded(scene, dirs, kappa, &mut out.sky, dir)
+                sky::occluded(scene, dirs, kappa, sky, dir)
             }
         }
+    }
+}
+
+/// Run the sun pass `sun` and fill the sky channels. The six-direction sky (a parallel brick
+/// kernel) runs beside a single-worker sun sweep: two coarse tasks instead of a sweep whose
+/// workers meet at a barrier every plane. Results do not depend on which runs where.
+fn sun_and_sky(
+    scene: &VolumeScene,
+    term: SkyTerm,
+    sky: &mut [f32],
+    sky_dir: &mut [Vec<f32>; 3],
+    sun: impl FnOnce() + Send,
+) -> Result<()> {
+    if matches!(term, SkyTerm::Occluded { dirs: 6, .. }) && rayon::current_num_threads() > 1 {
+        rayon::join(|| sweep::serial(sun), || term.fill_channels(scene, sky, sky_dir)).1
+    } else {
+        sun();
+        term.fill_channels(scene, sky, sky_dir)
     }
 }
 
@@ -204,8 +225,10 @@ impl LightModel for Single {
         stale: Option<&Occupancy>,
     ) -> Result<()> {
         prepare(scene, out, [true, false, self.sky.channel(), self.sky.directional()], stale)?;
-        sun_channels(scene, self.integrator, |tau| [transmittance(tau)], [&mut out.sun]);
-        self.sky.fill(scene, out)
+        let LightVolume { sun, sky, sky_dir, .. } = out;
+        sun_and_sky(scene, self.sky, sky, sky_dir, || {
+            sun_channels(scene, self.integrator, |tau| [transmittance(tau)], [sun])
+        })
     }
 }
 
@@ -263,8 +286,9 @@ impl LightModel for Mfs {
         prepare(scene, out, [true, false, self.sky.channel(), self.sky.directional()], stale)?;
         let c = self.gain(scene);
         let flush = sweep::flush;
-        let outs = [out.sun.as_mut_slice()];
-        match self.form {
+        let LightVolume { sun, sky, sky_dir, .. } = out;
+        let outs = [sun.as_mut_slice()];
+        let sun_pass = || match self.form {
             MfsForm::Exact => {
                 // I = e^(−(1−c)·τ): sweep the effective optical depth (bilinear resampling of
                 // τ_eff, additive, no exponential per step) and exponentiate once per
@@ -293,8 +317,8 @@ impl LightModel for Mfs {
                     accumulate: false,
                 },
             ),
-        }
-        self.sky.fill(scene, out)
+        };
+        sun_and_sky(scene, self.sky, sky, sky_dir, sun_pass)
     }
 }
 

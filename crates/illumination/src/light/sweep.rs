@@ -20,6 +20,17 @@ use nimbus_core::Dims;
 use nimbus_density::{DensityGrid, Occupancy};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+/// Smallest plane (cells) whose sweep is split over the rayon threads, by default.
+pub const MIN_SPLIT_AREA: usize = 512 * 512;
+
+static SPLIT_AREA: AtomicUsize = AtomicUsize::new(MIN_SPLIT_AREA);
+
+/// Set the smallest plane area whose sweeps are split over the threads (process-wide; for
+/// tests and benchmarks of the multi-worker path — results are the same either way).
+pub fn set_min_split_area(cells: usize) {
+    SPLIT_AREA.store(cells, Ordering::Relaxed);
+}
+
 /// Values this small are flushed to zero so thick cloud never produces denormals.
 pub const FLUSH: f32 = 1e-30;
 
@@ -323,9 +334,15 @@ pub fn sweep_grid<F, E, const N: usize>(
     let rho_p = [Shared::new(&mut rho[0]), Shared::new(&mut rho[1]), Shared::new(&mut rho[2])];
     let outs_p: [Shared; N] = spec.outs.map(Shared::new);
 
-    let area = (g.nu * g.nv) as f64;
-    let threads =
-        if area * (last + 1) as f64 >= 65536.0 { rayon::current_num_threads().clamp(1, 16) } else { 1 };
+    let area = g.nu * g.nv;
+    // Workers meet at a barrier every plane: measured slower than one worker at 128³ and 256³
+    // on this 2-core machine (idle and loaded: a descheduled partner stalls every plane), so
+    // only planes of at least 512² cells are split.
+    let threads = if area >= SPLIT_AREA.load(Ordering::Relaxed) && !SERIAL.with(|s| s.get()) {
+        rayon::current_num_threads().clamp(1, 16)
+    } else {
+        1
+    };
     let barrier = SpinBarrier::new(threads);
     let run =
         |wk: usize| ctx.worker(wk, threads, &barrier, &state_p, &rho_p, &outs_p, &spec.step, &spec.emit);
@@ -343,6 +360,21 @@ pub fn sweep_grid<F, E, const N: usize>(
     for b in state.into_iter().chain(rho) {
         recycle(b);
     }
+}
+
+thread_local! {
+    /// Set while [`serial`] runs: sweeps on this thread use one worker.
+    static SERIAL: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Run `f` with every sweep it starts on this thread single-threaded — for a sweep that runs
+/// beside other work (e.g. the sun pass beside the sky term in a `rayon::join`), where a
+/// second sweep worker would only compete for the same cores. Results are the same.
+pub fn serial<R>(f: impl FnOnce() -> R) -> R {
+    let old = SERIAL.with(|s| s.replace(true));
+    let r = f();
+    SERIAL.with(|s| s.set(old));
+    r
 }
 
 thread_local! {

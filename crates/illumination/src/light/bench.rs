@@ -91,13 +91,28 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Median milliseconds of `f`, with fewer repetitions for slow work.
-fn time_ms(mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+/// CPU time of every thread of this process so far, in ms (Linux schedstat; 0 elsewhere). On a
+/// shared machine this, unlike wall time, does not count time the threads spent descheduled.
+pub fn process_cpu_ms() -> f64 {
+    let mut ns = 0u64;
+    if let Ok(dir) = std::fs::read_dir("/proc/self/task") {
+        for t in dir.flatten() {
+            if let Ok(s) = std::fs::read_to_string(t.path().join("schedstat")) {
+                ns += s.split_whitespace().next().and_then(|v| v.parse().ok()).unwrap_or(0);
+            }
+        }
+    }
+    ns as f64 * 1e-6
+}
+
+/// Median wall and CPU milliseconds of `f`, with fewer repetitions for slow work.
+fn time_ms(mut f: impl FnMut() -> Result<()>) -> Result<(f64, f64)> {
     let t = Instant::now();
+    let c = process_cpu_ms();
     f()?;
     let first = t.elapsed().as_secs_f64() * 1e3;
     if first > 1000.0 {
-        return Ok(first);
+        return Ok((first, process_cpu_ms() - c));
     }
     let reps = if first > 300.0 {
         1
@@ -106,13 +121,15 @@ fn time_ms(mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     } else {
         9
     };
-    let mut v = Vec::new();
+    let (mut w, mut cpu) = (Vec::new(), Vec::new());
     for _ in 0..reps {
         let t = Instant::now();
+        let c = process_cpu_ms();
         f()?;
-        v.push(t.elapsed().as_secs_f64() * 1e3);
+        w.push(t.elapsed().as_secs_f64() * 1e3);
+        cpu.push(process_cpu_ms() - c);
     }
-    Ok(median(v))
+    Ok((median(w), median(cpu)))
 }
 
 /// The models and configurations benchmarked: (label, plug-in, parameters).
@@ -126,7 +143,7 @@ fn configs() -> Vec<Config> {
         ("mfs harris, no sky", "mfs", vec![("form", "harris"), ("sky", "none")]),
         ("single exact + sky(14)", "single", vec![]),
         ("mfs, no sky", "mfs", vec![("sky", "none")]),
-        ("mfs + sky(6)", "mfs", vec![("sky_dirs", "6")]),
+        ("mfs (default: sky(6))", "mfs", vec![]),
         ("mfs + sky(14)", "mfs", vec![("sky_dirs", "14")]),
         ("octaves(4) + sky(14)", "octaves", vec![]),
     ]
@@ -136,6 +153,7 @@ fn target(label: &str, n: usize) -> &'static str {
     match (label, n) {
         ("mfs, no sky", 128) => "<= 1 ms",
         ("mfs, no sky", 256) => "<= 4 ms",
+        ("mfs (default: sky(6))", 128) => "~2-3 ms",
         _ => "-",
     }
 }
@@ -152,7 +170,8 @@ pub fn run_bench_filtered(sizes: &[usize], threads: &[usize], filter: Option<&st
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!("light pass per update, blob scene (~15 % cloud), sun (-0.4, 0.5, 0.77), median ms");
     println!("(machine load average at start: {})", load.split_whitespace().next().unwrap_or("?"));
-    println!("{:<24} {:>5} {:>8} {:>10} {:>10}", "model", "grid", "threads", "ms", "target");
+    println!("(ms: wall-clock median; CPU ms: summed over all threads, median)");
+    println!("{:<24} {:>5} {:>8} {:>10} {:>10} {:>10}", "model", "grid", "threads", "ms", "CPU ms", "target");
     for &n in sizes {
         let scene = blob_scene(n, 6, 0.15, 7, Vec3::new(-0.4, 0.5, 0.77))?;
         let occ = scene.occupancy.max.iter().filter(|m| **m > 0.0).count() as f64
@@ -185,13 +204,13 @@ pub fn run_bench_filtered(sizes: &[usize], threads: &[usize], filter: Option<&st
                 // previous buffers (as a frame loop would).
                 let mut cache = LightCache::new(model.clone());
                 let mut version = 0;
-                let ms = pool.install(|| {
+                let (ms, cpu) = pool.install(|| {
                     time_ms(|| {
                         version += 1;
                         cache.update(&scene, version).map(|_| ())
                     })
                 })?;
-                println!("{label:<24} {n:>5} {t:>8} {ms:>10.3} {:>10}", target(label, n));
+                println!("{label:<24} {n:>5} {t:>8} {ms:>10.3} {cpu:>10.3} {:>10}", target(label, n));
             }
         }
         // A cached update with nothing changed.
@@ -203,14 +222,15 @@ pub fn run_bench_filtered(sizes: &[usize], threads: &[usize], filter: Option<&st
             std::hint::black_box(cache.update(&scene, 1)?);
         }
         let ns = t.elapsed().as_secs_f64() * 1e9 / reps as f64;
-        println!("{:<24} {n:>5} {:>8} {:>10.6} {:>10}", "cached, no change", 1, ns * 1e-6, "~0");
+        println!("{:<24} {n:>5} {:>8} {:>10.6} {:>10} {:>10}", "cached, no change", 1, ns * 1e-6, "", "~0");
         let t = Instant::now();
         std::hint::black_box(super::density_fingerprint(&scene.density));
         println!(
-            "{:<24} {n:>5} {:>8} {:>10.3} {:>10}",
+            "{:<24} {n:>5} {:>8} {:>10.3} {:>10} {:>10}",
             "density fingerprint",
             1,
             t.elapsed().as_secs_f64() * 1e3,
+            "",
             "-"
         );
     }

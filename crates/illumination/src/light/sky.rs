@@ -5,8 +5,9 @@
 //! sky(x) ≈ (1/4π) ∫ T(x, ω') dω' — exact for an isotropic phase function or uniform
 //! occlusion; with a lobed phase it ignores the correlation between the lobe and the
 //! occlusion. The integral is a Lebedev quadrature (6, 14 or 26 directions, exact for spherical
-//! harmonics up to degree 3, 5, 7), each direction one plane sweep; the axis directions need no
-//! resampling, so they are exact.
+//! harmonics up to degree 3, 5, 7). The six axis directions need no resampling (exact) and run as
+//! one brick pass over the occupied cells ([`super::skyaxis`]); 14 and 26 directions run one
+//! plane sweep each.
 //!
 //! For multiple scattering (`kappa` < 1) the transmittance is taken with a reduced extinction
 //! κ·σ_t (see [`diffusion_kappa`]): at albedo 1 nothing is lost, κ = 0 and sky(x) = 1 — the

@@ -367,8 +367,8 @@ pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<Strin
     Ok(out)
 }
 
-/// The quick table of the targets: per scene kind at each size, the lit-volume build, the
-/// blend of two lit volumes (the whole-frame pipeline's per-frame light cost) and the default
+/// The quick table of the targets: per scene kind at each size, the lit-volume build (fresh, and
+/// `rebuild` into the previous volume's buffers as the pipeline does), the blend of two lit volumes (the whole-frame pipeline's per-frame light cost) and the default
 /// raster frame, with its error against the converged `march` reference.
 pub fn quick_table(sizes: &[usize], frames: usize) -> Result<String> {
     use crate::raster::Raster;
@@ -382,9 +382,9 @@ pub fn quick_table(sizes: &[usize], frames: usize) -> Result<String> {
     );
     let _ = writeln!(
         out,
-        "| scene | grid | bricks | lit build ms (cpu) | blend ms (cpu) | raster default ms/frame | cpu ms | target | rel. error |"
+        "| scene | grid | bricks | lit build ms (cpu) | rebuild ms (cpu) | blend ms (cpu) | raster default ms/frame | cpu ms | target | rel. error |"
     );
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|");
     let cam = bench_camera(512);
     for &n in sizes {
         for kind in SceneKind::ALL {
@@ -397,7 +397,8 @@ pub fn quick_table(sizes: &[usize], frames: usize) -> Result<String> {
                 },
                 frames,
             )?;
-            let lit = lit.expect("built above");
+            let mut lit = lit.expect("built above");
+            let (rebuild, rebuild_cpu) = timed(|| lit.rebuild(&scene, &light), frames)?;
             // The other endpoint of a blend: the next automaton step's cloud, here the same
             // kind with other blobs (differing occupancy).
             let (scene_b, light_b) = bench_scene_seeded(kind, n, 8)?;
@@ -431,10 +432,11 @@ pub fn quick_table(sizes: &[usize], frames: usize) -> Result<String> {
             };
             let _ = writeln!(
                 out,
-                "| {} | {n}³ | {} | {build:.2} ({}) | {blend:.2} ({}) | {ms:.2} | {} | {target} | {:.2} % |",
+                "| {} | {n}³ | {} | {build:.2} ({}) | {rebuild:.2} ({}) | {blend:.2} ({}) | {ms:.2} | {} | {target} | {:.2} % |",
                 kind.name(),
                 lit.occupied_bricks(),
                 fmt_cpu(build_cpu),
+                fmt_cpu(rebuild_cpu),
                 fmt_cpu(blend_cpu),
                 fmt_cpu(cpu),
                 err * 100.0

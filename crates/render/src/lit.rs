@@ -63,6 +63,37 @@ impl LitVolume {
     /// Pack the scene's extinction and the light volume. The light volume must sit on the density
     /// grid (same dims and box); empty `ms`/`sky` mean zero.
     pub fn build(scene: &VolumeScene, light: &LightVolume) -> Result<LitVolume> {
+        let d = scene.density.dims;
+        let mut lit = LitVolume {
+            dims: d,
+            bbox: scene.density.bbox,
+            cell: Vec3::ONE,
+            inv_cell: Vec3::ONE,
+            nb: [0; 3],
+            table: Vec::new(),
+            pool: Vec::new(),
+            pool_dir: Vec::new(),
+            sun_scale: 0.0,
+            cmax: Vec3A::ZERO,
+            edge: Vec3A::ZERO,
+            bins: Vec::new(),
+            occupied: None,
+            bricks: Vec::new(),
+            src: Vec::new(),
+            bin_mask: Vec::new(),
+        };
+        lit.rebuild(scene, light)?;
+        Ok(lit)
+    }
+
+    /// [`LitVolume::build`] into this volume, reusing its buffers (the pipeline rebuilds once per
+    /// light update; a fresh multi-megabyte pool would pay its page faults every time).
+    ///
+    /// Only occupied bricks cost anything beyond one test per brick: the scene's occupancy
+    /// (4³ bricks, majorant over the brick dilated by one cell, so zero proves our brick's 5³
+    /// samples are empty) rules out the rest, the candidates are checked exactly, and the blocks
+    /// are filled in parallel with clamped index tables instead of per-voxel branches.
+    pub fn rebuild(&mut self, scene: &VolumeScene, light: &LightVolume) -> Result<()> {
         let g = &scene.density;
         let d = g.dims;
         let fix =
@@ -95,91 +126,77 @@ impl LitVolume {
                 .with_help(fix));
             }
         }
+        if g.data.len() != n {
+            return Err(Error::new(format!("density grid holds {} values for {n} cells", g.data.len()))
+                .with_help("build the density grid with DensityGrid::zeros for its dims"));
+        }
         let nb = [d.nx.div_ceil(BRICK), d.ny.div_ceil(BRICK), d.nz.div_ceil(BRICK)];
         let nbricks = nb[0] * nb[1] * nb[2];
+        let occ = &scene.occupancy;
+        let majorants = (occ.brick == BRICK
+            && occ.bdims == Dims { nx: nb[0], ny: nb[1], nz: nb[2] }
+            && occ.max.len() == nbricks)
+            .then_some(&occ.max[..]);
         // A brick is needed when any voxel its samples touch (cells bB..=bB+B, clamped) is non-zero.
-        let occ: Vec<bool> = (0..nbricks)
-            .into_par_iter()
-            .map(|b| {
-                let (bi, bj, bk) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
-                let r = |bb: usize, m: usize| (bb * BRICK)..(bb * BRICK + APRON).min(m);
-                r(bk, d.nz).any(|k| r(bj, d.ny).any(|j| r(bi, d.nx).any(|i| g.data[d.index(i, j, k)] > 0.0)))
-            })
-            .collect();
-        let mut table = vec![EMPTY; nbricks];
-        let mut list = Vec::new();
-        for (b, &o) in occ.iter().enumerate() {
-            if o {
-                table[b] = list.len() as u32;
-                list.push(b);
+        self.bricks.clear();
+        self.bricks.par_extend((0..nbricks as u32).into_par_iter().filter(|&b| {
+            majorants.is_none_or(|m| m[b as usize] > 0.0) && {
+                let ix = Apron::new(b as usize, nb, d);
+                let any = ix.rows().any(|row| slice_max(&g.data[row + ix.x0..row + ix.x1]) > 0.0);
+                any
             }
+        }));
+        self.table.clear();
+        self.table.resize(nbricks, EMPTY);
+        for (q, &b) in self.bricks.iter().enumerate() {
+            self.table[b as usize] = q as u32;
         }
-        let bricks: Vec<u32> = list.iter().map(|&b| b as u32).collect();
+        let m = self.bricks.len();
         let per = if has_dir { 32 } else { 16 };
-        check_memory((list.len() * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
-        let mut pool = vec![Vec4::ZERO; list.len() * BRICK_SAMPLES];
-        let mut pool_dir = vec![Vec4::ZERO; if has_dir { list.len() * BRICK_SAMPLES } else { 0 }];
-        let (st, a) = (scene.medium.sigma_t, scene.medium.albedo);
-        let chan = |v: &Vec<f32>, idx: usize| if v.is_empty() { 0.0 } else { v[idx] };
-        // Finite sun values only (a NaN would poison every pixel through the interpolation).
-        let sun_max = light.sun.iter().copied().filter(|s| s.is_finite()).fold(1.0f32, f32::max);
-        // τ = −ln max(sun, 1e-30) as the reference (finite: at most 69 + ln sun_max), offset by
-        // ln sun_max so it is ≥ 0 for exp_neg.
-        let ln_max = sun_max.ln();
-        let tau = |s: f32| {
-            let s = if s.is_finite() { s } else { 0.0 };
-            (ln_max - s.max(1e-30).ln()).max(0.0)
+        check_memory((m * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
+        self.pool.resize(m * BRICK_SAMPLES, Vec4::ZERO);
+        self.pool_dir.resize(if has_dir { m * BRICK_SAMPLES } else { 0 }, Vec4::ZERO);
+        let k = Fill {
+            sun: &light.sun,
+            ms: &light.ms,
+            sky: &light.sky,
+            dir: [&sd[0], &sd[1], &sd[2]],
+            rho: &g.data,
+            st: scene.medium.sigma_t,
+            a: scene.medium.albedo,
+            nb,
+            d,
         };
-        let mut dir_blocks: Vec<&mut [Vec4]> = pool_dir.chunks_mut(BRICK_SAMPLES).collect();
-        dir_blocks.resize_with(list.len(), || &mut []);
-        pool.par_chunks_mut(BRICK_SAMPLES).zip(dir_blocks.into_par_iter()).zip(list.par_iter()).for_each(
-            |((block, dblock), &b)| {
-                let (bi, bj, bk) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
-                let mut s = 0;
-                for lk in 0..APRON {
-                    let k = (bk * BRICK + lk).min(d.nz - 1);
-                    for lj in 0..APRON {
-                        let j = (bj * BRICK + lj).min(d.ny - 1);
-                        for li in 0..APRON {
-                            let i = (bi * BRICK + li).min(d.nx - 1);
-                            let idx = d.index(i, j, k);
-                            block[s] = Vec4::new(
-                                tau(light.sun[idx]),
-                                a * chan(&light.ms, idx),
-                                a * chan(&light.sky, idx),
-                                st * g.data[idx],
-                            );
-                            if has_dir {
-                                dblock[s] = Vec4::new(a * sd[0][idx], a * sd[1][idx], a * sd[2][idx], 0.0);
-                            }
-                            s += 1;
-                        }
-                    }
+        let sun_max = match (light.ms.is_empty(), light.sky.is_empty()) {
+            (false, false) => k.run::<true, true>(&self.bricks, &mut self.pool, &mut self.pool_dir),
+            (false, true) => k.run::<true, false>(&self.bricks, &mut self.pool, &mut self.pool_dir),
+            (true, false) => k.run::<false, true>(&self.bricks, &mut self.pool, &mut self.pool_dir),
+            (true, true) => k.run::<false, false>(&self.bricks, &mut self.pool, &mut self.pool_dir),
+        };
+        // The blocks hold −ln max(sun, 1e-30); sun_max is the largest finite sun value they read
+        // (at least 1), and τ = ln sun_max − ln max(sun, 1e-30) ≥ 0 for exp_neg (finite: at
+        // most 69 + ln sun_max). Only a light with sun above 1 (Harris's forward gain) needs
+        // the offset pass.
+        if sun_max > 1.0 {
+            let ln_max = sun_max.ln();
+            self.pool.par_chunks_mut(BRICK_SAMPLES).for_each(|b| {
+                for v in b {
+                    v.x = (ln_max + v.x).max(0.0);
                 }
-            },
-        );
+            });
+        }
         let cell = g.bbox.cell_size(d);
         let nf = Vec3::new(d.nx as f32, d.ny as f32, d.nz as f32);
-        let mut lit = LitVolume {
-            dims: d,
-            bbox: g.bbox,
-            cell,
-            inv_cell: cell.recip(),
-            nb,
-            table,
-            pool,
-            pool_dir,
-            sun_scale: a * sun_max,
-            cmax: Vec3A::from(nf - Vec3::ONE),
-            edge: Vec3A::from(nf - Vec3::splat(0.5)),
-            bins: Vec::new(),
-            occupied: None,
-            bricks,
-            src: Vec::new(),
-            bin_mask: Vec::new(),
-        };
-        lit.update_bins();
-        Ok(lit)
+        self.dims = d;
+        self.bbox = g.bbox;
+        self.cell = cell;
+        self.inv_cell = cell.recip();
+        self.nb = nb;
+        self.sun_scale = scene.medium.albedo * sun_max;
+        self.cmax = Vec3A::from(nf - Vec3::ONE);
+        self.edge = Vec3A::from(nf - Vec3::splat(0.5));
+        self.update_bins();
+        Ok(())
     }
 
     /// Blend two lit volumes of one grid, `(1 − alpha)·a + alpha·b`, into `out` (whose previous
@@ -430,6 +447,152 @@ impl LitVolume {
     }
 }
 
+/// The voxels a brick's 5³ samples read, clamped to the grid: x range `x0..x1` and the start of
+/// each (j, k) row.
+struct Apron {
+    x0: usize,
+    x1: usize,
+    ys: [usize; APRON],
+    zs: [usize; APRON],
+    nx: usize,
+    plane: usize,
+    /// Distinct rows along y and z (fewer at the + edges of the grid).
+    ny: usize,
+    nz: usize,
+}
+
+impl Apron {
+    #[inline]
+    fn new(b: usize, nb: [usize; 3], d: Dims) -> Apron {
+        let (bi, bj, bk) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+        let (y0, z0) = (bj * BRICK, bk * BRICK);
+        Apron {
+            x0: bi * BRICK,
+            x1: (bi * BRICK + APRON).min(d.nx),
+            ys: std::array::from_fn(|l| (y0 + l).min(d.ny - 1)),
+            zs: std::array::from_fn(|l| (z0 + l).min(d.nz - 1)),
+            nx: d.nx,
+            plane: d.nx * d.ny,
+            ny: APRON.min(d.ny - y0),
+            nz: APRON.min(d.nz - z0),
+        }
+    }
+
+    /// Start index of every distinct row.
+    #[inline]
+    fn rows(&self) -> impl Iterator<Item = usize> + '_ {
+        self.zs[..self.nz]
+            .iter()
+            .flat_map(move |&k| self.ys[..self.ny].iter().map(move |&j| k * self.plane + j * self.nx))
+    }
+}
+
+/// Largest value of a slice of non-negative floats (vectorises; NaN-free data).
+#[inline]
+fn slice_max(v: &[f32]) -> f32 {
+    v.iter().fold(0.0f32, |a, &b| if b > a { b } else { a })
+}
+
+/// ln x for finite x > 0, libm-free so the build's loops vectorise: x = m·2^e with m in
+/// [√½, √2), ln m = 2·atanh(s), s = (m − 1)/(m + 1), |s| ≤ 0.172, by its odd series to s⁹
+/// (truncation below 1e-9 relative).
+#[inline(always)]
+fn ln_pos(x: f32) -> f32 {
+    let bits = x.to_bits() as i32;
+    // Exponent relative to √½: m = x·2^{−e} in [√½, √2).
+    let e = ((bits - 0x3f35_04f3) >> 23) as f32; // 0x3f3504f3 = √½
+    let m = f32::from_bits((bits - (((bits - 0x3f35_04f3) >> 23) << 23)) as u32);
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let p = 1.0 + s2 * (1.0 / 3.0 + s2 * (0.2 + s2 * (1.0 / 7.0 + s2 * (1.0 / 9.0))));
+    e * std::f32::consts::LN_2 + 2.0 * s * p
+}
+
+/// The block filler of [`LitVolume::rebuild`], specialised on which optional channels exist.
+struct Fill<'a> {
+    sun: &'a [f32],
+    ms: &'a [f32],
+    sky: &'a [f32],
+    dir: [&'a [f32]; 3],
+    rho: &'a [f32],
+    st: f32,
+    a: f32,
+    nb: [usize; 3],
+    d: Dims,
+}
+
+impl Fill<'_> {
+    /// Fill the blocks with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t); returns the largest finite
+    /// sun value read (at least 1).
+    fn run<const MS: bool, const SKY: bool>(
+        &self,
+        bricks: &[u32],
+        pool: &mut [Vec4],
+        pool_dir: &mut [Vec4],
+    ) -> f32 {
+        let has_dir = !pool_dir.is_empty();
+        let d = self.d;
+        let plane = d.nx * d.ny;
+        let xs_of = |b: usize| -> [usize; APRON] {
+            let x0 = (b % self.nb[0]) * BRICK;
+            std::array::from_fn(|l| (x0 + l).min(d.nx - 1))
+        };
+        let sun_max = pool
+            .par_chunks_mut(BRICK_SAMPLES)
+            .zip(bricks.par_iter())
+            .map(|(block, &b)| {
+                let b = b as usize;
+                let ix = Apron::new(b, self.nb, d);
+                let xs = xs_of(b);
+                let mut s = 0;
+                let mut sun_max = 1.0f32;
+                for &k in &ix.zs {
+                    for &j in &ix.ys {
+                        let row = k * plane + j * d.nx;
+                        for &i in &xs {
+                            let idx = row + i;
+                            // Non-finite sun reads as 0 (a NaN would poison every pixel through
+                            // the interpolation).
+                            let sun = self.sun[idx];
+                            let finite = sun < f32::INFINITY;
+                            sun_max = if finite && sun > sun_max { sun } else { sun_max };
+                            let sun = if finite && sun >= 1e-30 { sun } else { 1e-30 };
+                            block[s] = Vec4::new(
+                                -ln_pos(sun),
+                                if MS { self.a * self.ms[idx] } else { 0.0 },
+                                if SKY { self.a * self.sky[idx] } else { 0.0 },
+                                self.st * self.rho[idx],
+                            );
+                            s += 1;
+                        }
+                    }
+                }
+                sun_max
+            })
+            .reduce(|| 1.0, f32::max);
+        if has_dir {
+            let [dx, dy, dz] = self.dir;
+            pool_dir.par_chunks_mut(BRICK_SAMPLES).zip(bricks.par_iter()).for_each(|(block, &b)| {
+                let b = b as usize;
+                let ix = Apron::new(b, self.nb, d);
+                let xs = xs_of(b);
+                let mut s = 0;
+                for &k in &ix.zs {
+                    for &j in &ix.ys {
+                        let row = k * plane + j * d.nx;
+                        for &i in &xs {
+                            let idx = row + i;
+                            block[s] = Vec4::new(self.a * dx[idx], self.a * dy[idx], self.a * dz[idx], 0.0);
+                            s += 1;
+                        }
+                    }
+                }
+            });
+        }
+        sun_max
+    }
+}
+
 /// Block `q` of a brick pool.
 #[inline]
 fn block(pool: &[Vec4], q: u32) -> &[Vec4] {
@@ -651,6 +814,127 @@ mod tests {
             assert!(((o.dir - dir).abs().cmple(Vec4::splat(4e-6))).all(), "{c}: {:?} vs {dir:?}", o.dir);
         }
         seen
+    }
+
+    /// The obvious build: every brick, every clamped apron voxel tested; sun_max over the
+    /// stored samples; τ with libm's ln. Returns (brick list, pool, pool_dir, sun_max).
+    fn naive_build(s: &VolumeScene, l: &LightVolume) -> (Vec<u32>, Vec<Vec4>, Vec<Vec4>, f32) {
+        let d = s.density.dims;
+        let nb = [d.nx.div_ceil(4), d.ny.div_ceil(4), d.nz.div_ceil(4)];
+        let at = |b: usize, q: usize| {
+            let (bi, bj, bk) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+            let (lx, ly, lz) = (q % 5, (q / 5) % 5, q / 25);
+            d.index((4 * bi + lx).min(d.nx - 1), (4 * bj + ly).min(d.ny - 1), (4 * bk + lz).min(d.nz - 1))
+        };
+        let bricks: Vec<u32> = (0..nb[0] * nb[1] * nb[2])
+            .filter(|&b| (0..125).any(|q| s.density.data[at(b, q)] > 0.0))
+            .map(|b| b as u32)
+            .collect();
+        let mut sun_max = 1.0f32;
+        for &b in &bricks {
+            for q in 0..125 {
+                let x = l.sun[at(b as usize, q)];
+                if x.is_finite() {
+                    sun_max = sun_max.max(x);
+                }
+            }
+        }
+        let a = s.medium.albedo;
+        let chan = |v: &Vec<f32>, i: usize| if v.is_empty() { 0.0 } else { v[i] };
+        let mut pool = Vec::new();
+        let mut dir = Vec::new();
+        for &b in &bricks {
+            for q in 0..125 {
+                let i = at(b as usize, q);
+                let sun = if l.sun[i].is_finite() { l.sun[i] } else { 0.0 };
+                let tau = (sun_max.ln() - sun.max(1e-30).ln()).max(0.0);
+                pool.push(Vec4::new(
+                    tau,
+                    a * chan(&l.ms, i),
+                    a * chan(&l.sky, i),
+                    s.medium.sigma_t * s.density.data[i],
+                ));
+                if !l.sky_dir[0].is_empty() {
+                    dir.push(Vec4::new(a * l.sky_dir[0][i], a * l.sky_dir[1][i], a * l.sky_dir[2][i], 0.0));
+                }
+            }
+        }
+        (bricks, pool, dir, sun_max)
+    }
+
+    #[test]
+    fn ln_pos_matches_libm() {
+        let mut r = SplitMix64::stream(77, 0, 0, 0);
+        for n in 0..200_000 {
+            // Log-uniform over the whole range the build feeds it, [1e-30, 1e30], plus exact powers.
+            let x = if n < 121 { 2f32.powi(n - 60) } else { 10f32.powf(60.0 * r.next_f32() - 30.0) };
+            let (got, want) = (ln_pos(x), (x as f64).ln());
+            assert!((got as f64 - want).abs() <= 2e-7 * want.abs().max(1.0), "ln {x}: {got} vs {want}");
+        }
+        assert_eq!(ln_pos(1.0), 0.0);
+    }
+
+    #[test]
+    fn build_matches_the_naive_build() {
+        for seed in 0..16 {
+            let dims = [3 + seed as usize * 5 % 23, 4 + seed as usize * 3 % 17, 1 + seed as usize * 7 % 19];
+            let gain = if seed % 3 == 0 { 3.0 } else { 1.0 };
+            let (mut scene, mut light) = random_volume(seed + 40, dims, gain, seed % 2 == 1);
+            if seed % 4 == 2 {
+                light.ms.clear();
+            }
+            if seed % 5 == 3 {
+                light.sky.clear();
+            }
+            if seed % 7 == 1 {
+                let n = light.sun.len();
+                light.sun[seed as usize % n] = f32::NAN;
+                light.sun[(seed as usize * 13) % n] = f32::INFINITY;
+                light.sun[(seed as usize * 31) % n] = 0.0;
+            }
+            let (bricks, pool, dir, sun_max) = naive_build(&scene, &light);
+            let got = LitVolume::build(&scene, &light).unwrap();
+            // The occupancy prefilter must not change anything: without it (a brick size the
+            // build cannot use) every brick is tested exactly.
+            scene.occupancy = Arc::new(Occupancy::build(&scene.density, 2));
+            let unfiltered = LitVolume::build(&scene, &light).unwrap();
+            for v in [&got, &unfiltered] {
+                assert_eq!(v.bricks, bricks, "seed {seed}");
+                assert_eq!(v.sun_scale, scene.medium.albedo * sun_max);
+                assert_eq!(v.pool_dir, dir);
+                assert_eq!(v.pool.len(), pool.len());
+                for (x, y) in v.pool.iter().zip(&pool) {
+                    // ms, sky, σ_t exactly; τ to the fast ln's rounding (2e-7 of ln's magnitude).
+                    assert_eq!((x.y, x.z, x.w), (y.y, y.z, y.w));
+                    assert!((x.x - y.x).abs() <= 2e-7 * (y.x + sun_max.ln()).max(1.0) + 1e-6, "{x} vs {y}");
+                }
+                check_structure(v);
+            }
+            assert!(
+                !bricks.is_empty() || dims.iter().product::<usize>() < 30,
+                "seed {seed}: nothing occupied"
+            );
+        }
+    }
+
+    #[test]
+    fn rebuild_reuses_buffers_and_matches_build() {
+        let vols: Vec<_> =
+            (0..5).map(|s| random_volume(300 + s, [26, 22, 18], 1.0 + s as f32, s % 2 == 0)).collect();
+        let mut lit = LitVolume::build(&vols[0].0, &vols[0].1).unwrap();
+        lit.pool.reserve(60_000);
+        lit.pool_dir.reserve(60_000);
+        let ptr = lit.pool.as_ptr();
+        for (s, l) in vols.iter().chain(vols.iter().rev()) {
+            lit.rebuild(s, l).unwrap();
+            let fresh = LitVolume::build(s, l).unwrap();
+            assert_eq!(
+                (&lit.pool, &lit.pool_dir, &lit.table, &lit.bins),
+                (&fresh.pool, &fresh.pool_dir, &fresh.table, &fresh.bins)
+            );
+            assert_eq!((lit.sun_scale, lit.occupied), (fresh.sun_scale, fresh.occupied));
+            assert_eq!(lit.pool.as_ptr(), ptr);
+        }
     }
 
     #[test]

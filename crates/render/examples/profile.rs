@@ -1,0 +1,55 @@
+//! Profiling driver: `cargo run --release -p nimbus-render --example profile -- WHAT N REPS`
+//! with WHAT one of build, rebuild, blend, raster (single-cloud scene at N³, 512×512).
+use nimbus_render::bench::{bench_camera, bench_scene, bench_scene_seeded, SceneKind};
+use nimbus_render::raster::Raster;
+use nimbus_render::{LitVolume, RenderInput, Renderer};
+use std::time::Instant;
+
+fn main() -> nimbus_core::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let what = args.get(1).map_or("raster", |s| s.as_str());
+    let n: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(128);
+    let reps: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(20);
+    let kind = match args.get(4).map(|s| s.as_str()) {
+        Some("common") => SceneKind::Common,
+        Some("many") => SceneKind::Many,
+        _ => SceneKind::Single,
+    };
+    let (scene, light) = bench_scene(kind, n)?;
+    let mut lit = LitVolume::build(&scene, &light)?;
+    let (scene_b, light_b) = bench_scene_seeded(kind, n, 8)?;
+    let lit_b = LitVolume::build(&scene_b, &light_b)?;
+    let cam = bench_camera(512);
+    let mut out = LitVolume::blend(&lit, &lit_b, 0.5)?;
+    let r = Raster::default();
+    let mut t = Vec::new();
+    let c0 = cpu_ns();
+    for i in 0..reps {
+        let s = Instant::now();
+        match what {
+            "build" => lit = LitVolume::build(&scene, &light)?,
+            "rebuild" => lit.rebuild(&scene, &light)?,
+            "blend" => LitVolume::blend_into(&lit, &lit_b, (i as f32 * 0.37) % 1.0, &mut out)?,
+            _ => {
+                let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
+                r.render(&input)?;
+            }
+        }
+        t.push(s.elapsed().as_secs_f64() * 1e3);
+    }
+    let cpu = (cpu_ns() - c0) as f64 / 1e6 / reps as f64;
+    t.sort_by(|a, b| a.total_cmp(b));
+    println!("{what} {n}³: median {:.2} ms, min {:.2} ms, cpu {cpu:.2} ms over {reps}", t[reps / 2], t[0]);
+    Ok(())
+}
+
+/// CPU time of the process in ns, summed over threads.
+fn cpu_ns() -> u64 {
+    std::fs::read_dir("/proc/self/task")
+        .map(|d| {
+            d.filter_map(|e| std::fs::read_to_string(e.ok()?.path().join("schedstat")).ok())
+                .filter_map(|t| t.split_whitespace().next()?.parse::<u64>().ok())
+                .sum()
+        })
+        .unwrap_or(0)
+}

@@ -652,6 +652,40 @@ pub fn exp_neg(x: f32) -> f32 {
     p * f32::from_bits(((127 - n) as u32) << 23)
 }
 
+/// [`exp_neg`] of four lanes at once, bit for bit the same per lane (the same IEEE operations in
+/// the same order, with SSE2 integer ops for the rounding and the exponent; x86-64 always has
+/// SSE2). The eye pass needs two per sample (the segment's e^{−σ_t Δs} and the sun's e^{−τ}).
+#[inline(always)]
+pub fn exp_neg4(x: Vec4) -> Vec4 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE2 is part of the x86-64 baseline; these are plain register operations.
+        unsafe {
+            let xv: __m128 = x.into();
+            let big = _mm_cmpge_ps(xv, _mm_set1_ps(80.0));
+            // max(x, 0) with NaN → 0, as f32::max(NaN, 0) gives.
+            let t = _mm_mul_ps(_mm_max_ps(xv, _mm_setzero_ps()), _mm_set1_ps(std::f32::consts::LOG2_E));
+            let n = _mm_cvttps_epi32(_mm_add_ps(t, _mm_set1_ps(0.5)));
+            let u = _mm_mul_ps(_mm_sub_ps(t, _mm_cvtepi32_ps(n)), _mm_set1_ps(std::f32::consts::LN_2));
+            let u2 = _mm_mul_ps(u, u);
+            let one = _mm_set1_ps(1.0);
+            let inner = _mm_add_ps(
+                _mm_sub_ps(_mm_set1_ps(0.5), _mm_mul_ps(u, _mm_set1_ps(1.0 / 6.0))),
+                _mm_mul_ps(u2, _mm_set1_ps(1.0 / 24.0)),
+            );
+            let p = _mm_add_ps(_mm_sub_ps(one, u), _mm_mul_ps(u2, inner));
+            // For x ≥ 80 the lane is masked to 0 below, whatever n was.
+            let scale = _mm_castsi128_ps(_mm_slli_epi32(_mm_sub_epi32(_mm_set1_epi32(127), n), 23));
+            Vec4::from(_mm_andnot_ps(big, _mm_mul_ps(p, scale)))
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        Vec4::new(exp_neg(x.x), exp_neg(x.y), exp_neg(x.z), exp_neg(x.w))
+    }
+}
+
 /// One eye-pass segment, front to back, for lit sample `s` over length `ds`: with
 /// w = T·(1 − e^{−σ_t Δs}), `acc.xyz` += w·(e^{−τ_sun}, a·ms, a·sky), T = `acc.w` *= e^{−σ_t Δs},
 /// and `acc_dir` += w·(a·sky_dir, 0). The sun's a·sun_max factor is applied per pixel.
@@ -664,9 +698,11 @@ pub fn composite(acc: &mut Vec4, acc_dir: &mut Vec4, s: &LitSample, ds: f32) {
 #[inline(always)]
 pub fn composite_with<const DIR: bool>(acc: &mut Vec4, acc_dir: &mut Vec4, s: &LitSample, ds: f32) {
     let t = acc.w;
-    let tr = exp_neg(s.v.w * ds);
+    // Both exponentials in one vector: (e^{−σ_t Δs}, e^{−τ_sun}, 1, 1).
+    let e = exp_neg4(Vec4::new(s.v.w * ds, s.v.x, 0.0, 0.0));
+    let tr = e.x;
     let w = t * (1.0 - tr);
-    *acc += w * Vec4::new(exp_neg(s.v.x), s.v.y, s.v.z, 0.0);
+    *acc += w * Vec4::new(e.y, s.v.y, s.v.z, 0.0);
     acc.w = t * tr;
     if DIR {
         *acc_dir += w * s.dir;
@@ -1076,5 +1112,23 @@ mod tests {
             assert!((o as f64 - (-(x as f64)).exp_m1().abs()).abs() < 1e-3 * x as f64 + 1e-7, "{x}");
         }
         assert!(exp_neg(-1.0) == 1.0);
+    }
+
+    #[test]
+    fn exp_neg4_is_exp_neg_per_lane_bit_for_bit() {
+        let mut r = SplitMix64::stream(8, 0, 0, 0);
+        let special = [0.0, -0.0, -1.0, 79.99999, 80.0, 1e30, f32::INFINITY, f32::NAN, 1e-40, 0.3465736];
+        for n in 0..100_000 {
+            let lane = |r: &mut SplitMix64| match r.next_u64() % 8 {
+                0 => special[(r.next_u64() % special.len() as u64) as usize],
+                1 => r.next_f32() * 1e-3,
+                _ => r.next_f32() * 100.0 - 5.0,
+            };
+            let x = Vec4::new(lane(&mut r), lane(&mut r), lane(&mut r), lane(&mut r));
+            let got = exp_neg4(x);
+            for c in 0..4 {
+                assert_eq!(got[c].to_bits(), exp_neg(x[c]).to_bits(), "case {n} lane {c}: exp_neg({})", x[c]);
+            }
+        }
     }
 }

@@ -1,0 +1,54 @@
+//! Knob study: `cargo run --release -p nimbus-render --example knobs -- N KIND`: CPU ms and error
+//! of raster variants against the converged march reference (512², bench scene).
+use nimbus_render::bench::{bench_camera, bench_scene, rel_rmse, SceneKind};
+use nimbus_render::march::March;
+use nimbus_render::raster::Raster;
+use nimbus_render::{LitVolume, RenderInput, Renderer};
+
+fn cpu_ns() -> u64 {
+    std::fs::read_dir("/proc/self/task")
+        .map(|d| {
+            d.filter_map(|e| std::fs::read_to_string(e.ok()?.path().join("schedstat")).ok())
+                .filter_map(|t| t.split_whitespace().next()?.parse::<u64>().ok())
+                .sum()
+        })
+        .unwrap_or(0)
+}
+
+fn main() -> nimbus_core::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let n: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(256);
+    let kind = match args.get(2).map(|s| s.as_str()) {
+        Some("common") => SceneKind::Common,
+        Some("many") => SceneKind::Many,
+        _ => SceneKind::Single,
+    };
+    let (scene, light) = bench_scene(kind, n)?;
+    let lit = LitVolume::build(&scene, &light)?;
+    let cam = bench_camera(512);
+    let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
+    let reference = March { step: 0.1, exit: 0.0, jitter: false, samples: 1 }.render(&input)?;
+    let d = Raster::default();
+    let variants: Vec<(&str, Raster)> = vec![
+        ("default", d),
+        ("step 3", Raster { step: 3.0, ..d }),
+        ("step 4", Raster { step: 4.0, ..d }),
+        ("scale 1", Raster { scale: 1, ..d }),
+        ("scale 2", Raster { scale: 2, ..d }),
+        ("scale 2 step 3", Raster { scale: 2, step: 3.0, ..d }),
+        ("exit 0.01", Raster { exit: 0.01, ..d }),
+    ];
+    for (name, r) in variants {
+        r.render(&input)?;
+        let c0 = cpu_ns();
+        let reps = 5;
+        let mut img = None;
+        for _ in 0..reps {
+            img = Some(r.render(&input)?);
+        }
+        let cpu = (cpu_ns() - c0) as f64 / 1e6 / reps as f64;
+        let err = rel_rmse(img.as_ref().unwrap(), &reference);
+        println!("{n}³ {name:>16}: cpu {cpu:6.2} ms, err {:.3} %", err * 100.0);
+    }
+    Ok(())
+}

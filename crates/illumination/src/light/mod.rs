@@ -7,6 +7,7 @@
 //! only when what the light depends on changes.
 
 mod cache;
+pub mod escape;
 pub mod lattice;
 pub mod march;
 pub mod mc;
@@ -18,6 +19,7 @@ pub mod bench;
 
 pub use bench::run_bench;
 pub use cache::{density_fingerprint, LightCache};
+pub use escape::Escape;
 pub use models::{light_entries, Integrator, Mfs, MfsForm, Octaves, Single, SkyTerm};
 
 use crate::VolumeScene;

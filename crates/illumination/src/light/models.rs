@@ -382,7 +382,7 @@ impl LightModel for Octaves {
     }
 }
 
-fn integrator_spec(default: &str) -> ParamSpec {
+pub(super) fn integrator_spec(default: &str) -> ParamSpec {
     ParamSpec::choice(
         "integrator",
         default,
@@ -391,7 +391,7 @@ fn integrator_spec(default: &str) -> ParamSpec {
     )
 }
 
-fn sky_specs(default: &str, dirs: &str) -> [ParamSpec; 3] {
+pub(super) fn sky_specs(default: &str, dirs: &str) -> [ParamSpec; 3] {
     [
         ParamSpec::choice(
             "sky",
@@ -413,7 +413,7 @@ fn sky_specs(default: &str, dirs: &str) -> [ParamSpec; 3] {
     ]
 }
 
-fn integrator_of(r: &Resolved) -> Integrator {
+pub(super) fn integrator_of(r: &Resolved) -> Integrator {
     match r.text("integrator") {
         "exact" => Integrator::Exact,
         "lattice" => Integrator::Lattice,
@@ -421,7 +421,7 @@ fn integrator_of(r: &Resolved) -> Integrator {
     }
 }
 
-fn sky_of(r: &Resolved) -> Result<SkyTerm> {
+pub(super) fn sky_of(r: &Resolved) -> Result<SkyTerm> {
     Ok(match r.text("sky") {
         "none" => SkyTerm::None,
         "unoccluded" => SkyTerm::Unoccluded,
@@ -434,7 +434,7 @@ fn sky_of(r: &Resolved) -> Result<SkyTerm> {
     })
 }
 
-fn info(name: &str, doc: &str, params: Vec<ParamSpec>) -> PluginInfo {
+pub(super) fn info(name: &str, doc: &str, params: Vec<ParamSpec>) -> PluginInfo {
     PluginInfo { kind: PluginKind::LightModel, name: name.into(), doc: doc.into(), params }
 }
 
@@ -510,5 +510,7 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
             }))
         },
     );
-    vec![single, mfs, octaves]
+    let mut entries = vec![single, mfs, octaves];
+    entries.push(super::escape::entry());
+    entries
 }

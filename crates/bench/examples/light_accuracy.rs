@@ -1,0 +1,132 @@
+//! Light-model accuracy against the path tracer through the default `raster` renderer, on a
+//! training set (procedural clouds of several optical thicknesses, not the benchmark scenes)
+//! and on the validation set (the `bench pareto` quick or full scenes, whose references it
+//! shares with `bench pareto` through the same cache keys).
+//!
+//! cargo run --release -p nimbus-bench --example light_accuracy -- <train|quick|full> <out> <model> [k=v ...]
+//! Prints one line per scene: relative RMSE and bias of the image (%), light-pass ms.
+
+use nimbus_bench::pareto::{downsample, scenes, RefSettings};
+use nimbus_bench::procedural::{procedural_density, SceneKind};
+use nimbus_bench::refcache;
+use nimbus_bench::scenes::{BenchScene, Lighting};
+use nimbus_bench::BenchOptions;
+use nimbus_core::{Dims, Params, Result, Value};
+use nimbus_illumination::path::{PathMode, PathTracer};
+use nimbus_illumination::LightModel;
+use nimbus_registry::Registry;
+use nimbus_render::RenderInput;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Training clouds: the procedural generator (not the simulated or imported benchmark clouds)
+/// at another seed, thin to very dense, front- and back-lit.
+fn training(width: u32) -> Result<Vec<BenchScene>> {
+    let dims = Dims::new(48, 48, 24, 8.0)?;
+    let mut out = Vec::new();
+    for (kind, sigma, l) in [
+        (SceneKind::Single, 4.0, Lighting::Front),
+        (SceneKind::Single, 16.0, Lighting::Back),
+        (SceneKind::Common, 16.0, Lighting::Front),
+        (SceneKind::Common, 48.0, Lighting::Back),
+        (SceneKind::Large, 4.0, Lighting::Back),
+        (SceneKind::Large, 48.0, Lighting::Front),
+        (SceneKind::Single, 48.0, Lighting::TopLeft),
+    ] {
+        let d = procedural_density(dims, kind, 0x7a1)?;
+        let name = format!("train-{}-s{sigma}-{}", kind.name(), l.name());
+        out.push(BenchScene::with_density(name, d, sigma, l, width));
+    }
+    Ok(out)
+}
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let set = args.first().map(String::as_str).unwrap_or("quick");
+    let out = PathBuf::from(args.get(1).map(String::as_str).unwrap_or("bench-out"));
+    let model = args.get(2).map(String::as_str).unwrap_or("octaves");
+    let mut params = Params::new();
+    for kv in args.iter().skip(3) {
+        let (k, v) = kv.split_once('=').expect("k=v");
+        let val = match v.parse::<f64>() {
+            Ok(f) if !matches!(k, "sky_dirs") && v.contains('.') => Value::Float(f),
+            Ok(_) if matches!(k, "octaves" | "levels" | "iterations" | "coarse") => {
+                Value::Int(v.parse().unwrap())
+            }
+            _ if v == "true" || v == "false" => Value::Bool(v == "true"),
+            _ => Value::Text(v.into()),
+        };
+        params.insert(k, val);
+    }
+    let reg = Registry::builtin();
+    let (list, rs) = match set {
+        "train" => (training(96)?, RefSettings { width: 48, spp: 512 }),
+        "full" => {
+            let o = BenchOptions { full: true, ..Default::default() };
+            (scenes(&o, 256)?, RefSettings { width: 128, spp: 2048 })
+        }
+        _ => (scenes(&BenchOptions::default(), 128)?, RefSettings { width: 64, spp: 1024 }),
+    };
+    let light: Arc<dyn LightModel> = reg.lights.create(model, &params)?;
+    let renderer = reg.renderers.create("raster", &nimbus_render::preset("raster", "default")?)?;
+    let tm = nimbus_output::ToneMap::default();
+    let (mut s2, mut n) = (0.0, 0.0);
+    for scene in &list {
+        let vs = scene.volume_scene(&reg.phases)?;
+        let r = reference(scene, &vs, rs, &out.join("ref-cache"))?;
+        let t0 = std::time::Instant::now();
+        let lv = light.compute(&vs)?;
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        let img = renderer.render(&RenderInput::new(&vs, Some(&lv), &scene.camera))?;
+        let small = downsample(&img, img.width / r.image.width)?;
+        let m = nimbus_output::compare(&small, &r.image, 0.02, 8, &tm)?;
+        let mask = nimbus_output::Mask::from_alpha(&r.image, 0.02);
+        println!(
+            "{:<34} rmse {:6.2} %  bias {:+7.2} %  noise {:4.2} %  light {:7.1} ms",
+            scene.name,
+            m.rel_rmse * 100.0,
+            m.bias * 100.0,
+            r.rel_noise(&mask.on) * 100.0,
+            ms
+        );
+        if let Ok(dir) = std::env::var("ACCURACY_PNG") {
+            // Model | reference | signed relative error (red: too bright, blue: too dark).
+            let (w, h) = (small.width, small.height);
+            let mut strip = nimbus_core::Image::new(3 * w, h);
+            for y in 0..h {
+                for x in 0..w {
+                    let (a, b) = (small.get(x, y), r.image.get(x, y));
+                    strip.set(x, y, a);
+                    strip.set(x + w, y, b);
+                    let (la, lb) = ((a[0] + a[1] + a[2]) / 3.0, (b[0] + b[1] + b[2]) / 3.0);
+                    let e = if lb > 1e-3 { ((la - lb) / lb).clamp(-1.0, 1.0) } else { 0.0 };
+                    strip.set(x + 2 * w, y, [e.max(0.0), 0.0, (-e).max(0.0), 1.0]);
+                }
+            }
+            let path = Path::new(&dir).join(format!("{}.png", scene.name));
+            nimbus_output::write_png(&path, &strip, &tm, false)?;
+        }
+        s2 += m.rel_rmse * m.rel_rmse;
+        n += 1.0;
+    }
+    println!("{set} {model} {params:?}: rms of rmse {:.2} %", (s2 / n).sqrt() * 100.0);
+    Ok(())
+}
+
+/// The path-traced reference, cached exactly as `bench pareto` caches it.
+fn reference(
+    scene: &BenchScene,
+    vs: &nimbus_illumination::VolumeScene,
+    s: RefSettings,
+    cache: &Path,
+) -> Result<refcache::Reference> {
+    let small = scene.at_resolution(s.width, s.width);
+    let settings = format!("path full {}x{} spp={} seed=7ef0", s.width, s.width, s.spp);
+    let key = refcache::key(small.content_hash(), &settings);
+    refcache::load_or_compute(cache, &key, &scene.name, || {
+        eprintln!("{}: path tracing the reference ...", scene.name);
+        let pt = PathTracer { spp: s.spp, seed: 0x7ef0, mode: PathMode::Full, max_depth: None };
+        let r = pt.render(vs, &small.camera)?;
+        Ok((r.image, r.stderr, s.spp))
+    })
+}

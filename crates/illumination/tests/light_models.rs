@@ -547,7 +547,7 @@ fn reused_buffers_give_fresh_results() {
 #[test]
 fn parameters_are_checked() {
     let cat = catalog();
-    assert_eq!(cat.names(), vec!["single", "mfs", "octaves"]);
+    assert_eq!(cat.names(), vec!["single", "mfs", "octaves", "escape"]);
     let bad = |name: &str, k: &str, v: &str| {
         cat.create(name, &Params::new().with(k, Value::Text(v.into()))).unwrap_err()
     };

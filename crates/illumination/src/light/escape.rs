@@ -43,11 +43,19 @@ pub struct Escape {
     pub c: f32,
     /// Scale of the optical depth in the escape probability.
     pub s: f32,
+    /// Escape rate decay per octave: octave k's escape probability takes the optical depth
+    /// times s·eb^k.
+    pub eb: f32,
     /// Lobe contraction per octave: octave k keeps the fraction d^k of the phase lobe.
     pub d: f32,
     /// Weight of the tail: the octaves k ≥ n, Σ (a·c)^k = (a·c)^n/(1 − a·c), as light that
     /// entered anywhere and diffused to x, ∝ the diffusive sky visibility V_κ(x).
     pub tail: f32,
+    /// Octave k's escape factor is the product E_1·…·E_k (k re-scatterings) instead of E_k.
+    pub chain: bool,
+    /// E_k = min(1, gain·(1 − mean transmittance)): 2 makes the surface of a half-space of
+    /// dense cloud (half the directions blocked) count as fully surrounded.
+    pub gain: f32,
     /// Directions of the escape quadrature (6, 14 or 26).
     pub escape_dirs: usize,
     pub integrator: Integrator,
@@ -62,13 +70,16 @@ impl Escape {
         b: f32,
         c: f32,
         s: f32,
+        eb: f32,
         d: f32,
         tail: f32,
+        chain: bool,
+        gain: f32,
         escape_dirs: usize,
         integrator: Integrator,
         sky: SkyTerm,
     ) -> Escape {
-        Escape { octaves, b, c, s, d, tail, escape_dirs, integrator, sky, scratch: Mutex::new(Vec::new()) }
+        Escape { octaves, b, c, s, eb, d, tail, chain, gain, escape_dirs, integrator, sky, scratch: Mutex::new(Vec::new()) }
     }
 
     /// Per octave k = 1..n−1: the weight of its lobed part (a·c)^k·d^k (carried by the
@@ -115,6 +126,8 @@ pub fn escape_channels(
     scene: &VolumeScene,
     dirs: usize,
     rates: &[f32],
+    chain: bool,
+    gain: f32,
     outs: &mut Vec<Vec<f32>>,
 ) -> Result<()> {
     let quad = sky::lebedev(dirs)?;
@@ -136,7 +149,15 @@ pub fn escape_channels(
         done += r.len().min(3);
     }
     for o in outs.iter_mut() {
-        super::for_each_occupied(scene, |i| o[i] = (1.0 - o[i]).clamp(0.0, 1.0));
+        super::for_each_occupied(scene, |i| o[i] = (gain * (1.0 - o[i])).clamp(0.0, 1.0));
+    }
+    if chain {
+        // Octave k needs k re-scatterings: the product of the first k factors.
+        for k in 1..outs.len() {
+            let (lo, hi) = outs.split_at_mut(k);
+            let (prev, cur) = (&lo[k - 1], &mut hi[0]);
+            super::for_each_occupied(scene, |i| cur[i] *= prev[i]);
+        }
     }
     Ok(())
 }
@@ -170,9 +191,9 @@ impl LightModel for Escape {
         }
         let ac = (a * self.c).min(0.999);
         let tail = self.tail * ac.powi(terms.len() as i32 + 1) / (1.0 - ac) / (4.0 * PI);
-        let rates: Vec<f32> = terms.iter().map(|t| self.s * t[2]).collect();
+        let rates: Vec<f32> = (1..=terms.len()).map(|k| self.s * self.eb.powi(k as i32)).collect();
         let mut esc = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
-        escape_channels(scene, self.escape_dirs, &rates, &mut esc)?;
+        escape_channels(scene, self.escape_dirs, &rates, self.chain, self.gain, &mut esc)?;
         let kappa = sky::diffusion_kappa(a, scene.phase.mean_cosine());
         let own;
         let vis: &[f32] = if tail == 0.0 {
@@ -217,8 +238,11 @@ pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
                 ParamSpec::float("b", 0.3, ParamKind::float_open(0.0, 1.0), "extinction scale per octave"),
                 ParamSpec::float("c", 0.7, ParamKind::float(0.0, 1.0), "contribution per octave, times the albedo"),
                 ParamSpec::float("s", 1.0, ParamKind::float(0.0, 100.0), "optical-depth scale of the escape probability"),
+                ParamSpec::float("eb", 0.3, ParamKind::float_open(0.0, 1.0), "escape rate decay per octave: octave k's escape probability takes s*eb^k times the optical depth"),
                 ParamSpec::float("d", 0.0, ParamKind::float(0.0, 1.0), "lobe contraction per octave: octave k keeps d^k of the phase lobe (0: isotropic octaves)"),
                 ParamSpec::float("tail", 0.0, ParamKind::float(0.0, 4.0), "weight of the octaves beyond the last, diffused in with the diffusive sky visibility"),
+                ParamSpec::bool("chain", false, "octave k's escape factor is the product of the first k (k re-scatterings)"),
+                ParamSpec::float("gain", 1.0, ParamKind::float(0.0, 10.0), "E = min(1, gain*(1 - mean transmittance)); 2: a dense cloud's flat surface counts as surrounded"),
                 ParamSpec::choice("escape_dirs", "6", &["6", "14", "26"], "directions of the escape quadrature (one sweep each)"),
                 integrator_spec("lattice"),
                 sky,
@@ -233,8 +257,11 @@ pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
                 r.f64("b") as f32,
                 r.f64("c") as f32,
                 r.f64("s") as f32,
+                r.f64("eb") as f32,
                 r.f64("d") as f32,
                 r.f64("tail") as f32,
+                r.bool("chain"),
+                r.f64("gain") as f32,
                 dirs,
                 integrator_of(r),
                 sky_of(r)?,

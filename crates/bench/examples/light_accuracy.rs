@@ -22,16 +22,16 @@ use std::sync::Arc;
 /// Training clouds: the procedural generator (not the simulated or imported benchmark clouds)
 /// at another seed, thin to very dense, front- and back-lit.
 fn training(width: u32) -> Result<Vec<BenchScene>> {
-    let dims = Dims::new(48, 48, 24, 8.0)?;
+    let dims = Dims::new(64, 64, 32, 8.0)?;
     let mut out = Vec::new();
     for (kind, sigma, l) in [
         (SceneKind::Single, 4.0, Lighting::Front),
         (SceneKind::Single, 16.0, Lighting::Back),
         (SceneKind::Common, 16.0, Lighting::Front),
-        (SceneKind::Common, 48.0, Lighting::Back),
+        (SceneKind::Common, 32.0, Lighting::Back),
         (SceneKind::Large, 4.0, Lighting::Back),
-        (SceneKind::Large, 48.0, Lighting::Front),
-        (SceneKind::Single, 48.0, Lighting::TopLeft),
+        (SceneKind::Large, 32.0, Lighting::Front),
+        (SceneKind::Single, 32.0, Lighting::TopLeft),
     ] {
         let d = procedural_density(dims, kind, 0x7a1)?;
         let name = format!("train-{}-s{sigma}-{}", kind.name(), l.name());
@@ -60,7 +60,7 @@ fn main() -> Result<()> {
     }
     let reg = Registry::builtin();
     let (list, rs) = match set {
-        "train" => (training(96)?, RefSettings { width: 48, spp: 512 }),
+        "train" => (training(128)?, RefSettings { width: 64, spp: 512 }),
         "full" => {
             let o = BenchOptions { full: true, ..Default::default() };
             (scenes(&o, 256)?, RefSettings { width: 128, spp: 2048 })

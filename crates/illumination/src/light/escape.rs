@@ -48,9 +48,6 @@ pub struct Escape {
     pub eb: f32,
     /// Lobe contraction per octave: octave k keeps the fraction d^k of the phase lobe.
     pub d: f32,
-    /// Weight of the tail: the octaves k ≥ n, Σ (a·c)^k = (a·c)^n/(1 − a·c), as light that
-    /// entered anywhere and diffused to x, ∝ the diffusive sky visibility V_κ(x).
-    pub tail: f32,
     /// Octave k's escape factor is the product E_1·…·E_k (k re-scatterings) instead of E_k.
     pub chain: bool,
     /// E_k = min(1, gain·(1 − mean transmittance)): 2 makes the surface of a half-space of
@@ -72,14 +69,26 @@ impl Escape {
         s: f32,
         eb: f32,
         d: f32,
-        tail: f32,
         chain: bool,
         gain: f32,
         escape_dirs: usize,
         integrator: Integrator,
         sky: SkyTerm,
     ) -> Escape {
-        Escape { octaves, b, c, s, eb, d, tail, chain, gain, escape_dirs, integrator, sky, scratch: Mutex::new(Vec::new()) }
+        Escape {
+            octaves,
+            b,
+            c,
+            s,
+            eb,
+            d,
+            chain,
+            gain,
+            escape_dirs,
+            integrator,
+            sky,
+            scratch: Mutex::new(Vec::new()),
+        }
     }
 
     /// Per octave k = 1..n−1: the weight of its lobed part (a·c)^k·d^k (carried by the
@@ -189,23 +198,9 @@ impl LightModel for Escape {
         if terms.is_empty() {
             return Ok(());
         }
-        let ac = (a * self.c).min(0.999);
-        let tail = self.tail * ac.powi(terms.len() as i32 + 1) / (1.0 - ac) / (4.0 * PI);
         let rates: Vec<f32> = (1..=terms.len()).map(|k| self.s * self.eb.powi(k as i32)).collect();
         let mut esc = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
         escape_channels(scene, self.escape_dirs, &rates, self.chain, self.gain, &mut esc)?;
-        let kappa = sky::diffusion_kappa(a, scene.phase.mean_cosine());
-        let own;
-        let vis: &[f32] = if tail == 0.0 {
-            &[]
-        } else if !out.sky.is_empty() && matches!(self.sky, SkyTerm::Occluded { .. }) {
-            &out.sky
-        } else {
-            let mut v = vec![0.0; out.sun.len()];
-            sky::occluded(scene, 6, kappa, &mut v, None)?;
-            own = v;
-            &own
-        };
         let (sun, ms) = (&mut out.sun, &mut out.ms);
         super::for_each_occupied(scene, |i| {
             let t = sun[i];
@@ -215,9 +210,6 @@ impl LightModel for Escape {
                 let e = transmittance(r * tau) * esc[k][i];
                 lobe += wl * e;
                 iso += wi * e;
-            }
-            if tail > 0.0 {
-                iso += tail * vis[i] * esc[terms.len() - 1][i];
             }
             sun[i] = sweep::flush(t + lobe);
             ms[i] = sweep::flush(iso);
@@ -234,13 +226,12 @@ pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
             "escape",
             "multiple-scattering octaves weighted by the local escape probability 1 - mean e^(-s b^k tau) over the sky directions",
             vec![
-                ParamSpec::int("octaves", 4, 1, MAX_OCTAVES as i64, "number of octaves (1 = single scattering)"),
-                ParamSpec::float("b", 0.3, ParamKind::float_open(0.0, 1.0), "extinction scale per octave"),
-                ParamSpec::float("c", 0.7, ParamKind::float(0.0, 1.0), "contribution per octave, times the albedo"),
-                ParamSpec::float("s", 1.0, ParamKind::float(0.0, 100.0), "optical-depth scale of the escape probability"),
+                ParamSpec::int("octaves", 6, 1, MAX_OCTAVES as i64, "number of octaves (1 = single scattering)"),
+                ParamSpec::float("b", 0.31, ParamKind::float_open(0.0, 1.0), "extinction scale per octave"),
+                ParamSpec::float("c", 0.91, ParamKind::float(0.0, 1.0), "contribution per octave, times the albedo"),
+                ParamSpec::float("s", 2.9, ParamKind::float(0.0, 100.0), "optical-depth scale of the escape probability"),
                 ParamSpec::float("eb", 0.3, ParamKind::float_open(0.0, 1.0), "escape rate decay per octave: octave k's escape probability takes s*eb^k times the optical depth"),
-                ParamSpec::float("d", 0.0, ParamKind::float(0.0, 1.0), "lobe contraction per octave: octave k keeps d^k of the phase lobe (0: isotropic octaves)"),
-                ParamSpec::float("tail", 0.0, ParamKind::float(0.0, 4.0), "weight of the octaves beyond the last, diffused in with the diffusive sky visibility"),
+                ParamSpec::float("d", 0.46, ParamKind::float(0.0, 1.0), "lobe contraction per octave: octave k keeps d^k of the phase lobe (0: isotropic octaves)"),
                 ParamSpec::bool("chain", false, "octave k's escape factor is the product of the first k (k re-scatterings)"),
                 ParamSpec::float("gain", 1.0, ParamKind::float(0.0, 10.0), "E = min(1, gain*(1 - mean transmittance)); 2: a dense cloud's flat surface counts as surrounded"),
                 ParamSpec::choice("escape_dirs", "6", &["6", "14", "26"], "directions of the escape quadrature (one sweep each)"),
@@ -259,7 +250,6 @@ pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
                 r.f64("s") as f32,
                 r.f64("eb") as f32,
                 r.f64("d") as f32,
-                r.f64("tail") as f32,
                 r.bool("chain"),
                 r.f64("gain") as f32,
                 dirs,

@@ -1,0 +1,209 @@
+//! The `escape` light model: its escape channels against an analytic case and a naive
+//! per-cell march, its limits (one octave = single scattering, no cloud around = no multiple
+//! scattering), bounds over random parameters, and determinism across thread counts.
+//! Image-space accuracy against the path tracer is measured by the bench example
+//! `light_accuracy` (see docs/light-accuracy.md), not here.
+
+use glam::Vec3;
+use nimbus_core::rng::SplitMix64;
+use nimbus_core::{Bbox, Catalog, Dims, Params, PluginKind, Value};
+use nimbus_density::{DensityGrid, Occupancy};
+use nimbus_illumination::light::bench::BenchHg as Hg;
+use nimbus_illumination::light::{self, escape, march, LightModel};
+use nimbus_illumination::{Medium, Sky, Sun, VolumeScene};
+use std::f32::consts::PI;
+use std::sync::Arc;
+
+fn model(name: &str, kv: &[(&str, &str)]) -> Arc<dyn LightModel> {
+    let mut p = Params::new();
+    for (k, v) in kv {
+        p.insert(k, Value::Text(v.to_string()));
+    }
+    Catalog::new(PluginKind::LightModel, light::light_entries()).create(name, &p).unwrap()
+}
+
+fn scene_from(grid: DensityGrid, sigma_t: f32, albedo: f32, sun: Vec3) -> VolumeScene {
+    VolumeScene {
+        occupancy: Arc::new(Occupancy::build(&grid, 4)),
+        density: Arc::new(grid),
+        medium: Medium::new(sigma_t, albedo).unwrap(),
+        phase: Arc::new(Hg(0.5)),
+        sun: Sun::new(sun, 1.0).unwrap(),
+        sky: Sky::new(0.1).unwrap(),
+    }
+}
+
+/// Random blobs with empty margins (so empty bricks exist).
+fn blobs(seed: u64, dims: Dims, sigma_t: f32, sun: Vec3) -> VolumeScene {
+    let bbox = Bbox::new(Vec3::new(-1.0, -0.5, 0.0), Vec3::new(1.2, 0.8, 1.5)).unwrap();
+    let mut rng = SplitMix64::stream(seed, 7, 0, 0);
+    let centres: Vec<(Vec3, f32)> = (0..3)
+        .map(|_| {
+            (
+                Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 0.5 + 0.25,
+                0.15 + 0.1 * rng.next_f32(),
+            )
+        })
+        .collect();
+    let mut data = vec![0.0f32; dims.cells()];
+    for k in 0..dims.nz {
+        for j in 0..dims.ny {
+            for i in 0..dims.nx {
+                let p = (Vec3::new(i as f32, j as f32, k as f32) + 0.5)
+                    / Vec3::new(dims.nx as f32, dims.ny as f32, dims.nz as f32);
+                let v: f32 =
+                    centres.iter().map(|(c, r)| (1.0 - ((p - *c).length() / r).powi(2)).max(0.0)).sum();
+                data[dims.index(i, j, k)] = v;
+            }
+        }
+    }
+    scene_from(DensityGrid::from_data(dims, bbox, data).unwrap(), sigma_t, 0.95, sun)
+}
+
+/// Escape channels at rates r: E = 1 − mean over the six axis directions of e^(−r·τ), with τ
+/// marched naively per cell.
+fn naive_escape(scene: &VolumeScene, rate: f32) -> Vec<f32> {
+    let g = &scene.density;
+    let d = g.dims;
+    let mut out = vec![0.0; d.cells()];
+    let axes = [Vec3::X, -Vec3::X, Vec3::Y, -Vec3::Y, Vec3::Z, -Vec3::Z];
+    light::for_each_occupied(scene, |n| {
+        let (i, j, k) = (n % d.nx, (n / d.nx) % d.ny, n / (d.nx * d.ny));
+        let c = Vec3::new(i as f32, j as f32, k as f32);
+        let mut v = 0.0f64;
+        for a in axes {
+            let tau = scene.medium.sigma_t as f64 * march::density_integral(g, &scene.occupancy, c, a);
+            v += (-(rate as f64) * tau).exp() / 6.0;
+        }
+        out[n] = (1.0 - v).clamp(0.0, 1.0) as f32;
+    });
+    out
+}
+
+#[test]
+fn escape_of_a_uniform_box_is_analytic() {
+    // Uniform density fills the box to its faces (clamped outer half cells), so along the
+    // axes τ = σ·(distance from the cell centre to the face).
+    let dims = Dims::new(12, 10, 8, 4.0).unwrap();
+    let bbox = Bbox::new(Vec3::ZERO, Vec3::new(1.2, 1.0, 0.8)).unwrap();
+    let grid = DensityGrid::from_data(dims, bbox, vec![1.0; dims.cells()]).unwrap();
+    let sigma = 3.0;
+    let scene = scene_from(grid, sigma, 0.9, Vec3::new(0.3, 0.2, 0.9));
+    let rates = [1.0f32, 0.3, 0.09];
+    let mut esc = Vec::new();
+    escape::escape_channels(&scene, 6, &rates, false, 1.0, &mut esc).unwrap();
+    let h = 0.1f32;
+    for k in 0..dims.nz {
+        for j in 0..dims.ny {
+            for i in 0..dims.nx {
+                let x = [(i, dims.nx), (j, dims.ny), (k, dims.nz)];
+                for (r, e) in rates.iter().zip(&esc) {
+                    let mut v = 0.0;
+                    for (c, n) in x {
+                        let lo = (c as f32 + 0.5) * h;
+                        let hi = (n as f32 - c as f32 - 0.5) * h;
+                        v += ((-r * sigma * lo).exp() + (-r * sigma * hi).exp()) / 6.0;
+                    }
+                    let got = e[dims.index(i, j, k)];
+                    assert!((got - (1.0 - v)).abs() < 2e-4, "({i},{j},{k}) rate {r}: {got} vs {}", 1.0 - v);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn escape_channels_match_a_naive_march() {
+    let dims = Dims::new(20, 18, 22, 4.0).unwrap();
+    let scene = blobs(3, dims, 12.0, Vec3::new(-0.4, 0.5, 0.77));
+    let rates = [0.7f32, 0.2, 0.05, 0.6];
+    let mut esc = Vec::new();
+    escape::escape_channels(&scene, 6, &rates, false, 1.0, &mut esc).unwrap();
+    let mut chained = Vec::new();
+    escape::escape_channels(&scene, 6, &rates, true, 2.0, &mut chained).unwrap();
+    let mut prod = vec![1.0f32; dims.cells()];
+    for (r, (e, c)) in rates.iter().zip(esc.iter().zip(&chained)) {
+        let naive = naive_escape(&scene, *r);
+        light::for_each_occupied(&scene, |n| {
+            assert!((e[n] - naive[n]).abs() < 1e-3, "cell {n} rate {r}: {} vs {}", e[n], naive[n]);
+            prod[n] *= (2.0 * naive[n]).min(1.0);
+            assert!((c[n] - prod[n]).abs() < 2e-3, "chained cell {n}: {} vs {}", c[n], prod[n]);
+        });
+    }
+}
+
+#[test]
+fn one_octave_is_single_scattering_and_lone_wisps_get_no_multiple_scattering() {
+    let dims = Dims::new(16, 16, 16, 4.0).unwrap();
+    let scene = blobs(5, dims, 10.0, Vec3::new(0.2, -0.3, 0.9));
+    let one = model("escape", &[("octaves", "1")]).compute(&scene).unwrap();
+    let single = model("single", &[("integrator", "lattice"), ("sky", "none")]).compute(&scene).unwrap();
+    assert_eq!(one.sun, single.sun);
+    assert!(one.ms.iter().all(|m| *m == 0.0));
+    // A cloud of vanishing optical depth: nothing around to scatter light back, so the
+    // multiple-scattering terms vanish with it (linearly in σ_t) while the direct beam stays.
+    let thin = scene_from((*scene.density).clone(), 1e-4, 0.95, scene.sun.dir);
+    let v = model("escape", &[]).compute(&thin).unwrap();
+    let mut worst = 0.0f32;
+    light::for_each_occupied(&thin, |i| worst = worst.max(v.ms[i]).max(v.sun[i] - single_t(&thin, i)));
+    assert!(worst < 1e-4, "thin cloud gets multiple scattering {worst}");
+}
+
+fn single_t(scene: &VolumeScene, i: usize) -> f32 {
+    let d = scene.density.dims;
+    let c = Vec3::new((i % d.nx) as f32, ((i / d.nx) % d.ny) as f32, (i / (d.nx * d.ny)) as f32);
+    let tau = scene.medium.sigma_t as f64
+        * march::density_integral(&scene.density, &scene.occupancy, c, scene.sun.dir);
+    (-tau).exp() as f32
+}
+
+#[test]
+fn random_parameters_give_bounded_finite_light() {
+    let mut rng = SplitMix64::stream(11, 0, 0, 0);
+    for case in 0..12 {
+        let sigma = 10f32.powf(-3.0 + 7.0 * rng.next_f32());
+        let sun = Vec3::new(rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.2);
+        let dims = Dims::new(8 + case, 12, 9 + 2 * case, 4.0).unwrap();
+        let mut scene = blobs(case as u64, dims, sigma, sun);
+        scene.medium = Medium::new(sigma, rng.next_f32()).unwrap();
+        let (o, b, c, d) = (1 + (case % 6), 0.05 + 0.9 * rng.next_f32(), rng.next_f32(), rng.next_f32());
+        let kv = [
+            ("octaves", o.to_string()),
+            ("b", b.to_string()),
+            ("c", c.to_string()),
+            ("d", d.to_string()),
+            ("s", (10.0 * rng.next_f32()).to_string()),
+            ("gain", (1.0 + 2.0 * rng.next_f32()).to_string()),
+            ("chain", (case % 2 == 0).to_string()),
+        ];
+        let kv: Vec<(&str, &str)> = kv.iter().map(|(k, v)| (*k, v.as_str())).collect();
+        let v = model("escape", &kv).compute(&scene).unwrap();
+        // Energy: each octave carries at most (a·c)^k of the beam, split between the lobe
+        // (sun channel, weighted by the normalised phase) and the isotropic ms channel.
+        let ac = scene.medium.albedo * c;
+        let total: f32 = (1..o).map(|k| ac.powi(k as i32)).sum();
+        for i in 0..dims.cells() {
+            assert!(v.sun[i].is_finite() && v.ms[i].is_finite() && v.sky[i].is_finite(), "case {case}");
+            assert!(v.ms[i] >= 0.0 && v.sun[i] >= 0.0, "case {case}");
+            assert!(v.sun[i] + 4.0 * PI * v.ms[i] <= 1.0 + total + 1e-4, "case {case}: energy created");
+            assert!((0.0..=1.0 + 1e-5).contains(&v.sky[i]), "case {case}: sky {}", v.sky[i]);
+        }
+    }
+}
+
+#[test]
+fn escape_does_not_depend_on_thread_count() {
+    let dims = Dims::new(40, 36, 44, 4.0).unwrap();
+    let scene = blobs(21, dims, 8.0, Vec3::new(-0.4, 0.5, 0.77));
+    let m = model("escape", &[]);
+    let run = |t: usize| {
+        rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap().install(|| m.compute(&scene).unwrap())
+    };
+    let (a, b, c) = (run(1), run(2), run(3));
+    assert!(a == b && b == c);
+    // compute_into on a stale buffer of another scene gives the same result as a fresh compute.
+    let other = blobs(22, dims, 30.0, Vec3::new(0.4, 0.1, 0.9));
+    let mut v = m.compute(&other).unwrap();
+    m.compute_into(&scene, &mut v, Some(&other.occupancy)).unwrap();
+    assert!(v == a);
+}

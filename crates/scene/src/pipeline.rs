@@ -613,15 +613,35 @@ impl FrameDensity {
             }
         }
         self.ensure_steps(spec, f, t, tick)?;
+        // The previous frame's grid lends its buffers when nothing else holds it any more (a
+        // grid with its own occupancy is what `blend_into` may start from).
+        let reuse =
+            self.cache.take().and_then(|(_, g, o)| Arc::try_unwrap(g).ok().zip(Arc::try_unwrap(o).ok()));
         let dens = &self.dens;
         let (g, o) = t.time("density", || -> Result<(DensityGrid, Occupancy)> {
+            let (a, b) = (&dens[0].builder, &dens[1].builder);
             if alpha > 0.0 {
-                let g = nimbus_density::blend(dens[0].builder.grid(), dens[1].builder.grid(), alpha as f32)?;
-                let o =
-                    Occupancy::blend(dens[0].builder.occupancy(), dens[1].builder.occupancy(), alpha as f32)?;
+                let (mut g, mut o) = match reuse {
+                    Some(p) => p,
+                    None => {
+                        let ob = a.occupancy();
+                        let empty =
+                            Occupancy { brick: ob.brick, bdims: ob.bdims, max: vec![0.0; ob.max.len()] };
+                        (DensityGrid::zeros(a.grid().dims, a.grid().bbox)?, empty)
+                    }
+                };
+                nimbus_density::blend_into(
+                    a.grid(),
+                    b.grid(),
+                    a.occupancy(),
+                    b.occupancy(),
+                    alpha as f32,
+                    &mut g,
+                    &mut o,
+                )?;
                 Ok((g, o))
             } else {
-                Ok((dens[0].builder.grid().clone(), dens[0].builder.occupancy().clone()))
+                Ok((copy_grid(reuse.map(|p| p.0), a.grid()), a.occupancy().clone()))
             }
         })?;
         let (g, o) = (Arc::new(g), Arc::new(o));

@@ -251,6 +251,8 @@ struct Term<'a> {
     src: &'a [u64],
     off: isize,
     dx: i32,
+    /// Also −dx (dx > 0): the symmetric pair shares its loads.
+    both: bool,
 }
 
 /// Words per block of the fused stencil: the accumulator stays in registers.
@@ -260,6 +262,10 @@ const BLOCK: usize = 8;
 /// the grid; x carries masked at row ends. The checked path for edge words.
 #[inline]
 fn term_word(t: &Term, w: usize, edges: &(Vec<u64>, Vec<u64>)) -> u64 {
+    if t.both {
+        let one = |dx| term_word(&Term { dx, both: false, ..*t }, w, edges);
+        return one(t.dx) | one(-t.dx);
+    }
     let idx = w as isize + t.off;
     if idx < 0 || idx as usize >= t.src.len() {
         return 0;
@@ -304,8 +310,13 @@ fn stencil_fused<'a>(
             continue;
         }
         let src = layer_of(sk as usize);
+        let off = g.dy as isize * wpr as isize;
         for &dx in &g.dxs {
-            terms.push(Term { src, off: g.dy as isize * wpr as isize, dx });
+            let pair = g.dxs.contains(&-dx);
+            if pair && dx < 0 {
+                continue; // taken with +|dx|
+            }
+            terms.push(Term { src, off, dx, both: pair && dx > 0 });
         }
     }
     // Output words [lo, hi) have every term's words (with the ±1 carry neighbour) in the layer.
@@ -354,9 +365,75 @@ unsafe fn stencil_blocks_avx2(
     w: usize,
     hi: usize,
 ) -> usize {
-    // 16 words = 4 ymm accumulators (LLVM keeps larger blocks on the stack).
-    let w = stencil_blocks_body::<16>(terms, edges, f, w, hi);
+    // SAFETY: this function runs only where AVX2 is available.
+    let w = unsafe { stencil_blocks_avx2_32(terms, edges, f, w, hi) };
     stencil_tail(terms, edges, f, w, hi)
+}
+
+/// [`stencil_blocks_body`] for 32-word blocks written with AVX2 intrinsics: 8 ymm accumulators
+/// per block (LLVM's own vectorisation of large blocks spills them to the stack).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn stencil_blocks_avx2_32(
+    terms: &[Term],
+    edges: &(Vec<u64>, Vec<u64>),
+    f: &mut [u64],
+    mut w: usize,
+    hi: usize,
+) -> usize {
+    unsafe {
+        use std::arch::x86_64::*;
+        const B: usize = 32;
+        const V: usize = B / 4;
+        // SAFETY (all loads and stores below): every pointer is into a slice whose length was
+        // checked to cover the B (+2 for the carry neighbours) words read or written.
+        let ld = |p: *const u64| _mm256_loadu_si256(p as *const __m256i);
+        while w + B <= hi {
+            let mut acc = [_mm256_setzero_si256(); V];
+            let (ml, mf) = (edges.0[w..w + B].as_ptr(), edges.1[w..w + B].as_ptr());
+            for t in terms {
+                let i0 = (w as isize + t.off) as usize;
+                let s = t.src[i0 - 1..i0 + B + 1].as_ptr();
+                let sh = t.dx.unsigned_abs() as i64;
+                let (r, l) = (_mm_cvtsi64_si128(sh), _mm_cvtsi64_si128(64 - sh));
+                match (t.dx, t.both) {
+                    (0, _) => {
+                        for (v, a) in acc.iter_mut().enumerate() {
+                            *a = _mm256_or_si256(*a, ld(s.add(1 + 4 * v)));
+                        }
+                    }
+                    (dx, both) if dx > 0 => {
+                        for (v, a) in acc.iter_mut().enumerate() {
+                            let mid = ld(s.add(1 + 4 * v));
+                            let next = ld(s.add(2 + 4 * v));
+                            let carry = _mm256_and_si256(_mm256_sll_epi64(next, l), ld(ml.add(4 * v)));
+                            let mut x = _mm256_or_si256(_mm256_srl_epi64(mid, r), carry);
+                            if both {
+                                let prev = ld(s.add(4 * v));
+                                let carry = _mm256_and_si256(_mm256_srl_epi64(prev, l), ld(mf.add(4 * v)));
+                                x = _mm256_or_si256(x, _mm256_or_si256(_mm256_sll_epi64(mid, r), carry));
+                            }
+                            *a = _mm256_or_si256(*a, x);
+                        }
+                    }
+                    _ => {
+                        for (v, a) in acc.iter_mut().enumerate() {
+                            let mid = ld(s.add(1 + 4 * v));
+                            let prev = ld(s.add(4 * v));
+                            let carry = _mm256_and_si256(_mm256_srl_epi64(prev, l), ld(mf.add(4 * v)));
+                            *a = _mm256_or_si256(*a, _mm256_or_si256(_mm256_sll_epi64(mid, r), carry));
+                        }
+                    }
+                }
+            }
+            let out = f[w..w + B].as_mut_ptr();
+            for (v, a) in acc.iter().enumerate() {
+                _mm256_storeu_si256(out.add(4 * v) as *mut __m256i, *a);
+            }
+            w += B;
+        }
+    }
+    w
 }
 
 /// The last interior words in blocks of 8, 4, 2 and 1 (still unchecked: all inside the layer).
@@ -387,6 +464,16 @@ fn stencil_blocks_body<const B: usize>(
                     0 => {
                         for b in 0..B {
                             acc[b] |= s[b + 1];
+                        }
+                    }
+                    dx if t.both => {
+                        let sh = dx as u32;
+                        let ml: &[u64; B] = edges.0[w..w + B].try_into().expect("block");
+                        let mf: &[u64; B] = edges.1[w..w + B].try_into().expect("block");
+                        for b in 0..B {
+                            let right = (s[b + 1] >> sh) | ((s[b + 2] << (64 - sh)) & ml[b]);
+                            let left = (s[b + 1] << sh) | ((s[b] >> (64 - sh)) & mf[b]);
+                            acc[b] |= right | left;
                         }
                     }
                     dx if dx > 0 => {

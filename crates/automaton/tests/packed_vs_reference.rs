@@ -190,3 +190,33 @@ fn packed_equals_reference() {
     }
     assert!(cases > 300, "{cases}");
 }
+
+/// Planes large enough for the 32-word AVX2 blocks and the 16/8/4/2/1-word tails (the sizes
+/// above have at most a few hundred words per plane): every variant against the reference.
+#[test]
+fn wide_planes_equal_reference() {
+    let mut rng = SplitMix64::new(0xb10c);
+    for d in [common::dims(200, 37, 4), common::dims(256, 21, 5), common::dims(129, 70, 3)] {
+        for mut rule in rules(&mut rng) {
+            for t_ext in [1u32, 3] {
+                rule.t_ext = t_ext;
+                let compiled = Compiled::new(&rule).unwrap();
+                let baseline = compiled.clone().with_simd(Simd::Baseline);
+                let st = random_state(d, t_ext, &mut rng);
+                let want = reference::step(&rule, &RefState::from_state(&st), None, &[]).to_state();
+                let variants = [
+                    packed_step(&compiled, &st, None, &[], 1),
+                    packed_step(&baseline, &st, None, &[], 1),
+                    in_place_step(&compiled, &st, None, &[], 1),
+                    in_place_step(&baseline, &st, None, &[], 2),
+                    in_place_step(&compiled, &st, None, &[], 3),
+                ];
+                for (i, v) in variants.iter().enumerate() {
+                    let mut v = v.clone();
+                    v.step = want.step;
+                    assert!(v == want, "variant {i} != reference at {d}, rule {rule:?}");
+                }
+            }
+        }
+    }
+}

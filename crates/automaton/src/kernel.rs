@@ -262,29 +262,23 @@ const BLOCK: usize = 8;
 /// the grid; x carries masked at row ends. The checked path for edge words.
 #[inline]
 fn term_word(t: &Term, w: usize, edges: &(Vec<u64>, Vec<u64>)) -> u64 {
-    if t.both {
-        let one = |dx| term_word(&Term { dx, both: false, ..*t }, w, edges);
-        return one(t.dx) | one(-t.dx);
-    }
     let idx = w as isize + t.off;
     if idx < 0 || idx as usize >= t.src.len() {
         return 0;
     }
     let i = idx as usize;
     let v = t.src[i];
-    match t.dx {
-        0 => v,
-        dx if dx > 0 => {
-            let s = dx as u32;
-            // Not the last word of its row, so i + 1 is in the same source row.
-            let hi = if edges.0[w] != 0 { t.src[i + 1] << (64 - s) } else { 0 };
-            (v >> s) | hi
-        }
-        dx => {
-            let s = (-dx) as u32;
-            let lo = if edges.1[w] != 0 { t.src[i - 1] >> (64 - s) } else { 0 };
-            (v << s) | lo
-        }
+    if t.dx == 0 {
+        return v;
+    }
+    let s = t.dx.unsigned_abs();
+    // Not the last (first) word of its row, so i + 1 (i − 1) is in the same source row.
+    let right = || (v >> s) | if edges.0[w] != 0 { t.src[i + 1] << (64 - s) } else { 0 };
+    let left = || (v << s) | if edges.1[w] != 0 { t.src[i - 1] >> (64 - s) } else { 0 };
+    match (t.dx > 0, t.both) {
+        (true, false) => right(),
+        (true, true) => right() | left(),
+        _ => left(),
     }
 }
 
@@ -885,36 +879,24 @@ fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u
         // Every word has a p_ext: visit the words with cloud (the eligible ones), taking the
         // listed exceptions in order and the background elsewhere.
         let wpr = fc.fields.dims.nx.div_ceil(64);
+        let ragged = full != last;
         let sparse = ext.sparse_layer(k);
         let mut next = 0;
-        let n_words = o[2].len();
-        let mut c0 = 0;
-        while c0 < n_words {
-            let c1 = (c0 + 8).min(n_words);
-            if o[2][c0..c1].iter().fold(0, |a, w| a | w) == 0 {
-                c0 = c1;
-                continue;
+        let mut l = 0;
+        while let Some(found) = next_nonzero(o[2], l) {
+            l = found;
+            let n = base + l;
+            while next < sparse.len() && (sparse[next].0 as usize) < n {
+                next += 1;
             }
-            // Column of word l in its row, kept without a division per word.
-            let mut col = c0 % wpr;
-            for l in c0..c1 {
-                let at_end = col == wpr - 1;
-                col = if at_end { 0 } else { col + 1 };
-                if o[2][l] == 0 {
-                    continue;
-                }
-                let n = base + l;
-                while next < sparse.len() && (sparse[next].0 as usize) < n {
-                    next += 1;
-                }
-                let fw = match sparse.get(next) {
-                    Some(&(m, id)) if m as usize == n => ext.entry(id),
-                    _ if at_end => last,
-                    _ => full,
-                };
-                extinction(fc, fw, n, l, tb, o);
-            }
-            c0 = c1;
+            let fw = match sparse.get(next) {
+                Some(&(m, id)) if m as usize == n => ext.entry(id),
+                // The last word of a row differs only when nx is not a multiple of 64.
+                _ if ragged && l % wpr == wpr - 1 => last,
+                _ => full,
+            };
+            extinction(fc, fw, n, l, tb, o);
+            l += 1;
         }
         return;
     }
@@ -924,6 +906,27 @@ fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u
             extinction(fc, fw, n, l, tb, o);
         }
     }
+}
+
+/// First index ≥ `from` of a non-zero word (8 words per test: cloud is sparse).
+#[inline]
+fn next_nonzero(words: &[u64], from: usize) -> Option<usize> {
+    let mut i = from;
+    while i < words.len() && i % 8 != 0 {
+        if words[i] != 0 {
+            return Some(i);
+        }
+        i += 1;
+    }
+    let tail = words.get(i..)?;
+    let mut chunks = tail.chunks_exact(8);
+    for c in chunks.by_ref() {
+        if c.iter().fold(0, |a, w| a | w) != 0 {
+            return c.iter().position(|&w| w != 0).map(|p| i + p);
+        }
+        i += 8;
+    }
+    chunks.remainder().iter().position(|&w| w != 0).map(|p| i + p)
 }
 
 /// p_ext on word l (grid word n) of a layer with cloud: remove it or seed ext (see [`ExtMode`]).

@@ -361,6 +361,9 @@ pub fn field_key(seed: u64, step: u64, f: u64) -> u64 {
 
 /// Bernoulli mask for the lanes in `eligible`: bit c is 1 with probability lane c's p.
 /// MSB-first comparison of u (one bit per draw) with p; stops when every lane is decided.
+/// Draws go four at a time: the four hashes are independent, so they overlap in the pipeline,
+/// and `und` is tested once per four (a decided word ignores further draws, so the result is
+/// that of testing after every draw).
 #[inline]
 pub fn bernoulli(fw: &FieldWord, eligible: u64, key: u64, n: u64) -> u64 {
     let mut und = eligible & fw.nonzero & !fw.one;
@@ -370,29 +373,33 @@ pub fn bernoulli(fw: &FieldWord, eligible: u64, key: u64, n: u64) -> u64 {
     }
     let base = word_base(key, n);
     let e = fw.e as u32;
+    let total = e + 8;
     let mut i = 0u32;
     // Leading zero bits of p: a lane with u-bit 1 is decided (u > p); 0 keeps it open.
-    // Two independent draws per test of `und` keep the multipliers busy.
-    while i + 1 < e {
-        und &= !(draw(base, i) | draw(base, i + 1));
-        i += 2;
+    while i + 4 <= e {
+        und &= !(draw(base, i) | draw(base, i + 1) | draw(base, i + 2) | draw(base, i + 3));
+        i += 4;
         if und == 0 {
             return res;
         }
     }
-    if i < e {
-        und &= !draw(base, i);
-        i += 1;
-        if und == 0 {
-            return res;
+    // The rest of the zeros, then p's 8 bits (most significant first).
+    while i < total {
+        let r: [u64; 4] = std::array::from_fn(|j| draw(base, i + j as u32));
+        for (j, &r) in r.iter().enumerate() {
+            let b = i + j as u32;
+            if b >= total {
+                break;
+            }
+            if b < e {
+                und &= !r;
+            } else {
+                let pb = fw.planes[(7 - (b - e)) as usize];
+                res |= und & pb & !r;
+                und &= !(pb ^ r);
+            }
         }
-    }
-    for b in (0..8).rev() {
-        let r = draw(base, i);
-        let pb = fw.planes[b];
-        res |= und & pb & !r;
-        und &= !(pb ^ r);
-        i += 1;
+        i += 4;
         if und == 0 {
             break;
         }
@@ -478,6 +485,12 @@ impl ProbField {
     pub fn layer(&self, k: usize) -> impl Iterator<Item = (usize, &FieldWord)> {
         let r = self.layer[k] as usize..self.layer[k + 1] as usize;
         self.entries[r].iter().map(|&(n, id)| (n as usize, &self.table[id as usize]))
+    }
+
+    /// The (word index, table id) entries of layer k; ids resolve with [`ProbField::entry`].
+    #[inline]
+    pub fn layer_entries(&self, k: usize) -> &[(u32, u32)] {
+        &self.entries[self.layer[k] as usize..self.layer[k + 1] as usize]
     }
 
     pub fn is_empty(&self) -> bool {
@@ -600,5 +613,65 @@ impl Fields {
     pub fn prob(&self, i: usize, j: usize, k: usize) -> [f64; 3] {
         let n = (k * self.dims.ny + j) * self.dims.nx.div_ceil(64) + i / 64;
         [&self.hum, &self.act, &self.ext].map(|f| f.word(n).map_or(0.0, |w| w.prob(i % 64)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nimbus_core::rng::SplitMix64;
+
+    /// The first implementation: one test of `und` per draw (two in the leading zeros).
+    fn bernoulli_stepwise(fw: &FieldWord, eligible: u64, key: u64, n: u64) -> u64 {
+        let mut und = eligible & fw.nonzero & !fw.one;
+        let mut res = eligible & fw.one;
+        if und == 0 {
+            return res;
+        }
+        let base = word_base(key, n);
+        let e = fw.e as u32;
+        let mut i = 0u32;
+        while i < e {
+            und &= !draw(base, i);
+            i += 1;
+            if und == 0 {
+                return res;
+            }
+        }
+        for b in (0..8).rev() {
+            let r = draw(base, i);
+            let pb = fw.planes[b];
+            res |= und & pb & !r;
+            und &= !(pb ^ r);
+            i += 1;
+            if und == 0 {
+                break;
+            }
+        }
+        res
+    }
+
+    #[test]
+    fn batched_draws_equal_stepwise() {
+        let mut rng = SplitMix64::new(0xbe27);
+        for t in 0..20_000 {
+            // Probabilities across exponents 0..56 (and exact 0 / 1 lanes).
+            let scale = 2f64.powi(-((rng.next_u64() % 60) as i32));
+            let p: Vec<f64> = (0..64)
+                .map(|_| match rng.next_u64() % 10 {
+                    0 => 0.0,
+                    1 => 1.0,
+                    _ => rng.next_f64() * scale,
+                })
+                .collect();
+            let fw = FieldWord::quantise(&p);
+            let elig = match t % 3 {
+                0 => !0,
+                1 => rng.next_u64(),
+                _ => rng.next_u64() & rng.next_u64() & rng.next_u64(),
+            };
+            let (key, n) = (rng.next_u64(), rng.next_u64() % 1_000_000);
+            assert_eq!(bernoulli(&fw, elig, key, n), bernoulli_stepwise(&fw, elig, key, n), "{fw:?}");
+        }
     }
 }

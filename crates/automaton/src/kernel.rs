@@ -865,13 +865,15 @@ fn rules_countdown(s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]], t
 /// Dobashi 2000's stochastic terms on the non-zero words of layer k, after the rules.
 fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u64]]) {
     if fc.supply {
-        for (n, fw) in fc.fields.hum.layer(k) {
-            let l = n - base;
-            o[0][l] |= bernoulli(fw, !o[0][l], fc.keys[0], n as u64);
-        }
-        for (n, fw) in fc.fields.act.layer(k) {
-            let l = n - base;
-            o[1][l] |= bernoulli(fw, !o[1][l], fc.keys[1], n as u64);
+        for (v, field) in [(0, &fc.fields.hum), (1, &fc.fields.act)] {
+            let list = field.layer_entries(k);
+            for (i, &(n, id)) in list.iter().enumerate() {
+                if let Some(&(_, ahead)) = list.get(i + PREFETCH_AHEAD) {
+                    prefetch_word(field.entry(ahead));
+                }
+                let (n, l) = (n as usize, n as usize - base);
+                o[v][l] |= bernoulli(field.entry(id), !o[v][l], fc.keys[v], n as u64);
+            }
         }
     }
     let ext = &fc.fields.ext;
@@ -889,6 +891,9 @@ fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u
             while next < sparse.len() && (sparse[next].0 as usize) < n {
                 next += 1;
             }
+            if let Some(&(_, ahead)) = sparse.get(next + PREFETCH_AHEAD) {
+                prefetch_word(ext.entry(ahead));
+            }
             let fw = match sparse.get(next) {
                 Some(&(m, id)) if m as usize == n => ext.entry(id),
                 // The last word of a row differs only when nx is not a multiple of 64.
@@ -904,6 +909,25 @@ fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u
         let l = n - base;
         if o[2][l] != 0 {
             extinction(fc, fw, n, l, tb, o);
+        }
+    }
+}
+
+/// Field words are requested this many list entries ahead: the tables (≈ 90 bytes per word of
+/// a source) outgrow L2 at 256³ and a miss stalls the Bernoulli draws.
+const PREFETCH_AHEAD: usize = 8;
+
+/// Hint the cache to fetch a field word (both of its lines).
+#[inline(always)]
+fn prefetch_word(fw: &crate::forcing::FieldWord) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let p = fw as *const crate::forcing::FieldWord as *const i8;
+        // SAFETY: prefetch is a hint; it never faults and reads nothing architecturally.
+        unsafe {
+            _mm_prefetch(p, _MM_HINT_T0);
+            _mm_prefetch(p.wrapping_add(std::mem::size_of::<crate::forcing::FieldWord>() - 1), _MM_HINT_T0);
         }
     }
 }

@@ -57,10 +57,26 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// CPU time of this process so far (user + system, all threads) from /proc/self/stat, in
-/// seconds with the kernel's 10 ms tick resolution; None off Linux. On a shared machine wall time
-/// includes time the scheduler gave to other processes; CPU time does not.
+/// CPU time of this process's live threads so far, in seconds: the nanosecond run times of
+/// /proc/self/task/*/schedstat, else the 10 ms ticks of /proc/self/stat; None off Linux. On a
+/// shared machine wall time includes time the scheduler gave to other processes; CPU time does
+/// not.
 pub fn cpu_seconds() -> Option<f64> {
+    schedstat_seconds().or_else(tick_seconds)
+}
+
+/// Sum of the first field (time on a CPU, ns) of every thread's schedstat.
+fn schedstat_seconds() -> Option<f64> {
+    let mut ns = 0u64;
+    for t in std::fs::read_dir("/proc/self/task").ok()? {
+        let s = std::fs::read_to_string(t.ok()?.path().join("schedstat")).ok()?;
+        ns += s.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(ns as f64 * 1e-9)
+}
+
+/// User + system time from /proc/self/stat (10 ms ticks).
+fn tick_seconds() -> Option<f64> {
     let s = std::fs::read_to_string("/proc/self/stat").ok()?;
     // Fields after the ")" closing the command name: state is field 3, utime 14, stime 15.
     let rest = &s[s.rfind(')')? + 2..];
@@ -89,7 +105,7 @@ fn time_packed(a: &mut Automaton, batch_s: f64, batches: usize) -> Result<(f64, 
         }
         v.push(t.elapsed().as_secs_f64() / m as f64);
     }
-    // CPU time over all batches (the tick counter is too coarse for one batch).
+    // CPU time over all batches.
     let cpu = match (c0, cpu_seconds()) {
         (Some(c0), Some(c1)) => Some((c1 - c0) / (batches as u64 * m) as f64),
         _ => None,
@@ -299,8 +315,8 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
     }
     w(
         out,
-        "ms/step is the median wall time; cpu ms = mean CPU time of all threads per step (10 ms ticks over \
-         all batches), which excludes time the scheduler gave other processes. speedup target: >= 200x the reference; '~' = reference \
+        "ms/step is the median wall time; cpu ms = mean CPU time of all threads per step over all batches \
+         (schedstat, ns), which excludes time the scheduler gave other processes. speedup target: >= 200x the reference; '~' = reference \
          per-cell cost measured at a smaller grid"
             .into(),
     )?;

@@ -251,6 +251,8 @@ struct Term<'a> {
     src: &'a [u64],
     off: isize,
     dx: i32,
+    /// Also −dx (dx > 0): the symmetric pair shares its loads.
+    both: bool,
 }
 
 /// Words per block of the fused stencil: the accumulator stays in registers.
@@ -266,19 +268,17 @@ fn term_word(t: &Term, w: usize, edges: &(Vec<u64>, Vec<u64>)) -> u64 {
     }
     let i = idx as usize;
     let v = t.src[i];
-    match t.dx {
-        0 => v,
-        dx if dx > 0 => {
-            let s = dx as u32;
-            // Not the last word of its row, so i + 1 is in the same source row.
-            let hi = if edges.0[w] != 0 { t.src[i + 1] << (64 - s) } else { 0 };
-            (v >> s) | hi
-        }
-        dx => {
-            let s = (-dx) as u32;
-            let lo = if edges.1[w] != 0 { t.src[i - 1] >> (64 - s) } else { 0 };
-            (v << s) | lo
-        }
+    if t.dx == 0 {
+        return v;
+    }
+    let s = t.dx.unsigned_abs();
+    // Not the last (first) word of its row, so i + 1 (i − 1) is in the same source row.
+    let right = || (v >> s) | if edges.0[w] != 0 { t.src[i + 1] << (64 - s) } else { 0 };
+    let left = || (v << s) | if edges.1[w] != 0 { t.src[i - 1] >> (64 - s) } else { 0 };
+    match (t.dx > 0, t.both) {
+        (true, false) => right(),
+        (true, true) => right() | left(),
+        _ => left(),
     }
 }
 
@@ -304,8 +304,13 @@ fn stencil_fused<'a>(
             continue;
         }
         let src = layer_of(sk as usize);
+        let off = g.dy as isize * wpr as isize;
         for &dx in &g.dxs {
-            terms.push(Term { src, off: g.dy as isize * wpr as isize, dx });
+            let pair = g.dxs.contains(&-dx);
+            if pair && dx < 0 {
+                continue; // taken with +|dx|
+            }
+            terms.push(Term { src, off, dx, both: pair && dx > 0 });
         }
     }
     // Output words [lo, hi) have every term's words (with the ±1 carry neighbour) in the layer.
@@ -354,9 +359,75 @@ unsafe fn stencil_blocks_avx2(
     w: usize,
     hi: usize,
 ) -> usize {
-    // 16 words = 4 ymm accumulators (LLVM keeps larger blocks on the stack).
-    let w = stencil_blocks_body::<16>(terms, edges, f, w, hi);
+    // SAFETY: this function runs only where AVX2 is available.
+    let w = unsafe { stencil_blocks_avx2_32(terms, edges, f, w, hi) };
     stencil_tail(terms, edges, f, w, hi)
+}
+
+/// [`stencil_blocks_body`] for 32-word blocks written with AVX2 intrinsics: 8 ymm accumulators
+/// per block (LLVM's own vectorisation of large blocks spills them to the stack).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn stencil_blocks_avx2_32(
+    terms: &[Term],
+    edges: &(Vec<u64>, Vec<u64>),
+    f: &mut [u64],
+    mut w: usize,
+    hi: usize,
+) -> usize {
+    unsafe {
+        use std::arch::x86_64::*;
+        const B: usize = 32;
+        const V: usize = B / 4;
+        // SAFETY (all loads and stores below): every pointer is into a slice whose length was
+        // checked to cover the B (+2 for the carry neighbours) words read or written.
+        let ld = |p: *const u64| _mm256_loadu_si256(p as *const __m256i);
+        while w + B <= hi {
+            let mut acc = [_mm256_setzero_si256(); V];
+            let (ml, mf) = (edges.0[w..w + B].as_ptr(), edges.1[w..w + B].as_ptr());
+            for t in terms {
+                let i0 = (w as isize + t.off) as usize;
+                let s = t.src[i0 - 1..i0 + B + 1].as_ptr();
+                let sh = t.dx.unsigned_abs() as i64;
+                let (r, l) = (_mm_cvtsi64_si128(sh), _mm_cvtsi64_si128(64 - sh));
+                match (t.dx, t.both) {
+                    (0, _) => {
+                        for (v, a) in acc.iter_mut().enumerate() {
+                            *a = _mm256_or_si256(*a, ld(s.add(1 + 4 * v)));
+                        }
+                    }
+                    (dx, both) if dx > 0 => {
+                        for (v, a) in acc.iter_mut().enumerate() {
+                            let mid = ld(s.add(1 + 4 * v));
+                            let next = ld(s.add(2 + 4 * v));
+                            let carry = _mm256_and_si256(_mm256_sll_epi64(next, l), ld(ml.add(4 * v)));
+                            let mut x = _mm256_or_si256(_mm256_srl_epi64(mid, r), carry);
+                            if both {
+                                let prev = ld(s.add(4 * v));
+                                let carry = _mm256_and_si256(_mm256_srl_epi64(prev, l), ld(mf.add(4 * v)));
+                                x = _mm256_or_si256(x, _mm256_or_si256(_mm256_sll_epi64(mid, r), carry));
+                            }
+                            *a = _mm256_or_si256(*a, x);
+                        }
+                    }
+                    _ => {
+                        for (v, a) in acc.iter_mut().enumerate() {
+                            let mid = ld(s.add(1 + 4 * v));
+                            let prev = ld(s.add(4 * v));
+                            let carry = _mm256_and_si256(_mm256_srl_epi64(prev, l), ld(mf.add(4 * v)));
+                            *a = _mm256_or_si256(*a, _mm256_or_si256(_mm256_sll_epi64(mid, r), carry));
+                        }
+                    }
+                }
+            }
+            let out = f[w..w + B].as_mut_ptr();
+            for (v, a) in acc.iter().enumerate() {
+                _mm256_storeu_si256(out.add(4 * v) as *mut __m256i, *a);
+            }
+            w += B;
+        }
+    }
+    w
 }
 
 /// The last interior words in blocks of 8, 4, 2 and 1 (still unchecked: all inside the layer).
@@ -387,6 +458,16 @@ fn stencil_blocks_body<const B: usize>(
                     0 => {
                         for b in 0..B {
                             acc[b] |= s[b + 1];
+                        }
+                    }
+                    dx if t.both => {
+                        let sh = dx as u32;
+                        let ml: &[u64; B] = edges.0[w..w + B].try_into().expect("block");
+                        let mf: &[u64; B] = edges.1[w..w + B].try_into().expect("block");
+                        for b in 0..B {
+                            let right = (s[b + 1] >> sh) | ((s[b + 2] << (64 - sh)) & ml[b]);
+                            let left = (s[b + 1] << sh) | ((s[b] >> (64 - sh)) & mf[b]);
+                            acc[b] |= right | left;
                         }
                     }
                     dx if dx > 0 => {
@@ -784,13 +865,15 @@ fn rules_countdown(s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]], t
 /// Dobashi 2000's stochastic terms on the non-zero words of layer k, after the rules.
 fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u64]]) {
     if fc.supply {
-        for (n, fw) in fc.fields.hum.layer(k) {
-            let l = n - base;
-            o[0][l] |= bernoulli(fw, !o[0][l], fc.keys[0], n as u64);
-        }
-        for (n, fw) in fc.fields.act.layer(k) {
-            let l = n - base;
-            o[1][l] |= bernoulli(fw, !o[1][l], fc.keys[1], n as u64);
+        for (v, field) in [(0, &fc.fields.hum), (1, &fc.fields.act)] {
+            let list = field.layer_entries(k);
+            for (i, &(n, id)) in list.iter().enumerate() {
+                if let Some(&(_, ahead)) = list.get(i + PREFETCH_AHEAD) {
+                    prefetch_word(field.entry(ahead));
+                }
+                let (n, l) = (n as usize, n as usize - base);
+                o[v][l] |= bernoulli(field.entry(id), !o[v][l], fc.keys[v], n as u64);
+            }
         }
     }
     let ext = &fc.fields.ext;
@@ -798,36 +881,27 @@ fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u
         // Every word has a p_ext: visit the words with cloud (the eligible ones), taking the
         // listed exceptions in order and the background elsewhere.
         let wpr = fc.fields.dims.nx.div_ceil(64);
+        let ragged = full != last;
         let sparse = ext.sparse_layer(k);
         let mut next = 0;
-        let n_words = o[2].len();
-        let mut c0 = 0;
-        while c0 < n_words {
-            let c1 = (c0 + 8).min(n_words);
-            if o[2][c0..c1].iter().fold(0, |a, w| a | w) == 0 {
-                c0 = c1;
-                continue;
+        let mut l = 0;
+        while let Some(found) = next_nonzero(o[2], l) {
+            l = found;
+            let n = base + l;
+            while next < sparse.len() && (sparse[next].0 as usize) < n {
+                next += 1;
             }
-            // Column of word l in its row, kept without a division per word.
-            let mut col = c0 % wpr;
-            for l in c0..c1 {
-                let at_end = col == wpr - 1;
-                col = if at_end { 0 } else { col + 1 };
-                if o[2][l] == 0 {
-                    continue;
-                }
-                let n = base + l;
-                while next < sparse.len() && (sparse[next].0 as usize) < n {
-                    next += 1;
-                }
-                let fw = match sparse.get(next) {
-                    Some(&(m, id)) if m as usize == n => ext.entry(id),
-                    _ if at_end => last,
-                    _ => full,
-                };
-                extinction(fc, fw, n, l, tb, o);
+            if let Some(&(_, ahead)) = sparse.get(next + PREFETCH_AHEAD) {
+                prefetch_word(ext.entry(ahead));
             }
-            c0 = c1;
+            let fw = match sparse.get(next) {
+                Some(&(m, id)) if m as usize == n => ext.entry(id),
+                // The last word of a row differs only when nx is not a multiple of 64.
+                _ if ragged && l % wpr == wpr - 1 => last,
+                _ => full,
+            };
+            extinction(fc, fw, n, l, tb, o);
+            l += 1;
         }
         return;
     }
@@ -837,6 +911,46 @@ fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u
             extinction(fc, fw, n, l, tb, o);
         }
     }
+}
+
+/// Field words are requested this many list entries ahead: the tables (≈ 90 bytes per word of
+/// a source) outgrow L2 at 256³ and a miss stalls the Bernoulli draws.
+const PREFETCH_AHEAD: usize = 8;
+
+/// Hint the cache to fetch a field word (both of its lines).
+#[inline(always)]
+fn prefetch_word(fw: &crate::forcing::FieldWord) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let p = fw as *const crate::forcing::FieldWord as *const i8;
+        // SAFETY: prefetch is a hint; it never faults and reads nothing architecturally.
+        unsafe {
+            _mm_prefetch(p, _MM_HINT_T0);
+            _mm_prefetch(p.wrapping_add(std::mem::size_of::<crate::forcing::FieldWord>() - 1), _MM_HINT_T0);
+        }
+    }
+}
+
+/// First index ≥ `from` of a non-zero word (8 words per test: cloud is sparse).
+#[inline]
+fn next_nonzero(words: &[u64], from: usize) -> Option<usize> {
+    let mut i = from;
+    while i < words.len() && i % 8 != 0 {
+        if words[i] != 0 {
+            return Some(i);
+        }
+        i += 1;
+    }
+    let tail = words.get(i..)?;
+    let mut chunks = tail.chunks_exact(8);
+    for c in chunks.by_ref() {
+        if c.iter().fold(0, |a, w| a | w) != 0 {
+            return c.iter().position(|&w| w != 0).map(|p| i + p);
+        }
+        i += 8;
+    }
+    chunks.remainder().iter().position(|&w| w != 0).map(|p| i + p)
 }
 
 /// p_ext on word l (grid word n) of a layer with cloud: remove it or seed ext (see [`ExtMode`]).

@@ -203,7 +203,10 @@ pub fn run_bench(
                 Ok((fresh, into))
             })?;
             let mm = |(a, b): (f64, f64)| format!("{a:.3} / {b:.3}");
-            let cpu = |c: Option<f64>| c.map_or("-".to_string(), |c| format!("{c:.3}"));
+            // schedstat is updated at scheduler ticks: below ~1 ms it says little.
+            let cpu = |c: Option<f64>| {
+                c.map_or("-".to_string(), |c| if c < 1.0 { "<1".to_string() } else { format!("{c:.1}") })
+            };
             println!(
                 "{:>5}³ {:>3} {:>26} {:>8} {:>18} {:>8} {:>8.1}%",
                 n,

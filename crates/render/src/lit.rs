@@ -51,12 +51,49 @@ pub struct LitVolume {
     pub bins: Vec<Bbox>,
     /// World box of everything occupied, `None` when the volume is empty.
     pub occupied: Option<Bbox>,
+    /// Brick index (x fastest) of every pool block, ascending.
+    bricks: Vec<u32>,
+    /// Scratch of [`LitVolume::blend_into`]: per output block, its source blocks in a and b.
+    src: Vec<[u32; 2]>,
+    /// Scratch of the bin pass: one bit per 8³ bin.
+    bin_mask: Vec<u64>,
 }
 
 impl LitVolume {
     /// Pack the scene's extinction and the light volume. The light volume must sit on the density
     /// grid (same dims and box); empty `ms`/`sky` mean zero.
     pub fn build(scene: &VolumeScene, light: &LightVolume) -> Result<LitVolume> {
+        let d = scene.density.dims;
+        let mut lit = LitVolume {
+            dims: d,
+            bbox: scene.density.bbox,
+            cell: Vec3::ONE,
+            inv_cell: Vec3::ONE,
+            nb: [0; 3],
+            table: Vec::new(),
+            pool: Vec::new(),
+            pool_dir: Vec::new(),
+            sun_scale: 0.0,
+            cmax: Vec3A::ZERO,
+            edge: Vec3A::ZERO,
+            bins: Vec::new(),
+            occupied: None,
+            bricks: Vec::new(),
+            src: Vec::new(),
+            bin_mask: Vec::new(),
+        };
+        lit.rebuild(scene, light)?;
+        Ok(lit)
+    }
+
+    /// [`LitVolume::build`] into this volume, reusing its buffers (the pipeline rebuilds once per
+    /// light update; a fresh multi-megabyte pool would pay its page faults every time).
+    ///
+    /// Only occupied bricks cost anything beyond one test per brick: the scene's occupancy
+    /// (4³ bricks, majorant over the brick dilated by one cell, so zero proves our brick's 5³
+    /// samples are empty) rules out the rest, the candidates are checked exactly, and the blocks
+    /// are filled in parallel with clamped index tables instead of per-voxel branches.
+    pub fn rebuild(&mut self, scene: &VolumeScene, light: &LightVolume) -> Result<()> {
         let g = &scene.density;
         let d = g.dims;
         let fix =
@@ -89,89 +126,200 @@ impl LitVolume {
                 .with_help(fix));
             }
         }
+        if g.data.len() != n {
+            return Err(Error::new(format!("density grid holds {} values for {n} cells", g.data.len()))
+                .with_help("build the density grid with DensityGrid::zeros for its dims"));
+        }
         let nb = [d.nx.div_ceil(BRICK), d.ny.div_ceil(BRICK), d.nz.div_ceil(BRICK)];
         let nbricks = nb[0] * nb[1] * nb[2];
+        let occ = &scene.occupancy;
+        let majorants = (occ.brick == BRICK
+            && occ.bdims == Dims { nx: nb[0], ny: nb[1], nz: nb[2] }
+            && occ.max.len() == nbricks)
+            .then_some(&occ.max[..]);
         // A brick is needed when any voxel its samples touch (cells bB..=bB+B, clamped) is non-zero.
-        let occ: Vec<bool> = (0..nbricks)
-            .into_par_iter()
-            .map(|b| {
-                let (bi, bj, bk) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
-                let r = |bb: usize, m: usize| (bb * BRICK)..(bb * BRICK + APRON).min(m);
-                r(bk, d.nz).any(|k| r(bj, d.ny).any(|j| r(bi, d.nx).any(|i| g.data[d.index(i, j, k)] > 0.0)))
-            })
-            .collect();
-        let mut table = vec![EMPTY; nbricks];
-        let mut list = Vec::new();
-        for (b, &o) in occ.iter().enumerate() {
-            if o {
-                table[b] = list.len() as u32;
-                list.push(b);
+        self.bricks.clear();
+        self.bricks.par_extend((0..nbricks as u32).into_par_iter().filter(|&b| {
+            majorants.is_none_or(|m| m[b as usize] > 0.0) && {
+                let ix = Apron::new(b as usize, nb, d);
+                let any = ix.rows().any(|row| slice_max(&g.data[row + ix.x0..row + ix.x1]) > 0.0);
+                any
             }
+        }));
+        self.table.clear();
+        self.table.resize(nbricks, EMPTY);
+        for (q, &b) in self.bricks.iter().enumerate() {
+            self.table[b as usize] = q as u32;
         }
+        let m = self.bricks.len();
         let per = if has_dir { 32 } else { 16 };
-        check_memory((list.len() * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
-        let mut pool = vec![Vec4::ZERO; list.len() * BRICK_SAMPLES];
-        let mut pool_dir = vec![Vec4::ZERO; if has_dir { list.len() * BRICK_SAMPLES } else { 0 }];
-        let (st, a) = (scene.medium.sigma_t, scene.medium.albedo);
-        let chan = |v: &Vec<f32>, idx: usize| if v.is_empty() { 0.0 } else { v[idx] };
-        // Finite sun values only (a NaN would poison every pixel through the interpolation).
-        let sun_max = light.sun.iter().copied().filter(|s| s.is_finite()).fold(1.0f32, f32::max);
-        // τ = −ln max(sun, 1e-30) as the reference (finite: at most 69 + ln sun_max), offset by
-        // ln sun_max so it is ≥ 0 for exp_neg.
-        let ln_max = sun_max.ln();
-        let tau = |s: f32| {
-            let s = if s.is_finite() { s } else { 0.0 };
-            (ln_max - s.max(1e-30).ln()).max(0.0)
+        check_memory((m * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
+        self.pool.resize(m * BRICK_SAMPLES, Vec4::ZERO);
+        self.pool_dir.resize(if has_dir { m * BRICK_SAMPLES } else { 0 }, Vec4::ZERO);
+        let k = Fill {
+            sun: &light.sun,
+            ms: &light.ms,
+            sky: &light.sky,
+            dir: [&sd[0], &sd[1], &sd[2]],
+            rho: &g.data,
+            st: scene.medium.sigma_t,
+            a: scene.medium.albedo,
+            nb,
+            d,
         };
-        let mut dir_blocks: Vec<&mut [Vec4]> = pool_dir.chunks_mut(BRICK_SAMPLES).collect();
-        dir_blocks.resize_with(list.len(), || &mut []);
-        pool.par_chunks_mut(BRICK_SAMPLES).zip(dir_blocks.into_par_iter()).zip(list.par_iter()).for_each(
-            |((block, dblock), &b)| {
-                let (bi, bj, bk) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
-                let mut s = 0;
-                for lk in 0..APRON {
-                    let k = (bk * BRICK + lk).min(d.nz - 1);
-                    for lj in 0..APRON {
-                        let j = (bj * BRICK + lj).min(d.ny - 1);
-                        for li in 0..APRON {
-                            let i = (bi * BRICK + li).min(d.nx - 1);
-                            let idx = d.index(i, j, k);
-                            block[s] = Vec4::new(
-                                tau(light.sun[idx]),
-                                a * chan(&light.ms, idx),
-                                a * chan(&light.sky, idx),
-                                st * g.data[idx],
-                            );
-                            if has_dir {
-                                dblock[s] = Vec4::new(a * sd[0][idx], a * sd[1][idx], a * sd[2][idx], 0.0);
-                            }
-                            s += 1;
-                        }
-                    }
+        let sun_max = match (light.ms.is_empty(), light.sky.is_empty()) {
+            (false, false) => k.run::<true, true>(&self.bricks, &mut self.pool, &mut self.pool_dir),
+            (false, true) => k.run::<true, false>(&self.bricks, &mut self.pool, &mut self.pool_dir),
+            (true, false) => k.run::<false, true>(&self.bricks, &mut self.pool, &mut self.pool_dir),
+            (true, true) => k.run::<false, false>(&self.bricks, &mut self.pool, &mut self.pool_dir),
+        };
+        // The blocks hold −ln max(sun, 1e-30); sun_max is the largest finite sun value they read
+        // (at least 1), and τ = ln sun_max − ln max(sun, 1e-30) ≥ 0 for exp_neg (finite: at
+        // most 69 + ln sun_max). Only a light with sun above 1 (Harris's forward gain) needs
+        // the offset pass.
+        if sun_max > 1.0 {
+            let ln_max = sun_max.ln();
+            self.pool.par_chunks_mut(BRICK_SAMPLES).for_each(|b| {
+                for v in b {
+                    v.x = (ln_max + v.x).max(0.0);
                 }
-            },
-        );
+            });
+        }
         let cell = g.bbox.cell_size(d);
         let nf = Vec3::new(d.nx as f32, d.ny as f32, d.nz as f32);
-        let mut lit = LitVolume {
-            dims: d,
-            bbox: g.bbox,
-            cell,
-            inv_cell: cell.recip(),
-            nb,
-            table,
-            pool,
-            pool_dir,
-            sun_scale: a * sun_max,
-            cmax: Vec3A::from(nf - Vec3::ONE),
-            edge: Vec3A::from(nf - Vec3::splat(0.5)),
-            bins: Vec::new(),
-            occupied: None,
+        self.dims = d;
+        self.bbox = g.bbox;
+        self.cell = cell;
+        self.inv_cell = cell.recip();
+        self.nb = nb;
+        self.sun_scale = scene.medium.albedo * sun_max;
+        self.cmax = Vec3A::from(nf - Vec3::ONE);
+        self.edge = Vec3A::from(nf - Vec3::splat(0.5));
+        self.update_bins();
+        Ok(())
+    }
+
+    /// Blend two lit volumes of one grid, `(1 − alpha)·a + alpha·b`, into `out` (whose previous
+    /// contents are replaced; once its buffers are large enough nothing is allocated):
+    /// - bricks occupied in both: every channel lerped, the sun's optical depths first shifted to
+    ///   the common scale `out.sun_scale = max(a.sun_scale, b.sun_scale)` (τ + ln(out/side), so
+    ///   e^{−τ}·sun_scale is kept);
+    /// - bricks occupied in one only: σ_t scaled by that side's weight, light copied from it (the
+    ///   other side has no density there, so its light only matters at trilinear edges).
+    ///
+    /// The frames between two automaton steps read light computed once per step this way; the
+    /// cost is proportional to the occupied bricks, in parallel over them.
+    pub fn blend_into(a: &LitVolume, b: &LitVolume, alpha: f32, out: &mut LitVolume) -> Result<()> {
+        if a.dims != b.dims || a.bbox != b.bbox {
+            return Err(Error::new(format!(
+                "cannot blend lit volumes of different grids ({} over {:?}..{:?} and {} over {:?}..{:?})",
+                a.dims, a.bbox.min, a.bbox.max, b.dims, b.bbox.min, b.bbox.max
+            ))
+            .with_help("blend the light of two steps of one simulation (same grid dims and box)"));
+        }
+        if !(0.0..=1.0).contains(&alpha) {
+            return Err(Error::new(format!("blend factor {alpha} is not in [0, 1]"))
+                .with_help("alpha is the position between the two steps: 0 gives a, 1 gives b"));
+        }
+        let nbricks = a.table.len();
+        out.dims = a.dims;
+        out.bbox = a.bbox;
+        out.cell = a.cell;
+        out.inv_cell = a.inv_cell;
+        out.nb = a.nb;
+        out.cmax = a.cmax;
+        out.edge = a.edge;
+        // The union of the two ascending brick lists, with each output block's sources.
+        out.bricks.clear();
+        out.src.clear();
+        let (mut i, mut j) = (0, 0);
+        while i < a.bricks.len() || j < b.bricks.len() {
+            let (x, y) =
+                (a.bricks.get(i).copied().unwrap_or(u32::MAX), b.bricks.get(j).copied().unwrap_or(u32::MAX));
+            let id = x.min(y);
+            let sa = if x == id {
+                i += 1;
+                (i - 1) as u32
+            } else {
+                EMPTY
+            };
+            let sb = if y == id {
+                j += 1;
+                (j - 1) as u32
+            } else {
+                EMPTY
+            };
+            out.bricks.push(id);
+            out.src.push([sa, sb]);
+        }
+        let n = out.bricks.len();
+        out.table.clear();
+        out.table.resize(nbricks, EMPTY);
+        for (q, &id) in out.bricks.iter().enumerate() {
+            out.table[id as usize] = q as u32;
+        }
+        let has_dir = a.has_sky_dir() || b.has_sky_dir();
+        out.pool.resize(n * BRICK_SAMPLES, Vec4::ZERO);
+        out.pool_dir.resize(if has_dir { n * BRICK_SAMPLES } else { 0 }, Vec4::ZERO);
+        out.sun_scale = a.sun_scale.max(b.sun_scale);
+        // τ shift of each side onto out.sun_scale (a side with no sun at all contributes none).
+        let shift = |side: f32| {
+            if side > 0.0 {
+                (out.sun_scale / side).ln().max(0.0)
+            } else if out.sun_scale > 0.0 {
+                88.0
+            } else {
+                0.0
+            }
         };
-        lit.bins = lit.make_bins();
-        lit.occupied =
-            lit.bins.iter().copied().reduce(|u, b| Bbox { min: u.min.min(b.min), max: u.max.max(b.max) });
-        Ok(lit)
+        let (wa, wb) = (1.0 - alpha, alpha);
+        let (da, db) =
+            (Vec4::new(shift(a.sun_scale), 0.0, 0.0, 0.0), Vec4::new(shift(b.sun_scale), 0.0, 0.0, 0.0));
+        let src = &out.src;
+        out.pool.par_chunks_mut(BRICK_SAMPLES).zip(src.par_iter()).for_each(|(o, &[sa, sb])| {
+            match (sa != EMPTY, sb != EMPTY) {
+                (true, true) => {
+                    for ((o, &x), &y) in o.iter_mut().zip(block(&a.pool, sa)).zip(block(&b.pool, sb)) {
+                        *o = (x + da) * wa + (y + db) * wb;
+                    }
+                }
+                (true, false) => one_side(o, block(&a.pool, sa), da, wa),
+                _ => one_side(o, block(&b.pool, sb), db, wb),
+            }
+        });
+        if has_dir {
+            // A side without the directional sky has none: zero there.
+            let zero = [Vec4::ZERO; BRICK_SAMPLES];
+            let (zero, a_dir, b_dir) = (&zero[..], &a.pool_dir[..], &b.pool_dir[..]);
+            fn dir<'v>(v: &'v [Vec4], q: u32, zero: &'v [Vec4]) -> &'v [Vec4] {
+                if v.is_empty() {
+                    zero
+                } else {
+                    block(v, q)
+                }
+            }
+            out.pool_dir.par_chunks_mut(BRICK_SAMPLES).zip(src.par_iter()).for_each(|(o, &[sa, sb])| match (
+                sa != EMPTY,
+                sb != EMPTY,
+            ) {
+                (true, true) => {
+                    for ((o, &x), &y) in o.iter_mut().zip(dir(a_dir, sa, zero)).zip(dir(b_dir, sb, zero)) {
+                        *o = x * wa + y * wb;
+                    }
+                }
+                (true, false) => o.copy_from_slice(dir(a_dir, sa, zero)),
+                _ => o.copy_from_slice(dir(b_dir, sb, zero)),
+            });
+        }
+        out.update_bins();
+        Ok(())
+    }
+
+    /// [`LitVolume::blend_into`] into a new volume.
+    pub fn blend(a: &LitVolume, b: &LitVolume, alpha: f32) -> Result<LitVolume> {
+        let mut out = a.clone();
+        LitVolume::blend_into(a, b, alpha, &mut out)?;
+        Ok(out)
     }
 
     /// Cell-coordinate interval `[lo, hi)` whose samples read brick (or bin) `b` of `size` voxels on an
@@ -182,35 +330,43 @@ impl LitVolume {
         (lo, hi)
     }
 
-    fn make_bins(&self) -> Vec<Bbox> {
+    /// Recompute `bins` (ascending bin index) and `occupied` from the brick list: one bit per bin
+    /// set from the occupied bricks, then the set bits in order, so the cost follows the occupied
+    /// bricks (plus one word per 64 bins).
+    fn update_bins(&mut self) {
         let nb = self.nb;
-        let bins = [nb[0].div_ceil(2), nb[1].div_ceil(2), nb[2].div_ceil(2)];
+        let nbin = [nb[0].div_ceil(2), nb[1].div_ceil(2), nb[2].div_ceil(2)];
         let n = [self.dims.nx, self.dims.ny, self.dims.nz];
-        let mut out = Vec::new();
-        for ck in 0..bins[2] {
-            for cj in 0..bins[1] {
-                for ci in 0..bins[0] {
-                    let any = (0..8).any(|q| {
-                        let (i, j, k) = (2 * ci + (q & 1), 2 * cj + ((q >> 1) & 1), 2 * ck + (q >> 2));
-                        i < nb[0]
-                            && j < nb[1]
-                            && k < nb[2]
-                            && self.table[(k * nb[1] + j) * nb[0] + i] != EMPTY
-                    });
-                    if any {
-                        let mut lo = Vec3::ZERO;
-                        let mut hi = Vec3::ZERO;
-                        for (ax, c) in [ci, cj, ck].into_iter().enumerate() {
-                            let (a, b) = Self::cell_range(c, 2 * BRICK, n[ax]);
-                            lo[ax] = a;
-                            hi[ax] = b;
-                        }
-                        out.push(Bbox { min: self.to_world(lo), max: self.to_world(hi) });
-                    }
+        let mut mask = std::mem::take(&mut self.bin_mask);
+        mask.clear();
+        mask.resize((nbin[0] * nbin[1] * nbin[2]).div_ceil(64), 0);
+        for &id in &self.bricks {
+            let id = id as usize;
+            let (i, j, k) = (id % nb[0], (id / nb[0]) % nb[1], id / (nb[0] * nb[1]));
+            let c = ((k / 2) * nbin[1] + j / 2) * nbin[0] + i / 2;
+            mask[c / 64] |= 1 << (c % 64);
+        }
+        self.bins.clear();
+        for (w, &word) in mask.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let c = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let (ci, cj, ck) = (c % nbin[0], (c / nbin[0]) % nbin[1], c / (nbin[0] * nbin[1]));
+                let mut lo = Vec3::ZERO;
+                let mut hi = Vec3::ZERO;
+                for (ax, cc) in [ci, cj, ck].into_iter().enumerate() {
+                    let (a, b) = Self::cell_range(cc, 2 * BRICK, n[ax]);
+                    lo[ax] = a;
+                    hi[ax] = b;
                 }
+                let bx = Bbox { min: self.to_world(lo), max: self.to_world(hi) };
+                self.bins.push(bx);
             }
         }
-        out
+        self.bin_mask = mask;
+        self.occupied =
+            self.bins.iter().copied().reduce(|u, b| Bbox { min: u.min.min(b.min), max: u.max.max(b.max) });
     }
 
     /// Number of occupied bricks.
@@ -291,6 +447,167 @@ impl LitVolume {
     }
 }
 
+/// The voxels a brick's 5³ samples read, clamped to the grid: x range `x0..x1` and the start of
+/// each (j, k) row.
+struct Apron {
+    x0: usize,
+    x1: usize,
+    ys: [usize; APRON],
+    zs: [usize; APRON],
+    nx: usize,
+    plane: usize,
+    /// Distinct rows along y and z (fewer at the + edges of the grid).
+    ny: usize,
+    nz: usize,
+}
+
+impl Apron {
+    #[inline]
+    fn new(b: usize, nb: [usize; 3], d: Dims) -> Apron {
+        let (bi, bj, bk) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+        let (y0, z0) = (bj * BRICK, bk * BRICK);
+        Apron {
+            x0: bi * BRICK,
+            x1: (bi * BRICK + APRON).min(d.nx),
+            ys: std::array::from_fn(|l| (y0 + l).min(d.ny - 1)),
+            zs: std::array::from_fn(|l| (z0 + l).min(d.nz - 1)),
+            nx: d.nx,
+            plane: d.nx * d.ny,
+            ny: APRON.min(d.ny - y0),
+            nz: APRON.min(d.nz - z0),
+        }
+    }
+
+    /// Start index of every distinct row.
+    #[inline]
+    fn rows(&self) -> impl Iterator<Item = usize> + '_ {
+        self.zs[..self.nz]
+            .iter()
+            .flat_map(move |&k| self.ys[..self.ny].iter().map(move |&j| k * self.plane + j * self.nx))
+    }
+}
+
+/// Largest value of a slice of non-negative floats (vectorises; NaN-free data).
+#[inline]
+fn slice_max(v: &[f32]) -> f32 {
+    v.iter().fold(0.0f32, |a, &b| if b > a { b } else { a })
+}
+
+/// ln x for finite x > 0, libm-free so the build's loops vectorise: x = m·2^e with m in
+/// [√½, √2), ln m = 2·atanh(s), s = (m − 1)/(m + 1), |s| ≤ 0.172, by its odd series to s⁹
+/// (truncation below 1e-9 relative).
+#[inline(always)]
+fn ln_pos(x: f32) -> f32 {
+    let bits = x.to_bits() as i32;
+    // Exponent relative to √½: m = x·2^{−e} in [√½, √2).
+    let e = ((bits - 0x3f35_04f3) >> 23) as f32; // 0x3f3504f3 = √½
+    let m = f32::from_bits((bits - (((bits - 0x3f35_04f3) >> 23) << 23)) as u32);
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let p = 1.0 + s2 * (1.0 / 3.0 + s2 * (0.2 + s2 * (1.0 / 7.0 + s2 * (1.0 / 9.0))));
+    e * std::f32::consts::LN_2 + 2.0 * s * p
+}
+
+/// The block filler of [`LitVolume::rebuild`], specialised on which optional channels exist.
+struct Fill<'a> {
+    sun: &'a [f32],
+    ms: &'a [f32],
+    sky: &'a [f32],
+    dir: [&'a [f32]; 3],
+    rho: &'a [f32],
+    st: f32,
+    a: f32,
+    nb: [usize; 3],
+    d: Dims,
+}
+
+impl Fill<'_> {
+    /// Fill the blocks with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t); returns the largest finite
+    /// sun value read (at least 1).
+    fn run<const MS: bool, const SKY: bool>(
+        &self,
+        bricks: &[u32],
+        pool: &mut [Vec4],
+        pool_dir: &mut [Vec4],
+    ) -> f32 {
+        let has_dir = !pool_dir.is_empty();
+        let d = self.d;
+        let plane = d.nx * d.ny;
+        let xs_of = |b: usize| -> [usize; APRON] {
+            let x0 = (b % self.nb[0]) * BRICK;
+            std::array::from_fn(|l| (x0 + l).min(d.nx - 1))
+        };
+        let sun_max = pool
+            .par_chunks_mut(BRICK_SAMPLES)
+            .zip(bricks.par_iter())
+            .map(|(block, &b)| {
+                let b = b as usize;
+                let ix = Apron::new(b, self.nb, d);
+                let xs = xs_of(b);
+                let mut s = 0;
+                let mut sun_max = 1.0f32;
+                for &k in &ix.zs {
+                    for &j in &ix.ys {
+                        let row = k * plane + j * d.nx;
+                        for &i in &xs {
+                            let idx = row + i;
+                            // Non-finite sun reads as 0 (a NaN would poison every pixel through
+                            // the interpolation).
+                            let sun = self.sun[idx];
+                            let finite = sun < f32::INFINITY;
+                            sun_max = if finite && sun > sun_max { sun } else { sun_max };
+                            let sun = if finite && sun >= 1e-30 { sun } else { 1e-30 };
+                            block[s] = Vec4::new(
+                                -ln_pos(sun),
+                                if MS { self.a * self.ms[idx] } else { 0.0 },
+                                if SKY { self.a * self.sky[idx] } else { 0.0 },
+                                self.st * self.rho[idx],
+                            );
+                            s += 1;
+                        }
+                    }
+                }
+                sun_max
+            })
+            .reduce(|| 1.0, f32::max);
+        if has_dir {
+            let [dx, dy, dz] = self.dir;
+            pool_dir.par_chunks_mut(BRICK_SAMPLES).zip(bricks.par_iter()).for_each(|(block, &b)| {
+                let b = b as usize;
+                let ix = Apron::new(b, self.nb, d);
+                let xs = xs_of(b);
+                let mut s = 0;
+                for &k in &ix.zs {
+                    for &j in &ix.ys {
+                        let row = k * plane + j * d.nx;
+                        for &i in &xs {
+                            let idx = row + i;
+                            block[s] = Vec4::new(self.a * dx[idx], self.a * dy[idx], self.a * dz[idx], 0.0);
+                            s += 1;
+                        }
+                    }
+                }
+            });
+        }
+        sun_max
+    }
+}
+
+/// Block `q` of a brick pool.
+#[inline]
+fn block(pool: &[Vec4], q: u32) -> &[Vec4] {
+    &pool[q as usize * BRICK_SAMPLES..(q as usize + 1) * BRICK_SAMPLES]
+}
+
+/// One side of a blend where the other has no brick: σ_t weighted, light copied, τ shifted.
+#[inline]
+fn one_side(out: &mut [Vec4], src: &[Vec4], shift: Vec4, w: f32) {
+    let wv = Vec4::new(1.0, 1.0, 1.0, w);
+    for (o, &x) in out.iter_mut().zip(src) {
+        *o = (x + shift) * wv;
+    }
+}
+
 /// Trilinear interpolation inside a brick block from corner `p[0]` with fractions `f`.
 #[inline(always)]
 fn trilinear(p: &[Vec4], f: Vec3A) -> Vec4 {
@@ -335,6 +652,40 @@ pub fn exp_neg(x: f32) -> f32 {
     p * f32::from_bits(((127 - n) as u32) << 23)
 }
 
+/// [`exp_neg`] of four lanes at once, bit for bit the same per lane (the same IEEE operations in
+/// the same order, with SSE2 integer ops for the rounding and the exponent; x86-64 always has
+/// SSE2). The eye pass needs two per sample (the segment's e^{−σ_t Δs} and the sun's e^{−τ}).
+#[inline(always)]
+pub fn exp_neg4(x: Vec4) -> Vec4 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE2 is part of the x86-64 baseline; these are plain register operations.
+        unsafe {
+            let xv: __m128 = x.into();
+            let big = _mm_cmpge_ps(xv, _mm_set1_ps(80.0));
+            // max(x, 0) with NaN → 0, as f32::max(NaN, 0) gives.
+            let t = _mm_mul_ps(_mm_max_ps(xv, _mm_setzero_ps()), _mm_set1_ps(std::f32::consts::LOG2_E));
+            let n = _mm_cvttps_epi32(_mm_add_ps(t, _mm_set1_ps(0.5)));
+            let u = _mm_mul_ps(_mm_sub_ps(t, _mm_cvtepi32_ps(n)), _mm_set1_ps(std::f32::consts::LN_2));
+            let u2 = _mm_mul_ps(u, u);
+            let one = _mm_set1_ps(1.0);
+            let inner = _mm_add_ps(
+                _mm_sub_ps(_mm_set1_ps(0.5), _mm_mul_ps(u, _mm_set1_ps(1.0 / 6.0))),
+                _mm_mul_ps(u2, _mm_set1_ps(1.0 / 24.0)),
+            );
+            let p = _mm_add_ps(_mm_sub_ps(one, u), _mm_mul_ps(u2, inner));
+            // For x ≥ 80 the lane is masked to 0 below, whatever n was.
+            let scale = _mm_castsi128_ps(_mm_slli_epi32(_mm_sub_epi32(_mm_set1_epi32(127), n), 23));
+            Vec4::from(_mm_andnot_ps(big, _mm_mul_ps(p, scale)))
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        Vec4::new(exp_neg(x.x), exp_neg(x.y), exp_neg(x.z), exp_neg(x.w))
+    }
+}
+
 /// One eye-pass segment, front to back, for lit sample `s` over length `ds`: with
 /// w = T·(1 − e^{−σ_t Δs}), `acc.xyz` += w·(e^{−τ_sun}, a·ms, a·sky), T = `acc.w` *= e^{−σ_t Δs},
 /// and `acc_dir` += w·(a·sky_dir, 0). The sun's a·sun_max factor is applied per pixel.
@@ -347,9 +698,11 @@ pub fn composite(acc: &mut Vec4, acc_dir: &mut Vec4, s: &LitSample, ds: f32) {
 #[inline(always)]
 pub fn composite_with<const DIR: bool>(acc: &mut Vec4, acc_dir: &mut Vec4, s: &LitSample, ds: f32) {
     let t = acc.w;
-    let tr = exp_neg(s.v.w * ds);
+    // Both exponentials in one vector: (e^{−σ_t Δs}, e^{−τ_sun}, 1, 1).
+    let e = exp_neg4(Vec4::new(s.v.w * ds, s.v.x, 0.0, 0.0));
+    let tr = e.x;
     let w = t * (1.0 - tr);
-    *acc += w * Vec4::new(exp_neg(s.v.x), s.v.y, s.v.z, 0.0);
+    *acc += w * Vec4::new(e.y, s.v.y, s.v.z, 0.0);
     acc.w = t * tr;
     if DIR {
         *acc_dir += w * s.dir;
@@ -359,6 +712,385 @@ pub fn composite_with<const DIR: bool>(acc: &mut Vec4, acc_dir: &mut Vec4, s: &L
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nimbus_core::rng::SplitMix64;
+    use nimbus_density::{DensityGrid, Occupancy};
+    use nimbus_illumination::light::bench::BenchHg;
+    use nimbus_illumination::{Medium, Sky, Sun};
+    use std::sync::Arc;
+
+    /// A random sparse volume on `dims`: a few boxes of random density (so occupancy differs by
+    /// seed) and random light in every voxel, sun up to `sun_gain`, optionally a directional sky.
+    fn random_volume(seed: u64, dims: [usize; 3], sun_gain: f32, dir: bool) -> (VolumeScene, LightVolume) {
+        let d = Dims::new(dims[0], dims[1], dims[2], 4.0).unwrap();
+        let bbox = Bbox::new(Vec3::new(-1.0, 0.0, 0.5), Vec3::new(2.0, 1.5, 2.0)).unwrap();
+        let mut g = DensityGrid::zeros(d, bbox).unwrap();
+        let mut r = SplitMix64::stream(seed, 0x11, 0, 0);
+        let mut below = |n: usize| (r.next_u64() % n as u64) as usize;
+        let nboxes = 1 + below(4);
+        for _ in 0..nboxes {
+            let lo = [below(d.nx), below(d.ny), below(d.nz)];
+            let ext = [1 + below(6), 1 + below(6), 1 + below(6)];
+            for k in lo[2]..(lo[2] + ext[2]).min(d.nz) {
+                for j in lo[1]..(lo[1] + ext[1]).min(d.ny) {
+                    for i in lo[0]..(lo[0] + ext[0]).min(d.nx) {
+                        g.data[d.index(i, j, k)] = 0.05 + below(1000) as f32 / 1000.0;
+                    }
+                }
+            }
+        }
+        let mut r = SplitMix64::stream(seed, 0x12, 0, 0);
+        let mut ch = |scale: f32| (0..d.cells()).map(|_| scale * r.next_f32()).collect::<Vec<f32>>();
+        let sun = ch(sun_gain);
+        let (ms, sky) = (ch(0.3), ch(1.0));
+        let mut light = LightVolume::new(d, bbox, sun, ms, sky);
+        if dir {
+            light.sky_dir = [ch(0.2), ch(0.2), ch(0.2)];
+        }
+        let occupancy = Arc::new(Occupancy::build(&g, 4));
+        let scene = VolumeScene {
+            density: Arc::new(g),
+            occupancy,
+            medium: Medium::new(20.0, 0.9).unwrap(),
+            phase: Arc::new(BenchHg(0.5)),
+            sun: Sun::new(Vec3::new(0.2, 0.1, 1.0), 1.0).unwrap(),
+            sky: Sky::new(0.3).unwrap(),
+        };
+        (scene, light)
+    }
+
+    fn lit(seed: u64, dims: [usize; 3], sun_gain: f32, dir: bool) -> LitVolume {
+        let (s, l) = random_volume(seed, dims, sun_gain, dir);
+        LitVolume::build(&s, &l).unwrap()
+    }
+
+    /// Random cell-coordinate points covering the box, its outer half cells and a margin.
+    fn points(v: &LitVolume, seed: u64, n: usize) -> Vec<Vec3> {
+        let mut r = SplitMix64::stream(seed, 0x13, 0, 0);
+        let e = Vec3::from(v.edge) + Vec3::splat(0.5);
+        (0..n)
+            .map(|_| Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * (e + 2.0) - Vec3::splat(1.5))
+            .collect()
+    }
+
+    /// The original bin pass: every bin, testing its 8 bricks in the table.
+    fn bins_by_table(v: &LitVolume) -> Vec<Bbox> {
+        let nb = v.nb;
+        let bins = [nb[0].div_ceil(2), nb[1].div_ceil(2), nb[2].div_ceil(2)];
+        let n = [v.dims.nx, v.dims.ny, v.dims.nz];
+        let mut out = Vec::new();
+        for ck in 0..bins[2] {
+            for cj in 0..bins[1] {
+                for ci in 0..bins[0] {
+                    let any = (0..8).any(|q| {
+                        let (i, j, k) = (2 * ci + (q & 1), 2 * cj + ((q >> 1) & 1), 2 * ck + (q >> 2));
+                        i < nb[0] && j < nb[1] && k < nb[2] && v.table[(k * nb[1] + j) * nb[0] + i] != EMPTY
+                    });
+                    if any {
+                        let (mut lo, mut hi) = (Vec3::ZERO, Vec3::ZERO);
+                        for (ax, c) in [ci, cj, ck].into_iter().enumerate() {
+                            (lo[ax], hi[ax]) = LitVolume::cell_range(c, 2 * BRICK, n[ax]);
+                        }
+                        out.push(Bbox { min: v.to_world(lo), max: v.to_world(hi) });
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn check_structure(v: &LitVolume) {
+        assert_eq!(v.bins, bins_by_table(v));
+        let occ = v.bins.iter().copied().reduce(|u, b| Bbox { min: u.min.min(b.min), max: u.max.max(b.max) });
+        assert_eq!(v.occupied, occ);
+        assert!(v.bricks.windows(2).all(|w| w[0] < w[1]));
+        for (q, &id) in v.bricks.iter().enumerate() {
+            assert_eq!(v.table[id as usize], q as u32);
+        }
+        assert_eq!(v.table.iter().filter(|&&t| t != EMPTY).count(), v.bricks.len());
+        assert_eq!(v.pool.len(), v.bricks.len() * BRICK_SAMPLES);
+    }
+
+    /// Sampling the blend is the lerp of the samples of a and b: σ_t and the light channels
+    /// directly, τ_sun after the shift onto the common sun scale. A side whose brick is empty
+    /// has σ_t = 0 there and the light of the other side. Tolerance: a few ulps of the inputs'
+    /// magnitudes (trilinear weights and the lerp commute exactly in real arithmetic).
+    /// Returns how many points fell in bricks of both sides, of a only and of b only.
+    fn check_blend(a: &LitVolume, b: &LitVolume, alpha: f32, out: &LitVolume, pts: &[Vec3]) -> [usize; 3] {
+        let mut seen = [0; 3];
+        let (wa, wb) = (1.0 - alpha, alpha);
+        assert_eq!(out.sun_scale, a.sun_scale.max(b.sun_scale));
+        let (sa, sb) = ((out.sun_scale / a.sun_scale).ln(), (out.sun_scale / b.sun_scale).ln());
+        let get = |v: &LitVolume, c: Vec3| v.sample_or_skip(Vec3A::from(c), Vec3A::ZERO).ok();
+        for &c in pts {
+            let (x, y, o) = (get(a, c), get(b, c), get(out, c));
+            let want = match (x, y) {
+                (None, None) => {
+                    assert!(o.is_none(), "{c}: neither side occupied, blend is");
+                    continue;
+                }
+                (Some(x), Some(y)) => (
+                    seen[0] += 1,
+                    (x.v + Vec4::X * sa) * wa + (y.v + Vec4::X * sb) * wb,
+                    x.dir * wa + y.dir * wb,
+                    (x.v.abs() + Vec4::X * sa) * wa + (y.v.abs() + Vec4::X * sb) * wb,
+                ),
+                (Some(x), None) => {
+                    let v = (x.v + Vec4::X * sa) * Vec4::new(1.0, 1.0, 1.0, wa);
+                    ((seen[1] += 1), v, x.dir, v.abs() + Vec4::X * sa)
+                }
+                (None, Some(y)) => {
+                    let v = (y.v + Vec4::X * sb) * Vec4::new(1.0, 1.0, 1.0, wb);
+                    ((seen[2] += 1), v, y.dir, v.abs() + Vec4::X * sb)
+                }
+            };
+            let o = o.unwrap_or_else(|| panic!("{c}: a side is occupied, the blend is not"));
+            let ((), v, dir, mag) = want;
+            let tol = mag * 4e-6 + Vec4::splat(1e-30);
+            assert!(((o.v - v).abs().cmple(tol)).all(), "{c} alpha {alpha}: {:?} vs {v:?}", o.v);
+            assert!(((o.dir - dir).abs().cmple(Vec4::splat(4e-6))).all(), "{c}: {:?} vs {dir:?}", o.dir);
+        }
+        seen
+    }
+
+    /// The obvious build: every brick, every clamped apron voxel tested; sun_max over the
+    /// stored samples; τ with libm's ln. Returns (brick list, pool, pool_dir, sun_max).
+    fn naive_build(s: &VolumeScene, l: &LightVolume) -> (Vec<u32>, Vec<Vec4>, Vec<Vec4>, f32) {
+        let d = s.density.dims;
+        let nb = [d.nx.div_ceil(4), d.ny.div_ceil(4), d.nz.div_ceil(4)];
+        let at = |b: usize, q: usize| {
+            let (bi, bj, bk) = (b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1]));
+            let (lx, ly, lz) = (q % 5, (q / 5) % 5, q / 25);
+            d.index((4 * bi + lx).min(d.nx - 1), (4 * bj + ly).min(d.ny - 1), (4 * bk + lz).min(d.nz - 1))
+        };
+        let bricks: Vec<u32> = (0..nb[0] * nb[1] * nb[2])
+            .filter(|&b| (0..125).any(|q| s.density.data[at(b, q)] > 0.0))
+            .map(|b| b as u32)
+            .collect();
+        let mut sun_max = 1.0f32;
+        for &b in &bricks {
+            for q in 0..125 {
+                let x = l.sun[at(b as usize, q)];
+                if x.is_finite() {
+                    sun_max = sun_max.max(x);
+                }
+            }
+        }
+        let a = s.medium.albedo;
+        let chan = |v: &Vec<f32>, i: usize| if v.is_empty() { 0.0 } else { v[i] };
+        let mut pool = Vec::new();
+        let mut dir = Vec::new();
+        for &b in &bricks {
+            for q in 0..125 {
+                let i = at(b as usize, q);
+                let sun = if l.sun[i].is_finite() { l.sun[i] } else { 0.0 };
+                let tau = (sun_max.ln() - sun.max(1e-30).ln()).max(0.0);
+                pool.push(Vec4::new(
+                    tau,
+                    a * chan(&l.ms, i),
+                    a * chan(&l.sky, i),
+                    s.medium.sigma_t * s.density.data[i],
+                ));
+                if !l.sky_dir[0].is_empty() {
+                    dir.push(Vec4::new(a * l.sky_dir[0][i], a * l.sky_dir[1][i], a * l.sky_dir[2][i], 0.0));
+                }
+            }
+        }
+        (bricks, pool, dir, sun_max)
+    }
+
+    #[test]
+    fn ln_pos_matches_libm() {
+        let mut r = SplitMix64::stream(77, 0, 0, 0);
+        for n in 0..200_000 {
+            // Log-uniform over the whole range the build feeds it, [1e-30, 1e30], plus exact powers.
+            let x = if n < 121 { 2f32.powi(n - 60) } else { 10f32.powf(60.0 * r.next_f32() - 30.0) };
+            let (got, want) = (ln_pos(x), (x as f64).ln());
+            assert!((got as f64 - want).abs() <= 2e-7 * want.abs().max(1.0), "ln {x}: {got} vs {want}");
+        }
+        assert_eq!(ln_pos(1.0), 0.0);
+    }
+
+    #[test]
+    fn build_matches_the_naive_build() {
+        for seed in 0..16 {
+            let dims = [3 + seed as usize * 5 % 23, 4 + seed as usize * 3 % 17, 1 + seed as usize * 7 % 19];
+            let gain = if seed % 3 == 0 { 3.0 } else { 1.0 };
+            let (mut scene, mut light) = random_volume(seed + 40, dims, gain, seed % 2 == 1);
+            if seed % 4 == 2 {
+                light.ms.clear();
+            }
+            if seed % 5 == 3 {
+                light.sky.clear();
+            }
+            if seed % 7 == 1 {
+                let n = light.sun.len();
+                light.sun[seed as usize % n] = f32::NAN;
+                light.sun[(seed as usize * 13) % n] = f32::INFINITY;
+                light.sun[(seed as usize * 31) % n] = 0.0;
+            }
+            let (bricks, pool, dir, sun_max) = naive_build(&scene, &light);
+            let got = LitVolume::build(&scene, &light).unwrap();
+            // The occupancy prefilter must not change anything: without it (a brick size the
+            // build cannot use) every brick is tested exactly.
+            scene.occupancy = Arc::new(Occupancy::build(&scene.density, 2));
+            let unfiltered = LitVolume::build(&scene, &light).unwrap();
+            for v in [&got, &unfiltered] {
+                assert_eq!(v.bricks, bricks, "seed {seed}");
+                assert_eq!(v.sun_scale, scene.medium.albedo * sun_max);
+                assert_eq!(v.pool_dir, dir);
+                assert_eq!(v.pool.len(), pool.len());
+                for (x, y) in v.pool.iter().zip(&pool) {
+                    // ms, sky, σ_t exactly; τ to the fast ln's rounding (2e-7 of ln's magnitude).
+                    assert_eq!((x.y, x.z, x.w), (y.y, y.z, y.w));
+                    assert!((x.x - y.x).abs() <= 2e-7 * (y.x + sun_max.ln()).max(1.0) + 1e-6, "{x} vs {y}");
+                }
+                check_structure(v);
+            }
+            assert!(
+                !bricks.is_empty() || dims.iter().product::<usize>() < 30,
+                "seed {seed}: nothing occupied"
+            );
+        }
+    }
+
+    #[test]
+    fn rebuild_reuses_buffers_and_matches_build() {
+        let vols: Vec<_> =
+            (0..5).map(|s| random_volume(300 + s, [26, 22, 18], 1.0 + s as f32, s % 2 == 0)).collect();
+        let mut lit = LitVolume::build(&vols[0].0, &vols[0].1).unwrap();
+        lit.pool.reserve(60_000);
+        lit.pool_dir.reserve(60_000);
+        let ptr = lit.pool.as_ptr();
+        for (s, l) in vols.iter().chain(vols.iter().rev()) {
+            lit.rebuild(s, l).unwrap();
+            let fresh = LitVolume::build(s, l).unwrap();
+            assert_eq!(
+                (&lit.pool, &lit.pool_dir, &lit.table, &lit.bins),
+                (&fresh.pool, &fresh.pool_dir, &fresh.table, &fresh.bins)
+            );
+            assert_eq!((lit.sun_scale, lit.occupied), (fresh.sun_scale, fresh.occupied));
+            assert_eq!(lit.pool.as_ptr(), ptr);
+        }
+    }
+
+    #[test]
+    fn bins_from_the_brick_list_match_the_table_scan() {
+        for seed in 0..20 {
+            let dims = [5 + seed as usize % 7 * 3, 9 + seed as usize % 5, 4 + seed as usize % 13];
+            check_structure(&lit(seed, dims, 1.0, seed % 2 == 0));
+        }
+    }
+
+    #[test]
+    fn blend_endpoints_reproduce_each_side() {
+        let dims = [21, 14, 17];
+        let mut r = SplitMix64::stream(3, 0, 0, 0);
+        let mut total = [0; 3];
+        for seed in 0..12 {
+            // Sun gains above 1 on one side only: that side's scale becomes the common one.
+            let (ga, gb) = if seed % 2 == 0 { (2.5, 1.0) } else { (1.0, 1.0) };
+            let (a, b) = (lit(seed, dims, ga, seed % 3 != 0), lit(seed + 100, dims, gb, seed % 3 == 1));
+            assert!(a.sun_scale >= b.sun_scale);
+            let pts = points(&a, seed, 4000);
+            let mut out = LitVolume::blend(&a, &b, 0.0).unwrap();
+            check_structure(&out);
+            // α = 0 with a's sun scale the common one: a's samples bit for bit wherever a has
+            // a brick, σ_t = 0 (b's light) where only b has one.
+            for &c in &pts {
+                let c = Vec3A::from(c);
+                match (a.sample_or_skip(c, Vec3A::ZERO), out.sample_or_skip(c, Vec3A::ZERO)) {
+                    (Ok(x), Ok(o)) if a.has_sky_dir() || !out.has_sky_dir() => assert_eq!(x, o, "{c}"),
+                    (Ok(x), Ok(o)) => assert_eq!((x.v, Vec4::ZERO), (o.v, o.dir), "{c}"),
+                    (Err(_), Ok(o)) => assert_eq!(o.v.w, 0.0, "{c}"),
+                    (Ok(_), Err(_)) => panic!("{c}: a is occupied, the blend is not"),
+                    (Err(_), Err(_)) => {}
+                }
+            }
+            check_blend(&a, &b, 0.0, &out, &pts);
+            // α = 1 reproduces b: exactly in σ_t and the light, τ_sun shifted by ln(a/b) so that
+            // sun_scale·e^{−τ} agrees to rounding.
+            LitVolume::blend_into(&a, &b, 1.0, &mut out).unwrap();
+            check_blend(&a, &b, 1.0, &out, &pts);
+            let shift = (a.sun_scale / b.sun_scale).ln();
+            for &c in &pts {
+                let c = Vec3A::from(c);
+                if let (Ok(y), Ok(o)) = (b.sample_or_skip(c, Vec3A::ZERO), out.sample_or_skip(c, Vec3A::ZERO))
+                {
+                    assert_eq!((y.v.y, y.v.z, y.v.w), (o.v.y, o.v.z, o.v.w), "{c}");
+                    if b.has_sky_dir() {
+                        assert_eq!(y.dir, o.dir, "{c}");
+                    }
+                    let (sy, so) = (b.sun_scale * exp_neg(y.v.x), out.sun_scale * exp_neg(o.v.x));
+                    assert!((sy - so).abs() <= 2e-4 * sy.max(1e-6), "{c}: {sy} vs {so}");
+                    if shift == 0.0 {
+                        assert_eq!(y.v.x, o.v.x);
+                    }
+                }
+            }
+            let alpha = r.next_f32();
+            LitVolume::blend_into(&a, &b, alpha, &mut out).unwrap();
+            let seen = check_blend(&a, &b, alpha, &out, &pts);
+            for c in 0..3 {
+                total[c] += seen[c];
+            }
+            check_structure(&out);
+        }
+        // Every case met: bricks in both, in a only, in b only.
+        assert!(total.iter().all(|&n| n > 100), "{total:?}");
+    }
+
+    #[test]
+    fn blend_into_reuses_its_buffers_across_changing_occupancy() {
+        let dims = [30, 26, 19];
+        let vols: Vec<LitVolume> =
+            (0..6).map(|s| lit(200 + s, dims, 1.0 + (s % 3) as f32, s % 2 == 0)).collect();
+        let mut out = LitVolume::blend(&vols[0], &vols[1], 0.5).unwrap();
+        // Room for any union of two of them.
+        let most = vols.iter().map(|v| v.pool.len()).sum::<usize>();
+        out.pool.reserve(most);
+        out.pool_dir.reserve(most);
+        out.bricks.reserve(most);
+        out.src.reserve(most);
+        out.bins.reserve(most);
+        let ptrs =
+            |o: &LitVolume| (o.pool.as_ptr(), o.pool_dir.as_ptr(), o.bricks.as_ptr(), o.table.as_ptr());
+        let before = ptrs(&out);
+        let mut r = SplitMix64::stream(9, 0, 0, 0);
+        for step in 0..12 {
+            let (i, j) = (step % 6, (step * 5 + 1) % 6);
+            let alpha = r.next_f32();
+            LitVolume::blend_into(&vols[i], &vols[j], alpha, &mut out).unwrap();
+            // The same as blending into a fresh volume, bit for bit.
+            let fresh = LitVolume::blend(&vols[i], &vols[j], alpha).unwrap();
+            assert_eq!(out.pool, fresh.pool);
+            assert_eq!(out.pool_dir, fresh.pool_dir);
+            assert_eq!(
+                (&out.table, &out.bricks, &out.bins, out.occupied),
+                (&fresh.table, &fresh.bricks, &fresh.bins, fresh.occupied)
+            );
+            assert_eq!(out.sun_scale, fresh.sun_scale);
+            check_structure(&out);
+            check_blend(&vols[i], &vols[j], alpha, &out, &points(&out, step as u64, 1500));
+            assert_eq!(ptrs(&out), before, "step {step}: blend_into reallocated");
+        }
+    }
+
+    #[test]
+    fn blending_different_grids_or_a_bad_alpha_is_an_error() {
+        let a = lit(1, [12, 12, 12], 1.0, false);
+        let b = lit(2, [12, 12, 13], 1.0, false);
+        let mut out = a.clone();
+        let e = LitVolume::blend_into(&a, &b, 0.5, &mut out).unwrap_err();
+        assert!(e.message.contains("different grids") && e.help.is_some(), "{e}");
+        let mut c = lit(3, [12, 12, 12], 1.0, false);
+        c.bbox.max.x += 0.5;
+        assert!(LitVolume::blend_into(&a, &c, 0.5, &mut out).is_err());
+        for alpha in [-0.1, 1.5, f32::NAN] {
+            let e = LitVolume::blend_into(&a, &a, alpha, &mut out).unwrap_err();
+            assert!(e.message.contains("blend factor") && e.help.is_some(), "{e}");
+        }
+        assert!(LitVolume::blend_into(&a, &lit(4, [12, 12, 12], 1.0, true), 0.25, &mut out).is_ok());
+    }
 
     #[test]
     fn exp_neg_matches_libm() {
@@ -380,5 +1112,23 @@ mod tests {
             assert!((o as f64 - (-(x as f64)).exp_m1().abs()).abs() < 1e-3 * x as f64 + 1e-7, "{x}");
         }
         assert!(exp_neg(-1.0) == 1.0);
+    }
+
+    #[test]
+    fn exp_neg4_is_exp_neg_per_lane_bit_for_bit() {
+        let mut r = SplitMix64::stream(8, 0, 0, 0);
+        let special = [0.0, -0.0, -1.0, 79.99999, 80.0, 1e30, f32::INFINITY, f32::NAN, 1e-40, 0.3465736];
+        for n in 0..100_000 {
+            let lane = |r: &mut SplitMix64| match r.next_u64() % 8 {
+                0 => special[(r.next_u64() % special.len() as u64) as usize],
+                1 => r.next_f32() * 1e-3,
+                _ => r.next_f32() * 100.0 - 5.0,
+            };
+            let x = Vec4::new(lane(&mut r), lane(&mut r), lane(&mut r), lane(&mut r));
+            let got = exp_neg4(x);
+            for c in 0..4 {
+                assert_eq!(got[c].to_bits(), exp_neg(x[c]).to_bits(), "case {n} lane {c}: exp_neg({})", x[c]);
+            }
+        }
     }
 }

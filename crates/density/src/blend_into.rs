@@ -67,14 +67,16 @@ pub fn blend_into(
             .with_help("blend factors (alpha) lie in [0, 1]"));
     }
     let (d, brick, bd) = (a.dims, occ_a.brick, occ_a.bdims);
-    if out.dims != d || out.data.len() != d.cells() || out_occ.brick != brick || out_occ.bdims != bd {
+    let same_shape = out.dims == d
+        && out.data.len() == d.cells()
+        && out_occ.brick == brick
+        && out_occ.bdims == bd
+        && out_occ.max.len() == bd.cells();
+    if !same_shape {
         *out = DensityGrid::zeros(d, a.bbox)?;
         *out_occ = Occupancy { brick, bdims: bd, max: vec![0.0; bd.cells()] };
     }
     out.bbox = a.bbox;
-    if out_occ.max.len() != bd.cells() {
-        out_occ.max = vec![0.0; bd.cells()];
-    }
     let mix = Mix::new(alpha);
     let slab = brick * d.nx * d.ny;
     let layer = bd.nx * bd.ny;

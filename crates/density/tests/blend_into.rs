@@ -165,3 +165,21 @@ fn rejects_mismatched_inputs() {
     }
     blend_into(&g, &g, &o4, &o4, 0.5, &mut out, &mut oo).unwrap();
 }
+
+#[test]
+fn misshapen_output_buffers_are_replaced_not_trusted() {
+    let mut r = SplitMix64::new(77);
+    let d = Dims::new(12, 10, 9, 4.0).unwrap();
+    let (a, oa) = sparse_values(d, 4, &mut r);
+    let (b, ob) = sparse_values(d, 4, &mut r);
+    // Non-zero data with a majorant list that does not fit, and a grid of another size.
+    let mut out = DensityGrid::from_data(d, a.bbox, vec![0.5; d.cells()]).unwrap();
+    let mut out_occ = Occupancy { max: vec![0.0; 3], ..oa.clone() };
+    blend_into(&a, &b, &oa, &ob, 0.25, &mut out, &mut out_occ).unwrap();
+    assert_same((&out, &out_occ), (&a, &oa), (&b, &ob), 0.25);
+    let small = Dims::new(4, 4, 4, 4.0).unwrap();
+    let mut out = DensityGrid::from_data(small, Bbox::unit_cells(small), vec![0.5; small.cells()]).unwrap();
+    let mut out_occ = Occupancy::build(&out, 4);
+    blend_into(&a, &b, &oa, &ob, 0.75, &mut out, &mut out_occ).unwrap();
+    assert_same((&out, &out_occ), (&a, &oa), (&b, &ob), 0.75);
+}

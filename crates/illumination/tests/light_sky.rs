@@ -147,39 +147,3 @@ fn axis_sky_matches_plane_sweeps() {
         assert_eq!(iso, a[0]);
     }
 }
-
-/// CPU time of every thread of this process so far, in ms (Linux schedstat; 0 elsewhere).
-fn cpu_ms() -> f64 {
-    let mut ns = 0u64;
-    if let Ok(dir) = std::fs::read_dir("/proc/self/task") {
-        for t in dir.flatten() {
-            if let Ok(s) = std::fs::read_to_string(t.path().join("schedstat")) {
-                ns += s.split_whitespace().next().and_then(|v| v.parse().ok()).unwrap_or(0);
-            }
-        }
-    }
-    ns as f64 * 1e-6
-}
-
-/// `cargo test --release --test light_sky -- --ignored --nocapture`: wall and CPU time of the
-/// six-direction sky at 128³ (brick kernel against the plane sweeps).
-#[test]
-#[ignore]
-fn time_axis_sky() {
-    let s = light::bench::blob_scene(128, 6, 0.15, 7, Vec3::new(-0.4, 0.5, 0.77)).unwrap();
-    let n = s.density.dims.cells();
-    let (mut a, mut x, mut y, mut z) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-    for (label, sweep) in [("brick kernel", false), ("plane sweeps", true)] {
-        for _ in 0..if sweep { 1 } else { 5 } {
-            let (t, c) = (std::time::Instant::now(), cpu_ms());
-            let d = Some([&mut x[..], &mut y[..], &mut z[..]]);
-            if sweep {
-                sky::occluded_sweep(&s, 6, 1.0, &mut a, d).unwrap();
-            } else {
-                sky::occluded(&s, 6, 1.0, &mut a, d).unwrap();
-            }
-            let wall = t.elapsed().as_secs_f64() * 1e3;
-            println!("sky(6) 128³ {label}: {wall:.3} ms wall, {:.3} ms CPU", cpu_ms() - c);
-        }
-    }
-}

@@ -107,13 +107,21 @@ impl Kernel<'_> {
         }
         let b = e.get();
         let bb = b * b;
-        // Column sums of every occupied brick.
+        // Column sums of every occupied brick, reading the grid in memory order (whole rows of
+        // a layer of bricks; brick-by-brick access was latency- and TLB-bound). Slots are
+        // numbered in brick order, so each layer's slots are one range of `faces`.
         let mut faces = vec![0.0; self.list.len() * 9 * bb];
-        faces.par_chunks_mut(9 * bb).zip(&self.list).for_each(|(f, &i)| {
-            let mut rho = vec![0.0; bb * b];
-            self.load(e, i, &mut rho);
-            column_sums(e, &rho, f);
-        });
+        let mut layers: Vec<(usize, &mut [f32])> = Vec::with_capacity(bd.nz);
+        let mut rest = faces.as_mut_slice();
+        let per_layer = bd.nx * bd.ny;
+        for bk in 0..bd.nz {
+            let first = self.list.partition_point(|&i| i < bk * per_layer);
+            let end = self.list.partition_point(|&i| i < (bk + 1) * per_layer);
+            let (mine, tail) = rest.split_at_mut((end - first) * 9 * bb);
+            rest = tail;
+            layers.push((first, mine));
+        }
+        layers.into_par_iter().enumerate().for_each(|(bk, (first, f))| self.layer_sums(e, bk, first, f));
         self.entries(bb, &mut faces);
         self.faces = faces;
 
@@ -150,21 +158,33 @@ impl Kernel<'_> {
         });
     }
 
-    /// Density of brick `i` into a full b³ cube (x fastest), zero beyond the grid.
-    #[inline(always)]
-    fn load<E: Edge>(&self, e: E, i: usize, rho: &mut [f32]) {
+    /// Column sums (faces 0–2) of the occupied bricks of layer `bk`, whose slots start at
+    /// `first` (`f` holds their faces).
+    fn layer_sums<E: Edge>(&self, e: E, bk: usize, first: usize, f: &mut [f32]) {
         let (b, bd, d) = (e.get(), self.occ.bdims, self.grid.dims);
-        let c = [i % bd.nx, (i / bd.nx) % bd.ny, i / (bd.nx * bd.ny)];
+        let bb = b * b;
         let n = d.as_array();
-        let ext: [usize; 3] = std::array::from_fn(|a| b.min(n[a] - c[a] * b));
-        if ext != [b, b, b] {
-            rho.fill(0.0);
-        }
-        for kk in 0..ext[2] {
-            for jj in 0..ext[1] {
-                let row = d.index(c[0] * b, c[1] * b + jj, c[2] * b + kk);
-                let x = (kk * b + jj) * b;
-                copy_row(e, &mut rho[x..], &self.grid.data[row..], ext[0]);
+        let ez = b.min(n[2] - bk * b);
+        for bj in 0..bd.ny {
+            let ey = b.min(n[1] - bj * b);
+            for kk in 0..ez {
+                for jj in 0..ey {
+                    let row = d.index(0, bj * b + jj, bk * b + kk);
+                    for bi in 0..bd.nx {
+                        let slot = self.slots[bd.index(bi, bj, bk)];
+                        if slot == NONE {
+                            continue;
+                        }
+                        let ex = b.min(n[0] - bi * b);
+                        let fs = &mut f[(slot as usize - first) * 9 * bb..][..3 * bb];
+                        let seg = &self.grid.data[row + bi * b..row + bi * b + ex];
+                        let (cx, rest) = fs.split_at_mut(bb);
+                        let (cy, cz) = rest.split_at_mut(bb);
+                        cx[kk * b + jj] = seg.iter().sum();
+                        add_row(e, &mut cy[kk * b..], seg);
+                        add_row(e, &mut cz[jj * b..], seg);
+                    }
+                }
             }
         }
     }
@@ -218,81 +238,141 @@ impl Kernel<'_> {
     }
 
     /// Every occupied brick of brick layer `bk`: six τ fields, their exponentials, the sky and
-    /// its moment, written into this layer's output slabs.
+    /// its moment, written into this layer's output slabs. Works a row of bricks at a time so
+    /// the grid is read and the outputs written in whole rows (memory order).
     #[inline(always)]
     fn layer<E: Edge>(&self, e: E, bk: usize, s_out: &mut [f32], d_out: &mut Outs, directional: bool) {
         let (b, bd, d) = (e.get(), self.occ.bdims, self.grid.dims);
         let (bb, cube) = (b * b, b * b * b);
-        let mut rho = vec![0.0f32; cube];
+        let n = d.as_array();
+        let nch = if directional { 4 } else { 1 };
+        let plane = bb * d.nx;
+        let mut rho = vec![0.0f32; bd.nx * cube];
         let mut t = vec![0.0f32; 6 * cube];
         let mut acc = vec![0.0f32; bb];
-        let n = d.as_array();
+        let mut stage = vec![0.0f32; nch * plane];
+        let mut row_bricks = Vec::with_capacity(bd.nx);
+        let ez = b.min(n[2] - bk * b);
         for bj in 0..bd.ny {
-            for bi in 0..bd.nx {
-                let brick = bd.index(bi, bj, bk);
-                let slot = self.slots[brick];
-                if slot == NONE {
-                    continue;
+            row_bricks.clear();
+            row_bricks.extend((0..bd.nx).filter(|&bi| self.slots[bd.index(bi, bj, bk)] != NONE));
+            if row_bricks.is_empty() {
+                continue;
+            }
+            let ey = b.min(n[1] - bj * b);
+            let ext = |bi: usize| b.min(n[0] - bi * b);
+            // Density of the row's occupied bricks, zero beyond the grid.
+            for &bi in &row_bricks {
+                if ext(bi) < b || ey < b || ez < b {
+                    rho[bi * cube..(bi + 1) * cube].fill(0.0);
                 }
-                let f0 = slot as usize * 9 * bb;
-                let face = |f: usize| &self.faces[f0 + f * bb..f0 + (f + 1) * bb];
-                self.load(e, brick, &mut rho);
-                // τ toward the low (side 0) and high (side 1) end of each axis. Zero padding
-                // beyond the grid adds nothing to the running sums.
-                for side in 0..2 {
-                    let order = |step: usize| if side == 1 { b - 1 - step } else { step };
-                    let out = &mut t[side * cube..(side + 1) * cube];
-                    let fx = face(3 + side);
-                    for r in 0..bb {
-                        let mut ac = fx[r];
-                        let row = &rho[r * b..(r + 1) * b];
-                        let o = &mut out[r * b..(r + 1) * b];
-                        for step in 0..b {
-                            let ii = order(step);
-                            o[ii] = self.scale[0] * (0.5 * row[ii] + ac).min(1e30);
-                            ac += row[ii];
-                        }
-                    }
-                    acc.copy_from_slice(face(5 + side));
-                    let out = &mut t[(2 + side) * cube..(3 + side) * cube];
-                    for kk in 0..b {
-                        let ac = &mut acc[kk * b..(kk + 1) * b];
-                        for step in 0..b {
-                            let x = (kk * b + order(step)) * b;
-                            axis_row(self.scale[1], &rho[x..x + b], ac, &mut out[x..x + b]);
-                        }
-                    }
-                    acc.copy_from_slice(face(7 + side));
-                    let out = &mut t[(4 + side) * cube..(5 + side) * cube];
-                    for step in 0..b {
-                        let kk = order(step);
-                        for jj in 0..b {
-                            let x = (kk * b + jj) * b;
-                            let ac = &mut acc[jj * b..(jj + 1) * b];
-                            axis_row(self.scale[2], &rho[x..x + b], ac, &mut out[x..x + b]);
-                        }
+            }
+            for kk in 0..ez {
+                for jj in 0..ey {
+                    let row = d.index(0, bj * b + jj, bk * b + kk);
+                    for &bi in &row_bricks {
+                        let x = bi * cube + (kk * b + jj) * b;
+                        copy_row(e, &mut rho[x..], &self.grid.data[row + bi * b..], ext(bi));
                     }
                 }
-                for v in t.iter_mut() {
-                    *v = transmittance(*v);
-                }
+            }
+            for &bi in &row_bricks {
+                let slot = self.slots[bd.index(bi, bj, bk)] as usize;
+                let faces = &self.faces[slot * 9 * bb..(slot + 1) * 9 * bb];
+                self.brick(e, &rho[bi * cube..(bi + 1) * cube], faces, &mut t, &mut acc);
                 combine(&mut t, cube, self.g_abs, directional);
-                // Rows out; indices inside this layer's slab (which starts at z = bk·b).
-                let ext: [usize; 3] = std::array::from_fn(|a| b.min(n[a] - [bi, bj, bk][a] * b));
-                for kk in 0..ext[2] {
-                    for jj in 0..ext[1] {
-                        let row = d.index(bi * b, bj * b + jj, kk);
+                for kk in 0..ez {
+                    for jj in 0..ey {
                         let x = (kk * b + jj) * b;
-                        copy_row(e, &mut s_out[row..], &t[x..], ext[0]);
-                        for (q, o) in d_out.iter_mut().enumerate() {
-                            if let Some(o) = o {
-                                copy_row(e, &mut o[row..], &t[x + (q + 1) * cube..], ext[0]);
-                            }
+                        for ch in 0..nch {
+                            let at = ch * plane + (kk * b + jj) * d.nx + bi * b;
+                            copy_row(e, &mut stage[at..], &t[ch * cube + x..], ext(bi));
                         }
                     }
                 }
             }
+            // Rows out, one copy per run of consecutive occupied bricks; indices inside this
+            // layer's slab (which starts at z = bk·b).
+            for kk in 0..ez {
+                for jj in 0..ey {
+                    let row = d.index(0, bj * b + jj, kk);
+                    let st = (kk * b + jj) * d.nx;
+                    let mut r = 0;
+                    while r < row_bricks.len() {
+                        let mut q = r + 1;
+                        while q < row_bricks.len() && row_bricks[q] == row_bricks[q - 1] + 1 {
+                            q += 1;
+                        }
+                        let (lo, hi) = (row_bricks[r] * b, row_bricks[q - 1] * b + ext(row_bricks[q - 1]));
+                        s_out[row + lo..row + hi].copy_from_slice(&stage[st + lo..st + hi]);
+                        for (ch, o) in d_out.iter_mut().enumerate() {
+                            if let Some(o) = o {
+                                let sg = &stage[(ch + 1) * plane + st..];
+                                o[row + lo..row + hi].copy_from_slice(&sg[lo..hi]);
+                            }
+                        }
+                        r = q;
+                    }
+                }
+            }
         }
+    }
+
+    /// Transmittances of one brick (density `rho`, a full b³ cube) toward the low (side 0) and
+    /// high (side 1) end of each axis, into six blocks of `t`. Zero padding beyond the grid adds
+    /// nothing to the running sums.
+    #[inline(always)]
+    fn brick<E: Edge>(&self, e: E, rho: &[f32], faces: &[f32], t: &mut [f32], acc: &mut [f32]) {
+        let b = e.get();
+        let (bb, cube) = (b * b, b * b * b);
+        let face = |f: usize| &faces[f * bb..(f + 1) * bb];
+        for side in 0..2 {
+            let order = |step: usize| if side == 1 { b - 1 - step } else { step };
+            let out = &mut t[side * cube..(side + 1) * cube];
+            let fx = face(3 + side);
+            for r in 0..bb {
+                let mut ac = fx[r];
+                let row = &rho[r * b..(r + 1) * b];
+                let o = &mut out[r * b..(r + 1) * b];
+                for step in 0..b {
+                    let ii = order(step);
+                    o[ii] = self.scale[0] * (0.5 * row[ii] + ac).min(1e30);
+                    ac += row[ii];
+                }
+            }
+            acc.copy_from_slice(face(5 + side));
+            let out = &mut t[(2 + side) * cube..(3 + side) * cube];
+            for kk in 0..b {
+                let ac = &mut acc[kk * b..(kk + 1) * b];
+                for step in 0..b {
+                    let x = (kk * b + order(step)) * b;
+                    axis_row(self.scale[1], &rho[x..x + b], ac, &mut out[x..x + b]);
+                }
+            }
+            acc.copy_from_slice(face(7 + side));
+            let out = &mut t[(4 + side) * cube..(5 + side) * cube];
+            for step in 0..b {
+                let kk = order(step);
+                for jj in 0..b {
+                    let x = (kk * b + jj) * b;
+                    let ac = &mut acc[jj * b..(jj + 1) * b];
+                    axis_row(self.scale[2], &rho[x..x + b], ac, &mut out[x..x + b]);
+                }
+            }
+        }
+        for v in t.iter_mut() {
+            *v = transmittance(*v);
+        }
+    }
+}
+
+/// `dst[..len] += src` (len = src.len() ≤ b), fixed-length for a whole row.
+#[inline(always)]
+fn add_row<E: Edge>(e: E, dst: &mut [f32], src: &[f32]) {
+    let b = e.get();
+    let len = if src.len() == b { b } else { src.len() };
+    for (d, s) in dst[..len].iter_mut().zip(&src[..len]) {
+        *d += s;
     }
 }
 
@@ -304,28 +384,6 @@ fn copy_row<E: Edge>(e: E, dst: &mut [f32], src: &[f32], len: usize) {
         dst[..b].copy_from_slice(&src[..b]);
     } else {
         dst[..len].copy_from_slice(&src[..len]);
-    }
-}
-
-/// Column sums of a b³ cube along x, y and z into the first three faces of `f`.
-#[inline(always)]
-fn column_sums<E: Edge>(e: E, rho: &[f32], f: &mut [f32]) {
-    let b = e.get();
-    let bb = b * b;
-    let (cx, rest) = f.split_at_mut(bb);
-    let (cy, rest) = rest.split_at_mut(bb);
-    let cz = &mut rest[..bb];
-    for kk in 0..b {
-        for jj in 0..b {
-            let row = &rho[(kk * b + jj) * b..(kk * b + jj + 1) * b];
-            cx[kk * b + jj] = row.iter().sum();
-            for (c, r) in cy[kk * b..(kk + 1) * b].iter_mut().zip(row) {
-                *c += r;
-            }
-            for (c, r) in cz[jj * b..(jj + 1) * b].iter_mut().zip(row) {
-                *c += r;
-            }
-        }
     }
 }
 

@@ -421,6 +421,19 @@ struct Plan {
     gather: Vec<Rect>,
     /// Last visited plane that holds occupied bricks (None: nothing to light).
     last: Option<usize>,
+    /// Occupancy of every brick, in plane order: brick layer along `a`, then (bv, bu).
+    bricks: Vec<bool>,
+    /// Bricks along u and v.
+    nbu: usize,
+    nbv: usize,
+}
+
+impl Plan {
+    /// Whether brick (bu, bv) of the brick layer holding grid plane `q` is occupied.
+    #[inline(always)]
+    fn occupied(&self, q: usize, b: usize, bu: usize, bv: usize) -> bool {
+        self.bricks[((q / b) * self.nbv + bv) * self.nbu + bu]
+    }
 }
 
 impl Plan {
@@ -469,7 +482,18 @@ impl Plan {
                 state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
             })
             .collect();
-        Plan { pad_u, pad_v, state, gather, last }
+        let bd = occ.bdims.as_array();
+        let (nbu, nbv) = (bd[g.u], bd[g.v]);
+        let mut bricks = Vec::with_capacity(occ.max.len());
+        for l in 0..bd[g.a] {
+            for bv in 0..nbv {
+                for bu in 0..nbu {
+                    let c = g.cell(l, bu, bv);
+                    bricks.push(occ.max[occ.bdims.index(c[0], c[1], c[2])] > 0.0);
+                }
+            }
+        }
+        Plan { pad_u, pad_v, state, gather, last, bricks, nbu, nbv }
     }
 }
 
@@ -724,12 +748,19 @@ impl Ctx<'_> {
         let sa = self.strides[self.g.a];
         let su = self.strides[self.g.u];
         let sv = self.strides[self.g.v];
+        let bv = v as usize / b;
+        let occupied = |bu: usize| self.plan.occupied(q, b, bu, bv);
         let mut bu = u0 / b;
         while bu * b < u1 {
-            let c = self.g.cell(q, bu * b, v as usize);
-            let lo = (bu * b).max(u0);
-            let hi = ((bu + 1) * b).min(u1);
-            if self.occ.cell_majorant(c[0], c[1], c[2]) > 0.0 {
+            // One span per run of consecutive occupied bricks (long loops vectorise; a loop
+            // per 8-cell brick ran in its scalar remainder).
+            let start = bu;
+            while bu * b < u1 && occupied(bu) {
+                bu += 1;
+            }
+            let lo = (start * b).max(u0);
+            let hi = (bu * b).min(u1);
+            if bu > start {
                 let first = q * sa + lo * su + v as usize * sv;
                 let src = &out[lo - u0..hi - u0];
                 if su == 1 {

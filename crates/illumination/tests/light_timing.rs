@@ -1,0 +1,98 @@
+//! Timings of the light kernels (ignored: run with
+//! `cargo test --release -p nimbus-illumination --test light_timing -- --ignored --nocapture`).
+//! Minimum CPU time over repetitions: robust to other jobs on a shared machine.
+
+use glam::Vec3;
+use nimbus_core::{Params, Value};
+use nimbus_illumination::light::bench::{blob_scene, process_cpu_ms};
+use nimbus_illumination::light::{self, sky, LightModel, LightVolume};
+use nimbus_illumination::VolumeScene;
+
+fn min_cpu(reps: usize, mut f: impl FnMut()) -> (f64, f64) {
+    let (mut cpu, mut wall) = (f64::MAX, f64::MAX);
+    for _ in 0..reps {
+        let (t, c) = (std::time::Instant::now(), process_cpu_ms());
+        f();
+        cpu = cpu.min(process_cpu_ms() - c);
+        wall = wall.min(t.elapsed().as_secs_f64() * 1e3);
+    }
+    (cpu, wall)
+}
+
+fn scene(n: usize) -> VolumeScene {
+    blob_scene(n, 6, 0.15, 7, Vec3::new(-0.4, 0.5, 0.77)).unwrap()
+}
+
+fn model(kv: &[(&str, &str)]) -> std::sync::Arc<dyn LightModel> {
+    let mut p = Params::new();
+    for (k, v) in kv {
+        p.insert(k, Value::Text(v.to_string()));
+    }
+    nimbus_core::Catalog::new(nimbus_core::PluginKind::LightModel, light::light_entries())
+        .create("mfs", &p)
+        .unwrap()
+}
+
+#[test]
+#[ignore]
+fn time_light_kernels() {
+    for n in [128, 256] {
+        let s = scene(n);
+        let c = s.density.dims.cells();
+        let (mut a, mut x, mut y, mut z) = (vec![0.0; c], vec![0.0; c], vec![0.0; c], vec![0.0; c]);
+        let reps = if n == 128 { 15 } else { 5 };
+        let (cpu, wall) = min_cpu(reps, || {
+            sky::occluded(&s, 6, 1.0, &mut a, Some([&mut x, &mut y, &mut z])).unwrap();
+        });
+        println!("{n}³ sky(6) brick kernel: min {cpu:.3} ms CPU, {wall:.3} ms wall");
+        if n == 128 {
+            let (cpu, wall) = min_cpu(2, || {
+                sky::occluded_sweep(&s, 6, 1.0, &mut a, Some([&mut x, &mut y, &mut z])).unwrap();
+            });
+            println!("{n}³ sky(6) plane sweeps: min {cpu:.3} ms CPU, {wall:.3} ms wall");
+        }
+        for (label, kv) in [("mfs no sky", vec![("sky", "none")]), ("mfs default", vec![])] {
+            let m = model(&kv);
+            let mut v = m.compute(&s).unwrap();
+            let occ = s.occupancy.clone();
+            let (cpu, wall) = min_cpu(reps, || m.compute_into(&s, &mut v, Some(&occ)).unwrap());
+            println!("{n}³ {label}: min {cpu:.3} ms CPU, {wall:.3} ms wall");
+            let _: &LightVolume = &v;
+        }
+        let (cells, all) = light::sweep::sweep_work(&s.density, &s.occupancy, s.sun.dir);
+        println!(
+            "{n}³ sun sweep computes {cells} of {all} cells ({:.1} %)",
+            100.0 * cells as f64 / all as f64
+        );
+    }
+}
+
+/// Dump (or with NIMBUS_COMPARE, compare bit for bit) the sun channels of a few sweeps, to check
+/// that a change of the sweep's work plan leaves every emitted value unchanged.
+#[test]
+#[ignore]
+fn sweep_results_dump_or_compare() {
+    let path = std::path::Path::new("/tmp/nimbus-sweep-dump.bin");
+    let mut all = Vec::new();
+    for (n, sun) in
+        [(64, Vec3::new(-0.4, 0.5, 0.77)), (96, Vec3::new(0.9, -0.3, 0.2)), (80, Vec3::new(0.1, 0.95, -0.3))]
+    {
+        let s = blob_scene(n, 6, 0.15, 7, sun).unwrap();
+        for kv in [vec![("sky", "none")], vec![("sky", "none"), ("form", "harris")], vec![("sky_dirs", "14")]]
+        {
+            let v = model(&kv).compute(&s).unwrap();
+            all.extend(v.sun.iter().chain(&v.sky).map(|x| x.to_bits()));
+        }
+    }
+    let bytes: Vec<u8> = all.iter().flat_map(|x| x.to_le_bytes()).collect();
+    if std::env::var("NIMBUS_COMPARE").is_ok() {
+        let old = std::fs::read(path).unwrap();
+        assert_eq!(old.len(), bytes.len());
+        let diff = old.iter().zip(&bytes).filter(|(a, b)| a != b).count();
+        assert!(old == bytes, "{diff} bytes differ");
+        println!("bit-identical: {} values", all.len());
+    } else {
+        std::fs::write(path, bytes).unwrap();
+        println!("wrote {} values", all.len());
+    }
+}

@@ -202,6 +202,54 @@ impl Rect {
     }
 }
 
+/// Half-open span [0, 1) of cells along u in one row (empty when 0 ≥ 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Span(pub isize, pub isize);
+
+impl Span {
+    pub const EMPTY: Span = Span(0, 0);
+    #[inline]
+    pub fn is_empty(self) -> bool {
+        self.0 >= self.1
+    }
+    #[inline]
+    pub fn union(self, o: Span) -> Span {
+        if self.is_empty() {
+            o
+        } else if o.is_empty() {
+            self
+        } else {
+            Span(self.0.min(o.0), self.1.max(o.1))
+        }
+    }
+    #[inline]
+    pub fn intersect(self, o: Span) -> Span {
+        let r = Span(self.0.max(o.0), self.1.min(o.1));
+        if r.is_empty() {
+            Span::EMPTY
+        } else {
+            r
+        }
+    }
+    /// Start moved by `a`, end by `b` (empty stays empty).
+    #[inline]
+    pub fn shift(self, a: isize, b: isize) -> Span {
+        if self.is_empty() {
+            self
+        } else {
+            Span(self.0 + a, self.1 + b)
+        }
+    }
+    #[inline]
+    pub fn grow(self, g: isize) -> Span {
+        self.shift(-g, g)
+    }
+    #[inline]
+    pub fn clamp(self, n: isize) -> Span {
+        Span(self.0.max(0), self.1.min(n)).intersect(Span(0, n))
+    }
+}
+
 /// A 2×2 bilinear stencil at a constant offset: integer part and weights.
 #[derive(Debug, Clone, Copy)]
 struct Stencil {
@@ -300,7 +348,7 @@ pub fn sweep_grid<F, E, const N: usize>(
     }
     let h = grid.bbox.cell_size(dims);
     let g = SweepGeom::new(dims, h, spec.dir);
-    let plan = Plan::new(&g, occ, dims);
+    let plan = Plan::new(&g, occ);
     let Some(last) = plan.last else { return };
 
     let (pu, pv) = (plan.pad_u, plan.pad_v);
@@ -405,9 +453,9 @@ pub(crate) fn recycle(b: Vec<f32>) {
 /// the effect of empty-space skipping.
 pub fn sweep_work(grid: &DensityGrid, occ: &Occupancy, dir: Vec3) -> (usize, usize) {
     let g = SweepGeom::new(grid.dims, grid.bbox.cell_size(grid.dims), dir);
-    let plan = Plan::new(&g, occ, grid.dims);
+    let plan = Plan::new(&g, occ);
     let Some(last) = plan.last else { return (0, grid.dims.cells()) };
-    let cells = plan.state[..=last].iter().map(|r| ((r.u1 - r.u0) * (r.v1 - r.v0)).max(0) as usize).sum();
+    let cells = plan.spans[..(last + 1) * plan.nv].iter().map(|s| (s.1 - s.0).max(0) as usize).sum();
     (cells, grid.dims.cells())
 }
 
@@ -415,8 +463,11 @@ pub fn sweep_work(grid: &DensityGrid, occ: &Occupancy, dir: Vec3) -> (usize, usi
 struct Plan {
     pad_u: usize,
     pad_v: usize,
-    /// Rectangle of cells whose state is computed, per visited plane.
+    /// Bounding rectangle of the cells whose state is computed, per visited plane.
     state: Vec<Rect>,
+    /// Cells whose state is computed: one span per row (v) of every visited plane.
+    spans: Vec<Span>,
+    nv: usize,
     /// Rectangle of density gathered, per visited plane.
     gather: Vec<Rect>,
     /// Last visited plane that holds occupied bricks (None: nothing to light).
@@ -429,6 +480,12 @@ struct Plan {
 }
 
 impl Plan {
+    /// Computed span of row `v` of visited plane `p`.
+    #[inline(always)]
+    fn span(&self, p: usize, v: isize) -> Span {
+        self.spans[p * self.nv + v as usize]
+    }
+
     /// Whether brick (bu, bv) of the brick layer holding grid plane `q` is occupied.
     #[inline(always)]
     fn occupied(&self, q: usize, b: usize, bu: usize, bv: usize) -> bool {
@@ -437,51 +494,10 @@ impl Plan {
 }
 
 impl Plan {
-    fn new(g: &SweepGeom, occ: &Occupancy, dims: Dims) -> Plan {
+    fn new(g: &SweepGeom, occ: &Occupancy) -> Plan {
         let pad_u = g.du.abs().ceil() as usize + 1;
         let pad_v = g.dv.abs().ceil() as usize + 1;
         let b = occ.brick;
-        let layers = layer_rects(g, occ, dims);
-        let occ_of = |p: usize| layers[g.plane(p) / b];
-        let (iu, iv) = Stencil::int_part(g.du, g.dv);
-        let (gu, gv) = (pad_u as isize, pad_v as isize);
-        let mut state = Vec::with_capacity(g.na);
-        let mut last = None;
-        let mut prev = Rect::EMPTY;
-        for p in 0..g.na {
-            let occ_p = occ_of(p);
-            if !occ_p.is_empty() {
-                last = Some(p);
-            }
-            let dens = if p > 0 { occ_p.union(occ_of(p - 1)) } else { occ_p }.grow(gu, gv);
-            // Cells whose stencil reads the previous plane's non-default rectangle.
-            let reach = if prev.is_empty() {
-                prev
-            } else {
-                Rect { u0: prev.u0 - iu - 1, u1: prev.u1 - iu, v0: prev.v0 - iv - 1, v1: prev.v1 - iv }
-            };
-            let r = dens.union(reach).clamp(g.nu, g.nv);
-            state.push(r);
-            prev = r;
-        }
-        // Only what reaches an occupied cell further on is needed: backward from the last
-        // occupied plane, the occupied cells and the cells their stencils read.
-        let mut need = Rect::EMPTY;
-        for p in (0..g.na).rev() {
-            let back = if need.is_empty() {
-                need
-            } else {
-                Rect { u0: need.u0 + iu, u1: need.u1 + iu + 1, v0: need.v0 + iv, v1: need.v1 + iv + 1 }
-            };
-            need = occ_of(p).union(back).clamp(g.nu, g.nv);
-            state[p] = state[p].intersect(need);
-        }
-        let gather = (0..g.na)
-            .map(|p| {
-                let next = if p + 1 < g.na { state[p + 1] } else { Rect::EMPTY };
-                state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
-            })
-            .collect();
         let bd = occ.bdims.as_array();
         let (nbu, nbv) = (bd[g.u], bd[g.v]);
         let mut bricks = Vec::with_capacity(occ.max.len());
@@ -493,7 +509,99 @@ impl Plan {
                 }
             }
         }
-        Plan { pad_u, pad_v, state, gather, last, bricks, nbu, nbv }
+        let (nu, nv) = (g.nu as isize, g.nv as isize);
+        let (iu, iv) = Stencil::int_part(g.du, g.dv);
+        let (gu, gv) = (pad_u as isize, pad_v as isize);
+        // Occupied span of every row of every brick layer (bounding the row's occupied bricks),
+        // and the same grown by the stencils' reach (rows ±pad_v, cells ±pad_u): where the
+        // density of a segment ending in that layer can be non-zero.
+        let layers = bd[g.a];
+        let mut occ_rows = vec![Span::EMPTY; layers * g.nv];
+        let mut dens_rows = vec![Span::EMPTY; layers * g.nv];
+        for l in 0..layers {
+            for v in 0..g.nv {
+                let bv = v / b;
+                let mut sp = Span::EMPTY;
+                for bu in 0..nbu {
+                    if bricks[(l * nbv + bv) * nbu + bu] {
+                        sp = sp.union(Span((bu * b) as isize, ((bu + 1) * b).min(g.nu) as isize));
+                    }
+                }
+                occ_rows[l * g.nv + v] = sp;
+            }
+            for v in 0..nv {
+                let mut sp = Span::EMPTY;
+                for w in (v - gv).max(0)..(v + gv + 1).min(nv) {
+                    sp = sp.union(occ_rows[l * g.nv + w as usize]);
+                }
+                dens_rows[l * g.nv + v as usize] = sp.grow(gu);
+            }
+        }
+        let layer_of = |p: usize| g.plane(p) / b;
+        // Forward: cells whose state can differ from the default (density around, or a
+        // stencil reading a non-default cell of the previous plane), row by row.
+        let mut spans = vec![Span::EMPTY; g.na * g.nv];
+        let mut last = None;
+        for p in 0..g.na {
+            let l = layer_of(p);
+            if (0..g.nv).any(|v| !occ_rows[l * g.nv + v].is_empty()) {
+                last = Some(p);
+            }
+            for v in 0..nv {
+                let mut sp = dens_rows[l * g.nv + v as usize];
+                if p > 0 {
+                    sp = sp.union(dens_rows[layer_of(p - 1) * g.nv + v as usize]);
+                    for w in [v + iv, v + iv + 1] {
+                        if (0..nv).contains(&w) {
+                            let prev = spans[(p - 1) * g.nv + w as usize];
+                            sp = sp.union(prev.shift(-iu - 1, -iu));
+                        }
+                    }
+                }
+                spans[p * g.nv + v as usize] = sp.clamp(nu);
+            }
+        }
+        // Backward: only what reaches an occupied cell further on is needed — the occupied
+        // cells and the cells their stencils read.
+        let mut need = vec![Span::EMPTY; g.nv];
+        let mut next = vec![Span::EMPTY; g.nv];
+        for p in (0..g.na).rev() {
+            let l = layer_of(p);
+            for r in 0..nv {
+                let mut sp = occ_rows[l * g.nv + r as usize];
+                for w in [r - iv, r - iv - 1] {
+                    if (0..nv).contains(&w) {
+                        sp = sp.union(need[w as usize].shift(iu, iu + 1));
+                    }
+                }
+                next[r as usize] = sp.clamp(nu);
+            }
+            std::mem::swap(&mut need, &mut next);
+            for v in 0..g.nv {
+                let s = &mut spans[p * g.nv + v];
+                *s = s.intersect(need[v]);
+            }
+        }
+        // Bounding rectangle of each plane's spans.
+        let state: Vec<Rect> = (0..g.na)
+            .map(|p| {
+                let mut r = Rect::EMPTY;
+                for v in 0..g.nv {
+                    let sp = spans[p * g.nv + v];
+                    if !sp.is_empty() {
+                        r = r.union(Rect { u0: sp.0, u1: sp.1, v0: v as isize, v1: v as isize + 1 });
+                    }
+                }
+                r
+            })
+            .collect();
+        let gather = (0..g.na)
+            .map(|p| {
+                let next = if p + 1 < g.na { state[p + 1] } else { Rect::EMPTY };
+                state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
+            })
+            .collect();
+        Plan { pad_u, pad_v, state, spans, nv: g.nv, gather, last, bricks, nbu, nbv }
     }
 }
 
@@ -655,18 +763,20 @@ impl Ctx<'_> {
             let r_prev = &rho[(p + 2) % 3];
             let r = self.plan.state[p];
             let old = if p >= 2 { self.plan.state[p - 2] } else { Rect::EMPTY };
-            let (v0, v1) = band(r.v0.min(old.v0), r.v1.max(old.v1), wk, n);
+            let rows = r.union(old);
+            let (v0, v1) = band(rows.v0, rows.v1, wk, n);
             for v in v0..v1 {
-                // Restore the default where plane p−2 left values (this buffer held it).
-                // Only where the new rectangle will not overwrite it anyway.
-                if !old.is_empty() && v >= old.v0 && v < old.v1 {
-                    let in_new = !r.is_empty() && v >= r.v0 && v < r.v1;
-                    let spans = if in_new {
-                        [(old.u0, old.u1.min(r.u0)), (old.u0.max(r.u1), old.u1)]
+                let new = if v >= r.v0 && v < r.v1 { self.plan.span(p, v) } else { Span::EMPTY };
+                // Restore the default where plane p−2 left values (this buffer held it), only
+                // where the new span will not overwrite it anyway.
+                let was = if v >= old.v0 && v < old.v1 { self.plan.span(p - 2, v) } else { Span::EMPTY };
+                if !was.is_empty() {
+                    let parts = if new.is_empty() {
+                        [(was.0, was.1), (0, 0)]
                     } else {
-                        [(old.u0, old.u1), (0, 0)]
+                        [(was.0, was.1.min(new.0)), (was.0.max(new.1), was.1)]
                     };
-                    for (a, b) in spans {
+                    for (a, b) in parts {
                         if a < b {
                             // SAFETY: row v of `cur` belongs to this worker in this phase.
                             let row = unsafe { cur.slice(self.pidx(a, v), (b - a) as usize) };
@@ -674,8 +784,9 @@ impl Ctx<'_> {
                         }
                     }
                 }
-                if !r.is_empty() && v >= r.v0 && v < r.v1 {
-                    self.row(p, v, r, cur, prev, r_cur, r_prev, outs, step, emit, &mut scratch);
+                if !new.is_empty() {
+                    let span = Rect { u0: new.0, u1: new.1, v0: v, v1: v + 1 };
+                    self.row(p, v, span, cur, prev, r_cur, r_prev, outs, step, emit, &mut scratch);
                 }
             }
             if p < self.last {

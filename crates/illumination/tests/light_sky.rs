@@ -83,6 +83,9 @@ fn axis_sky_matches_naive_reference() {
         (2, Dims::new(32, 24, 16, 4.0).unwrap(), 8, 20.0, 0.4, 0.8),
         (3, Dims::new(9, 13, 11, 4.0).unwrap(), 3, 2.0, 1.0, -0.3),
         (4, Dims::new(12, 12, 12, 4.0).unwrap(), 1, 9.0, 0.0, 0.5),
+        // Dense: transmittances underflow inside (flushed to zero, never denormal).
+        (5, Dims::new(16, 18, 16, 4.0).unwrap(), 8, 900.0, 1.0, 0.9),
+        (6, Dims::new(24, 16, 20, 4.0).unwrap(), 16, 40.0, 0.7, 0.2),
     ] {
         let s = scene(seed, dims, brick, sigma, g);
         let [sky_v, dx, dy, dz] = run(&s, |a, d| sky::occluded(&s, 6, kappa, a, Some(d)).unwrap());

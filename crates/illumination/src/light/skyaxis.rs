@@ -6,8 +6,9 @@
 //! for an axis direction, up to rounding. Empty bricks hold no density (the occupancy is a
 //! dilated majorant), so the sum entering a brick through each of its six faces is the sum of
 //! the column sums of the occupied bricks in its line. Each occupied brick is then finished in
-//! cache: six τ fields by local running sums, six exponentials, and the sky with its first
-//! moment written once. Cost O(occupied cells) — no work at all in empty space — and every
+//! cache: the six transmittances by running products (one exponential per cell and axis — one in
+//! all for cubic cells — plus one per face line), and the sky with its first moment written
+//! once. Cost O(occupied cells) — no work at all in empty space — and every
 //! brick is independent, so the result does not depend on the thread count.
 
 use super::sweep::{flush, transmittance};
@@ -250,6 +251,7 @@ impl Kernel<'_> {
         let mut rho = vec![0.0f32; bd.nx * cube];
         let mut t = vec![0.0f32; 6 * cube];
         let mut acc = vec![0.0f32; bb];
+        let mut half = vec![0.0f32; 6 * cube];
         let mut stage = vec![0.0f32; nch * plane];
         let mut row_bricks = Vec::with_capacity(bd.nx);
         let ez = b.min(n[2] - bk * b);
@@ -279,7 +281,7 @@ impl Kernel<'_> {
             for &bi in &row_bricks {
                 let slot = self.slots[bd.index(bi, bj, bk)] as usize;
                 let faces = &self.faces[slot * 9 * bb..(slot + 1) * 9 * bb];
-                self.brick(e, &rho[bi * cube..(bi + 1) * cube], faces, &mut t, &mut acc);
+                self.brick(e, &rho[bi * cube..(bi + 1) * cube], faces, &mut t, &mut acc, &mut half);
                 combine(&mut t, cube, self.g_abs, directional);
                 for kk in 0..ez {
                     for jj in 0..ey {
@@ -319,50 +321,104 @@ impl Kernel<'_> {
     }
 
     /// Transmittances of one brick (density `rho`, a full b³ cube) toward the low (side 0) and
-    /// high (side 1) end of each axis, into six blocks of `t`. Zero padding beyond the grid adds
-    /// nothing to the running sums.
+    /// high (side 1) end of each axis, into six blocks of `t`, as products: with
+    /// h = e^(−s·ρ/2) per cell and P = e^(−s·S) entering the brick (S the face's density sum),
+    /// T(k) = P(k)·h(k) and P(k+1) = P(k)·h(k)² — one exponential per cell and axis (one in
+    /// all for cubic cells) instead of one per direction, and chains of at most b products.
+    /// Values below [`TINY`] are zero, so no product is ever denormal. Zero padding beyond the
+    /// grid multiplies by 1.
     #[inline(always)]
-    fn brick<E: Edge>(&self, e: E, rho: &[f32], faces: &[f32], t: &mut [f32], acc: &mut [f32]) {
+    fn brick<E: Edge>(
+        &self,
+        e: E,
+        rho: &[f32],
+        faces: &[f32],
+        t: &mut [f32],
+        acc: &mut [f32],
+        half: &mut [f32],
+    ) {
         let b = e.get();
         let (bb, cube) = (b * b, b * b * b);
         let face = |f: usize| &faces[f * bb..(f + 1) * bb];
+        let sc = self.scale;
+        let same = sc[0] == sc[1] && sc[1] == sc[2];
+        for a in 0..if same { 1 } else { 3 } {
+            let h = &mut half[2 * a * cube..(2 * a + 1) * cube];
+            for (h, &r) in h.iter_mut().zip(rho) {
+                *h = tiny(transmittance(sc[a] * 0.5 * r));
+            }
+            let (h, hh) = half[2 * a * cube..(2 * a + 2) * cube].split_at_mut(cube);
+            for (q, &h) in hh.iter_mut().zip(h.iter()) {
+                *q = h * h;
+            }
+        }
+        let hs = |a: usize| {
+            let a = if same { 0 } else { a };
+            (&half[2 * a * cube..(2 * a + 1) * cube], &half[(2 * a + 1) * cube..(2 * a + 2) * cube])
+        };
+        let entry = |acc: &mut [f32], f: &[f32], s: f32| {
+            for (p, &f) in acc.iter_mut().zip(f) {
+                *p = tiny(transmittance(s * f.min(1e30)));
+            }
+        };
         for side in 0..2 {
             let order = |step: usize| if side == 1 { b - 1 - step } else { step };
+            // x: along each row.
+            let (h, hh) = hs(0);
+            entry(acc, face(3 + side), sc[0]);
             let out = &mut t[side * cube..(side + 1) * cube];
-            let fx = face(3 + side);
-            for r in 0..bb {
-                let mut ac = fx[r];
-                let row = &rho[r * b..(r + 1) * b];
-                let o = &mut out[r * b..(r + 1) * b];
+            // The b rows of a z slice step together: b independent product chains in flight
+            // (one chain per row at a time was latency-bound).
+            for kk in 0..b {
+                let pr = &mut acc[kk * b..(kk + 1) * b];
+                let base = kk * bb;
+                let (hs_, hhs, o) = (&h[base..base + bb], &hh[base..base + bb], &mut out[base..base + bb]);
                 for step in 0..b {
                     let ii = order(step);
-                    o[ii] = self.scale[0] * (0.5 * row[ii] + ac).min(1e30);
-                    ac += row[ii];
+                    for (jj, p) in pr.iter_mut().enumerate() {
+                        let x = jj * b + ii;
+                        o[x] = *p * hs_[x];
+                        *p = tiny(*p * hhs[x]);
+                    }
                 }
             }
-            acc.copy_from_slice(face(5 + side));
+            // y: per z slice, one running row over x.
+            let (h, hh) = hs(1);
+            entry(acc, face(5 + side), sc[1]);
             let out = &mut t[(2 + side) * cube..(3 + side) * cube];
             for kk in 0..b {
                 let ac = &mut acc[kk * b..(kk + 1) * b];
                 for step in 0..b {
                     let x = (kk * b + order(step)) * b;
-                    axis_row(self.scale[1], &rho[x..x + b], ac, &mut out[x..x + b]);
+                    axis_row(&h[x..x + b], &hh[x..x + b], ac, &mut out[x..x + b]);
                 }
             }
-            acc.copy_from_slice(face(7 + side));
+            // z: one running plane over (x, y).
+            let (h, hh) = hs(2);
+            entry(acc, face(7 + side), sc[2]);
             let out = &mut t[(4 + side) * cube..(5 + side) * cube];
             for step in 0..b {
                 let kk = order(step);
                 for jj in 0..b {
                     let x = (kk * b + jj) * b;
                     let ac = &mut acc[jj * b..(jj + 1) * b];
-                    axis_row(self.scale[2], &rho[x..x + b], ac, &mut out[x..x + b]);
+                    axis_row(&h[x..x + b], &hh[x..x + b], ac, &mut out[x..x + b]);
                 }
             }
         }
-        for v in t.iter_mut() {
-            *v = transmittance(*v);
-        }
+    }
+}
+
+/// Transmittances below this are zero: every factor and product of the brick kernel is then
+/// zero or ≥ 1e−36, a normal float (no denormal slow-downs); the error is ≤ 1e−12 absolute.
+pub const TINY: f32 = 1e-12;
+
+#[inline(always)]
+fn tiny(x: f32) -> f32 {
+    if x < TINY {
+        0.0
+    } else {
+        x
     }
 }
 
@@ -387,12 +443,12 @@ fn copy_row<E: Edge>(e: E, dst: &mut [f32], src: &[f32], len: usize) {
     }
 }
 
-/// One row of a running sum across rows: τ = s·(ρ/2 + acc), then acc += ρ.
+/// One row of running products across rows: T = P·h, then P ← P·h².
 #[inline(always)]
-fn axis_row(s: f32, rho: &[f32], acc: &mut [f32], out: &mut [f32]) {
-    for ((o, a), &r) in out.iter_mut().zip(acc.iter_mut()).zip(rho) {
-        *o = s * (0.5 * r + *a).min(1e30);
-        *a += r;
+fn axis_row(h: &[f32], hh: &[f32], p: &mut [f32], out: &mut [f32]) {
+    for (((o, p), &h), &hh) in out.iter_mut().zip(p.iter_mut()).zip(h).zip(hh) {
+        *o = *p * h;
+        *p = tiny(*p * hh);
     }
 }
 

@@ -36,6 +36,9 @@ fn model(kv: &[(&str, &str)]) -> std::sync::Arc<dyn LightModel> {
 #[test]
 #[ignore]
 fn time_light_kernels() {
+    if let Ok(a) = std::env::var("NIMBUS_SPLIT") {
+        light::sweep::set_min_split_area(a.parse().unwrap_or(0));
+    }
     for n in [128, 256] {
         let s = scene(n);
         let c = s.density.dims.cells();
@@ -73,6 +76,9 @@ fn time_light_kernels() {
 #[ignore]
 fn sweep_results_dump_or_compare() {
     let path = std::path::Path::new("/tmp/nimbus-sweep-dump.bin");
+    if std::env::var("NIMBUS_SPLIT").is_ok() {
+        light::sweep::set_min_split_area(0);
+    }
     let mut all = Vec::new();
     for (n, sun) in
         [(64, Vec3::new(-0.4, 0.5, 0.77)), (96, Vec3::new(0.9, -0.3, 0.2)), (80, Vec3::new(0.1, 0.95, -0.3))]

@@ -20,8 +20,12 @@ use nimbus_core::Dims;
 use nimbus_density::{DensityGrid, Occupancy};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+/// Plane buffers in flight when the sweep runs on several workers: how far (in planes) a worker
+/// may run ahead of the one that reads its rows.
+const RING: usize = 8;
+
 /// Smallest plane (cells) whose sweep is split over the rayon threads, by default.
-pub const MIN_SPLIT_AREA: usize = 512 * 512;
+pub const MIN_SPLIT_AREA: usize = 64 * 64;
 
 static SPLIT_AREA: AtomicUsize = AtomicUsize::new(MIN_SPLIT_AREA);
 
@@ -282,6 +286,17 @@ impl Stencil {
         (&s[i..i + len + 1], &s[i + self.w..i + self.w + len + 1])
     }
 
+    /// [`Self::rows`] of a shared buffer, as two slices over just those rows.
+    ///
+    /// # Safety
+    /// No worker writes those two rows meanwhile.
+    #[inline(always)]
+    unsafe fn rows_shared<'s>(&self, s: &'s Shared, c0: usize, len: usize) -> (&'s [f32], &'s [f32]) {
+        let i = (c0 as isize + self.off[0]) as usize;
+        // SAFETY: the caller's promise.
+        unsafe { (s.slice_ro(i, len + 1), s.slice_ro(i + self.w, len + 1)) }
+    }
+
     /// Bilinear samples of `dst.len()` consecutive cells starting at padded index `c0`.
     #[allow(dead_code)]
     #[inline(always)]
@@ -350,12 +365,22 @@ pub fn sweep_grid<F, E, const N: usize>(
     let g = SweepGeom::new(dims, h, spec.dir);
     let plan = Plan::new(&g, occ);
     let Some(last) = plan.last else { return };
+    let area = g.nu * g.nv;
+    // Workers own bands of rows and run as a pipeline (see [`Ctx::worker`]); measured slower
+    // than one worker at 128³ and 256³ while this 2-core machine was shared, so by default
+    // only planes of at least `MIN_SPLIT_AREA` cells are split.
+    let threads = if area >= SPLIT_AREA.load(Ordering::Relaxed) && !SERIAL.with(|s| s.get()) {
+        rayon::current_num_threads().clamp(1, 16).min(g.nv.max(1))
+    } else {
+        1
+    };
+    let ring = if threads > 1 { RING } else { 2 };
 
     let (pu, pv) = (plan.pad_u, plan.pad_v);
     let w = g.nu + 2 * pu;
     let plane_len = w * (g.nv + 2 * pv);
-    let mut state = [pooled(plane_len, spec.default), pooled(plane_len, spec.default)];
-    let mut rho = [pooled(plane_len, 0.0), pooled(plane_len, 0.0), pooled(plane_len, 0.0)];
+    let mut state: Vec<Vec<f32>> = (0..ring).map(|_| pooled(plane_len, spec.default)).collect();
+    let mut rho: Vec<Vec<f32>> = (0..3 * threads).map(|_| pooled(plane_len, 0.0)).collect();
 
     let st_prev = Stencil::new(g.du, g.dv, w);
     let st_half = Stencil::new(0.5 * g.du, 0.5 * g.dv, w);
@@ -377,32 +402,33 @@ pub fn sweep_grid<F, E, const N: usize>(
         strides,
         accumulate: spec.accumulate,
         last,
+        ring,
     };
-    let state_p = [Shared::new(&mut state[0]), Shared::new(&mut state[1])];
-    let rho_p = [Shared::new(&mut rho[0]), Shared::new(&mut rho[1]), Shared::new(&mut rho[2])];
+    let state_p: Vec<Shared> = state.iter_mut().map(|b| Shared::new(b)).collect();
     let outs_p: [Shared; N] = spec.outs.map(Shared::new);
-
-    let area = g.nu * g.nv;
-    // Workers meet at a barrier every plane: measured slower than one worker at 128³ and 256³
-    // on this 2-core machine (idle and loaded: a descheduled partner stalls every plane), so
-    // only planes of at least 512² cells are split.
-    let threads = if area >= SPLIT_AREA.load(Ordering::Relaxed) && !SERIAL.with(|s| s.get()) {
-        rayon::current_num_threads().clamp(1, 16)
-    } else {
-        1
+    let bands = plan.bands(last, threads);
+    let progress: Vec<AtomicUsize> = (0..threads).map(|_| AtomicUsize::new(0)).collect();
+    let mut rho_chunks = rho.chunks_mut(3);
+    let mut work: Vec<(usize, [&mut Vec<f32>; 3])> = Vec::with_capacity(threads);
+    for wk in 0..threads {
+        let [a, b, c] = rho_chunks.next().expect("three per worker") else { unreachable!() };
+        work.push((wk, [a, b, c]));
+    }
+    let run = |wk: usize, rho: [&mut Vec<f32>; 3]| {
+        let rho = rho.map(|b| Shared::new(b));
+        ctx.worker(wk, &bands, &progress, &state_p, &rho, &outs_p, &spec.step, &spec.emit)
     };
-    let barrier = SpinBarrier::new(threads);
-    let run =
-        |wk: usize| ctx.worker(wk, threads, &barrier, &state_p, &rho_p, &outs_p, &spec.step, &spec.emit);
+    let mut work = work.into_iter();
+    let (_, first) = work.next().expect("one worker at least");
     if threads == 1 {
-        run(0);
+        run(0, first);
     } else {
         std::thread::scope(|s| {
-            for wk in 1..threads {
+            for (wk, r) in work {
                 let run = &run;
-                s.spawn(move || run(wk));
+                s.spawn(move || run(wk, r));
             }
-            run(0);
+            run(0, first);
         });
     }
     for b in state.into_iter().chain(rho) {
@@ -480,6 +506,33 @@ struct Plan {
 }
 
 impl Plan {
+    /// Rows [start, end) of each of `n` workers, balancing the computed cells of planes
+    /// 0..=last.
+    fn bands(&self, last: usize, n: usize) -> Vec<(isize, isize)> {
+        let nv = self.nv;
+        let mut work = vec![1usize; nv];
+        for p in 0..=last {
+            for (v, w) in work.iter_mut().enumerate() {
+                let sp = self.spans[p * nv + v];
+                *w += (sp.1 - sp.0).max(0) as usize;
+            }
+        }
+        let total: usize = work.iter().sum();
+        let mut cuts = vec![0isize];
+        let mut acc = 0;
+        for (v, w) in work.iter().enumerate() {
+            acc += w;
+            while cuts.len() < n && acc * n >= total * cuts.len() {
+                cuts.push(v as isize + 1);
+            }
+        }
+        while cuts.len() < n {
+            cuts.push(nv as isize);
+        }
+        cuts.push(nv as isize);
+        (0..n).map(|w| (cuts[w], cuts[w + 1])).collect()
+    }
+
     /// Computed span of row `v` of visited plane `p`.
     #[inline(always)]
     fn span(&self, p: usize, v: isize) -> Span {
@@ -650,6 +703,8 @@ struct Ctx<'a> {
     strides: [usize; 3],
     accumulate: bool,
     last: usize,
+    /// Plane buffers in the state ring.
+    ring: usize,
 }
 
 /// Rows `[v0, v1)` of a band of work split over `n` workers.
@@ -664,21 +719,22 @@ impl Ctx<'_> {
         (u + self.pu as isize) as usize + (v + self.pv as isize) as usize * self.w
     }
 
-    /// Copy the density of visited plane `p` over its gather rectangle (rows of this worker).
-    fn gather(&self, p: usize, buf: &Shared, wk: usize, n: usize) {
+    /// Copy the density of visited plane `p` over its gather rectangle, rows [lo, hi) only,
+    /// into this worker's own buffer.
+    fn gather(&self, p: usize, buf: &Shared, lo: isize, hi: isize) {
         let r = self.plan.gather[p];
         if r.is_empty() {
             return;
         }
         let q = self.g.plane(p);
-        let (v0, v1) = band(r.v0, r.v1, wk, n);
+        let (v0, v1) = (r.v0.max(lo), r.v1.min(hi));
         let sa = self.strides[self.g.a];
         let su = self.strides[self.g.u];
         let sv = self.strides[self.g.v];
         let data = &self.grid.data;
         for v in v0..v1 {
             let start = self.pidx(r.u0, v);
-            // SAFETY: rows [v0, v1) of this buffer are written by this worker only in this phase.
+            // SAFETY: the buffer is this worker's own.
             let dst = unsafe { buf.slice(start, (r.u1 - r.u0) as usize) };
             let base = q * sa + v as usize * sv + r.u0 as usize * su;
             if su == 1 {
@@ -691,13 +747,20 @@ impl Ctx<'_> {
         }
     }
 
+    /// One worker of the sweep: rows `bands[wk]` of every plane. A cell's stencil reads rows
+    /// v + iv and v + iv + 1 of the previous plane, iv = ⌊δv⌋ ∈ {−1, 0, 1} (|δv| ≤ 1), so every
+    /// band depends on one neighbour band only (the higher one for iv ≥ 0, else the lower one):
+    /// the workers form a pipeline. A worker starts plane p once its upstream neighbour has
+    /// finished plane p − 1, and reuses a buffer of the state ring once its downstream
+    /// neighbour no longer reads it — no barrier, and a worker may run up to `ring − 2` planes
+    /// ahead. Every cell is computed by the same arithmetic whatever the bands.
     #[allow(clippy::too_many_arguments)]
     fn worker<F, E, const N: usize>(
         &self,
         wk: usize,
-        n: usize,
-        barrier: &SpinBarrier,
-        state: &[Shared; 2],
+        bands: &[(isize, isize)],
+        progress: &[AtomicUsize],
+        state: &[Shared],
         rho: &[Shared; 3],
         outs: &[Shared; N],
         step: &F,
@@ -710,9 +773,9 @@ impl Ctx<'_> {
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2. No FMA is enabled, so results are bit-identical to
             // the portable path (Rust never contracts a·b + c on its own).
-            return unsafe { self.worker_avx2(wk, n, barrier, state, rho, outs, step, emit) };
+            return unsafe { self.worker_avx2(wk, bands, progress, state, rho, outs, step, emit) };
         }
-        self.worker_body(wk, n, barrier, state, rho, outs, step, emit)
+        self.worker_body(wk, bands, progress, state, rho, outs, step, emit)
     }
 
     /// [`Self::worker_body`] compiled for AVX2 (8 lanes instead of SSE2's 4).
@@ -722,9 +785,9 @@ impl Ctx<'_> {
     unsafe fn worker_avx2<F, E, const N: usize>(
         &self,
         wk: usize,
-        n: usize,
-        barrier: &SpinBarrier,
-        state: &[Shared; 2],
+        bands: &[(isize, isize)],
+        progress: &[AtomicUsize],
+        state: &[Shared],
         rho: &[Shared; 3],
         outs: &[Shared; N],
         step: &F,
@@ -733,7 +796,7 @@ impl Ctx<'_> {
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
-        self.worker_body(wk, n, barrier, state, rho, outs, step, emit)
+        self.worker_body(wk, bands, progress, state, rho, outs, step, emit)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -741,9 +804,9 @@ impl Ctx<'_> {
     fn worker_body<F, E, const N: usize>(
         &self,
         wk: usize,
-        n: usize,
-        barrier: &SpinBarrier,
-        state: &[Shared; 2],
+        bands: &[(isize, isize)],
+        progress: &[AtomicUsize],
+        state: &[Shared],
         rho: &[Shared; 3],
         outs: &[Shared; N],
         step: &F,
@@ -752,24 +815,41 @@ impl Ctx<'_> {
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
+        let n = bands.len();
+        let (b0, b1) = bands[wk];
+        let (_, iv) = Stencil::int_part(self.g.du, self.g.dv);
+        // Upstream: the band this one reads; downstream: the band reading this one.
+        let (up, down) = if iv >= 0 {
+            ((wk + 1 < n).then_some(wk + 1), wk.checked_sub(1))
+        } else {
+            (wk.checked_sub(1), (wk + 1 < n).then_some(wk + 1))
+        };
+        // Density rows this band's stencils read: own rows and two beyond on either side.
+        let (g0, g1) = (b0 - self.pv as isize - 2, b1 + self.pv as isize + 2);
+        let k = self.ring;
         let mut scratch =
             [vec![0.0; self.g.nu], vec![0.0; self.g.nu], vec![0.0; self.g.nu], vec![0.0; self.g.nu]];
-        self.gather(0, &rho[0], wk, n);
-        barrier.wait();
+        self.gather(0, &rho[0], g0, g1);
         for p in 0..=self.last {
-            let cur = &state[p % 2];
-            let prev = &state[(p + 1) % 2];
+            if let Some(u) = up {
+                wait_for(&progress[u], p);
+            }
+            if let Some(d) = down {
+                wait_for(&progress[d], (p + 2).saturating_sub(k));
+            }
+            let cur = &state[p % k];
+            let prev = &state[(p + k - 1) % k];
             let r_cur = &rho[p % 3];
             let r_prev = &rho[(p + 2) % 3];
             let r = self.plan.state[p];
-            let old = if p >= 2 { self.plan.state[p - 2] } else { Rect::EMPTY };
+            let old = if p >= k { self.plan.state[p - k] } else { Rect::EMPTY };
             let rows = r.union(old);
-            let (v0, v1) = band(rows.v0, rows.v1, wk, n);
+            let (v0, v1) = (rows.v0.max(b0), rows.v1.min(b1));
             for v in v0..v1 {
                 let new = if v >= r.v0 && v < r.v1 { self.plan.span(p, v) } else { Span::EMPTY };
-                // Restore the default where plane p−2 left values (this buffer held it), only
-                // where the new span will not overwrite it anyway.
-                let was = if v >= old.v0 && v < old.v1 { self.plan.span(p - 2, v) } else { Span::EMPTY };
+                // Restore the default where plane p − ring left values (this buffer held it),
+                // only where the new span will not overwrite it anyway.
+                let was = if v >= old.v0 && v < old.v1 { self.plan.span(p - k, v) } else { Span::EMPTY };
                 if !was.is_empty() {
                     let parts = if new.is_empty() {
                         [(was.0, was.1), (0, 0)]
@@ -778,7 +858,7 @@ impl Ctx<'_> {
                     };
                     for (a, b) in parts {
                         if a < b {
-                            // SAFETY: row v of `cur` belongs to this worker in this phase.
+                            // SAFETY: row v of `cur` belongs to this worker.
                             let row = unsafe { cur.slice(self.pidx(a, v), (b - a) as usize) };
                             row.fill(self.default);
                         }
@@ -790,9 +870,9 @@ impl Ctx<'_> {
                 }
             }
             if p < self.last {
-                self.gather(p + 1, &rho[(p + 1) % 3], wk, n);
+                self.gather(p + 1, &rho[(p + 1) % 3], g0, g1);
             }
-            barrier.wait();
+            progress[wk].store(p + 1, Ordering::Release);
         }
     }
 
@@ -834,10 +914,11 @@ impl Ctx<'_> {
                 out[t] = step(self.default, half * (rc_row[t] + rh));
             }
         } else {
-            let s_prev = unsafe { prev.all() };
             let rp = unsafe { r_prev.all() };
             // One fused loop over eight shifted rows (bounds checks hoisted by the slicing).
-            let (s0, s1) = sp.rows(s_prev, c0, len);
+            // SAFETY: the two state rows read are final (this band's, or its upstream's, which
+            // finished this plane before this worker started the next one).
+            let (s0, s1) = unsafe { sp.rows_shared(prev, c0, len) };
             let (p0, p1) = sp.rows(rp, c0, len);
             let (q0, q1) = hp.rows(rp, c0, len);
             let (c0r, c1r) = hp.rows(rc, c0, len);
@@ -940,6 +1021,13 @@ impl Shared {
         unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), len) }
     }
     /// # Safety
+    /// No worker writes `[start, start+len)` while the slice lives.
+    pub(crate) unsafe fn slice_ro(&self, start: usize, len: usize) -> &[f32] {
+        assert!(start + len <= self.len);
+        // SAFETY: in bounds (checked); no concurrent writes is the caller's promise.
+        unsafe { std::slice::from_raw_parts(self.ptr.add(start), len) }
+    }
+    /// # Safety
     /// No worker writes this buffer during the current phase.
     pub(crate) unsafe fn all(&self) -> &[f32] {
         // SAFETY: the caller promises the buffer is read-only in this phase.
@@ -953,6 +1041,19 @@ impl Shared {
         unsafe {
             let p = self.ptr.add(i);
             *p = if add { *p + v } else { v };
+        }
+    }
+}
+
+/// Spin (then yield: 2 cores shared by many jobs) until `counter` ≥ `target`.
+fn wait_for(counter: &AtomicUsize, target: usize) {
+    let mut spins = 0u32;
+    while counter.load(Ordering::Acquire) < target {
+        spins += 1;
+        if spins < 2000 {
+            std::hint::spin_loop();
+        } else {
+            std::thread::yield_now();
         }
     }
 }

@@ -225,6 +225,8 @@ struct Grid {
     nx: usize,
     ny: usize,
     scale: f32,
+    /// Slice spacing (world units along the forward axis).
+    dz: f32,
     /// Sub-pixel position of the rays in [0, 1)² (0.5, 0.5: pixel centres).
     off: (f32, f32),
     /// Jitter frame index (distinct per supersampling pass).
@@ -232,16 +234,22 @@ struct Grid {
 }
 
 impl Raster {
-    /// Volume-sampling scale: `scale` when set, else the largest s ≤ 4 that still puts at least
-    /// 1.4 volume rays across one cell edge (the grid needs 1 by Nyquist) at the median depth of
-    /// the occupied 8³ bins in front
-    /// of the camera (so a 128³ grid filling a 512² view gets s = 2, a 256³ one s = 1; a camera
-    /// among clouds is judged by where most of the cloud is, not by the nearest wisp).
-    pub(crate) fn volume_scale(&self, ep: &EyePass) -> usize {
-        if self.scale > 0 {
-            return self.scale;
-        }
+    /// Volume-sampling scale and slice spacing Δz (world units) for this frame, both judged at
+    /// the median depth of the occupied 8³ bins in front of the camera (a camera among clouds
+    /// is judged by where most of the cloud is, not by the nearest wisp).
+    ///
+    /// Scale: `scale` when set, else the largest s ≤ 4 that still puts at least 1.4 volume rays
+    /// across one cell edge there (the grid needs 1 by Nyquist), so a 128³ grid filling a 512²
+    /// view gets s = 2, a 256³ one s = 1. (A floor of s = 2 down to 0.7 rays per cell edge was
+    /// measured and rejected: it moves the Mitsuba check of `raster` default from 2.7 % to
+    /// 3.3 %, see bench-notes/render.md.)
+    ///
+    /// Δz = `step` × max(smallest cell edge, ray spacing s·pixel there): along the rays the volume
+    /// is sampled no more finely than across them, so once the grid is finer than the rays (e.g.
+    /// 512³ at 512²) the slice count follows the image's sampling, not the grid.
+    pub(crate) fn sampling(&self, ep: &EyePass) -> (usize, f32) {
         let b = &ep.basis;
+        let cell = ep.lit.cell.min_element();
         let mut depths: Vec<f32> = ep
             .lit
             .bins
@@ -250,13 +258,15 @@ impl Raster {
             .filter(|z| *z > 0.0)
             .collect();
         if depths.is_empty() {
-            return 1;
+            return (self.scale.max(1), self.step * cell);
         }
         let mid = depths.len() / 2;
         let depth = *depths.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
-        let cell = ep.lit.cell.min_element();
-        let px_per_cell = cell / depth.max(cell) * b.height as f32 / (2.0 * b.tan_half);
-        ((px_per_cell / 1.4) as usize).clamp(1, 4)
+        // World size of one pixel at that depth.
+        let px = depth.max(cell) * 2.0 * b.tan_half / b.height as f32;
+        let ppc = cell / px;
+        let s = if self.scale > 0 { self.scale } else { ((ppc / 1.4) as usize).clamp(1, 4) };
+        (s, self.step * cell.max(s as f32 * px))
     }
 
     /// Integrate one tile of the sample grid into `st.acc` (row-major, `tw` wide, `th` rows),
@@ -345,7 +355,7 @@ impl Raster {
     ) {
         let b = &ep.basis;
         let lit = &*ep.lit;
-        let dz = self.step * lit.cell.min_element();
+        let dz = g.dz;
         let c_eye = Vec3A::from(lit.to_cell(b.origin));
         let input = ep.input;
         st.zr.clear();
@@ -415,12 +425,12 @@ impl Renderer for Raster {
         let b = ep.basis;
         let (w, h) = (b.width as usize, b.height as usize);
         check_memory((w * h * 48) as u64, "the framebuffer")?;
-        let s = self.volume_scale(&ep);
+        let (s, dz) = self.sampling(&ep);
         let ts = self.tile.clamp(1, 1024);
         let (ntx, nty) = (w.div_ceil(s).div_ceil(ts), h.div_ceil(s).div_ceil(ts));
         let bins = bin(&ep, ts * s, ntx, nty);
         crate::supersample(self.samples, w, h, input.frame, |off, frame| {
-            let g = Grid { nx: w.div_ceil(s), ny: h.div_ceil(s), scale: s as f32, off, frame };
+            let g = Grid { nx: w.div_ceil(s), ny: h.div_ceil(s), scale: s as f32, dz, off, frame };
             self.pass(&ep, &bins, &g, ts, ntx)
         })
     }

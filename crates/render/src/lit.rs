@@ -55,8 +55,9 @@ pub struct LitVolume {
     bricks: Vec<u32>,
     /// Scratch of [`LitVolume::blend_into`]: per output block, its source blocks in a and b.
     src: Vec<[u32; 2]>,
-    /// Scratch of the bin pass: one bit per 8³ bin.
+    /// Occupied 8³ bins, one bit each (x fastest), and bins per axis.
     bin_mask: Vec<u64>,
+    nbin: [usize; 3],
 }
 
 impl LitVolume {
@@ -81,6 +82,7 @@ impl LitVolume {
             bricks: Vec::new(),
             src: Vec::new(),
             bin_mask: Vec::new(),
+            nbin: [0; 3],
         };
         lit.rebuild(scene, light)?;
         Ok(lit)
@@ -365,6 +367,7 @@ impl LitVolume {
             }
         }
         self.bin_mask = mask;
+        self.nbin = nbin;
         self.occupied =
             self.bins.iter().copied().reduce(|u, b| Bbox { min: u.min.min(b.min), max: u.max.max(b.max) });
     }
@@ -419,31 +422,53 @@ impl LitVolume {
         }
         let cc = c.max(Vec3A::ZERO).min(self.cmax);
         // cc >= 0 and below 2^16, so truncation is floor.
-        // SAFETY: the range test above rejects NaN and anything outside [−0.5, n − 0.5], so after
-        // the clamp every component is finite, in [0, n − 1] and n ≤ 65536: exact as u32.
-        let (i, j, k) = unsafe {
-            (
-                cc.x.to_int_unchecked::<u32>() as usize,
-                cc.y.to_int_unchecked::<u32>() as usize,
-                cc.z.to_int_unchecked::<u32>() as usize,
-            )
-        };
+        let (i, j, k, fl) = floor_cell(cc);
         let b = self.table[((k / BRICK) * self.nb[1] + j / BRICK) * self.nb[0] + i / BRICK];
         if b == EMPTY {
-            let lo = Vec3A::new(
-                (i / BRICK * BRICK) as f32,
-                (j / BRICK * BRICK) as f32,
-                (k / BRICK * BRICK) as f32,
-            );
-            let bound = Vec3A::select(inv_step.cmpgt(Vec3A::ZERO), lo + Vec3A::splat(BRICK as f32), lo);
+            #[cfg(test)]
+            if tests::NO_SKIP.load(std::sync::atomic::Ordering::Relaxed) {
+                return Err(0.0);
+            }
+            // Skip to the exit of the empty brick, or of its 8³ bin when the whole bin is empty.
+            let q = ((k / 8) * self.nbin[1] + j / 8) * self.nbin[0] + i / 8;
+            let sh = if (self.bin_mask[q / 64] >> (q % 64)) & 1 == 0 { 3 } else { 2 };
+            let lo = Vec3A::new(((i >> sh) << sh) as f32, ((j >> sh) << sh) as f32, ((k >> sh) << sh) as f32);
+            let size = Vec3A::splat((1 << sh) as f32);
+            let bound = Vec3A::select(inv_step.cmpgt(Vec3A::ZERO), lo + size, lo);
             let m = ((bound - c) * inv_step).min_element();
             return Err(if m > 0.0 { m } else { 0.0 });
         }
         let base = b as usize * BRICK_SAMPLES + (k % BRICK) * DZ + (j % BRICK) * DY + (i % BRICK);
-        let f = cc - Vec3A::new(i as f32, j as f32, k as f32);
+        let f = cc - fl;
         let v = trilinear(&self.pool[base..base + DZ + DY + DX + 1], f);
         let dir = if !DIR { Vec4::ZERO } else { trilinear(&self.pool_dir[base..base + DZ + DY + DX + 1], f) };
         Ok(LitSample { v, dir })
+    }
+}
+
+/// Integer cell (i, j, k) of clamped cell coordinates `cc` (finite, in [0, 65535]) and the
+/// same as floats: one SSE2 conversion each way on x86-64 (the same values as scalar casts).
+#[inline(always)]
+fn floor_cell(cc: Vec3A) -> (usize, usize, usize, Vec3A) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE2 is part of the x86-64 baseline; plain register operations. (The caller's
+        // range test and clamp make every lane finite and in [0, 65535], so the truncation is
+        // exact and non-negative.)
+        unsafe {
+            let ci = _mm_cvttps_epi32(cc.into());
+            let fl = Vec3A::from(_mm_cvtepi32_ps(ci));
+            let i = _mm_cvtsi128_si32(ci) as u32 as usize;
+            let j = _mm_cvtsi128_si32(_mm_shuffle_epi32(ci, 0b01)) as u32 as usize;
+            let k = _mm_cvtsi128_si32(_mm_shuffle_epi32(ci, 0b10)) as u32 as usize;
+            (i, j, k, fl)
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let (i, j, k) = (cc.x as u32 as usize, cc.y as u32 as usize, cc.z as u32 as usize);
+        (i, j, k, Vec3A::new(i as f32, j as f32, k as f32))
     }
 }
 
@@ -710,13 +735,17 @@ pub fn composite_with<const DIR: bool>(acc: &mut Vec4, acc_dir: &mut Vec4, s: &L
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use nimbus_core::rng::SplitMix64;
     use nimbus_density::{DensityGrid, Occupancy};
     use nimbus_illumination::light::bench::BenchHg;
     use nimbus_illumination::{Medium, Sky, Sun};
+    use std::sync::atomic::AtomicBool;
     use std::sync::Arc;
+
+    /// Test switch: no empty-space skipping (every lattice sample is visited).
+    pub(crate) static NO_SKIP: AtomicBool = AtomicBool::new(false);
 
     /// A random sparse volume on `dims`: a few boxes of random density (so occupancy differs by
     /// seed) and random light in every voxel, sun up to `sun_gain`, optionally a directional sky.

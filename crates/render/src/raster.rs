@@ -547,6 +547,30 @@ mod tests {
     }
 
     #[test]
+    fn empty_space_skipping_changes_no_pixel() {
+        // Skipping only passes over samples in empty bricks and bins, which composite nothing:
+        // the image is bit for bit the one that visits every lattice sample (march too).
+        for kind in [SceneKind::Single, SceneKind::Many] {
+            let (scene, light) = bench_scene(kind, 40).unwrap();
+            let cam = bench_camera(48);
+            let inp = RenderInput::new(&scene, Some(&light), &cam);
+            let renderers: [Box<dyn Renderer>; 3] = [
+                Box::new(Raster::default()),
+                Box::new(Raster { scale: 1, step: 0.7, ..Raster::default() }),
+                Box::new(crate::march::March::default()),
+            ];
+            for r in renderers {
+                let skipping = r.render(&inp).unwrap();
+                crate::lit::tests::NO_SKIP.store(true, Ordering::Relaxed);
+                let every = r.render(&inp).unwrap();
+                crate::lit::tests::NO_SKIP.store(false, Ordering::Relaxed);
+                assert!(skipping.data.iter().any(|p| p[3] > 0.1));
+                assert_eq!(skipping, every, "{r:?}");
+            }
+        }
+    }
+
+    #[test]
     fn slice_ranges_cover_every_lattice_slice_once() {
         let mut z = vec![(3.2, 5.0), (0.1, 1.0), (4.0, 9.5), (20.0, 21.0)];
         let mut out = Vec::new();

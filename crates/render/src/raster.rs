@@ -550,8 +550,8 @@ mod tests {
     fn empty_space_skipping_changes_no_pixel() {
         // Skipping only passes over samples in empty bricks and bins, which composite nothing:
         // the image is bit for bit the one that visits every lattice sample (march too).
-        for kind in [SceneKind::Single, SceneKind::Many] {
-            let (scene, light) = bench_scene(kind, 40).unwrap();
+        for (kind, n) in [(SceneKind::Single, 40), (SceneKind::Many, 40), (SceneKind::Many, 72)] {
+            let (scene, light) = bench_scene(kind, n).unwrap();
             let cam = bench_camera(48);
             let inp = RenderInput::new(&scene, Some(&light), &cam);
             let renderers: [Box<dyn Renderer>; 3] = [

@@ -91,7 +91,7 @@ fn escape_of_a_uniform_box_is_analytic() {
     let scene = scene_from(grid, sigma, 0.9, Vec3::new(0.3, 0.2, 0.9));
     let rates = [1.0f32, 0.3, 0.09];
     let mut esc = Vec::new();
-    escape::escape_channels(&scene, 6, &rates, false, 1.0, &mut esc).unwrap();
+    escape::escape_channels(&scene, &rates, &mut esc).unwrap();
     let h = 0.1f32;
     for k in 0..dims.nz {
         for j in 0..dims.ny {
@@ -118,18 +118,15 @@ fn escape_channels_match_a_naive_march() {
     let scene = blobs(3, dims, 12.0, Vec3::new(-0.4, 0.5, 0.77));
     let rates = [0.7f32, 0.2, 0.05, 0.6];
     let mut esc = Vec::new();
-    escape::escape_channels(&scene, 6, &rates, false, 1.0, &mut esc).unwrap();
-    let mut chained = Vec::new();
-    escape::escape_channels(&scene, 6, &rates, true, 2.0, &mut chained).unwrap();
-    let mut prod = vec![1.0f32; dims.cells()];
-    for (r, (e, c)) in rates.iter().zip(esc.iter().zip(&chained)) {
+    escape::escape_channels(&scene, &rates, &mut esc).unwrap();
+    for (r, e) in rates.iter().zip(&esc) {
         let naive = naive_escape(&scene, *r);
         light::for_each_occupied(&scene, |n| {
             assert!((e[n] - naive[n]).abs() < 1e-3, "cell {n} rate {r}: {} vs {}", e[n], naive[n]);
-            prod[n] *= (2.0 * naive[n]).min(1.0);
-            assert!((c[n] - prod[n]).abs() < 2e-3, "chained cell {n}: {} vs {}", c[n], prod[n]);
         });
     }
+    // Six rates are more than the model has octaves for: an error, not a panic.
+    assert!(escape::escape_channels(&scene, &[1.0; 6], &mut esc).is_err());
 }
 
 #[test]
@@ -173,8 +170,8 @@ fn random_parameters_give_bounded_finite_light() {
             ("c", c.to_string()),
             ("d", d.to_string()),
             ("s", (10.0 * rng.next_f32()).to_string()),
-            ("gain", (1.0 + 2.0 * rng.next_f32()).to_string()),
-            ("chain", (case % 2 == 0).to_string()),
+            ("eb", (0.05 + 0.9 * rng.next_f32()).to_string()),
+            ("p", (0.5 + 3.0 * rng.next_f32()).to_string()),
         ];
         let kv: Vec<(&str, &str)> = kv.iter().map(|(k, v)| (*k, v.as_str())).collect();
         let v = model("escape", &kv).compute(&scene).unwrap();

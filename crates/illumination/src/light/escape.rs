@@ -1,36 +1,47 @@
 //! `escape`: multiple-scattering octaves weighted by how much cloud surrounds each point.
 //!
 //! Wrenninge-style octaves (see [`Octaves`]) give the multiply-scattered sunlight at x as
-//! Σ_k (a·c)^k/(4π) · T_sun^(b^k): octave k is light scattered about k more times, weaker and
-//! reaching deeper. They ignore that light can only scatter again where there is cloud to
-//! scatter it: a point of a thin wisp receives little but the direct beam. Here octave k is
-//! also weighted by the probability that light leaving x at that octave's reduced extinction is
-//! scattered back rather than escaping,
+//! Σ_k (a·c)^k · T_sun^(b^k): octave k is light scattered about k more times, weaker (one
+//! albedo and a loss c per octave) and reaching deeper (extinction scaled by b^k). They ignore
+//! that light can only scatter again where there is cloud to scatter it: a point of a thin
+//! wisp receives little but the direct beam, so `octaves` is +70–95 % too bright on thin
+//! front-lit clouds. Here octave k is also weighted by the probability that light leaving x
+//! meets cloud again rather than escaping, at the same reduced extinction,
 //!
-//!   E_k(x) = 1 − Σ_j w_j · e^(−s·b^k·τ(x, ω_j)),
+//!   E_k(x) = 1 − (1/6)·Σ_{±x,±y,±z} e^(−s·b^k·τ(x, ω)),
 //!
-//! the complement of the mean transmittance to the sky over a Lebedev quadrature (w_j, ω_j),
-//! τ(x, ω) the optical depth from x to the box boundary along ω. Deep in dense cloud E_k → 1
-//! (the octaves as calibrated); in thin cloud E_k ≈ s·b^k·τ̄, so octave k fades with the
-//! surrounding optical depth as k-fold scattering does; at a dense cloud's surface E_k ≈ ½
-//! (half the directions lead straight out). Each quadrature direction is one plane sweep
-//! ([`super::sweep`]) emitting all octaves at once; axis directions need no resampling.
+//! the complement of the mean transmittance to the outside over the six axis directions (a
+//! Lebedev rule exact to degree 3), τ(x, ω) the optical depth from x to the box boundary along
+//! ω. Deep in dense cloud E_k → 1 (the octaves as Wrenninge calibrated them, for thick
+//! clouds); in a thin wisp E_k ≈ s·b^k·τ̄, vanishing with the surrounding optical depth; at the
+//! flat surface of a dense cloud E_k ≈ ½. The six directions are six plane sweeps
+//! ([`super::sweep`]) along the grid axes (exact, no resampling), each emitting every octave.
 //!
-//!   ms(x) = Σ_{k=1}^{n−1} (a·c)^k/(4π) · T_sun(x)^(b^k) · E_k(x),
+//! Octave k's phase lobe contracts (Wrenninge: g·d^k); it is stored as the mixture of the
+//! scene's phase function (weight d^k, same mean cosine) and an isotropic part:
 //!
-//! sun and sky channels as `octaves` computes them (its diffusive, self-occluded sky).
+//!   sun(x) = T + Σ_{k=1}^{n−1} (a·c)^k·d^k·T^(b^k)·E_k          (weighted by p(θ) in the eye pass)
+//!   ms(x)  =     Σ_{k=1}^{n−1} (a·c)^k·(1 − d^k)/(4π)·T^(b^k)·E_k
+//!
+//! T = e^(−τ_sun); the sky channels are those of `octaves` (diffusive, self-occluded sky).
+//! Constants calibrated on procedural training clouds (bench example `light_accuracy`, see
+//! docs/light-accuracy.md), not on the benchmark scenes.
 
 use super::models::{info, integrator_of, integrator_spec, sky_of, sky_specs, Integrator, Octaves, SkyTerm};
 use super::sweep::{self, transmittance, SweepSpec};
-use super::{sky, LightModel, LightVolume};
+use super::{LightModel, LightVolume};
 use crate::VolumeScene;
-use nimbus_core::{Entry, Error, ParamKind, ParamSpec, Resolved, Result};
+use glam::Vec3;
+use nimbus_core::{geom::check_memory, Entry, Error, ParamKind, ParamSpec, Resolved, Result};
 use nimbus_density::Occupancy;
 use std::f32::consts::PI;
 use std::sync::{Arc, Mutex};
 
 /// Most octaves the model takes (the escape sweeps emit one channel per octave above the first).
 pub const MAX_OCTAVES: usize = 6;
+
+/// The six axis directions with equal weights.
+const AXES: [Vec3; 6] = [Vec3::X, Vec3::NEG_X, Vec3::Y, Vec3::NEG_Y, Vec3::Z, Vec3::NEG_Z];
 
 /// Octaves weighted by the local escape probability (see the module doc).
 #[derive(Debug)]
@@ -43,25 +54,20 @@ pub struct Escape {
     pub c: f32,
     /// Scale of the optical depth in the escape probability.
     pub s: f32,
-    /// Escape rate decay per octave: octave k's escape probability takes the optical depth
-    /// times s·eb^k.
+    /// Escape rate ratio per octave: octave k's escape probability takes s·eb^k·τ.
     pub eb: f32,
     /// Lobe contraction per octave: octave k keeps the fraction d^k of the phase lobe.
     pub d: f32,
-    /// Octave k's escape factor is the product E_1·…·E_k (k re-scatterings) instead of E_k.
-    pub chain: bool,
-    /// E_k = min(1, gain·(1 − mean transmittance)): 2 makes the surface of a half-space of
-    /// dense cloud (half the directions blocked) count as fully surrounded.
-    pub gain: f32,
-    /// Directions of the escape quadrature (6, 14 or 26).
-    pub escape_dirs: usize,
+    /// Power of the escape probability (octave k weighted by E_k^p).
+    pub p: f32,
     pub integrator: Integrator,
     pub sky: SkyTerm,
-    /// Escape channels of the last computation, reused (one per octave above the first).
+    /// Escape channels of the last computation, reused.
     scratch: Mutex<Vec<Vec<f32>>>,
 }
 
 impl Escape {
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         octaves: usize,
         b: f32,
@@ -69,59 +75,40 @@ impl Escape {
         s: f32,
         eb: f32,
         d: f32,
-        chain: bool,
-        gain: f32,
-        escape_dirs: usize,
+        p: f32,
         integrator: Integrator,
         sky: SkyTerm,
     ) -> Escape {
-        Escape {
-            octaves,
-            b,
-            c,
-            s,
-            eb,
-            d,
-            chain,
-            gain,
-            escape_dirs,
-            integrator,
-            sky,
-            scratch: Mutex::new(Vec::new()),
-        }
+        Escape { octaves, b, c, s, eb, d, p, integrator, sky, scratch: Mutex::new(Vec::new()) }
     }
 
     /// Per octave k = 1..n−1: the weight of its lobed part (a·c)^k·d^k (carried by the
-    /// `sun` channel, which the renderers weight by the phase function), of its isotropic
-    /// part (a·c)^k·(1 − d^k)/(4π) (the `ms` channel), and its extinction scale b^k.
+    /// `sun` channel), of its isotropic part (a·c)^k·(1 − d^k)/(4π) (the `ms` channel), and
+    /// its extinction scale b^k.
     pub fn octave_terms(&self, albedo: f32) -> Vec<[f32; 3]> {
         (1..self.octaves.min(MAX_OCTAVES))
             .map(|k| {
-                let w = (albedo * self.c).powi(k as i32);
-                let lobe = self.d.powi(k as i32);
-                [w * lobe, w * (1.0 - lobe) / (4.0 * PI), self.b.powi(k as i32)]
+                let k = k as i32;
+                let w = (albedo * self.c).powi(k);
+                let lobe = self.d.powi(k);
+                [w * lobe, w * (1.0 - lobe) / (4.0 * PI), self.b.powi(k)]
             })
             .collect()
     }
 }
 
-/// Accumulate Σ_j w_j·e^(−r_k·τ(x, ω_j)) into `outs[k]` for the rates `rates` (N of them).
-fn mean_transmittance<const N: usize>(
-    scene: &VolumeScene,
-    quad: &[(glam::Vec3, f32)],
-    rates: [f32; N],
-    outs: &mut [Vec<f32>],
-) {
-    for (n, &(d, w)) in quad.iter().enumerate() {
+/// Accumulate (1/6)·Σ_axes e^(−r·τ(x, ω)) for each rate r into its channel.
+fn axis_sweeps<const N: usize>(scene: &VolumeScene, rates: [f32; N], outs: &mut [Vec<f32>]) {
+    for (n, dir) in AXES.into_iter().enumerate() {
         let mut it = outs.iter_mut();
         let outs: [&mut [f32]; N] = std::array::from_fn(|_| it.next().expect("N channels").as_mut_slice());
         sweep::sweep(
             scene,
             SweepSpec {
-                dir: d,
+                dir,
                 default: 0.0,
                 step: |prev, tau| (prev + tau).min(1e30),
-                emit: move |tau| rates.map(|r| w * transmittance(r * tau)),
+                emit: move |tau| rates.map(|r| transmittance(r * tau) / 6.0),
                 outs,
                 accumulate: n > 0,
             },
@@ -129,44 +116,32 @@ fn mean_transmittance<const N: usize>(
     }
 }
 
-/// The escape channels E_k = 1 − mean transmittance at rate s·b^k, k = 1..terms.len(),
-/// in `outs` (resized; valid on occupied cells).
-pub fn escape_channels(
-    scene: &VolumeScene,
-    dirs: usize,
-    rates: &[f32],
-    chain: bool,
-    gain: f32,
-    outs: &mut Vec<Vec<f32>>,
-) -> Result<()> {
-    let quad = sky::lebedev(dirs)?;
+/// The escape probabilities E = 1 − (1/6)·Σ_axes e^(−r·τ(x, ω)) for 1..=5 `rates`, one
+/// channel each in `outs` (resized to the grid; valid on the cells of occupied bricks).
+pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f32>>) -> Result<()> {
     let n = scene.density.dims.cells();
+    check_memory(
+        (n * 4 * rates.len()) as u64,
+        &format!("the escape channels of a {} grid", scene.density.dims),
+    )?;
     outs.resize_with(rates.len(), Vec::new);
     for o in outs.iter_mut() {
         o.resize(n, 0.0);
     }
-    let mut done = 0;
-    while done < rates.len() {
-        // Up to three octaves per set of sweeps.
-        let rest = &mut outs[done..];
-        let r = &rates[done..];
-        match r.len() {
-            1 => mean_transmittance(scene, &quad, [r[0]], rest),
-            2 => mean_transmittance(scene, &quad, [r[0], r[1]], rest),
-            _ => mean_transmittance(scene, &quad, [r[0], r[1], r[2]], rest),
+    match *rates {
+        [] => return Ok(()),
+        [a] => axis_sweeps(scene, [a], outs),
+        [a, b] => axis_sweeps(scene, [a, b], outs),
+        [a, b, c] => axis_sweeps(scene, [a, b, c], outs),
+        [a, b, c, d] => axis_sweeps(scene, [a, b, c, d], outs),
+        [a, b, c, d, e] => axis_sweeps(scene, [a, b, c, d, e], outs),
+        _ => {
+            return Err(Error::new(format!("{} escape rates; at most {}", rates.len(), MAX_OCTAVES - 1))
+                .with_help(format!("use at most {MAX_OCTAVES} octaves")))
         }
-        done += r.len().min(3);
     }
     for o in outs.iter_mut() {
-        super::for_each_occupied(scene, |i| o[i] = (gain * (1.0 - o[i])).clamp(0.0, 1.0));
-    }
-    if chain {
-        // Octave k needs k re-scatterings: the product of the first k factors.
-        for k in 1..outs.len() {
-            let (lo, hi) = outs.split_at_mut(k);
-            let (prev, cur) = (&lo[k - 1], &mut hi[0]);
-            super::for_each_occupied(scene, |i| cur[i] *= prev[i]);
-        }
+        super::for_each_occupied(scene, |i| o[i] = (1.0 - o[i]).clamp(0.0, 1.0));
     }
     Ok(())
 }
@@ -181,8 +156,8 @@ impl LightModel for Escape {
         out: &mut LightVolume,
         stale: Option<&Occupancy>,
     ) -> Result<()> {
-        // Sun transmittance and the diffusive sky, exactly as `octaves` computes them (one
-        // octave: its ms channel is sized and zeroed, filled below).
+        // Sun transmittance and the diffusive sky exactly as `octaves` computes them (with one
+        // octave its ms channel is sized and zeroed; filled below).
         Octaves {
             octaves: 1,
             b: self.b,
@@ -193,14 +168,18 @@ impl LightModel for Escape {
             diffuse: 0.0,
         }
         .compute_into(scene, out, stale)?;
-        let a = scene.medium.albedo;
-        let terms = self.octave_terms(a);
+        let terms = self.octave_terms(scene.medium.albedo);
         if terms.is_empty() {
             return Ok(());
         }
         let rates: Vec<f32> = (1..=terms.len()).map(|k| self.s * self.eb.powi(k as i32)).collect();
         let mut esc = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
-        escape_channels(scene, self.escape_dirs, &rates, self.chain, self.gain, &mut esc)?;
+        escape_channels(scene, &rates, &mut esc)?;
+        if self.p != 1.0 {
+            for o in esc.iter_mut() {
+                super::for_each_occupied(scene, |i| o[i] = o[i].powf(self.p));
+            }
+        }
         let (sun, ms) = (&mut out.sun, &mut out.ms);
         super::for_each_occupied(scene, |i| {
             let t = sun[i];
@@ -220,21 +199,20 @@ impl LightModel for Escape {
 
 /// The registry entry of `escape`.
 pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
-    let [sky, sky_dirs, sky_directional] = sky_specs("occluded", "14");
+    // Six sky directions: cheaper than 14 and no less accurate on the training clouds.
+    let [sky, sky_dirs, sky_directional] = sky_specs("occluded", "6");
     Entry::new(
         info(
             "escape",
-            "multiple-scattering octaves weighted by the local escape probability 1 - mean e^(-s b^k tau) over the sky directions",
+            "multiple-scattering octaves (a c)^k T^(b^k) weighted by the escape probability 1 - mean e^(-s b^k tau) over the six axes, lobed part in the sun channel",
             vec![
                 ParamSpec::int("octaves", 6, 1, MAX_OCTAVES as i64, "number of octaves (1 = single scattering)"),
-                ParamSpec::float("b", 0.31, ParamKind::float_open(0.0, 1.0), "extinction scale per octave"),
-                ParamSpec::float("c", 0.91, ParamKind::float(0.0, 1.0), "contribution per octave, times the albedo"),
-                ParamSpec::float("s", 2.9, ParamKind::float(0.0, 100.0), "optical-depth scale of the escape probability"),
-                ParamSpec::float("eb", 0.3, ParamKind::float_open(0.0, 1.0), "escape rate decay per octave: octave k's escape probability takes s*eb^k times the optical depth"),
-                ParamSpec::float("d", 0.46, ParamKind::float(0.0, 1.0), "lobe contraction per octave: octave k keeps d^k of the phase lobe (0: isotropic octaves)"),
-                ParamSpec::bool("chain", false, "octave k's escape factor is the product of the first k (k re-scatterings)"),
-                ParamSpec::float("gain", 1.0, ParamKind::float(0.0, 10.0), "E = min(1, gain*(1 - mean transmittance)); 2: a dense cloud's flat surface counts as surrounded"),
-                ParamSpec::choice("escape_dirs", "6", &["6", "14", "26"], "directions of the escape quadrature (one sweep each)"),
+                ParamSpec::float("b", 0.31, ParamKind::float_open(0.0, 1.0), "extinction scale per octave (calibrated on training clouds)"),
+                ParamSpec::float("c", 0.95, ParamKind::float(0.0, 1.0), "contribution per octave, times the albedo (calibrated)"),
+                ParamSpec::float("s", 8.0, ParamKind::float(0.0, 100.0), "optical-depth scale of the escape probability (calibrated)"),
+                ParamSpec::float("eb", 0.31, ParamKind::float(0.01, 1.0), "escape rate ratio per octave: octave k's escape probability takes s*eb^k times the optical depth (calibrated)"),
+                ParamSpec::float("d", 0.46, ParamKind::float(0.0, 1.0), "lobe contraction per octave: octave k keeps d^k of the phase lobe, 0 = isotropic octaves (calibrated)"),
+                ParamSpec::float("p", 2.0, ParamKind::float(0.1, 8.0), "power of the escape probability: octave k weighted by E_k^p (calibrated)"),
                 integrator_spec("lattice"),
                 sky,
                 sky_dirs,
@@ -242,7 +220,6 @@ pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
             ],
         ),
         |r: &Resolved| -> Result<Arc<dyn LightModel>> {
-            let dirs: usize = r.text("escape_dirs").parse().map_err(|_| Error::new("escape_dirs is not a number"))?;
             Ok(Arc::new(Escape::new(
                 r.i64("octaves") as usize,
                 r.f64("b") as f32,
@@ -250,9 +227,7 @@ pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
                 r.f64("s") as f32,
                 r.f64("eb") as f32,
                 r.f64("d") as f32,
-                r.bool("chain"),
-                r.f64("gain") as f32,
-                dirs,
+                r.f64("p") as f32,
                 integrator_of(r),
                 sky_of(r)?,
             )))

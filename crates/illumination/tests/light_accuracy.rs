@@ -125,8 +125,8 @@ fn escape_channels_match_a_naive_march() {
             assert!((e[n] - naive[n]).abs() < 1e-3, "cell {n} rate {r}: {} vs {}", e[n], naive[n]);
         });
     }
-    // Six rates are more than the model has octaves for: an error, not a panic.
-    assert!(escape::escape_channels(&scene, &[1.0; 6], &mut esc).is_err());
+    // More rates than the model has octaves for: an error, not a panic.
+    assert!(escape::escape_channels(&scene, &[1.0; escape::MAX_OCTAVES], &mut esc).is_err());
 }
 
 #[test]
@@ -163,7 +163,8 @@ fn random_parameters_give_bounded_finite_light() {
         let dims = Dims::new(8 + case, 12, 9 + 2 * case, 4.0).unwrap();
         let mut scene = blobs(case as u64, dims, sigma, sun);
         scene.medium = Medium::new(sigma, rng.next_f32()).unwrap();
-        let (o, b, c, d) = (1 + (case % 6), 0.05 + 0.9 * rng.next_f32(), rng.next_f32(), rng.next_f32());
+        let (o, b, c, d) =
+            (1 + (case % escape::MAX_OCTAVES), 0.05 + 0.9 * rng.next_f32(), rng.next_f32(), rng.next_f32());
         let kv = [
             ("octaves", o.to_string()),
             ("b", b.to_string()),

@@ -6,22 +6,24 @@
 //! that light can only scatter again where there is cloud to scatter it: a point of a thin
 //! wisp receives little but the direct beam, so `octaves` is +70–95 % too bright on thin
 //! front-lit clouds. Here octave k is also weighted by the probability that light leaving x
-//! meets cloud again rather than escaping, at the same reduced extinction,
+//! meets cloud again rather than escaping,
 //!
-//!   E_k(x) = 1 − (1/6)·Σ_{±x,±y,±z} e^(−s·b^k·τ(x, ω)),
+//!   E_k(x) = 1 − (1/6)·Σ_{±x,±y,±z} e^(−s·eb^k·τ(x, ω)),
 //!
 //! the complement of the mean transmittance to the outside over the six axis directions (a
 //! Lebedev rule exact to degree 3), τ(x, ω) the optical depth from x to the box boundary along
 //! ω. Deep in dense cloud E_k → 1 (the octaves as Wrenninge calibrated them, for thick
-//! clouds); in a thin wisp E_k ≈ s·b^k·τ̄, vanishing with the surrounding optical depth; at the
-//! flat surface of a dense cloud E_k ≈ ½. The six directions are six plane sweeps
+//! clouds); in a thin wisp E_k ≈ s·eb^k·τ̄, vanishing with the surrounding optical depth; at
+//! the flat surface of a dense cloud E_k ≈ ½. The weight is E_k^p: with p = 2 (calibrated) an
+//! octave needs cloud both where the light re-scatters and around it, so k-th order light in
+//! a wisp fades like τ² rather than τ. The six directions are six plane sweeps
 //! ([`super::sweep`]) along the grid axes (exact, no resampling), each emitting every octave.
 //!
 //! Octave k's phase lobe contracts (Wrenninge: g·d^k); it is stored as the mixture of the
 //! scene's phase function (weight d^k, same mean cosine) and an isotropic part:
 //!
-//!   sun(x) = T + Σ_{k=1}^{n−1} (a·c)^k·d^k·T^(b^k)·E_k          (weighted by p(θ) in the eye pass)
-//!   ms(x)  =     Σ_{k=1}^{n−1} (a·c)^k·(1 − d^k)/(4π)·T^(b^k)·E_k
+//!   sun(x) = T + Σ_{k=1}^{n−1} (a·c)^k·d^k·T^(b^k)·E_k^p          (weighted by p(θ) in the eye pass)
+//!   ms(x)  =     Σ_{k=1}^{n−1} (a·c)^k·(1 − d^k)/(4π)·T^(b^k)·E_k^p
 //!
 //! T = e^(−τ_sun); the sky channels are those of `octaves` (diffusive, self-occluded sky).
 //! Constants calibrated on procedural training clouds (bench example `light_accuracy`, see
@@ -38,7 +40,7 @@ use std::f32::consts::PI;
 use std::sync::{Arc, Mutex};
 
 /// Most octaves the model takes (the escape sweeps emit one channel per octave above the first).
-pub const MAX_OCTAVES: usize = 6;
+pub const MAX_OCTAVES: usize = 8;
 
 /// The six axis directions with equal weights.
 const AXES: [Vec3; 6] = [Vec3::X, Vec3::NEG_X, Vec3::Y, Vec3::NEG_Y, Vec3::Z, Vec3::NEG_Z];
@@ -97,6 +99,23 @@ impl Escape {
     }
 }
 
+/// x^p for x in [0, 1]: exact products for the integer powers 1, 2, 3 (the calibrated
+/// value is 2), powf otherwise.
+#[inline(always)]
+fn power(x: f32, p: f32) -> f32 {
+    if p == 1.0 {
+        x
+    } else if p == 2.0 {
+        x * x
+    } else if p == 3.0 {
+        x * x * x
+    } else if x > 0.0 {
+        x.powf(p)
+    } else {
+        0.0
+    }
+}
+
 /// Accumulate (1/6)·Σ_axes e^(−r·τ(x, ω)) for each rate r into its channel.
 fn axis_sweeps<const N: usize>(scene: &VolumeScene, rates: [f32; N], outs: &mut [Vec<f32>]) {
     for (n, dir) in AXES.into_iter().enumerate() {
@@ -116,7 +135,7 @@ fn axis_sweeps<const N: usize>(scene: &VolumeScene, rates: [f32; N], outs: &mut 
     }
 }
 
-/// The escape probabilities E = 1 − (1/6)·Σ_axes e^(−r·τ(x, ω)) for 1..=5 `rates`, one
+/// The escape probabilities E = 1 − (1/6)·Σ_axes e^(−r·τ(x, ω)) for 1..=7 `rates`, one
 /// channel each in `outs` (resized to the grid; valid on the cells of occupied bricks).
 pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f32>>) -> Result<()> {
     let n = scene.density.dims.cells();
@@ -135,6 +154,8 @@ pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f3
         [a, b, c] => axis_sweeps(scene, [a, b, c], outs),
         [a, b, c, d] => axis_sweeps(scene, [a, b, c, d], outs),
         [a, b, c, d, e] => axis_sweeps(scene, [a, b, c, d, e], outs),
+        [a, b, c, d, e, f] => axis_sweeps(scene, [a, b, c, d, e, f], outs),
+        [a, b, c, d, e, f, g] => axis_sweeps(scene, [a, b, c, d, e, f, g], outs),
         _ => {
             return Err(Error::new(format!("{} escape rates; at most {}", rates.len(), MAX_OCTAVES - 1))
                 .with_help(format!("use at most {MAX_OCTAVES} octaves")))
@@ -175,18 +196,13 @@ impl LightModel for Escape {
         let rates: Vec<f32> = (1..=terms.len()).map(|k| self.s * self.eb.powi(k as i32)).collect();
         let mut esc = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
         escape_channels(scene, &rates, &mut esc)?;
-        if self.p != 1.0 {
-            for o in esc.iter_mut() {
-                super::for_each_occupied(scene, |i| o[i] = o[i].powf(self.p));
-            }
-        }
         let (sun, ms) = (&mut out.sun, &mut out.ms);
         super::for_each_occupied(scene, |i| {
             let t = sun[i];
             let tau = -t.max(1e-30).ln();
             let (mut lobe, mut iso) = (0.0, 0.0);
             for (k, &[wl, wi, r]) in terms.iter().enumerate() {
-                let e = transmittance(r * tau) * esc[k][i];
+                let e = transmittance(r * tau) * power(esc[k][i], self.p);
                 lobe += wl * e;
                 iso += wi * e;
             }

@@ -59,6 +59,9 @@ fn main() -> Result<()> {
         params.insert(k, val);
     }
     let reg = Registry::builtin();
+    if set == "time" {
+        return time_models(&reg);
+    }
     let (list, rs) = match set {
         "train" => (training(128)?, RefSettings { width: 64, spp: 512 }),
         "full" => {
@@ -129,4 +132,42 @@ fn reference(
         let r = pt.render(vs, &small.camera)?;
         Ok((r.image, r.stderr, s.spp))
     })
+}
+
+/// Median light-pass ms (recomputing into the previous buffers, as a frame loop does) of the
+/// default `mfs`, `octaves` and `escape`, with and without their sky term, on the light
+/// benchmark's blob scene at 64³ and 128³, in one run so the ratios compare.
+fn time_models(reg: &Registry) -> Result<()> {
+    use nimbus_illumination::light::{bench::blob_scene, LightCache};
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!("load average {}", load.split_whitespace().next().unwrap_or("?"));
+    for n in [64usize, 128] {
+        let scene = blob_scene(n, 6, 0.15, 7, glam::Vec3::new(-0.4, 0.5, 0.77))?;
+        for (name, kv) in [
+            ("mfs", vec![("sky", "none")]),
+            ("mfs", vec![]),
+            ("octaves", vec![]),
+            ("escape", vec![("sky", "none"), ("octaves", "1")]),
+            ("escape", vec![("sky", "none"), ("octaves", "2")]),
+            ("escape", vec![("sky", "none")]),
+            ("escape", vec![]),
+        ] {
+            let mut p = Params::new();
+            for (k, v) in &kv {
+                p.insert(k, Value::Text(v.to_string()));
+            }
+            let mut cache = LightCache::new(reg.lights.create(name, &p)?);
+            let mut times = Vec::new();
+            for v in 0..9u64 {
+                let t0 = std::time::Instant::now();
+                cache.update(&scene, v + 1)?;
+                if v > 0 {
+                    times.push(t0.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+            times.sort_by(f64::total_cmp);
+            println!("{n:>4}³ {name:<8} {:<14} median {:8.2} ms", format!("{kv:?}"), times[times.len() / 2]);
+        }
+    }
+    Ok(())
 }

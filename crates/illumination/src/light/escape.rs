@@ -34,8 +34,9 @@ use super::sweep::{self, transmittance, SweepSpec};
 use super::{LightModel, LightVolume};
 use crate::VolumeScene;
 use glam::Vec3;
-use nimbus_core::{geom::check_memory, Entry, Error, ParamKind, ParamSpec, Resolved, Result};
+use nimbus_core::{geom::check_memory, Entry, ParamKind, ParamSpec, Resolved, Result};
 use nimbus_density::Occupancy;
+use rayon::prelude::*;
 use std::f32::consts::PI;
 use std::sync::{Arc, Mutex};
 
@@ -64,7 +65,7 @@ pub struct Escape {
     pub p: f32,
     pub integrator: Integrator,
     pub sky: SkyTerm,
-    /// Escape channels of the last computation, reused.
+    /// Axis depths of the last computation, reused.
     scratch: Mutex<Vec<Vec<f32>>>,
 }
 
@@ -116,53 +117,57 @@ fn power(x: f32, p: f32) -> f32 {
     }
 }
 
-/// Accumulate (1/6)·Σ_axes e^(−r·τ(x, ω)) for each rate r into its channel.
-fn axis_sweeps<const N: usize>(scene: &VolumeScene, rates: [f32; N], outs: &mut [Vec<f32>]) {
-    for (n, dir) in AXES.into_iter().enumerate() {
-        let mut it = outs.iter_mut();
-        let outs: [&mut [f32]; N] = std::array::from_fn(|_| it.next().expect("N channels").as_mut_slice());
+/// The optical depth from each cell to the box boundary along each of the six axis
+/// directions, one channel per direction in `outs` (resized to the grid; valid on the cells
+/// of occupied bricks): six plane sweeps along the grid axes, exact (no resampling).
+pub fn axis_depths(scene: &VolumeScene, outs: &mut Vec<Vec<f32>>) -> Result<()> {
+    let n = scene.density.dims.cells();
+    check_memory(
+        (n * 4 * AXES.len()) as u64,
+        &format!("the escape channels of a {} grid", scene.density.dims),
+    )?;
+    outs.resize_with(AXES.len(), Vec::new);
+    for (o, dir) in outs.iter_mut().zip(AXES) {
+        o.resize(n, 0.0);
         sweep::sweep(
             scene,
             SweepSpec {
                 dir,
                 default: 0.0,
                 step: |prev, tau| (prev + tau).min(1e30),
-                emit: move |tau| rates.map(|r| transmittance(r * tau) / 6.0),
-                outs,
-                accumulate: n > 0,
+                emit: |tau| [tau],
+                outs: [o.as_mut_slice()],
+                accumulate: false,
             },
         );
     }
+    Ok(())
 }
 
-/// The escape probabilities E = 1 − (1/6)·Σ_axes e^(−r·τ(x, ω)) for 1..=7 `rates`, one
-/// channel each in `outs` (resized to the grid; valid on the cells of occupied bricks).
+/// E = 1 − (1/6)·Σ_axes e^(−r·τ_axis) from the six axis depths of a cell.
+#[inline(always)]
+fn escape_of(tau: &[f32; 6], r: f32) -> f32 {
+    let mut v = 0.0;
+    for t in tau {
+        v += transmittance(r * t);
+    }
+    (1.0 - v / 6.0).clamp(0.0, 1.0)
+}
+
+fn depths_at(depths: &[Vec<f32>], i: usize) -> [f32; 6] {
+    std::array::from_fn(|j| depths[j][i])
+}
+
+/// The escape probabilities E = 1 − (1/6)·Σ_axes e^(−r·τ(x, ω)), one channel per rate in
+/// `outs` (resized to the grid; valid on the cells of occupied bricks).
 pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f32>>) -> Result<()> {
+    let mut depths = Vec::new();
+    axis_depths(scene, &mut depths)?;
     let n = scene.density.dims.cells();
-    check_memory(
-        (n * 4 * rates.len()) as u64,
-        &format!("the escape channels of a {} grid", scene.density.dims),
-    )?;
     outs.resize_with(rates.len(), Vec::new);
-    for o in outs.iter_mut() {
+    for (o, &r) in outs.iter_mut().zip(rates) {
         o.resize(n, 0.0);
-    }
-    match *rates {
-        [] => return Ok(()),
-        [a] => axis_sweeps(scene, [a], outs),
-        [a, b] => axis_sweeps(scene, [a, b], outs),
-        [a, b, c] => axis_sweeps(scene, [a, b, c], outs),
-        [a, b, c, d] => axis_sweeps(scene, [a, b, c, d], outs),
-        [a, b, c, d, e] => axis_sweeps(scene, [a, b, c, d, e], outs),
-        [a, b, c, d, e, f] => axis_sweeps(scene, [a, b, c, d, e, f], outs),
-        [a, b, c, d, e, f, g] => axis_sweeps(scene, [a, b, c, d, e, f, g], outs),
-        _ => {
-            return Err(Error::new(format!("{} escape rates; at most {}", rates.len(), MAX_OCTAVES - 1))
-                .with_help(format!("use at most {MAX_OCTAVES} octaves")))
-        }
-    }
-    for o in outs.iter_mut() {
-        super::for_each_occupied(scene, |i| o[i] = (1.0 - o[i]).clamp(0.0, 1.0));
+        super::for_each_occupied(scene, |i| o[i] = escape_of(&depths_at(&depths, i), r));
     }
     Ok(())
 }
@@ -194,21 +199,40 @@ impl LightModel for Escape {
             return Ok(());
         }
         let rates: Vec<f32> = (1..=terms.len()).map(|k| self.s * self.eb.powi(k as i32)).collect();
-        let mut esc = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
-        escape_channels(scene, &rates, &mut esc)?;
-        let (sun, ms) = (&mut out.sun, &mut out.ms);
-        super::for_each_occupied(scene, |i| {
-            let t = sun[i];
+        let mut depths = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
+        axis_depths(scene, &mut depths)?;
+        // Per cell, independent: parallel over z slices (same arithmetic for any thread count).
+        let d = scene.density.dims;
+        let occ = &scene.occupancy;
+        let bs = occ.brick;
+        let slice = d.nx * d.ny;
+        let depths = &*depths;
+        let cell = |i: usize, t: f32| -> (f32, f32) {
             let tau = -t.max(1e-30).ln();
+            let axis = depths_at(depths, i);
             let (mut lobe, mut iso) = (0.0, 0.0);
             for (k, &[wl, wi, r]) in terms.iter().enumerate() {
-                let e = transmittance(r * tau) * power(esc[k][i], self.p);
+                let e = transmittance(r * tau) * power(escape_of(&axis, rates[k]), self.p);
                 lobe += wl * e;
                 iso += wi * e;
             }
-            sun[i] = sweep::flush(t + lobe);
-            ms[i] = sweep::flush(iso);
-        });
+            (sweep::flush(t + lobe), sweep::flush(iso))
+        };
+        out.sun.par_chunks_mut(slice).zip(out.ms.par_chunks_mut(slice)).enumerate().for_each(
+            |(k, (sun, ms))| {
+                for j in 0..d.ny {
+                    for bi in 0..occ.bdims.nx {
+                        if occ.max[occ.bdims.index(bi, j / bs, k / bs)] == 0.0 {
+                            continue;
+                        }
+                        for i in bi * bs..((bi + 1) * bs).min(d.nx) {
+                            let l = j * d.nx + i;
+                            (sun[l], ms[l]) = cell(k * slice + l, sun[l]);
+                        }
+                    }
+                }
+            },
+        );
         Ok(())
     }
 }

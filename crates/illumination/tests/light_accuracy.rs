@@ -128,6 +128,32 @@ fn escape_channels_match_a_naive_march() {
 }
 
 #[test]
+fn coarse_grid_is_the_block_mean_and_keeps_the_mass() {
+    let dims = Dims::new(21, 18, 23, 4.0).unwrap();
+    let scene = blobs(9, dims, 6.0, Vec3::new(-0.4, 0.5, 0.77));
+    let c = escape::coarse_scene(&scene, 2).unwrap();
+    let (g, gc) = (&scene.density, &c.density);
+    assert_eq!((gc.dims.nx, gc.dims.ny, gc.dims.nz), (11, 9, 12));
+    // Same cell size and origin, box extended to whole coarse cells.
+    let (h, hc) = (g.bbox.cell_size(g.dims), gc.bbox.cell_size(gc.dims));
+    assert!((hc - 2.0 * h).abs().max_element() < 1e-6 && gc.bbox.min == g.bbox.min);
+    for (n, v) in gc.data.iter().enumerate() {
+        let (i, j, k) = (n % 11, (n / 11) % 9, n / 99);
+        let mut sum = 0.0;
+        for (x, y, z) in (0..8).map(|b| (2 * i + (b & 1), 2 * j + ((b >> 1) & 1), 2 * k + (b >> 2))) {
+            if x < 21 && y < 18 && z < 23 {
+                sum += g.data[dims.index(x, y, z)];
+            }
+        }
+        assert!((v - sum / 8.0).abs() < 1e-6);
+    }
+    // Total mass is kept (each fine cell counted once, at 1/8 of a coarse cell's volume).
+    let (m, mc): (f64, f64) =
+        (g.data.iter().map(|v| *v as f64).sum(), gc.data.iter().map(|v| 8.0 * *v as f64).sum());
+    assert!((m - mc).abs() < 1e-4 * m);
+}
+
+#[test]
 fn one_octave_is_single_scattering_and_lone_wisps_get_no_multiple_scattering() {
     let dims = Dims::new(16, 16, 16, 4.0).unwrap();
     let scene = blobs(5, dims, 10.0, Vec3::new(0.2, -0.3, 0.9));

@@ -34,8 +34,8 @@ use super::sweep::{self, transmittance, SweepSpec};
 use super::{LightModel, LightVolume};
 use crate::VolumeScene;
 use glam::Vec3;
-use nimbus_core::{geom::check_memory, Entry, ParamKind, ParamSpec, Resolved, Result};
-use nimbus_density::Occupancy;
+use nimbus_core::{geom::check_memory, Bbox, Dims, Entry, ParamKind, ParamSpec, Resolved, Result};
+use nimbus_density::{DensityGrid, Occupancy};
 use rayon::prelude::*;
 use std::f32::consts::PI;
 use std::sync::{Arc, Mutex};
@@ -61,6 +61,8 @@ pub struct Escape {
     pub eb: f32,
     /// Lobe contraction per octave: octave k keeps the fraction d^k of the phase lobe.
     pub d: f32,
+    /// The escape depths are swept on a grid this many times coarser (1: the density grid).
+    pub coarse: usize,
     /// Power of the escape probability (octave k weighted by E_k^p).
     pub p: f32,
     pub integrator: Integrator,
@@ -79,10 +81,11 @@ impl Escape {
         eb: f32,
         d: f32,
         p: f32,
+        coarse: usize,
         integrator: Integrator,
         sky: SkyTerm,
     ) -> Escape {
-        Escape { octaves, b, c, s, eb, d, p, integrator, sky, scratch: Mutex::new(Vec::new()) }
+        Escape { octaves, b, c, s, eb, d, p, coarse, integrator, sky, scratch: Mutex::new(Vec::new()) }
     }
 
     /// Per octave k = 1..n−1: the weight of its lobed part (a·c)^k·d^k (carried by the
@@ -128,6 +131,8 @@ pub fn axis_depths(scene: &VolumeScene, outs: &mut Vec<Vec<f32>>) -> Result<()> 
     )?;
     outs.resize_with(AXES.len(), Vec::new);
     for (o, dir) in outs.iter_mut().zip(AXES) {
+        // Zero first: cells outside occupied bricks are read by the coarse interpolation.
+        o.clear();
         o.resize(n, 0.0);
         sweep::sweep(
             scene,
@@ -156,6 +161,62 @@ fn escape_of(tau: &[f32; 6], r: f32) -> f32 {
 
 fn depths_at(depths: &[Vec<f32>], i: usize) -> [f32; 6] {
     std::array::from_fn(|j| depths[j][i])
+}
+
+/// The scene on a grid `f` times coarser (each coarse cell the mean of its f³ fine cells; the
+/// box extended to whole coarse cells with empty cells), for the escape depths: they describe
+/// the cloud around a point over several cells, so the coarse grid keeps them to a few
+/// per cent at 1/f³ of the cost.
+pub fn coarse_scene(scene: &VolumeScene, f: usize) -> Result<VolumeScene> {
+    let g = &scene.density;
+    let d = g.dims;
+    let dc = Dims { nx: d.nx.div_ceil(f), ny: d.ny.div_ceil(f), nz: d.nz.div_ceil(f) };
+    check_memory((dc.cells() * 4) as u64, &format!("a {dc} coarse density grid"))?;
+    let h = g.bbox.cell_size(d);
+    let size = glam::Vec3::new((dc.nx * f) as f32, (dc.ny * f) as f32, (dc.nz * f) as f32) * h;
+    let bbox = Bbox::new(g.bbox.min, g.bbox.min + size)?;
+    let mut data = vec![0.0f32; dc.cells()];
+    let inv = 1.0 / (f * f * f) as f32;
+    data.par_chunks_mut(dc.nx * dc.ny).enumerate().for_each(|(kc, slab)| {
+        for jc in 0..dc.ny {
+            for ic in 0..dc.nx {
+                let mut sum = 0.0;
+                for k in kc * f..((kc + 1) * f).min(d.nz) {
+                    for j in jc * f..((jc + 1) * f).min(d.ny) {
+                        for i in ic * f..((ic + 1) * f).min(d.nx) {
+                            sum += g.data[d.index(i, j, k)];
+                        }
+                    }
+                }
+                slab[jc * dc.nx + ic] = sum * inv;
+            }
+        }
+    });
+    let grid = DensityGrid::from_data(dc, bbox, data)?;
+    Ok(VolumeScene {
+        occupancy: Arc::new(Occupancy::build(&grid, scene.occupancy.brick)),
+        density: Arc::new(grid),
+        ..scene.clone()
+    })
+}
+
+/// The six axis depths at fine cell (i, j, k) from coarse channels `f` times coarser
+/// (trilinear between coarse cell centres, clamped at the edges).
+fn coarse_depths(depths: &[Vec<f32>], dc: Dims, f: usize, i: usize, j: usize, k: usize) -> [f32; 6] {
+    let at = |x: usize, n: usize| {
+        let c = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (n - 1) as f32);
+        let c0 = (c as usize).min(n.saturating_sub(2));
+        let c1 = (c0 + 1).min(n - 1);
+        (c0, c1, c - c0 as f32)
+    };
+    let ((i0, i1, fx), (j0, j1, fy), (k0, k1, fz)) = (at(i, dc.nx), at(j, dc.ny), at(k, dc.nz));
+    let lerp = |a: f32, b: f32, t: f32| a + t * (b - a);
+    std::array::from_fn(|a| {
+        let v = |i, j, k| depths[a][dc.index(i, j, k)];
+        let y0 = lerp(lerp(v(i0, j0, k0), v(i1, j0, k0), fx), lerp(v(i0, j1, k0), v(i1, j1, k0), fx), fy);
+        let y1 = lerp(lerp(v(i0, j0, k1), v(i1, j0, k1), fx), lerp(v(i0, j1, k1), v(i1, j1, k1), fx), fy);
+        lerp(y0, y1, fz)
+    })
 }
 
 /// The escape probabilities E = 1 − (1/6)·Σ_axes e^(−r·τ(x, ω)), one channel per rate in
@@ -200,16 +261,28 @@ impl LightModel for Escape {
         }
         let rates: Vec<f32> = (1..=terms.len()).map(|k| self.s * self.eb.powi(k as i32)).collect();
         let mut depths = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
-        axis_depths(scene, &mut depths)?;
+        let f = self.coarse.max(1);
+        let dc = if f > 1 {
+            let c = coarse_scene(scene, f)?;
+            axis_depths(&c, &mut depths)?;
+            c.density.dims
+        } else {
+            axis_depths(scene, &mut depths)?;
+            scene.density.dims
+        };
         // Per cell, independent: parallel over z slices (same arithmetic for any thread count).
         let d = scene.density.dims;
         let occ = &scene.occupancy;
         let bs = occ.brick;
         let slice = d.nx * d.ny;
         let depths = &*depths;
-        let cell = |i: usize, t: f32| -> (f32, f32) {
+        let cell = |i: usize, j: usize, k: usize, t: f32| -> (f32, f32) {
             let tau = -t.max(1e-30).ln();
-            let axis = depths_at(depths, i);
+            let axis = if f > 1 {
+                coarse_depths(depths, dc, f, i, j, k)
+            } else {
+                depths_at(depths, d.index(i, j, k))
+            };
             let (mut lobe, mut iso) = (0.0, 0.0);
             for (k, &[wl, wi, r]) in terms.iter().enumerate() {
                 let e = transmittance(r * tau) * power(escape_of(&axis, rates[k]), self.p);
@@ -227,7 +300,7 @@ impl LightModel for Escape {
                         }
                         for i in bi * bs..((bi + 1) * bs).min(d.nx) {
                             let l = j * d.nx + i;
-                            (sun[l], ms[l]) = cell(k * slice + l, sun[l]);
+                            (sun[l], ms[l]) = cell(i, j, k, sun[l]);
                         }
                     }
                 }
@@ -253,6 +326,7 @@ pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
                 ParamSpec::float("eb", 0.31, ParamKind::float(0.01, 1.0), "escape rate ratio per octave: octave k's escape probability takes s*eb^k times the optical depth (calibrated)"),
                 ParamSpec::float("d", 0.46, ParamKind::float(0.0, 1.0), "lobe contraction per octave: octave k keeps d^k of the phase lobe, 0 = isotropic octaves (calibrated)"),
                 ParamSpec::float("p", 2.0, ParamKind::float(0.1, 8.0), "power of the escape probability: octave k weighted by E_k^p (calibrated)"),
+                ParamSpec::int("coarse", 2, 1, 4, "the escape depths are swept on a grid this many times coarser (1: the density grid)"),
                 integrator_spec("lattice"),
                 sky,
                 sky_dirs,
@@ -268,6 +342,7 @@ pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
                 r.f64("eb") as f32,
                 r.f64("d") as f32,
                 r.f64("p") as f32,
+                r.i64("coarse") as usize,
                 integrator_of(r),
                 sky_of(r)?,
             )))

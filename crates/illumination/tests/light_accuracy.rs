@@ -91,7 +91,7 @@ fn escape_of_a_uniform_box_is_analytic() {
     let scene = scene_from(grid, sigma, 0.9, Vec3::new(0.3, 0.2, 0.9));
     let rates = [1.0f32, 0.3, 0.09];
     let mut esc = Vec::new();
-    escape::escape_channels(&scene, 6, &rates, false, 1.0, &mut esc).unwrap();
+    escape::escape_channels(&scene, &rates, &mut esc).unwrap();
     let h = 0.1f32;
     for k in 0..dims.nz {
         for j in 0..dims.ny {
@@ -118,18 +118,39 @@ fn escape_channels_match_a_naive_march() {
     let scene = blobs(3, dims, 12.0, Vec3::new(-0.4, 0.5, 0.77));
     let rates = [0.7f32, 0.2, 0.05, 0.6];
     let mut esc = Vec::new();
-    escape::escape_channels(&scene, 6, &rates, false, 1.0, &mut esc).unwrap();
-    let mut chained = Vec::new();
-    escape::escape_channels(&scene, 6, &rates, true, 2.0, &mut chained).unwrap();
-    let mut prod = vec![1.0f32; dims.cells()];
-    for (r, (e, c)) in rates.iter().zip(esc.iter().zip(&chained)) {
+    escape::escape_channels(&scene, &rates, &mut esc).unwrap();
+    for (r, e) in rates.iter().zip(&esc) {
         let naive = naive_escape(&scene, *r);
         light::for_each_occupied(&scene, |n| {
             assert!((e[n] - naive[n]).abs() < 1e-3, "cell {n} rate {r}: {} vs {}", e[n], naive[n]);
-            prod[n] *= (2.0 * naive[n]).min(1.0);
-            assert!((c[n] - prod[n]).abs() < 2e-3, "chained cell {n}: {} vs {}", c[n], prod[n]);
         });
     }
+}
+
+#[test]
+fn coarse_grid_is_the_block_mean_and_keeps_the_mass() {
+    let dims = Dims::new(21, 18, 23, 4.0).unwrap();
+    let scene = blobs(9, dims, 6.0, Vec3::new(-0.4, 0.5, 0.77));
+    let c = escape::coarse_scene(&scene, 2).unwrap();
+    let (g, gc) = (&scene.density, &c.density);
+    assert_eq!((gc.dims.nx, gc.dims.ny, gc.dims.nz), (11, 9, 12));
+    // Same cell size and origin, box extended to whole coarse cells.
+    let (h, hc) = (g.bbox.cell_size(g.dims), gc.bbox.cell_size(gc.dims));
+    assert!((hc - 2.0 * h).abs().max_element() < 1e-6 && gc.bbox.min == g.bbox.min);
+    for (n, v) in gc.data.iter().enumerate() {
+        let (i, j, k) = (n % 11, (n / 11) % 9, n / 99);
+        let mut sum = 0.0;
+        for (x, y, z) in (0..8).map(|b| (2 * i + (b & 1), 2 * j + ((b >> 1) & 1), 2 * k + (b >> 2))) {
+            if x < 21 && y < 18 && z < 23 {
+                sum += g.data[dims.index(x, y, z)];
+            }
+        }
+        assert!((v - sum / 8.0).abs() < 1e-6);
+    }
+    // Total mass is kept (each fine cell counted once, at 1/8 of a coarse cell's volume).
+    let (m, mc): (f64, f64) =
+        (g.data.iter().map(|v| *v as f64).sum(), gc.data.iter().map(|v| 8.0 * *v as f64).sum());
+    assert!((m - mc).abs() < 1e-4 * m);
 }
 
 #[test]
@@ -166,15 +187,16 @@ fn random_parameters_give_bounded_finite_light() {
         let dims = Dims::new(8 + case, 12, 9 + 2 * case, 4.0).unwrap();
         let mut scene = blobs(case as u64, dims, sigma, sun);
         scene.medium = Medium::new(sigma, rng.next_f32()).unwrap();
-        let (o, b, c, d) = (1 + (case % 6), 0.05 + 0.9 * rng.next_f32(), rng.next_f32(), rng.next_f32());
+        let (o, b, c, d) =
+            (1 + (case % escape::MAX_OCTAVES), 0.05 + 0.9 * rng.next_f32(), rng.next_f32(), rng.next_f32());
         let kv = [
             ("octaves", o.to_string()),
             ("b", b.to_string()),
             ("c", c.to_string()),
             ("d", d.to_string()),
             ("s", (10.0 * rng.next_f32()).to_string()),
-            ("gain", (1.0 + 2.0 * rng.next_f32()).to_string()),
-            ("chain", (case % 2 == 0).to_string()),
+            ("eb", (0.05 + 0.9 * rng.next_f32()).to_string()),
+            ("p", (0.5 + 3.0 * rng.next_f32()).to_string()),
         ];
         let kv: Vec<(&str, &str)> = kv.iter().map(|(k, v)| (*k, v.as_str())).collect();
         let v = model("escape", &kv).compute(&scene).unwrap();

@@ -382,7 +382,7 @@ pub fn run(opts: &crate::BenchOptions) -> Result<()> {
         plan.warmup_steps
     ));
     table.note("scenes: eq. 6 + extinction (T_ext = 2), LuckyCloud sources per cloud; gaussian kernel; fan2014 phase g = 0.3; raster default preset, 512x512");
-    table.note("frame CPU ms: CPU time of all threads per frame (/proc/self/task/*/schedstat, rayon's idle spinning included); a loaded machine (see the load average) inflates the wall-clock columns and fps, not this one");
+    table.note("frame CPU ms: CPU time of all threads per frame (CLOCK_PROCESS_CPUTIME_ID, rayon's idle spinning included); a loaded machine (see the load average) inflates the wall-clock columns and fps, not this one");
     table.note(
         "paper: i5-2380P 2 cores, image size not stated; targets: this project's (64^3, 128^3, 256^3 only)",
     );

@@ -112,18 +112,12 @@ pub fn measure<R>(plan: TimingPlan, mut f: impl FnMut() -> R) -> Stats {
     Stats::from_seconds(&times)
 }
 
-/// CPU time consumed so far by every thread of this process, in seconds: the sum of the first
-/// field (nanoseconds on a CPU) of /proc/self/task/*/schedstat. None where that is unavailable.
-/// On a shared machine this, not the wall clock, shows what the code costs; rayon's idle
-/// spinning is included, so it is an upper bound.
+/// CPU time consumed so far by every thread of this process, in seconds
+/// ([`nimbus_core::cputime`]). None where that is unavailable. On a shared machine this, not
+/// the wall clock, shows what the code costs; rayon's idle spinning is included, so it is an
+/// upper bound.
 pub fn process_cpu_seconds() -> Option<f64> {
-    let mut ns = 0u64;
-    for task in std::fs::read_dir("/proc/self/task").ok()? {
-        let path = task.ok()?.path().join("schedstat");
-        let text = std::fs::read_to_string(path).ok()?;
-        ns += text.split_whitespace().next()?.parse::<u64>().ok()?;
-    }
-    Some(ns as f64 * 1e-9)
+    nimbus_core::cputime::process_cpu_seconds()
 }
 
 /// Time one run of `f`: its result, the wall seconds, and the CPU seconds of all threads (0 when
@@ -223,8 +217,8 @@ mod tests {
             x
         });
         std::hint::black_box(x);
-        // 30 ms of busy wall time is at least 10 ms of CPU (clock ticks are 10 ms) unless the
-        // machine starved this thread for most of it.
+        // 30 ms of busy wall time is at least 10 ms of CPU unless the machine starved this
+        // thread for two thirds of it.
         assert!(cpu >= 0.01, "busy loop counted {cpu} s of CPU");
     }
 

@@ -6,6 +6,7 @@
 
 pub mod bitgrid;
 pub mod camera;
+pub mod cputime;
 pub mod error;
 pub mod fsio;
 pub mod geom;

@@ -69,15 +69,10 @@ pub fn perturb(g: &mut BitGrid, count: usize, seed: u64) {
     }
 }
 
-/// CPU time of all threads of this process so far, in ms (Linux `/proc/self/task/*/schedstat`),
-/// so figures on a shared, busy machine can be told apart from waiting for a core.
+/// CPU time of all threads of this process so far, in ms, so figures on a shared, busy machine
+/// can be told apart from waiting for a core.
 pub fn cpu_ms() -> Option<f64> {
-    let mut ns = 0u64;
-    for t in std::fs::read_dir("/proc/self/task").ok()? {
-        let text = std::fs::read_to_string(t.ok()?.path().join("schedstat")).ok()?;
-        ns += text.split_whitespace().next()?.parse::<u64>().ok()?;
-    }
-    Some(ns as f64 * 1e-6)
+    nimbus_core::cputime::process_cpu_seconds().map(|s| s * 1e3)
 }
 
 /// (median, minimum) of timings; the minimum shows the cost without preemption on a busy machine.
@@ -147,7 +142,7 @@ pub fn run_bench(
                     field,
                     t,
                     mm(r.full),
-                    // schedstat is updated at scheduler ticks: below ~1 ms it says little.
+                    // CPU time of sub-millisecond work is dominated by rayon's wake-ups: below ~1 ms it says little.
                     r.full_cpu.map_or("-".to_string(), |c| if c < 1.0 {
                         "<1".to_string()
                     } else {
@@ -203,7 +198,7 @@ pub fn run_bench(
                 Ok((fresh, into))
             })?;
             let mm = |(a, b): (f64, f64)| format!("{a:.3} / {b:.3}");
-            // schedstat is updated at scheduler ticks: below ~1 ms it says little.
+            // CPU time of sub-millisecond work is dominated by rayon's wake-ups: below ~1 ms it says little.
             let cpu = |c: Option<f64>| {
                 c.map_or("-".to_string(), |c| if c < 1.0 { "<1".to_string() } else { format!("{c:.1}") })
             };

@@ -163,7 +163,6 @@ fn target(label: &str, n: usize) -> &'static str {
     match (label, n) {
         ("mfs, no sky", 128) => "<= 1 ms",
         ("mfs, no sky", 256) => "<= 4 ms",
-        ("mfs (default: sky(6))", 128) => "~2-3 ms",
         _ => "-",
     }
 }

@@ -86,8 +86,18 @@ fn axis_sky_matches_naive_reference() {
         // Dense: transmittances underflow inside (flushed to zero, never denormal).
         (5, Dims::new(16, 18, 16, 4.0).unwrap(), 8, 900.0, 1.0, 0.9),
         (6, Dims::new(24, 16, 20, 4.0).unwrap(), 16, 40.0, 0.7, 0.2),
+        // Cubic cells (the unit cube): one exponential per cell for all three axes.
+        (7, Dims::new(24, 24, 24, 4.0).unwrap(), 8, 30.0, 1.0, 0.5),
     ] {
-        let s = scene(seed, dims, brick, sigma, g);
+        let s = if seed == 7 {
+            let mut s = light::bench::blob_scene(24, 6, 0.15, 7, Vec3::new(0.2, 0.3, 0.9)).unwrap();
+            s.medium = Medium::new(sigma, 0.9).unwrap();
+            let h = s.density.bbox.cell_size(dims);
+            assert!(h.x == h.y && h.y == h.z, "cubic cells");
+            s
+        } else {
+            scene(seed, dims, brick, sigma, g)
+        };
         let [sky_v, dx, dy, dz] = run(&s, |a, d| sky::occluded(&s, 6, kappa, a, Some(d)).unwrap());
         let mut checked = 0;
         light::for_each_occupied(&s, |i| {
@@ -149,4 +159,26 @@ fn axis_sky_matches_plane_sweeps() {
         sky::occluded(&s, 6, kappa, &mut iso, None).unwrap();
         assert_eq!(iso, a[0]);
     }
+}
+
+#[test]
+fn avx2_and_portable_builds_agree_bit_for_bit() {
+    // The kernels dispatch to an AVX2 build at run time (no FMA): the same results as SSE2.
+    let dims = Dims::new(37, 29, 33, 4.0).unwrap();
+    let s = scene(21, dims, 8, 15.0, 0.5);
+    let n = dims.cells();
+    let run_all = || {
+        let mut out = Vec::new();
+        for dirs in [6, 14] {
+            let (mut a, mut x, mut y, mut z) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+            sky::occluded(&s, dirs, 0.8, &mut a, Some([&mut x, &mut y, &mut z])).unwrap();
+            out.extend([a, x, y, z]);
+        }
+        out
+    };
+    let fast = run_all();
+    light::sweep::force_portable(true);
+    let portable = run_all();
+    light::sweep::force_portable(false);
+    assert!(fast == portable, "AVX2 and portable builds differ");
 }

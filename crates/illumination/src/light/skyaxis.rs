@@ -150,7 +150,7 @@ impl Kernel<'_> {
         let this = &*self;
         tasks.into_par_iter().for_each(|(bk, s_out, mut d_out)| {
             #[cfg(target_arch = "x86_64")]
-            if std::is_x86_feature_detected!("avx2") {
+            if super::sweep::use_avx2() {
                 // SAFETY: the CPU has AVX2. No FMA is enabled, so results are bit-identical to
                 // the portable path.
                 return unsafe { this.layer_avx2(e, bk, s_out, &mut d_out, directional) };

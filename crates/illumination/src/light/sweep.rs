@@ -20,6 +20,28 @@ use nimbus_core::Dims;
 use nimbus_density::{DensityGrid, Occupancy};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+static PORTABLE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Force the portable (SSE2) build of the light kernels even where AVX2 is available
+/// (process-wide; for tests that the two builds agree bit for bit).
+pub fn force_portable(on: bool) {
+    PORTABLE.store(on, Ordering::Relaxed);
+}
+
+/// Whether the light kernels may use their AVX2 build: the CPU has it and
+/// [`force_portable`] is off.
+#[inline]
+pub fn use_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        !PORTABLE.load(Ordering::Relaxed) && std::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Plane buffers in flight when the sweep runs on several workers: how far (in planes) a worker
 /// may run ahead of the one that reads its rows.
 const RING: usize = 8;
@@ -770,7 +792,7 @@ impl Ctx<'_> {
         E: Fn(f32) -> [f32; N] + Sync,
     {
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") {
+        if use_avx2() {
             // SAFETY: the CPU has AVX2. No FMA is enabled, so results are bit-identical to
             // the portable path (Rust never contracts a·b + c on its own).
             return unsafe { self.worker_avx2(wk, bands, progress, state, rho, outs, step, emit) };

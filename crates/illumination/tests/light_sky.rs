@@ -144,19 +144,21 @@ fn axis_sky_matches_naive_reference() {
 fn axis_sky_matches_plane_sweeps() {
     // The brick kernel and the general plane sweeps compute the same sums in another order.
     let dims = Dims::new(40, 36, 30, 4.0).unwrap();
-    for (seed, kappa) in [(11, 1.0), (12, 0.3)] {
+    // For 14 and 26 directions the six axis directions come from the brick kernel, the others
+    // from sweeps.
+    for (seed, kappa, dirs) in [(11, 1.0, 6), (12, 0.3, 6), (13, 1.0, 14), (14, 0.5, 26)] {
         let s = scene(seed, dims, 8, 12.0, 0.5);
-        let a = run(&s, |a, d| sky::occluded(&s, 6, kappa, a, Some(d)).unwrap());
-        let b = run(&s, |a, d| sky::occluded_sweep(&s, 6, kappa, a, Some(d)).unwrap());
+        let a = run(&s, |a, d| sky::occluded(&s, dirs, kappa, a, Some(d)).unwrap());
+        let b = run(&s, |a, d| sky::occluded_sweep(&s, dirs, kappa, a, Some(d)).unwrap());
         for (ca, cb) in a.iter().zip(&b) {
             for (x, y) in ca.iter().zip(cb) {
-                assert!((x - y).abs() < 2e-6, "{x} vs {y}");
+                assert!((x - y).abs() < 2e-6, "{dirs} directions: {x} vs {y}");
             }
         }
         // Without the directional part the isotropic sky is the same.
         let n = dims.cells();
         let mut iso = vec![0.0; n];
-        sky::occluded(&s, 6, kappa, &mut iso, None).unwrap();
+        sky::occluded(&s, dirs, kappa, &mut iso, None).unwrap();
         assert_eq!(iso, a[0]);
     }
 }

@@ -67,13 +67,70 @@ pub fn occluded(
     sky: &mut [f32],
     dir: Option<[&mut [f32]; 3]>,
 ) -> Result<()> {
+    let g = scene.phase.mean_cosine().abs();
+    let m = scene.medium.sigma_t;
+    let (grid, occ) = (&*scene.density, &*scene.occupancy);
     if dirs == 6 {
-        let g = scene.phase.mean_cosine().abs();
-        let m = scene.medium.sigma_t;
-        super::skyaxis::axis_sky(&scene.density, &scene.occupancy, m, kappa, g, sky, dir);
+        super::skyaxis::axis_sky(grid, occ, m, kappa, g, sky, dir);
         return Ok(());
     }
-    occluded_sweep(scene, dirs, kappa, sky, dir)
+    // Larger quadratures: the six axis directions (listed first, equal weights) by the brick
+    // kernel, the others by one plane sweep each, added on top; the moment is scaled at the end.
+    let quad = lebedev(dirs)?;
+    let w_axis = quad[0].1;
+    match dir {
+        None => {
+            super::skyaxis::axis_sky_part(grid, occ, m, kappa, w_axis, None, sky, None);
+            for (d, w) in quad.into_iter().skip(6) {
+                sweep::sweep(
+                    scene,
+                    SweepSpec {
+                        dir: d,
+                        default: 0.0,
+                        step: |prev, tau| (prev + tau).min(1e30),
+                        emit: move |tau| [sweep::flush(w * sweep::transmittance(kappa * tau))],
+                        outs: [&mut *sky],
+                        accumulate: true,
+                    },
+                );
+            }
+        }
+        Some([dx, dy, dz]) => {
+            let parts = Some([&mut *dx, &mut *dy, &mut *dz]);
+            super::skyaxis::axis_sky_part(grid, occ, m, kappa, w_axis, None, sky, parts);
+            for (d, w) in quad.into_iter().skip(6) {
+                sweep::sweep(
+                    scene,
+                    SweepSpec {
+                        dir: d,
+                        default: 0.0,
+                        step: |prev, tau| (prev + tau).min(1e30),
+                        emit: move |tau| {
+                            let t = sweep::flush(w * sweep::transmittance(kappa * tau));
+                            [t, 3.0 * t * d.x, 3.0 * t * d.y, 3.0 * t * d.z]
+                        },
+                        outs: [&mut *sky, &mut *dx, &mut *dy, &mut *dz],
+                        accumulate: true,
+                    },
+                );
+            }
+            scale_moment(scene, g, sky, [dx, dy, dz]);
+        }
+    }
+    Ok(())
+}
+
+/// Scale the moment down where needed so sky − |ḡ|·|dir| ≥ 0, flushing tiny components.
+fn scale_moment(scene: &VolumeScene, g: f32, sky: &[f32], [dx, dy, dz]: [&mut [f32]; 3]) {
+    super::for_each_occupied(scene, |i| {
+        let a = Vec3::new(dx[i], dy[i], dz[i]);
+        let m = g * a.length();
+        let scale = if m > sky[i] { sky[i] / m } else { 1.0 };
+        let tiny = |x: f32| sweep::flush(x.abs()).copysign(x) * scale;
+        dx[i] = tiny(a.x);
+        dy[i] = tiny(a.y);
+        dz[i] = tiny(a.z);
+    });
 }
 
 /// [`occluded`] by one plane sweep per direction of the quadrature (any quadrature; the
@@ -119,16 +176,7 @@ pub fn occluded_sweep(
                     },
                 );
             }
-            let g = scene.phase.mean_cosine().abs();
-            super::for_each_occupied(scene, |i| {
-                let a = Vec3::new(dx[i], dy[i], dz[i]);
-                let m = g * a.length();
-                let scale = if m > sky[i] { sky[i] / m } else { 1.0 };
-                let tiny = |x: f32| sweep::flush(x.abs()).copysign(x) * scale;
-                dx[i] = tiny(a.x);
-                dy[i] = tiny(a.y);
-                dz[i] = tiny(a.z);
-            });
+            scale_moment(scene, scene.phase.mean_cosine().abs(), sky, [dx, dy, dz]);
         }
     }
     Ok(())

@@ -55,6 +55,24 @@ pub fn axis_sky(
     sky: &mut [f32],
     dir: Option<[&mut [f32]; 3]>,
 ) {
+    axis_sky_part(grid, occ, sigma_t, kappa, 1.0 / 6.0, Some(g_abs), sky, dir)
+}
+
+/// The axis part of a larger quadrature: `sky` = w·Σ T and `dir` = 3·w·Σ T·ω' over the six
+/// axis directions, each of weight `w`, on the cells of occupied bricks (overwritten), scaled
+/// so sky − ḡ·|dir| ≥ 0 only with `clamp` = Some(|ḡ|) (otherwise the caller adds the other
+/// directions and scales at the end).
+#[allow(clippy::too_many_arguments)]
+pub fn axis_sky_part(
+    grid: &DensityGrid,
+    occ: &Occupancy,
+    sigma_t: f32,
+    kappa: f32,
+    weight: f32,
+    clamp: Option<f32>,
+    sky: &mut [f32],
+    dir: Option<[&mut [f32]; 3]>,
+) {
     let d = grid.dims;
     assert_eq!(sky.len(), d.cells(), "sky output of the wrong size");
     let h = grid.bbox.cell_size(d).to_array();
@@ -66,7 +84,8 @@ pub fn axis_sky(
         list: Vec::new(),
         faces: Vec::new(),
         scale: std::array::from_fn(|a| sigma_t * kappa * h[a]),
-        g_abs,
+        weight,
+        clamp,
     };
     match b {
         4 => k.run(Fixed::<4>, sky, dir),
@@ -88,7 +107,10 @@ struct Kernel<'a> {
     faces: Vec<f32>,
     /// σ_t·κ·h per axis.
     scale: [f32; 3],
-    g_abs: f32,
+    /// Quadrature weight of each axis direction.
+    weight: f32,
+    /// |ḡ| for the final scaling of the moment, or None (the caller scales).
+    clamp: Option<f32>,
 }
 
 type Outs<'s> = [Option<&'s mut [f32]>; 3];
@@ -282,7 +304,7 @@ impl Kernel<'_> {
                 let slot = self.slots[bd.index(bi, bj, bk)] as usize;
                 let faces = &self.faces[slot * 9 * bb..(slot + 1) * 9 * bb];
                 self.brick(e, &rho[bi * cube..(bi + 1) * cube], faces, &mut t, &mut acc, &mut half);
-                combine(&mut t, cube, self.g_abs, directional);
+                combine(&mut t, cube, self.weight, self.clamp, directional);
                 for kk in 0..ez {
                     for jj in 0..ey {
                         let x = (kk * b + jj) * b;
@@ -456,7 +478,12 @@ fn axis_row(h: &[f32], hh: &[f32], p: &mut [f32], out: &mut [f32]) {
 /// first four blocks: sky = (1/6)·Σ T, and the moment 3·(1/6)·Σ T·ω' (ω' = ±axis, the
 /// direction the sky is seen in), scaled so sky − |ḡ|·|moment| ≥ 0. A flat loop (vectorised).
 #[inline(always)]
-fn combine(t: &mut [f32], cube: usize, g_abs: f32, directional: bool) {
+fn combine(t: &mut [f32], cube: usize, weight: f32, clamp: Option<f32>, directional: bool) {
+    let w3 = 3.0 * weight;
+    let (g_abs, scaled) = match clamp {
+        Some(g) => (g, true),
+        None => (0.0, false),
+    };
     let (s_x, rest) = t.split_at_mut(2 * cube);
     let (s_y, s_z) = rest.split_at_mut(2 * cube);
     let (x0, x1) = s_x.split_at_mut(cube);
@@ -464,12 +491,12 @@ fn combine(t: &mut [f32], cube: usize, g_abs: f32, directional: bool) {
     let (z0, z1) = s_z[..2 * cube].split_at_mut(cube);
     for i in 0..cube {
         let (a0, a1, b0, b1, c0, c1) = (x0[i], x1[i], y0[i], y1[i], z0[i], z1[i]);
-        let sk = flush(((a0 + a1) + (b0 + b1) + (c0 + c1)) * (1.0 / 6.0));
+        let sk = flush(((a0 + a1) + (b0 + b1) + (c0 + c1)) * weight);
         x0[i] = sk;
         if directional {
-            let m = [0.5 * (a1 - a0), 0.5 * (b1 - b0), 0.5 * (c1 - c0)];
+            let m = [w3 * (a1 - a0), w3 * (b1 - b0), w3 * (c1 - c0)];
             let len = g_abs * (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
-            let sc = if len > sk { sk / len } else { 1.0 };
+            let sc = if scaled && len > sk { sk / len } else { 1.0 };
             let tiny = |v: f32| flush(v.abs()).copysign(v) * sc;
             x1[i] = tiny(m[0]);
             y0[i] = tiny(m[1]);

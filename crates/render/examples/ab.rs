@@ -23,7 +23,9 @@ fn main() -> nimbus_core::Result<()> {
         let lit = LitVolume::build(&scene, &light)?;
         let cam = bench_camera(512);
         let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
-        let r = Raster::default();
+        // NIMBUS_AB_TILE overrides the tile edge (for tile-size A/B runs).
+        let tile = std::env::var("NIMBUS_AB_TILE").ok().and_then(|t| t.parse().ok()).unwrap_or(16);
+        let r = Raster { tile, ..Raster::default() };
         r.render(&input)?;
         let c0 = cpu_ns();
         for _ in 0..reps {

@@ -45,7 +45,7 @@ pub struct Raster {
 /// The defaults are the `default` quality preset.
 impl Default for Raster {
     fn default() -> Self {
-        Raster { step: 2.0, exit: 0.002, tile: 16, jitter: true, scale: 0, samples: 1 }
+        Raster { step: 2.0, exit: 0.002, tile: 8, jitter: true, scale: 0, samples: 1 }
     }
 }
 
@@ -566,6 +566,24 @@ mod tests {
                 crate::lit::tests::NO_SKIP.store(false, Ordering::Relaxed);
                 assert!(skipping.data.iter().any(|p| p[3] > 0.1));
                 assert_eq!(skipping, every, "{r:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn tile_size_changes_no_pixel() {
+        // Every sample that meets cloud lies in an occupied bin whose projection covers its
+        // pixel's tile, whatever the tile size; the slice lattice is global. So the tile edge is
+        // a pure speed knob.
+        let (scene, light) = bench_scene(SceneKind::Many, 48).unwrap();
+        let cam = bench_camera(64);
+        let inp = RenderInput::new(&scene, Some(&light), &cam);
+        for scale in [1, 2] {
+            let want = Raster { tile: 16, scale, ..Raster::default() }.render(&inp).unwrap();
+            assert!(want.data.iter().any(|p| p[3] > 0.1));
+            for tile in [4, 5, 8, 32] {
+                let got = Raster { tile, scale, ..Raster::default() }.render(&inp).unwrap();
+                assert_eq!(got, want, "tile {tile}, scale {scale}");
             }
         }
     }

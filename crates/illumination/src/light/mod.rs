@@ -7,17 +7,20 @@
 //! only when what the light depends on changes.
 
 mod cache;
+pub mod escape;
 pub mod lattice;
 pub mod march;
 pub mod mc;
 mod models;
 pub mod sky;
+pub mod skyaxis;
 pub mod sweep;
 
 pub mod bench;
 
 pub use bench::run_bench;
 pub use cache::{density_fingerprint, LightCache};
+pub use escape::Escape;
 pub use models::{light_entries, Integrator, Mfs, MfsForm, Octaves, Single, SkyTerm};
 
 use crate::VolumeScene;

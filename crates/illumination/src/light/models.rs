@@ -46,18 +46,39 @@ impl SkyTerm {
         matches!(self, SkyTerm::Occluded { directional: true, .. })
     }
     fn fill(&self, scene: &VolumeScene, out: &mut LightVolume) -> Result<()> {
+        self.fill_channels(scene, &mut out.sky, &mut out.sky_dir)
+    }
+    fn fill_channels(&self, scene: &VolumeScene, sky: &mut [f32], sky_dir: &mut [Vec<f32>; 3]) -> Result<()> {
         match *self {
             SkyTerm::None => Ok(()),
             SkyTerm::Unoccluded => {
-                sky::unoccluded(scene, &mut out.sky);
+                sky::unoccluded(scene, sky);
                 Ok(())
             }
             SkyTerm::Occluded { dirs, kappa, directional } => {
-                let [x, y, z] = &mut out.sky_dir;
+                let [x, y, z] = sky_dir;
                 let dir = directional.then_some([x.as_mut_slice(), y.as_mut_slice(), z.as_mut_slice()]);
-                sky::occluded(scene, dirs, kappa, &mut out.sky, dir)
+                sky::occluded(scene, dirs, kappa, sky, dir)
             }
         }
+    }
+}
+
+/// Run the sun pass `sun` and fill the sky channels. The six-direction sky (a parallel brick
+/// kernel) runs beside a single-worker sun sweep: two coarse tasks instead of a sweep whose
+/// workers meet at a barrier every plane. Results do not depend on which runs where.
+fn sun_and_sky(
+    scene: &VolumeScene,
+    term: SkyTerm,
+    sky: &mut [f32],
+    sky_dir: &mut [Vec<f32>; 3],
+    sun: impl FnOnce() + Send,
+) -> Result<()> {
+    if matches!(term, SkyTerm::Occluded { dirs: 6, .. }) && rayon::current_num_threads() > 1 {
+        rayon::join(|| sweep::serial(sun), || term.fill_channels(scene, sky, sky_dir)).1
+    } else {
+        sun();
+        term.fill_channels(scene, sky, sky_dir)
     }
 }
 
@@ -204,8 +225,10 @@ impl LightModel for Single {
         stale: Option<&Occupancy>,
     ) -> Result<()> {
         prepare(scene, out, [true, false, self.sky.channel(), self.sky.directional()], stale)?;
-        sun_channels(scene, self.integrator, |tau| [transmittance(tau)], [&mut out.sun]);
-        self.sky.fill(scene, out)
+        let LightVolume { sun, sky, sky_dir, .. } = out;
+        sun_and_sky(scene, self.sky, sky, sky_dir, || {
+            sun_channels(scene, self.integrator, |tau| [transmittance(tau)], [sun])
+        })
     }
 }
 
@@ -263,8 +286,9 @@ impl LightModel for Mfs {
         prepare(scene, out, [true, false, self.sky.channel(), self.sky.directional()], stale)?;
         let c = self.gain(scene);
         let flush = sweep::flush;
-        let outs = [out.sun.as_mut_slice()];
-        match self.form {
+        let LightVolume { sun, sky, sky_dir, .. } = out;
+        let outs = [sun.as_mut_slice()];
+        let sun_pass = || match self.form {
             MfsForm::Exact => {
                 // I = e^(−(1−c)·τ): sweep the effective optical depth (bilinear resampling of
                 // τ_eff, additive, no exponential per step) and exponentiate once per
@@ -293,8 +317,8 @@ impl LightModel for Mfs {
                     accumulate: false,
                 },
             ),
-        }
-        self.sky.fill(scene, out)
+        };
+        sun_and_sky(scene, self.sky, sky, sky_dir, sun_pass)
     }
 }
 
@@ -382,7 +406,7 @@ impl LightModel for Octaves {
     }
 }
 
-fn integrator_spec(default: &str) -> ParamSpec {
+pub(super) fn integrator_spec(default: &str) -> ParamSpec {
     ParamSpec::choice(
         "integrator",
         default,
@@ -391,7 +415,7 @@ fn integrator_spec(default: &str) -> ParamSpec {
     )
 }
 
-fn sky_specs(default: &str, dirs: &str) -> [ParamSpec; 3] {
+pub(super) fn sky_specs(default: &str, dirs: &str) -> [ParamSpec; 3] {
     [
         ParamSpec::choice(
             "sky",
@@ -413,7 +437,7 @@ fn sky_specs(default: &str, dirs: &str) -> [ParamSpec; 3] {
     ]
 }
 
-fn integrator_of(r: &Resolved) -> Integrator {
+pub(super) fn integrator_of(r: &Resolved) -> Integrator {
     match r.text("integrator") {
         "exact" => Integrator::Exact,
         "lattice" => Integrator::Lattice,
@@ -421,7 +445,7 @@ fn integrator_of(r: &Resolved) -> Integrator {
     }
 }
 
-fn sky_of(r: &Resolved) -> Result<SkyTerm> {
+pub(super) fn sky_of(r: &Resolved) -> Result<SkyTerm> {
     Ok(match r.text("sky") {
         "none" => SkyTerm::None,
         "unoccluded" => SkyTerm::Unoccluded,
@@ -434,7 +458,7 @@ fn sky_of(r: &Resolved) -> Result<SkyTerm> {
     })
 }
 
-fn info(name: &str, doc: &str, params: Vec<ParamSpec>) -> PluginInfo {
+pub(super) fn info(name: &str, doc: &str, params: Vec<ParamSpec>) -> PluginInfo {
     PluginInfo { kind: PluginKind::LightModel, name: name.into(), doc: doc.into(), params }
 }
 
@@ -510,5 +534,7 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
             }))
         },
     );
-    vec![single, mfs, octaves]
+    let mut entries = vec![single, mfs, octaves];
+    entries.push(super::escape::entry());
+    entries
 }

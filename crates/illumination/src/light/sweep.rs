@@ -20,6 +20,21 @@ use nimbus_core::Dims;
 use nimbus_density::{DensityGrid, Occupancy};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+/// Plane buffers in flight when the sweep runs on several workers: how far (in planes) a worker
+/// may run ahead of the one that reads its rows.
+const RING: usize = 8;
+
+/// Smallest plane (cells) whose sweep is split over the rayon threads, by default.
+pub const MIN_SPLIT_AREA: usize = 64 * 64;
+
+static SPLIT_AREA: AtomicUsize = AtomicUsize::new(MIN_SPLIT_AREA);
+
+/// Set the smallest plane area whose sweeps are split over the threads (process-wide; for
+/// tests and benchmarks of the multi-worker path — results are the same either way).
+pub fn set_min_split_area(cells: usize) {
+    SPLIT_AREA.store(cells, Ordering::Relaxed);
+}
+
 /// Values this small are flushed to zero so thick cloud never produces denormals.
 pub const FLUSH: f32 = 1e-30;
 
@@ -191,6 +206,54 @@ impl Rect {
     }
 }
 
+/// Half-open span [0, 1) of cells along u in one row (empty when 0 ≥ 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Span(pub isize, pub isize);
+
+impl Span {
+    pub const EMPTY: Span = Span(0, 0);
+    #[inline]
+    pub fn is_empty(self) -> bool {
+        self.0 >= self.1
+    }
+    #[inline]
+    pub fn union(self, o: Span) -> Span {
+        if self.is_empty() {
+            o
+        } else if o.is_empty() {
+            self
+        } else {
+            Span(self.0.min(o.0), self.1.max(o.1))
+        }
+    }
+    #[inline]
+    pub fn intersect(self, o: Span) -> Span {
+        let r = Span(self.0.max(o.0), self.1.min(o.1));
+        if r.is_empty() {
+            Span::EMPTY
+        } else {
+            r
+        }
+    }
+    /// Start moved by `a`, end by `b` (empty stays empty).
+    #[inline]
+    pub fn shift(self, a: isize, b: isize) -> Span {
+        if self.is_empty() {
+            self
+        } else {
+            Span(self.0 + a, self.1 + b)
+        }
+    }
+    #[inline]
+    pub fn grow(self, g: isize) -> Span {
+        self.shift(-g, g)
+    }
+    #[inline]
+    pub fn clamp(self, n: isize) -> Span {
+        Span(self.0.max(0), self.1.min(n)).intersect(Span(0, n))
+    }
+}
+
 /// A 2×2 bilinear stencil at a constant offset: integer part and weights.
 #[derive(Debug, Clone, Copy)]
 struct Stencil {
@@ -221,6 +284,17 @@ impl Stencil {
     fn rows<'s>(&self, s: &'s [f32], c0: usize, len: usize) -> (&'s [f32], &'s [f32]) {
         let i = (c0 as isize + self.off[0]) as usize;
         (&s[i..i + len + 1], &s[i + self.w..i + self.w + len + 1])
+    }
+
+    /// [`Self::rows`] of a shared buffer, as two slices over just those rows.
+    ///
+    /// # Safety
+    /// No worker writes those two rows meanwhile.
+    #[inline(always)]
+    unsafe fn rows_shared<'s>(&self, s: &'s Shared, c0: usize, len: usize) -> (&'s [f32], &'s [f32]) {
+        let i = (c0 as isize + self.off[0]) as usize;
+        // SAFETY: the caller's promise.
+        unsafe { (s.slice_ro(i, len + 1), s.slice_ro(i + self.w, len + 1)) }
     }
 
     /// Bilinear samples of `dst.len()` consecutive cells starting at padded index `c0`.
@@ -289,14 +363,24 @@ pub fn sweep_grid<F, E, const N: usize>(
     }
     let h = grid.bbox.cell_size(dims);
     let g = SweepGeom::new(dims, h, spec.dir);
-    let plan = Plan::new(&g, occ, dims);
+    let plan = Plan::new(&g, occ);
     let Some(last) = plan.last else { return };
+    let area = g.nu * g.nv;
+    // Workers own bands of rows and run as a pipeline (see [`Ctx::worker`]); measured slower
+    // than one worker at 128³ and 256³ while this 2-core machine was shared, so by default
+    // only planes of at least `MIN_SPLIT_AREA` cells are split.
+    let threads = if area >= SPLIT_AREA.load(Ordering::Relaxed) && !SERIAL.with(|s| s.get()) {
+        rayon::current_num_threads().clamp(1, 16).min(g.nv.max(1))
+    } else {
+        1
+    };
+    let ring = if threads > 1 { RING } else { 2 };
 
     let (pu, pv) = (plan.pad_u, plan.pad_v);
     let w = g.nu + 2 * pu;
     let plane_len = w * (g.nv + 2 * pv);
-    let mut state = [pooled(plane_len, spec.default), pooled(plane_len, spec.default)];
-    let mut rho = [pooled(plane_len, 0.0), pooled(plane_len, 0.0), pooled(plane_len, 0.0)];
+    let mut state: Vec<Vec<f32>> = (0..ring).map(|_| pooled(plane_len, spec.default)).collect();
+    let mut rho: Vec<Vec<f32>> = (0..3 * threads).map(|_| pooled(plane_len, 0.0)).collect();
 
     let st_prev = Stencil::new(g.du, g.dv, w);
     let st_half = Stencil::new(0.5 * g.du, 0.5 * g.dv, w);
@@ -318,31 +402,53 @@ pub fn sweep_grid<F, E, const N: usize>(
         strides,
         accumulate: spec.accumulate,
         last,
+        ring,
     };
-    let state_p = [Shared::new(&mut state[0]), Shared::new(&mut state[1])];
-    let rho_p = [Shared::new(&mut rho[0]), Shared::new(&mut rho[1]), Shared::new(&mut rho[2])];
+    let state_p: Vec<Shared> = state.iter_mut().map(|b| Shared::new(b)).collect();
     let outs_p: [Shared; N] = spec.outs.map(Shared::new);
-
-    let area = (g.nu * g.nv) as f64;
-    let threads =
-        if area * (last + 1) as f64 >= 65536.0 { rayon::current_num_threads().clamp(1, 16) } else { 1 };
-    let barrier = SpinBarrier::new(threads);
-    let run =
-        |wk: usize| ctx.worker(wk, threads, &barrier, &state_p, &rho_p, &outs_p, &spec.step, &spec.emit);
+    let bands = plan.bands(last, threads);
+    let progress: Vec<AtomicUsize> = (0..threads).map(|_| AtomicUsize::new(0)).collect();
+    let mut rho_chunks = rho.chunks_mut(3);
+    let mut work: Vec<(usize, [&mut Vec<f32>; 3])> = Vec::with_capacity(threads);
+    for wk in 0..threads {
+        let [a, b, c] = rho_chunks.next().expect("three per worker") else { unreachable!() };
+        work.push((wk, [a, b, c]));
+    }
+    let run = |wk: usize, rho: [&mut Vec<f32>; 3]| {
+        let rho = rho.map(|b| Shared::new(b));
+        ctx.worker(wk, &bands, &progress, &state_p, &rho, &outs_p, &spec.step, &spec.emit)
+    };
+    let mut work = work.into_iter();
+    let (_, first) = work.next().expect("one worker at least");
     if threads == 1 {
-        run(0);
+        run(0, first);
     } else {
         std::thread::scope(|s| {
-            for wk in 1..threads {
+            for (wk, r) in work {
                 let run = &run;
-                s.spawn(move || run(wk));
+                s.spawn(move || run(wk, r));
             }
-            run(0);
+            run(0, first);
         });
     }
     for b in state.into_iter().chain(rho) {
         recycle(b);
     }
+}
+
+thread_local! {
+    /// Set while [`serial`] runs: sweeps on this thread use one worker.
+    static SERIAL: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Run `f` with every sweep it starts on this thread single-threaded — for a sweep that runs
+/// beside other work (e.g. the sun pass beside the sky term in a `rayon::join`), where a
+/// second sweep worker would only compete for the same cores. Results are the same.
+pub fn serial<R>(f: impl FnOnce() -> R) -> R {
+    let old = SERIAL.with(|s| s.replace(true));
+    let r = f();
+    SERIAL.with(|s| s.set(old));
+    r
 }
 
 thread_local! {
@@ -373,9 +479,9 @@ pub(crate) fn recycle(b: Vec<f32>) {
 /// the effect of empty-space skipping.
 pub fn sweep_work(grid: &DensityGrid, occ: &Occupancy, dir: Vec3) -> (usize, usize) {
     let g = SweepGeom::new(grid.dims, grid.bbox.cell_size(grid.dims), dir);
-    let plan = Plan::new(&g, occ, grid.dims);
+    let plan = Plan::new(&g, occ);
     let Some(last) = plan.last else { return (0, grid.dims.cells()) };
-    let cells = plan.state[..=last].iter().map(|r| ((r.u1 - r.u0) * (r.v1 - r.v0)).max(0) as usize).sum();
+    let cells = plan.spans[..(last + 1) * plan.nv].iter().map(|s| (s.1 - s.0).max(0) as usize).sum();
     (cells, grid.dims.cells())
 }
 
@@ -383,61 +489,172 @@ pub fn sweep_work(grid: &DensityGrid, occ: &Occupancy, dir: Vec3) -> (usize, usi
 struct Plan {
     pad_u: usize,
     pad_v: usize,
-    /// Rectangle of cells whose state is computed, per visited plane.
+    /// Bounding rectangle of the cells whose state is computed, per visited plane.
     state: Vec<Rect>,
+    /// Cells whose state is computed: one span per row (v) of every visited plane.
+    spans: Vec<Span>,
+    nv: usize,
     /// Rectangle of density gathered, per visited plane.
     gather: Vec<Rect>,
     /// Last visited plane that holds occupied bricks (None: nothing to light).
     last: Option<usize>,
+    /// Occupancy of every brick, in plane order: brick layer along `a`, then (bv, bu).
+    bricks: Vec<bool>,
+    /// Bricks along u and v.
+    nbu: usize,
+    nbv: usize,
 }
 
 impl Plan {
-    fn new(g: &SweepGeom, occ: &Occupancy, dims: Dims) -> Plan {
+    /// Rows [start, end) of each of `n` workers, balancing the computed cells of planes
+    /// 0..=last.
+    fn bands(&self, last: usize, n: usize) -> Vec<(isize, isize)> {
+        let nv = self.nv;
+        let mut work = vec![1usize; nv];
+        for p in 0..=last {
+            for (v, w) in work.iter_mut().enumerate() {
+                let sp = self.spans[p * nv + v];
+                *w += (sp.1 - sp.0).max(0) as usize;
+            }
+        }
+        let total: usize = work.iter().sum();
+        let mut cuts = vec![0isize];
+        let mut acc = 0;
+        for (v, w) in work.iter().enumerate() {
+            acc += w;
+            while cuts.len() < n && acc * n >= total * cuts.len() {
+                cuts.push(v as isize + 1);
+            }
+        }
+        while cuts.len() < n {
+            cuts.push(nv as isize);
+        }
+        cuts.push(nv as isize);
+        (0..n).map(|w| (cuts[w], cuts[w + 1])).collect()
+    }
+
+    /// Computed span of row `v` of visited plane `p`.
+    #[inline(always)]
+    fn span(&self, p: usize, v: isize) -> Span {
+        self.spans[p * self.nv + v as usize]
+    }
+
+    /// Whether brick (bu, bv) of the brick layer holding grid plane `q` is occupied.
+    #[inline(always)]
+    fn occupied(&self, q: usize, b: usize, bu: usize, bv: usize) -> bool {
+        self.bricks[((q / b) * self.nbv + bv) * self.nbu + bu]
+    }
+}
+
+impl Plan {
+    fn new(g: &SweepGeom, occ: &Occupancy) -> Plan {
         let pad_u = g.du.abs().ceil() as usize + 1;
         let pad_v = g.dv.abs().ceil() as usize + 1;
         let b = occ.brick;
-        let layers = layer_rects(g, occ, dims);
-        let occ_of = |p: usize| layers[g.plane(p) / b];
+        let bd = occ.bdims.as_array();
+        let (nbu, nbv) = (bd[g.u], bd[g.v]);
+        let mut bricks = Vec::with_capacity(occ.max.len());
+        for l in 0..bd[g.a] {
+            for bv in 0..nbv {
+                for bu in 0..nbu {
+                    let c = g.cell(l, bu, bv);
+                    bricks.push(occ.max[occ.bdims.index(c[0], c[1], c[2])] > 0.0);
+                }
+            }
+        }
+        let (nu, nv) = (g.nu as isize, g.nv as isize);
         let (iu, iv) = Stencil::int_part(g.du, g.dv);
         let (gu, gv) = (pad_u as isize, pad_v as isize);
-        let mut state = Vec::with_capacity(g.na);
+        // Occupied span of every row of every brick layer (bounding the row's occupied bricks),
+        // and the same grown by the stencils' reach (rows ±pad_v, cells ±pad_u): where the
+        // density of a segment ending in that layer can be non-zero.
+        let layers = bd[g.a];
+        let mut occ_rows = vec![Span::EMPTY; layers * g.nv];
+        let mut dens_rows = vec![Span::EMPTY; layers * g.nv];
+        for l in 0..layers {
+            for v in 0..g.nv {
+                let bv = v / b;
+                let mut sp = Span::EMPTY;
+                for bu in 0..nbu {
+                    if bricks[(l * nbv + bv) * nbu + bu] {
+                        sp = sp.union(Span((bu * b) as isize, ((bu + 1) * b).min(g.nu) as isize));
+                    }
+                }
+                occ_rows[l * g.nv + v] = sp;
+            }
+            for v in 0..nv {
+                let mut sp = Span::EMPTY;
+                for w in (v - gv).max(0)..(v + gv + 1).min(nv) {
+                    sp = sp.union(occ_rows[l * g.nv + w as usize]);
+                }
+                dens_rows[l * g.nv + v as usize] = sp.grow(gu);
+            }
+        }
+        let layer_of = |p: usize| g.plane(p) / b;
+        // Forward: cells whose state can differ from the default (density around, or a
+        // stencil reading a non-default cell of the previous plane), row by row.
+        let mut spans = vec![Span::EMPTY; g.na * g.nv];
         let mut last = None;
-        let mut prev = Rect::EMPTY;
         for p in 0..g.na {
-            let occ_p = occ_of(p);
-            if !occ_p.is_empty() {
+            let l = layer_of(p);
+            if (0..g.nv).any(|v| !occ_rows[l * g.nv + v].is_empty()) {
                 last = Some(p);
             }
-            let dens = if p > 0 { occ_p.union(occ_of(p - 1)) } else { occ_p }.grow(gu, gv);
-            // Cells whose stencil reads the previous plane's non-default rectangle.
-            let reach = if prev.is_empty() {
-                prev
-            } else {
-                Rect { u0: prev.u0 - iu - 1, u1: prev.u1 - iu, v0: prev.v0 - iv - 1, v1: prev.v1 - iv }
-            };
-            let r = dens.union(reach).clamp(g.nu, g.nv);
-            state.push(r);
-            prev = r;
+            for v in 0..nv {
+                let mut sp = dens_rows[l * g.nv + v as usize];
+                if p > 0 {
+                    sp = sp.union(dens_rows[layer_of(p - 1) * g.nv + v as usize]);
+                    for w in [v + iv, v + iv + 1] {
+                        if (0..nv).contains(&w) {
+                            let prev = spans[(p - 1) * g.nv + w as usize];
+                            sp = sp.union(prev.shift(-iu - 1, -iu));
+                        }
+                    }
+                }
+                spans[p * g.nv + v as usize] = sp.clamp(nu);
+            }
         }
-        // Only what reaches an occupied cell further on is needed: backward from the last
-        // occupied plane, the occupied cells and the cells their stencils read.
-        let mut need = Rect::EMPTY;
+        // Backward: only what reaches an occupied cell further on is needed — the occupied
+        // cells and the cells their stencils read.
+        let mut need = vec![Span::EMPTY; g.nv];
+        let mut next = vec![Span::EMPTY; g.nv];
         for p in (0..g.na).rev() {
-            let back = if need.is_empty() {
-                need
-            } else {
-                Rect { u0: need.u0 + iu, u1: need.u1 + iu + 1, v0: need.v0 + iv, v1: need.v1 + iv + 1 }
-            };
-            need = occ_of(p).union(back).clamp(g.nu, g.nv);
-            state[p] = state[p].intersect(need);
+            let l = layer_of(p);
+            for r in 0..nv {
+                let mut sp = occ_rows[l * g.nv + r as usize];
+                for w in [r - iv, r - iv - 1] {
+                    if (0..nv).contains(&w) {
+                        sp = sp.union(need[w as usize].shift(iu, iu + 1));
+                    }
+                }
+                next[r as usize] = sp.clamp(nu);
+            }
+            std::mem::swap(&mut need, &mut next);
+            for v in 0..g.nv {
+                let s = &mut spans[p * g.nv + v];
+                *s = s.intersect(need[v]);
+            }
         }
+        // Bounding rectangle of each plane's spans.
+        let state: Vec<Rect> = (0..g.na)
+            .map(|p| {
+                let mut r = Rect::EMPTY;
+                for v in 0..g.nv {
+                    let sp = spans[p * g.nv + v];
+                    if !sp.is_empty() {
+                        r = r.union(Rect { u0: sp.0, u1: sp.1, v0: v as isize, v1: v as isize + 1 });
+                    }
+                }
+                r
+            })
+            .collect();
         let gather = (0..g.na)
             .map(|p| {
                 let next = if p + 1 < g.na { state[p + 1] } else { Rect::EMPTY };
                 state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
             })
             .collect();
-        Plan { pad_u, pad_v, state, gather, last }
+        Plan { pad_u, pad_v, state, spans, nv: g.nv, gather, last, bricks, nbu, nbv }
     }
 }
 
@@ -486,6 +703,8 @@ struct Ctx<'a> {
     strides: [usize; 3],
     accumulate: bool,
     last: usize,
+    /// Plane buffers in the state ring.
+    ring: usize,
 }
 
 /// Rows `[v0, v1)` of a band of work split over `n` workers.
@@ -500,21 +719,22 @@ impl Ctx<'_> {
         (u + self.pu as isize) as usize + (v + self.pv as isize) as usize * self.w
     }
 
-    /// Copy the density of visited plane `p` over its gather rectangle (rows of this worker).
-    fn gather(&self, p: usize, buf: &Shared, wk: usize, n: usize) {
+    /// Copy the density of visited plane `p` over its gather rectangle, rows [lo, hi) only,
+    /// into this worker's own buffer.
+    fn gather(&self, p: usize, buf: &Shared, lo: isize, hi: isize) {
         let r = self.plan.gather[p];
         if r.is_empty() {
             return;
         }
         let q = self.g.plane(p);
-        let (v0, v1) = band(r.v0, r.v1, wk, n);
+        let (v0, v1) = (r.v0.max(lo), r.v1.min(hi));
         let sa = self.strides[self.g.a];
         let su = self.strides[self.g.u];
         let sv = self.strides[self.g.v];
         let data = &self.grid.data;
         for v in v0..v1 {
             let start = self.pidx(r.u0, v);
-            // SAFETY: rows [v0, v1) of this buffer are written by this worker only in this phase.
+            // SAFETY: the buffer is this worker's own.
             let dst = unsafe { buf.slice(start, (r.u1 - r.u0) as usize) };
             let base = q * sa + v as usize * sv + r.u0 as usize * su;
             if su == 1 {
@@ -527,13 +747,20 @@ impl Ctx<'_> {
         }
     }
 
+    /// One worker of the sweep: rows `bands[wk]` of every plane. A cell's stencil reads rows
+    /// v + iv and v + iv + 1 of the previous plane, iv = ⌊δv⌋ ∈ {−1, 0, 1} (|δv| ≤ 1), so every
+    /// band depends on one neighbour band only (the higher one for iv ≥ 0, else the lower one):
+    /// the workers form a pipeline. A worker starts plane p once its upstream neighbour has
+    /// finished plane p − 1, and reuses a buffer of the state ring once its downstream
+    /// neighbour no longer reads it — no barrier, and a worker may run up to `ring − 2` planes
+    /// ahead. Every cell is computed by the same arithmetic whatever the bands.
     #[allow(clippy::too_many_arguments)]
     fn worker<F, E, const N: usize>(
         &self,
         wk: usize,
-        n: usize,
-        barrier: &SpinBarrier,
-        state: &[Shared; 2],
+        bands: &[(isize, isize)],
+        progress: &[AtomicUsize],
+        state: &[Shared],
         rho: &[Shared; 3],
         outs: &[Shared; N],
         step: &F,
@@ -546,9 +773,9 @@ impl Ctx<'_> {
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2. No FMA is enabled, so results are bit-identical to
             // the portable path (Rust never contracts a·b + c on its own).
-            return unsafe { self.worker_avx2(wk, n, barrier, state, rho, outs, step, emit) };
+            return unsafe { self.worker_avx2(wk, bands, progress, state, rho, outs, step, emit) };
         }
-        self.worker_body(wk, n, barrier, state, rho, outs, step, emit)
+        self.worker_body(wk, bands, progress, state, rho, outs, step, emit)
     }
 
     /// [`Self::worker_body`] compiled for AVX2 (8 lanes instead of SSE2's 4).
@@ -558,9 +785,9 @@ impl Ctx<'_> {
     unsafe fn worker_avx2<F, E, const N: usize>(
         &self,
         wk: usize,
-        n: usize,
-        barrier: &SpinBarrier,
-        state: &[Shared; 2],
+        bands: &[(isize, isize)],
+        progress: &[AtomicUsize],
+        state: &[Shared],
         rho: &[Shared; 3],
         outs: &[Shared; N],
         step: &F,
@@ -569,7 +796,7 @@ impl Ctx<'_> {
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
-        self.worker_body(wk, n, barrier, state, rho, outs, step, emit)
+        self.worker_body(wk, bands, progress, state, rho, outs, step, emit)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -577,9 +804,9 @@ impl Ctx<'_> {
     fn worker_body<F, E, const N: usize>(
         &self,
         wk: usize,
-        n: usize,
-        barrier: &SpinBarrier,
-        state: &[Shared; 2],
+        bands: &[(isize, isize)],
+        progress: &[AtomicUsize],
+        state: &[Shared],
         rho: &[Shared; 3],
         outs: &[Shared; N],
         step: &F,
@@ -588,44 +815,64 @@ impl Ctx<'_> {
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
+        let n = bands.len();
+        let (b0, b1) = bands[wk];
+        let (_, iv) = Stencil::int_part(self.g.du, self.g.dv);
+        // Upstream: the band this one reads; downstream: the band reading this one.
+        let (up, down) = if iv >= 0 {
+            ((wk + 1 < n).then_some(wk + 1), wk.checked_sub(1))
+        } else {
+            (wk.checked_sub(1), (wk + 1 < n).then_some(wk + 1))
+        };
+        // Density rows this band's stencils read: own rows and two beyond on either side.
+        let (g0, g1) = (b0 - self.pv as isize - 2, b1 + self.pv as isize + 2);
+        let k = self.ring;
         let mut scratch =
             [vec![0.0; self.g.nu], vec![0.0; self.g.nu], vec![0.0; self.g.nu], vec![0.0; self.g.nu]];
-        self.gather(0, &rho[0], wk, n);
-        barrier.wait();
+        self.gather(0, &rho[0], g0, g1);
         for p in 0..=self.last {
-            let cur = &state[p % 2];
-            let prev = &state[(p + 1) % 2];
+            if let Some(u) = up {
+                wait_for(&progress[u], p);
+            }
+            if let Some(d) = down {
+                wait_for(&progress[d], (p + 2).saturating_sub(k));
+            }
+            let cur = &state[p % k];
+            let prev = &state[(p + k - 1) % k];
             let r_cur = &rho[p % 3];
             let r_prev = &rho[(p + 2) % 3];
             let r = self.plan.state[p];
-            let old = if p >= 2 { self.plan.state[p - 2] } else { Rect::EMPTY };
-            let (v0, v1) = band(r.v0.min(old.v0), r.v1.max(old.v1), wk, n);
+            let old = if p >= k { self.plan.state[p - k] } else { Rect::EMPTY };
+            let rows = r.union(old);
+            let (v0, v1) = (rows.v0.max(b0), rows.v1.min(b1));
             for v in v0..v1 {
-                // Restore the default where plane p−2 left values (this buffer held it).
-                // Only where the new rectangle will not overwrite it anyway.
-                if !old.is_empty() && v >= old.v0 && v < old.v1 {
-                    let in_new = !r.is_empty() && v >= r.v0 && v < r.v1;
-                    let spans = if in_new {
-                        [(old.u0, old.u1.min(r.u0)), (old.u0.max(r.u1), old.u1)]
+                let new = if v >= r.v0 && v < r.v1 { self.plan.span(p, v) } else { Span::EMPTY };
+                // Restore the default where plane p − ring left values (this buffer held it),
+                // only where the new span will not overwrite it anyway.
+                let was = if v >= old.v0 && v < old.v1 { self.plan.span(p - k, v) } else { Span::EMPTY };
+                if !was.is_empty() {
+                    let parts = if new.is_empty() {
+                        [(was.0, was.1), (0, 0)]
                     } else {
-                        [(old.u0, old.u1), (0, 0)]
+                        [(was.0, was.1.min(new.0)), (was.0.max(new.1), was.1)]
                     };
-                    for (a, b) in spans {
+                    for (a, b) in parts {
                         if a < b {
-                            // SAFETY: row v of `cur` belongs to this worker in this phase.
+                            // SAFETY: row v of `cur` belongs to this worker.
                             let row = unsafe { cur.slice(self.pidx(a, v), (b - a) as usize) };
                             row.fill(self.default);
                         }
                     }
                 }
-                if !r.is_empty() && v >= r.v0 && v < r.v1 {
-                    self.row(p, v, r, cur, prev, r_cur, r_prev, outs, step, emit, &mut scratch);
+                if !new.is_empty() {
+                    let span = Rect { u0: new.0, u1: new.1, v0: v, v1: v + 1 };
+                    self.row(p, v, span, cur, prev, r_cur, r_prev, outs, step, emit, &mut scratch);
                 }
             }
             if p < self.last {
-                self.gather(p + 1, &rho[(p + 1) % 3], wk, n);
+                self.gather(p + 1, &rho[(p + 1) % 3], g0, g1);
             }
-            barrier.wait();
+            progress[wk].store(p + 1, Ordering::Release);
         }
     }
 
@@ -667,10 +914,11 @@ impl Ctx<'_> {
                 out[t] = step(self.default, half * (rc_row[t] + rh));
             }
         } else {
-            let s_prev = unsafe { prev.all() };
             let rp = unsafe { r_prev.all() };
             // One fused loop over eight shifted rows (bounds checks hoisted by the slicing).
-            let (s0, s1) = sp.rows(s_prev, c0, len);
+            // SAFETY: the two state rows read are final (this band's, or its upstream's, which
+            // finished this plane before this worker started the next one).
+            let (s0, s1) = unsafe { sp.rows_shared(prev, c0, len) };
             let (p0, p1) = sp.rows(rp, c0, len);
             let (q0, q1) = hp.rows(rp, c0, len);
             let (c0r, c1r) = hp.rows(rc, c0, len);
@@ -692,12 +940,19 @@ impl Ctx<'_> {
         let sa = self.strides[self.g.a];
         let su = self.strides[self.g.u];
         let sv = self.strides[self.g.v];
+        let bv = v as usize / b;
+        let occupied = |bu: usize| self.plan.occupied(q, b, bu, bv);
         let mut bu = u0 / b;
         while bu * b < u1 {
-            let c = self.g.cell(q, bu * b, v as usize);
-            let lo = (bu * b).max(u0);
-            let hi = ((bu + 1) * b).min(u1);
-            if self.occ.cell_majorant(c[0], c[1], c[2]) > 0.0 {
+            // One span per run of consecutive occupied bricks (long loops vectorise; a loop
+            // per 8-cell brick ran in its scalar remainder).
+            let start = bu;
+            while bu * b < u1 && occupied(bu) {
+                bu += 1;
+            }
+            let lo = (start * b).max(u0);
+            let hi = (bu * b).min(u1);
+            if bu > start {
                 let first = q * sa + lo * su + v as usize * sv;
                 let src = &out[lo - u0..hi - u0];
                 if su == 1 {
@@ -766,6 +1021,13 @@ impl Shared {
         unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), len) }
     }
     /// # Safety
+    /// No worker writes `[start, start+len)` while the slice lives.
+    pub(crate) unsafe fn slice_ro(&self, start: usize, len: usize) -> &[f32] {
+        assert!(start + len <= self.len);
+        // SAFETY: in bounds (checked); no concurrent writes is the caller's promise.
+        unsafe { std::slice::from_raw_parts(self.ptr.add(start), len) }
+    }
+    /// # Safety
     /// No worker writes this buffer during the current phase.
     pub(crate) unsafe fn all(&self) -> &[f32] {
         // SAFETY: the caller promises the buffer is read-only in this phase.
@@ -779,6 +1041,19 @@ impl Shared {
         unsafe {
             let p = self.ptr.add(i);
             *p = if add { *p + v } else { v };
+        }
+    }
+}
+
+/// Spin (then yield: 2 cores shared by many jobs) until `counter` ≥ `target`.
+fn wait_for(counter: &AtomicUsize, target: usize) {
+    let mut spins = 0u32;
+    while counter.load(Ordering::Acquire) < target {
+        spins += 1;
+        if spins < 2000 {
+            std::hint::spin_loop();
+        } else {
+            std::thread::yield_now();
         }
     }
 }

@@ -1,0 +1,351 @@
+//! `escape`: multiple-scattering octaves weighted by how much cloud surrounds each point.
+//!
+//! Wrenninge-style octaves (see [`Octaves`]) give the multiply-scattered sunlight at x as
+//! Σ_k (a·c)^k · T_sun^(b^k): octave k is light scattered about k more times, weaker (one
+//! albedo and a loss c per octave) and reaching deeper (extinction scaled by b^k). They ignore
+//! that light can only scatter again where there is cloud to scatter it: a point of a thin
+//! wisp receives little but the direct beam, so `octaves` is +70–95 % too bright on thin
+//! front-lit clouds. Here octave k is also weighted by the probability that light leaving x
+//! meets cloud again rather than escaping,
+//!
+//!   E_k(x) = 1 − (1/6)·Σ_{±x,±y,±z} e^(−s·eb^k·τ(x, ω)),
+//!
+//! the complement of the mean transmittance to the outside over the six axis directions (a
+//! Lebedev rule exact to degree 3), τ(x, ω) the optical depth from x to the box boundary along
+//! ω. Deep in dense cloud E_k → 1 (the octaves as Wrenninge calibrated them, for thick
+//! clouds); in a thin wisp E_k ≈ s·eb^k·τ̄, vanishing with the surrounding optical depth; at
+//! the flat surface of a dense cloud E_k ≈ ½. The weight is E_k^p: with p = 2 (calibrated) an
+//! octave needs cloud both where the light re-scatters and around it, so k-th order light in
+//! a wisp fades like τ² rather than τ. The six directions are six plane sweeps
+//! ([`super::sweep`]) along the grid axes (exact, no resampling), each emitting every octave.
+//!
+//! Octave k's phase lobe contracts (Wrenninge: g·d^k); it is stored as the mixture of the
+//! scene's phase function (weight d^k, same mean cosine) and an isotropic part:
+//!
+//!   sun(x) = T + Σ_{k=1}^{n−1} (a·c)^k·d^k·T^(b^k)·E_k^p          (weighted by p(θ) in the eye pass)
+//!   ms(x)  =     Σ_{k=1}^{n−1} (a·c)^k·(1 − d^k)/(4π)·T^(b^k)·E_k^p
+//!
+//! T = e^(−τ_sun); the sky channels are those of `octaves` (diffusive, self-occluded sky).
+//! Constants calibrated on procedural training clouds (bench example `light_accuracy`, see
+//! docs/light-accuracy.md), not on the benchmark scenes.
+
+use super::models::{info, integrator_of, integrator_spec, sky_of, sky_specs, Integrator, Octaves, SkyTerm};
+use super::sweep::{self, transmittance, SweepSpec};
+use super::{LightModel, LightVolume};
+use crate::VolumeScene;
+use glam::Vec3;
+use nimbus_core::{geom::check_memory, Bbox, Dims, Entry, ParamKind, ParamSpec, Resolved, Result};
+use nimbus_density::{DensityGrid, Occupancy};
+use rayon::prelude::*;
+use std::f32::consts::PI;
+use std::sync::{Arc, Mutex};
+
+/// Most octaves the model takes (the escape sweeps emit one channel per octave above the first).
+pub const MAX_OCTAVES: usize = 8;
+
+/// The six axis directions with equal weights.
+const AXES: [Vec3; 6] = [Vec3::X, Vec3::NEG_X, Vec3::Y, Vec3::NEG_Y, Vec3::Z, Vec3::NEG_Z];
+
+/// Octaves weighted by the local escape probability (see the module doc).
+#[derive(Debug)]
+pub struct Escape {
+    /// Number of octaves, 1..=[`MAX_OCTAVES`] (1: single scattering only).
+    pub octaves: usize,
+    /// Extinction scale per octave (Wrenninge's a).
+    pub b: f32,
+    /// Contribution per octave before albedo (Wrenninge's c).
+    pub c: f32,
+    /// Scale of the optical depth in the escape probability.
+    pub s: f32,
+    /// Escape rate ratio per octave: octave k's escape probability takes s·eb^k·τ.
+    pub eb: f32,
+    /// Lobe contraction per octave: octave k keeps the fraction d^k of the phase lobe.
+    pub d: f32,
+    /// The escape depths are swept on a grid this many times coarser (1: the density grid).
+    pub coarse: usize,
+    /// Power of the escape probability (octave k weighted by E_k^p).
+    pub p: f32,
+    pub integrator: Integrator,
+    pub sky: SkyTerm,
+    /// Axis depths of the last computation, reused.
+    scratch: Mutex<Vec<Vec<f32>>>,
+}
+
+impl Escape {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        octaves: usize,
+        b: f32,
+        c: f32,
+        s: f32,
+        eb: f32,
+        d: f32,
+        p: f32,
+        coarse: usize,
+        integrator: Integrator,
+        sky: SkyTerm,
+    ) -> Escape {
+        Escape { octaves, b, c, s, eb, d, p, coarse, integrator, sky, scratch: Mutex::new(Vec::new()) }
+    }
+
+    /// Per octave k = 1..n−1: the weight of its lobed part (a·c)^k·d^k (carried by the
+    /// `sun` channel), of its isotropic part (a·c)^k·(1 − d^k)/(4π) (the `ms` channel), and
+    /// its extinction scale b^k.
+    pub fn octave_terms(&self, albedo: f32) -> Vec<[f32; 3]> {
+        (1..self.octaves.min(MAX_OCTAVES))
+            .map(|k| {
+                let k = k as i32;
+                let w = (albedo * self.c).powi(k);
+                let lobe = self.d.powi(k);
+                [w * lobe, w * (1.0 - lobe) / (4.0 * PI), self.b.powi(k)]
+            })
+            .collect()
+    }
+}
+
+/// x^p for x in [0, 1]: exact products for the integer powers 1, 2, 3 (the calibrated
+/// value is 2), powf otherwise.
+#[inline(always)]
+fn power(x: f32, p: f32) -> f32 {
+    if p == 1.0 {
+        x
+    } else if p == 2.0 {
+        x * x
+    } else if p == 3.0 {
+        x * x * x
+    } else if x > 0.0 {
+        x.powf(p)
+    } else {
+        0.0
+    }
+}
+
+/// The optical depth from each cell to the box boundary along each of the six axis
+/// directions, one channel per direction in `outs` (resized to the grid; valid on the cells
+/// of occupied bricks): six plane sweeps along the grid axes, exact (no resampling).
+pub fn axis_depths(scene: &VolumeScene, outs: &mut Vec<Vec<f32>>) -> Result<()> {
+    let n = scene.density.dims.cells();
+    check_memory(
+        (n * 4 * AXES.len()) as u64,
+        &format!("the escape channels of a {} grid", scene.density.dims),
+    )?;
+    outs.resize_with(AXES.len(), Vec::new);
+    for (o, dir) in outs.iter_mut().zip(AXES) {
+        // Zero first: cells outside occupied bricks are read by the coarse interpolation.
+        o.clear();
+        o.resize(n, 0.0);
+        sweep::sweep(
+            scene,
+            SweepSpec {
+                dir,
+                default: 0.0,
+                step: |prev, tau| (prev + tau).min(1e30),
+                emit: |tau| [tau],
+                outs: [o.as_mut_slice()],
+                accumulate: false,
+            },
+        );
+    }
+    Ok(())
+}
+
+/// E = 1 − (1/6)·Σ_axes e^(−r·τ_axis) from the six axis depths of a cell.
+#[inline(always)]
+fn escape_of(tau: &[f32; 6], r: f32) -> f32 {
+    let mut v = 0.0;
+    for t in tau {
+        v += transmittance(r * t);
+    }
+    (1.0 - v / 6.0).clamp(0.0, 1.0)
+}
+
+fn depths_at(depths: &[Vec<f32>], i: usize) -> [f32; 6] {
+    std::array::from_fn(|j| depths[j][i])
+}
+
+/// The scene on a grid `f` times coarser (each coarse cell the mean of its f³ fine cells; the
+/// box extended to whole coarse cells with empty cells), for the escape depths: they describe
+/// the cloud around a point over several cells, so the coarse grid keeps them to a few
+/// per cent at 1/f³ of the cost.
+pub fn coarse_scene(scene: &VolumeScene, f: usize) -> Result<VolumeScene> {
+    let g = &scene.density;
+    let d = g.dims;
+    let dc = Dims { nx: d.nx.div_ceil(f), ny: d.ny.div_ceil(f), nz: d.nz.div_ceil(f) };
+    check_memory((dc.cells() * 4) as u64, &format!("a {dc} coarse density grid"))?;
+    let h = g.bbox.cell_size(d);
+    let size = glam::Vec3::new((dc.nx * f) as f32, (dc.ny * f) as f32, (dc.nz * f) as f32) * h;
+    let bbox = Bbox::new(g.bbox.min, g.bbox.min + size)?;
+    let mut data = vec![0.0f32; dc.cells()];
+    let inv = 1.0 / (f * f * f) as f32;
+    data.par_chunks_mut(dc.nx * dc.ny).enumerate().for_each(|(kc, slab)| {
+        for jc in 0..dc.ny {
+            for ic in 0..dc.nx {
+                let mut sum = 0.0;
+                for k in kc * f..((kc + 1) * f).min(d.nz) {
+                    for j in jc * f..((jc + 1) * f).min(d.ny) {
+                        for i in ic * f..((ic + 1) * f).min(d.nx) {
+                            sum += g.data[d.index(i, j, k)];
+                        }
+                    }
+                }
+                slab[jc * dc.nx + ic] = sum * inv;
+            }
+        }
+    });
+    let grid = DensityGrid::from_data(dc, bbox, data)?;
+    Ok(VolumeScene {
+        occupancy: Arc::new(Occupancy::build(&grid, scene.occupancy.brick)),
+        density: Arc::new(grid),
+        ..scene.clone()
+    })
+}
+
+/// The six axis depths at fine cell (i, j, k) from coarse channels `f` times coarser
+/// (trilinear between coarse cell centres, clamped at the edges).
+fn coarse_depths(depths: &[Vec<f32>], dc: Dims, f: usize, i: usize, j: usize, k: usize) -> [f32; 6] {
+    let at = |x: usize, n: usize| {
+        let c = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (n - 1) as f32);
+        let c0 = (c as usize).min(n.saturating_sub(2));
+        let c1 = (c0 + 1).min(n - 1);
+        (c0, c1, c - c0 as f32)
+    };
+    let ((i0, i1, fx), (j0, j1, fy), (k0, k1, fz)) = (at(i, dc.nx), at(j, dc.ny), at(k, dc.nz));
+    let lerp = |a: f32, b: f32, t: f32| a + t * (b - a);
+    std::array::from_fn(|a| {
+        let v = |i, j, k| depths[a][dc.index(i, j, k)];
+        let y0 = lerp(lerp(v(i0, j0, k0), v(i1, j0, k0), fx), lerp(v(i0, j1, k0), v(i1, j1, k0), fx), fy);
+        let y1 = lerp(lerp(v(i0, j0, k1), v(i1, j0, k1), fx), lerp(v(i0, j1, k1), v(i1, j1, k1), fx), fy);
+        lerp(y0, y1, fz)
+    })
+}
+
+/// The escape probabilities E = 1 − (1/6)·Σ_axes e^(−r·τ(x, ω)), one channel per rate in
+/// `outs` (resized to the grid; valid on the cells of occupied bricks).
+pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f32>>) -> Result<()> {
+    let mut depths = Vec::new();
+    axis_depths(scene, &mut depths)?;
+    let n = scene.density.dims.cells();
+    outs.resize_with(rates.len(), Vec::new);
+    for (o, &r) in outs.iter_mut().zip(rates) {
+        o.resize(n, 0.0);
+        super::for_each_occupied(scene, |i| o[i] = escape_of(&depths_at(&depths, i), r));
+    }
+    Ok(())
+}
+
+impl LightModel for Escape {
+    fn name(&self) -> &str {
+        "escape"
+    }
+    fn compute_into(
+        &self,
+        scene: &VolumeScene,
+        out: &mut LightVolume,
+        stale: Option<&Occupancy>,
+    ) -> Result<()> {
+        // Sun transmittance and the diffusive sky exactly as `octaves` computes them (with one
+        // octave its ms channel is sized and zeroed; filled below).
+        Octaves {
+            octaves: 1,
+            b: self.b,
+            c: self.c,
+            integrator: self.integrator,
+            sky: self.sky,
+            sky_diffusive: true,
+            diffuse: 0.0,
+        }
+        .compute_into(scene, out, stale)?;
+        let terms = self.octave_terms(scene.medium.albedo);
+        if terms.is_empty() {
+            return Ok(());
+        }
+        let rates: Vec<f32> = (1..=terms.len()).map(|k| self.s * self.eb.powi(k as i32)).collect();
+        let mut depths = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
+        let f = self.coarse.max(1);
+        let dc = if f > 1 {
+            let c = coarse_scene(scene, f)?;
+            axis_depths(&c, &mut depths)?;
+            c.density.dims
+        } else {
+            axis_depths(scene, &mut depths)?;
+            scene.density.dims
+        };
+        // Per cell, independent: parallel over z slices (same arithmetic for any thread count).
+        let d = scene.density.dims;
+        let occ = &scene.occupancy;
+        let bs = occ.brick;
+        let slice = d.nx * d.ny;
+        let depths = &*depths;
+        let cell = |i: usize, j: usize, k: usize, t: f32| -> (f32, f32) {
+            let tau = -t.max(1e-30).ln();
+            let axis = if f > 1 {
+                coarse_depths(depths, dc, f, i, j, k)
+            } else {
+                depths_at(depths, d.index(i, j, k))
+            };
+            let (mut lobe, mut iso) = (0.0, 0.0);
+            for (k, &[wl, wi, r]) in terms.iter().enumerate() {
+                let e = transmittance(r * tau) * power(escape_of(&axis, rates[k]), self.p);
+                lobe += wl * e;
+                iso += wi * e;
+            }
+            (sweep::flush(t + lobe), sweep::flush(iso))
+        };
+        out.sun.par_chunks_mut(slice).zip(out.ms.par_chunks_mut(slice)).enumerate().for_each(
+            |(k, (sun, ms))| {
+                for j in 0..d.ny {
+                    for bi in 0..occ.bdims.nx {
+                        if occ.max[occ.bdims.index(bi, j / bs, k / bs)] == 0.0 {
+                            continue;
+                        }
+                        for i in bi * bs..((bi + 1) * bs).min(d.nx) {
+                            let l = j * d.nx + i;
+                            (sun[l], ms[l]) = cell(i, j, k, sun[l]);
+                        }
+                    }
+                }
+            },
+        );
+        Ok(())
+    }
+}
+
+/// The registry entry of `escape`.
+pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
+    // Six sky directions: cheaper than 14 and no less accurate on the training clouds.
+    let [sky, sky_dirs, sky_directional] = sky_specs("occluded", "6");
+    Entry::new(
+        info(
+            "escape",
+            "multiple-scattering octaves (a c)^k T^(b^k) weighted by the escape probability 1 - mean e^(-s b^k tau) over the six axes, lobed part in the sun channel",
+            vec![
+                ParamSpec::int("octaves", 6, 1, MAX_OCTAVES as i64, "number of octaves (1 = single scattering)"),
+                ParamSpec::float("b", 0.31, ParamKind::float_open(0.0, 1.0), "extinction scale per octave (calibrated on training clouds)"),
+                ParamSpec::float("c", 0.95, ParamKind::float(0.0, 1.0), "contribution per octave, times the albedo (calibrated)"),
+                ParamSpec::float("s", 8.0, ParamKind::float(0.0, 100.0), "optical-depth scale of the escape probability (calibrated)"),
+                ParamSpec::float("eb", 0.31, ParamKind::float(0.01, 1.0), "escape rate ratio per octave: octave k's escape probability takes s*eb^k times the optical depth (calibrated)"),
+                ParamSpec::float("d", 0.46, ParamKind::float(0.0, 1.0), "lobe contraction per octave: octave k keeps d^k of the phase lobe, 0 = isotropic octaves (calibrated)"),
+                ParamSpec::float("p", 2.0, ParamKind::float(0.1, 8.0), "power of the escape probability: octave k weighted by E_k^p (calibrated)"),
+                ParamSpec::int("coarse", 2, 1, 4, "the escape depths are swept on a grid this many times coarser (1: the density grid)"),
+                integrator_spec("lattice"),
+                sky,
+                sky_dirs,
+                sky_directional,
+            ],
+        ),
+        |r: &Resolved| -> Result<Arc<dyn LightModel>> {
+            Ok(Arc::new(Escape::new(
+                r.i64("octaves") as usize,
+                r.f64("b") as f32,
+                r.f64("c") as f32,
+                r.f64("s") as f32,
+                r.f64("eb") as f32,
+                r.f64("d") as f32,
+                r.f64("p") as f32,
+                r.i64("coarse") as usize,
+                integrator_of(r),
+                sky_of(r)?,
+            )))
+        },
+    )
+}

@@ -270,20 +270,36 @@ pub fn measure_scene(
     // Per step, as the pipeline: the step's density handed to the light model, its light pass
     // and the packed lit volume (timed together), for the previous and the current step.
     let (mut light_t, mut light_c) = (Vec::new(), Vec::new());
-    let mut lit = Vec::new();
-    for _ in 0..plan.light_reps.max(1) {
-        lit.clear();
-        for current in [false, true] {
-            let (step_lit, tl, cl) = time_once(|| -> Result<_> {
+    // The pipeline lends each step the buffers of the step lit two steps before; so do the
+    // repetitions here (the first, with fresh buffers, is a warm-up).
+    type StepLit =
+        (nimbus_illumination::VolumeScene, nimbus_illumination::LightVolume, nimbus_render::LitVolume);
+    let mut lit: Vec<StepLit> = Vec::new();
+    for rep in 0..=plan.light_reps.max(1) {
+        for (k, current) in [false, true].into_iter().enumerate() {
+            let old = (lit.len() > k).then(|| lit.remove(k));
+            let (step_lit, tl, cl) = time_once(|| -> Result<StepLit> {
                 let (g, o) = sim.step_density(current);
                 let scene = scene_of(Arc::new(g.clone()), Arc::new(o.clone()))?;
-                let lv = light.compute(&scene)?;
-                let lit = nimbus_render::LitVolume::build(&scene, &lv)?;
+                let (lv, lit) = match old {
+                    Some((prev, mut lv, mut lit)) => {
+                        light.compute_into(&scene, &mut lv, Some(&prev.occupancy))?;
+                        lit.rebuild(&scene, &lv)?;
+                        (lv, lit)
+                    }
+                    None => {
+                        let lv = light.compute(&scene)?;
+                        let lit = nimbus_render::LitVolume::build(&scene, &lv)?;
+                        (lv, lit)
+                    }
+                };
                 Ok((scene, lv, lit))
             });
-            lit.push(step_lit?);
-            light_t.push(tl);
-            light_c.push(cl);
+            lit.insert(k, step_lit?);
+            if rep > 0 {
+                light_t.push(tl);
+                light_c.push(cl);
+            }
         }
     }
     let (mut blend_t, mut render_t) = (Vec::new(), Vec::new());

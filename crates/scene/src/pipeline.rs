@@ -402,11 +402,14 @@ fn render_frames(
                 }
                 let m = light_model.as_ref().ok_or_else(|| Error::new("internal: no light model"))?;
                 // The previous light of this slot lends its buffers (no page faults per step).
-                let (old_grid, lv, stale) = match sd.light.take() {
-                    Some(o) => {
-                        (Arc::try_unwrap(o.density).ok(), Arc::try_unwrap(o.light).ok(), Some(o.occupancy))
-                    }
-                    None => (None, None, None),
+                let (old_grid, lv, stale, old_lit) = match sd.light.take() {
+                    Some(o) => (
+                        Arc::try_unwrap(o.density).ok(),
+                        Arc::try_unwrap(o.light).ok(),
+                        Some(o.occupancy),
+                        Arc::try_unwrap(o.lit).ok(),
+                    ),
+                    None => (None, None, None, None),
                 };
                 let g = Arc::new(t.time("light", || copy_grid(old_grid, sd.builder.grid())));
                 let o = Arc::new(sd.builder.occupancy().clone());
@@ -420,7 +423,15 @@ fn render_frames(
                         None => engines::compute_light(m.as_ref(), &sc),
                     }
                 })?;
-                let lit = t.time("light", || LitVolume::build(&sc, &lv))?;
+                let lit = t.time("light", || -> Result<LitVolume> {
+                    match old_lit {
+                        Some(mut l) => {
+                            l.rebuild(&sc, &lv)?;
+                            Ok(l)
+                        }
+                        None => LitVolume::build(&sc, &lv),
+                    }
+                })?;
                 sd.light = Some(StepLight {
                     key,
                     density: g,

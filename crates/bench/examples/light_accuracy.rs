@@ -37,6 +37,27 @@ fn training(width: u32) -> Result<Vec<BenchScene>> {
         let name = format!("train-{}-s{sigma}-{}", kind.name(), l.name());
         out.push(BenchScene::with_density(name, d, sigma, l, width));
     }
+    // Added after the first validation run: the procedural clouds are all noise-eroded
+    // clusters, so the set had no big smooth dense cloud. One ellipsoid, density 1 − d²,
+    // filling most of the box, lit from each side.
+    for l in [Lighting::Front, Lighting::Back] {
+        let bbox = nimbus_bench::procedural::bench_bbox(dims);
+        let mut data = vec![0.0f32; dims.cells()];
+        for k in 0..dims.nz {
+            for j in 0..dims.ny {
+                for i in 0..dims.nx {
+                    let q = glam::Vec3::new(
+                        (i as f32 + 0.5) / dims.nx as f32 - 0.5,
+                        (j as f32 + 0.5) / dims.ny as f32 - 0.5,
+                        (k as f32 + 0.5) / dims.nz as f32 - 0.45,
+                    ) / glam::Vec3::new(0.42, 0.36, 0.45);
+                    data[dims.index(i, j, k)] = (1.0 - q.length_squared()).max(0.0);
+                }
+            }
+        }
+        let d = nimbus_density::DensityGrid::from_data(dims, bbox, data)?;
+        out.push(BenchScene::with_density(format!("train-smooth-s16-{}", l.name()), d, 16.0, l, width));
+    }
     Ok(out)
 }
 

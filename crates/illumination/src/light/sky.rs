@@ -5,8 +5,9 @@
 //! sky(x) ≈ (1/4π) ∫ T(x, ω') dω' — exact for an isotropic phase function or uniform
 //! occlusion; with a lobed phase it ignores the correlation between the lobe and the
 //! occlusion. The integral is a Lebedev quadrature (6, 14 or 26 directions, exact for spherical
-//! harmonics up to degree 3, 5, 7), each direction one plane sweep; the axis directions need no
-//! resampling, so they are exact.
+//! harmonics up to degree 3, 5, 7). The six axis directions need no resampling (exact) and run as
+//! one brick pass over the occupied cells ([`super::skyaxis`]); 14 and 26 directions run one
+//! plane sweep each.
 //!
 //! For multiple scattering (`kappa` < 1) the transmittance is taken with a reduced extinction
 //! κ·σ_t (see [`diffusion_kappa`]): at albedo 1 nothing is lost, κ = 0 and sky(x) = 1 — the
@@ -60,6 +61,24 @@ pub fn diffusion_kappa(albedo: f32, g: f32) -> f32 {
 /// first moment 3·Σ w·T·ω' (the directional part, V(ω') ≈ sky + dir·ω'), scaled down where
 /// needed so that sky − |ḡ|·|dir| ≥ 0 for the scene's mean cosine ḡ.
 pub fn occluded(
+    scene: &VolumeScene,
+    dirs: usize,
+    kappa: f32,
+    sky: &mut [f32],
+    dir: Option<[&mut [f32]; 3]>,
+) -> Result<()> {
+    if dirs == 6 {
+        let g = scene.phase.mean_cosine().abs();
+        let m = scene.medium.sigma_t;
+        super::skyaxis::axis_sky(&scene.density, &scene.occupancy, m, kappa, g, sky, dir);
+        return Ok(());
+    }
+    occluded_sweep(scene, dirs, kappa, sky, dir)
+}
+
+/// [`occluded`] by one plane sweep per direction of the quadrature (any quadrature; the
+/// reference for the six-direction brick kernel).
+pub fn occluded_sweep(
     scene: &VolumeScene,
     dirs: usize,
     kappa: f32,

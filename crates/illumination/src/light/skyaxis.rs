@@ -1,0 +1,479 @@
+//! The six-direction (axis) sky quadrature, computed brick by brick.
+//!
+//! Along a grid axis a cell's ray toward the sky runs through cell centres, so its optical
+//! depth needs no resampling: τ(k) = σ_t·h·(ρ_k/2 + Σ_{m>k} ρ_m) — the trapezoid between
+//! centres plus the clamped (constant) outer half cell, which is what the plane sweep computes
+//! for an axis direction, up to rounding. Empty bricks hold no density (the occupancy is a
+//! dilated majorant), so the sum entering a brick through each of its six faces is the sum of
+//! the column sums of the occupied bricks in its line. Each occupied brick is then finished in
+//! cache: the six transmittances by running products (one exponential per cell and axis — one in
+//! all for cubic cells — plus one per face line), and the sky with its first moment written
+//! once. Cost O(occupied cells) — no work at all in empty space — and every
+//! brick is independent, so the result does not depend on the thread count.
+
+use super::sweep::{flush, transmittance};
+use nimbus_density::{DensityGrid, Occupancy};
+use rayon::prelude::*;
+
+const NONE: u32 = u32::MAX;
+
+/// A brick edge: a compile-time constant for the common sizes (fixed-length, fully vectorised
+/// loops), or a run-time value for any other.
+trait Edge: Copy + Send + Sync {
+    fn get(self) -> usize;
+}
+
+#[derive(Clone, Copy)]
+struct Fixed<const B: usize>;
+
+impl<const B: usize> Edge for Fixed<B> {
+    #[inline(always)]
+    fn get(self) -> usize {
+        B
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Any(usize);
+
+impl Edge for Any {
+    #[inline(always)]
+    fn get(self) -> usize {
+        self.0
+    }
+}
+
+/// Fill `sky` with the average of e^(−κτ) over the six axis directions (weights 1/6) on the cells
+/// of occupied bricks, and with `dir` the first moment 3·Σ w·T·ω' scaled so sky − ḡ·|dir| ≥ 0
+/// (`g_abs` = |ḡ|). Cells of empty bricks are not written.
+pub fn axis_sky(
+    grid: &DensityGrid,
+    occ: &Occupancy,
+    sigma_t: f32,
+    kappa: f32,
+    g_abs: f32,
+    sky: &mut [f32],
+    dir: Option<[&mut [f32]; 3]>,
+) {
+    let d = grid.dims;
+    assert_eq!(sky.len(), d.cells(), "sky output of the wrong size");
+    let h = grid.bbox.cell_size(d).to_array();
+    let b = occ.brick.max(1);
+    let mut k = Kernel {
+        grid,
+        occ,
+        slots: Vec::new(),
+        list: Vec::new(),
+        faces: Vec::new(),
+        scale: std::array::from_fn(|a| sigma_t * kappa * h[a]),
+        g_abs,
+    };
+    match b {
+        4 => k.run(Fixed::<4>, sky, dir),
+        8 => k.run(Fixed::<8>, sky, dir),
+        16 => k.run(Fixed::<16>, sky, dir),
+        _ => k.run(Any(b), sky, dir),
+    }
+}
+
+struct Kernel<'a> {
+    grid: &'a DensityGrid,
+    occ: &'a Occupancy,
+    /// Slot of every brick in `list` (NONE: empty).
+    slots: Vec<u32>,
+    /// Occupied bricks (flat brick index).
+    list: Vec<usize>,
+    /// Per slot, 9 faces of b² values: column sums along x, y, z (transverse index (k, j),
+    /// (k, i), (j, i)), then the sums entering from the low and high side of x, y, z.
+    faces: Vec<f32>,
+    /// σ_t·κ·h per axis.
+    scale: [f32; 3],
+    g_abs: f32,
+}
+
+type Outs<'s> = [Option<&'s mut [f32]>; 3];
+
+impl Kernel<'_> {
+    fn run<E: Edge>(&mut self, e: E, sky: &mut [f32], dir: Option<[&mut [f32]; 3]>) {
+        let bd = self.occ.bdims;
+        self.slots = vec![NONE; bd.cells()];
+        for (i, m) in self.occ.max.iter().enumerate() {
+            if *m > 0.0 {
+                self.slots[i] = self.list.len() as u32;
+                self.list.push(i);
+            }
+        }
+        if self.list.is_empty() {
+            return;
+        }
+        let b = e.get();
+        let bb = b * b;
+        // Column sums of every occupied brick, reading the grid in memory order (whole rows of
+        // a layer of bricks; brick-by-brick access was latency- and TLB-bound). Slots are
+        // numbered in brick order, so each layer's slots are one range of `faces`.
+        let mut faces = vec![0.0; self.list.len() * 9 * bb];
+        let mut layers: Vec<(usize, &mut [f32])> = Vec::with_capacity(bd.nz);
+        let mut rest = faces.as_mut_slice();
+        let per_layer = bd.nx * bd.ny;
+        for bk in 0..bd.nz {
+            let first = self.list.partition_point(|&i| i < bk * per_layer);
+            let end = self.list.partition_point(|&i| i < (bk + 1) * per_layer);
+            let (mine, tail) = rest.split_at_mut((end - first) * 9 * bb);
+            rest = tail;
+            layers.push((first, mine));
+        }
+        layers.into_par_iter().enumerate().for_each(|(bk, (first, f))| self.layer_sums(e, bk, first, f));
+        self.entries(bb, &mut faces);
+        self.faces = faces;
+
+        // Each layer of bricks along z is one task: disjoint output slabs.
+        let d = self.grid.dims;
+        let layer = b * d.nx * d.ny;
+        let directional = dir.is_some();
+        let [dx, dy, dz] = match dir {
+            Some(o) => o.map(Some),
+            None => [None, None, None],
+        };
+        fn split(o: Option<&mut [f32]>, layer: usize, layers: usize) -> Vec<Option<&mut [f32]>> {
+            match o {
+                Some(s) => s.chunks_mut(layer).map(Some).collect(),
+                None => (0..layers).map(|_| None).collect(),
+            }
+        }
+        let (lx, ly, lz) = (split(dx, layer, bd.nz), split(dy, layer, bd.nz), split(dz, layer, bd.nz));
+        let tasks: Vec<(usize, &mut [f32], Outs)> = sky
+            .chunks_mut(layer)
+            .zip(lx.into_iter().zip(ly).zip(lz))
+            .enumerate()
+            .map(|(bk, (s, ((x, y), z)))| (bk, s, [x, y, z]))
+            .collect();
+        let this = &*self;
+        tasks.into_par_iter().for_each(|(bk, s_out, mut d_out)| {
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2. No FMA is enabled, so results are bit-identical to
+                // the portable path.
+                return unsafe { this.layer_avx2(e, bk, s_out, &mut d_out, directional) };
+            }
+            this.layer(e, bk, s_out, &mut d_out, directional)
+        });
+    }
+
+    /// Column sums (faces 0–2) of the occupied bricks of layer `bk`, whose slots start at
+    /// `first` (`f` holds their faces).
+    fn layer_sums<E: Edge>(&self, e: E, bk: usize, first: usize, f: &mut [f32]) {
+        let (b, bd, d) = (e.get(), self.occ.bdims, self.grid.dims);
+        let bb = b * b;
+        let n = d.as_array();
+        let ez = b.min(n[2] - bk * b);
+        for bj in 0..bd.ny {
+            let ey = b.min(n[1] - bj * b);
+            for kk in 0..ez {
+                for jj in 0..ey {
+                    let row = d.index(0, bj * b + jj, bk * b + kk);
+                    for bi in 0..bd.nx {
+                        let slot = self.slots[bd.index(bi, bj, bk)];
+                        if slot == NONE {
+                            continue;
+                        }
+                        let ex = b.min(n[0] - bi * b);
+                        let fs = &mut f[(slot as usize - first) * 9 * bb..][..3 * bb];
+                        let seg = &self.grid.data[row + bi * b..row + bi * b + ex];
+                        let (cx, rest) = fs.split_at_mut(bb);
+                        let (cy, cz) = rest.split_at_mut(bb);
+                        cx[kk * b + jj] = seg.iter().sum();
+                        add_row(e, &mut cy[kk * b..], seg);
+                        add_row(e, &mut cz[jj * b..], seg);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Sums entering each occupied brick from either side of each axis: running sums of the
+    /// column sums along every line of bricks.
+    fn entries(&self, bb: usize, faces: &mut [f32]) {
+        let bd = self.occ.bdims;
+        let bn = bd.as_array();
+        let mut run = vec![0.0f32; bb];
+        for a in 0..3 {
+            let (u, v) = match a {
+                0 => (1, 2),
+                1 => (0, 2),
+                _ => (0, 1),
+            };
+            for lv in 0..bn[v] {
+                for lu in 0..bn[u] {
+                    let at = |l: usize| {
+                        let mut c = [0; 3];
+                        c[a] = l;
+                        c[u] = lu;
+                        c[v] = lv;
+                        self.slots[bd.index(c[0], c[1], c[2])]
+                    };
+                    for side in 0..2 {
+                        run.fill(0.0);
+                        for step in 0..bn[a] {
+                            let l = if side == 1 { bn[a] - 1 - step } else { step };
+                            let s = at(l);
+                            if s == NONE {
+                                continue;
+                            }
+                            let base = s as usize * 9 * bb;
+                            let (cols, entries) = faces[base..base + 9 * bb].split_at_mut(3 * bb);
+                            entries[(2 * a + side) * bb..(2 * a + side + 1) * bb].copy_from_slice(&run);
+                            for (r, c) in run.iter_mut().zip(&cols[a * bb..(a + 1) * bb]) {
+                                *r += c;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn layer_avx2<E: Edge>(&self, e: E, bk: usize, s_out: &mut [f32], d_out: &mut Outs, dir: bool) {
+        self.layer(e, bk, s_out, d_out, dir)
+    }
+
+    /// Every occupied brick of brick layer `bk`: six τ fields, their exponentials, the sky and
+    /// its moment, written into this layer's output slabs. Works a row of bricks at a time so
+    /// the grid is read and the outputs written in whole rows (memory order).
+    #[inline(always)]
+    fn layer<E: Edge>(&self, e: E, bk: usize, s_out: &mut [f32], d_out: &mut Outs, directional: bool) {
+        let (b, bd, d) = (e.get(), self.occ.bdims, self.grid.dims);
+        let (bb, cube) = (b * b, b * b * b);
+        let n = d.as_array();
+        let nch = if directional { 4 } else { 1 };
+        let plane = bb * d.nx;
+        let mut rho = vec![0.0f32; bd.nx * cube];
+        let mut t = vec![0.0f32; 6 * cube];
+        let mut acc = vec![0.0f32; bb];
+        let mut half = vec![0.0f32; 6 * cube];
+        let mut stage = vec![0.0f32; nch * plane];
+        let mut row_bricks = Vec::with_capacity(bd.nx);
+        let ez = b.min(n[2] - bk * b);
+        for bj in 0..bd.ny {
+            row_bricks.clear();
+            row_bricks.extend((0..bd.nx).filter(|&bi| self.slots[bd.index(bi, bj, bk)] != NONE));
+            if row_bricks.is_empty() {
+                continue;
+            }
+            let ey = b.min(n[1] - bj * b);
+            let ext = |bi: usize| b.min(n[0] - bi * b);
+            // Density of the row's occupied bricks, zero beyond the grid.
+            for &bi in &row_bricks {
+                if ext(bi) < b || ey < b || ez < b {
+                    rho[bi * cube..(bi + 1) * cube].fill(0.0);
+                }
+            }
+            for kk in 0..ez {
+                for jj in 0..ey {
+                    let row = d.index(0, bj * b + jj, bk * b + kk);
+                    for &bi in &row_bricks {
+                        let x = bi * cube + (kk * b + jj) * b;
+                        copy_row(e, &mut rho[x..], &self.grid.data[row + bi * b..], ext(bi));
+                    }
+                }
+            }
+            for &bi in &row_bricks {
+                let slot = self.slots[bd.index(bi, bj, bk)] as usize;
+                let faces = &self.faces[slot * 9 * bb..(slot + 1) * 9 * bb];
+                self.brick(e, &rho[bi * cube..(bi + 1) * cube], faces, &mut t, &mut acc, &mut half);
+                combine(&mut t, cube, self.g_abs, directional);
+                for kk in 0..ez {
+                    for jj in 0..ey {
+                        let x = (kk * b + jj) * b;
+                        for ch in 0..nch {
+                            let at = ch * plane + (kk * b + jj) * d.nx + bi * b;
+                            copy_row(e, &mut stage[at..], &t[ch * cube + x..], ext(bi));
+                        }
+                    }
+                }
+            }
+            // Rows out, one copy per run of consecutive occupied bricks; indices inside this
+            // layer's slab (which starts at z = bk·b).
+            for kk in 0..ez {
+                for jj in 0..ey {
+                    let row = d.index(0, bj * b + jj, kk);
+                    let st = (kk * b + jj) * d.nx;
+                    let mut r = 0;
+                    while r < row_bricks.len() {
+                        let mut q = r + 1;
+                        while q < row_bricks.len() && row_bricks[q] == row_bricks[q - 1] + 1 {
+                            q += 1;
+                        }
+                        let (lo, hi) = (row_bricks[r] * b, row_bricks[q - 1] * b + ext(row_bricks[q - 1]));
+                        s_out[row + lo..row + hi].copy_from_slice(&stage[st + lo..st + hi]);
+                        for (ch, o) in d_out.iter_mut().enumerate() {
+                            if let Some(o) = o {
+                                let sg = &stage[(ch + 1) * plane + st..];
+                                o[row + lo..row + hi].copy_from_slice(&sg[lo..hi]);
+                            }
+                        }
+                        r = q;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Transmittances of one brick (density `rho`, a full b³ cube) toward the low (side 0) and
+    /// high (side 1) end of each axis, into six blocks of `t`, as products: with
+    /// h = e^(−s·ρ/2) per cell and P = e^(−s·S) entering the brick (S the face's density sum),
+    /// T(k) = P(k)·h(k) and P(k+1) = P(k)·h(k)² — one exponential per cell and axis (one in
+    /// all for cubic cells) instead of one per direction, and chains of at most b products.
+    /// Values below [`TINY`] are zero, so no product is ever denormal. Zero padding beyond the
+    /// grid multiplies by 1.
+    #[inline(always)]
+    fn brick<E: Edge>(
+        &self,
+        e: E,
+        rho: &[f32],
+        faces: &[f32],
+        t: &mut [f32],
+        acc: &mut [f32],
+        half: &mut [f32],
+    ) {
+        let b = e.get();
+        let (bb, cube) = (b * b, b * b * b);
+        let face = |f: usize| &faces[f * bb..(f + 1) * bb];
+        let sc = self.scale;
+        let same = sc[0] == sc[1] && sc[1] == sc[2];
+        for a in 0..if same { 1 } else { 3 } {
+            let h = &mut half[2 * a * cube..(2 * a + 1) * cube];
+            for (h, &r) in h.iter_mut().zip(rho) {
+                *h = tiny(transmittance(sc[a] * 0.5 * r));
+            }
+            let (h, hh) = half[2 * a * cube..(2 * a + 2) * cube].split_at_mut(cube);
+            for (q, &h) in hh.iter_mut().zip(h.iter()) {
+                *q = h * h;
+            }
+        }
+        let hs = |a: usize| {
+            let a = if same { 0 } else { a };
+            (&half[2 * a * cube..(2 * a + 1) * cube], &half[(2 * a + 1) * cube..(2 * a + 2) * cube])
+        };
+        let entry = |acc: &mut [f32], f: &[f32], s: f32| {
+            for (p, &f) in acc.iter_mut().zip(f) {
+                *p = tiny(transmittance(s * f.min(1e30)));
+            }
+        };
+        for side in 0..2 {
+            let order = |step: usize| if side == 1 { b - 1 - step } else { step };
+            // x: along each row.
+            let (h, hh) = hs(0);
+            entry(acc, face(3 + side), sc[0]);
+            let out = &mut t[side * cube..(side + 1) * cube];
+            // The b rows of a z slice step together: b independent product chains in flight
+            // (one chain per row at a time was latency-bound).
+            for kk in 0..b {
+                let pr = &mut acc[kk * b..(kk + 1) * b];
+                let base = kk * bb;
+                let (hs_, hhs, o) = (&h[base..base + bb], &hh[base..base + bb], &mut out[base..base + bb]);
+                for step in 0..b {
+                    let ii = order(step);
+                    for (jj, p) in pr.iter_mut().enumerate() {
+                        let x = jj * b + ii;
+                        o[x] = *p * hs_[x];
+                        *p = tiny(*p * hhs[x]);
+                    }
+                }
+            }
+            // y: per z slice, one running row over x.
+            let (h, hh) = hs(1);
+            entry(acc, face(5 + side), sc[1]);
+            let out = &mut t[(2 + side) * cube..(3 + side) * cube];
+            for kk in 0..b {
+                let ac = &mut acc[kk * b..(kk + 1) * b];
+                for step in 0..b {
+                    let x = (kk * b + order(step)) * b;
+                    axis_row(&h[x..x + b], &hh[x..x + b], ac, &mut out[x..x + b]);
+                }
+            }
+            // z: one running plane over (x, y).
+            let (h, hh) = hs(2);
+            entry(acc, face(7 + side), sc[2]);
+            let out = &mut t[(4 + side) * cube..(5 + side) * cube];
+            for step in 0..b {
+                let kk = order(step);
+                for jj in 0..b {
+                    let x = (kk * b + jj) * b;
+                    let ac = &mut acc[jj * b..(jj + 1) * b];
+                    axis_row(&h[x..x + b], &hh[x..x + b], ac, &mut out[x..x + b]);
+                }
+            }
+        }
+    }
+}
+
+/// Transmittances below this are zero: every factor and product of the brick kernel is then
+/// zero or ≥ 1e−36, a normal float (no denormal slow-downs); the error is ≤ 1e−12 absolute.
+pub const TINY: f32 = 1e-12;
+
+#[inline(always)]
+fn tiny(x: f32) -> f32 {
+    if x < TINY {
+        0.0
+    } else {
+        x
+    }
+}
+
+/// `dst[..len] += src` (len = src.len() ≤ b), fixed-length for a whole row.
+#[inline(always)]
+fn add_row<E: Edge>(e: E, dst: &mut [f32], src: &[f32]) {
+    let b = e.get();
+    let len = if src.len() == b { b } else { src.len() };
+    for (d, s) in dst[..len].iter_mut().zip(&src[..len]) {
+        *d += s;
+    }
+}
+
+/// Copy `len` ≤ b values; a fixed-length copy (inlined, no library call) for a whole row.
+#[inline(always)]
+fn copy_row<E: Edge>(e: E, dst: &mut [f32], src: &[f32], len: usize) {
+    let b = e.get();
+    if len == b {
+        dst[..b].copy_from_slice(&src[..b]);
+    } else {
+        dst[..len].copy_from_slice(&src[..len]);
+    }
+}
+
+/// One row of running products across rows: T = P·h, then P ← P·h².
+#[inline(always)]
+fn axis_row(h: &[f32], hh: &[f32], p: &mut [f32], out: &mut [f32]) {
+    for (((o, p), &h), &hh) in out.iter_mut().zip(p.iter_mut()).zip(h).zip(hh) {
+        *o = *p * h;
+        *p = tiny(*p * hh);
+    }
+}
+
+/// Six transmittances per cell (x low, x high, y low, …, in six blocks of `cube`) to, in the
+/// first four blocks: sky = (1/6)·Σ T, and the moment 3·(1/6)·Σ T·ω' (ω' = ±axis, the
+/// direction the sky is seen in), scaled so sky − |ḡ|·|moment| ≥ 0. A flat loop (vectorised).
+#[inline(always)]
+fn combine(t: &mut [f32], cube: usize, g_abs: f32, directional: bool) {
+    let (s_x, rest) = t.split_at_mut(2 * cube);
+    let (s_y, s_z) = rest.split_at_mut(2 * cube);
+    let (x0, x1) = s_x.split_at_mut(cube);
+    let (y0, y1) = s_y.split_at_mut(cube);
+    let (z0, z1) = s_z[..2 * cube].split_at_mut(cube);
+    for i in 0..cube {
+        let (a0, a1, b0, b1, c0, c1) = (x0[i], x1[i], y0[i], y1[i], z0[i], z1[i]);
+        let sk = flush(((a0 + a1) + (b0 + b1) + (c0 + c1)) * (1.0 / 6.0));
+        x0[i] = sk;
+        if directional {
+            let m = [0.5 * (a1 - a0), 0.5 * (b1 - b0), 0.5 * (c1 - c0)];
+            let len = g_abs * (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
+            let sc = if len > sk { sk / len } else { 1.0 };
+            let tiny = |v: f32| flush(v.abs()).copysign(v) * sc;
+            x1[i] = tiny(m[0]);
+            y0[i] = tiny(m[1]);
+            y1[i] = tiny(m[2]);
+        }
+    }
+}

@@ -179,6 +179,8 @@ fn time_models(reg: &Registry) -> Result<()> {
             }
             let mut cache = LightCache::new(reg.lights.create(name, &p)?);
             let mut times = Vec::new();
+            cache.update(&scene, 1000)?;
+            let cpu0 = cpu_seconds();
             for v in 0..9u64 {
                 let t0 = std::time::Instant::now();
                 cache.update(&scene, v + 1)?;
@@ -186,9 +188,23 @@ fn time_models(reg: &Registry) -> Result<()> {
                     times.push(t0.elapsed().as_secs_f64() * 1e3);
                 }
             }
+            let cpu = (cpu_seconds() - cpu0) * 1e3 / 9.0;
             times.sort_by(f64::total_cmp);
-            println!("{n:>4}³ {name:<8} {:<14} median {:8.2} ms", format!("{kv:?}"), times[times.len() / 2]);
+            println!(
+                "{n:>4}³ {name:<8} {:<34} median {:8.2} ms wall, {cpu:8.2} ms CPU (both threads)",
+                format!("{kv:?}"),
+                times[times.len() / 2]
+            );
         }
     }
     Ok(())
+}
+
+/// User + system CPU seconds of this process (from /proc/self/stat, 100 ticks per second).
+fn cpu_seconds() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let rest = s.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (tick(11) + tick(12)) / 100.0
 }

@@ -83,6 +83,30 @@ fn main() -> Result<()> {
     if set == "time" {
         return time_models(&reg);
     }
+    if set == "profile" {
+        // Repeated escape updates at 128³ for a profiler.
+        let scene =
+            nimbus_illumination::light::bench::blob_scene(128, 6, 0.15, 7, glam::Vec3::new(-0.4, 0.5, 0.77))?;
+        let mut cache = nimbus_illumination::light::LightCache::new(reg.lights.create(model, &params)?);
+        for v in 0..40u64 {
+            cache.update(&scene, v + 1)?;
+        }
+        use nimbus_illumination::light::escape;
+        let t = std::time::Instant::now();
+        let mut c = None;
+        for _ in 0..10 {
+            c = Some(escape::coarse_scene(&scene, 2)?);
+        }
+        println!("coarse_scene {:.2} ms", t.elapsed().as_secs_f64() * 100.0);
+        let c = c.unwrap();
+        let mut dv = Vec::new();
+        let t = std::time::Instant::now();
+        for _ in 0..10 {
+            escape::axis_depths(&c, &mut dv)?;
+        }
+        println!("axis_depths coarse {:.2} ms", t.elapsed().as_secs_f64() * 100.0);
+        return Ok(());
+    }
     let (list, rs) = match set {
         "train" => (training(128)?, RefSettings { width: 64, spp: 512 }),
         "full" => {

@@ -200,21 +200,37 @@ pub fn coarse_scene(scene: &VolumeScene, f: usize) -> Result<VolumeScene> {
     })
 }
 
-/// The six axis depths at fine cell (i, j, k) from coarse channels `f` times coarser
-/// (trilinear between coarse cell centres, clamped at the edges).
-fn coarse_depths(depths: &[Vec<f32>], dc: Dims, f: usize, i: usize, j: usize, k: usize) -> [f32; 6] {
-    let at = |x: usize, n: usize| {
-        let c = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (n - 1) as f32);
-        let c0 = (c as usize).min(n.saturating_sub(2));
-        let c1 = (c0 + 1).min(n - 1);
-        (c0, c1, c - c0 as f32)
-    };
-    let ((i0, i1, fx), (j0, j1, fy), (k0, k1, fz)) = (at(i, dc.nx), at(j, dc.ny), at(k, dc.nz));
+/// Per fine index along one axis: the two coarse cells around it and the weight of the second
+/// (trilinear between coarse cell centres `f` fine cells apart, clamped at the edges).
+fn coarse_taps(fine: usize, coarse: usize, f: usize) -> Vec<(usize, usize, f32)> {
+    (0..fine)
+        .map(|x| {
+            let c = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (coarse - 1) as f32);
+            let c0 = (c as usize).min(coarse.saturating_sub(2));
+            let c1 = (c0 + 1).min(coarse - 1);
+            (c0, c1, c - c0 as f32)
+        })
+        .collect()
+}
+
+/// The six axis depths at a fine cell from coarse channels, given the cell's taps along x, y
+/// and z (see [`coarse_taps`]).
+#[inline(always)]
+fn coarse_depths(
+    depths: &[Vec<f32>],
+    dc: Dims,
+    tx: (usize, usize, f32),
+    ty: (usize, usize, f32),
+    tz: (usize, usize, f32),
+) -> [f32; 6] {
+    let ((i0, i1, fx), (j0, j1, fy), (k0, k1, fz)) = (tx, ty, tz);
+    let row = |j: usize, k: usize| dc.nx * (j + dc.ny * k);
+    let (r00, r10, r01, r11) = (row(j0, k0), row(j1, k0), row(j0, k1), row(j1, k1));
     let lerp = |a: f32, b: f32, t: f32| a + t * (b - a);
     std::array::from_fn(|a| {
-        let v = |i, j, k| depths[a][dc.index(i, j, k)];
-        let y0 = lerp(lerp(v(i0, j0, k0), v(i1, j0, k0), fx), lerp(v(i0, j1, k0), v(i1, j1, k0), fx), fy);
-        let y1 = lerp(lerp(v(i0, j0, k1), v(i1, j0, k1), fx), lerp(v(i0, j1, k1), v(i1, j1, k1), fx), fy);
+        let ch = &depths[a];
+        let y0 = lerp(lerp(ch[r00 + i0], ch[r00 + i1], fx), lerp(ch[r10 + i0], ch[r10 + i1], fx), fy);
+        let y1 = lerp(lerp(ch[r01 + i0], ch[r01 + i1], fx), lerp(ch[r11 + i0], ch[r11 + i1], fx), fy);
         lerp(y0, y1, fz)
     })
 }
@@ -276,10 +292,12 @@ impl LightModel for Escape {
         let bs = occ.brick;
         let slice = d.nx * d.ny;
         let depths = &*depths;
+        let (tx, ty, tz) =
+            (coarse_taps(d.nx, dc.nx, f), coarse_taps(d.ny, dc.ny, f), coarse_taps(d.nz, dc.nz, f));
         let cell = |i: usize, j: usize, k: usize, t: f32| -> (f32, f32) {
             let tau = -t.max(1e-30).ln();
             let axis = if f > 1 {
-                coarse_depths(depths, dc, f, i, j, k)
+                coarse_depths(depths, dc, tx[i], ty[j], tz[k])
             } else {
                 depths_at(depths, d.index(i, j, k))
             };
@@ -319,7 +337,7 @@ pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
             "escape",
             "multiple-scattering octaves (a c)^k T^(b^k) weighted by the escape probability 1 - mean e^(-s b^k tau) over the six axes, lobed part in the sun channel",
             vec![
-                ParamSpec::int("octaves", 6, 1, MAX_OCTAVES as i64, "number of octaves (1 = single scattering)"),
+                ParamSpec::int("octaves", 5, 1, MAX_OCTAVES as i64, "number of octaves (1 = single scattering)"),
                 ParamSpec::float("b", 0.32, ParamKind::float_open(0.0, 1.0), "extinction scale per octave (calibrated on training clouds)"),
                 ParamSpec::float("c", 0.92, ParamKind::float(0.0, 1.0), "contribution per octave, times the albedo (calibrated)"),
                 ParamSpec::float("s", 8.0, ParamKind::float(0.0, 100.0), "optical-depth scale of the escape probability (calibrated)"),

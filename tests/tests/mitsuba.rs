@@ -228,7 +228,7 @@ fn models_vs_mitsuba() {
     let reg = Registry::builtin();
     let (s, cam) = scene(96);
     for (light, params) in
-        [("single", vec![]), ("single", vec![("sky", "none")]), ("mfs", vec![]), ("octaves", vec![])]
+        [("single", vec![]), ("single", vec![("sky", "none")]), ("mfs", vec![]), ("octaves", vec![]), ("escape", vec![])]
     {
         let mut p = Params::new();
         for (k, v) in &params {

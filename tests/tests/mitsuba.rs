@@ -227,9 +227,13 @@ fn full_resolution_mitsuba_comparison() {
 fn models_vs_mitsuba() {
     let reg = Registry::builtin();
     let (s, cam) = scene(96);
-    for (light, params) in
-        [("single", vec![]), ("single", vec![("sky", "none")]), ("mfs", vec![]), ("octaves", vec![]), ("escape", vec![])]
-    {
+    for (light, params) in [
+        ("single", vec![]),
+        ("single", vec![("sky", "none")]),
+        ("mfs", vec![]),
+        ("octaves", vec![]),
+        ("escape", vec![]),
+    ] {
         let mut p = Params::new();
         for (k, v) in &params {
             p.insert(k, Value::Text(v.to_string()));

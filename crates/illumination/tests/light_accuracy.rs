@@ -229,3 +229,22 @@ fn escape_does_not_depend_on_thread_count() {
     m.compute_into(&scene, &mut v, Some(&other.occupancy)).unwrap();
     assert!(v == a);
 }
+
+#[test]
+fn tiny_and_flat_grids_give_finite_light() {
+    for (nx, ny, nz) in [(1, 1, 1), (1, 3, 2), (2, 1, 5), (7, 1, 1), (3, 4, 1)] {
+        let dims = Dims::new(nx, ny, nz, 4.0).unwrap();
+        let bbox = Bbox::new(Vec3::ZERO, Vec3::new(nx as f32, ny as f32, nz as f32) * 0.1).unwrap();
+        let grid = DensityGrid::from_data(dims, bbox, vec![1.0; dims.cells()]).unwrap();
+        let scene = scene_from(grid, 5.0, 0.98, Vec3::new(0.3, -0.2, 0.9));
+        for coarse in ["1", "2", "4"] {
+            let v = model("escape", &[("coarse", coarse)]).compute(&scene).unwrap();
+            for i in 0..dims.cells() {
+                assert!(
+                    v.sun[i].is_finite() && v.ms[i].is_finite() && v.ms[i] >= 0.0,
+                    "{dims} coarse {coarse}"
+                );
+            }
+        }
+    }
+}

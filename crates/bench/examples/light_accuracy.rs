@@ -37,6 +37,27 @@ fn training(width: u32) -> Result<Vec<BenchScene>> {
         let name = format!("train-{}-s{sigma}-{}", kind.name(), l.name());
         out.push(BenchScene::with_density(name, d, sigma, l, width));
     }
+    // Added after the first validation run: the procedural clouds are all noise-eroded
+    // clusters, so the set had no big smooth dense cloud. One ellipsoid, density 1 − d²,
+    // filling most of the box, lit from each side.
+    for l in [Lighting::Front, Lighting::Back] {
+        let bbox = nimbus_bench::procedural::bench_bbox(dims);
+        let mut data = vec![0.0f32; dims.cells()];
+        for k in 0..dims.nz {
+            for j in 0..dims.ny {
+                for i in 0..dims.nx {
+                    let q = glam::Vec3::new(
+                        (i as f32 + 0.5) / dims.nx as f32 - 0.5,
+                        (j as f32 + 0.5) / dims.ny as f32 - 0.5,
+                        (k as f32 + 0.5) / dims.nz as f32 - 0.45,
+                    ) / glam::Vec3::new(0.42, 0.36, 0.45);
+                    data[dims.index(i, j, k)] = (1.0 - q.length_squared()).max(0.0);
+                }
+            }
+        }
+        let d = nimbus_density::DensityGrid::from_data(dims, bbox, data)?;
+        out.push(BenchScene::with_density(format!("train-smooth-s16-{}", l.name()), d, 16.0, l, width));
+    }
     Ok(out)
 }
 
@@ -61,6 +82,30 @@ fn main() -> Result<()> {
     let reg = Registry::builtin();
     if set == "time" {
         return time_models(&reg);
+    }
+    if set == "profile" {
+        // Repeated escape updates at 128³ for a profiler.
+        let scene =
+            nimbus_illumination::light::bench::blob_scene(128, 6, 0.15, 7, glam::Vec3::new(-0.4, 0.5, 0.77))?;
+        let mut cache = nimbus_illumination::light::LightCache::new(reg.lights.create(model, &params)?);
+        for v in 0..40u64 {
+            cache.update(&scene, v + 1)?;
+        }
+        use nimbus_illumination::light::escape;
+        let t = std::time::Instant::now();
+        let mut c = None;
+        for _ in 0..10 {
+            c = Some(escape::coarse_scene(&scene, 2)?);
+        }
+        println!("coarse_scene {:.2} ms", t.elapsed().as_secs_f64() * 100.0);
+        let c = c.unwrap();
+        let mut dv = Vec::new();
+        let t = std::time::Instant::now();
+        for _ in 0..10 {
+            escape::axis_depths(&c, &mut dv)?;
+        }
+        println!("axis_depths coarse {:.2} ms", t.elapsed().as_secs_f64() * 100.0);
+        return Ok(());
     }
     let (list, rs) = match set {
         "train" => (training(128)?, RefSettings { width: 64, spp: 512 }),
@@ -158,6 +203,8 @@ fn time_models(reg: &Registry) -> Result<()> {
             }
             let mut cache = LightCache::new(reg.lights.create(name, &p)?);
             let mut times = Vec::new();
+            cache.update(&scene, 1000)?;
+            let cpu0 = cpu_seconds();
             for v in 0..9u64 {
                 let t0 = std::time::Instant::now();
                 cache.update(&scene, v + 1)?;
@@ -165,9 +212,23 @@ fn time_models(reg: &Registry) -> Result<()> {
                     times.push(t0.elapsed().as_secs_f64() * 1e3);
                 }
             }
+            let cpu = (cpu_seconds() - cpu0) * 1e3 / 9.0;
             times.sort_by(f64::total_cmp);
-            println!("{n:>4}³ {name:<8} {:<14} median {:8.2} ms", format!("{kv:?}"), times[times.len() / 2]);
+            println!(
+                "{n:>4}³ {name:<8} {:<34} median {:8.2} ms wall, {cpu:8.2} ms CPU (both threads)",
+                format!("{kv:?}"),
+                times[times.len() / 2]
+            );
         }
     }
     Ok(())
+}
+
+/// User + system CPU seconds of this process (from /proc/self/stat, 100 ticks per second).
+fn cpu_seconds() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let rest = s.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (tick(11) + tick(12)) / 100.0
 }

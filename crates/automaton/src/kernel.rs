@@ -767,14 +767,16 @@ pub fn step_in_place(
             let off = (kk - k0) * plane;
             let sh = shift.get(kk).copied().unwrap_or((0, 0));
             if sh == (0, 0) {
-                for (v, p) in planes.iter_mut().enumerate() {
-                    p[off..off + plane].copy_from_slice(&slot[v * plane..(v + 1) * plane]);
+                // hum, cld and the countdown were written in place; act and ext waited here.
+                for v in [1, 3] {
+                    planes[v][off..off + plane].copy_from_slice(&slot[v * plane..(v + 1) * plane]);
                 }
             } else {
                 advect(d, sh, slot, planes, off, nvar);
             }
         };
         for k in k0..k1 {
+            let moved = shift.get(k).is_some_and(|s| *s != (0, 0));
             {
                 let own = |v: usize, kk: usize| -> &[u64] {
                     if (k0..k1).contains(&kk) {
@@ -792,10 +794,31 @@ pub fn step_in_place(
                 if !c.ext.is_empty() {
                     stencil_fused(c.simd, d, wpr, &|kk| own(3, kk), &c.ext, k, &mut sc.fe, &sc.edges);
                 }
-                let srcs: Vec<&[u64]> = (0..nvar).map(|v| own(v, k)).collect();
+                if moved {
+                    // The whole layer waits in the ring: the wind moves it on write-back.
+                    let srcs: Vec<&[u64]> = (0..nvar).map(|v| own(v, k)).collect();
+                    let slot = (k % slots) * nvar * plane;
+                    let mut outv: Vec<&mut [u64]> =
+                        ring[slot..slot + nvar * plane].chunks_mut(plane).collect();
+                    combine(c, &srcs, (&sc.fa, &sc.fe), forcing, k, k * plane, &mut outv);
+                }
+            }
+            if !moved {
+                // hum, cld and the countdown are read only by this layer: update them in place;
+                // act and ext go to the ring until no later layer reads their old values.
+                let r = (k - k0) * plane..(k - k0 + 1) * plane;
                 let slot = (k % slots) * nvar * plane;
-                let mut outv: Vec<&mut [u64]> = ring[slot..slot + nvar * plane].chunks_mut(plane).collect();
-                combine(c, &srcs, (&sc.fa, &sc.fe), forcing, k, k * plane, &mut outv);
+                let mut parts: Vec<&mut [u64]> = ring[slot..slot + nvar * plane].chunks_mut(plane).collect();
+                let [_, oa, _, oe, ..] = &mut parts[..] else { unreachable!("at least four planes") };
+                let [ph, pa, pc, pe, pt @ ..] = &mut planes[..] else { unreachable!("at least four planes") };
+                let (h, a, cl, e) = (&mut ph[r.clone()], &pa[r.clone()], &mut pc[r.clone()], &pe[r.clone()]);
+                let mut ts: Vec<&mut [u64]> = pt.iter_mut().map(|p| &mut p[r.clone()]).collect();
+                rules_in_place(c, [h, cl], [a, e], &mut ts, (&sc.fa, &sc.fe), [oa, oe]);
+                if let Some(fc) = forcing {
+                    let mut o: Vec<&mut [u64]> = vec![h, oa, cl, oe];
+                    o.extend(ts);
+                    apply_forcing(fc, k, k * plane, c.tb, &mut o);
+                }
             }
             if k >= k0 + lag {
                 write_back(k - lag, &mut planes, &ring);
@@ -809,6 +832,89 @@ pub fn step_in_place(
         slabs.into_iter().for_each(job);
     } else {
         slabs.into_par_iter().for_each(job);
+    }
+}
+
+/// [`rules`] with hum, cld and the countdown `t` updated in place and the new act, ext written to
+/// `o`; `a`, `e` are the layer's old act and ext. Same maths as [`rules_plain`] and
+/// [`rules_countdown`] (each word is read before it is written).
+fn rules_in_place(
+    c: &Compiled,
+    hc: [&mut [u64]; 2],
+    ae: [&[u64]; 2],
+    t: &mut [&mut [u64]],
+    f: (&[u64], &[u64]),
+    o: [&mut [u64]; 2],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if c.simd == Simd::Avx2 {
+        // SAFETY: Simd::Avx2 is only chosen when the CPU reports AVX2 (Simd::detect).
+        return unsafe { rules_in_place_avx2(c.spec.t_ext, hc, ae, t, f, o) };
+    }
+    rules_in_place_body(c.spec.t_ext, hc, ae, t, f, o)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn rules_in_place_avx2(
+    t_ext: u32,
+    hc: [&mut [u64]; 2],
+    ae: [&[u64]; 2],
+    t: &mut [&mut [u64]],
+    f: (&[u64], &[u64]),
+    o: [&mut [u64]; 2],
+) {
+    rules_in_place_body(t_ext, hc, ae, t, f, o)
+}
+
+#[inline(always)]
+fn rules_in_place_body(
+    t_ext: u32,
+    [h, cl]: [&mut [u64]; 2],
+    [a, e]: [&[u64]; 2],
+    t: &mut [&mut [u64]],
+    (fa, fe): (&[u64], &[u64]),
+    [oa, oe]: [&mut [u64]; 2],
+) {
+    let n = fa.len();
+    let (h, cl, a, e, fe, oa, oe) =
+        (&mut h[..n], &mut cl[..n], &a[..n], &e[..n], &fe[..n], &mut oa[..n], &mut oe[..n]);
+    if t.is_empty() {
+        for i in 0..n {
+            let (hw, aw, cw, ew) = (h[i], a[i], cl[i], e[i]);
+            h[i] = hw & !aw;
+            oa[i] = !aw & hw & fa[i];
+            cl[i] = (cw | aw) & !ew;
+            oe[i] = !ew & cw & fe[i];
+        }
+        return;
+    }
+    let tconst = t_ext - 1;
+    let tb = t.len();
+    for i in 0..n {
+        let (hw, aw, cw, ew) = (h[i], a[i], cl[i], e[i]);
+        let mut nz = 0;
+        let mut high = 0;
+        for (b, tp) in t.iter().enumerate() {
+            nz |= tp[i];
+            if b > 0 {
+                high |= tp[i];
+            }
+        }
+        let kill = t[0][i] & !high;
+        let c1 = (cw | aw) & !kill;
+        let mut borrow = nz;
+        for b in 0..tb {
+            let tw = t[b][i];
+            let dec = tw ^ borrow;
+            borrow &= !tw;
+            let set = if (tconst >> b) & 1 == 1 { ew } else { 0 };
+            t[b][i] = (set | (!ew & dec)) & c1;
+        }
+        h[i] = hw & !aw;
+        oa[i] = !aw & hw & fa[i];
+        cl[i] = c1;
+        oe[i] = !ew & cw & fe[i] & !nz;
     }
 }
 

@@ -1,12 +1,14 @@
 //! The word-parallel step: 64 cells per word along x, one z layer at a time.
 //!
-//! Per layer, f_act and f_ext are ORed into two scratch planes term group by term group (a group
-//! is one source row offset (dy, dz) with its x shifts): a group with only dx = 0 is one flat,
-//! vectorisable OR over the layer's contiguous rows; x shifts take the carry bits of the adjacent
-//! word. Out-of-grid terms are skipped once per layer/row (paper §2.3) or wrapped (periodic).
-//! Then one pass per word combines eqs. 1–3, 7, 8 with the T_ext countdown, applies the
-//! stochastic masks where a field is non-zero and writes the result, shifted by the layer's wind
-//! if it moves this step. Threads take whole z slabs.
+//! Per layer, f_act and f_ext are ORed into two scratch planes. With the removed boundary and
+//! |dx| < 64 ([`stencil_fused`]) every neighbour term is ORed into register accumulators block by
+//! block (AVX2 intrinsics where the CPU has them); otherwise term group by term group (a group is
+//! one source row offset (dy, dz) with its x shifts), wrapping for the periodic boundary. Then
+//! one pass per word combines eqs. 1–3, 7, 8 with the T_ext countdown, the stochastic masks are
+//! applied where a field is non-zero, and the layer is shifted by its wind if it moves this
+//! step. Threads take whole z slabs. [`step`] writes a second state; [`step_in_place`] (what
+//! [`crate::Automaton`] uses for the paper's rules) updates one state in place. Both give the
+//! same bits on any thread count and instruction set.
 
 use crate::forcing::{bernoulli, ExtMode, Fields};
 use crate::rule::{Boundary, RuleSpec};

@@ -1,7 +1,7 @@
 //! The word-parallel step: 64 cells per word along x, one z layer at a time.
 //!
 //! Per layer, f_act and f_ext are ORed into two scratch planes. With the removed boundary and
-//! |dx| < 64 ([`stencil_fused`]) every neighbour term is ORed into register accumulators block by
+//! |dx| < 64 every neighbour term is ORed into register accumulators block by
 //! block (AVX2 intrinsics where the CPU has them); otherwise term group by term group (a group is
 //! one source row offset (dy, dz) with its x shifts), wrapping for the periodic boundary. Then
 //! one pass per word combines eqs. 1–3, 7, 8 with the T_ext countdown, the stochastic masks are
@@ -699,7 +699,7 @@ fn dz_range(c: &Compiled) -> (i32, i32) {
 }
 
 /// Whether [`step_in_place`] runs this rule in place (removed boundary, |dx| < 64, a z reach
-/// of at most [`MAX_DZ_SPAN`] layers); other rules take the double-buffered [`step`].
+/// of at most 8 layers, `MAX_DZ_SPAN`); other rules take the double-buffered [`step`].
 pub fn can_step_in_place(c: &Compiled) -> bool {
     let (lo, hi) = dz_range(c);
     c.spec.boundary == Boundary::Removed

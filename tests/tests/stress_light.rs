@@ -107,14 +107,29 @@ fn p_max(s: &VolumeScene) -> f32 {
     (0..=200).map(|i| s.phase.eval(-1.0 + i as f32 / 100.0)).fold(0.0f32, f32::max)
 }
 
-fn check_light(l: &LightVolume, s: &VolumeScene, what: &str) -> (f32, f32, f32) {
+/// Largest value the `sun` channel of light model `name` (default parameters) may take: the
+/// transmittance (≤ 1) for every model but `escape`, whose sun channel also carries the lobed
+/// parts of its octaves, Σ_k (a·c·d)^k·T^(b^k)·E_k^p ≤ 1/(1 − a·c·d) — the geometric series of
+/// its octave weights, reached only where nothing attenuates and every octave escapes.
+fn sun_cap(reg: &Registry, name: &str, albedo: f32) -> f32 {
+    if name != "escape" {
+        return 1.0;
+    }
+    let r = reg.lights.find(name).unwrap().info.resolve(&Params::new()).unwrap();
+    1.0 / (1.0 - albedo * r.f32("c") * r.f32("d"))
+}
+
+fn check_light(l: &LightVolume, s: &VolumeScene, sun_cap: f32, what: &str) -> (f32, f32, f32) {
     let cells = s.density.dims.cells();
     assert_eq!(l.sun.len(), cells, "{what}: sun buffer");
     assert!(l.ms.is_empty() || l.ms.len() == cells, "{what}: ms buffer");
     assert!(l.sky.is_empty() || l.sky.len() == cells, "{what}: sky buffer");
     let mut m = (0.0f32, 0.0f32, 0.0f32);
     for (i, &v) in l.sun.iter().enumerate() {
-        assert!(v.is_finite() && (0.0..=1.0 + 1e-5).contains(&v), "{what}: sun[{i}] = {v}");
+        assert!(
+            v.is_finite() && (0.0..=sun_cap * (1.0 + 1e-5)).contains(&v),
+            "{what}: sun[{i}] = {v} > {sun_cap}"
+        );
         m.0 = m.0.max(v);
     }
     for (i, &v) in l.ms.iter().enumerate() {
@@ -144,7 +159,8 @@ fn light_models_and_path_tracer_stay_finite_and_create_no_energy() {
         for name in reg.lights.names() {
             let model = reg.lights.create(name, &Params::new()).unwrap();
             let lv = model.compute(&scene).unwrap_or_else(|err| panic!("{name} {what}: {err}"));
-            let (sun_max, ms_max, sky_max) = check_light(&lv, &scene, &format!("{name} {what}"));
+            let (sun_max, ms_max, sky_max) =
+                check_light(&lv, &scene, sun_cap(&reg, name, a), &format!("{name} {what}"));
             let img = raster.render(&RenderInput::new(&scene, Some(&lv), &cam)).unwrap();
             let src = a * (e * (pm * sun_max + ms_max) + l_sky * sky_max);
             for (i, p) in img.data.iter().enumerate() {

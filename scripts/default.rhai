@@ -1,8 +1,8 @@
 // The default scene (`nimbus` with no arguments, or `nimbus render` without a script): a
-// cumulus with a turret, grown by the paper's automaton (eq. 6) and lit by the `octaves`
-// multiple-scattering model, which is much closer to the reference path tracer than Harris's
-// forward scattering (`mfs`, used by the paper-reproduction scripts): about 12 % against 65 %
-// block error on the Mitsuba check.
+// cumulus with a turret, grown by the paper's automaton (eq. 6) and lit by the `escape`
+// multiple-scattering model (the default), which is much closer to the reference path tracer
+// than Harris's forward scattering (`mfs`, used by the paper-reproduction scripts): about 9 %
+// against 70 % error on the Mitsuba check.
 import "lib/weather" as weather;
 import "lib/looks" as looks;
 
@@ -19,7 +19,7 @@ weather::cumulus([0.12, 0.05, 0.5], [0.28, 0.25, 0.18], 0.8);
 
 kernel("gaussian", #{ radius: 1, sigma: 0.7 });
 phase("fan2014", #{ g: 0.3 });
-light("octaves");
+light("escape");
 medium(#{ sigma_t: 40.0, albedo: 0.98 });
 looks::daylight();
 

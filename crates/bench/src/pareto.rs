@@ -462,9 +462,7 @@ fn summary_row(
             && o.config.light.as_deref() == Some(nimbus_scene::DEFAULT_LIGHT)
             && o.config.knob.is_empty()
             && o.config.light_params.0.is_empty()
-            && o.config.phase.as_ref().is_some_and(|(n, p)| {
-                n == nimbus_scene::DEFAULT_PHASE && p.0.get("g") == Some(&Value::Float(0.3))
-            })
+            && o.config.phase.is_none()
     };
     let mut r = vec![Cell::text(&scene.name), Cell::Num(noise * 100.0, 2)];
     match outcomes.iter().find(|o| is_default(o)) {
@@ -637,7 +635,11 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
         report.add(table);
         summary.push(summary_row(scene, noise, &outcomes, &verdict));
     }
-    summary.note("default = the scene defaults: raster renderer, default preset, mfs light, fan2014 phase g = 0.3 (the paper's method)");
+    summary.note(format!(
+        "default = the defaults of a scene script: {} renderer, default preset, {} light model, with the scene's own medium (its phase function is part of the cloud, not of the preset); the paper's method (mfs + eq. 12) is listed apart",
+        nimbus_scene::DEFAULT_RENDERER,
+        nimbus_scene::DEFAULT_LIGHT
+    ));
     summary.note(
         "noise = the reference's own relative standard error over the cloud: RMSE below it is not resolved",
     );

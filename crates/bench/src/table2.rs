@@ -11,6 +11,11 @@ use crate::table::{check_cells, check_columns, Cell, Goal, Table};
 use crate::timing::fps;
 use nimbus_core::{Dims, Result};
 
+/// The light model Table 2 times unless told otherwise: the paper's own (Harris's multiple
+/// forward scattering), so the fps compare like with like; `--light escape` times nimbus's
+/// default, more accurate model.
+pub const PAPER_LIGHT: &str = "mfs";
+
 /// The paper's Table 2 (fps on an i5-2380P, 2 cores), rows in [`crate::scenes::TABLE2_GRIDS`]
 /// order, columns single / common / large.
 pub const PAPER_FPS: [[f64; 3]; 5] = [
@@ -204,7 +209,7 @@ impl ScenesPlan {
             frames,
             light_reps: if opts.quick { 2 } else { 4 },
             width: 512,
-            light: opts.light.clone().unwrap_or_else(|| nimbus_scene::DEFAULT_LIGHT.to_string()),
+            light: opts.light.clone().unwrap_or_else(|| PAPER_LIGHT.to_string()),
             light_params: opts.light_params.clone(),
         }
     }
@@ -385,9 +390,18 @@ pub fn run(opts: &crate::BenchOptions) -> Result<()> {
     table.note("light once per automaton step, frames blend the two steps' lit volumes: the scene pipeline's default (relight(\"auto\") with a fixed sun); relight(\"frame\") lights every frame's blended density instead");
     let lp: Vec<String> = plan.light_params.0.iter().map(|(k, v)| format!("{k}={v}")).collect();
     table.note(format!(
-        "light model: {} {}",
+        "light model: {} {}{}",
         plan.light,
-        if lp.is_empty() { "(defaults)".to_string() } else { lp.join(" ") }
+        if lp.is_empty() { "(defaults)".to_string() } else { lp.join(" ") },
+        if plan.light == PAPER_LIGHT {
+            format!(
+                " - the paper's method, like for like with its fps; scenes default to the more accurate {} (--light {})",
+                nimbus_scene::DEFAULT_LIGHT,
+                nimbus_scene::DEFAULT_LIGHT
+            )
+        } else {
+            String::new()
+        }
     ));
     table.note(format!(
         "automaton rate {} steps/s at {} fps (the scene defaults); medians of {} steps and {} frames after {} warm-up steps",

@@ -19,5 +19,7 @@ pub const BYTES_PER_CELL: f64 = 42.0;
 pub const DEFAULT_RULE: &str = "fan2014";
 pub const DEFAULT_KERNEL: &str = "gaussian";
 pub const DEFAULT_PHASE: &str = "fan2014";
-pub const DEFAULT_LIGHT: &str = "mfs";
+/// `escape` (octaves weighted by the local escape probability): within about 10 % of full
+/// multiple scattering on the benchmark scenes, where the paper's `mfs` is 23–69 % too dark.
+pub const DEFAULT_LIGHT: &str = "escape";
 pub const DEFAULT_RENDERER: &str = "raster";

@@ -19,7 +19,7 @@ background_extinction(0.002);           // erode stray cells far from the source
 
 kernel("gaussian", #{ radius: 2, sigma: 1.2 });
 phase("fan2014", #{ g: 0.3 });
-light(param("light_model", "octaves"));    // --set light_model=mfs for the paper's Harris forward scattering
+light(param("light_model", "escape"));     // --set light_model=mfs for the paper's Harris forward scattering
 medium(#{ sigma_t: 35.0, albedo: 0.98 });
 looks::daylight();
 

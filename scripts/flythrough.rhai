@@ -14,7 +14,7 @@ weather::cumulus([0.0, 0.0, 0.35], [0.5, 0.45, 0.22]);
 
 kernel("gaussian", #{ radius: 2, sigma: 1.2 });
 phase("fan2014", #{ g: 0.3 });
-light(param("light_model", "octaves"));    // --set light_model=mfs for the paper's Harris forward scattering
+light(param("light_model", "escape"));     // --set light_model=mfs for the paper's Harris forward scattering
 medium(#{ sigma_t: 30.0, albedo: 0.98 });
 looks::daylight();
 

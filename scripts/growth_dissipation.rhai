@@ -16,7 +16,7 @@ weather::grow_then_fade([0.0, 0.0, 0.35], [0.5, 0.42, 0.22], 6.0, 12.0);
 kernel("gaussian", #{ radius: 2, sigma: 1.2 });
 blend(true);
 phase("fan2014", #{ g: 0.3 });
-light(param("light_model", "octaves"));    // --set light_model=mfs for the paper's Harris forward scattering
+light(param("light_model", "escape"));     // --set light_model=mfs for the paper's Harris forward scattering
 medium(#{ sigma_t: 40.0, albedo: 0.98 });
 looks::daylight();
 

@@ -16,7 +16,7 @@ background_extinction(0.002);
 
 kernel("gaussian", #{ radius: 2, sigma: 1.0 });
 phase("fan2014", #{ g: 0.3 });
-light(param("light_model", "octaves"));    // --set light_model=mfs for the paper's Harris forward scattering
+light(param("light_model", "escape"));     // --set light_model=mfs for the paper's Harris forward scattering
 medium(#{ sigma_t: 25.0, albedo: 0.98 });
 
 // The camera looks along +y, so image left is −x: the sun is up and to the left (Fig. 11).

@@ -9,7 +9,7 @@
 //
 // With renderer=path, light_model=single selects the path tracer's single-scattering mode and
 // light_model=full (the default) full multiple scattering. With raster or march, light_model
-// names the light model (full = the best multiple-scattering approximation, octaves).
+// names the light model (full = the best multiple-scattering approximation, escape).
 
 let volume = param("volume", "data/cumulus_40x40x32.vol");
 let sigma_t = param("sigma_t", 18.0);
@@ -53,7 +53,7 @@ if renderer_name == "path" {
     }
     renderer("path", #{ spp: spp, mode: light_model });
 } else {
-    light(if light_model == "full" { "octaves" } else { light_model });
+    light(if light_model == "full" { "escape" } else { light_model });
     renderer(renderer_name);
 }
 output(out);

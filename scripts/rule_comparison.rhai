@@ -19,7 +19,7 @@ activation_source(#{ center: [0.0, 0.0, 0.12], radii: [0.4, 0.35, 0.08], strengt
 
 kernel("gaussian", #{ radius: 2, sigma: 1.2 });
 phase("fan2014", #{ g: 0.3 });
-light(param("light_model", "octaves"));    // --set light_model=mfs for the paper's Harris forward scattering
+light(param("light_model", "escape"));     // --set light_model=mfs for the paper's Harris forward scattering
 medium(#{ sigma_t: 40.0, albedo: 0.98 });
 looks::daylight();
 camera(#{ origin: [0.0, -3.2, 0.9], target: [0.0, 0.0, 0.4], fov: 36.0 });

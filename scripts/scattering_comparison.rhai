@@ -1,11 +1,11 @@
 // Single vs multiple forward scattering (paper Fig. 10): the same cloud lit by single
 // scattering (Dobashi 2000), Harris's multiple forward scattering with the improved phase
-// function, and a multiple-scattering approximation beyond the paper (octaves), side by side.
+// function, and a multiple-scattering approximation beyond the paper (escape), side by side.
 import "lib/weather" as weather;
 import "lib/looks" as looks;
 
 let model = param("light", "mfs");
-compare("light", ["single", "mfs", "octaves"]);
+compare("light", ["single", "mfs", "escape"]);
 
 grid(128, 128, 64);
 bbox(-1.0, -1.0, 0.0, 1.0, 1.0, 1.0);

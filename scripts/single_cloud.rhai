@@ -19,7 +19,7 @@ weather::cumulus([0.12, 0.05, 0.5], [0.28, 0.25, 0.18], 0.8);   // a turret on t
 
 kernel("gaussian", #{ radius: 2, sigma: 1.2 });
 phase("fan2014", #{ g: 0.3 });          // the paper's improved phase function (eq. 12)
-light(param("light_model", "octaves"));    // --set light_model=mfs for the paper's Harris forward scattering
+light(param("light_model", "escape"));     // --set light_model=mfs for the paper's Harris forward scattering
 medium(#{ sigma_t: 40.0, albedo: 0.98 });
 looks::daylight();
 

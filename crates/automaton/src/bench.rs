@@ -57,32 +57,11 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// CPU time of this process's live threads so far, in seconds: the nanosecond run times of
-/// /proc/self/task/*/schedstat, else the 10 ms ticks of /proc/self/stat; None off Linux. On a
+/// CPU time of this process so far, in seconds ([`nimbus_core::cputime`]); None off Linux. On a
 /// shared machine wall time includes time the scheduler gave to other processes; CPU time does
 /// not.
 pub fn cpu_seconds() -> Option<f64> {
-    schedstat_seconds().or_else(tick_seconds)
-}
-
-/// Sum of the first field (time on a CPU, ns) of every thread's schedstat.
-fn schedstat_seconds() -> Option<f64> {
-    let mut ns = 0u64;
-    for t in std::fs::read_dir("/proc/self/task").ok()? {
-        let s = std::fs::read_to_string(t.ok()?.path().join("schedstat")).ok()?;
-        ns += s.split_whitespace().next()?.parse::<u64>().ok()?;
-    }
-    Some(ns as f64 * 1e-9)
-}
-
-/// User + system time from /proc/self/stat (10 ms ticks).
-fn tick_seconds() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // Fields after the ")" closing the command name: state is field 3, utime 14, stime 15.
-    let rest = &s[s.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
-    Some(ticks as f64 / 100.0)
+    nimbus_core::cputime::process_cpu_seconds()
 }
 
 /// Median (wall, CPU) seconds per packed step over `batches` batches of about `batch_s` s each.
@@ -316,7 +295,7 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
     w(
         out,
         "ms/step is the median wall time; cpu ms = mean CPU time of all threads per step over all batches \
-         (schedstat, ns), which excludes time the scheduler gave other processes. speedup target: >= 200x the reference; '~' = reference \
+         (CLOCK_PROCESS_CPUTIME_ID, ns), which excludes time the scheduler gave other processes. speedup target: >= 200x the reference; '~' = reference \
          per-cell cost measured at a smaller grid"
             .into(),
     )?;

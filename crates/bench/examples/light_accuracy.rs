@@ -224,11 +224,7 @@ fn time_models(reg: &Registry) -> Result<()> {
     Ok(())
 }
 
-/// User + system CPU seconds of this process (from /proc/self/stat, 100 ticks per second).
+/// CPU seconds of this process ([`nimbus_core::cputime`]).
 fn cpu_seconds() -> f64 {
-    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    let rest = s.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    (tick(11) + tick(12)) / 100.0
+    nimbus_core::cputime::process_cpu_seconds().unwrap_or(0.0)
 }

@@ -45,11 +45,5 @@ fn main() -> nimbus_core::Result<()> {
 
 /// CPU time of the process in ns, summed over threads.
 fn cpu_ns() -> u64 {
-    std::fs::read_dir("/proc/self/task")
-        .map(|d| {
-            d.filter_map(|e| std::fs::read_to_string(e.ok()?.path().join("schedstat")).ok())
-                .filter_map(|t| t.split_whitespace().next()?.parse::<u64>().ok())
-                .sum()
-        })
-        .unwrap_or(0)
+    nimbus_core::cputime::process_cpu_seconds().map_or(0, |s| (s * 1e9) as u64)
 }

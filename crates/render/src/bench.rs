@@ -211,14 +211,9 @@ pub fn rel_rmse(img: &Image, reference: &Image) -> f64 {
     }
 }
 
-/// CPU time of the whole process in ns (sum over its threads, Linux `schedstat`), or `None`.
+/// CPU time of the whole process in ns ([`nimbus_core::cputime`]), or `None`.
 fn cpu_ns() -> Option<u64> {
-    let mut sum = 0;
-    for e in std::fs::read_dir("/proc/self/task").ok()? {
-        let text = std::fs::read_to_string(e.ok()?.path().join("schedstat")).ok()?;
-        sum += text.split_whitespace().next()?.parse::<u64>().ok()?;
-    }
-    Some(sum)
+    nimbus_core::cputime::process_cpu_seconds().map(|s| (s * 1e9) as u64)
 }
 
 /// Wall-clock median (ms) of `frames` runs after one warm-up, and the mean CPU ms per run summed

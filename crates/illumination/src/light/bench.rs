@@ -91,28 +91,11 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// CPU time of every thread of this process so far, in ms (`CLOCK_PROCESS_CPUTIME_ID`; 0 where
+/// CPU time of every thread of this process so far, in ms ([`nimbus_core::cputime`]; 0 where
 /// unavailable). On a shared machine this, unlike wall time, does not count time the threads
 /// spent descheduled.
 pub fn process_cpu_ms() -> f64 {
-    #[cfg(target_os = "linux")]
-    {
-        #[repr(C)]
-        struct Timespec {
-            sec: i64,
-            nsec: i64,
-        }
-        extern "C" {
-            fn clock_gettime(clock: i32, tp: *mut Timespec) -> i32;
-        }
-        const CLOCK_PROCESS_CPUTIME_ID: i32 = 2;
-        let mut t = Timespec { sec: 0, nsec: 0 };
-        // SAFETY: a valid pointer to a timespec-shaped struct (64-bit Linux layout).
-        if unsafe { clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &mut t) } == 0 {
-            return t.sec as f64 * 1e3 + t.nsec as f64 * 1e-6;
-        }
-    }
-    0.0
+    nimbus_core::cputime::process_cpu_seconds().map_or(0.0, |s| s * 1e3)
 }
 
 /// Median wall and CPU milliseconds of `f`, with fewer repetitions for slow work.

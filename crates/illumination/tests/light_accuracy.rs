@@ -248,3 +248,110 @@ fn tiny_and_flat_grids_give_finite_light() {
         }
     }
 }
+
+/// The per-cell octave pass exactly as first written (one cell at a time, scalar): the six
+/// axis depths (coarse ones interpolated trilinearly, x, then y, then z), then per octave k
+/// e = T^(b^k)·E_k^p with E_k = 1 − (1/6)·Σ_axes e^(−rate_k·τ), summed into sun and ms.
+fn naive_escape_light(scene: &VolumeScene, kv: &[(&str, &str)], coarse: usize) -> (Vec<f32>, Vec<f32>) {
+    use light::sweep::{flush, transmittance};
+    let get = |k: &str, dflt: f32| kv.iter().find(|(n, _)| *n == k).map_or(dflt, |(_, v)| v.parse().unwrap());
+    let (octaves, b, c, s, eb, dl, p) = (
+        get("octaves", 5.0) as i32,
+        get("b", 0.32),
+        get("c", 0.92),
+        get("s", 8.0),
+        get("eb", 0.31),
+        get("d", 0.41),
+        get("p", 2.0),
+    );
+    let mut kv1: Vec<(&str, &str)> = kv.iter().filter(|(k, _)| *k != "octaves").copied().collect();
+    kv1.push(("octaves", "1"));
+    let base = model("escape", &kv1).compute(scene).unwrap();
+    let (mut sun, mut ms) = (base.sun.clone(), vec![0.0f32; base.sun.len()]);
+    let d = scene.density.dims;
+    let (c_scene, f) =
+        if coarse > 1 { (escape::coarse_scene(scene, coarse).unwrap(), coarse) } else { (scene.clone(), 1) };
+    let dc = c_scene.density.dims;
+    let mut depths = Vec::new();
+    escape::axis_depths(&c_scene, &mut depths).unwrap();
+    let tap = |x: usize, n: usize| {
+        let cc = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (n - 1) as f32);
+        let c0 = (cc as usize).min(n.saturating_sub(2));
+        (c0, (c0 + 1).min(n - 1), cc - c0 as f32)
+    };
+    let lerp = |a: f32, b: f32, t: f32| a + t * (b - a);
+    let a = scene.medium.albedo;
+    light::for_each_occupied(scene, |n| {
+        let (i, j, k) = (n % d.nx, (n / d.nx) % d.ny, n / (d.nx * d.ny));
+        let axis: Vec<f32> = (0..6)
+            .map(|ch| {
+                let v = &depths[ch];
+                if f == 1 {
+                    return v[n];
+                }
+                let ((i0, i1, fx), (j0, j1, fy), (k0, k1, fz)) =
+                    (tap(i, dc.nx), tap(j, dc.ny), tap(k, dc.nz));
+                let at = |i: usize, j: usize, k: usize| v[dc.index(i, j, k)];
+                let y0 = lerp(
+                    lerp(at(i0, j0, k0), at(i1, j0, k0), fx),
+                    lerp(at(i0, j1, k0), at(i1, j1, k0), fx),
+                    fy,
+                );
+                let y1 = lerp(
+                    lerp(at(i0, j0, k1), at(i1, j0, k1), fx),
+                    lerp(at(i0, j1, k1), at(i1, j1, k1), fx),
+                    fy,
+                );
+                lerp(y0, y1, fz)
+            })
+            .collect();
+        let t = sun[n];
+        let tau = -t.max(1e-30).ln();
+        let (mut lobe, mut iso) = (0.0f32, 0.0f32);
+        for o in 1..octaves.min(escape::MAX_OCTAVES as i32) {
+            let w = (a * c).powi(o);
+            let (wl, wi, r) = (w * dl.powi(o), w * (1.0 - dl.powi(o)) / (4.0 * PI), b.powi(o));
+            let rate = s * eb.powi(o);
+            let mut v = 0.0;
+            for x in &axis {
+                v += transmittance(rate * x);
+            }
+            let esc: f32 = (1.0 - v / 6.0).clamp(0.0, 1.0);
+            let pe = if p == 1.0 {
+                esc
+            } else if p == 2.0 {
+                esc * esc
+            } else if p == 3.0 {
+                esc * esc * esc
+            } else if esc > 0.0 {
+                esc.powf(p)
+            } else {
+                0.0
+            };
+            let e = transmittance(r * tau) * pe;
+            lobe += wl * e;
+            iso += wi * e;
+        }
+        (sun[n], ms[n]) = (flush(t + lobe), flush(iso));
+    });
+    (sun, ms)
+}
+
+#[test]
+fn the_octave_pass_is_bit_identical_to_the_scalar_formula() {
+    let cases: [(u64, &[(&str, &str)]); 5] = [
+        (31, &[]),
+        (32, &[("coarse", "1")]),
+        (33, &[("coarse", "3"), ("p", "1.0")]),
+        (34, &[("p", "2.7"), ("octaves", "8"), ("eb", "0.5")]),
+        (35, &[("p", "3.0"), ("coarse", "4"), ("octaves", "3")]),
+    ];
+    for (seed, kv) in cases {
+        let dims = Dims::new(30 + seed as usize % 3, 26, 23, 4.0).unwrap();
+        let scene = blobs(seed, dims, 14.0, Vec3::new(-0.4, 0.5, 0.77));
+        let coarse = kv.iter().find(|(k, _)| *k == "coarse").map_or(2, |(_, v)| v.parse().unwrap());
+        let got = model("escape", kv).compute(&scene).unwrap();
+        let (sun, ms) = naive_escape_light(&scene, kv, coarse);
+        assert!(got.sun == sun && got.ms == ms, "seed {seed} {kv:?}: not bit-identical");
+    }
+}

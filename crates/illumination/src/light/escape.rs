@@ -249,6 +249,143 @@ pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f3
     Ok(())
 }
 
+/// Runs `[i0, i1)` of row (j, k) covered by occupied bricks, adjacent bricks merged: the cells
+/// the per-cell pass computes (the others keep the sun pass's values, and `ms` zero).
+fn occupied_runs(occ: &Occupancy, d: Dims, j: usize, k: usize) -> Vec<(usize, usize)> {
+    let bs = occ.brick;
+    let mut runs: Vec<(usize, usize)> = Vec::new();
+    for bi in 0..occ.bdims.nx {
+        if occ.max[occ.bdims.index(bi, j / bs, k / bs)] == 0.0 {
+            continue;
+        }
+        let (a, b) = (bi * bs, ((bi + 1) * bs).min(d.nx));
+        match runs.last_mut() {
+            Some(r) if r.1 == a => r.1 = b,
+            _ => runs.push((a, b)),
+        }
+    }
+    runs
+}
+
+/// Per-row buffers of the per-cell pass: the six axis depths and the sun optical depth of
+/// each cell of a run, and the octave sums. Row-wise (structure of arrays) so the octave loops
+/// are element-wise and vectorise; every cell gets exactly the scalar arithmetic.
+struct RowScratch {
+    axis: [Vec<f32>; 6],
+    tau_sun: Vec<f32>,
+    lobe: Vec<f32>,
+    iso: Vec<f32>,
+}
+
+impl RowScratch {
+    fn new(n: usize) -> RowScratch {
+        RowScratch {
+            axis: std::array::from_fn(|_| vec![0.0; n]),
+            tau_sun: vec![0.0; n],
+            lobe: vec![0.0; n],
+            iso: vec![0.0; n],
+        }
+    }
+}
+
+/// What the per-cell pass needs besides the cells: octave terms, escape rates, the power p
+/// and the axis depths (fine, or coarse with the x taps of [`coarse_taps`]).
+struct CellPass<'a> {
+    terms: &'a [[f32; 3]],
+    rates: &'a [f32],
+    p: f32,
+    depths: &'a [Vec<f32>],
+    dc: Dims,
+    coarse: bool,
+    tx: &'a [(usize, usize, f32)],
+}
+
+impl CellPass<'_> {
+    /// The cells i0.. of row (j, k): `sun` (the sun pass's transmittance on entry) and `ms`
+    /// get the octaves, per cell
+    ///   sun = flush(T + Σ_k wl_k·e_k), ms = flush(Σ_k wi_k·e_k),
+    ///   e_k = T^(b^k)·E_k^p, T^(b^k) = e^(−b^k·(−ln T)), E_k from the six axis depths.
+    #[allow(clippy::too_many_arguments)]
+    fn run(
+        &self,
+        s: &mut RowScratch,
+        (ty, tz): ((usize, usize, f32), (usize, usize, f32)),
+        j: usize,
+        k: usize,
+        d: Dims,
+        i0: usize,
+        sun: &mut [f32],
+        ms: &mut [f32],
+    ) {
+        let n = sun.len();
+        for (c, &t) in sun.iter().enumerate() {
+            let i = i0 + c;
+            let axis = if self.coarse {
+                coarse_depths(self.depths, self.dc, self.tx[i], ty, tz)
+            } else {
+                depths_at(self.depths, d.index(i, j, k))
+            };
+            for (a, v) in axis.iter().enumerate() {
+                s.axis[a][c] = *v;
+            }
+            s.tau_sun[c] = -t.max(1e-30).ln();
+        }
+        let (lobe, iso) = (&mut s.lobe[..n], &mut s.iso[..n]);
+        lobe.fill(0.0);
+        iso.fill(0.0);
+        let tau_sun = &s.tau_sun[..n];
+        let ax: [&[f32]; 6] = std::array::from_fn(|a| &s.axis[a][..n]);
+        for (&[wl, wi, r], &rate) in self.terms.iter().zip(self.rates) {
+            // The power's branch hoisted out of the loop (the calibrated p = 2 vectorises).
+            match self.p {
+                1.0 => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| e),
+                2.0 => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| e * e),
+                3.0 => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| e * e * e),
+                p => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| power(e, p)),
+            }
+        }
+        for c in 0..n {
+            sun[c] = sweep::flush(sun[c] + lobe[c]);
+            ms[c] = sweep::flush(iso[c]);
+        }
+    }
+}
+
+/// One octave over a run of cells: lobe += wl·e, iso += wi·e, e = T^(b^k)·E^p with
+/// E = 1 − (1/6)·Σ_axes e^(−rate·τ_axis) (the same operations, in the same order, as
+/// [`escape_of`] and [`power`]).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn octave(
+    ax: [&[f32]; 6],
+    tau_sun: &[f32],
+    lobe: &mut [f32],
+    iso: &mut [f32],
+    wl: f32,
+    wi: f32,
+    r: f32,
+    rate: f32,
+    pow: impl Fn(f32) -> f32,
+) {
+    let n = tau_sun.len();
+    let (a0, a1, a2, a3, a4, a5) =
+        (&ax[0][..n], &ax[1][..n], &ax[2][..n], &ax[3][..n], &ax[4][..n], &ax[5][..n]);
+    let (lobe, iso) = (&mut lobe[..n], &mut iso[..n]);
+    for c in 0..n {
+        let mut v = 0.0;
+        v += transmittance(rate * a0[c]);
+        v += transmittance(rate * a1[c]);
+        v += transmittance(rate * a2[c]);
+        v += transmittance(rate * a3[c]);
+        v += transmittance(rate * a4[c]);
+        v += transmittance(rate * a5[c]);
+        let esc = (1.0 - v / 6.0).clamp(0.0, 1.0);
+        let e = transmittance(r * tau_sun[c]) * pow(esc);
+        lobe[c] += wl * e;
+        iso[c] += wi * e;
+    }
+}
+
 impl LightModel for Escape {
     fn name(&self) -> &str {
         "escape"
@@ -288,38 +425,27 @@ impl LightModel for Escape {
         };
         // Per cell, independent: parallel over z slices (same arithmetic for any thread count).
         let d = scene.density.dims;
-        let occ = &scene.occupancy;
-        let bs = occ.brick;
         let slice = d.nx * d.ny;
         let depths = &*depths;
         let (tx, ty, tz) =
             (coarse_taps(d.nx, dc.nx, f), coarse_taps(d.ny, dc.ny, f), coarse_taps(d.nz, dc.nz, f));
-        let cell = |i: usize, j: usize, k: usize, t: f32| -> (f32, f32) {
-            let tau = -t.max(1e-30).ln();
-            let axis = if f > 1 {
-                coarse_depths(depths, dc, tx[i], ty[j], tz[k])
-            } else {
-                depths_at(depths, d.index(i, j, k))
-            };
-            let (mut lobe, mut iso) = (0.0, 0.0);
-            for (k, &[wl, wi, r]) in terms.iter().enumerate() {
-                let e = transmittance(r * tau) * power(escape_of(&axis, rates[k]), self.p);
-                lobe += wl * e;
-                iso += wi * e;
-            }
-            (sweep::flush(t + lobe), sweep::flush(iso))
-        };
-        out.sun.par_chunks_mut(slice).zip(out.ms.par_chunks_mut(slice)).enumerate().for_each(
-            |(k, (sun, ms))| {
+        let pass = CellPass { terms: &terms, rates: &rates, p: self.p, depths, dc, coarse: f > 1, tx: &tx };
+        out.sun.par_chunks_mut(slice).zip(out.ms.par_chunks_mut(slice)).enumerate().for_each_init(
+            || RowScratch::new(d.nx),
+            |scratch, (k, (sun, ms))| {
                 for j in 0..d.ny {
-                    for bi in 0..occ.bdims.nx {
-                        if occ.max[occ.bdims.index(bi, j / bs, k / bs)] == 0.0 {
-                            continue;
-                        }
-                        for i in bi * bs..((bi + 1) * bs).min(d.nx) {
-                            let l = j * d.nx + i;
-                            (sun[l], ms[l]) = cell(i, j, k, sun[l]);
-                        }
+                    for (i0, i1) in occupied_runs(&scene.occupancy, d, j, k) {
+                        let row = j * d.nx;
+                        pass.run(
+                            scratch,
+                            (ty[j], tz[k]),
+                            j,
+                            k,
+                            d,
+                            i0,
+                            &mut sun[row + i0..row + i1],
+                            &mut ms[row + i0..row + i1],
+                        );
                     }
                 }
             },

@@ -122,7 +122,8 @@ fn power(x: f32, p: f32) -> f32 {
 
 /// The optical depth from each cell to the box boundary along each of the six axis
 /// directions, one channel per direction in `outs` (resized to the grid; valid on the cells
-/// of occupied bricks): six plane sweeps along the grid axes, exact (no resampling).
+/// of occupied bricks): six plane sweeps along the grid axes, exact (no resampling), in
+/// parallel (the same values for any thread count).
 pub fn axis_depths(scene: &VolumeScene, outs: &mut Vec<Vec<f32>>) -> Result<()> {
     let n = scene.density.dims.cells();
     check_memory(
@@ -130,22 +131,26 @@ pub fn axis_depths(scene: &VolumeScene, outs: &mut Vec<Vec<f32>>) -> Result<()> 
         &format!("the escape channels of a {} grid", scene.density.dims),
     )?;
     outs.resize_with(AXES.len(), Vec::new);
-    for (o, dir) in outs.iter_mut().zip(AXES) {
+    // The six sweeps are independent: run side by side, each on one worker (a sweep's own
+    // pipelined workers only spin against each other on this small coarse grid).
+    outs.par_iter_mut().zip(AXES).for_each(|(o, dir)| {
         // Zero first: cells outside occupied bricks are read by the coarse interpolation.
         o.clear();
         o.resize(n, 0.0);
-        sweep::sweep(
-            scene,
-            SweepSpec {
-                dir,
-                default: 0.0,
-                step: |prev, tau| (prev + tau).min(1e30),
-                emit: |tau| [tau],
-                outs: [o.as_mut_slice()],
-                accumulate: false,
-            },
-        );
-    }
+        sweep::serial(|| {
+            sweep::sweep(
+                scene,
+                SweepSpec {
+                    dir,
+                    default: 0.0,
+                    step: |prev, tau| (prev + tau).min(1e30),
+                    emit: |tau| [tau],
+                    outs: [o.as_mut_slice()],
+                    accumulate: false,
+                },
+            )
+        });
+    });
     Ok(())
 }
 
@@ -213,28 +218,6 @@ fn coarse_taps(fine: usize, coarse: usize, f: usize) -> Vec<(usize, usize, f32)>
         .collect()
 }
 
-/// The six axis depths at a fine cell from coarse channels, given the cell's taps along x, y
-/// and z (see [`coarse_taps`]).
-#[inline(always)]
-fn coarse_depths(
-    depths: &[Vec<f32>],
-    dc: Dims,
-    tx: (usize, usize, f32),
-    ty: (usize, usize, f32),
-    tz: (usize, usize, f32),
-) -> [f32; 6] {
-    let ((i0, i1, fx), (j0, j1, fy), (k0, k1, fz)) = (tx, ty, tz);
-    let row = |j: usize, k: usize| dc.nx * (j + dc.ny * k);
-    let (r00, r10, r01, r11) = (row(j0, k0), row(j1, k0), row(j0, k1), row(j1, k1));
-    let lerp = |a: f32, b: f32, t: f32| a + t * (b - a);
-    std::array::from_fn(|a| {
-        let ch = &depths[a];
-        let y0 = lerp(lerp(ch[r00 + i0], ch[r00 + i1], fx), lerp(ch[r10 + i0], ch[r10 + i1], fx), fy);
-        let y1 = lerp(lerp(ch[r01 + i0], ch[r01 + i1], fx), lerp(ch[r11 + i0], ch[r11 + i1], fx), fy);
-        lerp(y0, y1, fz)
-    })
-}
-
 /// The escape probabilities E = 1 − (1/6)·Σ_axes e^(−r·τ(x, ω)), one channel per rate in
 /// `outs` (resized to the grid; valid on the cells of occupied bricks).
 pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f32>>) -> Result<()> {
@@ -275,17 +258,82 @@ struct RowScratch {
     tau_sun: Vec<f32>,
     lobe: Vec<f32>,
     iso: Vec<f32>,
+    xrows: XRows,
 }
 
 impl RowScratch {
-    fn new(n: usize) -> RowScratch {
+    fn new(n: usize, dc: Dims) -> RowScratch {
         RowScratch {
             axis: std::array::from_fn(|_| vec![0.0; n]),
             tau_sun: vec![0.0; n],
             lobe: vec![0.0; n],
             iso: vec![0.0; n],
+            xrows: XRows::new(n, dc.ny),
         }
     }
+}
+
+/// Coarse depth rows interpolated along x to every fine cell (trilinear between
+/// coarse cell centres: x first, then y, then z), computed on first use: each serves two fine rows
+/// of each of two fine slices, so a fine cell pays one gathered lerp per axis instead of four,
+/// and the y and z lerps run over contiguous rows. Two coarse slices are held, in slot
+/// kc mod 2 (the two slices a fine slice interpolates between differ in parity).
+struct XRows {
+    nx: usize,
+    nyc: usize,
+    /// [slot][coarse row][axis][fine x].
+    vals: Vec<f32>,
+    /// Per slot and coarse row: computed for the slot's slice.
+    done: Vec<bool>,
+    /// Coarse slice held by each slot.
+    slice: [usize; 2],
+}
+
+impl XRows {
+    fn new(nx: usize, nyc: usize) -> XRows {
+        XRows {
+            nx,
+            nyc,
+            vals: vec![0.0; 2 * nyc * 6 * nx],
+            done: vec![false; 2 * nyc],
+            slice: [usize::MAX; 2],
+        }
+    }
+
+    /// Make row (jc, kc) available; returns its offset in `vals`.
+    fn ensure(
+        &mut self,
+        depths: &[Vec<f32>],
+        dc: Dims,
+        tx: &[(usize, usize, f32)],
+        jc: usize,
+        kc: usize,
+    ) -> usize {
+        let slot = kc % 2;
+        if self.slice[slot] != kc {
+            self.slice[slot] = kc;
+            self.done[slot * self.nyc..(slot + 1) * self.nyc].fill(false);
+        }
+        let row = slot * self.nyc + jc;
+        let off = row * 6 * self.nx;
+        if !self.done[row] {
+            self.done[row] = true;
+            let r = dc.nx * (jc + dc.ny * kc);
+            for (a, ch) in depths.iter().enumerate() {
+                let (ch, dst) =
+                    (&ch[r..r + dc.nx], &mut self.vals[off + a * self.nx..off + (a + 1) * self.nx]);
+                for (v, &(i0, i1, fx)) in dst.iter_mut().zip(tx) {
+                    *v = lerp(ch[i0], ch[i1], fx);
+                }
+            }
+        }
+        off
+    }
+}
+
+#[inline(always)]
+fn lerp(a: f32, b: f32, t: f32) -> f32 {
+    a + t * (b - a)
 }
 
 /// What the per-cell pass needs besides the cells: octave terms, escape rates, the power p
@@ -318,17 +366,32 @@ impl CellPass<'_> {
         ms: &mut [f32],
     ) {
         let n = sun.len();
-        for (c, &t) in sun.iter().enumerate() {
-            let i = i0 + c;
-            let axis = if self.coarse {
-                coarse_depths(self.depths, self.dc, self.tx[i], ty, tz)
-            } else {
-                depths_at(self.depths, d.index(i, j, k))
-            };
-            for (a, v) in axis.iter().enumerate() {
-                s.axis[a][c] = *v;
+        if self.coarse {
+            let ((j0, j1, fy), (k0, k1, fz)) = (ty, tz);
+            let o = [
+                s.xrows.ensure(self.depths, self.dc, self.tx, j0, k0),
+                s.xrows.ensure(self.depths, self.dc, self.tx, j1, k0),
+                s.xrows.ensure(self.depths, self.dc, self.tx, j0, k1),
+                s.xrows.ensure(self.depths, self.dc, self.tx, j1, k1),
+            ];
+            let nx = s.xrows.nx;
+            for (a, dst) in s.axis.iter_mut().enumerate() {
+                let row = |q: usize| &s.xrows.vals[o[q] + a * nx + i0..o[q] + a * nx + i0 + n];
+                let (x00, x10, x01, x11, dst) = (row(0), row(1), row(2), row(3), &mut dst[..n]);
+                for c in 0..n {
+                    let y0 = lerp(x00[c], x10[c], fy);
+                    let y1 = lerp(x01[c], x11[c], fy);
+                    dst[c] = lerp(y0, y1, fz);
+                }
             }
-            s.tau_sun[c] = -t.max(1e-30).ln();
+        } else {
+            let at = d.index(i0, j, k);
+            for (dst, ch) in s.axis.iter_mut().zip(self.depths) {
+                dst[..n].copy_from_slice(&ch[at..at + n]);
+            }
+        }
+        for (ts, &t) in s.tau_sun[..n].iter_mut().zip(sun.iter()) {
+            *ts = -t.max(1e-30).ln();
         }
         let (lobe, iso) = (&mut s.lobe[..n], &mut s.iso[..n]);
         lobe.fill(0.0);
@@ -431,7 +494,7 @@ impl LightModel for Escape {
             (coarse_taps(d.nx, dc.nx, f), coarse_taps(d.ny, dc.ny, f), coarse_taps(d.nz, dc.nz, f));
         let pass = CellPass { terms: &terms, rates: &rates, p: self.p, depths, dc, coarse: f > 1, tx: &tx };
         out.sun.par_chunks_mut(slice).zip(out.ms.par_chunks_mut(slice)).enumerate().for_each_init(
-            || RowScratch::new(d.nx),
+            || RowScratch::new(d.nx, dc),
             |scratch, (k, (sun, ms))| {
                 for j in 0..d.ny {
                     for (i0, i1) in occupied_runs(&scene.occupancy, d, j, k) {

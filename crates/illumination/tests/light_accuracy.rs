@@ -145,7 +145,22 @@ fn coarse_grid_is_the_block_mean_and_keeps_the_mass() {
                 sum += g.data[dims.index(x, y, z)];
             }
         }
-        assert!((v - sum / 8.0).abs() < 1e-6);
+        assert_eq!(*v, sum / 8.0, "coarse cell {n}: the block mean, summed z, y, x as coarse_scene does");
+    }
+    // Blocks across brick edges (f = 3 with 4³ bricks): the same exact block sums.
+    let c3 = escape::coarse_scene(&scene, 3).unwrap();
+    let d3 = c3.density.dims;
+    for (n, v) in c3.density.data.iter().enumerate() {
+        let (i, j, k) = (n % d3.nx, (n / d3.nx) % d3.ny, n / (d3.nx * d3.ny));
+        let mut sum = 0.0;
+        for z in 3 * k..(3 * k + 3).min(23) {
+            for y in 3 * j..(3 * j + 3).min(18) {
+                for x in 3 * i..(3 * i + 3).min(21) {
+                    sum += g.data[dims.index(x, y, z)];
+                }
+            }
+        }
+        assert_eq!(*v, sum * (1.0 / 27.0), "f = 3, coarse cell {n}");
     }
     // Total mass is kept (each fine cell counted once, at 1/8 of a coarse cell's volume).
     let (m, mc): (f64, f64) =

@@ -182,14 +182,31 @@ pub fn coarse_scene(scene: &VolumeScene, f: usize) -> Result<VolumeScene> {
     let bbox = Bbox::new(g.bbox.min, g.bbox.min + size)?;
     let mut data = vec![0.0f32; dc.cells()];
     let inv = 1.0 / (f * f * f) as f32;
+    // Fine cells of coarse index c along an axis of n fine cells, and the bricks they touch.
+    let span = |c: usize, n: usize| c * f..((c + 1) * f).min(n);
+    let occ = &scene.occupancy;
+    let bs = occ.brick;
+    let bricks = |r: &std::ops::Range<usize>| r.start / bs..(r.end - 1) / bs + 1;
     data.par_chunks_mut(dc.nx * dc.ny).enumerate().for_each(|(kc, slab)| {
+        let (ks, bk) = (span(kc, d.nz), bricks(&span(kc, d.nz)));
         for jc in 0..dc.ny {
+            let (js, bj) = (span(jc, d.ny), bricks(&span(jc, d.ny)));
             for ic in 0..dc.nx {
+                let is = span(ic, d.nx);
+                // Blocks only in empty bricks (all density 0) keep the 0 they start with: the
+                // sum of their zeros.
+                let any = bk.clone().any(|k| {
+                    bj.clone().any(|j| bricks(&is).any(|i| occ.max[occ.bdims.index(i, j, k)] != 0.0))
+                });
+                if !any {
+                    continue;
+                }
                 let mut sum = 0.0;
-                for k in kc * f..((kc + 1) * f).min(d.nz) {
-                    for j in jc * f..((jc + 1) * f).min(d.ny) {
-                        for i in ic * f..((ic + 1) * f).min(d.nx) {
-                            sum += g.data[d.index(i, j, k)];
+                for k in ks.clone() {
+                    for j in js.clone() {
+                        let row = &g.data[d.index(0, j, k)..][..d.nx];
+                        for v in &row[is.clone()] {
+                            sum += v;
                         }
                     }
                 }

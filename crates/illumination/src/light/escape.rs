@@ -251,9 +251,9 @@ pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f3
 
 /// Runs `[i0, i1)` of row (j, k) covered by occupied bricks, adjacent bricks merged: the cells
 /// the per-cell pass computes (the others keep the sun pass's values, and `ms` zero).
-fn occupied_runs(occ: &Occupancy, d: Dims, j: usize, k: usize) -> Vec<(usize, usize)> {
+fn occupied_runs(occ: &Occupancy, d: Dims, j: usize, k: usize, runs: &mut Vec<(usize, usize)>) {
     let bs = occ.brick;
-    let mut runs: Vec<(usize, usize)> = Vec::new();
+    runs.clear();
     for bi in 0..occ.bdims.nx {
         if occ.max[occ.bdims.index(bi, j / bs, k / bs)] == 0.0 {
             continue;
@@ -264,7 +264,6 @@ fn occupied_runs(occ: &Occupancy, d: Dims, j: usize, k: usize) -> Vec<(usize, us
             _ => runs.push((a, b)),
         }
     }
-    runs
 }
 
 /// Per-row buffers of the per-cell pass: the six axis depths and the sun optical depth of
@@ -511,10 +510,11 @@ impl LightModel for Escape {
             (coarse_taps(d.nx, dc.nx, f), coarse_taps(d.ny, dc.ny, f), coarse_taps(d.nz, dc.nz, f));
         let pass = CellPass { terms: &terms, rates: &rates, p: self.p, depths, dc, coarse: f > 1, tx: &tx };
         out.sun.par_chunks_mut(slice).zip(out.ms.par_chunks_mut(slice)).enumerate().for_each_init(
-            || RowScratch::new(d.nx, dc),
-            |scratch, (k, (sun, ms))| {
+            || (RowScratch::new(d.nx, dc), Vec::new()),
+            |(scratch, runs), (k, (sun, ms))| {
                 for j in 0..d.ny {
-                    for (i0, i1) in occupied_runs(&scene.occupancy, d, j, k) {
+                    occupied_runs(&scene.occupancy, d, j, k, runs);
+                    for &(i0, i1) in runs.iter() {
                         let row = j * d.nx;
                         pass.run(
                             scratch,

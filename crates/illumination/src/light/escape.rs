@@ -299,8 +299,8 @@ struct XRows {
     nyc: usize,
     /// [slot][coarse row][axis][fine x].
     vals: Vec<f32>,
-    /// Per slot and coarse row: computed for the slot's slice.
-    done: Vec<bool>,
+    /// Per slot and coarse row: the fine x range computed for the slot's slice (empty: none).
+    done: Vec<(usize, usize)>,
     /// Coarse slice held by each slot.
     slice: [usize; 2],
 }
@@ -311,34 +311,37 @@ impl XRows {
             nx,
             nyc,
             vals: vec![0.0; 2 * nyc * 6 * nx],
-            done: vec![false; 2 * nyc],
+            done: vec![(0, 0); 2 * nyc],
             slice: [usize::MAX; 2],
         }
     }
 
-    /// Make row (jc, kc) available; returns its offset in `vals`.
+    /// Make fine cells `xs` of row (jc, kc) available (only what runs ask for: sparse clouds
+    /// have short runs); returns the row's offset in `vals`.
     fn ensure(
         &mut self,
         depths: &[Vec<f32>],
         dc: Dims,
         tx: &[(usize, usize, f32)],
-        jc: usize,
-        kc: usize,
+        (jc, kc): (usize, usize),
+        xs: (usize, usize),
     ) -> usize {
         let slot = kc % 2;
         if self.slice[slot] != kc {
             self.slice[slot] = kc;
-            self.done[slot * self.nyc..(slot + 1) * self.nyc].fill(false);
+            self.done[slot * self.nyc..(slot + 1) * self.nyc].fill((0, 0));
         }
         let row = slot * self.nyc + jc;
         let off = row * 6 * self.nx;
-        if !self.done[row] {
-            self.done[row] = true;
+        let (lo, hi) = self.done[row];
+        if lo > xs.0 || hi < xs.1 {
+            // Grow the computed range to cover xs (recomputed values are the same).
+            let (lo, hi) = if lo == hi { xs } else { (lo.min(xs.0), hi.max(xs.1)) };
+            self.done[row] = (lo, hi);
             let r = dc.nx * (jc + dc.ny * kc);
             for (a, ch) in depths.iter().enumerate() {
-                let (ch, dst) =
-                    (&ch[r..r + dc.nx], &mut self.vals[off + a * self.nx..off + (a + 1) * self.nx]);
-                for (v, &(i0, i1, fx)) in dst.iter_mut().zip(tx) {
+                let (ch, dst) = (&ch[r..r + dc.nx], &mut self.vals[off + a * self.nx..][lo..hi]);
+                for (v, &(i0, i1, fx)) in dst.iter_mut().zip(&tx[lo..hi]) {
                     *v = lerp(ch[i0], ch[i1], fx);
                 }
             }
@@ -384,11 +387,12 @@ impl CellPass<'_> {
         let n = sun.len();
         if self.coarse {
             let ((j0, j1, fy), (k0, k1, fz)) = (ty, tz);
+            let xs = (i0, i0 + n);
             let o = [
-                s.xrows.ensure(self.depths, self.dc, self.tx, j0, k0),
-                s.xrows.ensure(self.depths, self.dc, self.tx, j1, k0),
-                s.xrows.ensure(self.depths, self.dc, self.tx, j0, k1),
-                s.xrows.ensure(self.depths, self.dc, self.tx, j1, k1),
+                s.xrows.ensure(self.depths, self.dc, self.tx, (j0, k0), xs),
+                s.xrows.ensure(self.depths, self.dc, self.tx, (j1, k0), xs),
+                s.xrows.ensure(self.depths, self.dc, self.tx, (j0, k1), xs),
+                s.xrows.ensure(self.depths, self.dc, self.tx, (j1, k1), xs),
             ];
             let nx = s.xrows.nx;
             for (a, dst) in s.axis.iter_mut().enumerate() {

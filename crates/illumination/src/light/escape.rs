@@ -277,7 +277,18 @@ struct RowScratch {
     xrows: XRows,
 }
 
+thread_local! {
+    /// The per-cell pass's buffers on this thread, kept between passes (set up per pass they
+    /// cost more than the pass on sparse clouds).
+    static SCRATCH: std::cell::RefCell<Option<RowScratch>> = const { std::cell::RefCell::new(None) };
+}
+
 impl RowScratch {
+    /// Sized for rows of `n` fine cells and coarse grid `dc`.
+    fn fits(&self, n: usize, dc: Dims) -> bool {
+        self.tau_sun.len() == n && self.xrows.nyc == dc.ny
+    }
+
     fn new(n: usize, dc: Dims) -> RowScratch {
         RowScratch {
             axis: std::array::from_fn(|_| vec![0.0; n]),
@@ -513,25 +524,39 @@ impl LightModel for Escape {
         let (tx, ty, tz) =
             (coarse_taps(d.nx, dc.nx, f), coarse_taps(d.ny, dc.ny, f), coarse_taps(d.nz, dc.nz, f));
         let pass = CellPass { terms: &terms, rates: &rates, p: self.p, depths, dc, coarse: f > 1, tx: &tx };
-        out.sun.par_chunks_mut(slice).zip(out.ms.par_chunks_mut(slice)).enumerate().for_each_init(
-            || (RowScratch::new(d.nx, dc), Vec::new()),
-            |(scratch, runs), (k, (sun, ms))| {
-                for j in 0..d.ny {
-                    occupied_runs(&scene.occupancy, d, j, k, runs);
-                    for &(i0, i1) in runs.iter() {
-                        let row = j * d.nx;
-                        pass.run(
-                            scratch,
-                            (ty[j], tz[k]),
-                            j,
-                            k,
-                            d,
-                            i0,
-                            &mut sun[row + i0..row + i1],
-                            &mut ms[row + i0..row + i1],
-                        );
+        // Coarse tasks (a few per thread) of consecutive slices: consecutive slices share
+        // their x-interpolated coarse rows, and the scratch is set up once per task.
+        let zs = d.nz.div_ceil(8 * rayon::current_num_threads()).max(1);
+        out.sun.par_chunks_mut(slice * zs).zip(out.ms.par_chunks_mut(slice * zs)).enumerate().for_each(
+            |(t, (sun, ms))| {
+                SCRATCH.with(|cell| {
+                    let mut cell = cell.borrow_mut();
+                    if !cell.as_ref().is_some_and(|s| s.fits(d.nx, dc)) {
+                        *cell = Some(RowScratch::new(d.nx, dc));
                     }
-                }
+                    let Some(scratch) = cell.as_mut() else { return };
+                    scratch.xrows.slice = [usize::MAX; 2]; // rows of an earlier pass are stale
+                    let mut runs = Vec::new();
+                    for (kz, (sun, ms)) in sun.chunks_mut(slice).zip(ms.chunks_mut(slice)).enumerate() {
+                        let k = t * zs + kz;
+                        for j in 0..d.ny {
+                            occupied_runs(&scene.occupancy, d, j, k, &mut runs);
+                            for &(i0, i1) in runs.iter() {
+                                let row = j * d.nx;
+                                pass.run(
+                                    scratch,
+                                    (ty[j], tz[k]),
+                                    j,
+                                    k,
+                                    d,
+                                    i0,
+                                    &mut sun[row + i0..row + i1],
+                                    &mut ms[row + i0..row + i1],
+                                );
+                            }
+                        }
+                    }
+                })
             },
         );
         Ok(())

@@ -365,8 +365,17 @@ fn the_octave_pass_is_bit_identical_to_the_scalar_formula() {
         let dims = Dims::new(30 + seed as usize % 3, 26, 23, 4.0).unwrap();
         let scene = blobs(seed, dims, 14.0, Vec3::new(-0.4, 0.5, 0.77));
         let coarse = kv.iter().find(|(k, _)| *k == "coarse").map_or(2, |(_, v)| v.parse().unwrap());
-        let got = model("escape", kv).compute(&scene).unwrap();
         let (sun, ms) = naive_escape_light(&scene, kv, coarse);
-        assert!(got.sun == sun && got.ms == ms, "seed {seed} {kv:?}: not bit-identical");
+        // Both builds of the octave loop: AVX2 where the CPU has it, and the portable SSE2 one
+        // (process-wide switch; every other test's results are the same either way).
+        for portable in [false, true] {
+            light::sweep::force_portable(portable);
+            let got = model("escape", kv).compute(&scene).unwrap();
+            light::sweep::force_portable(false);
+            assert!(
+                got.sun == sun && got.ms == ms,
+                "seed {seed} {kv:?} portable {portable}: not bit-identical"
+            );
+        }
     }
 }

@@ -429,18 +429,60 @@ impl CellPass<'_> {
         iso.fill(0.0);
         let tau_sun = &s.tau_sun[..n];
         let ax: [&[f32]; 6] = std::array::from_fn(|a| &s.axis[a][..n]);
-        for (&[wl, wi, r], &rate) in self.terms.iter().zip(self.rates) {
-            // The power's branch hoisted out of the loop (the calibrated p = 2 vectorises).
-            match self.p {
-                1.0 => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| e),
-                2.0 => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| e * e),
-                3.0 => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| e * e * e),
-                p => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| power(e, p)),
-            }
+        #[cfg(target_arch = "x86_64")]
+        if sweep::use_avx2() {
+            // SAFETY: the CPU has AVX2. No FMA is enabled, so the results are bit-identical
+            // to the portable path (Rust never contracts a·b + c on its own).
+            unsafe { octaves_avx2(self.terms, self.rates, self.p, ax, tau_sun, lobe, iso) };
+            return self.finish(sun, ms, lobe, iso);
         }
+        octaves(self.terms, self.rates, self.p, ax, tau_sun, lobe, iso);
+        self.finish(sun, ms, lobe, iso)
+    }
+
+    /// sun = flush(T + lobe), ms = flush(iso).
+    fn finish(&self, sun: &mut [f32], ms: &mut [f32], lobe: &[f32], iso: &[f32]) {
+        let n = sun.len();
         for c in 0..n {
             sun[c] = sweep::flush(sun[c] + lobe[c]);
             ms[c] = sweep::flush(iso[c]);
+        }
+    }
+}
+
+/// [`octaves`] compiled for AVX2 (8 lanes instead of SSE2's 4).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn octaves_avx2(
+    terms: &[[f32; 3]],
+    rates: &[f32],
+    p: f32,
+    ax: [&[f32]; 6],
+    tau_sun: &[f32],
+    lobe: &mut [f32],
+    iso: &mut [f32],
+) {
+    octaves(terms, rates, p, ax, tau_sun, lobe, iso)
+}
+
+/// Every octave over a run of cells (see [`octave`]).
+#[inline(always)]
+fn octaves(
+    terms: &[[f32; 3]],
+    rates: &[f32],
+    p: f32,
+    ax: [&[f32]; 6],
+    tau_sun: &[f32],
+    lobe: &mut [f32],
+    iso: &mut [f32],
+) {
+    for (&[wl, wi, r], &rate) in terms.iter().zip(rates) {
+        // The power's branch hoisted out of the loop (the calibrated p = 2 vectorises).
+        match p {
+            1.0 => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| e),
+            2.0 => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| e * e),
+            3.0 => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| e * e * e),
+            p => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| power(e, p)),
         }
     }
 }

@@ -387,6 +387,46 @@ impl CellPass<'_> {
     fn run(
         &self,
         s: &mut RowScratch,
+        t: ((usize, usize, f32), (usize, usize, f32)),
+        j: usize,
+        k: usize,
+        d: Dims,
+        i0: usize,
+        sun: &mut [f32],
+        ms: &mut [f32],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if sweep::use_avx2() {
+            // SAFETY: the CPU has AVX2. No FMA is enabled, so the results are bit-identical
+            // to the portable path (Rust never contracts a·b + c on its own).
+            return unsafe { self.run_avx2(s, t, j, k, d, i0, sun, ms) };
+        }
+        self.run_body(s, t, j, k, d, i0, sun, ms)
+    }
+
+    /// [`Self::run_body`] compiled for AVX2 (8 lanes instead of SSE2's 4).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn run_avx2(
+        &self,
+        s: &mut RowScratch,
+        t: ((usize, usize, f32), (usize, usize, f32)),
+        j: usize,
+        k: usize,
+        d: Dims,
+        i0: usize,
+        sun: &mut [f32],
+        ms: &mut [f32],
+    ) {
+        self.run_body(s, t, j, k, d, i0, sun, ms)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn run_body(
+        &self,
+        s: &mut RowScratch,
         (ty, tz): ((usize, usize, f32), (usize, usize, f32)),
         j: usize,
         k: usize,
@@ -429,18 +469,12 @@ impl CellPass<'_> {
         iso.fill(0.0);
         let tau_sun = &s.tau_sun[..n];
         let ax: [&[f32]; 6] = std::array::from_fn(|a| &s.axis[a][..n]);
-        #[cfg(target_arch = "x86_64")]
-        if sweep::use_avx2() {
-            // SAFETY: the CPU has AVX2. No FMA is enabled, so the results are bit-identical
-            // to the portable path (Rust never contracts a·b + c on its own).
-            unsafe { octaves_avx2(self.terms, self.rates, self.p, ax, tau_sun, lobe, iso) };
-            return self.finish(sun, ms, lobe, iso);
-        }
         octaves(self.terms, self.rates, self.p, ax, tau_sun, lobe, iso);
         self.finish(sun, ms, lobe, iso)
     }
 
     /// sun = flush(T + lobe), ms = flush(iso).
+    #[inline(always)]
     fn finish(&self, sun: &mut [f32], ms: &mut [f32], lobe: &[f32], iso: &[f32]) {
         let n = sun.len();
         for c in 0..n {
@@ -448,21 +482,6 @@ impl CellPass<'_> {
             ms[c] = sweep::flush(iso[c]);
         }
     }
-}
-
-/// [`octaves`] compiled for AVX2 (8 lanes instead of SSE2's 4).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn octaves_avx2(
-    terms: &[[f32; 3]],
-    rates: &[f32],
-    p: f32,
-    ax: [&[f32]; 6],
-    tau_sun: &[f32],
-    lobe: &mut [f32],
-    iso: &mut [f32],
-) {
-    octaves(terms, rates, p, ax, tau_sun, lobe, iso)
 }
 
 /// Every octave over a run of cells (see [`octave`]).

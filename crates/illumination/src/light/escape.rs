@@ -122,7 +122,8 @@ fn power(x: f32, p: f32) -> f32 {
 
 /// The optical depth from each cell to the box boundary along each of the six axis
 /// directions, one channel per direction in `outs` (resized to the grid; valid on the cells
-/// of occupied bricks): six plane sweeps along the grid axes, exact (no resampling).
+/// of occupied bricks): six plane sweeps along the grid axes, exact (no resampling), in
+/// parallel (the same values for any thread count).
 pub fn axis_depths(scene: &VolumeScene, outs: &mut Vec<Vec<f32>>) -> Result<()> {
     let n = scene.density.dims.cells();
     check_memory(
@@ -130,22 +131,26 @@ pub fn axis_depths(scene: &VolumeScene, outs: &mut Vec<Vec<f32>>) -> Result<()> 
         &format!("the escape channels of a {} grid", scene.density.dims),
     )?;
     outs.resize_with(AXES.len(), Vec::new);
-    for (o, dir) in outs.iter_mut().zip(AXES) {
+    // The six sweeps are independent: run side by side, each on one worker (a sweep's own
+    // pipelined workers only spin against each other on this small coarse grid).
+    outs.par_iter_mut().zip(AXES).for_each(|(o, dir)| {
         // Zero first: cells outside occupied bricks are read by the coarse interpolation.
         o.clear();
         o.resize(n, 0.0);
-        sweep::sweep(
-            scene,
-            SweepSpec {
-                dir,
-                default: 0.0,
-                step: |prev, tau| (prev + tau).min(1e30),
-                emit: |tau| [tau],
-                outs: [o.as_mut_slice()],
-                accumulate: false,
-            },
-        );
-    }
+        sweep::serial(|| {
+            sweep::sweep(
+                scene,
+                SweepSpec {
+                    dir,
+                    default: 0.0,
+                    step: |prev, tau| (prev + tau).min(1e30),
+                    emit: |tau| [tau],
+                    outs: [o.as_mut_slice()],
+                    accumulate: false,
+                },
+            )
+        });
+    });
     Ok(())
 }
 
@@ -177,14 +182,31 @@ pub fn coarse_scene(scene: &VolumeScene, f: usize) -> Result<VolumeScene> {
     let bbox = Bbox::new(g.bbox.min, g.bbox.min + size)?;
     let mut data = vec![0.0f32; dc.cells()];
     let inv = 1.0 / (f * f * f) as f32;
+    // Fine cells of coarse index c along an axis of n fine cells, and the bricks they touch.
+    let span = |c: usize, n: usize| c * f..((c + 1) * f).min(n);
+    let occ = &scene.occupancy;
+    let bs = occ.brick;
+    let bricks = |r: &std::ops::Range<usize>| r.start / bs..(r.end - 1) / bs + 1;
     data.par_chunks_mut(dc.nx * dc.ny).enumerate().for_each(|(kc, slab)| {
+        let (ks, bk) = (span(kc, d.nz), bricks(&span(kc, d.nz)));
         for jc in 0..dc.ny {
+            let (js, bj) = (span(jc, d.ny), bricks(&span(jc, d.ny)));
             for ic in 0..dc.nx {
+                let is = span(ic, d.nx);
+                // Blocks only in empty bricks (all density 0) keep the 0 they start with: the
+                // sum of their zeros.
+                let any = bk.clone().any(|k| {
+                    bj.clone().any(|j| bricks(&is).any(|i| occ.max[occ.bdims.index(i, j, k)] != 0.0))
+                });
+                if !any {
+                    continue;
+                }
                 let mut sum = 0.0;
-                for k in kc * f..((kc + 1) * f).min(d.nz) {
-                    for j in jc * f..((jc + 1) * f).min(d.ny) {
-                        for i in ic * f..((ic + 1) * f).min(d.nx) {
-                            sum += g.data[d.index(i, j, k)];
+                for k in ks.clone() {
+                    for j in js.clone() {
+                        let row = &g.data[d.index(0, j, k)..][..d.nx];
+                        for v in &row[is.clone()] {
+                            sum += v;
                         }
                     }
                 }
@@ -213,28 +235,6 @@ fn coarse_taps(fine: usize, coarse: usize, f: usize) -> Vec<(usize, usize, f32)>
         .collect()
 }
 
-/// The six axis depths at a fine cell from coarse channels, given the cell's taps along x, y
-/// and z (see [`coarse_taps`]).
-#[inline(always)]
-fn coarse_depths(
-    depths: &[Vec<f32>],
-    dc: Dims,
-    tx: (usize, usize, f32),
-    ty: (usize, usize, f32),
-    tz: (usize, usize, f32),
-) -> [f32; 6] {
-    let ((i0, i1, fx), (j0, j1, fy), (k0, k1, fz)) = (tx, ty, tz);
-    let row = |j: usize, k: usize| dc.nx * (j + dc.ny * k);
-    let (r00, r10, r01, r11) = (row(j0, k0), row(j1, k0), row(j0, k1), row(j1, k1));
-    let lerp = |a: f32, b: f32, t: f32| a + t * (b - a);
-    std::array::from_fn(|a| {
-        let ch = &depths[a];
-        let y0 = lerp(lerp(ch[r00 + i0], ch[r00 + i1], fx), lerp(ch[r10 + i0], ch[r10 + i1], fx), fy);
-        let y1 = lerp(lerp(ch[r01 + i0], ch[r01 + i1], fx), lerp(ch[r11 + i0], ch[r11 + i1], fx), fy);
-        lerp(y0, y1, fz)
-    })
-}
-
 /// The escape probabilities E = 1 − (1/6)·Σ_axes e^(−r·τ(x, ω)), one channel per rate in
 /// `outs` (resized to the grid; valid on the cells of occupied bricks).
 pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f32>>) -> Result<()> {
@@ -247,6 +247,298 @@ pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f3
         super::for_each_occupied(scene, |i| o[i] = escape_of(&depths_at(&depths, i), r));
     }
     Ok(())
+}
+
+/// Runs `[i0, i1)` of row (j, k) covered by occupied bricks, adjacent bricks merged: the cells
+/// the per-cell pass computes (the others keep the sun pass's values, and `ms` zero).
+fn occupied_runs(occ: &Occupancy, d: Dims, j: usize, k: usize, runs: &mut Vec<(usize, usize)>) {
+    let bs = occ.brick;
+    runs.clear();
+    for bi in 0..occ.bdims.nx {
+        if occ.max[occ.bdims.index(bi, j / bs, k / bs)] == 0.0 {
+            continue;
+        }
+        let (a, b) = (bi * bs, ((bi + 1) * bs).min(d.nx));
+        match runs.last_mut() {
+            Some(r) if r.1 == a => r.1 = b,
+            _ => runs.push((a, b)),
+        }
+    }
+}
+
+/// Per-row buffers of the per-cell pass: the six axis depths and the sun optical depth of
+/// each cell of a run, and the octave sums. Row-wise (structure of arrays) so the octave loops
+/// are element-wise and vectorise; every cell gets exactly the scalar arithmetic.
+struct RowScratch {
+    axis: [Vec<f32>; 6],
+    tau_sun: Vec<f32>,
+    lobe: Vec<f32>,
+    iso: Vec<f32>,
+    xrows: XRows,
+}
+
+thread_local! {
+    /// The per-cell pass's buffers on this thread, kept between passes (set up per pass they
+    /// cost more than the pass on sparse clouds).
+    static SCRATCH: std::cell::RefCell<Option<RowScratch>> = const { std::cell::RefCell::new(None) };
+}
+
+impl RowScratch {
+    /// Sized for rows of `n` fine cells and coarse grid `dc`.
+    fn fits(&self, n: usize, dc: Dims) -> bool {
+        self.tau_sun.len() == n && self.xrows.nyc == dc.ny
+    }
+
+    fn new(n: usize, dc: Dims) -> RowScratch {
+        RowScratch {
+            axis: std::array::from_fn(|_| vec![0.0; n]),
+            tau_sun: vec![0.0; n],
+            lobe: vec![0.0; n],
+            iso: vec![0.0; n],
+            xrows: XRows::new(n, dc.ny),
+        }
+    }
+}
+
+/// Coarse depth rows interpolated along x to every fine cell (trilinear between
+/// coarse cell centres: x first, then y, then z), computed on first use: each serves two fine rows
+/// of each of two fine slices, so a fine cell pays one gathered lerp per axis instead of four,
+/// and the y and z lerps run over contiguous rows. Two coarse slices are held, in slot
+/// kc mod 2 (the two slices a fine slice interpolates between differ in parity).
+struct XRows {
+    nx: usize,
+    nyc: usize,
+    /// [slot][coarse row][axis][fine x].
+    vals: Vec<f32>,
+    /// Per slot and coarse row: the fine x range computed for the slot's slice (empty: none).
+    done: Vec<(usize, usize)>,
+    /// Coarse slice held by each slot.
+    slice: [usize; 2],
+}
+
+impl XRows {
+    fn new(nx: usize, nyc: usize) -> XRows {
+        XRows {
+            nx,
+            nyc,
+            vals: vec![0.0; 2 * nyc * 6 * nx],
+            done: vec![(0, 0); 2 * nyc],
+            slice: [usize::MAX; 2],
+        }
+    }
+
+    /// Make fine cells `xs` of row (jc, kc) available (only what runs ask for: sparse clouds
+    /// have short runs); returns the row's offset in `vals`.
+    fn ensure(
+        &mut self,
+        depths: &[Vec<f32>],
+        dc: Dims,
+        tx: &[(usize, usize, f32)],
+        (jc, kc): (usize, usize),
+        xs: (usize, usize),
+    ) -> usize {
+        let slot = kc % 2;
+        if self.slice[slot] != kc {
+            self.slice[slot] = kc;
+            self.done[slot * self.nyc..(slot + 1) * self.nyc].fill((0, 0));
+        }
+        let row = slot * self.nyc + jc;
+        let off = row * 6 * self.nx;
+        let (lo, hi) = self.done[row];
+        if lo > xs.0 || hi < xs.1 {
+            // Grow the computed range to cover xs (recomputed values are the same).
+            let (lo, hi) = if lo == hi { xs } else { (lo.min(xs.0), hi.max(xs.1)) };
+            self.done[row] = (lo, hi);
+            let r = dc.nx * (jc + dc.ny * kc);
+            for (a, ch) in depths.iter().enumerate() {
+                let (ch, dst) = (&ch[r..r + dc.nx], &mut self.vals[off + a * self.nx..][lo..hi]);
+                for (v, &(i0, i1, fx)) in dst.iter_mut().zip(&tx[lo..hi]) {
+                    *v = lerp(ch[i0], ch[i1], fx);
+                }
+            }
+        }
+        off
+    }
+}
+
+#[inline(always)]
+fn lerp(a: f32, b: f32, t: f32) -> f32 {
+    a + t * (b - a)
+}
+
+/// What the per-cell pass needs besides the cells: octave terms, escape rates, the power p
+/// and the axis depths (fine, or coarse with the x taps of [`coarse_taps`]).
+struct CellPass<'a> {
+    terms: &'a [[f32; 3]],
+    rates: &'a [f32],
+    p: f32,
+    depths: &'a [Vec<f32>],
+    dc: Dims,
+    coarse: bool,
+    tx: &'a [(usize, usize, f32)],
+}
+
+impl CellPass<'_> {
+    /// The cells i0.. of row (j, k): `sun` (the sun pass's transmittance on entry) and `ms`
+    /// get the octaves, per cell
+    ///   sun = flush(T + Σ_k wl_k·e_k), ms = flush(Σ_k wi_k·e_k),
+    ///   e_k = T^(b^k)·E_k^p, T^(b^k) = e^(−b^k·(−ln T)), E_k from the six axis depths.
+    #[allow(clippy::too_many_arguments)]
+    fn run(
+        &self,
+        s: &mut RowScratch,
+        t: ((usize, usize, f32), (usize, usize, f32)),
+        j: usize,
+        k: usize,
+        d: Dims,
+        i0: usize,
+        sun: &mut [f32],
+        ms: &mut [f32],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if sweep::use_avx2() {
+            // SAFETY: the CPU has AVX2. No FMA is enabled, so the results are bit-identical
+            // to the portable path (Rust never contracts a·b + c on its own).
+            return unsafe { self.run_avx2(s, t, j, k, d, i0, sun, ms) };
+        }
+        self.run_body(s, t, j, k, d, i0, sun, ms)
+    }
+
+    /// [`Self::run_body`] compiled for AVX2 (8 lanes instead of SSE2's 4).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn run_avx2(
+        &self,
+        s: &mut RowScratch,
+        t: ((usize, usize, f32), (usize, usize, f32)),
+        j: usize,
+        k: usize,
+        d: Dims,
+        i0: usize,
+        sun: &mut [f32],
+        ms: &mut [f32],
+    ) {
+        self.run_body(s, t, j, k, d, i0, sun, ms)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn run_body(
+        &self,
+        s: &mut RowScratch,
+        (ty, tz): ((usize, usize, f32), (usize, usize, f32)),
+        j: usize,
+        k: usize,
+        d: Dims,
+        i0: usize,
+        sun: &mut [f32],
+        ms: &mut [f32],
+    ) {
+        let n = sun.len();
+        if self.coarse {
+            let ((j0, j1, fy), (k0, k1, fz)) = (ty, tz);
+            let xs = (i0, i0 + n);
+            let o = [
+                s.xrows.ensure(self.depths, self.dc, self.tx, (j0, k0), xs),
+                s.xrows.ensure(self.depths, self.dc, self.tx, (j1, k0), xs),
+                s.xrows.ensure(self.depths, self.dc, self.tx, (j0, k1), xs),
+                s.xrows.ensure(self.depths, self.dc, self.tx, (j1, k1), xs),
+            ];
+            let nx = s.xrows.nx;
+            for (a, dst) in s.axis.iter_mut().enumerate() {
+                let row = |q: usize| &s.xrows.vals[o[q] + a * nx + i0..o[q] + a * nx + i0 + n];
+                let (x00, x10, x01, x11, dst) = (row(0), row(1), row(2), row(3), &mut dst[..n]);
+                for c in 0..n {
+                    let y0 = lerp(x00[c], x10[c], fy);
+                    let y1 = lerp(x01[c], x11[c], fy);
+                    dst[c] = lerp(y0, y1, fz);
+                }
+            }
+        } else {
+            let at = d.index(i0, j, k);
+            for (dst, ch) in s.axis.iter_mut().zip(self.depths) {
+                dst[..n].copy_from_slice(&ch[at..at + n]);
+            }
+        }
+        for (ts, &t) in s.tau_sun[..n].iter_mut().zip(sun.iter()) {
+            *ts = -t.max(1e-30).ln();
+        }
+        let (lobe, iso) = (&mut s.lobe[..n], &mut s.iso[..n]);
+        lobe.fill(0.0);
+        iso.fill(0.0);
+        let tau_sun = &s.tau_sun[..n];
+        let ax: [&[f32]; 6] = std::array::from_fn(|a| &s.axis[a][..n]);
+        octaves(self.terms, self.rates, self.p, ax, tau_sun, lobe, iso);
+        self.finish(sun, ms, lobe, iso)
+    }
+
+    /// sun = flush(T + lobe), ms = flush(iso).
+    #[inline(always)]
+    fn finish(&self, sun: &mut [f32], ms: &mut [f32], lobe: &[f32], iso: &[f32]) {
+        let n = sun.len();
+        for c in 0..n {
+            sun[c] = sweep::flush(sun[c] + lobe[c]);
+            ms[c] = sweep::flush(iso[c]);
+        }
+    }
+}
+
+/// Every octave over a run of cells (see [`octave`]).
+#[inline(always)]
+fn octaves(
+    terms: &[[f32; 3]],
+    rates: &[f32],
+    p: f32,
+    ax: [&[f32]; 6],
+    tau_sun: &[f32],
+    lobe: &mut [f32],
+    iso: &mut [f32],
+) {
+    for (&[wl, wi, r], &rate) in terms.iter().zip(rates) {
+        // The power's branch hoisted out of the loop (the calibrated p = 2 vectorises).
+        match p {
+            1.0 => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| e),
+            2.0 => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| e * e),
+            3.0 => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| e * e * e),
+            p => octave(ax, tau_sun, lobe, iso, wl, wi, r, rate, |e| power(e, p)),
+        }
+    }
+}
+
+/// One octave over a run of cells: lobe += wl·e, iso += wi·e, e = T^(b^k)·E^p with
+/// E = 1 − (1/6)·Σ_axes e^(−rate·τ_axis) (the same operations, in the same order, as
+/// [`escape_of`] and [`power`]).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn octave(
+    ax: [&[f32]; 6],
+    tau_sun: &[f32],
+    lobe: &mut [f32],
+    iso: &mut [f32],
+    wl: f32,
+    wi: f32,
+    r: f32,
+    rate: f32,
+    pow: impl Fn(f32) -> f32,
+) {
+    let n = tau_sun.len();
+    let (a0, a1, a2, a3, a4, a5) =
+        (&ax[0][..n], &ax[1][..n], &ax[2][..n], &ax[3][..n], &ax[4][..n], &ax[5][..n]);
+    let (lobe, iso) = (&mut lobe[..n], &mut iso[..n]);
+    for c in 0..n {
+        let mut v = 0.0;
+        v += transmittance(rate * a0[c]);
+        v += transmittance(rate * a1[c]);
+        v += transmittance(rate * a2[c]);
+        v += transmittance(rate * a3[c]);
+        v += transmittance(rate * a4[c]);
+        v += transmittance(rate * a5[c]);
+        let esc = (1.0 - v / 6.0).clamp(0.0, 1.0);
+        let e = transmittance(r * tau_sun[c]) * pow(esc);
+        lobe[c] += wl * e;
+        iso[c] += wi * e;
+    }
 }
 
 impl LightModel for Escape {
@@ -288,40 +580,44 @@ impl LightModel for Escape {
         };
         // Per cell, independent: parallel over z slices (same arithmetic for any thread count).
         let d = scene.density.dims;
-        let occ = &scene.occupancy;
-        let bs = occ.brick;
         let slice = d.nx * d.ny;
         let depths = &*depths;
         let (tx, ty, tz) =
             (coarse_taps(d.nx, dc.nx, f), coarse_taps(d.ny, dc.ny, f), coarse_taps(d.nz, dc.nz, f));
-        let cell = |i: usize, j: usize, k: usize, t: f32| -> (f32, f32) {
-            let tau = -t.max(1e-30).ln();
-            let axis = if f > 1 {
-                coarse_depths(depths, dc, tx[i], ty[j], tz[k])
-            } else {
-                depths_at(depths, d.index(i, j, k))
-            };
-            let (mut lobe, mut iso) = (0.0, 0.0);
-            for (k, &[wl, wi, r]) in terms.iter().enumerate() {
-                let e = transmittance(r * tau) * power(escape_of(&axis, rates[k]), self.p);
-                lobe += wl * e;
-                iso += wi * e;
-            }
-            (sweep::flush(t + lobe), sweep::flush(iso))
-        };
-        out.sun.par_chunks_mut(slice).zip(out.ms.par_chunks_mut(slice)).enumerate().for_each(
-            |(k, (sun, ms))| {
-                for j in 0..d.ny {
-                    for bi in 0..occ.bdims.nx {
-                        if occ.max[occ.bdims.index(bi, j / bs, k / bs)] == 0.0 {
-                            continue;
-                        }
-                        for i in bi * bs..((bi + 1) * bs).min(d.nx) {
-                            let l = j * d.nx + i;
-                            (sun[l], ms[l]) = cell(i, j, k, sun[l]);
+        let pass = CellPass { terms: &terms, rates: &rates, p: self.p, depths, dc, coarse: f > 1, tx: &tx };
+        // Coarse tasks (a few per thread) of consecutive slices: consecutive slices share
+        // their x-interpolated coarse rows, and the scratch is set up once per task.
+        let zs = d.nz.div_ceil(8 * rayon::current_num_threads()).max(1);
+        out.sun.par_chunks_mut(slice * zs).zip(out.ms.par_chunks_mut(slice * zs)).enumerate().for_each(
+            |(t, (sun, ms))| {
+                SCRATCH.with(|cell| {
+                    let mut cell = cell.borrow_mut();
+                    if !cell.as_ref().is_some_and(|s| s.fits(d.nx, dc)) {
+                        *cell = Some(RowScratch::new(d.nx, dc));
+                    }
+                    let Some(scratch) = cell.as_mut() else { return };
+                    scratch.xrows.slice = [usize::MAX; 2]; // rows of an earlier pass are stale
+                    let mut runs = Vec::new();
+                    for (kz, (sun, ms)) in sun.chunks_mut(slice).zip(ms.chunks_mut(slice)).enumerate() {
+                        let k = t * zs + kz;
+                        for j in 0..d.ny {
+                            occupied_runs(&scene.occupancy, d, j, k, &mut runs);
+                            for &(i0, i1) in runs.iter() {
+                                let row = j * d.nx;
+                                pass.run(
+                                    scratch,
+                                    (ty[j], tz[k]),
+                                    j,
+                                    k,
+                                    d,
+                                    i0,
+                                    &mut sun[row + i0..row + i1],
+                                    &mut ms[row + i0..row + i1],
+                                );
+                            }
                         }
                     }
-                }
+                })
             },
         );
         Ok(())

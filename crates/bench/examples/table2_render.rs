@@ -1,0 +1,91 @@
+//! Profiling driver for the eye pass of `nimbus bench scenes` (Table 2): builds the simulated
+//! scene of one kind at N³ as `table2::measure_scene` does (100 warm-up steps, mfs light, lit
+//! volume of the current step, framing camera, raster `default` at 512²) and renders it REPS
+//! times: `cargo run --release -p nimbus-bench --example table2_render -- N REPS [single|common|large] [TILE] [err]`.
+use nimbus_bench::procedural::SceneKind;
+use nimbus_bench::scenes::{framing_camera, sun_dir, Lighting, VIEW_DIR};
+use nimbus_core::{Dims, Params, Value};
+use std::sync::Arc;
+use std::time::Instant;
+
+fn main() -> nimbus_core::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let n: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(128);
+    let reps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20);
+    let kind = match args.get(3).map(|s| s.as_str()) {
+        Some("common") => SceneKind::Common,
+        Some("large") => SceneKind::Large,
+        _ => SceneKind::Single,
+    };
+    let dims = Dims::new(n, n, n, 1.0)?;
+    let plugins = nimbus_registry::Registry::builtin();
+    let light = plugins.lights.create(nimbus_bench::table2::PAPER_LIGHT, &Params::new())?;
+    let kernel = plugins.kernels.create(nimbus_bench::sim::KERNEL, &Params::new())?;
+    let sim = nimbus_bench::sim::SimScene::new(kind, dims, 1, &kernel, 100)?;
+    let phase = plugins.phases.create("fan2014", &Params::new().with("g", Value::Float(0.3)))?;
+    let mut params = nimbus_render::preset("raster", "default")?;
+    if let Some(tile) = args.get(4).and_then(|s| s.parse::<i64>().ok()) {
+        params = params.with("tile", Value::Int(tile));
+    }
+    let renderer = plugins.renderers.create("raster", &params)?;
+    let bbox = nimbus_bench::procedural::bench_bbox(dims);
+    let camera = framing_camera(&bbox, VIEW_DIR, 512, 512);
+    let sun = nimbus_illumination::Sun::new(sun_dir(Lighting::TopLeft, VIEW_DIR), 2.5)?;
+    let (g, o) = sim.step_density(true);
+    let scene = nimbus_illumination::VolumeScene {
+        density: Arc::new(g.clone()),
+        occupancy: Arc::new(o.clone()),
+        medium: nimbus_illumination::Medium::new(16.0, 0.98)?,
+        phase,
+        sun,
+        sky: nimbus_illumination::Sky::new(0.08)?,
+    };
+    let lv = light.compute(&scene)?;
+    let lit = nimbus_render::LitVolume::build(&scene, &lv)?;
+    let mut input = nimbus_render::RenderInput::new(&scene, Some(&lv), &camera);
+    input.lit = Some(&lit);
+    let mut t = Vec::new();
+    let c0 = nimbus_core::cputime::process_cpu_seconds().unwrap_or(0.0);
+    let mut img = None;
+    for _ in 0..reps.max(1) {
+        let s = Instant::now();
+        img = Some(renderer.render(&input)?);
+        t.push(s.elapsed().as_secs_f64() * 1e3);
+    }
+    let cpu = (nimbus_core::cputime::process_cpu_seconds().unwrap_or(0.0) - c0) * 1e3 / t.len() as f64;
+    t.sort_by(|a, b| a.total_cmp(b));
+    // A checksum of the image, to compare builds bit for bit.
+    let img = img.unwrap();
+    let sum =
+        img.data.iter().flatten().fold(0u64, |h, v| (h ^ v.to_bits() as u64).wrapping_mul(0x100000001b3));
+    println!(
+        "{} {n}³ cover {:.2} %: median {:.2} ms, min {:.2} ms, cpu {cpu:.2} ms/frame over {} (image hash {sum:016x})",
+        kind.name(),
+        100.0 * sim.coverage(),
+        t[t.len() / 2],
+        t[0],
+        t.len()
+    );
+    if args.get(5).map(|s| s.as_str()) == Some("err") {
+        // Accuracy against a fine march, of this frame and of one ray per 2×2 pixels.
+        use nimbus_render::Renderer;
+        let reference =
+            nimbus_render::march::March { step: 0.1, exit: 0.0, jitter: false, samples: 1 }.render(&input)?;
+        let s2 = nimbus_render::raster::Raster { scale: 2, ..nimbus_render::raster::Raster::default() };
+        let mut t2 = Vec::new();
+        let mut img2 = None;
+        for _ in 0..reps.max(1) {
+            let s = Instant::now();
+            img2 = Some(s2.render(&input)?);
+            t2.push(s.elapsed().as_secs_f64() * 1e3);
+        }
+        t2.sort_by(|a, b| a.total_cmp(b));
+        println!(
+            "  rel. error vs march: default {:.3} %, scale 2 {:.3} % ({:.2} ms median)",
+            100.0 * nimbus_render::bench::rel_rmse(&img, &reference),
+            100.0 * nimbus_render::bench::rel_rmse(img2.as_ref().unwrap(), &reference),
+            t2[t2.len() / 2]
+        );
+    }
+    Ok(())
+}

@@ -94,49 +94,17 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
     )
 }
 
-/// Tile bins: for each tile, the depth ranges of the primitives overlapping it and their boxes
-/// in cell coordinates, grown by [`BOX_PAD`] (CSR layout).
+/// Tile bins: for each tile, the depth ranges of the primitives overlapping it (CSR layout).
 struct Bins {
     start: Vec<u32>,
     ranges: Vec<(f32, f32)>,
-    boxes: Vec<CellBox>,
-}
-
-/// A box in cell coordinates (min, max).
-type CellBox = (Vec3A, Vec3A);
-
-/// Cells by which a bin's box is grown for the per-ray interval test: far above the rounding of
-/// the cell coordinates (≈ 1e-4 cells), so no sample inside an occupied bin is culled.
-const BOX_PAD: f32 = 0.01;
-
-/// Lattice positions kk (sample at c_eye + kk·step) where the ray is inside some box:
-/// the hull [lo, hi] of its slab intervals, or lo > hi when it meets none. A zero step component
-/// gives NaN slab ends for a ray on a face plane; `min`/`max` drop them (a wider interval).
-fn ray_hull(boxes: &[CellBox], c_eye: Vec3A, inv_step: Vec3A) -> (f32, f32) {
-    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-    for &(b0, b1) in boxes {
-        let t0 = (b0 - c_eye) * inv_step;
-        let t1 = (b1 - c_eye) * inv_step;
-        let near = t0.min(t1).max_element();
-        let far = t0.max(t1).min_element();
-        if near <= far {
-            lo = lo.min(near);
-            hi = hi.max(far);
-        }
-    }
-    (lo, hi)
 }
 
 fn bin(ep: &EyePass, ts: usize, ntx: usize, nty: usize) -> Bins {
     let b = &ep.basis;
     let (w, h) = (b.width as f32, b.height as f32);
     // Projected screen rectangle (in tiles) and depth range per occupied bin.
-    let lit = &*ep.lit;
-    let pad = Vec3A::splat(BOX_PAD);
-    let cell_box = |bx: &nimbus_core::Bbox| {
-        (Vec3A::from(lit.to_cell(bx.min)) - pad, Vec3A::from(lit.to_cell(bx.max)) + pad)
-    };
-    let prims: Vec<([usize; 4], (f32, f32), CellBox)> = ep
+    let prims: Vec<([usize; 4], (f32, f32))> = ep
         .lit
         .bins
         .iter()
@@ -168,18 +136,18 @@ fn bin(ep: &EyePass, ts: usize, ntx: usize, nty: usize) -> Bins {
             }
             if behind {
                 // The box straddles the eye plane: its projection is unbounded.
-                return Some(([0, 0, ntx - 1, nty - 1], (0.0, z1), cell_box(bx)));
+                return Some(([0, 0, ntx - 1, nty - 1], (0.0, z1)));
             }
             if x1 < 0.0 || y1 < 0.0 || x0 > w || y0 > h {
                 return None;
             }
             let t = |v: f32, n: usize| ((v.max(0.0) as usize) / ts).min(n - 1);
-            Some(([t(x0, ntx), t(y0, nty), t(x1, ntx), t(y1, nty)], (z0, z1), cell_box(bx)))
+            Some(([t(x0, ntx), t(y0, nty), t(x1, ntx), t(y1, nty)], (z0, z1)))
         })
         .collect();
     let ntiles = ntx * nty;
     let mut count = vec![0u32; ntiles + 1];
-    for (r, _, _) in &prims {
+    for (r, _) in &prims {
         for ty in r[1]..=r[3] {
             for tx in r[0]..=r[2] {
                 count[ty * ntx + tx + 1] += 1;
@@ -191,18 +159,16 @@ fn bin(ep: &EyePass, ts: usize, ntx: usize, nty: usize) -> Bins {
     }
     let mut fill = count.clone();
     let mut ranges = vec![(0.0, 0.0); count[ntiles] as usize];
-    let mut boxes = vec![(Vec3A::ZERO, Vec3A::ZERO); count[ntiles] as usize];
-    for (r, z, bx) in &prims {
+    for (r, z) in &prims {
         for ty in r[1]..=r[3] {
             for tx in r[0]..=r[2] {
                 let t = ty * ntx + tx;
                 ranges[fill[t] as usize] = *z;
-                boxes[fill[t] as usize] = *bx;
                 fill[t] += 1;
             }
         }
     }
-    Bins { start: count, ranges, boxes }
+    Bins { start: count, ranges }
 }
 
 /// Depth ranges → disjoint inclusive slice-index ranges [k0, k1] covering every lattice slice
@@ -218,15 +184,6 @@ fn slice_ranges(z: &mut [(f32, f32)], dz: f32, out: &mut Vec<(i64, i64)>) {
             _ => out.push((k0, k1)),
         }
     }
-}
-
-/// Whether rays are clipped to their hull of occupied bins (off only in the test comparing both).
-#[inline(always)]
-fn cull_rays() -> bool {
-    #[cfg(test)]
-    return !tests::NO_CULL.load(std::sync::atomic::Ordering::Relaxed);
-    #[cfg(not(test))]
-    true
 }
 
 /// Per-tile pixel state, reused across the tiles of a band.
@@ -401,10 +358,8 @@ impl Raster {
         let dz = g.dz;
         let c_eye = Vec3A::from(lit.to_cell(b.origin));
         let input = ep.input;
-        let tile_bins = bins.start[t] as usize..bins.start[t + 1] as usize;
-        let boxes = &bins.boxes[tile_bins.clone()];
         st.zr.clear();
-        st.zr.extend_from_slice(&bins.ranges[tile_bins]);
+        st.zr.extend_from_slice(&bins.ranges[bins.start[t] as usize..bins.start[t + 1] as usize]);
         slice_ranges(&mut st.zr, dz, &mut st.kr);
         st.live.clear();
         let seed_j = crate::jitter_offset(input.seed);
@@ -419,23 +374,12 @@ impl Raster {
                 let (x, y) = ((gx0 + lx) as u32, (gy0 + ly) as u32);
                 let d = b.dir_unnormalized((x as f32 + g.off.0) * g.scale, (y as f32 + g.off.1) * g.scale);
                 let s = Vec3A::from(dz * d * lit.inv_cell);
-                let inv_s = s.recip();
-                // Only where the ray is inside one of the tile's occupied bins can a sample
-                // meet cloud: clip its lattice to that hull (no pixel changes, see the test).
-                let (klo, khi) = if cull_rays() {
-                    ray_hull(boxes, c_eye, inv_s)
-                } else {
-                    (f32::NEG_INFINITY, f32::INFINITY)
-                };
-                if klo > khi {
-                    continue;
-                }
                 st.step[p] = s;
-                st.inv_step[p] = inv_s;
+                st.inv_step[p] = s.recip();
                 st.seg[p] = dz * d.length();
                 st.jit[p] = if self.jitter { crate::jitter_with(seed_j, g.frame, x, y) } else { 0.5 };
-                st.kmax[p] = (ep.ground_depth(d) / dz).min(khi);
-                st.kskip[p] = klo;
+                st.kmax[p] = ep.ground_depth(d) / dz;
+                st.kskip[p] = f32::NEG_INFINITY;
                 st.live.push(p as u16);
             }
         }
@@ -579,7 +523,6 @@ mod tests {
     use std::sync::atomic::{AtomicBool, Ordering};
 
     pub(super) static GENERIC: AtomicBool = AtomicBool::new(false);
-    pub(super) static NO_CULL: AtomicBool = AtomicBool::new(false);
 
     #[test]
     fn avx2_path_is_bit_identical_to_the_generic_one() {
@@ -623,36 +566,6 @@ mod tests {
                 crate::lit::tests::NO_SKIP.store(false, Ordering::Relaxed);
                 assert!(skipping.data.iter().any(|p| p[3] > 0.1));
                 assert_eq!(skipping, every, "{r:?}");
-            }
-        }
-    }
-
-    #[test]
-    fn clipping_rays_to_their_bins_changes_no_pixel() {
-        // A ray outside every occupied bin of its tile samples only empty bricks: clipping its
-        // lattice to the hull of the bins it crosses (or dropping it) composites the same samples.
-        // Cameras outside the volume and inside it (bins straddling the eye plane), scales 1 and 2.
-        let inside = nimbus_core::Camera {
-            origin: Vec3::new(0.45, 0.5, 0.4),
-            target: Vec3::new(0.9, 0.7, 0.45),
-            up: Vec3::Z,
-            fov: 70.0,
-            width: 40,
-            height: 40,
-        };
-        for (kind, n) in [(SceneKind::Single, 40), (SceneKind::Many, 48)] {
-            let (scene, light) = bench_scene(kind, n).unwrap();
-            for cam in [bench_camera(56), inside] {
-                let inp = RenderInput::new(&scene, Some(&light), &cam);
-                for scale in [1, 2] {
-                    let r = Raster { scale, ..Raster::default() };
-                    let clipped = r.render(&inp).unwrap();
-                    NO_CULL.store(true, Ordering::Relaxed);
-                    let full = r.render(&inp).unwrap();
-                    NO_CULL.store(false, Ordering::Relaxed);
-                    assert!(clipped.data.iter().any(|p| p[3] > 0.05), "{kind:?} {cam:?}");
-                    assert_eq!(clipped, full, "{kind:?}, scale {scale}, {cam:?}");
-                }
             }
         }
     }

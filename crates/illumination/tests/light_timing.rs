@@ -63,6 +63,11 @@ fn time_light_kernels() {
             let _: &LightVolume = &v;
         }
         let (cells, all) = light::sweep::sweep_work(&s.density, &s.occupancy, s.sun.dir);
+        // The sweep's work plan alone (what `sweep_work` builds), a fixed cost per sweep.
+        let (cpu, wall) = min_cpu(reps, || {
+            std::hint::black_box(light::sweep::sweep_work(&s.density, &s.occupancy, s.sun.dir));
+        });
+        println!("{n}³ sun sweep plan: min {cpu:.3} ms CPU, {wall:.3} ms wall");
         println!(
             "{n}³ sun sweep computes {cells} of {all} cells ({:.1} %)",
             100.0 * cells as f64 / all as f64

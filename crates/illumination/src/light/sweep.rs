@@ -385,7 +385,7 @@ pub fn sweep_grid<F, E, const N: usize>(
     }
     let h = grid.bbox.cell_size(dims);
     let g = SweepGeom::new(dims, h, spec.dir);
-    let plan = Plan::new(&g, occ);
+    let plan = plan_for(&g, occ);
     let Some(last) = plan.last else { return };
     let area = g.nu * g.nv;
     // Workers own bands of rows and run as a pipeline (see [`Ctx::worker`]); measured slower
@@ -501,13 +501,14 @@ pub(crate) fn recycle(b: Vec<f32>) {
 /// the effect of empty-space skipping.
 pub fn sweep_work(grid: &DensityGrid, occ: &Occupancy, dir: Vec3) -> (usize, usize) {
     let g = SweepGeom::new(grid.dims, grid.bbox.cell_size(grid.dims), dir);
-    let plan = Plan::new(&g, occ);
+    let plan = Plan::new(&g, occ, plane_bricks(&g, occ));
     let Some(last) = plan.last else { return (0, grid.dims.cells()) };
     let cells = plan.spans[..(last + 1) * plan.nv].iter().map(|s| (s.1 - s.0).max(0) as usize).sum();
     (cells, grid.dims.cells())
 }
 
 /// Per-plane rectangles, fixed before the sweep starts.
+#[derive(Debug, PartialEq)]
 struct Plan {
     pad_u: usize,
     pad_v: usize,
@@ -568,22 +569,78 @@ impl Plan {
     }
 }
 
+/// What a [`Plan`] depends on: the sweep geometry and the brick occupancy (in plane order).
+#[derive(PartialEq)]
+struct PlanKey {
+    geom: [usize; 7],
+    delta: [u32; 2],
+    brick: usize,
+    bricks: Vec<bool>,
+}
+
+/// Plans of recent sweeps: a light update runs the same sweeps again whenever the density
+/// changed but its brick occupancy and the light directions did not (the plan is a fixed
+/// ≈ 15 % of a 128³ sun sweep, and serial).
+static PLANS: std::sync::Mutex<Vec<(PlanKey, std::sync::Arc<Plan>)>> = std::sync::Mutex::new(Vec::new());
+
+/// Plans kept in [`PLANS`] (the sun and a 14-direction sky's eight plane sweeps), and the
+/// most row spans they may hold together (16 B each: 16 MB).
+const PLANS_KEPT: usize = 16;
+const PLAN_SPANS_KEPT: usize = 1 << 20;
+
+/// The plan of a sweep, from [`PLANS`] when the same geometry and occupancy were planned
+/// before (the plan is a pure function of the key, so results are the same either way).
+fn plan_for(g: &SweepGeom, occ: &Occupancy) -> std::sync::Arc<Plan> {
+    let bricks = plane_bricks(g, occ);
+    let key = PlanKey {
+        geom: [g.a, g.u, g.v, g.na, g.nu, g.nv, (g.toward > 0) as usize],
+        delta: [g.du.to_bits(), g.dv.to_bits()],
+        brick: occ.brick,
+        bricks,
+    };
+    let mut cache = PLANS.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(i) = cache.iter().position(|(k, _)| *k == key) {
+        let hit = cache.remove(i);
+        let plan = hit.1.clone();
+        cache.push(hit);
+        return plan;
+    }
+    drop(cache);
+    let plan = std::sync::Arc::new(Plan::new(g, occ, key.bricks.clone()));
+    let mut cache = PLANS.lock().unwrap_or_else(|e| e.into_inner());
+    cache.push((key, plan.clone()));
+    while cache.len() > PLANS_KEPT
+        || cache.iter().map(|(_, p)| p.spans.len()).sum::<usize>() > PLAN_SPANS_KEPT
+    {
+        cache.remove(0);
+    }
+    plan
+}
+
+/// Occupancy of every brick, in plane order: brick layer along `a`, then (bv, bu).
+fn plane_bricks(g: &SweepGeom, occ: &Occupancy) -> Vec<bool> {
+    let bd = occ.bdims.as_array();
+    let (nbu, nbv) = (bd[g.u], bd[g.v]);
+    let mut bricks = Vec::with_capacity(occ.max.len());
+    for l in 0..bd[g.a] {
+        for bv in 0..nbv {
+            for bu in 0..nbu {
+                let c = g.cell(l, bu, bv);
+                bricks.push(occ.max[occ.bdims.index(c[0], c[1], c[2])] > 0.0);
+            }
+        }
+    }
+    bricks
+}
+
 impl Plan {
-    fn new(g: &SweepGeom, occ: &Occupancy) -> Plan {
+    /// `bricks`: [`plane_bricks`] of `g` and `occ`.
+    fn new(g: &SweepGeom, occ: &Occupancy, bricks: Vec<bool>) -> Plan {
         let pad_u = g.du.abs().ceil() as usize + 1;
         let pad_v = g.dv.abs().ceil() as usize + 1;
         let b = occ.brick;
         let bd = occ.bdims.as_array();
         let (nbu, nbv) = (bd[g.u], bd[g.v]);
-        let mut bricks = Vec::with_capacity(occ.max.len());
-        for l in 0..bd[g.a] {
-            for bv in 0..nbv {
-                for bu in 0..nbu {
-                    let c = g.cell(l, bu, bv);
-                    bricks.push(occ.max[occ.bdims.index(c[0], c[1], c[2])] > 0.0);
-                }
-            }
-        }
         let (nu, nv) = (g.nu as isize, g.nv as isize);
         let (iu, iv) = Stencil::int_part(g.du, g.dv);
         let (gu, gv) = (pad_u as isize, pad_v as isize);
@@ -1109,6 +1166,55 @@ impl SpinBarrier {
                     std::thread::yield_now();
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nimbus_core::rng::SplitMix64;
+    use nimbus_core::Bbox;
+
+    /// Random bricks of a `n`³ grid filled with density (about `fill` of them).
+    fn random_occupancy(n: usize, fill: f32, rng: &mut SplitMix64) -> Occupancy {
+        let dims = Dims::new(n, n, n, 8.0).unwrap();
+        let mut data = vec![0.0f32; dims.cells()];
+        let nb = n.div_ceil(8);
+        for bk in 0..nb {
+            for bj in 0..nb {
+                for bi in 0..nb {
+                    if rng.next_f32() < fill {
+                        let (i, j, k) =
+                            ((bi * 8 + 3).min(n - 1), (bj * 8 + 3).min(n - 1), (bk * 8 + 3).min(n - 1));
+                        data[dims.index(i, j, k)] = 0.5;
+                    }
+                }
+            }
+        }
+        let grid = DensityGrid::from_data(dims, Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data).unwrap();
+        Occupancy::build(&grid, 8)
+    }
+
+    /// The plan cache returns exactly the plan a fresh planning gives, for the geometry and
+    /// occupancy asked — never a stale plan of another occupancy or direction.
+    #[test]
+    fn cached_plans_equal_fresh_plans() {
+        let mut rng = SplitMix64::stream(5, 0x91a, 0, 0);
+        let n = 40;
+        let occs: Vec<Occupancy> =
+            (0..3).map(|i| random_occupancy(n, 0.15 + 0.2 * i as f32, &mut rng)).collect();
+        let dims = Dims::new(n, n, n, 8.0).unwrap();
+        let h = Vec3::splat(1.0 / n as f32);
+        let dirs: Vec<Vec3> = (0..4)
+            .map(|_| Vec3::new(rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5))
+            .collect();
+        for round in 0..40 {
+            let occ = &occs[(round * 7 + round / 3) % occs.len()];
+            let g = SweepGeom::new(dims, h, dirs[(round * 5 + round / 2) % dirs.len()]);
+            let cached = plan_for(&g, occ);
+            let fresh = Plan::new(&g, occ, plane_bricks(&g, occ));
+            assert_eq!(*cached, fresh, "round {round}");
         }
     }
 }

@@ -401,7 +401,7 @@ pub fn sweep_grid<F, E, const N: usize>(
     let (pu, pv) = (plan.pad_u, plan.pad_v);
     let w = g.nu + 2 * pu;
     let plane_len = w * (g.nv + 2 * pv);
-    let mut state: Vec<Vec<f32>> = (0..ring).map(|_| pooled(plane_len, spec.default)).collect();
+    let mut state: Vec<Vec<f32>> = (0..ring).map(|_| clean_state(plane_len, spec.default)).collect();
     let mut rho: Vec<Vec<f32>> = (0..3 * threads).map(|_| pooled(plane_len, 0.0)).collect();
 
     let st_prev = Stencil::new(g.du, g.dv, w);
@@ -453,9 +453,52 @@ pub fn sweep_grid<F, E, const N: usize>(
             run(0, first);
         });
     }
-    for b in state.into_iter().chain(rho) {
+    // Restore the state ring to the default (each buffer differs from it only in the spans of
+    // the last plane it held) so the next sweep need not refill it.
+    for p in (last + 1).saturating_sub(ring)..=last {
+        let buf = &mut state[p % ring];
+        let r = plan.state[p];
+        for v in r.v0.max(0)..r.v1 {
+            let sp = plan.span(p, v);
+            if !sp.is_empty() {
+                let i = ctx.pidx(sp.0, v);
+                buf[i..i + (sp.1 - sp.0) as usize].fill(spec.default);
+            }
+        }
+    }
+    for b in state {
+        recycle_clean(spec.default, b);
+    }
+    for b in rho {
         recycle(b);
     }
+}
+
+thread_local! {
+    /// State-ring buffers left all equal to a default value (its bits) by earlier sweeps.
+    static CLEAN: std::cell::RefCell<Vec<(u32, Vec<f32>)>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// A buffer of `len` values all `v`: a clean one from an earlier sweep if there is one of that
+/// size (no refill), else [`pooled`].
+fn clean_state(len: usize, v: f32) -> Vec<f32> {
+    let found = CLEAN.with(|c| {
+        let mut c = c.borrow_mut();
+        let i = c.iter().position(|(bits, b)| *bits == v.to_bits() && b.len() == len)?;
+        Some(c.swap_remove(i).1)
+    });
+    found.unwrap_or_else(|| pooled(len, v))
+}
+
+/// Keep a buffer all equal to `v` for [`clean_state`] (at most 16 are kept).
+fn recycle_clean(v: f32, b: Vec<f32>) {
+    CLEAN.with(|c| {
+        let mut c = c.borrow_mut();
+        if c.len() >= 16 {
+            c.remove(0);
+        }
+        c.push((v.to_bits(), b));
+    });
 }
 
 thread_local! {
@@ -1216,5 +1259,53 @@ mod tests {
             let fresh = Plan::new(&g, occ, plane_bricks(&g, occ));
             assert_eq!(*cached, fresh, "round {round}");
         }
+    }
+
+    /// After a sweep its state-ring buffers are all back at the default (the next sweep takes
+    /// them without refilling), whatever the occupancy, direction and number of workers.
+    #[test]
+    fn state_ring_is_left_clean() {
+        let mut rng = SplitMix64::stream(6, 0x91b, 0, 0);
+        let n = 72;
+        let dims = Dims::new(n, n, n, 8.0).unwrap();
+        for round in 0..6 {
+            let mut data = vec![0.0f32; dims.cells()];
+            for d in data.iter_mut() {
+                if rng.next_f32() < 0.02 {
+                    *d = rng.next_f32();
+                }
+            }
+            let grid =
+                DensityGrid::from_data(dims, nimbus_core::Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data)
+                    .unwrap();
+            let occ = Occupancy::build(&grid, 8);
+            let dir = Vec3::new(rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5);
+            set_min_split_area(if round % 2 == 0 { 0 } else { usize::MAX });
+            let mut out = vec![0.0; dims.cells()];
+            let default = if round % 3 == 0 { 1.0 } else { 0.0 };
+            sweep_grid(
+                &grid,
+                &occ,
+                30.0,
+                SweepSpec {
+                    dir,
+                    default,
+                    step: |prev, tau| (prev + tau).min(1e30),
+                    emit: |t| [t],
+                    outs: [&mut out],
+                    accumulate: false,
+                },
+            );
+            CLEAN.with(|c| {
+                for (bits, b) in c.borrow().iter() {
+                    let v = f32::from_bits(*bits);
+                    assert!(
+                        b.iter().all(|x| x.to_bits() == v.to_bits()),
+                        "round {round}: a dirty ring buffer"
+                    );
+                }
+            });
+        }
+        set_min_split_area(MIN_SPLIT_AREA);
     }
 }

@@ -428,7 +428,7 @@ pub fn sweep_grid<F, E, const N: usize>(
     };
     let state_p: Vec<Shared> = state.iter_mut().map(|b| Shared::new(b)).collect();
     let outs_p: [Shared; N] = spec.outs.map(Shared::new);
-    let bands = plan.bands(last, threads);
+    let bands = plan.bands(threads);
     let progress: Vec<AtomicUsize> = (0..threads).map(|_| AtomicUsize::new(0)).collect();
     let mut rho_chunks = rho.chunks_mut(3);
     let mut work: Vec<(usize, [&mut Vec<f32>; 3])> = Vec::with_capacity(threads);
@@ -569,20 +569,16 @@ struct Plan {
     /// Bricks along u and v.
     nbu: usize,
     nbv: usize,
+    /// Cells computed in each row over planes 0..=last, plus one (what [`Self::bands`] splits).
+    row_work: Vec<usize>,
 }
 
 impl Plan {
     /// Rows [start, end) of each of `n` workers, balancing the computed cells of planes
     /// 0..=last.
-    fn bands(&self, last: usize, n: usize) -> Vec<(isize, isize)> {
+    fn bands(&self, n: usize) -> Vec<(isize, isize)> {
         let nv = self.nv;
-        let mut work = vec![1usize; nv];
-        for p in 0..=last {
-            for (v, w) in work.iter_mut().enumerate() {
-                let sp = self.spans[p * nv + v];
-                *w += (sp.1 - sp.0).max(0) as usize;
-            }
-        }
+        let work = &self.row_work;
         let total: usize = work.iter().sum();
         let mut cuts = vec![0isize];
         let mut acc = 0;
@@ -776,7 +772,14 @@ impl Plan {
                 state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
             })
             .collect();
-        Plan { pad_u, pad_v, state, spans, nv: g.nv, gather, last, bricks, nbu, nbv }
+        let mut row_work = vec![1usize; g.nv];
+        for p in 0..last.map_or(0, |l| l + 1) {
+            for (v, w) in row_work.iter_mut().enumerate() {
+                let sp = spans[p * g.nv + v];
+                *w += (sp.1 - sp.0).max(0) as usize;
+            }
+        }
+        Plan { pad_u, pad_v, state, spans, nv: g.nv, gather, last, bricks, nbu, nbv, row_work }
     }
 }
 

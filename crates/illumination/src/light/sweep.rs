@@ -10,9 +10,10 @@
 //! from its default (lit, τ = 0) or the density is non-zero is computed, planes before the
 //! first and after the last occupied brick layer are skipped, and outputs are written only
 //! for cells of occupied bricks. Workers (one per rayon thread) each own a band of rows and
-//! meet at a spin barrier once per plane (≈0.3 µs, against ≈13 µs for a fork-join), so the
-//! sweep costs one thread spawn, not one join per plane. Every cell is computed by the same
-//! arithmetic whatever the thread count: results do not depend on it.
+//! run as a pipeline (see `Ctx::worker`); the second worker of a two-worker sweep runs on a
+//! persistent helper thread (a wake-up, not a thread spawn, per sweep). Plans are cached by
+//! geometry and brick occupancy. Every cell is computed by the same arithmetic whatever the
+//! thread count: results do not depend on it.
 
 use crate::VolumeScene;
 use glam::Vec3;
@@ -385,7 +386,7 @@ pub fn sweep_grid<F, E, const N: usize>(
     }
     let h = grid.bbox.cell_size(dims);
     let g = SweepGeom::new(dims, h, spec.dir);
-    let plan = Plan::new(&g, occ);
+    let plan = plan_for(&g, occ);
     let Some(last) = plan.last else { return };
     let area = g.nu * g.nv;
     // Workers own bands of rows and run as a pipeline (see [`Ctx::worker`]); measured slower
@@ -401,7 +402,7 @@ pub fn sweep_grid<F, E, const N: usize>(
     let (pu, pv) = (plan.pad_u, plan.pad_v);
     let w = g.nu + 2 * pu;
     let plane_len = w * (g.nv + 2 * pv);
-    let mut state: Vec<Vec<f32>> = (0..ring).map(|_| pooled(plane_len, spec.default)).collect();
+    let mut state: Vec<Vec<f32>> = (0..ring).map(|_| clean_state(plane_len, spec.default)).collect();
     let mut rho: Vec<Vec<f32>> = (0..3 * threads).map(|_| pooled(plane_len, 0.0)).collect();
 
     let st_prev = Stencil::new(g.du, g.dv, w);
@@ -428,7 +429,7 @@ pub fn sweep_grid<F, E, const N: usize>(
     };
     let state_p: Vec<Shared> = state.iter_mut().map(|b| Shared::new(b)).collect();
     let outs_p: [Shared; N] = spec.outs.map(Shared::new);
-    let bands = plan.bands(last, threads);
+    let bands = plan.bands(threads);
     let progress: Vec<AtomicUsize> = (0..threads).map(|_| AtomicUsize::new(0)).collect();
     let mut rho_chunks = rho.chunks_mut(3);
     let mut work: Vec<(usize, [&mut Vec<f32>; 3])> = Vec::with_capacity(threads);
@@ -444,6 +445,13 @@ pub fn sweep_grid<F, E, const N: usize>(
     let (_, first) = work.next().expect("one worker at least");
     if threads == 1 {
         run(0, first);
+    } else if let (2, Some(h)) = (threads, Helper::claim()) {
+        // Two workers: the second on the persistent helper thread (a wake-up instead of a
+        // thread spawn, ≈ 25–45 µs here).
+        let (wk, r) = work.next().expect("two workers");
+        let r = std::sync::Mutex::new(Some(r));
+        let job = || run(wk, r.lock().unwrap_or_else(|e| e.into_inner()).take().expect("run once"));
+        h.run_beside(&job, || run(0, first));
     } else {
         std::thread::scope(|s| {
             for (wk, r) in work {
@@ -453,8 +461,129 @@ pub fn sweep_grid<F, E, const N: usize>(
             run(0, first);
         });
     }
-    for b in state.into_iter().chain(rho) {
+    // Restore the state ring to the default (each buffer differs from it only in the spans of
+    // the last plane it held) so the next sweep need not refill it.
+    for p in (last + 1).saturating_sub(ring)..=last {
+        let buf = &mut state[p % ring];
+        let r = plan.state[p];
+        for v in r.v0.max(0)..r.v1 {
+            let sp = plan.span(p, v);
+            if !sp.is_empty() {
+                let i = ctx.pidx(sp.0, v);
+                buf[i..i + (sp.1 - sp.0) as usize].fill(spec.default);
+            }
+        }
+    }
+    for b in state {
+        recycle_clean(spec.default, b);
+    }
+    for b in rho {
         recycle(b);
+    }
+}
+
+thread_local! {
+    /// State-ring buffers left all equal to a default value (its bits) by earlier sweeps.
+    static CLEAN: std::cell::RefCell<Vec<(u32, Vec<f32>)>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// A buffer of `len` values all `v`: a clean one from an earlier sweep if there is one of that
+/// size (no refill), else [`pooled`].
+fn clean_state(len: usize, v: f32) -> Vec<f32> {
+    let found = CLEAN.with(|c| {
+        let mut c = c.borrow_mut();
+        let i = c.iter().position(|(bits, b)| *bits == v.to_bits() && b.len() == len)?;
+        Some(c.swap_remove(i).1)
+    });
+    found.unwrap_or_else(|| pooled(len, v))
+}
+
+/// Keep a buffer all equal to `v` for [`clean_state`] (at most 16 are kept).
+fn recycle_clean(v: f32, b: Vec<f32>) {
+    CLEAN.with(|c| {
+        let mut c = c.borrow_mut();
+        if c.len() >= 16 {
+            c.remove(0);
+        }
+        c.push((v.to_bits(), b));
+    });
+}
+
+/// A persistent thread that runs the second worker of two-worker sweeps, one sweep at a time.
+struct Helper {
+    /// The job to run (a type-erased `&dyn Fn()` of the sweep that submitted it).
+    slot: std::sync::Mutex<Option<Job>>,
+    wake: std::sync::Condvar,
+    /// Claimed by a sweep (others spawn a thread instead).
+    busy: std::sync::atomic::AtomicBool,
+    /// 0 while the job runs, 1 when it finished, 2 when it panicked.
+    done: AtomicUsize,
+}
+
+/// A job pointer. Only [`Helper::run_beside`] makes one, and it does not return before the
+/// job has finished, so the borrowed closure outlives every use.
+struct Job(*const (dyn Fn() + Sync + 'static));
+// SAFETY: the closure is `Sync` and outlives its use (see above).
+unsafe impl Send for Job {}
+
+static HELPER: std::sync::OnceLock<Option<&'static Helper>> = std::sync::OnceLock::new();
+
+impl Helper {
+    /// The helper, if it is idle (claimed until the sweep's `run_beside` returns); `None` when
+    /// another sweep holds it or no thread could be started.
+    fn claim() -> Option<&'static Helper> {
+        let h = (*HELPER.get_or_init(|| {
+            let h: &'static Helper = Box::leak(Box::new(Helper {
+                slot: std::sync::Mutex::new(None),
+                wake: std::sync::Condvar::new(),
+                busy: std::sync::atomic::AtomicBool::new(false),
+                done: AtomicUsize::new(1),
+            }));
+            std::thread::Builder::new().name("nimbus-sweep".into()).spawn(move || h.serve()).ok().map(|_| h)
+        }))?;
+        h.busy.compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed).is_ok().then_some(h)
+    }
+
+    fn serve(&self) {
+        loop {
+            let job = {
+                let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+                loop {
+                    if let Some(j) = slot.take() {
+                        break j;
+                    }
+                    slot = self.wake.wait(slot).unwrap_or_else(|e| e.into_inner());
+                }
+            };
+            // SAFETY: `run_beside` keeps the closure alive until `done` is set below.
+            let f = unsafe { &*job.0 };
+            let ok = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).is_ok();
+            self.done.store(if ok { 1 } else { 2 }, Ordering::Release);
+        }
+    }
+
+    /// Run `job` on the helper and `here` on this thread; return when both finished, then
+    /// release the helper.
+    fn run_beside(&'static self, job: &(dyn Fn() + Sync), here: impl FnOnce()) {
+        /// Waits for the helper's job even if `here` unwinds, so `job` outlives its use.
+        struct Finish(&'static Helper);
+        impl Drop for Finish {
+            fn drop(&mut self) {
+                wait_for(&self.0.done, 1);
+            }
+        }
+        self.done.store(0, Ordering::Relaxed);
+        // SAFETY: only the lifetime is erased; `Finish` waits for the job before this returns
+        // or unwinds.
+        let ptr: *const (dyn Fn() + Sync + 'static) = unsafe { std::mem::transmute(job) };
+        *self.slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(Job(ptr));
+        self.wake.notify_one();
+        let finish = Finish(self);
+        here();
+        drop(finish);
+        let panicked = self.done.load(Ordering::Acquire) == 2;
+        self.busy.store(false, Ordering::Release);
+        assert!(!panicked, "a sweep worker panicked on the helper thread");
     }
 }
 
@@ -501,13 +630,14 @@ pub(crate) fn recycle(b: Vec<f32>) {
 /// the effect of empty-space skipping.
 pub fn sweep_work(grid: &DensityGrid, occ: &Occupancy, dir: Vec3) -> (usize, usize) {
     let g = SweepGeom::new(grid.dims, grid.bbox.cell_size(grid.dims), dir);
-    let plan = Plan::new(&g, occ);
+    let plan = Plan::new(&g, occ, plane_bricks(&g, occ));
     let Some(last) = plan.last else { return (0, grid.dims.cells()) };
     let cells = plan.spans[..(last + 1) * plan.nv].iter().map(|s| (s.1 - s.0).max(0) as usize).sum();
     (cells, grid.dims.cells())
 }
 
 /// Per-plane rectangles, fixed before the sweep starts.
+#[derive(Debug, PartialEq)]
 struct Plan {
     pad_u: usize,
     pad_v: usize,
@@ -525,20 +655,16 @@ struct Plan {
     /// Bricks along u and v.
     nbu: usize,
     nbv: usize,
+    /// Cells computed in each row over planes 0..=last, plus one (what [`Self::bands`] splits).
+    row_work: Vec<usize>,
 }
 
 impl Plan {
     /// Rows [start, end) of each of `n` workers, balancing the computed cells of planes
     /// 0..=last.
-    fn bands(&self, last: usize, n: usize) -> Vec<(isize, isize)> {
+    fn bands(&self, n: usize) -> Vec<(isize, isize)> {
         let nv = self.nv;
-        let mut work = vec![1usize; nv];
-        for p in 0..=last {
-            for (v, w) in work.iter_mut().enumerate() {
-                let sp = self.spans[p * nv + v];
-                *w += (sp.1 - sp.0).max(0) as usize;
-            }
-        }
+        let work = &self.row_work;
         let total: usize = work.iter().sum();
         let mut cuts = vec![0isize];
         let mut acc = 0;
@@ -568,22 +694,78 @@ impl Plan {
     }
 }
 
+/// What a [`Plan`] depends on: the sweep geometry and the brick occupancy (in plane order).
+#[derive(PartialEq)]
+struct PlanKey {
+    geom: [usize; 7],
+    delta: [u32; 2],
+    brick: usize,
+    bricks: Vec<bool>,
+}
+
+/// Plans of recent sweeps: a light update runs the same sweeps again whenever the density
+/// changed but its brick occupancy and the light directions did not (the plan is a fixed
+/// ≈ 15 % of a 128³ sun sweep, and serial).
+static PLANS: std::sync::Mutex<Vec<(PlanKey, std::sync::Arc<Plan>)>> = std::sync::Mutex::new(Vec::new());
+
+/// Plans kept in [`PLANS`] (the sun and a 14-direction sky's eight plane sweeps), and the
+/// most row spans they may hold together (16 B each: 16 MB).
+const PLANS_KEPT: usize = 16;
+const PLAN_SPANS_KEPT: usize = 1 << 20;
+
+/// The plan of a sweep, from [`PLANS`] when the same geometry and occupancy were planned
+/// before (the plan is a pure function of the key, so results are the same either way).
+fn plan_for(g: &SweepGeom, occ: &Occupancy) -> std::sync::Arc<Plan> {
+    let bricks = plane_bricks(g, occ);
+    let key = PlanKey {
+        geom: [g.a, g.u, g.v, g.na, g.nu, g.nv, (g.toward > 0) as usize],
+        delta: [g.du.to_bits(), g.dv.to_bits()],
+        brick: occ.brick,
+        bricks,
+    };
+    let mut cache = PLANS.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(i) = cache.iter().position(|(k, _)| *k == key) {
+        let hit = cache.remove(i);
+        let plan = hit.1.clone();
+        cache.push(hit);
+        return plan;
+    }
+    drop(cache);
+    let plan = std::sync::Arc::new(Plan::new(g, occ, key.bricks.clone()));
+    let mut cache = PLANS.lock().unwrap_or_else(|e| e.into_inner());
+    cache.push((key, plan.clone()));
+    while cache.len() > PLANS_KEPT
+        || cache.iter().map(|(_, p)| p.spans.len()).sum::<usize>() > PLAN_SPANS_KEPT
+    {
+        cache.remove(0);
+    }
+    plan
+}
+
+/// Occupancy of every brick, in plane order: brick layer along `a`, then (bv, bu).
+fn plane_bricks(g: &SweepGeom, occ: &Occupancy) -> Vec<bool> {
+    let bd = occ.bdims.as_array();
+    let (nbu, nbv) = (bd[g.u], bd[g.v]);
+    let mut bricks = Vec::with_capacity(occ.max.len());
+    for l in 0..bd[g.a] {
+        for bv in 0..nbv {
+            for bu in 0..nbu {
+                let c = g.cell(l, bu, bv);
+                bricks.push(occ.max[occ.bdims.index(c[0], c[1], c[2])] > 0.0);
+            }
+        }
+    }
+    bricks
+}
+
 impl Plan {
-    fn new(g: &SweepGeom, occ: &Occupancy) -> Plan {
+    /// `bricks`: [`plane_bricks`] of `g` and `occ`.
+    fn new(g: &SweepGeom, occ: &Occupancy, bricks: Vec<bool>) -> Plan {
         let pad_u = g.du.abs().ceil() as usize + 1;
         let pad_v = g.dv.abs().ceil() as usize + 1;
         let b = occ.brick;
         let bd = occ.bdims.as_array();
         let (nbu, nbv) = (bd[g.u], bd[g.v]);
-        let mut bricks = Vec::with_capacity(occ.max.len());
-        for l in 0..bd[g.a] {
-            for bv in 0..nbv {
-                for bu in 0..nbu {
-                    let c = g.cell(l, bu, bv);
-                    bricks.push(occ.max[occ.bdims.index(c[0], c[1], c[2])] > 0.0);
-                }
-            }
-        }
         let (nu, nv) = (g.nu as isize, g.nv as isize);
         let (iu, iv) = Stencil::int_part(g.du, g.dv);
         let (gu, gv) = (pad_u as isize, pad_v as isize);
@@ -676,7 +858,14 @@ impl Plan {
                 state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
             })
             .collect();
-        Plan { pad_u, pad_v, state, spans, nv: g.nv, gather, last, bricks, nbu, nbv }
+        let mut row_work = vec![1usize; g.nv];
+        for p in 0..last.map_or(0, |l| l + 1) {
+            for (v, w) in row_work.iter_mut().enumerate() {
+                let sp = spans[p * g.nv + v];
+                *w += (sp.1 - sp.0).max(0) as usize;
+            }
+        }
+        Plan { pad_u, pad_v, state, spans, nv: g.nv, gather, last, bricks, nbu, nbv, row_work }
     }
 }
 
@@ -1109,6 +1298,152 @@ impl SpinBarrier {
                     std::thread::yield_now();
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nimbus_core::rng::SplitMix64;
+    use nimbus_core::Bbox;
+
+    /// Random bricks of a `n`³ grid filled with density (about `fill` of them).
+    fn random_occupancy(n: usize, fill: f32, rng: &mut SplitMix64) -> Occupancy {
+        let dims = Dims::new(n, n, n, 8.0).unwrap();
+        let mut data = vec![0.0f32; dims.cells()];
+        let nb = n.div_ceil(8);
+        for bk in 0..nb {
+            for bj in 0..nb {
+                for bi in 0..nb {
+                    if rng.next_f32() < fill {
+                        let (i, j, k) =
+                            ((bi * 8 + 3).min(n - 1), (bj * 8 + 3).min(n - 1), (bk * 8 + 3).min(n - 1));
+                        data[dims.index(i, j, k)] = 0.5;
+                    }
+                }
+            }
+        }
+        let grid = DensityGrid::from_data(dims, Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data).unwrap();
+        Occupancy::build(&grid, 8)
+    }
+
+    /// The plan cache returns exactly the plan a fresh planning gives, for the geometry and
+    /// occupancy asked — never a stale plan of another occupancy or direction.
+    #[test]
+    fn cached_plans_equal_fresh_plans() {
+        let mut rng = SplitMix64::stream(5, 0x91a, 0, 0);
+        let n = 40;
+        let occs: Vec<Occupancy> =
+            (0..3).map(|i| random_occupancy(n, 0.15 + 0.2 * i as f32, &mut rng)).collect();
+        let dims = Dims::new(n, n, n, 8.0).unwrap();
+        let h = Vec3::splat(1.0 / n as f32);
+        let dirs: Vec<Vec3> = (0..4)
+            .map(|_| Vec3::new(rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5))
+            .collect();
+        for round in 0..40 {
+            let occ = &occs[(round * 7 + round / 3) % occs.len()];
+            let g = SweepGeom::new(dims, h, dirs[(round * 5 + round / 2) % dirs.len()]);
+            let cached = plan_for(&g, occ);
+            let fresh = Plan::new(&g, occ, plane_bricks(&g, occ));
+            assert_eq!(*cached, fresh, "round {round}");
+        }
+    }
+
+    /// After a sweep its state-ring buffers are all back at the default (the next sweep takes
+    /// them without refilling), whatever the occupancy, direction and number of workers.
+    #[test]
+    fn state_ring_is_left_clean() {
+        let mut rng = SplitMix64::stream(6, 0x91b, 0, 0);
+        let n = 72;
+        let dims = Dims::new(n, n, n, 8.0).unwrap();
+        for round in 0..6 {
+            let mut data = vec![0.0f32; dims.cells()];
+            for d in data.iter_mut() {
+                if rng.next_f32() < 0.02 {
+                    *d = rng.next_f32();
+                }
+            }
+            let grid =
+                DensityGrid::from_data(dims, nimbus_core::Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data)
+                    .unwrap();
+            let occ = Occupancy::build(&grid, 8);
+            let dir = Vec3::new(rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5);
+            set_min_split_area(if round % 2 == 0 { 0 } else { usize::MAX });
+            let mut out = vec![0.0; dims.cells()];
+            let default = if round % 3 == 0 { 1.0 } else { 0.0 };
+            sweep_grid(
+                &grid,
+                &occ,
+                30.0,
+                SweepSpec {
+                    dir,
+                    default,
+                    step: |prev, tau| (prev + tau).min(1e30),
+                    emit: |t| [t],
+                    outs: [&mut out],
+                    accumulate: false,
+                },
+            );
+            CLEAN.with(|c| {
+                for (bits, b) in c.borrow().iter() {
+                    let v = f32::from_bits(*bits);
+                    assert!(
+                        b.iter().all(|x| x.to_bits() == v.to_bits()),
+                        "round {round}: a dirty ring buffer"
+                    );
+                }
+            });
+        }
+        set_min_split_area(MIN_SPLIT_AREA);
+    }
+
+    /// Two-worker sweeps started from several threads at once (one gets the helper thread,
+    /// the others spawn their second worker) equal a single-worker sweep bit for bit.
+    #[test]
+    fn concurrent_two_worker_sweeps_match_one_worker() {
+        let mut rng = SplitMix64::stream(7, 0x91c, 0, 0);
+        let n = 64;
+        let dims = Dims::new(n, n, n, 8.0).unwrap();
+        let mut data = vec![0.0f32; dims.cells()];
+        for d in data.iter_mut() {
+            if rng.next_f32() < 0.05 {
+                *d = rng.next_f32();
+            }
+        }
+        let grid = DensityGrid::from_data(dims, nimbus_core::Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data)
+            .unwrap();
+        let occ = Occupancy::build(&grid, 8);
+        let dir = Vec3::new(0.3, -0.5, 0.8);
+        let run = || {
+            let mut out = vec![0.0; dims.cells()];
+            sweep_grid(
+                &grid,
+                &occ,
+                40.0,
+                SweepSpec {
+                    dir,
+                    default: 0.0,
+                    step: |prev, tau| (prev + tau).min(1e30),
+                    emit: |t| [transmittance(t)],
+                    outs: [&mut out],
+                    accumulate: false,
+                },
+            );
+            out
+        };
+        let one = serial(run);
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let many: Vec<Vec<f32>> = std::thread::scope(|s| {
+            let hs: Vec<_> = (0..4)
+                .map(|_| s.spawn(|| pool.install(|| (0..3).map(|_| run()).collect::<Vec<_>>())))
+                .collect();
+            hs.into_iter().flat_map(|h| h.join().unwrap()).collect()
+        });
+        // The split needs planes of at least MIN_SPLIT_AREA cells (64² here) unless another
+        // test lowered it; either way every result must equal the single-worker one.
+        for m in &many {
+            assert!(m.iter().zip(&one).all(|(a, b)| a.to_bits() == b.to_bits()));
         }
     }
 }

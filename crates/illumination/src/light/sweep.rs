@@ -10,10 +10,9 @@
 //! from its default (lit, τ = 0) or the density is non-zero is computed, planes before the
 //! first and after the last occupied brick layer are skipped, and outputs are written only
 //! for cells of occupied bricks. Workers (one per rayon thread) each own a band of rows and
-//! run as a pipeline (see `Ctx::worker`); the second worker of a two-worker sweep runs on a
-//! persistent helper thread (a wake-up, not a thread spawn, per sweep). Plans are cached by
-//! geometry and brick occupancy. Every cell is computed by the same arithmetic whatever the
-//! thread count: results do not depend on it.
+//! meet at a spin barrier once per plane (≈0.3 µs, against ≈13 µs for a fork-join), so the
+//! sweep costs one thread spawn, not one join per plane. Every cell is computed by the same
+//! arithmetic whatever the thread count: results do not depend on it.
 
 use crate::VolumeScene;
 use glam::Vec3;
@@ -445,13 +444,6 @@ pub fn sweep_grid<F, E, const N: usize>(
     let (_, first) = work.next().expect("one worker at least");
     if threads == 1 {
         run(0, first);
-    } else if let (2, Some(h)) = (threads, Helper::claim()) {
-        // Two workers: the second on the persistent helper thread (a wake-up instead of a
-        // thread spawn, ≈ 25–45 µs here).
-        let (wk, r) = work.next().expect("two workers");
-        let r = std::sync::Mutex::new(Some(r));
-        let job = || run(wk, r.lock().unwrap_or_else(|e| e.into_inner()).take().expect("run once"));
-        h.run_beside(&job, || run(0, first));
     } else {
         std::thread::scope(|s| {
             for (wk, r) in work {
@@ -507,84 +499,6 @@ fn recycle_clean(v: f32, b: Vec<f32>) {
         }
         c.push((v.to_bits(), b));
     });
-}
-
-/// A persistent thread that runs the second worker of two-worker sweeps, one sweep at a time.
-struct Helper {
-    /// The job to run (a type-erased `&dyn Fn()` of the sweep that submitted it).
-    slot: std::sync::Mutex<Option<Job>>,
-    wake: std::sync::Condvar,
-    /// Claimed by a sweep (others spawn a thread instead).
-    busy: std::sync::atomic::AtomicBool,
-    /// 0 while the job runs, 1 when it finished, 2 when it panicked.
-    done: AtomicUsize,
-}
-
-/// A job pointer. Only [`Helper::run_beside`] makes one, and it does not return before the
-/// job has finished, so the borrowed closure outlives every use.
-struct Job(*const (dyn Fn() + Sync + 'static));
-// SAFETY: the closure is `Sync` and outlives its use (see above).
-unsafe impl Send for Job {}
-
-static HELPER: std::sync::OnceLock<Option<&'static Helper>> = std::sync::OnceLock::new();
-
-impl Helper {
-    /// The helper, if it is idle (claimed until the sweep's `run_beside` returns); `None` when
-    /// another sweep holds it or no thread could be started.
-    fn claim() -> Option<&'static Helper> {
-        let h = (*HELPER.get_or_init(|| {
-            let h: &'static Helper = Box::leak(Box::new(Helper {
-                slot: std::sync::Mutex::new(None),
-                wake: std::sync::Condvar::new(),
-                busy: std::sync::atomic::AtomicBool::new(false),
-                done: AtomicUsize::new(1),
-            }));
-            std::thread::Builder::new().name("nimbus-sweep".into()).spawn(move || h.serve()).ok().map(|_| h)
-        }))?;
-        h.busy.compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed).is_ok().then_some(h)
-    }
-
-    fn serve(&self) {
-        loop {
-            let job = {
-                let mut slot = self.slot.lock().unwrap_or_else(|e| e.into_inner());
-                loop {
-                    if let Some(j) = slot.take() {
-                        break j;
-                    }
-                    slot = self.wake.wait(slot).unwrap_or_else(|e| e.into_inner());
-                }
-            };
-            // SAFETY: `run_beside` keeps the closure alive until `done` is set below.
-            let f = unsafe { &*job.0 };
-            let ok = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).is_ok();
-            self.done.store(if ok { 1 } else { 2 }, Ordering::Release);
-        }
-    }
-
-    /// Run `job` on the helper and `here` on this thread; return when both finished, then
-    /// release the helper.
-    fn run_beside(&'static self, job: &(dyn Fn() + Sync), here: impl FnOnce()) {
-        /// Waits for the helper's job even if `here` unwinds, so `job` outlives its use.
-        struct Finish(&'static Helper);
-        impl Drop for Finish {
-            fn drop(&mut self) {
-                wait_for(&self.0.done, 1);
-            }
-        }
-        self.done.store(0, Ordering::Relaxed);
-        // SAFETY: only the lifetime is erased; `Finish` waits for the job before this returns
-        // or unwinds.
-        let ptr: *const (dyn Fn() + Sync + 'static) = unsafe { std::mem::transmute(job) };
-        *self.slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(Job(ptr));
-        self.wake.notify_one();
-        let finish = Finish(self);
-        here();
-        drop(finish);
-        let panicked = self.done.load(Ordering::Acquire) == 2;
-        self.busy.store(false, Ordering::Release);
-        assert!(!panicked, "a sweep worker panicked on the helper thread");
-    }
 }
 
 thread_local! {
@@ -1396,54 +1310,5 @@ mod tests {
             });
         }
         set_min_split_area(MIN_SPLIT_AREA);
-    }
-
-    /// Two-worker sweeps started from several threads at once (one gets the helper thread,
-    /// the others spawn their second worker) equal a single-worker sweep bit for bit.
-    #[test]
-    fn concurrent_two_worker_sweeps_match_one_worker() {
-        let mut rng = SplitMix64::stream(7, 0x91c, 0, 0);
-        let n = 64;
-        let dims = Dims::new(n, n, n, 8.0).unwrap();
-        let mut data = vec![0.0f32; dims.cells()];
-        for d in data.iter_mut() {
-            if rng.next_f32() < 0.05 {
-                *d = rng.next_f32();
-            }
-        }
-        let grid = DensityGrid::from_data(dims, nimbus_core::Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data)
-            .unwrap();
-        let occ = Occupancy::build(&grid, 8);
-        let dir = Vec3::new(0.3, -0.5, 0.8);
-        let run = || {
-            let mut out = vec![0.0; dims.cells()];
-            sweep_grid(
-                &grid,
-                &occ,
-                40.0,
-                SweepSpec {
-                    dir,
-                    default: 0.0,
-                    step: |prev, tau| (prev + tau).min(1e30),
-                    emit: |t| [transmittance(t)],
-                    outs: [&mut out],
-                    accumulate: false,
-                },
-            );
-            out
-        };
-        let one = serial(run);
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-        let many: Vec<Vec<f32>> = std::thread::scope(|s| {
-            let hs: Vec<_> = (0..4)
-                .map(|_| s.spawn(|| pool.install(|| (0..3).map(|_| run()).collect::<Vec<_>>())))
-                .collect();
-            hs.into_iter().flat_map(|h| h.join().unwrap()).collect()
-        });
-        // The split needs planes of at least MIN_SPLIT_AREA cells (64² here) unless another
-        // test lowered it; either way every result must equal the single-worker one.
-        for m in &many {
-            assert!(m.iter().zip(&one).all(|(a, b)| a.to_bits() == b.to_bits()));
-        }
     }
 }

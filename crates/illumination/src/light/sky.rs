@@ -77,47 +77,55 @@ pub fn occluded(
     // Larger quadratures: the six axis directions (listed first, equal weights) by the brick
     // kernel, the others by one plane sweep each, added on top; the moment is scaled at the end.
     let quad = lebedev(dirs)?;
-    let w_axis = quad[0].1;
-    match dir {
-        None => {
-            super::skyaxis::axis_sky_part(grid, occ, m, kappa, w_axis, None, sky, None);
-            for (d, w) in quad.into_iter().skip(6) {
-                sweep::sweep(
-                    scene,
-                    SweepSpec {
-                        dir: d,
-                        default: 0.0,
-                        step: |prev, tau| (prev + tau).min(1e30),
-                        emit: move |tau| [sweep::flush(w * sweep::transmittance(kappa * tau))],
-                        outs: [&mut *sky],
-                        accumulate: true,
-                    },
-                );
-            }
-        }
-        Some([dx, dy, dz]) => {
-            let parts = Some([&mut *dx, &mut *dy, &mut *dz]);
-            super::skyaxis::axis_sky_part(grid, occ, m, kappa, w_axis, None, sky, parts);
-            for (d, w) in quad.into_iter().skip(6) {
-                sweep::sweep(
-                    scene,
-                    SweepSpec {
-                        dir: d,
-                        default: 0.0,
-                        step: |prev, tau| (prev + tau).min(1e30),
-                        emit: move |tau| {
-                            let t = sweep::flush(w * sweep::transmittance(kappa * tau));
-                            [t, 3.0 * t * d.x, 3.0 * t * d.y, 3.0 * t * d.z]
-                        },
-                        outs: [&mut *sky, &mut *dx, &mut *dy, &mut *dz],
-                        accumulate: true,
-                    },
-                );
-            }
-            scale_moment(scene, g, sky, [dx, dy, dz]);
-        }
+    let mut dir = dir;
+    super::skyaxis::axis_sky_part(grid, occ, m, kappa, quad[0].1, None, sky, reborrow(&mut dir));
+    for (d, w) in quad.into_iter().skip(6) {
+        sweep_direction(scene, d, w, kappa, sky, reborrow(&mut dir), true);
+    }
+    if let Some(parts) = dir {
+        scale_moment(scene, g, sky, parts);
     }
     Ok(())
+}
+
+/// The moment buffers again, for one more pass.
+fn reborrow<'a>(d: &'a mut Option<[&mut [f32]; 3]>) -> Option<[&'a mut [f32]; 3]> {
+    d.as_mut().map(|[x, y, z]| [&mut **x, &mut **y, &mut **z])
+}
+
+/// One quadrature direction ω of weight w by a plane sweep toward it: w·e^(−κτ) into `sky`, and
+/// with `moment` its first moment 3·w·e^(−κτ)·ω, written (the first direction) or added.
+fn sweep_direction(
+    scene: &VolumeScene,
+    d: Vec3,
+    w: f32,
+    kappa: f32,
+    sky: &mut [f32],
+    moment: Option<[&mut [f32]; 3]>,
+    accumulate: bool,
+) {
+    let step = |prev: f32, tau: f32| (prev + tau).min(1e30);
+    let t = move |tau: f32| sweep::flush(w * sweep::transmittance(kappa * tau));
+    match moment {
+        None => sweep::sweep(
+            scene,
+            SweepSpec { dir: d, default: 0.0, step, emit: move |tau| [t(tau)], outs: [sky], accumulate },
+        ),
+        Some([dx, dy, dz]) => sweep::sweep(
+            scene,
+            SweepSpec {
+                dir: d,
+                default: 0.0,
+                step,
+                emit: move |tau| {
+                    let t = t(tau);
+                    [t, 3.0 * t * d.x, 3.0 * t * d.y, 3.0 * t * d.z]
+                },
+                outs: [sky, dx, dy, dz],
+                accumulate,
+            },
+        ),
+    }
 }
 
 /// Scale the moment down where needed so sky − |ḡ|·|dir| ≥ 0, flushing tiny components.
@@ -143,41 +151,12 @@ pub fn occluded_sweep(
     dir: Option<[&mut [f32]; 3]>,
 ) -> Result<()> {
     let quad = lebedev(dirs)?;
-    match dir {
-        None => {
-            for (n, (d, w)) in quad.into_iter().enumerate() {
-                sweep::sweep(
-                    scene,
-                    SweepSpec {
-                        dir: d,
-                        default: 0.0,
-                        step: |prev, tau| (prev + tau).min(1e30),
-                        emit: move |tau| [sweep::flush(w * sweep::transmittance(kappa * tau))],
-                        outs: [&mut *sky],
-                        accumulate: n > 0,
-                    },
-                );
-            }
-        }
-        Some([dx, dy, dz]) => {
-            for (n, (d, w)) in quad.into_iter().enumerate() {
-                sweep::sweep(
-                    scene,
-                    SweepSpec {
-                        dir: d,
-                        default: 0.0,
-                        step: |prev, tau| (prev + tau).min(1e30),
-                        emit: move |tau| {
-                            let t = sweep::flush(w * sweep::transmittance(kappa * tau));
-                            [t, 3.0 * t * d.x, 3.0 * t * d.y, 3.0 * t * d.z]
-                        },
-                        outs: [&mut *sky, &mut *dx, &mut *dy, &mut *dz],
-                        accumulate: n > 0,
-                    },
-                );
-            }
-            scale_moment(scene, scene.phase.mean_cosine().abs(), sky, [dx, dy, dz]);
-        }
+    let mut dir = dir;
+    for (n, (d, w)) in quad.into_iter().enumerate() {
+        sweep_direction(scene, d, w, kappa, sky, reborrow(&mut dir), n > 0);
+    }
+    if let Some(parts) = dir {
+        scale_moment(scene, scene.phase.mean_cosine().abs(), sky, parts);
     }
     Ok(())
 }

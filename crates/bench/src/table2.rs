@@ -287,16 +287,12 @@ pub fn measure_scene(
                 let (g, o) = sim.step_density(current);
                 let scene = scene_of(Arc::new(g.clone()), Arc::new(o.clone()))?;
                 let (lv, lit) = match old {
-                    Some((prev, mut lv, mut lit)) => {
-                        light.compute_into(&scene, &mut lv, Some(&prev.occupancy))?;
-                        lit.rebuild(&scene, &lv)?;
-                        (lv, lit)
-                    }
-                    None => {
-                        let lv = light.compute(&scene)?;
-                        let lit = nimbus_render::LitVolume::build(&scene, &lv)?;
-                        (lv, lit)
-                    }
+                    Some((prev, lv, lit)) => nimbus_scene::engines::light_scene(
+                        light.as_ref(),
+                        &scene,
+                        Some((lv, &prev.occupancy, lit)),
+                    )?,
+                    None => nimbus_scene::engines::light_scene(light.as_ref(), &scene, None)?,
                 };
                 Ok((scene, lv, lit))
             });

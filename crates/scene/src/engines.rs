@@ -3,8 +3,10 @@
 use crate::native::Plugins;
 use crate::spec::SceneSpec;
 use nimbus_core::{Dims, Error, Image, Result};
+use nimbus_density::Occupancy;
 use nimbus_illumination::{LightModel, LightVolume, VolumeScene};
 use nimbus_output::{Curve, Exposure, FrameOptions, OverlayInfo, OverlaySpec, ToneMap};
+use nimbus_render::LitVolume;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -21,9 +23,30 @@ pub fn light_model(plugins: &Plugins, spec: &SceneSpec) -> Result<Arc<dyn LightM
     plugins.registry.lights.create(&spec.light.name, &spec.light.params).map_err(|e| spec.light.locate(e))
 }
 
-/// Light a scene.
-pub fn compute_light(model: &dyn LightModel, scene: &VolumeScene) -> Result<LightVolume> {
-    model.compute(scene)
+/// An earlier light of the same model whose buffers a new one may reuse: its light volume, the
+/// occupancy it was computed on, and its packed lit volume.
+pub type LightBuffers<'a> = (LightVolume, &'a Occupancy, LitVolume);
+
+/// Light a scene: the light volume and the packed lit volume the eye pass reads. With `reuse`,
+/// both are computed into its buffers (no allocation or page faults per update); the result
+/// equals a fresh computation.
+pub fn light_scene(
+    model: &dyn LightModel,
+    scene: &VolumeScene,
+    reuse: Option<LightBuffers>,
+) -> Result<(LightVolume, LitVolume)> {
+    match reuse {
+        Some((mut lv, stale, mut lit)) => {
+            model.compute_into(scene, &mut lv, Some(stale))?;
+            lit.rebuild(scene, &lv)?;
+            Ok((lv, lit))
+        }
+        None => {
+            let lv = model.compute(scene)?;
+            let lit = LitVolume::build(scene, &lv)?;
+            Ok((lv, lit))
+        }
+    }
 }
 
 /// The overlays a scene asks for, in the output crate's terms.

@@ -153,6 +153,15 @@ fn copy_grid(dst: Option<DensityGrid>, src: &DensityGrid) -> DensityGrid {
 /// A frame's light volume and, unless it is the blended one, its lit volume.
 type FrameLight = (Arc<LightVolume>, Option<Arc<LitVolume>>);
 
+/// The last frame's light (lit per frame): not its density, whose buffers the next frame's
+/// blend reuses.
+struct FrameLit {
+    key: LightKey,
+    occupancy: Arc<Occupancy>,
+    light: Arc<LightVolume>,
+    lit: Arc<LitVolume>,
+}
+
 /// One step's density as the light saw it, its light volume and its packed lit volume.
 struct StepLight {
     key: LightKey,
@@ -356,7 +365,7 @@ fn render_frames(
 
     // Per-step lighting (lit volumes of steps n and n + 1 blended per frame) or per frame.
     let per_step = light_model.is_some() && spec.lights_per_step();
-    let mut light_cache: Option<(LightKey, Arc<LightVolume>, Arc<LitVolume>)> = None;
+    let mut light_cache: Option<FrameLit> = None;
     let mut blended_lit: Option<LitVolume> = None;
     for (n, &f) in plan.frames.iter().enumerate() {
         let done = done0 + n;
@@ -402,35 +411,19 @@ fn render_frames(
                 }
                 let m = light_model.as_ref().ok_or_else(|| Error::new("internal: no light model"))?;
                 // The previous light of this slot lends its buffers (no page faults per step).
-                let (old_grid, lv, stale, old_lit) = match sd.light.take() {
-                    Some(o) => (
-                        Arc::try_unwrap(o.density).ok(),
-                        Arc::try_unwrap(o.light).ok(),
-                        Some(o.occupancy),
-                        Arc::try_unwrap(o.lit).ok(),
-                    ),
-                    None => (None, None, None, None),
+                let (old_grid, reuse) = match sd.light.take() {
+                    Some(o) => {
+                        let bufs = Arc::try_unwrap(o.light).ok().zip(Arc::try_unwrap(o.lit).ok());
+                        (Arc::try_unwrap(o.density).ok(), bufs.map(|(l, lit)| (l, o.occupancy, lit)))
+                    }
+                    None => (None, None),
                 };
                 let g = Arc::new(t.time("light", || copy_grid(old_grid, sd.builder.grid())));
                 let o = Arc::new(sd.builder.occupancy().clone());
                 let sc = scene_of(g.clone(), o.clone());
-                let lv = t.time("light", || -> Result<LightVolume> {
-                    match lv {
-                        Some(mut v) => {
-                            m.compute_into(&sc, &mut v, stale.as_deref())?;
-                            Ok(v)
-                        }
-                        None => engines::compute_light(m.as_ref(), &sc),
-                    }
-                })?;
-                let lit = t.time("light", || -> Result<LitVolume> {
-                    match old_lit {
-                        Some(mut l) => {
-                            l.rebuild(&sc, &lv)?;
-                            Ok(l)
-                        }
-                        None => LitVolume::build(&sc, &lv),
-                    }
+                let (lv, lit) = t.time("light", || match reuse {
+                    Some((l, stale, lit)) => engines::light_scene(m.as_ref(), &sc, Some((l, &stale, lit))),
+                    None => engines::light_scene(m.as_ref(), &sc, None),
                 })?;
                 sd.light = Some(StepLight {
                     key,
@@ -467,14 +460,28 @@ fn render_frames(
             let light = match &light_model {
                 None => None,
                 Some(m) => {
-                    let fresh = !matches!(&light_cache, Some((k, ..)) if *k == lkey);
+                    let fresh = !matches!(&light_cache, Some(c) if c.key == lkey);
                     if fresh {
-                        let lv = t.time("light", || engines::compute_light(m.as_ref(), &scene))?;
-                        let lit = t.time("light", || LitVolume::build(&scene, &lv))?;
-                        light_cache = Some((lkey, Arc::new(lv), Arc::new(lit)));
+                        // The last frame's light lends its buffers when nothing holds it any more.
+                        let reuse = light_cache.take().and_then(|c| {
+                            let bufs = Arc::try_unwrap(c.light).ok().zip(Arc::try_unwrap(c.lit).ok());
+                            bufs.map(|(l, lit)| (l, c.occupancy, lit))
+                        });
+                        let (lv, lit) = t.time("light", || match reuse {
+                            Some((l, stale, lit)) => {
+                                engines::light_scene(m.as_ref(), &scene, Some((l, &stale, lit)))
+                            }
+                            None => engines::light_scene(m.as_ref(), &scene, None),
+                        })?;
+                        light_cache = Some(FrameLit {
+                            key: lkey,
+                            occupancy: scene.occupancy.clone(),
+                            light: Arc::new(lv),
+                            lit: Arc::new(lit),
+                        });
                         report.relights += 1;
                     }
-                    light_cache.as_ref().map(|(_, l, lit)| (l.clone(), Some(lit.clone())))
+                    light_cache.as_ref().map(|c| (c.light.clone(), Some(c.lit.clone())))
                 }
             };
             (scene, light)

@@ -337,22 +337,12 @@ pub enum Relight {
 }
 
 impl Relight {
-    pub const NAMES: [&'static str; 3] = ["auto", "step", "frame"];
-
     pub fn parse(s: &str) -> Option<Relight> {
         match s {
             "auto" => Some(Relight::Auto),
             "step" => Some(Relight::Step),
             "frame" => Some(Relight::Frame),
             _ => None,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Relight::Auto => "auto",
-            Relight::Step => "step",
-            Relight::Frame => "frame",
         }
     }
 }

@@ -417,6 +417,14 @@ impl LitVolume {
     /// (`DIR` must equal it; with `DIR = false` the directional channels are not read).
     #[inline(always)]
     pub fn sample_or_skip_with<const DIR: bool>(&self, c: Vec3A, inv_step: Vec3A) -> Result<LitSample, f32> {
+        self.locate(c, inv_step).map(|at| self.fetch::<DIR>(at))
+    }
+
+    /// The address half of [`LitVolume::sample_or_skip`]: where the trilinear sample at `c` reads
+    /// its eight corners, or `Err(m)` as there. Kernels that locate a batch of samples first and
+    /// [`LitVolume::prefetch`] them overlap the cache misses of the batch.
+    #[inline(always)]
+    pub fn locate(&self, c: Vec3A, inv_step: Vec3A) -> Result<Corner, f32> {
         if !(c.cmpge(Vec3A::splat(-0.5)).all() && c.cmple(self.edge).all()) {
             return Err(0.0);
         }
@@ -439,11 +447,45 @@ impl LitVolume {
             return Err(if m > 0.0 { m } else { 0.0 });
         }
         let base = b as usize * BRICK_SAMPLES + (k % BRICK) * DZ + (j % BRICK) * DY + (i % BRICK);
-        let f = cc - fl;
+        Ok(Corner { base, f: cc - fl })
+    }
+
+    /// Hint the cache lines a [`Corner`]'s eight reads touch (a no-op off x86-64).
+    #[inline(always)]
+    pub fn prefetch<const DIR: bool>(&self, at: &Corner) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            let pools: &[&[Vec4]] = if DIR { &[&self.pool, &self.pool_dir] } else { &[&self.pool] };
+            for pool in pools {
+                for o in [0, DY, DZ, DZ + DY] {
+                    // In bounds: `locate` only returns corners of stored blocks, whose
+                    // + DZ + DY + DX corner is inside the block.
+                    if let Some(v) = pool.get(at.base + o) {
+                        // SAFETY: a prefetch of a valid reference never faults.
+                        unsafe { _mm_prefetch::<_MM_HINT_T0>((v as *const Vec4).cast()) };
+                    }
+                }
+            }
+        }
+    }
+
+    /// The data half of [`LitVolume::sample_or_skip`] (`DIR` as in
+    /// [`LitVolume::sample_or_skip_with`]).
+    #[inline(always)]
+    pub fn fetch<const DIR: bool>(&self, at: Corner) -> LitSample {
+        let Corner { base, f } = at;
         let v = trilinear(&self.pool[base..base + DZ + DY + DX + 1], f);
         let dir = if !DIR { Vec4::ZERO } else { trilinear(&self.pool_dir[base..base + DZ + DY + DX + 1], f) };
-        Ok(LitSample { v, dir })
+        LitSample { v, dir }
     }
+}
+
+/// A located trilinear sample: the pool index of its lowest corner and the fractions.
+#[derive(Debug, Clone, Copy)]
+pub struct Corner {
+    base: usize,
+    f: Vec3A,
 }
 
 /// Integer cell (i, j, k) of clamped cell coordinates `cc` (finite, in [0, 65535]) and the

@@ -17,6 +17,7 @@
 //! j is a per-pixel blue-noise-like jitter in [0, 1) (see [`crate::jitter`]), so slices do not
 //! band.
 
+use crate::lit::Corner;
 use crate::{EyePass, RenderInput, Renderer};
 use glam::{Vec3, Vec3A, Vec4};
 use nimbus_core::geom::check_memory;
@@ -198,6 +199,8 @@ struct TileState {
     acc: Vec<Vec4>,
     acc_dir: Vec<Vec4>,
     live: Vec<u16>,
+    /// The live pixels' located samples of the current slice.
+    at: Vec<(u16, Corner)>,
     zr: Vec<(f32, f32)>,
     kr: Vec<(i64, i64)>,
 }
@@ -214,6 +217,7 @@ impl TileState {
             acc: vec![Vec4::W; n],
             acc_dir: vec![Vec4::ZERO; n],
             live: Vec::with_capacity(n),
+            at: Vec::with_capacity(n),
             zr: Vec::new(),
             kr: Vec::new(),
         }
@@ -384,25 +388,34 @@ impl Raster {
             }
         }
         let exit = self.exit;
-        let TileState { step, inv_step, seg, jit, kmax, kskip, acc, acc_dir, live, kr, .. } = st;
+        let TileState { step, inv_step, seg, jit, kmax, kskip, acc, acc_dir, live, kr, at, .. } = st;
         'slabs: for &(k0, k1) in kr.iter() {
             for k in k0..=k1 {
                 let kf = k as f32;
-                let mut ended = false;
+                // Locate every live pixel's sample first and prefetch it, then composite: the
+                // cache misses of the whole slice overlap instead of one pixel's at a time.
+                at.clear();
                 for &p in live.iter() {
-                    let p = p as usize;
-                    let kk = kf + jit[p];
-                    if kk > kmax[p] || kk < kskip[p] {
+                    let pu = p as usize;
+                    let kk = kf + jit[pu];
+                    if kk > kmax[pu] || kk < kskip[pu] {
                         continue;
                     }
-                    match lit.sample_or_skip_with::<DIR>(c_eye + kk * step[p], inv_step[p]) {
-                        Ok(v) => {
-                            // Branch-free: σ_t = 0 composites as T·0 and T·1.
-                            crate::lit::composite_with::<DIR>(&mut acc[p], &mut acc_dir[p], &v, seg[p]);
-                            ended |= acc[p].w < exit;
+                    match lit.locate(c_eye + kk * step[pu], inv_step[pu]) {
+                        Ok(c) => {
+                            lit.prefetch::<DIR>(&c);
+                            at.push((p, c));
                         }
-                        Err(m) => kskip[p] = kk + m,
+                        Err(m) => kskip[pu] = kk + m,
                     }
+                }
+                let mut ended = false;
+                for &(p, c) in at.iter() {
+                    let p = p as usize;
+                    let v = lit.fetch::<DIR>(c);
+                    // Branch-free: σ_t = 0 composites as T·0 and T·1.
+                    crate::lit::composite_with::<DIR>(&mut acc[p], &mut acc_dir[p], &v, seg[p]);
+                    ended |= acc[p].w < exit;
                 }
                 if ended {
                     live.retain(|&p| acc[p as usize].w >= exit);

@@ -18,8 +18,15 @@ fn main() {
     eprintln!("sweep computes {w} of {all} cells");
     let t = std::time::Instant::now();
     let mut cache = nimbus_illumination::light::LightCache::new(m);
+    let mut each = Vec::with_capacity(reps);
     for r in 0..reps {
+        let t = std::time::Instant::now();
         drop(std::hint::black_box(cache.update(&s, r as u64).unwrap()));
+        each.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    println!("{:.3} ms", t.elapsed().as_secs_f64() * 1e3 / reps as f64);
+    let mean = t.elapsed().as_secs_f64() * 1e3 / reps as f64;
+    each.sort_by(|a, b| a.total_cmp(b));
+    // Mean, then the minimum and median per update (the minimum is the least disturbed figure
+    // on a shared machine).
+    println!("{mean:.3} ms (min {:.3}, median {:.3})", each[0], each[reps / 2]);
 }

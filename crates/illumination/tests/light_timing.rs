@@ -85,9 +85,13 @@ fn sweep_results_dump_or_compare() {
         light::sweep::set_min_split_area(0);
     }
     let mut all = Vec::new();
-    for (n, sun) in
-        [(64, Vec3::new(-0.4, 0.5, 0.77)), (96, Vec3::new(0.9, -0.3, 0.2)), (80, Vec3::new(0.1, 0.95, -0.3))]
-    {
+    for (n, sun) in [
+        (64, Vec3::new(-0.4, 0.5, 0.77)),
+        (96, Vec3::new(0.9, -0.3, 0.2)),
+        (80, Vec3::new(0.1, 0.95, -0.3)),
+        (128, Vec3::new(-0.4, 0.5, 0.77)),
+        (72, Vec3::new(0.2, -0.1, -0.97)),
+    ] {
         let s = blob_scene(n, 6, 0.15, 7, sun).unwrap();
         for kv in [vec![("sky", "none")], vec![("sky", "none"), ("form", "harris")], vec![("sky_dirs", "14")]]
         {

@@ -846,6 +846,41 @@ impl Ctx<'_> {
 
     /// Copy the density of visited plane `p` over its gather rectangle, rows [lo, hi) only,
     /// into this worker's own buffer.
+    /// Rows of visited plane `p`'s gather rectangle within [lo, hi) (empty: v0 ≥ v1).
+    #[inline]
+    fn gather_rows(&self, p: usize, lo: isize, hi: isize) -> (isize, isize) {
+        let r = self.plan.gather[p];
+        if r.is_empty() {
+            (0, 0)
+        } else {
+            (r.v0.max(lo), r.v1.min(hi))
+        }
+    }
+
+    /// Prefetch row `v` of visited plane `p`: its density over the gather rectangle, and its
+    /// outputs over the computed span (contiguous rows only: u along x).
+    #[inline(always)]
+    fn prefetch_row<const N: usize>(&self, p: usize, v: isize, outs: &[Shared; N]) {
+        let su = self.strides[self.g.u];
+        if su != 1 {
+            return;
+        }
+        let q = self.g.plane(p);
+        let row = q * self.strides[self.g.a] + v as usize * self.strides[self.g.v];
+        let r = self.plan.gather[p];
+        prefetch(&self.grid.data, row + r.u0 as usize, row + r.u1 as usize);
+        let sp = if v >= self.plan.state[p].v0 && v < self.plan.state[p].v1 {
+            self.plan.span(p, v)
+        } else {
+            Span::EMPTY
+        };
+        if !sp.is_empty() {
+            for o in outs {
+                o.prefetch(row + sp.0 as usize, row + sp.1 as usize);
+            }
+        }
+    }
+
     fn gather(&self, p: usize, buf: &Shared, lo: isize, hi: isize) {
         let r = self.plan.gather[p];
         if r.is_empty() {
@@ -970,7 +1005,20 @@ impl Ctx<'_> {
             let old = if p >= k { self.plan.state[p - k] } else { Rect::EMPTY };
             let rows = r.union(old);
             let (v0, v1) = (rows.v0.max(b0), rows.v1.min(b1));
+            // Prefetch what the next plane reads from memory (its density rows) and writes
+            // (its output rows), spread over this plane's rows: the short rows of a sweep are
+            // too short for the hardware prefetchers.
+            let (n0, n1) = if p < self.last { self.gather_rows(p + 1, g0, g1) } else { (0, 0) };
+            for v in n0..n1.min(v0) {
+                self.prefetch_row(p + 1, v, outs);
+            }
+            for v in n0.max(v1.max(v0))..n1 {
+                self.prefetch_row(p + 1, v, outs);
+            }
             for v in v0..v1 {
+                if v >= n0 && v < n1 {
+                    self.prefetch_row(p + 1, v, outs);
+                }
                 let new = if v >= r.v0 && v < r.v1 { self.plan.span(p, v) } else { Span::EMPTY };
                 // Restore the default where plane p − ring left values (this buffer held it),
                 // only where the new span will not overwrite it anyway.
@@ -1114,6 +1162,31 @@ impl Ctx<'_> {
     }
 }
 
+/// Prefetch (into all cache levels) the cache lines of `data[a..b]`; a hint only.
+#[inline(always)]
+fn prefetch(data: &[f32], a: usize, b: usize) {
+    let b = b.min(data.len());
+    let mut i = a;
+    while i < b {
+        prefetch_ptr(data.as_ptr().wrapping_add(i));
+        i += 16;
+    }
+    if a < b {
+        prefetch_ptr(data.as_ptr().wrapping_add(b - 1));
+    }
+}
+
+#[inline(always)]
+fn prefetch_ptr(p: *const f32) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch never faults and has no architectural effect; SSE is baseline.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p as *const i8)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
 /// Bilinear tap t of two rows.
 #[inline(always)]
 fn bil(r0: &[f32], r1: &[f32], t: usize, fu: f32, fv: f32) -> f32 {
@@ -1151,6 +1224,19 @@ impl Shared {
         assert!(start + len <= self.len);
         // SAFETY: in bounds (checked); no concurrent writes is the caller's promise.
         unsafe { std::slice::from_raw_parts(self.ptr.add(start), len) }
+    }
+    /// Prefetch cells [a, b) (clipped to the buffer); a hint, no access.
+    #[inline(always)]
+    pub(crate) fn prefetch(&self, a: usize, b: usize) {
+        let b = b.min(self.len);
+        let mut i = a;
+        while i < b {
+            prefetch_ptr(self.ptr.wrapping_add(i));
+            i += 16;
+        }
+        if a < b {
+            prefetch_ptr(self.ptr.wrapping_add(b - 1));
+        }
     }
     /// # Safety
     /// No worker writes this buffer during the current phase.

@@ -426,31 +426,32 @@ pub fn sweep_grid<F, E, const N: usize>(
         last,
         ring,
     };
-    let state_p: Vec<Shared> = state.iter_mut().map(|b| Shared::new(b)).collect();
-    let outs_p: [Shared; N] = spec.outs.map(Shared::new);
-    let bands = plan.bands(threads);
-    let progress: Vec<AtomicUsize> = (0..threads).map(|_| AtomicUsize::new(0)).collect();
-    let mut rho_chunks = rho.chunks_mut(3);
-    let mut work: Vec<(usize, [&mut Vec<f32>; 3])> = Vec::with_capacity(threads);
-    for wk in 0..threads {
-        let [a, b, c] = rho_chunks.next().expect("three per worker") else { unreachable!() };
-        work.push((wk, [a, b, c]));
-    }
-    let run = |wk: usize, rho: [&mut Vec<f32>; 3]| {
-        let rho = rho.map(|b| Shared::new(b));
-        ctx.worker(wk, &bands, &progress, &state_p, &rho, &outs_p, &spec.step, &spec.emit)
+    let work = Work {
+        bands: plan.bands(threads),
+        progress: (0..threads).map(|_| AtomicUsize::new(0)).collect(),
+        claimed: (0..threads).map(|_| AtomicUsize::new(0)).collect(),
+        state: state.iter_mut().map(|b| Shared::new(b)).collect(),
+        rho: rho
+            .chunks_mut(3)
+            .map(|c| {
+                let [a, b, c] = c else { unreachable!("three per band") };
+                [Shared::new(a), Shared::new(b), Shared::new(c)]
+            })
+            .collect(),
+        outs: spec.outs.map(Shared::new),
     };
-    let mut work = work.into_iter();
-    let (_, first) = work.next().expect("one worker at least");
+    let run = |me: usize| ctx.worker(me, &work, &spec.step, &spec.emit);
     if threads == 1 {
-        run(0, first);
+        run(0);
     } else {
-        std::thread::scope(|s| {
-            for (wk, r) in work {
+        // Rayon tasks, not threads: a worker that starts late (or never, when every other
+        // thread of the pool is busy) only means the others take its planes.
+        rayon::scope(|s| {
+            for me in 1..threads {
                 let run = &run;
-                s.spawn(move || run(wk, r));
+                s.spawn(move |_| run(me));
             }
-            run(0, first);
+            run(0);
         });
     }
     // Restore the state ring to the default (each buffer differs from it only in the spans of
@@ -832,6 +833,18 @@ struct Ctx<'a> {
     ring: usize,
 }
 
+/// What the workers of one sweep share: bands of rows, per band the planes finished
+/// (`progress`) and the next plane to take (`claimed`), the state ring, per band three density
+/// buffers, and the outputs.
+struct Work<const N: usize> {
+    bands: Vec<(isize, isize)>,
+    progress: Vec<AtomicUsize>,
+    claimed: Vec<AtomicUsize>,
+    state: Vec<Shared>,
+    rho: Vec<[Shared; 3]>,
+    outs: [Shared; N],
+}
+
 /// Rows `[v0, v1)` of a band of work split over `n` workers.
 pub(crate) fn band(v0: isize, v1: isize, wk: usize, n: usize) -> (isize, isize) {
     let len = (v1 - v0).max(0) as usize;
@@ -915,17 +928,8 @@ impl Ctx<'_> {
     /// neighbour no longer reads it — no barrier, and a worker may run up to `ring − 2` planes
     /// ahead. Every cell is computed by the same arithmetic whatever the bands.
     #[allow(clippy::too_many_arguments)]
-    fn worker<F, E, const N: usize>(
-        &self,
-        wk: usize,
-        bands: &[(isize, isize)],
-        progress: &[AtomicUsize],
-        state: &[Shared],
-        rho: &[Shared; 3],
-        outs: &[Shared; N],
-        step: &F,
-        emit: &E,
-    ) where
+    fn worker<F, E, const N: usize>(&self, me: usize, work: &Work<N>, step: &F, emit: &E)
+    where
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
@@ -933,48 +937,62 @@ impl Ctx<'_> {
         if use_avx2() {
             // SAFETY: the CPU has AVX2. No FMA is enabled, so results are bit-identical to
             // the portable path (Rust never contracts a·b + c on its own).
-            return unsafe { self.worker_avx2(wk, bands, progress, state, rho, outs, step, emit) };
+            return unsafe { self.worker_avx2(me, work, step, emit) };
         }
-        self.worker_body(wk, bands, progress, state, rho, outs, step, emit)
+        self.worker_body(me, work, step, emit)
     }
 
     /// [`Self::worker_body`] compiled for AVX2 (8 lanes instead of SSE2's 4).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn worker_avx2<F, E, const N: usize>(
-        &self,
-        wk: usize,
-        bands: &[(isize, isize)],
-        progress: &[AtomicUsize],
-        state: &[Shared],
-        rho: &[Shared; 3],
-        outs: &[Shared; N],
-        step: &F,
-        emit: &E,
-    ) where
+    unsafe fn worker_avx2<F, E, const N: usize>(&self, me: usize, work: &Work<N>, step: &F, emit: &E)
+    where
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
-        self.worker_body(wk, bands, progress, state, rho, outs, step, emit)
+        self.worker_body(me, work, step, emit)
     }
 
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn worker_body<F, E, const N: usize>(
-        &self,
-        wk: usize,
-        bands: &[(isize, isize)],
-        progress: &[AtomicUsize],
-        state: &[Shared],
-        rho: &[Shared; 3],
-        outs: &[Shared; N],
-        step: &F,
-        emit: &E,
-    ) where
+    fn worker_body<F, E, const N: usize>(&self, me: usize, work: &Work<N>, step: &F, emit: &E)
+    where
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
+        // Take the lowest plane not yet taken, of this worker's own band on a tie: with every
+        // worker running, each keeps to its band (its rows stay in its cache); a band whose
+        // worker has not started (or was descheduled before taking its next plane) is taken
+        // over. Planes are taken in an order one worker alone could run, and a taken plane's
+        // dependencies are taken already, so no worker ever waits for a plane nobody runs.
+        let n = work.bands.len();
+        loop {
+            let mut pick: Option<(usize, usize)> = None;
+            for i in 0..n {
+                let b = (me + i) % n;
+                let p = work.claimed[b].load(Ordering::Acquire);
+                if p <= self.last && pick.is_none_or(|(q, _)| p < q) {
+                    pick = Some((p, b));
+                }
+            }
+            let Some((p, b)) = pick else { return };
+            if work.claimed[b].compare_exchange(p, p + 1, Ordering::AcqRel, Ordering::Relaxed).is_ok() {
+                self.plane(p, b, work, step, emit);
+            }
+        }
+    }
+
+    /// Plane `p` of band `b`: its rows of the state, its outputs, and the next plane's density
+    /// rows the band reads (into the band's own buffers).
+    #[inline(always)]
+    fn plane<F, E, const N: usize>(&self, p: usize, wk: usize, work: &Work<N>, step: &F, emit: &E)
+    where
+        F: Fn(f32, f32) -> f32 + Sync,
+        E: Fn(f32) -> [f32; N] + Sync,
+    {
+        let (bands, progress, state, rho, outs) =
+            (&work.bands, &work.progress, &work.state, &work.rho[wk], &work.outs);
         let n = bands.len();
         let (b0, b1) = bands[wk];
         let (_, iv) = Stencil::int_part(self.g.du, self.g.dv);
@@ -987,10 +1005,12 @@ impl Ctx<'_> {
         // Density rows this band's stencils read: own rows and two beyond on either side.
         let (g0, g1) = (b0 - self.pv as isize - 2, b1 + self.pv as isize + 2);
         let k = self.ring;
-        let mut scratch =
-            [vec![0.0; self.g.nu], vec![0.0; self.g.nu], vec![0.0; self.g.nu], vec![0.0; self.g.nu]];
-        self.gather(0, &rho[0], g0, g1);
-        for p in 0..=self.last {
+        // The band's previous plane (perhaps run by another worker).
+        wait_for(&progress[wk], p);
+        if p == 0 {
+            self.gather(0, &rho[0], g0, g1);
+        }
+        {
             if let Some(u) = up {
                 wait_for(&progress[u], p);
             }
@@ -1039,7 +1059,7 @@ impl Ctx<'_> {
                 }
                 if !new.is_empty() {
                     let span = Rect { u0: new.0, u1: new.1, v0: v, v1: v + 1 };
-                    self.row(p, v, span, cur, prev, r_cur, r_prev, outs, step, emit, &mut scratch);
+                    self.row(p, v, span, cur, prev, r_cur, r_prev, outs, step, emit);
                 }
             }
             if p < self.last {
@@ -1063,7 +1083,6 @@ impl Ctx<'_> {
         outs: &[Shared; N],
         step: &F,
         emit: &E,
-        scratch: &mut [Vec<f32>; 4],
     ) where
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
@@ -1075,7 +1094,6 @@ impl Ctx<'_> {
         let (sp, hp) = (self.st_prev, self.st_half);
         let rc = unsafe { r_cur.all() };
         let rc_row = &rc[c0..c0 + len];
-        let _ = scratch;
         if p == 0 {
             // First plane: the half segment from the centre to the box face, in the clamped
             // outer half cell (density constant along the axis): trapezoid in the plane.
@@ -1347,6 +1365,66 @@ mod tests {
             let cached = plan_for(&g, occ);
             let fresh = Plan::new(&g, occ, plane_bricks(&g, occ));
             assert_eq!(*cached, fresh, "round {round}");
+        }
+    }
+
+    /// A split sweep whose other worker never starts (the pool's other thread is blocked until
+    /// the sweep is done) is finished by the one that did, with the single-worker result; and
+    /// sweeps on 2, 3 and 4 threads equal it too.
+    #[test]
+    fn a_sweep_finishes_alone_when_its_partner_never_starts() {
+        let mut rng = SplitMix64::stream(7, 0x91c, 0, 0);
+        let n = 70;
+        let dims = Dims::new(n, n - 6, n + 4, 8.0).unwrap();
+        let mut data = vec![0.0f32; dims.cells()];
+        for d in data.iter_mut() {
+            if rng.next_f32() < 0.03 {
+                *d = rng.next_f32();
+            }
+        }
+        let grid = DensityGrid::from_data(dims, Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data).unwrap();
+        let occ = Occupancy::build(&grid, 8);
+        let run = |dir: Vec3| {
+            let mut out = vec![0.0; dims.cells()];
+            sweep_grid(
+                &grid,
+                &occ,
+                25.0,
+                SweepSpec {
+                    dir,
+                    default: 0.0,
+                    step: |prev, tau| (prev + tau).min(1e30),
+                    emit: |t| [transmittance(t)],
+                    outs: [&mut out],
+                    accumulate: false,
+                },
+            );
+            out
+        };
+        let pool = |t: usize| rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap();
+        for dir in [Vec3::new(-0.4, 0.5, 0.77), Vec3::new(0.3, -0.9, 0.2), Vec3::new(0.2, 0.1, -0.9)] {
+            let one = serial(|| run(dir));
+            set_min_split_area(0);
+            let done = std::sync::atomic::AtomicBool::new(false);
+            let alone = pool(2).install(|| {
+                rayon::join(
+                    || {
+                        while !done.load(Ordering::Acquire) {
+                            std::thread::yield_now();
+                        }
+                    },
+                    || {
+                        let out = run(dir);
+                        done.store(true, Ordering::Release);
+                        out
+                    },
+                )
+                .1
+            });
+            let many: Vec<Vec<f32>> = [2, 3, 4].map(|t| pool(t).install(|| run(dir))).into();
+            set_min_split_area(MIN_SPLIT_AREA);
+            assert!(alone == one, "{dir}: a sweep finished alone differs");
+            assert!(many.iter().all(|m| *m == one), "{dir}: differs across thread counts");
         }
     }
 

@@ -402,7 +402,8 @@ pub fn sweep_grid<F, E, const N: usize>(
     let w = g.nu + 2 * pu;
     let plane_len = w * (g.nv + 2 * pv);
     let mut state: Vec<Vec<f32>> = (0..ring).map(|_| clean_state(plane_len, spec.default)).collect();
-    let mut rho: Vec<Vec<f32>> = (0..3 * threads).map(|_| pooled(plane_len, 0.0)).collect();
+    let layout = [w, g.nv + 2 * pv, pu, pv];
+    let mut rho: Vec<Vec<f32>> = (0..3 * threads).map(|_| padded_density(layout)).collect();
 
     let st_prev = Stencil::new(g.du, g.dv, w);
     let st_half = Stencil::new(0.5 * g.du, 0.5 * g.dv, w);
@@ -471,7 +472,7 @@ pub fn sweep_grid<F, E, const N: usize>(
         recycle_clean(spec.default, b);
     }
     for b in rho {
-        recycle(b);
+        recycle_padded(layout, b);
     }
 }
 
@@ -499,6 +500,35 @@ fn recycle_clean(v: f32, b: Vec<f32>) {
             c.remove(0);
         }
         c.push((v.to_bits(), b));
+    });
+}
+
+thread_local! {
+    /// Density plane buffers of earlier sweeps with their layout (width, rows, padding along u
+    /// and v): zero in the padding, which gathers never write, and junk inside, which is
+    /// only read where the sweep gathered first.
+    static PADDED: std::cell::RefCell<Vec<([usize; 4], Vec<f32>)>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// A density plane buffer of `layout` ([width, rows, pad_u, pad_v]) that is zero in its
+/// padding: one of an earlier sweep of that layout if there is one (no refill), else zeros.
+fn padded_density(layout: [usize; 4]) -> Vec<f32> {
+    let found = PADDED.with(|c| {
+        let mut c = c.borrow_mut();
+        let i = c.iter().position(|(l, _)| *l == layout)?;
+        Some(c.swap_remove(i).1)
+    });
+    found.unwrap_or_else(|| pooled(layout[0] * layout[1], 0.0))
+}
+
+/// Keep a density plane buffer of `layout` for [`padded_density`] (at most 12 are kept).
+fn recycle_padded(layout: [usize; 4], b: Vec<f32>) {
+    PADDED.with(|c| {
+        let mut c = c.borrow_mut();
+        if c.len() >= 12 {
+            recycle(c.remove(0).1);
+        }
+        c.push((layout, b));
     });
 }
 
@@ -1425,6 +1455,53 @@ mod tests {
             set_min_split_area(MIN_SPLIT_AREA);
             assert!(alone == one, "{dir}: a sweep finished alone differs");
             assert!(many.iter().all(|m| *m == one), "{dir}: differs across thread counts");
+        }
+    }
+
+    /// Sweeps reusing the buffers of earlier sweeps (same layout, other scenes) give what a
+    /// sweep on a fresh thread (empty buffer pools) gives.
+    #[test]
+    fn reused_buffers_give_fresh_results() {
+        let mut rng = SplitMix64::stream(8, 0x91d, 0, 0);
+        let dims = Dims::new(40, 36, 44, 8.0).unwrap();
+        let dir = Vec3::new(0.35, -0.45, 0.8);
+        let scenes: Vec<(DensityGrid, Occupancy)> = (0..5)
+            .map(|i| {
+                let mut data = vec![0.0f32; dims.cells()];
+                for d in data.iter_mut() {
+                    if rng.next_f32() < 0.01 + 0.02 * i as f32 {
+                        *d = 2.0 * rng.next_f32();
+                    }
+                }
+                let grid =
+                    DensityGrid::from_data(dims, Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data).unwrap();
+                let occ = Occupancy::build(&grid, 8);
+                (grid, occ)
+            })
+            .collect();
+        let run = |(grid, occ): &(DensityGrid, Occupancy)| {
+            let mut out = vec![0.0; dims.cells()];
+            serial(|| {
+                sweep_grid(
+                    grid,
+                    occ,
+                    20.0,
+                    SweepSpec {
+                        dir,
+                        default: 0.0,
+                        step: |prev, tau| (prev + tau).min(1e30),
+                        emit: |t| [t],
+                        outs: [&mut out],
+                        accumulate: false,
+                    },
+                )
+            });
+            out
+        };
+        let reused: Vec<Vec<f32>> = scenes.iter().map(run).collect();
+        for (i, s) in scenes.iter().enumerate() {
+            let fresh = std::thread::scope(|t| t.spawn(|| run(s)).join().unwrap());
+            assert!(fresh == reused[i], "scene {i}: a sweep on reused buffers differs");
         }
     }
 

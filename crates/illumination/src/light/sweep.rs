@@ -991,25 +991,65 @@ impl Ctx<'_> {
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
-        // Take the lowest plane not yet taken, of this worker's own band on a tie: with every
-        // worker running, each keeps to its band (its rows stay in its cache); a band whose
-        // worker has not started (or was descheduled before taking its next plane) is taken
-        // over. Planes are taken in an order one worker alone could run, and a taken plane's
-        // dependencies are taken already, so no worker ever waits for a plane nobody runs.
+        // A worker runs its own band's planes in order while their dependencies (the upstream
+        // band's previous plane, the downstream band's use of the ring buffer) are taken by
+        // someone; when one is not — its band's worker has not started, or was descheduled
+        // before taking it — it takes the lowest plane nobody has taken (whose dependencies
+        // are all taken: planes are taken in an order one worker alone could run), so no
+        // worker ever waits for a plane nobody runs. With its own band done it takes only
+        // planes that are ready now, so it does not trade planes with a partner that is
+        // keeping up (their rows would move between the cores' caches).
         let n = work.bands.len();
+        let k = self.ring;
+        let claimed = |b: usize| work.claimed[b].load(Ordering::Acquire);
+        let take = |p: usize, b: usize| {
+            work.claimed[b].compare_exchange(p, p + 1, Ordering::AcqRel, Ordering::Relaxed).is_ok()
+        };
         loop {
+            let own = claimed(me);
+            let (up, down) = self.neighbours(me, n);
+            if own <= self.last {
+                let untaken = up.is_some_and(|u| claimed(u) < own)
+                    || down.is_some_and(|d| claimed(d) < (own + 2).saturating_sub(k));
+                if !untaken {
+                    if take(own, me) {
+                        self.plane(own, me, work, step, emit);
+                    }
+                    continue;
+                }
+            }
             let mut pick: Option<(usize, usize)> = None;
-            for i in 0..n {
-                let b = (me + i) % n;
-                let p = work.claimed[b].load(Ordering::Acquire);
+            for b in 0..n {
+                let p = claimed(b);
                 if p <= self.last && pick.is_none_or(|(q, _)| p < q) {
                     pick = Some((p, b));
                 }
             }
             let Some((p, b)) = pick else { return };
-            if work.claimed[b].compare_exchange(p, p + 1, Ordering::AcqRel, Ordering::Relaxed).is_ok() {
+            if own > self.last {
+                let (up, down) = self.neighbours(b, n);
+                let done = |b: usize, p: usize| work.progress[b].load(Ordering::Acquire) >= p;
+                let ready = done(b, p)
+                    && up.is_none_or(|u| done(u, p))
+                    && down.is_none_or(|d| done(d, (p + 2).saturating_sub(k)));
+                if !ready {
+                    return;
+                }
+            }
+            if take(p, b) {
                 self.plane(p, b, work, step, emit);
             }
+        }
+    }
+
+    /// The band band `b` reads (upstream) and the band reading it (downstream), of `n` bands.
+    #[inline]
+    fn neighbours(&self, b: usize, n: usize) -> (Option<usize>, Option<usize>) {
+        let (_, iv) = Stencil::int_part(self.g.du, self.g.dv);
+        if iv >= 0 {
+            ((b + 1 < n).then_some(b + 1), b.checked_sub(1))
+        } else {
+            (b.checked_sub(1), (b + 1 < n).then_some(b + 1))
         }
     }
 
@@ -1023,15 +1063,9 @@ impl Ctx<'_> {
     {
         let (bands, progress, state, rho, outs) =
             (&work.bands, &work.progress, &work.state, &work.rho[wk], &work.outs);
-        let n = bands.len();
         let (b0, b1) = bands[wk];
-        let (_, iv) = Stencil::int_part(self.g.du, self.g.dv);
         // Upstream: the band this one reads; downstream: the band reading this one.
-        let (up, down) = if iv >= 0 {
-            ((wk + 1 < n).then_some(wk + 1), wk.checked_sub(1))
-        } else {
-            (wk.checked_sub(1), (wk + 1 < n).then_some(wk + 1))
-        };
+        let (up, down) = self.neighbours(wk, bands.len());
         // Density rows this band's stencils read: own rows and two beyond on either side.
         let (g0, g1) = (b0 - self.pv as isize - 2, b1 + self.pv as isize + 2);
         let k = self.ring;

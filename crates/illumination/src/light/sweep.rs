@@ -593,6 +593,9 @@ struct Plan {
     nv: usize,
     /// Rectangle of density gathered, per visited plane.
     gather: Vec<Rect>,
+    /// Cells of it gathered: one span per row of every visited plane (what the stencils of
+    /// the plane and of the next one read).
+    gather_spans: Vec<Span>,
     /// Last visited plane that holds occupied bricks (None: nothing to light).
     last: Option<usize>,
     /// Occupancy of every brick, in plane order: brick layer along `a`, then (bv, bu).
@@ -803,6 +806,20 @@ impl Plan {
                 state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
             })
             .collect();
+        // Per row of the gather rectangle, the cells read: a stencil of row v reads rows
+        // v − pad_v ..= v + pad_v, cells of its span grown by pad_u, of its own plane and of
+        // the previous one.
+        let mut gather_spans = vec![Span::EMPTY; g.na * g.nv];
+        for p in 0..last.map_or(0, |l| l + 1) {
+            let rows = |p: usize, v: usize| if p < g.na { spans[p * g.nv + v] } else { Span::EMPTY };
+            for w in 0..nv {
+                let mut sp = Span::EMPTY;
+                for v in (w - gv).max(0)..(w + gv + 1).min(nv) {
+                    sp = sp.union(rows(p, v as usize)).union(rows(p + 1, v as usize));
+                }
+                gather_spans[p * g.nv + w as usize] = sp.grow(gu).clamp(nu);
+            }
+        }
         let mut row_work = vec![1usize; g.nv];
         for p in 0..last.map_or(0, |l| l + 1) {
             for (v, w) in row_work.iter_mut().enumerate() {
@@ -810,7 +827,7 @@ impl Plan {
                 *w += (sp.1 - sp.0).max(0) as usize;
             }
         }
-        Plan { pad_u, pad_v, state, spans, nv: g.nv, gather, last, bricks, nbu, nbv, row_work }
+        Plan { pad_u, pad_v, state, spans, nv: g.nv, gather, gather_spans, last, bricks, nbu, nbv, row_work }
     }
 }
 
@@ -910,8 +927,10 @@ impl Ctx<'_> {
         }
         let q = self.g.plane(p);
         let row = q * self.strides[self.g.a] + v as usize * self.strides[self.g.v];
-        let r = self.plan.gather[p];
-        prefetch(&self.grid.data, row + r.u0 as usize, row + r.u1 as usize);
+        let gs = self.plan.gather_spans[p * self.plan.nv + v as usize];
+        if !gs.is_empty() {
+            prefetch(&self.grid.data, row + gs.0 as usize, row + gs.1 as usize);
+        }
         let sp = if v >= self.plan.state[p].v0 && v < self.plan.state[p].v1 {
             self.plan.span(p, v)
         } else {
@@ -936,10 +955,14 @@ impl Ctx<'_> {
         let sv = self.strides[self.g.v];
         let data = &self.grid.data;
         for v in v0..v1 {
-            let start = self.pidx(r.u0, v);
+            let gs = self.plan.gather_spans[p * self.plan.nv + v as usize];
+            if gs.is_empty() {
+                continue;
+            }
+            let start = self.pidx(gs.0, v);
             // SAFETY: the buffer is this worker's own.
-            let dst = unsafe { buf.slice(start, (r.u1 - r.u0) as usize) };
-            let base = q * sa + v as usize * sv + r.u0 as usize * su;
+            let dst = unsafe { buf.slice(start, (gs.1 - gs.0) as usize) };
+            let base = q * sa + v as usize * sv + gs.0 as usize * su;
             if su == 1 {
                 dst.copy_from_slice(&data[base..base + dst.len()]);
             } else {

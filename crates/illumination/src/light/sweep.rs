@@ -57,6 +57,12 @@ pub fn set_min_split_area(cells: usize) {
     SPLIT_AREA.store(cells, Ordering::Relaxed);
 }
 
+/// Smallest grid (cells) whose sweeps prefetch the next plane, by default: 4 Mi cells,
+/// 16 MiB per f32 volume.
+const PREFETCH_MIN_CELLS: usize = 1 << 22;
+
+static PREFETCH_MIN: AtomicUsize = AtomicUsize::new(PREFETCH_MIN_CELLS);
+
 /// Values this small are flushed to zero so thick cloud never produces denormals.
 pub const FLUSH: f32 = 1e-30;
 
@@ -426,6 +432,7 @@ pub fn sweep_grid<F, E, const N: usize>(
         accumulate: spec.accumulate,
         last,
         ring,
+        prefetch: dims.cells() >= PREFETCH_MIN.load(Ordering::Relaxed),
     };
     let work = Work {
         bands: plan.bands(threads),
@@ -878,6 +885,8 @@ struct Ctx<'a> {
     last: usize,
     /// Plane buffers in the state ring.
     ring: usize,
+    /// Prefetch the next plane's density and output rows (large grids only).
+    prefetch: bool,
 }
 
 /// What the workers of one sweep share: bands of rows, per band the planes finished
@@ -1114,8 +1123,11 @@ impl Ctx<'_> {
             let (v0, v1) = (rows.v0.max(b0), rows.v1.min(b1));
             // Prefetch what the next plane reads from memory (its density rows) and writes
             // (its output rows), spread over this plane's rows: the short rows of a sweep are
-            // too short for the hardware prefetchers.
-            let (n0, n1) = if p < self.last { self.gather_rows(p + 1, g0, g1) } else { (0, 0) };
+            // too short for the hardware prefetchers. Only for grids beyond
+            // `PREFETCH_MIN_CELLS` (measured: −10 % at 256³, +3 % at 128³, whose volumes stay
+            // in the last-level cache between updates).
+            let (n0, n1) =
+                if p < self.last && self.prefetch { self.gather_rows(p + 1, g0, g1) } else { (0, 0) };
             for v in n0..n1.min(v0) {
                 self.prefetch_row(p + 1, v, outs);
             }
@@ -1560,6 +1572,11 @@ mod tests {
             let fresh = std::thread::scope(|t| t.spawn(|| run(s)).join().unwrap());
             assert!(fresh == reused[i], "scene {i}: a sweep on reused buffers differs");
         }
+        // With prefetching (a hint only) on this small grid: the same values.
+        PREFETCH_MIN.store(0, Ordering::Relaxed);
+        let prefetched: Vec<Vec<f32>> = scenes.iter().map(run).collect();
+        PREFETCH_MIN.store(PREFETCH_MIN_CELLS, Ordering::Relaxed);
+        assert!(prefetched == reused, "prefetching changed a result");
     }
 
     /// After a sweep its state-ring buffers are all back at the default (the next sweep takes

@@ -9,10 +9,12 @@
 //! Cost is kept to where it matters: only the transverse rectangle where the state differs
 //! from its default (lit, τ = 0) or the density is non-zero is computed, planes before the
 //! first and after the last occupied brick layer are skipped, and outputs are written only
-//! for cells of occupied bricks. Workers (one per rayon thread) each own a band of rows and
-//! meet at a spin barrier once per plane (≈0.3 µs, against ≈13 µs for a fork-join), so the
-//! sweep costs one thread spawn, not one join per plane. Every cell is computed by the same
-//! arithmetic whatever the thread count: results do not depend on it.
+//! for cells of occupied bricks. Planes of large sweeps are split into bands of rows that run
+//! as a pipeline (a band's plane p needs its upstream band's plane p − 1 only): workers (rayon
+//! tasks, one per thread) each keep to their own band and take over the planes of a band whose
+//! worker has not started, so a late or descheduled partner costs its share of the speed-up,
+//! never a stall. Every cell is computed by the same arithmetic whatever the thread count or
+//! who ran it: results do not depend on them.
 
 use crate::VolumeScene;
 use glam::Vec3;

@@ -1033,47 +1033,47 @@ impl Ctx<'_> {
         // worker ever waits for a plane nobody runs. With its own band done it takes only
         // planes that are ready now, so it does not trade planes with a partner that is
         // keeping up (their rows would move between the cores' caches).
-        let n = work.bands.len();
-        let k = self.ring;
-        let claimed = |b: usize| work.claimed[b].load(Ordering::Acquire);
-        let take = |p: usize, b: usize| {
-            work.claimed[b].compare_exchange(p, p + 1, Ordering::AcqRel, Ordering::Relaxed).is_ok()
-        };
         loop {
-            let own = claimed(me);
-            let (up, down) = self.neighbours(me, n);
-            if own <= self.last {
-                let untaken = up.is_some_and(|u| claimed(u) < own)
-                    || down.is_some_and(|d| claimed(d) < (own + 2).saturating_sub(k));
-                if !untaken {
-                    if take(own, me) {
-                        self.plane(own, me, work, step, emit);
-                    }
-                    continue;
-                }
-            }
-            let mut pick: Option<(usize, usize)> = None;
-            for b in 0..n {
-                let p = claimed(b);
-                if p <= self.last && pick.is_none_or(|(q, _)| p < q) {
-                    pick = Some((p, b));
-                }
-            }
-            let Some((p, b)) = pick else { return };
-            if own > self.last {
-                let (up, down) = self.neighbours(b, n);
-                let done = |b: usize, p: usize| work.progress[b].load(Ordering::Acquire) >= p;
-                let ready = done(b, p)
-                    && up.is_none_or(|u| done(u, p))
-                    && down.is_none_or(|d| done(d, (p + 2).saturating_sub(k)));
-                if !ready {
-                    return;
-                }
-            }
-            if take(p, b) {
+            let Some((p, b)) = self.next_plane(me, work) else { return };
+            if work.claimed[b].compare_exchange(p, p + 1, Ordering::AcqRel, Ordering::Relaxed).is_ok() {
                 self.plane(p, b, work, step, emit);
             }
         }
+    }
+
+    /// The plane (p, band) worker `me` should try to take next, or None when it is done.
+    fn next_plane<const N: usize>(&self, me: usize, work: &Work<N>) -> Option<(usize, usize)> {
+        let n = work.bands.len();
+        let k = self.ring;
+        let claimed = |b: usize| work.claimed[b].load(Ordering::Acquire);
+        let own = claimed(me);
+        let (up, down) = self.neighbours(me, n);
+        if own <= self.last {
+            let untaken = up.is_some_and(|u| claimed(u) < own)
+                || down.is_some_and(|d| claimed(d) < (own + 2).saturating_sub(k));
+            if !untaken {
+                return Some((own, me));
+            }
+        }
+        let mut pick: Option<(usize, usize)> = None;
+        for b in 0..n {
+            let p = claimed(b);
+            if p <= self.last && pick.is_none_or(|(q, _)| p < q) {
+                pick = Some((p, b));
+            }
+        }
+        let (p, b) = pick?;
+        if own > self.last {
+            let (up, down) = self.neighbours(b, n);
+            let done = |b: usize, p: usize| work.progress[b].load(Ordering::Acquire) >= p;
+            let ready = done(b, p)
+                && up.is_none_or(|u| done(u, p))
+                && down.is_none_or(|d| done(d, (p + 2).saturating_sub(k)));
+            if !ready {
+                return None;
+            }
+        }
+        Some((p, b))
     }
 
     /// The band band `b` reads (upstream) and the band reading it (downstream), of `n` bands.

@@ -1,5 +1,6 @@
 //! Profiling driver: `cargo run --release -p nimbus-render --example profile -- WHAT N REPS`
-//! with WHAT one of build, rebuild, blend, raster (single-cloud scene at N³, 512×512).
+//! `[KIND [REFINE]]` with WHAT one of build, rebuild, blend, raster, KIND single|common|many
+//! (default single, at N³, 512×512) and REFINE the raster's refinement threshold.
 use nimbus_render::bench::{bench_camera, bench_scene, bench_scene_seeded, SceneKind};
 use nimbus_render::raster::Raster;
 use nimbus_render::{LitVolume, RenderInput, Renderer};
@@ -21,7 +22,24 @@ fn main() -> nimbus_core::Result<()> {
     let lit_b = LitVolume::build(&scene_b, &light_b)?;
     let cam = bench_camera(512);
     let mut out = LitVolume::blend(&lit, &lit_b, 0.5)?;
-    let r = Raster::default();
+    let refine = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(Raster::default().refine);
+    let tile = args.get(6).and_then(|s| s.parse().ok()).unwrap_or(Raster::default().tile);
+    let scale = args.get(7).and_then(|s| s.parse().ok()).unwrap_or(0);
+    let r = Raster { refine, tile, scale, ..Raster::default() };
+    if what == "err" {
+        // Relative RMSE of the raster against the fine march, as `nimbus bench render` reports.
+        let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
+        let reference =
+            nimbus_render::march::March { step: 0.1, exit: 0.0, jitter: false, samples: 1 }.render(&input)?;
+        for refine in [0.0, 0.02, 0.05, 0.1, 0.2] {
+            let img = Raster { refine, ..r }.render(&input)?;
+            println!(
+                "refine {refine}: rel. error {:.3} %",
+                100.0 * nimbus_render::bench::rel_rmse(&img, &reference)
+            );
+        }
+        return Ok(());
+    }
     let mut t = Vec::new();
     let c0 = cpu_ns();
     for i in 0..reps {

@@ -76,6 +76,7 @@ pub fn preset(renderer: &str, name: &str) -> Result<Params> {
             f("exit", [0.01, 0.002, 1e-4]),
             i("scale", [0, 0, 1]),
             i("samples", [1, 1, 2]),
+            f("refine", [0.2, 0.1, 0.0]),
         ],
         "march" => vec![f("step", [2.0, 1.0, 0.25]), f("exit", [0.01, 0.002, 1e-4]), i("samples", [1, 1, 2])],
         "path" => vec![i("spp", [16, 64, 1024])],

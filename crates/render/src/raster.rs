@@ -17,12 +17,15 @@
 //! j is a per-pixel blue-noise-like jitter in [0, 1) (see [`crate::jitter`]), so slices do not
 //! band.
 
+pub mod refine;
+
 use crate::lit::Corner;
 use crate::{EyePass, RenderInput, Renderer};
 use glam::{Vec3, Vec3A, Vec4};
 use nimbus_core::geom::check_memory;
 use nimbus_core::{Entry, Image, ParamKind, ParamSpec, PluginInfo, PluginKind, Result};
 use rayon::prelude::*;
+use refine::Levels;
 use std::sync::Arc;
 
 /// The slice rasteriser; see the module docs.
@@ -41,12 +44,16 @@ pub struct Raster {
     pub scale: usize,
     /// Rays per pixel edge: n > 1 box-filters each pixel with n×n stratified sub-pixel rays.
     pub samples: usize,
+    /// Adaptive refinement threshold (with the auto scale): blocks whose corner rays differ
+    /// by at least this much in relative colour or in opacity get finer rays ([`refine`]);
+    /// 0 traces the fixed auto-scale grid.
+    pub refine: f32,
 }
 
 /// The defaults are the `default` quality preset.
 impl Default for Raster {
     fn default() -> Self {
-        Raster { step: 2.0, exit: 0.002, tile: 8, jitter: true, scale: 0, samples: 1 }
+        Raster { step: 2.0, exit: 0.002, tile: 8, jitter: true, scale: 0, samples: 1, refine: 0.1 }
     }
 }
 
@@ -80,6 +87,12 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
                     "one volume ray per scale×scale pixels, upsampled (0: from the projected cell size)",
                 ),
                 ParamSpec::int("samples", 1, 1, 8, "rays per pixel edge (n×n per pixel, box filter)"),
+                ParamSpec::float(
+                    "refine",
+                    d.refine as f64,
+                    ParamKind::float(0.0, 1.0),
+                    "adaptive refinement threshold with scale 0: relative contrast that earns finer rays (0: off)",
+                ),
             ],
         },
         |r| {
@@ -90,18 +103,22 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
                 jitter: r.bool("jitter"),
                 scale: r.i64("scale") as usize,
                 samples: r.i64("samples") as usize,
+                refine: r.f32("refine"),
             }) as Arc<dyn Renderer>)
         },
     )
 }
 
 /// Tile bins: for each tile, the depth ranges of the primitives overlapping it (CSR layout).
-struct Bins {
+pub(crate) struct Bins {
     start: Vec<u32>,
     ranges: Vec<(f32, f32)>,
 }
 
-fn bin(ep: &EyePass, ts: usize, ntx: usize, nty: usize) -> Bins {
+/// `pad` widens every primitive's screen rectangle by that many pixels (for tiles whose rays
+/// reach past their own pixels).
+fn bin(ep: &EyePass, ts: usize, ntx: usize, nty: usize, pad: usize) -> Bins {
+    let pad = pad as f32;
     let b = &ep.basis;
     let (w, h) = (b.width as f32, b.height as f32);
     // Projected screen rectangle (in tiles) and depth range per occupied bin.
@@ -139,11 +156,11 @@ fn bin(ep: &EyePass, ts: usize, ntx: usize, nty: usize) -> Bins {
                 // The box straddles the eye plane: its projection is unbounded.
                 return Some(([0, 0, ntx - 1, nty - 1], (0.0, z1)));
             }
-            if x1 < 0.0 || y1 < 0.0 || x0 > w || y0 > h {
+            if x1 < -pad || y1 < -pad || x0 > w + pad || y0 > h + pad {
                 return None;
             }
             let t = |v: f32, n: usize| ((v.max(0.0) as usize) / ts).min(n - 1);
-            Some(([t(x0, ntx), t(y0, nty), t(x1, ntx), t(y1, nty)], (z0, z1)))
+            Some(([t(x0 - pad, ntx), t(y0 - pad, nty), t(x1 + pad, ntx), t(y1 + pad, nty)], (z0, z1)))
         })
         .collect();
     let ntiles = ntx * nty;
@@ -172,6 +189,14 @@ fn bin(ep: &EyePass, ts: usize, ntx: usize, nty: usize) -> Bins {
     Bins { start: count, ranges }
 }
 
+/// The rays of a `tw × th` rectangle of the sample grid at (x0, y0), row-major.
+fn rect_rays(x0: usize, y0: usize, tw: usize, th: usize, rays: &mut Vec<(u32, u32)>) {
+    rays.clear();
+    for y in y0..y0 + th {
+        rays.extend((x0..x0 + tw).map(|x| (x as u32, y as u32)));
+    }
+}
+
 /// Depth ranges → disjoint inclusive slice-index ranges [k0, k1] covering every lattice slice
 /// (k + j)·Δz, j in [0, 1), that lies inside one of them.
 fn slice_ranges(z: &mut [(f32, f32)], dz: f32, out: &mut Vec<(i64, i64)>) {
@@ -188,7 +213,7 @@ fn slice_ranges(z: &mut [(f32, f32)], dz: f32, out: &mut Vec<(i64, i64)>) {
 }
 
 /// Per-tile pixel state, reused across the tiles of a band.
-struct TileState {
+pub(crate) struct TileState {
     step: Vec<Vec3A>,
     inv_step: Vec<Vec3A>,
     seg: Vec<f32>,
@@ -206,7 +231,15 @@ struct TileState {
 }
 
 impl TileState {
-    fn new(n: usize) -> TileState {
+    /// Room for `n` rays (at most 65 536: live lists hold u16 indices).
+    fn fit(&mut self, n: usize) {
+        assert!(n <= 1 << 16, "a tile traces at most 65 536 rays");
+        if self.acc.len() < n {
+            *self = TileState::new(n);
+        }
+    }
+
+    pub(crate) fn new(n: usize) -> TileState {
         TileState {
             step: vec![Vec3A::ZERO; n],
             inv_step: vec![Vec3A::ZERO; n],
@@ -225,7 +258,7 @@ impl TileState {
 }
 
 /// The sample grid: `nx × ny` rays through image points (X + off.0)·scale, (Y + off.1)·scale.
-struct Grid {
+pub(crate) struct Grid {
     nx: usize,
     ny: usize,
     scale: f32,
@@ -251,7 +284,7 @@ impl Raster {
     /// Δz = `step` × max(smallest cell edge, ray spacing s·pixel there): along the rays the volume
     /// is sampled no more finely than across them, so once the grid is finer than the rays (e.g.
     /// 512³ at 512²) the slice count follows the image's sampling, not the grid.
-    pub(crate) fn sampling(&self, ep: &EyePass) -> (usize, f32) {
+    pub(crate) fn sampling(&self, ep: &EyePass) -> (usize, f32, Option<Levels>) {
         let b = &ep.basis;
         let cell = ep.lit.cell.min_element();
         let mut depths: Vec<f32> = ep
@@ -262,7 +295,7 @@ impl Raster {
             .filter(|z| *z > 0.0)
             .collect();
         if depths.is_empty() {
-            return (self.scale.max(1), self.step * cell);
+            return (self.scale.max(1), self.step * cell, None);
         }
         let mid = depths.len() / 2;
         let depth = *depths.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
@@ -270,25 +303,34 @@ impl Raster {
         let px = depth.max(cell) * 2.0 * b.tan_half / b.height as f32;
         let ppc = cell / px;
         let s = if self.scale > 0 { self.scale } else { ((ppc / 1.4) as usize).clamp(1, 4) };
-        (s, self.step * cell.max(s as f32 * px))
+        // Adaptive refinement (auto scale only): the finest spacing is the auto scale rounded
+        // down to a power of two, the coarsest the largest power of two ≤ 8 that keeps 0.7 rays
+        // per cell edge.
+        let pow2 = |v: usize| 1usize << v.max(1).ilog2();
+        let fine = pow2(s);
+        let top = pow2(((ppc / 0.7) as usize).clamp(1, 8)).max(fine);
+        let levels = (self.scale == 0 && self.refine > 0.0 && top > fine).then_some(Levels {
+            top,
+            fine,
+            eps: self.refine,
+        });
+        let s = if levels.is_some() { fine } else { s };
+        (s, self.step * cell.max(s as f32 * px), levels)
     }
 
-    /// Integrate one tile of the sample grid into `st.acc` (row-major, `tw` wide, `th` rows),
-    /// with the AVX2 code path when the CPU has it (same IEEE operations, so the same image:
-    /// no fused multiply-adds are introduced).
-    #[allow(clippy::too_many_arguments)]
-    fn tile(
+    /// Integrate the rays `rays` (sample-grid coordinates) of screen tile `t` into `st.acc[i]`,
+    /// `st.acc_dir[i]` for ray i, with the AVX2 code path when the CPU has it (same IEEE
+    /// operations, so the same image: no fused multiply-adds are introduced).
+    pub(crate) fn trace(
         &self,
         ep: &EyePass,
         bins: &Bins,
         g: &Grid,
         t: usize,
-        gx0: usize,
-        gy0: usize,
-        tw: usize,
-        th: usize,
+        rays: &[(u32, u32)],
         st: &mut TileState,
     ) {
+        st.fit(rays.len());
         #[cfg(target_arch = "x86_64")]
         {
             #[cfg(test)]
@@ -297,64 +339,52 @@ impl Raster {
             let generic = false;
             if !generic && std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the CPU supports AVX2, checked just above.
-                return unsafe { self.tile_avx2(ep, bins, g, t, gx0, gy0, tw, th, st) };
+                return unsafe { self.trace_avx2(ep, bins, g, t, rays, st) };
             }
         }
-        self.tile_body(ep, bins, g, t, gx0, gy0, tw, th, st)
+        self.trace_body(ep, bins, g, t, rays, st)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn tile_avx2(
+    unsafe fn trace_avx2(
         &self,
         ep: &EyePass,
         bins: &Bins,
         g: &Grid,
         t: usize,
-        gx0: usize,
-        gy0: usize,
-        tw: usize,
-        th: usize,
+        rays: &[(u32, u32)],
         st: &mut TileState,
     ) {
-        self.tile_body(ep, bins, g, t, gx0, gy0, tw, th, st)
+        self.trace_body(ep, bins, g, t, rays, st)
     }
 
-    /// The tile kernel, specialised on whether the lit volume has the directional sky channels.
+    /// The ray kernel, specialised on whether the lit volume has the directional sky channels.
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn tile_body(
+    fn trace_body(
         &self,
         ep: &EyePass,
         bins: &Bins,
         g: &Grid,
         t: usize,
-        gx0: usize,
-        gy0: usize,
-        tw: usize,
-        th: usize,
+        rays: &[(u32, u32)],
         st: &mut TileState,
     ) {
         if ep.lit.has_sky_dir() {
-            self.tile_kernel::<true>(ep, bins, g, t, gx0, gy0, tw, th, st)
+            self.trace_kernel::<true>(ep, bins, g, t, rays, st)
         } else {
-            self.tile_kernel::<false>(ep, bins, g, t, gx0, gy0, tw, th, st)
+            self.trace_kernel::<false>(ep, bins, g, t, rays, st)
         }
     }
 
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn tile_kernel<const DIR: bool>(
+    fn trace_kernel<const DIR: bool>(
         &self,
         ep: &EyePass,
         bins: &Bins,
         g: &Grid,
         t: usize,
-        gx0: usize,
-        gy0: usize,
-        tw: usize,
-        th: usize,
+        rays: &[(u32, u32)],
         st: &mut TileState,
     ) {
         let b = &ep.basis;
@@ -367,25 +397,21 @@ impl Raster {
         slice_ranges(&mut st.zr, dz, &mut st.kr);
         st.live.clear();
         let seed_j = crate::jitter_offset(input.seed);
-        for ly in 0..th {
-            for lx in 0..tw {
-                let p = ly * tw + lx;
-                st.acc[p] = Vec4::W;
-                st.acc_dir[p] = Vec4::ZERO;
-                if st.kr.is_empty() {
-                    continue;
-                }
-                let (x, y) = ((gx0 + lx) as u32, (gy0 + ly) as u32);
-                let d = b.dir_unnormalized((x as f32 + g.off.0) * g.scale, (y as f32 + g.off.1) * g.scale);
-                let s = Vec3A::from(dz * d * lit.inv_cell);
-                st.step[p] = s;
-                st.inv_step[p] = s.recip();
-                st.seg[p] = dz * d.length();
-                st.jit[p] = if self.jitter { crate::jitter_with(seed_j, g.frame, x, y) } else { 0.5 };
-                st.kmax[p] = ep.ground_depth(d) / dz;
-                st.kskip[p] = f32::NEG_INFINITY;
-                st.live.push(p as u16);
+        for (p, &(x, y)) in rays.iter().enumerate() {
+            st.acc[p] = Vec4::W;
+            st.acc_dir[p] = Vec4::ZERO;
+            if st.kr.is_empty() {
+                continue;
             }
+            let d = b.dir_unnormalized((x as f32 + g.off.0) * g.scale, (y as f32 + g.off.1) * g.scale);
+            let s = Vec3A::from(dz * d * lit.inv_cell);
+            st.step[p] = s;
+            st.inv_step[p] = s.recip();
+            st.seg[p] = dz * d.length();
+            st.jit[p] = if self.jitter { crate::jitter_with(seed_j, g.frame, x, y) } else { 0.5 };
+            st.kmax[p] = ep.ground_depth(d) / dz;
+            st.kskip[p] = f32::NEG_INFINITY;
+            st.live.push(p as u16);
         }
         let exit = self.exit;
         let TileState { step, inv_step, seg, jit, kmax, kskip, acc, acc_dir, live, kr, at, .. } = st;
@@ -434,22 +460,42 @@ impl Renderer for Raster {
     }
 
     fn render(&self, input: &RenderInput) -> Result<Image> {
+        self.render_sampled(input, Raster::sampling)
+    }
+}
+
+impl Raster {
+    /// [`Renderer::render`] with the frame's sampling (scale, Δz, refinement levels) chosen by
+    /// `sampling` (tests force levels with it).
+    fn render_sampled(
+        &self,
+        input: &RenderInput,
+        sampling: impl Fn(&Raster, &EyePass) -> (usize, f32, Option<Levels>),
+    ) -> Result<Image> {
         let ep = EyePass::new(input, "raster")?;
         let b = ep.basis;
         let (w, h) = (b.width as usize, b.height as usize);
         check_memory((w * h * 48) as u64, "the framebuffer")?;
-        let (s, dz) = self.sampling(&ep);
+        let (s, dz, levels) = sampling(self, &ep);
         let ts = self.tile.clamp(1, 1024);
+        if let Some(lv) = levels {
+            // Tiles of `ts` coarse blocks, padded so a tile's far-edge rays find their bins.
+            let t = ts * lv.top;
+            let (ntx, nty) = (w.div_ceil(t), h.div_ceil(t));
+            let bins = bin(&ep, t, ntx, nty, lv.top + 1);
+            return crate::supersample(self.samples, w, h, input.frame, |off, frame| {
+                let g = Grid { nx: w, ny: h, scale: 1.0, dz, off, frame };
+                self.refine_pass(&ep, &bins, &g, lv, t, ntx)
+            });
+        }
         let (ntx, nty) = (w.div_ceil(s).div_ceil(ts), h.div_ceil(s).div_ceil(ts));
-        let bins = bin(&ep, ts * s, ntx, nty);
+        let bins = bin(&ep, ts * s, ntx, nty, 0);
         crate::supersample(self.samples, w, h, input.frame, |off, frame| {
             let g = Grid { nx: w.div_ceil(s), ny: h.div_ceil(s), scale: s as f32, dz, off, frame };
             self.pass(&ep, &bins, &g, ts, ntx)
         })
     }
-}
 
-impl Raster {
     /// One image with rays at sub-pixel position `g.off`.
     fn pass(&self, ep: &EyePass, bins: &Bins, g: &Grid, ts: usize, ntx: usize) -> Image {
         let b = ep.basis;
@@ -460,11 +506,13 @@ impl Raster {
             // Shade straight from the tile accumulators.
             img.data.par_chunks_mut(ts * w).with_max_len(1).enumerate().for_each(|(ty, band)| {
                 let mut st = TileState::new(ts * ts);
+                let mut rays = Vec::with_capacity(ts * ts);
                 let th = band.len() / w;
                 for tx in 0..ntx {
                     let x0 = tx * ts;
                     let tw = ts.min(w - x0);
-                    self.tile(ep, bins, g, ty * ntx + tx, x0, ty * ts, tw, th, &mut st);
+                    rect_rays(x0, ty * ts, tw, th, &mut rays);
+                    self.trace(ep, bins, g, ty * ntx + tx, &rays, &mut st);
                     for ly in 0..th {
                         for lx in 0..tw {
                             let dir = || b.dir((x0 + lx) as f32 + ox, (ty * ts + ly) as f32 + oy);
@@ -481,11 +529,13 @@ impl Raster {
         let mut coarse = vec![[Vec4::W, Vec4::ZERO]; g.nx * g.ny];
         coarse.par_chunks_mut(ts * g.nx).with_max_len(1).enumerate().for_each(|(ty, band)| {
             let mut st = TileState::new(ts * ts);
+            let mut rays = Vec::with_capacity(ts * ts);
             let th = band.len() / g.nx;
             for tx in 0..ntx {
                 let x0 = tx * ts;
                 let tw = ts.min(g.nx - x0);
-                self.tile(ep, bins, g, ty * ntx + tx, x0, ty * ts, tw, th, &mut st);
+                rect_rays(x0, ty * ts, tw, th, &mut rays);
+                self.trace(ep, bins, g, ty * ntx + tx, &rays, &mut st);
                 for ly in 0..th {
                     for lx in 0..tw {
                         let q = ly * tw + lx;
@@ -533,6 +583,8 @@ impl Raster {
 mod tests {
     use super::*;
     use crate::bench::{bench_camera, bench_scene, SceneKind};
+    use nimbus_core::Camera;
+    use nimbus_illumination::{LightVolume, VolumeScene};
     use std::sync::atomic::{AtomicBool, Ordering};
 
     pub(super) static GENERIC: AtomicBool = AtomicBool::new(false);
@@ -557,6 +609,17 @@ mod tests {
                 assert_eq!(fast, generic, "sky_dir {with_dir}, scale {scale}");
             }
         }
+    }
+
+    #[test]
+    fn avx2_path_refines_like_the_generic_one() {
+        let (scene, light, cam) = refine_scene();
+        let inp = RenderInput::new(&scene, Some(&light), &cam);
+        let fast = Raster::default().render(&inp).unwrap();
+        GENERIC.store(true, Ordering::Relaxed);
+        let generic = Raster::default().render(&inp).unwrap();
+        GENERIC.store(false, Ordering::Relaxed);
+        assert_eq!(fast, generic);
     }
 
     #[test]
@@ -599,6 +662,80 @@ mod tests {
                 assert_eq!(got, want, "tile {tile}, scale {scale}");
             }
         }
+    }
+
+    /// The single-cloud bench scene at 48³ seen so that a cell is ≈ 2 px (`fine` 1, `top` 2).
+    fn refine_scene() -> (VolumeScene, LightVolume, Camera) {
+        let (scene, light) = bench_scene(SceneKind::Many, 48).unwrap();
+        (scene, light, bench_camera(96))
+    }
+
+    #[test]
+    fn the_auto_levels_refine_where_a_cell_spans_pixels() {
+        let (scene, light, cam) = refine_scene();
+        let inp = RenderInput::new(&scene, Some(&light), &cam);
+        let ep = EyePass::new(&inp, "raster").unwrap();
+        let (s, _, lv) = Raster::default().sampling(&ep);
+        let lv = lv.expect("refinement applies");
+        assert_eq!((s, lv.fine), (1, 1));
+        assert!(lv.top >= 2);
+        assert!(Raster { refine: 0.0, ..Raster::default() }.sampling(&ep).2.is_none());
+        assert!(Raster { scale: 1, ..Raster::default() }.sampling(&ep).2.is_none());
+    }
+
+    #[test]
+    fn refining_every_block_is_the_one_ray_per_pixel_image() {
+        // eps = 0 refines every block down to `fine` = 1: every pixel is its own ray, bit for
+        // bit the fixed-scale image at scale 1 (same rays, same Δz, same shading).
+        let (scene, light, cam) = refine_scene();
+        let inp = RenderInput::new(&scene, Some(&light), &cam);
+        let fixed = Raster { scale: 1, ..Raster::default() };
+        let want = fixed.render(&inp).unwrap();
+        assert!(want.data.iter().any(|p| p[3] > 0.1));
+        for (top, tile) in [(2, 8), (4, 8), (8, 3)] {
+            let r = Raster { tile, ..Raster::default() };
+            let got = r
+                .render_sampled(&inp, |r, ep| {
+                    let (s, dz, _) = fixed.sampling(ep);
+                    assert_eq!(s, 1);
+                    let _ = r;
+                    (1, dz, Some(Levels { top, fine: 1, eps: 0.0 }))
+                })
+                .unwrap();
+            assert_eq!(got, want, "top {top}, tile {tile}");
+        }
+    }
+
+    #[test]
+    fn refinement_is_close_to_the_fine_image() {
+        // The default threshold against one ray per pixel: a fraction of a percent.
+        let (scene, light, cam) = refine_scene();
+        let inp = RenderInput::new(&scene, Some(&light), &cam);
+        let fine = Raster { scale: 1, ..Raster::default() }.render(&inp).unwrap();
+        let r = Raster::default();
+        let got = r.render(&inp).unwrap();
+        let e = crate::bench::rel_rmse(&got, &fine);
+        assert!(e > 0.0 && e < 0.01, "relative RMSE {e}");
+        // A huge threshold keeps only the coarse rays: visibly worse, so the test can fail.
+        let coarse = Raster { refine: 1.0, ..r }.render(&inp).unwrap();
+        assert!(crate::bench::rel_rmse(&coarse, &fine) > 2.0 * e);
+    }
+
+    #[test]
+    fn refinement_depends_on_neither_tile_size_nor_thread_count() {
+        let (scene, light, cam) = refine_scene();
+        let inp = RenderInput::new(&scene, Some(&light), &cam);
+        let want = Raster::default().render(&inp).unwrap();
+        for tile in [1, 3, 8, 40] {
+            let got = Raster { tile, ..Raster::default() }.render(&inp).unwrap();
+            assert_eq!(got, want, "tile {tile}");
+        }
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let got = one.install(|| Raster::default().render(&inp).unwrap());
+        assert_eq!(got, want, "1 thread");
+        // Supersampled too (each pass refines at its own sub-pixel offset).
+        let ss = Raster { samples: 2, ..Raster::default() };
+        assert_eq!(one.install(|| ss.render(&inp).unwrap()), ss.render(&inp).unwrap());
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! Profiling driver for the eye pass of `nimbus bench scenes` (Table 2): builds the simulated
 //! scene of one kind at N³ as `table2::measure_scene` does (100 warm-up steps, mfs light, lit
 //! volume of the current step, framing camera, raster `default` at 512²) and renders it REPS
-//! times: `cargo run --release -p nimbus-bench --example table2_render -- N REPS [single|common|large] [TILE] [err]`.
+//! times: `cargo run --release -p nimbus-bench --example table2_render -- N REPS [single|common|large] [TILE] [err|-] [REFINE]`.
 use nimbus_bench::procedural::SceneKind;
 use nimbus_bench::scenes::{framing_camera, sun_dir, Lighting, VIEW_DIR};
 use nimbus_core::{Dims, Params, Value};
@@ -26,6 +26,9 @@ fn main() -> nimbus_core::Result<()> {
     let mut params = nimbus_render::preset("raster", "default")?;
     if let Some(tile) = args.get(4).and_then(|s| s.parse::<i64>().ok()) {
         params = params.with("tile", Value::Int(tile));
+    }
+    if let Some(refine) = args.get(6).and_then(|s| s.parse::<f64>().ok()) {
+        params = params.with("refine", Value::Float(refine));
     }
     let renderer = plugins.renderers.create("raster", &params)?;
     let bbox = nimbus_bench::procedural::bench_bbox(dims);

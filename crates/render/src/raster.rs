@@ -303,18 +303,17 @@ impl Raster {
         let px = depth.max(cell) * 2.0 * b.tan_half / b.height as f32;
         let ppc = cell / px;
         let s = if self.scale > 0 { self.scale } else { ((ppc / 1.4) as usize).clamp(1, 4) };
-        // Adaptive refinement (auto scale only): the finest spacing is the auto scale rounded
-        // down to a power of two, the coarsest the largest power of two ≤ 8 that keeps 0.7 rays
-        // per cell edge.
-        let pow2 = |v: usize| 1usize << v.max(1).ilog2();
-        let fine = pow2(s);
-        let top = pow2(((ppc / 0.7) as usize).clamp(1, 8)).max(fine);
-        let levels = (self.scale == 0 && self.refine > 0.0 && top > fine).then_some(Levels {
+        // Adaptive refinement (auto scale only): the finest spacing is the auto scale, the
+        // coarsest the largest s·2^k ≤ 16 that keeps 0.7 rays per cell edge.
+        let mut top = s;
+        while 2 * top <= 16 && (2 * top) as f32 <= ppc / 0.7 {
+            top *= 2;
+        }
+        let levels = (self.scale == 0 && self.refine > 0.0 && top > s).then_some(Levels {
             top,
-            fine,
+            fine: s,
             eps: self.refine,
         });
-        let s = if levels.is_some() { fine } else { s };
         (s, self.step * cell.max(s as f32 * px), levels)
     }
 

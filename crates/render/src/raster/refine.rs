@@ -23,8 +23,8 @@ use rayon::prelude::*;
 /// The integrals of a ray that met no cloud.
 const EMPTY: [Vec4; 2] = [Vec4::W, Vec4::ZERO];
 
-/// The levels of one frame: coarsest and finest ray spacing in pixels (powers of two, `fine` ≤
-/// `top` ≤ 128) and the contrast threshold.
+/// The levels of one frame: coarsest and finest ray spacing in pixels (`top` = `fine`·2^k) and
+/// the contrast threshold.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Levels {
     pub top: usize,

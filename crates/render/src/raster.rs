@@ -478,8 +478,9 @@ impl Raster {
         let (s, dz, levels) = sampling(self, &ep);
         let ts = self.tile.clamp(1, 1024);
         if let Some(lv) = levels {
-            // Tiles of `ts` coarse blocks, padded so a tile's far-edge rays find their bins.
-            let t = ts * lv.top;
+            // Tiles of at least `ts` coarse blocks and 32 pixels (tiles trace their far-edge rays
+            // twice), padded so those rays find their bins.
+            let t = lv.top * ts.max(32usize.div_ceil(lv.top));
             let (ntx, nty) = (w.div_ceil(t), h.div_ceil(t));
             let bins = bin(&ep, t, ntx, nty, lv.top + 1);
             return crate::supersample(self.samples, w, h, input.frame, |off, frame| {

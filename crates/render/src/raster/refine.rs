@@ -120,6 +120,11 @@ impl Raster {
                 let n1 = la.n1;
                 for &(i, j, l) in &la.leaves {
                     let q = j * n1 + i;
+                    if l == 1 {
+                        // A pixel that is its own ray (its far corners may be untraced).
+                        band[j * w + x0 + i] = la.rgba[q];
+                        continue;
+                    }
                     let c = [la.acc[q], la.acc[q + l], la.acc[q + l * n1], la.acc[q + l * n1 + l]];
                     let (pw, ph) = (l.min(tw - i), l.min(th - j));
                     // A block whose corners met no cloud interpolates to no cloud (the lerps of
@@ -208,7 +213,13 @@ impl Raster {
                     la.leaves.push((i, j, s));
                     continue;
                 }
-                for (a, c) in [(i + hs, j), (i, j + hs), (i + hs, j + hs), (i + s, j + hs), (i + hs, j + s)] {
+                // The midpoints; at one ray per pixel the far-edge ones are other blocks' pixels,
+                // which only those blocks' own refinement needs.
+                let far = if hs == 1 { 3 } else { 5 };
+                for (a, c) in [(i + hs, j), (i, j + hs), (i + hs, j + hs), (i + s, j + hs), (i + hs, j + s)]
+                    .into_iter()
+                    .take(far)
+                {
                     la.want(x0, y0, a, c);
                 }
                 for (a, c) in [(i, j), (i + hs, j), (i, j + hs), (i + hs, j + hs)] {

@@ -16,7 +16,11 @@ fn main() -> nimbus_core::Result<()> {
         Some("many") => SceneKind::Many,
         _ => SceneKind::Single,
     };
-    let (scene, light) = bench_scene(kind, n)?;
+    let (scene, mut light) = bench_scene(kind, n)?;
+    if std::env::var_os("SKY_DIR").is_some() {
+        // A directional sky (|sky_dir| = 0.3·sky), as the default light models produce.
+        light.sky_dir = [0.3, -0.2, 0.1].map(|c| light.sky.iter().map(|s| c * s).collect());
+    }
     let mut lit = LitVolume::build(&scene, &light)?;
     let (scene_b, light_b) = bench_scene_seeded(kind, n, 8)?;
     let lit_b = LitVolume::build(&scene_b, &light_b)?;

@@ -35,7 +35,7 @@ fn main() -> nimbus_core::Result<()> {
         let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
         let reference =
             nimbus_render::march::March { step: 0.1, exit: 0.0, jitter: false, samples: 1 }.render(&input)?;
-        for refine in [0.0, 0.02, 0.05, 0.1, 0.2] {
+        for refine in [0.0, 0.05, 0.1, 0.2] {
             let img = Raster { refine, ..r }.render(&input)?;
             println!(
                 "refine {refine}: rel. error {:.3} %",

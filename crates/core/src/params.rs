@@ -47,6 +47,9 @@ pub enum Value {
 impl fmt::Display for Value {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
+            // Defaults often come from f32 fields: print those as the f32 they are (0.002, not
+            // 0.0020000000949949026); any other value with its full f64 digits.
+            Value::Float(v) if (*v as f32) as f64 == *v => write!(f, "{}", *v as f32),
             Value::Float(v) => write!(f, "{v}"),
             Value::Int(v) => write!(f, "{v}"),
             Value::Bool(v) => write!(f, "{v}"),
@@ -425,6 +428,16 @@ mod tests {
             doc: "HG".into(),
             params: vec![ParamSpec::float("g", 0.0, ParamKind::float_open(-1.0, 1.0), "asymmetry")],
         }
+    }
+
+    #[test]
+    fn floats_from_f32_defaults_print_short() {
+        assert_eq!(Value::Float(0.002f32 as f64).to_string(), "0.002");
+        assert_eq!(Value::Float(0.1f32 as f64).to_string(), "0.1");
+        assert_eq!(Value::Float(2.0).to_string(), "2");
+        // A value an f32 cannot hold keeps its f64 digits.
+        assert_eq!(Value::Float(0.1).to_string(), "0.1");
+        assert_eq!(Value::Float(1.0 / 3.0).to_string(), "0.3333333333333333");
     }
 
     #[test]

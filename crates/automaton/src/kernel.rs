@@ -61,10 +61,10 @@ impl Compiled {
         })
     }
 
-    /// The same rule on a chosen instruction set (tests compare both; [`Simd::Avx2`] is only
-    /// kept if the CPU has AVX2).
+    /// The same rule on a chosen instruction set (tests compare them all); a set the CPU lacks
+    /// falls back to the best one it has.
     pub fn with_simd(mut self, simd: Simd) -> Compiled {
-        self.simd = if simd == Simd::Avx2 { Simd::detect() } else { Simd::Baseline };
+        self.simd = simd.min(Simd::detect());
         self
     }
 
@@ -82,21 +82,29 @@ pub struct Active<'a> {
     pub keys: [u64; 3],
 }
 
-/// Which instruction set the word loops use. Both give the same bits; tests run both.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Which instruction set the word loops use. All give the same bits; tests run each.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Simd {
     /// The default x86-64 build (SSE2).
     Baseline,
     /// AVX2 kernels, chosen at run time when the CPU has AVX2.
     Avx2,
+    /// AVX-512 (F, VL, VBMI2) stencil blocks and rule combination, chosen at run time: eight
+    /// words per register, x shifts with their carry in one funnel shift (`vpshldvq`), row-end
+    /// carries dropped by masked loads, three-input logic in one `vpternlogq`.
+    Avx512,
 }
 
 impl Simd {
-    /// AVX2 when this CPU has it, else the baseline.
+    /// The best set this CPU has.
     pub fn detect() -> Simd {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            return Simd::Avx2;
+        {
+            use std::arch::is_x86_feature_detected as has;
+            if has!("avx2") {
+                let avx512 = has!("avx512f") && has!("avx512vl") && has!("avx512vbmi2");
+                return if avx512 { Simd::Avx512 } else { Simd::Avx2 };
+            }
         }
         Simd::Baseline
     }
@@ -344,9 +352,11 @@ fn stencil_blocks(
     hi: usize,
 ) -> usize {
     #[cfg(target_arch = "x86_64")]
-    if simd == Simd::Avx2 {
-        // SAFETY: Simd::Avx2 is only chosen when the CPU reports AVX2 (Simd::detect).
-        return unsafe { stencil_blocks_avx2(terms, edges, f, w, hi) };
+    match simd {
+        // SAFETY: Simd::Avx2 / Avx512 are only chosen when the CPU reports them (Simd::detect).
+        Simd::Avx2 => return unsafe { stencil_blocks_avx2(terms, edges, f, w, hi) },
+        Simd::Avx512 => return unsafe { stencil_blocks_avx512(terms, edges, f, w, hi) },
+        Simd::Baseline => {}
     }
     let w = stencil_blocks_body::<BLOCK>(terms, edges, f, w, hi);
     stencil_tail(terms, edges, f, w, hi)
@@ -425,6 +435,99 @@ unsafe fn stencil_blocks_avx2_32(
             let out = f[w..w + B].as_mut_ptr();
             for (v, a) in acc.iter().enumerate() {
                 _mm256_storeu_si256(out.add(4 * v) as *mut __m256i, *a);
+            }
+            w += B;
+        }
+    }
+    w
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512vbmi2")]
+unsafe fn stencil_blocks_avx512(
+    terms: &[Term],
+    edges: &(Vec<u64>, Vec<u64>),
+    f: &mut [u64],
+    w: usize,
+    hi: usize,
+) -> usize {
+    // SAFETY: this function runs only where AVX-512F/VL/VBMI2 are available.
+    let w = unsafe { stencil_blocks_avx512_32(terms, edges, f, w, hi) };
+    stencil_tail(terms, edges, f, w, hi)
+}
+
+/// [`stencil_blocks_body`] for 32-word blocks in four 512-bit accumulators. A ±dx term is one
+/// funnel shift of the word with its neighbour (`(mid >> s) | (next << (64 − s))` is
+/// `vpshrdvq`); the neighbour is loaded with the lanes at a row end masked to zero, which is
+/// the removed boundary's zero carry.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512vbmi2")]
+unsafe fn stencil_blocks_avx512_32(
+    terms: &[Term],
+    edges: &(Vec<u64>, Vec<u64>),
+    f: &mut [u64],
+    mut w: usize,
+    hi: usize,
+) -> usize {
+    unsafe {
+        use std::arch::x86_64::*;
+        const B: usize = 32;
+        const V: usize = B / 8;
+        // SAFETY (all loads and stores below): every pointer is into a slice whose length was
+        // checked to cover the B (+2 for the carry neighbours) words read or written.
+        let ld = |p: *const u64| _mm512_loadu_si512(p as *const __m512i);
+        while w + B <= hi {
+            let mut acc = [_mm512_setzero_si512(); V];
+            let (ml, mf) = (edges.0[w..w + B].as_ptr(), edges.1[w..w + B].as_ptr());
+            // Lanes whose word is not the last (first) of its row: their carry is kept.
+            let kl: [__mmask8; V] = std::array::from_fn(|v| {
+                let m = ld(ml.add(8 * v));
+                _mm512_test_epi64_mask(m, m)
+            });
+            let kf: [__mmask8; V] = std::array::from_fn(|v| {
+                let m = ld(mf.add(8 * v));
+                _mm512_test_epi64_mask(m, m)
+            });
+            for t in terms {
+                let i0 = (w as isize + t.off) as usize;
+                let s = t.src[i0 - 1..i0 + B + 1].as_ptr();
+                let sh = _mm512_set1_epi64(t.dx.unsigned_abs() as i64);
+                match (t.dx, t.both) {
+                    (0, _) => {
+                        for (v, a) in acc.iter_mut().enumerate() {
+                            *a = _mm512_or_si512(*a, ld(s.add(1 + 8 * v)));
+                        }
+                    }
+                    (dx, both) if dx > 0 => {
+                        for (v, a) in acc.iter_mut().enumerate() {
+                            let mid = ld(s.add(1 + 8 * v));
+                            let next = _mm512_maskz_loadu_epi64(kl[v], s.add(2 + 8 * v) as *const i64);
+                            let right = _mm512_shrdv_epi64(mid, next, sh);
+                            *a = if both {
+                                let prev = _mm512_maskz_loadu_epi64(kf[v], s.add(8 * v) as *const i64);
+                                // a | right | left in one three-input OR.
+                                _mm512_ternarylogic_epi64::<0xFE>(
+                                    *a,
+                                    right,
+                                    _mm512_shldv_epi64(mid, prev, sh),
+                                )
+                            } else {
+                                _mm512_or_si512(*a, right)
+                            };
+                        }
+                    }
+                    _ => {
+                        for (v, a) in acc.iter_mut().enumerate() {
+                            let mid = ld(s.add(1 + 8 * v));
+                            let prev = _mm512_maskz_loadu_epi64(kf[v], s.add(8 * v) as *const i64);
+                            *a = _mm512_or_si512(*a, _mm512_shldv_epi64(mid, prev, sh));
+                        }
+                    }
+                }
+            }
+            let out = f[w..w + B].as_mut_ptr();
+            for (v, a) in acc.iter().enumerate() {
+                _mm512_storeu_si512(out.add(8 * v) as *mut __m512i, *a);
             }
             w += B;
         }
@@ -654,9 +757,15 @@ fn combine(
     outv: &mut [&mut [u64]],
 ) {
     #[cfg(target_arch = "x86_64")]
-    if c.simd == Simd::Avx2 {
-        // SAFETY: Simd::Avx2 is only chosen when the CPU reports AVX2 (Simd::detect).
-        unsafe { rules_avx2(c.tb, c.spec.t_ext, srcs, fa, fe, outv) };
+    if c.simd != Simd::Baseline {
+        // SAFETY: Simd::Avx2 / Avx512 are only chosen when the CPU reports them (Simd::detect).
+        unsafe {
+            if c.simd == Simd::Avx512 {
+                rules_avx512(c.tb, c.spec.t_ext, srcs, fa, fe, outv)
+            } else {
+                rules_avx2(c.tb, c.spec.t_ext, srcs, fa, fe, outv)
+            }
+        };
         return forcing_after(c, forcing, k, base, outv);
     }
     rules(c.tb, c.spec.t_ext, srcs, fa, fe, outv);
@@ -672,6 +781,12 @@ fn forcing_after(c: &Compiled, forcing: Option<&Active>, k: usize, base: usize, 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn rules_avx2(tb: usize, t_ext: u32, s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]]) {
+    rules(tb, t_ext, s, fa, fe, o)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512vbmi2")]
+unsafe fn rules_avx512(tb: usize, t_ext: u32, s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]]) {
     rules(tb, t_ext, s, fa, fe, o)
 }
 
@@ -849,9 +964,11 @@ fn rules_in_place(
     o: [&mut [u64]; 2],
 ) {
     #[cfg(target_arch = "x86_64")]
-    if c.simd == Simd::Avx2 {
-        // SAFETY: Simd::Avx2 is only chosen when the CPU reports AVX2 (Simd::detect).
-        return unsafe { rules_in_place_avx2(c.spec.t_ext, hc, ae, t, f, o) };
+    match c.simd {
+        // SAFETY: Simd::Avx2 / Avx512 are only chosen when the CPU reports them (Simd::detect).
+        Simd::Avx2 => return unsafe { rules_in_place_avx2(c.spec.t_ext, hc, ae, t, f, o) },
+        Simd::Avx512 => return unsafe { rules_in_place_avx512(c.spec.t_ext, hc, ae, t, f, o) },
+        Simd::Baseline => {}
     }
     rules_in_place_body(c.spec.t_ext, hc, ae, t, f, o)
 }
@@ -859,6 +976,20 @@ fn rules_in_place(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn rules_in_place_avx2(
+    t_ext: u32,
+    hc: [&mut [u64]; 2],
+    ae: [&[u64]; 2],
+    t: &mut [&mut [u64]],
+    f: (&[u64], &[u64]),
+    o: [&mut [u64]; 2],
+) {
+    rules_in_place_body(t_ext, hc, ae, t, f, o)
+}
+
+/// The same loop compiled for AVX-512 (three-input logic in one `vpternlogq`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512vbmi2")]
+unsafe fn rules_in_place_avx512(
     t_ext: u32,
     hc: [&mut [u64]; 2],
     ae: [&[u64]; 2],
@@ -1044,7 +1175,7 @@ fn prefetch_word(fw: &crate::forcing::FieldWord) {
 #[inline]
 fn next_nonzero(words: &[u64], from: usize) -> Option<usize> {
     let mut i = from;
-    while i < words.len() && i % 8 != 0 {
+    while i < words.len() && !i.is_multiple_of(8) {
         if words[i] != 0 {
             return Some(i);
         }

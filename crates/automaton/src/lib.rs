@@ -206,7 +206,7 @@ impl Automaton {
             (Some((_, _, fields)), true) => Some(kernel::Active {
                 fields,
                 ext_mode: f.ext_mode,
-                supply: t % f.supply_interval as u64 == 0,
+                supply: t.is_multiple_of(f.supply_interval as u64),
                 keys: [0, 1, 2].map(|i| forcing::field_key(self.seed, t, i)),
             }),
             _ => None,

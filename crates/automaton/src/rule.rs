@@ -157,7 +157,7 @@ impl RuleSpec {
 
     /// Offsets parsed from a flat list of numbers, three per offset (plug-in `List` parameters).
     pub fn offsets_from_list(what: &str, v: &[f64]) -> Result<Vec<[i32; 3]>> {
-        if v.len() % 3 != 0 {
+        if !v.len().is_multiple_of(3) {
             return Err(Error::new(format!("{what} has {} numbers, not a multiple of 3", v.len()))
                 .with_help("give offsets as dx,dy,dz triples, e.g. 1,0,0,-1,0,0,0,0,-1"));
         }

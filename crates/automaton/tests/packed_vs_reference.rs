@@ -1,7 +1,7 @@
 //! The packed kernel equals the byte-per-cell reference bit for bit: every paper rule and random
 //! data rules, random states, sizes 1–130 per axis, both boundaries, ext on/off,
 //! T_ext ∈ {1, 2, 5}, with and without forcing and wind, on 1 and 3 threads, double-buffered and
-//! in place, AVX2 (where the CPU has it) and the baseline instruction set.
+//! in place, AVX-512 and AVX2 (where the CPU has them) and the baseline instruction set.
 
 mod common;
 
@@ -68,12 +68,12 @@ fn random_fields(d: Dims, rng: &mut SplitMix64) -> Fields {
                 falloff: falloffs[(rng.next_u64() % 4) as usize],
                 p_hum: rng.next_f64() * 0.5,
                 p_act: rng.next_f64() * 0.05,
-                p_ext: if rng.next_u64() % 5 == 0 { 1.0 } else { rng.next_f64() * 0.6 },
+                p_ext: if rng.next_u64().is_multiple_of(5) { 1.0 } else { rng.next_f64() * 0.6 },
                 reach: 1.0 + rng.next_f64(),
             }
         })
         .collect();
-    let bg = if rng.next_u64() % 2 == 0 { 0.0 } else { rng.next_f64() * 0.01 };
+    let bg = if rng.next_u64().is_multiple_of(2) { 0.0 } else { rng.next_f64() * 0.01 };
     Fields::build(d, &sources, bg).unwrap()
 }
 
@@ -125,12 +125,14 @@ fn packed_equals_reference() {
                         }
                         let compiled = Compiled::new(&r).unwrap();
                         let baseline = compiled.clone().with_simd(Simd::Baseline);
+                        let avx2 = compiled.clone().with_simd(Simd::Avx2);
                         let mut st = random_state(d, t_ext, &mut rng);
-                        let forced = rng.next_u64() % 3 != 0;
+                        let forced = !rng.next_u64().is_multiple_of(3);
                         let fields = forced.then(|| random_fields(d, &mut rng));
-                        let mode = if rng.next_u64() % 2 == 0 { ExtMode::Seed } else { ExtMode::Remove };
+                        let mode =
+                            if rng.next_u64().is_multiple_of(2) { ExtMode::Seed } else { ExtMode::Remove };
                         let seed = rng.next_u64();
-                        let shift: Vec<(i64, i64)> = if rng.next_u64() % 3 == 0 {
+                        let shift: Vec<(i64, i64)> = if rng.next_u64().is_multiple_of(3) {
                             (0..d.nz)
                                 .map(|_| ((rng.next_u64() % 5) as i64 - 2, (rng.next_u64() % 3) as i64 - 1))
                                 .collect()
@@ -139,7 +141,7 @@ fn packed_equals_reference() {
                         };
                         let mut rs = RefState::from_state(&st);
                         for _ in 0..3 {
-                            let supply = rng.next_u64() % 4 != 0;
+                            let supply = !rng.next_u64().is_multiple_of(4);
                             let active = fields.as_ref().map(|f| Active {
                                 fields: f,
                                 ext_mode: mode,
@@ -159,8 +161,10 @@ fn packed_equals_reference() {
                             assert_eq!(one, many, "1 vs 3 threads differ: {d} {r:?}");
                             let a = active.as_ref();
                             let base = packed_step(&baseline, &st, a, &shift, 1);
-                            assert_eq!(one, base, "AVX2 vs baseline differ: {d} {r:?}");
-                            for (c, t) in [(&compiled, 1), (&baseline, 3), (&compiled, 3)] {
+                            assert_eq!(one, base, "{:?} vs baseline differ: {d} {r:?}", compiled.simd());
+                            let mid = packed_step(&avx2, &st, a, &shift, 1);
+                            assert_eq!(mid, base, "{:?} vs baseline differ: {d} {r:?}", avx2.simd());
+                            for (c, t) in [(&compiled, 1), (&baseline, 3), (&compiled, 3), (&avx2, 2)] {
                                 let inp = in_place_step(c, &st, a, &shift, t);
                                 assert_eq!(
                                     one,
@@ -202,6 +206,7 @@ fn wide_planes_equal_reference() {
                 rule.t_ext = t_ext;
                 let compiled = Compiled::new(&rule).unwrap();
                 let baseline = compiled.clone().with_simd(Simd::Baseline);
+                let avx2 = compiled.clone().with_simd(Simd::Avx2);
                 let st = random_state(d, t_ext, &mut rng);
                 let want = reference::step(&rule, &RefState::from_state(&st), None, &[]).to_state();
                 let variants = [
@@ -210,6 +215,8 @@ fn wide_planes_equal_reference() {
                     in_place_step(&compiled, &st, None, &[], 1),
                     in_place_step(&baseline, &st, None, &[], 2),
                     in_place_step(&compiled, &st, None, &[], 3),
+                    packed_step(&avx2, &st, None, &[], 1),
+                    in_place_step(&avx2, &st, None, &[], 1),
                 ];
                 for (i, v) in variants.iter().enumerate() {
                     let mut v = v.clone();

@@ -21,7 +21,7 @@ fn random_rule(rng: &mut SplitMix64, boundary: Boundary) -> TableRule {
                     for c in o.iter_mut() {
                         *c = (rng.next_u64() % 5) as i32 - 2;
                     }
-                    if rng.next_u64() % 6 == 0 {
+                    if rng.next_u64().is_multiple_of(6) {
                         o[0] = 65;
                     }
                     o
@@ -32,7 +32,7 @@ fn random_rule(rng: &mut SplitMix64, boundary: Boundary) -> TableRule {
     let vars = [Var::Hum, Var::Act, Var::Cld, Var::Ext];
     let count_vars = (0..nsets).map(|_| vars[(rng.next_u64() % 4) as usize]).collect();
     // Structured enough to have a small BDD sometimes, random otherwise.
-    let structured = rng.next_u64() % 2 == 0;
+    let structured = rng.next_u64().is_multiple_of(2);
     let salt = rng.next_u64();
     TableRule::from_fn("random", sets, count_vars, boundary, |own, counts| {
         if structured {

@@ -307,6 +307,31 @@ fn stencil_fused<'a>(
     edges: &(Vec<u64>, Vec<u64>),
 ) {
     let plane = wpr * d.ny;
+    let (terms, lo, hi) = fused_terms(d, wpr, layer_of, groups, k);
+    let mut w = 0;
+    if lo < hi {
+        while w < lo {
+            f[w] = terms.iter().fold(0, |a, t| a | term_word(t, w, edges));
+            w += 1;
+        }
+        w = stencil_blocks(simd, &terms, edges, f, w, hi);
+    }
+    while w < plane {
+        f[w] = terms.iter().fold(0, |a, t| a | term_word(t, w, edges));
+        w += 1;
+    }
+}
+
+/// The terms of a fused stencil for layer k (removed boundary, |dx| < 64) and the output words
+/// [lo, hi) whose terms' words (with the ±1 carry neighbour) all lie in their layers.
+fn fused_terms<'a>(
+    d: Dims,
+    wpr: usize,
+    layer_of: &dyn Fn(usize) -> &'a [u64],
+    groups: &[Group],
+    k: usize,
+) -> (Vec<Term<'a>>, usize, usize) {
+    let plane = wpr * d.ny;
     let mut terms: Vec<Term> = Vec::new();
     for g in groups {
         let sk = k as i64 + g.dz as i64;
@@ -323,22 +348,9 @@ fn stencil_fused<'a>(
             terms.push(Term { src, off, dx, both: pair && dx > 0 });
         }
     }
-    // Output words [lo, hi) have every term's words (with the ±1 carry neighbour) in the layer.
     let lo = terms.iter().map(|t| 1 - t.off).max().unwrap_or(0).max(0) as usize;
     let hi = terms.iter().map(|t| plane as isize - 1 - t.off).min().unwrap_or(plane as isize).max(0) as usize;
-    let hi = hi.min(plane);
-    let mut w = 0;
-    if lo < hi {
-        while w < lo {
-            f[w] = terms.iter().fold(0, |a, t| a | term_word(t, w, edges));
-            w += 1;
-        }
-        w = stencil_blocks(simd, &terms, edges, f, w, hi);
-    }
-    while w < plane {
-        f[w] = terms.iter().fold(0, |a, t| a | term_word(t, w, edges));
-        w += 1;
-    }
+    (terms, lo, hi.min(plane))
 }
 
 /// The interior blocks of [`stencil_fused`] from word `w` while a whole block fits below `hi`;
@@ -456,10 +468,85 @@ unsafe fn stencil_blocks_avx512(
     stencil_tail(terms, edges, f, w, hi)
 }
 
-/// [`stencil_blocks_body`] for 32-word blocks in four 512-bit accumulators. A ±dx term is one
+/// Words per AVX-512 block (four registers).
+#[cfg(target_arch = "x86_64")]
+const B512: usize = 32;
+
+/// Per register of a block starting at word w: the lanes whose word is not the last (`.0`) /
+/// first (`.1`) of its row, i.e. whose x carry is kept.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512vbmi2")]
+#[inline]
+unsafe fn carry_masks(
+    edges: &(Vec<u64>, Vec<u64>),
+    w: usize,
+) -> ([std::arch::x86_64::__mmask8; 4], [std::arch::x86_64::__mmask8; 4]) {
+    use std::arch::x86_64::*;
+    let (ml, mf) = (&edges.0[w..w + B512], &edges.1[w..w + B512]);
+    // SAFETY: both slices hold B512 = 32 words.
+    let m = |p: &[u64], v: usize| unsafe {
+        let x = _mm512_loadu_si512(p.as_ptr().add(8 * v) as *const __m512i);
+        _mm512_test_epi64_mask(x, x)
+    };
+    (std::array::from_fn(|v| m(ml, v)), std::array::from_fn(|v| m(mf, v)))
+}
+
+/// The OR of every term over the 32 words from w, in four 512-bit registers. A ±dx term is one
 /// funnel shift of the word with its neighbour (`(mid >> s) | (next << (64 − s))` is
 /// `vpshrdvq`); the neighbour is loaded with the lanes at a row end masked to zero, which is
 /// the removed boundary's zero carry.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512vbmi2")]
+#[inline]
+unsafe fn terms512(
+    terms: &[Term],
+    w: usize,
+    (kl, kf): &([std::arch::x86_64::__mmask8; 4], [std::arch::x86_64::__mmask8; 4]),
+) -> [std::arch::x86_64::__m512i; 4] {
+    unsafe {
+        use std::arch::x86_64::*;
+        // SAFETY (all loads below): `s` points into a slice checked to cover the B512 words
+        // read, plus one carry neighbour either side.
+        let ld = |p: *const u64| _mm512_loadu_si512(p as *const __m512i);
+        let mut acc = [_mm512_setzero_si512(); 4];
+        for t in terms {
+            let i0 = (w as isize + t.off) as usize;
+            let s = t.src[i0 - 1..i0 + B512 + 1].as_ptr();
+            let sh = _mm512_set1_epi64(t.dx.unsigned_abs() as i64);
+            match (t.dx, t.both) {
+                (0, _) => {
+                    for (v, a) in acc.iter_mut().enumerate() {
+                        *a = _mm512_or_si512(*a, ld(s.add(1 + 8 * v)));
+                    }
+                }
+                (dx, both) if dx > 0 => {
+                    for (v, a) in acc.iter_mut().enumerate() {
+                        let mid = ld(s.add(1 + 8 * v));
+                        let next = _mm512_maskz_loadu_epi64(kl[v], s.add(2 + 8 * v) as *const i64);
+                        let right = _mm512_shrdv_epi64(mid, next, sh);
+                        *a = if both {
+                            let prev = _mm512_maskz_loadu_epi64(kf[v], s.add(8 * v) as *const i64);
+                            // a | right | left in one three-input OR.
+                            _mm512_ternarylogic_epi64::<0xFE>(*a, right, _mm512_shldv_epi64(mid, prev, sh))
+                        } else {
+                            _mm512_or_si512(*a, right)
+                        };
+                    }
+                }
+                _ => {
+                    for (v, a) in acc.iter_mut().enumerate() {
+                        let mid = ld(s.add(1 + 8 * v));
+                        let prev = _mm512_maskz_loadu_epi64(kf[v], s.add(8 * v) as *const i64);
+                        *a = _mm512_or_si512(*a, _mm512_shldv_epi64(mid, prev, sh));
+                    }
+                }
+            }
+        }
+        acc
+    }
+}
+
+/// [`stencil_blocks_body`] for 32-word blocks with [`terms512`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512vbmi2")]
 unsafe fn stencil_blocks_avx512_32(
@@ -469,68 +556,113 @@ unsafe fn stencil_blocks_avx512_32(
     mut w: usize,
     hi: usize,
 ) -> usize {
-    unsafe {
-        use std::arch::x86_64::*;
-        const B: usize = 32;
-        const V: usize = B / 8;
-        // SAFETY (all loads and stores below): every pointer is into a slice whose length was
-        // checked to cover the B (+2 for the carry neighbours) words read or written.
-        let ld = |p: *const u64| _mm512_loadu_si512(p as *const __m512i);
-        while w + B <= hi {
-            let mut acc = [_mm512_setzero_si512(); V];
-            let (ml, mf) = (edges.0[w..w + B].as_ptr(), edges.1[w..w + B].as_ptr());
-            // Lanes whose word is not the last (first) of its row: their carry is kept.
-            let kl: [__mmask8; V] = std::array::from_fn(|v| {
-                let m = ld(ml.add(8 * v));
-                _mm512_test_epi64_mask(m, m)
-            });
-            let kf: [__mmask8; V] = std::array::from_fn(|v| {
-                let m = ld(mf.add(8 * v));
-                _mm512_test_epi64_mask(m, m)
-            });
-            for t in terms {
-                let i0 = (w as isize + t.off) as usize;
-                let s = t.src[i0 - 1..i0 + B + 1].as_ptr();
-                let sh = _mm512_set1_epi64(t.dx.unsigned_abs() as i64);
-                match (t.dx, t.both) {
-                    (0, _) => {
-                        for (v, a) in acc.iter_mut().enumerate() {
-                            *a = _mm512_or_si512(*a, ld(s.add(1 + 8 * v)));
-                        }
-                    }
-                    (dx, both) if dx > 0 => {
-                        for (v, a) in acc.iter_mut().enumerate() {
-                            let mid = ld(s.add(1 + 8 * v));
-                            let next = _mm512_maskz_loadu_epi64(kl[v], s.add(2 + 8 * v) as *const i64);
-                            let right = _mm512_shrdv_epi64(mid, next, sh);
-                            *a = if both {
-                                let prev = _mm512_maskz_loadu_epi64(kf[v], s.add(8 * v) as *const i64);
-                                // a | right | left in one three-input OR.
-                                _mm512_ternarylogic_epi64::<0xFE>(
-                                    *a,
-                                    right,
-                                    _mm512_shldv_epi64(mid, prev, sh),
-                                )
-                            } else {
-                                _mm512_or_si512(*a, right)
-                            };
-                        }
-                    }
-                    _ => {
-                        for (v, a) in acc.iter_mut().enumerate() {
-                            let mid = ld(s.add(1 + 8 * v));
-                            let prev = _mm512_maskz_loadu_epi64(kf[v], s.add(8 * v) as *const i64);
-                            *a = _mm512_or_si512(*a, _mm512_shldv_epi64(mid, prev, sh));
-                        }
-                    }
-                }
-            }
-            let out = f[w..w + B].as_mut_ptr();
+    use std::arch::x86_64::*;
+    while w + B512 <= hi {
+        // SAFETY: w + 32 ≤ hi ≤ the plane, the length of `f` and of the edge masks.
+        unsafe {
+            let acc = terms512(terms, w, &carry_masks(edges, w));
+            let out = f[w..w + B512].as_mut_ptr();
             for (v, a) in acc.iter().enumerate() {
                 _mm512_storeu_si512(out.add(8 * v) as *mut __m512i, *a);
             }
-            w += B;
         }
+        w += B512;
+    }
+    w
+}
+
+/// One layer of a T_ext = 1 rule in place, the stencils and the rules in one pass per 32-word
+/// block: f_act and f_ext stay in registers, and the layer's four planes stream together.
+/// Same maths as [`rules_in_place_body`] after [`stencil_fused`]; the words outside the blocks
+/// take those two.
+#[allow(clippy::too_many_arguments)]
+fn fused_layer<'a>(
+    c: &Compiled,
+    d: Dims,
+    act_of: &dyn Fn(usize) -> &'a [u64],
+    ext_of: &dyn Fn(usize) -> &'a [u64],
+    k: usize,
+    [h, cl]: [&mut [u64]; 2],
+    [a, e]: [&[u64]; 2],
+    [oa, oe]: [&mut [u64]; 2],
+    sc: &mut Scratch,
+) {
+    let wpr = d.nx.div_ceil(64);
+    let plane = wpr * d.ny;
+    let (ta, lo_a, hi_a) = fused_terms(d, wpr, act_of, &c.act, k);
+    let (te, lo_e, hi_e) = fused_terms(d, wpr, ext_of, &c.ext, k);
+    let (lo, hi) = (lo_a.max(lo_e), hi_a.min(hi_e));
+    let mut end = lo;
+    #[cfg(target_arch = "x86_64")]
+    if c.simd == Simd::Avx512 && lo < hi {
+        // SAFETY: Simd::Avx512 is only chosen when the CPU reports it (Simd::detect).
+        end = unsafe { fused_blocks_avx512(&ta, &te, &sc.edges, [h, cl], [a, e], [oa, oe], lo, hi) };
+    }
+    // The other words: f_act and f_ext checked (first and last rows) or in short blocks, then
+    // the rules word by word.
+    let (lo, end) = if lo < hi { (lo, end) } else { (plane, plane) };
+    let edges = &sc.edges;
+    for (terms, f) in [(&ta, &mut sc.fa), (&te, &mut sc.fe)] {
+        for w in (0..lo).chain(hi.max(end)..plane) {
+            f[w] = terms.iter().fold(0, |a, t| a | term_word(t, w, edges));
+        }
+        if end < hi {
+            stencil_tail(terms, edges, f, end, hi);
+        }
+    }
+    for w in (0..lo).chain(end..plane) {
+        let (hw, aw, cw, ew) = (h[w], a[w], cl[w], e[w]);
+        h[w] = hw & !aw;
+        oa[w] = !aw & hw & sc.fa[w];
+        cl[w] = (cw | aw) & !ew;
+        oe[w] = !ew & cw & sc.fe[w];
+    }
+}
+
+/// The 32-word blocks of [`fused_layer`] from word w while a whole block fits below `hi`;
+/// returns the first word not done.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512vbmi2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn fused_blocks_avx512(
+    ta: &[Term],
+    te: &[Term],
+    edges: &(Vec<u64>, Vec<u64>),
+    [h, cl]: [&mut [u64]; 2],
+    [a, e]: [&[u64]; 2],
+    [oa, oe]: [&mut [u64]; 2],
+    mut w: usize,
+    hi: usize,
+) -> usize {
+    use std::arch::x86_64::*;
+    while w + B512 <= hi {
+        let r = w..w + B512;
+        let (h, cl, a, e, oa, oe) = (
+            &mut h[r.clone()],
+            &mut cl[r.clone()],
+            &a[r.clone()],
+            &e[r.clone()],
+            &mut oa[r.clone()],
+            &mut oe[r],
+        );
+        // SAFETY: w + 32 ≤ hi ≤ the plane; each slice above holds the block's 32 words.
+        unsafe {
+            let masks = carry_masks(edges, w);
+            let fa = terms512(ta, w, &masks);
+            let fe = terms512(te, w, &masks);
+            let ld = |p: &[u64], v: usize| _mm512_loadu_si512(p.as_ptr().add(8 * v) as *const __m512i);
+            let st = |p: &mut [u64], v: usize, x| {
+                _mm512_storeu_si512(p.as_mut_ptr().add(8 * v) as *mut __m512i, x)
+            };
+            for v in 0..4 {
+                let (hw, aw, cw, ew) = (ld(h, v), ld(a, v), ld(cl, v), ld(e, v));
+                st(h, v, _mm512_andnot_si512(aw, hw)); // h ∧ ¬act
+                st(oa, v, _mm512_ternarylogic_epi64::<0x08>(aw, hw, fa[v])); // ¬act ∧ h ∧ f_act
+                st(cl, v, _mm512_ternarylogic_epi64::<0x54>(cw, aw, ew)); // (cld ∨ act) ∧ ¬ext
+                st(oe, v, _mm512_ternarylogic_epi64::<0x08>(ew, cw, fe[v])); // ¬ext ∧ cld ∧ f_ext
+            }
+        }
+        w += B512;
     }
     w
 }
@@ -894,6 +1026,27 @@ pub fn step_in_place(
         };
         for k in k0..k1 {
             let moved = shift.get(k).is_some_and(|s| *s != (0, 0));
+            if !moved && c.tb == 0 && c.simd == Simd::Avx512 {
+                // Stencils and rules in one pass (T_ext = 1, AVX-512).
+                let r = (k - k0) * plane..(k - k0 + 1) * plane;
+                let slot = (k % slots) * nvar * plane;
+                let mut parts: Vec<&mut [u64]> = ring[slot..slot + nvar * plane].chunks_mut(plane).collect();
+                let [_, oa, _, oe] = &mut parts[..] else { unreachable!("four planes") };
+                let [ph, pa, pc, pe] = &mut planes[..] else { unreachable!("four planes") };
+                let (pa, pe): (&[u64], &[u64]) = (pa, pe);
+                let (h, cl) = (&mut ph[r.clone()], &mut pc[r.clone()]);
+                let (a, e) = (&pa[r.clone()], &pe[r]);
+                let act_of = |kk| slab_layer(pa, halo, 1, kk, k0..k1, plane);
+                let ext_of = |kk| slab_layer(pe, halo, 3, kk, k0..k1, plane);
+                fused_layer(c, d, &act_of, &ext_of, k, [h, cl], [a, e], [oa, oe], &mut sc);
+                if let Some(fc) = forcing {
+                    apply_forcing(fc, k, k * plane, 0, &mut [h, oa, cl, oe]);
+                }
+                if k >= k0 + lag {
+                    write_back(k - lag, &mut planes, &ring);
+                }
+                continue;
+            }
             {
                 let own = |v: usize, kk: usize| -> &[u64] {
                     if (k0..k1).contains(&kk) {
@@ -949,6 +1102,28 @@ pub fn step_in_place(
         slabs.into_iter().for_each(job);
     } else {
         slabs.into_par_iter().for_each(job);
+    }
+}
+
+/// Layer kk of act (v = 1) or ext (v = 3) for a slab over layers `ks` whose plane is `p`: its
+/// own words, or the old words copied into the halo.
+fn slab_layer<'a>(
+    p: &'a [u64],
+    halo: &'a [Halo],
+    v: usize,
+    kk: usize,
+    ks: std::ops::Range<usize>,
+    plane: usize,
+) -> &'a [u64] {
+    if ks.contains(&kk) {
+        &p[(kk - ks.start) * plane..(kk - ks.start + 1) * plane]
+    } else {
+        let h = halo.iter().find(|h| h.0 == kk).expect("halo layer");
+        if v == 1 {
+            &h.1
+        } else {
+            &h.2
+        }
     }
 }
 

@@ -594,7 +594,7 @@ fn fused_layer<'a>(
     let (lo, hi) = (lo_a.max(lo_e), hi_a.min(hi_e));
     let mut end = lo;
     #[cfg(target_arch = "x86_64")]
-    if c.simd == Simd::Avx512 && lo < hi {
+    if c.simd == Simd::Avx512 && lo + B512 <= hi {
         // SAFETY: Simd::Avx512 is only chosen when the CPU reports it (Simd::detect).
         end = unsafe { fused_blocks_avx512(&ta, &te, &sc.edges, [h, cl], [a, e], [oa, oe], lo, hi) };
     }
@@ -619,8 +619,10 @@ fn fused_layer<'a>(
     }
 }
 
-/// The 32-word blocks of [`fused_layer`] from word w while a whole block fits below `hi`;
-/// returns the first word not done.
+/// The 32-word blocks of [`fused_layer`] for the words [w, hi) (at least one block); returns
+/// `hi`. A last partial block is computed over the 32 words ending at `hi` with only its new
+/// words stored (act and ext are read from the old planes, and the lanes it does not store are
+/// never read back as hum or cld), so no word is left to the slower paths.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512vbmi2")]
 #[allow(clippy::too_many_arguments)]
@@ -635,7 +637,8 @@ unsafe fn fused_blocks_avx512(
     hi: usize,
 ) -> usize {
     use std::arch::x86_64::*;
-    while w + B512 <= hi {
+    debug_assert!(w + B512 <= hi);
+    let mut block = |w: usize, keep: [__mmask8; 4]| {
         let r = w..w + B512;
         let (h, cl, a, e, oa, oe) = (
             &mut h[r.clone()],
@@ -652,7 +655,7 @@ unsafe fn fused_blocks_avx512(
             let fe = terms512(te, w, &masks);
             let ld = |p: &[u64], v: usize| _mm512_loadu_si512(p.as_ptr().add(8 * v) as *const __m512i);
             let st = |p: &mut [u64], v: usize, x| {
-                _mm512_storeu_si512(p.as_mut_ptr().add(8 * v) as *mut __m512i, x)
+                _mm512_mask_storeu_epi64(p.as_mut_ptr().add(8 * v) as *mut i64, keep[v], x)
             };
             for v in 0..4 {
                 let (hw, aw, cw, ew) = (ld(h, v), ld(a, v), ld(cl, v), ld(e, v));
@@ -662,9 +665,22 @@ unsafe fn fused_blocks_avx512(
                 st(oe, v, _mm512_ternarylogic_epi64::<0x08>(ew, cw, fe[v])); // ¬ext ∧ cld ∧ f_ext
             }
         }
+    };
+    while w + B512 <= hi {
+        block(w, [0xff; 4]);
         w += B512;
     }
-    w
+    if w < hi {
+        // Lanes of words ≥ w only.
+        let w0 = hi - B512;
+        let keep = std::array::from_fn(|v| {
+            let first = (w0 + 8 * v) as isize;
+            let skip = (w as isize - first).clamp(0, 8) as u32;
+            (0xffu32 << skip) as u8
+        });
+        block(w0, keep);
+    }
+    hi
 }
 
 /// The last interior words in blocks of 8, 4, 2 and 1 (still unchecked: all inside the layer).

@@ -342,10 +342,15 @@ impl FieldWord {
     }
 }
 
-/// Random word `i` for word `n` of a field: a pure function of its key and counters.
+/// Random word `i` for word `n` of a field: a pure function of its key and counters. wyrand's
+/// output function (one 64 × 64 → 128-bit multiply, high ^ low) on the Weyl sequence
+/// `base + (i + 1) · 0xa0761d6478bd642f` from the word's base ([`word_base`]); it replaced
+/// SplitMix64's two-multiply finaliser (session 3), which made the draws the forcing's cost.
 #[inline(always)]
 pub fn draw(base: u64, i: u32) -> u64 {
-    mix64(base.wrapping_add((i as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15)))
+    let s = base.wrapping_add((i as u64 + 1).wrapping_mul(0xa076_1d64_78bd_642f));
+    let t = (s as u128) * ((s ^ 0xe703_7ed1_a0b4_28db) as u128);
+    (t >> 64) as u64 ^ t as u64
 }
 
 /// Per-word stream base for the field key.
@@ -374,15 +379,18 @@ pub fn bernoulli(fw: &FieldWord, eligible: u64, key: u64, n: u64) -> u64 {
     let base = word_base(key, n);
     let e = fw.e as u32;
     let total = e + 8;
-    let mut i = 0u32;
-    // Leading zero bits of p: a lane with u-bit 1 is decided (u > p); 0 keeps it open.
-    while i + 4 <= e {
-        und &= !(draw(base, i) | draw(base, i + 1) | draw(base, i + 2) | draw(base, i + 3));
-        i += 4;
-        if und == 0 {
-            return res;
-        }
+    // Leading zero bits of p: a lane with u-bit 1 is decided (u > p); 0 keeps it open. All e
+    // draws before one test: they are independent (they overlap in the pipeline) and a test
+    // per few draws is a data-dependent branch the predictor misses.
+    let mut z = 0;
+    for i in 0..e {
+        z |= draw(base, i);
     }
+    und &= !z;
+    if und == 0 {
+        return res;
+    }
+    let mut i = e;
     // The rest of the zeros, then p's 8 bits (most significant first).
     while i < total {
         let r: [u64; 4] = std::array::from_fn(|j| draw(base, i + j as u32));

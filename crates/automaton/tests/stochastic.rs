@@ -1,5 +1,5 @@
 //! Bernoulli masks have the requested (quantised) probabilities, lane by lane (chi-square over
-//! many words); masks restricted to eligible lanes agree with unrestricted ones; ellipsoid fields
+//! many words), with independent lanes and words; masks restricted to eligible lanes agree with unrestricted ones; ellipsoid fields
 //! are zero where they should be and match the analytic source within the quantisation.
 
 use nimbus_automaton::forcing::{bernoulli, field_key, FieldWord, Fields};
@@ -40,6 +40,37 @@ fn masks_have_requested_probabilities() {
     // p = 0 never fires; p = 1 always.
     assert_eq!(bernoulli(&FieldWord::quantise(&[0.0; 64]), !0, 1, 2), 0);
     assert_eq!(bernoulli(&FieldWord::quantise(&[1.0; 64]), !0, 1, 2), !0);
+}
+
+/// Lanes are independent: neighbouring lanes (which share every random word, one bit each)
+/// and the same lane of neighbouring words (whose words come from different bases) fire
+/// together with probability q², chi-square over 63 + 64 pairs.
+#[test]
+fn lanes_and_words_are_independent() {
+    let words = 30_000u64;
+    for (i, &p) in [0.5, 0.05, 0.3].iter().enumerate() {
+        let fw = FieldWord::quantise(&[p; 64]);
+        let q = fw.prob(0);
+        let key = field_key(5, i as u64, 1);
+        let (mut lane_pairs, mut word_pairs) = ([0u64; 63], [0u64; 64]);
+        let mut prev = bernoulli(&fw, !0, key, 0);
+        for n in 1..=words {
+            let m = bernoulli(&fw, !0, key, n);
+            let (both_lanes, both_words) = (m & (m >> 1), m & prev);
+            for (c, k) in lane_pairs.iter_mut().enumerate() {
+                *k += (both_lanes >> c) & 1;
+            }
+            for (c, k) in word_pairs.iter_mut().enumerate() {
+                *k += (both_words >> c) & 1;
+            }
+            prev = m;
+        }
+        let e = words as f64 * q * q;
+        let var = e * (1.0 - q * q);
+        let chi2: f64 = lane_pairs.iter().chain(&word_pairs).map(|&o| (o as f64 - e).powi(2) / var).sum();
+        // df = 127: sd ≈ 15.9; 127 + 6 sd fails by chance with probability ≈ 1e-6.
+        assert!(chi2 < 127.0 + 6.0 * 254f64.sqrt(), "p {p}: chi2 {chi2}");
+    }
 }
 
 #[test]

@@ -360,18 +360,23 @@ fn source_tiles(cld: &BitGrid, td: Dims, bits: &mut [u64], copy: Option<&mut [u6
         if let Some(c) = copy {
             c.copy_from_slice(src);
         }
-        for (n, &word) in src.iter().enumerate() {
-            if word == 0 {
-                continue;
+        // Plane by plane, row by row: no division per word.
+        for plane in src.chunks_exact(wpr * d.ny) {
+            for (j, row) in plane.chunks_exact(wpr).enumerate() {
+                let out = &mut layer[(j / TILE) * tw..][..tw];
+                for (w, &word) in row.iter().enumerate() {
+                    if word == 0 {
+                        continue;
+                    }
+                    // Tiles w·8 .. w·8 + 8 of this row, one per byte of the word.
+                    let mut m = 0u64;
+                    for b in 0..64 / TILE {
+                        m |= (((word >> (b * TILE)) & 0xff != 0) as u64) << b;
+                    }
+                    let t = w * (64 / TILE);
+                    out[t / 64] |= m << (t % 64);
+                }
             }
-            let (w, j) = (n % wpr, (n / wpr) % d.ny);
-            // Tiles w·8 .. w·8 + 8 of this row, one per byte of the word.
-            let mut m = 0u64;
-            for b in 0..64 / TILE {
-                m |= (((word >> (b * TILE)) & 0xff != 0) as u64) << b;
-            }
-            let t = w * (64 / TILE);
-            layer[(j / TILE) * tw + t / 64] |= m << (t % 64);
         }
     };
     let layers = bits.par_chunks_mut(tw * td.ny).enumerate();

@@ -177,6 +177,10 @@ pub(crate) struct Compiled {
     total: f32,
     /// Box kernels: x-pass table of 4 counts, and count → density.
     box_table: Option<Vec<[i16; 4]>>,
+    /// Box kernels whose counts fit a byte (box3, box5): x-pass table of `byte_lanes` counts
+    /// packed in the low bytes of a u64 (8 for box3, 4 for box5), indexed by that many + 2r
+    /// window bits.
+    byte_table: Option<Vec<u64>>,
     lut: Vec<f32>,
     /// Full kernels of radius ≤ 3: an x-pass table per distinct row profile, and the table of
     /// each entry of `rows` (same order).
@@ -219,6 +223,21 @@ impl Compiled {
                 });
                 let lut = // count → density
                     if is_box { (0..=n * n * n).map(|c| c as f32 / total).collect() } else { Vec::new() };
+                // Counts up to 125 fit a byte: 16 lanes per SSE register instead of 8. Box3
+                // looks up 8 lanes from 10 bits (8 KiB), box5 4 lanes from 8 bits.
+                let byte_lanes = match r {
+                    1 => 8,
+                    _ => 4,
+                };
+                let byte_table = (is_box && r <= 2).then(|| {
+                    let m = (1usize << (2 * r + 1)) - 1;
+                    (0..1usize << (byte_lanes + 2 * r))
+                        .map(|idx| {
+                            (0..byte_lanes)
+                                .fold(0u64, |a, o| a | (((idx >> o) & m).count_ones() as u64) << (8 * o))
+                        })
+                        .collect()
+                });
                 Compiled {
                     r,
                     periodic,
@@ -227,6 +246,7 @@ impl Compiled {
                     table,
                     total,
                     box_table,
+                    byte_table,
                     lut,
                     profile_tables: Vec::new(),
                     row_table: Vec::new(),
@@ -264,6 +284,7 @@ impl Compiled {
                     table: None,
                     total,
                     box_table: None,
+                    byte_table: None,
                     lut: Vec::new(),
                     profile_tables,
                     row_table,
@@ -292,7 +313,9 @@ impl Compiled {
             layer: vec![false; w],
             ci: vec![[0; XB]; w * w + w * E],
             counts: vec![[0; XB]; E * E],
-            is_count: false,
+            cb: vec![[0; XB]; w * w + w * E],
+            counts8: vec![[0; XB]; E * E],
+            kind: Kind::Floats,
         }
     }
 
@@ -353,10 +376,19 @@ impl Compiled {
         if !self.gather(src.cld, bx, by, bz, &mut s.bits) {
             return false;
         }
-        s.is_count = false;
-        if let (Some(tab), None) = (&self.box_table, &src.fade) {
-            self.box_counts(tab, s);
-            return true;
+        s.kind = Kind::Floats;
+        if src.fade.is_none() {
+            if let Some(tab) = &self.byte_table {
+                match self.r {
+                    1 => self.box_bytes_n::<3, 8>(tab, s),
+                    _ => self.box_bytes_n::<5, 4>(tab, s),
+                }
+                return true;
+            }
+            if let Some(tab) = &self.box_table {
+                self.box_counts(tab, s);
+                return true;
+            }
         }
         let tables = if self.sep.is_some() { self.table.is_some() } else { !self.profile_tables.is_empty() };
         let direct = src.fade.is_some() || !tables;
@@ -539,20 +571,99 @@ impl Compiled {
                 s.counts[z * E + y] = a;
             }
         }
-        s.is_count = true;
+        s.kind = Kind::Counts;
+    }
+
+    /// Box kernels with counts ≤ 255 (box3, box5): the passes of [`Self::box_counts_n`] on
+    /// byte lanes, 16 per row (one SSE register), the x pass `L` lanes per table lookup.
+    /// Sums wrap modulo 256, which is exact because every final count is below 256.
+    fn box_bytes_n<const N: usize, const L: usize>(&self, tab: &[u64], s: &mut Scratch) {
+        let w = E + N - 1;
+        let m = (1usize << (L + N - 1)) - 1;
+        let (xs, ys) = s.cb.split_at_mut(w * w);
+        for zz in 0..w {
+            let mut any = 0;
+            for (x, &b) in xs[zz * w..(zz + 1) * w].iter_mut().zip(&s.bits[zz * w..(zz + 1) * w]) {
+                let b = b as usize;
+                any |= b;
+                // Lanes 0..12 from lookups at bit offsets 0, L, 2L, …; lanes past 12 unused.
+                let (mut lo, mut hi) = (0u64, 0u64);
+                for q in 0..12usize.div_ceil(L) {
+                    let v = tab[(b >> (q * L)) & m];
+                    let at = q * L * 8;
+                    if at < 64 {
+                        lo |= v << at;
+                    } else {
+                        hi |= v << (at - 64);
+                    }
+                }
+                let (lo, hi) = (lo.to_le_bytes(), hi.to_le_bytes());
+                x[..8].copy_from_slice(&lo);
+                x[8..].copy_from_slice(&hi);
+            }
+            s.layer[zz] = any != 0;
+        }
+        #[inline(always)]
+        fn add(a: &mut [u8; XB], x: &[u8; XB]) {
+            for e in 0..XB {
+                a[e] = a[e].wrapping_add(x[e]);
+            }
+        }
+        #[inline(always)]
+        fn slide(a: &mut [u8; XB], enter: &[u8; XB], leave: &[u8; XB]) {
+            for e in 0..XB {
+                a[e] = a[e].wrapping_add(enter[e]).wrapping_sub(leave[e]);
+            }
+        }
+        for zz in 0..w {
+            let out = &mut ys[zz * E..(zz + 1) * E];
+            if !s.layer[zz] {
+                out.fill([0; XB]);
+                continue;
+            }
+            let layer = &xs[zz * w..(zz + 1) * w];
+            let mut a = [0u8; XB];
+            for x in &layer[..N] {
+                add(&mut a, x);
+            }
+            out[0] = a;
+            for y in 1..E {
+                slide(&mut a, &layer[y + N - 1], &layer[y - 1]);
+                out[y] = a;
+            }
+        }
+        for y in 0..E {
+            let mut a = [0u8; XB];
+            for dz in 0..N {
+                add(&mut a, &ys[dz * E + y]);
+            }
+            s.counts8[y] = a;
+            for z in 1..E {
+                slide(&mut a, &ys[(z + N - 1) * E + y], &ys[(z - 1) * E + y]);
+                s.counts8[z * E + y] = a;
+            }
+        }
+        s.kind = Kind::Bytes;
     }
 
     /// Extended-tile row (ez, ey), entries `e0..e0 + out.len()`, as densities.
     #[inline]
     pub fn row_into(&self, s: &Scratch, ez: usize, ey: usize, e0: usize, out: &mut [f32]) {
-        if s.is_count {
+        match s.kind {
             // count / total, correctly rounded: the same value as the float passes (vectorises).
-            let c = &s.counts[ez * E + ey][e0..e0 + out.len()];
-            for (o, &v) in out.iter_mut().zip(c) {
-                *o = f32::from(v) / self.total;
+            Kind::Counts => {
+                let c = &s.counts[ez * E + ey][e0..e0 + out.len()];
+                for (o, &v) in out.iter_mut().zip(c) {
+                    *o = f32::from(v) / self.total;
+                }
             }
-        } else {
-            out.copy_from_slice(&s.out[ez * E + ey][e0..e0 + out.len()]);
+            Kind::Bytes => {
+                let c = &s.counts8[ez * E + ey][e0..e0 + out.len()];
+                for (o, &v) in out.iter_mut().zip(c) {
+                    *o = f32::from(v) / self.total;
+                }
+            }
+            Kind::Floats => out.copy_from_slice(&s.out[ez * E + ey][e0..e0 + out.len()]),
         }
     }
 
@@ -564,7 +675,17 @@ impl Compiled {
         zs: std::ops::Range<usize>,
         ys: std::ops::Range<usize>,
     ) -> Column<'_> {
-        if s.is_count {
+        if s.kind == Kind::Bytes {
+            let mut col = [0u8; XB];
+            for z in zs {
+                for r in &s.counts8[z * E + ys.start..z * E + ys.end] {
+                    for e in 0..XB {
+                        col[e] = col[e].max(r[e]);
+                    }
+                }
+            }
+            Column::Bytes(col, &self.lut)
+        } else if s.kind == Kind::Counts {
             let mut col = [0i16; XB];
             for z in zs {
                 for r in &s.counts[z * E + ys.start..z * E + ys.end] {
@@ -647,6 +768,7 @@ pub(crate) enum Column<'a> {
     /// Box kernels: counts, and count → density (increasing, so the largest count gives the
     /// largest density).
     Counts([i16; XB], &'a [f32]),
+    Bytes([u8; XB], &'a [f32]),
     Densities([f32; X]),
 }
 
@@ -656,6 +778,7 @@ impl Column<'_> {
     pub fn max(&self, xs: std::ops::Range<usize>) -> f32 {
         match self {
             Column::Counts(c, lut) => lut[c[xs].iter().copied().max().unwrap_or(0).max(0) as usize],
+            Column::Bytes(c, lut) => lut[c[xs].iter().copied().max().unwrap_or(0) as usize],
             Column::Densities(v) => crate::occupancy::slice_max(&v[xs]),
         }
     }
@@ -673,5 +796,16 @@ pub(crate) struct Scratch {
     /// Box kernels: lane counts of the x, y and z passes, and the final counts unpacked.
     ci: Vec<[i16; XB]>,
     counts: Vec<[i16; XB]>,
-    is_count: bool,
+    /// Box kernels with byte counts: the same, one byte per lane.
+    cb: Vec<[u8; XB]>,
+    counts8: Vec<[u8; XB]>,
+    kind: Kind,
+}
+
+/// Which buffer of a [`Scratch`] holds the last tile's result.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Floats,
+    Counts,
+    Bytes,
 }

@@ -37,8 +37,8 @@ pub struct DensityBuilder {
     compiled: Compiled,
     grid: DensityGrid,
     occ: Occupancy,
-    /// Tiles (x fastest) that may hold non-zero density in `grid`.
-    tile_nz: Vec<bool>,
+    /// Tiles that may hold non-zero density in `grid`, a tile bit set (see [`tile_bit`]).
+    tile_nz: Vec<u64>,
     tdims: Dims,
     prev: Option<Planes>,
     /// Reused buffers of a rebuild: one bit per tile whose window may hold cloud, and scratch.
@@ -59,7 +59,7 @@ impl DensityBuilder {
             kernel,
             grid,
             occ: Occupancy { brick, bdims, max: vec![0.0; bdims.cells()] },
-            tile_nz: vec![false; tdims.cells()],
+            tile_nz: vec![0; tile_words(tdims)],
             tdims,
             prev: None,
             window: Vec::new(),
@@ -94,12 +94,11 @@ impl DensityBuilder {
     /// Recompute every tile and every majorant from `src`.
     pub fn rebuild(&mut self, src: &Source) -> Result<UpdateStats> {
         self.check(src)?;
-        let dirty = vec![true; self.tdims.cells()];
         let timer: &[BitGrid] = src.fade.map_or(&[], |f| f.timer);
         let t_ext = src.fade.map(|f| f.t_ext);
         let td = self.tdims;
         let mut bits = std::mem::take(&mut self.window);
-        bits.resize(td.nx.div_ceil(64) * td.ny * td.nz, 0);
+        bits.resize(tile_words(td), 0);
         match &mut self.prev {
             // Same shapes: copy the words into the buffers already held, the cloud plane in
             // the same pass that finds the tiles holding cloud.
@@ -121,7 +120,7 @@ impl DensityBuilder {
         let d = self.grid.dims;
         let reach = [d.nx, d.ny, d.nz].map(|n| (r + 1).div_ceil(TILE) + (periodic && n % TILE != 0) as usize);
         dilate(&mut bits, &mut self.dilate_tmp, td, reach, periodic);
-        let tiles = self.compute_tiles(src, &dirty, Some(&bits));
+        let tiles = self.compute_tiles(src, None, Some(&bits));
         self.window = bits;
         Ok(UpdateStats { tiles, full: true })
     }
@@ -142,16 +141,17 @@ impl DensityBuilder {
             return Ok(UpdateStats::default());
         }
         let dirty = self.dirty_tiles(&changes);
-        let tiles = self.compute_tiles(src, &dirty, None);
+        let tiles = self.compute_tiles(src, Some(&dirty), None);
         Ok(UpdateStats { tiles, full: false })
     }
 
-    /// Tiles within the kernel radius + 1 of a changed cell.
-    fn dirty_tiles(&self, changes: &[Change]) -> Vec<bool> {
+    /// Tiles within the kernel radius + 1 of a changed cell, as a tile bit set.
+    fn dirty_tiles(&self, changes: &[Change]) -> Vec<u64> {
         let (d, td) = (self.grid.dims, self.tdims);
         let r = self.compiled.r as isize + 1;
         let periodic = self.compiled.periodic;
-        let mut dirty = vec![false; td.cells()];
+        let tw = td.nx.div_ceil(64);
+        let mut dirty = vec![0u64; tile_words(td)];
         for c in changes {
             let xs = tile_spans(c.x0 as isize - r, c.x1 as isize + r, d.nx, periodic);
             let ys = tile_spans(c.j as isize - r, c.j as isize + r, d.ny, periodic);
@@ -162,7 +162,7 @@ impl DensityBuilder {
                         for ty in y0..=y1 {
                             for &(x0, x1) in &xs {
                                 for tx in x0..=x1 {
-                                    dirty[td.index(tx, ty, tz)] = true;
+                                    dirty[(tz * td.ny + ty) * tw + tx / 64] |= 1 << (tx % 64);
                                 }
                             }
                         }
@@ -173,9 +173,10 @@ impl DensityBuilder {
         dirty
     }
 
-    /// Recompute the density and brick majorants of the dirty tiles; returns how many were
-    /// dirty. `window`, if given, says which tiles' source windows may hold cloud.
-    fn compute_tiles(&mut self, src: &Source, dirty: &[bool], window: Option<&[u64]>) -> usize {
+    /// Recompute the density and brick majorants of the dirty tiles (all if `dirty` is None);
+    /// returns how many were dirty. `window`, if given, says which tiles' source windows may
+    /// hold cloud. Both are tile bit sets.
+    fn compute_tiles(&mut self, src: &Source, dirty: Option<&[u64]>, window: Option<&[u64]>) -> usize {
         let d = self.grid.dims;
         let (td, bd, brick) = (self.tdims, self.occ.bdims, self.occ.brick);
         let per_tile = TILE / brick;
@@ -184,7 +185,7 @@ impl DensityBuilder {
             .data
             .par_chunks_mut(TILE * d.nx * d.ny)
             .zip(self.occ.max.par_chunks_mut(per_tile * bd.nx * bd.ny))
-            .zip(self.tile_nz.par_chunks_mut(td.nx * td.ny))
+            .zip(self.tile_nz.par_chunks_mut(td.nx.div_ceil(64) * td.ny))
             .enumerate()
             .map(|(tz, ((data, maj), nz))| job.slab(tz, data, maj, nz))
             .sum()
@@ -199,74 +200,82 @@ struct Tiles<'a> {
     brick: usize,
     compiled: &'a Compiled,
     src: &'a Source<'a>,
-    dirty: &'a [bool],
+    dirty: Option<&'a [u64]>,
     window: Option<&'a [u64]>,
 }
 
 impl Tiles<'_> {
-    /// Recompute the dirty tiles of slab `tz` (its density rows, brick majorants and tile flags).
-    fn slab(&self, tz: usize, data: &mut [f32], maj: &mut [f32], nz: &mut [bool]) -> usize {
+    /// Recompute the dirty tiles of slab `tz` (its density rows, brick majorants and tile bits
+    /// `nz`). Visits, word by word of the tile bit sets, only dirty tiles whose window may hold
+    /// cloud or which must be cleared; returns how many tiles were dirty.
+    fn slab(&self, tz: usize, data: &mut [f32], maj: &mut [f32], nz: &mut [u64]) -> usize {
         let Tiles { d, td, bd, brick, compiled, src, dirty, window } = *self;
         let per_tile = TILE / brick;
+        let tw = td.nx.div_ceil(64);
         let mut scratch = None;
         let mut count = 0;
         for ty in 0..td.ny {
-            for tx in 0..td.nx {
-                let t = ty * td.nx + tx;
-                if !dirty[td.index(tx, ty, tz)] {
-                    continue;
-                }
-                count += 1;
-                let (x0, y0, z0) = (tx * TILE, ty * TILE, tz * TILE);
-                let (xn, yn, zn) = ((d.nx - x0).min(TILE), (d.ny - y0).min(TILE), (d.nz - z0).min(TILE));
-                let s = scratch.get_or_insert_with(|| compiled.scratch());
-                let any =
-                    window.is_none_or(|w| tile_bit(w, td, tx, ty, tz)) && compiled.tile(src, x0, y0, z0, s);
-                let bricks = (xn.div_ceil(brick), yn.div_ceil(brick), zn.div_ceil(brick));
-                if !any {
-                    if nz[t] {
-                        for z in 0..zn {
-                            for y in 0..yn {
-                                let at = (z * d.ny + y0 + y) * d.nx + x0;
-                                data[at..at + xn].fill(0.0);
+            for wi in 0..tw {
+                let (at, lo) = ((tz * td.ny + ty) * tw + wi, ty * tw + wi);
+                let valid = if (wi + 1) * 64 <= td.nx { !0 } else { (1u64 << (td.nx % 64)) - 1 };
+                let dirty = dirty.map_or(!0, |b| b[at]) & valid;
+                let window = window.map_or(!0, |b| b[at]);
+                count += dirty.count_ones() as usize;
+                let mut visit = dirty & (window | nz[lo]);
+                while visit != 0 {
+                    let bit = visit.trailing_zeros() as usize;
+                    visit &= visit - 1;
+                    let tx = wi * 64 + bit;
+                    let (x0, y0, z0) = (tx * TILE, ty * TILE, tz * TILE);
+                    let (xn, yn, zn) = ((d.nx - x0).min(TILE), (d.ny - y0).min(TILE), (d.nz - z0).min(TILE));
+                    let s = scratch.get_or_insert_with(|| compiled.scratch());
+                    let any = (window >> bit) & 1 == 1 && compiled.tile(src, x0, y0, z0, s);
+                    let bricks = (xn.div_ceil(brick), yn.div_ceil(brick), zn.div_ceil(brick));
+                    if !any {
+                        if (nz[lo] >> bit) & 1 == 1 {
+                            for z in 0..zn {
+                                for y in 0..yn {
+                                    let at = (z * d.ny + y0 + y) * d.nx + x0;
+                                    data[at..at + xn].fill(0.0);
+                                }
+                            }
+                            for bz in 0..bricks.2 {
+                                for by in 0..bricks.1 {
+                                    let at = (bz * bd.ny + ty * per_tile + by) * bd.nx + tx * per_tile;
+                                    maj[at..at + bricks.0].fill(0.0);
+                                }
+                            }
+                            nz[lo] &= !(1 << bit);
+                        }
+                        continue;
+                    }
+                    // Interior cells are extended-tile entries 1..=8 per axis.
+                    for z in 0..zn {
+                        for y in 0..yn {
+                            let at = (z * d.ny + y0 + y) * d.nx + x0;
+                            compiled.row_into(s, z + 1, y + 1, 1, &mut data[at..at + xn]);
+                        }
+                    }
+                    // Majorant of each brick: its cells dilated by one, clipped to the grid,
+                    // in extended coordinates (cell c ↔ entry c − c0 + 1).
+                    let ext = |r: std::ops::Range<usize>, c0: usize| r.start + 1 - c0..r.end + 1 - c0;
+                    for bz in 0..bricks.2 {
+                        for by in 0..bricks.1 {
+                            let (gy, gz) = (ty * per_tile + by, tz * per_tile + bz);
+                            let col = compiled.column_max(
+                                s,
+                                ext(dilated(gz, brick, d.nz), z0),
+                                ext(dilated(gy, brick, d.ny), y0),
+                            );
+                            for bx in 0..bricks.0 {
+                                let gx = tx * per_tile + bx;
+                                let m = col.max(ext(dilated(gx, brick, d.nx), x0));
+                                maj[(bz * bd.ny + gy) * bd.nx + gx] = inflate(m);
                             }
                         }
-                        for bz in 0..bricks.2 {
-                            for by in 0..bricks.1 {
-                                let at = (bz * bd.ny + ty * per_tile + by) * bd.nx + tx * per_tile;
-                                maj[at..at + bricks.0].fill(0.0);
-                            }
-                        }
-                        nz[t] = false;
                     }
-                    continue;
+                    nz[lo] |= 1 << bit;
                 }
-                // Interior cells are extended-tile entries 1..=8 per axis.
-                for z in 0..zn {
-                    for y in 0..yn {
-                        let at = (z * d.ny + y0 + y) * d.nx + x0;
-                        compiled.row_into(s, z + 1, y + 1, 1, &mut data[at..at + xn]);
-                    }
-                }
-                // Majorant of each brick: its cells dilated by one, clipped to the grid,
-                // in extended coordinates (cell c ↔ entry c − c0 + 1).
-                let ext = |r: std::ops::Range<usize>, c0: usize| r.start + 1 - c0..r.end + 1 - c0;
-                for bz in 0..bricks.2 {
-                    for by in 0..bricks.1 {
-                        let (gy, gz) = (ty * per_tile + by, tz * per_tile + bz);
-                        let col = compiled.column_max(
-                            s,
-                            ext(dilated(gz, brick, d.nz), z0),
-                            ext(dilated(gy, brick, d.ny), y0),
-                        );
-                        for bx in 0..bricks.0 {
-                            let gx = tx * per_tile + bx;
-                            let m = col.max(ext(dilated(gx, brick, d.nx), x0));
-                            maj[(bz * bd.ny + gy) * bd.nx + gx] = inflate(m);
-                        }
-                    }
-                }
-                nz[t] = true;
             }
         }
         count
@@ -338,8 +347,15 @@ fn diff_and_copy(prev: &mut Planes, src: &Source) -> Vec<Change> {
     changes
 }
 
-/// Bit of tile (tx, ty, tz) in a per-tile bit set of `td.nx.div_ceil(64)` words per tile row.
+/// Words of a tile bit set: one bit per tile, `td.nx.div_ceil(64)` words per row of tiles
+/// (rows y fastest, then z).
+fn tile_words(td: Dims) -> usize {
+    td.nx.div_ceil(64) * td.ny * td.nz
+}
+
+/// Bit of tile (tx, ty, tz) in a tile bit set.
 #[inline]
+#[cfg(test)]
 fn tile_bit(bits: &[u64], td: Dims, tx: usize, ty: usize, tz: usize) -> bool {
     let tw = td.nx.div_ceil(64);
     (bits[(tz * td.ny + ty) * tw + tx / 64] >> (tx % 64)) & 1 == 1
@@ -363,6 +379,9 @@ fn source_tiles(cld: &BitGrid, td: Dims, bits: &mut [u64], copy: Option<&mut [u6
         // Plane by plane, row by row: no division per word.
         for plane in src.chunks_exact(wpr * d.ny) {
             for (j, row) in plane.chunks_exact(wpr).enumerate() {
+                if row.iter().fold(0, |a, &w| a | w) == 0 {
+                    continue;
+                }
                 let out = &mut layer[(j / TILE) * tw..][..tw];
                 for (w, &word) in row.iter().enumerate() {
                     if word == 0 {

@@ -376,25 +376,30 @@ fn source_tiles(cld: &BitGrid, td: Dims, bits: &mut [u64], copy: Option<&mut [u6
         if let Some(c) = copy {
             c.copy_from_slice(src);
         }
-        // Plane by plane, row by row: no division per word.
+        // OR of the words of each tile row (8 rows × 8 planes), then one bit per tile from it.
+        let mut acc = vec![0u64; td.ny * wpr];
         for plane in src.chunks_exact(wpr * d.ny) {
-            for (j, row) in plane.chunks_exact(wpr).enumerate() {
-                if row.iter().fold(0, |a, &w| a | w) == 0 {
+            for (group, a) in plane.chunks(TILE * wpr).zip(acc.chunks_exact_mut(wpr)) {
+                for row in group.chunks_exact(wpr) {
+                    for (a, &w) in a.iter_mut().zip(row) {
+                        *a |= w;
+                    }
+                }
+            }
+        }
+        for (ty, a) in acc.chunks_exact(wpr).enumerate() {
+            let out = &mut layer[ty * tw..][..tw];
+            for (w, &word) in a.iter().enumerate() {
+                if word == 0 {
                     continue;
                 }
-                let out = &mut layer[(j / TILE) * tw..][..tw];
-                for (w, &word) in row.iter().enumerate() {
-                    if word == 0 {
-                        continue;
-                    }
-                    // Tiles w·8 .. w·8 + 8 of this row, one per byte of the word.
-                    let mut m = 0u64;
-                    for b in 0..64 / TILE {
-                        m |= (((word >> (b * TILE)) & 0xff != 0) as u64) << b;
-                    }
-                    let t = w * (64 / TILE);
-                    out[t / 64] |= m << (t % 64);
+                // Tiles w·8 .. w·8 + 8 of this row, one per byte of the word.
+                let mut m = 0u64;
+                for b in 0..64 / TILE {
+                    m |= (((word >> (b * TILE)) & 0xff != 0) as u64) << b;
                 }
+                let t = w * (64 / TILE);
+                out[t / 64] |= m << (t % 64);
             }
         }
     };

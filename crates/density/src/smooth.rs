@@ -182,6 +182,9 @@ pub(crate) struct Compiled {
     /// window bits.
     byte_table: Option<Vec<u64>>,
     lut: Vec<f32>,
+    /// Box kernels: count / total as `c·hi + c·lo` (see [`split_reciprocal`]), checked equal
+    /// to the division for every count; None where it is not.
+    recip: Option<(f32, f32)>,
     /// Full kernels of radius ≤ 3: an x-pass table per distinct row profile, and the table of
     /// each entry of `rows` (same order).
     profile_tables: Vec<Vec<[f32; 4]>>,
@@ -247,6 +250,7 @@ impl Compiled {
                     total,
                     box_table,
                     byte_table,
+                    recip: if is_box { split_reciprocal(total, n * n * n) } else { None },
                     lut,
                     profile_tables: Vec::new(),
                     row_table: Vec::new(),
@@ -285,6 +289,7 @@ impl Compiled {
                     total,
                     box_table: None,
                     byte_table: None,
+                    recip: None,
                     lut: Vec::new(),
                     profile_tables,
                     row_table,
@@ -335,17 +340,24 @@ impl Compiled {
             let (wpr, words) = (g.words_per_row(), g.words());
             let (wi, sh) = (bx as usize / 64, bx as usize % 64);
             let mask = (1u64 << wx) - 1;
-            let two = sh + wx > 64;
-            for zz in 0..w {
-                for yy in 0..w {
-                    let at = ((bz as usize + zz) * d.ny + by as usize + yy) * wpr + wi;
-                    let mut v = words[at] >> sh;
-                    if two {
-                        v |= words[at + 1] << (64 - sh);
+            // Rows of one window layer are `wpr` words apart: one slice per layer, and the
+            // one-word and two-word cases as separate loops.
+            let span = (w - 1) * wpr + 2;
+            for (zz, out) in bits.chunks_exact_mut(w).enumerate().take(w) {
+                let at = ((bz as usize + zz) * d.ny + by as usize) * wpr + wi;
+                let layer = &words[at..(at + span).min(words.len())];
+                if sh + wx > 64 {
+                    for (yy, o) in out.iter_mut().enumerate() {
+                        let v = ((layer[yy * wpr] >> sh) | (layer[yy * wpr + 1] << (64 - sh))) & mask;
+                        *o = v;
+                        any |= v;
                     }
-                    let v = v & mask;
-                    bits[zz * w + yy] = v;
-                    any |= v;
+                } else {
+                    for (yy, o) in out.iter_mut().enumerate() {
+                        let v = (layer[yy * wpr] >> sh) & mask;
+                        *o = v;
+                        any |= v;
+                    }
                 }
             }
         } else {
@@ -653,14 +665,32 @@ impl Compiled {
             // count / total, correctly rounded: the same value as the float passes (vectorises).
             Kind::Counts => {
                 let c = &s.counts[ez * E + ey][e0..e0 + out.len()];
-                for (o, &v) in out.iter_mut().zip(c) {
-                    *o = f32::from(v) / self.total;
+                match self.recip {
+                    Some((hi, lo)) => {
+                        for (o, &v) in out.iter_mut().zip(c) {
+                            *o = f32::from(v) * hi + f32::from(v) * lo;
+                        }
+                    }
+                    None => {
+                        for (o, &v) in out.iter_mut().zip(c) {
+                            *o = f32::from(v) / self.total;
+                        }
+                    }
                 }
             }
             Kind::Bytes => {
                 let c = &s.counts8[ez * E + ey][e0..e0 + out.len()];
-                for (o, &v) in out.iter_mut().zip(c) {
-                    *o = f32::from(v) / self.total;
+                match self.recip {
+                    Some((hi, lo)) => {
+                        for (o, &v) in out.iter_mut().zip(c) {
+                            *o = f32::from(v) * hi + f32::from(v) * lo;
+                        }
+                    }
+                    None => {
+                        for (o, &v) in out.iter_mut().zip(c) {
+                            *o = f32::from(v) / self.total;
+                        }
+                    }
                 }
             }
             Kind::Floats => out.copy_from_slice(&s.out[ez * E + ey][e0..e0 + out.len()]),
@@ -753,6 +783,27 @@ impl Compiled {
     }
 }
 
+/// 1 / `total` split as hi + lo, hi with 15 significant bits, so that for a count c ≤ 511
+/// the product c·hi is exact and `c·hi + c·lo` (two multiplications and one rounding add) is
+/// the correctly rounded c / total: its error, below 2⁻³⁸ relative, is far smaller than the
+/// distance of c / total from a rounding midpoint (at least 2⁻²⁵ / total relative, as total is
+/// odd). Multiplications instead of a division: the division's throughput bounded the box
+/// kernels' output. Checked against the division for every count 0..=`max`; None if any
+/// differs (never for box3, box5, box7).
+pub(crate) fn split_reciprocal(total: f32, max: usize) -> Option<(f32, f32)> {
+    if max > 511 || !(total > 0.0) {
+        return None;
+    }
+    let hi = f32::from_bits((1.0 / total).to_bits() & !0x1ff);
+    let lo = (1.0 / f64::from(total) - f64::from(hi)) as f32;
+    (0..=max as u32)
+        .all(|c| {
+            let c = c as f32;
+            (c * hi + c * lo).to_bits() == (c / total).to_bits()
+        })
+        .then_some((hi, lo))
+}
+
 /// Σ_d w[d]·v(d) in ascending d: the one x-sum every path uses, so they agree bit for bit.
 #[inline(always)]
 fn xsum(w: &[f32], v: impl Fn(usize) -> f32) -> f32 {
@@ -808,4 +859,23 @@ enum Kind {
     Floats,
     Counts,
     Bytes,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The split reciprocal reproduces the division for every count of every box kernel.
+    #[test]
+    fn split_reciprocal_is_the_division() {
+        for n in [1usize, 3, 5, 7] {
+            let total = (n * n * n) as f32;
+            let (hi, lo) = split_reciprocal(total, n * n * n).expect("exact for box kernels");
+            for c in 0..=n * n * n {
+                let c = c as f32;
+                assert_eq!((c * hi + c * lo).to_bits(), (c / total).to_bits(), "{c} / {total}");
+            }
+        }
+        assert_eq!(split_reciprocal(27.0, 600), None);
+    }
 }

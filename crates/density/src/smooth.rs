@@ -791,7 +791,7 @@ impl Compiled {
 /// kernels' output. Checked against the division for every count 0..=`max`; None if any
 /// differs (never for box3, box5, box7).
 pub(crate) fn split_reciprocal(total: f32, max: usize) -> Option<(f32, f32)> {
-    if max > 511 || !(total > 0.0) {
+    if max > 511 || total.is_nan() || total <= 0.0 {
         return None;
     }
     let hi = f32::from_bits((1.0 / total).to_bits() & !0x1ff);

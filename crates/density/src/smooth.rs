@@ -594,10 +594,14 @@ impl Compiled {
         let m = (1usize << (L + N - 1)) - 1;
         let (xs, ys) = s.cb.split_at_mut(w * w);
         for zz in 0..w {
-            let mut any = 0;
-            for (x, &b) in xs[zz * w..(zz + 1) * w].iter_mut().zip(&s.bits[zz * w..(zz + 1) * w]) {
+            let bits = &s.bits[zz * w..(zz + 1) * w];
+            // An empty layer (common at a cloud's edge) needs no x pass: the y pass zeroes it.
+            s.layer[zz] = bits.iter().fold(0, |a, &b| a | b) != 0;
+            if !s.layer[zz] {
+                continue;
+            }
+            for (x, &b) in xs[zz * w..(zz + 1) * w].iter_mut().zip(bits) {
                 let b = b as usize;
-                any |= b;
                 // Lanes 0..12 from lookups at bit offsets 0, L, 2L, …; lanes past 12 unused.
                 let (mut lo, mut hi) = (0u64, 0u64);
                 for q in 0..12usize.div_ceil(L) {
@@ -613,7 +617,6 @@ impl Compiled {
                 x[..8].copy_from_slice(&lo);
                 x[8..].copy_from_slice(&hi);
             }
-            s.layer[zz] = any != 0;
         }
         #[inline(always)]
         fn add(a: &mut [u8; XB], x: &[u8; XB]) {

@@ -402,7 +402,8 @@ pub fn sweep_grid<F, E, const N: usize>(
     let w = g.nu + 2 * pu;
     let plane_len = w * (g.nv + 2 * pv);
     let mut state: Vec<Vec<f32>> = (0..ring).map(|_| clean_state(plane_len, spec.default)).collect();
-    let mut rho: Vec<Vec<f32>> = (0..3 * threads).map(|_| pooled(plane_len, 0.0)).collect();
+    let layout = [w, g.nv + 2 * pv, pu, pv];
+    let mut rho: Vec<Vec<f32>> = (0..3 * threads).map(|_| padded_density(layout)).collect();
 
     let st_prev = Stencil::new(g.du, g.dv, w);
     let st_half = Stencil::new(0.5 * g.du, 0.5 * g.dv, w);
@@ -426,31 +427,32 @@ pub fn sweep_grid<F, E, const N: usize>(
         last,
         ring,
     };
-    let state_p: Vec<Shared> = state.iter_mut().map(|b| Shared::new(b)).collect();
-    let outs_p: [Shared; N] = spec.outs.map(Shared::new);
-    let bands = plan.bands(threads);
-    let progress: Vec<AtomicUsize> = (0..threads).map(|_| AtomicUsize::new(0)).collect();
-    let mut rho_chunks = rho.chunks_mut(3);
-    let mut work: Vec<(usize, [&mut Vec<f32>; 3])> = Vec::with_capacity(threads);
-    for wk in 0..threads {
-        let [a, b, c] = rho_chunks.next().expect("three per worker") else { unreachable!() };
-        work.push((wk, [a, b, c]));
-    }
-    let run = |wk: usize, rho: [&mut Vec<f32>; 3]| {
-        let rho = rho.map(|b| Shared::new(b));
-        ctx.worker(wk, &bands, &progress, &state_p, &rho, &outs_p, &spec.step, &spec.emit)
+    let work = Work {
+        bands: plan.bands(threads),
+        progress: (0..threads).map(|_| AtomicUsize::new(0)).collect(),
+        claimed: (0..threads).map(|_| AtomicUsize::new(0)).collect(),
+        state: state.iter_mut().map(|b| Shared::new(b)).collect(),
+        rho: rho
+            .chunks_mut(3)
+            .map(|c| {
+                let [a, b, c] = c else { unreachable!("three per band") };
+                [Shared::new(a), Shared::new(b), Shared::new(c)]
+            })
+            .collect(),
+        outs: spec.outs.map(Shared::new),
     };
-    let mut work = work.into_iter();
-    let (_, first) = work.next().expect("one worker at least");
+    let run = |me: usize| ctx.worker(me, &work, &spec.step, &spec.emit);
     if threads == 1 {
-        run(0, first);
+        run(0);
     } else {
-        std::thread::scope(|s| {
-            for (wk, r) in work {
+        // Rayon tasks, not threads: a worker that starts late (or never, when every other
+        // thread of the pool is busy) only means the others take its planes.
+        rayon::scope(|s| {
+            for me in 1..threads {
                 let run = &run;
-                s.spawn(move || run(wk, r));
+                s.spawn(move |_| run(me));
             }
-            run(0, first);
+            run(0);
         });
     }
     // Restore the state ring to the default (each buffer differs from it only in the spans of
@@ -470,7 +472,7 @@ pub fn sweep_grid<F, E, const N: usize>(
         recycle_clean(spec.default, b);
     }
     for b in rho {
-        recycle(b);
+        recycle_padded(layout, b);
     }
 }
 
@@ -498,6 +500,35 @@ fn recycle_clean(v: f32, b: Vec<f32>) {
             c.remove(0);
         }
         c.push((v.to_bits(), b));
+    });
+}
+
+thread_local! {
+    /// Density plane buffers of earlier sweeps with their layout (width, rows, padding along u
+    /// and v): zero in the padding, which gathers never write, and junk inside, which is
+    /// only read where the sweep gathered first.
+    static PADDED: std::cell::RefCell<Vec<([usize; 4], Vec<f32>)>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// A density plane buffer of `layout` ([width, rows, pad_u, pad_v]) that is zero in its
+/// padding: one of an earlier sweep of that layout if there is one (no refill), else zeros.
+fn padded_density(layout: [usize; 4]) -> Vec<f32> {
+    let found = PADDED.with(|c| {
+        let mut c = c.borrow_mut();
+        let i = c.iter().position(|(l, _)| *l == layout)?;
+        Some(c.swap_remove(i).1)
+    });
+    found.unwrap_or_else(|| pooled(layout[0] * layout[1], 0.0))
+}
+
+/// Keep a density plane buffer of `layout` for [`padded_density`] (at most 12 are kept).
+fn recycle_padded(layout: [usize; 4], b: Vec<f32>) {
+    PADDED.with(|c| {
+        let mut c = c.borrow_mut();
+        if c.len() >= 12 {
+            recycle(c.remove(0).1);
+        }
+        c.push((layout, b));
     });
 }
 
@@ -562,6 +593,9 @@ struct Plan {
     nv: usize,
     /// Rectangle of density gathered, per visited plane.
     gather: Vec<Rect>,
+    /// Cells of it gathered: one span per row of every visited plane (what the stencils of
+    /// the plane and of the next one read).
+    gather_spans: Vec<Span>,
     /// Last visited plane that holds occupied bricks (None: nothing to light).
     last: Option<usize>,
     /// Occupancy of every brick, in plane order: brick layer along `a`, then (bv, bu).
@@ -772,6 +806,20 @@ impl Plan {
                 state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
             })
             .collect();
+        // Per row of the gather rectangle, the cells read: a stencil of row v reads rows
+        // v − pad_v ..= v + pad_v, cells of its span grown by pad_u, of its own plane and of
+        // the previous one.
+        let mut gather_spans = vec![Span::EMPTY; g.na * g.nv];
+        for p in 0..last.map_or(0, |l| l + 1) {
+            let rows = |p: usize, v: usize| if p < g.na { spans[p * g.nv + v] } else { Span::EMPTY };
+            for w in 0..nv {
+                let mut sp = Span::EMPTY;
+                for v in (w - gv).max(0)..(w + gv + 1).min(nv) {
+                    sp = sp.union(rows(p, v as usize)).union(rows(p + 1, v as usize));
+                }
+                gather_spans[p * g.nv + w as usize] = sp.grow(gu).clamp(nu);
+            }
+        }
         let mut row_work = vec![1usize; g.nv];
         for p in 0..last.map_or(0, |l| l + 1) {
             for (v, w) in row_work.iter_mut().enumerate() {
@@ -779,7 +827,7 @@ impl Plan {
                 *w += (sp.1 - sp.0).max(0) as usize;
             }
         }
-        Plan { pad_u, pad_v, state, spans, nv: g.nv, gather, last, bricks, nbu, nbv, row_work }
+        Plan { pad_u, pad_v, state, spans, nv: g.nv, gather, gather_spans, last, bricks, nbu, nbv, row_work }
     }
 }
 
@@ -832,6 +880,18 @@ struct Ctx<'a> {
     ring: usize,
 }
 
+/// What the workers of one sweep share: bands of rows, per band the planes finished
+/// (`progress`) and the next plane to take (`claimed`), the state ring, per band three density
+/// buffers, and the outputs.
+struct Work<const N: usize> {
+    bands: Vec<(isize, isize)>,
+    progress: Vec<AtomicUsize>,
+    claimed: Vec<AtomicUsize>,
+    state: Vec<Shared>,
+    rho: Vec<[Shared; 3]>,
+    outs: [Shared; N],
+}
+
 /// Rows `[v0, v1)` of a band of work split over `n` workers.
 pub(crate) fn band(v0: isize, v1: isize, wk: usize, n: usize) -> (isize, isize) {
     let len = (v1 - v0).max(0) as usize;
@@ -846,6 +906,43 @@ impl Ctx<'_> {
 
     /// Copy the density of visited plane `p` over its gather rectangle, rows [lo, hi) only,
     /// into this worker's own buffer.
+    /// Rows of visited plane `p`'s gather rectangle within [lo, hi) (empty: v0 ≥ v1).
+    #[inline]
+    fn gather_rows(&self, p: usize, lo: isize, hi: isize) -> (isize, isize) {
+        let r = self.plan.gather[p];
+        if r.is_empty() {
+            (0, 0)
+        } else {
+            (r.v0.max(lo), r.v1.min(hi))
+        }
+    }
+
+    /// Prefetch row `v` of visited plane `p`: its density over the gather rectangle, and its
+    /// outputs over the computed span (contiguous rows only: u along x).
+    #[inline(always)]
+    fn prefetch_row<const N: usize>(&self, p: usize, v: isize, outs: &[Shared; N]) {
+        let su = self.strides[self.g.u];
+        if su != 1 {
+            return;
+        }
+        let q = self.g.plane(p);
+        let row = q * self.strides[self.g.a] + v as usize * self.strides[self.g.v];
+        let gs = self.plan.gather_spans[p * self.plan.nv + v as usize];
+        if !gs.is_empty() {
+            prefetch(&self.grid.data, row + gs.0 as usize, row + gs.1 as usize);
+        }
+        let sp = if v >= self.plan.state[p].v0 && v < self.plan.state[p].v1 {
+            self.plan.span(p, v)
+        } else {
+            Span::EMPTY
+        };
+        if !sp.is_empty() {
+            for o in outs {
+                o.prefetch(row + sp.0 as usize, row + sp.1 as usize);
+            }
+        }
+    }
+
     fn gather(&self, p: usize, buf: &Shared, lo: isize, hi: isize) {
         let r = self.plan.gather[p];
         if r.is_empty() {
@@ -858,10 +955,14 @@ impl Ctx<'_> {
         let sv = self.strides[self.g.v];
         let data = &self.grid.data;
         for v in v0..v1 {
-            let start = self.pidx(r.u0, v);
+            let gs = self.plan.gather_spans[p * self.plan.nv + v as usize];
+            if gs.is_empty() {
+                continue;
+            }
+            let start = self.pidx(gs.0, v);
             // SAFETY: the buffer is this worker's own.
-            let dst = unsafe { buf.slice(start, (r.u1 - r.u0) as usize) };
-            let base = q * sa + v as usize * sv + r.u0 as usize * su;
+            let dst = unsafe { buf.slice(start, (gs.1 - gs.0) as usize) };
+            let base = q * sa + v as usize * sv + gs.0 as usize * su;
             if su == 1 {
                 dst.copy_from_slice(&data[base..base + dst.len()]);
             } else {
@@ -880,17 +981,8 @@ impl Ctx<'_> {
     /// neighbour no longer reads it — no barrier, and a worker may run up to `ring − 2` planes
     /// ahead. Every cell is computed by the same arithmetic whatever the bands.
     #[allow(clippy::too_many_arguments)]
-    fn worker<F, E, const N: usize>(
-        &self,
-        wk: usize,
-        bands: &[(isize, isize)],
-        progress: &[AtomicUsize],
-        state: &[Shared],
-        rho: &[Shared; 3],
-        outs: &[Shared; N],
-        step: &F,
-        emit: &E,
-    ) where
+    fn worker<F, E, const N: usize>(&self, me: usize, work: &Work<N>, step: &F, emit: &E)
+    where
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
@@ -898,64 +990,114 @@ impl Ctx<'_> {
         if use_avx2() {
             // SAFETY: the CPU has AVX2. No FMA is enabled, so results are bit-identical to
             // the portable path (Rust never contracts a·b + c on its own).
-            return unsafe { self.worker_avx2(wk, bands, progress, state, rho, outs, step, emit) };
+            return unsafe { self.worker_avx2(me, work, step, emit) };
         }
-        self.worker_body(wk, bands, progress, state, rho, outs, step, emit)
+        self.worker_body(me, work, step, emit)
     }
 
     /// [`Self::worker_body`] compiled for AVX2 (8 lanes instead of SSE2's 4).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn worker_avx2<F, E, const N: usize>(
-        &self,
-        wk: usize,
-        bands: &[(isize, isize)],
-        progress: &[AtomicUsize],
-        state: &[Shared],
-        rho: &[Shared; 3],
-        outs: &[Shared; N],
-        step: &F,
-        emit: &E,
-    ) where
+    unsafe fn worker_avx2<F, E, const N: usize>(&self, me: usize, work: &Work<N>, step: &F, emit: &E)
+    where
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
-        self.worker_body(wk, bands, progress, state, rho, outs, step, emit)
+        self.worker_body(me, work, step, emit)
     }
 
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn worker_body<F, E, const N: usize>(
-        &self,
-        wk: usize,
-        bands: &[(isize, isize)],
-        progress: &[AtomicUsize],
-        state: &[Shared],
-        rho: &[Shared; 3],
-        outs: &[Shared; N],
-        step: &F,
-        emit: &E,
-    ) where
+    fn worker_body<F, E, const N: usize>(&self, me: usize, work: &Work<N>, step: &F, emit: &E)
+    where
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
     {
-        let n = bands.len();
-        let (b0, b1) = bands[wk];
-        let (_, iv) = Stencil::int_part(self.g.du, self.g.dv);
-        // Upstream: the band this one reads; downstream: the band reading this one.
-        let (up, down) = if iv >= 0 {
-            ((wk + 1 < n).then_some(wk + 1), wk.checked_sub(1))
-        } else {
-            (wk.checked_sub(1), (wk + 1 < n).then_some(wk + 1))
+        // A worker runs its own band's planes in order while their dependencies (the upstream
+        // band's previous plane, the downstream band's use of the ring buffer) are taken by
+        // someone; when one is not — its band's worker has not started, or was descheduled
+        // before taking it — it takes the lowest plane nobody has taken (whose dependencies
+        // are all taken: planes are taken in an order one worker alone could run), so no
+        // worker ever waits for a plane nobody runs. With its own band done it takes only
+        // planes that are ready now, so it does not trade planes with a partner that is
+        // keeping up (their rows would move between the cores' caches).
+        let n = work.bands.len();
+        let k = self.ring;
+        let claimed = |b: usize| work.claimed[b].load(Ordering::Acquire);
+        let take = |p: usize, b: usize| {
+            work.claimed[b].compare_exchange(p, p + 1, Ordering::AcqRel, Ordering::Relaxed).is_ok()
         };
+        loop {
+            let own = claimed(me);
+            let (up, down) = self.neighbours(me, n);
+            if own <= self.last {
+                let untaken = up.is_some_and(|u| claimed(u) < own)
+                    || down.is_some_and(|d| claimed(d) < (own + 2).saturating_sub(k));
+                if !untaken {
+                    if take(own, me) {
+                        self.plane(own, me, work, step, emit);
+                    }
+                    continue;
+                }
+            }
+            let mut pick: Option<(usize, usize)> = None;
+            for b in 0..n {
+                let p = claimed(b);
+                if p <= self.last && pick.is_none_or(|(q, _)| p < q) {
+                    pick = Some((p, b));
+                }
+            }
+            let Some((p, b)) = pick else { return };
+            if own > self.last {
+                let (up, down) = self.neighbours(b, n);
+                let done = |b: usize, p: usize| work.progress[b].load(Ordering::Acquire) >= p;
+                let ready = done(b, p)
+                    && up.is_none_or(|u| done(u, p))
+                    && down.is_none_or(|d| done(d, (p + 2).saturating_sub(k)));
+                if !ready {
+                    return;
+                }
+            }
+            if take(p, b) {
+                self.plane(p, b, work, step, emit);
+            }
+        }
+    }
+
+    /// The band band `b` reads (upstream) and the band reading it (downstream), of `n` bands.
+    #[inline]
+    fn neighbours(&self, b: usize, n: usize) -> (Option<usize>, Option<usize>) {
+        let (_, iv) = Stencil::int_part(self.g.du, self.g.dv);
+        if iv >= 0 {
+            ((b + 1 < n).then_some(b + 1), b.checked_sub(1))
+        } else {
+            (b.checked_sub(1), (b + 1 < n).then_some(b + 1))
+        }
+    }
+
+    /// Plane `p` of band `b`: its rows of the state, its outputs, and the next plane's density
+    /// rows the band reads (into the band's own buffers).
+    #[inline(always)]
+    fn plane<F, E, const N: usize>(&self, p: usize, wk: usize, work: &Work<N>, step: &F, emit: &E)
+    where
+        F: Fn(f32, f32) -> f32 + Sync,
+        E: Fn(f32) -> [f32; N] + Sync,
+    {
+        let (bands, progress, state, rho, outs) =
+            (&work.bands, &work.progress, &work.state, &work.rho[wk], &work.outs);
+        let (b0, b1) = bands[wk];
+        // Upstream: the band this one reads; downstream: the band reading this one.
+        let (up, down) = self.neighbours(wk, bands.len());
         // Density rows this band's stencils read: own rows and two beyond on either side.
         let (g0, g1) = (b0 - self.pv as isize - 2, b1 + self.pv as isize + 2);
         let k = self.ring;
-        let mut scratch =
-            [vec![0.0; self.g.nu], vec![0.0; self.g.nu], vec![0.0; self.g.nu], vec![0.0; self.g.nu]];
-        self.gather(0, &rho[0], g0, g1);
-        for p in 0..=self.last {
+        // The band's previous plane (perhaps run by another worker).
+        wait_for(&progress[wk], p);
+        if p == 0 {
+            self.gather(0, &rho[0], g0, g1);
+        }
+        {
             if let Some(u) = up {
                 wait_for(&progress[u], p);
             }
@@ -970,7 +1112,20 @@ impl Ctx<'_> {
             let old = if p >= k { self.plan.state[p - k] } else { Rect::EMPTY };
             let rows = r.union(old);
             let (v0, v1) = (rows.v0.max(b0), rows.v1.min(b1));
+            // Prefetch what the next plane reads from memory (its density rows) and writes
+            // (its output rows), spread over this plane's rows: the short rows of a sweep are
+            // too short for the hardware prefetchers.
+            let (n0, n1) = if p < self.last { self.gather_rows(p + 1, g0, g1) } else { (0, 0) };
+            for v in n0..n1.min(v0) {
+                self.prefetch_row(p + 1, v, outs);
+            }
+            for v in n0.max(v1.max(v0))..n1 {
+                self.prefetch_row(p + 1, v, outs);
+            }
             for v in v0..v1 {
+                if v >= n0 && v < n1 {
+                    self.prefetch_row(p + 1, v, outs);
+                }
                 let new = if v >= r.v0 && v < r.v1 { self.plan.span(p, v) } else { Span::EMPTY };
                 // Restore the default where plane p − ring left values (this buffer held it),
                 // only where the new span will not overwrite it anyway.
@@ -991,7 +1146,7 @@ impl Ctx<'_> {
                 }
                 if !new.is_empty() {
                     let span = Rect { u0: new.0, u1: new.1, v0: v, v1: v + 1 };
-                    self.row(p, v, span, cur, prev, r_cur, r_prev, outs, step, emit, &mut scratch);
+                    self.row(p, v, span, cur, prev, r_cur, r_prev, outs, step, emit);
                 }
             }
             if p < self.last {
@@ -1015,7 +1170,6 @@ impl Ctx<'_> {
         outs: &[Shared; N],
         step: &F,
         emit: &E,
-        scratch: &mut [Vec<f32>; 4],
     ) where
         F: Fn(f32, f32) -> f32 + Sync,
         E: Fn(f32) -> [f32; N] + Sync,
@@ -1027,7 +1181,6 @@ impl Ctx<'_> {
         let (sp, hp) = (self.st_prev, self.st_half);
         let rc = unsafe { r_cur.all() };
         let rc_row = &rc[c0..c0 + len];
-        let _ = scratch;
         if p == 0 {
             // First plane: the half segment from the centre to the box face, in the clamped
             // outer half cell (density constant along the axis): trapezoid in the plane.
@@ -1114,6 +1267,31 @@ impl Ctx<'_> {
     }
 }
 
+/// Prefetch (into all cache levels) the cache lines of `data[a..b]`; a hint only.
+#[inline(always)]
+fn prefetch(data: &[f32], a: usize, b: usize) {
+    let b = b.min(data.len());
+    let mut i = a;
+    while i < b {
+        prefetch_ptr(data.as_ptr().wrapping_add(i));
+        i += 16;
+    }
+    if a < b {
+        prefetch_ptr(data.as_ptr().wrapping_add(b - 1));
+    }
+}
+
+#[inline(always)]
+fn prefetch_ptr(p: *const f32) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch never faults and has no architectural effect; SSE is baseline.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p as *const i8)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
 /// Bilinear tap t of two rows.
 #[inline(always)]
 fn bil(r0: &[f32], r1: &[f32], t: usize, fu: f32, fv: f32) -> f32 {
@@ -1151,6 +1329,19 @@ impl Shared {
         assert!(start + len <= self.len);
         // SAFETY: in bounds (checked); no concurrent writes is the caller's promise.
         unsafe { std::slice::from_raw_parts(self.ptr.add(start), len) }
+    }
+    /// Prefetch cells [a, b) (clipped to the buffer); a hint, no access.
+    #[inline(always)]
+    pub(crate) fn prefetch(&self, a: usize, b: usize) {
+        let b = b.min(self.len);
+        let mut i = a;
+        while i < b {
+            prefetch_ptr(self.ptr.wrapping_add(i));
+            i += 16;
+        }
+        if a < b {
+            prefetch_ptr(self.ptr.wrapping_add(b - 1));
+        }
     }
     /// # Safety
     /// No worker writes this buffer during the current phase.
@@ -1261,6 +1452,113 @@ mod tests {
             let cached = plan_for(&g, occ);
             let fresh = Plan::new(&g, occ, plane_bricks(&g, occ));
             assert_eq!(*cached, fresh, "round {round}");
+        }
+    }
+
+    /// A split sweep whose other worker never starts (the pool's other thread is blocked until
+    /// the sweep is done) is finished by the one that did, with the single-worker result; and
+    /// sweeps on 2, 3 and 4 threads equal it too.
+    #[test]
+    fn a_sweep_finishes_alone_when_its_partner_never_starts() {
+        let mut rng = SplitMix64::stream(7, 0x91c, 0, 0);
+        let n = 70;
+        let dims = Dims::new(n, n - 6, n + 4, 8.0).unwrap();
+        let mut data = vec![0.0f32; dims.cells()];
+        for d in data.iter_mut() {
+            if rng.next_f32() < 0.03 {
+                *d = rng.next_f32();
+            }
+        }
+        let grid = DensityGrid::from_data(dims, Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data).unwrap();
+        let occ = Occupancy::build(&grid, 8);
+        let run = |dir: Vec3| {
+            let mut out = vec![0.0; dims.cells()];
+            sweep_grid(
+                &grid,
+                &occ,
+                25.0,
+                SweepSpec {
+                    dir,
+                    default: 0.0,
+                    step: |prev, tau| (prev + tau).min(1e30),
+                    emit: |t| [transmittance(t)],
+                    outs: [&mut out],
+                    accumulate: false,
+                },
+            );
+            out
+        };
+        let pool = |t: usize| rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap();
+        for dir in [Vec3::new(-0.4, 0.5, 0.77), Vec3::new(0.3, -0.9, 0.2), Vec3::new(0.2, 0.1, -0.9)] {
+            let one = serial(|| run(dir));
+            set_min_split_area(0);
+            let done = std::sync::atomic::AtomicBool::new(false);
+            let alone = pool(2).install(|| {
+                rayon::join(
+                    || {
+                        while !done.load(Ordering::Acquire) {
+                            std::thread::yield_now();
+                        }
+                    },
+                    || {
+                        let out = run(dir);
+                        done.store(true, Ordering::Release);
+                        out
+                    },
+                )
+                .1
+            });
+            let many: Vec<Vec<f32>> = [2, 3, 4].map(|t| pool(t).install(|| run(dir))).into();
+            set_min_split_area(MIN_SPLIT_AREA);
+            assert!(alone == one, "{dir}: a sweep finished alone differs");
+            assert!(many.iter().all(|m| *m == one), "{dir}: differs across thread counts");
+        }
+    }
+
+    /// Sweeps reusing the buffers of earlier sweeps (same layout, other scenes) give what a
+    /// sweep on a fresh thread (empty buffer pools) gives.
+    #[test]
+    fn reused_buffers_give_fresh_results() {
+        let mut rng = SplitMix64::stream(8, 0x91d, 0, 0);
+        let dims = Dims::new(40, 36, 44, 8.0).unwrap();
+        let dir = Vec3::new(0.35, -0.45, 0.8);
+        let scenes: Vec<(DensityGrid, Occupancy)> = (0..5)
+            .map(|i| {
+                let mut data = vec![0.0f32; dims.cells()];
+                for d in data.iter_mut() {
+                    if rng.next_f32() < 0.01 + 0.02 * i as f32 {
+                        *d = 2.0 * rng.next_f32();
+                    }
+                }
+                let grid =
+                    DensityGrid::from_data(dims, Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data).unwrap();
+                let occ = Occupancy::build(&grid, 8);
+                (grid, occ)
+            })
+            .collect();
+        let run = |(grid, occ): &(DensityGrid, Occupancy)| {
+            let mut out = vec![0.0; dims.cells()];
+            serial(|| {
+                sweep_grid(
+                    grid,
+                    occ,
+                    20.0,
+                    SweepSpec {
+                        dir,
+                        default: 0.0,
+                        step: |prev, tau| (prev + tau).min(1e30),
+                        emit: |t| [t],
+                        outs: [&mut out],
+                        accumulate: false,
+                    },
+                )
+            });
+            out
+        };
+        let reused: Vec<Vec<f32>> = scenes.iter().map(run).collect();
+        for (i, s) in scenes.iter().enumerate() {
+            let fresh = std::thread::scope(|t| t.spawn(|| run(s)).join().unwrap());
+            assert!(fresh == reused[i], "scene {i}: a sweep on reused buffers differs");
         }
     }
 

@@ -208,17 +208,16 @@ mod tests {
         // can only be bounded loosely; busy work must count at least its own time.
         let (_, wall, _) = time_once_cpu(|| std::thread::sleep(Duration::from_millis(30)));
         assert!(wall >= 0.03, "sleep: wall {wall}");
+        // A fixed amount of work (a 30 M-step dependent chain, ≈ 40 ms of one core), not a fixed
+        // wall time: its CPU time does not shrink when a loaded machine starves the thread.
         let (x, _, cpu) = time_once_cpu(|| {
-            let t = Instant::now();
             let mut x = 0u64;
-            while t.elapsed() < Duration::from_millis(30) {
+            for _ in 0..30_000_000 {
                 x = std::hint::black_box(x.wrapping_mul(31).wrapping_add(7));
             }
             x
         });
         std::hint::black_box(x);
-        // 30 ms of busy wall time is at least 10 ms of CPU unless the machine starved this
-        // thread for two thirds of it.
         assert!(cpu >= 0.01, "busy loop counted {cpu} s of CPU");
     }
 

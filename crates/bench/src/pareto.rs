@@ -435,10 +435,19 @@ pub fn paper_verdict(outcomes: &[Outcome]) -> Vec<(usize, Vec<usize>)> {
         .collect()
 }
 
+/// The relative RMSE against the noise-free truth estimated from the RMSE against a reference
+/// with relative noise `noise`: the reference's noise is independent of the image's error, so
+/// E[RMSE²] = RMSE_true² + noise², and RMSE_true ≈ √(max(RMSE² − noise², 0)).
+pub fn beyond_noise(rel_rmse: f64, noise: f64) -> f64 {
+    (rel_rmse * rel_rmse - noise * noise).max(0.0).sqrt()
+}
+
 fn summary_columns() -> Vec<String> {
-    let mut c: Vec<String> =
-        ["scene", "ref noise %", "default frame ms"].iter().map(|s| s.to_string()).collect();
-    c.extend(crate::table::check_columns("default RMSE %"));
+    let mut c: Vec<String> = ["scene", "ref noise %", "default frame ms", "default RMSE %"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    c.extend(crate::table::check_columns("beyond noise %"));
     c.extend(
         ["most accurate real-time", "its RMSE %", "its frame ms", "paper dominated?"]
             .iter()
@@ -468,9 +477,14 @@ fn summary_row(
     match outcomes.iter().find(|o| is_default(o)) {
         Some(d) => {
             r.push(Cell::Num(d.frame_ms(), 2));
-            r.extend(crate::table::check_cells(d.rel_rmse * 100.0, Some(crate::Goal::AtMost(10.0)), None));
+            r.push(Cell::Num(d.rel_rmse * 100.0, 2));
+            r.extend(crate::table::check_cells(
+                beyond_noise(d.rel_rmse, noise) * 100.0,
+                Some(crate::Goal::AtMost(10.0)),
+                None,
+            ));
         }
-        None => r.extend([Cell::Empty, Cell::Empty, Cell::Empty, Cell::Empty, Cell::Empty]),
+        None => r.extend([Cell::Empty, Cell::Empty, Cell::Empty, Cell::Empty, Cell::Empty, Cell::Empty]),
     }
     let best = outcomes
         .iter()
@@ -643,6 +657,9 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
     summary.note(
         "noise = the reference's own relative standard error over the cloud: RMSE below it is not resolved",
     );
+    summary.note(
+        "beyond noise = sqrt(RMSE^2 - noise^2), the estimated RMSE against the noise-free full multiple scattering (the reference's noise is independent of the image's error and adds in quadrature); the 10 % target is judged on it",
+    );
     summary.note("paper dominated = some configuration is at least as fast and as accurate as every paper configuration (mfs + eq. 12), and better in one");
     report.add(summary);
     report.extra.insert("paper_method_verdicts".into(), serde_json::Value::Array(verdicts));
@@ -655,6 +672,30 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn beyond_noise_recovers_the_error_against_the_truth() {
+        // A truth t, an approximation with 6 % relative error, a reference with 4 % relative
+        // noise: the measured RMSE (≈ 7.2 %) overstates the error; beyond_noise recovers 6 %.
+        let mut rng = nimbus_core::rng::SplitMix64::new(9);
+        let mut gauss = || (0..12).map(|_| rng.next_f64()).sum::<f64>() - 6.0;
+        let n = 200_000;
+        let t: Vec<f64> = (0..n).map(|i| 1.0 + (i % 17) as f64 * 0.1).collect();
+        let a: Vec<f64> = t.iter().map(|v| v * (1.0 + 0.06 * gauss())).collect();
+        let r: Vec<f64> = t.iter().map(|v| v * (1.0 + 0.04 * gauss())).collect();
+        let rel = |x: &[f64], y: &[f64]| {
+            let e: f64 = x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum();
+            (e / y.iter().map(|q| q * q).sum::<f64>()).sqrt()
+        };
+        let noise = (t.iter().map(|v| (0.04 * v) * (0.04 * v)).sum::<f64>()
+            / r.iter().map(|q| q * q).sum::<f64>())
+        .sqrt();
+        let measured = rel(&a, &r);
+        assert!((measured - 0.072).abs() < 0.003, "measured {measured}");
+        let est = beyond_noise(measured, noise);
+        assert!((est - rel(&a, &t)).abs() < 0.002, "estimate {est} against {}", rel(&a, &t));
+        assert_eq!(beyond_noise(0.02, 0.03), 0.0);
+    }
 
     #[test]
     fn downsample_is_the_box_mean() {

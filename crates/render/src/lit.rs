@@ -776,6 +776,30 @@ pub fn composite_with<const DIR: bool>(acc: &mut Vec4, acc_dir: &mut Vec4, s: &L
     }
 }
 
+/// [`composite_with`] for the samples of two rays at once: their four exponentials in one
+/// vector (the same per-lane operations, so the same results as two calls).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub fn composite_pair<const DIR: bool>(
+    acc: [&mut Vec4; 2],
+    acc_dir: [&mut Vec4; 2],
+    s: [&LitSample; 2],
+    ds: [f32; 2],
+) {
+    let e = exp_neg4(Vec4::new(s[0].v.w * ds[0], s[0].v.x, s[1].v.w * ds[1], s[1].v.x));
+    let [a0, a1] = acc;
+    let [d0, d1] = acc_dir;
+    for (a, d, s, (tr, sun)) in [(a0, d0, s[0], (e.x, e.y)), (a1, d1, s[1], (e.z, e.w))] {
+        let t = a.w;
+        let w = t * (1.0 - tr);
+        *a += w * Vec4::new(sun, s.v.y, s.v.z, 0.0);
+        a.w = t * tr;
+        if DIR {
+            *d += w * s.dir;
+        }
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;

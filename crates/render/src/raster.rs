@@ -189,6 +189,19 @@ fn bin(ep: &EyePass, ts: usize, ntx: usize, nty: usize, pad: usize) -> Bins {
     Bins { start: count, ranges }
 }
 
+/// Mutable references to two distinct elements `p` ≠ `q` of `v`.
+#[inline(always)]
+fn two<T>(v: &mut [T], p: usize, q: usize) -> (&mut T, &mut T) {
+    debug_assert_ne!(p, q);
+    if p < q {
+        let (a, b) = v.split_at_mut(q);
+        (&mut a[p], &mut b[0])
+    } else {
+        let (a, b) = v.split_at_mut(p);
+        (&mut b[0], &mut a[q])
+    }
+}
+
 /// The rays of a `tw × th` rectangle of the sample grid at (x0, y0), row-major.
 fn rect_rays(x0: usize, y0: usize, tw: usize, th: usize, rays: &mut Vec<(u32, u32)>) {
     rays.clear();
@@ -435,10 +448,20 @@ impl Raster {
                     }
                 }
                 let mut ended = false;
-                for &(p, c) in at.iter() {
+                // Branch-free: σ_t = 0 composites as T·0 and T·1. Two rays at a time share one
+                // vector of exponentials (the rays are distinct: a live list has no repeats).
+                let mut pairs = at.chunks_exact(2);
+                for pr in &mut pairs {
+                    let (p, q) = (pr[0].0 as usize, pr[1].0 as usize);
+                    let (v, u) = (lit.fetch::<DIR>(pr[0].1), lit.fetch::<DIR>(pr[1].1));
+                    let (ap, aq) = two(acc, p, q);
+                    let (dp, dq) = two(acc_dir, p, q);
+                    crate::lit::composite_pair::<DIR>([ap, aq], [dp, dq], [&v, &u], [seg[p], seg[q]]);
+                    ended |= acc[p].w < exit || acc[q].w < exit;
+                }
+                if let [(p, c)] = *pairs.remainder() {
                     let p = p as usize;
                     let v = lit.fetch::<DIR>(c);
-                    // Branch-free: σ_t = 0 composites as T·0 and T·1.
                     crate::lit::composite_with::<DIR>(&mut acc[p], &mut acc_dir[p], &v, seg[p]);
                     ended |= acc[p].w < exit;
                 }

@@ -747,9 +747,13 @@ fn stencil_blocks_body<const B: usize>(
 }
 
 /// Per word of a plane: !0 unless it is the last (`.0`) / first (`.1`) word of its row.
+/// Built row by row (a division per word cost more than a small grid's step).
 pub(crate) fn row_edges(wpr: usize, plane: usize) -> (Vec<u64>, Vec<u64>) {
-    let not_last = (0..plane).map(|i| if i % wpr == wpr - 1 { 0 } else { !0 }).collect();
-    let not_first = (0..plane).map(|i| if i % wpr == 0 { 0 } else { !0 }).collect();
+    let (mut not_last, mut not_first) = (vec![!0u64; plane], vec![!0u64; plane]);
+    for row in 0..plane / wpr {
+        not_last[row * wpr + wpr - 1] = 0;
+        not_first[row * wpr] = 0;
+    }
     (not_last, not_first)
 }
 

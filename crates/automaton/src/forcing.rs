@@ -366,9 +366,9 @@ pub fn field_key(seed: u64, step: u64, f: u64) -> u64 {
 
 /// Bernoulli mask for the lanes in `eligible`: bit c is 1 with probability lane c's p.
 /// MSB-first comparison of u (one bit per draw) with p; stops when every lane is decided.
-/// Draws go four at a time: the four hashes are independent, so they overlap in the pipeline,
-/// and `und` is tested once per four (a decided word ignores further draws, so the result is
-/// that of testing after every draw).
+/// Draws go in groups (all leading zeros of p, then p's bits four at a time): the hashes of a
+/// group are independent, so they overlap in the pipeline, and `und` is tested once per group
+/// (a decided word ignores further draws, so the result is that of testing after every draw).
 #[inline]
 pub fn bernoulli(fw: &FieldWord, eligible: u64, key: u64, n: u64) -> u64 {
     let mut und = eligible & fw.nonzero & !fw.one;
@@ -378,7 +378,6 @@ pub fn bernoulli(fw: &FieldWord, eligible: u64, key: u64, n: u64) -> u64 {
     }
     let base = word_base(key, n);
     let e = fw.e as u32;
-    let total = e + 8;
     // Leading zero bits of p: a lane with u-bit 1 is decided (u > p); 0 keeps it open. All e
     // draws before one test: they are independent (they overlap in the pipeline) and a test
     // per few draws is a data-dependent branch the predictor misses.
@@ -390,24 +389,14 @@ pub fn bernoulli(fw: &FieldWord, eligible: u64, key: u64, n: u64) -> u64 {
     if und == 0 {
         return res;
     }
-    let mut i = e;
-    // The rest of the zeros, then p's 8 bits (most significant first).
-    while i < total {
-        let r: [u64; 4] = std::array::from_fn(|j| draw(base, i + j as u32));
+    // p's 8 bits, most significant first, four draws per test.
+    for g in 0..2u32 {
+        let r: [u64; 4] = std::array::from_fn(|j| draw(base, e + 4 * g + j as u32));
         for (j, &r) in r.iter().enumerate() {
-            let b = i + j as u32;
-            if b >= total {
-                break;
-            }
-            if b < e {
-                und &= !r;
-            } else {
-                let pb = fw.planes[(7 - (b - e)) as usize];
-                res |= und & pb & !r;
-                und &= !(pb ^ r);
-            }
+            let pb = fw.planes[7 - 4 * g as usize - j];
+            res |= und & pb & !r;
+            und &= !(pb ^ r);
         }
-        i += 4;
         if und == 0 {
             break;
         }

@@ -2,11 +2,12 @@
 //!
 //! Per layer, f_act and f_ext are ORed into two scratch planes. With the removed boundary and
 //! |dx| < 64 every neighbour term is ORed into register accumulators block by
-//! block (AVX2 intrinsics where the CPU has them); otherwise term group by term group (a group is
-//! one source row offset (dy, dz) with its x shifts), wrapping for the periodic boundary. Then
-//! one pass per word combines eqs. 1–3, 7, 8 with the T_ext countdown, the stochastic masks are
-//! applied where a field is non-zero, and the layer is shifted by its wind if it moves this
-//! step. Threads take whole z slabs. [`step`] writes a second state; [`step_in_place`] (what
+//! block (AVX-512 or AVX2 intrinsics where the CPU has them, see [`Simd`]); otherwise term group
+//! by term group (a group is one source row offset (dy, dz) with its x shifts), wrapping for the
+//! periodic boundary. Then one pass per word combines eqs. 1–3, 7, 8 with the T_ext countdown
+//! (for T_ext = 1 on AVX-512, in the same pass as the stencils: `fused_layer`), the stochastic
+//! masks are applied where a field is non-zero, and the layer is shifted by its wind if it moves
+//! this step. Threads take whole z slabs. [`step`] writes a second state; [`step_in_place`] (what
 //! [`crate::Automaton`] uses for the paper's rules) updates one state in place. Both give the
 //! same bits on any thread count and instruction set.
 

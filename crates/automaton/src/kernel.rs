@@ -2,11 +2,12 @@
 //!
 //! Per layer, f_act and f_ext are ORed into two scratch planes. With the removed boundary and
 //! |dx| < 64 every neighbour term is ORed into register accumulators block by
-//! block (AVX2 intrinsics where the CPU has them); otherwise term group by term group (a group is
-//! one source row offset (dy, dz) with its x shifts), wrapping for the periodic boundary. Then
-//! one pass per word combines eqs. 1–3, 7, 8 with the T_ext countdown, the stochastic masks are
-//! applied where a field is non-zero, and the layer is shifted by its wind if it moves this
-//! step. Threads take whole z slabs. [`step`] writes a second state; [`step_in_place`] (what
+//! block (AVX-512 or AVX2 intrinsics where the CPU has them, see [`Simd`]); otherwise term group
+//! by term group (a group is one source row offset (dy, dz) with its x shifts), wrapping for the
+//! periodic boundary. Then one pass per word combines eqs. 1–3, 7, 8 with the T_ext countdown
+//! (for T_ext = 1 on AVX-512, in the same pass as the stencils: `fused_layer`), the stochastic
+//! masks are applied where a field is non-zero, and the layer is shifted by its wind if it moves
+//! this step. Threads take whole z slabs. [`step`] writes a second state; [`step_in_place`] (what
 //! [`crate::Automaton`] uses for the paper's rules) updates one state in place. Both give the
 //! same bits on any thread count and instruction set.
 
@@ -747,9 +748,13 @@ fn stencil_blocks_body<const B: usize>(
 }
 
 /// Per word of a plane: !0 unless it is the last (`.0`) / first (`.1`) word of its row.
+/// Built row by row (a division per word cost more than a small grid's step).
 pub(crate) fn row_edges(wpr: usize, plane: usize) -> (Vec<u64>, Vec<u64>) {
-    let not_last = (0..plane).map(|i| if i % wpr == wpr - 1 { 0 } else { !0 }).collect();
-    let not_first = (0..plane).map(|i| if i % wpr == 0 { 0 } else { !0 }).collect();
+    let (mut not_last, mut not_first) = (vec![!0u64; plane], vec![!0u64; plane]);
+    for row in 0..plane / wpr {
+        not_last[row * wpr + wpr - 1] = 0;
+        not_first[row * wpr] = 0;
+    }
     (not_last, not_first)
 }
 

@@ -27,6 +27,7 @@ fn kernels() -> Vec<KernelSpec> {
     for b in [Boundary::Zero, Boundary::Periodic] {
         v.push(KernelSpec::boxed(1, b).unwrap());
         v.push(KernelSpec::boxed(2, b).unwrap());
+        v.push(KernelSpec::boxed(3, b).unwrap()); // counts above a byte: the 16-bit lanes
         v.push(KernelSpec::gaussian(2, 1.0, b).unwrap());
         v.push(KernelSpec::gaussian(3, 1.7, b).unwrap());
         v.push(KernelSpec::gaussian(5, 2.5, b).unwrap()); // beyond the x-pass table
@@ -446,4 +447,36 @@ fn fading_follows_the_automaton_countdown() {
         }
     }
     assert!(dying > 0, "the run must have dying cells to test fading");
+}
+
+/// Rebuilds and incremental updates give the same bits on 1 and 3 threads (sparse fields, so
+/// tile skipping and clearing are exercised, and a dense one).
+#[test]
+fn outputs_do_not_depend_on_thread_count() {
+    let d = Dims::new(70, 37, 29, 4.0).unwrap();
+    let mut r = SplitMix64::new(99);
+    let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+    let (one, three) = (pool(1), pool(3));
+    for p in [0.002, 0.3] {
+        let a = random_bits(d, p, &mut r);
+        let b = random_bits(d, p, &mut r);
+        let ks = [
+            KernelSpec::boxed(1, Boundary::Zero).unwrap(),
+            KernelSpec::boxed(2, Boundary::Periodic).unwrap(),
+            KernelSpec::gaussian(2, 1.0, Boundary::Zero).unwrap(),
+            KernelSpec::metaball(2.0, Boundary::Periodic).unwrap(),
+        ];
+        for k in ks {
+            for brick in [4, 8] {
+                let run = || {
+                    let mut bl = DensityBuilder::new(k.clone(), d, bbox(d), brick).unwrap();
+                    bl.rebuild(&Source::new(&a)).unwrap();
+                    let first = bl.clone().into_parts();
+                    bl.update(&Source::new(&b)).unwrap();
+                    (first, bl.into_parts())
+                };
+                assert_eq!(one.install(run), three.install(run), "{} p {p} brick {brick}", k.name);
+            }
+        }
+    }
 }

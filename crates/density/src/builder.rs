@@ -44,6 +44,7 @@ pub struct DensityBuilder {
     /// Reused buffers of a rebuild: one bit per tile whose window may hold cloud, and scratch.
     window: Vec<u64>,
     dilate_tmp: Vec<u64>,
+    faces: Vec<u64>,
 }
 
 impl DensityBuilder {
@@ -64,6 +65,7 @@ impl DensityBuilder {
             prev: None,
             window: Vec::new(),
             dilate_tmp: Vec::new(),
+            faces: Vec::new(),
         })
     }
 
@@ -99,27 +101,43 @@ impl DensityBuilder {
         let td = self.tdims;
         let mut bits = std::mem::take(&mut self.window);
         bits.resize(tile_words(td), 0);
+        let (r, periodic) = (self.compiled.r, self.compiled.periodic);
+        // A tile's window reaches r + 1 cells past it. Without wrapping and within one tile,
+        // the windows holding cloud come exactly from per-tile face words; otherwise from the
+        // tiles holding cloud, dilated by whole tiles.
+        let exact = !periodic && r < TILE;
+        let faces = &mut self.faces;
+        let mut scan = |copy: Option<&mut [u64]>| {
+            if exact {
+                source_faces(src.cld, td, r + 1, faces, copy);
+            } else {
+                source_tiles(src.cld, td, &mut bits, copy);
+            }
+        };
         match &mut self.prev {
             // Same shapes: copy the words into the buffers already held, the cloud plane in
             // the same pass that finds the tiles holding cloud.
             Some(p) if p.timer.len() == timer.len() => {
-                source_tiles(src.cld, td, &mut bits, Some(p.cld.words_mut()));
+                scan(Some(p.cld.words_mut()));
                 for (a, b) in p.timer.iter_mut().zip(timer) {
                     a.words_mut().copy_from_slice(b.words());
                 }
                 p.t_ext = t_ext;
             }
             _ => {
-                source_tiles(src.cld, td, &mut bits, None);
+                scan(None);
                 self.prev = Some(Planes { cld: src.cld.clone(), timer: timer.to_vec(), t_ext });
             }
         }
-        // Tiles whose window holds cloud: tiles holding cloud, dilated by the kernel reach.
-        // Wrapping past a partial last tile can reach one tile further.
-        let (r, periodic) = (self.compiled.r, self.compiled.periodic);
-        let d = self.grid.dims;
-        let reach = [d.nx, d.ny, d.nz].map(|n| (r + 1).div_ceil(TILE) + (periodic && n % TILE != 0) as usize);
-        dilate(&mut bits, &mut self.dilate_tmp, td, reach, periodic);
+        if exact {
+            exact_window(&self.faces, td, src.cld.words_per_row(), r + 1, &mut bits);
+        } else {
+            // Wrapping past a partial last tile can reach one tile further.
+            let d = self.grid.dims;
+            let reach =
+                [d.nx, d.ny, d.nz].map(|n| (r + 1).div_ceil(TILE) + (periodic && n % TILE != 0) as usize);
+            dilate(&mut bits, &mut self.dilate_tmp, td, reach, periodic);
+        }
         let tiles = self.compute_tiles(src, None, Some(&bits));
         self.window = bits;
         Ok(UpdateStats { tiles, full: true })
@@ -410,6 +428,135 @@ fn source_tiles(cld: &BitGrid, td: Dims, bits: &mut [u64], copy: Option<&mut [u6
     }
 }
 
+/// Face classes of a tile along an axis: its first `rho` cells, all, its last `rho` cells.
+const HEAD: usize = 0;
+const ALL: usize = 1;
+const TAIL: usize = 2;
+
+/// Per tile row (ty, tz) and word w of a row, 9 ORs of cloud words: over the tile's planes of
+/// z class a and rows of y class b, at `faces[((tz·ny_t + ty)·wpr + w)·9 + a·3 + b]`. A
+/// parallel pass over the words that also copies them into `copy` if given.
+fn source_faces(cld: &BitGrid, td: Dims, rho: usize, faces: &mut Vec<u64>, copy: Option<&mut [u64]>) {
+    let d = cld.dims();
+    let wpr = cld.words_per_row();
+    let slab = TILE * wpr * d.ny;
+    let words = cld.words();
+    faces.resize(td.nz * td.ny * wpr * 9, 0);
+    let classes = |c: usize| [c < rho, true, c >= TILE - rho];
+    let scan = |tz: usize, f: &mut [u64], copy: Option<&mut [u64]>| {
+        f.fill(0);
+        let w0 = tz * slab;
+        let src = &words[w0..(w0 + slab).min(words.len())];
+        if let Some(c) = copy {
+            c.copy_from_slice(src);
+        }
+        // Per plane: the ORs of each tile row's rows by y class, then into the z classes.
+        let mut pl = vec![0u64; td.ny * 3 * wpr];
+        for (kk, plane) in src.chunks_exact(wpr * d.ny).enumerate() {
+            pl.fill(0);
+            let mut any = false;
+            for (j, row) in plane.chunks_exact(wpr).enumerate() {
+                if row.iter().fold(0, |a, &w| a | w) == 0 {
+                    continue;
+                }
+                any = true;
+                let yc = classes(j % TILE);
+                for (b, _) in yc.iter().enumerate().filter(|(_, &on)| on) {
+                    let out = &mut pl[((j / TILE) * 3 + b) * wpr..][..wpr];
+                    for (o, &w) in out.iter_mut().zip(row) {
+                        *o |= w;
+                    }
+                }
+            }
+            if !any {
+                continue;
+            }
+            let zc = classes(kk);
+            for ty in 0..td.ny {
+                for b in 0..3 {
+                    for w in 0..wpr {
+                        let v = pl[(ty * 3 + b) * wpr + w];
+                        if v == 0 {
+                            continue;
+                        }
+                        let cell = &mut f[(ty * wpr + w) * 9..][..9];
+                        for (a, _) in zc.iter().enumerate().filter(|(_, &on)| on) {
+                            cell[a * 3 + b] |= v;
+                        }
+                    }
+                }
+            }
+        }
+    };
+    let chunks = faces.par_chunks_mut(td.ny * wpr * 9).enumerate();
+    match copy {
+        Some(c) => chunks.zip(c.par_chunks_mut(slab)).for_each(|((tz, f), c)| scan(tz, f, Some(c))),
+        None => chunks.for_each(|(tz, f)| scan(tz, f, None)),
+    }
+}
+
+/// Tiles whose window (the tile and `rho` ≤ 8 cells around it, zero boundary) holds cloud,
+/// exactly: per tile row, the OR of the neighbouring tile rows' facing classes (the last `rho`
+/// planes or rows of the tile row before, all of this one, the first of the one after), dilated
+/// by `rho` cells along x, then one bit per 8-cell byte.
+fn exact_window(faces: &[u64], td: Dims, wpr: usize, rho: usize, bits: &mut [u64]) {
+    let tw = td.nx.div_ceil(64);
+    bits.fill(0);
+    let (mut row, mut dil) = (vec![0u64; wpr], vec![0u64; wpr]);
+    // Facing class of the neighbour at offset o: TAIL of the one before, HEAD of the one after.
+    let class = |o: isize| [TAIL, ALL, HEAD][(o + 1) as usize];
+    for tz in 0..td.nz {
+        for ty in 0..td.ny {
+            row.fill(0);
+            for oz in -1isize..=1 {
+                let qz = tz as isize + oz;
+                if qz < 0 || qz >= td.nz as isize {
+                    continue;
+                }
+                for oy in -1isize..=1 {
+                    let qy = ty as isize + oy;
+                    if qy < 0 || qy >= td.ny as isize {
+                        continue;
+                    }
+                    let c = class(oz) * 3 + class(oy);
+                    let base = (qz as usize * td.ny + qy as usize) * wpr;
+                    for (w, r) in row.iter_mut().enumerate() {
+                        *r |= faces[(base + w) * 9 + c];
+                    }
+                }
+            }
+            if row.iter().all(|&w| w == 0) {
+                continue;
+            }
+            for w in 0..wpr {
+                let (lo, cur, hi) =
+                    (if w > 0 { row[w - 1] } else { 0 }, row[w], row.get(w + 1).copied().unwrap_or(0));
+                let mut v = cur;
+                for s in 1..=rho {
+                    v |= (cur << s) | (lo >> (64 - s)) | (cur >> s) | (hi << (64 - s));
+                }
+                dil[w] = v;
+            }
+            let out = &mut bits[(tz * td.ny + ty) * tw..][..tw];
+            for (w, &v) in dil.iter().enumerate() {
+                if v == 0 {
+                    continue;
+                }
+                let mut m = 0u64;
+                for b in 0..64 / TILE {
+                    m |= (((v >> (b * TILE)) & 0xff != 0) as u64) << b;
+                }
+                let t = w * (64 / TILE);
+                out[t / 64] |= m << (t % 64);
+            }
+            // Cells dilated past the last tile belong to no tile.
+            if td.nx % 64 != 0 {
+                out[tw - 1] &= (1u64 << (td.nx % 64)) - 1;
+            }
+        }
+    }
+}
+
 /// OR of a per-tile bit set over a box of ±`reach` tiles per axis (wrapping if `periodic`),
 /// axis by axis, in place (`tmp` is scratch).
 fn dilate(bits: &mut [u64], tmp: &mut Vec<u64>, td: Dims, reach: [usize; 3], periodic: bool) {
@@ -486,6 +633,50 @@ fn tile_spans(lo: isize, hi: isize, n: usize, periodic: bool) -> Vec<(usize, usi
 mod tests {
     use super::*;
     use nimbus_core::rng::SplitMix64;
+
+    /// The exact window bits against a direct test: tile t is set iff a cloud cell lies
+    /// within `rho` cells of it on every axis (zero boundary), for random shapes with partial
+    /// tiles, and the copy of the words is exact.
+    #[test]
+    fn exact_windows_match_direct_test() {
+        let mut r = SplitMix64::new(23);
+        for case in 0..60 {
+            let n =
+                [1 + r.next_u64() % 300, 1 + r.next_u64() % 40, 1 + r.next_u64() % 30].map(|v| v as usize);
+            let d = Dims::new(n[0], n[1], n[2], 4.0).unwrap();
+            let td = brick_dims(d, TILE);
+            let mut g = BitGrid::zeros(d);
+            for _ in 0..1 + r.next_u64() % 8 {
+                let c = [d.nx, d.ny, d.nz].map(|m| (r.next_u64() % m as u64) as usize);
+                g.set(c[0], c[1], c[2], true);
+            }
+            let rho = 1 + (r.next_u64() % 8) as usize;
+            let (mut faces, mut bits) = (Vec::new(), vec![!0u64; tile_words(td)]);
+            let mut copy = vec![0; g.words().len()];
+            source_faces(&g, td, rho, &mut faces, Some(&mut copy));
+            assert_eq!(copy, g.words());
+            exact_window(&faces, td, g.words_per_row(), rho, &mut bits);
+            let span = |t: usize, m: usize| t * TILE - rho.min(t * TILE)..((t + 1) * TILE + rho).min(m);
+            for tz in 0..td.nz {
+                for ty in 0..td.ny {
+                    for tx in 0..td.nx {
+                        let want = span(tz, d.nz)
+                            .any(|k| span(ty, d.ny).any(|j| span(tx, d.nx).any(|i| g.get(i, j, k))));
+                        assert_eq!(
+                            tile_bit(&bits, td, tx, ty, tz),
+                            want,
+                            "case {case} rho {rho} tile ({tx},{ty},{tz})"
+                        );
+                    }
+                }
+            }
+            // No bits past the last tile of a row.
+            let tw = td.nx.div_ceil(64);
+            if td.nx % 64 != 0 {
+                assert!(bits.chunks(tw).all(|row| row[tw - 1] >> (td.nx % 64) == 0), "case {case}");
+            }
+        }
+    }
 
     /// The tile bit sets against a direct count: tile t is set iff a cloud cell lies in a tile
     /// within ±reach of t (wrapping if periodic).

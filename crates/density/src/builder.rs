@@ -129,16 +129,21 @@ impl DensityBuilder {
                 self.prev = Some(Planes { cld: src.cld.clone(), timer: timer.to_vec(), t_ext });
             }
         }
-        if exact {
-            exact_window(&self.faces, td, src.cld.words_per_row(), r + 1, &mut bits);
+        let tiles = if exact {
+            // Each slab task derives its own window bits from the faces (no serial pass).
+            let faces = std::mem::take(&mut self.faces);
+            let window = Window::Faces { faces: &faces, wpr: src.cld.words_per_row(), rho: r + 1 };
+            let tiles = self.compute_tiles(src, None, window);
+            self.faces = faces;
+            tiles
         } else {
             // Wrapping past a partial last tile can reach one tile further.
             let d = self.grid.dims;
             let reach =
                 [d.nx, d.ny, d.nz].map(|n| (r + 1).div_ceil(TILE) + (periodic && n % TILE != 0) as usize);
             dilate(&mut bits, &mut self.dilate_tmp, td, reach, periodic);
-        }
-        let tiles = self.compute_tiles(src, None, Some(&bits));
+            self.compute_tiles(src, None, Window::Bits(&bits))
+        };
         self.window = bits;
         Ok(UpdateStats { tiles, full: true })
     }
@@ -159,7 +164,7 @@ impl DensityBuilder {
             return Ok(UpdateStats::default());
         }
         let dirty = self.dirty_tiles(&changes);
-        let tiles = self.compute_tiles(src, Some(&dirty), None);
+        let tiles = self.compute_tiles(src, Some(&dirty), Window::All);
         Ok(UpdateStats { tiles, full: false })
     }
 
@@ -192,9 +197,9 @@ impl DensityBuilder {
     }
 
     /// Recompute the density and brick majorants of the dirty tiles (all if `dirty` is None);
-    /// returns how many were dirty. `window`, if given, says which tiles' source windows may
-    /// hold cloud. Both are tile bit sets.
-    fn compute_tiles(&mut self, src: &Source, dirty: Option<&[u64]>, window: Option<&[u64]>) -> usize {
+    /// returns how many were dirty. `window` says which tiles' source windows may hold cloud.
+    /// `dirty` is a tile bit set.
+    fn compute_tiles(&mut self, src: &Source, dirty: Option<&[u64]>, window: Window) -> usize {
         let d = self.grid.dims;
         let (td, bd, brick) = (self.tdims, self.occ.bdims, self.occ.brick);
         let per_tile = TILE / brick;
@@ -219,7 +224,18 @@ struct Tiles<'a> {
     compiled: &'a Compiled,
     src: &'a Source<'a>,
     dirty: Option<&'a [u64]>,
-    window: Option<&'a [u64]>,
+    window: Window<'a>,
+}
+
+/// Which tiles' source windows may hold cloud.
+#[derive(Clone, Copy)]
+enum Window<'a> {
+    /// Any (incremental updates test each dirty tile's window as they gather it).
+    All,
+    /// A tile bit set.
+    Bits(&'a [u64]),
+    /// Exactly, from the face words of [`source_faces`] (`wpr` words per row, reach `rho`).
+    Faces { faces: &'a [u64], wpr: usize, rho: usize },
 }
 
 impl Tiles<'_> {
@@ -232,12 +248,22 @@ impl Tiles<'_> {
         let tw = td.nx.div_ceil(64);
         let mut scratch = None;
         let mut count = 0;
+        let mut own = Vec::new();
+        let window = match window {
+            Window::All => None,
+            Window::Bits(b) => Some(&b[tz * td.ny * tw..(tz + 1) * td.ny * tw]),
+            Window::Faces { faces, wpr, rho } => {
+                own.resize(td.ny * tw, 0);
+                exact_window_layer(faces, td, wpr, rho, tz, &mut own);
+                Some(&own[..])
+            }
+        };
         for ty in 0..td.ny {
             for wi in 0..tw {
                 let (at, lo) = ((tz * td.ny + ty) * tw + wi, ty * tw + wi);
                 let valid = if (wi + 1) * 64 <= td.nx { !0 } else { (1u64 << (td.nx % 64)) - 1 };
                 let dirty = dirty.map_or(!0, |b| b[at]) & valid;
-                let window = window.map_or(!0, |b| b[at]);
+                let window = window.map_or(!0, |b| b[lo]);
                 count += dirty.count_ones() as usize;
                 let mut visit = dirty & (window | nz[lo]);
                 while visit != 0 {
@@ -499,60 +525,67 @@ fn source_faces(cld: &BitGrid, td: Dims, rho: usize, faces: &mut Vec<u64>, copy:
 /// exactly: per tile row, the OR of the neighbouring tile rows' facing classes (the last `rho`
 /// planes or rows of the tile row before, all of this one, the first of the one after), dilated
 /// by `rho` cells along x, then one bit per 8-cell byte.
+#[cfg(test)]
 fn exact_window(faces: &[u64], td: Dims, wpr: usize, rho: usize, bits: &mut [u64]) {
     let tw = td.nx.div_ceil(64);
-    bits.fill(0);
+    for (tz, layer) in bits.chunks_exact_mut(tw * td.ny).enumerate() {
+        exact_window_layer(faces, td, wpr, rho, tz, layer);
+    }
+}
+
+/// [`exact_window`] for the tiles of layer `tz` (`out`: its `td.ny` rows of tile bits).
+fn exact_window_layer(faces: &[u64], td: Dims, wpr: usize, rho: usize, tz: usize, out: &mut [u64]) {
+    let tw = td.nx.div_ceil(64);
+    out.fill(0);
     let (mut row, mut dil) = (vec![0u64; wpr], vec![0u64; wpr]);
     // Facing class of the neighbour at offset o: TAIL of the one before, HEAD of the one after.
     let class = |o: isize| [TAIL, ALL, HEAD][(o + 1) as usize];
-    for tz in 0..td.nz {
-        for ty in 0..td.ny {
-            row.fill(0);
-            for oz in -1isize..=1 {
-                let qz = tz as isize + oz;
-                if qz < 0 || qz >= td.nz as isize {
-                    continue;
-                }
-                for oy in -1isize..=1 {
-                    let qy = ty as isize + oy;
-                    if qy < 0 || qy >= td.ny as isize {
-                        continue;
-                    }
-                    let c = class(oz) * 3 + class(oy);
-                    let base = (qz as usize * td.ny + qy as usize) * wpr;
-                    for (w, r) in row.iter_mut().enumerate() {
-                        *r |= faces[(base + w) * 9 + c];
-                    }
-                }
-            }
-            if row.iter().all(|&w| w == 0) {
+    for ty in 0..td.ny {
+        row.fill(0);
+        for oz in -1isize..=1 {
+            let qz = tz as isize + oz;
+            if qz < 0 || qz >= td.nz as isize {
                 continue;
             }
-            for w in 0..wpr {
-                let (lo, cur, hi) =
-                    (if w > 0 { row[w - 1] } else { 0 }, row[w], row.get(w + 1).copied().unwrap_or(0));
-                let mut v = cur;
-                for s in 1..=rho {
-                    v |= (cur << s) | (lo >> (64 - s)) | (cur >> s) | (hi << (64 - s));
-                }
-                dil[w] = v;
-            }
-            let out = &mut bits[(tz * td.ny + ty) * tw..][..tw];
-            for (w, &v) in dil.iter().enumerate() {
-                if v == 0 {
+            for oy in -1isize..=1 {
+                let qy = ty as isize + oy;
+                if qy < 0 || qy >= td.ny as isize {
                     continue;
                 }
-                let mut m = 0u64;
-                for b in 0..64 / TILE {
-                    m |= (((v >> (b * TILE)) & 0xff != 0) as u64) << b;
+                let c = class(oz) * 3 + class(oy);
+                let base = (qz as usize * td.ny + qy as usize) * wpr;
+                for (w, r) in row.iter_mut().enumerate() {
+                    *r |= faces[(base + w) * 9 + c];
                 }
-                let t = w * (64 / TILE);
-                out[t / 64] |= m << (t % 64);
             }
-            // Cells dilated past the last tile belong to no tile.
-            if td.nx % 64 != 0 {
-                out[tw - 1] &= (1u64 << (td.nx % 64)) - 1;
+        }
+        if row.iter().all(|&w| w == 0) {
+            continue;
+        }
+        for w in 0..wpr {
+            let (lo, cur, hi) =
+                (if w > 0 { row[w - 1] } else { 0 }, row[w], row.get(w + 1).copied().unwrap_or(0));
+            let mut v = cur;
+            for s in 1..=rho {
+                v |= (cur << s) | (lo >> (64 - s)) | (cur >> s) | (hi << (64 - s));
             }
+            dil[w] = v;
+        }
+        let out = &mut out[ty * tw..][..tw];
+        for (w, &v) in dil.iter().enumerate() {
+            if v == 0 {
+                continue;
+            }
+            let mut m = 0u64;
+            for b in 0..64 / TILE {
+                m |= (((v >> (b * TILE)) & 0xff != 0) as u64) << b;
+            }
+            let t = w * (64 / TILE);
+            out[t / 64] |= m << (t % 64);
+        }
+        // Cells dilated past the last tile belong to no tile.
+        if td.nx % 64 != 0 {
+            out[tw - 1] &= (1u64 << (td.nx % 64)) - 1;
         }
     }
 }

@@ -468,7 +468,6 @@ fn source_faces(cld: &BitGrid, td: Dims, rho: usize, faces: &mut Vec<u64>, copy:
     let slab = TILE * wpr * d.ny;
     let words = cld.words();
     faces.resize(td.nz * td.ny * wpr * 9, 0);
-    let classes = |c: usize| [c < rho, true, c >= TILE - rho];
     let scan = |tz: usize, f: &mut [u64], copy: Option<&mut [u64]>| {
         f.fill(0);
         let w0 = tz * slab;
@@ -486,28 +485,35 @@ fn source_faces(cld: &BitGrid, td: Dims, rho: usize, faces: &mut Vec<u64>, copy:
                     continue;
                 }
                 any = true;
-                let yc = classes(j % TILE);
-                for (b, _) in yc.iter().enumerate().filter(|(_, &on)| on) {
-                    let out = &mut pl[((j / TILE) * 3 + b) * wpr..][..wpr];
-                    for (o, &w) in out.iter_mut().zip(row) {
+                let (ty, jj) = (j / TILE, j % TILE);
+                let mut or_into = |b: usize| {
+                    for (o, &w) in pl[(ty * 3 + b) * wpr..][..wpr].iter_mut().zip(row) {
                         *o |= w;
                     }
+                };
+                or_into(ALL);
+                if jj < rho {
+                    or_into(HEAD);
+                }
+                if jj >= TILE - rho {
+                    or_into(TAIL);
                 }
             }
             if !any {
                 continue;
             }
-            let zc = classes(kk);
+            let (head, tail) = (kk < rho, kk >= TILE - rho);
             for ty in 0..td.ny {
                 for b in 0..3 {
                     for w in 0..wpr {
                         let v = pl[(ty * 3 + b) * wpr + w];
-                        if v == 0 {
-                            continue;
-                        }
                         let cell = &mut f[(ty * wpr + w) * 9..][..9];
-                        for (a, _) in zc.iter().enumerate().filter(|(_, &on)| on) {
-                            cell[a * 3 + b] |= v;
+                        cell[ALL * 3 + b] |= v;
+                        if head {
+                            cell[HEAD * 3 + b] |= v;
+                        }
+                        if tail {
+                            cell[TAIL * 3 + b] |= v;
                         }
                     }
                 }

@@ -342,10 +342,15 @@ impl FieldWord {
     }
 }
 
-/// Random word `i` for word `n` of a field: a pure function of its key and counters.
+/// Random word `i` for word `n` of a field: a pure function of its key and counters. wyrand's
+/// output function (one 64 × 64 → 128-bit multiply, high ^ low) on the Weyl sequence
+/// `base + (i + 1) · 0xa0761d6478bd642f` from the word's base ([`word_base`]); it replaced
+/// SplitMix64's two-multiply finaliser (session 3), which made the draws the forcing's cost.
 #[inline(always)]
 pub fn draw(base: u64, i: u32) -> u64 {
-    mix64(base.wrapping_add((i as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15)))
+    let s = base.wrapping_add((i as u64 + 1).wrapping_mul(0xa076_1d64_78bd_642f));
+    let t = (s as u128) * ((s ^ 0xe703_7ed1_a0b4_28db) as u128);
+    (t >> 64) as u64 ^ t as u64
 }
 
 /// Per-word stream base for the field key.
@@ -361,9 +366,9 @@ pub fn field_key(seed: u64, step: u64, f: u64) -> u64 {
 
 /// Bernoulli mask for the lanes in `eligible`: bit c is 1 with probability lane c's p.
 /// MSB-first comparison of u (one bit per draw) with p; stops when every lane is decided.
-/// Draws go four at a time: the four hashes are independent, so they overlap in the pipeline,
-/// and `und` is tested once per four (a decided word ignores further draws, so the result is
-/// that of testing after every draw).
+/// Draws go in groups (all leading zeros of p, then p's bits four at a time): the hashes of a
+/// group are independent, so they overlap in the pipeline, and `und` is tested once per group
+/// (a decided word ignores further draws, so the result is that of testing after every draw).
 #[inline]
 pub fn bernoulli(fw: &FieldWord, eligible: u64, key: u64, n: u64) -> u64 {
     let mut und = eligible & fw.nonzero & !fw.one;
@@ -373,33 +378,25 @@ pub fn bernoulli(fw: &FieldWord, eligible: u64, key: u64, n: u64) -> u64 {
     }
     let base = word_base(key, n);
     let e = fw.e as u32;
-    let total = e + 8;
-    let mut i = 0u32;
-    // Leading zero bits of p: a lane with u-bit 1 is decided (u > p); 0 keeps it open.
-    while i + 4 <= e {
-        und &= !(draw(base, i) | draw(base, i + 1) | draw(base, i + 2) | draw(base, i + 3));
-        i += 4;
-        if und == 0 {
-            return res;
-        }
+    // Leading zero bits of p: a lane with u-bit 1 is decided (u > p); 0 keeps it open. All e
+    // draws before one test: they are independent (they overlap in the pipeline) and a test
+    // per few draws is a data-dependent branch the predictor misses.
+    let mut z = 0;
+    for i in 0..e {
+        z |= draw(base, i);
     }
-    // The rest of the zeros, then p's 8 bits (most significant first).
-    while i < total {
-        let r: [u64; 4] = std::array::from_fn(|j| draw(base, i + j as u32));
+    und &= !z;
+    if und == 0 {
+        return res;
+    }
+    // p's 8 bits, most significant first, four draws per test.
+    for g in 0..2u32 {
+        let r: [u64; 4] = std::array::from_fn(|j| draw(base, e + 4 * g + j as u32));
         for (j, &r) in r.iter().enumerate() {
-            let b = i + j as u32;
-            if b >= total {
-                break;
-            }
-            if b < e {
-                und &= !r;
-            } else {
-                let pb = fw.planes[(7 - (b - e)) as usize];
-                res |= und & pb & !r;
-                und &= !(pb ^ r);
-            }
+            let pb = fw.planes[7 - 4 * g as usize - j];
+            res |= und & pb & !r;
+            und &= !(pb ^ r);
         }
-        i += 4;
         if und == 0 {
             break;
         }

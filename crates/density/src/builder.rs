@@ -37,13 +37,14 @@ pub struct DensityBuilder {
     compiled: Compiled,
     grid: DensityGrid,
     occ: Occupancy,
-    /// Tiles (x fastest) that may hold non-zero density in `grid`.
-    tile_nz: Vec<bool>,
+    /// Tiles that may hold non-zero density in `grid`, a tile bit set (see [`tile_bit`]).
+    tile_nz: Vec<u64>,
     tdims: Dims,
     prev: Option<Planes>,
     /// Reused buffers of a rebuild: one bit per tile whose window may hold cloud, and scratch.
     window: Vec<u64>,
     dilate_tmp: Vec<u64>,
+    faces: Vec<u64>,
 }
 
 impl DensityBuilder {
@@ -59,11 +60,12 @@ impl DensityBuilder {
             kernel,
             grid,
             occ: Occupancy { brick, bdims, max: vec![0.0; bdims.cells()] },
-            tile_nz: vec![false; tdims.cells()],
+            tile_nz: vec![0; tile_words(tdims)],
             tdims,
             prev: None,
             window: Vec::new(),
             dilate_tmp: Vec::new(),
+            faces: Vec::new(),
         })
     }
 
@@ -94,34 +96,54 @@ impl DensityBuilder {
     /// Recompute every tile and every majorant from `src`.
     pub fn rebuild(&mut self, src: &Source) -> Result<UpdateStats> {
         self.check(src)?;
-        let dirty = vec![true; self.tdims.cells()];
         let timer: &[BitGrid] = src.fade.map_or(&[], |f| f.timer);
         let t_ext = src.fade.map(|f| f.t_ext);
         let td = self.tdims;
         let mut bits = std::mem::take(&mut self.window);
-        bits.resize(td.nx.div_ceil(64) * td.ny * td.nz, 0);
+        bits.resize(tile_words(td), 0);
+        let (r, periodic) = (self.compiled.r, self.compiled.periodic);
+        // A tile's window reaches r + 1 cells past it. Without wrapping and within one tile,
+        // the windows holding cloud come exactly from per-tile face words; otherwise from the
+        // tiles holding cloud, dilated by whole tiles.
+        let exact = !periodic && r < TILE;
+        let faces = &mut self.faces;
+        let mut scan = |copy: Option<&mut [u64]>| {
+            if exact {
+                source_faces(src.cld, td, r + 1, faces, copy);
+            } else {
+                source_tiles(src.cld, td, &mut bits, copy);
+            }
+        };
         match &mut self.prev {
             // Same shapes: copy the words into the buffers already held, the cloud plane in
             // the same pass that finds the tiles holding cloud.
             Some(p) if p.timer.len() == timer.len() => {
-                source_tiles(src.cld, td, &mut bits, Some(p.cld.words_mut()));
+                scan(Some(p.cld.words_mut()));
                 for (a, b) in p.timer.iter_mut().zip(timer) {
                     a.words_mut().copy_from_slice(b.words());
                 }
                 p.t_ext = t_ext;
             }
             _ => {
-                source_tiles(src.cld, td, &mut bits, None);
+                scan(None);
                 self.prev = Some(Planes { cld: src.cld.clone(), timer: timer.to_vec(), t_ext });
             }
         }
-        // Tiles whose window holds cloud: tiles holding cloud, dilated by the kernel reach.
-        // Wrapping past a partial last tile can reach one tile further.
-        let (r, periodic) = (self.compiled.r, self.compiled.periodic);
-        let d = self.grid.dims;
-        let reach = [d.nx, d.ny, d.nz].map(|n| (r + 1).div_ceil(TILE) + (periodic && n % TILE != 0) as usize);
-        dilate(&mut bits, &mut self.dilate_tmp, td, reach, periodic);
-        let tiles = self.compute_tiles(src, &dirty, Some(&bits));
+        let tiles = if exact {
+            // Each slab task derives its own window bits from the faces (no serial pass).
+            let faces = std::mem::take(&mut self.faces);
+            let window = Window::Faces { faces: &faces, wpr: src.cld.words_per_row(), rho: r + 1 };
+            let tiles = self.compute_tiles(src, None, window);
+            self.faces = faces;
+            tiles
+        } else {
+            // Wrapping past a partial last tile can reach one tile further.
+            let d = self.grid.dims;
+            let reach =
+                [d.nx, d.ny, d.nz].map(|n| (r + 1).div_ceil(TILE) + (periodic && n % TILE != 0) as usize);
+            dilate(&mut bits, &mut self.dilate_tmp, td, reach, periodic);
+            self.compute_tiles(src, None, Window::Bits(&bits))
+        };
         self.window = bits;
         Ok(UpdateStats { tiles, full: true })
     }
@@ -142,16 +164,17 @@ impl DensityBuilder {
             return Ok(UpdateStats::default());
         }
         let dirty = self.dirty_tiles(&changes);
-        let tiles = self.compute_tiles(src, &dirty, None);
+        let tiles = self.compute_tiles(src, Some(&dirty), Window::All);
         Ok(UpdateStats { tiles, full: false })
     }
 
-    /// Tiles within the kernel radius + 1 of a changed cell.
-    fn dirty_tiles(&self, changes: &[Change]) -> Vec<bool> {
+    /// Tiles within the kernel radius + 1 of a changed cell, as a tile bit set.
+    fn dirty_tiles(&self, changes: &[Change]) -> Vec<u64> {
         let (d, td) = (self.grid.dims, self.tdims);
         let r = self.compiled.r as isize + 1;
         let periodic = self.compiled.periodic;
-        let mut dirty = vec![false; td.cells()];
+        let tw = td.nx.div_ceil(64);
+        let mut dirty = vec![0u64; tile_words(td)];
         for c in changes {
             let xs = tile_spans(c.x0 as isize - r, c.x1 as isize + r, d.nx, periodic);
             let ys = tile_spans(c.j as isize - r, c.j as isize + r, d.ny, periodic);
@@ -162,7 +185,7 @@ impl DensityBuilder {
                         for ty in y0..=y1 {
                             for &(x0, x1) in &xs {
                                 for tx in x0..=x1 {
-                                    dirty[td.index(tx, ty, tz)] = true;
+                                    dirty[(tz * td.ny + ty) * tw + tx / 64] |= 1 << (tx % 64);
                                 }
                             }
                         }
@@ -173,9 +196,10 @@ impl DensityBuilder {
         dirty
     }
 
-    /// Recompute the density and brick majorants of the dirty tiles; returns how many were
-    /// dirty. `window`, if given, says which tiles' source windows may hold cloud.
-    fn compute_tiles(&mut self, src: &Source, dirty: &[bool], window: Option<&[u64]>) -> usize {
+    /// Recompute the density and brick majorants of the dirty tiles (all if `dirty` is None);
+    /// returns how many were dirty. `window` says which tiles' source windows may hold cloud.
+    /// `dirty` is a tile bit set.
+    fn compute_tiles(&mut self, src: &Source, dirty: Option<&[u64]>, window: Window) -> usize {
         let d = self.grid.dims;
         let (td, bd, brick) = (self.tdims, self.occ.bdims, self.occ.brick);
         let per_tile = TILE / brick;
@@ -184,7 +208,7 @@ impl DensityBuilder {
             .data
             .par_chunks_mut(TILE * d.nx * d.ny)
             .zip(self.occ.max.par_chunks_mut(per_tile * bd.nx * bd.ny))
-            .zip(self.tile_nz.par_chunks_mut(td.nx * td.ny))
+            .zip(self.tile_nz.par_chunks_mut(td.nx.div_ceil(64) * td.ny))
             .enumerate()
             .map(|(tz, ((data, maj), nz))| job.slab(tz, data, maj, nz))
             .sum()
@@ -199,74 +223,103 @@ struct Tiles<'a> {
     brick: usize,
     compiled: &'a Compiled,
     src: &'a Source<'a>,
-    dirty: &'a [bool],
-    window: Option<&'a [u64]>,
+    dirty: Option<&'a [u64]>,
+    window: Window<'a>,
+}
+
+/// Which tiles' source windows may hold cloud.
+#[derive(Clone, Copy)]
+enum Window<'a> {
+    /// Any (incremental updates test each dirty tile's window as they gather it).
+    All,
+    /// A tile bit set.
+    Bits(&'a [u64]),
+    /// Exactly, from the face words of [`source_faces`] (`wpr` words per row, reach `rho`).
+    Faces { faces: &'a [u64], wpr: usize, rho: usize },
 }
 
 impl Tiles<'_> {
-    /// Recompute the dirty tiles of slab `tz` (its density rows, brick majorants and tile flags).
-    fn slab(&self, tz: usize, data: &mut [f32], maj: &mut [f32], nz: &mut [bool]) -> usize {
+    /// Recompute the dirty tiles of slab `tz` (its density rows, brick majorants and tile bits
+    /// `nz`). Visits, word by word of the tile bit sets, only dirty tiles whose window may hold
+    /// cloud or which must be cleared; returns how many tiles were dirty.
+    fn slab(&self, tz: usize, data: &mut [f32], maj: &mut [f32], nz: &mut [u64]) -> usize {
         let Tiles { d, td, bd, brick, compiled, src, dirty, window } = *self;
         let per_tile = TILE / brick;
+        let tw = td.nx.div_ceil(64);
         let mut scratch = None;
         let mut count = 0;
+        let mut own = Vec::new();
+        let window = match window {
+            Window::All => None,
+            Window::Bits(b) => Some(&b[tz * td.ny * tw..(tz + 1) * td.ny * tw]),
+            Window::Faces { faces, wpr, rho } => {
+                own.resize(td.ny * tw, 0);
+                exact_window_layer(faces, td, wpr, rho, tz, &mut own);
+                Some(&own[..])
+            }
+        };
         for ty in 0..td.ny {
-            for tx in 0..td.nx {
-                let t = ty * td.nx + tx;
-                if !dirty[td.index(tx, ty, tz)] {
-                    continue;
-                }
-                count += 1;
-                let (x0, y0, z0) = (tx * TILE, ty * TILE, tz * TILE);
-                let (xn, yn, zn) = ((d.nx - x0).min(TILE), (d.ny - y0).min(TILE), (d.nz - z0).min(TILE));
-                let s = scratch.get_or_insert_with(|| compiled.scratch());
-                let any =
-                    window.is_none_or(|w| tile_bit(w, td, tx, ty, tz)) && compiled.tile(src, x0, y0, z0, s);
-                let bricks = (xn.div_ceil(brick), yn.div_ceil(brick), zn.div_ceil(brick));
-                if !any {
-                    if nz[t] {
-                        for z in 0..zn {
-                            for y in 0..yn {
-                                let at = (z * d.ny + y0 + y) * d.nx + x0;
-                                data[at..at + xn].fill(0.0);
+            for wi in 0..tw {
+                let (at, lo) = ((tz * td.ny + ty) * tw + wi, ty * tw + wi);
+                let valid = if (wi + 1) * 64 <= td.nx { !0 } else { (1u64 << (td.nx % 64)) - 1 };
+                let dirty = dirty.map_or(!0, |b| b[at]) & valid;
+                let window = window.map_or(!0, |b| b[lo]);
+                count += dirty.count_ones() as usize;
+                let mut visit = dirty & (window | nz[lo]);
+                while visit != 0 {
+                    let bit = visit.trailing_zeros() as usize;
+                    visit &= visit - 1;
+                    let tx = wi * 64 + bit;
+                    let (x0, y0, z0) = (tx * TILE, ty * TILE, tz * TILE);
+                    let (xn, yn, zn) = ((d.nx - x0).min(TILE), (d.ny - y0).min(TILE), (d.nz - z0).min(TILE));
+                    let s = scratch.get_or_insert_with(|| compiled.scratch());
+                    let any = (window >> bit) & 1 == 1 && compiled.tile(src, x0, y0, z0, s);
+                    let bricks = (xn.div_ceil(brick), yn.div_ceil(brick), zn.div_ceil(brick));
+                    if !any {
+                        if (nz[lo] >> bit) & 1 == 1 {
+                            for z in 0..zn {
+                                for y in 0..yn {
+                                    let at = (z * d.ny + y0 + y) * d.nx + x0;
+                                    data[at..at + xn].fill(0.0);
+                                }
+                            }
+                            for bz in 0..bricks.2 {
+                                for by in 0..bricks.1 {
+                                    let at = (bz * bd.ny + ty * per_tile + by) * bd.nx + tx * per_tile;
+                                    maj[at..at + bricks.0].fill(0.0);
+                                }
+                            }
+                            nz[lo] &= !(1 << bit);
+                        }
+                        continue;
+                    }
+                    // Interior cells are extended-tile entries 1..=8 per axis.
+                    for z in 0..zn {
+                        for y in 0..yn {
+                            let at = (z * d.ny + y0 + y) * d.nx + x0;
+                            compiled.row_into(s, z + 1, y + 1, 1, &mut data[at..at + xn]);
+                        }
+                    }
+                    // Majorant of each brick: its cells dilated by one, clipped to the grid,
+                    // in extended coordinates (cell c ↔ entry c − c0 + 1).
+                    let ext = |r: std::ops::Range<usize>, c0: usize| r.start + 1 - c0..r.end + 1 - c0;
+                    for bz in 0..bricks.2 {
+                        for by in 0..bricks.1 {
+                            let (gy, gz) = (ty * per_tile + by, tz * per_tile + bz);
+                            let col = compiled.column_max(
+                                s,
+                                ext(dilated(gz, brick, d.nz), z0),
+                                ext(dilated(gy, brick, d.ny), y0),
+                            );
+                            for bx in 0..bricks.0 {
+                                let gx = tx * per_tile + bx;
+                                let m = col.max(ext(dilated(gx, brick, d.nx), x0));
+                                maj[(bz * bd.ny + gy) * bd.nx + gx] = inflate(m);
                             }
                         }
-                        for bz in 0..bricks.2 {
-                            for by in 0..bricks.1 {
-                                let at = (bz * bd.ny + ty * per_tile + by) * bd.nx + tx * per_tile;
-                                maj[at..at + bricks.0].fill(0.0);
-                            }
-                        }
-                        nz[t] = false;
                     }
-                    continue;
+                    nz[lo] |= 1 << bit;
                 }
-                // Interior cells are extended-tile entries 1..=8 per axis.
-                for z in 0..zn {
-                    for y in 0..yn {
-                        let at = (z * d.ny + y0 + y) * d.nx + x0;
-                        compiled.row_into(s, z + 1, y + 1, 1, &mut data[at..at + xn]);
-                    }
-                }
-                // Majorant of each brick: its cells dilated by one, clipped to the grid,
-                // in extended coordinates (cell c ↔ entry c − c0 + 1).
-                let ext = |r: std::ops::Range<usize>, c0: usize| r.start + 1 - c0..r.end + 1 - c0;
-                for bz in 0..bricks.2 {
-                    for by in 0..bricks.1 {
-                        let (gy, gz) = (ty * per_tile + by, tz * per_tile + bz);
-                        let col = compiled.column_max(
-                            s,
-                            ext(dilated(gz, brick, d.nz), z0),
-                            ext(dilated(gy, brick, d.ny), y0),
-                        );
-                        for bx in 0..bricks.0 {
-                            let gx = tx * per_tile + bx;
-                            let m = col.max(ext(dilated(gx, brick, d.nx), x0));
-                            maj[(bz * bd.ny + gy) * bd.nx + gx] = inflate(m);
-                        }
-                    }
-                }
-                nz[t] = true;
             }
         }
         count
@@ -338,8 +391,15 @@ fn diff_and_copy(prev: &mut Planes, src: &Source) -> Vec<Change> {
     changes
 }
 
-/// Bit of tile (tx, ty, tz) in a per-tile bit set of `td.nx.div_ceil(64)` words per tile row.
+/// Words of a tile bit set: one bit per tile, `td.nx.div_ceil(64)` words per row of tiles
+/// (rows y fastest, then z).
+fn tile_words(td: Dims) -> usize {
+    td.nx.div_ceil(64) * td.ny * td.nz
+}
+
+/// Bit of tile (tx, ty, tz) in a tile bit set.
 #[inline]
+#[cfg(test)]
 fn tile_bit(bits: &[u64], td: Dims, tx: usize, ty: usize, tz: usize) -> bool {
     let tw = td.nx.div_ceil(64);
     (bits[(tz * td.ny + ty) * tw + tx / 64] >> (tx % 64)) & 1 == 1
@@ -360,24 +420,179 @@ fn source_tiles(cld: &BitGrid, td: Dims, bits: &mut [u64], copy: Option<&mut [u6
         if let Some(c) = copy {
             c.copy_from_slice(src);
         }
-        for (n, &word) in src.iter().enumerate() {
-            if word == 0 {
-                continue;
+        // OR of the words of each tile row (8 rows × 8 planes), then one bit per tile from it.
+        let mut acc = vec![0u64; td.ny * wpr];
+        for plane in src.chunks_exact(wpr * d.ny) {
+            for (group, a) in plane.chunks(TILE * wpr).zip(acc.chunks_exact_mut(wpr)) {
+                for row in group.chunks_exact(wpr) {
+                    for (a, &w) in a.iter_mut().zip(row) {
+                        *a |= w;
+                    }
+                }
             }
-            let (w, j) = (n % wpr, (n / wpr) % d.ny);
-            // Tiles w·8 .. w·8 + 8 of this row, one per byte of the word.
-            let mut m = 0u64;
-            for b in 0..64 / TILE {
-                m |= (((word >> (b * TILE)) & 0xff != 0) as u64) << b;
+        }
+        for (ty, a) in acc.chunks_exact(wpr).enumerate() {
+            let out = &mut layer[ty * tw..][..tw];
+            for (w, &word) in a.iter().enumerate() {
+                if word == 0 {
+                    continue;
+                }
+                // Tiles w·8 .. w·8 + 8 of this row, one per byte of the word.
+                let mut m = 0u64;
+                for b in 0..64 / TILE {
+                    m |= (((word >> (b * TILE)) & 0xff != 0) as u64) << b;
+                }
+                let t = w * (64 / TILE);
+                out[t / 64] |= m << (t % 64);
             }
-            let t = w * (64 / TILE);
-            layer[(j / TILE) * tw + t / 64] |= m << (t % 64);
         }
     };
     let layers = bits.par_chunks_mut(tw * td.ny).enumerate();
     match copy {
         Some(c) => layers.zip(c.par_chunks_mut(slab)).for_each(|((tz, l), c)| scan(tz, l, Some(c))),
         None => layers.for_each(|(tz, l)| scan(tz, l, None)),
+    }
+}
+
+/// Face classes of a tile along an axis: its first `rho` cells, all, its last `rho` cells.
+const HEAD: usize = 0;
+const ALL: usize = 1;
+const TAIL: usize = 2;
+
+/// Per tile row (ty, tz) and word w of a row, 9 ORs of cloud words: over the tile's planes of
+/// z class a and rows of y class b, at `faces[((tz·ny_t + ty)·wpr + w)·9 + a·3 + b]`. A
+/// parallel pass over the words that also copies them into `copy` if given.
+fn source_faces(cld: &BitGrid, td: Dims, rho: usize, faces: &mut Vec<u64>, copy: Option<&mut [u64]>) {
+    let d = cld.dims();
+    let wpr = cld.words_per_row();
+    let slab = TILE * wpr * d.ny;
+    let words = cld.words();
+    faces.resize(td.nz * td.ny * wpr * 9, 0);
+    let scan = |tz: usize, f: &mut [u64], copy: Option<&mut [u64]>| {
+        f.fill(0);
+        let w0 = tz * slab;
+        let src = &words[w0..(w0 + slab).min(words.len())];
+        if let Some(c) = copy {
+            c.copy_from_slice(src);
+        }
+        // Per plane: the ORs of each tile row's rows by y class, then into the z classes.
+        let mut pl = vec![0u64; td.ny * 3 * wpr];
+        for (kk, plane) in src.chunks_exact(wpr * d.ny).enumerate() {
+            pl.fill(0);
+            let mut any = false;
+            for (j, row) in plane.chunks_exact(wpr).enumerate() {
+                if row.iter().fold(0, |a, &w| a | w) == 0 {
+                    continue;
+                }
+                any = true;
+                let (ty, jj) = (j / TILE, j % TILE);
+                let mut or_into = |b: usize| {
+                    for (o, &w) in pl[(ty * 3 + b) * wpr..][..wpr].iter_mut().zip(row) {
+                        *o |= w;
+                    }
+                };
+                or_into(ALL);
+                if jj < rho {
+                    or_into(HEAD);
+                }
+                if jj >= TILE - rho {
+                    or_into(TAIL);
+                }
+            }
+            if !any {
+                continue;
+            }
+            let (head, tail) = (kk < rho, kk >= TILE - rho);
+            for ty in 0..td.ny {
+                for b in 0..3 {
+                    for w in 0..wpr {
+                        let v = pl[(ty * 3 + b) * wpr + w];
+                        let cell = &mut f[(ty * wpr + w) * 9..][..9];
+                        cell[ALL * 3 + b] |= v;
+                        if head {
+                            cell[HEAD * 3 + b] |= v;
+                        }
+                        if tail {
+                            cell[TAIL * 3 + b] |= v;
+                        }
+                    }
+                }
+            }
+        }
+    };
+    let chunks = faces.par_chunks_mut(td.ny * wpr * 9).enumerate();
+    match copy {
+        Some(c) => chunks.zip(c.par_chunks_mut(slab)).for_each(|((tz, f), c)| scan(tz, f, Some(c))),
+        None => chunks.for_each(|(tz, f)| scan(tz, f, None)),
+    }
+}
+
+/// Tiles whose window (the tile and `rho` ≤ 8 cells around it, zero boundary) holds cloud,
+/// exactly: per tile row, the OR of the neighbouring tile rows' facing classes (the last `rho`
+/// planes or rows of the tile row before, all of this one, the first of the one after), dilated
+/// by `rho` cells along x, then one bit per 8-cell byte.
+#[cfg(test)]
+fn exact_window(faces: &[u64], td: Dims, wpr: usize, rho: usize, bits: &mut [u64]) {
+    let tw = td.nx.div_ceil(64);
+    for (tz, layer) in bits.chunks_exact_mut(tw * td.ny).enumerate() {
+        exact_window_layer(faces, td, wpr, rho, tz, layer);
+    }
+}
+
+/// [`exact_window`] for the tiles of layer `tz` (`out`: its `td.ny` rows of tile bits).
+fn exact_window_layer(faces: &[u64], td: Dims, wpr: usize, rho: usize, tz: usize, out: &mut [u64]) {
+    let tw = td.nx.div_ceil(64);
+    out.fill(0);
+    let (mut row, mut dil) = (vec![0u64; wpr], vec![0u64; wpr]);
+    // Facing class of the neighbour at offset o: TAIL of the one before, HEAD of the one after.
+    let class = |o: isize| [TAIL, ALL, HEAD][(o + 1) as usize];
+    for ty in 0..td.ny {
+        row.fill(0);
+        for oz in -1isize..=1 {
+            let qz = tz as isize + oz;
+            if qz < 0 || qz >= td.nz as isize {
+                continue;
+            }
+            for oy in -1isize..=1 {
+                let qy = ty as isize + oy;
+                if qy < 0 || qy >= td.ny as isize {
+                    continue;
+                }
+                let c = class(oz) * 3 + class(oy);
+                let base = (qz as usize * td.ny + qy as usize) * wpr;
+                for (w, r) in row.iter_mut().enumerate() {
+                    *r |= faces[(base + w) * 9 + c];
+                }
+            }
+        }
+        if row.iter().all(|&w| w == 0) {
+            continue;
+        }
+        for w in 0..wpr {
+            let (lo, cur, hi) =
+                (if w > 0 { row[w - 1] } else { 0 }, row[w], row.get(w + 1).copied().unwrap_or(0));
+            let mut v = cur;
+            for s in 1..=rho {
+                v |= (cur << s) | (lo >> (64 - s)) | (cur >> s) | (hi << (64 - s));
+            }
+            dil[w] = v;
+        }
+        let out = &mut out[ty * tw..][..tw];
+        for (w, &v) in dil.iter().enumerate() {
+            if v == 0 {
+                continue;
+            }
+            let mut m = 0u64;
+            for b in 0..64 / TILE {
+                m |= (((v >> (b * TILE)) & 0xff != 0) as u64) << b;
+            }
+            let t = w * (64 / TILE);
+            out[t / 64] |= m << (t % 64);
+        }
+        // Cells dilated past the last tile belong to no tile.
+        if td.nx % 64 != 0 {
+            out[tw - 1] &= (1u64 << (td.nx % 64)) - 1;
+        }
     }
 }
 
@@ -457,6 +672,50 @@ fn tile_spans(lo: isize, hi: isize, n: usize, periodic: bool) -> Vec<(usize, usi
 mod tests {
     use super::*;
     use nimbus_core::rng::SplitMix64;
+
+    /// The exact window bits against a direct test: tile t is set iff a cloud cell lies
+    /// within `rho` cells of it on every axis (zero boundary), for random shapes with partial
+    /// tiles, and the copy of the words is exact.
+    #[test]
+    fn exact_windows_match_direct_test() {
+        let mut r = SplitMix64::new(23);
+        for case in 0..60 {
+            let n =
+                [1 + r.next_u64() % 300, 1 + r.next_u64() % 40, 1 + r.next_u64() % 30].map(|v| v as usize);
+            let d = Dims::new(n[0], n[1], n[2], 4.0).unwrap();
+            let td = brick_dims(d, TILE);
+            let mut g = BitGrid::zeros(d);
+            for _ in 0..1 + r.next_u64() % 8 {
+                let c = [d.nx, d.ny, d.nz].map(|m| (r.next_u64() % m as u64) as usize);
+                g.set(c[0], c[1], c[2], true);
+            }
+            let rho = 1 + (r.next_u64() % 8) as usize;
+            let (mut faces, mut bits) = (Vec::new(), vec![!0u64; tile_words(td)]);
+            let mut copy = vec![0; g.words().len()];
+            source_faces(&g, td, rho, &mut faces, Some(&mut copy));
+            assert_eq!(copy, g.words());
+            exact_window(&faces, td, g.words_per_row(), rho, &mut bits);
+            let span = |t: usize, m: usize| t * TILE - rho.min(t * TILE)..((t + 1) * TILE + rho).min(m);
+            for tz in 0..td.nz {
+                for ty in 0..td.ny {
+                    for tx in 0..td.nx {
+                        let want = span(tz, d.nz)
+                            .any(|k| span(ty, d.ny).any(|j| span(tx, d.nx).any(|i| g.get(i, j, k))));
+                        assert_eq!(
+                            tile_bit(&bits, td, tx, ty, tz),
+                            want,
+                            "case {case} rho {rho} tile ({tx},{ty},{tz})"
+                        );
+                    }
+                }
+            }
+            // No bits past the last tile of a row.
+            let tw = td.nx.div_ceil(64);
+            if td.nx % 64 != 0 {
+                assert!(bits.chunks(tw).all(|row| row[tw - 1] >> (td.nx % 64) == 0), "case {case}");
+            }
+        }
+    }
 
     /// The tile bit sets against a direct count: tile t is set iff a cloud cell lies in a tile
     /// within ±reach of t (wrapping if periodic).

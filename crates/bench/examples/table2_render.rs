@@ -44,6 +44,19 @@ fn main() -> nimbus_core::Result<()> {
         sky: nimbus_illumination::Sky::new(0.08)?,
     };
     let lv = light.compute(&scene)?;
+    if std::env::var_os("LIGHT_ONLY").is_some() {
+        // Time the light pass alone on this frame's scene, into reused buffers as the pipeline does.
+        let mut out = lv.clone();
+        let mut t = Vec::new();
+        for _ in 0..reps.max(1) {
+            let s = Instant::now();
+            light.compute_into(&scene, &mut out, Some(&scene.occupancy))?;
+            t.push(s.elapsed().as_secs_f64() * 1e3);
+        }
+        t.sort_by(|a, b| a.total_cmp(b));
+        println!("light {n}³: median {:.2} ms, min {:.2} ms", t[t.len() / 2], t[0]);
+        return Ok(());
+    }
     let lit = nimbus_render::LitVolume::build(&scene, &lv)?;
     let mut input = nimbus_render::RenderInput::new(&scene, Some(&lv), &camera);
     input.lit = Some(&lit);

@@ -164,6 +164,17 @@ pub fn run_bench_filtered(sizes: &[usize], threads: &[usize], filter: Option<&st
     println!("(machine load average at start: {})", load.split_whitespace().next().unwrap_or("?"));
     println!("(ms: wall-clock median; CPU ms: summed over all threads, median)");
     println!("{:<24} {:>5} {:>8} {:>10} {:>10} {:>10}", "model", "grid", "threads", "ms", "CPU ms", "target");
+    // One pool per thread count for the whole run: a pool built per configuration starts with
+    // cold workers while the last one's are still winding down.
+    let pools = threads
+        .iter()
+        .map(|&t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .map_err(|e| Error::new(format!("cannot start {t} threads: {e}")))
+        })
+        .collect::<Result<Vec<_>>>()?;
     for &n in sizes {
         let scene = blob_scene(n, 6, 0.15, 7, Vec3::new(-0.4, 0.5, 0.77))?;
         let occ = scene.occupancy.max.iter().filter(|m| **m > 0.0).count() as f64
@@ -187,11 +198,7 @@ pub fn run_bench_filtered(sizes: &[usize], threads: &[usize], filter: Option<&st
             if n >= 256 && label.starts_with("single exact") {
                 continue; // O(cells · path): seconds at 256³; keeps the run short
             }
-            for &t in threads {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(t)
-                    .build()
-                    .map_err(|e| Error::new(format!("cannot start {t} threads: {e}")))?;
+            for (&t, pool) in threads.iter().zip(&pools) {
                 // Per update: a new density version each time, the cache recomputing into the
                 // previous buffers (as a frame loop would).
                 let mut cache = LightCache::new(model.clone());

@@ -213,6 +213,14 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
         ),
     )?;
     let mut ref_cell: [Option<f64>; 3] = [None; 3];
+    // One pool per thread count for the whole run (as the light bench: a pool built per row
+    // starts with cold workers).
+    let mut pools = std::collections::BTreeMap::new();
+    for &t in o.threads.iter().chain([o.threads.iter().copied().max().unwrap_or(1)].iter()) {
+        if let std::collections::btree_map::Entry::Vacant(e) = pools.entry(t) {
+            e.insert(pool(t)?);
+        }
+    }
     for &n in &o.sizes {
         let d = Dims::new(n, n, n, crate::bytes_per_cell(1))?;
         for (mi, mode) in [Mode::Rules, Mode::RulesExt, Mode::Full].into_iter().enumerate() {
@@ -225,7 +233,7 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
                 Mode::Full => o.full_warmup_steps,
                 _ => o.warmup_steps,
             };
-            let start = pool(maxt)?.install(|| -> Result<crate::State> {
+            let start = pools[&maxt].install(|| -> Result<crate::State> {
                 let mut a = Automaton::new(&rule, d, 7)?;
                 a.forcing = forcing.clone();
                 for _ in 0..warm {
@@ -235,7 +243,7 @@ pub fn run_bench(o: &BenchOptions, out: &mut dyn Write) -> Result<()> {
             })?;
             // Reference: 1 thread, at sizes up to reference_max; its cost per cell is used above it.
             for &t in &o.threads {
-                let ((sec, cpu), rsec, cov) = pool(t)?.install(|| -> Result<Timed> {
+                let ((sec, cpu), rsec, cov) = pools[&t].install(|| -> Result<Timed> {
                     let mut a = Automaton::from_state(&rule, start.clone(), 7)?;
                     a.forcing = forcing.clone();
                     let sec = time_packed(&mut a, o.batch_seconds, 5)?;

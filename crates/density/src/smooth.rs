@@ -162,6 +162,88 @@ pub(crate) const X: usize = 12;
 /// Lanes of a box-count row: the 12 outputs padded to two 8-lane SSE registers.
 const XB: usize = 16;
 
+/// Count lanes of the box kernels: 16-bit, or bytes that wrap modulo 256 (exact while every final
+/// count is below 256, as for box3 and box5).
+trait Lane: Copy + Default {
+    fn add(self, o: Self) -> Self;
+    fn sub(self, o: Self) -> Self;
+}
+
+impl Lane for i16 {
+    #[inline(always)]
+    fn add(self, o: i16) -> i16 {
+        self.wrapping_add(o)
+    }
+    #[inline(always)]
+    fn sub(self, o: i16) -> i16 {
+        self.wrapping_sub(o)
+    }
+}
+
+impl Lane for u8 {
+    #[inline(always)]
+    fn add(self, o: u8) -> u8 {
+        self.wrapping_add(o)
+    }
+    #[inline(always)]
+    fn sub(self, o: u8) -> u8 {
+        self.wrapping_sub(o)
+    }
+}
+
+/// The y and z passes of a box kernel of width `N` over the x sums `xs` of the `w = E + N − 1`
+/// layers (`layer[z]` false: all zero): window sums sliding along y into `ys`, then along z into
+/// `counts` (exact in integers).
+#[inline(always)]
+fn slide_yz<T: Lane, const N: usize>(
+    xs: &[[T; XB]],
+    ys: &mut [[T; XB]],
+    counts: &mut [[T; XB]],
+    layer: &[bool],
+) {
+    let w = E + N - 1;
+    #[inline(always)]
+    fn add<T: Lane>(a: &mut [T; XB], x: &[T; XB]) {
+        for e in 0..XB {
+            a[e] = a[e].add(x[e]);
+        }
+    }
+    #[inline(always)]
+    fn slide<T: Lane>(a: &mut [T; XB], enter: &[T; XB], leave: &[T; XB]) {
+        for e in 0..XB {
+            a[e] = a[e].add(enter[e]).sub(leave[e]);
+        }
+    }
+    for zz in 0..w {
+        let out = &mut ys[zz * E..(zz + 1) * E];
+        if !layer[zz] {
+            out.fill([T::default(); XB]);
+            continue;
+        }
+        let row = &xs[zz * w..(zz + 1) * w];
+        let mut a = [T::default(); XB];
+        for x in &row[..N] {
+            add(&mut a, x);
+        }
+        out[0] = a;
+        for y in 1..E {
+            slide(&mut a, &row[y + N - 1], &row[y - 1]);
+            out[y] = a;
+        }
+    }
+    for y in 0..E {
+        let mut a = [T::default(); XB];
+        for dz in 0..N {
+            add(&mut a, &ys[dz * E + y]);
+        }
+        counts[y] = a;
+        for z in 1..E {
+            slide(&mut a, &ys[(z + N - 1) * E + y], &ys[(z - 1) * E + y]);
+            counts[z * E + y] = a;
+        }
+    }
+}
+
 /// A kernel prepared for tiles: normalising total, x-pass table, non-zero rows.
 #[derive(Debug, Clone)]
 pub(crate) struct Compiled {
@@ -541,48 +623,7 @@ impl Compiled {
             }
             s.layer[zz] = any != 0;
         }
-        #[inline(always)]
-        fn add(a: &mut [i16; XB], x: &[i16; XB]) {
-            for e in 0..XB {
-                a[e] += x[e];
-            }
-        }
-        #[inline(always)]
-        fn slide(a: &mut [i16; XB], enter: &[i16; XB], leave: &[i16; XB]) {
-            for e in 0..XB {
-                a[e] += enter[e] - leave[e];
-            }
-        }
-        // y pass: a window sum sliding along y (exact in integers).
-        for zz in 0..w {
-            let out = &mut ys[zz * E..(zz + 1) * E];
-            if !s.layer[zz] {
-                out.fill([0; XB]);
-                continue;
-            }
-            let layer = &xs[zz * w..(zz + 1) * w];
-            let mut a = [0i16; XB];
-            for x in &layer[..N] {
-                add(&mut a, x);
-            }
-            out[0] = a;
-            for y in 1..E {
-                slide(&mut a, &layer[y + N - 1], &layer[y - 1]);
-                out[y] = a;
-            }
-        }
-        // z pass, sliding along z.
-        for y in 0..E {
-            let mut a = [0i16; XB];
-            for dz in 0..N {
-                add(&mut a, &ys[dz * E + y]);
-            }
-            s.counts[y] = a;
-            for z in 1..E {
-                slide(&mut a, &ys[(z + N - 1) * E + y], &ys[(z - 1) * E + y]);
-                s.counts[z * E + y] = a;
-            }
-        }
+        slide_yz::<i16, N>(xs, ys, &mut s.counts, &s.layer);
         s.kind = Kind::Counts;
     }
 
@@ -618,46 +659,7 @@ impl Compiled {
                 x[8..].copy_from_slice(&hi);
             }
         }
-        #[inline(always)]
-        fn add(a: &mut [u8; XB], x: &[u8; XB]) {
-            for e in 0..XB {
-                a[e] = a[e].wrapping_add(x[e]);
-            }
-        }
-        #[inline(always)]
-        fn slide(a: &mut [u8; XB], enter: &[u8; XB], leave: &[u8; XB]) {
-            for e in 0..XB {
-                a[e] = a[e].wrapping_add(enter[e]).wrapping_sub(leave[e]);
-            }
-        }
-        for zz in 0..w {
-            let out = &mut ys[zz * E..(zz + 1) * E];
-            if !s.layer[zz] {
-                out.fill([0; XB]);
-                continue;
-            }
-            let layer = &xs[zz * w..(zz + 1) * w];
-            let mut a = [0u8; XB];
-            for x in &layer[..N] {
-                add(&mut a, x);
-            }
-            out[0] = a;
-            for y in 1..E {
-                slide(&mut a, &layer[y + N - 1], &layer[y - 1]);
-                out[y] = a;
-            }
-        }
-        for y in 0..E {
-            let mut a = [0u8; XB];
-            for dz in 0..N {
-                add(&mut a, &ys[dz * E + y]);
-            }
-            s.counts8[y] = a;
-            for z in 1..E {
-                slide(&mut a, &ys[(z + N - 1) * E + y], &ys[(z - 1) * E + y]);
-                s.counts8[z * E + y] = a;
-            }
-        }
+        slide_yz::<u8, N>(xs, ys, &mut s.counts8, &s.layer);
         s.kind = Kind::Bytes;
     }
 

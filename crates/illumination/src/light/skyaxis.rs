@@ -268,13 +268,10 @@ impl Kernel<'_> {
         let (b, bd, d) = (e.get(), self.occ.bdims, self.grid.dims);
         let (bb, cube) = (b * b, b * b * b);
         let n = d.as_array();
-        let nch = if directional { 4 } else { 1 };
-        let plane = bb * d.nx;
         let mut rho = vec![0.0f32; bd.nx * cube];
         let mut t = vec![0.0f32; 6 * cube];
         let mut acc = vec![0.0f32; bb];
         let mut half = vec![0.0f32; 6 * cube];
-        let mut stage = vec![0.0f32; nch * plane];
         let mut row_bricks = Vec::with_capacity(bd.nx);
         let ez = b.min(n[2] - bk * b);
         for bj in 0..bd.ny {
@@ -305,37 +302,18 @@ impl Kernel<'_> {
                 let faces = &self.faces[slot * 9 * bb..(slot + 1) * 9 * bb];
                 self.brick(e, &rho[bi * cube..(bi + 1) * cube], faces, &mut t, &mut acc, &mut half);
                 combine(&mut t, cube, self.weight, self.clamp, directional);
+                // Straight into the outputs, a brick row at a time (indices inside this layer's
+                // slab, which starts at z = bk·b).
                 for kk in 0..ez {
                     for jj in 0..ey {
                         let x = (kk * b + jj) * b;
-                        for ch in 0..nch {
-                            let at = ch * plane + (kk * b + jj) * d.nx + bi * b;
-                            copy_row(e, &mut stage[at..], &t[ch * cube + x..], ext(bi));
-                        }
-                    }
-                }
-            }
-            // Rows out, one copy per run of consecutive occupied bricks; indices inside this
-            // layer's slab (which starts at z = bk·b).
-            for kk in 0..ez {
-                for jj in 0..ey {
-                    let row = d.index(0, bj * b + jj, kk);
-                    let st = (kk * b + jj) * d.nx;
-                    let mut r = 0;
-                    while r < row_bricks.len() {
-                        let mut q = r + 1;
-                        while q < row_bricks.len() && row_bricks[q] == row_bricks[q - 1] + 1 {
-                            q += 1;
-                        }
-                        let (lo, hi) = (row_bricks[r] * b, row_bricks[q - 1] * b + ext(row_bricks[q - 1]));
-                        s_out[row + lo..row + hi].copy_from_slice(&stage[st + lo..st + hi]);
+                        let row = d.index(0, bj * b + jj, kk) + bi * b;
+                        copy_row(e, &mut s_out[row..], &t[x..], ext(bi));
                         for (ch, o) in d_out.iter_mut().enumerate() {
                             if let Some(o) = o {
-                                let sg = &stage[(ch + 1) * plane + st..];
-                                o[row + lo..row + hi].copy_from_slice(&sg[lo..hi]);
+                                copy_row(e, &mut o[row..], &t[(ch + 1) * cube + x..], ext(bi));
                             }
                         }
-                        r = q;
                     }
                 }
             }

@@ -197,12 +197,30 @@ impl<'a> EyePass<'a> {
         let dir = dir();
         let mut rgb = t * self.bg.radiance(self.basis.origin, dir);
         if t < 1.0 {
-            // cos θ between the light's propagation (−sun_dir) and the scattered direction (−dir).
-            let p = self.input.scene.phase.eval(self.input.scene.sun.dir.dot(dir));
-            let sky = acc.z + self.mean_cos * acc_dir.truncate().dot(dir);
-            rgb += self.sun_rgb * (p * self.lit.sun_scale * acc.x + acc.y) + self.sky_rgb * sky;
+            rgb += self.in_scattered(acc, acc_dir, dir);
         }
         [rgb.x, rgb.y, rgb.z, (1.0 - t).clamp(0.0, 1.0)]
+    }
+
+    /// The cloud's own radiance of a pixel (everything of [`EyePass::shade`] but the attenuated
+    /// background): E_sun·c_sun·(p·s·A + B) + L_sky·c_sky·(C + ḡ·D·dir).
+    #[inline]
+    pub fn in_scattered(&self, acc: Vec4, acc_dir: Vec4, dir: Vec3) -> Vec3 {
+        // cos θ between the light's propagation (−sun_dir) and the scattered direction (−dir).
+        let p = self.input.scene.phase.eval(self.input.scene.sun.dir.dot(dir));
+        let sky = acc.z + self.mean_cos * acc_dir.truncate().dot(dir);
+        self.sun_rgb * (p * self.lit.sun_scale * acc.x + acc.y) + self.sky_rgb * sky
+    }
+
+    /// The background radiance along unit direction `dir()` (evaluated only when the background
+    /// is not the constant ambient sky).
+    #[inline]
+    pub fn background(&self, dir: impl Fn() -> Vec3) -> Vec3 {
+        if self.constant_bg {
+            self.sky_rgb
+        } else {
+            self.bg.radiance(self.basis.origin, dir())
+        }
     }
 
     /// The pixel value of a ray that met no cloud, when it is the same for every pixel.

@@ -745,6 +745,45 @@ mod tests {
     }
 
     #[test]
+    fn refinement_keeps_a_varying_background_per_pixel() {
+        // Interpolated pixels take the cloud's radiance and transmittance from their block and
+        // the background (sky gradient, sun disc, ground with cloud shadows) along their own
+        // direction, so the background stays as sharp as in the one-ray-per-pixel image.
+        let (scene, light, mut cam) = refine_scene();
+        cam.origin.z -= 0.4; // look up a little: sky gradient, sun disc and ground in view
+        let mut inp = RenderInput::new(&scene, Some(&light), &cam);
+        inp.background = crate::Background {
+            sky: crate::Sky::Gradient {
+                zenith: glam::Vec3::new(0.2, 0.3, 0.6),
+                horizon: glam::Vec3::new(0.8, 0.8, 0.9),
+                sun_radius: 3.0,
+                sun_radiance: 50.0,
+            },
+            ground: Some(crate::Ground { height: scene.density.bbox.min.z, albedo: glam::Vec3::splat(0.3) }),
+        };
+        let fine = Raster { scale: 1, ..Raster::default() }.render(&inp).unwrap();
+        let got = Raster::default().render(&inp).unwrap();
+        // Over the whole image (sky and ground included), not only the cloud.
+        let (mut e, mut n) = (0.0f64, 0.0f64);
+        for (a, r) in got.data.iter().zip(&fine.data) {
+            for c in 0..3 {
+                e += ((a[c] - r[c]) as f64).powi(2);
+                n += (r[c] as f64).powi(2);
+            }
+        }
+        let rel = (e / n).sqrt();
+        assert!(rel > 0.0 && rel < 0.01, "relative RMSE {rel}");
+        // Where no ray met cloud the pixel is the background along its own direction, exactly
+        // (an interpolated background would be off wherever the gradient or ground varies).
+        let clear: Vec<_> =
+            got.data.iter().zip(&fine.data).filter(|(a, r)| a[3] == 0.0 && r[3] == 0.0).collect();
+        assert!(clear.len() > 1000, "{} clear pixels", clear.len());
+        for (a, r) in clear {
+            assert_eq!(a, r);
+        }
+    }
+
+    #[test]
     fn refinement_depends_on_neither_tile_size_nor_thread_count() {
         let (scene, light, cam) = refine_scene();
         let inp = RenderInput::new(&scene, Some(&light), &cam);

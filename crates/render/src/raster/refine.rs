@@ -4,9 +4,10 @@
 //! of `s × s` pixels whose four corner rays differ, in shaded colour relative to their brightness
 //! or in opacity, by at least `eps` gets the five rays of its midpoints traced and splits into
 //! four blocks of `s/2`, down to the finest spacing `fine`. Every pixel then interpolates the
-//! accumulated integrals (light and transmittance, as the fixed-scale path does) bilinearly from
-//! the corners of the smallest block it lies in and is shaded along its own direction; a pixel
-//! that is itself a ray keeps that ray's value. Smooth cloud interiors and empty sky pay for one
+//! cloud's own radiance and its transmittance bilinearly from the corners of the smallest block
+//! it lies in (the phase function is evaluated per ray, not per pixel: it varies by well under a
+//! percent across a block) and adds the background along its own direction, so sky, sun disc
+//! and ground stay sharp; a pixel that is itself a ray keeps that ray's value. Smooth cloud interiors and empty sky pay for one
 //! ray per `top²` pixels, edges and detail for up to one per `fine²`.
 //!
 //! Screen tiles of `T × T` pixels are independent: each traces its own lattice including the
@@ -20,9 +21,6 @@ use glam::Vec4;
 use nimbus_core::Image;
 use rayon::prelude::*;
 
-/// The integrals of a ray that met no cloud.
-const EMPTY: [Vec4; 2] = [Vec4::W, Vec4::ZERO];
-
 /// The levels of one frame: coarsest and finest ray spacing in pixels (`top` = `fine`·2^k) and
 /// the contrast threshold.
 #[derive(Debug, Clone, Copy)]
@@ -35,7 +33,8 @@ pub(crate) struct Levels {
 /// Per-tile scratch: the `(T + 1)²` lattice of traced rays and the blocks.
 struct Lattice {
     n1: usize,
-    acc: Vec<[Vec4; 2]>,
+    /// Per traced ray: the cloud's own radiance and the transmittance ([`EyePass::in_scattered`], T).
+    cloud: Vec<Vec4>,
     rgba: Vec<[f32; 4]>,
     traced: Vec<bool>,
     rays: Vec<(u32, u32)>,
@@ -51,7 +50,7 @@ impl Lattice {
         let n1 = t + 1;
         Lattice {
             n1,
-            acc: vec![[Vec4::W, Vec4::ZERO]; n1 * n1],
+            cloud: vec![Vec4::W; n1 * n1],
             rgba: vec![[0.0; 4]; n1 * n1],
             traced: vec![false; n1 * n1],
             rays: Vec::new(),
@@ -125,11 +124,11 @@ impl Raster {
                         band[j * w + x0 + i] = la.rgba[q];
                         continue;
                     }
-                    let c = [la.acc[q], la.acc[q + l], la.acc[q + l * n1], la.acc[q + l * n1 + l]];
+                    let c = [la.cloud[q], la.cloud[q + l], la.cloud[q + l * n1], la.cloud[q + l * n1 + l]];
                     let (pw, ph) = (l.min(tw - i), l.min(th - j));
                     // A block whose corners met no cloud interpolates to no cloud (the lerps of
                     // equal values are exact): the constant background, when there is one.
-                    if let (Some(bg), true) = (flat_bg, c.iter().all(|v| *v == EMPTY)) {
+                    if let (Some(bg), true) = (flat_bg, c.iter().all(|v| *v == Vec4::W)) {
                         for py in j..j + ph {
                             band[py * w + x0 + i..py * w + x0 + i + pw].fill(bg);
                         }
@@ -145,9 +144,13 @@ impl Raster {
                                 continue;
                             }
                             let fx = (px - i) as f32 * inv;
-                            let up = |k: usize| c[0][k].lerp(c[1][k], fx).lerp(c[2][k].lerp(c[3][k], fx), fy);
+                            // The cloud's radiance and transmittance interpolated; the background
+                            // behind it along the pixel's own direction.
+                            let v = c[0].lerp(c[1], fx).lerp(c[2].lerp(c[3], fx), fy);
                             let (x, y) = (x0 + px, y0 + py);
-                            *out = ep.shade(up(0), up(1), || b.dir(x as f32 + ox, y as f32 + oy));
+                            let bg = ep.background(|| b.dir(x as f32 + ox, y as f32 + oy));
+                            let rgb = v.truncate() + v.w * bg;
+                            *out = [rgb.x, rgb.y, rgb.z, (1.0 - v.w).clamp(0.0, 1.0)];
                         }
                     }
                 }
@@ -196,8 +199,11 @@ impl Raster {
             self.trace(ep, bins, g, tile, &la.rays, st);
             for (r, &q) in la.slots.iter().enumerate() {
                 let (x, y) = la.rays[r];
-                la.acc[q] = [st.acc[r], st.acc_dir[r]];
-                la.rgba[q] = ep.shade(st.acc[r], st.acc_dir[r], || b.dir(x as f32 + ox, y as f32 + oy));
+                let (acc, acc_dir) = (st.acc[r], st.acc_dir[r]);
+                let dir = || b.dir(x as f32 + ox, y as f32 + oy);
+                la.rgba[q] = ep.shade(acc, acc_dir, dir);
+                la.cloud[q] =
+                    if acc == Vec4::W { Vec4::W } else { ep.in_scattered(acc, acc_dir, dir()).extend(acc.w) };
             }
             la.rays.clear();
             la.slots.clear();

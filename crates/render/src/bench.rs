@@ -381,9 +381,15 @@ pub fn quick_table(sizes: &[usize], frames: usize) -> Result<String> {
     );
     let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|");
     let cam = bench_camera(512);
+    // Every scene, and the single cloud again with the directional sky that every default light
+    // model stores (a second trilinear read per sample).
+    let cases = SceneKind::ALL.map(|k| (k, false)).into_iter().chain([(SceneKind::Single, true)]);
     for &n in sizes {
-        for kind in SceneKind::ALL {
-            let (scene, light) = bench_scene(kind, n)?;
+        for (kind, dir) in cases.clone() {
+            let (scene, mut light) = bench_scene(kind, n)?;
+            if dir {
+                with_sky_dir(&mut light);
+            }
             let mut lit = None;
             let (build, build_cpu) = timed(
                 || {
@@ -396,7 +402,10 @@ pub fn quick_table(sizes: &[usize], frames: usize) -> Result<String> {
             let (rebuild, rebuild_cpu) = timed(|| lit.rebuild(&scene, &light), frames)?;
             // The other endpoint of a blend: the next automaton step's cloud, here the same
             // kind with other blobs (differing occupancy).
-            let (scene_b, light_b) = bench_scene_seeded(kind, n, 8)?;
+            let (scene_b, mut light_b) = bench_scene_seeded(kind, n, 8)?;
+            if dir {
+                with_sky_dir(&mut light_b);
+            }
             let lit_b = LitVolume::build(&scene_b, &light_b)?;
             let mut blended = lit.clone();
             let mut alpha = 0.0f32;
@@ -427,8 +436,9 @@ pub fn quick_table(sizes: &[usize], frames: usize) -> Result<String> {
             };
             let _ = writeln!(
                 out,
-                "| {} | {n}³ | {} | {build:.2} ({}) | {rebuild:.2} ({}) | {blend:.2} ({}) | {ms:.2} | {} | {target} | {:.2} % |",
+                "| {}{} | {n}³ | {} | {build:.2} ({}) | {rebuild:.2} ({}) | {blend:.2} ({}) | {ms:.2} | {} | {target} | {:.2} % |",
                 kind.name(),
+                if dir { " + directional sky" } else { "" },
                 lit.occupied_bricks(),
                 fmt_cpu(build_cpu),
                 fmt_cpu(rebuild_cpu),
@@ -439,6 +449,12 @@ pub fn quick_table(sizes: &[usize], frames: usize) -> Result<String> {
         }
     }
     Ok(out)
+}
+
+/// Give `light` a directional sky of a third of the sky's magnitude, as the default light models
+/// store one (|ḡ|·|sky_dir| ≤ sky for any phase function).
+fn with_sky_dir(light: &mut LightVolume) {
+    light.sky_dir = [0.3, -0.2, 0.1].map(|c| light.sky.iter().map(|s| c * s).collect());
 }
 
 /// `nimbus bench render --quick`: [`quick_table`] at 128³ and 256³, 7 frames each.

@@ -342,6 +342,10 @@ impl FieldWord {
     }
 }
 
+/// Version of the forcing's random stream ([`draw`]): bumped whenever a seed's draws change, so
+/// stored automaton states (checkpoints) of one version are never resumed by another.
+pub const RANDOM_STREAM: u32 = 2;
+
 /// Random word `i` for word `n` of a field: a pure function of its key and counters. wyrand's
 /// output function (one 64 × 64 → 128-bit multiply, high ^ low) on the Weyl sequence
 /// `base + (i + 1) · 0xa0761d6478bd642f` from the word's base ([`word_base`]); it replaced

@@ -91,9 +91,16 @@ impl Default for RunOptions<'_> {
     }
 }
 
-/// A fingerprint of everything the automaton's states depend on, naming its checkpoint folder.
+/// A fingerprint of everything the automaton's states depend on, naming its checkpoint folder
+/// (the random stream's version included: checkpoints of an older stream are not reused).
 pub fn sim_fingerprint(spec: &SceneSpec) -> u64 {
-    let text = format!("{:?}|{}|{:?}", spec.sim(), spec.seed, spec.bbox);
+    let text = format!(
+        "{:?}|{}|{:?}|stream {}",
+        spec.sim(),
+        spec.seed,
+        spec.bbox,
+        nimbus_automaton::forcing::RANDOM_STREAM
+    );
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in text.bytes() {
         h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);

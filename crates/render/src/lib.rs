@@ -190,37 +190,36 @@ impl<'a> EyePass<'a> {
     /// sample and every integral of them does too (as [`LightVolume::sample_sky`] clamps).
     #[inline]
     pub fn shade(&self, acc: Vec4, acc_dir: Vec4, dir: impl Fn() -> Vec3) -> [f32; 4] {
-        let t = acc.w;
-        if t >= 1.0 && self.constant_bg {
+        if acc.w >= 1.0 && self.constant_bg {
             return [self.sky_rgb.x, self.sky_rgb.y, self.sky_rgb.z, 0.0];
         }
         let dir = dir();
-        let mut rgb = t * self.bg.radiance(self.basis.origin, dir);
-        if t < 1.0 {
-            rgb += self.in_scattered(acc, acc_dir, dir);
-        }
-        [rgb.x, rgb.y, rgb.z, (1.0 - t).clamp(0.0, 1.0)]
+        self.over_background(self.cloud(acc, acc_dir, dir), dir)
     }
 
-    /// The cloud's own radiance of a pixel (everything of [`EyePass::shade`] but the attenuated
-    /// background): E_sun·c_sun·(p·s·A + B) + L_sky·c_sky·(C + ḡ·D·dir).
+    /// The cloud's own radiance E_sun·c_sun·(p·s·A + B) + L_sky·c_sky·(C + ḡ·D·dir) along unit
+    /// direction `dir`, and its transmittance T: everything of [`EyePass::shade`] but the
+    /// background (zero radiance where T = 1, as `shade` adds none there).
     #[inline]
-    pub fn in_scattered(&self, acc: Vec4, acc_dir: Vec4, dir: Vec3) -> Vec3 {
+    pub fn cloud(&self, acc: Vec4, acc_dir: Vec4, dir: Vec3) -> Vec4 {
+        let t = acc.w;
+        if t >= 1.0 {
+            return Vec4::new(0.0, 0.0, 0.0, t);
+        }
         // cos θ between the light's propagation (−sun_dir) and the scattered direction (−dir).
         let p = self.input.scene.phase.eval(self.input.scene.sun.dir.dot(dir));
         let sky = acc.z + self.mean_cos * acc_dir.truncate().dot(dir);
-        self.sun_rgb * (p * self.lit.sun_scale * acc.x + acc.y) + self.sky_rgb * sky
+        (self.sun_rgb * (p * self.lit.sun_scale * acc.x + acc.y) + self.sky_rgb * sky).extend(t)
     }
 
-    /// The background radiance along unit direction `dir()` (evaluated only when the background
-    /// is not the constant ambient sky).
+    /// The pixel of a [`EyePass::cloud`] value (radiance, T) in front of the background along
+    /// unit direction `dir`: radiance + T·background, alpha 1 − T.
     #[inline]
-    pub fn background(&self, dir: impl Fn() -> Vec3) -> Vec3 {
-        if self.constant_bg {
-            self.sky_rgb
-        } else {
-            self.bg.radiance(self.basis.origin, dir())
-        }
+    pub fn over_background(&self, cloud: Vec4, dir: Vec3) -> [f32; 4] {
+        let t = cloud.w;
+        let bg = if self.constant_bg { self.sky_rgb } else { self.bg.radiance(self.basis.origin, dir) };
+        let rgb = t * bg + cloud.truncate();
+        [rgb.x, rgb.y, rgb.z, (1.0 - t).clamp(0.0, 1.0)]
     }
 
     /// The pixel value of a ray that met no cloud, when it is the same for every pixel.

@@ -17,7 +17,7 @@
 
 use super::{Bins, Grid, Raster, TileState};
 use crate::EyePass;
-use glam::Vec4;
+use glam::{Vec3, Vec4};
 use nimbus_core::Image;
 use rayon::prelude::*;
 
@@ -33,7 +33,7 @@ pub(crate) struct Levels {
 /// Per-tile scratch: the `(T + 1)²` lattice of traced rays and the blocks.
 struct Lattice {
     n1: usize,
-    /// Per traced ray: the cloud's own radiance and the transmittance ([`EyePass::in_scattered`], T).
+    /// Per traced ray: the cloud's own radiance and the transmittance ([`EyePass::cloud`]).
     cloud: Vec<Vec4>,
     rgba: Vec<[f32; 4]>,
     traced: Vec<bool>,
@@ -148,9 +148,10 @@ impl Raster {
                             // behind it along the pixel's own direction.
                             let v = c[0].lerp(c[1], fx).lerp(c[2].lerp(c[3], fx), fy);
                             let (x, y) = (x0 + px, y0 + py);
-                            let bg = ep.background(|| b.dir(x as f32 + ox, y as f32 + oy));
-                            let rgb = v.truncate() + v.w * bg;
-                            *out = [rgb.x, rgb.y, rgb.z, (1.0 - v.w).clamp(0.0, 1.0)];
+                            // The direction only matters for a varying background.
+                            let dir =
+                                if flat_bg.is_some() { Vec3::Z } else { b.dir(x as f32 + ox, y as f32 + oy) };
+                            *out = ep.over_background(v, dir);
                         }
                     }
                 }
@@ -199,11 +200,11 @@ impl Raster {
             self.trace(ep, bins, g, tile, &la.rays, st);
             for (r, &q) in la.slots.iter().enumerate() {
                 let (x, y) = la.rays[r];
-                let (acc, acc_dir) = (st.acc[r], st.acc_dir[r]);
-                let dir = || b.dir(x as f32 + ox, y as f32 + oy);
-                la.rgba[q] = ep.shade(acc, acc_dir, dir);
-                la.cloud[q] =
-                    if acc == Vec4::W { Vec4::W } else { ep.in_scattered(acc, acc_dir, dir()).extend(acc.w) };
+                // One phase evaluation per ray: its pixel value and, for the pixels interpolated
+                // from it, the cloud part alone (`shade` is exactly `over_background ∘ cloud`).
+                let dir = b.dir(x as f32 + ox, y as f32 + oy);
+                la.cloud[q] = ep.cloud(st.acc[r], st.acc_dir[r], dir);
+                la.rgba[q] = ep.over_background(la.cloud[q], dir);
             }
             la.rays.clear();
             la.slots.clear();

@@ -499,11 +499,13 @@ impl Raster {
         let (w, h) = (b.width as usize, b.height as usize);
         check_memory((w * h * 48) as u64, "the framebuffer")?;
         let (s, dz, levels) = sampling(self, &ep);
-        let ts = self.tile.clamp(1, 1024);
+        // At most 128² rays per fixed-grid tile (the parameter's range), within TileState's limit.
+        let ts = self.tile.clamp(1, 128);
         if let Some(lv) = levels {
             // Tiles of at least `ts` coarse blocks and 32 pixels (tiles trace their far-edge rays
             // twice), padded so those rays find their bins.
-            let t = lv.top * ts.max(32usize.div_ceil(lv.top));
+            // and at most 255 px, so a tile's (T + 1)² lattice fits TileState's 65 536 rays.
+            let t = lv.top * ts.max(32usize.div_ceil(lv.top)).min(255 / lv.top);
             let (ntx, nty) = (w.div_ceil(t), h.div_ceil(t));
             let bins = bin(&ep, t, ntx, nty, lv.top + 1);
             return crate::supersample(self.samples, w, h, input.frame, |off, frame| {
@@ -781,6 +783,25 @@ mod tests {
         for (a, r) in clear {
             assert_eq!(a, r);
         }
+    }
+
+    #[test]
+    fn the_largest_tiles_stay_within_the_ray_limit() {
+        // A camera inside a cloud: cells are many pixels wide (auto scale 4, coarse level 16) and
+        // contrast is everywhere. With the largest tile parameter an uncapped tile would be
+        // 2048 px, here the whole 1536² image, and queue about ¾·(1536/4)² > 65 536
+        // finest-level rays in one batch.
+        let (scene, light) = bench_scene(SceneKind::Single, 32).unwrap();
+        let c = 0.5 * (scene.density.bbox.min + scene.density.bbox.max);
+        let cam = Camera { origin: c, target: c + Vec3::X, ..bench_camera(1536) };
+        let inp = RenderInput::new(&scene, Some(&light), &cam);
+        let ep = EyePass::new(&inp, "raster").unwrap();
+        let lv = Raster::default().sampling(&ep).2.expect("refines");
+        assert_eq!((lv.fine, lv.top), (4, 16));
+        let r = Raster { refine: 1e-6, ..Raster::default() };
+        let want = r.render(&inp).unwrap();
+        assert!(want.data.iter().all(|p| p[3] > 0.01));
+        assert_eq!(Raster { tile: 128, ..r }.render(&inp).unwrap(), want);
     }
 
     #[test]

@@ -16,6 +16,8 @@ use crate::rule::{Boundary, RuleSpec};
 use crate::State;
 use nimbus_core::Dims;
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Mutex;
 
 /// One source-row offset of a stencil with its x offsets.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -126,40 +128,207 @@ pub fn step(
     shift: &[(i64, i64)],
     parallel: bool,
 ) {
+    step_balanced(c, src, dst, forcing, shift, parallel, &mut Balance::default())
+}
+
+/// [`step`] with its slabs cut where `balance` (the forcing work per layer of the previous
+/// step) says, and this step's work recorded in it. Only the split changes, never a bit.
+pub fn step_balanced(
+    c: &Compiled,
+    src: &State,
+    dst: &mut State,
+    forcing: Option<&Active>,
+    shift: &[(i64, i64)],
+    parallel: bool,
+    balance: &mut Balance,
+) {
     let d = src.dims;
     let wpr = d.nx.div_ceil(64);
     let plane = wpr * d.ny;
     let threads = if parallel { rayon::current_num_threads() } else { 1 };
-    // Several slabs per thread so uneven forcing balances; each slab is at least one layer.
-    let per = if threads <= 1 { d.nz } else { d.nz.div_ceil(threads * 4).max(1) };
-    let mut outs: Vec<std::slice::ChunksMut<'_, u64>> = Vec::new();
-    let chunk = per * plane;
+    let bounds = balance.slabs(forcing, d, threads);
     let State { hum, act, cld, ext, timer, .. } = dst;
-    outs.push(hum.words_mut().chunks_mut(chunk));
-    outs.push(act.words_mut().chunks_mut(chunk));
-    outs.push(cld.words_mut().chunks_mut(chunk));
-    outs.push(ext.words_mut().chunks_mut(chunk));
-    for t in timer.iter_mut() {
-        outs.push(t.words_mut().chunks_mut(chunk));
-    }
-    let mut slabs: Vec<(usize, Vec<&mut [u64]>)> = Vec::new();
-    for s in 0..d.nz.div_ceil(per) {
-        let planes: Vec<&mut [u64]> = outs.iter_mut().map(|it| it.next().expect("slab count")).collect();
-        slabs.push((s * per, planes));
-    }
-    let job = |(k0, mut planes): (usize, Vec<&mut [u64]>)| {
+    let grids = [hum, act, cld, ext].into_iter().chain(timer.iter_mut());
+    let planes = split_layers(grids.map(|g| g.words_mut()).collect(), &bounds, plane);
+    let visits = split_layers(vec![&mut balance.visits[..]], &bounds, 1);
+    let slabs: Vec<_> = bounds.iter().zip(planes).zip(visits).map(|((b, p), v)| (b.0, b.1, p, v)).collect();
+    let job = |(k0, k1, mut planes, mut visits): (usize, usize, Vec<&mut [u64]>, Vec<&mut [u32]>)| {
         let mut sc = Scratch::new(wpr, plane, 4 + c.tb, shift.iter().any(|s| *s != (0, 0)));
-        let k1 = (k0 + per).min(d.nz);
         for k in k0..k1 {
             let off = (k - k0) * plane;
-            layer(c, src, k, forcing, shift.get(k).copied().unwrap_or((0, 0)), &mut sc, &mut planes, off);
+            let sh = shift.get(k).copied().unwrap_or((0, 0));
+            visits[0][k - k0] = layer(c, src, k, forcing, sh, &mut sc, &mut planes, off);
         }
     };
-    if threads <= 1 || slabs.len() == 1 {
-        slabs.into_iter().for_each(job);
-    } else {
-        slabs.into_par_iter().for_each(job);
+    run_slabs(slabs, threads, job);
+}
+
+/// Run `job` on every slab on up to `threads` workers of the current rayon pool. Worker w owns
+/// the slabs `w·n/W .. (w+1)·n/W` (W workers): the same layers land on the same thread step
+/// after step, so their planes stay in that core's cache (slabs taken by whichever thread was
+/// free, as `par_iter` does, moved much of the 128³ state between the cores every step). A
+/// worker done with its own slabs takes those of a worker that has not started (asleep, or
+/// descheduled on a busy machine), from the far end, then spins briefly for the rest (see
+/// [`wait_briefly`]). Which thread runs a slab never changes a result.
+fn run_slabs<S: Send>(slabs: Vec<S>, threads: usize, job: impl Fn(S) + Sync) {
+    let n = slabs.len();
+    if n <= 1 || threads <= 1 {
+        return slabs.into_iter().for_each(job);
     }
+    let workers = threads.min(n);
+    let owned = |w: usize| w * n / workers..(w + 1) * n / workers;
+    let cells: Vec<Mutex<Option<S>>> = slabs.into_iter().map(|s| Mutex::new(Some(s))).collect();
+    let take = |s: usize| cells[s].lock().ok().and_then(|mut c| c.take());
+    let started: Vec<AtomicBool> = (0..workers).map(|_| AtomicBool::new(false)).collect();
+    let done = AtomicUsize::new(0);
+    let worker = |w: usize| {
+        let own = owned(w);
+        started[w].store(true, Ordering::Release);
+        for s in own {
+            if let Some(slab) = take(s) {
+                job(slab);
+                done.fetch_add(1, Ordering::Release);
+            }
+        }
+        // Help a worker that has not started yet (asleep or descheduled), from the far end of
+        // its slabs; a worker that has started finishes its own.
+        for v in (0..workers).filter(|&v| v != w) {
+            for s in owned(v).rev() {
+                if started[v].load(Ordering::Acquire) {
+                    break;
+                }
+                if let Some(slab) = take(s) {
+                    job(slab);
+                    done.fetch_add(1, Ordering::Release);
+                }
+            }
+        }
+        wait_briefly(|| done.load(Ordering::Acquire) == n);
+    };
+    fn split(lo: usize, hi: usize, worker: &(impl Fn(usize) + Sync)) {
+        if hi - lo == 1 {
+            worker(lo)
+        } else {
+            let mid = lo + (hi - lo) / 2;
+            rayon::join(|| split(lo, mid, worker), || split(mid, hi, worker));
+        }
+    }
+    split(0, workers, &worker);
+}
+
+/// Spin until `ready()` or for at most [`SPIN_LIMIT`]. A worker that finishes its slabs
+/// first waits here for the others instead of in `rayon::join`, which sleeps after a few idle
+/// rounds, and waking a sleeping thread costs tens of µs on this machine (a 128³ step's work
+/// is ≈ 75 µs per thread).
+fn wait_briefly(ready: impl Fn() -> bool) {
+    let t = std::time::Instant::now();
+    let mut spins = 0u32;
+    while !ready() {
+        std::hint::spin_loop();
+        spins += 1;
+        if spins.is_multiple_of(64) && t.elapsed() > SPIN_LIMIT {
+            return;
+        }
+    }
+}
+
+/// Longest spin of [`wait_briefly`]: about a 128³ step (a worker descheduled by the OS is
+/// waited for by sleeping).
+const SPIN_LIMIT: std::time::Duration = std::time::Duration::from_micros(150);
+
+/// Slabs per thread: a few, so a thread that starts late (or is descheduled on a busy
+/// machine) leaves slabs to the other instead of making it wait.
+const SLABS_PER_THREAD: usize = 2;
+
+/// Relative cost of a layer's work, in units of one plane word of the rules pass: a word the
+/// extinction visits (a Bernoulli draw and the walk to it), a supply entry (a draw). Measured
+/// at 128³ (perf, 1 thread): ≈ 1.4 ns per rules word, ≈ 20 ns per visit, ≈ 15 ns per entry.
+const VISIT_COST: u64 = 14;
+const SUPPLY_COST: u64 = 10;
+
+/// Where the forcing worked at the last step, per layer: the next step cuts its z slabs so each
+/// holds about the same work (the forcing sits in the few layers the cloud and the sources
+/// occupy, so slabs of equal height leave one thread most of it). It only moves slab bounds:
+/// results never depend on it.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Balance {
+    /// Words the extinction visited in each layer at the last step.
+    visits: Vec<u32>,
+}
+
+impl Balance {
+    /// Slab bounds [k0, k1) for this step (one slab on one thread), and `visits` sized to nz.
+    fn slabs(&mut self, forcing: Option<&Active>, d: Dims, threads: usize) -> Vec<(usize, usize)> {
+        if self.visits.len() != d.nz {
+            self.visits = vec![0; d.nz];
+        }
+        if threads <= 1 || d.nz == 1 {
+            return vec![(0, d.nz)];
+        }
+        let plane = (d.nx.div_ceil(64) * d.ny) as u64;
+        let cost: Vec<u64> = (0..d.nz)
+            .map(|k| {
+                let mut w = plane;
+                if let Some(fc) = forcing {
+                    w += VISIT_COST * self.visits[k] as u64;
+                    if fc.supply {
+                        let n = fc.fields.hum.layer_entries(k).len() + fc.fields.act.layer_entries(k).len();
+                        w += SUPPLY_COST * n as u64;
+                    }
+                }
+                w
+            })
+            .collect();
+        plan_slabs(&cost, threads * SLABS_PER_THREAD)
+    }
+}
+
+/// Cut layers with costs `cost` into at most `n` slabs of about equal total cost: in order,
+/// covering every layer, each at least one layer.
+fn plan_slabs(cost: &[u64], n: usize) -> Vec<(usize, usize)> {
+    let nz = cost.len();
+    let n = n.clamp(1, nz.max(1));
+    let total: u64 = cost.iter().sum();
+    let mut bounds = Vec::with_capacity(n);
+    let (mut k0, mut acc) = (0, 0u64);
+    for (k, &w) in cost.iter().enumerate() {
+        let s = bounds.len() + 1;
+        if s == n {
+            break;
+        }
+        // Slab s ends where the running cost passes s/n of the total: after layer k or before
+        // it, whichever is nearer, leaving a layer for each slab still to come.
+        let mark = total * s as u64 / n as u64;
+        let after = acc + w;
+        if after >= mark {
+            let end = if k == k0 || after - mark <= mark.saturating_sub(acc) { k + 1 } else { k };
+            let end = end.min(nz - (n - s));
+            bounds.push((k0, end));
+            k0 = end;
+        }
+        acc = after;
+    }
+    bounds.push((k0, nz));
+    bounds
+}
+
+/// Split each of `planes` (layer-major, `per_layer` items per layer) at the slab `bounds`:
+/// one Vec of per-plane slices per slab.
+fn split_layers<'a, T>(
+    planes: Vec<&'a mut [T]>,
+    bounds: &[(usize, usize)],
+    per_layer: usize,
+) -> Vec<Vec<&'a mut [T]>> {
+    let mut out: Vec<Vec<&'a mut [T]>> = bounds.iter().map(|_| Vec::with_capacity(planes.len())).collect();
+    for p in planes {
+        let mut rest = p;
+        for (s, &(k0, k1)) in bounds.iter().enumerate() {
+            let (head, tail) = std::mem::take(&mut rest).split_at_mut((k1 - k0) * per_layer);
+            out[s].push(head);
+            rest = tail;
+        }
+    }
+    out
 }
 
 struct Scratch {
@@ -859,7 +1028,7 @@ fn window_wrap(src: &[u64], nx: usize, start: i64) -> u64 {
     v
 }
 
-/// Compute layer k into `planes` (slab-local offset `off`).
+/// Compute layer k into `planes` (slab-local offset `off`); returns the forcing's visits.
 fn layer(
     c: &Compiled,
     src: &State,
@@ -869,7 +1038,7 @@ fn layer(
     sc: &mut Scratch,
     planes: &mut [&mut [u64]],
     off: usize,
-) {
+) -> u32 {
     let d = src.dims;
     let wpr = d.nx.div_ceil(64);
     let plane = wpr * d.ny;
@@ -891,15 +1060,17 @@ fn layer(
         .chain(src.timer.iter())
         .map(|g| &g.words()[base..base + plane])
         .collect();
-    combine(c, &srcs, (&sc.fa, &sc.fe), forcing, k, base, &mut outv);
+    let visits = combine(c, &srcs, (&sc.fa, &sc.fe), forcing, k, base, &mut outv);
     drop(outv);
     if moved {
         advect(d, shift, &sc.out, planes, off, 4 + c.tb);
     }
+    visits
 }
 
 /// Layer k's next state from its own words `srcs` and the stencils f_act, f_ext: the rules,
-/// then the forcing (`base` = the layer's first word index in the grid).
+/// then the forcing (`base` = the layer's first word index in the grid). Returns the forcing's
+/// visits ([`apply_forcing`]).
 fn combine(
     c: &Compiled,
     srcs: &[&[u64]],
@@ -908,7 +1079,7 @@ fn combine(
     k: usize,
     base: usize,
     outv: &mut [&mut [u64]],
-) {
+) -> u32 {
     #[cfg(target_arch = "x86_64")]
     if c.simd != Simd::Baseline {
         // SAFETY: Simd::Avx2 / Avx512 are only chosen when the CPU reports them (Simd::detect).
@@ -922,13 +1093,17 @@ fn combine(
         return forcing_after(c, forcing, k, base, outv);
     }
     rules(c.tb, c.spec.t_ext, srcs, fa, fe, outv);
-    forcing_after(c, forcing, k, base, outv);
+    forcing_after(c, forcing, k, base, outv)
 }
 
-fn forcing_after(c: &Compiled, forcing: Option<&Active>, k: usize, base: usize, outv: &mut [&mut [u64]]) {
-    if let Some(fc) = forcing {
-        apply_forcing(fc, k, base, c.tb, outv);
-    }
+fn forcing_after(
+    c: &Compiled,
+    forcing: Option<&Active>,
+    k: usize,
+    base: usize,
+    outv: &mut [&mut [u64]],
+) -> u32 {
+    forcing.map_or(0, |fc| apply_forcing(fc, k, base, c.tb, outv))
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -955,8 +1130,9 @@ fn rules(tb: usize, t_ext: u32, s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&
 /// An old layer a slab reads from a neighbouring slab: (layer, act words, ext words).
 type Halo = (usize, Vec<u64>, Vec<u64>);
 
-/// One thread's work in place: first layer, its planes (every variable), its halo layers.
-type Slab<'a, 'b> = (usize, Vec<&'a mut [u64]>, &'b Vec<Halo>);
+/// One thread's work in place: its layers, their planes (every variable), its halo layers and
+/// its share of [`Balance`]'s visits.
+type Slab<'a, 'b> = (std::ops::Range<usize>, Vec<&'a mut [u64]>, &'b Vec<Halo>, &'a mut [u32]);
 
 /// Most layers a rule may reach along z (dz_max − dz_min) for [`step_in_place`].
 const MAX_DZ_SPAN: i32 = 8;
@@ -988,9 +1164,21 @@ pub fn step_in_place(
     shift: &[(i64, i64)],
     parallel: bool,
 ) {
+    step_in_place_balanced(c, st, forcing, shift, parallel, &mut Balance::default())
+}
+
+/// [`step_in_place`] with its slabs cut where `balance` says (see [`step_balanced`]).
+pub fn step_in_place_balanced(
+    c: &Compiled,
+    st: &mut State,
+    forcing: Option<&Active>,
+    shift: &[(i64, i64)],
+    parallel: bool,
+    balance: &mut Balance,
+) {
     if !can_step_in_place(c) {
         let src = st.clone();
-        step(c, &src, st, forcing, shift, parallel);
+        step_balanced(c, &src, st, forcing, shift, parallel, balance);
         return;
     }
     let d = st.dims;
@@ -1000,8 +1188,7 @@ pub fn step_in_place(
     let (dzmin, dzmax) = dz_range(c);
     let lag = (-dzmin) as usize;
     let threads = if parallel { rayon::current_num_threads() } else { 1 };
-    let per = if threads <= 1 { d.nz } else { d.nz.div_ceil(threads * 4).max(1) };
-    let nslab = d.nz.div_ceil(per);
+    let bounds = balance.slabs(forcing, d, threads);
     // Old act/ext layers each slab reads outside itself, copied before anything changes.
     let halo = |k0: usize, k1: usize| -> Vec<Halo> {
         let below = (k0 as i64 + dzmin as i64).max(0) as usize..k0;
@@ -1014,20 +1201,16 @@ pub fn step_in_place(
             })
             .collect()
     };
-    let halos: Vec<_> = (0..nslab).map(|s| halo(s * per, ((s + 1) * per).min(d.nz))).collect();
-    let chunk = per * plane;
+    let halos: Vec<_> = bounds.iter().map(|&(k0, k1)| halo(k0, k1)).collect();
     let State { hum, act, cld, ext, timer, .. } = st;
-    let mut outs: Vec<std::slice::ChunksMut<'_, u64>> = [hum, act, cld, ext]
-        .into_iter()
-        .chain(timer.iter_mut())
-        .map(|g| g.words_mut().chunks_mut(chunk))
+    let grids = [hum, act, cld, ext].into_iter().chain(timer.iter_mut());
+    let planes = split_layers(grids.map(|g| g.words_mut()).collect(), &bounds, plane);
+    let visits = split_layers(vec![&mut balance.visits[..]], &bounds, 1);
+    let slabs: Vec<Slab> = (bounds.iter().zip(planes).zip(visits).zip(&halos))
+        .map(|(((&(k0, k1), p), mut v), h)| (k0..k1, p, h, v.pop().expect("one visits slice")))
         .collect();
-    let mut slabs: Vec<Slab> = Vec::new();
-    for (s, h) in halos.iter().enumerate() {
-        slabs.push((s * per, outs.iter_mut().map(|it| it.next().expect("slab count")).collect(), h));
-    }
-    let job = |(k0, mut planes, halo): Slab| {
-        let k1 = (k0 + per).min(d.nz);
+    let job = |(ks, mut planes, halo, visits): Slab| {
+        let (k0, k1) = (ks.start, ks.end);
         let mut sc = Scratch::new(wpr, plane, nvar, false);
         let slots = lag + 1;
         let mut ring = vec![0u64; slots * nvar * plane];
@@ -1061,7 +1244,7 @@ pub fn step_in_place(
                 let ext_of = |kk| slab_layer(pe, halo, 3, kk, k0..k1, plane);
                 fused_layer(c, d, &act_of, &ext_of, k, [h, cl], [a, e], [oa, oe], &mut sc);
                 if let Some(fc) = forcing {
-                    apply_forcing(fc, k, k * plane, 0, &mut [h, oa, cl, oe]);
+                    visits[k - k0] = apply_forcing(fc, k, k * plane, 0, &mut [h, oa, cl, oe]);
                 }
                 if k >= k0 + lag {
                     write_back(k - lag, &mut planes, &ring);
@@ -1091,7 +1274,7 @@ pub fn step_in_place(
                     let slot = (k % slots) * nvar * plane;
                     let mut outv: Vec<&mut [u64]> =
                         ring[slot..slot + nvar * plane].chunks_mut(plane).collect();
-                    combine(c, &srcs, (&sc.fa, &sc.fe), forcing, k, k * plane, &mut outv);
+                    visits[k - k0] = combine(c, &srcs, (&sc.fa, &sc.fe), forcing, k, k * plane, &mut outv);
                 }
             }
             if !moved {
@@ -1108,7 +1291,7 @@ pub fn step_in_place(
                 if let Some(fc) = forcing {
                     let mut o: Vec<&mut [u64]> = vec![h, oa, cl, oe];
                     o.extend(ts);
-                    apply_forcing(fc, k, k * plane, c.tb, &mut o);
+                    visits[k - k0] = apply_forcing(fc, k, k * plane, c.tb, &mut o);
                 }
             }
             if k >= k0 + lag {
@@ -1119,11 +1302,7 @@ pub fn step_in_place(
             write_back(kk, &mut planes, &ring);
         }
     };
-    if threads <= 1 || slabs.len() == 1 {
-        slabs.into_iter().for_each(job);
-    } else {
-        slabs.into_par_iter().for_each(job);
-    }
+    run_slabs(slabs, threads, job);
 }
 
 /// Layer kk of act (v = 1) or ext (v = 3) for a slab over layers `ks` whose plane is `p`: its
@@ -1297,8 +1476,9 @@ fn rules_countdown(s: &[&[u64]], fa: &[u64], fe: &[u64], o: &mut [&mut [u64]], t
     }
 }
 
-/// Dobashi 2000's stochastic terms on the non-zero words of layer k, after the rules.
-fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u64]]) {
+/// Dobashi 2000's stochastic terms on the non-zero words of layer k, after the rules. Returns
+/// the words the extinction visited (the layer's share of the next step's forcing, [`Balance`]).
+fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u64]]) -> u32 {
     if fc.supply {
         for (v, field) in [(0, &fc.fields.hum), (1, &fc.fields.act)] {
             let list = field.layer_entries(k);
@@ -1320,7 +1500,9 @@ fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u
         let sparse = ext.sparse_layer(k);
         let mut next = 0;
         let mut l = 0;
+        let mut visits = 0;
         while let Some(found) = next_nonzero(o[2], l) {
+            visits += 1;
             l = found;
             let n = base + l;
             while next < sparse.len() && (sparse[next].0 as usize) < n {
@@ -1338,14 +1520,17 @@ fn apply_forcing(fc: &Active, k: usize, base: usize, tb: usize, o: &mut [&mut [u
             extinction(fc, fw, n, l, tb, o);
             l += 1;
         }
-        return;
+        return visits;
     }
+    let mut visits = 0;
     for (n, fw) in ext.layer(k) {
         let l = n - base;
         if o[2][l] != 0 {
+            visits += 1;
             extinction(fc, fw, n, l, tb, o);
         }
     }
+    visits
 }
 
 /// Field words are requested this many list entries ahead: the tables (≈ 90 bytes per word of
@@ -1510,5 +1695,60 @@ pub fn post(dst: &mut State, forcing: Option<&Active>, shift: &[(i64, i64)], par
         slabs.into_iter().for_each(job);
     } else {
         slabs.into_par_iter().for_each(job);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nimbus_core::rng::SplitMix64;
+
+    #[test]
+    fn slabs_cover_every_layer_and_share_the_cost() {
+        let mut rng = SplitMix64::new(0xb1a5);
+        for case in 0..2000 {
+            let nz = 1 + (rng.next_u64() % 130) as usize;
+            let n = 1 + (rng.next_u64() % 9) as usize;
+            // Mostly light layers with a few heavy ones, as the forcing makes them.
+            let cost: Vec<u64> = (0..nz)
+                .map(|_| match rng.next_u64() % 8 {
+                    0 => rng.next_u64() % 5000,
+                    1 => 0,
+                    _ => 1 + rng.next_u64() % 40,
+                })
+                .collect();
+            let b = plan_slabs(&cost, n);
+            assert!(!b.is_empty() && b.len() <= n.min(nz), "case {case}: {b:?}");
+            assert_eq!(b[0].0, 0, "case {case}");
+            assert_eq!(b.last().unwrap().1, nz, "case {case}");
+            assert!(b.windows(2).all(|w| w[0].1 == w[1].0), "case {case}: {b:?}");
+            assert!(b.iter().all(|&(k0, k1)| k0 < k1), "case {case}: {b:?}");
+            // Each slab holds at most its share plus two layers (one either side of a cut).
+            let total: u64 = cost.iter().sum();
+            let max = cost.iter().copied().max().unwrap_or(0);
+            for &(k0, k1) in &b {
+                let c: u64 = cost[k0..k1].iter().sum();
+                assert!(c <= total / n as u64 + 2 * max, "case {case}: {c} of {total} in {b:?}");
+            }
+            if n <= nz && cost.iter().all(|&c| c == cost[0] && c > 0) {
+                assert_eq!(b.len(), n, "case {case}: uniform layers give every slab some");
+            }
+        }
+    }
+
+    #[test]
+    fn every_slab_runs_once_on_any_thread_count() {
+        for threads in 1..=4 {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            for n in [1, 2, 3, 5, 8, 17] {
+                let runs: Vec<AtomicUsize> = (0..n).map(|_| AtomicUsize::new(0)).collect();
+                pool.install(|| {
+                    run_slabs((0..n).collect(), threads, |s: usize| {
+                        runs[s].fetch_add(1, Ordering::Relaxed);
+                    })
+                });
+                assert!(runs.iter().all(|r| r.load(Ordering::Relaxed) == 1), "{threads} threads, {n} slabs");
+            }
+        }
     }
 }

@@ -134,6 +134,8 @@ pub struct Automaton {
     wind: WindAcc,
     /// A truth-table rule replacing the offset rule's eqs. 1–8 (forcing and wind still apply).
     table: Option<table::CompiledTable>,
+    /// Forcing work per layer at the last step, where the next step cuts its thread slabs.
+    balance: kernel::Balance,
 }
 
 impl Automaton {
@@ -158,6 +160,7 @@ impl Automaton {
             cache: None,
             wind: WindAcc::default(),
             table: None,
+            balance: kernel::Balance::default(),
         })
     }
 
@@ -222,11 +225,13 @@ impl Automaton {
                 std::mem::swap(&mut self.state, &mut self.back);
             }
             None if kernel::can_step_in_place(&self.rule) => {
-                kernel::step_in_place(&self.rule, &mut self.state, active.as_ref(), &shift, parallel);
+                let (st, b) = (&mut self.state, &mut self.balance);
+                kernel::step_in_place_balanced(&self.rule, st, active.as_ref(), &shift, parallel, b);
                 self.state.step = t + 1;
             }
             None => {
-                kernel::step(&self.rule, &self.state, &mut self.back, active.as_ref(), &shift, parallel);
+                let (src, dst, b) = (&self.state, &mut self.back, &mut self.balance);
+                kernel::step_balanced(&self.rule, src, dst, active.as_ref(), &shift, parallel, b);
                 self.back.step = t + 1;
                 std::mem::swap(&mut self.state, &mut self.back);
             }

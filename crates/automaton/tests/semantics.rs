@@ -110,24 +110,32 @@ fn initial_state_follows_section_2_3() {
 
 #[test]
 fn same_seed_same_states_on_any_thread_count() {
-    // Large enough (≥ 16k words) that Automaton steps it in parallel.
+    // Large enough (≥ 16k words) that Automaton steps it in parallel. T_ext = 1 without wind
+    // takes the fused in-place pass, T_ext = 3 with wind the general one; both cut their thread
+    // slabs from the last step's forcing work, so the slabs move from step to step.
     let d = dims(130, 64, 90);
-    let rule = RuleSpec { t_ext: 3, ..RuleSpec::fan2014() };
-    let run = |threads: usize| {
-        pool(threads).install(|| {
-            let mut a = Automaton::new(&rule, d, 5).unwrap();
-            let mut f = StepForcing::default_for(d);
-            f.wind =
-                Some(Wind { direction: [1.0, 0.4], speed: (0..d.nz).map(|k| k as f64 * 0.05).collect() });
-            f.supply_interval = 2;
-            for _ in 0..12 {
-                a.step_with(&f).unwrap();
-            }
-            a.state.clone()
-        })
-    };
-    let one = run(1);
-    assert_eq!(one, run(2));
-    assert_eq!(one, run(3));
-    assert_eq!(one.step, 12);
+    for (t_ext, wind) in [(3, true), (1, false), (1, true)] {
+        let rule = RuleSpec { t_ext, ..RuleSpec::fan2014() };
+        let run = |threads: usize| {
+            pool(threads).install(|| {
+                let mut a = Automaton::new(&rule, d, 5).unwrap();
+                let mut f = StepForcing::default_for(d);
+                if wind {
+                    f.wind = Some(Wind {
+                        direction: [1.0, 0.4],
+                        speed: (0..d.nz).map(|k| k as f64 * 0.05).collect(),
+                    });
+                }
+                f.supply_interval = 2;
+                for _ in 0..12 {
+                    a.step_with(&f).unwrap();
+                }
+                a.state.clone()
+            })
+        };
+        let one = run(1);
+        assert_eq!(one, run(2), "t_ext {t_ext}, wind {wind}");
+        assert_eq!(one, run(3), "t_ext {t_ext}, wind {wind}");
+        assert_eq!(one.step, 12);
+    }
 }

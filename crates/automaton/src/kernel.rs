@@ -374,7 +374,7 @@ fn stencil(
 ) {
     let plane = wpr * d.ny;
     if b == Boundary::Removed && groups.iter().all(|g| g.dxs.iter().all(|dx| dx.abs() < 64)) {
-        stencil_fused(simd, d, wpr, &|sk| &words[sk * plane..(sk + 1) * plane], groups, k, f, edges);
+        stencil_fused(simd, d, wpr, &|sk| Some(&words[sk * plane..(sk + 1) * plane]), groups, k, f, edges);
         return;
     }
     f.fill(0);
@@ -470,7 +470,7 @@ fn stencil_fused<'a>(
     simd: Simd,
     d: Dims,
     wpr: usize,
-    layer_of: &dyn Fn(usize) -> &'a [u64],
+    layer_of: &dyn Fn(usize) -> Option<&'a [u64]>,
     groups: &[Group],
     k: usize,
     f: &mut [u64],
@@ -497,7 +497,7 @@ fn stencil_fused<'a>(
 fn fused_terms<'a>(
     d: Dims,
     wpr: usize,
-    layer_of: &dyn Fn(usize) -> &'a [u64],
+    layer_of: &dyn Fn(usize) -> Option<&'a [u64]>,
     groups: &[Group],
     k: usize,
 ) -> (Vec<Term<'a>>, usize, usize) {
@@ -508,7 +508,8 @@ fn fused_terms<'a>(
         if sk < 0 || sk >= d.nz as i64 || g.dy.unsigned_abs() as usize >= d.ny {
             continue;
         }
-        let src = layer_of(sk as usize);
+        // A layer known to be all zero adds nothing to the OR.
+        let Some(src) = layer_of(sk as usize) else { continue };
         let off = g.dy as isize * wpr as isize;
         for &dx in &g.dxs {
             let pair = g.dxs.contains(&-dx);
@@ -749,8 +750,8 @@ unsafe fn stencil_blocks_avx512_32(
 fn fused_layer<'a>(
     c: &Compiled,
     d: Dims,
-    act_of: &dyn Fn(usize) -> &'a [u64],
-    ext_of: &dyn Fn(usize) -> &'a [u64],
+    act_of: &dyn Fn(usize) -> Option<&'a [u64]>,
+    ext_of: &dyn Fn(usize) -> Option<&'a [u64]>,
     k: usize,
     [h, cl]: [&mut [u64]; 2],
     [a, e]: [&[u64]; 2],
@@ -1211,6 +1212,17 @@ pub fn step_in_place_balanced(
         .collect();
     let job = |(ks, mut planes, halo, visits): Slab| {
         let (k0, k1) = (ks.start, ks.end);
+        // Which old act / ext layers the slab reads hold any 1 (read before anything changes):
+        // a stencil term over an all-zero layer is dropped. In a developed scene most layers
+        // have no act, and ext is 0 everywhere unless something seeds it.
+        let reads = (k0 as i64 + dzmin as i64).max(0) as usize..(k1 + dzmax as usize).min(d.nz);
+        let live: [Vec<bool>; 2] = [1, 3].map(|v| {
+            let mut l = vec![false; d.nz];
+            for kk in reads.clone() {
+                l[kk] = any_set(slab_layer(planes[v], halo, v, kk, k0..k1, plane));
+            }
+            l
+        });
         let mut sc = Scratch::new(wpr, plane, nvar, false);
         let slots = lag + 1;
         let mut ring = vec![0u64; slots * nvar * plane];
@@ -1240,8 +1252,8 @@ pub fn step_in_place_balanced(
                 let (pa, pe): (&[u64], &[u64]) = (pa, pe);
                 let (h, cl) = (&mut ph[r.clone()], &mut pc[r.clone()]);
                 let (a, e) = (&pa[r.clone()], &pe[r]);
-                let act_of = |kk| slab_layer(pa, halo, 1, kk, k0..k1, plane);
-                let ext_of = |kk| slab_layer(pe, halo, 3, kk, k0..k1, plane);
+                let act_of = |kk: usize| live[0][kk].then(|| slab_layer(pa, halo, 1, kk, k0..k1, plane));
+                let ext_of = |kk: usize| live[1][kk].then(|| slab_layer(pe, halo, 3, kk, k0..k1, plane));
                 fused_layer(c, d, &act_of, &ext_of, k, [h, cl], [a, e], [oa, oe], &mut sc);
                 if let Some(fc) = forcing {
                     visits[k - k0] = apply_forcing(fc, k, k * plane, 0, &mut [h, oa, cl, oe]);
@@ -1264,9 +1276,11 @@ pub fn step_in_place_balanced(
                         }
                     }
                 };
-                stencil_fused(c.simd, d, wpr, &|kk| own(1, kk), &c.act, k, &mut sc.fa, &sc.edges);
+                let act_of = |kk: usize| live[0][kk].then(|| own(1, kk));
+                stencil_fused(c.simd, d, wpr, &act_of, &c.act, k, &mut sc.fa, &sc.edges);
                 if !c.ext.is_empty() {
-                    stencil_fused(c.simd, d, wpr, &|kk| own(3, kk), &c.ext, k, &mut sc.fe, &sc.edges);
+                    let ext_of = |kk: usize| live[1][kk].then(|| own(3, kk));
+                    stencil_fused(c.simd, d, wpr, &ext_of, &c.ext, k, &mut sc.fe, &sc.edges);
                 }
                 if moved {
                     // The whole layer waits in the ring: the wind moves it on write-back.
@@ -1325,6 +1339,11 @@ fn slab_layer<'a>(
             &h.2
         }
     }
+}
+
+/// Whether any word of `l` is non-zero (64 words per test, so the ORs vectorise).
+fn any_set(l: &[u64]) -> bool {
+    l.chunks(64).any(|c| c.iter().fold(0, |a, w| a | w) != 0)
 }
 
 /// [`rules`] with hum, cld and the countdown `t` updated in place and the new act, ext written to

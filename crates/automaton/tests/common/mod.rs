@@ -15,10 +15,22 @@ pub fn random_state(d: Dims, t_ext: u32, rng: &mut SplitMix64) -> State {
     let n = d.cells();
     let dens: Vec<f64> = (0..4).map(|_| rng.next_f64()).collect();
     let mut bits = |p: f64| -> Vec<u8> { (0..n).map(|_| (rng.next_f64() < p) as u8).collect() };
-    let hum = bits(dens[0]);
-    let act = bits(dens[1]);
-    let cld = bits(dens[2]);
-    let ext = bits(dens[3] * 0.5);
+    let mut hum = bits(dens[0]);
+    let mut act = bits(dens[1]);
+    let mut cld = bits(dens[2]);
+    let mut ext = bits(dens[3] * 0.5);
+    // Often some layers of a variable hold no 1 at all (as act and ext in a developed scene):
+    // the kernel drops stencil terms over such layers.
+    let layer = d.nx * d.ny;
+    for v in [&mut hum, &mut act, &mut cld, &mut ext] {
+        if rng.next_u64().is_multiple_of(3) {
+            for l in v.chunks_mut(layer) {
+                if rng.next_u64().is_multiple_of(2) {
+                    l.fill(0);
+                }
+            }
+        }
+    }
     let timer = (0..n)
         .map(|c| {
             if t_ext > 1 && cld[c] == 1 && ext[c] == 0 && rng.next_f64() < 0.4 {

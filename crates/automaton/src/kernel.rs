@@ -1212,17 +1212,14 @@ pub fn step_in_place_balanced(
         .collect();
     let job = |(ks, mut planes, halo, visits): Slab| {
         let (k0, k1) = (ks.start, ks.end);
-        // Which old act / ext layers the slab reads hold any 1 (read before anything changes):
-        // a stencil term over an all-zero layer is dropped. In a developed scene most layers
-        // have no act, and ext is 0 everywhere unless something seeds it.
+        // Which old act / ext layers the slab reads hold any 1: a stencil term over an all-zero
+        // layer is dropped. In a developed scene most layers have no act, and ext is 0
+        // everywhere unless something seeds it. Layer kk is tested when it enters the stencil
+        // window (at layer kk − dz_max, before anything changed it), just before the pass
+        // reads it, so the test costs no extra trip to memory at 256³.
         let reads = (k0 as i64 + dzmin as i64).max(0) as usize..(k1 + dzmax as usize).min(d.nz);
-        let live: [Vec<bool>; 2] = [1, 3].map(|v| {
-            let mut l = vec![false; d.nz];
-            for kk in reads.clone() {
-                l[kk] = any_set(slab_layer(planes[v], halo, v, kk, k0..k1, plane));
-            }
-            l
-        });
+        let mut live = [vec![false; d.nz], vec![false; d.nz]];
+        let mut tested = reads.start;
         let mut sc = Scratch::new(wpr, plane, nvar, false);
         let slots = lag + 1;
         let mut ring = vec![0u64; slots * nvar * plane];
@@ -1241,6 +1238,13 @@ pub fn step_in_place_balanced(
             }
         };
         for k in k0..k1 {
+            while tested < reads.end && tested <= k + dzmax as usize {
+                for (l, v) in live.iter_mut().zip([1, 3]) {
+                    l[tested] = any_set(slab_layer(planes[v], halo, v, tested, k0..k1, plane));
+                }
+                tested += 1;
+            }
+            let live = &live;
             let moved = shift.get(k).is_some_and(|s| *s != (0, 0));
             if !moved && c.tb == 0 && c.simd == Simd::Avx512 {
                 // Stencils and rules in one pass (T_ext = 1, AVX-512).

@@ -1240,7 +1240,7 @@ pub fn step_in_place_balanced(
         for k in k0..k1 {
             while tested < reads.end && tested <= k + dzmax as usize {
                 for (l, v) in live.iter_mut().zip([1, 3]) {
-                    l[tested] = any_set(slab_layer(planes[v], halo, v, tested, k0..k1, plane));
+                    l[tested] = any_set(c.simd, slab_layer(planes[v], halo, v, tested, k0..k1, plane));
                 }
                 tested += 1;
             }
@@ -1345,9 +1345,33 @@ fn slab_layer<'a>(
     }
 }
 
-/// Whether any word of `l` is non-zero (64 words per test, so the ORs vectorise).
-fn any_set(l: &[u64]) -> bool {
+/// Whether any word of `l` is non-zero (64 words per test, so the ORs vectorise; with AVX-512,
+/// 32 words per iteration in four registers: a layer with no 1 is read to its end).
+fn any_set(simd: Simd, l: &[u64]) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if simd == Simd::Avx512 {
+        // SAFETY: Simd::Avx512 is only chosen when the CPU reports it (Simd::detect).
+        return unsafe { any_set_avx512(l) };
+    }
+    let _ = simd;
     l.chunks(64).any(|c| c.iter().fold(0, |a, w| a | w) != 0)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn any_set_avx512(l: &[u64]) -> bool {
+    use std::arch::x86_64::*;
+    let mut blocks = l.chunks_exact(32);
+    for b in blocks.by_ref() {
+        // SAFETY: b holds 32 words, four unaligned 8-word loads.
+        let x: [__m512i; 4] =
+            std::array::from_fn(|v| unsafe { _mm512_loadu_si512(b.as_ptr().add(8 * v) as *const __m512i) });
+        let o = _mm512_or_si512(_mm512_or_si512(x[0], x[1]), _mm512_or_si512(x[2], x[3]));
+        if _mm512_test_epi64_mask(o, o) != 0 {
+            return true;
+        }
+    }
+    blocks.remainder().iter().any(|&w| w != 0)
 }
 
 /// [`rules`] with hum, cld and the countdown `t` updated in place and the new act, ext written to
@@ -1755,6 +1779,21 @@ mod tests {
             }
             if n <= nz && cost.iter().all(|&c| c == cost[0] && c > 0) {
                 assert_eq!(b.len(), n, "case {case}: uniform layers give every slab some");
+            }
+        }
+    }
+
+    #[test]
+    fn any_set_finds_a_single_bit_on_every_instruction_set() {
+        for simd in [Simd::Baseline, Simd::Avx2, Simd::Avx512].map(|s| s.min(Simd::detect())) {
+            for n in [0, 1, 7, 31, 32, 33, 64, 100, 257] {
+                let mut l = vec![0u64; n];
+                assert!(!any_set(simd, &l), "{simd:?} {n}");
+                for i in 0..n {
+                    l[i] = 1 << (i % 64);
+                    assert!(any_set(simd, &l), "{simd:?} {n} {i}");
+                    l[i] = 0;
+                }
             }
         }
     }

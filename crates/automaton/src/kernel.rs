@@ -1223,15 +1223,20 @@ pub fn step_in_place_balanced(
         let mut sc = Scratch::new(wpr, plane, nvar, false);
         let slots = lag + 1;
         let mut ring = vec![0u64; slots * nvar * plane];
+        // Layers whose old act (ext) was all zero and whose new act (ext) is known to be zero:
+        // no stencil term survived and the forcing cannot set it. Their write-back is skipped.
+        let mut still_zero = vec![[false; 2]; d.nz];
         // Write layer kk's result (ring slot kk % slots) over its old values, moved by the wind.
-        let write_back = |kk: usize, planes: &mut [&mut [u64]], ring: &[u64]| {
+        let write_back = |kk: usize, planes: &mut [&mut [u64]], ring: &[u64], zero: [bool; 2]| {
             let slot = &ring[(kk % slots) * nvar * plane..][..nvar * plane];
             let off = (kk - k0) * plane;
             let sh = shift.get(kk).copied().unwrap_or((0, 0));
             if sh == (0, 0) {
                 // hum, cld and the countdown were written in place; act and ext waited here.
-                for v in [1, 3] {
-                    planes[v][off..off + plane].copy_from_slice(&slot[v * plane..(v + 1) * plane]);
+                for (v, z) in [1, 3].into_iter().zip(zero) {
+                    if !z {
+                        planes[v][off..off + plane].copy_from_slice(&slot[v * plane..(v + 1) * plane]);
+                    }
                 }
             } else {
                 advect(d, sh, slot, planes, off, nvar);
@@ -1246,6 +1251,19 @@ pub fn step_in_place_balanced(
             }
             let live = &live;
             let moved = shift.get(k).is_some_and(|s| *s != (0, 0));
+            let any_term = |groups: &[Group], l: &[bool]| {
+                groups.iter().any(|g| {
+                    let sk = k as i64 + g.dz as i64;
+                    sk >= 0 && (sk as usize) < d.nz && l[sk as usize]
+                })
+            };
+            let supplies_act =
+                forcing.is_some_and(|fc| fc.supply && !fc.fields.act.layer_entries(k).is_empty());
+            let seeds_ext = forcing.is_some_and(|fc| fc.ext_mode == ExtMode::Seed);
+            still_zero[k] = [
+                !live[0][k] && !any_term(&c.act, &live[0]) && !supplies_act,
+                !live[1][k] && !any_term(&c.ext, &live[1]) && !seeds_ext,
+            ];
             if !moved && c.tb == 0 && c.simd == Simd::Avx512 {
                 // Stencils and rules in one pass (T_ext = 1, AVX-512).
                 let r = (k - k0) * plane..(k - k0 + 1) * plane;
@@ -1263,7 +1281,7 @@ pub fn step_in_place_balanced(
                     visits[k - k0] = apply_forcing(fc, k, k * plane, 0, &mut [h, oa, cl, oe]);
                 }
                 if k >= k0 + lag {
-                    write_back(k - lag, &mut planes, &ring);
+                    write_back(k - lag, &mut planes, &ring, still_zero[k - lag]);
                 }
                 continue;
             }
@@ -1313,11 +1331,11 @@ pub fn step_in_place_balanced(
                 }
             }
             if k >= k0 + lag {
-                write_back(k - lag, &mut planes, &ring);
+                write_back(k - lag, &mut planes, &ring, still_zero[k - lag]);
             }
         }
         for kk in k1.saturating_sub(lag).max(k0)..k1 {
-            write_back(kk, &mut planes, &ring);
+            write_back(kk, &mut planes, &ring, still_zero[kk]);
         }
     };
     run_slabs(slabs, threads, job);

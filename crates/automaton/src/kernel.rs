@@ -7,7 +7,8 @@
 //! periodic boundary. Then one pass per word combines eqs. 1–3, 7, 8 with the T_ext countdown
 //! (for T_ext = 1 on AVX-512, in the same pass as the stencils: `fused_layer`), the stochastic
 //! masks are applied where a field is non-zero, and the layer is shifted by its wind if it moves
-//! this step. Threads take whole z slabs. [`step`] writes a second state; [`step_in_place`] (what
+//! this step. Threads take whole z slabs of about equal work ([`Balance`]), the same slabs on
+//! the same thread every step. [`step`] writes a second state; [`step_in_place`] (what
 //! [`crate::Automaton`] uses for the paper's rules) updates one state in place. Both give the
 //! same bits on any thread count and instruction set.
 
@@ -218,8 +219,9 @@ fn run_slabs<S: Send>(slabs: Vec<S>, threads: usize, job: impl Fn(S) + Sync) {
 
 /// Spin until `ready()` or for at most [`SPIN_LIMIT`]. A worker that finishes its slabs
 /// first waits here for the others instead of in `rayon::join`, which sleeps after a few idle
-/// rounds, and waking a sleeping thread costs tens of µs on this machine (a 128³ step's work
-/// is ≈ 75 µs per thread).
+/// rounds, and waking a sleeping thread costs ≈ 40 µs on this machine (a developed 128³ step
+/// is ≈ 60 µs of work per thread). Spinning also keeps the other worker awake into the next
+/// step, so it starts within a µs instead of 10 µs or more.
 fn wait_briefly(ready: impl Fn() -> bool) {
     let t = std::time::Instant::now();
     let mut spins = 0u32;
@@ -232,8 +234,8 @@ fn wait_briefly(ready: impl Fn() -> bool) {
     }
 }
 
-/// Longest spin of [`wait_briefly`]: about a 128³ step (a worker descheduled by the OS is
-/// waited for by sleeping).
+/// Longest spin of [`wait_briefly`]: about two 128³ steps (a worker descheduled by the OS is
+/// then waited for asleep, in `rayon::join`).
 const SPIN_LIMIT: std::time::Duration = std::time::Duration::from_micros(150);
 
 /// Slabs per thread: a few, so a thread that starts late (or is descheduled on a busy
@@ -241,8 +243,9 @@ const SPIN_LIMIT: std::time::Duration = std::time::Duration::from_micros(150);
 const SLABS_PER_THREAD: usize = 2;
 
 /// Relative cost of a layer's work, in units of one plane word of the rules pass: a word the
-/// extinction visits (a Bernoulli draw and the walk to it), a supply entry (a draw). Measured
-/// at 128³ (perf, 1 thread): ≈ 1.4 ns per rules word, ≈ 20 ns per visit, ≈ 15 ns per entry.
+/// extinction visits (a Bernoulli draw and the walk to it), a supply entry (a draw). From a
+/// 128³ profile (1 thread): ≈ 1.4 ns per rules word, ≈ 20 ns per visit, ≈ 15 ns per entry; with
+/// empty layers skipped the two workers of a developed 128³ step still measured 60 / 65 µs.
 const VISIT_COST: u64 = 14;
 const SUPPLY_COST: u64 = 10;
 

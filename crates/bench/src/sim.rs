@@ -67,10 +67,9 @@ impl SimScene {
     }
 
     /// Bring the older builder up to the current step (incremental).
-    pub fn update_density(&mut self) -> Result<()> {
+    pub fn update_density(&mut self) -> Result<nimbus_density::UpdateStats> {
         let st = self.automaton.state.step as usize;
-        self.builders[st % 2].update(&Source::new(&self.automaton.state.cld))?;
-        Ok(())
+        self.builders[st % 2].update(&Source::new(&self.automaton.state.cld))
     }
 
     /// Density and occupancy at fraction `alpha` between the previous and the current step.
@@ -88,6 +87,14 @@ impl SimScene {
         let st = self.automaton.state.step as usize;
         let b = &self.builders[if current { st % 2 } else { (st + 1) % 2 }];
         (b.grid(), b.occupancy())
+    }
+
+    /// [`Self::step_density`] with the grid shared (no copy), as the scene pipeline hands a
+    /// step's density to its light pass.
+    pub fn step_shared(&self, current: bool) -> (std::sync::Arc<DensityGrid>, &Occupancy) {
+        let st = self.automaton.state.step as usize;
+        let b = &self.builders[if current { st % 2 } else { (st + 1) % 2 }];
+        (b.shared_grid(), b.occupancy())
     }
 
     /// Cloud cells over all cells.

@@ -284,8 +284,8 @@ pub fn measure_scene(
         for (k, current) in [false, true].into_iter().enumerate() {
             let old = (lit.len() > k).then(|| lit.remove(k));
             let (step_lit, tl, cl) = time_once(|| -> Result<StepLit> {
-                let (g, o) = sim.step_density(current);
-                let scene = scene_of(Arc::new(g.clone()), Arc::new(o.clone()))?;
+                let (g, o) = sim.step_shared(current);
+                let scene = scene_of(g, Arc::new(o.clone()))?;
                 let (lv, lit) = match old {
                     Some((prev, lv, lit)) => nimbus_scene::engines::light_scene(
                         light.as_ref(),

@@ -13,6 +13,7 @@ use crate::smooth::{Compiled, Source, TILE};
 use crate::{DensityGrid, Occupancy};
 use nimbus_core::{Bbox, BitGrid, Dims, Error, Result};
 use rayon::prelude::*;
+use std::sync::Arc;
 
 /// The planes a grid was built from.
 #[derive(Debug, Clone)]
@@ -35,7 +36,8 @@ pub struct UpdateStats {
 pub struct DensityBuilder {
     kernel: KernelSpec,
     compiled: Compiled,
-    grid: DensityGrid,
+    /// Shared with the light pass and renderers of the step it holds (see [`Self::shared_grid`]).
+    grid: Arc<DensityGrid>,
     occ: Occupancy,
     /// Tiles that may hold non-zero density in `grid`, a tile bit set (see [`tile_bit`]).
     tile_nz: Vec<u64>,
@@ -52,7 +54,7 @@ impl DensityBuilder {
     /// (4 or 8; also 1 or 2).
     pub fn new(kernel: KernelSpec, dims: Dims, bbox: Bbox, brick: usize) -> Result<DensityBuilder> {
         check_brick(brick)?;
-        let grid = DensityGrid::zeros(dims, bbox)?;
+        let grid = Arc::new(DensityGrid::zeros(dims, bbox)?);
         let bdims = brick_dims(dims, brick);
         let tdims = brick_dims(dims, TILE);
         Ok(DensityBuilder {
@@ -75,11 +77,18 @@ impl DensityBuilder {
     pub fn grid(&self) -> &DensityGrid {
         &self.grid
     }
+    /// The grid itself, without copying it (a 256³ grid is 64 MB: a copy per step costs
+    /// milliseconds). Copy-on-write: while a clone is alive, the next update or rebuild first
+    /// copies the grid, so the clone keeps this step's density; drop clones before updating
+    /// to avoid the copy.
+    pub fn shared_grid(&self) -> Arc<DensityGrid> {
+        self.grid.clone()
+    }
     pub fn occupancy(&self) -> &Occupancy {
         &self.occ
     }
     pub fn into_parts(self) -> (DensityGrid, Occupancy) {
-        (self.grid, self.occ)
+        (Arc::unwrap_or_clone(self.grid), self.occ)
     }
 
     fn check(&self, src: &Source) -> Result<()> {
@@ -168,32 +177,47 @@ impl DensityBuilder {
         Ok(UpdateStats { tiles, full: false })
     }
 
-    /// Tiles within the kernel radius + 1 of a changed cell, as a tile bit set.
+    /// Tiles within the kernel radius + 1 of a changed cell, as a tile bit set. Chunks of
+    /// changes mark their own copies of the (small: 512 words at 256³) set in parallel, OR-ed
+    /// together after.
     fn dirty_tiles(&self, changes: &[Change]) -> Vec<u64> {
         let (d, td) = (self.grid.dims, self.tdims);
         let r = self.compiled.r as isize + 1;
         let periodic = self.compiled.periodic;
         let tw = td.nx.div_ceil(64);
-        let mut dirty = vec![0u64; tile_words(td)];
-        for c in changes {
-            let xs = tile_spans(c.x0 as isize - r, c.x1 as isize + r, d.nx, periodic);
-            let ys = tile_spans(c.j as isize - r, c.j as isize + r, d.ny, periodic);
-            let zs = tile_spans(c.k as isize - r, c.k as isize + r, d.nz, periodic);
-            for &(z0, z1) in &zs {
-                for tz in z0..=z1 {
-                    for &(y0, y1) in &ys {
-                        for ty in y0..=y1 {
-                            for &(x0, x1) in &xs {
-                                for tx in x0..=x1 {
-                                    dirty[(tz * td.ny + ty) * tw + tx / 64] |= 1 << (tx % 64);
+        let words = tile_words(td);
+        let mark = |mut dirty: Vec<u64>, chunk: &[Change]| {
+            for c in chunk {
+                let xs = tile_spans(c.x0 as isize - r, c.x1 as isize + r, d.nx, periodic);
+                let ys = tile_spans(c.j as isize - r, c.j as isize + r, d.ny, periodic);
+                let zs = tile_spans(c.k as isize - r, c.k as isize + r, d.nz, periodic);
+                for &(z0, z1) in zs.iter() {
+                    for tz in z0..=z1 {
+                        for &(y0, y1) in ys.iter() {
+                            for ty in y0..=y1 {
+                                for &(x0, x1) in xs.iter() {
+                                    for tx in x0..=x1 {
+                                        dirty[(tz * td.ny + ty) * tw + tx / 64] |= 1 << (tx % 64);
+                                    }
                                 }
                             }
                         }
                     }
                 }
             }
+            dirty
+        };
+        const CHUNK: usize = 4096;
+        if changes.len() <= CHUNK {
+            return mark(vec![0u64; words], changes);
         }
-        dirty
+        changes.par_chunks(CHUNK).map(|c| mark(vec![0u64; words], c)).reduce(
+            || vec![0u64; words],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x |= y);
+                a
+            },
+        )
     }
 
     /// Recompute the density and brick majorants of the dirty tiles (all if `dirty` is None);
@@ -204,7 +228,7 @@ impl DensityBuilder {
         let (td, bd, brick) = (self.tdims, self.occ.bdims, self.occ.brick);
         let per_tile = TILE / brick;
         let job = Tiles { d, td, bd, brick, compiled: &self.compiled, src, dirty, window };
-        self.grid
+        Arc::make_mut(&mut self.grid)
             .data
             .par_chunks_mut(TILE * d.nx * d.ny)
             .zip(self.occ.max.par_chunks_mut(per_tile * bd.nx * bd.ny))
@@ -649,22 +673,37 @@ fn dilate(bits: &mut [u64], tmp: &mut Vec<u64>, td: Dims, reach: [usize; 3], per
 }
 
 /// Tile ranges (inclusive) covering cells `lo..=hi` on an axis of `n` cells.
-fn tile_spans(lo: isize, hi: isize, n: usize, periodic: bool) -> Vec<(usize, usize)> {
+fn tile_spans(lo: isize, hi: isize, n: usize, periodic: bool) -> Spans {
     let nt = n.div_ceil(TILE);
     let n = n as isize;
+    let one = |a: usize, b: usize| Spans { n: 1, s: [(a, b), (0, 0)] };
     if periodic {
         if hi - lo + 1 >= n {
-            return vec![(0, nt - 1)];
+            return one(0, nt - 1);
         }
         let (a, b) = (lo.rem_euclid(n), hi.rem_euclid(n));
         if a <= b {
-            vec![(a as usize / TILE, b as usize / TILE)]
+            one(a as usize / TILE, b as usize / TILE)
         } else {
-            vec![(0, b as usize / TILE), (a as usize / TILE, nt - 1)]
+            Spans { n: 2, s: [(0, b as usize / TILE), (a as usize / TILE, nt - 1)] }
         }
     } else {
         let (a, b) = (lo.max(0), hi.min(n - 1));
-        vec![(a as usize / TILE, b as usize / TILE)]
+        one(a as usize / TILE, b as usize / TILE)
+    }
+}
+
+/// One or two (wrapped) inclusive tile ranges, without allocating (called per changed word).
+#[derive(Debug, Clone, Copy)]
+struct Spans {
+    n: usize,
+    s: [(usize, usize); 2],
+}
+
+impl std::ops::Deref for Spans {
+    type Target = [(usize, usize)];
+    fn deref(&self) -> &[(usize, usize)] {
+        &self.s[..self.n]
     }
 }
 
@@ -714,6 +753,35 @@ mod tests {
             if td.nx % 64 != 0 {
                 assert!(bits.chunks(tw).all(|row| row[tw - 1] >> (td.nx % 64) == 0), "case {case}");
             }
+        }
+    }
+
+    /// A shared grid keeps its step's density through later updates (copy-on-write), an
+    /// unshared one is updated in place, and both paths give the grid a rebuild gives.
+    #[test]
+    fn shared_grid_is_copy_on_write() {
+        let d = Dims::new(40, 24, 20, 4.0).unwrap();
+        let bbox = Bbox::new(glam::Vec3::ZERO, glam::Vec3::new(40.0, 24.0, 20.0)).unwrap();
+        let kernel = KernelSpec::gaussian(2, 1.0, crate::Boundary::Zero).unwrap();
+        let mut r = SplitMix64::new(5);
+        let mut plane = BitGrid::zeros(d);
+        let mut b = DensityBuilder::new(kernel.clone(), d, bbox, 8).unwrap();
+        for step in 0..6 {
+            for _ in 0..40 {
+                let c = [d.nx, d.ny, d.nz].map(|m| (r.next_u64() % m as u64) as usize);
+                plane.set(c[0], c[1], c[2], step % 3 != 2);
+            }
+            let held = b.shared_grid();
+            let before = held.data.clone();
+            b.update(&Source::new(&plane)).unwrap();
+            assert_eq!(held.data, before, "step {step}: a held grid changed under its holder");
+            let fresh = crate::smooth(&kernel, &Source::new(&plane), bbox).unwrap();
+            assert_eq!(b.grid().data, fresh.data, "step {step}");
+            drop(held);
+            let ptr = Arc::as_ptr(&b.shared_grid());
+            plane.set(step, step, step, true);
+            b.update(&Source::new(&plane)).unwrap();
+            assert_eq!(Arc::as_ptr(&b.shared_grid()), ptr, "step {step}: an unshared grid was copied");
         }
     }
 

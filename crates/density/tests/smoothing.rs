@@ -480,3 +480,47 @@ fn outputs_do_not_depend_on_thread_count() {
         }
     }
 }
+
+/// An update with thousands of changed words (marked in parallel chunks) equals a rebuild,
+/// with both boundaries.
+#[test]
+fn large_incremental_updates_equal_full_rebuilds() {
+    let mut r = SplitMix64::new(11);
+    for (n, k) in kernels().into_iter().enumerate() {
+        let d = Dims::new(150, 64, 40, 4.0).unwrap();
+        let bb = bbox(d);
+        let mut cld = random_bits(d, 0.05, &mut r);
+        let mut inc = DensityBuilder::new(k.clone(), d, bb, 4).unwrap();
+        inc.update(&Source::new(&cld)).unwrap();
+        for _ in 0..20_000 {
+            let (i, j, kk) = (
+                (r.next_u64() % d.nx as u64) as usize,
+                (r.next_u64() % d.ny as u64) as usize,
+                (r.next_u64() % d.nz as u64) as usize,
+            );
+            let v = cld.get(i, j, kk);
+            cld.set(i, j, kk, !v);
+        }
+        let st = inc.update(&Source::new(&cld)).unwrap();
+        assert!(!st.full, "{} {st:?}", k.name);
+        let mut full = DensityBuilder::new(k.clone(), d, bb, 4).unwrap();
+        full.rebuild(&Source::new(&cld)).unwrap();
+        assert_eq!(inc.grid(), full.grid(), "{} ({n})", k.name);
+        assert_eq!(inc.occupancy(), full.occupancy(), "{} ({n})", k.name);
+    }
+}
+
+/// The AVX2 / AVX-512 builds of the smoothing passes give the portable build's bits.
+#[test]
+fn vector_builds_equal_portable_build() {
+    let mut r = SplitMix64::new(3);
+    let d = Dims::new(77, 30, 21, 4.0).unwrap();
+    let cld = random_bits(d, 0.3, &mut r);
+    for k in kernels() {
+        let fast = nimbus_density::smooth(&k, &Source::new(&cld), bbox(d)).unwrap();
+        nimbus_density::smooth::force_portable(true);
+        let portable = nimbus_density::smooth(&k, &Source::new(&cld), bbox(d));
+        nimbus_density::smooth::force_portable(false);
+        assert_eq!(fast.data, portable.unwrap().data, "{}", k.name);
+    }
+}

@@ -172,10 +172,17 @@ struct FrameLit {
 /// One step's density as the light saw it, its light volume and its packed lit volume.
 struct StepLight {
     key: LightKey,
-    density: Arc<DensityGrid>,
+    /// The builder's own grid (shared, copy-on-write); released before the builder moves on
+    /// to another step, so the update does not have to copy it.
+    density: Option<Arc<DensityGrid>>,
     occupancy: Arc<Occupancy>,
     light: Arc<LightVolume>,
     lit: Arc<LitVolume>,
+}
+
+/// The density a step was lit with (present from its light pass until its builder moves on).
+fn step_grid(l: &StepLight) -> Result<Arc<DensityGrid>> {
+    l.density.clone().ok_or_else(|| Error::new("internal: a lit step lost its density"))
 }
 
 /// Render the plan's frames and write them (side-by-side panels composed left to right).
@@ -418,14 +425,11 @@ fn render_frames(
                 }
                 let m = light_model.as_ref().ok_or_else(|| Error::new("internal: no light model"))?;
                 // The previous light of this slot lends its buffers (no page faults per step).
-                let (old_grid, reuse) = match sd.light.take() {
-                    Some(o) => {
-                        let bufs = Arc::try_unwrap(o.light).ok().zip(Arc::try_unwrap(o.lit).ok());
-                        (Arc::try_unwrap(o.density).ok(), bufs.map(|(l, lit)| (l, o.occupancy, lit)))
-                    }
-                    None => (None, None),
-                };
-                let g = Arc::new(t.time("light", || copy_grid(old_grid, sd.builder.grid())));
+                let reuse = sd.light.take().and_then(|o| {
+                    let bufs = Arc::try_unwrap(o.light).ok().zip(Arc::try_unwrap(o.lit).ok());
+                    bufs.map(|(l, lit)| (l, o.occupancy, lit))
+                });
+                let g = sd.builder.shared_grid();
                 let o = Arc::new(sd.builder.occupancy().clone());
                 let sc = scene_of(g.clone(), o.clone());
                 let (lv, lit) = t.time("light", || match reuse {
@@ -434,7 +438,7 @@ fn render_frames(
                 })?;
                 sd.light = Some(StepLight {
                     key,
-                    density: g,
+                    density: Some(g),
                     occupancy: o,
                     light: Arc::new(lv),
                     lit: Arc::new(lit),
@@ -451,10 +455,10 @@ fn render_frames(
                 // The renderers read the medium from the blended lit volume; the density grid
                 // and light volume of the nearer step give the grid and the ground's shadow.
                 let near = if alpha < 0.5 { l0 } else { l1 };
-                (scene_of(near.density.clone(), Arc::new(occ)), Some((near.light.clone(), None)))
+                (scene_of(step_grid(near)?, Arc::new(occ)), Some((near.light.clone(), None)))
             } else {
                 (
-                    scene_of(l0.density.clone(), l0.occupancy.clone()),
+                    scene_of(step_grid(l0)?, l0.occupancy.clone()),
                     Some((l0.light.clone(), Some(l0.lit.clone()))),
                 )
             }
@@ -613,6 +617,9 @@ impl FrameDensity {
             } else {
                 Source::new(&st.cld)
             };
+            if let Some(l) = &mut dens[slot].light {
+                l.density = None;
+            }
             t.time("density", || dens[slot].builder.update(&src))?;
             dens[slot].step = Some(s);
         }

@@ -70,13 +70,21 @@ pub fn phase(opts: &BenchOptions) -> Result<()> {
     first_err.map_or(Ok(()), Err)
 }
 
-/// `nimbus bench render`: per-frame render time of every renderer and preset at 512×512.
+/// `nimbus bench render`: per-frame render time of every renderer and preset at 512×512
+/// (error against the converged march), then each one against the path tracer.
 pub fn render(opts: &BenchOptions) -> Result<()> {
-    let _ = Report::start("render", &opts.command);
+    let mut report = Report::start("render", &opts.command);
     if opts.quick {
-        return nimbus_render::bench::run_bench_quick();
+        nimbus_render::bench::run_bench_quick()?;
+    } else {
+        nimbus_render::bench::run_bench()?;
     }
-    nimbus_render::bench::run_bench()
+    println!();
+    report.add(crate::render_truth::table(opts)?);
+    for p in report.write(&opts.out)? {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
 }
 
 /// `nimbus bench light`: the light pass per update of every light model at 128³ and 256³.

@@ -10,6 +10,7 @@ pub mod machine;
 pub mod pareto;
 pub mod procedural;
 pub mod refcache;
+pub mod render_truth;
 pub mod report;
 pub mod scenes;
 pub mod sim;

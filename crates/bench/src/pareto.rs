@@ -249,11 +249,26 @@ pub struct RefSettings {
 }
 
 fn reference(scene: &BenchScene, vs: &VolumeScene, s: RefSettings, cache: &Path) -> Result<Reference> {
+    reference_in_mode(scene, vs, s, cache, PathMode::Full)
+}
+
+/// The path-traced reference of `scene` in `mode` (full or single scattering), cached.
+pub(crate) fn reference_in_mode(
+    scene: &BenchScene,
+    vs: &VolumeScene,
+    s: RefSettings,
+    cache: &Path,
+    mode: PathMode,
+) -> Result<Reference> {
     let small = scene.at_resolution(s.width, s.width);
-    let settings = format!("path full {}x{} spp={} seed=7ef0", s.width, s.width, s.spp);
+    let name = match mode {
+        PathMode::Full => "full",
+        PathMode::SingleScatter => "single",
+    };
+    let settings = format!("path {name} {}x{} spp={} seed=7ef0", s.width, s.width, s.spp);
     let key = refcache::key(small.content_hash(), &settings);
     refcache::load_or_compute(cache, &key, &scene.name, || {
-        let pt = PathTracer { spp: s.spp, seed: 0x7ef0, mode: PathMode::Full, max_depth: None };
+        let pt = PathTracer { spp: s.spp, seed: 0x7ef0, mode, max_depth: None };
         let r = pt.render(vs, &small.camera)?;
         Ok((r.image, r.stderr, s.spp))
     })
@@ -295,7 +310,7 @@ fn scene_with_phase(
 
 /// Light volumes already computed for a scene, keyed by model, parameters and phase: the light
 /// pass does not depend on the renderer, so each is computed (and timed) once.
-type LightCache = HashMap<String, (Arc<LightVolume>, f64)>;
+pub(crate) type LightCache = HashMap<String, (Arc<LightVolume>, f64)>;
 
 /// Median milliseconds of `f`, or the single run's time when one run already takes over half a
 /// second (slow exact light passes, the path tracer), returning the last result.
@@ -317,7 +332,8 @@ fn timed<T>(plan: TimingPlan, mut f: impl FnMut() -> Result<T>) -> Result<(T, f6
     }
 }
 
-fn evaluate(
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn evaluate(
     reg: &Registry,
     cfg: &Config,
     scene: &BenchScene,

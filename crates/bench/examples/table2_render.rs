@@ -2,6 +2,9 @@
 //! scene of one kind at N³ as `table2::measure_scene` does (100 warm-up steps, mfs light, lit
 //! volume of the current step, framing camera, raster `default` at 512²) and renders it REPS
 //! times: `cargo run --release -p nimbus-bench --example table2_render -- N REPS [single|common|large] [TILE] [err|-] [REFINE]`.
+//! `LIGHT_ONLY=1` times the light pass instead; `DENSITY_ONLY=1` times REPS automaton steps with
+//! their incremental density updates (what each recomputed), then an update against a full
+//! rebuild of the same state and the kernels' full rebuilds with and without the vector builds.
 use nimbus_bench::procedural::SceneKind;
 use nimbus_bench::scenes::{framing_camera, sun_dir, Lighting, VIEW_DIR};
 use nimbus_core::{Dims, Params, Value};
@@ -21,7 +24,10 @@ fn main() -> nimbus_core::Result<()> {
     let plugins = nimbus_registry::Registry::builtin();
     let light = plugins.lights.create(nimbus_bench::table2::PAPER_LIGHT, &Params::new())?;
     let kernel = plugins.kernels.create(nimbus_bench::sim::KERNEL, &Params::new())?;
-    let sim = nimbus_bench::sim::SimScene::new(kind, dims, 1, &kernel, 100)?;
+    let mut sim = nimbus_bench::sim::SimScene::new(kind, dims, 1, &kernel, 100)?;
+    if std::env::var_os("DENSITY_ONLY").is_some() {
+        return density_only(&mut sim, dims, &kernel, &plugins, reps);
+    }
     let phase = plugins.phases.create("fan2014", &Params::new().with("g", Value::Float(0.3)))?;
     let mut params = nimbus_render::preset("raster", "default")?;
     if let Some(tile) = args.get(4).and_then(|s| s.parse::<i64>().ok()) {
@@ -102,6 +108,65 @@ fn main() -> nimbus_core::Result<()> {
             100.0 * nimbus_render::bench::rel_rmse(img2.as_ref().unwrap(), &reference),
             t2[t2.len() / 2]
         );
+    }
+    Ok(())
+}
+
+fn density_only(
+    sim: &mut nimbus_bench::sim::SimScene,
+    dims: Dims,
+    kernel: &nimbus_density::KernelSpec,
+    plugins: &nimbus_registry::Registry,
+    steps: usize,
+) -> nimbus_core::Result<()> {
+    for _ in 0..steps {
+        let t = Instant::now();
+        sim.step()?;
+        let ts = t.elapsed().as_secs_f64() * 1e3;
+        let t = Instant::now();
+        let stats = sim.update_density()?;
+        let td = t.elapsed().as_secs_f64() * 1e3;
+        println!("step {ts:7.3} ms  density {td:7.3} ms  {stats:?}  cover {:.2} %", 100.0 * sim.coverage());
+    }
+    // Incremental update over two steps against a full rebuild of the same state.
+    let old = sim.automaton.state.cld.clone();
+    sim.step()?;
+    sim.step()?;
+    let new = sim.automaton.state.cld.clone();
+    {
+        let bbox = nimbus_bench::procedural::bench_bbox(dims);
+        let mut b = nimbus_density::DensityBuilder::new(kernel.clone(), dims, bbox, 4)?;
+        let (mut tu, mut tr) = (Vec::new(), Vec::new());
+        for _ in 0..5 {
+            b.rebuild(&nimbus_density::Source::new(&old))?;
+            let s = Instant::now();
+            let st = b.update(&nimbus_density::Source::new(&new))?;
+            tu.push(s.elapsed().as_secs_f64() * 1e3);
+            let s = Instant::now();
+            let sr = b.rebuild(&nimbus_density::Source::new(&new))?;
+            tr.push(s.elapsed().as_secs_f64() * 1e3);
+            println!("  update {st:?} {:.3} ms, rebuild {sr:?} {:.3} ms", tu[tu.len() - 1], tr[tr.len() - 1]);
+        }
+    }
+    // The same state rebuilt in full, with the scene's kernel and with box3, for comparison.
+    let bbox = nimbus_bench::procedural::bench_bbox(dims);
+    let src = nimbus_density::Source::new(&sim.automaton.state.cld);
+    for (name, portable) in
+        [(nimbus_bench::sim::KERNEL, false), (nimbus_bench::sim::KERNEL, true), ("box3", false)]
+    {
+        nimbus_density::smooth::force_portable(portable);
+        let k = plugins.kernels.create(name, &Params::new())?;
+        let mut b = nimbus_density::DensityBuilder::new(k, dims, bbox, 4)?;
+        b.rebuild(&src)?;
+        let mut t = Vec::new();
+        for _ in 0..7 {
+            let s = Instant::now();
+            b.rebuild(&src)?;
+            t.push(s.elapsed().as_secs_f64() * 1e3);
+        }
+        t.sort_by(f64::total_cmp);
+        let build = if portable { "portable" } else { "best SIMD" };
+        println!("full rebuild, {name} ({build}): median {:.3} ms, min {:.3} ms", t[3], t[0]);
     }
     Ok(())
 }

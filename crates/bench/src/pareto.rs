@@ -15,6 +15,7 @@ use crate::table::{Cell, Table};
 use crate::timing::{measure, TimingPlan};
 use crate::{BenchOptions, Report};
 use nimbus_core::{Camera, Dims, Error, Image, Params, Result, Value};
+use nimbus_density::DensityGrid;
 use nimbus_illumination::path::{PathMode, PathTracer};
 use nimbus_illumination::{LightModel, LightVolume, VolumeScene};
 use nimbus_registry::Registry;
@@ -38,6 +39,9 @@ pub struct Config {
     pub phase: Option<(String, Params)>,
     /// The knob this configuration varies, e.g. `step=0.5` (empty for a plain preset).
     pub knob: String,
+    /// The density grid coarsened this many cells per axis into one (mean of each block) before
+    /// lighting and rendering: the grid-size knob (1: the scene's grid).
+    pub coarsen: usize,
 }
 
 impl Config {
@@ -100,6 +104,7 @@ pub fn configs(reg: &Registry, full: bool) -> Result<Vec<Config>> {
                         light_params: Params::new(),
                         phase: None,
                         knob: String::new(),
+                        coarsen: 1,
                     });
                 }
                 continue;
@@ -113,6 +118,7 @@ pub fn configs(reg: &Registry, full: bool) -> Result<Vec<Config>> {
                     light_params: Params::new(),
                     phase: None,
                     knob: String::new(),
+                    coarsen: 1,
                 };
                 if light == "mfs" {
                     // The paper's method: eq. 12 at the paper's g = 0.3, and at the scene's g = 0.5
@@ -132,7 +138,7 @@ pub fn configs(reg: &Registry, full: bool) -> Result<Vec<Config>> {
             for step in [0.25, 0.5, 2.0, 4.0] {
                 let mut p = nimbus_render::preset(renderer, "default")?;
                 p.insert("step", float(step));
-                for light in ["mfs", "octaves"] {
+                for light in ["mfs", "octaves", "escape"] {
                     if lights.iter().any(|l| l == light) {
                         out.push(Config {
                             renderer: renderer.into(),
@@ -142,6 +148,7 @@ pub fn configs(reg: &Registry, full: bool) -> Result<Vec<Config>> {
                             light_params: Params::new(),
                             phase: None,
                             knob: format!("step={step}"),
+                            coarsen: 1,
                         });
                     }
                 }
@@ -161,6 +168,7 @@ pub fn configs(reg: &Registry, full: bool) -> Result<Vec<Config>> {
                 light_params: Params::new(),
                 phase: Some((name.into(), params)),
                 knob: String::new(),
+                coarsen: 1,
             });
         }
         for (knob, params) in [
@@ -169,8 +177,11 @@ pub fn configs(reg: &Registry, full: bool) -> Result<Vec<Config>> {
             ("form=harris", Params::new().with("form", Value::Text("harris".into()))),
             ("sky_dirs=26", Params::new().with("sky_dirs", Value::Text("26".into()))),
             ("integrator=sweep", Params::new().with("integrator", Value::Text("sweep".into()))),
+            ("octaves=3", Params::new().with("octaves", Value::Int(3))),
+            ("coarse=1", Params::new().with("coarse", Value::Int(1))),
+            ("coarse=4", Params::new().with("coarse", Value::Int(4))),
         ] {
-            for light in ["mfs", "single", "octaves"] {
+            for light in ["mfs", "single", "octaves", "escape"] {
                 let Some(entry) = reg.lights.find(light) else { continue };
                 if params.0.keys().all(|k| entry.info.params.iter().any(|p| &p.name == k)) {
                     out.push(Config {
@@ -181,12 +192,53 @@ pub fn configs(reg: &Registry, full: bool) -> Result<Vec<Config>> {
                         light_params: params.clone(),
                         phase: None,
                         knob: knob.into(),
+                        coarsen: 1,
                     });
                 }
             }
         }
+        // Grid size: the same cloud on a grid 2× coarser per axis (8× fewer cells).
+        for light in ["mfs", "escape"] {
+            if lights.iter().any(|l| l == light) {
+                out.push(Config {
+                    renderer: "raster".into(),
+                    preset: "default".into(),
+                    render_params: raster_default.clone(),
+                    light: Some(light.into()),
+                    light_params: Params::new(),
+                    phase: None,
+                    knob: "grid=1/2".into(),
+                    coarsen: 2,
+                });
+            }
+        }
     }
     Ok(out)
+}
+
+/// `g` with each block of `f`³ cells replaced by one holding their mean (blocks at the far
+/// faces may be partial), over the same box: what a coarser simulation grid would give.
+pub fn coarsen(g: &DensityGrid, f: usize) -> Result<DensityGrid> {
+    let d = g.dims;
+    let c = Dims::new(d.nx.div_ceil(f), d.ny.div_ceil(f), d.nz.div_ceil(f), 4.0)?;
+    let mut data = vec![0.0f32; c.cells()];
+    for k in 0..c.nz {
+        for j in 0..c.ny {
+            for i in 0..c.nx {
+                let (mut sum, mut n) = (0.0f64, 0usize);
+                for z in k * f..((k + 1) * f).min(d.nz) {
+                    for y in j * f..((j + 1) * f).min(d.ny) {
+                        for x in i * f..((i + 1) * f).min(d.nx) {
+                            sum += g.data[d.index(x, y, z)] as f64;
+                            n += 1;
+                        }
+                    }
+                }
+                data[c.index(i, j, k)] = (sum / n as f64) as f32;
+            }
+        }
+    }
+    DensityGrid::from_data(c, g.bbox, data)
 }
 
 /// The scenes of a run: quick — a simulated common scene (64×64×32) front-lit and the imported
@@ -376,6 +428,38 @@ pub(crate) fn evaluate(
     let input = RenderInput::new(&vs, light.as_deref(), &cam);
     let (img, render_ms) = timed(plan, || renderer.render(&input))?;
     finish(cfg, scene, reference, tm, light_ms, render_ms, &img)
+}
+
+/// Every configuration on one scene, in order: light passes shared between renderers, and the
+/// coarsened grids of the grid-size knob built once each. A configuration's own failure is its
+/// entry's error; failing to build a coarsened scene fails the whole call.
+pub(crate) fn evaluate_all(
+    reg: &Registry,
+    cfgs: &[Config],
+    scene: &BenchScene,
+    vs: &VolumeScene,
+    reference: &Reference,
+    plan: TimingPlan,
+    tm: &nimbus_output::ToneMap,
+) -> Result<Vec<Result<Outcome>>> {
+    let mut lights = LightCache::new();
+    let mut coarse: HashMap<usize, (BenchScene, VolumeScene, LightCache)> = HashMap::new();
+    let mut out = Vec::with_capacity(cfgs.len());
+    for cfg in cfgs {
+        out.push(if cfg.coarsen > 1 {
+            if !coarse.contains_key(&cfg.coarsen) {
+                let cs =
+                    BenchScene { density: Arc::new(coarsen(&scene.density, cfg.coarsen)?), ..scene.clone() };
+                let cvs = cs.volume_scene(&reg.phases)?;
+                coarse.insert(cfg.coarsen, (cs, cvs, LightCache::new()));
+            }
+            let (cs, cvs, cl) = coarse.get_mut(&cfg.coarsen).expect("inserted above");
+            evaluate(reg, cfg, cs, cvs, reference, plan, tm, cl)
+        } else {
+            evaluate(reg, cfg, scene, vs, reference, plan, tm, &mut lights)
+        });
+    }
+    Ok(out)
 }
 
 fn finish(
@@ -573,9 +657,10 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
             noise * 100.0
         );
         let mut outcomes = Vec::new();
-        let mut lights = LightCache::new();
-        for cfg in &cfgs {
-            match evaluate(&reg, cfg, scene, &vs, &reference, plan.timing, &tm, &mut lights) {
+        for (cfg, result) in
+            cfgs.iter().zip(evaluate_all(&reg, &cfgs, scene, &vs, &reference, plan.timing, &tm)?)
+        {
+            match result {
                 Ok(o) => outcomes.push(o),
                 Err(e) => println!("  {}: skipped: {}", cfg.label(), e.message),
             }
@@ -688,6 +773,54 @@ pub fn run(opts: &BenchOptions) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The grid-size knob renders the coarsened cloud: against the fine image as reference it
+    /// errs, a little, where the full-resolution configuration does not err at all.
+    #[test]
+    fn grid_knob_renders_the_coarsened_scene() {
+        let reg = Registry::builtin();
+        let dims = Dims::new(32, 32, 16, 4.0).unwrap();
+        let scene = BenchScene::procedural(SceneKind::Single, dims, Lighting::Front, 3, 32).unwrap();
+        let vs = scene.volume_scene(&reg.phases).unwrap();
+        let base = Config {
+            renderer: "raster".into(),
+            preset: "default".into(),
+            render_params: nimbus_render::preset("raster", "default").unwrap(),
+            light: Some("mfs".into()),
+            light_params: Params::new(),
+            phase: None,
+            knob: String::new(),
+            coarsen: 1,
+        };
+        let light = reg.lights.create("mfs", &Params::new()).unwrap().compute(&vs).unwrap();
+        let renderer = reg.renderers.create("raster", &base.render_params).unwrap();
+        let image = renderer.render(&RenderInput::new(&vs, Some(&light), &scene.camera)).unwrap();
+        let n = image.data.len();
+        let reference = Reference { image, stderr: vec![0.0; n], spp: 1, seconds: 0.0, cached: false };
+        let coarse = Config { knob: "grid=1/2".into(), coarsen: 2, ..base.clone() };
+        let plan = TimingPlan { warmup: 0, min_reps: 1, max_reps: 1, min_time: std::time::Duration::ZERO };
+        let tm = nimbus_output::ToneMap::default();
+        let r = evaluate_all(&reg, &[base, coarse], &scene, &vs, &reference, plan, &tm).unwrap();
+        let (fine, coarse) = (r[0].as_ref().unwrap(), r[1].as_ref().unwrap());
+        assert_eq!(fine.rel_rmse, 0.0);
+        assert!(coarse.rel_rmse > 0.001 && coarse.rel_rmse < 0.5, "{}", coarse.rel_rmse);
+    }
+
+    #[test]
+    fn coarsen_takes_block_means_and_keeps_the_box() {
+        let d = Dims::new(5, 4, 3, 4.0).unwrap();
+        let data: Vec<f32> = (0..d.cells()).map(|i| i as f32).collect();
+        let g = DensityGrid::from_data(d, nimbus_core::Bbox::unit_cells(d), data).unwrap();
+        let c = coarsen(&g, 2).unwrap();
+        assert_eq!((c.dims.nx, c.dims.ny, c.dims.nz), (3, 2, 2));
+        assert_eq!(c.bbox, g.bbox);
+        // Block (0,0,0): cells x 0-1, y 0-1, z 0-1; the last x block is one cell wide, the
+        // last z block one layer deep.
+        let mean = |xs: &[usize]| xs.iter().map(|&i| i as f32).sum::<f32>() / xs.len() as f32;
+        assert_eq!(c.at(0, 0, 0), mean(&[0, 1, 5, 6, 20, 21, 25, 26]));
+        assert_eq!(c.at(2, 1, 1), mean(&[54, 59]));
+        assert_eq!(coarsen(&g, 1).unwrap().data, g.data);
+    }
 
     #[test]
     fn beyond_noise_recovers_the_error_against_the_truth() {

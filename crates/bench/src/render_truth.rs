@@ -49,6 +49,7 @@ pub fn configs(reg: &Registry) -> Result<Vec<Config>> {
                 light_params: Params::new(),
                 phase: None,
                 knob: String::new(),
+                coarsen: 1,
             });
         }
     }

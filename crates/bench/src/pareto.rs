@@ -447,13 +447,18 @@ pub(crate) fn evaluate_all(
     let mut out = Vec::with_capacity(cfgs.len());
     for cfg in cfgs {
         out.push(if cfg.coarsen > 1 {
-            if !coarse.contains_key(&cfg.coarsen) {
-                let cs =
-                    BenchScene { density: Arc::new(coarsen(&scene.density, cfg.coarsen)?), ..scene.clone() };
-                let cvs = cs.volume_scene(&reg.phases)?;
-                coarse.insert(cfg.coarsen, (cs, cvs, LightCache::new()));
-            }
-            let (cs, cvs, cl) = coarse.get_mut(&cfg.coarsen).expect("inserted above");
+            use std::collections::hash_map::Entry;
+            let (cs, cvs, cl) = match coarse.entry(cfg.coarsen) {
+                Entry::Occupied(e) => e.into_mut(),
+                Entry::Vacant(e) => {
+                    let cs = BenchScene {
+                        density: Arc::new(coarsen(&scene.density, cfg.coarsen)?),
+                        ..scene.clone()
+                    };
+                    let cvs = cs.volume_scene(&reg.phases)?;
+                    e.insert((cs, cvs, LightCache::new()))
+                }
+            };
             evaluate(reg, cfg, cs, cvs, reference, plan, tm, cl)
         } else {
             evaluate(reg, cfg, scene, vs, reference, plan, tm, &mut lights)

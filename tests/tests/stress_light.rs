@@ -109,14 +109,20 @@ fn p_max(s: &VolumeScene) -> f32 {
 
 /// Largest value the `sun` channel of light model `name` (default parameters) may take: the
 /// transmittance (≤ 1) for every model but `escape`, whose sun channel also carries the lobed
-/// parts of its octaves, Σ_k (a·c·d)^k·T^(b^k)·E_k^p ≤ 1/(1 − a·c·d) — the geometric series of
-/// its octave weights, reached only where nothing attenuates and every octave escapes.
+/// parts of its octaves and tail; its lobes are clipped to at most all of each term, so
+/// sun ≤ T + Σ_{k<n}(a·c)^k + tail·Σ_{k≥n}(a·c)^k — every term's whole energy, reached only
+/// where nothing attenuates and no light escapes.
 fn sun_cap(reg: &Registry, name: &str, albedo: f32) -> f32 {
     if name != "escape" {
         return 1.0;
     }
     let r = reg.lights.find(name).unwrap().info.resolve(&Params::new()).unwrap();
-    1.0 / (1.0 - albedo * r.f32("c") * r.f32("d"))
+    let (n, ac, tail) = (r.i64("octaves") as i32, albedo * r.f32("c"), r.f32("tail"));
+    let mut cap = 1.0 + (1..n).map(|k| ac.powi(k)).sum::<f32>();
+    if n > 1 && ac < 1.0 {
+        cap += tail * ac.powi(n) / (1.0 - ac);
+    }
+    cap
 }
 
 fn check_light(l: &LightVolume, s: &VolumeScene, sun_cap: f32, what: &str) -> (f32, f32, f32) {

@@ -5,6 +5,10 @@
 //!
 //! cargo run --release -p nimbus-bench --example light_accuracy -- <train|quick|full> <out> <model> [k=v ...]
 //! Prints one line per scene: relative RMSE and bias of the image (%), light-pass ms.
+//! `only=a,b` keeps the scenes whose name contains one of the given parts (references are
+//! path-traced only for those); `refs=true` only fills the reference cache. With
+//! `ACCURACY_PNG=dir`, model | reference | error strips are written there; with
+//! `ACCURACY_NPY=dir`, the linear model and reference images.
 
 use nimbus_bench::pareto::{downsample, scenes, RefSettings};
 use nimbus_bench::procedural::{procedural_density, SceneKind};
@@ -67,11 +71,21 @@ fn main() -> Result<()> {
     let out = PathBuf::from(args.get(1).map(String::as_str).unwrap_or("bench-out"));
     let model = args.get(2).map(String::as_str).unwrap_or("octaves");
     let mut params = Params::new();
+    let mut only: Vec<String> = Vec::new();
+    let mut refs_only = false;
     for kv in args.iter().skip(3) {
         let (k, v) = kv.split_once('=').expect("k=v");
+        if k == "only" {
+            only = v.split(',').filter(|p| !p.is_empty()).map(String::from).collect();
+            continue;
+        }
+        if k == "refs" {
+            refs_only = v == "true";
+            continue;
+        }
         let val = match v.parse::<f64>() {
             Ok(f) if !matches!(k, "sky_dirs") && v.contains('.') => Value::Float(f),
-            Ok(_) if matches!(k, "octaves" | "levels" | "iterations" | "coarse") => {
+            Ok(_) if matches!(k, "octaves" | "levels" | "iterations" | "coarse" | "ha") => {
                 Value::Int(v.parse().unwrap())
             }
             _ if v == "true" || v == "false" => Value::Bool(v == "true"),
@@ -81,7 +95,7 @@ fn main() -> Result<()> {
     }
     let reg = Registry::builtin();
     if set == "time" {
-        return time_models(&reg);
+        return time_models(&reg, &params);
     }
     if set == "profile" {
         // Repeated escape updates at 128³ for a profiler.
@@ -115,6 +129,10 @@ fn main() -> Result<()> {
         }
         _ => (scenes(&BenchOptions::default(), 128)?, RefSettings { width: 64, spp: 1024 }),
     };
+    let list: Vec<BenchScene> = list
+        .into_iter()
+        .filter(|s| only.is_empty() || only.iter().any(|p| s.name.contains(p.as_str())))
+        .collect();
     let light: Arc<dyn LightModel> = reg.lights.create(model, &params)?;
     let renderer = reg.renderers.create("raster", &nimbus_render::preset("raster", "default")?)?;
     let tm = nimbus_output::ToneMap::default();
@@ -122,6 +140,10 @@ fn main() -> Result<()> {
     for scene in &list {
         let vs = scene.volume_scene(&reg.phases)?;
         let r = reference(scene, &vs, rs, &out.join("ref-cache"))?;
+        if refs_only {
+            println!("{:<34} reference cached", scene.name);
+            continue;
+        }
         let t0 = std::time::Instant::now();
         let lv = light.compute(&vs)?;
         let ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -137,6 +159,14 @@ fn main() -> Result<()> {
             r.rel_noise(&mask.on) * 100.0,
             ms
         );
+        if let Ok(dir) = std::env::var("ACCURACY_NPY") {
+            // Model and reference images, linear RGBA (H, W, 4), for offline analysis.
+            for (tag, im) in [("model", &small), ("ref", &r.image)] {
+                let flat: Vec<f32> = im.data.iter().flatten().copied().collect();
+                let path = Path::new(&dir).join(format!("{}_{tag}.npy", scene.name));
+                nimbus_core::npy::write_f32(&path, &[im.height as usize, im.width as usize, 4], &flat)?;
+            }
+        }
         if let Ok(dir) = std::env::var("ACCURACY_PNG") {
             // Model | reference | signed relative error (red: too bright, blue: too dark).
             let (w, h) = (small.width, small.height);
@@ -180,10 +210,11 @@ fn reference(
 }
 
 /// Median light-pass ms (recomputing into the previous buffers, as a frame loop does) of the
-/// default `mfs`, `octaves` and `escape`, with and without their sky term, on the light
-/// benchmark's blob scene at 64³ and 128³, in one run so the ratios compare.
-fn time_models(reg: &Registry) -> Result<()> {
-    use nimbus_illumination::light::{bench::blob_scene, LightCache};
+/// default `mfs`, `octaves` and `escape`, with and without their sky term, and `escape` with
+/// the given parameters (if any), on the light benchmark's blob scene at 64³ and 128³, in one
+/// run so the ratios compare.
+fn time_models(reg: &Registry, given: &Params) -> Result<()> {
+    use nimbus_illumination::light::bench::blob_scene;
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!("load average {}", load.split_whitespace().next().unwrap_or("?"));
     for n in [64usize, 128] {
@@ -201,26 +232,42 @@ fn time_models(reg: &Registry) -> Result<()> {
             for (k, v) in &kv {
                 p.insert(k, Value::Text(v.to_string()));
             }
-            let mut cache = LightCache::new(reg.lights.create(name, &p)?);
-            let mut times = Vec::new();
-            cache.update(&scene, 1000)?;
-            let cpu0 = cpu_seconds();
-            for v in 0..9u64 {
-                let t0 = std::time::Instant::now();
-                cache.update(&scene, v + 1)?;
-                if v > 0 {
-                    times.push(t0.elapsed().as_secs_f64() * 1e3);
-                }
-            }
-            let cpu = (cpu_seconds() - cpu0) * 1e3 / 9.0;
-            times.sort_by(f64::total_cmp);
-            println!(
-                "{n:>4}³ {name:<8} {:<34} median {:8.2} ms wall, {cpu:8.2} ms CPU (both threads)",
-                format!("{kv:?}"),
-                times[times.len() / 2]
-            );
+            time_one(reg, n, &scene, name, &format!("{kv:?}"), &p)?;
+        }
+        if !given.0.is_empty() {
+            time_one(reg, n, &scene, "escape", &format!("{given:?}"), given)?;
         }
     }
+    Ok(())
+}
+
+/// One row of [`time_models`].
+fn time_one(
+    reg: &Registry,
+    n: usize,
+    scene: &nimbus_illumination::VolumeScene,
+    name: &str,
+    label: &str,
+    p: &Params,
+) -> Result<()> {
+    use nimbus_illumination::light::LightCache;
+    let mut cache = LightCache::new(reg.lights.create(name, p)?);
+    let mut times = Vec::new();
+    cache.update(scene, 1000)?;
+    let cpu0 = cpu_seconds();
+    for v in 0..9u64 {
+        let t0 = std::time::Instant::now();
+        cache.update(scene, v + 1)?;
+        if v > 0 {
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let cpu = (cpu_seconds() - cpu0) * 1e3 / 9.0;
+    times.sort_by(f64::total_cmp);
+    println!(
+        "{n:>4}³ {name:<8} {label:<34} median {:8.2} ms wall, {cpu:8.2} ms CPU (both threads)",
+        times[times.len() / 2]
+    );
     Ok(())
 }
 

@@ -212,17 +212,29 @@ fn random_parameters_give_bounded_finite_light() {
             ("s", (10.0 * rng.next_f32()).to_string()),
             ("eb", (0.05 + 0.9 * rng.next_f32()).to_string()),
             ("p", (0.5 + 3.0 * rng.next_f32()).to_string()),
+            ("reach", (2.0 * rng.next_f32()).to_string()),
+            ("tail", (2.0 * rng.next_f32()).to_string()),
+            ("h", (20.0 * rng.next_f32() - 10.0).to_string()),
+            ("hn", (4.0 * rng.next_f32()).to_string()),
         ];
+        let tail: f32 = kv[8].1.parse().unwrap();
         let kv: Vec<(&str, &str)> = kv.iter().map(|(k, v)| (*k, v.as_str())).collect();
         let v = model("escape", &kv).compute(&scene).unwrap();
-        // Energy: each octave carries at most (a·c)^k of the beam, split between the lobe
-        // (sun channel, weighted by the normalised phase) and the isotropic ms channel.
+        // Energy: each octave carries at most (a·c)^k of the beam and the tail
+        // tail·Σ_{k≥n}(a·c)^k, split between the lobe (sun channel, weighted by the normalised
+        // phase) and the isotropic ms channel, whatever the flux lobe does.
         let ac = scene.medium.albedo * c;
-        let total: f32 = (1..o).map(|k| ac.powi(k as i32)).sum();
+        let mut total: f32 = (1..o).map(|k| ac.powi(k as i32)).sum();
+        if o > 1 && ac < 1.0 {
+            total += tail * ac.powi(o as i32) / (1.0 - ac);
+        }
         for i in 0..dims.cells() {
             assert!(v.sun[i].is_finite() && v.ms[i].is_finite() && v.sky[i].is_finite(), "case {case}");
             assert!(v.ms[i] >= 0.0 && v.sun[i] >= 0.0, "case {case}");
-            assert!(v.sun[i] + 4.0 * PI * v.ms[i] <= 1.0 + total + 1e-4, "case {case}: energy created");
+            assert!(
+                v.sun[i] + 4.0 * PI * v.ms[i] <= (1.0 + total) * (1.0 + 1e-5),
+                "case {case}: energy created"
+            );
             assert!((0.0..=1.0 + 1e-5).contains(&v.sky[i]), "case {case}: sky {}", v.sky[i]);
         }
     }
@@ -264,21 +276,25 @@ fn tiny_and_flat_grids_give_finite_light() {
     }
 }
 
-/// The per-cell octave pass exactly as first written (one cell at a time, scalar): the six
-/// axis depths (coarse ones interpolated trilinearly, x, then y, then z), then per octave k
-/// e = T^(b^k)·E_k^p with E_k = 1 − (1/6)·Σ_axes e^(−rate_k·τ), summed into sun and ms.
+/// The per-cell octave pass written plainly, one cell at a time (scalar): the six axis depths
+/// (within the reach; coarse ones interpolated trilinearly, x, then y, then z), then per term
+/// (octaves k = 1..n−1 and the diffusive tail) e = T^(r_k)·E_k^p with
+/// E_k = 1 − (1/6)·Σ_axes t_a, t_a = e^(−rate_k·τ_a), plus the flux lobe f from the escape
+/// vector Σ_a ω_a·t_a/6, summed into sun and ms and clipped as the model documents.
 fn naive_escape_light(scene: &VolumeScene, kv: &[(&str, &str)], coarse: usize) -> (Vec<f32>, Vec<f32>) {
     use light::sweep::{flush, transmittance};
     let get = |k: &str, dflt: f32| kv.iter().find(|(n, _)| *n == k).map_or(dflt, |(_, v)| v.parse().unwrap());
     let (octaves, b, c, s, eb, dl, p) = (
         get("octaves", 5.0) as i32,
-        get("b", 0.32),
-        get("c", 0.92),
+        get("b", 0.34),
+        get("c", 0.91),
         get("s", 8.0),
         get("eb", 0.31),
-        get("d", 0.41),
+        get("d", 0.53),
         get("p", 2.0),
     );
+    let (reach, tail, h, hn) = (get("reach", 0.6), get("tail", 1.15), get("h", 2.7), get("hn", 0.6));
+    let reach = if reach > 0.0 { reach } else { f32::INFINITY };
     let mut kv1: Vec<(&str, &str)> = kv.iter().filter(|(k, _)| *k != "octaves").copied().collect();
     kv1.push(("octaves", "1"));
     let base = model("escape", &kv1).compute(scene).unwrap();
@@ -288,7 +304,7 @@ fn naive_escape_light(scene: &VolumeScene, kv: &[(&str, &str)], coarse: usize) -
         if coarse > 1 { (escape::coarse_scene(scene, coarse).unwrap(), coarse) } else { (scene.clone(), 1) };
     let dc = c_scene.density.dims;
     let mut depths = Vec::new();
-    escape::axis_depths(&c_scene, &mut depths).unwrap();
+    escape::axis_depths_within(&c_scene, reach, &mut depths).unwrap();
     let tap = |x: usize, n: usize| {
         let cc = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (n - 1) as f32);
         let c0 = (cc as usize).min(n.saturating_sub(2));
@@ -296,6 +312,36 @@ fn naive_escape_light(scene: &VolumeScene, kv: &[(&str, &str)], coarse: usize) -
     };
     let lerp = |a: f32, b: f32, t: f32| a + t * (b - a);
     let a = scene.medium.albedo;
+    let ac = a * c;
+    let n_oct = octaves.min(escape::MAX_OCTAVES as i32);
+    // Terms: [wl, wi, r, rate, flux weight].
+    let mut terms: Vec<[f32; 5]> = (1..n_oct)
+        .map(|o| {
+            let w = ac.powi(o);
+            [w * dl.powi(o), w * (1.0 - dl.powi(o)) / (4.0 * PI), b.powi(o), s * eb.powi(o), h * w]
+        })
+        .collect();
+    if tail > 0.0 && n_oct > 1 && ac < 1.0 {
+        let kappa = light::sky::diffusion_kappa(a, scene.phase.mean_cosine());
+        let w = ac.powi(n_oct) * (tail / (1.0 - ac));
+        let hw = h * ac.powi(n_oct) * (tail / (1.0 - ac));
+        terms.push([0.0, w / (4.0 * PI), kappa.max(b.powi(n_oct)), s * eb.powi(n_oct - 1), hw]);
+    }
+    let flux = terms.iter().any(|t| t[4] != 0.0);
+    let sd = scene.sun.dir.normalize_or_zero() / 6.0;
+    let pow = |e: f32| {
+        if p == 1.0 {
+            e
+        } else if p == 2.0 {
+            e * e
+        } else if p == 3.0 {
+            e * e * e
+        } else if e > 0.0 {
+            e.powf(p)
+        } else {
+            0.0
+        }
+    };
     light::for_each_occupied(scene, |n| {
         let (i, j, k) = (n % d.nx, (n / d.nx) % d.ny, n / (d.nx * d.ny));
         let axis: Vec<f32> = (0..6)
@@ -323,43 +369,72 @@ fn naive_escape_light(scene: &VolumeScene, kv: &[(&str, &str)], coarse: usize) -
         let t = sun[n];
         let tau = -t.max(1e-30).ln();
         let (mut lobe, mut iso) = (0.0f32, 0.0f32);
-        for o in 1..octaves.min(escape::MAX_OCTAVES as i32) {
-            let w = (a * c).powi(o);
-            let (wl, wi, r) = (w * dl.powi(o), w * (1.0 - dl.powi(o)) / (4.0 * PI), b.powi(o));
-            let rate = s * eb.powi(o);
-            let mut v = 0.0;
-            for x in &axis {
-                v += transmittance(rate * x);
+        for &[wl, wi, r, rate, hw] in &terms {
+            let ta: Vec<f32> = axis.iter().map(|x| transmittance(rate * x)).collect();
+            if !flux {
+                let mut v = 0.0;
+                for x in &ta {
+                    v += x;
+                }
+                let esc: f32 = (1.0 - v / 6.0).clamp(0.0, 1.0);
+                let e = transmittance(r * tau) * pow(esc);
+                lobe += wl * e;
+                iso += wi * e;
+                continue;
             }
+            let v = ta[0] + ta[1] + ta[2] + ta[3] + ta[4] + ta[5];
             let esc: f32 = (1.0 - v / 6.0).clamp(0.0, 1.0);
-            let pe = if p == 1.0 {
+            let m = [ta[0] - ta[1], ta[2] - ta[3], ta[4] - ta[5]];
+            let m_dot = m[0] * sd.x + m[1] * sd.y + m[2] * sd.z;
+            let ts = transmittance(r * tau);
+            let pe1 = if p == 2.0 {
                 esc
-            } else if p == 2.0 {
-                esc * esc
-            } else if p == 3.0 {
-                esc * esc * esc
             } else if esc > 0.0 {
-                esc.powf(p)
+                pow(esc) / esc
             } else {
                 0.0
             };
-            let e = transmittance(r * tau) * pe;
-            lobe += wl * e;
-            iso += wi * e;
+            let e = ts * pe1 * esc;
+            let mut fl = (ts * pe1 * m_dot).clamp(-e, e);
+            if fl < 0.0 {
+                fl *= hn;
+            }
+            let m2 = m[0] * m[0] + m[1] * m[1] + m[2] * m[2];
+            let cos = if m2 > 0.0 { ((6.0 * m_dot.abs()) / m2.sqrt()).min(1.0) } else { 0.0 };
+            fl *= cos;
+            lobe += wl * e - hw * fl;
+            iso += wi * e + hw / (4.0 * PI) * fl;
         }
-        (sun[n], ms[n]) = (flush(t + lobe), flush(iso));
+        if !flux {
+            (sun[n], ms[n]) = (flush(t + lobe), flush(iso));
+            return;
+        }
+        if iso < 0.0 {
+            lobe += 4.0 * PI * iso;
+            iso = 0.0;
+        }
+        if lobe < -0.5 * t {
+            iso -= (-0.5 * t - lobe) / (4.0 * PI);
+            lobe = -0.5 * t;
+        }
+        (sun[n], ms[n]) = (flush(t + lobe), flush(iso.max(0.0)));
     });
     (sun, ms)
 }
 
 #[test]
 fn the_octave_pass_is_bit_identical_to_the_scalar_formula() {
-    let cases: [(u64, &[(&str, &str)]); 5] = [
+    let cases: [(u64, &[(&str, &str)]); 8] = [
         (31, &[]),
         (32, &[("coarse", "1")]),
         (33, &[("coarse", "3"), ("p", "1.0")]),
         (34, &[("p", "2.7"), ("octaves", "8"), ("eb", "0.5")]),
         (35, &[("p", "3.0"), ("coarse", "4"), ("octaves", "3")]),
+        // Without the flux lobe (the plain octave loop), without reach and tail, and with a
+        // strong flux lobe that makes both clips bind somewhere.
+        (36, &[("h", "0.0")]),
+        (37, &[("h", "0.0"), ("tail", "0.0"), ("reach", "0.0")]),
+        (38, &[("h", "-9.0"), ("hn", "4.0"), ("reach", "0.2"), ("tail", "3.0")]),
     ];
     for (seed, kv) in cases {
         let dims = Dims::new(30 + seed as usize % 3, 26, 23, 4.0).unwrap();
@@ -378,4 +453,53 @@ fn the_octave_pass_is_bit_identical_to_the_scalar_formula() {
             );
         }
     }
+}
+
+#[test]
+fn windowed_axis_depths_weight_distant_cloud_by_the_reach() {
+    // Cloud everywhere (every brick occupied) so every cell has its depths. Along an axis the
+    // full depth obeys D(i) = D(i⁺) + seg(i) (i⁺ the neighbour toward the boundary); the
+    // windowed one D_w(i) = e^(−h/reach)·D_w(i⁺) + seg(i): cloud at distance r weighs e^(−r/reach).
+    let dims = Dims::new(20, 14, 17, 4.0).unwrap();
+    let mut scene = blobs(41, dims, 6.0, Vec3::new(0.3, 0.2, 0.9));
+    let mut g = (*scene.density).clone();
+    for v in g.data.iter_mut() {
+        *v += 0.2;
+    }
+    scene.occupancy = Arc::new(Occupancy::build(&g, 4));
+    scene.density = Arc::new(g);
+    let h = scene.density.bbox.cell_size(dims);
+    let (mut full, mut win) = (Vec::new(), Vec::new());
+    escape::axis_depths(&scene, &mut full).unwrap();
+    for reach in [0.05f32, 0.3, 2.0] {
+        escape::axis_depths_within(&scene, reach, &mut win).unwrap();
+        // +x (channel 0): the boundary is at i = nx − 1; −z (channel 5): at k = 0.
+        for (ch, step) in [(0usize, h.x), (5, h.z)] {
+            let w = (-step / reach).exp();
+            for k in 0..dims.nz {
+                for j in 0..dims.ny {
+                    let line: Vec<usize> = if ch == 0 {
+                        (0..dims.nx).rev().map(|i| dims.index(i, j, k)).collect()
+                    } else {
+                        (0..dims.nz).map(|kk| dims.index(k % dims.nx, j, kk)).collect()
+                    };
+                    let (mut prev_full, mut expect) = (0.0f64, 0.0f64);
+                    for &c in &line {
+                        let seg = full[ch][c] as f64 - prev_full;
+                        expect = w as f64 * expect + seg;
+                        prev_full = full[ch][c] as f64;
+                        let got = win[ch][c] as f64;
+                        assert!(
+                            (got - expect).abs() <= 2e-4 * (1.0 + full[ch][c] as f64),
+                            "reach {reach} axis {ch}: {got} vs {expect}"
+                        );
+                        assert!(got <= full[ch][c] as f64 * (1.0 + 1e-5) + 1e-6);
+                    }
+                }
+            }
+        }
+    }
+    // Infinite reach is the full depth exactly.
+    escape::axis_depths_within(&scene, f32::INFINITY, &mut win).unwrap();
+    assert!(win == full);
 }

@@ -395,7 +395,7 @@ fn naive_escape_light(scene: &VolumeScene, kv: &[(&str, &str)], coarse: usize) -
                 0.0
             };
             let e = ts * pe1 * esc;
-            let mut fl = (ts * pe1 * m_dot).clamp(-e, e);
+            let mut fl = (ts * pe1 * m_dot).max(-e).min(e);
             if fl < 0.0 {
                 fl *= hn;
             }

@@ -672,7 +672,8 @@ fn octave_flux(
         let ts = transmittance(r * tau_sun[c]);
         let pe1 = pow_over(esc);
         let e = ts * pe1 * esc;
-        let f = (ts * pe1 * ms_dot).clamp(-e, e);
+        // max/min, not clamp: clamp's check of its bounds would keep the loop scalar.
+        let f = (ts * pe1 * ms_dot).max(-e).min(e);
         let f = if f < 0.0 { hn * f } else { f };
         // Only the flux along the sun axis is carried by the sun lobe: weighted by |cos| of
         // its angle to ŝ, (6·|m·ŝ|)/|6m| (sun6 is ŝ/6).

@@ -467,6 +467,8 @@ struct CellPass<'a> {
     flux: &'a [f32],
     sun6: [f32; 3],
     hn: f32,
+    /// Whether the last term is the tail (same escape rate as the octave before it).
+    tail: bool,
     depths: &'a [Vec<f32>],
     dc: Dims,
     coarse: bool,
@@ -568,16 +570,25 @@ impl CellPass<'_> {
             octaves(self.terms, self.rates, self.p, ax, tau_sun, lobe, iso);
             return self.finish(sun, ms, lobe, iso);
         }
-        for ((&[wl, wi, r], &rate), &hw) in self.terms.iter().zip(self.rates).zip(self.flux) {
-            match self.p {
-                2.0 => octave_flux(ax, tau_sun, lobe, iso, [wl, wi, r, rate, hw, self.hn], self.sun6, |e| e),
-                p => octave_flux(ax, tau_sun, lobe, iso, [wl, wi, r, rate, hw, self.hn], self.sun6, |e| {
-                    if e > 0.0 {
-                        power(e, p) / e
-                    } else {
-                        0.0
+        // The tail takes the last octave's escape rate: both from one set of transmittances.
+        let m = self.terms.len();
+        let fuse = self.tail && m >= 2 && self.rates[m - 1] == self.rates[m - 2];
+        let term = |i: usize| {
+            let [wl, wi, r] = self.terms[i];
+            [wl, wi, r, self.rates[i], self.flux[i], self.hn]
+        };
+        for i in 0..if fuse { m - 1 } else { m } {
+            let (a, b) = (term(i), if fuse && i == m - 2 { Some(term(m - 1)) } else { None });
+            match (self.p, b) {
+                (2.0, None) => octave_flux::<false>(ax, tau_sun, lobe, iso, a, a, self.sun6, |e| e),
+                (2.0, Some(b)) => octave_flux::<true>(ax, tau_sun, lobe, iso, a, b, self.sun6, |e| e),
+                (p, b) => {
+                    let pow_over = |e: f32| if e > 0.0 { power(e, p) / e } else { 0.0 };
+                    match b {
+                        None => octave_flux::<false>(ax, tau_sun, lobe, iso, a, a, self.sun6, pow_over),
+                        Some(b) => octave_flux::<true>(ax, tau_sun, lobe, iso, a, b, self.sun6, pow_over),
                     }
-                }),
+                }
             }
         }
         // The mixture must stay a radiance: ms ≥ 0 (a lobed fraction above 1 is clipped to
@@ -639,15 +650,17 @@ fn octaves(
 /// (where light leaves: the diffuse flux of light arriving at x points along it, of relative
 /// size j = m/E, |j| ≤ 1), e = T^(b^k)·E^p and
 ///   lobe += (wl − hw·j·ŝ)·e,  iso += (wi + hw·j·ŝ/(4π))·e.
-/// `pow_over` is E^(p−1).
+/// `pow_over` is E^(p−1). With `TWO`, a second term of the same escape rate (the tail) is
+/// added from the same transmittances (the same arithmetic as two separate passes).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn octave_flux(
+fn octave_flux<const TWO: bool>(
     ax: [&[f32]; 6],
     tau_sun: &[f32],
     lobe: &mut [f32],
     iso: &mut [f32],
     [wl, wi, r, rate, hw, hn]: [f32; 6],
+    [wl2, wi2, r2, _, hw2, _]: [f32; 6],
     [sx, sy, sz]: [f32; 3],
     pow_over: impl Fn(f32) -> f32,
 ) {
@@ -655,7 +668,7 @@ fn octave_flux(
     let (a0, a1, a2, a3, a4, a5) =
         (&ax[0][..n], &ax[1][..n], &ax[2][..n], &ax[3][..n], &ax[4][..n], &ax[5][..n]);
     let (lobe, iso) = (&mut lobe[..n], &mut iso[..n]);
-    let hwi = hw / (4.0 * PI);
+    let (hwi, hwi2) = (hw / (4.0 * PI), hw2 / (4.0 * PI));
     for c in 0..n {
         let t = [
             transmittance(rate * a0[c]),
@@ -669,20 +682,29 @@ fn octave_flux(
         let esc = (1.0 - v / 6.0).clamp(0.0, 1.0);
         // (m·ŝ)·E^(p−1) = (j·ŝ)·E^p, |j| ≤ 1.
         let ms_dot = (t[0] - t[1]) * sx + (t[2] - t[3]) * sy + (t[4] - t[5]) * sz;
-        let ts = transmittance(r * tau_sun[c]);
         let pe1 = pow_over(esc);
-        let e = ts * pe1 * esc;
-        // max/min, not clamp: clamp's check of its bounds would keep the loop scalar.
-        let f = (ts * pe1 * ms_dot).max(-e).min(e);
-        let f = if f < 0.0 { hn * f } else { f };
         // Only the flux along the sun axis is carried by the sun lobe: weighted by |cos| of
         // its angle to ŝ, (6·|m·ŝ|)/|6m| (sun6 is ŝ/6).
         let (mx, my, mz) = (t[0] - t[1], t[2] - t[3], t[4] - t[5]);
         let m2 = mx * mx + my * my + mz * mz;
         let cos = if m2 > 0.0 { ((6.0 * ms_dot.abs()) / m2.sqrt()).min(1.0) } else { 0.0 };
-        let f = f * cos;
+        // e = T^r·E^p and its flux part f, for a term of extinction scale r.
+        let ef = |r: f32| {
+            let ts = transmittance(r * tau_sun[c]);
+            let e = ts * pe1 * esc;
+            // max/min, not clamp: clamp's check of its bounds would keep the loop scalar.
+            let f = (ts * pe1 * ms_dot).max(-e).min(e);
+            let f = if f < 0.0 { hn * f } else { f };
+            (e, f * cos)
+        };
+        let (e, f) = ef(r);
         lobe[c] += wl * e - hw * f;
         iso[c] += wi * e + hwi * f;
+        if TWO {
+            let (e, f) = ef(r2);
+            lobe[c] += wl2 * e - hw2 * f;
+            iso[c] += wi2 * e + hwi2 * f;
+        }
     }
 }
 
@@ -781,6 +803,7 @@ impl LightModel for Escape {
             flux: &flux,
             sun6: [sd.x, sd.y, sd.z],
             hn: self.hn,
+            tail: terms.len() >= n,
             depths,
             dc,
             coarse: f > 1,

@@ -80,10 +80,13 @@ fn time_light_kernels() {
 #[test]
 #[ignore]
 fn sweep_results_dump_or_compare() {
-    let path = std::path::Path::new("/tmp/nimbus-sweep-dump.bin");
+    let path = std::env::var("NIMBUS_DUMP").unwrap_or_else(|_| "/tmp/nimbus-sweep-dump.bin".into());
+    let path = std::path::Path::new(&path);
     if std::env::var("NIMBUS_SPLIT").is_ok() {
         light::sweep::set_min_split_area(0);
     }
+    // NIMBUS_PORTABLE: the SSE2 build of the kernels (must equal the AVX2 one bit for bit).
+    light::sweep::force_portable(std::env::var("NIMBUS_PORTABLE").is_ok());
     let mut all = Vec::new();
     for (n, sun) in [
         (64, Vec3::new(-0.4, 0.5, 0.77)),
@@ -91,12 +94,13 @@ fn sweep_results_dump_or_compare() {
         (80, Vec3::new(0.1, 0.95, -0.3)),
         (128, Vec3::new(-0.4, 0.5, 0.77)),
         (72, Vec3::new(0.2, -0.1, -0.97)),
+        (200, Vec3::new(0.45, 0.3, -0.84)),
     ] {
         let s = blob_scene(n, 6, 0.15, 7, sun).unwrap();
         for kv in [vec![("sky", "none")], vec![("sky", "none"), ("form", "harris")], vec![("sky_dirs", "14")]]
         {
             let v = model(&kv).compute(&s).unwrap();
-            all.extend(v.sun.iter().chain(&v.sky).map(|x| x.to_bits()));
+            all.extend(v.sun.iter().chain(&v.sky).chain(v.sky_dir.iter().flatten()).map(|x| x.to_bits()));
         }
     }
     let bytes: Vec<u8> = all.iter().flat_map(|x| x.to_le_bytes()).collect();

@@ -1221,19 +1221,7 @@ impl Ctx<'_> {
             let k = self.tau_scale * (1.0 / 6.0);
             // Simpson: ends and midpoint (the midpoint blends the two planes equally).
             let taps = [s0, s1, p0, p1, q0, q1, c0r, c1r];
-            let wts = [fu, fv, hu, hv];
-            // Whole vectors only where the row holds one: the last one overlaps the one before
-            // instead of a scalar remainder (each cell is a pure function of read-only inputs,
-            // so cells computed twice get the same bits).
-            let whole = if len >= LANES { len / LANES * LANES } else { len };
-            let avx2 = self.avx2;
-            stencil_run(avx2, whole, out, taps, rc_row, wts, k, step);
-            if whole < len {
-                let o = len - LANES;
-                let [a, b, c, d, e, f, g, h] = taps;
-                let taps = [&a[o..], &b[o..], &c[o..], &d[o..], &e[o..], &f[o..], &g[o..], &h[o..]];
-                stencil_run(avx2, LANES, &mut out[o..], taps, &rc_row[o..], wts, k, step);
-            }
+            stencil_row(self.avx2, out, taps, rc_row, [fu, fv, hu, hv], k, step);
         }
         // Emit the cells of occupied bricks.
         let q = self.g.plane(p);
@@ -1269,14 +1257,7 @@ impl Ctx<'_> {
                             }
                         }
                     } else if src.len() >= LANES {
-                        // Overwriting is idempotent: whole vectors, the last one overlapping.
-                        let len = src.len();
-                        let whole = len / LANES * LANES;
-                        let mut dst = dst;
-                        emit_run(self.avx2, whole, src, &mut dst, 0, emit);
-                        if whole < len {
-                            emit_run(self.avx2, LANES, &src[len - LANES..], &mut dst, len - LANES, emit);
-                        }
+                        emit_row(self.avx2, src, dst, emit);
                     } else {
                         for (t, &x) in src.iter().enumerate() {
                             let v = emit(x);
@@ -1382,6 +1363,48 @@ fn emit_body<E: Fn(f32) -> [f32; N], const N: usize>(
         for k in 0..N {
             d[k][t] = v[k];
         }
+    }
+}
+
+/// The sweep's cells of one row (`out.len()` of them): whole vectors only where the row holds
+/// one, the last one overlapping the one before instead of a scalar remainder (each cell is a
+/// pure function of read-only inputs, so cells computed twice get the same bits).
+#[inline(always)]
+fn stencil_row<F: Fn(f32, f32) -> f32>(
+    avx2: bool,
+    out: &mut [f32],
+    taps: [&[f32]; 8],
+    rho: &[f32],
+    w: [f32; 4],
+    k: f32,
+    step: &F,
+) {
+    let len = out.len();
+    let whole = if len >= LANES { len / LANES * LANES } else { len };
+    stencil_run(avx2, whole, out, taps, rho, w, k, step);
+    if whole < len {
+        let o = len - LANES;
+        let [a, b, c, d, e, f, g, h] = taps;
+        let taps = [&a[o..], &b[o..], &c[o..], &d[o..], &e[o..], &f[o..], &g[o..], &h[o..]];
+        stencil_run(avx2, LANES, &mut out[o..], taps, &rho[o..], w, k, step);
+    }
+}
+
+/// `dst[k][t] = emit(src[t])[k]` for a row of at least [`LANES`] cells, by whole vectors (the
+/// last one overlapping: overwriting is idempotent).
+#[inline(always)]
+fn emit_row<E: Fn(f32) -> [f32; N], const N: usize>(
+    avx2: bool,
+    src: &[f32],
+    mut dst: [&mut [f32]; N],
+    emit: &E,
+) {
+    let len = src.len();
+    debug_assert!(len >= LANES);
+    let whole = len / LANES * LANES;
+    emit_run(avx2, whole, src, &mut dst, 0, emit);
+    if whole < len {
+        emit_run(avx2, LANES, &src[len - LANES..], &mut dst, len - LANES, emit);
     }
 }
 
@@ -1728,6 +1751,49 @@ mod tests {
         let prefetched: Vec<Vec<f32>> = scenes.iter().map(run).collect();
         PREFETCH_MIN.store(PREFETCH_MIN_CELLS, Ordering::Relaxed);
         assert!(prefetched == reused, "prefetching changed a result");
+    }
+
+    /// The row kernels (whole vectors, the last one overlapping; AVX2 and SSE2 builds) equal
+    /// the cell-by-cell formula bit for bit, for every row length from 0 to 40.
+    #[test]
+    fn row_kernels_equal_the_cell_formula() {
+        let mut rng = SplitMix64::stream(9, 0x91e, 0, 0);
+        let step = |prev: f32, tau: f32| (prev + 0.8 * tau).min(1e30);
+        let emit = |t: f32| [transmittance(t), 0.5 * t];
+        for len in 0..=40 {
+            let mut row = |n: usize| (0..n).map(|_| 3.0 * rng.next_f32()).collect::<Vec<f32>>();
+            let taps: Vec<Vec<f32>> = (0..8).map(|_| row(len + 1)).collect();
+            let rho = row(len);
+            let w = [0.3, 0.7, 0.15, 0.85];
+            let want: Vec<f32> = (0..len)
+                .map(|t| {
+                    let bt = |i: usize, f: f32, g: f32| bil(&taps[i], &taps[i + 1], t, f, g);
+                    let mid = bt(4, w[2], w[3]) + bt(6, w[2], w[3]);
+                    step(bt(0, w[0], w[1]), 0.25 * (bt(2, w[0], w[1]) + 2.0 * mid + rho[t]))
+                })
+                .collect();
+            let emitted: Vec<[f32; 2]> = want.iter().map(|&x| emit(x)).collect();
+            for avx2 in [false, use_avx2()] {
+                let mut out = vec![0.0; len];
+                let t: [&[f32]; 8] = std::array::from_fn(|i| taps[i].as_slice());
+                stencil_row(avx2, &mut out, t, &rho, w, 0.25, &step);
+                assert!(
+                    out.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "len {len} avx2 {avx2}"
+                );
+                if len >= LANES {
+                    let (mut d0, mut d1) = (vec![0.0; len], vec![0.0; len]);
+                    emit_row(avx2, &out, [&mut d0, &mut d1], &emit);
+                    for t in 0..len {
+                        assert_eq!(
+                            [d0[t].to_bits(), d1[t].to_bits()],
+                            emitted[t].map(f32::to_bits),
+                            "len {len}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     /// After a sweep its state-ring buffers are all back at the default (the next sweep takes

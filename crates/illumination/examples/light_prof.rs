@@ -19,14 +19,24 @@ fn main() {
     let t = std::time::Instant::now();
     let mut cache = nimbus_illumination::light::LightCache::new(m);
     let mut each = Vec::with_capacity(reps);
+    let mut cpu = Vec::with_capacity(reps);
+    let cpu_ms = nimbus_illumination::light::bench::process_cpu_ms;
     for r in 0..reps {
-        let t = std::time::Instant::now();
+        let (t, c) = (std::time::Instant::now(), cpu_ms());
         drop(std::hint::black_box(cache.update(&s, r as u64).unwrap()));
         each.push(t.elapsed().as_secs_f64() * 1e3);
+        cpu.push(cpu_ms() - c);
     }
+    cpu.sort_by(|a, b| a.total_cmp(b));
     let mean = t.elapsed().as_secs_f64() * 1e3 / reps as f64;
     each.sort_by(|a, b| a.total_cmp(b));
     // Mean, then the minimum and median per update (the minimum is the least disturbed figure
     // on a shared machine).
-    println!("{mean:.3} ms (min {:.3}, median {:.3})", each[0], each[reps / 2]);
+    println!(
+        "{mean:.3} ms (min {:.3}, median {:.3}; CPU min {:.3}, median {:.3})",
+        each[0],
+        each[reps / 2],
+        cpu[0],
+        cpu[reps / 2]
+    );
 }

@@ -97,8 +97,12 @@ fn sweep_results_dump_or_compare() {
         (200, Vec3::new(0.45, 0.3, -0.84)),
     ] {
         let s = blob_scene(n, 6, 0.15, 7, sun).unwrap();
-        for kv in [vec![("sky", "none")], vec![("sky", "none"), ("form", "harris")], vec![("sky_dirs", "14")]]
-        {
+        for kv in [
+            vec![("sky", "none")],
+            vec![("sky", "none"), ("form", "harris")],
+            vec![("sky_dirs", "14")],
+            vec![],
+        ] {
             let v = model(&kv).compute(&s).unwrap();
             all.extend(v.sun.iter().chain(&v.sky).chain(v.sky_dir.iter().flatten()).map(|x| x.to_bits()));
         }

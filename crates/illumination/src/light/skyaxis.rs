@@ -133,7 +133,7 @@ impl Kernel<'_> {
         // Column sums of every occupied brick, reading the grid in memory order (whole rows of
         // a layer of bricks; brick-by-brick access was latency- and TLB-bound). Slots are
         // numbered in brick order, so each layer's slots are one range of `faces`.
-        let mut faces = vec![0.0; self.list.len() * 9 * bb];
+        let mut faces = take_faces(self.list.len() * 9 * bb);
         let mut layers: Vec<(usize, &mut [f32])> = Vec::with_capacity(bd.nz);
         let mut rest = faces.as_mut_slice();
         let per_layer = bd.nx * bd.ny;
@@ -179,6 +179,7 @@ impl Kernel<'_> {
             }
             this.layer(e, bk, s_out, &mut d_out, directional)
         });
+        *FACES.lock().unwrap_or_else(|e| e.into_inner()) = std::mem::take(&mut self.faces);
     }
 
     /// Column sums (faces 0–2) of the occupied bricks of layer `bk`, whose slots start at
@@ -188,6 +189,11 @@ impl Kernel<'_> {
         let bb = b * b;
         let n = d.as_array();
         let ez = b.min(n[2] - bk * b);
+        // The buffer is reused: its column sums start from zero here (the entry faces are all
+        // overwritten by `entries`).
+        for slot in f.chunks_mut(9 * bb) {
+            slot[..3 * bb].fill(0.0);
+        }
         for bj in 0..bd.ny {
             let ey = b.min(n[1] - bj * b);
             for kk in 0..ez {
@@ -409,6 +415,21 @@ impl Kernel<'_> {
     }
 }
 
+/// The face buffer of the last run (≈ 20 MB at 256³): reused, so an update neither faults in
+/// nor zeroes a fresh one (together ≈ 8 % of a 256³ sky).
+static FACES: std::sync::Mutex<Vec<f32>> = std::sync::Mutex::new(Vec::new());
+
+/// A face buffer of `len` values (old values inside: every use overwrites or zeroes first).
+fn take_faces(len: usize) -> Vec<f32> {
+    let mut f = std::mem::take(&mut *FACES.lock().unwrap_or_else(|e| e.into_inner()));
+    if f.len() >= len {
+        f.truncate(len);
+    } else {
+        f.resize(len, 0.0);
+    }
+    f
+}
+
 /// Transmittances below this are zero: every factor and product of the brick kernel is then
 /// zero or ≥ 1e−36, a normal float (no denormal slow-downs); the error is ≤ 1e−12 absolute.
 pub const TINY: f32 = 1e-12;
@@ -479,6 +500,48 @@ fn combine(t: &mut [f32], cube: usize, weight: f32, clamp: Option<f32>, directio
             x1[i] = tiny(m[0]);
             y0[i] = tiny(m[1]);
             y1[i] = tiny(m[2]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec3;
+    use nimbus_core::rng::SplitMix64;
+    use nimbus_core::{Bbox, Dims};
+
+    /// A reused face buffer full of junk (NaN, and longer or shorter than needed) gives the
+    /// same bits as a fresh zeroed one: every value is overwritten or zeroed before use.
+    #[test]
+    fn reused_face_buffer_gives_fresh_results() {
+        let mut rng = SplitMix64::stream(3, 0x5c1, 0, 0);
+        for (round, dims) in [Dims::new(37, 30, 26, 4.0), Dims::new(24, 24, 40, 4.0)].into_iter().enumerate()
+        {
+            let dims = dims.unwrap();
+            let mut data = vec![0.0f32; dims.cells()];
+            for d in data.iter_mut() {
+                if rng.next_f32() < 0.05 {
+                    *d = 2.0 * rng.next_f32();
+                }
+            }
+            let grid = DensityGrid::from_data(dims, Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data).unwrap();
+            let occ = Occupancy::build(&grid, 8);
+            let run = || {
+                let n = dims.cells();
+                let (mut s, mut x, mut y, mut z) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+                axis_sky(&grid, &occ, 30.0, 1.0, 0.5, &mut s, Some([&mut x, &mut y, &mut z]));
+                [s, x, y, z]
+            };
+            *FACES.lock().unwrap() = Vec::new();
+            let fresh = run();
+            *FACES.lock().unwrap() = vec![f32::NAN; 1000 + round * 100_000];
+            let junk = run();
+            let same = fresh
+                .iter()
+                .zip(&junk)
+                .all(|(a, b)| a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits()));
+            assert!(same, "round {round}: a reused face buffer changed the sky");
         }
     }
 }

@@ -199,12 +199,17 @@ impl Kernel<'_> {
             for kk in 0..ez {
                 for jj in 0..ey {
                     let row = d.index(0, bj * b + jj, bk * b + kk);
+                    // The same row one z slice on: prefetched a brick row (b grid rows) ahead.
+                    let ahead = if kk + 1 < ez { Some(row + d.nx * d.ny) } else { None };
                     for bi in 0..bd.nx {
                         let slot = self.slots[bd.index(bi, bj, bk)];
                         if slot == NONE {
                             continue;
                         }
                         let ex = b.min(n[0] - bi * b);
+                        if let Some(a) = ahead {
+                            super::sweep::prefetch(&self.grid.data, a + bi * b, a + bi * b + ex);
+                        }
                         let fs = &mut f[(slot as usize - first) * 9 * bb..][..3 * bb];
                         let seg = &self.grid.data[row + bi * b..row + bi * b + ex];
                         let (cx, rest) = fs.split_at_mut(bb);
@@ -297,7 +302,11 @@ impl Kernel<'_> {
             for kk in 0..ez {
                 for jj in 0..ey {
                     let row = d.index(0, bj * b + jj, bk * b + kk);
+                    let ahead = if kk + 1 < ez { Some(row + d.nx * d.ny) } else { None };
                     for &bi in &row_bricks {
+                        if let Some(a) = ahead {
+                            super::sweep::prefetch(&self.grid.data, a + bi * b, a + bi * b + ext(bi));
+                        }
                         let x = bi * cube + (kk * b + jj) * b;
                         copy_row(e, &mut rho[x..], &self.grid.data[row + bi * b..], ext(bi));
                     }

@@ -1283,7 +1283,7 @@ impl Ctx<'_> {
 
 /// Prefetch (into all cache levels) the cache lines of `data[a..b]`; a hint only.
 #[inline(always)]
-fn prefetch(data: &[f32], a: usize, b: usize) {
+pub(crate) fn prefetch(data: &[f32], a: usize, b: usize) {
     let b = b.min(data.len());
     let mut i = a;
     while i < b {

@@ -189,6 +189,7 @@ impl Kernel<'_> {
         let bb = b * b;
         let n = d.as_array();
         let ez = b.min(n[2] - bk * b);
+        let pf = super::sweep::prefetch_worth(d.cells());
         // The buffer is reused: its column sums start from zero here (the entry faces are all
         // overwritten by `entries`).
         for slot in f.chunks_mut(9 * bb) {
@@ -200,7 +201,7 @@ impl Kernel<'_> {
                 for jj in 0..ey {
                     let row = d.index(0, bj * b + jj, bk * b + kk);
                     // The same row one z slice on: prefetched a brick row (b grid rows) ahead.
-                    let ahead = if kk + 1 < ez { Some(row + d.nx * d.ny) } else { None };
+                    let ahead = if kk + 1 < ez && pf { Some(row + d.nx * d.ny) } else { None };
                     for bi in 0..bd.nx {
                         let slot = self.slots[bd.index(bi, bj, bk)];
                         if slot == NONE {
@@ -285,6 +286,9 @@ impl Kernel<'_> {
         let mut half = vec![0.0f32; 6 * cube];
         let mut row_bricks = Vec::with_capacity(bd.nx);
         let ez = b.min(n[2] - bk * b);
+        // Prefetch the next z slice's density rows and the next brick's output lines (large
+        // grids only, as the sweep).
+        let pf = super::sweep::prefetch_worth(d.cells());
         for bj in 0..bd.ny {
             row_bricks.clear();
             row_bricks.extend((0..bd.nx).filter(|&bi| self.slots[bd.index(bi, bj, bk)] != NONE));
@@ -302,7 +306,7 @@ impl Kernel<'_> {
             for kk in 0..ez {
                 for jj in 0..ey {
                     let row = d.index(0, bj * b + jj, bk * b + kk);
-                    let ahead = if kk + 1 < ez { Some(row + d.nx * d.ny) } else { None };
+                    let ahead = if kk + 1 < ez && pf { Some(row + d.nx * d.ny) } else { None };
                     for &bi in &row_bricks {
                         if let Some(a) = ahead {
                             super::sweep::prefetch(&self.grid.data, a + bi * b, a + bi * b + ext(bi));
@@ -312,7 +316,19 @@ impl Kernel<'_> {
                     }
                 }
             }
-            for &bi in &row_bricks {
+            for (r, &bi) in row_bricks.iter().enumerate() {
+                // Ask for the output lines the next brick writes while this one is computed.
+                if let Some(&nb) = row_bricks.get(r + 1).filter(|_| pf) {
+                    for kk in 0..ez {
+                        for jj in 0..ey {
+                            let at = d.index(0, bj * b + jj, kk) + nb * b;
+                            prefetch_w(s_out, at);
+                            for o in d_out.iter().flatten() {
+                                prefetch_w(o, at);
+                            }
+                        }
+                    }
+                }
                 let slot = self.slots[bd.index(bi, bj, bk)] as usize;
                 let faces = &self.faces[slot * 9 * bb..(slot + 1) * 9 * bb];
                 self.brick(e, &rho[bi * cube..(bi + 1) * cube], faces, &mut t, &mut acc, &mut half);
@@ -437,6 +453,20 @@ fn take_faces(len: usize) -> Vec<f32> {
         f.resize(len, 0.0);
     }
     f
+}
+
+/// Prefetch (for writing) the cache line of `s[i]`; a hint only.
+#[inline(always)]
+fn prefetch_w(s: &[f32], i: usize) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch never faults and has no architectural effect; SSE is baseline.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_ET0 }>(
+            s.as_ptr().wrapping_add(i) as *const i8
+        )
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (s, i);
 }
 
 /// Transmittances below this are zero: every factor and product of the brick kernel is then

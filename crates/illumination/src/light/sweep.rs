@@ -65,6 +65,13 @@ const PREFETCH_MIN_CELLS: usize = 1 << 22;
 
 static PREFETCH_MIN: AtomicUsize = AtomicUsize::new(PREFETCH_MIN_CELLS);
 
+/// Whether the light kernels prefetch on a grid of `cells` (large grids only: at 128³ the
+/// volumes stay cached between updates and the hints only cost).
+#[inline]
+pub(crate) fn prefetch_worth(cells: usize) -> bool {
+    cells >= PREFETCH_MIN.load(Ordering::Relaxed)
+}
+
 /// Values this small are flushed to zero so thick cloud never produces denormals.
 pub const FLUSH: f32 = 1e-30;
 
@@ -434,7 +441,7 @@ pub fn sweep_grid<F, E, const N: usize>(
         accumulate: spec.accumulate,
         last,
         ring,
-        prefetch: dims.cells() >= PREFETCH_MIN.load(Ordering::Relaxed),
+        prefetch: prefetch_worth(dims.cells()),
         avx2: use_avx2(),
     };
     let work = Work {

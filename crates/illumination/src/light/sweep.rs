@@ -442,7 +442,6 @@ pub fn sweep_grid<F, E, const N: usize>(
         last,
         ring,
         prefetch: prefetch_worth(dims.cells()),
-        avx2: use_avx2(),
     };
     let work = Work {
         bands: plan.bands(threads),
@@ -897,8 +896,6 @@ struct Ctx<'a> {
     ring: usize,
     /// Prefetch the next plane's density and output rows (large grids only).
     prefetch: bool,
-    /// Run the row kernels' AVX2 build ([`use_avx2`]).
-    avx2: bool,
 }
 
 /// What the workers of one sweep share: bands of rows, per band the planes finished
@@ -1226,9 +1223,14 @@ impl Ctx<'_> {
             let (c0r, c1r) = hp.rows(rc, c0, len);
             let (fu, fv, hu, hv) = (sp.fu, sp.fv, hp.fu, hp.fv);
             let k = self.tau_scale * (1.0 / 6.0);
-            // Simpson: ends and midpoint (the midpoint blends the two planes equally).
-            let taps = [s0, s1, p0, p1, q0, q1, c0r, c1r];
-            stencil_row(self.avx2, out, taps, rc_row, [fu, fv, hu, hv], k, step);
+            for t in 0..len {
+                let s_in = bil(s0, s1, t, fu, fv);
+                let rho_in = bil(p0, p1, t, fu, fv);
+                let mid = bil(q0, q1, t, hu, hv) + bil(c0r, c1r, t, hu, hv);
+                // Simpson: ends and midpoint (the midpoint blends the two planes equally).
+                let tau = k * (rho_in + 2.0 * mid + rc_row[t]);
+                out[t] = step(s_in, tau);
+            }
         }
         // Emit the cells of occupied bricks.
         let q = self.g.plane(p);
@@ -1263,8 +1265,6 @@ impl Ctx<'_> {
                                 dst[k][t] += v[k];
                             }
                         }
-                    } else if src.len() >= LANES {
-                        emit_row(self.avx2, src, dst, emit);
                     } else {
                         for (t, &x) in src.iter().enumerate() {
                             let v = emit(x);
@@ -1311,178 +1311,6 @@ fn prefetch_ptr(p: *const f32) {
     };
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;
-}
-
-/// Cells per vector of the chunked row loops (AVX2: one register; SSE2: two).
-const LANES: usize = 8;
-
-/// The sweep's cells `0..n` of one row: bilinear taps of the previous state (`taps` 0, 1) and
-/// density (2, 3) at the full offset, of both densities at the half offset (4–7, the
-/// midpoint), Simpson's optical depth, and the step. Slices start at the first cell.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn stencil_body<F: Fn(f32, f32) -> f32>(
-    n: usize,
-    out: &mut [f32],
-    taps: [&[f32]; 8],
-    rho: &[f32],
-    [fu, fv, hu, hv]: [f32; 4],
-    k: f32,
-    step: &F,
-) {
-    let out = &mut out[..n];
-    let rho = &rho[..n];
-    // Sliced one by one (not by `array::map`, after which the vectoriser no longer knew the
-    // lengths and kept a scalar epilogue of up to eight cells).
-    let [s0, s1, p0, p1, q0, q1, c0, c1] = taps;
-    let (s0, s1, p0, p1) = (&s0[..n + 1], &s1[..n + 1], &p0[..n + 1], &p1[..n + 1]);
-    let (q0, q1, c0, c1) = (&q0[..n + 1], &q1[..n + 1], &c0[..n + 1], &c1[..n + 1]);
-    for t in 0..n {
-        let s_in = bil(s0, s1, t, fu, fv);
-        let rho_in = bil(p0, p1, t, fu, fv);
-        let mid = bil(q0, q1, t, hu, hv) + bil(c0, c1, t, hu, hv);
-        // Simpson: ends and midpoint (the midpoint blends the two planes equally).
-        out[t] = step(s_in, k * (rho_in + 2.0 * mid + rho[t]));
-    }
-}
-
-/// `dst[k][o + t] = emit(src[t])[k]` for t in 0..n.
-#[inline(always)]
-fn emit_body<E: Fn(f32) -> [f32; N], const N: usize>(
-    n: usize,
-    src: &[f32],
-    dst: &mut [&mut [f32]; N],
-    o: usize,
-    emit: &E,
-) {
-    let src = &src[..n];
-    if let [d0] = dst.as_mut_slice() {
-        // One output (the common case) sliced directly: the vectoriser knows its length.
-        let d0 = &mut d0[o..o + n];
-        for t in 0..n {
-            d0[t] = emit(src[t])[0];
-        }
-        return;
-    }
-    let d: [&mut [f32]; N] = dst.each_mut().map(|d| &mut d[o..o + n]);
-    for (t, &x) in src.iter().enumerate() {
-        let v = emit(x);
-        for k in 0..N {
-            d[k][t] = v[k];
-        }
-    }
-}
-
-/// The sweep's cells of one row (`out.len()` of them): whole vectors only where the row holds
-/// one, the last one overlapping the one before instead of a scalar remainder (each cell is a
-/// pure function of read-only inputs, so cells computed twice get the same bits).
-#[inline(always)]
-fn stencil_row<F: Fn(f32, f32) -> f32>(
-    avx2: bool,
-    out: &mut [f32],
-    taps: [&[f32]; 8],
-    rho: &[f32],
-    w: [f32; 4],
-    k: f32,
-    step: &F,
-) {
-    let len = out.len();
-    let whole = if len >= LANES { len / LANES * LANES } else { len };
-    stencil_run(avx2, whole, out, taps, rho, w, k, step);
-    if whole < len {
-        let o = len - LANES;
-        let [a, b, c, d, e, f, g, h] = taps;
-        let taps = [&a[o..], &b[o..], &c[o..], &d[o..], &e[o..], &f[o..], &g[o..], &h[o..]];
-        stencil_run(avx2, LANES, &mut out[o..], taps, &rho[o..], w, k, step);
-    }
-}
-
-/// `dst[k][t] = emit(src[t])[k]` for a row of at least [`LANES`] cells, by whole vectors (the
-/// last one overlapping: overwriting is idempotent).
-#[inline(always)]
-fn emit_row<E: Fn(f32) -> [f32; N], const N: usize>(
-    avx2: bool,
-    src: &[f32],
-    mut dst: [&mut [f32]; N],
-    emit: &E,
-) {
-    let len = src.len();
-    debug_assert!(len >= LANES);
-    let whole = len / LANES * LANES;
-    emit_run(avx2, whole, src, &mut dst, 0, emit);
-    if whole < len {
-        emit_run(avx2, LANES, &src[len - LANES..], &mut dst, len - LANES, emit);
-    }
-}
-
-/// [`stencil_body`] as a function of its own: its slices are then known not to overlap (as
-/// `&mut` and `&` arguments), so the vectorised loop needs no overlap checks and no scalar
-/// epilogue. Dispatches to the AVX2 build when `avx2`.
-#[allow(clippy::too_many_arguments)]
-#[inline(never)]
-fn stencil_run<F: Fn(f32, f32) -> f32>(
-    avx2: bool,
-    n: usize,
-    out: &mut [f32],
-    taps: [&[f32]; 8],
-    rho: &[f32],
-    w: [f32; 4],
-    k: f32,
-    step: &F,
-) {
-    #[cfg(target_arch = "x86_64")]
-    if avx2 {
-        // SAFETY: `avx2` is only set when the CPU has AVX2 ([`use_avx2`]).
-        return unsafe { stencil_avx2(n, out, taps, rho, w, k, step) };
-    }
-    let _ = avx2;
-    stencil_body(n, out, taps, rho, w, k, step)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn stencil_avx2<F: Fn(f32, f32) -> f32>(
-    n: usize,
-    out: &mut [f32],
-    taps: [&[f32]; 8],
-    rho: &[f32],
-    w: [f32; 4],
-    k: f32,
-    step: &F,
-) {
-    stencil_body(n, out, taps, rho, w, k, step)
-}
-
-/// [`emit_body`] as a function of its own (see [`stencil_run`]).
-#[inline(never)]
-fn emit_run<E: Fn(f32) -> [f32; N], const N: usize>(
-    avx2: bool,
-    n: usize,
-    src: &[f32],
-    dst: &mut [&mut [f32]; N],
-    o: usize,
-    emit: &E,
-) {
-    #[cfg(target_arch = "x86_64")]
-    if avx2 {
-        // SAFETY: as in [`stencil_run`].
-        return unsafe { emit_avx2(n, src, dst, o, emit) };
-    }
-    let _ = avx2;
-    emit_body(n, src, dst, o, emit)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn emit_avx2<E: Fn(f32) -> [f32; N], const N: usize>(
-    n: usize,
-    src: &[f32],
-    dst: &mut [&mut [f32]; N],
-    o: usize,
-    emit: &E,
-) {
-    emit_body(n, src, dst, o, emit)
 }
 
 /// Bilinear tap t of two rows.
@@ -1758,49 +1586,6 @@ mod tests {
         let prefetched: Vec<Vec<f32>> = scenes.iter().map(run).collect();
         PREFETCH_MIN.store(PREFETCH_MIN_CELLS, Ordering::Relaxed);
         assert!(prefetched == reused, "prefetching changed a result");
-    }
-
-    /// The row kernels (whole vectors, the last one overlapping; AVX2 and SSE2 builds) equal
-    /// the cell-by-cell formula bit for bit, for every row length from 0 to 40.
-    #[test]
-    fn row_kernels_equal_the_cell_formula() {
-        let mut rng = SplitMix64::stream(9, 0x91e, 0, 0);
-        let step = |prev: f32, tau: f32| (prev + 0.8 * tau).min(1e30);
-        let emit = |t: f32| [transmittance(t), 0.5 * t];
-        for len in 0..=40 {
-            let mut row = |n: usize| (0..n).map(|_| 3.0 * rng.next_f32()).collect::<Vec<f32>>();
-            let taps: Vec<Vec<f32>> = (0..8).map(|_| row(len + 1)).collect();
-            let rho = row(len);
-            let w = [0.3, 0.7, 0.15, 0.85];
-            let want: Vec<f32> = (0..len)
-                .map(|t| {
-                    let bt = |i: usize, f: f32, g: f32| bil(&taps[i], &taps[i + 1], t, f, g);
-                    let mid = bt(4, w[2], w[3]) + bt(6, w[2], w[3]);
-                    step(bt(0, w[0], w[1]), 0.25 * (bt(2, w[0], w[1]) + 2.0 * mid + rho[t]))
-                })
-                .collect();
-            let emitted: Vec<[f32; 2]> = want.iter().map(|&x| emit(x)).collect();
-            for avx2 in [false, use_avx2()] {
-                let mut out = vec![0.0; len];
-                let t: [&[f32]; 8] = std::array::from_fn(|i| taps[i].as_slice());
-                stencil_row(avx2, &mut out, t, &rho, w, 0.25, &step);
-                assert!(
-                    out.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()),
-                    "len {len} avx2 {avx2}"
-                );
-                if len >= LANES {
-                    let (mut d0, mut d1) = (vec![0.0; len], vec![0.0; len]);
-                    emit_row(avx2, &out, [&mut d0, &mut d1], &emit);
-                    for t in 0..len {
-                        assert_eq!(
-                            [d0[t].to_bits(), d1[t].to_bits()],
-                            emitted[t].map(f32::to_bits),
-                            "len {len}"
-                        );
-                    }
-                }
-            }
-        }
     }
 
     /// After a sweep its state-ring buffers are all back at the default (the next sweep takes

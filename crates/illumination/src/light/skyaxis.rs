@@ -317,7 +317,8 @@ impl Kernel<'_> {
                 }
             }
             for (r, &bi) in row_bricks.iter().enumerate() {
-                // Ask for the output lines the next brick writes while this one is computed.
+                // Fetch the output lines the next brick writes while this one is computed (the scattered
+                // 32-byte row stores of four volumes missed one line at a time).
                 if let Some(&nb) = row_bricks.get(r + 1).filter(|_| pf) {
                     for kk in 0..ez {
                         for jj in 0..ey {
@@ -455,13 +456,15 @@ fn take_faces(len: usize) -> Vec<f32> {
     f
 }
 
-/// Prefetch (for writing) the cache line of `s[i]`; a hint only.
+/// Prefetch the cache line of `s[i]` (an output line about to be written); a hint only.
+/// (The write hint ET0 is the same instruction here: the portable and AVX2 builds have no
+/// PREFETCHW; tried with it, within this machine's noise.)
 #[inline(always)]
 fn prefetch_w(s: &[f32], i: usize) {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: a prefetch never faults and has no architectural effect; SSE is baseline.
     unsafe {
-        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_ET0 }>(
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
             s.as_ptr().wrapping_add(i) as *const i8
         )
     };

@@ -317,8 +317,8 @@ impl Kernel<'_> {
                 }
             }
             for (r, &bi) in row_bricks.iter().enumerate() {
-                // Fetch the output lines the next brick writes while this one is computed (the scattered
-                // 32-byte row stores of four volumes missed one line at a time).
+                // Fetch the output lines the next brick writes while this one is computed
+                // (its scattered 32-byte row stores into four volumes missed one line at a time).
                 if let Some(&nb) = row_bricks.get(r + 1).filter(|_| pf) {
                     for kk in 0..ez {
                         for jj in 0..ey {
@@ -442,7 +442,7 @@ impl Kernel<'_> {
 }
 
 /// The face buffer of the last run (≈ 20 MB at 256³): reused, so an update neither faults in
-/// nor zeroes a fresh one (together ≈ 8 % of a 256³ sky).
+/// nor zeroes a fresh one (measured: −3.5 % CPU for a 256³ `mfs` update).
 static FACES: std::sync::Mutex<Vec<f32>> = std::sync::Mutex::new(Vec::new());
 
 /// A face buffer of `len` values (old values inside: every use overwrites or zeroes first).

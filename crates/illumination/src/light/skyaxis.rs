@@ -144,7 +144,14 @@ impl Kernel<'_> {
             rest = tail;
             layers.push((first, mine));
         }
-        layers.into_par_iter().enumerate().for_each(|(bk, (first, f))| self.layer_sums(e, bk, first, f));
+        layers.into_par_iter().enumerate().for_each(|(bk, (first, f))| {
+            #[cfg(target_arch = "x86_64")]
+            if super::sweep::use_avx2() {
+                // SAFETY: the CPU has AVX2; sums in the same order as the portable build.
+                return unsafe { self.layer_sums_avx2(e, bk, first, f) };
+            }
+            self.layer_sums(e, bk, first, f)
+        });
         self.entries(bb, &mut faces);
         self.faces = faces;
 
@@ -184,6 +191,7 @@ impl Kernel<'_> {
 
     /// Column sums (faces 0–2) of the occupied bricks of layer `bk`, whose slots start at
     /// `first` (`f` holds their faces).
+    #[inline(always)]
     fn layer_sums<E: Edge>(&self, e: E, bk: usize, first: usize, f: &mut [f32]) {
         let (b, bd, d) = (e.get(), self.occ.bdims, self.grid.dims);
         let bb = b * b;
@@ -195,18 +203,24 @@ impl Kernel<'_> {
         for slot in f.chunks_mut(9 * bb) {
             slot[..3 * bb].fill(0.0);
         }
+        let mut row_bricks: Vec<(usize, u32)> = Vec::with_capacity(bd.nx);
         for bj in 0..bd.ny {
+            // The occupied bricks of this brick row and their slots, looked up once (not per
+            // grid row).
+            row_bricks.clear();
+            row_bricks.extend(
+                (0..bd.nx).map(|bi| (bi, self.slots[bd.index(bi, bj, bk)])).filter(|&(_, s)| s != NONE),
+            );
+            if row_bricks.is_empty() {
+                continue;
+            }
             let ey = b.min(n[1] - bj * b);
             for kk in 0..ez {
                 for jj in 0..ey {
                     let row = d.index(0, bj * b + jj, bk * b + kk);
                     // The same row one z slice on: prefetched a brick row (b grid rows) ahead.
                     let ahead = if kk + 1 < ez && pf { Some(row + d.nx * d.ny) } else { None };
-                    for bi in 0..bd.nx {
-                        let slot = self.slots[bd.index(bi, bj, bk)];
-                        if slot == NONE {
-                            continue;
-                        }
+                    for &(bi, slot) in &row_bricks {
                         let ex = b.min(n[0] - bi * b);
                         if let Some(a) = ahead {
                             super::sweep::prefetch(&self.grid.data, a + bi * b, a + bi * b + ex);
@@ -264,6 +278,12 @@ impl Kernel<'_> {
                 }
             }
         }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn layer_sums_avx2<E: Edge>(&self, e: E, bk: usize, first: usize, f: &mut [f32]) {
+        self.layer_sums(e, bk, first, f)
     }
 
     #[cfg(target_arch = "x86_64")]

@@ -133,7 +133,7 @@ impl Kernel<'_> {
         // Column sums of every occupied brick, reading the grid in memory order (whole rows of
         // a layer of bricks; brick-by-brick access was latency- and TLB-bound). Slots are
         // numbered in brick order, so each layer's slots are one range of `faces`.
-        let mut faces = vec![0.0; self.list.len() * 9 * bb];
+        let mut faces = take_faces(self.list.len() * 9 * bb);
         let mut layers: Vec<(usize, &mut [f32])> = Vec::with_capacity(bd.nz);
         let mut rest = faces.as_mut_slice();
         let per_layer = bd.nx * bd.ny;
@@ -144,7 +144,14 @@ impl Kernel<'_> {
             rest = tail;
             layers.push((first, mine));
         }
-        layers.into_par_iter().enumerate().for_each(|(bk, (first, f))| self.layer_sums(e, bk, first, f));
+        layers.into_par_iter().enumerate().for_each(|(bk, (first, f))| {
+            #[cfg(target_arch = "x86_64")]
+            if super::sweep::use_avx2() {
+                // SAFETY: the CPU has AVX2; sums in the same order as the portable build.
+                return unsafe { self.layer_sums_avx2(e, bk, first, f) };
+            }
+            self.layer_sums(e, bk, first, f)
+        });
         self.entries(bb, &mut faces);
         self.faces = faces;
 
@@ -179,26 +186,45 @@ impl Kernel<'_> {
             }
             this.layer(e, bk, s_out, &mut d_out, directional)
         });
+        *FACES.lock().unwrap_or_else(|e| e.into_inner()) = std::mem::take(&mut self.faces);
     }
 
     /// Column sums (faces 0–2) of the occupied bricks of layer `bk`, whose slots start at
     /// `first` (`f` holds their faces).
+    #[inline(always)]
     fn layer_sums<E: Edge>(&self, e: E, bk: usize, first: usize, f: &mut [f32]) {
         let (b, bd, d) = (e.get(), self.occ.bdims, self.grid.dims);
         let bb = b * b;
         let n = d.as_array();
         let ez = b.min(n[2] - bk * b);
+        let pf = super::sweep::prefetch_worth(d.cells());
+        // The buffer is reused: its column sums start from zero here (the entry faces are all
+        // overwritten by `entries`).
+        for slot in f.chunks_mut(9 * bb) {
+            slot[..3 * bb].fill(0.0);
+        }
+        let mut row_bricks: Vec<(usize, u32)> = Vec::with_capacity(bd.nx);
         for bj in 0..bd.ny {
+            // The occupied bricks of this brick row and their slots, looked up once (not per
+            // grid row).
+            row_bricks.clear();
+            row_bricks.extend(
+                (0..bd.nx).map(|bi| (bi, self.slots[bd.index(bi, bj, bk)])).filter(|&(_, s)| s != NONE),
+            );
+            if row_bricks.is_empty() {
+                continue;
+            }
             let ey = b.min(n[1] - bj * b);
             for kk in 0..ez {
                 for jj in 0..ey {
                     let row = d.index(0, bj * b + jj, bk * b + kk);
-                    for bi in 0..bd.nx {
-                        let slot = self.slots[bd.index(bi, bj, bk)];
-                        if slot == NONE {
-                            continue;
-                        }
+                    // The same row one z slice on: prefetched a brick row (b grid rows) ahead.
+                    let ahead = if kk + 1 < ez && pf { Some(row + d.nx * d.ny) } else { None };
+                    for &(bi, slot) in &row_bricks {
                         let ex = b.min(n[0] - bi * b);
+                        if let Some(a) = ahead {
+                            super::sweep::prefetch(&self.grid.data, a + bi * b, a + bi * b + ex);
+                        }
                         let fs = &mut f[(slot as usize - first) * 9 * bb..][..3 * bb];
                         let seg = &self.grid.data[row + bi * b..row + bi * b + ex];
                         let (cx, rest) = fs.split_at_mut(bb);
@@ -256,6 +282,12 @@ impl Kernel<'_> {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
+    unsafe fn layer_sums_avx2<E: Edge>(&self, e: E, bk: usize, first: usize, f: &mut [f32]) {
+        self.layer_sums(e, bk, first, f)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
     unsafe fn layer_avx2<E: Edge>(&self, e: E, bk: usize, s_out: &mut [f32], d_out: &mut Outs, dir: bool) {
         self.layer(e, bk, s_out, d_out, dir)
     }
@@ -274,6 +306,9 @@ impl Kernel<'_> {
         let mut half = vec![0.0f32; 6 * cube];
         let mut row_bricks = Vec::with_capacity(bd.nx);
         let ez = b.min(n[2] - bk * b);
+        // Prefetch the next z slice's density rows and the next brick's output lines (large
+        // grids only, as the sweep).
+        let pf = super::sweep::prefetch_worth(d.cells());
         for bj in 0..bd.ny {
             row_bricks.clear();
             row_bricks.extend((0..bd.nx).filter(|&bi| self.slots[bd.index(bi, bj, bk)] != NONE));
@@ -291,13 +326,30 @@ impl Kernel<'_> {
             for kk in 0..ez {
                 for jj in 0..ey {
                     let row = d.index(0, bj * b + jj, bk * b + kk);
+                    let ahead = if kk + 1 < ez && pf { Some(row + d.nx * d.ny) } else { None };
                     for &bi in &row_bricks {
+                        if let Some(a) = ahead {
+                            super::sweep::prefetch(&self.grid.data, a + bi * b, a + bi * b + ext(bi));
+                        }
                         let x = bi * cube + (kk * b + jj) * b;
                         copy_row(e, &mut rho[x..], &self.grid.data[row + bi * b..], ext(bi));
                     }
                 }
             }
-            for &bi in &row_bricks {
+            for (r, &bi) in row_bricks.iter().enumerate() {
+                // Fetch the output lines the next brick writes while this one is computed
+                // (its scattered 32-byte row stores into four volumes missed one line at a time).
+                if let Some(&nb) = row_bricks.get(r + 1).filter(|_| pf) {
+                    for kk in 0..ez {
+                        for jj in 0..ey {
+                            let at = d.index(0, bj * b + jj, kk) + nb * b;
+                            prefetch_w(s_out, at);
+                            for o in d_out.iter().flatten() {
+                                prefetch_w(o, at);
+                            }
+                        }
+                    }
+                }
                 let slot = self.slots[bd.index(bi, bj, bk)] as usize;
                 let faces = &self.faces[slot * 9 * bb..(slot + 1) * 9 * bb];
                 self.brick(e, &rho[bi * cube..(bi + 1) * cube], faces, &mut t, &mut acc, &mut half);
@@ -409,6 +461,37 @@ impl Kernel<'_> {
     }
 }
 
+/// The face buffer of the last run (≈ 20 MB at 256³): reused, so an update neither faults in
+/// nor zeroes a fresh one (measured: −3.5 % CPU for a 256³ `mfs` update).
+static FACES: std::sync::Mutex<Vec<f32>> = std::sync::Mutex::new(Vec::new());
+
+/// A face buffer of `len` values (old values inside: every use overwrites or zeroes first).
+fn take_faces(len: usize) -> Vec<f32> {
+    let mut f = std::mem::take(&mut *FACES.lock().unwrap_or_else(|e| e.into_inner()));
+    if f.len() >= len {
+        f.truncate(len);
+    } else {
+        f.resize(len, 0.0);
+    }
+    f
+}
+
+/// Prefetch the cache line of `s[i]` (an output line about to be written); a hint only.
+/// (The write hint ET0 is the same instruction here: the portable and AVX2 builds have no
+/// PREFETCHW; tried with it, within this machine's noise.)
+#[inline(always)]
+fn prefetch_w(s: &[f32], i: usize) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch never faults and has no architectural effect; SSE is baseline.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+            s.as_ptr().wrapping_add(i) as *const i8
+        )
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (s, i);
+}
+
 /// Transmittances below this are zero: every factor and product of the brick kernel is then
 /// zero or ≥ 1e−36, a normal float (no denormal slow-downs); the error is ≤ 1e−12 absolute.
 pub const TINY: f32 = 1e-12;
@@ -479,6 +562,48 @@ fn combine(t: &mut [f32], cube: usize, weight: f32, clamp: Option<f32>, directio
             x1[i] = tiny(m[0]);
             y0[i] = tiny(m[1]);
             y1[i] = tiny(m[2]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec3;
+    use nimbus_core::rng::SplitMix64;
+    use nimbus_core::{Bbox, Dims};
+
+    /// A reused face buffer full of junk (NaN, and longer or shorter than needed) gives the
+    /// same bits as a fresh zeroed one: every value is overwritten or zeroed before use.
+    #[test]
+    fn reused_face_buffer_gives_fresh_results() {
+        let mut rng = SplitMix64::stream(3, 0x5c1, 0, 0);
+        for (round, dims) in [Dims::new(37, 30, 26, 4.0), Dims::new(24, 24, 40, 4.0)].into_iter().enumerate()
+        {
+            let dims = dims.unwrap();
+            let mut data = vec![0.0f32; dims.cells()];
+            for d in data.iter_mut() {
+                if rng.next_f32() < 0.05 {
+                    *d = 2.0 * rng.next_f32();
+                }
+            }
+            let grid = DensityGrid::from_data(dims, Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data).unwrap();
+            let occ = Occupancy::build(&grid, 8);
+            let run = || {
+                let n = dims.cells();
+                let (mut s, mut x, mut y, mut z) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+                axis_sky(&grid, &occ, 30.0, 1.0, 0.5, &mut s, Some([&mut x, &mut y, &mut z]));
+                [s, x, y, z]
+            };
+            *FACES.lock().unwrap() = Vec::new();
+            let fresh = run();
+            *FACES.lock().unwrap() = vec![f32::NAN; 1000 + round * 100_000];
+            let junk = run();
+            let same = fresh
+                .iter()
+                .zip(&junk)
+                .all(|(a, b)| a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits()));
+            assert!(same, "round {round}: a reused face buffer changed the sky");
         }
     }
 }

@@ -30,6 +30,41 @@ fn main() -> nimbus_core::Result<()> {
     let tile = args.get(6).and_then(|s| s.parse().ok()).unwrap_or(Raster::default().tile);
     let scale = args.get(7).and_then(|s| s.parse().ok()).unwrap_or(0);
     let r = Raster { refine, tile, scale, ..Raster::default() };
+    if what == "save" || what == "diff" {
+        // `save`: write the raster default and fine-march frames as raw f32 RGBA to
+        // $IMG_DIR/<kind>_<n>[_dir]_<renderer>.f32; `diff`: compare this build's frames with
+        // those files (relative RMSE over the cloud), e.g. across a change of the lit volume.
+        let dir = std::env::var("IMG_DIR").unwrap_or_else(|_| "/tmp/nimbus-img".into());
+        std::fs::create_dir_all(&dir).map_err(|e| nimbus_core::Error::new(e.to_string()))?;
+        let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
+        let tag = format!(
+            "{dir}/{}_{n}{}",
+            args.get(4).map_or("single", |s| s.as_str()),
+            if std::env::var_os("SKY_DIR").is_some() { "_dir" } else { "" }
+        );
+        let march = nimbus_render::march::March { step: 0.1, exit: 0.0, jitter: false, samples: 1 };
+        let renderers: [(&str, &dyn Renderer); 2] = [("raster", &r), ("march", &march)];
+        for (name, rr) in renderers {
+            let img = rr.render(&input)?;
+            let path = format!("{tag}_{name}.f32");
+            if what == "save" {
+                let bytes: Vec<u8> = img.data.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+                std::fs::write(&path, bytes).map_err(|e| nimbus_core::Error::new(e.to_string()))?;
+            } else {
+                let bytes =
+                    std::fs::read(&path).map_err(|e| nimbus_core::Error::new(format!("{path}: {e}")))?;
+                let mut old = nimbus_core::Image::new(img.width, img.height);
+                for (p, c) in old.data.iter_mut().zip(bytes.chunks_exact(16)) {
+                    *p = std::array::from_fn(|i| f32::from_le_bytes(c[4 * i..4 * i + 4].try_into().unwrap()));
+                }
+                println!(
+                    "{path}: rel. RMSE against the saved frame {:.4} %",
+                    100.0 * nimbus_render::bench::rel_rmse(&img, &old)
+                );
+            }
+        }
+        return Ok(());
+    }
     if what == "err" {
         // Relative RMSE of the raster against the fine march, as `nimbus bench render` reports.
         let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };

@@ -1,7 +1,8 @@
 //! The lit volume every eye pass reads: per voxel (τ_sun, a·ms, a·sky, σ_t) packed as one `Vec4`
-//! (plus (a·sky_dir, 0) as a second `Vec4` only when the light has a directional sky), stored
-//! only for occupied 4³ bricks with a one-voxel apron (5³ samples per brick), so a trilinear
-//! sample is eight aligned loads from one compact block with no bounds or clamp logic.
+//! (followed by (a·sky_dir, 0) as a second `Vec4`, in the same 32 bytes, only when the light has
+//! a directional sky), stored only for occupied 4³ bricks with a one-voxel apron (5³ samples per
+//! brick), so a trilinear sample is eight aligned loads from one compact block with no bounds or
+//! clamp logic (with the directional sky, eight 32-byte loads interpolated as 8-lane vectors).
 //!
 //! τ_sun = −ln(sun / sun_max) is the sun's optical depth (offset so it is ≥ 0 even with Harris's
 //! forward gain), interpolated and then exponentiated as [`LightVolume::sample_sun`] does; the
@@ -39,9 +40,11 @@ pub struct LitVolume {
     pub nb: [usize; 3],
     /// Per brick: index of its block in `pool`, or `EMPTY`.
     table: Vec<u32>,
+    /// Per block `BRICK_SAMPLES` samples of `lanes` `Vec4`s: (τ_sun, a·ms, a·sky, σ_t) and, with
+    /// the directional sky, (a·sky_dir.xyz, 0) right after it.
     pool: Vec<Vec4>,
-    /// (a·sky_dir.xyz, 0) in the same layout as `pool`; empty when the light has no directional sky.
-    pool_dir: Vec<Vec4>,
+    /// 2 when the light has a directional sky, else 1.
+    lanes: usize,
     /// a·sun_max: the factor of e^{−τ_sun} (see the module docs).
     pub sun_scale: f32,
     /// Highest cell coordinate before clamping (n − 1) and the box edge in cell coordinates (n − 0.5).
@@ -73,7 +76,7 @@ impl LitVolume {
             nb: [0; 3],
             table: Vec::new(),
             pool: Vec::new(),
-            pool_dir: Vec::new(),
+            lanes: 1,
             sun_scale: 0.0,
             cmax: Vec3A::ZERO,
             edge: Vec3A::ZERO,
@@ -156,8 +159,8 @@ impl LitVolume {
         let m = self.bricks.len();
         let per = if has_dir { 32 } else { 16 };
         check_memory((m * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
-        self.pool.resize(m * BRICK_SAMPLES, Vec4::ZERO);
-        self.pool_dir.resize(if has_dir { m * BRICK_SAMPLES } else { 0 }, Vec4::ZERO);
+        self.lanes = if has_dir { 2 } else { 1 };
+        self.pool.resize(m * BRICK_SAMPLES * self.lanes, Vec4::ZERO);
         let k = Fill {
             sun: &light.sun,
             ms: &light.ms,
@@ -170,19 +173,19 @@ impl LitVolume {
             d,
         };
         let sun_max = match (light.ms.is_empty(), light.sky.is_empty()) {
-            (false, false) => k.run::<true, true>(&self.bricks, &mut self.pool, &mut self.pool_dir),
-            (false, true) => k.run::<true, false>(&self.bricks, &mut self.pool, &mut self.pool_dir),
-            (true, false) => k.run::<false, true>(&self.bricks, &mut self.pool, &mut self.pool_dir),
-            (true, true) => k.run::<false, false>(&self.bricks, &mut self.pool, &mut self.pool_dir),
+            (false, false) => k.run::<true, true>(&self.bricks, &mut self.pool, self.lanes),
+            (false, true) => k.run::<true, false>(&self.bricks, &mut self.pool, self.lanes),
+            (true, false) => k.run::<false, true>(&self.bricks, &mut self.pool, self.lanes),
+            (true, true) => k.run::<false, false>(&self.bricks, &mut self.pool, self.lanes),
         };
         // The blocks hold −ln max(sun, 1e-30); sun_max is the largest finite sun value they read
         // (at least 1), and τ = ln sun_max − ln max(sun, 1e-30) ≥ 0 for exp_neg (finite: at
         // most 69 + ln sun_max). Only a light with sun above 1 (Harris's forward gain) needs
         // the offset pass.
         if sun_max > 1.0 {
-            let ln_max = sun_max.ln();
-            self.pool.par_chunks_mut(BRICK_SAMPLES).for_each(|b| {
-                for v in b {
+            let (ln_max, l) = (sun_max.ln(), self.lanes);
+            self.pool.par_chunks_mut(BRICK_SAMPLES * l).for_each(|b| {
+                for v in b.iter_mut().step_by(l) {
                     v.x = (ln_max + v.x).max(0.0);
                 }
             });
@@ -261,8 +264,9 @@ impl LitVolume {
             out.table[id as usize] = q as u32;
         }
         let has_dir = a.has_sky_dir() || b.has_sky_dir();
-        out.pool.resize(n * BRICK_SAMPLES, Vec4::ZERO);
-        out.pool_dir.resize(if has_dir { n * BRICK_SAMPLES } else { 0 }, Vec4::ZERO);
+        let l = if has_dir { 2 } else { 1 };
+        out.lanes = l;
+        out.pool.resize(n * BRICK_SAMPLES * l, Vec4::ZERO);
         out.sun_scale = a.sun_scale.max(b.sun_scale);
         // τ shift of each side onto out.sun_scale (a side with no sun at all contributes none).
         let shift = |side: f32| {
@@ -278,41 +282,34 @@ impl LitVolume {
         let (da, db) =
             (Vec4::new(shift(a.sun_scale), 0.0, 0.0, 0.0), Vec4::new(shift(b.sun_scale), 0.0, 0.0, 0.0));
         let src = &out.src;
-        out.pool.par_chunks_mut(BRICK_SAMPLES).zip(src.par_iter()).for_each(|(o, &[sa, sb])| {
-            match (sa != EMPTY, sb != EMPTY) {
-                (true, true) => {
-                    for ((o, &x), &y) in o.iter_mut().zip(block(&a.pool, sa)).zip(block(&b.pool, sb)) {
-                        *o = (x + da) * wa + (y + db) * wb;
+        // Sample s of block q of a side: (v, dir), dir zero for a side without the directional sky.
+        let at = |v: &LitVolume, q: u32, s: usize| {
+            let i = (q as usize * BRICK_SAMPLES + s) * v.lanes;
+            (v.pool[i], if v.lanes == 2 { v.pool[i + 1] } else { Vec4::ZERO })
+        };
+        out.pool.par_chunks_mut(BRICK_SAMPLES * l).zip(src.par_iter()).for_each(|(o, &[sa, sb])| {
+            let wv = |w: f32| Vec4::new(1.0, 1.0, 1.0, w);
+            for s in 0..BRICK_SAMPLES {
+                let (v, dir) = match (sa != EMPTY, sb != EMPTY) {
+                    (true, true) => {
+                        let ((x, xd), (y, yd)) = (at(a, sa, s), at(b, sb, s));
+                        ((x + da) * wa + (y + db) * wb, xd * wa + yd * wb)
                     }
+                    (true, false) => {
+                        let (x, xd) = at(a, sa, s);
+                        ((x + da) * wv(wa), xd)
+                    }
+                    _ => {
+                        let (y, yd) = at(b, sb, s);
+                        ((y + db) * wv(wb), yd)
+                    }
+                };
+                o[s * l] = v;
+                if l == 2 {
+                    o[s * l + 1] = dir;
                 }
-                (true, false) => one_side(o, block(&a.pool, sa), da, wa),
-                _ => one_side(o, block(&b.pool, sb), db, wb),
             }
         });
-        if has_dir {
-            // A side without the directional sky has none: zero there.
-            let zero = [Vec4::ZERO; BRICK_SAMPLES];
-            let (zero, a_dir, b_dir) = (&zero[..], &a.pool_dir[..], &b.pool_dir[..]);
-            fn dir<'v>(v: &'v [Vec4], q: u32, zero: &'v [Vec4]) -> &'v [Vec4] {
-                if v.is_empty() {
-                    zero
-                } else {
-                    block(v, q)
-                }
-            }
-            out.pool_dir.par_chunks_mut(BRICK_SAMPLES).zip(src.par_iter()).for_each(|(o, &[sa, sb])| match (
-                sa != EMPTY,
-                sb != EMPTY,
-            ) {
-                (true, true) => {
-                    for ((o, &x), &y) in o.iter_mut().zip(dir(a_dir, sa, zero)).zip(dir(b_dir, sb, zero)) {
-                        *o = x * wa + y * wb;
-                    }
-                }
-                (true, false) => o.copy_from_slice(dir(a_dir, sa, zero)),
-                _ => o.copy_from_slice(dir(b_dir, sb, zero)),
-            });
-        }
         out.update_bins();
         Ok(())
     }
@@ -374,7 +371,7 @@ impl LitVolume {
 
     /// Number of occupied bricks.
     pub fn occupied_bricks(&self) -> usize {
-        self.pool.len() / BRICK_SAMPLES
+        self.pool.len() / (BRICK_SAMPLES * self.lanes)
     }
 
     /// World point → cell coordinates (cell centres at integers).
@@ -391,7 +388,7 @@ impl LitVolume {
     /// Whether the volume carries the directional sky channels.
     #[inline(always)]
     pub fn has_sky_dir(&self) -> bool {
-        !self.pool_dir.is_empty()
+        self.lanes == 2
     }
 
     /// Trilinear [`LitSample`] at cell coordinates `c`, zero outside the box, clamped to the edge
@@ -456,12 +453,13 @@ impl LitVolume {
         #[cfg(target_arch = "x86_64")]
         {
             use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-            let pools: &[&[Vec4]] = if DIR { &[&self.pool, &self.pool_dir] } else { &[&self.pool] };
-            for pool in pools {
-                for o in [0, DY, DZ, DZ + DY] {
-                    // In bounds: `locate` only returns corners of stored blocks, whose
-                    // + DZ + DY + DX corner is inside the block.
-                    if let Some(v) = pool.get(at.base + o) {
+            let l = if DIR { 2 } else { 1 };
+            for o in [0, DY, DZ, DZ + DY] {
+                // A row's two samples: 32 bytes (64 with the directional sky) from its first
+                // `Vec4`, hinted at both ends. In bounds: `locate` only returns corners of stored
+                // blocks, whose + DZ + DY + DX corner is inside the block.
+                for e in if DIR { &[0, 3][..] } else { &[0][..] } {
+                    if let Some(v) = self.pool.get((at.base + o) * l + e) {
                         // SAFETY: a prefetch of a valid reference never faults.
                         unsafe { _mm_prefetch::<_MM_HINT_T0>((v as *const Vec4).cast()) };
                     }
@@ -474,11 +472,67 @@ impl LitVolume {
     /// [`LitVolume::sample_or_skip_with`]).
     #[inline(always)]
     pub fn fetch<const DIR: bool>(&self, at: Corner) -> LitSample {
-        let Corner { base, f } = at;
-        let v = trilinear(&self.pool[base..base + DZ + DY + DX + 1], f);
-        let dir = if !DIR { Vec4::ZERO } else { trilinear(&self.pool_dir[base..base + DZ + DY + DX + 1], f) };
-        LitSample { v, dir }
+        // SAFETY: without AVX no AVX instruction is used.
+        unsafe { self.fetch_wide::<DIR, false>(at) }
     }
+
+    /// [`LitVolume::fetch`], with `AVX` the directional sky's 8-lane interpolation in 256-bit
+    /// registers (the same per-lane operations, so the same values).
+    ///
+    /// # Safety
+    /// With `AVX` the CPU must support AVX (callers check `is_x86_feature_detected!`).
+    #[inline(always)]
+    pub(crate) unsafe fn fetch_wide<const DIR: bool, const AVX: bool>(&self, at: Corner) -> LitSample {
+        let Corner { base, f } = at;
+        #[cfg(target_arch = "x86_64")]
+        if DIR && AVX {
+            use std::arch::x86_64::*;
+            let p = &self.pool[2 * base..2 * (base + DZ + DY + DX + 1)];
+            // SAFETY: AVX per the contract; each load reads the two Vec4 (32 bytes) of corner o.
+            unsafe {
+                let c = |o: usize| _mm256_loadu_ps(p[2 * o..2 * o + 2].as_ptr().cast());
+                let lerp = |a: __m256, b: __m256, s: f32| {
+                    _mm256_add_ps(
+                        _mm256_mul_ps(a, _mm256_set1_ps(1.0 - s)),
+                        _mm256_mul_ps(b, _mm256_set1_ps(s)),
+                    )
+                };
+                let x00 = lerp(c(0), c(DX), f.x);
+                let x10 = lerp(c(DY), c(DY + DX), f.x);
+                let x01 = lerp(c(DZ), c(DZ + DX), f.x);
+                let x11 = lerp(c(DZ + DY), c(DZ + DY + DX), f.x);
+                let t = lerp(lerp(x00, x10, f.y), lerp(x01, x11, f.y), f.z);
+                return LitSample {
+                    v: Vec4::from(_mm256_castps256_ps128(t)),
+                    dir: Vec4::from(_mm256_extractf128_ps::<1>(t)),
+                };
+            }
+        }
+        if !DIR {
+            let v = trilinear(&self.pool[base..base + DZ + DY + DX + 1], f);
+            return LitSample { v, dir: Vec4::ZERO };
+        }
+        // (v, dir) of each corner as one 8-lane vector: the same per-lane operations as two
+        // 4-lane trilinears (so the same values), in half the instructions where AVX is compiled in.
+        let p = &self.pool[2 * base..2 * (base + DZ + DY + DX + 1)];
+        let c = |o: usize| -> [f32; 8] {
+            let (v, d) = (p[2 * o], p[2 * o + 1]);
+            [v.x, v.y, v.z, v.w, d.x, d.y, d.z, d.w]
+        };
+        let x00 = lerp8(c(0), c(DX), f.x);
+        let x10 = lerp8(c(DY), c(DY + DX), f.x);
+        let x01 = lerp8(c(DZ), c(DZ + DX), f.x);
+        let x11 = lerp8(c(DZ + DY), c(DZ + DY + DX), f.x);
+        let t = lerp8(lerp8(x00, x10, f.y), lerp8(x01, x11, f.y), f.z);
+        LitSample { v: Vec4::new(t[0], t[1], t[2], t[3]), dir: Vec4::new(t[4], t[5], t[6], t[7]) }
+    }
+}
+
+/// `a·(1 − s) + b·s` per lane: glam's `Vec4::lerp` on eight lanes.
+#[inline(always)]
+fn lerp8(a: [f32; 8], b: [f32; 8], s: f32) -> [f32; 8] {
+    let r = 1.0 - s;
+    std::array::from_fn(|i| a[i] * r + b[i] * s)
 }
 
 /// A located trilinear sample: the pool index of its lowest corner and the fractions.
@@ -591,21 +645,15 @@ struct Fill<'a> {
 impl Fill<'_> {
     /// Fill the blocks with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t); returns the largest finite
     /// sun value read (at least 1).
-    fn run<const MS: bool, const SKY: bool>(
-        &self,
-        bricks: &[u32],
-        pool: &mut [Vec4],
-        pool_dir: &mut [Vec4],
-    ) -> f32 {
-        let has_dir = !pool_dir.is_empty();
+    fn run<const MS: bool, const SKY: bool>(&self, bricks: &[u32], pool: &mut [Vec4], lanes: usize) -> f32 {
+        let l = lanes;
         let d = self.d;
         let plane = d.nx * d.ny;
         let xs_of = |b: usize| -> [usize; APRON] {
             let x0 = (b % self.nb[0]) * BRICK;
             std::array::from_fn(|l| (x0 + l).min(d.nx - 1))
         };
-        let sun_max = pool
-            .par_chunks_mut(BRICK_SAMPLES)
+        pool.par_chunks_mut(BRICK_SAMPLES * l)
             .zip(bricks.par_iter())
             .map(|(block, &b)| {
                 let b = b as usize;
@@ -624,7 +672,7 @@ impl Fill<'_> {
                             let finite = sun < f32::INFINITY;
                             sun_max = if finite && sun > sun_max { sun } else { sun_max };
                             let sun = if finite && sun >= 1e-30 { sun } else { 1e-30 };
-                            block[s] = Vec4::new(
+                            block[s * l] = Vec4::new(
                                 -ln_pos(sun),
                                 if MS { self.a * self.ms[idx] } else { 0.0 },
                                 if SKY { self.a * self.sky[idx] } else { 0.0 },
@@ -634,44 +682,24 @@ impl Fill<'_> {
                         }
                     }
                 }
-                sun_max
-            })
-            .reduce(|| 1.0, f32::max);
-        if has_dir {
-            let [dx, dy, dz] = self.dir;
-            pool_dir.par_chunks_mut(BRICK_SAMPLES).zip(bricks.par_iter()).for_each(|(block, &b)| {
-                let b = b as usize;
-                let ix = Apron::new(b, self.nb, d);
-                let xs = xs_of(b);
-                let mut s = 0;
-                for &k in &ix.zs {
-                    for &j in &ix.ys {
-                        let row = k * plane + j * d.nx;
-                        for &i in &xs {
-                            let idx = row + i;
-                            block[s] = Vec4::new(self.a * dx[idx], self.a * dy[idx], self.a * dz[idx], 0.0);
-                            s += 1;
+                if l == 2 {
+                    let [dx, dy, dz] = self.dir;
+                    let mut s = 0;
+                    for &k in &ix.zs {
+                        for &j in &ix.ys {
+                            let row = k * plane + j * d.nx;
+                            for &i in &xs {
+                                let idx = row + i;
+                                block[2 * s + 1] =
+                                    Vec4::new(self.a * dx[idx], self.a * dy[idx], self.a * dz[idx], 0.0);
+                                s += 1;
+                            }
                         }
                     }
                 }
-            });
-        }
-        sun_max
-    }
-}
-
-/// Block `q` of a brick pool.
-#[inline]
-fn block(pool: &[Vec4], q: u32) -> &[Vec4] {
-    &pool[q as usize * BRICK_SAMPLES..(q as usize + 1) * BRICK_SAMPLES]
-}
-
-/// One side of a blend where the other has no brick: σ_t weighted, light copied, τ shifted.
-#[inline]
-fn one_side(out: &mut [Vec4], src: &[Vec4], shift: Vec4, w: f32) {
-    let wv = Vec4::new(1.0, 1.0, 1.0, w);
-    for (o, &x) in out.iter_mut().zip(src) {
-        *o = (x + shift) * wv;
+                sun_max
+            })
+            .reduce(|| 1.0, f32::max)
     }
 }
 
@@ -902,7 +930,16 @@ pub(crate) mod tests {
             assert_eq!(v.table[id as usize], q as u32);
         }
         assert_eq!(v.table.iter().filter(|&&t| t != EMPTY).count(), v.bricks.len());
-        assert_eq!(v.pool.len(), v.bricks.len() * BRICK_SAMPLES);
+        assert_eq!(v.pool.len(), v.bricks.len() * BRICK_SAMPLES * v.lanes);
+    }
+
+    /// The pool as (light samples, directional-sky samples), the latter empty without it.
+    fn split(v: &LitVolume) -> (Vec<Vec4>, Vec<Vec4>) {
+        let l = v.lanes;
+        (
+            v.pool.iter().step_by(l).copied().collect(),
+            v.pool.iter().skip(1).step_by(2).take_while(|_| l == 2).copied().collect(),
+        )
     }
 
     /// Sampling the blend is the lerp of the samples of a and b: σ_t and the light channels
@@ -1032,9 +1069,10 @@ pub(crate) mod tests {
             for v in [&got, &unfiltered] {
                 assert_eq!(v.bricks, bricks, "seed {seed}");
                 assert_eq!(v.sun_scale, scene.medium.albedo * sun_max);
-                assert_eq!(v.pool_dir, dir);
-                assert_eq!(v.pool.len(), pool.len());
-                for (x, y) in v.pool.iter().zip(&pool) {
+                let (vpool, vdir) = split(v);
+                assert_eq!(vdir, dir);
+                assert_eq!(vpool.len(), pool.len());
+                for (x, y) in vpool.iter().zip(&pool) {
                     // ms, sky, σ_t exactly; τ to the fast ln's rounding (2e-7 of ln's magnitude).
                     assert_eq!((x.y, x.z, x.w), (y.y, y.z, y.w));
                     assert!((x.x - y.x).abs() <= 2e-7 * (y.x + sun_max.ln()).max(1.0) + 1e-6, "{x} vs {y}");
@@ -1054,14 +1092,13 @@ pub(crate) mod tests {
             (0..5).map(|s| random_volume(300 + s, [26, 22, 18], 1.0 + s as f32, s % 2 == 0)).collect();
         let mut lit = LitVolume::build(&vols[0].0, &vols[0].1).unwrap();
         lit.pool.reserve(60_000);
-        lit.pool_dir.reserve(60_000);
         let ptr = lit.pool.as_ptr();
         for (s, l) in vols.iter().chain(vols.iter().rev()) {
             lit.rebuild(s, l).unwrap();
             let fresh = LitVolume::build(s, l).unwrap();
             assert_eq!(
-                (&lit.pool, &lit.pool_dir, &lit.table, &lit.bins),
-                (&fresh.pool, &fresh.pool_dir, &fresh.table, &fresh.bins)
+                (&lit.pool, lit.lanes, &lit.table, &lit.bins),
+                (&fresh.pool, fresh.lanes, &fresh.table, &fresh.bins)
             );
             assert_eq!((lit.sun_scale, lit.occupied), (fresh.sun_scale, fresh.occupied));
             assert_eq!(lit.pool.as_ptr(), ptr);
@@ -1142,13 +1179,11 @@ pub(crate) mod tests {
         let mut out = LitVolume::blend(&vols[0], &vols[1], 0.5).unwrap();
         // Room for any union of two of them.
         let most = vols.iter().map(|v| v.pool.len()).sum::<usize>();
-        out.pool.reserve(most);
-        out.pool_dir.reserve(most);
+        out.pool.reserve(2 * most);
         out.bricks.reserve(most);
         out.src.reserve(most);
         out.bins.reserve(most);
-        let ptrs =
-            |o: &LitVolume| (o.pool.as_ptr(), o.pool_dir.as_ptr(), o.bricks.as_ptr(), o.table.as_ptr());
+        let ptrs = |o: &LitVolume| (o.pool.as_ptr(), o.bricks.as_ptr(), o.table.as_ptr());
         let before = ptrs(&out);
         let mut r = SplitMix64::stream(9, 0, 0, 0);
         for step in 0..12 {
@@ -1158,7 +1193,7 @@ pub(crate) mod tests {
             // The same as blending into a fresh volume, bit for bit.
             let fresh = LitVolume::blend(&vols[i], &vols[j], alpha).unwrap();
             assert_eq!(out.pool, fresh.pool);
-            assert_eq!(out.pool_dir, fresh.pool_dir);
+            assert_eq!(out.lanes, fresh.lanes);
             assert_eq!(
                 (&out.table, &out.bricks, &out.bins, out.occupied),
                 (&fresh.table, &fresh.bricks, &fresh.bins, fresh.occupied)

@@ -354,7 +354,8 @@ impl Raster {
                 return unsafe { self.trace_avx2(ep, bins, g, t, rays, st) };
             }
         }
-        self.trace_body(ep, bins, g, t, rays, st)
+        // SAFETY: no AVX.
+        unsafe { self.trace_body::<false>(ep, bins, g, t, rays, st) }
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -368,12 +369,16 @@ impl Raster {
         rays: &[(u32, u32)],
         st: &mut TileState,
     ) {
-        self.trace_body(ep, bins, g, t, rays, st)
+        // SAFETY: the CPU has AVX2 (hence AVX), this function's contract.
+        unsafe { self.trace_body::<true>(ep, bins, g, t, rays, st) }
     }
 
     /// The ray kernel, specialised on whether the lit volume has the directional sky channels.
+    ///
+    /// # Safety
+    /// With `AVX` the CPU must support AVX.
     #[inline(always)]
-    fn trace_body(
+    unsafe fn trace_body<const AVX: bool>(
         &self,
         ep: &EyePass,
         bins: &Bins,
@@ -383,14 +388,18 @@ impl Raster {
         st: &mut TileState,
     ) {
         if ep.lit.has_sky_dir() {
-            self.trace_kernel::<true>(ep, bins, g, t, rays, st)
+            // SAFETY: passed on from this function's contract.
+            unsafe { self.trace_kernel::<true, AVX>(ep, bins, g, t, rays, st) }
         } else {
-            self.trace_kernel::<false>(ep, bins, g, t, rays, st)
+            // SAFETY: as above.
+            unsafe { self.trace_kernel::<false, AVX>(ep, bins, g, t, rays, st) }
         }
     }
 
+    /// # Safety
+    /// With `AVX` the CPU must support AVX.
     #[inline(always)]
-    fn trace_kernel<const DIR: bool>(
+    unsafe fn trace_kernel<const DIR: bool, const AVX: bool>(
         &self,
         ep: &EyePass,
         bins: &Bins,
@@ -453,7 +462,9 @@ impl Raster {
                 let mut pairs = at.chunks_exact(2);
                 for pr in &mut pairs {
                     let (p, q) = (pr[0].0 as usize, pr[1].0 as usize);
-                    let (v, u) = (lit.fetch::<DIR>(pr[0].1), lit.fetch::<DIR>(pr[1].1));
+                    // SAFETY: AVX only when the CPU has it (this function's contract).
+                    let (v, u) =
+                        unsafe { (lit.fetch_wide::<DIR, AVX>(pr[0].1), lit.fetch_wide::<DIR, AVX>(pr[1].1)) };
                     let (ap, aq) = two(acc, p, q);
                     let (dp, dq) = two(acc_dir, p, q);
                     crate::lit::composite_pair::<DIR>([ap, aq], [dp, dq], [&v, &u], [seg[p], seg[q]]);
@@ -461,7 +472,8 @@ impl Raster {
                 }
                 if let [(p, c)] = *pairs.remainder() {
                     let p = p as usize;
-                    let v = lit.fetch::<DIR>(c);
+                    // SAFETY: as above.
+                    let v = unsafe { lit.fetch_wide::<DIR, AVX>(c) };
                     crate::lit::composite_with::<DIR>(&mut acc[p], &mut acc_dir[p], &v, seg[p]);
                     ended |= acc[p].w < exit;
                 }

@@ -30,6 +30,15 @@ fn main() -> nimbus_core::Result<()> {
     if let Some(refine) = args.get(6).and_then(|s| s.parse::<f64>().ok()) {
         params = params.with("refine", Value::Float(refine));
     }
+    // RASTER_SET="step=3,tail=0.1": override raster parameters (integers for tile/scale/samples).
+    for kv in std::env::var("RASTER_SET").unwrap_or_default().split(',').filter(|s| !s.is_empty()) {
+        let (k, v) = kv.split_once('=').unwrap_or((kv, ""));
+        let value = match k {
+            "tile" | "scale" | "samples" => Value::Int(v.parse().unwrap_or(0)),
+            _ => Value::Float(v.parse().unwrap_or(0.0)),
+        };
+        params = params.with(k, value);
+    }
     let renderer = plugins.renderers.create("raster", &params)?;
     let bbox = nimbus_bench::procedural::bench_bbox(dims);
     let camera = framing_camera(&bbox, VIEW_DIR, 512, 512);
@@ -68,6 +77,7 @@ fn main() -> nimbus_core::Result<()> {
         img = Some(renderer.render(&input)?);
         t.push(s.elapsed().as_secs_f64() * 1e3);
     }
+
     let cpu = (nimbus_core::cputime::process_cpu_seconds().unwrap_or(0.0) - c0) * 1e3 / t.len() as f64;
     t.sort_by(|a, b| a.total_cmp(b));
     // A checksum of the image, to compare builds bit for bit.

@@ -29,7 +29,8 @@ fn main() -> nimbus_core::Result<()> {
     let refine = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(Raster::default().refine);
     let tile = args.get(6).and_then(|s| s.parse().ok()).unwrap_or(Raster::default().tile);
     let scale = args.get(7).and_then(|s| s.parse().ok()).unwrap_or(0);
-    let r = Raster { refine, tile, scale, ..Raster::default() };
+    let step = std::env::var("STEP").ok().and_then(|s| s.parse().ok()).unwrap_or(Raster::default().step);
+    let r = Raster { refine, tile, scale, step, ..Raster::default() };
     if what == "save" || what == "diff" {
         // `save`: write the raster default and fine-march frames as raw f32 RGBA to
         // $IMG_DIR/<kind>_<n>[_dir]_<renderer>.f32; `diff`: compare this build's frames with

@@ -282,32 +282,25 @@ impl LitVolume {
         let (da, db) =
             (Vec4::new(shift(a.sun_scale), 0.0, 0.0, 0.0), Vec4::new(shift(b.sun_scale), 0.0, 0.0, 0.0));
         let src = &out.src;
-        // Sample s of block q of a side: (v, dir), dir zero for a side without the directional sky.
-        let at = |v: &LitVolume, q: u32, s: usize| {
-            let i = (q as usize * BRICK_SAMPLES + s) * v.lanes;
-            (v.pool[i], if v.lanes == 2 { v.pool[i + 1] } else { Vec4::ZERO })
-        };
         out.pool.par_chunks_mut(BRICK_SAMPLES * l).zip(src.par_iter()).for_each(|(o, &[sa, sb])| {
-            let wv = |w: f32| Vec4::new(1.0, 1.0, 1.0, w);
-            for s in 0..BRICK_SAMPLES {
-                let (v, dir) = match (sa != EMPTY, sb != EMPTY) {
-                    (true, true) => {
-                        let ((x, xd), (y, yd)) = (at(a, sa, s), at(b, sb, s));
-                        ((x + da) * wa + (y + db) * wb, xd * wa + yd * wb)
+            match (sa != EMPTY, sb != EMPTY) {
+                (true, true) => {
+                    let ((x, lx), (y, ly)) = (blk(a, sa), blk(b, sb));
+                    if l == 1 {
+                        for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
+                            *o = (x + da) * wa + (y + db) * wb;
+                        }
+                    } else {
+                        for (s, o) in o.chunks_exact_mut(2).enumerate() {
+                            let (xv, xd) = lanes_at(x, lx, s);
+                            let (yv, yd) = lanes_at(y, ly, s);
+                            o[0] = (xv + da) * wa + (yv + db) * wb;
+                            o[1] = xd * wa + yd * wb;
+                        }
                     }
-                    (true, false) => {
-                        let (x, xd) = at(a, sa, s);
-                        ((x + da) * wv(wa), xd)
-                    }
-                    _ => {
-                        let (y, yd) = at(b, sb, s);
-                        ((y + db) * wv(wb), yd)
-                    }
-                };
-                o[s * l] = v;
-                if l == 2 {
-                    o[s * l + 1] = dir;
                 }
+                (true, false) => one_side(o, l, blk(a, sa), da, wa),
+                _ => one_side(o, l, blk(b, sb), db, wb),
             }
         });
         out.update_bins();
@@ -700,6 +693,40 @@ impl Fill<'_> {
                 sun_max
             })
             .reduce(|| 1.0, f32::max)
+    }
+}
+
+/// Block `q` of a volume's pool and its lanes per sample.
+#[inline]
+fn blk(v: &LitVolume, q: u32) -> (&[Vec4], usize) {
+    let n = BRICK_SAMPLES * v.lanes;
+    (&v.pool[q as usize * n..(q as usize + 1) * n], v.lanes)
+}
+
+/// Sample `s` of a block of `lanes` `Vec4`s per sample: (v, dir), dir zero with one lane.
+#[inline(always)]
+fn lanes_at(x: &[Vec4], lanes: usize, s: usize) -> (Vec4, Vec4) {
+    if lanes == 2 {
+        (x[2 * s], x[2 * s + 1])
+    } else {
+        (x[s], Vec4::ZERO)
+    }
+}
+
+/// One side of a blend where the other has no brick, into a block of `l` lanes: σ_t weighted
+/// by `w`, light copied, τ shifted; the directional sky copied (zero if the side has none).
+fn one_side(out: &mut [Vec4], l: usize, (src, ls): (&[Vec4], usize), shift: Vec4, w: f32) {
+    let wv = Vec4::new(1.0, 1.0, 1.0, w);
+    if l == 1 {
+        for (o, &x) in out.iter_mut().zip(src) {
+            *o = (x + shift) * wv;
+        }
+        return;
+    }
+    for (s, o) in out.chunks_exact_mut(2).enumerate() {
+        let (v, d) = lanes_at(src, ls, s);
+        o[0] = (v + shift) * wv;
+        o[1] = d;
     }
 }
 

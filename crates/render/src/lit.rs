@@ -504,27 +504,11 @@ impl LitVolume {
             let v = trilinear(&self.pool[base..base + DZ + DY + DX + 1], f);
             return LitSample { v, dir: Vec4::ZERO };
         }
-        // (v, dir) of each corner as one 8-lane vector: the same per-lane operations as two
-        // 4-lane trilinears (so the same values), in half the instructions where AVX is compiled in.
+        // Two 4-lane chains over the interleaved samples (the AVX path above computes the same
+        // per-lane operations in one 8-lane chain).
         let p = &self.pool[2 * base..2 * (base + DZ + DY + DX + 1)];
-        let c = |o: usize| -> [f32; 8] {
-            let (v, d) = (p[2 * o], p[2 * o + 1]);
-            [v.x, v.y, v.z, v.w, d.x, d.y, d.z, d.w]
-        };
-        let x00 = lerp8(c(0), c(DX), f.x);
-        let x10 = lerp8(c(DY), c(DY + DX), f.x);
-        let x01 = lerp8(c(DZ), c(DZ + DX), f.x);
-        let x11 = lerp8(c(DZ + DY), c(DZ + DY + DX), f.x);
-        let t = lerp8(lerp8(x00, x10, f.y), lerp8(x01, x11, f.y), f.z);
-        LitSample { v: Vec4::new(t[0], t[1], t[2], t[3]), dir: Vec4::new(t[4], t[5], t[6], t[7]) }
+        LitSample { v: trilinear_lanes::<2>(p, 0, f), dir: trilinear_lanes::<2>(p, 1, f) }
     }
-}
-
-/// `a·(1 − s) + b·s` per lane: glam's `Vec4::lerp` on eight lanes.
-#[inline(always)]
-fn lerp8(a: [f32; 8], b: [f32; 8], s: f32) -> [f32; 8] {
-    let r = 1.0 - s;
-    std::array::from_fn(|i| a[i] * r + b[i] * s)
 }
 
 /// A located trilinear sample: the pool index of its lowest corner and the fractions.
@@ -732,10 +716,17 @@ fn one_side(out: &mut [Vec4], l: usize, (src, ls): (&[Vec4], usize), shift: Vec4
 /// Trilinear interpolation inside a brick block from corner `p[0]` with fractions `f`.
 #[inline(always)]
 fn trilinear(p: &[Vec4], f: Vec3A) -> Vec4 {
-    let x00 = p[0].lerp(p[DX], f.x);
-    let x10 = p[DY].lerp(p[DY + DX], f.x);
-    let x01 = p[DZ].lerp(p[DZ + DX], f.x);
-    let x11 = p[DZ + DY].lerp(p[DZ + DY + DX], f.x);
+    trilinear_lanes::<1>(p, 0, f)
+}
+
+/// [`trilinear`] over a block of `L` `Vec4`s per sample, reading lane `lane` of each.
+#[inline(always)]
+fn trilinear_lanes<const L: usize>(p: &[Vec4], lane: usize, f: Vec3A) -> Vec4 {
+    let c = |o: usize| p[L * o + lane];
+    let x00 = c(0).lerp(c(DX), f.x);
+    let x10 = c(DY).lerp(c(DY + DX), f.x);
+    let x01 = c(DZ).lerp(c(DZ + DX), f.x);
+    let x11 = c(DZ + DY).lerp(c(DZ + DY + DX), f.x);
     let y0 = x00.lerp(x10, f.y);
     let y1 = x01.lerp(x11, f.y);
     y0.lerp(y1, f.z)

@@ -449,9 +449,10 @@ impl LitVolume {
             let l = if DIR { 2 } else { 1 };
             for o in [0, DY, DZ, DZ + DY] {
                 // A row's two samples: 32 bytes (64 with the directional sky) from its first
-                // `Vec4`, hinted at both ends (inside the block: `locate` only returns corners of
-                // stored blocks). No bounds check: a prefetch never faults, whatever the address.
-                for e in if DIR { &[0, 3][..] } else { &[0][..] } {
+                // `Vec4`, hinted at both ends since they may straddle a line (inside the block:
+                // `locate` only returns corners of stored blocks). No bounds check: a prefetch
+                // never faults, whatever the address.
+                for e in if DIR { &[0, 3][..] } else { &[0, 1][..] } {
                     let v = self.pool.as_ptr().wrapping_add((at.base + o) * l + e);
                     // SAFETY: prefetching reads nothing architecturally.
                     unsafe { _mm_prefetch::<_MM_HINT_T0>(v.cast()) };

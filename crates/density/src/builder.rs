@@ -456,19 +456,7 @@ fn source_tiles(cld: &BitGrid, td: Dims, bits: &mut [u64], copy: Option<&mut [u6
             }
         }
         for (ty, a) in acc.chunks_exact(wpr).enumerate() {
-            let out = &mut layer[ty * tw..][..tw];
-            for (w, &word) in a.iter().enumerate() {
-                if word == 0 {
-                    continue;
-                }
-                // Tiles w·8 .. w·8 + 8 of this row, one per byte of the word.
-                let mut m = 0u64;
-                for b in 0..64 / TILE {
-                    m |= (((word >> (b * TILE)) & 0xff != 0) as u64) << b;
-                }
-                let t = w * (64 / TILE);
-                out[t / 64] |= m << (t % 64);
-            }
+            mark_tiles(&mut layer[ty * tw..][..tw], a);
         }
     };
     let layers = bits.par_chunks_mut(tw * td.ny).enumerate();
@@ -602,17 +590,7 @@ fn exact_window_layer(faces: &[u64], td: Dims, wpr: usize, rho: usize, tz: usize
             dil[w] = v;
         }
         let out = &mut out[ty * tw..][..tw];
-        for (w, &v) in dil.iter().enumerate() {
-            if v == 0 {
-                continue;
-            }
-            let mut m = 0u64;
-            for b in 0..64 / TILE {
-                m |= (((v >> (b * TILE)) & 0xff != 0) as u64) << b;
-            }
-            let t = w * (64 / TILE);
-            out[t / 64] |= m << (t % 64);
-        }
+        mark_tiles(out, &dil);
         // Cells dilated past the last tile belong to no tile.
         if td.nx % 64 != 0 {
             out[tw - 1] &= (1u64 << (td.nx % 64)) - 1;
@@ -690,6 +668,22 @@ fn tile_spans(lo: isize, hi: isize, n: usize, periodic: bool) -> Spans {
     } else {
         let (a, b) = (lo.max(0), hi.min(n - 1));
         one(a as usize / TILE, b as usize / TILE)
+    }
+}
+
+/// Set in `out` (a row of tile bits) the tile of every 8-cell byte of `words` (a row of cell
+/// words) that holds a set cell: word w covers tiles w·8 .. w·8 + 8.
+fn mark_tiles(out: &mut [u64], words: &[u64]) {
+    for (w, &word) in words.iter().enumerate() {
+        if word == 0 {
+            continue;
+        }
+        let mut m = 0u64;
+        for b in 0..64 / TILE {
+            m |= (((word >> (b * TILE)) & 0xff != 0) as u64) << b;
+        }
+        let t = w * (64 / TILE);
+        out[t / 64] |= m << (t % 64);
     }
 }
 

@@ -693,41 +693,31 @@ impl Compiled {
         s.kind = Kind::Bytes;
     }
 
+    /// Counts as densities, count / total correctly rounded: the same value as the float
+    /// passes (vectorises for either lane type).
+    #[inline(always)]
+    fn counts_into<T: Copy + Into<f32>>(&self, c: &[T], out: &mut [f32]) {
+        match self.recip {
+            Some((hi, lo)) => {
+                for (o, &v) in out.iter_mut().zip(c) {
+                    let v: f32 = v.into();
+                    *o = v * hi + v * lo;
+                }
+            }
+            None => {
+                for (o, &v) in out.iter_mut().zip(c) {
+                    *o = v.into() / self.total;
+                }
+            }
+        }
+    }
+
     /// Extended-tile row (ez, ey), entries `e0..e0 + out.len()`, as densities.
     #[inline]
     pub fn row_into(&self, s: &Scratch, ez: usize, ey: usize, e0: usize, out: &mut [f32]) {
         match s.kind {
-            // count / total, correctly rounded: the same value as the float passes (vectorises).
-            Kind::Counts => {
-                let c = &s.counts[ez * E + ey][e0..e0 + out.len()];
-                match self.recip {
-                    Some((hi, lo)) => {
-                        for (o, &v) in out.iter_mut().zip(c) {
-                            *o = f32::from(v) * hi + f32::from(v) * lo;
-                        }
-                    }
-                    None => {
-                        for (o, &v) in out.iter_mut().zip(c) {
-                            *o = f32::from(v) / self.total;
-                        }
-                    }
-                }
-            }
-            Kind::Bytes => {
-                let c = &s.counts8[ez * E + ey][e0..e0 + out.len()];
-                match self.recip {
-                    Some((hi, lo)) => {
-                        for (o, &v) in out.iter_mut().zip(c) {
-                            *o = f32::from(v) * hi + f32::from(v) * lo;
-                        }
-                    }
-                    None => {
-                        for (o, &v) in out.iter_mut().zip(c) {
-                            *o = f32::from(v) / self.total;
-                        }
-                    }
-                }
-            }
+            Kind::Counts => self.counts_into(&s.counts[ez * E + ey][e0..e0 + out.len()], out),
+            Kind::Bytes => self.counts_into(&s.counts8[ez * E + ey][e0..e0 + out.len()], out),
             Kind::Floats => out.copy_from_slice(&s.out[ez * E + ey][e0..e0 + out.len()]),
         }
     }

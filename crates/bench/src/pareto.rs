@@ -384,7 +384,6 @@ fn timed<T>(plan: TimingPlan, mut f: impl FnMut() -> Result<T>) -> Result<(T, f6
     }
 }
 
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn evaluate(
     reg: &Registry,
     cfg: &Config,

@@ -1,5 +1,6 @@
-//! The renderers against the path tracer: `nimbus bench render`'s second table. The scenes are
-//! the render benchmark's (Table 2's three kinds of blob clouds at 64³, 128³ and 256³). Each
+//! The renderers against the path tracer: `nimbus bench render`'s second table. The clouds are
+//! the render benchmark's (Table 2's three kinds of blobs at 64³, 128³ and 256³), framed, lit
+//! and given a medium as `bench pareto` does its scenes ([`BenchScene::with_density`]). Each
 //! renderer and preset is fed by the `single` light model and compared with the path tracer in
 //! single-scattering mode: both then solve the same equation (one scattering of sun and sky
 //! light, shadowed, plus the attenuated background), so the error is the eye pass's and the

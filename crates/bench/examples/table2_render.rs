@@ -4,7 +4,7 @@
 //! times: `cargo run --release -p nimbus-bench --example table2_render -- N REPS [single|common|large] [TILE] [err|-] [REFINE]`.
 //! `LIGHT_ONLY=1` times the light pass instead; `DENSITY_ONLY=1` times REPS automaton steps with
 //! their incremental density updates (what each recomputed), then an update against a full
-//! rebuild of the same state and the kernels' full rebuilds with and without the vector builds.
+//! rebuild of the same state and full rebuilds with the scene's kernel and with box3.
 use nimbus_bench::procedural::SceneKind;
 use nimbus_bench::scenes::{framing_camera, sun_dir, Lighting, VIEW_DIR};
 use nimbus_core::{Dims, Params, Value};
@@ -161,10 +161,7 @@ fn density_only(
     // The same state rebuilt in full, with the scene's kernel and with box3, for comparison.
     let bbox = nimbus_bench::procedural::bench_bbox(dims);
     let src = nimbus_density::Source::new(&sim.automaton.state.cld);
-    for (name, portable) in
-        [(nimbus_bench::sim::KERNEL, false), (nimbus_bench::sim::KERNEL, true), ("box3", false)]
-    {
-        nimbus_density::smooth::force_portable(portable);
+    for name in [nimbus_bench::sim::KERNEL, "box3"] {
         let k = plugins.kernels.create(name, &Params::new())?;
         let mut b = nimbus_density::DensityBuilder::new(k, dims, bbox, 4)?;
         b.rebuild(&src)?;
@@ -175,8 +172,7 @@ fn density_only(
             t.push(s.elapsed().as_secs_f64() * 1e3);
         }
         t.sort_by(f64::total_cmp);
-        let build = if portable { "portable" } else { "best SIMD" };
-        println!("full rebuild, {name} ({build}): median {:.3} ms, min {:.3} ms", t[3], t[0]);
+        println!("full rebuild, {name}: median {:.3} ms, min {:.3} ms", t[3], t[0]);
     }
     Ok(())
 }

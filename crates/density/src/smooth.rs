@@ -529,37 +529,7 @@ impl Compiled {
         }
     }
 
-    /// The separable passes, compiled for AVX2 or AVX-512 when the CPU has them: the same
-    /// multiplies and adds in the same order (no fused multiply-add), so the same bits.
     fn separable(&self, wt: &[f32], direct: bool, s: &mut Scratch) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::is_x86_feature_detected!("avx512f") && !simd_off() {
-                // SAFETY: the CPU has AVX-512F (checked above).
-                return unsafe { self.separable_avx512(wt, direct, s) };
-            }
-            if std::is_x86_feature_detected!("avx2") && !simd_off() {
-                // SAFETY: the CPU has AVX2 (checked above).
-                return unsafe { self.separable_avx2(wt, direct, s) };
-            }
-        }
-        self.separable_body(wt, direct, s)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn separable_avx512(&self, wt: &[f32], direct: bool, s: &mut Scratch) {
-        self.separable_body(wt, direct, s)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn separable_avx2(&self, wt: &[f32], direct: bool, s: &mut Scratch) {
-        self.separable_body(wt, direct, s)
-    }
-
-    #[inline(always)]
-    fn separable_body(&self, wt: &[f32], direct: bool, s: &mut Scratch) {
         let (w, wx) = (self.win(), self.win_x());
         let n = wt.len();
         // x pass: (w·w) rows of 12 outputs.
@@ -884,19 +854,6 @@ enum Kind {
     Floats,
     Counts,
     Bytes,
-}
-
-static PORTABLE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Force the portable (SSE2) build of the smoothing kernels even where AVX2 or AVX-512 is
-/// available (process-wide; for tests and benchmarks comparing the builds, which agree bit for
-/// bit).
-pub fn force_portable(on: bool) {
-    PORTABLE.store(on, std::sync::atomic::Ordering::Relaxed);
-}
-
-fn simd_off() -> bool {
-    PORTABLE.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 #[cfg(test)]

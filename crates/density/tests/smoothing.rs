@@ -509,18 +509,3 @@ fn large_incremental_updates_equal_full_rebuilds() {
         assert_eq!(inc.occupancy(), full.occupancy(), "{} ({n})", k.name);
     }
 }
-
-/// The AVX2 / AVX-512 builds of the smoothing passes give the portable build's bits.
-#[test]
-fn vector_builds_equal_portable_build() {
-    let mut r = SplitMix64::new(3);
-    let d = Dims::new(77, 30, 21, 4.0).unwrap();
-    let cld = random_bits(d, 0.3, &mut r);
-    for k in kernels() {
-        let fast = nimbus_density::smooth(&k, &Source::new(&cld), bbox(d)).unwrap();
-        nimbus_density::smooth::force_portable(true);
-        let portable = nimbus_density::smooth(&k, &Source::new(&cld), bbox(d));
-        nimbus_density::smooth::force_portable(false);
-        assert_eq!(fast.data, portable.unwrap().data, "{}", k.name);
-    }
-}

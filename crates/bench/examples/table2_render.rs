@@ -2,7 +2,7 @@
 //! scene of one kind at N³ as `table2::measure_scene` does (100 warm-up steps, mfs light, lit
 //! volume of the current step, framing camera, raster `default` at 512²) and renders it REPS
 //! times: `cargo run --release -p nimbus-bench --example table2_render -- N REPS [single|common|large] [TILE] [err|-] [REFINE]`.
-//! `LIGHT_ONLY=1` times the light pass instead; `DENSITY_ONLY=1` times REPS automaton steps with
+//! `LIGHT_ONLY=1` times the light pass instead, `LIT_ONLY=1` the lit-volume rebuild; `DENSITY_ONLY=1` times REPS automaton steps with
 //! their incremental density updates (what each recomputed), then an update against a full
 //! rebuild of the same state and full rebuilds with the scene's kernel and with box3.
 use nimbus_bench::procedural::SceneKind;
@@ -73,6 +73,25 @@ fn main() -> nimbus_core::Result<()> {
         return Ok(());
     }
     let lit = nimbus_render::LitVolume::build(&scene, &lv)?;
+    if std::env::var_os("LIT_ONLY").is_some() {
+        // Time the lit-volume rebuild alone (into reused buffers, as the pipeline does).
+        let mut out = lit.clone();
+        let mut t = Vec::new();
+        for _ in 0..reps.max(1) {
+            let s = Instant::now();
+            out.rebuild(&scene, &lv)?;
+            t.push(s.elapsed().as_secs_f64() * 1e3);
+        }
+        t.sort_by(|a, b| a.total_cmp(b));
+        println!(
+            "lit rebuild {n}³ ({} bricks of {}): median {:.2} ms, min {:.2} ms",
+            out.occupied_bricks(),
+            out.nb[0] * out.nb[1] * out.nb[2],
+            t[t.len() / 2],
+            t[0]
+        );
+        return Ok(());
+    }
     let mut input = nimbus_render::RenderInput::new(&scene, Some(&lv), &camera);
     input.lit = Some(&lit);
     let mut t = Vec::new();

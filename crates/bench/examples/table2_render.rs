@@ -162,6 +162,13 @@ fn density_only(
     sim.step()?;
     sim.step()?;
     let new = sim.automaton.state.cld.clone();
+    // DENSITY_DUMP=PREFIX: write the two planes as one byte per cell (PREFIX.old.u8, PREFIX.new.u8)
+    // for the density crate's `prof_planes` example.
+    if let Some(p) = std::env::var_os("DENSITY_DUMP") {
+        let p = p.to_string_lossy();
+        nimbus_core::fsio::write_atomic(std::path::Path::new(&format!("{p}.old.u8")), &old.to_bytes())?;
+        nimbus_core::fsio::write_atomic(std::path::Path::new(&format!("{p}.new.u8")), &new.to_bytes())?;
+    }
     {
         let bbox = nimbus_bench::procedural::bench_bbox(dims);
         let mut b = nimbus_density::DensityBuilder::new(kernel.clone(), dims, bbox, 4)?;

@@ -509,3 +509,86 @@ fn large_incremental_updates_equal_full_rebuilds() {
         assert_eq!(inc.occupancy(), full.occupancy(), "{} ({n})", k.name);
     }
 }
+
+/// Naive f32 reference of a separable kernel, in the order of operations every path uses (so
+/// it is bit-exact, not within a bound): per cell, x sums Σ_dx w·s in ascending dx, then
+/// Σ_dy w·(x sum), then Σ_dz w·(y sum), each from 0.0, divided by the total summed the same way.
+fn separable_reference(w: &[f32], periodic: bool, src: &Source) -> Vec<f32> {
+    let d = src.dims();
+    let r = (w.len() / 2) as i64;
+    let xsum = |f: &dyn Fn(usize) -> f32| w.iter().enumerate().fold(0.0f32, |a, (t, &wt)| a + wt * f(t));
+    let wx_sum = xsum(&|_| 1.0);
+    let total = w.iter().fold(0.0f32, |a, &wz| a + wz * w.iter().fold(0.0f32, |b, &wy| b + wy * wx_sum));
+    let s = |i: i64, j: i64, k: i64| -> f32 {
+        match (wrap(i, d.nx, periodic), wrap(j, d.ny, periodic), wrap(k, d.nz, periodic)) {
+            (Some(i), Some(j), Some(k)) => src.value(i, j, k),
+            _ => 0.0,
+        }
+    };
+    let mut out = vec![0.0f32; d.cells()];
+    for k in 0..d.nz as i64 {
+        for j in 0..d.ny as i64 {
+            for i in 0..d.nx as i64 {
+                let z = xsum(&|dz| {
+                    xsum(&|dy| xsum(&|dx| s(i + dx as i64 - r, j + dy as i64 - r, k + dz as i64 - r)))
+                });
+                out[d.index(i as usize, j as usize, k as usize)] = z / total;
+            }
+        }
+    }
+    out
+}
+
+/// Majorants from a grid by definition: the largest value over each brick dilated by one cell,
+/// inflated (what `Occupancy::build` computes; compared bit for bit with the builder's).
+fn majorants_reference(g: &DensityGrid, brick: usize) -> Vec<f32> {
+    Occupancy::build(g, brick).max
+}
+
+/// The Gaussian (every radius with an x-pass table and one beyond) equals the naive f32
+/// reference bit for bit, with and without fading, both boundaries, sizes not divisible by
+/// the tile, random sparse and dense fields, and its majorants equal `Occupancy::build`'s;
+/// updates from a random earlier state give the same bits on 1 to 4 threads.
+#[test]
+fn separable_kernels_are_bit_exact() {
+    let mut r = SplitMix64::new(31);
+    let shapes = [(13, 9, 11), (70, 5, 6), (3, 4, 2), (29, 17, 19)];
+    let pools: Vec<_> =
+        (1..=4).map(|n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap()).collect();
+    let mut case = 0;
+    for b in [Boundary::Zero, Boundary::Periodic] {
+        for (radius, sigma) in [(1, 0.8), (2, 1.0), (3, 1.7), (2, 0.45), (4, 2.0)] {
+            let k = KernelSpec::gaussian(radius, sigma, b).unwrap();
+            let Shape::Separable(w) = &k.shape else { unreachable!() };
+            for &(nx, ny, nz) in &shapes {
+                case += 1;
+                let d = Dims::new(nx, ny, nz, 4.0).unwrap();
+                let p = [0.02, 0.15, 0.5, 0.9][case % 4];
+                let (cld, old) = (random_bits(d, p, &mut r), random_bits(d, p, &mut r));
+                let timer = [random_bits(d, 0.4, &mut r), random_bits(d, 0.4, &mut r)];
+                for fade in [false, true] {
+                    let src = if fade { Source::with_fade(&cld, &timer, 3) } else { Source::new(&cld) };
+                    let want = separable_reference(w, b == Boundary::Periodic, &src);
+                    let brick = [4, 8, 2][case % 3];
+                    let pool = &pools[case % 4];
+                    let got = pool.install(|| {
+                        let mut bl = DensityBuilder::new(k.clone(), d, bbox(d), brick).unwrap();
+                        let old_src =
+                            if fade { Source::with_fade(&old, &timer, 3) } else { Source::new(&old) };
+                        bl.rebuild(&old_src).unwrap();
+                        bl.update(&src).unwrap();
+                        bl
+                    });
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    let what = format!("r {radius} σ {sigma} {b:?} {d} fade {fade} p {p}");
+                    assert_eq!(bits(&got.grid().data), bits(&want), "{what}");
+                    assert_eq!(
+                        bits(&got.occupancy().max),
+                        bits(&majorants_reference(got.grid(), brick)),
+                        "{what}"
+                    );
+                }
+            }
+        }
+    }
+}

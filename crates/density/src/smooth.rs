@@ -161,6 +161,15 @@ pub(crate) const E: usize = T + 2;
 pub(crate) const X: usize = 12;
 /// Lanes of a box-count row: the 12 outputs padded to two 8-lane SSE registers.
 const XB: usize = 16;
+/// Outputs of one extended-tile layer, rows of E x entries with no padding, so the y and z
+/// passes of the flat separable path run over whole SSE registers (25 of 4) instead of rows of
+/// 12 lanes with 2 unused.
+const P: usize = E * E;
+/// Largest separable radius on the flat path (the x-pass table's).
+const FLAT_MAX_RADIUS: usize = TABLE_MAX_RADIUS;
+/// Floats of one layer of flat x sums: up to E + 2·3 rows of E, plus the 2 lanes the last
+/// 12-lane table row writes past its 10.
+const XSL: usize = (E + 2 * FLAT_MAX_RADIUS) * E + 2;
 
 /// Count lanes of the box kernels: 16-bit, or bytes that wrap modulo 256 (exact while every final
 /// count is below 256, as for box3 and box5).
@@ -402,6 +411,9 @@ impl Compiled {
             counts: vec![[0; XB]; E * E],
             cb: vec![[0; XB]; w * w + w * E],
             counts8: vec![[0; XB]; E * E],
+            fxs: vec![[0.0; XSL]; w],
+            fys: vec![[0.0; P]; w],
+            sums: vec![[0.0; P]; E],
             kind: Kind::Floats,
         }
     }
@@ -488,6 +500,14 @@ impl Compiled {
         let direct = src.fade.is_some() || !tables;
         if direct {
             self.unpack(src, bx, by, bz, s);
+        }
+        if let Some(wt) = self.sep.as_deref().filter(|_| self.r <= FLAT_MAX_RADIUS) {
+            match self.r {
+                1 => self.separable_flat::<3>(wt, direct, s),
+                2 => self.separable_flat::<5>(wt, direct, s),
+                _ => self.separable_flat::<7>(wt, direct, s),
+            }
+            return true;
         }
         match &self.sep {
             Some(wt) => self.separable(wt, direct, s),
@@ -595,6 +615,82 @@ impl Compiled {
         }
     }
 
+    /// Separable kernels of radius ≤ 3 (`N` = 2r + 1 taps): the same sums as [`Self::separable`],
+    /// each from 0.0 in ascending tap order, over flat layers of E × E outputs. The y sum of
+    /// output (y, x) reads x sums (y + dy, x), which in a flat layer of rows of E is the same
+    /// index plus dy·E, so both passes are plain runs of 4-lane multiply-adds with no unused
+    /// lanes, and the x pass writes its three 4-sum table entries straight into the row. Empty
+    /// layers are zero and add +0.0 (exactly nothing: every sum is ≥ +0) instead of being
+    /// skipped. The division by the total is left to [`Self::row_into`] (only the 8³ cells
+    /// written) and [`Column::max`] (one per brick: the division is monotonic, so it commutes
+    /// with the maximum).
+    fn separable_flat<const N: usize>(&self, wt: &[f32], direct: bool, s: &mut Scratch) {
+        let w = E + N - 1;
+        let wx = self.win_x();
+        let wt: &[f32; N] = wt.try_into().expect("N = 2r + 1 weights");
+        let m = (1usize << (4 + 2 * self.r)) - 1;
+        let tab = self.table.as_deref().unwrap_or(&[]);
+        // x pass of every layer first, so the y pass does not load (across row boundaries)
+        // what the x pass has just stored (a store-forwarding stall per load).
+        for zz in 0..w {
+            let bits = &s.bits[zz * w..(zz + 1) * w];
+            s.layer[zz] = bits.iter().fold(0, |a, &b| a | b) != 0;
+            if !s.layer[zz] {
+                continue;
+            }
+            let xs = &mut s.fxs[zz];
+            // Row yy's E sums at yy·E (a 12-lane table row overwrites the next row's first two
+            // lanes, which that row then writes).
+            for (yy, &b) in bits.iter().enumerate() {
+                if direct {
+                    let row = zz * w + yy;
+                    let v = &s.vals[row * wx..(row + 1) * wx];
+                    for o in 0..E {
+                        xs[yy * E + o] = xsum(wt, |d| v[o + d]);
+                    }
+                } else {
+                    let b = b as usize;
+                    let out = &mut xs[yy * E..yy * E + X];
+                    out[0..4].copy_from_slice(&tab[b & m]);
+                    out[4..8].copy_from_slice(&tab[(b >> 4) & m]);
+                    out[8..12].copy_from_slice(&tab[(b >> 8) & m]);
+                }
+            }
+        }
+        // y pass, tap by tap over the whole layer (in-place sums in L1; each output still gets
+        // its taps in ascending order). The first tap stores w·x: 0.0 + w·x is w·x, as no
+        // product of non-negative values is −0.0.
+        for zz in 0..w {
+            let ys = &mut s.fys[zz];
+            if !s.layer[zz] {
+                *ys = [0.0; P];
+                continue;
+            }
+            let xs = &s.fxs[zz];
+            for (y, x) in ys.iter_mut().zip(&xs[..P]) {
+                *y = wt[0] * x;
+            }
+            for dy in 1..N {
+                for (y, x) in ys.iter_mut().zip(&xs[dy * E..dy * E + P]) {
+                    *y += wt[dy] * x;
+                }
+            }
+        }
+        // z pass: output layer z from window layers z..z + N, the same way.
+        for z in 0..E {
+            let out = &mut s.sums[z];
+            for (o, y) in out.iter_mut().zip(&s.fys[z]) {
+                *o = wt[0] * y;
+            }
+            for dz in 1..N {
+                for (o, y) in out.iter_mut().zip(&s.fys[z + dz]) {
+                    *o += wt[dz] * y;
+                }
+            }
+        }
+        s.kind = Kind::Sums;
+    }
+
     /// Box kernels: x, y and z passes as sums of 16-bit counts, 16 lanes per row (two SSE
     /// registers; 12 used).
     fn box_counts(&self, tab: &[[i16; 4]], s: &mut Scratch) {
@@ -689,6 +785,19 @@ impl Compiled {
             Kind::Counts => self.counts_into(&s.counts[ez * E + ey][e0..e0 + out.len()], out),
             Kind::Bytes => self.counts_into(&s.counts8[ez * E + ey][e0..e0 + out.len()], out),
             Kind::Floats => out.copy_from_slice(&s.out[ez * E + ey][e0..e0 + out.len()]),
+            Kind::Sums => {
+                let row = &s.sums[ez][ey * E + e0..];
+                if let (Ok(out), Some(row)) = (<&mut [f32; T]>::try_from(&mut *out), row.first_chunk::<T>()) {
+                    // A whole tile row: fixed length, so it vectorises (no library memcpy).
+                    for i in 0..T {
+                        out[i] = row[i] / self.total;
+                    }
+                } else {
+                    for (o, &v) in out.iter_mut().zip(row) {
+                        *o = v / self.total;
+                    }
+                }
+            }
         }
     }
 
@@ -720,6 +829,17 @@ impl Compiled {
                 }
             }
             Column::Counts(col, &self.lut)
+        } else if s.kind == Kind::Sums {
+            let mut col = [0.0f32; X];
+            for z in zs {
+                for y in ys.clone() {
+                    let r = &s.sums[z][y * E..y * E + E];
+                    for e in 0..E {
+                        col[e] = if r[e] > col[e] { r[e] } else { col[e] };
+                    }
+                }
+            }
+            Column::Sums(col, self.total)
         } else {
             let mut col = [0.0f32; X];
             for z in zs {
@@ -816,6 +936,8 @@ pub(crate) enum Column<'a> {
     Counts([i16; XB], &'a [f32]),
     Bytes([u8; XB], &'a [f32]),
     Densities([f32; X]),
+    /// Sums still to be divided by the total (the division is monotonic: max, then divide).
+    Sums([f32; X], f32),
 }
 
 impl Column<'_> {
@@ -826,6 +948,7 @@ impl Column<'_> {
             Column::Counts(c, lut) => lut[c[xs].iter().copied().max().unwrap_or(0).max(0) as usize],
             Column::Bytes(c, lut) => lut[c[xs].iter().copied().max().unwrap_or(0) as usize],
             Column::Densities(v) => crate::occupancy::slice_max(&v[xs]),
+            Column::Sums(v, total) => crate::occupancy::slice_max(&v[xs]) / total,
         }
     }
 }
@@ -845,6 +968,11 @@ pub(crate) struct Scratch {
     /// Box kernels with byte counts: the same, one byte per lane.
     cb: Vec<[u8; XB]>,
     counts8: Vec<[u8; XB]>,
+    /// Flat separable path: x sums and y sums per window layer, and the z sums (not yet
+    /// divided by the total) of the extended tile, `sums[ez][ey·E + ex]`.
+    fxs: Vec<[f32; XSL]>,
+    fys: Vec<[f32; P]>,
+    sums: Vec<[f32; P]>,
     kind: Kind,
 }
 
@@ -854,6 +982,8 @@ enum Kind {
     Floats,
     Counts,
     Bytes,
+    /// `sums`: weighted sums still to be divided by the total.
+    Sums,
 }
 
 #[cfg(test)]

@@ -25,17 +25,21 @@ fn main() {
     pool.install(|| {
         let mut b = DensityBuilder::new(k, d, nimbus_core::Bbox::unit_cells(d), 4).unwrap();
         let (mut tu, mut tr) = (Vec::new(), Vec::new());
-        let mut tiles = 0;
+        let (mut tiles, mut computed) = (0, 0);
         for _ in 0..reps {
             if mode != "rebuild" {
                 b.rebuild(&Source::new(&old)).unwrap();
                 let t0 = std::time::Instant::now();
-                tiles = b.update(&Source::new(&new)).unwrap().tiles;
+                let st = b.update(&Source::new(&new)).unwrap();
+                (tiles, computed) = (st.tiles, st.computed);
                 tu.push(t0.elapsed().as_secs_f64() * 1e3);
             }
             if mode != "update" {
                 let t0 = std::time::Instant::now();
-                b.rebuild(&Source::new(&new)).unwrap();
+                let st = b.rebuild(&Source::new(&new)).unwrap();
+                if mode == "rebuild" {
+                    computed = st.computed;
+                }
                 tr.push(t0.elapsed().as_secs_f64() * 1e3);
             }
         }
@@ -49,7 +53,7 @@ fn main() {
             println!("{what:8} min {:.3} ms median {:.3} ms", t[0], t[t.len() / 2]);
         }
         println!(
-            "{name} {n}³, {tiles} dirty tiles, occupied bricks {}, hash {hash:016x}",
+            "{name} {n}³, {tiles} dirty tiles ({computed} computed), occupied bricks {}, hash {hash:016x}",
             b.occupancy().occupied()
         );
     });

@@ -30,6 +30,9 @@ pub struct UpdateStats {
     pub tiles: usize,
     /// Whether the update fell back to a full rebuild.
     pub full: bool,
+    /// Of those, the tiles whose source window held cloud, so whose density was computed (the
+    /// others were cleared or already zero).
+    pub computed: usize,
 }
 
 #[derive(Debug, Clone)]
@@ -138,13 +141,13 @@ impl DensityBuilder {
                 self.prev = Some(Planes { cld: src.cld.clone(), timer: timer.to_vec(), t_ext });
             }
         }
-        let tiles = if exact {
+        let (tiles, computed) = if exact {
             // Each slab task derives its own window bits from the faces (no serial pass).
             let faces = std::mem::take(&mut self.faces);
             let window = Window::Faces { faces: &faces, wpr: src.cld.words_per_row(), rho: r + 1 };
-            let tiles = self.compute_tiles(src, None, window);
+            let counts = self.compute_tiles(src, None, window);
             self.faces = faces;
-            tiles
+            counts
         } else {
             // Wrapping past a partial last tile can reach one tile further.
             let d = self.grid.dims;
@@ -154,7 +157,7 @@ impl DensityBuilder {
             self.compute_tiles(src, None, Window::Bits(&bits))
         };
         self.window = bits;
-        Ok(UpdateStats { tiles, full: true })
+        Ok(UpdateStats { tiles, full: true, computed })
     }
 
     /// Bring density and occupancy up to `src`, recomputing only what changed since the planes
@@ -173,8 +176,8 @@ impl DensityBuilder {
             return Ok(UpdateStats::default());
         }
         let dirty = self.dirty_tiles(&changes);
-        let tiles = self.compute_tiles(src, Some(&dirty), Window::All);
-        Ok(UpdateStats { tiles, full: false })
+        let (tiles, computed) = self.compute_tiles(src, Some(&dirty), Window::All);
+        Ok(UpdateStats { tiles, full: false, computed })
     }
 
     /// Tiles within the kernel radius + 1 of a changed cell, as a tile bit set. Chunks of
@@ -221,9 +224,9 @@ impl DensityBuilder {
     }
 
     /// Recompute the density and brick majorants of the dirty tiles (all if `dirty` is None);
-    /// returns how many were dirty. `window` says which tiles' source windows may hold cloud.
-    /// `dirty` is a tile bit set.
-    fn compute_tiles(&mut self, src: &Source, dirty: Option<&[u64]>, window: Window) -> usize {
+    /// returns how many were dirty and how many of those were computed. `window` says which
+    /// tiles' source windows may hold cloud. `dirty` is a tile bit set.
+    fn compute_tiles(&mut self, src: &Source, dirty: Option<&[u64]>, window: Window) -> (usize, usize) {
         let d = self.grid.dims;
         let (td, bd, brick) = (self.tdims, self.occ.bdims, self.occ.brick);
         let per_tile = TILE / brick;
@@ -235,7 +238,7 @@ impl DensityBuilder {
             .zip(self.tile_nz.par_chunks_mut(td.nx.div_ceil(64) * td.ny))
             .enumerate()
             .map(|(tz, ((data, maj), nz))| job.slab(tz, data, maj, nz))
-            .sum()
+            .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
     }
 }
 
@@ -265,13 +268,13 @@ enum Window<'a> {
 impl Tiles<'_> {
     /// Recompute the dirty tiles of slab `tz` (its density rows, brick majorants and tile bits
     /// `nz`). Visits, word by word of the tile bit sets, only dirty tiles whose window may hold
-    /// cloud or which must be cleared; returns how many tiles were dirty.
-    fn slab(&self, tz: usize, data: &mut [f32], maj: &mut [f32], nz: &mut [u64]) -> usize {
+    /// cloud or which must be cleared; returns how many tiles were dirty and computed.
+    fn slab(&self, tz: usize, data: &mut [f32], maj: &mut [f32], nz: &mut [u64]) -> (usize, usize) {
         let Tiles { d, td, bd, brick, compiled, src, dirty, window } = *self;
         let per_tile = TILE / brick;
         let tw = td.nx.div_ceil(64);
         let mut scratch = None;
-        let mut count = 0;
+        let (mut count, mut computed) = (0, 0);
         let mut own = Vec::new();
         let window = match window {
             Window::All => None,
@@ -317,6 +320,7 @@ impl Tiles<'_> {
                         }
                         continue;
                     }
+                    computed += 1;
                     // Interior cells are extended-tile entries 1..=8 per axis.
                     for z in 0..zn {
                         for y in 0..yn {
@@ -346,7 +350,7 @@ impl Tiles<'_> {
                 }
             }
         }
-        count
+        (count, computed)
     }
 }
 

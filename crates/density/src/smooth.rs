@@ -170,6 +170,8 @@ const FLAT_MAX_RADIUS: usize = TABLE_MAX_RADIUS;
 /// Floats of one layer of flat x sums: up to E + 2·3 rows of E, plus the 2 lanes the last
 /// 12-lane table row writes past its 10.
 const XSL: usize = (E + 2 * FLAT_MAX_RADIUS) * E + 2;
+/// Outputs summed together in registers by the flat y and z passes (5 SSE registers).
+const B: usize = 20;
 
 /// Count lanes of the box kernels: 16-bit, or bytes that wrap modulo 256 (exact while every final
 /// count is below 256, as for box3 and box5).
@@ -657,9 +659,8 @@ impl Compiled {
                 }
             }
         }
-        // y pass, tap by tap over the whole layer (in-place sums in L1; each output still gets
-        // its taps in ascending order). The first tap stores w·x: 0.0 + w·x is w·x, as no
-        // product of non-negative values is −0.0.
+        // y pass, in blocks of B outputs summed over all taps in registers (each output gets
+        // its taps in ascending order, from 0.0).
         for zz in 0..w {
             let ys = &mut s.fys[zz];
             if !s.layer[zz] {
@@ -667,25 +668,29 @@ impl Compiled {
                 continue;
             }
             let xs = &s.fxs[zz];
-            for (y, x) in ys.iter_mut().zip(&xs[..P]) {
-                *y = wt[0] * x;
-            }
-            for dy in 1..N {
-                for (y, x) in ys.iter_mut().zip(&xs[dy * E..dy * E + P]) {
-                    *y += wt[dy] * x;
+            for (bi, out) in ys.chunks_exact_mut(B).enumerate() {
+                let mut acc = [0.0f32; B];
+                for (dy, &wy) in wt.iter().enumerate() {
+                    let x: &[f32; B] = xs[bi * B + dy * E..][..B].try_into().expect("B lanes");
+                    for l in 0..B {
+                        acc[l] += wy * x[l];
+                    }
                 }
+                out.copy_from_slice(&acc);
             }
         }
         // z pass: output layer z from window layers z..z + N, the same way.
         for z in 0..E {
-            let out = &mut s.sums[z];
-            for (o, y) in out.iter_mut().zip(&s.fys[z]) {
-                *o = wt[0] * y;
-            }
-            for dz in 1..N {
-                for (o, y) in out.iter_mut().zip(&s.fys[z + dz]) {
-                    *o += wt[dz] * y;
+            let layers = &s.fys[z..z + N];
+            for (bi, out) in s.sums[z].chunks_exact_mut(B).enumerate() {
+                let mut acc = [0.0f32; B];
+                for (layer, &wz) in layers.iter().zip(wt) {
+                    let y: &[f32; B] = layer[bi * B..][..B].try_into().expect("B lanes");
+                    for l in 0..B {
+                        acc[l] += wz * y[l];
+                    }
                 }
+                out.copy_from_slice(&acc);
             }
         }
         s.kind = Kind::Sums;

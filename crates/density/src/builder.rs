@@ -50,6 +50,8 @@ pub struct DensityBuilder {
     window: Vec<u64>,
     dilate_tmp: Vec<u64>,
     faces: Vec<u64>,
+    /// Reused by updates: the cells changed since the last build, as a bit plane.
+    changed: Option<BitGrid>,
 }
 
 impl DensityBuilder {
@@ -71,6 +73,7 @@ impl DensityBuilder {
             window: Vec::new(),
             dilate_tmp: Vec::new(),
             faces: Vec::new(),
+            changed: None,
         })
     }
 
@@ -169,6 +172,29 @@ impl DensityBuilder {
         });
         if !same_setup {
             return self.rebuild(src);
+        }
+        let (r, periodic, td) = (self.compiled.r, self.compiled.periodic, self.tdims);
+        if !periodic && r < TILE {
+            // The dirty tiles are exactly those whose window (r + 1 cells around the tile: the
+            // density within r of a changed cell, the majorants one cell further) holds a
+            // changed cell: the rebuild's exact window test, on the plane of changed cells.
+            let prev = self.prev.as_mut().expect("checked above");
+            let changed = self.changed.get_or_insert_with(|| BitGrid::zeros(src.dims()));
+            if !diff_planes(prev, src, changed.words_mut()) {
+                return Ok(UpdateStats::default());
+            }
+            source_faces(changed, td, r + 1, &mut self.faces, None);
+            let mut dirty = std::mem::take(&mut self.window);
+            dirty.resize(tile_words(td), 0);
+            let (wpr, tw) = (src.cld.words_per_row(), td.nx.div_ceil(64));
+            let faces = &self.faces;
+            dirty
+                .par_chunks_mut(tw * td.ny)
+                .enumerate()
+                .for_each(|(tz, layer)| exact_window_layer(faces, td, wpr, r + 1, tz, layer));
+            let (tiles, computed) = self.compute_tiles(src, Some(&dirty), Window::All);
+            self.window = dirty;
+            return Ok(UpdateStats { tiles, full: false, computed });
         }
         let prev = self.prev.as_mut().expect("checked above");
         let changes = diff_and_copy(prev, src);
@@ -417,6 +443,37 @@ fn diff_and_copy(prev: &mut Planes, src: &Source) -> Vec<Change> {
         }
     }
     changes
+}
+
+/// The cells changed between the stored planes and `src` (cloud or countdown) into `changed`,
+/// copying the new words into the stored planes; false if nothing changed. In parallel over
+/// z planes.
+fn diff_planes(prev: &mut Planes, src: &Source, changed: &mut [u64]) -> bool {
+    let plane = src.cld.words_per_row() * src.dims().ny;
+    let diff = |first: bool, old: &mut [u64], new: &[u64], changed: &mut [u64]| {
+        changed
+            .par_chunks_mut(plane)
+            .zip(old.par_chunks_mut(plane))
+            .zip(new.par_chunks(plane))
+            .map(|((c, o), n)| {
+                let mut any = 0;
+                for ((c, o), &n) in c.iter_mut().zip(o.iter_mut()).zip(n) {
+                    let m = *o ^ n;
+                    *c = if first { m } else { *c | m };
+                    *o = n;
+                    any |= m;
+                }
+                any != 0
+            })
+            .reduce(|| false, |a, b| a | b)
+    };
+    let mut any = diff(true, prev.cld.words_mut(), src.cld.words(), changed);
+    if let Some(f) = &src.fade {
+        for (old, new) in prev.timer.iter_mut().zip(f.timer) {
+            any |= diff(false, old.words_mut(), new.words(), changed);
+        }
+    }
+    any
 }
 
 /// Words of a tile bit set: one bit per tile, `td.nx.div_ceil(64)` words per row of tiles

@@ -25,32 +25,43 @@ fn main() {
     pool.install(|| {
         let mut b = DensityBuilder::new(k, d, nimbus_core::Bbox::unit_cells(d), 4).unwrap();
         let (mut tu, mut tr) = (Vec::new(), Vec::new());
+        let (mut cu, mut cr) = (Vec::new(), Vec::new());
+        let cpu = || nimbus_core::cputime::process_cpu_seconds().unwrap_or(0.0) * 1e3;
         let (mut tiles, mut computed) = (0, 0);
         for _ in 0..reps {
             if mode != "rebuild" {
                 b.rebuild(&Source::new(&old)).unwrap();
-                let t0 = std::time::Instant::now();
+                let (t0, c0) = (std::time::Instant::now(), cpu());
                 let st = b.update(&Source::new(&new)).unwrap();
                 (tiles, computed) = (st.tiles, st.computed);
                 tu.push(t0.elapsed().as_secs_f64() * 1e3);
+                cu.push(cpu() - c0);
             }
             if mode != "update" {
-                let t0 = std::time::Instant::now();
+                let (t0, c0) = (std::time::Instant::now(), cpu());
                 let st = b.rebuild(&Source::new(&new)).unwrap();
                 if mode == "rebuild" {
                     computed = st.computed;
                 }
                 tr.push(t0.elapsed().as_secs_f64() * 1e3);
+                cr.push(cpu() - c0);
             }
         }
         let fnv = |h: u64, v: &f32| (h ^ v.to_bits() as u64).wrapping_mul(0x100000001b3);
         let hash = b.occupancy().max.iter().fold(b.grid().data.iter().fold(0xcbf29ce484222325, fnv), fnv);
-        for (what, t) in [("update", &mut tu), ("rebuild", &mut tr)] {
+        for (what, t, c) in [("update", &mut tu, &mut cu), ("rebuild", &mut tr, &mut cr)] {
             if t.is_empty() {
                 continue;
             }
             t.sort_by(|a, b| a.total_cmp(b));
-            println!("{what:8} min {:.3} ms median {:.3} ms", t[0], t[t.len() / 2]);
+            c.sort_by(|a, b| a.total_cmp(b));
+            println!(
+                "{what:8} wall min {:.3} ms median {:.3} ms, cpu (all threads) min {:.3} median {:.3} ms",
+                t[0],
+                t[t.len() / 2],
+                c[0],
+                c[c.len() / 2]
+            );
         }
         println!(
             "{name} {n}³, {tiles} dirty tiles ({computed} computed), occupied bricks {}, hash {hash:016x}",

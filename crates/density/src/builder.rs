@@ -8,7 +8,7 @@
 //! majorants of its bricks together (see `smooth`).
 
 use crate::kernel::KernelSpec;
-use crate::occupancy::{brick_dims, check_brick, dilated, inflate};
+use crate::occupancy::{brick_dims, check_brick, dilated, inflate, slice_max};
 use crate::smooth::{Compiled, Source, TILE};
 use crate::{DensityGrid, Occupancy};
 use nimbus_core::{Bbox, BitGrid, Dims, Error, Result};
@@ -52,6 +52,8 @@ pub struct DensityBuilder {
     faces: Vec<u64>,
     /// Reused by updates: the cells changed since the last build, as a bit plane.
     changed: Option<BitGrid>,
+    /// Reused: the tiles computed by the last build whose majorants come from the grid.
+    fresh: Vec<u64>,
 }
 
 impl DensityBuilder {
@@ -74,6 +76,7 @@ impl DensityBuilder {
             dilate_tmp: Vec::new(),
             faces: Vec::new(),
             changed: None,
+            fresh: Vec::new(),
         })
     }
 
@@ -256,15 +259,31 @@ impl DensityBuilder {
         let d = self.grid.dims;
         let (td, bd, brick) = (self.tdims, self.occ.bdims, self.occ.brick);
         let per_tile = TILE / brick;
+        let tl = td.nx.div_ceil(64) * td.ny;
         let job = Tiles { d, td, bd, brick, compiled: &self.compiled, src, dirty, window };
-        Arc::make_mut(&mut self.grid)
+        let mut fresh = std::mem::take(&mut self.fresh);
+        fresh.clear();
+        fresh.resize(tile_words(td), 0);
+        let counts = Arc::make_mut(&mut self.grid)
             .data
             .par_chunks_mut(TILE * d.nx * d.ny)
             .zip(self.occ.max.par_chunks_mut(per_tile * bd.nx * bd.ny))
-            .zip(self.tile_nz.par_chunks_mut(td.nx.div_ceil(64) * td.ny))
+            .zip(self.tile_nz.par_chunks_mut(tl).zip(fresh.par_chunks_mut(tl)))
             .enumerate()
-            .map(|(tz, ((data, maj), nz))| job.slab(tz, data, maj, nz))
-            .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+            .map(|(tz, ((data, maj), (nz, fresh)))| job.slab(tz, data, maj, nz, fresh))
+            .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        if self.compiled.interior() {
+            // The computed tiles' majorants, now that every cell they see is final.
+            let grid = &self.grid.data;
+            self.occ
+                .max
+                .par_chunks_mut(per_tile * bd.nx * bd.ny)
+                .zip(fresh.par_chunks(tl))
+                .enumerate()
+                .for_each(|(tz, (maj, fresh))| brick_majorants(grid, d, td, bd, brick, tz, maj, fresh));
+        }
+        self.fresh = fresh;
+        counts
     }
 }
 
@@ -294,8 +313,17 @@ enum Window<'a> {
 impl Tiles<'_> {
     /// Recompute the dirty tiles of slab `tz` (its density rows, brick majorants and tile bits
     /// `nz`). Visits, word by word of the tile bit sets, only dirty tiles whose window may hold
-    /// cloud or which must be cleared; returns how many tiles were dirty and computed.
-    fn slab(&self, tz: usize, data: &mut [f32], maj: &mut [f32], nz: &mut [u64]) -> (usize, usize) {
+    /// cloud or which must be cleared; returns how many tiles were dirty and computed. Tiles
+    /// computed without their shell (see [`Compiled::interior`]) leave their majorants to
+    /// [`brick_majorants`] and are marked in `fresh`.
+    fn slab(
+        &self,
+        tz: usize,
+        data: &mut [f32],
+        maj: &mut [f32],
+        nz: &mut [u64],
+        fresh: &mut [u64],
+    ) -> (usize, usize) {
         let Tiles { d, td, bd, brick, compiled, src, dirty, window } = *self;
         let per_tile = TILE / brick;
         let tw = td.nx.div_ceil(64);
@@ -354,6 +382,11 @@ impl Tiles<'_> {
                             compiled.row_into(s, z + 1, y + 1, 1, &mut data[at..at + xn]);
                         }
                     }
+                    nz[lo] |= 1 << bit;
+                    if compiled.interior() {
+                        fresh[lo] |= 1 << bit;
+                        continue;
+                    }
                     // Majorant of each brick: its cells dilated by one, clipped to the grid,
                     // in extended coordinates (cell c ↔ entry c − c0 + 1).
                     let ext = |r: std::ops::Range<usize>, c0: usize| r.start + 1 - c0..r.end + 1 - c0;
@@ -372,11 +405,80 @@ impl Tiles<'_> {
                             }
                         }
                     }
-                    nz[lo] |= 1 << bit;
                 }
             }
         }
         (count, computed)
+    }
+}
+
+/// Majorants of the bricks of the tiles of layer `tz` set in `fresh` (its tile bits), from the
+/// finished `grid`: the largest value over each brick dilated by one cell, clipped to the grid,
+/// inflated — what [`Occupancy::build`] computes (the maximum of the same values in another
+/// order: exact). Per tile, over the x range of the tile and its one-cell shell (≤ 10 cells,
+/// whole SSE registers): the maxima over each brick's rows, layer by layer, then over its
+/// layers, then over each brick's x range.
+#[allow(clippy::too_many_arguments)]
+fn brick_majorants(
+    grid: &[f32],
+    d: Dims,
+    td: Dims,
+    bd: Dims,
+    brick: usize,
+    tz: usize,
+    maj: &mut [f32],
+    fresh: &[u64],
+) {
+    const XS: usize = TILE + 2;
+    #[inline(always)]
+    fn max_into(acc: &mut [f32; 12], row: &[f32]) {
+        if let Some(r) = row.first_chunk::<XS>() {
+            for i in 0..XS {
+                acc[i] = if r[i] > acc[i] { r[i] } else { acc[i] };
+            }
+        } else {
+            for (a, &v) in acc.iter_mut().zip(row) {
+                *a = if v > *a { v } else { *a };
+            }
+        }
+    }
+    let per_tile = TILE / brick;
+    let tw = td.nx.div_ceil(64);
+    // Per layer of the shell-extended tile and brick row: maxima over the brick's rows.
+    let mut rows = [[[0.0f32; 12]; TILE]; XS];
+    for (lo, &word) in fresh.iter().enumerate() {
+        let mut bits = word;
+        while bits != 0 {
+            let bit = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            let (ty, tx) = (lo / tw, (lo % tw) * 64 + bit);
+            let (x0, y0, z0) = (tx * TILE, ty * TILE, tz * TILE);
+            let bricks = [d.nx - x0, d.ny - y0, d.nz - z0].map(|n| n.min(TILE).div_ceil(brick));
+            let shell = |c0: usize, n: usize| c0.saturating_sub(1)..(c0 + TILE + 1).min(n);
+            let (xs, zs) = (shell(x0, d.nx), shell(z0, d.nz));
+            for (zi, z) in zs.clone().enumerate() {
+                for (by, acc) in rows[zi].iter_mut().enumerate().take(bricks[1]) {
+                    *acc = [0.0; 12];
+                    for y in dilated(ty * per_tile + by, brick, d.ny) {
+                        max_into(acc, &grid[(z * d.ny + y) * d.nx + xs.start..][..xs.len()]);
+                    }
+                }
+            }
+            for bz in 0..bricks[2] {
+                let gz = tz * per_tile + bz;
+                for by in 0..bricks[1] {
+                    let mut acc = [0.0f32; 12];
+                    for z in dilated(gz, brick, d.nz) {
+                        max_into(&mut acc, &rows[z - zs.start][by]);
+                    }
+                    let at = (bz * bd.ny + ty * per_tile + by) * bd.nx + tx * per_tile;
+                    for bx in 0..bricks[0] {
+                        let r = dilated(tx * per_tile + bx, brick, d.nx);
+                        maj[at + bx] = inflate(slice_max(&acc[r.start - xs.start..r.end - xs.start]));
+                    }
+                }
+            }
+        }
     }
 }
 

@@ -161,17 +161,14 @@ pub(crate) const E: usize = T + 2;
 pub(crate) const X: usize = 12;
 /// Lanes of a box-count row: the 12 outputs padded to two 8-lane SSE registers.
 const XB: usize = 16;
-/// Outputs of one extended-tile layer, rows of E x entries with no padding, so the y and z
-/// passes of the flat separable path run over whole SSE registers (25 of 4) instead of rows of
-/// 12 lanes with 2 unused.
-const P: usize = E * E;
-/// Largest separable radius on the flat path (the x-pass table's).
+/// Cells of one tile layer on the interior path, rows of T with no padding.
+const P: usize = T * T;
+/// Largest separable radius on the interior path (the x-pass table's).
 const FLAT_MAX_RADIUS: usize = TABLE_MAX_RADIUS;
-/// Floats of one layer of flat x sums: up to E + 2·3 rows of E, plus the 2 lanes the last
-/// 12-lane table row writes past its 10.
-const XSL: usize = (E + 2 * FLAT_MAX_RADIUS) * E + 2;
-/// Outputs summed together in registers by the flat y and z passes (5 SSE registers).
-const B: usize = 20;
+/// Floats of one layer of interior x sums: up to T + 2·3 rows of T.
+const XSL: usize = (T + 2 * FLAT_MAX_RADIUS) * T;
+/// Outputs the interior y and z passes sum together in registers (4 SSE registers).
+const B: usize = 16;
 
 /// Count lanes of the box kernels: 16-bit, or bytes that wrap modulo 256 (exact while every final
 /// count is below 256, as for box3 and box5).
@@ -415,7 +412,7 @@ impl Compiled {
             counts8: vec![[0; XB]; E * E],
             fxs: vec![[0.0; XSL]; w],
             fys: vec![[0.0; P]; w],
-            sums: vec![[0.0; P]; E],
+            sums: vec![[0.0; P]; T],
             kind: Kind::Floats,
         }
     }
@@ -503,11 +500,11 @@ impl Compiled {
         if direct {
             self.unpack(src, bx, by, bz, s);
         }
-        if let Some(wt) = self.sep.as_deref().filter(|_| self.r <= FLAT_MAX_RADIUS) {
+        if let Some(wt) = self.sep.as_deref().filter(|_| self.interior()) {
             match self.r {
-                1 => self.separable_flat::<3>(wt, direct, s),
-                2 => self.separable_flat::<5>(wt, direct, s),
-                _ => self.separable_flat::<7>(wt, direct, s),
+                1 => self.separable_interior::<3>(wt, direct, s),
+                2 => self.separable_interior::<5>(wt, direct, s),
+                _ => self.separable_interior::<7>(wt, direct, s),
             }
             return true;
         }
@@ -617,51 +614,55 @@ impl Compiled {
         }
     }
 
-    /// Separable kernels of radius ≤ 3 (`N` = 2r + 1 taps): the same sums as [`Self::separable`],
-    /// each from 0.0 in ascending tap order, over flat layers of E × E outputs. The y sum of
-    /// output (y, x) reads x sums (y + dy, x), which in a flat layer of rows of E is the same
-    /// index plus dy·E, so both passes are plain runs of 4-lane multiply-adds with no unused
-    /// lanes, and the x pass writes its three 4-sum table entries straight into the row. Empty
+    /// Whether tiles compute only their 8³ cells, leaving the brick majorants to a pass over
+    /// the finished grid (see the builder), instead of the extended 10³ tile: separable kernels
+    /// of radius ≤ 3, whose extended tile would cost nearly twice the arithmetic (10³ outputs
+    /// over 14 layers of 10 rows against 8³ over 12 of 8).
+    pub fn interior(&self) -> bool {
+        self.sep.is_some() && self.r <= FLAT_MAX_RADIUS
+    }
+
+    /// Separable kernels of radius ≤ 3 (`N` = 2r + 1 taps), the tile's 8³ cells only: the same
+    /// sums as [`Self::separable`], each from 0.0 in ascending tap order, over flat layers of
+    /// 8 × 8. The y sum of cell (y, x) reads x sums (y + dy, x), which in a flat layer of rows
+    /// of 8 is the same index plus dy·8, so both passes are runs of 4-lane multiply-adds with no
+    /// unused lanes, and the x pass stores its two 4-sum table entries as whole rows. Empty
     /// layers are zero and add +0.0 (exactly nothing: every sum is ≥ +0) instead of being
-    /// skipped. The division by the total is left to [`Self::row_into`] (only the 8³ cells
-    /// written) and [`Column::max`] (one per brick: the division is monotonic, so it commutes
-    /// with the maximum).
-    fn separable_flat<const N: usize>(&self, wt: &[f32], direct: bool, s: &mut Scratch) {
-        let w = E + N - 1;
-        let wx = self.win_x();
+    /// skipped. The window gathered is the extended tile's; this reads it from offset 1 on
+    /// every axis. The division by the total is left to [`Self::row_into`].
+    fn separable_interior<const N: usize>(&self, wt: &[f32], direct: bool, s: &mut Scratch) {
+        let (w, wx) = (self.win(), self.win_x());
+        // Window layers and rows used: T + N − 1, from extended index 1.
+        let wi = T + N - 1;
         let wt: &[f32; N] = wt.try_into().expect("N = 2r + 1 weights");
         let m = (1usize << (4 + 2 * self.r)) - 1;
         let tab = self.table.as_deref().unwrap_or(&[]);
-        // x pass of every layer first, so the y pass does not load (across row boundaries)
-        // what the x pass has just stored (a store-forwarding stall per load).
-        for zz in 0..w {
-            let bits = &s.bits[zz * w..(zz + 1) * w];
+        // x pass of every layer first, so the y pass does not load what the x pass has just
+        // stored (store-forwarding stalls).
+        for zz in 0..wi {
+            let bits = &s.bits[(zz + 1) * w + 1..(zz + 1) * w + 1 + wi];
             s.layer[zz] = bits.iter().fold(0, |a, &b| a | b) != 0;
             if !s.layer[zz] {
                 continue;
             }
             let xs = &mut s.fxs[zz];
-            // Row yy's E sums at yy·E (a 12-lane table row overwrites the next row's first two
-            // lanes, which that row then writes).
             for (yy, &b) in bits.iter().enumerate() {
+                let out = &mut xs[yy * T..yy * T + T];
                 if direct {
-                    let row = zz * w + yy;
-                    let v = &s.vals[row * wx..(row + 1) * wx];
-                    for o in 0..E {
-                        xs[yy * E + o] = xsum(wt, |d| v[o + d]);
+                    let row = (zz + 1) * w + 1 + yy;
+                    let v = &s.vals[row * wx + 1..(row + 1) * wx];
+                    for (o, x) in out.iter_mut().enumerate() {
+                        *x = xsum(wt, |d| v[o + d]);
                     }
                 } else {
-                    let b = b as usize;
-                    let out = &mut xs[yy * E..yy * E + X];
+                    let b = (b >> 1) as usize;
                     out[0..4].copy_from_slice(&tab[b & m]);
                     out[4..8].copy_from_slice(&tab[(b >> 4) & m]);
-                    out[8..12].copy_from_slice(&tab[(b >> 8) & m]);
                 }
             }
         }
-        // y pass, in blocks of B outputs summed over all taps in registers (each output gets
-        // its taps in ascending order, from 0.0).
-        for zz in 0..w {
+        // y pass, in blocks of B outputs summed over all taps in registers.
+        for zz in 0..wi {
             let ys = &mut s.fys[zz];
             if !s.layer[zz] {
                 *ys = [0.0; P];
@@ -671,7 +672,7 @@ impl Compiled {
             for (bi, out) in ys.chunks_exact_mut(B).enumerate() {
                 let mut acc = [0.0f32; B];
                 for (dy, &wy) in wt.iter().enumerate() {
-                    let x: &[f32; B] = xs[bi * B + dy * E..][..B].try_into().expect("B lanes");
+                    let x: &[f32; B] = xs[bi * B + dy * T..][..B].try_into().expect("B lanes");
                     for l in 0..B {
                         acc[l] += wy * x[l];
                     }
@@ -679,8 +680,8 @@ impl Compiled {
                 out.copy_from_slice(&acc);
             }
         }
-        // z pass: output layer z from window layers z..z + N, the same way.
-        for z in 0..E {
+        // z pass: cell layer z from window layers z..z + N, the same way.
+        for z in 0..T {
             let layers = &s.fys[z..z + N];
             for (bi, out) in s.sums[z].chunks_exact_mut(B).enumerate() {
                 let mut acc = [0.0f32; B];
@@ -693,7 +694,7 @@ impl Compiled {
                 out.copy_from_slice(&acc);
             }
         }
-        s.kind = Kind::Sums;
+        s.kind = Kind::Interior;
     }
 
     /// Box kernels: x, y and z passes as sums of 16-bit counts, 16 lanes per row (two SSE
@@ -790,8 +791,9 @@ impl Compiled {
             Kind::Counts => self.counts_into(&s.counts[ez * E + ey][e0..e0 + out.len()], out),
             Kind::Bytes => self.counts_into(&s.counts8[ez * E + ey][e0..e0 + out.len()], out),
             Kind::Floats => out.copy_from_slice(&s.out[ez * E + ey][e0..e0 + out.len()]),
-            Kind::Sums => {
-                let row = &s.sums[ez][ey * E + e0..];
+            Kind::Interior => {
+                // Extended entries 1..=8 are the tile's cells 0..8.
+                let row = &s.sums[ez - 1][(ey - 1) * T + e0 - 1..];
                 if let (Ok(out), Some(row)) = (<&mut [f32; T]>::try_from(&mut *out), row.first_chunk::<T>()) {
                     // A whole tile row: fixed length, so it vectorises (no library memcpy).
                     for i in 0..T {
@@ -814,6 +816,7 @@ impl Compiled {
         zs: std::ops::Range<usize>,
         ys: std::ops::Range<usize>,
     ) -> Column<'_> {
+        debug_assert!(s.kind != Kind::Interior, "interior tiles have no shell");
         if s.kind == Kind::Bytes {
             let mut col = [0u8; XB];
             for z in zs {
@@ -834,17 +837,6 @@ impl Compiled {
                 }
             }
             Column::Counts(col, &self.lut)
-        } else if s.kind == Kind::Sums {
-            let mut col = [0.0f32; X];
-            for z in zs {
-                for y in ys.clone() {
-                    let r = &s.sums[z][y * E..y * E + E];
-                    for e in 0..E {
-                        col[e] = if r[e] > col[e] { r[e] } else { col[e] };
-                    }
-                }
-            }
-            Column::Sums(col, self.total)
         } else {
             let mut col = [0.0f32; X];
             for z in zs {
@@ -941,8 +933,6 @@ pub(crate) enum Column<'a> {
     Counts([i16; XB], &'a [f32]),
     Bytes([u8; XB], &'a [f32]),
     Densities([f32; X]),
-    /// Sums still to be divided by the total (the division is monotonic: max, then divide).
-    Sums([f32; X], f32),
 }
 
 impl Column<'_> {
@@ -953,7 +943,6 @@ impl Column<'_> {
             Column::Counts(c, lut) => lut[c[xs].iter().copied().max().unwrap_or(0).max(0) as usize],
             Column::Bytes(c, lut) => lut[c[xs].iter().copied().max().unwrap_or(0) as usize],
             Column::Densities(v) => crate::occupancy::slice_max(&v[xs]),
-            Column::Sums(v, total) => crate::occupancy::slice_max(&v[xs]) / total,
         }
     }
 }
@@ -973,8 +962,8 @@ pub(crate) struct Scratch {
     /// Box kernels with byte counts: the same, one byte per lane.
     cb: Vec<[u8; XB]>,
     counts8: Vec<[u8; XB]>,
-    /// Flat separable path: x sums and y sums per window layer, and the z sums (not yet
-    /// divided by the total) of the extended tile, `sums[ez][ey·E + ex]`.
+    /// Interior path: x sums and y sums per window layer, and the z sums (not yet divided
+    /// by the total) of the tile's cells, `sums[z][y·8 + x]`.
     fxs: Vec<[f32; XSL]>,
     fys: Vec<[f32; P]>,
     sums: Vec<[f32; P]>,
@@ -987,8 +976,8 @@ enum Kind {
     Floats,
     Counts,
     Bytes,
-    /// `sums`: weighted sums still to be divided by the total.
-    Sums,
+    /// `sums`: the tile's 8³ weighted sums, still to be divided by the total.
+    Interior,
 }
 
 #[cfg(test)]

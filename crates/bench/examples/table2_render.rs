@@ -157,6 +157,18 @@ fn density_only(
         let td = t.elapsed().as_secs_f64() * 1e3;
         println!("step {ts:7.3} ms  density {td:7.3} ms  {stats:?}  cover {:.2} %", 100.0 * sim.coverage());
     }
+    // Copy-on-write: an update while a handle on the grid is alive (as a light pass holding
+    // its step's density would be) copies the grid first; without one it updates in place.
+    // The builder updated next is the previous step's.
+    for hold in [true, false] {
+        let held = hold.then(|| sim.step_shared(false).0);
+        sim.step()?;
+        let t = Instant::now();
+        let stats = sim.update_density()?;
+        let td = t.elapsed().as_secs_f64() * 1e3;
+        println!("  update with a handle held: {hold:5}  density {td:7.3} ms  {stats:?}");
+        drop(held);
+    }
     // Incremental update over two steps against a full rebuild of the same state.
     let old = sim.automaton.state.cld.clone();
     sim.step()?;

@@ -33,6 +33,9 @@ pub struct UpdateStats {
     /// Of those, the tiles whose source window held cloud, so whose density was computed (the
     /// others were cleared or already zero).
     pub computed: usize,
+    /// Whether the grid was still shared (a [`DensityBuilder::shared_grid`] handle alive), so
+    /// the update first copied it (64 MB at 256³, milliseconds): drop handles before updating.
+    pub copied: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -147,6 +150,7 @@ impl DensityBuilder {
                 self.prev = Some(Planes { cld: src.cld.clone(), timer: timer.to_vec(), t_ext });
             }
         }
+        let copied = Arc::strong_count(&self.grid) > 1;
         let (tiles, computed) = if exact {
             // Each slab task derives its own window bits from the faces (no serial pass).
             let faces = std::mem::take(&mut self.faces);
@@ -163,7 +167,7 @@ impl DensityBuilder {
             self.compute_tiles(src, None, Window::Bits(&bits))
         };
         self.window = bits;
-        Ok(UpdateStats { tiles, full: true, computed })
+        Ok(UpdateStats { tiles, full: true, computed, copied })
     }
 
     /// Bring density and occupancy up to `src`, recomputing only what changed since the planes
@@ -195,9 +199,10 @@ impl DensityBuilder {
                 .par_chunks_mut(tw * td.ny)
                 .enumerate()
                 .for_each(|(tz, layer)| exact_window_layer(faces, td, wpr, r + 1, tz, layer));
+            let copied = Arc::strong_count(&self.grid) > 1;
             let (tiles, computed) = self.compute_tiles(src, Some(&dirty), Window::All);
             self.window = dirty;
-            return Ok(UpdateStats { tiles, full: false, computed });
+            return Ok(UpdateStats { tiles, full: false, computed, copied });
         }
         let prev = self.prev.as_mut().expect("checked above");
         let changes = diff_and_copy(prev, src);
@@ -205,8 +210,9 @@ impl DensityBuilder {
             return Ok(UpdateStats::default());
         }
         let dirty = self.dirty_tiles(&changes);
+        let copied = Arc::strong_count(&self.grid) > 1;
         let (tiles, computed) = self.compute_tiles(src, Some(&dirty), Window::All);
-        Ok(UpdateStats { tiles, full: false, computed })
+        Ok(UpdateStats { tiles, full: false, computed, copied })
     }
 
     /// Tiles within the kernel radius + 1 of a changed cell, as a tile bit set. Chunks of
@@ -930,14 +936,15 @@ mod tests {
             }
             let held = b.shared_grid();
             let before = held.data.clone();
-            b.update(&Source::new(&plane)).unwrap();
+            let st = b.update(&Source::new(&plane)).unwrap();
+            assert!(st.copied || st.tiles == 0, "step {step}: {st:?}");
             assert_eq!(held.data, before, "step {step}: a held grid changed under its holder");
             let fresh = crate::smooth(&kernel, &Source::new(&plane), bbox).unwrap();
             assert_eq!(b.grid().data, fresh.data, "step {step}");
             drop(held);
             let ptr = Arc::as_ptr(&b.shared_grid());
             plane.set(step, step, step, true);
-            b.update(&Source::new(&plane)).unwrap();
+            assert!(!b.update(&Source::new(&plane)).unwrap().copied, "step {step}");
             assert_eq!(Arc::as_ptr(&b.shared_grid()), ptr, "step {step}: an unshared grid was copied");
         }
     }

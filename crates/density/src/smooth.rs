@@ -618,8 +618,9 @@ impl Compiled {
     /// the finished grid (see the builder), instead of the extended 10³ tile: separable kernels
     /// of radius ≤ 3, whose extended tile would cost nearly twice the arithmetic (10³ outputs
     /// over 14 layers of 10 rows against 8³ over 12 of 8).
+    /// Box kernels keep the extended tile: their integer counts make its majorants cheap.
     pub fn interior(&self) -> bool {
-        self.sep.is_some() && self.r <= FLAT_MAX_RADIUS
+        self.sep.is_some() && self.r <= FLAT_MAX_RADIUS && self.box_table.is_none()
     }
 
     /// Separable kernels of radius ≤ 3 (`N` = 2r + 1 taps), the tile's 8³ cells only: the same

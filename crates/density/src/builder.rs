@@ -53,8 +53,9 @@ pub struct DensityBuilder {
     window: Vec<u64>,
     dilate_tmp: Vec<u64>,
     faces: Vec<u64>,
-    /// Reused by updates: the cells changed since the last build, as a bit plane.
-    changed: Option<BitGrid>,
+    /// Reused by updates: the cells changed since the last build, as a bit plane, and which of
+    /// its z planes may hold any.
+    changed: Option<(BitGrid, Vec<bool>)>,
     /// Reused: the tiles computed by the last build whose majorants come from the grid.
     fresh: Vec<u64>,
 }
@@ -130,7 +131,7 @@ impl DensityBuilder {
         let faces = &mut self.faces;
         let mut scan = |copy: Option<&mut [u64]>| {
             if exact {
-                source_faces(src.cld, td, r + 1, faces, copy);
+                source_faces(src.cld, td, r + 1, faces, copy, None);
             } else {
                 source_tiles(src.cld, td, &mut bits, copy);
             }
@@ -180,17 +181,21 @@ impl DensityBuilder {
         if !same_setup {
             return self.rebuild(src);
         }
+        let prev = self.prev.as_mut().expect("checked above");
         let (r, periodic, td) = (self.compiled.r, self.compiled.periodic, self.tdims);
-        if !periodic && r < TILE {
+        let dirty = if !periodic && r < TILE {
             // The dirty tiles are exactly those whose window (r + 1 cells around the tile: the
             // density within r of a changed cell, the majorants one cell further) holds a
-            // changed cell: the rebuild's exact window test, on the plane of changed cells.
-            let prev = self.prev.as_mut().expect("checked above");
-            let changed = self.changed.get_or_insert_with(|| BitGrid::zeros(src.dims()));
-            if !diff_planes(prev, src, changed.words_mut()) {
+            // changed cell: the rebuild's exact window test, on the plane of changed cells —
+            // word passes, where marking tiles per changed word costs as much as the whole
+            // rebuild when nearly every cloud cell changes (the Table 2 automaton between the
+            // two steps a builder spans). Unchanged z planes cost a comparison.
+            let (changed, held) =
+                self.changed.get_or_insert_with(|| (BitGrid::zeros(src.dims()), vec![false; src.dims().nz]));
+            if !diff_planes(prev, src, changed.words_mut(), held) {
                 return Ok(UpdateStats::default());
             }
-            source_faces(changed, td, r + 1, &mut self.faces, None);
+            source_faces(changed, td, r + 1, &mut self.faces, None, Some(held));
             let mut dirty = std::mem::take(&mut self.window);
             dirty.resize(tile_words(td), 0);
             let (wpr, tw) = (src.cld.words_per_row(), td.nx.div_ceil(64));
@@ -199,19 +204,17 @@ impl DensityBuilder {
                 .par_chunks_mut(tw * td.ny)
                 .enumerate()
                 .for_each(|(tz, layer)| exact_window_layer(faces, td, wpr, r + 1, tz, layer));
-            let copied = Arc::strong_count(&self.grid) > 1;
-            let (tiles, computed) = self.compute_tiles(src, Some(&dirty), Window::All);
-            self.window = dirty;
-            return Ok(UpdateStats { tiles, full: false, computed, copied });
-        }
-        let prev = self.prev.as_mut().expect("checked above");
-        let changes = diff_and_copy(prev, src);
-        if changes.is_empty() {
-            return Ok(UpdateStats::default());
-        }
-        let dirty = self.dirty_tiles(&changes);
+            dirty
+        } else {
+            let changes = diff_and_copy(prev, src);
+            if changes.is_empty() {
+                return Ok(UpdateStats::default());
+            }
+            self.dirty_tiles(&changes)
+        };
         let copied = Arc::strong_count(&self.grid) > 1;
         let (tiles, computed) = self.compute_tiles(src, Some(&dirty), Window::All);
+        self.window = dirty;
         Ok(UpdateStats { tiles, full: false, computed, copied })
     }
 
@@ -554,16 +557,24 @@ fn diff_and_copy(prev: &mut Planes, src: &Source) -> Vec<Change> {
 }
 
 /// The cells changed between the stored planes and `src` (cloud or countdown) into `changed`,
-/// copying the new words into the stored planes; false if nothing changed. In parallel over
-/// z planes.
-fn diff_planes(prev: &mut Planes, src: &Source, changed: &mut [u64]) -> bool {
+/// copying the new words into the stored planes; false if nothing changed. In parallel over z
+/// planes; `held[k]` says whether plane k of `changed` may hold changes (unchanged planes cost
+/// a comparison, and a clear only if they held changes last time).
+fn diff_planes(prev: &mut Planes, src: &Source, changed: &mut [u64], held: &mut [bool]) -> bool {
     let plane = src.cld.words_per_row() * src.dims().ny;
-    let diff = |first: bool, old: &mut [u64], new: &[u64], changed: &mut [u64]| {
+    let diff = |first: bool, old: &mut [u64], new: &[u64], changed: &mut [u64], held: &mut [bool]| {
         changed
             .par_chunks_mut(plane)
             .zip(old.par_chunks_mut(plane))
-            .zip(new.par_chunks(plane))
-            .map(|((c, o), n)| {
+            .zip(new.par_chunks(plane).zip(held.par_iter_mut()))
+            .map(|((c, o), (n, held))| {
+                if o == n {
+                    if first && *held {
+                        c.fill(0);
+                        *held = false;
+                    }
+                    return false;
+                }
                 let mut any = 0;
                 for ((c, o), &n) in c.iter_mut().zip(o.iter_mut()).zip(n) {
                     let m = *o ^ n;
@@ -571,14 +582,15 @@ fn diff_planes(prev: &mut Planes, src: &Source, changed: &mut [u64]) -> bool {
                     *o = n;
                     any |= m;
                 }
+                *held = (*held && !first) || any != 0;
                 any != 0
             })
             .reduce(|| false, |a, b| a | b)
     };
-    let mut any = diff(true, prev.cld.words_mut(), src.cld.words(), changed);
+    let mut any = diff(true, prev.cld.words_mut(), src.cld.words(), changed, held);
     if let Some(f) = &src.fade {
         for (old, new) in prev.timer.iter_mut().zip(f.timer) {
-            any |= diff(false, old.words_mut(), new.words(), changed);
+            any |= diff(false, old.words_mut(), new.words(), changed, held);
         }
     }
     any
@@ -643,7 +655,14 @@ const TAIL: usize = 2;
 /// Per tile row (ty, tz) and word w of a row, 9 ORs of cloud words: over the tile's planes of
 /// z class a and rows of y class b, at `faces[((tz·ny_t + ty)·wpr + w)·9 + a·3 + b]`. A
 /// parallel pass over the words that also copies them into `copy` if given.
-fn source_faces(cld: &BitGrid, td: Dims, rho: usize, faces: &mut Vec<u64>, copy: Option<&mut [u64]>) {
+fn source_faces(
+    cld: &BitGrid,
+    td: Dims,
+    rho: usize,
+    faces: &mut Vec<u64>,
+    copy: Option<&mut [u64]>,
+    planes: Option<&[bool]>,
+) {
     let d = cld.dims();
     let wpr = cld.words_per_row();
     let slab = TILE * wpr * d.ny;
@@ -659,6 +678,10 @@ fn source_faces(cld: &BitGrid, td: Dims, rho: usize, faces: &mut Vec<u64>, copy:
         // Per plane: the ORs of each tile row's rows by y class, then into the z classes.
         let mut pl = vec![0u64; td.ny * 3 * wpr];
         for (kk, plane) in src.chunks_exact(wpr * d.ny).enumerate() {
+            // Planes known to be clear need not be read.
+            if planes.is_some_and(|p| !p[tz * TILE + kk]) {
+                continue;
+            }
             pl.fill(0);
             let mut any = false;
             for (j, row) in plane.chunks_exact(wpr).enumerate() {
@@ -894,7 +917,7 @@ mod tests {
             let rho = 1 + (r.next_u64() % 8) as usize;
             let (mut faces, mut bits) = (Vec::new(), vec![!0u64; tile_words(td)]);
             let mut copy = vec![0; g.words().len()];
-            source_faces(&g, td, rho, &mut faces, Some(&mut copy));
+            source_faces(&g, td, rho, &mut faces, Some(&mut copy), None);
             assert_eq!(copy, g.words());
             exact_window(&faces, td, g.words_per_row(), rho, &mut bits);
             let span = |t: usize, m: usize| t * TILE - rho.min(t * TILE)..((t + 1) * TILE + rho).min(m);

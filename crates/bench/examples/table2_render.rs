@@ -141,6 +141,11 @@ fn main() -> nimbus_core::Result<()> {
     Ok(())
 }
 
+/// CPU time of the process so far, in ms.
+fn cpu_ms() -> f64 {
+    nimbus_core::cputime::process_cpu_seconds().unwrap_or(0.0) * 1e3
+}
+
 fn density_only(
     sim: &mut nimbus_bench::sim::SimScene,
     dims: Dims,
@@ -184,16 +189,25 @@ fn density_only(
     {
         let bbox = nimbus_bench::procedural::bench_bbox(dims);
         let mut b = nimbus_density::DensityBuilder::new(kernel.clone(), dims, bbox, 4)?;
-        let (mut tu, mut tr) = (Vec::new(), Vec::new());
-        for _ in 0..5 {
+        let (mut tu, mut tr, mut cu, mut cr) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..7 {
             b.rebuild(&nimbus_density::Source::new(&old))?;
-            let s = Instant::now();
+            let (s, c) = (Instant::now(), cpu_ms());
             let st = b.update(&nimbus_density::Source::new(&new))?;
             tu.push(s.elapsed().as_secs_f64() * 1e3);
-            let s = Instant::now();
+            cu.push(cpu_ms() - c);
+            let (s, c) = (Instant::now(), cpu_ms());
             let sr = b.rebuild(&nimbus_density::Source::new(&new))?;
             tr.push(s.elapsed().as_secs_f64() * 1e3);
+            cr.push(cpu_ms() - c);
             println!("  update {st:?} {:.3} ms, rebuild {sr:?} {:.3} ms", tu[tu.len() - 1], tr[tr.len() - 1]);
+        }
+        // Medians and minima of wall time, medians of CPU time (all threads: the steadier
+        // figure on a shared machine).
+        for (what, t, c) in [("update", &mut tu, &mut cu), ("rebuild", &mut tr, &mut cr)] {
+            t.sort_by(f64::total_cmp);
+            c.sort_by(f64::total_cmp);
+            println!("  {what:7}: median {:.3} ms, min {:.3} ms, cpu median {:.3} ms", t[3], t[0], c[3]);
         }
     }
     // The same state rebuilt in full, with the scene's kernel and with box3, for comparison.
@@ -203,14 +217,19 @@ fn density_only(
         let k = plugins.kernels.create(name, &Params::new())?;
         let mut b = nimbus_density::DensityBuilder::new(k, dims, bbox, 4)?;
         b.rebuild(&src)?;
-        let mut t = Vec::new();
+        let (mut t, mut c) = (Vec::new(), Vec::new());
         for _ in 0..7 {
-            let s = Instant::now();
+            let (s, c0) = (Instant::now(), cpu_ms());
             b.rebuild(&src)?;
             t.push(s.elapsed().as_secs_f64() * 1e3);
+            c.push(cpu_ms() - c0);
         }
         t.sort_by(f64::total_cmp);
-        println!("full rebuild, {name}: median {:.3} ms, min {:.3} ms", t[3], t[0]);
+        c.sort_by(f64::total_cmp);
+        println!(
+            "full rebuild, {name}: median {:.3} ms, min {:.3} ms, cpu median {:.3} ms",
+            t[3], t[0], c[3]
+        );
     }
     Ok(())
 }

@@ -569,7 +569,7 @@ fn separable_kernels_are_bit_exact() {
                 for fade in [false, true] {
                     let src = if fade { Source::with_fade(&cld, &timer, 3) } else { Source::new(&cld) };
                     let want = separable_reference(w, b == Boundary::Periodic, &src);
-                    let brick = [4, 8, 2][case % 3];
+                    let brick = [4, 8, 2, 1][(case / 3) % 4];
                     let pool = &pools[case % 4];
                     let got = pool.install(|| {
                         let mut bl = DensityBuilder::new(k.clone(), d, bbox(d), brick).unwrap();

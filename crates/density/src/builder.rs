@@ -195,6 +195,14 @@ impl DensityBuilder {
             if !diff_planes(prev, src, changed.words_mut(), held) {
                 return Ok(UpdateStats::default());
             }
+            // Changes in a few planes (a few bricks): marking them costs less than the scans.
+            if held.iter().filter(|&&h| h).count() * 8 <= held.len() {
+                let changes = changed_words(changed, held);
+                let dirty = self.dirty_tiles(&changes);
+                let copied = Arc::strong_count(&self.grid) > 1;
+                let (tiles, computed) = self.compute_tiles(src, Some(&dirty), Window::All);
+                return Ok(UpdateStats { tiles, full: false, computed, copied });
+            }
             source_faces(changed, td, r + 1, &mut self.faces, None, Some(held));
             let mut dirty = std::mem::take(&mut self.window);
             dirty.resize(tile_words(td), 0);
@@ -594,6 +602,24 @@ fn diff_planes(prev: &mut Planes, src: &Source, changed: &mut [u64], held: &mut 
         }
     }
     any
+}
+
+/// The non-zero words of the changed-cell plane, in the planes `held` marks, as changes.
+fn changed_words(changed: &BitGrid, held: &[bool]) -> Vec<Change> {
+    let (d, wpr) = (changed.dims(), changed.words_per_row());
+    let mut out = Vec::new();
+    for k in (0..d.nz).filter(|&k| held[k]) {
+        for j in 0..d.ny {
+            for (w, &m) in changed.row(j, k).iter().enumerate().take(wpr) {
+                if m != 0 {
+                    let (x0, x1) =
+                        (w * 64 + m.trailing_zeros() as usize, w * 64 + 63 - m.leading_zeros() as usize);
+                    out.push(Change { j, k, x0, x1 });
+                }
+            }
+        }
+    }
+    out
 }
 
 /// Words of a tile bit set: one bit per tile, `td.nx.div_ceil(64)` words per row of tiles

@@ -179,7 +179,9 @@ fn lighting_per_step_blends_lit_volumes_between_steps() {
     // 6 frames at 12 fps, 6 steps/s: steps 12, 12.5, 13, ..., 14.5 → steps 12..=15 lit once each.
     assert_eq!(rs.relights, 4, "per step");
     assert_eq!(rf.relights, 6, "per frame");
-    let pl = plan::plan(&step.spec, &step.plugins, None, false).unwrap();
+    let mut planned = step.spec.clone();
+    planned.output.dir = ds.clone();
+    let pl = plan::plan(&planned, &step.plugins, None, false).unwrap();
     assert_eq!(pl.relights, rs.relights, "the plan predicts the light passes");
     let mut worst = 0.0f64;
     for f in 0..6 {
@@ -243,9 +245,10 @@ fn resume_skips_complete_frames_and_clears_interrupted_writes() {
 #[test]
 fn bad_input_is_refused_by_the_plan() {
     let c = sequence();
-    let e = plan::plan(&c.spec, &c.plugins, Some(5..12), false).unwrap_err();
-    assert!(e.message.contains("outside the sequence"), "{e}");
     let mut s = c.spec.clone();
+    s.output.dir = tmp("refused");
+    let e = plan::plan(&s, &c.plugins, Some(5..12), false).unwrap_err();
+    assert!(e.message.contains("outside the sequence"), "{e}");
     s.output.dir = PathBuf::from("/proc/nimbus-cannot-write-here");
     assert!(plan::plan(&s, &c.plugins, None, false).is_err());
     let big = "grid(20000, 20000, 2000);";

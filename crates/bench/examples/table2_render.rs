@@ -2,7 +2,8 @@
 //! scene of one kind at N³ as `table2::measure_scene` does (100 warm-up steps, mfs light, lit
 //! volume of the current step, framing camera, raster `default` at 512²) and renders it REPS
 //! times: `cargo run --release -p nimbus-bench --example table2_render -- N REPS [single|common|large] [TILE] [err|-] [REFINE]`.
-//! `LIGHT_ONLY=1` times the light pass instead, `LIT_ONLY=1` the lit-volume rebuild; `DENSITY_ONLY=1` times REPS automaton steps with
+//! `LIGHT_ONLY=1` times the light pass instead, `LIT_ONLY=1` the lit-volume rebuild, `BLEND_ONLY=1`
+//! the blend (alpha 0.5) of the previous and the current step's lit volumes; `DENSITY_ONLY=1` times REPS automaton steps with
 //! their incremental density updates (what each recomputed), then an update against a full
 //! rebuild of the same state and full rebuilds with the scene's kernel and with box3.
 use nimbus_bench::procedural::SceneKind;
@@ -76,19 +77,38 @@ fn main() -> nimbus_core::Result<()> {
     if std::env::var_os("LIT_ONLY").is_some() {
         // Time the lit-volume rebuild alone (into reused buffers, as the pipeline does).
         let mut out = lit.clone();
-        let mut t = Vec::new();
-        for _ in 0..reps.max(1) {
-            let s = Instant::now();
-            out.rebuild(&scene, &lv)?;
-            t.push(s.elapsed().as_secs_f64() * 1e3);
-        }
-        t.sort_by(|a, b| a.total_cmp(b));
+        let (t, cpu) = timed(reps, || out.rebuild(&scene, &lv))?;
         println!(
-            "lit rebuild {n}³ ({} bricks of {}): median {:.2} ms, min {:.2} ms",
+            "lit rebuild {n}³ ({} bricks of {}, sun_scale {}): median {:.2} ms, min {:.2} ms, cpu {cpu:.2} ms/call (pool hash {:016x})",
             out.occupied_bricks(),
             out.nb[0] * out.nb[1] * out.nb[2],
+            out.sun_scale,
             t[t.len() / 2],
-            t[0]
+            t[0],
+            pool_hash(&out)
+        );
+        return Ok(());
+    }
+    if std::env::var_os("BLEND_ONLY").is_some() {
+        // Time the blend of the previous and the current step's lit volumes at alpha 0.5, into a
+        // reused output, as the frames between two steps do.
+        let (gp, op) = sim.step_density(false);
+        let prev_scene = nimbus_illumination::VolumeScene {
+            density: Arc::new(gp.clone()),
+            occupancy: Arc::new(op.clone()),
+            ..scene.clone()
+        };
+        let prev = nimbus_render::LitVolume::build(&prev_scene, &light.compute(&prev_scene)?)?;
+        let mut out = nimbus_render::LitVolume::blend(&prev, &lit, 0.5)?;
+        let (t, cpu) = timed(reps, || nimbus_render::LitVolume::blend_into(&prev, &lit, 0.5, &mut out))?;
+        println!(
+            "lit blend {n}³ ({} + {} -> {} bricks): median {:.2} ms, min {:.2} ms, cpu {cpu:.2} ms/call (pool hash {:016x})",
+            prev.occupied_bricks(),
+            lit.occupied_bricks(),
+            out.occupied_bricks(),
+            t[t.len() / 2],
+            t[0],
+            pool_hash(&out)
         );
         return Ok(());
     }
@@ -139,6 +159,29 @@ fn main() -> nimbus_core::Result<()> {
         );
     }
     Ok(())
+}
+
+/// Wall ms of `reps` calls (sorted) and the CPU ms per call summed over threads.
+fn timed(
+    reps: usize,
+    mut f: impl FnMut() -> nimbus_core::Result<()>,
+) -> nimbus_core::Result<(Vec<f64>, f64)> {
+    let mut t = Vec::new();
+    let c0 = nimbus_core::cputime::process_cpu_seconds().unwrap_or(0.0);
+    for _ in 0..reps.max(1) {
+        let s = Instant::now();
+        f()?;
+        t.push(s.elapsed().as_secs_f64() * 1e3);
+    }
+    let cpu = (nimbus_core::cputime::process_cpu_seconds().unwrap_or(0.0) - c0) * 1e3 / t.len() as f64;
+    t.sort_by(|a, b| a.total_cmp(b));
+    Ok((t, cpu))
+}
+
+/// A hash of a lit volume's samples (every one, in order), to compare builds bit for bit.
+fn pool_hash(v: &nimbus_render::LitVolume) -> u64 {
+    let fold = |h: u64, x: f32| (h ^ x.to_bits() as u64).wrapping_mul(0x100000001b3);
+    v.pool().iter().flat_map(|s| s.to_array()).fold(0xcbf29ce484222325, fold)
 }
 
 fn density_only(

@@ -17,6 +17,9 @@ use nimbus_core::{geom::check_memory, Bbox, Dims, Error, Result};
 use nimbus_illumination::{LightVolume, VolumeScene};
 use rayon::prelude::*;
 
+mod fill;
+use fill::Fill;
+
 /// Brick edge in voxels of the compact pool.
 pub const BRICK: usize = 4;
 /// Samples per brick axis (brick plus the apron voxel on its + side).
@@ -99,6 +102,11 @@ impl LitVolume {
     /// samples are empty) rules out the rest, the candidates are checked exactly, and the blocks
     /// are filled in parallel with clamped index tables instead of per-voxel branches.
     pub fn rebuild(&mut self, scene: &VolumeScene, light: &LightVolume) -> Result<()> {
+        self.rebuild_by(scene, light, Filler::Runs { nt: fill::NT })
+    }
+
+    /// [`LitVolume::rebuild`] with the block filler `how`.
+    fn rebuild_by(&mut self, scene: &VolumeScene, light: &LightVolume, how: Filler) -> Result<()> {
         let g = &scene.density;
         let d = g.dims;
         let fix =
@@ -172,11 +180,12 @@ impl LitVolume {
             nb,
             d,
         };
+        let (bricks, pool, l) = (&self.bricks[..], &mut self.pool[..], self.lanes);
         let sun_max = match (light.ms.is_empty(), light.sky.is_empty()) {
-            (false, false) => k.run::<true, true>(&self.bricks, &mut self.pool, self.lanes),
-            (false, true) => k.run::<true, false>(&self.bricks, &mut self.pool, self.lanes),
-            (true, false) => k.run::<false, true>(&self.bricks, &mut self.pool, self.lanes),
-            (true, true) => k.run::<false, false>(&self.bricks, &mut self.pool, self.lanes),
+            (false, false) => how.fill::<true, true>(&k, bricks, pool, l),
+            (false, true) => how.fill::<true, false>(&k, bricks, pool, l),
+            (true, false) => how.fill::<false, true>(&k, bricks, pool, l),
+            (true, true) => how.fill::<false, false>(&k, bricks, pool, l),
         };
         // The blocks hold −ln max(sun, 1e-30); sun_max is the largest finite sun value they read
         // (at least 1), and τ = ln sun_max − ln max(sun, 1e-30) ≥ 0 for exp_neg (finite: at
@@ -360,6 +369,12 @@ impl LitVolume {
         self.nbin = nbin;
         self.occupied =
             self.bins.iter().copied().reduce(|u, b| Bbox { min: u.min.min(b.min), max: u.max.max(b.max) });
+    }
+
+    /// The brick pool: per occupied brick (ascending index) its 5³ samples of
+    /// [`LitVolume::has_sky_dir`]` + 1` `Vec4`s (read-only, for checksums and comparisons).
+    pub fn pool(&self) -> &[Vec4] {
+        &self.pool
     }
 
     /// Number of occupied bricks.
@@ -606,77 +621,29 @@ fn ln_pos(x: f32) -> f32 {
     e * std::f32::consts::LN_2 + 2.0 * s * p
 }
 
-/// The block filler of [`LitVolume::rebuild`], specialised on which optional channels exist.
-struct Fill<'a> {
-    sun: &'a [f32],
-    ms: &'a [f32],
-    sky: &'a [f32],
-    dir: [&'a [f32]; 3],
-    rho: &'a [f32],
-    st: f32,
-    a: f32,
-    nb: [usize; 3],
-    d: Dims,
+/// Which block filler a rebuild runs.
+#[derive(Debug, Clone, Copy)]
+enum Filler {
+    /// [`Fill::run`]: runs of bricks row by row; `nt` streams the pool.
+    Runs { nt: bool },
+    /// The brick-at-a-time filler the runs replaced (the tests' reference).
+    #[cfg(test)]
+    Brickwise,
 }
 
-impl Fill<'_> {
-    /// Fill the blocks with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t); returns the largest finite
-    /// sun value read (at least 1).
-    fn run<const MS: bool, const SKY: bool>(&self, bricks: &[u32], pool: &mut [Vec4], lanes: usize) -> f32 {
-        let l = lanes;
-        let d = self.d;
-        let plane = d.nx * d.ny;
-        let xs_of = |b: usize| -> [usize; APRON] {
-            let x0 = (b % self.nb[0]) * BRICK;
-            std::array::from_fn(|l| (x0 + l).min(d.nx - 1))
-        };
-        pool.par_chunks_mut(BRICK_SAMPLES * l)
-            .zip(bricks.par_iter())
-            .map(|(block, &b)| {
-                let b = b as usize;
-                let ix = Apron::new(b, self.nb, d);
-                let xs = xs_of(b);
-                let mut s = 0;
-                let mut sun_max = 1.0f32;
-                for &k in &ix.zs {
-                    for &j in &ix.ys {
-                        let row = k * plane + j * d.nx;
-                        for &i in &xs {
-                            let idx = row + i;
-                            // Non-finite sun reads as 0 (a NaN would poison every pixel through
-                            // the interpolation).
-                            let sun = self.sun[idx];
-                            let finite = sun < f32::INFINITY;
-                            sun_max = if finite && sun > sun_max { sun } else { sun_max };
-                            let sun = if finite && sun >= 1e-30 { sun } else { 1e-30 };
-                            block[s * l] = Vec4::new(
-                                -ln_pos(sun),
-                                if MS { self.a * self.ms[idx] } else { 0.0 },
-                                if SKY { self.a * self.sky[idx] } else { 0.0 },
-                                self.st * self.rho[idx],
-                            );
-                            s += 1;
-                        }
-                    }
-                }
-                if l == 2 {
-                    let [dx, dy, dz] = self.dir;
-                    let mut s = 0;
-                    for &k in &ix.zs {
-                        for &j in &ix.ys {
-                            let row = k * plane + j * d.nx;
-                            for &i in &xs {
-                                let idx = row + i;
-                                block[2 * s + 1] =
-                                    Vec4::new(self.a * dx[idx], self.a * dy[idx], self.a * dz[idx], 0.0);
-                                s += 1;
-                            }
-                        }
-                    }
-                }
-                sun_max
-            })
-            .reduce(|| 1.0, f32::max)
+impl Filler {
+    fn fill<const MS: bool, const SKY: bool>(
+        self,
+        k: &Fill,
+        bricks: &[u32],
+        pool: &mut [Vec4],
+        l: usize,
+    ) -> f32 {
+        match self {
+            Filler::Runs { nt } => k.run::<MS, SKY>(bricks, pool, l, nt),
+            #[cfg(test)]
+            Filler::Brickwise => tests::brickwise::<MS, SKY>(k, bricks, pool, l),
+        }
     }
 }
 
@@ -855,6 +822,71 @@ pub(crate) mod tests {
     use nimbus_illumination::{Medium, Sky, Sun};
     use std::sync::atomic::AtomicBool;
     use std::sync::Arc;
+
+    /// The session-4 block filler, one brick at a time (the reference of [`Fill::run`]): fill
+    /// the blocks with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t); returns the largest finite sun
+    /// value read (at least 1).
+    pub(super) fn brickwise<const MS: bool, const SKY: bool>(
+        f: &Fill,
+        bricks: &[u32],
+        pool: &mut [Vec4],
+        lanes: usize,
+    ) -> f32 {
+        let l = lanes;
+        let d = f.d;
+        let plane = d.nx * d.ny;
+        let xs_of = |b: usize| -> [usize; APRON] {
+            let x0 = (b % f.nb[0]) * BRICK;
+            std::array::from_fn(|l| (x0 + l).min(d.nx - 1))
+        };
+        pool.par_chunks_mut(BRICK_SAMPLES * l)
+            .zip(bricks.par_iter())
+            .map(|(block, &b)| {
+                let b = b as usize;
+                let ix = Apron::new(b, f.nb, d);
+                let xs = xs_of(b);
+                let mut s = 0;
+                let mut sun_max = 1.0f32;
+                for &k in &ix.zs {
+                    for &j in &ix.ys {
+                        let row = k * plane + j * d.nx;
+                        for &i in &xs {
+                            let idx = row + i;
+                            // Non-finite sun reads as 0 (a NaN would poison every pixel through
+                            // the interpolation).
+                            let sun = f.sun[idx];
+                            let finite = sun < f32::INFINITY;
+                            sun_max = if finite && sun > sun_max { sun } else { sun_max };
+                            let sun = if finite && sun >= 1e-30 { sun } else { 1e-30 };
+                            block[s * l] = Vec4::new(
+                                -ln_pos(sun),
+                                if MS { f.a * f.ms[idx] } else { 0.0 },
+                                if SKY { f.a * f.sky[idx] } else { 0.0 },
+                                f.st * f.rho[idx],
+                            );
+                            s += 1;
+                        }
+                    }
+                }
+                if l == 2 {
+                    let [dx, dy, dz] = f.dir;
+                    let mut s = 0;
+                    for &k in &ix.zs {
+                        for &j in &ix.ys {
+                            let row = k * plane + j * d.nx;
+                            for &i in &xs {
+                                let idx = row + i;
+                                block[2 * s + 1] =
+                                    Vec4::new(f.a * dx[idx], f.a * dy[idx], f.a * dz[idx], 0.0);
+                                s += 1;
+                            }
+                        }
+                    }
+                }
+                sun_max
+            })
+            .reduce(|| 1.0, f32::max)
+    }
 
     /// Test switch: no empty-space skipping (every lattice sample is visited).
     pub(crate) static NO_SKIP: AtomicBool = AtomicBool::new(false);
@@ -1058,6 +1090,67 @@ pub(crate) mod tests {
             assert!((got as f64 - want).abs() <= 2e-7 * want.abs().max(1.0), "ln {x}: {got} vs {want}");
         }
         assert_eq!(ln_pos(1.0), 0.0);
+    }
+
+    /// Pool contents as bits (NaN-safe, −0 ≠ +0).
+    fn pool_bits(v: &LitVolume) -> Vec<[u32; 4]> {
+        v.pool.iter().map(|s| s.to_array().map(f32::to_bits)).collect()
+    }
+
+    /// The run filler (streamed and plain stores) gives the brick-at-a-time filler's pool bit for
+    /// bit: grid sizes not divisible by 4, sparse and dense occupancy (runs longer than one
+    /// batch), with and without ms/sky/sky_dir, sun above 1 and non-finite or tiny sun.
+    #[test]
+    fn run_filler_matches_the_brickwise_filler_bit_for_bit() {
+        let mut r = SplitMix64::stream(91, 0, 0, 0);
+        for seed in 0..24u64 {
+            let mut below = |n: usize| (r.next_u64() % n as u64) as usize;
+            let dims = [1 + below(90), 1 + below(23), 1 + below(21)];
+            let gain = [1.0, 0.5, 3.0, 1e6][seed as usize % 4];
+            let (mut scene, mut light) = random_volume(seed + 900, dims, gain, seed % 3 != 1);
+            if seed % 2 == 0 {
+                // Dense: most cells occupied, so runs span whole brick rows.
+                let mut g = (*scene.density).clone();
+                let mut q = SplitMix64::stream(seed, 0x21, 0, 0);
+                for v in g.data.iter_mut() {
+                    if q.next_f32() < 0.7 {
+                        *v = q.next_f32();
+                    }
+                }
+                scene.occupancy = Arc::new(Occupancy::build(&g, 4));
+                scene.density = Arc::new(g);
+            }
+            if seed % 5 == 1 {
+                light.ms.clear();
+            }
+            if seed % 7 == 2 {
+                light.sky.clear();
+            }
+            let n = light.sun.len();
+            for (t, bad) in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -1.0, 1e-38, 1e-45, f32::MAX]
+                .into_iter()
+                .enumerate()
+            {
+                if (seed as usize + t) % 3 == 0 {
+                    light.sun[(seed as usize * 131 + t * 977) % n] = bad;
+                }
+            }
+            let reference = {
+                let mut v = LitVolume::build(&scene, &light).unwrap();
+                v.rebuild_by(&scene, &light, Filler::Brickwise).unwrap();
+                v
+            };
+            for nt in [false, true] {
+                let mut v = LitVolume::build(&scene, &light).unwrap();
+                v.rebuild_by(&scene, &light, Filler::Runs { nt }).unwrap();
+                assert_eq!(pool_bits(&v), pool_bits(&reference), "seed {seed} dims {dims:?} nt {nt}");
+                assert_eq!(v.sun_scale.to_bits(), reference.sun_scale.to_bits(), "seed {seed}");
+                assert_eq!(
+                    (&v.bricks, &v.table, v.lanes),
+                    (&reference.bricks, &reference.table, reference.lanes)
+                );
+            }
+        }
     }
 
     #[test]

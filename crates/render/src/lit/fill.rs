@@ -1,0 +1,361 @@
+//! The block filler of [`LitVolume::rebuild`](super::LitVolume::rebuild) and the pool stores of
+//! the rebuild and the blend.
+//!
+//! Why runs: a brick's 5³ samples read 25 short rows (5 voxels, 20 bytes) of each dense light
+//! channel and the density — filled one brick at a time that is about 150 scattered cache misses
+//! per brick with little to overlap them, and the rebuild ran ≈ 3× above its bandwidth floor.
+//! Bricks consecutive along x read the same rows, so a run of them is filled row by row: each
+//! dense row segment is read once as one contiguous span (hinted two rows ahead, so a row's
+//! lines are in flight while the previous one is converted), converted once per voxel (not once
+//! per sample: neighbouring bricks share their apron voxel) into a row of packed samples, and
+//! copied five samples per brick into a small scratch block that stays in cache. The finished
+//! run is streamed to its (contiguous) pool span with non-temporal stores: the pool is written
+//! once and not read until the eye pass, so plain stores would first read every line they
+//! write (write-allocate).
+
+use super::{ln_pos, APRON, BRICK, BRICK_SAMPLES};
+use glam::Vec4;
+use nimbus_core::Dims;
+use rayon::prelude::*;
+
+/// Most bricks filled as one run: the scratch is `RUN · 125 · lanes` samples (64 KB with the
+/// directional sky at 16), in L2 beside the rows being read.
+const RUN: usize = 16;
+/// Dense voxels along one row of a run (four per brick plus the last apron voxel).
+const ROW: usize = BRICK * RUN + 1;
+/// Rows of a run's read ahead by the software prefetch.
+const AHEAD: usize = 2;
+
+/// The dense inputs of a rebuild and the medium's scales; optional channels may be empty
+/// (the const parameters of [`Fill::run`] say which are read).
+pub(super) struct Fill<'a> {
+    pub sun: &'a [f32],
+    pub ms: &'a [f32],
+    pub sky: &'a [f32],
+    pub dir: [&'a [f32]; 3],
+    pub rho: &'a [f32],
+    pub st: f32,
+    pub a: f32,
+    pub nb: [usize; 3],
+    pub d: Dims,
+}
+
+impl Fill<'_> {
+    /// Fill the blocks of `bricks` (ascending) with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t) and,
+    /// with 2 `lanes`, (a·sky_dir, 0) after each; non-finite sun reads as 0 (a NaN would poison
+    /// every pixel through the interpolation). Returns the largest finite sun value read (at
+    /// least 1). `nt`: stream the pool with non-temporal stores (x86-64; ignored elsewhere).
+    pub fn run<const MS: bool, const SKY: bool>(
+        &self,
+        bricks: &[u32],
+        pool: &mut [Vec4],
+        lanes: usize,
+        nt: bool,
+    ) -> f32 {
+        if lanes == 2 {
+            self.run_with::<MS, SKY, true>(bricks, pool, nt)
+        } else {
+            self.run_with::<MS, SKY, false>(bricks, pool, nt)
+        }
+    }
+
+    fn run_with<const MS: bool, const SKY: bool, const DIR: bool>(
+        &self,
+        bricks: &[u32],
+        pool: &mut [Vec4],
+        nt: bool,
+    ) -> f32 {
+        let per = BRICK_SAMPLES * if DIR { 2 } else { 1 };
+        // Runs of bricks consecutive along x (one brick row), at most RUN long, each with its
+        // pool span and the first brick of the next run (for the prefetch across runs).
+        let mut spans = Vec::with_capacity(bricks.len() / 2 + 1);
+        let mut rest = pool;
+        let mut s = 0;
+        while s < bricks.len() {
+            let b0 = bricks[s] as usize;
+            let mut n = 1;
+            while s + n < bricks.len()
+                && n < RUN
+                && bricks[s + n] as usize == b0 + n
+                && (b0 + n) % self.nb[0] != 0
+            {
+                n += 1;
+            }
+            let (head, tail) = std::mem::take(&mut rest).split_at_mut(n * per);
+            spans.push((head, b0, n, bricks.get(s + n).map(|&b| b as usize)));
+            rest = tail;
+            s += n;
+        }
+        spans
+            .into_par_iter()
+            .map_init(
+                || vec![Vec4::ZERO; RUN * per],
+                |scratch, (out, b0, n, next)| {
+                    let scratch = &mut scratch[..n * per];
+                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch);
+                    store(out, scratch, nt);
+                    fence(nt);
+                    m
+                },
+            )
+            .reduce(|| 1.0, f32::max)
+    }
+
+    /// Dense index of the start of row `r` (z-major over the 5 × 5 apron rows, clamped) of the
+    /// run of `n` bricks from brick `b0`, and the row's length in voxels.
+    #[inline]
+    fn row(&self, b0: usize, n: usize, r: usize) -> (usize, usize) {
+        let d = self.d;
+        let (bi, bj, bk) = (b0 % self.nb[0], (b0 / self.nb[0]) % self.nb[1], b0 / (self.nb[0] * self.nb[1]));
+        let j = (bj * BRICK + r % APRON).min(d.ny - 1);
+        let k = (bk * BRICK + r / APRON).min(d.nz - 1);
+        let x0 = bi * BRICK;
+        ((k * d.ny + j) * d.nx + x0, (x0 + BRICK * n + 1).min(d.nx) - x0)
+    }
+
+    /// Hint the cache lines of one row of every channel read.
+    #[inline]
+    fn prefetch<const MS: bool, const SKY: bool, const DIR: bool>(&self, (at, len): (usize, usize)) {
+        let [dx, dy, dz] = self.dir;
+        let chans = [
+            (self.sun, true),
+            (self.rho, true),
+            (self.ms, MS),
+            (self.sky, SKY),
+            (dx, DIR),
+            (dy, DIR),
+            (dz, DIR),
+        ];
+        for (c, _) in chans.into_iter().filter(|c| c.1) {
+            let p = c.as_ptr().wrapping_add(at);
+            let mut off = 0;
+            while off < len {
+                prefetch(p.wrapping_add(off));
+                off += 16;
+            }
+            prefetch(p.wrapping_add(len - 1));
+        }
+    }
+
+    /// Fill the `n` blocks of the run from brick `b0` into `out` (block after block, samples
+    /// x fastest); returns the largest finite sun value read (at least 1).
+    fn fill_run<const MS: bool, const SKY: bool, const DIR: bool>(
+        &self,
+        b0: usize,
+        n: usize,
+        next: Option<usize>,
+        out: &mut [Vec4],
+    ) -> f32 {
+        let l = if DIR { 2 } else { 1 };
+        let per = BRICK_SAMPLES * l;
+        let w = BRICK * n + 1;
+        let mut tau = [0.0f32; ROW];
+        let mut row = [Vec4::ZERO; 2 * ROW];
+        let mut sun_max = 1.0f32;
+        let rows = APRON * APRON;
+        for r in 0..rows {
+            // The row AHEAD rows on, in this run or the next one.
+            if r + AHEAD < rows {
+                self.prefetch::<MS, SKY, DIR>(self.row(b0, n, r + AHEAD));
+            } else if let Some(nb0) = next {
+                // The next run's length is unknown here; its first brick's row is what it
+                // reads first.
+                self.prefetch::<MS, SKY, DIR>(self.row(nb0, 1, r + AHEAD - rows));
+            }
+            let (at, len) = self.row(b0, n, r);
+            sun_max = tau_row(&self.sun[at..at + len], &mut tau[..len], sun_max);
+            let rho = &self.rho[at..at + len];
+            let ms = if MS { &self.ms[at..at + len] } else { rho };
+            let sky = if SKY { &self.sky[at..at + len] } else { rho };
+            for i in 0..len {
+                row[i * l] = Vec4::new(
+                    tau[i],
+                    if MS { self.a * ms[i] } else { 0.0 },
+                    if SKY { self.a * sky[i] } else { 0.0 },
+                    self.st * rho[i],
+                );
+            }
+            if DIR {
+                let [dx, dy, dz] = self.dir;
+                let (dx, dy, dz) = (&dx[at..at + len], &dy[at..at + len], &dz[at..at + len]);
+                for i in 0..len {
+                    row[2 * i + 1] = Vec4::new(self.a * dx[i], self.a * dy[i], self.a * dz[i], 0.0);
+                }
+            }
+            // Past the grid's + edge the samples repeat the last voxel (clamping).
+            for i in len..w {
+                row.copy_within((len - 1) * l..len * l, i * l);
+            }
+            for t in 0..n {
+                let src = &row[BRICK * t * l..(BRICK * t + APRON) * l];
+                out[t * per + r * APRON * l..][..APRON * l].copy_from_slice(src);
+            }
+        }
+        sun_max
+    }
+}
+
+/// τ = −ln max(sun, 1e-30) of a row (non-finite sun as 0) and the running largest finite sun
+/// value `m`: four lanes at a time with SSE2 on x86-64 (the same IEEE operations per lane as
+/// [`ln_pos`], so the same bits; the maximum of a set is exact in any order).
+#[inline]
+fn tau_row(sun: &[f32], tau: &mut [f32], m: f32) -> f32 {
+    #[inline(always)]
+    fn one(s: f32, m: &mut f32) -> f32 {
+        let finite = s < f32::INFINITY;
+        *m = if finite && s > *m { s } else { *m };
+        -ln_pos(if finite && s >= 1e-30 { s } else { 1e-30 })
+    }
+    let mut m = m;
+    let mut sc = sun.chunks_exact(4);
+    let mut tc = tau.chunks_exact_mut(4);
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE2 is baseline on x86-64; unaligned loads and stores of 4-float chunks.
+        unsafe {
+            let mut acc = _mm_set1_ps(m);
+            for (s, t) in (&mut sc).zip(&mut tc) {
+                let x = _mm_loadu_ps(s.as_ptr());
+                let finite = _mm_cmplt_ps(x, _mm_set1_ps(f32::INFINITY));
+                let up = _mm_and_ps(finite, _mm_cmpgt_ps(x, acc));
+                acc = _mm_or_ps(_mm_and_ps(up, x), _mm_andnot_ps(up, acc));
+                let tiny = _mm_set1_ps(1e-30);
+                let keep = _mm_and_ps(finite, _mm_cmpge_ps(x, tiny));
+                let x = _mm_or_ps(_mm_and_ps(keep, x), _mm_andnot_ps(keep, tiny));
+                let ln = ln_pos4(x);
+                _mm_storeu_ps(t.as_mut_ptr(), _mm_xor_ps(ln, _mm_set1_ps(-0.0)));
+            }
+            let mut lanes = [0.0f32; 4];
+            _mm_storeu_ps(lanes.as_mut_ptr(), acc);
+            m = lanes.into_iter().fold(m, f32::max);
+        }
+    }
+    for (s, t) in (&mut sc).zip(&mut tc) {
+        for c in 0..4 {
+            t[c] = one(s[c], &mut m);
+        }
+    }
+    for (&s, t) in sc.remainder().iter().zip(tc.into_remainder()) {
+        *t = one(s, &mut m);
+    }
+    m
+}
+
+/// [`ln_pos`] of four lanes in SSE2 (the same operations in the same order).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn ln_pos4(x: std::arch::x86_64::__m128) -> std::arch::x86_64::__m128 {
+    use std::arch::x86_64::*;
+    // SAFETY: SSE2 is baseline on x86-64; plain register operations.
+    unsafe {
+        let bits = _mm_castps_si128(x);
+        let q = _mm_srai_epi32::<23>(_mm_sub_epi32(bits, _mm_set1_epi32(0x3f35_04f3)));
+        let e = _mm_cvtepi32_ps(q);
+        let m = _mm_castsi128_ps(_mm_sub_epi32(bits, _mm_slli_epi32::<23>(q)));
+        let one = _mm_set1_ps(1.0);
+        let s = _mm_div_ps(_mm_sub_ps(m, one), _mm_add_ps(m, one));
+        let s2 = _mm_mul_ps(s, s);
+        let c = |v: f32| _mm_set1_ps(v);
+        let p = _mm_add_ps(c(1.0 / 7.0), _mm_mul_ps(s2, c(1.0 / 9.0)));
+        let p = _mm_add_ps(c(0.2), _mm_mul_ps(s2, p));
+        let p = _mm_add_ps(c(1.0 / 3.0), _mm_mul_ps(s2, p));
+        let p = _mm_add_ps(one, _mm_mul_ps(s2, p));
+        _mm_add_ps(_mm_mul_ps(e, c(std::f32::consts::LN_2)), _mm_mul_ps(_mm_mul_ps(c(2.0), s), p))
+    }
+}
+
+/// Hint one cache line (a no-op off x86-64; a prefetch never faults, whatever the address).
+#[inline(always)]
+fn prefetch(p: *const f32) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: prefetching reads nothing architecturally.
+    unsafe {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        _mm_prefetch::<_MM_HINT_T0>(p.cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
+/// Whether pool stores stream past the cache by default (x86-64: SSE2 `movntps`).
+pub(super) const NT: bool = cfg!(target_arch = "x86_64");
+
+/// `out.copy_from_slice(src)`, with `nt` (on x86-64) as non-temporal stores; [`fence`] after a
+/// task's last one.
+#[inline]
+pub(super) fn store(out: &mut [Vec4], src: &[Vec4], nt: bool) {
+    assert_eq!(out.len(), src.len());
+    #[cfg(target_arch = "x86_64")]
+    if nt {
+        use std::arch::x86_64::_mm_stream_ps;
+        const _: () = assert!(std::mem::align_of::<Vec4>() == 16);
+        for (o, &s) in out.iter_mut().zip(src) {
+            // SAFETY: SSE2 is baseline on x86-64; `o` is a valid, 16-byte aligned Vec4.
+            unsafe { _mm_stream_ps((o as *mut Vec4).cast(), s.into()) };
+        }
+        return;
+    }
+    out.copy_from_slice(src);
+}
+
+/// Order this thread's non-temporal stores before whatever follows (the join that hands the
+/// pool to its readers); nothing without `nt`.
+#[inline]
+pub(super) fn fence(nt: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if nt {
+        // SAFETY: SSE is baseline on x86-64.
+        unsafe { std::arch::x86_64::_mm_sfence() };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = nt;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nimbus_core::rng::SplitMix64;
+
+    /// The vectorised row conversion is the scalar one per voxel, bit for bit, and its maximum
+    /// the scalar running maximum, on random rows of every length up to a run's with special
+    /// values mixed in.
+    #[test]
+    fn tau_row_is_the_scalar_conversion_bit_for_bit() {
+        let special = [
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.0,
+            -0.0,
+            -2.0,
+            1e-30,
+            9.9e-31,
+            1e-45,
+            1.0,
+            f32::MAX,
+        ];
+        let mut r = SplitMix64::stream(5, 0, 0, 0);
+        for n in 0..4000 {
+            let len = n % (ROW + 1);
+            let sun: Vec<f32> = (0..len)
+                .map(|_| match r.next_u64() % 6 {
+                    0 => special[(r.next_u64() % special.len() as u64) as usize],
+                    1 => 10f32.powf(70.0 * r.next_f32() - 40.0),
+                    _ => 3.0 * r.next_f32(),
+                })
+                .collect();
+            let mut tau = vec![0.0; len];
+            let m0 = if n % 3 == 0 { 1.0 } else { 1.0 + r.next_f32() };
+            let m = tau_row(&sun, &mut tau, m0);
+            let mut want_m = m0;
+            for (&s, &t) in sun.iter().zip(&tau) {
+                let finite = s < f32::INFINITY;
+                want_m = if finite && s > want_m { s } else { want_m };
+                let want = -ln_pos(if finite && s >= 1e-30 { s } else { 1e-30 });
+                assert_eq!(t.to_bits(), want.to_bits(), "sun {s}");
+            }
+            assert_eq!(m.to_bits(), want_m.to_bits(), "row {n}");
+        }
+    }
+}

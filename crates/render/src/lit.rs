@@ -26,6 +26,8 @@ pub const BRICK: usize = 4;
 const APRON: usize = BRICK + 1;
 const BRICK_SAMPLES: usize = APRON * APRON * APRON;
 const EMPTY: u32 = u32::MAX;
+/// Blocks per parallel task of the blend (one store fence each).
+const BLEND_TASK: usize = 16;
 /// Offsets of the eight trilinear corners inside a brick block.
 const DX: usize = 1;
 const DY: usize = APRON;
@@ -224,6 +226,11 @@ impl LitVolume {
     /// The frames between two automaton steps read light computed once per step this way; the
     /// cost is proportional to the occupied bricks, in parallel over them.
     pub fn blend_into(a: &LitVolume, b: &LitVolume, alpha: f32, out: &mut LitVolume) -> Result<()> {
+        LitVolume::blend_into_by(a, b, alpha, out, fill::NT)
+    }
+
+    /// [`LitVolume::blend_into`], streaming the output with non-temporal stores when `nt`.
+    fn blend_into_by(a: &LitVolume, b: &LitVolume, alpha: f32, out: &mut LitVolume, nt: bool) -> Result<()> {
         if a.dims != b.dims || a.bbox != b.bbox {
             return Err(Error::new(format!(
                 "cannot blend lit volumes of different grids ({} over {:?}..{:?} and {} over {:?}..{:?})",
@@ -291,26 +298,40 @@ impl LitVolume {
         let (da, db) =
             (Vec4::new(shift(a.sun_scale), 0.0, 0.0, 0.0), Vec4::new(shift(b.sun_scale), 0.0, 0.0, 0.0));
         let src = &out.src;
-        out.pool.par_chunks_mut(BRICK_SAMPLES * l).zip(src.par_iter()).for_each(|(o, &[sa, sb])| {
-            match (sa != EMPTY, sb != EMPTY) {
-                (true, true) => {
-                    let ((x, lx), (y, ly)) = (blk(a, sa), blk(b, sb));
-                    if l == 1 {
-                        for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
-                            *o = (x + da) * wa + (y + db) * wb;
-                        }
-                    } else {
-                        for (s, o) in o.chunks_exact_mut(2).enumerate() {
-                            let (xv, xd) = lanes_at(x, lx, s);
-                            let (yv, yd) = lanes_at(y, ly, s);
-                            o[0] = (xv + da) * wa + (yv + db) * wb;
-                            o[1] = xd * wa + yd * wb;
-                        }
+        let per = BRICK_SAMPLES * l;
+        let block = |o: &mut [Vec4], [sa, sb]: [u32; 2]| match (sa != EMPTY, sb != EMPTY) {
+            (true, true) => {
+                let ((x, lx), (y, ly)) = (blk(a, sa), blk(b, sb));
+                if l == 1 {
+                    for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
+                        *o = (x + da) * wa + (y + db) * wb;
+                    }
+                } else {
+                    for (s, o) in o.chunks_exact_mut(2).enumerate() {
+                        let (xv, xd) = lanes_at(x, lx, s);
+                        let (yv, yd) = lanes_at(y, ly, s);
+                        o[0] = (xv + da) * wa + (yv + db) * wb;
+                        o[1] = xd * wa + yd * wb;
                     }
                 }
-                (true, false) => one_side(o, l, blk(a, sa), da, wa),
-                _ => one_side(o, l, blk(b, sb), db, wb),
             }
+            (true, false) => one_side(o, l, blk(a, sa), da, wa),
+            _ => one_side(o, l, blk(b, sb), db, wb),
+        };
+        // Tasks of BLEND_TASK blocks; with `nt` each block is computed in an L1 buffer and
+        // streamed out (the output is written once and read by the eye pass: plain stores would
+        // first read every line).
+        out.pool.par_chunks_mut(BLEND_TASK * per).zip(src.par_chunks(BLEND_TASK)).for_each(|(o, src)| {
+            let mut buf = [Vec4::ZERO; 2 * BRICK_SAMPLES];
+            for (o, &s) in o.chunks_exact_mut(per).zip(src) {
+                if nt {
+                    block(&mut buf[..per], s);
+                    fill::store(o, &buf[..per], true);
+                } else {
+                    block(o, s);
+                }
+            }
+            fill::fence(nt);
         });
         out.update_bins();
         Ok(())
@@ -1313,6 +1334,28 @@ pub(crate) mod tests {
             check_structure(&out);
             check_blend(&vols[i], &vols[j], alpha, &out, &points(&out, step as u64, 1500));
             assert_eq!(ptrs(&out), before, "step {step}: blend_into reallocated");
+        }
+    }
+
+    /// The streamed blend writes the plain-store blend's pool bit for bit (both sides, one side
+    /// only, mixed lanes, sun scales above 1, α at 0, 1 and between).
+    #[test]
+    fn streamed_blend_matches_the_plain_blend_bit_for_bit() {
+        let mut r = SplitMix64::stream(17, 0, 0, 0);
+        for seed in 0..10u64 {
+            let dims = [7 + seed as usize * 9 % 40, 5 + seed as usize * 5 % 17, 3 + seed as usize * 3 % 14];
+            let a = lit(seed + 500, dims, [1.0, 2.0][seed as usize % 2], seed % 3 != 0);
+            let b = lit(seed + 600, dims, [1.0, 4.0, 1.0][seed as usize % 3], seed % 4 != 1);
+            for alpha in [0.0, 1.0, r.next_f32()] {
+                let mut plain = a.clone();
+                LitVolume::blend_into_by(&a, &b, alpha, &mut plain, false).unwrap();
+                let mut streamed = b.clone();
+                LitVolume::blend_into_by(&a, &b, alpha, &mut streamed, true).unwrap();
+                assert_eq!(pool_bits(&streamed), pool_bits(&plain), "seed {seed} alpha {alpha}");
+                assert_eq!((&streamed.bricks, &streamed.table), (&plain.bricks, &plain.table));
+                assert_eq!(streamed.sun_scale.to_bits(), plain.sun_scale.to_bits());
+                check_blend(&a, &b, alpha, &streamed, &points(&streamed, seed, 500));
+            }
         }
     }
 

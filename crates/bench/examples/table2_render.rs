@@ -3,7 +3,8 @@
 //! volume of the current step, framing camera, raster `default` at 512²) and renders it REPS
 //! times: `cargo run --release -p nimbus-bench --example table2_render -- N REPS [single|common|large] [TILE] [err|-] [REFINE]`.
 //! `LIGHT_ONLY=1` times the light pass instead, `LIT_ONLY=1` the lit-volume rebuild, `BLEND_ONLY=1`
-//! the blend (alpha 0.5) of the previous and the current step's lit volumes; `DENSITY_ONLY=1` times REPS automaton steps with
+//! the blend (alpha 0.5) of the previous and the current step's lit volumes, `REBUILD_RENDER=1`
+//! a rebuild and then a render from its fresh pool; `DENSITY_ONLY=1` times REPS automaton steps with
 //! their incremental density updates (what each recomputed), then an update against a full
 //! rebuild of the same state and full rebuilds with the scene's kernel and with box3.
 use nimbus_bench::procedural::SceneKind;
@@ -109,6 +110,32 @@ fn main() -> nimbus_core::Result<()> {
             t[t.len() / 2],
             t[0],
             pool_hash(&out)
+        );
+        return Ok(());
+    }
+    if std::env::var_os("REBUILD_RENDER").is_some() {
+        // Rebuild, then render from the fresh pool (as the pipeline does once per step): the
+        // render's time shows whether the rebuild's stores left the pool in cache or not.
+        let mut fresh = lit.clone();
+        let (mut tb, mut tr) = (Vec::new(), Vec::new());
+        for _ in 0..reps.max(1) {
+            let s = Instant::now();
+            fresh.rebuild(&scene, &lv)?;
+            tb.push(s.elapsed().as_secs_f64() * 1e3);
+            let mut input = nimbus_render::RenderInput::new(&scene, Some(&lv), &camera);
+            input.lit = Some(&fresh);
+            let s = Instant::now();
+            renderer.render(&input)?;
+            tr.push(s.elapsed().as_secs_f64() * 1e3);
+        }
+        tb.sort_by(f64::total_cmp);
+        tr.sort_by(f64::total_cmp);
+        println!(
+            "rebuild then render {n}³: rebuild median {:.2} ms, render median {:.2} ms (min {:.2} / {:.2})",
+            tb[tb.len() / 2],
+            tr[tr.len() / 2],
+            tb[0],
+            tr[0]
         );
         return Ok(());
     }

@@ -104,7 +104,7 @@ impl LitVolume {
     /// samples are empty) rules out the rest, the candidates are checked exactly, and the blocks
     /// are filled in parallel with clamped index tables instead of per-voxel branches.
     pub fn rebuild(&mut self, scene: &VolumeScene, light: &LightVolume) -> Result<()> {
-        self.rebuild_by(scene, light, Filler::Runs { nt: fill::NT })
+        self.rebuild_by(scene, light, Filler::Runs { nt: None })
     }
 
     /// [`LitVolume::rebuild`] with the block filler `how`.
@@ -226,11 +226,18 @@ impl LitVolume {
     /// The frames between two automaton steps read light computed once per step this way; the
     /// cost is proportional to the occupied bricks, in parallel over them.
     pub fn blend_into(a: &LitVolume, b: &LitVolume, alpha: f32, out: &mut LitVolume) -> Result<()> {
-        LitVolume::blend_into_by(a, b, alpha, out, fill::NT)
+        LitVolume::blend_into_by(a, b, alpha, out, None)
     }
 
-    /// [`LitVolume::blend_into`], streaming the output with non-temporal stores when `nt`.
-    fn blend_into_by(a: &LitVolume, b: &LitVolume, alpha: f32, out: &mut LitVolume, nt: bool) -> Result<()> {
+    /// [`LitVolume::blend_into`], streaming the output with non-temporal stores when `nt`
+    /// (`None`: when it is large, [`fill::streams`]).
+    fn blend_into_by(
+        a: &LitVolume,
+        b: &LitVolume,
+        alpha: f32,
+        out: &mut LitVolume,
+        nt: Option<bool>,
+    ) -> Result<()> {
         if a.dims != b.dims || a.bbox != b.bbox {
             return Err(Error::new(format!(
                 "cannot blend lit volumes of different grids ({} over {:?}..{:?} and {} over {:?}..{:?})",
@@ -299,6 +306,7 @@ impl LitVolume {
             (Vec4::new(shift(a.sun_scale), 0.0, 0.0, 0.0), Vec4::new(shift(b.sun_scale), 0.0, 0.0, 0.0));
         let src = &out.src;
         let per = BRICK_SAMPLES * l;
+        let nt = nt.unwrap_or_else(|| fill::streams(std::mem::size_of_val(&out.pool[..])));
         let block = |o: &mut [Vec4], [sa, sb]: [u32; 2]| match (sa != EMPTY, sb != EMPTY) {
             (true, true) => {
                 let ((x, lx), (y, ly)) = (blk(a, sa), blk(b, sb));
@@ -645,8 +653,9 @@ fn ln_pos(x: f32) -> f32 {
 /// Which block filler a rebuild runs.
 #[derive(Debug, Clone, Copy)]
 enum Filler {
-    /// [`Fill::run`]: runs of bricks row by row; `nt` streams the pool.
-    Runs { nt: bool },
+    /// [`Fill::run`]: runs of bricks row by row; `nt` streams the pool (`None`: when it is
+    /// large, [`fill::streams`]).
+    Runs { nt: Option<bool> },
     /// The brick-at-a-time filler the runs replaced (the tests' reference).
     #[cfg(test)]
     Brickwise,
@@ -661,7 +670,10 @@ impl Filler {
         l: usize,
     ) -> f32 {
         match self {
-            Filler::Runs { nt } => k.run::<MS, SKY>(bricks, pool, l, nt),
+            Filler::Runs { nt } => {
+                let nt = nt.unwrap_or_else(|| fill::streams(std::mem::size_of_val(pool)));
+                k.run::<MS, SKY>(bricks, pool, l, nt)
+            }
             #[cfg(test)]
             Filler::Brickwise => tests::brickwise::<MS, SKY>(k, bricks, pool, l),
         }
@@ -1163,7 +1175,7 @@ pub(crate) mod tests {
             };
             for nt in [false, true] {
                 let mut v = LitVolume::build(&scene, &light).unwrap();
-                v.rebuild_by(&scene, &light, Filler::Runs { nt }).unwrap();
+                v.rebuild_by(&scene, &light, Filler::Runs { nt: Some(nt) }).unwrap();
                 assert_eq!(pool_bits(&v), pool_bits(&reference), "seed {seed} dims {dims:?} nt {nt}");
                 assert_eq!(v.sun_scale.to_bits(), reference.sun_scale.to_bits(), "seed {seed}");
                 assert_eq!(
@@ -1348,9 +1360,9 @@ pub(crate) mod tests {
             let b = lit(seed + 600, dims, [1.0, 4.0, 1.0][seed as usize % 3], seed % 4 != 1);
             for alpha in [0.0, 1.0, r.next_f32()] {
                 let mut plain = a.clone();
-                LitVolume::blend_into_by(&a, &b, alpha, &mut plain, false).unwrap();
+                LitVolume::blend_into_by(&a, &b, alpha, &mut plain, Some(false)).unwrap();
                 let mut streamed = b.clone();
-                LitVolume::blend_into_by(&a, &b, alpha, &mut streamed, true).unwrap();
+                LitVolume::blend_into_by(&a, &b, alpha, &mut streamed, Some(true)).unwrap();
                 assert_eq!(pool_bits(&streamed), pool_bits(&plain), "seed {seed} alpha {alpha}");
                 assert_eq!((&streamed.bricks, &streamed.table), (&plain.bricks, &plain.table));
                 assert_eq!(streamed.sun_scale.to_bits(), plain.sun_scale.to_bits());

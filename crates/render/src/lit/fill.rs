@@ -278,8 +278,16 @@ fn prefetch(p: *const f32) {
     let _ = p;
 }
 
-/// Whether pool stores stream past the cache by default (x86-64: SSE2 `movntps`).
-pub(super) const NT: bool = cfg!(target_arch = "x86_64");
+/// Pools from this size on are streamed past the caches (x86-64: SSE2 `movntps`). Measured on
+/// the project machine: at 256³ (91 MB) streaming cut the rebuild's CPU time by a third, at
+/// 128³ (14 MB, cache-resident) plain stores were 10–15 % faster and left the pool in cache
+/// for the eye pass.
+const NT_MIN_BYTES: usize = 32 << 20;
+
+/// Whether a pool of `bytes` is written with non-temporal stores.
+pub(super) fn streams(bytes: usize) -> bool {
+    cfg!(target_arch = "x86_64") && bytes >= NT_MIN_BYTES
+}
 
 /// `out.copy_from_slice(src)`, with `nt` (on x86-64) as non-temporal stores; [`fence`] after a
 /// task's last one.

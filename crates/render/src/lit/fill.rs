@@ -101,16 +101,14 @@ impl Fill<'_> {
             .reduce(|| 1.0, f32::max)
     }
 
-    /// Dense index of the start of row `r` (z-major over the 5 × 5 apron rows, clamped) of the
-    /// run of `n` bricks from brick `b0`, and the row's length in voxels.
+    /// The first dense row (clamped) of the run from brick `b0`, its x extent for `n` bricks, and
+    /// the strides to the run's other rows (so the 25 rows cost no divisions).
     #[inline]
-    fn row(&self, b0: usize, n: usize, r: usize) -> (usize, usize) {
+    fn rows(&self, b0: usize, n: usize) -> Rows {
         let d = self.d;
         let (bi, bj, bk) = (b0 % self.nb[0], (b0 / self.nb[0]) % self.nb[1], b0 / (self.nb[0] * self.nb[1]));
-        let j = (bj * BRICK + r % APRON).min(d.ny - 1);
-        let k = (bk * BRICK + r / APRON).min(d.nz - 1);
         let x0 = bi * BRICK;
-        ((k * d.ny + j) * d.nx + x0, (x0 + BRICK * n + 1).min(d.nx) - x0)
+        Rows { y0: bj * BRICK, z0: bk * BRICK, x0, len: (x0 + BRICK * n + 1).min(d.nx) - x0, d }
     }
 
     /// Hint the cache lines of one row of every channel read.
@@ -153,16 +151,18 @@ impl Fill<'_> {
         let mut row = [Vec4::ZERO; 2 * ROW];
         let mut sun_max = 1.0f32;
         let rows = APRON * APRON;
+        let run = self.rows(b0, n);
+        let next = next.map(|b| self.rows(b, 1));
         for r in 0..rows {
             // The row AHEAD rows on, in this run or the next one.
             if r + AHEAD < rows {
-                self.prefetch::<MS, SKY, DIR>(self.row(b0, n, r + AHEAD));
-            } else if let Some(nb0) = next {
+                self.prefetch::<MS, SKY, DIR>(run.at(r + AHEAD));
+            } else if let Some(next) = &next {
                 // The next run's length is unknown here; its first brick's row is what it
                 // reads first.
-                self.prefetch::<MS, SKY, DIR>(self.row(nb0, 1, r + AHEAD - rows));
+                self.prefetch::<MS, SKY, DIR>(next.at(r + AHEAD - rows));
             }
-            let (at, len) = self.row(b0, n, r);
+            let (at, len) = run.at(r);
             sun_max = tau_row(&self.sun[at..at + len], &mut tau[..len], sun_max);
             let rho = &self.rho[at..at + len];
             let ms = if MS { &self.ms[at..at + len] } else { rho };
@@ -192,6 +192,28 @@ impl Fill<'_> {
             }
         }
         sun_max
+    }
+}
+
+/// Where the 25 dense rows (5 × 5, z-major, clamped to the grid) of a run of bricks start.
+struct Rows {
+    x0: usize,
+    y0: usize,
+    z0: usize,
+    /// Voxels per row (four per brick and the last apron voxel, clamped to the grid).
+    len: usize,
+    d: Dims,
+}
+
+impl Rows {
+    /// Dense index of the start of row `r` and its length.
+    #[inline(always)]
+    fn at(&self, r: usize) -> (usize, usize) {
+        let d = self.d;
+        let (ly, lz) = (r % APRON, r / APRON);
+        let j = (self.y0 + ly).min(d.ny - 1);
+        let k = (self.z0 + lz).min(d.nz - 1);
+        ((k * d.ny + j) * d.nx + self.x0, self.len)
     }
 }
 

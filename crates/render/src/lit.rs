@@ -307,36 +307,15 @@ impl LitVolume {
         let src = &out.src;
         let per = BRICK_SAMPLES * l;
         let nt = nt.unwrap_or_else(|| fill::streams(std::mem::size_of_val(&out.pool[..])));
-        let block = |o: &mut [Vec4], [sa, sb]: [u32; 2]| match (sa != EMPTY, sb != EMPTY) {
-            (true, true) => {
-                let ((x, lx), (y, ly)) = (blk(a, sa), blk(b, sb));
-                if l == 1 {
-                    for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
-                        *o = (x + da) * wa + (y + db) * wb;
-                    }
-                } else {
-                    for (s, o) in o.chunks_exact_mut(2).enumerate() {
-                        let (xv, xd) = lanes_at(x, lx, s);
-                        let (yv, yd) = lanes_at(y, ly, s);
-                        o[0] = (xv + da) * wa + (yv + db) * wb;
-                        o[1] = xd * wa + yd * wb;
-                    }
-                }
-            }
-            (true, false) => one_side(o, l, blk(a, sa), da, wa),
-            _ => one_side(o, l, blk(b, sb), db, wb),
-        };
-        // Tasks of BLEND_TASK blocks; with `nt` each block is computed in an L1 buffer and
-        // streamed out (the output is written once and read by the eye pass: plain stores would
-        // first read every line).
+        let mix = Mix { a, b, l, da, db, wa, wb };
+        // Tasks of BLEND_TASK blocks; with `nt` the samples are streamed out (the output is
+        // written once and read by the eye pass: plain stores would first read every line).
         out.pool.par_chunks_mut(BLEND_TASK * per).zip(src.par_chunks(BLEND_TASK)).for_each(|(o, src)| {
-            let mut buf = [Vec4::ZERO; 2 * BRICK_SAMPLES];
             for (o, &s) in o.chunks_exact_mut(per).zip(src) {
                 if nt {
-                    block(&mut buf[..per], s);
-                    fill::store(o, &buf[..per], true);
+                    mix.block::<true>(o, s);
                 } else {
-                    block(o, s);
+                    mix.block::<false>(o, s);
                 }
             }
             fill::fence(nt);
@@ -697,20 +676,69 @@ fn lanes_at(x: &[Vec4], lanes: usize, s: usize) -> (Vec4, Vec4) {
     }
 }
 
+/// The per-block kernel of [`LitVolume::blend_into`]: the two sides, the output's lanes, their
+/// τ shifts and weights.
+struct Mix<'a> {
+    a: &'a LitVolume,
+    b: &'a LitVolume,
+    l: usize,
+    da: Vec4,
+    db: Vec4,
+    wa: f32,
+    wb: f32,
+}
+
+impl Mix<'_> {
+    /// Output block `o` from source blocks `[sa, sb]` (`EMPTY`: that side has no brick), stored
+    /// with [`fill::put`] (streamed when `NT`).
+    #[inline(always)]
+    fn block<const NT: bool>(&self, o: &mut [Vec4], [sa, sb]: [u32; 2]) {
+        let Mix { a, b, l, da, db, wa, wb } = *self;
+        let put = fill::put::<NT>;
+        match (sa != EMPTY, sb != EMPTY) {
+            (true, true) => {
+                let ((x, lx), (y, ly)) = (blk(a, sa), blk(b, sb));
+                if l == 1 {
+                    for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
+                        put(o, (x + da) * wa + (y + db) * wb);
+                    }
+                } else if lx == 2 && ly == 2 {
+                    // The common case without per-sample lane dispatch (the same operations).
+                    for ((o, x), y) in o.chunks_exact_mut(2).zip(x.chunks_exact(2)).zip(y.chunks_exact(2)) {
+                        put(&mut o[0], (x[0] + da) * wa + (y[0] + db) * wb);
+                        put(&mut o[1], x[1] * wa + y[1] * wb);
+                    }
+                } else {
+                    for (s, o) in o.chunks_exact_mut(2).enumerate() {
+                        let (xv, xd) = lanes_at(x, lx, s);
+                        let (yv, yd) = lanes_at(y, ly, s);
+                        put(&mut o[0], (xv + da) * wa + (yv + db) * wb);
+                        put(&mut o[1], xd * wa + yd * wb);
+                    }
+                }
+            }
+            (true, false) => one_side::<NT>(o, l, blk(a, sa), da, wa),
+            _ => one_side::<NT>(o, l, blk(b, sb), db, wb),
+        }
+    }
+}
+
 /// One side of a blend where the other has no brick, into a block of `l` lanes: σ_t weighted
 /// by `w`, light copied, τ shifted; the directional sky copied (zero if the side has none).
-fn one_side(out: &mut [Vec4], l: usize, (src, ls): (&[Vec4], usize), shift: Vec4, w: f32) {
+#[inline(always)]
+fn one_side<const NT: bool>(out: &mut [Vec4], l: usize, (src, ls): (&[Vec4], usize), shift: Vec4, w: f32) {
+    let put = fill::put::<NT>;
     let wv = Vec4::new(1.0, 1.0, 1.0, w);
     if l == 1 {
         for (o, &x) in out.iter_mut().zip(src) {
-            *o = (x + shift) * wv;
+            put(o, (x + shift) * wv);
         }
         return;
     }
     for (s, o) in out.chunks_exact_mut(2).enumerate() {
         let (v, d) = lanes_at(src, ls, s);
-        o[0] = (v + shift) * wv;
-        o[1] = d;
+        put(&mut o[0], (v + shift) * wv);
+        put(&mut o[1], d);
     }
 }
 

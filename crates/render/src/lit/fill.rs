@@ -316,17 +316,26 @@ pub(super) fn streams(bytes: usize) -> bool {
 #[inline]
 pub(super) fn store(out: &mut [Vec4], src: &[Vec4], nt: bool) {
     assert_eq!(out.len(), src.len());
-    #[cfg(target_arch = "x86_64")]
+    const _: () = assert!(std::mem::align_of::<Vec4>() == 16);
     if nt {
-        use std::arch::x86_64::_mm_stream_ps;
-        const _: () = assert!(std::mem::align_of::<Vec4>() == 16);
         for (o, &s) in out.iter_mut().zip(src) {
-            // SAFETY: SSE2 is baseline on x86-64; `o` is a valid, 16-byte aligned Vec4.
-            unsafe { _mm_stream_ps((o as *mut Vec4).cast(), s.into()) };
+            put::<true>(o, s);
         }
+    } else {
+        out.copy_from_slice(src);
+    }
+}
+
+/// `*o = v`, with `NT` (on x86-64) as a non-temporal store; [`fence`] after a task's last one.
+#[inline(always)]
+pub(super) fn put<const NT: bool>(o: &mut Vec4, v: Vec4) {
+    #[cfg(target_arch = "x86_64")]
+    if NT {
+        // SAFETY: SSE2 is baseline on x86-64; `o` is a valid, 16-byte aligned Vec4.
+        unsafe { std::arch::x86_64::_mm_stream_ps((o as *mut Vec4).cast(), v.into()) };
         return;
     }
-    out.copy_from_slice(src);
+    *o = v;
 }
 
 /// Order this thread's non-temporal stores before whatever follows (the join that hands the

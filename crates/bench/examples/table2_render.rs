@@ -4,7 +4,8 @@
 //! times: `cargo run --release -p nimbus-bench --example table2_render -- N REPS [single|common|large] [TILE] [err|-] [REFINE]`.
 //! `LIGHT_ONLY=1` times the light pass instead, `LIT_ONLY=1` the lit-volume rebuild, `BLEND_ONLY=1`
 //! the blend (alpha 0.5) of the previous and the current step's lit volumes, `REBUILD_RENDER=1`
-//! a rebuild and then a render from its fresh pool; `DENSITY_ONLY=1` times REPS automaton steps with
+//! a rebuild and then a render from its fresh pool (`SUN_GAIN=g` scales the light's sun channel
+//! first, as a light with forward gain above 1 would give); `DENSITY_ONLY=1` times REPS automaton steps with
 //! their incremental density updates (what each recomputed), then an update against a full
 //! rebuild of the same state and full rebuilds with the scene's kernel and with box3.
 use nimbus_bench::procedural::SceneKind;
@@ -60,7 +61,11 @@ fn main() -> nimbus_core::Result<()> {
         sun,
         sky: nimbus_illumination::Sky::new(0.08)?,
     };
-    let lv = light.compute(&scene)?;
+    let mut lv = light.compute(&scene)?;
+    // SUN_GAIN=g scales the sun channel (a light with Harris's forward gain reads sun above 1).
+    if let Some(g) = std::env::var("SUN_GAIN").ok().and_then(|v| v.parse::<f32>().ok()) {
+        lv.sun.iter_mut().for_each(|s| *s *= g);
+    }
     if std::env::var_os("LIGHT_ONLY").is_some() {
         // Time the light pass alone on this frame's scene, into reused buffers as the pipeline does.
         let mut out = lv.clone();

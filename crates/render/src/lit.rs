@@ -63,6 +63,8 @@ pub struct LitVolume {
     bricks: Vec<u32>,
     /// Scratch of [`LitVolume::blend_into`]: per output block, its source blocks in a and b.
     src: Vec<[u32; 2]>,
+    /// Whether the last rebuild read sun values above 1 (see [`LitVolume::rebuild`]).
+    sun_gain: bool,
     /// Occupied 8³ bins, one bit each (x fastest), and bins per axis.
     bin_mask: Vec<u64>,
     nbin: [usize; 3],
@@ -89,6 +91,7 @@ impl LitVolume {
             occupied: None,
             bricks: Vec::new(),
             src: Vec::new(),
+            sun_gain: false,
             bin_mask: Vec::new(),
             nbin: [0; 3],
         };
@@ -171,7 +174,7 @@ impl LitVolume {
         check_memory((m * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
         self.lanes = if has_dir { 2 } else { 1 };
         self.pool.resize(m * BRICK_SAMPLES * self.lanes, Vec4::ZERO);
-        let k = Fill {
+        let mut k = Fill {
             sun: &light.sun,
             ms: &light.ms,
             sky: &light.sky,
@@ -181,7 +184,15 @@ impl LitVolume {
             a: scene.medium.albedo,
             nb,
             d,
+            ln_max: None,
         };
+        // A light whose sun exceeded 1 last time (Harris's forward gain) likely does again:
+        // find sun_max first from the sun channel alone, so the fill stores the final τ and the
+        // offset pass over the whole pool is not needed.
+        if self.sun_gain && matches!(how, Filler::Runs { .. }) {
+            let m = k.sun_max(&self.bricks);
+            k.ln_max = (m > 1.0).then(|| m.ln());
+        }
         let (bricks, pool, l) = (&self.bricks[..], &mut self.pool[..], self.lanes);
         let sun_max = match (light.ms.is_empty(), light.sky.is_empty()) {
             (false, false) => how.fill::<true, true>(&k, bricks, pool, l),
@@ -192,8 +203,9 @@ impl LitVolume {
         // The blocks hold −ln max(sun, 1e-30); sun_max is the largest finite sun value they read
         // (at least 1), and τ = ln sun_max − ln max(sun, 1e-30) ≥ 0 for exp_neg (finite: at
         // most 69 + ln sun_max). Only a light with sun above 1 (Harris's forward gain) needs
-        // the offset pass.
-        if sun_max > 1.0 {
+        // the offset, here unless the fill applied it.
+        self.sun_gain = sun_max > 1.0;
+        if sun_max > 1.0 && k.ln_max.is_none() {
             let (ln_max, l) = (sun_max.ln(), self.lanes);
             self.pool.par_chunks_mut(BRICK_SAMPLES * l).for_each(|b| {
                 for v in b.iter_mut().step_by(l) {
@@ -1164,6 +1176,7 @@ pub(crate) mod tests {
     #[test]
     fn run_filler_matches_the_brickwise_filler_bit_for_bit() {
         let mut r = SplitMix64::stream(91, 0, 0, 0);
+        let mut gains = 0;
         for seed in 0..24u64 {
             let mut below = |n: usize| (r.next_u64() % n as u64) as usize;
             let dims = [1 + below(90), 1 + below(23), 1 + below(21)];
@@ -1201,8 +1214,14 @@ pub(crate) mod tests {
                 v.rebuild_by(&scene, &light, Filler::Brickwise).unwrap();
                 v
             };
+            // Built fresh (any offset applied after the fill), then rebuilt (with sun above 1,
+            // sun_max found first and the offset applied in the fill), plain and streamed.
+            let fresh = LitVolume::build(&scene, &light).unwrap();
+            assert_eq!(pool_bits(&fresh), pool_bits(&reference), "seed {seed} dims {dims:?} fresh");
+            assert_eq!(fresh.sun_gain, reference.sun_scale > scene.medium.albedo);
+            gains += fresh.sun_gain as usize;
             for nt in [false, true] {
-                let mut v = LitVolume::build(&scene, &light).unwrap();
+                let mut v = fresh.clone();
                 v.rebuild_by(&scene, &light, Filler::Runs { nt: Some(nt) }).unwrap();
                 assert_eq!(pool_bits(&v), pool_bits(&reference), "seed {seed} dims {dims:?} nt {nt}");
                 assert_eq!(v.sun_scale.to_bits(), reference.sun_scale.to_bits(), "seed {seed}");
@@ -1212,6 +1231,7 @@ pub(crate) mod tests {
                 );
             }
         }
+        assert!(gains >= 6, "only {gains} scenes with sun above 1");
     }
 
     #[test]

@@ -38,6 +38,9 @@ pub(super) struct Fill<'a> {
     pub a: f32,
     pub nb: [usize; 3],
     pub d: Dims,
+    /// ln sun_max when it is known before the fill ([`Fill::sun_max`]) and above 0: the fill
+    /// then stores the final τ = max(ln sun_max − ln max(sun, 1e-30), 0), with no pass after.
+    pub ln_max: Option<f32>,
 }
 
 impl Fill<'_> {
@@ -66,25 +69,15 @@ impl Fill<'_> {
         nt: bool,
     ) -> f32 {
         let per = BRICK_SAMPLES * if DIR { 2 } else { 1 };
-        // Runs of bricks consecutive along x (one brick row), at most RUN long, each with its
-        // pool span and the first brick of the next run (for the prefetch across runs).
-        let mut spans = Vec::with_capacity(bricks.len() / 2 + 1);
+        // Each run with its pool span and the first brick of the next run (for the prefetch
+        // across runs).
+        let runs = self.runs(bricks);
+        let mut spans = Vec::with_capacity(runs.len());
         let mut rest = pool;
-        let mut s = 0;
-        while s < bricks.len() {
-            let b0 = bricks[s] as usize;
-            let mut n = 1;
-            while s + n < bricks.len()
-                && n < RUN
-                && bricks[s + n] as usize == b0 + n
-                && (b0 + n) % self.nb[0] != 0
-            {
-                n += 1;
-            }
+        for (q, &(b0, n)) in runs.iter().enumerate() {
             let (head, tail) = std::mem::take(&mut rest).split_at_mut(n * per);
-            spans.push((head, b0, n, bricks.get(s + n).map(|&b| b as usize)));
+            spans.push((head, b0, n, runs.get(q + 1).map(|r| r.0)));
             rest = tail;
-            s += n;
         }
         spans
             .into_par_iter()
@@ -98,6 +91,53 @@ impl Fill<'_> {
                     m
                 },
             )
+            .reduce(|| 1.0, f32::max)
+    }
+
+    /// Runs of `bricks` (ascending) consecutive along x in one brick row, at most RUN long:
+    /// (first brick, length), in order.
+    fn runs(&self, bricks: &[u32]) -> Vec<(usize, usize)> {
+        let mut runs = Vec::with_capacity(bricks.len() / 2 + 1);
+        let mut s = 0;
+        while s < bricks.len() {
+            let b0 = bricks[s] as usize;
+            let mut n = 1;
+            while s + n < bricks.len()
+                && n < RUN
+                && bricks[s + n] as usize == b0 + n
+                && (b0 + n) % self.nb[0] != 0
+            {
+                n += 1;
+            }
+            runs.push((b0, n));
+            s += n;
+        }
+        runs
+    }
+
+    /// The largest finite sun value (at least 1) the blocks of `bricks` read — what
+    /// [`Fill::run`] returns — from the sun channel alone, run by run and row by row as there.
+    pub fn sun_max(&self, bricks: &[u32]) -> f32 {
+        let runs = self.runs(bricks);
+        runs.par_iter()
+            .enumerate()
+            .map(|(q, &(b0, n))| {
+                let (run, next) = (self.rows(b0, n), runs.get(q + 1).map(|r| self.rows(r.0, 1)));
+                let rows = APRON * APRON;
+                let mut m = 1.0f32;
+                for r in 0..rows {
+                    if r + AHEAD < rows {
+                        prefetch_row(self.sun, run.at(r + AHEAD));
+                    } else if let Some(next) = &next {
+                        prefetch_row(self.sun, next.at(r + AHEAD - rows));
+                    }
+                    let (at, len) = run.at(r);
+                    for &s in &self.sun[at..at + len] {
+                        m = if s < f32::INFINITY && s > m { s } else { m };
+                    }
+                }
+                m
+            })
             .reduce(|| 1.0, f32::max)
     }
 
@@ -125,13 +165,7 @@ impl Fill<'_> {
             (dz, DIR),
         ];
         for (c, _) in chans.into_iter().filter(|c| c.1) {
-            let p = c.as_ptr().wrapping_add(at);
-            let mut off = 0;
-            while off < len {
-                prefetch(p.wrapping_add(off));
-                off += 16;
-            }
-            prefetch(p.wrapping_add(len - 1));
+            prefetch_row(c, (at, len));
         }
     }
 
@@ -164,6 +198,11 @@ impl Fill<'_> {
             }
             let (at, len) = run.at(r);
             sun_max = tau_row(&self.sun[at..at + len], &mut tau[..len], sun_max);
+            if let Some(ln_max) = self.ln_max {
+                for t in &mut tau[..len] {
+                    *t = (ln_max + *t).max(0.0);
+                }
+            }
             let rho = &self.rho[at..at + len];
             let ms = if MS { &self.ms[at..at + len] } else { rho };
             let sky = if SKY { &self.sky[at..at + len] } else { rho };
@@ -285,6 +324,18 @@ fn ln_pos4(x: std::arch::x86_64::__m128) -> std::arch::x86_64::__m128 {
         let p = _mm_add_ps(one, _mm_mul_ps(s2, p));
         _mm_add_ps(_mm_mul_ps(e, c(std::f32::consts::LN_2)), _mm_mul_ps(_mm_mul_ps(c(2.0), s), p))
     }
+}
+
+/// Hint the cache lines of `len` values of `c` from `at`.
+#[inline(always)]
+fn prefetch_row(c: &[f32], (at, len): (usize, usize)) {
+    let p = c.as_ptr().wrapping_add(at);
+    let mut off = 0;
+    while off < len {
+        prefetch(p.wrapping_add(off));
+        off += 16;
+    }
+    prefetch(p.wrapping_add(len - 1));
 }
 
 /// Hint one cache line (a no-op off x86-64; a prefetch never faults, whatever the address).

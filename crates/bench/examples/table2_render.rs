@@ -232,11 +232,30 @@ fn density_only(
         let td = t.elapsed().as_secs_f64() * 1e3;
         println!("step {ts:7.3} ms  density {td:7.3} ms  {stats:?}  cover {:.2} %", 100.0 * sim.coverage());
     }
+    // Copy-on-write: an update while a handle on the grid is alive (as a light pass holding
+    // its step's density would be) copies the grid first; without one it updates in place.
+    // The builder updated next is the previous step's.
+    for hold in [true, false] {
+        let held = hold.then(|| sim.step_shared(false).0);
+        sim.step()?;
+        let t = Instant::now();
+        let stats = sim.update_density()?;
+        let td = t.elapsed().as_secs_f64() * 1e3;
+        println!("  update with a handle held: {hold:5}  density {td:7.3} ms  {stats:?}");
+        drop(held);
+    }
     // Incremental update over two steps against a full rebuild of the same state.
     let old = sim.automaton.state.cld.clone();
     sim.step()?;
     sim.step()?;
     let new = sim.automaton.state.cld.clone();
+    // DENSITY_DUMP=PREFIX: write the two planes as one byte per cell (PREFIX.old.u8, PREFIX.new.u8)
+    // for the density crate's `prof_planes` example.
+    if let Some(p) = std::env::var_os("DENSITY_DUMP") {
+        let p = p.to_string_lossy();
+        nimbus_core::fsio::write_atomic(std::path::Path::new(&format!("{p}.old.u8")), &old.to_bytes())?;
+        nimbus_core::fsio::write_atomic(std::path::Path::new(&format!("{p}.new.u8")), &new.to_bytes())?;
+    }
     {
         let bbox = nimbus_bench::procedural::bench_bbox(dims);
         let mut b = nimbus_density::DensityBuilder::new(kernel.clone(), dims, bbox, 4)?;

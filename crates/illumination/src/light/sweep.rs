@@ -1207,11 +1207,7 @@ impl Ctx<'_> {
             // outer half cell (density constant along the axis): trapezoid in the plane.
             let half = 0.25 * self.tau_scale;
             let (h0, h1) = hp.rows(rc, c0, len);
-            let (fu, fv) = (hp.fu, hp.fv);
-            for t in 0..len {
-                let rh = bil(h0, h1, t, fu, fv);
-                out[t] = step(self.default, half * (rc_row[t] + rh));
-            }
+            first_row(out, [h0, h1], rc_row, [hp.fu, hp.fv], half, self.default, step);
         } else {
             let rp = unsafe { r_prev.all() };
             // One fused loop over eight shifted rows (bounds checks hoisted by the slicing).
@@ -1221,16 +1217,9 @@ impl Ctx<'_> {
             let (p0, p1) = sp.rows(rp, c0, len);
             let (q0, q1) = hp.rows(rp, c0, len);
             let (c0r, c1r) = hp.rows(rc, c0, len);
-            let (fu, fv, hu, hv) = (sp.fu, sp.fv, hp.fu, hp.fv);
             let k = self.tau_scale * (1.0 / 6.0);
-            for t in 0..len {
-                let s_in = bil(s0, s1, t, fu, fv);
-                let rho_in = bil(p0, p1, t, fu, fv);
-                let mid = bil(q0, q1, t, hu, hv) + bil(c0r, c1r, t, hu, hv);
-                // Simpson: ends and midpoint (the midpoint blends the two planes equally).
-                let tau = k * (rho_in + 2.0 * mid + rc_row[t]);
-                out[t] = step(s_in, tau);
-            }
+            let taps = [s0, s1, p0, p1, q0, q1, c0r, c1r];
+            simpson_row(out, taps, rc_row, [sp.fu, sp.fv, hp.fu, hp.fv], k, step);
         }
         // Emit the cells of occupied bricks.
         let q = self.g.plane(p);
@@ -1259,19 +1248,9 @@ impl Ctx<'_> {
                     // SAFETY: each cell of the volume is emitted by exactly one worker once.
                     let dst: [&mut [f32]; N] = outs.each_ref().map(|o| unsafe { o.slice(first, src.len()) });
                     if self.accumulate {
-                        for (t, &x) in src.iter().enumerate() {
-                            let v = emit(x);
-                            for k in 0..N {
-                                dst[k][t] += v[k];
-                            }
-                        }
+                        emit_span::<E, N, true>(src, dst, emit);
                     } else {
-                        for (t, &x) in src.iter().enumerate() {
-                            let v = emit(x);
-                            for k in 0..N {
-                                dst[k][t] = v[k];
-                            }
-                        }
+                        emit_span::<E, N, false>(src, dst, emit);
                     }
                 } else {
                     for (t, &x) in src.iter().enumerate() {
@@ -1284,6 +1263,86 @@ impl Ctx<'_> {
                 }
             }
             bu += 1;
+        }
+    }
+}
+
+// The row kernels take their rows as slice arguments: inlined, they keep the arguments'
+// no-alias scopes, so LLVM knows the output row overlaps none of the rows it reads (the
+// buffers behind [`Shared`] are raw pointers) and vectorises with no runtime overlap checks
+// and no scalar epilogue of 1–8 cells. Same arithmetic per cell, in the same order.
+
+/// First plane: the half segment from the centre to the box face, trapezoid in the plane
+/// (`rc` the cells' density, `h` the two rows of the half-offset tap).
+#[inline(always)]
+fn first_row<F>(out: &mut [f32], h: [&[f32]; 2], rc: &[f32], f: [f32; 2], half: f32, default: f32, step: &F)
+where
+    F: Fn(f32, f32) -> f32 + Sync,
+{
+    let len = out.len();
+    let [h0, h1] = h;
+    let (h0, h1, rc) = (&h0[..len + 1], &h1[..len + 1], &rc[..len]);
+    for t in 0..len {
+        let rh = bil(h0, h1, t, f[0], f[1]);
+        out[t] = step(default, half * (rc[t] + rh));
+    }
+}
+
+/// One row of a plane after the first: the state resampled from the previous plane
+/// (`taps[0..2]`), and Simpson's rule on the segment — the previous plane's density at the
+/// full offset (`taps[2..4]`), the midpoint blending both planes at the half offset
+/// (`taps[4..8]`), and the cells' own density `rc`. `f` = the full and half offsets' weights.
+#[inline(always)]
+fn simpson_row<F>(out: &mut [f32], taps: [&[f32]; 8], rc: &[f32], f: [f32; 4], k: f32, step: &F)
+where
+    F: Fn(f32, f32) -> f32 + Sync,
+{
+    let len = out.len();
+    let [s0, s1, p0, p1, q0, q1, c0r, c1r] = taps;
+    let (s0, s1, p0, p1) = (&s0[..len + 1], &s1[..len + 1], &p0[..len + 1], &p1[..len + 1]);
+    let (q0, q1, c0r, c1r) = (&q0[..len + 1], &q1[..len + 1], &c0r[..len + 1], &c1r[..len + 1]);
+    let rc = &rc[..len];
+    let [fu, fv, hu, hv] = f;
+    for t in 0..len {
+        let s_in = bil(s0, s1, t, fu, fv);
+        let rho_in = bil(p0, p1, t, fu, fv);
+        let mid = bil(q0, q1, t, hu, hv) + bil(c0r, c1r, t, hu, hv);
+        // Simpson: ends and midpoint (the midpoint blends the two planes equally).
+        let tau = k * (rho_in + 2.0 * mid + rc[t]);
+        out[t] = step(s_in, tau);
+    }
+}
+
+/// `dst[k][t] = emit(src[t])[k]` (or `+=` with `ADD`) over a span of cells.
+///
+/// For one output the loop runs over zipped slices: indexed through the array of output
+/// slices, the vector loop kept a scalar epilogue of 1–8 cells (the stores' bounds checks), so
+/// every brick-aligned run (8·m cells) sent its last brick through the scalar exponential. Each cell is the same function of its own
+/// input either way.
+#[inline(always)]
+fn emit_span<E, const N: usize, const ADD: bool>(src: &[f32], dst: [&mut [f32]; N], emit: &E)
+where
+    E: Fn(f32) -> [f32; N] + Sync,
+{
+    if N == 1 {
+        for (d, &x) in dst[0].iter_mut().zip(src) {
+            let v = emit(x)[0];
+            if ADD {
+                *d += v;
+            } else {
+                *d = v;
+            }
+        }
+    } else {
+        for (t, &x) in src.iter().enumerate() {
+            let v = emit(x);
+            for k in 0..N {
+                if ADD {
+                    dst[k][t] += v[k];
+                } else {
+                    dst[k][t] = v[k];
+                }
+            }
         }
     }
 }

@@ -338,21 +338,30 @@ impl Kernel<'_> {
             }
             for (r, &bi) in row_bricks.iter().enumerate() {
                 // Fetch the output lines the next brick writes while this one is computed
-                // (its scattered 32-byte row stores into four volumes missed one line at a time).
-                if let Some(&nb) = row_bricks.get(r + 1).filter(|_| pf) {
-                    for kk in 0..ez {
+                // (its scattered 32-byte row stores into four volumes missed one line at a
+                // time): one z slice of them (4·b lines) at each of b points of the brick's
+                // work, not all 4·b² at once — a burst that filled the line-fill buffers and
+                // stalled the core until most of it had issued.
+                let next = row_bricks.get(r + 1).filter(|_| pf);
+                let (s_ro, d_ro) = (&*s_out, &*d_out);
+                let mut tick = |kk: usize| {
+                    if let Some(&nb) = next.filter(|_| kk < ez) {
                         for jj in 0..ey {
                             let at = d.index(0, bj * b + jj, kk) + nb * b;
-                            prefetch_w(s_out, at);
-                            for o in d_out.iter().flatten() {
+                            prefetch_w(s_ro, at);
+                            for o in d_ro.iter().flatten() {
                                 prefetch_w(o, at);
                             }
                         }
                     }
-                }
+                };
                 let slot = self.slots[bd.index(bi, bj, bk)] as usize;
                 let faces = &self.faces[slot * 9 * bb..(slot + 1) * 9 * bb];
-                self.brick(e, &rho[bi * cube..(bi + 1) * cube], faces, &mut t, &mut acc, &mut half);
+                let r_b = &rho[bi * cube..(bi + 1) * cube];
+                let ticks = self.brick(e, r_b, faces, &mut t, &mut acc, &mut half, &mut tick);
+                for kk in ticks..ez {
+                    tick(kk);
+                }
                 combine(&mut t, cube, self.weight, self.clamp, directional);
                 // Straight into the outputs, a brick row at a time (indices inside this layer's
                 // slab, which starts at z = bk·b).
@@ -378,7 +387,9 @@ impl Kernel<'_> {
     /// T(k) = P(k)·h(k) and P(k+1) = P(k)·h(k)² — one exponential per cell and axis (one in
     /// all for cubic cells) instead of one per direction, and chains of at most b products.
     /// Values below [`TINY`] are zero, so no product is ever denormal. Zero padding beyond the
-    /// grid multiplies by 1.
+    /// grid multiplies by 1. `tick(i)` is called for i = 0, 1, … at points spread over the work
+    /// (for prefetches); returns how many times.
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn brick<E: Edge>(
         &self,
@@ -388,13 +399,21 @@ impl Kernel<'_> {
         t: &mut [f32],
         acc: &mut [f32],
         half: &mut [f32],
-    ) {
+        tick: &mut impl FnMut(usize),
+    ) -> usize {
+        let mut ticks = 0;
+        let mut tick = || {
+            tick(ticks);
+            ticks += 1;
+        };
+        tick();
         let b = e.get();
         let (bb, cube) = (b * b, b * b * b);
         let face = |f: usize| &faces[f * bb..(f + 1) * bb];
         let sc = self.scale;
         let same = sc[0] == sc[1] && sc[1] == sc[2];
         for a in 0..if same { 1 } else { 3 } {
+            tick();
             let h = &mut half[2 * a * cube..(2 * a + 1) * cube];
             for (h, &r) in h.iter_mut().zip(rho) {
                 *h = tiny(transmittance(sc[a] * 0.5 * r));
@@ -416,6 +435,7 @@ impl Kernel<'_> {
         for side in 0..2 {
             let order = |step: usize| if side == 1 { b - 1 - step } else { step };
             // x: along each row.
+            tick();
             let (h, hh) = hs(0);
             entry(acc, face(3 + side), sc[0]);
             let out = &mut t[side * cube..(side + 1) * cube];
@@ -435,6 +455,7 @@ impl Kernel<'_> {
                 }
             }
             // y: per z slice, one running row over x.
+            tick();
             let (h, hh) = hs(1);
             entry(acc, face(5 + side), sc[1]);
             let out = &mut t[(2 + side) * cube..(3 + side) * cube];
@@ -446,6 +467,7 @@ impl Kernel<'_> {
                 }
             }
             // z: one running plane over (x, y).
+            tick();
             let (h, hh) = hs(2);
             entry(acc, face(7 + side), sc[2]);
             let out = &mut t[(4 + side) * cube..(5 + side) * cube];
@@ -458,6 +480,7 @@ impl Kernel<'_> {
                 }
             }
         }
+        ticks
     }
 }
 

@@ -107,6 +107,12 @@ fn prepare(
     check_memory((n * 4 * count) as u64, &format!("a {} light volume", scene.density.dims))?;
     let same =
         stale.is_some_and(|s| s.brick == occ.brick && s.bdims == occ.bdims) && out.dims == scene.density.dims;
+    // Bricks that became empty (their old values must go), found in one pass over the bricks
+    // for all channels (a pass per channel cost ≈ 3 ms at 256³ with 4³ bricks).
+    let emptied: Vec<usize> = match stale {
+        Some(st) if same => (0..occ.max.len()).filter(|&bx| st.max[bx] > 0.0 && occ.max[bx] == 0.0).collect(),
+        _ => Vec::new(),
+    };
     let [dx, dy, dz] = &mut out.sky_dir;
     let used = [used[0], used[1], used[2], used[3], used[3], used[3]];
     for (ch, u) in [&mut out.sun, &mut out.ms, &mut out.sky, dx, dy, dz].into_iter().zip(used) {
@@ -115,19 +121,16 @@ fn prepare(
         } else if ch.len() != n {
             *ch = vec![0.0; n];
         } else if same {
-            let stale = stale.expect("checked above");
-            for bk in 0..occ.bdims.nz {
-                for bj in 0..occ.bdims.ny {
-                    for bi in 0..occ.bdims.nx {
-                        let bx = occ.bdims.index(bi, bj, bk);
-                        if stale.max[bx] > 0.0 && occ.max[bx] == 0.0 {
-                            for k in bk * b..((bk + 1) * b).min(d.nz) {
-                                for j in bj * b..((bj + 1) * b).min(d.ny) {
-                                    let row = d.index(0, j, k);
-                                    ch[row + bi * b..row + ((bi + 1) * b).min(d.nx)].fill(0.0);
-                                }
-                            }
-                        }
+            for &bx in &emptied {
+                let (bi, bj, bk) = (
+                    bx % occ.bdims.nx,
+                    (bx / occ.bdims.nx) % occ.bdims.ny,
+                    bx / (occ.bdims.nx * occ.bdims.ny),
+                );
+                for k in bk * b..((bk + 1) * b).min(d.nz) {
+                    for j in bj * b..((bj + 1) * b).min(d.ny) {
+                        let row = d.index(0, j, k);
+                        ch[row + bi * b..row + ((bi + 1) * b).min(d.nx)].fill(0.0);
                     }
                 }
             }

@@ -239,44 +239,68 @@ impl Kernel<'_> {
     }
 
     /// Sums entering each occupied brick from either side of each axis: running sums of the
-    /// column sums along every line of bricks.
+    /// column sums along every line of bricks. Lines are independent (a brick lies on one line
+    /// per axis, and each axis writes only its own two entry faces), so they run in parallel;
+    /// each line's sums run in brick order, whatever the thread count.
     fn entries(&self, bb: usize, faces: &mut [f32]) {
         let bd = self.occ.bdims;
         let bn = bd.as_array();
-        let mut run = vec![0.0f32; bb];
-        for a in 0..3 {
-            let (u, v) = match a {
-                0 => (1, 2),
-                1 => (0, 2),
-                _ => (0, 1),
-            };
-            for lv in 0..bn[v] {
-                for lu in 0..bn[u] {
-                    let at = |l: usize| {
-                        let mut c = [0; 3];
-                        c[a] = l;
-                        c[u] = lu;
-                        c[v] = lv;
-                        self.slots[bd.index(c[0], c[1], c[2])]
-                    };
+        let strides = [1, bd.nx, bd.nx * bd.ny];
+        // Lines of bricks per axis: (axis, index along u, index along v).
+        let lines: Vec<(usize, usize, usize)> = (0..3)
+            .flat_map(|a| {
+                let (u, v) = Self::transverse(a);
+                (0..bn[v]).flat_map(move |lv| (0..bn[u]).map(move |lu| (a, lu, lv)))
+            })
+            .collect();
+        let shared = super::sweep::Shared::new(faces);
+        let slots = &self.slots;
+        lines.par_chunks(64).for_each_init(
+            || (vec![0.0f32; bb], Vec::new()),
+            |(run, on_line), chunk| {
+                for &(a, lu, lv) in chunk {
+                    let (u, v) = Self::transverse(a);
+                    let base = lu * strides[u] + lv * strides[v];
+                    on_line.clear();
+                    on_line.extend((0..bn[a]).map(|l| slots[base + l * strides[a]]).filter(|&s| s != NONE));
+                    if on_line.is_empty() {
+                        continue;
+                    }
                     for side in 0..2 {
                         run.fill(0.0);
-                        for step in 0..bn[a] {
-                            let l = if side == 1 { bn[a] - 1 - step } else { step };
-                            let s = at(l);
-                            if s == NONE {
-                                continue;
-                            }
-                            let base = s as usize * 9 * bb;
-                            let (cols, entries) = faces[base..base + 9 * bb].split_at_mut(3 * bb);
-                            entries[(2 * a + side) * bb..(2 * a + side + 1) * bb].copy_from_slice(&run);
-                            for (r, c) in run.iter_mut().zip(&cols[a * bb..(a + 1) * bb]) {
+                        let mut step = |s: u32| {
+                            let at = s as usize * 9 * bb;
+                            // SAFETY: this line's slots, axis `a`: no other task reads or writes
+                            // these entry faces, and the column sums are read-only here.
+                            let (cols, entry) = unsafe {
+                                (
+                                    shared.slice_ro(at + a * bb, bb),
+                                    shared.slice(at + (3 + 2 * a + side) * bb, bb),
+                                )
+                            };
+                            entry.copy_from_slice(run);
+                            for (r, c) in run.iter_mut().zip(cols) {
                                 *r += c;
                             }
+                        };
+                        if side == 0 {
+                            on_line.iter().for_each(|&s| step(s));
+                        } else {
+                            on_line.iter().rev().for_each(|&s| step(s));
                         }
                     }
                 }
-            }
+            },
+        );
+    }
+
+    /// The two transverse axes of axis `a`, in face-index order.
+    #[inline]
+    fn transverse(a: usize) -> (usize, usize) {
+        match a {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
         }
     }
 

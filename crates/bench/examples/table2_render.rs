@@ -62,14 +62,24 @@ fn main() -> nimbus_core::Result<()> {
     if std::env::var_os("LIGHT_ONLY").is_some() {
         // Time the light pass alone on this frame's scene, into reused buffers as the pipeline does.
         let mut out = lv.clone();
-        let mut t = Vec::new();
+        let (mut t, mut cpu) = (Vec::new(), Vec::new());
+        let cpu_ms = nimbus_illumination::light::bench::process_cpu_ms;
         for _ in 0..reps.max(1) {
-            let s = Instant::now();
+            let (s, c) = (Instant::now(), cpu_ms());
             light.compute_into(&scene, &mut out, Some(&scene.occupancy))?;
             t.push(s.elapsed().as_secs_f64() * 1e3);
+            cpu.push(cpu_ms() - c);
         }
         t.sort_by(|a, b| a.total_cmp(b));
-        println!("light {n}³: median {:.2} ms, min {:.2} ms", t[t.len() / 2], t[0]);
+        cpu.sort_by(|a, b| a.total_cmp(b));
+        // CPU time (all threads) beside wall time: on a shared machine the steadier figure.
+        println!(
+            "light {n}³: median {:.2} ms, min {:.2} ms; CPU median {:.2}, min {:.2}",
+            t[t.len() / 2],
+            t[0],
+            cpu[cpu.len() / 2],
+            cpu[0]
+        );
         return Ok(());
     }
     let lit = nimbus_render::LitVolume::build(&scene, &lv)?;

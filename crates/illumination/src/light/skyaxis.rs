@@ -278,8 +278,9 @@ impl Kernel<'_> {
                                     shared.slice(at + (3 + 2 * a + side) * bb, bb),
                                 )
                             };
-                            entry.copy_from_slice(run);
-                            for (r, c) in run.iter_mut().zip(cols) {
+                            // One loop (a separate copy was a `memcpy` call per face).
+                            for ((e, r), c) in entry.iter_mut().zip(run.iter_mut()).zip(cols) {
+                                *e = *r;
                                 *r += c;
                             }
                         };

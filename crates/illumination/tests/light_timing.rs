@@ -107,6 +107,19 @@ fn sweep_results_dump_or_compare() {
             all.extend(v.sun.iter().chain(&v.sky).chain(v.sky_dir.iter().flatten()).map(|x| x.to_bits()));
         }
     }
+    // 4³ occupancy bricks (the scene pipeline's), default `mfs`, its stale-buffer path too.
+    for (n, sun) in [(96, Vec3::new(0.3, -0.6, 0.74)), (160, Vec3::new(-0.4, 0.5, 0.77))] {
+        let [mut s, mut other] =
+            [(6, 0.15, 7), (5, 0.12, 9)].map(|(k, f, seed)| blob_scene(n, k, f, seed, sun).unwrap());
+        for x in [&mut s, &mut other] {
+            x.occupancy = std::sync::Arc::new(nimbus_density::Occupancy::build(&x.density, 4));
+        }
+        let v = model(&[]).compute(&s).unwrap();
+        all.extend(v.sun.iter().chain(&v.sky).chain(v.sky_dir.iter().flatten()).map(|x| x.to_bits()));
+        let mut v = model(&[]).compute(&other).unwrap();
+        model(&[]).compute_into(&s, &mut v, Some(&other.occupancy)).unwrap();
+        all.extend(v.sun.iter().chain(&v.sky).chain(v.sky_dir.iter().flatten()).map(|x| x.to_bits()));
+    }
     let bytes: Vec<u8> = all.iter().flat_map(|x| x.to_le_bytes()).collect();
     if std::env::var("NIMBUS_COMPARE").is_ok() {
         let old = std::fs::read(path).unwrap();

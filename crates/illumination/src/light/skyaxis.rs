@@ -239,70 +239,55 @@ impl Kernel<'_> {
     }
 
     /// Sums entering each occupied brick from either side of each axis: running sums of the
-    /// column sums along every line of bricks. Lines are independent (a brick lies on one line
-    /// per axis, and each axis writes only its own two entry faces), so they run in parallel;
-    /// each line's sums run in brick order, whatever the thread count.
+    /// column sums along every line of bricks, in brick order. The occupied bricks are visited
+    /// in flat order (x fastest) for the low sides and in reverse for the high sides — along
+    /// every line that is brick order — with one running sum per line: no lookups of empty
+    /// bricks, and the face buffer read and written in slot order. The two sides run in
+    /// parallel (they write different faces); each line's sum runs in the same order whatever
+    /// the thread count.
     fn entries(&self, bb: usize, faces: &mut [f32]) {
         let bd = self.occ.bdims;
-        let bn = bd.as_array();
-        let strides = [1, bd.nx, bd.nx * bd.ny];
-        // Lines of bricks per axis: (axis, index along u, index along v).
-        let lines: Vec<(usize, usize, usize)> = (0..3)
-            .flat_map(|a| {
-                let (u, v) = Self::transverse(a);
-                (0..bn[v]).flat_map(move |lv| (0..bn[u]).map(move |lu| (a, lu, lv)))
-            })
-            .collect();
         let shared = super::sweep::Shared::new(faces);
-        let slots = &self.slots;
-        lines.par_chunks(64).for_each_init(
-            || (vec![0.0f32; bb], Vec::new()),
-            |(run, on_line), chunk| {
-                for &(a, lu, lv) in chunk {
-                    let (u, v) = Self::transverse(a);
-                    let base = lu * strides[u] + lv * strides[v];
-                    on_line.clear();
-                    on_line.extend((0..bn[a]).map(|l| slots[base + l * strides[a]]).filter(|&s| s != NONE));
-                    if on_line.is_empty() {
-                        continue;
-                    }
-                    for side in 0..2 {
-                        run.fill(0.0);
-                        let mut step = |s: u32| {
-                            let at = s as usize * 9 * bb;
-                            // SAFETY: this line's slots, axis `a`: no other task reads or writes
-                            // these entry faces, and the column sums are read-only here.
-                            let (cols, entry) = unsafe {
-                                (
-                                    shared.slice_ro(at + a * bb, bb),
-                                    shared.slice(at + (3 + 2 * a + side) * bb, bb),
-                                )
-                            };
-                            // One loop (a separate copy was a `memcpy` call per face).
-                            for ((e, r), c) in entry.iter_mut().zip(run.iter_mut()).zip(cols) {
-                                *e = *r;
-                                *r += c;
-                            }
-                        };
-                        if side == 0 {
-                            on_line.iter().for_each(|&s| step(s));
-                        } else {
-                            on_line.iter().rev().for_each(|&s| step(s));
-                        }
+        let pass = |side: usize| {
+            // Running sums of the current x line, of the y lines of the current layer, and of
+            // every z line.
+            let mut run_x = vec![0.0f32; bb];
+            let mut run_y = vec![0.0f32; bd.nx * bb];
+            let mut run_z = vec![0.0f32; bd.nx * bd.ny * bb];
+            let (mut row, mut layer) = (usize::MAX, usize::MAX);
+            let n = self.list.len();
+            for k in 0..n {
+                let slot = if side == 0 { k } else { n - 1 - k };
+                let i = self.list[slot];
+                let (bi, r) = (i % bd.nx, i / bd.nx);
+                let bk = r / bd.ny;
+                if r != row {
+                    run_x.fill(0.0);
+                    row = r;
+                }
+                if bk != layer {
+                    run_y.fill(0.0);
+                    layer = bk;
+                }
+                let zl = i % (bd.nx * bd.ny);
+                let runs: [&mut [f32]; 3] =
+                    [&mut run_x, &mut run_y[bi * bb..(bi + 1) * bb], &mut run_z[zl * bb..(zl + 1) * bb]];
+                let at = slot * 9 * bb;
+                for (a, run) in runs.into_iter().enumerate() {
+                    // SAFETY: this pass alone writes side `side`'s entry faces; the column sums
+                    // are read-only here.
+                    let (cols, entry) = unsafe {
+                        (shared.slice_ro(at + a * bb, bb), shared.slice(at + (3 + 2 * a + side) * bb, bb))
+                    };
+                    // One loop (a separate copy was a `memcpy` call per face).
+                    for ((e, r), c) in entry.iter_mut().zip(run.iter_mut()).zip(cols) {
+                        *e = *r;
+                        *r += c;
                     }
                 }
-            },
-        );
-    }
-
-    /// The two transverse axes of axis `a`, in face-index order.
-    #[inline]
-    fn transverse(a: usize) -> (usize, usize) {
-        match a {
-            0 => (1, 2),
-            1 => (0, 2),
-            _ => (0, 1),
-        }
+            }
+        };
+        rayon::join(|| pass(0), || pass(1));
     }
 
     #[cfg(target_arch = "x86_64")]

@@ -218,13 +218,16 @@ impl Kernel<'_> {
             for kk in 0..ez {
                 for jj in 0..ey {
                     let row = d.index(0, bj * b + jj, bk * b + kk);
-                    // The same row one z slice on: prefetched a brick row (b grid rows) ahead.
-                    let ahead = if kk + 1 < ez && pf { Some(row + d.nx * d.ny) } else { None };
+                    // The same row one z slice on: prefetched a brick row (b grid rows) ahead, once
+                    // over the row's occupied bricks (per brick, small bricks prefetched each
+                    // line several times).
+                    if kk + 1 < ez && pf {
+                        let a = row + d.nx * d.ny;
+                        let (lo, hi) = (row_bricks[0].0, row_bricks[row_bricks.len() - 1].0);
+                        super::sweep::prefetch(&self.grid.data, a + lo * b, a + ((hi + 1) * b).min(n[0]));
+                    }
                     for &(bi, slot) in &row_bricks {
                         let ex = b.min(n[0] - bi * b);
-                        if let Some(a) = ahead {
-                            super::sweep::prefetch(&self.grid.data, a + bi * b, a + bi * b + ex);
-                        }
                         let fs = &mut f[(slot as usize - first) * 9 * bb..][..3 * bb];
                         let seg = &self.grid.data[row + bi * b..row + bi * b + ex];
                         let (cx, rest) = fs.split_at_mut(bb);
@@ -336,11 +339,13 @@ impl Kernel<'_> {
             for kk in 0..ez {
                 for jj in 0..ey {
                     let row = d.index(0, bj * b + jj, bk * b + kk);
-                    let ahead = if kk + 1 < ez && pf { Some(row + d.nx * d.ny) } else { None };
+                    // As in `layer_sums`: the next z slice's row, once over the occupied bricks.
+                    if kk + 1 < ez && pf {
+                        let a = row + d.nx * d.ny;
+                        let (lo, hi) = (row_bricks[0], row_bricks[row_bricks.len() - 1]);
+                        super::sweep::prefetch(&self.grid.data, a + lo * b, a + hi * b + ext(hi));
+                    }
                     for &bi in &row_bricks {
-                        if let Some(a) = ahead {
-                            super::sweep::prefetch(&self.grid.data, a + bi * b, a + bi * b + ext(bi));
-                        }
                         let x = bi * cube + (kk * b + jj) * b;
                         copy_row(e, &mut rho[x..], &self.grid.data[row + bi * b..], ext(bi));
                     }

@@ -115,6 +115,13 @@ pub(crate) struct Bins {
     ranges: Vec<(f32, f32)>,
 }
 
+impl Bins {
+    /// Whether no primitive overlaps tile `t` (its rays meet no cloud).
+    fn is_empty(&self, t: usize) -> bool {
+        self.start[t] == self.start[t + 1]
+    }
+}
+
 /// `pad` widens every primitive's screen rectangle by that many pixels (for tiles whose rays
 /// reach past their own pixels).
 fn bin(ep: &EyePass, ts: usize, ntx: usize, nty: usize, pad: usize) -> Bins {

@@ -76,6 +76,10 @@ impl Lattice {
     fn contrast(&self, i: usize, j: usize, s: usize) -> f32 {
         let n1 = self.n1;
         let c = [j * n1 + i, j * n1 + i + s, (j + s) * n1 + i, (j + s) * n1 + i + s].map(|q| self.rgba[q]);
+        if c[1] == c[0] && c[2] == c[0] && c[3] == c[0] && shortcuts() {
+            // Equal corners (e.g. all background): no spread, as the general case finds.
+            return 0.0;
+        }
         let (mut lo, mut hi) = (c[0], c[0]);
         let mut bright = 0.0f32;
         for p in &c {
@@ -88,6 +92,16 @@ impl Lattice {
         let spread = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(hi[2] - lo[2]);
         (spread / bright.max(1e-30)).max(hi[3] - lo[3])
     }
+}
+
+/// Whether the shortcuts for empty tiles and equal corners are on (tests turn them off to
+/// compare with the full computation).
+#[inline(always)]
+fn shortcuts() -> bool {
+    #[cfg(test)]
+    return !tests::FULL.load(std::sync::atomic::Ordering::Relaxed);
+    #[cfg(not(test))]
+    true
 }
 
 impl Raster {
@@ -115,6 +129,14 @@ impl Raster {
             for tx in 0..ntx {
                 let x0 = tx * t;
                 let tw = t.min(w - x0);
+                if let (Some(bg), true) = (flat_bg, bins.is_empty(ty * ntx + tx) && shortcuts()) {
+                    // No primitive reaches the tile: every ray would meet no cloud, and every
+                    // pixel would be the constant background (as the all-clear blocks below).
+                    for py in 0..th {
+                        band[py * w + x0..py * w + x0 + tw].fill(bg);
+                    }
+                    continue;
+                }
                 self.refine_tile(ep, bins, g, lv, ty * ntx + tx, (x0, y0, tw, th), &mut st, &mut la);
                 let n1 = la.n1;
                 for &(i, j, l) in &la.leaves {
@@ -237,6 +259,40 @@ impl Raster {
             }
             std::mem::swap(&mut la.blocks, &mut la.next);
             s = hs;
+        }
+    }
+}
+
+#[cfg(test)]
+pub(super) mod tests {
+    use crate::bench::{bench_camera, bench_scene, SceneKind};
+    use crate::raster::Raster;
+    use crate::{RenderInput, Renderer};
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    pub(in crate::raster) static FULL: AtomicBool = AtomicBool::new(false);
+
+    #[test]
+    fn empty_tile_and_equal_corner_shortcuts_change_no_pixel() {
+        // Tiles no primitive reaches are filled with the constant background and blocks with
+        // equal corners count as flat without the spread loop: bit for bit what tracing and
+        // testing them gives, on views with many empty tiles and with the cloud at the edge.
+        let (scene, light) = bench_scene(SceneKind::Many, 48).unwrap();
+        for (w, dx) in [(96, 0.0), (160, 0.0), (128, 0.35)] {
+            let mut cam = bench_camera(w);
+            cam.origin.x += dx;
+            cam.target.x += dx;
+            let inp = RenderInput::new(&scene, Some(&light), &cam);
+            for refine in [0.02, 0.1, 0.5] {
+                let r = Raster { refine, ..Raster::default() };
+                let fast = r.render(&inp).unwrap();
+                FULL.store(true, Ordering::Relaxed);
+                let full = r.render(&inp).unwrap();
+                FULL.store(false, Ordering::Relaxed);
+                assert!(fast.data.iter().any(|p| p[3] > 0.1));
+                assert!(fast.data.iter().any(|p| p[3] == 0.0));
+                assert_eq!(fast, full, "{w} px, shift {dx}, refine {refine}");
+            }
         }
     }
 }

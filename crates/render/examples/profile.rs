@@ -1,6 +1,7 @@
 //! Profiling driver: `cargo run --release -p nimbus-render --example profile -- WHAT N REPS`
 //! `[KIND [REFINE]]` with WHAT one of build, rebuild, blend, raster, KIND single|common|many
-//! (default single, at N³, 512×512) and REFINE the raster's refinement threshold.
+//! (default single, at N³, 512×512) and REFINE the raster's refinement threshold. `raster`
+//! frames reuse one framebuffer (`FRESH=1`: a new one per frame).
 use nimbus_render::bench::{bench_camera, bench_scene, bench_scene_seeded, SceneKind};
 use nimbus_render::raster::Raster;
 use nimbus_render::{LitVolume, RenderInput, Renderer};
@@ -81,6 +82,10 @@ fn main() -> nimbus_core::Result<()> {
         return Ok(());
     }
     let mut t = Vec::new();
+    // `raster`: one framebuffer reused across frames (`render_into`); FRESH=1 allocates one per
+    // frame (`render`).
+    let fresh = std::env::var_os("FRESH").is_some();
+    let mut img = nimbus_core::Image::new(0, 0);
     let c0 = cpu_ns();
     for i in 0..reps {
         let s = Instant::now();
@@ -90,7 +95,11 @@ fn main() -> nimbus_core::Result<()> {
             "blend" => LitVolume::blend_into(&lit, &lit_b, (i as f32 * 0.37) % 1.0, &mut out)?,
             _ => {
                 let input = RenderInput { lit: Some(&lit), ..RenderInput::new(&scene, Some(&light), &cam) };
-                r.render(&input)?;
+                if fresh {
+                    img = r.render(&input)?;
+                } else {
+                    r.render_into(&input, &mut img)?;
+                }
             }
         }
         t.push(s.elapsed().as_secs_f64() * 1e3);

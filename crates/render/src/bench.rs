@@ -284,15 +284,10 @@ pub fn bench_table(sizes: &[usize], frames: usize) -> Result<String> {
             for r in ["raster", "march"] {
                 for q in crate::PRESETS {
                     let rend: Arc<dyn Renderer> = cat.create(r, &preset(r, q)?)?;
-                    let mut img = None;
-                    let (ms, cpu) = timed(
-                        || {
-                            img = Some(rend.render(&input)?);
-                            Ok(())
-                        },
-                        frames,
-                    )?;
-                    let err = rel_rmse(img.as_ref().expect("rendered above"), &reference);
+                    // One framebuffer reused across frames, as a frame loop does.
+                    let mut img = Image::new(0, 0);
+                    let (ms, cpu) = timed(|| rend.render_into(&input, &mut img), frames)?;
+                    let err = rel_rmse(&img, &reference);
                     let target = match (r, q, n) {
                         ("raster", "default", 128) => "≤ 5",
                         ("raster", "default", 256) => "≤ 10",
@@ -348,15 +343,9 @@ pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<Strin
         ("march rays step 2".into(), Box::new(March { step: 2.0, ..March::default() })),
     ];
     for (name, rend) in variants {
-        let mut img = None;
-        let (ms, cpu) = timed(
-            || {
-                img = Some(rend.render(&input)?);
-                Ok(())
-            },
-            frames,
-        )?;
-        let err = rel_rmse(img.as_ref().expect("rendered above"), &reference);
+        let mut img = Image::new(0, 0);
+        let (ms, cpu) = timed(|| rend.render_into(&input, &mut img), frames)?;
+        let err = rel_rmse(&img, &reference);
         let _ = writeln!(out, "| {name} | {ms:.2} | {} | {:.2} % |", fmt_cpu(cpu), err * 100.0);
     }
     Ok(out)
@@ -420,15 +409,9 @@ pub fn quick_table(sizes: &[usize], frames: usize) -> Result<String> {
             let reference =
                 crate::march::March { step: 0.1, exit: 0.0, jitter: false, samples: 1 }.render(&input)?;
             let rend = Raster::default();
-            let mut img = None;
-            let (ms, cpu) = timed(
-                || {
-                    img = Some(rend.render(&input)?);
-                    Ok(())
-                },
-                frames,
-            )?;
-            let err = rel_rmse(img.as_ref().expect("rendered above"), &reference);
+            let mut img = Image::new(0, 0);
+            let (ms, cpu) = timed(|| rend.render_into(&input, &mut img), frames)?;
+            let err = rel_rmse(&img, &reference);
             let target = match n {
                 128 => "≤ 5",
                 256 => "≤ 10",

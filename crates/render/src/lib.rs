@@ -52,6 +52,22 @@ impl<'a> RenderInput<'a> {
 pub trait Renderer: Send + Sync + std::fmt::Debug {
     fn name(&self) -> &str;
     fn render(&self, input: &RenderInput) -> Result<Image>;
+
+    /// [`Renderer::render`] into `out`, reusing its pixel buffer when it already has the camera's
+    /// size (resized otherwise): the same image, without a fresh framebuffer per frame (its
+    /// allocation, zeroing and page faults, ≈ 4 MB at 512²). `out` is unspecified on error.
+    fn render_into(&self, input: &RenderInput, out: &mut Image) -> Result<()> {
+        *out = self.render(input)?;
+        Ok(())
+    }
+}
+
+/// Make `out` a `w × h` image, keeping its buffer when the size matches (pixels unspecified:
+/// callers write every one).
+pub(crate) fn fit_image(out: &mut Image, w: u32, h: u32) {
+    if out.width != w || out.height != h || out.data.len() != w as usize * h as usize {
+        *out = Image::new(w, h);
+    }
 }
 
 /// The registry entries of every renderer, the default (`raster`) first.
@@ -109,24 +125,28 @@ pub fn jitter_with(seed_offset: f32, frame: u64, x: u32, y: u32) -> f32 {
 }
 
 /// Box-filter each pixel with n×n stratified sub-pixel passes (`n` = 1: one pass at pixel
-/// centres). `pass(offset, frame)` renders with rays at sub-pixel `offset`; each pass gets its own
-/// jitter frame so the passes do not repeat one pattern.
+/// centres) into `out` (already `w × h`). `pass(offset, frame, img)` renders with rays at
+/// sub-pixel `offset` into every pixel of `img`; each pass gets its own jitter frame so the
+/// passes do not repeat one pattern.
 pub(crate) fn supersample(
     n: usize,
     w: usize,
     h: usize,
     frame: u64,
-    pass: impl Fn((f32, f32), u64) -> Image,
-) -> Result<Image> {
+    out: &mut Image,
+    pass: impl Fn((f32, f32), u64, &mut Image),
+) {
     let n = n.max(1);
     if n == 1 {
-        return Ok(pass((0.5, 0.5), frame));
+        pass((0.5, 0.5), frame, out);
+        return;
     }
     let mut sum = vec![[0.0f32; 4]; w * h];
+    let mut img = Image::new(w as u32, h as u32);
     for sy in 0..n {
         for sx in 0..n {
             let off = ((sx as f32 + 0.5) / n as f32, (sy as f32 + 0.5) / n as f32);
-            let img = pass(off, frame.wrapping_mul((n * n) as u64).wrapping_add((sy * n + sx) as u64));
+            pass(off, frame.wrapping_mul((n * n) as u64).wrapping_add((sy * n + sx) as u64), &mut img);
             for (a, b) in sum.iter_mut().zip(&img.data) {
                 for c in 0..4 {
                     a[c] += b[c];
@@ -135,7 +155,9 @@ pub(crate) fn supersample(
         }
     }
     let k = 1.0 / (n * n) as f32;
-    Ok(Image { width: w as u32, height: h as u32, data: sum.into_iter().map(|p| p.map(|v| v * k)).collect() })
+    for (o, p) in out.data.iter_mut().zip(sum) {
+        *o = p.map(|v| v * k);
+    }
 }
 
 /// Per-frame state shared by the light-volume renderers: the lit volume, camera basis, and the

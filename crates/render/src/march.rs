@@ -75,6 +75,12 @@ impl Renderer for March {
     }
 
     fn render(&self, input: &RenderInput) -> Result<Image> {
+        let mut img = Image::new(0, 0);
+        self.render_into(input, &mut img)?;
+        Ok(img)
+    }
+
+    fn render_into(&self, input: &RenderInput, out: &mut Image) -> Result<()> {
         let ep = EyePass::new(input, "march")?;
         let b = ep.basis;
         let (w, h) = (b.width as usize, b.height as usize);
@@ -115,8 +121,8 @@ impl Renderer for March {
         let bd = [occ.bdims.nx as i64, occ.bdims.ny as i64, occ.bdims.nz as i64];
         let obf = ob as f32;
         let seed_j = jitter_offset(input.seed);
-        crate::supersample(self.samples, w, h, input.frame, |(ox, oy), frame| {
-            let mut img = Image::new(b.width, b.height);
+        crate::fit_image(out, b.width, b.height);
+        crate::supersample(self.samples, w, h, input.frame, out, |(ox, oy), frame, img| {
             img.data.par_chunks_mut(ROWS * w).with_max_len(1).enumerate().for_each(|(band, out)| {
                 for (n, px) in out.iter_mut().enumerate() {
                     let (x, y) = ((n % w) as u32, (band * ROWS + n / w) as u32);
@@ -137,8 +143,8 @@ impl Renderer for March {
                     *px = ep.shade(acc, acc_dir, || dir);
                 }
             });
-            img
-        })
+        });
+        Ok(())
     }
 }
 

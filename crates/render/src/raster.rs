@@ -501,7 +501,13 @@ impl Renderer for Raster {
     }
 
     fn render(&self, input: &RenderInput) -> Result<Image> {
-        self.render_sampled(input, Raster::sampling)
+        let mut img = Image::new(0, 0);
+        self.render_sampled(input, &mut img, Raster::sampling)?;
+        Ok(img)
+    }
+
+    fn render_into(&self, input: &RenderInput, out: &mut Image) -> Result<()> {
+        self.render_sampled(input, out, Raster::sampling)
     }
 }
 
@@ -511,12 +517,14 @@ impl Raster {
     fn render_sampled(
         &self,
         input: &RenderInput,
+        out: &mut Image,
         sampling: impl Fn(&Raster, &EyePass) -> (usize, f32, Option<Levels>),
-    ) -> Result<Image> {
+    ) -> Result<()> {
         let ep = EyePass::new(input, "raster")?;
         let b = ep.basis;
         let (w, h) = (b.width as usize, b.height as usize);
         check_memory((w * h * 48) as u64, "the framebuffer")?;
+        crate::fit_image(out, b.width, b.height);
         let (s, dz, levels) = sampling(self, &ep);
         // At most 128² rays per fixed-grid tile (the parameter's range), within TileState's limit.
         let ts = self.tile.clamp(1, 128);
@@ -527,27 +535,30 @@ impl Raster {
             let t = lv.top * ts.max(32usize.div_ceil(lv.top)).min(255 / lv.top);
             let (ntx, nty) = (w.div_ceil(t), h.div_ceil(t));
             let bins = bin(&ep, t, ntx, nty, lv.top + 1);
-            return crate::supersample(self.samples, w, h, input.frame, |off, frame| {
+            crate::supersample(self.samples, w, h, input.frame, out, |off, frame, img| {
                 let g = Grid { nx: w, ny: h, scale: 1.0, dz, off, frame };
-                self.refine_pass(&ep, &bins, &g, lv, t, ntx)
+                self.refine_pass(&ep, &bins, &g, lv, t, ntx, img)
             });
+            return Ok(());
         }
         let (ntx, nty) = (w.div_ceil(s).div_ceil(ts), h.div_ceil(s).div_ceil(ts));
         let bins = bin(&ep, ts * s, ntx, nty, 0);
-        crate::supersample(self.samples, w, h, input.frame, |off, frame| {
+        crate::supersample(self.samples, w, h, input.frame, out, |off, frame, img| {
             let g = Grid { nx: w.div_ceil(s), ny: h.div_ceil(s), scale: s as f32, dz, off, frame };
-            self.pass(&ep, &bins, &g, ts, ntx)
-        })
+            self.pass(&ep, &bins, &g, ts, ntx, img)
+        });
+        Ok(())
     }
 
-    /// One image with rays at sub-pixel position `g.off`.
-    fn pass(&self, ep: &EyePass, bins: &Bins, g: &Grid, ts: usize, ntx: usize) -> Image {
+    /// One image with rays at sub-pixel position `g.off`, into every pixel of `img` (the
+    /// camera's size).
+    fn pass(&self, ep: &EyePass, bins: &Bins, g: &Grid, ts: usize, ntx: usize, img: &mut Image) {
         let b = ep.basis;
         let (w, s) = (b.width as usize, g.scale as usize);
         let (ox, oy) = g.off;
-        let mut img = Image::new(b.width, b.height);
         if s == 1 {
             // Shade straight from the tile accumulators.
+            let flat_bg = ep.constant_background();
             img.data.par_chunks_mut(ts * w).with_max_len(1).enumerate().for_each(|(ty, band)| {
                 let mut st = TileState::new(ts * ts);
                 let mut rays = Vec::with_capacity(ts * ts);
@@ -555,6 +566,13 @@ impl Raster {
                 for tx in 0..ntx {
                     let x0 = tx * ts;
                     let tw = ts.min(w - x0);
+                    if let (Some(bg), true) = (flat_bg, bins.is_empty(ty * ntx + tx) && refine::shortcuts()) {
+                        // No primitive reaches the tile: `shade` of rays that met no cloud.
+                        for ly in 0..th {
+                            band[ly * w + x0..ly * w + x0 + tw].fill(bg);
+                        }
+                        continue;
+                    }
                     rect_rays(x0, ty * ts, tw, th, &mut rays);
                     self.trace(ep, bins, g, ty * ntx + tx, &rays, &mut st);
                     for ly in 0..th {
@@ -566,7 +584,7 @@ impl Raster {
                     }
                 }
             });
-            return img;
+            return;
         }
         // Coarse accumulators, then bilinear upsampling and per-pixel shading.
         // (Both accumulators per ray: the directional sky's is zero without sky_dir.)
@@ -619,7 +637,6 @@ impl Raster {
                 *px = ep.shade(up(0), up(1), || b.dir(x as f32 + ox, y as f32 + oy));
             }
         });
-        img
     }
 }
 
@@ -691,6 +708,32 @@ mod tests {
     }
 
     #[test]
+    fn render_into_reused_buffers_is_render() {
+        // Every pixel is written whatever the buffer held: a reused buffer full of NaN, one of
+        // another size and an empty one all give the fresh frame, for every raster path
+        // (refined, fixed scale 1 and 2, supersampled) and for march.
+        let (scene, light, cam) = refine_scene();
+        let inp = RenderInput::new(&scene, Some(&light), &cam);
+        let renderers: [Box<dyn Renderer>; 5] = [
+            Box::new(Raster::default()),
+            Box::new(Raster { scale: 1, ..Raster::default() }),
+            Box::new(Raster { scale: 2, ..Raster::default() }),
+            Box::new(Raster { samples: 2, ..Raster::default() }),
+            Box::new(crate::march::March::default()),
+        ];
+        for r in renderers {
+            let want = r.render(&inp).unwrap();
+            assert!(want.data.iter().any(|p| p[3] > 0.1));
+            let mut same = Image::new(cam.width, cam.height);
+            same.data.fill([f32::NAN; 4]);
+            for mut out in [same, Image::new(7, 3), Image::new(0, 0)] {
+                r.render_into(&inp, &mut out).unwrap();
+                assert_eq!(out, want, "{r:?}");
+            }
+        }
+    }
+
+    #[test]
     fn tile_size_changes_no_pixel() {
         // Every sample that meets cloud lies in an occupied bin whose projection covers its
         // pixel's tile, whatever the tile size; the slice lattice is global. So the tile edge is
@@ -738,14 +781,14 @@ mod tests {
         assert!(want.data.iter().any(|p| p[3] > 0.1));
         for (top, tile) in [(2, 8), (4, 8), (8, 3)] {
             let r = Raster { tile, ..Raster::default() };
-            let got = r
-                .render_sampled(&inp, |r, ep| {
-                    let (s, dz, _) = fixed.sampling(ep);
-                    assert_eq!(s, 1);
-                    let _ = r;
-                    (1, dz, Some(Levels { top, fine: 1, eps: 0.0 }))
-                })
-                .unwrap();
+            let mut got = Image::new(0, 0);
+            r.render_sampled(&inp, &mut got, |r, ep| {
+                let (s, dz, _) = fixed.sampling(ep);
+                assert_eq!(s, 1);
+                let _ = r;
+                (1, dz, Some(Levels { top, fine: 1, eps: 0.0 }))
+            })
+            .unwrap();
             assert_eq!(got, want, "top {top}, tile {tile}");
         }
     }

@@ -94,10 +94,10 @@ impl Lattice {
     }
 }
 
-/// Whether the shortcuts for empty tiles and equal corners are on (tests turn them off to
+/// Whether the shortcuts for empty tiles (here and in the fixed grid) and equal corners are on (tests turn them off to
 /// compare with the full computation).
 #[inline(always)]
-fn shortcuts() -> bool {
+pub(super) fn shortcuts() -> bool {
     #[cfg(test)]
     return !tests::FULL.load(std::sync::atomic::Ordering::Relaxed);
     #[cfg(not(test))]
@@ -106,7 +106,9 @@ fn shortcuts() -> bool {
 
 impl Raster {
     /// One image with adaptively refined rays at sub-pixel position `g.off` (`g.scale` is 1:
-    /// the grid is the pixel grid); `bins` are binned for `t`-pixel tiles padded by `top + 1`.
+    /// the grid is the pixel grid) into every pixel of `img` (the camera's size); `bins` are
+    /// binned for `t`-pixel tiles padded by `top + 1`.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn refine_pass(
         &self,
         ep: &EyePass,
@@ -115,12 +117,12 @@ impl Raster {
         lv: Levels,
         t: usize,
         ntx: usize,
-    ) -> Image {
+        img: &mut Image,
+    ) {
         let b = ep.basis;
         let w = b.width as usize;
         let (ox, oy) = g.off;
         let flat_bg = ep.constant_background();
-        let mut img = Image::new(b.width, b.height);
         img.data.par_chunks_mut(t * w).with_max_len(1).enumerate().for_each(|(ty, band)| {
             let mut st = TileState::new(0);
             let mut la = Lattice::new(t);
@@ -179,7 +181,6 @@ impl Raster {
                 }
             }
         });
-        img
     }
 
     /// Trace one tile's lattice, coarse to fine, leaving in `la` the traced rays' integrals and
@@ -274,24 +275,28 @@ pub(super) mod tests {
 
     #[test]
     fn empty_tile_and_equal_corner_shortcuts_change_no_pixel() {
-        // Tiles no primitive reaches are filled with the constant background and blocks with
-        // equal corners count as flat without the spread loop: bit for bit what tracing and
-        // testing them gives, on views with many empty tiles and with the cloud at the edge.
+        // Tiles no primitive reaches are filled with the constant background (refined and fixed
+        // grids) and blocks with equal corners count as flat without the spread loop: bit for
+        // bit what tracing and testing them gives, on views with many empty tiles and with the
+        // cloud at the edge.
         let (scene, light) = bench_scene(SceneKind::Many, 48).unwrap();
         for (w, dx) in [(96, 0.0), (160, 0.0), (128, 0.35)] {
             let mut cam = bench_camera(w);
             cam.origin.x += dx;
             cam.target.x += dx;
             let inp = RenderInput::new(&scene, Some(&light), &cam);
-            for refine in [0.02, 0.1, 0.5] {
-                let r = Raster { refine, ..Raster::default() };
+            let fixed =
+                [Raster { scale: 1, ..Raster::default() }, Raster { refine: 0.0, ..Raster::default() }];
+            for r in
+                [0.02, 0.1, 0.5].map(|refine| Raster { refine, ..Raster::default() }).into_iter().chain(fixed)
+            {
                 let fast = r.render(&inp).unwrap();
                 FULL.store(true, Ordering::Relaxed);
                 let full = r.render(&inp).unwrap();
                 FULL.store(false, Ordering::Relaxed);
                 assert!(fast.data.iter().any(|p| p[3] > 0.1));
                 assert!(fast.data.iter().any(|p| p[3] == 0.0));
-                assert_eq!(fast, full, "{w} px, shift {dx}, refine {refine}");
+                assert_eq!(fast, full, "{w} px, shift {dx}, {r:?}");
             }
         }
     }

@@ -306,6 +306,7 @@ pub fn measure_scene(
     let (mut blend_t, mut render_t) = (Vec::new(), Vec::new());
     let (mut blend_c, mut render_c) = (Vec::new(), Vec::new());
     let mut blended = lit[0].2.clone();
+    let mut img = nimbus_core::Image::new(plan.width, plan.width);
     // One warm-up frame, then frames alternating on a step (α = 0) and halfway (α = ½).
     for f in 0..=plan.frames {
         let alpha = if f % 2 == 0 { 0.5 } else { 0.0 };
@@ -326,8 +327,9 @@ pub fn measure_scene(
         };
         let mut input = nimbus_render::RenderInput::new(scene, Some(lv), &camera);
         input.lit = Some(frame_lit);
-        let (img, tr, cr) = time_once(|| renderer.render(&input));
-        let img = img?;
+        // The displayed frame's buffer is reused, as a viewer presenting frames would.
+        let (r, tr, cr) = time_once(|| renderer.render_into(&input, &mut img));
+        r?;
         if !img.is_valid() {
             return Err(nimbus_core::Error::new(format!(
                 "{kind:?} at {dims}: the frame has non-finite pixels"
@@ -379,7 +381,7 @@ pub fn run(opts: &crate::BenchOptions) -> Result<()> {
         }
     }
     table.note(format!(
-        "frame = {s:.2} x (automaton step + incremental density update + light pass with lit-volume build) + {b:.2} x blend of two steps' lit volumes + raster render; stage columns are per frame (amortised)",
+        "frame = {s:.2} x (automaton step + incremental density update + light pass with lit-volume build) + {b:.2} x blend of two steps' lit volumes + raster render into the reused framebuffer; stage columns are per frame (amortised)",
         s = crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE,
         b = (1.0 - crate::sim::AUTOMATON_RATE / crate::sim::FRAME_RATE).max(0.0),
     ));

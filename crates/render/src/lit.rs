@@ -105,7 +105,8 @@ impl LitVolume {
     /// Only occupied bricks cost anything beyond one test per brick: the scene's occupancy
     /// (4³ bricks, majorant over the brick dilated by one cell, so zero proves our brick's 5³
     /// samples are empty) rules out the rest, the candidates are checked exactly, and the blocks
-    /// are filled in parallel with clamped index tables instead of per-voxel branches.
+    /// are filled in parallel, in runs of bricks consecutive along x read row by row and streamed
+    /// to the pool (see the `fill` module: each dense row is read once per run, not per brick).
     pub fn rebuild(&mut self, scene: &VolumeScene, light: &LightVolume) -> Result<()> {
         self.rebuild_by(scene, light, Filler::Runs { nt: None })
     }

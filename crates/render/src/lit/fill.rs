@@ -352,9 +352,8 @@ fn prefetch(p: *const f32) {
 }
 
 /// Pools from this size on are streamed past the caches (x86-64: SSE2 `movntps`). Measured on
-/// the project machine: at 256³ (91 MB) streaming cut the rebuild's CPU time by a third, at
-/// 128³ (14 MB, cache-resident) plain stores were 10–15 % faster and left the pool in cache
-/// for the eye pass.
+/// the project machine: at 256³ (91 MB) streaming cut the rebuild's CPU time by 15–30 % and the
+/// blend's by ≈ 10 %; at 128³ (14 MB, cache-resident) plain stores rebuilt 10–15 % faster.
 const NT_MIN_BYTES: usize = 32 << 20;
 
 /// Whether a pool of `bytes` is written with non-temporal stores.

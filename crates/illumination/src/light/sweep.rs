@@ -664,7 +664,9 @@ struct PlanKey {
     geom: [usize; 7],
     delta: [u32; 2],
     brick: usize,
-    bricks: Vec<bool>,
+    /// Occupied bricks as a bit mask in flat (x-fastest) order: the same information as the
+    /// plan's bricks in plane order, built in one pass (the reordering is only needed to plan).
+    bricks: Vec<u64>,
 }
 
 /// Plans of recent sweeps: a light update runs the same sweeps again whenever the density
@@ -680,7 +682,11 @@ const PLAN_SPANS_KEPT: usize = 1 << 20;
 /// The plan of a sweep, from [`PLANS`] when the same geometry and occupancy were planned
 /// before (the plan is a pure function of the key, so results are the same either way).
 fn plan_for(g: &SweepGeom, occ: &Occupancy) -> std::sync::Arc<Plan> {
-    let bricks = plane_bricks(g, occ);
+    let bricks = occ
+        .max
+        .chunks(64)
+        .map(|c| c.iter().enumerate().fold(0u64, |w, (i, m)| w | (((*m > 0.0) as u64) << i)))
+        .collect();
     let key = PlanKey {
         geom: [g.a, g.u, g.v, g.na, g.nu, g.nv, (g.toward > 0) as usize],
         delta: [g.du.to_bits(), g.dv.to_bits()],
@@ -695,7 +701,7 @@ fn plan_for(g: &SweepGeom, occ: &Occupancy) -> std::sync::Arc<Plan> {
         return plan;
     }
     drop(cache);
-    let plan = std::sync::Arc::new(Plan::new(g, occ, key.bricks.clone()));
+    let plan = std::sync::Arc::new(Plan::new(g, occ, plane_bricks(g, occ)));
     let mut cache = PLANS.lock().unwrap_or_else(|e| e.into_inner());
     cache.push((key, plan.clone()));
     while cache.len() > PLANS_KEPT

@@ -161,6 +161,14 @@ pub(crate) const E: usize = T + 2;
 pub(crate) const X: usize = 12;
 /// Lanes of a box-count row: the 12 outputs padded to two 8-lane SSE registers.
 const XB: usize = 16;
+/// Cells of one tile layer on the interior path, rows of T with no padding.
+const P: usize = T * T;
+/// Largest separable radius on the interior path (the x-pass table's).
+const FLAT_MAX_RADIUS: usize = TABLE_MAX_RADIUS;
+/// Floats of one layer of interior x sums: up to T + 2·3 rows of T.
+const XSL: usize = (T + 2 * FLAT_MAX_RADIUS) * T;
+/// Outputs the interior y and z passes sum together in registers (4 SSE registers).
+const B: usize = 16;
 
 /// Count lanes of the box kernels: 16-bit, or bytes that wrap modulo 256 (exact while every final
 /// count is below 256, as for box3 and box5).
@@ -402,6 +410,9 @@ impl Compiled {
             counts: vec![[0; XB]; E * E],
             cb: vec![[0; XB]; w * w + w * E],
             counts8: vec![[0; XB]; E * E],
+            fxs: vec![[0.0; XSL]; w],
+            fys: vec![[0.0; P]; w],
+            sums: vec![[0.0; P]; T],
             kind: Kind::Floats,
         }
     }
@@ -488,6 +499,14 @@ impl Compiled {
         let direct = src.fade.is_some() || !tables;
         if direct {
             self.unpack(src, bx, by, bz, s);
+        }
+        if let Some(wt) = self.sep.as_deref().filter(|_| self.interior()) {
+            match self.r {
+                1 => self.separable_interior::<3>(wt, direct, s),
+                2 => self.separable_interior::<5>(wt, direct, s),
+                _ => self.separable_interior::<7>(wt, direct, s),
+            }
+            return true;
         }
         match &self.sep {
             Some(wt) => self.separable(wt, direct, s),
@@ -595,6 +614,90 @@ impl Compiled {
         }
     }
 
+    /// Whether tiles compute only their 8³ cells, leaving the brick majorants to a pass over
+    /// the finished grid (see the builder), instead of the extended 10³ tile: separable kernels
+    /// of radius ≤ 3, whose extended tile would cost nearly twice the arithmetic (10³ outputs
+    /// over 14 layers of 10 rows against 8³ over 12 of 8).
+    /// Box kernels keep the extended tile: their integer counts make its majorants cheap.
+    pub fn interior(&self) -> bool {
+        self.sep.is_some() && self.r <= FLAT_MAX_RADIUS && self.box_table.is_none()
+    }
+
+    /// Separable kernels of radius ≤ 3 (`N` = 2r + 1 taps), the tile's 8³ cells only: the same
+    /// sums as [`Self::separable`], each from 0.0 in ascending tap order, over flat layers of
+    /// 8 × 8. The y sum of cell (y, x) reads x sums (y + dy, x), which in a flat layer of rows
+    /// of 8 is the same index plus dy·8, so both passes are runs of 4-lane multiply-adds with no
+    /// unused lanes, and the x pass stores its two 4-sum table entries as whole rows. Empty
+    /// layers are zero and add +0.0 (exactly nothing: every sum is ≥ +0) instead of being
+    /// skipped. The window gathered is the extended tile's; this reads it from offset 1 on
+    /// every axis. The division by the total is left to [`Self::row_into`].
+    fn separable_interior<const N: usize>(&self, wt: &[f32], direct: bool, s: &mut Scratch) {
+        let (w, wx) = (self.win(), self.win_x());
+        // Window layers and rows used: T + N − 1, from extended index 1.
+        let wi = T + N - 1;
+        let wt: &[f32; N] = wt.try_into().expect("N = 2r + 1 weights");
+        let m = (1usize << (4 + 2 * self.r)) - 1;
+        let tab = self.table.as_deref().unwrap_or(&[]);
+        // x pass of every layer first, so the y pass does not load what the x pass has just
+        // stored (store-forwarding stalls).
+        for zz in 0..wi {
+            let bits = &s.bits[(zz + 1) * w + 1..(zz + 1) * w + 1 + wi];
+            s.layer[zz] = bits.iter().fold(0, |a, &b| a | b) != 0;
+            if !s.layer[zz] {
+                continue;
+            }
+            let xs = &mut s.fxs[zz];
+            for (yy, &b) in bits.iter().enumerate() {
+                let out = &mut xs[yy * T..yy * T + T];
+                if direct {
+                    let row = (zz + 1) * w + 1 + yy;
+                    let v = &s.vals[row * wx + 1..(row + 1) * wx];
+                    for (o, x) in out.iter_mut().enumerate() {
+                        *x = xsum(wt, |d| v[o + d]);
+                    }
+                } else {
+                    let b = (b >> 1) as usize;
+                    out[0..4].copy_from_slice(&tab[b & m]);
+                    out[4..8].copy_from_slice(&tab[(b >> 4) & m]);
+                }
+            }
+        }
+        // y pass, in blocks of B outputs summed over all taps in registers.
+        for zz in 0..wi {
+            let ys = &mut s.fys[zz];
+            if !s.layer[zz] {
+                *ys = [0.0; P];
+                continue;
+            }
+            let xs = &s.fxs[zz];
+            for (bi, out) in ys.chunks_exact_mut(B).enumerate() {
+                let mut acc = [0.0f32; B];
+                for (dy, &wy) in wt.iter().enumerate() {
+                    let x: &[f32; B] = xs[bi * B + dy * T..][..B].try_into().expect("B lanes");
+                    for l in 0..B {
+                        acc[l] += wy * x[l];
+                    }
+                }
+                out.copy_from_slice(&acc);
+            }
+        }
+        // z pass: cell layer z from window layers z..z + N, the same way.
+        for z in 0..T {
+            let layers = &s.fys[z..z + N];
+            for (bi, out) in s.sums[z].chunks_exact_mut(B).enumerate() {
+                let mut acc = [0.0f32; B];
+                for (layer, &wz) in layers.iter().zip(wt) {
+                    let y: &[f32; B] = layer[bi * B..][..B].try_into().expect("B lanes");
+                    for l in 0..B {
+                        acc[l] += wz * y[l];
+                    }
+                }
+                out.copy_from_slice(&acc);
+            }
+        }
+        s.kind = Kind::Interior;
+    }
+
     /// Box kernels: x, y and z passes as sums of 16-bit counts, 16 lanes per row (two SSE
     /// registers; 12 used).
     fn box_counts(&self, tab: &[[i16; 4]], s: &mut Scratch) {
@@ -689,6 +792,20 @@ impl Compiled {
             Kind::Counts => self.counts_into(&s.counts[ez * E + ey][e0..e0 + out.len()], out),
             Kind::Bytes => self.counts_into(&s.counts8[ez * E + ey][e0..e0 + out.len()], out),
             Kind::Floats => out.copy_from_slice(&s.out[ez * E + ey][e0..e0 + out.len()]),
+            Kind::Interior => {
+                // Extended entries 1..=8 are the tile's cells 0..8.
+                let row = &s.sums[ez - 1][(ey - 1) * T + e0 - 1..];
+                if let (Ok(out), Some(row)) = (<&mut [f32; T]>::try_from(&mut *out), row.first_chunk::<T>()) {
+                    // A whole tile row: fixed length, so it vectorises (no library memcpy).
+                    for i in 0..T {
+                        out[i] = row[i] / self.total;
+                    }
+                } else {
+                    for (o, &v) in out.iter_mut().zip(row) {
+                        *o = v / self.total;
+                    }
+                }
+            }
         }
     }
 
@@ -700,6 +817,7 @@ impl Compiled {
         zs: std::ops::Range<usize>,
         ys: std::ops::Range<usize>,
     ) -> Column<'_> {
+        debug_assert!(s.kind != Kind::Interior, "interior tiles have no shell");
         if s.kind == Kind::Bytes {
             let mut col = [0u8; XB];
             for z in zs {
@@ -845,6 +963,11 @@ pub(crate) struct Scratch {
     /// Box kernels with byte counts: the same, one byte per lane.
     cb: Vec<[u8; XB]>,
     counts8: Vec<[u8; XB]>,
+    /// Interior path: x sums and y sums per window layer, and the z sums (not yet divided
+    /// by the total) of the tile's cells, `sums[z][y·8 + x]`.
+    fxs: Vec<[f32; XSL]>,
+    fys: Vec<[f32; P]>,
+    sums: Vec<[f32; P]>,
     kind: Kind,
 }
 
@@ -854,6 +977,8 @@ enum Kind {
     Floats,
     Counts,
     Bytes,
+    /// `sums`: the tile's 8³ weighted sums, still to be divided by the total.
+    Interior,
 }
 
 #[cfg(test)]

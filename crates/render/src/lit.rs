@@ -17,12 +17,17 @@ use nimbus_core::{geom::check_memory, Bbox, Dims, Error, Result};
 use nimbus_illumination::{LightVolume, VolumeScene};
 use rayon::prelude::*;
 
+mod fill;
+use fill::Fill;
+
 /// Brick edge in voxels of the compact pool.
 pub const BRICK: usize = 4;
 /// Samples per brick axis (brick plus the apron voxel on its + side).
 const APRON: usize = BRICK + 1;
 const BRICK_SAMPLES: usize = APRON * APRON * APRON;
 const EMPTY: u32 = u32::MAX;
+/// Blocks per parallel task of the blend (one store fence each).
+const BLEND_TASK: usize = 16;
 /// Offsets of the eight trilinear corners inside a brick block.
 const DX: usize = 1;
 const DY: usize = APRON;
@@ -58,6 +63,8 @@ pub struct LitVolume {
     bricks: Vec<u32>,
     /// Scratch of [`LitVolume::blend_into`]: per output block, its source blocks in a and b.
     src: Vec<[u32; 2]>,
+    /// Whether the last rebuild read sun values above 1 (see [`LitVolume::rebuild`]).
+    sun_gain: bool,
     /// Occupied 8³ bins, one bit each (x fastest), and bins per axis.
     bin_mask: Vec<u64>,
     nbin: [usize; 3],
@@ -84,6 +91,7 @@ impl LitVolume {
             occupied: None,
             bricks: Vec::new(),
             src: Vec::new(),
+            sun_gain: false,
             bin_mask: Vec::new(),
             nbin: [0; 3],
         };
@@ -97,8 +105,14 @@ impl LitVolume {
     /// Only occupied bricks cost anything beyond one test per brick: the scene's occupancy
     /// (4³ bricks, majorant over the brick dilated by one cell, so zero proves our brick's 5³
     /// samples are empty) rules out the rest, the candidates are checked exactly, and the blocks
-    /// are filled in parallel with clamped index tables instead of per-voxel branches.
+    /// are filled in parallel, in runs of bricks consecutive along x read row by row and streamed
+    /// to the pool (see the `fill` module: each dense row is read once per run, not per brick).
     pub fn rebuild(&mut self, scene: &VolumeScene, light: &LightVolume) -> Result<()> {
+        self.rebuild_by(scene, light, Filler::Runs { nt: None })
+    }
+
+    /// [`LitVolume::rebuild`] with the block filler `how`.
+    fn rebuild_by(&mut self, scene: &VolumeScene, light: &LightVolume, how: Filler) -> Result<()> {
         let g = &scene.density;
         let d = g.dims;
         let fix =
@@ -161,7 +175,7 @@ impl LitVolume {
         check_memory((m * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
         self.lanes = if has_dir { 2 } else { 1 };
         self.pool.resize(m * BRICK_SAMPLES * self.lanes, Vec4::ZERO);
-        let k = Fill {
+        let mut k = Fill {
             sun: &light.sun,
             ms: &light.ms,
             sky: &light.sky,
@@ -171,18 +185,28 @@ impl LitVolume {
             a: scene.medium.albedo,
             nb,
             d,
+            ln_max: None,
         };
+        // A light whose sun exceeded 1 last time (Harris's forward gain) likely does again:
+        // find sun_max first from the sun channel alone, so the fill stores the final τ and the
+        // offset pass over the whole pool is not needed.
+        if self.sun_gain && matches!(how, Filler::Runs { .. }) {
+            let m = k.sun_max(&self.bricks);
+            k.ln_max = (m > 1.0).then(|| m.ln());
+        }
+        let (bricks, pool, l) = (&self.bricks[..], &mut self.pool[..], self.lanes);
         let sun_max = match (light.ms.is_empty(), light.sky.is_empty()) {
-            (false, false) => k.run::<true, true>(&self.bricks, &mut self.pool, self.lanes),
-            (false, true) => k.run::<true, false>(&self.bricks, &mut self.pool, self.lanes),
-            (true, false) => k.run::<false, true>(&self.bricks, &mut self.pool, self.lanes),
-            (true, true) => k.run::<false, false>(&self.bricks, &mut self.pool, self.lanes),
+            (false, false) => how.fill::<true, true>(&k, bricks, pool, l),
+            (false, true) => how.fill::<true, false>(&k, bricks, pool, l),
+            (true, false) => how.fill::<false, true>(&k, bricks, pool, l),
+            (true, true) => how.fill::<false, false>(&k, bricks, pool, l),
         };
         // The blocks hold −ln max(sun, 1e-30); sun_max is the largest finite sun value they read
         // (at least 1), and τ = ln sun_max − ln max(sun, 1e-30) ≥ 0 for exp_neg (finite: at
         // most 69 + ln sun_max). Only a light with sun above 1 (Harris's forward gain) needs
-        // the offset pass.
-        if sun_max > 1.0 {
+        // the offset, here unless the fill applied it.
+        self.sun_gain = sun_max > 1.0;
+        if sun_max > 1.0 && k.ln_max.is_none() {
             let (ln_max, l) = (sun_max.ln(), self.lanes);
             self.pool.par_chunks_mut(BRICK_SAMPLES * l).for_each(|b| {
                 for v in b.iter_mut().step_by(l) {
@@ -215,6 +239,18 @@ impl LitVolume {
     /// The frames between two automaton steps read light computed once per step this way; the
     /// cost is proportional to the occupied bricks, in parallel over them.
     pub fn blend_into(a: &LitVolume, b: &LitVolume, alpha: f32, out: &mut LitVolume) -> Result<()> {
+        LitVolume::blend_into_by(a, b, alpha, out, None)
+    }
+
+    /// [`LitVolume::blend_into`], streaming the output with non-temporal stores when `nt`
+    /// (`None`: when it is large, [`fill::streams`]).
+    fn blend_into_by(
+        a: &LitVolume,
+        b: &LitVolume,
+        alpha: f32,
+        out: &mut LitVolume,
+        nt: Option<bool>,
+    ) -> Result<()> {
         if a.dims != b.dims || a.bbox != b.bbox {
             return Err(Error::new(format!(
                 "cannot blend lit volumes of different grids ({} over {:?}..{:?} and {} over {:?}..{:?})",
@@ -282,26 +318,20 @@ impl LitVolume {
         let (da, db) =
             (Vec4::new(shift(a.sun_scale), 0.0, 0.0, 0.0), Vec4::new(shift(b.sun_scale), 0.0, 0.0, 0.0));
         let src = &out.src;
-        out.pool.par_chunks_mut(BRICK_SAMPLES * l).zip(src.par_iter()).for_each(|(o, &[sa, sb])| {
-            match (sa != EMPTY, sb != EMPTY) {
-                (true, true) => {
-                    let ((x, lx), (y, ly)) = (blk(a, sa), blk(b, sb));
-                    if l == 1 {
-                        for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
-                            *o = (x + da) * wa + (y + db) * wb;
-                        }
-                    } else {
-                        for (s, o) in o.chunks_exact_mut(2).enumerate() {
-                            let (xv, xd) = lanes_at(x, lx, s);
-                            let (yv, yd) = lanes_at(y, ly, s);
-                            o[0] = (xv + da) * wa + (yv + db) * wb;
-                            o[1] = xd * wa + yd * wb;
-                        }
-                    }
+        let per = BRICK_SAMPLES * l;
+        let nt = nt.unwrap_or_else(|| fill::streams(std::mem::size_of_val(&out.pool[..])));
+        let mix = Mix { a, b, l, da, db, wa, wb };
+        // Tasks of BLEND_TASK blocks; with `nt` the samples are streamed out (the output is
+        // written once and read by the eye pass: plain stores would first read every line).
+        out.pool.par_chunks_mut(BLEND_TASK * per).zip(src.par_chunks(BLEND_TASK)).for_each(|(o, src)| {
+            for (o, &s) in o.chunks_exact_mut(per).zip(src) {
+                if nt {
+                    mix.block::<true>(o, s);
+                } else {
+                    mix.block::<false>(o, s);
                 }
-                (true, false) => one_side(o, l, blk(a, sa), da, wa),
-                _ => one_side(o, l, blk(b, sb), db, wb),
             }
+            fill::fence(nt);
         });
         out.update_bins();
         Ok(())
@@ -360,6 +390,12 @@ impl LitVolume {
         self.nbin = nbin;
         self.occupied =
             self.bins.iter().copied().reduce(|u, b| Bbox { min: u.min.min(b.min), max: u.max.max(b.max) });
+    }
+
+    /// The brick pool: per occupied brick (ascending index) its 5³ samples of
+    /// [`LitVolume::has_sky_dir`]` + 1` `Vec4`s (read-only, for checksums and comparisons).
+    pub fn pool(&self) -> &[Vec4] {
+        &self.pool
     }
 
     /// Number of occupied bricks.
@@ -606,77 +642,33 @@ fn ln_pos(x: f32) -> f32 {
     e * std::f32::consts::LN_2 + 2.0 * s * p
 }
 
-/// The block filler of [`LitVolume::rebuild`], specialised on which optional channels exist.
-struct Fill<'a> {
-    sun: &'a [f32],
-    ms: &'a [f32],
-    sky: &'a [f32],
-    dir: [&'a [f32]; 3],
-    rho: &'a [f32],
-    st: f32,
-    a: f32,
-    nb: [usize; 3],
-    d: Dims,
+/// Which block filler a rebuild runs.
+#[derive(Debug, Clone, Copy)]
+enum Filler {
+    /// [`Fill::run`]: runs of bricks row by row; `nt` streams the pool (`None`: when it is
+    /// large, [`fill::streams`]).
+    Runs { nt: Option<bool> },
+    /// The brick-at-a-time filler the runs replaced (the tests' reference).
+    #[cfg(test)]
+    Brickwise,
 }
 
-impl Fill<'_> {
-    /// Fill the blocks with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t); returns the largest finite
-    /// sun value read (at least 1).
-    fn run<const MS: bool, const SKY: bool>(&self, bricks: &[u32], pool: &mut [Vec4], lanes: usize) -> f32 {
-        let l = lanes;
-        let d = self.d;
-        let plane = d.nx * d.ny;
-        let xs_of = |b: usize| -> [usize; APRON] {
-            let x0 = (b % self.nb[0]) * BRICK;
-            std::array::from_fn(|l| (x0 + l).min(d.nx - 1))
-        };
-        pool.par_chunks_mut(BRICK_SAMPLES * l)
-            .zip(bricks.par_iter())
-            .map(|(block, &b)| {
-                let b = b as usize;
-                let ix = Apron::new(b, self.nb, d);
-                let xs = xs_of(b);
-                let mut s = 0;
-                let mut sun_max = 1.0f32;
-                for &k in &ix.zs {
-                    for &j in &ix.ys {
-                        let row = k * plane + j * d.nx;
-                        for &i in &xs {
-                            let idx = row + i;
-                            // Non-finite sun reads as 0 (a NaN would poison every pixel through
-                            // the interpolation).
-                            let sun = self.sun[idx];
-                            let finite = sun < f32::INFINITY;
-                            sun_max = if finite && sun > sun_max { sun } else { sun_max };
-                            let sun = if finite && sun >= 1e-30 { sun } else { 1e-30 };
-                            block[s * l] = Vec4::new(
-                                -ln_pos(sun),
-                                if MS { self.a * self.ms[idx] } else { 0.0 },
-                                if SKY { self.a * self.sky[idx] } else { 0.0 },
-                                self.st * self.rho[idx],
-                            );
-                            s += 1;
-                        }
-                    }
-                }
-                if l == 2 {
-                    let [dx, dy, dz] = self.dir;
-                    let mut s = 0;
-                    for &k in &ix.zs {
-                        for &j in &ix.ys {
-                            let row = k * plane + j * d.nx;
-                            for &i in &xs {
-                                let idx = row + i;
-                                block[2 * s + 1] =
-                                    Vec4::new(self.a * dx[idx], self.a * dy[idx], self.a * dz[idx], 0.0);
-                                s += 1;
-                            }
-                        }
-                    }
-                }
-                sun_max
-            })
-            .reduce(|| 1.0, f32::max)
+impl Filler {
+    fn fill<const MS: bool, const SKY: bool>(
+        self,
+        k: &Fill,
+        bricks: &[u32],
+        pool: &mut [Vec4],
+        l: usize,
+    ) -> f32 {
+        match self {
+            Filler::Runs { nt } => {
+                let nt = nt.unwrap_or_else(|| fill::streams(std::mem::size_of_val(pool)));
+                k.run::<MS, SKY>(bricks, pool, l, nt)
+            }
+            #[cfg(test)]
+            Filler::Brickwise => tests::brickwise::<MS, SKY>(k, bricks, pool, l),
+        }
     }
 }
 
@@ -697,20 +689,69 @@ fn lanes_at(x: &[Vec4], lanes: usize, s: usize) -> (Vec4, Vec4) {
     }
 }
 
+/// The per-block kernel of [`LitVolume::blend_into`]: the two sides, the output's lanes, their
+/// τ shifts and weights.
+struct Mix<'a> {
+    a: &'a LitVolume,
+    b: &'a LitVolume,
+    l: usize,
+    da: Vec4,
+    db: Vec4,
+    wa: f32,
+    wb: f32,
+}
+
+impl Mix<'_> {
+    /// Output block `o` from source blocks `[sa, sb]` (`EMPTY`: that side has no brick), stored
+    /// with [`fill::put`] (streamed when `NT`).
+    #[inline(always)]
+    fn block<const NT: bool>(&self, o: &mut [Vec4], [sa, sb]: [u32; 2]) {
+        let Mix { a, b, l, da, db, wa, wb } = *self;
+        let put = fill::put::<NT>;
+        match (sa != EMPTY, sb != EMPTY) {
+            (true, true) => {
+                let ((x, lx), (y, ly)) = (blk(a, sa), blk(b, sb));
+                if l == 1 {
+                    for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
+                        put(o, (x + da) * wa + (y + db) * wb);
+                    }
+                } else if lx == 2 && ly == 2 {
+                    // The common case without per-sample lane dispatch (the same operations).
+                    for ((o, x), y) in o.chunks_exact_mut(2).zip(x.chunks_exact(2)).zip(y.chunks_exact(2)) {
+                        put(&mut o[0], (x[0] + da) * wa + (y[0] + db) * wb);
+                        put(&mut o[1], x[1] * wa + y[1] * wb);
+                    }
+                } else {
+                    for (s, o) in o.chunks_exact_mut(2).enumerate() {
+                        let (xv, xd) = lanes_at(x, lx, s);
+                        let (yv, yd) = lanes_at(y, ly, s);
+                        put(&mut o[0], (xv + da) * wa + (yv + db) * wb);
+                        put(&mut o[1], xd * wa + yd * wb);
+                    }
+                }
+            }
+            (true, false) => one_side::<NT>(o, l, blk(a, sa), da, wa),
+            _ => one_side::<NT>(o, l, blk(b, sb), db, wb),
+        }
+    }
+}
+
 /// One side of a blend where the other has no brick, into a block of `l` lanes: σ_t weighted
 /// by `w`, light copied, τ shifted; the directional sky copied (zero if the side has none).
-fn one_side(out: &mut [Vec4], l: usize, (src, ls): (&[Vec4], usize), shift: Vec4, w: f32) {
+#[inline(always)]
+fn one_side<const NT: bool>(out: &mut [Vec4], l: usize, (src, ls): (&[Vec4], usize), shift: Vec4, w: f32) {
+    let put = fill::put::<NT>;
     let wv = Vec4::new(1.0, 1.0, 1.0, w);
     if l == 1 {
         for (o, &x) in out.iter_mut().zip(src) {
-            *o = (x + shift) * wv;
+            put(o, (x + shift) * wv);
         }
         return;
     }
     for (s, o) in out.chunks_exact_mut(2).enumerate() {
         let (v, d) = lanes_at(src, ls, s);
-        o[0] = (v + shift) * wv;
-        o[1] = d;
+        put(&mut o[0], (v + shift) * wv);
+        put(&mut o[1], d);
     }
 }
 
@@ -855,6 +896,71 @@ pub(crate) mod tests {
     use nimbus_illumination::{Medium, Sky, Sun};
     use std::sync::atomic::AtomicBool;
     use std::sync::Arc;
+
+    /// The session-4 block filler, one brick at a time (the reference of [`Fill::run`]): fill
+    /// the blocks with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t); returns the largest finite sun
+    /// value read (at least 1).
+    pub(super) fn brickwise<const MS: bool, const SKY: bool>(
+        f: &Fill,
+        bricks: &[u32],
+        pool: &mut [Vec4],
+        lanes: usize,
+    ) -> f32 {
+        let l = lanes;
+        let d = f.d;
+        let plane = d.nx * d.ny;
+        let xs_of = |b: usize| -> [usize; APRON] {
+            let x0 = (b % f.nb[0]) * BRICK;
+            std::array::from_fn(|l| (x0 + l).min(d.nx - 1))
+        };
+        pool.par_chunks_mut(BRICK_SAMPLES * l)
+            .zip(bricks.par_iter())
+            .map(|(block, &b)| {
+                let b = b as usize;
+                let ix = Apron::new(b, f.nb, d);
+                let xs = xs_of(b);
+                let mut s = 0;
+                let mut sun_max = 1.0f32;
+                for &k in &ix.zs {
+                    for &j in &ix.ys {
+                        let row = k * plane + j * d.nx;
+                        for &i in &xs {
+                            let idx = row + i;
+                            // Non-finite sun reads as 0 (a NaN would poison every pixel through
+                            // the interpolation).
+                            let sun = f.sun[idx];
+                            let finite = sun < f32::INFINITY;
+                            sun_max = if finite && sun > sun_max { sun } else { sun_max };
+                            let sun = if finite && sun >= 1e-30 { sun } else { 1e-30 };
+                            block[s * l] = Vec4::new(
+                                -ln_pos(sun),
+                                if MS { f.a * f.ms[idx] } else { 0.0 },
+                                if SKY { f.a * f.sky[idx] } else { 0.0 },
+                                f.st * f.rho[idx],
+                            );
+                            s += 1;
+                        }
+                    }
+                }
+                if l == 2 {
+                    let [dx, dy, dz] = f.dir;
+                    let mut s = 0;
+                    for &k in &ix.zs {
+                        for &j in &ix.ys {
+                            let row = k * plane + j * d.nx;
+                            for &i in &xs {
+                                let idx = row + i;
+                                block[2 * s + 1] =
+                                    Vec4::new(f.a * dx[idx], f.a * dy[idx], f.a * dz[idx], 0.0);
+                                s += 1;
+                            }
+                        }
+                    }
+                }
+                sun_max
+            })
+            .reduce(|| 1.0, f32::max)
+    }
 
     /// Test switch: no empty-space skipping (every lattice sample is visited).
     pub(crate) static NO_SKIP: AtomicBool = AtomicBool::new(false);
@@ -1060,6 +1166,75 @@ pub(crate) mod tests {
         assert_eq!(ln_pos(1.0), 0.0);
     }
 
+    /// Pool contents as bits (NaN-safe, −0 ≠ +0).
+    fn pool_bits(v: &LitVolume) -> Vec<[u32; 4]> {
+        v.pool.iter().map(|s| s.to_array().map(f32::to_bits)).collect()
+    }
+
+    /// The run filler (streamed and plain stores) gives the brick-at-a-time filler's pool bit for
+    /// bit: grid sizes not divisible by 4, sparse and dense occupancy (runs longer than one
+    /// batch), with and without ms/sky/sky_dir, sun above 1 and non-finite or tiny sun.
+    #[test]
+    fn run_filler_matches_the_brickwise_filler_bit_for_bit() {
+        let mut r = SplitMix64::stream(91, 0, 0, 0);
+        let mut gains = 0;
+        for seed in 0..24u64 {
+            let mut below = |n: usize| (r.next_u64() % n as u64) as usize;
+            let dims = [1 + below(90), 1 + below(23), 1 + below(21)];
+            let gain = [1.0, 0.5, 3.0, 1e6][seed as usize % 4];
+            let (mut scene, mut light) = random_volume(seed + 900, dims, gain, seed % 3 != 1);
+            if seed % 2 == 0 {
+                // Dense: most cells occupied, so runs span whole brick rows.
+                let mut g = (*scene.density).clone();
+                let mut q = SplitMix64::stream(seed, 0x21, 0, 0);
+                for v in g.data.iter_mut() {
+                    if q.next_f32() < 0.7 {
+                        *v = q.next_f32();
+                    }
+                }
+                scene.occupancy = Arc::new(Occupancy::build(&g, 4));
+                scene.density = Arc::new(g);
+            }
+            if seed % 5 == 1 {
+                light.ms.clear();
+            }
+            if seed % 7 == 2 {
+                light.sky.clear();
+            }
+            let n = light.sun.len();
+            for (t, bad) in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -1.0, 1e-38, 1e-45, f32::MAX]
+                .into_iter()
+                .enumerate()
+            {
+                if (seed as usize + t) % 3 == 0 {
+                    light.sun[(seed as usize * 131 + t * 977) % n] = bad;
+                }
+            }
+            let reference = {
+                let mut v = LitVolume::build(&scene, &light).unwrap();
+                v.rebuild_by(&scene, &light, Filler::Brickwise).unwrap();
+                v
+            };
+            // Built fresh (any offset applied after the fill), then rebuilt (with sun above 1,
+            // sun_max found first and the offset applied in the fill), plain and streamed.
+            let fresh = LitVolume::build(&scene, &light).unwrap();
+            assert_eq!(pool_bits(&fresh), pool_bits(&reference), "seed {seed} dims {dims:?} fresh");
+            assert_eq!(fresh.sun_gain, reference.sun_scale > scene.medium.albedo);
+            gains += fresh.sun_gain as usize;
+            for nt in [false, true] {
+                let mut v = fresh.clone();
+                v.rebuild_by(&scene, &light, Filler::Runs { nt: Some(nt) }).unwrap();
+                assert_eq!(pool_bits(&v), pool_bits(&reference), "seed {seed} dims {dims:?} nt {nt}");
+                assert_eq!(v.sun_scale.to_bits(), reference.sun_scale.to_bits(), "seed {seed}");
+                assert_eq!(
+                    (&v.bricks, &v.table, v.lanes),
+                    (&reference.bricks, &reference.table, reference.lanes)
+                );
+            }
+        }
+        assert!(gains >= 6, "only {gains} scenes with sun above 1");
+    }
+
     #[test]
     fn build_matches_the_naive_build() {
         for seed in 0..16 {
@@ -1220,6 +1395,28 @@ pub(crate) mod tests {
             check_structure(&out);
             check_blend(&vols[i], &vols[j], alpha, &out, &points(&out, step as u64, 1500));
             assert_eq!(ptrs(&out), before, "step {step}: blend_into reallocated");
+        }
+    }
+
+    /// The streamed blend writes the plain-store blend's pool bit for bit (both sides, one side
+    /// only, mixed lanes, sun scales above 1, α at 0, 1 and between).
+    #[test]
+    fn streamed_blend_matches_the_plain_blend_bit_for_bit() {
+        let mut r = SplitMix64::stream(17, 0, 0, 0);
+        for seed in 0..10u64 {
+            let dims = [7 + seed as usize * 9 % 40, 5 + seed as usize * 5 % 17, 3 + seed as usize * 3 % 14];
+            let a = lit(seed + 500, dims, [1.0, 2.0][seed as usize % 2], seed % 3 != 0);
+            let b = lit(seed + 600, dims, [1.0, 4.0, 1.0][seed as usize % 3], seed % 4 != 1);
+            for alpha in [0.0, 1.0, r.next_f32()] {
+                let mut plain = a.clone();
+                LitVolume::blend_into_by(&a, &b, alpha, &mut plain, Some(false)).unwrap();
+                let mut streamed = b.clone();
+                LitVolume::blend_into_by(&a, &b, alpha, &mut streamed, Some(true)).unwrap();
+                assert_eq!(pool_bits(&streamed), pool_bits(&plain), "seed {seed} alpha {alpha}");
+                assert_eq!((&streamed.bricks, &streamed.table), (&plain.bricks, &plain.table));
+                assert_eq!(streamed.sun_scale.to_bits(), plain.sun_scale.to_bits());
+                check_blend(&a, &b, alpha, &streamed, &points(&streamed, seed, 500));
+            }
         }
     }
 

@@ -218,13 +218,16 @@ impl Kernel<'_> {
             for kk in 0..ez {
                 for jj in 0..ey {
                     let row = d.index(0, bj * b + jj, bk * b + kk);
-                    // The same row one z slice on: prefetched a brick row (b grid rows) ahead.
-                    let ahead = if kk + 1 < ez && pf { Some(row + d.nx * d.ny) } else { None };
+                    // The same row one z slice on: prefetched a brick row (b grid rows) ahead, once
+                    // over the row's occupied bricks (per brick, small bricks prefetched each
+                    // line several times).
+                    if kk + 1 < ez && pf {
+                        let a = row + d.nx * d.ny;
+                        let (lo, hi) = (row_bricks[0].0, row_bricks[row_bricks.len() - 1].0);
+                        super::sweep::prefetch(&self.grid.data, a + lo * b, a + ((hi + 1) * b).min(n[0]));
+                    }
                     for &(bi, slot) in &row_bricks {
                         let ex = b.min(n[0] - bi * b);
-                        if let Some(a) = ahead {
-                            super::sweep::prefetch(&self.grid.data, a + bi * b, a + bi * b + ex);
-                        }
                         let fs = &mut f[(slot as usize - first) * 9 * bb..][..3 * bb];
                         let seg = &self.grid.data[row + bi * b..row + bi * b + ex];
                         let (cx, rest) = fs.split_at_mut(bb);
@@ -239,45 +242,55 @@ impl Kernel<'_> {
     }
 
     /// Sums entering each occupied brick from either side of each axis: running sums of the
-    /// column sums along every line of bricks.
+    /// column sums along every line of bricks, in brick order. The occupied bricks are visited
+    /// in flat order (x fastest) for the low sides and in reverse for the high sides — along
+    /// every line that is brick order — with one running sum per line: no lookups of empty
+    /// bricks, and the face buffer read and written in slot order. The two sides run in
+    /// parallel (they write different faces); each line's sum runs in the same order whatever
+    /// the thread count.
     fn entries(&self, bb: usize, faces: &mut [f32]) {
         let bd = self.occ.bdims;
-        let bn = bd.as_array();
-        let mut run = vec![0.0f32; bb];
-        for a in 0..3 {
-            let (u, v) = match a {
-                0 => (1, 2),
-                1 => (0, 2),
-                _ => (0, 1),
-            };
-            for lv in 0..bn[v] {
-                for lu in 0..bn[u] {
-                    let at = |l: usize| {
-                        let mut c = [0; 3];
-                        c[a] = l;
-                        c[u] = lu;
-                        c[v] = lv;
-                        self.slots[bd.index(c[0], c[1], c[2])]
+        let shared = super::sweep::Shared::new(faces);
+        let pass = |side: usize| {
+            // Running sums of the current x line, of the y lines of the current layer, and of
+            // every z line.
+            let mut run_x = vec![0.0f32; bb];
+            let mut run_y = vec![0.0f32; bd.nx * bb];
+            let mut run_z = vec![0.0f32; bd.nx * bd.ny * bb];
+            let (mut row, mut layer) = (usize::MAX, usize::MAX);
+            let n = self.list.len();
+            for k in 0..n {
+                let slot = if side == 0 { k } else { n - 1 - k };
+                let i = self.list[slot];
+                let (bi, r) = (i % bd.nx, i / bd.nx);
+                let bk = r / bd.ny;
+                if r != row {
+                    run_x.fill(0.0);
+                    row = r;
+                }
+                if bk != layer {
+                    run_y.fill(0.0);
+                    layer = bk;
+                }
+                let zl = i % (bd.nx * bd.ny);
+                let runs: [&mut [f32]; 3] =
+                    [&mut run_x, &mut run_y[bi * bb..(bi + 1) * bb], &mut run_z[zl * bb..(zl + 1) * bb]];
+                let at = slot * 9 * bb;
+                for (a, run) in runs.into_iter().enumerate() {
+                    // SAFETY: this pass alone writes side `side`'s entry faces; the column sums
+                    // are read-only here.
+                    let (cols, entry) = unsafe {
+                        (shared.slice_ro(at + a * bb, bb), shared.slice(at + (3 + 2 * a + side) * bb, bb))
                     };
-                    for side in 0..2 {
-                        run.fill(0.0);
-                        for step in 0..bn[a] {
-                            let l = if side == 1 { bn[a] - 1 - step } else { step };
-                            let s = at(l);
-                            if s == NONE {
-                                continue;
-                            }
-                            let base = s as usize * 9 * bb;
-                            let (cols, entries) = faces[base..base + 9 * bb].split_at_mut(3 * bb);
-                            entries[(2 * a + side) * bb..(2 * a + side + 1) * bb].copy_from_slice(&run);
-                            for (r, c) in run.iter_mut().zip(&cols[a * bb..(a + 1) * bb]) {
-                                *r += c;
-                            }
-                        }
+                    // One loop (a separate copy was a `memcpy` call per face).
+                    for ((e, r), c) in entry.iter_mut().zip(run.iter_mut()).zip(cols) {
+                        *e = *r;
+                        *r += c;
                     }
                 }
             }
-        }
+        };
+        rayon::join(|| pass(0), || pass(1));
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -326,11 +339,13 @@ impl Kernel<'_> {
             for kk in 0..ez {
                 for jj in 0..ey {
                     let row = d.index(0, bj * b + jj, bk * b + kk);
-                    let ahead = if kk + 1 < ez && pf { Some(row + d.nx * d.ny) } else { None };
+                    // As in `layer_sums`: the next z slice's row, once over the occupied bricks.
+                    if kk + 1 < ez && pf {
+                        let a = row + d.nx * d.ny;
+                        let (lo, hi) = (row_bricks[0], row_bricks[row_bricks.len() - 1]);
+                        super::sweep::prefetch(&self.grid.data, a + lo * b, a + hi * b + ext(hi));
+                    }
                     for &bi in &row_bricks {
-                        if let Some(a) = ahead {
-                            super::sweep::prefetch(&self.grid.data, a + bi * b, a + bi * b + ext(bi));
-                        }
                         let x = bi * cube + (kk * b + jj) * b;
                         copy_row(e, &mut rho[x..], &self.grid.data[row + bi * b..], ext(bi));
                     }
@@ -338,21 +353,30 @@ impl Kernel<'_> {
             }
             for (r, &bi) in row_bricks.iter().enumerate() {
                 // Fetch the output lines the next brick writes while this one is computed
-                // (its scattered 32-byte row stores into four volumes missed one line at a time).
-                if let Some(&nb) = row_bricks.get(r + 1).filter(|_| pf) {
-                    for kk in 0..ez {
+                // (its scattered 32-byte row stores into four volumes missed one line at a
+                // time): one z slice of them (4·b lines) at each of b points of the brick's
+                // work, not all 4·b² at once — a burst that filled the line-fill buffers and
+                // stalled the core until most of it had issued.
+                let next = row_bricks.get(r + 1).filter(|_| pf);
+                let (s_ro, d_ro) = (&*s_out, &*d_out);
+                let mut tick = |kk: usize| {
+                    if let Some(&nb) = next.filter(|_| kk < ez) {
                         for jj in 0..ey {
                             let at = d.index(0, bj * b + jj, kk) + nb * b;
-                            prefetch_w(s_out, at);
-                            for o in d_out.iter().flatten() {
+                            prefetch_w(s_ro, at);
+                            for o in d_ro.iter().flatten() {
                                 prefetch_w(o, at);
                             }
                         }
                     }
-                }
+                };
                 let slot = self.slots[bd.index(bi, bj, bk)] as usize;
                 let faces = &self.faces[slot * 9 * bb..(slot + 1) * 9 * bb];
-                self.brick(e, &rho[bi * cube..(bi + 1) * cube], faces, &mut t, &mut acc, &mut half);
+                let r_b = &rho[bi * cube..(bi + 1) * cube];
+                let ticks = self.brick(e, r_b, faces, &mut t, &mut acc, &mut half, &mut tick);
+                for kk in ticks..ez {
+                    tick(kk);
+                }
                 combine(&mut t, cube, self.weight, self.clamp, directional);
                 // Straight into the outputs, a brick row at a time (indices inside this layer's
                 // slab, which starts at z = bk·b).
@@ -378,7 +402,9 @@ impl Kernel<'_> {
     /// T(k) = P(k)·h(k) and P(k+1) = P(k)·h(k)² — one exponential per cell and axis (one in
     /// all for cubic cells) instead of one per direction, and chains of at most b products.
     /// Values below [`TINY`] are zero, so no product is ever denormal. Zero padding beyond the
-    /// grid multiplies by 1.
+    /// grid multiplies by 1. `tick(i)` is called for i = 0, 1, … at points spread over the work
+    /// (for prefetches); returns how many times.
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn brick<E: Edge>(
         &self,
@@ -388,13 +414,21 @@ impl Kernel<'_> {
         t: &mut [f32],
         acc: &mut [f32],
         half: &mut [f32],
-    ) {
+        tick: &mut impl FnMut(usize),
+    ) -> usize {
+        let mut ticks = 0;
+        let mut tick = || {
+            tick(ticks);
+            ticks += 1;
+        };
+        tick();
         let b = e.get();
         let (bb, cube) = (b * b, b * b * b);
         let face = |f: usize| &faces[f * bb..(f + 1) * bb];
         let sc = self.scale;
         let same = sc[0] == sc[1] && sc[1] == sc[2];
         for a in 0..if same { 1 } else { 3 } {
+            tick();
             let h = &mut half[2 * a * cube..(2 * a + 1) * cube];
             for (h, &r) in h.iter_mut().zip(rho) {
                 *h = tiny(transmittance(sc[a] * 0.5 * r));
@@ -416,6 +450,7 @@ impl Kernel<'_> {
         for side in 0..2 {
             let order = |step: usize| if side == 1 { b - 1 - step } else { step };
             // x: along each row.
+            tick();
             let (h, hh) = hs(0);
             entry(acc, face(3 + side), sc[0]);
             let out = &mut t[side * cube..(side + 1) * cube];
@@ -435,6 +470,7 @@ impl Kernel<'_> {
                 }
             }
             // y: per z slice, one running row over x.
+            tick();
             let (h, hh) = hs(1);
             entry(acc, face(5 + side), sc[1]);
             let out = &mut t[(2 + side) * cube..(3 + side) * cube];
@@ -446,6 +482,7 @@ impl Kernel<'_> {
                 }
             }
             // z: one running plane over (x, y).
+            tick();
             let (h, hh) = hs(2);
             entry(acc, face(7 + side), sc[2]);
             let out = &mut t[(4 + side) * cube..(5 + side) * cube];
@@ -458,6 +495,7 @@ impl Kernel<'_> {
                 }
             }
         }
+        ticks
     }
 }
 

@@ -1235,6 +1235,34 @@ pub(crate) mod tests {
         assert!(gains >= 6, "only {gains} scenes with sun above 1");
     }
 
+    /// Rebuild and blend give the same pools on 1, 2 and 3 threads (the runs are independent,
+    /// the sun maximum is exact in any order).
+    #[test]
+    fn rebuild_and_blend_do_not_depend_on_the_thread_count() {
+        let dims = [83, 19, 14];
+        let (s0, l0) = random_volume(77, dims, 3.0, true);
+        let (s1, l1) = random_volume(78, dims, 1.0, true);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let a = LitVolume::build(&s0, &l0).unwrap();
+                // Rebuilt from another volume's buffers, then again (sun above 1: sun-first path).
+                let mut b = LitVolume::build(&s1, &l1).unwrap();
+                b.rebuild(&s0, &l0).unwrap();
+                assert!(b.sun_gain);
+                b.rebuild(&s0, &l0).unwrap();
+                let mut c = LitVolume::build(&s1, &l1).unwrap();
+                LitVolume::blend_into_by(&a, &c.clone(), 0.3, &mut c, Some(true)).unwrap();
+                (pool_bits(&a), pool_bits(&b), pool_bits(&c))
+            })
+        };
+        let one = run(1);
+        assert_eq!(one.0, one.1, "a rebuild from another volume differs from a build");
+        for threads in [2, 3] {
+            assert!(run(threads) == one, "{threads} threads");
+        }
+    }
+
     #[test]
     fn build_matches_the_naive_build() {
         for seed in 0..16 {

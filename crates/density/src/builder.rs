@@ -8,7 +8,7 @@
 //! majorants of its bricks together (see `smooth`).
 
 use crate::kernel::KernelSpec;
-use crate::occupancy::{brick_dims, check_brick, dilated, inflate};
+use crate::occupancy::{brick_dims, check_brick, dilated, inflate, slice_max};
 use crate::smooth::{Compiled, Source, TILE};
 use crate::{DensityGrid, Occupancy};
 use nimbus_core::{Bbox, BitGrid, Dims, Error, Result};
@@ -30,6 +30,12 @@ pub struct UpdateStats {
     pub tiles: usize,
     /// Whether the update fell back to a full rebuild.
     pub full: bool,
+    /// Of those, the tiles whose source window held cloud, so whose density was computed (the
+    /// others were cleared or already zero).
+    pub computed: usize,
+    /// Whether the grid was still shared (a [`DensityBuilder::shared_grid`] handle alive), so
+    /// the update first copied it (64 MB at 256³, milliseconds): drop handles before updating.
+    pub copied: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -47,6 +53,10 @@ pub struct DensityBuilder {
     window: Vec<u64>,
     dilate_tmp: Vec<u64>,
     faces: Vec<u64>,
+    /// Reused by updates: the cells changed since the last build, as a bit plane.
+    changed: Option<BitGrid>,
+    /// Reused: the tiles computed by the last build whose majorants come from the grid.
+    fresh: Vec<u64>,
 }
 
 impl DensityBuilder {
@@ -68,6 +78,8 @@ impl DensityBuilder {
             window: Vec::new(),
             dilate_tmp: Vec::new(),
             faces: Vec::new(),
+            changed: None,
+            fresh: Vec::new(),
         })
     }
 
@@ -138,13 +150,14 @@ impl DensityBuilder {
                 self.prev = Some(Planes { cld: src.cld.clone(), timer: timer.to_vec(), t_ext });
             }
         }
-        let tiles = if exact {
+        let copied = Arc::strong_count(&self.grid) > 1;
+        let (tiles, computed) = if exact {
             // Each slab task derives its own window bits from the faces (no serial pass).
             let faces = std::mem::take(&mut self.faces);
             let window = Window::Faces { faces: &faces, wpr: src.cld.words_per_row(), rho: r + 1 };
-            let tiles = self.compute_tiles(src, None, window);
+            let counts = self.compute_tiles(src, None, window);
             self.faces = faces;
-            tiles
+            counts
         } else {
             // Wrapping past a partial last tile can reach one tile further.
             let d = self.grid.dims;
@@ -154,7 +167,7 @@ impl DensityBuilder {
             self.compute_tiles(src, None, Window::Bits(&bits))
         };
         self.window = bits;
-        Ok(UpdateStats { tiles, full: true })
+        Ok(UpdateStats { tiles, full: true, computed, copied })
     }
 
     /// Bring density and occupancy up to `src`, recomputing only what changed since the planes
@@ -167,14 +180,39 @@ impl DensityBuilder {
         if !same_setup {
             return self.rebuild(src);
         }
+        let (r, periodic, td) = (self.compiled.r, self.compiled.periodic, self.tdims);
+        if !periodic && r < TILE {
+            // The dirty tiles are exactly those whose window (r + 1 cells around the tile: the
+            // density within r of a changed cell, the majorants one cell further) holds a
+            // changed cell: the rebuild's exact window test, on the plane of changed cells.
+            let prev = self.prev.as_mut().expect("checked above");
+            let changed = self.changed.get_or_insert_with(|| BitGrid::zeros(src.dims()));
+            if !diff_planes(prev, src, changed.words_mut()) {
+                return Ok(UpdateStats::default());
+            }
+            source_faces(changed, td, r + 1, &mut self.faces, None);
+            let mut dirty = std::mem::take(&mut self.window);
+            dirty.resize(tile_words(td), 0);
+            let (wpr, tw) = (src.cld.words_per_row(), td.nx.div_ceil(64));
+            let faces = &self.faces;
+            dirty
+                .par_chunks_mut(tw * td.ny)
+                .enumerate()
+                .for_each(|(tz, layer)| exact_window_layer(faces, td, wpr, r + 1, tz, layer));
+            let copied = Arc::strong_count(&self.grid) > 1;
+            let (tiles, computed) = self.compute_tiles(src, Some(&dirty), Window::All);
+            self.window = dirty;
+            return Ok(UpdateStats { tiles, full: false, computed, copied });
+        }
         let prev = self.prev.as_mut().expect("checked above");
         let changes = diff_and_copy(prev, src);
         if changes.is_empty() {
             return Ok(UpdateStats::default());
         }
         let dirty = self.dirty_tiles(&changes);
-        let tiles = self.compute_tiles(src, Some(&dirty), Window::All);
-        Ok(UpdateStats { tiles, full: false })
+        let copied = Arc::strong_count(&self.grid) > 1;
+        let (tiles, computed) = self.compute_tiles(src, Some(&dirty), Window::All);
+        Ok(UpdateStats { tiles, full: false, computed, copied })
     }
 
     /// Tiles within the kernel radius + 1 of a changed cell, as a tile bit set. Chunks of
@@ -221,21 +259,37 @@ impl DensityBuilder {
     }
 
     /// Recompute the density and brick majorants of the dirty tiles (all if `dirty` is None);
-    /// returns how many were dirty. `window` says which tiles' source windows may hold cloud.
-    /// `dirty` is a tile bit set.
-    fn compute_tiles(&mut self, src: &Source, dirty: Option<&[u64]>, window: Window) -> usize {
+    /// returns how many were dirty and how many of those were computed. `window` says which
+    /// tiles' source windows may hold cloud. `dirty` is a tile bit set.
+    fn compute_tiles(&mut self, src: &Source, dirty: Option<&[u64]>, window: Window) -> (usize, usize) {
         let d = self.grid.dims;
         let (td, bd, brick) = (self.tdims, self.occ.bdims, self.occ.brick);
         let per_tile = TILE / brick;
+        let tl = td.nx.div_ceil(64) * td.ny;
         let job = Tiles { d, td, bd, brick, compiled: &self.compiled, src, dirty, window };
-        Arc::make_mut(&mut self.grid)
+        let mut fresh = std::mem::take(&mut self.fresh);
+        fresh.clear();
+        fresh.resize(tile_words(td), 0);
+        let counts = Arc::make_mut(&mut self.grid)
             .data
             .par_chunks_mut(TILE * d.nx * d.ny)
             .zip(self.occ.max.par_chunks_mut(per_tile * bd.nx * bd.ny))
-            .zip(self.tile_nz.par_chunks_mut(td.nx.div_ceil(64) * td.ny))
+            .zip(self.tile_nz.par_chunks_mut(tl).zip(fresh.par_chunks_mut(tl)))
             .enumerate()
-            .map(|(tz, ((data, maj), nz))| job.slab(tz, data, maj, nz))
-            .sum()
+            .map(|(tz, ((data, maj), (nz, fresh)))| job.slab(tz, data, maj, nz, fresh))
+            .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        if self.compiled.interior() {
+            // The computed tiles' majorants, now that every cell they see is final.
+            let grid = &self.grid.data;
+            self.occ
+                .max
+                .par_chunks_mut(per_tile * bd.nx * bd.ny)
+                .zip(fresh.par_chunks(tl))
+                .enumerate()
+                .for_each(|(tz, (maj, fresh))| brick_majorants(grid, d, td, bd, brick, tz, maj, fresh));
+        }
+        self.fresh = fresh;
+        counts
     }
 }
 
@@ -265,13 +319,22 @@ enum Window<'a> {
 impl Tiles<'_> {
     /// Recompute the dirty tiles of slab `tz` (its density rows, brick majorants and tile bits
     /// `nz`). Visits, word by word of the tile bit sets, only dirty tiles whose window may hold
-    /// cloud or which must be cleared; returns how many tiles were dirty.
-    fn slab(&self, tz: usize, data: &mut [f32], maj: &mut [f32], nz: &mut [u64]) -> usize {
+    /// cloud or which must be cleared; returns how many tiles were dirty and computed. Tiles
+    /// computed without their shell (see [`Compiled::interior`]) leave their majorants to
+    /// [`brick_majorants`] and are marked in `fresh`.
+    fn slab(
+        &self,
+        tz: usize,
+        data: &mut [f32],
+        maj: &mut [f32],
+        nz: &mut [u64],
+        fresh: &mut [u64],
+    ) -> (usize, usize) {
         let Tiles { d, td, bd, brick, compiled, src, dirty, window } = *self;
         let per_tile = TILE / brick;
         let tw = td.nx.div_ceil(64);
         let mut scratch = None;
-        let mut count = 0;
+        let (mut count, mut computed) = (0, 0);
         let mut own = Vec::new();
         let window = match window {
             Window::All => None,
@@ -317,12 +380,18 @@ impl Tiles<'_> {
                         }
                         continue;
                     }
+                    computed += 1;
                     // Interior cells are extended-tile entries 1..=8 per axis.
                     for z in 0..zn {
                         for y in 0..yn {
                             let at = (z * d.ny + y0 + y) * d.nx + x0;
                             compiled.row_into(s, z + 1, y + 1, 1, &mut data[at..at + xn]);
                         }
+                    }
+                    nz[lo] |= 1 << bit;
+                    if compiled.interior() {
+                        fresh[lo] |= 1 << bit;
+                        continue;
                     }
                     // Majorant of each brick: its cells dilated by one, clipped to the grid,
                     // in extended coordinates (cell c ↔ entry c − c0 + 1).
@@ -342,11 +411,80 @@ impl Tiles<'_> {
                             }
                         }
                     }
-                    nz[lo] |= 1 << bit;
                 }
             }
         }
-        count
+        (count, computed)
+    }
+}
+
+/// Majorants of the bricks of the tiles of layer `tz` set in `fresh` (its tile bits), from the
+/// finished `grid`: the largest value over each brick dilated by one cell, clipped to the grid,
+/// inflated — what [`Occupancy::build`] computes (the maximum of the same values in another
+/// order: exact). Per tile, over the x range of the tile and its one-cell shell (≤ 10 cells,
+/// whole SSE registers): the maxima over each brick's rows, layer by layer, then over its
+/// layers, then over each brick's x range.
+#[allow(clippy::too_many_arguments)]
+fn brick_majorants(
+    grid: &[f32],
+    d: Dims,
+    td: Dims,
+    bd: Dims,
+    brick: usize,
+    tz: usize,
+    maj: &mut [f32],
+    fresh: &[u64],
+) {
+    const XS: usize = TILE + 2;
+    #[inline(always)]
+    fn max_into(acc: &mut [f32; 12], row: &[f32]) {
+        if let Some(r) = row.first_chunk::<XS>() {
+            for i in 0..XS {
+                acc[i] = if r[i] > acc[i] { r[i] } else { acc[i] };
+            }
+        } else {
+            for (a, &v) in acc.iter_mut().zip(row) {
+                *a = if v > *a { v } else { *a };
+            }
+        }
+    }
+    let per_tile = TILE / brick;
+    let tw = td.nx.div_ceil(64);
+    // Per layer of the shell-extended tile and brick row: maxima over the brick's rows.
+    let mut rows = [[[0.0f32; 12]; TILE]; XS];
+    for (lo, &word) in fresh.iter().enumerate() {
+        let mut bits = word;
+        while bits != 0 {
+            let bit = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            let (ty, tx) = (lo / tw, (lo % tw) * 64 + bit);
+            let (x0, y0, z0) = (tx * TILE, ty * TILE, tz * TILE);
+            let bricks = [d.nx - x0, d.ny - y0, d.nz - z0].map(|n| n.min(TILE).div_ceil(brick));
+            let shell = |c0: usize, n: usize| c0.saturating_sub(1)..(c0 + TILE + 1).min(n);
+            let (xs, zs) = (shell(x0, d.nx), shell(z0, d.nz));
+            for (zi, z) in zs.clone().enumerate() {
+                for (by, acc) in rows[zi].iter_mut().enumerate().take(bricks[1]) {
+                    *acc = [0.0; 12];
+                    for y in dilated(ty * per_tile + by, brick, d.ny) {
+                        max_into(acc, &grid[(z * d.ny + y) * d.nx + xs.start..][..xs.len()]);
+                    }
+                }
+            }
+            for bz in 0..bricks[2] {
+                let gz = tz * per_tile + bz;
+                for by in 0..bricks[1] {
+                    let mut acc = [0.0f32; 12];
+                    for z in dilated(gz, brick, d.nz) {
+                        max_into(&mut acc, &rows[z - zs.start][by]);
+                    }
+                    let at = (bz * bd.ny + ty * per_tile + by) * bd.nx + tx * per_tile;
+                    for bx in 0..bricks[0] {
+                        let r = dilated(tx * per_tile + bx, brick, d.nx);
+                        maj[at + bx] = inflate(slice_max(&acc[r.start - xs.start..r.end - xs.start]));
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -413,6 +551,37 @@ fn diff_and_copy(prev: &mut Planes, src: &Source) -> Vec<Change> {
         }
     }
     changes
+}
+
+/// The cells changed between the stored planes and `src` (cloud or countdown) into `changed`,
+/// copying the new words into the stored planes; false if nothing changed. In parallel over
+/// z planes.
+fn diff_planes(prev: &mut Planes, src: &Source, changed: &mut [u64]) -> bool {
+    let plane = src.cld.words_per_row() * src.dims().ny;
+    let diff = |first: bool, old: &mut [u64], new: &[u64], changed: &mut [u64]| {
+        changed
+            .par_chunks_mut(plane)
+            .zip(old.par_chunks_mut(plane))
+            .zip(new.par_chunks(plane))
+            .map(|((c, o), n)| {
+                let mut any = 0;
+                for ((c, o), &n) in c.iter_mut().zip(o.iter_mut()).zip(n) {
+                    let m = *o ^ n;
+                    *c = if first { m } else { *c | m };
+                    *o = n;
+                    any |= m;
+                }
+                any != 0
+            })
+            .reduce(|| false, |a, b| a | b)
+    };
+    let mut any = diff(true, prev.cld.words_mut(), src.cld.words(), changed);
+    if let Some(f) = &src.fade {
+        for (old, new) in prev.timer.iter_mut().zip(f.timer) {
+            any |= diff(false, old.words_mut(), new.words(), changed);
+        }
+    }
+    any
 }
 
 /// Words of a tile bit set: one bit per tile, `td.nx.div_ceil(64)` words per row of tiles
@@ -767,14 +936,15 @@ mod tests {
             }
             let held = b.shared_grid();
             let before = held.data.clone();
-            b.update(&Source::new(&plane)).unwrap();
+            let st = b.update(&Source::new(&plane)).unwrap();
+            assert!(st.copied || st.tiles == 0, "step {step}: {st:?}");
             assert_eq!(held.data, before, "step {step}: a held grid changed under its holder");
             let fresh = crate::smooth(&kernel, &Source::new(&plane), bbox).unwrap();
             assert_eq!(b.grid().data, fresh.data, "step {step}");
             drop(held);
             let ptr = Arc::as_ptr(&b.shared_grid());
             plane.set(step, step, step, true);
-            b.update(&Source::new(&plane)).unwrap();
+            assert!(!b.update(&Source::new(&plane)).unwrap().copied, "step {step}");
             assert_eq!(Arc::as_ptr(&b.shared_grid()), ptr, "step {step}: an unshared grid was copied");
         }
     }

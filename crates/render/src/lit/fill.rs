@@ -9,9 +9,10 @@
 //! lines are in flight while the previous one is converted), converted once per voxel (not once
 //! per sample: neighbouring bricks share their apron voxel) into a row of packed samples, and
 //! copied five samples per brick into a small scratch block that stays in cache. The finished
-//! run is streamed to its (contiguous) pool span with non-temporal stores: the pool is written
-//! once and not read until the eye pass, so plain stores would first read every line they
-//! write (write-allocate).
+//! run is copied to its (contiguous) pool span, with non-temporal stores when the pool is large
+//! ([`streams`]): it is written once and not read until the eye pass, so plain stores would first
+//! read every line they write (write-allocate). What is left is bound by the core's outstanding
+//! misses (reads and streaming stores share its line-fill buffers): see bench-notes/render.md.
 
 use super::{ln_pos, APRON, BRICK, BRICK_SAMPLES};
 use glam::Vec4;
@@ -44,7 +45,8 @@ pub(super) struct Fill<'a> {
 }
 
 impl Fill<'_> {
-    /// Fill the blocks of `bricks` (ascending) with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t) and,
+    /// Fill the blocks of `bricks` (ascending) with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t) (the
+    /// τ offset by [`Fill::ln_max`] when it is set) and,
     /// with 2 `lanes`, (a·sky_dir, 0) after each; non-finite sun reads as 0 (a NaN would poison
     /// every pixel through the interpolation). Returns the largest finite sun value read (at
     /// least 1). `nt`: stream the pool with non-temporal stores (x86-64; ignored elsewhere).

@@ -461,7 +461,7 @@ impl LitVolume {
     /// [`LitVolume::prefetch`] them overlap the cache misses of the batch.
     #[inline(always)]
     pub fn locate(&self, c: Vec3A, inv_step: Vec3A) -> Result<Corner, f32> {
-        self.locate_in::<false>(c, inv_step).map(|(at, _)| at)
+        self.locate_in::<false>(c, inv_step)
     }
 
     /// [`LitVolume::locate`] that also answers `Err(0.0)` for a sample whose trilinear cube has
@@ -472,24 +472,11 @@ impl LitVolume {
     /// bits (light channels finite, as every rebuild and blend stores them).
     #[inline(always)]
     pub fn locate_nonzero(&self, c: Vec3A, inv_step: Vec3A) -> Result<Corner, f32> {
-        match self.locate_cube(c, inv_step) {
-            Ok((at, true)) => Ok(at),
-            Ok((_, false)) => Err(0.0),
-            Err(m) => Err(m),
-        }
-    }
-
-    /// [`LitVolume::locate`] and whether the sample's cube has a corner with σ_t ≠ 0 (`false`:
-    /// it may be dropped, see [`LitVolume::locate_nonzero`]), for kernels that drop such
-    /// samples without a branch.
-    #[inline(always)]
-    pub fn locate_cube(&self, c: Vec3A, inv_step: Vec3A) -> Result<(Corner, bool), f32> {
         self.locate_in::<true>(c, inv_step)
     }
 
-    /// The corner and, with `CUBES`, its cube's [`cube_mask`] bit (`true` without).
     #[inline(always)]
-    fn locate_in<const CUBES: bool>(&self, c: Vec3A, inv_step: Vec3A) -> Result<(Corner, bool), f32> {
+    fn locate_in<const CUBES: bool>(&self, c: Vec3A, inv_step: Vec3A) -> Result<Corner, f32> {
         if !(c.cmpge(Vec3A::splat(-0.5)).all() && c.cmple(self.edge).all()) {
             return Err(0.0);
         }
@@ -512,17 +499,11 @@ impl LitVolume {
             return Err(if m > 0.0 { m } else { 0.0 });
         }
         let (x, y, z) = (i % BRICK, j % BRICK, k % BRICK);
-        let nonzero = !CUBES || (self.masks[b as usize] >> (x + BRICK * y + BRICK * BRICK * z)) & 1 != 0;
+        if CUBES && (self.masks[b as usize] >> (x + BRICK * y + BRICK * BRICK * z)) & 1 == 0 {
+            return Err(0.0);
+        }
         let base = b as usize * BRICK_SAMPLES + z * DZ + y * DY + x;
-        Ok((Corner { base, f: cc - fl }, nonzero))
-    }
-
-    /// [`LitVolume::prefetch`] when `keep`, else a hint of the pool's first line (branch-free:
-    /// the kernels call it for samples they may drop).
-    #[inline(always)]
-    pub fn prefetch_if<const DIR: bool>(&self, at: &Corner, keep: bool) {
-        let base = if keep { at.base } else { 0 };
-        self.prefetch::<DIR>(&Corner { base, f: at.f })
+        Ok(Corner { base, f: cc - fl })
     }
 
     /// Hint the cache lines a [`Corner`]'s eight reads touch (a no-op off x86-64).

@@ -462,14 +462,13 @@ impl Raster {
                     if kk > kmax[pu] || kk < kskip[pu] {
                         continue;
                     }
-                    match lit.locate_cube(c_eye + kk * step[pu], inv_step[pu]) {
-                        Ok((c, nonzero)) => {
-                            // Kept or dropped without a branch (the pattern is irregular).
-                            let keep = nonzero || !cubes;
-                            lit.prefetch_if::<DIR>(&c, keep);
-                            let n = at.len();
+                    let c = c_eye + kk * step[pu];
+                    let at_c =
+                        if cubes { lit.locate_nonzero(c, inv_step[pu]) } else { lit.locate(c, inv_step[pu]) };
+                    match at_c {
+                        Ok(c) => {
+                            lit.prefetch::<DIR>(&c);
                             at.push((p, c));
-                            at.truncate(n + keep as usize);
                         }
                         Err(m) => kskip[pu] = kk + m,
                     }

@@ -48,9 +48,6 @@ pub struct LitVolume {
     /// Per block `BRICK_SAMPLES` samples of `lanes` `Vec4`s: (τ_sun, a·ms, a·sky, σ_t) and, with
     /// the directional sky, (a·sky_dir.xyz, 0) right after it.
     pool: Vec<Vec4>,
-    /// Per block its [`cube_mask`]: which of its 4³ trilinear cubes have a corner with σ_t ≠ 0
-    /// (the eye pass skips the others, see [`LitVolume::locate_nonzero`]).
-    masks: Vec<u64>,
     /// 2 when the light has a directional sky, else 1.
     lanes: usize,
     /// a·sun_max: the factor of e^{−τ_sun} (see the module docs).
@@ -86,7 +83,6 @@ impl LitVolume {
             nb: [0; 3],
             table: Vec::new(),
             pool: Vec::new(),
-            masks: Vec::new(),
             lanes: 1,
             sun_scale: 0.0,
             cmax: Vec3A::ZERO,
@@ -179,7 +175,6 @@ impl LitVolume {
         check_memory((m * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
         self.lanes = if has_dir { 2 } else { 1 };
         self.pool.resize(m * BRICK_SAMPLES * self.lanes, Vec4::ZERO);
-        self.masks.resize(m, 0);
         let mut k = Fill {
             sun: &light.sun,
             ms: &light.ms,
@@ -199,13 +194,12 @@ impl LitVolume {
             let m = k.sun_max(&self.bricks);
             k.ln_max = (m > 1.0).then(|| m.ln());
         }
-        let (bricks, pool, masks, l) =
-            (&self.bricks[..], &mut self.pool[..], &mut self.masks[..], self.lanes);
+        let (bricks, pool, l) = (&self.bricks[..], &mut self.pool[..], self.lanes);
         let sun_max = match (light.ms.is_empty(), light.sky.is_empty()) {
-            (false, false) => how.fill::<true, true>(&k, bricks, pool, masks, l),
-            (false, true) => how.fill::<true, false>(&k, bricks, pool, masks, l),
-            (true, false) => how.fill::<false, true>(&k, bricks, pool, masks, l),
-            (true, true) => how.fill::<false, false>(&k, bricks, pool, masks, l),
+            (false, false) => how.fill::<true, true>(&k, bricks, pool, l),
+            (false, true) => how.fill::<true, false>(&k, bricks, pool, l),
+            (true, false) => how.fill::<false, true>(&k, bricks, pool, l),
+            (true, true) => how.fill::<false, false>(&k, bricks, pool, l),
         };
         // The blocks hold −ln max(sun, 1e-30); sun_max is the largest finite sun value they read
         // (at least 1), and τ = ln sun_max − ln max(sun, 1e-30) ≥ 0 for exp_neg (finite: at
@@ -309,7 +303,6 @@ impl LitVolume {
         let l = if has_dir { 2 } else { 1 };
         out.lanes = l;
         out.pool.resize(n * BRICK_SAMPLES * l, Vec4::ZERO);
-        out.masks.resize(n, 0);
         out.sun_scale = a.sun_scale.max(b.sun_scale);
         // τ shift of each side onto out.sun_scale (a side with no sun at all contributes none).
         let shift = |side: f32| {
@@ -330,16 +323,13 @@ impl LitVolume {
         let mix = Mix { a, b, l, da, db, wa, wb };
         // Tasks of BLEND_TASK blocks; with `nt` the samples are streamed out (the output is
         // written once and read by the eye pass: plain stores would first read every line).
-        let tasks = out.pool.par_chunks_mut(BLEND_TASK * per).zip(out.masks.par_chunks_mut(BLEND_TASK));
-        tasks.zip(src.par_chunks(BLEND_TASK)).for_each(|((o, masks), src)| {
-            for ((o, m), &s) in o.chunks_exact_mut(per).zip(masks).zip(src) {
+        out.pool.par_chunks_mut(BLEND_TASK * per).zip(src.par_chunks(BLEND_TASK)).for_each(|(o, src)| {
+            for (o, &s) in o.chunks_exact_mut(per).zip(src) {
                 if nt {
                     mix.block::<true>(o, s);
                 } else {
                     mix.block::<false>(o, s);
                 }
-                // From the source blocks just read (in cache), not the streamed output.
-                *m = mix.mask(s);
             }
             fill::fence(nt);
         });
@@ -461,22 +451,6 @@ impl LitVolume {
     /// [`LitVolume::prefetch`] them overlap the cache misses of the batch.
     #[inline(always)]
     pub fn locate(&self, c: Vec3A, inv_step: Vec3A) -> Result<Corner, f32> {
-        self.locate_in::<false>(c, inv_step)
-    }
-
-    /// [`LitVolume::locate`] that also answers `Err(0.0)` for a sample whose trilinear cube has
-    /// σ_t = 0 at all eight corners (its [`cube_mask`] bit is clear). Such a sample has σ_t = 0
-    /// exactly, and its composite would add exactly nothing: e^{−0} = 1 bit for bit
-    /// ([`exp_neg`]), so w = T·(1 − 1) = +0, every `acc` lane gains +0 and T stays T. An eye pass
-    /// may therefore drop it without its prefetch, reads and composite, and the image keeps its
-    /// bits (light channels finite, as every rebuild and blend stores them).
-    #[inline(always)]
-    pub fn locate_nonzero(&self, c: Vec3A, inv_step: Vec3A) -> Result<Corner, f32> {
-        self.locate_in::<true>(c, inv_step)
-    }
-
-    #[inline(always)]
-    fn locate_in<const CUBES: bool>(&self, c: Vec3A, inv_step: Vec3A) -> Result<Corner, f32> {
         if !(c.cmpge(Vec3A::splat(-0.5)).all() && c.cmple(self.edge).all()) {
             return Err(0.0);
         }
@@ -498,11 +472,7 @@ impl LitVolume {
             let m = ((bound - c) * inv_step).min_element();
             return Err(if m > 0.0 { m } else { 0.0 });
         }
-        let (x, y, z) = (i % BRICK, j % BRICK, k % BRICK);
-        if CUBES && (self.masks[b as usize] >> (x + BRICK * y + BRICK * BRICK * z)) & 1 == 0 {
-            return Err(0.0);
-        }
-        let base = b as usize * BRICK_SAMPLES + z * DZ + y * DY + x;
+        let base = b as usize * BRICK_SAMPLES + (k % BRICK) * DZ + (j % BRICK) * DY + (i % BRICK);
         Ok(Corner { base, f: cc - fl })
     }
 
@@ -689,22 +659,15 @@ impl Filler {
         k: &Fill,
         bricks: &[u32],
         pool: &mut [Vec4],
-        masks: &mut [u64],
         l: usize,
     ) -> f32 {
         match self {
             Filler::Runs { nt } => {
                 let nt = nt.unwrap_or_else(|| fill::streams(std::mem::size_of_val(pool)));
-                k.run::<MS, SKY>(bricks, pool, masks, l, nt)
+                k.run::<MS, SKY>(bricks, pool, l, nt)
             }
             #[cfg(test)]
-            Filler::Brickwise => {
-                let m = tests::brickwise::<MS, SKY>(k, bricks, pool, l);
-                for (q, mask) in masks.iter_mut().enumerate() {
-                    *mask = tests::naive_mask(&pool[q * BRICK_SAMPLES * l..][..BRICK_SAMPLES * l], l);
-                }
-                m
-            }
+            Filler::Brickwise => tests::brickwise::<MS, SKY>(k, bricks, pool, l),
         }
     }
 }
@@ -771,59 +734,6 @@ impl Mix<'_> {
             _ => one_side::<NT>(o, l, blk(b, sb), db, wb),
         }
     }
-}
-
-impl Mix<'_> {
-    /// The [`cube_mask`] of the output block [`Mix::block`] writes from `[sa, sb]`: its σ_t
-    /// lanes recomputed from the sources with the same IEEE operations, so the same values.
-    #[inline(always)]
-    fn mask(&self, [sa, sb]: [u32; 2]) -> u64 {
-        let Mix { a, b, da, db, wa, wb, .. } = *self;
-        fn sigma((x, lx): (&[Vec4], usize)) -> impl Fn(usize) -> f32 + '_ {
-            move |s| x[s * lx].w
-        }
-        cube_mask(match (sa != EMPTY, sb != EMPTY) {
-            (true, true) => {
-                let (x, y) = (sigma(blk(a, sa)), sigma(blk(b, sb)));
-                nonzero_bits(|s| (x(s) + da.w) * wa + (y(s) + db.w) * wb)
-            }
-            (true, false) => {
-                let x = sigma(blk(a, sa));
-                nonzero_bits(|s| (x(s) + da.w) * wa)
-            }
-            _ => {
-                let y = sigma(blk(b, sb));
-                nonzero_bits(|s| (y(s) + db.w) * wb)
-            }
-        })
-    }
-}
-
-/// Bit s set iff `sigma(s) != 0` (NaN counts as non-zero), for the samples of one block.
-#[inline(always)]
-fn nonzero_bits(sigma: impl Fn(usize) -> f32) -> u128 {
-    (0..BRICK_SAMPLES).fold(0u128, |m, s| m | ((sigma(s) != 0.0) as u128) << s)
-}
-
-/// The cubes of a block with a non-zero corner: `nonzero` has bit s set iff sample s
-/// (x + 5y + 25z) of the 5³-sample block has σ_t ≠ 0; the result has bit x + 4y + 16z set iff
-/// any of the eight corners of the trilinear cube from sample (x, y, z) does.
-#[inline]
-pub(crate) fn cube_mask(nonzero: u128) -> u64 {
-    // Per sample row (y, z): cube x is hit when sample x or x + 1 is.
-    let xs: [u64; APRON * APRON] = std::array::from_fn(|r| {
-        let s = (nonzero >> (APRON * r)) as u64 & 0x1f;
-        (s | s >> 1) & 0xf
-    });
-    let mut m = 0;
-    for z in 0..BRICK {
-        for y in 0..BRICK {
-            let r = z * APRON + y;
-            let c = xs[r] | xs[r + 1] | xs[r + APRON] | xs[r + APRON + 1];
-            m |= c << (BRICK * y + BRICK * BRICK * z);
-        }
-    }
-    m
 }
 
 /// One side of a blend where the other has no brick, into a block of `l` lanes: σ_t weighted
@@ -1145,38 +1055,6 @@ pub(crate) mod tests {
         }
         assert_eq!(v.table.iter().filter(|&&t| t != EMPTY).count(), v.bricks.len());
         assert_eq!(v.pool.len(), v.bricks.len() * BRICK_SAMPLES * v.lanes);
-        check_masks(v);
-    }
-
-    /// The reference of [`cube_mask`] over a stored block of `l` lanes per sample: cube (x, y, z)
-    /// is kept iff one of its eight corner samples in the pool has σ_t ≠ 0.
-    pub(crate) fn naive_mask(block: &[Vec4], l: usize) -> u64 {
-        let mut m = 0;
-        for z in 0..BRICK {
-            for y in 0..BRICK {
-                for x in 0..BRICK {
-                    let any = (0..8).any(|c| {
-                        let s = (z + (c >> 2)) * DZ + (y + ((c >> 1) & 1)) * DY + x + (c & 1);
-                        block[s * l].w != 0.0
-                    });
-                    m |= (any as u64) << (x + BRICK * y + BRICK * BRICK * z);
-                }
-            }
-        }
-        m
-    }
-
-    /// Every block's mask is the naive recomputation from the pool; returns (blocks, cubes
-    /// skipped).
-    pub(crate) fn check_masks(v: &LitVolume) -> (usize, usize) {
-        let per = BRICK_SAMPLES * v.lanes;
-        assert_eq!(v.masks.len(), v.pool.len() / per);
-        let mut zeros = 0;
-        for (q, (&m, block)) in v.masks.iter().zip(v.pool.chunks_exact(per)).enumerate() {
-            assert_eq!(m, naive_mask(block, v.lanes), "block {q} (brick {})", v.bricks[q]);
-            zeros += m.count_zeros() as usize;
-        }
-        (v.masks.len(), zeros)
     }
 
     /// The pool as (light samples, directional-sky samples), the latter empty without it.
@@ -1347,7 +1225,6 @@ pub(crate) mod tests {
                 let mut v = fresh.clone();
                 v.rebuild_by(&scene, &light, Filler::Runs { nt: Some(nt) }).unwrap();
                 assert_eq!(pool_bits(&v), pool_bits(&reference), "seed {seed} dims {dims:?} nt {nt}");
-                assert_eq!(v.masks, reference.masks, "seed {seed} dims {dims:?} nt {nt}");
                 assert_eq!(v.sun_scale.to_bits(), reference.sun_scale.to_bits(), "seed {seed}");
                 assert_eq!(
                     (&v.bricks, &v.table, v.lanes),
@@ -1569,36 +1446,6 @@ pub(crate) mod tests {
                 check_blend(&a, &b, alpha, &streamed, &points(&streamed, seed, 500));
             }
         }
-    }
-
-    /// The cube masks of rebuilds and blends are the naive recomputation from their pools:
-    /// random volumes with and without the directional sky, blends at α = 0, ½, 1 and random,
-    /// blocks on both sides and on one side (whose σ_t is scaled by its weight: at α = 0 the
-    /// blocks only b has are all zero, at α = 1 those only a has).
-    #[test]
-    fn cube_masks_match_the_naive_masks_of_rebuilds_and_blends() {
-        let mut r = SplitMix64::stream(23, 0, 0, 0);
-        let (mut skipped, mut cubes) = (0, 0);
-        for seed in 0..12u64 {
-            let dims = [5 + seed as usize * 11 % 37, 6 + seed as usize * 5 % 19, 3 + seed as usize * 7 % 16];
-            let a = lit(seed + 700, dims, [1.0, 2.0][seed as usize % 2], seed % 3 != 0);
-            let b = lit(seed + 800, dims, 1.0, seed % 4 != 1);
-            let (n, z) = check_masks(&a);
-            (cubes, skipped) = (cubes + 64 * n, skipped + z);
-            check_masks(&b);
-            let mut out = a.clone();
-            for alpha in [0.0, 0.5, 1.0, r.next_f32()] {
-                LitVolume::blend_into(&a, &b, alpha, &mut out).unwrap();
-                check_masks(&out);
-                for (q, &[sa, sb]) in out.src.iter().enumerate() {
-                    if (alpha == 0.0 && sa == EMPTY) || (alpha == 1.0 && sb == EMPTY) {
-                        assert_eq!(out.masks[q], 0, "alpha {alpha}: a one-sided block of weight 0");
-                    }
-                }
-            }
-        }
-        // The random boxes leave zero cubes inside stored bricks, but not most of them.
-        assert!(skipped > cubes / 20 && skipped < cubes, "{skipped} of {cubes}");
     }
 
     #[test]

@@ -442,13 +442,6 @@ impl Raster {
             st.live.push(p as u16);
         }
         let exit = self.exit;
-        // Samples whose trilinear cube has σ_t = 0 at all eight corners are dropped at `locate`
-        // (no prefetch, no reads, no composite): they would add exactly +0 and keep T (see
-        // `LitVolume::locate_nonzero`), so the image keeps its bits.
-        #[cfg(test)]
-        let cubes = !tests::NO_CUBES.load(std::sync::atomic::Ordering::Relaxed);
-        #[cfg(not(test))]
-        let cubes = true;
         let TileState { step, inv_step, seg, jit, kmax, kskip, acc, acc_dir, live, kr, at, .. } = st;
         'slabs: for &(k0, k1) in kr.iter() {
             for k in k0..=k1 {
@@ -462,10 +455,7 @@ impl Raster {
                     if kk > kmax[pu] || kk < kskip[pu] {
                         continue;
                     }
-                    let c = c_eye + kk * step[pu];
-                    let at_c =
-                        if cubes { lit.locate_nonzero(c, inv_step[pu]) } else { lit.locate(c, inv_step[pu]) };
-                    match at_c {
+                    match lit.locate(c_eye + kk * step[pu], inv_step[pu]) {
                         Ok(c) => {
                             lit.prefetch::<DIR>(&c);
                             at.push((p, c));
@@ -474,8 +464,7 @@ impl Raster {
                     }
                 }
                 let mut ended = false;
-                // Branch-free: σ_t = 0 composites as T·0 and T·1 (samples in zero cubes never
-                // get here). Two rays at a time share one
+                // Branch-free: σ_t = 0 composites as T·0 and T·1. Two rays at a time share one
                 // vector of exponentials (the rays are distinct: a live list has no repeats).
                 let mut pairs = at.chunks_exact(2);
                 for pr in &mut pairs {
@@ -660,57 +649,6 @@ mod tests {
     use std::sync::atomic::{AtomicBool, Ordering};
 
     pub(super) static GENERIC: AtomicBool = AtomicBool::new(false);
-    /// Test switch: composite the samples of zero cubes too (no cube-mask skip).
-    pub(super) static NO_CUBES: AtomicBool = AtomicBool::new(false);
-
-    /// Dropping the samples of zero cubes (all eight corner σ_t = 0) changes no pixel: every
-    /// raster path (refined, fixed scale 1 and 2, supersampled, AVX2 and generic), with and
-    /// without the directional sky, on built and on blended lit volumes (α = 0, ½, 1).
-    #[test]
-    fn zero_cube_skipping_changes_no_pixel() {
-        for (kind, n) in [(SceneKind::Single, 40), (SceneKind::Many, 48)] {
-            let (scene, mut light) = bench_scene(kind, n).unwrap();
-            let (scene_b, light_b) = bench_scene(SceneKind::Common, n).unwrap();
-            let cam = bench_camera(48);
-            for with_dir in [false, true] {
-                if with_dir {
-                    light.sky_dir = [0.3, -0.2, 0.1].map(|c| light.sky.iter().map(|s| c * s).collect());
-                }
-                let a = crate::lit::LitVolume::build(&scene, &light).unwrap();
-                let b = crate::lit::LitVolume::build(&scene_b, &light_b).unwrap();
-                let mut lits = vec![a.clone()];
-                for alpha in [0.0, 0.5, 1.0] {
-                    lits.push(crate::lit::LitVolume::blend(&a, &b, alpha).unwrap());
-                }
-                for lit in &lits {
-                    let (_, zeros) = crate::lit::tests::check_masks(lit);
-                    assert!(zeros > 0);
-                    let mut inp = RenderInput::new(&scene, Some(&light), &cam);
-                    inp.lit = Some(lit);
-                    for r in [
-                        Raster::default(),
-                        Raster { scale: 1, step: 0.7, ..Raster::default() },
-                        Raster { scale: 2, ..Raster::default() },
-                        Raster { samples: 2, ..Raster::default() },
-                    ] {
-                        for generic in [false, true] {
-                            GENERIC.store(generic, Ordering::Relaxed);
-                            let skipping = r.render(&inp).unwrap();
-                            NO_CUBES.store(true, Ordering::Relaxed);
-                            let every = r.render(&inp).unwrap();
-                            NO_CUBES.store(false, Ordering::Relaxed);
-                            GENERIC.store(false, Ordering::Relaxed);
-                            assert!(skipping.data.iter().any(|p| p[3] > 0.1));
-                            assert_eq!(
-                                skipping, every,
-                                "{kind:?} {n} dir {with_dir} {r:?} generic {generic}"
-                            );
-                        }
-                    }
-                }
-            }
-        }
-    }
 
     #[test]
     fn avx2_path_is_bit_identical_to_the_generic_one() {

@@ -13,7 +13,7 @@
 //! once and not read until the eye pass, so plain stores would first read every line they
 //! write (write-allocate).
 
-use super::{cube_mask, ln_pos, APRON, BRICK, BRICK_SAMPLES};
+use super::{ln_pos, APRON, BRICK, BRICK_SAMPLES};
 use glam::Vec4;
 use nimbus_core::Dims;
 use rayon::prelude::*;
@@ -48,19 +48,17 @@ impl Fill<'_> {
     /// with 2 `lanes`, (a·sky_dir, 0) after each; non-finite sun reads as 0 (a NaN would poison
     /// every pixel through the interpolation). Returns the largest finite sun value read (at
     /// least 1). `nt`: stream the pool with non-temporal stores (x86-64; ignored elsewhere).
-    /// `masks[q]` gets block q's [`cube_mask`], from the σ_t values as they are produced.
     pub fn run<const MS: bool, const SKY: bool>(
         &self,
         bricks: &[u32],
         pool: &mut [Vec4],
-        masks: &mut [u64],
         lanes: usize,
         nt: bool,
     ) -> f32 {
         if lanes == 2 {
-            self.run_with::<MS, SKY, true>(bricks, pool, masks, nt)
+            self.run_with::<MS, SKY, true>(bricks, pool, nt)
         } else {
-            self.run_with::<MS, SKY, false>(bricks, pool, masks, nt)
+            self.run_with::<MS, SKY, false>(bricks, pool, nt)
         }
     }
 
@@ -68,7 +66,6 @@ impl Fill<'_> {
         &self,
         bricks: &[u32],
         pool: &mut [Vec4],
-        masks: &mut [u64],
         nt: bool,
     ) -> f32 {
         let per = BRICK_SAMPLES * if DIR { 2 } else { 1 };
@@ -76,21 +73,19 @@ impl Fill<'_> {
         // across runs).
         let runs = self.runs(bricks);
         let mut spans = Vec::with_capacity(runs.len());
-        let (mut rest, mut mrest) = (pool, masks);
+        let mut rest = pool;
         for (q, &(b0, n)) in runs.iter().enumerate() {
             let (head, tail) = std::mem::take(&mut rest).split_at_mut(n * per);
-            let (mhead, mtail) = std::mem::take(&mut mrest).split_at_mut(n);
-            spans.push((head, mhead, b0, n, runs.get(q + 1).map(|r| r.0)));
+            spans.push((head, b0, n, runs.get(q + 1).map(|r| r.0)));
             rest = tail;
-            mrest = mtail;
         }
         spans
             .into_par_iter()
             .map_init(
                 || vec![Vec4::ZERO; RUN * per],
-                |scratch, (out, masks, b0, n, next)| {
+                |scratch, (out, b0, n, next)| {
                     let scratch = &mut scratch[..n * per];
-                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch, masks);
+                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch);
                     store(out, scratch, nt);
                     fence(nt);
                     m
@@ -175,15 +170,13 @@ impl Fill<'_> {
     }
 
     /// Fill the `n` blocks of the run from brick `b0` into `out` (block after block, samples
-    /// x fastest) and their [`cube_mask`]s into `masks`; returns the largest finite sun value
-    /// read (at least 1).
+    /// x fastest); returns the largest finite sun value read (at least 1).
     fn fill_run<const MS: bool, const SKY: bool, const DIR: bool>(
         &self,
         b0: usize,
         n: usize,
         next: Option<usize>,
         out: &mut [Vec4],
-        masks: &mut [u64],
     ) -> f32 {
         let l = if DIR { 2 } else { 1 };
         let per = BRICK_SAMPLES * l;
@@ -194,8 +187,6 @@ impl Fill<'_> {
         let rows = APRON * APRON;
         let run = self.rows(b0, n);
         let next = next.map(|b| self.rows(b, 1));
-        // Per block, bit (5·r + x) set iff sample x of row r has σ_t ≠ 0.
-        let mut nonzero = [0u128; RUN];
         for r in 0..rows {
             // The row AHEAD rows on, in this run or the next one.
             if r + AHEAD < rows {
@@ -234,15 +225,10 @@ impl Fill<'_> {
             for i in len..w {
                 row.copy_within((len - 1) * l..len * l, i * l);
             }
-            for (t, nz) in nonzero[..n].iter_mut().enumerate() {
+            for t in 0..n {
                 let src = &row[BRICK * t * l..(BRICK * t + APRON) * l];
                 out[t * per + r * APRON * l..][..APRON * l].copy_from_slice(src);
-                let bits = (0..APRON).fold(0u128, |m, x| m | ((src[x * l].w != 0.0) as u128) << x);
-                *nz |= bits << (APRON * r);
             }
-        }
-        for (m, &nz) in masks.iter_mut().zip(&nonzero[..n]) {
-            *m = cube_mask(nz);
         }
         sun_max
     }

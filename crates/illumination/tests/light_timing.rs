@@ -132,3 +132,72 @@ fn sweep_results_dump_or_compare() {
         println!("wrote {} values", all.len());
     }
 }
+
+/// `escape`'s whole light volume (sun, ms, sky, sky_dir) on a few scenes and parameter sets,
+/// dumped (`NIMBUS_DUMP`, default /tmp/nimbus-escape-dump.bin) or, with `NIMBUS_COMPARE`,
+/// compared bit for bit with an earlier dump: optimisations of `escape` must not change a bit.
+#[test]
+#[ignore]
+fn escape_results_dump_or_compare() {
+    let path = std::env::var("NIMBUS_DUMP").unwrap_or_else(|_| "/tmp/nimbus-escape-dump.bin".into());
+    let path = std::path::Path::new(&path);
+    light::sweep::force_portable(std::env::var("NIMBUS_PORTABLE").is_ok());
+    let escape = |kv: &[(&str, &str)]| {
+        let mut p = Params::new();
+        for (k, v) in kv {
+            p.insert(k, Value::Text(v.to_string()));
+        }
+        nimbus_core::Catalog::new(nimbus_core::PluginKind::LightModel, light::light_entries())
+            .create("escape", &p)
+            .unwrap()
+    };
+    let mut all = Vec::new();
+    let mut push = |v: &LightVolume| {
+        all.extend(
+            v.sun.iter().chain(&v.ms).chain(&v.sky).chain(v.sky_dir.iter().flatten()).map(|x| x.to_bits()),
+        )
+    };
+    for (n, sun) in [
+        (64, Vec3::new(-0.4, 0.5, 0.77)),
+        (96, Vec3::new(0.9, -0.3, 0.2)),
+        (80, Vec3::new(0.1, 0.95, -0.3)),
+        (128, Vec3::new(-0.4, 0.5, 0.77)),
+        (70, Vec3::new(0.2, -0.1, -0.97)),
+    ] {
+        let s = blob_scene(n, 6, 0.15, 7, sun).unwrap();
+        for kv in [
+            vec![],
+            vec![("coarse", "1")],
+            vec![("coarse", "3"), ("p", "1.5")],
+            vec![("h", "0"), ("tail", "0")],
+            vec![("octaves", "8"), ("reach", "0"), ("p", "3")],
+            vec![("integrator", "sweep"), ("sky", "none")],
+        ] {
+            push(&escape(&kv).compute(&s).unwrap());
+        }
+    }
+    // 4³ occupancy bricks (the scene pipeline's), defaults, and the stale-buffer path.
+    for (n, sun) in [(96, Vec3::new(0.3, -0.6, 0.74)), (130, Vec3::new(-0.4, 0.5, 0.77))] {
+        let [mut s, mut other] =
+            [(6, 0.15, 7), (5, 0.12, 9)].map(|(k, f, seed)| blob_scene(n, k, f, seed, sun).unwrap());
+        for x in [&mut s, &mut other] {
+            x.occupancy = std::sync::Arc::new(nimbus_density::Occupancy::build(&x.density, 4));
+        }
+        push(&escape(&[]).compute(&s).unwrap());
+        let m = escape(&[]);
+        let mut v = m.compute(&other).unwrap();
+        m.compute_into(&s, &mut v, Some(&other.occupancy)).unwrap();
+        push(&v);
+    }
+    let bytes: Vec<u8> = all.iter().flat_map(|x| x.to_le_bytes()).collect();
+    if std::env::var("NIMBUS_COMPARE").is_ok() {
+        let old = std::fs::read(path).unwrap();
+        assert_eq!(old.len(), bytes.len());
+        let diff = old.iter().zip(&bytes).filter(|(a, b)| a != b).count();
+        assert!(old == bytes, "{diff} bytes differ");
+        println!("bit-identical: {} values", all.len());
+    } else {
+        std::fs::write(path, bytes).unwrap();
+        println!("wrote {} values", all.len());
+    }
+}

@@ -41,21 +41,6 @@ impl Taps {
         let (ov, fv) = split(sv);
         Taps { off: ou + ov * w as isize, w: w as isize, fu, fv }
     }
-    /// Interpolate `dst.len()` consecutive rays starting at density index `base`.
-    #[inline(always)]
-    fn row(&self, s: &[f32], base: usize, dst: &mut [f32]) {
-        let len = dst.len();
-        let i = (base as isize + self.off) as usize;
-        let w = self.w as usize;
-        let r0 = &s[i..i + len + 1];
-        let r1 = &s[i + w..i + w + len + 1];
-        let (fu, fv) = (self.fu, self.fv);
-        for t in 0..len {
-            let a = r0[t] + fu * (r0[t + 1] - r0[t]);
-            let b = r1[t] + fu * (r1[t + 1] - r1[t]);
-            dst[t] = a + fv * (b - a);
-        }
-    }
     #[inline(always)]
     fn at(&self, s: &[f32], base: usize) -> f32 {
         let i = (base as isize + self.off) as usize;
@@ -67,6 +52,7 @@ impl Taps {
 }
 
 /// Write `emit(τ)` for every cell of an occupied brick, τ the optical depth toward `dir`.
+/// The row kernels run an AVX2 build when the CPU has it (no FMA: the same values as SSE2).
 pub fn lattice<E, const N: usize>(
     grid: &DensityGrid,
     occ: &Occupancy,
@@ -225,11 +211,6 @@ pub fn lattice<E, const N: usize>(
         knots.sort_by(|a, b| a.total_cmp(b));
         // Simpson per piece: samples at the piece midpoints and inner knots, each blending
         // planes m−1 and m linearly along the axis. Weights per sample (×ds·σ_t).
-        struct Sample {
-            prev: Taps,
-            s: f32,
-            w: f32,
-        }
         let mut samples = Vec::new();
         let at = |s: f64| ((mf - 1.0 + s) * du, (mf - 1.0 + s) * dv);
         let mut w_start = 0.0f32;
@@ -258,69 +239,81 @@ pub fn lattice<E, const N: usize>(
         }
         let t_end = Taps::new(mf * du, mf * dv, w);
         let mut acc = vec![0.0f32; len];
-        let mut ta = vec![0.0f32; len];
-        let mut tc = vec![0.0f32; len];
         for lv in v0..v1 {
             let row = (lv - lv0) as usize * lw + c0;
             let out = unsafe { tau_cur.slice(row, len) };
             let end = unsafe { end_p.slice(row, len) };
             let prev = &tp[row..row + len];
             let base = dbase(nr.u0, lv);
-            t_end.row(rc, base, &mut tc);
-            for t in 0..len {
-                acc[t] = w_start * end[t] + w_end * tc[t];
-            }
-            end.copy_from_slice(&tc);
-            for smp in &samples {
-                smp.prev.row(rp, base, &mut ta);
-                smp.prev.row(rc, base, &mut tc);
-                let (sw, ss) = (smp.w, smp.s);
-                for t in 0..len {
-                    acc[t] += sw * (ta[t] + ss * (tc[t] - ta[t]));
-                }
-            }
-            for t in 0..len {
-                out[t] = (prev[t] + k * acc[t]).min(1e30);
-            }
+            let ws = [w_start, w_end, k];
+            advance_row(Rows { rp, rc, base }, t_end, &samples, ws, prev, end, out, &mut acc);
         }
     };
 
-    // Cells of occupied bricks in plane m from the rays around them.
-    let output = |m: usize, wk: usize, n: usize| {
+    // Cells of occupied bricks in plane m from the rays around them: per run of consecutive
+    // occupied bricks along u, τ interpolated into `tb` and emitted in one element-wise loop
+    // (vectorised, exponentials included; `em` holds the values of a strided run).
+    let output = |m: usize, wk: usize, n: usize, tb: &mut [f32], em: &mut [Vec<f32>; N]| {
         let q = g.plane(m);
         let mf = m as f64;
         let (ou, fu) = split(-mf * du);
         let (ov, fv) = split(-mf * dv);
         let tv = unsafe { tau_p[m % 2].all() };
         let (v0, v1) = band(ro.v0, ro.v1, wk, n);
+        let emit_run = |v: isize, lo: usize, hi: usize, tb: &mut [f32], em: &mut [Vec<f32>; N]| {
+            let len = hi - lo;
+            let l = ((lo as isize + ou - lu0) + (v + ov - lv0) * lw as isize) as usize;
+            let (r0, r1) = (&tv[l..l + len + 1], &tv[l + lw..l + lw + len + 1]);
+            let idx = q * sa + lo * su + v as usize * sv;
+            if su == 1 {
+                // SAFETY: each cell is emitted once, by the worker owning its row.
+                let dst = outs_p.each_ref().map(|o| unsafe { o.slice(idx, len) });
+                emit_row(r0, r1, [fu, fv], &mut tb[..len], dst, &emit);
+            } else {
+                let dst = em.each_mut().map(|e| &mut e[..len]);
+                emit_row(r0, r1, [fu, fv], &mut tb[..len], dst, &emit);
+                for (o, e) in outs_p.iter().zip(em.iter()) {
+                    for (t, &val) in e[..len].iter().enumerate() {
+                        // SAFETY: as above.
+                        unsafe { o.write(idx + t * su, val, false) };
+                    }
+                }
+            }
+        };
         for v in v0..v1 {
             let mut bu = ro.u0 as usize / b;
+            let mut run: Option<(usize, usize)> = None;
             while bu * b < ro.u1 as usize {
                 let c = g.cell(q, bu * b, v as usize);
                 let lo = (bu * b).max(ro.u0 as usize);
                 let hi = ((bu + 1) * b).min(ro.u1 as usize);
                 if occ.cell_majorant(c[0], c[1], c[2]) > 0.0 {
-                    for u in lo..hi {
-                        let l = ((u as isize + ou - lu0) + (v + ov - lv0) * lw as isize) as usize;
-                        let a = tv[l] + fu * (tv[l + 1] - tv[l]);
-                        let bb = tv[l + lw] + fu * (tv[l + lw + 1] - tv[l + lw]);
-                        let vals = emit(a + fv * (bb - a));
-                        let idx = q * sa + u * su + v as usize * sv;
-                        for (o, val) in outs_p.iter().zip(vals) {
-                            // SAFETY: each cell is emitted once, by the worker owning its row.
-                            unsafe { o.write(idx, val, false) };
-                        }
-                    }
+                    run = match run {
+                        Some((r0, _)) => Some((r0, hi)),
+                        None => Some((lo, hi)),
+                    };
+                } else if let Some((r0, r1)) = run.take() {
+                    emit_run(v, r0, r1, tb, em);
                 }
                 bu += 1;
+            }
+            if let Some((r0, r1)) = run {
+                emit_run(v, r0, r1, tb, em);
             }
         }
     };
 
     let work = ((m1 - m0 + 1) * lw * lh) as f64;
-    let threads = if work >= 65536.0 { rayon::current_num_threads().clamp(1, 16) } else { 1 };
+    let threads = if work >= 65536.0 && !super::sweep::is_serial() {
+        rayon::current_num_threads().clamp(1, 16)
+    } else {
+        1
+    };
     let barrier = SpinBarrier::new(threads);
     let run = |wk: usize| {
+        let mut tb = vec![0.0f32; g.nu];
+        let mut em: [Vec<f32>; N] =
+            std::array::from_fn(|_| if g.u == 0 { Vec::new() } else { vec![0.0; g.nu] });
         gather(m0, &rho_p[m0 % 3], wk, threads);
         barrier.wait();
         for m in m0..=m1 + 1 {
@@ -331,7 +324,7 @@ pub fn lattice<E, const N: usize>(
                 }
             }
             if m > m0 {
-                output(m - 1, wk, threads);
+                output(m - 1, wk, threads, &mut tb, &mut em);
             }
             barrier.wait();
         }
@@ -347,4 +340,164 @@ pub fn lattice<E, const N: usize>(
             run(0);
         });
     }
+}
+
+/// A Simpson sample between planes m−1 and m: the bilinear taps of its transverse position,
+/// its parameter s along the segment and its weight.
+struct Sample {
+    prev: Taps,
+    s: f32,
+    w: f32,
+}
+
+/// The density buffers of planes m−1 (`rp`) and m (`rc`) and a row's base index in them.
+#[derive(Clone, Copy)]
+struct Rows<'a> {
+    rp: &'a [f32],
+    rc: &'a [f32],
+    base: usize,
+}
+
+/// One lattice row advanced to plane m: out = min(prev + k·Σ w·ρ, 1e30), Σ over the segment's
+/// Simpson samples (the start and end planes weighted by `w_start`, `w_end`); `end` (ρ of the
+/// rays at plane m−1) becomes ρ at plane m. Each sample's two interpolations and its blend are
+/// one loop (the same operations per cell as interpolating whole rows first).
+#[allow(clippy::too_many_arguments)]
+fn advance_row(
+    rows: Rows,
+    t_end: Taps,
+    samples: &[Sample],
+    ws: [f32; 3],
+    prev: &[f32],
+    end: &mut [f32],
+    out: &mut [f32],
+    acc: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if super::sweep::use_avx2() {
+        // SAFETY: the CPU has AVX2; no FMA, so the same values as the portable build.
+        return unsafe { advance_row_avx2(rows, t_end, samples, ws, prev, end, out, acc) };
+    }
+    advance_row_body(rows, t_end, samples, ws, prev, end, out, acc)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn advance_row_avx2(
+    rows: Rows,
+    t_end: Taps,
+    samples: &[Sample],
+    ws: [f32; 3],
+    prev: &[f32],
+    end: &mut [f32],
+    out: &mut [f32],
+    acc: &mut [f32],
+) {
+    advance_row_body(rows, t_end, samples, ws, prev, end, out, acc)
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn advance_row_body(
+    Rows { rp, rc, base }: Rows,
+    t_end: Taps,
+    samples: &[Sample],
+    [w_start, w_end, k]: [f32; 3],
+    prev: &[f32],
+    end: &mut [f32],
+    out: &mut [f32],
+    acc: &mut [f32],
+) {
+    let len = out.len();
+    let (prev, end, acc) = (&prev[..len], &mut end[..len], &mut acc[..len]);
+    {
+        let i = (base as isize + t_end.off) as usize;
+        let w = t_end.w as usize;
+        let (r0, r1) = (&rc[i..i + len + 1], &rc[i + w..i + w + len + 1]);
+        let (fu, fv) = (t_end.fu, t_end.fv);
+        for t in 0..len {
+            let a = r0[t] + fu * (r0[t + 1] - r0[t]);
+            let b = r1[t] + fu * (r1[t + 1] - r1[t]);
+            let tc = a + fv * (b - a);
+            acc[t] = w_start * end[t] + w_end * tc;
+            end[t] = tc;
+        }
+    }
+    for smp in samples {
+        let tp = smp.prev;
+        let i = (base as isize + tp.off) as usize;
+        let w = tp.w as usize;
+        let (p0, p1) = (&rp[i..i + len + 1], &rp[i + w..i + w + len + 1]);
+        let (c0, c1) = (&rc[i..i + len + 1], &rc[i + w..i + w + len + 1]);
+        let (fu, fv, sw, ss) = (tp.fu, tp.fv, smp.w, smp.s);
+        for t in 0..len {
+            let a = p0[t] + fu * (p0[t + 1] - p0[t]);
+            let b = p1[t] + fu * (p1[t + 1] - p1[t]);
+            let ta = a + fv * (b - a);
+            let a = c0[t] + fu * (c0[t + 1] - c0[t]);
+            let b = c1[t] + fu * (c1[t + 1] - c1[t]);
+            let tc = a + fv * (b - a);
+            acc[t] += sw * (ta + ss * (tc - ta));
+        }
+    }
+    for t in 0..len {
+        out[t] = (prev[t] + k * acc[t]).min(1e30);
+    }
+}
+
+/// τ of a run of cells from the two lattice rows around it (bilinear, fractions `fu`, `fv`),
+/// into `tb`, then `emit(τ)` into `dst` in one element-wise loop (the exponentials vectorise).
+fn emit_row<E, const N: usize>(
+    r0: &[f32],
+    r1: &[f32],
+    f: [f32; 2],
+    tb: &mut [f32],
+    dst: [&mut [f32]; N],
+    emit: &E,
+) where
+    E: Fn(f32) -> [f32; N] + Sync,
+{
+    #[cfg(target_arch = "x86_64")]
+    if super::sweep::use_avx2() {
+        // SAFETY: the CPU has AVX2; no FMA, so the same values as the portable build.
+        return unsafe { emit_row_avx2(r0, r1, f, tb, dst, emit) };
+    }
+    emit_row_body(r0, r1, f, tb, dst, emit)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn emit_row_avx2<E, const N: usize>(
+    r0: &[f32],
+    r1: &[f32],
+    f: [f32; 2],
+    tb: &mut [f32],
+    dst: [&mut [f32]; N],
+    emit: &E,
+) where
+    E: Fn(f32) -> [f32; N] + Sync,
+{
+    emit_row_body(r0, r1, f, tb, dst, emit)
+}
+
+#[inline(always)]
+fn emit_row_body<E, const N: usize>(
+    r0: &[f32],
+    r1: &[f32],
+    [fu, fv]: [f32; 2],
+    tb: &mut [f32],
+    dst: [&mut [f32]; N],
+    emit: &E,
+) where
+    E: Fn(f32) -> [f32; N] + Sync,
+{
+    let len = tb.len();
+    let (r0, r1) = (&r0[..len + 1], &r1[..len + 1]);
+    for t in 0..len {
+        let a = r0[t] + fu * (r0[t + 1] - r0[t]);
+        let b = r1[t] + fu * (r1[t + 1] - r1[t]);
+        tb[t] = a + fv * (b - a);
+    }
+    super::sweep::emit_span::<E, N, false>(tb, dst, emit);
 }

@@ -366,18 +366,24 @@ impl LightModel for Octaves {
             rates.push(self.b.powi(i as i32));
         }
         let LightVolume { sun, ms, .. } = out;
-        sun_channels(
-            scene,
-            self.integrator,
-            |tau| {
-                let mut m = 0.0;
-                for (w, r) in weights.iter().zip(&rates) {
-                    m += w * transmittance(r * tau);
-                }
-                [transmittance(tau), sweep::flush(m)]
-            },
-            [sun, ms],
-        );
+        if weights.is_empty() {
+            // One octave (as `escape` runs it): ms = flush(0) = 0. Without the loop over the
+            // weights the emission inlines and vectorises.
+            sun_channels(scene, self.integrator, |tau| [transmittance(tau), 0.0], [sun, ms]);
+        } else {
+            sun_channels(
+                scene,
+                self.integrator,
+                |tau| {
+                    let mut m = 0.0;
+                    for (w, r) in weights.iter().zip(&rates) {
+                        m += w * transmittance(r * tau);
+                    }
+                    [transmittance(tau), sweep::flush(m)]
+                },
+                [sun, ms],
+            );
+        }
         let kappa = sky::diffusion_kappa(a, scene.phase.mean_cosine());
         let dirs = match self.sky {
             SkyTerm::Occluded { dirs, .. } => dirs,

@@ -563,6 +563,11 @@ pub fn serial<R>(f: impl FnOnce() -> R) -> R {
     r
 }
 
+/// Whether sweeps started on this thread now run single-threaded (inside [`serial`]).
+pub(crate) fn is_serial() -> bool {
+    SERIAL.with(|s| s.get())
+}
+
 thread_local! {
     /// Plane buffers of earlier sweeps on this thread: a light update runs several sweeps, and
     /// fresh megabyte buffers each time cost page faults and zeroing.
@@ -1326,7 +1331,7 @@ where
 /// every brick-aligned run (8·m cells) sent its last brick through the scalar exponential. Each cell is the same function of its own
 /// input either way.
 #[inline(always)]
-fn emit_span<E, const N: usize, const ADD: bool>(src: &[f32], dst: [&mut [f32]; N], emit: &E)
+pub(crate) fn emit_span<E, const N: usize, const ADD: bool>(src: &[f32], dst: [&mut [f32]; N], emit: &E)
 where
     E: Fn(f32) -> [f32; N] + Sync,
 {

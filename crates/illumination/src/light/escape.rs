@@ -755,7 +755,7 @@ impl LightModel for Escape {
     ) -> Result<()> {
         // Sun transmittance and the diffusive sky exactly as `octaves` computes them (with one
         // octave its ms channel is sized and zeroed; filled below).
-        Octaves {
+        let base = Octaves {
             octaves: 1,
             b: self.b,
             c: self.c,
@@ -763,27 +763,33 @@ impl LightModel for Escape {
             sky: self.sky,
             sky_diffusive: true,
             diffuse: 0.0,
-        }
-        .compute_into(scene, out, stale)?;
+        };
         let a = scene.medium.albedo;
         let kappa = super::sky::diffusion_kappa(a, scene.phase.mean_cosine());
         let terms = self.octave_terms_with(a, kappa);
         if terms.is_empty() {
-            return Ok(());
+            return base.compute_into(scene, out, stale);
         }
         let n = self.octaves.min(MAX_OCTAVES);
         // The tail (a term past octave n − 1) takes the last octave's escape rate.
         let rates: Vec<f32> = (1..=terms.len()).map(|k| self.rate(k.min(n - 1))).collect();
         let mut depths = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
         let f = self.coarse.max(1);
-        let dc = if f > 1 {
-            let c = coarse_scene(scene, f)?;
-            axis_depths_within(&c, self.reach, &mut depths)?;
-            c.density.dims
-        } else {
-            axis_depths_within(scene, self.reach, &mut depths)?;
-            scene.density.dims
+        // The escape depths depend only on the density: swept beside the sun and sky passes.
+        let axis = |depths: &mut Vec<Vec<f32>>| -> Result<Dims> {
+            if f > 1 {
+                let c = coarse_scene(scene, f)?;
+                axis_depths_within(&c, self.reach, depths)?;
+                Ok(c.density.dims)
+            } else {
+                axis_depths_within(scene, self.reach, depths)?;
+                Ok(scene.density.dims)
+            }
         };
+        let own: &mut Vec<Vec<f32>> = &mut depths;
+        let (sun_sky, dc) = rayon::join(|| base.compute_into(scene, out, stale), || axis(own));
+        sun_sky?;
+        let dc = dc?;
         // Per cell, independent: parallel over z slices (same arithmetic for any thread count).
         let d = scene.density.dims;
         let slice = d.nx * d.ny;

@@ -45,9 +45,6 @@ impl SkyTerm {
     fn directional(&self) -> bool {
         matches!(self, SkyTerm::Occluded { directional: true, .. })
     }
-    fn fill(&self, scene: &VolumeScene, out: &mut LightVolume) -> Result<()> {
-        self.fill_channels(scene, &mut out.sky, &mut out.sky_dir)
-    }
     fn fill_channels(&self, scene: &VolumeScene, sky: &mut [f32], sky_dir: &mut [Vec<f32>; 3]) -> Result<()> {
         match *self {
             SkyTerm::None => Ok(()),
@@ -365,37 +362,40 @@ impl LightModel for Octaves {
             weights.push((a * self.c).powi(i as i32) / (4.0 * PI));
             rates.push(self.b.powi(i as i32));
         }
-        let LightVolume { sun, ms, .. } = out;
-        if weights.is_empty() {
-            // One octave (as `escape` runs it): ms = flush(0) = 0. Without the loop over the
-            // weights the emission inlines and vectorises.
-            sun_channels(scene, self.integrator, |tau| [transmittance(tau), 0.0], [sun, ms]);
-        } else {
-            sun_channels(
-                scene,
-                self.integrator,
-                |tau| {
-                    let mut m = 0.0;
-                    for (w, r) in weights.iter().zip(&rates) {
-                        m += w * transmittance(r * tau);
-                    }
-                    [transmittance(tau), sweep::flush(m)]
-                },
-                [sun, ms],
-            );
-        }
         let kappa = sky::diffusion_kappa(a, scene.phase.mean_cosine());
         let dirs = match self.sky {
             SkyTerm::Occluded { dirs, .. } => dirs,
             _ => 6,
         };
-        match self.sky {
+        let term = match self.sky {
             SkyTerm::Occluded { dirs, directional, .. } if self.sky_diffusive => {
                 SkyTerm::Occluded { dirs, kappa, directional }
             }
             s => s,
-        }
-        .fill(scene, out)?;
+        };
+        let LightVolume { sun, ms, sky, sky_dir, .. } = out;
+        // The sun pass beside the sky term (as `mfs` runs them; the same values).
+        let sun_pass = || {
+            if weights.is_empty() {
+                // One octave (as `escape` runs it): ms = flush(0) = 0. Without the loop over
+                // the weights the emission inlines and vectorises.
+                sun_channels(scene, self.integrator, |tau| [transmittance(tau), 0.0], [sun, ms]);
+            } else {
+                sun_channels(
+                    scene,
+                    self.integrator,
+                    |tau| {
+                        let mut m = 0.0;
+                        for (w, r) in weights.iter().zip(&rates) {
+                            m += w * transmittance(r * tau);
+                        }
+                        [transmittance(tau), sweep::flush(m)]
+                    },
+                    [sun, ms],
+                );
+            }
+        };
+        sun_and_sky(scene, term, sky, sky_dir, sun_pass)?;
         if self.diffuse > 0.0 {
             // The diffusive visibility: the sky channel when it is that, else computed apart.
             let own;

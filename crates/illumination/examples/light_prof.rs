@@ -12,8 +12,13 @@ fn main() {
     let m = Catalog::new(PluginKind::LightModel, nimbus_illumination::light::light_entries())
         .create(&a[1], &p)
         .unwrap();
-    let s = nimbus_illumination::light::bench::blob_scene(n, 6, 0.15, 7, glam::Vec3::new(-0.4, 0.5, 0.77))
-        .unwrap();
+    let mut s =
+        nimbus_illumination::light::bench::blob_scene(n, 6, 0.15, 7, glam::Vec3::new(-0.4, 0.5, 0.77))
+            .unwrap();
+    // NIMBUS_BRICK=4: the scene pipeline's 4³ occupancy bricks instead of the bench scene's 8³.
+    if let Some(b) = std::env::var("NIMBUS_BRICK").ok().and_then(|b| b.parse().ok()) {
+        s.occupancy = std::sync::Arc::new(nimbus_density::Occupancy::build(&s.density, b));
+    }
     let (w, all) = nimbus_illumination::light::sweep::sweep_work(&s.density, &s.occupancy, s.sun.dir);
     eprintln!("sweep computes {w} of {all} cells");
     let t = std::time::Instant::now();

@@ -339,6 +339,23 @@ pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f3
     Ok(())
 }
 
+static NO_AVX512: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Keep the per-cell pass off its AVX-512 build (tests: it must equal the AVX2 and SSE2 builds
+/// bit for bit; [`sweep::force_portable`] turns off both).
+pub fn force_no_avx512(on: bool) {
+    NO_AVX512.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Whether the per-cell pass runs its AVX-512 build.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn use_avx512() -> bool {
+    sweep::use_avx2()
+        && !NO_AVX512.load(std::sync::atomic::Ordering::Relaxed)
+        && std::is_x86_feature_detected!("avx512f")
+}
+
 /// Runs `[i0, i1)` of row (j, k) covered by occupied bricks, adjacent bricks merged: the cells
 /// the per-cell pass computes (the others keep the sun pass's values, and `ms` zero).
 fn occupied_runs(occ: &Occupancy, d: Dims, j: usize, k: usize, runs: &mut Vec<(usize, usize)>) {
@@ -355,6 +372,9 @@ fn occupied_runs(occ: &Occupancy, d: Dims, j: usize, k: usize, runs: &mut Vec<(u
         }
     }
 }
+
+/// Widest vector of the per-cell pass (AVX-512: 16 lanes); its row buffers are this much longer.
+const LANES: usize = 16;
 
 /// Per-row buffers of the per-cell pass: the six axis depths and the sun optical depth of
 /// each cell of a run, and the octave sums. Row-wise (structure of arrays) so the octave loops
@@ -376,15 +396,15 @@ thread_local! {
 impl RowScratch {
     /// Sized for rows of `n` fine cells and coarse grid `dc`.
     fn fits(&self, n: usize, dc: Dims) -> bool {
-        self.tau_sun.len() == n && self.xrows.nyc == dc.ny
+        self.tau_sun.len() == n + LANES && self.xrows.nyc == dc.ny
     }
 
     fn new(n: usize, dc: Dims) -> RowScratch {
         RowScratch {
-            axis: std::array::from_fn(|_| vec![0.0; n]),
-            tau_sun: vec![0.0; n],
-            lobe: vec![0.0; n],
-            iso: vec![0.0; n],
+            axis: std::array::from_fn(|_| vec![0.0; n + LANES]),
+            tau_sun: vec![0.0; n + LANES],
+            lobe: vec![0.0; n + LANES],
+            iso: vec![0.0; n + LANES],
             xrows: XRows::new(n, dc.ny),
         }
     }
@@ -493,11 +513,35 @@ impl CellPass<'_> {
         ms: &mut [f32],
     ) {
         #[cfg(target_arch = "x86_64")]
+        if use_avx512() {
+            // SAFETY: the CPU has AVX-512F. Rust never contracts a·b + c into an FMA on its
+            // own, so the results are bit-identical to the portable path.
+            return unsafe { self.run_avx512(s, t, j, k, d, i0, sun, ms) };
+        }
+        #[cfg(target_arch = "x86_64")]
         if sweep::use_avx2() {
             // SAFETY: the CPU has AVX2. No FMA is enabled, so the results are bit-identical
             // to the portable path (Rust never contracts a·b + c on its own).
             return unsafe { self.run_avx2(s, t, j, k, d, i0, sun, ms) };
         }
+        self.run_body(s, t, j, k, d, i0, sun, ms)
+    }
+
+    /// [`Self::run_body`] compiled for AVX-512 (16 lanes: the octave loops are arithmetic-bound).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn run_avx512(
+        &self,
+        s: &mut RowScratch,
+        t: ((usize, usize, f32), (usize, usize, f32)),
+        j: usize,
+        k: usize,
+        d: Dims,
+        i0: usize,
+        sun: &mut [f32],
+        ms: &mut [f32],
+    ) {
         self.run_body(s, t, j, k, d, i0, sun, ms)
     }
 
@@ -561,11 +605,14 @@ impl CellPass<'_> {
         for (ts, &t) in s.tau_sun[..n].iter_mut().zip(sun.iter()) {
             *ts = -t.max(1e-30).ln();
         }
-        let (lobe, iso) = (&mut s.lobe[..n], &mut s.iso[..n]);
+        // The octave loops run over whole vectors: the lanes past the run hold earlier runs'
+        // (finite) values, are computed and never stored, so no run ends in a scalar loop.
+        let nv = n.next_multiple_of(LANES).min(s.tau_sun.len());
+        let (lobe, iso) = (&mut s.lobe[..nv], &mut s.iso[..nv]);
         lobe.fill(0.0);
         iso.fill(0.0);
-        let tau_sun = &s.tau_sun[..n];
-        let ax: [&[f32]; 6] = std::array::from_fn(|a| &s.axis[a][..n]);
+        let tau_sun = &s.tau_sun[..nv];
+        let ax: [&[f32]; 6] = std::array::from_fn(|a| &s.axis[a][..nv]);
         if self.flux.iter().all(|&h| h == 0.0) {
             octaves(self.terms, self.rates, self.p, ax, tau_sun, lobe, iso);
             return self.finish(sun, ms, lobe, iso);
@@ -596,6 +643,7 @@ impl CellPass<'_> {
         // each clip moving its part to the other channel so sun + 4π·ms stays T + Σ_k w_k·e_k.
         // The two never bind together (lobe + 4π·iso ≥ 0).
         let n = sun.len();
+        let (lobe, iso, ms) = (&lobe[..n], &iso[..n], &mut ms[..n]);
         for c in 0..n {
             let t = sun[c];
             let (mut l, mut i) = (lobe[c], iso[c]);
@@ -616,6 +664,7 @@ impl CellPass<'_> {
     #[inline(always)]
     fn finish(&self, sun: &mut [f32], ms: &mut [f32], lobe: &[f32], iso: &[f32]) {
         let n = sun.len();
+        let (lobe, iso, ms) = (&lobe[..n], &iso[..n], &mut ms[..n]);
         for c in 0..n {
             sun[c] = sweep::flush(sun[c] + lobe[c]);
             ms[c] = sweep::flush(iso[c]);

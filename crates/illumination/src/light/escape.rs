@@ -438,7 +438,9 @@ impl XRows {
     }
 
     /// Make fine cells `xs` of row (jc, kc) available (only what runs ask for: sparse clouds
-    /// have short runs); returns the row's offset in `vals`.
+    /// have short runs); returns the row's offset in `vals`. Inlined into the per-cell pass's
+    /// SIMD builds.
+    #[inline(always)]
     fn ensure(
         &mut self,
         depths: &[Vec<f32>],
@@ -877,10 +879,16 @@ impl LightModel for Escape {
                     let Some(scratch) = cell.as_mut() else { return };
                     scratch.xrows.slice = [usize::MAX; 2]; // rows of an earlier pass are stale
                     let mut runs = Vec::new();
+                    // The runs of a brick row serve all its grid rows: found once per brick row.
+                    let bs = scene.occupancy.brick;
+                    let mut runs_of = None;
                     for (kz, (sun, ms)) in sun.chunks_mut(slice).zip(ms.chunks_mut(slice)).enumerate() {
                         let k = t * zs + kz;
                         for j in 0..d.ny {
-                            occupied_runs(&scene.occupancy, d, j, k, &mut runs);
+                            if runs_of != Some((j / bs, k / bs)) {
+                                occupied_runs(&scene.occupancy, d, j, k, &mut runs);
+                                runs_of = Some((j / bs, k / bs));
+                            }
                             for &(i0, i1) in runs.iter() {
                                 let row = j * d.nx;
                                 pass.run(

@@ -472,6 +472,8 @@ fn results_do_not_depend_on_thread_count() {
         ("mfs", vec![]),
         ("mfs", vec![("sky", "none")]),
         ("octaves", vec![]),
+        ("single", vec![("integrator", "lattice"), ("sky", "none")]),
+        ("escape", vec![]),
     ] {
         let m = model(name, &kv);
         let run = |t: usize| {

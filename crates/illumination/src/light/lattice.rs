@@ -15,7 +15,7 @@
 //! skipped, the lattice covers only the occupied region's shadow-casting footprint, outputs go
 //! to cells of occupied bricks, and workers meet at a spin barrier once per plane.
 
-use super::sweep::{band, layer_rects, Rect, Shared, SpinBarrier, SweepGeom};
+use super::sweep::{band, layer_rects, Rect, Shared, Span, SpinBarrier, SweepGeom};
 use glam::Vec3;
 use nimbus_density::{DensityGrid, Occupancy};
 
@@ -123,6 +123,53 @@ pub fn lattice<E, const N: usize>(
                 acc_need.union(Rect { u0: r.u0 + ou, u1: r.u1 + ou + 1, v0: r.v0 + ov, v1: r.v1 + ov + 1 });
         }
         need[m] = acc_need.intersect(Rect { u0: lu0, u1: lu1, v0: lv0, v1: lv1 });
+    }
+    // The same per lattice row (a ray's τ is only ever read where the rectangle's rows would
+    // read it, so advancing just the rows' spans changes no value): per brick layer and grid
+    // row v the u-hull of the occupied bricks of rows v−1..=v+1 grown by one cell (the
+    // rectangle's margins), shifted per plane onto the rays it reads (rows lv, lv + 1 and one
+    // more ray along u), accumulated from the last plane back.
+    let (bu_n, bv_n) = (g.nu.div_ceil(b), g.nv.div_ceil(b));
+    let brick_rows: Vec<Span> = (0..g.na.div_ceil(b) * bv_n)
+        .map(|x| {
+            let (l, bv) = (x / bv_n, x % bv_n);
+            let mut sp = Span::EMPTY;
+            for bu in 0..bu_n {
+                let mut c = [0; 3];
+                c[g.a] = l;
+                c[g.u] = bu;
+                c[g.v] = bv;
+                if occ.max[occ.bdims.index(c[0], c[1], c[2])] > 0.0 {
+                    sp = sp.union(Span((bu * b) as isize, ((bu + 1) * b).min(g.nu) as isize));
+                }
+            }
+            sp
+        })
+        .collect();
+    let mut need_rows = vec![Span::EMPTY; g.na * lh];
+    let mut acc_rows = vec![Span::EMPTY; lh];
+    for m in (m0..=m1).rev() {
+        let l = g.plane(m) / b;
+        let (ou, ov) = (split(-(m as f64) * du).0, split(-(m as f64) * dv).0);
+        for v in 0..g.nv {
+            let mut h = Span::EMPTY;
+            for w in v.saturating_sub(1)..(v + 2).min(g.nv) {
+                h = h.union(brick_rows[l * bv_n + w / b]);
+            }
+            let h = h.grow(1).clamp(g.nu as isize);
+            if h.is_empty() {
+                continue;
+            }
+            for lv in [v as isize + ov, v as isize + ov + 1] {
+                if lv >= lv0 && lv < lv1 {
+                    let r = &mut acc_rows[(lv - lv0) as usize];
+                    *r = r.union(Span(h.0 + ou, h.1 + ou + 1));
+                }
+            }
+        }
+        for (dst, r) in need_rows[m * lh..(m + 1) * lh].iter_mut().zip(&acc_rows) {
+            *dst = r.intersect(Span(lu0, lu1));
+        }
     }
     let mut rho = [vec![0.0f32; dlen], vec![0.0f32; dlen], vec![0.0f32; dlen]];
     let mut tau = [vec![0.0f32; lw * lh], vec![0.0f32; lw * lh]];
@@ -240,13 +287,19 @@ pub fn lattice<E, const N: usize>(
         let t_end = Taps::new(mf * du, mf * dv, w);
         let mut acc = vec![0.0f32; len];
         for lv in v0..v1 {
+            // This row's needed rays (within the rectangle's columns).
+            let sp = need_rows[m * lh + (lv - lv0) as usize].intersect(Span(nr.u0, nr.u1));
+            if sp.is_empty() {
+                continue;
+            }
+            let (c0, len) = ((sp.0 - lu0) as usize, (sp.1 - sp.0) as usize);
             let row = (lv - lv0) as usize * lw + c0;
             let out = unsafe { tau_cur.slice(row, len) };
             let end = unsafe { end_p.slice(row, len) };
             let prev = &tp[row..row + len];
-            let base = dbase(nr.u0, lv);
+            let base = dbase(sp.0, lv);
             let ws = [w_start, w_end, k];
-            advance_row(Rows { rp, rc, base }, t_end, &samples, ws, prev, end, out, &mut acc);
+            advance_row(Rows { rp, rc, base }, t_end, &samples, ws, prev, end, out, &mut acc[..len]);
         }
     };
 

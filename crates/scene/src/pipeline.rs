@@ -231,7 +231,7 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
     };
     if panels == 1 {
         let mut sink =
-            |f: u32, img: nimbus_core::Image, t: &mut Timings, report: &mut Report| write(f, &img, t, report);
+            |f: u32, img: &nimbus_core::Image, t: &mut Timings, report: &mut Report| write(f, img, t, report);
         render_frames(spec, plugins, plan, &mut opts, &mut t, &mut report, start, (0, total), &mut sink)?;
     } else {
         let mut images: Vec<Vec<nimbus_core::Image>> = vec![Vec::new(); plan.frames.len()];
@@ -239,8 +239,8 @@ pub fn run(spec: &SceneSpec, plugins: &Plugins, plan: &Plan, opts: RunOptions) -
             std::iter::once(spec).chain(spec.panels.iter().map(|(_, p)| p)).collect();
         for (n, p) in specs.iter().enumerate() {
             let mut k = 0usize;
-            let mut sink = |_f: u32, img: nimbus_core::Image, _t: &mut Timings, _r: &mut Report| {
-                images[k].push(img);
+            let mut sink = |_f: u32, img: &nimbus_core::Image, _t: &mut Timings, _r: &mut Report| {
+                images[k].push(img.clone());
                 k += 1;
                 Ok(())
             };
@@ -328,9 +328,10 @@ pub fn side_by_side(imgs: &[nimbus_core::Image]) -> nimbus_core::Image {
     out
 }
 
-type Sink<'s> = dyn FnMut(u32, nimbus_core::Image, &mut Timings, &mut Report) -> Result<()> + 's;
+type Sink<'s> = dyn FnMut(u32, &nimbus_core::Image, &mut Timings, &mut Report) -> Result<()> + 's;
 
-/// Render the frames of one scene (one panel), handing each image to `sink`.
+/// Render the frames of one scene (one panel), handing each image to `sink`. Every frame is
+/// rendered into the same framebuffer (no fresh 4 MB image, zeroing and page faults per frame).
 fn render_frames(
     spec: &SceneSpec,
     plugins: &Plugins,
@@ -381,6 +382,8 @@ fn render_frames(
     let per_step = light_model.is_some() && spec.lights_per_step();
     let mut light_cache: Option<FrameLit> = None;
     let mut blended_lit: Option<LitVolume> = None;
+    // The framebuffer every frame renders into (sized by the renderer on first use).
+    let mut frame = nimbus_core::Image::new(0, 0);
     for (n, &f) in plan.frames.iter().enumerate() {
         let done = done0 + n;
         let (step, alpha) = spec.frame_step(f);
@@ -508,8 +511,8 @@ fn render_frames(
         input.background = background(spec);
         input.seed = spec.seed;
         input.frame = f as u64;
-        let img = t.time("render", || renderer.render(&input))?;
-        sink(f, img, t, report)?;
+        t.time("render", || renderer.render_into(&input, &mut frame))?;
+        sink(f, &frame, t, report)?;
         if let Some(p) = opts.progress.as_mut() {
             let step_now = sim.as_ref().map_or(0, |s| s.step());
             p(&Progress {

@@ -36,10 +36,8 @@ fn lit_volume_samples_match_naive_trilinear() {
             a * l.sample(&l.sky, p),
             s.medium.sigma_t * s.density.sample(p),
         ];
-        // exp_neg's relative error is 6e-5; the pool stores half precision (half an ulp is
-        // 2⁻¹² = 2.4e-4 of the corners' magnitudes, which may exceed the sample's), and the sun's error is
-        // that of its optical depth τ (2.4e-4·τ relative).
-        let tol = [1e-4 + 2.5e-4 * ls.v.x, 6e-4, 6e-4, 6e-4];
+        // exp_neg's relative error is 6e-5.
+        let tol = [1e-4, 2e-5, 2e-5, 2e-5];
         for c in 0..4 {
             assert!(
                 (v[c] - want[c]).abs() <= tol[c] * want[c].abs().max(1.0),
@@ -49,7 +47,7 @@ fn lit_volume_samples_match_naive_trilinear() {
         for c in 0..3 {
             let want = a * l.sample(&l.sky_dir[c], p);
             assert!(
-                (ls.dir[c] - want).abs() <= 2.5e-4 * want.abs().max(0.5),
+                (ls.dir[c] - want).abs() <= 2e-5,
                 "sample {n} at {p}: sky_dir {c} {} vs {want}",
                 ls.dir[c]
             );
@@ -90,9 +88,7 @@ fn sun_above_one_and_zero_sun_are_handled() {
         }
         let got = lit.sun_scale * nimbus_render::lit::exp_neg(ls.v.x);
         let want = s.medium.albedo * l.sample_sun(p);
-        // Half-precision τ: 2.4e-4·τ relative on top (see the test above).
-        let tol = 2e-4 + 2.5e-4 * ls.v.x;
-        assert!(got.is_finite() && (got - want).abs() <= tol * want.max(1.0), "{p}: {got} vs {want}");
+        assert!(got.is_finite() && (got - want).abs() <= 2e-4 * want.max(1.0), "{p}: {got} vs {want}");
     }
 }
 

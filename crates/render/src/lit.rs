@@ -18,10 +18,7 @@ use nimbus_illumination::{LightVolume, VolumeScene};
 use rayon::prelude::*;
 
 mod fill;
-mod half;
 use fill::Fill;
-pub use half::has_f16c;
-pub use half::H4;
 
 /// Brick edge in voxels of the compact pool.
 pub const BRICK: usize = 4;
@@ -48,13 +45,9 @@ pub struct LitVolume {
     pub nb: [usize; 3],
     /// Per brick: index of its block in `pool`, or `EMPTY`.
     table: Vec<u32>,
-    /// Per block `BRICK_SAMPLES` samples of `lanes` half-precision `Vec4`s ([`H4`]):
-    /// (τ_sun, a·ms, a·sky, σ_t·h) and, with the directional sky, (a·sky_dir.xyz, 0) right after
-    /// it (see the `half` module for the conversions and ranges).
-    pool: Vec<H4>,
-    /// 1 / h, h the smallest cell edge: the pool stores the optical depth per length h,
-    /// σ_t·h (a well-ranged quantity for half precision), and σ_t = stored · `inv_h`.
-    pub inv_h: f32,
+    /// Per block `BRICK_SAMPLES` samples of `lanes` `Vec4`s: (τ_sun, a·ms, a·sky, σ_t) and, with
+    /// the directional sky, (a·sky_dir.xyz, 0) right after it.
+    pool: Vec<Vec4>,
     /// 2 when the light has a directional sky, else 1.
     lanes: usize,
     /// a·sun_max: the factor of e^{−τ_sun} (see the module docs).
@@ -90,7 +83,6 @@ impl LitVolume {
             nb: [0; 3],
             table: Vec::new(),
             pool: Vec::new(),
-            inv_h: 1.0,
             lanes: 1,
             sun_scale: 0.0,
             cmax: Vec3A::ZERO,
@@ -179,19 +171,17 @@ impl LitVolume {
             self.table[b as usize] = q as u32;
         }
         let m = self.bricks.len();
-        let per = if has_dir { 16 } else { 8 };
+        let per = if has_dir { 32 } else { 16 };
         check_memory((m * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
         self.lanes = if has_dir { 2 } else { 1 };
-        self.pool.resize(m * BRICK_SAMPLES * self.lanes, H4::default());
-        let cell = g.bbox.cell_size(d);
-        let h = cell.min_element();
+        self.pool.resize(m * BRICK_SAMPLES * self.lanes, Vec4::ZERO);
         let mut k = Fill {
             sun: &light.sun,
             ms: &light.ms,
             sky: &light.sky,
             dir: [&sd[0], &sd[1], &sd[2]],
             rho: &g.data,
-            st: scene.medium.sigma_t * h,
+            st: scene.medium.sigma_t,
             a: scene.medium.albedo,
             nb,
             d,
@@ -205,31 +195,31 @@ impl LitVolume {
             k.ln_max = (m > 1.0).then(|| m.ln());
         }
         let (bricks, pool, l) = (&self.bricks[..], &mut self.pool[..], self.lanes);
-        let fill = |k: &Fill, pool: &mut [H4]| match (light.ms.is_empty(), light.sky.is_empty()) {
-            (false, false) => how.fill::<true, true>(k, bricks, pool, l),
-            (false, true) => how.fill::<true, false>(k, bricks, pool, l),
-            (true, false) => how.fill::<false, true>(k, bricks, pool, l),
-            (true, true) => how.fill::<false, false>(k, bricks, pool, l),
+        let sun_max = match (light.ms.is_empty(), light.sky.is_empty()) {
+            (false, false) => how.fill::<true, true>(&k, bricks, pool, l),
+            (false, true) => how.fill::<true, false>(&k, bricks, pool, l),
+            (true, false) => how.fill::<false, true>(&k, bricks, pool, l),
+            (true, true) => how.fill::<false, false>(&k, bricks, pool, l),
         };
-        let sun_max = fill(&k, pool);
         // The blocks hold −ln max(sun, 1e-30); sun_max is the largest finite sun value they read
         // (at least 1), and τ = ln sun_max − ln max(sun, 1e-30) ≥ 0 for exp_neg (finite: at
         // most 69 + ln sun_max). Only a light with sun above 1 (Harris's forward gain) needs
-        // the offset: unless the fill applied it, the blocks are filled again with it (the τ
-        // are rounded to half precision once, from f32, whichever way sun_max was found; this
-        // happens on the first rebuild with such a light, later ones find sun_max first).
+        // the offset, here unless the fill applied it.
         self.sun_gain = sun_max > 1.0;
         if sun_max > 1.0 && k.ln_max.is_none() {
-            k.ln_max = Some(sun_max.ln());
-            let again = fill(&k, pool);
-            debug_assert_eq!(again.to_bits(), sun_max.to_bits());
+            let (ln_max, l) = (sun_max.ln(), self.lanes);
+            self.pool.par_chunks_mut(BRICK_SAMPLES * l).for_each(|b| {
+                for v in b.iter_mut().step_by(l) {
+                    v.x = (ln_max + v.x).max(0.0);
+                }
+            });
         }
+        let cell = g.bbox.cell_size(d);
         let nf = Vec3::new(d.nx as f32, d.ny as f32, d.nz as f32);
         self.dims = d;
         self.bbox = g.bbox;
         self.cell = cell;
         self.inv_cell = cell.recip();
-        self.inv_h = 1.0 / h;
         self.nb = nb;
         self.sun_scale = scene.medium.albedo * sun_max;
         self.cmax = Vec3A::from(nf - Vec3::ONE);
@@ -277,7 +267,6 @@ impl LitVolume {
         out.bbox = a.bbox;
         out.cell = a.cell;
         out.inv_cell = a.inv_cell;
-        out.inv_h = a.inv_h;
         out.nb = a.nb;
         out.cmax = a.cmax;
         out.edge = a.edge;
@@ -313,7 +302,7 @@ impl LitVolume {
         let has_dir = a.has_sky_dir() || b.has_sky_dir();
         let l = if has_dir { 2 } else { 1 };
         out.lanes = l;
-        out.pool.resize(n * BRICK_SAMPLES * l, H4::default());
+        out.pool.resize(n * BRICK_SAMPLES * l, Vec4::ZERO);
         out.sun_scale = a.sun_scale.max(b.sun_scale);
         // τ shift of each side onto out.sun_scale (a side with no sun at all contributes none).
         let shift = |side: f32| {
@@ -332,21 +321,15 @@ impl LitVolume {
         let per = BRICK_SAMPLES * l;
         let nt = nt.unwrap_or_else(|| fill::streams(std::mem::size_of_val(&out.pool[..])));
         let mix = Mix { a, b, l, da, db, wa, wb };
-        let f16c = half::has_f16c();
         // Tasks of BLEND_TASK blocks; with `nt` the samples are streamed out (the output is
         // written once and read by the eye pass: plain stores would first read every line).
         out.pool.par_chunks_mut(BLEND_TASK * per).zip(src.par_chunks(BLEND_TASK)).for_each(|(o, src)| {
-            // Each sample decoded from both sources, blended in f32, rounded once to half.
-            match (f16c, nt) {
-                // SAFETY: the CPU has F16C (checked once above).
-                #[cfg(target_arch = "x86_64")]
-                (true, true) => unsafe { mix.task_f16c::<true>(o, src) },
-                #[cfg(target_arch = "x86_64")]
-                (true, false) => unsafe { mix.task_f16c::<false>(o, src) },
-                // SAFETY: no F16C instruction is used.
-                (_, true) => unsafe { mix.task::<true, false>(o, src) },
-                // SAFETY: as above.
-                (_, false) => unsafe { mix.task::<false, false>(o, src) },
+            for (o, &s) in o.chunks_exact_mut(per).zip(src) {
+                if nt {
+                    mix.block::<true>(o, s);
+                } else {
+                    mix.block::<false>(o, s);
+                }
             }
             fill::fence(nt);
         });
@@ -409,18 +392,10 @@ impl LitVolume {
             self.bins.iter().copied().reduce(|u, b| Bbox { min: u.min.min(b.min), max: u.max.max(b.max) });
     }
 
-    /// The brick pool decoded to f32: per occupied brick (ascending index) its 5³ samples of
-    /// [`LitVolume::has_sky_dir`]` + 1` `Vec4`s as stored, (τ_sun, a·ms, a·sky, σ_t·h) and
-    /// (a·sky_dir, 0) (for checksums and comparisons).
-    pub fn pool(&self) -> Vec<Vec4> {
-        let mut v = vec![Vec4::ZERO; self.pool.len()];
-        half::decode(&self.pool, &mut v);
-        v
-    }
-
-    /// Bytes of the brick pool.
-    pub fn pool_bytes(&self) -> usize {
-        std::mem::size_of_val(&self.pool[..])
+    /// The brick pool: per occupied brick (ascending index) its 5³ samples of
+    /// [`LitVolume::has_sky_dir`]` + 1` `Vec4`s (read-only, for checksums and comparisons).
+    pub fn pool(&self) -> &[Vec4] {
+        &self.pool
     }
 
     /// Number of occupied bricks.
@@ -466,14 +441,9 @@ impl LitVolume {
 
     /// [`LitVolume::sample_or_skip`] for kernels specialised on [`LitVolume::has_sky_dir`]
     /// (`DIR` must equal it; with `DIR = false` the directional channels are not read).
-    /// σ_t in world units (the stored σ_t·h times [`LitVolume::inv_h`]).
     #[inline(always)]
     pub fn sample_or_skip_with<const DIR: bool>(&self, c: Vec3A, inv_step: Vec3A) -> Result<LitSample, f32> {
-        self.locate(c, inv_step).map(|at| {
-            let mut s = self.fetch::<DIR>(at);
-            s.v.w *= self.inv_h;
-            s
-        })
+        self.locate(c, inv_step).map(|at| self.fetch::<DIR>(at))
     }
 
     /// The address half of [`LitVolume::sample_or_skip`]: where the trilinear sample at `c` reads
@@ -514,8 +484,8 @@ impl LitVolume {
             use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
             let l = if DIR { 2 } else { 1 };
             for o in [0, DY, DZ, DZ + DY] {
-                // A row's two samples: 16 bytes (32 with the directional sky) from its first
-                // `H4`, hinted at both ends since they may straddle a line (inside the block:
+                // A row's two samples: 32 bytes (64 with the directional sky) from its first
+                // `Vec4`, hinted at both ends since they may straddle a line (inside the block:
                 // `locate` only returns corners of stored blocks). No bounds check: a prefetch
                 // never faults, whatever the address.
                 for e in if DIR { &[0, 3][..] } else { &[0, 1][..] } {
@@ -528,73 +498,50 @@ impl LitVolume {
     }
 
     /// The data half of [`LitVolume::sample_or_skip`] (`DIR` as in
-    /// [`LitVolume::sample_or_skip_with`]), as stored: `v.w` is σ_t·h (times
-    /// [`LitVolume::inv_h`] is σ_t).
+    /// [`LitVolume::sample_or_skip_with`]).
     #[inline(always)]
     pub fn fetch<const DIR: bool>(&self, at: Corner) -> LitSample {
-        // SAFETY: without F16C no F16C or AVX instruction is used.
+        // SAFETY: without AVX no AVX instruction is used.
         unsafe { self.fetch_wide::<DIR, false>(at) }
     }
 
-    /// [`LitVolume::fetch`], with `F16C` the corners converted by `vcvtph2ps` and the
-    /// directional sky's 8-lane interpolation in 256-bit registers (the same per-lane
-    /// operations on the same decoded values, so the same results).
+    /// [`LitVolume::fetch`], with `AVX` the directional sky's 8-lane interpolation in 256-bit
+    /// registers (the same per-lane operations, so the same values).
     ///
     /// # Safety
-    /// With `F16C` the CPU must support AVX and F16C (callers check `is_x86_feature_detected!`).
+    /// With `AVX` the CPU must support AVX (callers check `is_x86_feature_detected!`).
     #[inline(always)]
-    pub(crate) unsafe fn fetch_wide<const DIR: bool, const F16C: bool>(&self, at: Corner) -> LitSample {
+    pub(crate) unsafe fn fetch_wide<const DIR: bool, const AVX: bool>(&self, at: Corner) -> LitSample {
         let Corner { base, f } = at;
         #[cfg(target_arch = "x86_64")]
-        if F16C {
+        if DIR && AVX {
             use std::arch::x86_64::*;
-            // SAFETY (of every intrinsic below): AVX and F16C per the contract.
-            let lerp = |a: __m256, b: __m256, s: f32| unsafe {
-                _mm256_add_ps(_mm256_mul_ps(a, _mm256_set1_ps(1.0 - s)), _mm256_mul_ps(b, _mm256_set1_ps(s)))
-            };
-            if DIR {
-                let p = &self.pool[2 * base..2 * (base + DZ + DY + DX + 1)];
-                // SAFETY: AVX and F16C per the contract; each load reads the two H4 (16 bytes)
-                // of corner o.
-                unsafe {
-                    let c = |o: usize| _mm256_cvtph_ps(_mm_loadu_si128(p[2 * o..2 * o + 2].as_ptr().cast()));
-                    let x00 = lerp(c(0), c(DX), f.x);
-                    let x10 = lerp(c(DY), c(DY + DX), f.x);
-                    let x01 = lerp(c(DZ), c(DZ + DX), f.x);
-                    let x11 = lerp(c(DZ + DY), c(DZ + DY + DX), f.x);
-                    let t = lerp(lerp(x00, x10, f.y), lerp(x01, x11, f.y), f.z);
-                    return LitSample {
-                        v: Vec4::from(_mm256_castps256_ps128(t)),
-                        dir: Vec4::from(_mm256_extractf128_ps::<1>(t)),
-                    };
-                }
-            }
-            let p = &self.pool[base..base + DZ + DY + DX + 1];
-            // SAFETY: as above; each load reads the H4 pair (16 bytes) of corners o and o + DX,
-            // so a 256-bit vector holds both ends of an x lerp: the x lerps of rows (y, z) and
-            // (y + 1, z) are one 8-lane lerp of the rows against the rows moved by one lane block,
-            // then the same y and z chain as the 4-lane path.
+            let p = &self.pool[2 * base..2 * (base + DZ + DY + DX + 1)];
+            // SAFETY: AVX per the contract; each load reads the two Vec4 (32 bytes) of corner o.
             unsafe {
-                let row = |o: usize| _mm256_cvtph_ps(_mm_loadu_si128(p[o..o + 2].as_ptr().cast()));
-                let x = |o: usize| {
-                    let r = row(o);
-                    let lo = _mm256_castps256_ps128(r);
-                    let hi = _mm256_extractf128_ps::<1>(r);
-                    _mm_add_ps(_mm_mul_ps(lo, _mm_set1_ps(1.0 - f.x)), _mm_mul_ps(hi, _mm_set1_ps(f.x)))
+                let c = |o: usize| _mm256_loadu_ps(p[2 * o..2 * o + 2].as_ptr().cast());
+                let lerp = |a: __m256, b: __m256, s: f32| {
+                    _mm256_add_ps(
+                        _mm256_mul_ps(a, _mm256_set1_ps(1.0 - s)),
+                        _mm256_mul_ps(b, _mm256_set1_ps(s)),
+                    )
                 };
-                let (x00, x10, x01, x11) = (x(0), x(DY), x(DZ), x(DZ + DY));
-                let l4 = |a: __m128, b: __m128, s: f32| {
-                    _mm_add_ps(_mm_mul_ps(a, _mm_set1_ps(1.0 - s)), _mm_mul_ps(b, _mm_set1_ps(s)))
+                let x00 = lerp(c(0), c(DX), f.x);
+                let x10 = lerp(c(DY), c(DY + DX), f.x);
+                let x01 = lerp(c(DZ), c(DZ + DX), f.x);
+                let x11 = lerp(c(DZ + DY), c(DZ + DY + DX), f.x);
+                let t = lerp(lerp(x00, x10, f.y), lerp(x01, x11, f.y), f.z);
+                return LitSample {
+                    v: Vec4::from(_mm256_castps256_ps128(t)),
+                    dir: Vec4::from(_mm256_extractf128_ps::<1>(t)),
                 };
-                let t = l4(l4(x00, x10, f.y), l4(x01, x11, f.y), f.z);
-                return LitSample { v: Vec4::from(t), dir: Vec4::ZERO };
             }
         }
         if !DIR {
-            let p = &self.pool[base..base + DZ + DY + DX + 1];
-            return LitSample { v: trilinear_lanes::<1>(p, 0, f), dir: Vec4::ZERO };
+            let v = trilinear(&self.pool[base..base + DZ + DY + DX + 1], f);
+            return LitSample { v, dir: Vec4::ZERO };
         }
-        // Two 4-lane chains over the interleaved samples (the F16C path above computes the same
+        // Two 4-lane chains over the interleaved samples (the AVX path above computes the same
         // per-lane operations in one 8-lane chain).
         let p = &self.pool[2 * base..2 * (base + DZ + DY + DX + 1)];
         LitSample { v: trilinear_lanes::<2>(p, 0, f), dir: trilinear_lanes::<2>(p, 1, f) }
@@ -711,7 +658,7 @@ impl Filler {
         self,
         k: &Fill,
         bricks: &[u32],
-        pool: &mut [H4],
+        pool: &mut [Vec4],
         l: usize,
     ) -> f32 {
         match self {
@@ -727,24 +674,18 @@ impl Filler {
 
 /// Block `q` of a volume's pool and its lanes per sample.
 #[inline]
-fn blk(v: &LitVolume, q: u32) -> (&[H4], usize) {
+fn blk(v: &LitVolume, q: u32) -> (&[Vec4], usize) {
     let n = BRICK_SAMPLES * v.lanes;
     (&v.pool[q as usize * n..(q as usize + 1) * n], v.lanes)
 }
 
-/// Sample `s` of a block of `lanes` `H4`s per sample, decoded: (v, dir), dir zero with one lane.
-///
-/// # Safety
-/// With `F` the CPU must support F16C.
+/// Sample `s` of a block of `lanes` `Vec4`s per sample: (v, dir), dir zero with one lane.
 #[inline(always)]
-unsafe fn lanes_at<const F: bool>(x: &[H4], lanes: usize, s: usize) -> (Vec4, Vec4) {
-    // SAFETY: passed on from this function's contract.
-    unsafe {
-        if lanes == 2 {
-            (half::dec4::<F>(x[2 * s]), half::dec4::<F>(x[2 * s + 1]))
-        } else {
-            (half::dec4::<F>(x[s]), Vec4::ZERO)
-        }
+fn lanes_at(x: &[Vec4], lanes: usize, s: usize) -> (Vec4, Vec4) {
+    if lanes == 2 {
+        (x[2 * s], x[2 * s + 1])
+    } else {
+        (x[s], Vec4::ZERO)
     }
 }
 
@@ -761,106 +702,69 @@ struct Mix<'a> {
 }
 
 impl Mix<'_> {
-    /// [`Mix::task`] with the F16C conversions.
-    ///
-    /// # Safety
-    /// The CPU must support F16C.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx,f16c")]
-    unsafe fn task_f16c<const NT: bool>(&self, o: &mut [H4], src: &[[u32; 2]]) {
-        // SAFETY: F16C per this function's contract.
-        unsafe { self.task::<NT, true>(o, src) }
-    }
-
-    /// The output blocks `o` of one task from their source blocks `src`.
-    ///
-    /// # Safety
-    /// With `F` the CPU must support F16C.
+    /// Output block `o` from source blocks `[sa, sb]` (`EMPTY`: that side has no brick), stored
+    /// with [`fill::put`] (streamed when `NT`).
     #[inline(always)]
-    unsafe fn task<const NT: bool, const F: bool>(&self, o: &mut [H4], src: &[[u32; 2]]) {
-        for (o, &s) in o.chunks_exact_mut(BRICK_SAMPLES * self.l).zip(src) {
-            // SAFETY: passed on from this function's contract.
-            unsafe { self.block::<NT, F>(o, s) };
-        }
-    }
-
-    /// Output block `o` from source blocks `[sa, sb]` (`EMPTY`: that side has no brick): each
-    /// sample decoded, blended in f32 and rounded once to half, stored with [`fill::put`]
-    /// (streamed when `NT`).
-    ///
-    /// # Safety
-    /// With `F` the CPU must support F16C.
-    #[inline(always)]
-    unsafe fn block<const NT: bool, const F: bool>(&self, o: &mut [H4], [sa, sb]: [u32; 2]) {
+    fn block<const NT: bool>(&self, o: &mut [Vec4], [sa, sb]: [u32; 2]) {
         let Mix { a, b, l, da, db, wa, wb } = *self;
-        // SAFETY (of every dec4/enc4/lanes_at below): F16C with `F`, this function's contract.
-        let dec = |h: H4| unsafe { half::dec4::<F>(h) };
-        let put = |o: &mut H4, v: Vec4| fill::put::<NT>(o, unsafe { half::enc4::<F>(v) });
+        let put = fill::put::<NT>;
         match (sa != EMPTY, sb != EMPTY) {
             (true, true) => {
                 let ((x, lx), (y, ly)) = (blk(a, sa), blk(b, sb));
                 if l == 1 {
                     for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
-                        put(o, (dec(x) + da) * wa + (dec(y) + db) * wb);
+                        put(o, (x + da) * wa + (y + db) * wb);
                     }
                 } else if lx == 2 && ly == 2 {
                     // The common case without per-sample lane dispatch (the same operations).
                     for ((o, x), y) in o.chunks_exact_mut(2).zip(x.chunks_exact(2)).zip(y.chunks_exact(2)) {
-                        put(&mut o[0], (dec(x[0]) + da) * wa + (dec(y[0]) + db) * wb);
-                        put(&mut o[1], dec(x[1]) * wa + dec(y[1]) * wb);
+                        put(&mut o[0], (x[0] + da) * wa + (y[0] + db) * wb);
+                        put(&mut o[1], x[1] * wa + y[1] * wb);
                     }
                 } else {
                     for (s, o) in o.chunks_exact_mut(2).enumerate() {
-                        let (xv, xd) = unsafe { lanes_at::<F>(x, lx, s) };
-                        let (yv, yd) = unsafe { lanes_at::<F>(y, ly, s) };
+                        let (xv, xd) = lanes_at(x, lx, s);
+                        let (yv, yd) = lanes_at(y, ly, s);
                         put(&mut o[0], (xv + da) * wa + (yv + db) * wb);
                         put(&mut o[1], xd * wa + yd * wb);
                     }
                 }
             }
-            (true, false) => unsafe { one_side::<NT, F>(o, l, blk(a, sa), da, wa) },
-            _ => unsafe { one_side::<NT, F>(o, l, blk(b, sb), db, wb) },
+            (true, false) => one_side::<NT>(o, l, blk(a, sa), da, wa),
+            _ => one_side::<NT>(o, l, blk(b, sb), db, wb),
         }
     }
 }
 
 /// One side of a blend where the other has no brick, into a block of `l` lanes: σ_t weighted
 /// by `w`, light copied, τ shifted; the directional sky copied (zero if the side has none).
-///
-/// # Safety
-/// With `F` the CPU must support F16C.
 #[inline(always)]
-unsafe fn one_side<const NT: bool, const F: bool>(
-    out: &mut [H4],
-    l: usize,
-    (src, ls): (&[H4], usize),
-    shift: Vec4,
-    w: f32,
-) {
+fn one_side<const NT: bool>(out: &mut [Vec4], l: usize, (src, ls): (&[Vec4], usize), shift: Vec4, w: f32) {
     let put = fill::put::<NT>;
     let wv = Vec4::new(1.0, 1.0, 1.0, w);
-    // SAFETY (of every dec4/enc4/lanes_at below): F16C with `F`, this function's contract.
-    unsafe {
-        if l == 1 {
-            for (o, &x) in out.iter_mut().zip(src) {
-                put(o, half::enc4::<F>((half::dec4::<F>(x) + shift) * wv));
-            }
-            return;
+    if l == 1 {
+        for (o, &x) in out.iter_mut().zip(src) {
+            put(o, (x + shift) * wv);
         }
-        for (s, o) in out.chunks_exact_mut(2).enumerate() {
-            let (v, d) = lanes_at::<F>(src, ls, s);
-            put(&mut o[0], half::enc4::<F>((v + shift) * wv));
-            // The directional sky is copied as stored (zero when the side has none).
-            put(&mut o[1], if ls == 2 { src[2 * s + 1] } else { half::enc4::<F>(d) });
-        }
+        return;
+    }
+    for (s, o) in out.chunks_exact_mut(2).enumerate() {
+        let (v, d) = lanes_at(src, ls, s);
+        put(&mut o[0], (v + shift) * wv);
+        put(&mut o[1], d);
     }
 }
 
-/// Trilinear interpolation inside a brick block from corner `p[0]` with fractions `f`, over a block of `L` `H4`s per sample, reading lane `lane` of each (decoded
-/// with [`half::decode4`]: the bits `vcvtph2ps` gives).
+/// Trilinear interpolation inside a brick block from corner `p[0]` with fractions `f`.
 #[inline(always)]
-fn trilinear_lanes<const L: usize>(p: &[H4], lane: usize, f: Vec3A) -> Vec4 {
-    let c = |o: usize| half::decode4(p[L * o + lane]);
+fn trilinear(p: &[Vec4], f: Vec3A) -> Vec4 {
+    trilinear_lanes::<1>(p, 0, f)
+}
+
+/// [`trilinear`] over a block of `L` `Vec4`s per sample, reading lane `lane` of each.
+#[inline(always)]
+fn trilinear_lanes<const L: usize>(p: &[Vec4], lane: usize, f: Vec3A) -> Vec4 {
+    let c = |o: usize| p[L * o + lane];
     let x00 = c(0).lerp(c(DX), f.x);
     let x10 = c(DY).lerp(c(DY + DX), f.x);
     let x01 = c(DZ).lerp(c(DZ + DX), f.x);
@@ -994,13 +898,12 @@ pub(crate) mod tests {
     use std::sync::Arc;
 
     /// The session-4 block filler, one brick at a time (the reference of [`Fill::run`]): fill
-    /// the blocks with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t·h) (τ offset by `ln_max` when set),
-    /// each block in f32 and then rounded to half precision by the portable [`half::encode4`];
-    /// returns the largest finite sun value read (at least 1).
+    /// the blocks with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t); returns the largest finite sun
+    /// value read (at least 1).
     pub(super) fn brickwise<const MS: bool, const SKY: bool>(
         f: &Fill,
         bricks: &[u32],
-        hpool: &mut [H4],
+        pool: &mut [Vec4],
         lanes: usize,
     ) -> f32 {
         let l = lanes;
@@ -1010,11 +913,9 @@ pub(crate) mod tests {
             let x0 = (b % f.nb[0]) * BRICK;
             std::array::from_fn(|l| (x0 + l).min(d.nx - 1))
         };
-        hpool
-            .par_chunks_mut(BRICK_SAMPLES * l)
+        pool.par_chunks_mut(BRICK_SAMPLES * l)
             .zip(bricks.par_iter())
-            .map(|(hblock, &b)| {
-                let mut block = vec![Vec4::ZERO; BRICK_SAMPLES * l];
+            .map(|(block, &b)| {
                 let b = b as usize;
                 let ix = Apron::new(b, f.nb, d);
                 let xs = xs_of(b);
@@ -1031,9 +932,8 @@ pub(crate) mod tests {
                             let finite = sun < f32::INFINITY;
                             sun_max = if finite && sun > sun_max { sun } else { sun_max };
                             let sun = if finite && sun >= 1e-30 { sun } else { 1e-30 };
-                            let tau = -ln_pos(sun);
                             block[s * l] = Vec4::new(
-                                f.ln_max.map_or(tau, |m| (m + tau).max(0.0)),
+                                -ln_pos(sun),
                                 if MS { f.a * f.ms[idx] } else { 0.0 },
                                 if SKY { f.a * f.sky[idx] } else { 0.0 },
                                 f.st * f.rho[idx],
@@ -1057,9 +957,6 @@ pub(crate) mod tests {
                         }
                     }
                 }
-                for (h, &v) in hblock.iter_mut().zip(&block) {
-                    *h = half::encode4(v);
-                }
                 sun_max
             })
             .reduce(|| 1.0, f32::max)
@@ -1067,9 +964,6 @@ pub(crate) mod tests {
 
     /// Test switch: no empty-space skipping (every lattice sample is visited).
     pub(crate) static NO_SKIP: AtomicBool = AtomicBool::new(false);
-
-    /// Test switch: the portable half-precision conversions even on an F16C CPU.
-    pub(crate) static NO_F16C: AtomicBool = AtomicBool::new(false);
 
     /// A random sparse volume on `dims`: a few boxes of random density (so occupancy differs by
     /// seed) and random light in every voxel, sun up to `sun_gain`, optionally a directional sky.
@@ -1166,10 +1060,9 @@ pub(crate) mod tests {
     /// The pool as (light samples, directional-sky samples), the latter empty without it.
     fn split(v: &LitVolume) -> (Vec<Vec4>, Vec<Vec4>) {
         let l = v.lanes;
-        let pool = v.pool();
         (
-            pool.iter().step_by(l).copied().collect(),
-            pool.iter().skip(1).step_by(2).take_while(|_| l == 2).copied().collect(),
+            v.pool.iter().step_by(l).copied().collect(),
+            v.pool.iter().skip(1).step_by(2).take_while(|_| l == 2).copied().collect(),
         )
     }
 
@@ -1208,22 +1101,15 @@ pub(crate) mod tests {
             };
             let o = o.unwrap_or_else(|| panic!("{c}: a side is occupied, the blend is not"));
             let ((), v, dir, mag) = want;
-            // The blend rounds each output corner to half precision once: half an ulp (2⁻¹¹
-            // relative) of the corners' magnitudes (non-negative channels: the interpolated
-            // magnitude), 2⁻²⁵ absolute among the subnormals (σ_t·h stored: σ_t's is that / h);
-            // the directional sky (|a·sky_dir| ≤ 0.18 here) absolutely.
-            let floor = Vec4::new(3e-8, 3e-8, 3e-8, 3e-8 * out.inv_h);
-            let tol = mag * (4e-6 + 1.0001 / 2048.0) + floor;
+            let tol = mag * 4e-6 + Vec4::splat(1e-30);
             assert!(((o.v - v).abs().cmple(tol)).all(), "{c} alpha {alpha}: {:?} vs {v:?}", o.v);
-            let dtol = Vec4::splat(0.18 / 2048.0 + 4e-6);
-            assert!(((o.dir - dir).abs().cmple(dtol)).all(), "{c}: {:?} vs {dir:?}", o.dir);
+            assert!(((o.dir - dir).abs().cmple(Vec4::splat(4e-6))).all(), "{c}: {:?} vs {dir:?}", o.dir);
         }
         seen
     }
 
     /// The obvious build: every brick, every clamped apron voxel tested; sun_max over the
-    /// stored samples; τ with libm's ln; in f32 (the pool rounds to half precision), σ_t·h in
-    /// f64. Returns (brick list, pool, pool_dir, sun_max).
+    /// stored samples; τ with libm's ln. Returns (brick list, pool, pool_dir, sun_max).
     fn naive_build(s: &VolumeScene, l: &LightVolume) -> (Vec<u32>, Vec<Vec4>, Vec<Vec4>, f32) {
         let d = s.density.dims;
         let nb = [d.nx.div_ceil(4), d.ny.div_ceil(4), d.nz.div_ceil(4)];
@@ -1246,7 +1132,6 @@ pub(crate) mod tests {
             }
         }
         let a = s.medium.albedo;
-        let h = s.density.bbox.cell_size(d).min_element() as f64;
         let chan = |v: &Vec<f32>, i: usize| if v.is_empty() { 0.0 } else { v[i] };
         let mut pool = Vec::new();
         let mut dir = Vec::new();
@@ -1259,7 +1144,7 @@ pub(crate) mod tests {
                     tau,
                     a * chan(&l.ms, i),
                     a * chan(&l.sky, i),
-                    (s.medium.sigma_t as f64 * h * s.density.data[i] as f64) as f32,
+                    s.medium.sigma_t * s.density.data[i],
                 ));
                 if !l.sky_dir[0].is_empty() {
                     dir.push(Vec4::new(a * l.sky_dir[0][i], a * l.sky_dir[1][i], a * l.sky_dir[2][i], 0.0));
@@ -1282,8 +1167,8 @@ pub(crate) mod tests {
     }
 
     /// Pool contents as bits (NaN-safe, −0 ≠ +0).
-    fn pool_bits(v: &LitVolume) -> Vec<[u16; 4]> {
-        v.pool.iter().map(|s| s.0).collect()
+    fn pool_bits(v: &LitVolume) -> Vec<[u32; 4]> {
+        v.pool.iter().map(|s| s.to_array().map(f32::to_bits)).collect()
     }
 
     /// The run filler (streamed and plain stores) gives the brick-at-a-time filler's pool bit for
@@ -1406,18 +1291,12 @@ pub(crate) mod tests {
                 assert_eq!(v.bricks, bricks, "seed {seed}");
                 assert_eq!(v.sun_scale, scene.medium.albedo * sun_max);
                 let (vpool, vdir) = split(v);
-                assert_eq!((vdir.len(), vpool.len()), (dir.len(), pool.len()));
-                // Half precision: within half an ulp (2⁻¹¹ relative, 2⁻²⁵ absolute among the
-                // subnormals) of the f32 value, and finite; τ also to the fast ln's rounding
-                // (2e-7 of ln's magnitude).
-                let half_ulp = |y: f32| y.abs() * (1.0 / 2048.0) * 1.0001 + 3e-8;
-                for (x, y) in vpool.iter().zip(&pool).chain(vdir.iter().zip(&dir)) {
-                    assert!(x.is_finite(), "{x}");
-                    for c in 1..4 {
-                        assert!((x[c] - y[c]).abs() <= half_ulp(y[c]), "lane {c}: {x} vs {y}");
-                    }
-                    let tol = half_ulp(y.x) + 2e-7 * (y.x + sun_max.ln()).max(1.0) + 1e-6;
-                    assert!((x.x - y.x).abs() <= tol, "{x} vs {y}");
+                assert_eq!(vdir, dir);
+                assert_eq!(vpool.len(), pool.len());
+                for (x, y) in vpool.iter().zip(&pool) {
+                    // ms, sky, σ_t exactly; τ to the fast ln's rounding (2e-7 of ln's magnitude).
+                    assert_eq!((x.y, x.z, x.w), (y.y, y.z, y.w));
+                    assert!((x.x - y.x).abs() <= 2e-7 * (y.x + sun_max.ln()).max(1.0) + 1e-6, "{x} vs {y}");
                 }
                 check_structure(v);
             }
@@ -1495,10 +1374,7 @@ pub(crate) mod tests {
                         assert_eq!(y.dir, o.dir, "{c}");
                     }
                     let (sy, so) = (b.sun_scale * exp_neg(y.v.x), out.sun_scale * exp_neg(o.v.x));
-                    // The shifted τ is rounded to half precision again: half an ulp of τ
-                    // (2⁻¹¹·τ) is that relative error of the sun.
-                    let tol = 2e-4 + (o.v.x + 0.5) * (1.0001 / 2048.0);
-                    assert!((sy - so).abs() <= tol * sy.max(1e-6), "{c}: {sy} vs {so}");
+                    assert!((sy - so).abs() <= 2e-4 * sy.max(1e-6), "{c}: {sy} vs {so}");
                     if shift == 0.0 {
                         assert_eq!(y.v.x, o.v.x);
                     }

@@ -14,7 +14,7 @@
 //! read every line they write (write-allocate). What is left is bound by the core's outstanding
 //! misses (reads and streaming stores share its line-fill buffers): see bench-notes/render.md.
 
-use super::{half, ln_pos, APRON, BRICK, BRICK_SAMPLES, H4};
+use super::{ln_pos, APRON, BRICK, BRICK_SAMPLES};
 use glam::Vec4;
 use nimbus_core::Dims;
 use rayon::prelude::*;
@@ -53,7 +53,7 @@ impl Fill<'_> {
     pub fn run<const MS: bool, const SKY: bool>(
         &self,
         bricks: &[u32],
-        pool: &mut [H4],
+        pool: &mut [Vec4],
         lanes: usize,
         nt: bool,
     ) -> f32 {
@@ -67,7 +67,7 @@ impl Fill<'_> {
     fn run_with<const MS: bool, const SKY: bool, const DIR: bool>(
         &self,
         bricks: &[u32],
-        pool: &mut [H4],
+        pool: &mut [Vec4],
         nt: bool,
     ) -> f32 {
         let per = BRICK_SAMPLES * if DIR { 2 } else { 1 };
@@ -84,13 +84,11 @@ impl Fill<'_> {
         spans
             .into_par_iter()
             .map_init(
-                || (vec![Vec4::ZERO; RUN * per], vec![H4::default(); RUN * per]),
-                |(scratch, hs), (out, b0, n, next)| {
-                    let (scratch, hs) = (&mut scratch[..n * per], &mut hs[..n * per]);
+                || vec![Vec4::ZERO; RUN * per],
+                |scratch, (out, b0, n, next)| {
+                    let scratch = &mut scratch[..n * per];
                     let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch);
-                    // Rounded to half precision once, in cache, then copied to the pool.
-                    half::encode(scratch, hs);
-                    store(out, hs, nt);
+                    store(out, scratch, nt);
                     fence(nt);
                     m
                 },
@@ -365,41 +363,31 @@ pub(super) fn streams(bytes: usize) -> bool {
     cfg!(target_arch = "x86_64") && bytes >= NT_MIN_BYTES
 }
 
-/// `out.copy_from_slice(src)`, with `nt` (on x86-64) as non-temporal stores (`movnti`, 8 bytes
-/// each); [`fence`] after a task's last one.
+/// `out.copy_from_slice(src)`, with `nt` (on x86-64) as non-temporal stores; [`fence`] after a
+/// task's last one.
 #[inline]
-pub(super) fn store(out: &mut [H4], src: &[H4], nt: bool) {
+pub(super) fn store(out: &mut [Vec4], src: &[Vec4], nt: bool) {
     assert_eq!(out.len(), src.len());
-    const _: () = assert!(std::mem::align_of::<H4>() == 8 && std::mem::size_of::<H4>() == 8);
-    #[cfg(target_arch = "x86_64")]
+    const _: () = assert!(std::mem::align_of::<Vec4>() == 16);
     if nt {
         for (o, &s) in out.iter_mut().zip(src) {
             put::<true>(o, s);
         }
-        return;
+    } else {
+        out.copy_from_slice(src);
     }
-    out.copy_from_slice(src);
 }
 
-/// `*o = h`, with `NT` (on x86-64) as a non-temporal store; [`fence`] after a task's last one.
+/// `*o = v`, with `NT` (on x86-64) as a non-temporal store; [`fence`] after a task's last one.
 #[inline(always)]
-pub(super) fn put<const NT: bool>(o: &mut H4, h: H4) {
+pub(super) fn put<const NT: bool>(o: &mut Vec4, v: Vec4) {
     #[cfg(target_arch = "x86_64")]
     if NT {
-        // SAFETY: SSE2 is baseline on x86-64; `o` is a valid, 8-byte aligned H4.
-        unsafe {
-            std::arch::x86_64::_mm_stream_si64((o as *mut H4).cast(), i64::from_ne_bytes(bytemuck_h4(&h)))
-        };
+        // SAFETY: SSE2 is baseline on x86-64; `o` is a valid, 16-byte aligned Vec4.
+        unsafe { std::arch::x86_64::_mm_stream_ps((o as *mut Vec4).cast(), v.into()) };
         return;
     }
-    *o = h;
-}
-
-/// The 8 bytes of an H4 in memory order.
-#[inline(always)]
-fn bytemuck_h4(h: &H4) -> [u8; 8] {
-    let [a, b, c, d] = h.0.map(u16::to_ne_bytes);
-    [a[0], a[1], b[0], b[1], c[0], c[1], d[0], d[1]]
+    *o = v;
 }
 
 /// Order this thread's non-temporal stores before whatever follows (the join that hands the

@@ -1,4 +1,9 @@
 //! Profile one light model: `light_prof MODEL N REPS [k=v...]`.
+//!
+//! Prints the mean over all updates, the minimum and median per update (wall and CPU) and the
+//! first (cold) update on its own. `NIMBUS_NEW_PLAN=1` nudges the sun direction's x by a few ulps
+//! every update, so every sweep misses the plan cache (as when the occupancy or the sun changes
+//! every update, e.g. once per automaton step in the scene pipeline) with the same work.
 use nimbus_core::{Catalog, Params, PluginKind, Value};
 fn main() {
     let a: Vec<String> = std::env::args().collect();
@@ -26,19 +31,26 @@ fn main() {
     let mut each = Vec::with_capacity(reps);
     let mut cpu = Vec::with_capacity(reps);
     let cpu_ms = nimbus_illumination::light::bench::process_cpu_ms;
+    let new_plan = std::env::var_os("NIMBUS_NEW_PLAN").is_some();
+    let sun0 = s.sun.dir;
     for r in 0..reps {
+        if new_plan {
+            // One component only: the sweep's plane offsets are ratios of the components.
+            s.sun.dir = sun0 * glam::Vec3::new(1.0 + r as f32 * 4.0 * f32::EPSILON, 1.0, 1.0);
+        }
         let (t, c) = (std::time::Instant::now(), cpu_ms());
         drop(std::hint::black_box(cache.update(&s, r as u64).unwrap()));
         each.push(t.elapsed().as_secs_f64() * 1e3);
         cpu.push(cpu_ms() - c);
     }
+    let (first, first_cpu) = (each[0], cpu[0]);
     cpu.sort_by(|a, b| a.total_cmp(b));
     let mean = t.elapsed().as_secs_f64() * 1e3 / reps as f64;
     each.sort_by(|a, b| a.total_cmp(b));
     // Mean, then the minimum and median per update (the minimum is the least disturbed figure
     // on a shared machine).
     println!(
-        "{mean:.3} ms (min {:.3}, median {:.3}; CPU min {:.3}, median {:.3})",
+        "{mean:.3} ms (min {:.3}, median {:.3}; CPU min {:.3}, median {:.3}; first {first:.3}, CPU {first_cpu:.3})",
         each[0],
         each[reps / 2],
         cpu[0],

@@ -339,21 +339,18 @@ pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f3
     Ok(())
 }
 
-static NO_AVX512: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Keep the per-cell pass off its AVX-512 build (tests: it must equal the AVX2 and SSE2 builds
-/// bit for bit; [`sweep::force_portable`] turns off both).
+/// Keep the per-cell pass (and every light kernel with an AVX-512 build) on its AVX2 build
+/// (tests: it must equal the AVX2 and SSE2 builds bit for bit; [`sweep::force_portable`]
+/// turns off both). The same switch as [`sweep::force_no_avx512`].
 pub fn force_no_avx512(on: bool) {
-    NO_AVX512.store(on, std::sync::atomic::Ordering::Relaxed);
+    sweep::force_no_avx512(on);
 }
 
 /// Whether the per-cell pass runs its AVX-512 build.
 #[cfg(target_arch = "x86_64")]
 #[inline]
 fn use_avx512() -> bool {
-    sweep::use_avx2()
-        && !NO_AVX512.load(std::sync::atomic::Ordering::Relaxed)
-        && std::is_x86_feature_detected!("avx512f")
+    sweep::use_avx512()
 }
 
 /// Runs `[i0, i1)` of row (j, k) covered by occupied bricks, adjacent bricks merged: the cells

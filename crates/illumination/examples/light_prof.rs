@@ -25,7 +25,20 @@ fn main() {
         s.occupancy = std::sync::Arc::new(nimbus_density::Occupancy::build(&s.density, b));
     }
     let (w, all) = nimbus_illumination::light::sweep::sweep_work(&s.density, &s.occupancy, s.sun.dir);
-    eprintln!("sweep computes {w} of {all} cells");
+    // The sun sweep's work plan alone (`sweep_work` plans afresh; the sweeps cache plans by
+    // occupancy and direction): its CPU time, minimum of 5.
+    let plan_ms = (0..5)
+        .map(|_| {
+            let c = nimbus_illumination::light::bench::process_cpu_ms();
+            std::hint::black_box(nimbus_illumination::light::sweep::sweep_work(
+                &s.density,
+                &s.occupancy,
+                s.sun.dir,
+            ));
+            nimbus_illumination::light::bench::process_cpu_ms() - c
+        })
+        .fold(f64::MAX, f64::min);
+    eprintln!("sweep computes {w} of {all} cells; plan {plan_ms:.3} ms CPU");
     let t = std::time::Instant::now();
     let mut cache = nimbus_illumination::light::LightCache::new(m);
     let mut each = Vec::with_capacity(reps);

@@ -621,8 +621,11 @@ pub(crate) fn recycle(b: Vec<f32>) {
 pub fn sweep_work(grid: &DensityGrid, occ: &Occupancy, dir: Vec3) -> (usize, usize) {
     let g = SweepGeom::new(grid.dims, grid.bbox.cell_size(grid.dims), dir);
     let plan = Plan::new(&g, occ, plane_bricks(&g, occ));
-    let Some(last) = plan.last else { return (0, grid.dims.cells()) };
-    let cells = plan.spans[..(last + 1) * plan.nv].iter().map(|s| (s.1 - s.0).max(0) as usize).sum();
+    let cells = match plan.last {
+        None => 0,
+        Some(last) => plan.spans[..(last + 1) * plan.nv].iter().map(|s| (s.1 - s.0).max(0) as usize).sum(),
+    };
+    recycle_plan(plan);
     (cells, grid.dims.cells())
 }
 
@@ -733,12 +736,49 @@ fn plan_for(g: &SweepGeom, occ: &Occupancy) -> std::sync::Arc<Plan> {
     let plan = std::sync::Arc::new(Plan::new(g, occ, plane_bricks(g, occ)));
     let mut cache = PLANS.lock().unwrap_or_else(|e| e.into_inner());
     cache.push((key, plan.clone()));
+    let mut evicted = Vec::new();
     while cache.len() > PLANS_KEPT
         || cache.iter().map(|(_, p)| p.spans.len()).sum::<usize>() > PLAN_SPANS_KEPT
     {
-        cache.remove(0);
+        evicted.push(cache.remove(0).1);
+    }
+    drop(cache);
+    // The next plan planned on this thread reuses an evicted plan's buffers.
+    for e in evicted {
+        if let Ok(p) = std::sync::Arc::try_unwrap(e) {
+            recycle_plan(p);
+        }
     }
     plan
+}
+
+thread_local! {
+    /// Span buffers of plans evicted from [`PLANS`] (or planned for [`sweep_work`]), and the
+    /// planning scratch rows: a plan at 256³ writes ≈ 3 MB, and fresh allocations there were
+    /// page faults (≈ 2.5 µs per 4 KiB page on this VM, ≈ 1.5 ms per plan), paid whenever the
+    /// occupancy or the sun changes — once per automaton step in the scene pipeline.
+    static PLAN_BUFS: std::cell::RefCell<(Vec<Vec<Span>>, Vec<PSpan>)> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// A span buffer of `len` empty spans (an earlier plan's allocation when there is one).
+fn span_buf(len: usize) -> Vec<Span> {
+    let mut b = PLAN_BUFS.with(|c| c.borrow_mut().0.pop()).unwrap_or_default();
+    b.clear();
+    b.resize(len, Span::EMPTY);
+    b
+}
+
+/// Keep a plan's span buffers for [`span_buf`] (at most two: one plan's).
+fn recycle_plan(p: Plan) {
+    PLAN_BUFS.with(|c| {
+        let bufs = &mut c.borrow_mut().0;
+        for b in [p.spans, p.gather_spans] {
+            if bufs.len() < 2 {
+                bufs.push(b);
+            }
+        }
+    });
 }
 
 /// Occupancy of every brick, in plane order: brick layer along `a`, then (bv, bu).
@@ -757,9 +797,235 @@ fn plane_bricks(g: &SweepGeom, occ: &Occupancy) -> Vec<bool> {
     bricks
 }
 
+/// A row span during planning, with branch-free set operations: the empty span is
+/// `(PE, −PE)`, far beyond any grid coordinate, so a union is a min and a max, and shifting or
+/// growing an empty span by a few cells leaves it empty. Only intersections can produce a
+/// near empty span, so they return the canonical one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct PSpan(isize, isize);
+
+const PE: isize = 1 << 40;
+
+impl PSpan {
+    const EMPTY: PSpan = PSpan(PE, -PE);
+    #[inline(always)]
+    fn union(self, o: PSpan) -> PSpan {
+        PSpan(self.0.min(o.0), self.1.max(o.1))
+    }
+    #[inline(always)]
+    fn shift(self, a: isize, b: isize) -> PSpan {
+        PSpan(self.0 + a, self.1 + b)
+    }
+    #[inline(always)]
+    fn canon(self) -> PSpan {
+        if self.0 >= self.1 {
+            PSpan::EMPTY
+        } else {
+            self
+        }
+    }
+    #[inline(always)]
+    fn intersect(self, o: PSpan) -> PSpan {
+        PSpan(self.0.max(o.0), self.1.min(o.1)).canon()
+    }
+    #[inline(always)]
+    fn clamp(self, n: isize) -> PSpan {
+        PSpan(self.0.max(0), self.1.min(n)).canon()
+    }
+    #[inline(always)]
+    fn is_empty(self) -> bool {
+        self.0 >= self.1
+    }
+    #[inline(always)]
+    fn span(self) -> Span {
+        if self.is_empty() {
+            Span::EMPTY
+        } else {
+            Span(self.0, self.1)
+        }
+    }
+}
+
 impl Plan {
     /// `bricks`: [`plane_bricks`] of `g` and `occ`.
+    ///
+    /// Row spans are combined with branch-free unions ([`PSpan`]) over rows padded with
+    /// empty spans (no bounds tests per row), into buffers of earlier plans ([`span_buf`]);
+    /// the result equals [`Self::new_reference`]'s. The plan is rebuilt whenever the occupancy
+    /// or the sun changes — once per automaton step in the scene pipeline: 2.8 → 1.1 ms at
+    /// 256³ (blob scene, one thread), 0.57 → 0.24 ms at 128³.
     fn new(g: &SweepGeom, occ: &Occupancy, bricks: Vec<bool>) -> Plan {
+        let pad_u = g.du.abs().ceil() as usize + 1;
+        let pad_v = g.dv.abs().ceil() as usize + 1;
+        let b = occ.brick;
+        let bd = occ.bdims.as_array();
+        let (nbu, nbv) = (bd[g.u], bd[g.v]);
+        let nv = g.nv;
+        let nu = g.nu as isize;
+        let (iu, iv) = Stencil::int_part(g.du, g.dv);
+        let (gu, gv) = (pad_u as isize, pad_v as isize);
+        // Rows are padded by R empty spans on both sides: every row offset below (|iv| + 1
+        // ≤ 2 and the ±gv windows) stays inside.
+        let r = gv.max(2) as usize + 1;
+        let w = nv + 2 * r;
+        // Occupied span of every row of every brick layer (bounding the row's occupied bricks,
+        // one per row of bricks), and the same over the rows ±pad_v grown by pad_u: where the
+        // density of a segment ending in that layer can be non-zero.
+        let layers = bd[g.a];
+        let mut occ_rows = vec![PSpan::EMPTY; layers * w];
+        let mut dens_rows = vec![PSpan::EMPTY; layers * nv];
+        let mut layer_any = vec![false; layers];
+        for l in 0..layers {
+            let rows = &mut occ_rows[l * w..(l + 1) * w];
+            for bv in 0..nbv {
+                let mut sp = PSpan::EMPTY;
+                for bu in 0..nbu {
+                    if bricks[(l * nbv + bv) * nbu + bu] {
+                        sp = sp.union(PSpan((bu * b) as isize, ((bu + 1) * b).min(g.nu) as isize));
+                    }
+                }
+                layer_any[l] |= !sp.is_empty();
+                rows[r + bv * b..r + ((bv + 1) * b).min(nv)].fill(sp);
+            }
+            for v in 0..nv {
+                let mut sp = PSpan::EMPTY;
+                for x in &rows[r + v - gv as usize..=r + v + gv as usize] {
+                    sp = sp.union(*x);
+                }
+                dens_rows[l * nv + v] = sp.shift(-gu, gu);
+            }
+        }
+        let layer_of = |p: usize| g.plane(p) / b;
+        // Forward: cells whose state can differ from the default (density around, or a
+        // stencil reading a non-default cell of the previous plane), row by row.
+        let mut fwd = PLAN_BUFS.with(|c| std::mem::take(&mut c.borrow_mut().1));
+        fwd.clear();
+        fwd.resize(g.na * w, PSpan::EMPTY);
+        let mut last = None;
+        for p in 0..g.na {
+            let l = layer_of(p);
+            if layer_any[l] {
+                last = Some(p);
+            }
+            let dens = &dens_rows[l * nv..(l + 1) * nv];
+            let (done, rest) = fwd.split_at_mut(p * w);
+            let cur = &mut rest[r..r + nv];
+            if p == 0 {
+                for (c, d) in cur.iter_mut().zip(dens) {
+                    *c = d.clamp(nu);
+                }
+            } else {
+                let dprev = &dens_rows[layer_of(p - 1) * nv..][..nv];
+                let prev = &done[(p - 1) * w..p * w];
+                // Rows v + iv and v + iv + 1 of the previous plane, shifted by the stencil.
+                let (a0, a1) = ((r as isize + iv) as usize, (r as isize + iv + 1) as usize);
+                let (p0, p1) = (&prev[a0..a0 + nv], &prev[a1..a1 + nv]);
+                for v in 0..nv {
+                    let sp = dens[v]
+                        .union(dprev[v])
+                        .union(p0[v].shift(-iu - 1, -iu))
+                        .union(p1[v].shift(-iu - 1, -iu));
+                    cur[v] = sp.clamp(nu);
+                }
+            }
+        }
+        // Backward: only what reaches an occupied cell further on is needed — the occupied
+        // cells and the cells their stencils read.
+        let mut need = vec![PSpan::EMPTY; w];
+        let mut next = vec![PSpan::EMPTY; w];
+        for p in (0..g.na).rev() {
+            let l = layer_of(p);
+            let occr = &occ_rows[l * w + r..][..nv];
+            {
+                let (a0, a1) = ((r as isize - iv) as usize, (r as isize - iv - 1) as usize);
+                let (n0, n1) = (&need[a0..a0 + nv], &need[a1..a1 + nv]);
+                for v in 0..nv {
+                    let sp = occr[v].union(n0[v].shift(iu, iu + 1)).union(n1[v].shift(iu, iu + 1));
+                    next[r + v] = sp.clamp(nu);
+                }
+            }
+            std::mem::swap(&mut need, &mut next);
+            for (s, n) in fwd[p * w + r..][..nv].iter_mut().zip(&need[r..r + nv]) {
+                *s = s.intersect(*n);
+            }
+        }
+        // Bounding rectangle of each plane's spans.
+        let state: Vec<Rect> = (0..g.na)
+            .map(|p| {
+                let rows = &fwd[p * w + r..][..nv];
+                let Some(v0) = rows.iter().position(|s| !s.is_empty()) else { return Rect::EMPTY };
+                let v1 = nv - rows.iter().rev().position(|s| !s.is_empty()).unwrap_or(0);
+                let (mut u0, mut u1) = (PE, -PE);
+                for s in &rows[v0..v1] {
+                    u0 = u0.min(s.0);
+                    u1 = u1.max(s.1);
+                }
+                Rect { u0, u1, v0: v0 as isize, v1: v1 as isize }
+            })
+            .collect();
+        let gather = (0..g.na)
+            .map(|p| {
+                let next = if p + 1 < g.na { state[p + 1] } else { Rect::EMPTY };
+                state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
+            })
+            .collect();
+        // Per row of the gather rectangle, the cells read: a stencil of row v reads rows
+        // v − pad_v ..= v + pad_v, cells of its span grown by pad_u, of its own plane and of
+        // the previous one.
+        let mut gather_spans = span_buf(g.na * nv);
+        // The window of 2·pad_v + 1 rows (pad_v is 1 or 2) as unions of three-row windows.
+        let mut pair = vec![PSpan::EMPTY; w];
+        let mut three = vec![PSpan::EMPTY; w];
+        for p in 0..last.map_or(0, |l| l + 1) {
+            let a = &fwd[p * w + r..][..nv];
+            if p + 1 < g.na {
+                let b = &fwd[(p + 1) * w + r..][..nv];
+                for ((x, s), t) in pair[r..r + nv].iter_mut().zip(a).zip(b) {
+                    *x = s.union(*t);
+                }
+            } else {
+                pair[r..r + nv].copy_from_slice(a);
+            }
+            for v in r - 1..r + nv + 1 {
+                three[v] = pair[v - 1].union(pair[v]).union(pair[v + 1]);
+            }
+            let out = &mut gather_spans[p * nv..(p + 1) * nv];
+            if gv == 1 {
+                for (o, t) in out.iter_mut().zip(&three[r..r + nv]) {
+                    *o = t.shift(-gu, gu).clamp(nu).span();
+                }
+            } else if gv == 2 {
+                let (lo, hi) = (&three[r - 1..r - 1 + nv], &three[r + 1..r + 1 + nv]);
+                for ((o, x), y) in out.iter_mut().zip(lo).zip(hi) {
+                    *o = x.union(*y).shift(-gu, gu).clamp(nu).span();
+                }
+            } else {
+                // |δv| rounded just above 1 (ties between axes): any width.
+                for v in 0..nv {
+                    let mut sp = PSpan::EMPTY;
+                    for x in &pair[r + v - gv as usize..=r + v + gv as usize] {
+                        sp = sp.union(*x);
+                    }
+                    out[v] = sp.shift(-gu, gu).clamp(nu).span();
+                }
+            }
+        }
+        let mut spans = span_buf(0);
+        spans.extend((0..g.na).flat_map(|p| fwd[p * w + r..][..nv].iter().map(|s| s.span())));
+        PLAN_BUFS.with(|c| c.borrow_mut().1 = fwd);
+        let mut row_work = vec![1usize; nv];
+        for p in 0..last.map_or(0, |l| l + 1) {
+            for (v, w) in row_work.iter_mut().enumerate() {
+                let sp = spans[p * nv + v];
+                *w += (sp.1 - sp.0).max(0) as usize;
+            }
+        }
+        Plan { pad_u, pad_v, state, spans, nv, gather, gather_spans, last, bricks, nbu, nbv, row_work }
+    }
+
+    /// The plan as first written (per-span branches): [`Self::new`] must equal it.
+    #[cfg(test)]
+    fn new_reference(g: &SweepGeom, occ: &Occupancy, bricks: Vec<bool>) -> Plan {
         let pad_u = g.du.abs().ceil() as usize + 1;
         let pad_v = g.dv.abs().ceil() as usize + 1;
         let b = occ.brick;
@@ -1585,6 +1851,45 @@ mod tests {
             let cached = plan_for(&g, occ);
             let fresh = Plan::new(&g, occ, plane_bricks(&g, occ));
             assert_eq!(*cached, fresh, "round {round}");
+        }
+    }
+
+    /// The branch-free planning equals the plan as first written, for random occupancies
+    /// (8³ and 4³ bricks, grids that are not whole bricks) and directions (axis-aligned and
+    /// diagonal ones included).
+    #[test]
+    fn plans_equal_the_reference_planning() {
+        let mut rng = SplitMix64::stream(9, 0x91e, 0, 0);
+        let mut dirs = vec![
+            Vec3::Z,
+            -Vec3::X,
+            Vec3::new(1.0, 1.0, 1.0),
+            Vec3::new(-1.0, 1.0, -1.0),
+            Vec3::new(0.0, 1.0, 1.0),
+            Vec3::new(-0.4, 0.5, 0.77),
+        ];
+        dirs.extend(
+            (0..10).map(|_| Vec3::new(rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5)),
+        );
+        for (round, dir) in dirs.iter().enumerate() {
+            let (nx, ny, nz) = (30 + round % 7, 25 + (round * 3) % 11, 20 + (round * 5) % 13);
+            let dims = Dims::new(nx, ny, nz, 8.0).unwrap();
+            let mut data = vec![0.0f32; dims.cells()];
+            let fill = [0.005, 0.03, 0.2][round % 3];
+            for d in data.iter_mut() {
+                if rng.next_f32() < fill {
+                    *d = rng.next_f32();
+                }
+            }
+            let grid = DensityGrid::from_data(dims, Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), data).unwrap();
+            for brick in [8, 4] {
+                let occ = Occupancy::build(&grid, brick);
+                let g = SweepGeom::new(dims, grid.bbox.cell_size(dims), *dir);
+                let new = Plan::new(&g, &occ, plane_bricks(&g, &occ));
+                let reference = Plan::new_reference(&g, &occ, plane_bricks(&g, &occ));
+                assert!(new.last.is_some() || fill < 0.01, "round {round}: nothing to light");
+                assert_eq!(new, reference, "round {round}, {brick}³ bricks, dir {dir}");
+            }
         }
     }
 

@@ -653,6 +653,32 @@ struct Plan {
     nbv: usize,
     /// Cells computed in each row over planes 0..=last, plus one (what [`Self::bands`] splits).
     row_work: Vec<usize>,
+    /// Runs [start, end) of consecutive occupied bricks (brick units along u) of every row of
+    /// bricks (brick layer along `a`, then bv): row i's are `runs[run_idx[i]..run_idx[i + 1]]`.
+    runs: Vec<(u32, u32)>,
+    run_idx: Vec<u32>,
+}
+
+/// [`Plan::runs`] and [`Plan::run_idx`] of `bricks` (plane order, rows of `nbu` bricks).
+fn brick_runs(bricks: &[bool], nbu: usize) -> (Vec<(u32, u32)>, Vec<u32>) {
+    let mut runs = Vec::new();
+    let mut idx = Vec::with_capacity(bricks.len() / nbu.max(1) + 1);
+    idx.push(0);
+    for row in bricks.chunks(nbu.max(1)).take(bricks.len() / nbu.max(1)) {
+        let mut bu = 0;
+        while bu < row.len() {
+            if row[bu] {
+                let start = bu;
+                while bu < row.len() && row[bu] {
+                    bu += 1;
+                }
+                runs.push((start as u32, bu as u32));
+            }
+            bu += 1;
+        }
+        idx.push(runs.len() as u32);
+    }
+    (runs, idx)
 }
 
 impl Plan {
@@ -681,12 +707,6 @@ impl Plan {
     #[inline(always)]
     fn span(&self, p: usize, v: isize) -> Span {
         self.spans[p * self.nv + v as usize]
-    }
-
-    /// Whether brick (bu, bv) of the brick layer holding grid plane `q` is occupied.
-    #[inline(always)]
-    fn occupied(&self, q: usize, b: usize, bu: usize, bv: usize) -> bool {
-        self.bricks[((q / b) * self.nbv + bv) * self.nbu + bu]
     }
 }
 
@@ -1020,7 +1040,23 @@ impl Plan {
                 *w += (sp.1 - sp.0).max(0) as usize;
             }
         }
-        Plan { pad_u, pad_v, state, spans, nv, gather, gather_spans, last, bricks, nbu, nbv, row_work }
+        let (runs, run_idx) = brick_runs(&bricks, nbu);
+        Plan {
+            pad_u,
+            pad_v,
+            state,
+            spans,
+            nv,
+            gather,
+            gather_spans,
+            last,
+            bricks,
+            nbu,
+            nbv,
+            row_work,
+            runs,
+            run_idx,
+        }
     }
 
     /// The plan as first written (per-span branches): [`Self::new`] must equal it.
@@ -1144,7 +1180,23 @@ impl Plan {
                 *w += (sp.1 - sp.0).max(0) as usize;
             }
         }
-        Plan { pad_u, pad_v, state, spans, nv: g.nv, gather, gather_spans, last, bricks, nbu, nbv, row_work }
+        let (runs, run_idx) = brick_runs(&bricks, nbu);
+        Plan {
+            pad_u,
+            pad_v,
+            state,
+            spans,
+            nv: g.nv,
+            gather,
+            gather_spans,
+            last,
+            bricks,
+            nbu,
+            nbv,
+            row_work,
+            runs,
+            run_idx,
+        }
     }
 }
 
@@ -1548,18 +1600,20 @@ impl Ctx<'_> {
         let su = self.strides[self.g.u];
         let sv = self.strides[self.g.v];
         let bv = v as usize / b;
-        let occupied = |bu: usize| self.plan.occupied(q, b, bu, bv);
-        let mut bu = u0 / b;
-        while bu * b < u1 {
-            // One span per run of consecutive occupied bricks (long loops vectorise; a loop
-            // per 8-cell brick ran in its scalar remainder).
-            let start = bu;
-            while bu * b < u1 && occupied(bu) {
-                bu += 1;
+        // One span per run of consecutive occupied bricks (long loops vectorise; a loop per
+        // 8-cell brick ran in its scalar remainder), from the plan's runs of the brick row.
+        let brow = (q / b) * self.plan.nbv + bv;
+        let (r0, r1) = (self.plan.run_idx[brow] as usize, self.plan.run_idx[brow + 1] as usize);
+        for &(s, e) in &self.plan.runs[r0..r1] {
+            let (s, e) = (s as usize * b, e as usize * b);
+            if e <= u0 {
+                continue;
             }
-            let lo = (start * b).max(u0);
-            let hi = (bu * b).min(u1);
-            if bu > start {
+            if s >= u1 {
+                break;
+            }
+            let (lo, hi) = (s.max(u0), e.min(u1));
+            {
                 let first = q * sa + lo * su + v as usize * sv;
                 let src = &out[lo - u0..hi - u0];
                 if su == 1 {
@@ -1581,7 +1635,6 @@ impl Ctx<'_> {
                     }
                 }
             }
-            bu += 1;
         }
     }
 }

@@ -1675,14 +1675,53 @@ where
     let (q0, q1, c0r, c1r) = (&q0[..len + 1], &q1[..len + 1], &c0r[..len + 1], &c1r[..len + 1]);
     let rc = &rc[..len];
     let [fu, fv, hu, hv] = f;
-    for t in 0..len {
-        let s_in = bil(s0, s1, t, fu, fv);
-        let rho_in = bil(p0, p1, t, fu, fv);
-        let mid = bil(q0, q1, t, hu, hv) + bil(c0r, c1r, t, hu, hv);
-        // Simpson: ends and midpoint (the midpoint blends the two planes equally).
-        let tau = k * (rho_in + 2.0 * mid + rc[t]);
-        out[t] = step(s_in, tau);
+    if len < CHUNK {
+        for t in 0..len {
+            let s_in = bil(s0, s1, t, fu, fv);
+            let rho_in = bil(p0, p1, t, fu, fv);
+            let mid = bil(q0, q1, t, hu, hv) + bil(c0r, c1r, t, hu, hv);
+            // Simpson: ends and midpoint (the midpoint blends the two planes equally).
+            let tau = k * (rho_in + 2.0 * mid + rc[t]);
+            out[t] = step(s_in, tau);
+        }
+        return;
     }
+    // Whole chunks of CHUNK cells (one AVX-512 vector) over fixed-size copies of the rows (no
+    // bounds checks or spills inside a chunk), the last chunk overlapping the one before when
+    // `len` is not a multiple: every cell is a function of the rows read only (`out` is none
+    // of them), so a cell computed twice stores the same value — and no scalar remainder of
+    // up to 15 cells. The same arithmetic per cell as the short loop above (bit-identical);
+    // −27 % CPU at 256³ and 128³ against that loop over the whole row.
+    let mut t0 = 0;
+    loop {
+        let (s0, s1, p0, p1) = (chunk(s0, t0), chunk(s1, t0), chunk(p0, t0), chunk(p1, t0));
+        let (q0, q1, c0r, c1r) = (chunk(q0, t0), chunk(q1, t0), chunk(c0r, t0), chunk(c1r, t0));
+        let rcc: [f32; CHUNK] = rc[t0..t0 + CHUNK].try_into().expect("a chunk");
+        let mut o = [0.0f32; CHUNK];
+        for j in 0..CHUNK {
+            let s_in = bil(&s0, &s1, j, fu, fv);
+            let rho_in = bil(&p0, &p1, j, fu, fv);
+            let mid = bil(&q0, &q1, j, hu, hv) + bil(&c0r, &c1r, j, hu, hv);
+            // Simpson: ends and midpoint (the midpoint blends the two planes equally).
+            let tau = k * (rho_in + 2.0 * mid + rcc[j]);
+            o[j] = step(s_in, tau);
+        }
+        out[t0..t0 + CHUNK].copy_from_slice(&o);
+        if t0 + CHUNK == len {
+            break;
+        }
+        t0 = (t0 + CHUNK).min(len - CHUNK);
+    }
+}
+
+/// Cells per chunk of the row kernels: one AVX-512 vector (two AVX2, four SSE2 ones).
+const CHUNK: usize = 16;
+
+/// The CHUNK + 1 values of a tap row from `t0` (a function, not a closure: the closures of a
+/// `target_feature` function are compiled without its features and may stay out of line).
+#[inline(always)]
+fn chunk(r: &[f32], t0: usize) -> [f32; CHUNK + 1] {
+    r[t0..t0 + CHUNK + 1].try_into().expect("a chunk")
 }
 
 /// `dst[k][t] = emit(src[t])[k]` (or `+=` with `ADD`) over a span of cells.
@@ -1696,7 +1735,24 @@ pub(crate) fn emit_span<E, const N: usize, const ADD: bool>(src: &[f32], dst: [&
 where
     E: Fn(f32) -> [f32; N] + Sync,
 {
-    if N == 1 {
+    if N == 1 && !ADD && src.len() >= CHUNK {
+        // Whole chunks, the last one overlapping (as in `simpson_row`: storing a cell's value
+        // twice is harmless when not accumulating).
+        let d = &mut dst[0][..src.len()];
+        let len = src.len();
+        let mut t0 = 0;
+        loop {
+            let o: &mut [f32; CHUNK] = (&mut d[t0..t0 + CHUNK]).try_into().expect("a chunk");
+            let x: &[f32; CHUNK] = src[t0..t0 + CHUNK].try_into().expect("a chunk");
+            for (o, &x) in o.iter_mut().zip(x) {
+                *o = emit(x)[0];
+            }
+            if t0 + CHUNK == len {
+                break;
+            }
+            t0 = (t0 + CHUNK).min(len - CHUNK);
+        }
+    } else if N == 1 {
         for (d, &x) in dst[0].iter_mut().zip(src) {
             let v = emit(x)[0];
             if ADD {
@@ -1942,6 +1998,39 @@ mod tests {
                 let reference = Plan::new_reference(&g, &occ, plane_bricks(&g, &occ));
                 assert!(new.last.is_some() || fill < 0.01, "round {round}: nothing to light");
                 assert_eq!(new, reference, "round {round}, {brick}³ bricks, dir {dir}");
+            }
+        }
+    }
+
+    /// The chunked row kernels (whole chunks, an overlapping last one) give every cell the
+    /// per-cell formula's bits, for every row length around the chunk size.
+    #[test]
+    fn chunked_rows_equal_the_per_cell_formula() {
+        let mut rng = SplitMix64::stream(10, 0x91f, 0, 0);
+        let step = |prev: f32, tau: f32| (prev + 0.8 * tau).min(1e30);
+        for len in (1..80).chain([127, 128, 129, 255]) {
+            let rows: Vec<Vec<f32>> = (0..8).map(|_| (0..=len).map(|_| rng.next_f32()).collect()).collect();
+            let rc: Vec<f32> = (0..len).map(|_| rng.next_f32()).collect();
+            let f = [rng.next_f32(), rng.next_f32(), rng.next_f32(), rng.next_f32()];
+            let taps: [&[f32]; 8] = std::array::from_fn(|i| rows[i].as_slice());
+            let mut out = vec![f32::NAN; len];
+            simpson_row(&mut out, taps, &rc, f, 0.3, &step);
+            for t in 0..len {
+                let [s0, s1, p0, p1, q0, q1, c0, c1] = taps;
+                let s_in = bil(s0, s1, t, f[0], f[1]);
+                let rho_in = bil(p0, p1, t, f[0], f[1]);
+                let mid = bil(q0, q1, t, f[2], f[3]) + bil(c0, c1, t, f[2], f[3]);
+                let want = step(s_in, 0.3 * (rho_in + 2.0 * mid + rc[t]));
+                assert_eq!(out[t].to_bits(), want.to_bits(), "len {len}, cell {t}");
+            }
+            let src: Vec<f32> = (0..len).map(|_| 30.0 * rng.next_f32()).collect();
+            let mut dst = vec![f32::NAN; len];
+            emit_span::<_, 1, false>(&src, [&mut dst], &|t: f32| [transmittance(t)]);
+            let mut acc = vec![1.0f32; len];
+            emit_span::<_, 1, true>(&src, [&mut acc], &|t: f32| [transmittance(t)]);
+            for t in 0..len {
+                assert_eq!(dst[t].to_bits(), transmittance(src[t]).to_bits(), "len {len}, cell {t}");
+                assert_eq!(acc[t].to_bits(), (1.0 + transmittance(src[t])).to_bits(), "len {len}, cell {t}");
             }
         }
     }

@@ -1,7 +1,7 @@
 //! The SIMD builds of the plane sweeps (the sun sweep of `mfs` and `single integrator=sweep`,
-//! the 14-direction sky's plane sweeps) and of the six-direction axis sky — AVX-512, AVX2 and
-//! SSE2 — give the same bits, with one worker and with split planes. Its own process: the build
-//! switches are process-wide.
+//! the 14-direction sky's plane sweeps) — AVX-512, AVX2 and SSE2 — and of the six-direction
+//! axis sky (AVX2, SSE2) give the same bits, with one worker and with split planes. Its own
+//! process: the build switches are process-wide.
 
 use glam::Vec3;
 use nimbus_core::{Catalog, Params, PluginKind, Value};

@@ -146,11 +146,6 @@ impl Kernel<'_> {
         }
         layers.into_par_iter().enumerate().for_each(|(bk, (first, f))| {
             #[cfg(target_arch = "x86_64")]
-            if super::sweep::use_avx512() {
-                // SAFETY: the CPU has AVX-512F; sums in the same order as the portable build.
-                return unsafe { self.layer_sums_avx512(e, bk, first, f) };
-            }
-            #[cfg(target_arch = "x86_64")]
             if super::sweep::use_avx2() {
                 // SAFETY: the CPU has AVX2; sums in the same order as the portable build.
                 return unsafe { self.layer_sums_avx2(e, bk, first, f) };
@@ -183,11 +178,6 @@ impl Kernel<'_> {
             .collect();
         let this = &*self;
         tasks.into_par_iter().for_each(|(bk, s_out, mut d_out)| {
-            #[cfg(target_arch = "x86_64")]
-            if super::sweep::use_avx512() {
-                // SAFETY: the CPU has AVX-512F; no FMA, so the same bits as the other builds.
-                return unsafe { this.layer_avx512(e, bk, s_out, &mut d_out, directional) };
-            }
             #[cfg(target_arch = "x86_64")]
             if super::sweep::use_avx2() {
                 // SAFETY: the CPU has AVX2. No FMA is enabled, so results are bit-identical to
@@ -307,18 +297,6 @@ impl Kernel<'_> {
     #[target_feature(enable = "avx2")]
     unsafe fn layer_sums_avx2<E: Edge>(&self, e: E, bk: usize, first: usize, f: &mut [f32]) {
         self.layer_sums(e, bk, first, f)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn layer_sums_avx512<E: Edge>(&self, e: E, bk: usize, first: usize, f: &mut [f32]) {
-        self.layer_sums(e, bk, first, f)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn layer_avx512<E: Edge>(&self, e: E, bk: usize, s_out: &mut [f32], d_out: &mut Outs, dir: bool) {
-        self.layer(e, bk, s_out, d_out, dir)
     }
 
     #[cfg(target_arch = "x86_64")]

@@ -4,8 +4,12 @@
 //! first (cold) update on its own. `NIMBUS_NEW_PLAN=1` nudges the sun direction's x by a few ulps
 //! every update, so every sweep misses the plan cache (as when the occupancy or the sun changes
 //! every update, e.g. once per automaton step in the scene pipeline) with the same work.
+//! `NIMBUS_NO_AVX512=1` / `NIMBUS_PORTABLE=1` run the kernels' AVX2 / SSE2 builds.
 use nimbus_core::{Catalog, Params, PluginKind, Value};
 fn main() {
+    // NIMBUS_NO_AVX512=1 / NIMBUS_PORTABLE=1: the kernels' AVX2 / SSE2 builds (same results).
+    nimbus_illumination::light::sweep::force_no_avx512(std::env::var_os("NIMBUS_NO_AVX512").is_some());
+    nimbus_illumination::light::sweep::force_portable(std::env::var_os("NIMBUS_PORTABLE").is_some());
     let a: Vec<String> = std::env::args().collect();
     let n: usize = a[2].parse().unwrap();
     let reps: usize = a[3].parse().unwrap();

@@ -85,8 +85,10 @@ fn sweep_results_dump_or_compare() {
     if std::env::var("NIMBUS_SPLIT").is_ok() {
         light::sweep::set_min_split_area(0);
     }
-    // NIMBUS_PORTABLE: the SSE2 build of the kernels (must equal the AVX2 one bit for bit).
+    // NIMBUS_PORTABLE: the SSE2 build of the kernels (must equal the AVX2 one bit for bit);
+    // NIMBUS_NO_AVX512: the AVX2 build where the CPU has AVX-512.
     light::sweep::force_portable(std::env::var("NIMBUS_PORTABLE").is_ok());
+    light::sweep::force_no_avx512(std::env::var("NIMBUS_NO_AVX512").is_ok());
     let mut all = Vec::new();
     for (n, sun) in [
         (64, Vec3::new(-0.4, 0.5, 0.77)),

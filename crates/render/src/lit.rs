@@ -68,15 +68,6 @@ pub struct LitVolume {
     /// Occupied 8³ bins, one bit each (x fastest), and bins per axis.
     bin_mask: Vec<u64>,
     nbin: [usize; 3],
-    /// Per 8³ bin (x fastest): the Chebyshev distance in bins to the nearest occupied bin, at
-    /// most [`MAX_BIN_DIST`] (0: occupied; d ≥ 1: the (2d − 1)³ bins centred on it are empty),
-    /// so a sample in an empty bin skips to the exit of that cube of empty space.
-    bin_dist: Vec<u8>,
-    /// The brick table in 2 bits per brick, for [`LitVolume::locate`]: per 32 bricks (x fastest)
-    /// their occupancy bits (low half) and the number of occupied bricks before them (high
-    /// half), so an occupied brick's block is that count plus the set bits below its own — the
-    /// blocks are in ascending brick order. 64 KB at 256³ where `table` is 1 MB.
-    rank: Vec<u64>,
 }
 
 impl LitVolume {
@@ -103,8 +94,6 @@ impl LitVolume {
             sun_gain: false,
             bin_mask: Vec::new(),
             nbin: [0; 3],
-            bin_dist: Vec::new(),
-            rank: Vec::new(),
         };
         lit.rebuild(scene, light)?;
         Ok(lit)
@@ -368,18 +357,6 @@ impl LitVolume {
     /// bricks (plus one word per 64 bins).
     fn update_bins(&mut self) {
         let nb = self.nb;
-        let nbricks = nb[0] * nb[1] * nb[2];
-        self.rank.clear();
-        self.rank.resize(nbricks.div_ceil(32), 0);
-        for &id in &self.bricks {
-            self.rank[id as usize / 32] |= 1 << (id % 32);
-        }
-        let mut before = 0u64;
-        for e in self.rank.iter_mut() {
-            let bits = *e;
-            *e |= before << 32;
-            before += bits.count_ones() as u64;
-        }
         let nbin = [nb[0].div_ceil(2), nb[1].div_ceil(2), nb[2].div_ceil(2)];
         let n = [self.dims.nx, self.dims.ny, self.dims.nz];
         let mut mask = std::mem::take(&mut self.bin_mask);
@@ -409,7 +386,6 @@ impl LitVolume {
                 self.bins.push(bx);
             }
         }
-        chebyshev_bins(&mask, nbin, &mut self.bin_dist);
         self.bin_mask = mask;
         self.nbin = nbin;
         self.occupied =
@@ -481,42 +457,23 @@ impl LitVolume {
         let cc = c.max(Vec3A::ZERO).min(self.cmax);
         // cc >= 0 and below 2^16, so truncation is floor.
         let (i, j, k, fl) = floor_cell(cc);
-        let Some(b) = self.block_of(((k / BRICK) * self.nb[1] + j / BRICK) * self.nb[0] + i / BRICK) else {
+        let b = self.table[((k / BRICK) * self.nb[1] + j / BRICK) * self.nb[0] + i / BRICK];
+        if b == EMPTY {
             #[cfg(test)]
             if tests::NO_SKIP.load(std::sync::atomic::Ordering::Relaxed) {
                 return Err(0.0);
             }
-            // Skip to the exit of the empty brick, or, when its 8³ bin is empty too, of the cube
-            // of empty bins centred on that bin.
+            // Skip to the exit of the empty brick, or of its 8³ bin when the whole bin is empty.
             let q = ((k / 8) * self.nbin[1] + j / 8) * self.nbin[0] + i / 8;
-            let d = self.bin_dist[q] as i32;
-            let (lo, size) = if d == 0 {
-                let lo = Vec3A::new((i & !3) as f32, (j & !3) as f32, (k & !3) as f32);
-                (lo, Vec3A::splat(BRICK as f32))
-            } else {
-                let r = 8 * (d - 1);
-                let lo = Vec3A::new(
-                    ((i & !7) as i32 - r) as f32,
-                    ((j & !7) as i32 - r) as f32,
-                    ((k & !7) as i32 - r) as f32,
-                );
-                (lo, Vec3A::splat((2 * r + 8) as f32))
-            };
+            let sh = if (self.bin_mask[q / 64] >> (q % 64)) & 1 == 0 { 3 } else { 2 };
+            let lo = Vec3A::new(((i >> sh) << sh) as f32, ((j >> sh) << sh) as f32, ((k >> sh) << sh) as f32);
+            let size = Vec3A::splat((1 << sh) as f32);
             let bound = Vec3A::select(inv_step.cmpgt(Vec3A::ZERO), lo + size, lo);
             let m = ((bound - c) * inv_step).min_element();
             return Err(if m > 0.0 { m } else { 0.0 });
-        };
-        let base = b * BRICK_SAMPLES + (k % BRICK) * DZ + (j % BRICK) * DY + (i % BRICK);
+        }
+        let base = b as usize * BRICK_SAMPLES + (k % BRICK) * DZ + (j % BRICK) * DY + (i % BRICK);
         Ok(Corner { base, f: cc - fl })
-    }
-
-    /// The pool block of brick `id` from `rank` (`None`: the brick is empty).
-    #[inline(always)]
-    fn block_of(&self, id: usize) -> Option<usize> {
-        let e = self.rank[id / 32];
-        let (bits, bit) = (e as u32, id % 32);
-        ((bits >> bit) & 1 == 1)
-            .then(|| (e >> 32) as usize + (bits & ((1u32 << bit) - 1)).count_ones() as usize)
     }
 
     /// Hint the cache lines a [`Corner`]'s eight reads touch (a no-op off x86-64).
@@ -588,111 +545,6 @@ impl LitVolume {
         // per-lane operations in one 8-lane chain).
         let p = &self.pool[2 * base..2 * (base + DZ + DY + DX + 1)];
         LitSample { v: trilinear_lanes::<2>(p, 0, f), dir: trilinear_lanes::<2>(p, 1, f) }
-    }
-
-    /// [`LitVolume::fetch_wide`] of two samples; without the directional sky and with `AVX`
-    /// both trilinear chains run as one 8-lane chain (sample `a` in the low half): the same
-    /// per-lane operations, so the same values.
-    ///
-    /// # Safety
-    /// With `AVX` the CPU must support AVX.
-    #[inline(always)]
-    pub(crate) unsafe fn fetch_pair<const DIR: bool, const AVX: bool>(
-        &self,
-        a: Corner,
-        b: Corner,
-    ) -> (LitSample, LitSample) {
-        #[cfg(target_arch = "x86_64")]
-        if !DIR && AVX {
-            use std::arch::x86_64::*;
-            let (pa, pb) = (
-                &self.pool[a.base..a.base + DZ + DY + DX + 1],
-                &self.pool[b.base..b.base + DZ + DY + DX + 1],
-            );
-            // SAFETY: AVX per the contract; each load reads one Vec4 (16 bytes) of each block.
-            unsafe {
-                let c = |o: usize| {
-                    _mm256_insertf128_ps::<1>(
-                        _mm256_castps128_ps256(_mm_loadu_ps(pa[o..o + 1].as_ptr().cast())),
-                        _mm_loadu_ps(pb[o..o + 1].as_ptr().cast()),
-                    )
-                };
-                // Per half its own fraction s and 1 − s (each computed as the scalar lerp does).
-                let w = |sa: f32, sb: f32| {
-                    (
-                        _mm256_setr_m128(_mm_set1_ps(1.0 - sa), _mm_set1_ps(1.0 - sb)),
-                        _mm256_setr_m128(_mm_set1_ps(sa), _mm_set1_ps(sb)),
-                    )
-                };
-                let lerp = |x: __m256, y: __m256, (u, s): (__m256, __m256)| {
-                    _mm256_add_ps(_mm256_mul_ps(x, u), _mm256_mul_ps(y, s))
-                };
-                let (fx, fy, fz) = (w(a.f.x, b.f.x), w(a.f.y, b.f.y), w(a.f.z, b.f.z));
-                let x00 = lerp(c(0), c(DX), fx);
-                let x10 = lerp(c(DY), c(DY + DX), fx);
-                let x01 = lerp(c(DZ), c(DZ + DX), fx);
-                let x11 = lerp(c(DZ + DY), c(DZ + DY + DX), fx);
-                let t = lerp(lerp(x00, x10, fy), lerp(x01, x11, fy), fz);
-                return (
-                    LitSample { v: Vec4::from(_mm256_castps256_ps128(t)), dir: Vec4::ZERO },
-                    LitSample { v: Vec4::from(_mm256_extractf128_ps::<1>(t)), dir: Vec4::ZERO },
-                );
-            }
-        }
-        // SAFETY: passed on from this function's contract.
-        unsafe { (self.fetch_wide::<DIR, AVX>(a), self.fetch_wide::<DIR, AVX>(b)) }
-    }
-}
-
-/// Largest distance [`LitVolume`]'s `bin_dist` records (a cube of 2·15 − 1 = 29 bins: 232 cells).
-const MAX_BIN_DIST: u8 = 15;
-
-/// Chebyshev (L∞) distance in bins from every bin of an `nbin` grid (x fastest) to the nearest
-/// occupied one (bit set in `mask`), capped at [`MAX_BIN_DIST`]; bins outside the grid count
-/// as empty. Separable: the distance along x, then per axis h(j) = min over j' of
-/// max(|j − j'|, g(j')), searched outward from j only as far as the best value so far.
-fn chebyshev_bins(mask: &[u64], nbin: [usize; 3], out: &mut Vec<u8>) {
-    let [nx, ny, nz] = nbin;
-    let n = nx * ny * nz;
-    out.clear();
-    out.resize(n, MAX_BIN_DIST);
-    // Along x: two sweeps of the 1-D distance to the nearest set bit.
-    for row in 0..ny * nz {
-        let o = row * nx;
-        let mut d = MAX_BIN_DIST;
-        for i in 0..nx {
-            let c = o + i;
-            d = if (mask[c / 64] >> (c % 64)) & 1 == 1 { 0 } else { d.saturating_add(1).min(MAX_BIN_DIST) };
-            out[c] = d;
-        }
-        let mut d = MAX_BIN_DIST;
-        for i in (0..nx).rev() {
-            d = d.saturating_add(1).min(MAX_BIN_DIST).min(out[o + i]);
-            out[o + i] = d;
-        }
-    }
-    // Along y, then z: the min-max transform of the previous pass, one line at a time.
-    let mut line = Vec::new();
-    for (len, stride, lines) in [(ny, nx, [nx, nz, nx * ny]), (nz, nx * ny, [nx, ny, nx])] {
-        let [n_in, n_out, outer] = lines;
-        for a in 0..n_out {
-            for b in 0..n_in {
-                let o = a * outer + b;
-                line.clear();
-                line.extend((0..len).map(|j| out[o + j * stride]));
-                for j in 0..len {
-                    let mut best = line[j];
-                    let mut r = 1;
-                    while r < best as usize {
-                        let lo = if j >= r { line[j - r] } else { MAX_BIN_DIST };
-                        let hi = if j + r < len { line[j + r] } else { MAX_BIN_DIST };
-                        best = best.min((r as u8).max(lo.min(hi)));
-                        r += 1;
-                    }
-                    out[o + j * stride] = best;
-                }
-            }
-        }
     }
 }
 
@@ -1203,49 +1055,6 @@ pub(crate) mod tests {
         }
         assert_eq!(v.table.iter().filter(|&&t| t != EMPTY).count(), v.bricks.len());
         assert_eq!(v.pool.len(), v.bricks.len() * BRICK_SAMPLES * v.lanes);
-        // The rank table finds every brick's block as the table does.
-        for (id, &t) in v.table.iter().enumerate() {
-            assert_eq!(v.block_of(id), (t != EMPTY).then_some(t as usize), "brick {id}");
-        }
-        assert_eq!(v.bin_dist, naive_bin_dist(v));
-    }
-
-    /// Chebyshev distance of every bin to the nearest occupied bin by brute force (capped).
-    fn naive_bin_dist(v: &LitVolume) -> Vec<u8> {
-        let [nx, ny, nz] = v.nbin;
-        let set = |c: usize| (v.bin_mask[c / 64] >> (c % 64)) & 1 == 1;
-        let occ: Vec<[i64; 3]> = (0..nx * ny * nz)
-            .filter(|&c| set(c))
-            .map(|c| [(c % nx) as i64, ((c / nx) % ny) as i64, (c / (nx * ny)) as i64])
-            .collect();
-        (0..nx * ny * nz)
-            .map(|c| {
-                let p = [(c % nx) as i64, ((c / nx) % ny) as i64, (c / (nx * ny)) as i64];
-                let d = occ.iter().map(|o| (0..3).map(|a| (p[a] - o[a]).abs()).max().unwrap()).min();
-                d.map_or(MAX_BIN_DIST, |d| d.min(MAX_BIN_DIST as i64) as u8)
-            })
-            .collect()
-    }
-
-    #[test]
-    fn bin_distances_match_brute_force_on_random_masks() {
-        // Sparse and dense random masks on odd grids, and the empty and full ones.
-        let mut r = SplitMix64::stream(5, 0, 0, 0);
-        for case in 0..40 {
-            let nbin = [1 + case % 7, 1 + (case * 3) % 11, 1 + (case * 5) % 20];
-            let n = nbin[0] * nbin[1] * nbin[2];
-            let p = [0.0, 1.0, 0.01, 0.1, 0.5][case % 5];
-            let mut mask = vec![0u64; n.div_ceil(64)];
-            for c in 0..n {
-                if r.next_f32() < p {
-                    mask[c / 64] |= 1 << (c % 64);
-                }
-            }
-            let mut got = Vec::new();
-            chebyshev_bins(&mask, nbin, &mut got);
-            let v = LitVolume { bin_mask: mask, nbin, ..lit(1, [4, 4, 4], 1.0, false) };
-            assert_eq!(got, naive_bin_dist(&v), "case {case}, nbin {nbin:?}");
-        }
     }
 
     /// The pool as (light samples, directional-sky samples), the latter empty without it.

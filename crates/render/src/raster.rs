@@ -246,8 +246,6 @@ pub(crate) struct TileState {
     live: Vec<u16>,
     /// The live pixels' located samples of the current slice.
     at: Vec<(u16, Corner)>,
-    /// The same for the next slice (located one slice ahead).
-    at_next: Vec<(u16, Corner)>,
     zr: Vec<(f32, f32)>,
     kr: Vec<(i64, i64)>,
 }
@@ -273,7 +271,6 @@ impl TileState {
             acc_dir: vec![Vec4::ZERO; n],
             live: Vec::with_capacity(n),
             at: Vec::with_capacity(n),
-            at_next: Vec::with_capacity(n),
             zr: Vec::new(),
             kr: Vec::new(),
         }
@@ -359,11 +356,8 @@ impl Raster {
             let generic = tests::GENERIC.load(std::sync::atomic::Ordering::Relaxed);
             #[cfg(not(test))]
             let generic = false;
-            if !generic
-                && std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("popcnt")
-            {
-                // SAFETY: the CPU supports AVX2 and POPCNT, checked just above.
+            if !generic && std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
                 return unsafe { self.trace_avx2(ep, bins, g, t, rays, st) };
             }
         }
@@ -372,7 +366,7 @@ impl Raster {
     }
 
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,popcnt")]
+    #[target_feature(enable = "avx2")]
     unsafe fn trace_avx2(
         &self,
         ep: &EyePass,
@@ -382,7 +376,7 @@ impl Raster {
         rays: &[(u32, u32)],
         st: &mut TileState,
     ) {
-        // SAFETY: the CPU has AVX2 (hence AVX) and POPCNT, this function's contract.
+        // SAFETY: the CPU has AVX2 (hence AVX), this function's contract.
         unsafe { self.trace_body::<true>(ep, bins, g, t, rays, st) }
     }
 
@@ -448,71 +442,55 @@ impl Raster {
             st.live.push(p as u16);
         }
         let exit = self.exit;
-        let TileState { step, inv_step, seg, jit, kmax, kskip, acc, acc_dir, live, kr, at, at_next, .. } = st;
-        // Locate every live pixel's sample of slice k and prefetch it: `at` gets the pixels that
-        // meet a stored brick, the others skip ahead.
-        let locate = |k: i64, live: &[u16], kskip: &mut [f32], at: &mut Vec<(u16, Corner)>| {
-            let kf = k as f32;
-            at.clear();
-            for &p in live.iter() {
-                let pu = p as usize;
-                let kk = kf + jit[pu];
-                if kk > kmax[pu] || kk < kskip[pu] {
-                    continue;
-                }
-                match lit.locate(c_eye + kk * step[pu], inv_step[pu]) {
-                    Ok(c) => {
-                        lit.prefetch::<DIR>(&c);
-                        at.push((p, c));
+        let TileState { step, inv_step, seg, jit, kmax, kskip, acc, acc_dir, live, kr, at, .. } = st;
+        'slabs: for &(k0, k1) in kr.iter() {
+            for k in k0..=k1 {
+                let kf = k as f32;
+                // Locate every live pixel's sample first and prefetch it, then composite: the
+                // cache misses of the whole slice overlap instead of one pixel's at a time.
+                at.clear();
+                for &p in live.iter() {
+                    let pu = p as usize;
+                    let kk = kf + jit[pu];
+                    if kk > kmax[pu] || kk < kskip[pu] {
+                        continue;
                     }
-                    Err(m) => kskip[pu] = kk + m,
+                    match lit.locate(c_eye + kk * step[pu], inv_step[pu]) {
+                        Ok(c) => {
+                            lit.prefetch::<DIR>(&c);
+                            at.push((p, c));
+                        }
+                        Err(m) => kskip[pu] = kk + m,
+                    }
+                }
+                let mut ended = false;
+                // Branch-free: σ_t = 0 composites as T·0 and T·1. Two rays at a time share one
+                // vector of exponentials (the rays are distinct: a live list has no repeats).
+                let mut pairs = at.chunks_exact(2);
+                for pr in &mut pairs {
+                    let (p, q) = (pr[0].0 as usize, pr[1].0 as usize);
+                    // SAFETY: AVX only when the CPU has it (this function's contract).
+                    let (v, u) =
+                        unsafe { (lit.fetch_wide::<DIR, AVX>(pr[0].1), lit.fetch_wide::<DIR, AVX>(pr[1].1)) };
+                    let (ap, aq) = two(acc, p, q);
+                    let (dp, dq) = two(acc_dir, p, q);
+                    crate::lit::composite_pair::<DIR>([ap, aq], [dp, dq], [&v, &u], [seg[p], seg[q]]);
+                    ended |= acc[p].w < exit || acc[q].w < exit;
+                }
+                if let [(p, c)] = *pairs.remainder() {
+                    let p = p as usize;
+                    // SAFETY: as above.
+                    let v = unsafe { lit.fetch_wide::<DIR, AVX>(c) };
+                    crate::lit::composite_with::<DIR>(&mut acc[p], &mut acc_dir[p], &v, seg[p]);
+                    ended |= acc[p].w < exit;
+                }
+                if ended {
+                    live.retain(|&p| acc[p as usize].w >= exit);
+                    if live.is_empty() {
+                        break 'slabs;
+                    }
                 }
             }
-        };
-        // Slices are located one ahead of compositing, so the cache misses of the next slice
-        // overlap the compositing of this one (positions do not depend on compositing; a pixel
-        // that ends in this slice is dropped from the next slice's list before it composites).
-        let mut ks = kr.iter().flat_map(|&(a, b)| a..=b);
-        let Some(k0) = ks.next() else {
-            return;
-        };
-        locate(k0, live, kskip, at);
-        loop {
-            let next = ks.next();
-            if let Some(k) = next {
-                locate(k, live, kskip, at_next);
-            }
-            let mut ended = false;
-            // Branch-free: σ_t = 0 composites as T·0 and T·1. Two rays at a time share one
-            // vector of exponentials (the rays are distinct: a live list has no repeats).
-            let mut pairs = at.chunks_exact(2);
-            for pr in &mut pairs {
-                let (p, q) = (pr[0].0 as usize, pr[1].0 as usize);
-                // SAFETY: AVX only when the CPU has it (this function's contract).
-                let (v, u) = unsafe { lit.fetch_pair::<DIR, AVX>(pr[0].1, pr[1].1) };
-                let (ap, aq) = two(acc, p, q);
-                let (dp, dq) = two(acc_dir, p, q);
-                crate::lit::composite_pair::<DIR>([ap, aq], [dp, dq], [&v, &u], [seg[p], seg[q]]);
-                ended |= acc[p].w < exit || acc[q].w < exit;
-            }
-            if let [(p, c)] = *pairs.remainder() {
-                let p = p as usize;
-                // SAFETY: as above.
-                let v = unsafe { lit.fetch_wide::<DIR, AVX>(c) };
-                crate::lit::composite_with::<DIR>(&mut acc[p], &mut acc_dir[p], &v, seg[p]);
-                ended |= acc[p].w < exit;
-            }
-            if ended {
-                live.retain(|&p| acc[p as usize].w >= exit);
-                if live.is_empty() {
-                    break;
-                }
-                at_next.retain(|&(p, _)| acc[p as usize].w >= exit);
-            }
-            if next.is_none() {
-                break;
-            }
-            std::mem::swap(at, at_next);
         }
     }
 }

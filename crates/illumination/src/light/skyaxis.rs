@@ -317,7 +317,6 @@ impl Kernel<'_> {
         let mut t = vec![0.0f32; 6 * cube];
         let mut acc = vec![0.0f32; bb];
         let mut half = vec![0.0f32; 6 * cube];
-        let mut rows: Vec<f32> = Vec::new();
         let mut row_bricks = Vec::with_capacity(bd.nx);
         let ez = b.min(n[2] - bk * b);
         // Prefetch the next z slice's density rows and the next brick's output lines (large
@@ -352,18 +351,13 @@ impl Kernel<'_> {
                     }
                 }
             }
-            // Large grids: each brick's channels go to a row buffer (b² grid rows per channel,
-            // in L2), and the brick row's finished rows are streamed past the caches to the
-            // outputs, a run of consecutive occupied bricks at a time — whole lines written
-            // once, so no read of every written line first (write-allocate).
-            let stream = pf && STREAM;
             for (r, &bi) in row_bricks.iter().enumerate() {
                 // Fetch the output lines the next brick writes while this one is computed
                 // (its scattered 32-byte row stores into four volumes missed one line at a
                 // time): one z slice of them (4·b lines) at each of b points of the brick's
                 // work, not all 4·b² at once — a burst that filled the line-fill buffers and
-                // stalled the core until most of it had issued. Not when streaming.
-                let next = row_bricks.get(r + 1).filter(|_| pf && !stream);
+                // stalled the core until most of it had issued.
+                let next = row_bricks.get(r + 1).filter(|_| pf);
                 let (s_ro, d_ro) = (&*s_out, &*d_out);
                 let mut tick = |kk: usize| {
                     if let Some(&nb) = next.filter(|_| kk < ez) {
@@ -384,20 +378,6 @@ impl Kernel<'_> {
                     tick(kk);
                 }
                 combine(&mut t, cube, self.weight, self.clamp, directional);
-                if stream {
-                    let chans = if directional { 4 } else { 1 };
-                    rows.resize(4 * bb * n[0], 0.0);
-                    for ch in 0..chans {
-                        for kk in 0..ez {
-                            for jj in 0..ey {
-                                let x = (kk * b + jj) * b;
-                                let at = ch * bb * n[0] + (kk * b + jj) * n[0] + bi * b;
-                                copy_row(e, &mut rows[at..], &t[ch * cube + x..], ext(bi));
-                            }
-                        }
-                    }
-                    continue;
-                }
                 // Straight into the outputs, a brick row at a time (indices inside this layer's
                 // slab, which starts at z = bk·b).
                 for kk in 0..ez {
@@ -413,34 +393,6 @@ impl Kernel<'_> {
                     }
                 }
             }
-            if stream {
-                // Runs of consecutive occupied bricks: one contiguous span per grid row.
-                let mut r0 = 0;
-                while r0 < row_bricks.len() {
-                    let mut r1 = r0 + 1;
-                    while r1 < row_bricks.len() && row_bricks[r1] == row_bricks[r1 - 1] + 1 {
-                        r1 += 1;
-                    }
-                    let (lo, hi) = (row_bricks[r0] * b, row_bricks[r1 - 1] * b + ext(row_bricks[r1 - 1]));
-                    for kk in 0..ez {
-                        for jj in 0..ey {
-                            let row = d.index(0, bj * b + jj, kk);
-                            let src = (kk * b + jj) * n[0];
-                            stream_copy(&mut s_out[row + lo..row + hi], &rows[src + lo..src + hi]);
-                            for (ch, o) in d_out.iter_mut().enumerate() {
-                                if let Some(o) = o {
-                                    let src = (ch + 1) * bb * n[0] + src;
-                                    stream_copy(&mut o[row + lo..row + hi], &rows[src + lo..src + hi]);
-                                }
-                            }
-                        }
-                    }
-                    r0 = r1;
-                }
-            }
-        }
-        if pf && STREAM {
-            stream_fence();
         }
     }
 
@@ -576,52 +528,6 @@ fn prefetch_w(s: &[f32], i: usize) {
     };
     #[cfg(not(target_arch = "x86_64"))]
     let _ = (s, i);
-}
-
-/// Whether large grids' outputs are streamed (non-temporal stores) from a brick row's buffer.
-const STREAM: bool = cfg!(target_arch = "x86_64");
-
-/// `dst.copy_from_slice(src)` with the whole 64-byte lines of `dst` written by non-temporal
-/// stores (x86-64; the partial lines at either end, and other targets, plain stores). The
-/// caller ends its task with [`stream_fence`].
-#[inline(always)]
-fn stream_copy(dst: &mut [f32], src: &[f32]) {
-    assert_eq!(dst.len(), src.len());
-    #[cfg(target_arch = "x86_64")]
-    {
-        let n = dst.len();
-        let p = dst.as_mut_ptr() as usize;
-        // f32 is 4-byte aligned, so the first line boundary is a whole number of values on.
-        let head = (((64 - p % 64) % 64) / 4).min(n);
-        let body = (n - head) / 16 * 16;
-        dst[..head].copy_from_slice(&src[..head]);
-        let (d, s) = (&mut dst[head..head + body], &src[head..head + body]);
-        for (d, s) in d.chunks_exact_mut(16).zip(s.chunks_exact(16)) {
-            for q in 0..4 {
-                // SAFETY: SSE is baseline on x86-64; `d` is a 64-byte aligned line of 16
-                // values inside `dst`, so each quarter is a valid, 16-byte aligned store;
-                // `s` holds 16 readable values.
-                unsafe {
-                    use std::arch::x86_64::{_mm_loadu_ps, _mm_stream_ps};
-                    _mm_stream_ps(d.as_mut_ptr().add(4 * q), _mm_loadu_ps(s.as_ptr().add(4 * q)));
-                }
-            }
-        }
-        dst[head + body..].copy_from_slice(&src[head + body..]);
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    dst.copy_from_slice(src);
-}
-
-/// Order this thread's non-temporal stores before whatever follows (the join that hands the
-/// outputs to their readers).
-#[inline(always)]
-fn stream_fence() {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: SSE is baseline on x86-64.
-    unsafe {
-        std::arch::x86_64::_mm_sfence()
-    };
 }
 
 /// Transmittances below this are zero: every factor and product of the brick kernel is then

@@ -239,65 +239,54 @@ impl Kernel<'_> {
                 }
             }
         }
-        // The sums entering each brick along x and y stay inside this layer of bricks: running
-        // sums of the column sums just written (still in cache), over the layer's slots in flat
-        // order (x fastest) for the low sides and in reverse for the high sides — along every
-        // line, brick order — with one running sum per x line (reset per row) and per y line.
-        // The z entries cross layers: [`Kernel::entries`].
-        let slots = f.len() / (9 * bb);
-        let mut run_x = vec![0.0f32; bb];
-        let mut run_y = vec![0.0f32; bd.nx * bb];
-        for side in 0..2 {
-            run_y.fill(0.0);
-            let mut row = usize::MAX;
-            for k in 0..slots {
-                let s = if side == 0 { k } else { slots - 1 - k };
-                let i = self.list[first + s];
-                let (bi, r) = (i % bd.nx, i / bd.nx);
-                if r != row {
-                    run_x.fill(0.0);
-                    row = r;
-                }
-                let fs = &mut f[s * 9 * bb..(s + 1) * 9 * bb];
-                let (cols, entry) = fs.split_at_mut(3 * bb);
-                for (a, run) in [&mut run_x[..], &mut run_y[bi * bb..(bi + 1) * bb]].into_iter().enumerate() {
-                    let en = &mut entry[(2 * a + side) * bb..(2 * a + side + 1) * bb];
-                    // One loop (a separate copy was a `memcpy` call per face).
-                    for ((e, r), c) in en.iter_mut().zip(run.iter_mut()).zip(&cols[a * bb..(a + 1) * bb]) {
-                        *e = *r;
-                        *r += c;
-                    }
-                }
-            }
-        }
     }
 
-    /// Sums entering each occupied brick from either side of z (x and y: [`Kernel::layer_sums`]):
-    /// running sums of the z column sums along every z line of bricks, in brick order. The
-    /// occupied bricks are visited in flat order for the low sides and in reverse for the high
-    /// sides — along every line that is brick order — with one running sum per (x, y): no
-    /// lookups of empty bricks, and the face buffer read and written in slot order. The two
-    /// sides run in parallel (they write different faces); each line's sum runs in the same
-    /// order whatever the thread count.
+    /// Sums entering each occupied brick from either side of each axis: running sums of the
+    /// column sums along every line of bricks, in brick order. The occupied bricks are visited
+    /// in flat order (x fastest) for the low sides and in reverse for the high sides — along
+    /// every line that is brick order — with one running sum per line: no lookups of empty
+    /// bricks, and the face buffer read and written in slot order. The two sides run in
+    /// parallel (they write different faces); each line's sum runs in the same order whatever
+    /// the thread count.
     fn entries(&self, bb: usize, faces: &mut [f32]) {
         let bd = self.occ.bdims;
         let shared = super::sweep::Shared::new(faces);
         let pass = |side: usize| {
+            // Running sums of the current x line, of the y lines of the current layer, and of
+            // every z line.
+            let mut run_x = vec![0.0f32; bb];
+            let mut run_y = vec![0.0f32; bd.nx * bb];
             let mut run_z = vec![0.0f32; bd.nx * bd.ny * bb];
+            let (mut row, mut layer) = (usize::MAX, usize::MAX);
             let n = self.list.len();
             for k in 0..n {
                 let slot = if side == 0 { k } else { n - 1 - k };
-                let zl = self.list[slot] % (bd.nx * bd.ny);
-                let run = &mut run_z[zl * bb..(zl + 1) * bb];
+                let i = self.list[slot];
+                let (bi, r) = (i % bd.nx, i / bd.nx);
+                let bk = r / bd.ny;
+                if r != row {
+                    run_x.fill(0.0);
+                    row = r;
+                }
+                if bk != layer {
+                    run_y.fill(0.0);
+                    layer = bk;
+                }
+                let zl = i % (bd.nx * bd.ny);
+                let runs: [&mut [f32]; 3] =
+                    [&mut run_x, &mut run_y[bi * bb..(bi + 1) * bb], &mut run_z[zl * bb..(zl + 1) * bb]];
                 let at = slot * 9 * bb;
-                // SAFETY: this pass alone writes side `side`'s z entry face; the column sums
-                // are read-only here.
-                let (cols, entry) =
-                    unsafe { (shared.slice_ro(at + 2 * bb, bb), shared.slice(at + (7 + side) * bb, bb)) };
-                // One loop (a separate copy was a `memcpy` call per face).
-                for ((e, r), c) in entry.iter_mut().zip(run.iter_mut()).zip(cols) {
-                    *e = *r;
-                    *r += c;
+                for (a, run) in runs.into_iter().enumerate() {
+                    // SAFETY: this pass alone writes side `side`'s entry faces; the column sums
+                    // are read-only here.
+                    let (cols, entry) = unsafe {
+                        (shared.slice_ro(at + a * bb, bb), shared.slice(at + (3 + 2 * a + side) * bb, bb))
+                    };
+                    // One loop (a separate copy was a `memcpy` call per face).
+                    for ((e, r), c) in entry.iter_mut().zip(run.iter_mut()).zip(cols) {
+                        *e = *r;
+                        *r += c;
+                    }
                 }
             }
         };

@@ -357,10 +357,7 @@ impl Kernel<'_> {
                 // time): one z slice of them (4·b lines) at each of b points of the brick's
                 // work, not all 4·b² at once — a burst that filled the line-fill buffers and
                 // stalled the core until most of it had issued.
-                // Small bricks share output lines (4³: four bricks to a 64-byte line): only a
-                // next brick starting a line the current one does not write is fetched.
-                let line = |bi: usize| (s_out.as_ptr() as usize + 4 * (bj * b * d.nx + bi * b)) / 64;
-                let next = row_bricks.get(r + 1).filter(|&&nb| pf && line(nb) != line(bi));
+                let next = row_bricks.get(r + 1).filter(|_| pf);
                 let (s_ro, d_ro) = (&*s_out, &*d_out);
                 let mut tick = |kk: usize| {
                     if let Some(&nb) = next.filter(|_| kk < ez) {

@@ -426,41 +426,6 @@ impl Kernel<'_> {
         let (bb, cube) = (b * b, b * b * b);
         let face = |f: usize| &faces[f * bb..(f + 1) * bb];
         let sc = self.scale;
-        let entry = |acc: &mut [f32], f: &[f32], s: f32| {
-            for (p, &f) in acc.iter_mut().zip(f) {
-                *p = tiny(transmittance(s * f.min(1e30)));
-            }
-        };
-        // A brick without density (an occupied brick is a dilated majorant's: often a cloud's
-        // neighbour with none of it inside) passes its entering light through unchanged: every
-        // h = e^0 = 1 exactly and every P already ≥ TINY or 0, so T = P·h = P and P·h² = P —
-        // each line's entry value broadcast along it, the same bits as the products, without
-        // the cells' exponentials and product chains.
-        if sc.iter().all(|s| s.is_finite()) && rho.iter().all(|&r| r == 0.0) {
-            for side in 0..2 {
-                tick();
-                entry(acc, face(3 + side), sc[0]);
-                let out = &mut t[side * cube..(side + 1) * cube];
-                for (o, &p) in out.chunks_exact_mut(b).zip(&acc[..bb]) {
-                    o.fill(p);
-                }
-                tick();
-                entry(acc, face(5 + side), sc[1]);
-                let out = &mut t[(2 + side) * cube..(3 + side) * cube];
-                for (kk, o) in out.chunks_exact_mut(bb).enumerate() {
-                    for o in o.chunks_exact_mut(b) {
-                        o.copy_from_slice(&acc[kk * b..(kk + 1) * b]);
-                    }
-                }
-                tick();
-                entry(acc, face(7 + side), sc[2]);
-                let out = &mut t[(4 + side) * cube..(5 + side) * cube];
-                for o in out.chunks_exact_mut(bb) {
-                    o.copy_from_slice(&acc[..bb]);
-                }
-            }
-            return ticks;
-        }
         let same = sc[0] == sc[1] && sc[1] == sc[2];
         for a in 0..if same { 1 } else { 3 } {
             tick();
@@ -476,6 +441,11 @@ impl Kernel<'_> {
         let hs = |a: usize| {
             let a = if same { 0 } else { a };
             (&half[2 * a * cube..(2 * a + 1) * cube], &half[(2 * a + 1) * cube..(2 * a + 2) * cube])
+        };
+        let entry = |acc: &mut [f32], f: &[f32], s: f32| {
+            for (p, &f) in acc.iter_mut().zip(f) {
+                *p = tiny(transmittance(s * f.min(1e30)));
+            }
         };
         for side in 0..2 {
             let order = |step: usize| if side == 1 { b - 1 - step } else { step };

@@ -77,6 +77,22 @@ fn time_light_kernels() {
 
 /// Dump (or with NIMBUS_COMPARE, compare bit for bit) the sun channels of a few sweeps, to check
 /// that a change of the sweep's work plan leaves every emitted value unchanged.
+/// Write the values' bits to `path`, or with `NIMBUS_COMPARE` set compare them with the file
+/// written before (the bit-identity check of a kernel change).
+fn dump_or_compare(path: &std::path::Path, all: &[u32]) {
+    let bytes: Vec<u8> = all.iter().flat_map(|x| x.to_le_bytes()).collect();
+    if std::env::var("NIMBUS_COMPARE").is_ok() {
+        let old = std::fs::read(path).unwrap();
+        assert_eq!(old.len(), bytes.len());
+        let diff = old.iter().zip(&bytes).filter(|(a, b)| a != b).count();
+        assert!(old == bytes, "{diff} bytes differ");
+        println!("bit-identical: {} values", all.len());
+    } else {
+        std::fs::write(path, bytes).unwrap();
+        println!("wrote {} values", all.len());
+    }
+}
+
 #[test]
 #[ignore]
 fn sweep_results_dump_or_compare() {
@@ -122,17 +138,7 @@ fn sweep_results_dump_or_compare() {
         model(&[]).compute_into(&s, &mut v, Some(&other.occupancy)).unwrap();
         all.extend(v.sun.iter().chain(&v.sky).chain(v.sky_dir.iter().flatten()).map(|x| x.to_bits()));
     }
-    let bytes: Vec<u8> = all.iter().flat_map(|x| x.to_le_bytes()).collect();
-    if std::env::var("NIMBUS_COMPARE").is_ok() {
-        let old = std::fs::read(path).unwrap();
-        assert_eq!(old.len(), bytes.len());
-        let diff = old.iter().zip(&bytes).filter(|(a, b)| a != b).count();
-        assert!(old == bytes, "{diff} bytes differ");
-        println!("bit-identical: {} values", all.len());
-    } else {
-        std::fs::write(path, bytes).unwrap();
-        println!("wrote {} values", all.len());
-    }
+    dump_or_compare(path, &all);
 }
 
 /// `escape`'s whole light volume (sun, ms, sky, sky_dir) on a few scenes and parameter sets,
@@ -193,15 +199,5 @@ fn escape_results_dump_or_compare() {
         m.compute_into(&s, &mut v, Some(&other.occupancy)).unwrap();
         push(&v);
     }
-    let bytes: Vec<u8> = all.iter().flat_map(|x| x.to_le_bytes()).collect();
-    if std::env::var("NIMBUS_COMPARE").is_ok() {
-        let old = std::fs::read(path).unwrap();
-        assert_eq!(old.len(), bytes.len());
-        let diff = old.iter().zip(&bytes).filter(|(a, b)| a != b).count();
-        assert!(old == bytes, "{diff} bytes differ");
-        println!("bit-identical: {} values", all.len());
-    } else {
-        std::fs::write(path, bytes).unwrap();
-        println!("wrote {} values", all.len());
-    }
+    dump_or_compare(path, &all);
 }

@@ -620,7 +620,7 @@ pub(crate) fn recycle(b: Vec<f32>) {
 /// the effect of empty-space skipping.
 pub fn sweep_work(grid: &DensityGrid, occ: &Occupancy, dir: Vec3) -> (usize, usize) {
     let g = SweepGeom::new(grid.dims, grid.bbox.cell_size(grid.dims), dir);
-    let plan = Plan::new(&g, occ, plane_bricks(&g, occ));
+    let plan = Plan::new(&g, occ, &plane_bricks(&g, occ));
     let cells = match plan.last {
         None => 0,
         Some(last) => plan.spans[..(last + 1) * plan.nv].iter().map(|s| (s.1 - s.0).max(0) as usize).sum(),
@@ -646,10 +646,7 @@ struct Plan {
     gather_spans: Vec<Span>,
     /// Last visited plane that holds occupied bricks (None: nothing to light).
     last: Option<usize>,
-    /// Occupancy of every brick, in plane order: brick layer along `a`, then (bv, bu).
-    bricks: Vec<bool>,
-    /// Bricks along u and v.
-    nbu: usize,
+    /// Bricks along v (rows of bricks per brick layer: [`Self::run_idx`]'s layout).
     nbv: usize,
     /// Cells computed in each row over planes 0..=last, plus one (what [`Self::bands`] splits).
     row_work: Vec<usize>,
@@ -753,7 +750,7 @@ fn plan_for(g: &SweepGeom, occ: &Occupancy) -> std::sync::Arc<Plan> {
         return plan;
     }
     drop(cache);
-    let plan = std::sync::Arc::new(Plan::new(g, occ, plane_bricks(g, occ)));
+    let plan = std::sync::Arc::new(Plan::new(g, occ, &plane_bricks(g, occ)));
     let mut cache = PLANS.lock().unwrap_or_else(|e| e.into_inner());
     cache.push((key, plan.clone()));
     let mut evicted = Vec::new();
@@ -874,7 +871,7 @@ impl Plan {
     /// the result equals [`Self::new_reference`]'s. The plan is rebuilt whenever the occupancy
     /// or the sun changes — once per automaton step in the scene pipeline: 2.8 → 1.1 ms at
     /// 256³ (blob scene, one thread), 0.57 → 0.24 ms at 128³.
-    fn new(g: &SweepGeom, occ: &Occupancy, bricks: Vec<bool>) -> Plan {
+    fn new(g: &SweepGeom, occ: &Occupancy, bricks: &[bool]) -> Plan {
         let pad_u = g.du.abs().ceil() as usize + 1;
         let pad_v = g.dv.abs().ceil() as usize + 1;
         let b = occ.brick;
@@ -1040,28 +1037,13 @@ impl Plan {
                 *w += (sp.1 - sp.0).max(0) as usize;
             }
         }
-        let (runs, run_idx) = brick_runs(&bricks, nbu);
-        Plan {
-            pad_u,
-            pad_v,
-            state,
-            spans,
-            nv,
-            gather,
-            gather_spans,
-            last,
-            bricks,
-            nbu,
-            nbv,
-            row_work,
-            runs,
-            run_idx,
-        }
+        let (runs, run_idx) = brick_runs(bricks, nbu);
+        Plan { pad_u, pad_v, state, spans, nv, gather, gather_spans, last, nbv, row_work, runs, run_idx }
     }
 
     /// The plan as first written (per-span branches): [`Self::new`] must equal it.
     #[cfg(test)]
-    fn new_reference(g: &SweepGeom, occ: &Occupancy, bricks: Vec<bool>) -> Plan {
+    fn new_reference(g: &SweepGeom, occ: &Occupancy, bricks: &[bool]) -> Plan {
         let pad_u = g.du.abs().ceil() as usize + 1;
         let pad_v = g.dv.abs().ceil() as usize + 1;
         let b = occ.brick;
@@ -1180,7 +1162,7 @@ impl Plan {
                 *w += (sp.1 - sp.0).max(0) as usize;
             }
         }
-        let (runs, run_idx) = brick_runs(&bricks, nbu);
+        let (runs, run_idx) = brick_runs(bricks, nbu);
         Plan {
             pad_u,
             pad_v,
@@ -1190,8 +1172,6 @@ impl Plan {
             gather,
             gather_spans,
             last,
-            bricks,
-            nbu,
             nbv,
             row_work,
             runs,
@@ -1674,15 +1654,10 @@ where
     let (s0, s1, p0, p1) = (&s0[..len + 1], &s1[..len + 1], &p0[..len + 1], &p1[..len + 1]);
     let (q0, q1, c0r, c1r) = (&q0[..len + 1], &q1[..len + 1], &c0r[..len + 1], &c1r[..len + 1]);
     let rc = &rc[..len];
-    let [fu, fv, hu, hv] = f;
     if len < CHUNK {
+        let taps = [s0, s1, p0, p1, q0, q1, c0r, c1r];
         for t in 0..len {
-            let s_in = bil(s0, s1, t, fu, fv);
-            let rho_in = bil(p0, p1, t, fu, fv);
-            let mid = bil(q0, q1, t, hu, hv) + bil(c0r, c1r, t, hu, hv);
-            // Simpson: ends and midpoint (the midpoint blends the two planes equally).
-            let tau = k * (rho_in + 2.0 * mid + rc[t]);
-            out[t] = step(s_in, tau);
+            out[t] = simpson_cell(taps, rc[t], t, f, k, step);
         }
         return;
     }
@@ -1697,14 +1672,10 @@ where
         let (s0, s1, p0, p1) = (chunk(s0, t0), chunk(s1, t0), chunk(p0, t0), chunk(p1, t0));
         let (q0, q1, c0r, c1r) = (chunk(q0, t0), chunk(q1, t0), chunk(c0r, t0), chunk(c1r, t0));
         let rcc: [f32; CHUNK] = rc[t0..t0 + CHUNK].try_into().expect("a chunk");
+        let taps = [&s0[..], &s1, &p0, &p1, &q0, &q1, &c0r, &c1r];
         let mut o = [0.0f32; CHUNK];
         for j in 0..CHUNK {
-            let s_in = bil(&s0, &s1, j, fu, fv);
-            let rho_in = bil(&p0, &p1, j, fu, fv);
-            let mid = bil(&q0, &q1, j, hu, hv) + bil(&c0r, &c1r, j, hu, hv);
-            // Simpson: ends and midpoint (the midpoint blends the two planes equally).
-            let tau = k * (rho_in + 2.0 * mid + rcc[j]);
-            o[j] = step(s_in, tau);
+            o[j] = simpson_cell(taps, rcc[j], j, f, k, step);
         }
         out[t0..t0 + CHUNK].copy_from_slice(&o);
         if t0 + CHUNK == len {
@@ -1712,6 +1683,23 @@ where
         }
         t0 = (t0 + CHUNK).min(len - CHUNK);
     }
+}
+
+/// Cell `t` of [`simpson_row`] from its eight tap rows (s0, s1, ρ0, ρ1, q0, q1, c0, c1) and
+/// rc = its own cell's density: Simpson over the segment — ends and midpoint, the midpoint
+/// blending the two planes equally — then `step`. One function for both of the row's loops
+/// (a function, not a closure, for the reason [`chunk`] gives).
+#[inline(always)]
+fn simpson_cell<F>(taps: [&[f32]; 8], rc: f32, t: usize, f: [f32; 4], k: f32, step: &F) -> f32
+where
+    F: Fn(f32, f32) -> f32,
+{
+    let [s0, s1, p0, p1, q0, q1, c0r, c1r] = taps;
+    let [fu, fv, hu, hv] = f;
+    let s_in = bil(s0, s1, t, fu, fv);
+    let rho_in = bil(p0, p1, t, fu, fv);
+    let mid = bil(q0, q1, t, hu, hv) + bil(c0r, c1r, t, hu, hv);
+    step(s_in, k * (rho_in + 2.0 * mid + rc))
 }
 
 /// Cells per chunk of the row kernels: one AVX-512 vector (two AVX2, four SSE2 ones).
@@ -1958,7 +1946,7 @@ mod tests {
             let occ = &occs[(round * 7 + round / 3) % occs.len()];
             let g = SweepGeom::new(dims, h, dirs[(round * 5 + round / 2) % dirs.len()]);
             let cached = plan_for(&g, occ);
-            let fresh = Plan::new(&g, occ, plane_bricks(&g, occ));
+            let fresh = Plan::new(&g, occ, &plane_bricks(&g, occ));
             assert_eq!(*cached, fresh, "round {round}");
         }
     }
@@ -1994,8 +1982,8 @@ mod tests {
             for brick in [8, 4] {
                 let occ = Occupancy::build(&grid, brick);
                 let g = SweepGeom::new(dims, grid.bbox.cell_size(dims), *dir);
-                let new = Plan::new(&g, &occ, plane_bricks(&g, &occ));
-                let reference = Plan::new_reference(&g, &occ, plane_bricks(&g, &occ));
+                let new = Plan::new(&g, &occ, &plane_bricks(&g, &occ));
+                let reference = Plan::new_reference(&g, &occ, &plane_bricks(&g, &occ));
                 assert!(new.last.is_some() || fill < 0.01, "round {round}: nothing to light");
                 assert_eq!(new, reference, "round {round}, {brick}³ bricks, dir {dir}");
             }

@@ -151,7 +151,7 @@ fn escape_results_dump_or_compare() {
     let path = std::path::Path::new(&path);
     light::sweep::force_portable(std::env::var("NIMBUS_PORTABLE").is_ok());
     // NIMBUS_NO_AVX512: the AVX2 build of the per-cell pass (must equal the AVX-512 one).
-    light::escape::force_no_avx512(std::env::var("NIMBUS_NO_AVX512").is_ok());
+    light::sweep::force_no_avx512(std::env::var("NIMBUS_NO_AVX512").is_ok());
     let escape = |kv: &[(&str, &str)]| {
         let mut p = Params::new();
         for (k, v) in kv {

@@ -339,20 +339,6 @@ pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f3
     Ok(())
 }
 
-/// Keep the per-cell pass (and every light kernel with an AVX-512 build) on its AVX2 build
-/// (tests: it must equal the AVX2 and SSE2 builds bit for bit; [`sweep::force_portable`]
-/// turns off both). The same switch as [`sweep::force_no_avx512`].
-pub fn force_no_avx512(on: bool) {
-    sweep::force_no_avx512(on);
-}
-
-/// Whether the per-cell pass runs its AVX-512 build.
-#[cfg(target_arch = "x86_64")]
-#[inline]
-fn use_avx512() -> bool {
-    sweep::use_avx512()
-}
-
 /// Runs `[i0, i1)` of row (j, k) covered by occupied bricks, adjacent bricks merged: the cells
 /// the per-cell pass computes (the others keep the sun pass's values, and `ms` zero).
 fn occupied_runs(occ: &Occupancy, d: Dims, j: usize, k: usize, runs: &mut Vec<(usize, usize)>) {
@@ -512,7 +498,7 @@ impl CellPass<'_> {
         ms: &mut [f32],
     ) {
         #[cfg(target_arch = "x86_64")]
-        if use_avx512() {
+        if sweep::use_avx512() {
             // SAFETY: the CPU has AVX-512F. Rust never contracts a·b + c into an FMA on its
             // own, so the results are bit-identical to the portable path.
             return unsafe { self.run_avx512(s, t, j, k, d, i0, sun, ms) };

@@ -240,8 +240,10 @@ fn renderers_are_plugins_with_checked_parameters() {
     assert_eq!(cat.names()[0], "raster");
     let r = cat.create("march", &Params::new().with("step", Value::Text("0.5".into()))).unwrap();
     assert_eq!(r.name(), "march");
-    let e = cat.create("raster", &Params::new().with("step", Value::Float(0.0))).unwrap_err();
+    let e = cat.create("raster", &Params::new().with("step", Value::Float(0.01))).unwrap_err();
     assert!(e.message.contains("step"), "{e}");
+    assert!(cat.create("raster", &Params::new().with("step", Value::Float(-1.0))).is_err());
+    cat.create("raster", &Params::new().with("step", Value::Float(0.0))).unwrap();
     assert!(cat.create("raster", &Params::new().with("steps", Value::Float(1.0))).is_err());
     assert!(cat.create("nope", &Params::new()).is_err());
     let s = small_scene(12);
@@ -263,4 +265,40 @@ fn renderers_are_plugins_with_checked_parameters() {
     let cam = front_camera(8, 8);
     let e = Raster::default().render(&RenderInput::new(&s, None, &cam)).unwrap_err();
     assert!(e.help.is_some() && e.message.contains("light volume"), "{e}");
+}
+
+/// The default slice spacing (`step` = 0) follows the cell footprint and the optical depth per
+/// cell: 3 cells for a thin cloud seen from afar, 2 for a camera inside it or for optically
+/// thick cells — each bit for bit the image of that fixed spacing — and the far view stays
+/// within the default preset's bound of the naive integral.
+#[test]
+fn auto_slice_spacing_follows_footprint_and_optical_depth() {
+    let blobs = [(Vec3::new(0.45, 0.5, 0.45), 0.18, 1.0), (Vec3::new(0.65, 0.45, 0.6), 0.12, 0.8)];
+    let grid = || blob_grid([32, 32, 32], Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), &blobs);
+    let sun = Vec3::new(-0.5, 0.3, 1.0);
+    let far = front_camera(64, 48); // a cell ≈ 1.2 px
+    let inside = nimbus_core::Camera {
+        origin: Vec3::new(0.45, 0.45, 0.45),
+        target: Vec3::new(0.9, 0.6, 0.5),
+        up: Vec3::Z,
+        fov: 70.0,
+        width: 24,
+        height: 20,
+    };
+    // σ_t·h: 4/32 (thin: the footprint decides) and 40/32 (above one optical depth per cell).
+    for (sigma_t, cam, want) in [(4.0, &far, 3.0), (4.0, &inside, 2.0), (40.0, &far, 2.0)] {
+        let s = scene_from(grid(), sigma_t, sun);
+        let l = naive_light(&s);
+        let inp = RenderInput { frame: 2, ..input(&s, &l, cam) };
+        let auto = Raster::default().render(&inp).unwrap();
+        let fixed = Raster { step: want, ..Raster::default() }.render(&inp).unwrap();
+        assert_eq!(auto, fixed, "σ_t {sigma_t}, camera at {:?}: not the {want}-cell spacing", cam.origin);
+        let other = Raster { step: 5.0 - want, ..Raster::default() }.render(&inp).unwrap();
+        assert_ne!(auto, other, "σ_t {sigma_t}: the two spacings give the same image");
+    }
+    let s = scene_from(grid(), 4.0, sun);
+    let l = naive_light(&s);
+    let reference = naive_render(&s, &l, &far, 1.0 / 32.0 / 8.0);
+    let e = rel_rmse(&Raster::default().render(&input(&s, &l, &far)).unwrap(), &reference);
+    assert!(e < 0.006, "auto spacing, far view: {e}");
 }

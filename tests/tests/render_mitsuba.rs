@@ -34,7 +34,8 @@ fn march_and_raster_single_agree_with_mitsuba_single_scattering() {
     assert!(mask.count() > 500, "the cloud covers {} pixels", mask.count());
     let e = block_rel_error(&img, &reference, 8, &mask).unwrap();
     eprintln!("march + single vs Mitsuba single scattering: 8×8 block relative RMS {e:.4}");
-    // Measured: raster/default (2-cell slices, auto volume scale) 2.73 %, raster/final 2.08 %.
+    // Measured: raster/default (auto spacing: 2-cell slices here, the cells being 0.75 optical
+    // depths thick; 3.98 % with 3-cell slices), auto volume scale, 2.73 %; raster/final 2.08 %.
     for (q, tol) in [("default", 0.03), ("final", TOL)] {
         let r = reg.renderers.create("raster", &nimbus_render::preset("raster", q).unwrap()).unwrap();
         let er = block_rel_error(&r.render(&inp).unwrap(), &reference, 8, &mask).unwrap();

@@ -88,7 +88,7 @@ pub fn preset(renderer: &str, name: &str) -> Result<Params> {
     let i = |k: &str, v: [i64; 3]| (k.to_string(), Value::Int(v[q]));
     let kv = match renderer {
         "raster" => vec![
-            f("step", [3.0, 2.0, 0.5]),
+            f("step", [3.0, 0.0, 0.5]),
             f("exit", [0.01, 0.002, 1e-4]),
             i("scale", [0, 0, 1]),
             i("samples", [1, 1, 2]),

@@ -52,6 +52,9 @@ pub struct LitVolume {
     lanes: usize,
     /// a·sun_max: the factor of e^{−τ_sun} (see the module docs).
     pub sun_scale: f32,
+    /// An upper bound of σ_t over the volume (the medium's σ_t times the occupancy's largest
+    /// brick majorant): what the raster's auto slice spacing bounds the optical depth per slice by.
+    pub sigma_max: f32,
     /// Highest cell coordinate before clamping (n − 1) and the box edge in cell coordinates (n − 0.5).
     cmax: Vec3A,
     edge: Vec3A,
@@ -85,6 +88,7 @@ impl LitVolume {
             pool: Vec::new(),
             lanes: 1,
             sun_scale: 0.0,
+            sigma_max: 0.0,
             cmax: Vec3A::ZERO,
             edge: Vec3A::ZERO,
             bins: Vec::new(),
@@ -222,6 +226,7 @@ impl LitVolume {
         self.inv_cell = cell.recip();
         self.nb = nb;
         self.sun_scale = scene.medium.albedo * sun_max;
+        self.sigma_max = scene.medium.sigma_t * scene.occupancy.max.iter().fold(0.0f32, |m, &v| m.max(v));
         self.cmax = Vec3A::from(nf - Vec3::ONE);
         self.edge = Vec3A::from(nf - Vec3::splat(0.5));
         self.update_bins();
@@ -304,6 +309,7 @@ impl LitVolume {
         out.lanes = l;
         out.pool.resize(n * BRICK_SAMPLES * l, Vec4::ZERO);
         out.sun_scale = a.sun_scale.max(b.sun_scale);
+        out.sigma_max = a.sigma_max.max(b.sigma_max);
         // τ shift of each side onto out.sun_scale (a side with no sun at all contributes none).
         let shift = |side: f32| {
             if side > 0.0 {

@@ -31,7 +31,8 @@ use std::sync::Arc;
 /// The slice rasteriser; see the module docs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Raster {
-    /// Slice spacing Δz in units of the smallest cell edge.
+    /// Slice spacing Δz in units of the smallest cell edge; 0 chooses from the projected cell
+    /// size ([`Raster::auto_step`]).
     pub step: f32,
     /// Transmittance below which a pixel stops compositing.
     pub exit: f32,
@@ -53,7 +54,7 @@ pub struct Raster {
 /// The defaults are the `default` quality preset.
 impl Default for Raster {
     fn default() -> Self {
-        Raster { step: 2.0, exit: 0.002, tile: 8, jitter: true, scale: 0, samples: 1, refine: 0.1 }
+        Raster { step: 0.0, exit: 0.002, tile: 8, jitter: true, scale: 0, samples: 1, refine: 0.1 }
     }
 }
 
@@ -68,8 +69,8 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
                 ParamSpec::float(
                     "step",
                     d.step as f64,
-                    ParamKind::Float { min: 0.02, max: 16.0, min_open: false, max_open: false },
-                    "slice spacing in cell edges (smaller: slower, more exact)",
+                    ParamKind::Float { min: 0.0, max: 16.0, min_open: false, max_open: false },
+                    "slice spacing in cell edges (smaller: slower, more exact; 0: 3 for cells of <= 3 px, 2 from 6 px)",
                 ),
                 ParamSpec::float(
                     "exit",
@@ -96,8 +97,13 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
             ],
         },
         |r| {
+            let step = r.f32("step");
+            if step > 0.0 && step < 0.02 {
+                return Err(nimbus_core::Error::new(format!("raster step = {step} is below 0.02 cell edges"))
+                    .with_help("use 0 (auto) or a spacing of at least 0.02 cells"));
+            }
             Ok(Arc::new(Raster {
-                step: r.f32("step"),
+                step,
                 exit: r.f32("exit"),
                 tile: r.i64("tile") as usize,
                 jitter: r.bool("jitter"),
@@ -315,12 +321,17 @@ impl Raster {
             .filter(|z| *z > 0.0)
             .collect();
         if depths.is_empty() {
-            return (self.scale.max(1), self.step * cell, None);
+            return (
+                self.scale.max(1),
+                if self.step > 0.0 { self.step } else { Raster::STEP_NEAR } * cell,
+                None,
+            );
         }
         let mid = depths.len() / 2;
         let depth = *depths.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
-        // World size of one pixel at that depth.
-        let px = depth.max(cell) * 2.0 * b.tan_half / b.height as f32;
+        // World size of one pixel at depth z.
+        let pixel = |z: f32| z.max(cell) * 2.0 * b.tan_half / b.height as f32;
+        let px = pixel(depth);
         let ppc = cell / px;
         let s = if self.scale > 0 { self.scale } else { ((ppc / 1.4) as usize).clamp(1, 4) };
         // Adaptive refinement (auto scale only): the finest spacing is the auto scale, the
@@ -334,8 +345,64 @@ impl Raster {
             fine: s,
             eps: self.refine,
         });
-        (s, self.step * cell.max(s as f32 * px), levels)
+        let step = if self.step > 0.0 {
+            self.step
+        } else {
+            // The near tenth of the cloud decides, judged by the near face of each bin in
+            // front of the camera, so a camera inside or close to a cloud keeps the finer
+            // slices wherever it looks.
+            let mut near: Vec<f32> = ep
+                .lit
+                .bins
+                .iter()
+                .filter_map(|bx| {
+                    let z = |c: Vec3| (c - b.origin).dot(b.forward);
+                    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                    for k in 0..8 {
+                        let c = Vec3::new(
+                            if k & 1 == 0 { bx.min.x } else { bx.max.x },
+                            if k & 2 == 0 { bx.min.y } else { bx.max.y },
+                            if k & 4 == 0 { bx.min.z } else { bx.max.z },
+                        );
+                        lo = lo.min(z(c));
+                        hi = hi.max(z(c));
+                    }
+                    (hi > 0.0).then_some(lo.max(0.0))
+                })
+                .collect();
+            let q = near.len() / 10;
+            let z = *near.select_nth_unstable_by(q, |a, b| a.total_cmp(b)).1;
+            Raster::auto_step(cell / pixel(z), ep.lit.sigma_max * cell)
+        };
+        (s, step * cell.max(s as f32 * px), levels)
     }
+
+    /// Slice spacing of the auto rule (`step` = 0), in cells, from the pixels a cell spans at
+    /// the near tenth of the cloud and the largest optical depth of one cell, σ_max·h:
+    /// [`Raster::STEP_FAR`] while a cell spans at most 3 pixels, [`Raster::STEP_NEAR`] from 6
+    /// pixels on, linear in between, and never more than [`Raster::TAU_SLICE`] of optical depth
+    /// per slice (nor below `STEP_NEAR`).
+    ///
+    /// Why (bench-notes/render.md, `examples/footprint`): seen from outside, slices 3 cells
+    /// apart keep the error against the converged march within 0.5 % relative RMSE for 20–40 %
+    /// less time; once cells are many pixels wide (close-ups, cameras inside a cloud) the jitter
+    /// grain of sparser slices shows, and where one slice spans an optical depth near 1 the
+    /// point-sampled segments overestimate transmittance (Jensen: E[e^{−x}] ≥ e^{−E[x]}), a
+    /// bias that grows with the spacing squared (the Mitsuba check: 2.7 % at 2 cells, 4.0 % at
+    /// 3, its cells being 0.75 optical depths thick).
+    pub fn auto_step(pixels_per_cell: f32, cell_tau: f32) -> f32 {
+        let t = ((pixels_per_cell - 3.0) / 3.0).clamp(0.0, 1.0);
+        let footprint = Raster::STEP_FAR + t * (Raster::STEP_NEAR - Raster::STEP_FAR);
+        let optical = if cell_tau > 0.0 { Raster::TAU_SLICE / cell_tau } else { f32::INFINITY };
+        footprint.min(optical).max(Raster::STEP_NEAR)
+    }
+
+    /// Largest optical depth of one slice under the auto spacing.
+    pub const TAU_SLICE: f32 = 1.0;
+
+    /// Auto slice spacings (cells) for cells of at most 3 and at least 6 pixels.
+    pub const STEP_FAR: f32 = 3.0;
+    pub const STEP_NEAR: f32 = 2.0;
 
     /// Integrate the rays `rays` (sample-grid coordinates) of screen tile `t` into `st.acc[i]`,
     /// `st.acc_dir[i]` for ray i, with the AVX2 code path when the CPU has it (same IEEE
@@ -642,6 +709,29 @@ impl Raster {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn auto_step_follows_footprint_and_optical_depth() {
+        use super::Raster;
+        // Thin cells: 3 up to 3 px per cell, 2 from 6 px, linear between, monotone.
+        assert_eq!(Raster::auto_step(0.5, 0.1), 3.0);
+        assert_eq!(Raster::auto_step(3.0, 0.1), 3.0);
+        assert_eq!(Raster::auto_step(4.5, 0.1), 2.5);
+        assert_eq!(Raster::auto_step(6.0, 0.1), 2.0);
+        assert_eq!(Raster::auto_step(1e6, 0.1), 2.0);
+        let mut last = f32::INFINITY;
+        for k in 0..100 {
+            let s = Raster::auto_step(k as f32 * 0.1, 0.2);
+            assert!(s <= last && (2.0..=3.0).contains(&s));
+            last = s;
+        }
+        // Thick cells: at most one optical depth per slice, never below 2 cells.
+        assert_eq!(Raster::auto_step(1.0, 0.4), 2.5);
+        assert_eq!(Raster::auto_step(1.0, 0.75), 2.0);
+        assert_eq!(Raster::auto_step(1.0, 1e9), 2.0);
+        // Empty or transparent volumes: the footprint alone.
+        assert_eq!(Raster::auto_step(1.0, 0.0), 3.0);
+    }
+
     use super::*;
     use crate::bench::{bench_camera, bench_scene, SceneKind};
     use nimbus_core::Camera;

@@ -70,7 +70,7 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
                     "step",
                     d.step as f64,
                     ParamKind::Float { min: 0.0, max: 16.0, min_open: false, max_open: false },
-                    "slice spacing in cell edges (smaller: slower, more exact; 0: 3 for cells of <= 3 px, 2 from 6 px)",
+                    "slice spacing in cell edges (smaller: slower, more exact; 0 = auto: 3 for cells <= 3 px wide, 2 for close views and optically thick cells)",
                 ),
                 ParamSpec::float(
                     "exit",

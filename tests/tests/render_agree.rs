@@ -174,18 +174,23 @@ fn homogeneous_box_matches_the_analytic_slab() {
     }
 }
 
-#[test]
-fn camera_inside_the_cloud_works() {
-    let s = small_scene(16);
-    let l = naive_light(&s);
-    let cam = nimbus_core::Camera {
+/// A 24×20 camera at (0.45, 0.45, 0.45), inside the small scene's first blob, 70° fov.
+fn inside_camera() -> nimbus_core::Camera {
+    nimbus_core::Camera {
         origin: Vec3::new(0.45, 0.45, 0.45),
         target: Vec3::new(0.9, 0.6, 0.5),
         up: Vec3::Z,
         fov: 70.0,
         width: 24,
         height: 20,
-    };
+    }
+}
+
+#[test]
+fn camera_inside_the_cloud_works() {
+    let s = small_scene(16);
+    let l = naive_light(&s);
+    let cam = inside_camera();
     let reference = naive_render(&s, &l, &cam, 1.0 / 16.0 / 8.0);
     let inp = input(&s, &l, &cam);
     // Upsampling (scale 0 picks s > 1 here, the cells being large on screen) costs a few per cent.
@@ -277,14 +282,7 @@ fn auto_slice_spacing_follows_footprint_and_optical_depth() {
     let grid = || blob_grid([32, 32, 32], Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), &blobs);
     let sun = Vec3::new(-0.5, 0.3, 1.0);
     let far = front_camera(64, 48); // a cell ≈ 1.2 px
-    let inside = nimbus_core::Camera {
-        origin: Vec3::new(0.45, 0.45, 0.45),
-        target: Vec3::new(0.9, 0.6, 0.5),
-        up: Vec3::Z,
-        fov: 70.0,
-        width: 24,
-        height: 20,
-    };
+    let inside = inside_camera();
     // σ_t·h: 4/32 (thin: the footprint decides) and 40/32 (above one optical depth per cell).
     for (sigma_t, cam, want) in [(4.0, &far, 3.0), (4.0, &inside, 2.0), (40.0, &far, 2.0)] {
         let s = scene_from(grid(), sigma_t, sun);

@@ -384,8 +384,8 @@ impl Raster {
     /// per slice (nor below `STEP_NEAR`).
     ///
     /// Why (bench-notes/render.md, `examples/footprint`): seen from outside, slices 3 cells
-    /// apart keep the error against the converged march within 0.5 % relative RMSE for 20–40 %
-    /// less time; once cells are many pixels wide (close-ups, cameras inside a cloud) the jitter
+    /// apart cost 20–40 % less and add at most 0.2 points of relative RMSE against the
+    /// converged march (the bench and Table 2 frames stay below 0.7 %); once cells are many pixels wide (close-ups, cameras inside a cloud) the jitter
     /// grain of sparser slices shows, and where one slice spans an optical depth near 1 the
     /// point-sampled segments overestimate transmittance (Jensen: E[e^{−x}] ≥ e^{−E[x]}), a
     /// bias that grows with the spacing squared (the Mitsuba check: 2.7 % at 2 cells, 4.0 % at

@@ -1,7 +1,7 @@
 //! Profiling driver for the eye pass of `nimbus bench scenes` (Table 2): builds the simulated
 //! scene of one kind at N³ as `table2::measure_scene` does (100 warm-up steps, mfs light, lit
-//! volume of the current step, framing camera, raster `default` at 512²) and renders it REPS
-//! times: `cargo run --release -p nimbus-bench --example table2_render -- N REPS [single|common|large] [TILE] [err|-] [REFINE]`.
+//! volume of the current step, framing camera, raster `default` at 512²; `LIGHT=escape` or any
+//! light model's name instead of mfs) and renders it REPS times: `cargo run --release -p nimbus-bench --example table2_render -- N REPS [single|common|large] [TILE] [err|-] [REFINE]`.
 //! `LIGHT_ONLY=1` times the light pass instead, `LIT_ONLY=1` the lit-volume rebuild, `BLEND_ONLY=1`
 //! the blend (alpha 0.5) of the previous and the current step's lit volumes, `REBUILD_RENDER=1`
 //! a rebuild and then a render from its fresh pool (`SUN_GAIN=g` scales the light's sun channel
@@ -25,7 +25,9 @@ fn main() -> nimbus_core::Result<()> {
     };
     let dims = Dims::new(n, n, n, 1.0)?;
     let plugins = nimbus_registry::Registry::builtin();
-    let light = plugins.lights.create(nimbus_bench::table2::PAPER_LIGHT, &Params::new())?;
+    // LIGHT=escape (any light model's name): that model instead of the paper's `mfs`.
+    let light_name = std::env::var("LIGHT").unwrap_or_else(|_| nimbus_bench::table2::PAPER_LIGHT.into());
+    let light = plugins.lights.create(&light_name, &Params::new())?;
     let kernel = plugins.kernels.create(nimbus_bench::sim::KERNEL, &Params::new())?;
     let mut sim = nimbus_bench::sim::SimScene::new(kind, dims, 1, &kernel, 100)?;
     if std::env::var_os("DENSITY_ONLY").is_some() {
@@ -80,8 +82,16 @@ fn main() -> nimbus_core::Result<()> {
         t.sort_by(|a, b| a.total_cmp(b));
         cpu.sort_by(|a, b| a.total_cmp(b));
         // CPU time (all threads) beside wall time: on a shared machine the steadier figure.
+        // The hash covers every channel's bits, to compare builds bit for bit.
+        let hash = out
+            .sun
+            .iter()
+            .chain(&out.ms)
+            .chain(&out.sky)
+            .chain(out.sky_dir.iter().flatten())
+            .fold(0u64, |h, v| (h ^ v.to_bits() as u64).wrapping_mul(0x100000001b3));
         println!(
-            "light {n}³: median {:.2} ms, min {:.2} ms; CPU median {:.2}, min {:.2}",
+            "light {light_name} {n}³: median {:.2} ms, min {:.2} ms; CPU median {:.2}, min {:.2} (light hash {hash:016x})",
             t[t.len() / 2],
             t[0],
             cpu[cpu.len() / 2],

@@ -166,6 +166,15 @@ fn coarse_grid_is_the_block_mean_and_keeps_the_mass() {
     let (m, mc): (f64, f64) =
         (g.data.iter().map(|v| *v as f64).sum(), gc.data.iter().map(|v| 8.0 * *v as f64).sum());
     assert!((m - mc).abs() < 1e-4 * m);
+    // The coarse occupancy (built only where the coarse grid can be non-zero) equals a full
+    // build's, for brick edges below, at and above the coarse factor.
+    for (f, brick) in [(2, 4), (3, 4), (2, 1), (2, 2), (4, 2), (2, 8), (3, 8)] {
+        let mut s = scene.clone();
+        s.occupancy = Arc::new(Occupancy::build(&s.density, brick));
+        let c = escape::coarse_scene(&s, f).unwrap();
+        assert_eq!(*c.occupancy, Occupancy::build(&c.density, brick), "f {f}, brick {brick}");
+        assert!(c.occupancy.occupied() > 0);
+    }
 }
 
 #[test]

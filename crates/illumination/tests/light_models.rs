@@ -541,6 +541,9 @@ fn reused_buffers_give_fresh_results() {
         ("mfs", vec![("sky", "none")]),
         ("octaves", vec![]),
         ("octaves", vec![("octaves", "1"), ("sky", "none")]),
+        ("escape", vec![]),
+        ("escape", vec![("coarse", "1")]),
+        ("escape", vec![("coarse", "3"), ("sky", "none")]),
     ] {
         let m = model(name, &kv);
         let mut cache = LightCache::new(m.clone());
@@ -550,6 +553,19 @@ fn reused_buffers_give_fresh_results() {
         drop(got);
         let got = cache.update(&a, 3).unwrap();
         assert_eq!(*got, m.compute(&a).unwrap(), "{name} {kv:?}");
+    }
+    // `escape` keeps its escape-depth and coarse-grid buffers between passes (zeroing only
+    // what the last pass wrote and this one does not): a sequence of scenes with other
+    // occupancies, other grids and an empty one equals fresh computations.
+    let c = random_scene(63, Dims::new(17, 26, 19, 4.0).unwrap(), 8.0, Vec3::new(0.5, -0.2, 0.6));
+    let mut empty = a.clone();
+    empty.density = Arc::new(DensityGrid::from_data(dims, a.density.bbox, vec![0.0; dims.cells()]).unwrap());
+    empty.occupancy = Arc::new(Occupancy::build(&empty.density, 4));
+    for kv in [vec![], vec![("coarse", "1")], vec![("coarse", "2"), ("reach", "0")]] {
+        let m = model("escape", &kv);
+        for s in [&a, &b, &c, &a, &empty, &b, &a, &c] {
+            assert_eq!(m.compute(s).unwrap(), model("escape", &kv).compute(s).unwrap(), "escape {kv:?}");
+        }
     }
 }
 

@@ -97,8 +97,8 @@ pub struct Escape {
     pub hn: f32,
     pub integrator: Integrator,
     pub sky: SkyTerm,
-    /// Axis depths of the last computation, reused.
-    scratch: Mutex<Vec<Vec<f32>>>,
+    /// Axis depths and the coarse density of the last computation, reused.
+    scratch: Mutex<DepthScratch>,
 }
 
 impl Escape {
@@ -130,7 +130,7 @@ impl Escape {
             hn: 1.0,
             integrator,
             sky,
-            scratch: Mutex::new(Vec::new()),
+            scratch: Mutex::new(DepthScratch::default()),
         }
     }
 
@@ -206,21 +206,54 @@ pub fn axis_depths(scene: &VolumeScene, outs: &mut Vec<Vec<f32>>) -> Result<()> 
 /// [`axis_depths`] with the cloud at distance r (scene length units) weighted by
 /// e^(−r/reach) (a recursive window along each axis; infinite reach: [`axis_depths`]).
 pub fn axis_depths_within(scene: &VolumeScene, reach: f32, outs: &mut Vec<Vec<f32>>) -> Result<()> {
-    let h = scene.density.bbox.cell_size(scene.density.dims);
-    let n = scene.density.dims.cells();
-    check_memory(
-        (n * 4 * AXES.len()) as u64,
-        &format!("the escape channels of a {} grid", scene.density.dims),
-    )?;
+    axis_depths_reusing(scene, reach, outs, &mut None)
+}
+
+/// What the six depth channels of a [`DepthScratch`] hold outside the cells the next sweeps
+/// write: zero, except on the cells of the occupied bricks of `occ` (a grid of `dims`).
+#[derive(Debug)]
+struct Written {
+    dims: Dims,
+    occ: Arc<Occupancy>,
+}
+
+/// [`axis_depths_within`] into channels that an earlier call left as `written` says (None:
+/// unknown, zeroed whole): only the cells of bricks occupied then and empty now are zeroed (the
+/// sweeps overwrite every cell of an occupied brick, and the rest is zero), so the channels
+/// equal freshly zeroed ones swept. `written` then describes this call's sweeps.
+fn axis_depths_reusing(
+    scene: &VolumeScene,
+    reach: f32,
+    outs: &mut Vec<Vec<f32>>,
+    written: &mut Option<Written>,
+) -> Result<()> {
+    let dims = scene.density.dims;
+    let h = scene.density.bbox.cell_size(dims);
+    let n = dims.cells();
+    check_memory((n * 4 * AXES.len()) as u64, &format!("the escape channels of a {dims} grid"))?;
+    let occ = &scene.occupancy;
+    let prev = written.take().filter(|w| {
+        w.dims == dims
+            && w.occ.brick == occ.brick
+            && w.occ.bdims == occ.bdims
+            && w.occ.max.len() == occ.max.len()
+            && outs.len() == AXES.len()
+            && outs.iter().all(|o| o.len() == n)
+    });
     outs.resize_with(AXES.len(), Vec::new);
     // The six sweeps are independent: run side by side, each on one worker (a sweep's own
     // pipelined workers only spin against each other on this small coarse grid).
     outs.par_iter_mut().zip(AXES).for_each(|(o, dir)| {
         let step = dir.abs().dot(h);
         let w = if reach.is_finite() { (-step / reach.max(1e-6)).exp() } else { 1.0 };
-        // Zero first: cells outside occupied bricks are read by the coarse interpolation.
-        o.clear();
-        o.resize(n, 0.0);
+        // Cells outside occupied bricks are read by the coarse interpolation: zero.
+        match &prev {
+            Some(p) => zero_emptied(o, dims, &p.occ, occ),
+            None => {
+                o.clear();
+                o.resize(n, 0.0);
+            }
+        }
         sweep::serial(|| {
             sweep::sweep(
                 scene,
@@ -241,7 +274,31 @@ pub fn axis_depths_within(scene: &VolumeScene, reach: f32, outs: &mut Vec<Vec<f3
             )
         });
     });
+    *written = Some(Written { dims, occ: occ.clone() });
     Ok(())
+}
+
+/// Zero the cells of `o` (a channel of a `d` grid) in bricks occupied in `old` and empty in `new`.
+fn zero_emptied(o: &mut [f32], d: Dims, old: &Occupancy, new: &Occupancy) {
+    let (b, bd) = (new.brick, new.bdims);
+    for bk in 0..bd.nz {
+        for bj in 0..bd.ny {
+            let at = bd.index(0, bj, bk);
+            let (was, now) = (&old.max[at..at + bd.nx], &new.max[at..at + bd.nx]);
+            for bi in 0..bd.nx {
+                if was[bi] == 0.0 || now[bi] != 0.0 {
+                    continue;
+                }
+                let xs = bi * b..((bi + 1) * b).min(d.nx);
+                for k in bk * b..((bk + 1) * b).min(d.nz) {
+                    for j in bj * b..((bj + 1) * b).min(d.ny) {
+                        let row = d.index(0, j, k);
+                        o[row + xs.start..row + xs.end].fill(0.0);
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// E = 1 − (1/6)·Σ_axes e^(−r·τ_axis) from the six axis depths of a cell.
@@ -263,6 +320,33 @@ fn depths_at(depths: &[Vec<f32>], i: usize) -> [f32; 6] {
 /// the cloud around a point over several cells, so the coarse grid keeps them to a few
 /// per cent at 1/f³ of the cost.
 pub fn coarse_scene(scene: &VolumeScene, f: usize) -> Result<VolumeScene> {
+    coarse_scene_into(scene, f, &mut CoarseBuf::default())
+}
+
+/// The reused buffers of the escape depths between passes.
+#[derive(Debug, Default)]
+struct DepthScratch {
+    /// The six axis-depth channels (fine or coarse grid).
+    depths: Vec<Vec<f32>>,
+    /// What `depths` holds outside the cells the next sweeps write (None: unknown).
+    written: Option<Written>,
+    coarse: CoarseBuf,
+}
+
+/// A coarse density grid kept between passes: zero except on the x range `rows[r]` of each
+/// coarse row r (the cells the last build wrote), so a new build zeroes only those.
+#[derive(Debug, Default)]
+struct CoarseBuf {
+    dims: Option<Dims>,
+    data: Vec<f32>,
+    rows: Vec<(usize, usize)>,
+}
+
+/// [`coarse_scene`] into `buf`'s buffer (its data moves into the returned scene's grid; give
+/// it back with [`CoarseBuf::recover`]). Visits only the coarse cells of fine occupied bricks:
+/// each coarse cell is summed z, y, x as before, and cells touching only empty bricks are 0
+/// (the sum of their zeros), so the grid and its occupancy equal a full build's.
+fn coarse_scene_into(scene: &VolumeScene, f: usize, buf: &mut CoarseBuf) -> Result<VolumeScene> {
     let g = &scene.density;
     let d = g.dims;
     let dc = Dims { nx: d.nx.div_ceil(f), ny: d.ny.div_ceil(f), nz: d.nz.div_ceil(f) };
@@ -270,46 +354,141 @@ pub fn coarse_scene(scene: &VolumeScene, f: usize) -> Result<VolumeScene> {
     let h = g.bbox.cell_size(d);
     let size = glam::Vec3::new((dc.nx * f) as f32, (dc.ny * f) as f32, (dc.nz * f) as f32) * h;
     let bbox = Bbox::new(g.bbox.min, g.bbox.min + size)?;
-    let mut data = vec![0.0f32; dc.cells()];
+    if buf.dims != Some(dc) || buf.data.len() != dc.cells() || buf.rows.len() != dc.ny * dc.nz {
+        buf.dims = Some(dc);
+        buf.data = vec![0.0f32; dc.cells()];
+        buf.rows = vec![(0, 0); dc.ny * dc.nz];
+    }
     let inv = 1.0 / (f * f * f) as f32;
     // Fine cells of coarse index c along an axis of n fine cells, and the bricks they touch.
     let span = |c: usize, n: usize| c * f..((c + 1) * f).min(n);
     let occ = &scene.occupancy;
     let bs = occ.brick;
     let bricks = |r: &std::ops::Range<usize>| r.start / bs..(r.end - 1) / bs + 1;
-    data.par_chunks_mut(dc.nx * dc.ny).enumerate().for_each(|(kc, slab)| {
-        let (ks, bk) = (span(kc, d.nz), bricks(&span(kc, d.nz)));
-        for jc in 0..dc.ny {
-            let (js, bj) = (span(jc, d.ny), bricks(&span(jc, d.ny)));
-            for ic in 0..dc.nx {
-                let is = span(ic, d.nx);
-                // Blocks only in empty bricks (all density 0) keep the 0 they start with: the
-                // sum of their zeros.
-                let any = bk.clone().any(|k| {
-                    bj.clone().any(|j| bricks(&is).any(|i| occ.max[occ.bdims.index(i, j, k)] != 0.0))
-                });
-                if !any {
-                    continue;
-                }
-                let mut sum = 0.0;
-                for k in ks.clone() {
-                    for j in js.clone() {
-                        let row = &g.data[d.index(0, j, k)..][..d.nx];
-                        for v in &row[is.clone()] {
-                            sum += v;
+    let valid = |v: f32| v.is_finite() && v >= 0.0;
+    let all_valid = buf
+        .data
+        .par_chunks_mut(dc.nx * dc.ny)
+        .zip(buf.rows.par_chunks_mut(dc.ny))
+        .enumerate()
+        .map(|(kc, (slab, rows))| {
+            let (ks, bk) = (span(kc, d.nz), bricks(&span(kc, d.nz)));
+            let mut ok = true;
+            // Coarse cells of this row touching an occupied fine brick.
+            let mut hit = vec![false; dc.nx];
+            for (jc, written) in rows.iter_mut().enumerate() {
+                let out = &mut slab[jc * dc.nx..(jc + 1) * dc.nx];
+                let (lo, hi) = std::mem::replace(written, (0, 0));
+                out[lo..hi].fill(0.0);
+                let (js, bj) = (span(jc, d.ny), bricks(&span(jc, d.ny)));
+                hit.fill(false);
+                let mut any = false;
+                for k in bk.clone() {
+                    for j in bj.clone() {
+                        let at = occ.bdims.index(0, j, k);
+                        for (bi, &m) in occ.max[at..at + occ.bdims.nx].iter().enumerate() {
+                            if m != 0.0 {
+                                // Coarse cells whose fine cells meet brick bi.
+                                let last = ((bi + 1) * bs).min(d.nx) - 1;
+                                hit[bi * bs / f..=last / f].fill(true);
+                                any = true;
+                            }
                         }
                     }
                 }
-                slab[jc * dc.nx + ic] = sum * inv;
+                if !any {
+                    continue;
+                }
+                let (mut lo, mut hi) = (dc.nx, 0);
+                for ic in (0..dc.nx).filter(|&ic| hit[ic]) {
+                    let is = span(ic, d.nx);
+                    let mut sum = 0.0;
+                    for k in ks.clone() {
+                        for j in js.clone() {
+                            let row = &g.data[d.index(0, j, k)..][..d.nx];
+                            for v in &row[is.clone()] {
+                                sum += v;
+                            }
+                        }
+                    }
+                    let v = sum * inv;
+                    ok &= valid(v);
+                    out[ic] = v;
+                    (lo, hi) = (lo.min(ic), ic + 1);
+                }
+                *written = (lo, hi);
+            }
+            ok
+        })
+        .reduce(|| true, |a, b| a && b);
+    let data = std::mem::take(&mut buf.data);
+    let grid = if all_valid {
+        DensityGrid { dims: dc, bbox, data }
+    } else {
+        // The same error as for any grid of such values (the first bad cell).
+        buf.rows.clear();
+        DensityGrid::from_data(dc, bbox, data)?
+    };
+    let occupancy = coarse_occupancy(&grid, bs, &buf.rows);
+    Ok(VolumeScene { occupancy: Arc::new(occupancy), density: Arc::new(grid), ..scene.clone() })
+}
+
+impl CoarseBuf {
+    /// Take back the data of a grid built by [`coarse_scene_into`] (if nothing else holds it).
+    fn recover(&mut self, scene: VolumeScene) {
+        match Arc::try_unwrap(scene.density) {
+            Ok(g) if Some(g.dims) == self.dims => self.data = g.data,
+            _ => self.data = Vec::new(),
+        }
+    }
+}
+
+/// `Occupancy::build(grid, brick)` of a coarse grid that is zero outside the x range
+/// `rows[r]` of each row r: bricks whose dilated block misses those ranges get the majorant
+/// of zeros (0), the others the same maximum over the same cells.
+fn coarse_occupancy(grid: &DensityGrid, brick: usize, rows: &[(usize, usize)]) -> Occupancy {
+    let brick = brick.max(1);
+    let d = grid.dims;
+    let bdims = Dims { nx: d.nx.div_ceil(brick), ny: d.ny.div_ceil(brick), nz: d.nz.div_ceil(brick) };
+    let dilated = |b: usize, n: usize| (b * brick).saturating_sub(1)..((b + 1) * brick + 1).min(n);
+    let mut max = vec![0.0f32; bdims.cells()];
+    if rows.len() != d.ny * d.nz {
+        // No row ranges (an invalid grid never gets here): every brick.
+        return Occupancy::build(grid, brick);
+    }
+    max.par_chunks_mut(bdims.nx * bdims.ny).enumerate().for_each(|(bk, layer)| {
+        for bj in 0..bdims.ny {
+            // The x hull of the written ranges of the rows the dilated bricks cover.
+            let (mut lo, mut hi) = (d.nx, 0);
+            for k in dilated(bk, d.nz) {
+                for j in dilated(bj, d.ny) {
+                    let (a, b) = rows[k * d.ny + j];
+                    if a < b {
+                        (lo, hi) = (lo.min(a), hi.max(b));
+                    }
+                }
+            }
+            if lo >= hi {
+                continue;
+            }
+            for bi in 0..bdims.nx {
+                let xs = dilated(bi, d.nx);
+                if xs.end <= lo || xs.start >= hi {
+                    continue;
+                }
+                let mut m = 0.0f32;
+                for k in dilated(bk, d.nz) {
+                    for j in dilated(bj, d.ny) {
+                        let at = d.index(0, j, k);
+                        let row = &grid.data[at + xs.start..at + xs.end];
+                        m = m.max(row.iter().fold(0.0f32, |a, &b| if b > a { b } else { a }));
+                    }
+                }
+                layer[bj * bdims.nx + bi] = nimbus_density::occupancy::inflate(m);
             }
         }
     });
-    let grid = DensityGrid::from_data(dc, bbox, data)?;
-    Ok(VolumeScene {
-        occupancy: Arc::new(Occupancy::build(&grid, scene.occupancy.brick)),
-        density: Arc::new(grid),
-        ..scene.clone()
-    })
+    Occupancy { brick, bdims, max }
 }
 
 /// Per fine index along one axis: the two coarse cells around it and the weight of the second
@@ -807,27 +986,30 @@ impl LightModel for Escape {
         let n = self.octaves.min(MAX_OCTAVES);
         // The tail (a term past octave n − 1) takes the last octave's escape rate.
         let rates: Vec<f32> = (1..=terms.len()).map(|k| self.rate(k.min(n - 1))).collect();
-        let mut depths = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
+        let mut scratch = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
         let f = self.coarse.max(1);
-        // The escape depths depend only on the density: swept beside the sun and sky passes.
-        let axis = |depths: &mut Vec<Vec<f32>>| -> Result<Dims> {
+        // The escape depths depend only on the density: swept beside the sun and sky passes,
+        // into the buffers of the last pass.
+        let axis = |s: &mut DepthScratch| -> Result<Dims> {
             if f > 1 {
-                let c = coarse_scene(scene, f)?;
-                axis_depths_within(&c, self.reach, depths)?;
-                Ok(c.density.dims)
+                let c = coarse_scene_into(scene, f, &mut s.coarse)?;
+                let r = axis_depths_reusing(&c, self.reach, &mut s.depths, &mut s.written);
+                let dc = c.density.dims;
+                s.coarse.recover(c);
+                r.map(|_| dc)
             } else {
-                axis_depths_within(scene, self.reach, depths)?;
+                axis_depths_reusing(scene, self.reach, &mut s.depths, &mut s.written)?;
                 Ok(scene.density.dims)
             }
         };
-        let own: &mut Vec<Vec<f32>> = &mut depths;
+        let own: &mut DepthScratch = &mut scratch;
         let (sun_sky, dc) = rayon::join(|| base.compute_into(scene, out, stale), || axis(own));
         sun_sky?;
         let dc = dc?;
+        let depths = &scratch.depths;
         // Per cell, independent: parallel over z slices (same arithmetic for any thread count).
         let d = scene.density.dims;
         let slice = d.nx * d.ny;
-        let depths = &*depths;
         let (tx, ty, tz) =
             (coarse_taps(d.nx, dc.nx, f), coarse_taps(d.ny, dc.ny, f), coarse_taps(d.nz, dc.nz, f));
         let flux: Vec<f32> = (1..=terms.len())

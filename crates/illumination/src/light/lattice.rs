@@ -130,22 +130,34 @@ pub fn lattice<E, const N: usize>(
     // rectangle's margins), shifted per plane onto the rays it reads (rows lv, lv + 1 and one
     // more ray along u), accumulated from the last plane back.
     let (bu_n, bv_n) = (g.nu.div_ceil(b), g.nv.div_ceil(b));
-    let brick_rows: Vec<Span> = (0..g.na.div_ceil(b) * bv_n)
-        .map(|x| {
-            let (l, bv) = (x / bv_n, x % bv_n);
-            let mut sp = Span::EMPTY;
-            for bu in 0..bu_n {
-                let mut c = [0; 3];
-                c[g.a] = l;
-                c[g.u] = bu;
-                c[g.v] = bv;
-                if occ.max[occ.bdims.index(c[0], c[1], c[2])] > 0.0 {
-                    sp = sp.union(Span((bu * b) as isize, ((bu + 1) * b).min(g.nu) as isize));
+    // Per brick row (layer, bv): the runs of consecutive occupied bricks along u, as cell
+    // ranges (`runs[run_idx[x]..run_idx[x + 1]]`, what the output emits), and their hull.
+    let mut brick_rows = vec![Span::EMPTY; g.na.div_ceil(b) * bv_n];
+    let mut runs: Vec<(usize, usize)> = Vec::new();
+    let mut run_idx = Vec::with_capacity(brick_rows.len() + 1);
+    for (x, sp) in brick_rows.iter_mut().enumerate() {
+        let (l, bv) = (x / bv_n, x % bv_n);
+        run_idx.push(runs.len());
+        let mut open = false;
+        for bu in 0..bu_n {
+            let mut c = [0; 3];
+            c[g.a] = l;
+            c[g.u] = bu;
+            c[g.v] = bv;
+            if occ.max[occ.bdims.index(c[0], c[1], c[2])] > 0.0 {
+                let (lo, hi) = (bu * b, ((bu + 1) * b).min(g.nu));
+                *sp = sp.union(Span(lo as isize, hi as isize));
+                match runs.last_mut() {
+                    Some(r) if open => r.1 = hi,
+                    _ => runs.push((lo, hi)),
                 }
+                open = true;
+            } else {
+                open = false;
             }
-            sp
-        })
-        .collect();
+        }
+    }
+    run_idx.push(runs.len());
     let mut need_rows = vec![Span::EMPTY; g.na * lh];
     let mut acc_rows = vec![Span::EMPTY; lh];
     for m in (m0..=m1).rev() {
@@ -333,25 +345,16 @@ pub fn lattice<E, const N: usize>(
                 }
             }
         };
+        // The runs of the brick row, clipped to the rectangle (every occupied cell is in it).
+        let (ru0, ru1) = (ro.u0 as usize, ro.u1 as usize);
+        let l = q / b;
         for v in v0..v1 {
-            let mut bu = ro.u0 as usize / b;
-            let mut run: Option<(usize, usize)> = None;
-            while bu * b < ro.u1 as usize {
-                let c = g.cell(q, bu * b, v as usize);
-                let lo = (bu * b).max(ro.u0 as usize);
-                let hi = ((bu + 1) * b).min(ro.u1 as usize);
-                if occ.cell_majorant(c[0], c[1], c[2]) > 0.0 {
-                    run = match run {
-                        Some((r0, _)) => Some((r0, hi)),
-                        None => Some((lo, hi)),
-                    };
-                } else if let Some((r0, r1)) = run.take() {
-                    emit_run(v, r0, r1, tb, em);
+            let x = l * bv_n + v as usize / b;
+            for &(lo, hi) in &runs[run_idx[x]..run_idx[x + 1]] {
+                let (lo, hi) = (lo.max(ru0), hi.min(ru1));
+                if lo < hi {
+                    emit_run(v, lo, hi, tb, em);
                 }
-                bu += 1;
-            }
-            if let Some((r0, r1)) = run {
-                emit_run(v, r0, r1, tb, em);
             }
         }
     };

@@ -374,8 +374,13 @@ fn coarse_scene_into(scene: &VolumeScene, f: usize, buf: &mut CoarseBuf) -> Resu
         .map(|(kc, (slab, rows))| {
             let (ks, bk) = (span(kc, d.nz), bricks(&span(kc, d.nz)));
             let mut ok = true;
-            // Coarse cells of this row touching an occupied fine brick.
-            let mut hit = vec![false; dc.nx];
+            // Per coarse row: the fine bricks occupied in any of its fine rows, whose runs give
+            // the runs of coarse cells to sum (the others touch only empty bricks: 0).
+            let nbx = occ.bdims.nx;
+            let mut hit = vec![false; nbx];
+            let mut acc = vec![0.0f32; dc.nx];
+            // Coarse cells of f whole fine cells (all but a partial last one).
+            let whole = d.nx / f;
             for (jc, written) in rows.iter_mut().enumerate() {
                 let out = &mut slab[jc * dc.nx..(jc + 1) * dc.nx];
                 let (lo, hi) = std::mem::replace(written, (0, 0));
@@ -386,35 +391,64 @@ fn coarse_scene_into(scene: &VolumeScene, f: usize, buf: &mut CoarseBuf) -> Resu
                 for k in bk.clone() {
                     for j in bj.clone() {
                         let at = occ.bdims.index(0, j, k);
-                        for (bi, &m) in occ.max[at..at + occ.bdims.nx].iter().enumerate() {
-                            if m != 0.0 {
-                                // Coarse cells whose fine cells meet brick bi.
-                                let last = ((bi + 1) * bs).min(d.nx) - 1;
-                                hit[bi * bs / f..=last / f].fill(true);
-                                any = true;
-                            }
+                        for (h, &m) in hit.iter_mut().zip(&occ.max[at..at + nbx]) {
+                            *h |= m != 0.0;
                         }
                     }
+                }
+                for &h in &hit {
+                    any |= h;
                 }
                 if !any {
                     continue;
                 }
                 let (mut lo, mut hi) = (dc.nx, 0);
-                for ic in (0..dc.nx).filter(|&ic| hit[ic]) {
-                    let is = span(ic, d.nx);
-                    let mut sum = 0.0;
+                let mut bi = 0;
+                while bi < nbx {
+                    if !hit[bi] {
+                        bi += 1;
+                        continue;
+                    }
+                    let b0 = bi;
+                    while bi < nbx && hit[bi] {
+                        bi += 1;
+                    }
+                    // Coarse cells whose fine cells meet bricks b0..bi.
+                    let (c0, c1) = (b0 * bs / f, ((bi * bs).min(d.nx) - 1) / f + 1);
+                    let cw = c1.min(whole).max(c0);
+                    // Whole cells row by row (per cell the fine values in z, y, x order, as
+                    // one cell's loop adds them), a partial last cell on its own.
+                    let acc = &mut acc[c0..c1];
+                    acc.fill(0.0);
                     for k in ks.clone() {
                         for j in js.clone() {
                             let row = &g.data[d.index(0, j, k)..][..d.nx];
-                            for v in &row[is.clone()] {
-                                sum += v;
+                            let (aw, ap) = acc.split_at_mut(cw - c0);
+                            if f == 2 {
+                                for (a, p) in aw.iter_mut().zip(row[2 * c0..2 * cw].chunks_exact(2)) {
+                                    *a += p[0];
+                                    *a += p[1];
+                                }
+                            } else {
+                                for (a, p) in aw.iter_mut().zip(row[f * c0..f * cw].chunks_exact(f)) {
+                                    for v in p {
+                                        *a += v;
+                                    }
+                                }
+                            }
+                            for (a, ic) in ap.iter_mut().zip(cw..c1) {
+                                for v in &row[span(ic, d.nx)] {
+                                    *a += v;
+                                }
                             }
                         }
                     }
-                    let v = sum * inv;
-                    ok &= valid(v);
-                    out[ic] = v;
-                    (lo, hi) = (lo.min(ic), ic + 1);
+                    for (o, &sum) in out[c0..c1].iter_mut().zip(acc.iter()) {
+                        let v = sum * inv;
+                        ok &= valid(v);
+                        *o = v;
+                    }
+                    (lo, hi) = (lo.min(c0), c1);
                 }
                 *written = (lo, hi);
             }

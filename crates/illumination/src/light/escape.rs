@@ -654,14 +654,20 @@ impl XRows {
         let off = row * 6 * self.nx;
         let (lo, hi) = self.done[row];
         if lo > xs.0 || hi < xs.1 {
-            // Grow the computed range to cover xs (recomputed values are the same).
-            let (lo, hi) = if lo == hi { xs } else { (lo.min(xs.0), hi.max(xs.1)) };
-            self.done[row] = (lo, hi);
+            // Grow the computed range to cover xs, computing only the cells it adds (the runs
+            // of a row come in increasing x: recomputing the whole range made rows of many
+            // short runs quadratic).
+            let (nlo, nhi) = if lo == hi { xs } else { (lo.min(xs.0), hi.max(xs.1)) };
+            self.done[row] = (nlo, nhi);
+            let parts = if lo == hi { [(nlo, nhi), (0, 0)] } else { [(nlo, lo), (hi, nhi)] };
             let r = dc.nx * (jc + dc.ny * kc);
             for (a, ch) in depths.iter().enumerate() {
-                let (ch, dst) = (&ch[r..r + dc.nx], &mut self.vals[off + a * self.nx..][lo..hi]);
-                for (v, &(i0, i1, fx)) in dst.iter_mut().zip(&tx[lo..hi]) {
-                    *v = lerp(ch[i0], ch[i1], fx);
+                let ch = &ch[r..r + dc.nx];
+                for (p0, p1) in parts {
+                    let dst = &mut self.vals[off + a * self.nx..][p0..p1];
+                    for (v, &(i0, i1, fx)) in dst.iter_mut().zip(&tx[p0..p1]) {
+                        *v = lerp(ch[i0], ch[i1], fx);
+                    }
                 }
             }
         }

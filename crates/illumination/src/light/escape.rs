@@ -616,26 +616,34 @@ struct XRows {
     nyc: usize,
     /// [slot][coarse row][axis][fine x].
     vals: Vec<f32>,
-    /// Per slot and coarse row: the fine x range computed for the slot's slice (empty: none).
-    done: Vec<(usize, usize)>,
+    /// Per slot and coarse row, `words` bit words: the blocks of [`XBLOCK`] fine cells
+    /// computed for the slot's slice (a row's runs can lie far apart: a computed hull would
+    /// compute the cells between them too).
+    done: Vec<u64>,
+    words: usize,
     /// Coarse slice held by each slot.
     slice: [usize; 2],
 }
 
+/// Fine cells per block of [`XRows::done`].
+const XBLOCK: usize = 8;
+
 impl XRows {
     fn new(nx: usize, nyc: usize) -> XRows {
+        let words = nx.div_ceil(XBLOCK).div_ceil(64);
         XRows {
             nx,
             nyc,
             vals: vec![0.0; 2 * nyc * 6 * nx],
-            done: vec![(0, 0); 2 * nyc],
+            done: vec![0; 2 * nyc * words],
+            words,
             slice: [usize::MAX; 2],
         }
     }
 
-    /// Make fine cells `xs` of row (jc, kc) available (only what runs ask for: sparse clouds
-    /// have short runs); returns the row's offset in `vals`. Inlined into the per-cell pass's
-    /// SIMD builds.
+    /// Make fine cells `xs` of row (jc, kc) available (only the blocks runs ask for: sparse
+    /// clouds have short runs); returns the row's offset in `vals`. Inlined into the per-cell
+    /// pass's SIMD builds.
     #[inline(always)]
     fn ensure(
         &mut self,
@@ -646,28 +654,35 @@ impl XRows {
         xs: (usize, usize),
     ) -> usize {
         let slot = kc % 2;
+        let w = self.words;
         if self.slice[slot] != kc {
             self.slice[slot] = kc;
-            self.done[slot * self.nyc..(slot + 1) * self.nyc].fill((0, 0));
+            self.done[slot * self.nyc * w..(slot + 1) * self.nyc * w].fill(0);
         }
         let row = slot * self.nyc + jc;
         let off = row * 6 * self.nx;
-        let (lo, hi) = self.done[row];
-        if lo > xs.0 || hi < xs.1 {
-            // Grow the computed range to cover xs, computing only the cells it adds (the runs
-            // of a row come in increasing x: recomputing the whole range made rows of many
-            // short runs quadratic).
-            let (nlo, nhi) = if lo == hi { xs } else { (lo.min(xs.0), hi.max(xs.1)) };
-            self.done[row] = (nlo, nhi);
-            let parts = if lo == hi { [(nlo, nhi), (0, 0)] } else { [(nlo, lo), (hi, nhi)] };
-            let r = dc.nx * (jc + dc.ny * kc);
+        let done = &mut self.done[row * w..(row + 1) * w];
+        let r = dc.nx * (jc + dc.ny * kc);
+        // Runs of blocks of xs not yet computed, each computed whole (the same value per cell
+        // whenever it is computed).
+        let (b0, b1) = (xs.0 / XBLOCK, xs.1.div_ceil(XBLOCK));
+        let mut b = b0;
+        while b < b1 {
+            if done[b / 64] >> (b % 64) & 1 == 1 {
+                b += 1;
+                continue;
+            }
+            let s = b;
+            while b < b1 && done[b / 64] >> (b % 64) & 1 == 0 {
+                done[b / 64] |= 1 << (b % 64);
+                b += 1;
+            }
+            let (p0, p1) = (s * XBLOCK, (b * XBLOCK).min(self.nx));
             for (a, ch) in depths.iter().enumerate() {
                 let ch = &ch[r..r + dc.nx];
-                for (p0, p1) in parts {
-                    let dst = &mut self.vals[off + a * self.nx..][p0..p1];
-                    for (v, &(i0, i1, fx)) in dst.iter_mut().zip(&tx[p0..p1]) {
-                        *v = lerp(ch[i0], ch[i1], fx);
-                    }
+                let dst = &mut self.vals[off + a * self.nx..][p0..p1];
+                for (v, &(i0, i1, fx)) in dst.iter_mut().zip(&tx[p0..p1]) {
+                    *v = lerp(ch[i0], ch[i1], fx);
                 }
             }
         }

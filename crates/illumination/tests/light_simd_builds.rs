@@ -1,8 +1,8 @@
 //! The SIMD builds of the light kernels give the same bits: the plane sweeps (the sun sweep of
 //! `mfs` and `single integrator=sweep`, the 14-direction sky's plane sweeps) and `escape`'s
 //! per-cell pass in AVX-512, AVX2 and SSE2, the six-direction axis sky and `escape`'s lattice
-//! rows in AVX2 and SSE2 — the sweeps with one worker and with split planes. One test in its own
-//! process: the build switches are process-wide.
+//! rows in AVX2 and SSE2 — the sweeps with one worker and with split planes — and `escape`'s
+//! vector logarithm. One test in its own process: the build switches are process-wide.
 
 use glam::Vec3;
 use nimbus_core::{Catalog, Params, PluginKind, Value};
@@ -83,5 +83,63 @@ fn simd_builds_are_bit_identical() {
     ];
     for (n, sun, brick) in [(40, Vec3::new(-0.4, 0.5, 0.77), 8), (37, Vec3::new(0.9, -0.3, 0.2), 4)] {
         assert_builds_agree(&scene(n, sun, brick), n, &escapes, &[light::sweep::MIN_SPLIT_AREA]);
+    }
+    // `escape`'s −ln of the sun transmittance: the AVX-512, FMA and portable builds agree bit
+    // for bit and are within an ulp of the exact logarithm, over the transmittances' range
+    // (every 997th float in [1e−30, 1]), beyond it, special values, and lengths that are not
+    // whole vectors.
+    let mut xs: Vec<f32> = (1e-30f32.to_bits()..=1f32.to_bits()).step_by(997).map(f32::from_bits).collect();
+    xs.extend([0.0, -0.0, 1.0, 1.5, 2.0, 1e30, f32::MAX, f32::MIN_POSITIVE, 1e-40, -1.0, f32::INFINITY]);
+    xs.extend([f32::NEG_INFINITY, f32::NAN, 0.999_999_94, 1.000_000_1, 0.7, 1.4]);
+    let neg_ln = |xs: &[f32], no512: bool, portable: bool| {
+        light::sweep::force_no_avx512(no512);
+        light::sweep::force_portable(portable);
+        let mut out = vec![0.0f32; xs.len()];
+        light::escape::neg_ln(xs, &mut out);
+        light::sweep::force_no_avx512(false);
+        light::sweep::force_portable(false);
+        out.iter().map(|v| v.to_bits()).collect::<Vec<u32>>()
+    };
+    for len in [xs.len(), 1, 15, 16, 17, 33] {
+        let xs = &xs[xs.len() - len..];
+        let best = neg_ln(xs, false, false);
+        assert!(best == neg_ln(xs, true, false), "ln: AVX-512 and AVX2 builds differ (len {len})");
+        assert!(best == neg_ln(xs, false, true), "ln: SIMD and SSE2 builds differ (len {len})");
+    }
+    for (&x, &b) in xs.iter().zip(&neg_ln(&xs, false, false)) {
+        let got = f32::from_bits(b);
+        let want = -(x.max(1e-30) as f64).ln();
+        let ulp = (want as f32).abs().max(f32::MIN_POSITIVE) * f32::EPSILON;
+        assert!(
+            (got as f64 - want).abs() <= ulp as f64
+                || (want == 0.0 && got == 0.0)
+                || want.is_infinite() && got == want as f32,
+            "-ln(max({x:e}, 1e-30)) = {got:e}, exact {want:e}"
+        );
+    }
+}
+
+/// `escape`'s logarithm equals the C library's `logf` (glibc 2.28+ on a CPU with FMA, which
+/// picks its FMA build: the bits the per-cell pass used to get from it) for every positive
+/// normal float. Platform-dependent, hence ignored: `cargo test --release -p
+/// nimbus-illumination --test light_simd_builds -- --ignored`.
+#[test]
+#[ignore]
+fn escape_log_equals_glibc_logf() {
+    let (lo, hi) = (f32::MIN_POSITIVE.to_bits(), f32::MAX.to_bits());
+    let mut xs = vec![0.0f32; 1 << 20];
+    let mut out = vec![0.0f32; 1 << 20];
+    let mut first = lo;
+    while first <= hi {
+        let n = ((hi - first) as usize + 1).min(xs.len());
+        for (t, x) in xs[..n].iter_mut().enumerate() {
+            *x = f32::from_bits(first + t as u32);
+        }
+        light::escape::neg_ln(&xs[..n], &mut out[..n]);
+        for (x, o) in xs[..n].iter().zip(&out[..n]) {
+            let want = -x.max(1e-30).ln();
+            assert_eq!(o.to_bits(), want.to_bits(), "ln {x:e}: {o:e} against logf {want:e}");
+        }
+        first += n as u32;
     }
 }

@@ -695,6 +695,203 @@ fn lerp(a: f32, b: f32, t: f32) -> f32 {
     a + t * (b - a)
 }
 
+/// glibc's `logf` table (`__logf_data`: 1/c and ln c of 16 subintervals of [0.7, 1.4]), ln 2
+/// and its log1p polynomial, as glibc 2.28+ evaluates them (sysdeps/ieee754/flt-32/e_logf.c).
+const LOGF_INVC: [f64; 16] = [
+    f64::from_bits(0x3ff661ec79f8f3be),
+    f64::from_bits(0x3ff571ed4aaf883d),
+    f64::from_bits(0x3ff49539f0f010b0),
+    f64::from_bits(0x3ff3c995b0b80385),
+    f64::from_bits(0x3ff30d190c8864a5),
+    f64::from_bits(0x3ff25e227b0b8ea0),
+    f64::from_bits(0x3ff1bb4a4a1a343f),
+    f64::from_bits(0x3ff12358f08ae5ba),
+    f64::from_bits(0x3ff0953f419900a7),
+    f64::from_bits(0x3ff0000000000000),
+    f64::from_bits(0x3fee608cfd9a47ac),
+    f64::from_bits(0x3feca4b31f026aa0),
+    f64::from_bits(0x3feb2036576afce6),
+    f64::from_bits(0x3fe9c2d163a1aa2d),
+    f64::from_bits(0x3fe886e6037841ed),
+    f64::from_bits(0x3fe767dcf5534862),
+];
+const LOGF_LOGC: [f64; 16] = [
+    f64::from_bits(0xbfd57bf7808caade),
+    f64::from_bits(0xbfd2bef0a7c06ddb),
+    f64::from_bits(0xbfd01eae7f513a67),
+    f64::from_bits(0xbfcb31d8a68224e9),
+    f64::from_bits(0xbfc6574f0ac07758),
+    f64::from_bits(0xbfc1aa2bc79c8100),
+    f64::from_bits(0xbfba4e76ce8c0e5e),
+    f64::from_bits(0xbfb1973c5a611ccc),
+    f64::from_bits(0xbfa252f438e10c1e),
+    f64::from_bits(0x0000000000000000),
+    f64::from_bits(0x3faaa5aa5df25984),
+    f64::from_bits(0x3fbc5e53aa362eb4),
+    f64::from_bits(0x3fc526e57720db08),
+    f64::from_bits(0x3fcbc2860d224770),
+    f64::from_bits(0x3fd1058bc8a07ee1),
+    f64::from_bits(0x3fd4043057b6ee09),
+];
+const LOGF_LN2: f64 = f64::from_bits(0x3fe62e42fefa39ef);
+const LOGF_A: [f64; 3] = [
+    f64::from_bits(0xbfd00ea348b88334),
+    f64::from_bits(0x3fd5575b0be00b6a),
+    f64::from_bits(0xbfdffffef20a4123),
+];
+
+/// ln x for a positive normal x, computed as glibc's `logf` does on a CPU with FMA (its
+/// `__logf_fma` build, which glibc picks on every x86-64 CPU with FMA, so on every CPU with
+/// AVX-512): x = 2^k·z, c the table point near z, ln x = k·ln 2 + ln c + log1p(z/c − 1), the
+/// polynomial in double with fused multiply-adds in the order of that build, rounded to f32
+/// once. Other inputs (zero, subnormal, negative, infinite, NaN) go to `f32::ln`. Every build
+/// of [`neg_ln`] gives these bits (fused multiply-adds are exact roundings on any CPU).
+#[inline(always)]
+pub fn ln_fma(x: f32) -> f32 {
+    let ix = x.to_bits();
+    if ix.wrapping_sub(0x0080_0000) >= 0x7f80_0000 - 0x0080_0000 {
+        return x.ln();
+    }
+    let tmp = ix.wrapping_sub(0x3f33_0000);
+    let i = ((tmp >> 19) % 16) as usize;
+    let k = (tmp as i32) >> 23;
+    let iz = ix.wrapping_sub(tmp & 0xff80_0000);
+    let z = f32::from_bits(iz) as f64;
+    let r = z.mul_add(LOGF_INVC[i], -1.0);
+    let y0 = (k as f64).mul_add(LOGF_LN2, LOGF_LOGC[i]);
+    let y = r.mul_add(LOGF_A[1], LOGF_A[2]);
+    let r2 = r * r;
+    let y = r2.mul_add(LOGF_A[0], y);
+    r2.mul_add(y, r + y0) as f32
+}
+
+/// dst = −ln(max(src, 1e−30)) per cell (the sun's optical depth from its transmittance), by
+/// [`ln_fma`]: 16 cells at a time with AVX-512, else one at a time (FMA instructions where the
+/// CPU has them). The same bits from every build.
+pub fn neg_ln(src: &[f32], dst: &mut [f32]) {
+    let n = src.len().min(dst.len());
+    let (src, dst) = (&src[..n], &mut dst[..n]);
+    #[cfg(target_arch = "x86_64")]
+    if sweep::use_avx512() {
+        // SAFETY: the CPU has AVX-512F.
+        return unsafe { neg_ln_avx512(src, dst) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if sweep::use_avx2() && std::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has AVX2 and FMA.
+        return unsafe { neg_ln_fma(src, dst) };
+    }
+    for (d, &t) in dst.iter_mut().zip(src) {
+        *d = -ln_fma(t.max(1e-30));
+    }
+}
+
+/// [`neg_ln`]'s scalar loop with the CPU's FMA instructions (mul_add is otherwise a call).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn neg_ln_fma(src: &[f32], dst: &mut [f32]) {
+    for (d, &t) in dst.iter_mut().zip(src) {
+        *d = -ln_fma(t.max(1e-30));
+    }
+}
+
+/// [`neg_ln`] 16 cells at a time ([`neg_ln16`]), the last chunk padded with ones.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn neg_ln_avx512(src: &[f32], dst: &mut [f32]) {
+    let n = src.len();
+    let (mut inp, mut out) = ([1.0f32; 16], [0.0f32; 16]);
+    let mut c = 0;
+    while c + 16 <= n {
+        inp.copy_from_slice(&src[c..c + 16]);
+        // SAFETY: the caller's CPU has AVX-512F.
+        unsafe { neg_ln16(&inp, &mut out) };
+        dst[c..c + 16].copy_from_slice(&out);
+        c += 16;
+    }
+    if c < n {
+        inp = [1.0; 16];
+        inp[..n - c].copy_from_slice(&src[c..]);
+        // SAFETY: as above.
+        unsafe { neg_ln16(&inp, &mut out) };
+        dst[c..].copy_from_slice(&out[..n - c]);
+    }
+}
+
+/// −ln(max(t, 1e−30)) of 16 values: the steps of [`ln_fma`] in two vectors of 8 doubles, the
+/// table looked up by permutes; a chunk with any input outside the normal range goes through
+/// [`ln_fma`] value by value.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn neg_ln16(inp: &[f32; 16], out: &mut [f32; 16]) {
+    use std::arch::x86_64::*;
+    // SAFETY: 16 f32 read from `inp`.
+    let v = unsafe { _mm512_loadu_ps(inp.as_ptr()) };
+    // max(t, 1e−30) as f32::max: vmaxps returns its second operand when either is NaN.
+    let v = _mm512_max_ps(v, _mm512_set1_ps(1e-30));
+    let ix = _mm512_castps_si512(v);
+    let off = _mm512_sub_epi32(ix, _mm512_set1_epi32(0x0080_0000));
+    if _mm512_cmpge_epu32_mask(off, _mm512_set1_epi32(0x7f00_0000)) != 0 {
+        for (o, &t) in out.iter_mut().zip(inp) {
+            *o = -ln_fma(t.max(1e-30));
+        }
+        return;
+    }
+    let tmp = _mm512_sub_epi32(ix, _mm512_set1_epi32(0x3f33_0000));
+    let i = _mm512_and_si512(_mm512_srli_epi32::<19>(tmp), _mm512_set1_epi32(15));
+    let k = _mm512_srai_epi32::<23>(tmp);
+    let iz = _mm512_sub_epi32(ix, _mm512_and_si512(tmp, _mm512_set1_epi32(0xff80_0000u32 as i32)));
+    // SAFETY: AVX-512F, as this function.
+    let lo = unsafe { ln8(_mm512_castsi512_si256(iz), _mm512_castsi512_si256(k), _mm512_castsi512_si256(i)) };
+    // SAFETY: as above.
+    let hi = unsafe {
+        ln8(
+            _mm512_extracti64x4_epi64::<1>(iz),
+            _mm512_extracti64x4_epi64::<1>(k),
+            _mm512_extracti64x4_epi64::<1>(i),
+        )
+    };
+    let both =
+        _mm512_inserti64x4::<1>(_mm512_castsi256_si512(_mm256_castps_si256(lo)), _mm256_castps_si256(hi));
+    // −ln: flip the sign bit.
+    let neg = _mm512_xor_si512(both, _mm512_set1_epi32(i32::MIN));
+    // SAFETY: 16 f32 written to `out`.
+    unsafe { _mm512_storeu_si512(out.as_mut_ptr() as *mut __m512i, neg) };
+}
+
+/// ln of 8 values from their reduced mantissas z (bits `iz`), exponents `k` and table indices.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn ln8(
+    iz: std::arch::x86_64::__m256i,
+    k: std::arch::x86_64::__m256i,
+    i: std::arch::x86_64::__m256i,
+) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    // SAFETY: 8 f64 read from each half of the 16-entry tables.
+    let (ic_lo, ic_hi, lc_lo, lc_hi) = unsafe {
+        (
+            _mm512_loadu_pd(LOGF_INVC.as_ptr()),
+            _mm512_loadu_pd(LOGF_INVC[8..].as_ptr()),
+            _mm512_loadu_pd(LOGF_LOGC.as_ptr()),
+            _mm512_loadu_pd(LOGF_LOGC[8..].as_ptr()),
+        )
+    };
+    let z = _mm512_cvtps_pd(_mm256_castsi256_ps(iz));
+    let kd = _mm512_cvtepi32_pd(k);
+    let idx = _mm512_cvtepu32_epi64(i);
+    let invc = _mm512_permutex2var_pd(ic_lo, idx, ic_hi);
+    let logc = _mm512_permutex2var_pd(lc_lo, idx, lc_hi);
+    let r = _mm512_fmadd_pd(z, invc, _mm512_set1_pd(-1.0));
+    let y0 = _mm512_fmadd_pd(kd, _mm512_set1_pd(LOGF_LN2), logc);
+    let y = _mm512_fmadd_pd(r, _mm512_set1_pd(LOGF_A[1]), _mm512_set1_pd(LOGF_A[2]));
+    let r2 = _mm512_mul_pd(r, r);
+    let y = _mm512_fmadd_pd(r2, _mm512_set1_pd(LOGF_A[0]), y);
+    _mm512_cvtpd_ps(_mm512_fmadd_pd(r2, y, _mm512_add_pd(r, y0)))
+}
+
 /// What the per-cell pass needs besides the cells: octave terms, escape rates, the power p
 /// and the axis depths (fine, or coarse with the x taps of [`coarse_taps`]).
 struct CellPass<'a> {
@@ -821,9 +1018,7 @@ impl CellPass<'_> {
                 dst[..n].copy_from_slice(&ch[at..at + n]);
             }
         }
-        for (ts, &t) in s.tau_sun[..n].iter_mut().zip(sun.iter()) {
-            *ts = -t.max(1e-30).ln();
-        }
+        neg_ln(&sun[..n], &mut s.tau_sun[..n]);
         // The octave loops run over whole vectors: the lanes past the run hold earlier runs'
         // (finite) values, are computed and never stored, so no run ends in a scalar loop.
         let nv = n.next_multiple_of(LANES).min(s.tau_sun.len());

@@ -1304,6 +1304,15 @@ impl LightModel for Escape {
                                 occupied_runs(&scene.occupancy, d, j, k, &mut runs);
                                 runs_of = Some((j / bs, k / bs));
                             }
+                            // The next row of the brick row has the same runs: its sun
+                            // and ms lines are fetched while this row is computed.
+                            if (j + 1) / bs == j / bs && j + 1 < d.ny {
+                                let next = (j + 1) * d.nx;
+                                for &(i0, i1) in runs.iter() {
+                                    sweep::prefetch(sun, next + i0, next + i1);
+                                    sweep::prefetch(ms, next + i0, next + i1);
+                                }
+                            }
                             for &(i0, i1) in runs.iter() {
                                 let row = j * d.nx;
                                 pass.run(

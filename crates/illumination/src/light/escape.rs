@@ -383,7 +383,7 @@ fn coarse_scene_into(scene: &VolumeScene, f: usize, buf: &mut CoarseBuf) -> Resu
             let whole = d.nx / f;
             for (jc, written) in rows.iter_mut().enumerate() {
                 let out = &mut slab[jc * dc.nx..(jc + 1) * dc.nx];
-                let (lo, hi) = std::mem::replace(written, (0, 0));
+                let (lo, hi) = std::mem::take(written);
                 out[lo..hi].fill(0.0);
                 let (js, bj) = (span(jc, d.ny), bricks(&span(jc, d.ny)));
                 hit.fill(false);

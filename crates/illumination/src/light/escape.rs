@@ -97,8 +97,8 @@ pub struct Escape {
     pub hn: f32,
     pub integrator: Integrator,
     pub sky: SkyTerm,
-    /// Axis depths of the last computation, reused.
-    scratch: Mutex<Vec<Vec<f32>>>,
+    /// Axis depths and the coarse density of the last computation, reused.
+    scratch: Mutex<DepthScratch>,
 }
 
 impl Escape {
@@ -130,7 +130,7 @@ impl Escape {
             hn: 1.0,
             integrator,
             sky,
-            scratch: Mutex::new(Vec::new()),
+            scratch: Mutex::new(DepthScratch::default()),
         }
     }
 
@@ -206,21 +206,54 @@ pub fn axis_depths(scene: &VolumeScene, outs: &mut Vec<Vec<f32>>) -> Result<()> 
 /// [`axis_depths`] with the cloud at distance r (scene length units) weighted by
 /// e^(−r/reach) (a recursive window along each axis; infinite reach: [`axis_depths`]).
 pub fn axis_depths_within(scene: &VolumeScene, reach: f32, outs: &mut Vec<Vec<f32>>) -> Result<()> {
-    let h = scene.density.bbox.cell_size(scene.density.dims);
-    let n = scene.density.dims.cells();
-    check_memory(
-        (n * 4 * AXES.len()) as u64,
-        &format!("the escape channels of a {} grid", scene.density.dims),
-    )?;
+    axis_depths_reusing(scene, reach, outs, &mut None)
+}
+
+/// What the six depth channels of a [`DepthScratch`] hold outside the cells the next sweeps
+/// write: zero, except on the cells of the occupied bricks of `occ` (a grid of `dims`).
+#[derive(Debug)]
+struct Written {
+    dims: Dims,
+    occ: Arc<Occupancy>,
+}
+
+/// [`axis_depths_within`] into channels that an earlier call left as `written` says (None:
+/// unknown, zeroed whole): only the cells of bricks occupied then and empty now are zeroed (the
+/// sweeps overwrite every cell of an occupied brick, and the rest is zero), so the channels
+/// equal freshly zeroed ones swept. `written` then describes this call's sweeps.
+fn axis_depths_reusing(
+    scene: &VolumeScene,
+    reach: f32,
+    outs: &mut Vec<Vec<f32>>,
+    written: &mut Option<Written>,
+) -> Result<()> {
+    let dims = scene.density.dims;
+    let h = scene.density.bbox.cell_size(dims);
+    let n = dims.cells();
+    check_memory((n * 4 * AXES.len()) as u64, &format!("the escape channels of a {dims} grid"))?;
+    let occ = &scene.occupancy;
+    let prev = written.take().filter(|w| {
+        w.dims == dims
+            && w.occ.brick == occ.brick
+            && w.occ.bdims == occ.bdims
+            && w.occ.max.len() == occ.max.len()
+            && outs.len() == AXES.len()
+            && outs.iter().all(|o| o.len() == n)
+    });
     outs.resize_with(AXES.len(), Vec::new);
     // The six sweeps are independent: run side by side, each on one worker (a sweep's own
     // pipelined workers only spin against each other on this small coarse grid).
     outs.par_iter_mut().zip(AXES).for_each(|(o, dir)| {
         let step = dir.abs().dot(h);
         let w = if reach.is_finite() { (-step / reach.max(1e-6)).exp() } else { 1.0 };
-        // Zero first: cells outside occupied bricks are read by the coarse interpolation.
-        o.clear();
-        o.resize(n, 0.0);
+        // Cells outside occupied bricks are read by the coarse interpolation: zero.
+        match &prev {
+            Some(p) => zero_emptied(o, dims, &p.occ, occ),
+            None => {
+                o.clear();
+                o.resize(n, 0.0);
+            }
+        }
         sweep::serial(|| {
             sweep::sweep(
                 scene,
@@ -241,7 +274,31 @@ pub fn axis_depths_within(scene: &VolumeScene, reach: f32, outs: &mut Vec<Vec<f3
             )
         });
     });
+    *written = Some(Written { dims, occ: occ.clone() });
     Ok(())
+}
+
+/// Zero the cells of `o` (a channel of a `d` grid) in bricks occupied in `old` and empty in `new`.
+fn zero_emptied(o: &mut [f32], d: Dims, old: &Occupancy, new: &Occupancy) {
+    let (b, bd) = (new.brick, new.bdims);
+    for bk in 0..bd.nz {
+        for bj in 0..bd.ny {
+            let at = bd.index(0, bj, bk);
+            let (was, now) = (&old.max[at..at + bd.nx], &new.max[at..at + bd.nx]);
+            for bi in 0..bd.nx {
+                if was[bi] == 0.0 || now[bi] != 0.0 {
+                    continue;
+                }
+                let xs = bi * b..((bi + 1) * b).min(d.nx);
+                for k in bk * b..((bk + 1) * b).min(d.nz) {
+                    for j in bj * b..((bj + 1) * b).min(d.ny) {
+                        let row = d.index(0, j, k);
+                        o[row + xs.start..row + xs.end].fill(0.0);
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// E = 1 − (1/6)·Σ_axes e^(−r·τ_axis) from the six axis depths of a cell.
@@ -263,6 +320,33 @@ fn depths_at(depths: &[Vec<f32>], i: usize) -> [f32; 6] {
 /// the cloud around a point over several cells, so the coarse grid keeps them to a few
 /// per cent at 1/f³ of the cost.
 pub fn coarse_scene(scene: &VolumeScene, f: usize) -> Result<VolumeScene> {
+    coarse_scene_into(scene, f, &mut CoarseBuf::default())
+}
+
+/// The reused buffers of the escape depths between passes.
+#[derive(Debug, Default)]
+struct DepthScratch {
+    /// The six axis-depth channels (fine or coarse grid).
+    depths: Vec<Vec<f32>>,
+    /// What `depths` holds outside the cells the next sweeps write (None: unknown).
+    written: Option<Written>,
+    coarse: CoarseBuf,
+}
+
+/// A coarse density grid kept between passes: zero except on the x range `rows[r]` of each
+/// coarse row r (the cells the last build wrote), so a new build zeroes only those.
+#[derive(Debug, Default)]
+struct CoarseBuf {
+    dims: Option<Dims>,
+    data: Vec<f32>,
+    rows: Vec<(usize, usize)>,
+}
+
+/// [`coarse_scene`] into `buf`'s buffer (its data moves into the returned scene's grid; give
+/// it back with [`CoarseBuf::recover`]). Visits only the coarse cells of fine occupied bricks:
+/// each coarse cell is summed z, y, x as before, and cells touching only empty bricks are 0
+/// (the sum of their zeros), so the grid and its occupancy equal a full build's.
+fn coarse_scene_into(scene: &VolumeScene, f: usize, buf: &mut CoarseBuf) -> Result<VolumeScene> {
     let g = &scene.density;
     let d = g.dims;
     let dc = Dims { nx: d.nx.div_ceil(f), ny: d.ny.div_ceil(f), nz: d.nz.div_ceil(f) };
@@ -270,46 +354,175 @@ pub fn coarse_scene(scene: &VolumeScene, f: usize) -> Result<VolumeScene> {
     let h = g.bbox.cell_size(d);
     let size = glam::Vec3::new((dc.nx * f) as f32, (dc.ny * f) as f32, (dc.nz * f) as f32) * h;
     let bbox = Bbox::new(g.bbox.min, g.bbox.min + size)?;
-    let mut data = vec![0.0f32; dc.cells()];
+    if buf.dims != Some(dc) || buf.data.len() != dc.cells() || buf.rows.len() != dc.ny * dc.nz {
+        buf.dims = Some(dc);
+        buf.data = vec![0.0f32; dc.cells()];
+        buf.rows = vec![(0, 0); dc.ny * dc.nz];
+    }
     let inv = 1.0 / (f * f * f) as f32;
     // Fine cells of coarse index c along an axis of n fine cells, and the bricks they touch.
     let span = |c: usize, n: usize| c * f..((c + 1) * f).min(n);
     let occ = &scene.occupancy;
     let bs = occ.brick;
     let bricks = |r: &std::ops::Range<usize>| r.start / bs..(r.end - 1) / bs + 1;
-    data.par_chunks_mut(dc.nx * dc.ny).enumerate().for_each(|(kc, slab)| {
-        let (ks, bk) = (span(kc, d.nz), bricks(&span(kc, d.nz)));
-        for jc in 0..dc.ny {
-            let (js, bj) = (span(jc, d.ny), bricks(&span(jc, d.ny)));
-            for ic in 0..dc.nx {
-                let is = span(ic, d.nx);
-                // Blocks only in empty bricks (all density 0) keep the 0 they start with: the
-                // sum of their zeros.
-                let any = bk.clone().any(|k| {
-                    bj.clone().any(|j| bricks(&is).any(|i| occ.max[occ.bdims.index(i, j, k)] != 0.0))
-                });
-                if !any {
-                    continue;
-                }
-                let mut sum = 0.0;
-                for k in ks.clone() {
-                    for j in js.clone() {
-                        let row = &g.data[d.index(0, j, k)..][..d.nx];
-                        for v in &row[is.clone()] {
-                            sum += v;
+    let valid = |v: f32| v.is_finite() && v >= 0.0;
+    let all_valid = buf
+        .data
+        .par_chunks_mut(dc.nx * dc.ny)
+        .zip(buf.rows.par_chunks_mut(dc.ny))
+        .enumerate()
+        .map(|(kc, (slab, rows))| {
+            let (ks, bk) = (span(kc, d.nz), bricks(&span(kc, d.nz)));
+            let mut ok = true;
+            // Per coarse row: the fine bricks occupied in any of its fine rows, whose runs give
+            // the runs of coarse cells to sum (the others touch only empty bricks: 0).
+            let nbx = occ.bdims.nx;
+            let mut hit = vec![false; nbx];
+            let mut acc = vec![0.0f32; dc.nx];
+            // Coarse cells of f whole fine cells (all but a partial last one).
+            let whole = d.nx / f;
+            for (jc, written) in rows.iter_mut().enumerate() {
+                let out = &mut slab[jc * dc.nx..(jc + 1) * dc.nx];
+                let (lo, hi) = std::mem::take(written);
+                out[lo..hi].fill(0.0);
+                let (js, bj) = (span(jc, d.ny), bricks(&span(jc, d.ny)));
+                hit.fill(false);
+                let mut any = false;
+                for k in bk.clone() {
+                    for j in bj.clone() {
+                        let at = occ.bdims.index(0, j, k);
+                        for (h, &m) in hit.iter_mut().zip(&occ.max[at..at + nbx]) {
+                            *h |= m != 0.0;
                         }
                     }
                 }
-                slab[jc * dc.nx + ic] = sum * inv;
+                for &h in &hit {
+                    any |= h;
+                }
+                if !any {
+                    continue;
+                }
+                let (mut lo, mut hi) = (dc.nx, 0);
+                let mut bi = 0;
+                while bi < nbx {
+                    if !hit[bi] {
+                        bi += 1;
+                        continue;
+                    }
+                    let b0 = bi;
+                    while bi < nbx && hit[bi] {
+                        bi += 1;
+                    }
+                    // Coarse cells whose fine cells meet bricks b0..bi.
+                    let (c0, c1) = (b0 * bs / f, ((bi * bs).min(d.nx) - 1) / f + 1);
+                    let cw = c1.min(whole).max(c0);
+                    // Whole cells row by row (per cell the fine values in z, y, x order, as
+                    // one cell's loop adds them), a partial last cell on its own.
+                    let acc = &mut acc[c0..c1];
+                    acc.fill(0.0);
+                    for k in ks.clone() {
+                        for j in js.clone() {
+                            let row = &g.data[d.index(0, j, k)..][..d.nx];
+                            let (aw, ap) = acc.split_at_mut(cw - c0);
+                            if f == 2 {
+                                for (a, p) in aw.iter_mut().zip(row[2 * c0..2 * cw].chunks_exact(2)) {
+                                    *a += p[0];
+                                    *a += p[1];
+                                }
+                            } else {
+                                for (a, p) in aw.iter_mut().zip(row[f * c0..f * cw].chunks_exact(f)) {
+                                    for v in p {
+                                        *a += v;
+                                    }
+                                }
+                            }
+                            for (a, ic) in ap.iter_mut().zip(cw..c1) {
+                                for v in &row[span(ic, d.nx)] {
+                                    *a += v;
+                                }
+                            }
+                        }
+                    }
+                    for (o, &sum) in out[c0..c1].iter_mut().zip(acc.iter()) {
+                        let v = sum * inv;
+                        ok &= valid(v);
+                        *o = v;
+                    }
+                    (lo, hi) = (lo.min(c0), c1);
+                }
+                *written = (lo, hi);
+            }
+            ok
+        })
+        .reduce(|| true, |a, b| a && b);
+    let data = std::mem::take(&mut buf.data);
+    let grid = if all_valid {
+        DensityGrid { dims: dc, bbox, data }
+    } else {
+        // The same error as for any grid of such values (the first bad cell).
+        buf.rows.clear();
+        DensityGrid::from_data(dc, bbox, data)?
+    };
+    let occupancy = coarse_occupancy(&grid, bs, &buf.rows);
+    Ok(VolumeScene { occupancy: Arc::new(occupancy), density: Arc::new(grid), ..scene.clone() })
+}
+
+impl CoarseBuf {
+    /// Take back the data of a grid built by [`coarse_scene_into`] (if nothing else holds it).
+    fn recover(&mut self, scene: VolumeScene) {
+        match Arc::try_unwrap(scene.density) {
+            Ok(g) if Some(g.dims) == self.dims => self.data = g.data,
+            _ => self.data = Vec::new(),
+        }
+    }
+}
+
+/// `Occupancy::build(grid, brick)` of a coarse grid that is zero outside the x range
+/// `rows[r]` of each row r: bricks whose dilated block misses those ranges get the majorant
+/// of zeros (0), the others the same maximum over the same cells.
+fn coarse_occupancy(grid: &DensityGrid, brick: usize, rows: &[(usize, usize)]) -> Occupancy {
+    let brick = brick.max(1);
+    let d = grid.dims;
+    let bdims = Dims { nx: d.nx.div_ceil(brick), ny: d.ny.div_ceil(brick), nz: d.nz.div_ceil(brick) };
+    let dilated = |b: usize, n: usize| (b * brick).saturating_sub(1)..((b + 1) * brick + 1).min(n);
+    let mut max = vec![0.0f32; bdims.cells()];
+    if rows.len() != d.ny * d.nz {
+        // No row ranges (an invalid grid never gets here): every brick.
+        return Occupancy::build(grid, brick);
+    }
+    max.par_chunks_mut(bdims.nx * bdims.ny).enumerate().for_each(|(bk, layer)| {
+        for bj in 0..bdims.ny {
+            // The x hull of the written ranges of the rows the dilated bricks cover.
+            let (mut lo, mut hi) = (d.nx, 0);
+            for k in dilated(bk, d.nz) {
+                for j in dilated(bj, d.ny) {
+                    let (a, b) = rows[k * d.ny + j];
+                    if a < b {
+                        (lo, hi) = (lo.min(a), hi.max(b));
+                    }
+                }
+            }
+            if lo >= hi {
+                continue;
+            }
+            for bi in 0..bdims.nx {
+                let xs = dilated(bi, d.nx);
+                if xs.end <= lo || xs.start >= hi {
+                    continue;
+                }
+                let mut m = 0.0f32;
+                for k in dilated(bk, d.nz) {
+                    for j in dilated(bj, d.ny) {
+                        let at = d.index(0, j, k);
+                        let row = &grid.data[at + xs.start..at + xs.end];
+                        m = m.max(row.iter().fold(0.0f32, |a, &b| if b > a { b } else { a }));
+                    }
+                }
+                layer[bj * bdims.nx + bi] = nimbus_density::occupancy::inflate(m);
             }
         }
     });
-    let grid = DensityGrid::from_data(dc, bbox, data)?;
-    Ok(VolumeScene {
-        occupancy: Arc::new(Occupancy::build(&grid, scene.occupancy.brick)),
-        density: Arc::new(grid),
-        ..scene.clone()
-    })
+    Occupancy { brick, bdims, max }
 }
 
 /// Per fine index along one axis: the two coarse cells around it and the weight of the second
@@ -403,26 +616,34 @@ struct XRows {
     nyc: usize,
     /// [slot][coarse row][axis][fine x].
     vals: Vec<f32>,
-    /// Per slot and coarse row: the fine x range computed for the slot's slice (empty: none).
-    done: Vec<(usize, usize)>,
+    /// Per slot and coarse row, `words` bit words: the blocks of [`XBLOCK`] fine cells
+    /// computed for the slot's slice (a row's runs can lie far apart: a computed hull would
+    /// compute the cells between them too).
+    done: Vec<u64>,
+    words: usize,
     /// Coarse slice held by each slot.
     slice: [usize; 2],
 }
 
+/// Fine cells per block of [`XRows::done`].
+const XBLOCK: usize = 8;
+
 impl XRows {
     fn new(nx: usize, nyc: usize) -> XRows {
+        let words = nx.div_ceil(XBLOCK).div_ceil(64);
         XRows {
             nx,
             nyc,
             vals: vec![0.0; 2 * nyc * 6 * nx],
-            done: vec![(0, 0); 2 * nyc],
+            done: vec![0; 2 * nyc * words],
+            words,
             slice: [usize::MAX; 2],
         }
     }
 
-    /// Make fine cells `xs` of row (jc, kc) available (only what runs ask for: sparse clouds
-    /// have short runs); returns the row's offset in `vals`. Inlined into the per-cell pass's
-    /// SIMD builds.
+    /// Make fine cells `xs` of row (jc, kc) available (only the blocks runs ask for: sparse
+    /// clouds have short runs); returns the row's offset in `vals`. Inlined into the per-cell
+    /// pass's SIMD builds.
     #[inline(always)]
     fn ensure(
         &mut self,
@@ -433,21 +654,34 @@ impl XRows {
         xs: (usize, usize),
     ) -> usize {
         let slot = kc % 2;
+        let w = self.words;
         if self.slice[slot] != kc {
             self.slice[slot] = kc;
-            self.done[slot * self.nyc..(slot + 1) * self.nyc].fill((0, 0));
+            self.done[slot * self.nyc * w..(slot + 1) * self.nyc * w].fill(0);
         }
         let row = slot * self.nyc + jc;
         let off = row * 6 * self.nx;
-        let (lo, hi) = self.done[row];
-        if lo > xs.0 || hi < xs.1 {
-            // Grow the computed range to cover xs (recomputed values are the same).
-            let (lo, hi) = if lo == hi { xs } else { (lo.min(xs.0), hi.max(xs.1)) };
-            self.done[row] = (lo, hi);
-            let r = dc.nx * (jc + dc.ny * kc);
+        let done = &mut self.done[row * w..(row + 1) * w];
+        let r = dc.nx * (jc + dc.ny * kc);
+        // Runs of blocks of xs not yet computed, each computed whole (the same value per cell
+        // whenever it is computed).
+        let (b0, b1) = (xs.0 / XBLOCK, xs.1.div_ceil(XBLOCK));
+        let mut b = b0;
+        while b < b1 {
+            if done[b / 64] >> (b % 64) & 1 == 1 {
+                b += 1;
+                continue;
+            }
+            let s = b;
+            while b < b1 && done[b / 64] >> (b % 64) & 1 == 0 {
+                done[b / 64] |= 1 << (b % 64);
+                b += 1;
+            }
+            let (p0, p1) = (s * XBLOCK, (b * XBLOCK).min(self.nx));
             for (a, ch) in depths.iter().enumerate() {
-                let (ch, dst) = (&ch[r..r + dc.nx], &mut self.vals[off + a * self.nx..][lo..hi]);
-                for (v, &(i0, i1, fx)) in dst.iter_mut().zip(&tx[lo..hi]) {
+                let ch = &ch[r..r + dc.nx];
+                let dst = &mut self.vals[off + a * self.nx..][p0..p1];
+                for (v, &(i0, i1, fx)) in dst.iter_mut().zip(&tx[p0..p1]) {
                     *v = lerp(ch[i0], ch[i1], fx);
                 }
             }
@@ -459,6 +693,203 @@ impl XRows {
 #[inline(always)]
 fn lerp(a: f32, b: f32, t: f32) -> f32 {
     a + t * (b - a)
+}
+
+/// glibc's `logf` table (`__logf_data`: 1/c and ln c of 16 subintervals of [0.7, 1.4]), ln 2
+/// and its log1p polynomial, as glibc 2.28+ evaluates them (sysdeps/ieee754/flt-32/e_logf.c).
+const LOGF_INVC: [f64; 16] = [
+    f64::from_bits(0x3ff661ec79f8f3be),
+    f64::from_bits(0x3ff571ed4aaf883d),
+    f64::from_bits(0x3ff49539f0f010b0),
+    f64::from_bits(0x3ff3c995b0b80385),
+    f64::from_bits(0x3ff30d190c8864a5),
+    f64::from_bits(0x3ff25e227b0b8ea0),
+    f64::from_bits(0x3ff1bb4a4a1a343f),
+    f64::from_bits(0x3ff12358f08ae5ba),
+    f64::from_bits(0x3ff0953f419900a7),
+    f64::from_bits(0x3ff0000000000000),
+    f64::from_bits(0x3fee608cfd9a47ac),
+    f64::from_bits(0x3feca4b31f026aa0),
+    f64::from_bits(0x3feb2036576afce6),
+    f64::from_bits(0x3fe9c2d163a1aa2d),
+    f64::from_bits(0x3fe886e6037841ed),
+    f64::from_bits(0x3fe767dcf5534862),
+];
+const LOGF_LOGC: [f64; 16] = [
+    f64::from_bits(0xbfd57bf7808caade),
+    f64::from_bits(0xbfd2bef0a7c06ddb),
+    f64::from_bits(0xbfd01eae7f513a67),
+    f64::from_bits(0xbfcb31d8a68224e9),
+    f64::from_bits(0xbfc6574f0ac07758),
+    f64::from_bits(0xbfc1aa2bc79c8100),
+    f64::from_bits(0xbfba4e76ce8c0e5e),
+    f64::from_bits(0xbfb1973c5a611ccc),
+    f64::from_bits(0xbfa252f438e10c1e),
+    f64::from_bits(0x0000000000000000),
+    f64::from_bits(0x3faaa5aa5df25984),
+    f64::from_bits(0x3fbc5e53aa362eb4),
+    f64::from_bits(0x3fc526e57720db08),
+    f64::from_bits(0x3fcbc2860d224770),
+    f64::from_bits(0x3fd1058bc8a07ee1),
+    f64::from_bits(0x3fd4043057b6ee09),
+];
+const LOGF_LN2: f64 = f64::from_bits(0x3fe62e42fefa39ef);
+const LOGF_A: [f64; 3] = [
+    f64::from_bits(0xbfd00ea348b88334),
+    f64::from_bits(0x3fd5575b0be00b6a),
+    f64::from_bits(0xbfdffffef20a4123),
+];
+
+/// ln x for a positive normal x, computed as glibc's `logf` does on a CPU with FMA (its
+/// `__logf_fma` build, which glibc picks on every x86-64 CPU with FMA, so on every CPU with
+/// AVX-512): x = 2^k·z, c the table point near z, ln x = k·ln 2 + ln c + log1p(z/c − 1), the
+/// polynomial in double with fused multiply-adds in the order of that build, rounded to f32
+/// once. Other inputs (zero, subnormal, negative, infinite, NaN) go to `f32::ln`. Every build
+/// of [`neg_ln`] gives these bits (fused multiply-adds are exact roundings on any CPU).
+#[inline(always)]
+pub fn ln_fma(x: f32) -> f32 {
+    let ix = x.to_bits();
+    if ix.wrapping_sub(0x0080_0000) >= 0x7f80_0000 - 0x0080_0000 {
+        return x.ln();
+    }
+    let tmp = ix.wrapping_sub(0x3f33_0000);
+    let i = ((tmp >> 19) % 16) as usize;
+    let k = (tmp as i32) >> 23;
+    let iz = ix.wrapping_sub(tmp & 0xff80_0000);
+    let z = f32::from_bits(iz) as f64;
+    let r = z.mul_add(LOGF_INVC[i], -1.0);
+    let y0 = (k as f64).mul_add(LOGF_LN2, LOGF_LOGC[i]);
+    let y = r.mul_add(LOGF_A[1], LOGF_A[2]);
+    let r2 = r * r;
+    let y = r2.mul_add(LOGF_A[0], y);
+    r2.mul_add(y, r + y0) as f32
+}
+
+/// dst = −ln(max(src, 1e−30)) per cell (the sun's optical depth from its transmittance), by
+/// [`ln_fma`]: 16 cells at a time with AVX-512, else one at a time (FMA instructions where the
+/// CPU has them). The same bits from every build.
+pub fn neg_ln(src: &[f32], dst: &mut [f32]) {
+    let n = src.len().min(dst.len());
+    let (src, dst) = (&src[..n], &mut dst[..n]);
+    #[cfg(target_arch = "x86_64")]
+    if sweep::use_avx512() {
+        // SAFETY: the CPU has AVX-512F.
+        return unsafe { neg_ln_avx512(src, dst) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if sweep::use_avx2() && std::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has AVX2 and FMA.
+        return unsafe { neg_ln_fma(src, dst) };
+    }
+    for (d, &t) in dst.iter_mut().zip(src) {
+        *d = -ln_fma(t.max(1e-30));
+    }
+}
+
+/// [`neg_ln`]'s scalar loop with the CPU's FMA instructions (mul_add is otherwise a call).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn neg_ln_fma(src: &[f32], dst: &mut [f32]) {
+    for (d, &t) in dst.iter_mut().zip(src) {
+        *d = -ln_fma(t.max(1e-30));
+    }
+}
+
+/// [`neg_ln`] 16 cells at a time ([`neg_ln16`]), the last chunk padded with ones.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn neg_ln_avx512(src: &[f32], dst: &mut [f32]) {
+    let n = src.len();
+    let (mut inp, mut out) = ([1.0f32; 16], [0.0f32; 16]);
+    let mut c = 0;
+    while c + 16 <= n {
+        inp.copy_from_slice(&src[c..c + 16]);
+        // SAFETY: the caller's CPU has AVX-512F.
+        unsafe { neg_ln16(&inp, &mut out) };
+        dst[c..c + 16].copy_from_slice(&out);
+        c += 16;
+    }
+    if c < n {
+        inp = [1.0; 16];
+        inp[..n - c].copy_from_slice(&src[c..]);
+        // SAFETY: as above.
+        unsafe { neg_ln16(&inp, &mut out) };
+        dst[c..].copy_from_slice(&out[..n - c]);
+    }
+}
+
+/// −ln(max(t, 1e−30)) of 16 values: the steps of [`ln_fma`] in two vectors of 8 doubles, the
+/// table looked up by permutes; a chunk with any input outside the normal range goes through
+/// [`ln_fma`] value by value.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn neg_ln16(inp: &[f32; 16], out: &mut [f32; 16]) {
+    use std::arch::x86_64::*;
+    // SAFETY: 16 f32 read from `inp`.
+    let v = unsafe { _mm512_loadu_ps(inp.as_ptr()) };
+    // max(t, 1e−30) as f32::max: vmaxps returns its second operand when either is NaN.
+    let v = _mm512_max_ps(v, _mm512_set1_ps(1e-30));
+    let ix = _mm512_castps_si512(v);
+    let off = _mm512_sub_epi32(ix, _mm512_set1_epi32(0x0080_0000));
+    if _mm512_cmpge_epu32_mask(off, _mm512_set1_epi32(0x7f00_0000)) != 0 {
+        for (o, &t) in out.iter_mut().zip(inp) {
+            *o = -ln_fma(t.max(1e-30));
+        }
+        return;
+    }
+    let tmp = _mm512_sub_epi32(ix, _mm512_set1_epi32(0x3f33_0000));
+    let i = _mm512_and_si512(_mm512_srli_epi32::<19>(tmp), _mm512_set1_epi32(15));
+    let k = _mm512_srai_epi32::<23>(tmp);
+    let iz = _mm512_sub_epi32(ix, _mm512_and_si512(tmp, _mm512_set1_epi32(0xff80_0000u32 as i32)));
+    // SAFETY: AVX-512F, as this function.
+    let lo = unsafe { ln8(_mm512_castsi512_si256(iz), _mm512_castsi512_si256(k), _mm512_castsi512_si256(i)) };
+    // SAFETY: as above.
+    let hi = unsafe {
+        ln8(
+            _mm512_extracti64x4_epi64::<1>(iz),
+            _mm512_extracti64x4_epi64::<1>(k),
+            _mm512_extracti64x4_epi64::<1>(i),
+        )
+    };
+    let both =
+        _mm512_inserti64x4::<1>(_mm512_castsi256_si512(_mm256_castps_si256(lo)), _mm256_castps_si256(hi));
+    // −ln: flip the sign bit.
+    let neg = _mm512_xor_si512(both, _mm512_set1_epi32(i32::MIN));
+    // SAFETY: 16 f32 written to `out`.
+    unsafe { _mm512_storeu_si512(out.as_mut_ptr() as *mut __m512i, neg) };
+}
+
+/// ln of 8 values from their reduced mantissas z (bits `iz`), exponents `k` and table indices.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn ln8(
+    iz: std::arch::x86_64::__m256i,
+    k: std::arch::x86_64::__m256i,
+    i: std::arch::x86_64::__m256i,
+) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    // SAFETY: 8 f64 read from each half of the 16-entry tables.
+    let (ic_lo, ic_hi, lc_lo, lc_hi) = unsafe {
+        (
+            _mm512_loadu_pd(LOGF_INVC.as_ptr()),
+            _mm512_loadu_pd(LOGF_INVC[8..].as_ptr()),
+            _mm512_loadu_pd(LOGF_LOGC.as_ptr()),
+            _mm512_loadu_pd(LOGF_LOGC[8..].as_ptr()),
+        )
+    };
+    let z = _mm512_cvtps_pd(_mm256_castsi256_ps(iz));
+    let kd = _mm512_cvtepi32_pd(k);
+    let idx = _mm512_cvtepu32_epi64(i);
+    let invc = _mm512_permutex2var_pd(ic_lo, idx, ic_hi);
+    let logc = _mm512_permutex2var_pd(lc_lo, idx, lc_hi);
+    let r = _mm512_fmadd_pd(z, invc, _mm512_set1_pd(-1.0));
+    let y0 = _mm512_fmadd_pd(kd, _mm512_set1_pd(LOGF_LN2), logc);
+    let y = _mm512_fmadd_pd(r, _mm512_set1_pd(LOGF_A[1]), _mm512_set1_pd(LOGF_A[2]));
+    let r2 = _mm512_mul_pd(r, r);
+    let y = _mm512_fmadd_pd(r2, _mm512_set1_pd(LOGF_A[0]), y);
+    _mm512_cvtpd_ps(_mm512_fmadd_pd(r2, y, _mm512_add_pd(r, y0)))
 }
 
 /// What the per-cell pass needs besides the cells: octave terms, escape rates, the power p
@@ -587,9 +1018,7 @@ impl CellPass<'_> {
                 dst[..n].copy_from_slice(&ch[at..at + n]);
             }
         }
-        for (ts, &t) in s.tau_sun[..n].iter_mut().zip(sun.iter()) {
-            *ts = -t.max(1e-30).ln();
-        }
+        neg_ln(&sun[..n], &mut s.tau_sun[..n]);
         // The octave loops run over whole vectors: the lanes past the run hold earlier runs'
         // (finite) values, are computed and never stored, so no run ends in a scalar loop.
         let nv = n.next_multiple_of(LANES).min(s.tau_sun.len());
@@ -807,27 +1236,30 @@ impl LightModel for Escape {
         let n = self.octaves.min(MAX_OCTAVES);
         // The tail (a term past octave n − 1) takes the last octave's escape rate.
         let rates: Vec<f32> = (1..=terms.len()).map(|k| self.rate(k.min(n - 1))).collect();
-        let mut depths = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
+        let mut scratch = self.scratch.lock().unwrap_or_else(|p| p.into_inner());
         let f = self.coarse.max(1);
-        // The escape depths depend only on the density: swept beside the sun and sky passes.
-        let axis = |depths: &mut Vec<Vec<f32>>| -> Result<Dims> {
+        // The escape depths depend only on the density: swept beside the sun and sky passes,
+        // into the buffers of the last pass.
+        let axis = |s: &mut DepthScratch| -> Result<Dims> {
             if f > 1 {
-                let c = coarse_scene(scene, f)?;
-                axis_depths_within(&c, self.reach, depths)?;
-                Ok(c.density.dims)
+                let c = coarse_scene_into(scene, f, &mut s.coarse)?;
+                let r = axis_depths_reusing(&c, self.reach, &mut s.depths, &mut s.written);
+                let dc = c.density.dims;
+                s.coarse.recover(c);
+                r.map(|_| dc)
             } else {
-                axis_depths_within(scene, self.reach, depths)?;
+                axis_depths_reusing(scene, self.reach, &mut s.depths, &mut s.written)?;
                 Ok(scene.density.dims)
             }
         };
-        let own: &mut Vec<Vec<f32>> = &mut depths;
+        let own: &mut DepthScratch = &mut scratch;
         let (sun_sky, dc) = rayon::join(|| base.compute_into(scene, out, stale), || axis(own));
         sun_sky?;
         let dc = dc?;
+        let depths = &scratch.depths;
         // Per cell, independent: parallel over z slices (same arithmetic for any thread count).
         let d = scene.density.dims;
         let slice = d.nx * d.ny;
-        let depths = &*depths;
         let (tx, ty, tz) =
             (coarse_taps(d.nx, dc.nx, f), coarse_taps(d.ny, dc.ny, f), coarse_taps(d.nz, dc.nz, f));
         let flux: Vec<f32> = (1..=terms.len())
@@ -871,6 +1303,15 @@ impl LightModel for Escape {
                             if runs_of != Some((j / bs, k / bs)) {
                                 occupied_runs(&scene.occupancy, d, j, k, &mut runs);
                                 runs_of = Some((j / bs, k / bs));
+                            }
+                            // The next row of the brick row has the same runs: its sun
+                            // and ms lines are fetched while this row is computed.
+                            if (j + 1) / bs == j / bs && j + 1 < d.ny {
+                                let next = (j + 1) * d.nx;
+                                for &(i0, i1) in runs.iter() {
+                                    sweep::prefetch(sun, next + i0, next + i1);
+                                    sweep::prefetch(ms, next + i0, next + i1);
+                                }
                             }
                             for &(i0, i1) in runs.iter() {
                                 let row = j * d.nx;

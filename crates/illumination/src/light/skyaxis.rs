@@ -17,6 +17,9 @@ use rayon::prelude::*;
 
 const NONE: u32 = u32::MAX;
 
+/// Bricks per group of the brick-group kernel (one per lane of an AVX-512 register).
+const G: usize = 16;
+
 /// A brick edge: a compile-time constant for the common sizes (fixed-length, fully vectorised
 /// loops), or a run-time value for any other.
 trait Edge: Copy + Send + Sync {
@@ -73,6 +76,22 @@ pub fn axis_sky_part(
     sky: &mut [f32],
     dir: Option<[&mut [f32]; 3]>,
 ) {
+    axis_sky_with(grid, occ, [sigma_t, kappa, weight], clamp, true, sky, dir)
+}
+
+/// [`axis_sky_part`] with the parameters σ_t, κ, w in `p`; `grouped`: 4³ bricks run through the
+/// brick-group kernel ([`Kernel::layer_group`]), otherwise (and for every other brick size)
+/// through the per-brick one (the reference the group kernel must equal bit for bit).
+fn axis_sky_with(
+    grid: &DensityGrid,
+    occ: &Occupancy,
+    p: [f32; 3],
+    clamp: Option<f32>,
+    grouped: bool,
+    sky: &mut [f32],
+    dir: Option<[&mut [f32]; 3]>,
+) {
+    let [sigma_t, kappa, weight] = p;
     let d = grid.dims;
     assert_eq!(sky.len(), d.cells(), "sky output of the wrong size");
     let h = grid.bbox.cell_size(d).to_array();
@@ -86,6 +105,7 @@ pub fn axis_sky_part(
         scale: std::array::from_fn(|a| sigma_t * kappa * h[a]),
         weight,
         clamp,
+        grouped,
     };
     match b {
         4 => k.run(Fixed::<4>, sky, dir),
@@ -111,6 +131,8 @@ struct Kernel<'a> {
     weight: f32,
     /// |ḡ| for the final scaling of the moment, or None (the caller scales).
     clamp: Option<f32>,
+    /// Whether 4³ bricks run through the brick-group kernel.
+    grouped: bool,
 }
 
 type Outs<'s> = [Option<&'s mut [f32]>; 3];
@@ -177,7 +199,21 @@ impl Kernel<'_> {
             .map(|(bk, (s, ((x, y), z)))| (bk, s, [x, y, z]))
             .collect();
         let this = &*self;
+        let grouped = self.grouped && b == 4;
         tasks.into_par_iter().for_each(|(bk, s_out, mut d_out)| {
+            if grouped {
+                #[cfg(target_arch = "x86_64")]
+                if super::sweep::use_avx512() {
+                    // SAFETY: the CPU has AVX-512F; no FMA, so the same bits as the other builds.
+                    return unsafe { this.layer_group_avx512(e, bk, s_out, &mut d_out, directional) };
+                }
+                #[cfg(target_arch = "x86_64")]
+                if super::sweep::use_avx2() {
+                    // SAFETY: the CPU has AVX2; no FMA.
+                    return unsafe { this.layer_group_avx2(e, bk, s_out, &mut d_out, directional) };
+                }
+                return this.layer_group(e, bk, s_out, &mut d_out, directional);
+            }
             #[cfg(target_arch = "x86_64")]
             if super::sweep::use_avx2() {
                 // SAFETY: the CPU has AVX2. No FMA is enabled, so results are bit-identical to
@@ -396,6 +432,294 @@ impl Kernel<'_> {
         }
     }
 
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn layer_group_avx512<E: Edge>(
+        &self,
+        e: E,
+        bk: usize,
+        s_out: &mut [f32],
+        d_out: &mut Outs,
+        dir: bool,
+    ) {
+        self.layer_group_with(e, bk, s_out, d_out, dir, true)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn layer_group_avx2<E: Edge>(
+        &self,
+        e: E,
+        bk: usize,
+        s_out: &mut [f32],
+        d_out: &mut Outs,
+        dir: bool,
+    ) {
+        self.layer_group(e, bk, s_out, d_out, dir)
+    }
+
+    /// The occupied bricks of brick layer `bk` as [`layer`](Self::layer) computes them, but
+    /// [`G`] bricks at a time, one per SIMD lane: the group's buffers hold, for every cell
+    /// position of a brick, the G bricks' values side by side (`[f32; G]`), so every running
+    /// product, exponential and the combination run G wide whatever the brick size (at 4³ the
+    /// per-brick loops are 4 wide). The bricks of a group are consecutive occupied bricks of the
+    /// layer in brick order (any of them: lanes are independent), the last group padded with
+    /// empty lanes that are not written. Each cell sees the same operations in the same order
+    /// as in [`brick`](Self::brick) and [`combine`], so the same bits.
+    #[inline(always)]
+    fn layer_group<E: Edge>(&self, e: E, bk: usize, s_out: &mut [f32], d_out: &mut Outs, directional: bool) {
+        self.layer_group_with(e, bk, s_out, d_out, directional, false)
+    }
+
+    /// [`layer_group`](Self::layer_group); `wide` (only from the AVX-512 build): groups of
+    /// whole 4³ bricks move their density, entry faces and outputs by in-register transposes
+    /// ([`load_16x4`], [`store_16x4`]) instead of one lane at a time.
+    #[inline(always)]
+    fn layer_group_with<E: Edge>(
+        &self,
+        e: E,
+        bk: usize,
+        s_out: &mut [f32],
+        d_out: &mut Outs,
+        directional: bool,
+        wide: bool,
+    ) {
+        let (b, bd, d) = (e.get(), self.occ.bdims, self.grid.dims);
+        let (bb, cube) = (b * b, b * b * b);
+        let n = d.as_array();
+        let per_layer = bd.nx * bd.ny;
+        let first = self.list.partition_point(|&i| i < bk * per_layer);
+        let end = self.list.partition_point(|&i| i < (bk + 1) * per_layer);
+        if first == end {
+            return;
+        }
+        let ez = b.min(n[2] - bk * b);
+        let z0 = bk * b;
+        let s_out_len = s_out.len();
+        let mut rho = vec![[0.0f32; G]; cube];
+        let mut t = vec![[0.0f32; G]; 6 * cube];
+        let mut half = vec![[0.0f32; G]; 6 * cube];
+        // The six entry faces (x low, x high, y low, …) of the group's bricks.
+        let mut ent = vec![[0.0f32; G]; 6 * bb];
+        let mut acc = vec![[0.0f32; G]; bb];
+        for group in (first..end).collect::<Vec<_>>().chunks(G) {
+            // Where each lane's brick is: its slot, origin (x, y) and extent.
+            let lanes: Vec<(usize, usize, usize, usize, usize)> = group
+                .iter()
+                .map(|&slot| {
+                    let i = self.list[slot];
+                    let (bi, bj) = (i % bd.nx, (i / bd.nx) % bd.ny);
+                    (slot, bi * b, bj * b, b.min(n[0] - bi * b), b.min(n[1] - bj * b))
+                })
+                .collect();
+            // A whole group of whole 4³ bricks (every brick at 256³): the wide path.
+            let whole =
+                wide && b == 4 && lanes.len() == G && ez == b && lanes.iter().all(|l| l.3 == b && l.4 == b);
+            #[cfg(target_arch = "x86_64")]
+            if whole {
+                // SAFETY: only the AVX-512 build passes `wide`; every brick is whole, so each
+                // 4-value row read (density, faces) and written (outputs) lies inside its slice
+                // (checked once per brick below).
+                unsafe {
+                    let data = &self.grid.data;
+                    let origin: [usize; G] = std::array::from_fn(|l| d.index(lanes[l].1, lanes[l].2, z0));
+                    let out_origin: [usize; G] = std::array::from_fn(|l| d.index(lanes[l].1, lanes[l].2, 0));
+                    for l in 0..G {
+                        assert!(origin[l] + 3 * (d.nx * d.ny + d.nx) + 4 <= data.len());
+                        assert!(out_origin[l] + 3 * (d.nx * d.ny + d.nx) + 4 <= s_out.len());
+                    }
+                    for kk in 0..4 {
+                        for jj in 0..4 {
+                            let off = kk * d.nx * d.ny + jj * d.nx;
+                            let src = origin.map(|o| data.as_ptr().add(o + off));
+                            let v = load_16x4(&src);
+                            for (ii, v) in v.into_iter().enumerate() {
+                                std::arch::x86_64::_mm512_storeu_ps(
+                                    rho[(kk * 4 + jj) * 4 + ii].as_mut_ptr(),
+                                    v,
+                                );
+                            }
+                        }
+                    }
+                    let at: [usize; G] = std::array::from_fn(|l| lanes[l].0 * 9 * bb + 3 * bb);
+                    assert!(at.iter().all(|&a| a + 6 * bb <= self.faces.len()));
+                    for r in 0..6 * bb / 4 {
+                        let src = at.map(|a| self.faces.as_ptr().add(a + 4 * r));
+                        let v = load_16x4(&src);
+                        for (ii, v) in v.into_iter().enumerate() {
+                            std::arch::x86_64::_mm512_storeu_ps(ent[4 * r + ii].as_mut_ptr(), v);
+                        }
+                    }
+                    self.brick_group(e, &rho, &ent, &mut t, &mut acc, &mut half);
+                    combine(t.as_flattened_mut(), cube * G, self.weight, self.clamp, directional);
+                    let chans = if directional { 4 } else { 1 };
+                    for ch in 0..chans {
+                        let o: &mut [f32] = if ch == 0 {
+                            &mut *s_out
+                        } else {
+                            match d_out[ch - 1].as_deref_mut() {
+                                Some(o) => o,
+                                None => continue,
+                            }
+                        };
+                        assert!(o.len() == s_out_len);
+                        for kk in 0..4 {
+                            for jj in 0..4 {
+                                let off = kk * d.nx * d.ny + jj * d.nx;
+                                let dst = out_origin.map(|q| o.as_mut_ptr().add(q + off));
+                                let x = ch * cube + (kk * 4 + jj) * 4;
+                                let v = std::array::from_fn(|ii| {
+                                    std::arch::x86_64::_mm512_loadu_ps(t[x + ii].as_ptr())
+                                });
+                                store_16x4(v, &dst);
+                            }
+                        }
+                    }
+                }
+                continue;
+            }
+            if lanes.len() < G {
+                // Padding lanes: no density, entry faces 0 (finite values, never written).
+                for v in rho.iter_mut().chain(ent.iter_mut()) {
+                    v[lanes.len()..].fill(0.0);
+                }
+            }
+            for (l, &(slot, x0, y0, ex, ey)) in lanes.iter().enumerate() {
+                if ex < b || ey < b || ez < b {
+                    for v in rho.iter_mut() {
+                        v[l] = 0.0;
+                    }
+                }
+                for kk in 0..ez {
+                    for jj in 0..ey {
+                        let row = d.index(x0, y0 + jj, z0 + kk);
+                        let src = &self.grid.data[row..row + ex];
+                        let dst = &mut rho[(kk * b + jj) * b..];
+                        for (v, &r) in dst.iter_mut().zip(src) {
+                            v[l] = r;
+                        }
+                    }
+                }
+                let faces = &self.faces[slot * 9 * bb + 3 * bb..(slot + 1) * 9 * bb];
+                for (v, &f) in ent.iter_mut().zip(faces) {
+                    v[l] = f;
+                }
+            }
+            self.brick_group(e, &rho, &ent, &mut t, &mut acc, &mut half);
+            combine(t.as_flattened_mut(), cube * G, self.weight, self.clamp, directional);
+            // Each lane's brick into the outputs (indices inside this layer's slab).
+            for (l, &(_, x0, y0, ex, ey)) in lanes.iter().enumerate() {
+                for kk in 0..ez {
+                    for jj in 0..ey {
+                        let x = (kk * b + jj) * b;
+                        let row = d.index(x0, y0 + jj, kk);
+                        for (o, v) in s_out[row..row + ex].iter_mut().zip(&t[x..]) {
+                            *o = v[l];
+                        }
+                        for (ch, o) in d_out.iter_mut().enumerate() {
+                            if let Some(o) = o {
+                                let src = &t[(ch + 1) * cube + x..];
+                                for (o, v) in o[row..row + ex].iter_mut().zip(src) {
+                                    *o = v[l];
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// [`brick`](Self::brick) for a group of [`G`] bricks, one per lane: density `rho` and the
+    /// six entry faces `ent` in, the six transmittance blocks into `t`.
+    #[inline(always)]
+    fn brick_group<E: Edge>(
+        &self,
+        e: E,
+        rho: &[[f32; G]],
+        ent: &[[f32; G]],
+        t: &mut [[f32; G]],
+        acc: &mut [[f32; G]],
+        half: &mut [[f32; G]],
+    ) {
+        let b = e.get();
+        let (bb, cube) = (b * b, b * b * b);
+        let sc = self.scale;
+        let same = sc[0] == sc[1] && sc[1] == sc[2];
+        let (rho_f, half_f) = (rho.as_flattened(), half.as_flattened_mut());
+        let cg = cube * G;
+        for a in 0..if same { 1 } else { 3 } {
+            let (h, hh) = half_f[2 * a * cg..(2 * a + 2) * cg].split_at_mut(cg);
+            for (h, &r) in h.iter_mut().zip(rho_f) {
+                *h = tiny(transmittance(sc[a] * 0.5 * r));
+            }
+            for (q, &h) in hh.iter_mut().zip(h.iter()) {
+                *q = h * h;
+            }
+        }
+        let half = &*half;
+        let hs = |a: usize| {
+            let a = if same { 0 } else { a };
+            (&half[2 * a * cube..(2 * a + 1) * cube], &half[(2 * a + 1) * cube..(2 * a + 2) * cube])
+        };
+        let entry = |acc: &mut [[f32; G]], f: usize, s: f32| {
+            for (p, &f) in acc.as_flattened_mut().iter_mut().zip(ent[f * bb..(f + 1) * bb].as_flattened()) {
+                *p = tiny(transmittance(s * f.min(1e30)));
+            }
+        };
+        for side in 0..2 {
+            let order = |step: usize| if side == 1 { b - 1 - step } else { step };
+            // x: along each row; the b rows of a z slice step together.
+            let (h, hh) = hs(0);
+            entry(acc, side, sc[0]);
+            let out = &mut t[side * cube..(side + 1) * cube];
+            for kk in 0..b {
+                let pr = &mut acc[kk * b..(kk + 1) * b];
+                let base = kk * bb;
+                let (hs_, hhs, o) = (&h[base..base + bb], &hh[base..base + bb], &mut out[base..base + bb]);
+                for step in 0..b {
+                    let ii = order(step);
+                    for (jj, p) in pr.iter_mut().enumerate() {
+                        let x = jj * b + ii;
+                        axis_row(&hs_[x], &hhs[x], p, &mut o[x]);
+                    }
+                }
+            }
+            // y: per z slice, one running row over x (b·G lanes).
+            let (h, hh) = hs(1);
+            entry(acc, 2 + side, sc[1]);
+            let out = &mut t[(2 + side) * cube..(3 + side) * cube];
+            for kk in 0..b {
+                let ac = acc[kk * b..(kk + 1) * b].as_flattened_mut();
+                for step in 0..b {
+                    let x = (kk * b + order(step)) * b;
+                    let r = x..x + b;
+                    axis_row(
+                        h[r.clone()].as_flattened(),
+                        hh[r.clone()].as_flattened(),
+                        ac,
+                        out[r].as_flattened_mut(),
+                    );
+                }
+            }
+            // z: one running plane over (x, y) (b²·G lanes).
+            let (h, hh) = hs(2);
+            entry(acc, 4 + side, sc[2]);
+            let out = &mut t[(4 + side) * cube..(5 + side) * cube];
+            let ac = acc.as_flattened_mut();
+            for step in 0..b {
+                let x = order(step) * bb;
+                let r = x..x + bb;
+                axis_row(
+                    h[r.clone()].as_flattened(),
+                    hh[r.clone()].as_flattened(),
+                    ac,
+                    out[r].as_flattened_mut(),
+                );
+            }
+        }
+    }
+
     /// Transmittances of one brick (density `rho`, a full b³ cube) toward the low (side 0) and
     /// high (side 1) end of each axis, into six blocks of `t`, as products: with
     /// h = e^(−s·ρ/2) per cell and P = e^(−s·S) entering the brick (S the face's density sum),
@@ -497,6 +821,62 @@ impl Kernel<'_> {
         }
         ticks
     }
+}
+
+/// Sixteen rows of four values (`src[l]`, l = 0…15) transposed: value i of row l into lane l of
+/// vector i.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn load_16x4(src: &[*const f32; 16]) -> [std::arch::x86_64::__m512; 4] {
+    use std::arch::x86_64::*;
+    // z[q] holds rows q, q+4, q+8, q+12 in its four 128-bit lanes; a 4×4 transpose inside each
+    // 128-bit lane then puts row 4c+q's value i in lane 4c+q of vector i.
+    // SAFETY: the caller passes 16 pointers to 4 readable values each.
+    let z: [__m512; 4] = std::array::from_fn(|q| unsafe {
+        let v = _mm512_castps128_ps512(_mm_loadu_ps(src[q]));
+        let v = _mm512_insertf32x4::<1>(v, _mm_loadu_ps(src[q + 4]));
+        let v = _mm512_insertf32x4::<2>(v, _mm_loadu_ps(src[q + 8]));
+        _mm512_insertf32x4::<3>(v, _mm_loadu_ps(src[q + 12]))
+    });
+    transpose_4x4(z)
+}
+
+/// The inverse of [`load_16x4`]: lane l of vector i to value i of row `dst[l]`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn store_16x4(v: [std::arch::x86_64::__m512; 4], dst: &[*mut f32; 16]) {
+    use std::arch::x86_64::*;
+    // After the transpose z[q]'s 128-bit lane c holds row 4c+q.
+    let z = transpose_4x4(v);
+    for (q, z) in z.into_iter().enumerate() {
+        // SAFETY: the caller passes 16 pointers to 4 writable values each.
+        unsafe {
+            _mm_storeu_ps(dst[q], _mm512_castps512_ps128(z));
+            _mm_storeu_ps(dst[4 + q], _mm512_extractf32x4_ps::<1>(z));
+            _mm_storeu_ps(dst[8 + q], _mm512_extractf32x4_ps::<2>(z));
+            _mm_storeu_ps(dst[12 + q], _mm512_extractf32x4_ps::<3>(z));
+        }
+    }
+}
+
+/// A 4×4 transpose inside each 128-bit lane: value i of vector q to value q of vector i.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn transpose_4x4(z: [std::arch::x86_64::__m512; 4]) -> [std::arch::x86_64::__m512; 4] {
+    use std::arch::x86_64::*;
+    let t0 = _mm512_castps_pd(_mm512_unpacklo_ps(z[0], z[1]));
+    let t1 = _mm512_castps_pd(_mm512_unpackhi_ps(z[0], z[1]));
+    let t2 = _mm512_castps_pd(_mm512_unpacklo_ps(z[2], z[3]));
+    let t3 = _mm512_castps_pd(_mm512_unpackhi_ps(z[2], z[3]));
+    [
+        _mm512_castpd_ps(_mm512_unpacklo_pd(t0, t2)),
+        _mm512_castpd_ps(_mm512_unpackhi_pd(t0, t2)),
+        _mm512_castpd_ps(_mm512_unpacklo_pd(t1, t3)),
+        _mm512_castpd_ps(_mm512_unpackhi_pd(t1, t3)),
+    ]
 }
 
 /// The face buffer of the last run (≈ 20 MB at 256³): reused, so an update neither faults in
@@ -642,6 +1022,70 @@ mod tests {
                 .zip(&junk)
                 .all(|(a, b)| a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits()));
             assert!(same, "round {round}: a reused face buffer changed the sky");
+        }
+    }
+    /// The brick-group kernel (4³ bricks, G per group) equals the per-brick kernel bit for bit:
+    /// random occupancy patterns with isolated bricks, pairs, long runs and full layers, grids
+    /// whose edges are not multiples of the brick, cubic and non-cubic cells, with and without
+    /// the moment and its clamp, in the build the CPU selects.
+    #[test]
+    fn group_kernel_equals_per_brick_kernel() {
+        let mut rng = SplitMix64::stream(7, 0x6a0, 0, 0);
+        let cases = [
+            (Dims::new(37, 30, 26, 4.0), Vec3::ONE, 0.002, 0usize),
+            (Dims::new(64, 20, 9, 4.0), Vec3::new(1.0, 0.5, 0.3), 0.0, 3),
+            (Dims::new(23, 41, 18, 4.0), Vec3::ONE, 0.01, 1),
+            (Dims::new(50, 50, 13, 4.0), Vec3::new(0.7, 1.0, 1.3), 0.0, 2),
+            (Dims::new(17, 6, 5, 4.0), Vec3::ONE, 1.0, 0),
+            // Every brick whole and occupied: whole groups only (the AVX-512 build's
+            // transposing path).
+            (Dims::new(48, 16, 8, 4.0), Vec3::new(1.0, 0.4, 0.2), 1.0, 0),
+            (Dims::new(5, 5, 5, 4.0), Vec3::ONE, 0.3, 0),
+        ];
+        for (case, (dims, size, p_point, blobs)) in cases.into_iter().enumerate() {
+            let dims = dims.unwrap();
+            let [nx, ny, nz] = dims.as_array();
+            let mut data = vec![0.0f32; dims.cells()];
+            // Isolated points (single bricks, pairs where two land in neighbours) …
+            for d in data.iter_mut() {
+                if rng.next_f32() < p_point {
+                    *d = 3.0 * rng.next_f32();
+                }
+            }
+            // … and boxes (runs of many bricks along x, whole rows and layers).
+            for _ in 0..blobs {
+                let lo = [nx, ny, nz].map(|n| (rng.next_f32() * n as f32 * 0.6) as usize);
+                let hi = [nx, ny, nz].map(|n| n);
+                let hi = std::array::from_fn::<usize, 3, _>(|a| {
+                    (lo[a] + 1 + (rng.next_f32() * (hi[a] - lo[a]) as f32) as usize).min(hi[a])
+                });
+                for z in lo[2]..hi[2] {
+                    for y in lo[1]..hi[1] {
+                        for x in lo[0]..hi[0] {
+                            data[dims.index(x, y, z)] = 0.5 + rng.next_f32();
+                        }
+                    }
+                }
+            }
+            let grid = DensityGrid::from_data(dims, Bbox::new(Vec3::ZERO, size).unwrap(), data).unwrap();
+            let occ = Occupancy::build(&grid, 4);
+            assert!(occ.max.iter().any(|&m| m > 0.0), "case {case}: nothing occupied");
+            for (clamp, directional) in [(Some(0.6), true), (None, true), (Some(0.3), false)] {
+                let run = |grouped: bool| {
+                    let n = dims.cells();
+                    let (mut s, mut x, mut y, mut z) =
+                        (vec![-1.0; n], vec![-1.0; n], vec![-1.0; n], vec![-1.0; n]);
+                    let dir = directional.then_some([&mut x[..], &mut y[..], &mut z[..]]);
+                    axis_sky_with(&grid, &occ, [20.0, 0.8, 1.0 / 6.0], clamp, grouped, &mut s, dir);
+                    [s, x, y, z]
+                };
+                let (group, brick) = (run(true), run(false));
+                for (ch, (a, b)) in group.iter().zip(&brick).enumerate() {
+                    let diff = a.iter().zip(b).filter(|(p, q)| p.to_bits() != q.to_bits()).count();
+                    assert_eq!(diff, 0, "case {case} clamp {clamp:?} channel {ch}: {diff} cells differ");
+                }
+                assert!(group[0].iter().any(|&v| v > 0.0 && v < 1.0), "case {case}: no occlusion");
+            }
         }
     }
 }

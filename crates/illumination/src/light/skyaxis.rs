@@ -76,18 +76,32 @@ pub fn axis_sky_part(
     sky: &mut [f32],
     dir: Option<[&mut [f32]; 3]>,
 ) {
-    axis_sky_with(grid, occ, [sigma_t, kappa, weight], clamp, true, sky, dir)
+    axis_sky_with(grid, occ, [sigma_t, kappa, weight], clamp, Group::Auto, sky, dir)
 }
 
-/// [`axis_sky_part`] with the parameters σ_t, κ, w in `p`; `grouped`: 4³ bricks run through the
-/// brick-group kernel ([`Kernel::layer_group`]), otherwise (and for every other brick size)
-/// through the per-brick one (the reference the group kernel must equal bit for bit).
+/// Which kernel runs 4³ bricks (every other brick size runs the per-brick kernel).
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Group {
+    /// The brick-group kernel ([`Kernel::layer_group`]) in the AVX-512 and AVX2 builds, the
+    /// per-brick kernel in the portable one (where the group kernel's lane-at-a-time moves
+    /// cost more than it gains).
+    Auto,
+    /// The per-brick kernel (the reference the group kernel must equal bit for bit).
+    #[cfg(test)]
+    Never,
+    /// The group kernel with these transposes (tests: the CPU must have the features).
+    #[cfg(test)]
+    Force(Wide),
+}
+
+/// [`axis_sky_part`] with the parameters σ_t, κ, w in `p`, 4³ bricks through the kernel `group`
+/// selects.
 fn axis_sky_with(
     grid: &DensityGrid,
     occ: &Occupancy,
     p: [f32; 3],
     clamp: Option<f32>,
-    grouped: bool,
+    group: Group,
     sky: &mut [f32],
     dir: Option<[&mut [f32]; 3]>,
 ) {
@@ -105,7 +119,7 @@ fn axis_sky_with(
         scale: std::array::from_fn(|a| sigma_t * kappa * h[a]),
         weight,
         clamp,
-        grouped,
+        group,
     };
     match b {
         4 => k.run(Fixed::<4>, sky, dir),
@@ -131,8 +145,8 @@ struct Kernel<'a> {
     weight: f32,
     /// |ḡ| for the final scaling of the moment, or None (the caller scales).
     clamp: Option<f32>,
-    /// Whether 4³ bricks run through the brick-group kernel.
-    grouped: bool,
+    /// Which kernel runs 4³ bricks.
+    group: Group,
 }
 
 type Outs<'s> = [Option<&'s mut [f32]>; 3];
@@ -199,20 +213,32 @@ impl Kernel<'_> {
             .map(|(bk, (s, ((x, y), z)))| (bk, s, [x, y, z]))
             .collect();
         let this = &*self;
-        let grouped = self.grouped && b == 4;
+        // The group kernel and its transposes, or None (per brick).
+        let wide = match self.group {
+            _ if b != 4 => None,
+            Group::Auto if super::sweep::use_avx512() => Some(Wide::Avx512),
+            Group::Auto if super::sweep::use_avx2() => Some(Wide::Avx2),
+            Group::Auto => None,
+            #[cfg(test)]
+            Group::Never => None,
+            #[cfg(test)]
+            Group::Force(w) => Some(w),
+        };
         tasks.into_par_iter().for_each(|(bk, s_out, mut d_out)| {
-            if grouped {
+            match wide {
                 #[cfg(target_arch = "x86_64")]
-                if super::sweep::use_avx512() {
-                    // SAFETY: the CPU has AVX-512F; no FMA, so the same bits as the other builds.
-                    return unsafe { this.layer_group_avx512(e, bk, s_out, &mut d_out, directional) };
+                // SAFETY: `use_avx512` (or a test that checked the CPU) chose this: the CPU has
+                // AVX-512F. No FMA, so the same bits as the other builds.
+                Some(Wide::Avx512) => {
+                    return unsafe { this.layer_group_avx512(e, bk, s_out, &mut d_out, directional) }
                 }
                 #[cfg(target_arch = "x86_64")]
-                if super::sweep::use_avx2() {
-                    // SAFETY: the CPU has AVX2; no FMA.
-                    return unsafe { this.layer_group_avx2(e, bk, s_out, &mut d_out, directional) };
+                // SAFETY: as above, the CPU has AVX2.
+                Some(Wide::Avx2) => {
+                    return unsafe { this.layer_group_avx2(e, bk, s_out, &mut d_out, directional) }
                 }
-                return this.layer_group(e, bk, s_out, &mut d_out, directional);
+                Some(_) => return this.layer_group(e, bk, s_out, &mut d_out, directional),
+                None => {}
             }
             #[cfg(target_arch = "x86_64")]
             if super::sweep::use_avx2() {
@@ -442,7 +468,7 @@ impl Kernel<'_> {
         d_out: &mut Outs,
         dir: bool,
     ) {
-        self.layer_group_with(e, bk, s_out, d_out, dir, true)
+        self.layer_group_with(e, bk, s_out, d_out, dir, Wide::Avx512)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -455,7 +481,7 @@ impl Kernel<'_> {
         d_out: &mut Outs,
         dir: bool,
     ) {
-        self.layer_group(e, bk, s_out, d_out, dir)
+        self.layer_group_with(e, bk, s_out, d_out, dir, Wide::Avx2)
     }
 
     /// The occupied bricks of brick layer `bk` as [`layer`](Self::layer) computes them, but
@@ -468,12 +494,12 @@ impl Kernel<'_> {
     /// as in [`brick`](Self::brick) and [`combine`], so the same bits.
     #[inline(always)]
     fn layer_group<E: Edge>(&self, e: E, bk: usize, s_out: &mut [f32], d_out: &mut Outs, directional: bool) {
-        self.layer_group_with(e, bk, s_out, d_out, directional, false)
+        self.layer_group_with(e, bk, s_out, d_out, directional, Wide::No)
     }
 
-    /// [`layer_group`](Self::layer_group); `wide` (only from the AVX-512 build): groups of
-    /// whole 4³ bricks move their density, entry faces and outputs by in-register transposes
-    /// ([`load_16x4`], [`store_16x4`]) instead of one lane at a time.
+    /// [`layer_group`](Self::layer_group); with `wide` (from the AVX-512 and AVX2 builds) groups
+    /// of whole 4³ bricks move their density, entry faces and outputs by in-register transposes
+    /// ([`rows_in`], [`rows_out`]) instead of one lane at a time.
     #[inline(always)]
     fn layer_group_with<E: Edge>(
         &self,
@@ -482,7 +508,7 @@ impl Kernel<'_> {
         s_out: &mut [f32],
         d_out: &mut Outs,
         directional: bool,
-        wide: bool,
+        wide: Wide,
     ) {
         let (b, bd, d) = (e.get(), self.occ.bdims, self.grid.dims);
         let (bb, cube) = (b * b, b * b * b);
@@ -513,11 +539,14 @@ impl Kernel<'_> {
                 })
                 .collect();
             // A whole group of whole 4³ bricks (every brick at 256³): the wide path.
-            let whole =
-                wide && b == 4 && lanes.len() == G && ez == b && lanes.iter().all(|l| l.3 == b && l.4 == b);
+            let whole = wide != Wide::No
+                && b == 4
+                && lanes.len() == G
+                && ez == b
+                && lanes.iter().all(|l| l.3 == b && l.4 == b);
             #[cfg(target_arch = "x86_64")]
             if whole {
-                // SAFETY: only the AVX-512 build passes `wide`; every brick is whole, so each
+                // SAFETY: only the AVX-512 and AVX2 builds pass `wide`; every brick is whole, so each
                 // 4-value row read (density, faces) and written (outputs) lies inside its slice
                 // (checked once per brick below).
                 unsafe {
@@ -532,23 +561,15 @@ impl Kernel<'_> {
                         for jj in 0..4 {
                             let off = kk * d.nx * d.ny + jj * d.nx;
                             let src = origin.map(|o| data.as_ptr().add(o + off));
-                            let v = load_16x4(&src);
-                            for (ii, v) in v.into_iter().enumerate() {
-                                std::arch::x86_64::_mm512_storeu_ps(
-                                    rho[(kk * 4 + jj) * 4 + ii].as_mut_ptr(),
-                                    v,
-                                );
-                            }
+                            let x = (kk * 4 + jj) * 4;
+                            rows_in(wide, &src, &mut rho[x..x + 4]);
                         }
                     }
                     let at: [usize; G] = std::array::from_fn(|l| lanes[l].0 * 9 * bb + 3 * bb);
                     assert!(at.iter().all(|&a| a + 6 * bb <= self.faces.len()));
                     for r in 0..6 * bb / 4 {
                         let src = at.map(|a| self.faces.as_ptr().add(a + 4 * r));
-                        let v = load_16x4(&src);
-                        for (ii, v) in v.into_iter().enumerate() {
-                            std::arch::x86_64::_mm512_storeu_ps(ent[4 * r + ii].as_mut_ptr(), v);
-                        }
+                        rows_in(wide, &src, &mut ent[4 * r..4 * r + 4]);
                     }
                     self.brick_group(e, &rho, &ent, &mut t, &mut acc, &mut half);
                     combine(t.as_flattened_mut(), cube * G, self.weight, self.clamp, directional);
@@ -568,10 +589,7 @@ impl Kernel<'_> {
                                 let off = kk * d.nx * d.ny + jj * d.nx;
                                 let dst = out_origin.map(|q| o.as_mut_ptr().add(q + off));
                                 let x = ch * cube + (kk * 4 + jj) * 4;
-                                let v = std::array::from_fn(|ii| {
-                                    std::arch::x86_64::_mm512_loadu_ps(t[x + ii].as_ptr())
-                                });
-                                store_16x4(v, &dst);
+                                rows_out(wide, &t[x..x + 4], &dst);
                             }
                         }
                     }
@@ -823,60 +841,124 @@ impl Kernel<'_> {
     }
 }
 
-/// Sixteen rows of four values (`src[l]`, l = 0…15) transposed: value i of row l into lane l of
-/// vector i.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn load_16x4(src: &[*const f32; 16]) -> [std::arch::x86_64::__m512; 4] {
-    use std::arch::x86_64::*;
-    // z[q] holds rows q, q+4, q+8, q+12 in its four 128-bit lanes; a 4×4 transpose inside each
-    // 128-bit lane then puts row 4c+q's value i in lane 4c+q of vector i.
-    // SAFETY: the caller passes 16 pointers to 4 readable values each.
-    let z: [__m512; 4] = std::array::from_fn(|q| unsafe {
-        let v = _mm512_castps128_ps512(_mm_loadu_ps(src[q]));
-        let v = _mm512_insertf32x4::<1>(v, _mm_loadu_ps(src[q + 4]));
-        let v = _mm512_insertf32x4::<2>(v, _mm_loadu_ps(src[q + 8]));
-        _mm512_insertf32x4::<3>(v, _mm_loadu_ps(src[q + 12]))
-    });
-    transpose_4x4(z)
+/// Which in-register transposes the brick-group kernel may use.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Wide {
+    No,
+    Avx2,
+    Avx512,
 }
 
-/// The inverse of [`load_16x4`]: lane l of vector i to value i of row `dst[l]`.
+/// Sixteen rows of four values (`src[l]`, l = 0…15) transposed into `dst` (4 long): value i of
+/// row l to `dst[i][l]`.
+///
+/// # Safety
+/// Each `src[l]` points to 4 readable values; the CPU has the features `wide` names (not No).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn store_16x4(v: [std::arch::x86_64::__m512; 4], dst: &[*mut f32; 16]) {
+#[inline(always)]
+unsafe fn rows_in(wide: Wide, src: &[*const f32; 16], dst: &mut [[f32; 16]]) {
     use std::arch::x86_64::*;
-    // After the transpose z[q]'s 128-bit lane c holds row 4c+q.
-    let z = transpose_4x4(v);
-    for (q, z) in z.into_iter().enumerate() {
-        // SAFETY: the caller passes 16 pointers to 4 writable values each.
-        unsafe {
-            _mm_storeu_ps(dst[q], _mm512_castps512_ps128(z));
-            _mm_storeu_ps(dst[4 + q], _mm512_extractf32x4_ps::<1>(z));
-            _mm_storeu_ps(dst[8 + q], _mm512_extractf32x4_ps::<2>(z));
-            _mm_storeu_ps(dst[12 + q], _mm512_extractf32x4_ps::<3>(z));
+    let dst = &mut dst[..4];
+    // SAFETY: as the caller promises.
+    unsafe {
+        if wide == Wide::Avx512 {
+            // z[q] holds rows q, q+4, q+8, q+12 in its four 128-bit lanes; a 4×4 transpose
+            // inside each 128-bit lane then puts row 4c+q's value i in lane 4c+q of vector i.
+            let z: [__m512; 4] = std::array::from_fn(|q| {
+                let v = _mm512_castps128_ps512(_mm_loadu_ps(src[q]));
+                let v = _mm512_insertf32x4::<1>(v, _mm_loadu_ps(src[q + 4]));
+                let v = _mm512_insertf32x4::<2>(v, _mm_loadu_ps(src[q + 8]));
+                _mm512_insertf32x4::<3>(v, _mm_loadu_ps(src[q + 12]))
+            });
+            for (d, v) in dst.iter_mut().zip(transpose_4x4_512(z)) {
+                _mm512_storeu_ps(d.as_mut_ptr(), v);
+            }
+        } else {
+            // Each half of the rows as above in two 128-bit lanes.
+            for h in 0..2 {
+                let z: [__m256; 4] = std::array::from_fn(|q| {
+                    _mm256_set_m128(_mm_loadu_ps(src[8 * h + q + 4]), _mm_loadu_ps(src[8 * h + q]))
+                });
+                for (d, v) in dst.iter_mut().zip(transpose_4x4_256(z)) {
+                    _mm256_storeu_ps(d.as_mut_ptr().add(8 * h), v);
+                }
+            }
         }
     }
 }
 
-/// A 4×4 transpose inside each 128-bit lane: value i of vector q to value q of vector i.
+/// The inverse of [`rows_in`]: `src[i][l]` to value i of row `dst[l]`.
+///
+/// # Safety
+/// Each `dst[l]` points to 4 writable values; the CPU has the features `wide` names (not No).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-fn transpose_4x4(z: [std::arch::x86_64::__m512; 4]) -> [std::arch::x86_64::__m512; 4] {
+#[inline(always)]
+unsafe fn rows_out(wide: Wide, src: &[[f32; 16]], dst: &[*mut f32; 16]) {
     use std::arch::x86_64::*;
-    let t0 = _mm512_castps_pd(_mm512_unpacklo_ps(z[0], z[1]));
-    let t1 = _mm512_castps_pd(_mm512_unpackhi_ps(z[0], z[1]));
-    let t2 = _mm512_castps_pd(_mm512_unpacklo_ps(z[2], z[3]));
-    let t3 = _mm512_castps_pd(_mm512_unpackhi_ps(z[2], z[3]));
-    [
-        _mm512_castpd_ps(_mm512_unpacklo_pd(t0, t2)),
-        _mm512_castpd_ps(_mm512_unpackhi_pd(t0, t2)),
-        _mm512_castpd_ps(_mm512_unpacklo_pd(t1, t3)),
-        _mm512_castpd_ps(_mm512_unpackhi_pd(t1, t3)),
-    ]
+    let src = &src[..4];
+    // SAFETY: as the caller promises.
+    unsafe {
+        if wide == Wide::Avx512 {
+            // After the transpose z[q]'s 128-bit lane c holds row 4c+q.
+            let z = transpose_4x4_512(std::array::from_fn(|i| _mm512_loadu_ps(src[i].as_ptr())));
+            for (q, z) in z.into_iter().enumerate() {
+                _mm_storeu_ps(dst[q], _mm512_castps512_ps128(z));
+                _mm_storeu_ps(dst[4 + q], _mm512_extractf32x4_ps::<1>(z));
+                _mm_storeu_ps(dst[8 + q], _mm512_extractf32x4_ps::<2>(z));
+                _mm_storeu_ps(dst[12 + q], _mm512_extractf32x4_ps::<3>(z));
+            }
+        } else {
+            for h in 0..2 {
+                let z =
+                    transpose_4x4_256(std::array::from_fn(|i| _mm256_loadu_ps(src[i].as_ptr().add(8 * h))));
+                for (q, z) in z.into_iter().enumerate() {
+                    _mm_storeu_ps(dst[8 * h + q], _mm256_castps256_ps128(z));
+                    _mm_storeu_ps(dst[8 * h + 4 + q], _mm256_extractf128_ps::<1>(z));
+                }
+            }
+        }
+    }
+}
+
+/// A 4×4 transpose inside each 128-bit lane (AVX2): value i of vector q to value q of vector i.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn transpose_4x4_256(z: [std::arch::x86_64::__m256; 4]) -> [std::arch::x86_64::__m256; 4] {
+    use std::arch::x86_64::*;
+    // SAFETY: the caller runs with AVX2 (only the AVX2 and AVX-512 builds get here).
+    unsafe {
+        let t0 = _mm256_castps_pd(_mm256_unpacklo_ps(z[0], z[1]));
+        let t1 = _mm256_castps_pd(_mm256_unpackhi_ps(z[0], z[1]));
+        let t2 = _mm256_castps_pd(_mm256_unpacklo_ps(z[2], z[3]));
+        let t3 = _mm256_castps_pd(_mm256_unpackhi_ps(z[2], z[3]));
+        [
+            _mm256_castpd_ps(_mm256_unpacklo_pd(t0, t2)),
+            _mm256_castpd_ps(_mm256_unpackhi_pd(t0, t2)),
+            _mm256_castpd_ps(_mm256_unpacklo_pd(t1, t3)),
+            _mm256_castpd_ps(_mm256_unpackhi_pd(t1, t3)),
+        ]
+    }
+}
+
+/// A 4×4 transpose inside each 128-bit lane (AVX-512): value i of vector q to value q of
+/// vector i.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn transpose_4x4_512(z: [std::arch::x86_64::__m512; 4]) -> [std::arch::x86_64::__m512; 4] {
+    use std::arch::x86_64::*;
+    // SAFETY: the caller runs with AVX-512F (only the AVX-512 build gets here).
+    unsafe {
+        let t0 = _mm512_castps_pd(_mm512_unpacklo_ps(z[0], z[1]));
+        let t1 = _mm512_castps_pd(_mm512_unpackhi_ps(z[0], z[1]));
+        let t2 = _mm512_castps_pd(_mm512_unpacklo_ps(z[2], z[3]));
+        let t3 = _mm512_castps_pd(_mm512_unpackhi_ps(z[2], z[3]));
+        [
+            _mm512_castpd_ps(_mm512_unpacklo_pd(t0, t2)),
+            _mm512_castpd_ps(_mm512_unpackhi_pd(t0, t2)),
+            _mm512_castpd_ps(_mm512_unpacklo_pd(t1, t3)),
+            _mm512_castpd_ps(_mm512_unpackhi_pd(t1, t3)),
+        ]
+    }
 }
 
 /// The face buffer of the last run (≈ 20 MB at 256³): reused, so an update neither faults in
@@ -1031,6 +1113,18 @@ mod tests {
     #[test]
     fn group_kernel_equals_per_brick_kernel() {
         let mut rng = SplitMix64::stream(7, 0x6a0, 0, 0);
+        // The group kernel's builds this CPU can run: lane-at-a-time moves, AVX2 and AVX-512
+        // transposes.
+        let mut modes = vec![Wide::No];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") {
+                modes.push(Wide::Avx2);
+            }
+            if std::is_x86_feature_detected!("avx512f") {
+                modes.push(Wide::Avx512);
+            }
+        }
         let cases = [
             (Dims::new(37, 30, 26, 4.0), Vec3::ONE, 0.002, 0usize),
             (Dims::new(64, 20, 9, 4.0), Vec3::new(1.0, 0.5, 0.3), 0.0, 3),
@@ -1071,20 +1165,26 @@ mod tests {
             let occ = Occupancy::build(&grid, 4);
             assert!(occ.max.iter().any(|&m| m > 0.0), "case {case}: nothing occupied");
             for (clamp, directional) in [(Some(0.6), true), (None, true), (Some(0.3), false)] {
-                let run = |grouped: bool| {
+                let run = |group: Group| {
                     let n = dims.cells();
                     let (mut s, mut x, mut y, mut z) =
                         (vec![-1.0; n], vec![-1.0; n], vec![-1.0; n], vec![-1.0; n]);
                     let dir = directional.then_some([&mut x[..], &mut y[..], &mut z[..]]);
-                    axis_sky_with(&grid, &occ, [20.0, 0.8, 1.0 / 6.0], clamp, grouped, &mut s, dir);
+                    axis_sky_with(&grid, &occ, [20.0, 0.8, 1.0 / 6.0], clamp, group, &mut s, dir);
                     [s, x, y, z]
                 };
-                let (group, brick) = (run(true), run(false));
-                for (ch, (a, b)) in group.iter().zip(&brick).enumerate() {
-                    let diff = a.iter().zip(b).filter(|(p, q)| p.to_bits() != q.to_bits()).count();
-                    assert_eq!(diff, 0, "case {case} clamp {clamp:?} channel {ch}: {diff} cells differ");
+                let brick = run(Group::Never);
+                assert!(brick[0].iter().any(|&v| v > 0.0 && v < 1.0), "case {case}: no occlusion");
+                for mode in modes.iter().map(|&w| Group::Force(w)).chain([Group::Auto]) {
+                    let group = run(mode);
+                    for (ch, (a, b)) in group.iter().zip(&brick).enumerate() {
+                        let diff = a.iter().zip(b).filter(|(p, q)| p.to_bits() != q.to_bits()).count();
+                        assert_eq!(
+                            diff, 0,
+                            "case {case} {mode:?} clamp {clamp:?} channel {ch}: {diff} cells differ"
+                        );
+                    }
                 }
-                assert!(group[0].iter().any(|&v| v > 0.0 && v < 1.0), "case {case}: no occlusion");
             }
         }
     }

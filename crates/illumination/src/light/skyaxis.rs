@@ -522,6 +522,7 @@ impl Kernel<'_> {
         let ez = b.min(n[2] - bk * b);
         let z0 = bk * b;
         let s_out_len = s_out.len();
+        let pf = super::sweep::prefetch_worth(d.cells());
         let mut rho = vec![[0.0f32; G]; cube];
         let mut t = vec![[0.0f32; G]; 6 * cube];
         let mut half = vec![[0.0f32; G]; 6 * cube];
@@ -538,38 +539,74 @@ impl Kernel<'_> {
                     (slot, bi * b, bj * b, b.min(n[0] - bi * b), b.min(n[1] - bj * b))
                 })
                 .collect();
-            // A whole group of whole 4³ bricks (every brick at 256³): the wide path.
-            let whole = wide != Wide::No
-                && b == 4
-                && lanes.len() == G
-                && ez == b
-                && lanes.iter().all(|l| l.3 == b && l.4 == b);
+            // A group of whole 4³ bricks (every brick at 256³): the wide path, with the lanes
+            // of a short group reading zeros and writing to a scratch row.
+            let whole = wide != Wide::No && b == 4 && ez == b && lanes.iter().all(|l| l.3 == b && l.4 == b);
+            let nl = lanes.len();
             #[cfg(target_arch = "x86_64")]
             if whole {
                 // SAFETY: only the AVX-512 and AVX2 builds pass `wide`; every brick is whole, so each
                 // 4-value row read (density, faces) and written (outputs) lies inside its slice
-                // (checked once per brick below).
+                // (checked once per brick below); padding lanes read `zeros` and write `scratch`.
                 unsafe {
                     let data = &self.grid.data;
-                    let origin: [usize; G] = std::array::from_fn(|l| d.index(lanes[l].1, lanes[l].2, z0));
-                    let out_origin: [usize; G] = std::array::from_fn(|l| d.index(lanes[l].1, lanes[l].2, 0));
+                    let zeros = [0.0f32; 4];
+                    let mut scratch = [0.0f32; 4];
+                    let (zp, sp) = (zeros.as_ptr(), scratch.as_mut_ptr());
+                    // Per lane: the brick's first density cell, first output cell (in the
+                    // slab), first entry face value; padding lanes repeat the last brick's.
+                    let (mut origin, mut out_origin, mut at) = ([0usize; G], [0usize; G], [0usize; G]);
                     for l in 0..G {
+                        let (slot, x0, y0, _, _) = lanes[l.min(nl - 1)];
+                        origin[l] = d.index(x0, y0, z0);
+                        out_origin[l] = d.index(x0, y0, 0);
+                        at[l] = slot * 9 * bb + 3 * bb;
+                    }
+                    for l in 0..nl {
                         assert!(origin[l] + 3 * (d.nx * d.ny + d.nx) + 4 <= data.len());
                         assert!(out_origin[l] + 3 * (d.nx * d.ny + d.nx) + 4 <= s_out.len());
                     }
                     for kk in 0..4 {
                         for jj in 0..4 {
                             let off = kk * d.nx * d.ny + jj * d.nx;
-                            let src = origin.map(|o| data.as_ptr().add(o + off));
+                            let mut src = [zp; G];
+                            for l in 0..nl {
+                                src[l] = data.as_ptr().add(origin[l] + off);
+                            }
                             let x = (kk * 4 + jj) * 4;
                             rows_in(wide, &src, &mut rho[x..x + 4]);
                         }
                     }
-                    let at: [usize; G] = std::array::from_fn(|l| lanes[l].0 * 9 * bb + 3 * bb);
                     assert!(at.iter().all(|&a| a + 6 * bb <= self.faces.len()));
                     for r in 0..6 * bb / 4 {
-                        let src = at.map(|a| self.faces.as_ptr().add(a + 4 * r));
+                        let mut src = [zp; G];
+                        for l in 0..nl {
+                            src[l] = self.faces.as_ptr().add(at[l] + 4 * r);
+                        }
                         rows_in(wide, &src, &mut ent[4 * r..4 * r + 4]);
+                    }
+                    // The next group's density and entry faces, fetched while this one is
+                    // computed (large grids only): its slots follow this group's, its loads
+                    // were the kernel's hot spot.
+                    if pf {
+                        let mut last = usize::MAX;
+                        for slot in group[0] + G..(group[0] + 2 * G).min(end) {
+                            for f in (3 * bb..9 * bb).step_by(16) {
+                                prefetch_w(&self.faces, slot * 9 * bb + f);
+                            }
+                            let i = self.list[slot];
+                            let o = d.index((i % bd.nx) * b, ((i / bd.nx) % bd.ny) * b, z0);
+                            // Neighbours along x share their rows' lines.
+                            if last != usize::MAX && o / 16 == last / 16 {
+                                continue;
+                            }
+                            last = o;
+                            for kk in 0..b {
+                                for jj in 0..b {
+                                    prefetch_w(data, o + kk * d.nx * d.ny + jj * d.nx);
+                                }
+                            }
+                        }
                     }
                     self.brick_group(e, &rho, &ent, &mut t, &mut acc, &mut half);
                     combine(t.as_flattened_mut(), cube * G, self.weight, self.clamp, directional);
@@ -587,7 +624,10 @@ impl Kernel<'_> {
                         for kk in 0..4 {
                             for jj in 0..4 {
                                 let off = kk * d.nx * d.ny + jj * d.nx;
-                                let dst = out_origin.map(|q| o.as_mut_ptr().add(q + off));
+                                let mut dst = [sp; G];
+                                for l in 0..nl {
+                                    dst[l] = o.as_mut_ptr().add(out_origin[l] + off);
+                                }
                                 let x = ch * cube + (kk * 4 + jj) * 4;
                                 rows_out(wide, &t[x..x + 4], &dst);
                             }
@@ -857,32 +897,12 @@ enum Wide {
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn rows_in(wide: Wide, src: &[*const f32; 16], dst: &mut [[f32; 16]]) {
-    use std::arch::x86_64::*;
-    let dst = &mut dst[..4];
     // SAFETY: as the caller promises.
     unsafe {
         if wide == Wide::Avx512 {
-            // z[q] holds rows q, q+4, q+8, q+12 in its four 128-bit lanes; a 4×4 transpose
-            // inside each 128-bit lane then puts row 4c+q's value i in lane 4c+q of vector i.
-            let z: [__m512; 4] = std::array::from_fn(|q| {
-                let v = _mm512_castps128_ps512(_mm_loadu_ps(src[q]));
-                let v = _mm512_insertf32x4::<1>(v, _mm_loadu_ps(src[q + 4]));
-                let v = _mm512_insertf32x4::<2>(v, _mm_loadu_ps(src[q + 8]));
-                _mm512_insertf32x4::<3>(v, _mm_loadu_ps(src[q + 12]))
-            });
-            for (d, v) in dst.iter_mut().zip(transpose_4x4_512(z)) {
-                _mm512_storeu_ps(d.as_mut_ptr(), v);
-            }
+            rows_in_512(src, dst)
         } else {
-            // Each half of the rows as above in two 128-bit lanes.
-            for h in 0..2 {
-                let z: [__m256; 4] = std::array::from_fn(|q| {
-                    _mm256_set_m128(_mm_loadu_ps(src[8 * h + q + 4]), _mm_loadu_ps(src[8 * h + q]))
-                });
-                for (d, v) in dst.iter_mut().zip(transpose_4x4_256(z)) {
-                    _mm256_storeu_ps(d.as_mut_ptr().add(8 * h), v);
-                }
-            }
+            rows_in_256(src, dst)
         }
     }
 }
@@ -894,27 +914,107 @@ unsafe fn rows_in(wide: Wide, src: &[*const f32; 16], dst: &mut [[f32; 16]]) {
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn rows_out(wide: Wide, src: &[[f32; 16]], dst: &[*mut f32; 16]) {
+    // SAFETY: as the caller promises.
+    unsafe {
+        if wide == Wide::Avx512 {
+            rows_out_512(src, dst)
+        } else {
+            rows_out_256(src, dst)
+        }
+    }
+}
+
+/// [`rows_in`] in AVX-512: z[q] holds rows q, q+4, q+8, q+12 in its four 128-bit lanes; a 4×4
+/// transpose inside each 128-bit lane then puts row 4c+q's value i in lane 4c+q of vector i.
+/// (No closures here or below: a closure does not inherit the target features, and its
+/// intrinsics were calls.)
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn rows_in_512(src: &[*const f32; 16], dst: &mut [[f32; 16]]) {
+    use std::arch::x86_64::*;
+    let dst = &mut dst[..4];
+    // SAFETY: as the caller promises.
+    unsafe {
+        let mut z = [_mm512_setzero_ps(); 4];
+        for q in 0..4 {
+            let v = _mm512_castps128_ps512(_mm_loadu_ps(src[q]));
+            let v = _mm512_insertf32x4::<1>(v, _mm_loadu_ps(src[q + 4]));
+            let v = _mm512_insertf32x4::<2>(v, _mm_loadu_ps(src[q + 8]));
+            z[q] = _mm512_insertf32x4::<3>(v, _mm_loadu_ps(src[q + 12]));
+        }
+        let t = transpose_4x4_512(z);
+        for i in 0..4 {
+            _mm512_storeu_ps(dst[i].as_mut_ptr(), t[i]);
+        }
+    }
+}
+
+/// [`rows_out`] in AVX-512: after the transpose z[q]'s 128-bit lane c holds row 4c+q.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn rows_out_512(src: &[[f32; 16]], dst: &[*mut f32; 16]) {
     use std::arch::x86_64::*;
     let src = &src[..4];
     // SAFETY: as the caller promises.
     unsafe {
-        if wide == Wide::Avx512 {
-            // After the transpose z[q]'s 128-bit lane c holds row 4c+q.
-            let z = transpose_4x4_512(std::array::from_fn(|i| _mm512_loadu_ps(src[i].as_ptr())));
-            for (q, z) in z.into_iter().enumerate() {
-                _mm_storeu_ps(dst[q], _mm512_castps512_ps128(z));
-                _mm_storeu_ps(dst[4 + q], _mm512_extractf32x4_ps::<1>(z));
-                _mm_storeu_ps(dst[8 + q], _mm512_extractf32x4_ps::<2>(z));
-                _mm_storeu_ps(dst[12 + q], _mm512_extractf32x4_ps::<3>(z));
+        let z = transpose_4x4_512([
+            _mm512_loadu_ps(src[0].as_ptr()),
+            _mm512_loadu_ps(src[1].as_ptr()),
+            _mm512_loadu_ps(src[2].as_ptr()),
+            _mm512_loadu_ps(src[3].as_ptr()),
+        ]);
+        for q in 0..4 {
+            _mm_storeu_ps(dst[q], _mm512_castps512_ps128(z[q]));
+            _mm_storeu_ps(dst[4 + q], _mm512_extractf32x4_ps::<1>(z[q]));
+            _mm_storeu_ps(dst[8 + q], _mm512_extractf32x4_ps::<2>(z[q]));
+            _mm_storeu_ps(dst[12 + q], _mm512_extractf32x4_ps::<3>(z[q]));
+        }
+    }
+}
+
+/// [`rows_in`] in AVX2: each half of the rows as in [`rows_in_512`], in two 128-bit lanes.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn rows_in_256(src: &[*const f32; 16], dst: &mut [[f32; 16]]) {
+    use std::arch::x86_64::*;
+    let dst = &mut dst[..4];
+    // SAFETY: as the caller promises.
+    unsafe {
+        for h in 0..2 {
+            let mut z = [_mm256_setzero_ps(); 4];
+            for q in 0..4 {
+                z[q] = _mm256_set_m128(_mm_loadu_ps(src[8 * h + q + 4]), _mm_loadu_ps(src[8 * h + q]));
             }
-        } else {
-            for h in 0..2 {
-                let z =
-                    transpose_4x4_256(std::array::from_fn(|i| _mm256_loadu_ps(src[i].as_ptr().add(8 * h))));
-                for (q, z) in z.into_iter().enumerate() {
-                    _mm_storeu_ps(dst[8 * h + q], _mm256_castps256_ps128(z));
-                    _mm_storeu_ps(dst[8 * h + 4 + q], _mm256_extractf128_ps::<1>(z));
-                }
+            let t = transpose_4x4_256(z);
+            for i in 0..4 {
+                _mm256_storeu_ps(dst[i].as_mut_ptr().add(8 * h), t[i]);
+            }
+        }
+    }
+}
+
+/// [`rows_out`] in AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn rows_out_256(src: &[[f32; 16]], dst: &[*mut f32; 16]) {
+    use std::arch::x86_64::*;
+    let src = &src[..4];
+    // SAFETY: as the caller promises.
+    unsafe {
+        for h in 0..2 {
+            let z = transpose_4x4_256([
+                _mm256_loadu_ps(src[0].as_ptr().add(8 * h)),
+                _mm256_loadu_ps(src[1].as_ptr().add(8 * h)),
+                _mm256_loadu_ps(src[2].as_ptr().add(8 * h)),
+                _mm256_loadu_ps(src[3].as_ptr().add(8 * h)),
+            ]);
+            for q in 0..4 {
+                _mm_storeu_ps(dst[8 * h + q], _mm256_castps256_ps128(z[q]));
+                _mm_storeu_ps(dst[8 * h + 4 + q], _mm256_extractf128_ps::<1>(z[q]));
             }
         }
     }
@@ -922,43 +1022,39 @@ unsafe fn rows_out(wide: Wide, src: &[[f32; 16]], dst: &[*mut f32; 16]) {
 
 /// A 4×4 transpose inside each 128-bit lane (AVX2): value i of vector q to value q of vector i.
 #[cfg(target_arch = "x86_64")]
-#[inline(always)]
-unsafe fn transpose_4x4_256(z: [std::arch::x86_64::__m256; 4]) -> [std::arch::x86_64::__m256; 4] {
+#[target_feature(enable = "avx2")]
+#[inline]
+fn transpose_4x4_256(z: [std::arch::x86_64::__m256; 4]) -> [std::arch::x86_64::__m256; 4] {
     use std::arch::x86_64::*;
-    // SAFETY: the caller runs with AVX2 (only the AVX2 and AVX-512 builds get here).
-    unsafe {
-        let t0 = _mm256_castps_pd(_mm256_unpacklo_ps(z[0], z[1]));
-        let t1 = _mm256_castps_pd(_mm256_unpackhi_ps(z[0], z[1]));
-        let t2 = _mm256_castps_pd(_mm256_unpacklo_ps(z[2], z[3]));
-        let t3 = _mm256_castps_pd(_mm256_unpackhi_ps(z[2], z[3]));
-        [
-            _mm256_castpd_ps(_mm256_unpacklo_pd(t0, t2)),
-            _mm256_castpd_ps(_mm256_unpackhi_pd(t0, t2)),
-            _mm256_castpd_ps(_mm256_unpacklo_pd(t1, t3)),
-            _mm256_castpd_ps(_mm256_unpackhi_pd(t1, t3)),
-        ]
-    }
+    let t0 = _mm256_castps_pd(_mm256_unpacklo_ps(z[0], z[1]));
+    let t1 = _mm256_castps_pd(_mm256_unpackhi_ps(z[0], z[1]));
+    let t2 = _mm256_castps_pd(_mm256_unpacklo_ps(z[2], z[3]));
+    let t3 = _mm256_castps_pd(_mm256_unpackhi_ps(z[2], z[3]));
+    [
+        _mm256_castpd_ps(_mm256_unpacklo_pd(t0, t2)),
+        _mm256_castpd_ps(_mm256_unpackhi_pd(t0, t2)),
+        _mm256_castpd_ps(_mm256_unpacklo_pd(t1, t3)),
+        _mm256_castpd_ps(_mm256_unpackhi_pd(t1, t3)),
+    ]
 }
 
 /// A 4×4 transpose inside each 128-bit lane (AVX-512): value i of vector q to value q of
 /// vector i.
 #[cfg(target_arch = "x86_64")]
-#[inline(always)]
-unsafe fn transpose_4x4_512(z: [std::arch::x86_64::__m512; 4]) -> [std::arch::x86_64::__m512; 4] {
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn transpose_4x4_512(z: [std::arch::x86_64::__m512; 4]) -> [std::arch::x86_64::__m512; 4] {
     use std::arch::x86_64::*;
-    // SAFETY: the caller runs with AVX-512F (only the AVX-512 build gets here).
-    unsafe {
-        let t0 = _mm512_castps_pd(_mm512_unpacklo_ps(z[0], z[1]));
-        let t1 = _mm512_castps_pd(_mm512_unpackhi_ps(z[0], z[1]));
-        let t2 = _mm512_castps_pd(_mm512_unpacklo_ps(z[2], z[3]));
-        let t3 = _mm512_castps_pd(_mm512_unpackhi_ps(z[2], z[3]));
-        [
-            _mm512_castpd_ps(_mm512_unpacklo_pd(t0, t2)),
-            _mm512_castpd_ps(_mm512_unpackhi_pd(t0, t2)),
-            _mm512_castpd_ps(_mm512_unpacklo_pd(t1, t3)),
-            _mm512_castpd_ps(_mm512_unpackhi_pd(t1, t3)),
-        ]
-    }
+    let t0 = _mm512_castps_pd(_mm512_unpacklo_ps(z[0], z[1]));
+    let t1 = _mm512_castps_pd(_mm512_unpackhi_ps(z[0], z[1]));
+    let t2 = _mm512_castps_pd(_mm512_unpacklo_ps(z[2], z[3]));
+    let t3 = _mm512_castps_pd(_mm512_unpackhi_ps(z[2], z[3]));
+    [
+        _mm512_castpd_ps(_mm512_unpacklo_pd(t0, t2)),
+        _mm512_castpd_ps(_mm512_unpackhi_pd(t0, t2)),
+        _mm512_castpd_ps(_mm512_unpacklo_pd(t1, t3)),
+        _mm512_castpd_ps(_mm512_unpackhi_pd(t1, t3)),
+    ]
 }
 
 /// The face buffer of the last run (≈ 20 MB at 256³): reused, so an update neither faults in
@@ -1134,6 +1230,8 @@ mod tests {
             // Every brick whole and occupied: whole groups only (the AVX-512 build's
             // transposing path).
             (Dims::new(48, 16, 8, 4.0), Vec3::new(1.0, 0.4, 0.2), 1.0, 0),
+            // Whole bricks, few per layer: short groups (padding lanes) on the transposing path.
+            (Dims::new(40, 24, 12, 4.0), Vec3::ONE, 0.004, 0),
             (Dims::new(5, 5, 5, 4.0), Vec3::ONE, 0.3, 0),
         ];
         for (case, (dims, size, p_point, blobs)) in cases.into_iter().enumerate() {
@@ -1186,6 +1284,43 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+    /// Timing of the whole axis sky with 4³ bricks, per-brick kernel against the group kernel
+    /// (`Group::Auto`), alternating in one process so the machine's speed swings hit both:
+    /// `cargo test --release -p nimbus-illumination --lib group_kernel_timing -- --ignored
+    /// --nocapture` (NIMBUS_SKY_N = grid edge, default 256; RAYON_NUM_THREADS as usual).
+    #[test]
+    #[ignore]
+    fn group_kernel_timing() {
+        use crate::light::bench::{blob_scene, process_cpu_ms};
+        let n = std::env::var("NIMBUS_SKY_N").ok().and_then(|v| v.parse().ok()).unwrap_or(256);
+        for (name, fill) in [("blob", 0.15), ("sparse blob", 0.03)] {
+            let s = blob_scene(n, 6, fill, 7, Vec3::new(-0.4, 0.5, 0.77)).unwrap();
+            let occ = Occupancy::build(&s.density, 4);
+            let bricks = occ.max.iter().filter(|&&m| m > 0.0).count();
+            let c = s.density.dims.cells();
+            let (mut sky, mut x, mut y, mut z) = (vec![0.0; c], vec![0.0; c], vec![0.0; c], vec![0.0; c]);
+            let mut times = [Vec::new(), Vec::new()];
+            for _ in 0..15 {
+                for (m, mode) in [Group::Never, Group::Auto].into_iter().enumerate() {
+                    let t = process_cpu_ms();
+                    let dir = Some([&mut x[..], &mut y[..], &mut z[..]]);
+                    axis_sky_with(&s.density, &occ, [30.0, 0.5, 1.0 / 6.0], Some(0.5), mode, &mut sky, dir);
+                    times[m].push(process_cpu_ms() - t);
+                }
+            }
+            let stat = |v: &mut Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                (v[0], v[v.len() / 2])
+            };
+            let ([b0, b1], [g0, g1]) = (stat(&mut times[0]).into(), stat(&mut times[1]).into());
+            println!(
+                "{name} {n}³, {bricks} occupied 4³ bricks: per-brick CPU min {b0:.2} median {b1:.2} ms; \
+                 group min {g0:.2} median {g1:.2} ms; group/per-brick {:.3} (min) {:.3} (median)",
+                g0 / b0,
+                g1 / b1
+            );
         }
     }
 }

@@ -897,14 +897,10 @@ enum Wide {
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn rows_in(wide: Wide, src: &[*const f32; 16], dst: &mut [[f32; 16]]) {
-    // SAFETY: as the caller promises.
-    unsafe {
-        if wide == Wide::Avx512 {
-            rows_in_512(src, dst)
-        } else {
-            rows_in_256(src, dst)
-        }
-    }
+    debug_assert!(wide != Wide::No);
+    // SAFETY: as the caller promises (the AVX-512 build moves data with the AVX2 transposes
+    // too: AVX-512 intrinsics need a newer Rust than the workspace's 1.85).
+    unsafe { rows_in_256(src, dst) }
 }
 
 /// The inverse of [`rows_in`]: `src[i][l]` to value i of row `dst[l]`.
@@ -914,67 +910,15 @@ unsafe fn rows_in(wide: Wide, src: &[*const f32; 16], dst: &mut [[f32; 16]]) {
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 unsafe fn rows_out(wide: Wide, src: &[[f32; 16]], dst: &[*mut f32; 16]) {
+    debug_assert!(wide != Wide::No);
     // SAFETY: as the caller promises.
-    unsafe {
-        if wide == Wide::Avx512 {
-            rows_out_512(src, dst)
-        } else {
-            rows_out_256(src, dst)
-        }
-    }
+    unsafe { rows_out_256(src, dst) }
 }
 
-/// [`rows_in`] in AVX-512: z[q] holds rows q, q+4, q+8, q+12 in its four 128-bit lanes; a 4×4
-/// transpose inside each 128-bit lane then puts row 4c+q's value i in lane 4c+q of vector i.
-/// (No closures here or below: a closure does not inherit the target features, and its
-/// intrinsics were calls.)
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn rows_in_512(src: &[*const f32; 16], dst: &mut [[f32; 16]]) {
-    use std::arch::x86_64::*;
-    let dst = &mut dst[..4];
-    // SAFETY: as the caller promises.
-    unsafe {
-        let mut z = [_mm512_setzero_ps(); 4];
-        for q in 0..4 {
-            let v = _mm512_castps128_ps512(_mm_loadu_ps(src[q]));
-            let v = _mm512_insertf32x4::<1>(v, _mm_loadu_ps(src[q + 4]));
-            let v = _mm512_insertf32x4::<2>(v, _mm_loadu_ps(src[q + 8]));
-            z[q] = _mm512_insertf32x4::<3>(v, _mm_loadu_ps(src[q + 12]));
-        }
-        let t = transpose_4x4_512(z);
-        for i in 0..4 {
-            _mm512_storeu_ps(dst[i].as_mut_ptr(), t[i]);
-        }
-    }
-}
-
-/// [`rows_out`] in AVX-512: after the transpose z[q]'s 128-bit lane c holds row 4c+q.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn rows_out_512(src: &[[f32; 16]], dst: &[*mut f32; 16]) {
-    use std::arch::x86_64::*;
-    let src = &src[..4];
-    // SAFETY: as the caller promises.
-    unsafe {
-        let z = transpose_4x4_512([
-            _mm512_loadu_ps(src[0].as_ptr()),
-            _mm512_loadu_ps(src[1].as_ptr()),
-            _mm512_loadu_ps(src[2].as_ptr()),
-            _mm512_loadu_ps(src[3].as_ptr()),
-        ]);
-        for q in 0..4 {
-            _mm_storeu_ps(dst[q], _mm512_castps512_ps128(z[q]));
-            _mm_storeu_ps(dst[4 + q], _mm512_extractf32x4_ps::<1>(z[q]));
-            _mm_storeu_ps(dst[8 + q], _mm512_extractf32x4_ps::<2>(z[q]));
-            _mm_storeu_ps(dst[12 + q], _mm512_extractf32x4_ps::<3>(z[q]));
-        }
-    }
-}
-
-/// [`rows_in`] in AVX2: each half of the rows as in [`rows_in_512`], in two 128-bit lanes.
+/// [`rows_in`] in AVX2: for each half of the rows, z[q] holds rows 8h+q and 8h+q+4 in its two
+/// 128-bit lanes; a 4×4 transpose inside each 128-bit lane then puts row 8h+4c+q's value i in
+/// lane 4c+q of vector i (half h of `dst[i]`). (No closures here: a closure does not inherit
+/// the target features, and its intrinsics were out-of-line calls.)
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[inline]
@@ -1024,7 +968,7 @@ unsafe fn rows_out_256(src: &[[f32; 16]], dst: &[*mut f32; 16]) {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[inline]
-fn transpose_4x4_256(z: [std::arch::x86_64::__m256; 4]) -> [std::arch::x86_64::__m256; 4] {
+unsafe fn transpose_4x4_256(z: [std::arch::x86_64::__m256; 4]) -> [std::arch::x86_64::__m256; 4] {
     use std::arch::x86_64::*;
     let t0 = _mm256_castps_pd(_mm256_unpacklo_ps(z[0], z[1]));
     let t1 = _mm256_castps_pd(_mm256_unpackhi_ps(z[0], z[1]));
@@ -1035,25 +979,6 @@ fn transpose_4x4_256(z: [std::arch::x86_64::__m256; 4]) -> [std::arch::x86_64::_
         _mm256_castpd_ps(_mm256_unpackhi_pd(t0, t2)),
         _mm256_castpd_ps(_mm256_unpacklo_pd(t1, t3)),
         _mm256_castpd_ps(_mm256_unpackhi_pd(t1, t3)),
-    ]
-}
-
-/// A 4×4 transpose inside each 128-bit lane (AVX-512): value i of vector q to value q of
-/// vector i.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-fn transpose_4x4_512(z: [std::arch::x86_64::__m512; 4]) -> [std::arch::x86_64::__m512; 4] {
-    use std::arch::x86_64::*;
-    let t0 = _mm512_castps_pd(_mm512_unpacklo_ps(z[0], z[1]));
-    let t1 = _mm512_castps_pd(_mm512_unpackhi_ps(z[0], z[1]));
-    let t2 = _mm512_castps_pd(_mm512_unpacklo_ps(z[2], z[3]));
-    let t3 = _mm512_castps_pd(_mm512_unpackhi_ps(z[2], z[3]));
-    [
-        _mm512_castpd_ps(_mm512_unpacklo_pd(t0, t2)),
-        _mm512_castpd_ps(_mm512_unpackhi_pd(t0, t2)),
-        _mm512_castpd_ps(_mm512_unpacklo_pd(t1, t3)),
-        _mm512_castpd_ps(_mm512_unpackhi_pd(t1, t3)),
     ]
 }
 

@@ -10,6 +10,11 @@
 //! all for cubic cells — plus one per face line), and the sky with its first moment written
 //! once. Cost O(occupied cells) — no work at all in empty space — and every
 //! brick is independent, so the result does not depend on the thread count.
+//!
+//! With 4³ bricks (the scene pipeline's) the SIMD builds run the bricks of a brick layer 16 at
+//! a time, one per lane (`Kernel::layer_group`): the per-brick loops are only 4 wide there.
+//! Each cell sees the same operations in the same order as in the per-brick kernel, so the
+//! same bits (tested against it).
 
 use super::sweep::{flush, transmittance};
 use nimbus_density::{DensityGrid, Occupancy};
@@ -915,7 +920,7 @@ unsafe fn rows_out(wide: Wide, src: &[[f32; 16]], dst: &[*mut f32; 16]) {
     unsafe { rows_out_256(src, dst) }
 }
 
-/// [`rows_in`] in AVX2: for each half of the rows, z[q] holds rows 8h+q and 8h+q+4 in its two
+/// [`rows_in`] in AVX2: for each half of the rows, `z[q]` holds rows 8h+q and 8h+q+4 in its two
 /// 128-bit lanes; a 4×4 transpose inside each 128-bit lane then puts row 8h+4c+q's value i in
 /// lane 4c+q of vector i (half h of `dst[i]`). (No closures here: a closure does not inherit
 /// the target features, and its intrinsics were out-of-line calls.)

@@ -712,18 +712,15 @@ impl Kernel<'_> {
         let (rho_f, half_f) = (rho.as_flattened(), half.as_flattened_mut());
         let cg = cube * G;
         for a in 0..if same { 1 } else { 3 } {
-            let (h, hh) = half_f[2 * a * cg..(2 * a + 2) * cg].split_at_mut(cg);
+            let h = &mut half_f[2 * a * cg..(2 * a + 1) * cg];
             for (h, &r) in h.iter_mut().zip(rho_f) {
                 *h = tiny(transmittance(sc[a] * 0.5 * r));
-            }
-            for (q, &h) in hh.iter_mut().zip(h.iter()) {
-                *q = h * h;
             }
         }
         let half = &*half;
         let hs = |a: usize| {
             let a = if same { 0 } else { a };
-            (&half[2 * a * cube..(2 * a + 1) * cube], &half[(2 * a + 1) * cube..(2 * a + 2) * cube])
+            &half[2 * a * cube..(2 * a + 1) * cube]
         };
         let entry = |acc: &mut [[f32; G]], f: usize, s: f32| {
             for (p, &f) in acc.as_flattened_mut().iter_mut().zip(ent[f * bb..(f + 1) * bb].as_flattened()) {
@@ -733,23 +730,23 @@ impl Kernel<'_> {
         for side in 0..2 {
             let order = |step: usize| if side == 1 { b - 1 - step } else { step };
             // x: along each row; the b rows of a z slice step together.
-            let (h, hh) = hs(0);
+            let h = hs(0);
             entry(acc, side, sc[0]);
             let out = &mut t[side * cube..(side + 1) * cube];
             for kk in 0..b {
                 let pr = &mut acc[kk * b..(kk + 1) * b];
                 let base = kk * bb;
-                let (hs_, hhs, o) = (&h[base..base + bb], &hh[base..base + bb], &mut out[base..base + bb]);
+                let (hs_, o) = (&h[base..base + bb], &mut out[base..base + bb]);
                 for step in 0..b {
                     let ii = order(step);
                     for (jj, p) in pr.iter_mut().enumerate() {
                         let x = jj * b + ii;
-                        axis_row(&hs_[x], &hhs[x], p, &mut o[x]);
+                        axis_row_sq(&hs_[x], p, &mut o[x]);
                     }
                 }
             }
             // y: per z slice, one running row over x (b·G lanes).
-            let (h, hh) = hs(1);
+            let h = hs(1);
             entry(acc, 2 + side, sc[1]);
             let out = &mut t[(2 + side) * cube..(3 + side) * cube];
             for kk in 0..b {
@@ -757,28 +754,18 @@ impl Kernel<'_> {
                 for step in 0..b {
                     let x = (kk * b + order(step)) * b;
                     let r = x..x + b;
-                    axis_row(
-                        h[r.clone()].as_flattened(),
-                        hh[r.clone()].as_flattened(),
-                        ac,
-                        out[r].as_flattened_mut(),
-                    );
+                    axis_row_sq(h[r.clone()].as_flattened(), ac, out[r].as_flattened_mut());
                 }
             }
             // z: one running plane over (x, y) (b²·G lanes).
-            let (h, hh) = hs(2);
+            let h = hs(2);
             entry(acc, 4 + side, sc[2]);
             let out = &mut t[(4 + side) * cube..(5 + side) * cube];
             let ac = acc.as_flattened_mut();
             for step in 0..b {
                 let x = order(step) * bb;
                 let r = x..x + bb;
-                axis_row(
-                    h[r.clone()].as_flattened(),
-                    hh[r.clone()].as_flattened(),
-                    ac,
-                    out[r].as_flattened_mut(),
-                );
+                axis_row_sq(h[r.clone()].as_flattened(), ac, out[r].as_flattened_mut());
             }
         }
     }
@@ -1058,6 +1045,15 @@ fn axis_row(h: &[f32], hh: &[f32], p: &mut [f32], out: &mut [f32]) {
     for (((o, p), &h), &hh) in out.iter_mut().zip(p.iter_mut()).zip(h).zip(hh) {
         *o = *p * h;
         *p = tiny(*p * hh);
+    }
+}
+
+/// [`axis_row`] with h² formed on the fly (the same product as a stored h², so the same bits).
+#[inline(always)]
+fn axis_row_sq(h: &[f32], p: &mut [f32], out: &mut [f32]) {
+    for ((o, p), &h) in out.iter_mut().zip(p.iter_mut()).zip(h) {
+        *o = *p * h;
+        *p = tiny(*p * (h * h));
     }
 }
 

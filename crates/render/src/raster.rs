@@ -351,23 +351,15 @@ impl Raster {
             // The near tenth of the cloud decides, judged by the near face of each bin in
             // front of the camera, so a camera inside or close to a cloud keeps the finer
             // slices wherever it looks.
+            let f_abs = b.forward.abs();
             let mut near: Vec<f32> = ep
                 .lit
                 .bins
                 .iter()
                 .filter_map(|bx| {
-                    let z = |c: Vec3| (c - b.origin).dot(b.forward);
-                    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-                    for k in 0..8 {
-                        let c = Vec3::new(
-                            if k & 1 == 0 { bx.min.x } else { bx.max.x },
-                            if k & 2 == 0 { bx.min.y } else { bx.max.y },
-                            if k & 4 == 0 { bx.min.z } else { bx.max.z },
-                        );
-                        lo = lo.min(z(c));
-                        hi = hi.max(z(c));
-                    }
-                    (hi > 0.0).then_some(lo.max(0.0))
+                    let zc = (0.5 * (bx.min + bx.max) - b.origin).dot(b.forward);
+                    let r = (0.5 * (bx.max - bx.min)).dot(f_abs);
+                    (zc + r > 0.0).then_some((zc - r).max(0.0))
                 })
                 .collect();
             let q = near.len() / 10;
@@ -385,11 +377,12 @@ impl Raster {
     ///
     /// Why (bench-notes/render.md, `examples/footprint`): seen from outside, slices 3 cells
     /// apart cost 20–40 % less and add at most 0.2 points of relative RMSE against the
-    /// converged march (the bench and Table 2 frames stay below 0.7 %); once cells are many pixels wide (close-ups, cameras inside a cloud) the jitter
-    /// grain of sparser slices shows, and where one slice spans an optical depth near 1 the
-    /// point-sampled segments overestimate transmittance (Jensen: E[e^{−x}] ≥ e^{−E[x]}), a
-    /// bias that grows with the spacing squared (the Mitsuba check: 2.7 % at 2 cells, 4.0 % at
-    /// 3, its cells being 0.75 optical depths thick).
+    /// converged march (the bench and Table 2 frames stay below 0.7 %); once cells are many
+    /// pixels wide (close-ups, cameras inside a cloud) the jitter grain of sparser slices
+    /// shows, and where one slice spans an optical depth near 1 the point-sampled segments
+    /// overestimate transmittance (Jensen: E[e^{−x}] ≥ e^{−E[x]}), a bias that grows with the
+    /// spacing squared (the Mitsuba check: 2.7 % at 2 cells, 4.0 % at 3, its cells being 0.75
+    /// optical depths thick).
     pub fn auto_step(pixels_per_cell: f32, cell_tau: f32) -> f32 {
         let t = ((pixels_per_cell - 3.0) / 3.0).clamp(0.0, 1.0);
         let footprint = Raster::STEP_FAR + t * (Raster::STEP_NEAR - Raster::STEP_FAR);

@@ -34,11 +34,7 @@ fn grain(a: &Image, b: &Image, reference: &Image) -> f64 {
 fn main() -> nimbus_core::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let n: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(128);
-    let kind = match args.get(2).map(|s| s.as_str()) {
-        Some("common") => SceneKind::Common,
-        Some("many") => SceneKind::Many,
-        _ => SceneKind::Single,
-    };
+    let kind = SceneKind::from_arg(args.get(2).map(|s| s.as_str()));
     let steps: Vec<f32> =
         args.get(3).map_or("2,3", |s| s.as_str()).split(',').filter_map(|s| s.parse().ok()).collect();
     let (scene, light) = bench_scene(kind, n)?;

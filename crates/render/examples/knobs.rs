@@ -12,11 +12,7 @@ fn cpu_ns() -> u64 {
 fn main() -> nimbus_core::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let n: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(256);
-    let kind = match args.get(2).map(|s| s.as_str()) {
-        Some("common") => SceneKind::Common,
-        Some("many") => SceneKind::Many,
-        _ => SceneKind::Single,
-    };
+    let kind = SceneKind::from_arg(args.get(2).map(|s| s.as_str()));
     let (scene, light) = bench_scene(kind, n)?;
     let lit = LitVolume::build(&scene, &light)?;
     let cam = bench_camera(512);

@@ -12,11 +12,7 @@ fn main() -> nimbus_core::Result<()> {
     let what = args.get(1).map_or("raster", |s| s.as_str());
     let n: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(128);
     let reps: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(20);
-    let kind = match args.get(4).map(|s| s.as_str()) {
-        Some("common") => SceneKind::Common,
-        Some("many") => SceneKind::Many,
-        _ => SceneKind::Single,
-    };
+    let kind = SceneKind::from_arg(args.get(4).map(|s| s.as_str()));
     let (scene, mut light) = bench_scene(kind, n)?;
     if std::env::var_os("SKY_DIR").is_some() {
         // A directional sky (|sky_dir| = 0.3·sky), as the default light models produce.

@@ -27,6 +27,17 @@ pub enum SceneKind {
 
 impl SceneKind {
     pub const ALL: [SceneKind; 3] = [SceneKind::Single, SceneKind::Common, SceneKind::Many];
+
+    /// The kind a profiling driver's argument names (`common`, `many`; anything else or none:
+    /// the single cloud).
+    pub fn from_arg(arg: Option<&str>) -> SceneKind {
+        match arg {
+            Some("common") => SceneKind::Common,
+            Some("many") => SceneKind::Many,
+            _ => SceneKind::Single,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             SceneKind::Single => "single cloud",

@@ -226,7 +226,7 @@ impl LitVolume {
         self.inv_cell = cell.recip();
         self.nb = nb;
         self.sun_scale = scene.medium.albedo * sun_max;
-        self.sigma_max = scene.medium.sigma_t * scene.occupancy.max.iter().fold(0.0f32, |m, &v| m.max(v));
+        self.sigma_max = scene.medium.sigma_t * scene.occupancy.global_max();
         self.cmax = Vec3A::from(nf - Vec3::ONE);
         self.edge = Vec3A::from(nf - Vec3::splat(0.5));
         self.update_bins();

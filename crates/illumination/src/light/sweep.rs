@@ -980,12 +980,7 @@ impl Plan {
                 Rect { u0, u1, v0: v0 as isize, v1: v1 as isize }
             })
             .collect();
-        let gather = (0..g.na)
-            .map(|p| {
-                let next = if p + 1 < g.na { state[p + 1] } else { Rect::EMPTY };
-                state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
-            })
-            .collect();
+        let gather = Plan::gather_rects(g, &state, gu, gv);
         // Per row of the gather rectangle, the cells read: a stencil of row v reads rows
         // v − pad_v ..= v + pad_v, cells of its span grown by pad_u, of its own plane and of
         // the previous one.
@@ -1039,6 +1034,17 @@ impl Plan {
         }
         let (runs, run_idx) = brick_runs(bricks, nbu);
         Plan { pad_u, pad_v, state, spans, nv, gather, gather_spans, last, nbv, row_work, runs, run_idx }
+    }
+
+    /// Per plane, the rectangle its stencils read: its own and the next plane's state, grown
+    /// by the stencil's reach (gu, gv) and clamped to the plane.
+    fn gather_rects(g: &SweepGeom, state: &[Rect], gu: isize, gv: isize) -> Vec<Rect> {
+        (0..g.na)
+            .map(|p| {
+                let next = if p + 1 < g.na { state[p + 1] } else { Rect::EMPTY };
+                state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
+            })
+            .collect()
     }
 
     /// The plan as first written (per-span branches): [`Self::new`] must equal it.
@@ -1135,12 +1141,7 @@ impl Plan {
                 r
             })
             .collect();
-        let gather = (0..g.na)
-            .map(|p| {
-                let next = if p + 1 < g.na { state[p + 1] } else { Rect::EMPTY };
-                state[p].union(next).grow(gu, gv).clamp(g.nu, g.nv)
-            })
-            .collect();
+        let gather = Plan::gather_rects(g, &state, gu, gv);
         // Per row of the gather rectangle, the cells read: a stencil of row v reads rows
         // v − pad_v ..= v + pad_v, cells of its span grown by pad_u, of its own plane and of
         // the previous one.

@@ -46,6 +46,7 @@ fn main() -> nimbus_core::Result<()> {
         let (k, v) = kv.split_once('=').unwrap_or((kv, ""));
         let value = match k {
             "tile" | "scale" | "samples" => Value::Int(v.parse().unwrap_or(0)),
+            "jitter" => Value::Bool(v == "1" || v == "true"),
             _ => Value::Float(v.parse().unwrap_or(0.0)),
         };
         params = params.with(k, value);

@@ -297,15 +297,22 @@ pub(crate) struct Grid {
 }
 
 impl Raster {
-    /// Volume-sampling scale and slice spacing Δz (world units) for this frame, both judged at
-    /// the median depth of the occupied 8³ bins in front of the camera (a camera among clouds
-    /// is judged by where most of the cloud is, not by the nearest wisp).
+    /// Volume-sampling scale and slice spacing Δz (world units) for this frame, judged from the
+    /// depths of the occupied 8³ bins in front of the camera.
     ///
-    /// Scale: `scale` when set, else the largest s ≤ 4 that still puts at least 1.4 volume rays
-    /// across one cell edge there (the grid needs 1 by Nyquist), so a 128³ grid filling a 512²
-    /// view gets s = 2, a 256³ one s = 1. (A floor of s = 2 down to 0.7 rays per cell edge was
-    /// measured and rejected: it moves the Mitsuba check of `raster` default from 2.7 % to
-    /// 3.3 %, see bench-notes/render.md.)
+    /// Scale: `scale` when set, else the largest s ≤ [`Raster::SCALE_MAX`] that still puts
+    /// [`Raster::RAYS_PER_CELL`] volume rays across one cell edge at the far tenth of the cloud
+    /// (the 90th percentile of the bins' depths), so nine tenths of the cloud get at least that
+    /// (the grid needs 1 by Nyquist): a 128³ grid filling a 512² view gets s = 2, a 256³ one
+    /// s = 1. Why these values (bench-notes/render.md, session 8): at ≈ 2 pixels per cell (the
+    /// Table 2 128³ frames) rays every 2 pixels cost 27–44 % less than the former rule's
+    /// (1.4 rays at the median depth: rays every pixel, refined from 2) at no loss of accuracy
+    /// against the converged march; 1 ray at the *median* depth left the far half of a deep
+    /// scene below Nyquist (the bench's 24-cloud 128³ frame 0.40 → 0.61 %); s = 4 (64³ frames)
+    /// was no faster than s = 3 with refinement and less accurate. (A floor of s = 2 down to
+    /// 0.7 rays per cell edge was measured and rejected: it moves the Mitsuba check of `raster`
+    /// default from 2.7 % to 3.3 %.) The refinement's coarsest level is judged at the median
+    /// depth (see below).
     ///
     /// Δz = `step` × max(smallest cell edge, ray spacing s·pixel there): along the rays the volume
     /// is sampled no more finely than across them, so once the grid is finer than the rays (e.g.
@@ -327,13 +334,18 @@ impl Raster {
                 None,
             );
         }
-        let mid = depths.len() / 2;
-        let depth = *depths.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
         // World size of one pixel at depth z.
         let pixel = |z: f32| z.max(cell) * 2.0 * b.tan_half / b.height as f32;
-        let px = pixel(depth);
+        let mid = depths.len() / 2;
+        let px = pixel(*depths.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1);
         let ppc = cell / px;
-        let s = if self.scale > 0 { self.scale } else { ((ppc / 1.4) as usize).clamp(1, 4) };
+        let far = (depths.len() * 9 / 10).min(depths.len() - 1);
+        let ppc_far = cell / pixel(*depths.select_nth_unstable_by(far, |a, b| a.total_cmp(b)).1);
+        let s = if self.scale > 0 {
+            self.scale
+        } else {
+            ((ppc_far / Raster::RAYS_PER_CELL) as usize).clamp(1, Raster::SCALE_MAX)
+        };
         // Adaptive refinement (auto scale only): the finest spacing is the auto scale, the
         // coarsest the largest s·2^k ≤ 16 that keeps 0.7 rays per cell edge.
         let mut top = s;
@@ -389,6 +401,11 @@ impl Raster {
         let optical = if cell_tau > 0.0 { Raster::TAU_SLICE / cell_tau } else { f32::INFINITY };
         footprint.min(optical).max(Raster::STEP_NEAR)
     }
+
+    /// Volume rays per cell edge the auto scale keeps at the far tenth of the cloud, and its
+    /// largest ray spacing in pixels ([`Raster::sampling`]).
+    pub const RAYS_PER_CELL: f32 = 0.9;
+    pub const SCALE_MAX: usize = 3;
 
     /// Largest optical depth of one slice under the auto spacing.
     pub const TAU_SLICE: f32 = 1.0;
@@ -932,9 +949,9 @@ mod tests {
 
     #[test]
     fn the_largest_tiles_stay_within_the_ray_limit() {
-        // A camera inside a cloud: cells are many pixels wide (auto scale 4, coarse level 16) and
+        // A camera inside a cloud: cells are many pixels wide (auto scale 3, coarse level 12) and
         // contrast is everywhere. With the largest tile parameter an uncapped tile would be
-        // 2048 px, here the whole 1536² image, and queue about ¾·(1536/4)² > 65 536
+        // 2048 px, here the whole 1536² image, and queue about ¾·(1536/3)² > 65 536
         // finest-level rays in one batch.
         let (scene, light) = bench_scene(SceneKind::Single, 32).unwrap();
         let c = 0.5 * (scene.density.bbox.min + scene.density.bbox.max);
@@ -942,7 +959,7 @@ mod tests {
         let inp = RenderInput::new(&scene, Some(&light), &cam);
         let ep = EyePass::new(&inp, "raster").unwrap();
         let lv = Raster::default().sampling(&ep).2.expect("refines");
-        assert_eq!((lv.fine, lv.top), (4, 16));
+        assert_eq!((lv.fine, lv.top), (Raster::SCALE_MAX, 4 * Raster::SCALE_MAX));
         let r = Raster { refine: 1e-6, ..Raster::default() };
         let want = r.render(&inp).unwrap();
         assert!(want.data.iter().all(|p| p[3] > 0.01));

@@ -692,20 +692,44 @@ impl Raster {
                 (x0, (x0 + 1).min(g.nx - 1), u - x0 as f32)
             })
             .collect();
-        // Coarse rows no ray of which met cloud: their pixels are pure background.
-        let clear: Vec<bool> = coarse.chunks(g.nx).map(|r| r.iter().all(|a| a[0] == Vec4::W)).collect();
+        // Per coarse row, the first and last ray that met cloud (`None`: the row's pixels are
+        // pure background). With a constant background a pixel whose four rays all met no
+        // cloud interpolates T = 1 exactly, which `shade` turns into the background: such pixels
+        // are filled without interpolating (the same values; most of a frame is sky).
+        let spans: Vec<Option<(usize, usize)>> = coarse
+            .chunks(g.nx)
+            .map(|r| {
+                let lo = r.iter().position(|a| a[0] != Vec4::W)?;
+                Some((lo, r.iter().rposition(|a| a[0] != Vec4::W)?))
+            })
+            .collect();
         let flat_bg = ep.constant_background();
         img.data.par_chunks_mut(w).with_max_len(8).enumerate().for_each(|(y, row)| {
             let v = ((y as f32 + oy) / sf - oy).clamp(0.0, (g.ny - 1) as f32);
             let y0 = (v as usize).min(g.ny.saturating_sub(2));
             let y1 = (y0 + 1).min(g.ny - 1);
             let fy = v - y0 as f32;
-            if let (Some(bg), true) = (flat_bg, clear[y0] && clear[y1]) {
-                row.fill(bg);
-                return;
+            // The pixels [xa, xb) whose rays can hold cloud; with a constant background the
+            // rest of the row is filled.
+            let (mut xa, mut xb) = (0, w);
+            if let (Some(bg), true) = (flat_bg, refine::shortcuts()) {
+                let (lo, hi) = match (spans[y0], spans[y1]) {
+                    (None, None) => {
+                        row.fill(bg);
+                        return;
+                    }
+                    (Some(a), None) | (None, Some(a)) => a,
+                    (Some(a), Some(b)) => (a.0.min(b.0), a.1.max(b.1)),
+                };
+                // `cols` is monotone in x: pixels before xa use rays left of lo only, pixels
+                // from xb on rays right of hi only.
+                xa = cols.partition_point(|c| c.1 < lo);
+                xb = cols.partition_point(|c| c.0 <= hi);
+                row[..xa].fill(bg);
+                row[xb..].fill(bg);
             }
             let (r0, r1) = (&coarse[y0 * g.nx..(y0 + 1) * g.nx], &coarse[y1 * g.nx..(y1 + 1) * g.nx]);
-            for (x, (px, &(x0, x1, fx))) in row.iter_mut().zip(&cols).enumerate() {
+            for (x, (px, &(x0, x1, fx))) in row.iter_mut().zip(&cols).enumerate().skip(xa).take(xb - xa) {
                 let up = |i: usize| {
                     let a = r0[x0][i].lerp(r0[x1][i], fx);
                     let c = r1[x0][i].lerp(r1[x1][i], fx);

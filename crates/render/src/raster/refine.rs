@@ -276,7 +276,8 @@ pub(super) mod tests {
     #[test]
     fn empty_tile_and_equal_corner_shortcuts_change_no_pixel() {
         // Tiles no primitive reaches are filled with the constant background (refined and fixed
-        // grids) and blocks with equal corners count as flat without the spread loop: bit for
+        // grids), so are the pixels of upsampled rows beyond the rays that met cloud (fixed
+        // scale > 1), and blocks with equal corners count as flat without the spread loop: bit for
         // bit what tracing and testing them gives, on views with many empty tiles and with the
         // cloud at the edge.
         let (scene, light) = bench_scene(SceneKind::Many, 48).unwrap();
@@ -285,8 +286,10 @@ pub(super) mod tests {
             cam.origin.x += dx;
             cam.target.x += dx;
             let inp = RenderInput::new(&scene, Some(&light), &cam);
-            let fixed =
-                [Raster { scale: 1, ..Raster::default() }, Raster { refine: 0.0, ..Raster::default() }];
+            let fixed = [1, 2, 3]
+                .map(|scale| Raster { scale, ..Raster::default() })
+                .into_iter()
+                .chain([Raster { refine: 0.0, ..Raster::default() }]);
             for r in
                 [0.02, 0.1, 0.5].map(|refine| Raster { refine, ..Raster::default() }).into_iter().chain(fixed)
             {

@@ -9,7 +9,7 @@ use nimbus_core::rng::SplitMix64;
 use nimbus_core::{Bbox, Catalog, Params, PluginKind, Value};
 use nimbus_density::DensityGrid;
 use nimbus_render::march::March;
-use nimbus_render::raster::Raster;
+use nimbus_render::raster::{Jitter, Raster};
 use nimbus_render::{preset, renderer_entries, LitVolume, RenderInput, Renderer};
 use util::*;
 
@@ -107,8 +107,9 @@ fn raster_and_march_converge_to_the_naive_integral() {
     let cam = front_camera(40, 32);
     let reference = naive_render(&s, &l, &cam, 1.0 / 20.0 / 8.0);
     let inp = input(&s, &l, &cam);
-    let fine_r =
-        Raster { step: 0.2, exit: 0.0, jitter: false, scale: 1, ..Raster::default() }.render(&inp).unwrap();
+    let fine_r = Raster { step: 0.2, exit: 0.0, jitter: Jitter::Off, scale: 1, ..Raster::default() }
+        .render(&inp)
+        .unwrap();
     let fine_m = March { step: 0.2, exit: 0.0, jitter: false, samples: 1 }.render(&inp).unwrap();
     let (er, em) = (rel_rmse(&fine_r, &reference), rel_rmse(&fine_m, &reference));
     assert!(er < 0.002 && em < 0.002, "fine raster {er}, fine march {em}");
@@ -196,7 +197,7 @@ fn camera_inside_the_cloud_works() {
     // Upsampling (scale 0 picks s > 1 here, the cells being large on screen) costs a few per cent.
     for (r, tol) in [
         (
-            Box::new(Raster { step: 0.2, exit: 0.0, jitter: false, scale: 1, ..Raster::default() })
+            Box::new(Raster { step: 0.2, exit: 0.0, jitter: Jitter::Off, scale: 1, ..Raster::default() })
                 as Box<dyn Renderer>,
             0.002,
         ),

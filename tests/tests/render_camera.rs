@@ -9,7 +9,7 @@ use nimbus_core::{Bbox, Camera, Dims, Image};
 use nimbus_density::DensityGrid;
 use nimbus_illumination::LightVolume;
 use nimbus_render::march::March;
-use nimbus_render::raster::Raster;
+use nimbus_render::raster::{Jitter, Raster};
 use nimbus_render::{CameraPath, RenderInput, Renderer};
 use util::*;
 
@@ -49,7 +49,7 @@ fn argmax_alpha(img: &Image) -> (u32, u32) {
 
 fn renderers() -> Vec<Box<dyn Renderer>> {
     vec![
-        Box::new(Raster { step: 0.1, jitter: false, scale: 1, ..Raster::default() }),
+        Box::new(Raster { step: 0.1, jitter: Jitter::Off, scale: 1, ..Raster::default() }),
         Box::new(March { step: 0.1, exit: 0.002, jitter: false, samples: 1 }),
     ]
 }

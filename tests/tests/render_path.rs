@@ -10,7 +10,7 @@ use nimbus_core::{Catalog, Params, PluginKind, Value};
 use nimbus_illumination::path::{PathMode, PathTracer};
 use nimbus_illumination::{LightVolume, PhaseFunction, VolumeScene};
 use nimbus_render::march::March;
-use nimbus_render::raster::Raster;
+use nimbus_render::raster::{Jitter, Raster};
 use nimbus_render::{renderer_entries, Background, Ground, RenderInput, Renderer};
 use std::sync::Arc;
 use util::*;
@@ -114,8 +114,14 @@ fn check_against_path_with(
     let se_total: f64 = path.stderr.iter().map(|e| (*e as f64).powi(2)).sum::<f64>().sqrt();
     for r in [
         // 4×4 rays per pixel: the path tracer's pixels are box averages (the conventions).
-        Box::new(Raster { step: 0.25, exit: 0.0, jitter: false, scale: 1, samples: 4, ..Raster::default() })
-            as Box<dyn Renderer>,
+        Box::new(Raster {
+            step: 0.25,
+            exit: 0.0,
+            jitter: Jitter::Off,
+            scale: 1,
+            samples: 4,
+            ..Raster::default()
+        }) as Box<dyn Renderer>,
         Box::new(March { step: 0.25, exit: 0.0, jitter: false, samples: 4 }),
     ] {
         let img = r.render(&inp).unwrap();

@@ -150,9 +150,15 @@ impl ParamKind {
                 self.check(&Value::Int(*x as i64))
             }
             (ParamKind::Bool, Value::Bool(_)) => Ok(v),
+            // A choice with "on" and "off" takes booleans for them (a switch that grew an "auto").
+            (ParamKind::Choice(c), Value::Bool(b)) if switch(c) => {
+                Ok(Value::Text(if *b { "on" } else { "off" }.into()))
+            }
             (ParamKind::Choice(c), Value::Text(s)) => {
                 if c.iter().any(|w| w == s) {
                     Ok(v)
+                } else if let (true, Ok(Value::Bool(b))) = (switch(c), parse_text(&ParamKind::Bool, s)) {
+                    Ok(Value::Text(if b { "on" } else { "off" }.into()))
                 } else {
                     Err(format!("'{s}' is not {}", self.describe()))
                 }
@@ -169,6 +175,11 @@ impl ParamKind {
             (k, v) => Err(format!("{v} is not a {}", k.describe())),
         }
     }
+}
+
+/// Whether a choice is a switch with more settings: it has "on" and "off".
+fn switch(c: &[String]) -> bool {
+    c.iter().any(|w| w == "on") && c.iter().any(|w| w == "off")
 }
 
 fn parse_text(kind: &ParamKind, s: &str) -> std::result::Result<Value, String> {
@@ -452,5 +463,19 @@ mod tests {
         assert!(e.message.contains("no parameter 'h'"), "{e}");
         assert!(i.resolve(&Params::new().with("g", Value::Float(f64::NAN))).is_err());
         assert!(i.resolve(&Params::new().with("g", Value::Bool(true))).is_err());
+    }
+
+    #[test]
+    fn switch_choices_take_booleans() {
+        let sw = ParamKind::choice(&["auto", "on", "off"]);
+        assert_eq!(sw.check(&Value::Bool(true)), Ok(Value::Text("on".into())));
+        assert_eq!(sw.check(&Value::Bool(false)), Ok(Value::Text("off".into())));
+        assert_eq!(sw.check(&Value::Text("false".into())), Ok(Value::Text("off".into())));
+        assert_eq!(sw.check(&Value::Text("auto".into())), Ok(Value::Text("auto".into())));
+        assert!(sw.check(&Value::Text("maybe".into())).is_err());
+        // Other choices do not.
+        let other = ParamKind::choice(&["exact", "harris"]);
+        assert!(other.check(&Value::Bool(true)).is_err());
+        assert!(other.check(&Value::Text("true".into())).is_err());
     }
 }

@@ -2,7 +2,7 @@
 //! of raster variants against the converged march reference (512², bench scene).
 use nimbus_render::bench::{bench_camera, bench_scene, rel_rmse, SceneKind};
 use nimbus_render::march::March;
-use nimbus_render::raster::Raster;
+use nimbus_render::raster::{Jitter, Raster};
 use nimbus_render::{LitVolume, RenderInput, Renderer};
 
 fn cpu_ns() -> u64 {
@@ -27,6 +27,11 @@ fn main() -> nimbus_core::Result<()> {
         ("scale 2", Raster { scale: 2, ..d }),
         ("scale 2 step 3", Raster { scale: 2, step: 3.0, ..d }),
         ("exit 0.01", Raster { exit: 0.01, ..d }),
+        ("refine 0.2", Raster { refine: 0.2, ..d }),
+        ("refine 0.3", Raster { refine: 0.3, ..d }),
+        ("refine off", Raster { refine: 0.0, ..d }),
+        ("no jitter", Raster { jitter: Jitter::Off, ..d }),
+        ("jitter on", Raster { jitter: Jitter::On, ..d }),
     ];
     for (name, r) in variants {
         r.render(&input)?;

@@ -323,7 +323,7 @@ pub fn bench_table(sizes: &[usize], frames: usize) -> Result<String> {
 /// ray marcher, on one scene.
 pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<String> {
     use crate::march::March;
-    use crate::raster::Raster;
+    use crate::raster::{Jitter, Raster};
     let (scene, light) = bench_scene(kind, n)?;
     let lit = LitVolume::build(&scene, &light)?;
     let cam = bench_camera(512);
@@ -338,7 +338,7 @@ pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<Strin
     );
     let _ = writeln!(out, "| variant | ms/frame | cpu ms | rel. error |");
     let _ = writeln!(out, "|---|---|---|---|");
-    let r = Raster { scale: 1, ..Raster::default() };
+    let r = Raster { scale: 1, jitter: Jitter::On, ..Raster::default() };
     let variants: Vec<(String, Box<dyn Renderer>)> = vec![
         ("raster slices step 0.5".into(), Box::new(Raster { step: 0.5, ..r })),
         ("raster slices step 1".into(), Box::new(Raster { step: 1.0, ..r })),
@@ -349,7 +349,7 @@ pub fn primitive_table(kind: SceneKind, n: usize, frames: usize) -> Result<Strin
         ("raster step 2, scale 2".into(), Box::new(Raster { step: 2.0, scale: 2, ..r })),
         ("raster step 2, scale 3".into(), Box::new(Raster { step: 2.0, scale: 3, ..r })),
         ("raster step 2, scale auto".into(), Box::new(Raster { step: 2.0, scale: 0, ..r })),
-        ("raster step 2, no jitter".into(), Box::new(Raster { step: 2.0, jitter: false, ..r })),
+        ("raster step 2, no jitter".into(), Box::new(Raster { step: 2.0, jitter: Jitter::Off, ..r })),
         ("march rays step 1".into(), Box::new(March { step: 1.0, ..March::default() })),
         ("march rays step 2".into(), Box::new(March { step: 2.0, ..March::default() })),
     ];

@@ -38,7 +38,8 @@ pub struct Raster {
     pub exit: f32,
     /// Screen tile edge in pixels.
     pub tile: usize,
-    pub jitter: bool,
+    /// Per-pixel slice jitter against banding ([`Jitter`]).
+    pub jitter: Jitter,
     /// Volume sampling scale: 1 samples every pixel, s > 1 one ray per s×s block with bilinear
     /// upsampling of the accumulated light and transmittance (background and phase stay per
     /// pixel); 0 chooses from the projected cell size ([`Raster::volume_scale`]).
@@ -51,10 +52,20 @@ pub struct Raster {
     pub refine: f32,
 }
 
+/// When [`Raster`] jitters its slices per pixel (the offset j of the module docs; otherwise j = ½).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Jitter {
+    /// Where rays are upsampled or averaged: the finest rays more than one pixel apart, or
+    /// `samples` > 1 ([`Raster::jitters`]).
+    Auto,
+    On,
+    Off,
+}
+
 /// The defaults are the `default` quality preset.
 impl Default for Raster {
     fn default() -> Self {
-        Raster { step: 0.0, exit: 0.002, tile: 8, jitter: true, scale: 0, samples: 1, refine: 0.1 }
+        Raster { step: 0.0, exit: 0.002, tile: 8, jitter: Jitter::Auto, scale: 0, samples: 1, refine: 0.1 }
     }
 }
 
@@ -79,7 +90,12 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
                     "early-exit transmittance",
                 ),
                 ParamSpec::int("tile", d.tile as i64, 4, 128, "screen tile edge in pixels"),
-                ParamSpec::bool("jitter", d.jitter, "jitter slices per pixel against banding"),
+                ParamSpec::choice(
+                    "jitter",
+                    "auto",
+                    &["auto", "on", "off"],
+                    "jitter slices per pixel against banding (auto: where rays are upsampled or supersampled; true/false = on/off)",
+                ),
                 ParamSpec::int(
                     "scale",
                     d.scale as i64,
@@ -106,7 +122,11 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
                 step,
                 exit: r.f32("exit"),
                 tile: r.i64("tile") as usize,
-                jitter: r.bool("jitter"),
+                jitter: match r.text("jitter") {
+                    "on" => Jitter::On,
+                    "off" => Jitter::Off,
+                    _ => Jitter::Auto,
+                },
                 scale: r.i64("scale") as usize,
                 samples: r.i64("samples") as usize,
                 refine: r.f32("refine"),
@@ -294,6 +314,8 @@ pub(crate) struct Grid {
     off: (f32, f32),
     /// Jitter frame index (distinct per supersampling pass).
     frame: u64,
+    /// Whether this pass jitters its slices ([`Raster::jitters`]).
+    jitter: bool,
 }
 
 impl Raster {
@@ -407,6 +429,24 @@ impl Raster {
     pub const RAYS_PER_CELL: f32 = 0.9;
     pub const SCALE_MAX: usize = 3;
 
+    /// Whether slices are jittered when the finest rays are `fine` pixels apart.
+    ///
+    /// `Auto` jitters only where a pixel averages several rays — upsampled from rays `fine` ≥ 2
+    /// pixels apart, or box-filtered from `samples` > 1 — and there jittered slices average out
+    /// (Table 2 128³ frames at s = 2: 0.41 % against the converged march jittered, 0.51 %
+    /// without). At one ray per pixel jitter only trades banding for grain of the same size
+    /// (the bench's 256³ frames: 0.146 / 0.058 / 0.122 % jittered, 0.145 / 0.058 / 0.099 %
+    /// without), and its grain makes the refinement's contrast test split blocks for noise:
+    /// unjittered, the 24-cloud 256³ frame costs 16 % less (bench-notes/render.md, session 8).
+    /// Unjittered frames are also the same from frame to frame (no flicker).
+    pub fn jitters(&self, fine: usize) -> bool {
+        match self.jitter {
+            Jitter::On => true,
+            Jitter::Off => false,
+            Jitter::Auto => fine >= 2 || self.samples >= 2,
+        }
+    }
+
     /// Largest optical depth of one slice under the auto spacing.
     pub const TAU_SLICE: f32 = 1.0;
 
@@ -513,7 +553,7 @@ impl Raster {
             st.step[p] = s;
             st.inv_step[p] = s.recip();
             st.seg[p] = dz * d.length();
-            st.jit[p] = if self.jitter { crate::jitter_with(seed_j, g.frame, x, y) } else { 0.5 };
+            st.jit[p] = if g.jitter { crate::jitter_with(seed_j, g.frame, x, y) } else { 0.5 };
             st.kmax[p] = ep.ground_depth(d) / dz;
             st.kskip[p] = f32::NEG_INFINITY;
             st.live.push(p as u16);
@@ -613,7 +653,8 @@ impl Raster {
             let (ntx, nty) = (w.div_ceil(t), h.div_ceil(t));
             let bins = bin(&ep, t, ntx, nty, lv.top + 1);
             crate::supersample(self.samples, w, h, input.frame, out, |off, frame, img| {
-                let g = Grid { nx: w, ny: h, scale: 1.0, dz, off, frame };
+                let jitter = self.jitters(lv.fine);
+                let g = Grid { nx: w, ny: h, scale: 1.0, dz, off, frame, jitter };
                 self.refine_pass(&ep, &bins, &g, lv, t, ntx, img)
             });
             return Ok(());
@@ -621,7 +662,8 @@ impl Raster {
         let (ntx, nty) = (w.div_ceil(s).div_ceil(ts), h.div_ceil(s).div_ceil(ts));
         let bins = bin(&ep, ts * s, ntx, nty, 0);
         crate::supersample(self.samples, w, h, input.frame, out, |off, frame, img| {
-            let g = Grid { nx: w.div_ceil(s), ny: h.div_ceil(s), scale: s as f32, dz, off, frame };
+            let jitter = self.jitters(s);
+            let g = Grid { nx: w.div_ceil(s), ny: h.div_ceil(s), scale: s as f32, dz, off, frame, jitter };
             self.pass(&ep, &bins, &g, ts, ntx, img)
         });
         Ok(())
@@ -743,6 +785,30 @@ impl Raster {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn auto_jitter_where_pixels_average_rays() {
+        use super::{Jitter, Raster};
+        let d = Raster::default();
+        assert_eq!(d.jitter, Jitter::Auto);
+        assert!(!d.jitters(1) && d.jitters(2) && d.jitters(3));
+        assert!(Raster { samples: 2, ..d }.jitters(1));
+        assert!(Raster { jitter: Jitter::On, ..d }.jitters(1));
+        assert!(!Raster { jitter: Jitter::Off, ..d }.jitters(3));
+        // The parameter: auto by default, booleans as on/off.
+        let create = |v: Option<nimbus_core::Value>| {
+            let mut p = nimbus_core::Params::new();
+            if let Some(v) = v {
+                p.insert("jitter", v);
+            }
+            let info = super::entry().info;
+            info.resolve(&p).map(|r| r.text("jitter").to_string())
+        };
+        assert_eq!(create(None).unwrap(), "auto");
+        assert_eq!(create(Some(nimbus_core::Value::Bool(false))).unwrap(), "off");
+        assert_eq!(create(Some(nimbus_core::Value::Text("on".into()))).unwrap(), "on");
+        assert!(create(Some(nimbus_core::Value::Text("sometimes".into()))).is_err());
+    }
+
     #[test]
     fn auto_step_follows_footprint_and_optical_depth() {
         use super::Raster;

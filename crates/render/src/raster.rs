@@ -41,8 +41,9 @@ pub struct Raster {
     /// Per-pixel slice jitter against banding ([`Jitter`]).
     pub jitter: Jitter,
     /// Volume sampling scale: 1 samples every pixel, s > 1 one ray per s×s block with bilinear
-    /// upsampling of the accumulated light and transmittance (background and phase stay per
-    /// pixel); 0 chooses from the projected cell size ([`Raster::volume_scale`]).
+    /// upsampling of the rays' cloud radiance and transmittance (the phase function evaluated
+    /// per ray, the background per pixel); 0 chooses from the projected cell size
+    /// ([`Raster::sampling`]).
     pub scale: usize,
     /// Rays per pixel edge: n > 1 box-filters each pixel with n×n stratified sub-pixel rays.
     pub samples: usize,
@@ -705,9 +706,11 @@ impl Raster {
             });
             return;
         }
-        // Coarse accumulators, then bilinear upsampling and per-pixel shading.
-        // (Both accumulators per ray: the directional sky's is zero without sky_dir.)
-        let mut coarse = vec![[Vec4::W, Vec4::ZERO]; g.nx * g.ny];
+        // The coarse rays' cloud part (radiance and T, one phase evaluation per ray, as the
+        // refinement does: across one block the phase varies by well under a percent), then
+        // per pixel its bilinear interpolation over the background along the pixel's own
+        // direction.
+        let mut coarse = vec![Vec4::W; g.nx * g.ny];
         coarse.par_chunks_mut(ts * g.nx).with_max_len(1).enumerate().for_each(|(ty, band)| {
             let mut st = TileState::new(ts * ts);
             let mut rays = Vec::with_capacity(ts * ts);
@@ -720,7 +723,9 @@ impl Raster {
                 for ly in 0..th {
                     for lx in 0..tw {
                         let q = ly * tw + lx;
-                        band[ly * g.nx + x0 + lx] = [st.acc[q], st.acc_dir[q]];
+                        let (gx, gy) = ((x0 + lx) as f32 + ox, (ty * ts + ly) as f32 + oy);
+                        let dir = b.dir(gx * g.scale, gy * g.scale);
+                        band[ly * g.nx + x0 + lx] = ep.cloud(st.acc[q], st.acc_dir[q], dir);
                     }
                 }
             }
@@ -741,8 +746,8 @@ impl Raster {
         let spans: Vec<Option<(usize, usize)>> = coarse
             .chunks(g.nx)
             .map(|r| {
-                let lo = r.iter().position(|a| a[0] != Vec4::W)?;
-                Some((lo, r.iter().rposition(|a| a[0] != Vec4::W)?))
+                let lo = r.iter().position(|a| *a != Vec4::W)?;
+                Some((lo, r.iter().rposition(|a| *a != Vec4::W)?))
             })
             .collect();
         let flat_bg = ep.constant_background();
@@ -772,12 +777,10 @@ impl Raster {
             }
             let (r0, r1) = (&coarse[y0 * g.nx..(y0 + 1) * g.nx], &coarse[y1 * g.nx..(y1 + 1) * g.nx]);
             for (x, (px, &(x0, x1, fx))) in row.iter_mut().zip(&cols).enumerate().skip(xa).take(xb - xa) {
-                let up = |i: usize| {
-                    let a = r0[x0][i].lerp(r0[x1][i], fx);
-                    let c = r1[x0][i].lerp(r1[x1][i], fx);
-                    a.lerp(c, fy)
-                };
-                *px = ep.shade(up(0), up(1), || b.dir(x as f32 + ox, y as f32 + oy));
+                let v = r0[x0].lerp(r0[x1], fx).lerp(r1[x0].lerp(r1[x1], fx), fy);
+                // The direction only matters for a varying background.
+                let dir = if flat_bg.is_some() { Vec3::Z } else { b.dir(x as f32 + ox, y as f32 + oy) };
+                *px = ep.over_background(v, dir);
             }
         });
     }

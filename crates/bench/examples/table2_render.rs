@@ -27,7 +27,17 @@ fn main() -> nimbus_core::Result<()> {
     let plugins = nimbus_registry::Registry::builtin();
     // LIGHT=escape (any light model's name): that model instead of the paper's `mfs`.
     let light_name = std::env::var("LIGHT").unwrap_or_else(|_| nimbus_bench::table2::PAPER_LIGHT.into());
-    let light = plugins.lights.create(&light_name, &Params::new())?;
+    // LIGHT_SET="sky_res=1,sky_dirs=14": the light's parameters (as text; numbers parsed).
+    let mut light_params = Params::new();
+    for kv in std::env::var("LIGHT_SET").unwrap_or_default().split(',').filter(|s| !s.is_empty()) {
+        let (k, v) = kv.split_once('=').unwrap_or((kv, ""));
+        let value = match v.parse::<f64>() {
+            Ok(x) if !matches!(k, "sky_dirs" | "sky_res") => Value::Float(x),
+            _ => Value::Text(v.to_string()),
+        };
+        light_params.insert(k, value);
+    }
+    let light = plugins.lights.create(&light_name, &light_params)?;
     let kernel = plugins.kernels.create(nimbus_bench::sim::KERNEL, &Params::new())?;
     let mut sim = nimbus_bench::sim::SimScene::new(kind, dims, 1, &kernel, 100)?;
     if std::env::var_os("DENSITY_ONLY").is_some() {
@@ -189,6 +199,36 @@ fn main() -> nimbus_core::Result<()> {
         t[0],
         t.len()
     );
+    // SAVE_IMAGE=path writes the frame's values (f32, little-endian); CMP_IMAGE=path prints the
+    // relative RMSE of this frame against a saved one (e.g. coarse against full sky).
+    let values: Vec<f32> = img.data.iter().flatten().copied().collect();
+    if let Ok(path) = std::env::var("SAVE_IMAGE") {
+        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(&path, bytes).map_err(|e| nimbus_core::Error::new(format!("{path}: {e}")))?;
+    }
+    if let Ok(path) = std::env::var("CMP_IMAGE") {
+        let old = std::fs::read(&path).map_err(|e| nimbus_core::Error::new(format!("{path}: {e}")))?;
+        let old: Vec<f32> =
+            old.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        if old.len() != values.len() {
+            return Err(nimbus_core::Error::new(format!(
+                "{path}: {} values, this frame {}",
+                old.len(),
+                values.len()
+            )));
+        }
+        let (mut num, mut den, mut worst) = (0.0f64, 0.0f64, 0.0f64);
+        for (a, b) in values.iter().zip(&old) {
+            let (a, b) = (*a as f64, *b as f64);
+            num += (a - b) * (a - b);
+            den += b * b;
+            worst = worst.max((a - b).abs());
+        }
+        println!(
+            "image vs {path}: relative RMSE {:.4} %, max abs difference {worst:.5} (all channels)",
+            100.0 * (num / den.max(1e-30)).sqrt()
+        );
+    }
     if args.get(5).map(|s| s.as_str()) == Some("err") {
         // Accuracy against a fine march, of this frame and of one ray per 2×2 pixels.
         use nimbus_render::Renderer;

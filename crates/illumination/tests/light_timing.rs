@@ -28,6 +28,7 @@ fn model(kv: &[(&str, &str)]) -> std::sync::Arc<dyn LightModel> {
     for (k, v) in kv {
         p.insert(k, Value::Text(v.to_string()));
     }
+    sky_res_from_env(&mut p);
     nimbus_core::Catalog::new(nimbus_core::PluginKind::LightModel, light::light_entries())
         .create("mfs", &p)
         .unwrap()
@@ -72,6 +73,14 @@ fn time_light_kernels() {
             "{n}³ sun sweep computes {cells} of {all} cells ({:.1} %)",
             100.0 * cells as f64 / all as f64
         );
+    }
+}
+
+/// `NIMBUS_SKY_RES=1` (or `2`, `auto`): the dump tests' models take that `sky_res` (with `1`
+/// their values must equal a dump written before the coarse sky existed).
+fn sky_res_from_env(p: &mut Params) {
+    if let Ok(v) = std::env::var("NIMBUS_SKY_RES") {
+        p.insert("sky_res", Value::Text(v));
     }
 }
 
@@ -157,6 +166,7 @@ fn escape_results_dump_or_compare() {
         for (k, v) in kv {
             p.insert(k, Value::Text(v.to_string()));
         }
+        sky_res_from_env(&mut p);
         nimbus_core::Catalog::new(nimbus_core::PluginKind::LightModel, light::light_entries())
             .create("escape", &p)
             .unwrap()

@@ -99,6 +99,8 @@ pub struct Escape {
     pub sky: SkyTerm,
     /// Axis depths and the coarse density of the last computation, reused.
     scratch: Mutex<DepthScratch>,
+    /// The coarse sky's buffers, kept between passes.
+    sky_buffers: Arc<super::sky::SkyBuffers>,
 }
 
 impl Escape {
@@ -131,6 +133,7 @@ impl Escape {
             integrator,
             sky,
             scratch: Mutex::new(DepthScratch::default()),
+            sky_buffers: Default::default(),
         }
     }
 
@@ -320,7 +323,7 @@ fn depths_at(depths: &[Vec<f32>], i: usize) -> [f32; 6] {
 /// the cloud around a point over several cells, so the coarse grid keeps them to a few
 /// per cent at 1/f³ of the cost.
 pub fn coarse_scene(scene: &VolumeScene, f: usize) -> Result<VolumeScene> {
-    coarse_scene_into(scene, f, &mut CoarseBuf::default())
+    coarse_scene_into(scene, f, &mut CoarseBuf::default(), false)
 }
 
 /// The reused buffers of the escape depths between passes.
@@ -336,7 +339,7 @@ struct DepthScratch {
 /// A coarse density grid kept between passes: zero except on the x range `rows[r]` of each
 /// coarse row r (the cells the last build wrote), so a new build zeroes only those.
 #[derive(Debug, Default)]
-struct CoarseBuf {
+pub(super) struct CoarseBuf {
     dims: Option<Dims>,
     data: Vec<f32>,
     rows: Vec<(usize, usize)>,
@@ -345,8 +348,16 @@ struct CoarseBuf {
 /// [`coarse_scene`] into `buf`'s buffer (its data moves into the returned scene's grid; give
 /// it back with [`CoarseBuf::recover`]). Visits only the coarse cells of fine occupied bricks:
 /// each coarse cell is summed z, y, x as before, and cells touching only empty bricks are 0
-/// (the sum of their zeros), so the grid and its occupancy equal a full build's.
-fn coarse_scene_into(scene: &VolumeScene, f: usize, buf: &mut CoarseBuf) -> Result<VolumeScene> {
+/// (the sum of their zeros), so the grid and its occupancy equal a full build's. With `mean`
+/// a coarse cell at an odd edge is the mean of the fine cells it holds (the coarse sky's
+/// downsampling); without, the sum over f³ (missing cells count as empty; `escape`'s). The
+/// two agree bit for bit on whole coarse cells.
+pub(super) fn coarse_scene_into(
+    scene: &VolumeScene,
+    f: usize,
+    buf: &mut CoarseBuf,
+    mean: bool,
+) -> Result<VolumeScene> {
     let g = &scene.density;
     let d = g.dims;
     let dc = Dims { nx: d.nx.div_ceil(f), ny: d.ny.div_ceil(f), nz: d.nz.div_ceil(f) };
@@ -386,6 +397,10 @@ fn coarse_scene_into(scene: &VolumeScene, f: usize, buf: &mut CoarseBuf) -> Resu
                 let (lo, hi) = std::mem::take(written);
                 out[lo..hi].fill(0.0);
                 let (js, bj) = (span(jc, d.ny), bricks(&span(jc, d.ny)));
+                // 1/(fine cells of a whole coarse cell of this row), and the count of one of f
+                // fine rows' worth per partial cell.
+                let rows_in = if mean { js.len() * ks.len() } else { f * f };
+                let inv_whole = if mean { 1.0 / (f * rows_in) as f32 } else { inv };
                 hit.fill(false);
                 let mut any = false;
                 for k in bk.clone() {
@@ -443,8 +458,12 @@ fn coarse_scene_into(scene: &VolumeScene, f: usize, buf: &mut CoarseBuf) -> Resu
                             }
                         }
                     }
-                    for (o, &sum) in out[c0..c1].iter_mut().zip(acc.iter()) {
-                        let v = sum * inv;
+                    for ((o, &sum), ic) in out[c0..c1].iter_mut().zip(acc.iter()).zip(c0..) {
+                        let v = if ic < cw || !mean {
+                            sum * inv_whole
+                        } else {
+                            sum * (1.0 / (span(ic, d.nx).len() * rows_in) as f32)
+                        };
                         ok &= valid(v);
                         *o = v;
                     }
@@ -469,7 +488,7 @@ fn coarse_scene_into(scene: &VolumeScene, f: usize, buf: &mut CoarseBuf) -> Resu
 
 impl CoarseBuf {
     /// Take back the data of a grid built by [`coarse_scene_into`] (if nothing else holds it).
-    fn recover(&mut self, scene: VolumeScene) {
+    pub(super) fn recover(&mut self, scene: VolumeScene) {
         match Arc::try_unwrap(scene.density) {
             Ok(g) if Some(g.dims) == self.dims => self.data = g.data,
             _ => self.data = Vec::new(),
@@ -527,7 +546,7 @@ fn coarse_occupancy(grid: &DensityGrid, brick: usize, rows: &[(usize, usize)]) -
 
 /// Per fine index along one axis: the two coarse cells around it and the weight of the second
 /// (trilinear between coarse cell centres `f` fine cells apart, clamped at the edges).
-fn coarse_taps(fine: usize, coarse: usize, f: usize) -> Vec<(usize, usize, f32)> {
+pub(super) fn coarse_taps(fine: usize, coarse: usize, f: usize) -> Vec<(usize, usize, f32)> {
     (0..fine)
         .map(|x| {
             let c = ((x as f32 + 0.5) / f as f32 - 0.5).clamp(0.0, (coarse - 1) as f32);
@@ -554,7 +573,7 @@ pub fn escape_channels(scene: &VolumeScene, rates: &[f32], outs: &mut Vec<Vec<f3
 
 /// Runs `[i0, i1)` of row (j, k) covered by occupied bricks, adjacent bricks merged: the cells
 /// the per-cell pass computes (the others keep the sun pass's values, and `ms` zero).
-fn occupied_runs(occ: &Occupancy, d: Dims, j: usize, k: usize, runs: &mut Vec<(usize, usize)>) {
+pub(super) fn occupied_runs(occ: &Occupancy, d: Dims, j: usize, k: usize, runs: &mut Vec<(usize, usize)>) {
     let bs = occ.brick;
     runs.clear();
     for bi in 0..occ.bdims.nx {
@@ -1226,6 +1245,7 @@ impl LightModel for Escape {
             sky: self.sky,
             sky_diffusive: true,
             diffuse: 0.0,
+            sky_buffers: self.sky_buffers.clone(),
         };
         let a = scene.medium.albedo;
         let kappa = super::sky::diffusion_kappa(a, scene.phase.mean_cosine());
@@ -1242,7 +1262,7 @@ impl LightModel for Escape {
         // into the buffers of the last pass.
         let axis = |s: &mut DepthScratch| -> Result<Dims> {
             if f > 1 {
-                let c = coarse_scene_into(scene, f, &mut s.coarse)?;
+                let c = coarse_scene_into(scene, f, &mut s.coarse, false)?;
                 let r = axis_depths_reusing(&c, self.reach, &mut s.depths, &mut s.written);
                 let dc = c.density.dims;
                 s.coarse.recover(c);
@@ -1338,7 +1358,7 @@ impl LightModel for Escape {
 /// The registry entry of `escape`.
 pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
     // Six sky directions: cheaper than 14 and no less accurate on the training clouds.
-    let [sky, sky_dirs, sky_directional] = sky_specs("occluded", "6");
+    let [sky, sky_dirs, sky_directional, sky_res] = sky_specs("occluded", "6");
     Entry::new(
         info(
             "escape",
@@ -1360,6 +1380,7 @@ pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
                 sky,
                 sky_dirs,
                 sky_directional,
+                sky_res,
             ],
         ),
         |r: &Resolved| -> Result<Arc<dyn LightModel>> {

@@ -34,8 +34,8 @@ pub enum SkyTerm {
     /// Every point sees the whole sky: sky(x) = 1.
     Unoccluded,
     /// Average of e^(−κ·τ(x, ω')) over a Lebedev quadrature of `dirs` directions, and with
-    /// `directional` its first moment (the `sky_dir` channels).
-    Occluded { dirs: usize, kappa: f32, directional: bool },
+    /// `directional` its first moment (the `sky_dir` channels), computed at resolution `res`.
+    Occluded { dirs: usize, kappa: f32, directional: bool, res: sky::SkyRes },
 }
 
 impl SkyTerm {
@@ -45,17 +45,23 @@ impl SkyTerm {
     fn directional(&self) -> bool {
         matches!(self, SkyTerm::Occluded { directional: true, .. })
     }
-    fn fill_channels(&self, scene: &VolumeScene, sky: &mut [f32], sky_dir: &mut [Vec<f32>; 3]) -> Result<()> {
+    fn fill_channels(
+        &self,
+        scene: &VolumeScene,
+        buffers: &sky::SkyBuffers,
+        sky: &mut [f32],
+        sky_dir: &mut [Vec<f32>; 3],
+    ) -> Result<()> {
         match *self {
             SkyTerm::None => Ok(()),
             SkyTerm::Unoccluded => {
                 sky::unoccluded(scene, sky);
                 Ok(())
             }
-            SkyTerm::Occluded { dirs, kappa, directional } => {
+            SkyTerm::Occluded { dirs, kappa, directional, res } => {
                 let [x, y, z] = sky_dir;
                 let dir = directional.then_some([x.as_mut_slice(), y.as_mut_slice(), z.as_mut_slice()]);
-                sky::occluded(scene, dirs, kappa, sky, dir)
+                sky::occluded_at(scene, dirs, kappa, res, buffers, sky, dir)
             }
         }
     }
@@ -67,15 +73,16 @@ impl SkyTerm {
 fn sun_and_sky(
     scene: &VolumeScene,
     term: SkyTerm,
+    buffers: &sky::SkyBuffers,
     sky: &mut [f32],
     sky_dir: &mut [Vec<f32>; 3],
     sun: impl FnOnce() + Send,
 ) -> Result<()> {
     if matches!(term, SkyTerm::Occluded { dirs: 6, .. }) && rayon::current_num_threads() > 1 {
-        rayon::join(|| sweep::serial(sun), || term.fill_channels(scene, sky, sky_dir)).1
+        rayon::join(|| sweep::serial(sun), || term.fill_channels(scene, buffers, sky, sky_dir)).1
     } else {
         sun();
-        term.fill_channels(scene, sky, sky_dir)
+        term.fill_channels(scene, buffers, sky, sky_dir)
     }
 }
 
@@ -212,6 +219,8 @@ fn sun_channels<const N: usize>(
 pub struct Single {
     pub integrator: Integrator,
     pub sky: SkyTerm,
+    /// The coarse sky's buffers, kept between passes.
+    pub sky_buffers: Arc<sky::SkyBuffers>,
 }
 
 impl LightModel for Single {
@@ -226,7 +235,7 @@ impl LightModel for Single {
     ) -> Result<()> {
         prepare(scene, out, [true, false, self.sky.channel(), self.sky.directional()], stale)?;
         let LightVolume { sun, sky, sky_dir, .. } = out;
-        sun_and_sky(scene, self.sky, sky, sky_dir, || {
+        sun_and_sky(scene, self.sky, &self.sky_buffers, sky, sky_dir, || {
             sun_channels(scene, self.integrator, |tau| [transmittance(tau)], [sun])
         })
     }
@@ -256,6 +265,8 @@ pub struct Mfs {
     pub forward: Option<f32>,
     pub form: MfsForm,
     pub sky: SkyTerm,
+    /// The coarse sky's buffers, kept between passes.
+    pub sky_buffers: Arc<sky::SkyBuffers>,
 }
 
 impl Mfs {
@@ -318,7 +329,7 @@ impl LightModel for Mfs {
                 },
             ),
         };
-        sun_and_sky(scene, self.sky, sky, sky_dir, sun_pass)
+        sun_and_sky(scene, self.sky, &self.sky_buffers, sky, sky_dir, sun_pass)
     }
 }
 
@@ -342,6 +353,8 @@ pub struct Octaves {
     /// Weight of the diffuse term: sunlight that entered anywhere on the cloud and diffused to
     /// x, ms += diffuse·a/(4π)·V(x), V the diffusive visibility (the sky quadrature with κ).
     pub diffuse: f32,
+    /// The coarse sky's buffers, kept between passes.
+    pub sky_buffers: Arc<sky::SkyBuffers>,
 }
 
 impl LightModel for Octaves {
@@ -363,13 +376,13 @@ impl LightModel for Octaves {
             rates.push(self.b.powi(i as i32));
         }
         let kappa = sky::diffusion_kappa(a, scene.phase.mean_cosine());
-        let dirs = match self.sky {
-            SkyTerm::Occluded { dirs, .. } => dirs,
-            _ => 6,
+        let (dirs, res) = match self.sky {
+            SkyTerm::Occluded { dirs, res, .. } => (dirs, res),
+            _ => (6, sky::SkyRes::Full),
         };
         let term = match self.sky {
-            SkyTerm::Occluded { dirs, directional, .. } if self.sky_diffusive => {
-                SkyTerm::Occluded { dirs, kappa, directional }
+            SkyTerm::Occluded { dirs, directional, res, .. } if self.sky_diffusive => {
+                SkyTerm::Occluded { dirs, kappa, directional, res }
             }
             s => s,
         };
@@ -395,7 +408,7 @@ impl LightModel for Octaves {
                 );
             }
         };
-        sun_and_sky(scene, term, sky, sky_dir, sun_pass)?;
+        sun_and_sky(scene, term, &self.sky_buffers, sky, sky_dir, sun_pass)?;
         if self.diffuse > 0.0 {
             // The diffusive visibility: the sky channel when it is that, else computed apart.
             let own;
@@ -403,7 +416,7 @@ impl LightModel for Octaves {
                 &out.sky
             } else {
                 let mut v = vec![0.0; out.sun.len()];
-                sky::occluded(scene, dirs, kappa, &mut v, None)?;
+                sky::occluded_at(scene, dirs, kappa, res, &self.sky_buffers, &mut v, None)?;
                 own = v;
                 &own
             };
@@ -424,7 +437,7 @@ pub(super) fn integrator_spec(default: &str) -> ParamSpec {
     )
 }
 
-pub(super) fn sky_specs(default: &str, dirs: &str) -> [ParamSpec; 3] {
+pub(super) fn sky_specs(default: &str, dirs: &str) -> [ParamSpec; 4] {
     [
         ParamSpec::choice(
             "sky",
@@ -442,6 +455,12 @@ pub(super) fn sky_specs(default: &str, dirs: &str) -> [ParamSpec; 3] {
             "sky_directional",
             true,
             "also store the sky's first moment (sky_dir) so renderers weight the sky by the phase function",
+        ),
+        ParamSpec::choice(
+            "sky_res",
+            "auto",
+            &["auto", "1", "2"],
+            "resolution of the occluded sky: 1 the density grid, 2 a grid 2x coarser per axis interpolated back (a smooth field: about 1/8 of the work), auto = 2 on grids of >= 2 Mi cells whose coarse cells are <= 1 reduced optical depth thick (kappa*sigma_t*max density*2h), else 1",
         ),
     ]
 }
@@ -462,7 +481,12 @@ pub(super) fn sky_of(r: &Resolved) -> Result<SkyTerm> {
             let dirs: usize =
                 r.text("sky_dirs").parse().map_err(|_| Error::new("sky_dirs is not a number"))?;
             sky::lebedev(dirs)?;
-            SkyTerm::Occluded { dirs, kappa: 1.0, directional: r.bool("sky_directional") }
+            SkyTerm::Occluded {
+                dirs,
+                kappa: 1.0,
+                directional: r.bool("sky_directional"),
+                res: sky::SkyRes::parse(r.text("sky_res"))?,
+            }
         }
     })
 }
@@ -473,18 +497,28 @@ pub(super) fn info(name: &str, doc: &str, params: Vec<ParamSpec>) -> PluginInfo 
 
 /// The registry entries of every light model, in listing order.
 pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
-    let [sky, sky_dirs, sky_directional] = sky_specs("occluded", "14");
+    let [sky, sky_dirs, sky_directional, sky_res] = sky_specs("occluded", "14");
     // mfs is the paper's real-time model: its error is the missing multiple scattering (−68 %
     // on the Mitsuba check), so it takes the cheaper sky quadrature (6 sweeps instead of 14).
-    let [_, mfs_sky_dirs, _] = sky_specs("occluded", "6");
+    let [_, mfs_sky_dirs, _, _] = sky_specs("occluded", "6");
     let single = Entry::new(
         info(
             "single",
             "single scattering: sun transmittance e^(-tau) toward the sun, plus the occluded sky",
-            vec![integrator_spec("exact"), sky.clone(), sky_dirs.clone(), sky_directional.clone()],
+            vec![
+                integrator_spec("exact"),
+                sky.clone(),
+                sky_dirs.clone(),
+                sky_directional.clone(),
+                sky_res.clone(),
+            ],
         ),
         |r: &Resolved| -> Result<Arc<dyn LightModel>> {
-            Ok(Arc::new(Single { integrator: integrator_of(r), sky: sky_of(r)? }))
+            Ok(Arc::new(Single {
+                integrator: integrator_of(r),
+                sky: sky_of(r)?,
+                sky_buffers: Default::default(),
+            }))
         },
     );
     let mfs = Entry::new(
@@ -499,6 +533,7 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
                 sky.clone(),
                 mfs_sky_dirs,
                 sky_directional.clone(),
+                sky_res.clone(),
             ],
         ),
         |r: &Resolved| -> Result<Arc<dyn LightModel>> {
@@ -512,6 +547,7 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
                 forward: opt("forward"),
                 form: if r.text("form") == "harris" { MfsForm::Harris } else { MfsForm::Exact },
                 sky: sky_of(r)?,
+                sky_buffers: Default::default(),
             }))
         },
     );
@@ -527,6 +563,7 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
                 sky,
                 sky_dirs,
                 sky_directional,
+                sky_res,
                 ParamSpec::bool("sky_diffusive", true, "sky fades with the diffusive rate sqrt(3(1-a)(1-a g)) instead of e^(-tau)"),
                 ParamSpec::float("diffuse", 0.0, ParamKind::float(0.0, 4.0), "weight of diffused sunlight, ms += diffuse*a/(4 pi)*diffusive visibility"),
             ],
@@ -540,6 +577,7 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
                 sky: sky_of(r)?,
                 sky_diffusive: r.bool("sky_diffusive"),
                 diffuse: r.f64("diffuse") as f32,
+                sky_buffers: Default::default(),
             }))
         },
     );

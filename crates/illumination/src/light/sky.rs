@@ -12,11 +12,79 @@
 //! For multiple scattering (`kappa` < 1) the transmittance is taken with a reduced extinction
 //! κ·σ_t (see [`diffusion_kappa`]): at albedo 1 nothing is lost, κ = 0 and sky(x) = 1 — the
 //! white furnace holds exactly.
+//!
+//! The sky is a smooth, low-frequency field; on large grids of optically thin cells it is
+//! computed on a grid 2× coarser per axis ([`SkyRes`], [`occluded_at`]): the density averaged
+//! over 2×2×2 cells, the same kernels run on the coarse scene, and the coarse field (with its
+//! moment) interpolated trilinearly back to the cells of the fine occupied bricks.
 
+use super::escape::{coarse_scene_into, coarse_taps, occupied_runs, CoarseBuf};
 use super::sweep::{self, SweepSpec};
 use crate::VolumeScene;
 use glam::Vec3;
-use nimbus_core::{Error, Result};
+use nimbus_core::{geom::check_memory, Dims, Error, Result};
+use nimbus_density::Occupancy;
+use rayon::prelude::*;
+use std::sync::{Arc, Mutex};
+
+/// The resolution the occluded sky is computed at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SkyRes {
+    /// Half resolution where it is accurate and pays ([`SkyRes::coarse_for`]), else full.
+    Auto,
+    /// The density grid's resolution.
+    Full,
+    /// A grid 2× coarser per axis, interpolated back.
+    Half,
+}
+
+/// `auto` takes the coarse sky from this many grid cells (below, the sky costs little).
+pub const AUTO_MIN_CELLS: usize = 2 << 20;
+
+/// `auto` takes the coarse sky while a coarse cell is at most this many (reduced) optical
+/// depths thick at the densest brick: κ·σ_t·max density·2h ≤ this, h the largest cell edge.
+pub const AUTO_MAX_DEPTH: f32 = 1.0;
+
+impl SkyRes {
+    /// The parameter's value: `auto`, `1` (full) or `2` (half).
+    pub fn parse(s: &str) -> Result<SkyRes> {
+        match s {
+            "auto" => Ok(SkyRes::Auto),
+            "1" => Ok(SkyRes::Full),
+            "2" => Ok(SkyRes::Half),
+            _ => Err(Error::new(format!("sky_res = {s} is not a sky resolution"))
+                .with_help("use auto, 1 (the density grid) or 2 (half resolution)")),
+        }
+    }
+
+    /// Whether the sky of `scene` with reduced extinction κ·σ_t runs on the coarse grid.
+    /// `Auto`: when the grid has at least [`AUTO_MIN_CELLS`] cells and a coarse cell at the
+    /// densest brick is at most [`AUTO_MAX_DEPTH`] reduced optical depths thick.
+    pub fn coarse_for(self, scene: &VolumeScene, kappa: f32) -> bool {
+        match self {
+            SkyRes::Full => false,
+            SkyRes::Half => true,
+            SkyRes::Auto => {
+                let d = scene.density.dims;
+                let h = scene.density.bbox.cell_size(d).max_element();
+                let depth = kappa * scene.medium.sigma_t * scene.occupancy.global_max() * 2.0 * h;
+                d.cells() >= AUTO_MIN_CELLS && depth <= AUTO_MAX_DEPTH
+            }
+        }
+    }
+}
+
+/// The coarse sky's buffers, kept between passes by the light model that owns them (a pass
+/// allocates only when the grid changes size).
+#[derive(Debug, Default)]
+pub struct SkyBuffers(Mutex<CoarseSky>);
+
+#[derive(Debug, Default)]
+struct CoarseSky {
+    grid: CoarseBuf,
+    sky: Vec<f32>,
+    dir: [Vec<f32>; 3],
+}
 
 /// A quadrature of the sphere: unit directions and weights summing to 1.
 pub fn lebedev(n: usize) -> Result<Vec<(Vec3, f32)>> {
@@ -86,6 +154,293 @@ pub fn occluded(
         scale_moment(scene, g, sky, parts);
     }
     Ok(())
+}
+
+/// [`occluded`] at the resolution `res` chooses for this scene: on the density grid, or on a
+/// grid 2× coarser (each coarse cell the mean of the up to 2×2×2 fine cells it holds, the box
+/// extended to whole coarse cells), with the coarse scene's occupancy (same brick size) and
+/// the same kernels, then interpolated trilinearly at the fine cell centres of the fine
+/// occupied bricks (coarse centre c at fine coordinate 2c + 0.5, clamped at the edges). The
+/// interpolation keeps sky ∈ [0, 1] and the moment clamp sky − |ḡ|·|dir| ≥ 0 (both hold at
+/// every coarse cell and are kept by convex combinations, up to rounding). `buffers` holds
+/// the coarse grids between passes.
+pub fn occluded_at(
+    scene: &VolumeScene,
+    dirs: usize,
+    kappa: f32,
+    res: SkyRes,
+    buffers: &SkyBuffers,
+    sky: &mut [f32],
+    dir: Option<[&mut [f32]; 3]>,
+) -> Result<()> {
+    lebedev(dirs)?;
+    if !res.coarse_for(scene, kappa) {
+        return occluded(scene, dirs, kappa, sky, dir);
+    }
+    let mut guard = buffers.0.lock().unwrap_or_else(|p| p.into_inner());
+    let buf = &mut *guard;
+    let mut coarse = coarse_scene_into(scene, 2, &mut buf.grid, true)?;
+    let (d, dc) = (scene.density.dims, coarse.density.dims);
+    let taps = [coarse_taps(d.nx, dc.nx, 2), coarse_taps(d.ny, dc.ny, 2), coarse_taps(d.nz, dc.nz, 2)];
+    if let Some(occ) = Arc::get_mut(&mut coarse.occupancy) {
+        mark_read_bricks(&scene.occupancy, d, &taps, occ);
+    }
+    let channels = if dir.is_some() { 4 } else { 1 };
+    let r = check_memory((dc.cells() * 4 * channels) as u64, &format!("a {dc} coarse sky")).and_then(|_| {
+        let CoarseSky { sky: csky, dir: cdir, .. } = &mut *buf;
+        for (ch, used) in [&mut *csky].into_iter().chain(cdir.iter_mut()).zip([
+            true,
+            channels > 1,
+            channels > 1,
+            channels > 1,
+        ]) {
+            if !used {
+                *ch = Vec::new();
+            } else if ch.len() != dc.cells() {
+                *ch = vec![0.0; dc.cells()];
+            }
+        }
+        let [cx, cy, cz] = cdir;
+        let cd = dir.is_some().then_some([cx.as_mut_slice(), cy.as_mut_slice(), cz.as_mut_slice()]);
+        occluded(&coarse, dirs, kappa, csky, cd)?;
+        let mut srcs = vec![&csky[..]];
+        let mut outs = vec![sky];
+        if let Some([x, y, z]) = dir {
+            srcs.extend([&cx[..], &cy[..], &cz[..]]);
+            outs.extend([x, y, z]);
+        }
+        interpolate(&scene.occupancy, d, dc, &taps, &srcs, outs);
+        Ok(())
+    });
+    buf.grid.recover(coarse);
+    r
+}
+
+/// Mark occupied (with a positive majorant, if it had none) every brick of the coarse
+/// occupancy holding a coarse cell that the interpolation of a cell of a fine occupied brick
+/// reads, so the coarse kernels compute every value the interpolation needs.
+fn mark_read_bricks(fine: &Occupancy, d: Dims, taps: &[Vec<(usize, usize, f32)>; 3], coarse: &mut Occupancy) {
+    let (b, bc) = (fine.brick.max(1), coarse.brick.max(1));
+    let n = [d.nx, d.ny, d.nz];
+    // Per fine brick index along each axis: the coarse bricks its cells read.
+    let reads: Vec<Vec<(usize, usize)>> = (0..3)
+        .map(|a| {
+            (0..fine.bdims.as_array()[a])
+                .map(|bi| {
+                    let (x0, x1) = (bi * b, ((bi + 1) * b).min(n[a]) - 1);
+                    (taps[a][x0].0 / bc, taps[a][x1].1 / bc + 1)
+                })
+                .collect()
+        })
+        .collect();
+    let fb = fine.bdims;
+    for bk in 0..fb.nz {
+        for bj in 0..fb.ny {
+            for bi in 0..fb.nx {
+                if fine.max[fb.index(bi, bj, bk)] == 0.0 {
+                    continue;
+                }
+                for ck in reads[2][bk].0..reads[2][bk].1 {
+                    for cj in reads[1][bj].0..reads[1][bj].1 {
+                        for ci in reads[0][bi].0..reads[0][bi].1 {
+                            let m = &mut coarse.max[coarse.bdims.index(ci, cj, ck)];
+                            if *m == 0.0 {
+                                *m = f32::MIN_POSITIVE;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Trilinear interpolation of the coarse channels `srcs` (grid `dc`) into `outs` (grid `d`) on
+/// the cells of the fine occupied bricks, parallel over z slices (per cell the same
+/// arithmetic for any thread count): per fine row the four coarse rows around it blended in y
+/// then z, then each cell between its two coarse x neighbours (weights from `coarse_taps`).
+fn interpolate(
+    occ: &Occupancy,
+    d: Dims,
+    dc: Dims,
+    [tx, ty, tz]: &[Vec<(usize, usize, f32)>; 3],
+    srcs: &[&[f32]],
+    outs: Vec<&mut [f32]>,
+) {
+    let (tx, ty, tz) = (&tx[..], &ty[..], &tz[..]);
+    let slice = d.nx * d.ny;
+    let mut chunks: Vec<Vec<&mut [f32]>> = (0..d.nz).map(|_| Vec::with_capacity(outs.len())).collect();
+    for out in outs {
+        for (c, s) in chunks.iter_mut().zip(out.chunks_mut(slice)) {
+            c.push(s);
+        }
+    }
+    let ctx = Interp { occ, d, dc, taps: [tx, ty, tz], srcs };
+    let (avx512, avx2) = (sweep::use_avx512(), sweep::use_avx2());
+    chunks.into_par_iter().enumerate().for_each_init(
+        || (Vec::new(), vec![vec![0.0f32; dc.nx]; srcs.len()]),
+        |runs, (k, mut outs)| {
+            #[cfg(target_arch = "x86_64")]
+            {
+                if avx512 {
+                    // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
+                    return unsafe { ctx.slice_avx512(k, &mut outs, runs) };
+                }
+                if avx2 {
+                    // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
+                    return unsafe { ctx.slice_avx2(k, &mut outs, runs) };
+                }
+            }
+            let _ = (avx512, avx2);
+            ctx.slice(k, &mut outs, runs)
+        },
+    );
+}
+
+/// What the interpolation of one fine z slice reads.
+struct Interp<'a> {
+    occ: &'a Occupancy,
+    d: Dims,
+    dc: Dims,
+    taps: [&'a [(usize, usize, f32)]; 3],
+    srcs: &'a [&'a [f32]],
+}
+
+impl Interp<'_> {
+    /// Fine slice k of every channel (`outs`: the channels' slices k). The SIMD builds are
+    /// this code compiled for wider vectors: the same IEEE operations per cell (no FMA).
+    #[inline(always)]
+    fn slice_body(
+        &self,
+        k: usize,
+        outs: &mut [&mut [f32]],
+        (runs, blended): &mut (Vec<(usize, usize)>, Vec<Vec<f32>>),
+    ) {
+        let (d, dc) = (self.d, self.dc);
+        let [tx, ty, tz] = self.taps;
+        let bs = self.occ.brick.max(1);
+        let (kz0, kz1, wz) = tz[k];
+        for j in 0..d.ny {
+            if j % bs == 0 {
+                occupied_runs(self.occ, d, j, k, runs);
+            }
+            if runs.is_empty() {
+                continue;
+            }
+            // The next row of the brick row has the same runs: its output lines are fetched
+            // while this row is computed.
+            if (j + 1) % bs != 0 && j + 1 < d.ny {
+                let next = (j + 1) * d.nx;
+                for out in outs.iter() {
+                    for &(a, b) in runs.iter() {
+                        sweep::prefetch(out, next + a, next + b);
+                    }
+                }
+            }
+            let (jy0, jy1, wy) = ty[j];
+            let at = |jc: usize, kc: usize| dc.index(0, jc, kc);
+            let starts = [at(jy0, kz0), at(jy1, kz0), at(jy0, kz1), at(jy1, kz1)];
+            // Every channel's coarse row blended over the hull of the runs first, then every
+            // channel expanded: a blended row is read back only after the other channels' blends
+            // (reading it at once, at offsets of ±1 value, stalled on store forwarding).
+            let (c0, c1) = (tx[runs[0].0].0, tx[runs[runs.len() - 1].1 - 1].1 + 1);
+            // The coarse rows two fine rows on (the next coarse row pair), over this hull.
+            if j + 2 < d.ny {
+                let (ya, yb, _) = ty[j + 2];
+                for src in self.srcs.iter() {
+                    for r in [at(ya, kz0), at(yb, kz0), at(ya, kz1), at(yb, kz1)] {
+                        sweep::prefetch(src, r + c0, r + c1);
+                    }
+                }
+            }
+            for (src, row) in self.srcs.iter().zip(blended.iter_mut()) {
+                let rows = starts.map(|r| &src[r + c0..r + c1]);
+                blend_rows(rows, wy, wz, &mut row[c0..c1]);
+            }
+            for (row, out) in blended.iter().zip(outs.iter_mut()) {
+                let out = &mut out[j * d.nx..(j + 1) * d.nx];
+                for &(a, b) in runs.iter() {
+                    expand_row(row, tx, a, b, &mut out[a..b]);
+                }
+            }
+        }
+    }
+
+    fn slice(&self, k: usize, outs: &mut [&mut [f32]], scratch: &mut (Vec<(usize, usize)>, Vec<Vec<f32>>)) {
+        self.slice_body(k, outs, scratch)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn slice_avx2(
+        &self,
+        k: usize,
+        outs: &mut [&mut [f32]],
+        scratch: &mut (Vec<(usize, usize)>, Vec<Vec<f32>>),
+    ) {
+        self.slice_body(k, outs, scratch)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2")]
+    unsafe fn slice_avx512(
+        &self,
+        k: usize,
+        outs: &mut [&mut [f32]],
+        scratch: &mut (Vec<(usize, usize)>, Vec<Vec<f32>>),
+    ) {
+        self.slice_body(k, outs, scratch)
+    }
+}
+
+#[inline(always)]
+fn lerp(a: f32, b: f32, t: f32) -> f32 {
+    a + t * (b - a)
+}
+
+/// `out` = the four coarse rows blended in y (`wy`: a→b, c→d) then z (`wz`).
+#[inline(always)]
+fn blend_rows([a, b, c, d]: [&[f32]; 4], wy: f32, wz: f32, out: &mut [f32]) {
+    for ((((o, &a), &b), &c), &d) in out.iter_mut().zip(a).zip(b).zip(c).zip(d) {
+        *o = lerp(lerp(a, b, wy), lerp(c, d, wy), wz);
+    }
+}
+
+/// Fine cells `i0..i1` of a row from the blended coarse row `r` (x taps `tx` of a 2× coarser
+/// grid): cell x between `r[x0]` and `r[x1]` with weight w. Inside the grid
+/// (1 ≤ x ≤ 2·(nc − 1)) the taps are (x/2 − 1, x/2, 0.75) for even x and ((x−1)/2, (x+1)/2,
+/// 0.25) for odd x, exactly what `coarse_taps` gives: those run as pairs (even, odd) around
+/// the coarse cell x/2, over exact-length slices so the loop vectorises.
+#[inline(always)]
+fn expand_row(r: &[f32], tx: &[(usize, usize, f32)], i0: usize, i1: usize, out: &mut [f32]) {
+    let generic = |x: usize| {
+        let (x0, x1, w) = tx[x];
+        lerp(r[x0], r[x1], w)
+    };
+    // The pairs (2m, 2m + 1) with 1 ≤ 2m and 2m + 1 ≤ 2·(nc − 1): m in m0..m1.
+    let m0 = i0.div_ceil(2).max(1);
+    let m1 = (i1 / 2).min(r.len().saturating_sub(1)).max(m0);
+    let (p0, p1) = (2 * m0, 2 * m1);
+    if p0 >= p1 {
+        for (o, x) in out.iter_mut().zip(i0..i1) {
+            *o = generic(x);
+        }
+        return;
+    }
+    for (o, x) in out[..p0 - i0].iter_mut().zip(i0..p0) {
+        *o = generic(x);
+    }
+    let n = m1 - m0;
+    // Coarse cells m − 1, m, m + 1 of pair i (m = m0 + i).
+    let (l, c, h) = (&r[m0 - 1..m0 - 1 + n], &r[m0..m0 + n], &r[m0 + 1..m0 + 1 + n]);
+    let pairs = &mut out[p0 - i0..p1 - i0];
+    for i in 0..n {
+        pairs[2 * i] = lerp(l[i], c[i], 0.75);
+        pairs[2 * i + 1] = lerp(c[i], h[i], 0.25);
+    }
+    for (o, x) in out[p1 - i0..].iter_mut().zip(p1..i1) {
+        *o = generic(x);
+    }
 }
 
 /// The moment buffers again, for one more pass.

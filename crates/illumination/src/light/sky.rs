@@ -25,7 +25,7 @@ use glam::Vec3;
 use nimbus_core::{geom::check_memory, Dims, Error, Result};
 use nimbus_density::Occupancy;
 use rayon::prelude::*;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, TryLockError};
 
 /// The resolution the occluded sky is computed at.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -177,14 +177,19 @@ pub fn occluded_at(
     if !res.coarse_for(scene, kappa) {
         return occluded(scene, dirs, kappa, sky, dir);
     }
-    let mut guard = buffers.0.lock().unwrap_or_else(|p| p.into_inner());
-    let buf = &mut *guard;
+    // The kept buffers, or fresh ones while another pass of the same model holds them (a
+    // rayon worker waiting inside a pass may start another: it must not wait on itself). The
+    // values do not depend on which.
+    let (mut guard, mut fresh) = (None, None);
+    let buf: &mut CoarseSky = match buffers.0.try_lock() {
+        Ok(g) => &mut **guard.insert(g),
+        Err(TryLockError::Poisoned(p)) => &mut **guard.insert(p.into_inner()),
+        Err(TryLockError::WouldBlock) => fresh.insert(CoarseSky::default()),
+    };
     let mut coarse = coarse_scene_into(scene, 2, &mut buf.grid, true)?;
     let (d, dc) = (scene.density.dims, coarse.density.dims);
     let taps = [coarse_taps(d.nx, dc.nx, 2), coarse_taps(d.ny, dc.ny, 2), coarse_taps(d.nz, dc.nz, 2)];
-    if let Some(occ) = Arc::get_mut(&mut coarse.occupancy) {
-        mark_read_bricks(&scene.occupancy, d, &taps, occ);
-    }
+    mark_read_bricks(&scene.occupancy, d, &taps, Arc::make_mut(&mut coarse.occupancy));
     let channels = if dir.is_some() { 4 } else { 1 };
     let r = check_memory((dc.cells() * 4 * channels) as u64, &format!("a {dc} coarse sky")).and_then(|_| {
         let CoarseSky { sky: csky, dir: cdir, .. } = &mut *buf;
@@ -233,17 +238,18 @@ fn mark_read_bricks(fine: &Occupancy, d: Dims, taps: &[Vec<(usize, usize, f32)>;
                 .collect()
         })
         .collect();
-    let fb = fine.bdims;
-    for bk in 0..fb.nz {
-        for bj in 0..fb.ny {
-            for bi in 0..fb.nx {
-                if fine.max[fb.index(bi, bj, bk)] == 0.0 {
-                    continue;
-                }
-                for ck in reads[2][bk].0..reads[2][bk].1 {
+    let (fb, cb) = (fine.bdims, coarse.bdims);
+    // Parallel over the coarse brick layers (each marks only its own layer).
+    coarse.max.par_chunks_mut(cb.nx * cb.ny).enumerate().for_each(|(ck, layer)| {
+        for bk in (0..fb.nz).filter(|&bk| (reads[2][bk].0..reads[2][bk].1).contains(&ck)) {
+            for bj in 0..fb.ny {
+                for bi in 0..fb.nx {
+                    if fine.max[fb.index(bi, bj, bk)] == 0.0 {
+                        continue;
+                    }
                     for cj in reads[1][bj].0..reads[1][bj].1 {
                         for ci in reads[0][bi].0..reads[0][bi].1 {
-                            let m = &mut coarse.max[coarse.bdims.index(ci, cj, ck)];
+                            let m = &mut layer[cj * cb.nx + ci];
                             if *m == 0.0 {
                                 *m = f32::MIN_POSITIVE;
                             }
@@ -252,7 +258,7 @@ fn mark_read_bricks(fine: &Occupancy, d: Dims, taps: &[Vec<(usize, usize, f32)>;
                 }
             }
         }
-    }
+    });
 }
 
 /// Trilinear interpolation of the coarse channels `srcs` (grid `dc`) into `outs` (grid `d`) on

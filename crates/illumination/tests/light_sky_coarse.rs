@@ -1,0 +1,359 @@
+//! The half-resolution occluded sky (`sky_res`): against an independent reference (the density
+//! averaged naively in f64, the sky on every coarse cell, sampled by `LightVolume::sample` at
+//! the fine cell centres), against the full-resolution sky, and its invariants.
+
+use glam::Vec3;
+use nimbus_core::rng::SplitMix64;
+use nimbus_core::{Bbox, Catalog, Dims, Params, PluginKind, Value};
+use nimbus_density::{DensityGrid, Occupancy};
+use nimbus_illumination::light::bench::{blob_scene, BenchHg as Hg};
+use nimbus_illumination::light::sky::{self, SkyBuffers, SkyRes};
+use nimbus_illumination::light::{self, LightVolume};
+use nimbus_illumination::{Medium, Sky, Sun, VolumeScene};
+use std::sync::Arc;
+
+/// Random clumps (many empty bricks) on a grid of any shape; `smooth` takes one wide soft blob.
+fn scene(seed: u64, dims: Dims, brick: usize, sigma_t: f32, g: f32, smooth: bool) -> VolumeScene {
+    let bbox = Bbox::new(Vec3::new(-1.0, -0.5, 0.0), Vec3::new(1.3, 0.7, 1.6)).unwrap();
+    let mut rng = SplitMix64::stream(seed, 3, 1, 4);
+    let blobs: Vec<(Vec3, f32)> = if smooth {
+        vec![(Vec3::new(0.5, 0.5, 0.5), 0.45)]
+    } else {
+        (0..6)
+            .map(|_| (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()), 0.06 + 0.2 * rng.next_f32()))
+            .collect()
+    };
+    let mut data = vec![0.0f32; dims.cells()];
+    for k in 0..dims.nz {
+        for j in 0..dims.ny {
+            for i in 0..dims.nx {
+                let p = Vec3::new(
+                    (i as f32 + 0.5) / dims.nx as f32,
+                    (j as f32 + 0.5) / dims.ny as f32,
+                    (k as f32 + 0.5) / dims.nz as f32,
+                );
+                let mut v = 0.0;
+                for (c, r) in &blobs {
+                    let d = (p - *c).length() / r;
+                    if d < 1.0 {
+                        v += if smooth {
+                            (1.0 - d * d) * (1.0 - d * d)
+                        } else {
+                            (1.0 - d * d) * (0.3 + rng.next_f32())
+                        };
+                    }
+                }
+                data[dims.index(i, j, k)] = v;
+            }
+        }
+    }
+    let grid = DensityGrid::from_data(dims, bbox, data).unwrap();
+    VolumeScene {
+        occupancy: Arc::new(Occupancy::build(&grid, brick)),
+        density: Arc::new(grid),
+        medium: Medium::new(sigma_t, 0.9).unwrap(),
+        phase: Arc::new(Hg(g)),
+        sun: Sun::new(Vec3::new(0.2, 0.3, 0.9), 1.0).unwrap(),
+        sky: Sky::new(0.1).unwrap(),
+    }
+}
+
+fn channels(s: &VolumeScene, f: impl FnOnce(&mut [f32], [&mut [f32]; 3])) -> [Vec<f32>; 4] {
+    let n = s.density.dims.cells();
+    let (mut a, mut x, mut y, mut z) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    f(&mut a, [&mut x, &mut y, &mut z]);
+    [a, x, y, z]
+}
+
+fn at_res(s: &VolumeScene, dirs: usize, kappa: f32, res: SkyRes) -> [Vec<f32>; 4] {
+    let buffers = SkyBuffers::default();
+    channels(s, |a, d| sky::occluded_at(s, dirs, kappa, res, &buffers, a, Some(d)).unwrap())
+}
+
+/// The reference: the coarse density (f64 mean of the up to 2×2×2 fine cells of each coarse
+/// cell, the box extended to whole coarse cells), the sky on every coarse cell (an occupancy
+/// marking every brick), and each fine cell of an occupied brick sampled at its centre by the
+/// light volume's own trilinear lookup (cell-centred, clamped in the outer half cell).
+fn reference(s: &VolumeScene, dirs: usize, kappa: f32) -> [Vec<f32>; 4] {
+    let (g, d) = (&s.density, s.density.dims);
+    let dc = Dims { nx: d.nx.div_ceil(2), ny: d.ny.div_ceil(2), nz: d.nz.div_ceil(2) };
+    let h = g.bbox.cell_size(d);
+    let size = Vec3::new((2 * dc.nx) as f32, (2 * dc.ny) as f32, (2 * dc.nz) as f32) * h;
+    let bbox = Bbox::new(g.bbox.min, g.bbox.min + size).unwrap();
+    let mut data = vec![0.0f32; dc.cells()];
+    for k in 0..dc.nz {
+        for j in 0..dc.ny {
+            for i in 0..dc.nx {
+                let (mut sum, mut n) = (0.0f64, 0);
+                for z in 2 * k..(2 * k + 2).min(d.nz) {
+                    for y in 2 * j..(2 * j + 2).min(d.ny) {
+                        for x in 2 * i..(2 * i + 2).min(d.nx) {
+                            sum += g.at(x, y, z) as f64;
+                            n += 1;
+                        }
+                    }
+                }
+                data[dc.index(i, j, k)] = (sum / n as f64) as f32;
+            }
+        }
+    }
+    let cg = DensityGrid::from_data(dc, bbox, data).unwrap();
+    let b = s.occupancy.brick;
+    let mut occ = Occupancy::build(&cg, b);
+    occ.max.iter_mut().for_each(|m| *m = m.max(1.0));
+    let cs = VolumeScene { density: Arc::new(cg), occupancy: Arc::new(occ), ..s.clone() };
+    let [a, x, y, z] = channels(&cs, |a, d| sky::occluded(&cs, dirs, kappa, a, Some(d)).unwrap());
+    let mut v = LightVolume::new(dc, bbox, Vec::new(), Vec::new(), a);
+    v.sky_dir = [x, y, z];
+    let n = d.cells();
+    let mut out = [vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]];
+    light::for_each_occupied(s, |c| {
+        let (i, j, k) = (c % d.nx, (c / d.nx) % d.ny, c / (d.nx * d.ny));
+        let p = g.bbox.min + (Vec3::new(i as f32, j as f32, k as f32) + 0.5) * h;
+        out[0][c] = v.sample(&v.sky, p);
+        for a in 0..3 {
+            out[a + 1][c] = v.sample(&v.sky_dir[a], p);
+        }
+    });
+    out
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+#[test]
+fn coarse_sky_equals_the_reference() {
+    for (seed, dims, brick, sigma, kappa, g, dirs) in [
+        (1, Dims::new(24, 20, 16, 4.0).unwrap(), 4, 8.0, 1.0, 0.5, 6),
+        // Odd edges: the last coarse cell of each axis holds one fine cell.
+        (2, Dims::new(37, 20, 9, 4.0).unwrap(), 4, 12.0, 0.6, 0.8, 6),
+        (3, Dims::new(21, 15, 11, 4.0).unwrap(), 3, 5.0, 1.0, -0.4, 14),
+        (4, Dims::new(30, 18, 14, 4.0).unwrap(), 8, 20.0, 0.3, 0.6, 26),
+        // One-cell axes.
+        (5, Dims::new(9, 1, 7, 4.0).unwrap(), 4, 6.0, 1.0, 0.5, 6),
+        (6, Dims::new(1, 1, 13, 4.0).unwrap(), 2, 6.0, 1.0, 0.5, 14),
+        (7, Dims::new(16, 16, 16, 4.0).unwrap(), 1, 9.0, 1.0, 0.9, 6),
+    ] {
+        let s = scene(seed, dims, brick, sigma, g, false);
+        let got = at_res(&s, dirs, kappa, SkyRes::Half);
+        let want = reference(&s, dirs, kappa);
+        let mut cells = 0;
+        light::for_each_occupied(&s, |_| cells += 1);
+        assert!(cells > 0, "seed {seed}: nothing occupied");
+        for (c, (a, b)) in got.iter().zip(&want).enumerate() {
+            assert!(a.iter().all(|v| v.is_finite()), "seed {seed} channel {c}: not finite");
+            let e = max_diff(a, b);
+            assert!(e < 2e-5, "seed {seed} channel {c}: {e} from the reference");
+        }
+        // Zero outside the occupied bricks, sky in [0, 1].
+        let mut inside = vec![false; dims.cells()];
+        light::for_each_occupied(&s, |c| inside[c] = true);
+        for (c, &v) in got[0].iter().enumerate() {
+            assert!((0.0..=1.0).contains(&v), "seed {seed}: sky {v}");
+            assert!(inside[c] || v == 0.0, "seed {seed}: {v} outside the occupied bricks");
+        }
+    }
+}
+
+#[test]
+fn coarse_sky_close_to_full_resolution() {
+    // (scene, tolerance of the mean and the largest absolute difference of the sky).
+    for (seed, n, sigma, smooth, mean_tol, max_tol) in [
+        (11, 48, 8.0, true, 0.004, 0.03),
+        // Clumps a few cells across: the coarse grid resolves them poorly.
+        (12, 48, 8.0, false, 0.02, 0.2),
+        (13, 64, 30.0, true, 0.01, 0.06),
+    ] {
+        let s = scene(seed, Dims::new(n, n, n, 4.0).unwrap(), 4, sigma, 0.6, smooth);
+        let full = at_res(&s, 6, 1.0, SkyRes::Full);
+        let half = at_res(&s, 6, 1.0, SkyRes::Half);
+        let (mut sum, mut max, mut cells) = (0.0f64, 0.0f32, 0);
+        light::for_each_occupied(&s, |c| {
+            let e = (full[0][c] - half[0][c]).abs();
+            sum += e as f64;
+            max = max.max(e);
+            cells += 1;
+        });
+        let mean = sum / cells as f64;
+        println!("seed {seed} n {n} sigma {sigma} smooth {smooth}: mean |diff| {mean:.5}, max {max:.4}");
+        assert!(mean < mean_tol && max < max_tol, "seed {seed}: mean {mean}, max {max}");
+        // The coarse path ran: it differs from the full sky somewhere.
+        assert!(full[0] != half[0], "seed {seed}: the coarse sky equals the full one");
+    }
+}
+
+#[test]
+fn white_furnace_both_paths() {
+    for dims in [Dims::new(37, 20, 9, 4.0).unwrap(), Dims::new(1, 6, 5, 4.0).unwrap()] {
+        let s = scene(21, dims, 4, 50.0, 0.7, false);
+        for res in [SkyRes::Full, SkyRes::Half] {
+            for dirs in [6, 14] {
+                let [a, x, y, z] = at_res(&s, dirs, 0.0, res);
+                // The 14 weights sum to 1 within an ulp in f32: the coarse path keeps the full
+                // path's value exactly (interpolating equal values).
+                let one = if dirs == 6 {
+                    1.0
+                } else {
+                    at_res(&s, dirs, 0.0, SkyRes::Full)[0].iter().fold(0.0, |m: f32, &v| m.max(v))
+                };
+                assert!((one - 1.0).abs() < 1e-6);
+                light::for_each_occupied(&s, |c| {
+                    assert_eq!(a[c], one, "{res:?} {dirs}: sky {} at {c}", a[c]);
+                    for m in [x[c], y[c], z[c]] {
+                        assert!(m.abs() < 1e-6, "{res:?} {dirs}: moment {m}");
+                    }
+                });
+            }
+        }
+    }
+}
+
+#[test]
+fn moment_clamp_holds_after_interpolation() {
+    for (seed, g, sigma) in [(31, 0.9, 40.0), (32, -0.8, 15.0), (33, 0.99, 80.0)] {
+        let s = scene(seed, Dims::new(29, 22, 18, 4.0).unwrap(), 4, sigma, g, false);
+        for dirs in [6, 14] {
+            let [a, x, y, z] = at_res(&s, dirs, 0.8, SkyRes::Half);
+            let mut worst = f32::MAX;
+            light::for_each_occupied(&s, |c| {
+                let m = g.abs() * Vec3::new(x[c], y[c], z[c]).length();
+                worst = worst.min(a[c] - m);
+            });
+            assert!(worst >= -1e-6, "seed {seed} dirs {dirs}: sky - |g| |dir| = {worst}");
+        }
+    }
+}
+
+#[test]
+fn coarse_sky_independent_of_thread_count() {
+    let s = scene(41, Dims::new(45, 38, 30, 4.0).unwrap(), 4, 10.0, 0.5, false);
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| {
+            let b = SkyBuffers::default();
+            // Twice into the same buffers: the kept coarse buffers must not change a result.
+            let first =
+                channels(&s, |a, d| sky::occluded_at(&s, 14, 0.9, SkyRes::Half, &b, a, Some(d)).unwrap());
+            let again =
+                channels(&s, |a, d| sky::occluded_at(&s, 14, 0.9, SkyRes::Half, &b, a, Some(d)).unwrap());
+            assert!(first
+                .iter()
+                .zip(&again)
+                .all(|(p, q)| p.iter().zip(q).all(|(u, v)| u.to_bits() == v.to_bits())));
+            first
+        })
+    };
+    let one = run(1);
+    for t in [2, 3, 5] {
+        let other = run(t);
+        for (a, b) in one.iter().zip(&other) {
+            assert!(a.iter().zip(b).all(|(u, v)| u.to_bits() == v.to_bits()), "{t} threads differ from one");
+        }
+    }
+}
+
+#[test]
+fn auto_rule_choices() {
+    // Small grids keep the full sky whatever their optical depth.
+    let small = scene(51, Dims::new(40, 40, 40, 4.0).unwrap(), 4, 1.0, 0.5, true);
+    assert!(!SkyRes::Auto.coarse_for(&small, 1.0));
+    assert!(SkyRes::Half.coarse_for(&small, 1.0) && !SkyRes::Full.coarse_for(&small, 1.0));
+    // A 2 Mi-cell grid: coarse while κ·σ_t·max·2h ≤ the bound.
+    let mut big = blob_scene(128, 3, 0.1, 5, Vec3::new(0.3, 0.2, 0.9)).unwrap();
+    assert!(big.density.dims.cells() >= sky::AUTO_MIN_CELLS);
+    let h = big.density.bbox.cell_size(big.density.dims).max_element();
+    let max = big.occupancy.global_max();
+    let sigma_at = |depth: f32| depth / (max * 2.0 * h);
+    for (depth, coarse) in [(0.5 * sky::AUTO_MAX_DEPTH, true), (1.5 * sky::AUTO_MAX_DEPTH, false)] {
+        big.medium = Medium::new(sigma_at(depth), 0.9).unwrap();
+        assert_eq!(SkyRes::Auto.coarse_for(&big, 1.0), coarse, "depth {depth}");
+        // What `auto` computes is the path it chose, bit for bit, and the two paths differ.
+        let auto = at_res(&big, 6, 1.0, SkyRes::Auto);
+        let (half, full) = (at_res(&big, 6, 1.0, SkyRes::Half), at_res(&big, 6, 1.0, SkyRes::Full));
+        assert!(half[0] != full[0], "depth {depth}: the two paths agree");
+        assert!(auto == if coarse { half } else { full }, "depth {depth}: auto took the other path");
+    }
+    // The diffusive κ counts: a thick medium with a small κ is thin for the sky.
+    big.medium = Medium::new(sigma_at(4.0 * sky::AUTO_MAX_DEPTH), 0.9).unwrap();
+    assert!(!SkyRes::Auto.coarse_for(&big, 1.0));
+    assert!(SkyRes::Auto.coarse_for(&big, 0.2));
+    // The Mitsuba check scene's cells (0.75 optical depths each, 1.5 per coarse cell).
+    let mut thick = big.clone();
+    thick.medium = Medium::new(0.75 / (max * h), 0.9).unwrap();
+    assert!(!SkyRes::Auto.coarse_for(&thick, 1.0));
+}
+
+#[test]
+fn light_models_take_sky_res() {
+    let entries = || Catalog::new(PluginKind::LightModel, light::light_entries());
+    let with = |name: &str, res: &str| {
+        let p = Params::new().with("sky_res", Value::Text(res.into()));
+        entries().create(name, &p)
+    };
+    let s = scene(61, Dims::new(33, 26, 20, 4.0).unwrap(), 4, 12.0, 0.5, false);
+    for name in ["single", "mfs", "octaves", "escape"] {
+        let has = entries().infos().any(|i| i.name == name && i.params.iter().any(|p| p.name == "sky_res"));
+        assert!(has, "{name} has no sky_res");
+        assert!(with(name, "3").is_err(), "{name}: sky_res = 3 accepted");
+        let full = with(name, "1").unwrap().compute(&s).unwrap();
+        let half = with(name, "2").unwrap().compute(&s).unwrap();
+        // This grid is small: auto keeps the full sky, bit for bit.
+        let auto = with(name, "auto").unwrap().compute(&s).unwrap();
+        assert_eq!(auto, full, "{name}: auto on a small grid");
+        assert_eq!(full.sun, half.sun, "{name}: the sun changed");
+        assert_ne!(full.sky, half.sky, "{name}: sky_res = 2 did not change the sky");
+        // The coarse path through the model equals the direct call (the model's κ).
+        let kappa = if name == "single" || name == "mfs" {
+            1.0
+        } else {
+            sky::diffusion_kappa(s.medium.albedo, s.phase.mean_cosine())
+        };
+        let direct =
+            at_res(&s, if name == "single" || name == "octaves" { 14 } else { 6 }, kappa, SkyRes::Half);
+        assert_eq!(half.sky, direct[0], "{name}: the model's coarse sky");
+        // A second pass into the same volume and buffers gives the same values.
+        let m = with(name, "2").unwrap();
+        let mut v = m.compute(&s).unwrap();
+        m.compute_into(&s, &mut v, Some(&s.occupancy)).unwrap();
+        assert_eq!(v, half, "{name}: second pass");
+    }
+}
+
+/// The coarse sky's error against the full-resolution sky as the optical depth of a coarse
+/// cell grows (the measurements behind `sky::AUTO_MAX_DEPTH`; ignored: prints a table).
+#[test]
+#[ignore]
+fn coarse_error_by_depth() {
+    for n in [64, 128] {
+        let mut s = blob_scene(n, 6, 0.15, 7, Vec3::new(-0.4, 0.5, 0.77)).unwrap();
+        s.occupancy = Arc::new(Occupancy::build(&s.density, 4));
+        let h = s.density.bbox.cell_size(s.density.dims).max_element();
+        let max = s.occupancy.global_max();
+        for depth in [0.125, 0.25, 0.5, 1.0, 2.0, 4.0] {
+            s.medium = Medium::new(depth / (max * 2.0 * h), 0.9).unwrap();
+            let full = at_res(&s, 6, 1.0, SkyRes::Full);
+            let half = at_res(&s, 6, 1.0, SkyRes::Half);
+            let (mut se, mut ss, mut ae, mut worst, mut cells) = (0.0f64, 0.0f64, 0.0f64, 0.0f32, 0usize);
+            // Weighted by the density (what the eye pass integrates) and plain.
+            let (mut we, mut ws) = (0.0f64, 0.0f64);
+            light::for_each_occupied(&s, |c| {
+                let e = (half[0][c] - full[0][c]) as f64;
+                se += e * e;
+                ss += (full[0][c] as f64).powi(2);
+                ae += e.abs();
+                worst = worst.max(e.abs() as f32);
+                cells += 1;
+                let w = s.density.data[c] as f64;
+                we += w * e.abs();
+                ws += w * full[0][c] as f64;
+            });
+            println!(
+                "{n}³ coarse-cell depth {depth:5.3}: sky rel. RMSE {:6.3} %, mean |diff| {:.4}, max {:.3}, density-weighted rel. error {:6.3} %",
+                100.0 * (se / ss).sqrt(),
+                ae / cells as f64,
+                worst,
+                100.0 * we / ws
+            );
+        }
+    }
+}

@@ -460,7 +460,7 @@ pub(super) fn sky_specs(default: &str, dirs: &str) -> [ParamSpec; 4] {
             "sky_res",
             "auto",
             &["auto", "1", "2"],
-            "resolution of the occluded sky: 1 the density grid, 2 a grid 2x coarser per axis interpolated back (a smooth field: about 1/8 of the work), auto = 2 on grids of >= 2 Mi cells whose coarse cells are <= 1 reduced optical depth thick (kappa*sigma_t*max density*2h), else 1",
+            "resolution of the occluded sky: 1 the density grid, 2 a grid 2x coarser per axis (the sky kernels on 1/8 of the cells, interpolated back trilinearly), auto = 2 on grids of >= 2 Mi cells whose coarse cells are <= 1 reduced optical depth thick (kappa*sigma_t*max density*2h), else 1",
         ),
     ]
 }

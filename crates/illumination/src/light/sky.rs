@@ -25,7 +25,7 @@ use glam::Vec3;
 use nimbus_core::{geom::check_memory, Dims, Error, Result};
 use nimbus_density::Occupancy;
 use rayon::prelude::*;
-use std::sync::{Arc, Mutex, TryLockError};
+use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
 
 /// The resolution the occluded sky is computed at.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -180,10 +180,10 @@ pub fn occluded_at(
     // The kept buffers, or fresh ones while another pass of the same model holds them (a
     // rayon worker waiting inside a pass may start another: it must not wait on itself). The
     // values do not depend on which.
-    let (mut guard, mut fresh) = (None, None);
+    let (mut guard, mut fresh): (Option<MutexGuard<CoarseSky>>, Option<CoarseSky>) = (None, None);
     let buf: &mut CoarseSky = match buffers.0.try_lock() {
-        Ok(g) => &mut **guard.insert(g),
-        Err(TryLockError::Poisoned(p)) => &mut **guard.insert(p.into_inner()),
+        Ok(g) => guard.insert(g),
+        Err(TryLockError::Poisoned(p)) => guard.insert(p.into_inner()),
         Err(TryLockError::WouldBlock) => fresh.insert(CoarseSky::default()),
     };
     let mut coarse = coarse_scene_into(scene, 2, &mut buf.grid, true)?;

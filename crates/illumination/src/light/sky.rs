@@ -527,3 +527,41 @@ pub fn occluded_sweep(
 pub fn unoccluded(scene: &VolumeScene, sky: &mut [f32]) {
     super::for_each_occupied(scene, |i| sky[i] = 1.0);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pass that finds the kept buffers busy computes into fresh ones: the same values, and
+    /// no wait (a wait here would deadlock the test).
+    #[test]
+    fn busy_buffers_give_the_same_sky() {
+        let s = super::super::bench::blob_scene(40, 4, 0.2, 3, Vec3::new(0.3, -0.2, 0.9)).unwrap();
+        let n = s.density.dims.cells();
+        let run = |b: &SkyBuffers| {
+            let (mut a, mut x, mut y, mut z) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+            occluded_at(&s, 6, 0.7, SkyRes::Half, b, &mut a, Some([&mut x, &mut y, &mut z])).unwrap();
+            [a, x, y, z]
+        };
+        let b = SkyBuffers::default();
+        let free = run(&b);
+        let held = b.0.lock().unwrap();
+        let busy = run(&b);
+        drop(held);
+        assert!(free == busy);
+        assert!(free[0].iter().any(|&v| v > 0.0 && v < 1.0));
+    }
+
+    /// An empty grid (no occupied brick) on the coarse path: all zero, nothing computed.
+    #[test]
+    fn empty_grid_coarse_sky_is_zero() {
+        let mut s = super::super::bench::blob_scene(24, 2, 0.1, 5, Vec3::Z).unwrap();
+        let d = s.density.dims;
+        let grid = nimbus_density::DensityGrid::from_data(d, s.density.bbox, vec![0.0; d.cells()]).unwrap();
+        s.occupancy = Arc::new(Occupancy::build(&grid, 4));
+        s.density = Arc::new(grid);
+        let mut a = vec![0.0; d.cells()];
+        occluded_at(&s, 14, 1.0, SkyRes::Half, &SkyBuffers::default(), &mut a, None).unwrap();
+        assert!(a.iter().all(|&v| v == 0.0));
+    }
+}

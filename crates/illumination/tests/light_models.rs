@@ -1,5 +1,7 @@
 //! Light models against naive references, analytic cases, stress and determinism.
 
+mod common;
+
 use glam::Vec3;
 use nimbus_core::rng::SplitMix64;
 use nimbus_core::{Bbox, Catalog, Dims, Params, PluginKind, Value};
@@ -32,26 +34,7 @@ fn random_scene(seed: u64, dims: Dims, sigma_t: f32, sun: Vec3) -> VolumeScene {
             (c, 0.12 + 0.15 * rng.next_f32())
         })
         .collect();
-    let mut data = vec![0.0f32; dims.cells()];
-    for k in 0..dims.nz {
-        for j in 0..dims.ny {
-            for i in 0..dims.nx {
-                let p = Vec3::new(
-                    (i as f32 + 0.5) / dims.nx as f32,
-                    (j as f32 + 0.5) / dims.ny as f32,
-                    (k as f32 + 0.5) / dims.nz as f32,
-                );
-                let mut v = 0.0;
-                for (c, r) in &blobs {
-                    let d = (p - *c).length() / r;
-                    if d < 1.0 {
-                        v += (1.0 - d * d) * (0.5 + rng.next_f32());
-                    }
-                }
-                data[dims.index(i, j, k)] = v;
-            }
-        }
-    }
+    let data = common::blob_density(dims, &blobs, |d| (1.0 - d * d) * (0.5 + rng.next_f32()));
     scene_from(DensityGrid::from_data(dims, bbox, data).unwrap(), sigma_t, 0.9, sun, 0.5)
 }
 

@@ -1,50 +1,21 @@
 //! The six-direction sky brick kernel against a naive per-cell reference and the plane sweeps.
 
+mod common;
+
 use glam::Vec3;
 use nimbus_core::rng::SplitMix64;
-use nimbus_core::{Bbox, Dims};
-use nimbus_density::{DensityGrid, Occupancy};
-use nimbus_illumination::light::bench::BenchHg as Hg;
+use nimbus_core::Dims;
 use nimbus_illumination::light::{self, sky};
-use nimbus_illumination::{Medium, Sky, Sun, VolumeScene};
-use std::sync::Arc;
+use nimbus_illumination::{Medium, VolumeScene};
 
 /// Random sparse clumps (so many bricks are empty) on an anisotropic grid.
 fn scene(seed: u64, dims: Dims, brick: usize, sigma_t: f32, g: f32) -> VolumeScene {
-    let bbox = Bbox::new(Vec3::new(-1.0, -0.5, 0.0), Vec3::new(1.3, 0.7, 1.6)).unwrap();
     let mut rng = SplitMix64::stream(seed, 9, 8, 7);
     let blobs: Vec<(Vec3, f32)> = (0..5)
         .map(|_| (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()), 0.08 + 0.2 * rng.next_f32()))
         .collect();
-    let mut data = vec![0.0f32; dims.cells()];
-    for k in 0..dims.nz {
-        for j in 0..dims.ny {
-            for i in 0..dims.nx {
-                let p = Vec3::new(
-                    (i as f32 + 0.5) / dims.nx as f32,
-                    (j as f32 + 0.5) / dims.ny as f32,
-                    (k as f32 + 0.5) / dims.nz as f32,
-                );
-                let mut v = 0.0;
-                for (c, r) in &blobs {
-                    let d = (p - *c).length() / r;
-                    if d < 1.0 {
-                        v += (1.0 - d * d) * (0.3 + rng.next_f32());
-                    }
-                }
-                data[dims.index(i, j, k)] = v;
-            }
-        }
-    }
-    let grid = DensityGrid::from_data(dims, bbox, data).unwrap();
-    VolumeScene {
-        occupancy: Arc::new(Occupancy::build(&grid, brick)),
-        density: Arc::new(grid),
-        medium: Medium::new(sigma_t, 0.9).unwrap(),
-        phase: Arc::new(Hg(g)),
-        sun: Sun::new(Vec3::new(0.2, 0.3, 0.9), 1.0).unwrap(),
-        sky: Sky::new(0.1).unwrap(),
-    }
+    let data = common::blob_density(dims, &blobs, |d| (1.0 - d * d) * (0.3 + rng.next_f32()));
+    common::sky_scene(dims, data, brick, sigma_t, g)
 }
 
 /// Naive f64 optical depth along an axis from cell (i, j, k) to the box face: trapezoid between

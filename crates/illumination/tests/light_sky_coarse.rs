@@ -2,19 +2,20 @@
 //! averaged naively in f64, the sky on every coarse cell, sampled by `LightVolume::sample` at
 //! the fine cell centres), against the full-resolution sky, and its invariants.
 
+mod common;
+
 use glam::Vec3;
 use nimbus_core::rng::SplitMix64;
 use nimbus_core::{Bbox, Catalog, Dims, Params, PluginKind, Value};
 use nimbus_density::{DensityGrid, Occupancy};
-use nimbus_illumination::light::bench::{blob_scene, BenchHg as Hg};
+use nimbus_illumination::light::bench::blob_scene;
 use nimbus_illumination::light::sky::{self, SkyBuffers, SkyRes};
 use nimbus_illumination::light::{self, LightVolume};
-use nimbus_illumination::{Medium, Sky, Sun, VolumeScene};
+use nimbus_illumination::{Medium, VolumeScene};
 use std::sync::Arc;
 
 /// Random clumps (many empty bricks) on a grid of any shape; `smooth` takes one wide soft blob.
 fn scene(seed: u64, dims: Dims, brick: usize, sigma_t: f32, g: f32, smooth: bool) -> VolumeScene {
-    let bbox = Bbox::new(Vec3::new(-1.0, -0.5, 0.0), Vec3::new(1.3, 0.7, 1.6)).unwrap();
     let mut rng = SplitMix64::stream(seed, 3, 1, 4);
     let blobs: Vec<(Vec3, f32)> = if smooth {
         vec![(Vec3::new(0.5, 0.5, 0.5), 0.45)]
@@ -23,39 +24,14 @@ fn scene(seed: u64, dims: Dims, brick: usize, sigma_t: f32, g: f32, smooth: bool
             .map(|_| (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()), 0.06 + 0.2 * rng.next_f32()))
             .collect()
     };
-    let mut data = vec![0.0f32; dims.cells()];
-    for k in 0..dims.nz {
-        for j in 0..dims.ny {
-            for i in 0..dims.nx {
-                let p = Vec3::new(
-                    (i as f32 + 0.5) / dims.nx as f32,
-                    (j as f32 + 0.5) / dims.ny as f32,
-                    (k as f32 + 0.5) / dims.nz as f32,
-                );
-                let mut v = 0.0;
-                for (c, r) in &blobs {
-                    let d = (p - *c).length() / r;
-                    if d < 1.0 {
-                        v += if smooth {
-                            (1.0 - d * d) * (1.0 - d * d)
-                        } else {
-                            (1.0 - d * d) * (0.3 + rng.next_f32())
-                        };
-                    }
-                }
-                data[dims.index(i, j, k)] = v;
-            }
+    let data = common::blob_density(dims, &blobs, |d| {
+        if smooth {
+            (1.0 - d * d) * (1.0 - d * d)
+        } else {
+            (1.0 - d * d) * (0.3 + rng.next_f32())
         }
-    }
-    let grid = DensityGrid::from_data(dims, bbox, data).unwrap();
-    VolumeScene {
-        occupancy: Arc::new(Occupancy::build(&grid, brick)),
-        density: Arc::new(grid),
-        medium: Medium::new(sigma_t, 0.9).unwrap(),
-        phase: Arc::new(Hg(g)),
-        sun: Sun::new(Vec3::new(0.2, 0.3, 0.9), 1.0).unwrap(),
-        sky: Sky::new(0.1).unwrap(),
-    }
+    });
+    common::sky_scene(dims, data, brick, sigma_t, g)
 }
 
 fn channels(s: &VolumeScene, f: impl FnOnce(&mut [f32], [&mut [f32]; 3])) -> [Vec<f32>; 4] {

@@ -14,7 +14,8 @@
 //! 4. rows of tiles are scheduled dynamically across threads (rayon). Every pixel's result depends
 //!    only on its own samples, so images do not depend on thread count.
 //!
-//! j is a per-pixel blue-noise-like jitter in [0, 1) (see [`crate::jitter`]), so slices do not
+//! j is a per-pixel blue-noise-like jitter in [0, 1) (see [`crate::jitter`]; by default only where
+//! pixels average several rays, [`Raster::jitters`]; otherwise ½), so slices do not
 //! band.
 
 pub mod refine;
@@ -438,7 +439,7 @@ impl Raster {
     /// without). At one ray per pixel jitter only trades banding for grain of the same size
     /// (the bench's 256³ frames: 0.146 / 0.058 / 0.122 % jittered, 0.145 / 0.058 / 0.099 %
     /// without), and its grain makes the refinement's contrast test split blocks for noise:
-    /// unjittered, the 24-cloud 256³ frame costs 16 % less (bench-notes/render.md, session 8).
+    /// unjittered, the 24-cloud 256³ frame costs 5–27 % less (bench-notes/render.md, session 8).
     /// Unjittered frames are also the same from frame to frame (no flicker).
     pub fn jitters(&self, fine: usize) -> bool {
         match self.jitter {

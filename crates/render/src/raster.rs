@@ -44,7 +44,7 @@ pub struct Raster {
     /// Volume sampling scale: 1 samples every pixel, s > 1 one ray per s×s block with bilinear
     /// upsampling of the rays' cloud radiance and transmittance (the phase function evaluated
     /// per ray, the background per pixel); 0 chooses from the projected cell size
-    /// ([`Raster::sampling`]).
+    /// (`Raster::sampling`).
     pub scale: usize,
     /// Rays per pixel edge: n > 1 box-filters each pixel with n×n stratified sub-pixel rays.
     pub samples: usize,
@@ -416,7 +416,7 @@ impl Raster {
     /// converged march (the bench and Table 2 frames stay below 0.7 %); once cells are many
     /// pixels wide (close-ups, cameras inside a cloud) the jitter grain of sparser slices
     /// shows, and where one slice spans an optical depth near 1 the point-sampled segments
-    /// overestimate transmittance (Jensen: E[e^{−x}] ≥ e^{−E[x]}), a bias that grows with the
+    /// overestimate transmittance (Jensen: E\[e^{−x}\] ≥ e^{−E\[x\]}), a bias that grows with the
     /// spacing squared (the Mitsuba check: 2.7 % at 2 cells, 4.0 % at 3, its cells being 0.75
     /// optical depths thick).
     pub fn auto_step(pixels_per_cell: f32, cell_tau: f32) -> f32 {
@@ -427,7 +427,7 @@ impl Raster {
     }
 
     /// Volume rays per cell edge the auto scale keeps at the far tenth of the cloud, and its
-    /// largest ray spacing in pixels ([`Raster::sampling`]).
+    /// largest ray spacing in pixels (`Raster::sampling`).
     pub const RAYS_PER_CELL: f32 = 0.9;
     pub const SCALE_MAX: usize = 3;
 

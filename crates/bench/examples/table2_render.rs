@@ -51,12 +51,13 @@ fn main() -> nimbus_core::Result<()> {
     if let Some(refine) = args.get(6).and_then(|s| s.parse::<f64>().ok()) {
         params = params.with("refine", Value::Float(refine));
     }
-    // RASTER_SET="step=3,tail=0.1": override raster parameters (integers for tile/scale/samples).
+    // RASTER_SET="step=3,jitter=off": override raster parameters (integers for tile/scale/samples,
+    // jitter auto|on|off or a boolean).
     for kv in std::env::var("RASTER_SET").unwrap_or_default().split(',').filter(|s| !s.is_empty()) {
         let (k, v) = kv.split_once('=').unwrap_or((kv, ""));
         let value = match k {
             "tile" | "scale" | "samples" => Value::Int(v.parse().unwrap_or(0)),
-            "jitter" => Value::Bool(v == "1" || v == "true"),
+            "jitter" => Value::Text(v.into()),
             _ => Value::Float(v.parse().unwrap_or(0.0)),
         };
         params = params.with(k, value);

@@ -244,6 +244,13 @@ impl<'a> EyePass<'a> {
         [rgb.x, rgb.y, rgb.z, (1.0 - t).clamp(0.0, 1.0)]
     }
 
+    /// [`EyePass::over_background`] of an interpolated pixel: `dir` (its own direction) is only
+    /// computed when the background varies.
+    #[inline]
+    pub fn over_background_at(&self, cloud: Vec4, dir: impl FnOnce() -> Vec3) -> [f32; 4] {
+        self.over_background(cloud, if self.constant_bg { Vec3::Z } else { dir() })
+    }
+
     /// The pixel value of a ray that met no cloud, when it is the same for every pixel.
     pub fn constant_background(&self) -> Option<[f32; 4]> {
         self.constant_bg.then_some([self.sky_rgb.x, self.sky_rgb.y, self.sky_rgb.z, 0.0])

@@ -224,6 +224,11 @@ fn bin(ep: &EyePass, ts: usize, ntx: usize, nty: usize, pad: usize) -> Bins {
     Bins { start: count, ranges }
 }
 
+/// The `i`-th smallest of `v` (reorders `v`).
+fn nth(v: &mut [f32], i: usize) -> f32 {
+    *v.select_nth_unstable_by(i, |a, b| a.total_cmp(b)).1
+}
+
 /// Mutable references to two distinct elements `p` ≠ `q` of `v`.
 #[inline(always)]
 fn two<T>(v: &mut [T], p: usize, q: usize) -> (&mut T, &mut T) {
@@ -360,11 +365,10 @@ impl Raster {
         }
         // World size of one pixel at depth z.
         let pixel = |z: f32| z.max(cell) * 2.0 * b.tan_half / b.height as f32;
-        let mid = depths.len() / 2;
-        let px = pixel(*depths.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1);
+        let n = depths.len();
+        let px = pixel(nth(&mut depths, n / 2));
         let ppc = cell / px;
-        let far = (depths.len() * 9 / 10).min(depths.len() - 1);
-        let ppc_far = cell / pixel(*depths.select_nth_unstable_by(far, |a, b| a.total_cmp(b)).1);
+        let ppc_far = cell / pixel(nth(&mut depths, (n * 9 / 10).min(n - 1)));
         let s = if self.scale > 0 {
             self.scale
         } else {
@@ -399,7 +403,7 @@ impl Raster {
                 })
                 .collect();
             let q = near.len() / 10;
-            let z = *near.select_nth_unstable_by(q, |a, b| a.total_cmp(b)).1;
+            let z = nth(&mut near, q);
             Raster::auto_step(cell / pixel(z), ep.lit.sigma_max * cell)
         };
         (s, step * cell.max(s as f32 * px), levels)
@@ -742,8 +746,8 @@ impl Raster {
             .collect();
         // Per coarse row, the first and last ray that met cloud (`None`: the row's pixels are
         // pure background). With a constant background a pixel whose four rays all met no
-        // cloud interpolates T = 1 exactly, which `shade` turns into the background: such pixels
-        // are filled without interpolating (the same values; most of a frame is sky).
+        // cloud interpolates (0, 0, 0, 1) exactly, which is the background over no cloud: such
+        // pixels are filled without interpolating (the same values; most of a frame is sky).
         let spans: Vec<Option<(usize, usize)>> = coarse
             .chunks(g.nx)
             .map(|r| {
@@ -779,9 +783,7 @@ impl Raster {
             let (r0, r1) = (&coarse[y0 * g.nx..(y0 + 1) * g.nx], &coarse[y1 * g.nx..(y1 + 1) * g.nx]);
             for (x, (px, &(x0, x1, fx))) in row.iter_mut().zip(&cols).enumerate().skip(xa).take(xb - xa) {
                 let v = r0[x0].lerp(r0[x1], fx).lerp(r1[x0].lerp(r1[x1], fx), fy);
-                // The direction only matters for a varying background.
-                let dir = if flat_bg.is_some() { Vec3::Z } else { b.dir(x as f32 + ox, y as f32 + oy) };
-                *px = ep.over_background(v, dir);
+                *px = ep.over_background_at(v, || b.dir(x as f32 + ox, y as f32 + oy));
             }
         });
     }

@@ -17,7 +17,7 @@
 
 use super::{Bins, Grid, Raster, TileState};
 use crate::EyePass;
-use glam::{Vec3, Vec4};
+use glam::Vec4;
 use nimbus_core::Image;
 use rayon::prelude::*;
 
@@ -172,10 +172,7 @@ impl Raster {
                             // behind it along the pixel's own direction.
                             let v = c[0].lerp(c[1], fx).lerp(c[2].lerp(c[3], fx), fy);
                             let (x, y) = (x0 + px, y0 + py);
-                            // The direction only matters for a varying background.
-                            let dir =
-                                if flat_bg.is_some() { Vec3::Z } else { b.dir(x as f32 + ox, y as f32 + oy) };
-                            *out = ep.over_background(v, dir);
+                            *out = ep.over_background_at(v, || b.dir(x as f32 + ox, y as f32 + oy));
                         }
                     }
                 }

@@ -103,7 +103,8 @@ pub fn wyvill(a2: f64) -> f64 {
         return 0.0;
     }
     let a4 = a2 * a2;
-    -4.0 / 9.0 * a4 * a2 + 17.0 / 9.0 * a4 - 22.0 / 9.0 * a2 + 1.0
+    // A double root at a² = 1: rounding next to it must not make a weight negative.
+    (-4.0 / 9.0 * a4 * a2 + 17.0 / 9.0 * a4 - 22.0 / 9.0 * a2 + 1.0).max(0.0)
 }
 
 fn check_radius(r: usize) -> Result<()> {
@@ -211,5 +212,15 @@ mod tests {
         let a = 0.5f64;
         let want = -4.0 / 9.0 * a.powi(6) + 17.0 / 9.0 * a.powi(4) - 22.0 / 9.0 * a.powi(2) + 1.0;
         assert!((wyvill(a * a) - want).abs() < 1e-15);
+    }
+
+    /// Next to its double root at a² = 1 the polynomial rounds either way: never below zero.
+    #[test]
+    fn wyvill_is_never_negative_next_to_the_rim() {
+        let mut x = 1.0f64;
+        for _ in 0..200_000 {
+            x = f64::from_bits(x.to_bits() - 1);
+            assert!(wyvill(x) >= 0.0, "wyvill({x}) = {}", wyvill(x));
+        }
     }
 }

@@ -53,7 +53,9 @@ fn wyvill(a2: f32) -> f32 {
         return 0.0;
     }
     let a4 = a2 * a2;
-    -4.0 / 9.0 * a4 * a2 + 17.0 / 9.0 * a4 - 22.0 / 9.0 * a2 + 1.0
+    // The polynomial has a double root at a² = 1: near it rounding can leave -1e-8, and a
+    // density must never be negative.
+    (-4.0 / 9.0 * a4 * a2 + 17.0 / 9.0 * a4 - 22.0 / 9.0 * a2 + 1.0).max(0.0)
 }
 
 /// Ellipsoid blobs (centre, radii) of `kind` in the unit box, deterministic in `seed`.
@@ -463,4 +465,21 @@ pub fn run_bench() -> Result<()> {
     print!("{}", bench_table(&[64, 128, 256], 5)?);
     print!("{}", primitive_table(SceneKind::Single, 128, 5)?);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The bench scenes are valid densities (finite, never negative: the Wyvill polynomial
+    /// rounds below zero next to its rim), so code that checks them — the coarse sky's
+    /// downsampled grid — accepts them.
+    #[test]
+    fn blob_densities_are_valid_grids() {
+        for kind in [SceneKind::Single, SceneKind::Common, SceneKind::Many] {
+            let g = blob_density(kind, 64, 7).unwrap();
+            assert!(g.data.iter().any(|&v| v > 0.0));
+            DensityGrid::from_data(g.dims, g.bbox, g.data).unwrap();
+        }
+    }
 }

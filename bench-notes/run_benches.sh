@@ -28,3 +28,8 @@ $bin bench pareto --quick --out "${PARETO_OUT:-$out/csv-pareto}" > "$out/pareto.
   done
 } > "$out/probes.log"
 uptime > "$out/uptime.end"
+# A benchmark that stopped on an error must not go unnoticed (session 8's render run did).
+if grep -l "^error" "$out"/*.txt "$out/probes.log" 2>/dev/null; then
+  echo "run_benches: the files above hold errors" >&2
+  exit 1
+fi

@@ -33,7 +33,12 @@ fn main() -> nimbus_core::Result<()> {
         ("no jitter", Raster { jitter: Jitter::Off, ..d }),
         ("jitter on", Raster { jitter: Jitter::On, ..d }),
     ];
+    // KNOBS="default,refine 0.2": only the variants named.
+    let only = std::env::var("KNOBS").ok();
     for (name, r) in variants {
+        if only.as_deref().is_some_and(|o| !o.split(',').any(|v| v == name)) {
+            continue;
+        }
         r.render(&input)?;
         let c0 = cpu_ns();
         let reps = 5;

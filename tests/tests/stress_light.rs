@@ -2,7 +2,8 @@
 //! sizes (1..130 on one axis), σ_t per cell from 1e−6 to 1e6, albedo 0..1, HG g in (−1, 1), sun
 //! from the zenith to below the horizon, cameras inside, on a face and far away.
 //!
-//! Light volumes: every buffer finite; the sun channel is a fraction of the beam (0..1, Harris's
+//! Light volumes (every model at its defaults, and those with an occluded sky also with it on
+//! the 2× coarser grid, `sky_res=2`): every buffer finite; the sun channel is a fraction of the beam (0..1, Harris's
 //! forward gain must not create light); ms ≥ 0; sky in [0, 1]. Rendered with them, pixels obey
 //! the energy bound of `stress_render`. The path tracer (both modes): finite, alpha in [0, 1];
 //! under the sky alone every pixel is at most the sky radiance (albedo ≤ 1 creates no light);
@@ -162,8 +163,22 @@ fn light_models_and_path_tracer_stay_finite_and_create_no_energy() {
         let what = format!("{what}, camera {place}");
         let (e, l_sky, a, pm) =
             (scene.sun.irradiance, scene.sky.radiance, scene.medium.albedo, p_max(&scene));
-        for name in reg.lights.names() {
-            let model = reg.lights.create(name, &Params::new()).unwrap();
+        // Every model at its defaults, and the models with an occluded sky also with the sky
+        // forced onto the 2x coarser grid (`auto` keeps these small grids at full resolution).
+        let runs = reg.lights.infos().flat_map(|info| {
+            let coarse = info.params.iter().any(|p| p.name == "sky_res");
+            let forced = Params::new().with("sky_res", Value::Text("2".into()));
+            std::iter::once((info.name.as_str(), Params::new(), "")).chain(coarse.then_some((
+                info.name.as_str(),
+                forced,
+                " sky_res=2",
+            )))
+        });
+        let runs: Vec<_> = runs.collect();
+        assert!(runs.iter().filter(|r| !r.2.is_empty()).count() >= 3, "the coarse-sky models went missing");
+        for (name, params, variant) in runs {
+            let model = reg.lights.create(name, &params).unwrap();
+            let what = format!("{what}{variant}");
             let lv = model.compute(&scene).unwrap_or_else(|err| panic!("{name} {what}: {err}"));
             let (sun_max, ms_max, sky_max) =
                 check_light(&lv, &scene, sun_cap(&reg, name, a), &format!("{name} {what}"));

@@ -2,7 +2,8 @@
 //! scene of one kind at N³ as `table2::measure_scene` does (100 warm-up steps, mfs light, lit
 //! volume of the current step, framing camera, raster `default` at 512²; `LIGHT=escape` or any
 //! light model's name instead of mfs) and renders it REPS times: `cargo run --release -p nimbus-bench --example table2_render -- N REPS [single|common|large] [TILE] [err|-] [REFINE]`.
-//! `LIGHT_ONLY=1` times the light pass instead, `LIT_ONLY=1` the lit-volume rebuild, `BLEND_ONLY=1`
+//! `LIGHT_ONLY=1` times the light pass instead, `LIT_ONLY=1` the lit-volume rebuild, `PIPE_ONLY=1`
+//! both as the pipeline runs them per step (`engines::light_scene`), `BLEND_ONLY=1`
 //! the blend (alpha 0.5) of the previous and the current step's lit volumes, `REBUILD_RENDER=1`
 //! a rebuild and then a render from its fresh pool (`SUN_GAIN=g` scales the light's sun channel
 //! first, as a light with forward gain above 1 would give); `DENSITY_ONLY=1` times REPS automaton steps with
@@ -112,6 +113,28 @@ fn main() -> nimbus_core::Result<()> {
         return Ok(());
     }
     let lit = nimbus_render::LitVolume::build(&scene, &lv)?;
+    if std::env::var_os("PIPE_ONLY").is_some() {
+        // Time the pipeline's per-step light: the light pass and the lit-volume rebuild
+        // together (`engines::light_scene` into reused buffers, as `nimbus bench scenes` does).
+        let mut bufs = Some((lv.clone(), lit.clone()));
+        let (t, cpu) = timed(reps, || {
+            let (l, o) = bufs.take().expect("buffers");
+            bufs = Some(nimbus_scene::engines::light_scene(
+                light.as_ref(),
+                &scene,
+                Some((l, &scene.occupancy, o)),
+            )?);
+            Ok(())
+        })?;
+        let out = &bufs.as_ref().expect("buffers").1;
+        println!(
+            "light+rebuild {light_name} {n}³: median {:.2} ms, min {:.2} ms, cpu {cpu:.2} ms/call (pool hash {:016x})",
+            t[t.len() / 2],
+            t[0],
+            pool_hash(out)
+        );
+        return Ok(());
+    }
     if std::env::var_os("LIT_ONLY").is_some() {
         // Time the lit-volume rebuild alone (into reused buffers, as the pipeline does).
         let mut out = lit.clone();

@@ -142,6 +142,7 @@ fn homogeneous_box_matches_the_analytic_slab() {
         ms: vec![],
         sky: vec![0.7; n],
         sky_dir: Default::default(),
+        coarse_sky: Default::default(),
     };
     let cam = nimbus_core::Camera {
         origin: Vec3::new(0.5, -1.0, 0.5),

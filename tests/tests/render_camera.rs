@@ -30,6 +30,7 @@ fn one_voxel(i: usize, j: usize, k: usize) -> (nimbus_illumination::VolumeScene,
         ms: vec![],
         sky: vec![1.0; n],
         sky_dir: Default::default(),
+        coarse_sky: Default::default(),
     };
     (s, l, centre)
 }

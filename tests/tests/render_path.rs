@@ -86,7 +86,15 @@ fn single_scatter_light(s: &VolumeScene, with_sky: bool) -> LightVolume {
             }
         }
     }
-    LightVolume { dims: d, bbox: g.bbox, sun, ms: vec![], sky: if with_sky { sky } else { vec![] }, sky_dir }
+    LightVolume {
+        dims: d,
+        bbox: g.bbox,
+        sun,
+        ms: vec![],
+        sky: if with_sky { sky } else { vec![] },
+        sky_dir,
+        coarse_sky: Default::default(),
+    }
 }
 
 /// Compare fine raster and march images with a single-scattering path-traced one.

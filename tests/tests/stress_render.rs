@@ -93,6 +93,7 @@ fn random_case(rng: &mut SplitMix64, n: usize) -> Case {
         ms: if n % 2 == 0 { Vec::new() } else { rand_vec(rng, 0.1) },
         sky: rand_vec(rng, 1.0),
         sky_dir: Default::default(),
+        coarse_sky: Default::default(),
     };
     let dir =
         Vec3::new(rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5).normalize_or(Vec3::X);

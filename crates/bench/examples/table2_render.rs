@@ -6,7 +6,8 @@
 //! both as the pipeline runs them per step (`engines::light_scene`), `BLEND_ONLY=1`
 //! the blend (alpha 0.5) of the previous and the current step's lit volumes, `REBUILD_RENDER=1`
 //! a rebuild and then a render from its fresh pool (`SUN_GAIN=g` scales the light's sun channel
-//! first, as a light with forward gain above 1 would give); `DENSITY_ONLY=1` times REPS automaton steps with
+//! first, as a light with forward gain above 1 would give); the light volume defers its fine sky
+//! as the pipeline does (`FINE_SKY=1`: the fine channels written); `DENSITY_ONLY=1` times REPS automaton steps with
 //! their incremental density updates (what each recomputed), then an update against a full
 //! rebuild of the same state and full rebuilds with the scene's kernel and with box3.
 use nimbus_bench::procedural::SceneKind;
@@ -76,7 +77,12 @@ fn main() -> nimbus_core::Result<()> {
         sun,
         sky: nimbus_illumination::Sky::new(0.08)?,
     };
-    let mut lv = light.compute(&scene)?;
+    // As the pipeline (`engines::light_scene`), the light volume defers its fine sky (a coarse
+    // sky stays coarse; the lit volume interpolates it); FINE_SKY=1 keeps the fine channels.
+    let mut lv =
+        nimbus_illumination::LightVolume::new(scene.density.dims, scene.density.bbox, vec![], vec![], vec![]);
+    lv.defer_fine_sky(std::env::var_os("FINE_SKY").is_none());
+    light.compute_into(&scene, &mut lv, None)?;
     // SUN_GAIN=g scales the sun channel (a light with Harris's forward gain reads sun above 1).
     if let Some(g) = std::env::var("SUN_GAIN").ok().and_then(|v| v.parse::<f32>().ok()) {
         lv.sun.iter_mut().for_each(|s| *s *= g);
@@ -95,7 +101,10 @@ fn main() -> nimbus_core::Result<()> {
         t.sort_by(|a, b| a.total_cmp(b));
         cpu.sort_by(|a, b| a.total_cmp(b));
         // CPU time (all threads) beside wall time: on a shared machine the steadier figure.
-        // The hash covers every channel's bits, to compare builds bit for bit.
+        // The hash covers every channel's bits (the sky materialised from a coarse field), to
+        // compare builds bit for bit.
+        let coarse = if out.coarse_sky.is_active() { ", coarse sky kept" } else { "" };
+        out.materialise_sky()?;
         let hash = out
             .sun
             .iter()
@@ -104,7 +113,7 @@ fn main() -> nimbus_core::Result<()> {
             .chain(out.sky_dir.iter().flatten())
             .fold(0u64, |h, v| (h ^ v.to_bits() as u64).wrapping_mul(0x100000001b3));
         println!(
-            "light {light_name} {n}³: median {:.2} ms, min {:.2} ms; CPU median {:.2}, min {:.2} (light hash {hash:016x})",
+            "light {light_name} {n}³{coarse}: median {:.2} ms, min {:.2} ms; CPU median {:.2}, min {:.2} (light hash {hash:016x})",
             t[t.len() / 2],
             t[0],
             cpu[cpu.len() / 2],

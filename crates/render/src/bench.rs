@@ -166,6 +166,7 @@ pub fn sweep_light(g: &DensityGrid, medium: Medium, sun_dir: Vec3) -> LightVolum
         ms: Vec::new(),
         sky: tau.iter().map(|t| (-0.5 * t).exp()).collect(),
         sky_dir: Default::default(),
+        coarse_sky: Default::default(),
     }
 }
 

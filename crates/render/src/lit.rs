@@ -75,7 +75,9 @@ pub struct LitVolume {
 
 impl LitVolume {
     /// Pack the scene's extinction and the light volume. The light volume must sit on the density
-    /// grid (same dims and box); empty `ms`/`sky` mean zero.
+    /// grid (same dims and box); empty `ms`/`sky` mean zero. A light holding its sky in coarse
+    /// form ([`LightVolume::defer_fine_sky`]) is interpolated here, to the same bits as from
+    /// its materialised fine channels.
     pub fn build(scene: &VolumeScene, light: &LightVolume) -> Result<LitVolume> {
         let d = scene.density.dims;
         let mut lit = LitVolume {
@@ -132,14 +134,23 @@ impl LitVolume {
         }
         let n = d.cells();
         let sd = &light.sky_dir;
-        let has_dir = !sd[0].is_empty() || !sd[1].is_empty() || !sd[2].is_empty();
+        // The sky in coarse form (the light's fine sky channels are then empty): interpolated
+        // row by row inside the fill, to the fine channels' values bit for bit.
+        let coarse = light.coarse_sky.is_active().then_some(&light.coarse_sky);
+        if let Some(c) = coarse {
+            c.check(d)?;
+        }
+        let has_dir = match coarse {
+            Some(c) => c.has_dir(),
+            None => !sd[0].is_empty() || !sd[1].is_empty() || !sd[2].is_empty(),
+        };
         for (name, v, optional) in [
             ("sun", &light.sun, false),
             ("ms", &light.ms, true),
             ("sky", &light.sky, true),
-            ("sky_dir x", &sd[0], !has_dir),
-            ("sky_dir y", &sd[1], !has_dir),
-            ("sky_dir z", &sd[2], !has_dir),
+            ("sky_dir x", &sd[0], !has_dir || coarse.is_some()),
+            ("sky_dir y", &sd[1], !has_dir || coarse.is_some()),
+            ("sky_dir z", &sd[2], !has_dir || coarse.is_some()),
         ] {
             if !(v.len() == n || (optional && v.is_empty())) {
                 return Err(Error::new(format!(
@@ -184,6 +195,7 @@ impl LitVolume {
             ms: &light.ms,
             sky: &light.sky,
             dir: [&sd[0], &sd[1], &sd[2]],
+            coarse,
             rho: &g.data,
             st: scene.medium.sigma_t,
             a: scene.medium.albedo,
@@ -199,7 +211,7 @@ impl LitVolume {
             k.ln_max = (m > 1.0).then(|| m.ln());
         }
         let (bricks, pool, l) = (&self.bricks[..], &mut self.pool[..], self.lanes);
-        let sun_max = match (light.ms.is_empty(), light.sky.is_empty()) {
+        let sun_max = match (light.ms.is_empty(), light.sky.is_empty() && coarse.is_none()) {
             (false, false) => how.fill::<true, true>(&k, bricks, pool, l),
             (false, true) => how.fill::<true, false>(&k, bricks, pool, l),
             (true, false) => how.fill::<false, true>(&k, bricks, pool, l),
@@ -941,7 +953,14 @@ pub(crate) mod tests {
                             block[s * l] = Vec4::new(
                                 -ln_pos(sun),
                                 if MS { f.a * f.ms[idx] } else { 0.0 },
-                                if SKY { f.a * f.sky[idx] } else { 0.0 },
+                                if SKY {
+                                    f.a * match f.coarse {
+                                        Some(c) => c.value(0, i, j, k),
+                                        None => f.sky[idx],
+                                    }
+                                } else {
+                                    0.0
+                                },
                                 f.st * f.rho[idx],
                             );
                             s += 1;
@@ -956,8 +975,12 @@ pub(crate) mod tests {
                             let row = k * plane + j * d.nx;
                             for &i in &xs {
                                 let idx = row + i;
+                                let v = |c: usize, ch: &[f32]| match f.coarse {
+                                    Some(cs) => cs.value(c, i, j, k),
+                                    None => ch[idx],
+                                };
                                 block[2 * s + 1] =
-                                    Vec4::new(f.a * dx[idx], f.a * dy[idx], f.a * dz[idx], 0.0);
+                                    Vec4::new(f.a * v(1, dx), f.a * v(2, dy), f.a * v(3, dz), 0.0);
                                 s += 1;
                             }
                         }

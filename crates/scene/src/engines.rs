@@ -30,6 +30,12 @@ pub type LightBuffers<'a> = (LightVolume, &'a Occupancy, LitVolume);
 /// Light a scene: the light volume and the packed lit volume the eye pass reads. With `reuse`,
 /// both are computed into its buffers (no allocation or page faults per update); the result
 /// equals a fresh computation.
+///
+/// The light volume defers its fine sky ([`LightVolume::defer_fine_sky`]): a sky computed on
+/// the coarse grid stays there and the lit volume interpolates it as it packs (the same bits
+/// as from fine channels); the renderers read the sky only through the lit volume. A consumer
+/// of the returned light volume's `sky`/`sky_dir` channels calls
+/// [`LightVolume::materialise_sky`] first.
 pub fn light_scene(
     model: &dyn LightModel,
     scene: &VolumeScene,
@@ -37,12 +43,16 @@ pub fn light_scene(
 ) -> Result<(LightVolume, LitVolume)> {
     match reuse {
         Some((mut lv, stale, mut lit)) => {
+            lv.defer_fine_sky(true);
             model.compute_into(scene, &mut lv, Some(stale))?;
             lit.rebuild(scene, &lv)?;
             Ok((lv, lit))
         }
         None => {
-            let lv = model.compute(scene)?;
+            let d = &scene.density;
+            let mut lv = LightVolume::new(d.dims, d.bbox, Vec::new(), Vec::new(), Vec::new());
+            lv.defer_fine_sky(true);
+            model.compute_into(scene, &mut lv, None)?;
             let lit = LitVolume::build(scene, &lv)?;
             Ok((lv, lit))
         }

@@ -45,6 +45,15 @@ use nimbus_density::Occupancy;
 /// Values are meaningful on the cells of occupied bricks (occupancy majorant > 0), which hold
 /// every cell a trilinear lookup at a point of non-zero density touches (the occupancy is
 /// dilated by one cell). Cells of empty bricks carry no scattering and hold 0 in every channel.
+///
+/// **The coarse sky.** A consumer that reads the sky only through a trilinear lookup of its own
+/// (the renderers' [lit volume](../../nimbus_render/struct.LitVolume.html)) may ask for it in
+/// coarse form with [`LightVolume::defer_fine_sky`] before `compute_into`: when the model's
+/// occluded sky runs on the 2× coarser grid (`sky_res` auto or 2), the pass then leaves `sky`
+/// and `sky_dir` empty and keeps the coarse field in [`LightVolume::coarse_sky`] instead
+/// (no fine sky written: ≈ 40 % of a coarse-sky light pass at 256³). Its values are exactly the
+/// fine channels' ([`LightVolume::materialise_sky`] fills them); [`LightVolume::sample_sky`]
+/// reads either form. With the flag off (the default) nothing changes.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LightVolume {
     pub dims: Dims,
@@ -58,12 +67,50 @@ pub struct LightVolume {
     /// First-order (directional) part of the sky visibility, x, y, z components (all three
     /// empty: none). Scaled so sky − |ḡ|·|sky_dir| ≥ 0: the sky term is never negative.
     pub sky_dir: [Vec<f32>; 3],
+    /// The sky in coarse form when the consumer deferred the fine sky
+    /// ([`LightVolume::defer_fine_sky`]) and the model computed it coarse (then `sky` and
+    /// `sky_dir` are empty); inactive otherwise. Kept between passes (no allocation per pass).
+    pub coarse_sky: sky::CoarseSkyField,
 }
 
 impl LightVolume {
     /// A volume without a directional sky term.
     pub fn new(dims: Dims, bbox: Bbox, sun: Vec<f32>, ms: Vec<f32>, sky: Vec<f32>) -> LightVolume {
-        LightVolume { dims, bbox, sun, ms, sky, sky_dir: Default::default() }
+        LightVolume { dims, bbox, sun, ms, sky, sky_dir: Default::default(), coarse_sky: Default::default() }
+    }
+
+    /// Opt in (or out) of the coarse sky for the following passes: with `on`, a model whose
+    /// occluded sky runs on the coarse grid leaves the fine `sky`/`sky_dir` empty and fills
+    /// [`LightVolume::coarse_sky`]; a full-resolution sky (and every other sky term) is written
+    /// as before. Only for consumers that read the sky through [`LightVolume::sample_sky`],
+    /// the lit volume, or after [`LightVolume::materialise_sky`]. Off by default.
+    pub fn defer_fine_sky(&mut self, on: bool) {
+        self.coarse_sky.set_defer(on);
+    }
+
+    /// Whether the volume has a sky term (fine or coarse).
+    pub fn has_sky(&self) -> bool {
+        !self.sky.is_empty() || self.coarse_sky.is_active()
+    }
+
+    /// Whether the volume has the directional sky term (fine or coarse).
+    pub fn has_sky_dir(&self) -> bool {
+        !self.sky_dir[0].is_empty() || self.coarse_sky.has_dir()
+    }
+
+    /// Fill the fine `sky` and `sky_dir` channels from the coarse field, if the sky is held
+    /// there (exactly the values the model writes with the flag off, bit for bit), and leave
+    /// the field inactive (its buffers are kept for the next pass). Nothing to do otherwise.
+    pub fn materialise_sky(&mut self) -> Result<()> {
+        if !self.coarse_sky.is_active() {
+            return Ok(());
+        }
+        self.coarse_sky.check(self.dims)?;
+        let (sky, dir) = self.coarse_sky.materialise()?;
+        self.sky = sky;
+        self.sky_dir = dir;
+        self.coarse_sky.deactivate();
+        Ok(())
     }
 
     /// Sun term at p, interpolating the optical depth −ln sun between cell centres (exact
@@ -74,7 +121,22 @@ impl LightVolume {
 
     /// Sky term at p for a view ray travelling along `d` (from the eye into the scene, so the
     /// scattered light propagates along −d), with the phase function's mean cosine `g`.
+    /// Reads the coarse field when the sky is held there (the same value as from the
+    /// materialised channels).
     pub fn sample_sky(&self, p: glam::Vec3, d: glam::Vec3, g: f32) -> f32 {
+        let c = &self.coarse_sky;
+        if c.is_active() {
+            if c.check(self.dims).is_err() {
+                return 0.0;
+            }
+            let at = |ch: usize| self.sample_cells(p, |x| x, |x| x, |i, j, k| c.value(ch, i, j, k));
+            let iso = at(0);
+            if !c.has_dir() {
+                return iso;
+            }
+            let a = glam::Vec3::new(at(1), at(2), at(3));
+            return (iso + g * a.dot(d)).max(0.0);
+        }
         let iso = self.sample(&self.sky, p);
         if self.sky_dir[0].is_empty() {
             return iso;
@@ -94,8 +156,24 @@ impl LightVolume {
         to: impl Fn(f32) -> f32,
         from: impl Fn(f32) -> f32,
     ) -> f32 {
+        if channel.len() != self.dims.cells() {
+            return 0.0;
+        }
         let d = self.dims;
-        if channel.len() != d.cells() || !self.bbox.contains(p) {
+        self.sample_cells(p, to, from, |i, j, k| channel[d.index(i, j, k)])
+    }
+
+    /// Trilinear sample at a world point of the field `at` gives per cell (see
+    /// [`LightVolume::sample`]), interpolating `to` of it and returning `from` of the result.
+    fn sample_cells(
+        &self,
+        p: glam::Vec3,
+        to: impl Fn(f32) -> f32,
+        from: impl Fn(f32) -> f32,
+        at: impl Fn(usize, usize, usize) -> f32,
+    ) -> f32 {
+        let d = self.dims;
+        if !self.bbox.contains(p) {
             return 0.0;
         }
         let c = (p - self.bbox.min) / self.bbox.cell_size(d) - glam::Vec3::splat(0.5);
@@ -106,7 +184,7 @@ impl LightVolume {
         let k0 = (c.z as usize).min(d.nz.saturating_sub(2));
         let (fx, fy, fz) = (c.x - i0 as f32, c.y - j0 as f32, c.z - k0 as f32);
         let (i1, j1, k1) = ((i0 + 1).min(d.nx - 1), (j0 + 1).min(d.ny - 1), (k0 + 1).min(d.nz - 1));
-        let v = |i, j, k| to(channel[d.index(i, j, k)]);
+        let v = |i, j, k| to(at(i, j, k));
         let lerp = |a: f32, b: f32, t: f32| a + t * (b - a);
         let y0 = lerp(lerp(v(i0, j0, k0), v(i1, j0, k0), fx), lerp(v(i0, j1, k0), v(i1, j1, k0), fx), fy);
         let y1 = lerp(lerp(v(i0, j0, k1), v(i1, j0, k1), fx), lerp(v(i0, j1, k1), v(i1, j1, k1), fx), fy);

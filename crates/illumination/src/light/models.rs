@@ -45,25 +45,48 @@ impl SkyTerm {
     fn directional(&self) -> bool {
         matches!(self, SkyTerm::Occluded { directional: true, .. })
     }
-    fn fill_channels(
-        &self,
-        scene: &VolumeScene,
-        buffers: &sky::SkyBuffers,
-        sky: &mut [f32],
-        sky_dir: &mut [Vec<f32>; 3],
-    ) -> Result<()> {
+    /// Whether a pass into `out` leaves the sky in coarse form: the consumer deferred the fine
+    /// sky and this term is an occluded sky computed on the coarse grid for `scene`.
+    fn defers(&self, scene: &VolumeScene, out: &LightVolume) -> bool {
         match *self {
-            SkyTerm::None => Ok(()),
-            SkyTerm::Unoccluded => {
+            SkyTerm::Occluded { kappa, res, .. } => out.coarse_sky.deferred() && res.coarse_for(scene, kappa),
+            _ => false,
+        }
+    }
+    fn fill_channels(&self, scene: &VolumeScene, buffers: &sky::SkyBuffers, out: SkyOut) -> Result<()> {
+        match (*self, out) {
+            (SkyTerm::None, _) => Ok(()),
+            (SkyTerm::Unoccluded, SkyOut::Fine(sky, _)) => {
                 sky::unoccluded(scene, sky);
                 Ok(())
             }
-            SkyTerm::Occluded { dirs, kappa, directional, res } => {
+            (SkyTerm::Occluded { dirs, kappa, directional, res }, SkyOut::Fine(sky, sky_dir)) => {
                 let [x, y, z] = sky_dir;
                 let dir = directional.then_some([x.as_mut_slice(), y.as_mut_slice(), z.as_mut_slice()]);
                 sky::occluded_at(scene, dirs, kappa, res, buffers, sky, dir)
             }
+            (SkyTerm::Occluded { dirs, kappa, directional, .. }, SkyOut::Coarse(field)) => {
+                sky::occluded_coarse(scene, dirs, kappa, directional, buffers, field)
+            }
+            (SkyTerm::Unoccluded, SkyOut::Coarse(_)) => {
+                Err(Error::new("internal: an unoccluded sky has no coarse form"))
+            }
         }
+    }
+}
+
+/// Where a pass writes its sky: the fine channels, or the volume's coarse field.
+enum SkyOut<'a> {
+    Fine(&'a mut [f32], &'a mut [Vec<f32>; 3]),
+    Coarse(&'a mut sky::CoarseSkyField),
+}
+
+impl<'a> SkyOut<'a> {
+    /// The fine channels of `out`, or its coarse field when `deferred` (see [`SkyTerm::defers`]).
+    fn of(out: &'a mut LightVolume, deferred: bool) -> (SkyOut<'a>, &'a mut Vec<f32>, &'a mut Vec<f32>) {
+        let LightVolume { sun, ms, sky, sky_dir, coarse_sky, .. } = out;
+        let o = if deferred { SkyOut::Coarse(coarse_sky) } else { SkyOut::Fine(sky, sky_dir) };
+        (o, sun, ms)
     }
 }
 
@@ -74,27 +97,35 @@ fn sun_and_sky(
     scene: &VolumeScene,
     term: SkyTerm,
     buffers: &sky::SkyBuffers,
-    sky: &mut [f32],
-    sky_dir: &mut [Vec<f32>; 3],
+    out: SkyOut,
     sun: impl FnOnce() + Send,
 ) -> Result<()> {
     if matches!(term, SkyTerm::Occluded { dirs: 6, .. }) && rayon::current_num_threads() > 1 {
-        rayon::join(|| sweep::serial(sun), || term.fill_channels(scene, buffers, sky, sky_dir)).1
+        rayon::join(|| sweep::serial(sun), || term.fill_channels(scene, buffers, out)).1
     } else {
         sun();
-        term.fill_channels(scene, buffers, sky, sky_dir)
+        term.fill_channels(scene, buffers, out)
     }
 }
 
 /// Make `out` ready for a computation on `scene`: the used channels sized and zero outside the
 /// occupied bricks (only the bricks `stale` marked occupied can hold old values), the unused
 /// channels empty.
+///
+/// `deferred` (see [`SkyTerm::defers`]): the sky goes to the coarse field, so the fine sky
+/// channels are emptied too; otherwise the coarse field is released (the fine channels hold
+/// the sky, or there is none).
 fn prepare(
     scene: &VolumeScene,
     out: &mut LightVolume,
     used: [bool; 4],
     stale: Option<&Occupancy>,
+    deferred: bool,
 ) -> Result<()> {
+    let used = if deferred { [used[0], used[1], false, false] } else { used };
+    if !deferred {
+        out.coarse_sky.release();
+    }
     let n = scene.density.dims.cells();
     let occ = &scene.occupancy;
     let d = scene.density.dims;
@@ -233,9 +264,10 @@ impl LightModel for Single {
         out: &mut LightVolume,
         stale: Option<&Occupancy>,
     ) -> Result<()> {
-        prepare(scene, out, [true, false, self.sky.channel(), self.sky.directional()], stale)?;
-        let LightVolume { sun, sky, sky_dir, .. } = out;
-        sun_and_sky(scene, self.sky, &self.sky_buffers, sky, sky_dir, || {
+        let deferred = self.sky.defers(scene, out);
+        prepare(scene, out, [true, false, self.sky.channel(), self.sky.directional()], stale, deferred)?;
+        let (sky, sun, _) = SkyOut::of(out, deferred);
+        sun_and_sky(scene, self.sky, &self.sky_buffers, sky, || {
             sun_channels(scene, self.integrator, |tau| [transmittance(tau)], [sun])
         })
     }
@@ -294,10 +326,11 @@ impl LightModel for Mfs {
         out: &mut LightVolume,
         stale: Option<&Occupancy>,
     ) -> Result<()> {
-        prepare(scene, out, [true, false, self.sky.channel(), self.sky.directional()], stale)?;
+        let deferred = self.sky.defers(scene, out);
+        prepare(scene, out, [true, false, self.sky.channel(), self.sky.directional()], stale, deferred)?;
         let c = self.gain(scene);
         let flush = sweep::flush;
-        let LightVolume { sun, sky, sky_dir, .. } = out;
+        let (sky, sun, _) = SkyOut::of(out, deferred);
         let outs = [sun.as_mut_slice()];
         let sun_pass = || match self.form {
             MfsForm::Exact => {
@@ -329,7 +362,7 @@ impl LightModel for Mfs {
                 },
             ),
         };
-        sun_and_sky(scene, self.sky, &self.sky_buffers, sky, sky_dir, sun_pass)
+        sun_and_sky(scene, self.sky, &self.sky_buffers, sky, sun_pass)
     }
 }
 
@@ -367,7 +400,6 @@ impl LightModel for Octaves {
         out: &mut LightVolume,
         stale: Option<&Occupancy>,
     ) -> Result<()> {
-        prepare(scene, out, [true, true, self.sky.channel(), self.sky.directional()], stale)?;
         let a = scene.medium.albedo;
         let mut weights = Vec::new();
         let mut rates = Vec::new();
@@ -386,7 +418,10 @@ impl LightModel for Octaves {
             }
             s => s,
         };
-        let LightVolume { sun, ms, sky, sky_dir, .. } = out;
+        // The diffuse term reads the fine sky channel: no coarse form then.
+        let deferred = self.diffuse <= 0.0 && term.defers(scene, out);
+        prepare(scene, out, [true, true, self.sky.channel(), self.sky.directional()], stale, deferred)?;
+        let (sky, sun, ms) = SkyOut::of(out, deferred);
         // The sun pass beside the sky term (as `mfs` runs them; the same values).
         let sun_pass = || {
             if weights.is_empty() {
@@ -408,7 +443,7 @@ impl LightModel for Octaves {
                 );
             }
         };
-        sun_and_sky(scene, term, &self.sky_buffers, sky, sky_dir, sun_pass)?;
+        sun_and_sky(scene, term, &self.sky_buffers, sky, sun_pass)?;
         if self.diffuse > 0.0 {
             // The diffusive visibility: the sky channel when it is that, else computed apart.
             let own;

@@ -77,10 +77,10 @@ impl SkyRes {
 /// The coarse sky's buffers, kept between passes by the light model that owns them (a pass
 /// allocates only when the grid changes size).
 #[derive(Debug, Default)]
-pub struct SkyBuffers(Mutex<CoarseSky>);
+pub struct SkyBuffers(Mutex<ModelSky>);
 
 #[derive(Debug, Default)]
-struct CoarseSky {
+struct ModelSky {
     grid: CoarseBuf,
     sky: Vec<f32>,
     dir: [Vec<f32>; 3],
@@ -177,22 +177,60 @@ pub fn occluded_at(
     if !res.coarse_for(scene, kappa) {
         return occluded(scene, dirs, kappa, sky, dir);
     }
+    coarse_pass(scene, dirs, kappa, buffers, Target::Fine(sky, dir))
+}
+
+/// The coarse path of [`occluded_at`] (taken whatever `res` says) without the interpolation:
+/// the coarse sky (and with `directional` its moment) computed into `field`, which keeps it with
+/// its taps and the fine occupancy, so a consumer interpolates only the cells it reads
+/// ([`CoarseSkyField::row`], [`CoarseSkyField::value`]) — the same values, bit for bit, as the
+/// fine channels [`occluded_at`] writes ([`CoarseSkyField::materialise`]).
+pub fn occluded_coarse(
+    scene: &VolumeScene,
+    dirs: usize,
+    kappa: f32,
+    directional: bool,
+    buffers: &SkyBuffers,
+    field: &mut CoarseSkyField,
+) -> Result<()> {
+    lebedev(dirs)?;
+    field.active = false;
+    coarse_pass(scene, dirs, kappa, buffers, Target::Field(field, directional))
+}
+
+/// Where the coarse path's result goes: interpolated into fine channels, or kept coarse.
+enum Target<'a> {
+    Fine(&'a mut [f32], Option<[&'a mut [f32]; 3]>),
+    Field(&'a mut CoarseSkyField, bool),
+}
+
+fn coarse_pass(
+    scene: &VolumeScene,
+    dirs: usize,
+    kappa: f32,
+    buffers: &SkyBuffers,
+    target: Target,
+) -> Result<()> {
     // The kept buffers, or fresh ones while another pass of the same model holds them (a
     // rayon worker waiting inside a pass may start another: it must not wait on itself). The
     // values do not depend on which.
-    let (mut guard, mut fresh): (Option<MutexGuard<CoarseSky>>, Option<CoarseSky>) = (None, None);
-    let buf: &mut CoarseSky = match buffers.0.try_lock() {
+    let (mut guard, mut fresh): (Option<MutexGuard<ModelSky>>, Option<ModelSky>) = (None, None);
+    let buf: &mut ModelSky = match buffers.0.try_lock() {
         Ok(g) => guard.insert(g),
         Err(TryLockError::Poisoned(p)) => guard.insert(p.into_inner()),
-        Err(TryLockError::WouldBlock) => fresh.insert(CoarseSky::default()),
+        Err(TryLockError::WouldBlock) => fresh.insert(ModelSky::default()),
     };
     let mut coarse = coarse_scene_into(scene, 2, &mut buf.grid, true)?;
     let (d, dc) = (scene.density.dims, coarse.density.dims);
     let taps = [coarse_taps(d.nx, dc.nx, 2), coarse_taps(d.ny, dc.ny, 2), coarse_taps(d.nz, dc.nz, 2)];
     mark_read_bricks(&scene.occupancy, d, &taps, Arc::make_mut(&mut coarse.occupancy));
-    let channels = if dir.is_some() { 4 } else { 1 };
-    let r = check_memory((dc.cells() * 4 * channels) as u64, &format!("a {dc} coarse sky")).and_then(|_| {
-        let CoarseSky { sky: csky, dir: cdir, .. } = &mut *buf;
+    let directional = match &target {
+        Target::Fine(_, dir) => dir.is_some(),
+        Target::Field(_, directional) => *directional,
+    };
+    let channels = if directional { 4 } else { 1 };
+    // The coarse kernels into `csky` / `cdir` (sized to the coarse grid, kept between passes).
+    let kernel = |csky: &mut Vec<f32>, cdir: &mut [Vec<f32>; 3]| -> Result<()> {
         for (ch, used) in [&mut *csky].into_iter().chain(cdir.iter_mut()).zip([
             true,
             channels > 1,
@@ -206,19 +244,345 @@ pub fn occluded_at(
             }
         }
         let [cx, cy, cz] = cdir;
-        let cd = dir.is_some().then_some([cx.as_mut_slice(), cy.as_mut_slice(), cz.as_mut_slice()]);
-        occluded(&coarse, dirs, kappa, csky, cd)?;
-        let mut srcs = vec![&csky[..]];
-        let mut outs = vec![sky];
-        if let Some([x, y, z]) = dir {
-            srcs.extend([&cx[..], &cy[..], &cz[..]]);
-            outs.extend([x, y, z]);
+        let cd = directional.then_some([cx.as_mut_slice(), cy.as_mut_slice(), cz.as_mut_slice()]);
+        occluded(&coarse, dirs, kappa, csky, cd)
+    };
+    let r = check_memory((dc.cells() * 4 * channels) as u64, &format!("a {dc} coarse sky")).and_then(|_| {
+        match target {
+            Target::Fine(sky, dir) => {
+                let ModelSky { sky: csky, dir: cdir, .. } = &mut *buf;
+                kernel(csky, cdir)?;
+                let mut srcs = vec![&csky[..]];
+                let mut outs = vec![sky];
+                if let Some([x, y, z]) = dir {
+                    srcs.extend(cdir.iter().map(|c| &c[..]));
+                    outs.extend([x, y, z]);
+                }
+                interpolate(&scene.occupancy, d, dc, &taps, &srcs, outs);
+            }
+            Target::Field(f, _) => {
+                // The field's own channels (the model's stay as they are).
+                let (mut csky, mut cdir) = (std::mem::take(&mut f.sky), std::mem::take(&mut f.dir));
+                let r = kernel(&mut csky, &mut cdir);
+                (f.sky, f.dir) = (csky, cdir);
+                r?;
+                f.dims = dc;
+                f.fine = d;
+                f.taps = taps;
+                f.occupancy = Some(scene.occupancy.clone());
+                f.active = true;
+            }
         }
-        interpolate(&scene.occupancy, d, dc, &taps, &srcs, outs);
         Ok(())
     });
     buf.grid.recover(coarse);
     r
+}
+
+/// The occluded sky kept on its coarse grid for a consumer that interpolates it itself (see
+/// [`LightVolume::defer_fine_sky`](super::LightVolume::defer_fine_sky)): the coarse `sky` and,
+/// with the directional sky, the three `sky_dir` channels, the trilinear taps per fine index
+/// along each axis ([`coarse_taps`]) and the fine occupancy it was computed for (fine cells
+/// outside its occupied bricks read 0, as the fine channels hold there). Every value it gives
+/// is the one [`occluded_at`] writes into the fine channels, bit for bit: the same blend in y
+/// then z ([`blend_rows`]) and expansion in x ([`expand_row`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoarseSkyField {
+    /// Set by the consumer: take the coarse form when the model's sky runs coarse.
+    defer: bool,
+    /// Whether the last pass left the sky here (the fine channels empty).
+    active: bool,
+    dims: Dims,
+    fine: Dims,
+    taps: [Vec<(usize, usize, f32)>; 3],
+    occupancy: Option<Arc<Occupancy>>,
+    sky: Vec<f32>,
+    dir: [Vec<f32>; 3],
+}
+
+impl Default for CoarseSkyField {
+    /// Not deferred, holding nothing.
+    fn default() -> Self {
+        let one = Dims { nx: 1, ny: 1, nz: 1 };
+        CoarseSkyField {
+            defer: false,
+            active: false,
+            dims: one,
+            fine: one,
+            taps: Default::default(),
+            occupancy: None,
+            sky: Vec::new(),
+            dir: Default::default(),
+        }
+    }
+}
+
+/// Per-thread scratch of [`CoarseSkyField::row`]: one blended coarse row per channel.
+#[derive(Debug, Default)]
+pub struct SkyRowScratch(Vec<Vec<f32>>);
+
+impl CoarseSkyField {
+    /// Whether the consumer asked for the coarse form.
+    pub fn deferred(&self) -> bool {
+        self.defer
+    }
+
+    pub(super) fn set_defer(&mut self, on: bool) {
+        self.defer = on;
+    }
+
+    /// Whether the volume's sky is held here (its fine `sky`/`sky_dir` channels are empty).
+    pub fn is_active(&self) -> bool {
+        self.active
+    }
+
+    /// Whether it holds the directional sky's three channels.
+    pub fn has_dir(&self) -> bool {
+        self.active && !self.dir[0].is_empty()
+    }
+
+    /// The coarse grid's dims.
+    pub fn dims(&self) -> Dims {
+        self.dims
+    }
+
+    /// Channels held: 1 (sky) or 4 (sky, sky_dir x, y, z); 0 when inactive.
+    pub fn channels(&self) -> usize {
+        match (self.active, self.has_dir()) {
+            (false, _) => 0,
+            (true, false) => 1,
+            (true, true) => 4,
+        }
+    }
+
+    /// Mark the held sky as gone (its buffers are kept for the next pass).
+    pub(super) fn deactivate(&mut self) {
+        self.active = false;
+    }
+
+    /// Forget the held sky and free its channels (the defer flag stays).
+    pub(super) fn release(&mut self) {
+        let defer = self.defer;
+        *self = CoarseSkyField { defer, ..Default::default() };
+    }
+
+    /// Check the field belongs to a fine grid of `d` cells (an error names what does not fit).
+    pub fn check(&self, d: Dims) -> Result<()> {
+        if !self.active {
+            return Ok(());
+        }
+        let dc = self.dims;
+        let bad = |what: &str| {
+            Err(Error::new(format!("the coarse sky field does not fit the {d} light volume: {what}"))
+                .with_help("compute the light volume again with the light model (compute_into)"))
+        };
+        if self.fine != d {
+            return bad(&format!("it was computed for a {} grid", self.fine));
+        }
+        // The taps were made for `fine` and `dims` (private, set together): their lengths suffice.
+        if self.taps[0].len() != d.nx || self.taps[1].len() != d.ny || self.taps[2].len() != d.nz {
+            return bad("its taps");
+        }
+        let chans = [&self.sky, &self.dir[0], &self.dir[1], &self.dir[2]];
+        if chans.iter().take(self.channels()).any(|c| c.len() != dc.cells())
+            || (self.dir.iter().any(|c| !c.is_empty()) && self.dir.iter().any(|c| c.len() != dc.cells()))
+        {
+            return bad("its channels");
+        }
+        let Some(occ) = &self.occupancy else { return bad("no occupancy") };
+        let b = occ.brick.max(1);
+        let want = Dims { nx: d.nx.div_ceil(b), ny: d.ny.div_ceil(b), nz: d.nz.div_ceil(b) };
+        if occ.brick == 0 || occ.bdims != want || occ.max.len() != want.cells() {
+            return bad("its occupancy");
+        }
+        Ok(())
+    }
+
+    fn srcs(&self) -> [&[f32]; 4] {
+        [&self.sky, &self.dir[0], &self.dir[1], &self.dir[2]]
+    }
+
+    /// Fine cell (i, j, k) of channel `ch` (0 sky, 1–3 sky_dir x, y, z): the value the fine
+    /// channel [`CoarseSkyField::materialise`] fills holds there (0 outside the occupied
+    /// bricks, and for an inactive field or a channel it does not hold). Indices must be inside
+    /// the fine grid ([`CoarseSkyField::check`]).
+    pub fn value(&self, ch: usize, i: usize, j: usize, k: usize) -> f32 {
+        if ch >= self.channels() {
+            return 0.0;
+        }
+        let Some(occ) = &self.occupancy else { return 0.0 };
+        let bs = occ.brick.max(1);
+        if occ.max[occ.bdims.index(i / bs, j / bs, k / bs)] == 0.0 {
+            return 0.0;
+        }
+        let [tx, ty, tz] = &self.taps;
+        let ((x0, x1, wx), (jy0, jy1, wy), (kz0, kz1, wz)) = (tx[i], ty[j], tz[k]);
+        let src = self.srcs()[ch];
+        let dc = self.dims;
+        let at = |c: usize, jc: usize, kc: usize| src[dc.index(c, jc, kc)];
+        // As `blend_rows` then `expand_row` (its generic taps: the pairs give the same bits).
+        let b = |c: usize| {
+            lerp(lerp(at(c, jy0, kz0), at(c, jy1, kz0), wy), lerp(at(c, jy0, kz1), at(c, jy1, kz1), wy), wz)
+        };
+        lerp(b(x0), b(x1), wx)
+    }
+
+    /// A scratch for [`CoarseSkyField::row`] on this field.
+    pub fn scratch(&self) -> SkyRowScratch {
+        SkyRowScratch(vec![vec![0.0; self.dims.nx]; self.channels()])
+    }
+
+    /// Hint the cache lines [`CoarseSkyField::row`] reads for fine row (j, k), cells `i0..i1`.
+    pub fn prefetch_row(&self, j: usize, k: usize, i0: usize, i1: usize) {
+        if i0 >= i1 {
+            return;
+        }
+        let [tx, ty, tz] = &self.taps;
+        let ((jy0, jy1, _), (kz0, kz1, _)) = (ty[j], tz[k]);
+        let (c0, c1) = (tx[i0].0, tx[i1 - 1].1 + 1);
+        let dc = self.dims;
+        for src in self.srcs().into_iter().take(self.channels()) {
+            for (jc, kc) in [(jy0, kz0), (jy1, kz0), (jy0, kz1), (jy1, kz1)] {
+                let r = dc.index(0, jc, kc);
+                sweep::prefetch(src, r + c0, r + c1);
+            }
+        }
+    }
+
+    /// Fine row (j, k), cells `i0..i1` (inside the fine grid), of every channel held: `outs[c]`
+    /// (at least `i1 − i0` long; channel c as in [`CoarseSkyField::value`]) gets exactly the
+    /// values of the materialised fine channel — the four coarse rows around the row blended in
+    /// y then z over the hull of the cells, then the cells of occupied bricks expanded in x, the
+    /// others 0. The AVX-512 and AVX2 builds are the same operations compiled for wider vectors.
+    pub fn row(
+        &self,
+        j: usize,
+        k: usize,
+        i0: usize,
+        i1: usize,
+        outs: &mut [&mut [f32]],
+        scratch: &mut SkyRowScratch,
+    ) {
+        let n = self.channels();
+        if scratch.0.len() < n || scratch.0.iter().any(|r| r.len() != self.dims.nx) {
+            *scratch = self.scratch();
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            if sweep::use_avx512() {
+                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
+                return unsafe { self.row_avx512(j, k, i0, i1, outs, scratch) };
+            }
+            if sweep::use_avx2() {
+                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
+                return unsafe { self.row_avx2(j, k, i0, i1, outs, scratch) };
+            }
+        }
+        self.row_body(j, k, i0, i1, outs, scratch)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn row_avx2(
+        &self,
+        j: usize,
+        k: usize,
+        i0: usize,
+        i1: usize,
+        outs: &mut [&mut [f32]],
+        s: &mut SkyRowScratch,
+    ) {
+        self.row_body(j, k, i0, i1, outs, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2")]
+    unsafe fn row_avx512(
+        &self,
+        j: usize,
+        k: usize,
+        i0: usize,
+        i1: usize,
+        outs: &mut [&mut [f32]],
+        s: &mut SkyRowScratch,
+    ) {
+        self.row_body(j, k, i0, i1, outs, s)
+    }
+
+    #[inline(always)]
+    fn row_body(
+        &self,
+        j: usize,
+        k: usize,
+        i0: usize,
+        i1: usize,
+        outs: &mut [&mut [f32]],
+        s: &mut SkyRowScratch,
+    ) {
+        let n = self.channels().min(outs.len());
+        if i0 >= i1 || n == 0 {
+            return;
+        }
+        let Some(occ) = &self.occupancy else { return };
+        let [tx, ty, tz] = &self.taps;
+        let ((jy0, jy1, wy), (kz0, kz1, wz)) = (ty[j], tz[k]);
+        let dc = self.dims;
+        let at = |jc: usize, kc: usize| dc.index(0, jc, kc);
+        let starts = [at(jy0, kz0), at(jy1, kz0), at(jy0, kz1), at(jy1, kz1)];
+        let (c0, c1) = (tx[i0].0, tx[i1 - 1].1 + 1);
+        for (src, row) in self.srcs().into_iter().zip(s.0.iter_mut()).take(n) {
+            let rows = starts.map(|r| &src[r + c0..r + c1]);
+            blend_rows(rows, wy, wz, &mut row[c0..c1]);
+        }
+        // The cells of occupied bricks expanded, the others 0 (as the fine channels hold).
+        let bs = occ.brick.max(1);
+        let (bj, bk) = (j / bs, k / bs);
+        let mut a = i0;
+        while a < i1 {
+            let bi = a / bs;
+            let on = occ.max[occ.bdims.index(bi, bj, bk)] > 0.0;
+            // Extend over the following bricks in the same state.
+            let mut b = ((bi + 1) * bs).min(i1);
+            while b < i1 && (occ.max[occ.bdims.index(b / bs, bj, bk)] > 0.0) == on {
+                b = ((b / bs + 1) * bs).min(i1);
+            }
+            for (row, out) in s.0.iter().zip(outs.iter_mut()).take(n) {
+                let out = &mut out[a - i0..b - i0];
+                if on {
+                    expand_row(row, tx, a, b, out);
+                } else {
+                    out.fill(0.0);
+                }
+            }
+            a = b;
+        }
+    }
+
+    /// The fine channels this field stands for: `sky` and, with the directional sky, `sky_dir`
+    /// (each `cells()` long, zero outside the occupied bricks), by the interpolation
+    /// [`occluded_at`] runs (the same values, bit for bit).
+    pub fn materialise(&self) -> Result<(Vec<f32>, [Vec<f32>; 3])> {
+        let mut sky = Vec::new();
+        let mut dir: [Vec<f32>; 3] = Default::default();
+        if !self.active {
+            return Ok((sky, dir));
+        }
+        let d = self.fine;
+        self.check(d)?;
+        let n = self.channels();
+        check_memory((d.cells() * 4 * n) as u64, &format!("the {d} fine sky channels"))?;
+        sky = vec![0.0; d.cells()];
+        let mut outs = vec![sky.as_mut_slice()];
+        if n > 1 {
+            dir = [vec![0.0; d.cells()], vec![0.0; d.cells()], vec![0.0; d.cells()]];
+            let [x, y, z] = &mut dir;
+            outs.extend([x.as_mut_slice(), y.as_mut_slice(), z.as_mut_slice()]);
+        }
+        let srcs = &self.srcs()[..n];
+        let Some(occ) = &self.occupancy else { return Ok((Vec::new(), Default::default())) };
+        interpolate(occ, d, self.dims, &self.taps, srcs, outs);
+        Ok((sky, dir))
+    }
 }
 
 /// Mark occupied (with a positive majorant, if it had none) every brick of the coarse

@@ -17,6 +17,7 @@
 use super::{ln_pos, APRON, BRICK, BRICK_SAMPLES};
 use glam::Vec4;
 use nimbus_core::Dims;
+use nimbus_illumination::light::sky::{CoarseSkyField, SkyRowScratch};
 use rayon::prelude::*;
 
 /// Most bricks filled as one run: the scratch is `RUN · 125 · lanes` samples (64 KB with the
@@ -34,6 +35,9 @@ pub(super) struct Fill<'a> {
     pub ms: &'a [f32],
     pub sky: &'a [f32],
     pub dir: [&'a [f32]; 3],
+    /// The sky in coarse form, read instead of `sky` and `dir` (which are then empty): each
+    /// row segment interpolated by [`CoarseSkyField::row`] (the fine channels' bits).
+    pub coarse: Option<&'a CoarseSkyField>,
     pub rho: &'a [f32],
     pub st: f32,
     pub a: f32,
@@ -84,10 +88,10 @@ impl Fill<'_> {
         spans
             .into_par_iter()
             .map_init(
-                || vec![Vec4::ZERO; RUN * per],
-                |scratch, (out, b0, n, next)| {
+                || (vec![Vec4::ZERO; RUN * per], self.coarse.map(|c| c.scratch()).unwrap_or_default()),
+                |(scratch, rows), (out, b0, n, next)| {
                     let scratch = &mut scratch[..n * per];
-                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch);
+                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch, rows);
                     store(out, scratch, nt);
                     fence(nt);
                     m
@@ -153,21 +157,28 @@ impl Fill<'_> {
         Rows { y0: bj * BRICK, z0: bk * BRICK, x0, len: (x0 + BRICK * n + 1).min(d.nx) - x0, d }
     }
 
-    /// Hint the cache lines of one row of every channel read.
+    /// Hint the cache lines of row `r` of `run` of every channel read (the coarse sky's rows
+    /// when it is read instead of the fine sky).
     #[inline]
-    fn prefetch<const MS: bool, const SKY: bool, const DIR: bool>(&self, (at, len): (usize, usize)) {
+    fn prefetch<const MS: bool, const SKY: bool, const DIR: bool>(&self, run: &Rows, r: usize) {
+        let (at, len) = run.at(r);
+        let fine_sky = self.coarse.is_none();
         let [dx, dy, dz] = self.dir;
         let chans = [
             (self.sun, true),
             (self.rho, true),
             (self.ms, MS),
-            (self.sky, SKY),
-            (dx, DIR),
-            (dy, DIR),
-            (dz, DIR),
+            (self.sky, SKY && fine_sky),
+            (dx, DIR && fine_sky),
+            (dy, DIR && fine_sky),
+            (dz, DIR && fine_sky),
         ];
         for (c, _) in chans.into_iter().filter(|c| c.1) {
             prefetch_row(c, (at, len));
+        }
+        if let (true, Some(c)) = (SKY, self.coarse) {
+            let (j, k) = run.jk(r);
+            c.prefetch_row(j, k, run.x0, run.x0 + len);
         }
     }
 
@@ -179,8 +190,11 @@ impl Fill<'_> {
         n: usize,
         next: Option<usize>,
         out: &mut [Vec4],
+        rows_scratch: &mut SkyRowScratch,
     ) -> f32 {
         let l = if DIR { 2 } else { 1 };
+        // The coarse sky's row segments (sky, sky_dir x, y, z), when it is read.
+        let mut cs = [[0.0f32; ROW]; 4];
         let per = BRICK_SAMPLES * l;
         let w = BRICK * n + 1;
         let mut tau = [0.0f32; ROW];
@@ -192,11 +206,11 @@ impl Fill<'_> {
         for r in 0..rows {
             // The row AHEAD rows on, in this run or the next one.
             if r + AHEAD < rows {
-                self.prefetch::<MS, SKY, DIR>(run.at(r + AHEAD));
+                self.prefetch::<MS, SKY, DIR>(&run, r + AHEAD);
             } else if let Some(next) = &next {
                 // The next run's length is unknown here; its first brick's row is what it
                 // reads first.
-                self.prefetch::<MS, SKY, DIR>(next.at(r + AHEAD - rows));
+                self.prefetch::<MS, SKY, DIR>(next, r + AHEAD - rows);
             }
             let (at, len) = run.at(r);
             sun_max = tau_row(&self.sun[at..at + len], &mut tau[..len], sun_max);
@@ -207,7 +221,20 @@ impl Fill<'_> {
             }
             let rho = &self.rho[at..at + len];
             let ms = if MS { &self.ms[at..at + len] } else { rho };
-            let sky = if SKY { &self.sky[at..at + len] } else { rho };
+            if let (true, Some(c)) = (SKY, self.coarse) {
+                let (j, k) = run.jk(r);
+                let [a, b, x, y] = &mut cs;
+                let mut outs = [&mut a[..len], &mut b[..len], &mut x[..len], &mut y[..len]];
+                c.row(j, k, run.x0, run.x0 + len, &mut outs, rows_scratch);
+            }
+            let coarse = SKY && self.coarse.is_some();
+            let sky = if coarse {
+                &cs[0][..len]
+            } else if SKY {
+                &self.sky[at..at + len]
+            } else {
+                rho
+            };
             for i in 0..len {
                 row[i * l] = Vec4::new(
                     tau[i],
@@ -218,7 +245,11 @@ impl Fill<'_> {
             }
             if DIR {
                 let [dx, dy, dz] = self.dir;
-                let (dx, dy, dz) = (&dx[at..at + len], &dy[at..at + len], &dz[at..at + len]);
+                let (dx, dy, dz) = if coarse {
+                    (&cs[1][..len], &cs[2][..len], &cs[3][..len])
+                } else {
+                    (&dx[at..at + len], &dy[at..at + len], &dz[at..at + len])
+                };
                 for i in 0..len {
                     row[2 * i + 1] = Vec4::new(self.a * dx[i], self.a * dy[i], self.a * dz[i], 0.0);
                 }
@@ -247,6 +278,13 @@ struct Rows {
 }
 
 impl Rows {
+    /// Grid row (j, k) of row `r` (clamped to the grid).
+    #[inline(always)]
+    fn jk(&self, r: usize) -> (usize, usize) {
+        let d = self.d;
+        ((self.y0 + r % APRON).min(d.ny - 1), (self.z0 + r / APRON).min(d.nz - 1))
+    }
+
     /// Dense index of the start of row `r` and its length.
     #[inline(always)]
     fn at(&self, r: usize) -> (usize, usize) {

@@ -317,9 +317,15 @@ impl Default for CoarseSkyField {
     }
 }
 
-/// Per-thread scratch of [`CoarseSkyField::row`]: one blended coarse row per channel.
+/// Per-thread scratch of [`CoarseSkyField::row`] and [`CoarseSkyField::block`]: one blended
+/// coarse row per channel (the coarse grid's length), the y-blended coarse rows of a block and
+/// the occupied segments of a row.
 #[derive(Debug, Default)]
-pub struct SkyRowScratch(Vec<Vec<f32>>);
+pub struct SkyRowScratch {
+    rows: Vec<Vec<f32>>,
+    ylerp: Vec<f32>,
+    segs: Vec<(usize, usize, bool)>,
+}
 
 impl CoarseSkyField {
     /// Whether the consumer asked for the coarse form.
@@ -429,7 +435,172 @@ impl CoarseSkyField {
 
     /// A scratch for [`CoarseSkyField::row`] on this field.
     pub fn scratch(&self) -> SkyRowScratch {
-        SkyRowScratch(vec![vec![0.0; self.dims.nx]; self.channels()])
+        SkyRowScratch { rows: vec![vec![0.0; self.dims.nx]; self.channels()], ..Default::default() }
+    }
+
+    fn fit(&self, scratch: &mut SkyRowScratch) {
+        let n = self.channels();
+        if scratch.rows.len() < n || scratch.rows.iter().any(|r| r.len() != self.dims.nx) {
+            scratch.rows = vec![vec![0.0; self.dims.nx]; n];
+        }
+    }
+
+    /// The segments of fine row (j, k), cells `i0..i1`, inside or outside the occupied bricks:
+    /// (start, end, occupied), consecutive bricks in the same state merged.
+    #[inline(always)]
+    fn segments(occ: &Occupancy, j: usize, k: usize, i0: usize, i1: usize, segs: &mut Vec<(usize, usize, bool)>) {
+        segs.clear();
+        let bs = occ.brick.max(1);
+        let base = occ.bdims.index(0, j / bs, k / bs);
+        let row = &occ.max[base..base + occ.bdims.nx];
+        let mut bi = i0 / bs;
+        let mut a = i0;
+        while a < i1 {
+            let on = row[bi] > 0.0;
+            let b = ((bi + 1) * bs).min(i1);
+            match segs.last_mut() {
+                Some(s) if s.2 == on => s.1 = b,
+                _ => segs.push((a, b, on)),
+            }
+            a = b;
+            bi += 1;
+        }
+    }
+
+    /// Hint the cache lines [`CoarseSkyField::block`] reads for the same arguments (the
+    /// coarse rows and the occupancy rows).
+    pub fn prefetch_block(&self, x0: usize, len: usize, js: &[usize], ks: &[usize]) {
+        let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last()) else {
+            return;
+        };
+        if len == 0 {
+            return;
+        }
+        let [tx, ty, tz] = &self.taps;
+        let (c0, c1) = (tx[x0].0, tx[x0 + len - 1].1 + 1);
+        let dc = self.dims;
+        for src in self.srcs().into_iter().take(self.channels()) {
+            for kc in tz[k0].0..=tz[k1].1 {
+                for jc in ty[j0].0..=ty[j1].1 {
+                    let r = dc.index(0, jc, kc);
+                    sweep::prefetch(src, r + c0, r + c1);
+                }
+            }
+        }
+        if let Some(occ) = &self.occupancy {
+            let bs = occ.brick.max(1);
+            for bk in k0 / bs..=k1 / bs {
+                for bj in j0 / bs..=j1 / bs {
+                    let r = occ.bdims.index(0, bj, bk);
+                    sweep::prefetch(&occ.max, r + x0 / bs, r + (x0 + len - 1) / bs + 1);
+                }
+            }
+        }
+    }
+
+    /// [`CoarseSkyField::row`] for every fine row (js[ly], ks[lz]) at once, cells `x0..x0 + len`:
+    /// channel c's row (ly, lz) into `out[((c·ks.len() + lz)·js.len() + ly)·len..][..len]`
+    /// (`out` at least channels · ks.len() · js.len() · len long). The same values as
+    /// [`CoarseSkyField::row`], bit for bit: each coarse row pair blended in y once per fine
+    /// y and shared by the fine rows that read it (the y blend of a pair does not depend on z).
+    pub fn block(
+        &self,
+        x0: usize,
+        len: usize,
+        js: &[usize],
+        ks: &[usize],
+        out: &mut [f32],
+        scratch: &mut SkyRowScratch,
+    ) {
+        self.fit(scratch);
+        #[cfg(target_arch = "x86_64")]
+        {
+            if sweep::use_avx512() {
+                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
+                return unsafe { self.block_avx512(x0, len, js, ks, out, scratch) };
+            }
+            if sweep::use_avx2() {
+                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
+                return unsafe { self.block_avx2(x0, len, js, ks, out, scratch) };
+            }
+        }
+        self.block_body(x0, len, js, ks, out, scratch)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn block_avx2(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
+        self.block_body(x0, len, js, ks, out, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2")]
+    unsafe fn block_avx512(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
+        self.block_body(x0, len, js, ks, out, s)
+    }
+
+    #[inline(always)]
+    fn block_body(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
+        let n = self.channels();
+        let (Some(&k0), Some(&k1)) = (ks.first(), ks.last()) else { return };
+        if len == 0 || n == 0 || js.is_empty() {
+            return;
+        }
+        let Some(occ) = &self.occupancy else { return };
+        let [tx, ty, tz] = &self.taps;
+        let dc = self.dims;
+        let (i0, i1) = (x0, x0 + len);
+        let (c0, c1) = (tx[i0].0, tx[i1 - 1].1 + 1);
+        let w = c1 - c0;
+        // The coarse z rows the block reads (ks ascending: a contiguous range).
+        let (kc0, kc1) = (tz[k0].0.min(tz[k1].0), tz[k0].1.max(tz[k1].1) + 1);
+        let nk = kc1 - kc0;
+        let ny = js.len();
+        // ylerp[((c·nk + kc)·ny + ly)·w + x]: channel c's coarse rows (ty[j].0, kc) and
+        // (ty[j].1, kc) blended with ty[j]'s weight, over the hull.
+        let need = n * nk * ny * w;
+        if s.ylerp.len() < need {
+            s.ylerp.resize(need, 0.0);
+        }
+        for (c, src) in self.srcs().into_iter().enumerate().take(n) {
+            for kc in 0..nk {
+                for (ly, &j) in js.iter().enumerate() {
+                    let (jy0, jy1, wy) = ty[j];
+                    let (ra, rb) = (dc.index(c0, jy0, kc0 + kc), dc.index(c0, jy1, kc0 + kc));
+                    let o = &mut s.ylerp[((c * nk + kc) * ny + ly) * w..][..w];
+                    for ((o, &a), &b) in o.iter_mut().zip(&src[ra..ra + w]).zip(&src[rb..rb + w]) {
+                        *o = lerp(a, b, wy);
+                    }
+                }
+            }
+        }
+        let mut last = None;
+        for (lz, &k) in ks.iter().enumerate() {
+            let (kz0, kz1, wz) = tz[k];
+            for (ly, &j) in js.iter().enumerate() {
+                let bjk = (j / occ.brick.max(1), k / occ.brick.max(1));
+                if last != Some(bjk) {
+                    Self::segments(occ, j, k, i0, i1, &mut s.segs);
+                    last = Some(bjk);
+                }
+                for (c, row) in s.rows.iter_mut().enumerate().take(n) {
+                    let y0 = &s.ylerp[((c * nk + kz0 - kc0) * ny + ly) * w..][..w];
+                    let y1 = &s.ylerp[((c * nk + kz1 - kc0) * ny + ly) * w..][..w];
+                    for ((o, &a), &b) in row[c0..c1].iter_mut().zip(y0).zip(y1) {
+                        *o = lerp(a, b, wz);
+                    }
+                    let o = &mut out[((c * ks.len() + lz) * ny + ly) * len..][..len];
+                    for &(a, b, on) in s.segs.iter() {
+                        let o = &mut o[a - i0..b - i0];
+                        if on {
+                            expand_row(row, tx, a, b, o);
+                        } else {
+                            o.fill(0.0);
+                        }
+                    }
+                }
+            }
+        }
     }
 
     /// Hint the cache lines [`CoarseSkyField::row`] reads for fine row (j, k), cells `i0..i1`.
@@ -463,10 +634,7 @@ impl CoarseSkyField {
         outs: &mut [&mut [f32]],
         scratch: &mut SkyRowScratch,
     ) {
-        let n = self.channels();
-        if scratch.0.len() < n || scratch.0.iter().any(|r| r.len() != self.dims.nx) {
-            *scratch = self.scratch();
-        }
+        self.fit(scratch);
         #[cfg(target_arch = "x86_64")]
         {
             if sweep::use_avx512() {
@@ -530,23 +698,14 @@ impl CoarseSkyField {
         let at = |jc: usize, kc: usize| dc.index(0, jc, kc);
         let starts = [at(jy0, kz0), at(jy1, kz0), at(jy0, kz1), at(jy1, kz1)];
         let (c0, c1) = (tx[i0].0, tx[i1 - 1].1 + 1);
-        for (src, row) in self.srcs().into_iter().zip(s.0.iter_mut()).take(n) {
+        for (src, row) in self.srcs().into_iter().zip(s.rows.iter_mut()).take(n) {
             let rows = starts.map(|r| &src[r + c0..r + c1]);
             blend_rows(rows, wy, wz, &mut row[c0..c1]);
         }
         // The cells of occupied bricks expanded, the others 0 (as the fine channels hold).
-        let bs = occ.brick.max(1);
-        let (bj, bk) = (j / bs, k / bs);
-        let mut a = i0;
-        while a < i1 {
-            let bi = a / bs;
-            let on = occ.max[occ.bdims.index(bi, bj, bk)] > 0.0;
-            // Extend over the following bricks in the same state.
-            let mut b = ((bi + 1) * bs).min(i1);
-            while b < i1 && (occ.max[occ.bdims.index(b / bs, bj, bk)] > 0.0) == on {
-                b = ((b / bs + 1) * bs).min(i1);
-            }
-            for (row, out) in s.0.iter().zip(outs.iter_mut()).take(n) {
+        Self::segments(occ, j, k, i0, i1, &mut s.segs);
+        for &(a, b, on) in s.segs.iter() {
+            for (row, out) in s.rows.iter().zip(outs.iter_mut()).take(n) {
                 let out = &mut out[a - i0..b - i0];
                 if on {
                     expand_row(row, tx, a, b, out);
@@ -554,7 +713,6 @@ impl CoarseSkyField {
                     out.fill(0.0);
                 }
             }
-            a = b;
         }
     }
 

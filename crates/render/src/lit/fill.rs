@@ -88,10 +88,13 @@ impl Fill<'_> {
         spans
             .into_par_iter()
             .map_init(
-                || (vec![Vec4::ZERO; RUN * per], self.coarse.map(|c| c.scratch()).unwrap_or_default()),
-                |(scratch, rows), (out, b0, n, next)| {
+                || {
+                    let sky = self.coarse.map(|c| (c.scratch(), vec![0.0f32; c.channels() * APRON * APRON * ROW]));
+                    (vec![Vec4::ZERO; RUN * per], sky.unwrap_or_default())
+                },
+                |(scratch, sky), (out, b0, n, next)| {
                     let scratch = &mut scratch[..n * per];
-                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch, rows);
+                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch, sky);
                     store(out, scratch, nt);
                     fence(nt);
                     m
@@ -176,10 +179,6 @@ impl Fill<'_> {
         for (c, _) in chans.into_iter().filter(|c| c.1) {
             prefetch_row(c, (at, len));
         }
-        if let (true, Some(c)) = (SKY, self.coarse) {
-            let (j, k) = run.jk(r);
-            c.prefetch_row(j, k, run.x0, run.x0 + len);
-        }
     }
 
     /// Fill the `n` blocks of the run from brick `b0` into `out` (block after block, samples
@@ -190,11 +189,9 @@ impl Fill<'_> {
         n: usize,
         next: Option<usize>,
         out: &mut [Vec4],
-        rows_scratch: &mut SkyRowScratch,
+        (sky_scratch, cs): &mut (SkyRowScratch, Vec<f32>),
     ) -> f32 {
         let l = if DIR { 2 } else { 1 };
-        // The coarse sky's row segments (sky, sky_dir x, y, z), when it is read.
-        let mut cs = [[0.0f32; ROW]; 4];
         let per = BRICK_SAMPLES * l;
         let w = BRICK * n + 1;
         let mut tau = [0.0f32; ROW];
@@ -203,6 +200,18 @@ impl Fill<'_> {
         let rows = APRON * APRON;
         let run = self.rows(b0, n);
         let next = next.map(|b| self.rows(b, 1));
+        // The coarse sky (when it is read): the run's 25 row segments of every channel at once
+        // (row r of channel c at (c·25 + r)·len), and the next run's coarse rows hinted.
+        let coarse = if SKY { self.coarse } else { None };
+        if let Some(c) = coarse {
+            let (js, ks) = run.jks();
+            c.block(run.x0, run.len, &js, &ks, cs, sky_scratch);
+            if let Some(next) = &next {
+                let (js, ks) = next.jks();
+                c.prefetch_block(next.x0, next.len, &js, &ks);
+            }
+        }
+        let seg = |c: usize, r: usize| (c * rows + r) * run.len;
         for r in 0..rows {
             // The row AHEAD rows on, in this run or the next one.
             if r + AHEAD < rows {
@@ -221,15 +230,9 @@ impl Fill<'_> {
             }
             let rho = &self.rho[at..at + len];
             let ms = if MS { &self.ms[at..at + len] } else { rho };
-            if let (true, Some(c)) = (SKY, self.coarse) {
-                let (j, k) = run.jk(r);
-                let [a, b, x, y] = &mut cs;
-                let mut outs = [&mut a[..len], &mut b[..len], &mut x[..len], &mut y[..len]];
-                c.row(j, k, run.x0, run.x0 + len, &mut outs, rows_scratch);
-            }
-            let coarse = SKY && self.coarse.is_some();
+            let coarse = coarse.is_some();
             let sky = if coarse {
-                &cs[0][..len]
+                &cs[seg(0, r)..][..len]
             } else if SKY {
                 &self.sky[at..at + len]
             } else {
@@ -246,7 +249,7 @@ impl Fill<'_> {
             if DIR {
                 let [dx, dy, dz] = self.dir;
                 let (dx, dy, dz) = if coarse {
-                    (&cs[1][..len], &cs[2][..len], &cs[3][..len])
+                    (&cs[seg(1, r)..][..len], &cs[seg(2, r)..][..len], &cs[seg(3, r)..][..len])
                 } else {
                     (&dx[at..at + len], &dy[at..at + len], &dz[at..at + len])
                 };
@@ -278,11 +281,14 @@ struct Rows {
 }
 
 impl Rows {
-    /// Grid row (j, k) of row `r` (clamped to the grid).
+    /// The grid rows' y and z (clamped to the grid): row r is (ys[r % 5], zs[r / 5]).
     #[inline(always)]
-    fn jk(&self, r: usize) -> (usize, usize) {
+    fn jks(&self) -> ([usize; APRON], [usize; APRON]) {
         let d = self.d;
-        ((self.y0 + r % APRON).min(d.ny - 1), (self.z0 + r / APRON).min(d.nz - 1))
+        (
+            std::array::from_fn(|l| (self.y0 + l).min(d.ny - 1)),
+            std::array::from_fn(|l| (self.z0 + l).min(d.nz - 1)),
+        )
     }
 
     /// Dense index of the start of row `r` and its length.

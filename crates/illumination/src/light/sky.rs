@@ -21,7 +21,7 @@
 use super::escape::{coarse_scene_into, coarse_taps, occupied_runs, CoarseBuf};
 use super::sweep::{self, SweepSpec};
 use crate::VolumeScene;
-use glam::Vec3;
+use glam::{Vec3, Vec4};
 use nimbus_core::{geom::check_memory, Dims, Error, Result};
 use nimbus_density::Occupancy;
 use rayon::prelude::*;
@@ -323,7 +323,9 @@ impl Default for CoarseSkyField {
 #[derive(Debug, Default)]
 pub struct SkyRowScratch {
     rows: Vec<Vec<f32>>,
-    ylerp: Vec<f32>,
+    g: Vec<Vec4>,
+    y: Vec<Vec4>,
+    row: Vec<Vec4>,
     segs: Vec<(usize, usize, bool)>,
 }
 
@@ -498,52 +500,28 @@ impl CoarseSkyField {
         }
     }
 
-    /// [`CoarseSkyField::row`] for every fine row (js[ly], ks[lz]) at once, cells `x0..x0 + len`:
-    /// channel c's row (ly, lz) into `out[((c·ks.len() + lz)·js.len() + ly)·len..][..len]`
-    /// (`out` at least channels · ks.len() · js.len() · len long). The same values as
-    /// [`CoarseSkyField::row`], bit for bit: each coarse row pair blended in y once per fine
-    /// y and shared by the fine rows that read it (the y blend of a pair does not depend on z).
+    /// Every channel held at fine rows (js[ly], ks[lz]) for every ly, lz, cells `x0..x0 + len`,
+    /// as one `Vec4` (sky, sky_dir x, y, z; 0 for a channel not held) per cell: row (ly, lz)
+    /// into `out[(lz·js.len() + ly)·len..][..len]` (`js`, `ks` ascending, inside the fine grid).
+    /// The same values as [`CoarseSkyField::row`] and the materialised channels, bit for bit
+    /// (per channel the same IEEE operations: the y blend of each coarse row pair, the z blend,
+    /// the x lerp), computed for the four channels at once in the lanes of a `Vec4`, with each
+    /// y blend shared by the fine rows that read it. What the lit volume's fill reads: a run of
+    /// bricks needs 25 rows of a few cells each, too short for the row kernels' loops.
     pub fn block(
         &self,
         x0: usize,
         len: usize,
         js: &[usize],
         ks: &[usize],
-        out: &mut [f32],
-        scratch: &mut SkyRowScratch,
+        out: &mut [Vec4],
+        s: &mut SkyRowScratch,
     ) {
-        self.fit(scratch);
-        #[cfg(target_arch = "x86_64")]
-        {
-            if sweep::use_avx512() {
-                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
-                return unsafe { self.block_avx512(x0, len, js, ks, out, scratch) };
-            }
-            if sweep::use_avx2() {
-                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
-                return unsafe { self.block_avx2(x0, len, js, ks, out, scratch) };
-            }
-        }
-        self.block_body(x0, len, js, ks, out, scratch)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn block_avx2(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
-        self.block_body(x0, len, js, ks, out, s)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f,avx2")]
-    unsafe fn block_avx512(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
-        self.block_body(x0, len, js, ks, out, s)
-    }
-
-    #[inline(always)]
-    fn block_body(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
         let n = self.channels();
-        let (Some(&k0), Some(&k1)) = (ks.first(), ks.last()) else { return };
-        if len == 0 || n == 0 || js.is_empty() {
+        let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last()) else {
+            return;
+        };
+        if len == 0 || n == 0 {
             return;
         }
         let Some(occ) = &self.occupancy else { return };
@@ -552,28 +530,34 @@ impl CoarseSkyField {
         let (i0, i1) = (x0, x0 + len);
         let (c0, c1) = (tx[i0].0, tx[i1 - 1].1 + 1);
         let w = c1 - c0;
-        // The coarse z rows the block reads (ks ascending: a contiguous range).
+        let (jc0, jc1) = (ty[j0].0.min(ty[j1].0), ty[j0].1.max(ty[j1].1) + 1);
         let (kc0, kc1) = (tz[k0].0.min(tz[k1].0), tz[k0].1.max(tz[k1].1) + 1);
-        let nk = kc1 - kc0;
-        let ny = js.len();
-        // ylerp[((c·nk + kc)·ny + ly)·w + x]: channel c's coarse rows (ty[j].0, kc) and
-        // (ty[j].1, kc) blended with ty[j]'s weight, over the hull.
-        let need = n * nk * ny * w;
-        if s.ylerp.len() < need {
-            s.ylerp.resize(need, 0.0);
-        }
-        for (c, src) in self.srcs().into_iter().enumerate().take(n) {
-            for kc in 0..nk {
-                for (ly, &j) in js.iter().enumerate() {
-                    let (jy0, jy1, wy) = ty[j];
-                    let (ra, rb) = (dc.index(c0, jy0, kc0 + kc), dc.index(c0, jy1, kc0 + kc));
-                    let o = &mut s.ylerp[((c * nk + kc) * ny + ly) * w..][..w];
-                    for ((o, &a), &b) in o.iter_mut().zip(&src[ra..ra + w]).zip(&src[rb..rb + w]) {
-                        *o = lerp(a, b, wy);
-                    }
+        let (nj, nk, ny) = (jc1 - jc0, kc1 - kc0, js.len());
+        // The coarse cells read, the channels in the lanes: g[(kc·nj + jc)·w + cx].
+        s.g.clear();
+        let srcs = self.srcs();
+        for kc in kc0..kc1 {
+            for jc in jc0..jc1 {
+                let r = dc.index(c0, jc, kc);
+                if n == 1 {
+                    s.g.extend(srcs[0][r..r + w].iter().map(|&v| Vec4::new(v, 0.0, 0.0, 0.0)));
+                } else {
+                    let [a, b, c, d] = srcs.map(|ch| &ch[r..r + w]);
+                    s.g.extend((0..w).map(|x| Vec4::new(a[x], b[x], c[x], d[x])));
                 }
             }
         }
+        // The y blends: y[(kc·ny + ly)·w + cx].
+        s.y.clear();
+        for kc in 0..nk {
+            for &j in js {
+                let (jy0, jy1, wy) = ty[j];
+                let (ra, rb) = ((kc * nj + jy0 - jc0) * w, (kc * nj + jy1 - jc0) * w);
+                let (ga, gb) = (&s.g[ra..ra + w], &s.g[rb..rb + w]);
+                s.y.extend(ga.iter().zip(gb).map(|(&a, &b)| lerp4(a, b, wy)));
+            }
+        }
+        s.row.resize(w, Vec4::ZERO);
         let mut last = None;
         for (lz, &k) in ks.iter().enumerate() {
             let (kz0, kz1, wz) = tz[k];
@@ -583,39 +567,22 @@ impl CoarseSkyField {
                     Self::segments(occ, j, k, i0, i1, &mut s.segs);
                     last = Some(bjk);
                 }
-                for (c, row) in s.rows.iter_mut().enumerate().take(n) {
-                    let y0 = &s.ylerp[((c * nk + kz0 - kc0) * ny + ly) * w..][..w];
-                    let y1 = &s.ylerp[((c * nk + kz1 - kc0) * ny + ly) * w..][..w];
-                    for ((o, &a), &b) in row[c0..c1].iter_mut().zip(y0).zip(y1) {
-                        *o = lerp(a, b, wz);
-                    }
-                    let o = &mut out[((c * ks.len() + lz) * ny + ly) * len..][..len];
-                    for &(a, b, on) in s.segs.iter() {
-                        let o = &mut o[a - i0..b - i0];
-                        if on {
-                            expand_row(row, tx, a, b, o);
-                        } else {
-                            o.fill(0.0);
+                let (ra, rb) = (((kz0 - kc0) * ny + ly) * w, ((kz1 - kc0) * ny + ly) * w);
+                let (ya, yb) = (&s.y[ra..ra + w], &s.y[rb..rb + w]);
+                for ((o, &a), &b) in s.row.iter_mut().zip(ya).zip(yb) {
+                    *o = lerp4(a, b, wz);
+                }
+                let o = &mut out[(lz * ny + ly) * len..][..len];
+                for &(a, b, on) in s.segs.iter() {
+                    let o = &mut o[a - i0..b - i0];
+                    if on {
+                        for (o, &(x0, x1, wx)) in o.iter_mut().zip(&tx[a..b]) {
+                            *o = lerp4(s.row[x0 - c0], s.row[x1 - c0], wx);
                         }
+                    } else {
+                        o.fill(Vec4::ZERO);
                     }
                 }
-            }
-        }
-    }
-
-    /// Hint the cache lines [`CoarseSkyField::row`] reads for fine row (j, k), cells `i0..i1`.
-    pub fn prefetch_row(&self, j: usize, k: usize, i0: usize, i1: usize) {
-        if i0 >= i1 {
-            return;
-        }
-        let [tx, ty, tz] = &self.taps;
-        let ((jy0, jy1, _), (kz0, kz1, _)) = (ty[j], tz[k]);
-        let (c0, c1) = (tx[i0].0, tx[i1 - 1].1 + 1);
-        let dc = self.dims;
-        for src in self.srcs().into_iter().take(self.channels()) {
-            for (jc, kc) in [(jy0, kz0), (jy1, kz0), (jy0, kz1), (jy1, kz1)] {
-                let r = dc.index(0, jc, kc);
-                sweep::prefetch(src, r + c0, r + c1);
             }
         }
     }
@@ -924,6 +891,12 @@ impl Interp<'_> {
 #[inline(always)]
 fn lerp(a: f32, b: f32, t: f32) -> f32 {
     a + t * (b - a)
+}
+
+/// [`lerp`] in each lane (the same IEEE operations: no fused multiply-add).
+#[inline(always)]
+fn lerp4(a: Vec4, b: Vec4, t: f32) -> Vec4 {
+    a + Vec4::splat(t) * (b - a)
 }
 
 /// `out` = the four coarse rows blended in y (`wy`: a→b, c→d) then z (`wz`).

@@ -89,7 +89,7 @@ impl Fill<'_> {
             .into_par_iter()
             .map_init(
                 || {
-                    let sky = self.coarse.map(|c| (c.scratch(), vec![0.0f32; c.channels() * APRON * APRON * ROW]));
+                    let sky = self.coarse.map(|c| (c.scratch(), vec![Vec4::ZERO; APRON * APRON * ROW]));
                     (vec![Vec4::ZERO; RUN * per], sky.unwrap_or_default())
                 },
                 |(scratch, sky), (out, b0, n, next)| {
@@ -189,7 +189,7 @@ impl Fill<'_> {
         n: usize,
         next: Option<usize>,
         out: &mut [Vec4],
-        (sky_scratch, cs): &mut (SkyRowScratch, Vec<f32>),
+        (sky_scratch, cs): &mut (SkyRowScratch, Vec<Vec4>),
     ) -> f32 {
         let l = if DIR { 2 } else { 1 };
         let per = BRICK_SAMPLES * l;
@@ -200,8 +200,8 @@ impl Fill<'_> {
         let rows = APRON * APRON;
         let run = self.rows(b0, n);
         let next = next.map(|b| self.rows(b, 1));
-        // The coarse sky (when it is read): the run's 25 row segments of every channel at once
-        // (row r of channel c at (c·25 + r)·len), and the next run's coarse rows hinted.
+        // The coarse sky (when it is read): the run's 25 row segments at once, (sky, sky_dir)
+        // per cell (row r at r·len), and the next run's coarse rows hinted.
         let coarse = if SKY { self.coarse } else { None };
         if let Some(c) = coarse {
             let (js, ks) = run.jks();
@@ -211,7 +211,6 @@ impl Fill<'_> {
                 c.prefetch_block(next.x0, next.len, &js, &ks);
             }
         }
-        let seg = |c: usize, r: usize| (c * rows + r) * run.len;
         for r in 0..rows {
             // The row AHEAD rows on, in this run or the next one.
             if r + AHEAD < rows {
@@ -230,31 +229,39 @@ impl Fill<'_> {
             }
             let rho = &self.rho[at..at + len];
             let ms = if MS { &self.ms[at..at + len] } else { rho };
-            let coarse = coarse.is_some();
-            let sky = if coarse {
-                &cs[seg(0, r)..][..len]
-            } else if SKY {
-                &self.sky[at..at + len]
-            } else {
-                rho
-            };
-            for i in 0..len {
-                row[i * l] = Vec4::new(
-                    tau[i],
-                    if MS { self.a * ms[i] } else { 0.0 },
-                    if SKY { self.a * sky[i] } else { 0.0 },
-                    self.st * rho[i],
-                );
-            }
-            if DIR {
-                let [dx, dy, dz] = self.dir;
-                let (dx, dy, dz) = if coarse {
-                    (&cs[seg(1, r)..][..len], &cs[seg(2, r)..][..len], &cs[seg(3, r)..][..len])
-                } else {
-                    (&dx[at..at + len], &dy[at..at + len], &dz[at..at + len])
-                };
+            if coarse.is_some() {
+                // (sky, sky_dir) per cell from the coarse block: the same products as below.
+                let cs = &cs[r * len..][..len];
                 for i in 0..len {
-                    row[2 * i + 1] = Vec4::new(self.a * dx[i], self.a * dy[i], self.a * dz[i], 0.0);
+                    row[i * l] = Vec4::new(
+                        tau[i],
+                        if MS { self.a * ms[i] } else { 0.0 },
+                        self.a * cs[i].x,
+                        self.st * rho[i],
+                    );
+                }
+                if DIR {
+                    for i in 0..len {
+                        let s = cs[i];
+                        row[2 * i + 1] = Vec4::new(self.a * s.y, self.a * s.z, self.a * s.w, 0.0);
+                    }
+                }
+            } else {
+                let sky = if SKY { &self.sky[at..at + len] } else { rho };
+                for i in 0..len {
+                    row[i * l] = Vec4::new(
+                        tau[i],
+                        if MS { self.a * ms[i] } else { 0.0 },
+                        if SKY { self.a * sky[i] } else { 0.0 },
+                        self.st * rho[i],
+                    );
+                }
+                if DIR {
+                    let [dx, dy, dz] = self.dir;
+                    let (dx, dy, dz) = (&dx[at..at + len], &dy[at..at + len], &dz[at..at + len]);
+                    for i in 0..len {
+                        row[2 * i + 1] = Vec4::new(self.a * dx[i], self.a * dy[i], self.a * dz[i], 0.0);
+                    }
                 }
             }
             // Past the grid's + edge the samples repeat the last voxel (clamping).

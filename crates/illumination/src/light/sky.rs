@@ -21,7 +21,7 @@
 use super::escape::{coarse_scene_into, coarse_taps, occupied_runs, CoarseBuf};
 use super::sweep::{self, SweepSpec};
 use crate::VolumeScene;
-use glam::{Vec3, Vec4};
+use glam::Vec3;
 use nimbus_core::{geom::check_memory, Dims, Error, Result};
 use nimbus_density::Occupancy;
 use rayon::prelude::*;
@@ -323,9 +323,9 @@ impl Default for CoarseSkyField {
 #[derive(Debug, Default)]
 pub struct SkyRowScratch {
     rows: Vec<Vec<f32>>,
-    g: Vec<Vec4>,
-    y: Vec<Vec4>,
-    row: Vec<Vec4>,
+    g: Vec<f32>,
+    y: Vec<f32>,
+    row: Vec<f32>,
     segs: Vec<(usize, usize, bool)>,
 }
 
@@ -501,22 +501,44 @@ impl CoarseSkyField {
     }
 
     /// Every channel held at fine rows (js[ly], ks[lz]) for every ly, lz, cells `x0..x0 + len`,
-    /// as one `Vec4` (sky, sky_dir x, y, z; 0 for a channel not held) per cell: row (ly, lz)
-    /// into `out[(lz·js.len() + ly)·len..][..len]` (`js`, `ks` ascending, inside the fine grid).
+    /// four values per cell (sky, sky_dir x, y, z; 0 for a channel not held): row (ly, lz) into
+    /// `out[4·(lz·js.len() + ly)·len..][..4·len]` (`js`, `ks` ascending, inside the fine grid).
     /// The same values as [`CoarseSkyField::row`] and the materialised channels, bit for bit
     /// (per channel the same IEEE operations: the y blend of each coarse row pair, the z blend,
-    /// the x lerp), computed for the four channels at once in the lanes of a `Vec4`, with each
-    /// y blend shared by the fine rows that read it. What the lit volume's fill reads: a run of
-    /// bricks needs 25 rows of a few cells each, too short for the row kernels' loops.
-    pub fn block(
-        &self,
-        x0: usize,
-        len: usize,
-        js: &[usize],
-        ks: &[usize],
-        out: &mut [Vec4],
-        s: &mut SkyRowScratch,
-    ) {
+    /// the x lerp — the pairs (2m, 2m + 1) with the weights 0.75 / 0.25 their taps have), the
+    /// four channels side by side in one row so the loops run over 4× longer rows, each y
+    /// blend shared by the fine rows that read it. What the lit volume's fill reads: a run of
+    /// bricks needs 25 rows of a few cells each, too short for the row kernels' loops. The
+    /// AVX-512 and AVX2 builds are the same operations compiled for wider vectors.
+    pub fn block(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if sweep::use_avx512() {
+                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
+                return unsafe { self.block_avx512(x0, len, js, ks, out, s) };
+            }
+            if sweep::use_avx2() {
+                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
+                return unsafe { self.block_avx2(x0, len, js, ks, out, s) };
+            }
+        }
+        self.block_body(x0, len, js, ks, out, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn block_avx2(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
+        self.block_body(x0, len, js, ks, out, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2")]
+    unsafe fn block_avx512(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
+        self.block_body(x0, len, js, ks, out, s)
+    }
+
+    #[inline(always)]
+    fn block_body(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
         let n = self.channels();
         let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last()) else {
             return;
@@ -530,57 +552,91 @@ impl CoarseSkyField {
         let (i0, i1) = (x0, x0 + len);
         let (c0, c1) = (tx[i0].0, tx[i1 - 1].1 + 1);
         let w = c1 - c0;
+        let w4 = 4 * w;
         let (jc0, jc1) = (ty[j0].0.min(ty[j1].0), ty[j0].1.max(ty[j1].1) + 1);
         let (kc0, kc1) = (tz[k0].0.min(tz[k1].0), tz[k0].1.max(tz[k1].1) + 1);
         let (nj, nk, ny) = (jc1 - jc0, kc1 - kc0, js.len());
-        // The coarse cells read, the channels in the lanes: g[(kc·nj + jc)·w + cx].
+        // The coarse cells read, the channels side by side: g[(kc·nj + jc)·4w + 4cx + c].
         s.g.clear();
+        s.g.resize(nk * nj * w4, 0.0);
         let srcs = self.srcs();
-        for kc in kc0..kc1 {
-            for jc in jc0..jc1 {
-                let r = dc.index(c0, jc, kc);
-                if n == 1 {
-                    s.g.extend(srcs[0][r..r + w].iter().map(|&v| Vec4::new(v, 0.0, 0.0, 0.0)));
-                } else {
-                    let [a, b, c, d] = srcs.map(|ch| &ch[r..r + w]);
-                    s.g.extend((0..w).map(|x| Vec4::new(a[x], b[x], c[x], d[x])));
+        for (q, g) in s.g.chunks_exact_mut(w4).enumerate() {
+            let r = dc.index(c0, jc0 + q % nj, kc0 + q / nj);
+            if n == 4 {
+                let [a, b, c, d] = srcs.map(|ch| &ch[r..r + w]);
+                for ((((g, &a), &b), &c), &d) in g.chunks_exact_mut(4).zip(a).zip(b).zip(c).zip(d) {
+                    g.copy_from_slice(&[a, b, c, d]);
+                }
+            } else {
+                for (g, &v) in g.chunks_exact_mut(4).zip(&srcs[0][r..r + w]) {
+                    g[0] = v;
                 }
             }
         }
-        // The y blends: y[(kc·ny + ly)·w + cx].
-        s.y.clear();
-        for kc in 0..nk {
-            for &j in js {
-                let (jy0, jy1, wy) = ty[j];
-                let (ra, rb) = ((kc * nj + jy0 - jc0) * w, (kc * nj + jy1 - jc0) * w);
-                let (ga, gb) = (&s.g[ra..ra + w], &s.g[rb..rb + w]);
-                s.y.extend(ga.iter().zip(gb).map(|(&a, &b)| lerp4(a, b, wy)));
+        // The y blends: y[(kc·ny + ly)·4w + 4cx + c].
+        s.y.resize(nk * ny * w4, 0.0);
+        for (q, y) in s.y.chunks_exact_mut(w4).enumerate() {
+            let (kc, ly) = (q / ny, q % ny);
+            let (jy0, jy1, wy) = ty[js[ly]];
+            let (ra, rb) = ((kc * nj + jy0 - jc0) * w4, (kc * nj + jy1 - jc0) * w4);
+            for ((o, &a), &b) in y.iter_mut().zip(&s.g[ra..ra + w4]).zip(&s.g[rb..rb + w4]) {
+                *o = lerp(a, b, wy);
             }
         }
-        s.row.resize(w, Vec4::ZERO);
+        s.row.resize(w4, 0.0);
+        // The pairs (2m, 2m + 1) with 1 ≤ 2m and 2m + 1 ≤ 2·(nc − 1) (as `expand_row`).
+        let m0 = i0.div_ceil(2).max(1);
+        let m1 = (i1 / 2).min(dc.nx.saturating_sub(1)).max(m0);
+        let (p0, p1) = (2 * m0, 2 * m1);
+        let generic = |x: usize, row: &[f32], o: &mut [f32]| {
+            let (x0, x1, wx) = tx[x];
+            let (a, b) = (&row[4 * (x0 - c0)..][..4], &row[4 * (x1 - c0)..][..4]);
+            for ((o, &a), &b) in o.iter_mut().zip(a).zip(b) {
+                *o = lerp(a, b, wx);
+            }
+        };
         let mut last = None;
         for (lz, &k) in ks.iter().enumerate() {
             let (kz0, kz1, wz) = tz[k];
             for (ly, &j) in js.iter().enumerate() {
+                let (ra, rb) = (((kz0 - kc0) * ny + ly) * w4, ((kz1 - kc0) * ny + ly) * w4);
+                for ((o, &a), &b) in s.row.iter_mut().zip(&s.y[ra..ra + w4]).zip(&s.y[rb..rb + w4]) {
+                    *o = lerp(a, b, wz);
+                }
+                let row = &s.row[..];
+                let o = &mut out[4 * (lz * ny + ly) * len..][..4 * len];
+                if p0 >= p1 {
+                    for (x, o) in (i0..i1).zip(o.chunks_exact_mut(4)) {
+                        generic(x, row, o);
+                    }
+                } else {
+                    for (x, o) in (i0..p0).zip(o.chunks_exact_mut(4)) {
+                        generic(x, row, o);
+                    }
+                    // Pair m: cells 2m, 2m + 1 from coarse cells m − 1, m (weight 0.75) and
+                    // m, m + 1 (0.25): eight values from two overlapping spans of the row.
+                    let pairs = &mut o[4 * (p0 - i0)..4 * (p1 - i0)];
+                    let (a, b) = (&row[4 * (m0 - 1 - c0)..], &row[4 * (m0 - c0)..]);
+                    const W: [f32; 8] = [0.75, 0.75, 0.75, 0.75, 0.25, 0.25, 0.25, 0.25];
+                    for (q, o) in pairs.chunks_exact_mut(8).enumerate() {
+                        let (a, b) = (&a[4 * q..4 * q + 8], &b[4 * q..4 * q + 8]);
+                        for t in 0..8 {
+                            o[t] = lerp(a[t], b[t], W[t]);
+                        }
+                    }
+                    for (x, o) in (p1..i1).zip(o[4 * (p1 - i0)..].chunks_exact_mut(4)) {
+                        generic(x, row, o);
+                    }
+                }
+                // The cells outside occupied bricks hold 0 (as the fine channels do).
                 let bjk = (j / occ.brick.max(1), k / occ.brick.max(1));
                 if last != Some(bjk) {
                     Self::segments(occ, j, k, i0, i1, &mut s.segs);
                     last = Some(bjk);
                 }
-                let (ra, rb) = (((kz0 - kc0) * ny + ly) * w, ((kz1 - kc0) * ny + ly) * w);
-                let (ya, yb) = (&s.y[ra..ra + w], &s.y[rb..rb + w]);
-                for ((o, &a), &b) in s.row.iter_mut().zip(ya).zip(yb) {
-                    *o = lerp4(a, b, wz);
-                }
-                let o = &mut out[(lz * ny + ly) * len..][..len];
                 for &(a, b, on) in s.segs.iter() {
-                    let o = &mut o[a - i0..b - i0];
-                    if on {
-                        for (o, &(x0, x1, wx)) in o.iter_mut().zip(&tx[a..b]) {
-                            *o = lerp4(s.row[x0 - c0], s.row[x1 - c0], wx);
-                        }
-                    } else {
-                        o.fill(Vec4::ZERO);
+                    if !on {
+                        o[4 * (a - i0)..4 * (b - i0)].fill(0.0);
                     }
                 }
             }
@@ -893,11 +949,6 @@ fn lerp(a: f32, b: f32, t: f32) -> f32 {
     a + t * (b - a)
 }
 
-/// [`lerp`] in each lane (the same IEEE operations: no fused multiply-add).
-#[inline(always)]
-fn lerp4(a: Vec4, b: Vec4, t: f32) -> Vec4 {
-    a + Vec4::splat(t) * (b - a)
-}
 
 /// `out` = the four coarse rows blended in y (`wy`: a→b, c→d) then z (`wz`).
 #[inline(always)]

@@ -89,7 +89,7 @@ impl Fill<'_> {
             .into_par_iter()
             .map_init(
                 || {
-                    let sky = self.coarse.map(|c| (c.scratch(), vec![Vec4::ZERO; APRON * APRON * ROW]));
+                    let sky = self.coarse.map(|c| (c.scratch(), vec![0.0f32; 4 * APRON * APRON * ROW]));
                     (vec![Vec4::ZERO; RUN * per], sky.unwrap_or_default())
                 },
                 |(scratch, sky), (out, b0, n, next)| {
@@ -189,7 +189,7 @@ impl Fill<'_> {
         n: usize,
         next: Option<usize>,
         out: &mut [Vec4],
-        (sky_scratch, cs): &mut (SkyRowScratch, Vec<Vec4>),
+        (sky_scratch, cs): &mut (SkyRowScratch, Vec<f32>),
     ) -> f32 {
         let l = if DIR { 2 } else { 1 };
         let per = BRICK_SAMPLES * l;
@@ -231,19 +231,18 @@ impl Fill<'_> {
             let ms = if MS { &self.ms[at..at + len] } else { rho };
             if coarse.is_some() {
                 // (sky, sky_dir) per cell from the coarse block: the same products as below.
-                let cs = &cs[r * len..][..len];
-                for i in 0..len {
+                let cs = &cs[4 * r * len..][..4 * len];
+                for (i, s) in cs.chunks_exact(4).enumerate() {
                     row[i * l] = Vec4::new(
                         tau[i],
                         if MS { self.a * ms[i] } else { 0.0 },
-                        self.a * cs[i].x,
+                        self.a * s[0],
                         self.st * rho[i],
                     );
                 }
                 if DIR {
-                    for i in 0..len {
-                        let s = cs[i];
-                        row[2 * i + 1] = Vec4::new(self.a * s.y, self.a * s.z, self.a * s.w, 0.0);
+                    for (i, s) in cs.chunks_exact(4).enumerate() {
+                        row[2 * i + 1] = Vec4::new(self.a * s[1], self.a * s[2], self.a * s[3], 0.0);
                     }
                 }
             } else {

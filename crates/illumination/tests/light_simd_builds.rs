@@ -1,8 +1,8 @@
 //! The SIMD builds of the light kernels give the same bits: the plane sweeps (the sun sweep of
 //! `mfs` and `single integrator=sweep`, the 14-direction sky's plane sweeps) and `escape`'s
 //! per-cell pass in AVX-512, AVX2 and SSE2, the six-direction axis sky and `escape`'s lattice
-//! rows in AVX2 and SSE2 — the sweeps with one worker and with split planes — and `escape`'s
-//! vector logarithm. One test in its own process: the build switches are process-wide.
+//! rows in AVX2 and SSE2 — the sweeps with one worker and with split planes — the coarse sky's
+//! row and block interpolation, and `escape`'s vector logarithm. One test in its own process: the build switches are process-wide.
 
 use glam::Vec3;
 use nimbus_core::{Catalog, Params, PluginKind, Value};
@@ -83,6 +83,53 @@ fn simd_builds_are_bit_identical() {
     ];
     for (n, sun, brick) in [(40, Vec3::new(-0.4, 0.5, 0.77), 8), (37, Vec3::new(0.9, -0.3, 0.2), 4)] {
         assert_builds_agree(&scene(n, sun, brick), n, &escapes, &[light::sweep::MIN_SPLIT_AREA]);
+    }
+    // The coarse sky kept coarse (`defer_fine_sky`): its row and block interpolation and the
+    // materialised channels in every build, on 8³ and 4³ bricks and odd sizes.
+    for (n, sun, brick) in [(40, Vec3::new(-0.4, 0.5, 0.77), 8), (37, Vec3::new(0.9, -0.3, 0.2), 4)] {
+        let s = scene(n, sun, brick);
+        let m = model("mfs", &[("sky_res", "2")]);
+        let mut v = LightVolume::new(s.density.dims, s.density.bbox, vec![], vec![], vec![]);
+        v.defer_fine_sky(true);
+        m.compute_into(&s, &mut v, None).unwrap();
+        assert!(v.coarse_sky.is_active());
+        let d = s.density.dims;
+        let run = |no512: bool, portable: bool| {
+            light::sweep::force_no_avx512(no512);
+            light::sweep::force_portable(portable);
+            let c = &v.coarse_sky;
+            let mut scratch = c.scratch();
+            let mut out = Vec::new();
+            for k in 0..d.nz {
+                for j in 0..d.ny {
+                    let mut o = vec![vec![0.0f32; d.nx - 1]; 4];
+                    let mut refs: Vec<&mut [f32]> = o.iter_mut().map(|x| x.as_mut_slice()).collect();
+                    c.row(j, k, 1, d.nx, &mut refs, &mut scratch);
+                    out.extend(o.into_iter().flatten());
+                }
+            }
+            for z in (0..d.nz).step_by(4) {
+                for y in (0..d.ny).step_by(4) {
+                    for (x0, len) in [(0, 17), (3, 9), (d.nx - 5, 5)] {
+                        let js: [usize; 5] = std::array::from_fn(|l| (y + l).min(d.ny - 1));
+                        let ks: [usize; 5] = std::array::from_fn(|l| (z + l).min(d.nz - 1));
+                        let mut o = vec![0.0f32; 4 * 25 * len];
+                        c.block(x0, len, &js, &ks, &mut o, &mut scratch);
+                        out.extend(o);
+                    }
+                }
+            }
+            let mut mat = v.clone();
+            mat.materialise_sky().unwrap();
+            out.extend(bits(&mat).into_iter().map(f32::from_bits));
+            light::sweep::force_no_avx512(false);
+            light::sweep::force_portable(false);
+            out.into_iter().map(f32::to_bits).collect::<Vec<u32>>()
+        };
+        let best = run(false, false);
+        assert!(best.iter().any(|&b| b != 0), "coarse sky {n}: all zero");
+        assert!(best == run(true, false), "coarse sky {n}: AVX-512 and AVX2 builds differ");
+        assert!(best == run(false, true), "coarse sky {n}: SIMD and SSE2 builds differ");
     }
     // `escape`'s −ln of the sun transmittance: the AVX-512, FMA and portable builds agree bit
     // for bit and are within an ulp of the exact logarithm, over the transmittances' range

@@ -333,3 +333,198 @@ fn coarse_error_by_depth() {
         }
     }
 }
+
+/// The models' light volumes with the fine sky deferred (`LightVolume::defer_fine_sky`) and
+/// without: `(name, params)` of each configuration the deferral tests run.
+fn deferral_models() -> Vec<(&'static str, Params)> {
+    let res2 = || Params::new().with("sky_res", Value::Text("2".into()));
+    vec![
+        ("mfs", res2()),
+        ("mfs", res2().with("sky_directional", Value::Bool(false))),
+        ("single", res2()),
+        ("octaves", res2().with("sky_dirs", Value::Text("6".into()))),
+        ("escape", res2()),
+    ]
+}
+
+fn deferral_scenes() -> Vec<VolumeScene> {
+    vec![
+        scene(71, Dims::new(33, 26, 20, 4.0).unwrap(), 4, 12.0, 0.5, false),
+        scene(72, Dims::new(21, 15, 11, 4.0).unwrap(), 3, 9.0, 0.3, false),
+        scene(73, Dims::new(30, 18, 14, 4.0).unwrap(), 8, 14.0, 0.6, true),
+        scene(74, Dims::new(9, 1, 7, 4.0).unwrap(), 2, 8.0, 0.2, false),
+        scene(75, Dims::new(1, 1, 13, 4.0).unwrap(), 4, 8.0, 0.2, true),
+        blob_scene(40, 4, 0.2, 3, Vec3::new(0.3, -0.2, 0.9)).unwrap(),
+    ]
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+/// With the fine sky deferred and the coarse sky taken, a pass leaves `sky`/`sky_dir` empty
+/// and the coarse field active; materialised, the volume equals the pass without deferral bit
+/// for bit (every model with an occluded sky, with and without the directional sky), and so do
+/// `CoarseSkyField::value`, `row`, `block` and `sample_sky` cell by cell and point by point.
+#[test]
+fn deferred_sky_materialises_to_the_fine_channels_bit_for_bit() {
+    let entries = Catalog::new(PluginKind::LightModel, light::light_entries());
+    for (si, s) in deferral_scenes().iter().enumerate() {
+        let d = s.density.dims;
+        for (name, params) in deferral_models() {
+            let what = format!("scene {si} ({d}), {name} {params:?}");
+            let m = entries.create(name, &params).unwrap();
+            let fine = m.compute(s).unwrap();
+            assert!(!fine.coarse_sky.is_active(), "{what}: not deferred");
+            let mut v = LightVolume::new(d, s.density.bbox, vec![], vec![], vec![]);
+            v.defer_fine_sky(true);
+            m.compute_into(s, &mut v, None).unwrap();
+            assert!(v.coarse_sky.is_active(), "{what}: the coarse sky was not kept");
+            assert!(v.sky.is_empty() && v.sky_dir.iter().all(|c| c.is_empty()), "{what}: fine sky written");
+            assert_eq!(bits(&v.sun), bits(&fine.sun), "{what}: sun");
+            assert_eq!(bits(&v.ms), bits(&fine.ms), "{what}: ms");
+            assert_eq!(v.has_sky_dir(), fine.has_sky_dir(), "{what}: directional");
+            let c = &v.coarse_sky;
+            let chans: Vec<&Vec<f32>> = [&fine.sky].into_iter().chain(fine.sky_dir.iter()).collect();
+            let n = c.channels();
+            assert_eq!(n, if fine.has_sky_dir() { 4 } else { 1 }, "{what}");
+            // Cell by cell, and row by row (every row, random segments).
+            let mut scratch = c.scratch();
+            let mut rng = SplitMix64::stream(si as u64, 9, 9, 9);
+            for k in 0..d.nz {
+                for j in 0..d.ny {
+                    for i in 0..d.nx {
+                        for (ch, f) in chans.iter().enumerate().take(n) {
+                            let want = f[d.index(i, j, k)];
+                            assert_eq!(
+                                c.value(ch, i, j, k).to_bits(),
+                                want.to_bits(),
+                                "{what}: value {ch} at {i},{j},{k}"
+                            );
+                        }
+                    }
+                    let i0 = (rng.next_u64() % d.nx as u64) as usize;
+                    let i1 = i0 + 1 + (rng.next_u64() % (d.nx - i0) as u64) as usize;
+                    let mut outs: Vec<Vec<f32>> = vec![vec![f32::NAN; i1 - i0]; n];
+                    let mut refs: Vec<&mut [f32]> = outs.iter_mut().map(|o| o.as_mut_slice()).collect();
+                    c.row(j, k, i0, i1, &mut refs, &mut scratch);
+                    for (ch, o) in outs.iter().enumerate() {
+                        let row = d.index(0, j, k);
+                        assert_eq!(
+                            bits(o),
+                            bits(&chans[ch][row + i0..row + i1]),
+                            "{what}: row {ch} ({j},{k}) {i0}..{i1}"
+                        );
+                    }
+                }
+            }
+            // Blocks of 5 × 5 rows (clamped at the edges) as the lit volume's fill reads them.
+            for _ in 0..40 {
+                let x0 = (rng.next_u64() % d.nx as u64) as usize;
+                let len = 1 + (rng.next_u64() % (d.nx - x0).min(17) as u64) as usize;
+                let (y0, z0) =
+                    ((rng.next_u64() % d.ny as u64) as usize, (rng.next_u64() % d.nz as u64) as usize);
+                let js: [usize; 5] = std::array::from_fn(|l| (y0 + l).min(d.ny - 1));
+                let ks: [usize; 5] = std::array::from_fn(|l| (z0 + l).min(d.nz - 1));
+                let mut out = vec![f32::NAN; 4 * 25 * len];
+                c.block(x0, len, &js, &ks, &mut out, &mut scratch);
+                for (lz, &k) in ks.iter().enumerate() {
+                    for (ly, &j) in js.iter().enumerate() {
+                        for x in 0..len {
+                            for ch in 0..4 {
+                                let want = if ch < n { chans[ch][d.index(x0 + x, j, k)] } else { 0.0 };
+                                let got = out[4 * ((lz * 5 + ly) * len + x) + ch];
+                                assert_eq!(
+                                    got.to_bits(),
+                                    want.to_bits(),
+                                    "{what}: block {ch} at {},{j},{k}",
+                                    x0 + x
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+            // The sky lookup reads the coarse field as the fine channels.
+            let b = s.density.bbox;
+            for _ in 0..200 {
+                let t = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 1.1 - Vec3::splat(0.05);
+                let p = b.min + t * b.size();
+                let dir = Vec3::new(rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5)
+                    .normalize_or(Vec3::Z);
+                let (a, f) = (v.sample_sky(p, dir, 0.4), fine.sample_sky(p, dir, 0.4));
+                assert_eq!(a.to_bits(), f.to_bits(), "{what}: sample_sky at {p:?}");
+            }
+            let mut mat = v.clone();
+            mat.materialise_sky().unwrap();
+            assert!(!mat.coarse_sky.is_active(), "{what}: still coarse after materialising");
+            assert_eq!(bits(&mat.sky), bits(&fine.sky), "{what}: materialised sky");
+            for a in 0..3 {
+                assert_eq!(bits(&mat.sky_dir[a]), bits(&fine.sky_dir[a]), "{what}: materialised sky_dir {a}");
+            }
+        }
+    }
+}
+
+/// The flag changes nothing where the sky is not coarse: off (the default), with the full sky
+/// (`sky_res` 1, or `auto` on a small grid), with an unoccluded sky, and with `octaves`'
+/// diffuse term (which reads the fine sky). Passes alternating the flag into one volume give
+/// each pass's values; thread counts 1, 2 and 3 give the same coarse field.
+#[test]
+fn deferral_only_where_the_coarse_sky_is_taken() {
+    let entries = Catalog::new(PluginKind::LightModel, light::light_entries());
+    let s = scene(81, Dims::new(33, 26, 20, 4.0).unwrap(), 4, 12.0, 0.5, false);
+    let d = s.density.dims;
+    let t = |k: &str, v: &str| (k.to_string(), Value::Text(v.into()));
+    let cases: Vec<(&str, Vec<(String, Value)>)> = vec![
+        ("mfs", vec![t("sky_res", "1")]),
+        ("mfs", vec![t("sky_res", "auto")]),
+        ("single", vec![t("sky", "unoccluded")]),
+        ("octaves", vec![t("sky_res", "2"), ("diffuse".into(), Value::Float(1.0))]),
+    ];
+    for (name, kv) in cases {
+        let params = kv.into_iter().fold(Params::new(), |p, (k, v)| p.with(&k, v));
+        let m = entries.create(name, &params).unwrap();
+        let want = m.compute(&s).unwrap();
+        let mut v = LightVolume::new(d, s.density.bbox, vec![], vec![], vec![]);
+        v.defer_fine_sky(true);
+        m.compute_into(&s, &mut v, None).unwrap();
+        assert!(!v.coarse_sky.is_active(), "{name} {params:?}: deferred");
+        v.defer_fine_sky(false);
+        assert_eq!(v, want, "{name} {params:?}");
+    }
+    // Alternating passes into one volume and one model (its kept buffers).
+    let m = entries.create("mfs", &Params::new().with("sky_res", Value::Text("2".into()))).unwrap();
+    let fine = m.compute(&s).unwrap();
+    let mut v = LightVolume::new(d, s.density.bbox, vec![], vec![], vec![]);
+    let mut first = None;
+    for on in [true, false, true, true, false] {
+        v.defer_fine_sky(on);
+        m.compute_into(&s, &mut v, Some(&s.occupancy)).unwrap();
+        assert_eq!(v.coarse_sky.is_active(), on);
+        let mut mat = v.clone();
+        mat.materialise_sky().unwrap();
+        mat.defer_fine_sky(false);
+        let mut f = fine.clone();
+        f.coarse_sky = mat.coarse_sky.clone();
+        assert_eq!(mat, f, "pass with defer = {on}");
+        if on {
+            let c = v.coarse_sky.clone();
+            assert!(first.get_or_insert_with(|| c.clone()) == &c, "a second deferred pass differs");
+        }
+    }
+    for threads in [1, 2, 3] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let mut w = LightVolume::new(d, s.density.bbox, vec![], vec![], vec![]);
+        w.defer_fine_sky(true);
+        pool.install(|| m.compute_into(&s, &mut w, None)).unwrap();
+        assert!(first.as_ref() == Some(&w.coarse_sky), "{threads} threads");
+    }
+    // A field that does not fit the volume's grid is an error, not a panic.
+    let mut bad = LightVolume::new(d, s.density.bbox, vec![], vec![], vec![]);
+    bad.defer_fine_sky(true);
+    m.compute_into(&s, &mut bad, None).unwrap();
+    bad.dims = Dims::new(d.nx + 1, d.ny, d.nz, 4.0).unwrap();
+    assert!(bad.materialise_sky().is_err());
+    assert_eq!(bad.sample_sky(0.5 * (s.density.bbox.min + s.density.bbox.max), Vec3::Z, 0.3), 0.0);
+}

@@ -1200,6 +1200,95 @@ pub(crate) mod tests {
         v.pool.iter().map(|s| s.to_array().map(f32::to_bits)).collect()
     }
 
+    /// A light model's volume on `scene` with the fine sky deferred (the coarse sky kept), and
+    /// the same volume materialised.
+    fn coarse_light(scene: &VolumeScene, model: &str, directional: bool) -> (LightVolume, LightVolume) {
+        use nimbus_core::{Catalog, Params, PluginKind, Value};
+        let entries = Catalog::new(PluginKind::LightModel, nimbus_illumination::light::light_entries());
+        let p = Params::new()
+            .with("sky_res", Value::Text("2".into()))
+            .with("sky_directional", Value::Bool(directional));
+        let m = entries.create(model, &p).unwrap();
+        let d = &scene.density;
+        let mut v = LightVolume::new(d.dims, d.bbox, vec![], vec![], vec![]);
+        v.defer_fine_sky(true);
+        m.compute_into(scene, &mut v, None).unwrap();
+        assert!(v.coarse_sky.is_active() && v.sky.is_empty());
+        let mut f = v.clone();
+        f.materialise_sky().unwrap();
+        (v, f)
+    }
+
+    /// A lit volume packed from a light holding its sky coarse equals the one packed from the
+    /// materialised fine channels, bit for bit: built and rebuilt (into buffers of another
+    /// scene), plain and streamed stores, the brick-at-a-time filler, 1–3 threads; grids not
+    /// divisible by 4 or 2, one-cell axes, occupancy bricks of 2, 4 and 8, sparse and dense
+    /// cloud, with and without the directional sky, `mfs`, `single` and `escape`, and the blob
+    /// scene.
+    #[test]
+    fn coarse_sky_rebuild_matches_the_materialised_sky_bit_for_bit() {
+        let mut r = SplitMix64::stream(77, 0, 0, 0);
+        let mut scenes = Vec::new();
+        for seed in 0..14u64 {
+            let mut below = |n: usize| (r.next_u64() % n as u64) as usize;
+            let dims = match seed {
+                0 => [1, 1, 13],
+                1 => [9, 1, 7],
+                2 => [1, 17, 6],
+                _ => [1 + below(70), 1 + below(23), 1 + below(21)],
+            };
+            let (mut scene, _) = random_volume(seed + 300, dims, 1.0, false);
+            let brick = [4, 2, 8][seed as usize % 3];
+            let mut g = (*scene.density).clone();
+            if seed % 2 == 0 {
+                let mut q = SplitMix64::stream(seed, 0x31, 0, 0);
+                for v in g.data.iter_mut() {
+                    if q.next_f32() < 0.6 {
+                        *v = q.next_f32();
+                    }
+                }
+            }
+            scene.occupancy = Arc::new(Occupancy::build(&g, brick));
+            scene.density = Arc::new(g);
+            scenes.push(scene);
+        }
+        scenes.push(
+            nimbus_illumination::light::bench::blob_scene(37, 4, 0.2, 3, Vec3::new(0.3, -0.2, 0.9)).unwrap(),
+        );
+        let other = LitVolume::build(&scenes[5], &coarse_light(&scenes[5], "mfs", true).1).unwrap();
+        for (si, scene) in scenes.iter().enumerate() {
+            let (model, dir) = [("mfs", true), ("mfs", false), ("single", true), ("escape", true)][si % 4];
+            let (coarse, fine) = coarse_light(scene, model, dir);
+            let what = format!("scene {si} ({}), {model}, directional {dir}", scene.density.dims);
+            let want = LitVolume::build(scene, &fine).unwrap();
+            assert_eq!(want.has_sky_dir(), dir, "{what}");
+            let built = LitVolume::build(scene, &coarse).unwrap();
+            assert_eq!(pool_bits(&built), pool_bits(&want), "{what}: build");
+            assert_eq!((&built.bricks, built.lanes), (&want.bricks, want.lanes), "{what}");
+            for threads in [1, 2, 3] {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                for how in
+                    [Filler::Runs { nt: Some(false) }, Filler::Runs { nt: Some(true) }, Filler::Brickwise]
+                {
+                    let mut v = other.clone();
+                    pool.install(|| v.rebuild_by(scene, &coarse, how)).unwrap();
+                    assert_eq!(pool_bits(&v), pool_bits(&want), "{what}: {how:?}, {threads} threads");
+                }
+            }
+            // A coarse field that does not fit the grid is refused.
+            let mut bad = coarse.clone();
+            bad.dims = Dims::new(bad.dims.nx + 1, bad.dims.ny, bad.dims.nz, 4.0).unwrap();
+            let mut s2 = scene.clone();
+            let mut g = (*s2.density).clone();
+            g.dims = bad.dims;
+            g.data = vec![0.5; bad.dims.cells()];
+            s2.occupancy = Arc::new(Occupancy::build(&g, 4));
+            s2.density = Arc::new(g);
+            bad.sun = vec![1.0; bad.dims.cells()];
+            assert!(LitVolume::build(&s2, &bad).is_err(), "{what}: a misfit coarse sky");
+        }
+    }
+
     /// The run filler (streamed and plain stores) gives the brick-at-a-time filler's pool bit for
     /// bit: grid sizes not divisible by 4, sparse and dense occupancy (runs longer than one
     /// batch), with and without ms/sky/sky_dir, sun above 1 and non-finite or tiny sun.

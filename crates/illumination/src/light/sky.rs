@@ -450,7 +450,14 @@ impl CoarseSkyField {
     /// The segments of fine row (j, k), cells `i0..i1`, inside or outside the occupied bricks:
     /// (start, end, occupied), consecutive bricks in the same state merged.
     #[inline(always)]
-    fn segments(occ: &Occupancy, j: usize, k: usize, i0: usize, i1: usize, segs: &mut Vec<(usize, usize, bool)>) {
+    fn segments(
+        occ: &Occupancy,
+        j: usize,
+        k: usize,
+        i0: usize,
+        i1: usize,
+        segs: &mut Vec<(usize, usize, bool)>,
+    ) {
         segs.clear();
         let bs = occ.brick.max(1);
         let base = occ.bdims.index(0, j / bs, k / bs);
@@ -472,7 +479,8 @@ impl CoarseSkyField {
     /// Hint the cache lines [`CoarseSkyField::block`] reads for the same arguments (the
     /// coarse rows and the occupancy rows).
     pub fn prefetch_block(&self, x0: usize, len: usize, js: &[usize], ks: &[usize]) {
-        let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last()) else {
+        let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last())
+        else {
             return;
         };
         if len == 0 {
@@ -510,7 +518,15 @@ impl CoarseSkyField {
     /// blend shared by the fine rows that read it. What the lit volume's fill reads: a run of
     /// bricks needs 25 rows of a few cells each, too short for the row kernels' loops. The
     /// AVX-512 and AVX2 builds are the same operations compiled for wider vectors.
-    pub fn block(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
+    pub fn block(
+        &self,
+        x0: usize,
+        len: usize,
+        js: &[usize],
+        ks: &[usize],
+        out: &mut [f32],
+        s: &mut SkyRowScratch,
+    ) {
         #[cfg(target_arch = "x86_64")]
         {
             if sweep::use_avx512() {
@@ -527,20 +543,45 @@ impl CoarseSkyField {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn block_avx2(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
+    unsafe fn block_avx2(
+        &self,
+        x0: usize,
+        len: usize,
+        js: &[usize],
+        ks: &[usize],
+        out: &mut [f32],
+        s: &mut SkyRowScratch,
+    ) {
         self.block_body(x0, len, js, ks, out, s)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx2")]
-    unsafe fn block_avx512(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
+    unsafe fn block_avx512(
+        &self,
+        x0: usize,
+        len: usize,
+        js: &[usize],
+        ks: &[usize],
+        out: &mut [f32],
+        s: &mut SkyRowScratch,
+    ) {
         self.block_body(x0, len, js, ks, out, s)
     }
 
     #[inline(always)]
-    fn block_body(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], out: &mut [f32], s: &mut SkyRowScratch) {
+    fn block_body(
+        &self,
+        x0: usize,
+        len: usize,
+        js: &[usize],
+        ks: &[usize],
+        out: &mut [f32],
+        s: &mut SkyRowScratch,
+    ) {
         let n = self.channels();
-        let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last()) else {
+        let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last())
+        else {
             return;
         };
         if len == 0 || n == 0 {
@@ -948,7 +989,6 @@ impl Interp<'_> {
 fn lerp(a: f32, b: f32, t: f32) -> f32 {
     a + t * (b - a)
 }
-
 
 /// `out` = the four coarse rows blended in y (`wy`: a→b, c→d) then z (`wz`).
 #[inline(always)]

@@ -604,10 +604,7 @@ impl CoarseSkyField {
         for (q, g) in s.g.chunks_exact_mut(w4).enumerate() {
             let r = dc.index(c0, jc0 + q % nj, kc0 + q / nj);
             if n == 4 {
-                let [a, b, c, d] = srcs.map(|ch| &ch[r..r + w]);
-                for ((((g, &a), &b), &c), &d) in g.chunks_exact_mut(4).zip(a).zip(b).zip(c).zip(d) {
-                    g.copy_from_slice(&[a, b, c, d]);
-                }
+                interleave4(srcs.map(|ch| &ch[r..r + w]), g);
             } else {
                 for (g, &v) in g.chunks_exact_mut(4).zip(&srcs[0][r..r + w]) {
                     g[0] = v;
@@ -1032,6 +1029,38 @@ fn expand_row(r: &[f32], tx: &[(usize, usize, f32)], i0: usize, i1: usize, out: 
     }
     for (o, x) in out[p1 - i0..].iter_mut().zip(p1..i1) {
         *o = generic(x);
+    }
+}
+
+/// `g[4x + c] = src[c][x]` (`g` 4× as long as each source): four cells at a time by a 4 × 4
+/// transpose in SSE2 on x86-64 (moves only).
+#[inline(always)]
+fn interleave4(src: [&[f32]; 4], g: &mut [f32]) {
+    let w = g.len() / 4;
+    let [a, b, c, d] = src.map(|s| &s[..w]);
+    let mut x = 0;
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        while x + 4 <= w {
+            // SAFETY: SSE2 is baseline on x86-64; x + 4 ≤ w bounds the four-float loads of each
+            // source (w long) and the sixteen-float store at 4x (g is 4w long).
+            unsafe {
+                let (r0, r1) = (_mm_loadu_ps(a.as_ptr().add(x)), _mm_loadu_ps(b.as_ptr().add(x)));
+                let (r2, r3) = (_mm_loadu_ps(c.as_ptr().add(x)), _mm_loadu_ps(d.as_ptr().add(x)));
+                let (t0, t1) = (_mm_unpacklo_ps(r0, r1), _mm_unpacklo_ps(r2, r3));
+                let (t2, t3) = (_mm_unpackhi_ps(r0, r1), _mm_unpackhi_ps(r2, r3));
+                let o = g.as_mut_ptr().add(4 * x);
+                _mm_storeu_ps(o, _mm_movelh_ps(t0, t1));
+                _mm_storeu_ps(o.add(4), _mm_movehl_ps(t1, t0));
+                _mm_storeu_ps(o.add(8), _mm_movelh_ps(t2, t3));
+                _mm_storeu_ps(o.add(12), _mm_movehl_ps(t3, t2));
+            }
+            x += 4;
+        }
+    }
+    for x in x..w {
+        g[4 * x..4 * x + 4].copy_from_slice(&[a[x], b[x], c[x], d[x]]);
     }
 }
 

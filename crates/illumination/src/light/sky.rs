@@ -327,6 +327,22 @@ pub struct SkyRowScratch {
     y: Vec<f32>,
     row: Vec<f32>,
     segs: Vec<(usize, usize, bool)>,
+    /// The block [`CoarseSkyField::block_start`] began, its rows and the brick row of `segs`.
+    block: Option<BlockAt>,
+    js: Vec<usize>,
+    ks: Vec<usize>,
+    last: Option<(usize, usize)>,
+}
+
+/// Where a block begun by [`CoarseSkyField::block_start`] lies: its cells, coarse hull and
+/// first coarse z row.
+#[derive(Debug, Clone, Copy)]
+struct BlockAt {
+    x0: usize,
+    len: usize,
+    c0: usize,
+    w: usize,
+    kc0: usize,
 }
 
 impl CoarseSkyField {
@@ -527,67 +543,84 @@ impl CoarseSkyField {
         out: &mut [f32],
         s: &mut SkyRowScratch,
     ) {
+        self.block_start(x0, len, js, ks, s);
+        for lz in 0..ks.len() {
+            for ly in 0..js.len() {
+                self.block_row(ly, lz, &mut out[4 * (lz * js.len() + ly) * len..][..4 * len], s);
+            }
+        }
+    }
+
+    /// The first half of [`CoarseSkyField::block`]: the coarse cells gathered and blended in y
+    /// into `s`, for [`CoarseSkyField::block_row`] to finish row by row (so a consumer can
+    /// interleave the rows with its own work).
+    pub fn block_start(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
         #[cfg(target_arch = "x86_64")]
         {
             if sweep::use_avx512() {
                 // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
-                return unsafe { self.block_avx512(x0, len, js, ks, out, s) };
+                return unsafe { self.start_avx512(x0, len, js, ks, s) };
             }
             if sweep::use_avx2() {
                 // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
-                return unsafe { self.block_avx2(x0, len, js, ks, out, s) };
+                return unsafe { self.start_avx2(x0, len, js, ks, s) };
             }
         }
-        self.block_body(x0, len, js, ks, out, s)
+        self.start_body(x0, len, js, ks, s)
+    }
+
+    /// Row (ly, lz) of the block [`CoarseSkyField::block_start`] began into `out` (4 · len
+    /// values: sky, sky_dir x, y, z per cell); nothing if the block is empty.
+    pub fn block_row(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if sweep::use_avx512() {
+                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
+                return unsafe { self.brow_avx512(ly, lz, out, s) };
+            }
+            if sweep::use_avx2() {
+                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
+                return unsafe { self.brow_avx2(ly, lz, out, s) };
+            }
+        }
+        self.brow_body(ly, lz, out, s)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn block_avx2(
-        &self,
-        x0: usize,
-        len: usize,
-        js: &[usize],
-        ks: &[usize],
-        out: &mut [f32],
-        s: &mut SkyRowScratch,
-    ) {
-        self.block_body(x0, len, js, ks, out, s)
+    unsafe fn start_avx2(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
+        self.start_body(x0, len, js, ks, s)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx2")]
-    unsafe fn block_avx512(
-        &self,
-        x0: usize,
-        len: usize,
-        js: &[usize],
-        ks: &[usize],
-        out: &mut [f32],
-        s: &mut SkyRowScratch,
-    ) {
-        self.block_body(x0, len, js, ks, out, s)
+    unsafe fn start_avx512(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
+        self.start_body(x0, len, js, ks, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn brow_avx2(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+        self.brow_body(ly, lz, out, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2")]
+    unsafe fn brow_avx512(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+        self.brow_body(ly, lz, out, s)
     }
 
     #[inline(always)]
-    fn block_body(
-        &self,
-        x0: usize,
-        len: usize,
-        js: &[usize],
-        ks: &[usize],
-        out: &mut [f32],
-        s: &mut SkyRowScratch,
-    ) {
+    fn start_body(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
+        s.block = None;
         let n = self.channels();
         let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last())
         else {
             return;
         };
-        if len == 0 || n == 0 {
+        if len == 0 || n == 0 || self.occupancy.is_none() {
             return;
         }
-        let Some(occ) = &self.occupancy else { return };
         let [tx, ty, tz] = &self.taps;
         let dc = self.dims;
         let (i0, i1) = (x0, x0 + len);
@@ -622,6 +655,29 @@ impl CoarseSkyField {
             }
         }
         s.row.resize(w4, 0.0);
+        s.js.clear();
+        s.js.extend_from_slice(js);
+        s.ks.clear();
+        s.ks.extend_from_slice(ks);
+        s.last = None;
+        s.block = Some(BlockAt { x0, len, c0, w, kc0 });
+    }
+
+    #[inline(always)]
+    fn brow_body(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+        let (Some(b), Some(occ)) = (s.block, &self.occupancy) else { return };
+        let BlockAt { x0, len, c0, w, kc0 } = b;
+        let [tx, _, tz] = &self.taps;
+        let dc = self.dims;
+        let (i0, i1) = (x0, x0 + len);
+        let w4 = 4 * w;
+        let ny = s.js.len();
+        let (j, k) = (s.js[ly], s.ks[lz]);
+        let (kz0, kz1, wz) = tz[k];
+        let (ra, rb) = (((kz0 - kc0) * ny + ly) * w4, ((kz1 - kc0) * ny + ly) * w4);
+        for ((o, &a), &b) in s.row.iter_mut().zip(&s.y[ra..ra + w4]).zip(&s.y[rb..rb + w4]) {
+            *o = lerp(a, b, wz);
+        }
         // The pairs (2m, 2m + 1) with 1 ≤ 2m and 2m + 1 ≤ 2·(nc − 1) (as `expand_row`).
         let m0 = i0.div_ceil(2).max(1);
         let m1 = (i1 / 2).min(dc.nx.saturating_sub(1)).max(m0);
@@ -633,50 +689,40 @@ impl CoarseSkyField {
                 *o = lerp(a, b, wx);
             }
         };
-        let mut last = None;
-        for (lz, &k) in ks.iter().enumerate() {
-            let (kz0, kz1, wz) = tz[k];
-            for (ly, &j) in js.iter().enumerate() {
-                let (ra, rb) = (((kz0 - kc0) * ny + ly) * w4, ((kz1 - kc0) * ny + ly) * w4);
-                for ((o, &a), &b) in s.row.iter_mut().zip(&s.y[ra..ra + w4]).zip(&s.y[rb..rb + w4]) {
-                    *o = lerp(a, b, wz);
+        let row = &s.row[..];
+        let o = &mut out[..4 * len];
+        if p0 >= p1 {
+            for (x, o) in (i0..i1).zip(o.chunks_exact_mut(4)) {
+                generic(x, row, o);
+            }
+        } else {
+            for (x, o) in (i0..p0).zip(o.chunks_exact_mut(4)) {
+                generic(x, row, o);
+            }
+            // Pair m: cells 2m, 2m + 1 from coarse cells m − 1, m (weight 0.75) and m, m + 1
+            // (0.25): eight values from two overlapping spans of the row.
+            let pairs = &mut o[4 * (p0 - i0)..4 * (p1 - i0)];
+            let (a, b) = (&row[4 * (m0 - 1 - c0)..], &row[4 * (m0 - c0)..]);
+            const W: [f32; 8] = [0.75, 0.75, 0.75, 0.75, 0.25, 0.25, 0.25, 0.25];
+            for (q, o) in pairs.chunks_exact_mut(8).enumerate() {
+                let (a, b) = (&a[4 * q..4 * q + 8], &b[4 * q..4 * q + 8]);
+                for t in 0..8 {
+                    o[t] = lerp(a[t], b[t], W[t]);
                 }
-                let row = &s.row[..];
-                let o = &mut out[4 * (lz * ny + ly) * len..][..4 * len];
-                if p0 >= p1 {
-                    for (x, o) in (i0..i1).zip(o.chunks_exact_mut(4)) {
-                        generic(x, row, o);
-                    }
-                } else {
-                    for (x, o) in (i0..p0).zip(o.chunks_exact_mut(4)) {
-                        generic(x, row, o);
-                    }
-                    // Pair m: cells 2m, 2m + 1 from coarse cells m − 1, m (weight 0.75) and
-                    // m, m + 1 (0.25): eight values from two overlapping spans of the row.
-                    let pairs = &mut o[4 * (p0 - i0)..4 * (p1 - i0)];
-                    let (a, b) = (&row[4 * (m0 - 1 - c0)..], &row[4 * (m0 - c0)..]);
-                    const W: [f32; 8] = [0.75, 0.75, 0.75, 0.75, 0.25, 0.25, 0.25, 0.25];
-                    for (q, o) in pairs.chunks_exact_mut(8).enumerate() {
-                        let (a, b) = (&a[4 * q..4 * q + 8], &b[4 * q..4 * q + 8]);
-                        for t in 0..8 {
-                            o[t] = lerp(a[t], b[t], W[t]);
-                        }
-                    }
-                    for (x, o) in (p1..i1).zip(o[4 * (p1 - i0)..].chunks_exact_mut(4)) {
-                        generic(x, row, o);
-                    }
-                }
-                // The cells outside occupied bricks hold 0 (as the fine channels do).
-                let bjk = (j / occ.brick.max(1), k / occ.brick.max(1));
-                if last != Some(bjk) {
-                    Self::segments(occ, j, k, i0, i1, &mut s.segs);
-                    last = Some(bjk);
-                }
-                for &(a, b, on) in s.segs.iter() {
-                    if !on {
-                        o[4 * (a - i0)..4 * (b - i0)].fill(0.0);
-                    }
-                }
+            }
+            for (x, o) in (p1..i1).zip(o[4 * (p1 - i0)..].chunks_exact_mut(4)) {
+                generic(x, row, o);
+            }
+        }
+        // The cells outside occupied bricks hold 0 (as the fine channels do).
+        let bjk = (j / occ.brick.max(1), k / occ.brick.max(1));
+        if s.last != Some(bjk) {
+            Self::segments(occ, j, k, i0, i1, &mut s.segs);
+            s.last = Some(bjk);
+        }
+        for &(a, b, on) in s.segs.iter() {
+            if !on {
+                o[4 * (a - i0)..4 * (b - i0)].fill(0.0);
             }
         }
     }

@@ -89,7 +89,7 @@ impl Fill<'_> {
             .into_par_iter()
             .map_init(
                 || {
-                    let sky = self.coarse.map(|c| (c.scratch(), vec![0.0f32; 4 * APRON * APRON * ROW]));
+                    let sky = self.coarse.map(|c| (c.scratch(), vec![0.0f32; 4 * ROW]));
                     (vec![Vec4::ZERO; RUN * per], sky.unwrap_or_default())
                 },
                 |(scratch, sky), (out, b0, n, next)| {
@@ -200,12 +200,12 @@ impl Fill<'_> {
         let rows = APRON * APRON;
         let run = self.rows(b0, n);
         let next = next.map(|b| self.rows(b, 1));
-        // The coarse sky (when it is read): the run's 25 row segments at once, (sky, sky_dir)
-        // per cell (row r at r·len), and the next run's coarse rows hinted.
+        // The coarse sky (when it is read): the run's coarse cells gathered and blended in y
+        // (each row finished in the loop), and the next run's coarse rows hinted.
         let coarse = if SKY { self.coarse } else { None };
         if let Some(c) = coarse {
             let (js, ks) = run.jks();
-            c.block(run.x0, run.len, &js, &ks, cs, sky_scratch);
+            c.block_start(run.x0, run.len, &js, &ks, sky_scratch);
             if let Some(next) = &next {
                 let (js, ks) = next.jks();
                 c.prefetch_block(next.x0, next.len, &js, &ks);
@@ -229,9 +229,12 @@ impl Fill<'_> {
             }
             let rho = &self.rho[at..at + len];
             let ms = if MS { &self.ms[at..at + len] } else { rho };
-            if coarse.is_some() {
-                // (sky, sky_dir) per cell from the coarse block: the same products as below.
-                let cs = &cs[4 * r * len..][..4 * len];
+            if let Some(c) = coarse {
+                // (sky, sky_dir) per cell from the coarse block (its row finished here, beside
+                // this row's other work): the same products as below.
+                let cs = &mut cs[..4 * len];
+                c.block_row(r % APRON, r / APRON, cs, sky_scratch);
+                let cs = &cs[..];
                 for (i, s) in cs.chunks_exact(4).enumerate() {
                     row[i * l] = Vec4::new(
                         tau[i],

@@ -282,10 +282,10 @@ fn coarse_pass(
 /// The occluded sky kept on its coarse grid for a consumer that interpolates it itself (see
 /// [`LightVolume::defer_fine_sky`](super::LightVolume::defer_fine_sky)): the coarse `sky` and,
 /// with the directional sky, the three `sky_dir` channels, the trilinear taps per fine index
-/// along each axis ([`coarse_taps`]) and the fine occupancy it was computed for (fine cells
+/// along each axis (`escape::coarse_taps`) and the fine occupancy it was computed for (fine cells
 /// outside its occupied bricks read 0, as the fine channels hold there). Every value it gives
 /// is the one [`occluded_at`] writes into the fine channels, bit for bit: the same blend in y
-/// then z ([`blend_rows`]) and expansion in x ([`expand_row`]).
+/// then z (`blend_rows`) and expansion in x (`expand_row`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct CoarseSkyField {
     /// Set by the consumer: take the coarse form when the model's sky runs coarse.
@@ -524,7 +524,7 @@ impl CoarseSkyField {
         }
     }
 
-    /// Every channel held at fine rows (js[ly], ks[lz]) for every ly, lz, cells `x0..x0 + len`,
+    /// Every channel held at fine rows (`js[ly]`, `ks[lz]`) for every ly, lz, cells `x0..x0 + len`,
     /// four values per cell (sky, sky_dir x, y, z; 0 for a channel not held): row (ly, lz) into
     /// `out[4·(lz·js.len() + ly)·len..][..4·len]` (`js`, `ks` ascending, inside the fine grid).
     /// The same values as [`CoarseSkyField::row`] and the materialised channels, bit for bit

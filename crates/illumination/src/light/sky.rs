@@ -317,6 +317,11 @@ impl Default for CoarseSkyField {
     }
 }
 
+/// Coarse grids from this many cells have their blocks' rows hinted ahead
+/// ([`CoarseSkyField::prefetch_block`]): 128³ (256³ fine); at 64³ (4 MiB of channels) they stay
+/// in cache and the hints only cost.
+pub const PREFETCH_MIN_COARSE: usize = 1 << 21;
+
 /// Per-thread scratch of [`CoarseSkyField::row`] and [`CoarseSkyField::block`]: one blended
 /// coarse row per channel (the coarse grid's length), the y-blended coarse rows of a block and
 /// the occupied segments of a row.
@@ -494,7 +499,11 @@ impl CoarseSkyField {
 
     /// Hint the cache lines [`CoarseSkyField::block`] reads for the same arguments (the
     /// coarse rows and the occupancy rows).
+    /// Only on coarse grids of at least [`PREFETCH_MIN_COARSE`] cells (smaller ones stay cached).
     pub fn prefetch_block(&self, x0: usize, len: usize, js: &[usize], ks: &[usize]) {
+        if self.dims.cells() < PREFETCH_MIN_COARSE {
+            return;
+        }
         let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last())
         else {
             return;
@@ -631,7 +640,11 @@ impl CoarseSkyField {
         let (kc0, kc1) = (tz[k0].0.min(tz[k1].0), tz[k0].1.max(tz[k1].1) + 1);
         let (nj, nk, ny) = (jc1 - jc0, kc1 - kc0, js.len());
         // The coarse cells read, the channels side by side: g[(kc·nj + jc)·4w + 4cx + c].
-        s.g.clear();
+        // (With one channel the other lanes are zeroed: their lerps give the 0 the block holds
+        // for channels it does not hold; with four every value is written below.)
+        if n < 4 {
+            s.g.clear();
+        }
         s.g.resize(nk * nj * w4, 0.0);
         let srcs = self.srcs();
         for (q, g) in s.g.chunks_exact_mut(w4).enumerate() {
@@ -682,13 +695,16 @@ impl CoarseSkyField {
         let m0 = i0.div_ceil(2).max(1);
         let m1 = (i1 / 2).min(dc.nx.saturating_sub(1)).max(m0);
         let (p0, p1) = (2 * m0, 2 * m1);
-        let generic = |x: usize, row: &[f32], o: &mut [f32]| {
-            let (x0, x1, wx) = tx[x];
+        /// Cell x from its own taps (outside the pairs).
+        #[inline(always)]
+        fn generic(tap: (usize, usize, f32), c0: usize, row: &[f32], o: &mut [f32]) {
+            let (x0, x1, wx) = tap;
             let (a, b) = (&row[4 * (x0 - c0)..][..4], &row[4 * (x1 - c0)..][..4]);
             for ((o, &a), &b) in o.iter_mut().zip(a).zip(b) {
                 *o = lerp(a, b, wx);
             }
-        };
+        }
+        let generic = |x: usize, row: &[f32], o: &mut [f32]| generic(tx[x], c0, row, o);
         let row = &s.row[..];
         let o = &mut out[..4 * len];
         if p0 >= p1 {

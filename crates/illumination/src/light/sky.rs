@@ -77,10 +77,10 @@ impl SkyRes {
 /// The coarse sky's buffers, kept between passes by the light model that owns them (a pass
 /// allocates only when the grid changes size).
 #[derive(Debug, Default)]
-pub struct SkyBuffers(Mutex<CoarseSky>);
+pub struct SkyBuffers(Mutex<ModelSky>);
 
 #[derive(Debug, Default)]
-struct CoarseSky {
+struct ModelSky {
     grid: CoarseBuf,
     sky: Vec<f32>,
     dir: [Vec<f32>; 3],
@@ -177,22 +177,60 @@ pub fn occluded_at(
     if !res.coarse_for(scene, kappa) {
         return occluded(scene, dirs, kappa, sky, dir);
     }
+    coarse_pass(scene, dirs, kappa, buffers, Target::Fine(sky, dir))
+}
+
+/// The coarse path of [`occluded_at`] (taken whatever `res` says) without the interpolation:
+/// the coarse sky (and with `directional` its moment) computed into `field`, which keeps it with
+/// its taps and the fine occupancy, so a consumer interpolates only the cells it reads
+/// ([`CoarseSkyField::row`], [`CoarseSkyField::value`]) — the same values, bit for bit, as the
+/// fine channels [`occluded_at`] writes ([`CoarseSkyField::materialise`]).
+pub fn occluded_coarse(
+    scene: &VolumeScene,
+    dirs: usize,
+    kappa: f32,
+    directional: bool,
+    buffers: &SkyBuffers,
+    field: &mut CoarseSkyField,
+) -> Result<()> {
+    lebedev(dirs)?;
+    field.active = false;
+    coarse_pass(scene, dirs, kappa, buffers, Target::Field(field, directional))
+}
+
+/// Where the coarse path's result goes: interpolated into fine channels, or kept coarse.
+enum Target<'a> {
+    Fine(&'a mut [f32], Option<[&'a mut [f32]; 3]>),
+    Field(&'a mut CoarseSkyField, bool),
+}
+
+fn coarse_pass(
+    scene: &VolumeScene,
+    dirs: usize,
+    kappa: f32,
+    buffers: &SkyBuffers,
+    target: Target,
+) -> Result<()> {
     // The kept buffers, or fresh ones while another pass of the same model holds them (a
     // rayon worker waiting inside a pass may start another: it must not wait on itself). The
     // values do not depend on which.
-    let (mut guard, mut fresh): (Option<MutexGuard<CoarseSky>>, Option<CoarseSky>) = (None, None);
-    let buf: &mut CoarseSky = match buffers.0.try_lock() {
+    let (mut guard, mut fresh): (Option<MutexGuard<ModelSky>>, Option<ModelSky>) = (None, None);
+    let buf: &mut ModelSky = match buffers.0.try_lock() {
         Ok(g) => guard.insert(g),
         Err(TryLockError::Poisoned(p)) => guard.insert(p.into_inner()),
-        Err(TryLockError::WouldBlock) => fresh.insert(CoarseSky::default()),
+        Err(TryLockError::WouldBlock) => fresh.insert(ModelSky::default()),
     };
     let mut coarse = coarse_scene_into(scene, 2, &mut buf.grid, true)?;
     let (d, dc) = (scene.density.dims, coarse.density.dims);
     let taps = [coarse_taps(d.nx, dc.nx, 2), coarse_taps(d.ny, dc.ny, 2), coarse_taps(d.nz, dc.nz, 2)];
     mark_read_bricks(&scene.occupancy, d, &taps, Arc::make_mut(&mut coarse.occupancy));
-    let channels = if dir.is_some() { 4 } else { 1 };
-    let r = check_memory((dc.cells() * 4 * channels) as u64, &format!("a {dc} coarse sky")).and_then(|_| {
-        let CoarseSky { sky: csky, dir: cdir, .. } = &mut *buf;
+    let directional = match &target {
+        Target::Fine(_, dir) => dir.is_some(),
+        Target::Field(_, directional) => *directional,
+    };
+    let channels = if directional { 4 } else { 1 };
+    // The coarse kernels into `csky` / `cdir` (sized to the coarse grid, kept between passes).
+    let kernel = |csky: &mut Vec<f32>, cdir: &mut [Vec<f32>; 3]| -> Result<()> {
         for (ch, used) in [&mut *csky].into_iter().chain(cdir.iter_mut()).zip([
             true,
             channels > 1,
@@ -206,19 +244,626 @@ pub fn occluded_at(
             }
         }
         let [cx, cy, cz] = cdir;
-        let cd = dir.is_some().then_some([cx.as_mut_slice(), cy.as_mut_slice(), cz.as_mut_slice()]);
-        occluded(&coarse, dirs, kappa, csky, cd)?;
-        let mut srcs = vec![&csky[..]];
-        let mut outs = vec![sky];
-        if let Some([x, y, z]) = dir {
-            srcs.extend([&cx[..], &cy[..], &cz[..]]);
-            outs.extend([x, y, z]);
+        let cd = directional.then_some([cx.as_mut_slice(), cy.as_mut_slice(), cz.as_mut_slice()]);
+        occluded(&coarse, dirs, kappa, csky, cd)
+    };
+    let r = check_memory((dc.cells() * 4 * channels) as u64, &format!("a {dc} coarse sky")).and_then(|_| {
+        match target {
+            Target::Fine(sky, dir) => {
+                let ModelSky { sky: csky, dir: cdir, .. } = &mut *buf;
+                kernel(csky, cdir)?;
+                let mut srcs = vec![&csky[..]];
+                let mut outs = vec![sky];
+                if let Some([x, y, z]) = dir {
+                    srcs.extend(cdir.iter().map(|c| &c[..]));
+                    outs.extend([x, y, z]);
+                }
+                interpolate(&scene.occupancy, d, dc, &taps, &srcs, outs);
+            }
+            Target::Field(f, _) => {
+                // The field's own channels (the model's stay as they are).
+                let (mut csky, mut cdir) = (std::mem::take(&mut f.sky), std::mem::take(&mut f.dir));
+                let r = kernel(&mut csky, &mut cdir);
+                (f.sky, f.dir) = (csky, cdir);
+                r?;
+                f.dims = dc;
+                f.fine = d;
+                f.taps = taps;
+                f.occupancy = Some(scene.occupancy.clone());
+                f.active = true;
+            }
         }
-        interpolate(&scene.occupancy, d, dc, &taps, &srcs, outs);
         Ok(())
     });
     buf.grid.recover(coarse);
     r
+}
+
+/// The occluded sky kept on its coarse grid for a consumer that interpolates it itself (see
+/// [`LightVolume::defer_fine_sky`](super::LightVolume::defer_fine_sky)): the coarse `sky` and,
+/// with the directional sky, the three `sky_dir` channels, the trilinear taps per fine index
+/// along each axis (`escape::coarse_taps`) and the fine occupancy it was computed for (fine cells
+/// outside its occupied bricks read 0, as the fine channels hold there). Every value it gives
+/// is the one [`occluded_at`] writes into the fine channels, bit for bit: the same blend in y
+/// then z (`blend_rows`) and expansion in x (`expand_row`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoarseSkyField {
+    /// Set by the consumer: take the coarse form when the model's sky runs coarse.
+    defer: bool,
+    /// Whether the last pass left the sky here (the fine channels empty).
+    active: bool,
+    dims: Dims,
+    fine: Dims,
+    taps: [Vec<(usize, usize, f32)>; 3],
+    occupancy: Option<Arc<Occupancy>>,
+    sky: Vec<f32>,
+    dir: [Vec<f32>; 3],
+}
+
+impl Default for CoarseSkyField {
+    /// Not deferred, holding nothing.
+    fn default() -> Self {
+        let one = Dims { nx: 1, ny: 1, nz: 1 };
+        CoarseSkyField {
+            defer: false,
+            active: false,
+            dims: one,
+            fine: one,
+            taps: Default::default(),
+            occupancy: None,
+            sky: Vec::new(),
+            dir: Default::default(),
+        }
+    }
+}
+
+/// Coarse grids from this many cells have their blocks' rows hinted ahead
+/// ([`CoarseSkyField::prefetch_block`]): 128³ (256³ fine); at 64³ (4 MiB of channels) they stay
+/// in cache and the hints only cost.
+pub const PREFETCH_MIN_COARSE: usize = 1 << 21;
+
+/// Per-thread scratch of [`CoarseSkyField::row`] and [`CoarseSkyField::block`]: one blended
+/// coarse row per channel (the coarse grid's length), the y-blended coarse rows of a block and
+/// the occupied segments of a row.
+#[derive(Debug, Default)]
+pub struct SkyRowScratch {
+    rows: Vec<Vec<f32>>,
+    g: Vec<f32>,
+    y: Vec<f32>,
+    row: Vec<f32>,
+    segs: Vec<(usize, usize, bool)>,
+    /// The block [`CoarseSkyField::block_start`] began, its rows and the brick row of `segs`.
+    block: Option<BlockAt>,
+    js: Vec<usize>,
+    ks: Vec<usize>,
+    last: Option<(usize, usize)>,
+}
+
+/// Where a block begun by [`CoarseSkyField::block_start`] lies: its cells, coarse hull and
+/// first coarse z row.
+#[derive(Debug, Clone, Copy)]
+struct BlockAt {
+    x0: usize,
+    len: usize,
+    c0: usize,
+    w: usize,
+    kc0: usize,
+}
+
+impl CoarseSkyField {
+    /// Whether the consumer asked for the coarse form.
+    pub fn deferred(&self) -> bool {
+        self.defer
+    }
+
+    pub(super) fn set_defer(&mut self, on: bool) {
+        self.defer = on;
+    }
+
+    /// Whether the volume's sky is held here (its fine `sky`/`sky_dir` channels are empty).
+    pub fn is_active(&self) -> bool {
+        self.active
+    }
+
+    /// Whether it holds the directional sky's three channels.
+    pub fn has_dir(&self) -> bool {
+        self.active && !self.dir[0].is_empty()
+    }
+
+    /// The coarse grid's dims.
+    pub fn dims(&self) -> Dims {
+        self.dims
+    }
+
+    /// Channels held: 1 (sky) or 4 (sky, sky_dir x, y, z); 0 when inactive.
+    pub fn channels(&self) -> usize {
+        match (self.active, self.has_dir()) {
+            (false, _) => 0,
+            (true, false) => 1,
+            (true, true) => 4,
+        }
+    }
+
+    /// Mark the held sky as gone (its buffers are kept for the next pass).
+    pub(super) fn deactivate(&mut self) {
+        self.active = false;
+    }
+
+    /// Forget the held sky and free its channels (the defer flag stays).
+    pub(super) fn release(&mut self) {
+        let defer = self.defer;
+        *self = CoarseSkyField { defer, ..Default::default() };
+    }
+
+    /// Check the field belongs to a fine grid of `d` cells (an error names what does not fit).
+    pub fn check(&self, d: Dims) -> Result<()> {
+        if !self.active {
+            return Ok(());
+        }
+        let dc = self.dims;
+        let bad = |what: &str| {
+            Err(Error::new(format!("the coarse sky field does not fit the {d} light volume: {what}"))
+                .with_help("compute the light volume again with the light model (compute_into)"))
+        };
+        if self.fine != d {
+            return bad(&format!("it was computed for a {} grid", self.fine));
+        }
+        // The taps were made for `fine` and `dims` (private, set together): their lengths suffice.
+        if self.taps[0].len() != d.nx || self.taps[1].len() != d.ny || self.taps[2].len() != d.nz {
+            return bad("its taps");
+        }
+        let chans = [&self.sky, &self.dir[0], &self.dir[1], &self.dir[2]];
+        if chans.iter().take(self.channels()).any(|c| c.len() != dc.cells())
+            || (self.dir.iter().any(|c| !c.is_empty()) && self.dir.iter().any(|c| c.len() != dc.cells()))
+        {
+            return bad("its channels");
+        }
+        let Some(occ) = &self.occupancy else { return bad("no occupancy") };
+        let b = occ.brick.max(1);
+        let want = Dims { nx: d.nx.div_ceil(b), ny: d.ny.div_ceil(b), nz: d.nz.div_ceil(b) };
+        if occ.brick == 0 || occ.bdims != want || occ.max.len() != want.cells() {
+            return bad("its occupancy");
+        }
+        Ok(())
+    }
+
+    fn srcs(&self) -> [&[f32]; 4] {
+        [&self.sky, &self.dir[0], &self.dir[1], &self.dir[2]]
+    }
+
+    /// Fine cell (i, j, k) of channel `ch` (0 sky, 1–3 sky_dir x, y, z): the value the fine
+    /// channel [`CoarseSkyField::materialise`] fills holds there (0 outside the occupied
+    /// bricks, and for an inactive field or a channel it does not hold). Indices must be inside
+    /// the fine grid ([`CoarseSkyField::check`]).
+    pub fn value(&self, ch: usize, i: usize, j: usize, k: usize) -> f32 {
+        if ch >= self.channels() {
+            return 0.0;
+        }
+        let Some(occ) = &self.occupancy else { return 0.0 };
+        let bs = occ.brick.max(1);
+        if occ.max[occ.bdims.index(i / bs, j / bs, k / bs)] == 0.0 {
+            return 0.0;
+        }
+        let [tx, ty, tz] = &self.taps;
+        let ((x0, x1, wx), (jy0, jy1, wy), (kz0, kz1, wz)) = (tx[i], ty[j], tz[k]);
+        let src = self.srcs()[ch];
+        let dc = self.dims;
+        let at = |c: usize, jc: usize, kc: usize| src[dc.index(c, jc, kc)];
+        // As `blend_rows` then `expand_row` (its generic taps: the pairs give the same bits).
+        let b = |c: usize| {
+            lerp(lerp(at(c, jy0, kz0), at(c, jy1, kz0), wy), lerp(at(c, jy0, kz1), at(c, jy1, kz1), wy), wz)
+        };
+        lerp(b(x0), b(x1), wx)
+    }
+
+    /// A scratch for [`CoarseSkyField::row`] on this field.
+    pub fn scratch(&self) -> SkyRowScratch {
+        SkyRowScratch { rows: vec![vec![0.0; self.dims.nx]; self.channels()], ..Default::default() }
+    }
+
+    fn fit(&self, scratch: &mut SkyRowScratch) {
+        let n = self.channels();
+        if scratch.rows.len() < n || scratch.rows.iter().any(|r| r.len() != self.dims.nx) {
+            scratch.rows = vec![vec![0.0; self.dims.nx]; n];
+        }
+    }
+
+    /// The segments of fine row (j, k), cells `i0..i1`, inside or outside the occupied bricks:
+    /// (start, end, occupied), consecutive bricks in the same state merged.
+    #[inline(always)]
+    fn segments(
+        occ: &Occupancy,
+        j: usize,
+        k: usize,
+        i0: usize,
+        i1: usize,
+        segs: &mut Vec<(usize, usize, bool)>,
+    ) {
+        segs.clear();
+        let bs = occ.brick.max(1);
+        let base = occ.bdims.index(0, j / bs, k / bs);
+        let row = &occ.max[base..base + occ.bdims.nx];
+        let mut bi = i0 / bs;
+        let mut a = i0;
+        while a < i1 {
+            let on = row[bi] > 0.0;
+            let b = ((bi + 1) * bs).min(i1);
+            match segs.last_mut() {
+                Some(s) if s.2 == on => s.1 = b,
+                _ => segs.push((a, b, on)),
+            }
+            a = b;
+            bi += 1;
+        }
+    }
+
+    /// Hint the cache lines [`CoarseSkyField::block`] reads for the same arguments (the
+    /// coarse rows and the occupancy rows).
+    /// Only on coarse grids of at least [`PREFETCH_MIN_COARSE`] cells (smaller ones stay cached).
+    pub fn prefetch_block(&self, x0: usize, len: usize, js: &[usize], ks: &[usize]) {
+        if self.dims.cells() < PREFETCH_MIN_COARSE {
+            return;
+        }
+        let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last())
+        else {
+            return;
+        };
+        if len == 0 {
+            return;
+        }
+        let [tx, ty, tz] = &self.taps;
+        let (c0, c1) = (tx[x0].0, tx[x0 + len - 1].1 + 1);
+        let dc = self.dims;
+        for src in self.srcs().into_iter().take(self.channels()) {
+            for kc in tz[k0].0..=tz[k1].1 {
+                for jc in ty[j0].0..=ty[j1].1 {
+                    let r = dc.index(0, jc, kc);
+                    sweep::prefetch(src, r + c0, r + c1);
+                }
+            }
+        }
+        if let Some(occ) = &self.occupancy {
+            let bs = occ.brick.max(1);
+            for bk in k0 / bs..=k1 / bs {
+                for bj in j0 / bs..=j1 / bs {
+                    let r = occ.bdims.index(0, bj, bk);
+                    sweep::prefetch(&occ.max, r + x0 / bs, r + (x0 + len - 1) / bs + 1);
+                }
+            }
+        }
+    }
+
+    /// Every channel held at fine rows (`js[ly]`, `ks[lz]`) for every ly, lz, cells `x0..x0 + len`,
+    /// four values per cell (sky, sky_dir x, y, z; 0 for a channel not held): row (ly, lz) into
+    /// `out[4·(lz·js.len() + ly)·len..][..4·len]` (`js`, `ks` ascending, inside the fine grid).
+    /// The same values as [`CoarseSkyField::row`] and the materialised channels, bit for bit
+    /// (per channel the same IEEE operations: the y blend of each coarse row pair, the z blend,
+    /// the x lerp — the pairs (2m, 2m + 1) with the weights 0.75 / 0.25 their taps have), the
+    /// four channels side by side in one row so the loops run over 4× longer rows, each y
+    /// blend shared by the fine rows that read it. What the lit volume's fill reads: a run of
+    /// bricks needs 25 rows of a few cells each, too short for the row kernels' loops. The
+    /// AVX-512 and AVX2 builds are the same operations compiled for wider vectors.
+    pub fn block(
+        &self,
+        x0: usize,
+        len: usize,
+        js: &[usize],
+        ks: &[usize],
+        out: &mut [f32],
+        s: &mut SkyRowScratch,
+    ) {
+        self.block_start(x0, len, js, ks, s);
+        for lz in 0..ks.len() {
+            for ly in 0..js.len() {
+                self.block_row(ly, lz, &mut out[4 * (lz * js.len() + ly) * len..][..4 * len], s);
+            }
+        }
+    }
+
+    /// The first half of [`CoarseSkyField::block`]: the coarse cells gathered and blended in y
+    /// into `s`, for [`CoarseSkyField::block_row`] to finish row by row (so a consumer can
+    /// interleave the rows with its own work).
+    pub fn block_start(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if sweep::use_avx512() {
+                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
+                return unsafe { self.start_avx512(x0, len, js, ks, s) };
+            }
+            if sweep::use_avx2() {
+                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
+                return unsafe { self.start_avx2(x0, len, js, ks, s) };
+            }
+        }
+        self.start_body(x0, len, js, ks, s)
+    }
+
+    /// Row (ly, lz) of the block [`CoarseSkyField::block_start`] began into `out` (4 · len
+    /// values: sky, sky_dir x, y, z per cell); nothing if the block is empty.
+    pub fn block_row(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if sweep::use_avx512() {
+                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
+                return unsafe { self.brow_avx512(ly, lz, out, s) };
+            }
+            if sweep::use_avx2() {
+                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
+                return unsafe { self.brow_avx2(ly, lz, out, s) };
+            }
+        }
+        self.brow_body(ly, lz, out, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn start_avx2(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
+        self.start_body(x0, len, js, ks, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2")]
+    unsafe fn start_avx512(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
+        self.start_body(x0, len, js, ks, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn brow_avx2(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+        self.brow_body(ly, lz, out, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2")]
+    unsafe fn brow_avx512(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+        self.brow_body(ly, lz, out, s)
+    }
+
+    #[inline(always)]
+    fn start_body(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
+        s.block = None;
+        let n = self.channels();
+        let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last())
+        else {
+            return;
+        };
+        if len == 0 || n == 0 || self.occupancy.is_none() {
+            return;
+        }
+        let [tx, ty, tz] = &self.taps;
+        let dc = self.dims;
+        let (i0, i1) = (x0, x0 + len);
+        let (c0, c1) = (tx[i0].0, tx[i1 - 1].1 + 1);
+        let w = c1 - c0;
+        let w4 = 4 * w;
+        let (jc0, jc1) = (ty[j0].0.min(ty[j1].0), ty[j0].1.max(ty[j1].1) + 1);
+        let (kc0, kc1) = (tz[k0].0.min(tz[k1].0), tz[k0].1.max(tz[k1].1) + 1);
+        let (nj, nk, ny) = (jc1 - jc0, kc1 - kc0, js.len());
+        // The coarse cells read, the channels side by side: g[(kc·nj + jc)·4w + 4cx + c].
+        // (With one channel the other lanes are zeroed: their lerps give the 0 the block holds
+        // for channels it does not hold; with four every value is written below.)
+        if n < 4 {
+            s.g.clear();
+        }
+        s.g.resize(nk * nj * w4, 0.0);
+        let srcs = self.srcs();
+        for (q, g) in s.g.chunks_exact_mut(w4).enumerate() {
+            let r = dc.index(c0, jc0 + q % nj, kc0 + q / nj);
+            if n == 4 {
+                interleave4(srcs.map(|ch| &ch[r..r + w]), g);
+            } else {
+                for (g, &v) in g.chunks_exact_mut(4).zip(&srcs[0][r..r + w]) {
+                    g[0] = v;
+                }
+            }
+        }
+        // The y blends: y[(kc·ny + ly)·4w + 4cx + c].
+        s.y.resize(nk * ny * w4, 0.0);
+        for (q, y) in s.y.chunks_exact_mut(w4).enumerate() {
+            let (kc, ly) = (q / ny, q % ny);
+            let (jy0, jy1, wy) = ty[js[ly]];
+            let (ra, rb) = ((kc * nj + jy0 - jc0) * w4, (kc * nj + jy1 - jc0) * w4);
+            for ((o, &a), &b) in y.iter_mut().zip(&s.g[ra..ra + w4]).zip(&s.g[rb..rb + w4]) {
+                *o = lerp(a, b, wy);
+            }
+        }
+        s.row.resize(w4, 0.0);
+        s.js.clear();
+        s.js.extend_from_slice(js);
+        s.ks.clear();
+        s.ks.extend_from_slice(ks);
+        s.last = None;
+        s.block = Some(BlockAt { x0, len, c0, w, kc0 });
+    }
+
+    #[inline(always)]
+    fn brow_body(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+        let (Some(b), Some(occ)) = (s.block, &self.occupancy) else { return };
+        let BlockAt { x0, len, c0, w, kc0 } = b;
+        let [tx, _, tz] = &self.taps;
+        let dc = self.dims;
+        let (i0, i1) = (x0, x0 + len);
+        let w4 = 4 * w;
+        let ny = s.js.len();
+        let (j, k) = (s.js[ly], s.ks[lz]);
+        let (kz0, kz1, wz) = tz[k];
+        let (ra, rb) = (((kz0 - kc0) * ny + ly) * w4, ((kz1 - kc0) * ny + ly) * w4);
+        for ((o, &a), &b) in s.row.iter_mut().zip(&s.y[ra..ra + w4]).zip(&s.y[rb..rb + w4]) {
+            *o = lerp(a, b, wz);
+        }
+        // The pairs (2m, 2m + 1) with 1 ≤ 2m and 2m + 1 ≤ 2·(nc − 1) (as `expand_row`).
+        let m0 = i0.div_ceil(2).max(1);
+        let m1 = (i1 / 2).min(dc.nx.saturating_sub(1)).max(m0);
+        let (p0, p1) = (2 * m0, 2 * m1);
+        /// Cell x from its own taps (outside the pairs).
+        #[inline(always)]
+        fn generic(tap: (usize, usize, f32), c0: usize, row: &[f32], o: &mut [f32]) {
+            let (x0, x1, wx) = tap;
+            let (a, b) = (&row[4 * (x0 - c0)..][..4], &row[4 * (x1 - c0)..][..4]);
+            for ((o, &a), &b) in o.iter_mut().zip(a).zip(b) {
+                *o = lerp(a, b, wx);
+            }
+        }
+        let generic = |x: usize, row: &[f32], o: &mut [f32]| generic(tx[x], c0, row, o);
+        let row = &s.row[..];
+        let o = &mut out[..4 * len];
+        if p0 >= p1 {
+            for (x, o) in (i0..i1).zip(o.chunks_exact_mut(4)) {
+                generic(x, row, o);
+            }
+        } else {
+            for (x, o) in (i0..p0).zip(o.chunks_exact_mut(4)) {
+                generic(x, row, o);
+            }
+            // Pair m: cells 2m, 2m + 1 from coarse cells m − 1, m (weight 0.75) and m, m + 1
+            // (0.25): eight values from two overlapping spans of the row.
+            let pairs = &mut o[4 * (p0 - i0)..4 * (p1 - i0)];
+            let (a, b) = (&row[4 * (m0 - 1 - c0)..], &row[4 * (m0 - c0)..]);
+            const W: [f32; 8] = [0.75, 0.75, 0.75, 0.75, 0.25, 0.25, 0.25, 0.25];
+            for (q, o) in pairs.chunks_exact_mut(8).enumerate() {
+                let (a, b) = (&a[4 * q..4 * q + 8], &b[4 * q..4 * q + 8]);
+                for t in 0..8 {
+                    o[t] = lerp(a[t], b[t], W[t]);
+                }
+            }
+            for (x, o) in (p1..i1).zip(o[4 * (p1 - i0)..].chunks_exact_mut(4)) {
+                generic(x, row, o);
+            }
+        }
+        // The cells outside occupied bricks hold 0 (as the fine channels do).
+        let bjk = (j / occ.brick.max(1), k / occ.brick.max(1));
+        if s.last != Some(bjk) {
+            Self::segments(occ, j, k, i0, i1, &mut s.segs);
+            s.last = Some(bjk);
+        }
+        for &(a, b, on) in s.segs.iter() {
+            if !on {
+                o[4 * (a - i0)..4 * (b - i0)].fill(0.0);
+            }
+        }
+    }
+
+    /// Fine row (j, k), cells `i0..i1` (inside the fine grid), of every channel held: `outs[c]`
+    /// (at least `i1 − i0` long; channel c as in [`CoarseSkyField::value`]) gets exactly the
+    /// values of the materialised fine channel — the four coarse rows around the row blended in
+    /// y then z over the hull of the cells, then the cells of occupied bricks expanded in x, the
+    /// others 0. The AVX-512 and AVX2 builds are the same operations compiled for wider vectors.
+    pub fn row(
+        &self,
+        j: usize,
+        k: usize,
+        i0: usize,
+        i1: usize,
+        outs: &mut [&mut [f32]],
+        scratch: &mut SkyRowScratch,
+    ) {
+        self.fit(scratch);
+        #[cfg(target_arch = "x86_64")]
+        {
+            if sweep::use_avx512() {
+                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
+                return unsafe { self.row_avx512(j, k, i0, i1, outs, scratch) };
+            }
+            if sweep::use_avx2() {
+                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
+                return unsafe { self.row_avx2(j, k, i0, i1, outs, scratch) };
+            }
+        }
+        self.row_body(j, k, i0, i1, outs, scratch)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn row_avx2(
+        &self,
+        j: usize,
+        k: usize,
+        i0: usize,
+        i1: usize,
+        outs: &mut [&mut [f32]],
+        s: &mut SkyRowScratch,
+    ) {
+        self.row_body(j, k, i0, i1, outs, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2")]
+    unsafe fn row_avx512(
+        &self,
+        j: usize,
+        k: usize,
+        i0: usize,
+        i1: usize,
+        outs: &mut [&mut [f32]],
+        s: &mut SkyRowScratch,
+    ) {
+        self.row_body(j, k, i0, i1, outs, s)
+    }
+
+    #[inline(always)]
+    fn row_body(
+        &self,
+        j: usize,
+        k: usize,
+        i0: usize,
+        i1: usize,
+        outs: &mut [&mut [f32]],
+        s: &mut SkyRowScratch,
+    ) {
+        let n = self.channels().min(outs.len());
+        if i0 >= i1 || n == 0 {
+            return;
+        }
+        let Some(occ) = &self.occupancy else { return };
+        let [tx, ty, tz] = &self.taps;
+        let ((jy0, jy1, wy), (kz0, kz1, wz)) = (ty[j], tz[k]);
+        let dc = self.dims;
+        let at = |jc: usize, kc: usize| dc.index(0, jc, kc);
+        let starts = [at(jy0, kz0), at(jy1, kz0), at(jy0, kz1), at(jy1, kz1)];
+        let (c0, c1) = (tx[i0].0, tx[i1 - 1].1 + 1);
+        for (src, row) in self.srcs().into_iter().zip(s.rows.iter_mut()).take(n) {
+            let rows = starts.map(|r| &src[r + c0..r + c1]);
+            blend_rows(rows, wy, wz, &mut row[c0..c1]);
+        }
+        // The cells of occupied bricks expanded, the others 0 (as the fine channels hold).
+        Self::segments(occ, j, k, i0, i1, &mut s.segs);
+        for &(a, b, on) in s.segs.iter() {
+            for (row, out) in s.rows.iter().zip(outs.iter_mut()).take(n) {
+                let out = &mut out[a - i0..b - i0];
+                if on {
+                    expand_row(row, tx, a, b, out);
+                } else {
+                    out.fill(0.0);
+                }
+            }
+        }
+    }
+
+    /// The fine channels this field stands for: `sky` and, with the directional sky, `sky_dir`
+    /// (each `cells()` long, zero outside the occupied bricks), by the interpolation
+    /// [`occluded_at`] runs (the same values, bit for bit).
+    pub fn materialise(&self) -> Result<(Vec<f32>, [Vec<f32>; 3])> {
+        let mut sky = Vec::new();
+        let mut dir: [Vec<f32>; 3] = Default::default();
+        if !self.active {
+            return Ok((sky, dir));
+        }
+        let d = self.fine;
+        self.check(d)?;
+        let n = self.channels();
+        check_memory((d.cells() * 4 * n) as u64, &format!("the {d} fine sky channels"))?;
+        sky = vec![0.0; d.cells()];
+        let mut outs = vec![sky.as_mut_slice()];
+        if n > 1 {
+            dir = [vec![0.0; d.cells()], vec![0.0; d.cells()], vec![0.0; d.cells()]];
+            let [x, y, z] = &mut dir;
+            outs.extend([x.as_mut_slice(), y.as_mut_slice(), z.as_mut_slice()]);
+        }
+        let srcs = &self.srcs()[..n];
+        let Some(occ) = &self.occupancy else { return Ok((Vec::new(), Default::default())) };
+        interpolate(occ, d, self.dims, &self.taps, srcs, outs);
+        Ok((sky, dir))
+    }
 }
 
 /// Mark occupied (with a positive majorant, if it had none) every brick of the coarse
@@ -446,6 +1091,38 @@ fn expand_row(r: &[f32], tx: &[(usize, usize, f32)], i0: usize, i1: usize, out: 
     }
     for (o, x) in out[p1 - i0..].iter_mut().zip(p1..i1) {
         *o = generic(x);
+    }
+}
+
+/// `g[4x + c] = src[c][x]` (`g` 4× as long as each source): four cells at a time by a 4 × 4
+/// transpose in SSE2 on x86-64 (moves only).
+#[inline(always)]
+fn interleave4(src: [&[f32]; 4], g: &mut [f32]) {
+    let w = g.len() / 4;
+    let [a, b, c, d] = src.map(|s| &s[..w]);
+    let mut x = 0;
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        while x + 4 <= w {
+            // SAFETY: SSE2 is baseline on x86-64; x + 4 ≤ w bounds the four-float loads of each
+            // source (w long) and the sixteen-float store at 4x (g is 4w long).
+            unsafe {
+                let (r0, r1) = (_mm_loadu_ps(a.as_ptr().add(x)), _mm_loadu_ps(b.as_ptr().add(x)));
+                let (r2, r3) = (_mm_loadu_ps(c.as_ptr().add(x)), _mm_loadu_ps(d.as_ptr().add(x)));
+                let (t0, t1) = (_mm_unpacklo_ps(r0, r1), _mm_unpacklo_ps(r2, r3));
+                let (t2, t3) = (_mm_unpackhi_ps(r0, r1), _mm_unpackhi_ps(r2, r3));
+                let o = g.as_mut_ptr().add(4 * x);
+                _mm_storeu_ps(o, _mm_movelh_ps(t0, t1));
+                _mm_storeu_ps(o.add(4), _mm_movehl_ps(t1, t0));
+                _mm_storeu_ps(o.add(8), _mm_movelh_ps(t2, t3));
+                _mm_storeu_ps(o.add(12), _mm_movehl_ps(t3, t2));
+            }
+            x += 4;
+        }
+    }
+    for x in x..w {
+        g[4 * x..4 * x + 4].copy_from_slice(&[a[x], b[x], c[x], d[x]]);
     }
 }
 

@@ -17,6 +17,7 @@
 use super::{ln_pos, APRON, BRICK, BRICK_SAMPLES};
 use glam::Vec4;
 use nimbus_core::Dims;
+use nimbus_illumination::light::sky::{CoarseSkyField, SkyRowScratch};
 use rayon::prelude::*;
 
 /// Most bricks filled as one run: the scratch is `RUN · 125 · lanes` samples (64 KB with the
@@ -34,6 +35,9 @@ pub(super) struct Fill<'a> {
     pub ms: &'a [f32],
     pub sky: &'a [f32],
     pub dir: [&'a [f32]; 3],
+    /// The sky in coarse form, read instead of `sky` and `dir` (which are then empty): each
+    /// row segment interpolated by [`CoarseSkyField::row`] (the fine channels' bits).
+    pub coarse: Option<&'a CoarseSkyField>,
     pub rho: &'a [f32],
     pub st: f32,
     pub a: f32,
@@ -84,10 +88,13 @@ impl Fill<'_> {
         spans
             .into_par_iter()
             .map_init(
-                || vec![Vec4::ZERO; RUN * per],
-                |scratch, (out, b0, n, next)| {
+                || {
+                    let sky = self.coarse.map(|c| (c.scratch(), vec![0.0f32; 4 * ROW]));
+                    (vec![Vec4::ZERO; RUN * per], sky.unwrap_or_default())
+                },
+                |(scratch, sky), (out, b0, n, next)| {
                     let scratch = &mut scratch[..n * per];
-                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch);
+                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch, sky);
                     store(out, scratch, nt);
                     fence(nt);
                     m
@@ -153,18 +160,21 @@ impl Fill<'_> {
         Rows { y0: bj * BRICK, z0: bk * BRICK, x0, len: (x0 + BRICK * n + 1).min(d.nx) - x0, d }
     }
 
-    /// Hint the cache lines of one row of every channel read.
+    /// Hint the cache lines of row `r` of `run` of every channel read (the coarse sky's rows
+    /// when it is read instead of the fine sky).
     #[inline]
-    fn prefetch<const MS: bool, const SKY: bool, const DIR: bool>(&self, (at, len): (usize, usize)) {
+    fn prefetch<const MS: bool, const SKY: bool, const DIR: bool>(&self, run: &Rows, r: usize) {
+        let (at, len) = run.at(r);
+        let fine_sky = self.coarse.is_none();
         let [dx, dy, dz] = self.dir;
         let chans = [
             (self.sun, true),
             (self.rho, true),
             (self.ms, MS),
-            (self.sky, SKY),
-            (dx, DIR),
-            (dy, DIR),
-            (dz, DIR),
+            (self.sky, SKY && fine_sky),
+            (dx, DIR && fine_sky),
+            (dy, DIR && fine_sky),
+            (dz, DIR && fine_sky),
         ];
         for (c, _) in chans.into_iter().filter(|c| c.1) {
             prefetch_row(c, (at, len));
@@ -179,6 +189,7 @@ impl Fill<'_> {
         n: usize,
         next: Option<usize>,
         out: &mut [Vec4],
+        (sky_scratch, cs): &mut (SkyRowScratch, Vec<f32>),
     ) -> f32 {
         let l = if DIR { 2 } else { 1 };
         let per = BRICK_SAMPLES * l;
@@ -189,14 +200,25 @@ impl Fill<'_> {
         let rows = APRON * APRON;
         let run = self.rows(b0, n);
         let next = next.map(|b| self.rows(b, 1));
+        // The coarse sky (when it is read): the run's coarse cells gathered and blended in y
+        // (each row finished in the loop), and the next run's coarse rows hinted.
+        let coarse = if SKY { self.coarse } else { None };
+        if let Some(c) = coarse {
+            let (js, ks) = run.jks();
+            c.block_start(run.x0, run.len, &js, &ks, sky_scratch);
+            if let Some(next) = &next {
+                let (js, ks) = next.jks();
+                c.prefetch_block(next.x0, next.len, &js, &ks);
+            }
+        }
         for r in 0..rows {
             // The row AHEAD rows on, in this run or the next one.
             if r + AHEAD < rows {
-                self.prefetch::<MS, SKY, DIR>(run.at(r + AHEAD));
+                self.prefetch::<MS, SKY, DIR>(&run, r + AHEAD);
             } else if let Some(next) = &next {
                 // The next run's length is unknown here; its first brick's row is what it
                 // reads first.
-                self.prefetch::<MS, SKY, DIR>(next.at(r + AHEAD - rows));
+                self.prefetch::<MS, SKY, DIR>(next, r + AHEAD - rows);
             }
             let (at, len) = run.at(r);
             sun_max = tau_row(&self.sun[at..at + len], &mut tau[..len], sun_max);
@@ -207,20 +229,41 @@ impl Fill<'_> {
             }
             let rho = &self.rho[at..at + len];
             let ms = if MS { &self.ms[at..at + len] } else { rho };
-            let sky = if SKY { &self.sky[at..at + len] } else { rho };
-            for i in 0..len {
-                row[i * l] = Vec4::new(
-                    tau[i],
-                    if MS { self.a * ms[i] } else { 0.0 },
-                    if SKY { self.a * sky[i] } else { 0.0 },
-                    self.st * rho[i],
-                );
-            }
-            if DIR {
-                let [dx, dy, dz] = self.dir;
-                let (dx, dy, dz) = (&dx[at..at + len], &dy[at..at + len], &dz[at..at + len]);
+            if let Some(c) = coarse {
+                // (sky, sky_dir) per cell from the coarse block (its row finished here, beside
+                // this row's other work): the same products as below.
+                let cs = &mut cs[..4 * len];
+                c.block_row(r % APRON, r / APRON, cs, sky_scratch);
+                let cs = &cs[..];
+                for (i, s) in cs.chunks_exact(4).enumerate() {
+                    row[i * l] = Vec4::new(
+                        tau[i],
+                        if MS { self.a * ms[i] } else { 0.0 },
+                        self.a * s[0],
+                        self.st * rho[i],
+                    );
+                }
+                if DIR {
+                    for (i, s) in cs.chunks_exact(4).enumerate() {
+                        row[2 * i + 1] = Vec4::new(self.a * s[1], self.a * s[2], self.a * s[3], 0.0);
+                    }
+                }
+            } else {
+                let sky = if SKY { &self.sky[at..at + len] } else { rho };
                 for i in 0..len {
-                    row[2 * i + 1] = Vec4::new(self.a * dx[i], self.a * dy[i], self.a * dz[i], 0.0);
+                    row[i * l] = Vec4::new(
+                        tau[i],
+                        if MS { self.a * ms[i] } else { 0.0 },
+                        if SKY { self.a * sky[i] } else { 0.0 },
+                        self.st * rho[i],
+                    );
+                }
+                if DIR {
+                    let [dx, dy, dz] = self.dir;
+                    let (dx, dy, dz) = (&dx[at..at + len], &dy[at..at + len], &dz[at..at + len]);
+                    for i in 0..len {
+                        row[2 * i + 1] = Vec4::new(self.a * dx[i], self.a * dy[i], self.a * dz[i], 0.0);
+                    }
                 }
             }
             // Past the grid's + edge the samples repeat the last voxel (clamping).
@@ -247,6 +290,16 @@ struct Rows {
 }
 
 impl Rows {
+    /// The grid rows' y and z (clamped to the grid): row r is (ys[r % 5], zs[r / 5]).
+    #[inline(always)]
+    fn jks(&self) -> ([usize; APRON], [usize; APRON]) {
+        let d = self.d;
+        (
+            std::array::from_fn(|l| (self.y0 + l).min(d.ny - 1)),
+            std::array::from_fn(|l| (self.z0 + l).min(d.nz - 1)),
+        )
+    }
+
     /// Dense index of the start of row `r` and its length.
     #[inline(always)]
     fn at(&self, r: usize) -> (usize, usize) {

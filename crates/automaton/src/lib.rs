@@ -4,7 +4,7 @@
 //! * [`RuleSpec`]: rules as data (eqs. 4–8, T_ext, boundary); the countdown is defined in [`rule`].
 //! * [`Automaton`]: state + compiled rule + seed; [`Automaton::step`] / [`Automaton::step_with`].
 //! * [`StepForcing`]: Dobashi 2000 ellipsoid sources, extinction mode and wind for one step.
-//! * [`reference`]: the byte-per-cell implementation every optimised path is tested against.
+//! * [`reference`](mod@reference): the byte-per-cell implementation every optimised path is tested against.
 //! * [`io`]: save and load a state as `.npy` files plus `state.json`.
 
 pub mod bench;

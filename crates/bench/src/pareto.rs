@@ -541,7 +541,7 @@ pub fn paper_verdict(outcomes: &[Outcome]) -> Vec<(usize, Vec<usize>)> {
 
 /// The relative RMSE against the noise-free truth estimated from the RMSE against a reference
 /// with relative noise `noise`: the reference's noise is independent of the image's error, so
-/// E[RMSE²] = RMSE_true² + noise², and RMSE_true ≈ √(max(RMSE² − noise², 0)).
+/// E(RMSE²) = RMSE_true² + noise², and RMSE_true ≈ √(max(RMSE² − noise², 0)).
 pub fn beyond_noise(rel_rmse: f64, noise: f64) -> f64 {
     (rel_rmse * rel_rmse - noise * noise).max(0.0).sqrt()
 }

@@ -25,7 +25,7 @@ pub struct SimArgs {
     /// A rule parameter, e.g. t_ext=3 or act_offsets=1,0,0,-1,0,0 (repeatable).
     #[arg(long = "rule-param", value_name = "KEY=VALUE")]
     pub rule_param: Vec<String>,
-    /// A rule as JSON: {"name", "act_offsets": [[dx,dy,dz],..], "ext_offsets", "t_ext", "boundary"}.
+    /// A rule as a JSON object with the keys name, act_offsets (a list of offsets, each three integers dx, dy, dz), ext_offsets, t_ext and boundary.
     #[arg(long = "rule-file", value_name = "FILE.json", conflicts_with_all = ["rule", "rule_param"])]
     pub rule_file: Option<PathBuf>,
     /// Turn the stochastic supply/extinction (and wind) off: the deterministic rules alone.

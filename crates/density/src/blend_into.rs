@@ -1,7 +1,7 @@
 //! The per-frame temporal blend into a reused grid, costing only what is occupied.
 //!
 //! A frame between automaton steps needs ρ = (1 − α)·a + α·b and its occupancy. The clouds fill
-//! a few percent of the grid, so instead of a fresh grid per frame ([`crate::blend`]) this
+//! a few percent of the grid, so instead of a fresh grid per frame ([`crate::blend()`]) this
 //! writes into the caller's grid and touches only bricks occupied in `a` or `b`: elsewhere both
 //! inputs are zero, so the blend is zero. Bricks that held cloud last frame but are empty now are
 //! cleared; the output's own occupancy says which those are (a brick with majorant zero holds

@@ -1,5 +1,5 @@
 //! The scene spec: plain data describing one render job, built by a script (or by code) and run
-//! by the [`Pipeline`](crate::Pipeline). Everything that varies over time is already sampled —
+//! by the pipeline ([`crate::pipeline::run`]). Everything that varies over time is already sampled —
 //! forcing once per automaton step, sun and camera once per frame — so no interpreter is ever
 //! called while the engines run (invariant 2).
 

@@ -19,6 +19,53 @@ pub struct Machine {
     /// 1-minute load average when the run started (from /proc/loadavg): on a shared machine a
     /// load above the core count inflates every wall-clock figure.
     pub load: Option<f64>,
+    /// How fast the host was when the run started ([`HostProbe`]): on a shared VM the same code
+    /// runs up to 1.6× slower in some minutes, so figures from different runs compare only
+    /// beside it.
+    pub probe: HostProbe,
+}
+
+/// A fixed workload timed on one thread before a benchmark: a dependent floating-point chain
+/// (its time per step follows the core's clock) and a read of a buffer larger than the caches
+/// (its rate follows the memory bandwidth the host grants). Higher ns or lower GB/s than in
+/// another run means a slower host minute, not slower code.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HostProbe {
+    /// Nanoseconds per step of the dependent chain (best of 3).
+    pub chain_ns: f64,
+    /// Read bandwidth over a 64 MiB buffer in GB/s (best of 3).
+    pub read_gbs: f64,
+}
+
+impl HostProbe {
+    /// Steps of the chain and bytes of the buffer: ≈ 5 ms each on this project's machine.
+    const STEPS: u32 = 1 << 22;
+    const BYTES: usize = 64 << 20;
+
+    pub fn measure() -> HostProbe {
+        use std::hint::black_box;
+        use std::time::Instant;
+        let mut chain_ns = f64::INFINITY;
+        for _ in 0..3 {
+            let t = Instant::now();
+            let (mut x, a, b) = (black_box(1.0f64), black_box(0.999_999_9f64), black_box(1e-7f64));
+            for _ in 0..Self::STEPS {
+                x = x * a + b;
+            }
+            black_box(x);
+            chain_ns = chain_ns.min(t.elapsed().as_secs_f64() * 1e9 / Self::STEPS as f64);
+        }
+        // Touched once before timing, so the reads do not time page faults.
+        let buf: Vec<u64> = (0..Self::BYTES / 8).map(|i| i as u64).collect();
+        let mut read_gbs = 0.0f64;
+        for _ in 0..3 {
+            let t = Instant::now();
+            let sum = black_box(&buf).iter().fold(0u64, |a, &v| a.wrapping_add(v));
+            black_box(sum);
+            read_gbs = read_gbs.max(Self::BYTES as f64 / t.elapsed().as_secs_f64().max(1e-9) / 1e9);
+        }
+        HostProbe { chain_ns, read_gbs }
+    }
 }
 
 impl Machine {
@@ -30,6 +77,7 @@ impl Machine {
             .and_then(|s| cpu_model_from(&s))
             .unwrap_or_else(|| "unknown".to_string());
         let load = std::fs::read_to_string("/proc/loadavg").ok().and_then(|s| load_from(&s));
+        let probe = HostProbe::measure();
         Machine {
             cores,
             cpu_model,
@@ -37,6 +85,7 @@ impl Machine {
             threads: rayon::current_num_threads(),
             simd: simd_level(),
             load,
+            probe,
         }
     }
 
@@ -44,8 +93,14 @@ impl Machine {
     pub fn summary(&self) -> String {
         let load = self.load.map_or(String::new(), |l| format!(" | load average: {l:.2}"));
         format!(
-            "machine: {} cores, {} | build: {} ({}) | threads: {}{load}",
-            self.cores, self.cpu_model, self.profile, self.simd, self.threads
+            "machine: {} cores, {} | build: {} ({}) | threads: {}{load} | host probe: {:.2} ns/chain step, {:.1} GB/s read",
+            self.cores,
+            self.cpu_model,
+            self.profile,
+            self.simd,
+            self.threads,
+            self.probe.chain_ns,
+            self.probe.read_gbs
         )
     }
 
@@ -57,6 +112,8 @@ impl Machine {
             "simd": self.simd,
             "threads": self.threads,
             "load_average_1min": self.load,
+            "probe_chain_ns": self.probe.chain_ns,
+            "probe_read_gbs": self.probe.read_gbs,
         })
     }
 }
@@ -134,6 +191,11 @@ mod tests {
         assert!(check_profile("release", false).is_ok());
         let m = Machine::detect();
         assert!(m.cores >= 1 && m.threads >= 1);
-        assert!(m.summary().contains("threads"));
+        assert!(m.summary().contains("threads") && m.summary().contains("host probe"));
+        // A chain step is a multiply and an add (a few ns at most on any host this runs on),
+        // and memory reads at least 0.1 GB/s.
+        let p = m.probe;
+        assert!(p.chain_ns > 0.05 && p.chain_ns < 1000.0, "{p:?}");
+        assert!(p.read_gbs > 0.1 && p.read_gbs.is_finite(), "{p:?}");
     }
 }

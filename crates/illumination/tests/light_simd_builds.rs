@@ -6,7 +6,7 @@
 
 use glam::Vec3;
 use nimbus_core::{Catalog, Params, PluginKind, Value};
-use nimbus_illumination::light::{self, bench::blob_scene, LightVolume};
+use nimbus_illumination::light::{self, bench::blob_scene, sky::SkyRowScratch, LightVolume};
 use nimbus_illumination::VolumeScene;
 
 fn bits(v: &LightVolume) -> Vec<u32> {
@@ -84,7 +84,7 @@ fn simd_builds_are_bit_identical() {
     for (n, sun, brick) in [(40, Vec3::new(-0.4, 0.5, 0.77), 8), (37, Vec3::new(0.9, -0.3, 0.2), 4)] {
         assert_builds_agree(&scene(n, sun, brick), n, &escapes, &[light::sweep::MIN_SPLIT_AREA]);
     }
-    // The coarse sky kept coarse (`defer_fine_sky`): its row and block interpolation and the
+    // The coarse sky kept coarse (`defer_fine_sky`): its block interpolation and the
     // materialised channels in every build, on 8³ and 4³ bricks and odd sizes.
     for (n, sun, brick) in [(40, Vec3::new(-0.4, 0.5, 0.77), 8), (37, Vec3::new(0.9, -0.3, 0.2), 4)] {
         let s = scene(n, sun, brick);
@@ -98,16 +98,8 @@ fn simd_builds_are_bit_identical() {
             light::sweep::force_no_avx512(no512);
             light::sweep::force_portable(portable);
             let c = &v.coarse_sky;
-            let mut scratch = c.scratch();
+            let mut scratch = SkyRowScratch::default();
             let mut out = Vec::new();
-            for k in 0..d.nz {
-                for j in 0..d.ny {
-                    let mut o = vec![vec![0.0f32; d.nx - 1]; 4];
-                    let mut refs: Vec<&mut [f32]> = o.iter_mut().map(|x| x.as_mut_slice()).collect();
-                    c.row(j, k, 1, d.nx, &mut refs, &mut scratch);
-                    out.extend(o.into_iter().flatten());
-                }
-            }
             for z in (0..d.nz).step_by(4) {
                 for y in (0..d.ny).step_by(4) {
                     for (x0, len) in [(0, 17), (3, 9), (d.nx - 5, 5)] {

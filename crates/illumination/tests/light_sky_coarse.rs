@@ -9,7 +9,7 @@ use nimbus_core::rng::SplitMix64;
 use nimbus_core::{Bbox, Catalog, Dims, Params, PluginKind, Value};
 use nimbus_density::{DensityGrid, Occupancy};
 use nimbus_illumination::light::bench::blob_scene;
-use nimbus_illumination::light::sky::{self, SkyBuffers, SkyRes};
+use nimbus_illumination::light::sky::{self, SkyBuffers, SkyRes, SkyRowScratch};
 use nimbus_illumination::light::{self, LightVolume};
 use nimbus_illumination::{Medium, VolumeScene};
 use std::sync::Arc;
@@ -365,7 +365,7 @@ fn bits(v: &[f32]) -> Vec<u32> {
 /// With the fine sky deferred and the coarse sky taken, a pass leaves `sky`/`sky_dir` empty
 /// and the coarse field active; materialised, the volume equals the pass without deferral bit
 /// for bit (every model with an occluded sky, with and without the directional sky), and so do
-/// `CoarseSkyField::value`, `row`, `block` and `sample_sky` cell by cell and point by point.
+/// `CoarseSkyField::value`, `block` and `sample_sky` cell by cell and point by point.
 #[test]
 fn deferred_sky_materialises_to_the_fine_channels_bit_for_bit() {
     let entries = Catalog::new(PluginKind::LightModel, light::light_entries());
@@ -388,8 +388,8 @@ fn deferred_sky_materialises_to_the_fine_channels_bit_for_bit() {
             let chans: Vec<&Vec<f32>> = [&fine.sky].into_iter().chain(fine.sky_dir.iter()).collect();
             let n = c.channels();
             assert_eq!(n, if fine.has_sky_dir() { 4 } else { 1 }, "{what}");
-            // Cell by cell, and row by row (every row, random segments).
-            let mut scratch = c.scratch();
+            // Cell by cell.
+            let mut scratch = SkyRowScratch::default();
             let mut rng = SplitMix64::stream(si as u64, 9, 9, 9);
             for k in 0..d.nz {
                 for j in 0..d.ny {
@@ -402,19 +402,6 @@ fn deferred_sky_materialises_to_the_fine_channels_bit_for_bit() {
                                 "{what}: value {ch} at {i},{j},{k}"
                             );
                         }
-                    }
-                    let i0 = (rng.next_u64() % d.nx as u64) as usize;
-                    let i1 = i0 + 1 + (rng.next_u64() % (d.nx - i0) as u64) as usize;
-                    let mut outs: Vec<Vec<f32>> = vec![vec![f32::NAN; i1 - i0]; n];
-                    let mut refs: Vec<&mut [f32]> = outs.iter_mut().map(|o| o.as_mut_slice()).collect();
-                    c.row(j, k, i0, i1, &mut refs, &mut scratch);
-                    for (ch, o) in outs.iter().enumerate() {
-                        let row = d.index(0, j, k);
-                        assert_eq!(
-                            bits(o),
-                            bits(&chans[ch][row + i0..row + i1]),
-                            "{what}: row {ch} ({j},{k}) {i0}..{i1}"
-                        );
                     }
                 }
             }

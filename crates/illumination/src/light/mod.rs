@@ -51,7 +51,7 @@ use nimbus_density::Occupancy;
 /// coarse form with [`LightVolume::defer_fine_sky`] before `compute_into`: when the model's
 /// occluded sky runs on the 2× coarser grid (`sky_res` auto or 2), the pass then leaves `sky`
 /// and `sky_dir` empty and keeps the coarse field in [`LightVolume::coarse_sky`] instead
-/// (no fine sky written: ≈ 40 % of a coarse-sky light pass at 256³). Its values are exactly the
+/// (no fine sky written: the Table 2 light pass −29–44 %, session 9). Its values are exactly the
 /// fine channels' ([`LightVolume::materialise_sky`] fills them); [`LightVolume::sample_sky`]
 /// reads either form. With the flag off (the default) nothing changes.
 #[derive(Debug, Clone, PartialEq)]

@@ -183,7 +183,7 @@ pub fn occluded_at(
 /// The coarse path of [`occluded_at`] (taken whatever `res` says) without the interpolation:
 /// the coarse sky (and with `directional` its moment) computed into `field`, which keeps it with
 /// its taps and the fine occupancy, so a consumer interpolates only the cells it reads
-/// ([`CoarseSkyField::row`], [`CoarseSkyField::value`]) — the same values, bit for bit, as the
+/// ([`CoarseSkyField::block`], [`CoarseSkyField::value`]) — the same values, bit for bit, as the
 /// fine channels [`occluded_at`] writes ([`CoarseSkyField::materialise`]).
 pub fn occluded_coarse(
     scene: &VolumeScene,
@@ -322,12 +322,10 @@ impl Default for CoarseSkyField {
 /// in cache and the hints only cost.
 pub const PREFETCH_MIN_COARSE: usize = 1 << 21;
 
-/// Per-thread scratch of [`CoarseSkyField::row`] and [`CoarseSkyField::block`]: one blended
-/// coarse row per channel (the coarse grid's length), the y-blended coarse rows of a block and
-/// the occupied segments of a row.
+/// Per-thread scratch of [`CoarseSkyField::block`]: the gathered and the y-blended coarse rows
+/// of a block, its z-blended row and the occupied segments of a row.
 #[derive(Debug, Default)]
 pub struct SkyRowScratch {
-    rows: Vec<Vec<f32>>,
     g: Vec<f32>,
     y: Vec<f32>,
     row: Vec<f32>,
@@ -368,11 +366,6 @@ impl CoarseSkyField {
     /// Whether it holds the directional sky's three channels.
     pub fn has_dir(&self) -> bool {
         self.active && !self.dir[0].is_empty()
-    }
-
-    /// The coarse grid's dims.
-    pub fn dims(&self) -> Dims {
-        self.dims
     }
 
     /// Channels held: 1 (sky) or 4 (sky, sky_dir x, y, z); 0 when inactive.
@@ -456,18 +449,6 @@ impl CoarseSkyField {
         lerp(b(x0), b(x1), wx)
     }
 
-    /// A scratch for [`CoarseSkyField::row`] on this field.
-    pub fn scratch(&self) -> SkyRowScratch {
-        SkyRowScratch { rows: vec![vec![0.0; self.dims.nx]; self.channels()], ..Default::default() }
-    }
-
-    fn fit(&self, scratch: &mut SkyRowScratch) {
-        let n = self.channels();
-        if scratch.rows.len() < n || scratch.rows.iter().any(|r| r.len() != self.dims.nx) {
-            scratch.rows = vec![vec![0.0; self.dims.nx]; n];
-        }
-    }
-
     /// The segments of fine row (j, k), cells `i0..i1`, inside or outside the occupied bricks:
     /// (start, end, occupied), consecutive bricks in the same state merged.
     #[inline(always)]
@@ -536,7 +517,7 @@ impl CoarseSkyField {
     /// Every channel held at fine rows (`js[ly]`, `ks[lz]`) for every ly, lz, cells `x0..x0 + len`,
     /// four values per cell (sky, sky_dir x, y, z; 0 for a channel not held): row (ly, lz) into
     /// `out[4·(lz·js.len() + ly)·len..][..4·len]` (`js`, `ks` ascending, inside the fine grid).
-    /// The same values as [`CoarseSkyField::row`] and the materialised channels, bit for bit
+    /// The same values as the materialised channels, bit for bit
     /// (per channel the same IEEE operations: the y blend of each coarse row pair, the z blend,
     /// the x lerp — the pairs (2m, 2m + 1) with the weights 0.75 / 0.25 their taps have), the
     /// four channels side by side in one row so the loops run over 4× longer rows, each y
@@ -739,102 +720,6 @@ impl CoarseSkyField {
         for &(a, b, on) in s.segs.iter() {
             if !on {
                 o[4 * (a - i0)..4 * (b - i0)].fill(0.0);
-            }
-        }
-    }
-
-    /// Fine row (j, k), cells `i0..i1` (inside the fine grid), of every channel held: `outs[c]`
-    /// (at least `i1 − i0` long; channel c as in [`CoarseSkyField::value`]) gets exactly the
-    /// values of the materialised fine channel — the four coarse rows around the row blended in
-    /// y then z over the hull of the cells, then the cells of occupied bricks expanded in x, the
-    /// others 0. The AVX-512 and AVX2 builds are the same operations compiled for wider vectors.
-    pub fn row(
-        &self,
-        j: usize,
-        k: usize,
-        i0: usize,
-        i1: usize,
-        outs: &mut [&mut [f32]],
-        scratch: &mut SkyRowScratch,
-    ) {
-        self.fit(scratch);
-        #[cfg(target_arch = "x86_64")]
-        {
-            if sweep::use_avx512() {
-                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
-                return unsafe { self.row_avx512(j, k, i0, i1, outs, scratch) };
-            }
-            if sweep::use_avx2() {
-                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
-                return unsafe { self.row_avx2(j, k, i0, i1, outs, scratch) };
-            }
-        }
-        self.row_body(j, k, i0, i1, outs, scratch)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn row_avx2(
-        &self,
-        j: usize,
-        k: usize,
-        i0: usize,
-        i1: usize,
-        outs: &mut [&mut [f32]],
-        s: &mut SkyRowScratch,
-    ) {
-        self.row_body(j, k, i0, i1, outs, s)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f,avx2")]
-    unsafe fn row_avx512(
-        &self,
-        j: usize,
-        k: usize,
-        i0: usize,
-        i1: usize,
-        outs: &mut [&mut [f32]],
-        s: &mut SkyRowScratch,
-    ) {
-        self.row_body(j, k, i0, i1, outs, s)
-    }
-
-    #[inline(always)]
-    fn row_body(
-        &self,
-        j: usize,
-        k: usize,
-        i0: usize,
-        i1: usize,
-        outs: &mut [&mut [f32]],
-        s: &mut SkyRowScratch,
-    ) {
-        let n = self.channels().min(outs.len());
-        if i0 >= i1 || n == 0 {
-            return;
-        }
-        let Some(occ) = &self.occupancy else { return };
-        let [tx, ty, tz] = &self.taps;
-        let ((jy0, jy1, wy), (kz0, kz1, wz)) = (ty[j], tz[k]);
-        let dc = self.dims;
-        let at = |jc: usize, kc: usize| dc.index(0, jc, kc);
-        let starts = [at(jy0, kz0), at(jy1, kz0), at(jy0, kz1), at(jy1, kz1)];
-        let (c0, c1) = (tx[i0].0, tx[i1 - 1].1 + 1);
-        for (src, row) in self.srcs().into_iter().zip(s.rows.iter_mut()).take(n) {
-            let rows = starts.map(|r| &src[r + c0..r + c1]);
-            blend_rows(rows, wy, wz, &mut row[c0..c1]);
-        }
-        // The cells of occupied bricks expanded, the others 0 (as the fine channels hold).
-        Self::segments(occ, j, k, i0, i1, &mut s.segs);
-        for &(a, b, on) in s.segs.iter() {
-            for (row, out) in s.rows.iter().zip(outs.iter_mut()).take(n) {
-                let out = &mut out[a - i0..b - i0];
-                if on {
-                    expand_row(row, tx, a, b, out);
-                } else {
-                    out.fill(0.0);
-                }
             }
         }
     }

@@ -36,7 +36,8 @@ pub(super) struct Fill<'a> {
     pub sky: &'a [f32],
     pub dir: [&'a [f32]; 3],
     /// The sky in coarse form, read instead of `sky` and `dir` (which are then empty): each
-    /// row segment interpolated by [`CoarseSkyField::row`] (the fine channels' bits).
+    /// run's rows interpolated by [`CoarseSkyField::block_start`] and
+    /// [`CoarseSkyField::block_row`] (the fine channels' bits).
     pub coarse: Option<&'a CoarseSkyField>,
     pub rho: &'a [f32],
     pub st: f32,
@@ -89,7 +90,7 @@ impl Fill<'_> {
             .into_par_iter()
             .map_init(
                 || {
-                    let sky = self.coarse.map(|c| (c.scratch(), vec![0.0f32; 4 * ROW]));
+                    let sky = self.coarse.map(|_| (SkyRowScratch::default(), vec![0.0f32; 4 * ROW]));
                     (vec![Vec4::ZERO; RUN * per], sky.unwrap_or_default())
                 },
                 |(scratch, sky), (out, b0, n, next)| {

@@ -18,7 +18,9 @@ use nimbus_illumination::{LightVolume, VolumeScene};
 use rayon::prelude::*;
 
 mod fill;
+mod lanes;
 use fill::Fill;
+pub(crate) use lanes::Lanes;
 
 /// Brick edge in voxels of the compact pool.
 pub const BRICK: usize = 4;
@@ -996,7 +998,12 @@ pub(crate) mod tests {
 
     /// A random sparse volume on `dims`: a few boxes of random density (so occupancy differs by
     /// seed) and random light in every voxel, sun up to `sun_gain`, optionally a directional sky.
-    fn random_volume(seed: u64, dims: [usize; 3], sun_gain: f32, dir: bool) -> (VolumeScene, LightVolume) {
+    pub(crate) fn random_volume(
+        seed: u64,
+        dims: [usize; 3],
+        sun_gain: f32,
+        dir: bool,
+    ) -> (VolumeScene, LightVolume) {
         let d = Dims::new(dims[0], dims[1], dims[2], 4.0).unwrap();
         let bbox = Bbox::new(Vec3::new(-1.0, 0.0, 0.5), Vec3::new(2.0, 1.5, 2.0)).unwrap();
         let mut g = DensityGrid::zeros(d, bbox).unwrap();
@@ -1034,7 +1041,7 @@ pub(crate) mod tests {
         (scene, light)
     }
 
-    fn lit(seed: u64, dims: [usize; 3], sun_gain: f32, dir: bool) -> LitVolume {
+    pub(crate) fn lit(seed: u64, dims: [usize; 3], sun_gain: f32, dir: bool) -> LitVolume {
         let (s, l) = random_volume(seed, dims, sun_gain, dir);
         LitVolume::build(&s, &l).unwrap()
     }

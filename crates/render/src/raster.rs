@@ -277,6 +277,8 @@ pub(crate) struct TileState {
     acc: Vec<Vec4>,
     acc_dir: Vec<Vec4>,
     live: Vec<u16>,
+    /// The live rays' per-slice values in lanes (the AVX2 kernel's form of `live`).
+    lanes: crate::lit::Lanes,
     /// The live pixels' located samples of the current slice.
     at: Vec<(u16, Corner)>,
     zr: Vec<(f32, f32)>,
@@ -303,6 +305,7 @@ impl TileState {
             acc: vec![Vec4::W; n],
             acc_dir: vec![Vec4::ZERO; n],
             live: Vec::with_capacity(n),
+            lanes: Default::default(),
             at: Vec::with_capacity(n),
             zr: Vec::new(),
             kr: Vec::new(),
@@ -462,7 +465,9 @@ impl Raster {
 
     /// Integrate the rays `rays` (sample-grid coordinates) of screen tile `t` into `st.acc[i]`,
     /// `st.acc_dir[i]` for ray i, with the AVX2 code path when the CPU has it (same IEEE
-    /// operations, so the same image: no fused multiply-adds are introduced).
+    /// operations, so the same image: no fused multiply-adds are introduced). That path locates
+    /// the samples of eight rays at once ([`crate::lit::Lanes`]): −16 to −25 % of the eye
+    /// pass's CPU time at 128³ and 256³ (bench-notes/render.md, session 10).
     pub(crate) fn trace(
         &self,
         ep: &EyePass,
@@ -506,7 +511,7 @@ impl Raster {
     /// The ray kernel, specialised on whether the lit volume has the directional sky channels.
     ///
     /// # Safety
-    /// With `AVX` the CPU must support AVX.
+    /// With `AVX` the CPU must support AVX2.
     #[inline(always)]
     unsafe fn trace_body<const AVX: bool>(
         &self,
@@ -527,7 +532,7 @@ impl Raster {
     }
 
     /// # Safety
-    /// With `AVX` the CPU must support AVX.
+    /// With `AVX` the CPU must support AVX2.
     #[inline(always)]
     unsafe fn trace_kernel<const DIR: bool, const AVX: bool>(
         &self,
@@ -564,26 +569,43 @@ impl Raster {
             st.kskip[p] = f32::NEG_INFINITY;
             st.live.push(p as u16);
         }
+        if AVX {
+            st.lanes.clear();
+            for &p in &st.live {
+                let pu = p as usize;
+                st.lanes.push(p, st.jit[pu], st.kmax[pu], st.step[pu], st.inv_step[pu]);
+            }
+            st.lanes.pad();
+        }
         let exit = self.exit;
-        let TileState { step, inv_step, seg, jit, kmax, kskip, acc, acc_dir, live, kr, at, .. } = st;
+        let TileState { step, inv_step, seg, jit, kmax, kskip, acc, acc_dir, live, lanes, kr, at, .. } = st;
         'slabs: for &(k0, k1) in kr.iter() {
             for k in k0..=k1 {
                 let kf = k as f32;
                 // Locate every live pixel's sample first and prefetch it, then composite: the
                 // cache misses of the whole slice overlap instead of one pixel's at a time.
                 at.clear();
-                for &p in live.iter() {
-                    let pu = p as usize;
-                    let kk = kf + jit[pu];
-                    if kk > kmax[pu] || kk < kskip[pu] {
-                        continue;
-                    }
-                    match lit.locate(c_eye + kk * step[pu], inv_step[pu]) {
-                        Ok(c) => {
-                            lit.prefetch::<DIR>(&c);
-                            at.push((p, c));
+                if AVX {
+                    // Eight rays per step, to the same corners and skips (lit/lanes.rs).
+                    // SAFETY: the CPU has AVX2 (this function's contract).
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        lit.locate_slice::<DIR>(c_eye, kf, lanes, at)
+                    };
+                } else {
+                    for &p in live.iter() {
+                        let pu = p as usize;
+                        let kk = kf + jit[pu];
+                        if kk > kmax[pu] || kk < kskip[pu] {
+                            continue;
                         }
-                        Err(m) => kskip[pu] = kk + m,
+                        match lit.locate(c_eye + kk * step[pu], inv_step[pu]) {
+                            Ok(c) => {
+                                lit.prefetch::<DIR>(&c);
+                                at.push((p, c));
+                            }
+                            Err(m) => kskip[pu] = kk + m,
+                        }
                     }
                 }
                 let mut ended = false;
@@ -609,6 +631,9 @@ impl Raster {
                 }
                 if ended {
                     live.retain(|&p| acc[p as usize].w >= exit);
+                    if AVX {
+                        lanes.retain(|p| acc[p as usize].w >= exit);
+                    }
                     if live.is_empty() {
                         break 'slabs;
                     }

@@ -131,7 +131,7 @@ impl LitVolume {
             let mut fz = [0f32; 8];
             let mut off = [0i32; 8];
             let mut blk = [0i32; 8];
-            let mut skip = [0f32; 8];
+            let all = _mm256_set1_epi32(-1);
             for g in (0..len).step_by(8) {
                 let kk = _mm256_add_ps(kfv, ld(&lanes.jit, g));
                 // `kk > kmax || kk < kskip`: not sampled this slice.
@@ -233,23 +233,21 @@ impl LitVolume {
                     // Outside the box (or NO_SKIP in tests): m = 0.
                     let keep = if no_skip { zero } else { _mm256_castsi256_ps(eb) };
                     let mm = _mm256_and_ps(mm, keep);
-                    _mm256_storeu_ps(skip.as_mut_ptr(), _mm256_add_ps(kk, mm));
+                    // kskip = kk + m on the lanes that sampled nothing (no per-lane branch).
+                    let err = _mm256_andnot_ps(out, _mm256_castsi256_ps(_mm256_xor_si256(ok, all)));
+                    let ks = _mm256_blendv_ps(ld(&lanes.kskip, g), _mm256_add_ps(kk, mm), err);
+                    _mm256_storeu_ps(lanes.kskip.as_mut_ptr().add(g), ks);
                 }
-                let mut bits = act;
+                let mut bits = okm;
                 while bits != 0 {
                     let l = bits.trailing_zeros() as usize;
                     bits &= bits - 1;
-                    let r = g + l;
-                    if okm >> l & 1 == 1 {
-                        let at_c = Corner {
-                            base: blk[l] as u32 as usize * BRICK_SAMPLES + off[l] as usize,
-                            f: Vec3A::new(fx[l], fy[l], fz[l]),
-                        };
-                        self.prefetch::<DIR>(&at_c);
-                        at.push((lanes.p[r], at_c));
-                    } else {
-                        lanes.kskip[r] = skip[l];
-                    }
+                    let at_c = Corner {
+                        base: blk[l] as u32 as usize * BRICK_SAMPLES + off[l] as usize,
+                        f: Vec3A::new(fx[l], fy[l], fz[l]),
+                    };
+                    self.prefetch::<DIR>(&at_c);
+                    at.push((lanes.p[g + l], at_c));
                 }
             }
         }

@@ -897,13 +897,62 @@ pub fn composite_pair<const DIR: bool>(
     let [a0, a1] = acc;
     let [d0, d1] = acc_dir;
     for (a, d, s, (tr, sun)) in [(a0, d0, s[0], (e.x, e.y)), (a1, d1, s[1], (e.z, e.w))] {
-        let t = a.w;
-        let w = t * (1.0 - tr);
-        *a += w * Vec4::new(sun, s.v.y, s.v.z, 0.0);
-        a.w = t * tr;
-        if DIR {
-            *d += w * s.dir;
-        }
+        accumulate::<DIR>(a, d, s, tr, sun);
+    }
+}
+
+/// The segment of [`composite_with`] once its two exponentials are known: segment
+/// transmittance `tr` = e^{−σ_t Δs} and `sun` = e^{−τ_sun}.
+#[inline(always)]
+fn accumulate<const DIR: bool>(a: &mut Vec4, d: &mut Vec4, s: &LitSample, tr: f32, sun: f32) {
+    let t = a.w;
+    let w = t * (1.0 - tr);
+    *a += w * Vec4::new(sun, s.v.y, s.v.z, 0.0);
+    a.w = t * tr;
+    if DIR {
+        *d += w * s.dir;
+    }
+}
+
+/// [`composite_pair`] for four rays (`p`: their indices into `acc` and `acc_dir`, distinct):
+/// their eight exponentials in one AVX2 vector, the same per-lane operations as
+/// [`exp_neg4`], so the same results as four [`composite_with`] calls.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(crate) unsafe fn composite_quad<const DIR: bool>(
+    acc: &mut [Vec4],
+    acc_dir: &mut [Vec4],
+    p: [usize; 4],
+    s: &[LitSample; 4],
+    ds: [f32; 4],
+) {
+    use std::arch::x86_64::*;
+    let x = [0, 1, 2, 3].map(|i| [s[i].v.w * ds[i], s[i].v.x]);
+    let mut e = [0f32; 8];
+    // SAFETY: AVX2 per the contract; plain register operations and an 8-float load/store.
+    unsafe {
+        let xv = _mm256_loadu_ps(x.as_ptr().cast());
+        let big = _mm256_cmp_ps::<_CMP_GE_OQ>(xv, _mm256_set1_ps(80.0));
+        let t =
+            _mm256_mul_ps(_mm256_max_ps(xv, _mm256_setzero_ps()), _mm256_set1_ps(std::f32::consts::LOG2_E));
+        let n = _mm256_cvttps_epi32(_mm256_add_ps(t, _mm256_set1_ps(0.5)));
+        let u =
+            _mm256_mul_ps(_mm256_sub_ps(t, _mm256_cvtepi32_ps(n)), _mm256_set1_ps(std::f32::consts::LN_2));
+        let u2 = _mm256_mul_ps(u, u);
+        let inner = _mm256_add_ps(
+            _mm256_sub_ps(_mm256_set1_ps(0.5), _mm256_mul_ps(u, _mm256_set1_ps(1.0 / 6.0))),
+            _mm256_mul_ps(u2, _mm256_set1_ps(1.0 / 24.0)),
+        );
+        let q = _mm256_add_ps(_mm256_sub_ps(_mm256_set1_ps(1.0), u), _mm256_mul_ps(u2, inner));
+        let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_sub_epi32(_mm256_set1_epi32(127), n)));
+        _mm256_storeu_ps(e.as_mut_ptr(), _mm256_andnot_ps(big, _mm256_mul_ps(q, scale)));
+    }
+    for i in 0..4 {
+        accumulate::<DIR>(&mut acc[p[i]], &mut acc_dir[p[i]], &s[i], e[2 * i], e[2 * i + 1]);
     }
 }
 
@@ -1627,6 +1676,41 @@ pub(crate) mod tests {
             for c in 0..4 {
                 assert_eq!(got[c].to_bits(), exp_neg(x[c]).to_bits(), "case {n} lane {c}: exp_neg({})", x[c]);
             }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn composite_quad_is_four_composites_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this CPU: composite_quad is not used, nothing to compare");
+            return;
+        }
+        let mut r = SplitMix64::stream(9, 0, 0, 0);
+        let special = [0.0, -0.0, 79.99999, 80.0, 1e30, f32::INFINITY, f32::NAN, 1e-40];
+        let mut val = |r: &mut SplitMix64, scale: f32| match r.next_u64() % 8 {
+            0 => special[(r.next_u64() % special.len() as u64) as usize],
+            _ => r.next_f32() * scale,
+        };
+        for n in 0..20_000 {
+            let mut acc: Vec<Vec4> =
+                (0..6).map(|_| Vec4::new(r.next_f32(), r.next_f32(), r.next_f32(), r.next_f32())).collect();
+            let mut dir: Vec<Vec4> = (0..6).map(|_| Vec4::splat(r.next_f32())).collect();
+            let (mut acc1, mut dir1) = (acc.clone(), dir.clone());
+            let s: [LitSample; 4] = std::array::from_fn(|_| LitSample {
+                v: Vec4::new(val(&mut r, 40.0), val(&mut r, 1.0), val(&mut r, 1.0), val(&mut r, 200.0)),
+                dir: Vec4::new(val(&mut r, 0.3), val(&mut r, 0.3), val(&mut r, 0.3), 0.0),
+            });
+            let ds: [f32; 4] = std::array::from_fn(|_| val(&mut r, 0.5));
+            let p = [(n % 6), (n + 1) % 6, (n + 3) % 6, (n + 4) % 6];
+            // SAFETY: AVX2 checked above.
+            unsafe { composite_quad::<true>(&mut acc, &mut dir, p, &s, ds) };
+            for i in 0..4 {
+                composite_with::<true>(&mut acc1[p[i]], &mut dir1[p[i]], &s[i], ds[i]);
+            }
+            let bits = |v: &[Vec4]| v.iter().flat_map(|x| x.to_array().map(f32::to_bits)).collect::<Vec<_>>();
+            assert_eq!(bits(&acc), bits(&acc1), "case {n}");
+            assert_eq!(bits(&dir), bits(&dir1), "case {n}");
         }
     }
 }

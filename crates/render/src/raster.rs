@@ -611,7 +611,35 @@ impl Raster {
                 let mut ended = false;
                 // Branch-free: σ_t = 0 composites as T·0 and T·1. Two rays at a time share one
                 // vector of exponentials (the rays are distinct: a live list has no repeats).
-                let mut pairs = at.chunks_exact(2);
+                let mut rest = &at[..];
+                #[cfg(target_arch = "x86_64")]
+                if AVX {
+                    // Four rays at a time with AVX2: eight exponentials in one vector.
+                    let mut quads = at.chunks_exact(4);
+                    for qd in &mut quads {
+                        let p = [qd[0].0 as usize, qd[1].0 as usize, qd[2].0 as usize, qd[3].0 as usize];
+                        // SAFETY: the CPU has AVX2 (this function's contract). No closures here:
+                        // a closure body is compiled without this function's target features,
+                        // so the AVX intrinsics inside `fetch_wide` would become calls.
+                        let s = unsafe {
+                            [
+                                lit.fetch_wide::<DIR, AVX>(qd[0].1),
+                                lit.fetch_wide::<DIR, AVX>(qd[1].1),
+                                lit.fetch_wide::<DIR, AVX>(qd[2].1),
+                                lit.fetch_wide::<DIR, AVX>(qd[3].1),
+                            ]
+                        };
+                        let ds = [seg[p[0]], seg[p[1]], seg[p[2]], seg[p[3]]];
+                        // SAFETY: as above; the rays of a slice's located list are distinct.
+                        unsafe { crate::lit::composite_quad::<DIR>(acc, acc_dir, p, &s, ds) };
+                        ended |= acc[p[0]].w < exit
+                            || acc[p[1]].w < exit
+                            || acc[p[2]].w < exit
+                            || acc[p[3]].w < exit;
+                    }
+                    rest = quads.remainder();
+                }
+                let mut pairs = rest.chunks_exact(2);
                 for pr in &mut pairs {
                     let (p, q) = (pr[0].0 as usize, pr[1].0 as usize);
                     // SAFETY: AVX only when the CPU has it (this function's contract).

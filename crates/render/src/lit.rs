@@ -1688,7 +1688,7 @@ pub(crate) mod tests {
         }
         let mut r = SplitMix64::stream(9, 0, 0, 0);
         let special = [0.0, -0.0, 79.99999, 80.0, 1e30, f32::INFINITY, f32::NAN, 1e-40];
-        let mut val = |r: &mut SplitMix64, scale: f32| match r.next_u64() % 8 {
+        let val = |r: &mut SplitMix64, scale: f32| match r.next_u64() % 8 {
             0 => special[(r.next_u64() % special.len() as u64) as usize],
             _ => r.next_f32() * scale,
         };

@@ -236,7 +236,15 @@ impl Fill<'_> {
                 let cs = &mut cs[..4 * len];
                 c.block_row(r % APRON, r / APRON, cs, sky_scratch);
                 let cs = &cs[..];
-                for (i, s) in cs.chunks_exact(4).enumerate() {
+                let done = pack4::<MS, true, DIR>(
+                    &tau[..len],
+                    ms,
+                    rho,
+                    Sky::Coarse(cs),
+                    (self.a, self.st),
+                    &mut row,
+                );
+                for (i, s) in cs.chunks_exact(4).enumerate().skip(done) {
                     row[i * l] = Vec4::new(
                         tau[i],
                         if MS { self.a * ms[i] } else { 0.0 },
@@ -245,13 +253,24 @@ impl Fill<'_> {
                     );
                 }
                 if DIR {
-                    for (i, s) in cs.chunks_exact(4).enumerate() {
+                    for (i, s) in cs.chunks_exact(4).enumerate().skip(done) {
                         row[2 * i + 1] = Vec4::new(self.a * s[1], self.a * s[2], self.a * s[3], 0.0);
                     }
                 }
             } else {
                 let sky = if SKY { &self.sky[at..at + len] } else { rho };
-                for i in 0..len {
+                let [dx, dy, dz] = self.dir;
+                let dirs =
+                    if DIR { [&dx[at..at + len], &dy[at..at + len], &dz[at..at + len]] } else { [rho; 3] };
+                let done = pack4::<MS, SKY, DIR>(
+                    &tau[..len],
+                    ms,
+                    rho,
+                    Sky::Fine(sky, dirs),
+                    (self.a, self.st),
+                    &mut row,
+                );
+                for i in done..len {
                     row[i * l] = Vec4::new(
                         tau[i],
                         if MS { self.a * ms[i] } else { 0.0 },
@@ -260,9 +279,8 @@ impl Fill<'_> {
                     );
                 }
                 if DIR {
-                    let [dx, dy, dz] = self.dir;
-                    let (dx, dy, dz) = (&dx[at..at + len], &dy[at..at + len], &dz[at..at + len]);
-                    for i in 0..len {
+                    let [dx, dy, dz] = dirs;
+                    for i in done..len {
                         row[2 * i + 1] = Vec4::new(self.a * dx[i], self.a * dy[i], self.a * dz[i], 0.0);
                     }
                 }
@@ -309,6 +327,101 @@ impl Rows {
         let j = (self.y0 + ly).min(d.ny - 1);
         let k = (self.z0 + lz).min(d.nz - 1);
         ((k * d.ny + j) * d.nx + self.x0, self.len)
+    }
+}
+
+/// The sky of one row for [`pack4`]: the coarse field's interpolated (sky, sky_dir) per voxel,
+/// or the fine sky and sky_dir channels.
+enum Sky<'a> {
+    Coarse(&'a [f32]),
+    Fine(&'a [f32], [&'a [f32]; 3]),
+}
+
+/// The row of packed samples, four voxels at a time in SSE2 (x86-64): (τ, a·ms, a·sky, σ_t·ρ)
+/// and with `DIR` (a·sky_dir, 0) after each, the same products as the scalar loops (which
+/// finish the row from the returned count on). The four channels are transposed in registers
+/// instead of assembled lane by lane (that assembly was a fifth of the 128³ rebuild).
+#[inline(always)]
+fn pack4<const MS: bool, const SKY: bool, const DIR: bool>(
+    tau: &[f32],
+    ms: &[f32],
+    rho: &[f32],
+    sky: Sky,
+    (a, st): (f32, f32),
+    row: &mut [Vec4],
+) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        let l = if DIR { 2 } else { 1 };
+        let n = tau.len() / 4 * 4;
+        assert!(ms.len() >= n && rho.len() >= n && row.len() >= n * l);
+        match sky {
+            Sky::Coarse(cs) => assert!(cs.len() >= 4 * n),
+            Sky::Fine(s, d) => assert!((!SKY || s.len() >= n) && (!DIR || d.iter().all(|d| d.len() >= n))),
+        }
+        // SAFETY: SSE2 is baseline on x86-64; every load reads 4 floats below the lengths
+        // asserted above, every store writes one Vec4 of `row` below n·l.
+        unsafe {
+            let (av, sv) = (_mm_set1_ps(a), _mm_set1_ps(st));
+            let ld = |v: &[f32], i: usize| _mm_loadu_ps(v.as_ptr().add(i));
+            let shift = |v: __m128| _mm_castsi128_ps(_mm_srli_si128::<4>(_mm_castps_si128(v)));
+            let out = row.as_mut_ptr().cast::<f32>();
+            for i in (0..n).step_by(4) {
+                let t = ld(tau, i);
+                let m = if MS { _mm_mul_ps(av, ld(ms, i)) } else { _mm_setzero_ps() };
+                let r = _mm_mul_ps(sv, ld(rho, i));
+                // The sky of the four voxels, and their (a·sky_dir, 0) vectors.
+                let (s, d) = match sky {
+                    Sky::Coarse(cs) => {
+                        let c = [0, 1, 2, 3].map(|k| _mm_mul_ps(av, ld(cs, 4 * (i + k))));
+                        let s = _mm_movelh_ps(_mm_unpacklo_ps(c[0], c[1]), _mm_unpacklo_ps(c[2], c[3]));
+                        (s, c.map(shift))
+                    }
+                    Sky::Fine(sk, [dx, dy, dz]) => {
+                        let s = if SKY { _mm_mul_ps(av, ld(sk, i)) } else { _mm_setzero_ps() };
+                        let mut d = [_mm_setzero_ps(); 4];
+                        if DIR {
+                            let (x, y, z) = (
+                                _mm_mul_ps(av, ld(dx, i)),
+                                _mm_mul_ps(av, ld(dy, i)),
+                                _mm_mul_ps(av, ld(dz, i)),
+                            );
+                            let w = _mm_setzero_ps();
+                            let (xy_lo, xy_hi) = (_mm_unpacklo_ps(x, y), _mm_unpackhi_ps(x, y));
+                            let (zw_lo, zw_hi) = (_mm_unpacklo_ps(z, w), _mm_unpackhi_ps(z, w));
+                            d = [
+                                _mm_movelh_ps(xy_lo, zw_lo),
+                                _mm_movehl_ps(zw_lo, xy_lo),
+                                _mm_movelh_ps(xy_hi, zw_hi),
+                                _mm_movehl_ps(zw_hi, xy_hi),
+                            ];
+                        }
+                        (s, d)
+                    }
+                };
+                let (tm_lo, tm_hi) = (_mm_unpacklo_ps(t, m), _mm_unpackhi_ps(t, m));
+                let (sr_lo, sr_hi) = (_mm_unpacklo_ps(s, r), _mm_unpackhi_ps(s, r));
+                let v = [
+                    _mm_movelh_ps(tm_lo, sr_lo),
+                    _mm_movehl_ps(sr_lo, tm_lo),
+                    _mm_movelh_ps(tm_hi, sr_hi),
+                    _mm_movehl_ps(sr_hi, tm_hi),
+                ];
+                for k in 0..4 {
+                    _mm_storeu_ps(out.add(4 * (i + k) * l), v[k]);
+                    if DIR {
+                        _mm_storeu_ps(out.add(4 * ((i + k) * l + 1)), d[k]);
+                    }
+                }
+            }
+            n
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (tau, ms, rho, sky, a, st, row);
+        0
     }
 }
 

@@ -437,6 +437,14 @@ fn tau_row(sun: &[f32], tau: &mut [f32], m: f32) -> f32 {
         -ln_pos(if finite && s >= 1e-30 { s } else { 1e-30 })
     }
     let mut m = m;
+    #[cfg(target_arch = "x86_64")]
+    let (sun, tau) = if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        let n = unsafe { tau_row8(sun, tau, &mut m) };
+        (&sun[n..], &mut tau[n..])
+    } else {
+        (sun, tau)
+    };
     let mut sc = sun.chunks_exact(4);
     let mut tc = tau.chunks_exact_mut(4);
     #[cfg(target_arch = "x86_64")]
@@ -470,6 +478,51 @@ fn tau_row(sun: &[f32], tau: &mut [f32], m: f32) -> f32 {
         *t = one(s, &mut m);
     }
     m
+}
+
+/// [`tau_row`]'s SSE2 loop eight lanes at a time (the same operations per lane, so the same
+/// bits; the running maximum in lanes is exact in any order): returns how many values it did.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn tau_row8(sun: &[f32], tau: &mut [f32], m: &mut f32) -> usize {
+    use std::arch::x86_64::*;
+    let n = sun.len().min(tau.len()) / 8 * 8;
+    // SAFETY: AVX2 per the contract; loads and stores of 8 floats below n.
+    unsafe {
+        let c = |v: f32| _mm256_set1_ps(v);
+        let mut acc = c(*m);
+        for i in (0..n).step_by(8) {
+            let x = _mm256_loadu_ps(sun.as_ptr().add(i));
+            let finite = _mm256_cmp_ps::<_CMP_LT_OQ>(x, c(f32::INFINITY));
+            let up = _mm256_and_ps(finite, _mm256_cmp_ps::<_CMP_GT_OQ>(x, acc));
+            acc = _mm256_or_ps(_mm256_and_ps(up, x), _mm256_andnot_ps(up, acc));
+            let keep = _mm256_and_ps(finite, _mm256_cmp_ps::<_CMP_GE_OQ>(x, c(1e-30)));
+            let x = _mm256_or_ps(_mm256_and_ps(keep, x), _mm256_andnot_ps(keep, c(1e-30)));
+            // ln_pos, as ln_pos4.
+            let bits = _mm256_castps_si256(x);
+            let q = _mm256_srai_epi32::<23>(_mm256_sub_epi32(bits, _mm256_set1_epi32(0x3f35_04f3)));
+            let e = _mm256_cvtepi32_ps(q);
+            let mm = _mm256_castsi256_ps(_mm256_sub_epi32(bits, _mm256_slli_epi32::<23>(q)));
+            let s = _mm256_div_ps(_mm256_sub_ps(mm, c(1.0)), _mm256_add_ps(mm, c(1.0)));
+            let s2 = _mm256_mul_ps(s, s);
+            let p = _mm256_add_ps(c(1.0 / 7.0), _mm256_mul_ps(s2, c(1.0 / 9.0)));
+            let p = _mm256_add_ps(c(0.2), _mm256_mul_ps(s2, p));
+            let p = _mm256_add_ps(c(1.0 / 3.0), _mm256_mul_ps(s2, p));
+            let p = _mm256_add_ps(c(1.0), _mm256_mul_ps(s2, p));
+            let ln = _mm256_add_ps(
+                _mm256_mul_ps(e, c(std::f32::consts::LN_2)),
+                _mm256_mul_ps(_mm256_mul_ps(c(2.0), s), p),
+            );
+            _mm256_storeu_ps(tau.as_mut_ptr().add(i), _mm256_xor_ps(ln, c(-0.0)));
+        }
+        let mut lanes = [0.0f32; 8];
+        _mm256_storeu_ps(lanes.as_mut_ptr(), acc);
+        *m = lanes.into_iter().fold(*m, f32::max);
+    }
+    n
 }
 
 /// [`ln_pos`] of four lanes in SSE2 (the same operations in the same order).

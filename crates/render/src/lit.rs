@@ -191,6 +191,7 @@ impl LitVolume {
         let per = if has_dir { 32 } else { 16 };
         check_memory((m * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
         self.lanes = if has_dir { 2 } else { 1 };
+        reserve_pool(&mut self.pool, m * BRICK_SAMPLES * self.lanes);
         self.pool.resize(m * BRICK_SAMPLES * self.lanes, Vec4::ZERO);
         let mut k = Fill {
             sun: &light.sun,
@@ -321,6 +322,7 @@ impl LitVolume {
         let has_dir = a.has_sky_dir() || b.has_sky_dir();
         let l = if has_dir { 2 } else { 1 };
         out.lanes = l;
+        reserve_pool(&mut out.pool, n * BRICK_SAMPLES * l);
         out.pool.resize(n * BRICK_SAMPLES * l, Vec4::ZERO);
         out.sun_scale = a.sun_scale.max(b.sun_scale);
         out.sigma_max = a.sigma_max.max(b.sigma_max);
@@ -953,6 +955,39 @@ pub(crate) unsafe fn composite_quad<const DIR: bool>(
     }
     for i in 0..4 {
         accumulate::<DIR>(&mut acc[p[i]], &mut acc_dir[p[i]], &s[i], e[2 * i], e[2 * i + 1]);
+    }
+}
+
+/// Grow `v` to hold `n` samples, first advising the kernel to back a newly allocated pool of
+/// 8 MiB or more with transparent huge pages (Linux `madvise(MADV_HUGEPAGE)`, before the first
+/// touch). Why: the eye pass's samples land all over the pool (91 MB at 256³), and 4 KiB pages
+/// cost it a TLB miss per sample or so; with 2 MiB pages the Table 2 256³ eye pass took 6–9 %
+/// less CPU (the rebuild and the blend stream and were unchanged; bench-notes/render.md,
+/// session 10). Where the machine's THP mode is `never` or the OS has no madvise, nothing
+/// changes but the reservation.
+fn reserve_pool(v: &mut Vec<Vec4>, n: usize) {
+    const MIN_BYTES: usize = 8 << 20;
+    if v.capacity() >= n {
+        return;
+    }
+    v.reserve_exact(n - v.len());
+    #[cfg(target_os = "linux")]
+    if n * std::mem::size_of::<Vec4>() >= MIN_BYTES {
+        extern "C" {
+            fn madvise(addr: *mut std::ffi::c_void, len: usize, advice: i32) -> i32;
+        }
+        const MADV_HUGEPAGE: i32 = 14;
+        const HUGE: usize = 2 << 20;
+        let start = v.as_mut_ptr() as usize;
+        // Whole 4 KiB pages of the allocation only.
+        let end = (start + v.capacity() * std::mem::size_of::<Vec4>()) & !4095;
+        let first = start.next_multiple_of(HUGE);
+        if end > first {
+            // SAFETY: advice on whole pages inside this vector's own allocation; madvise reads
+            // and writes no memory, and a failure (an old kernel, THP disabled) only means the
+            // advice is not taken.
+            unsafe { madvise(first as *mut std::ffi::c_void, end - first, MADV_HUGEPAGE) };
+        }
     }
 }
 
@@ -1676,6 +1711,24 @@ pub(crate) mod tests {
             for c in 0..4 {
                 assert_eq!(got[c].to_bits(), exp_neg(x[c]).to_bits(), "case {n} lane {c}: exp_neg({})", x[c]);
             }
+        }
+    }
+
+    #[test]
+    fn reserve_pool_keeps_the_samples_and_reserves_room() {
+        // 16 MiB: the huge-page advice is given (on Linux); small pools only reserve.
+        for n in [1 << 20, 1000] {
+            let mut v: Vec<Vec4> = (0..300).map(|i| Vec4::splat(i as f32)).collect();
+            reserve_pool(&mut v, n);
+            assert!(v.capacity() >= n);
+            assert_eq!(v.len(), 300);
+            assert!(v.iter().enumerate().all(|(i, x)| *x == Vec4::splat(i as f32)));
+            v.resize(n, Vec4::ONE);
+            assert_eq!((v[299], v[n - 1]), (Vec4::splat(299.0), Vec4::ONE));
+            // A pool already large enough is left alone.
+            let (p, c) = (v.as_ptr(), v.capacity());
+            reserve_pool(&mut v, n / 2);
+            assert_eq!((v.as_ptr(), v.capacity()), (p, c));
         }
     }
 

@@ -168,6 +168,11 @@ impl LitVolume {
         }
         let nb = [d.nx.div_ceil(BRICK), d.ny.div_ceil(BRICK), d.nz.div_ceil(BRICK)];
         let nbricks = nb[0] * nb[1] * nb[2];
+        // The eye pass indexes the brick table in 32-bit lanes (lit/lanes.rs).
+        if nbricks > i32::MAX as usize {
+            return Err(Error::new(format!("a {d} grid has too many bricks for the lit volume ({nbricks})"))
+                .with_help("render a grid of at most 2^31 bricks of 4³ cells (about 5000³ cells)"));
+        }
         let occ = &scene.occupancy;
         let majorants = (occ.brick == BRICK
             && occ.bdims == Dims { nx: nb[0], ny: nb[1], nz: nb[2] }

@@ -102,9 +102,8 @@ impl LitVolume {
         // log2 of the brick edge, and of the bin's (2×2×2 bricks).
         const BSH: i32 = BRICK.trailing_zeros() as i32;
         const BSH1: i32 = BSH + 1;
-        // Sizes are bounded by the grid (below 2^16 cells per axis), so every index below
-        // fits i32 lanes: bricks per axis ≤ 2^14 and the table holds nb0·nb1·nb2 < 2^31 entries
-        // (a larger one would exceed memory long before: check_memory refuses it).
+        // Every index below fits i32 lanes: cells per axis are below 2^16 and the rebuild
+        // refuses tables of 2^31 bricks or more.
         let nb = self.nb.map(|v| v as i32);
         let nbin = self.nbin.map(|v| v as i32);
         let table = self.table.as_ptr().cast::<i32>();

@@ -878,16 +878,9 @@ pub fn composite(acc: &mut Vec4, acc_dir: &mut Vec4, s: &LitSample, ds: f32) {
 /// [`composite`], skipping `acc_dir` when `DIR` is false (the sample then has no sky_dir).
 #[inline(always)]
 pub fn composite_with<const DIR: bool>(acc: &mut Vec4, acc_dir: &mut Vec4, s: &LitSample, ds: f32) {
-    let t = acc.w;
     // Both exponentials in one vector: (e^{−σ_t Δs}, e^{−τ_sun}, 1, 1).
     let e = exp_neg4(Vec4::new(s.v.w * ds, s.v.x, 0.0, 0.0));
-    let tr = e.x;
-    let w = t * (1.0 - tr);
-    *acc += w * Vec4::new(e.y, s.v.y, s.v.z, 0.0);
-    acc.w = t * tr;
-    if DIR {
-        *acc_dir += w * s.dir;
-    }
+    accumulate::<DIR>(acc, acc_dir, s, e.x, e.y);
 }
 
 /// [`composite_with`] for the samples of two rays at once: their four exponentials in one

@@ -62,6 +62,17 @@ impl Lanes {
         }
     }
 
+    /// The padded length, checked to be whole groups of eight and the same for every array
+    /// (what [`LitVolume::locate_slice`]'s vector loads rely on).
+    fn padded_len(&self) -> usize {
+        let len = self.p.len();
+        let [sx, sy, sz] = &self.step;
+        let [ix, iy, iz] = &self.inv;
+        let all = [&self.jit, &self.kmax, &self.kskip, sx, sy, sz, ix, iy, iz];
+        assert!(len % 8 == 0 && all.iter().all(|v| v.len() == len), "lanes not padded");
+        len
+    }
+
     /// Keep the rays for which `keep(p)` holds, in order (and re-pad).
     pub fn retain(&mut self, mut keep: impl FnMut(u16) -> bool) {
         let mut w = 0;
@@ -122,8 +133,7 @@ impl LitVolume {
             let lo_edge = _mm256_set1_ps(-0.5);
             let edge = [self.edge.x, self.edge.y, self.edge.z].map(|v| _mm256_set1_ps(v));
             let cmax = [self.cmax.x, self.cmax.y, self.cmax.z].map(|v| _mm256_set1_ps(v));
-            let len = lanes.p.len();
-            assert!(len % 8 == 0 && lanes.jit.len() == len && lanes.inv[2].len() == len);
+            let len = lanes.padded_len();
             let ld = |v: &Vec<f32>, g: usize| _mm256_loadu_ps(v.as_ptr().add(g));
             let mut fx = [0f32; 8];
             let mut fy = [0f32; 8];

@@ -956,19 +956,22 @@ pub(crate) unsafe fn composite_quad<const DIR: bool>(
     }
 }
 
-/// Grow `v` to hold `n` samples, first advising the kernel to back a newly allocated pool of
-/// 8 MiB or more with transparent huge pages (Linux `madvise(MADV_HUGEPAGE)`, before the first
-/// touch). Why: the eye pass's samples land all over the pool (91 MB at 256³), and 4 KiB pages
-/// cost it a TLB miss per sample or so; with 2 MiB pages the Table 2 256³ eye pass took 6–9 %
-/// less CPU (the rebuild and the blend stream and were unchanged; bench-notes/render.md,
-/// session 10). Where the machine's THP mode is `never` or the OS has no madvise, nothing
-/// changes but the reservation.
+/// Make room in `v` for `n` samples. A pool that must grow gets a fresh allocation, its old
+/// samples dropped (the filler rewrites every sample), and its capacity at least doubles, so a
+/// pool growing by a few bricks per step is seldom reallocated. A new pool of 8 MiB or more is
+/// advised to use transparent huge pages before its first touch (Linux
+/// `madvise(MADV_HUGEPAGE)`); a reallocation would copy or remap the old 4 KiB pages instead.
+/// Why: the eye pass's samples land all over the pool (91 MB at 256³), and 4 KiB pages cost
+/// it a TLB miss per sample or so; with 2 MiB pages the Table 2 256³ eye pass took 6–9 % less
+/// CPU (the rebuild and the blend stream and were unchanged; bench-notes/render.md, session
+/// 10). Where the machine's THP mode is `never` or the OS has no madvise, only the
+/// reservation remains.
 fn reserve_pool(v: &mut Vec<Vec4>, n: usize) {
     const MIN_BYTES: usize = 8 << 20;
     if v.capacity() >= n {
         return;
     }
-    v.reserve_exact(n - v.len());
+    *v = Vec::with_capacity(n.max(2 * v.capacity()));
     #[cfg(target_os = "linux")]
     if n * std::mem::size_of::<Vec4>() >= MIN_BYTES {
         extern "C" {
@@ -1713,20 +1716,20 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn reserve_pool_keeps_the_samples_and_reserves_room() {
+    fn reserve_pool_reserves_room_with_amortised_growth() {
         // 16 MiB: the huge-page advice is given (on Linux); small pools only reserve.
         for n in [1 << 20, 1000] {
-            let mut v: Vec<Vec4> = (0..300).map(|i| Vec4::splat(i as f32)).collect();
+            let mut v: Vec<Vec4> = vec![Vec4::ONE; 300];
             reserve_pool(&mut v, n);
-            assert!(v.capacity() >= n);
-            assert_eq!(v.len(), 300);
-            assert!(v.iter().enumerate().all(|(i, x)| *x == Vec4::splat(i as f32)));
-            v.resize(n, Vec4::ONE);
-            assert_eq!((v[299], v[n - 1]), (Vec4::splat(299.0), Vec4::ONE));
-            // A pool already large enough is left alone.
+            assert!(v.capacity() >= n && v.is_empty(), "a grown pool is fresh: the fill rewrites it");
+            v.resize(n, Vec4::ZERO);
+            // A pool already large enough is left alone, samples and all.
             let (p, c) = (v.as_ptr(), v.capacity());
             reserve_pool(&mut v, n / 2);
-            assert_eq!((v.as_ptr(), v.capacity()), (p, c));
+            assert_eq!((v.as_ptr(), v.capacity(), v.len()), (p, c, n));
+            // Growing by one sample at least doubles the room.
+            reserve_pool(&mut v, c + 1);
+            assert!(v.capacity() >= 2 * c);
         }
     }
 

@@ -196,8 +196,7 @@ impl LitVolume {
         let per = if has_dir { 32 } else { 16 };
         check_memory((m * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
         self.lanes = if has_dir { 2 } else { 1 };
-        reserve_pool(&mut self.pool, m * BRICK_SAMPLES * self.lanes);
-        self.pool.resize(m * BRICK_SAMPLES * self.lanes, Vec4::ZERO);
+        size_pool(&mut self.pool, m * BRICK_SAMPLES * self.lanes);
         let mut k = Fill {
             sun: &light.sun,
             ms: &light.ms,
@@ -327,8 +326,7 @@ impl LitVolume {
         let has_dir = a.has_sky_dir() || b.has_sky_dir();
         let l = if has_dir { 2 } else { 1 };
         out.lanes = l;
-        reserve_pool(&mut out.pool, n * BRICK_SAMPLES * l);
-        out.pool.resize(n * BRICK_SAMPLES * l, Vec4::ZERO);
+        size_pool(&mut out.pool, n * BRICK_SAMPLES * l);
         out.sun_scale = a.sun_scale.max(b.sun_scale);
         out.sigma_max = a.sigma_max.max(b.sigma_max);
         // τ shift of each side onto out.sun_scale (a side with no sun at all contributes none).
@@ -956,8 +954,8 @@ pub(crate) unsafe fn composite_quad<const DIR: bool>(
     }
 }
 
-/// Make room in `v` for `n` samples. A pool that must grow gets a fresh allocation, its old
-/// samples dropped (the filler rewrites every sample), and its capacity at least doubles, so a
+/// Size `v` to `n` samples, for the filler to write every one. A pool that must grow gets a
+/// fresh allocation, its old samples dropped, and its capacity at least doubles, so a
 /// pool growing by a few bricks per step is seldom reallocated. A new pool of 8 MiB or more is
 /// advised to use transparent huge pages before its first touch (Linux
 /// `madvise(MADV_HUGEPAGE)`); a reallocation would copy or remap the old 4 KiB pages instead.
@@ -966,14 +964,19 @@ pub(crate) unsafe fn composite_quad<const DIR: bool>(
 /// CPU (the rebuild and the blend stream and were unchanged; bench-notes/render.md, session
 /// 10). Where the machine's THP mode is `never` or the OS has no madvise, only the
 /// reservation remains.
-fn reserve_pool(v: &mut Vec<Vec4>, n: usize) {
-    const MIN_BYTES: usize = 8 << 20;
-    if v.capacity() >= n {
-        return;
+fn size_pool(v: &mut Vec<Vec4>, n: usize) {
+    if v.capacity() < n {
+        *v = Vec::with_capacity(n.max(2 * v.capacity()));
+        advise_huge_pages(v);
     }
-    *v = Vec::with_capacity(n.max(2 * v.capacity()));
+    v.resize(n, Vec4::ZERO);
+}
+
+/// Advise transparent huge pages for the whole 2 MiB pages of a fresh allocation of 8 MiB or
+/// more (see [`size_pool`]); a no-op off Linux.
+fn advise_huge_pages(v: &mut Vec<Vec4>) {
     #[cfg(target_os = "linux")]
-    if n * std::mem::size_of::<Vec4>() >= MIN_BYTES {
+    if v.capacity() * std::mem::size_of::<Vec4>() >= 8 << 20 {
         extern "C" {
             fn madvise(addr: *mut std::ffi::c_void, len: usize, advice: i32) -> i32;
         }
@@ -990,6 +993,8 @@ fn reserve_pool(v: &mut Vec<Vec4>, n: usize) {
             unsafe { madvise(first as *mut std::ffi::c_void, end - first, MADV_HUGEPAGE) };
         }
     }
+    #[cfg(not(target_os = "linux"))]
+    let _ = v;
 }
 
 #[cfg(test)]
@@ -1716,20 +1721,21 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn reserve_pool_reserves_room_with_amortised_growth() {
+    fn size_pool_grows_amortised_into_fresh_allocations() {
         // 16 MiB: the huge-page advice is given (on Linux); small pools only reserve.
         for n in [1 << 20, 1000] {
             let mut v: Vec<Vec4> = vec![Vec4::ONE; 300];
-            reserve_pool(&mut v, n);
-            assert!(v.capacity() >= n && v.is_empty(), "a grown pool is fresh: the fill rewrites it");
-            v.resize(n, Vec4::ZERO);
-            // A pool already large enough is left alone, samples and all.
+            size_pool(&mut v, n);
+            assert!(v.capacity() >= n && v.len() == n);
+            assert!(v.iter().all(|x| *x == Vec4::ZERO), "a grown pool is fresh: the fill rewrites it");
+            // A pool already large enough keeps its allocation and its first samples.
+            v[0] = Vec4::ONE;
             let (p, c) = (v.as_ptr(), v.capacity());
-            reserve_pool(&mut v, n / 2);
-            assert_eq!((v.as_ptr(), v.capacity(), v.len()), (p, c, n));
+            size_pool(&mut v, n / 2);
+            assert_eq!((v.as_ptr(), v.capacity(), v.len(), v[0]), (p, c, n / 2, Vec4::ONE));
             // Growing by one sample at least doubles the room.
-            reserve_pool(&mut v, c + 1);
-            assert!(v.capacity() >= 2 * c);
+            size_pool(&mut v, c + 1);
+            assert!(v.capacity() >= 2 * c && v.len() == c + 1);
         }
     }
 

@@ -658,11 +658,15 @@ impl Raster {
                     ended |= acc[p].w < exit;
                 }
                 if ended {
-                    live.retain(|&p| acc[p as usize].w >= exit);
-                    if AVX {
+                    // The AVX2 path reads its rays from the lanes only.
+                    let none = if AVX {
                         lanes.retain(|p| acc[p as usize].w >= exit);
-                    }
-                    if live.is_empty() {
+                        lanes.is_empty()
+                    } else {
+                        live.retain(|&p| acc[p as usize].w >= exit);
+                        live.is_empty()
+                    };
+                    if none {
                         break 'slabs;
                     }
                 }

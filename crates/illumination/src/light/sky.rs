@@ -521,9 +521,11 @@ impl CoarseSkyField {
     /// (per channel the same IEEE operations: the y blend of each coarse row pair, the z blend,
     /// the x lerp — the pairs (2m, 2m + 1) with the weights 0.75 / 0.25 their taps have), the
     /// four channels side by side in one row so the loops run over 4× longer rows, each y
-    /// blend shared by the fine rows that read it. What the lit volume's fill reads: a run of
-    /// bricks needs 25 rows of a few cells each, too short for the row kernels' loops. The
-    /// AVX-512 and AVX2 builds are the same operations compiled for wider vectors.
+    /// blend shared by the fine rows that read it: a run of bricks needs 25 rows of a few cells
+    /// each, too short for the row kernels' loops. The lit volume's fill runs the two halves
+    /// itself ([`CoarseSkyField::block_start`], then [`CoarseSkyField::block_row`] beside each
+    /// row's other work); this runs both for a whole block. The AVX-512 and AVX2 builds are the
+    /// same operations compiled for wider vectors.
     pub fn block(
         &self,
         x0: usize,

@@ -366,6 +366,17 @@ fn pack4<const MS: bool, const SKY: bool, const DIR: bool>(
             let (av, sv) = (_mm_set1_ps(a), _mm_set1_ps(st));
             let ld = |v: &[f32], i: usize| _mm_loadu_ps(v.as_ptr().add(i));
             let shift = |v: __m128| _mm_castsi128_ps(_mm_srli_si128::<4>(_mm_castps_si128(v)));
+            // Four vectors of four voxels each → per voxel its four values (a 4×4 transpose).
+            let transpose = |a: __m128, b: __m128, c: __m128, d: __m128| {
+                let (ab_lo, ab_hi) = (_mm_unpacklo_ps(a, b), _mm_unpackhi_ps(a, b));
+                let (cd_lo, cd_hi) = (_mm_unpacklo_ps(c, d), _mm_unpackhi_ps(c, d));
+                [
+                    _mm_movelh_ps(ab_lo, cd_lo),
+                    _mm_movehl_ps(cd_lo, ab_lo),
+                    _mm_movelh_ps(ab_hi, cd_hi),
+                    _mm_movehl_ps(cd_hi, ab_hi),
+                ]
+            };
             let out = row.as_mut_ptr().cast::<f32>();
             for i in (0..n).step_by(4) {
                 let t = ld(tau, i);
@@ -380,34 +391,16 @@ fn pack4<const MS: bool, const SKY: bool, const DIR: bool>(
                     }
                     Sky::Fine(sk, [dx, dy, dz]) => {
                         let s = if SKY { _mm_mul_ps(av, ld(sk, i)) } else { _mm_setzero_ps() };
-                        let mut d = [_mm_setzero_ps(); 4];
-                        if DIR {
-                            let (x, y, z) = (
-                                _mm_mul_ps(av, ld(dx, i)),
-                                _mm_mul_ps(av, ld(dy, i)),
-                                _mm_mul_ps(av, ld(dz, i)),
-                            );
-                            let w = _mm_setzero_ps();
-                            let (xy_lo, xy_hi) = (_mm_unpacklo_ps(x, y), _mm_unpackhi_ps(x, y));
-                            let (zw_lo, zw_hi) = (_mm_unpacklo_ps(z, w), _mm_unpackhi_ps(z, w));
-                            d = [
-                                _mm_movelh_ps(xy_lo, zw_lo),
-                                _mm_movehl_ps(zw_lo, xy_lo),
-                                _mm_movelh_ps(xy_hi, zw_hi),
-                                _mm_movehl_ps(zw_hi, xy_hi),
-                            ];
-                        }
+                        let d = if DIR {
+                            let [x, y, z] = [dx, dy, dz].map(|c| _mm_mul_ps(av, ld(c, i)));
+                            transpose(x, y, z, _mm_setzero_ps())
+                        } else {
+                            [_mm_setzero_ps(); 4]
+                        };
                         (s, d)
                     }
                 };
-                let (tm_lo, tm_hi) = (_mm_unpacklo_ps(t, m), _mm_unpackhi_ps(t, m));
-                let (sr_lo, sr_hi) = (_mm_unpacklo_ps(s, r), _mm_unpackhi_ps(s, r));
-                let v = [
-                    _mm_movelh_ps(tm_lo, sr_lo),
-                    _mm_movehl_ps(sr_lo, tm_lo),
-                    _mm_movelh_ps(tm_hi, sr_hi),
-                    _mm_movehl_ps(sr_hi, tm_hi),
-                ];
+                let v = transpose(t, m, s, r);
                 for k in 0..4 {
                     _mm_storeu_ps(out.add(4 * (i + k) * l), v[k]);
                     if DIR {

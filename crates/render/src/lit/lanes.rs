@@ -62,6 +62,11 @@ impl Lanes {
         }
     }
 
+    /// Whether no ray is live.
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
     /// The padded length, checked to be whole groups of eight and the same for every array
     /// (what [`LitVolume::locate_slice`]'s vector loads rely on).
     fn padded_len(&self) -> usize {
@@ -141,6 +146,11 @@ impl LitVolume {
             let mut off = [0i32; 8];
             let mut blk = [0i32; 8];
             let all = _mm256_set1_epi32(-1);
+            // Index (k·n1 + j)·n0 + i of cells (i, j, k) on a grid of n per axis, x fastest.
+            let linear = |c: [__m256i; 3], n: [i32; 3]| {
+                let kj = _mm256_add_epi32(_mm256_mullo_epi32(c[2], _mm256_set1_epi32(n[1])), c[1]);
+                _mm256_add_epi32(_mm256_mullo_epi32(kj, _mm256_set1_epi32(n[0])), c[0])
+            };
             for g in (0..len).step_by(8) {
                 let kk = _mm256_add_ps(kfv, ld(&lanes.jit, g));
                 // `kk > kmax || kk < kskip`: not sampled this slice.
@@ -155,7 +165,7 @@ impl LitVolume {
                 let s = [0, 1, 2].map(|a| ld(&lanes.step[a], g));
                 let c = [0, 1, 2].map(|a| _mm256_add_ps(ce[a], _mm256_mul_ps(kk, s[a])));
                 // Inside: −0.5 ≤ c ≤ edge on all three axes (NaN is outside).
-                let mut inside = _mm256_castsi256_ps(_mm256_set1_epi32(-1));
+                let mut inside = _mm256_castsi256_ps(all);
                 for a in 0..3 {
                     inside = _mm256_and_ps(inside, _mm256_cmp_ps::<_CMP_GE_OQ>(c[a], lo_edge));
                     inside = _mm256_and_ps(inside, _mm256_cmp_ps::<_CMP_LE_OQ>(c[a], edge[a]));
@@ -163,14 +173,7 @@ impl LitVolume {
                 let cc = [0, 1, 2].map(|a| _mm256_min_ps(_mm256_max_ps(c[a], zero), cmax[a]));
                 let ci = cc.map(|v| _mm256_cvttps_epi32(v));
                 let fl = ci.map(|v| _mm256_cvtepi32_ps(v));
-                let bi = ci.map(|v| _mm256_srli_epi32::<BSH>(v));
-                let idx = _mm256_add_epi32(
-                    _mm256_mullo_epi32(
-                        _mm256_add_epi32(_mm256_mullo_epi32(bi[2], _mm256_set1_epi32(nb[1])), bi[1]),
-                        _mm256_set1_epi32(nb[0]),
-                    ),
-                    bi[0],
-                );
+                let idx = linear(ci.map(|v| _mm256_srli_epi32::<BSH>(v)), nb);
                 let look = _mm256_andnot_ps(out, inside);
                 let b = _mm256_mask_i32gather_epi32::<4>(
                     _mm256_set1_epi32(EMPTY as i32),
@@ -199,19 +202,7 @@ impl LitVolume {
                     // Skip distance m: 0 outside the box; in an empty brick, to the exit of the
                     // brick or of its bin of 2×2×2 bricks when the whole bin is empty.
                     let eb = _mm256_castps_si256(_mm256_and_ps(_mm256_castsi256_ps(empty), look));
-                    let q = {
-                        let qi = ci.map(|v| _mm256_srli_epi32::<BSH1>(v));
-                        _mm256_add_epi32(
-                            _mm256_mullo_epi32(
-                                _mm256_add_epi32(
-                                    _mm256_mullo_epi32(qi[2], _mm256_set1_epi32(nbin[1])),
-                                    qi[1],
-                                ),
-                                _mm256_set1_epi32(nbin[0]),
-                            ),
-                            qi[0],
-                        )
-                    };
+                    let q = linear(ci.map(|v| _mm256_srli_epi32::<BSH1>(v)), nbin);
                     let word = _mm256_mask_i32gather_epi32::<4>(
                         _mm256_setzero_si256(),
                         words,

@@ -1421,7 +1421,7 @@ pub(crate) mod tests {
                 .into_iter()
                 .enumerate()
             {
-                if (seed as usize + t) % 3 == 0 {
+                if (seed as usize + t).is_multiple_of(3) {
                     light.sun[(seed as usize * 131 + t * 977) % n] = bad;
                 }
             }

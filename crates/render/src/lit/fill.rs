@@ -115,7 +115,7 @@ impl Fill<'_> {
             while s + n < bricks.len()
                 && n < RUN
                 && bricks[s + n] as usize == b0 + n
-                && (b0 + n) % self.nb[0] != 0
+                && !(b0 + n).is_multiple_of(self.nb[0])
             {
                 n += 1;
             }

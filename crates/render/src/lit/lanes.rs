@@ -74,7 +74,7 @@ impl Lanes {
         let [sx, sy, sz] = &self.step;
         let [ix, iy, iz] = &self.inv;
         let all = [&self.jit, &self.kmax, &self.kskip, sx, sy, sz, ix, iy, iz];
-        assert!(len % 8 == 0 && all.iter().all(|v| v.len() == len), "lanes not padded");
+        assert!(len.is_multiple_of(8) && all.iter().all(|v| v.len() == len), "lanes not padded");
         len
     }
 
@@ -352,7 +352,7 @@ mod tests {
                     checked += want.len();
                     if k == 30 {
                         // Rays ending part way: both sides drop the same ones.
-                        let drop = |p: u16| (p as u64 * 7 + seed) % 3 != 0;
+                        let drop = |p: u16| !(p as u64 * 7 + seed).is_multiple_of(3);
                         rays.retain(|r| drop(r.p));
                         lanes.retain(drop);
                         assert_eq!(lanes.p[..lanes.n], rays.iter().map(|r| r.p).collect::<Vec<_>>()[..]);

@@ -36,8 +36,10 @@ fn lit_volume_samples_match_naive_trilinear() {
             a * l.sample(&l.sky, p),
             s.medium.sigma_t * s.density.sample(p),
         ];
-        // exp_neg's relative error is 6e-5.
-        let tol = [1e-4, 2e-5, 2e-5, 2e-5];
+        // exp_neg's relative error is 6e-5; the pool holds half precision (one rounding per
+        // stored corner, 2^-11 = 4.9e-4 of its magnitude; τ_sun's rounding is 2^-11 of τ in the
+        // exponent).
+        let tol = [1e-4 + 2.5e-4 * ls.v.x, 6e-4, 6e-4, 6e-4];
         for c in 0..4 {
             assert!(
                 (v[c] - want[c]).abs() <= tol[c] * want[c].abs().max(1.0),
@@ -47,7 +49,7 @@ fn lit_volume_samples_match_naive_trilinear() {
         for c in 0..3 {
             let want = a * l.sample(&l.sky_dir[c], p);
             assert!(
-                (ls.dir[c] - want).abs() <= 2e-5,
+                (ls.dir[c] - want).abs() <= 2e-5 + 6e-4 * want.abs().max(0.1),
                 "sample {n} at {p}: sky_dir {c} {} vs {want}",
                 ls.dir[c]
             );
@@ -88,7 +90,9 @@ fn sun_above_one_and_zero_sun_are_handled() {
         }
         let got = lit.sun_scale * nimbus_render::lit::exp_neg(ls.v.x);
         let want = s.medium.albedo * l.sample_sun(p);
-        assert!(got.is_finite() && (got - want).abs() <= 2e-4 * want.max(1.0), "{p}: {got} vs {want}");
+        // τ is stored in half precision: 2^-11 of τ in the exponent.
+        let tol = (2e-4 + 2.5e-4 * ls.v.x) * want.max(1.0);
+        assert!(got.is_finite() && (got - want).abs() <= tol, "{p}: {got} vs {want}");
     }
 }
 

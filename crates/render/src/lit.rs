@@ -4,6 +4,13 @@
 //! brick), so a trilinear sample is eight aligned loads from one compact block with no bounds or
 //! clamp logic (with the directional sky, eight 32-byte loads interpolated as 8-lane vectors).
 //!
+//! The pool stores IEEE half precision ([`H4`]: 16 bytes per sample, 8 without the directional
+//! sky) and σ_t as the optical depth per cell edge σ_t·h (h the smallest cell edge), a
+//! well-ranged quantity (see the `half` module). Why: the rebuild's pool stores and the blend are
+//! bound by memory bandwidth, and the blend's time follows its bytes (bench-notes/render.md,
+//! session 11); every kernel converts with F16C where the CPU has it, to the portable
+//! conversions' bits.
+//!
 //! τ_sun = −ln(sun / sun_max) is the sun's optical depth (offset so it is ≥ 0 even with Harris's
 //! forward gain), interpolated and then exponentiated as [`LightVolume::sample_sun`] does; the
 //! constant a·sun_max ([`LitVolume::sun_scale`]) multiplies once per pixel. In-scattered
@@ -18,8 +25,10 @@ use nimbus_illumination::{LightVolume, VolumeScene};
 use rayon::prelude::*;
 
 mod fill;
+mod half;
 mod lanes;
 use fill::Fill;
+pub use half::H4;
 pub(crate) use lanes::Lanes;
 
 /// Brick edge in voxels of the compact pool.
@@ -47,9 +56,12 @@ pub struct LitVolume {
     pub nb: [usize; 3],
     /// Per brick: index of its block in `pool`, or `EMPTY`.
     table: Vec<u32>,
-    /// Per block `BRICK_SAMPLES` samples of `lanes` `Vec4`s: (τ_sun, a·ms, a·sky, σ_t) and, with
-    /// the directional sky, (a·sky_dir.xyz, 0) right after it.
-    pool: Vec<Vec4>,
+    /// Per block `BRICK_SAMPLES` samples of `lanes` half-precision `Vec4`s ([`H4`]):
+    /// (τ_sun, a·ms, a·sky, σ_t·h) and, with the directional sky, (a·sky_dir.xyz, 0) right
+    /// after it.
+    pool: Vec<H4>,
+    /// 1 / h, h the smallest cell edge: the pool's σ_t·h times this is σ_t.
+    pub inv_h: f32,
     /// 2 when the light has a directional sky, else 1.
     lanes: usize,
     /// a·sun_max: the factor of e^{−τ_sun} (see the module docs).
@@ -90,6 +102,7 @@ impl LitVolume {
             nb: [0; 3],
             table: Vec::new(),
             pool: Vec::new(),
+            inv_h: 1.0,
             lanes: 1,
             sun_scale: 0.0,
             sigma_max: 0.0,
@@ -193,10 +206,12 @@ impl LitVolume {
             self.table[b as usize] = q as u32;
         }
         let m = self.bricks.len();
-        let per = if has_dir { 32 } else { 16 };
+        let per = if has_dir { 16 } else { 8 };
         check_memory((m * BRICK_SAMPLES * per) as u64, "the lit volume's brick pool")?;
         self.lanes = if has_dir { 2 } else { 1 };
         size_pool(&mut self.pool, m * BRICK_SAMPLES * self.lanes);
+        let cell = g.bbox.cell_size(d);
+        let h = cell.min_element();
         let mut k = Fill {
             sun: &light.sun,
             ms: &light.ms,
@@ -204,7 +219,7 @@ impl LitVolume {
             dir: [&sd[0], &sd[1], &sd[2]],
             coarse,
             rho: &g.data,
-            st: scene.medium.sigma_t,
+            st: scene.medium.sigma_t * h,
             a: scene.medium.albedo,
             nb,
             d,
@@ -218,31 +233,32 @@ impl LitVolume {
             k.ln_max = (m > 1.0).then(|| m.ln());
         }
         let (bricks, pool, l) = (&self.bricks[..], &mut self.pool[..], self.lanes);
-        let sun_max = match (light.ms.is_empty(), light.sky.is_empty() && coarse.is_none()) {
-            (false, false) => how.fill::<true, true>(&k, bricks, pool, l),
-            (false, true) => how.fill::<true, false>(&k, bricks, pool, l),
-            (true, false) => how.fill::<false, true>(&k, bricks, pool, l),
-            (true, true) => how.fill::<false, false>(&k, bricks, pool, l),
-        };
+        let fill =
+            |k: &Fill, pool: &mut [H4]| match (light.ms.is_empty(), light.sky.is_empty() && coarse.is_none())
+            {
+                (false, false) => how.fill::<true, true>(k, bricks, pool, l),
+                (false, true) => how.fill::<true, false>(k, bricks, pool, l),
+                (true, false) => how.fill::<false, true>(k, bricks, pool, l),
+                (true, true) => how.fill::<false, false>(k, bricks, pool, l),
+            };
+        let sun_max = fill(&k, pool);
         // The blocks hold −ln max(sun, 1e-30); sun_max is the largest finite sun value they read
         // (at least 1), and τ = ln sun_max − ln max(sun, 1e-30) ≥ 0 for exp_neg (finite: at
         // most 69 + ln sun_max). Only a light with sun above 1 (Harris's forward gain) needs
-        // the offset, here unless the fill applied it.
+        // the offset: unless the fill applied it, the blocks are filled again with it, so τ is
+        // rounded to half precision once, from f32, whichever way sun_max was found (this
+        // happens on the first rebuild with such a light; later ones find sun_max first).
         self.sun_gain = sun_max > 1.0;
         if sun_max > 1.0 && k.ln_max.is_none() {
-            let (ln_max, l) = (sun_max.ln(), self.lanes);
-            self.pool.par_chunks_mut(BRICK_SAMPLES * l).for_each(|b| {
-                for v in b.iter_mut().step_by(l) {
-                    v.x = (ln_max + v.x).max(0.0);
-                }
-            });
+            k.ln_max = Some(sun_max.ln());
+            fill(&k, pool);
         }
-        let cell = g.bbox.cell_size(d);
         let nf = Vec3::new(d.nx as f32, d.ny as f32, d.nz as f32);
         self.dims = d;
         self.bbox = g.bbox;
         self.cell = cell;
         self.inv_cell = cell.recip();
+        self.inv_h = 1.0 / h;
         self.nb = nb;
         self.sun_scale = scene.medium.albedo * sun_max;
         self.sigma_max = scene.medium.sigma_t * scene.occupancy.global_max();
@@ -291,6 +307,7 @@ impl LitVolume {
         out.bbox = a.bbox;
         out.cell = a.cell;
         out.inv_cell = a.inv_cell;
+        out.inv_h = a.inv_h;
         out.nb = a.nb;
         out.cmax = a.cmax;
         out.edge = a.edge;
@@ -340,20 +357,24 @@ impl LitVolume {
             }
         };
         let (wa, wb) = (1.0 - alpha, alpha);
-        let (da, db) =
-            (Vec4::new(shift(a.sun_scale), 0.0, 0.0, 0.0), Vec4::new(shift(b.sun_scale), 0.0, 0.0, 0.0));
+        let (da, db) = (shift(a.sun_scale), shift(b.sun_scale));
         let src = &out.src;
         let per = BRICK_SAMPLES * l;
         let nt = nt.unwrap_or_else(|| fill::streams(std::mem::size_of_val(&out.pool[..])));
         let mix = Mix { a, b, l, da, db, wa, wb };
+        let f16c = half::has_f16c();
         // Tasks of BLEND_TASK blocks; with `nt` the samples are streamed out (the output is
         // written once and read by the eye pass: plain stores would first read every line).
         out.pool.par_chunks_mut(BLEND_TASK * per).zip(src.par_chunks(BLEND_TASK)).for_each(|(o, src)| {
             for (o, &s) in o.chunks_exact_mut(per).zip(src) {
-                if nt {
-                    mix.block::<true>(o, s);
-                } else {
-                    mix.block::<false>(o, s);
+                match (f16c, nt) {
+                    // SAFETY: the CPU has F16C (checked once above).
+                    #[cfg(target_arch = "x86_64")]
+                    (true, true) => unsafe { mix.block_f16c::<true>(o, s) },
+                    // SAFETY: as above.
+                    #[cfg(target_arch = "x86_64")]
+                    (true, false) => unsafe { mix.block_f16c::<false>(o, s) },
+                    _ => mix.block(o, s),
                 }
             }
             fill::fence(nt);
@@ -417,10 +438,18 @@ impl LitVolume {
             self.bins.iter().copied().reduce(|u, b| Bbox { min: u.min.min(b.min), max: u.max.max(b.max) });
     }
 
-    /// The brick pool: per occupied brick (ascending index) its 5³ samples of
-    /// [`LitVolume::has_sky_dir`]` + 1` `Vec4`s (read-only, for checksums and comparisons).
-    pub fn pool(&self) -> &[Vec4] {
-        &self.pool
+    /// The brick pool decoded to f32: per occupied brick (ascending index) its 5³ samples of
+    /// [`LitVolume::has_sky_dir`]` + 1` `Vec4`s as stored, (τ_sun, a·ms, a·sky, σ_t·h) and
+    /// (a·sky_dir, 0) (for checksums and comparisons).
+    pub fn pool(&self) -> Vec<Vec4> {
+        let mut v = vec![Vec4::ZERO; self.pool.len()];
+        half::decode(&self.pool, &mut v);
+        v
+    }
+
+    /// Bytes of the brick pool.
+    pub fn pool_bytes(&self) -> usize {
+        std::mem::size_of_val(&self.pool[..])
     }
 
     /// Number of occupied bricks.
@@ -468,7 +497,11 @@ impl LitVolume {
     /// (`DIR` must equal it; with `DIR = false` the directional channels are not read).
     #[inline(always)]
     pub fn sample_or_skip_with<const DIR: bool>(&self, c: Vec3A, inv_step: Vec3A) -> Result<LitSample, f32> {
-        self.locate(c, inv_step).map(|at| self.fetch::<DIR>(at))
+        self.locate(c, inv_step).map(|at| {
+            let mut s = self.fetch::<DIR>(at);
+            s.v.w *= self.inv_h;
+            s
+        })
     }
 
     /// The address half of [`LitVolume::sample_or_skip`]: where the trilinear sample at `c` reads
@@ -509,8 +542,8 @@ impl LitVolume {
             use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
             let l = if DIR { 2 } else { 1 };
             for o in [0, DY, DZ, DZ + DY] {
-                // A row's two samples: 32 bytes (64 with the directional sky) from its first
-                // `Vec4`, hinted at both ends since they may straddle a line (inside the block:
+                // A row's two samples: 16 bytes (32 with the directional sky) from its first
+                // `H4`, hinted at both ends since they may straddle a line (inside the block:
                 // `locate` only returns corners of stored blocks). No bounds check: a prefetch
                 // never faults, whatever the address.
                 for e in if DIR { &[0, 3][..] } else { &[0, 1][..] } {
@@ -523,50 +556,70 @@ impl LitVolume {
     }
 
     /// The data half of [`LitVolume::sample_or_skip`] (`DIR` as in
-    /// [`LitVolume::sample_or_skip_with`]).
+    /// [`LitVolume::sample_or_skip_with`]), as stored: `v.w` is σ_t·h (times
+    /// [`LitVolume::inv_h`] it is σ_t).
     #[inline(always)]
     pub fn fetch<const DIR: bool>(&self, at: Corner) -> LitSample {
-        // SAFETY: without AVX no AVX instruction is used.
+        // SAFETY: without F16C no F16C or AVX instruction is used.
         unsafe { self.fetch_wide::<DIR, false>(at) }
     }
 
-    /// [`LitVolume::fetch`], with `AVX` the directional sky's 8-lane interpolation in 256-bit
-    /// registers (the same per-lane operations, so the same values).
+    /// [`LitVolume::fetch`], with `F16C` the corners converted by `vcvtph2ps` and interpolated
+    /// as 8-lane vectors (the same per-lane operations on the same decoded values, so the same
+    /// results): with the directional sky one corner's two `H4`s per vector; without it a row's
+    /// two corners per vector, so the x lerp is one lerp of the vector's halves.
     ///
     /// # Safety
-    /// With `AVX` the CPU must support AVX (callers check `is_x86_feature_detected!`).
+    /// With `F16C` the CPU must support AVX and F16C (callers check `is_x86_feature_detected!`).
     #[inline(always)]
-    pub(crate) unsafe fn fetch_wide<const DIR: bool, const AVX: bool>(&self, at: Corner) -> LitSample {
+    pub(crate) unsafe fn fetch_wide<const DIR: bool, const F16C: bool>(&self, at: Corner) -> LitSample {
         let Corner { base, f } = at;
         #[cfg(target_arch = "x86_64")]
-        if DIR && AVX {
+        if F16C {
             use std::arch::x86_64::*;
-            let p = &self.pool[2 * base..2 * (base + DZ + DY + DX + 1)];
-            // SAFETY: AVX per the contract; each load reads the two Vec4 (32 bytes) of corner o.
+            if DIR {
+                let p = &self.pool[2 * base..2 * (base + DZ + DY + DX + 1)];
+                // SAFETY: AVX and F16C per the contract; each load reads the two H4 (16 bytes)
+                // of corner o, inside `p`.
+                unsafe {
+                    let c = |o: usize| _mm256_cvtph_ps(_mm_loadu_si128(p[2 * o..2 * o + 2].as_ptr().cast()));
+                    let lerp = |a: __m256, b: __m256, s: f32| {
+                        _mm256_add_ps(
+                            _mm256_mul_ps(a, _mm256_set1_ps(1.0 - s)),
+                            _mm256_mul_ps(b, _mm256_set1_ps(s)),
+                        )
+                    };
+                    let x00 = lerp(c(0), c(DX), f.x);
+                    let x10 = lerp(c(DY), c(DY + DX), f.x);
+                    let x01 = lerp(c(DZ), c(DZ + DX), f.x);
+                    let x11 = lerp(c(DZ + DY), c(DZ + DY + DX), f.x);
+                    let t = lerp(lerp(x00, x10, f.y), lerp(x01, x11, f.y), f.z);
+                    return LitSample {
+                        v: Vec4::from(_mm256_castps256_ps128(t)),
+                        dir: Vec4::from(_mm256_extractf128_ps::<1>(t)),
+                    };
+                }
+            }
+            let p = &self.pool[base..base + DZ + DY + DX + 1];
+            // SAFETY: as above; each load reads the H4 pair (16 bytes) of corners o and o + DX.
             unsafe {
-                let c = |o: usize| _mm256_loadu_ps(p[2 * o..2 * o + 2].as_ptr().cast());
-                let lerp = |a: __m256, b: __m256, s: f32| {
-                    _mm256_add_ps(
-                        _mm256_mul_ps(a, _mm256_set1_ps(1.0 - s)),
-                        _mm256_mul_ps(b, _mm256_set1_ps(s)),
-                    )
+                let l4 = |a: __m128, b: __m128, s: f32| {
+                    _mm_add_ps(_mm_mul_ps(a, _mm_set1_ps(1.0 - s)), _mm_mul_ps(b, _mm_set1_ps(s)))
                 };
-                let x00 = lerp(c(0), c(DX), f.x);
-                let x10 = lerp(c(DY), c(DY + DX), f.x);
-                let x01 = lerp(c(DZ), c(DZ + DX), f.x);
-                let x11 = lerp(c(DZ + DY), c(DZ + DY + DX), f.x);
-                let t = lerp(lerp(x00, x10, f.y), lerp(x01, x11, f.y), f.z);
-                return LitSample {
-                    v: Vec4::from(_mm256_castps256_ps128(t)),
-                    dir: Vec4::from(_mm256_extractf128_ps::<1>(t)),
+                let x = |o: usize| {
+                    let r = _mm256_cvtph_ps(_mm_loadu_si128(p[o..o + 2].as_ptr().cast()));
+                    l4(_mm256_castps256_ps128(r), _mm256_extractf128_ps::<1>(r), f.x)
                 };
+                let (x00, x10, x01, x11) = (x(0), x(DY), x(DZ), x(DZ + DY));
+                let t = l4(l4(x00, x10, f.y), l4(x01, x11, f.y), f.z);
+                return LitSample { v: Vec4::from(t), dir: Vec4::ZERO };
             }
         }
         if !DIR {
-            let v = trilinear(&self.pool[base..base + DZ + DY + DX + 1], f);
-            return LitSample { v, dir: Vec4::ZERO };
+            let p = &self.pool[base..base + DZ + DY + DX + 1];
+            return LitSample { v: trilinear_lanes::<1>(p, 0, f), dir: Vec4::ZERO };
         }
-        // Two 4-lane chains over the interleaved samples (the AVX path above computes the same
+        // Two 4-lane chains over the interleaved samples (the F16C path above computes the same
         // per-lane operations in one 8-lane chain).
         let p = &self.pool[2 * base..2 * (base + DZ + DY + DX + 1)];
         LitSample { v: trilinear_lanes::<2>(p, 0, f), dir: trilinear_lanes::<2>(p, 1, f) }
@@ -683,7 +736,7 @@ impl Filler {
         self,
         k: &Fill,
         bricks: &[u32],
-        pool: &mut [Vec4],
+        pool: &mut [H4],
         l: usize,
     ) -> f32 {
         match self {
@@ -699,97 +752,232 @@ impl Filler {
 
 /// Block `q` of a volume's pool and its lanes per sample.
 #[inline]
-fn blk(v: &LitVolume, q: u32) -> (&[Vec4], usize) {
+fn blk(v: &LitVolume, q: u32) -> (&[H4], usize) {
     let n = BRICK_SAMPLES * v.lanes;
     (&v.pool[q as usize * n..(q as usize + 1) * n], v.lanes)
 }
 
-/// Sample `s` of a block of `lanes` `Vec4`s per sample: (v, dir), dir zero with one lane.
-#[inline(always)]
-fn lanes_at(x: &[Vec4], lanes: usize, s: usize) -> (Vec4, Vec4) {
-    if lanes == 2 {
-        (x[2 * s], x[2 * s + 1])
-    } else {
-        (x[s], Vec4::ZERO)
-    }
-}
-
 /// The per-block kernel of [`LitVolume::blend_into`]: the two sides, the output's lanes, their
-/// τ shifts and weights.
+/// τ shifts and weights. Every output `Vec4` is, per lane, in f32 and rounded to half once:
+/// - bricks of both sides: (x + s_a)·w_a + (y + s_b)·w_b;
+/// - a brick of one side: (x + s)·(1, 1, 1, w) for a sample's first `Vec4`, (x + 0)·1 for its
+///   directional one;
+///
+/// with the shifts s in lane 0 of a sample's first `Vec4` only, and a side's missing
+/// directional sky read as zero. [`Mix::block`] computes it `Vec4` by `Vec4`,
+/// [`Mix::block_f16c`] two at a time in 8-lane vectors, the same operations in the same order.
 struct Mix<'a> {
     a: &'a LitVolume,
     b: &'a LitVolume,
     l: usize,
-    da: Vec4,
-    db: Vec4,
+    da: f32,
+    db: f32,
     wa: f32,
     wb: f32,
 }
 
 impl Mix<'_> {
-    /// Output block `o` from source blocks `[sa, sb]` (`EMPTY`: that side has no brick), stored
-    /// with [`fill::put`] (streamed when `NT`).
+    /// The shift and the σ_t weight of output `Vec4` `k` of a block (`k % l == 0`: a sample's
+    /// first `Vec4`).
     #[inline(always)]
-    fn block<const NT: bool>(&self, o: &mut [Vec4], [sa, sb]: [u32; 2]) {
+    fn lane_consts(&self, k: usize, d: f32, w: f32) -> (Vec4, Vec4) {
+        if k % self.l == 0 {
+            (Vec4::new(d, 0.0, 0.0, 0.0), Vec4::new(1.0, 1.0, 1.0, w))
+        } else {
+            (Vec4::ZERO, Vec4::ONE)
+        }
+    }
+
+    /// Output `Vec4` `k` of side block `x` (of `lx` lanes), zero where the side has no such lane.
+    #[inline(always)]
+    fn side(&self, (x, lx): (&[H4], usize), k: usize) -> Vec4 {
+        let (s, lane) = (k / self.l, k % self.l);
+        if lane < lx {
+            half::decode4(x[s * lx + lane])
+        } else {
+            Vec4::ZERO
+        }
+    }
+
+    /// Output block `o` from source blocks `[sa, sb]` (`EMPTY`: that side has no brick), with
+    /// the portable conversions and plain stores.
+    fn block(&self, o: &mut [H4], [sa, sb]: [u32; 2]) {
+        let Mix { a, b, da, db, wa, wb, .. } = *self;
+        for (k, o) in o.iter_mut().enumerate() {
+            let v = match (sa != EMPTY, sb != EMPTY) {
+                (true, true) => {
+                    let ((sx, _), (sy, _)) = (self.lane_consts(k, da, wa), self.lane_consts(k, db, wb));
+                    (self.side(blk(a, sa), k) + sx) * wa + (self.side(blk(b, sb), k) + sy) * wb
+                }
+                (true, false) => {
+                    let (sh, w) = self.lane_consts(k, da, wa);
+                    (self.side(blk(a, sa), k) + sh) * w
+                }
+                _ => {
+                    let (sh, w) = self.lane_consts(k, db, wb);
+                    (self.side(blk(b, sb), k) + sh) * w
+                }
+            };
+            *o = half::encode4(v);
+        }
+    }
+
+    /// [`Mix::block`] with F16C: two output `Vec4`s per 8-lane vector (one sample with the
+    /// directional sky, two without), stored with `NT` as non-temporal stores. Blocks whose
+    /// sides lack a lane of the output go through [`Mix::block`].
+    ///
+    /// # Safety
+    /// The CPU must support F16C (and AVX).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx,f16c")]
+    unsafe fn block_f16c<const NT: bool>(&self, o: &mut [H4], [sa, sb]: [u32; 2]) {
+        use std::arch::x86_64::*;
         let Mix { a, b, l, da, db, wa, wb } = *self;
-        let put = fill::put::<NT>;
-        match (sa != EMPTY, sb != EMPTY) {
-            (true, true) => {
-                let ((x, lx), (y, ly)) = (blk(a, sa), blk(b, sb));
-                if l == 1 {
-                    for ((o, &x), &y) in o.iter_mut().zip(x).zip(y) {
-                        put(o, (x + da) * wa + (y + db) * wb);
+        let lanes_match = (sa == EMPTY || a.lanes == l) && (sb == EMPTY || b.lanes == l);
+        if !lanes_match {
+            return self.block(o, [sa, sb]);
+        }
+        // The per-lane shift and weight of the output Vec4 pair starting at an even index
+        // (the pair is (v, dir) with the directional sky, (v, v) without).
+        // (Arrays, not intrinsics, inside the closure: see the `f16v` module.)
+        let pair = |d: f32, w: f32| {
+            let (s0, w0) = self.lane_consts(0, d, w);
+            let (s1, w1) = self.lane_consts(1, d, w);
+            let cat = |u: Vec4, v: Vec4| {
+                let mut c = [0f32; 8];
+                c[..4].copy_from_slice(&u.to_array());
+                c[4..].copy_from_slice(&v.to_array());
+                c
+            };
+            (cat(s0, s1), cat(w0, w1))
+        };
+        // SAFETY: AVX per the contract; an 8-float load of the array.
+        let v8 = |c: [f32; 8]| unsafe { _mm256_loadu_ps(c.as_ptr()) };
+        let n = o.len();
+        use f16v::{ld, ld1, put, put1};
+        // SAFETY (of the loads and stores below): every index k + 1 < n, or k < n for the
+        // single Vec4 of an odd block, inside the blocks (all of n Vec4s with matching lanes).
+        unsafe {
+            match (sa != EMPTY, sb != EMPTY) {
+                (true, true) => {
+                    let ((x, _), (y, _)) = (blk(a, sa), blk(b, sb));
+                    let ((sx, _), (sy, _)) = (pair(da, wa), pair(db, wb));
+                    let (sx, sy) = (v8(sx), v8(sy));
+                    let (wav, wbv) = (_mm256_set1_ps(wa), _mm256_set1_ps(wb));
+                    for k in (0..n - 1).step_by(2) {
+                        let r = _mm256_add_ps(
+                            _mm256_mul_ps(_mm256_add_ps(ld(x, k), sx), wav),
+                            _mm256_mul_ps(_mm256_add_ps(ld(y, k), sy), wbv),
+                        );
+                        put::<NT>(o, k, r);
                     }
-                } else if lx == 2 && ly == 2 {
-                    // The common case without per-sample lane dispatch (the same operations).
-                    for ((o, x), y) in o.chunks_exact_mut(2).zip(x.chunks_exact(2)).zip(y.chunks_exact(2)) {
-                        put(&mut o[0], (x[0] + da) * wa + (y[0] + db) * wb);
-                        put(&mut o[1], x[1] * wa + y[1] * wb);
+                    if n % 2 == 1 {
+                        let k = n - 1;
+                        let (sx, sy) = (_mm256_castps256_ps128(sx), _mm256_castps256_ps128(sy));
+                        let r = _mm_add_ps(
+                            _mm_mul_ps(_mm_add_ps(ld1(x, k), sx), _mm256_castps256_ps128(wav)),
+                            _mm_mul_ps(_mm_add_ps(ld1(y, k), sy), _mm256_castps256_ps128(wbv)),
+                        );
+                        put1::<NT>(o, k, r);
                     }
-                } else {
-                    for (s, o) in o.chunks_exact_mut(2).enumerate() {
-                        let (xv, xd) = lanes_at(x, lx, s);
-                        let (yv, yd) = lanes_at(y, ly, s);
-                        put(&mut o[0], (xv + da) * wa + (yv + db) * wb);
-                        put(&mut o[1], xd * wa + yd * wb);
+                }
+                (one_a, _) => {
+                    let ((x, _), (sh, w)) =
+                        if one_a { (blk(a, sa), pair(da, wa)) } else { (blk(b, sb), pair(db, wb)) };
+                    let (sh, w) = (v8(sh), v8(w));
+                    for k in (0..n - 1).step_by(2) {
+                        put::<NT>(o, k, _mm256_mul_ps(_mm256_add_ps(ld(x, k), sh), w));
+                    }
+                    if n % 2 == 1 {
+                        let k = n - 1;
+                        let (sh, w) = (_mm256_castps256_ps128(sh), _mm256_castps256_ps128(w));
+                        put1::<NT>(o, k, _mm_mul_ps(_mm_add_ps(ld1(x, k), sh), w));
                     }
                 }
             }
-            (true, false) => one_side::<NT>(o, l, blk(a, sa), da, wa),
-            _ => one_side::<NT>(o, l, blk(b, sb), db, wb),
         }
     }
 }
 
-/// One side of a blend where the other has no brick, into a block of `l` lanes: σ_t weighted
-/// by `w`, light copied, τ shifted; the directional sky copied (zero if the side has none).
-#[inline(always)]
-fn one_side<const NT: bool>(out: &mut [Vec4], l: usize, (src, ls): (&[Vec4], usize), shift: Vec4, w: f32) {
-    let put = fill::put::<NT>;
-    let wv = Vec4::new(1.0, 1.0, 1.0, w);
-    if l == 1 {
-        for (o, &x) in out.iter_mut().zip(src) {
-            put(o, (x + shift) * wv);
+/// The blend's 8- and 4-lane half-precision loads and stores (separate functions, not closures:
+/// a closure body is compiled without its caller's target features, so the intrinsics inside
+/// would become calls).
+#[cfg(target_arch = "x86_64")]
+mod f16v {
+    use super::{half, H4};
+    use std::arch::x86_64::*;
+
+    /// `x[k]` and `x[k + 1]` decoded.
+    ///
+    /// # Safety
+    /// F16C; k + 1 < x.len().
+    #[inline]
+    #[target_feature(enable = "avx,f16c")]
+    pub unsafe fn ld(x: &[H4], k: usize) -> __m256 {
+        // SAFETY: per the contract, a 16-byte load inside `x`.
+        unsafe { _mm256_cvtph_ps(_mm_loadu_si128(x.as_ptr().add(k).cast())) }
+    }
+
+    /// `x[k]` decoded.
+    ///
+    /// # Safety
+    /// F16C; k < x.len().
+    #[inline]
+    #[target_feature(enable = "avx,f16c")]
+    pub unsafe fn ld1(x: &[H4], k: usize) -> __m128 {
+        // SAFETY: per the contract, an 8-byte load inside `x`.
+        unsafe { _mm_cvtph_ps(_mm_loadl_epi64(x.as_ptr().add(k).cast())) }
+    }
+
+    /// `o[k]`, `o[k + 1]` = `r` rounded to half (after the pool's NaN and range mapping),
+    /// with `NT` as non-temporal stores (16 bytes where aligned, else two of 8).
+    ///
+    /// # Safety
+    /// F16C; k + 1 < o.len().
+    #[inline]
+    #[target_feature(enable = "avx,f16c")]
+    pub unsafe fn put<const NT: bool>(o: &mut [H4], k: usize, r: __m256) {
+        // SAFETY: per the contract, stores inside `o` (a 16-byte stream only where aligned).
+        unsafe {
+            let h = _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(half::sanitize8(r));
+            let p = o.as_mut_ptr().add(k);
+            if NT && (p as usize).is_multiple_of(16) {
+                _mm_stream_si128(p.cast(), h);
+            } else if NT {
+                _mm_stream_si64(p.cast(), _mm_cvtsi128_si64(h));
+                _mm_stream_si64(p.add(1).cast(), _mm_extract_epi64::<1>(h));
+            } else {
+                _mm_storeu_si128(p.cast(), h);
+            }
         }
-        return;
     }
-    for (s, o) in out.chunks_exact_mut(2).enumerate() {
-        let (v, d) = lanes_at(src, ls, s);
-        put(&mut o[0], (v + shift) * wv);
-        put(&mut o[1], d);
+
+    /// `o[k]` = `r` rounded to half, as [`put`].
+    ///
+    /// # Safety
+    /// F16C; k < o.len().
+    #[inline]
+    #[target_feature(enable = "avx,f16c")]
+    pub unsafe fn put1<const NT: bool>(o: &mut [H4], k: usize, r: __m128) {
+        // SAFETY: per the contract, an 8-byte store inside `o`.
+        unsafe {
+            let r = _mm256_castps256_ps128(half::sanitize8(_mm256_castps128_ps256(r)));
+            let h = _mm_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(r);
+            let p = o.as_mut_ptr().add(k);
+            if NT {
+                _mm_stream_si64(p.cast(), _mm_cvtsi128_si64(h));
+            } else {
+                _mm_storel_epi64(p.cast(), h);
+            }
+        }
     }
 }
 
-/// Trilinear interpolation inside a brick block from corner `p[0]` with fractions `f`.
+/// Trilinear interpolation inside a brick block from corner `p[0]` with fractions `f`, over a
+/// block of `L` `H4`s per sample, reading lane `lane` of each (decoded exactly).
 #[inline(always)]
-fn trilinear(p: &[Vec4], f: Vec3A) -> Vec4 {
-    trilinear_lanes::<1>(p, 0, f)
-}
-
-/// [`trilinear`] over a block of `L` `Vec4`s per sample, reading lane `lane` of each.
-#[inline(always)]
-fn trilinear_lanes<const L: usize>(p: &[Vec4], lane: usize, f: Vec3A) -> Vec4 {
-    let c = |o: usize| p[L * o + lane];
+fn trilinear_lanes<const L: usize>(p: &[H4], lane: usize, f: Vec3A) -> Vec4 {
+    let c = |o: usize| half::decode4(p[L * o + lane]);
     let x00 = c(0).lerp(c(DX), f.x);
     let x10 = c(DY).lerp(c(DY + DX), f.x);
     let x01 = c(DZ).lerp(c(DZ + DX), f.x);
@@ -964,19 +1152,19 @@ pub(crate) unsafe fn composite_quad<const DIR: bool>(
 /// CPU (the rebuild and the blend stream and were unchanged; bench-notes/render.md, session
 /// 10). Where the machine's THP mode is `never` or the OS has no madvise, only the
 /// reservation remains.
-fn size_pool(v: &mut Vec<Vec4>, n: usize) {
+fn size_pool<T: Copy + Default>(v: &mut Vec<T>, n: usize) {
     if v.capacity() < n {
         *v = Vec::with_capacity(n.max(2 * v.capacity()));
         advise_huge_pages(v);
     }
-    v.resize(n, Vec4::ZERO);
+    v.resize(n, T::default());
 }
 
 /// Advise transparent huge pages for the whole 2 MiB pages of a fresh allocation of 8 MiB or
 /// more (see [`size_pool`]); a no-op off Linux.
-fn advise_huge_pages(v: &mut Vec<Vec4>) {
+fn advise_huge_pages<T>(v: &mut Vec<T>) {
     #[cfg(target_os = "linux")]
-    if v.capacity() * std::mem::size_of::<Vec4>() >= 8 << 20 {
+    if v.capacity() * std::mem::size_of::<T>() >= 8 << 20 {
         extern "C" {
             fn madvise(addr: *mut std::ffi::c_void, len: usize, advice: i32) -> i32;
         }
@@ -984,7 +1172,7 @@ fn advise_huge_pages(v: &mut Vec<Vec4>) {
         const HUGE: usize = 2 << 20;
         let start = v.as_mut_ptr() as usize;
         // Whole 4 KiB pages of the allocation only.
-        let end = (start + v.capacity() * std::mem::size_of::<Vec4>()) & !4095;
+        let end = (start + v.capacity() * std::mem::size_of::<T>()) & !4095;
         let first = start.next_multiple_of(HUGE);
         if end > first {
             // SAFETY: advice on whole pages inside this vector's own allocation; madvise reads
@@ -1008,12 +1196,12 @@ pub(crate) mod tests {
     use std::sync::Arc;
 
     /// The session-4 block filler, one brick at a time (the reference of [`Fill::run`]): fill
-    /// the blocks with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t); returns the largest finite sun
-    /// value read (at least 1).
+    /// the blocks with (−ln max(sun, 1e-30), a·ms, a·sky, σ_t·h), τ offset by `ln_max` as
+    /// there when it is set; returns the largest finite sun value read (at least 1).
     pub(super) fn brickwise<const MS: bool, const SKY: bool>(
         f: &Fill,
         bricks: &[u32],
-        pool: &mut [Vec4],
+        pool: &mut [H4],
         lanes: usize,
     ) -> f32 {
         let l = lanes;
@@ -1025,7 +1213,8 @@ pub(crate) mod tests {
         };
         pool.par_chunks_mut(BRICK_SAMPLES * l)
             .zip(bricks.par_iter())
-            .map(|(block, &b)| {
+            .map(|(out, &b)| {
+                let mut block = vec![Vec4::ZERO; BRICK_SAMPLES * l];
                 let b = b as usize;
                 let ix = Apron::new(b, f.nb, d);
                 let xs = xs_of(b);
@@ -1042,8 +1231,12 @@ pub(crate) mod tests {
                             let finite = sun < f32::INFINITY;
                             sun_max = if finite && sun > sun_max { sun } else { sun_max };
                             let sun = if finite && sun >= 1e-30 { sun } else { 1e-30 };
+                            let tau = -ln_pos(sun);
                             block[s * l] = Vec4::new(
-                                -ln_pos(sun),
+                                match f.ln_max {
+                                    Some(m) => (m + tau).max(0.0),
+                                    None => tau,
+                                },
                                 if MS { f.a * f.ms[idx] } else { 0.0 },
                                 if SKY {
                                     f.a * match f.coarse {
@@ -1078,10 +1271,14 @@ pub(crate) mod tests {
                         }
                     }
                 }
+                half::encode(&block, out, false);
                 sun_max
             })
             .reduce(|| 1.0, f32::max)
     }
+
+    /// Test switch: the portable half conversions, as on a CPU without F16C.
+    pub(crate) static NO_F16C: AtomicBool = AtomicBool::new(false);
 
     /// Test switch: no empty-space skipping (every lattice sample is visited).
     pub(crate) static NO_SKIP: AtomicBool = AtomicBool::new(false);
@@ -1185,10 +1382,10 @@ pub(crate) mod tests {
 
     /// The pool as (light samples, directional-sky samples), the latter empty without it.
     fn split(v: &LitVolume) -> (Vec<Vec4>, Vec<Vec4>) {
-        let l = v.lanes;
+        let (l, p) = (v.lanes, v.pool());
         (
-            v.pool.iter().step_by(l).copied().collect(),
-            v.pool.iter().skip(1).step_by(2).take_while(|_| l == 2).copied().collect(),
+            p.iter().step_by(l).copied().collect(),
+            p.iter().skip(1).step_by(2).take_while(|_| l == 2).copied().collect(),
         )
     }
 
@@ -1215,21 +1412,26 @@ pub(crate) mod tests {
                     (x.v + Vec4::X * sa) * wa + (y.v + Vec4::X * sb) * wb,
                     x.dir * wa + y.dir * wb,
                     (x.v.abs() + Vec4::X * sa) * wa + (y.v.abs() + Vec4::X * sb) * wb,
+                    x.dir.abs() * wa + y.dir.abs() * wb,
                 ),
                 (Some(x), None) => {
                     let v = (x.v + Vec4::X * sa) * Vec4::new(1.0, 1.0, 1.0, wa);
-                    ((seen[1] += 1), v, x.dir, v.abs() + Vec4::X * sa)
+                    ((seen[1] += 1), v, x.dir, v.abs() + Vec4::X * sa, x.dir.abs())
                 }
                 (None, Some(y)) => {
                     let v = (y.v + Vec4::X * sb) * Vec4::new(1.0, 1.0, 1.0, wb);
-                    ((seen[2] += 1), v, y.dir, v.abs() + Vec4::X * sb)
+                    ((seen[2] += 1), v, y.dir, v.abs() + Vec4::X * sb, y.dir.abs())
                 }
             };
             let o = o.unwrap_or_else(|| panic!("{c}: a side is occupied, the blend is not"));
-            let ((), v, dir, mag) = want;
-            let tol = mag * 4e-6 + Vec4::splat(1e-30);
+            let ((), v, dir, mag, dmag) = want;
+            // One rounding to half per stored value (2^-11 of its magnitude, or half the
+            // subnormal spacing 2^-25; σ_t is stored as σ_t·h and read back times 1/h).
+            let floor = Vec4::new(1.0, 1.0, 1.0, out.inv_h) * 2f32.powi(-25);
+            let tol = mag * (2f32.powi(-11) + 4e-6) + floor;
             assert!(((o.v - v).abs().cmple(tol)).all(), "{c} alpha {alpha}: {:?} vs {v:?}", o.v);
-            assert!(((o.dir - dir).abs().cmple(Vec4::splat(4e-6))).all(), "{c}: {:?} vs {dir:?}", o.dir);
+            let dtol = dmag * (2f32.powi(-11) + 4e-6) + Vec4::splat(2f32.powi(-25));
+            assert!(((o.dir - dir).abs().cmple(dtol)).all(), "{c}: {:?} vs {dir:?}", o.dir);
         }
         seen
     }
@@ -1258,6 +1460,7 @@ pub(crate) mod tests {
             }
         }
         let a = s.medium.albedo;
+        let h = s.density.bbox.cell_size(d).min_element();
         let chan = |v: &Vec<f32>, i: usize| if v.is_empty() { 0.0 } else { v[i] };
         let mut pool = Vec::new();
         let mut dir = Vec::new();
@@ -1270,7 +1473,7 @@ pub(crate) mod tests {
                     tau,
                     a * chan(&l.ms, i),
                     a * chan(&l.sky, i),
-                    s.medium.sigma_t * s.density.data[i],
+                    s.medium.sigma_t * h * s.density.data[i],
                 ));
                 if !l.sky_dir[0].is_empty() {
                     dir.push(Vec4::new(a * l.sky_dir[0][i], a * l.sky_dir[1][i], a * l.sky_dir[2][i], 0.0));
@@ -1292,9 +1495,9 @@ pub(crate) mod tests {
         assert_eq!(ln_pos(1.0), 0.0);
     }
 
-    /// Pool contents as bits (NaN-safe, −0 ≠ +0).
-    fn pool_bits(v: &LitVolume) -> Vec<[u32; 4]> {
-        v.pool.iter().map(|s| s.to_array().map(f32::to_bits)).collect()
+    /// Pool contents as bits (−0 ≠ +0).
+    fn pool_bits(v: &LitVolume) -> Vec<[u16; 4]> {
+        v.pool.iter().map(|h| h.0).collect()
     }
 
     /// A light model's volume on `scene` with the fine sky deferred (the coarse sky kept), and
@@ -1506,12 +1709,17 @@ pub(crate) mod tests {
                 assert_eq!(v.bricks, bricks, "seed {seed}");
                 assert_eq!(v.sun_scale, scene.medium.albedo * sun_max);
                 let (vpool, vdir) = split(v);
-                assert_eq!(vdir, dir);
+                // Rounded to half as the pool is.
+                let round = |v: &Vec4| half::decode4(half::encode4(*v));
+                assert_eq!(vdir, dir.iter().map(round).collect::<Vec<_>>());
                 assert_eq!(vpool.len(), pool.len());
                 for (x, y) in vpool.iter().zip(&pool) {
-                    // ms, sky, σ_t exactly; τ to the fast ln's rounding (2e-7 of ln's magnitude).
-                    assert_eq!((x.y, x.z, x.w), (y.y, y.z, y.w));
-                    assert!((x.x - y.x).abs() <= 2e-7 * (y.x + sun_max.ln()).max(1.0) + 1e-6, "{x} vs {y}");
+                    // ms, sky, σ_t·h exactly; τ to the fast ln's rounding (2e-7 of ln's
+                    // magnitude) and one half-precision rounding (2^-11 of τ).
+                    let r = round(y);
+                    assert_eq!((x.y, x.z, x.w), (r.y, r.z, r.w));
+                    let tol = 2e-7 * (y.x + sun_max.ln()).max(1.0) + 1e-6 + y.x * 2f32.powi(-11);
+                    assert!((x.x - y.x).abs() <= tol, "{x} vs {y}");
                 }
                 check_structure(v);
             }
@@ -1576,7 +1784,7 @@ pub(crate) mod tests {
             }
             check_blend(&a, &b, 0.0, &out, &pts);
             // α = 1 reproduces b: exactly in σ_t and the light, τ_sun shifted by ln(a/b) so that
-            // sun_scale·e^{−τ} agrees to rounding.
+            // sun_scale·e^{−τ} agrees to rounding (of the shifted τ to half precision).
             LitVolume::blend_into(&a, &b, 1.0, &mut out).unwrap();
             check_blend(&a, &b, 1.0, &out, &pts);
             let shift = (a.sun_scale / b.sun_scale).ln();
@@ -1589,7 +1797,9 @@ pub(crate) mod tests {
                         assert_eq!(y.dir, o.dir, "{c}");
                     }
                     let (sy, so) = (b.sun_scale * exp_neg(y.v.x), out.sun_scale * exp_neg(o.v.x));
-                    assert!((sy - so).abs() <= 2e-4 * sy.max(1e-6), "{c}: {sy} vs {so}");
+                    // The shifted τ is rounded to half once: 2^-11 of τ in the exponent.
+                    let tol = (2e-4 + o.v.x * 2f32.powi(-11)) * sy.max(1e-6);
+                    assert!((sy - so).abs() <= tol, "{c}: {sy} vs {so}");
                     if shift == 0.0 {
                         assert_eq!(y.v.x, o.v.x);
                     }
@@ -1641,8 +1851,9 @@ pub(crate) mod tests {
         }
     }
 
-    /// The streamed blend writes the plain-store blend's pool bit for bit (both sides, one side
-    /// only, mixed lanes, sun scales above 1, α at 0, 1 and between).
+    /// The streamed blend writes the plain-store blend's pool bit for bit, and so does the blend
+    /// with the portable half conversions (both sides, one side only, mixed lanes, sun scales
+    /// above 1, α at 0, 1 and between).
     #[test]
     fn streamed_blend_matches_the_plain_blend_bit_for_bit() {
         let mut r = SplitMix64::stream(17, 0, 0, 0);
@@ -1656,6 +1867,12 @@ pub(crate) mod tests {
                 let mut streamed = b.clone();
                 LitVolume::blend_into_by(&a, &b, alpha, &mut streamed, Some(true)).unwrap();
                 assert_eq!(pool_bits(&streamed), pool_bits(&plain), "seed {seed} alpha {alpha}");
+                // The portable conversions (no F16C) give the same bits.
+                NO_F16C.store(true, std::sync::atomic::Ordering::Relaxed);
+                let mut portable = b.clone();
+                LitVolume::blend_into_by(&a, &b, alpha, &mut portable, Some(true)).unwrap();
+                NO_F16C.store(false, std::sync::atomic::Ordering::Relaxed);
+                assert_eq!(pool_bits(&portable), pool_bits(&plain), "seed {seed} alpha {alpha}: portable");
                 assert_eq!((&streamed.bricks, &streamed.table), (&plain.bricks, &plain.table));
                 assert_eq!(streamed.sun_scale.to_bits(), plain.sun_scale.to_bits());
                 check_blend(&a, &b, alpha, &streamed, &points(&streamed, seed, 500));

@@ -484,8 +484,11 @@ impl Raster {
             let generic = tests::GENERIC.load(std::sync::atomic::Ordering::Relaxed);
             #[cfg(not(test))]
             let generic = false;
-            if !generic && std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2, checked just above.
+            if !generic
+                && std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("f16c")
+            {
+                // SAFETY: the CPU supports AVX2 and F16C, checked just above.
                 return unsafe { self.trace_avx2(ep, bins, g, t, rays, st) };
             }
         }
@@ -494,7 +497,7 @@ impl Raster {
     }
 
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,f16c")]
     unsafe fn trace_avx2(
         &self,
         ep: &EyePass,
@@ -504,14 +507,14 @@ impl Raster {
         rays: &[(u32, u32)],
         st: &mut TileState,
     ) {
-        // SAFETY: the CPU has AVX2 (hence AVX), this function's contract.
+        // SAFETY: the CPU has AVX2 (hence AVX) and F16C, this function's contract.
         unsafe { self.trace_body::<true>(ep, bins, g, t, rays, st) }
     }
 
     /// The ray kernel, specialised on whether the lit volume has the directional sky channels.
     ///
     /// # Safety
-    /// With `AVX` the CPU must support AVX2.
+    /// With `AVX` the CPU must support AVX2 and F16C.
     #[inline(always)]
     unsafe fn trace_body<const AVX: bool>(
         &self,
@@ -532,7 +535,7 @@ impl Raster {
     }
 
     /// # Safety
-    /// With `AVX` the CPU must support AVX2.
+    /// With `AVX` the CPU must support AVX2 and F16C.
     #[inline(always)]
     unsafe fn trace_kernel<const DIR: bool, const AVX: bool>(
         &self,
@@ -563,7 +566,8 @@ impl Raster {
             let s = Vec3A::from(dz * d * lit.inv_cell);
             st.step[p] = s;
             st.inv_step[p] = s.recip();
-            st.seg[p] = dz * d.length();
+            // In cells of the smallest edge h: the pool stores σ_t·h.
+            st.seg[p] = dz * d.length() * lit.inv_h;
             st.jit[p] = if g.jitter { crate::jitter_with(seed_j, g.frame, x, y) } else { 0.5 };
             st.kmax[p] = ep.ground_depth(d) / dz;
             st.kskip[p] = f32::NEG_INFINITY;

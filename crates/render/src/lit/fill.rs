@@ -14,7 +14,7 @@
 //! read every line they write (write-allocate). What is left is bound by the core's outstanding
 //! misses (reads and streaming stores share its line-fill buffers): see bench-notes/render.md.
 
-use super::{ln_pos, APRON, BRICK, BRICK_SAMPLES};
+use super::{half, ln_pos, APRON, BRICK, BRICK_SAMPLES, H4};
 use glam::Vec4;
 use nimbus_core::Dims;
 use nimbus_illumination::light::sky::{CoarseSkyField, SkyRowScratch};
@@ -58,7 +58,7 @@ impl Fill<'_> {
     pub fn run<const MS: bool, const SKY: bool>(
         &self,
         bricks: &[u32],
-        pool: &mut [Vec4],
+        pool: &mut [H4],
         lanes: usize,
         nt: bool,
     ) -> f32 {
@@ -72,7 +72,7 @@ impl Fill<'_> {
     fn run_with<const MS: bool, const SKY: bool, const DIR: bool>(
         &self,
         bricks: &[u32],
-        pool: &mut [Vec4],
+        pool: &mut [H4],
         nt: bool,
     ) -> f32 {
         let per = BRICK_SAMPLES * if DIR { 2 } else { 1 };
@@ -96,7 +96,8 @@ impl Fill<'_> {
                 |(scratch, sky), (out, b0, n, next)| {
                     let scratch = &mut scratch[..n * per];
                     let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch, sky);
-                    store(out, scratch, nt);
+                    // Rounded to half precision once, in cache, on the way to the pool.
+                    half::encode(scratch, out, nt);
                     fence(nt);
                     m
                 },
@@ -576,69 +577,6 @@ pub(super) fn streams(bytes: usize) -> bool {
     cfg!(target_arch = "x86_64") && bytes >= NT_MIN_BYTES
 }
 
-/// `out.copy_from_slice(src)`, with `nt` (on x86-64) as non-temporal stores; [`fence`] after a
-/// task's last one. With AVX-512 the stores are whole 64-byte lines ([`stream_lines`]).
-#[inline]
-pub(super) fn store(out: &mut [Vec4], src: &[Vec4], nt: bool) {
-    assert_eq!(out.len(), src.len());
-    const _: () = assert!(std::mem::align_of::<Vec4>() == 16);
-    if nt {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F, checked just above.
-            unsafe { stream_lines(out, src) };
-            return;
-        }
-        for (o, &s) in out.iter_mut().zip(src) {
-            put::<true>(o, s);
-        }
-    } else {
-        out.copy_from_slice(src);
-    }
-}
-
-/// [`store`]'s streaming copy in whole cache lines: 16-byte streams up to the first 64-byte
-/// boundary of `out`, then one 64-byte `vmovntps` per line, then 16-byte streams for the rest.
-/// Why: the rebuild's copy of each finished run from its L2 scratch to the pool is bound by
-/// the streaming stores; a line written by one store leaves the write-combining buffer at once
-/// instead of after four (the 256³ rebuild −9 % in time and CPU, bench-notes/render.md,
-/// session 11). The blend, which computes between its stores, gained nothing from it.
-///
-/// # Safety
-/// The CPU must support AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn stream_lines(out: &mut [Vec4], src: &[Vec4]) {
-    use std::arch::x86_64::{_mm512_loadu_ps, _mm512_stream_ps};
-    let n = out.len();
-    // Vec4s before the first line boundary (out is 16-byte aligned: 0 to 3 of them).
-    let head = ((64 - out.as_ptr() as usize % 64) % 64 / 16).min(n);
-    let lines = (n - head) / 4;
-    for i in (0..head).chain(head + 4 * lines..n) {
-        put::<true>(&mut out[i], src[i]);
-    }
-    for q in 0..lines {
-        let i = head + 4 * q;
-        // SAFETY: AVX-512F per the contract; i + 4 ≤ n, so both 64-byte accesses stay inside
-        // `src` and `out`, and `out + i` is 64-byte aligned (the stream's requirement).
-        unsafe {
-            _mm512_stream_ps(out.as_mut_ptr().add(i).cast(), _mm512_loadu_ps(src.as_ptr().add(i).cast()))
-        };
-    }
-}
-
-/// `*o = v`, with `NT` (on x86-64) as a non-temporal store; [`fence`] after a task's last one.
-#[inline(always)]
-pub(super) fn put<const NT: bool>(o: &mut Vec4, v: Vec4) {
-    #[cfg(target_arch = "x86_64")]
-    if NT {
-        // SAFETY: SSE2 is baseline on x86-64; `o` is a valid, 16-byte aligned Vec4.
-        unsafe { std::arch::x86_64::_mm_stream_ps((o as *mut Vec4).cast(), v.into()) };
-        return;
-    }
-    *o = v;
-}
-
 /// Order this thread's non-temporal stores before whatever follows (the join that hands the
 /// pool to its readers); nothing without `nt`.
 #[inline]
@@ -656,24 +594,6 @@ pub(super) fn fence(nt: bool) {
 mod tests {
     use super::*;
     use nimbus_core::rng::SplitMix64;
-
-    #[test]
-    fn streamed_stores_copy_every_value_at_every_alignment() {
-        // Every start offset against the 64-byte lines and lengths around whole lines: the
-        // streaming copy (64-byte lines with AVX-512, else 16-byte stores) is the plain copy.
-        let mut r = SplitMix64::stream(11, 0x5707, 0, 0);
-        let src: Vec<Vec4> = (0..80).map(|_| Vec4::from_array([0; 4].map(|_| r.next_f32() - 0.5))).collect();
-        for off in 0..4 {
-            for n in [0, 1, 2, 3, 4, 5, 7, 8, 9, 15, 16, 17, 33, 63, 64, 65, 75] {
-                let mut out = vec![Vec4::splat(f32::NAN); off + n + 1];
-                store(&mut out[off..off + n], &src[..n], true);
-                fence(true);
-                let bits = |v: &[Vec4]| v.iter().map(|x| x.to_array().map(f32::to_bits)).collect::<Vec<_>>();
-                assert_eq!(bits(&out[off..off + n]), bits(&src[..n]), "offset {off}, {n} values");
-                assert!(out[..off].iter().chain(&out[off + n..]).all(|x| x.x.is_nan()), "wrote outside");
-            }
-        }
-    }
 
     /// The vectorised row conversion is the scalar one per voxel, bit for bit, and its maximum
     /// the scalar running maximum, on random rows of every length up to a run's with special

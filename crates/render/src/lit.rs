@@ -1,8 +1,9 @@
-//! The lit volume every eye pass reads: per voxel (τ_sun, a·ms, a·sky, σ_t) packed as one `Vec4`
-//! (followed by (a·sky_dir, 0) as a second `Vec4`, in the same 32 bytes, only when the light has
-//! a directional sky), stored only for occupied 4³ bricks with a one-voxel apron (5³ samples per
-//! brick), so a trilinear sample is eight aligned loads from one compact block with no bounds or
-//! clamp logic (with the directional sky, eight 32-byte loads interpolated as 8-lane vectors).
+//! The lit volume every eye pass reads: per voxel (τ_sun, a·ms, a·sky, σ_t·h) packed as one
+//! half-precision `Vec4` (followed by (a·sky_dir, 0) as a second, in the same 16 bytes, only when
+//! the light has a directional sky), stored only for occupied 4³ bricks with a one-voxel apron
+//! (5³ samples per brick), so a trilinear sample is eight loads from one compact block with no
+//! bounds or clamp logic (with the directional sky, eight 16-byte loads interpolated as 8-lane
+//! vectors).
 //!
 //! The pool stores IEEE half precision ([`H4`]: 16 bytes per sample, 8 without the directional
 //! sky) and σ_t as the optical depth per cell edge σ_t·h (h the smallest cell edge), a
@@ -781,7 +782,7 @@ impl Mix<'_> {
     /// first `Vec4`).
     #[inline(always)]
     fn lane_consts(&self, k: usize, d: f32, w: f32) -> (Vec4, Vec4) {
-        if k % self.l == 0 {
+        if k.is_multiple_of(self.l) {
             (Vec4::new(d, 0.0, 0.0, 0.0), Vec4::new(1.0, 1.0, 1.0, w))
         } else {
             (Vec4::ZERO, Vec4::ONE)
@@ -1147,7 +1148,8 @@ pub(crate) unsafe fn composite_quad<const DIR: bool>(
 /// pool growing by a few bricks per step is seldom reallocated. A new pool of 8 MiB or more is
 /// advised to use transparent huge pages before its first touch (Linux
 /// `madvise(MADV_HUGEPAGE)`); a reallocation would copy or remap the old 4 KiB pages instead.
-/// Why: the eye pass's samples land all over the pool (91 MB at 256³), and 4 KiB pages cost
+/// Why: the eye pass's samples land all over the pool (91 MB at 256³ in f32, 45 MB in half
+/// precision), and 4 KiB pages cost
 /// it a TLB miss per sample or so; with 2 MiB pages the Table 2 256³ eye pass took 6–9 % less
 /// CPU (the rebuild and the blend stream and were unchanged; bench-notes/render.md, session
 /// 10). Where the machine's THP mode is `never` or the OS has no madvise, only the
@@ -1271,7 +1273,7 @@ pub(crate) mod tests {
                         }
                     }
                 }
-                half::encode(&block, out, false);
+                half::encode(&block, out);
                 sun_max
             })
             .reduce(|| 1.0, f32::max)

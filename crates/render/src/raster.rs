@@ -464,7 +464,7 @@ impl Raster {
     pub const STEP_NEAR: f32 = 2.0;
 
     /// Integrate the rays `rays` (sample-grid coordinates) of screen tile `t` into `st.acc[i]`,
-    /// `st.acc_dir[i]` for ray i, with the AVX2 code path when the CPU has it (same IEEE
+    /// `st.acc_dir[i]` for ray i, with the AVX2 and F16C code path when the CPU has them (same IEEE
     /// operations, so the same image: no fused multiply-adds are introduced). That path locates
     /// the samples of eight rays at once ([`crate::lit::Lanes`]): −16 to −25 % of the eye
     /// pass's CPU time at 128³ and 256³ (bench-notes/render.md, session 10).

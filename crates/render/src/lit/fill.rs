@@ -1,5 +1,4 @@
-//! The block filler of [`LitVolume::rebuild`](super::LitVolume::rebuild) and the pool stores of
-//! the rebuild and the blend.
+//! The block filler of [`LitVolume::rebuild`](super::LitVolume::rebuild).
 //!
 //! Why runs: a brick's 5³ samples read 25 short rows (5 voxels, 20 bytes) of each dense light
 //! channel and the density — filled one brick at a time that is about 150 scattered cache misses
@@ -7,8 +6,9 @@
 //! Bricks consecutive along x read the same rows, so a run of them is filled row by row: each
 //! dense row segment is read once as one contiguous span (hinted two rows ahead, so a row's
 //! lines are in flight while the previous one is converted), converted once per voxel (not once
-//! per sample: neighbouring bricks share their apron voxel) into a row of packed samples, and
-//! copied five samples per brick into a small scratch block that stays in cache. The finished
+//! per sample: neighbouring bricks share their apron voxel) into a row of packed samples,
+//! rounded to half precision once per voxel, and copied five samples per brick into a small
+//! scratch block that stays in cache. The finished
 //! run is copied to its (contiguous) pool span, with non-temporal stores when the pool is large
 //! ([`streams`]): it is written once and not read until the eye pass, so plain stores would first
 //! read every line they write (write-allocate). What is left is bound by the core's outstanding
@@ -20,7 +20,7 @@ use nimbus_core::Dims;
 use nimbus_illumination::light::sky::{CoarseSkyField, SkyRowScratch};
 use rayon::prelude::*;
 
-/// Most bricks filled as one run: the scratch is `RUN · 125 · lanes` samples (64 KB with the
+/// Most bricks filled as one run: the scratch is `RUN · 125 · lanes` samples (32 KB with the
 /// directional sky at 16), in L2 beside the rows being read.
 const RUN: usize = 16;
 /// Dense voxels along one row of a run (four per brick plus the last apron voxel).
@@ -91,13 +91,12 @@ impl Fill<'_> {
             .map_init(
                 || {
                     let sky = self.coarse.map(|_| (SkyRowScratch::default(), vec![0.0f32; 4 * ROW]));
-                    (vec![Vec4::ZERO; RUN * per], sky.unwrap_or_default())
+                    (vec![H4::default(); RUN * per], sky.unwrap_or_default())
                 },
                 |(scratch, sky), (out, b0, n, next)| {
                     let scratch = &mut scratch[..n * per];
                     let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch, sky);
-                    // Rounded to half precision once, in cache, on the way to the pool.
-                    half::encode(scratch, out, nt);
+                    half::copy(scratch, out, nt);
                     fence(nt);
                     m
                 },
@@ -190,7 +189,7 @@ impl Fill<'_> {
         b0: usize,
         n: usize,
         next: Option<usize>,
-        out: &mut [Vec4],
+        out: &mut [H4],
         (sky_scratch, cs): &mut (SkyRowScratch, Vec<f32>),
     ) -> f32 {
         let l = if DIR { 2 } else { 1 };
@@ -198,6 +197,7 @@ impl Fill<'_> {
         let w = BRICK * n + 1;
         let mut tau = [0.0f32; ROW];
         let mut row = [Vec4::ZERO; 2 * ROW];
+        let mut hrow = [H4::default(); 2 * ROW];
         let mut sun_max = 1.0f32;
         let rows = APRON * APRON;
         let run = self.rows(b0, n);
@@ -290,8 +290,11 @@ impl Fill<'_> {
             for i in len..w {
                 row.copy_within((len - 1) * l..len * l, i * l);
             }
+            // Rounded to half precision once per voxel (neighbouring bricks share the apron
+            // voxel), then copied five samples per brick.
+            half::encode(&row[..w * l], &mut hrow[..w * l]);
             for t in 0..n {
-                let src = &row[BRICK * t * l..(BRICK * t + APRON) * l];
+                let src = &hrow[BRICK * t * l..(BRICK * t + APRON) * l];
                 out[t * per + r * APRON * l..][..APRON * l].copy_from_slice(src);
             }
         }
@@ -568,7 +571,7 @@ fn prefetch(p: *const f32) {
 }
 
 /// Pools from this size on are streamed past the caches (x86-64: SSE2 `movntps`). Measured on
-/// the project machine: at 256³ (91 MB) streaming cut the rebuild's CPU time by 15–30 % and the
+/// the project machine: at 256³ (91 MB in f32) streaming cut the rebuild's CPU time by 15–30 % and the
 /// blend's by ≈ 10 %; at 128³ (14 MB, cache-resident) plain stores rebuilt 10–15 % faster.
 const NT_MIN_BYTES: usize = 32 << 20;
 

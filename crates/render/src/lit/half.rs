@@ -90,27 +90,87 @@ pub fn decode4(h: H4) -> Vec4 {
     Vec4::from_array(h.0.map(from_f16))
 }
 
-/// `dst[i] = encode4(src[i])`; with `nt` (x86-64) the whole 64-byte lines of `dst` are written
-/// with non-temporal stores ([`fence`](super::fill::fence) after a task's last one). The same
-/// bits on every path: F16C `vcvtps2ph` (eight lanes at a time, sixteen with AVX-512F, which
-/// also streams whole lines) after the same NaN and range mapping, or [`to_f16`].
+/// `dst[i] = encode4(src[i])`, the same bits on every path: F16C `vcvtps2ph` (eight lanes at a
+/// time, 64-byte stores with AVX-512F) after the same NaN and range mapping, or [`to_f16`].
 #[inline]
-pub fn encode(src: &[Vec4], dst: &mut [H4], nt: bool) {
+pub fn encode(src: &[Vec4], dst: &mut [H4]) {
     assert_eq!(src.len(), dst.len());
     #[cfg(target_arch = "x86_64")]
     {
-        if nt && has_avx512() {
+        if has_avx512() {
             // SAFETY: the CPU has AVX-512F and F16C, checked just above.
-            return unsafe { encode_lines(src, dst) };
+            return unsafe { encode_avx512(src, dst) };
         }
         if has_f16c() {
             // SAFETY: the CPU has F16C (and AVX), checked just above.
             return unsafe { encode_f16c(src, dst) };
         }
     }
-    let _ = nt;
     for (d, &s) in dst.iter_mut().zip(src) {
         *d = encode4(s);
+    }
+}
+
+/// `dst.copy_from_slice(src)`; with `nt` (x86-64) as non-temporal stores ([`fence`] after a
+/// task's last one): whole 64-byte lines with AVX-512F (plain stores before the first line
+/// boundary of `dst` and after its last whole line), else one 8-byte `movnti` per `H4`.
+/// Why whole lines: a line written by one store leaves the write-combining buffer at once (the
+/// 256³ rebuild's copy to the pool −9 % against 16-byte streams, bench-notes/render.md,
+/// session 11).
+///
+/// [`fence`]: super::fill::fence
+#[inline]
+pub fn copy(src: &[H4], dst: &mut [H4], nt: bool) {
+    assert_eq!(src.len(), dst.len());
+    #[cfg(target_arch = "x86_64")]
+    if nt {
+        if has_avx512() {
+            // SAFETY: the CPU has AVX-512F, checked just above.
+            return unsafe { copy_lines(src, dst) };
+        }
+        for (d, s) in dst.iter_mut().zip(src) {
+            // SAFETY: SSE2 is baseline on x86-64; `d` is a valid, 8-byte aligned H4.
+            unsafe {
+                std::arch::x86_64::_mm_stream_si64((d as *mut H4).cast(), i64::from_ne_bytes(bytes(s)))
+            };
+        }
+        return;
+    }
+    let _ = nt;
+    dst.copy_from_slice(src);
+}
+
+/// The 8 bytes of an `H4` in memory order.
+#[inline(always)]
+fn bytes(h: &H4) -> [u8; 8] {
+    let [a, b, c, d] = h.0.map(u16::to_ne_bytes);
+    [a[0], a[1], b[0], b[1], c[0], c[1], d[0], d[1]]
+}
+
+/// [`copy`]'s streaming path with AVX-512F.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn copy_lines(src: &[H4], dst: &mut [H4]) {
+    use std::arch::x86_64::{_mm512_loadu_si512, _mm512_stream_si512};
+    let n = dst.len();
+    let head = ((64 - dst.as_ptr() as usize % 64) % 64 / 8).min(n);
+    let lines = (n - head) / 8;
+    let tail = head + 8 * lines;
+    dst[..head].copy_from_slice(&src[..head]);
+    dst[tail..].copy_from_slice(&src[tail..]);
+    for q in 0..lines {
+        let i = head + 8 * q;
+        // SAFETY: AVX-512F per the contract; i + 8 ≤ n, so both 64-byte accesses stay inside
+        // `src` and `dst`, and `dst + i` is 64-byte aligned (the stream's requirement).
+        unsafe {
+            _mm512_stream_si512(
+                dst.as_mut_ptr().add(i).cast(),
+                _mm512_loadu_si512(src.as_ptr().add(i).cast()),
+            )
+        };
     }
 }
 
@@ -176,44 +236,46 @@ unsafe fn encode_f16c(src: &[Vec4], dst: &mut [H4]) {
     }
 }
 
-/// [`encode`] streaming whole 64-byte lines: plain stores up to the first line boundary of
-/// `dst` and after its last whole line, one `vmovntdq` of 64 bytes (eight `H4`) per line between.
-/// Why whole lines: a line written by one store leaves the write-combining buffer at once (the
-/// 256³ rebuild's copy to the pool −9 % against 16-byte streams, bench-notes/render.md,
-/// session 11).
+/// Thirty-two floats (eight `Vec4`s from `p`) converted to halves after the pool's NaN and
+/// range mapping: one 64-byte line. (No closures here: a closure body would not get this
+/// function's target features, and its intrinsics would become calls.)
+///
+/// # Safety
+/// AVX-512F and F16C; 32 floats readable from `p`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx,f16c,avx512f")]
+#[inline]
+unsafe fn cvt32(p: *const f32) -> std::arch::x86_64::__m512i {
+    use std::arch::x86_64::*;
+    const R: i32 = _MM_FROUND_TO_NEAREST_INT;
+    // SAFETY: per the contract.
+    unsafe {
+        let h0 = _mm256_cvtps_ph::<R>(sanitize8(_mm256_loadu_ps(p)));
+        let h1 = _mm256_cvtps_ph::<R>(sanitize8(_mm256_loadu_ps(p.add(8))));
+        let h2 = _mm256_cvtps_ph::<R>(sanitize8(_mm256_loadu_ps(p.add(16))));
+        let h3 = _mm256_cvtps_ph::<R>(sanitize8(_mm256_loadu_ps(p.add(24))));
+        let lo = _mm256_set_m128i(h1, h0);
+        let hi = _mm256_set_m128i(h3, h2);
+        _mm512_inserti64x4::<1>(_mm512_castsi256_si512(lo), hi)
+    }
+}
+
+/// [`encode`] with plain stores, 64 bytes (eight `H4`) per store, the rest by [`encode_f16c`].
 ///
 /// # Safety
 /// The CPU must support AVX-512F and F16C.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx,f16c,avx512f")]
-unsafe fn encode_lines(src: &[Vec4], dst: &mut [H4]) {
+unsafe fn encode_avx512(src: &[Vec4], dst: &mut [H4]) {
     use std::arch::x86_64::*;
-    let n = dst.len();
-    // H4s before the first line boundary (dst is 8-byte aligned: 0 to 7 of them).
-    let head = ((64 - dst.as_ptr() as usize % 64) % 64 / 8).min(n);
-    let lines = (n - head) / 8;
-    let tail = head + 8 * lines;
+    let whole = dst.len() / 8 * 8;
+    for i in (0..whole).step_by(8) {
+        // SAFETY: AVX-512F and F16C per the contract; i + 8 ≤ len, so the reads stay inside
+        // `src` and the 64-byte store inside `dst`.
+        unsafe { _mm512_storeu_si512(dst.as_mut_ptr().add(i).cast(), cvt32(src.as_ptr().add(i).cast())) };
+    }
     // SAFETY: F16C per the contract, on in-bounds subslices.
-    unsafe {
-        encode_f16c(&src[..head], &mut dst[..head]);
-        encode_f16c(&src[tail..], &mut dst[tail..]);
-    }
-    for q in 0..lines {
-        let i = head + 8 * q;
-        // SAFETY: AVX-512F and F16C per the contract; i + 8 ≤ n, so the four 32-byte loads stay
-        // inside `src` and the 64-byte store inside `dst`, at a 64-byte boundary (the stream's
-        // requirement).
-        unsafe {
-            let p = src.as_ptr().add(i).cast::<f32>();
-            let cv = |k: usize| {
-                _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(sanitize8(_mm256_loadu_ps(p.add(8 * k))))
-            };
-            let lo = _mm256_set_m128i(cv(1), cv(0));
-            let hi = _mm256_set_m128i(cv(3), cv(2));
-            let line = _mm512_inserti64x4::<1>(_mm512_castsi256_si512(lo), hi);
-            _mm512_stream_si512(dst.as_mut_ptr().add(i).cast(), line);
-        }
-    }
+    unsafe { encode_f16c(&src[whole..], &mut dst[whole..]) };
 }
 
 /// # Safety
@@ -355,16 +417,20 @@ mod tests {
             unsafe { encode_f16c(&src, &mut got) };
             let want: Vec<H4> = src.iter().map(|&v| encode4(v)).collect();
             assert_eq!(got, want, "len {len}");
-            // The line-streaming encoder, at every alignment of the output against the lines.
+            // The AVX-512 encoder.
             if has_avx512() {
-                for off in 0..8 {
-                    let mut lines = vec![H4([0x7e00; 4]); off + len + 1];
-                    // SAFETY: has_avx512() just above.
-                    unsafe { encode_lines(&src, &mut lines[off..off + len]) };
-                    super::super::fill::fence(true);
-                    assert_eq!(lines[off..off + len], want[..], "len {len}, offset {off}");
-                    assert!(lines[..off].iter().chain(&lines[off + len..]).all(|h| *h == H4([0x7e00; 4])));
-                }
+                let mut wide = vec![H4::default(); len];
+                // SAFETY: has_avx512() just above.
+                unsafe { encode_avx512(&src, &mut wide) };
+                assert_eq!(wide, want, "len {len}: plain AVX-512");
+            }
+            // The streaming copy at every alignment.
+            for off in 0..8 {
+                let mut out = vec![H4([0x7e00; 4]); off + len + 1];
+                copy(&want, &mut out[off..off + len], true);
+                super::super::fill::fence(true);
+                assert_eq!(out[off..off + len], want[..], "copy of {len}, offset {off}");
+                assert!(out[..off].iter().chain(&out[off + len..]).all(|h| *h == H4([0x7e00; 4])));
             }
             let mut back = vec![Vec4::ZERO; len];
             // SAFETY: as above.

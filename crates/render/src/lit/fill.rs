@@ -91,11 +91,11 @@ impl Fill<'_> {
             .map_init(
                 || {
                     let sky = self.coarse.map(|_| (SkyRowScratch::default(), vec![0.0f32; 4 * ROW]));
-                    (vec![H4::default(); RUN * per], sky.unwrap_or_default())
+                    (vec![H4::default(); RUN * per], sky.unwrap_or_default(), Box::new(RowScratch::default()))
                 },
-                |(scratch, sky), (out, b0, n, next)| {
+                |(scratch, sky, rows), (out, b0, n, next)| {
                     let scratch = &mut scratch[..n * per];
-                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch, sky);
+                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch, sky, rows);
                     half::copy(scratch, out, nt);
                     fence(nt);
                     m
@@ -191,13 +191,11 @@ impl Fill<'_> {
         next: Option<usize>,
         out: &mut [H4],
         (sky_scratch, cs): &mut (SkyRowScratch, Vec<f32>),
+        RowScratch { tau, row, hrow }: &mut RowScratch,
     ) -> f32 {
         let l = if DIR { 2 } else { 1 };
         let per = BRICK_SAMPLES * l;
         let w = BRICK * n + 1;
-        let mut tau = [0.0f32; ROW];
-        let mut row = [Vec4::ZERO; 2 * ROW];
-        let mut hrow = [H4::default(); 2 * ROW];
         let mut sun_max = 1.0f32;
         let rows = APRON * APRON;
         let run = self.rows(b0, n);
@@ -243,7 +241,7 @@ impl Fill<'_> {
                     rho,
                     Sky::Coarse(cs),
                     (self.a, self.st),
-                    &mut row,
+                    &mut row[..],
                 );
                 for (i, s) in cs.chunks_exact(4).enumerate().skip(done) {
                     row[i * l] = Vec4::new(
@@ -269,7 +267,7 @@ impl Fill<'_> {
                     rho,
                     Sky::Fine(sky, dirs),
                     (self.a, self.st),
-                    &mut row,
+                    &mut row[..],
                 );
                 for i in done..len {
                     row[i * l] = Vec4::new(
@@ -299,6 +297,20 @@ impl Fill<'_> {
             }
         }
         sun_max
+    }
+}
+
+/// One row's working arrays of [`Fill::fill_run`], kept across runs (every entry a row reads is
+/// written first; as locals they were zeroed on every run, 2.6 % of the 256³ rebuild).
+struct RowScratch {
+    tau: [f32; ROW],
+    row: [Vec4; 2 * ROW],
+    hrow: [H4; 2 * ROW],
+}
+
+impl Default for RowScratch {
+    fn default() -> Self {
+        RowScratch { tau: [0.0; ROW], row: [Vec4::ZERO; 2 * ROW], hrow: [H4::default(); 2 * ROW] }
     }
 }
 

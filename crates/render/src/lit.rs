@@ -278,7 +278,8 @@ impl LitVolume {
     ///   other side has no density there, so its light only matters at trilinear edges).
     ///
     /// The frames between two automaton steps read light computed once per step this way; the
-    /// cost is proportional to the occupied bricks, in parallel over them.
+    /// cost is proportional to the occupied bricks, in parallel over them, and bound by reading
+    /// the two pools (each value is decoded, blended in f32 and rounded to half once: [`Mix`]).
     pub fn blend_into(a: &LitVolume, b: &LitVolume, alpha: f32, out: &mut LitVolume) -> Result<()> {
         LitVolume::blend_into_by(a, b, alpha, out, None)
     }
@@ -1393,8 +1394,9 @@ pub(crate) mod tests {
 
     /// Sampling the blend is the lerp of the samples of a and b: σ_t and the light channels
     /// directly, τ_sun after the shift onto the common sun scale. A side whose brick is empty
-    /// has σ_t = 0 there and the light of the other side. Tolerance: a few ulps of the inputs'
-    /// magnitudes (trilinear weights and the lerp commute exactly in real arithmetic).
+    /// has σ_t = 0 there and the light of the other side. Tolerance: one half-precision rounding
+    /// of the inputs' magnitudes (trilinear weights and the lerp commute exactly in real
+    /// arithmetic).
     /// Returns how many points fell in bricks of both sides, of a only and of b only.
     fn check_blend(a: &LitVolume, b: &LitVolume, alpha: f32, out: &LitVolume, pts: &[Vec3]) -> [usize; 3] {
         let mut seen = [0; 3];

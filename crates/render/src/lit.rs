@@ -279,7 +279,7 @@ impl LitVolume {
     ///
     /// The frames between two automaton steps read light computed once per step this way; the
     /// cost is proportional to the occupied bricks, in parallel over them, and bound by reading
-    /// the two pools (each value is decoded, blended in f32 and rounded to half once: [`Mix`]).
+    /// the two pools (each value is decoded, blended in f32 and rounded to half once).
     pub fn blend_into(a: &LitVolume, b: &LitVolume, alpha: f32, out: &mut LitVolume) -> Result<()> {
         LitVolume::blend_into_by(a, b, alpha, out, None)
     }

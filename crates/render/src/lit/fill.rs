@@ -8,11 +8,11 @@
 //! lines are in flight while the previous one is converted), converted once per voxel (not once
 //! per sample: neighbouring bricks share their apron voxel) into a row of packed samples,
 //! rounded to half precision once per voxel, and copied five samples per brick into a small
-//! scratch block that stays in cache. The finished
-//! run is copied to its (contiguous) pool span, with non-temporal stores when the pool is large
-//! ([`streams`]): it is written once and not read until the eye pass, so plain stores would first
-//! read every line they write (write-allocate). What is left is bound by the core's outstanding
-//! misses (reads and streaming stores share its line-fill buffers): see bench-notes/render.md.
+//! scratch block that stays in cache. The finished run is copied to its (contiguous) pool span,
+//! with non-temporal stores when the pool is large ([`streams`]): it is written once and not read
+//! until the eye pass, so plain stores would first read every line they write (write-allocate).
+//! What is left is bound by its per-voxel work (the coarse sky's interpolation, τ's logarithm,
+//! the row packing; bench-notes/render.md, session 11), not by the pool's stores.
 
 use super::{half, ln_pos, APRON, BRICK, BRICK_SAMPLES, H4};
 use glam::Vec4;

@@ -1,7 +1,8 @@
 //! IEEE binary16 storage of the lit pool: four halves per `Vec4` ([`H4`], 8 bytes).
 //!
-//! Why: the eye pass waits on the cache lines its trilinear samples touch (bench-notes/render.md),
-//! so the pool is stored at half the bytes. Conversions:
+//! Why: the blend of two steps' lit volumes is bound by memory bandwidth, its time following its
+//! bytes, so the pool is stored at half of them (the blend −37 to −51 %, whole frames −6 to
+//! −16 %, the images moving by 0.002 % at most: bench-notes/render.md, session 11). Conversions:
 //! - f32 → f16 ([`encode`]): round to nearest even, after mapping NaN to 0 and clamping to
 //!   ±65504 (the largest finite half), so the pool never holds an infinity or a NaN. With F16C
 //!   (`vcvtps2ph`, chosen at run time) eight lanes at a time, else [`to_f16`], which gives the same
@@ -13,8 +14,8 @@
 //!
 //! The quantities stored are well-ranged (lit.rs): τ_sun ≥ 0 (at most ≈ 69 + ln sun_max), the
 //! light channels (≈ 0..1), and the optical depth per cell edge σ_t·h (clamped at 65504, where
-//! every segment's e^{−σ_t Δs} is exactly 0). Relative precision 2⁻¹¹ (half an ulp: 2.4e-4);
-//! below 6.1e-5 (subnormal halves) the absolute precision is 6e-8.
+//! every segment's e^{−σ_t Δs} is exactly 0). The rounding error is at most half an ulp, 2⁻¹²
+//! (2.4e-4) of the value; below 6.1e-5 (subnormal halves) it is at most 3e-8 absolute.
 
 use glam::Vec4;
 

@@ -14,8 +14,8 @@
 //!
 //! The quantities stored are well-ranged (lit.rs): τ_sun ≥ 0 (at most ≈ 69 + ln sun_max), the
 //! light channels (≈ 0..1), and the optical depth per cell edge σ_t·h (clamped at 65504, where
-//! every segment's e^{−σ_t Δs} is exactly 0). The rounding error is at most half an ulp, 2⁻¹²
-//! (2.4e-4) of the value; below 6.1e-5 (subnormal halves) it is at most 3e-8 absolute.
+//! every segment's e^{−σ_t Δs} is exactly 0). The rounding error is at most half an ulp: 2⁻¹¹
+//! (4.9e-4) of the value at worst; below 6.1e-5 (subnormal halves) at most 3e-8 absolute.
 
 use glam::Vec4;
 

@@ -193,14 +193,7 @@ impl LitVolume {
             && occ.max.len() == nbricks)
             .then_some(&occ.max[..]);
         // A brick is needed when any voxel its samples touch (cells bB..=bB+B, clamped) is non-zero.
-        self.bricks.clear();
-        self.bricks.par_extend((0..nbricks as u32).into_par_iter().filter(|&b| {
-            majorants.is_none_or(|m| m[b as usize] > 0.0) && {
-                let ix = Apron::new(b as usize, nb, d);
-                let any = ix.rows().any(|row| slice_max(&g.data[row + ix.x0..row + ix.x1]) > 0.0);
-                any
-            }
-        }));
+        needed_bricks(&g.data, d, nb, majorants, &mut self.bricks);
         self.table.clear();
         self.table.resize(nbricks, EMPTY);
         for (q, &b) in self.bricks.iter().enumerate() {
@@ -662,7 +655,8 @@ fn floor_cell(cc: Vec3A) -> (usize, usize, usize, Vec3A) {
 }
 
 /// The voxels a brick's 5³ samples read, clamped to the grid: x range `x0..x1` and the start of
-/// each (j, k) row.
+/// each (j, k) row (the tests' brick-at-a-time references).
+#[cfg(test)]
 struct Apron {
     x0: usize,
     x1: usize,
@@ -675,6 +669,7 @@ struct Apron {
     nz: usize,
 }
 
+#[cfg(test)]
 impl Apron {
     #[inline]
     fn new(b: usize, nb: [usize; 3], d: Dims) -> Apron {
@@ -701,10 +696,38 @@ impl Apron {
     }
 }
 
-/// Largest value of a slice of non-negative floats (vectorises; NaN-free data).
-#[inline]
-fn slice_max(v: &[f32]) -> f32 {
-    v.iter().fold(0.0f32, |a, &b| if b > a { b } else { a })
+/// The bricks (ascending) whose 5³ samples touch a non-zero voxel (cells bB..=bB+B per axis,
+/// clamped to the grid), among those with a non-zero majorant when `majorants` is given. Brick
+/// rows run in parallel, each brick's voxel rows scanned in a plain loop nest with an early
+/// exit: no divisions or iterator adaptors per brick (the scan by [`Apron`] took 1.6–1.8 ms
+/// of a 256³ rebuild's 12, this one 0.8–1.3; 97 % of the candidates are needed, so what is
+/// left is mostly the first row's cache miss).
+fn needed_bricks(data: &[f32], d: Dims, nb: [usize; 3], majorants: Option<&[f32]>, out: &mut Vec<u32>) {
+    let (nx, plane) = (d.nx, d.nx * d.ny);
+    out.clear();
+    out.par_extend((0..nb[1] * nb[2]).into_par_iter().flat_map_iter(|q| {
+        let (bj, bk) = (q % nb[1], q / nb[1]);
+        let (ys, zs) =
+            (bj * BRICK..(bj * BRICK + APRON).min(d.ny), bk * BRICK..(bk * BRICK + APRON).min(d.nz));
+        let mut found = Vec::new();
+        for bi in 0..nb[0] {
+            let b = q * nb[0] + bi;
+            if !majorants.is_none_or(|m| m[b] > 0.0) {
+                continue;
+            }
+            let (x0, x1) = (bi * BRICK, (bi * BRICK + APRON).min(nx));
+            let hit = zs.clone().any(|k| {
+                ys.clone().any(|j| {
+                    let r = k * plane + j * nx;
+                    data[r + x0..r + x1].iter().any(|&v| v > 0.0)
+                })
+            });
+            if hit {
+                found.push(b as u32);
+            }
+        }
+        found
+    }));
 }
 
 /// ln x for finite x > 0, libm-free so the build's loops vectorise: x = m·2^e with m in
@@ -1485,6 +1508,41 @@ pub(crate) mod tests {
             }
         }
         (bricks, pool, dir, sun_max)
+    }
+
+    /// [`needed_bricks`] against the per-brick scan it replaced (every brick's apron rows by
+    /// [`Apron`], the largest value above 0): odd and one-cell grids, sparse random voxels
+    /// (negative, −0, NaN and subnormal values among them), with and without majorants (some
+    /// zero where voxels are not, as a stale majorant would be, and some NaN).
+    #[test]
+    fn needed_bricks_match_the_per_brick_scan() {
+        let slice_max = |v: &[f32]| v.iter().fold(0.0f32, |a, &b| if b > a { b } else { a });
+        let mut r = SplitMix64::stream(5, 0x41, 0, 0);
+        let special = [-1.0, -0.0, f32::NAN, 1e-40, 0.5, 0.0];
+        for case in 0..60 {
+            let dims = [1, 1, 1].map(|_| 1 + (r.next_u64() % 13) as usize);
+            let d = Dims::new(dims[0], dims[1], dims[2], 1.0).unwrap();
+            let nb = [d.nx.div_ceil(BRICK), d.ny.div_ceil(BRICK), d.nz.div_ceil(BRICK)];
+            let n = nb[0] * nb[1] * nb[2];
+            let data: Vec<f32> = (0..d.cells())
+                .map(|_| if r.next_f32() < 0.03 { special[(r.next_u64() % 6) as usize] } else { 0.0 })
+                .collect();
+            let maj: Vec<f32> = (0..n).map(|_| special[(r.next_u64() % 6) as usize].abs()).collect();
+            for m in [None, Some(&maj[..])] {
+                let want: Vec<u32> = (0..n as u32)
+                    .filter(|&b| {
+                        m.is_none_or(|m| m[b as usize] > 0.0) && {
+                            let ix = Apron::new(b as usize, nb, d);
+                            let any = ix.rows().any(|row| slice_max(&data[row + ix.x0..row + ix.x1]) > 0.0);
+                            any
+                        }
+                    })
+                    .collect();
+                let mut got = vec![7];
+                needed_bricks(&data, d, nb, m, &mut got);
+                assert_eq!(got, want, "case {case}, {d}, majorants {}", m.is_some());
+            }
+        }
     }
 
     #[test]

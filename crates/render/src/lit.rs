@@ -1636,6 +1636,13 @@ pub(crate) mod tests {
                     pool.install(|| v.rebuild_by(scene, &coarse, how)).unwrap();
                     assert_eq!(pool_bits(&v), pool_bits(&want), "{what}: {how:?}, {threads} threads");
                 }
+                // The portable conversions (the runs packed through the f32 row).
+                let mut v = other.clone();
+                NO_F16C.store(true, std::sync::atomic::Ordering::Relaxed);
+                let rebuilt = pool.install(|| v.rebuild_by(scene, &coarse, Filler::Runs { nt: Some(false) }));
+                NO_F16C.store(false, std::sync::atomic::Ordering::Relaxed);
+                rebuilt.unwrap();
+                assert_eq!(pool_bits(&v), pool_bits(&want), "{what}: portable, {threads} threads");
             }
             // A coarse field that does not fit the grid is refused.
             let mut bad = coarse.clone();
@@ -1701,10 +1708,16 @@ pub(crate) mod tests {
             assert_eq!(pool_bits(&fresh), pool_bits(&reference), "seed {seed} dims {dims:?} fresh");
             assert_eq!(fresh.sun_gain, reference.sun_scale > scene.medium.albedo);
             gains += fresh.sun_gain as usize;
-            for nt in [false, true] {
+            // With F16C the runs pack straight to half precision (`pack_h4`); without it (the
+            // portable conversions) through the f32 row.
+            for (nt, portable) in [(false, false), (true, false), (false, true)] {
                 let mut v = fresh.clone();
-                v.rebuild_by(&scene, &light, Filler::Runs { nt: Some(nt) }).unwrap();
-                assert_eq!(pool_bits(&v), pool_bits(&reference), "seed {seed} dims {dims:?} nt {nt}");
+                NO_F16C.store(portable, std::sync::atomic::Ordering::Relaxed);
+                let rebuilt = v.rebuild_by(&scene, &light, Filler::Runs { nt: Some(nt) });
+                NO_F16C.store(false, std::sync::atomic::Ordering::Relaxed);
+                rebuilt.unwrap();
+                let what = format!("seed {seed} dims {dims:?} nt {nt} portable {portable}");
+                assert_eq!(pool_bits(&v), pool_bits(&reference), "{what}");
                 assert_eq!(v.sun_scale.to_bits(), reference.sun_scale.to_bits(), "seed {seed}");
                 assert_eq!(
                     (&v.bricks, &v.table, v.lanes),

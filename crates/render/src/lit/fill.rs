@@ -7,7 +7,8 @@
 //! dense row segment is read once as one contiguous span (hinted two rows ahead, so a row's
 //! lines are in flight while the previous one is converted), converted once per voxel (not once
 //! per sample: neighbouring bricks share their apron voxel) into a row of packed samples,
-//! rounded to half precision once per voxel, and copied five samples per brick into a small
+//! rounded to half precision once per voxel (with F16C straight from the registers, [`pack_h4`]),
+//! and copied five samples per brick into a small
 //! scratch block that stays in cache. The finished run is copied to its (contiguous) pool span,
 //! with non-temporal stores when the pool is large ([`streams`]): it is written once and not read
 //! until the eye pass, so plain stores would first read every line they write (write-allocate).
@@ -229,21 +230,23 @@ impl Fill<'_> {
             }
             let rho = &self.rho[at..at + len];
             let ms = if MS { &self.ms[at..at + len] } else { rho };
+            // Voxels 0..done packed (and rounded, with F16C) by `pack`, the rest below.
+            let done;
             if let Some(c) = coarse {
                 // (sky, sky_dir) per cell from the coarse block (its row finished here, beside
                 // this row's other work): the same products as below.
                 let cs = &mut cs[..4 * len];
                 c.block_row(r % APRON, r / APRON, cs, sky_scratch);
                 let cs = &cs[..];
-                let done = pack4::<MS, true, DIR>(
+                done = pack::<MS, true, DIR>(
                     &tau[..len],
                     ms,
                     rho,
                     Sky::Coarse(cs),
                     (self.a, self.st),
-                    &mut row[..],
+                    (&mut row[..], &mut hrow[..]),
                 );
-                for (i, s) in cs.chunks_exact(4).enumerate().skip(done) {
+                for (i, s) in cs.chunks_exact(4).enumerate().skip(done.0) {
                     row[i * l] = Vec4::new(
                         tau[i],
                         if MS { self.a * ms[i] } else { 0.0 },
@@ -252,7 +255,7 @@ impl Fill<'_> {
                     );
                 }
                 if DIR {
-                    for (i, s) in cs.chunks_exact(4).enumerate().skip(done) {
+                    for (i, s) in cs.chunks_exact(4).enumerate().skip(done.0) {
                         row[2 * i + 1] = Vec4::new(self.a * s[1], self.a * s[2], self.a * s[3], 0.0);
                     }
                 }
@@ -261,15 +264,15 @@ impl Fill<'_> {
                 let [dx, dy, dz] = self.dir;
                 let dirs =
                     if DIR { [&dx[at..at + len], &dy[at..at + len], &dz[at..at + len]] } else { [rho; 3] };
-                let done = pack4::<MS, SKY, DIR>(
+                done = pack::<MS, SKY, DIR>(
                     &tau[..len],
                     ms,
                     rho,
                     Sky::Fine(sky, dirs),
                     (self.a, self.st),
-                    &mut row[..],
+                    (&mut row[..], &mut hrow[..]),
                 );
-                for i in done..len {
+                for i in done.0..len {
                     row[i * l] = Vec4::new(
                         tau[i],
                         if MS { self.a * ms[i] } else { 0.0 },
@@ -279,18 +282,18 @@ impl Fill<'_> {
                 }
                 if DIR {
                     let [dx, dy, dz] = dirs;
-                    for i in done..len {
+                    for i in done.0..len {
                         row[2 * i + 1] = Vec4::new(self.a * dx[i], self.a * dy[i], self.a * dz[i], 0.0);
                     }
                 }
             }
-            // Past the grid's + edge the samples repeat the last voxel (clamping).
-            for i in len..w {
-                row.copy_within((len - 1) * l..len * l, i * l);
-            }
             // Rounded to half precision once per voxel (neighbouring bricks share the apron
-            // voxel), then copied five samples per brick.
-            half::encode(&row[..w * l], &mut hrow[..w * l]);
+            // voxel; `pack` rounded the first done.1 of them), then copied five samples per
+            // brick. Past the grid's + edge the samples repeat the last voxel (clamping).
+            half::encode(&row[done.1 * l..len * l], &mut hrow[done.1 * l..len * l]);
+            for i in len..w {
+                hrow.copy_within((len - 1) * l..len * l, i * l);
+            }
             for t in 0..n {
                 let src = &hrow[BRICK * t * l..(BRICK * t + APRON) * l];
                 out[t * per + r * APRON * l..][..APRON * l].copy_from_slice(src);
@@ -351,6 +354,106 @@ impl Rows {
 enum Sky<'a> {
     Coarse(&'a [f32]),
     Fine(&'a [f32], [&'a [f32]; 3]),
+}
+
+/// The row's first voxels packed: with F16C straight to half precision in `hrow` by
+/// [`pack_h4`], else by [`pack4`] into `row`. Returns (voxels packed, voxels already rounded).
+#[inline(always)]
+fn pack<const MS: bool, const SKY: bool, const DIR: bool>(
+    tau: &[f32],
+    ms: &[f32],
+    rho: &[f32],
+    sky: Sky,
+    k: (f32, f32),
+    (row, hrow): (&mut [Vec4], &mut [H4]),
+) -> (usize, usize) {
+    #[cfg(target_arch = "x86_64")]
+    if half::has_f16c() {
+        // SAFETY: the CPU has F16C (checked just above; F16C implies AVX).
+        let n = unsafe { pack_h4::<MS, SKY, DIR>(tau, ms, rho, sky, k, hrow) };
+        return (n, n);
+    }
+    (pack4::<MS, SKY, DIR>(tau, ms, rho, sky, k, row), 0)
+}
+
+/// [`pack4`] and [`half::encode`] of the same voxels in one pass, four at a time: each value
+/// rounded from its register (the same products, NaN and range mapping and rounding, so the
+/// same bits) and the halves interleaved into samples with integer unpacks, with no f32 row
+/// written and read back between. Returns how many voxels it did (a multiple of four).
+///
+/// # Safety
+/// The CPU must support F16C (and AVX).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx,f16c")]
+unsafe fn pack_h4<const MS: bool, const SKY: bool, const DIR: bool>(
+    tau: &[f32],
+    ms: &[f32],
+    rho: &[f32],
+    sky: Sky,
+    (a, st): (f32, f32),
+    out: &mut [H4],
+) -> usize {
+    use half::{cvt4, cvt8};
+    use std::arch::x86_64::*;
+    let l = if DIR { 2 } else { 1 };
+    let n = tau.len() / 4 * 4;
+    assert!(ms.len() >= n && rho.len() >= n && out.len() >= n * l);
+    match sky {
+        Sky::Coarse(cs) => assert!(cs.len() >= 4 * n),
+        Sky::Fine(s, d) => assert!((!SKY || s.len() >= n) && (!DIR || d.iter().all(|d| d.len() >= n))),
+    }
+    // SAFETY: AVX and F16C per the contract; every load reads 4 (8 for the coarse sky's
+    // interleaved cells) floats below the lengths asserted above, every store one H4 pair
+    // (or one H4 without DIR) of `out` below n·l.
+    unsafe {
+        let (av, sv, av8) = (_mm_set1_ps(a), _mm_set1_ps(st), _mm256_set1_ps(a));
+        let zero = _mm_setzero_si128();
+        let o = out.as_mut_ptr().cast::<__m128i>();
+        for i in (0..n).step_by(4) {
+            let ld = |v: &[f32]| _mm_loadu_ps(v.as_ptr().add(i));
+            let t = cvt4(ld(tau));
+            let m = if MS { cvt4(_mm_mul_ps(av, ld(ms))) } else { zero };
+            let r = cvt4(_mm_mul_ps(sv, ld(rho)));
+            // The four voxels' a·sky halves (low 64 bits) and their (a·sky_dir, 0) samples,
+            // two per register.
+            let (s, d01, d23) = match sky {
+                Sky::Coarse(cs) => {
+                    // Per voxel (sky, dx, dy, dz) → one H4; its dir sample is the H4 shifted
+                    // down one half (dx, dy, dz, 0).
+                    let p = cs.as_ptr().add(4 * i);
+                    let c01 = cvt8(_mm256_mul_ps(av8, _mm256_loadu_ps(p)));
+                    let c23 = cvt8(_mm256_mul_ps(av8, _mm256_loadu_ps(p.add(8))));
+                    let (lo, hi) = (_mm_unpacklo_epi16(c01, c23), _mm_unpackhi_epi16(c01, c23));
+                    (_mm_unpacklo_epi16(lo, hi), _mm_srli_epi64::<16>(c01), _mm_srli_epi64::<16>(c23))
+                }
+                Sky::Fine(sk, [dx, dy, dz]) => {
+                    let s = if SKY { cvt4(_mm_mul_ps(av, ld(sk))) } else { zero };
+                    if DIR {
+                        let xy =
+                            _mm_unpacklo_epi16(cvt4(_mm_mul_ps(av, ld(dx))), cvt4(_mm_mul_ps(av, ld(dy))));
+                        let z0 = _mm_unpacklo_epi16(cvt4(_mm_mul_ps(av, ld(dz))), zero);
+                        (s, _mm_unpacklo_epi32(xy, z0), _mm_unpackhi_epi32(xy, z0))
+                    } else {
+                        (s, zero, zero)
+                    }
+                }
+            };
+            // (τ, a·ms, a·sky, σ_t·ρ) per voxel: voxels 0, 1 and 2, 3.
+            let (tm, sr) = (_mm_unpacklo_epi16(t, m), _mm_unpacklo_epi16(s, r));
+            let (f01, f23) = (_mm_unpacklo_epi32(tm, sr), _mm_unpackhi_epi32(tm, sr));
+            let o = o.add(i * l / 2);
+            if DIR {
+                _mm_storeu_si128(o, _mm_unpacklo_epi64(f01, d01));
+                _mm_storeu_si128(o.add(1), _mm_unpackhi_epi64(f01, d01));
+                _mm_storeu_si128(o.add(2), _mm_unpacklo_epi64(f23, d23));
+                _mm_storeu_si128(o.add(3), _mm_unpackhi_epi64(f23, d23));
+            } else {
+                _mm_storeu_si128(o, f01);
+                _mm_storeu_si128(o.add(1), f23);
+            }
+        }
+        n
+    }
 }
 
 /// The row of packed samples, four voxels at a time in SSE2 (x86-64): (τ, a·ms, a·sky, σ_t·ρ)

@@ -213,6 +213,34 @@ pub(super) unsafe fn sanitize8(x: std::arch::x86_64::__m256) -> std::arch::x86_6
     _mm256_max_ps(_mm256_min_ps(x, _mm256_set1_ps(F16_MAX)), _mm256_set1_ps(-F16_MAX))
 }
 
+/// Four lanes as halves, as [`encode`] rounds them (the NaN and range mapping of [`sanitize8`],
+/// then `vcvtps2ph` to nearest): the low 64 bits of the result.
+///
+/// # Safety
+/// The CPU must support F16C (and AVX).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx,f16c")]
+#[inline]
+pub(super) unsafe fn cvt4(x: std::arch::x86_64::__m128) -> std::arch::x86_64::__m128i {
+    use std::arch::x86_64::*;
+    let x = _mm_and_ps(x, _mm_cmpord_ps(x, x));
+    let x = _mm_max_ps(_mm_min_ps(x, _mm_set1_ps(F16_MAX)), _mm_set1_ps(-F16_MAX));
+    _mm_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(x)
+}
+
+/// Eight lanes as halves, as [`encode`] rounds them.
+///
+/// # Safety
+/// The CPU must support F16C (and AVX).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx,f16c")]
+#[inline]
+pub(super) unsafe fn cvt8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m128i {
+    use std::arch::x86_64::*;
+    // SAFETY: AVX per the contract.
+    _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(unsafe { sanitize8(x) })
+}
+
 /// # Safety
 /// The CPU must support F16C (and AVX).
 #[cfg(target_arch = "x86_64")]

@@ -356,6 +356,25 @@ enum Sky<'a> {
     Fine(&'a [f32], [&'a [f32]; 3]),
 }
 
+/// The voxels of a row the SIMD packers do (a multiple of four), after asserting that every
+/// input they read holds them and the output has room for `room` voxels.
+#[inline(always)]
+fn simd_len<const SKY: bool, const DIR: bool>(
+    tau: &[f32],
+    ms: &[f32],
+    rho: &[f32],
+    sky: &Sky,
+    room: usize,
+) -> usize {
+    let n = tau.len() / 4 * 4;
+    assert!(ms.len() >= n && rho.len() >= n && room >= n);
+    match sky {
+        Sky::Coarse(cs) => assert!(cs.len() >= 4 * n),
+        Sky::Fine(s, d) => assert!((!SKY || s.len() >= n) && (!DIR || d.iter().all(|d| d.len() >= n))),
+    }
+    n
+}
+
 /// The row's first voxels packed: with F16C straight to half precision in `hrow` by
 /// [`pack_h4`], else by [`pack4`] into `row`. Returns (voxels packed, voxels already rounded).
 #[inline(always)]
@@ -396,12 +415,7 @@ unsafe fn pack_h4<const MS: bool, const SKY: bool, const DIR: bool>(
     use half::{cvt4, cvt8};
     use std::arch::x86_64::*;
     let l = if DIR { 2 } else { 1 };
-    let n = tau.len() / 4 * 4;
-    assert!(ms.len() >= n && rho.len() >= n && out.len() >= n * l);
-    match sky {
-        Sky::Coarse(cs) => assert!(cs.len() >= 4 * n),
-        Sky::Fine(s, d) => assert!((!SKY || s.len() >= n) && (!DIR || d.iter().all(|d| d.len() >= n))),
-    }
+    let n = simd_len::<SKY, DIR>(tau, ms, rho, &sky, out.len() / l);
     // SAFETY: AVX and F16C per the contract; every load reads 4 (8 for the coarse sky's
     // interleaved cells) floats below the lengths asserted above, every store one H4 pair
     // (or one H4 without DIR) of `out` below n·l.
@@ -473,12 +487,7 @@ fn pack4<const MS: bool, const SKY: bool, const DIR: bool>(
     {
         use std::arch::x86_64::*;
         let l = if DIR { 2 } else { 1 };
-        let n = tau.len() / 4 * 4;
-        assert!(ms.len() >= n && rho.len() >= n && row.len() >= n * l);
-        match sky {
-            Sky::Coarse(cs) => assert!(cs.len() >= 4 * n),
-            Sky::Fine(s, d) => assert!((!SKY || s.len() >= n) && (!DIR || d.iter().all(|d| d.len() >= n))),
-        }
+        let n = simd_len::<SKY, DIR>(tau, ms, rho, &sky, row.len() / l);
         // SAFETY: SSE2 is baseline on x86-64; every load reads 4 floats below the lengths
         // asserted above, every store writes one Vec4 of `row` below n·l.
         unsafe {

@@ -230,15 +230,16 @@ impl Fill<'_> {
             }
             let rho = &self.rho[at..at + len];
             let ms = if MS { &self.ms[at..at + len] } else { rho };
-            // Voxels 0..done packed (and rounded, with F16C) by `pack`, the rest below.
-            let done;
+            // Voxels 0..packed packed by `pack` (0..rounded of them already in half precision),
+            // the rest below.
+            let (packed, rounded);
             if let Some(c) = coarse {
                 // (sky, sky_dir) per cell from the coarse block (its row finished here, beside
                 // this row's other work): the same products as below.
                 let cs = &mut cs[..4 * len];
                 c.block_row(r % APRON, r / APRON, cs, sky_scratch);
                 let cs = &cs[..];
-                done = pack::<MS, true, DIR>(
+                (packed, rounded) = pack::<MS, true, DIR>(
                     &tau[..len],
                     ms,
                     rho,
@@ -246,7 +247,7 @@ impl Fill<'_> {
                     (self.a, self.st),
                     (&mut row[..], &mut hrow[..]),
                 );
-                for (i, s) in cs.chunks_exact(4).enumerate().skip(done.0) {
+                for (i, s) in cs.chunks_exact(4).enumerate().skip(packed) {
                     row[i * l] = Vec4::new(
                         tau[i],
                         if MS { self.a * ms[i] } else { 0.0 },
@@ -255,7 +256,7 @@ impl Fill<'_> {
                     );
                 }
                 if DIR {
-                    for (i, s) in cs.chunks_exact(4).enumerate().skip(done.0) {
+                    for (i, s) in cs.chunks_exact(4).enumerate().skip(packed) {
                         row[2 * i + 1] = Vec4::new(self.a * s[1], self.a * s[2], self.a * s[3], 0.0);
                     }
                 }
@@ -264,7 +265,7 @@ impl Fill<'_> {
                 let [dx, dy, dz] = self.dir;
                 let dirs =
                     if DIR { [&dx[at..at + len], &dy[at..at + len], &dz[at..at + len]] } else { [rho; 3] };
-                done = pack::<MS, SKY, DIR>(
+                (packed, rounded) = pack::<MS, SKY, DIR>(
                     &tau[..len],
                     ms,
                     rho,
@@ -272,7 +273,7 @@ impl Fill<'_> {
                     (self.a, self.st),
                     (&mut row[..], &mut hrow[..]),
                 );
-                for i in done.0..len {
+                for i in packed..len {
                     row[i * l] = Vec4::new(
                         tau[i],
                         if MS { self.a * ms[i] } else { 0.0 },
@@ -282,15 +283,15 @@ impl Fill<'_> {
                 }
                 if DIR {
                     let [dx, dy, dz] = dirs;
-                    for i in done.0..len {
+                    for i in packed..len {
                         row[2 * i + 1] = Vec4::new(self.a * dx[i], self.a * dy[i], self.a * dz[i], 0.0);
                     }
                 }
             }
             // Rounded to half precision once per voxel (neighbouring bricks share the apron
-            // voxel; `pack` rounded the first done.1 of them), then copied five samples per
-            // brick. Past the grid's + edge the samples repeat the last voxel (clamping).
-            half::encode(&row[done.1 * l..len * l], &mut hrow[done.1 * l..len * l]);
+            // voxel; `pack` rounded the first ones), then copied five samples per brick. Past
+            // the grid's + edge the samples repeat the last voxel (clamping).
+            half::encode(&row[rounded * l..len * l], &mut hrow[rounded * l..len * l]);
             for i in len..w {
                 hrow.copy_within((len - 1) * l..len * l, i * l);
             }
@@ -392,6 +393,8 @@ fn pack<const MS: bool, const SKY: bool, const DIR: bool>(
         let n = unsafe { pack_h4::<MS, SKY, DIR>(tau, ms, rho, sky, k, hrow) };
         return (n, n);
     }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = hrow;
     (pack4::<MS, SKY, DIR>(tau, ms, rho, sky, k, row), 0)
 }
 

@@ -964,7 +964,7 @@ mod f16v {
     pub unsafe fn put<const NT: bool>(o: &mut [H4], k: usize, r: __m256) {
         // SAFETY: per the contract, stores inside `o` (a 16-byte stream only where aligned).
         unsafe {
-            let h = _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(half::sanitize8(r));
+            let h = half::cvt8(r);
             let p = o.as_mut_ptr().add(k);
             if NT && (p as usize).is_multiple_of(16) {
                 _mm_stream_si128(p.cast(), h);
@@ -986,8 +986,7 @@ mod f16v {
     pub unsafe fn put1<const NT: bool>(o: &mut [H4], k: usize, r: __m128) {
         // SAFETY: per the contract, an 8-byte store inside `o`.
         unsafe {
-            let r = _mm256_castps256_ps128(half::sanitize8(_mm256_castps128_ps256(r)));
-            let h = _mm_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(r);
+            let h = half::cvt4(r);
             let p = o.as_mut_ptr().add(k);
             if NT {
                 _mm_stream_si64(p.cast(), _mm_cvtsi128_si64(h));

@@ -207,14 +207,29 @@ fn has_avx512() -> bool {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
 #[inline]
-pub(super) unsafe fn sanitize8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+unsafe fn sanitize8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
     use std::arch::x86_64::*;
     let x = _mm256_and_ps(x, _mm256_cmp_ps::<_CMP_ORD_Q>(x, x));
     _mm256_max_ps(_mm256_min_ps(x, _mm256_set1_ps(F16_MAX)), _mm256_set1_ps(-F16_MAX))
 }
 
-/// Four lanes as halves, as [`encode`] rounds them (the NaN and range mapping of [`sanitize8`],
-/// then `vcvtps2ph` to nearest): the low 64 bits of the result.
+/// Eight lanes as halves, as every F16C path of the pool rounds them: the NaN and range mapping
+/// of [`sanitize8`], then `vcvtps2ph` to nearest (the one definition the encoder, the fill and
+/// the blend share, so they give the same bits).
+///
+/// # Safety
+/// The CPU must support F16C (and AVX).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx,f16c")]
+#[inline]
+pub(super) unsafe fn cvt8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m128i {
+    use std::arch::x86_64::*;
+    // SAFETY: AVX per the contract.
+    _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(unsafe { sanitize8(x) })
+}
+
+/// Four lanes as halves, as [`cvt8`] rounds them (its mapping in 128-bit registers: through
+/// the 256-bit one the rebuild's packing ran 5 % slower): the low 64 bits of the result.
 ///
 /// # Safety
 /// The CPU must support F16C (and AVX).
@@ -226,19 +241,6 @@ pub(super) unsafe fn cvt4(x: std::arch::x86_64::__m128) -> std::arch::x86_64::__
     let x = _mm_and_ps(x, _mm_cmpord_ps(x, x));
     let x = _mm_max_ps(_mm_min_ps(x, _mm_set1_ps(F16_MAX)), _mm_set1_ps(-F16_MAX));
     _mm_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(x)
-}
-
-/// Eight lanes as halves, as [`encode`] rounds them.
-///
-/// # Safety
-/// The CPU must support F16C (and AVX).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx,f16c")]
-#[inline]
-pub(super) unsafe fn cvt8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m128i {
-    use std::arch::x86_64::*;
-    // SAFETY: AVX per the contract.
-    _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(unsafe { sanitize8(x) })
 }
 
 /// # Safety
@@ -255,7 +257,7 @@ unsafe fn encode_f16c(src: &[Vec4], dst: &mut [H4]) {
             } else {
                 _mm256_castps128_ps256(_mm_loadu_ps(s.as_ptr().cast()))
             };
-            let h = _mm256_cvtps_ph::<_MM_FROUND_TO_NEAREST_INT>(sanitize8(x));
+            let h = cvt8(x);
             if d.len() == 2 {
                 _mm_storeu_si128(d.as_mut_ptr().cast(), h);
             } else {
@@ -276,13 +278,12 @@ unsafe fn encode_f16c(src: &[Vec4], dst: &mut [H4]) {
 #[inline]
 unsafe fn cvt32(p: *const f32) -> std::arch::x86_64::__m512i {
     use std::arch::x86_64::*;
-    const R: i32 = _MM_FROUND_TO_NEAREST_INT;
     // SAFETY: per the contract.
     unsafe {
-        let h0 = _mm256_cvtps_ph::<R>(sanitize8(_mm256_loadu_ps(p)));
-        let h1 = _mm256_cvtps_ph::<R>(sanitize8(_mm256_loadu_ps(p.add(8))));
-        let h2 = _mm256_cvtps_ph::<R>(sanitize8(_mm256_loadu_ps(p.add(16))));
-        let h3 = _mm256_cvtps_ph::<R>(sanitize8(_mm256_loadu_ps(p.add(24))));
+        let h0 = cvt8(_mm256_loadu_ps(p));
+        let h1 = cvt8(_mm256_loadu_ps(p.add(8)));
+        let h2 = cvt8(_mm256_loadu_ps(p.add(16)));
+        let h3 = cvt8(_mm256_loadu_ps(p.add(24)));
         let lo = _mm256_set_m128i(h1, h0);
         let hi = _mm256_set_m128i(h3, h2);
         _mm512_inserti64x4::<1>(_mm512_castsi256_si512(lo), hi)

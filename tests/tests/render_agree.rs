@@ -147,6 +147,7 @@ fn homogeneous_box_matches_the_analytic_slab() {
         sky: vec![0.7; n],
         sky_dir: Default::default(),
         coarse_sky: Default::default(),
+        coarse_light: Default::default(),
     };
     let cam = nimbus_core::Camera {
         origin: Vec3::new(0.5, -1.0, 0.5),

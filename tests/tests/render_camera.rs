@@ -31,6 +31,7 @@ fn one_voxel(i: usize, j: usize, k: usize) -> (nimbus_illumination::VolumeScene,
         sky: vec![1.0; n],
         sky_dir: Default::default(),
         coarse_sky: Default::default(),
+        coarse_light: Default::default(),
     };
     (s, l, centre)
 }

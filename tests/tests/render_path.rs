@@ -94,6 +94,7 @@ fn single_scatter_light(s: &VolumeScene, with_sky: bool) -> LightVolume {
         sky: if with_sky { sky } else { vec![] },
         sky_dir,
         coarse_sky: Default::default(),
+        coarse_light: Default::default(),
     }
 }
 

@@ -94,6 +94,7 @@ fn random_case(rng: &mut SplitMix64, n: usize) -> Case {
         sky: rand_vec(rng, 1.0),
         sky_dir: Default::default(),
         coarse_sky: Default::default(),
+        coarse_light: Default::default(),
     };
     let dir =
         Vec3::new(rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5).normalize_or(Vec3::X);

@@ -29,12 +29,12 @@ fn main() -> nimbus_core::Result<()> {
     let plugins = nimbus_registry::Registry::builtin();
     // LIGHT=escape (any light model's name): that model instead of the paper's `mfs`.
     let light_name = std::env::var("LIGHT").unwrap_or_else(|_| nimbus_bench::table2::PAPER_LIGHT.into());
-    // LIGHT_SET="sky_res=1,sky_dirs=14": the light's parameters (as text; numbers parsed).
+    // LIGHT_SET="sky_res=1,sky_dirs=14,res=2": the light's parameters (as text; numbers parsed).
     let mut light_params = Params::new();
     for kv in std::env::var("LIGHT_SET").unwrap_or_default().split(',').filter(|s| !s.is_empty()) {
         let (k, v) = kv.split_once('=').unwrap_or((kv, ""));
         let value = match v.parse::<f64>() {
-            Ok(x) if !matches!(k, "sky_dirs" | "sky_res") => Value::Float(x),
+            Ok(x) if !matches!(k, "sky_dirs" | "sky_res" | "res") => Value::Float(x),
             _ => Value::Text(v.to_string()),
         };
         light_params.insert(k, value);
@@ -77,6 +77,10 @@ fn main() -> nimbus_core::Result<()> {
         sun,
         sky: nimbus_illumination::Sky::new(0.08)?,
     };
+    if std::env::var_os("DEPTH").is_some() {
+        let h = scene.density.bbox.cell_size(scene.density.dims).max_element();
+        println!("max density {} -> coarse cell optical depth {}", scene.occupancy.global_max(), 2.0 * h * scene.medium.sigma_t * scene.occupancy.global_max());
+    }
     // As the pipeline (`engines::light_scene`), the light volume defers its fine sky (a coarse
     // sky stays coarse; the lit volume interpolates it); FINE_SKY=1 keeps the fine channels.
     let mut lv =
@@ -258,9 +262,21 @@ fn main() -> nimbus_core::Result<()> {
             den += b * b;
             worst = worst.max((a - b).abs());
         }
+        // Over the cloud (the saved frame's alpha above 0.01), colour channels only, as
+        // `nimbus_render::bench::rel_rmse`.
+        let (mut cn, mut cd) = (0.0f64, 0.0f64);
+        for (a, b) in values.chunks_exact(4).zip(old.chunks_exact(4)) {
+            if b[3] > 0.01 {
+                for c in 0..3 {
+                    cn += ((a[c] - b[c]) as f64).powi(2);
+                    cd += (b[c] as f64).powi(2);
+                }
+            }
+        }
         println!(
-            "image vs {path}: relative RMSE {:.4} %, max abs difference {worst:.5} (all channels)",
-            100.0 * (num / den.max(1e-30)).sqrt()
+            "image vs {path}: relative RMSE {:.4} % (over the cloud {:.4} %), max abs difference {worst:.5} (all channels)",
+            100.0 * (num / den.max(1e-30)).sqrt(),
+            100.0 * (cn / cd.max(1e-30)).sqrt()
         );
     }
     if args.get(5).map(|s| s.as_str()) == Some("err") {

@@ -131,7 +131,7 @@ impl<'a> BackgroundEval<'a> {
         let Some((t0, t1)) = g.bbox.intersect(x, s) else { return 1.0 };
         if let Some(l) = self.light {
             let c = g.to_cell_coords(x + t0 * s);
-            return trilinear(&l.sun, g.dims, c).max(0.0);
+            return trilinear(|i, j, k| l.sun_at(i, j, k), l.dims, c).max(0.0);
         }
         let h = g.bbox.cell_size(g.dims).min_element() * 0.5;
         let steps = (((t1 - t0) / h).ceil() as usize).clamp(1, 1 << 16);
@@ -141,13 +141,13 @@ impl<'a> BackgroundEval<'a> {
     }
 }
 
-/// Trilinear sample of a scalar cell-centred field at cell coordinates (clamped to the grid).
-fn trilinear(v: &[f32], d: nimbus_core::Dims, c: Vec3) -> f32 {
+/// Trilinear sample of a scalar cell-centred field (`at` per cell) at cell coordinates
+/// (clamped to the grid).
+fn trilinear(at: impl Fn(usize, usize, usize) -> f32, d: nimbus_core::Dims, c: Vec3) -> f32 {
     let c = c.clamp(Vec3::ZERO, Vec3::new((d.nx - 1) as f32, (d.ny - 1) as f32, (d.nz - 1) as f32));
     let (i, j, k) = (c.x as usize, c.y as usize, c.z as usize);
     let (i1, j1, k1) = ((i + 1).min(d.nx - 1), (j + 1).min(d.ny - 1), (k + 1).min(d.nz - 1));
     let f = c - Vec3::new(i as f32, j as f32, k as f32);
-    let at = |i, j, k| v[d.index(i, j, k)];
     let l = |a: f32, b: f32, t: f32| a + t * (b - a);
     let y0 = l(l(at(i, j, k), at(i1, j, k), f.x), l(at(i, j1, k), at(i1, j1, k), f.x), f.y);
     let y1 = l(l(at(i, j, k1), at(i1, j, k1), f.x), l(at(i, j1, k1), at(i1, j1, k1), f.x), f.y);

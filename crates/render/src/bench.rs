@@ -169,6 +169,7 @@ pub fn sweep_light(g: &DensityGrid, medium: Medium, sun_dir: Vec3) -> LightVolum
         sky: tau.iter().map(|t| (-0.5 * t).exp()).collect(),
         sky_dir: Default::default(),
         coarse_sky: Default::default(),
+        coarse_light: Default::default(),
     }
 }
 

@@ -156,12 +156,17 @@ impl LitVolume {
         if let Some(c) = coarse {
             c.check(d)?;
         }
+        // The light computed coarse (a model's `res`): sun and ms interpolated in the fill too.
+        let coarse_sun = light.coarse_sun();
+        if let Some(c) = coarse_sun {
+            c.check(d)?;
+        }
         let has_dir = match coarse {
             Some(c) => c.has_dir(),
             None => !sd[0].is_empty() || !sd[1].is_empty() || !sd[2].is_empty(),
         };
         for (name, v, optional) in [
-            ("sun", &light.sun, false),
+            ("sun", &light.sun, coarse_sun.is_some()),
             ("ms", &light.ms, true),
             ("sky", &light.sky, true),
             ("sky_dir x", &sd[0], !has_dir || coarse.is_some()),
@@ -212,6 +217,7 @@ impl LitVolume {
             sky: &light.sky,
             dir: [&sd[0], &sd[1], &sd[2]],
             coarse,
+            coarse_sun,
             rho: &g.data,
             st: scene.medium.sigma_t * h,
             a: scene.medium.albedo,
@@ -228,7 +234,7 @@ impl LitVolume {
         }
         let (bricks, pool, l) = (&self.bricks[..], &mut self.pool[..], self.lanes);
         let fill =
-            |k: &Fill, pool: &mut [H4]| match (light.ms.is_empty(), light.sky.is_empty() && coarse.is_none())
+            |k: &Fill, pool: &mut [H4]| match (!light.has_ms(), light.sky.is_empty() && coarse.is_none())
             {
                 (false, false) => how.fill::<true, true>(k, bricks, pool, l),
                 (false, true) => how.fill::<true, false>(k, bricks, pool, l),
@@ -1252,7 +1258,10 @@ pub(crate) mod tests {
                             let idx = row + i;
                             // Non-finite sun reads as 0 (a NaN would poison every pixel through
                             // the interpolation).
-                            let sun = f.sun[idx];
+                            let sun = match f.coarse_sun {
+                                Some(c) => c.value(0, i, j, k),
+                                None => f.sun[idx],
+                            };
                             let finite = sun < f32::INFINITY;
                             sun_max = if finite && sun > sun_max { sun } else { sun_max };
                             let sun = if finite && sun >= 1e-30 { sun } else { 1e-30 };
@@ -1262,7 +1271,14 @@ pub(crate) mod tests {
                                     Some(m) => (m + tau).max(0.0),
                                     None => tau,
                                 },
-                                if MS { f.a * f.ms[idx] } else { 0.0 },
+                                if MS {
+                                    f.a * match f.coarse_sun {
+                                        Some(c) => c.value(1, i, j, k),
+                                        None => f.ms[idx],
+                                    }
+                                } else {
+                                    0.0
+                                },
                                 if SKY {
                                     f.a * match f.coarse {
                                         Some(c) => c.value(0, i, j, k),

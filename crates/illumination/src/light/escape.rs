@@ -435,15 +435,24 @@ pub(super) fn coarse_scene_into(
                     // one cell's loop adds them), a partial last cell on its own.
                     let acc = &mut acc[c0..c1];
                     acc.fill(0.0);
+                    if f == 2 {
+                        // The up to 2×2 fine rows, in z, y order.
+                        let mut rows: [&[f32]; 4] = [&[]; 4];
+                        let mut nr = 0;
+                        for k in ks.clone() {
+                            for j in js.clone() {
+                                rows[nr] = &g.data[d.index(0, j, k)..][..d.nx];
+                                nr += 1;
+                            }
+                        }
+                        pair_sums(&rows[..nr], c0, &mut acc[..cw - c0]);
+                    }
                     for k in ks.clone() {
                         for j in js.clone() {
                             let row = &g.data[d.index(0, j, k)..][..d.nx];
                             let (aw, ap) = acc.split_at_mut(cw - c0);
                             if f == 2 {
-                                for (a, p) in aw.iter_mut().zip(row[2 * c0..2 * cw].chunks_exact(2)) {
-                                    *a += p[0];
-                                    *a += p[1];
-                                }
+                                // Summed above.
                             } else {
                                 for (a, p) in aw.iter_mut().zip(row[f * c0..f * cw].chunks_exact(f)) {
                                     for v in p {
@@ -484,6 +493,62 @@ pub(super) fn coarse_scene_into(
     };
     let occupancy = coarse_occupancy(&grid, bs, &buf.rows);
     Ok(VolumeScene { occupancy: Arc::new(occupancy), density: Arc::new(grid), ..scene.clone() })
+}
+
+/// `acc[q]` += row[2c] then row[2c + 1] for each row in order, c = c0 + q (the whole coarse
+/// cells of a 2× coarse row; the order of one cell's loop, so the same bits). With AVX2 eight
+/// cells at a time: the even and odd fine values split by shuffles, the sums in registers.
+fn pair_sums(rows: &[&[f32]], c0: usize, acc: &mut [f32]) {
+    let n = acc.len();
+    for r in rows {
+        assert!(r.len() >= 2 * (c0 + n), "a fine row shorter than its coarse cells");
+    }
+    let mut q = 0;
+    #[cfg(target_arch = "x86_64")]
+    if sweep::use_avx2() {
+        // SAFETY: the CPU has AVX2; every row holds 2·(c0 + n) values (checked above).
+        q = unsafe { pair_sums_avx2(rows, c0, acc) };
+    }
+    for q in q..n {
+        let c = c0 + q;
+        let mut a = acc[q];
+        for r in rows {
+            a += r[2 * c];
+            a += r[2 * c + 1];
+        }
+        acc[q] = a;
+    }
+}
+
+/// The AVX2 part of [`pair_sums`]: cells in blocks of eight; returns how many it summed.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn pair_sums_avx2(rows: &[&[f32]], c0: usize, acc: &mut [f32]) -> usize {
+    use std::arch::x86_64::*;
+    let n = acc.len() / 8 * 8;
+    let mut q = 0;
+    while q < n {
+        // SAFETY: q + 8 ≤ acc.len(), and each row holds 2·(c0 + acc.len()) ≥ 2·(c0 + q) + 16
+        // values (the caller's check).
+        unsafe {
+            let mut a = _mm256_loadu_ps(acc.as_ptr().add(q));
+            for r in rows {
+                let p = r.as_ptr().add(2 * (c0 + q));
+                let (v0, v1) = (_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)));
+                // Per 128-bit lane: (v0 evens, v1 evens) and (v0 odds, v1 odds); the 64-bit
+                // permute puts the cells in order.
+                let ev = _mm256_shuffle_ps::<0b10_00_10_00>(v0, v1);
+                let od = _mm256_shuffle_ps::<0b11_01_11_01>(v0, v1);
+                let ev = _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(ev)));
+                let od = _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(od)));
+                a = _mm256_add_ps(a, ev);
+                a = _mm256_add_ps(a, od);
+            }
+            _mm256_storeu_ps(acc.as_mut_ptr().add(q), a);
+        }
+        q += 8;
+    }
+    n
 }
 
 impl CoarseBuf {

@@ -7,6 +7,7 @@
 //! only when what the light depends on changes.
 
 mod cache;
+pub mod coarse;
 pub mod escape;
 pub mod lattice;
 pub mod march;
@@ -71,12 +72,24 @@ pub struct LightVolume {
     /// ([`LightVolume::defer_fine_sky`]) and the model computed it coarse (then `sky` and
     /// `sky_dir` are empty); inactive otherwise. Kept between passes (no allocation per pass).
     pub coarse_sky: sky::CoarseSkyField,
+    /// The light computed on the 2× coarser grid (a model's `res`, [`coarse`]): with the fine
+    /// sky deferred, `sun` and `ms` are held here in coarse form (the fine channels empty).
+    pub coarse_light: coarse::CoarseLight,
 }
 
 impl LightVolume {
     /// A volume without a directional sky term.
     pub fn new(dims: Dims, bbox: Bbox, sun: Vec<f32>, ms: Vec<f32>, sky: Vec<f32>) -> LightVolume {
-        LightVolume { dims, bbox, sun, ms, sky, sky_dir: Default::default(), coarse_sky: Default::default() }
+        LightVolume {
+            dims,
+            bbox,
+            sun,
+            ms,
+            sky,
+            sky_dir: Default::default(),
+            coarse_sky: Default::default(),
+            coarse_light: Default::default(),
+        }
     }
 
     /// Opt in (or out) of the coarse sky for the following passes: with `on`, a model whose
@@ -98,6 +111,45 @@ impl LightVolume {
         !self.sky_dir[0].is_empty() || self.coarse_sky.has_dir()
     }
 
+    /// Whether `sun` (and `ms`) are held in coarse form ([`LightVolume::coarse_light`]).
+    pub fn coarse_sun(&self) -> Option<&sky::CoarseSkyField> {
+        let f = &self.coarse_light.field;
+        f.is_active().then_some(f)
+    }
+
+    /// Whether the volume has the multiply-scattered channel `ms` (fine or coarse).
+    pub fn has_ms(&self) -> bool {
+        !self.ms.is_empty() || self.coarse_sun().is_some_and(|f| f.channels() == 2)
+    }
+
+    /// `sun` at fine cell (i, j, k), from either form (0 for a cell outside the grid).
+    pub fn sun_at(&self, i: usize, j: usize, k: usize) -> f32 {
+        let d = self.dims;
+        if i >= d.nx || j >= d.ny || k >= d.nz {
+            return 0.0;
+        }
+        match self.coarse_sun() {
+            Some(f) if f.check(d).is_ok() => f.value(0, i, j, k),
+            Some(_) => 0.0,
+            None => self.sun.get(d.index(i, j, k)).copied().unwrap_or(0.0),
+        }
+    }
+
+    /// Fill every fine channel held in coarse form: [`LightVolume::materialise_sky`], and
+    /// `sun` and `ms` from [`LightVolume::coarse_light`] (the values a pass with the flag off
+    /// writes, bit for bit).
+    pub fn materialise(&mut self) -> Result<()> {
+        self.materialise_sky()?;
+        if let Some(f) = self.coarse_sun() {
+            f.check(self.dims)?;
+            let (sun, [ms, _, _]) = f.materialise()?;
+            self.sun = sun;
+            self.ms = ms;
+            self.coarse_light.field.deactivate();
+        }
+        Ok(())
+    }
+
     /// Fill the fine `sky` and `sky_dir` channels from the coarse field, if the sky is held
     /// there (exactly the values the model writes with the flag off, bit for bit), and leave
     /// the field inactive (its buffers are kept for the next pass). Nothing to do otherwise.
@@ -116,6 +168,13 @@ impl LightVolume {
     /// Sun term at p, interpolating the optical depth −ln sun between cell centres (exact
     /// along a ray through uniform cloud, where the transmittance itself is convex).
     pub fn sample_sun(&self, p: glam::Vec3) -> f32 {
+        if let Some(f) = self.coarse_sun() {
+            if f.check(self.dims).is_err() {
+                return 0.0;
+            }
+            let at = |i, j, k| f.value(0, i, j, k);
+            return self.sample_cells(p, |s| -(s.max(1e-30)).ln(), |t| (-t).exp(), at);
+        }
         self.sample_with(&self.sun, p, |s| -(s.max(1e-30)).ln(), |t| (-t).exp())
     }
 

@@ -115,7 +115,7 @@ fn sun_and_sky(
 /// `deferred` (see [`SkyTerm::defers`]): the sky goes to the coarse field, so the fine sky
 /// channels are emptied too; otherwise the coarse field is released (the fine channels hold
 /// the sky, or there is none).
-fn prepare(
+pub(super) fn prepare(
     scene: &VolumeScene,
     out: &mut LightVolume,
     used: [bool; 4],
@@ -616,7 +616,11 @@ pub fn light_entries() -> Vec<Entry<Arc<dyn LightModel>>> {
             }))
         },
     );
-    let mut entries = vec![single, mfs, octaves];
-    entries.push(super::escape::entry());
-    entries
+    use super::coarse::{with_res, AUTO_MIN_CELLS, AUTO_MIN_CELLS_CHEAP};
+    vec![
+        with_res(single, AUTO_MIN_CELLS_CHEAP),
+        with_res(mfs, AUTO_MIN_CELLS_CHEAP),
+        with_res(octaves, AUTO_MIN_CELLS),
+        with_res(super::escape::entry(), AUTO_MIN_CELLS),
+    ]
 }

@@ -258,7 +258,7 @@ fn coarse_pass(
                     srcs.extend(cdir.iter().map(|c| &c[..]));
                     outs.extend([x, y, z]);
                 }
-                interpolate(&scene.occupancy, d, dc, &taps, &srcs, outs);
+                interpolate(&scene.occupancy, d, dc, &taps, &srcs, outs, true);
             }
             Target::Field(f, _) => {
                 // The field's own channels (the model's stay as they are).
@@ -270,6 +270,8 @@ fn coarse_pass(
                 f.fine = d;
                 f.taps = taps;
                 f.occupancy = Some(scene.occupancy.clone());
+                f.compact = false;
+                f.factor = 2;
                 f.active = true;
             }
         }
@@ -298,6 +300,13 @@ pub struct CoarseSkyField {
     occupancy: Option<Arc<Occupancy>>,
     sky: Vec<f32>,
     dir: [Vec<f32>; 3],
+    /// Rows of [`CoarseSkyField::block`] hold only the channels held (the coarse light's
+    /// sun and ms), not four per cell.
+    compact: bool,
+    /// Fine cells per coarse cell along each axis: 2 (the taps of a 2× coarser grid, whose
+    /// pairs of cells the row kernels interpolate together), or 4 (the coarse light's sky,
+    /// computed on the coarse light's own 2× coarser grid; every cell from its own taps).
+    factor: usize,
 }
 
 impl Default for CoarseSkyField {
@@ -313,6 +322,8 @@ impl Default for CoarseSkyField {
             occupancy: None,
             sky: Vec::new(),
             dir: Default::default(),
+            compact: false,
+            factor: 2,
         }
     }
 }
@@ -365,16 +376,70 @@ impl CoarseSkyField {
 
     /// Whether it holds the directional sky's three channels.
     pub fn has_dir(&self) -> bool {
-        self.active && !self.dir[0].is_empty()
+        self.channels() == 4
     }
 
-    /// Channels held: 1 (sky) or 4 (sky, sky_dir x, y, z); 0 when inactive.
+    /// Channels held: 1 (sky), 2 (the coarse light's sun and ms, [`CoarseSkyField::hold`]) or
+    /// 4 (sky, sky_dir x, y, z); 0 when inactive.
     pub fn channels(&self) -> usize {
-        match (self.active, self.has_dir()) {
-            (false, _) => 0,
-            (true, false) => 1,
-            (true, true) => 4,
+        if !self.active {
+            return 0;
         }
+        1 + self.dir.iter().take_while(|c| !c.is_empty()).count()
+    }
+
+    /// Hold coarse channels (`first` and 0, 1 or 3 of `rest`, the others empty), each
+    /// `coarse.cells()` long, for the fine grid `fine` with its occupancy: the coarse light's
+    /// sun and ms ([`super::coarse`]) or its sky and sky_dir. The taps are those of
+    /// [`coarse_taps`] (coarse cell c centred on fine coordinate 2c + 0.5).
+    pub(super) fn hold(
+        &mut self,
+        (first, rest): (Vec<f32>, [Vec<f32>; 3]),
+        coarse: Dims,
+        fine: Dims,
+        occupancy: Arc<Occupancy>,
+        compact: bool,
+    ) {
+        self.compact = compact;
+        self.factor = 2;
+        self.sky = first;
+        self.dir = rest;
+        self.dims = coarse;
+        if self.fine != fine || self.taps[0].len() != fine.nx {
+            self.taps = [
+                coarse_taps(fine.nx, coarse.nx, 2),
+                coarse_taps(fine.ny, coarse.ny, 2),
+                coarse_taps(fine.nz, coarse.nz, 2),
+            ];
+        }
+        self.fine = fine;
+        self.occupancy = Some(occupancy);
+        self.active = true;
+    }
+
+    /// Make a held field (its channels on a grid 2× coarser than the fine grid it was computed
+    /// for) stand for the grid `fine` (`factor`× finer than the coarse grid) with its
+    /// occupancy: the taps recomputed, the values kept (the coarse light's sky).
+    pub(super) fn retarget(&mut self, fine: Dims, occupancy: Arc<Occupancy>, factor: usize) {
+        let dc = self.dims;
+        self.taps = [
+            coarse_taps(fine.nx, dc.nx, factor),
+            coarse_taps(fine.ny, dc.ny, factor),
+            coarse_taps(fine.nz, dc.nz, factor),
+        ];
+        self.fine = fine;
+        self.occupancy = Some(occupancy);
+        self.factor = factor;
+    }
+
+    /// Give back the held channels' buffers (empty ones when inactive) and deactivate.
+    pub(super) fn take(&mut self) -> (Vec<f32>, [Vec<f32>; 3]) {
+        let held = self.active;
+        self.active = false;
+        if !held {
+            return Default::default();
+        }
+        (std::mem::take(&mut self.sky), std::mem::take(&mut self.dir))
     }
 
     /// Mark the held sky as gone (its buffers are kept for the next pass).
@@ -406,8 +471,10 @@ impl CoarseSkyField {
             return bad("its taps");
         }
         let chans = [&self.sky, &self.dir[0], &self.dir[1], &self.dir[2]];
-        if chans.iter().take(self.channels()).any(|c| c.len() != dc.cells())
-            || (self.dir.iter().any(|c| !c.is_empty()) && self.dir.iter().any(|c| c.len() != dc.cells()))
+        let n = self.channels();
+        if chans.iter().take(n).any(|c| c.len() != dc.cells())
+            || chans.iter().skip(n).any(|c| !c.is_empty())
+            || n == 3
         {
             return bad("its channels");
         }
@@ -514,13 +581,25 @@ impl CoarseSkyField {
         }
     }
 
+    /// Values per cell of [`CoarseSkyField::block`]'s rows: 4 for the sky (sky, sky_dir x, y,
+    /// z; 0 for a channel not held), the number of channels for the coarse light's compact
+    /// field (sun, and ms).
+    pub fn stride(&self) -> usize {
+        if self.compact {
+            self.channels().max(1)
+        } else {
+            4
+        }
+    }
+
     /// Every channel held at fine rows (`js[ly]`, `ks[lz]`) for every ly, lz, cells `x0..x0 + len`,
-    /// four values per cell (sky, sky_dir x, y, z; 0 for a channel not held): row (ly, lz) into
-    /// `out[4·(lz·js.len() + ly)·len..][..4·len]` (`js`, `ks` ascending, inside the fine grid).
+    /// [`CoarseSkyField::stride`] values per cell (sky, sky_dir x, y, z; 0 for a channel not
+    /// held): row (ly, lz) into `out[S·(lz·js.len() + ly)·len..][..S·len]` (`js`, `ks`
+    /// ascending, inside the fine grid).
     /// The same values as the materialised channels, bit for bit
     /// (per channel the same IEEE operations: the y blend of each coarse row pair, the z blend,
     /// the x lerp — the pairs (2m, 2m + 1) with the weights 0.75 / 0.25 their taps have), the
-    /// four channels side by side in one row so the loops run over 4× longer rows, each y
+    /// channels side by side in one row so the loops run over longer rows, each y
     /// blend shared by the fine rows that read it: a run of bricks needs 25 rows of a few cells
     /// each, too short for the row kernels' loops. The lit volume's fill runs the two halves
     /// itself ([`CoarseSkyField::block_start`], then [`CoarseSkyField::block_row`] beside each
@@ -535,10 +614,11 @@ impl CoarseSkyField {
         out: &mut [f32],
         s: &mut SkyRowScratch,
     ) {
+        let st = self.stride();
         self.block_start(x0, len, js, ks, s);
         for lz in 0..ks.len() {
             for ly in 0..js.len() {
-                self.block_row(ly, lz, &mut out[4 * (lz * js.len() + ly) * len..][..4 * len], s);
+                self.block_row(ly, lz, &mut out[st * (lz * js.len() + ly) * len..][..st * len], s);
             }
         }
     }
@@ -547,63 +627,95 @@ impl CoarseSkyField {
     /// into `s`, for [`CoarseSkyField::block_row`] to finish row by row (so a consumer can
     /// interleave the rows with its own work).
     pub fn block_start(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if sweep::use_avx512() {
-                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
-                return unsafe { self.start_avx512(x0, len, js, ks, s) };
-            }
-            if sweep::use_avx2() {
-                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
-                return unsafe { self.start_avx2(x0, len, js, ks, s) };
-            }
+        match self.stride() {
+            1 => self.start_at::<1>(x0, len, js, ks, s),
+            2 => self.start_at::<2>(x0, len, js, ks, s),
+            _ => self.start_at::<4>(x0, len, js, ks, s),
         }
-        self.start_body(x0, len, js, ks, s)
     }
 
-    /// Row (ly, lz) of the block [`CoarseSkyField::block_start`] began into `out` (4 · len
-    /// values: sky, sky_dir x, y, z per cell); nothing if the block is empty.
+    /// Row (ly, lz) of the block [`CoarseSkyField::block_start`] began into `out`
+    /// ([`CoarseSkyField::stride`] · len values); nothing if the block is empty.
     pub fn block_row(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if sweep::use_avx512() {
-                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
-                return unsafe { self.brow_avx512(ly, lz, out, s) };
-            }
-            if sweep::use_avx2() {
-                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
-                return unsafe { self.brow_avx2(ly, lz, out, s) };
-            }
+        match self.stride() {
+            1 => self.brow_at::<1>(ly, lz, out, s),
+            2 => self.brow_at::<2>(ly, lz, out, s),
+            _ => self.brow_at::<4>(ly, lz, out, s),
         }
-        self.brow_body(ly, lz, out, s)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn start_avx2(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
-        self.start_body(x0, len, js, ks, s)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f,avx2")]
-    unsafe fn start_avx512(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
-        self.start_body(x0, len, js, ks, s)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn brow_avx2(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
-        self.brow_body(ly, lz, out, s)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f,avx2")]
-    unsafe fn brow_avx512(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
-        self.brow_body(ly, lz, out, s)
     }
 
     #[inline(always)]
-    fn start_body(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
+    fn start_at<const S: usize>(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if sweep::use_avx512() {
+                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
+                return unsafe { self.start_avx512::<S>(x0, len, js, ks, s) };
+            }
+            if sweep::use_avx2() {
+                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
+                return unsafe { self.start_avx2::<S>(x0, len, js, ks, s) };
+            }
+        }
+        self.start_body::<S>(x0, len, js, ks, s)
+    }
+
+    #[inline(always)]
+    fn brow_at<const S: usize>(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if sweep::use_avx512() {
+                // SAFETY: the CPU has AVX-512F (checked by `use_avx512`).
+                return unsafe { self.brow_avx512::<S>(ly, lz, out, s) };
+            }
+            if sweep::use_avx2() {
+                // SAFETY: the CPU has AVX2 (checked by `use_avx2`).
+                return unsafe { self.brow_avx2::<S>(ly, lz, out, s) };
+            }
+        }
+        self.brow_body::<S>(ly, lz, out, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn start_avx2<const S: usize>(
+        &self,
+        x0: usize,
+        len: usize,
+        js: &[usize],
+        ks: &[usize],
+        s: &mut SkyRowScratch,
+    ) {
+        self.start_body::<S>(x0, len, js, ks, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2")]
+    unsafe fn start_avx512<const S: usize>(
+        &self,
+        x0: usize,
+        len: usize,
+        js: &[usize],
+        ks: &[usize],
+        s: &mut SkyRowScratch,
+    ) {
+        self.start_body::<S>(x0, len, js, ks, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn brow_avx2<const S: usize>(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+        self.brow_body::<S>(ly, lz, out, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2")]
+    unsafe fn brow_avx512<const S: usize>(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+        self.brow_body::<S>(ly, lz, out, s)
+    }
+
+    #[inline(always)]
+    fn start_body<const S: usize>(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
         s.block = None;
         let n = self.channels();
         let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last())
@@ -618,39 +730,43 @@ impl CoarseSkyField {
         let (i0, i1) = (x0, x0 + len);
         let (c0, c1) = (tx[i0].0, tx[i1 - 1].1 + 1);
         let w = c1 - c0;
-        let w4 = 4 * w;
+        let ws = S * w;
         let (jc0, jc1) = (ty[j0].0.min(ty[j1].0), ty[j0].1.max(ty[j1].1) + 1);
         let (kc0, kc1) = (tz[k0].0.min(tz[k1].0), tz[k0].1.max(tz[k1].1) + 1);
         let (nj, nk, ny) = (jc1 - jc0, kc1 - kc0, js.len());
-        // The coarse cells read, the channels side by side: g[(kc·nj + jc)·4w + 4cx + c].
-        // (With one channel the other lanes are zeroed: their lerps give the 0 the block holds
-        // for channels it does not hold; with four every value is written below.)
-        if n < 4 {
+        // The coarse cells read, the channels side by side: g[(kc·nj + jc)·Sw + S·cx + c].
+        // (With fewer channels than S the other lanes are zeroed: their lerps give the 0 the
+        // block holds for channels it does not hold; with S every value is written below.)
+        if n < S {
             s.g.clear();
         }
-        s.g.resize(nk * nj * w4, 0.0);
+        s.g.resize(nk * nj * ws, 0.0);
         let srcs = self.srcs();
-        for (q, g) in s.g.chunks_exact_mut(w4).enumerate() {
+        for (q, g) in s.g.chunks_exact_mut(ws).enumerate() {
             let r = dc.index(c0, jc0 + q % nj, kc0 + q / nj);
-            if n == 4 {
+            if S == 4 && n == 4 {
                 interleave4(srcs.map(|ch| &ch[r..r + w]), g);
+            } else if S == 1 {
+                g.copy_from_slice(&srcs[0][r..r + w]);
             } else {
-                for (g, &v) in g.chunks_exact_mut(4).zip(&srcs[0][r..r + w]) {
-                    g[0] = v;
+                for c in 0..n.min(S) {
+                    for (g, &v) in g.chunks_exact_mut(S).zip(&srcs[c][r..r + w]) {
+                        g[c] = v;
+                    }
                 }
             }
         }
-        // The y blends: y[(kc·ny + ly)·4w + 4cx + c].
-        s.y.resize(nk * ny * w4, 0.0);
-        for (q, y) in s.y.chunks_exact_mut(w4).enumerate() {
+        // The y blends: y[(kc·ny + ly)·Sw + S·cx + c].
+        s.y.resize(nk * ny * ws, 0.0);
+        for (q, y) in s.y.chunks_exact_mut(ws).enumerate() {
             let (kc, ly) = (q / ny, q % ny);
             let (jy0, jy1, wy) = ty[js[ly]];
-            let (ra, rb) = ((kc * nj + jy0 - jc0) * w4, (kc * nj + jy1 - jc0) * w4);
-            for ((o, &a), &b) in y.iter_mut().zip(&s.g[ra..ra + w4]).zip(&s.g[rb..rb + w4]) {
+            let (ra, rb) = ((kc * nj + jy0 - jc0) * ws, (kc * nj + jy1 - jc0) * ws);
+            for ((o, &a), &b) in y.iter_mut().zip(&s.g[ra..ra + ws]).zip(&s.g[rb..rb + ws]) {
                 *o = lerp(a, b, wy);
             }
         }
-        s.row.resize(w4, 0.0);
+        s.row.resize(ws, 0.0);
         s.js.clear();
         s.js.extend_from_slice(js);
         s.ks.clear();
@@ -660,56 +776,54 @@ impl CoarseSkyField {
     }
 
     #[inline(always)]
-    fn brow_body(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+    fn brow_body<const S: usize>(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
         let (Some(b), Some(occ)) = (s.block, &self.occupancy) else { return };
         let BlockAt { x0, len, c0, w, kc0 } = b;
         let [tx, _, tz] = &self.taps;
         let dc = self.dims;
         let (i0, i1) = (x0, x0 + len);
-        let w4 = 4 * w;
+        let ws = S * w;
         let ny = s.js.len();
         let (j, k) = (s.js[ly], s.ks[lz]);
         let (kz0, kz1, wz) = tz[k];
-        let (ra, rb) = (((kz0 - kc0) * ny + ly) * w4, ((kz1 - kc0) * ny + ly) * w4);
-        for ((o, &a), &b) in s.row.iter_mut().zip(&s.y[ra..ra + w4]).zip(&s.y[rb..rb + w4]) {
+        let (ra, rb) = (((kz0 - kc0) * ny + ly) * ws, ((kz1 - kc0) * ny + ly) * ws);
+        for ((o, &a), &b) in s.row.iter_mut().zip(&s.y[ra..ra + ws]).zip(&s.y[rb..rb + ws]) {
             *o = lerp(a, b, wz);
         }
-        // The pairs (2m, 2m + 1) with 1 ≤ 2m and 2m + 1 ≤ 2·(nc − 1) (as `expand_row`).
-        let m0 = i0.div_ceil(2).max(1);
-        let m1 = (i1 / 2).min(dc.nx.saturating_sub(1)).max(m0);
-        let (p0, p1) = (2 * m0, 2 * m1);
-        /// Cell x from its own taps (outside the pairs).
+        /// Cell x from its own taps (outside the groups).
         #[inline(always)]
-        fn generic(tap: (usize, usize, f32), c0: usize, row: &[f32], o: &mut [f32]) {
+        fn generic<const S: usize>(tap: (usize, usize, f32), c0: usize, row: &[f32], o: &mut [f32]) {
             let (x0, x1, wx) = tap;
-            let (a, b) = (&row[4 * (x0 - c0)..][..4], &row[4 * (x1 - c0)..][..4]);
+            let (a, b) = (&row[S * (x0 - c0)..][..S], &row[S * (x1 - c0)..][..S]);
             for ((o, &a), &b) in o.iter_mut().zip(a).zip(b) {
                 *o = lerp(a, b, wx);
             }
         }
-        let generic = |x: usize, row: &[f32], o: &mut [f32]| generic(tx[x], c0, row, o);
+        let generic = |x: usize, row: &[f32], o: &mut [f32]| generic::<S>(tx[x], c0, row, o);
         let row = &s.row[..];
-        let o = &mut out[..4 * len];
+        let o = &mut out[..S * len];
+        // The groups of `factor` cells around each coarse cell m with 1 ≤ m ≤ nc − 2, whose
+        // taps are the fixed pattern `group` computes; the cells outside them from their taps.
+        let f = self.factor;
+        let m0 = i0.div_ceil(f).max(1);
+        let m1 = (i1 / f).min(dc.nx.saturating_sub(1)).max(m0);
+        let (p0, p1) = (f * m0, f * m1);
         if p0 >= p1 {
-            for (x, o) in (i0..i1).zip(o.chunks_exact_mut(4)) {
+            for (x, o) in (i0..i1).zip(o.chunks_exact_mut(S)) {
                 generic(x, row, o);
             }
         } else {
-            for (x, o) in (i0..p0).zip(o.chunks_exact_mut(4)) {
+            for (x, o) in (i0..p0).zip(o.chunks_exact_mut(S)) {
                 generic(x, row, o);
             }
-            // Pair m: cells 2m, 2m + 1 from coarse cells m − 1, m (weight 0.75) and m, m + 1
-            // (0.25): eight values from two overlapping spans of the row.
-            let pairs = &mut o[4 * (p0 - i0)..4 * (p1 - i0)];
-            let (a, b) = (&row[4 * (m0 - 1 - c0)..], &row[4 * (m0 - c0)..]);
-            const W: [f32; 8] = [0.75, 0.75, 0.75, 0.75, 0.25, 0.25, 0.25, 0.25];
-            for (q, o) in pairs.chunks_exact_mut(8).enumerate() {
-                let (a, b) = (&a[4 * q..4 * q + 8], &b[4 * q..4 * q + 8]);
-                for t in 0..8 {
-                    o[t] = lerp(a[t], b[t], W[t]);
-                }
+            let groups = &mut o[S * (p0 - i0)..S * (p1 - i0)];
+            let (a, b) = (&row[S * (m0 - 1 - c0)..], &row[S * (m0 - c0)..]);
+            if f == 2 {
+                expand_groups::<S, 2>(a, b, groups);
+            } else {
+                expand_groups::<S, 4>(a, b, groups);
             }
-            for (x, o) in (p1..i1).zip(o[4 * (p1 - i0)..].chunks_exact_mut(4)) {
+            for (x, o) in (p1..i1).zip(o[S * (p1 - i0)..].chunks_exact_mut(S)) {
                 generic(x, row, o);
             }
         }
@@ -721,7 +835,7 @@ impl CoarseSkyField {
         }
         for &(a, b, on) in s.segs.iter() {
             if !on {
-                o[4 * (a - i0)..4 * (b - i0)].fill(0.0);
+                o[S * (a - i0)..S * (b - i0)].fill(0.0);
             }
         }
     }
@@ -738,17 +852,15 @@ impl CoarseSkyField {
         let d = self.fine;
         self.check(d)?;
         let n = self.channels();
-        check_memory((d.cells() * 4 * n) as u64, &format!("the {d} fine sky channels"))?;
-        sky = vec![0.0; d.cells()];
-        let mut outs = vec![sky.as_mut_slice()];
-        if n > 1 {
-            dir = [vec![0.0; d.cells()], vec![0.0; d.cells()], vec![0.0; d.cells()]];
-            let [x, y, z] = &mut dir;
-            outs.extend([x.as_mut_slice(), y.as_mut_slice(), z.as_mut_slice()]);
-        }
-        let srcs = &self.srcs()[..n];
+        check_memory((d.cells() * 4 * n) as u64, &format!("the {d} fine channels"))?;
         let Some(occ) = &self.occupancy else { return Ok((Vec::new(), Default::default())) };
-        interpolate(occ, d, self.dims, &self.taps, srcs, outs);
+        sky = vec![0.0; d.cells()];
+        for c in dir.iter_mut().take(n - 1) {
+            *c = vec![0.0; d.cells()];
+        }
+        let mut outs = vec![sky.as_mut_slice()];
+        outs.extend(dir.iter_mut().take(n - 1).map(|c| c.as_mut_slice()));
+        interpolate(occ, d, self.dims, &self.taps, &self.srcs()[..n], outs, self.factor == 2);
         Ok((sky, dir))
     }
 }
@@ -756,7 +868,7 @@ impl CoarseSkyField {
 /// Mark occupied (with a positive majorant, if it had none) every brick of the coarse
 /// occupancy holding a coarse cell that the interpolation of a cell of a fine occupied brick
 /// reads, so the coarse kernels compute every value the interpolation needs.
-fn mark_read_bricks(fine: &Occupancy, d: Dims, taps: &[Vec<(usize, usize, f32)>; 3], coarse: &mut Occupancy) {
+pub(super) fn mark_read_bricks(fine: &Occupancy, d: Dims, taps: &[Vec<(usize, usize, f32)>; 3], coarse: &mut Occupancy) {
     let (b, bc) = (fine.brick.max(1), coarse.brick.max(1));
     let n = [d.nx, d.ny, d.nz];
     // Per fine brick index along each axis: the coarse bricks its cells read.
@@ -797,13 +909,14 @@ fn mark_read_bricks(fine: &Occupancy, d: Dims, taps: &[Vec<(usize, usize, f32)>;
 /// the cells of the fine occupied bricks, parallel over z slices (per cell the same
 /// arithmetic for any thread count): per fine row the four coarse rows around it blended in y
 /// then z, then each cell between its two coarse x neighbours (weights from `coarse_taps`).
-fn interpolate(
+pub(super) fn interpolate(
     occ: &Occupancy,
     d: Dims,
     dc: Dims,
     [tx, ty, tz]: &[Vec<(usize, usize, f32)>; 3],
     srcs: &[&[f32]],
     outs: Vec<&mut [f32]>,
+    pairs: bool,
 ) {
     let (tx, ty, tz) = (&tx[..], &ty[..], &tz[..]);
     let slice = d.nx * d.ny;
@@ -813,7 +926,7 @@ fn interpolate(
             c.push(s);
         }
     }
-    let ctx = Interp { occ, d, dc, taps: [tx, ty, tz], srcs };
+    let ctx = Interp { occ, d, dc, taps: [tx, ty, tz], srcs, pairs };
     let (avx512, avx2) = (sweep::use_avx512(), sweep::use_avx2());
     chunks.into_par_iter().enumerate().for_each_init(
         || (Vec::new(), vec![vec![0.0f32; dc.nx]; srcs.len()]),
@@ -842,6 +955,8 @@ struct Interp<'a> {
     dc: Dims,
     taps: [&'a [(usize, usize, f32)]; 3],
     srcs: &'a [&'a [f32]],
+    /// The x taps are a 2× grid's (cells interpolated in pairs; else each from its taps).
+    pairs: bool,
 }
 
 impl Interp<'_> {
@@ -898,7 +1013,7 @@ impl Interp<'_> {
             for (row, out) in blended.iter().zip(outs.iter_mut()) {
                 let out = &mut out[j * d.nx..(j + 1) * d.nx];
                 for &(a, b) in runs.iter() {
-                    expand_row(row, tx, a, b, &mut out[a..b]);
+                    expand_row(row, tx, a, b, &mut out[a..b], self.pairs);
                 }
             }
         }
@@ -950,7 +1065,7 @@ fn blend_rows([a, b, c, d]: [&[f32]; 4], wy: f32, wz: f32, out: &mut [f32]) {
 /// 0.25) for odd x, exactly what `coarse_taps` gives: those run as pairs (even, odd) around
 /// the coarse cell x/2, over exact-length slices so the loop vectorises.
 #[inline(always)]
-fn expand_row(r: &[f32], tx: &[(usize, usize, f32)], i0: usize, i1: usize, out: &mut [f32]) {
+fn expand_row(r: &[f32], tx: &[(usize, usize, f32)], i0: usize, i1: usize, out: &mut [f32], pairs: bool) {
     let generic = |x: usize| {
         let (x0, x1, w) = tx[x];
         lerp(r[x0], r[x1], w)
@@ -959,7 +1074,7 @@ fn expand_row(r: &[f32], tx: &[(usize, usize, f32)], i0: usize, i1: usize, out: 
     let m0 = i0.div_ceil(2).max(1);
     let m1 = (i1 / 2).min(r.len().saturating_sub(1)).max(m0);
     let (p0, p1) = (2 * m0, 2 * m1);
-    if p0 >= p1 {
+    if p0 >= p1 || !pairs {
         for (o, x) in out.iter_mut().zip(i0..i1) {
             *o = generic(x);
         }
@@ -978,6 +1093,48 @@ fn expand_row(r: &[f32], tx: &[(usize, usize, f32)], i0: usize, i1: usize, out: 
     }
     for (o, x) in out[p1 - i0..].iter_mut().zip(p1..i1) {
         *o = generic(x);
+    }
+}
+
+/// The cells of whole groups around coarse cells m0, m0 + 1, … (`F` fine cells per coarse
+/// cell, S channels per cell): cell r of group q lies between coarse cells m − 1 and m
+/// (r < F/2) or m and m + 1, at the weight [`coarse_taps`] gives it, (r + ½)/F + ½ for r < F/2,
+/// else (r + ½)/F − ½ (exact in binary: the taps' own values). `a` starts at coarse cell
+/// m0 − 1, `b` at m0 (S values per coarse cell).
+#[inline(always)]
+fn expand_groups<const S: usize, const F: usize>(a: &[f32], b: &[f32], out: &mut [f32]) {
+    let w: [f32; F] = std::array::from_fn(|r| {
+        let c = (r as f32 + 0.5) / F as f32 - 0.5;
+        if r < F / 2 {
+            c + 1.0
+        } else {
+            c
+        }
+    });
+    let n = out.len() / (S * F);
+    if S == 4 {
+        // Four channels: one 4-lane vector per cell (vectorised across the groups instead,
+        // the compiler scatters the stores).
+        let v = |s: &[f32], i: usize| glam::Vec4::from_slice(&s[4 * i..4 * i + 4]);
+        for (q, o) in out.chunks_exact_mut(4 * F).enumerate() {
+            let (lo, mid, hi) = (v(a, q), v(b, q), v(b, q + 1));
+            for r in 0..F {
+                let (x, y) = if r < F / 2 { (lo, mid) } else { (mid, hi) };
+                (x + w[r] * (y - x)).write_to_slice(&mut o[4 * r..4 * r + 4]);
+            }
+        }
+        return;
+    }
+    // Coarse cells m − 1, m and m + 1 of each group (zipped slices: no bounds checks, so the
+    // loop vectorises).
+    let (lo, mid, hi) = (a[..S * n].chunks_exact(S), b[..S * n].chunks_exact(S), b[S..S * (n + 1)].chunks_exact(S));
+    for (((o, lo), mid), hi) in out.chunks_exact_mut(S * F).zip(lo).zip(mid).zip(hi) {
+        for r in 0..F {
+            let (x, y) = if r < F / 2 { (lo, mid) } else { (mid, hi) };
+            for t in 0..S {
+                o[S * r + t] = lerp(x[t], y[t], w[r]);
+            }
+        }
     }
 }
 

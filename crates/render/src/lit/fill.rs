@@ -40,6 +40,9 @@ pub(super) struct Fill<'a> {
     /// run's rows interpolated by [`CoarseSkyField::block_start`] and
     /// [`CoarseSkyField::block_row`] (the fine channels' bits).
     pub coarse: Option<&'a CoarseSkyField>,
+    /// The light's `sun` and `ms` in coarse form (a light model's `res` = 2), read instead of
+    /// `sun` and `ms` (then empty), interpolated the same way as the coarse sky.
+    pub coarse_sun: Option<&'a CoarseSkyField>,
     pub rho: &'a [f32],
     pub st: f32,
     pub a: f32,
@@ -91,12 +94,14 @@ impl Fill<'_> {
             .into_par_iter()
             .map_init(
                 || {
-                    let sky = self.coarse.map(|_| (SkyRowScratch::default(), vec![0.0f32; 4 * ROW]));
-                    (vec![H4::default(); RUN * per], sky.unwrap_or_default(), Box::new(RowScratch::default()))
+                    let coarse = |c: Option<_>| c.map(|_| (SkyRowScratch::default(), vec![0.0f32; 4 * ROW]));
+                    let (sky, sun) = (coarse(self.coarse), coarse(self.coarse_sun));
+                    let scratch = vec![H4::default(); RUN * per];
+                    (scratch, sky.unwrap_or_default(), sun.unwrap_or_default(), Box::new(RowScratch::default()))
                 },
-                |(scratch, sky, rows), (out, b0, n, next)| {
+                |(scratch, sky, sun, rows), (out, b0, n, next)| {
                     let scratch = &mut scratch[..n * per];
-                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch, sky, rows);
+                    let m = self.fill_run::<MS, SKY, DIR>(b0, n, next, scratch, sky, sun, rows);
                     half::copy(scratch, out, nt);
                     fence(nt);
                     m
@@ -130,6 +135,30 @@ impl Fill<'_> {
     /// [`Fill::run`] returns — from the sun channel alone, run by run and row by row as there.
     pub fn sun_max(&self, bricks: &[u32]) -> f32 {
         let runs = self.runs(bricks);
+        if let Some(c) = self.coarse_sun {
+            // The coarse light: each run's rows interpolated as the fill does.
+            return runs
+                .par_iter()
+                .map_init(
+                    || (SkyRowScratch::default(), vec![0.0f32; 4 * ROW]),
+                    |(s, row), &(b0, n)| {
+                        let run = self.rows(b0, n);
+                        let (js, ks) = run.jks();
+                        c.block_start(run.x0, run.len, &js, &ks, s);
+                        let mut m = 1.0f32;
+                        let st = c.stride();
+                        for r in 0..APRON * APRON {
+                            let row = &mut row[..st * run.len];
+                            c.block_row(r % APRON, r / APRON, row, s);
+                            for v in row.chunks_exact(st) {
+                                m = if v[0] < f32::INFINITY && v[0] > m { v[0] } else { m };
+                            }
+                        }
+                        m
+                    },
+                )
+                .reduce(|| 1.0, f32::max);
+        }
         runs.par_iter()
             .enumerate()
             .map(|(q, &(b0, n))| {
@@ -168,11 +197,12 @@ impl Fill<'_> {
     fn prefetch<const MS: bool, const SKY: bool, const DIR: bool>(&self, run: &Rows, r: usize) {
         let (at, len) = run.at(r);
         let fine_sky = self.coarse.is_none();
+        let fine_sun = self.coarse_sun.is_none();
         let [dx, dy, dz] = self.dir;
         let chans = [
-            (self.sun, true),
+            (self.sun, fine_sun),
             (self.rho, true),
-            (self.ms, MS),
+            (self.ms, MS && fine_sun),
             (self.sky, SKY && fine_sky),
             (dx, DIR && fine_sky),
             (dy, DIR && fine_sky),
@@ -192,7 +222,8 @@ impl Fill<'_> {
         next: Option<usize>,
         out: &mut [H4],
         (sky_scratch, cs): &mut (SkyRowScratch, Vec<f32>),
-        RowScratch { tau, row, hrow }: &mut RowScratch,
+        (sun_scratch, csun): &mut (SkyRowScratch, Vec<f32>),
+        RowScratch { tau, row, hrow, sun: sun_row, ms: ms_row }: &mut RowScratch,
     ) -> f32 {
         let l = if DIR { 2 } else { 1 };
         let per = BRICK_SAMPLES * l;
@@ -212,6 +243,14 @@ impl Fill<'_> {
                 c.prefetch_block(next.x0, next.len, &js, &ks);
             }
         }
+        if let Some(c) = self.coarse_sun {
+            let (js, ks) = run.jks();
+            c.block_start(run.x0, run.len, &js, &ks, sun_scratch);
+            if let Some(next) = &next {
+                let (js, ks) = next.jks();
+                c.prefetch_block(next.x0, next.len, &js, &ks);
+            }
+        }
         for r in 0..rows {
             // The row AHEAD rows on, in this run or the next one.
             if r + AHEAD < rows {
@@ -222,14 +261,30 @@ impl Fill<'_> {
                 self.prefetch::<MS, SKY, DIR>(next, r + AHEAD - rows);
             }
             let (at, len) = run.at(r);
-            sun_max = tau_row(&self.sun[at..at + len], &mut tau[..len], sun_max);
+            let rho = &self.rho[at..at + len];
+            // sun and ms: the fine channels' rows, or the coarse light's row interpolated.
+            let (sun, ms) = match self.coarse_sun {
+                Some(c) if c.stride() == 1 => {
+                    let v = &mut csun[..len];
+                    c.block_row(r % APRON, r / APRON, v, sun_scratch);
+                    (&csun[..len], rho)
+                }
+                Some(c) => {
+                    let v = &mut csun[..2 * len];
+                    c.block_row(r % APRON, r / APRON, v, sun_scratch);
+                    for ((s, m), v) in sun_row.iter_mut().zip(ms_row.iter_mut()).zip(v.chunks_exact(2)) {
+                        (*s, *m) = (v[0], v[1]);
+                    }
+                    (&sun_row[..len], &ms_row[..len])
+                }
+                None => (&self.sun[at..at + len], if MS { &self.ms[at..at + len] } else { rho }),
+            };
+            sun_max = tau_row(sun, &mut tau[..len], sun_max);
             if let Some(ln_max) = self.ln_max {
                 for t in &mut tau[..len] {
                     *t = (ln_max + *t).max(0.0);
                 }
             }
-            let rho = &self.rho[at..at + len];
-            let ms = if MS { &self.ms[at..at + len] } else { rho };
             // Voxels 0..packed packed by `pack` (0..rounded of them already in half precision),
             // the rest below.
             let (packed, rounded);
@@ -310,11 +365,20 @@ struct RowScratch {
     tau: [f32; ROW],
     row: [Vec4; 2 * ROW],
     hrow: [H4; 2 * ROW],
+    /// The coarse light's sun and ms, interpolated for the row.
+    sun: [f32; ROW],
+    ms: [f32; ROW],
 }
 
 impl Default for RowScratch {
     fn default() -> Self {
-        RowScratch { tau: [0.0; ROW], row: [Vec4::ZERO; 2 * ROW], hrow: [H4::default(); 2 * ROW] }
+        RowScratch {
+            tau: [0.0; ROW],
+            row: [Vec4::ZERO; 2 * ROW],
+            hrow: [H4::default(); 2 * ROW],
+            sun: [0.0; ROW],
+            ms: [0.0; ROW],
+        }
     }
 }
 

@@ -103,7 +103,16 @@ pub fn naive_light(s: &VolumeScene) -> LightVolume {
             sky_dir[c].push(u[c]);
         }
     }
-    LightVolume { dims: d, bbox: g.bbox, sun, ms, sky, sky_dir, coarse_sky: Default::default(), coarse_light: Default::default() }
+    LightVolume {
+        dims: d,
+        bbox: g.bbox,
+        sun,
+        ms,
+        sky,
+        sky_dir,
+        coarse_sky: Default::default(),
+        coarse_light: Default::default(),
+    }
 }
 
 /// Naive eye pass: per pixel centre, midpoint rule with step `dt` (world units), σ_t from

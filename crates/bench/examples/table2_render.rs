@@ -79,7 +79,11 @@ fn main() -> nimbus_core::Result<()> {
     };
     if std::env::var_os("DEPTH").is_some() {
         let h = scene.density.bbox.cell_size(scene.density.dims).max_element();
-        println!("max density {} -> coarse cell optical depth {}", scene.occupancy.global_max(), 2.0 * h * scene.medium.sigma_t * scene.occupancy.global_max());
+        println!(
+            "max density {} -> coarse cell optical depth {}",
+            scene.occupancy.global_max(),
+            2.0 * h * scene.medium.sigma_t * scene.occupancy.global_max()
+        );
     }
     // As the pipeline (`engines::light_scene`), the light volume defers its fine sky (a coarse
     // sky stays coarse; the lit volume interpolates it); FINE_SKY=1 keeps the fine channels.

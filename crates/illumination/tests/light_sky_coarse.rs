@@ -14,25 +14,7 @@ use nimbus_illumination::light::{self, LightVolume};
 use nimbus_illumination::{Medium, VolumeScene};
 use std::sync::Arc;
 
-/// Random clumps (many empty bricks) on a grid of any shape; `smooth` takes one wide soft blob.
-fn scene(seed: u64, dims: Dims, brick: usize, sigma_t: f32, g: f32, smooth: bool) -> VolumeScene {
-    let mut rng = SplitMix64::stream(seed, 3, 1, 4);
-    let blobs: Vec<(Vec3, f32)> = if smooth {
-        vec![(Vec3::new(0.5, 0.5, 0.5), 0.45)]
-    } else {
-        (0..6)
-            .map(|_| (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()), 0.06 + 0.2 * rng.next_f32()))
-            .collect()
-    };
-    let data = common::blob_density(dims, &blobs, |d| {
-        if smooth {
-            (1.0 - d * d) * (1.0 - d * d)
-        } else {
-            (1.0 - d * d) * (0.3 + rng.next_f32())
-        }
-    });
-    common::sky_scene(dims, data, brick, sigma_t, g)
-}
+use common::clump_scene as scene;
 
 fn channels(s: &VolumeScene, f: impl FnOnce(&mut [f32], [&mut [f32]; 3])) -> [Vec<f32>; 4] {
     let n = s.density.dims.cells();

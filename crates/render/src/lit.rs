@@ -234,8 +234,7 @@ impl LitVolume {
         }
         let (bricks, pool, l) = (&self.bricks[..], &mut self.pool[..], self.lanes);
         let fill =
-            |k: &Fill, pool: &mut [H4]| match (!light.has_ms(), light.sky.is_empty() && coarse.is_none())
-            {
+            |k: &Fill, pool: &mut [H4]| match (!light.has_ms(), light.sky.is_empty() && coarse.is_none()) {
                 (false, false) => how.fill::<true, true>(k, bricks, pool, l),
                 (false, true) => how.fill::<true, false>(k, bricks, pool, l),
                 (true, false) => how.fill::<false, true>(k, bricks, pool, l),
@@ -1580,19 +1579,42 @@ pub(crate) mod tests {
     /// A light model's volume on `scene` with the fine sky deferred (the coarse sky kept), and
     /// the same volume materialised.
     fn coarse_light(scene: &VolumeScene, model: &str, directional: bool) -> (LightVolume, LightVolume) {
+        coarse_light_at(scene, model, directional, ("1", "2"))
+    }
+
+    /// [`coarse_light`] with the model's `res` and `sky_res`: with `res` 2 the whole light is
+    /// held coarse (sun and ms too; the sky on the coarse light's grid, or on its own 2×
+    /// coarser grid with `sky_res` 2), unless an axis has one cell.
+    fn coarse_light_at(
+        scene: &VolumeScene,
+        model: &str,
+        directional: bool,
+        (res, sky_res): (&str, &str),
+    ) -> (LightVolume, LightVolume) {
         use nimbus_core::{Catalog, Params, PluginKind, Value};
         let entries = Catalog::new(PluginKind::LightModel, nimbus_illumination::light::light_entries());
-        let p = Params::new()
-            .with("sky_res", Value::Text("2".into()))
+        let mut p = Params::new()
+            .with("res", Value::Text(res.into()))
+            .with("sky_res", Value::Text(sky_res.into()))
             .with("sky_directional", Value::Bool(directional));
+        if model == "mfs" && !directional {
+            // A strong forward gain: sun above 1 (the fill's sun_max paths).
+            p = p.with("gamma", Value::Float(12.0));
+        }
         let m = entries.create(model, &p).unwrap();
         let d = &scene.density;
         let mut v = LightVolume::new(d.dims, d.bbox, vec![], vec![], vec![]);
         v.defer_fine_sky(true);
         m.compute_into(scene, &mut v, None).unwrap();
-        assert!(v.coarse_sky.is_active() && v.sky.is_empty());
+        let thin = d.dims.nx < 2 || d.dims.ny < 2 || d.dims.nz < 2;
+        if res == "2" && !thin {
+            assert!(v.coarse_sun().is_some() && v.sun.is_empty(), "{model} at {}", d.dims);
+        } else if sky_res == "2" {
+            assert!(v.coarse_sky.is_active() && v.sky.is_empty());
+        }
         let mut f = v.clone();
-        f.materialise_sky().unwrap();
+        f.materialise().unwrap();
+        assert!(f.coarse_sun().is_none() && !f.coarse_sky.is_active() && f.sun.len() == d.dims.cells());
         (v, f)
     }
 
@@ -1633,10 +1655,15 @@ pub(crate) mod tests {
             nimbus_illumination::light::bench::blob_scene(37, 4, 0.2, 3, Vec3::new(0.3, -0.2, 0.9)).unwrap(),
         );
         let other = LitVolume::build(&scenes[5], &coarse_light(&scenes[5], "mfs", true).1).unwrap();
-        for (si, scene) in scenes.iter().enumerate() {
+        // The sky coarse alone; the whole light coarse, its sky on its own grid or 2× coarser.
+        let configs = [("1", "2"), ("2", "1"), ("2", "2")];
+        for ((si, scene), res) in scenes.iter().enumerate().flat_map(|s| configs.map(|c| (s, c))) {
             let (model, dir) = [("mfs", true), ("mfs", false), ("single", true), ("escape", true)][si % 4];
-            let (coarse, fine) = coarse_light(scene, model, dir);
-            let what = format!("scene {si} ({}), {model}, directional {dir}", scene.density.dims);
+            let (coarse, fine) = coarse_light_at(scene, model, dir, res);
+            let what = format!(
+                "scene {si} ({}), {model}, directional {dir}, res/sky_res {res:?}",
+                scene.density.dims
+            );
             let want = LitVolume::build(scene, &fine).unwrap();
             assert_eq!(want.has_sky_dir(), dir, "{what}");
             let built = LitVolume::build(scene, &coarse).unwrap();
@@ -1647,9 +1674,17 @@ pub(crate) mod tests {
                 for how in
                     [Filler::Runs { nt: Some(false) }, Filler::Runs { nt: Some(true) }, Filler::Brickwise]
                 {
+                    // Twice: the second rebuild of a light with sun above 1 finds sun_max first.
                     let mut v = other.clone();
-                    pool.install(|| v.rebuild_by(scene, &coarse, how)).unwrap();
-                    assert_eq!(pool_bits(&v), pool_bits(&want), "{what}: {how:?}, {threads} threads");
+                    for pass in 0..2 {
+                        pool.install(|| v.rebuild_by(scene, &coarse, how)).unwrap();
+                        assert_eq!(
+                            pool_bits(&v),
+                            pool_bits(&want),
+                            "{what}: {how:?}, {threads} threads, {pass}"
+                        );
+                        assert_eq!(v.sun_scale, want.sun_scale, "{what}");
+                    }
                 }
                 // The portable conversions (the runs packed through the f32 row).
                 let mut v = other.clone();

@@ -17,7 +17,7 @@
 
 use super::escape::{coarse_scene_into, coarse_taps, CoarseBuf};
 use super::models::prepare;
-use super::sky::{interpolate, mark_read_bricks, CoarseSkyField};
+use super::sky::{mark_read_bricks, CoarseSkyField};
 use super::{LightModel, LightVolume};
 use crate::VolumeScene;
 use nimbus_core::{Error, Result};
@@ -127,7 +127,12 @@ impl LightModel for Coarsened {
         self.inner.name()
     }
 
-    fn compute_into(&self, scene: &VolumeScene, out: &mut LightVolume, stale: Option<&Occupancy>) -> Result<()> {
+    fn compute_into(
+        &self,
+        scene: &VolumeScene,
+        out: &mut LightVolume,
+        stale: Option<&Occupancy>,
+    ) -> Result<()> {
         if !self.res.coarse_for(scene, self.min_cells) {
             if out.coarse_light.sky_held {
                 out.coarse_sky.release();
@@ -165,9 +170,11 @@ fn coarse_pass(
     let deferred = out.coarse_sky.deferred();
     // The coarse volume of the last pass, its channels taken back from the fields.
     let kept = &mut out.coarse_light;
-    let mut v = kept.volume.take().map(|b| *b).unwrap_or_else(|| {
-        LightVolume::new(dc, coarse.density.bbox, Vec::new(), Vec::new(), Vec::new())
-    });
+    let mut v = kept
+        .volume
+        .take()
+        .map(|b| *b)
+        .unwrap_or_else(|| LightVolume::new(dc, coarse.density.bbox, Vec::new(), Vec::new(), Vec::new()));
     let (sun, [ms, _, _]) = kept.field.take();
     if !sun.is_empty() {
         (v.sun, v.ms) = (sun, ms);
@@ -178,60 +185,57 @@ fn coarse_pass(
     let stale_coarse = kept.occupancy.take().filter(|_| v.dims == dc);
     v.dims = dc;
     v.bbox = coarse.density.bbox;
-    // A consumer that interpolates for itself gets the coarse pass's sky as that pass leaves
-    // it: on the coarse pass's own coarse grid if it runs there (4× the fine cells, read
-    // through the fine grid's taps), else on the coarse grid. Otherwise the coarse pass writes
-    // its fine channels, interpolated again below.
-    if deferred {
-        std::mem::swap(&mut v.coarse_sky, &mut out.coarse_sky);
-    } else {
-        out.coarse_sky.release();
-    }
-    v.defer_fine_sky(deferred);
+    // The coarse pass leaves its sky coarse when it runs it on its own coarse grid (4× the
+    // fine cells; read through the fine grid's taps, not interpolated twice), else on the
+    // coarse grid. Its field (and the buffers of the last pass's) moves through `v`.
+    std::mem::swap(&mut v.coarse_sky, &mut out.coarse_sky);
+    v.defer_fine_sky(true);
     let r = inner.compute_into(coarse, &mut v, stale_coarse.as_deref());
-    if deferred {
-        std::mem::swap(&mut v.coarse_sky, &mut out.coarse_sky);
-        v.coarse_sky = Default::default();
-    }
+    std::mem::swap(&mut v.coarse_sky, &mut out.coarse_sky);
+    v.coarse_sky = Default::default();
+    out.coarse_sky.set_defer(deferred);
     r?;
     let kept = &mut out.coarse_light;
     kept.occupancy = Some(coarse.occupancy.clone());
     let fine_occ = scene.occupancy.clone();
+    let sun_ms = (std::mem::take(&mut v.sun), [std::mem::take(&mut v.ms), Vec::new(), Vec::new()]);
+    kept.field.hold(sun_ms, dc, d, fine_occ.clone(), true);
+    if out.coarse_sky.is_active() {
+        out.coarse_sky.retarget(d, fine_occ, 4);
+    } else if !v.sky.is_empty() {
+        let sky = (std::mem::take(&mut v.sky), std::mem::take(&mut v.sky_dir));
+        out.coarse_sky.hold(sky, dc, d, fine_occ, false);
+        kept.sky_held = true;
+    }
+    out.coarse_light.volume = Some(Box::new(v));
+    out.dims = d;
+    out.bbox = scene.density.bbox;
     if deferred {
         // Kept coarse: the fine channels are not written (and not kept).
         out.sun = Vec::new();
         out.ms = Vec::new();
         out.sky = Vec::new();
         out.sky_dir = Default::default();
-        out.dims = d;
-        out.bbox = scene.density.bbox;
-        let sun_ms = (std::mem::take(&mut v.sun), [std::mem::take(&mut v.ms), Vec::new(), Vec::new()]);
-        kept.field.hold(sun_ms, dc, d, fine_occ.clone(), true);
-        if out.coarse_sky.is_active() {
-            out.coarse_sky.retarget(d, fine_occ, 4);
-        } else if !v.sky.is_empty() {
-            let sky = (std::mem::take(&mut v.sky), std::mem::take(&mut v.sky_dir));
-            out.coarse_sky.hold(sky, dc, d, fine_occ, false);
-            kept.sky_held = true;
-        }
-    } else {
-        // The fine channels, interpolated on the fine occupied bricks (zero elsewhere).
-        let used = [true, !v.ms.is_empty(), !v.sky.is_empty(), !v.sky_dir[0].is_empty()];
-        prepare(scene, out, used, stale, false)?;
-        let LightVolume { sun, ms, sky, sky_dir: [x, y, z], .. } = &mut *out;
-        let [vx, vy, vz] = &v.sky_dir;
-        let mut srcs: Vec<&[f32]> = Vec::new();
-        let mut outs: Vec<&mut [f32]> = Vec::new();
-        for (src, dst) in [(&v.sun, sun), (&v.ms, ms), (&v.sky, sky), (vx, x), (vy, y), (vz, z)] {
-            if !src.is_empty() {
-                srcs.push(src);
-                outs.push(dst.as_mut_slice());
-            }
-        }
-        interpolate(&scene.occupancy, d, dc, &taps, &srcs, outs, true);
+        return Ok(());
     }
-    out.coarse_light.volume = Some(Box::new(v));
-    Ok(())
+    // The fine channels from the fields, on the fine occupied bricks (zero elsewhere): the
+    // values a deferring consumer reads, bit for bit.
+    let (sky, light) = (std::mem::take(&mut out.coarse_sky), std::mem::take(&mut out.coarse_light.field));
+    let r = (|| {
+        let has = |f: &CoarseSkyField, n: usize| f.channels() >= n;
+        let used = [true, has(&light, 2), has(&sky, 1), has(&sky, 4)];
+        prepare(scene, out, used, stale, false)?;
+        let LightVolume { sun, ms, sky: s, sky_dir: [x, y, z], .. } = &mut *out;
+        light.interpolate_into(vec![sun.as_mut_slice(), ms.as_mut_slice()]);
+        sky.interpolate_into(vec![s.as_mut_slice(), x.as_mut_slice(), y.as_mut_slice(), z.as_mut_slice()]);
+        Ok(())
+    })();
+    // The fields keep their buffers for the next pass, inactive.
+    (out.coarse_sky, out.coarse_light.field) = (sky, light);
+    out.coarse_sky.deactivate();
+    out.coarse_light.field.deactivate();
+    out.coarse_sky.set_defer(false);
+    r
 }
 
 /// The `res` parameter of a light model whose `auto` runs coarse from `min_cells` cells.

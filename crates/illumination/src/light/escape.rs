@@ -1470,3 +1470,47 @@ pub(super) fn entry() -> Entry<Arc<dyn LightModel>> {
         },
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nimbus_core::rng::SplitMix64;
+
+    /// [`pair_sums`] (AVX2 where the CPU has it) gives the scalar loop's bits: 1–4 rows,
+    /// lengths around the 8-cell blocks, offsets, signed zeros, subnormals and NaN.
+    #[test]
+    fn pair_sums_is_the_scalar_loop_bit_for_bit() {
+        let mut r = SplitMix64::stream(5, 1, 2, 3);
+        for case in 0..400 {
+            let nrows = 1 + case % 4;
+            let n = (r.next_u64() % 40) as usize;
+            let c0 = (r.next_u64() % 5) as usize;
+            let width = 2 * (c0 + n) + (r.next_u64() % 3) as usize;
+            let rows: Vec<Vec<f32>> = (0..nrows)
+                .map(|_| {
+                    (0..width)
+                        .map(|_| match r.next_u64() % 16 {
+                            0 => -0.0,
+                            1 => 1e-40,
+                            2 if case % 7 == 0 => f32::NAN,
+                            _ => r.next_f32() * 3.0 - 1.0,
+                        })
+                        .collect()
+                })
+                .collect();
+            let refs: Vec<&[f32]> = rows.iter().map(|v| &v[..]).collect();
+            let start: Vec<f32> = (0..n).map(|q| if q % 3 == 0 { -0.0 } else { r.next_f32() }).collect();
+            let mut got = start.clone();
+            pair_sums(&refs, c0, &mut got);
+            let mut want = start;
+            for (q, a) in want.iter_mut().enumerate() {
+                for row in &refs {
+                    *a += row[2 * (c0 + q)];
+                    *a += row[2 * (c0 + q) + 1];
+                }
+            }
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "case {case}: {nrows} rows, {n} cells from {c0}");
+        }
+    }
+}

@@ -432,13 +432,22 @@ impl CoarseSkyField {
         self.factor = factor;
     }
 
-    /// Give back the held channels' buffers (empty ones when inactive) and deactivate.
-    pub(super) fn take(&mut self) -> (Vec<f32>, [Vec<f32>; 3]) {
-        let held = self.active;
-        self.active = false;
-        if !held {
-            return Default::default();
+    /// Interpolate the held channels into the fine channels `outs` (the first `channels()`
+    /// of them; each `fine.cells()` long) on the cells of the fine occupied bricks, the
+    /// values [`CoarseSkyField::materialise`] gives; the others are left alone.
+    pub(super) fn interpolate_into(&self, mut outs: Vec<&mut [f32]>) {
+        let n = self.channels();
+        let Some(occ) = &self.occupancy else { return };
+        if n == 0 || self.check(self.fine).is_err() {
+            return;
         }
+        outs.truncate(n);
+        interpolate(occ, self.fine, self.dims, &self.taps, &self.srcs()[..n], outs, self.factor == 2);
+    }
+
+    /// Give back the channels' buffers (held or left from a materialised field) and deactivate.
+    pub(super) fn take(&mut self) -> (Vec<f32>, [Vec<f32>; 3]) {
+        self.active = false;
         (std::mem::take(&mut self.sky), std::mem::take(&mut self.dir))
     }
 
@@ -645,7 +654,14 @@ impl CoarseSkyField {
     }
 
     #[inline(always)]
-    fn start_at<const S: usize>(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
+    fn start_at<const S: usize>(
+        &self,
+        x0: usize,
+        len: usize,
+        js: &[usize],
+        ks: &[usize],
+        s: &mut SkyRowScratch,
+    ) {
         #[cfg(target_arch = "x86_64")]
         {
             if sweep::use_avx512() {
@@ -710,12 +726,25 @@ impl CoarseSkyField {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx2")]
-    unsafe fn brow_avx512<const S: usize>(&self, ly: usize, lz: usize, out: &mut [f32], s: &mut SkyRowScratch) {
+    unsafe fn brow_avx512<const S: usize>(
+        &self,
+        ly: usize,
+        lz: usize,
+        out: &mut [f32],
+        s: &mut SkyRowScratch,
+    ) {
         self.brow_body::<S>(ly, lz, out, s)
     }
 
     #[inline(always)]
-    fn start_body<const S: usize>(&self, x0: usize, len: usize, js: &[usize], ks: &[usize], s: &mut SkyRowScratch) {
+    fn start_body<const S: usize>(
+        &self,
+        x0: usize,
+        len: usize,
+        js: &[usize],
+        ks: &[usize],
+        s: &mut SkyRowScratch,
+    ) {
         s.block = None;
         let n = self.channels();
         let (Some(&j0), Some(&j1), Some(&k0), Some(&k1)) = (js.first(), js.last(), ks.first(), ks.last())
@@ -868,7 +897,12 @@ impl CoarseSkyField {
 /// Mark occupied (with a positive majorant, if it had none) every brick of the coarse
 /// occupancy holding a coarse cell that the interpolation of a cell of a fine occupied brick
 /// reads, so the coarse kernels compute every value the interpolation needs.
-pub(super) fn mark_read_bricks(fine: &Occupancy, d: Dims, taps: &[Vec<(usize, usize, f32)>; 3], coarse: &mut Occupancy) {
+pub(super) fn mark_read_bricks(
+    fine: &Occupancy,
+    d: Dims,
+    taps: &[Vec<(usize, usize, f32)>; 3],
+    coarse: &mut Occupancy,
+) {
     let (b, bc) = (fine.brick.max(1), coarse.brick.max(1));
     let n = [d.nx, d.ny, d.nz];
     // Per fine brick index along each axis: the coarse bricks its cells read.
@@ -1127,7 +1161,8 @@ fn expand_groups<const S: usize, const F: usize>(a: &[f32], b: &[f32], out: &mut
     }
     // Coarse cells m − 1, m and m + 1 of each group (zipped slices: no bounds checks, so the
     // loop vectorises).
-    let (lo, mid, hi) = (a[..S * n].chunks_exact(S), b[..S * n].chunks_exact(S), b[S..S * (n + 1)].chunks_exact(S));
+    let (lo, mid, hi) =
+        (a[..S * n].chunks_exact(S), b[..S * n].chunks_exact(S), b[S..S * (n + 1)].chunks_exact(S));
     for (((o, lo), mid), hi) in out.chunks_exact_mut(S * F).zip(lo).zip(mid).zip(hi) {
         for r in 0..F {
             let (x, y) = if r < F / 2 { (lo, mid) } else { (mid, hi) };

@@ -2,6 +2,7 @@
 #![allow(dead_code)] // each test binary uses its own subset
 
 use glam::Vec3;
+use nimbus_core::rng::SplitMix64;
 use nimbus_core::{Bbox, Dims};
 use nimbus_density::{DensityGrid, Occupancy};
 use nimbus_illumination::light::bench::BenchHg as Hg;
@@ -48,4 +49,24 @@ pub fn sky_scene(dims: Dims, data: Vec<f32>, brick: usize, sigma_t: f32, g: f32)
         sun: Sun::new(Vec3::new(0.2, 0.3, 0.9), 1.0).unwrap(),
         sky: Sky::new(0.1).unwrap(),
     }
+}
+
+/// Random clumps (many empty bricks) on a grid of any shape; `smooth` takes one wide soft blob.
+pub fn clump_scene(seed: u64, dims: Dims, brick: usize, sigma_t: f32, g: f32, smooth: bool) -> VolumeScene {
+    let mut rng = SplitMix64::stream(seed, 3, 1, 4);
+    let blobs: Vec<(Vec3, f32)> = if smooth {
+        vec![(Vec3::new(0.5, 0.5, 0.5), 0.45)]
+    } else {
+        (0..6)
+            .map(|_| (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()), 0.06 + 0.2 * rng.next_f32()))
+            .collect()
+    };
+    let data = blob_density(dims, &blobs, |d| {
+        if smooth {
+            (1.0 - d * d) * (1.0 - d * d)
+        } else {
+            (1.0 - d * d) * (0.3 + rng.next_f32())
+        }
+    });
+    sky_scene(dims, data, brick, sigma_t, g)
 }

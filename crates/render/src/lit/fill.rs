@@ -97,7 +97,12 @@ impl Fill<'_> {
                     let coarse = |c: Option<_>| c.map(|_| (SkyRowScratch::default(), vec![0.0f32; 4 * ROW]));
                     let (sky, sun) = (coarse(self.coarse), coarse(self.coarse_sun));
                     let scratch = vec![H4::default(); RUN * per];
-                    (scratch, sky.unwrap_or_default(), sun.unwrap_or_default(), Box::new(RowScratch::default()))
+                    (
+                        scratch,
+                        sky.unwrap_or_default(),
+                        sun.unwrap_or_default(),
+                        Box::new(RowScratch::default()),
+                    )
                 },
                 |(scratch, sky, sun, rows), (out, b0, n, next)| {
                     let scratch = &mut scratch[..n * per];

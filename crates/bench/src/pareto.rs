@@ -180,6 +180,8 @@ pub fn configs(reg: &Registry, full: bool) -> Result<Vec<Config>> {
             ("octaves=3", Params::new().with("octaves", Value::Int(3))),
             ("coarse=1", Params::new().with("coarse", Value::Int(1))),
             ("coarse=4", Params::new().with("coarse", Value::Int(4))),
+            // The light-volume resolution: the whole light pass on the 2× coarser grid.
+            ("res=2", Params::new().with("res", Value::Text("2".into()))),
         ] {
             for light in ["mfs", "single", "octaves", "escape"] {
                 let Some(entry) = reg.lights.find(light) else { continue };

@@ -276,7 +276,7 @@ fn res_auto_rule_and_errors() {
     assert_eq!(m.compute(&thin).unwrap(), full.compute(&thin).unwrap());
     for bad in ["3", "half", ""] {
         let e = entries().create("escape", &Params::new().with("res", Value::Text(bad.into())));
-        let msg = format!("{}", e.err().expect("refused"));
+        let msg = format!("{}", e.expect_err("refused"));
         assert!(msg.contains("res"), "{bad}: {msg}");
     }
     let cat = entries();

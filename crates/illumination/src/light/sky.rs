@@ -379,7 +379,7 @@ impl CoarseSkyField {
         self.channels() == 4
     }
 
-    /// Channels held: 1 (sky), 2 (the coarse light's sun and ms, [`CoarseSkyField::hold`]) or
+    /// Channels held: 1 (sky), 2 (the coarse light's sun and ms, [`super::coarse`]) or
     /// 4 (sky, sky_dir x, y, z); 0 when inactive.
     pub fn channels(&self) -> usize {
         if !self.active {

@@ -105,6 +105,16 @@ impl ParamKind {
         ParamKind::Choice(words.iter().map(|s| s.to_string()).collect())
     }
 
+    /// [`ParamKind::describe`] after "is not" or "takes": with an article where English
+    /// wants one ("a real in [0, 1]", "one of auto, 1, 2", "true or false").
+    pub fn expected(&self) -> String {
+        match self {
+            ParamKind::Bool | ParamKind::Choice(_) => self.describe(),
+            ParamKind::Int { .. } => format!("an {}", self.describe()),
+            _ => format!("a {}", self.describe()),
+        }
+    }
+
     /// The allowed values, as shown in `nimbus plugins` and error messages.
     pub fn describe(&self) -> String {
         match self {
@@ -136,7 +146,7 @@ impl ParamKind {
                 let lo_ok = if *min_open { x > *min } else { x >= *min };
                 let hi_ok = if *max_open { x < *max } else { x <= *max };
                 if x.is_nan() || !lo_ok || !hi_ok {
-                    return Err(format!("{x} is not a {}", self.describe()));
+                    return Err(format!("{x} is not {}", self.expected()));
                 }
                 Ok(Value::Float(x))
             }
@@ -154,6 +164,10 @@ impl ParamKind {
             (ParamKind::Choice(c), Value::Bool(b)) if switch(c) => {
                 Ok(Value::Text(if *b { "on" } else { "off" }.into()))
             }
+            // A choice of numbers (`res`, `sky_res`, `sky_dirs`) takes them as numbers too.
+            (ParamKind::Choice(c), Value::Int(_) | Value::Float(_)) if numeric_word(c, &v).is_some() => {
+                Ok(Value::Text(numeric_word(c, &v).unwrap_or_default()))
+            }
             (ParamKind::Choice(c), Value::Text(s)) => {
                 if c.iter().any(|w| w == s) {
                     Ok(v)
@@ -165,16 +179,27 @@ impl ParamKind {
             }
             (ParamKind::List { min_len, max_len }, Value::List(l)) => {
                 if l.len() < *min_len || l.len() > *max_len {
-                    return Err(format!("a list of {} numbers is not a {}", l.len(), self.describe()));
+                    return Err(format!("a list of {} numbers is not {}", l.len(), self.expected()));
                 }
                 if l.iter().any(|x| !x.is_finite()) {
                     return Err("the list holds a number that is not finite".into());
                 }
                 Ok(v)
             }
-            (k, v) => Err(format!("{v} is not a {}", k.describe())),
+            (k, v) => Err(format!("{v} is not {}", k.expected())),
         }
     }
+}
+
+/// The word of choice `c` that the integer value `v` spells (`2` for "2"), if any.
+fn numeric_word(c: &[String], v: &Value) -> Option<String> {
+    let i = match *v {
+        Value::Int(i) => i,
+        Value::Float(x) if x.fract() == 0.0 && x.abs() < 9e15 => x as i64,
+        _ => return None,
+    };
+    let w = i.to_string();
+    c.iter().any(|c| *c == w).then_some(w)
 }
 
 /// Whether a choice is a switch with more settings: it has "on" and "off".
@@ -184,7 +209,7 @@ fn switch(c: &[String]) -> bool {
 
 fn parse_text(kind: &ParamKind, s: &str) -> std::result::Result<Value, String> {
     let s = s.trim();
-    let not = || format!("'{s}' is not a {}", kind.describe());
+    let not = || format!("'{s}' is not {}", kind.expected());
     match kind {
         ParamKind::Float { .. } => s.parse::<f64>().map(Value::Float).map_err(|_| not()),
         ParamKind::Int { .. } => s.parse::<i64>().map(Value::Int).map_err(|_| not()),
@@ -258,7 +283,7 @@ impl PluginInfo {
             let v =
                 spec.kind.check(v).map_err(|m| {
                     Error::new(format!("{} '{}', parameter '{k}': {m}", self.kind, self.name))
-                        .with_help(format!("'{k}' takes a {}: {}", spec.kind.describe(), spec.doc))
+                        .with_help(format!("'{k}' takes {}: {}", spec.kind.expected(), spec.doc))
                 })?;
             values.insert(k.clone(), v);
         }
@@ -477,5 +502,17 @@ mod tests {
         let other = ParamKind::choice(&["exact", "harris"]);
         assert!(other.check(&Value::Bool(true)).is_err());
         assert!(other.check(&Value::Text("true".into())).is_err());
+    }
+
+    #[test]
+    fn numeric_choices_take_numbers() {
+        let res = ParamKind::choice(&["auto", "1", "2"]);
+        assert_eq!(res.check(&Value::Int(2)), Ok(Value::Text("2".into())));
+        assert_eq!(res.check(&Value::Float(1.0)), Ok(Value::Text("1".into())));
+        assert_eq!(res.check(&Value::Text("2".into())), Ok(Value::Text("2".into())));
+        assert!(res.check(&Value::Int(3)).is_err());
+        assert!(res.check(&Value::Float(1.5)).is_err());
+        assert!(res.check(&Value::Float(f64::NAN)).is_err());
+        assert!(ParamKind::choice(&["exact", "harris"]).check(&Value::Int(1)).is_err());
     }
 }

@@ -734,6 +734,7 @@ impl XRows {
         depths: &[Vec<f32>],
         dc: Dims,
         tx: &[(usize, usize, f32)],
+        pairs: bool,
         (jc, kc): (usize, usize),
         xs: (usize, usize),
     ) -> usize {
@@ -765,9 +766,9 @@ impl XRows {
             for (a, ch) in depths.iter().enumerate() {
                 let ch = &ch[r..r + dc.nx];
                 let dst = &mut self.vals[off + a * self.nx..][p0..p1];
-                for (v, &(i0, i1, fx)) in dst.iter_mut().zip(&tx[p0..p1]) {
-                    *v = lerp(ch[i0], ch[i1], fx);
-                }
+                // Each cell lerp(ch[i0], ch[i1], fx) by its taps; on a 2× grid the cells in
+                // pairs with the taps' fixed weights (the same values, vectorised).
+                super::sky::expand_row(ch, tx, p0, p1, dst, pairs);
             }
         }
         off
@@ -993,6 +994,8 @@ struct CellPass<'a> {
     dc: Dims,
     coarse: bool,
     tx: &'a [(usize, usize, f32)],
+    /// The taps are a 2× coarser grid's (x rows interpolated in pairs).
+    pairs: bool,
 }
 
 impl CellPass<'_> {
@@ -1081,10 +1084,10 @@ impl CellPass<'_> {
             let ((j0, j1, fy), (k0, k1, fz)) = (ty, tz);
             let xs = (i0, i0 + n);
             let o = [
-                s.xrows.ensure(self.depths, self.dc, self.tx, (j0, k0), xs),
-                s.xrows.ensure(self.depths, self.dc, self.tx, (j1, k0), xs),
-                s.xrows.ensure(self.depths, self.dc, self.tx, (j0, k1), xs),
-                s.xrows.ensure(self.depths, self.dc, self.tx, (j1, k1), xs),
+                s.xrows.ensure(self.depths, self.dc, self.tx, self.pairs, (j0, k0), xs),
+                s.xrows.ensure(self.depths, self.dc, self.tx, self.pairs, (j1, k0), xs),
+                s.xrows.ensure(self.depths, self.dc, self.tx, self.pairs, (j0, k1), xs),
+                s.xrows.ensure(self.depths, self.dc, self.tx, self.pairs, (j1, k1), xs),
             ];
             let nx = s.xrows.nx;
             for (a, dst) in s.axis.iter_mut().enumerate() {
@@ -1365,6 +1368,7 @@ impl LightModel for Escape {
             dc,
             coarse: f > 1,
             tx: &tx,
+            pairs: f == 2,
         };
         // Coarse tasks (a few per thread) of consecutive slices: consecutive slices share
         // their x-interpolated coarse rows, and the scratch is set up once per task.

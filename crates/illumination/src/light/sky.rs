@@ -1099,7 +1099,14 @@ fn blend_rows([a, b, c, d]: [&[f32]; 4], wy: f32, wz: f32, out: &mut [f32]) {
 /// 0.25) for odd x, exactly what `coarse_taps` gives: those run as pairs (even, odd) around
 /// the coarse cell x/2, over exact-length slices so the loop vectorises.
 #[inline(always)]
-fn expand_row(r: &[f32], tx: &[(usize, usize, f32)], i0: usize, i1: usize, out: &mut [f32], pairs: bool) {
+pub(super) fn expand_row(
+    r: &[f32],
+    tx: &[(usize, usize, f32)],
+    i0: usize,
+    i1: usize,
+    out: &mut [f32],
+    pairs: bool,
+) {
     let generic = |x: usize| {
         let (x0, x1, w) = tx[x];
         lerp(r[x0], r[x1], w)

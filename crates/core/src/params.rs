@@ -199,7 +199,7 @@ fn numeric_word(c: &[String], v: &Value) -> Option<String> {
         _ => return None,
     };
     let w = i.to_string();
-    c.iter().any(|c| *c == w).then_some(w)
+    c.contains(&w).then_some(w)
 }
 
 /// Whether a choice is a switch with more settings: it has "on" and "off".

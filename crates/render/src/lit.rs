@@ -225,10 +225,14 @@ impl LitVolume {
             d,
             ln_max: None,
         };
-        // A light whose sun exceeded 1 last time (Harris's forward gain) likely does again:
+        // A light that bounds its sun (the coarse light) gives the offset at once. Otherwise a
+        // light whose sun exceeded 1 last time (Harris's forward gain) likely does again:
         // find sun_max first from the sun channel alone, so the fill stores the final τ and the
         // offset pass over the whole pool is not needed.
-        if self.sun_gain && matches!(how, Filler::Runs { .. }) {
+        let bound = light.sun_bound();
+        if let Some(b) = bound {
+            k.ln_max = (b > 1.0).then(|| b.ln());
+        } else if self.sun_gain && coarse_sun.is_none() && matches!(how, Filler::Runs { .. }) {
             let m = k.sun_max(&self.bricks);
             k.ln_max = (m > 1.0).then(|| m.ln());
         }
@@ -240,16 +244,22 @@ impl LitVolume {
                 (true, false) => how.fill::<false, true>(k, bricks, pool, l),
                 (true, true) => how.fill::<false, false>(k, bricks, pool, l),
             };
-        let sun_max = fill(&k, pool);
-        // The blocks hold −ln max(sun, 1e-30); sun_max is the largest finite sun value they read
-        // (at least 1), and τ = ln sun_max − ln max(sun, 1e-30) ≥ 0 for exp_neg (finite: at
-        // most 69 + ln sun_max). Only a light with sun above 1 (Harris's forward gain) needs
-        // the offset: unless the fill applied it, the blocks are filled again with it, so τ is
-        // rounded to half precision once, from f32, whichever way sun_max was found (this
-        // happens on the first rebuild with such a light; later ones find sun_max first).
-        self.sun_gain = sun_max > 1.0;
-        if sun_max > 1.0 && k.ln_max.is_none() {
-            k.ln_max = Some(sun_max.ln());
+        let read = fill(&k, pool);
+        // The blocks hold −ln max(sun, 1e-30); `read` is the largest finite sun value they read
+        // (at least 1), sun_max the light's bound or that, and τ = ln sun_max − ln max(sun,
+        // 1e-30) ≥ 0 for exp_neg (finite: at most 69 + ln sun_max). Only a light with sun above
+        // 1 (Harris's forward gain) needs the offset: unless the fill applied it, the blocks are
+        // filled again with it, so τ is rounded to half precision once, from f32, whichever way
+        // sun_max was found (this happens on the first rebuild with such a light; later ones
+        // find sun_max first).
+        self.sun_gain = read > 1.0;
+        let sun_max = match bound {
+            Some(b) if read <= b => b,
+            _ => read,
+        };
+        let ln_max = (sun_max > 1.0).then(|| sun_max.ln());
+        if ln_max != k.ln_max {
+            k.ln_max = ln_max;
             fill(&k, pool);
         }
         let nf = Vec3::new(d.nx as f32, d.ny as f32, d.nz as f32);

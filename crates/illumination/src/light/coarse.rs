@@ -96,9 +96,15 @@ pub struct CoarseLight {
     occupancy: Option<Arc<Occupancy>>,
     /// Whether [`LightVolume::coarse_sky`] holds the coarse pass's sky.
     sky_held: bool,
+    /// At least every finite `sun` value the interpolation gives ([`LightVolume::sun_bound`]).
+    sun_bound: Option<f32>,
 }
 
 impl CoarseLight {
+    pub(super) fn sun_bound(&self) -> Option<f32> {
+        self.sun_bound
+    }
+
     /// Forget the coarse pass (its buffers are freed).
     pub(super) fn release(&mut self) {
         *self = CoarseLight::default();
@@ -170,6 +176,7 @@ fn coarse_pass(
     let deferred = out.coarse_sky.deferred();
     // The coarse volume of the last pass, its channels taken back from the fields.
     let kept = &mut out.coarse_light;
+    kept.sun_bound = None;
     let mut v = kept
         .volume
         .take()
@@ -197,6 +204,15 @@ fn coarse_pass(
     r?;
     let kept = &mut out.coarse_light;
     kept.occupancy = Some(coarse.occupancy.clone());
+    // Interpolated values are convex combinations of coarse ones: none exceeds their largest
+    // (the bound raised past the lerps' rounding).
+    use rayon::prelude::*;
+    let top = v
+        .sun
+        .par_chunks(1 << 16)
+        .map(|c| c.iter().fold(1.0f32, |m, &s| if s < f32::INFINITY && s > m { s } else { m }))
+        .reduce(|| 1.0, f32::max);
+    kept.sun_bound = Some(if top > 1.0 { nimbus_density::occupancy::inflate(top) } else { 1.0 });
     let fine_occ = scene.occupancy.clone();
     let sun_ms = (std::mem::take(&mut v.sun), [std::mem::take(&mut v.ms), Vec::new(), Vec::new()]);
     kept.field.hold(sun_ms, dc, d, fine_occ.clone(), true);

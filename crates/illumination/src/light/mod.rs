@@ -117,6 +117,13 @@ impl LightVolume {
         f.is_active().then_some(f)
     }
 
+    /// An upper bound (at least 1) of every finite `sun` value, when the model knows one (the
+    /// coarse light: the largest coarse value); the lit volume then offsets τ by it instead of
+    /// finding the largest value it reads first.
+    pub fn sun_bound(&self) -> Option<f32> {
+        self.coarse_light.sun_bound()
+    }
+
     /// Whether the volume has the multiply-scattered channel `ms` (fine or coarse).
     pub fn has_ms(&self) -> bool {
         !self.ms.is_empty() || self.coarse_sun().is_some_and(|f| f.channels() == 2)

@@ -137,33 +137,12 @@ impl Fill<'_> {
     }
 
     /// The largest finite sun value (at least 1) the blocks of `bricks` read — what
-    /// [`Fill::run`] returns — from the sun channel alone, run by run and row by row as there.
+    /// [`Fill::run`] returns — from the fine sun channel alone, run by run and row by row as
+    /// there (a coarse light gives its bound instead, [`LightVolume::sun_bound`]).
+    ///
+    /// [`LightVolume::sun_bound`]: nimbus_illumination::LightVolume::sun_bound
     pub fn sun_max(&self, bricks: &[u32]) -> f32 {
         let runs = self.runs(bricks);
-        if let Some(c) = self.coarse_sun {
-            // The coarse light: each run's rows interpolated as the fill does.
-            return runs
-                .par_iter()
-                .map_init(
-                    || (SkyRowScratch::default(), vec![0.0f32; 4 * ROW]),
-                    |(s, row), &(b0, n)| {
-                        let run = self.rows(b0, n);
-                        let (js, ks) = run.jks();
-                        c.block_start(run.x0, run.len, &js, &ks, s);
-                        let mut m = 1.0f32;
-                        let st = c.stride();
-                        for r in 0..APRON * APRON {
-                            let row = &mut row[..st * run.len];
-                            c.block_row(r % APRON, r / APRON, row, s);
-                            for v in row.chunks_exact(st) {
-                                m = if v[0] < f32::INFINITY && v[0] > m { v[0] } else { m };
-                            }
-                        }
-                        m
-                    },
-                )
-                .reduce(|| 1.0, f32::max);
-        }
         runs.par_iter()
             .enumerate()
             .map(|(q, &(b0, n))| {

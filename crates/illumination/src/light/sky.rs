@@ -917,20 +917,25 @@ pub(super) fn mark_read_bricks(
         })
         .collect();
     let (fb, cb) = (fine.bdims, coarse.bdims);
+    // The occupied fine bricks of each fine brick layer, listed once (every coarse layer reads
+    // one to three fine layers).
+    let occupied: Vec<Vec<(usize, usize)>> = (0..fb.nz)
+        .into_par_iter()
+        .map(|bk| {
+            let layer = &fine.max[fb.index(0, 0, bk)..][..fb.nx * fb.ny];
+            let on = layer.iter().enumerate().filter(|(_, m)| **m != 0.0);
+            on.map(|(q, _)| (q % fb.nx, q / fb.nx)).collect()
+        })
+        .collect();
     // Parallel over the coarse brick layers (each marks only its own layer).
     coarse.max.par_chunks_mut(cb.nx * cb.ny).enumerate().for_each(|(ck, layer)| {
         for bk in (0..fb.nz).filter(|&bk| (reads[2][bk].0..reads[2][bk].1).contains(&ck)) {
-            for bj in 0..fb.ny {
-                for bi in 0..fb.nx {
-                    if fine.max[fb.index(bi, bj, bk)] == 0.0 {
-                        continue;
-                    }
-                    for cj in reads[1][bj].0..reads[1][bj].1 {
-                        for ci in reads[0][bi].0..reads[0][bi].1 {
-                            let m = &mut layer[cj * cb.nx + ci];
-                            if *m == 0.0 {
-                                *m = f32::MIN_POSITIVE;
-                            }
+            for &(bi, bj) in &occupied[bk] {
+                for cj in reads[1][bj].0..reads[1][bj].1 {
+                    for ci in reads[0][bi].0..reads[0][bi].1 {
+                        let m = &mut layer[cj * cb.nx + ci];
+                        if *m == 0.0 {
+                            *m = f32::MIN_POSITIVE;
                         }
                     }
                 }

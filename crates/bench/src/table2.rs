@@ -401,6 +401,12 @@ pub fn run(opts: &crate::BenchOptions) -> Result<()> {
             String::new()
         }
     ));
+    if !plan.light_params.0.contains_key("res") {
+        table.note(format!(
+            "light resolution: res=auto, the light on the grid 2x coarser per axis where its cells are <= {} optical depths thick (escape and octaves from 128^3, mfs and single from 256^3), interpolated back; --light-param res=1 for the full grid",
+            nimbus_illumination::light::coarse::AUTO_MAX_DEPTH
+        ));
+    }
     table.note(format!(
         "automaton rate {} steps/s at {} fps (the scene defaults); medians of {} steps and {} frames after {} warm-up steps",
         crate::sim::AUTOMATON_RATE,

@@ -27,7 +27,8 @@ pub struct Args {
     /// Grid sizes for `scenes`, e.g. `64,128x128x64` (default: Table 2's five).
     #[arg(long)]
     grids: Option<String>,
-    /// Light model for `scenes` (default: the scene default, mfs).
+    /// Light model for `scenes` (default: mfs, the paper's method, like for like with its
+    /// Table 2; scenes themselves default to escape).
     #[arg(long)]
     light: Option<String>,
     /// A parameter of that light model, KEY=VALUE (repeatable), e.g. sky=none.

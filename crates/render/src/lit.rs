@@ -1644,6 +1644,8 @@ pub(crate) mod tests {
                 0 => [1, 1, 13],
                 1 => [9, 1, 7],
                 2 => [1, 17, 6],
+                // Wider than a run of the fill (`fill::RUN` bricks).
+                4 => [263, 1 + below(11), 1 + below(9)],
                 _ => [1 + below(70), 1 + below(23), 1 + below(21)],
             };
             let (mut scene, _) = random_volume(seed + 300, dims, 1.0, false);
@@ -1727,7 +1729,9 @@ pub(crate) mod tests {
         let mut gains = 0;
         for seed in 0..24u64 {
             let mut below = |n: usize| (r.next_u64() % n as u64) as usize;
-            let dims = [1 + below(90), 1 + below(23), 1 + below(21)];
+            // Every third grid wider than a run (`fill::RUN` bricks), so runs are also cut short.
+            let dims =
+                [if seed % 3 == 0 { 257 + below(43) } else { 1 + below(90) }, 1 + below(23), 1 + below(21)];
             let gain = [1.0, 0.5, 3.0, 1e6][seed as usize % 4];
             let (mut scene, mut light) = random_volume(seed + 900, dims, gain, seed % 3 != 1);
             if seed % 2 == 0 {

@@ -23,7 +23,7 @@ use rayon::prelude::*;
 
 /// Most bricks filled as one run: a whole brick row of grids up to 256 cells wide. Each run
 /// pays a fixed cost (the coarse light's and sky's rows gathered and blended in y, the 25 rows'
-/// calls, one store fence), which runs of at most 16 bricks paid four times per 256³ row:
+/// calls and scalar remainders), which runs of at most 16 bricks paid four times per 256³ row:
 /// 64 took the 256³ rebuild ×0.79–0.86 (session 15, bit-identical). The scratch is
 /// `RUN · 125 · lanes` samples (128 KB with the directional sky), in L2 beside the rows read.
 const RUN: usize = 64;

@@ -400,18 +400,20 @@ impl CoarseSkyField {
         occupancy: Arc<Occupancy>,
         compact: bool,
     ) {
-        self.compact = compact;
-        self.factor = 2;
-        self.sky = first;
-        self.dir = rest;
-        self.dims = coarse;
-        if self.fine != fine || self.taps[0].len() != fine.nx {
+        // The taps are kept only if they are the 2× taps of these grids (a retargeted field
+        // holds 4× ones for the same fine grid).
+        if (self.fine, self.dims, self.factor) != (fine, coarse, 2) || self.taps[0].len() != fine.nx {
             self.taps = [
                 coarse_taps(fine.nx, coarse.nx, 2),
                 coarse_taps(fine.ny, coarse.ny, 2),
                 coarse_taps(fine.nz, coarse.nz, 2),
             ];
         }
+        self.compact = compact;
+        self.factor = 2;
+        self.sky = first;
+        self.dir = rest;
+        self.dims = coarse;
         self.fine = fine;
         self.occupancy = Some(occupancy);
         self.active = true;
@@ -1318,6 +1320,28 @@ mod tests {
         drop(held);
         assert!(free == busy);
         assert!(free[0].iter().any(|&v| v > 0.0 && v < 1.0));
+    }
+
+    /// A field that last stood for a 4× coarser grid (the coarse light's sky, retargeted)
+    /// and then holds channels of a 2× coarser grid for the same fine grid interpolates them
+    /// with the 2× taps: the values of a fresh field holding them.
+    #[test]
+    fn hold_after_retarget_uses_the_taps_of_its_grid() {
+        let s = super::super::bench::blob_scene(24, 2, 0.2, 3, Vec3::Z).unwrap();
+        let d = s.density.dims;
+        let half = |d: Dims| Dims { nx: d.nx.div_ceil(2), ny: d.ny.div_ceil(2), nz: d.nz.div_ceil(2) };
+        let (dc, dc4) = (half(d), half(half(d)));
+        let ramp = |n: usize, k: f32| (0..n).map(|i| 0.25 + k * (i % 97) as f32 / 97.0).collect::<Vec<f32>>();
+        let occ = s.occupancy.clone();
+        let mut reused = CoarseSkyField::default();
+        reused.hold((ramp(dc4.cells(), 0.5), Default::default()), dc4, dc, occ.clone(), false);
+        reused.retarget(d, occ.clone(), 4);
+        reused.hold((ramp(dc.cells(), 0.7), Default::default()), dc, d, occ.clone(), false);
+        let mut fresh = CoarseSkyField::default();
+        fresh.hold((ramp(dc.cells(), 0.7), Default::default()), dc, d, occ, false);
+        let (a, b) = (reused.materialise().unwrap().0, fresh.materialise().unwrap().0);
+        assert!(a.iter().any(|&v| v > 0.0));
+        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
     }
 
     /// An empty grid (no occupied brick) on the coarse path: all zero, nothing computed.

@@ -435,35 +435,32 @@ pub(super) fn coarse_scene_into(
                     // one cell's loop adds them), a partial last cell on its own.
                     let acc = &mut acc[c0..c1];
                     acc.fill(0.0);
+                    let (aw, ap) = acc.split_at_mut(cw - c0);
+                    // The up to f×f fine rows, in z, y order.
+                    let rows = || {
+                        ks.clone().flat_map(|k| js.clone().map(move |j| &g.data[d.index(0, j, k)..][..d.nx]))
+                    };
                     if f == 2 {
-                        // The up to 2×2 fine rows, in z, y order.
-                        let mut rows: [&[f32]; 4] = [&[]; 4];
+                        let mut r2: [&[f32]; 4] = [&[]; 4];
                         let mut nr = 0;
-                        for k in ks.clone() {
-                            for j in js.clone() {
-                                rows[nr] = &g.data[d.index(0, j, k)..][..d.nx];
-                                nr += 1;
-                            }
+                        for row in rows() {
+                            r2[nr] = row;
+                            nr += 1;
                         }
-                        pair_sums(&rows[..nr], c0, &mut acc[..cw - c0]);
-                    }
-                    for k in ks.clone() {
-                        for j in js.clone() {
-                            let row = &g.data[d.index(0, j, k)..][..d.nx];
-                            let (aw, ap) = acc.split_at_mut(cw - c0);
-                            if f == 2 {
-                                // Summed above.
-                            } else {
-                                for (a, p) in aw.iter_mut().zip(row[f * c0..f * cw].chunks_exact(f)) {
-                                    for v in p {
-                                        *a += v;
-                                    }
-                                }
-                            }
-                            for (a, ic) in ap.iter_mut().zip(cw..c1) {
-                                for v in &row[span(ic, d.nx)] {
+                        pair_sums(&r2[..nr], c0, aw);
+                    } else {
+                        for row in rows() {
+                            for (a, p) in aw.iter_mut().zip(row[f * c0..f * cw].chunks_exact(f)) {
+                                for v in p {
                                     *a += v;
                                 }
+                            }
+                        }
+                    }
+                    for row in rows() {
+                        for (a, ic) in ap.iter_mut().zip(cw..c1) {
+                            for v in &row[span(ic, d.nx)] {
+                                *a += v;
                             }
                         }
                     }

@@ -152,7 +152,7 @@ impl ParamKind {
             }
             (ParamKind::Int { min, max }, Value::Int(i)) => {
                 if i < min || i > max {
-                    return Err(format!("{i} is not an {}", self.describe()));
+                    return Err(format!("{i} is not {}", self.expected()));
                 }
                 Ok(v)
             }
@@ -165,8 +165,8 @@ impl ParamKind {
                 Ok(Value::Text(if *b { "on" } else { "off" }.into()))
             }
             // A choice of numbers (`res`, `sky_res`, `sky_dirs`) takes them as numbers too.
-            (ParamKind::Choice(c), Value::Int(_) | Value::Float(_)) if numeric_word(c, &v).is_some() => {
-                Ok(Value::Text(numeric_word(c, &v).unwrap_or_default()))
+            (ParamKind::Choice(c), Value::Int(_) | Value::Float(_)) => {
+                numeric_word(c, &v).map(Value::Text).ok_or_else(|| format!("{v} is not {}", self.expected()))
             }
             (ParamKind::Choice(c), Value::Text(s)) => {
                 if c.iter().any(|w| w == s) {

@@ -266,21 +266,14 @@ fn main() -> nimbus_core::Result<()> {
             den += b * b;
             worst = worst.max((a - b).abs());
         }
-        // Over the cloud (the saved frame's alpha above 0.01), colour channels only, as
-        // `nimbus_render::bench::rel_rmse`.
-        let (mut cn, mut cd) = (0.0f64, 0.0f64);
-        for (a, b) in values.chunks_exact(4).zip(old.chunks_exact(4)) {
-            if b[3] > 0.01 {
-                for c in 0..3 {
-                    cn += ((a[c] - b[c]) as f64).powi(2);
-                    cd += (b[c] as f64).powi(2);
-                }
-            }
-        }
+        // Over the cloud (the saved frame's alpha above 0.01), colour channels only.
+        let mut reference = img.clone();
+        reference.data = old.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
+        let cloud = nimbus_render::bench::rel_rmse(&img, &reference);
         println!(
             "image vs {path}: relative RMSE {:.4} % (over the cloud {:.4} %), max abs difference {worst:.5} (all channels)",
             100.0 * (num / den.max(1e-30)).sqrt(),
-            100.0 * (cn / cd.max(1e-30)).sqrt()
+            100.0 * cloud
         );
     }
     if args.get(5).map(|s| s.as_str()) == Some("err") {

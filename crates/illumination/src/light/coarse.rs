@@ -22,6 +22,7 @@ use super::{LightModel, LightVolume};
 use crate::VolumeScene;
 use nimbus_core::{Error, Result};
 use nimbus_density::Occupancy;
+use rayon::prelude::*;
 use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
 
 /// The resolution a light model runs at (the `res` parameter of every light model).
@@ -206,7 +207,6 @@ fn coarse_pass(
     kept.occupancy = Some(coarse.occupancy.clone());
     // Interpolated values are convex combinations of coarse ones: none exceeds their largest
     // (the bound raised past the lerps' rounding).
-    use rayon::prelude::*;
     let top = v
         .sun
         .par_chunks(1 << 16)

@@ -244,6 +244,35 @@ fn coarse_light_reuse_and_threads() {
     }
 }
 
+/// One volume lit in turn by models whose sky runs on the coarse light's own grid
+/// (`sky_res` 2) and on the coarse light's grid (`sky_res` 1): every pass gives that model's
+/// fresh result (the kept fields' taps follow the grid they stand for).
+#[test]
+fn coarse_light_alternating_sky_grids() {
+    let s = scene(83, Dims::new(30, 22, 18, 4.0).unwrap(), 4, 12.0, 0.5, false);
+    let d = s.density.dims;
+    for name in ["mfs", "escape"] {
+        let ms =
+            [model(name, &[("res", "2"), ("sky_res", "2")]), model(name, &[("res", "2"), ("sky_res", "1")])];
+        let want = [ms[0].compute(&s).unwrap(), ms[1].compute(&s).unwrap()];
+        let mut v = LightVolume::new(d, s.density.bbox, vec![], vec![], vec![]);
+        for (pass, (which, defer)) in
+            [(0, true), (1, true), (0, true), (1, false), (0, false), (1, true)].into_iter().enumerate()
+        {
+            v.defer_fine_sky(defer);
+            ms[which].compute_into(&s, &mut v, None).unwrap();
+            let mut mat = v.clone();
+            mat.materialise().unwrap();
+            let w = &want[which];
+            for (got, want, ch) in
+                [(&mat.sun, &w.sun, "sun"), (&mat.ms, &w.ms, "ms"), (&mat.sky, &w.sky, "sky")]
+            {
+                assert_eq!(bits(got), bits(want), "{name}, pass {pass}, sky_res {}: {ch}", 2 - which);
+            }
+        }
+    }
+}
+
 /// `auto`: coarse from the model's grid size on when a coarse cell is at most
 /// `AUTO_MAX_DEPTH` optical depths thick; `2` always but on a grid with a one-cell axis; `1`
 /// never. An unknown value is refused by name.

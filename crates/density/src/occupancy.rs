@@ -27,6 +27,42 @@ pub fn inflate(m: f32) -> f32 {
     m * (1.0 + 1.0 / 1_048_576.0)
 }
 
+/// The largest of `floor` and the values of `xs` that are not NaN (and, unless `with_inf`,
+/// not +∞): with `with_inf` what `xs.fold(floor, f32::max)` gives, else the largest finite
+/// value (at least `floor`). `floor` must be finite and ≥ 0.
+///
+/// Compares bit patterns as `i32`: for non-negative floats their order is the values' order,
+/// negative floats (and NaNs with the sign bit) are negative integers, so below `floor`'s, and
+/// the patterns above the limit (+∞ unless `with_inf`, the positive NaNs) are masked to 0.
+/// Branchless, so it vectorises: the scalar fold's compare and branch per value was a tenth
+/// of a 256³ `mfs` light pass (the coarse light's sun bound).
+pub fn max_from(floor: f32, xs: &[f32], with_inf: bool) -> f32 {
+    debug_assert!(floor.is_finite() && floor >= 0.0);
+    const LANES: usize = 16;
+    let limit = if with_inf { 0x7f80_0000 } else { 0x7f7f_ffff };
+    let key = |x: f32| {
+        let b = x.to_bits() as i32;
+        if b > limit {
+            0
+        } else {
+            b
+        }
+    };
+    let mut acc = [floor.to_bits() as i32; LANES];
+    let chunks = xs.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a = (*a).max(key(x));
+        }
+    }
+    let mut m = acc.into_iter().max().unwrap_or(0);
+    for &x in rest {
+        m = m.max(key(x));
+    }
+    f32::from_bits(m as u32)
+}
+
 /// Majorant of a brick blended at `alpha` from majorants `x` and `y`. A blended value lies
 /// between its two inputs, so below the weighted majorants (inflated past rounding) and never
 /// above the larger one; it is clamped to at least the smaller input, which the weighted sum can
@@ -98,7 +134,7 @@ impl Occupancy {
     }
 
     pub fn global_max(&self) -> f32 {
-        self.max.iter().copied().fold(0.0, f32::max)
+        max_from(0.0, &self.max, true)
     }
 
     /// Number of bricks with a non-zero majorant.
@@ -117,5 +153,81 @@ impl Occupancy {
         }
         let max = a.max.iter().zip(&b.max).map(|(&x, &y)| blend_majorant(x, y, alpha)).collect();
         Ok(Occupancy { brick: a.brick, bdims: a.bdims, max })
+    }
+}
+
+#[cfg(test)]
+mod max_tests {
+    use super::max_from;
+
+    /// The scalar folds `max_from` replaced: the references.
+    fn finite_fold(floor: f32, xs: &[f32]) -> f32 {
+        xs.iter().fold(floor, |m, &s| if s < f32::INFINITY && s > m { s } else { m })
+    }
+
+    fn max_fold(floor: f32, xs: &[f32]) -> f32 {
+        xs.iter().copied().fold(floor, f32::max)
+    }
+
+    #[test]
+    fn max_from_matches_the_scalar_folds() {
+        let special = [
+            0.0,
+            -0.0,
+            1.0,
+            0.999_999_94,
+            1.000_000_1,
+            2.5,
+            -3.0,
+            f32::MAX,
+            -f32::MAX,
+            f32::MIN_POSITIVE,
+            1e-45,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -f32::NAN,
+            f32::from_bits(0x7fc0_0001),
+            f32::from_bits(0xffff_ffff),
+        ];
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for len in [0usize, 1, 2, 15, 16, 17, 31, 33, 100, 1000] {
+            for _ in 0..200 {
+                let xs: Vec<f32> = (0..len)
+                    .map(|_| {
+                        let r = next();
+                        match r % 4 {
+                            0 => special[(r >> 8) as usize % special.len()],
+                            1 => f32::from_bits((r >> 16) as u32),
+                            _ => (r >> 40) as f32 / (1u64 << 23) as f32,
+                        }
+                    })
+                    .collect();
+                let got = max_from(1.0, &xs, false);
+                assert_eq!(got.to_bits(), finite_fold(1.0, &xs).to_bits(), "{xs:?}");
+                // f32::max may give either zero for ±0; the values agree.
+                for floor in [0.0, 1.0] {
+                    assert_eq!(max_from(floor, &xs, true), max_fold(floor, &xs), "{xs:?}");
+                }
+            }
+        }
+        // The largest value wins wherever it stands, beside non-finite ones.
+        let mut xs = vec![0.5f32; 40];
+        xs[7] = f32::INFINITY;
+        xs[23] = f32::NAN;
+        xs[39] = 3.0;
+        assert_eq!(max_from(1.0, &xs, false), 3.0);
+        assert_eq!(max_from(0.0, &xs, true), f32::INFINITY);
+        xs[7] = 0.5;
+        xs[39] = 0.5;
+        xs[5] = f32::MAX;
+        assert_eq!(max_from(1.0, &xs, false), f32::MAX);
+        assert_eq!(max_from(2.0, &[0.5, f32::NAN, -7.0], true), 2.0);
     }
 }

@@ -21,6 +21,7 @@ use super::sky::{mark_read_bricks, CoarseSkyField};
 use super::{LightModel, LightVolume};
 use crate::VolumeScene;
 use nimbus_core::{Error, Result};
+use nimbus_density::occupancy::max_from;
 use nimbus_density::Occupancy;
 use rayon::prelude::*;
 use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
@@ -207,7 +208,7 @@ fn coarse_pass(
     kept.occupancy = Some(coarse.occupancy.clone());
     // Interpolated values are convex combinations of coarse ones: none exceeds their largest
     // (the bound raised past the lerps' rounding).
-    let top = v.sun.par_chunks(1 << 16).map(finite_max_from_one).reduce(|| 1.0, f32::max);
+    let top = v.sun.par_chunks(1 << 16).map(|c| max_from(1.0, c, false)).reduce(|| 1.0, f32::max);
     kept.sun_bound = Some(if top > 1.0 { nimbus_density::occupancy::inflate(top) } else { 1.0 });
     let fine_occ = scene.occupancy.clone();
     let sun_ms = (std::mem::take(&mut v.sun), [std::mem::take(&mut v.ms), Vec::new(), Vec::new()]);
@@ -250,38 +251,6 @@ fn coarse_pass(
     r
 }
 
-/// The largest of 1 and the finite values of `xs` (NaN and ±∞ skipped).
-///
-/// Compares bit patterns as `i32`: for finite non-negative floats their order is the values'
-/// order, negative floats (and NaNs with the sign bit) are negative integers, so below 1.0's,
-/// and +∞ and the positive NaNs, the patterns from 0x7f80_0000 up, are masked to 0. Branchless,
-/// so it vectorises: the scalar fold's compare-and-branch per value was a tenth of a 256³
-/// light pass.
-fn finite_max_from_one(xs: &[f32]) -> f32 {
-    const LANES: usize = 16;
-    let mut acc = [1.0f32.to_bits() as i32; LANES];
-    let key = |x: f32| {
-        let b = x.to_bits() as i32;
-        if b >= 0x7f80_0000 {
-            0
-        } else {
-            b
-        }
-    };
-    let chunks = xs.chunks_exact(LANES);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for (a, &x) in acc.iter_mut().zip(c) {
-            *a = (*a).max(key(x));
-        }
-    }
-    let mut m = acc.into_iter().max().unwrap_or(0);
-    for &x in rest {
-        m = m.max(key(x));
-    }
-    f32::from_bits(m as u32)
-}
-
 /// The `res` parameter of a light model whose `auto` runs coarse from `min_cells` cells.
 pub fn res_spec(min_cells: usize) -> nimbus_core::ParamSpec {
     let n = match min_cells {
@@ -312,69 +281,4 @@ pub fn with_res(
             res => Arc::new(Coarsened::new(model, res, min_cells)),
         })
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::finite_max_from_one;
-
-    /// The scalar fold `finite_max_from_one` replaced: the reference.
-    fn reference(xs: &[f32]) -> f32 {
-        xs.iter().fold(1.0f32, |m, &s| if s < f32::INFINITY && s > m { s } else { m })
-    }
-
-    #[test]
-    fn finite_max_matches_the_scalar_fold() {
-        let special = [
-            0.0,
-            -0.0,
-            1.0,
-            0.999_999_94,
-            1.000_000_1,
-            2.5,
-            -3.0,
-            f32::MAX,
-            -f32::MAX,
-            f32::MIN_POSITIVE,
-            1e-45,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            f32::NAN,
-            -f32::NAN,
-            f32::from_bits(0x7fc0_0001),
-            f32::from_bits(0xffff_ffff),
-        ];
-        let mut state = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
-        for len in [0usize, 1, 2, 15, 16, 17, 31, 33, 100, 1000] {
-            for _ in 0..200 {
-                let xs: Vec<f32> = (0..len)
-                    .map(|_| {
-                        let r = next();
-                        match r % 4 {
-                            0 => special[(r >> 8) as usize % special.len()],
-                            1 => f32::from_bits((r >> 16) as u32),
-                            _ => (r >> 40) as f32 / (1u64 << 23) as f32,
-                        }
-                    })
-                    .collect();
-                let (got, want) = (finite_max_from_one(&xs), reference(&xs));
-                assert_eq!(got.to_bits(), want.to_bits(), "{xs:?}");
-            }
-        }
-        // The largest finite value wins wherever it stands, beside non-finite ones.
-        let mut xs = vec![0.5f32; 40];
-        xs[7] = f32::INFINITY;
-        xs[23] = f32::NAN;
-        xs[39] = 3.0;
-        assert_eq!(finite_max_from_one(&xs), 3.0);
-        xs[39] = 0.5;
-        xs[5] = f32::MAX;
-        assert_eq!(finite_max_from_one(&xs), f32::MAX);
-    }
 }

@@ -18,6 +18,7 @@
 use super::{half, ln_pos, APRON, BRICK, BRICK_SAMPLES, H4};
 use glam::Vec4;
 use nimbus_core::Dims;
+use nimbus_density::occupancy::max_from;
 use nimbus_illumination::light::sky::{CoarseSkyField, SkyRowScratch};
 use rayon::prelude::*;
 
@@ -159,9 +160,7 @@ impl Fill<'_> {
                         prefetch_row(self.sun, next.at(r + AHEAD - rows));
                     }
                     let (at, len) = run.at(r);
-                    for &s in &self.sun[at..at + len] {
-                        m = if s < f32::INFINITY && s > m { s } else { m };
-                    }
+                    m = max_from(m, &self.sun[at..at + len], false);
                 }
                 m
             })

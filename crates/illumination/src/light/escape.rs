@@ -389,6 +389,9 @@ pub(super) fn coarse_scene_into(
             // the runs of coarse cells to sum (the others touch only empty bricks: 0).
             let nbx = occ.bdims.nx;
             let mut hit = vec![false; nbx];
+            // The brick rows `hit` was last gathered over (coarse rows in one brick row share it).
+            let mut hit_of = None;
+            let mut any = false;
             let mut acc = vec![0.0f32; dc.nx];
             // Coarse cells of f whole fine cells (all but a partial last one).
             let whole = d.nx / f;
@@ -401,18 +404,18 @@ pub(super) fn coarse_scene_into(
                 // fine rows' worth per partial cell.
                 let rows_in = if mean { js.len() * ks.len() } else { f * f };
                 let inv_whole = if mean { 1.0 / (f * rows_in) as f32 } else { inv };
-                hit.fill(false);
-                let mut any = false;
-                for k in bk.clone() {
-                    for j in bj.clone() {
-                        let at = occ.bdims.index(0, j, k);
-                        for (h, &m) in hit.iter_mut().zip(&occ.max[at..at + nbx]) {
-                            *h |= m != 0.0;
+                if hit_of.as_ref() != Some(&bj) {
+                    hit.fill(false);
+                    for k in bk.clone() {
+                        for j in bj.clone() {
+                            let at = occ.bdims.index(0, j, k);
+                            for (h, &m) in hit.iter_mut().zip(&occ.max[at..at + nbx]) {
+                                *h |= m != 0.0;
+                            }
                         }
                     }
-                }
-                for &h in &hit {
-                    any |= h;
+                    any = hit.iter().any(|&h| h);
+                    hit_of = Some(bj.clone());
                 }
                 if !any {
                     continue;

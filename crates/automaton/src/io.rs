@@ -45,6 +45,10 @@ pub fn save(dir: &Path, state: &State, seed: u64, rule: &RuleSpec) -> Result<()>
     nimbus_core::fsio::write_atomic(&dir.join("state.json"), json.as_bytes())
 }
 
+/// Largest step counter a loaded state may have (2^53: every step still exact as an f64 time,
+/// and no run from it can wrap the counter).
+pub const MAX_LOADED_STEP: u64 = 1 << 53;
+
 /// Read a state folder written by [`save`] or by another program (e.g. `numpy.save`).
 pub fn load(dir: &Path) -> Result<Loaded> {
     if !dir.is_dir() {
@@ -54,13 +58,18 @@ pub fn load(dir: &Path) -> Result<Loaded> {
     }
     let jp = dir.join("state.json");
     let meta: Option<Meta> = if jp.exists() {
-        let text = nimbus_core::fsio::read(&jp)?;
-        let m: Meta = serde_json::from_slice(&text).map_err(|e| {
+        let text = nimbus_core::fsio::read_text(&jp, "state.json")?;
+        let m: Meta = serde_json::from_str(&text).map_err(|e| {
             Error::new(format!("state.json is malformed: {e}"))
                 .in_file(&jp)
                 .with_help("it needs step, seed, rule and dims, as `nimbus simulate --save-state` writes")
         })?;
         m.rule.validate().map_err(|e| e.in_file(&jp))?;
+        if m.step > MAX_LOADED_STEP {
+            return Err(Error::new(format!("state.json: step {} is beyond {MAX_LOADED_STEP}", m.step))
+                .in_file(&jp)
+                .with_help("the step counter of a saved state; a value this large is a damaged file (steps from it would wrap around)"));
+        }
         Some(m)
     } else {
         None

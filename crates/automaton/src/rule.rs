@@ -125,7 +125,7 @@ impl RuleSpec {
                 return Err(Error::new(format!("{rule}: {what} has {} offsets, at most 4096", offs.len())));
             }
             for o in offs {
-                if o.iter().any(|v| v.abs() > MAX_OFFSET) {
+                if o.iter().any(|v| v.unsigned_abs() > MAX_OFFSET.unsigned_abs()) {
                     return Err(Error::new(format!("{rule}: {what} offset {o:?} is too far"))
                         .with_help(format!("each offset component must be within ±{MAX_OFFSET}")));
                 }
@@ -212,5 +212,27 @@ mod tests {
         assert_eq!(timer_bits(5), 3);
         assert!(RuleSpec::offsets_from_list("a", &[1.0, 0.0]).is_err());
         assert_eq!(RuleSpec::offsets_from_list("a", &[1.0, 0.0, -2.0]).unwrap(), vec![[1, 0, -2]]);
+    }
+
+    #[test]
+    fn offsets_beyond_the_range_are_refused_on_every_axis() {
+        // i32::MIN has no positive counterpart: `abs` wrapped it past the check (and the
+        // kernel then panicked sizing its margins).
+        for bad in [i32::MIN, i32::MIN + 1, -(MAX_OFFSET + 1), MAX_OFFSET + 1, i32::MAX] {
+            for axis in 0..3 {
+                let mut o = [0, 0, 0];
+                o[axis] = bad;
+                let mut r = RuleSpec::fan2014();
+                r.act_offsets.push(o);
+                let e = r.validate().unwrap_err().to_string();
+                assert!(e.contains("too far"), "{o:?}: {e}");
+                let mut r = RuleSpec::fan2014();
+                r.ext_offsets.push(o);
+                assert!(r.validate().is_err(), "ext {o:?}");
+            }
+        }
+        let mut r = RuleSpec::fan2014();
+        r.act_offsets.push([MAX_OFFSET, -MAX_OFFSET, 0]);
+        assert!(r.validate().is_ok());
     }
 }

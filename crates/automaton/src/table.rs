@@ -94,7 +94,7 @@ impl TableRule {
         }
         check_size(&self.offset_sets).map_err(|e| e.context(&rule))?;
         for o in self.offset_sets.iter().flatten() {
-            if o.iter().any(|v| v.abs() > MAX_OFFSET) {
+            if o.iter().any(|v| v.unsigned_abs() > MAX_OFFSET.unsigned_abs()) {
                 return Err(Error::new(format!("{rule}: offset {o:?} is beyond ±{MAX_OFFSET}")));
             }
         }

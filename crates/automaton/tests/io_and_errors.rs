@@ -130,6 +130,21 @@ fn bad_state_files_are_errors() {
     reset();
     std::fs::write(dir.join("state.json"), b"{\"step\": 1}").unwrap();
     check("bad json", "state.json");
+    reset();
+    // A step counter near u64::MAX (a later run would wrap it) and an offset of i32::MIN
+    // (whose `abs` wrapped past the range check, then panicked in the kernel).
+    let json = std::fs::read_to_string(dir.join("state.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let mut huge = v.clone();
+    huge["step"] = serde_json::json!(u64::MAX);
+    std::fs::write(dir.join("state.json"), huge.to_string()).unwrap();
+    check("step u64::MAX", "beyond");
+    let mut far = v.clone();
+    far["rule"]["act_offsets"] = serde_json::json!([[0, 0, i32::MIN]]);
+    std::fs::write(dir.join("state.json"), far.to_string()).unwrap();
+    check("offset i32::MIN", "too far");
+    std::fs::write(dir.join("state.json"), &json).unwrap();
+    assert!(io::load(&dir).is_ok());
     assert!(io::load(&dir.join("nosuch")).is_err());
     std::fs::remove_dir_all(&dir).unwrap();
 }

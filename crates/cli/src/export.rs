@@ -17,8 +17,8 @@ use std::path::{Path, PathBuf};
 pub struct Args {
     #[command(flatten)]
     sim: SimArgs,
-    /// Automaton steps to run (0 exports the initial or loaded state).
-    #[arg(long, value_name = "N", default_value_t = 100)]
+    /// Automaton steps to run (0 exports the initial or loaded state; at most 10^9).
+    #[arg(long, value_name = "N", default_value_t = 100, value_parser = clap::value_parser!(u64).range(..=crate::MAX_CLI_STEPS))]
     steps: u64,
     /// Smoothing kernel plug-in (see `nimbus plugins --kind kernel`).
     #[arg(long, default_value = "box3", value_name = "NAME")]
@@ -254,9 +254,11 @@ mod tests {
         assert!(selected_steps(&args(&["--out", "a.vol", "--steps", "3", "--frames", "5"])).is_err());
         assert!(selected_steps(&args(&["--out", "a.vol", "--frames", "x"])).is_err());
         assert!(selected_steps(&args(&["--out", "a.vol", "--every", "0"])).is_err());
-        let huge = ["--out", "a_#.vol", "--steps", "1000000000000"];
+        // Beyond 10^9 steps clap refuses the value; at 10^9, a frame per step is too many files.
+        assert!(T::try_parse_from(["export", "--out", "a.vol", "--steps", "1000000001"]).is_err());
+        let huge = ["--out", "a_#.vol", "--steps", "1000000000"];
         assert!(selected_steps(&args(&[&huge[..], &["--every", "1"]].concat())).is_err());
-        assert!(selected_steps(&args(&[&huge[..], &["--frames", "0-999999999999"]].concat())).is_err());
+        assert!(selected_steps(&args(&[&huge[..], &["--frames", "0-999999999"]].concat())).is_err());
         assert_eq!(
             frame_path(Path::new("d/density_####.vol"), 42, true).unwrap(),
             PathBuf::from("d/density_0042.vol")

@@ -1,6 +1,11 @@
 //! The `nimbus` command line: one binary over the core crates (only this crate depends on clap).
 
 mod bench;
+
+/// Most automaton steps `simulate` and `export` take: far beyond any real run (10^9 steps of an
+/// 8³ grid take hours), so a typo like 1e19 is refused instead of running for ever.
+const MAX_CLI_STEPS: u64 = 1_000_000_000;
+
 mod check;
 mod export;
 mod plugins;

@@ -48,9 +48,7 @@ impl SimArgs {
     /// is given (the loaded state's rule, else fan2014, applies).
     pub fn rule(&self) -> Result<Option<RuleSpec>> {
         if let Some(f) = &self.rule_file {
-            let text = nimbus_core::fsio::read(f)?;
-            let text = String::from_utf8(text)
-                .map_err(|_| Error::new("the rule file is not UTF-8 text").in_file(f))?;
+            let text = nimbus_core::fsio::read_text(f, "rule file")?;
             return RuleSpec::from_json(&text).map(Some).map_err(|e| e.in_file(f));
         }
         if self.rule.is_none() && self.rule_param.is_empty() {
@@ -76,8 +74,8 @@ impl SimArgs {
     /// `--forcing-file`, parsed (not yet validated against a grid).
     pub fn forcing_file(&self) -> Result<Option<StepForcing>> {
         let Some(f) = &self.forcing_file else { return Ok(None) };
-        let text = nimbus_core::fsio::read(f)?;
-        serde_json::from_slice(&text).map(Some).map_err(|e| {
+        let text = nimbus_core::fsio::read_text(f, "forcing file")?;
+        serde_json::from_str(&text).map(Some).map_err(|e| {
             Error::new(format!("not a forcing: {e}")).in_file(f).with_help(
                 "write {\"sources\": [{\"center\": [x,y,z], \"radii\": [rx,ry,rz], \"p_hum\": 0.05, \
                  \"p_act\": 0.001, \"p_ext\": 0.1}], \"ext_mode\": \"seed\"}",

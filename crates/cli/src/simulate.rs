@@ -9,8 +9,9 @@ use std::path::PathBuf;
 pub struct Args {
     #[command(flatten)]
     sim: SimArgs,
-    /// Steps to run (0 with --save-state writes the initial state; default 100, or the script's).
-    #[arg(long, value_name = "N")]
+    /// Steps to run (0 with --save-state writes the initial state; default 100, or the script's;
+    /// at most 10^9).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(..=crate::MAX_CLI_STEPS))]
     steps: Option<u64>,
     /// Write per-step coverage as CSV (step,coverage) instead of printing it.
     #[arg(long, value_name = "FILE.csv")]

@@ -391,7 +391,8 @@ fn save_checkpoint(dir: &Path, a: &Automaton, rule: &RuleSpec) -> Result<()> {
 
 fn read_carry(d: &Path) -> Result<Vec<[f64; 2]>> {
     let p = d.join("wind_carry.txt");
-    let text = String::from_utf8_lossy(&nimbus_core::fsio::read(&p)?).into_owned();
+    let text = nimbus_core::fsio::read_text(&p, "checkpoint file")
+        .map_err(|e| e.with_help("delete the checkpoint folder; it is rebuilt"))?;
     let bad = || {
         Error::new("corrupt wind carry in checkpoint")
             .in_file(&p)

@@ -97,6 +97,17 @@ pub fn from_eval(file: &str, e: &EvalAltResult) -> Error {
                 sandbox::MAX_STRING
             ),
         ),
+        EvalAltResult::ErrorTerminated(token, _) if token.is::<sandbox::MemoryExceeded>() => (
+            format!(
+                "the script's data grew past {} MiB of memory and it was stopped",
+                sandbox::MAX_SCRIPT_MEMORY >> 20
+            ),
+            format!(
+                "look for a loop that keeps adding to a map or string; scripts may hold maps of at most {} entries and strings of {} characters",
+                sandbox::MAX_MAP,
+                sandbox::MAX_STRING
+            ),
+        ),
         EvalAltResult::ErrorTooManyModules(_) => (
             format!("more than {} modules imported", sandbox::MAX_MODULES),
             "look for modules that import each other".into(),

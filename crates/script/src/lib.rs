@@ -111,9 +111,12 @@ pub fn add_script_plugin(reg: &mut Plugins, p: &ScriptPlugin) -> Result<()> {
 
 /// Compile a scene script file.
 pub fn compile_file(path: &Path, opts: &Options) -> Result<Compiled> {
-    let src = std::fs::read_to_string(path).map_err(|e| {
-        Error::io("read script", path, e)
-            .with_help("give the path of a .rhai scene script, e.g. scripts/single_cloud.rhai")
+    let src = nimbus_core::fsio::read_text(path, "script").map_err(|e| {
+        if e.message.starts_with("cannot read") {
+            e.with_help("give the path of a .rhai scene script, e.g. scripts/single_cloud.rhai")
+        } else {
+            e
+        }
     })?;
     let dir = path.parent().map(|d| d.to_path_buf()).unwrap_or_default();
     compile_source(&path.display().to_string(), &src, &dir, opts)

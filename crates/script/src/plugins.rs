@@ -171,7 +171,7 @@ struct Decl {
 /// Load one plug-in file.
 pub fn load_file(path: &Path) -> Result<ScriptPlugin> {
     let file = path.display().to_string();
-    let src = std::fs::read_to_string(path).map_err(|e| Error::io("read plug-in", path, e))?;
+    let src = nimbus_core::fsio::read_text(path, "plug-in")?;
     let dir = path.parent().map(|p| p.to_path_buf()).unwrap_or_default();
     let mut engine = sandbox::engine(vec![dir]);
     let decl = Arc::new(Mutex::new(Decl::default()));

@@ -15,6 +15,12 @@ pub const MAX_ARRAY: usize = 1 << 14;
 pub const MAX_MAP: usize = 4096;
 pub const MAX_STRING: usize = 1 << 16;
 pub const MAX_MODULES: usize = 32;
+/// Growth of the process's resident memory one script run may cause: a backstop for data the
+/// size limits do not see (Rhai checks a map's size when it is read, so a loop of index
+/// assignments `m[k] = v` could grow one without bound).
+pub const MAX_SCRIPT_MEMORY: u64 = 512 << 20;
+/// Operations between two readings of the resident memory.
+const MEMORY_EVERY: u64 = 16384;
 
 /// The recipe library, embedded so the default scene and installed binaries find it.
 pub const EMBEDDED_LIB: &[(&str, &str)] = &[
@@ -44,11 +50,48 @@ pub fn engine_with_modules(roots: Vec<PathBuf>, asts: ModuleAsts) -> Engine {
         .set_max_expr_depths(64, 32)
         .set_max_variables(4096)
         .set_max_functions(1024);
+    e.on_progress(memory_guard);
     e.disable_symbol("eval");
     e.on_print(|s| eprintln!("[script] {s}"));
     e.on_debug(|s, src, pos| eprintln!("[script {}:{}] {s}", src.unwrap_or(""), pos.line().unwrap_or(0)));
-    e.set_module_resolver(Resolver { roots, cache: Mutex::new(HashMap::new()), asts });
+    e.set_module_resolver(Resolver {
+        roots,
+        cache: Mutex::new(HashMap::new()),
+        loading: Mutex::new(Vec::new()),
+        asts,
+    });
     e
+}
+
+/// The progress callback: every [`MEMORY_EVERY`] operations the resident memory, against the
+/// run's first reading (a run's operation count restarts at 0; the baseline is per thread);
+/// past [`MAX_SCRIPT_MEMORY`] of growth the run is terminated.
+fn memory_guard(ops: u64) -> Option<rhai::Dynamic> {
+    thread_local! {
+        static BASE: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+    }
+    if ops == 0 || ops % MEMORY_EVERY != 0 {
+        return None;
+    }
+    let rss = resident_bytes()?;
+    if ops == MEMORY_EVERY {
+        BASE.with(|b| b.set(rss));
+        return None;
+    }
+    let grown = rss.saturating_sub(BASE.with(|b| b.get()));
+    (grown > MAX_SCRIPT_MEMORY).then(|| rhai::Dynamic::from(MemoryExceeded(grown)))
+}
+
+/// The token of a run stopped by [`memory_guard`]: the bytes its memory grew by.
+#[derive(Debug, Clone, Copy)]
+pub struct MemoryExceeded(pub u64);
+
+/// The process's resident memory in bytes (Linux; `None` elsewhere, which turns the guard off).
+fn resident_bytes() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
 }
 
 /// Resolves `import "name"` to `<root>/name.rhai` for the first root that has it, or to the
@@ -56,24 +99,47 @@ pub fn engine_with_modules(roots: Vec<PathBuf>, asts: ModuleAsts) -> Engine {
 struct Resolver {
     roots: Vec<PathBuf>,
     cache: Mutex<HashMap<String, Shared<Module>>>,
+    /// The modules being loaded, outermost first: an import of one of them is a cycle (which
+    /// would otherwise recurse until the stack overflows).
+    loading: Mutex<Vec<String>>,
     asts: ModuleAsts,
 }
 
+/// Modules loading inside one another at most: each level is a nested evaluation on the
+/// stack, and 32 distinct modules (the module limit) nested would overflow it.
+pub const MAX_IMPORT_DEPTH: usize = 8;
+
 impl Resolver {
-    fn find(&self, name: &str) -> Option<(String, String)> {
+    /// The file and source of module `name`: the first root holding it (an unreadable file
+    /// there is an error, not a reason to look further), else the embedded library.
+    fn find(&self, name: &str) -> nimbus_core::Result<Option<(String, String)>> {
         for r in &self.roots {
             let p = r.join(format!("{name}.rhai"));
-            if p.is_file() {
-                if let Ok(src) = std::fs::read_to_string(&p) {
-                    return Some((p.display().to_string(), src));
-                }
+            if p.is_file() && inside(r, &p) {
+                let src = nimbus_core::fsio::read_text(&p, "module")?;
+                return Ok(Some((p.display().to_string(), src)));
             }
         }
-        EMBEDDED_LIB
+        Ok(EMBEDDED_LIB
             .iter()
             .find(|(n, _)| *n == name)
-            .map(|(n, s)| (format!("<embedded scripts/{n}.rhai>"), s.to_string()))
+            .map(|(n, s)| (format!("<embedded scripts/{n}.rhai>"), s.to_string())))
     }
+}
+
+/// Whether `file` resolves (through symbolic links) to a place inside `root`.
+fn inside(root: &Path, file: &Path) -> bool {
+    // The folder of a script named without one (`nimbus check main.rhai`) is "".
+    let root = if root.as_os_str().is_empty() { Path::new(".") } else { root };
+    match (root.canonicalize(), file.canonicalize()) {
+        (Ok(r), Ok(f)) => f.starts_with(r),
+        _ => false,
+    }
+}
+
+/// A script error at `pos`.
+fn script_error(e: nimbus_core::Error, pos: Position) -> Box<EvalAltResult> {
+    Box::new(EvalAltResult::ErrorRuntime(rhai::Dynamic::from(crate::errors::ScriptError(e)), pos))
 }
 
 fn safe_module_name(name: &str) -> bool {
@@ -97,23 +163,42 @@ impl rhai::ModuleResolver for Resolver {
                 "import modules by a relative name without .rhai, e.g. import \"lib/weather\" as w; \
                  they are looked up beside the script and in scripts/",
             );
-            return Err(Box::new(EvalAltResult::ErrorRuntime(
-                rhai::Dynamic::from(crate::errors::ScriptError(e)),
-                pos,
-            )));
+            return Err(script_error(e, pos));
         }
         if let Some(m) = self.cache.lock().ok().and_then(|c| c.get(path).cloned()) {
             return Ok(m);
         }
-        let Some((file, src)) = self.find(path) else {
+        let chain = self.loading.lock().map(|l| l.clone()).unwrap_or_default();
+        if chain.iter().any(|p| p == path) {
+            let cycle: Vec<&str> =
+                chain.iter().skip_while(|p| *p != path).map(|p| p.as_str()).chain([path]).collect();
+            let e = nimbus_core::Error::new(format!("import cycle: {}", cycle.join(" -> ")))
+                .with_help("a module cannot import itself, directly or through others; move what both need into a third module");
+            return Err(script_error(e, pos));
+        }
+        if chain.len() >= MAX_IMPORT_DEPTH {
+            let e = nimbus_core::Error::new(format!(
+                "imports nested more than {MAX_IMPORT_DEPTH} deep: {} -> {path}",
+                chain.join(" -> ")
+            ))
+            .with_help("import the modules side by side from the script instead of each from the last");
+            return Err(script_error(e, pos));
+        }
+        let Some((file, src)) = self.find(path).map_err(|e| script_error(e, pos))? else {
             return Err(Box::new(EvalAltResult::ErrorModuleNotFound(path.to_string(), pos)));
         };
         let mut ast = engine
             .compile(&src)
             .map_err(|e| Box::new(EvalAltResult::ErrorInModule(file.clone(), Box::new(e.into()), pos)))?;
         ast.set_source(file.as_str());
-        let m = Module::eval_ast_as_new(Scope::new(), &ast, engine)
-            .map_err(|e| Box::new(EvalAltResult::ErrorInModule(file.clone(), e, pos)))?;
+        if let Ok(mut l) = self.loading.lock() {
+            l.push(path.to_string());
+        }
+        let m = Module::eval_ast_as_new(Scope::new(), &ast, engine);
+        if let Ok(mut l) = self.loading.lock() {
+            l.pop();
+        }
+        let m = m.map_err(|e| Box::new(EvalAltResult::ErrorInModule(file.clone(), e, pos)))?;
         if let Ok(mut a) = self.asts.lock() {
             a.push(Arc::new(ast));
         }

@@ -185,6 +185,19 @@ fn table_rule_runs_restarted_from_a_checkpoint_equal_a_full_run() {
     resumed.advance_to(target, |_| {}).unwrap();
     assert_eq!(resumed.state(), full.state());
     assert!(full.state().cld.count_ones() > 0);
+    // A damaged checkpoint is an error naming it and saying how to go on.
+    let ckpt = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.join("complete").exists())
+        .max()
+        .expect("a complete checkpoint");
+    std::fs::write(ckpt.join("cld.npy"), b"damaged").unwrap();
+    let e = match nimbus_scene::sim::Sim::new(sim, c.spec.bbox, 5, &c.plugins, Some(dir.clone()), target) {
+        Ok(_) => panic!("a damaged checkpoint was loaded"),
+        Err(e) => e.to_string(),
+    };
+    assert!(e.contains("checkpoint of step") && e.contains("--no-checkpoints"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -125,10 +125,22 @@ impl Ellipsoid {
 
     pub fn validate(&self) -> Result<()> {
         if self.center.iter().any(|c| !c.is_finite() || c.abs() > 1e9) {
-            return Err(Error::new(format!("ellipsoid centre {:?} is not finite", self.center)));
+            return Err(Error::new(format!(
+                "ellipsoid centre {:?} (in cells) is not finite or beyond ±1e9 cells",
+                self.center
+            ))
+            .with_help(
+                "place the source near the grid: check its centre against the bounding box and its cell size",
+            ));
         }
         if self.radii.iter().any(|r| !r.is_finite() || *r <= 0.0 || *r > 1e9) {
-            return Err(Error::new(format!("ellipsoid radii {:?} must be positive and finite", self.radii)));
+            return Err(Error::new(format!(
+                "ellipsoid radii {:?} (in cells) must be positive, finite and at most 1e9 cells",
+                self.radii
+            ))
+            .with_help(
+                "give radii of a few cells to the size of the grid (in the units of the bounding box)",
+            ));
         }
         check_prob("p_hum", self.p_hum)?;
         check_prob("p_act", self.p_act)?;
@@ -193,8 +205,11 @@ impl Wind {
                 self.speed.len()
             )));
         }
-        if self.speed.iter().any(|v| !v.is_finite() || v.abs() > 1e6) {
-            return Err(Error::new("wind speeds must be finite cells per step (|v| ≤ 1e6)"));
+        if let Some(v) = self.speed.iter().find(|v| !v.is_finite() || v.abs() > 1e6) {
+            return Err(Error::new(format!(
+                "wind speed {v:.3e} cells per step is not finite or beyond ±1e6"
+            ))
+            .with_help("a wind moves cloud a fraction of a cell to a few cells per automaton step"));
         }
         Ok(())
     }

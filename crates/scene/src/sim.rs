@@ -273,9 +273,16 @@ impl Sim {
         let mut resumed_from = 0;
         if let Some(dir) = &checkpoints {
             if let Some((step, path)) = latest_checkpoint(dir, target) {
-                let loaded = io::load(&path)?;
-                let carry = read_carry(&path)?;
-                auto = Automaton::from_state(&rule, loaded.state, seed)?;
+                // A damaged checkpoint (a disk error, an edited file) says how to go on.
+                let damaged = |e: Error| {
+                    e.context(format!("checkpoint of step {step}")).with_help(format!(
+                        "delete '{}' (it is rebuilt) or render with --no-checkpoints",
+                        dir.display()
+                    ))
+                };
+                let loaded = io::load(&path).map_err(damaged)?;
+                let carry = read_carry(&path).map_err(damaged)?;
+                auto = Automaton::from_state(&rule, loaded.state, seed).map_err(damaged)?;
                 auto.set_wind_carry(carry);
                 resumed_from = step;
             }

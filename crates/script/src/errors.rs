@@ -114,7 +114,13 @@ pub fn from_eval(file: &str, e: &EvalAltResult) -> Error {
         ),
         EvalAltResult::ErrorFunctionNotFound(sig, _) => {
             let name = sig.split(['(', ' ']).next().unwrap_or(sig);
+            let args = sig.get(name.len()..).unwrap_or("").trim();
             match crate::api::usage(name) {
+                // Rhai names closures `anon$<hash>`: the user wrote `|x| ...`, not that name.
+                None if name.starts_with("anon$") => (
+                    format!("a closure was called with arguments {args} it does not take"),
+                    "check how many parameters the closure declares (|t| takes one, |t, z| two) against how it is called".into(),
+                ),
                 Some(u) => (format!("wrong arguments in {sig}"), format!("call it as {u}")),
                 None => (format!("unknown function {sig}"), "see docs/script.md for the scene API".into()),
             }

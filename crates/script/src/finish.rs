@@ -273,9 +273,12 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
             }
             if let Some(w) = &b.wind {
                 let dir = sample(&w.direction, engine, ast, file, t, 2, "wind direction", &w.loc)?;
-                let l = (dir[0] * dir[0] + dir[1] * dir[1]).sqrt();
-                if l == 0.0 {
-                    return Err(Error::new(format!("wind direction at t = {t} is [0, 0]")).at(w.loc.clone()));
+                // hypot: the squares of a direction like [1e308, 1e308] overflow.
+                let l = dir[0].hypot(dir[1]);
+                if l == 0.0 || !l.is_finite() {
+                    return Err(Error::new(format!("wind direction at t = {t} is {dir:?}"))
+                        .at(w.loc.clone())
+                        .with_help("give a finite, non-zero horizontal direction, e.g. [1, 0]"));
                 }
                 f.wind_dir = [dir[0] / l, dir[1] / l];
                 f.wind_speed = sample(&w.speed, engine, ast, file, t, 1, "wind speed", &w.loc)?[0];
@@ -293,6 +296,7 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         }
         if let DensitySource::Simulate(sim) = &mut spec.source {
             sim.forcing = sched;
+            check_forcing(sim, bbox, &b, &here)?;
         }
     }
 
@@ -418,6 +422,31 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
 
 /// Most automaton steps a scene may need (its forcing is sampled per step).
 pub const MAX_STEPS: u64 = 1_000_000;
+
+/// Every sampled step's forcing converted to cells as the pipeline will convert it, and checked
+/// as the automaton checks it — here, so `nimbus check` reports it with the line of the
+/// declaration (in cells a value can fail that was fine in world units: a source far from a
+/// tiny box, a wind of 1e30 units per second).
+fn check_forcing(sim: &SimSpec, bbox: Bbox, b: &Builder, here: &Location) -> Result<()> {
+    let mut last: Option<&StepForcing> = None;
+    for (s, f) in sim.forcing.steps.iter().enumerate() {
+        if last == Some(f) {
+            continue;
+        }
+        last = Some(f);
+        let native = nimbus_scene::sim::step_forcing(f, sim, bbox)?;
+        let at_step = |e: Error| e.context(format!("at automaton step {s}"));
+        for (n, e) in native.sources.iter().enumerate() {
+            let loc = b.sources.get(n).map_or(here.clone(), |d| d.loc.clone());
+            e.validate().map_err(|e| at_step(e.context(format!("forcing source {n}"))).at(loc))?;
+        }
+        if let Some(w) = &native.wind {
+            let loc = b.wind.as_ref().map_or(here.clone(), |w| w.loc.clone());
+            w.validate(sim.dims.nz).map_err(|e| at_step(e).at(loc))?;
+        }
+    }
+    Ok(())
+}
 
 fn normalize3(v: [f64; 3]) -> [f64; 3] {
     let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();

@@ -82,7 +82,8 @@ fn memory_guard(ops: u64) -> Option<rhai::Dynamic> {
     (grown > MAX_SCRIPT_MEMORY).then(|| rhai::Dynamic::from(MemoryExceeded(grown)))
 }
 
-/// The token of a run stopped by [`memory_guard`]: the bytes its memory grew by.
+/// The token of a run the memory backstop stopped ([`MAX_SCRIPT_MEMORY`]): the bytes its memory
+/// grew by.
 #[derive(Debug, Clone, Copy)]
 pub struct MemoryExceeded(pub u64);
 

@@ -85,7 +85,8 @@ impl KernelSpec {
     /// Weight at offset (dx, dy, dz), each in `[-r, r]` (0 outside).
     pub fn weight(&self, dx: i64, dy: i64, dz: i64) -> f32 {
         let r = self.radius as i64;
-        if dx.abs() > r || dy.abs() > r || dz.abs() > r {
+        // Unsigned magnitudes: `abs` of i64::MIN wraps below r.
+        if [dx, dy, dz].iter().any(|d| d.unsigned_abs() > r as u64) {
             return 0.0;
         }
         let n = (2 * r + 1) as usize;
@@ -201,6 +202,17 @@ mod tests {
         assert_eq!(m.radius, 1);
         assert_eq!(m.weight(0, 0, 0), 1.0);
         assert!(m.weight(1, 1, 1) > 0.0 && m.weight(1, 1, 1) < m.weight(1, 0, 0));
+    }
+
+    #[test]
+    fn weight_is_zero_outside_the_radius_even_at_the_extremes() {
+        let k = KernelSpec::gaussian(2, 1.0, Boundary::Zero).unwrap();
+        for d in [i64::MIN, i64::MIN + 1, -3, 3, i64::MAX] {
+            assert_eq!(k.weight(d, 0, 0), 0.0, "{d}");
+            assert_eq!(k.weight(0, d, 0), 0.0, "{d}");
+            assert_eq!(k.weight(0, 0, d), 0.0, "{d}");
+        }
+        assert!(k.weight(2, -2, 0) > 0.0);
     }
 
     #[test]

@@ -131,12 +131,35 @@ pub fn decode_vol(bytes: &[u8]) -> Result<DensityGrid> {
 
 /// Read a `.vol` file, checking the header (size and memory) before reading the data.
 pub fn read_vol(path: &Path) -> Result<DensityGrid> {
+    let (f, h, dims, _) = open_vol(path)?;
+    let want = VOL_HEADER as u64 + dims.cells() as u64 * 4;
+    check_memory(2 * want, &format!("reading a {dims} volume"))?;
+    let (mut f, mut bytes) = (f, h);
+    f.read_to_end(&mut bytes).map_err(|e| Error::io("read", path, e))?;
+    decode_vol(&bytes).map_err(|e| e.in_file(path))
+}
+
+/// The grid size and box of a `.vol` file, from its header, with the header and the file's
+/// length checked as [`read_vol`] checks them (so `nimbus check` refuses what a render would),
+/// without reading the data.
+pub fn vol_info(path: &Path) -> Result<(Dims, Bbox)> {
+    open_vol(path).map(|(_, _, d, b)| (d, b))
+}
+
+/// The open file positioned after its checked header, the header's bytes, size and box.
+fn open_vol(path: &Path) -> Result<(std::fs::File, Vec<u8>, Dims, Bbox)> {
     let io = |e| Error::io("read", path, e);
     let mut f = std::fs::File::open(path).map_err(io)?;
-    let len = f.metadata().map_err(io)?.len();
+    let meta = f.metadata().map_err(io)?;
+    if !meta.is_file() {
+        return Err(Error::new(format!("'{}' is not a regular file", path.display()))
+            .in_file(path)
+            .with_help("give the path of a .vol or .npy volume"));
+    }
+    let len = meta.len();
     let mut h = vec![0u8; VOL_HEADER.min(len as usize)];
     f.read_exact(&mut h).map_err(io)?;
-    let (dims, _) = parse_vol_header(&h).map_err(|e| e.in_file(path))?;
+    let (dims, bbox) = parse_vol_header(&h).map_err(|e| e.in_file(path))?;
     let want = VOL_HEADER as u64 + dims.cells() as u64 * 4;
     if len != want {
         return Err(Error::new(format!("a {dims} .vol grid is {want} bytes but the file has {len}"))
@@ -147,10 +170,7 @@ pub fn read_vol(path: &Path) -> Result<DensityGrid> {
                 "the file has trailing bytes; check its resolution"
             }));
     }
-    check_memory(2 * want, &format!("reading a {dims} volume"))?;
-    let mut bytes = h;
-    f.read_to_end(&mut bytes).map_err(io)?;
-    decode_vol(&bytes).map_err(|e| e.in_file(path))
+    Ok((f, h, dims, bbox))
 }
 
 /// Write `g` as a `.vol` file (atomically).

@@ -4,7 +4,7 @@ use glam::Vec3;
 use nimbus_core::rng::SplitMix64;
 use nimbus_core::{Bbox, Dims};
 use nimbus_density::volume::{
-    decode_vol, encode_vol, read_npy, read_vol, read_volume, write_npy, write_vol, write_volume,
+    decode_vol, encode_vol, read_npy, read_vol, read_volume, vol_info, write_npy, write_vol, write_volume,
 };
 use nimbus_density::DensityGrid;
 use std::path::PathBuf;
@@ -189,7 +189,18 @@ fn bad_vol_files_are_errors() {
         let e = read_vol(&p).expect_err(what);
         assert!(e.location.is_some(), "{what}: {e}");
         assert!(decode_vol(bytes).is_err(), "{what}");
+        // `nimbus check` reads only the header: it refuses the same files, except bad data.
+        if !what.ends_with("density") {
+            let h = vol_info(&p).expect_err(what);
+            assert_eq!(h.message, e.message, "{what}");
+        }
     }
+    let ok = tmp("ok-info.vol");
+    std::fs::write(&ok, vol_with(|_| {})).unwrap();
+    let g = read_vol(&ok).unwrap();
+    assert_eq!(vol_info(&ok).unwrap(), (g.dims, g.bbox));
+    #[cfg(unix)]
+    assert!(vol_info(std::path::Path::new("/dev/zero")).is_err());
     // Every truncation.
     for n in 0..TINY_VOL.len() {
         assert!(decode_vol(&TINY_VOL[..n]).is_err(), "truncated to {n}");

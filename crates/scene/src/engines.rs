@@ -93,20 +93,9 @@ pub fn write_image(path: &Path, img: &Image, spec: &SceneSpec, info: Option<&Ove
 pub fn volume_dims(path: &Path) -> Result<Dims> {
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
     if ext == "vol" {
-        use std::io::Read;
-        let mut h = [0u8; 24];
-        std::fs::File::open(path)
-            .and_then(|mut f| f.read_exact(&mut h))
-            .map_err(|e| Error::io("read volume header", path, e))?;
-        if &h[0..3] != b"VOL" {
-            return Err(Error::new("not a Mitsuba .vol file (no VOL magic)").in_file(path));
-        }
-        let i = |o: usize| i32::from_le_bytes([h[o], h[o + 1], h[o + 2], h[o + 3]]);
-        let (x, y, z) = (i(8), i(12), i(16));
-        if x <= 0 || y <= 0 || z <= 0 {
-            return Err(Error::new(format!("volume header has size {x}x{y}x{z}")).in_file(path));
-        }
-        Dims::new(x as usize, y as usize, z as usize, crate::BYTES_PER_CELL).map_err(|e| e.in_file(path))
+        // The whole header and the file's length, checked as the render will read them.
+        let (d, _) = nimbus_density::volume::vol_info(path)?;
+        Dims::new(d.nx, d.ny, d.nz, crate::BYTES_PER_CELL).map_err(|e| e.in_file(path))
     } else {
         let a = nimbus_core::npy::read(path)?;
         if a.shape.len() != 3 {

@@ -59,7 +59,19 @@ impl SimArgs {
             p.parse_kv(kv).map_err(|e| e.context("--rule-param"))?;
         }
         let name = self.rule.as_deref().unwrap_or(nimbus_rules::DEFAULT);
-        Registry::builtin().rules.create(name, &p).map(Some)
+        Registry::builtin().rules.create(name, &p).map(Some).map_err(|e| {
+            // `nimbus plugins` also lists script rule plug-ins, which run inside scene scripts.
+            let scripted = nimbus_script::registry(&[])
+                .is_ok_and(|(r, _)| r.infos().iter().any(|i| i.name == name));
+            if scripted {
+                Error::new(format!("'{name}' is a script rule plug-in; --rule takes the built-in rules"))
+                    .with_help(format!(
+                        "use it from a scene script, `rule(\"{name}\")`, and run `nimbus simulate SCRIPT`"
+                    ))
+            } else {
+                e
+            }
+        })
     }
 
     /// `--grid`, checked against the memory a state with this countdown length needs.

@@ -1215,12 +1215,14 @@ fn input_path(c: &Ctx, p: &Dynamic, what: &str, dir: bool) -> Result<PathBuf> {
     let path = if path.is_absolute() { path } else { c.dir.join(path) };
     let ok = if dir { path.is_dir() } else { path.is_file() };
     if !ok {
-        return Err(Error::new(format!(
-            "{what}: {} '{}' does not exist",
-            if dir { "folder" } else { "file" },
-            path.display()
-        ))
-        .with_help("paths are relative to the script's folder; check the name"));
+        let (want, is) = match std::fs::metadata(&path) {
+            Err(_) => (if dir { "folder" } else { "file" }, "does not exist"),
+            Ok(m) if m.is_dir() => ("file", "is a folder"),
+            Ok(m) if m.is_file() => ("folder", "is a file"),
+            Ok(_) => ("file", "is not a regular file (a device, pipe or socket)"),
+        };
+        return Err(Error::new(format!("{what}: {want} '{}' {is}", path.display()))
+            .with_help("paths are relative to the script's folder; check the name"));
     }
     Ok(path)
 }

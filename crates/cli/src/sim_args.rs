@@ -61,8 +61,8 @@ impl SimArgs {
         let name = self.rule.as_deref().unwrap_or(nimbus_rules::DEFAULT);
         Registry::builtin().rules.create(name, &p).map(Some).map_err(|e| {
             // `nimbus plugins` also lists script rule plug-ins, which run inside scene scripts.
-            let scripted = nimbus_script::registry(&[])
-                .is_ok_and(|(r, _)| r.infos().iter().any(|i| i.name == name));
+            let scripted =
+                nimbus_script::registry(&[]).is_ok_and(|(r, _)| r.infos().iter().any(|i| i.name == name));
             if scripted {
                 Error::new(format!("'{name}' is a script rule plug-in; --rule takes the built-in rules"))
                     .with_help(format!(

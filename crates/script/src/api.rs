@@ -617,7 +617,17 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
             .transpose()?
             .unwrap_or_else(|| "ambient".into());
         match sky.as_str() {
-            "ambient" => {}
+            "ambient" => {
+                // The gradient's keys would be ignored (silently, before): say so.
+                if let Some(k) =
+                    ["zenith", "horizon", "sun_radius", "sun_radiance"].iter().find(|k| m.contains_key(**k))
+                {
+                    return Err(Error::new(format!(
+                        "background {k} applies to sky: \"gradient\", not the ambient sky"
+                    ))
+                    .with_help("add sky: \"gradient\" to the map, or drop the key"));
+                }
+            }
             "gradient" => {
                 let zenith = m
                     .get("zenith")

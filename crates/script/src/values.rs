@@ -46,9 +46,25 @@ pub fn num(d: &Dynamic, what: &str) -> Result<f64> {
 pub fn num_in(d: &Dynamic, what: &str, lo: f64, hi: f64) -> Result<f64> {
     let v = num(d, what)?;
     if !(lo..=hi).contains(&v) {
-        return Err(Error::new(format!("{what} = {v} is out of range; allowed: {lo} to {hi}")));
+        return Err(Error::new(format!(
+            "{what} = {} is out of range; allowed: {} to {}",
+            show_num(v),
+            show_num(lo),
+            show_num(hi)
+        )));
     }
     Ok(v)
+}
+
+/// A number for a message: as written for ordinary magnitudes, in exponent form for huge or
+/// tiny ones (1e300 printed in full is 301 digits).
+pub fn show_num(v: f64) -> String {
+    let a = v.abs();
+    if a != 0.0 && a.is_finite() && !(1e-4..1e9).contains(&a) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
 }
 
 pub fn int(d: &Dynamic, what: &str) -> Result<i64> {
@@ -249,5 +265,19 @@ pub fn numbers(d: &Dynamic, what: &str, n: usize) -> Result<Vec<f64>> {
         Ok(vec![num(d, what)?])
     } else {
         vecn(d, what, n)
+    }
+}
+
+#[cfg(test)]
+mod show_tests {
+    #[test]
+    fn numbers_in_messages_stay_short() {
+        use super::show_num;
+        assert_eq!(show_num(1e300), "1e300");
+        assert_eq!(show_num(-2.5e-7), "-2.5e-7");
+        assert_eq!(show_num(0.0), "0");
+        assert_eq!(show_num(1e6), "1000000");
+        assert_eq!(show_num(0.25), "0.25");
+        assert_eq!(show_num(f64::NAN), "NaN");
     }
 }

@@ -26,6 +26,18 @@ pub fn declare(c: &Ctx, name: &Dynamic, default: &Dynamic, loc: Location) -> Res
     }
     {
         let mut b = c.state.lock().unwrap_or_else(|p| p.into_inner());
+        // Declared again (a module and the script may share a name): the same kind, or a
+        // `--set` value could not mean both.
+        if let Some((first, at)) = b.params.get(&name) {
+            let was = type_word(first).unwrap_or("value");
+            let numeric = |k: &str| k == "number" || k == "whole number";
+            if was != kind && !(numeric(was) && numeric(kind)) {
+                return Err(Error::new(format!(
+                    "param '{name}' is declared as a {kind} here but as a {was} at {at}"
+                ))
+                .with_help("give one name one kind of value, or rename one of them"));
+            }
+        }
         b.params.entry(name.clone()).or_insert_with(|| (default.clone(), loc));
     }
     match c.sets.get(&name) {

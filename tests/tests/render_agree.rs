@@ -307,3 +307,46 @@ fn auto_slice_spacing_follows_footprint_and_optical_depth() {
     let e = rel_rmse(&Raster::default().render(&input(&s, &l, &far)).unwrap(), &reference);
     assert!(e < 0.006, "auto spacing, far view: {e}");
 }
+
+#[test]
+fn tiny_images_and_wide_views_see_the_cloud_raster_as_march() {
+    // A box full of cloud seen on images of 2 to 8 pixels and under a 160° fov. The raster's
+    // slices used to stretch to the ray spacing, a pixel there spanning most of the cloud, and
+    // stepped over it: alpha 0 where march gives 0.998.
+    let grid =
+        blob_grid([16, 16, 16], Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap(), &[(Vec3::splat(0.5), 2.0, 1.0)]);
+    let s = scene_from(grid, 10.0, Vec3::new(-0.5, 0.3, 1.0));
+    let l = naive_light(&s);
+    let mean_alpha = |img: &nimbus_core::Image| {
+        let n = (img.width * img.height) as f64;
+        (0..img.height)
+            .flat_map(|y| (0..img.width).map(move |x| (x, y)))
+            .map(|(x, y)| img.get(x, y)[3] as f64)
+            .sum::<f64>()
+            / n
+    };
+    let mut cams: Vec<nimbus_core::Camera> = [2, 3, 4, 8].map(|n| front_camera(n, n)).to_vec();
+    // Inside the box near its front face, looking through it.
+    let wide = Vec3::new(0.5, 0.1, 0.5);
+    cams.push(nimbus_core::Camera {
+        origin: wide,
+        target: wide + Vec3::Y,
+        fov: 160.0,
+        ..front_camera(48, 48)
+    });
+    for cam in &cams {
+        let inp = input(&s, &l, cam);
+        let r = Raster::default().render(&inp).unwrap();
+        let m = March::default().render(&inp).unwrap();
+        let (ar, am) = (mean_alpha(&r), mean_alpha(&m));
+        assert!(am > 0.3, "{}x{} fov {}: march sees alpha {am}", cam.width, cam.height, cam.fov);
+        assert!(
+            (ar - am).abs() < 0.05,
+            "{}x{} fov {}: raster alpha {ar}, march {am}",
+            cam.width,
+            cam.height,
+            cam.fov
+        );
+        assert!(r.is_valid());
+    }
+}

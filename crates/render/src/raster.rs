@@ -409,7 +409,26 @@ impl Raster {
             let z = nth(&mut near, q);
             Raster::auto_step(cell / pixel(z), ep.lit.sigma_max * cell)
         };
-        (s, step * cell.max(s as f32 * px), levels)
+        // Rays farther apart than a cell stretch the slices to their spacing, but only up to a
+        // sixteenth of the cloud's depth: on a tiny image or under a very wide fov a pixel spans
+        // most of the cloud, and slices that far apart step over it (a 2×2 view of a box full
+        // of cloud showed none). And the stretched spacing keeps the auto rule's bound of one
+        // optical depth per slice (nor below STEP_NEAR cells), which the stretch used to exceed.
+        let ray = s as f32 * px;
+        if ray <= cell {
+            return (s, step * cell, levels);
+        }
+        let (lo, hi) = ep.lit.bins.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), bx| {
+            let zc = (0.5 * (bx.min + bx.max) - b.origin).dot(b.forward);
+            let r = (0.5 * (bx.max - bx.min)).dot(b.forward.abs());
+            (lo.min(zc - r), hi.max(zc + r))
+        });
+        let stretch = ray.min(((hi - lo) / Raster::DEPTH_SLICES).max(cell));
+        let mut dz = step * stretch;
+        if self.step <= 0.0 && ep.lit.sigma_max > 0.0 {
+            dz = dz.min((Raster::TAU_SLICE / ep.lit.sigma_max).max(Raster::STEP_NEAR * cell));
+        }
+        (s, dz, levels)
     }
 
     /// Slice spacing of the auto rule (`step` = 0), in cells, from the pixels a cell spans at
@@ -458,6 +477,9 @@ impl Raster {
 
     /// Largest optical depth of one slice under the auto spacing.
     pub const TAU_SLICE: f32 = 1.0;
+    /// Slices the ray spacing may stretch the slice spacing down to, over the depth of the
+    /// occupied bins ([`Raster::sampling`]).
+    pub const DEPTH_SLICES: f32 = 16.0;
 
     /// Auto slice spacings (cells) for cells of at most 3 and at least 6 pixels.
     pub const STEP_FAR: f32 = 3.0;

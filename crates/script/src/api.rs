@@ -946,8 +946,21 @@ fn color(d: &Dynamic, what: &str) -> Result<[f64; 3]> {
             "{what} {c:?} has a negative component; colours are linear RGB >= 0"
         )));
     }
+    // Times a radiance or irradiance of up to 1e9 it must stay far inside f32 (an overflow to
+    // +∞ renders as ∞ and NaN pixels).
+    if let Some(x) = c.iter().find(|x| **x > MAX_COLOR) {
+        return Err(Error::new(format!(
+            "{what} component {} is above {}; colours are linear RGB weights",
+            values::show_num(*x),
+            values::show_num(MAX_COLOR)
+        ))
+        .with_help("scale the brightness with the irradiance or radiance instead"));
+    }
     Ok(c)
 }
+
+/// Largest colour component (a weight of a light's brightness).
+pub const MAX_COLOR: f64 = 1e6;
 
 fn prob_tv(d: &Dynamic, what: &str) -> Result<TimeVal> {
     let tv = TimeVal::from_dynamic(d, what, 1)?;

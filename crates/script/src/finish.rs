@@ -350,6 +350,19 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
                     ))
                     .at(d.loc.clone()));
                 }
+                // Each finite alone, their product can overflow f32 (∞ and NaN pixels).
+                let peak = irradiance * color.iter().fold(0.0f64, |m, c| m.max(*c));
+                if peak > MAX_SUN {
+                    return Err(Error::new(format!(
+                        "sun irradiance × color = {} at t = {t} is above {}",
+                        crate::values::show_num(peak),
+                        crate::values::show_num(MAX_SUN)
+                    ))
+                    .at(d.loc.clone())
+                    .with_help(
+                        "give the sun an irradiance of about 1 to 10 and a colour of weights near 1",
+                    ));
+                }
                 SunSample { dir, irradiance, color: [color[0], color[1], color[2]] }
             }
         };
@@ -422,6 +435,10 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
 
 /// Most automaton steps a scene may need (its forcing is sampled per step).
 pub const MAX_STEPS: u64 = 1_000_000;
+
+/// Largest sun irradiance × colour component: the bound of `ambient` and the background's sun
+/// radiance, far inside f32 once multiplied by the light and the phase function.
+pub const MAX_SUN: f64 = 1e9;
 
 /// Every sampled step's forcing converted to cells as the pipeline will convert it, and checked
 /// as the automaton checks it — here, so `nimbus check` reports it with the line of the

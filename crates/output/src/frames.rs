@@ -152,7 +152,9 @@ impl FramePattern {
     }
 
     /// Remove temporary files that interrupted atomic writes of this sequence left behind
-    /// (`.NAME.PID.tmp` beside each frame); returns how many were removed.
+    /// (`.NAME.PID.tmp` beside each frame); returns how many were removed. A temporary of a
+    /// process still running (another render into the same folder, on Linux `/proc/PID`) is
+    /// kept: removing it made that render fail renaming its frame into place.
     pub fn remove_stale_temps(&self) -> Result<usize> {
         let dir = self.dir();
         let Ok(entries) = std::fs::read_dir(&dir) else { return Ok(0) };
@@ -171,12 +173,21 @@ impl FramePattern {
             {
                 continue;
             }
+            if process_alive(pid) {
+                continue;
+            }
             let p = e.path();
             std::fs::remove_file(&p).map_err(|err| Error::io("remove stale temporary file", &p, err))?;
             n += 1;
         }
         Ok(n)
     }
+}
+
+/// Whether process `pid` is running (Linux: its `/proc` entry; elsewhere unknown, so `false`:
+/// the temporaries are removed as before).
+fn process_alive(pid: &str) -> bool {
+    cfg!(target_os = "linux") && std::path::Path::new("/proc").join(pid).exists()
 }
 
 impl std::fmt::Display for FramePattern {
@@ -249,12 +260,20 @@ mod tests {
         assert!(p.is_complete(0) && !p.is_complete(1) && p.is_complete(2));
         assert_eq!(p.missing(0..5), vec![1, 3, 4]);
         // An interrupted write leaves only a temporary: the frame is not complete.
-        std::fs::write(d.join(".f_001.png.999.tmp"), b"half").unwrap();
-        std::fs::write(d.join(".other.png.999.tmp"), b"keep").unwrap();
+        // (PID 4199999 is above Linux's largest, so never running.)
+        std::fs::write(d.join(".f_001.png.4199999.tmp"), b"half").unwrap();
+        std::fs::write(d.join(".other.png.4199999.tmp"), b"keep").unwrap();
+        // A running process's temporary (this one's) is another render's write in progress.
+        let live = format!(".f_003.png.{}.tmp", std::process::id());
+        std::fs::write(d.join(&live), b"in progress").unwrap();
         assert!(!p.is_complete(1));
-        assert_eq!(p.remove_stale_temps().unwrap(), 1);
-        assert!(d.join(".other.png.999.tmp").exists());
-        assert!(!d.join(".f_001.png.999.tmp").exists());
+        let removed = p.remove_stale_temps().unwrap();
+        assert!(d.join(".other.png.4199999.tmp").exists());
+        assert!(!d.join(".f_001.png.4199999.tmp").exists());
+        if cfg!(target_os = "linux") {
+            assert_eq!(removed, 1);
+            assert!(d.join(&live).exists(), "a live process's temporary was removed");
+        }
         std::fs::remove_dir_all(&d).unwrap();
     }
 }

@@ -282,3 +282,17 @@ fn the_default_scene_compiles_and_plans() {
     );
     let _ = std::fs::remove_dir_all(&s.output.dir);
 }
+
+#[test]
+fn a_loaded_volume_without_bbox_frames_its_own_box() {
+    // The default camera and the plan used the default 64×64×32 box, so the bundled cloud
+    // (header box [−1, −1, 0] .. [1, 1, 1.6]) covered about a pixel.
+    let c = compile("load_volume(\"data/cumulus_40x40x32.vol\");");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/data/cumulus_40x40x32.vol");
+    let (_, header) = nimbus_density::volume::vol_info(&path).unwrap();
+    assert_eq!(c.spec.bbox, header);
+    assert_eq!(header.min, nimbus_core::Vec3::new(-1.0, -1.0, 0.0));
+    // A given box still wins.
+    let c = compile("load_volume(\"data/cumulus_40x40x32.vol\"); bbox(0, 0, 0, 4, 4, 3);");
+    assert_eq!(c.spec.bbox.max, nimbus_core::Vec3::new(4.0, 4.0, 3.0));
+}

@@ -91,10 +91,17 @@ pub fn finish(b: Builder, engine: &Engine, asts: &[Arc<AST>], c: &Ctx) -> Result
         let dims = Dims::new(nx, ny, nz, nimbus_scene::BYTES_PER_CELL).map_err(|e| at(e, &grid_loc))?;
         (DensitySource::Simulate(Box::new(placeholder_sim(dims))), Some(dims))
     };
+    // The box the density will span: given, else the loaded input's own (a .vol header's box,
+    // a .npy or saved state's cells), so the default camera and the plan frame what is
+    // rendered (they used the default 64×64×32 box, and a loaded cloud covered a pixel).
     let bbox = match (&b.bbox, dims) {
         (Some(bb), _) => bb.value,
         (None, Some(d)) => Bbox::unit_cells(d),
-        (None, None) => Bbox::unit_cells(Dims { nx, ny, nz }),
+        (None, None) => match (&b.volume, &b.state) {
+            (Some(v), _) => input_box(&v.value, false).map_err(|e| at(e, &v.loc))?,
+            (None, Some(s)) => input_box(&s.value, true).map_err(|e| at(e, &s.loc))?,
+            (None, None) => Bbox::unit_cells(Dims { nx, ny, nz }),
+        },
     };
 
     let (sigma_t, albedo) = b.medium.unwrap_or((api::DEFAULT_SIGMA_T, api::DEFAULT_ALBEDO));
@@ -439,6 +446,20 @@ pub const MAX_STEPS: u64 = 1_000_000;
 /// Largest sun irradiance × colour component: the bound of `ambient` and the background's sun
 /// radiance, far inside f32 once multiplied by the light and the phase function.
 pub const MAX_SUN: f64 = 1e9;
+
+/// The box a loaded volume (`state` false) or saved state spans when the script gives none:
+/// what the pipeline will read it with.
+fn input_box(path: &std::path::Path, state: bool) -> Result<Bbox> {
+    if state {
+        return Ok(Bbox::unit_cells(nimbus_scene::engines::state_dims(path)?));
+    }
+    match nimbus_density::volume::Format::from_path(path)? {
+        nimbus_density::volume::Format::Vol => Ok(nimbus_density::volume::vol_info(path)?.1),
+        nimbus_density::volume::Format::Npy => {
+            Ok(Bbox::unit_cells(nimbus_scene::engines::volume_dims(path)?))
+        }
+    }
+}
 
 /// Every sampled step's forcing converted to cells as the pipeline will convert it, and checked
 /// as the automaton checks it — here, so `nimbus check` reports it with the line of the

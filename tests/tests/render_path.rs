@@ -206,4 +206,13 @@ fn path_plugin_wraps_the_path_tracer() {
     let e = p.render(&RenderInput { background: bg, ..inp }).unwrap_err();
     assert!(e.help.is_some(), "{e}");
     assert!(cat.create("path", &Params::new().with("mode", Value::Text("double".into()))).is_err());
+    // A medium so thick and white that every path reaches the event cap: an error, not a
+    // silently dark image (σ_t 1e9, albedo 1; one path).
+    let unit = nimbus_core::Bbox::new(Vec3::ZERO, Vec3::ONE).unwrap();
+    let mut thick = scene_from(blob_grid([8, 8, 8], unit, &[(Vec3::splat(0.5), 2.0, 1.0)]), 1e9, Vec3::Z);
+    thick.medium = nimbus_illumination::Medium::new(1e9, 1.0).unwrap();
+    let one = nimbus_core::Camera { fov: 5.0, ..front_camera(1, 1) };
+    let p1 = cat.create("path", &Params::new().with("spp", Value::Int(8))).unwrap();
+    let e = p1.render(&RenderInput::new(&thick, None, &one)).unwrap_err();
+    assert!(e.message.contains("reached the cap"), "{e}");
 }

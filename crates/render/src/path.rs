@@ -68,6 +68,17 @@ impl Renderer for Path {
         }
         let tracer =
             PathTracer { seed: hash4(self.tracer.seed, input.seed, input.frame, 0x7a7d), ..self.tracer };
-        Ok(tracer.render(input.scene, input.camera)?.image)
+        let r = tracer.render(input.scene, input.camera)?;
+        // Paths cut at the event cap lose their light: past a thousandth of them the image is
+        // visibly dark (a thick albedo-1 medium), which must not pass as a reference.
+        let s = r.stats;
+        if s.truncated * 1000 > s.paths {
+            return Err(Error::new(format!(
+                "renderer 'path': {} of {} paths reached the cap of {DEPTH_CAP} scattering events, so the image is too dark",
+                s.truncated, s.paths
+            ))
+            .with_help("the medium is too thick and white for the path tracer: lower sigma_t or the albedo, or render with raster or march"));
+        }
+        Ok(r.image)
     }
 }

@@ -25,6 +25,8 @@ fn sample(
         TimeVal::Const(v) => Ok(v.clone()),
         TimeVal::Keys(k) => Ok(k.at(t)),
         TimeVal::Func(f) => {
+            // The wind profile is a function of height, every other one of time.
+            let var = if what == "wind profile" { "height z" } else { "t" };
             // The AST (script or imported module) that defines the function.
             let arity = f.curry().len() + 1;
             let ast = asts
@@ -33,9 +35,9 @@ fn sample(
                 .unwrap_or(&asts[0]);
             let r: Dynamic = f.call(engine, ast, (t,)).map_err(|e| {
                 let e = errors::from_eval(file, &e);
-                e.context(format!("{what} at t = {t}"))
+                e.context(format!("{what} at {var} = {t}"))
             })?;
-            crate::values::numbers(&r, &format!("{what} at t = {t}"), n).map_err(|e| e.at(loc.clone()))
+            crate::values::numbers(&r, &format!("{what} at {var} = {t}"), n).map_err(|e| e.at(loc.clone()))
         }
     }
 }

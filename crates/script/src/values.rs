@@ -103,8 +103,14 @@ pub fn text(d: &Dynamic, what: &str) -> Result<String> {
 /// A list of `n` numbers (`n == 0`: any length).
 pub fn vecn(d: &Dynamic, what: &str, n: usize) -> Result<Vec<f64>> {
     let Some(a) = d.clone().try_cast::<Array>() else {
+        // An example of the length asked for.
+        let example = match n {
+            0 | 3 => "[1.0, 2.0, 3.0]".to_string(),
+            n => format!("[{}]", (1..=n).map(|i| format!("{i}.0")).collect::<Vec<_>>().join(", ")),
+        };
+        let count = if n == 0 { String::new() } else { format!("{n} ") };
         return Err(Error::new(format!(
-            "{what} must be an array of {n} numbers like [1.0, 2.0, 3.0], got {}",
+            "{what} must be an array of {count}numbers like {example}, got {}",
             show(d)
         )));
     };

@@ -133,8 +133,9 @@ pub fn load_dirs(dirs: &[PathBuf], required: &[PathBuf]) -> Result<Vec<ScriptPlu
     for d in dirs {
         if !d.is_dir() {
             if required.contains(d) {
-                return Err(Error::new(format!("plug-in folder '{}' does not exist", d.display()))
-                    .with_help("check --plugin-path"));
+                let is = if d.exists() { "is not a folder" } else { "does not exist" };
+                return Err(Error::new(format!("plug-in folder '{}' {is}", d.display()))
+                    .with_help("--plugin-path takes a folder of .rhai plug-ins"));
             }
             continue;
         }

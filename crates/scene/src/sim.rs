@@ -325,7 +325,12 @@ impl Sim {
             let now = self.auto.state.step;
             if now % CHECKPOINT_EVERY == 0 {
                 if let Some(dir) = &self.checkpoints {
-                    save_checkpoint(dir, &self.auto, &self.rule)?;
+                    save_checkpoint(dir, &self.auto, &self.rule).map_err(|e| {
+                        e.context("saving an automaton checkpoint").with_help(format!(
+                            "make '{}' writable, or render with --no-checkpoints",
+                            dir.display()
+                        ))
+                    })?;
                 }
             }
             tick(now);

@@ -478,7 +478,7 @@ impl Raster {
     /// Largest optical depth of one slice under the auto spacing.
     pub const TAU_SLICE: f32 = 1.0;
     /// Slices the ray spacing may stretch the slice spacing down to, over the depth of the
-    /// occupied bins ([`Raster::sampling`]).
+    /// occupied bins (the auto sampling rule; docs/render.md, "Slice spacing").
     pub const DEPTH_SLICES: f32 = 16.0;
 
     /// Auto slice spacings (cells) for cells of at most 3 and at least 6 pixels.

@@ -35,6 +35,10 @@ fn sample(
                 .unwrap_or(&asts[0]);
             let r: Dynamic = f.call(engine, ast, (t,)).map_err(|e| {
                 let e = errors::from_eval(file, &e);
+                // A limit hit inside the function (operations, call depth) has no position of
+                // its own: point at the declaration that gave the function.
+                let e =
+                    if e.location.as_ref().is_none_or(|l| l.line.is_none()) { e.at(loc.clone()) } else { e };
                 e.context(format!("{what} at {var} = {t}"))
             })?;
             crate::values::numbers(&r, &format!("{what} at {var} = {t}"), n).map_err(|e| e.at(loc.clone()))

@@ -108,6 +108,10 @@ pub fn from_eval(file: &str, e: &EvalAltResult) -> Error {
                 sandbox::MAX_STRING
             ),
         ),
+        EvalAltResult::ErrorDataRace(..) => (
+            "a closure reached a captured variable that is in use: most likely the closure calls itself through it".into(),
+            "Rhai closures cannot call themselves; write a named function (fn f(t) { ... f(t - 1) ... }) and pass Fn(\"f\") or |t| f(t)".into(),
+        ),
         EvalAltResult::ErrorTooManyModules(_) => (
             format!("more than {} modules imported", sandbox::MAX_MODULES),
             "look for modules that import each other".into(),

@@ -16,9 +16,21 @@ pub fn show(d: &Dynamic) -> String {
         "array" => "array",
         "map" => "map",
         "Fn" => "function",
-        _ => t,
+        "()" => "nothing",
+        // A value of the scene API (keyframes, ...): its own name, not the Rust path.
+        _ => t.rsplit("::").next().unwrap_or(t),
     };
+    if t == "Keyframes" {
+        return "keyframes (this setting takes a constant, not keys(...))".into();
+    }
     let mut s = d.to_string();
+    if t == "nothing" {
+        // `()` printed as "" read as "got  (())": a function that returned no value.
+        s = "no value".into();
+    }
+    if t.chars().next().is_some_and(|c| c.is_ascii_uppercase()) && s.contains("::") {
+        s = t.to_string();
+    }
     if d.is_string() {
         s = format!("\"{s}\"");
     }
@@ -285,5 +297,8 @@ mod show_tests {
         assert_eq!(show_num(1e6), "1000000");
         assert_eq!(show_num(0.25), "0.25");
         assert_eq!(show_num(f64::NAN), "NaN");
+        // What a function that returns nothing gives (it read "got  (())").
+        assert_eq!(super::show(&rhai::Dynamic::UNIT), "no value (nothing)");
+        assert_eq!(super::show(&rhai::Dynamic::from(2.5f64)), "2.5 (number)");
     }
 }

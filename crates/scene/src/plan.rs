@@ -40,18 +40,37 @@ pub fn parse_frames(s: &str) -> Result<Range<u32>> {
         Error::new(format!("'{s}' is not a frame range"))
             .with_help("write A..B (frames A to B-1), A..=B, A.. (to the end) or a single frame N")
     };
-    let n = |t: &str| t.trim().parse::<u32>().map_err(|_| bad());
+    let n = |t: &str| {
+        let t = t.trim();
+        t.parse::<u32>().map_err(|_| match t.parse::<u64>() {
+            // A number, but beyond any sequence's frames.
+            Ok(v) => {
+                Error::new(format!("frame {v} in '{s}' is beyond the largest frame number, {}", u32::MAX - 1))
+                    .with_help("sequences have at most 1 000 000 frames")
+            }
+            Err(_) => bad(),
+        })
+    };
+    let ordered = |a: u32, b: u32| {
+        if b <= a {
+            return Err(Error::new(format!("frame range '{s}' is empty: its end is not after its start"))
+                .with_help("write the first frame first, e.g. --frames 3..5 (frames 3 and 4)"));
+        }
+        Ok(a..b)
+    };
     if let Some((a, b)) = s.split_once("..=") {
         let (a, b) = (n(a)?, n(b)?);
-        return Ok(a..b.checked_add(1).ok_or_else(bad)?);
+        return ordered(a, b.checked_add(1).ok_or_else(bad)?);
     }
     if let Some((a, b)) = s.split_once("..") {
         let a = if a.trim().is_empty() { 0 } else { n(a)? };
-        let b = if b.trim().is_empty() { u32::MAX } else { n(b)? };
-        return Ok(a..b);
+        if b.trim().is_empty() {
+            return Ok(a..u32::MAX);
+        }
+        return ordered(a, n(b)?);
     }
     let f = n(s)?;
-    Ok(f..f + 1)
+    Ok(f..f.checked_add(1).ok_or_else(bad)?)
 }
 
 /// Plan a render of `range` (clipped at the open end to the sequence).
@@ -358,6 +377,12 @@ mod tests {
         assert_eq!(parse_frames("3..").unwrap(), 3..u32::MAX);
         assert!(parse_frames("a..b").is_err());
         assert!(parse_frames("").is_err());
+        for empty in ["5..3", "3..=2", "0..0"] {
+            assert!(parse_frames(empty).unwrap_err().message.contains("is empty"), "{empty}");
+        }
+        assert!(parse_frames("4294967296").unwrap_err().message.contains("beyond the largest frame"));
+        assert!(parse_frames("4294967295").is_err(), "no frame after the last u32");
+        assert_eq!(parse_frames("0..=0").unwrap(), 0..1);
     }
 }
 

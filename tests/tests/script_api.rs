@@ -296,3 +296,34 @@ fn a_loaded_volume_without_bbox_frames_its_own_box() {
     let c = compile("load_volume(\"data/cumulus_40x40x32.vol\"); bbox(0, 0, 0, 4, 4, 3);");
     assert_eq!(c.spec.bbox.max, nimbus_core::Vec3::new(4.0, 4.0, 3.0));
 }
+
+#[test]
+fn broken_plugin_files_are_errors_naming_them() {
+    let dir = std::env::temp_dir().join(format!("nimbus-bad-plugins-{}", std::process::id()));
+    let case = |name: &str, src: &str| -> String {
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join(format!("{name}.rhai")), src).unwrap();
+        match nimbus_script::registry(std::slice::from_ref(&dir)) {
+            Ok(_) => panic!("{name}: loaded"),
+            Err(e) => {
+                assert!(
+                    e.location.as_ref().is_some_and(|l| l.file.ends_with(&format!("{name}.rhai"))),
+                    "{name}: {e}"
+                );
+                e.message
+            }
+        }
+    };
+    // A reversed range (it read "default 0.5 is not a real in [1, 0]").
+    let m = case(
+        "rev",
+        r#"plugin(#{ kind: "phase", name: "rev", doc: "", params: #{ k: #{ "default": 0.5, min: 1.0, max: 0.0 } } });
+           fn phase(cos, p) { 0.1 }"#,
+    );
+    assert!(m.contains("min 1 is above max 0"), "{m}");
+    // A plug-in importing itself overflowed the stack and aborted every command.
+    let m = case("selfimp", r#"import "selfimp" as s;"#);
+    assert!(m.contains("import cycle: selfimp -> selfimp"), "{m}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -108,7 +108,7 @@ pub fn entries() -> Vec<Entry<Arc<dyn PhaseFunction>>> {
                     "values",
                     ParamKind::List { min_len: 2, max_len: 65536 },
                     Value::List(vec![1.0, 1.0]),
-                    "non-negative values at cos θ = -1 … 1 (any scale; normalised to ∫ p dΩ = 1)",
+                    "non-negative values at cos θ = -1 … 1 (any scale; normalised to ∫ p dΩ = 1); a script array holds at most 16384 (phase_fn tabulates a function instead)",
                 )],
             ),
             |r| {

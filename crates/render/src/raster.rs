@@ -83,7 +83,7 @@ pub(crate) fn entry() -> Entry<Arc<dyn Renderer>> {
                     "step",
                     d.step as f64,
                     ParamKind::Float { min: 0.0, max: 16.0, min_open: false, max_open: false },
-                    "slice spacing in cell edges (smaller: slower, more exact; 0 = auto: 3 for cells <= 3 px wide, 2 for close views and optically thick cells)",
+                    "slice spacing in cell edges, 0 or 0.02 to 16 (smaller: slower, more exact; 0 = auto: 3 for cells <= 3 px wide, 2 for close views and optically thick cells)",
                 ),
                 ParamSpec::float(
                     "exit",

@@ -806,6 +806,7 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
             if stem.is_empty() {
                 return Err(Error::new(format!("output '{}' has no file name", p.display())));
             }
+            check_frame_name(&stem)?;
             let dir = p.parent().map(|d| d.to_path_buf()).filter(|d| !d.as_os_str().is_empty());
             OutputDecl { dir, pattern: Some(stem), format: Some(format.into()), exposure: None }
         } else {
@@ -823,6 +824,14 @@ pub fn register(engine: &mut Engine, c: &Ctx) {
                         "output pattern '{p}' must be a plain file name like frame_####"
                     )));
                 }
+                let lower = p.to_ascii_lowercase();
+                if lower.ends_with(".png") || lower.ends_with(".exr") {
+                    return Err(Error::new(format!(
+                        "output pattern '{p}' has an extension; `format` adds it"
+                    ))
+                    .with_help("write the name alone, e.g. #{pattern: \"frame_####\", format: \"png\"}"));
+                }
+                check_frame_name(p)?;
             }
             let exposure =
                 m.get("exposure").map(|x| values::num_in(x, "output exposure", 1e-6, 1e6)).transpose()?;
@@ -957,6 +966,19 @@ fn color(d: &Dynamic, what: &str) -> Result<[f64; 3]> {
         .with_help("scale the brightness with the irradiance or radiance instead"));
     }
     Ok(c)
+}
+
+/// A frame name holds at most one run of `#` (the zero-padded frame number): `f_##_##` was
+/// read as one run from the first `#` to the last.
+fn check_frame_name(name: &str) -> Result<()> {
+    let runs = name.split(|c| c != '#').filter(|r| !r.is_empty()).count();
+    if runs > 1 {
+        return Err(Error::new(format!(
+            "output name '{name}' has {runs} runs of #; the frame number takes one"
+        ))
+        .with_help("write one run of # for the zero-padded frame number, e.g. frame_####"));
+    }
+    Ok(())
 }
 
 /// Largest colour component (a weight of a light's brightness).

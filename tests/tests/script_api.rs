@@ -192,6 +192,17 @@ fn table_rule_runs_restarted_from_a_checkpoint_equal_a_full_run() {
         .filter(|p| p.join("complete").exists())
         .max()
         .expect("a complete checkpoint");
+    // A state of another step than its folder names is not this run's.
+    let json = std::fs::read_to_string(ckpt.join("state.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    v["step"] = serde_json::json!(v["step"].as_u64().unwrap() + 10);
+    std::fs::write(ckpt.join("state.json"), v.to_string()).unwrap();
+    let e = match nimbus_scene::sim::Sim::new(sim, c.spec.bbox, 5, &c.plugins, Some(dir.clone()), target) {
+        Ok(_) => panic!("a checkpoint of another step was loaded"),
+        Err(e) => e.to_string(),
+    };
+    assert!(e.contains("holds step") && e.contains("--no-checkpoints"), "{e}");
+    std::fs::write(ckpt.join("state.json"), json).unwrap();
     std::fs::write(ckpt.join("cld.npy"), b"damaged").unwrap();
     let e = match nimbus_scene::sim::Sim::new(sim, c.spec.bbox, 5, &c.plugins, Some(dir.clone()), target) {
         Ok(_) => panic!("a damaged checkpoint was loaded"),

@@ -281,6 +281,16 @@ impl Sim {
                     ))
                 };
                 let loaded = io::load(&path).map_err(damaged)?;
+                // The folder names the step; a state of another step (or seed) is not this run's.
+                if let Some(m) = loaded.meta.as_ref().filter(|m| m.step != step || m.seed != seed) {
+                    return Err(damaged(
+                        Error::new(format!(
+                            "its state.json holds step {} and seed {}, not step {step} and seed {seed}",
+                            m.step, m.seed
+                        ))
+                        .in_file(path.join("state.json")),
+                    ));
+                }
                 let carry = read_carry(&path).map_err(damaged)?;
                 auto = Automaton::from_state(&rule, loaded.state, seed).map_err(damaged)?;
                 auto.set_wind_carry(carry);

@@ -1245,6 +1245,14 @@ pub fn tabulate_phase<E>(
                 "the phase function is {v} at cos θ = {mu:.4}; it must be finite and >= 0 everywhere"
             ))));
         }
+        // The table is single precision: 1e308 became ∞ and 1e-300 zero there.
+        if v != 0.0 && !(1e-30..=1e30).contains(&v) {
+            return Ok(Err(Error::new(format!(
+                "the phase function is {} at cos θ = {mu:.4}, outside 1e-30 to 1e30 (single precision)",
+                values::show_num(v)
+            ))
+            .with_help("it is normalised after tabulation, so any scale works: divide or multiply it into that range")));
+        }
         out.push(v);
     }
     if out.iter().all(|v| *v == 0.0) {

@@ -352,13 +352,12 @@ impl Raster {
     pub(crate) fn sampling(&self, ep: &EyePass) -> (usize, f32, Option<Levels>) {
         let b = &ep.basis;
         let cell = ep.lit.cell.min_element();
-        let mut depths: Vec<f32> = ep
-            .lit
-            .bins
-            .iter()
-            .map(|bx| (0.5 * (bx.min + bx.max) - b.origin).dot(b.forward))
-            .filter(|z| *z > 0.0)
-            .collect();
+        // A bin's centre depth along the view axis and its half extent along it.
+        let f_abs = b.forward.abs();
+        let span = |bx: &nimbus_core::Bbox| {
+            ((0.5 * (bx.min + bx.max) - b.origin).dot(b.forward), (0.5 * (bx.max - bx.min)).dot(f_abs))
+        };
+        let mut depths: Vec<f32> = ep.lit.bins.iter().map(|bx| span(bx).0).filter(|z| *z > 0.0).collect();
         if depths.is_empty() {
             return (
                 self.scale.max(1),
@@ -394,14 +393,12 @@ impl Raster {
             // The near tenth of the cloud decides, judged by the near face of each bin in
             // front of the camera, so a camera inside or close to a cloud keeps the finer
             // slices wherever it looks.
-            let f_abs = b.forward.abs();
             let mut near: Vec<f32> = ep
                 .lit
                 .bins
                 .iter()
                 .filter_map(|bx| {
-                    let zc = (0.5 * (bx.min + bx.max) - b.origin).dot(b.forward);
-                    let r = (0.5 * (bx.max - bx.min)).dot(f_abs);
+                    let (zc, r) = span(bx);
                     (zc + r > 0.0).then_some((zc - r).max(0.0))
                 })
                 .collect();
@@ -419,8 +416,7 @@ impl Raster {
             return (s, step * cell, levels);
         }
         let (lo, hi) = ep.lit.bins.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), bx| {
-            let zc = (0.5 * (bx.min + bx.max) - b.origin).dot(b.forward);
-            let r = (0.5 * (bx.max - bx.min)).dot(b.forward.abs());
+            let (zc, r) = span(bx);
             (lo.min(zc - r), hi.max(zc + r))
         });
         let stretch = ray.min(((hi - lo) / Raster::DEPTH_SLICES).max(cell));

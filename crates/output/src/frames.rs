@@ -3,8 +3,10 @@
 //! are written in full, as printf does.
 //!
 //! Frames are written atomically (temporary file + rename), so a frame is complete if and only
-//! if its final file exists: `--resume` skips exactly the frames [`FramePattern::is_complete`]
-//! reports, and [`FramePattern::remove_stale_temps`] clears temporaries an interrupted run left.
+//! if its final file exists — and, to catch a file damaged by something else, starts with its
+//! format's signature ([`complete_frame`]): `--resume` skips exactly the frames
+//! [`FramePattern::is_complete`] reports, and [`FramePattern::remove_stale_temps`] clears
+//! temporaries an interrupted run left.
 
 use nimbus_core::{Error, Result};
 use std::path::PathBuf;
@@ -143,7 +145,7 @@ impl FramePattern {
 
     /// A frame is complete iff its final file exists (writes are atomic renames).
     pub fn is_complete(&self, frame: u64) -> bool {
-        self.path(frame).is_file()
+        complete_frame(&self.path(frame))
     }
 
     /// The frames of `frames` still to render, in order.
@@ -182,6 +184,26 @@ impl FramePattern {
         }
         Ok(n)
     }
+}
+
+/// Whether `p` holds a finished frame for `--resume`: a regular file that starts with its
+/// format's signature (PNG or OpenEXR, by extension) and is longer than it. Frames are written
+/// atomically, so this only catches files damaged or emptied by something else — they are
+/// rendered again instead of being counted as done.
+pub fn complete_frame(p: &std::path::Path) -> bool {
+    use std::io::Read;
+    const PNG: &[u8] = b"\x89PNG\r\n\x1a\n";
+    const EXR: &[u8] = &[0x76, 0x2f, 0x31, 0x01];
+    let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let magic = match ext.as_str() {
+        "png" => PNG,
+        "exr" => EXR,
+        _ => return p.is_file(),
+    };
+    let Ok(mut f) = std::fs::File::open(p) else { return false };
+    let long_enough = f.metadata().is_ok_and(|m| m.is_file() && m.len() > magic.len() as u64);
+    let mut head = [0u8; 8];
+    long_enough && f.read_exact(&mut head[..magic.len()]).is_ok() && &head[..magic.len()] == magic
 }
 
 /// Whether process `pid` is running (Linux: its `/proc` entry; elsewhere unknown, so `false`:
@@ -255,8 +277,10 @@ mod tests {
         let d = std::env::temp_dir().join(format!("nimbus-output-frames-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         let p = FramePattern::parse(&format!("{}/f_###.png", d.display())).unwrap();
-        fsio::write_atomic(&p.path(0), b"x").unwrap();
-        fsio::write_atomic(&p.path(2), b"x").unwrap();
+        // (A complete frame starts with its format's signature: see `complete_frame`.)
+        let frame = b"\x89PNG\r\n\x1a\n-a-frame";
+        fsio::write_atomic(&p.path(0), frame).unwrap();
+        fsio::write_atomic(&p.path(2), frame).unwrap();
         assert!(p.is_complete(0) && !p.is_complete(1) && p.is_complete(2));
         assert_eq!(p.missing(0..5), vec![1, 3, 4]);
         // An interrupted write leaves only a temporary: the frame is not complete.
@@ -275,5 +299,30 @@ mod tests {
             assert!(d.join(&live).exists(), "a live process's temporary was removed");
         }
         std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn only_whole_frames_count_as_complete() {
+        let dir = std::env::temp_dir().join(format!("nimbus-output-complete-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let png = dir.join("f.png");
+        std::fs::write(&png, b"\x89PNG\r\n\x1a\n-the-rest-of-a-png").unwrap();
+        assert!(complete_frame(&png));
+        for (name, bytes) in
+            [("empty.png", &b""[..]), ("short.png", b"\x89PNG"), ("text.png", b"not an image at all")]
+        {
+            let p = dir.join(name);
+            std::fs::write(&p, bytes).unwrap();
+            assert!(!complete_frame(&p), "{name}");
+        }
+        let exr = dir.join("f.exr");
+        std::fs::write(&exr, [0x76, 0x2f, 0x31, 0x01, 2, 0, 0, 0, 0]).unwrap();
+        assert!(complete_frame(&exr));
+        std::fs::write(&exr, b"").unwrap();
+        assert!(!complete_frame(&exr));
+        std::fs::create_dir_all(dir.join("dir.png")).unwrap();
+        assert!(!complete_frame(&dir.join("dir.png")));
+        assert!(!complete_frame(&dir.join("missing.png")));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

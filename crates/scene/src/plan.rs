@@ -148,7 +148,9 @@ pub fn plan(spec: &SceneSpec, plugins: &Plugins, range: Option<Range<u32>>, resu
 
     let frames: Vec<u32> = range
         .clone()
-        .filter(|&f| !(resume && spec.output.frame_files(f).iter().all(|p| complete_frame(p))))
+        .filter(|&f| {
+            !(resume && spec.output.frame_files(f).iter().all(|p| nimbus_output::frames::complete_frame(p)))
+        })
         .collect();
     let steps = match spec.sim() {
         Some(_) => frames.iter().map(|&f| spec.steps_needed(f)).max().unwrap_or(0),
@@ -383,55 +385,5 @@ mod tests {
         assert!(parse_frames("4294967296").unwrap_err().message.contains("beyond the largest frame"));
         assert!(parse_frames("4294967295").is_err(), "no frame after the last u32");
         assert_eq!(parse_frames("0..=0").unwrap(), 0..1);
-    }
-}
-
-/// Whether `p` holds a finished frame for `--resume`: a regular file that starts with its
-/// format's signature (PNG or OpenEXR, by extension) and is longer than it. Frames are written
-/// atomically, so this only catches files damaged or emptied by something else — they are
-/// rendered again instead of being counted as done.
-pub fn complete_frame(p: &std::path::Path) -> bool {
-    use std::io::Read;
-    const PNG: &[u8] = b"\x89PNG\r\n\x1a\n";
-    const EXR: &[u8] = &[0x76, 0x2f, 0x31, 0x01];
-    let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
-    let magic = match ext.as_str() {
-        "png" => PNG,
-        "exr" => EXR,
-        _ => return p.is_file(),
-    };
-    let Ok(mut f) = std::fs::File::open(p) else { return false };
-    let long_enough = f.metadata().is_ok_and(|m| m.is_file() && m.len() > magic.len() as u64);
-    let mut head = [0u8; 8];
-    long_enough && f.read_exact(&mut head[..magic.len()]).is_ok() && &head[..magic.len()] == magic
-}
-
-#[cfg(test)]
-mod resume_tests {
-    use super::complete_frame;
-
-    #[test]
-    fn only_whole_frames_count_as_complete() {
-        let dir = std::env::temp_dir().join(format!("nimbus-resume-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let png = dir.join("f.png");
-        std::fs::write(&png, b"\x89PNG\r\n\x1a\n-the-rest-of-a-png").unwrap();
-        assert!(complete_frame(&png));
-        for (name, bytes) in
-            [("empty.png", &b""[..]), ("short.png", b"\x89PNG"), ("text.png", b"not an image at all")]
-        {
-            let p = dir.join(name);
-            std::fs::write(&p, bytes).unwrap();
-            assert!(!complete_frame(&p), "{name}");
-        }
-        let exr = dir.join("f.exr");
-        std::fs::write(&exr, [0x76, 0x2f, 0x31, 0x01, 2, 0, 0, 0, 0]).unwrap();
-        assert!(complete_frame(&exr));
-        std::fs::write(&exr, b"").unwrap();
-        assert!(!complete_frame(&exr));
-        std::fs::create_dir_all(dir.join("dir.png")).unwrap();
-        assert!(!complete_frame(&dir.join("dir.png")));
-        assert!(!complete_frame(&dir.join("missing.png")));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

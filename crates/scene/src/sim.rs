@@ -411,15 +411,12 @@ fn save_checkpoint(dir: &Path, a: &Automaton, rule: &RuleSpec) -> Result<()> {
     nimbus_core::fsio::write_atomic(&d.join("complete"), b"")
 }
 
+/// The wind carry of checkpoint folder `d` (its errors get their help from the caller, which
+/// says how to go on from a damaged checkpoint).
 fn read_carry(d: &Path) -> Result<Vec<[f64; 2]>> {
     let p = d.join("wind_carry.txt");
-    let text = nimbus_core::fsio::read_text(&p, "checkpoint file")
-        .map_err(|e| e.with_help("delete the checkpoint folder; it is rebuilt"))?;
-    let bad = || {
-        Error::new("corrupt wind carry in checkpoint")
-            .in_file(&p)
-            .with_help("delete the checkpoint folder; it is rebuilt")
-    };
+    let text = nimbus_core::fsio::read_text(&p, "checkpoint file")?;
+    let bad = || Error::new("corrupt wind carry in checkpoint").in_file(&p);
     text.lines()
         .filter(|l| !l.is_empty())
         .map(|l| {

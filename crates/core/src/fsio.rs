@@ -46,7 +46,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// Read a whole file, with an error naming it. Only regular files: a device or pipe
 /// (`/dev/zero`) could be read forever.
 pub fn read(path: &Path) -> Result<Vec<u8>> {
-    regular(path, "read")?;
+    regular_file_len(path, "read")?;
     std::fs::read(path).map_err(|e| Error::io("read", path, e))
 }
 
@@ -58,7 +58,7 @@ pub const MAX_TEXT_BYTES: u64 = 16 << 20;
 /// the errors, e.g. "script").
 pub fn read_text(path: &Path, what: &str) -> Result<String> {
     use std::io::Read;
-    let len = regular(path, &format!("read {what}"))?;
+    let len = regular_file_len(path, &format!("read {what}"))?;
     let too_big = |n: u64| {
         Error::new(format!(
             "{what} '{}' is {n} bytes, more than the {} MiB a {what} may have",
@@ -96,8 +96,9 @@ pub fn read_text(path: &Path, what: &str) -> Result<String> {
     })
 }
 
-/// The length of `path` if it is a regular file (after links), else an error for `op`.
-fn regular(path: &Path, op: &str) -> Result<u64> {
+/// The length of `path` if it is a regular file (after links), else an error for `op` (e.g.
+/// "read"). Check it before opening: opening a named pipe for reading waits for a writer.
+pub fn regular_file_len(path: &Path, op: &str) -> Result<u64> {
     let m = std::fs::metadata(path).map_err(|e| Error::io(op, path, e))?;
     if m.is_file() {
         return Ok(m.len());

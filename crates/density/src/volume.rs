@@ -131,10 +131,9 @@ pub fn decode_vol(bytes: &[u8]) -> Result<DensityGrid> {
 
 /// Read a `.vol` file, checking the header (size and memory) before reading the data.
 pub fn read_vol(path: &Path) -> Result<DensityGrid> {
-    let (f, h, dims, _) = open_vol(path)?;
+    let (mut f, mut bytes, dims, _) = open_vol(path)?;
     let want = VOL_HEADER as u64 + dims.cells() as u64 * 4;
     check_memory(2 * want, &format!("reading a {dims} volume"))?;
-    let (mut f, mut bytes) = (f, h);
     f.read_to_end(&mut bytes).map_err(|e| Error::io("read", path, e))?;
     decode_vol(&bytes).map_err(|e| e.in_file(path))
 }
@@ -149,14 +148,9 @@ pub fn vol_info(path: &Path) -> Result<(Dims, Bbox)> {
 /// The open file positioned after its checked header, the header's bytes, size and box.
 fn open_vol(path: &Path) -> Result<(std::fs::File, Vec<u8>, Dims, Bbox)> {
     let io = |e| Error::io("read", path, e);
+    // A regular file, checked before opening it (a named pipe would block the open).
+    let len = nimbus_core::fsio::regular_file_len(path, "read")?;
     let mut f = std::fs::File::open(path).map_err(io)?;
-    let meta = f.metadata().map_err(io)?;
-    if !meta.is_file() {
-        return Err(Error::new(format!("'{}' is not a regular file", path.display()))
-            .in_file(path)
-            .with_help("give the path of a .vol or .npy volume"));
-    }
-    let len = meta.len();
     let mut h = vec![0u8; VOL_HEADER.min(len as usize)];
     f.read_exact(&mut h).map_err(io)?;
     let (dims, bbox) = parse_vol_header(&h).map_err(|e| e.in_file(path))?;

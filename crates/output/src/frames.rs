@@ -200,10 +200,13 @@ pub fn complete_frame(p: &std::path::Path) -> bool {
         "exr" => EXR,
         _ => return p.is_file(),
     };
-    let Ok(mut f) = std::fs::File::open(p) else { return false };
-    let long_enough = f.metadata().is_ok_and(|m| m.is_file() && m.len() > magic.len() as u64);
+    // The length before opening: a named pipe in a frame's place would block the open.
+    let long_enough =
+        nimbus_core::fsio::regular_file_len(p, "read").is_ok_and(|len| len > magic.len() as u64);
     let mut head = [0u8; 8];
-    long_enough && f.read_exact(&mut head[..magic.len()]).is_ok() && &head[..magic.len()] == magic
+    long_enough
+        && std::fs::File::open(p).is_ok_and(|mut f| f.read_exact(&mut head[..magic.len()]).is_ok())
+        && &head[..magic.len()] == magic
 }
 
 /// Whether process `pid` is running (Linux: its `/proc` entry; elsewhere unknown, so `false`:

@@ -290,8 +290,8 @@ fn declaration(m: &Dynamic) -> Result<(PluginInfo, Vec<NeighbourCount>)> {
 }
 
 /// An error when a parameter's declared range is reversed (min above max).
-fn reversed(what: &str, is: bool, min: &dyn std::fmt::Display, max: &dyn std::fmt::Display) -> Result<()> {
-    if is {
+fn ordered_range<T: PartialOrd + std::fmt::Display>(what: &str, min: T, max: T) -> Result<()> {
+    if min > max {
         return Err(Error::new(format!("{what}: min {min} is above max {max}"))
             .with_help("give the range as min <= max, e.g. #{default: 0.5, min: 0.0, max: 1.0}"));
     }
@@ -319,14 +319,14 @@ fn param_spec(name: &str, d: &Dynamic) -> Result<ParamSpec> {
             .map(|x| values::num(x, &format!("{what} max")))
             .transpose()?
             .unwrap_or(f64::INFINITY);
-        reversed(&what, min > max, &min, &max)?;
+        ordered_range(&what, min, max)?;
         ParamSpec::float(name, values::num(def, &what)?, ParamKind::float(min, max), &doc)
     } else if def.is::<i64>() {
         let min =
             m.get("min").map(|x| values::int(x, &format!("{what} min"))).transpose()?.unwrap_or(i64::MIN);
         let max =
             m.get("max").map(|x| values::int(x, &format!("{what} max"))).transpose()?.unwrap_or(i64::MAX);
-        reversed(&what, min > max, &min, &max)?;
+        ordered_range(&what, min, max)?;
         ParamSpec::int(name, values::int(def, &what)?, min, max, &doc)
     } else if def.is::<bool>() {
         ParamSpec::bool(name, values::boolean(def, &what)?, &doc)
